@@ -1,0 +1,79 @@
+"""One validator for array arguments: names the argument and shows expected vs actual."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import ShapeError
+
+__all__ = ["check_array", "check_vertices", "check_faces", "check_size"]
+
+
+def _fmt(shape: Sequence[int | None]) -> str:
+    return "(" + ", ".join("*" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+def check_array(name: str, value, shape: Sequence[int | None], dtype=np.float64, *,
+                finite: bool = True) -> np.ndarray:
+    """Return ``value`` as a C-contiguous array of ``dtype`` with the given shape.
+
+    Parameters
+    ----------
+    name : str
+        Argument name used in the error message.
+    shape : sequence of int or None
+        Expected shape; ``None`` matches any length along that axis.
+    dtype : numpy dtype
+        Target dtype (values are converted; float -> int conversions must be exact).
+    finite : bool
+        For float dtypes, reject NaN and inf.
+
+    Raises
+    ------
+    ShapeError
+        With ``"<name>: expected shape (*, 3), got (5, 2)"``-style messages.
+    """
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # ragged lists and the like
+        raise ShapeError(f"{name}: expected an array of shape {_fmt(shape)}, got {type(value).__name__} ({exc})") from None
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        raise ShapeError(f"{name}: expected shape {_fmt(shape)}, got {tuple(arr.shape)}")
+    dtype = np.dtype(dtype)
+    if arr.dtype.kind not in "biuf" and not (dtype.kind == "b" and arr.dtype.kind == "b"):
+        raise ShapeError(f"{name}: expected numeric values, got dtype {arr.dtype}")
+    if dtype.kind in "iu" and arr.dtype.kind == "f":
+        if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
+            raise ShapeError(f"{name}: expected integer values, got non-integer floats")
+    out = np.ascontiguousarray(arr, dtype=dtype)
+    if finite and dtype.kind == "f" and not np.all(np.isfinite(out)):
+        raise ShapeError(f"{name}: contains NaN or infinite values")
+    return out
+
+
+def check_vertices(name: str, value, n: int | None = None, dim: int = 3) -> np.ndarray:
+    """``(n, dim)`` float64 C-contiguous vertex array."""
+    return check_array(name, value, (n, dim), np.float64)
+
+
+def check_faces(name: str, value, n_vertices: int | None = None) -> np.ndarray:
+    """``(m, 3)`` int64 face array; with ``n_vertices``, indices must lie in ``[0, n_vertices)``."""
+    faces = check_array(name, value, (None, 3), np.int64)
+    if n_vertices is not None and faces.size and (faces.min() < 0 or faces.max() >= n_vertices):
+        raise ShapeError(f"{name}: vertex indices must lie in [0, {n_vertices}), got [{faces.min()}, {faces.max()}]")
+    return faces
+
+
+def check_size(name: str, value) -> tuple[int, int]:
+    """Image size as ``(height, width)``; an int means a square image."""
+    if isinstance(value, (int, np.integer)):
+        value = (int(value), int(value))
+    try:
+        h, w = (int(v) for v in value)
+    except Exception:
+        raise ShapeError(f"{name}: expected an int or (height, width), got {value!r}") from None
+    if h <= 0 or w <= 0:
+        raise ShapeError(f"{name}: expected positive sizes, got {(h, w)}")
+    return h, w
