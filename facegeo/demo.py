@@ -1,0 +1,120 @@
+"""The main job on the embedded default (the synthetic corpus, no downloads).
+
+``facegeo demo --out DIR`` writes, into DIR:
+
+- ``contact_sheet.png``: every corpus identity (rows) x expression (columns), shaded, frontal;
+- ``contact_sheet_albedo.png``: the same, unlit albedo;
+- ``posed_*.png``: a few posed scenes with the ground-truth landmarks drawn on them;
+- ``inspect_neutral_smile.png``: pyvista view of neutral vs smile (displacement as colour).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HELP = "run the main job on the synthetic corpus: contact sheet, posed scenes, inspection views"
+
+POSES_DEG = [(0, 0, 0), (-30, 0, 0), (30, 10, 0), (20, -15, 8)]
+
+
+def label_grid(images, row_labels, col_labels, *, pad: int = 4) -> np.ndarray:
+    """Tile ``images[r][c]`` (each ``(h, w, 3)`` uint8, same size) into one labelled uint8 image."""
+    import cv2
+
+    rows, cols = len(images), len(images[0])
+    h, w = images[0][0].shape[:2]
+    left = 12 + 9 * max(len(s) for s in row_labels)
+    top = 28
+    sheet = np.full((top + rows * (h + pad), left + cols * (w + pad), 3), 255, np.uint8)
+    for c, name in enumerate(col_labels):
+        cv2.putText(sheet, name, (left + c * (w + pad) + 4, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    for r in range(rows):
+        y = top + r * (h + pad)
+        cv2.putText(sheet, row_labels[r], (4, y + h // 2 + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        for c in range(cols):
+            x = left + c * (w + pad)
+            sheet[y:y + h, x:x + w] = images[r][c]
+    return sheet
+
+
+def contact_sheet(corpus, *, size: int = 128, shading: str = "shaded", backend: str = "auto",
+                  identities=None, progress: bool = True) -> np.ndarray:
+    """Render every (identity, expression) of ``corpus`` frontally; returns the labelled sheet (uint8 RGB).
+
+    All cells share one camera (the mean neutral face framed at ``fill=0.9``), so sizes compare.
+    """
+    from .camera import framing_camera
+    from .render import render_face
+
+    identities = list(identities or corpus.identities)
+    mean_neutral = np.mean([corpus.vertices(i, "neutral") for i in identities], axis=0)
+    camera = framing_camera(mean_neutral, size, fill=0.9)
+    rows = []
+    for k, ident in enumerate(identities):
+        row = []
+        for expr in corpus.expressions:
+            r = render_face(corpus.vertices(ident, expr), corpus.faces, corpus.colors(ident, expr),
+                            camera, size, shading=shading, backend=backend, background=(255, 255, 255))
+            row.append(r.image)
+        rows.append(row)
+        if progress:
+            print(f"\r[demo] contact sheet ({shading}): {k + 1}/{len(identities)} identities", end="", file=sys.stderr)
+    if progress:
+        print(file=sys.stderr)
+    return label_grid(rows, identities, list(corpus.expressions))
+
+
+def posed_scenes(corpus, out: Path, *, size: int = 512, backend: str = "auto") -> list[Path]:
+    """Render a few posed scenes with ground-truth landmarks drawn; returns the written paths."""
+    from .camera import framing_camera
+    from .render import render_face
+    from .viz import draw_landmarks, save_png
+
+    paths = []
+    ident = corpus.identities[min(3, len(corpus.identities) - 1)]
+    for (yaw, pitch, roll), expr in zip(POSES_DEG, ["neutral", "smile", "surprise", "asym_smile"]):
+        v = corpus.vertices(ident, expr)
+        cam = framing_camera(v, size, yaw=np.radians(yaw), pitch=np.radians(pitch), roll=np.radians(roll), fill=0.8)
+        r = render_face(v, corpus.faces, corpus.colors(ident, expr), cam, size, shading="shaded",
+                        landmarks=corpus.landmarks, backend=backend)
+        img = draw_landmarks(r.image, r.landmarks)
+        p = out / f"posed_{ident}_{expr}_yaw{yaw:+d}_pitch{pitch:+d}_roll{roll:+d}.png"
+        save_png(p, img)
+        paths.append(p)
+    return paths
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="out/demo", help="output folder (created; existing demo files are replaced)")
+    parser.add_argument("--size", type=int, default=128, help="contact-sheet cell size in pixels")
+    parser.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa"])
+
+
+def run(args) -> int:
+    from .corpus import Corpus
+    from .inspect import screenshot_meshes
+    from .viz import save_png
+
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    corpus = Corpus.load()
+    written = []
+    for shading, name in (("shaded", "contact_sheet.png"), ("albedo", "contact_sheet_albedo.png")):
+        sheet = contact_sheet(corpus, size=args.size, shading=shading, backend=args.backend)
+        written.append(save_png(out / name, sheet) or out / name)
+    written += posed_scenes(corpus, out, backend=args.backend)
+    ident = corpus.identities[0]
+    written.append(screenshot_meshes(out / "inspect_neutral_smile.png", corpus.vertices(ident, "neutral"),
+                                     corpus.faces, corpus.vertices(ident, "smile"),
+                                     colors=corpus.colors(ident), landmarks=corpus.landmarks.inner,
+                                     title=f"A: {ident}_neutral, B: {ident}_smile"))
+    for p in written:
+        print(p)
+    print(f"[demo] done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return 0

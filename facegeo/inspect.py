@@ -1,0 +1,163 @@
+"""Mesh inspection in pyvista: one mesh or a pair (displacement as colour), landmarks highlighted.
+
+``facegeo show MESH [MESH2] [--screenshot out.png]`` renders off screen when a screenshot is
+asked for (no display needed: VTK's EGL or OSMesa window).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import BackendError, InputError
+from .validate import check_faces, check_vertices
+
+HELP = "inspect a mesh or a pair of meshes in pyvista (displacement as colour, landmarks)"
+
+__all__ = ["to_polydata", "build_plotter", "screenshot_meshes", "show_meshes"]
+
+
+def _pyvista(off_screen: bool):
+    if off_screen and "VTK_DEFAULT_OPENGL_WINDOW" not in os.environ and not os.environ.get("DISPLAY"):
+        # Skip VTK's failing X attempt on a machine without a display.
+        os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkEGLRenderWindow"
+    try:
+        import pyvista as pv
+    except Exception as exc:  # pragma: no cover - pyvista is a core dependency
+        raise BackendError(f"pyvista is not importable: {exc}") from None
+    return pv
+
+
+def to_polydata(vertices, faces, colors=None):
+    """``pyvista.PolyData`` of a triangle mesh; ``colors (n, 3)`` in [0, 1] become point data ``"rgb"``."""
+    pv = _pyvista(True)
+    v = check_vertices("vertices", vertices)
+    f = check_faces("faces", faces, len(v))
+    cells = np.hstack([np.full((len(f), 1), 3, np.int64), f]).ravel()
+    poly = pv.PolyData(v, cells)
+    if colors is not None:
+        poly.point_data["rgb"] = np.round(np.clip(np.asarray(colors), 0, 1) * 255).astype(np.uint8)
+    return poly
+
+
+def build_plotter(vertices, faces, vertices_b=None, *, colors=None, landmarks=None, contour=None,
+                  off_screen=True, window_size=(1200, 700), title=None):
+    """A ``pyvista.Plotter`` showing one mesh, or two side by side with the displacement as colour.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float, mm
+        First (or only) mesh.
+    faces : (m, 3) int
+    vertices_b : (n, 3) float, optional
+        Second mesh of the same topology; shown right, coloured by ``|b - a|`` in mm, with the
+        displacement vectors as arrows on a subsample of vertices.
+    colors : (n, 3) float in [0, 1], optional
+        Vertex colours of the first mesh (albedo).
+    landmarks : (k,) int, optional
+        Vertex indices highlighted as red spheres (on both meshes).
+    contour : (c,) int, optional
+        Contour-candidate vertex indices highlighted as small yellow points.
+    """
+    pv = _pyvista(off_screen)
+    v = check_vertices("vertices", vertices)
+    f = check_faces("faces", faces, len(v))
+    vb = None if vertices_b is None else check_vertices("vertices_b", vertices_b, len(v))
+    shape = (1, 2) if vb is not None else (1, 1)
+    p = pv.Plotter(off_screen=off_screen, shape=shape, window_size=window_size, border=False)
+    p.set_background("white")
+    scale = float(np.ptp(v, axis=0).max())
+
+    def decorate(points):
+        if landmarks is not None:
+            lm = np.asarray(landmarks, dtype=np.int64)
+            p.add_mesh(pv.PolyData(points[lm]).glyph(geom=pv.Sphere(radius=0.012 * scale), scale=False, orient=False),
+                       color="red")
+        if contour is not None:
+            p.add_points(points[np.asarray(contour, dtype=np.int64)], color="gold", point_size=6,
+                         render_points_as_spheres=True)
+        p.camera_position = "xy"
+        p.camera.zoom(1.3)
+
+    p.subplot(0, 0)
+    mesh_a = to_polydata(v, f, colors)
+    if colors is not None:
+        p.add_mesh(mesh_a, scalars="rgb", rgb=True, smooth_shading=True)
+    else:
+        p.add_mesh(mesh_a, color="#d9b8a0", smooth_shading=True)
+    p.add_text(title or ("mesh A" if vb is not None else "mesh"), font_size=10, color="black")
+    decorate(v)
+    if vb is not None:
+        p.subplot(0, 1)
+        mesh_b = to_polydata(vb, f)
+        disp = vb - v
+        mesh_b.point_data["displacement (mm)"] = np.linalg.norm(disp, axis=1)
+        p.add_mesh(mesh_b, scalars="displacement (mm)", cmap="viridis", smooth_shading=True,
+                   scalar_bar_args={"color": "black", "title": "displacement (mm)"})
+        step = max(1, len(v) // 600)
+        arrows = pv.PolyData(v[::step])
+        arrows["vectors"] = disp[::step]
+        if np.abs(disp).max() > 0:
+            p.add_mesh(arrows.glyph(orient="vectors", scale="vectors", factor=1.0), color="black")
+        p.add_text("mesh B, colour = displacement from A", font_size=10, color="black")
+        decorate(vb)
+        p.link_views()
+    return p
+
+
+def screenshot_meshes(path, vertices, faces, vertices_b=None, **kwargs) -> Path:
+    """Render :func:`build_plotter`'s view off screen into a PNG at ``path``; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    p = build_plotter(vertices, faces, vertices_b, off_screen=True, **kwargs)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    try:
+        p.screenshot(str(tmp))
+        os.replace(tmp, path)
+    finally:
+        p.close()
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def show_meshes(vertices, faces, vertices_b=None, **kwargs) -> None:
+    """Open an interactive pyvista window (needs a display)."""
+    if not os.environ.get("DISPLAY") and os.name != "nt":
+        raise BackendError("no display for an interactive window (DISPLAY is unset); use --screenshot out.png")
+    build_plotter(vertices, faces, vertices_b, off_screen=False, **kwargs).show()
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mesh", help="mesh file or corpus name (id03, id03_smile)")
+    parser.add_argument("mesh_b", nargs="?", help="second mesh of the same topology (displacement as colour)")
+    parser.add_argument("--expression", help="expression for a bare corpus identity such as id03")
+    parser.add_argument("--screenshot", metavar="PNG", help="render off screen into this PNG instead of a window")
+    parser.add_argument("--no-landmarks", action="store_true", help="do not highlight landmarks and contour candidates")
+    parser.add_argument("--window-size", type=int, nargs=2, default=(1200, 700), metavar=("W", "H"))
+
+
+def run(args) -> int:
+    from .mesh import check_same_topology
+    from .meshsource import load_mesh_spec
+
+    a = load_mesh_spec(args.mesh, args.expression)
+    b = load_mesh_spec(args.mesh_b) if args.mesh_b else None
+    if b is not None:
+        check_same_topology(a.faces, b.faces, f"{a.name} and {b.name}")
+    kwargs = dict(colors=a.colors, window_size=tuple(args.window_size),
+                  title=a.name if b is None else f"A: {a.name}")
+    if a.landmarks is not None and not args.no_landmarks:
+        kwargs.update(landmarks=a.landmarks.inner, contour=a.landmarks.contour_vertices)
+    if args.screenshot:
+        out = Path(args.screenshot)
+        for src in (a, b):
+            if src is not None and src.path is not None and out.resolve() == src.path.resolve():
+                raise InputError(f"--screenshot {out} would overwrite an input")
+        screenshot_meshes(out, a.vertices, a.faces, None if b is None else b.vertices, **kwargs)
+        print(out)
+    else:
+        show_meshes(a.vertices, a.faces, None if b is None else b.vertices, **kwargs)
+    return 0
