@@ -1,0 +1,75 @@
+"""Poisson blending of a region of one image into another (Perez et al. 2003), solved exactly.
+
+OpenCV's ``seamlessClone`` was measured to flatten per-pixel texture (on white-noise texture
+its result kept about a tenth of the source gradients), which is exactly the skin detail a face
+composite needs, so the discrete Poisson equation is solved here with a sparse direct solver.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ..validate import check_array
+
+__all__ = ["poisson_blend"]
+
+
+def poisson_blend(source, target, mask, *, mixed: bool = False) -> np.ndarray:
+    """Blend ``source`` into ``target`` inside ``mask``; both aligned (same pixel grid).
+
+    Solves, for every masked pixel p with 4-neighbours q,
+    ``4 f_p - sum_{q in mask} f_q = sum_{q not in mask} target_q + sum_q v_pq`` with guidance
+    ``v_pq = source_p - source_q`` (``mixed=True``: the larger in magnitude of the source's and
+    the target's difference). Pixels on the image border are treated as outside the mask.
+
+    Parameters
+    ----------
+    source, target : (H, W, 3) uint8 RGB, same size
+    mask : (H, W) bool
+
+    Returns
+    -------
+    (H, W, 3) uint8 RGB
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    src = check_array("source", source, (None, None, 3), np.uint8).astype(np.float64)
+    dst = check_array("target", target, (None, None, 3), np.uint8)
+    if src.shape != dst.shape:
+        raise InputError(f"source and target differ in shape: {src.shape} vs {dst.shape}")
+    m = np.asarray(mask, dtype=bool).copy()
+    if m.shape != src.shape[:2]:
+        raise InputError(f"mask: expected shape {src.shape[:2]}, got {m.shape}")
+    m[[0, -1], :] = False
+    m[:, [0, -1]] = False
+    out = dst.copy()
+    if not m.any():
+        return out
+    tgt = dst.astype(np.float64)
+    ys, xs = np.nonzero(m)
+    index = -np.ones(m.shape, np.int64)
+    index[ys, xs] = np.arange(len(ys))
+    n = len(ys)
+    rows, cols = [np.arange(n)], [np.arange(n)]
+    vals = [np.full(n, 4.0)]
+    rhs = np.zeros((n, 3))
+    for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        qy, qx = ys + dy, xs + dx
+        guide = src[ys, xs] - src[qy, qx]
+        if mixed:
+            alt = tgt[ys, xs] - tgt[qy, qx]
+            guide = np.where(np.abs(alt) > np.abs(guide), alt, guide)
+        rhs += guide
+        q = index[qy, qx]
+        inside = q >= 0
+        rows.append(np.nonzero(inside)[0])
+        cols.append(q[inside])
+        vals.append(np.full(inside.sum(), -1.0))
+        rhs[~inside] += tgt[qy[~inside], qx[~inside]]
+    a = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    solve = spla.factorized(a)
+    f = np.stack([solve(rhs[:, c]) for c in range(3)], axis=1)
+    out[ys, xs] = np.clip(np.round(f), 0, 255).astype(np.uint8)
+    return out
