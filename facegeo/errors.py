@@ -30,3 +30,7 @@ class BackendError(FacegeoError, RuntimeError):
 
 class InputError(FacegeoError, ValueError):
     """Any other invalid user input (files, options, landmark sets)."""
+
+
+class MissingDependencyError(BackendError, ImportError):
+    """An optional dependency (an extra such as ``facegeo[detect]``) is not installed."""

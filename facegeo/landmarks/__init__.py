@@ -4,3 +4,18 @@ from .definition import (GROUPS, LandmarkDefinition, N_JAW, N_LANDMARKS, THESIS_
                          landmark_weights)
 
 __all__ = ["GROUPS", "LandmarkDefinition", "N_JAW", "N_LANDMARKS", "THESIS_WEIGHTS", "landmark_weights"]
+
+# File I/O and the dlib detector load on first use (dlib itself only when detection runs).
+_LAZY = {"read_landmarks": "io", "write_landmarks": "io", "check_landmarks": "io",
+         "detect_faces": "detect", "detect_landmarks": "detect"}
+__all__ += list(_LAZY)
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

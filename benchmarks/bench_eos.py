@@ -1,0 +1,238 @@
+"""Side by side with eos: single-image 3DMM landmark fitting on the Surrey Face Model.
+
+eos (PyPI ``eos-py==1.5.0``, the C++ 3DMM fitting library, extra ``facegeo[bench]``) fits the SFM
+shape model (63 components) plus its 6 expression blendshapes and a scaled orthographic camera
+to 68 landmarks, with contour fitting, ``num_iterations`` alternations. facegeo's single-image fit
+(:func:`facegeo.fit.fit_single`, thesis Algorithm 6) runs on the same model and landmarks.
+
+For each annotated photo in ``<shared data>/faces``, both are timed (median of ``--repeats`` runs,
+after one warm-up) and scored by the RMS reprojection error, in pixels, of the *inner* landmarks:
+the iBUG points that ``ibug_to_sfm.txt`` maps to a vertex (the chin and 49 inner points; the
+contour points and the inner mouth corners 61 and 65 have no fixed vertex). The error is measured
+the same way for both: the fitted mesh projected by the fitted camera, at the mapped vertices,
+against the annotation. Both fits use all 68 landmarks; only the scoring uses the subset.
+``ratio`` is eos ms / facegeo ms (above 1: facegeo is faster). Before the table, a self-check fits
+eos to exact projections of a known mesh and camera and stops if the scoring does not recover them.
+
+Run::
+
+    python benchmarks/bench_eos.py [--repeats 5] [--iterations 5] [--output table.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout
+
+from facegeo.landmarks.io import read_landmarks  # noqa: E402
+from facegeo.paths import shared_data_dir  # noqa: E402
+
+
+@dataclass(frozen=True)
+class Subset:
+    """The scored landmarks: 0-based iBUG indices and their SFM vertex indices."""
+
+    landmarks: np.ndarray
+    vertices: np.ndarray
+
+
+@dataclass(frozen=True)
+class SideResult:
+    """One fitter on one image: median time (ms) and inner-landmark RMS (px)."""
+
+    ms: float
+    rms: float
+
+
+def median_ms(fn, repeats: int) -> tuple[float, object]:
+    """Run ``fn`` once to warm up, then ``repeats`` times; median wall time in ms, last result."""
+    out = fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times), out
+
+
+def inner_rms(points_image: np.ndarray, landmarks: np.ndarray, subset: Subset) -> float:
+    """RMS distance (px) between projected mapped vertices ``(n, >=2)`` and their landmarks."""
+    d = points_image[subset.vertices, :2] - landmarks[subset.landmarks]
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+# ---------------------------------------------------------------- eos side
+
+class EosFitter:
+    """The SFM with blendshapes, landmark mapper, contours and edge topology, via eos's own loaders."""
+
+    def __init__(self, sfm: Path, iterations: int = 5):
+        import eos
+
+        self.eos = eos
+        self.iterations = iterations
+        mm = eos.morphablemodel
+        base = mm.load_model(str(sfm / "sfm_shape_3448.bin"))
+        blendshapes = mm.load_blendshapes(str(sfm / "expression_blendshapes_3448.bin"))
+        self.model = mm.MorphableModel(base.get_shape_model(), blendshapes, color_model=mm.PcaModel(),
+                                       vertex_definitions=None,
+                                       texture_coordinates=base.get_texture_coordinates())
+        self.mapper = eos.core.LandmarkMapper(str(sfm / "ibug_to_sfm.txt"))
+        self.edges = mm.load_edge_topology(str(sfm / "sfm_3448_edge_topology.json"))
+        self.contour_landmarks = eos.fitting.ContourLandmarks.load(str(sfm / "ibug_to_sfm.txt"))
+        self.model_contour = eos.fitting.ModelContour.load(str(sfm / "sfm_model_contours.json"))
+        pairs = sorted((int(k) - 1, int(v)) for k, v in self.mapper.get_mappings().items())
+        self.subset = Subset(np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs]))
+
+    def fit(self, landmarks: np.ndarray, width: int, height: int):
+        """``(vertices (n, 3) model space, 3x4 affine model -> image pixels)``."""
+        lms = [self.eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(landmarks)]
+        mesh, pose, _, _ = self.eos.fitting.fit_shape_and_pose(
+            self.model, lms, self.mapper, width, height, self.edges, self.contour_landmarks,
+            self.model_contour, num_iterations=self.iterations)
+        camera = self.eos.fitting.get_3x4_affine_camera_matrix(pose, width, height).astype(np.float64)
+        return np.asarray(mesh.vertices, dtype=np.float64), camera
+
+    def run(self, landmarks: np.ndarray, width: int, height: int, repeats: int) -> SideResult:
+        ms, (vertices, camera) = median_ms(lambda: self.fit(landmarks, width, height), repeats)
+        projected = vertices @ camera[:2, :3].T + camera[:2, 3]
+        return SideResult(ms, inner_rms(projected, landmarks, self.subset))
+
+
+def self_check(fitter: EosFitter, width: int = 640, height: int = 520) -> tuple[float, float]:
+    """Fit eos to landmarks made from a known mesh and camera; ``(inner RMS px, all-vertex RMS px)``.
+
+    The mesh is the model's mean; the camera a facegeo :class:`~facegeo.camera.WeakPerspective`
+    (2 px/mm, yaw 0.3, pitch 0.1, roll 0.05 rad). The landmarks are the projections of the mapped
+    vertices and the fit runs without contour fitting (synthetic jaw points that agree with eos's
+    silhouette search are not available), so eos should recover the mesh and camera exactly:
+    both errors ~1e-4 px. This checks the scoring (vertex mapping, eos's 3x4 camera, image axes)
+    against ground truth: a wrong axis or mapping convention shows up as pixels, not 1e-4.
+    """
+    from facegeo.camera import WeakPerspective
+
+    mean = np.asarray(fitter.model.get_shape_model().get_mean(), dtype=np.float64).reshape(-1, 3)
+    camera = WeakPerspective(2.0, yaw=0.3, pitch=0.1, roll=0.05, tx=width / 2, ty=height / 2)
+    truth = camera.project(mean)[:, :2]
+    landmarks = np.zeros((68, 2))
+    landmarks[fitter.subset.landmarks] = truth[fitter.subset.vertices]
+    lms = [fitter.eos.core.Landmark(str(i + 1), [float(x), float(y)])
+           for i, (x, y) in zip(fitter.subset.landmarks, landmarks[fitter.subset.landmarks])]
+    mesh, pose, _, _ = fitter.eos.fitting.fit_shape_and_pose(fitter.model, lms, fitter.mapper, width, height,
+                                                             num_iterations=fitter.iterations)
+    cam = fitter.eos.fitting.get_3x4_affine_camera_matrix(pose, width, height).astype(np.float64)
+    projected = np.asarray(mesh.vertices, dtype=np.float64) @ cam[:2, :3].T + cam[:2, 3]
+    inner = inner_rms(projected, landmarks, fitter.subset)
+    every = float(np.sqrt(np.mean(np.sum((projected - truth) ** 2, axis=1))))
+    return inner, every
+
+
+# ---------------------------------------------------------------- facegeo side
+
+def facegeo_side(sfm: Path, cases, subset: Subset, repeats: int, model: str = "shape"):
+    """facegeo's single-image fit on the same model and landmarks.
+
+    Parameters
+    ----------
+    cases : list of (name, landmarks (68, 2), width, height)
+    model : ``"shape"`` (the 63-component identity model, closest to eos's identity fit) or
+        ``"expressions"`` (per-expression models with model selection).
+
+    Returns
+    -------
+    dict name -> SideResult, or None (after printing why) when facegeo's fit is not available.
+    """
+    try:
+        from facegeo.fit import fit_single
+        from facegeo.models.sfm import load_sfm
+    except ImportError as exc:
+        print(f"facegeo fit not available yet ({exc})")
+        return None
+    sfm_model = load_sfm(sfm)
+    models = sfm_model.shape_model if model == "shape" else sfm_model.expression_models
+    out = {}
+    for name, landmarks, _, _ in cases:
+        ms, fit = median_ms(lambda: fit_single(landmarks, models, sfm_model.landmarks), repeats)
+        out[name] = SideResult(ms, inner_rms(np.asarray(fit.vertices_image), landmarks, subset))
+    return out
+
+
+# ---------------------------------------------------------------- driver
+
+def load_cases(faces: Path):
+    import cv2
+
+    cases = []
+    for pts in sorted(faces.glob("*.pts")):
+        img = pts.with_suffix(".png")
+        im = cv2.imread(str(img), cv2.IMREAD_UNCHANGED) if img.is_file() else None
+        if im is None:
+            print(f"skipping {pts.name}: no readable {img.name}")
+            continue
+        cases.append((pts.stem, read_landmarks(pts), im.shape[1], im.shape[0]))
+    return cases
+
+
+def format_table(cases, eos_res, fg_res) -> str:
+    head = "| image | eos ms | facegeo ms | ratio | eos inner RMS px | facegeo inner RMS px |"
+    lines = [head, "|" + "---|" * 6]
+    for name, *_ in cases:
+        e = eos_res[name]
+        f = fg_res.get(name) if fg_res else None
+        fg_ms = f"{f.ms:.1f}" if f else "n/a"
+        ratio = f"{e.ms / f.ms:.1f}" if f and f.ms > 0 else "n/a"
+        fg_rms = f"{f.rms:.2f}" if f else "n/a"
+        lines.append(f"| {name} | {e.ms:.1f} | {fg_ms} | {ratio} | {e.rms:.2f} | {fg_rms} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", type=Path, default=None, help="shared data folder (default: facegeo.paths)")
+    p.add_argument("--repeats", type=int, default=5, help="timed runs per fit (median reported)")
+    p.add_argument("--iterations", type=int, default=5, help="eos num_iterations")
+    p.add_argument("--facegeo-model", choices=("shape", "expressions"), default="shape")
+    p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
+    args = p.parse_args(argv)
+
+    data = args.data or shared_data_dir()
+    if data is None or not (data / "sfm").is_dir() or not (data / "faces").is_dir():
+        print("shared data (sfm/, faces/) not found: set FACEGEO_DATA", file=sys.stderr)
+        return 2
+    try:
+        import eos  # noqa: F401
+    except ImportError:
+        print("eos is not installed: pip install 'facegeo[bench]'", file=sys.stderr)
+        return 2
+    cases = load_cases(data / "faces")
+    fitter = EosFitter(data / "sfm", args.iterations)
+    inner, every = self_check(fitter)
+    print(f"self-check (eos on landmarks of a known mesh and camera): inner RMS {inner:.1e} px, "
+          f"all-vertex RMS {every:.1e} px")
+    if inner > 0.01 or every > 0.01:
+        print("self-check FAILED: the eos side's scoring is not trustworthy", file=sys.stderr)
+        return 1
+    print(f"eos {args.iterations} iterations, {fitter.subset.landmarks.size} inner landmarks scored, "
+          f"median of {args.repeats}")
+    eos_res = {}
+    for name, lm, w, h in cases:
+        eos_res[name] = r = fitter.run(lm, w, h, args.repeats)
+        print(f"eos  {name} ({w}x{h}): {r.ms:7.1f} ms  inner RMS {r.rms:6.2f} px")
+    fg_res = facegeo_side(data / "sfm", cases, fitter.subset, args.repeats, args.facegeo_model)
+    table = format_table(cases, eos_res, fg_res)
+    print(table)
+    if args.output:
+        args.output.write_text(table + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
