@@ -1,0 +1,1 @@
+"""Applications: thin compositions of the stages (photo component transfer, ...)."""
