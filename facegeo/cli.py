@@ -21,6 +21,7 @@ COMMANDS = {
     "show": "facegeo.inspect",
     "flow": "facegeo.flow.cli",
     "fit": "facegeo.fit.cli",
+    "transfer": "facegeo.apps.transfer_cli",
 }
 
 

@@ -117,5 +117,9 @@ def test_missing_dlib_says_what_to_install(monkeypatch):
 
 @needs_dlib
 def test_bad_image_path(tmp_path):
-    with pytest.raises(InputError, match="cannot read image"):
+    with pytest.raises(InputError, match="not found"):
         detect.detect_faces(tmp_path / "missing.png")
+    text = tmp_path / "notes.png"
+    text.write_text("not an image")
+    with pytest.raises(InputError, match="cannot read image"):
+        detect.detect_faces(text)

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, MissingDependencyError, ShapeError
+from ..errors import InputError, MissingDependencyError
+from ..imageio import load_image
 from .definition import N_LANDMARKS
 
 __all__ = ["detect_faces", "detect_landmarks", "load_image"]
@@ -43,32 +44,6 @@ def _backend():
     if not model.is_file():
         raise MissingDependencyError(f"68-point model file not found at {model}; {_INSTALL_HINT}")
     return dlib, dlib.get_frontal_face_detector(), dlib.shape_predictor(str(model))
-
-
-def load_image(image) -> np.ndarray:
-    """Image as a C-contiguous uint8 array: ``(H, W, 3)`` RGB or ``(H, W)`` grayscale.
-
-    Parameters
-    ----------
-    image : str, Path or ndarray
-        A file path (read with OpenCV, returned as RGB), or an ``(H, W)`` / ``(H, W, 3)`` /
-        ``(H, W, 4)`` uint8 array (RGB(A); alpha is dropped).
-    """
-    if isinstance(image, (str, Path)):
-        import cv2
-
-        arr = cv2.imread(str(image), cv2.IMREAD_COLOR)
-        if arr is None:
-            raise InputError(f"{image}: cannot read image file")
-        return np.ascontiguousarray(arr[:, :, ::-1])
-    arr = np.asarray(image)
-    if arr.dtype != np.uint8:
-        raise ShapeError(f"image: expected dtype uint8, got {arr.dtype}")
-    if arr.ndim == 3 and arr.shape[2] == 4:
-        arr = arr[:, :, :3]
-    if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)) or min(arr.shape[:2]) == 0:
-        raise ShapeError(f"image: expected shape (H, W) or (H, W, 3), got {arr.shape}")
-    return np.ascontiguousarray(arr)
 
 
 def _rectangles(dlib, detector, img: np.ndarray, upsample: int) -> list:

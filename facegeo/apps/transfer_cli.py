@@ -1,0 +1,104 @@
+"""``facegeo transfer TARGET REFERENCE --part mouth -o OUT.png``: component transfer on photos."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+HELP = "transfer a facial part (mouth, eyes, ...) from a reference photo into a target photo of the same person"
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("target", help="target photo (gets the new part; its pose is kept)")
+    parser.add_argument("reference", help="reference photo of the same person (gives the part)")
+    parser.add_argument("-o", "--output", required=True, help="output PNG")
+    parser.add_argument("--part", default="mouth", help="mouth, eyes, left_eye, right_eye, brows, left_brow, right_brow")
+    parser.add_argument("--click", type=float, nargs=2, metavar=("X", "Y"), help="select by clicking a target pixel instead of --part")
+    parser.add_argument("--mask", help="selection as a mask image on the target (non-zero = selected)")
+    parser.add_argument("--add", help="crop correction: mask image of pixels forced into the crop region")
+    parser.add_argument("--remove", help="crop correction: mask image of pixels forced out of the crop region")
+    parser.add_argument("--mode", default="full", choices=["full", "expression", "component", "2d"])
+    parser.add_argument("--target-landmarks", help="68 landmarks of TARGET (.pts/.ljson); default: detector")
+    parser.add_argument("--reference-landmarks", help="68 landmarks of REFERENCE; default: detector")
+    parser.add_argument("--face-index", type=int, help="which detected face of TARGET (largest first; default 0)")
+    parser.add_argument("--reference-face-index", type=int, help="which detected face of REFERENCE")
+    parser.add_argument("--model", default="corpus", help="corpus, sfm, or a .npz of per-expression models (see facegeo fit)")
+    parser.add_argument("--detail-gain", type=float, default=1.5, help="wavelet detail gain of the crop (1 = off)")
+    parser.add_argument("--prior", type=float, default=0.5, help="shape prior weight of the joint fit")
+    parser.add_argument("--save-intermediates", metavar="DIR", help="write flows, warped images and the crop region here")
+
+
+def _mask(path, shape, what):
+    from ..imageio import load_image
+
+    m = load_image(path)
+    if m.shape[:2] != shape:
+        raise InputError(f"--{what} {path}: size {m.shape[1]}x{m.shape[0]} differs from the target's {shape[1]}x{shape[0]}")
+    return (m if m.ndim == 2 else m.max(axis=2)) > 0
+
+
+def _landmarks(image, path, face_index, what):
+    from ..landmarks import check_landmarks, detect_landmarks, read_landmarks
+
+    lm = read_landmarks(path) if path else detect_landmarks(image, face_index=face_index)
+    try:
+        return check_landmarks(lm, image.shape[:2])
+    except InputError as exc:
+        raise InputError(f"{what} landmarks: {exc}") from None
+
+
+def run(args) -> int:
+    from ..fit.cli import resolve_model
+    from ..imageio import load_image
+    from ..viz import draw_landmarks, panel, save_png
+    from .transfer import transfer
+
+    out = Path(args.output)
+    inputs = [Path(p) for p in (args.target, args.reference, args.target_landmarks, args.reference_landmarks,
+                                args.mask, args.add, args.remove) if p]
+    for p in inputs:
+        if out.resolve() == p.resolve():
+            raise InputError(f"-o {out} is one of the inputs; refusing to overwrite it")
+    if out.suffix.lower() != ".png":
+        raise InputError(f"-o {out}: the output must be a .png file")
+    t0 = time.perf_counter()
+    tgt = load_image(args.target)
+    ref = load_image(args.reference)
+    tgt = tgt if tgt.ndim == 3 else np.repeat(tgt[..., None], 3, 2)
+    ref = ref if ref.ndim == 3 else np.repeat(ref[..., None], 3, 2)
+    lt = _landmarks(tgt, args.target_landmarks, args.face_index, "target")
+    lr = _landmarks(ref, args.reference_landmarks, args.reference_face_index, "reference")
+    models, faces, definition = resolve_model(args.model)
+    if not isinstance(models, dict):
+        raise InputError(f"--model {args.model}: transfer needs per-expression models (a joint fit), not a single model")
+    part = args.part
+    if args.click:
+        part = np.asarray(args.click)
+    elif args.mask:
+        part = _mask(args.mask, tgt.shape[:2], "mask")
+    add = _mask(args.add, tgt.shape[:2], "add") if args.add else None
+    remove = _mask(args.remove, tgt.shape[:2], "remove") if args.remove else None
+    print(f"[transfer] inputs ready in {time.perf_counter() - t0:.2f} s; fitting and compositing", file=sys.stderr)
+    res = transfer(tgt, ref, lt, lr, models, faces, definition, part=part, mode=args.mode, add=add,
+                   remove=remove, detail_gain=args.detail_gain, prior=args.prior)
+    save_png(out, res.result)
+    if args.save_intermediates:
+        d = Path(args.save_intermediates)
+        images = {"target_landmarks": draw_landmarks(tgt, lt), "reference_landmarks": draw_landmarks(ref, lr),
+                  **res.intermediates}
+        for name, img in images.items():
+            save_png(d / f"{name}.png", img)
+        names = [n for n in ("target_landmarks", "reference_landmarks", "warped_target", "warped_reference",
+                             "crop", "result") if n in images]
+        save_png(d / "panel.png", panel([images[n] for n in names], names))
+    if res.fit is not None:
+        print(f"[transfer] joint fit: expressions {res.fit.pair[0]} -> {res.fit.pair[1]}, "
+              f"landmark RMS {res.fit.rms:.2f} px", file=sys.stderr)
+    print(f"[transfer] wrote {out} in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
+    return 0
