@@ -90,3 +90,14 @@ def test_poisson_blend_keeps_gradients_and_boundary():
     edge = np.zeros_like(blob)
     edge[0:30, 0:30] = True  # a mask touching the image border still works
     assert poisson_blend(shifted, tgt, edge).shape == tgt.shape
+
+
+def test_graph_cut_drops_islands_not_grown_from_the_selection():
+    tgt, ref, blob = _scene()
+    ref = ref.copy()
+    rng = np.random.default_rng(3)
+    ref[5:25, 5:25] = rng.integers(0, 255, (20, 20, 3))  # strong texture far from the selection
+    seeds = np.zeros(blob.shape, bool)
+    seeds[58:62, 78:82] = True
+    region = graph_cut_crop(tgt, ref, seeds, alpha=0.2)
+    assert region[60, 80] and not region[5:25, 5:25].any()

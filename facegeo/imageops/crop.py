@@ -82,7 +82,8 @@ def graph_cut_crop(target, reference, seeds, *, alpha: float = 0.5, sigma_d: flo
 
     Returns
     -------
-    (H, W) bool crop region (True = from the reference).
+    (H, W) bool crop region (True = from the reference): the connected parts of the minimum cut
+    that contain forced-in pixels.
     """
     import maxflow
 
@@ -131,4 +132,10 @@ def graph_cut_crop(target, reference, seeds, *, alpha: float = 0.5, sigma_d: flo
     # source side = inside: cutting the source edge (cost_out) puts the pixel outside.
     g.add_grid_tedges(ids, cost_out, cost_in)
     g.maxflow()
-    return ~g.get_grid_segments(ids)
+    region = ~g.get_grid_segments(ids)
+    # keep only the parts grown from the selection (drop islands that merely match the data term)
+    import cv2
+
+    n, labels = cv2.connectedComponents(region.astype(np.uint8), connectivity=4)
+    keep = np.unique(labels[force_in & region])
+    return np.isin(labels, keep[keep > 0])
