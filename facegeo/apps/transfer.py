@@ -83,7 +83,7 @@ def selection_mask(part, landmarks, size) -> np.ndarray:
 def transfer(target, reference, landmarks_target, landmarks_reference, models, faces, definition, *,
              part="mouth", mode: str = "full", add=None, remove=None, detail_gain: float = 1.5,
              prior: float = 0.5, margin: float | None = None, reach: float = 0.6,
-             backend: str = "auto") -> TransferResult:
+             fit=None, intermediates: bool = True, backend: str = "auto") -> TransferResult:
     """Transfer a facial part from ``reference`` into ``target`` so the face follows the new expression.
 
     Parameters
@@ -107,6 +107,10 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
         Distance over which the expression flow decays to zero outside the face.
     reach : float
         The crop may extend at most ``reach`` x the inter-ocular distance from the selection.
+    fit : JointFitResult, optional
+        A joint fit of these landmarks to reuse (e.g. to compare modes); computed if None.
+    intermediates : bool
+        Also return pictures of the flows and the crop region (costs a little time).
     """
     import cv2
 
@@ -130,14 +134,15 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
     h, w = tgt.shape[:2]
     inter = {}
 
-    fit = None
     lm_selection = lt
     if mode == "2d":
+        fit = None
         base = tgt
         warped_ref, _ = align_2d(ref, tgt, lr, lt)
         ref_valid = np.ones((h, w), bool)
     else:
-        fit = fit_joint(lt, lr, models, definition, prior=prior)
+        if fit is None:
+            fit = fit_joint(lt, lr, models, definition, prior=prior)
         cam_t, cam_r = fit.target.camera, fit.reference.camera
         s_t, s_r = fit.target.vertices, fit.reference.vertices
         # one canvas holding both photos (coordinates unchanged), so maps share a grid
@@ -147,7 +152,8 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
             emap, evalid = backward_map(src_t, dst_t, faces, (ch, cw), backend=backend)
             emap, _ = extend_map(emap, evalid, margin)
             base = warp(_pad_to(tgt, ch, cw), emap, border="replicate")[:h, :w]
-            inter["expression_flow"] = flow_to_color(map_to_flow(emap)[:h, :w])
+            if intermediates:
+                inter["expression_flow"] = flow_to_color(map_to_flow(emap)[:h, :w])
             inter["warped_target"] = base
             # landmarks follow the expression: move each by its vertex's displacement
             lv = fit.target.landmark_vertices
@@ -159,15 +165,15 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
         amap, avalid = backward_map(cam_r.project(s_r), dst_t, faces, (ch, cw), backend=backend)
         warped_ref = warp(_pad_to(ref, ch, cw), amap, border="constant")[:h, :w]
         ref_valid = avalid[:h, :w]
-        aflow = np.where(avalid[..., None], map_to_flow(np.where(avalid[..., None], amap, 0)), 0)
-        inter["alignment_flow"] = flow_to_color(aflow[:h, :w], mask=ref_valid)
+        if intermediates:
+            aflow = np.where(avalid[..., None], map_to_flow(np.where(avalid[..., None], amap, 0)), 0)
+            inter["alignment_flow"] = flow_to_color(aflow[:h, :w], mask=ref_valid)
     inter["warped_reference"] = warped_ref
 
     seeds = selection_mask(part, lm_selection, (h, w))
     iod = float(np.linalg.norm(lm_selection[36] - lm_selection[45]))
     reach_px = max(2, int(round(reach * iod)))
-    near = cv2.dilate(seeds.astype(np.uint8), cv2.getStructuringElement(
-        cv2.MORPH_ELLIPSE, (2 * reach_px + 1, 2 * reach_px + 1))).astype(bool)
+    near = cv2.distanceTransform((~seeds).astype(np.uint8), cv2.DIST_L2, 3) <= reach_px
     # Occlusion slivers (surface hidden in the reference view) leave small holes in the valid
     # mask; close them so the seam does not run through the part, then keep off the outline.
     k = max(3, int(round(0.08 * iod)) | 1)
