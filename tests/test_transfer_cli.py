@@ -1,0 +1,123 @@
+"""`facegeo transfer`: a run on rendered faces, and every bad input the issue lists."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from facegeo.cli import main
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    """Target (neutral, frontal) and reference (surprise, 15 deg yaw) renders with .pts landmarks."""
+    from facegeo.camera import WeakPerspective
+    from facegeo.corpus import Corpus
+    from facegeo.landmarks import write_landmarks
+    from facegeo.render import render_face
+    from facegeo.viz import save_png
+
+    d = tmp_path_factory.mktemp("pair")
+    c = Corpus.load()
+    paths = {}
+    for name, expr, yaw in (("target", "neutral", 0.0), ("reference", "surprise", 15.0)):
+        cam = WeakPerspective(1.2, np.radians(yaw), 0, 0, 127.5, 133)
+        r = render_face(c.vertices("id02", expr), c.faces, c.colors("id02", expr), cam, 256,
+                        shading="shaded", landmarks=c.landmarks)
+        paths[name] = save_png(d / f"{name}.png", r.image)
+        paths[name + "_pts"] = write_landmarks(d / f"{name}.pts", r.landmarks)
+    return paths
+
+
+def _args(pair, out, *extra):
+    return ["transfer", str(pair["target"]), str(pair["reference"]), "-o", str(out),
+            "--target-landmarks", str(pair["target_pts"]), "--reference-landmarks", str(pair["reference_pts"]), *extra]
+
+
+def test_transfer_writes_result_and_intermediates(pair, tmp_path):
+    from facegeo.imageio import load_image
+
+    out = tmp_path / "out.png"
+    inter = tmp_path / "inter"
+    assert main(_args(pair, out, "--save-intermediates", str(inter))) == 0
+    res, tgt = load_image(out), load_image(pair["target"])
+    assert res.shape == tgt.shape
+    assert np.abs(res.astype(int) - tgt).mean() > 1  # the mouth changed
+    for name in ("expression_flow", "alignment_flow", "warped_target", "warped_reference", "crop", "panel"):
+        assert (inter / f"{name}.png").is_file(), name
+
+
+def test_refuses_to_overwrite_an_input(pair, capsys):
+    before = pair["target"].read_bytes()
+    assert main(_args(pair, pair["target"])) == 2
+    assert "refusing to overwrite" in capsys.readouterr().err
+    assert pair["target"].read_bytes() == before
+
+
+def test_unreadable_and_non_image_inputs(pair, tmp_path, capsys):
+    text = tmp_path / "notes.png"
+    text.write_text("this is not an image")
+    args = _args(pair, tmp_path / "o.png")
+    args[1] = str(text)
+    assert main(args) == 2
+    assert "cannot read image" in capsys.readouterr().err
+    args[1] = str(tmp_path / "missing.png")
+    assert main(args) == 2
+    assert "not found" in capsys.readouterr().err
+
+
+def test_bad_landmark_files(pair, tmp_path, capsys):
+    from facegeo.landmarks import read_landmarks, write_landmarks
+
+    lm = read_landmarks(pair["target_pts"])
+    short = tmp_path / "short.pts"
+    short.write_text("version: 1\nn_points: 67\n{\n" + "\n".join(f"{x + 1} {y + 1}" for x, y in lm[:67]) + "\n}\n")
+    args = _args(pair, tmp_path / "o.png")
+    args[6] = str(short)
+    assert main(args) == 2
+    assert "67" in capsys.readouterr().err
+    outside = tmp_path / "outside.pts"
+    moved = lm.copy()
+    moved[10] = (400.0, 10.0)
+    write_landmarks(outside, moved)
+    args[6] = str(outside)
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "target landmarks" in err and "10" in err
+
+
+def test_interrupted_write_keeps_the_old_output(pair, tmp_path, monkeypatch):
+    import os
+
+    out = tmp_path / "o.png"
+    out.write_bytes(b"previous result")
+
+    def interrupted(src, dst):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", interrupted)
+    assert main(_args(pair, out)) == 130
+    monkeypatch.undo()
+    assert out.read_bytes() == b"previous result"
+    assert [p.name for p in tmp_path.iterdir()] == ["o.png"]  # no temporary left behind
+
+
+def test_no_face_and_face_index(tmp_path, capsys):
+    pytest.importorskip("dlib")
+    from facegeo.viz import save_png
+
+    blank = save_png(tmp_path / "blank.png", np.full((200, 200, 3), 128, np.uint8))
+    assert main(["transfer", str(blank), str(blank), "-o", str(tmp_path / "o.png")]) == 2
+    assert "no face" in capsys.readouterr().err
+
+
+def test_face_index_out_of_range_on_a_real_photo(tmp_path, capsys):
+    pytest.importorskip("dlib")
+    from facegeo.paths import shared_data_dir
+
+    data = shared_data_dir()
+    if data is None or not (data / "faces" / "image_0010.png").is_file():
+        pytest.skip("shared data (faces/image_0010.png) not available")
+    img = str(data / "faces" / "image_0010.png")
+    assert main(["transfer", img, img, "-o", str(tmp_path / "o.png"), "--face-index", "3"]) == 2
+    assert "out of range" in capsys.readouterr().err
