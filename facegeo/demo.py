@@ -5,7 +5,10 @@
 - ``contact_sheet.png``: every corpus identity (rows) x expression (columns), shaded, frontal;
 - ``contact_sheet_albedo.png``: the same, unlit albedo;
 - ``posed_*.png``: a few posed scenes with the ground-truth landmarks drawn on them;
-- ``inspect_neutral_smile.png``: pyvista view of neutral vs smile (displacement as colour).
+- ``inspect_neutral_smile.png``: pyvista view of neutral vs smile (displacement as colour);
+- ``transfer_panel.png``: mouth transfer between two renders of an identity no model was built
+  from (target neutral and frontal, reference open-mouthed and turned), beside the ground truth
+  and the 2D baseline, with PSNR against the truth.
 """
 
 from __future__ import annotations
@@ -89,6 +92,38 @@ def posed_scenes(corpus, out: Path, *, size: int = 512, backend: str = "auto") -
     return paths
 
 
+def transfer_scene(corpus, out: Path, *, size: int = 512, backend: str = "auto") -> Path:
+    """Mouth transfer on an unseen identity vs the ground truth and the 2D baseline; writes the panel."""
+    from .apps.transfer import transfer
+    from .camera import WeakPerspective
+    from .metrics import psnr
+    from .models import build_expression_models
+    from .render import render_face
+    from .synth import face_mesh, sample_identity
+    from .viz import panel, save_png
+
+    ident = sample_identity(4242, 0)
+    s = size / 512
+
+    def render(expr, yaw):
+        v, col = face_mesh(ident, expr)
+        cam = WeakPerspective(2.4 * s, np.radians(yaw), 0.0, 0.0, (size - 1) / 2, size / 2 + 10 * s)
+        return render_face(v, corpus.faces, col, cam, size, shading="shaded", landmarks=corpus.landmarks, backend=backend)
+
+    tgt, ref, truth = render("neutral", 0.0), render("surprise", 20.0), render("surprise", 0.0)
+    models = build_expression_models(corpus.stack(), corpus.expressions)
+    full = transfer(tgt.image, ref.image, tgt.landmarks, ref.landmarks, models, corpus.faces, corpus.landmarks,
+                    backend=backend)
+    base = transfer(tgt.image, ref.image, tgt.landmarks, ref.landmarks, models, corpus.faces, corpus.landmarks,
+                    mode="2d", backend=backend)
+    q = lambda im: f"{psnr(im, truth.image, truth.mask):.1f} dB"
+    images = [tgt.image, ref.image, full.intermediates["expression_flow"], full.warped_target,
+              full.warped_reference, full.intermediates["crop"], full.result, base.result, truth.image]
+    labels = ["target", "reference (yaw 20)", "expression flow", "warped target", "warped reference",
+              "crop region", f"result {q(full.result)}", f"2D baseline {q(base.result)}", "ground truth"]
+    return save_png(out / "transfer_panel.png", panel(images, labels))
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", help="output folder (created; existing demo files are replaced)")
     parser.add_argument("--size", type=int, default=128, help="contact-sheet cell size in pixels")
@@ -114,6 +149,8 @@ def run(args) -> int:
                                      corpus.faces, corpus.vertices(ident, "smile"),
                                      colors=corpus.colors(ident), landmarks=corpus.landmarks.inner,
                                      title=f"A: {ident}_neutral, B: {ident}_smile"))
+    print("[demo] mouth transfer on an unseen identity", file=sys.stderr)
+    written.append(transfer_scene(corpus, out, backend=args.backend))
     for p in written:
         print(p)
     print(f"[demo] done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)

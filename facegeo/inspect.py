@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -108,10 +109,51 @@ def build_plotter(vertices, faces, vertices_b=None, *, colors=None, landmarks=No
     return p
 
 
+def _gl_in_use() -> bool:
+    """Whether this process already holds a pyrender GL context (facegeo.render)."""
+    gl = sys.modules.get("facegeo.render.gl")
+    return gl is not None and gl.active_backend() is not None
+
+
+def _screenshot_isolated(path: Path, vertices, faces, vertices_b, kwargs) -> Path:
+    """Run :func:`screenshot_meshes` in a child process.
+
+    VTK's EGL window terminates the process-wide EGL display when it closes, which breaks a
+    pyrender context living in the same process; a child process keeps them apart.
+    """
+    import json
+    import subprocess
+    import tempfile
+
+    arrays = {"vertices": vertices, "faces": faces}
+    if vertices_b is not None:
+        arrays["vertices_b"] = vertices_b
+    opts = {}
+    for k, v in kwargs.items():
+        if isinstance(v, np.ndarray) or k in ("colors", "landmarks", "contour"):
+            if v is not None:
+                arrays[k] = np.asarray(v)
+        else:
+            opts[k] = v
+    with tempfile.TemporaryDirectory() as d:
+        np.savez(Path(d) / "job.npz", **arrays)
+        (Path(d) / "job.json").write_text(json.dumps({"path": str(path), "options": opts}))
+        r = subprocess.run([sys.executable, "-m", "facegeo.inspect", d], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise BackendError(f"pyvista screenshot failed in a child process: {r.stderr.strip()[-800:]}")
+    return path
+
+
 def screenshot_meshes(path, vertices, faces, vertices_b=None, **kwargs) -> Path:
-    """Render :func:`build_plotter`'s view off screen into a PNG at ``path``; returns the path."""
+    """Render :func:`build_plotter`'s view off screen into a PNG at ``path``; returns the path.
+
+    If this process already renders with pyrender, the screenshot is taken in a child process
+    (VTK and pyrender cannot share EGL in one process).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    if _gl_in_use():
+        return _screenshot_isolated(path, vertices, faces, vertices_b, kwargs)
     p = build_plotter(vertices, faces, vertices_b, off_screen=True, **kwargs)
     tmp = path.with_name(f".{path.stem}.tmp.png")
     try:
@@ -161,3 +203,17 @@ def run(args) -> int:
     else:
         show_meshes(a.vertices, a.faces, None if b is None else b.vertices, **kwargs)
     return 0
+
+
+if __name__ == "__main__":  # child-process worker of _screenshot_isolated
+    import json
+
+    job = Path(sys.argv[1])
+    spec = json.loads((job / "job.json").read_text())
+    with np.load(job / "job.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    opts = spec["options"]
+    if "window_size" in opts:
+        opts["window_size"] = tuple(opts["window_size"])
+    screenshot_meshes(spec["path"], arrays.pop("vertices"), arrays.pop("faces"), arrays.pop("vertices_b", None),
+                      **arrays, **opts)
