@@ -1,0 +1,165 @@
+"""The committed synthetic corpus (``meshes_synth/``): identities x expressions on one topology.
+
+>>> from facegeo.corpus import Corpus
+>>> c = Corpus.load()                       # $FACEGEO_CORPUS or <repo>/meshes_synth
+>>> v = c.vertices("id03", "smile")         # (n, 3) float64 mm (float32-rounded, as stored)
+>>> mouth = c.region_mask("mouth")          # lips and inner mouth included
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MeshFileError, TopologyError, UnknownNameError
+from .landmarks import LandmarkDefinition
+
+__all__ = ["Corpus", "load_corpus"]
+
+
+@dataclass(frozen=True, eq=False)
+class Corpus:
+    """A folder of ``idNN_<expression>.ply`` meshes sharing one face array, plus ``metadata.json``.
+
+    Attributes
+    ----------
+    path : Path
+    faces : (m, 3) int64, shared by every mesh
+    identities : tuple of str, e.g. ``("id00", ...)``
+    expressions : tuple of str, neutral first
+    landmarks : LandmarkDefinition
+    regions : (n,) int64, index into ``region_names`` per vertex
+    region_names : tuple of str
+    metadata : dict, the parsed ``metadata.json``
+    """
+
+    path: Path
+    faces: np.ndarray
+    identities: tuple
+    expressions: tuple
+    landmarks: LandmarkDefinition
+    regions: np.ndarray
+    region_names: tuple
+    metadata: dict = field(repr=False)
+    _vertices: dict = field(repr=False)
+    _colors: dict = field(repr=False)
+
+    @classmethod
+    def load(cls, path=None) -> "Corpus":
+        """Read every mesh of the corpus at ``path`` (default :func:`facegeo.paths.corpus_dir`).
+
+        The arrays are read once and cached (keyed by the folder and its files' sizes and
+        modification times); the arrays handed out are read-only views, copy before editing.
+
+        Raises
+        ------
+        MeshFileError
+            Missing folder, metadata or mesh file, or a malformed one.
+        TopologyError
+            A mesh whose faces differ from the shared ones, or whose vertex count differs.
+        """
+        from .mesh import check_same_topology, read_mesh
+        from .paths import corpus_dir
+
+        root = Path(path) if path is not None else corpus_dir()
+        meta_path = root / "metadata.json"
+        if not meta_path.is_file():
+            raise MeshFileError(f"no corpus at {root}: metadata.json not found")
+        key = _cache_key(root)
+        if key in _CACHE:
+            return _CACHE[key]
+        try:
+            meta = json.loads(meta_path.read_text(encoding="utf-8"))
+            identities = tuple(meta["identities"])
+            expressions = tuple(meta["expressions"])
+            region_names = tuple(meta["region_names"])
+            regions = np.asarray(meta["regions"], dtype=np.int64)
+            landmarks = LandmarkDefinition.from_json(meta["landmarks"])
+            n_vertices = int(meta["n_vertices"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise MeshFileError(f"malformed {meta_path}: {exc!r}") from None
+        faces = None
+        verts, cols = {}, {}
+        for ident in identities:
+            for expr in expressions:
+                p = root / f"{ident}_{expr}.ply"
+                m = read_mesh(p)
+                if faces is None:
+                    faces = m.faces
+                    if int(meta.get("n_faces", len(faces))) != len(faces):
+                        raise TopologyError(f"{p}: {len(faces)} faces, metadata says {meta['n_faces']}")
+                else:
+                    check_same_topology(faces, m.faces, f"{p.name} and {identities[0]}_{expressions[0]}.ply")
+                if len(m.vertices) != n_vertices:
+                    raise TopologyError(f"{p}: {len(m.vertices)} vertices, metadata says {n_vertices}")
+                if m.colors is None:
+                    raise MeshFileError(f"{p} has no vertex colours")
+                m.vertices.setflags(write=False)
+                m.colors.setflags(write=False)
+                verts[ident, expr] = m.vertices
+                cols[ident, expr] = m.colors
+        if len(regions) != n_vertices:
+            raise MeshFileError(f"malformed {meta_path}: {len(regions)} region labels for {n_vertices} vertices")
+        faces.setflags(write=False)
+        regions.setflags(write=False)
+        corpus = cls(root, faces, identities, expressions, landmarks, regions, region_names, meta, verts, cols)
+        _CACHE[key] = corpus
+        return corpus
+
+    # -- names ----------------------------------------------------------------------------
+    def _check(self, identity: str, expression: str) -> None:
+        if identity not in self.identities:
+            raise UnknownNameError(f"unknown identity {identity!r}; known: {', '.join(self.identities)}")
+        if expression not in self.expressions:
+            raise UnknownNameError(f"unknown expression {expression!r}; known: {', '.join(self.expressions)}")
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.regions)
+
+    def region_mask(self, *names) -> np.ndarray:
+        """``(n,)`` bool: vertices in any of the named regions.
+
+        A region's parts are included (metadata ``region_parts``; ``"mouth"`` includes
+        ``"lips"`` and ``"inner_mouth"``).
+        """
+        parts = self.metadata.get("region_parts", {})
+        wanted = set()
+        for name in names:
+            if name not in self.region_names:
+                raise UnknownNameError(f"unknown region {name!r}; known: {', '.join(self.region_names)}")
+            wanted.add(name)
+            wanted.update(parts.get(name, ()))
+        idx = [self.region_names.index(n) for n in sorted(wanted)]
+        return np.isin(self.regions, idx)
+
+    def vertices(self, identity: str, expression: str) -> np.ndarray:
+        """``(n, 3)`` float64 mm (a read-only view of the cached array)."""
+        self._check(identity, expression)
+        return self._vertices[identity, expression]
+
+    def colors(self, identity: str, expression: str = "neutral") -> np.ndarray:
+        """``(n, 3)`` float64 albedo in [0, 1] (read-only)."""
+        self._check(identity, expression)
+        return self._colors[identity, expression]
+
+    def stack(self) -> np.ndarray:
+        """``(I, E, n, 3)`` float64 copy: identities x expressions in the order of the attributes."""
+        return np.stack([np.stack([self._vertices[i, e] for e in self.expressions]) for i in self.identities])
+
+
+_CACHE: dict = {}
+
+
+def _cache_key(root: Path):
+    """The folder and the size and modification time of its files: a rewritten corpus reloads."""
+    files = sorted(p for p in root.iterdir() if p.suffix in (".ply", ".json"))
+    return (str(root.resolve()),) + tuple((p.name, p.stat().st_mtime_ns, p.stat().st_size) for p in files)
+
+
+def load_corpus(path=None) -> Corpus:
+    """Same as :meth:`Corpus.load`."""
+    return Corpus.load(path)

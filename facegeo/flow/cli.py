@@ -1,0 +1,123 @@
+"""``facegeo flow SRC DST``: expression / alignment flow between two meshes of one topology."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = "dense flow between two meshes (files or corpus names) with pictures and a warped render"
+
+OUTPUTS = ("flow.flo", "flow.npy", "backward_map.npy", "valid.png", "flow_color.png", "quiver.png", "warped.png",
+           "panel.png", "mesh_displacement.png")
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("src", help="source mesh: file or corpus name (id03_neutral)")
+    parser.add_argument("dst", help="destination mesh of the same topology: file or corpus name (id03_smile)")
+    for side in ("src", "dst"):
+        for angle in ("yaw", "pitch", "roll"):
+            parser.add_argument(f"--{side}-{angle}", type=float, default=0.0, metavar="DEG",
+                                help=f"{side} head {angle} in degrees (default 0)")
+    parser.add_argument("--size", type=int, default=512, help="image size in px (square, default 512)")
+    parser.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--backend", default="auto", help="raster backend: auto, egl, osmesa, reference")
+    parser.add_argument("--smooth", type=float, default=0.0, metavar="SIGMA",
+                        help="Gaussian smoothing of the forward flow inside the face, px (default 0: off)")
+    parser.add_argument("--margin", type=float, default=None, metavar="PX",
+                        help="distance over which the full-image map decays to identity "
+                             "(default: max(0.2 x size, 2 x largest face flow))")
+    parser.add_argument("--no-mesh-view", action="store_true", help="skip the pyvista mesh_displacement.png")
+    parser.epilog = ("Writes: flow.flo / flow.npy (forward flow on the SRC image, px), backward_map.npy "
+                     "(full-image map on the DST image: absolute SRC coordinates, after extension outside "
+                     "the face), valid.png (DST pixels seen in both views), flow_color.png, quiver.png, "
+                     "warped.png (SRC albedo render warped to DST), panel.png, mesh_displacement.png.")
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from ..errors import InputError
+    from ..imageops import is_fold_free, warp
+    from ..mesh import check_same_topology
+    from ..meshsource import load_mesh_spec
+    from ..render import render_face
+    from ..viz import flow_to_color, panel, quiver, save_png
+    from .extend import extend_map
+    from .flo import write_flo
+    from .maps import backward_map, common_cameras, forward_flow
+    from .smooth import smooth_flow
+
+    if args.size < 16 or args.size > 8192:
+        raise InputError(f"--size: expected 16 to 8192 px, got {args.size}")
+    src = load_mesh_spec(args.src)
+    dst = load_mesh_spec(args.dst)
+    check_same_topology(src.faces, dst.faces, f"{args.src} and {args.dst}")
+    out = Path(args.out)
+    inputs = {p.resolve() for p in (src.path, dst.path) if p is not None}
+    clash = [name for name in OUTPUTS if (out / name).resolve() in inputs]
+    if clash or out.resolve() in inputs:
+        raise InputError(f"refusing to write over an input file: {out / (clash[0] if clash else '')}")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"output folder {out} exists and is not a folder")
+
+    pose = {s: tuple(np.deg2rad(getattr(args, f"{s}_{a}")) for a in ("yaw", "pitch", "roll")) for s in ("src", "dst")}
+    cam_s, cam_d = common_cameras(src.vertices, dst.vertices, args.size, pose["src"], pose["dst"])
+    vs, vd = cam_s.project(src.vertices), cam_d.project(dst.vertices)
+    faces = src.faces
+    size = args.size
+    colors = src.colors if src.colors is not None else np.full((len(src.vertices), 3), 0.75)
+
+    flow, fmask = forward_flow(vs, vd, faces, size, backend=args.backend)
+    if args.smooth > 0:
+        flow = smooth_flow(flow, fmask, args.smooth)
+    bmap, valid = backward_map(vs, vd, faces, size, backend=args.backend)
+    full, _kept = extend_map(bmap, valid, args.margin)
+    render = render_face(src.vertices, faces, colors, cam_s, size, shading="albedo", backend=args.backend)
+    warped = warp(render.image, full, border="replicate")
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_flo(out / "flow.flo", flow)
+    _save_npy(out / "flow.npy", flow)
+    _save_npy(out / "backward_map.npy", full)
+    save_png(out / "valid.png", valid)
+    color = flow_to_color(flow, mask=fmask)
+    save_png(out / "flow_color.png", color)
+    save_png(out / "quiver.png", quiver(render.image, flow, step=max(12, size // 20), mask=fmask))
+    save_png(out / "warped.png", warped)
+    try:
+        dst_colors = dst.colors if dst.colors is not None else colors
+        target = render_face(dst.vertices, faces, dst_colors, cam_d, size, shading="albedo", backend=args.backend).image
+        save_png(out / "panel.png", panel([render.image, target, warped, color],
+                                          [f"src {src.name}", f"dst {dst.name}", "src warped to dst", "flow (src)"]))
+    except Exception as exc:  # the panel is a convenience; the outputs above stand
+        print(f"facegeo flow: panel.png skipped: {exc}")
+    written = [n for n in OUTPUTS[:-1] if (out / n).exists()]
+    if not args.no_mesh_view:
+        try:
+            from ..inspect import screenshot_meshes
+        except ImportError as exc:
+            raise InputError(f"mesh_displacement.png needs facegeo.inspect.screenshot_meshes ({exc}); "
+                             "use --no-mesh-view") from None
+        screenshot_meshes(out / "mesh_displacement.png", src.vertices, faces, dst.vertices, colors=src.colors)
+        written.append("mesh_displacement.png")
+    mag = np.linalg.norm(flow[fmask], axis=1) if fmask.any() else np.zeros(1)
+    print(f"flow {src.name} -> {dst.name}: {int(fmask.sum())} face px, |flow| max {mag.max():.2f} px, "
+          f"mean {mag.mean():.2f} px; valid {int(valid.sum())} px; full map fold-free: {is_fold_free(full)}")
+    print(f"wrote {len(written)} files to {out}: {', '.join(written)}")
+    return 0
+
+
+def _save_npy(path: Path, array) -> None:
+    import os
+    import tempfile
+
+    import numpy as np
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.save(fh, array)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

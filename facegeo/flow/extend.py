@@ -1,0 +1,211 @@
+"""Extending a flow known on part of the image (the face) to the whole image.
+
+The unknown pixels within ``margin`` px of the known ones solve Laplace's equation (membrane /
+harmonic extension, 4-neighbour stencil, sparse LU): Dirichlet values are the flow on the known
+pixels and zero at distance ``margin``; the image border is a free (Neumann) edge. Holes inside
+the known region (e.g. pixels occluded in the other view) are filled the same way. The result
+decays smoothly to zero, so the full-image warp neither tears nor folds at the face outline as
+long as the flow's change over the margin is gentle.
+
+Fallback where the extended map folds (occlusion boundaries at large yaw, a mouth opening onto
+a lip line, corners of the outline where harmonic gradients concentrate): the folds are found
+with :func:`facegeo.imageops.jacobian_determinant` (scheme "min"), and round by round a
+Gaussian-smoothed flow (sigma 1, 2, 4, ... px) is blended in around the remaining folds (radius
+3 sigma), over known pixels too (dropping known pixels and solving again converged worse). The
+returned mask says which pixels kept their input values; ``is_fold_free`` on the result says
+whether the fallback succeeded within ``max_rounds``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ..validate import check_array
+
+__all__ = ["extend_flow", "extend_map", "harmonic_fill"]
+
+
+def harmonic_fill(values, known, free) -> np.ndarray:
+    """Solve Laplace on the ``free`` pixels; ``known`` pixels keep ``values``; other pixels are 0.
+
+    Parameters
+    ----------
+    values : (H, W, k) float
+        Values on the known pixels (others ignored).
+    known, free : (H, W) bool, disjoint
+        Dirichlet pixels and unknowns. Neighbours that are neither count as Dirichlet 0;
+        neighbours outside the image are left out (Neumann edge).
+
+    Returns
+    -------
+    (H, W, k) float64.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    val = np.asarray(values, dtype=np.float64)
+    h, w, k = val.shape
+    known = np.asarray(known, bool)
+    free = np.asarray(free, bool) & ~known
+    out = np.where(known[..., None], val, 0.0)
+    n = int(free.sum())
+    if n == 0:
+        return out
+    index = np.full((h, w), -1, np.int64)
+    index[free] = np.arange(n)
+    ys, xs = np.nonzero(free)
+    diag = np.zeros(n)
+    rows, cols = [], []
+    rhs = np.zeros((n, k))
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        yy, xx = ys + dy, xs + dx
+        inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
+        diag += inside
+        yi, xi = yy[inside], xx[inside]
+        src = np.nonzero(inside)[0]
+        nb = index[yi, xi]
+        unk = nb >= 0
+        rows.append(src[unk])
+        cols.append(nb[unk])
+        kn = ~unk
+        rhs[src[kn]] += out[yi[kn], xi[kn]]  # known values, or 0 beyond the margin
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    a = sp.csc_matrix((np.concatenate([diag, -np.ones(len(r))]),
+                       (np.concatenate([np.arange(n), r]), np.concatenate([np.arange(n), c]))), shape=(n, n))
+    sol = splu(a, permc_spec="MMD_AT_PLUS_A").solve(rhs)
+    out[free] = sol
+    return out
+
+
+def _extend(values, known, margin: float, coarse: int) -> np.ndarray:
+    """Harmonic extension, two-level when the image is larger than ``coarse`` px.
+
+    The whole problem is solved on a grid ``s`` times coarser (block means of the known values),
+    upsampled bilinearly, and then re-solved at full resolution in a band of ``3 s`` px around
+    the known pixels with the upsampled solution as the band's outer boundary values.
+    """
+    import cv2
+
+    h, w = known.shape
+    dist = cv2.distanceTransform((~known).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    free = ~known & (dist < margin)
+    s = max(1, min(h, w) // max(int(coarse), 8))
+    if s < 2:
+        return harmonic_fill(values, known, free)
+    wc, hc = -(-w // s), -(-h // s)
+    area = cv2.INTER_AREA
+    cov = cv2.resize(known.astype(np.float32), (wc, hc), interpolation=area)
+    vc = cv2.resize((values * known[..., None]).astype(np.float32), (wc, hc), interpolation=area)
+    vc = vc.reshape(hc, wc, -1) / np.maximum(cov, 1e-6)[..., None]
+    known_c = cov > 0.999
+    dist_c = cv2.resize(dist, (wc, hc), interpolation=area)
+    uc = harmonic_fill(vc, known_c, ~known_c & (dist_c < margin)).astype(np.float32)
+    u0 = cv2.resize(uc, (w, h), interpolation=cv2.INTER_LINEAR).reshape(h, w, -1).astype(np.float64)
+    u0[~free & ~known] = 0.0
+    band = free & (dist < 3 * s)
+    return harmonic_fill(np.where(known[..., None], values, u0), ~band, band)
+
+
+def _blur(field, sigma: float) -> np.ndarray:
+    """Gaussian blur of ``(H, W, k)`` float32 (replicated edges); wide kernels via a coarser grid."""
+    import cv2
+
+    h, w = field.shape[:2]
+    step = int(sigma // 2) if sigma >= 4 else 1
+    if step < 2:
+        return cv2.GaussianBlur(field, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE).reshape(field.shape)
+    small = cv2.resize(field, (max(1, w // step), max(1, h // step)), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), sigma / step, borderType=cv2.BORDER_REPLICATE)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR).reshape(field.shape)
+
+
+def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repair_folds: bool = True,
+                max_rounds: int = 8, coarse: int = 128) -> tuple[np.ndarray, np.ndarray]:
+    """Extend ``flow`` from ``mask`` to the whole image, decaying to zero over ``margin`` px.
+
+    Parameters
+    ----------
+    flow : (H, W, 2) float, pixels
+        Displacement; only the values on ``mask`` are used (others may be NaN).
+    mask : (H, W) bool
+        Where ``flow`` is known (e.g. the valid mask of a backward map).
+    margin : float, optional
+        Distance (px) from the known pixels at which the extension reaches zero; default
+        ``max(0.2 * min(H, W), 2 * max |flow|)`` so that large flows decay gently.
+    trim : int
+        Pixels eroded from ``mask`` first: the outermost pixels of a silhouette see the surface
+        at grazing angles, and their flow is too rough to be a boundary condition.
+    repair_folds : bool
+        Apply the fallback of the module docstring when the extended map folds.
+    max_rounds : int
+        Smoothing rounds of the fallback at most (sigma doubles each round).
+    coarse : int
+        Size (px) of the coarse grid of the two-level solve; images up to about twice this size
+        are solved directly at full resolution.
+
+    Returns
+    -------
+    flow : (H, W, 2) float32
+        The extended flow (``flow_to_map`` gives the full-image backward map).
+    kept : (H, W) bool
+        Pixels that kept their input values (``mask`` minus trimmed and smoothed ones).
+    """
+    import cv2
+
+    from ..imageops.warp import jacobian_determinant
+
+    f = check_array("flow", flow, (None, None, 2), np.float64, finite=False)
+    h, w = f.shape[:2]
+    known = check_array("mask", mask, (h, w), np.bool_).copy()
+    known &= np.isfinite(f).all(-1)
+    kernel = np.ones((3, 3), np.uint8)
+    if trim > 0:
+        known = cv2.erode(known.astype(np.uint8), kernel, iterations=int(trim), borderValue=1).astype(bool)
+    if not known.any():
+        return np.zeros((h, w, 2), np.float32), known
+    values = np.where(known[..., None], f, 0.0)
+    if margin is None:
+        margin = max(0.2 * min(h, w), 2.0 * float(np.abs(values).max()))
+    if not margin > 0:
+        raise InputError(f"margin: expected a positive distance in pixels, got {margin}")
+    max_rounds = max(0, int(max_rounds)) if repair_folds else 0
+
+    def folds(field):
+        return jacobian_determinant(field, kind="flow", scheme="min") <= 0
+
+    out = _extend(values, known, float(margin), coarse).astype(np.float32)
+    # fallback: blend in a Gaussian-smoothed flow around the folds, wider each round
+    sigma = 1.0
+    for _round in range(max_rounds):
+        bad = folds(out)
+        if not bad.any():
+            break
+        radius = int(np.ceil(3 * sigma))
+        region = cv2.dilate(bad.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2))
+        wgt = cv2.GaussianBlur(region.astype(np.float32), (0, 0), sigma)[..., None]
+        wgt[wgt < 1e-3] = 0.0
+        smooth = _blur(out, sigma)
+        out = (1 - wgt) * out + wgt * smooth
+        known &= wgt[..., 0] == 0
+        sigma *= 2
+    return out.astype(np.float32), known
+
+
+def extend_map(backward_map, valid, margin: float | None = None, **kwargs) -> tuple[np.ndarray, np.ndarray]:
+    """Full-image backward map from one known on ``valid`` (e.g. :func:`facegeo.flow.backward_map`).
+
+    The displacement ``map - identity`` is extended with :func:`extend_flow` (``kwargs`` go
+    there), so the map becomes the identity ``margin`` px away from the valid pixels.
+
+    Returns
+    -------
+    backward_map : (H, W, 2) float32, finite everywhere
+    kept : (H, W) bool, pixels that kept their input coordinates
+    """
+    from ..imageops.warp import flow_to_map, map_to_flow
+
+    m = check_array("backward_map", backward_map, (None, None, 2), np.float32, finite=False)
+    flow, kept = extend_flow(map_to_flow(m), valid, margin, **kwargs)
+    return flow_to_map(flow), kept

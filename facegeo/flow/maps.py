@@ -1,0 +1,261 @@
+"""Dense 2D flow from two image-space meshes with vertex correspondence (thesis 3.2.3, Fig. 3.4).
+
+Both meshes share ``faces``; their vertices are already projected to image space (x px, y px,
+depth px, smaller = nearer), e.g. by :meth:`facegeo.camera.WeakPerspective.project`. Inside each
+triangle the correspondence is the affine map between its two projections, so the flow is
+exact for the piecewise-linear surfaces.
+
+- :func:`backward_map` lives on the *destination* image: for each pixel, where to sample the
+  source image (``cv2.remap``) so that the warped source shows the destination geometry.
+- :func:`forward_flow` lives on the *source* image: where each source pixel moves (Fig. 3.4).
+- :func:`expression_flow` / :func:`alignment_flow` are the thesis's two uses: two expressions
+  seen by one camera, and one shape seen by two cameras.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ShapeError
+from ..validate import check_faces, check_size, check_vertices
+
+__all__ = ["backward_map", "forward_flow", "expression_flow", "alignment_flow", "common_cameras", "OUTSIDE"]
+
+OUTSIDE = -1000.0
+"""Source coordinate given to uncovered pixels of a backward map: far off any image, so
+``warp`` fills them with its border value (``cv2.remap`` would treat NaN unpredictably)."""
+
+
+def _inputs(src, dst, faces):
+    s = check_vertices("src_image_vertices", src)
+    d = check_vertices("dst_image_vertices", dst)
+    if s.shape != d.shape:
+        raise ShapeError(f"dst_image_vertices: expected shape {s.shape} (same as src_image_vertices), got {d.shape}")
+    f = check_faces("faces", faces, len(s))
+    return s, d, f
+
+
+def _affine_table(image_vertices, faces, attributes):
+    """Per-triangle affine maps from image position to attribute values.
+
+    Parameters
+    ----------
+    image_vertices : (n, 3) float64, the triangles' image-space positions (x, y used)
+    faces : (m, 3) int64
+    attributes : (n, k) float64, per-vertex values (linear inside each triangle)
+
+    Returns
+    -------
+    table : (k, 3, m) float32
+        ``attr_j = table[j, 0] x + table[j, 1] y + table[j, 2]`` on each triangle
+        (degenerate triangles: the first vertex's value, constant).
+    area : (m,) float64
+        Signed image-space area x 2.
+    """
+    i0, i1, i2 = faces[:, 0], faces[:, 1], faces[:, 2]
+    x0, y0 = image_vertices[i0, 0], image_vertices[i0, 1]
+    e1x, e1y = image_vertices[i1, 0] - x0, image_vertices[i1, 1] - y0
+    e2x, e2y = image_vertices[i2, 0] - x0, image_vertices[i2, 1] - y0
+    det = e1x * e2y - e1y * e2x
+    good = np.abs(det) > 1e-12
+    inv = np.where(good, 1.0 / np.where(good, det, 1.0), 0.0)
+    attr = attributes.T  # (k, n)
+    a0 = attr[:, i0]
+    da1, da2 = attr[:, i1] - a0, attr[:, i2] - a0  # (k, m)
+    # inverse of [e1 e2] (columns): [[e2y, -e2x], [-e1y, e1x]] / det
+    gx = (da1 * e2y - da2 * e1y) * inv
+    gy = (da2 * e1x - da1 * e2x) * inv
+    c = a0 - gx * x0 - gy * y0
+    table = np.empty((attr.shape[0], 3, len(faces)), np.float32)
+    table[:, 0], table[:, 1], table[:, 2] = gx, gy, c
+    return table, det
+
+
+_GRIDS: dict = {}
+
+
+def _pixel_coords(h, w):
+    """Flat float32 x and y of every pixel centre (cached per size)."""
+    key = (h, w)
+    if key not in _GRIDS:
+        if len(_GRIDS) > 8:
+            _GRIDS.clear()
+        _GRIDS[key] = (np.tile(np.arange(w, dtype=np.float32), h), np.repeat(np.arange(h, dtype=np.float32), w))
+    return _GRIDS[key]
+
+
+def _covered(raster):
+    """Covered pixels of a raster: flat indices, int32 triangle ids, float32 x and y."""
+    flat = raster.triangle.ravel()
+    pix = np.flatnonzero(flat >= 0)
+    gx, gy = _pixel_coords(*raster.size)
+    return pix, flat[pix], gx[pix], gy[pix]
+
+
+def _evaluate(table, t, x, y, out=None):
+    """``(len(t), k)`` float32 values of the affine ``table`` rows ``t`` at positions ``x``, ``y``."""
+    k = table.shape[0]
+    if out is None:
+        out = np.empty((len(t), k), np.float32)
+    for j in range(k):
+        v = np.take(table[j, 0], t)
+        v *= x
+        v += np.take(table[j, 1], t) * y
+        v += np.take(table[j, 2], t)
+        out[:, j] = v
+    return out
+
+
+def _visible_in(raster, depth_table, points, tol):
+    """True where surface points ``points (p, 3)`` (image x, y, depth) are visible in ``raster``.
+
+    The visible triangle at the nearest pixel centre is extended as a plane (``depth_table``, see
+    :func:`_affine_table`) to the exact sub-pixel position; a point is visible if it is no deeper
+    than that plane plus ``tol`` px.
+    """
+    h, w = raster.size
+    x, y = points[:, 0], points[:, 1]
+    vis = (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
+    j = np.clip(np.rint(x), 0, w - 1).astype(np.int32)
+    i = np.clip(np.rint(y), 0, h - 1).astype(np.int32)
+    i *= w
+    i += j
+    t_vis = np.take(raster.triangle.ravel(), i)
+    covered = t_vis >= 0
+    vis &= covered
+    z = _evaluate(depth_table, np.where(covered, t_vis, 0), x, y)[:, 0]
+    vis &= points[:, 2] <= z + np.float32(tol)
+    return vis
+
+
+def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend: str = "auto",
+                 depth_tolerance: float = 1.0, dst_raster=None, src_raster=None) -> tuple[np.ndarray, np.ndarray]:
+    """Backward map on the destination image: where each pixel samples the source image.
+
+    Rasterizes the destination mesh, interpolates the source positions of the surface point seen
+    at each pixel, and checks that this point is visible in the source view.
+
+    Parameters
+    ----------
+    src_image_vertices, dst_image_vertices : (n, 3) float64
+        The same surface in the source and destination image spaces (x px, y px, depth px).
+    faces : (m, 3) int64
+    size : int or (height, width)
+        Size of both images.
+    backend : str
+        Raster backend (see :func:`facegeo.render.rasterize`).
+    depth_tolerance : float
+        Depth slack (px) of the visibility test in the source view.
+    dst_raster, src_raster : Raster, optional
+        Rasters of the two meshes, if already made (skips rasterizing them again).
+
+    Returns
+    -------
+    backward_map : (H, W, 2) float32
+        Absolute source coordinates (x, y) for ``facegeo.imageops.warp``; :data:`OUTSIDE` where
+        the destination is not covered.
+    valid : (H, W) bool
+        Covered in the destination, the surface point visible in the source (inside the image,
+        not hidden by a nearer part of the surface) and its triangle not flipped between the views.
+    """
+    from ..render import rasterize
+
+    s, d, f = _inputs(src_image_vertices, dst_image_vertices, faces)
+    h, w = check_size("size", size)
+    rd = dst_raster if dst_raster is not None else rasterize(d, f, (h, w), backend=backend)
+    rs = src_raster if src_raster is not None else rasterize(s, f, (h, w), backend=backend)
+    if rd.size != (h, w) or rs.size != (h, w):
+        raise ShapeError(f"rasters: expected size {(h, w)}, got {rd.size} and {rs.size}")
+    pix, t, x, y = _covered(rd)
+    table, area_d = _affine_table(d, f, s)  # destination position -> source (x, y, depth)
+    p = _evaluate(table, t, x, y)
+    out = np.full((h * w, 2), OUTSIDE, np.float32)
+    out[pix] = p[:, :2]
+    depth_table, area_s = _affine_table(s, f, s[:, 2:])  # source position -> source depth
+    ok = (np.sign(area_s) == np.sign(area_d))[t]
+    ok &= _visible_in(rs, depth_table, p, float(depth_tolerance))
+    valid = np.zeros(h * w, bool)
+    valid[pix] = ok
+    return out.reshape(h, w, 2), valid.reshape(h, w)
+
+
+def forward_flow(src_image_vertices, dst_image_vertices, faces, size, *, backend: str = "auto",
+                 src_raster=None) -> tuple[np.ndarray, np.ndarray]:
+    """Forward flow on the source image: each covered pixel moves by ``dst - src`` of its surface point.
+
+    Parameters
+    ----------
+    src_image_vertices, dst_image_vertices : (n, 3) float64, image space
+    faces : (m, 3) int64
+    size : int or (height, width)
+    backend : str
+    src_raster : Raster, optional
+
+    Returns
+    -------
+    flow : (H, W, 2) float32
+        Displacement (dx, dy) px; 0 outside the source mask.
+    valid : (H, W) bool
+        Covered in the source image.
+    """
+    from ..render import rasterize
+
+    s, d, f = _inputs(src_image_vertices, dst_image_vertices, faces)
+    h, w = check_size("size", size)
+    rs = src_raster if src_raster is not None else rasterize(s, f, (h, w), backend=backend)
+    pix, t, x, y = _covered(rs)
+    table, _area = _affine_table(s, f, d[:, :2] - s[:, :2])
+    out = np.zeros((h * w, 2), np.float32)
+    out[pix] = _evaluate(table, t, x, y)
+    return out.reshape(h, w, 2), rs.mask.copy()
+
+
+def expression_flow(vertices_a, vertices_b, faces, camera, size, *, backend: str = "auto"):
+    """Expression flow (thesis Fig. 3.4): model-space shapes ``a -> b`` (mm) seen by one camera.
+
+    Returns :func:`forward_flow` of the projections: ``(H, W, 2)`` float32 flow on the image of
+    ``a`` and its ``(H, W)`` bool mask.
+    """
+    return forward_flow(camera.project(vertices_a), camera.project(vertices_b), faces, size, backend=backend)
+
+
+def alignment_flow(vertices, faces, camera_src, camera_dst, size, *, backend: str = "auto"):
+    """Alignment flow (thesis 3.2.3): one shape (mm) moved from ``camera_src``'s pose to ``camera_dst``'s.
+
+    Returns :func:`backward_map` ``(H, W, 2)`` float32 and ``(H, W)`` bool valid, on the image of
+    the destination pose, ready to warp the source photo.
+    """
+    return backward_map(camera_src.project(vertices), camera_dst.project(vertices), faces, size, backend=backend)
+
+
+def common_cameras(vertices_src, vertices_dst, size, pose_src=(0.0, 0.0, 0.0), pose_dst=(0.0, 0.0, 0.0), *,
+                   fill: float = 0.8):
+    """Two weak-perspective cameras with one scale and one image position of the model origin.
+
+    Each posed mesh is framed by :func:`facegeo.camera.framing_camera`; both cameras get the
+    smaller of the two scales and the mean of the two translations (at that scale), so sizes
+    match and two expressions under one pose are seen by the very same camera.
+
+    Parameters
+    ----------
+    vertices_src, vertices_dst : (n, 3) float, mm
+    size : int or (height, width)
+    pose_src, pose_dst : (yaw, pitch, roll), radians
+    fill : float
+        Fraction of the image the larger extent of either mesh may fill.
+
+    Returns
+    -------
+    (WeakPerspective, WeakPerspective)
+    """
+    from ..camera import WeakPerspective, framing_camera
+
+    cams = [framing_camera(v, size, yaw=p[0], pitch=p[1], roll=p[2], fill=fill)
+            for v, p in ((vertices_src, pose_src), (vertices_dst, pose_dst))]
+    h, w = check_size("size", size)
+    scale = min(c.scale for c in cams)
+    # the origin's image position at the common scale: shrink each towards the image centre
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    tx = float(np.mean([cx + (c.tx - cx) * scale / c.scale for c in cams]))
+    ty = float(np.mean([cy + (c.ty - cy) * scale / c.scale for c in cams]))
+    return tuple(WeakPerspective(scale, p[0], p[1], p[2], tx, ty) for p in (tuple(pose_src), tuple(pose_dst)))

@@ -1,0 +1,27 @@
+"""Offscreen rendering and exact rasterization.
+
+- :func:`rasterize` / :func:`interpolate`: per-pixel triangle id, barycentrics and depth of an
+  image-space mesh (exact numpy reference, or EGL / OSMesa triangle-id passes), and attribute
+  interpolation through them.
+- :func:`render_face`: albedo and shaded renders of a face with mask, depth and ground-truth
+  landmarks (:func:`ground_truth_landmarks`).
+
+GL (pyrender, PyOpenGL) is imported lazily, on first use of a GL backend.
+"""
+
+from .raster import BACKENDS, Raster, interpolate, raster_from_ids, rasterize
+
+__all__ = ["BACKENDS", "Raster", "interpolate", "raster_from_ids", "rasterize",
+           "FaceRender", "render_face", "ground_truth_landmarks", "active_backend"]
+
+
+def __getattr__(name):
+    if name in ("FaceRender", "render_face", "ground_truth_landmarks"):
+        from . import face
+
+        return getattr(face, name)
+    if name == "active_backend":
+        from .gl import active_backend
+
+        return active_backend
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

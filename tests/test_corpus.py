@@ -1,0 +1,182 @@
+"""The committed corpus (meshes_synth) and its loader (facegeo.corpus)."""
+
+import importlib.util
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from facegeo.corpus import Corpus, load_corpus
+from facegeo.errors import MeshFileError, TopologyError, UnknownNameError
+from facegeo.mesh import face_normals, read_mesh, write_mesh
+from facegeo.paths import REPO_ROOT, corpus_dir
+from facegeo.synth import EXPRESSIONS, write_corpus
+
+
+@pytest.fixture(scope="module")
+def corpus():
+    return Corpus.load()
+
+
+@pytest.fixture()
+def small(tmp_path):
+    """A freshly written one-identity corpus in tmp_path (safe to break)."""
+    return write_corpus(tmp_path / "c", 1, 5, progress=False)
+
+
+def test_committed_files(corpus):
+    files = sorted(p.name for p in corpus_dir().glob("*.ply"))
+    assert len(files) >= 16 * 8
+    assert len(corpus.identities) >= 16 and corpus.identities[:2] == ("id00", "id01")
+    assert corpus.expressions == EXPRESSIONS
+    for i in corpus.identities:
+        for e in corpus.expressions:
+            assert f"{i}_{e}.ply" in files
+    assert sum(p.stat().st_size for p in corpus_dir().glob("*.ply")) < 40e6
+    meta = json.loads((corpus_dir() / "metadata.json").read_text())
+    for key in ("generator_version", "seed", "identity_params", "expression_controls", "region_names",
+                "regions", "landmarks", "n_vertices", "n_faces"):
+        assert key in meta
+
+
+def test_arrays(corpus):
+    n = corpus.n_vertices
+    assert n >= 5000
+    assert corpus.faces.dtype == np.int64 and corpus.faces.shape[1] == 3 and corpus.faces.max() == n - 1
+    v = corpus.vertices("id03", "smile")
+    assert v.shape == (n, 3) and v.dtype == np.float64
+    c = corpus.colors("id03")
+    assert c.shape == (n, 3) and 0 <= c.min() and c.max() <= 1
+    s = corpus.stack()
+    assert s.shape == (len(corpus.identities), len(corpus.expressions), n, 3)
+    assert np.array_equal(s[3, corpus.expressions.index("smile")], v)
+    assert corpus.regions.shape == (n,) and corpus.regions.dtype == np.int64
+    assert load_corpus() is corpus                      # cached
+    # the file really holds what the generator makes (float32-rounded)
+    from facegeo.synth import face_mesh, sample_identity
+    g, gc = face_mesh(sample_identity(0, 3), "smile")
+    assert np.allclose(v, g, atol=1e-4) and np.allclose(c, gc, atol=0.5 / 255 + 1e-9)
+
+
+def test_no_degenerate_or_flipped_triangles(corpus):
+    f = corpus.faces
+    for i in corpus.identities:
+        n0 = face_normals(corpus.vertices(i, "neutral"), f)
+        for e in corpus.expressions:
+            n = face_normals(corpus.vertices(i, e), f)
+            assert np.linalg.norm(n, axis=1).min() / 2 > 1e-3, (i, e)      # area, mm^2
+            assert np.all(np.sum(n * n0, axis=1) > 0), (i, e)
+
+
+def test_regions(corpus):
+    mouth = corpus.region_mask("mouth")
+    lips = corpus.region_mask("lips")
+    inner = corpus.region_mask("inner_mouth")
+    assert lips.any() and inner.any() and np.all(mouth >= lips) and np.all(mouth >= inner)
+    assert (mouth & ~lips & ~inner).any()
+    left, right = corpus.region_mask("left_eye"), corpus.region_mask("right_eye")
+    v = corpus.vertices("id00", "neutral")
+    assert np.all(v[left, 0] > 0) and np.all(v[right, 0] < 0)
+    both = corpus.region_mask("left_eye", "right_eye")
+    assert np.array_equal(both, left | right)
+    with pytest.raises(UnknownNameError, match="forehead"):
+        corpus.region_mask("scalp")
+
+
+def test_unknown_names(corpus):
+    with pytest.raises(UnknownNameError, match="id00"):
+        corpus.vertices("id99", "neutral")
+    with pytest.raises(UnknownNameError, match="surprise"):
+        corpus.vertices("id00", "grin")
+    with pytest.raises(KeyError):           # UnknownNameError is a KeyError
+        corpus.colors("nobody")
+
+
+def test_cache_follows_the_files(small):
+    a = Corpus.load(small)
+    assert Corpus.load(small) is a
+    assert not a.vertices("id00", "neutral").flags.writeable
+    write_corpus(small, 1, 6, progress=False)            # another identity in the same folder
+    b = Corpus.load(small)
+    assert b is not a and not np.array_equal(a.vertices("id00", "neutral"), b.vertices("id00", "neutral"))
+
+
+def test_missing_corpus(tmp_path):
+    with pytest.raises(MeshFileError, match="metadata"):
+        Corpus.load(tmp_path)
+
+
+def test_missing_file(small):
+    (small / "id00_fear.ply").unlink()
+    with pytest.raises(MeshFileError, match="id00_fear"):
+        Corpus.load(small)
+
+
+def test_malformed_file(small):
+    p = small / "id00_smile.ply"
+    p.write_bytes(p.read_bytes()[:500])
+    with pytest.raises(MeshFileError):
+        Corpus.load(small)
+
+
+def test_malformed_metadata(small):
+    (small / "metadata.json").write_text("{not json")
+    with pytest.raises(MeshFileError, match="metadata"):
+        Corpus.load(small)
+
+
+def test_mismatched_topology(tmp_path, corpus):
+    """A copy of (part of) the committed corpus with one mesh re-triangulated."""
+    dst = tmp_path / "copy"
+    dst.mkdir()
+    meta = json.loads((corpus_dir() / "metadata.json").read_text())
+    meta["identities"] = meta["identities"][:1]
+    (dst / "metadata.json").write_text(json.dumps(meta))
+    for e in corpus.expressions:
+        shutil.copy(corpus_dir() / f"id00_{e}.ply", dst)
+    assert Corpus.load(dst).vertices("id00", "anger").shape == (corpus.n_vertices, 3)
+    dst2 = tmp_path / "copy2"
+    shutil.copytree(dst, dst2)
+    m = read_mesh(dst2 / "id00_anger.ply")
+    faces = m.faces.copy()
+    faces[[0, 1]] = faces[[1, 0]]
+    write_mesh(dst2 / "id00_anger.ply", m.vertices, faces, m.colors)
+    with pytest.raises(TopologyError, match="id00_anger"):
+        Corpus.load(dst2)
+
+
+def test_readable_by_pyvista():
+    pv = pytest.importorskip("pyvista")
+    mesh = pv.read(str(corpus_dir() / "id00_surprise.ply"))
+    m = read_mesh(corpus_dir() / "id00_surprise.ply")
+    assert mesh.n_points == len(m.vertices) and mesh.n_cells == len(m.faces)
+
+
+def _additivity_module():
+    spec = importlib.util.spec_from_file_location("corpus_additivity", REPO_ROOT / "scripts" / "corpus_additivity.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_expression_is_not_additive(corpus, capsys):
+    mod = _additivity_module()
+    res = mod.additivity(corpus.stack())
+    assert res["ratio"] >= mod.THRESHOLD
+    assert res["displacement_rms"] > 1.0
+    assert mod.main([str(corpus_dir())]) == 0
+    out = capsys.readouterr().out
+    assert "residual RMS" in out and "displacement RMS" in out and "ratio" in out
+
+
+def test_additivity_measure_detects_additive_models():
+    mod = _additivity_module()
+    rng = np.random.default_rng(0)
+    neutral = rng.normal(size=(5, 1, 40, 3))
+    expr = rng.normal(size=(1, 3, 40, 3))
+    additive = np.concatenate([neutral, neutral + expr], axis=1)
+    assert mod.additivity(additive)["ratio"] < 1e-12
+    scaled = np.concatenate([neutral, neutral + expr * rng.uniform(0.5, 1.5, (5, 1, 1, 1))], axis=1)
+    assert mod.additivity(scaled)["ratio"] > 0.1
