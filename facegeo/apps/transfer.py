@@ -16,14 +16,15 @@ compositing on the unwarped target).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..errors import InputError
 from ..validate import check_array
 
-__all__ = ["MODES", "TransferResult", "transfer", "selection_mask"]
+__all__ = ["MODES", "TransferResult", "transfer", "selection_mask", "joint_fit_pruned", "expression_map"]
 
 MODES = ("full", "expression", "component", "2d")
 
@@ -40,6 +41,7 @@ class TransferResult:
     crop : (H, W) bool crop region (None in mode expression)
     fit : the joint fit (None in mode 2d)
     intermediates : name -> uint8 image, for ``--save-intermediates``
+    timings : stage -> seconds (fit, expression_flow, alignment_flow, crop, detail, blend)
     """
 
     result: np.ndarray
@@ -49,6 +51,7 @@ class TransferResult:
     fit: object | None
     mode: str
     intermediates: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
 
 
 def _image(name, image):
@@ -80,10 +83,64 @@ def selection_mask(part, landmarks, size) -> np.ndarray:
     raise InputError(f"part: expected a part name, an (x, y) click or a {tuple(size)} mask, got shape {arr.shape}")
 
 
+def joint_fit_pruned(landmarks_target, landmarks_reference, models, definition, *, prior: float = 0.5,
+                     candidates: int | None = 3):
+    """Joint fit (Algorithm 7) searching the expression pairs among each photo's best single fits.
+
+    Each photo is fitted alone with every expression model; the joint fit then tries the
+    ``candidates`` x ``candidates`` pairs of the lowest-error models (all pairs if None) and keeps
+    the pair of lowest joint error. ``pair_errors`` of the result lists every pair tried.
+    """
+    from ..fit.joint import fit_joint
+    from ..fit.single import fit_single
+
+    if candidates is None or candidates >= len(models):
+        return fit_joint(landmarks_target, landmarks_reference, models, definition, prior=prior)
+    best = []
+    for lm in (landmarks_target, landmarks_reference):
+        errors = fit_single(lm, models, definition, prior=prior).model_errors
+        best.append(sorted(errors, key=errors.get)[: max(1, int(candidates))])
+    result, tried = None, {}
+    for et in best[0]:
+        for er in best[1]:
+            r = fit_joint(landmarks_target, landmarks_reference, models, definition, prior=prior, pairs=(et, er))
+            tried.update(r.pair_errors)
+            if result is None or r.rms < result.rms:
+                result = r
+    return replace(result, pair_errors=tried)
+
+
+def expression_map(src_image_vertices, dst_image_vertices, faces, size, resolution, margin, backend):
+    """Full-image backward map ``(H, W, 2)`` of the expression flow, extended outside the face.
+
+    Computed with the longer side scaled down to ``resolution`` px (if larger) and upsampled:
+    the flow is smooth, and the extension's cost grows with the pixel count.
+    """
+    import cv2
+
+    from ..flow.extend import extend_map
+    from ..flow.maps import backward_map
+    from ..imageops.warp import flow_to_map, map_to_flow
+
+    h, w = size
+    f = 1.0 if not resolution or max(h, w) <= resolution else resolution / max(h, w)
+    if f == 1.0:
+        emap, evalid = backward_map(src_image_vertices, dst_image_vertices, faces, (h, w), backend=backend)
+        return extend_map(emap, evalid, margin)[0]
+    hs, ws = max(1, int(round(h * f))), max(1, int(round(w * f)))
+    # pixel centres: x_small = (x + 0.5) f - 0.5
+    shift = lambda v: np.c_[(v[:, :2] + 0.5) * f - 0.5, v[:, 2:] * f]
+    emap, evalid = backward_map(shift(src_image_vertices), shift(dst_image_vertices), faces, (hs, ws), backend=backend)
+    small = map_to_flow(extend_map(emap, evalid, None if margin is None else margin * f)[0])
+    flow = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR) / f
+    return flow_to_map(flow)
+
+
 def transfer(target, reference, landmarks_target, landmarks_reference, models, faces, definition, *,
              part="mouth", mode: str = "full", add=None, remove=None, detail_gain: float = 1.5,
              prior: float = 0.5, margin: float | None = None, reach: float = 0.6,
-             fit=None, intermediates: bool = True, backend: str = "auto") -> TransferResult:
+             fit=None, candidates: int | None = 3, flow_resolution: int | None = 512,
+             intermediates: bool = True, backend: str = "auto") -> TransferResult:
     """Transfer a facial part from ``reference`` into ``target`` so the face follows the new expression.
 
     Parameters
@@ -109,21 +166,24 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
         The crop may extend at most ``reach`` x the inter-ocular distance from the selection.
     fit : JointFitResult, optional
         A joint fit of these landmarks to reuse (e.g. to compare modes); computed if None.
+    candidates : int or None
+        Joint-fit search over the ``candidates`` best expression models of each photo's single
+        fit (None: every pair). See :func:`joint_fit_pruned`.
+    flow_resolution : int or None, px
+        The expression flow is computed with the longer image side at most this size and
+        upsampled (it is smooth; the part that is not gets replaced by the crop). None: full size.
     intermediates : bool
         Also return pictures of the flows and the crop region (costs a little time).
     """
     import cv2
 
-    from ..fit.joint import fit_joint
-    from ..flow.extend import extend_map
     from ..flow.maps import backward_map
     from ..imageops.align2d import align_2d
     from ..imageops.blend import poisson_blend
     from ..imageops.crop import graph_cut_crop
     from ..imageops.detail import enhance_details
-    from ..imageops.warp import warp
+    from ..imageops.warp import map_to_flow, warp
     from ..viz import flow_to_color
-    from ..imageops.warp import map_to_flow
 
     if mode not in MODES:
         raise InputError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
@@ -133,6 +193,13 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
     lr = check_array("landmarks_reference", landmarks_reference, (68, 2))
     h, w = tgt.shape[:2]
     inter = {}
+    times = {}
+    clock = [time.perf_counter()]
+
+    def lap(stage):
+        now = time.perf_counter()
+        times[stage] = times.get(stage, 0.0) + now - clock[0]
+        clock[0] = now
 
     lm_selection = lt
     if mode == "2d":
@@ -140,17 +207,18 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
         base = tgt
         warped_ref, _ = align_2d(ref, tgt, lr, lt)
         ref_valid = np.ones((h, w), bool)
+        lap("alignment_2d")
     else:
         if fit is None:
-            fit = fit_joint(lt, lr, models, definition, prior=prior)
+            fit = joint_fit_pruned(lt, lr, models, definition, prior=prior, candidates=candidates)
+        lap("fit")
         cam_t, cam_r = fit.target.camera, fit.reference.camera
         s_t, s_r = fit.target.vertices, fit.reference.vertices
         # one canvas holding both photos (coordinates unchanged), so maps share a grid
         ch, cw = max(h, ref.shape[0]), max(w, ref.shape[1])
         src_t, dst_t = cam_t.project(s_t), cam_t.project(s_r)
         if mode in ("full", "expression"):
-            emap, evalid = backward_map(src_t, dst_t, faces, (ch, cw), backend=backend)
-            emap, _ = extend_map(emap, evalid, margin)
+            emap = expression_map(src_t, dst_t, faces, (ch, cw), flow_resolution, margin, backend)
             base = warp(_pad_to(tgt, ch, cw), emap, border="replicate")[:h, :w]
             if intermediates:
                 inter["expression_flow"] = flow_to_color(map_to_flow(emap)[:h, :w])
@@ -158,16 +226,18 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
             # landmarks follow the expression: move each by its vertex's displacement
             lv = fit.target.landmark_vertices
             lm_selection = lt + (dst_t[lv, :2] - src_t[lv, :2])
+            lap("expression_flow")
         else:
             base = tgt
         if mode == "expression":
-            return TransferResult(base, base, None, None, fit, mode, inter)
+            return TransferResult(base, base, None, None, fit, mode, inter, times)
         amap, avalid = backward_map(cam_r.project(s_r), dst_t, faces, (ch, cw), backend=backend)
         warped_ref = warp(_pad_to(ref, ch, cw), amap, border="constant")[:h, :w]
         ref_valid = avalid[:h, :w]
         if intermediates:
             aflow = np.where(avalid[..., None], map_to_flow(np.where(avalid[..., None], amap, 0)), 0)
             inter["alignment_flow"] = flow_to_color(aflow[:h, :w], mask=ref_valid)
+        lap("alignment_flow")
     inter["warped_reference"] = warped_ref
 
     seeds = selection_mask(part, lm_selection, (h, w))
@@ -179,15 +249,32 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
     k = max(3, int(round(0.08 * iod)) | 1)
     valid = cv2.morphologyEx(ref_valid.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((k, k), np.uint8))
     allowed = near & (cv2.erode(valid, np.ones((5, 5), np.uint8)) > 0)
+    if add is not None:  # the user's strokes may reach beyond the automatic limit
+        allowed |= np.asarray(add, bool) & (valid > 0)
     seeds &= allowed
     if not seeds.any():
         raise InputError("the selected part is not visible in the aligned reference")
-    crop = graph_cut_crop(base, warped_ref, seeds, allowed=allowed, add=add, remove=remove)
-    sharp = enhance_details(warped_ref, gain=detail_gain, mask=crop) if detail_gain != 1 else warped_ref
-    result = poisson_blend(sharp, base, crop)
+    # Everything after this point only touches a window around the allowed region.
+    ys, xs = np.nonzero(allowed)
+    pad = 16
+    y0, y1 = max(0, ys.min() - pad), min(h, ys.max() + pad + 1)
+    x0, x1 = max(0, xs.min() - pad), min(w, xs.max() + pad + 1)
+    win = np.s_[y0:y1, x0:x1]
+    cut = lambda m: None if m is None else np.asarray(m, bool)[win]
+    crop = np.zeros((h, w), bool)
+    crop[win] = graph_cut_crop(base[win], warped_ref[win], seeds[win], allowed=allowed[win],
+                               add=cut(add), remove=cut(remove))
+    lap("crop")
+    sharp = warped_ref[win]
+    if detail_gain != 1:
+        sharp = enhance_details(sharp, gain=detail_gain, mask=crop[win])
+    lap("detail")
+    result = base.copy()
+    result[win] = poisson_blend(sharp, base[win], crop[win])
+    lap("blend")
     overlay = base.copy()
     edge = crop ^ (cv2.erode(crop.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
     overlay[edge] = (255, 220, 0)
     inter["crop"] = overlay
     inter["result"] = result
-    return TransferResult(result, base, warped_ref, crop, fit, mode, inter)
+    return TransferResult(result, base, warped_ref, crop, fit, mode, inter, times)

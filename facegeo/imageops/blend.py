@@ -69,7 +69,7 @@ def poisson_blend(source, target, mask, *, mixed: bool = False) -> np.ndarray:
         vals.append(np.full(inside.sum(), -1.0))
         rhs[~inside] += tgt[qy[~inside], qx[~inside]]
     a = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
-    solve = spla.factorized(a)
-    f = np.stack([solve(rhs[:, c]) for c in range(3)], axis=1)
+    # minimum-degree ordering on A^T + A suits the 5-point Laplacian
+    f = spla.splu(a, permc_spec="MMD_AT_PLUS_A").solve(rhs)
     out[ys, xs] = np.clip(np.round(f), 0, 255).astype(np.uint8)
     return out
