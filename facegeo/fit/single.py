@@ -1,0 +1,569 @@
+"""Single-image fit of a PCA model to 68 landmarks (thesis Algorithm 6, Eqs. 3.1-3.8).
+
+Energy (coefficients ``c`` in standard-normal units)::
+
+    E(camera, c) = 1/2 sum_k w_k |P(mean_k + B_k c) - x_k|^2 / s^2 + prior/2 |c|^2
+
+with ``P`` the weak-perspective projection to pixels, ``s`` its scale and ``B = basis * stddev``.
+Dividing the pixel residuals by the scale (held at its value at the start of each solve)
+measures the data term in model millimetres, so ``prior`` (mm^2, roughly the landmark noise
+variance in mm) does not depend on the image resolution. For a fixed camera the minimiser is
+closed form (Eq. 3.6 in these units): ``(sum w A^T A + prior I) c = sum w A^T b`` with
+``A_k = P' B_k``, ``b_k = (x_k - t) / s - P' mean_k``, ``P'`` the projection's linear part / s
+(:func:`normal_equations`).
+
+Two solvers (``method=``):
+
+- ``"lm"`` (default): a first Levenberg-Marquardt solve of camera (rotation, scale, 2D
+  translation) and coefficients together on the inner landmarks, from the closed-form affine
+  camera of the mean shape; then the same with all landmarks, re-matching the jaw after every
+  accepted step, until the correspondences stop changing (a return to an earlier
+  correspondence ends it too).
+- ``"alternate"``: the thesis's alternation (camera by LM, jaw matching, closed-form
+  coefficients); it converges slowly because camera scale/pose and shape trade off.
+
+Only the landmark and contour-candidate rows of the model are touched inside the loop.
+
+Jaw matching (``contour=``): ``"hull"`` (thesis): each jaw landmark takes the nearest vertex of
+the convex hull of the projected contour candidates; ``"outward"``: among its own candidates,
+the one whose projection lies furthest out along the jaw line's outward normal (the
+silhouette of a turned head); ``"closest"`` (default): among its own candidates, the one
+projecting nearest the landmark (eos style).
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..camera import WeakPerspective
+from ..errors import InputError, UnknownNameError
+from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition, landmark_weights
+from ..models.pca import PCAModel
+from ..validate import check_array
+from .cameras import estimate_camera, refine_camera, rotation_and_derivatives
+
+__all__ = ["FitResult", "fit_single", "CONTOUR_MODES"]
+
+CONTOUR_MODES = ("hull", "outward", "closest")
+_FLIP2 = np.array([1.0, -1.0])
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Result of fitting one image.
+
+    Attributes
+    ----------
+    camera : WeakPerspective
+    coefficients : (k,) float64
+        Standard-normal coefficients of the chosen model (tensor fits: expression coefficients).
+    model_name : str
+    vertices : (n, 3) float64, model space mm
+    vertices_image : (n, 3) float64, ``camera.project(vertices)``
+    landmark_vertices : (68,) int64
+        Vertex per landmark (jaw ones from the final matching).
+    residuals : (68,) float64, px
+    rms : float, px (unweighted, over the 68 landmarks)
+    iterations : int
+    converged : bool
+    model_errors : dict str -> float
+        RMS (px) of every candidate model when selecting.
+    """
+
+    camera: WeakPerspective
+    coefficients: np.ndarray
+    model_name: str
+    vertices: np.ndarray
+    vertices_image: np.ndarray
+    landmark_vertices: np.ndarray
+    residuals: np.ndarray
+    rms: float
+    iterations: int
+    converged: bool
+    model_errors: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- shared helpers
+
+class LandmarkRows:
+    """The small vertex set the fit works on: inner landmark vertices + jaw candidates.
+
+    ``cand`` (q,) vertex ids; ``inner`` (51,) rows of ``cand``; ``contour_pad`` (17, kmax)
+    rows (ragged lists padded with their last entry); ``contour_all`` rows of every candidate;
+    ``xyz`` (3q,) rows of a flattened shape.
+    """
+
+    def __init__(self, definition: LandmarkDefinition):
+        if not isinstance(definition, LandmarkDefinition):
+            raise InputError(f"definition: expected a LandmarkDefinition, got {type(definition).__name__}")
+        self.definition = definition
+        self.cand = np.unique(np.concatenate([definition.inner, *definition.contour]))
+        pos = {int(v): i for i, v in enumerate(self.cand)}
+        self.inner = np.array([pos[int(v)] for v in definition.inner])
+        lists = [np.array([pos[int(v)] for v in c]) for c in definition.contour]
+        kmax = max(len(c) for c in lists)
+        self.contour_pad = np.stack([np.concatenate([c, np.full(kmax - len(c), c[-1])]) for c in lists])
+        self.contour_all = np.unique(self.contour_pad)
+        self.frontal = np.concatenate([[c[0] for c in lists], self.inner])
+        self.xyz = (3 * self.cand[:, None] + np.arange(3)).ravel()
+
+    def check_vertices(self, n_vertices: int):
+        if self.cand.max() >= n_vertices:
+            raise InputError(f"landmark definition uses vertex {self.cand.max()}, model has {n_vertices}")
+
+
+_ROWS_CACHE: dict[int, tuple] = {}
+
+
+def landmark_rows(definition: LandmarkDefinition) -> LandmarkRows:
+    """Cached :class:`LandmarkRows` of a definition."""
+    hit = _ROWS_CACHE.get(id(definition))
+    if hit is not None and hit[0]() is definition:
+        return hit[1]
+    rows = LandmarkRows(definition)
+    _ROWS_CACHE[id(definition)] = (weakref.ref(definition), rows)
+    return rows
+
+
+def check_landmarks(name: str, landmarks) -> np.ndarray:
+    return check_array(name, landmarks, (N_LANDMARKS, 2))
+
+
+def check_weights(weights) -> np.ndarray:
+    if weights is None:
+        return landmark_weights()
+    if isinstance(weights, dict):
+        return landmark_weights(weights)
+    w = check_array("weights", weights, (N_LANDMARKS,))
+    if np.any(w < 0):
+        raise InputError("weights: expected non-negative values")
+    return w
+
+
+def _jaw_normals(x: np.ndarray) -> np.ndarray:
+    """(17, 2) outward unit normals of the landmark jaw polyline."""
+    jaw = x[:N_JAW]
+    idx = np.arange(N_JAW)
+    tan = jaw[np.minimum(idx + 1, N_JAW - 1)] - jaw[np.maximum(idx - 1, 0)]
+    nrm = np.stack([tan[:, 1], -tan[:, 0]], axis=1)
+    centre = x[N_JAW:].mean(0)
+    flip = np.sum(nrm * (jaw - centre), axis=1) < 0
+    nrm[flip] *= -1
+    return nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+
+
+HYSTERESIS = 0.0
+_RTOL = 1e-6     # LM stops when the cost drops by less than this fraction
+_XTOL = 1e-8     # or the step is this small relative to the parameters
+"""px: a jaw point changes vertex only if the new one scores better by more than this."""
+
+
+def match_jaw(projected: np.ndarray, landmarks: np.ndarray, rows: LandmarkRows, mode: str,
+              previous: np.ndarray | None = None) -> np.ndarray:
+    """(17,) rows of ``rows.cand`` for the jaw landmarks.
+
+    Parameters
+    ----------
+    projected : (q, 2) px, the candidate set projected by the current camera
+    landmarks : (68, 2) px
+    mode : "hull" | "outward" | "closest" (module docstring)
+    previous : (17,) rows, optional
+        The current matches: each is kept unless the new one is better by :data:`HYSTERESIS` px
+        (distance to the landmark for "hull" and "closest", outward extent for "outward").
+    """
+    new = _match_jaw(projected, landmarks, rows, mode)
+    if previous is None:
+        return new
+    jaw = landmarks[:N_JAW]
+    if mode == "outward":
+        nrm = _jaw_normals(landmarks)
+        gain = np.sum((projected[new] - projected[previous]) * nrm, axis=1)
+    else:
+        gain = np.linalg.norm(projected[previous] - jaw, axis=1) - np.linalg.norm(projected[new] - jaw, axis=1)
+    return np.where(gain > HYSTERESIS, new, previous)
+
+
+def _match_jaw(projected, landmarks, rows, mode):
+    jaw = landmarks[:N_JAW]
+    if mode == "hull":
+        from scipy.spatial import ConvexHull
+
+        pts = projected[rows.contour_all]
+        try:
+            hull = rows.contour_all[ConvexHull(pts).vertices]
+        except Exception:  # degenerate (collinear) candidate set
+            hull = rows.contour_all
+        d = np.linalg.norm(projected[hull][None, :, :] - jaw[:, None, :], axis=2)
+        return hull[np.argmin(d, axis=1)]
+    pad = rows.contour_pad
+    p = projected[pad]                                       # (17, kmax, 2)
+    if mode == "closest":
+        score = -np.sum((p - jaw[:, None, :]) ** 2, axis=2)
+    elif mode == "outward":
+        score = np.einsum("jkd,jd->jk", p, _jaw_normals(landmarks))
+    else:
+        raise UnknownNameError(f"contour: unknown mode {mode!r}; known: {', '.join(CONTOUR_MODES)}")
+    return pad[np.arange(N_JAW), np.argmax(score, axis=1)]
+
+
+class Photo:
+    """Per-image state of an alternating fit: landmarks, weights, camera, correspondences."""
+
+    def __init__(self, landmarks, weights, rows: LandmarkRows, contour: str, refine: bool):
+        if contour not in CONTOUR_MODES:
+            raise UnknownNameError(f"contour: unknown mode {contour!r}; known: {', '.join(CONTOUR_MODES)}")
+        self.x = landmarks
+        self.w = weights
+        self.rows = rows
+        self.contour = contour
+        self.refine = refine
+        self.sel = rows.frontal.copy()             # (68,) rows of cand per landmark
+        self.seen: set = set()
+        self.camera: WeakPerspective | None = None
+
+    def update(self, shape_c: np.ndarray) -> bool:
+        """Camera for the current ``(q, 3)`` candidate shape, then jaw matching; True if the jaw changed."""
+        pts = shape_c[self.sel]
+        if self.camera is None:                    # first pass: inner landmarks, closed form
+            w = self.w.copy()
+            w[:N_JAW] = 0.0
+            self.camera = estimate_camera(self.x, pts, w, refine=False)
+        elif self.refine:
+            self.camera = refine_camera(self.x, pts, self.camera, self.w)
+        else:
+            self.camera = estimate_camera(self.x, pts, self.w, refine=False)
+        return self.rematch(shape_c)
+
+    def rematch(self, shape_c: np.ndarray, matrix: np.ndarray | None = None) -> bool:
+        """Jaw matching for the current camera; True if it changed to a correspondence not seen before.
+
+        ``matrix``: the ``(2, 4)`` camera to project with (default the photo's camera). A jaw
+        point keeps its vertex unless the new one is better by more than ``HYSTERESIS`` px;
+        returning to an earlier correspondence (a cycle) keeps the current one and counts as
+        no change, so the outer loop ends.
+        """
+        m = self.camera.matrix if matrix is None else matrix
+        proj = shape_c @ m[:2, :3].T + m[:2, 3]
+        jaw = match_jaw(proj, self.x, self.rows, self.contour, previous=self.sel[:N_JAW])
+        if not np.any(jaw != self.sel[:N_JAW]):
+            return False
+        key = jaw.tobytes()
+        if key in self.seen:
+            return False
+        self.seen.add(key)
+        self.sel[:N_JAW] = jaw
+        return True
+
+    def project(self, shape_c: np.ndarray) -> np.ndarray:
+        m = self.camera.matrix
+        return shape_c @ m[:2, :3].T + m[:2, 3]
+
+    def normal_equations(self, mean_c: np.ndarray, jac_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`normal_equations` at this photo's camera and correspondences (``(q, ...)`` inputs)."""
+        return normal_equations(self.camera, self.x, self.w, mean_c[self.sel], jac_c[self.sel])
+
+    def residuals(self, shape_c: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(self.project(shape_c)[self.sel] - self.x, axis=1)
+
+    def energy(self, shape_c: np.ndarray) -> float:
+        r = self.residuals(shape_c) / self.camera.scale
+        return 0.5 * float(np.sum(self.w * r ** 2))
+
+
+def normal_equations(camera: WeakPerspective, landmarks, weights, mean_sel, jac_sel):
+    """Data-term normal equations ``(H (d, d), g (d,))`` for ``X_k = mean_sel[k] + jac_sel[k] @ theta``.
+
+    With ``P`` the camera's ``(2, 3)`` linear part divided by its scale ``s`` and ``t`` its
+    translation, ``A_k = P jac_k`` and ``b_k = (x_k - t) / s - P mean_k`` (mm):
+    ``H = sum_k w_k A_k^T A_k``, ``g = sum_k w_k A_k^T b_k``; the minimiser of
+    ``1/2 sum_k w_k |project(X_k) - x_k|^2 / s^2 + prior terms`` solves ``(H + H_prior) theta = g + g_prior``.
+
+    Parameters
+    ----------
+    landmarks : (K, 2) px; weights : (K,); mean_sel : (K, 3) mm; jac_sel : (K, 3, d) mm
+    """
+    m = camera.matrix[:2, :3] / camera.scale
+    a = np.einsum("ij,kjd->kid", m, jac_sel)
+    b = (landmarks - camera.matrix[:2, 3]) / camera.scale - mean_sel @ m.T
+    aw = a * np.asarray(weights)[:, None, None]
+    return np.einsum("kid,kie->de", aw, a), np.einsum("kid,ki->d", aw, b)
+
+
+def solve_spd(h: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Solve ``h x = g`` for a symmetric positive semi-definite ``h`` (tiny ridge if singular)."""
+    try:
+        return np.linalg.solve(h, g)
+    except np.linalg.LinAlgError:
+        eps = 1e-10 * max(float(np.trace(h)) / len(h), 1e-12)
+        return np.linalg.solve(h + eps * np.eye(len(h)), g)
+
+
+def finish(photo: Photo, vertices: np.ndarray, coefficients, name: str, iterations: int,
+           converged: bool, model_errors=None) -> FitResult:
+    """Build a FitResult from a photo's final state and the full ``(n, 3)`` mesh."""
+    rows = photo.rows
+    shape_c = vertices[rows.cand]
+    res = photo.residuals(shape_c)
+    vimg = photo.camera.project(vertices)
+    return FitResult(photo.camera, np.asarray(coefficients, dtype=np.float64), name, vertices, vimg,
+                     rows.cand[photo.sel].astype(np.int64), res, float(np.sqrt(np.mean(res ** 2))),
+                     int(iterations), bool(converged), dict(model_errors or {}))
+
+
+def _matrix(cp) -> np.ndarray:
+    """``(2, 4)`` affine camera of the parameters ``(yaw, pitch, roll, log scale, tx, ty)``."""
+    cy, sy, c_p, s_p, cr, sr = (math.cos(cp[0]), math.sin(cp[0]), math.cos(cp[1]), math.sin(cp[1]),
+                                math.cos(cp[2]), math.sin(cp[2]))
+    s = math.exp(cp[3])
+    # rows 0 and 1 of Rz Rx Ry, the second negated (image y down)
+    return np.array([[s * (cr * cy - sr * s_p * sy), -s * sr * c_p, s * (cr * sy + sr * s_p * cy), cp[4]],
+                     [-s * (sr * cy + cr * s_p * sy), -s * cr * c_p, -s * (sr * sy - cr * s_p * cy), cp[5]]])
+
+
+def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
+             theta0: np.ndarray, *, rematch: bool = False, max_iterations: int = 100) -> np.ndarray:
+    """Levenberg-Marquardt over every photo's camera (rotation, scale, translation) and the
+    shared coefficients ``theta``.
+
+    Minimises ``sum_p sum_k w_k |P_p(X_pk) - x_pk|^2 / s_p^2 + |prior_rows theta - prior_rhs|^2``
+    with ``X_p = mean_p + jac_p theta`` at each photo's correspondences, ``s_p`` the photo's
+    camera scale at the start, held fixed (so the data term is in mm). With ``rematch`` the jaw
+    correspondences are re-matched after every accepted step (:meth:`Photo.rematch`), else they
+    stay fixed. Updates ``photo.camera`` in place and returns ``theta``.
+
+    ``linear[p]`` is ``(mean_c (q, 3), jac_c (q, 3, d))`` or, for models that are not linear in
+    ``theta``, a callable ``f(theta, rows) -> (X (r, 3), dX/dtheta (r, 3, d))`` at candidate rows.
+    """
+    from .cameras import camera_from_params, camera_params
+
+    n_p = len(photos)
+    d = len(theta0)
+    npar = 6 * n_p + d
+    sws = [np.repeat(np.sqrt(ph.w) / ph.camera.scale, 2) for ph in photos]
+    n_data = sum(2 * len(ph.x) for ph in photos)
+    every = np.arange(len(photos[0].rows.cand)) if photos else None
+
+    cache: dict = {}
+
+    def model_at(i, th, rows):
+        lin = linear[i]
+        if callable(lin):
+            return lin(th, every if rows is None else rows)
+        if rows is None:                                   # every candidate (jaw re-matching)
+            return lin[0] + lin[1] @ th, lin[1]
+        key = (i, rows.tobytes())
+        hit = cache.get(key)
+        if hit is None:
+            hit = cache[key] = (lin[0][rows], lin[1][rows])
+        return hit[0] + hit[1] @ th, hit[1]
+
+    def evaluate(p, with_jac):
+        th = p[6 * n_p:]
+        r = np.empty(n_data + len(prior_rows))
+        jac = np.zeros((len(r), npar)) if with_jac else None
+        o = 0
+        for i, ph in enumerate(photos):
+            cp = p[6 * i:6 * i + 6]
+            X, jx = model_at(i, th, ph.sel)
+            k = len(X)
+            if with_jac:
+                mats = rotation_and_derivatives(cp[0], cp[1], cp[2])[:, :2, :] * (np.exp(cp[3]) * _FLIP2[:, None])
+                xm = np.einsum("kj,mij->kim", X, mats)            # (k, 2, 4): d/dangles, and R X (= d/dlog s)
+                proj = xm[:, :, 3] + cp[4:6]
+                block = np.zeros((k, 2, npar))
+                block[:, :, 6 * i:6 * i + 4] = xm
+                block[:, 0, 6 * i + 4] = 1.0
+                block[:, 1, 6 * i + 5] = 1.0
+                block[:, :, 6 * n_p:] = np.einsum("ij,kjd->kid", mats[3], jx)
+                jac[o:o + 2 * k] = block.reshape(2 * k, npar) * ph_sw[i][:, None]
+            else:
+                m = _matrix(cp)
+                proj = X @ m[:, :3].T + m[:, 3]
+            r[o:o + 2 * k] = (proj - ph.x).ravel() * ph_sw[i]
+            o += 2 * k
+        r[o:] = prior_rows @ th - prior_rhs
+        if with_jac:
+            jac[o:, 6 * n_p:] = prior_rows
+        return r, jac
+
+    def do_rematch(p):
+        th = p[6 * n_p:]
+        changed = False
+        for i, ph in enumerate(photos):
+            changed |= ph.rematch(model_at(i, th, None)[0], _matrix(p[6 * i:6 * i + 6]))
+        return changed
+
+    ph_sw = sws
+    diag_idx = np.diag_indices(npar)
+    p = np.concatenate([*(camera_params(ph.camera) for ph in photos), theta0])
+    r, _ = evaluate(p, False)
+    cost = float(r @ r)
+    mu = 1e-3
+    for _ in range(max_iterations):
+        _, j = evaluate(p, True)
+        jtj = j.T @ j
+        jtr = j.T @ r
+        diag = np.maximum(np.diag(jtj), 1e-12)
+        while True:
+            try:
+                a = jtj.copy()
+                a[diag_idx] += mu * diag
+                step = np.linalg.solve(a, -jtr)
+            except np.linalg.LinAlgError:
+                mu *= 10
+                continue
+            q = p + step
+            rq, _ = evaluate(q, False)
+            cq = float(rq @ rq)
+            if cq <= cost or mu > 1e12:
+                break
+            mu *= 10
+        if cq > cost:
+            break
+        done = (cost - cq) <= _RTOL * max(cost, 1e-30) or np.linalg.norm(step) <= _XTOL * (np.linalg.norm(p) + _XTOL)
+        p, r, cost = q, rq, cq
+        mu = max(mu / 10, 1e-12)
+        if rematch and do_rematch(p):
+            r, _ = evaluate(p, False)
+            cost = float(r @ r)
+            done = False
+        if done:
+            break
+    for i, ph in enumerate(photos):
+        ph.camera = camera_from_params(p[6 * i:6 * i + 6])
+    return p[6 * n_p:]
+
+
+def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
+              theta0: np.ndarray, *, max_iterations: int, tol: float, method: str):
+    """Outer loop shared by every fit: cameras, jaw correspondences, coefficients.
+
+    ``method="lm"``: a solve on the inner landmarks, then passes of :func:`lm_solve` with jaw
+    re-matching after each accepted step; converged when a pass ends with the correspondences
+    unchanged. ``method="alternate"`` (thesis Algorithm 6): camera by LM, jaw matching,
+    closed-form coefficients, one after the other; converged when the correspondences stop
+    changing and no candidate vertex moves more than ``tol`` mm.
+    Returns ``(theta, iterations, converged)``.
+    """
+    if method not in ("lm", "alternate"):
+        raise UnknownNameError(f"method: unknown {method!r}; known: lm, alternate")
+    theta = np.asarray(theta0, dtype=np.float64).copy()
+    shapes = [m + j @ theta for m, j in linear]
+    for ph, sc in zip(photos, shapes):
+        ph.update(sc)                               # closed-form camera from the inner points + jaw
+    hp = prior_rows.T @ prior_rows
+    gp = prior_rows.T @ prior_rhs
+    converged = False
+    it = 0
+    if method == "lm":
+        # a first solve on the inner landmarks alone, so the jaw is matched on a sensible shape
+        # (else a wrong first match can pull the shape onto itself and stay, as in ICP)
+        full_w = [ph.w for ph in photos]
+        for ph in photos:
+            ph.w = ph.w.copy()
+            ph.w[:N_JAW] = 0.0
+        theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, max_iterations=5)
+        for ph, w in zip(photos, full_w):
+            ph.w = w
+        shapes = [m + j @ theta for m, j in linear]
+        for ph, sc in zip(photos, shapes):
+            ph.rematch(sc)
+    for it in range(1, max_iterations + 1):
+        if method == "lm":
+            theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, rematch=True)
+        else:
+            if it > 1:
+                for ph, sc in zip(photos, shapes):
+                    ph.update(sc)
+            h, g = hp.copy(), gp.copy()
+            for ph, (m, j) in zip(photos, linear):
+                hh, gg = ph.normal_equations(m, j)
+                h += hh
+                g += gg
+            theta = solve_spd(h, g)
+        new = [m + j @ theta for m, j in linear]
+        step = max(float(np.max(np.abs(a - b))) for a, b in zip(new, shapes))
+        shapes = new
+        changed = False
+        for ph, sc in zip(photos, shapes):
+            if method == "lm":
+                changed |= ph.rematch(sc)
+        # lm solved exactly for these correspondences: unchanged correspondences = converged
+        if not changed and (method == "lm" or step < tol):
+            converged = True
+            break
+    if method == "alternate":
+        for ph, sc in zip(photos, shapes):
+            if ph.refine:
+                ph.camera = refine_camera(ph.x, sc[ph.sel], ph.camera, ph.w)
+    return theta, it, converged
+
+
+# ----------------------------------------------------------------------------- the fit
+
+def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, tol, contour, refine, method):
+    rows.check_vertices(model.n_vertices)
+    mean_c = model.mean[rows.xyz].reshape(-1, 3)
+    jac_c = (model.basis[rows.xyz] * model.stddev).reshape(len(rows.cand), 3, -1)
+    k = model.n_components
+    photo = Photo(x, w, rows, contour, refine)
+    c, it, conv = alternate([photo], [(mean_c, jac_c)], np.sqrt(prior) * np.eye(k), np.zeros(k), np.zeros(k),
+                            max_iterations=max_iterations, tol=tol, method=method)
+    return photo, c, it, conv, mean_c + jac_c @ c
+
+
+def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=None, prior: float = 0.5,
+               max_iterations: int = 30, tol: float = 1e-3, contour: str = "closest",
+               refine_camera: bool = True, method: str = "lm") -> FitResult:
+    """Fit a PCA model (or choose among several) to 68 landmarks of one image.
+
+    Parameters
+    ----------
+    landmarks : (68, 2) float, px, iBUG order
+    models : PCAModel or dict str -> PCAModel
+        With several, each is fitted and the one with the smallest RMS is returned;
+        ``model_errors`` holds every model's RMS (px).
+    definition : LandmarkDefinition
+    weights : (68,) float or dict group -> weight, optional
+        Per-landmark weights (default :func:`facegeo.landmarks.landmark_weights`).
+    prior : float, mm^2
+        Tikhonov weight on the standard-normal coefficients (see module docstring).
+    max_iterations : int
+    tol : float, mm
+        Converged when no landmark/candidate vertex moves more than ``tol`` and the jaw
+        correspondences did not change.
+    contour : "hull" | "outward" | "closest"
+        Jaw matching rule (module docstring). Default ``"closest"``: on the rendered ground
+        truth of ``render_tests/test_fit_ground_truth.py`` it gave the smallest residuals.
+    refine_camera : bool
+        Restricted camera by Levenberg-Marquardt (else closed-form affine -> nearest rotation);
+        only for ``method="alternate"``.
+    method : "lm" | "alternate"
+        ``"lm"``: per pass, cameras and coefficients jointly by Levenberg-Marquardt (fast
+        convergence); ``"alternate"``: the thesis's alternation (camera, jaw, closed form),
+        which converges slowly because camera scale/pose and shape trade off.
+    """
+    x = check_landmarks("landmarks", landmarks)
+    w = check_weights(weights)
+    rows = landmark_rows(definition)
+    if isinstance(models, PCAModel):
+        models = {models.name or "model": models}
+    if not isinstance(models, dict) or not models or not all(isinstance(m, PCAModel) for m in models.values()):
+        raise InputError("models: expected a PCAModel or a non-empty dict of PCAModels")
+    if prior < 0:
+        raise InputError(f"prior: expected a non-negative weight, got {prior}")
+    best = None
+    errors = {}
+    for name, model in models.items():
+        photo, c, it, conv, shape_c = _fit_pca(x, model, rows, w, float(prior), int(max_iterations),
+                                               float(tol), contour, refine_camera, method)
+        rms = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
+        errors[name] = rms
+        if best is None or rms < best[0]:
+            best = (rms, name, model, photo, c, it, conv)
+    _, name, model, photo, c, it, conv = best
+    return finish(photo, model.shape(c), c, name, it, conv, errors)

@@ -1,0 +1,93 @@
+"""The Surrey Face Model loader (skips when ../shared/data/sfm is absent)."""
+
+import shutil
+
+import numpy as np
+import pytest
+
+from facegeo.errors import InputError
+from facegeo.models.sfm import SFM_EXPRESSIONS, load_sfm, read_blendshapes, read_sfm_shape, sfm_dir
+
+SFM = sfm_dir()
+pytestmark = pytest.mark.skipif(SFM is None, reason="Surrey Face Model data not found (set FACEGEO_DATA or "
+                                                    "provide ../shared/data/sfm)")
+
+
+@pytest.fixture(scope="module")
+def sfm():
+    return load_sfm()
+
+
+def test_known_values(sfm):
+    m = sfm.shape_model
+    assert (SFM / "sfm_shape_3448.bin").stat().st_size == 2_784_392
+    assert m.n_vertices == 3448 and m.mean.shape == (10344,)
+    assert m.n_components == 63
+    assert m.eigenvalues[0] == pytest.approx(56502.4, abs=0.1)
+    assert sfm.faces.shape == (6736, 3) and sfm.faces.min() == 0 and sfm.faces.max() == 3447
+    assert sfm.texcoords.shape == (3448, 2)
+    np.testing.assert_allclose(m.basis.T @ m.basis, np.eye(63), atol=1e-4)   # stored as float32
+    assert tuple(sfm.blendshapes) == SFM_EXPRESSIONS
+    assert all(b.shape == (3448, 3) for b in sfm.blendshapes.values())
+
+
+def test_orientation_and_landmarks(sfm):
+    mean = sfm.shape_model.mean.reshape(-1, 3)
+    d = sfm.landmarks
+    nose_tip, right_eye, left_eye, chin = mean[d.inner[30 - 17]], mean[d.inner[36 - 17]], mean[d.inner[45 - 17]], mean[33]
+    assert nose_tip[2] == pytest.approx(mean[:, 2].max(), abs=5)          # z towards the viewer
+    assert right_eye[0] < 0 < left_eye[0]                                    # subject's right = -x
+    assert right_eye[1] > nose_tip[1] > chin[1]                              # y up
+    assert d.contour[8].tolist() == [33]
+    assert all(len(c) == 17 for j, c in enumerate(d.contour) if j != 8)
+    assert all(mean[c, 0].max() < 0 for c in d.contour[:8]) and all(mean[c, 0].min() > 0 for c in d.contour[9:])
+    assert sfm.mapped.sum() == 68 - 16 - 2                                   # 16 contour points, 2 inner mouth corners
+
+
+def test_expression_models_and_tensor(sfm):
+    assert sfm.expressions == ("neutral", *SFM_EXPRESSIONS)
+    st = sfm.stack
+    assert st.shape == (16, 7, 3448, 3)
+    np.testing.assert_allclose(st[:, 4] - st[:, 0], np.broadcast_to(sfm.blendshapes["happiness"], st[:, 0].shape), atol=1e-9)
+    m = sfm.expression_models["surprise"]
+    assert m.training.shape == (16, 10344)
+    np.testing.assert_allclose(m.shape(m.project(st[3, 6])), st[3, 6], atol=1e-6)
+
+
+def test_truncated_and_padded_files_are_rejected(tmp_path):
+    data = (SFM / "sfm_shape_3448.bin").read_bytes()
+    (tmp_path / "short.bin").write_bytes(data[:-10])
+    with pytest.raises(InputError, match="truncated"):
+        read_sfm_shape(tmp_path / "short.bin")
+    (tmp_path / "long.bin").write_bytes(data + b"\0")
+    with pytest.raises(InputError, match="bytes left"):
+        read_sfm_shape(tmp_path / "long.bin")
+    (tmp_path / "ver.bin").write_bytes(b"\x07\0\0\0" + data[4:])
+    with pytest.raises(InputError, match="version"):
+        read_sfm_shape(tmp_path / "ver.bin")
+    blend = (SFM / "expression_blendshapes_3448.bin").read_bytes()
+    (tmp_path / "b.bin").write_bytes(blend[:1000])
+    with pytest.raises(InputError, match="truncated"):
+        read_blendshapes(tmp_path / "b.bin")
+    with pytest.raises(InputError, match="shape"):
+        read_blendshapes(SFM / "expression_blendshapes_3448.bin", n_vertices=100)
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    shutil.copy(SFM / "sfm_shape_3448.bin", partial)
+    with pytest.raises(InputError, match="missing"):
+        load_sfm(partial)
+
+
+def test_single_fit_on_sfm_recovers_pose_and_expression(sfm):
+    from facegeo.camera import WeakPerspective
+    from facegeo.fit import fit_single
+
+    rng = np.random.default_rng(3)
+    w = rng.dirichlet(np.ones(16))
+    v = np.einsum("i,ind->nd", w, sfm.stack[:, 4])               # a happy face inside the model's span
+    cam = WeakPerspective(2.0, np.radians(-20), np.radians(6), np.radians(-3), 250, 260)
+    x = cam.project(v)[sfm.landmarks.frontal_vertices(), :2]
+    r = fit_single(x, sfm.expression_models, sfm.landmarks, prior=1e-6)
+    assert r.model_name == "happiness" == min(r.model_errors, key=r.model_errors.get)
+    assert np.degrees(np.abs([r.camera.yaw - cam.yaw, r.camera.pitch - cam.pitch, r.camera.roll - cam.roll])).max() < 0.01
+    assert np.sqrt(np.mean(np.sum((r.vertices - v) ** 2, 1))) < 0.05
