@@ -101,3 +101,4 @@ def test_graph_cut_drops_islands_not_grown_from_the_selection():
     seeds[58:62, 78:82] = True
     region = graph_cut_crop(tgt, ref, seeds, alpha=0.2)
     assert region[60, 80] and not region[5:25, 5:25].any()
+
