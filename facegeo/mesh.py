@@ -7,14 +7,13 @@ pyvista both read.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .errors import MeshFileError, TopologyError
+from .fileio import atomic_open
 from .validate import check_array, check_faces, check_vertices
 
 __all__ = ["MeshData", "read_mesh", "write_mesh", "check_same_topology", "face_normals", "vertex_normals"]
@@ -77,15 +76,8 @@ def write_mesh(path, vertices, faces, colors=None) -> Path:
         kwargs["vertex_colors"] = rgba
     mesh = trimesh.Trimesh(v.astype(np.float32), f, process=False, **kwargs)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(trimesh.exchange.ply.export_ply(mesh, encoding="binary"))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as fh:
+        fh.write(trimesh.exchange.ply.export_ply(mesh, encoding="binary"))
     return path
 
 

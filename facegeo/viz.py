@@ -6,13 +6,12 @@ are accepted where an image is drawn on (bool -> 0 / 255).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError, ShapeError
+from .fileio import atomic_open
 from .validate import check_array
 
 __all__ = ["color_wheel", "flow_to_color", "quiver", "panel", "save_png", "to_rgb", "draw_landmarks",
@@ -173,15 +172,8 @@ def save_png(path, image) -> Path:
     if not ok:
         raise InputError(f"cannot encode image of shape {img.shape} as PNG")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(buf.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as fh:
+        fh.write(buf.tobytes())
     return path
 
 

@@ -108,16 +108,9 @@ def run(args) -> int:
 
 
 def _save_npy(path: Path, array) -> None:
-    import os
-    import tempfile
-
     import numpy as np
 
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.save(fh, array)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from ..fileio import atomic_open
+
+    with atomic_open(path) as fh:
+        np.save(fh, array)

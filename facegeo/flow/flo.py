@@ -5,13 +5,12 @@ All fields little-endian, as written by the Middlebury tools on x86.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..fileio import atomic_open
 from ..validate import check_array
 
 __all__ = ["write_flo", "read_flo"]
@@ -30,17 +29,10 @@ def write_flo(path, flow) -> Path:
     if h == 0 or w == 0:
         raise InputError(f"flow: empty flow {f.shape}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(MAGIC)
-            fh.write(np.array([w, h], "<i4").tobytes())
-            fh.write(f.astype("<f4").tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as fh:
+        fh.write(MAGIC)
+        fh.write(np.array([w, h], "<i4").tobytes())
+        fh.write(f.astype("<f4").tobytes())
     return path
 
 

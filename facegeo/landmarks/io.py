@@ -27,13 +27,12 @@ File formats
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..fileio import atomic_open
 from ..validate import check_array
 from .definition import GROUPS, N_LANDMARKS
 
@@ -208,14 +207,8 @@ def write_landmarks(path, landmarks) -> Path:
     fmt = _format_of(path)
     lm = check_array("landmarks", landmarks, (N_LANDMARKS, 2))
     text = _pts_text(lm) if fmt == ".pts" else _ljson_text(lm)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "w") as f:
+        f.write(text)
     return path
 
 

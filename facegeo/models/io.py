@@ -17,13 +17,12 @@ Arrays are float64; strings are numpy unicode arrays.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..fileio import atomic_open
 from ..landmarks.definition import LandmarkDefinition
 from ..validate import check_faces
 from .pca import PCAModel
@@ -70,15 +69,8 @@ def save_model(path, model, *, faces=None, landmarks=None) -> Path:
     else:
         raise InputError(f"save_model: expected a PCAModel, a dict of PCAModels or a TensorModel, got {type(model).__name__}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **d)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as f:
+        np.savez(f, **d)
     return path
 
 

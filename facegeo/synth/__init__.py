@@ -131,17 +131,10 @@ def _check_out_dir(out: Path, force: bool) -> None:
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    import os
-    import tempfile
+    from ..fileio import atomic_open
 
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "w") as fh:
+        fh.write(text)
 
 
 def metadata(n_identities: int, seed: int) -> dict:
