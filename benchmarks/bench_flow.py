@@ -1,13 +1,17 @@
-"""Time raster + backward map + warp for a corpus mesh pair on each raster backend, side by side.
+"""Time raster + backward map + warp for a corpus mesh pair on each backend: exact path and GL fast path.
 
-    python benchmarks/bench_flow.py [--sizes 512 1024] [--repeats 15] [--out out/benchmarks]
+    python benchmarks/bench_flow.py [--sizes 512 1024] [--repeats 20] [--out out/benchmarks]
 
-Each backend runs in its own subprocess (PyOpenGL fixes its platform per process). Stages per
-run: rasterize the destination and the source mesh, the backward map with its visibility test,
-and the warp of an RGB uint8 image (reused output buffer); the harmonic extension to the full
-image is timed beside them (3 runs; not part of the pipeline target). Medians over the repeats, after
-two warm-up runs. Targets: <= 25 ms at 512 and <= 60 ms at 1024 on the faster GL backend.
-Writes ``bench_flow.md`` and ``bench_flow.json`` to ``--out``.
+Exact path, per run: rasterize the destination and the source mesh, ``backward_map`` with its
+visibility test (``method="exact"``), and the warp of an RGB uint8 image (reused output buffer).
+Fast path (GL backends): ``backward_map(method="gl")`` into reused arrays (two GL draws, see
+:mod:`facegeo.render.gl`) and the same warp. Both paths run alternately in the same loop, medians
+over the repeats after two warm-up runs; the harmonic extension to the full image is timed beside
+them (3 runs; not part of the target). The fast map's agreement with the exact one is checked on
+the benchmark pair. EGL and the numpy reference run in this process, OSMesa in a subprocess
+(PyOpenGL fixes its platform per process). Targets: <= 25 ms at 512 and <= 60 ms at 1024 on the
+faster GL backend. Writes ``bench_flow.md`` and ``bench_flow.json`` to ``--out``, with the load
+average (``os.getloadavg``) before and after: timings on a shared machine move with its load.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import numpy as np
 
 BACKENDS = ("egl", "osmesa", "reference")
 TARGETS_MS = {512: 25.0, 1024: 60.0}
-STAGES = ("raster_dst", "raster_src", "map", "warp")
+STAGES = ("raster_dst", "raster_src", "map", "warp", "total", "gl_map", "gl_warp", "gl_total")
 
 
 def _worker(backend: str, sizes, repeats: int) -> dict:
@@ -37,14 +41,16 @@ def _worker(backend: str, sizes, repeats: int) -> dict:
     ident = corpus.identities[0]
     va, vb = corpus.vertices(ident, "neutral"), corpus.vertices(ident, "smile")
     faces = corpus.faces
+    fast = backend != "reference"
     out = {"backend": backend, "triangles": int(len(faces)), "vertices": int(len(va)),
            "pair": f"{ident} neutral -> smile, yaw 10 -> -5 deg", "sizes": {}}
     for size in sizes:
         cam_a, cam_b = common_cameras(va, vb, size, (np.deg2rad(10), 0.0, 0.0), (np.deg2rad(-5), 0.0, 0.0))
         pa, pb = cam_a.project(va), cam_b.project(vb)
         img = np.random.default_rng(0).integers(0, 256, (size, size, 3), dtype=np.uint8)
-        buf = np.empty_like(img)
-        times = {k: [] for k in STAGES + ("total", "extend")}
+        buf, buf_gl = np.empty_like(img), np.empty_like(img)
+        maps = (np.empty((size, size, 2), np.float32), np.empty((size, size), bool))
+        times = {k: [] for k in STAGES + ("extend",)}
         for it in range(repeats + 2):
             t0 = time.perf_counter()
             rb = rasterize(pb, faces, size, backend=backend)
@@ -55,21 +61,44 @@ def _worker(backend: str, sizes, repeats: int) -> dict:
             t3 = time.perf_counter()
             warp(img, m, out=buf)
             t4 = time.perf_counter()
+            row = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0]
+            if fast:
+                g0 = time.perf_counter()
+                mg, vg = backward_map(pa, pb, faces, size, backend=backend, method="gl", out=maps)
+                g1 = time.perf_counter()
+                warp(img, mg, out=buf_gl)
+                g2 = time.perf_counter()
+                row += [g1 - g0, g2 - g1, g2 - g0]
             if it < 3:  # the extension is slow and not part of the target: a few runs
+                t5 = time.perf_counter()
                 extend_map(m, valid)
-                times["extend"].append((time.perf_counter() - t4) * 1e3)
+                times["extend"].append((time.perf_counter() - t5) * 1e3)
             if it >= 2:
-                for k, dt in zip(STAGES + ("total",), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)):
+                for k, dt in zip(STAGES, row):
                     times[k].append(dt * 1e3)
-        out["sizes"][str(size)] = {k: float(np.median(v)) for k, v in times.items()}
-        out["sizes"][str(size)]["valid_px"] = int(valid.sum())
+        res = {k: float(np.median(v)) for k, v in times.items() if v}
+        res["repeats"] = repeats
+        res["valid_px"] = int(valid.sum())
+        if fast:
+            covered = (m != -1000.0).all(-1) | (mg != -1000.0).all(-1)
+            both = valid & vg
+            res["gl_valid_agree"] = float((valid == vg)[covered].mean())
+            res["gl_map_max_diff"] = float(np.abs(mg - m)[both].max(initial=0.0))
+            res["gl_map_p999_diff"] = float(np.quantile(np.abs(mg - m)[both].max(-1), 0.999)) if both.any() else 0.0
+            res["gl_warp_max_diff"] = int(np.abs(buf_gl.astype(int) - buf)[both].max(initial=0))
+        out["sizes"][str(size)] = res
     return out
 
 
 def _run_backend(backend: str, sizes, repeats: int) -> dict:
+    platform = os.environ.get("PYOPENGL_PLATFORM", "").strip().lower()
+    if backend == "reference" or (backend == "egl" and platform in ("", "egl")):
+        try:  # in this process
+            return _worker(backend, sizes, repeats)
+        except Exception as exc:  # noqa: BLE001  (reported in the table)
+            return {"backend": backend, "error": f"{type(exc).__name__}: {exc}"}
     env = dict(os.environ, FACEGEO_GL_BACKEND=backend)
-    if backend != "reference":
-        env["PYOPENGL_PLATFORM"] = backend
+    env["PYOPENGL_PLATFORM"] = backend
     cmd = [sys.executable, __file__, "--worker", backend, "--repeats", str(repeats), "--sizes", *map(str, sizes)]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     if res.returncode != 0:
@@ -77,30 +106,46 @@ def _run_backend(backend: str, sizes, repeats: int) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def _table(results, sizes) -> str:
+def _table(results, sizes, load) -> str:
     ok = [r for r in results if "error" not in r]
     ref = next((r for r in ok if r["backend"] == "reference"), None)
     gl = [r for r in ok if r["backend"] != "reference"]
     lines = ["# bench_flow: raster (dst + src) + backward map + warp, median ms", ""]
     if ok:
-        lines.append(f"Mesh pair: {ok[0]['pair']}; {ok[0]['vertices']} vertices, {ok[0]['triangles']} triangles.")
-        lines.append("")
-    lines += ["| size | backend | raster dst | raster src | map | warp | **total** | vs reference | target | "
-              "extension (extra) |", "|---|---|---|---|---|---|---|---|---|---|"]
+        lines.append(f"Mesh pair: {ok[0]['pair']}; {ok[0]['vertices']} vertices, {ok[0]['triangles']} triangles; "
+                     f"median of {ok[0]['sizes'][str(sizes[0])]['repeats']} runs after 2 warm-up runs.")
+    lines.append(f"Load average (1, 5, 15 min) before: {load[0]}, after: {load[1]} on {os.cpu_count()} cores.")
+    lines += ["", "Exact path: two rasters + numpy map. Fast path: `backward_map(method=\"gl\")` (two GL draws).", "",
+              "| size | backend | raster dst | raster src | map | warp | **exact total** | vs reference | "
+              "GL map | GL warp | **fast total** | exact / fast | target (fast) | extension (extra) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for size in sizes:
         for r in ok:
             t = r["sizes"][str(size)]
             ratio = "" if ref is None else f"{ref['sizes'][str(size)]['total'] / t['total']:.2f}x faster"
             target = TARGETS_MS.get(size)
-            tgt = "" if target is None or r["backend"] == "reference" else (
-                f"{target:.0f} ms: {'met' if t['total'] <= target else 'missed'}")
+            if "gl_total" in t:
+                fast = (f"{t['gl_map']:.1f} | {t['gl_warp']:.1f} | **{t['gl_total']:.1f}** | "
+                        f"{t['total'] / t['gl_total']:.1f}x | ")
+                fast += "" if target is None else f"{target:.0f} ms: {'met' if t['gl_total'] <= target else 'missed'}"
+            else:
+                fast = " | | | | "
             lines.append(f"| {size} | {r['backend']} | {t['raster_dst']:.1f} | {t['raster_src']:.1f} | "
-                         f"{t['map']:.1f} | "
-                         f"{t['warp']:.1f} | **{t['total']:.1f}** | {ratio} | {tgt} | {t['extend']:.0f} |")
+                         f"{t['map']:.1f} | {t['warp']:.1f} | **{t['total']:.1f}** | {ratio} | {fast} | "
+                         f"{t['extend']:.0f} |")
         if gl:
-            best = min(gl, key=lambda r: r["sizes"][str(size)]["total"])
-            total = best["sizes"][str(size)]["total"]
-            lines.append(f"| {size} | faster GL: {best['backend']} | | | | | **{total:.1f}** | | | |")
+            best = min(gl, key=lambda r: r["sizes"][str(size)]["gl_total"])
+            total = best["sizes"][str(size)]["gl_total"]
+            lines.append(f"| {size} | faster GL: {best['backend']} | | | | | | | | | **{total:.1f}** | | | |")
+    if gl:
+        lines += ["", "Fast map vs exact map on the benchmark pair (same backend):", "",
+                  "| size | backend | same validity (covered px) | max map diff, both valid (px) | "
+                  "99.9th pct (px) | max warp diff (uint8) |", "|---|---|---|---|---|---|"]
+        for size in sizes:
+            for r in gl:
+                t = r["sizes"][str(size)]
+                lines.append(f"| {size} | {r['backend']} | {100 * t['gl_valid_agree']:.3f} % | "
+                             f"{t['gl_map_max_diff']:.1e} | {t['gl_map_p999_diff']:.1e} | {t['gl_warp_max_diff']} |")
     for r in results:
         if "error" in r:
             lines.append(f"\n{r['backend']}: not run ({r['error']})")
@@ -110,7 +155,7 @@ def _table(results, sizes) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[512, 1024])
-    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "out" / "benchmarks")
     ap.add_argument("--worker", choices=BACKENDS, help=argparse.SUPPRESS)
@@ -118,12 +163,17 @@ def main(argv=None) -> int:
     if args.worker:
         print(json.dumps(_worker(args.worker, args.sizes, args.repeats)))
         return 0
-    results = [_run_backend(b, args.sizes, args.repeats) for b in args.backends]
-    text = _table(results, args.sizes)
+    before = tuple(round(x, 2) for x in os.getloadavg())
+    # OSMesa first (subprocess), so that this process's EGL context does not run beside it
+    order = sorted(args.backends, key=lambda b: b != "osmesa")
+    results = {b: _run_backend(b, args.sizes, args.repeats) for b in order}
+    results = [results[b] for b in args.backends]
+    load = (before, tuple(round(x, 2) for x in os.getloadavg()))
+    text = _table(results, args.sizes, load)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_flow.md").write_text(text)
-    (args.out / "bench_flow.json").write_text(json.dumps(results, indent=2))
+    (args.out / "bench_flow.json").write_text(json.dumps({"load": load, "results": results}, indent=2))
     return 0
 
 

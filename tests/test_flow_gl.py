@@ -1,0 +1,153 @@
+"""backward_map(method="gl"): the GL fast path against analytic maps and the exact method on small meshes."""
+
+import numpy as np
+import pytest
+
+from facegeo.errors import BackendError, InputError, ShapeError, UnknownNameError
+from facegeo.flow import OUTSIDE, backward_map
+from facegeo.imageops import identity_map
+
+SIZE = (80, 96)  # height != width: catches swapped axes
+
+
+@pytest.fixture(scope="module")
+def backend():
+    from facegeo.render import gl
+
+    try:
+        return gl.resolve_backend("auto")
+    except BackendError as exc:
+        pytest.skip(f"no offscreen GL backend: {exc}")
+
+
+def grid_mesh(n, origin, step, depth=0.0):
+    """``n x n`` vertex grid in image space, front-facing triangles (positive area, y down)."""
+    yy, xx = np.mgrid[0:n, 0:n]
+    v = np.stack([origin[0] + xx.ravel() * step, origin[1] + yy.ravel() * step, np.full(n * n, float(depth))], 1)
+    a = (yy[:-1, :-1] * n + xx[:-1, :-1]).ravel()
+    f = np.concatenate([np.stack([a, a + 1, a + n], 1), np.stack([a + 1, a + n + 1, a + n], 1)])
+    return v.astype(np.float64), f.astype(np.int64)
+
+
+def both(src, dst, faces, size=SIZE, **kw):
+    exact = backward_map(src, dst, faces, size, backend="reference", **kw)
+    fast = backward_map(src, dst, faces, size, method="gl", **kw)
+    return exact, fast
+
+
+def test_affine_map_is_analytic_and_matches_exact(backend):
+    v, f = grid_mesh(9, (8.3, 6.1), 8.0)
+    a, b = np.array([[1.08, 0.12], [-0.06, 0.93]]), np.array([2.5, -1.75])
+    d = v.copy()
+    d[:, :2] = v[:, :2] @ a.T + b
+    d[:, 2] = 0.01 * v[:, 0]
+    (m_e, v_e), (m_g, v_g) = both(v, d, f)
+    assert m_g.dtype == np.float32 and m_g.shape == SIZE + (2,) and v_g.dtype == bool and v_g.shape == SIZE
+    q = identity_map(SIZE).astype(np.float64)
+    expected = (q - b) @ np.linalg.inv(a).T
+    assert v_g.sum() > 3500
+    np.testing.assert_allclose(m_g[v_g], expected[v_g], atol=1e-3)
+    cov_e, cov_g = (m_e != OUTSIDE).all(-1), (m_g != OUTSIDE).all(-1)
+    assert (cov_e == cov_g).mean() > 0.999 and (v_e == v_g).mean() > 0.999
+    assert (m_g[~cov_g] == OUTSIDE).all() and not v_g[~cov_g].any()
+    np.testing.assert_allclose(m_g[v_e & v_g], m_e[v_e & v_g], atol=1e-3)
+
+
+def test_occluded_source_points_are_invalid(backend):
+    # two sheets: in the source the small one lies in front of the big one's middle; in the
+    # destination it moves aside, uncovering big-sheet points that the source does not show
+    big_v, big_f = grid_mesh(7, (10.0, 10.0), 10.0, depth=20.0)
+    small_v, small_f = grid_mesh(4, (35.0, 30.0), 6.0, depth=5.0)
+    src = np.concatenate([big_v, small_v])
+    faces = np.concatenate([big_f, small_f + len(big_v)])
+    dst = src.copy()
+    dst[len(big_v):, 0] += 30.0
+    (m_e, v_e), (m_g, v_g) = both(src, dst, faces)
+    hidden = (m_g[..., 0] > 36) & (m_g[..., 0] < 52) & (m_g[..., 1] > 31) & (m_g[..., 1] < 47)
+    big_in_dst = (identity_map(SIZE)[..., 0] < 64) | (identity_map(SIZE)[..., 0] > 84)
+    assert (hidden & big_in_dst).sum() > 100 and not v_g[hidden & big_in_dst].any()
+    assert v_g.sum() > 3000
+    assert (v_e == v_g).mean() > 0.998
+    np.testing.assert_allclose(m_g[v_e & v_g], m_e[v_e & v_g], atol=1e-3)
+
+
+def test_depth_tolerance_is_applied(backend):
+    # in the source an occluder lies 0.6 px in front of the sheet; in the destination the sheet
+    # moves 4 px right and the occluder leaves the image: valid with a tolerance of 1, not of 0.3
+    sheet, f = grid_mesh(6, (12.0, 10.0), 12.0, depth=3.0)
+    occluder = sheet.copy()
+    occluder[:, 2] = 2.4
+    src = np.concatenate([sheet, occluder])
+    dst = np.concatenate([sheet + np.array([4.0, 0.0, 0.0]), occluder + np.array([400.0, 0.0, 0.0])])
+    faces = np.concatenate([f, f + len(sheet)])
+    for tol, expect in ((1.0, True), (0.3, False)):
+        (m_e, v_e), (m_g, v_g) = both(src, dst, faces, depth_tolerance=tol)
+        inner = (m_g[..., 0] > 14) & (m_g[..., 0] < 70) & (m_g[..., 1] > 12) & (m_g[..., 1] < 68)
+        assert inner.sum() > 2000
+        assert (v_g[inner] == expect).all() and (v_e[inner] == expect).all()
+
+
+def test_flipped_triangles_and_outside_sources_are_invalid(backend):
+    v, f = grid_mesh(6, (10.0, 10.0), 10.0)
+    mirrored = v.copy()
+    mirrored[:, 0] = 70.0 - v[:, 0]  # the destination is the source mirrored: every triangle flips
+    (_, v_e), (m_g, v_g) = both(v, mirrored, f)
+    assert (m_g != OUTSIDE).all(-1).sum() > 2000 and not v_g.any() and not v_e.any()
+    shifted = v.copy()
+    shifted[:, 0] -= 40.0  # source half outside the image on the left
+    (m_e, v_e), (m_g, v_g) = both(shifted, v, f)
+    cov = (m_g != OUTSIDE).all(-1)
+    assert not v_g[cov & (m_g[..., 0] < -0.5)].any()
+    assert v_g[cov & (m_g[..., 0] > 1.0)].all()
+    assert (v_e == v_g).mean() > 0.999
+
+
+def test_out_arrays_are_filled_in_place(backend):
+    v, f = grid_mesh(5, (10.0, 10.0), 12.0)
+    d = v + np.array([3.0, -2.0, 0.0])
+    out = (np.full(SIZE + (2,), 7.0, np.float32), np.ones(SIZE, bool))
+    m, valid = backward_map(v, d, f, SIZE, method="gl", out=out)
+    assert m is out[0] and valid is out[1]
+    m2, valid2 = backward_map(v, d, f, SIZE, method="gl")
+    np.testing.assert_array_equal(m, m2)
+    np.testing.assert_array_equal(valid, valid2)
+    with pytest.raises(ShapeError, match="out map"):
+        backward_map(v, d, f, SIZE, method="gl", out=(np.zeros((3, 3, 2), np.float32), out[1]))
+    with pytest.raises(ShapeError, match="out valid"):
+        backward_map(v, d, f, SIZE, method="gl", out=(out[0], np.zeros(SIZE, np.uint8)))
+
+
+def test_empty_mesh_gives_outside_everywhere(backend):
+    v, _ = grid_mesh(3, (5.0, 5.0), 5.0)
+    m, valid = backward_map(v, v, np.zeros((0, 3), np.int64), SIZE, method="gl")
+    assert (m == OUTSIDE).all() and not valid.any()
+
+
+def test_bad_arguments():
+    v, f = grid_mesh(3, (5.0, 5.0), 5.0)
+    with pytest.raises(UnknownNameError, match="method"):
+        backward_map(v, v, f, SIZE, method="fast")
+    with pytest.raises(UnknownNameError, match="GL backend"):
+        backward_map(v, v, f, SIZE, method="gl", backend="reference")
+    from facegeo.render import rasterize
+
+    r = rasterize(v, f, SIZE, backend="reference")
+    with pytest.raises(InputError, match="exact"):
+        backward_map(v, v, f, SIZE, method="gl", dst_raster=r)
+    with pytest.raises(ShapeError):
+        backward_map(v, v[:-1], f, SIZE, method="gl")
+
+
+def test_reference_environment_falls_back_to_exact(monkeypatch):
+    v, f = grid_mesh(6, (10.0, 10.0), 10.0)
+    d = v + np.array([2.0, 1.0, 0.0])
+    monkeypatch.setenv("FACEGEO_GL_BACKEND", "reference")
+    m_g, v_g = backward_map(v, d, f, SIZE, method="gl")
+    m_e, v_e = backward_map(v, d, f, SIZE, backend="reference")
+    np.testing.assert_array_equal(m_g, m_e)
+    np.testing.assert_array_equal(v_g, v_e)
+    out = (np.zeros(SIZE + (2,), np.float32), np.zeros(SIZE, bool))
+    m_o, v_o = backward_map(v, d, f, SIZE, method="gl", out=out)
+    assert m_o is out[0] and v_o is out[1]
+    np.testing.assert_array_equal(m_o, m_e)
+    np.testing.assert_array_equal(v_o, v_e)
