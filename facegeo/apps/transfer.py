@@ -110,6 +110,11 @@ def joint_fit_pruned(landmarks_target, landmarks_reference, models, definition, 
     return replace(result, pair_errors=tried)
 
 
+def _map_method(backend: str) -> str:
+    """The fast GL backward map unless the reference rasterizer is asked for (it falls back itself)."""
+    return "exact" if backend == "reference" else "gl"
+
+
 def expression_map(src_image_vertices, dst_image_vertices, faces, size, resolution, margin, backend):
     """Full-image backward map ``(H, W, 2)`` of the expression flow, extended outside the face.
 
@@ -125,12 +130,14 @@ def expression_map(src_image_vertices, dst_image_vertices, faces, size, resoluti
     h, w = size
     f = 1.0 if not resolution or max(h, w) <= resolution else resolution / max(h, w)
     if f == 1.0:
-        emap, evalid = backward_map(src_image_vertices, dst_image_vertices, faces, (h, w), backend=backend)
+        emap, evalid = backward_map(src_image_vertices, dst_image_vertices, faces, (h, w), backend=backend,
+                                    method=_map_method(backend))
         return extend_map(emap, evalid, margin)[0]
     hs, ws = max(1, int(round(h * f))), max(1, int(round(w * f)))
     # pixel centres: x_small = (x + 0.5) f - 0.5
     shift = lambda v: np.c_[(v[:, :2] + 0.5) * f - 0.5, v[:, 2:] * f]
-    emap, evalid = backward_map(shift(src_image_vertices), shift(dst_image_vertices), faces, (hs, ws), backend=backend)
+    emap, evalid = backward_map(shift(src_image_vertices), shift(dst_image_vertices), faces, (hs, ws),
+                                backend=backend, method=_map_method(backend))
     small = map_to_flow(extend_map(emap, evalid, None if margin is None else margin * f)[0])
     flow = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR) / f
     return flow_to_map(flow)
@@ -231,7 +238,8 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
             base = tgt
         if mode == "expression":
             return TransferResult(base, base, None, None, fit, mode, inter, times)
-        amap, avalid = backward_map(cam_r.project(s_r), dst_t, faces, (ch, cw), backend=backend)
+        amap, avalid = backward_map(cam_r.project(s_r), dst_t, faces, (ch, cw), backend=backend,
+                                    method=_map_method(backend))
         warped_ref = warp(_pad_to(ref, ch, cw), amap, border="constant")[:h, :w]
         ref_valid = avalid[:h, :w]
         if intermediates:
