@@ -17,18 +17,28 @@ eos to exact projections of a known mesh and camera and stops if the scoring doe
 Run::
 
     python benchmarks/bench_eos.py [--repeats 5] [--iterations 5] [--output table.md]
+
+Both sides run on one thread: eos is single-threaded C++, and numpy's BLAS is set to one thread
+before numpy loads (``OPENBLAS_NUM_THREADS=1`` unless already set): facegeo's fits work on small
+matrices (about 140 x 70), where threaded BLAS only adds synchronisation, and on a loaded machine
+makes a fit up to 10x slower.
 """
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import sys
-import time
-from dataclasses import dataclass
-from pathlib import Path
+import os
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout
 

@@ -11,7 +11,11 @@ import numpy as np
 
 from ..errors import InputError
 
-HELP = "fit a 3D face model to a photo's 68 landmarks; writes fit.json, meshes and an overlay"
+HELP = ("fit a 3D face model to a photo's 68 landmarks; writes fit.json, meshes and an overlay "
+        "(with --joint also the expression and alignment flows and the warped reference)")
+
+UNKNOWN_FLOW = 1e10
+"""Value written to ``.flo`` files where a flow is undefined (Middlebury: |value| > 1e9 = unknown)."""
 
 
 def register(parser) -> None:
@@ -137,6 +141,39 @@ def _write_one(out: Path, prefix: str, image, result, faces, landmarks, definiti
     return [f"{prefix}model.ply", f"{prefix}image.ply", f"{prefix}overlay.png" if prefix != "fit_" else "overlay.png"]
 
 
+def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
+                reference_image: np.ndarray) -> list[str]:
+    """The joint fit's flows on the target image; returns the file names written.
+
+    - ``expression_flow.flo`` / ``.png``: :func:`facegeo.flow.expression_flow` (reference shape -
+      target shape seen by the target camera), forward displacement on the target image;
+    - ``alignment_flow.flo`` / ``.png``: :func:`facegeo.flow.alignment_flow` (the reference shape
+      moved from the reference pose to the target's), as a displacement (source - destination)
+      on the target image grid, where the reference photo is sampled;
+    - ``warped_reference.png``: the reference photo warped by that map into the target's pose.
+
+    In the ``.flo`` files pixels without a flow (outside the face, hidden in the source) hold
+    :data:`UNKNOWN_FLOW`; the pictures draw them black.
+    """
+    from ..flow import alignment_flow, expression_flow, write_flo
+    from ..imageops import map_to_flow, warp
+    from ..viz import flow_to_color, save_png, to_rgb
+
+    size = target_image.shape[:2]
+    t, r = joint.target, joint.reference
+    eflow, emask = expression_flow(t.vertices, r.vertices, faces, t.camera, size)
+    amap, avalid = alignment_flow(r.vertices, faces, r.camera, t.camera, size)
+    aflow = np.where(avalid[..., None], map_to_flow(np.where(avalid[..., None], amap, 0)), 0).astype(np.float32)
+    write_flo(out / "expression_flow.flo", np.where(emask[..., None], eflow, UNKNOWN_FLOW).astype(np.float32))
+    write_flo(out / "alignment_flow.flo", np.where(avalid[..., None], aflow, UNKNOWN_FLOW).astype(np.float32))
+    save_png(out / "expression_flow.png", flow_to_color(eflow, mask=emask))
+    save_png(out / "alignment_flow.png", flow_to_color(aflow, mask=avalid))
+    warped = warp(to_rgb(reference_image), np.where(avalid[..., None], amap, np.float32(-1000.0)), border="constant")
+    save_png(out / "warped_reference.png", warped)
+    return ["expression_flow.flo", "expression_flow.png", "alignment_flow.flo", "alignment_flow.png",
+            "warped_reference.png"]
+
+
 def run(args) -> int:
     from ..landmarks.detect import load_image
     from ..models import PCAModel, TensorModel
@@ -177,12 +214,16 @@ def run(args) -> int:
         joint = fit_joint(x, xr, models, definition, **pca_kw)
     files = _write_one(out, "target_", image, joint.target, faces, x, definition)
     files += _write_one(out, "reference_", ref, joint.reference, faces, xr, definition)
+    files += write_flows(out, joint, faces, image, ref)
     _write_json(out / "fit.json", {
         "target_image": str(args.image), "reference_image": str(args.reference), "model_source": args.model,
         "pair": list(joint.pair), "pair_errors_px": joint.pair_errors, "rms_px": joint.rms,
         "identity": joint.identity.tolist(), "iterations": joint.iterations, "converged": joint.converged,
         "target": result_json(joint.target, x), "reference": result_json(joint.reference, xr),
-        "note": "expression flow: project target_model.ply - reference_model.ply with the target camera "
-                "(facegeo.flow.forward_flow)"})
+        "flows": {"expression_flow": "expression_flow.flo: reference_model.ply - target_model.ply seen by the "
+                                     "target camera, displacement on the target image (facegeo.flow.expression_flow)",
+                  "alignment_flow": "alignment_flow.flo: reference photo -> target pose, displacement "
+                                    "(source - destination) on the target image (facegeo.flow.alignment_flow)",
+                  "unknown_value": UNKNOWN_FLOW}})
     print(f"pair {joint.pair[0]} / {joint.pair[1]}: rms {joint.rms:.2f} px; wrote fit.json {' '.join(files)} to {out}")
     return 0

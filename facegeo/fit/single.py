@@ -324,6 +324,13 @@ def _matrix(cp) -> np.ndarray:
                      [-s * (sr * cy + cr * s_p * sy), -s * cr * c_p, -s * (sr * sy - cr * s_p * cy), cp[5]]])
 
 
+def _posv(a, b, overwrite_a=False):
+    """LAPACK ``dposv`` (Cholesky solve of a symmetric positive definite system): ``(c, x, info)``."""
+    from scipy.linalg import lapack
+
+    return lapack.dposv(a, b, overwrite_a=overwrite_a)
+
+
 def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
              theta0: np.ndarray, *, rematch: bool = False, max_iterations: int = 100) -> np.ndarray:
     """Levenberg-Marquardt over every photo's camera (rotation, scale, translation) and the
@@ -343,13 +350,24 @@ def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.n
     n_p = len(photos)
     d = len(theta0)
     npar = 6 * n_p + d
-    sws = [np.repeat(np.sqrt(ph.w) / ph.camera.scale, 2) for ph in photos]
-    n_data = sum(2 * len(ph.x) for ph in photos)
+    # per-photo residual weights sqrt(w) / s as (k, 2), the scale held at its value at the start
+    sws = [np.repeat(np.sqrt(ph.w) / ph.camera.scale, 2).reshape(-1, 2) for ph in photos]
+    sizes = [len(ph.x) for ph in photos]
+    offsets = np.concatenate([[0], np.cumsum(sizes)]) * 2
+    n_data = int(offsets[-1])
     every = np.arange(len(photos[0].rows.cand)) if photos else None
+    # the prior enters through its normal equations (the same J^T J and J^T r as its rows would give)
+    prior_rows = np.asarray(prior_rows, dtype=np.float64)
+    prior_rhs = np.asarray(prior_rhs, dtype=np.float64)
+    hp = prior_rows.T @ prior_rows
+    gp = prior_rows.T @ prior_rhs
+    jac = np.zeros((n_data, npar))          # data rows; every photo fills only its own blocks
+    r = np.empty(n_data)
+    th_block = slice(6 * n_p, npar)
 
     cache: dict = {}
 
-    def model_at(i, th, rows):
+    def raw_model_at(i, th, rows):
         lin = linear[i]
         if callable(lin):
             return lin(th, every if rows is None else rows)
@@ -361,81 +379,101 @@ def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.n
             hit = cache[key] = (lin[0][rows], lin[1][rows])
         return hit[0] + hit[1] @ th, hit[1]
 
-    def evaluate(p, with_jac):
-        th = p[6 * n_p:]
-        r = np.empty(n_data + len(prior_rows))
-        jac = np.zeros((len(r), npar)) if with_jac else None
-        o = 0
+    # The cameras' translations are solved for as the image position of each photo's landmark
+    # centroid (at the start), not of the model origin: a pitch about the origin (near the ears)
+    # moves the face almost like a vertical shift, a near-degenerate pair that makes the solve
+    # creep along a valley. Points relative to the centroid decouple them; the optimum is the same.
+    centres = [raw_model_at(i, np.asarray(theta0, dtype=np.float64), ph.sel)[0].mean(0)
+               for i, ph in enumerate(photos)]
+
+    def model_at(i, th, rows):
+        X, jx = raw_model_at(i, th, rows)
+        return X - centres[i], jx
+
+    def cost_of(p):
+        """Data residuals (into ``r``) and the total cost at ``p``."""
+        th = p[th_block]
+        for i, ph in enumerate(photos):
+            X, _ = model_at(i, th, ph.sel)
+            m = _matrix(p[6 * i:6 * i + 6])
+            proj = X @ m[:, :3].T + m[:, 3]
+            r[offsets[i]:offsets[i + 1]] = ((proj - ph.x) * sws[i]).ravel()
+        rp = prior_rows @ th - prior_rhs
+        return float(r @ r + rp @ rp)
+
+    def normal(p):
+        """``(J^T J, J^T r)`` at ``p`` (``r`` must hold the residuals at ``p``)."""
+        th = p[th_block]
         for i, ph in enumerate(photos):
             cp = p[6 * i:6 * i + 6]
             X, jx = model_at(i, th, ph.sel)
             k = len(X)
-            if with_jac:
-                mats = rotation_and_derivatives(cp[0], cp[1], cp[2])[:, :2, :] * (np.exp(cp[3]) * _FLIP2[:, None])
-                xm = np.einsum("kj,mij->kim", X, mats)            # (k, 2, 4): d/dangles, and R X (= d/dlog s)
-                proj = xm[:, :, 3] + cp[4:6]
-                block = np.zeros((k, 2, npar))
-                block[:, :, 6 * i:6 * i + 4] = xm
-                block[:, 0, 6 * i + 4] = 1.0
-                block[:, 1, 6 * i + 5] = 1.0
-                block[:, :, 6 * n_p:] = np.einsum("ij,kjd->kid", mats[3], jx)
-                jac[o:o + 2 * k] = block.reshape(2 * k, npar) * ph_sw[i][:, None]
-            else:
-                m = _matrix(cp)
-                proj = X @ m[:, :3].T + m[:, 3]
-            r[o:o + 2 * k] = (proj - ph.x).ravel() * ph_sw[i]
-            o += 2 * k
-        r[o:] = prior_rows @ th - prior_rhs
-        if with_jac:
-            jac[o:, 6 * n_p:] = prior_rows
-        return r, jac
+            mats = rotation_and_derivatives(cp[0], cp[1], cp[2])[:, :2, :] * (math.exp(cp[3]) * _FLIP2[:, None])
+            xm = (X @ mats.reshape(8, 3).T).reshape(k, 4, 2)   # d/dangles, and R X (= d/dlog s)
+            sw = sws[i]
+            blk = jac[offsets[i]:offsets[i + 1]].reshape(k, 2, npar)
+            blk[:, :, 6 * i:6 * i + 4] = xm.transpose(0, 2, 1) * sw[:, :, None]
+            blk[:, 0, 6 * i + 4] = sw[:, 0]
+            blk[:, 1, 6 * i + 5] = sw[:, 1]
+            blk[:, :, th_block] = np.matmul(mats[3], jx) * sw[:, :, None]
+        jtj = jac.T @ jac
+        jtj[th_block, th_block] += hp
+        jtr = jac.T @ r
+        jtr[th_block] += hp @ th - gp
+        return jtj, jtr
 
     def do_rematch(p):
-        th = p[6 * n_p:]
+        th = p[th_block]
         changed = False
         for i, ph in enumerate(photos):
             changed |= ph.rematch(model_at(i, th, None)[0], _matrix(p[6 * i:6 * i + 6]))
         return changed
 
-    ph_sw = sws
     diag_idx = np.diag_indices(npar)
     p = np.concatenate([*(camera_params(ph.camera) for ph in photos), theta0])
-    r, _ = evaluate(p, False)
-    cost = float(r @ r)
+    for i in range(n_p):                                   # translation of the centroid
+        p[6 * i + 4:6 * i + 6] += _matrix(p[6 * i:6 * i + 6])[:, :3] @ centres[i]
+    cost = cost_of(p)
     mu = 1e-3
     for _ in range(max_iterations):
-        _, j = evaluate(p, True)
-        jtj = j.T @ j
-        jtr = j.T @ r
+        cost_of(p)                                         # r at p (a rejected try overwrote it)
+        jtj, jtr = normal(p)
         diag = np.maximum(np.diag(jtj), 1e-12)
         while True:
-            try:
-                a = jtj.copy()
-                a[diag_idx] += mu * diag
-                step = np.linalg.solve(a, -jtr)
-            except np.linalg.LinAlgError:
-                mu *= 10
-                continue
+            a = jtj.copy()
+            a[diag_idx] += mu * diag
+            _, step, info = _posv(a, -jtr, overwrite_a=True)   # Cholesky: a is positive definite
+            if info != 0 or not np.all(np.isfinite(step)):
+                if mu > 1e12:                                    # give up: no step
+                    step = np.zeros(npar)
+                else:
+                    mu *= 10
+                    continue
             q = p + step
-            rq, _ = evaluate(q, False)
-            cq = float(rq @ rq)
+            cq = cost_of(q)
             if cq <= cost or mu > 1e12:
                 break
             mu *= 10
         if cq > cost:
             break
         done = (cost - cq) <= _RTOL * max(cost, 1e-30) or np.linalg.norm(step) <= _XTOL * (np.linalg.norm(p) + _XTOL)
-        p, r, cost = q, rq, cq
-        mu = max(mu / 10, 1e-12)
+        # damping from the gain ratio (actual / predicted decrease, Nielsen's rule): near-degenerate
+        # directions (pitch, vertical shift and shape trade off) otherwise make Gauss-Newton
+        # steps overshoot and oscillate, accepted but with little gain
+        predicted = -float(step @ (2 * jtr + jtj @ step))
+        rho = (cost - cq) / predicted if predicted > 0 else 0.0
+        mu = max(mu * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
+        p, cost = q, cq
         if rematch and do_rematch(p):
-            r, _ = evaluate(p, False)
-            cost = float(r @ r)
+            cost = cost_of(p)
             done = False
         if done:
             break
     for i, ph in enumerate(photos):
-        ph.camera = camera_from_params(p[6 * i:6 * i + 6])
-    return p[6 * n_p:]
+        cp = p[6 * i:6 * i + 6].copy()
+        cp[4:6] -= _matrix(cp)[:, :3] @ centres[i]
+        ph.camera = camera_from_params(cp)
+    return p[th_block]
 
 
 def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
