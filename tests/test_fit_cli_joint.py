@@ -96,3 +96,20 @@ def test_joint_cli_writes_flows_that_match_the_truth(scene):
     err_raw = np.abs(rr.image[inner].astype(float) - rt.image[inner].astype(float)).mean()
     assert err_warped < 0.6 * err_raw, (err_warped, err_raw)
     assert np.all(warped[~aknown] == 0)
+
+
+def test_fit_cli_mesh_screenshot_shows_the_fitted_pair(scene):
+    import cv2
+
+    from facegeo.cli import main
+
+    corpus, tmp, _ = scene
+    out = tmp / "out_view"
+    assert main(["fit", str(tmp / "t.png"), str(tmp / "r.png"), "--joint", "--landmarks", str(tmp / "t.pts"),
+                 "--reference-landmarks", str(tmp / "r.pts"), "-o", str(out), "--mesh-screenshot"]) == 0
+    img = cv2.imread(str(out / "mesh_view.png"))
+    assert img is not None
+    non_white = (img < 240).any(axis=2)
+    assert non_white.mean() > 0.1  # two meshes on a white background
+    # the right half (reference fit, coloured by displacement) is not blank either
+    assert non_white[:, img.shape[1] // 2:].mean() > 0.05

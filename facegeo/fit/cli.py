@@ -18,6 +18,21 @@ UNKNOWN_FLOW = 1e10
 """Value written to ``.flo`` files where a flow is undefined (Middlebury: |value| > 1e9 = unknown)."""
 
 
+def _mesh_view(args, out: Path, vertices, vertices_b, faces, definition) -> list[str]:
+    """pyvista view of the fitted mesh (or target/reference pair, displacement as colour)."""
+    from ..inspect import screenshot_meshes, show_meshes
+
+    kw = dict(landmarks=definition.inner, contour=definition.contour_vertices,
+              title="fitted mesh" if vertices_b is None else "A: target fit, B: reference fit")
+    written = []
+    if args.mesh_screenshot:
+        screenshot_meshes(out / "mesh_view.png", vertices, faces, vertices_b, **kw)
+        written.append("mesh_view.png")
+    if args.show:
+        show_meshes(vertices, faces, vertices_b, **kw)
+    return written
+
+
 def register(parser) -> None:
     parser.add_argument("image", help="photo (the target with --joint)")
     parser.add_argument("reference", nargs="?", help="second photo of the same person (with --joint)")
@@ -32,6 +47,9 @@ def register(parser) -> None:
     parser.add_argument("--prior", type=float, default=None,
                         help="shape prior weight, mm^2 (default: the fit's own, 0.5 for PCA models, 10 for a tensor)")
     parser.add_argument("-o", "--output", required=True, help="output folder")
+    parser.add_argument("--show", action="store_true", help="open the fitted mesh(es) in pyvista (needs a display)")
+    parser.add_argument("--mesh-screenshot", action="store_true",
+                        help="write mesh_view.png: the fitted mesh(es) in pyvista, off screen")
 
 
 def resolve_model(spec: str):
@@ -200,6 +218,7 @@ def run(args) -> int:
         data = {"image": str(args.image), "model_source": args.model, **result_json(result, x)}
         files = _write_one(out, "fit_", image, result, faces, x, definition)
         _write_json(out / "fit.json", data)
+        files += _mesh_view(args, out, result.vertices, None, faces, definition)
         print(f"model {result.model_name}: rms {result.rms:.2f} px, yaw {np.degrees(result.camera.yaw):.1f} deg, "
               f"{result.iterations} iterations; wrote fit.json {' '.join(files)} to {out}")
         return 0
@@ -215,6 +234,7 @@ def run(args) -> int:
     files = _write_one(out, "target_", image, joint.target, faces, x, definition)
     files += _write_one(out, "reference_", ref, joint.reference, faces, xr, definition)
     files += write_flows(out, joint, faces, image, ref)
+    files += _mesh_view(args, out, joint.target.vertices, joint.reference.vertices, faces, definition)
     _write_json(out / "fit.json", {
         "target_image": str(args.image), "reference_image": str(args.reference), "model_source": args.model,
         "pair": list(joint.pair), "pair_errors_px": joint.pair_errors, "rms_px": joint.rms,
