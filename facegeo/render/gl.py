@@ -237,6 +237,16 @@ void main() {
 MAX_TRIANGLES = (1 << 24) - 2
 
 
+def _exact_raster_state(GL) -> None:
+    """GL state for exact single-sample passes: no multisampling, blending or dithering; z-test LESS."""
+    GL.glDisable(GL.GL_MULTISAMPLE)
+    GL.glDisable(GL.GL_BLEND)
+    GL.glDisable(GL.GL_DITHER)
+    GL.glEnable(GL.GL_DEPTH_TEST)
+    GL.glDepthFunc(GL.GL_LESS)
+    GL.glDepthMask(GL.GL_TRUE)
+
+
 class _IdPass:
     """GL objects of the id pass for one context and size (created with that context current)."""
 
@@ -280,12 +290,7 @@ class _IdPass:
         w, h = self.width, self.height
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo)
         GL.glViewport(0, 0, w, h)
-        GL.glDisable(GL.GL_MULTISAMPLE)
-        GL.glDisable(GL.GL_BLEND)
-        GL.glDisable(GL.GL_DITHER)
-        GL.glEnable(GL.GL_DEPTH_TEST)
-        GL.glDepthFunc(GL.GL_LESS)
-        GL.glDepthMask(GL.GL_TRUE)
+        _exact_raster_state(GL)
         if cull_back:
             # Positive image-space area (y down) turns clockwise in window space (y up).
             GL.glEnable(GL.GL_CULL_FACE)
@@ -515,13 +520,8 @@ class _MapPass:
         w, h = self.width, self.height
         self._upload(src, dst, faces)
         GL.glViewport(0, 0, w, h)
-        GL.glDisable(GL.GL_MULTISAMPLE)
-        GL.glDisable(GL.GL_BLEND)
-        GL.glDisable(GL.GL_DITHER)
+        _exact_raster_state(GL)
         GL.glDisable(GL.GL_CULL_FACE)
-        GL.glEnable(GL.GL_DEPTH_TEST)
-        GL.glDepthFunc(GL.GL_LESS)
-        GL.glDepthMask(GL.GL_TRUE)
         # pass 1: depth of the source view
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.depth_fbo)
         GL.glClearDepth(1.0)
