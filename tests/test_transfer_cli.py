@@ -121,3 +121,26 @@ def test_face_index_out_of_range_on_a_real_photo(tmp_path, capsys):
     img = str(data / "faces" / "image_0010.png")
     assert main(["transfer", img, img, "-o", str(tmp_path / "o.png"), "--face-index", "3"]) == 2
     assert "out of range" in capsys.readouterr().err
+
+
+def test_reference_of_another_size(pair, tmp_path):
+    """Photos of different sizes share no pixel grid; the result has the target's size."""
+    import cv2
+
+    from facegeo.imageio import load_image
+    from facegeo.landmarks import read_landmarks, write_landmarks
+    from facegeo.viz import save_png
+
+    ref = load_image(pair["reference"])
+    big = cv2.copyMakeBorder(ref, 10, 54, 30, 14, cv2.BORDER_CONSTANT)  # 320 x 300, face shifted
+    ref_path = save_png(tmp_path / "ref_big.png", big)
+    pts = write_landmarks(tmp_path / "ref_big.pts", read_landmarks(pair["reference_pts"]) + (30, 10))
+    out = tmp_path / "o.png"
+    args = _args(pair, out)
+    args[2], args[8] = str(ref_path), str(pts)
+    assert main(args) == 0
+    res, same = load_image(out), tmp_path / "same.png"
+    assert res.shape == load_image(pair["target"]).shape
+    assert main(_args(pair, same)) == 0
+    # the same transfer as with the unpadded reference, up to resampling
+    assert np.abs(res.astype(int) - load_image(same)).mean() < 1.0
