@@ -144,3 +144,32 @@ def test_reference_of_another_size(pair, tmp_path):
     assert main(_args(pair, same)) == 0
     # the same transfer as with the unpadded reference, up to resampling
     assert np.abs(res.astype(int) - load_image(same)).mean() < 1.0
+
+
+def test_several_faces_largest_by_default_face_index_picks_another(tmp_path):
+    pytest.importorskip("dlib")
+    import cv2
+
+    from facegeo.imageio import load_image
+    from facegeo.paths import shared_data_dir
+    from facegeo.viz import save_png
+
+    data = shared_data_dir()
+    if data is None or not (data / "faces" / "image_0002.png").is_file():
+        pytest.skip("shared data (faces/image_0002.png) not available")
+    face = load_image(data / "faces" / "image_0002.png")  # 300 x 450, one face
+    small = cv2.resize(face, None, fx=0.7, fy=0.7, interpolation=cv2.INTER_AREA)
+    canvas = np.full((face.shape[0], face.shape[1] + small.shape[1], 3), 200, np.uint8)
+    canvas[:, : face.shape[1]] = face
+    canvas[: small.shape[0], face.shape[1]:] = small
+    target = save_png(tmp_path / "two.png", canvas)
+    reference = save_png(tmp_path / "ref.png", np.ascontiguousarray(face[:, ::-1]))  # mirrored: another mouth
+    changed = {}
+    for index in (None, 1):
+        out = tmp_path / f"o{index}.png"
+        extra = [] if index is None else ["--face-index", str(index)]
+        assert main(["transfer", str(target), str(reference), "-o", str(out), "--mode", "2d", *extra]) == 0
+        diff = np.abs(load_image(out).astype(int) - canvas).sum(axis=2) > 30
+        changed[index] = (diff[:, : face.shape[1]].sum(), diff[:, face.shape[1]:].sum())
+    assert changed[None][0] > 50 and changed[None][1] == 0  # largest face (left) by default
+    assert changed[1][1] > 50 and changed[1][0] == 0        # --face-index 1: the smaller one
