@@ -2,7 +2,8 @@
 
 ``facegeo demo --out DIR`` writes, into DIR:
 
-- ``contact_sheet.png``: every corpus identity (rows) x expression (columns), shaded, frontal;
+- ``contact_sheet.png``: every corpus identity (rows) x expression (columns), shaded, frontal,
+  plus a column "eyes closed*" from the generator (lids closed; not a corpus expression);
 - ``contact_sheet_albedo.png``: the same, unlit albedo;
 - ``posed_*.png``: a few posed scenes with the ground-truth landmarks drawn on them;
 - ``inspect_neutral_smile.png``: pyvista view of neutral vs smile (displacement as colour);
@@ -45,14 +46,20 @@ def label_grid(images, row_labels, col_labels, *, pad: int = 4) -> np.ndarray:
     return sheet
 
 
+EYES_CLOSED = {"lid_close_left": 1.0, "lid_close_right": 1.0}
+
+
 def contact_sheet(corpus, *, size: int = 128, shading: str = "shaded", backend: str = "auto",
-                  identities=None, progress: bool = True) -> np.ndarray:
+                  identities=None, eyes_closed: bool = True, progress: bool = True) -> np.ndarray:
     """Render every (identity, expression) of ``corpus`` frontally; returns the labelled sheet (uint8 RGB).
 
     All cells share one camera (the mean neutral face framed at ``fill=0.9``), so sizes compare.
+    With ``eyes_closed`` a last column shows each identity with both lids closed, made by the
+    generator from the identity's parameters (not a corpus expression; labelled with a star).
     """
     from .camera import framing_camera
     from .render import render_face
+    from .synth import IdentityParams, face_mesh
 
     identities = list(identities or corpus.identities)
     mean_neutral = np.mean([corpus.vertices(i, "neutral") for i in identities], axis=0)
@@ -64,12 +71,17 @@ def contact_sheet(corpus, *, size: int = 128, shading: str = "shaded", backend: 
             r = render_face(corpus.vertices(ident, expr), corpus.faces, corpus.colors(ident, expr),
                             camera, size, shading=shading, backend=backend, background=(255, 255, 255))
             row.append(r.image)
+        if eyes_closed:
+            params = IdentityParams.from_json(corpus.metadata["identity_params"][ident])
+            v, col = face_mesh(params, EYES_CLOSED)
+            row.append(render_face(v, corpus.faces, col, camera, size, shading=shading, backend=backend,
+                                   background=(255, 255, 255)).image)
         rows.append(row)
         if progress:
             print(f"\r[demo] contact sheet ({shading}): {k + 1}/{len(identities)} identities", end="", file=sys.stderr)
     if progress:
         print(file=sys.stderr)
-    return label_grid(rows, identities, list(corpus.expressions))
+    return label_grid(rows, identities, list(corpus.expressions) + (["eyes closed*"] if eyes_closed else []))
 
 
 def posed_scenes(corpus, out: Path, *, size: int = 512, backend: str = "auto") -> list[Path]:
