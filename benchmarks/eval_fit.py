@@ -9,7 +9,8 @@ corpus expressions) and ``mixed`` (random convex mixtures of two or three corpus
 control weights). Validation scenes use seeds 3000+k, test scenes 1000+k, for both kinds.
 
 1. For each method (two independent single fits, the joint fit over every expression pair, the
-   tensor joint fit) the prior weight (tensor: identity and expression priors) is chosen from a
+   tensor joint fit, the joint fit of linear mixtures of the per-expression models) the prior
+   weight (tensor: identity and expression priors; mixture: identity and mixture priors) is chosen from a
    small grid by the mean flow error (fraction of the true flow magnitude) over all validation
    scenes at 1 px landmark noise. Never per test scene.
 2. With those priors every method is scored on the test scenes at 0, 1 and 2 px noise: pose
@@ -43,11 +44,14 @@ NOISE = (0.0, 1.0, 2.0)
 VALIDATION_NOISE = 1.0
 PCA_GRID = (0.02, 0.1, 0.5, 2.0, 8.0, 32.0, 128.0, 512.0)
 TENSOR_GRID = tuple(itertools.product((0.1, 1.0, 10.0, 100.0), (1.0, 10.0, 100.0, 1000.0)))
+MIXTURE_GRID = tuple(itertools.product((0.03, 0.1, 0.3, 1.0), (0.01, 0.1, 1.0, 10.0)))
 
 
 def grid(method: str) -> list[dict]:
     if method == "tensor":
         return [{"prior_identity": a, "prior_expression": b} for a, b in TENSOR_GRID]
+    if method == "mixture":
+        return [{"prior": a, "prior_mixture": b} for a, b in MIXTURE_GRID]
     return [{"prior": p} for p in PCA_GRID]
 
 
@@ -68,11 +72,14 @@ def scenes(corpus, seeds) -> list:
 
 
 def run(method, priors, scene_list, sigma, corpus, models, tensor) -> list[dict]:
+    """Scores of every scene, each with ``seconds``: the time of the fit alone."""
     out = []
     for sc in scene_list:
         xt, xr = noisy_landmarks(sc, sigma)
+        t0 = time.perf_counter()
         ft, fr = fit_scene(method, xt, xr, models, tensor, corpus.landmarks, priors)
-        out.append(score(sc, ft, fr, corpus.faces))
+        dt = time.perf_counter() - t0
+        out.append({**score(sc, ft, fr, corpus.faces), "seconds": dt})
     return out
 
 
@@ -106,7 +113,7 @@ def evaluate(test, chosen, corpus, models, tensor) -> dict:
     return table
 
 
-def format_report(table, chosen, n_test, n_val, seconds) -> str:
+def format_report(table, chosen, n_test, n_val, seconds, fit_ms) -> str:
     lines = [f"# Fit evaluation against ground truth ({n_test} test identities x {len(KINDS)} kinds, "
              f"priors from {n_val} validation identities x {len(KINDS)} kinds at {VALIDATION_NOISE:g} px)", "",
              "Command: `python benchmarks/eval_fit.py" + (f" --test {n_test} --validation {n_val}`" if
@@ -125,9 +132,10 @@ def format_report(table, chosen, n_test, n_val, seconds) -> str:
         return float(np.mean([table[s, kind, method]["flow"] for s in NOISE]))
 
     lines += ["", "Flow error over the noise levels, relative to the single fits (mean / mean): " + "; ".join(
-        f"{kind}: joint {over_noise(kind, 'joint') / over_noise(kind, 'single'):.2f}, "
-        f"tensor {over_noise(kind, 'tensor') / over_noise(kind, 'single'):.2f}" for kind in KINDS),
-        "", f"Runtime {seconds:.0f} s."]
+        f"{kind}: " + ", ".join(f"{m} {over_noise(kind, m) / over_noise(kind, 'single'):.2f}" for m in METHODS
+                                if m != "single") for kind in KINDS),
+        "", "Time per fit of a scene (mean over the test scenes at 1 px, fit only): " + ", ".join(
+            f"{m} {1000 * fit_ms[m]:.0f} ms" for m in METHODS), "", f"Runtime {seconds:.0f} s."]
     return "\n".join(lines) + "\n"
 
 
@@ -143,7 +151,8 @@ def main(argv=None) -> int:
     test = scenes(corpus, range(1000, 1000 + args.test))
     chosen = choose_priors(validation, corpus, models, tensor)
     table = evaluate(test, chosen, corpus, models, tensor)
-    report = format_report(table, chosen, args.test, args.validation, time.perf_counter() - t0)
+    fit_ms = {m: float(np.mean([table[1.0, k, m]["seconds"] for k in KINDS])) for m in METHODS}
+    report = format_report(table, chosen, args.test, args.validation, time.perf_counter() - t0, fit_ms)
     print(report)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(report)

@@ -6,8 +6,9 @@ A reduced run of ``benchmarks/eval_fit.py`` (same scenes and metrics, from
 ``mixed``: convex mixtures of corpus expressions' controls), two photos each at 512 x 512, yaw
 within +-30 and pitch within +-10 deg; the renderer's ground-truth landmarks plus Gaussian noise
 of 0, 1 and 2 px. Methods: two independent single fits (model selection), the joint fit
-(Algorithm 7, every expression pair) and the tensor joint fit, each with the priors the
-benchmark chose on separate validation scenes (constants below, never tuned on these scenes).
+(Algorithm 7, every expression pair), the tensor joint fit and the joint fit of convex mixtures
+of the per-expression models (``fit_joint_mixture``), each with the priors the benchmark chose
+on separate validation scenes (constants below, never tuned on these scenes).
 
 Per noise level and kind it prints pose error (deg), mesh error after similarity alignment (mm)
 and the expression-flow error (mean EPE over the face region) as a fraction of the mean true
@@ -19,9 +20,14 @@ flow magnitude, and checks:
   these four identities it measured 0.62, on the benchmark's eight 0.48);
 - pose error below 2.5 deg and mesh error below that of the corpus mean shape, for every fit.
 - mixed expressions, which no per-expression model represents: the tensor fit's flow error is
-  below the per-expression joint fit's. (The per-expression joint fit stays near 0.57 of the
-  true magnitude there, 0.7-0.8 times the single fits: the 0.20 and 0.6x goals do not hold
-  for it on mixtures; the test prints the measured values.)
+  below the per-expression joint fit's, and the mixture fit's below both and at most 0.6 times
+  the single fits' (mean over the noise levels);
+- the mixture fit on pure expressions: at 1 px at most 0.20 of the true magnitude, like the
+  per-expression joint fit.
+
+Not asserted, printed: the mixture fit's 1 px flow error on mixed scenes against the 0.20
+goal (on the benchmark's eight test identities it measured 0.25: missed; its 0 px error, the
+model's floor for unseen identities, is 0.18 there).
 
 Run with ``-s`` to see the table.
 """
@@ -35,7 +41,8 @@ TEST_SEEDS = range(1000, 1004)
 NOISE = (0.0, 1.0, 2.0)
 # chosen by `python benchmarks/eval_fit.py` (validation seeds 3000-3003, both kinds, 1 px noise):
 PRIORS = {"single": {"prior": 128.0}, "joint": {"prior": 0.1},
-          "tensor": {"prior_identity": 1.0, "prior_expression": 100.0}}
+          "tensor": {"prior_identity": 1.0, "prior_expression": 100.0},
+          "mixture": {"prior": 0.1, "prior_mixture": 0.01}}
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +91,7 @@ def test_fits_against_ground_truth(setup):
     print("noise px | kind  | fit    | pose err deg | mesh err mm | flow EPE px (true px) | EPE/true | / single")
     for (sigma, kind, method), r in table.items():
         ratio = r["flow"] / table[sigma, kind, "single"]["flow"]
-        print(f"{sigma:8.1f} | {kind:<5} | {method:<6} | {r['pose']:12.2f} | {r['mesh']:11.2f} | "
+        print(f"{sigma:8.1f} | {kind:<5} | {method:<7} | {r['pose']:12.2f} | {r['mesh']:11.2f} | "
               f"{r['epe']:6.2f} ({r['gtflow']:5.2f})        | {r['flow']:8.3f} | {ratio:.2f}")
 
     def mean_flow(kind, method):
@@ -104,3 +111,10 @@ def test_fits_against_ground_truth(setup):
     assert table[1.0, "pure", "joint"]["flow"] <= 0.20, table[1.0, "pure", "joint"]
     # continuous expressions: the tensor handles mixtures no per-expression model holds
     assert mean_flow("mixed", "tensor") < mean_flow("mixed", "joint")
+    # convex mixtures of the per-expression models: best on mixtures, as good as the joint fit on pure
+    mix = table[1.0, "mixed", "mixture"]["flow"]
+    print(f"mixture fit at 1 px: pure {table[1.0, 'pure', 'mixture']['flow']:.3f}, mixed {mix:.3f} "
+          f"(0.20 goal {'holds' if mix <= 0.20 else 'fails'} on mixed)")
+    assert mean_flow("mixed", "mixture") < min(mean_flow("mixed", "tensor"), mean_flow("mixed", "joint"))
+    assert mean_flow("mixed", "mixture") <= 0.6 * mean_flow("mixed", "single")
+    assert table[1.0, "pure", "mixture"]["flow"] <= 0.20, table[1.0, "pure", "mixture"]

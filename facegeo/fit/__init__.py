@@ -2,12 +2,13 @@
 
 Single image: :func:`fit_single` (thesis Algorithm 6, model selection over per-expression
 models). Two photos of one person: :func:`fit_joint` (Algorithm 7, shared identity over the
-training subjects) and :func:`fit_joint_tensor` (3-mode tensor model, continuous expressions).
+training subjects), :func:`fit_joint_tensor` (3-mode tensor model, continuous expressions) and
+:func:`fit_joint_mixture` (a convex mixture of the per-expression models per photo, shared identity).
 """
 
 from .cameras import affine_to_weak_perspective, estimate_affine, estimate_camera, refine_camera
-from .joint import JointFitResult, fit_joint, fit_joint_tensor, fit_tensor
+from .joint import JointFitResult, fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor
 from .single import FitResult, fit_single
 
-__all__ = ["FitResult", "fit_single", "JointFitResult", "fit_joint", "fit_joint_tensor", "fit_tensor",
+__all__ = ["FitResult", "fit_single", "JointFitResult", "fit_joint", "fit_joint_tensor", "fit_joint_mixture", "fit_tensor",
            "estimate_affine", "affine_to_weak_perspective", "estimate_camera", "refine_camera"]

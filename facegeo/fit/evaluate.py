@@ -12,7 +12,9 @@ restricted to the pixels inside the hull of the target's landmarks. Kinds:
 
 Methods (:data:`METHODS`): ``"single"`` (two independent :func:`~facegeo.fit.fit_single` with
 model selection, the thesis's baseline), ``"joint"`` (:func:`~facegeo.fit.fit_joint`, every
-expression pair), ``"tensor"`` (:func:`~facegeo.fit.fit_joint_tensor`). Metrics per scene
+expression pair), ``"tensor"`` (:func:`~facegeo.fit.fit_joint_tensor`), ``"mixture"``
+(:func:`~facegeo.fit.joint.fit_joint_mixture`: each photo a convex mixture of the per-expression
+models, one shared identity). Metrics per scene
 (:func:`score`): pose error (deg, largest of the yaw / pitch / roll errors, mean over the two
 photos), mesh error (mm, RMS vertex distance after a similarity alignment, mean over the two
 photos) and the flow error: mean end-point error (px) of the fitted expression flow against the
@@ -31,7 +33,7 @@ __all__ = ["View", "Scene", "KINDS", "METHODS", "make_scene", "noisy_landmarks",
            "similarity_rms", "pose_error", "hull_mask"]
 
 KINDS = ("pure", "mixed")
-METHODS = ("single", "joint", "tensor")
+METHODS = ("single", "joint", "tensor", "mixture")
 
 
 @dataclass(frozen=True)
@@ -152,15 +154,18 @@ def fit_scene(method: str, landmarks_target, landmarks_reference, models: dict, 
     """``(target FitResult, reference FitResult)`` of one method.
 
     ``priors``: ``{"prior": w}`` for single / joint, ``{"prior_identity": a, "prior_expression": b}``
-    for the tensor.
+    for the tensor, ``{"prior": w, "prior_mixture": m}`` for the mixture.
     """
     from . import fit_joint, fit_joint_tensor, fit_single
+    from .joint import fit_joint_mixture
 
     if method == "single":
         return (fit_single(landmarks_target, models, definition, **priors),
                 fit_single(landmarks_reference, models, definition, **priors))
     if method == "joint":
         j = fit_joint(landmarks_target, landmarks_reference, models, definition, **priors)
+    elif method == "mixture":
+        j = fit_joint_mixture(landmarks_target, landmarks_reference, models, definition, **priors)
     elif method == "tensor":
         if tensor is None:
             raise InputError("method 'tensor' needs a TensorModel")

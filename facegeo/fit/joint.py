@@ -26,6 +26,13 @@ then each beta with gamma fixed, each step jointly with the cameras, see
 on all coefficients and cameras together with jaw re-matching. Priors are Gaussian on the
 coefficients with the mean and spread of the training identities / expressions (Eqs. 4.4-4.5
 with the correction of Eq. 4.11: ``+ lambda_gamma`` on the identity block).
+
+Linear mixture (:func:`fit_joint_mixture`, chapter 4's "general linear mixture of expressions
+and identities" with the per-expression models): photo ``p`` is ``sum_e a_pe (m_e + S_e gamma)``
+with weights ``a_p`` on the simplex (sum one, non-negative) and one shared ``gamma``. It spans
+what the full-rank tensor spans, but the weights have no scale gauge (the tensor's
+``beta -> c beta, gamma -> gamma / c`` is fixed only by its Gaussian priors, which pull every
+fit towards the average training expression) and pure expressions are corners of the simplex.
 """
 
 from __future__ import annotations
@@ -37,15 +44,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, UnknownNameError
-from ..landmarks.definition import LandmarkDefinition
+from ..landmarks.definition import N_JAW, LandmarkDefinition
 from ..models.pca import PCAModel
 from ..models.tensor import TensorModel
 from .single import (FitResult, Photo, alternate, check_landmarks, check_weights, finish, fit_single,
                      landmark_rows, lm_solve, normal_equations, solve_spd)
 
-__all__ = ["JointFitResult", "fit_joint", "fit_joint_tensor", "fit_tensor", "joint_energy", "solve_identity"]
+__all__ = ["JointFitResult", "fit_joint", "fit_joint_mixture", "fit_joint_tensor", "fit_tensor", "joint_energy",
+           "solve_identity"]
 
 _RIDGE = 1e-6
+_NEG_TOL = 1e-3   # mixture weights below -this are clamped to 0
+_CLAMP = 1e8     # prior weight (mm^2) that holds a clamped mixture weight at 0
 
 
 @dataclass(frozen=True)
@@ -316,3 +326,152 @@ def fit_joint_tensor(landmarks_target, landmarks_reference, tensor: TensorModel,
     rms = float(np.sqrt((t.rms ** 2 + r.rms ** 2) / 2))
     return JointFitResult(t, r, gamma, (t.model_name, r.model_name), {f"{t.model_name}|{r.model_name}": rms},
                           rms, it, conv)
+
+
+# ----------------------------------------------------------------------------- linear mixture
+
+def _mixture_parts(models: list[PCAModel], rows):
+    """Per-expression models at the candidate rows, relative to the first (the neutral):
+    ``mean_n (q, 3)``, ``S_n (q, 3, M)``, ``D (q, 3, E-1)`` = m_e - m_n, ``G (q, 3, E-1, M)`` = S_e - S_n."""
+    lin = [_linear(m, rows) for m in models]
+    mean_n, jac_n = lin[0]
+    d = np.stack([m - mean_n for m, _ in lin[1:]], axis=2)
+    g = np.stack([j - jac_n for _, j in lin[1:]], axis=2)
+    return mean_n, jac_n, d, g
+
+
+def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: dict,
+                      definition: LandmarkDefinition, *, weights=None, prior: float = 0.1,
+                      prior_mixture: float = 0.01, neutral: str = "neutral", max_iterations: int = 30,
+                      contour: str = "closest") -> JointFitResult:
+    """Joint fit of two photos as linear mixtures of the per-expression models (one shared identity).
+
+    Photo ``p`` is ``s_p = sum_e a_pe (m_e + S_e gamma)`` with mixture weights ``a_p`` (E,)
+    summing to one (the thesis's "general linear mixture of expressions and identities", with
+    the per-expression models of :func:`fit_joint`: a pure expression is a one-hot ``a_p``).
+    The unknowns are ``gamma`` (M,), the non-neutral weights ``d_p`` (E-1,) of each photo
+    (``a_p,neutral = 1 - sum d_p``) and both cameras; the energy is the data term of
+    :func:`joint_energy` plus ``prior/2 sum_p mean_e |Q_e^T gamma|^2`` (the identity prior
+    averaged over the expression models) and ``prior_mixture/2 sum_p |d_p|^2`` (towards the
+    neutral face), subject to ``d_p >= 0``. Bilinear in ``(gamma, d_p)``: solved by
+    Levenberg-Marquardt over all coefficients and cameras (:func:`facegeo.fit.single.lm_solve`)
+    from the mean neutral face, first on the inner landmarks, then passes with jaw re-matching;
+    after each pass a weight below ``-1e-3`` is held at 0 from then on (active set) and the
+    passes go on until neither the correspondences nor the active set change. (The neutral
+    weight ``1 - sum d_p`` is not bounded: holding it at 0 too measured no better on the
+    validation scenes and took about 1.5 times as long.)
+
+    Parameters
+    ----------
+    landmarks_target, landmarks_reference : (68, 2) float, px
+    expression_models : dict str -> PCAModel
+        As for :func:`fit_joint` (training shapes kept); must contain ``neutral``.
+    prior : float, mm^2
+        Identity prior weight (as in :func:`fit_joint`).
+    prior_mixture : float, mm^2
+        Weight of ``|d_p|^2`` (mixture weights, dimensionless). Both defaults were chosen by
+        ``benchmarks/eval_fit.py`` on its validation scenes.
+    weights, max_iterations, contour
+        As in :func:`facegeo.fit.fit_single`.
+
+    Returns
+    -------
+    JointFitResult
+        ``target`` / ``reference`` ``coefficients`` = that photo's (E,) mixture weights ``a_p``
+        in the order of ``expression_models``, ``model_name`` = the expression of largest weight;
+        ``identity`` = ``gamma``; ``pair`` = ("mixture", "mixture").
+    """
+    xs = [check_landmarks("landmarks_target", landmarks_target),
+          check_landmarks("landmarks_reference", landmarks_reference)]
+    w = check_weights(weights)
+    models = _check_models(expression_models)
+    if neutral not in models:
+        raise UnknownNameError(f"neutral: unknown expression model {neutral!r}; known: {', '.join(models)}")
+    if prior < 0 or prior_mixture < 0:
+        raise InputError(f"prior, prior_mixture: expected non-negative weights, got {prior}, {prior_mixture}")
+    names = [neutral] + [n for n in models if n != neutral]
+    mdl = [models[n] for n in names]
+    rows = landmark_rows(definition)
+    rows.check_vertices(mdl[0].n_vertices)
+    mean_n, jac_n, dd, gg = _mixture_parts(mdl, rows)
+    n_g, n_d, n_p = jac_n.shape[2], len(names) - 1, 2
+    n_th = n_g + n_p * n_d
+
+    g_md = np.ascontiguousarray(gg.transpose(0, 1, 3, 2))      # (q, 3, M, E-1)
+    cache: dict = {}
+
+    def parts(sel):
+        key = sel.tobytes()
+        hit = cache.get(key)
+        if hit is None:
+            k = len(sel)                                           # 2-D for fast matrix-vector products
+            hit = cache[key] = (mean_n[sel], jac_n[sel], dd[sel], g_md[sel].reshape(k * 3 * n_g, n_d),
+                                gg[sel].reshape(k * 3 * n_d, n_g))
+        return hit
+
+    def shape_fn(i):
+        blk = slice(n_g + i * n_d, n_g + (i + 1) * n_d)
+
+        def f(theta, sel):
+            g, d = theta[:n_g], theta[blk]
+            mn, sn, ds, gmd, gdm = parts(sel)
+            k = len(sel)
+            basis = sn + (gmd @ d).reshape(k, 3, n_g)              # identity basis at d
+            jac = np.zeros((k, 3, n_th))
+            jac[:, :, :n_g] = basis
+            jac[:, :, blk] = ds + (gdm @ g).reshape(k, 3, n_d)
+            return mn + (basis.reshape(k * 3, n_g) @ g).reshape(k, 3) + ds @ d, jac
+        return f
+
+    fns = [shape_fn(i) for i in range(n_p)]
+    q_rows = [np.sqrt(prior * n_p / len(mdl)) * _coefficient_map(m).T for m in mdl]
+    pr_g = np.vstack(q_rows + [np.sqrt(_RIDGE) * np.eye(n_g)])
+    prior_rows = np.zeros((len(pr_g) + n_p * n_d, n_th))
+    prior_rows[:len(pr_g), :n_g] = pr_g
+    prior_rows[len(pr_g):, n_g:] = np.sqrt(prior_mixture) * np.eye(n_p * n_d)
+    prior_rhs = np.zeros(len(prior_rows))
+    theta = np.zeros(n_th)
+    every = np.arange(len(rows.cand))
+    photos = [Photo(x, w, rows, contour, True) for x in xs]
+    for ph, f in zip(photos, fns):
+        ph.update(f(theta, every)[0])             # closed-form camera of the mean neutral face
+    full_w = [ph.w for ph in photos]
+    for ph in photos:                              # first the inner landmarks (as in fit_single)
+        ph.w = ph.w.copy()
+        ph.w[:N_JAW] = 0.0
+    theta = lm_solve(photos, fns, prior_rows, prior_rhs, theta, max_iterations=5)
+    for ph, wf, f in zip(photos, full_w, fns):
+        ph.w = wf
+        ph.rematch(f(theta, every)[0])
+    converged = False
+    it = 0
+    clamped = np.zeros(n_p * n_d, bool)
+    for it in range(1, int(max_iterations) + 1):
+        theta = lm_solve(photos, fns, prior_rows, prior_rhs, theta, rematch=True)
+        changed = False
+        for ph, f in zip(photos, fns):
+            changed |= ph.rematch(f(theta, every)[0])
+        # non-negative weights (active set): a negative non-neutral weight is held at 0 and the
+        # fit repeated (a strong prior row on it), so mixtures stay convex-like
+        neg = (theta[n_g:] < -_NEG_TOL) & ~clamped
+        if neg.any():
+            clamped |= neg
+            theta[n_g:][clamped] = 0.0
+            idx = len(pr_g) + np.flatnonzero(clamped)
+            prior_rows[idx, n_g + np.flatnonzero(clamped)] = np.sqrt(_CLAMP)
+            changed = True
+        if not changed:
+            converged = True
+            break
+    theta[n_g:][clamped] = 0.0                     # held there up to 1 / _CLAMP
+    gamma = theta[:n_g]
+    results = []
+    for i, ph in enumerate(photos):
+        d = theta[n_g + i * n_d:n_g + (i + 1) * n_d]
+        a = np.concatenate([[1.0 - d.sum()], d])
+        verts = sum(ai * (m.mean + m.training.T @ gamma) for ai, m in zip(a, mdl) if ai != 0).reshape(-1, 3)
+        order = np.array([names.index(n) for n in models])
+        results.append(finish(ph, verts, a[order], names[int(np.argmax(a))], it, converged))
+    rms = float(np.sqrt((results[0].rms ** 2 + results[1].rms ** 2) / 2))
+    return JointFitResult(results[0], results[1], gamma, ("mixture", "mixture"), {"mixture|mixture": rms},
+                          rms, it, converged)

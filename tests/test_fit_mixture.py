@@ -1,0 +1,101 @@
+"""Joint fit of linear mixtures of per-expression models (fit_joint_mixture) on the toy head of test_fit."""
+
+import numpy as np
+import pytest
+from scipy.optimize import approx_fprime
+
+from facegeo.camera import WeakPerspective
+from facegeo.errors import InputError, ShapeError, UnknownNameError
+from facegeo.fit.joint import _RIDGE, _coefficient_map, fit_joint_mixture
+
+from test_fit import DEF, EXPR, STACK, _angles, _landmarks
+
+
+def _scene(a_t, a_r, seed=11):
+    """Target / reference shapes sum_e a_e (identity w under expression e) and their cameras, landmarks."""
+    w = np.random.default_rng(seed).dirichlet(np.ones(len(STACK)))
+    vt = np.einsum("e,i,iend->nd", a_t, w, STACK)
+    vr = np.einsum("e,i,iend->nd", a_r, w, STACK)
+    ct = WeakPerspective(2.0, np.radians(-18), 0.05, 0.0, 250, 256)
+    cr = WeakPerspective(2.2, np.radians(12), -0.04, 0.02, 262, 248)
+    return vt, vr, ct, cr, _landmarks(vt, ct), _landmarks(vr, cr)
+
+
+def _rms(a, b):
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, 1))))
+
+
+@pytest.mark.parametrize("a_t, a_r", [((0.0, 0.6, 0.4), (1.0, 0.0, 0.0)),      # a mixture and the neutral
+                                      ((0.0, 1.0, 0.0), (0.0, 0.3, 0.7))])     # a pure expression and a mixture
+def test_exact_landmarks_of_a_mixture_recover_it(a_t, a_r):
+    a_t, a_r = np.array(a_t), np.array(a_r)
+    vt, vr, ct, cr, xt, xr = _scene(a_t, a_r)
+    r = fit_joint_mixture(xt, xr, EXPR, DEF, prior=1e-8, prior_mixture=1e-8)
+    assert r.converged and r.pair == ("mixture", "mixture")
+    for res, cam, v, a in ((r.target, ct, vt, a_t), (r.reference, cr, vr, a_r)):
+        assert np.abs(_angles(res.camera) - _angles(cam)).max() < 0.05
+        assert _rms(res.vertices, v) < 0.1
+        np.testing.assert_allclose(res.coefficients, a, atol=0.02)
+        assert res.model_name == list(EXPR)[int(np.argmax(a))]
+        assert res.rms < 0.05
+    assert _rms(r.target.vertices - r.reference.vertices, vt - vr) < 0.1
+
+
+def test_gradient_zero_at_the_solution():
+    """Noisy landmarks: the returned coefficients minimise the energy for the returned cameras and
+    correspondences (derivative along the identity and the free mixture weights ~ 0)."""
+    vt, vr, ct, cr, xt, xr = _scene(np.array([0.0, 0.6, 0.4]), np.array([0.2, 0.0, 0.8]), seed=12)
+    rng = np.random.default_rng(13)
+    xs = [xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape)]
+    prior, prior_mixture = 0.3, 2.0
+    r = fit_joint_mixture(*xs, EXPR, DEF, prior=prior, prior_mixture=prior_mixture)
+    mdl = list(EXPR.values())
+    n_g = mdl[0].training.shape[0]
+    from facegeo.fit.single import check_weights
+
+    wts = check_weights(None)
+
+    def energy(theta):
+        g = theta[:n_g]
+        e = 0.5 * prior * 2 / len(mdl) * sum(float(np.sum((_coefficient_map(m).T @ g) ** 2)) for m in mdl)
+        e += 0.5 * _RIDGE * float(g @ g)
+        for i, (res, x) in enumerate(zip((r.target, r.reference), xs)):
+            d = theta[n_g + 2 * i:n_g + 2 * i + 2]
+            a = np.concatenate([[1 - d.sum()], d])
+            lv = res.landmark_vertices
+            xyz = (3 * lv[:, None] + np.arange(3)).ravel()
+            pts = sum(ai * (m.mean[xyz] + m.training[:, xyz].T @ g) for ai, m in zip(a, mdl)).reshape(-1, 3)
+            e += 0.5 * float(np.sum(wts * np.sum(((res.camera.project(pts)[:, :2] - x) / res.camera.scale) ** 2, 1)))
+            e += 0.5 * prior_mixture * float(d @ d)
+        return e
+
+    theta = np.concatenate([r.identity, r.target.coefficients[1:], r.reference.coefficients[1:]])
+    free = np.concatenate([np.ones(n_g, bool), theta[n_g:] > 1e-6])      # clamped weights sit on a bound
+    assert free[n_g:].sum() >= 2
+    grad = approx_fprime(theta, energy, 1e-7)
+    ref = np.abs(approx_fprime(np.zeros_like(theta), energy, 1e-7)).max()
+    assert np.abs(grad[free]).max() < 1e-4 * ref
+    # and a different point is worse
+    assert energy(theta) < energy(theta + 0.05 * rng.standard_normal(theta.shape))
+
+
+def test_mixture_weights_sum_to_one_and_are_not_negative():
+    vt, vr, ct, cr, xt, xr = _scene(np.array([0.0, 0.5, 0.5]), np.array([1.0, 0.0, 0.0]), seed=14)
+    rng = np.random.default_rng(15)
+    r = fit_joint_mixture(xt + rng.normal(0, 2.0, xt.shape), xr + rng.normal(0, 2.0, xr.shape), EXPR, DEF,
+                          prior=0.1, prior_mixture=0.1)
+    for res in (r.target, r.reference):
+        assert abs(res.coefficients.sum() - 1) < 1e-9
+        assert res.coefficients[1:].min() > -1e-3
+    # the reference's free fit wants a negative 'open' weight: the active set holds it at exactly 0
+    assert r.reference.coefficients[1] == 0.0
+
+
+def test_mixture_input_errors():
+    x = _landmarks(STACK[0, 0], WeakPerspective(2.0, 0.0, 0.0, 0.0, 256, 256))
+    with pytest.raises(UnknownNameError):
+        fit_joint_mixture(x, x, EXPR, DEF, neutral="rest")
+    with pytest.raises(InputError):
+        fit_joint_mixture(x, x, EXPR, DEF, prior_mixture=-1.0)
+    with pytest.raises(ShapeError):
+        fit_joint_mixture(x[:10], x, EXPR, DEF)
