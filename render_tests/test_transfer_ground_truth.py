@@ -56,7 +56,8 @@ def _render(c, ident, expr, yaw, pitch):
 def test_full_transfer_beats_component_only_and_2d_baseline(setup):
     import cv2
 
-    from facegeo.apps.transfer import joint_fit_pruned, transfer
+    from facegeo.apps.transfer import transfer
+    from facegeo.fit import fit_joint_mixture
     from facegeo.metrics import psnr, ssim
     from facegeo.synth import sample_identity
 
@@ -71,7 +72,7 @@ def test_full_transfer_beats_component_only_and_2d_baseline(setup):
         lt = tgt.landmarks + rng.normal(0, 0.5, (68, 2))
         lr = ref.landmarks + rng.normal(0, 0.5, (68, 2))
         face = cv2.erode(truth.mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        fit = joint_fit_pruned(lt, lr, models, c.landmarks)  # the pipeline's default search
+        fit = fit_joint_mixture(lt, lr, models, c.landmarks)  # the pipeline's default fit
         for part in ("mouth", "eyes"):
             if part == "eyes" and k % 2:
                 continue  # eyes on every other scene (test time)

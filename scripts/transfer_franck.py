@@ -45,7 +45,8 @@ def main(argv=None) -> int:
     full = transfer(tgt, ref, lt, lr, models, corpus.faces, corpus.landmarks, part="mouth")
     t_full = time.perf_counter() - t0
     base2d = transfer(tgt, ref, lt, lr, models, corpus.faces, corpus.landmarks, part="mouth", mode="2d")
-    print(f"full transfer {t_full:.2f} s; joint fit {full.fit.pair}, RMS {full.fit.rms:.2f} px")
+    print(f"full transfer {t_full:.2f} s; joint fit: {full.fit.target.model_name} -> "
+          f"{full.fit.reference.model_name}, RMS {full.fit.rms:.2f} px")
     crop = lambda im: np.ascontiguousarray(im[30:260, 70:290])
     ims = [tgt, ref, full.warped_target, full.intermediates["crop"], full.result, base2d.result]
     names = [f"target (frame {TARGET_FRAME})", f"reference (frame {REFERENCE_FRAME})", "warped target",

@@ -2,7 +2,7 @@
 
 Pipeline (``mode="full"``)::
 
-    landmarks (target, reference) -> joint fit (one identity, an expression model per photo)
+    landmarks (target, reference) -> joint fit (one identity; per photo a mixture of expression models)
     -> expression flow warps the target into the reference's expression (whole image, fold-free)
     -> alignment flow warps the reference into the target's pose
     -> graph-cut crop region around the chosen part (Eqs. 3.16-3.17)
@@ -146,7 +146,8 @@ def expression_map(src_image_vertices, dst_image_vertices, faces, size, resoluti
 def transfer(target, reference, landmarks_target, landmarks_reference, models, faces, definition, *,
              part="mouth", mode: str = "full", add=None, remove=None, detail_gain: float = 1.5,
              prior: float = 0.5, margin: float | None = None, reach: float = 0.6,
-             fit=None, candidates: int | None = 3, flow_resolution: int | None = 512,
+             fit=None, fit_method: str = "mixture", candidates: int | None = 3,
+             flow_resolution: int | None = 512,
              intermediates: bool = True, backend: str = "auto") -> TransferResult:
     """Transfer a facial part from ``reference`` into ``target`` so the face follows the new expression.
 
@@ -166,16 +167,21 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
     detail_gain : float
         Wavelet detail gain for the crop (1 = off).
     prior : float
-        Shape prior weight of the joint fit.
+        Shape prior weight of the pair-search joint fit (``fit_method="joint"``).
     margin : float, px, optional
         Distance over which the expression flow decays to zero outside the face.
     reach : float
         The crop may extend at most ``reach`` x the inter-ocular distance from the selection.
     fit : JointFitResult, optional
         A joint fit of these landmarks to reuse (e.g. to compare modes); computed if None.
+    fit_method : "mixture" | "joint"
+        ``"mixture"``: :func:`facegeo.fit.fit_joint_mixture` (each photo a convex mixture of the
+        expression models, one identity; better on the ground truth, and real faces are
+        mixtures); ``"joint"``: the thesis's Algorithm 7 over expression pairs
+        (:func:`joint_fit_pruned`).
     candidates : int or None
-        Joint-fit search over the ``candidates`` best expression models of each photo's single
-        fit (None: every pair). See :func:`joint_fit_pruned`.
+        For ``fit_method="joint"``: search the pairs among the ``candidates`` best expression
+        models of each photo's single fit (None: every pair).
     flow_resolution : int or None, px
         The expression flow is computed with the longer image side at most this size and
         upsampled (it is smooth; the part that is not gets replaced by the crop). None: full size.
@@ -216,8 +222,14 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
         ref_valid = np.ones((h, w), bool)
         lap("alignment_2d")
     else:
-        if fit is None:
+        if fit is None and fit_method == "mixture":
+            from ..fit.joint import fit_joint_mixture
+
+            fit = fit_joint_mixture(lt, lr, models, definition)
+        elif fit is None and fit_method == "joint":
             fit = joint_fit_pruned(lt, lr, models, definition, prior=prior, candidates=candidates)
+        elif fit is None:
+            raise InputError(f"fit_method: expected 'mixture' or 'joint', got {fit_method!r}")
         lap("fit")
         cam_t, cam_r = fit.target.camera, fit.reference.camera
         s_t, s_r = fit.target.vertices, fit.reference.vertices

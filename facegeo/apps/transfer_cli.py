@@ -30,7 +30,10 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reference-face-index", type=int, help="which detected face of REFERENCE")
     parser.add_argument("--model", default="corpus", help="corpus, sfm, or a .npz of per-expression models (see facegeo fit)")
     parser.add_argument("--detail-gain", type=float, default=1.5, help="wavelet detail gain of the crop (1 = off)")
-    parser.add_argument("--prior", type=float, default=0.5, help="shape prior weight of the joint fit")
+    parser.add_argument("--fit", default="mixture", choices=["mixture", "joint"],
+                        help="mixture: each photo a mixture of expression models (default); joint: the "
+                             "thesis's search over expression pairs")
+    parser.add_argument("--prior", type=float, default=0.5, help="shape prior weight of --fit joint")
     parser.add_argument("--save-intermediates", metavar="DIR", help="write flows, warped images and the crop region here")
 
 
@@ -86,7 +89,7 @@ def run(args) -> int:
     remove = _mask(args.remove, tgt.shape[:2], "remove") if args.remove else None
     print(f"[transfer] inputs ready in {time.perf_counter() - t0:.2f} s; fitting and compositing", file=sys.stderr)
     res = transfer(tgt, ref, lt, lr, models, faces, definition, part=part, mode=args.mode, add=add,
-                   remove=remove, detail_gain=args.detail_gain, prior=args.prior)
+                   remove=remove, detail_gain=args.detail_gain, prior=args.prior, fit_method=args.fit)
     save_png(out, res.result)
     if args.save_intermediates:
         d = Path(args.save_intermediates)
@@ -98,7 +101,7 @@ def run(args) -> int:
                              "crop", "result") if n in images]
         save_png(d / "panel.png", panel([images[n] for n in names], names))
     if res.fit is not None:
-        print(f"[transfer] joint fit: expressions {res.fit.pair[0]} -> {res.fit.pair[1]}, "
-              f"landmark RMS {res.fit.rms:.2f} px", file=sys.stderr)
+        print(f"[transfer] joint fit ({args.fit}): expressions {res.fit.target.model_name} -> "
+              f"{res.fit.reference.model_name}, landmark RMS {res.fit.rms:.2f} px", file=sys.stderr)
     print(f"[transfer] wrote {out} in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
     return 0
