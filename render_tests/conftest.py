@@ -41,29 +41,12 @@ class MeshCase:
     landmarks: object               # LandmarkDefinition or None
 
 
-def _corpus_meshes():
-    try:
-        from facegeo.corpus import Corpus
-
-        c = Corpus.load()
-    except Exception:
-        return None
-    ident = c.identities[0]
-    return [MeshCase(f"{ident}_{e}", c.vertices(ident, e), c.faces, c.colors(ident, e), c.landmarks)
-            for e in ("neutral", "surprise") if e in c.expressions]
-
-
-def _stand_in():
-    import trimesh
-
-    m = trimesh.creation.icosphere(subdivisions=5)
-    rng = np.random.default_rng(0)
-    v = m.vertices * 80.0 * (1.0 + 0.03 * rng.standard_normal((len(m.vertices), 1)))
-    colors = 0.5 + 0.45 * np.sin(v / np.array([7.0, 9.0, 11.0]))
-    return [MeshCase("noisy_icosphere", v, np.asarray(m.faces, np.int64), colors, None)]
-
-
 @pytest.fixture(scope="session")
 def test_meshes() -> list:
-    """Corpus faces (first identity, neutral and surprise) or, without a corpus, a noisy icosphere."""
-    return _corpus_meshes() or _stand_in()
+    """Corpus faces (first identity, neutral and surprise): the committed ground truth."""
+    from facegeo.corpus import Corpus
+
+    c = Corpus.load()
+    ident = c.identities[0]
+    return [MeshCase(f"{ident}_{e}", c.vertices(ident, e), c.faces, c.colors(ident, e), c.landmarks)
+            for e in ("neutral", "surprise")]

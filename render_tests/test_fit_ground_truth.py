@@ -47,18 +47,15 @@ PRIORS = {"single": {"prior": 128.0}, "joint": {"prior": 0.1},
 
 @pytest.fixture(scope="module")
 def setup():
-    try:
-        from facegeo.corpus import Corpus
+    from facegeo.corpus import Corpus
 
-        corpus = Corpus.load()
-    except Exception as exc:
-        pytest.skip(f"corpus not available: {exc}")
+    corpus = Corpus.load()  # committed: a failure to load is a failure, not a skip
     from facegeo.fit.evaluate import KINDS, make_scene
     from facegeo.models import build_expression_models, build_tensor
     from facegeo.synth import face_mesh, sample_identity
 
-    if face_mesh(sample_identity(1000), "neutral")[0].shape[0] != corpus.n_vertices:
-        pytest.skip("the synth generator and the committed corpus have different vertex counts (regenerate the corpus)")
+    assert face_mesh(sample_identity(1000), "neutral")[0].shape[0] == corpus.n_vertices, \
+        "the synth generator and the committed corpus differ in vertex count (regenerate the corpus)"
     stack = corpus.stack()
     models = build_expression_models(stack, corpus.expressions)
     tensor = build_tensor(stack, expressions=corpus.expressions,

@@ -15,12 +15,9 @@ SIZE = 256
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    try:
-        from facegeo.corpus import Corpus
+    from facegeo.corpus import Corpus
 
-        corpus = Corpus.load()
-    except Exception as exc:
-        pytest.skip(f"corpus not available: {exc}")
+    corpus = Corpus.load()  # committed: a failure to load is a failure, not a skip
     from facegeo.camera import framing_camera
     from facegeo.landmarks import write_landmarks
     from facegeo.render import render_face
