@@ -10,12 +10,9 @@ from facegeo.render import FaceRender, ground_truth_landmarks, interpolate, rast
 
 @pytest.fixture(scope="module")
 def corpus():
-    try:
-        from facegeo.corpus import Corpus
+    from facegeo.corpus import Corpus
 
-        return Corpus.load()
-    except Exception as exc:  # the corpus is written by another stage
-        pytest.skip(f"no corpus: {exc}")
+    return Corpus.load()  # committed: a failure to load is a failure, not a skip
 
 
 @pytest.fixture(scope="module")
