@@ -218,7 +218,10 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
     if mode == "2d":
         fit = None
         base = tgt
-        warped_ref, _ = align_2d(ref, tgt, lr, lt)
+        # ECC over the target's face (landmark hull), not the background
+        hull = cv2.convexHull(np.round(lt).astype(np.int32))
+        face = cv2.fillConvexPoly(np.zeros((h, w), np.uint8), hull, 1)
+        warped_ref, _ = align_2d(ref, tgt, lr, lt, mask=face)
         ref_valid = np.ones((h, w), bool)
         lap("alignment_2d")
     else:
