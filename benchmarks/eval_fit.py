@@ -1,6 +1,6 @@
 """Fair ground-truth comparison of the fits: priors chosen on validation scenes, scored on test scenes.
 
-    python benchmarks/eval_fit.py [--test 8] [--validation 4] [--output out/benchmarks/eval_fit.md]
+    python benchmarks/eval_fit.py [--test 32] [--validation 16] [--jobs N] [--output out/benchmarks/eval_fit.md]
 
 Models: per-expression PCA models and the tensor built from the committed corpus. Scenes
 (:mod:`facegeo.fit.evaluate`): identities the corpus does not contain, two photos each at
@@ -10,15 +10,16 @@ control weights). Validation scenes use seeds 3000+k, test scenes 1000+k, for bo
 
 1. For each method (two independent single fits, the joint fit over every expression pair, the
    tensor joint fit, the joint fit of linear mixtures of the per-expression models) the prior
-   weight (tensor: identity and expression priors; mixture: identity and mixture priors) is chosen from a
-   small grid by the mean flow error (fraction of the true flow magnitude) over all validation
+   weight (tensor: identity and expression priors; mixture: identity, mixture and style priors,
+   style ``none`` = the mixture without a style offset) is chosen from a small grid by the mean flow error (fraction of the true flow magnitude) over all validation
    scenes at 1 px landmark noise. Never per test scene.
 2. With those priors every method is scored on the test scenes at 0, 1 and 2 px noise: pose
    error (deg), mesh error after similarity alignment (mm), flow EPE / true flow magnitude in
    the face region, and the ratio joint / single of the flow error.
 
 BLAS runs on one thread (the fits work on small matrices; on a shared machine threaded BLAS
-only adds contention). Seeded: the same command prints the same table.
+only adds contention); scenes are fitted in ``--jobs`` worker processes. Seeded: the same
+command prints the same table (fit times aside). About 6 minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import argparse  # noqa: E402
 import itertools  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -44,14 +46,16 @@ NOISE = (0.0, 1.0, 2.0)
 VALIDATION_NOISE = 1.0
 PCA_GRID = (0.02, 0.1, 0.5, 2.0, 8.0, 32.0, 128.0, 512.0)
 TENSOR_GRID = tuple(itertools.product((0.1, 1.0, 10.0, 100.0), (1.0, 10.0, 100.0, 1000.0)))
-MIXTURE_GRID = tuple(itertools.product((0.03, 0.1, 0.3, 1.0), (0.01, 0.1, 1.0, 10.0)))
+MIXTURE_GRID = tuple(itertools.product((0.1, 0.3, 1.0), (0.01, 0.1, 1.0), (None, 0.3, 1.0, 3.0)))
+DEFAULT_SIZES = (32, 16)   # test, validation identities per kind
+GOAL = 0.20         # flow EPE / true flow magnitude at 1 px (issue 4)
 
 
 def grid(method: str) -> list[dict]:
     if method == "tensor":
         return [{"prior_identity": a, "prior_expression": b} for a, b in TENSOR_GRID]
     if method == "mixture":
-        return [{"prior": a, "prior_mixture": b} for a, b in MIXTURE_GRID]
+        return [{"prior": a, "prior_mixture": b, "prior_style": c} for a, b, c in MIXTURE_GRID]
     return [{"prior": p} for p in PCA_GRID]
 
 
@@ -67,29 +71,52 @@ def setup():
     return corpus, models, tensor
 
 
-def scenes(corpus, seeds) -> list:
-    return [make_scene(s, kind, corpus.faces, corpus.landmarks) for kind in KINDS for s in seeds]
+@dataclass(frozen=True)
+class SceneKey:
+    seed: int
+    kind: str
 
 
-def run(method, priors, scene_list, sigma, corpus, models, tensor) -> list[dict]:
-    """Scores of every scene, each with ``seconds``: the time of the fit alone."""
-    out = []
-    for sc in scene_list:
-        xt, xr = noisy_landmarks(sc, sigma)
-        t0 = time.perf_counter()
-        ft, fr = fit_scene(method, xt, xr, models, tensor, corpus.landmarks, priors)
-        dt = time.perf_counter() - t0
-        out.append({**score(sc, ft, fr, corpus.faces), "seconds": dt})
-    return out
+def scenes(seeds) -> list[SceneKey]:
+    return [SceneKey(s, kind) for kind in KINDS for s in seeds]
 
 
-def choose_priors(validation, corpus, models, tensor, log=print) -> dict:
+_CTX: dict = {}     # per process: corpus, models, tensor, rendered scenes (each process renders its own: no GL across fork)
+
+
+def _scene(key: SceneKey):
+    cache = _CTX.setdefault("scenes", {})
+    if key not in cache:
+        corpus = _CTX["corpus"]
+        cache[key] = make_scene(key.seed, key.kind, corpus.faces, corpus.landmarks)
+    return cache[key]
+
+
+def _fit_one(job):
+    method, priors, key, sigma = job
+    corpus, models, tensor = _CTX["corpus"], _CTX["models"], _CTX["tensor"]
+    sc = _scene(key)
+    xt, xr = noisy_landmarks(sc, sigma)
+    t0 = time.perf_counter()
+    ft, fr = fit_scene(method, xt, xr, models, tensor, corpus.landmarks, priors)
+    dt = time.perf_counter() - t0
+    return {**score(sc, ft, fr, corpus.faces), "seconds": dt}
+
+
+def run(method, priors, scene_list, sigma) -> list[dict]:
+    """Scores of every scene, each with ``seconds``: the time of the fit alone (in the worker processes)."""
+    jobs = [(method, priors, key, sigma) for key in scene_list]
+    pool = _CTX.get("pool")
+    return pool.map(_fit_one, jobs) if pool is not None else [_fit_one(j) for j in jobs]
+
+
+def choose_priors(validation, log=print) -> dict:
     """method -> (priors, {priors label: mean validation flow fraction})."""
     chosen = {}
     for method in METHODS:
         table = {}
         for pr in grid(method):
-            res = run(method, pr, validation, VALIDATION_NOISE, corpus, models, tensor)
+            res = run(method, pr, validation, VALIDATION_NOISE)
             table[label(pr)] = float(np.mean([r["flow"] for r in res]))
             log(f"  validation {method:<6} {label(pr):<24} flow {table[label(pr)]:.3f}")
         best = min(grid(method), key=lambda pr: table[label(pr)])
@@ -98,61 +125,106 @@ def choose_priors(validation, corpus, models, tensor, log=print) -> dict:
 
 
 def label(priors: dict) -> str:
-    return ", ".join(f"{k}={v:g}" for k, v in priors.items())
+    return ", ".join(f"{k}={'none' if v is None else format(v, 'g')}" for k, v in priors.items())
 
 
-def evaluate(test, chosen, corpus, models, tensor) -> dict:
-    """(sigma, kind, method) -> mean metrics over the test scenes of that kind."""
-    table = {}
+def summarise(rows: list[dict]) -> dict:
+    """Mean of every metric over scenes, plus three views of the flow error: ``pooled`` (sum of
+    the scenes' EPE / sum of their true flow magnitudes), ``median`` and ``under_goal`` (fraction
+    of scenes at most :data:`GOAL`) of the per-scene fractions."""
+    out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+    fr = np.array([r["flow"] for r in rows])
+    out.update(pooled=float(sum(r["epe"] for r in rows) / sum(r["gtflow"] for r in rows)),
+               median=float(np.median(fr)), under_goal=float(np.mean(fr <= GOAL)))
+    return out
+
+
+def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
+    """``(table, scenes)``: (sigma, kind, method) -> :func:`summarise` over the test scenes of that
+    kind, and (sigma, method) -> the per-scene metrics (in the order of ``test``)."""
+    table, per_scene = {}, {}
     for sigma in NOISE:
         for method in METHODS:
-            res = run(method, chosen[method][0], test, sigma, corpus, models, tensor)
+            res = run(method, chosen[method][0], test, sigma)
+            per_scene[sigma, method] = res
             for kind in KINDS:
-                rows = [r for r, sc in zip(res, test) if sc.kind == kind]
-                table[sigma, kind, method] = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
-    return table
+                table[sigma, kind, method] = summarise([r for r, sc in zip(res, test) if sc.kind == kind])
+            log(f"  test {sigma:g} px {method:<7} " + ", ".join(
+                f"{kind} {table[sigma, kind, method]['flow']:.3f}" for kind in KINDS))
+    return table, per_scene
 
 
-def format_report(table, chosen, n_test, n_val, seconds, fit_ms) -> str:
+BINS = (0.0, 1.5, 3.0, np.inf)     # true flow magnitude bins (px) of the per-scene breakdown
+
+
+def format_report(table, per_scene, test, chosen, n_test, n_val, seconds, fit_ms) -> str:
     lines = [f"# Fit evaluation against ground truth ({n_test} test identities x {len(KINDS)} kinds, "
              f"priors from {n_val} validation identities x {len(KINDS)} kinds at {VALIDATION_NOISE:g} px)", "",
              "Command: `python benchmarks/eval_fit.py" + (f" --test {n_test} --validation {n_val}`" if
-                                                          (n_test, n_val) != (8, 4) else "`"), "",
+                                                          (n_test, n_val) != DEFAULT_SIZES else "`"), "",
              "## Chosen priors (mean validation flow error, fraction of the true flow magnitude)", ""]
     for method, (pr, vals) in chosen.items():
         lines.append(f"- {method}: **{label(pr)}** (grid: " + "; ".join(f"{k}: {v:.3f}" for k, v in vals.items()) + ")")
     lines += ["", "## Test scenes", "",
+              "Flow EPE / true is the mean over scenes of each scene's fraction (the issue's measure); "
+              "pooled = sum of EPE / sum of true flow over the scenes; median and the share of scenes "
+              f"at most {GOAL:g} are of the per-scene fractions.", "",
               "| noise px | kind | method | pose err deg | mesh err mm | flow EPE px | true flow px | "
-              "flow EPE / true | ratio to single |", "|" + "---|" * 9]
+              f"flow EPE / true | ratio to single | pooled | median | share <= {GOAL:g} |", "|" + "---|" * 12]
     for (sigma, kind, method), r in table.items():
         ratio = r["flow"] / table[sigma, kind, "single"]["flow"]
         lines.append(f"| {sigma:g} | {kind} | {method} | {r['pose']:.2f} | {r['mesh']:.2f} | {r['epe']:.2f} | "
-                     f"{r['gtflow']:.2f} | {r['flow']:.3f} | {ratio:.2f} |")
+                     f"{r['gtflow']:.2f} | {r['flow']:.3f} | {ratio:.2f} | {r['pooled']:.3f} | {r['median']:.3f} | "
+                     f"{r['under_goal']:.2f} |")
+
     def over_noise(kind, method):
         return float(np.mean([table[s, kind, method]["flow"] for s in NOISE]))
 
     lines += ["", "Flow error over the noise levels, relative to the single fits (mean / mean): " + "; ".join(
         f"{kind}: " + ", ".join(f"{m} {over_noise(kind, m) / over_noise(kind, 'single'):.2f}" for m in METHODS
-                                if m != "single") for kind in KINDS),
-        "", "Time per fit of a scene (mean over the test scenes at 1 px, fit only): " + ", ".join(
-            f"{m} {1000 * fit_ms[m]:.0f} ms" for m in METHODS), "", f"Runtime {seconds:.0f} s."]
+                                if m != "single") for kind in KINDS)]
+    lines += ["", f"## Flow error at {VALIDATION_NOISE:g} px by true flow magnitude", "",
+              "Mean per-scene fraction (number of scenes) in bins of the scene's mean true flow: a scene "
+              "whose flow is about the landmark noise cannot be measured to a small fraction of it.", "",
+              "| kind | method | " + " | ".join(f"{lo:g}-{hi:g} px" for lo, hi in zip(BINS[:-1], BINS[1:])) + " |",
+              "|" + "---|" * (len(BINS) + 1)]
+    for kind in KINDS:
+        for method in METHODS:
+            cells = []
+            rows = [r for r, sc in zip(per_scene[VALIDATION_NOISE, method], test) if sc.kind == kind]
+            for lo, hi in zip(BINS[:-1], BINS[1:]):
+                sel = [r["flow"] for r in rows if lo <= r["gtflow"] < hi]
+                cells.append(f"{np.mean(sel):.3f} ({len(sel)})" if sel else "-")
+            lines.append(f"| {kind} | {method} | " + " | ".join(cells) + " |")
+    lines += ["", "Time per fit of a scene (mean over the test scenes at 1 px, fit only): " + ", ".join(
+        f"{m} {1000 * fit_ms[m]:.0f} ms" for m in METHODS), "", f"Runtime {seconds:.0f} s."]
     return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--test", type=int, default=8, help="test identities per kind (seeds 1000+k)")
-    p.add_argument("--validation", type=int, default=4, help="validation identities per kind (seeds 3000+k)")
+    p.add_argument("--test", type=int, default=DEFAULT_SIZES[0], help="test identities per kind (seeds 1000+k)")
+    p.add_argument("--validation", type=int, default=DEFAULT_SIZES[1],
+                   help="validation identities per kind (seeds 3000+k)")
     p.add_argument("--output", type=Path, default=Path("out/benchmarks/eval_fit.md"))
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     corpus, models, tensor = setup()
-    validation = scenes(corpus, range(3000, 3000 + args.validation))
-    test = scenes(corpus, range(1000, 1000 + args.test))
-    chosen = choose_priors(validation, corpus, models, tensor)
-    table = evaluate(test, chosen, corpus, models, tensor)
+    _CTX.update(corpus=corpus, models=models, tensor=tensor)
+    if args.jobs > 1:      # forked before any GL context exists in this process
+        import multiprocessing
+
+        _CTX["pool"] = multiprocessing.get_context("fork").Pool(args.jobs)
+    validation = scenes(range(3000, 3000 + args.validation))
+    test = scenes(range(1000, 1000 + args.test))
+    chosen = choose_priors(validation)
+    table, per_scene = evaluate(test, chosen)
+    if "pool" in _CTX:
+        _CTX.pop("pool").close()
     fit_ms = {m: float(np.mean([table[1.0, k, m]["seconds"] for k in KINDS])) for m in METHODS}
-    report = format_report(table, chosen, args.test, args.validation, time.perf_counter() - t0, fit_ms)
+    report = format_report(table, per_scene, test, chosen, args.test, args.validation, time.perf_counter() - t0,
+                           fit_ms)
     print(report)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(report)

@@ -8,6 +8,7 @@ from facegeo.camera import WeakPerspective
 from facegeo.errors import InputError, ShapeError, UnknownNameError
 from facegeo.fit.joint import _RIDGE, _coefficient_map, fit_joint_mixture
 
+from facegeo.models import build_expression_models
 from test_fit import DEF, EXPR, STACK, _angles, _landmarks
 
 
@@ -30,7 +31,7 @@ def _rms(a, b):
 def test_exact_landmarks_of_a_mixture_recover_it(a_t, a_r):
     a_t, a_r = np.array(a_t), np.array(a_r)
     vt, vr, ct, cr, xt, xr = _scene(a_t, a_r)
-    r = fit_joint_mixture(xt, xr, EXPR, DEF, prior=1e-8, prior_mixture=1e-8)
+    r = fit_joint_mixture(xt, xr, EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=None)
     assert r.converged and r.pair == ("mixture", "mixture")
     for res, cam, v, a in ((r.target, ct, vt, a_t), (r.reference, cr, vr, a_r)):
         assert np.abs(_angles(res.camera) - _angles(cam)).max() < 0.05
@@ -48,7 +49,7 @@ def test_gradient_zero_at_the_solution():
     rng = np.random.default_rng(13)
     xs = [xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape)]
     prior, prior_mixture = 0.3, 2.0
-    r = fit_joint_mixture(*xs, EXPR, DEF, prior=prior, prior_mixture=prior_mixture)
+    r = fit_joint_mixture(*xs, EXPR, DEF, prior=prior, prior_mixture=prior_mixture, prior_style=None)
     mdl = list(EXPR.values())
     n_g = mdl[0].training.shape[0]
     from facegeo.fit.single import check_weights
@@ -79,6 +80,87 @@ def test_gradient_zero_at_the_solution():
     assert energy(theta) < energy(theta + 0.05 * rng.standard_normal(theta.shape))
 
 
+def _style_stack(seed=5):
+    """STACK's subjects with deformations whose shape (not only strength) is the subject's own style."""
+    rng = np.random.default_rng(seed)
+    mean = STACK[0, 0]
+    side, height = mean[:, :1] / 75, mean[:, 1:2] / 100
+    deform = STACK[:, 1:] - STACK[:, :1]                                   # (I, 2, n, 3)
+    k = rng.uniform(-0.8, 0.8, size=(len(STACK), 2, 1, 2))
+    styled = deform * (1 + k[..., :1] * side + k[..., 1:] * height)
+    return np.concatenate([STACK[:, :1], STACK[:, :1] + styled], axis=1)
+
+
+STYLE_STACK = _style_stack()
+STYLE_EXPR = build_expression_models(STYLE_STACK, list(EXPR))
+
+
+def _style_scene(a_t, a_r, seed=21):
+    """Shapes of STYLE_STACK's models whose expression deformations come from other subject
+    weights than the neutral face (a new person with another's way of moving)."""
+    rng = np.random.default_rng(seed)
+    w, w2 = rng.dirichlet(np.ones(len(STACK))), rng.dirichlet(np.ones(len(STACK)))
+    neutral = np.einsum("i,ind->nd", w, STYLE_STACK[:, 0])
+    deform = np.einsum("i,iend->end", w2, STYLE_STACK - STYLE_STACK[:, :1])          # (E, n, 3)
+    vt, vr = neutral + np.einsum("e,end->nd", a_t, deform), neutral + np.einsum("e,end->nd", a_r, deform)
+    ct = WeakPerspective(2.0, np.radians(-15), 0.05, 0.0, 250, 256)
+    cr = WeakPerspective(2.1, np.radians(10), -0.03, 0.02, 262, 248)
+    return vt, vr, ct, cr, _landmarks(vt, ct), _landmarks(vr, cr)
+
+
+def test_style_offset_recovers_deformations_of_another_identity():
+    a_t, a_r = np.array([0.0, 0.7, 0.3]), np.array([0.4, 0.0, 0.6])
+    vt, vr, ct, cr, xt, xr = _style_scene(a_t, a_r)
+    r = fit_joint_mixture(xt, xr, STYLE_EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=1e-8)
+    assert r.converged and r.style is not None and r.style.shape == r.identity.shape
+    for res, v in ((r.target, vt), (r.reference, vr)):
+        assert _rms(res.vertices, v) < 0.1
+        assert res.rms < 0.05
+    assert _rms(r.target.vertices - r.reference.vertices, vt - vr) < 0.01
+    # one identity for shape and deformations cannot represent the scene
+    shared = fit_joint_mixture(xt, xr, STYLE_EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=None)
+    assert shared.style is None
+    assert _rms(shared.target.vertices - shared.reference.vertices, vt - vr) > 0.05     # measured 0.10
+
+
+def test_gradient_zero_at_the_solution_with_style():
+    vt, vr, ct, cr, xt, xr = _style_scene(np.array([0.0, 0.6, 0.4]), np.array([0.2, 0.0, 0.8]), seed=22)
+    rng = np.random.default_rng(23)
+    xs = [xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape)]
+    prior, prior_mixture, prior_style = 0.3, 2.0, 0.5
+    r = fit_joint_mixture(*xs, STYLE_EXPR, DEF, prior=prior, prior_mixture=prior_mixture, prior_style=prior_style)
+    mdl = list(STYLE_EXPR.values())
+    n_g = mdl[0].training.shape[0]
+    from facegeo.fit.single import check_weights
+
+    wts = check_weights(None)
+
+    def identity_prior(weight, v):
+        return 0.5 * weight * 2 / len(mdl) * sum(float(np.sum((_coefficient_map(m).T @ v) ** 2)) for m in mdl) \
+            + 0.5 * _RIDGE * float(v @ v)
+
+    def energy(theta):
+        g, dl = theta[:n_g], theta[n_g:2 * n_g]
+        e = identity_prior(prior, g) + identity_prior(prior_style, dl)
+        for i, (res, x) in enumerate(zip((r.target, r.reference), xs)):
+            d = theta[2 * n_g + 2 * i:2 * n_g + 2 * i + 2]
+            xyz = (3 * res.landmark_vertices[:, None] + np.arange(3)).ravel()
+            base = mdl[0].mean[xyz] + mdl[0].training[:, xyz].T @ g
+            pts = (base + sum(di * (m.mean[xyz] - mdl[0].mean[xyz] + (m.training[:, xyz] - mdl[0].training[:, xyz]).T
+                                    @ (g + dl)) for di, m in zip(d, mdl[1:]))).reshape(-1, 3)
+            e += 0.5 * float(np.sum(wts * np.sum(((res.camera.project(pts)[:, :2] - x) / res.camera.scale) ** 2, 1)))
+            e += 0.5 * prior_mixture * float(d @ d)
+        return e
+
+    theta = np.concatenate([r.identity, r.style, r.target.coefficients[1:], r.reference.coefficients[1:]])
+    free = np.concatenate([np.ones(2 * n_g, bool), theta[2 * n_g:] > 1e-6])
+    assert free[2 * n_g:].sum() >= 2
+    grad = approx_fprime(theta, energy, 1e-7)
+    ref = np.abs(approx_fprime(np.zeros_like(theta), energy, 1e-7)).max()
+    assert np.abs(grad[free]).max() < 1e-4 * ref
+    assert energy(theta) < energy(theta + 0.05 * rng.standard_normal(theta.shape))
+
+
 def test_mixture_weights_sum_to_one_and_are_not_negative():
     vt, vr, ct, cr, xt, xr = _scene(np.array([0.0, 0.5, 0.5]), np.array([1.0, 0.0, 0.0]), seed=14)
     rng = np.random.default_rng(15)
@@ -97,5 +179,7 @@ def test_mixture_input_errors():
         fit_joint_mixture(x, x, EXPR, DEF, neutral="rest")
     with pytest.raises(InputError):
         fit_joint_mixture(x, x, EXPR, DEF, prior_mixture=-1.0)
+    with pytest.raises(InputError):
+        fit_joint_mixture(x, x, EXPR, DEF, prior_style=-1.0)
     with pytest.raises(ShapeError):
         fit_joint_mixture(x[:10], x, EXPR, DEF)

@@ -76,6 +76,9 @@ class JointFitResult:
     rms : float, px
     iterations : int
     converged : bool
+    style : (M,) float64 or None
+        :func:`fit_joint_mixture` with ``prior_style``: the expression deformations' identity
+        offset ``delta``; else None.
     """
 
     target: FitResult
@@ -86,6 +89,7 @@ class JointFitResult:
     rms: float = 0.0
     iterations: int = 0
     converged: bool = False
+    style: np.ndarray | None = None
 
 
 _Q_CACHE: dict[int, tuple] = {}
@@ -342,8 +346,8 @@ def _mixture_parts(models: list[PCAModel], rows):
 
 def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: dict,
                       definition: LandmarkDefinition, *, weights=None, prior: float = 0.1,
-                      prior_mixture: float = 0.01, neutral: str = "neutral", max_iterations: int = 30,
-                      contour: str = "closest") -> JointFitResult:
+                      prior_mixture: float = 1.0, prior_style: float | None = 0.3, neutral: str = "neutral",
+                      max_iterations: int = 30, contour: str = "closest") -> JointFitResult:
     """Joint fit of two photos as linear mixtures of the per-expression models (one shared identity).
 
     Photo ``p`` is ``s_p = sum_e a_pe (m_e + S_e gamma)`` with mixture weights ``a_p`` (E,)
@@ -361,6 +365,13 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
     weight ``1 - sum d_p`` is not bounded: holding it at 0 too measured no better on the
     validation scenes and took about 1.5 times as long.)
 
+    With ``prior_style`` (beyond the thesis) the expression deformations get an identity of their
+    own: ``s_p = m_n + S_n gamma + sum_e d_pe (m_e - m_n + (S_e - S_n)(gamma + delta))``, a
+    shared offset ``delta`` (M,) with the identity prior's form at weight ``prior_style``, so a
+    person's way of smiling need not follow from the neutral face's nearest training subjects
+    (the corpus's expressions carry a per-identity style). ``None``: ``delta = 0`` (the mixture
+    above).
+
     Parameters
     ----------
     landmarks_target, landmarks_reference : (68, 2) float, px
@@ -369,8 +380,10 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
     prior : float, mm^2
         Identity prior weight (as in :func:`fit_joint`).
     prior_mixture : float, mm^2
-        Weight of ``|d_p|^2`` (mixture weights, dimensionless). Both defaults were chosen by
-        ``benchmarks/eval_fit.py`` on its validation scenes.
+        Weight of ``|d_p|^2`` (mixture weights, dimensionless).
+    prior_style : float or None, mm^2
+        Weight of the prior on the style offset ``delta``; ``None`` fits without it. The
+        defaults were chosen by ``benchmarks/eval_fit.py`` on its validation scenes.
     weights, max_iterations, contour
         As in :func:`facegeo.fit.fit_single`.
 
@@ -379,7 +392,8 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
     JointFitResult
         ``target`` / ``reference`` ``coefficients`` = that photo's (E,) mixture weights ``a_p``
         in the order of ``expression_models``, ``model_name`` = the expression of largest weight;
-        ``identity`` = ``gamma``; ``pair`` = ("mixture", "mixture").
+        ``identity`` = ``gamma``; ``style`` = ``delta`` (``None`` without ``prior_style``);
+        ``pair`` = ("mixture", "mixture").
     """
     xs = [check_landmarks("landmarks_target", landmarks_target),
           check_landmarks("landmarks_reference", landmarks_reference)]
@@ -387,15 +401,17 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
     models = _check_models(expression_models)
     if neutral not in models:
         raise UnknownNameError(f"neutral: unknown expression model {neutral!r}; known: {', '.join(models)}")
-    if prior < 0 or prior_mixture < 0:
-        raise InputError(f"prior, prior_mixture: expected non-negative weights, got {prior}, {prior_mixture}")
+    if prior < 0 or prior_mixture < 0 or (prior_style is not None and prior_style < 0):
+        raise InputError(f"prior, prior_mixture, prior_style: expected non-negative weights, got {prior}, "
+                         f"{prior_mixture}, {prior_style}")
     names = [neutral] + [n for n in models if n != neutral]
     mdl = [models[n] for n in names]
     rows = landmark_rows(definition)
     rows.check_vertices(mdl[0].n_vertices)
     mean_n, jac_n, dd, gg = _mixture_parts(mdl, rows)
     n_g, n_d, n_p = jac_n.shape[2], len(names) - 1, 2
-    n_th = n_g + n_p * n_d
+    n_s = 0 if prior_style is None else n_g          # style offset delta: deformations use gamma + delta
+    n_th = n_g + n_s + n_p * n_d
 
     g_md = np.ascontiguousarray(gg.transpose(0, 1, 3, 2))      # (q, 3, M, E-1)
     cache: dict = {}
@@ -409,26 +425,40 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
                                 gg[sel].reshape(k * 3 * n_d, n_g))
         return hit
 
+    d0 = n_g + n_s
+
     def shape_fn(i):
-        blk = slice(n_g + i * n_d, n_g + (i + 1) * n_d)
+        blk = slice(d0 + i * n_d, d0 + (i + 1) * n_d)
 
         def f(theta, sel):
             g, d = theta[:n_g], theta[blk]
+            eta = g + theta[n_g:d0] if n_s else g
             mn, sn, ds, gmd, gdm = parts(sel)
             k = len(sel)
-            basis = sn + (gmd @ d).reshape(k, 3, n_g)              # identity basis at d
+            gd = (gmd @ d).reshape(k, 3, n_g)                      # deformation basis at d
             jac = np.zeros((k, 3, n_th))
-            jac[:, :, :n_g] = basis
-            jac[:, :, blk] = ds + (gdm @ g).reshape(k, 3, n_d)
-            return mn + (basis.reshape(k * 3, n_g) @ g).reshape(k, 3) + ds @ d, jac
+            jac[:, :, :n_g] = sn + gd
+            if n_s:
+                jac[:, :, n_g:d0] = gd
+            jac[:, :, blk] = ds + (gdm @ eta).reshape(k, 3, n_d)
+            return (mn + (sn.reshape(k * 3, n_g) @ g).reshape(k, 3) + (gd.reshape(k * 3, n_g) @ eta).reshape(k, 3)
+                    + ds @ d), jac
         return f
 
     fns = [shape_fn(i) for i in range(n_p)]
-    q_rows = [np.sqrt(prior * n_p / len(mdl)) * _coefficient_map(m).T for m in mdl]
-    pr_g = np.vstack(q_rows + [np.sqrt(_RIDGE) * np.eye(n_g)])
-    prior_rows = np.zeros((len(pr_g) + n_p * n_d, n_th))
-    prior_rows[:len(pr_g), :n_g] = pr_g
-    prior_rows[len(pr_g):, n_g:] = np.sqrt(prior_mixture) * np.eye(n_p * n_d)
+
+    def identity_rows(weight):          # weight/2 * sum_p mean_e |Q_e^T v|^2 (+ the ridge) as rows
+        return np.vstack([np.sqrt(weight * n_p / len(mdl)) * _coefficient_map(m).T for m in mdl]
+                         + [np.sqrt(_RIDGE) * np.eye(n_g)])
+
+    pr_g = identity_rows(prior)
+    n_r = len(pr_g)
+    prior_rows = np.zeros((n_r * (2 if n_s else 1) + n_p * n_d, n_th))
+    prior_rows[:n_r, :n_g] = pr_g
+    if n_s:
+        prior_rows[n_r:2 * n_r, n_g:d0] = identity_rows(prior_style)
+        n_r *= 2
+    prior_rows[n_r:, d0:] = np.sqrt(prior_mixture) * np.eye(n_p * n_d)
     prior_rhs = np.zeros(len(prior_rows))
     theta = np.zeros(n_th)
     every = np.arange(len(rows.cand))
@@ -453,25 +483,29 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
             changed |= ph.rematch(f(theta, every)[0])
         # non-negative weights (active set): a negative non-neutral weight is held at 0 and the
         # fit repeated (a strong prior row on it), so mixtures stay convex-like
-        neg = (theta[n_g:] < -_NEG_TOL) & ~clamped
+        neg = (theta[d0:] < -_NEG_TOL) & ~clamped
         if neg.any():
             clamped |= neg
-            theta[n_g:][clamped] = 0.0
-            idx = len(pr_g) + np.flatnonzero(clamped)
-            prior_rows[idx, n_g + np.flatnonzero(clamped)] = np.sqrt(_CLAMP)
+            theta[d0:][clamped] = 0.0
+            idx = n_r + np.flatnonzero(clamped)
+            prior_rows[idx, d0 + np.flatnonzero(clamped)] = np.sqrt(_CLAMP)
             changed = True
         if not changed:
             converged = True
             break
-    theta[n_g:][clamped] = 0.0                     # held there up to 1 / _CLAMP
+    theta[d0:][clamped] = 0.0                      # held there up to 1 / _CLAMP
     gamma = theta[:n_g]
+    eta = gamma + theta[n_g:d0] if n_s else gamma
+    neutral_shape = mdl[0].mean + mdl[0].training.T @ gamma
     results = []
     for i, ph in enumerate(photos):
-        d = theta[n_g + i * n_d:n_g + (i + 1) * n_d]
+        d = theta[d0 + i * n_d:d0 + (i + 1) * n_d]
         a = np.concatenate([[1.0 - d.sum()], d])
-        verts = sum(ai * (m.mean + m.training.T @ gamma) for ai, m in zip(a, mdl) if ai != 0).reshape(-1, 3)
+        verts = neutral_shape + sum(ai * (m.mean - mdl[0].mean + (m.training - mdl[0].training).T @ eta)
+                                    for ai, m in zip(a[1:], mdl[1:]) if ai != 0)
+        verts = verts.reshape(-1, 3)
         order = np.array([names.index(n) for n in models])
         results.append(finish(ph, verts, a[order], names[int(np.argmax(a))], it, converged))
     rms = float(np.sqrt((results[0].rms ** 2 + results[1].rms ** 2) / 2))
     return JointFitResult(results[0], results[1], gamma, ("mixture", "mixture"), {"mixture|mixture": rms},
-                          rms, it, converged)
+                          rms, it, converged, theta[n_g:d0].copy() if n_s else None)
