@@ -37,7 +37,8 @@ def scene(tmp_path_factory):
     return corpus, tmp, views
 
 
-def test_joint_cli_writes_flows_that_match_the_truth(scene):
+@pytest.mark.parametrize("fit", ["mixture", "joint"])
+def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
     import json
 
     import cv2
@@ -48,14 +49,23 @@ def test_joint_cli_writes_flows_that_match_the_truth(scene):
     from facegeo.imageops import map_to_flow
 
     corpus, tmp, ((vt, ct, rt), (vr, cr, rr)) = scene
-    out = tmp / "out"
-    assert main(["fit", str(tmp / "t.png"), str(tmp / "r.png"), "--joint", "--landmarks", str(tmp / "t.pts"),
-                 "--reference-landmarks", str(tmp / "r.pts"), "-o", str(out)]) == 0
+    out = tmp / f"out_{fit}"
+    args = ["fit", str(tmp / "t.png"), str(tmp / "r.png"), "--joint", "--landmarks", str(tmp / "t.pts"),
+            "--reference-landmarks", str(tmp / "r.pts"), "-o", str(out)]
+    assert main(args + (["--fit", fit] if fit == "joint" else [])) == 0       # mixture is the default
     for name in ("fit.json", "target_model.ply", "reference_model.ply", "expression_flow.png", "alignment_flow.png",
                  "warped_reference.png", "expression_flow.flo", "alignment_flow.flo"):
         assert (out / name).is_file(), name
     meta = json.loads((out / "fit.json").read_text())
-    assert meta["pair"] == ["smile", "neutral"]
+    assert meta["fit"] == fit
+    assert [meta["target"]["model"], meta["reference"]["model"]] == ["smile", "neutral"]
+    if fit == "joint":
+        assert meta["pair"] == ["smile", "neutral"]
+    else:
+        assert meta["pair"] == ["mixture", "mixture"] and len(meta["style"]) == len(meta["identity"])
+        for side in ("target", "reference"):
+            a = np.array(meta[side]["coefficients"])
+            assert len(a) == len(meta["mixture_expressions"]) and abs(a.sum() - 1) < 1e-9
     assert meta["flows"]["unknown_value"] == UNKNOWN_FLOW
 
     # expression flow: against the true one (true shapes, true target camera) inside the landmark hull

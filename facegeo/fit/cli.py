@@ -44,8 +44,12 @@ def register(parser) -> None:
     parser.add_argument("--joint", action="store_true", help="fit IMAGE and REFERENCE jointly (one identity)")
     parser.add_argument("--contour", default="closest", choices=["hull", "outward", "closest"],
                         help="jaw-landmark matching rule (default: closest; hull is the thesis rule)")
+    parser.add_argument("--fit", default="mixture", choices=["mixture", "joint"],
+                        help="with --joint and per-expression models: mixture = each photo a convex mixture of "
+                             "the expression models, one identity (default, facegeo.fit.joint.fit_joint_mixture); "
+                             "joint = the thesis's search over expression pairs (Algorithm 7)")
     parser.add_argument("--prior", type=float, default=None,
-                        help="shape prior weight, mm^2 (default: the fit's own, 0.5 for PCA models, 10 for a tensor)")
+                        help="shape prior weight, mm^2 (default: the fit's own, chosen by benchmarks/eval_fit.py)")
     parser.add_argument("-o", "--output", required=True, help="output folder")
     parser.add_argument("--show", action="store_true", help="open the fitted mesh(es) in pyvista (needs a display)")
     parser.add_argument("--mesh-screenshot", action="store_true",
@@ -195,7 +199,7 @@ def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
 def run(args) -> int:
     from ..landmarks.detect import load_image
     from ..models import PCAModel, TensorModel
-    from .joint import fit_joint, fit_joint_tensor, fit_tensor
+    from .joint import fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor
     from .single import fit_single
 
     if args.joint and not args.reference:
@@ -229,21 +233,28 @@ def run(args) -> int:
     elif isinstance(models, PCAModel) or not all(m.training is not None for m in models.values()):
         raise InputError("--joint needs per-expression models with training shapes (corpus, sfm or such a .npz) "
                          "or a tensor model")
+    elif args.fit == "mixture":
+        joint = fit_joint_mixture(x, xr, models, definition, **pca_kw)
     else:
         joint = fit_joint(x, xr, models, definition, **pca_kw)
+    fit_kind = "tensor" if isinstance(models, TensorModel) else args.fit
     files = _write_one(out, "target_", image, joint.target, faces, x, definition)
     files += _write_one(out, "reference_", ref, joint.reference, faces, xr, definition)
     files += write_flows(out, joint, faces, image, ref)
     files += _mesh_view(args, out, joint.target.vertices, joint.reference.vertices, faces, definition)
     _write_json(out / "fit.json", {
         "target_image": str(args.image), "reference_image": str(args.reference), "model_source": args.model,
-        "pair": list(joint.pair), "pair_errors_px": joint.pair_errors, "rms_px": joint.rms,
+        "fit": fit_kind, "pair": list(joint.pair), "pair_errors_px": joint.pair_errors, "rms_px": joint.rms,
         "identity": joint.identity.tolist(), "iterations": joint.iterations, "converged": joint.converged,
+        **({"mixture_expressions": list(models), "style": None if joint.style is None else joint.style.tolist(),
+            "coefficients": "per photo: mixture weights over mixture_expressions (sum 1, non-neutral ones >= 0); "
+                            "model: the expression of largest weight"} if fit_kind == "mixture" else {}),
         "target": result_json(joint.target, x), "reference": result_json(joint.reference, xr),
         "flows": {"expression_flow": "expression_flow.flo: reference_model.ply - target_model.ply seen by the "
                                      "target camera, displacement on the target image (facegeo.flow.expression_flow)",
                   "alignment_flow": "alignment_flow.flo: reference photo -> target pose, displacement "
                                     "(source - destination) on the target image (facegeo.flow.alignment_flow)",
                   "unknown_value": UNKNOWN_FLOW}})
-    print(f"pair {joint.pair[0]} / {joint.pair[1]}: rms {joint.rms:.2f} px; wrote fit.json {' '.join(files)} to {out}")
+    names = (joint.target.model_name, joint.reference.model_name) if fit_kind == "mixture" else joint.pair
+    print(f"{fit_kind} fit, {names[0]} / {names[1]}: rms {joint.rms:.2f} px; wrote fit.json {' '.join(files)} to {out}")
     return 0
