@@ -11,15 +11,17 @@ control weights). Validation scenes use seeds 3000+k, test scenes 1000+k, for bo
 1. For each method (two independent single fits, the joint fit over every expression pair, the
    tensor joint fit, the joint fit of linear mixtures of the per-expression models) the prior
    weight (tensor: identity and expression priors; mixture: identity, mixture and style priors,
-   style ``none`` = the mixture without a style offset) is chosen from a small grid by the mean flow error (fraction of the true flow magnitude) over all validation
-   scenes at 1 px landmark noise. Never per test scene.
+   style ``none`` = the mixture without a style offset), each with three per-landmark weight
+   sets (the thesis's, uniform, uniform with the mouth at 2: :data:`WEIGHT_SETS`), is chosen
+   from a small grid by the mean flow error (fraction of the true flow magnitude) over all
+   validation scenes at 1 px landmark noise. Never per test scene.
 2. With those priors every method is scored on the test scenes at 0, 1 and 2 px noise: pose
    error (deg), mesh error after similarity alignment (mm), flow EPE / true flow magnitude in
    the face region, and the ratio joint / single of the flow error.
 
 BLAS runs on one thread (the fits work on small matrices; on a shared machine threaded BLAS
 only adds contention); scenes are fitted in ``--jobs`` worker processes. Seeded: the same
-command prints the same table (fit times aside). About 6 minutes on 2 cores.
+command prints the same table (fit times aside). About 14 minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.fit.evaluate import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score  # noqa: E402
+from facegeo.landmarks import GROUPS, MOUTH2_WEIGHTS  # noqa: E402
 
 NOISE = (0.0, 1.0, 2.0)
 VALIDATION_NOISE = 1.0
@@ -51,12 +54,18 @@ DEFAULT_SIZES = (32, 16)   # test, validation identities per kind
 GOAL = 0.20         # flow EPE / true flow magnitude at 1 px (issue 4)
 
 
+# per-landmark weights tried with every prior (None = the thesis's: brows 0.5, jaw 2, mouth 3, others 1)
+WEIGHT_SETS = {"thesis": None, "uniform": dict.fromkeys(GROUPS, 1.0), "uniform-mouth2": MOUTH2_WEIGHTS}
+
+
 def grid(method: str) -> list[dict]:
     if method == "tensor":
-        return [{"prior_identity": a, "prior_expression": b} for a, b in TENSOR_GRID]
-    if method == "mixture":
-        return [{"prior": a, "prior_mixture": b, "prior_style": c} for a, b, c in MIXTURE_GRID]
-    return [{"prior": p} for p in PCA_GRID]
+        priors = [{"prior_identity": a, "prior_expression": b} for a, b in TENSOR_GRID]
+    elif method == "mixture":
+        priors = [{"prior": a, "prior_mixture": b, "prior_style": c} for a, b, c in MIXTURE_GRID]
+    else:
+        priors = [{"prior": p} for p in PCA_GRID]
+    return [{**pr, "weights": w} for w in WEIGHT_SETS.values() for pr in priors]
 
 
 def setup():
@@ -125,7 +134,12 @@ def choose_priors(validation, log=print) -> dict:
 
 
 def label(priors: dict) -> str:
-    return ", ".join(f"{k}={'none' if v is None else format(v, 'g')}" for k, v in priors.items())
+    def value(k, v):
+        if k == "weights":
+            return next(name for name, w in WEIGHT_SETS.items() if w == v)
+        return "none" if v is None else format(v, "g")
+
+    return ", ".join(f"{k}={value(k, v)}" for k, v in priors.items())
 
 
 def summarise(rows: list[dict]) -> dict:

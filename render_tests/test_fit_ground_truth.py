@@ -17,7 +17,7 @@ flow magnitude, and checks:
 - the joint fit's flow error is below that of the two independent fits, for each kind;
 - pure corpus expressions: at 1 px the joint fit's flow error is at most 0.20 of the true
   magnitude (the ratio to the single fits is printed against the 0.6x goal, not asserted: on
-  these four identities it measured 0.67, on the benchmark's 32 0.55);
+  these four identities it measured 0.67, on the benchmark's 32 0.58);
 - pose error below 2.5 deg and mesh error below that of the corpus mean shape, for every fit.
 - mixed expressions, which no per-expression model represents: the tensor fit's flow error is
   below the per-expression joint fit's, and the mixture fit's below both and at most 0.6 times
@@ -26,8 +26,8 @@ flow magnitude, and checks:
   per-expression joint fit.
 
 Not asserted, printed: the mixture fit's 1 px flow error on mixed scenes against the 0.20
-goal (0.216 on these four identities; on the benchmark's 32 test identities 0.272: missed; its
-0 px error, the model's floor for unseen identities, is 0.180 there, and
+goal (0.226 on these four identities; on the benchmark's 32 test identities 0.257: missed; its
+0 px error, the model's floor for unseen identities, is 0.187 there, and
 ``benchmarks/bound_flow_oracle.py``, the generator itself with the true identity and cameras
 fitted to the same noisy landmarks, scores 0.218 on those mixed scenes).
 
@@ -39,12 +39,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from facegeo.landmarks import MOUTH2_WEIGHTS
+
 TEST_SEEDS = range(1000, 1004)
 NOISE = (0.0, 1.0, 2.0)
-# chosen by `python benchmarks/eval_fit.py` (validation seeds 3000-3015, both kinds, 1 px noise):
-PRIORS = {"single": {"prior": 32.0}, "joint": {"prior": 0.1},
-          "tensor": {"prior_identity": 10.0, "prior_expression": 1.0},
-          "mixture": {"prior": 0.1, "prior_mixture": 1.0, "prior_style": 0.3}}
+# chosen by `python benchmarks/eval_fit.py` (validation seeds 3000-3015, both kinds, 1 px noise;
+# weights None = the thesis's, MOUTH2 = uniform with the mouth at 2):
+PRIORS = {"single": {"prior": 32.0, "weights": MOUTH2_WEIGHTS}, "joint": {"prior": 0.1, "weights": None},
+          "tensor": {"prior_identity": 1.0, "prior_expression": 1.0, "weights": MOUTH2_WEIGHTS},
+          "mixture": {"prior": 1.0, "prior_mixture": 1.0, "prior_style": 0.3, "weights": MOUTH2_WEIGHTS}}
 
 
 @pytest.fixture(scope="module")

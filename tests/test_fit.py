@@ -334,9 +334,9 @@ def test_cli_single_and_joint(tmp_path):
     out = tmp_path / "joint"
     assert main(["fit", str(tmp_path / "t.png"), str(tmp_path / "r.png"), "--joint", "--landmarks",
                  str(tmp_path / "t.pts"), "--reference-landmarks", str(tmp_path / "r.pts"), "--model", str(model),
-                 "-o", str(out)]) == 0
+                 "-o", str(out), "--fit", "joint"]) == 0
     data = json.loads((out / "fit.json").read_text())
-    assert data["pair"] == ["open", "smile"] and len(data["identity"]) == 8
+    assert data["fit"] == "joint" and data["pair"] == ["open", "smile"] and len(data["identity"]) == 8
     assert all((out / f).is_file() for f in ("target_model.ply", "reference_image.ply", "reference_overlay.png"))
     assert main(["fit", str(tmp_path / "t.png"), "--joint", "--landmarks", str(tmp_path / "t.pts"),
                  "--model", str(model), "-o", str(out)]) == 2            # no reference photo: clear error

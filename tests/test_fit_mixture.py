@@ -8,6 +8,7 @@ from facegeo.camera import WeakPerspective
 from facegeo.errors import InputError, ShapeError, UnknownNameError
 from facegeo.fit.joint import _RIDGE, _coefficient_map, fit_joint_mixture
 
+from facegeo.landmarks import MOUTH2_WEIGHTS
 from facegeo.models import build_expression_models
 from test_fit import DEF, EXPR, STACK, _angles, _landmarks
 
@@ -49,7 +50,7 @@ def test_gradient_zero_at_the_solution():
     rng = np.random.default_rng(13)
     xs = [xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape)]
     prior, prior_mixture = 0.3, 2.0
-    r = fit_joint_mixture(*xs, EXPR, DEF, prior=prior, prior_mixture=prior_mixture, prior_style=None)
+    r = fit_joint_mixture(*xs, EXPR, DEF, prior=prior, prior_mixture=prior_mixture, prior_style=None, weights=None)
     mdl = list(EXPR.values())
     n_g = mdl[0].training.shape[0]
     from facegeo.fit.single import check_weights
@@ -133,7 +134,7 @@ def test_gradient_zero_at_the_solution_with_style():
     n_g = mdl[0].training.shape[0]
     from facegeo.fit.single import check_weights
 
-    wts = check_weights(None)
+    wts = check_weights(MOUTH2_WEIGHTS)          # the default weights
 
     def identity_prior(weight, v):
         return 0.5 * weight * 2 / len(mdl) * sum(float(np.sum((_coefficient_map(m).T @ v) ** 2)) for m in mdl) \

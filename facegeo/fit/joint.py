@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, UnknownNameError
-from ..landmarks.definition import N_JAW, LandmarkDefinition
+from ..landmarks.definition import MOUTH2_WEIGHTS, N_JAW, LandmarkDefinition
 from ..models.pca import PCAModel
 from ..models.tensor import TensorModel
 from .single import (FitResult, Photo, alternate, check_landmarks, check_weights, finish, fit_single,
@@ -345,7 +345,7 @@ def _mixture_parts(models: list[PCAModel], rows):
 
 
 def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: dict,
-                      definition: LandmarkDefinition, *, weights=None, prior: float = 0.1,
+                      definition: LandmarkDefinition, *, weights=MOUTH2_WEIGHTS, prior: float = 1.0,
                       prior_mixture: float = 1.0, prior_style: float | None = 0.3, neutral: str = "neutral",
                       max_iterations: int = 30, contour: str = "closest") -> JointFitResult:
     """Joint fit of two photos as linear mixtures of the per-expression models (one shared identity).
@@ -382,9 +382,13 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
     prior_mixture : float, mm^2
         Weight of ``|d_p|^2`` (mixture weights, dimensionless).
     prior_style : float or None, mm^2
-        Weight of the prior on the style offset ``delta``; ``None`` fits without it. The
-        defaults were chosen by ``benchmarks/eval_fit.py`` on its validation scenes.
-    weights, max_iterations, contour
+        Weight of the prior on the style offset ``delta``; ``None`` fits without it.
+    weights : dict, (68,) array or None
+        Per-landmark weights as in :func:`facegeo.fit.fit_single` (``None``: the thesis's);
+        default :data:`facegeo.landmarks.MOUTH2_WEIGHTS` (uniform, mouth 2). The defaults of
+        ``weights`` and the three priors were chosen together by ``benchmarks/eval_fit.py`` on
+        its validation scenes.
+    max_iterations, contour
         As in :func:`facegeo.fit.fit_single`.
 
     Returns
