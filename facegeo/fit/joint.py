@@ -33,6 +33,8 @@ with weights ``a_p`` on the simplex (sum one, non-negative) and one shared ``gam
 what the full-rank tensor spans, but the weights have no scale gauge (the tensor's
 ``beta -> c beta, gamma -> gamma / c`` is fixed only by its Gaussian priors, which pull every
 fit towards the average training expression) and pure expressions are corners of the simplex.
+Beyond that, an optional style offset gives the expression deformations an identity of their
+own (``prior_style``), since how a person moves need not follow from the neutral face alone.
 """
 
 from __future__ import annotations
