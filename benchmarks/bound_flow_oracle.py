@@ -1,6 +1,6 @@
 """How well can *any* landmark fit know the expression flow? The generator itself as the model.
 
-    python benchmarks/bound_flow_oracle.py [--test 16] [--kinds mixed pure] [--noise 1] [--jobs N]
+    python benchmarks/bound_flow_oracle.py [--test 32] [--kinds mixed pure] [--noise 1] [--jobs N]
 
 On the test scenes of ``benchmarks/eval_fit.py`` (seeds 1000+k, :func:`facegeo.fit.evaluate.make_scene`)
 each photo is fitted with everything but the expression known: the true identity
@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from facegeo.fit.evaluate import KINDS, make_scene, noisy_landmarks  # noqa: E402
+from facegeo.fit.evaluate import KINDS, make_scene, noisy_landmarks, summarise  # noqa: E402
 
 GOAL = 0.20
 _CTX: dict = {}
@@ -74,7 +74,7 @@ def oracle_scene(job) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--test", type=int, default=16, help="test identities per kind (seeds 1000+k)")
+    p.add_argument("--test", type=int, default=32, help="test identities per kind (seeds 1000+k, as eval_fit)")
     p.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS)
     p.add_argument("--noise", type=float, default=1.0, help="landmark noise sigma, px")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
@@ -102,10 +102,9 @@ def main(argv=None) -> int:
              "|---|---|---|---|---|---|---|---|"]
     for kind in args.kinds:
         r = [x for x in rows if x["kind"] == kind]
-        fr = np.array([x["flow"] for x in r])
-        lines.append(f"| {kind} | {len(r)} | {fr.mean():.3f} | {sum(x['epe'] for x in r) / sum(x['gtflow'] for x in r):.3f}"
-                     f" | {np.median(fr):.3f} | {np.mean(fr <= GOAL):.2f} | {np.mean([x['epe'] for x in r]):.2f} | "
-                     f"{np.mean([x['gtflow'] for x in r]):.2f} |")
+        m = summarise(r, GOAL)
+        lines.append(f"| {kind} | {len(r)} | {m['flow']:.3f} | {m['pooled']:.3f} | {m['median']:.3f} | "
+                     f"{m['under_goal']:.2f} | {m['epe']:.2f} | {m['gtflow']:.2f} |")
     lines += ["", "Per scene (seed: fraction / true flow px): " + "; ".join(
         f"{x['kind']} {x['seed']}: {x['flow']:.3f} / {x['gtflow']:.2f}" for x in rows), "",
               f"Runtime {time.perf_counter() - t0:.0f} s."]

@@ -42,7 +42,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from facegeo.fit.evaluate import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score  # noqa: E402
+from facegeo.fit.evaluate import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402,E501
 from facegeo.landmarks import GROUPS, MOUTH2_WEIGHTS  # noqa: E402
 
 NOISE = (0.0, 1.0, 2.0)
@@ -142,19 +142,8 @@ def label(priors: dict) -> str:
     return ", ".join(f"{k}={value(k, v)}" for k, v in priors.items())
 
 
-def summarise(rows: list[dict]) -> dict:
-    """Mean of every metric over scenes, plus three views of the flow error: ``pooled`` (sum of
-    the scenes' EPE / sum of their true flow magnitudes), ``median`` and ``under_goal`` (fraction
-    of scenes at most :data:`GOAL`) of the per-scene fractions."""
-    out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
-    fr = np.array([r["flow"] for r in rows])
-    out.update(pooled=float(sum(r["epe"] for r in rows) / sum(r["gtflow"] for r in rows)),
-               median=float(np.median(fr)), under_goal=float(np.mean(fr <= GOAL)))
-    return out
-
-
 def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
-    """``(table, scenes)``: (sigma, kind, method) -> :func:`summarise` over the test scenes of that
+    """``(table, scenes)``: (sigma, kind, method) -> :func:`~facegeo.fit.evaluate.summarise` over the test scenes of that
     kind, and (sigma, method) -> the per-scene metrics (in the order of ``test``)."""
     table, per_scene = {}, {}
     for sigma in NOISE:
@@ -162,7 +151,7 @@ def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
             res = run(method, chosen[method][0], test, sigma)
             per_scene[sigma, method] = res
             for kind in KINDS:
-                table[sigma, kind, method] = summarise([r for r, sc in zip(res, test) if sc.kind == kind])
+                table[sigma, kind, method] = summarise([r for r, sc in zip(res, test) if sc.kind == kind], GOAL)
             log(f"  test {sigma:g} px {method:<7} " + ", ".join(
                 f"{kind} {table[sigma, kind, method]['flow']:.3f}" for kind in KINDS))
     return table, per_scene

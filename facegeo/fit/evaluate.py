@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import InputError, UnknownNameError
 
 __all__ = ["View", "Scene", "KINDS", "METHODS", "make_scene", "noisy_landmarks", "fit_scene", "score",
-           "similarity_rms", "pose_error", "hull_mask"]
+           "summarise", "similarity_rms", "pose_error", "hull_mask"]
 
 KINDS = ("pure", "mixed")
 METHODS = ("single", "joint", "tensor", "mixture")
@@ -191,3 +191,17 @@ def score(scene: Scene, fit_target, fit_reference, faces: np.ndarray) -> dict:
             "mesh": float(np.mean([similarity_rms(fit_target.vertices, scene.target.vertices),
                                    similarity_rms(fit_reference.vertices, scene.reference.vertices)])),
             "epe": epe, "gtflow": gt, "flow": epe / max(gt, 1e-12)}
+
+
+def summarise(rows: list[dict], goal: float = 0.2) -> dict:
+    """Scores of several scenes (dicts from :func:`score`, at least ``epe``, ``gtflow``, ``flow``)
+    in one dict: the mean of every metric, plus three views of the flow error: ``pooled`` (sum
+    of the scenes' EPE / sum of their true flow magnitudes), ``median`` and ``under_goal``
+    (fraction of scenes at most ``goal``) of the per-scene fractions."""
+    if not rows:
+        raise InputError("summarise: no scenes")
+    out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k not in ("seed", "kind")}
+    fr = np.array([r["flow"] for r in rows])
+    out.update(pooled=float(sum(r["epe"] for r in rows) / sum(r["gtflow"] for r in rows)),
+               median=float(np.median(fr)), under_goal=float(np.mean(fr <= goal)))
+    return out
