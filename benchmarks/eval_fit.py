@@ -1,6 +1,7 @@
 """Fair ground-truth comparison of the fits: priors chosen on validation scenes, scored on test scenes.
 
-    python benchmarks/eval_fit.py [--test 32] [--validation 16] [--jobs N] [--output out/benchmarks/eval_fit.md]
+    python benchmarks/eval_fit.py [--test 32] [--validation 16] [--jobs N] [--methods ...]
+                                  [--train-identities N] [--output out/benchmarks/eval_fit.md]
 
 Models: per-expression PCA models and the tensor built from the committed corpus. Scenes
 (:mod:`facegeo.fit.evaluate`): identities the corpus does not contain, two photos each at
@@ -68,12 +69,25 @@ def grid(method: str) -> list[dict]:
     return [{**pr, "weights": w} for w in WEIGHT_SETS.values() for pr in priors]
 
 
-def setup():
+def setup(train_identities: int | None = None):
+    """Corpus, per-expression models and tensor; built from the committed corpus, or with
+    ``train_identities`` from that many generator identities (the corpus's own family,
+    ``sample_identity(0, i)``: the first 16 are the corpus's identities)."""
     from facegeo.corpus import Corpus
     from facegeo.models import build_expression_models, build_tensor
+    from facegeo.synth import face_mesh, sample_identity
 
     corpus = Corpus.load()
-    stack = corpus.stack()
+    if train_identities is None:
+        stack = corpus.stack()
+    else:
+        stack = []
+        for i in range(train_identities):
+            ident = sample_identity(0, i)
+            stack.append(np.stack([face_mesh(ident, e)[0] for e in corpus.expressions]))
+            print(f"  training identity {i + 1}/{train_identities}", end="\r", flush=True)
+        stack = np.stack(stack)
+        print()
     models = build_expression_models(stack, corpus.expressions)
     tensor = build_tensor(stack, expressions=corpus.expressions,
                           neutral_index=list(corpus.expressions).index("neutral"))
@@ -119,10 +133,10 @@ def run(method, priors, scene_list, sigma) -> list[dict]:
     return pool.map(_fit_one, jobs) if pool is not None else [_fit_one(j) for j in jobs]
 
 
-def choose_priors(validation, log=print) -> dict:
+def choose_priors(validation, methods=METHODS, log=print) -> dict:
     """method -> (priors, {priors label: mean validation flow fraction})."""
     chosen = {}
-    for method in METHODS:
+    for method in methods:
         table = {}
         for pr in grid(method):
             res = run(method, pr, validation, VALIDATION_NOISE)
@@ -147,7 +161,7 @@ def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
     kind, and (sigma, method) -> the per-scene metrics (in the order of ``test``)."""
     table, per_scene = {}, {}
     for sigma in NOISE:
-        for method in METHODS:
+        for method in chosen:
             res = run(method, chosen[method][0], test, sigma)
             per_scene[sigma, method] = res
             for kind in KINDS:
@@ -160,11 +174,13 @@ def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
 BINS = (0.0, 1.5, 3.0, np.inf)     # true flow magnitude bins (px) of the per-scene breakdown
 
 
-def format_report(table, per_scene, test, chosen, n_test, n_val, seconds, fit_ms) -> str:
+def format_report(table, per_scene, test, validation, chosen, command, training, seconds, fit_ms) -> str:
+    methods = list(chosen)
+    n_test, n_val = len({k.seed for k in test}), len({k.seed for k in validation})
     lines = [f"# Fit evaluation against ground truth ({n_test} test identities x {len(KINDS)} kinds, "
-             f"priors from {n_val} validation identities x {len(KINDS)} kinds at {VALIDATION_NOISE:g} px)", "",
-             "Command: `python benchmarks/eval_fit.py" + (f" --test {n_test} --validation {n_val}`" if
-                                                          (n_test, n_val) != DEFAULT_SIZES else "`"), "",
+             f"priors from {n_val} validation identities x {len(KINDS)} kinds at {VALIDATION_NOISE:g} px; "
+             f"models from {training})", "",
+             f"Command: `{command}`", "",
              "## Chosen priors (mean validation flow error, fraction of the true flow magnitude)", ""]
     for method, (pr, vals) in chosen.items():
         lines.append(f"- {method}: **{label(pr)}** (grid: " + "; ".join(f"{k}: {v:.3f}" for k, v in vals.items()) + ")")
@@ -175,24 +191,25 @@ def format_report(table, per_scene, test, chosen, n_test, n_val, seconds, fit_ms
               "| noise px | kind | method | pose err deg | mesh err mm | flow EPE px | true flow px | "
               f"flow EPE / true | ratio to single | pooled | median | share <= {GOAL:g} |", "|" + "---|" * 12]
     for (sigma, kind, method), r in table.items():
-        ratio = r["flow"] / table[sigma, kind, "single"]["flow"]
+        ratio = (f"{r['flow'] / table[sigma, kind, 'single']['flow']:.2f}" if "single" in chosen else "-")
         lines.append(f"| {sigma:g} | {kind} | {method} | {r['pose']:.2f} | {r['mesh']:.2f} | {r['epe']:.2f} | "
-                     f"{r['gtflow']:.2f} | {r['flow']:.3f} | {ratio:.2f} | {r['pooled']:.3f} | {r['median']:.3f} | "
+                     f"{r['gtflow']:.2f} | {r['flow']:.3f} | {ratio} | {r['pooled']:.3f} | {r['median']:.3f} | "
                      f"{r['under_goal']:.2f} |")
 
     def over_noise(kind, method):
         return float(np.mean([table[s, kind, method]["flow"] for s in NOISE]))
 
-    lines += ["", "Flow error over the noise levels, relative to the single fits (mean / mean): " + "; ".join(
-        f"{kind}: " + ", ".join(f"{m} {over_noise(kind, m) / over_noise(kind, 'single'):.2f}" for m in METHODS
-                                if m != "single") for kind in KINDS)]
+    if "single" in chosen:
+        lines += ["", "Flow error over the noise levels, relative to the single fits (mean / mean): " + "; ".join(
+            f"{kind}: " + ", ".join(f"{m} {over_noise(kind, m) / over_noise(kind, 'single'):.2f}" for m in methods
+                                    if m != "single") for kind in KINDS)]
     lines += ["", f"## Flow error at {VALIDATION_NOISE:g} px by true flow magnitude", "",
               "Mean per-scene fraction (number of scenes) in bins of the scene's mean true flow: a scene "
               "whose flow is about the landmark noise cannot be measured to a small fraction of it.", "",
               "| kind | method | " + " | ".join(f"{lo:g}-{hi:g} px" for lo, hi in zip(BINS[:-1], BINS[1:])) + " |",
               "|" + "---|" * (len(BINS) + 1)]
     for kind in KINDS:
-        for method in METHODS:
+        for method in methods:
             cells = []
             rows = [r for r, sc in zip(per_scene[VALIDATION_NOISE, method], test) if sc.kind == kind]
             for lo, hi in zip(BINS[:-1], BINS[1:]):
@@ -200,7 +217,7 @@ def format_report(table, per_scene, test, chosen, n_test, n_val, seconds, fit_ms
                 cells.append(f"{np.mean(sel):.3f} ({len(sel)})" if sel else "-")
             lines.append(f"| {kind} | {method} | " + " | ".join(cells) + " |")
     lines += ["", "Time per fit of a scene (mean over the test scenes at 1 px, fit only): " + ", ".join(
-        f"{m} {1000 * fit_ms[m]:.0f} ms" for m in METHODS), "", f"Runtime {seconds:.0f} s."]
+        f"{m} {1000 * fit_ms[m]:.0f} ms" for m in methods), "", f"Runtime {seconds:.0f} s."]
     return "\n".join(lines) + "\n"
 
 
@@ -211,9 +228,16 @@ def main(argv=None) -> int:
                    help="validation identities per kind (seeds 3000+k)")
     p.add_argument("--output", type=Path, default=Path("out/benchmarks/eval_fit.md"))
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS,
+                   help="methods to evaluate (default: all; the ratio to the single fits needs 'single')")
+    p.add_argument("--train-identities", type=int, default=None, metavar="N",
+                   help="build the models from N generator identities instead of the committed corpus's 16 "
+                        "(how the fits scale with training data)")
     args = p.parse_args(argv)
+    if args.train_identities is not None and args.train_identities < 2:
+        p.error("--train-identities: expected at least 2")
     t0 = time.perf_counter()
-    corpus, models, tensor = setup()
+    corpus, models, tensor = setup(args.train_identities)
     _CTX.update(corpus=corpus, models=models, tensor=tensor)
     if args.jobs > 1:      # forked before any GL context exists in this process
         import multiprocessing
@@ -221,12 +245,15 @@ def main(argv=None) -> int:
         _CTX["pool"] = multiprocessing.get_context("fork").Pool(args.jobs)
     validation = scenes(range(3000, 3000 + args.validation))
     test = scenes(range(1000, 1000 + args.test))
-    chosen = choose_priors(validation)
+    chosen = choose_priors(validation, args.methods)
     table, per_scene = evaluate(test, chosen)
     if "pool" in _CTX:
         _CTX.pop("pool").close()
-    fit_ms = {m: float(np.mean([table[1.0, k, m]["seconds"] for k in KINDS])) for m in METHODS}
-    report = format_report(table, per_scene, test, chosen, args.test, args.validation, time.perf_counter() - t0,
+    fit_ms = {m: float(np.mean([table[1.0, k, m]["seconds"] for k in KINDS])) for m in chosen}
+    command = "python benchmarks/eval_fit.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
+    training = ("the committed corpus (16 identities)" if args.train_identities is None else
+                f"{args.train_identities} generator identities")
+    report = format_report(table, per_scene, test, validation, chosen, command, training, time.perf_counter() - t0,
                            fit_ms)
     print(report)
     args.output.parent.mkdir(parents=True, exist_ok=True)
