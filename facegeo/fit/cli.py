@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -142,14 +140,10 @@ def result_json(result, landmarks) -> dict:
 
 
 def _write_json(path: Path, data) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from ..fileio import atomic_open
+
+    with atomic_open(path, "w") as fh:
+        json.dump(data, fh, indent=1)
 
 
 def _write_one(out: Path, prefix: str, image, result, faces, landmarks, definition) -> list[str]:
