@@ -47,6 +47,10 @@ def main(argv=None) -> int:
     base2d = transfer(tgt, ref, lt, lr, models, corpus.faces, corpus.landmarks, part="mouth", mode="2d")
     print(f"full transfer {t_full:.2f} s; joint fit: {full.fit.target.model_name} -> "
           f"{full.fit.reference.model_name}, RMS {full.fit.rms:.2f} px")
+    if full.fit.pair == ("mixture", "mixture"):
+        for name, res in (("target", full.fit.target), ("reference", full.fit.reference)):
+            print(f"  {name} mixture weights: " + ", ".join(f"{e} {a:+.2f}" for e, a in zip(models, res.coefficients)
+                                                            if abs(a) > 5e-3))
     crop = lambda im: np.ascontiguousarray(im[30:260, 70:290])
     ims = [tgt, ref, full.warped_target, full.intermediates["crop"], full.result, base2d.result]
     names = [f"target (frame {TARGET_FRAME})", f"reference (frame {REFERENCE_FRAME})", "warped target",
