@@ -6,7 +6,8 @@ Scenes: identities the corpus does not contain (``facegeo.synth.sample_identity(
 landmarks = ground-truth vertices projected (jaw: the outward-most contour candidate) + 1 px
 noise, 512 x 512, yaw within +-30 deg. Prints median times (ms) over the repeats, then the
 median over the scenes. "one model" / "one pair" use the scene's true expression model(s),
-the ones the selection picks.
+the ones the selection picks; "joint_mixture" is the default fit of ``facegeo fit --joint`` and
+``facegeo transfer`` (``fit_joint_mixture``, its default priors and style offset).
 Targets: single fit (one model) <= 5 ms, joint fit (one expression pair) <= 10 ms. Wall and
 process CPU times are both printed (the CPU time is less affected by other load).
 """
@@ -26,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.camera import WeakPerspective, framing_camera  # noqa: E402
 from facegeo.fit import fit_joint, fit_joint_tensor, fit_single  # noqa: E402
+from facegeo.fit.joint import fit_joint_mixture  # noqa: E402
 from facegeo.fit.single import landmark_rows, match_jaw  # noqa: E402
 from facegeo.models import build_expression_models, build_tensor  # noqa: E402
 
@@ -124,6 +126,7 @@ def main(argv=None) -> int:
             "joint_one_pair": median_ms(lambda: fit_joint(xt, xr, models, definition, pairs=pair), args.repeats),
             "joint_all_pairs": median_ms(lambda: fit_joint(xt, xr, models, definition), 3),
             "joint_tensor": median_ms(lambda: fit_joint_tensor(xt, xr, tensor, definition), max(3, args.repeats // 4)),
+            "joint_mixture": median_ms(lambda: fit_joint_mixture(xt, xr, models, definition), max(3, args.repeats // 4)),
         })
     med = {key: [float(np.median([r[key][i] for r in rows])) for i in (0, 1)] for key in rows[0]}
     targets = {"single_one_model": 5.0, "joint_one_pair": 10.0}
