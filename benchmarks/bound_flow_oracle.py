@@ -14,6 +14,13 @@ With exact landmarks this oracle recovers the flow exactly (the true controls fi
 its error is what the noise alone costs a model that is right in every other respect (a least
 squares fit, no prior): a reference for the fits' figures, not a strict lower bound (a prior on
 the controls could do better). About 5 s per photo (finite-difference Jacobian of the generator).
+
+``--family expressions`` narrows the unknowns to the very family the scenes are drawn from
+(:func:`facegeo.fit.evaluate.make_scene`): the controls are ``sum_i w_i C_i`` over the 7
+non-neutral corpus expressions' control vectors ``C_i``, ``w_i in [0, 1]``, and for mixed scenes
+``sum w = 1`` (a residual row of weight 100). A mixed scene's weights are uniform (Dirichlet(1))
+on that simplex, so this least-squares fit is the maximum a-posteriori estimate under the scenes'
+own prior: what a fit that knew identity, cameras, generator and scene distribution would get.
 """
 
 from __future__ import annotations
@@ -38,18 +45,33 @@ GOAL = 0.20
 _CTX: dict = {}
 
 
-def fit_controls(identity, camera, landmarks, inner) -> np.ndarray:
-    """(n, 3) mm: the generator's mesh of ``identity`` whose inner landmarks best match ``landmarks[17:]``."""
+def fit_controls(identity, camera, landmarks, inner, family: str = "controls", simplex: bool = False) -> np.ndarray:
+    """(n, 3) mm: the generator's mesh of ``identity`` whose inner landmarks best match ``landmarks[17:]``.
+
+    ``family``: ``"controls"`` (the 15 controls in [0, 1.5]) or ``"expressions"`` (weights in
+    [0, 1] over the non-neutral expressions' controls, summing to one if ``simplex``)."""
     from scipy.optimize import least_squares
 
-    from facegeo.synth import CONTROLS, face_mesh
+    from facegeo.synth import CONTROLS, EXPRESSION_CONTROLS, EXPRESSIONS, face_mesh
 
-    def residuals(c):
-        v, _ = face_mesh(identity, dict(zip(CONTROLS, np.clip(c, 0.0, 1.5).tolist())))
-        return (camera.project(v[inner])[:, :2] - landmarks[17:]).ravel()
+    if family == "controls":
+        basis, upper = np.eye(len(CONTROLS)), 1.5
+    else:
+        basis = np.array([[EXPRESSION_CONTROLS[e].get(c, 0.0) for c in CONTROLS] for e in EXPRESSIONS
+                          if e != "neutral"])
+        upper = 1.0
 
-    r = least_squares(residuals, np.full(len(CONTROLS), 0.2), bounds=(0.0, 1.5), diff_step=1e-3, max_nfev=200)
-    return face_mesh(identity, dict(zip(CONTROLS, r.x.tolist())))[0]
+    def mesh(x):
+        c = np.clip(x @ basis, 0.0, 1.5)
+        return face_mesh(identity, dict(zip(CONTROLS, c.tolist())))[0]
+
+    def residuals(x):
+        r = (camera.project(mesh(x)[inner])[:, :2] - landmarks[17:]).ravel()
+        return np.append(r, 100.0 * (x.sum() - 1.0)) if simplex else r
+
+    x0 = np.full(len(basis), 1.0 / len(basis) if simplex else 0.2)
+    r = least_squares(residuals, x0, bounds=(0.0, upper), diff_step=1e-3, max_nfev=200)
+    return mesh(r.x)
 
 
 def oracle_scene(job) -> dict:
@@ -57,14 +79,15 @@ def oracle_scene(job) -> dict:
     from facegeo.flow import expression_flow
     from facegeo.synth import sample_identity
 
-    seed, kind, sigma = job
+    seed, kind, sigma, family = job
     corpus = _CTX["corpus"]
     sc = make_scene(seed, kind, corpus.faces, corpus.landmarks)
     ident = sample_identity(seed)
     inner = np.asarray(corpus.landmarks.inner)
     xt, xr = noisy_landmarks(sc, sigma)
-    vt = fit_controls(ident, sc.target.camera, xt, inner)
-    vr = fit_controls(ident, sc.reference.camera, xr, inner)
+    simplex = family == "expressions" and kind == "mixed"
+    vt = fit_controls(ident, sc.target.camera, xt, inner, family, simplex)
+    vr = fit_controls(ident, sc.reference.camera, xr, inner, family, simplex)
     f, m = expression_flow(vt, vr, corpus.faces, sc.target.camera, sc.size)
     m &= sc.mask
     epe = float(np.linalg.norm(f[m] - sc.flow[m], axis=1).mean())
@@ -77,14 +100,20 @@ def main(argv=None) -> int:
     p.add_argument("--test", type=int, default=32, help="test identities per kind (seeds 1000+k, as eval_fit)")
     p.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS)
     p.add_argument("--noise", type=float, default=1.0, help="landmark noise sigma, px")
+    p.add_argument("--family", choices=("controls", "expressions"), default="controls",
+                   help="unknowns: the 15 controls, or weights over the corpus expressions (module docstring)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--output", type=Path, default=Path("out/benchmarks/bound_flow_oracle.md"))
+    p.add_argument("--output", type=Path, default=None,
+                   help="report (default out/benchmarks/bound_flow_oracle[_expressions].md)")
     args = p.parse_args(argv)
     from facegeo.corpus import Corpus
 
     t0 = time.perf_counter()
     _CTX["corpus"] = Corpus.load()
-    jobs = [(1000 + k, kind, args.noise) for kind in args.kinds for k in range(args.test)]
+    jobs = [(1000 + k, kind, args.noise, args.family) for kind in args.kinds for k in range(args.test)]
+    if args.output is None:
+        suffix = "" if args.family == "controls" else f"_{args.family}"
+        args.output = Path(f"out/benchmarks/bound_flow_oracle{suffix}.md")
     if args.jobs > 1:         # forked before this process makes any GL context
         import multiprocessing
 
@@ -96,8 +125,9 @@ def main(argv=None) -> int:
     else:
         rows = [oracle_scene(j) for j in jobs]
     lines = [f"# Oracle flow error at {args.noise:g} px: the generator with the true identity and cameras", "",
+             f"Unknowns: {args.family} (module docstring).", "",
              f"Command: `python benchmarks/bound_flow_oracle.py --test {args.test} --kinds {' '.join(args.kinds)}"
-             f" --noise {args.noise:g}`", "",
+             f" --noise {args.noise:g} --family {args.family}`", "",
              "| kind | scenes | flow EPE / true (mean of scenes) | pooled | median | share <= 0.2 | EPE px | true px |",
              "|---|---|---|---|---|---|---|---|"]
     for kind in args.kinds:

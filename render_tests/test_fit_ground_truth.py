@@ -27,9 +27,9 @@ flow magnitude, and checks:
 
 Not asserted, printed: the mixture fit's 1 px flow error on mixed scenes against the 0.20
 goal (0.226 on these four identities; on the benchmark's 32 test identities 0.257: missed; its
-0 px error, the model's floor for unseen identities, is 0.187 there, and
-``benchmarks/bound_flow_oracle.py``, the generator itself with the true identity and cameras
-fitted to the same noisy landmarks, scores 0.218 on those mixed scenes).
+0 px error, the model's floor for unseen identities, is 0.187 there; the generator itself with
+the true identity and cameras fitted to the same noisy landmarks, ``benchmarks/bound_flow_oracle.py``,
+scores 0.218 with its 15 controls free and 0.093 as a mixture of the person's own expressions).
 
 Run with ``-s`` to see the table.
 """
