@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from facegeo.fileio import write_report  # noqa: E402
 from facegeo.fit.evaluate import KINDS, make_scene, noisy_landmarks, summarise  # noqa: E402
 
 GOAL = 0.20
@@ -138,10 +139,7 @@ def main(argv=None) -> int:
     lines += ["", "Per scene (seed: fraction / true flow px): " + "; ".join(
         f"{x['kind']} {x['seed']}: {x['flow']:.3f} / {x['gtflow']:.2f}" for x in rows), "",
               f"Runtime {time.perf_counter() - t0:.0f} s."]
-    report = "\n".join(lines) + "\n"
-    print(report)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(report)
+    write_report(args.output, "\n".join(lines) + "\n")
     return 0
 
 

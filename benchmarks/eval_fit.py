@@ -43,6 +43,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from facegeo.fileio import write_report  # noqa: E402
 from facegeo.fit.evaluate import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402,E501
 from facegeo.landmarks import GROUPS, MOUTH2_WEIGHTS  # noqa: E402
 
@@ -255,9 +256,7 @@ def main(argv=None) -> int:
                 f"{args.train_identities} generator identities")
     report = format_report(table, per_scene, test, validation, chosen, command, training, time.perf_counter() - t0,
                            fit_ms)
-    print(report)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(report)
+    write_report(args.output, report)
     return 0
 
 

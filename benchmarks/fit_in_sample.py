@@ -32,6 +32,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from facegeo.fileio import write_report  # noqa: E402
 from facegeo.fit.evaluate import KINDS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402
 
 GOAL = 0.20
@@ -111,10 +112,7 @@ def main(argv=None) -> int:
             lines.append(f"| {kind} | {s:g} | {un['flow']:.3f} | {un['pooled']:.3f} | {ins['flow']:.3f} | "
                          f"{ins['pooled']:.3f} |")
     lines += ["", f"Runtime {time.perf_counter() - t0:.0f} s."]
-    report = "\n".join(lines) + "\n"
-    print(report)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(report)
+    write_report(args.output, "\n".join(lines) + "\n")
     return 0
 
 

@@ -11,7 +11,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_open"]
+__all__ = ["atomic_open", "write_report"]
 
 
 def _umask() -> int:
@@ -43,3 +43,12 @@ def atomic_open(path, mode: str = "wb", encoding: str | None = None):
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_report(path, text: str, *, echo: bool = True) -> Path:
+    """Write a text report to ``path`` atomically (folder created); ``echo`` prints it too. Returns the path."""
+    if echo:
+        print(text)
+    with atomic_open(path, "w") as fh:
+        fh.write(text)
+    return Path(path)
