@@ -9,11 +9,22 @@ unseen), and with models from the corpus plus the scene's own identity, its 8 co
 expressions rendered by the generator (the person is one of 17 training subjects). Both are
 scored like the benchmark (flow EPE / true flow magnitude, :func:`facegeo.fit.evaluate.score`).
 
+The unseen fit is then taken apart, each photo's mesh rebuilt as a linear mixture with one
+ingredient swapped for the truth (cameras: the fitted ones unless said):
+
+- *true weights, model deformations*: the scene's true expression weights with the fitted
+  identity and style (:func:`facegeo.fit.joint.mixture_vertices`);
+- *fitted weights, own deformations*: the fitted weights applied to the person's own 8 corpus
+  expressions (``sum_e a_e own_e``);
+- *true weights, own deformations*: both true (what a linear mixture model of this person
+  gets with perfect weights), and the same seen by the true cameras (only the generator's
+  departure from linear mixing is left).
+
 The in-sample figure is what the fit gets when the model can represent the person's own
 expressions exactly; the gap to ``benchmarks/bound_flow_oracle.py --family expressions`` (the
 person's expressions, identity and cameras known, only the mixture weights fitted) is what the
 unknown identity, style and cameras cost; the gap to the unseen figure is what generalising
-from 16 training identities costs. About 2 minutes on 2 cores for 32 x 2 scenes x 2 noise levels.
+from 16 training identities costs. About 1 minute on 2 cores for 32 x 2 scenes x 2 noise levels.
 """
 
 from __future__ import annotations
@@ -40,7 +51,8 @@ _CTX: dict = {}
 
 
 def _models_with(seed: int):
-    """Per-expression models of the corpus plus ``sample_identity(seed)`` (cached per process)."""
+    """``(models, own)``: per-expression models of the corpus plus ``sample_identity(seed)``, and
+    that person's 8 corpus expressions ``own`` (E, n, 3) mm (cached per process)."""
     from facegeo.models import build_expression_models
     from facegeo.synth import face_mesh, sample_identity
 
@@ -50,12 +62,29 @@ def _models_with(seed: int):
         ident = sample_identity(seed)
         own = np.stack([face_mesh(ident, e)[0] for e in corpus.expressions])
         cache.clear()                                   # one scene's models at a time
-        cache[seed] = build_expression_models(np.concatenate([corpus.stack(), own[None]]), corpus.expressions)
+        cache[seed] = (build_expression_models(np.concatenate([corpus.stack(), own[None]]), corpus.expressions),
+                       own)
     return cache[seed]
 
 
-def fit_both(job) -> list[dict]:
-    """``[unseen, in-sample]`` scores of one scene at one noise level."""
+VARIANTS = ("unseen", "in_sample", "true_weights_model", "fitted_weights_own", "true_weights_own",
+            "true_weights_own_true_cameras")
+HEADERS = ("unseen (16 identities)", "in sample (17)", "true weights, model deformations",
+           "fitted weights, own deformations", "true weights, own deformations",
+           "same, true cameras")
+
+
+def _true_weights(view, names) -> np.ndarray:
+    """(E,) the view's true expression weights in the order ``names``."""
+    return np.array([view.weights.get(n, 0.0) for n in names])
+
+
+def fit_both(job) -> dict:
+    """Scores of one scene at one noise level, one per entry of :data:`VARIANTS`."""
+    from dataclasses import replace
+
+    from facegeo.fit.joint import fit_joint_mixture, mixture_vertices
+
     seed, kind, sigma = job
     corpus = _CTX["corpus"]
     key = (seed, kind)
@@ -64,11 +93,26 @@ def fit_both(job) -> list[dict]:
         scenes[key] = make_scene(seed, kind, corpus.faces, corpus.landmarks)
     sc = scenes[key]
     xt, xr = noisy_landmarks(sc, sigma)
-    out = []
-    for models in (_CTX["models"], _models_with(seed)):
-        ft, fr = fit_scene("mixture", xt, xr, models, None, corpus.landmarks, {})
-        out.append({"seed": seed, "kind": kind, "sigma": sigma, **score(sc, ft, fr, corpus.faces)})
-    return out
+    models, own_models, own = _CTX["models"], *_models_with(seed)
+    names = list(models)
+    j_in = fit_joint_mixture(xt, xr, own_models, corpus.landmarks)
+    j = fit_joint_mixture(xt, xr, models, corpus.landmarks)          # unseen: the one taken apart below
+    out = {"in_sample": score(sc, j_in.target, j_in.reference, corpus.faces),
+           "unseen": score(sc, j.target, j.reference, corpus.faces)}
+
+    def rebuilt(fits, meshes, cameras=None):
+        cams = cameras or [f.camera for f in fits]
+        return score(sc, *[replace(f, vertices=v, vertices_image=c.project(v), camera=c)
+                           for f, v, c in zip(fits, meshes, cams)], corpus.faces)
+
+    fits = (j.target, j.reference)
+    true_w = [_true_weights(v, names) for v in (sc.target, sc.reference)]
+    mix_own = [np.tensordot(a, own, 1) for a in true_w]
+    out["true_weights_model"] = rebuilt(fits, [mixture_vertices(models, a, j.identity, j.style) for a in true_w])
+    out["fitted_weights_own"] = rebuilt(fits, [np.tensordot(f.coefficients, own, 1) for f in fits])
+    out["true_weights_own"] = rebuilt(fits, mix_own)
+    out["true_weights_own_true_cameras"] = rebuilt(fits, mix_own, [sc.target.camera, sc.reference.camera])
+    return {k: {"seed": seed, "kind": kind, "sigma": sigma, **out[k]} for k in VARIANTS}
 
 
 def main(argv=None) -> int:
@@ -93,24 +137,25 @@ def main(argv=None) -> int:
 
         with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
             for i, r in enumerate(pool.imap(fit_both, jobs, chunksize=len(args.noise)), 1):
-                rows += r
-                print(f"  {i}/{len(jobs)} {r[0]['kind']} {r[0]['seed']} {r[0]['sigma']:g} px: unseen "
-                      f"{r[0]['flow']:.3f}, in sample {r[1]['flow']:.3f}", flush=True)
+                rows.append(r)
+                print(f"  {i}/{len(jobs)} {r['unseen']['kind']} {r['unseen']['seed']} {r['unseen']['sigma']:g} px: "
+                      f"unseen {r['unseen']['flow']:.3f}, in sample {r['in_sample']['flow']:.3f}", flush=True)
     else:
-        for j in jobs:
-            rows += fit_both(j)
-    lines = ["# Mixture fit: the person unseen vs in the training set", "",
+        rows = [fit_both(j) for j in jobs]
+    lines = ["# Mixture fit: the person unseen vs in the training set, and the unseen fit taken apart", "",
              f"Command: `python benchmarks/fit_in_sample.py --test {args.test} --kinds {' '.join(args.kinds)} "
              f"--noise {' '.join(f'{s:g}' for s in args.noise)}`", "",
-             "Flow EPE / true flow magnitude (mean of scenes; pooled = sum EPE / sum true flow).", "",
-             "| kind | noise px | unseen (16 identities) | pooled | in sample (17) | pooled |",
-             "|---|---|---|---|---|---|"]
+             "Flow EPE / true flow magnitude, mean of the scenes (pooled = sum EPE / sum true flow). The last four "
+             "columns rebuild the unseen fit's meshes with one part swapped for the truth (module docstring).", "",
+             "| kind | noise px | " + " | ".join(HEADERS) + " |", "|---|---|" + "---|" * len(HEADERS)]
     for kind in args.kinds:
         for s in args.noise:
-            sel = [r for r in rows if r["kind"] == kind and r["sigma"] == s]
-            un, ins = summarise(sel[0::2], GOAL), summarise(sel[1::2], GOAL)
-            lines.append(f"| {kind} | {s:g} | {un['flow']:.3f} | {un['pooled']:.3f} | {ins['flow']:.3f} | "
-                         f"{ins['pooled']:.3f} |")
+            sel = [r for r in rows if r["unseen"]["kind"] == kind and r["unseen"]["sigma"] == s]
+            cells = []
+            for v in VARIANTS:
+                m = summarise([r[v] for r in sel], GOAL)
+                cells.append(f"{m['flow']:.3f} ({m['pooled']:.3f})")
+            lines.append(f"| {kind} | {s:g} | " + " | ".join(cells) + " |")
     lines += ["", f"Runtime {time.perf_counter() - t0:.0f} s."]
     write_report(args.output, "\n".join(lines) + "\n")
     return 0

@@ -6,7 +6,7 @@ from scipy.optimize import approx_fprime
 
 from facegeo.camera import WeakPerspective
 from facegeo.errors import InputError, ShapeError, UnknownNameError
-from facegeo.fit.joint import _RIDGE, _coefficient_map, fit_joint_mixture
+from facegeo.fit.joint import _RIDGE, _coefficient_map, fit_joint_mixture, mixture_vertices
 
 from facegeo.landmarks import MOUTH2_WEIGHTS
 from facegeo.models import build_expression_models
@@ -184,3 +184,24 @@ def test_mixture_input_errors():
         fit_joint_mixture(x, x, EXPR, DEF, prior_style=-1.0)
     with pytest.raises(ShapeError):
         fit_joint_mixture(x[:10], x, EXPR, DEF)
+
+
+def test_mixture_vertices_rebuild_the_fit_and_take_other_weights():
+    vt, vr, ct, cr, xt, xr = _scene(np.array([0.0, 0.6, 0.4]), np.array([0.2, 0.0, 0.8]), seed=16)
+    rng = np.random.default_rng(17)
+    r = fit_joint_mixture(xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape), EXPR, DEF)
+    assert r.style is not None
+    for res in (r.target, r.reference):
+        np.testing.assert_allclose(mixture_vertices(EXPR, res.coefficients, r.identity, r.style), res.vertices,
+                                   atol=1e-9)
+    # a one-hot weight with identity = training subject k and no style is that subject's training shape
+    k, e = 2, 1
+    n_sub = STACK.shape[0]
+    gamma = np.zeros(n_sub)
+    gamma[k] = 1.0                            # mean + (S_k - mean): subject k
+    onehot = np.eye(len(EXPR))[e]
+    np.testing.assert_allclose(mixture_vertices(EXPR, onehot, gamma), STACK[k, e], atol=1e-9)
+    with pytest.raises(ShapeError):
+        mixture_vertices(EXPR, onehot[:2], gamma)
+    with pytest.raises(UnknownNameError):
+        mixture_vertices(EXPR, onehot, gamma, neutral="rest")

@@ -7,8 +7,8 @@ training subjects), :func:`fit_joint_tensor` (3-mode tensor model, continuous ex
 """
 
 from .cameras import affine_to_weak_perspective, estimate_affine, estimate_camera, refine_camera
-from .joint import JointFitResult, fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor
+from .joint import JointFitResult, fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor, mixture_vertices
 from .single import FitResult, fit_single
 
 __all__ = ["FitResult", "fit_single", "JointFitResult", "fit_joint", "fit_joint_tensor", "fit_joint_mixture", "fit_tensor",
-           "estimate_affine", "affine_to_weak_perspective", "estimate_camera", "refine_camera"]
+           "mixture_vertices", "estimate_affine", "affine_to_weak_perspective", "estimate_camera", "refine_camera"]

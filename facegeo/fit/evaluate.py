@@ -38,12 +38,16 @@ METHODS = ("single", "joint", "tensor", "mixture")
 
 @dataclass(frozen=True)
 class View:
-    """One photo: ``vertices`` (n, 3) mm, ``camera`` (WeakPerspective), ``landmarks`` (68, 2) px."""
+    """One photo: ``vertices`` (n, 3) mm, ``camera`` (WeakPerspective), ``landmarks`` (68, 2) px;
+    ``expression`` its label and ``weights`` its true expression weights (corpus expression name ->
+    weight, summing to 1: one entry of 1.0 for a pure scene, the mixture's controls weights for a
+    mixed one)."""
 
     vertices: np.ndarray
     camera: object
     landmarks: np.ndarray
     expression: str
+    weights: dict
 
 
 @dataclass(frozen=True)
@@ -87,7 +91,7 @@ def hull_mask(points: np.ndarray, size: int) -> np.ndarray:
     return mask.astype(bool)
 
 
-def _mixture(rng) -> tuple[dict, str]:
+def _mixture(rng) -> tuple[dict, str, dict]:
     from ..synth import EXPRESSION_CONTROLS, EXPRESSIONS
 
     names = [e for e in EXPRESSIONS if e != "neutral"]
@@ -98,7 +102,7 @@ def _mixture(rng) -> tuple[dict, str]:
         for c, v in EXPRESSION_CONTROLS[names[i]].items():
             controls[c] = controls.get(c, 0.0) + float(wi) * v
     label = "+".join(f"{wi:.2f} {names[i]}" for i, wi in zip(pick, w))
-    return controls, label
+    return controls, label, {names[i]: float(wi) for i, wi in zip(pick, w)}
 
 
 def make_scene(seed: int, kind: str, faces: np.ndarray, definition, size: int = 512, *,
@@ -126,17 +130,17 @@ def make_scene(seed: int, kind: str, faces: np.ndarray, definition, size: int = 
     ident = sample_identity(int(seed))
     if kind == "pure":
         a, b = rng.choice(len(EXPRESSIONS), size=2, replace=False)
-        exprs = [(EXPRESSIONS[a], EXPRESSIONS[a]), (EXPRESSIONS[b], EXPRESSIONS[b])]
+        exprs = [(EXPRESSIONS[k], EXPRESSIONS[k], {EXPRESSIONS[k]: 1.0}) for k in (a, b)]
     else:
         exprs = [_mixture(rng), _mixture(rng)]
     views = []
-    for expr, label in exprs:
+    for expr, label, weights in exprs:
         yaw, pitch = rng.uniform(-max_yaw, max_yaw), rng.uniform(-max_pitch, max_pitch)
         v, _ = face_mesh(ident, expr)
         cam = framing_camera(v, size, yaw=np.radians(yaw), pitch=np.radians(pitch))
         vi = cam.project(v)
         lm = ground_truth_landmarks(vi, faces, definition, rasterize(vi, faces, size))
-        views.append(View(v, cam, lm, label))
+        views.append(View(v, cam, lm, label, weights))
     t, r = views
     flow, mask = expression_flow(t.vertices, r.vertices, faces, t.camera, size)
     return Scene(int(seed), kind, t, r, flow, mask & hull_mask(t.landmarks, size), int(size))

@@ -49,11 +49,12 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, N_JAW, LandmarkDefinition
 from ..models.pca import PCAModel
 from ..models.tensor import TensorModel
+from ..validate import check_array
 from .single import (FitResult, Photo, alternate, check_landmarks, check_weights, finish, fit_single,
                      landmark_rows, lm_solve, normal_equations, solve_spd)
 
-__all__ = ["JointFitResult", "fit_joint", "fit_joint_mixture", "fit_joint_tensor", "fit_tensor", "joint_energy",
-           "solve_identity"]
+__all__ = ["JointFitResult", "fit_joint", "fit_joint_mixture", "mixture_vertices", "fit_joint_tensor", "fit_tensor",
+           "joint_energy", "solve_identity"]
 
 _RIDGE = 1e-6
 _NEG_TOL = 1e-3   # mixture weights below -this are clamped to 0
@@ -399,7 +400,9 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
         ``target`` / ``reference`` ``coefficients`` = that photo's (E,) mixture weights ``a_p``
         in the order of ``expression_models``, ``model_name`` = the expression of largest weight;
         ``identity`` = ``gamma``; ``style`` = ``delta`` (``None`` without ``prior_style``);
-        ``pair`` = ("mixture", "mixture").
+        ``pair`` = ("mixture", "mixture"); :func:`mixture_vertices` rebuilds a mesh from them.
+        For a person the model does not hold, the weights are those that make this model fit,
+        not the expression's true proportions (``benchmarks/fit_in_sample.py`` measures both).
     """
     xs = [check_landmarks("landmarks_target", landmarks_target),
           check_landmarks("landmarks_reference", landmarks_reference)]
@@ -501,17 +504,38 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
             break
     theta[d0:][clamped] = 0.0                      # held there up to 1 / _CLAMP
     gamma = theta[:n_g]
-    eta = gamma + theta[n_g:d0] if n_s else gamma
-    neutral_shape = mdl[0].mean + mdl[0].training.T @ gamma
+    style = theta[n_g:d0].copy() if n_s else None
+    order = np.array([names.index(n) for n in models])
     results = []
     for i, ph in enumerate(photos):
         d = theta[d0 + i * n_d:d0 + (i + 1) * n_d]
-        a = np.concatenate([[1.0 - d.sum()], d])
-        verts = neutral_shape + sum(ai * (m.mean - mdl[0].mean + (m.training - mdl[0].training).T @ eta)
-                                    for ai, m in zip(a[1:], mdl[1:]) if ai != 0)
-        verts = verts.reshape(-1, 3)
-        order = np.array([names.index(n) for n in models])
-        results.append(finish(ph, verts, a[order], names[int(np.argmax(a))], it, converged))
+        a = np.concatenate([[1.0 - d.sum()], d])[order]
+        verts = mixture_vertices(models, a, gamma, style, neutral=neutral)
+        results.append(finish(ph, verts, a, list(models)[int(np.argmax(a))], it, converged))
     rms = float(np.sqrt((results[0].rms ** 2 + results[1].rms ** 2) / 2))
     return JointFitResult(results[0], results[1], gamma, ("mixture", "mixture"), {"mixture|mixture": rms},
-                          rms, it, converged, theta[n_g:d0].copy() if n_s else None)
+                          rms, it, converged, style)
+
+
+def mixture_vertices(expression_models: dict, weights, identity, style=None, *,
+                     neutral: str = "neutral") -> np.ndarray:
+    """The mesh of :func:`fit_joint_mixture`'s model: ``m_n + S_n gamma + sum_e a_e (m_e - m_n +
+    (S_e - S_n)(gamma + delta))``, (n, 3) mm, model space.
+
+    ``weights`` (E,) are the mixture weights ``a`` in the order of ``expression_models`` (the
+    neutral's included; a fit result's ``coefficients``), ``identity`` = ``gamma`` (M,) and
+    ``style`` = ``delta`` (M,) or None (as in :class:`JointFitResult`). Any weights are accepted,
+    so a fitted identity can be shown with other expression weights (e.g. the true ones).
+    """
+    models = _check_models(expression_models)
+    if neutral not in models:
+        raise UnknownNameError(f"neutral: unknown expression model {neutral!r}; known: {', '.join(models)}")
+    a = check_array("weights", weights, (len(models),))
+    base = models[neutral]
+    gamma = check_array("identity", identity, (base.training.shape[0],))
+    eta = gamma if style is None else gamma + check_array("style", style, (base.training.shape[0],))
+    verts = base.mean + base.training.T @ gamma
+    for ai, (name, m) in zip(a, models.items()):
+        if name != neutral and ai != 0:
+            verts = verts + ai * (m.mean - base.mean + (m.training - base.training).T @ eta)
+    return verts.reshape(-1, 3)
