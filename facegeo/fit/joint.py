@@ -51,7 +51,7 @@ from ..models.pca import PCAModel
 from ..models.tensor import TensorModel
 from ..validate import check_array
 from .single import (FitResult, Photo, alternate, check_landmarks, check_weights, finish, fit_single,
-                     landmark_rows, lm_solve, normal_equations, solve_spd)
+                     landmark_rows, linear_shape, lm_solve, normal_equations, solve_spd)
 
 __all__ = ["JointFitResult", "fit_joint", "fit_joint_mixture", "mixture_vertices", "fit_joint_tensor", "fit_tensor",
            "joint_energy", "solve_identity"]
@@ -181,7 +181,7 @@ def _joint_pair(xs, w, rows, models, prior, max_iterations, tol, contour, method
     pr, rhs = _prior(models, prior)
     gamma, it, conv = alternate(photos, linear, pr, rhs, np.zeros(pr.shape[1]),
                                 max_iterations=max_iterations, tol=tol, method=method)
-    res = np.concatenate([ph.residuals(m + j @ gamma) for ph, (m, j) in zip(photos, linear)])
+    res = np.concatenate([ph.residuals(linear_shape(m, j, gamma)) for ph, (m, j) in zip(photos, linear)])
     return photos, gamma, it, conv, float(np.sqrt(np.mean(res ** 2)))
 
 

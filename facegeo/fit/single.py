@@ -293,6 +293,12 @@ def normal_equations(camera: WeakPerspective, landmarks, weights, mean_sel, jac_
     return np.einsum("kid,kie->de", aw, a), np.einsum("kid,ki->d", aw, b)
 
 
+def linear_shape(mean_c: np.ndarray, jac_c: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """``mean_c + jac_c @ theta``, ``(q, 3)`` from ``(q, 3)``, ``(q, 3, d)``, ``(d,)`` (as one 2-D
+    matrix-vector product: several times faster than numpy's batched 3-D ``@`` at these sizes)."""
+    return mean_c + (jac_c.reshape(-1, jac_c.shape[-1]) @ theta).reshape(mean_c.shape)
+
+
 def solve_spd(h: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Solve ``h x = g`` for a symmetric positive semi-definite ``h`` (tiny ridge if singular)."""
     try:
@@ -371,13 +377,13 @@ def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.n
         lin = linear[i]
         if callable(lin):
             return lin(th, every if rows is None else rows)
-        if rows is None:                                   # every candidate (jaw re-matching)
-            return lin[0] + lin[1] @ th, lin[1]
-        key = (i, rows.tobytes())
+        key = (i, None if rows is None else rows.tobytes())   # None: every candidate (jaw re-matching)
         hit = cache.get(key)
         if hit is None:
-            hit = cache[key] = (lin[0][rows], lin[1][rows])
-        return hit[0] + hit[1] @ th, hit[1]
+            mean, jx = (lin[0], lin[1]) if rows is None else (lin[0][rows], lin[1][rows])
+            jx = np.ascontiguousarray(jx)
+            hit = cache[key] = (mean, jx, jx.reshape(-1, jx.shape[2]))   # 2-D: a matrix-vector product is faster
+        return hit[0] + (hit[2] @ th).reshape(hit[0].shape), hit[1]
 
     # The cameras' translations are solved for as the image position of each photo's landmark
     # centroid (at the start), not of the model origin: a pitch about the origin (near the ears)
@@ -490,7 +496,7 @@ def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.
     if method not in ("lm", "alternate"):
         raise UnknownNameError(f"method: unknown {method!r}; known: lm, alternate")
     theta = np.asarray(theta0, dtype=np.float64).copy()
-    shapes = [m + j @ theta for m, j in linear]
+    shapes = [linear_shape(m, j, theta) for m, j in linear]
     for ph, sc in zip(photos, shapes):
         ph.update(sc)                               # closed-form camera from the inner points + jaw
     hp = prior_rows.T @ prior_rows
@@ -507,7 +513,7 @@ def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.
         theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, max_iterations=5)
         for ph, w in zip(photos, full_w):
             ph.w = w
-        shapes = [m + j @ theta for m, j in linear]
+        shapes = [linear_shape(m, j, theta) for m, j in linear]
         for ph, sc in zip(photos, shapes):
             ph.rematch(sc)
     for it in range(1, max_iterations + 1):
@@ -523,7 +529,7 @@ def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.
                 h += hh
                 g += gg
             theta = solve_spd(h, g)
-        new = [m + j @ theta for m, j in linear]
+        new = [linear_shape(m, j, theta) for m, j in linear]
         step = max(float(np.max(np.abs(a - b))) for a, b in zip(new, shapes))
         shapes = new
         changed = False
@@ -551,7 +557,7 @@ def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, t
     photo = Photo(x, w, rows, contour, refine)
     c, it, conv = alternate([photo], [(mean_c, jac_c)], np.sqrt(prior) * np.eye(k), np.zeros(k), np.zeros(k),
                             max_iterations=max_iterations, tol=tol, method=method)
-    return photo, c, it, conv, mean_c + jac_c @ c
+    return photo, c, it, conv, linear_shape(mean_c, jac_c, c)
 
 
 def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=None, prior: float = 0.5,
