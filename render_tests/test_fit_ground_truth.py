@@ -23,7 +23,9 @@ flow magnitude, and checks:
   below the per-expression joint fit's, and the mixture fit's below both and at most 0.6 times
   the single fits' (mean over the noise levels);
 - the mixture fit on pure expressions: at 1 px at most 0.20 of the true magnitude, like the
-  per-expression joint fit.
+  per-expression joint fit;
+- no mixture fit here trips :func:`facegeo.fit.joint.amplified_note` (weights far outside the
+  convex region, which the CLIs warn about on real faces the corpus does not hold).
 
 Not asserted, printed: the mixture fit's 1 px flow error on mixed scenes against the 0.20
 goal (0.226 on these four identities; on the benchmark's 32 test identities 0.257: missed; its
@@ -71,6 +73,7 @@ def setup():
 
 def test_fits_against_ground_truth(setup):
     from facegeo.fit.evaluate import KINDS, METHODS, fit_scene, noisy_landmarks, score, similarity_rms
+    from facegeo.fit.joint import amplified_note
 
     corpus, models, tensor, scenes = setup
     mean = models["neutral"].mean.reshape(-1, 3)
@@ -78,13 +81,16 @@ def test_fits_against_ground_truth(setup):
                                       + similarity_rms(mean, sc.reference.vertices)) / 2
                                      for sc in scenes if sc.kind == kind])) for kind in KINDS}
     table = {}
+    notes = []
     for sigma in NOISE:
         for method in METHODS:
             res = []
             for sc in scenes:
                 xt, xr = noisy_landmarks(sc, sigma)
-                res.append((sc.kind, score(sc, *fit_scene(method, xt, xr, models, tensor, corpus.landmarks,
-                                                          PRIORS[method]), corpus.faces)))
+                fits = fit_scene(method, xt, xr, models, tensor, corpus.landmarks, PRIORS[method])
+                if method == "mixture":
+                    notes += [amplified_note(f.coefficients, list(models)) for f in fits]
+                res.append((sc.kind, score(sc, *fits, corpus.faces)))
             for kind in KINDS:
                 rows = [r for k, r in res if k == kind]
                 table[sigma, kind, method] = {m: float(np.mean([r[m] for r in rows])) for m in rows[0]}
@@ -107,6 +113,8 @@ def test_fits_against_ground_truth(setup):
         assert r["pose"] < 2.5, (sigma, kind, method, r)
         # every fit recovers shape: below the error of the mean shape (no fit at all)
         assert r["mesh"] < baseline[kind], (sigma, kind, method, r, baseline)
+    # faces of the corpus's own family never trip the CLI's "amplified mixture" warning
+    assert not any(notes), [n for n in notes if n]
     for kind in KINDS:
         # the thesis's central claim: sharing the identity gives a better expression flow
         assert mean_flow(kind, "joint") < mean_flow(kind, "single"), (kind, ratios)

@@ -66,6 +66,7 @@ def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
         for side in ("target", "reference"):
             a = np.array(meta[side]["coefficients"])
             assert len(a) == len(meta["mixture_expressions"]) and abs(a.sum() - 1) < 1e-9
+        assert meta["amplified"] == {"target": False, "reference": False}
     assert meta["flows"]["unknown_value"] == UNKNOWN_FLOW
 
     # expression flow: against the true one (true shapes, true target camera) inside the landmark hull
@@ -120,3 +121,29 @@ def test_fit_cli_mesh_screenshot_shows_the_fitted_pair(scene):
     assert non_white.mean() > 0.1  # two meshes on a white background
     # the right half (reference fit, coloured by displacement) is not blank either
     assert non_white[:, img.shape[1] // 2:].mean() > 0.05
+
+
+def test_mixture_cli_notes_weights_far_outside_the_convex_region(scene, capsys):
+    """Landmarks of a face whose anger is four times the corpus's: the mixture reaches them only by
+    amplifying the model's expressions, and the CLI says so instead of just naming the largest weight."""
+    import json
+
+    from facegeo.cli import main
+    from facegeo.landmarks import write_landmarks
+    from facegeo.render import ground_truth_landmarks, rasterize
+
+    corpus, tmp, ((vt, ct, rt), (vr, cr, rr)) = scene
+    ident = corpus.identities[3]
+    neutral = corpus.vertices(ident, "neutral")
+    loud = neutral + 4.0 * (corpus.vertices(ident, "anger") - neutral)
+    vi = ct.project(loud)
+    write_landmarks(tmp / "loud.pts", ground_truth_landmarks(vi, corpus.faces, corpus.landmarks,
+                                                             rasterize(vi, corpus.faces, SIZE)))
+    out = tmp / "out_loud"
+    assert main(["fit", str(tmp / "t.png"), str(tmp / "r.png"), "--joint", "--landmarks", str(tmp / "loud.pts"),
+                 "--reference-landmarks", str(tmp / "r.pts"), "-o", str(out)]) == 0
+    meta = json.loads((out / "fit.json").read_text())
+    assert meta["amplified"] == {"target": True, "reference": False}
+    err = capsys.readouterr().err
+    assert "note: target mixture weights far outside the convex region" in err and "anger" in err
+    assert "note: reference" not in err

@@ -47,6 +47,29 @@ def test_transfer_writes_result_and_intermediates(pair, tmp_path):
         assert (inter / f"{name}.png").is_file(), name
 
 
+def test_transfer_notes_an_amplified_mixture(pair, tmp_path, capsys):
+    """Reference landmarks of a surprise four times the corpus's: the transfer runs and says the
+    mixture weights no longer read as an expression (the target's do)."""
+    from facegeo.camera import WeakPerspective
+    from facegeo.corpus import Corpus
+    from facegeo.landmarks import write_landmarks
+    from facegeo.render import ground_truth_landmarks, rasterize
+
+    c = Corpus.load()
+    neutral = c.vertices("id02", "neutral")
+    vi = WeakPerspective(1.0, np.radians(15.0), 0, 0, 127.5, 120).project(
+        neutral + 4.0 * (c.vertices("id02", "surprise") - neutral))
+    loud = write_landmarks(tmp_path / "loud.pts", ground_truth_landmarks(vi, c.faces, c.landmarks,
+                                                                           rasterize(vi, c.faces, 256)))
+    args = _args(pair, tmp_path / "out.png")
+    args[args.index(str(pair["reference_pts"]))] = str(loud)
+    capsys.readouterr()
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "[transfer] note: reference mixture weights far outside the convex region" in err, err
+    assert "note: target" not in err
+
+
 def test_refuses_to_overwrite_an_input(pair, capsys):
     before = pair["target"].read_bytes()
     assert main(_args(pair, pair["target"])) == 2

@@ -103,5 +103,12 @@ def run(args) -> int:
     if res.fit is not None:
         print(f"[transfer] joint fit ({args.fit}): expressions {res.fit.target.model_name} -> "
               f"{res.fit.reference.model_name}, landmark RMS {res.fit.rms:.2f} px", file=sys.stderr)
+        if args.fit == "mixture":
+            from ..fit.joint import amplified_note
+
+            for label, r in (("target", res.fit.target), ("reference", res.fit.reference)):
+                note = amplified_note(r.coefficients, list(models))
+                if note:
+                    print(f"[transfer] note: {label} {note}", file=sys.stderr)
     print(f"[transfer] wrote {out} in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
     return 0

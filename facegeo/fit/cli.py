@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -193,7 +194,7 @@ def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
 def run(args) -> int:
     from ..landmarks.detect import load_image
     from ..models import PCAModel, TensorModel
-    from .joint import fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor
+    from .joint import amplified_note, fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor
     from .single import fit_single
 
     if args.joint and not args.reference:
@@ -242,7 +243,10 @@ def run(args) -> int:
         "identity": joint.identity.tolist(), "iterations": joint.iterations, "converged": joint.converged,
         **({"mixture_expressions": list(models), "style": None if joint.style is None else joint.style.tolist(),
             "coefficients": "per photo: mixture weights over mixture_expressions (sum 1, non-neutral ones >= 0); "
-                            "model: the expression of largest weight"} if fit_kind == "mixture" else {}),
+                            "model: the expression of largest weight",
+            "amplified": {"target": amplified_note(joint.target.coefficients, list(models)) is not None,
+                          "reference": amplified_note(joint.reference.coefficients, list(models)) is not None}}
+           if fit_kind == "mixture" else {}),
         "target": result_json(joint.target, x), "reference": result_json(joint.reference, xr),
         "flows": {"expression_flow": "expression_flow.flo: reference_model.ply - target_model.ply seen by the "
                                      "target camera, displacement on the target image (facegeo.flow.expression_flow)",
@@ -251,4 +255,10 @@ def run(args) -> int:
                   "unknown_value": UNKNOWN_FLOW}})
     names = (joint.target.model_name, joint.reference.model_name) if fit_kind == "mixture" else joint.pair
     print(f"{fit_kind} fit, {names[0]} / {names[1]}: rms {joint.rms:.2f} px; wrote fit.json {' '.join(files)} to {out}")
+    if fit_kind == "mixture":
+        for label, res in (("target", joint.target), ("reference", joint.reference)):
+            note = amplified_note(res.coefficients, list(models))
+            if note:
+                print(f"note: {label} {note}", file=sys.stderr)
     return 0
+

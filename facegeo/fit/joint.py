@@ -53,12 +53,18 @@ from ..validate import check_array
 from .single import (FitResult, Photo, alternate, check_landmarks, check_weights, finish, fit_single,
                      landmark_rows, linear_shape, lm_solve, normal_equations, solve_spd)
 
-__all__ = ["JointFitResult", "fit_joint", "fit_joint_mixture", "mixture_vertices", "fit_joint_tensor", "fit_tensor",
-           "joint_energy", "solve_identity"]
+__all__ = ["JointFitResult", "fit_joint", "fit_joint_mixture", "mixture_vertices", "amplified_note", "fit_joint_tensor",
+           "fit_tensor", "joint_energy", "solve_identity"]
 
 _RIDGE = 1e-6
 _NEG_TOL = 1e-3   # mixture weights below -this are clamped to 0
 _CLAMP = 1e8     # prior weight (mm^2) that holds a clamped mixture weight at 0
+AMPLIFIED = (-1.5, 2.0)
+"""Mixture weights outside this range (dimensionless) mean the model's expressions were amplified
+(or cancelled) to reach the landmarks, so the weights no longer read as the face's expression.
+Synthetic faces of the corpus's family stay inside (``render_tests/test_fit_ground_truth.py``
+checks its fits); on the real frames of ``scripts/transfer_franck.py`` the corpus model gives
+neutral -2.36 / -5.35."""
 
 
 @dataclass(frozen=True)
@@ -539,3 +545,13 @@ def mixture_vertices(expression_models: dict, weights, identity, style=None, *,
         if name != neutral and ai != 0:
             verts = verts + ai * (m.mean - base.mean + (m.training - base.training).T @ eta)
     return verts.reshape(-1, 3)
+
+
+def amplified_note(weights, names) -> str | None:
+    """A warning when mixture ``weights`` (E,) over ``names`` leave :data:`AMPLIFIED`, else None."""
+    w = np.asarray(weights, dtype=np.float64)
+    if AMPLIFIED[0] <= w.min() and w.max() <= AMPLIFIED[1]:
+        return None
+    big = ", ".join(f"{n} {v:+.2f}" for n, v in zip(names, w) if abs(v) >= 0.05)
+    return (f"mixture weights far outside the convex region ({big}): the model's expressions were "
+            f"amplified to reach these landmarks, so the largest weight does not name this face's expression")
