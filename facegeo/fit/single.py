@@ -183,8 +183,17 @@ def match_jaw(projected: np.ndarray, landmarks: np.ndarray, rows: LandmarkRows, 
         nrm = _jaw_normals(landmarks)
         gain = np.sum((projected[new] - projected[previous]) * nrm, axis=1)
     else:
-        gain = np.linalg.norm(projected[previous] - jaw, axis=1) - np.linalg.norm(projected[new] - jaw, axis=1)
+        gain = _dist(projected[previous], jaw) - _dist(projected[new], jaw)
     return np.where(gain > HYSTERESIS, new, previous)
+
+
+def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise Euclidean distance of (k, 2) arrays (``np.linalg.norm(a - b, axis=1)``, less overhead)."""
+    d = a - b
+    return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+
+
+_JAW_ROWS = np.arange(N_JAW)
 
 
 def _match_jaw(projected, landmarks, rows, mode):
@@ -200,14 +209,16 @@ def _match_jaw(projected, landmarks, rows, mode):
         d = np.linalg.norm(projected[hull][None, :, :] - jaw[:, None, :], axis=2)
         return hull[np.argmin(d, axis=1)]
     pad = rows.contour_pad
-    p = projected[pad]                                       # (17, kmax, 2)
+    px, py = projected[pad, 0], projected[pad, 1]            # (17, kmax) each
     if mode == "closest":
-        score = -np.sum((p - jaw[:, None, :]) ** 2, axis=2)
+        dx, dy = px - jaw[:, :1], py - jaw[:, 1:]
+        pick = np.argmin(dx * dx + dy * dy, axis=1)
     elif mode == "outward":
-        score = np.einsum("jkd,jd->jk", p, _jaw_normals(landmarks))
+        nrm = _jaw_normals(landmarks)
+        pick = np.argmax(px * nrm[:, :1] + py * nrm[:, 1:], axis=1)
     else:
         raise UnknownNameError(f"contour: unknown mode {mode!r}; known: {', '.join(CONTOUR_MODES)}")
-    return pad[np.arange(N_JAW), np.argmax(score, axis=1)]
+    return pad[_JAW_ROWS, pick]
 
 
 class Photo:
@@ -442,7 +453,8 @@ def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.n
     cost = cost_of(p)
     mu = 1e-3
     for _ in range(max_iterations):
-        cost_of(p)                                         # r at p (a rejected try overwrote it)
+        # ``r`` holds the residuals at ``p`` here: the last cost_of call was at p (start, accepted
+        # try, or after re-matching)
         jtj, jtr = normal(p)
         diag = np.maximum(np.diag(jtj), 1e-12)
         while True:
