@@ -11,8 +11,10 @@ the iBUG points that ``ibug_to_sfm.txt`` maps to a vertex (the chin and 49 inner
 contour points and the inner mouth corners 61 and 65 have no fixed vertex). The error is measured
 the same way for both: the fitted mesh projected by the fitted camera, at the mapped vertices,
 against the annotation. Both fits use all 68 landmarks; only the scoring uses the subset.
-``ratio`` is eos ms / facegeo ms (above 1: facegeo is faster). Before the table, a self-check fits
-eos to exact projections of a known mesh and camera and stops if the scoring does not recover them.
+``ratio`` is eos ms / facegeo ms (above 1: facegeo is faster); the two sides are timed photo by
+photo, one after the other, and the last row holds the means over the photos (ratio of the mean
+times). Before the table, a self-check fits eos to exact projections of a known mesh and camera
+and stops if the scoring does not recover them.
 
 Run::
 
@@ -147,18 +149,18 @@ def self_check(fitter: EosFitter, width: int = 640, height: int = 520) -> tuple[
 
 # ---------------------------------------------------------------- facegeo side
 
-def facegeo_side(sfm: Path, cases, subset: Subset, repeats: int, model: str = "shape"):
+def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "shape"):
     """facegeo's single-image fit on the same model and landmarks.
 
     Parameters
     ----------
-    cases : list of (name, landmarks (68, 2), width, height)
     model : ``"shape"`` (the 63-component identity model, closest to eos's identity fit) or
         ``"expressions"`` (per-expression models with model selection).
 
     Returns
     -------
-    dict name -> SideResult, or None (after printing why) when facegeo's fit is not available.
+    ``run(landmarks (68, 2)) -> SideResult``, or None (after printing why) when facegeo's fit is
+    not available.
     """
     try:
         from facegeo.fit import fit_single
@@ -168,11 +170,11 @@ def facegeo_side(sfm: Path, cases, subset: Subset, repeats: int, model: str = "s
         return None
     sfm_model = load_sfm(sfm)
     models = sfm_model.shape_model if model == "shape" else sfm_model.expression_models
-    out = {}
-    for name, landmarks, _, _ in cases:
+
+    def run(landmarks) -> SideResult:
         ms, fit = median_ms(lambda: fit_single(landmarks, models, sfm_model.landmarks), repeats)
-        out[name] = SideResult(ms, inner_rms(np.asarray(fit.vertices_image), landmarks, subset))
-    return out
+        return SideResult(ms, inner_rms(np.asarray(fit.vertices_image), landmarks, subset))
+    return run
 
 
 # ---------------------------------------------------------------- driver
@@ -201,6 +203,10 @@ def format_table(cases, eos_res, fg_res) -> str:
         ratio = f"{e.ms / f.ms:.1f}" if f and f.ms > 0 else "n/a"
         fg_rms = f"{f.rms:.2f}" if f else "n/a"
         lines.append(f"| {name} | {e.ms:.1f} | {fg_ms} | {ratio} | {e.rms:.2f} | {fg_rms} |")
+    if fg_res:
+        e_ms, f_ms = (float(np.mean([r[n].ms for n, *_ in cases])) for r in (eos_res, fg_res))
+        e_rms, f_rms = (float(np.mean([r[n].rms for n, *_ in cases])) for r in (eos_res, fg_res))
+        lines.append(f"| **mean** | {e_ms:.1f} | {f_ms:.1f} | {e_ms / f_ms:.1f} | {e_rms:.2f} | {f_rms:.2f} |")
     return "\n".join(lines)
 
 
@@ -232,11 +238,14 @@ def main(argv=None) -> int:
         return 1
     print(f"eos {args.iterations} iterations, {fitter.subset.landmarks.size} inner landmarks scored, "
           f"median of {args.repeats}")
-    eos_res = {}
-    for name, lm, w, h in cases:
+    fg_run = facegeo_side(data / "sfm", fitter.subset, args.repeats, args.facegeo_model)
+    eos_res, fg_res = {}, ({} if fg_run else None)
+    for name, lm, w, h in cases:              # both sides on one photo, then the next: same machine state
         eos_res[name] = r = fitter.run(lm, w, h, args.repeats)
-        print(f"eos  {name} ({w}x{h}): {r.ms:7.1f} ms  inner RMS {r.rms:6.2f} px")
-    fg_res = facegeo_side(data / "sfm", cases, fitter.subset, args.repeats, args.facegeo_model)
+        print(f"eos      {name} ({w}x{h}): {r.ms:7.1f} ms  inner RMS {r.rms:6.2f} px")
+        if fg_run:
+            fg_res[name] = r = fg_run(lm)
+            print(f"facegeo  {name} ({w}x{h}): {r.ms:7.1f} ms  inner RMS {r.rms:6.2f} px")
     table = format_table(cases, eos_res, fg_res)
     print(table)
     if args.output:
