@@ -9,19 +9,24 @@ median over the scenes. "one model" / "one pair" use the scene's true expression
 the ones the selection picks; "joint_mixture" is the default fit of ``facegeo fit --joint`` and
 ``facegeo transfer`` (``fit_joint_mixture``, its default priors and style offset).
 Targets: single fit (one model) <= 5 ms, joint fit (one expression pair) <= 10 ms. Wall and
-process CPU times are both printed (the CPU time is less affected by other load).
+process CPU times are both printed (the CPU time is less affected by other load). numpy's BLAS
+runs on one thread (``OPENBLAS_NUM_THREADS=1`` unless already set, as in ``bench_eos.py``): the
+fits work on tiny matrices, where more threads only add synchronisation.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import sys
-import time
-from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -136,7 +141,7 @@ def main(argv=None) -> int:
         verdict = "" if tgt is None else ("  ok" if wall <= tgt else ("  over (cpu ok)" if cpu <= tgt else "  over"))
         print(f"{key:<22}{wall:>9.2f}{cpu:>9.2f}{(f'{tgt:.0f}' if tgt else '-'):>11}{verdict}")
     print("(wall = elapsed; cpu = this process's CPU time, less sensitive to other load on the machine; "
-          f"load average now {os.getloadavg()[0]:.1f})")
+          f"load average now {os.getloadavg()[0]:.1f}; OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']})")
     n_pairs = len(models) ** 2
     print(f"(single_select_all fits {len(models)} models; joint_all_pairs tries {n_pairs} pairs)")
     if args.out:
