@@ -12,7 +12,8 @@ control weights). Validation scenes use seeds 3000+k, test scenes 1000+k, for bo
 1. For each method (two independent single fits, the joint fit over every expression pair, the
    tensor joint fit, the joint fit of linear mixtures of the per-expression models) the prior
    weight (tensor: identity and expression priors; mixture: identity, mixture and style priors,
-   style ``none`` = the mixture without a style offset), each with three per-landmark weight
+   style ``none`` = the mixture without a style offset, and the L1 ``sparsity`` of the mixture
+   weights), each with three per-landmark weight
    sets (the thesis's, uniform, uniform with the mouth at 2: :data:`WEIGHT_SETS`), is chosen
    from a small grid by the mean flow error (fraction of the true flow magnitude) over all
    validation scenes at 1 px landmark noise. Never per test scene.
@@ -45,26 +46,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.fileio import write_report  # noqa: E402
 from facegeo.fit.evaluate import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402,E501
-from facegeo.landmarks import GROUPS, MOUTH2_WEIGHTS  # noqa: E402
+from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS  # noqa: E402
 
 NOISE = (0.0, 1.0, 2.0)
 VALIDATION_NOISE = 1.0
 PCA_GRID = (0.02, 0.1, 0.5, 2.0, 8.0, 32.0, 128.0, 512.0)
 TENSOR_GRID = tuple(itertools.product((0.1, 1.0, 10.0, 100.0), (1.0, 10.0, 100.0, 1000.0)))
-MIXTURE_GRID = tuple(itertools.product((0.1, 0.3, 1.0), (0.01, 0.1, 1.0), (None, 0.3, 1.0, 3.0)))
+MIXTURE_GRID = tuple(itertools.product((0.1, 0.3, 1.0), (0.1, 1.0), (None, 0.3, 1.0, 3.0), (0.0, 1.0, 3.0, 10.0)))
 DEFAULT_SIZES = (32, 16)   # test, validation identities per kind
 GOAL = 0.20         # flow EPE / true flow magnitude at 1 px (issue 4)
 
 
 # per-landmark weights tried with every prior (None = the thesis's: brows 0.5, jaw 2, mouth 3, others 1)
-WEIGHT_SETS = {"thesis": None, "uniform": dict.fromkeys(GROUPS, 1.0), "uniform-mouth2": MOUTH2_WEIGHTS}
+WEIGHT_SETS = {"thesis": None, "uniform": UNIFORM_WEIGHTS, "uniform-mouth2": MOUTH2_WEIGHTS}
 
 
 def grid(method: str) -> list[dict]:
     if method == "tensor":
         priors = [{"prior_identity": a, "prior_expression": b} for a, b in TENSOR_GRID]
     elif method == "mixture":
-        priors = [{"prior": a, "prior_mixture": b, "prior_style": c} for a, b, c in MIXTURE_GRID]
+        priors = [{"prior": a, "prior_mixture": b, "prior_style": c, "sparsity": d} for a, b, c, d in MIXTURE_GRID]
     else:
         priors = [{"prior": p} for p in PCA_GRID]
     return [{**pr, "weights": w} for w in WEIGHT_SETS.values() for pr in priors]

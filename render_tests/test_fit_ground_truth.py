@@ -28,8 +28,8 @@ flow magnitude, and checks:
   convex region, which the CLIs warn about on real faces the corpus does not hold).
 
 Not asserted, printed: the mixture fit's 1 px flow error on mixed scenes against the 0.20
-goal (0.226 on these four identities; on the benchmark's 32 test identities 0.257: missed; its
-0 px error, the model's floor for unseen identities, is 0.187 there; the generator itself with
+goal (0.220 on these four identities; on the benchmark's 32 test identities 0.235: missed; its
+0 px error, the model's floor for unseen identities, is 0.190 there; the generator itself with
 the true identity and cameras fitted to the same noisy landmarks, ``benchmarks/bound_flow_oracle.py``,
 scores 0.218 with its 15 controls free and 0.093 as a mixture of the person's own expressions).
 
@@ -41,15 +41,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from facegeo.landmarks import MOUTH2_WEIGHTS
+from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 TEST_SEEDS = range(1000, 1004)
 NOISE = (0.0, 1.0, 2.0)
 # chosen by `python benchmarks/eval_fit.py` (validation seeds 3000-3015, both kinds, 1 px noise;
-# weights None = the thesis's, MOUTH2 = uniform with the mouth at 2):
+# weights None = the thesis's, MOUTH2 = uniform with the mouth at 2, UNIFORM = all 1):
 PRIORS = {"single": {"prior": 32.0, "weights": MOUTH2_WEIGHTS}, "joint": {"prior": 0.1, "weights": None},
           "tensor": {"prior_identity": 1.0, "prior_expression": 1.0, "weights": MOUTH2_WEIGHTS},
-          "mixture": {"prior": 1.0, "prior_mixture": 1.0, "prior_style": 0.3, "weights": MOUTH2_WEIGHTS}}
+          "mixture": {"prior": 0.3, "prior_mixture": 1.0, "prior_style": 0.3, "sparsity": 3.0,
+                      "weights": UNIFORM_WEIGHTS}}
 
 
 @pytest.fixture(scope="module")

@@ -32,7 +32,7 @@ def _rms(a, b):
 def test_exact_landmarks_of_a_mixture_recover_it(a_t, a_r):
     a_t, a_r = np.array(a_t), np.array(a_r)
     vt, vr, ct, cr, xt, xr = _scene(a_t, a_r)
-    r = fit_joint_mixture(xt, xr, EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=None)
+    r = fit_joint_mixture(xt, xr, EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=None, sparsity=0.0)
     assert r.converged and r.pair == ("mixture", "mixture")
     for res, cam, v, a in ((r.target, ct, vt, a_t), (r.reference, cr, vr, a_r)):
         assert np.abs(_angles(res.camera) - _angles(cam)).max() < 0.05
@@ -43,14 +43,17 @@ def test_exact_landmarks_of_a_mixture_recover_it(a_t, a_r):
     assert _rms(r.target.vertices - r.reference.vertices, vt - vr) < 0.1
 
 
-def test_gradient_zero_at_the_solution():
+@pytest.mark.parametrize("sparsity", [0.0, 0.5])
+def test_gradient_zero_at_the_solution(sparsity):
     """Noisy landmarks: the returned coefficients minimise the energy for the returned cameras and
-    correspondences (derivative along the identity and the free mixture weights ~ 0)."""
+    correspondences (derivative along the identity and the free mixture weights ~ 0), with and
+    without the L1 term on the weights."""
     vt, vr, ct, cr, xt, xr = _scene(np.array([0.0, 0.6, 0.4]), np.array([0.2, 0.0, 0.8]), seed=12)
     rng = np.random.default_rng(13)
     xs = [xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape)]
     prior, prior_mixture = 0.3, 2.0
-    r = fit_joint_mixture(*xs, EXPR, DEF, prior=prior, prior_mixture=prior_mixture, prior_style=None, weights=None)
+    r = fit_joint_mixture(*xs, EXPR, DEF, prior=prior, prior_mixture=prior_mixture, prior_style=None, weights=None,
+                          sparsity=sparsity)
     mdl = list(EXPR.values())
     n_g = mdl[0].training.shape[0]
     from facegeo.fit.single import check_weights
@@ -68,7 +71,7 @@ def test_gradient_zero_at_the_solution():
             xyz = (3 * lv[:, None] + np.arange(3)).ravel()
             pts = sum(ai * (m.mean[xyz] + m.training[:, xyz].T @ g) for ai, m in zip(a, mdl)).reshape(-1, 3)
             e += 0.5 * float(np.sum(wts * np.sum(((res.camera.project(pts)[:, :2] - x) / res.camera.scale) ** 2, 1)))
-            e += 0.5 * prior_mixture * float(d @ d)
+            e += 0.5 * prior_mixture * float(d @ d) + sparsity * float(d.sum())
         return e
 
     theta = np.concatenate([r.identity, r.target.coefficients[1:], r.reference.coefficients[1:]])
@@ -112,14 +115,16 @@ def _style_scene(a_t, a_r, seed=21):
 def test_style_offset_recovers_deformations_of_another_identity():
     a_t, a_r = np.array([0.0, 0.7, 0.3]), np.array([0.4, 0.0, 0.6])
     vt, vr, ct, cr, xt, xr = _style_scene(a_t, a_r)
-    r = fit_joint_mixture(xt, xr, STYLE_EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=1e-8)
+    r = fit_joint_mixture(xt, xr, STYLE_EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=1e-8,
+                          sparsity=0.0)
     assert r.converged and r.style is not None and r.style.shape == r.identity.shape
     for res, v in ((r.target, vt), (r.reference, vr)):
         assert _rms(res.vertices, v) < 0.1
         assert res.rms < 0.05
     assert _rms(r.target.vertices - r.reference.vertices, vt - vr) < 0.01
     # one identity for shape and deformations cannot represent the scene
-    shared = fit_joint_mixture(xt, xr, STYLE_EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=None)
+    shared = fit_joint_mixture(xt, xr, STYLE_EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=None,
+                               sparsity=0.0)
     assert shared.style is None
     assert _rms(shared.target.vertices - shared.reference.vertices, vt - vr) > 0.05     # measured 0.10
 
@@ -129,12 +134,13 @@ def test_gradient_zero_at_the_solution_with_style():
     rng = np.random.default_rng(23)
     xs = [xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape)]
     prior, prior_mixture, prior_style = 0.3, 2.0, 0.5
-    r = fit_joint_mixture(*xs, STYLE_EXPR, DEF, prior=prior, prior_mixture=prior_mixture, prior_style=prior_style)
+    r = fit_joint_mixture(*xs, STYLE_EXPR, DEF, prior=prior, prior_mixture=prior_mixture, prior_style=prior_style,
+                          sparsity=0.0, weights=MOUTH2_WEIGHTS)
     mdl = list(STYLE_EXPR.values())
     n_g = mdl[0].training.shape[0]
     from facegeo.fit.single import check_weights
 
-    wts = check_weights(MOUTH2_WEIGHTS)          # the default weights
+    wts = check_weights(MOUTH2_WEIGHTS)          # the weights of the fit above
 
     def identity_prior(weight, v):
         return 0.5 * weight * 2 / len(mdl) * sum(float(np.sum((_coefficient_map(m).T @ v) ** 2)) for m in mdl) \
@@ -174,6 +180,21 @@ def test_mixture_weights_sum_to_one_and_are_not_negative():
     assert r.reference.coefficients[1] == 0.0
 
 
+def test_sparsity_drops_weak_expressions():
+    """A weak third expression in noisy landmarks: the L1 term sets small weights to exactly 0 and
+    shrinks the total weight, never raising any weight."""
+    vt, vr, ct, cr, xt, xr = _scene(np.array([0.0, 0.7, 0.3]), np.array([0.6, 0.3, 0.1]), seed=18)
+    rng = np.random.default_rng(19)
+    xs = (xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape))
+    plain = fit_joint_mixture(*xs, EXPR, DEF, prior=0.1, prior_mixture=0.1, prior_style=None, sparsity=0.0)
+    sparse = fit_joint_mixture(*xs, EXPR, DEF, prior=0.1, prior_mixture=0.1, prior_style=None, sparsity=20.0)
+    for p, q in ((plain.target, sparse.target), (plain.reference, sparse.reference)):
+        assert q.coefficients[1:].sum() < p.coefficients[1:].sum()
+        assert abs(q.coefficients.sum() - 1) < 1e-9 and q.coefficients[1:].min() >= 0
+    zeros = lambda r: int(np.sum(r.target.coefficients[1:] == 0) + np.sum(r.reference.coefficients[1:] == 0))  # noqa: E731
+    assert zeros(sparse) > zeros(plain)
+
+
 def test_mixture_input_errors():
     x = _landmarks(STACK[0, 0], WeakPerspective(2.0, 0.0, 0.0, 0.0, 256, 256))
     with pytest.raises(UnknownNameError):
@@ -182,6 +203,10 @@ def test_mixture_input_errors():
         fit_joint_mixture(x, x, EXPR, DEF, prior_mixture=-1.0)
     with pytest.raises(InputError):
         fit_joint_mixture(x, x, EXPR, DEF, prior_style=-1.0)
+    with pytest.raises(InputError):
+        fit_joint_mixture(x, x, EXPR, DEF, sparsity=-1.0)
+    with pytest.raises(InputError):
+        fit_joint_mixture(x, x, EXPR, DEF, prior_mixture=0.0, sparsity=1.0)
     with pytest.raises(ShapeError):
         fit_joint_mixture(x[:10], x, EXPR, DEF)
 

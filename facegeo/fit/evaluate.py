@@ -158,8 +158,9 @@ def fit_scene(method: str, landmarks_target, landmarks_reference, models: dict, 
     """``(target FitResult, reference FitResult)`` of one method.
 
     ``priors``: ``{"prior": w}`` for single / joint, ``{"prior_identity": a, "prior_expression": b}``
-    for the tensor, ``{"prior": w, "prior_mixture": m, "prior_style": s or None}`` for the mixture;
-    any of them may add ``"weights"`` (per-landmark weights, as :func:`~facegeo.fit.fit_single`).
+    for the tensor, ``{"prior": w, "prior_mixture": m, "prior_style": s or None, "sparsity": l}``
+    for the mixture; any of them may add ``"weights"`` (per-landmark weights, as
+    :func:`~facegeo.fit.fit_single`).
     """
     from . import fit_joint, fit_joint_tensor, fit_single
     from .joint import fit_joint_mixture

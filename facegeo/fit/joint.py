@@ -34,7 +34,8 @@ what the full-rank tensor spans, but the weights have no scale gauge (the tensor
 ``beta -> c beta, gamma -> gamma / c`` is fixed only by its Gaussian priors, which pull every
 fit towards the average training expression) and pure expressions are corners of the simplex.
 Beyond that, an optional style offset gives the expression deformations an identity of their
-own (``prior_style``), since how a person moves need not follow from the neutral face alone.
+own (``prior_style``), since how a person moves need not follow from the neutral face alone, and
+an L1 term (``sparsity``) favours few expressions per photo.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, UnknownNameError
-from ..landmarks.definition import MOUTH2_WEIGHTS, N_JAW, LandmarkDefinition
+from ..landmarks.definition import N_JAW, UNIFORM_WEIGHTS, LandmarkDefinition
 from ..models.pca import PCAModel
 from ..models.tensor import TensorModel
 from ..validate import check_array
@@ -64,7 +65,7 @@ AMPLIFIED = (-1.5, 2.0)
 (or cancelled) to reach the landmarks, so the weights no longer read as the face's expression.
 Synthetic faces of the corpus's family stay inside (``render_tests/test_fit_ground_truth.py``
 checks its fits); on the real frames of ``scripts/transfer_franck.py`` the corpus model gives
-neutral -2.36 / -5.35."""
+anger +2.27 / +2.76 and neutral -1.27 / -3.15."""
 
 
 @dataclass(frozen=True)
@@ -354,9 +355,9 @@ def _mixture_parts(models: list[PCAModel], rows):
 
 
 def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: dict,
-                      definition: LandmarkDefinition, *, weights=MOUTH2_WEIGHTS, prior: float = 1.0,
-                      prior_mixture: float = 1.0, prior_style: float | None = 0.3, neutral: str = "neutral",
-                      max_iterations: int = 30, contour: str = "closest") -> JointFitResult:
+                      definition: LandmarkDefinition, *, weights=UNIFORM_WEIGHTS, prior: float = 0.3,
+                      prior_mixture: float = 1.0, prior_style: float | None = 0.3, sparsity: float = 3.0,
+                      neutral: str = "neutral", max_iterations: int = 30, contour: str = "closest") -> JointFitResult:
     """Joint fit of two photos as linear mixtures of the per-expression models (one shared identity).
 
     Photo ``p`` is ``s_p = sum_e a_pe (m_e + S_e gamma)`` with mixture weights ``a_p`` (E,)
@@ -365,8 +366,9 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
     The unknowns are ``gamma`` (M,), the non-neutral weights ``d_p`` (E-1,) of each photo
     (``a_p,neutral = 1 - sum d_p``) and both cameras; the energy is the data term of
     :func:`joint_energy` plus ``prior/2 sum_p mean_e |Q_e^T gamma|^2`` (the identity prior
-    averaged over the expression models) and ``prior_mixture/2 sum_p |d_p|^2`` (towards the
-    neutral face), subject to ``d_p >= 0``. Bilinear in ``(gamma, d_p)``: solved by
+    averaged over the expression models), ``prior_mixture/2 sum_p |d_p|^2`` (towards the
+    neutral face) and ``sparsity sum_p sum_e d_pe`` (an L1 norm of the non-negative weights: few
+    expressions per photo), subject to ``d_p >= 0``. Bilinear in ``(gamma, d_p)``: solved by
     Levenberg-Marquardt over all coefficients and cameras (:func:`facegeo.fit.single.lm_solve`)
     from the mean neutral face, first on the inner landmarks, then passes with jaw re-matching;
     after each pass a weight below ``-1e-3`` is held at 0 from then on (active set) and the
@@ -392,11 +394,14 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
         Weight of ``|d_p|^2`` (mixture weights, dimensionless).
     prior_style : float or None, mm^2
         Weight of the prior on the style offset ``delta``; ``None`` fits without it.
+    sparsity : float, mm^2
+        Weight of the L1 term on the non-neutral weights (needs ``prior_mixture > 0``: both enter
+        as the one square ``prior_mixture/2 |d_p + sparsity/prior_mixture|^2``).
     weights : dict, (68,) array or None
         Per-landmark weights as in :func:`facegeo.fit.fit_single` (``None``: the thesis's);
-        default :data:`facegeo.landmarks.MOUTH2_WEIGHTS` (uniform, mouth 2). The defaults of
-        ``weights`` and the three priors were chosen together by ``benchmarks/eval_fit.py`` on
-        its validation scenes.
+        default :data:`facegeo.landmarks.UNIFORM_WEIGHTS`. The defaults of ``weights``, the
+        three priors and ``sparsity`` were chosen together by ``benchmarks/eval_fit.py`` on its
+        validation scenes.
     max_iterations, contour
         As in :func:`facegeo.fit.fit_single`.
 
@@ -416,9 +421,11 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
     models = _check_models(expression_models)
     if neutral not in models:
         raise UnknownNameError(f"neutral: unknown expression model {neutral!r}; known: {', '.join(models)}")
-    if prior < 0 or prior_mixture < 0 or (prior_style is not None and prior_style < 0):
-        raise InputError(f"prior, prior_mixture, prior_style: expected non-negative weights, got {prior}, "
-                         f"{prior_mixture}, {prior_style}")
+    if prior < 0 or prior_mixture < 0 or (prior_style is not None and prior_style < 0) or sparsity < 0:
+        raise InputError(f"prior, prior_mixture, prior_style, sparsity: expected non-negative weights, got {prior}, "
+                         f"{prior_mixture}, {prior_style}, {sparsity}")
+    if sparsity > 0 and prior_mixture == 0:
+        raise InputError("sparsity: needs prior_mixture > 0 (the L1 term is folded into its square)")
     names = [neutral] + [n for n in models if n != neutral]
     mdl = [models[n] for n in names]
     rows = landmark_rows(definition)
@@ -475,6 +482,8 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
         n_r *= 2
     prior_rows[n_r:, d0:] = np.sqrt(prior_mixture) * np.eye(n_p * n_d)
     prior_rhs = np.zeros(len(prior_rows))
+    if sparsity:            # pm/2 |d + c|^2 = pm/2 |d|^2 + pm c sum(d) + const, c = sparsity / pm
+        prior_rhs[n_r:] = -sparsity / np.sqrt(prior_mixture)
     theta = np.zeros(n_th)
     every = np.arange(len(rows.cand))
     photos = [Photo(x, w, rows, contour, True) for x in xs]
@@ -504,6 +513,7 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
             theta[d0:][clamped] = 0.0
             idx = n_r + np.flatnonzero(clamped)
             prior_rows[idx, d0 + np.flatnonzero(clamped)] = np.sqrt(_CLAMP)
+            prior_rhs[idx] = 0.0
             changed = True
         if not changed:
             converged = True

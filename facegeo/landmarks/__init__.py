@@ -1,10 +1,10 @@
 """68-point landmarks (iBUG-68 order, 0-based): definition on meshes, file I/O, detection."""
 
-from .definition import (GROUPS, MOUTH2_WEIGHTS, LandmarkDefinition, N_JAW, N_LANDMARKS, THESIS_WEIGHTS,
-                         landmark_weights)
+from .definition import (GROUPS, MOUTH2_WEIGHTS, UNIFORM_WEIGHTS, LandmarkDefinition, N_JAW, N_LANDMARKS,
+                         THESIS_WEIGHTS, landmark_weights)
 
-__all__ = ["GROUPS", "LandmarkDefinition", "MOUTH2_WEIGHTS", "N_JAW", "N_LANDMARKS", "THESIS_WEIGHTS",
-           "landmark_weights"]
+__all__ = ["GROUPS", "LandmarkDefinition", "MOUTH2_WEIGHTS", "UNIFORM_WEIGHTS", "N_JAW", "N_LANDMARKS",
+           "THESIS_WEIGHTS", "landmark_weights"]
 
 # File I/O and the dlib detector load on first use (dlib itself only when detection runs).
 _LAZY = {"read_landmarks": "io", "write_landmarks": "io", "check_landmarks": "io",

@@ -30,9 +30,11 @@ GROUPS: dict[str, range] = {
 # Per-landmark weights of the thesis's single-image fit: eyebrows 0.5, contour 2, mouth 3, others 1.
 THESIS_WEIGHTS = {"jaw": 2.0, "right_brow": 0.5, "left_brow": 0.5, "nose": 1.0,
                   "right_eye": 1.0, "left_eye": 1.0, "mouth": 3.0}
-# Uniform weights with the mouth doubled: the mixture fit's default, chosen on the validation
-# scenes of benchmarks/eval_fit.py (among the thesis's, uniform and these, with the priors).
-MOUTH2_WEIGHTS = {**dict.fromkeys(THESIS_WEIGHTS, 1.0), "mouth": 2.0}
+# Uniform weights: the mixture fit's default, chosen on the validation scenes of
+# benchmarks/eval_fit.py (among the thesis's, these and MOUTH2_WEIGHTS, with the priors).
+UNIFORM_WEIGHTS = dict.fromkeys(THESIS_WEIGHTS, 1.0)
+# Uniform weights with the mouth doubled: the single and tensor fits' choice there.
+MOUTH2_WEIGHTS = {**UNIFORM_WEIGHTS, "mouth": 2.0}
 
 
 def landmark_weights(weights: dict[str, float] | None = None) -> np.ndarray:
