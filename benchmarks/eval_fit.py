@@ -1,7 +1,8 @@
 """Fair ground-truth comparison of the fits: priors chosen on validation scenes, scored on test scenes.
 
     python benchmarks/eval_fit.py [--test 32] [--validation 16] [--jobs N] [--methods ...]
-                                  [--train-identities N] [--output out/benchmarks/eval_fit.md]
+                                  [--train-identities N] [--fix NAME=VALUE ...]
+                                  [--output out/benchmarks/eval_fit.md]
 
 Models: per-expression PCA models and the tensor built from the committed corpus. Scenes
 (:mod:`facegeo.fit.evaluate`): identities the corpus does not contain, two photos each at
@@ -23,7 +24,7 @@ control weights). Validation scenes use seeds 3000+k, test scenes 1000+k, for bo
 
 BLAS runs on one thread (the fits work on small matrices; on a shared machine threaded BLAS
 only adds contention); scenes are fitted in ``--jobs`` worker processes. Seeded: the same
-command prints the same table (fit times aside). About 14 minutes on 2 cores.
+command prints the same table (fit times aside). About 17 minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -135,27 +136,38 @@ def run(method, priors, scene_list, sigma) -> list[dict]:
     return pool.map(_fit_one, jobs) if pool is not None else [_fit_one(j) for j in jobs]
 
 
-def choose_priors(validation, methods=METHODS, log=print) -> dict:
-    """method -> (priors, {priors label: mean validation flow fraction})."""
+def choose_priors(validation, methods=METHODS, log=print, fixed=None) -> dict:
+    """method -> (priors, {priors label: mean validation flow fraction}); ``fixed`` as :func:`restrict`."""
     chosen = {}
     for method in methods:
         table = {}
-        for pr in grid(method):
+        candidates = restrict(grid(method), fixed or {})
+        for pr in candidates:
             res = run(method, pr, validation, VALIDATION_NOISE)
             table[label(pr)] = float(np.mean([r["flow"] for r in res]))
             log(f"  validation {method:<6} {label(pr):<24} flow {table[label(pr)]:.3f}")
-        best = min(grid(method), key=lambda pr: table[label(pr)])
+        best = min(candidates, key=lambda pr: table[label(pr)])
         chosen[method] = (best, table)
     return chosen
 
 
-def label(priors: dict) -> str:
-    def value(k, v):
-        if k == "weights":
-            return next(name for name, w in WEIGHT_SETS.items() if w == v)
-        return "none" if v is None else format(v, "g")
+def _value(k, v) -> str:
+    if k == "weights":
+        return next(name for name, w in WEIGHT_SETS.items() if w == v)
+    return "none" if v is None else format(v, "g")
 
-    return ", ".join(f"{k}={value(k, v)}" for k, v in priors.items())
+
+def label(priors: dict) -> str:
+    return ", ".join(f"{k}={_value(k, v)}" for k, v in priors.items())
+
+
+def restrict(candidates: list[dict], fixed: dict) -> list[dict]:
+    """The grid entries whose values, as :func:`label` writes them, equal ``fixed`` (name -> text in
+    that form) for every name they have; a SystemExit if none is left."""
+    keep = [pr for pr in candidates if all(_value(k, pr[k]) == v for k, v in fixed.items() if k in pr)]
+    if not keep:
+        raise SystemExit(f"--fix {' '.join(f'{k}={v}' for k, v in fixed.items())}: no grid entry left")
+    return keep
 
 
 def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
@@ -235,9 +247,23 @@ def main(argv=None) -> int:
     p.add_argument("--train-identities", type=int, default=None, metavar="N",
                    help="build the models from N generator identities instead of the committed corpus's 16 "
                         "(how the fits scale with training data)")
+    p.add_argument("--fix", nargs="+", default=[], metavar="NAME=VALUE",
+                   help="choose only among the grid entries with these values (e.g. prior=0.3 weights=uniform; "
+                        "names a method's grid lacks are ignored for it): a cheaper run, e.g. with --train-identities")
     args = p.parse_args(argv)
     if args.train_identities is not None and args.train_identities < 2:
         p.error("--train-identities: expected at least 2")
+    fixed = {}
+    for item in args.fix:
+        name, eq, value = item.partition("=")
+        if not eq or not value:
+            p.error(f"--fix: expected NAME=VALUE, got {item!r}")
+        if name != "weights" and value != "none":
+            try:
+                value = format(float(value), "g")           # as label() writes it
+            except ValueError:
+                p.error(f"--fix {item}: expected a number, 'none' or (for weights) {', '.join(WEIGHT_SETS)}")
+        fixed[name] = value
     t0 = time.perf_counter()
     corpus, models, tensor = setup(args.train_identities)
     _CTX.update(corpus=corpus, models=models, tensor=tensor)
@@ -247,7 +273,7 @@ def main(argv=None) -> int:
         _CTX["pool"] = multiprocessing.get_context("fork").Pool(args.jobs)
     validation = scenes(range(3000, 3000 + args.validation))
     test = scenes(range(1000, 1000 + args.test))
-    chosen = choose_priors(validation, args.methods)
+    chosen = choose_priors(validation, args.methods, fixed=fixed)
     table, per_scene = evaluate(test, chosen)
     if "pool" in _CTX:
         _CTX.pop("pool").close()
