@@ -31,6 +31,10 @@ class MeshData:
 def read_mesh(path) -> MeshData:
     """Read a mesh file (PLY, OBJ, ... anything trimesh reads) without merging or reordering vertices.
 
+    A triangle PLY goes through trimesh's PLY parser alone (about 0.3 ms for a corpus mesh,
+    against 20 ms for ``trimesh.load``, which builds a scene and face colours); anything else
+    through ``trimesh.load``.
+
     Raises
     ------
     MeshFileError
@@ -41,18 +45,33 @@ def read_mesh(path) -> MeshData:
     path = Path(path)
     if not path.is_file():
         raise MeshFileError(f"mesh file not found: {path}")
+    if path.suffix.lower() == ".ply":
+        try:
+            with open(path, "rb") as fh:
+                raw = trimesh.exchange.ply.load_ply(fh)
+        except Exception as exc:
+            raise MeshFileError(f"cannot read mesh file {path}: {exc}") from None
+        v, f = raw.get("vertices"), raw.get("faces")
+        if v is not None and f is not None and np.ndim(v) == 2 and np.ndim(f) == 2 and np.shape(f)[1] == 3:
+            return _mesh_data(path, v, f, raw.get("vertex_colors"))
     try:
         mesh = trimesh.load(path, process=False, maintain_order=True, force="mesh")
     except Exception as exc:
         raise MeshFileError(f"cannot read mesh file {path}: {exc}") from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.vertices) == 0 or len(mesh.faces) == 0:
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise MeshFileError(f"{path} holds no triangle mesh")
+    vc = getattr(mesh.visual, "vertex_colors", None) if mesh.visual.kind == "vertex" else None
+    return _mesh_data(path, mesh.vertices, mesh.faces, vc)
+
+
+def _mesh_data(path, vertices, faces, vertex_colors) -> MeshData:
+    if len(vertices) == 0 or len(faces) == 0:
         raise MeshFileError(f"{path} holds no triangle mesh")
     colors = None
-    vc = getattr(mesh.visual, "vertex_colors", None)
-    if mesh.visual.kind == "vertex" and vc is not None and len(vc) == len(mesh.vertices):
-        colors = np.ascontiguousarray(np.asarray(vc)[:, :3], dtype=np.float64) / 255.0
-    return MeshData(np.ascontiguousarray(mesh.vertices, dtype=np.float64),
-                    np.ascontiguousarray(mesh.faces, dtype=np.int64), colors)
+    if vertex_colors is not None and len(vertex_colors) == len(vertices):
+        colors = np.ascontiguousarray(np.asarray(vertex_colors)[:, :3], dtype=np.float64) / 255.0
+    return MeshData(np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64),
+                    colors)
 
 
 def write_mesh(path, vertices, faces, colors=None) -> Path:
