@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.camera import WeakPerspective, framing_camera  # noqa: E402
+from facegeo.corpus import MODEL_COMPONENTS  # noqa: E402
 from facegeo.fit import fit_joint, fit_joint_tensor, fit_single  # noqa: E402
 from facegeo.fit.joint import fit_joint_mixture  # noqa: E402
 from facegeo.fit.single import landmark_rows, match_jaw  # noqa: E402
@@ -107,7 +108,8 @@ def main(argv=None) -> int:
         print(f"corpus unavailable ({exc}); falling back to the SFM")
         name, stack, expressions, definition, scenes, pairs = sfm_setup()
     t0 = time.perf_counter()
-    models = build_expression_models(stack, expressions)
+    # the corpus's models as the toolkit builds them (Corpus.expression_models: principal subjects)
+    models = build_expression_models(stack, expressions, components=MODEL_COMPONENTS if name.startswith("corpus") else None)
     t_build = time.perf_counter() - t0
     t0 = time.perf_counter()
     tensor = build_tensor(stack, expressions=expressions)

@@ -22,7 +22,6 @@ def main(argv=None) -> int:
     from facegeo.apps.transfer import transfer
     from facegeo.camera import WeakPerspective
     from facegeo.corpus import Corpus
-    from facegeo.models import build_expression_models
     from facegeo.render import active_backend, render_face
     from facegeo.synth import face_mesh, sample_identity
 
@@ -32,7 +31,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     size = args.size
     c = Corpus.load()
-    models = build_expression_models(c.stack(), c.expressions)
+    models = c.expression_models()
     ident = sample_identity(4242, 0)
 
     def render(expr, yaw):

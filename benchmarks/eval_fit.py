@@ -1,10 +1,11 @@
 """Fair ground-truth comparison of the fits: priors chosen on validation scenes, scored on test scenes.
 
     python benchmarks/eval_fit.py [--test 32] [--validation 16] [--jobs N] [--methods ...]
-                                  [--train-identities N] [--fix NAME=VALUE ...]
+                                  [--train-identities N] [--components K|all] [--fix NAME=VALUE ...]
                                   [--output out/benchmarks/eval_fit.md]
 
-Models: per-expression PCA models and the tensor built from the committed corpus. Scenes
+Models: per-expression PCA models (``Corpus.expression_models``: ``--components`` per expression) and
+the tensor, built from the committed corpus. Scenes
 (:mod:`facegeo.fit.evaluate`): identities the corpus does not contain, two photos each at
 512 x 512 (yaw within +-30, pitch within +-10 deg), of two kinds reported apart: ``pure`` (two
 corpus expressions) and ``mixed`` (random convex mixtures of two or three corpus expressions'
@@ -24,7 +25,7 @@ control weights). Validation scenes use seeds 3000+k, test scenes 1000+k, for bo
 
 BLAS runs on one thread (the fits work on small matrices; on a shared machine threaded BLAS
 only adds contention); scenes are fitted in ``--jobs`` worker processes. Seeded: the same
-command prints the same table (fit times aside). About 17 minutes on 2 cores.
+command prints the same table (fit times aside). About 25 minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from facegeo.corpus import MODEL_COMPONENTS  # noqa: E402
 from facegeo.fileio import write_report  # noqa: E402
 from facegeo.fit.evaluate import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402,E501
 from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS  # noqa: E402
@@ -72,10 +74,11 @@ def grid(method: str) -> list[dict]:
     return [{**pr, "weights": w} for w in WEIGHT_SETS.values() for pr in priors]
 
 
-def setup(train_identities: int | None = None):
-    """Corpus, per-expression models and tensor; built from the committed corpus, or with
-    ``train_identities`` from that many generator identities (the corpus's own family,
-    ``sample_identity(0, i)``: the first 16 are the corpus's identities)."""
+def setup(train_identities: int | None = None, components: int | None = MODEL_COMPONENTS):
+    """Corpus, per-expression models (``components`` per expression, as
+    :meth:`~facegeo.corpus.Corpus.expression_models`) and tensor; built from the committed
+    corpus, or with ``train_identities`` from that many generator identities (the corpus's own
+    family, ``sample_identity(0, i)``: the first ones are the corpus's identities)."""
     from facegeo.corpus import Corpus
     from facegeo.models import build_expression_models, build_tensor
     from facegeo.synth import face_mesh, sample_identity
@@ -91,7 +94,7 @@ def setup(train_identities: int | None = None):
             print(f"  training identity {i + 1}/{train_identities}", end="\r", flush=True)
         stack = np.stack(stack)
         print()
-    models = build_expression_models(stack, corpus.expressions)
+    models = build_expression_models(stack, corpus.expressions, components=components)
     tensor = build_tensor(stack, expressions=corpus.expressions,
                           neutral_index=list(corpus.expressions).index("neutral"))
     return corpus, models, tensor
@@ -245,14 +248,23 @@ def main(argv=None) -> int:
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS,
                    help="methods to evaluate (default: all; the ratio to the single fits needs 'single')")
     p.add_argument("--train-identities", type=int, default=None, metavar="N",
-                   help="build the models from N generator identities instead of the committed corpus's 16 "
+                   help="build the models from N generator identities instead of the committed corpus "
                         "(how the fits scale with training data)")
+    p.add_argument("--components", default=str(MODEL_COMPONENTS), metavar="K|all",
+                   help=f"components per expression model (principal subjects; default {MODEL_COMPONENTS}, "
+                        "as the toolkit's corpus models; 'all': every identity a subject)")
     p.add_argument("--fix", nargs="+", default=[], metavar="NAME=VALUE",
                    help="choose only among the grid entries with these values (e.g. prior=0.3 weights=uniform; "
                         "names a method's grid lacks are ignored for it): a cheaper run, e.g. with --train-identities")
     args = p.parse_args(argv)
     if args.train_identities is not None and args.train_identities < 2:
         p.error("--train-identities: expected at least 2")
+    if args.components == "all":
+        components = None
+    elif args.components.isdigit() and int(args.components) >= 1:
+        components = int(args.components)
+    else:
+        p.error(f"--components: expected a positive integer or 'all', got {args.components!r}")
     fixed = {}
     for item in args.fix:
         name, eq, value = item.partition("=")
@@ -265,7 +277,7 @@ def main(argv=None) -> int:
                 p.error(f"--fix {item}: expected a number, 'none' or (for weights) {', '.join(WEIGHT_SETS)}")
         fixed[name] = value
     t0 = time.perf_counter()
-    corpus, models, tensor = setup(args.train_identities)
+    corpus, models, tensor = setup(args.train_identities, components)
     _CTX.update(corpus=corpus, models=models, tensor=tensor)
     if args.jobs > 1:      # forked before any GL context exists in this process
         import multiprocessing
@@ -279,8 +291,9 @@ def main(argv=None) -> int:
         _CTX.pop("pool").close()
     fit_ms = {m: float(np.mean([table[1.0, k, m]["seconds"] for k in KINDS])) for m in chosen}
     command = "python benchmarks/eval_fit.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
-    training = ("the committed corpus (16 identities)" if args.train_identities is None else
-                f"{args.train_identities} generator identities")
+    n_train = len(corpus.identities) if args.train_identities is None else args.train_identities
+    training = (("the committed corpus" if args.train_identities is None else "generator identities")
+                + f" ({n_train} identities, {next(iter(models.values())).n_components} components per expression)")
     report = format_report(table, per_scene, test, validation, chosen, command, training, time.perf_counter() - t0,
                            fit_ms)
     write_report(args.output, report)

@@ -4,9 +4,10 @@
 
 On the test scenes of ``benchmarks/eval_fit.py`` (seeds 1000+k) the mixture joint fit
 (:func:`facegeo.fit.joint.fit_joint_mixture`, its default priors and weights) runs twice per
-scene: with the per-expression models of the committed corpus (16 identities, the person
-unseen), and with models from the corpus plus the scene's own identity, its 8 corpus
-expressions rendered by the generator (the person is one of 17 training subjects). Both are
+scene: with the per-expression models of the committed corpus (``Corpus.expression_models()``,
+the person unseen), and with models from the corpus plus the scene's own identity, its 8 corpus
+expressions rendered by the generator, every identity a subject (no principal-subject
+reduction, so the model holds the person exactly: one of I + 1 training subjects). Both are
 scored like the benchmark (flow EPE / true flow magnitude, :func:`facegeo.fit.evaluate.score`).
 
 The unseen fit is then taken apart, each photo's mesh rebuilt as a linear mixture with one
@@ -24,7 +25,7 @@ The in-sample figure is what the fit gets when the model can represent the perso
 expressions exactly; the gap to ``benchmarks/bound_flow_oracle.py --family expressions`` (the
 person's expressions, identity and cameras known, only the mixture weights fitted) is what the
 unknown identity, style and cameras cost; the gap to the unseen figure is what generalising
-from 16 training identities costs. About 1 minute on 2 cores for 32 x 2 scenes x 2 noise levels.
+from the corpus's training identities costs. About 1 minute on 2 cores for 32 x 2 scenes x 2 noise levels.
 """
 
 from __future__ import annotations
@@ -62,14 +63,14 @@ def _models_with(seed: int):
         ident = sample_identity(seed)
         own = np.stack([face_mesh(ident, e)[0] for e in corpus.expressions])
         cache.clear()                                   # one scene's models at a time
-        cache[seed] = (build_expression_models(np.concatenate([corpus.stack(), own[None]]), corpus.expressions),
-                       own)
+        cache[seed] = (build_expression_models(np.concatenate([corpus.stack(), own[None]]), corpus.expressions,
+                                               components=None), own)
     return cache[seed]
 
 
 VARIANTS = ("unseen", "in_sample", "true_weights_model", "fitted_weights_own", "true_weights_own",
             "true_weights_own_true_cameras")
-HEADERS = ("unseen (16 identities)", "in sample (17)", "true weights, model deformations",
+HEADERS = ("unseen", "in sample", "true weights, model deformations",
            "fitted weights, own deformations", "true weights, own deformations",
            "same, true cameras")
 
@@ -124,11 +125,10 @@ def main(argv=None) -> int:
     p.add_argument("--output", type=Path, default=Path("out/benchmarks/fit_in_sample.md"))
     args = p.parse_args(argv)
     from facegeo.corpus import Corpus
-    from facegeo.models import build_expression_models
 
     t0 = time.perf_counter()
     corpus = Corpus.load()
-    _CTX.update(corpus=corpus, models=build_expression_models(corpus.stack(), corpus.expressions))
+    _CTX.update(corpus=corpus, models=corpus.expression_models())
     # seed-major order: each worker builds one in-sample model set and reuses it across noise levels
     jobs = [(1000 + k, kind, s) for kind in args.kinds for k in range(args.test) for s in args.noise]
     rows = []
@@ -145,6 +145,9 @@ def main(argv=None) -> int:
     lines = ["# Mixture fit: the person unseen vs in the training set, and the unseen fit taken apart", "",
              f"Command: `python benchmarks/fit_in_sample.py --test {args.test} --kinds {' '.join(args.kinds)} "
              f"--noise {' '.join(f'{s:g}' for s in args.noise)}`", "",
+             f"Unseen: the corpus's models ({len(corpus.identities)} identities, "
+             f"{next(iter(_CTX['models'].values())).n_components} components per expression); in sample: "
+             f"{len(corpus.identities) + 1} identities, every one a subject.", "",
              "Flow EPE / true flow magnitude, mean of the scenes (pooled = sum EPE / sum true flow). The last four "
              "columns rebuild the unseen fit's meshes with one part swapped for the truth (module docstring).", "",
              "| kind | noise px | " + " | ".join(HEADERS) + " |", "|---|---|" + "---|" * len(HEADERS)]

@@ -17,7 +17,12 @@ import numpy as np
 from .errors import MeshFileError, TopologyError, UnknownNameError
 from .landmarks import LandmarkDefinition
 
-__all__ = ["Corpus", "load_corpus"]
+__all__ = ["Corpus", "load_corpus", "MODEL_COMPONENTS"]
+
+# Components per expression model of :meth:`Corpus.expression_models`: the 64 identities reduced
+# to 32 principal subjects. `python benchmarks/eval_fit.py --components K` measures the choice
+# (K = 31: flow error within 0.003 of all 63 components, the joint fit 1.2x the time of 15, not 1.7x).
+MODEL_COMPONENTS = 31
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,6 +150,14 @@ class Corpus:
         """``(n, 3)`` float64 albedo in [0, 1] (read-only)."""
         self._check(identity, expression)
         return self._colors[identity, expression]
+
+    def expression_models(self, components: int | None = MODEL_COMPONENTS) -> dict:
+        """The corpus's per-expression PCA models (str -> PCAModel, training shapes kept):
+        :func:`facegeo.models.build_expression_models` with ``components`` (``None``: every
+        identity a subject; so is a corpus with at most ``components + 1`` identities)."""
+        from .models import build_expression_models
+
+        return build_expression_models(self.stack(), self.expressions, components=components)
 
     def stack(self) -> np.ndarray:
         """``(I, E, n, 3)`` float64 copy: identities x expressions in the order of the attributes."""

@@ -2,8 +2,9 @@
 
 ``facegeo demo --out DIR`` writes, into DIR:
 
-- ``contact_sheet.png``: every corpus identity (rows) x expression (columns), shaded, frontal,
-  plus a column "eyes closed*" from the generator (lids closed; not a corpus expression);
+- ``contact_sheet.png``: the first 16 corpus identities (rows; ``--sheet-identities``, 0 = all)
+  x expressions (columns), shaded, frontal, plus a column "eyes closed*" from the generator
+  (lids closed; not a corpus expression);
 - ``contact_sheet_albedo.png``: the same, unlit albedo;
 - ``posed_*.png``: a few posed scenes with the ground-truth landmarks drawn on them;
 - ``inspect_neutral_smile.png``: pyvista view of neutral vs smile (displacement as colour);
@@ -23,6 +24,7 @@ import numpy as np
 
 HELP = "run the main job on the synthetic corpus: contact sheet, posed scenes, inspection views"
 
+SHEET_IDENTITIES = 16      # contact-sheet rows by default (the corpus has more: a 64-row sheet is 8k px tall)
 POSES_DEG = [(0, 0, 0), (-30, 0, 0), (30, 10, 0), (20, -15, 8)]
 
 
@@ -109,7 +111,6 @@ def transfer_scene(corpus, out: Path, *, size: int = 512, backend: str = "auto")
     from .apps.transfer import transfer
     from .camera import WeakPerspective
     from .metrics import psnr
-    from .models import build_expression_models
     from .render import render_face
     from .synth import face_mesh, sample_identity
     from .viz import panel, save_png
@@ -123,7 +124,7 @@ def transfer_scene(corpus, out: Path, *, size: int = 512, backend: str = "auto")
         return render_face(v, corpus.faces, col, cam, size, shading="shaded", landmarks=corpus.landmarks, backend=backend)
 
     tgt, ref, truth = render("neutral", 0.0), render("surprise", 20.0), render("surprise", 0.0)
-    models = build_expression_models(corpus.stack(), corpus.expressions)
+    models = corpus.expression_models()
     full = transfer(tgt.image, ref.image, tgt.landmarks, ref.landmarks, models, corpus.faces, corpus.landmarks,
                     backend=backend)
     base = transfer(tgt.image, ref.image, tgt.landmarks, ref.landmarks, models, corpus.faces, corpus.landmarks,
@@ -140,20 +141,26 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", help="output folder (created; existing demo files are replaced)")
     parser.add_argument("--size", type=int, default=128, help="contact-sheet cell size in pixels")
     parser.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa"])
+    parser.add_argument("--sheet-identities", type=int, default=SHEET_IDENTITIES, metavar="N",
+                        help=f"contact-sheet rows: the first N corpus identities (default {SHEET_IDENTITIES}; 0 = all)")
 
 
 def run(args) -> int:
     from .corpus import Corpus
+    from .errors import InputError
     from .inspect import screenshot_meshes
     from .viz import save_png
 
+    if args.sheet_identities < 0:
+        raise InputError(f"--sheet-identities: expected 0 (all) or a positive count, got {args.sheet_identities}")
     t0 = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     corpus = Corpus.load()
+    rows = corpus.identities[:args.sheet_identities] if args.sheet_identities else corpus.identities
     written = []
     for shading, name in (("shaded", "contact_sheet.png"), ("albedo", "contact_sheet_albedo.png")):
-        sheet = contact_sheet(corpus, size=args.size, shading=shading, backend=args.backend)
+        sheet = contact_sheet(corpus, size=args.size, shading=shading, backend=args.backend, identities=rows)
         written.append(save_png(out / name, sheet) or out / name)
     written += posed_scenes(corpus, out, backend=args.backend)
     ident = corpus.identities[0]

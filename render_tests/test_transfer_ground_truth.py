@@ -37,10 +37,9 @@ def _scenes():
 @pytest.fixture(scope="module")
 def setup():
     from facegeo.corpus import Corpus
-    from facegeo.models import build_expression_models
 
     c = Corpus.load()
-    return c, build_expression_models(c.stack(), c.expressions)
+    return c, c.expression_models()
 
 
 def _render(c, ident, expr, yaw, pitch):

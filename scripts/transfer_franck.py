@@ -26,7 +26,6 @@ def main(argv=None) -> int:
     from facegeo.corpus import Corpus
     from facegeo.imageio import read_video_frames
     from facegeo.landmarks import detect_landmarks
-    from facegeo.models import build_expression_models
     from facegeo.paths import shared_data_dir
     from facegeo.viz import panel, save_png
 
@@ -40,7 +39,7 @@ def main(argv=None) -> int:
     tgt, ref = read_video_frames(data / "video" / "franck.webm", [TARGET_FRAME, REFERENCE_FRAME])
     lt, lr = detect_landmarks(tgt), detect_landmarks(ref)
     corpus = Corpus.load()
-    models = build_expression_models(corpus.stack(), corpus.expressions)
+    models = corpus.expression_models()
     t0 = time.perf_counter()
     full = transfer(tgt, ref, lt, lr, models, corpus.faces, corpus.landmarks, part="mouth")
     t_full = time.perf_counter() - t0

@@ -21,3 +21,11 @@ def test_contact_sheet_layout_and_eyes_closed_column():
     rows = np.nonzero(diff.max(axis=1) > 60)[0]
     assert len(rows) > 0
     assert rows.min() > size * 0.2 and rows.max() < size * 0.6  # eye band, not mouth or chin
+
+
+def test_demo_refuses_a_negative_sheet_identity_count(tmp_path, capsys):
+    from facegeo.cli import main
+
+    assert main(["demo", "--out", str(tmp_path / "d"), "--sheet-identities", "-1"]) == 2
+    assert "--sheet-identities" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()

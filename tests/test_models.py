@@ -5,7 +5,7 @@ import pytest
 
 from facegeo.errors import InputError, ShapeError
 from facegeo.models import (PCAModel, TensorModel, build_expression_models, build_pca, build_tensor, load_model,
-                            save_model)
+                            principal_subjects, save_model)
 
 
 def _shapes(s=12, n=40, seed=0):
@@ -64,6 +64,46 @@ def test_expression_models_keep_training_rows_per_subject():
             np.testing.assert_allclose(m.shape(m.project(st[i, e])), st[i, e], atol=1e-8)
     with pytest.raises(ShapeError):
         build_expression_models(st, ["only", "three", "names"])
+
+
+def test_principal_subjects_keep_the_mean_and_the_covariance_of_the_top_components():
+    st = _stack()                                            # (6, 4, 30, 3)
+    x = st.reshape(6, -1)
+    _, sv, vt = np.linalg.svd(x - x.mean(0), full_matrices=False)
+    for k in (1, 3, 5):
+        p = principal_subjects(st, k)
+        assert p.shape == (k + 1,) + st.shape[1:]
+        y = p.reshape(k + 1, -1)
+        np.testing.assert_allclose(y.mean(0), x.mean(0), atol=1e-10)
+        cov = np.cov(y.T)
+        top = vt[:k].T
+        np.testing.assert_allclose(top.T @ cov @ top, np.diag(sv[:k] ** 2 / 5), atol=1e-9)
+        np.testing.assert_allclose(cov, top @ (top.T @ cov @ top) @ top.T, atol=1e-9)   # nothing outside the span
+    with pytest.raises(ShapeError):
+        principal_subjects(st, 6)
+    with pytest.raises(ShapeError):
+        principal_subjects(st, 0)
+    with pytest.raises(ShapeError, match="span fewer"):         # 3 distinct identities span 2 dimensions
+        principal_subjects(np.concatenate([st[:3], st[:3]]), 3)
+
+
+def test_expression_models_with_components_reduce_the_subjects():
+    st = _stack()
+    names = ["neutral", "a", "b", "c"]
+    full = build_expression_models(st, names)
+    red = build_expression_models(st, names, components=3)
+    for name in names:
+        assert red[name].training.shape == (4, 90) and red[name].n_components == 3
+        np.testing.assert_allclose(red[name].mean, full[name].mean, atol=1e-10)
+        # the reduced model's shapes lie in the full model's span
+        resid = red[name].basis - full[name].basis @ (full[name].basis.T @ red[name].basis)
+        assert np.abs(resid).max() < 1e-8
+    # all identities, or more components than they have: the identities themselves
+    for k in (None, 5, 9):
+        same = build_expression_models(st, names, components=k)
+        np.testing.assert_array_equal(same["a"].training, full["a"].training)
+    with pytest.raises(ShapeError):
+        build_expression_models(st, names, components=0)
 
 
 def test_tensor_full_rank_reconstructs_and_truncation_degrades_gracefully():

@@ -57,7 +57,7 @@ def register(parser) -> None:
 
 def resolve_model(spec: str):
     """``(models, faces, definition)`` for a ``--model`` value: a dict of PCAModels, a PCAModel or a TensorModel."""
-    from ..models import build_expression_models, load_model
+    from ..models import load_model
 
     if spec == "corpus":
         try:
@@ -65,7 +65,7 @@ def resolve_model(spec: str):
         except ImportError as exc:
             raise InputError(f"the corpus loader is not available ({exc})") from None
         corpus = Corpus.load()
-        return build_expression_models(corpus.stack(), corpus.expressions), corpus.faces, corpus.landmarks
+        return corpus.expression_models(), corpus.faces, corpus.landmarks
     if spec == "sfm":
         from ..models.sfm import load_sfm
 

@@ -4,8 +4,8 @@ Shapes are flattened ``(3n,)`` xyzxyz in millimetres; PCA coefficients are stand
 """
 
 from .io import load_model, save_model
-from .pca import PCAModel, build_expression_models, build_pca
+from .pca import PCAModel, build_expression_models, build_pca, principal_subjects
 from .tensor import TensorModel, build_tensor
 
-__all__ = ["PCAModel", "build_pca", "build_expression_models", "TensorModel", "build_tensor",
+__all__ = ["PCAModel", "build_pca", "build_expression_models", "principal_subjects", "TensorModel", "build_tensor",
            "save_model", "load_model"]

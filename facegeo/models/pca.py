@@ -14,7 +14,7 @@ import numpy as np
 from ..errors import ShapeError, UnknownNameError
 from ..validate import check_array
 
-__all__ = ["PCAModel", "build_pca", "build_expression_models", "flatten_shapes"]
+__all__ = ["PCAModel", "build_pca", "build_expression_models", "principal_subjects", "flatten_shapes"]
 
 
 def flatten_shapes(name: str, shapes) -> np.ndarray:
@@ -128,7 +128,46 @@ def build_pca(shapes, *, n_components: int | None = None, variance: float = 0.99
                     centred if keep_training else None)
 
 
-def build_expression_models(stack, expressions) -> dict[str, PCAModel]:
+def principal_subjects(stack, k: int) -> np.ndarray:
+    """The identities of ``stack`` reduced to ``k + 1`` principal subjects, ``(k + 1, E, n, 3)`` mm.
+
+    Each identity is one vector (all its expressions together); the principal subjects have
+    the identities' mean and, in the span of their top ``k`` principal components, the same
+    sample covariance (nothing outside it): ``mean + sqrt(k) H diag(sigma) V^T`` with ``V``,
+    ``sigma`` the components and their standard deviations and ``H`` the ``(k + 1, k)``
+    Helmert basis (orthonormal columns summing to zero). Expression models built from them are
+    the identities' models truncated to ``k`` components of joint identity variation, with
+    ``k + 1`` "subjects" for the joint fit's shared identity instead of ``I``.
+
+    Parameters
+    ----------
+    stack : (I, E, n, 3) float, mm
+    k : int, 1 .. I - 1
+    """
+    arr = check_array("stack", stack, (None, None, None, 3))
+    n_id = arr.shape[0]
+    if not 1 <= int(k) <= n_id - 1:
+        raise ShapeError(f"k: expected 1..{n_id - 1} principal subjects' components for {n_id} identities, got {k}")
+    k = int(k)
+    x = arr.reshape(n_id, -1)
+    mean = x.mean(0)
+    centred = x - mean
+    # top components from the (I, I) Gram matrix: much cheaper than an SVD of the (I, 3nE) data
+    lam, u = np.linalg.eigh(centred @ centred.T)
+    order = np.argsort(lam)[::-1][:k]
+    sv = np.sqrt(np.maximum(lam[order], 0.0))
+    if sv[-1] <= sv[0] * 1e-6:
+        raise ShapeError(f"k: the identities span fewer than {k} dimensions")
+    vt = (u[:, order] / sv).T @ centred
+    helmert = np.zeros((k + 1, k))
+    for j in range(1, k + 1):
+        helmert[:j, j - 1] = 1.0 / np.sqrt(j * (j + 1))
+        helmert[j, j - 1] = -j / np.sqrt(j * (j + 1))
+    rows = mean + np.sqrt(k) * (helmert * (sv[:k] / np.sqrt(n_id - 1))) @ vt[:k]
+    return rows.reshape(k + 1, *arr.shape[1:])
+
+
+def build_expression_models(stack, expressions, *, components: int | None = None) -> dict[str, PCAModel]:
     """One PCA per expression over the identities, all components and training shapes kept.
 
     Parameters
@@ -137,6 +176,10 @@ def build_expression_models(stack, expressions) -> dict[str, PCAModel]:
         Identity ``i`` under expression ``e``; row ``i`` of every model's training matrix is
         the same subject, which the joint fit relies on.
     expressions : sequence of E str
+    components : int, optional
+        With ``k`` below ``I - 1``, the identities are first reduced to ``k + 1``
+        :func:`principal_subjects` (``k`` components per model; the fits' cost grows with it);
+        ``None`` or at least ``I - 1``: the identities themselves.
     """
     arr = check_array("stack", stack, (None, None, None, 3))
     names = [str(e) for e in expressions]
@@ -144,5 +187,10 @@ def build_expression_models(stack, expressions) -> dict[str, PCAModel]:
         raise ShapeError(f"expressions: expected {arr.shape[1]} names, got {len(names)}")
     if len(set(names)) != len(names):
         raise UnknownNameError(f"expressions: duplicate names in {names}")
+    if components is not None:
+        if int(components) < 1:
+            raise ShapeError(f"components: expected at least 1, got {components}")
+        if int(components) < arr.shape[0] - 1:
+            arr = principal_subjects(arr, int(components))
     return {name: build_pca(arr[:, e], variance=1.0, keep_training=True, name=name)
             for e, name in enumerate(names)}
