@@ -6,7 +6,8 @@
 The other checkout's ``facegeo`` package is copied to a temporary folder and imported under the
 name ``facegeo_base`` (the package uses relative imports only), so both versions run in the same
 process, interleaved call by call (order alternating between repeats) on the scenes of
-``benchmarks/bench_fit.py`` (4 unseen identities, 1 px landmark noise, corpus models). Prints the
+``benchmarks/bench_fit.py`` (4 unseen identities, 1 px landmark noise, the corpus models of
+``Corpus.expression_models()``, both versions built from the same principal subjects). Prints the
 median time per fit of each version, the ratio this / base, and the largest vertex difference
 between the two versions' results (a speed change should leave it at rounding level).
 """
@@ -54,12 +55,16 @@ def main(argv=None) -> int:
     from bench_fit import corpus_setup, projected_landmarks
 
     from facegeo.camera import framing_camera
+    from facegeo.corpus import MODEL_COMPONENTS
+    from facegeo.models import principal_subjects
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("base", type=Path, help="the other checkout (a folder holding facegeo/)")
     p.add_argument("--repeats", type=int, default=40)
     args = p.parse_args(argv)
     _, stack, expressions, definition, scenes, pairs = corpus_setup()
+    if len(stack) > MODEL_COMPONENTS + 1:           # the toolkit's corpus models: principal subjects
+        stack = principal_subjects(stack, MODEL_COMPONENTS)
     rng = np.random.default_rng(0)
     jobs = []
     for (vt, vr, yt, yr), (et, er) in zip(scenes, pairs):

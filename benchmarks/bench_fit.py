@@ -1,6 +1,6 @@
 """Fit timings: single-image and joint fits on the corpus model, next to their targets.
 
-    python benchmarks/bench_fit.py [--repeats 20] [--model corpus|sfm] [--out FILE.json]
+    python benchmarks/bench_fit.py [--repeats 20] [--model corpus|sfm] [--components K|all] [--out FILE.json]
 
 Scenes: identities the corpus does not contain (``facegeo.synth.sample_identity(1000 + k)``),
 landmarks = ground-truth vertices projected (jaw: the outward-most contour candidate) + 1 px
@@ -101,7 +101,13 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--model", choices=["corpus", "sfm"], default="corpus")
     ap.add_argument("--out", help="also write the figures as JSON")
+    ap.add_argument("--components", default=str(MODEL_COMPONENTS), metavar="K|all",
+                    help=f"corpus model: components per expression (principal subjects; default {MODEL_COMPONENTS} "
+                         "as Corpus.expression_models; 'all': every identity a subject)")
     args = ap.parse_args(argv)
+    if args.components != "all" and not (args.components.isdigit() and int(args.components) >= 1):
+        ap.error(f"--components: expected a positive integer or 'all', got {args.components!r}")
+    components = None if args.components == "all" else int(args.components)
     try:
         name, stack, expressions, definition, scenes, pairs = corpus_setup() if args.model == "corpus" else sfm_setup()
     except Exception as exc:  # corpus not there yet
@@ -109,7 +115,7 @@ def main(argv=None) -> int:
         name, stack, expressions, definition, scenes, pairs = sfm_setup()
     t0 = time.perf_counter()
     # the corpus's models as the toolkit builds them (Corpus.expression_models: principal subjects)
-    models = build_expression_models(stack, expressions, components=MODEL_COMPONENTS if name.startswith("corpus") else None)
+    models = build_expression_models(stack, expressions, components=components if name.startswith("corpus") else None)
     t_build = time.perf_counter() - t0
     t0 = time.perf_counter()
     tensor = build_tensor(stack, expressions=expressions)

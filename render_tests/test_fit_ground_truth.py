@@ -14,24 +14,23 @@ Per noise level and kind it prints pose error (deg), mesh error after similarity
 and the expression-flow error (mean EPE over the face region) as a fraction of the mean true
 flow magnitude, and checks:
 
-- the joint fit's flow error is below that of the two independent fits, for each kind;
+- the joint fit's flow error is below that of the two independent fits, for each kind, and on
+  pure corpus expressions at most 0.6 times theirs (mean over the noise levels; 0.47 here, 0.41
+  on the benchmark's 32 test identities);
 - pure corpus expressions: at 1 px the joint fit's flow error is at most 0.20 of the true
-  magnitude (the ratio to the single fits is printed against the 0.6x goal, not asserted: on
-  these four identities it measured 0.67, on the benchmark's 32 0.58);
+  magnitude (0.111 here);
 - pose error below 2.5 deg and mesh error below that of the corpus mean shape, for every fit.
 - mixed expressions, which no per-expression model represents: the tensor fit's flow error is
   below the per-expression joint fit's, and the mixture fit's below both and at most 0.6 times
   the single fits' (mean over the noise levels);
-- the mixture fit on pure expressions: at 1 px at most 0.20 of the true magnitude, like the
-  per-expression joint fit;
+- the mixture fit at 1 px: at most 0.20 of the true magnitude on pure and on mixed expressions
+  (0.135 / 0.180 here; 0.107 / 0.193 on the benchmark's 32 test identities; with the corpus's
+  first 16 identities only, as before it grew to 64, the mixed figure was 0.235 there);
 - no mixture fit here trips :func:`facegeo.fit.joint.amplified_note` (weights far outside the
   convex region, which the CLIs warn about on real faces the corpus does not hold).
 
-Not asserted, printed: the mixture fit's 1 px flow error on mixed scenes against the 0.20
-goal (0.220 on these four identities; on the benchmark's 32 test identities 0.235: missed; its
-0 px error, the model's floor for unseen identities, is 0.190 there; the generator itself with
-the true identity and cameras fitted to the same noisy landmarks, ``benchmarks/bound_flow_oracle.py``,
-scores 0.218 with its 15 controls free and 0.093 as a mixture of the person's own expressions).
+Models: ``Corpus.expression_models()`` (the 64 identities as 32 principal subjects, 31
+components per expression) and the tensor of all 64.
 
 Run with ``-s`` to see the table.
 """
@@ -47,9 +46,9 @@ TEST_SEEDS = range(1000, 1004)
 NOISE = (0.0, 1.0, 2.0)
 # chosen by `python benchmarks/eval_fit.py` (validation seeds 3000-3015, both kinds, 1 px noise;
 # weights None = the thesis's, MOUTH2 = uniform with the mouth at 2, UNIFORM = all 1):
-PRIORS = {"single": {"prior": 32.0, "weights": MOUTH2_WEIGHTS}, "joint": {"prior": 0.1, "weights": None},
+PRIORS = {"single": {"prior": 8.0, "weights": MOUTH2_WEIGHTS}, "joint": {"prior": 0.02, "weights": UNIFORM_WEIGHTS},
           "tensor": {"prior_identity": 1.0, "prior_expression": 1.0, "weights": MOUTH2_WEIGHTS},
-          "mixture": {"prior": 0.3, "prior_mixture": 1.0, "prior_style": 0.3, "sparsity": 3.0,
+          "mixture": {"prior": 0.3, "prior_mixture": 0.1, "prior_style": 0.3, "sparsity": 3.0,
                       "weights": UNIFORM_WEIGHTS}}
 
 
@@ -59,13 +58,13 @@ def setup():
 
     corpus = Corpus.load()  # committed: a failure to load is a failure, not a skip
     from facegeo.fit.evaluate import KINDS, make_scene
-    from facegeo.models import build_expression_models, build_tensor
+    from facegeo.models import build_tensor
     from facegeo.synth import face_mesh, sample_identity
 
     assert face_mesh(sample_identity(1000), "neutral")[0].shape[0] == corpus.n_vertices, \
         "the synth generator and the committed corpus differ in vertex count (regenerate the corpus)"
     stack = corpus.stack()
-    models = build_expression_models(stack, corpus.expressions)
+    models = corpus.expression_models()
     tensor = build_tensor(stack, expressions=corpus.expressions,
                           neutral_index=list(corpus.expressions).index("neutral"))
     scenes = [make_scene(s, kind, corpus.faces, corpus.landmarks) for kind in KINDS for s in TEST_SEEDS]
@@ -119,6 +118,7 @@ def test_fits_against_ground_truth(setup):
     for kind in KINDS:
         # the thesis's central claim: sharing the identity gives a better expression flow
         assert mean_flow(kind, "joint") < mean_flow(kind, "single"), (kind, ratios)
+    assert ratios["pure"] <= 0.6, ratios
     assert table[1.0, "pure", "joint"]["flow"] <= 0.20, table[1.0, "pure", "joint"]
     # continuous expressions: the tensor handles mixtures no per-expression model holds
     assert mean_flow("mixed", "tensor") < mean_flow("mixed", "joint")
@@ -129,3 +129,4 @@ def test_fits_against_ground_truth(setup):
     assert mean_flow("mixed", "mixture") < min(mean_flow("mixed", "tensor"), mean_flow("mixed", "joint"))
     assert mean_flow("mixed", "mixture") <= 0.6 * mean_flow("mixed", "single")
     assert table[1.0, "pure", "mixture"]["flow"] <= 0.20, table[1.0, "pure", "mixture"]
+    assert mix <= 0.20, table[1.0, "mixed", "mixture"]

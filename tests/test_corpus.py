@@ -34,7 +34,8 @@ def test_committed_files(corpus):
     for i in corpus.identities:
         for e in corpus.expressions:
             assert f"{i}_{e}.ply" in files
-    assert sum(p.stat().st_size for p in corpus_dir().glob("*.ply")) < 40e6
+    # 64 identities x 8 meshes of 227 KB (about 27 MB packed by git: the face arrays repeat)
+    assert sum(p.stat().st_size for p in corpus_dir().glob("*.ply")) < 130e6
     meta = json.loads((corpus_dir() / "metadata.json").read_text())
     for key in ("generator_version", "seed", "identity_params", "expression_controls", "region_names",
                 "regions", "landmarks", "n_vertices", "n_faces"):

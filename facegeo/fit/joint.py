@@ -356,7 +356,7 @@ def _mixture_parts(models: list[PCAModel], rows):
 
 def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: dict,
                       definition: LandmarkDefinition, *, weights=UNIFORM_WEIGHTS, prior: float = 0.3,
-                      prior_mixture: float = 1.0, prior_style: float | None = 0.3, sparsity: float = 3.0,
+                      prior_mixture: float = 0.1, prior_style: float | None = 0.3, sparsity: float = 3.0,
                       neutral: str = "neutral", max_iterations: int = 30, contour: str = "closest") -> JointFitResult:
     """Joint fit of two photos as linear mixtures of the per-expression models (one shared identity).
 
