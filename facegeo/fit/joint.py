@@ -202,7 +202,8 @@ def fit_joint(landmarks_target, landmarks_reference, expression_models: dict, de
     landmarks_target, landmarks_reference : (68, 2) float, px
     expression_models : dict str -> PCAModel
         Models from :func:`facegeo.models.build_expression_models` (training shapes kept,
-        subject ``i`` in row ``i`` of each).
+        subject ``i`` in row ``i`` of each: a training identity, or a principal subject with
+        ``components``, as in ``Corpus.expression_models()``).
     pairs : "all" | "select" | (str, str)
         Try every expression pair, take each photo's single-fit selection, or use this pair.
     weights, prior, max_iterations, tol, contour, method
