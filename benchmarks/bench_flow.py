@@ -5,7 +5,7 @@
 Exact path, per run: rasterize the destination and the source mesh, ``backward_map`` with its
 visibility test (``method="exact"``), and the warp of an RGB uint8 image (reused output buffer).
 Fast path (GL backends): ``backward_map(method="gl")`` into reused arrays (two GL draws, see
-:mod:`facegeo.render.gl`) and the same warp. Both paths run alternately in the same loop, medians
+:func:`facegeo.render.gl_backward_map`) and the same warp. Both paths run alternately in the same loop, medians
 over the repeats after two warm-up runs; the harmonic extension to the full image is timed beside
 them (3 runs; not part of the target). The fast map's agreement with the exact one is checked on
 the benchmark pair. EGL and the numpy reference run in this process, OSMesa in a subprocess
@@ -33,7 +33,7 @@ STAGES = ("raster_dst", "raster_src", "map", "warp", "total", "gl_map", "gl_warp
 
 def _worker(backend: str, sizes, repeats: int) -> dict:
     from facegeo.corpus import Corpus
-    from facegeo.flow import backward_map, common_cameras, extend_map
+    from facegeo.flow import OUTSIDE, backward_map, common_cameras, extend_map
     from facegeo.imageops import warp
     from facegeo.render import rasterize
 
@@ -80,7 +80,7 @@ def _worker(backend: str, sizes, repeats: int) -> dict:
         res["repeats"] = repeats
         res["valid_px"] = int(valid.sum())
         if fast:
-            covered = (m != -1000.0).all(-1) | (mg != -1000.0).all(-1)
+            covered = (m != OUTSIDE).all(-1) | (mg != OUTSIDE).all(-1)
             both = valid & vg
             res["gl_valid_agree"] = float((valid == vg)[covered].mean())
             res["gl_map_max_diff"] = float(np.abs(mg - m)[both].max(initial=0.0))

@@ -45,7 +45,8 @@ def _mesh():
 def main(argv=None) -> int:
     from facegeo.camera import framing_camera
     from facegeo.errors import BackendError
-    from facegeo.render import gl, rasterize
+    from facegeo.render import rasterize
+    from facegeo.testing.gl import rasterize_isolated
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--sizes", type=int, nargs="+", default=[512, 1024])
@@ -61,7 +62,7 @@ def main(argv=None) -> int:
     results = {}
     for backend in BACKENDS:
         try:
-            results[backend] = gl.rasterize_isolated(jobs, backend, repeats=args.repeats, timeout=1200)
+            results[backend] = rasterize_isolated(jobs, backend, repeats=args.repeats, timeout=1200)
         except BackendError as exc:
             print(f"{backend}: unavailable ({str(exc).splitlines()[-1][:200]})")
     rows, table = [], []

@@ -22,11 +22,13 @@ def gl_backend() -> str:
 
 @pytest.fixture(scope="session")
 def other_gl_backend(gl_backend) -> str:
-    """The GL backend this process cannot load (run it via ``gl.rasterize_isolated``); skips if absent."""
+    """The GL backend this process cannot load (run it via ``facegeo.testing.gl.rasterize_isolated``);
+    skips if absent."""
     from facegeo.render import gl
+    from facegeo.testing.gl import backend_unavailable
 
     other = next(b for b in gl.GL_BACKENDS if b != gl_backend)
-    why = gl._PROBES[other]()
+    why = backend_unavailable(other)
     if why is not None:
         pytest.skip(f"{other} unavailable: {why}")
     return other

@@ -104,7 +104,8 @@ def psnr(a, b, mask):
 
 def run_scene(corpus, ident, ea, eb, pose_a, pose_b, size, backend="auto"):
     from facegeo.flow import backward_map, common_cameras, extend_map
-    from facegeo.imageops import is_fold_free, warp
+    from facegeo.flow.fields import is_fold_free
+    from facegeo.imageops import warp
     from facegeo.render import rasterize, render_face
 
     faces = corpus.faces

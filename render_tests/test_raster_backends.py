@@ -1,7 +1,7 @@
 """Each GL backend against the exact reference rasterizer, at several poses and sizes.
 
 The backend this process loads is tested in process; the other one in a subprocess
-(``gl.rasterize_isolated``), so one pytest run covers EGL and OSMesa.
+(``facegeo.testing.gl.rasterize_isolated``), so one pytest run covers EGL and OSMesa.
 """
 
 import numpy as np
@@ -9,6 +9,7 @@ import pytest
 
 from facegeo.camera import framing_camera
 from facegeo.render import gl, raster_from_ids, rasterize
+from facegeo.testing.gl import rasterize_isolated
 
 POSES = [(0, 0, 0), (30, 0, 0), (-30, 10, 5), (15, -20, -10)]  # yaw, pitch, roll in degrees
 SIZES = [256, 512, 1024]
@@ -79,7 +80,7 @@ def test_in_process_backend_matches_reference(gl_backend, test_meshes, reference
 
 def test_other_backend_in_subprocess_matches_reference(other_gl_backend, test_meshes, references):
     jobs = _jobs(test_meshes)
-    results = gl.rasterize_isolated([(vi, f, size) for _, vi, f, size in jobs], other_gl_backend)
+    results = rasterize_isolated([(vi, f, size) for _, vi, f, size in jobs], other_gl_backend)
     for (name, vi, f, _), res in zip(jobs, results):
         _compare(f"{other_gl_backend} {name}", references[name], res["triangle"], vi, f)
 

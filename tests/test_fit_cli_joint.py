@@ -46,7 +46,7 @@ def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
     from facegeo.cli import main
     from facegeo.fit.cli import UNKNOWN_FLOW
     from facegeo.flow import alignment_flow, expression_flow, read_flo
-    from facegeo.imageops import map_to_flow
+    from facegeo.flow.fields import map_to_flow
 
     corpus, tmp, ((vt, ct, rt), (vr, cr, rr)) = scene
     out = tmp / f"out_{fit}"

@@ -6,7 +6,8 @@ import pytest
 from facegeo.errors import InputError, ShapeError
 from facegeo.flow import (OUTSIDE, backward_map, extend_flow, forward_flow, harmonic_fill, read_flo, smooth_flow,
                           write_flo)
-from facegeo.imageops import identity_map, is_fold_free, sample
+from facegeo.flow.fields import identity_map, is_fold_free
+from facegeo.imageops import sample
 
 SIZE = 96
 

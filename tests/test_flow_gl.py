@@ -5,7 +5,7 @@ import pytest
 
 from facegeo.errors import BackendError, InputError, ShapeError, UnknownNameError
 from facegeo.flow import OUTSIDE, backward_map
-from facegeo.imageops import identity_map
+from facegeo.flow.fields import identity_map
 
 SIZE = (80, 96)  # height != width: catches swapped axes
 

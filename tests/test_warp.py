@@ -1,11 +1,13 @@
-"""facegeo.imageops.warp: remap wrapper, map/flow conversions, composition, fold checks."""
+"""facegeo.imageops.warp (remap wrapper, samples) and facegeo.flow.fields (map/flow conversions,
+composition, fold checks)."""
 
 import numpy as np
 import pytest
 
 from facegeo.errors import ShapeError, UnknownNameError
-from facegeo.imageops import (compose_maps, flow_to_map, identity_map, is_fold_free, jacobian_determinant,
-                              map_to_flow, sample, warp)
+from facegeo.flow.fields import (compose_maps, flow_to_map, identity_map, is_fold_free, jacobian_determinant,
+                                 map_to_flow)
+from facegeo.imageops import sample, warp
 
 RNG = np.random.default_rng(7)
 

@@ -125,7 +125,7 @@ def expression_map(src_image_vertices, dst_image_vertices, faces, size, resoluti
 
     from ..flow.extend import extend_map
     from ..flow.maps import backward_map
-    from ..imageops.warp import flow_to_map, map_to_flow
+    from ..flow.fields import flow_to_map, map_to_flow
 
     h, w = size
     f = 1.0 if not resolution or max(h, w) <= resolution else resolution / max(h, w)
@@ -195,7 +195,8 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
     from ..imageops.blend import poisson_blend
     from ..imageops.crop import graph_cut_crop
     from ..imageops.detail import enhance_details
-    from ..imageops.warp import map_to_flow, warp
+    from ..flow.fields import map_to_flow
+    from ..imageops.warp import warp
     from ..viz import flow_to_color
 
     if mode not in MODES:

@@ -173,7 +173,8 @@ def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
     :data:`UNKNOWN_FLOW`; the pictures draw them black.
     """
     from ..flow import alignment_flow, expression_flow, write_flo
-    from ..imageops import map_to_flow, warp
+    from ..flow.fields import map_to_flow
+    from ..imageops import warp
     from ..viz import flow_to_color, save_png, to_rgb
 
     size = target_image.shape[:2]

@@ -37,7 +37,8 @@ def run(args) -> int:
     import numpy as np
 
     from ..errors import InputError
-    from ..imageops import is_fold_free, warp
+    from ..imageops import warp
+    from .fields import is_fold_free
     from ..mesh import check_same_topology
     from ..meshsource import load_mesh_spec
     from ..render import render_face

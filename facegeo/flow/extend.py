@@ -9,7 +9,7 @@ long as the flow's change over the margin is gentle.
 
 Fallback where the extended map folds (occlusion boundaries at large yaw, a mouth opening onto
 a lip line, corners of the outline where harmonic gradients concentrate): the folds are found
-with :func:`facegeo.imageops.jacobian_determinant` (scheme "min"), and round by round a
+with :func:`facegeo.flow.fields.jacobian_determinant` (scheme "min"), and round by round a
 Gaussian-smoothed flow (sigma 1, 2, 4, ... px) is blended in around the remaining folds (radius
 3 sigma), over known pixels too (dropping known pixels and solving again converged worse). The
 returned mask says which pixels kept their input values; ``is_fold_free`` on the result says
@@ -40,42 +40,26 @@ def harmonic_fill(values, known, free) -> np.ndarray:
     Returns
     -------
     (H, W, k) float64.
+
+    Notes
+    -----
+    The system is :func:`facegeo.imageops.grid_laplacian` over ``free``.
     """
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import splu
+    from ..imageops.laplacian import grid_laplacian
 
     val = np.asarray(values, dtype=np.float64)
     h, w, k = val.shape
     known = np.asarray(known, bool)
     free = np.asarray(free, bool) & ~known
     out = np.where(known[..., None], val, 0.0)
-    n = int(free.sum())
-    if n == 0:
+    if not free.any():
         return out
-    index = np.full((h, w), -1, np.int64)
-    index[free] = np.arange(n)
-    ys, xs = np.nonzero(free)
-    diag = np.zeros(n)
-    rows, cols = [], []
-    rhs = np.zeros((n, k))
-    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        yy, xx = ys + dy, xs + dx
-        inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
-        diag += inside
-        yi, xi = yy[inside], xx[inside]
-        src = np.nonzero(inside)[0]
-        nb = index[yi, xi]
-        unk = nb >= 0
-        rows.append(src[unk])
-        cols.append(nb[unk])
-        kn = ~unk
-        rhs[src[kn]] += out[yi[kn], xi[kn]]  # known values, or 0 beyond the margin
-    r = np.concatenate(rows)
-    c = np.concatenate(cols)
-    a = sp.csc_matrix((np.concatenate([diag, -np.ones(len(r))]),
-                       (np.concatenate([np.arange(n), r]), np.concatenate([np.arange(n), c]))), shape=(n, n))
-    sol = splu(a, permc_spec="MMD_AT_PLUS_A").solve(rhs)
-    out[free] = sol
+    lap = grid_laplacian(free)
+    rhs = np.zeros((lap.n, k))
+    for rows, qy, qx, unknown in lap.neighbours:
+        kn = ~unknown
+        rhs[rows[kn]] += out[qy[kn], qx[kn]]  # known values, or 0 beyond the margin
+    out[free] = lap.solve(rhs)
     return out
 
 
@@ -154,7 +138,7 @@ def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repai
     """
     import cv2
 
-    from ..imageops.warp import jacobian_determinant
+    from .fields import jacobian_determinant
 
     f = check_array("flow", flow, (None, None, 2), np.float64, finite=False)
     h, w = f.shape[:2]
@@ -204,7 +188,7 @@ def extend_map(backward_map, valid, margin: float | None = None, **kwargs) -> tu
     backward_map : (H, W, 2) float32, finite everywhere
     kept : (H, W) bool, pixels that kept their input coordinates
     """
-    from ..imageops.warp import flow_to_map, map_to_flow
+    from .fields import flow_to_map, map_to_flow
 
     m = check_array("backward_map", backward_map, (None, None, 2), np.float32, finite=False)
     flow, kept = extend_flow(map_to_flow(m), valid, margin, **kwargs)

@@ -21,12 +21,10 @@ import numpy as np
 
 from ..errors import BackendError, InputError, ShapeError, UnknownNameError
 from ..validate import check_faces, check_size, check_vertices
+from .fields import OUTSIDE
 
 __all__ = ["backward_map", "forward_flow", "expression_flow", "alignment_flow", "common_cameras", "OUTSIDE"]
 
-OUTSIDE = -1000.0
-"""Source coordinate given to uncovered pixels of a backward map: far off any image, so
-``warp`` fills them with its border value (``cv2.remap`` would treat NaN unpredictably)."""
 
 
 def _inputs(src, dst, faces):
@@ -141,7 +139,7 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
 
     ``method="exact"`` uses two :class:`~facegeo.render.Raster` s (exact triangle decisions at
     pixel centres) and evaluates the map in numpy. ``method="gl"`` does the per-pixel work in two
-    GL draws (:func:`facegeo.render.gl.backward_map_pass`; ~3.5x faster than the exact method
+    GL draws (:func:`facegeo.render.gl_backward_map`; ~3.5x faster than the exact method
     on a GL backend, ~20 ms at 512 x 512 with llvmpipe): the same map to float32 rounding
     (``|difference| <= 1e-3 px x max(1, |d source / d destination|)``), but GL decides coverage and
     visibility with its own sub-pixel snapping, so validity can differ on pixel centres within
@@ -213,17 +211,17 @@ _warned_fallback = False
 
 
 def _backward_map_gl(s, d, f, size, backend, tolerance, out):
-    """:func:`facegeo.render.gl.backward_map_pass`, or None where ``backend="auto"`` finds no GL."""
+    """:func:`facegeo.render.gl_backward_map`, or None where ``backend="auto"`` finds no GL."""
     global _warned_fallback
     auto = backend == "auto"
     if auto and os.environ.get("FACEGEO_GL_BACKEND", "").strip().lower() == "reference":
         return None
     if backend not in ("auto", "egl", "osmesa"):
         raise UnknownNameError(f"method='gl' needs a GL backend (auto, egl, osmesa), got {backend!r}")
-    from ..render import gl
+    from ..render import gl_backward_map
 
     try:
-        return gl.backward_map_pass(s, d, f, size, backend=backend, depth_tolerance=tolerance, fill=OUTSIDE, out=out)
+        return gl_backward_map(s, d, f, size, backend=backend, depth_tolerance=tolerance, fill=OUTSIDE, out=out)
     except BackendError as exc:
         if not auto:
             raise

@@ -1,7 +1,11 @@
-"""Image operations on plain arrays: warping by backward maps, map composition, fold checks."""
+"""Image operations on plain arrays: warping by backward maps (resampling), Poisson blending, crops,
+detail enhancement, 2D alignment, and the sparse grid Laplacian they share with :mod:`facegeo.flow`.
 
-from .warp import (compose_maps, flow_to_map, identity_map, is_fold_free, jacobian_determinant, map_to_flow,
-                   sample, warp)
+Operations on the map and flow fields themselves (identity map, flow <-> map, composition,
+Jacobians, fold checks) are in :mod:`facegeo.flow.fields`.
+"""
 
-__all__ = ["warp", "identity_map", "flow_to_map", "map_to_flow", "compose_maps", "sample",
-           "jacobian_determinant", "is_fold_free"]
+from .laplacian import grid_laplacian
+from .warp import OUTSIDE, sample, warp
+
+__all__ = ["warp", "sample", "OUTSIDE", "grid_laplacian"]

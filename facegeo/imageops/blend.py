@@ -32,8 +32,7 @@ def poisson_blend(source, target, mask, *, mixed: bool = False) -> np.ndarray:
     -------
     (H, W, 3) uint8 RGB
     """
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
+    from .laplacian import grid_laplacian
 
     src = check_array("source", source, (None, None, 3), np.uint8).astype(np.float64)
     dst = check_array("target", target, (None, None, 3), np.uint8)
@@ -48,28 +47,17 @@ def poisson_blend(source, target, mask, *, mixed: bool = False) -> np.ndarray:
     if not m.any():
         return out
     tgt = dst.astype(np.float64)
-    ys, xs = np.nonzero(m)
-    index = -np.ones(m.shape, np.int64)
-    index[ys, xs] = np.arange(len(ys))
-    n = len(ys)
-    rows, cols = [np.arange(n)], [np.arange(n)]
-    vals = [np.full(n, 4.0)]
-    rhs = np.zeros((n, 3))
-    for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-        qy, qx = ys + dy, xs + dx
+    # no mask pixel lies on the image border, so every row is 4 f_p - sum_{q in mask} f_q
+    lap = grid_laplacian(m, offsets=((-1, 0), (1, 0), (0, -1), (0, 1)))
+    ys, xs = lap.ys, lap.xs
+    rhs = np.zeros((lap.n, 3))
+    for _rows, qy, qx, inside in lap.neighbours:  # rows = all unknowns, in order
         guide = src[ys, xs] - src[qy, qx]
         if mixed:
             alt = tgt[ys, xs] - tgt[qy, qx]
             guide = np.where(np.abs(alt) > np.abs(guide), alt, guide)
         rhs += guide
-        q = index[qy, qx]
-        inside = q >= 0
-        rows.append(np.nonzero(inside)[0])
-        cols.append(q[inside])
-        vals.append(np.full(inside.sum(), -1.0))
         rhs[~inside] += tgt[qy[~inside], qx[~inside]]
-    a = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
-    # minimum-degree ordering on A^T + A suits the 5-point Laplacian
-    f = spla.splu(a, permc_spec="MMD_AT_PLUS_A").solve(rhs)
+    f = lap.solve(rhs)
     out[ys, xs] = np.clip(np.round(f), 0, 255).astype(np.uint8)
     return out

@@ -5,6 +5,8 @@
   interpolation through them.
 - :func:`render_face`: albedo and shaded renders of a face with mask, depth and ground-truth
   landmarks (:func:`ground_truth_landmarks`).
+- :func:`gl_backward_map`: the backward map between two image-space views of one mesh, and its
+  validity, in two GL draws (the fast path of :func:`facegeo.flow.backward_map`).
 
 GL (pyrender, PyOpenGL) is imported lazily, on first use of a GL backend.
 """
@@ -12,7 +14,7 @@ GL (pyrender, PyOpenGL) is imported lazily, on first use of a GL backend.
 from .raster import BACKENDS, Raster, interpolate, raster_from_ids, rasterize
 
 __all__ = ["BACKENDS", "Raster", "interpolate", "raster_from_ids", "rasterize",
-           "FaceRender", "render_face", "ground_truth_landmarks", "active_backend"]
+           "FaceRender", "render_face", "ground_truth_landmarks", "active_backend", "gl_backward_map"]
 
 
 def __getattr__(name):
@@ -24,4 +26,8 @@ def __getattr__(name):
         from .gl import active_backend
 
         return active_backend
+    if name == "gl_backward_map":
+        from .glmap import gl_backward_map
+
+        return gl_backward_map
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
