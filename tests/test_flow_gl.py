@@ -151,3 +151,23 @@ def test_reference_environment_falls_back_to_exact(monkeypatch):
     assert m_o is out[0] and v_o is out[1]
     np.testing.assert_array_equal(m_o, m_e)
     np.testing.assert_array_equal(v_o, v_e)
+
+
+def test_render_gl_backward_map_is_the_fast_path_and_validates(backend):
+    # the public render API behind backward_map(method="gl"): same arrays, its own validation
+    from facegeo.render import gl_backward_map
+
+    v, f = grid_mesh(7, (9.0, 7.0), 9.0)
+    d = v.copy()
+    d[:, :2] = v[:, :2] @ np.array([[1.05, 0.1], [-0.04, 0.97]]).T + np.array([1.5, -2.0])
+    m_f, v_f = backward_map(v, d, f, SIZE, method="gl")
+    m_r, v_r = gl_backward_map(v, d, f, SIZE, backend=backend)
+    np.testing.assert_array_equal(m_r, m_f)
+    np.testing.assert_array_equal(v_r, v_f)
+    assert v_r.sum() > 2000
+    m_x, _ = gl_backward_map(v, d, f, SIZE, fill=-7.0)
+    assert (m_x[(m_r == OUTSIDE).all(-1)] == -7.0).all()
+    with pytest.raises(ShapeError, match="dst_image_vertices"):
+        gl_backward_map(v, d[:-1], f, SIZE)
+    with pytest.raises(ShapeError, match="faces"):
+        gl_backward_map(v, d, f + len(v), SIZE)

@@ -172,3 +172,36 @@ def test_cli_render_mesh_file_and_refusals(corpus, tmp_path, capsys):
     assert main(["render", "id77", "-o", str(tmp_path / "z.png")]) == 2
     assert "unknown identity" in capsys.readouterr().err
     assert ply.exists() and not (tmp_path / "y.png").exists()
+
+
+def _imports(path, root):
+    """Absolute names of the modules a source file under ``root`` imports (top level and inside functions)."""
+    import ast
+
+    package = list(path.relative_to(root.parent).parts[:-1])
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            mod = ".".join(base + ([node.module] if node.module else []))
+            names.add(mod)
+            names.update(f"{mod}.{a.name}" for a in node.names)
+    return names
+
+
+from pathlib import Path  # noqa: E402
+
+_PKG = Path(__file__).resolve().parents[1] / "facegeo"
+
+
+def test_gl_modules_do_not_import_the_raster_and_the_library_not_the_harness():
+    # the raster <-> gl cycle is gone (gl's old subprocess harness imported raster), and test
+    # harnesses (facegeo.testing) are used by tests and benchmarks only
+    for name in ("gl.py", "glmap.py"):
+        assert not any(n.startswith("facegeo.render.raster") for n in _imports(_PKG / "render" / name, _PKG)), name
+    for path in _PKG.rglob("*.py"):
+        if "testing" in path.relative_to(_PKG).parts:
+            continue
+        assert not any(n.startswith("facegeo.testing") for n in _imports(path, _PKG)), path
