@@ -105,6 +105,31 @@ def _blur(field, sigma: float) -> np.ndarray:
     return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR).reshape(field.shape)
 
 
+def _repair_folds(flow, known, max_rounds: int) -> np.ndarray:
+    """The fallback of the module docstring: round by round, blend a Gaussian-smoothed ``flow`` in
+    around its remaining folds (sigma 1, 2, 4, ... px); ``known`` (H, W) bool loses the blended pixels
+    (in place). Returns the (H, W, 2) float32 flow."""
+    import cv2
+
+    from .fields import jacobian_determinant
+
+    out = flow
+    sigma = 1.0
+    for _round in range(max_rounds):
+        bad = jacobian_determinant(out, kind="flow", scheme="min") <= 0
+        if not bad.any():
+            break
+        radius = int(np.ceil(3 * sigma))
+        region = cv2.dilate(bad.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2))
+        wgt = cv2.GaussianBlur(region.astype(np.float32), (0, 0), sigma)[..., None]
+        wgt[wgt < 1e-3] = 0.0
+        smooth = _blur(out, sigma)
+        out = (1 - wgt) * out + wgt * smooth
+        known &= wgt[..., 0] == 0
+        sigma *= 2
+    return out
+
+
 def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repair_folds: bool = True,
                 max_rounds: int = 8, coarse: int = 128) -> tuple[np.ndarray, np.ndarray]:
     """Extend ``flow`` from ``mask`` to the whole image, decaying to zero over ``margin`` px.
@@ -138,8 +163,6 @@ def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repai
     """
     import cv2
 
-    from .fields import jacobian_determinant
-
     f = check_array("flow", flow, (None, None, 2), np.float64, finite=False)
     h, w = f.shape[:2]
     known = check_array("mask", mask, (h, w), np.bool_).copy()
@@ -156,24 +179,8 @@ def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repai
         raise InputError(f"margin: expected a positive distance in pixels, got {margin}")
     max_rounds = max(0, int(max_rounds)) if repair_folds else 0
 
-    def folds(field):
-        return jacobian_determinant(field, kind="flow", scheme="min") <= 0
-
     out = _extend(values, known, float(margin), coarse).astype(np.float32)
-    # fallback: blend in a Gaussian-smoothed flow around the folds, wider each round
-    sigma = 1.0
-    for _round in range(max_rounds):
-        bad = folds(out)
-        if not bad.any():
-            break
-        radius = int(np.ceil(3 * sigma))
-        region = cv2.dilate(bad.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2))
-        wgt = cv2.GaussianBlur(region.astype(np.float32), (0, 0), sigma)[..., None]
-        wgt[wgt < 1e-3] = 0.0
-        smooth = _blur(out, sigma)
-        out = (1 - wgt) * out + wgt * smooth
-        known &= wgt[..., 0] == 0
-        sigma *= 2
+    out = _repair_folds(out, known, max_rounds)
     return out.astype(np.float32), known
 
 

@@ -223,6 +223,17 @@ class _MapPass:
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
 
 
+def _outputs(out, h: int, w: int):
+    """The caller's ``out = (map, valid)`` arrays, checked, or new ones."""
+    if out is None:
+        return np.empty((h, w, 2), np.float32), np.empty((h, w), bool)
+    out_map, out_valid = out
+    for name, a, shape, dtype in (("map", out_map, (h, w, 2), np.float32), ("valid", out_valid, (h, w), bool)):
+        if a.shape != shape or a.dtype != dtype or not a.flags.c_contiguous:
+            raise ShapeError(f"out {name}: expected C-contiguous {shape} {np.dtype(dtype)}, got {a.shape} {a.dtype}")
+    return out_map, out_valid
+
+
 def gl_backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend: str = "auto",
                     depth_tolerance: float = 1.0, fill: float = OUTSIDE, out=None) -> tuple[np.ndarray, np.ndarray]:
     """Backward map on the destination image and its validity, by two GL draws (see the module docstring).
@@ -267,14 +278,7 @@ def gl_backward_map(src_image_vertices, dst_image_vertices, faces, size, *, back
         raise ShapeError(f"dst_image_vertices: expected shape {s.shape} (same as src_image_vertices), got {d.shape}")
     f = check_faces("faces", faces, len(s))
     h, w = check_size("size", size)
-    if out is None:
-        out_map, out_valid = np.empty((h, w, 2), np.float32), np.empty((h, w), bool)
-    else:
-        out_map, out_valid = out
-        for name, a, shape, dtype in (("map", out_map, (h, w, 2), np.float32), ("valid", out_valid, (h, w), bool)):
-            if a.shape != shape or a.dtype != dtype or not a.flags.c_contiguous:
-                raise ShapeError(f"out {name}: expected C-contiguous {shape} {np.dtype(dtype)}, "
-                                 f"got {a.shape} {a.dtype}")
+    out_map, out_valid = _outputs(out, h, w)
     if len(f) == 0:
         out_map.fill(fill)
         out_valid.fill(False)
