@@ -1,5 +1,7 @@
 """render_face, ground-truth landmarks and the ``facegeo render`` command."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -174,6 +176,12 @@ def test_cli_render_mesh_file_and_refusals(corpus, tmp_path, capsys):
     assert ply.exists() and not (tmp_path / "y.png").exists()
 
 
+def _package_dir() -> Path:
+    import facegeo
+
+    return Path(facegeo.__file__).resolve().parent
+
+
 def _imports(path, root):
     """Absolute names of the modules a source file under ``root`` imports (top level and inside functions)."""
     import ast
@@ -191,17 +199,24 @@ def _imports(path, root):
     return names
 
 
-from pathlib import Path  # noqa: E402
-
-_PKG = Path(__file__).resolve().parents[1] / "facegeo"
-
-
 def test_gl_modules_do_not_import_the_raster_and_the_library_not_the_harness():
     # the raster <-> gl cycle is gone (gl's old subprocess harness imported raster), and test
     # harnesses (facegeo.testing) are used by tests and benchmarks only
+    pkg = _package_dir()
     for name in ("gl.py", "glmap.py"):
-        assert not any(n.startswith("facegeo.render.raster") for n in _imports(_PKG / "render" / name, _PKG)), name
-    for path in _PKG.rglob("*.py"):
-        if "testing" in path.relative_to(_PKG).parts:
-            continue
-        assert not any(n.startswith("facegeo.testing") for n in _imports(path, _PKG)), path
+        assert not any(n.startswith("facegeo.render.raster") for n in _imports(pkg / "render" / name, pkg)), name
+    files = [p for p in pkg.rglob("*.py") if "testing" not in p.relative_to(pkg).parts]
+    assert len(files) > 30
+    for path in files:
+        assert not any(n.startswith("facegeo.testing") for n in _imports(path, pkg)), path
+
+
+def test_importing_flow_and_render_loads_no_gl_and_no_opencv():
+    import subprocess
+    import sys
+
+    code = ("import sys, facegeo.flow, facegeo.render, facegeo.imageops\n"
+            "print(sorted(m for m in ('pyrender', 'OpenGL', 'cv2', 'pyvista') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"

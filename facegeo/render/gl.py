@@ -35,7 +35,7 @@ import sys
 
 import numpy as np
 
-from ..errors import BackendError, ShapeError, UnknownNameError
+from ..errors import BackendError, UnknownNameError
 
 __all__ = ["GL_BACKENDS", "resolve_backend", "active_backend", "renderer", "current_context", "triangle_ids"]
 

@@ -1,6 +1,6 @@
 """The GL backward-map pass behind :func:`facegeo.render.gl_backward_map`.
 
-The backward-map pass: :func:`gl_backward_map` computes :func:`facegeo.flow.backward_map` (``method="gl"``) in two
+:func:`gl_backward_map` computes :func:`facegeo.flow.backward_map` (``method="gl"``) in two
 draws with no per-pixel numpy work. (1) The *source* mesh is drawn into a 32-bit float depth
 texture and, as colour, each visible triangle's image-depth slopes ``(dz/dx, dz/dy)`` (RG16F,
 from ``dFdx``/``dFdy``): its plane. (2) The *destination* mesh is drawn with the source image
@@ -10,8 +10,7 @@ R8UI target: inside the source image, the triangle not flipped between the views
 ``d source / d destination`` from ``dFdx``/``dFdy`` has a positive determinant), and the point
 no deeper than the plane of the source triangle visible at the nearest source pixel centre,
 evaluated at the point's sub-pixel position, plus the tolerance (as the exact method does; the
-half-float slopes move that plane by at most ~3e-4 x slope px). Both targets
-are read back with ``glReadPixels`` straight into the output arrays. These passes map image row
+half-float slopes move that plane by at most ~3e-4 x slope px). Both targets are read back with ``glReadPixels`` straight into the output arrays. These passes map image row
 ``i`` to window row ``i`` (no flip), so no reversal of the read-back rows is needed.
 
 The GL context and its platform are :mod:`.gl`'s (one cached renderer per backend and size).
