@@ -1,6 +1,6 @@
-"""The main job on the embedded default (the synthetic corpus, no downloads).
+"""The main job on the embedded default (the synthetic corpus, no downloads): its pictures.
 
-``facegeo demo --out DIR`` writes, into DIR:
+The command ``facegeo demo --out DIR`` (:mod:`facegeo.cli.demo`) writes, into DIR:
 
 - ``contact_sheet.png``: the first 16 corpus identities (rows; ``--sheet-identities``, 0 = all)
   x expressions (columns), shaded, frontal, plus a column "eyes closed*" from the generator
@@ -15,14 +15,10 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
-
-HELP = "run the main job on the synthetic corpus: contact sheet, posed scenes, inspection views"
 
 SHEET_IDENTITIES = 16      # contact-sheet rows by default (the corpus has more: a 64-row sheet is 8k px tall)
 POSES_DEG = [(0, 0, 0), (-30, 0, 0), (30, 10, 0), (20, -15, 8)]
@@ -135,42 +131,3 @@ def transfer_scene(corpus, out: Path, *, size: int = 512, backend: str = "auto")
     labels = ["target", "reference (yaw 20)", "expression flow", "warped target", "warped reference",
               "crop region", f"result {q(full.result)}", f"2D baseline {q(base.result)}", "ground truth"]
     return save_png(out / "transfer_panel.png", panel(images, labels))
-
-
-def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="out/demo", help="output folder (created; existing demo files are replaced)")
-    parser.add_argument("--size", type=int, default=128, help="contact-sheet cell size in pixels")
-    parser.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa"])
-    parser.add_argument("--sheet-identities", type=int, default=SHEET_IDENTITIES, metavar="N",
-                        help=f"contact-sheet rows: the first N corpus identities (default {SHEET_IDENTITIES}; 0 = all)")
-
-
-def run(args) -> int:
-    from .corpus import Corpus
-    from .errors import InputError
-    from .inspect import screenshot_meshes
-    from .viz import save_png
-
-    if args.sheet_identities < 0:
-        raise InputError(f"--sheet-identities: expected 0 (all) or a positive count, got {args.sheet_identities}")
-    t0 = time.perf_counter()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    corpus = Corpus.load()
-    rows = corpus.identities[:args.sheet_identities] if args.sheet_identities else corpus.identities
-    written = []
-    for shading, name in (("shaded", "contact_sheet.png"), ("albedo", "contact_sheet_albedo.png")):
-        sheet = contact_sheet(corpus, size=args.size, shading=shading, backend=args.backend, identities=rows)
-        written.append(save_png(out / name, sheet) or out / name)
-    written += posed_scenes(corpus, out, backend=args.backend)
-    ident = corpus.identities[0]
-    written.append(screenshot_meshes(out / "inspect_neutral_smile.png", corpus.vertices(ident, "neutral"),
-                                     corpus.faces, corpus.vertices(ident, "smile"),
-                                     colors=corpus.colors(ident), landmarks=corpus.landmarks.inner,
-                                     title=f"A: {ident}_neutral, B: {ident}_smile"))
-    print("[demo] mouth transfer on an unseen identity", file=sys.stderr)
-    written.append(transfer_scene(corpus, out, backend=args.backend))
-    for p in written:
-        print(p)
-    print(f"[demo] done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    return 0

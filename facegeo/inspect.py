@@ -1,22 +1,19 @@
 """Mesh inspection in pyvista: one mesh or a pair (displacement as colour), landmarks highlighted.
 
-``facegeo show MESH [MESH2] [--screenshot out.png]`` renders off screen when a screenshot is
-asked for (no display needed: VTK's EGL or OSMesa window).
+:func:`screenshot_meshes` renders off screen (no display needed: VTK's EGL or OSMesa window);
+the command is ``facegeo show MESH [MESH2] [--screenshot out.png]`` (:mod:`facegeo.cli.show`).
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from .errors import BackendError, InputError
+from .errors import BackendError
 from .validate import check_faces, check_vertices
-
-HELP = "inspect a mesh or a pair of meshes in pyvista (displacement as colour, landmarks)"
 
 __all__ = ["to_polydata", "build_plotter", "screenshot_meshes", "show_meshes"]
 
@@ -170,39 +167,6 @@ def show_meshes(vertices, faces, vertices_b=None, **kwargs) -> None:
     if not os.environ.get("DISPLAY") and os.name != "nt":
         raise BackendError("no display for an interactive window (DISPLAY is unset); use --screenshot out.png")
     build_plotter(vertices, faces, vertices_b, off_screen=False, **kwargs).show()
-
-
-def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("mesh", help="mesh file or corpus name (id03, id03_smile)")
-    parser.add_argument("mesh_b", nargs="?", help="second mesh of the same topology (displacement as colour)")
-    parser.add_argument("--expression", help="expression for a bare corpus identity such as id03")
-    parser.add_argument("--screenshot", metavar="PNG", help="render off screen into this PNG instead of a window")
-    parser.add_argument("--no-landmarks", action="store_true", help="do not highlight landmarks and contour candidates")
-    parser.add_argument("--window-size", type=int, nargs=2, default=(1200, 700), metavar=("W", "H"))
-
-
-def run(args) -> int:
-    from .mesh import check_same_topology
-    from .meshsource import load_mesh_spec
-
-    a = load_mesh_spec(args.mesh, args.expression)
-    b = load_mesh_spec(args.mesh_b) if args.mesh_b else None
-    if b is not None:
-        check_same_topology(a.faces, b.faces, f"{a.name} and {b.name}")
-    kwargs = dict(colors=a.colors, window_size=tuple(args.window_size),
-                  title=a.name if b is None else f"A: {a.name}")
-    if a.landmarks is not None and not args.no_landmarks:
-        kwargs.update(landmarks=a.landmarks.inner, contour=a.landmarks.contour_vertices)
-    if args.screenshot:
-        out = Path(args.screenshot)
-        for src in (a, b):
-            if src is not None and src.path is not None and out.resolve() == src.path.resolve():
-                raise InputError(f"--screenshot {out} would overwrite an input")
-        screenshot_meshes(out, a.vertices, a.faces, None if b is None else b.vertices, **kwargs)
-        print(out)
-    else:
-        show_meshes(a.vertices, a.faces, None if b is None else b.vertices, **kwargs)
-    return 0
 
 
 if __name__ == "__main__":  # child-process worker of _screenshot_isolated

@@ -15,7 +15,7 @@ from .fileio import atomic_open
 from .validate import check_array
 
 __all__ = ["color_wheel", "flow_to_color", "quiver", "panel", "save_png", "to_rgb", "draw_landmarks",
-           "draw_wireframe"]
+           "draw_wireframe", "draw_outline", "front_faces", "fit_overlay"]
 
 # Segment lengths of the Middlebury colour wheel (Baker et al. 2011): red-yellow, yellow-green,
 # green-cyan, cyan-blue, blue-magenta, magenta-red.
@@ -212,3 +212,59 @@ def draw_wireframe(image, vertices_image, faces, color=(255, 255, 255), thicknes
     lines = p[edges]  # (e, 2, 2)
     cv2.polylines(img, list(lines), False, color, thickness, cv2.LINE_AA, shift)
     return img
+
+
+def draw_outline(image, mask, color=(255, 220, 0)) -> np.ndarray:
+    """The inner boundary (1 px) of the ``(H, W)`` bool region ``mask`` drawn on a copy of ``image``."""
+    import cv2
+
+    img = to_rgb(image)
+    region = np.asarray(mask, bool)
+    if region.shape != img.shape[:2]:
+        raise ShapeError(f"mask: expected shape {img.shape[:2]}, got {region.shape}")
+    img[region ^ (cv2.erode(region.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)] = color
+    return img
+
+
+def front_faces(vertices_image, faces) -> np.ndarray:
+    """The rows of ``faces (m, 3)`` whose image-space winding agrees with the majority (facing the camera)."""
+    v = np.asarray(vertices_image)
+    f = np.asarray(faces)
+    a, b, c = (v[f[:, i], :2] for i in range(3))
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    sign = np.sign(area.sum()) or 1.0
+    return f[area * sign > 0]
+
+
+def fit_overlay(image, result, faces, landmarks, definition) -> np.ndarray:
+    """A model fit drawn on its photo: wireframe, contour silhouette, jaw matches, landmarks.
+
+    Parameters
+    ----------
+    image : (H, W[, C]) photo
+    result : FitResult
+        Its ``vertices_image (n, 3)`` px and ``landmark_vertices (68,)`` are drawn.
+    faces : (m, 3) int
+    landmarks : (68, 2) float, px
+        The fitted landmarks (green); the model's landmark vertices are cyan, the jaw matches
+        blue lines, the projected silhouette of the contour candidates magenta.
+    definition : LandmarkDefinition
+    """
+    import cv2
+    from scipy.spatial import ConvexHull
+
+    img = to_rgb(image)
+    vi = result.vertices_image
+    img = (0.6 * img + 0.4 * draw_wireframe(img, vi, front_faces(vi, faces), color=(170, 170, 255))).astype(np.uint8)
+    pts = vi[definition.contour_vertices, :2]
+    try:
+        hull = pts[ConvexHull(pts).vertices]
+        cv2.polylines(img, [np.round(hull * 16).astype(np.int32)], True, (255, 0, 255), 1, cv2.LINE_AA, 4)
+    except Exception:
+        pass
+    matched = vi[result.landmark_vertices, :2]
+    for p, q in zip(landmarks[:17], matched[:17]):
+        cv2.line(img, tuple(np.round(p * 16).astype(int)), tuple(np.round(q * 16).astype(int)), (255, 0, 0), 1,
+                 cv2.LINE_AA, 4)
+    img = draw_landmarks(img, matched, color=(255, 255, 0), radius=1)
+    return draw_landmarks(img, landmarks, color=(0, 255, 0), radius=2)

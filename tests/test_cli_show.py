@@ -54,7 +54,7 @@ def test_show_refuses_to_overwrite_input(tmp_path, capsys):
 
 
 def test_console_script_runs():
-    r = subprocess.run([sys.executable, "-m", "facegeo.cli", "--version"], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "facegeo", "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and "facegeo" in r.stdout
 
 

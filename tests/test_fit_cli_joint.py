@@ -44,7 +44,7 @@ def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
     import cv2
 
     from facegeo.cli import main
-    from facegeo.fit.cli import UNKNOWN_FLOW
+    from facegeo.cli.fit import UNKNOWN_FLOW
     from facegeo.flow import alignment_flow, expression_flow, read_flo
     from facegeo.imageops import map_to_flow
 

@@ -12,6 +12,10 @@ Other modes: ``"expression"`` (the warped target only: smile enhancement, Fig. 3
 ``"component"`` (no expression flow: the aligned reference part on the unwarped target,
 Fig. 3.12), and ``"2d"`` (baseline: similarity + ECC alignment of the reference, then the same
 compositing on the unwarped target).
+
+This module only composes stages: the fits (:mod:`facegeo.fit`), the expression and alignment
+maps (:mod:`facegeo.flow.expression`), the selection (:mod:`facegeo.landmarks.parts`), the crop
+region (:mod:`facegeo.imageops.crop`), detail, blending and the pictures (:mod:`facegeo.viz`).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import numpy as np
 from ..errors import InputError
 from ..validate import check_array
 
-__all__ = ["MODES", "TransferResult", "transfer", "selection_mask", "joint_fit_pruned", "expression_map"]
+__all__ = ["MODES", "TransferResult", "transfer", "joint_fit_pruned"]
 
 MODES = ("full", "expression", "component", "2d")
 
@@ -67,22 +71,6 @@ def _pad_to(image, h, w):
     return out
 
 
-def selection_mask(part, landmarks, size) -> np.ndarray:
-    """The user's selection as seeds: a part name, a clicked ``(x, y)``, or an ``(H, W)`` mask."""
-    from ..landmarks.parts import click_mask, part_mask
-
-    if isinstance(part, str):
-        return part_mask(landmarks, part, size, grow=0.05)
-    arr = np.asarray(part)
-    if arr.shape == (2,):
-        return click_mask(arr, size)
-    if arr.shape == tuple(size):
-        if not arr.astype(bool).any():
-            raise InputError("the selection mask is empty")
-        return arr.astype(bool)
-    raise InputError(f"part: expected a part name, an (x, y) click or a {tuple(size)} mask, got shape {arr.shape}")
-
-
 def joint_fit_pruned(landmarks_target, landmarks_reference, models, definition, *, prior: float = 0.5,
                      candidates: int | None = 3):
     """Joint fit (Algorithm 7) searching the expression pairs among each photo's best single fits.
@@ -110,45 +98,150 @@ def joint_fit_pruned(landmarks_target, landmarks_reference, models, definition, 
     return replace(result, pair_errors=tried)
 
 
-def _map_method(backend: str) -> str:
-    """The fast GL backward map unless the reference rasterizer is asked for (it falls back itself)."""
-    return "exact" if backend == "reference" else "gl"
+@dataclass
+class _Job:
+    """One transfer's inputs, fit and bookkeeping (stage timings, intermediate pictures)."""
+
+    target: np.ndarray
+    reference: np.ndarray
+    landmarks_target: np.ndarray
+    landmarks_reference: np.ndarray
+    faces: np.ndarray
+    options: dict
+    fit: object | None = None
+    intermediates: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    clock: float = field(default_factory=time.perf_counter)
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + now - self.clock
+        self.clock = now
+
+    @property
+    def canvas(self) -> tuple[int, int]:
+        """One grid holding both photos (coordinates unchanged), so the maps share it."""
+        return (max(self.target.shape[0], self.reference.shape[0]), max(self.target.shape[1], self.reference.shape[1]))
+
+    def result(self, result, base, warped_reference=None, crop=None) -> TransferResult:
+        return TransferResult(result, base, warped_reference, crop, self.fit, self.options["mode"],
+                              self.intermediates, self.timings)
 
 
-def expression_map(src_image_vertices, dst_image_vertices, faces, size, resolution, margin, backend):
-    """Full-image backward map ``(H, W, 2)`` of the expression flow, extended outside the face.
+def _joint_fit(job: _Job, models, definition, fit_method: str, prior):
+    """The given fit, or a joint fit of the landmarks (``prior`` None: the fit's own default)."""
+    prior_kw = {} if prior is None else {"prior": prior}
+    if job.fit is None and fit_method == "mixture":
+        from ..fit.joint import fit_joint_mixture
 
-    Computed with the longer side scaled down to ``resolution`` px (if larger) and upsampled:
-    the flow is smooth, and the extension's cost grows with the pixel count.
-    """
-    import cv2
+        job.fit = fit_joint_mixture(job.landmarks_target, job.landmarks_reference, models, definition, **prior_kw)
+    elif job.fit is None and fit_method == "joint":
+        job.fit = joint_fit_pruned(job.landmarks_target, job.landmarks_reference, models, definition, **prior_kw)
+    elif job.fit is None:
+        raise InputError(f"fit_method: expected 'mixture' or 'joint', got {fit_method!r}")
+    job.lap("fit")
 
-    from ..flow.extend import extend_map
-    from ..flow.maps import backward_map
-    from ..imageops.warp import flow_to_map, map_to_flow
 
-    h, w = size
-    f = 1.0 if not resolution or max(h, w) <= resolution else resolution / max(h, w)
-    if f == 1.0:
-        emap, evalid = backward_map(src_image_vertices, dst_image_vertices, faces, (h, w), backend=backend,
-                                    method=_map_method(backend))
-        return extend_map(emap, evalid, margin)[0]
-    hs, ws = max(1, int(round(h * f))), max(1, int(round(w * f)))
-    # pixel centres: x_small = (x + 0.5) f - 0.5
-    shift = lambda v: np.c_[(v[:, :2] + 0.5) * f - 0.5, v[:, 2:] * f]
-    emap, evalid = backward_map(shift(src_image_vertices), shift(dst_image_vertices), faces, (hs, ws),
-                                backend=backend, method=_map_method(backend))
-    small = map_to_flow(extend_map(emap, evalid, None if margin is None else margin * f)[0])
-    flow = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR) / f
-    return flow_to_map(flow)
+def _expression_stage(job: _Job):
+    """The target warped into the reference's expression, and its landmarks moved along."""
+    from ..flow.expression import expression_map
+    from ..imageops.warp import map_to_flow, warp
+    from ..viz import flow_to_color
+
+    h, w = job.target.shape[:2]
+    cam_t = job.fit.target.camera
+    src, dst = cam_t.project(job.fit.target.vertices), cam_t.project(job.fit.reference.vertices)
+    emap = expression_map(src, dst, job.faces, job.canvas, backend=job.options["backend"])
+    base = warp(_pad_to(job.target, *job.canvas), emap, border="replicate")[:h, :w]
+    if job.options["intermediates"]:
+        job.intermediates["expression_flow"] = flow_to_color(map_to_flow(emap)[:h, :w])
+    job.intermediates["warped_target"] = base
+    lv = job.fit.target.landmark_vertices   # each landmark moves by its vertex's displacement
+    landmarks = job.landmarks_target + (dst[lv, :2] - src[lv, :2])
+    job.lap("expression_flow")
+    return base, landmarks
+
+
+def _alignment_stage(job: _Job):
+    """The reference in the target's pose (through the fitted shapes) and where it is defined."""
+    from ..flow.expression import alignment_map, masked_flow
+    from ..imageops.warp import warp
+    from ..viz import flow_to_color
+
+    h, w = job.target.shape[:2]
+    t, r = job.fit.target, job.fit.reference
+    amap, avalid = alignment_map(r.camera.project(r.vertices), t.camera.project(r.vertices), job.faces, job.canvas,
+                                 backend=job.options["backend"])
+    warped = warp(_pad_to(job.reference, *job.canvas), amap, border="constant")[:h, :w]
+    if job.options["intermediates"]:
+        job.intermediates["alignment_flow"] = flow_to_color(masked_flow(amap, avalid)[:h, :w], mask=avalid[:h, :w])
+    job.lap("alignment_flow")
+    return warped, avalid[:h, :w]
+
+
+def _composite(job: _Job, base, landmarks, warped_ref, ref_valid) -> TransferResult:
+    """Crop region around the selection, detail enhancement, Poisson blending into ``base``."""
+    from ..imageops.blend import poisson_blend
+    from ..imageops.crop import crop_constraints, crop_window, graph_cut_crop
+    from ..imageops.detail import enhance_details
+    from ..landmarks.parts import selection_mask
+    from ..viz import draw_outline
+
+    o = job.options
+    job.intermediates["warped_reference"] = warped_ref
+    seeds = selection_mask(o["part"], landmarks, base.shape[:2])
+    seeds, allowed = crop_constraints(seeds, ref_valid, landmarks, add=o["add"])
+    win = crop_window(allowed)   # everything after this only touches a window around the allowed region
+    cut = lambda m: None if m is None else np.asarray(m, bool)[win]
+    crop = np.zeros(base.shape[:2], bool)
+    crop[win] = graph_cut_crop(base[win], warped_ref[win], seeds[win], allowed=allowed[win], add=cut(o["add"]),
+                               remove=cut(o["remove"]))
+    job.lap("crop")
+    sharp = warped_ref[win]
+    if o["detail_gain"] != 1:
+        sharp = enhance_details(sharp, gain=o["detail_gain"], mask=crop[win])
+    job.lap("detail")
+    result = base.copy()
+    result[win] = poisson_blend(sharp, base[win], crop[win])
+    job.lap("blend")
+    job.intermediates["crop"] = draw_outline(base, crop)
+    job.intermediates["result"] = result
+    return job.result(result, base, warped_ref, crop)
+
+
+def _mode_full(job: _Job) -> TransferResult:
+    base, landmarks = _expression_stage(job)
+    return _composite(job, base, landmarks, *_alignment_stage(job))
+
+
+def _mode_expression(job: _Job) -> TransferResult:
+    base, _ = _expression_stage(job)
+    return job.result(base, base)
+
+
+def _mode_component(job: _Job) -> TransferResult:
+    return _composite(job, job.target, job.landmarks_target, *_alignment_stage(job))
+
+
+def _mode_2d(job: _Job) -> TransferResult:
+    from ..imageops.align2d import align_2d
+    from ..landmarks.parts import hull_mask
+
+    job.fit = None
+    tgt, lt = job.target, job.landmarks_target
+    face = hull_mask(lt, tgt.shape[:2])   # ECC over the target's face, not the background
+    warped_ref, _ = align_2d(job.reference, tgt, job.landmarks_reference, lt, mask=face)
+    job.lap("alignment_2d")
+    return _composite(job, tgt, lt, warped_ref, np.ones(tgt.shape[:2], bool))
+
+
+_MODE_STAGES = {"full": _mode_full, "expression": _mode_expression, "component": _mode_component, "2d": _mode_2d}
 
 
 def transfer(target, reference, landmarks_target, landmarks_reference, models, faces, definition, *,
              part="mouth", mode: str = "full", add=None, remove=None, detail_gain: float = 1.5,
-             prior: float = 0.5, margin: float | None = None, reach: float = 0.6,
-             fit=None, fit_method: str = "mixture", candidates: int | None = 3,
-             flow_resolution: int | None = 512,
-             intermediates: bool = True, backend: str = "auto") -> TransferResult:
+             prior: float | None = None, fit=None, fit_method: str = "mixture", intermediates: bool = True,
+             backend: str = "auto") -> TransferResult:
     """Transfer a facial part from ``reference`` into ``target`` so the face follows the new expression.
 
     Parameters
@@ -166,138 +259,30 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
         User corrections of the crop region (strokes forced in / out).
     detail_gain : float
         Wavelet detail gain for the crop (1 = off).
-    prior : float
-        Shape prior weight of the pair-search joint fit (``fit_method="joint"``).
-    margin : float, px, optional
-        Distance over which the expression flow decays to zero outside the face.
-    reach : float
-        The crop may extend at most ``reach`` x the inter-ocular distance from the selection.
+    prior : float, optional
+        Shape prior weight of the joint fit; None: the fit's own default (facegeo.fit.defaults).
     fit : JointFitResult, optional
         A joint fit of these landmarks to reuse (e.g. to compare modes); computed if None.
     fit_method : "mixture" | "joint"
         ``"mixture"``: :func:`facegeo.fit.fit_joint_mixture` (each photo a convex mixture of the
         expression models, one identity; better on the ground truth, and real faces are
-        mixtures); ``"joint"``: the thesis's Algorithm 7 over expression pairs
-        (:func:`joint_fit_pruned`).
-    candidates : int or None
-        For ``fit_method="joint"``: search the pairs among the ``candidates`` best expression
-        models of each photo's single fit (None: every pair).
-    flow_resolution : int or None, px
-        The expression flow is computed with the longer image side at most this size and
-        upsampled (it is smooth; the part that is not gets replaced by the crop). None: full size.
+        mixtures); ``"joint"``: the thesis's Algorithm 7 over the expression pairs of each photo's
+        best single fits (:func:`joint_fit_pruned`).
     intermediates : bool
-        Also return pictures of the flows and the crop region (costs a little time).
+        Also return pictures of the flows (costs a little time); the crop region is always drawn.
+    backend : str
+        Raster backend of the maps (``auto``, ``egl``, ``osmesa``, ``reference``).
+
+    The expression map is computed at :data:`facegeo.flow.expression.FLOW_RESOLUTION` px and
+    upsampled; the crop reaches :data:`facegeo.imageops.crop.REACH` inter-ocular distances.
     """
-    import cv2
-
-    from ..flow.maps import backward_map
-    from ..imageops.align2d import align_2d
-    from ..imageops.blend import poisson_blend
-    from ..imageops.crop import graph_cut_crop
-    from ..imageops.detail import enhance_details
-    from ..imageops.warp import map_to_flow, warp
-    from ..viz import flow_to_color
-
     if mode not in MODES:
         raise InputError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
-    tgt = _image("target", target)
-    ref = _image("reference", reference)
-    lt = check_array("landmarks_target", landmarks_target, (68, 2))
-    lr = check_array("landmarks_reference", landmarks_reference, (68, 2))
-    h, w = tgt.shape[:2]
-    inter = {}
-    times = {}
-    clock = [time.perf_counter()]
-
-    def lap(stage):
-        now = time.perf_counter()
-        times[stage] = times.get(stage, 0.0) + now - clock[0]
-        clock[0] = now
-
-    lm_selection = lt
-    if mode == "2d":
-        fit = None
-        base = tgt
-        # ECC over the target's face (landmark hull), not the background
-        hull = cv2.convexHull(np.round(lt).astype(np.int32))
-        face = cv2.fillConvexPoly(np.zeros((h, w), np.uint8), hull, 1)
-        warped_ref, _ = align_2d(ref, tgt, lr, lt, mask=face)
-        ref_valid = np.ones((h, w), bool)
-        lap("alignment_2d")
-    else:
-        if fit is None and fit_method == "mixture":
-            from ..fit.joint import fit_joint_mixture
-
-            fit = fit_joint_mixture(lt, lr, models, definition)
-        elif fit is None and fit_method == "joint":
-            fit = joint_fit_pruned(lt, lr, models, definition, prior=prior, candidates=candidates)
-        elif fit is None:
-            raise InputError(f"fit_method: expected 'mixture' or 'joint', got {fit_method!r}")
-        lap("fit")
-        cam_t, cam_r = fit.target.camera, fit.reference.camera
-        s_t, s_r = fit.target.vertices, fit.reference.vertices
-        # one canvas holding both photos (coordinates unchanged), so maps share a grid
-        ch, cw = max(h, ref.shape[0]), max(w, ref.shape[1])
-        src_t, dst_t = cam_t.project(s_t), cam_t.project(s_r)
-        if mode in ("full", "expression"):
-            emap = expression_map(src_t, dst_t, faces, (ch, cw), flow_resolution, margin, backend)
-            base = warp(_pad_to(tgt, ch, cw), emap, border="replicate")[:h, :w]
-            if intermediates:
-                inter["expression_flow"] = flow_to_color(map_to_flow(emap)[:h, :w])
-            inter["warped_target"] = base
-            # landmarks follow the expression: move each by its vertex's displacement
-            lv = fit.target.landmark_vertices
-            lm_selection = lt + (dst_t[lv, :2] - src_t[lv, :2])
-            lap("expression_flow")
-        else:
-            base = tgt
-        if mode == "expression":
-            return TransferResult(base, base, None, None, fit, mode, inter, times)
-        amap, avalid = backward_map(cam_r.project(s_r), dst_t, faces, (ch, cw), backend=backend,
-                                    method=_map_method(backend))
-        warped_ref = warp(_pad_to(ref, ch, cw), amap, border="constant")[:h, :w]
-        ref_valid = avalid[:h, :w]
-        if intermediates:
-            aflow = np.where(avalid[..., None], map_to_flow(np.where(avalid[..., None], amap, 0)), 0)
-            inter["alignment_flow"] = flow_to_color(aflow[:h, :w], mask=ref_valid)
-        lap("alignment_flow")
-    inter["warped_reference"] = warped_ref
-
-    seeds = selection_mask(part, lm_selection, (h, w))
-    iod = float(np.linalg.norm(lm_selection[36] - lm_selection[45]))
-    reach_px = max(2, int(round(reach * iod)))
-    near = cv2.distanceTransform((~seeds).astype(np.uint8), cv2.DIST_L2, 3) <= reach_px
-    # Occlusion slivers (surface hidden in the reference view) leave small holes in the valid
-    # mask; close them so the seam does not run through the part, then keep off the outline.
-    k = max(3, int(round(0.08 * iod)) | 1)
-    valid = cv2.morphologyEx(ref_valid.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((k, k), np.uint8))
-    allowed = near & (cv2.erode(valid, np.ones((5, 5), np.uint8)) > 0)
-    if add is not None:  # the user's strokes may reach beyond the automatic limit
-        allowed |= np.asarray(add, bool) & (valid > 0)
-    seeds &= allowed
-    if not seeds.any():
-        raise InputError("the selected part is not visible in the aligned reference")
-    # Everything after this point only touches a window around the allowed region.
-    ys, xs = np.nonzero(allowed)
-    pad = 16
-    y0, y1 = max(0, ys.min() - pad), min(h, ys.max() + pad + 1)
-    x0, x1 = max(0, xs.min() - pad), min(w, xs.max() + pad + 1)
-    win = np.s_[y0:y1, x0:x1]
-    cut = lambda m: None if m is None else np.asarray(m, bool)[win]
-    crop = np.zeros((h, w), bool)
-    crop[win] = graph_cut_crop(base[win], warped_ref[win], seeds[win], allowed=allowed[win],
-                               add=cut(add), remove=cut(remove))
-    lap("crop")
-    sharp = warped_ref[win]
-    if detail_gain != 1:
-        sharp = enhance_details(sharp, gain=detail_gain, mask=crop[win])
-    lap("detail")
-    result = base.copy()
-    result[win] = poisson_blend(sharp, base[win], crop[win])
-    lap("blend")
-    overlay = base.copy()
-    edge = crop ^ (cv2.erode(crop.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
-    overlay[edge] = (255, 220, 0)
-    inter["crop"] = overlay
-    inter["result"] = result
-    return TransferResult(result, base, warped_ref, crop, fit, mode, inter, times)
+    job = _Job(_image("target", target), _image("reference", reference),
+               check_array("landmarks_target", landmarks_target, (68, 2)),
+               check_array("landmarks_reference", landmarks_reference, (68, 2)), faces,
+               dict(mode=mode, part=part, add=add, remove=remove, detail_gain=detail_gain,
+                    intermediates=intermediates, backend=backend), fit=fit)
+    if mode != "2d":
+        _joint_fit(job, models, definition, fit_method, prior)
+    return _MODE_STAGES[mode](job)

@@ -10,9 +10,12 @@ import numpy as np
 from ..errors import InputError
 from ..validate import check_array
 
-__all__ = ["crop_likelihood", "graph_cut_crop"]
+__all__ = ["crop_likelihood", "graph_cut_crop", "crop_constraints", "crop_window", "REACH"]
 
 _HARD = 1e9
+
+REACH = 0.6
+"""How far the crop region may extend from the selection, in inter-ocular distances."""
 
 
 def _float_image(name: str, image) -> np.ndarray:
@@ -139,3 +142,54 @@ def graph_cut_crop(target, reference, seeds, *, alpha: float = 0.5, sigma_d: flo
     n, labels = cv2.connectedComponents(region.astype(np.uint8), connectivity=4)
     keep = np.unique(labels[force_in & region])
     return np.isin(labels, keep[keep > 0])
+
+
+def crop_constraints(seeds, reference_valid, landmarks, *, reach: float = REACH, add=None):
+    """Where the crop region may go: near the selection and on the valid part of the aligned reference.
+
+    Parameters
+    ----------
+    seeds : (H, W) bool
+        The selection (:func:`facegeo.landmarks.parts.selection_mask`).
+    reference_valid : (H, W) bool
+        Where the aligned reference is defined. Occlusion slivers (surface hidden in the
+        reference view) leave small holes in it; they are closed (a square of 0.08 x the
+        inter-ocular distance) so the seam does not run through the part, and the region keeps
+        2 px off the outline.
+    landmarks : (68, 2) float, px
+        The target's landmarks in the expression of the result (for the inter-ocular distance).
+    reach : float
+        The region ends at most ``reach`` x the inter-ocular distance from the selection.
+    add : (H, W) bool, optional
+        User strokes forced in: they may reach beyond that limit (still on the valid reference).
+
+    Returns
+    -------
+    seeds : (H, W) bool, the selection inside ``allowed``
+    allowed : (H, W) bool
+    """
+    import cv2
+
+    lm = check_array("landmarks", landmarks, (68, 2))
+    seeds = np.asarray(seeds, bool)
+    iod = float(np.linalg.norm(lm[36] - lm[45]))
+    reach_px = max(2, int(round(reach * iod)))
+    near = cv2.distanceTransform((~seeds).astype(np.uint8), cv2.DIST_L2, 3) <= reach_px
+    k = max(3, int(round(0.08 * iod)) | 1)
+    valid = cv2.morphologyEx(np.asarray(reference_valid).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((k, k), np.uint8))
+    allowed = near & (cv2.erode(valid, np.ones((5, 5), np.uint8)) > 0)
+    if add is not None:
+        allowed |= np.asarray(add, bool) & (valid > 0)
+    seeds = seeds & allowed
+    if not seeds.any():
+        raise InputError("the selected part is not visible in the aligned reference")
+    return seeds, allowed
+
+
+def crop_window(allowed, pad: int = 16) -> tuple[slice, slice]:
+    """``(rows, cols)`` slices of the bounding box of ``allowed (H, W)`` bool grown by ``pad`` px (clipped)."""
+    h, w = np.shape(allowed)
+    ys, xs = np.nonzero(allowed)
+    if ys.size == 0:
+        raise InputError("allowed: the crop region may go nowhere")
+    return np.s_[max(0, ys.min() - pad):min(h, ys.max() + pad + 1), max(0, xs.min() - pad):min(w, xs.max() + pad + 1)]

@@ -7,7 +7,7 @@ import numpy as np
 from ..errors import InputError, UnknownNameError
 from ..validate import check_array, check_size
 
-__all__ = ["PARTS", "part_mask", "click_mask"]
+__all__ = ["PARTS", "part_mask", "click_mask", "selection_mask", "hull_mask"]
 
 # part -> landmark index lists, each a closed polygon (0-based iBUG-68).
 PARTS: dict[str, tuple[tuple[int, ...], ...]] = {
@@ -64,3 +64,35 @@ def click_mask(point, size, *, radius: int = 4) -> np.ndarray:
     mask = np.zeros((h, w), np.uint8)
     cv2.circle(mask, (int(round(x)), int(round(y))), radius, 1, -1)
     return mask.astype(bool)
+
+
+def selection_mask(part, landmarks, size) -> np.ndarray:
+    """The user's selection as an ``(H, W)`` bool seed mask.
+
+    Parameters
+    ----------
+    part : str | (x, y) | (H, W) bool
+        A part name (:func:`part_mask`, grown by 0.05 x the inter-ocular distance), a clicked
+        pixel (:func:`click_mask`), or a mask used as it is.
+    landmarks : (68, 2) float, px
+    size : (H, W)
+    """
+    if isinstance(part, str):
+        return part_mask(landmarks, part, size, grow=0.05)
+    arr = np.asarray(part)
+    if arr.shape == (2,):
+        return click_mask(arr, size)
+    if arr.shape == tuple(size):
+        if not arr.astype(bool).any():
+            raise InputError("the selection mask is empty")
+        return arr.astype(bool)
+    raise InputError(f"part: expected a part name, an (x, y) click or a {tuple(size)} mask, got shape {arr.shape}")
+
+
+def hull_mask(landmarks, size) -> np.ndarray:
+    """``(H, W)`` uint8 mask (1 inside) of the convex hull of ``landmarks (k, 2)`` px (rounded)."""
+    import cv2
+
+    h, w = check_size("size", size)
+    hull = cv2.convexHull(np.round(np.asarray(landmarks)).astype(np.int32))
+    return cv2.fillConvexPoly(np.zeros((h, w), np.uint8), hull, 1)

@@ -37,28 +37,23 @@ def run(args) -> int:
     import numpy as np
 
     from ..errors import InputError
+    from ..flow.extend import extend_map
+    from ..flow.flo import write_flo
+    from ..flow.maps import backward_map, common_cameras, forward_flow
+    from ..flow.smooth import smooth_flow
     from ..imageops import is_fold_free, warp
     from ..mesh import check_same_topology
     from ..meshsource import load_mesh_spec
     from ..render import render_face
     from ..viz import flow_to_color, panel, quiver, save_png
-    from .extend import extend_map
-    from .flo import write_flo
-    from .maps import backward_map, common_cameras, forward_flow
-    from .smooth import smooth_flow
+    from ._common import output_folder, save_npy
 
     if args.size < 16 or args.size > 8192:
         raise InputError(f"--size: expected 16 to 8192 px, got {args.size}")
     src = load_mesh_spec(args.src)
     dst = load_mesh_spec(args.dst)
     check_same_topology(src.faces, dst.faces, f"{args.src} and {args.dst}")
-    out = Path(args.out)
-    inputs = {p.resolve() for p in (src.path, dst.path) if p is not None}
-    clash = [name for name in OUTPUTS if (out / name).resolve() in inputs]
-    if clash or out.resolve() in inputs:
-        raise InputError(f"refusing to write over an input file: {out / (clash[0] if clash else '')}")
-    if out.exists() and not out.is_dir():
-        raise InputError(f"output folder {out} exists and is not a folder")
+    out = output_folder(args.out, [src.path, dst.path], OUTPUTS, create=False)
 
     pose = {s: tuple(np.deg2rad(getattr(args, f"{s}_{a}")) for a in ("yaw", "pitch", "roll")) for s in ("src", "dst")}
     cam_s, cam_d = common_cameras(src.vertices, dst.vertices, args.size, pose["src"], pose["dst"])
@@ -77,8 +72,8 @@ def run(args) -> int:
 
     out.mkdir(parents=True, exist_ok=True)
     write_flo(out / "flow.flo", flow)
-    _save_npy(out / "flow.npy", flow)
-    _save_npy(out / "backward_map.npy", full)
+    save_npy(out / "flow.npy", flow)
+    save_npy(out / "backward_map.npy", full)
     save_png(out / "valid.png", valid)
     color = flow_to_color(flow, mask=fmask)
     save_png(out / "flow_color.png", color)
@@ -106,11 +101,3 @@ def run(args) -> int:
     print(f"wrote {len(written)} files to {out}: {', '.join(written)}")
     return 0
 
-
-def _save_npy(path: Path, array) -> None:
-    import numpy as np
-
-    from ..fileio import atomic_open
-
-    with atomic_open(path) as fh:
-        np.save(fh, array)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -48,164 +47,69 @@ def register(parser) -> None:
                              "the expression models, one identity (default, facegeo.fit.joint.fit_joint_mixture); "
                              "joint = the thesis's search over expression pairs (Algorithm 7)")
     parser.add_argument("--prior", type=float, default=None,
-                        help="shape prior weight, mm^2 (default: the fit's own, chosen by benchmarks/eval_fit.py)")
+                        help="shape prior weight, mm^2 (default: facegeo.fit.defaults)")
     parser.add_argument("-o", "--output", required=True, help="output folder")
     parser.add_argument("--show", action="store_true", help="open the fitted mesh(es) in pyvista (needs a display)")
     parser.add_argument("--mesh-screenshot", action="store_true",
                         help="write mesh_view.png: the fitted mesh(es) in pyvista, off screen")
 
 
-def resolve_model(spec: str):
-    """``(models, faces, definition)`` for a ``--model`` value: a dict of PCAModels, a PCAModel or a TensorModel."""
-    from ..models import load_model
-
-    if spec == "corpus":
-        try:
-            from ..corpus import Corpus
-        except ImportError as exc:
-            raise InputError(f"the corpus loader is not available ({exc})") from None
-        corpus = Corpus.load()
-        return corpus.expression_models(), corpus.faces, corpus.landmarks
-    if spec == "sfm":
-        from ..models.sfm import load_sfm
-
-        sfm = load_sfm(n_identities=64)      # 64 samples span the 63-component shape space
-        return sfm.expression_models, sfm.faces, sfm.landmarks
-    path = Path(spec)
-    if path.suffix != ".npz":
-        raise InputError(f"--model: expected corpus, sfm or a .npz file, got {spec!r}")
-    model, faces, definition = load_model(path, with_topology=True)
-    if faces is None or definition is None:
-        raise InputError(f"{path}: the model file must hold faces and landmarks (save_model(..., faces=, landmarks=))")
-    return model, faces, definition
-
-
-def _landmarks_for(image: np.ndarray, path):
-    from ..landmarks import check_landmarks, detect_landmarks, read_landmarks
-
-    lm = read_landmarks(path) if path else detect_landmarks(image)
-    check_landmarks(lm, image.shape[:2])
-    return lm
-
-
-def _front_faces(vertices_image: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Faces whose image-space winding agrees with the majority (those facing the camera)."""
-    a, b, c = (vertices_image[faces[:, i], :2] for i in range(3))
-    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    sign = np.sign(area.sum()) or 1.0
-    return faces[area * sign > 0]
-
-
-def overlay(image: np.ndarray, result, faces: np.ndarray, landmarks: np.ndarray, definition) -> np.ndarray:
-    """Wireframe (front faces), projected silhouette of the contour candidates, jaw matches, landmarks."""
-    import cv2
-    from scipy.spatial import ConvexHull
-
-    from ..viz import draw_landmarks, draw_wireframe, to_rgb
-
-    img = to_rgb(image)
-    vi = result.vertices_image
-    img = (0.6 * img + 0.4 * draw_wireframe(img, vi, _front_faces(vi, faces), color=(170, 170, 255))).astype(np.uint8)
-    cand = definition.contour_vertices
-    pts = vi[cand, :2]
-    try:
-        hull = pts[ConvexHull(pts).vertices]
-        cv2.polylines(img, [np.round(hull * 16).astype(np.int32)], True, (255, 0, 255), 1, cv2.LINE_AA, 4)
-    except Exception:
-        pass
-    matched = vi[result.landmark_vertices, :2]
-    for p, q in zip(landmarks[:17], matched[:17]):
-        cv2.line(img, tuple(np.round(p * 16).astype(int)), tuple(np.round(q * 16).astype(int)), (255, 0, 0), 1,
-                 cv2.LINE_AA, 4)
-    img = draw_landmarks(img, matched, color=(255, 255, 0), radius=1)
-    return draw_landmarks(img, landmarks, color=(0, 255, 0), radius=2)
-
-
-def result_json(result, landmarks) -> dict:
-    cam = result.camera
-    return {
-        "model": result.model_name,
-        "camera": {"scale_px_per_mm": cam.scale, "yaw_deg": float(np.degrees(cam.yaw)),
-                   "pitch_deg": float(np.degrees(cam.pitch)), "roll_deg": float(np.degrees(cam.roll)),
-                   "tx_px": cam.tx, "ty_px": cam.ty, "matrix": cam.matrix.tolist(),
-                   "rotation_order": "Rz(roll) Rx(pitch) Ry(yaw)"},
-        "coefficients": result.coefficients.tolist(),
-        "model_errors_px": result.model_errors,
-        "residuals_px": result.residuals.tolist(),
-        "rms_px": result.rms,
-        "iterations": result.iterations,
-        "converged": result.converged,
-        "landmark_vertices": result.landmark_vertices.tolist(),
-        "landmarks": np.asarray(landmarks).tolist(),
-    }
-
-
-def _write_json(path: Path, data) -> None:
-    from ..fileio import atomic_open
-
-    with atomic_open(path, "w") as fh:
-        json.dump(data, fh, indent=1)
-
-
 def _write_one(out: Path, prefix: str, image, result, faces, landmarks, definition) -> list[str]:
     from ..mesh import write_mesh
-    from ..viz import save_png
+    from ..viz import fit_overlay, save_png
 
     write_mesh(out / f"{prefix}model.ply", result.vertices, faces)
     write_mesh(out / f"{prefix}image.ply", result.vertices_image, faces)
     save_png(out / (f"{prefix}overlay.png" if prefix != "fit_" else "overlay.png"),
-             overlay(image, result, faces, landmarks, definition))
+             fit_overlay(image, result, faces, landmarks, definition))
     return [f"{prefix}model.ply", f"{prefix}image.ply", f"{prefix}overlay.png" if prefix != "fit_" else "overlay.png"]
 
 
 def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
                 reference_image: np.ndarray) -> list[str]:
-    """The joint fit's flows on the target image; returns the file names written.
+    """Write the joint fit's flows on the target image (:func:`facegeo.flow.expression.joint_fit_flows`).
 
-    - ``expression_flow.flo`` / ``.png``: :func:`facegeo.flow.expression_flow` (reference shape -
-      target shape seen by the target camera), forward displacement on the target image;
-    - ``alignment_flow.flo`` / ``.png``: :func:`facegeo.flow.alignment_flow` (the reference shape
-      moved from the reference pose to the target's), as a displacement (source - destination)
-      on the target image grid, where the reference photo is sampled;
+    - ``expression_flow.flo`` / ``.png``: forward displacement on the target image;
+    - ``alignment_flow.flo`` / ``.png``: the reference photo -> target pose, as a displacement
+      (source - destination) on the target image grid, where the reference photo is sampled;
     - ``warped_reference.png``: the reference photo warped by that map into the target's pose.
 
     In the ``.flo`` files pixels without a flow (outside the face, hidden in the source) hold
-    :data:`UNKNOWN_FLOW`; the pictures draw them black.
+    :data:`UNKNOWN_FLOW`; the pictures draw them black. Returns the file names written.
     """
-    from ..flow import alignment_flow, expression_flow, write_flo
-    from ..imageops import map_to_flow, warp
+    from ..flow import OUTSIDE, write_flo
+    from ..flow.expression import joint_fit_flows
+    from ..imageops import warp
     from ..viz import flow_to_color, save_png, to_rgb
 
-    size = target_image.shape[:2]
-    t, r = joint.target, joint.reference
-    eflow, emask = expression_flow(t.vertices, r.vertices, faces, t.camera, size)
-    amap, avalid = alignment_flow(r.vertices, faces, r.camera, t.camera, size)
-    aflow = np.where(avalid[..., None], map_to_flow(np.where(avalid[..., None], amap, 0)), 0).astype(np.float32)
-    write_flo(out / "expression_flow.flo", np.where(emask[..., None], eflow, UNKNOWN_FLOW).astype(np.float32))
-    write_flo(out / "alignment_flow.flo", np.where(avalid[..., None], aflow, UNKNOWN_FLOW).astype(np.float32))
-    save_png(out / "expression_flow.png", flow_to_color(eflow, mask=emask))
-    save_png(out / "alignment_flow.png", flow_to_color(aflow, mask=avalid))
-    warped = warp(to_rgb(reference_image), np.where(avalid[..., None], amap, np.float32(-1000.0)), border="constant")
+    f = joint_fit_flows(joint, faces, target_image.shape[:2])
+    unknown = lambda flow, mask: np.where(mask[..., None], flow, UNKNOWN_FLOW).astype(np.float32)
+    write_flo(out / "expression_flow.flo", unknown(f.expression, f.expression_mask))
+    write_flo(out / "alignment_flow.flo", unknown(f.alignment, f.alignment_valid))
+    save_png(out / "expression_flow.png", flow_to_color(f.expression, mask=f.expression_mask))
+    save_png(out / "alignment_flow.png", flow_to_color(f.alignment, mask=f.alignment_valid))
+    outside = np.float32(OUTSIDE)
+    warped = warp(to_rgb(reference_image), np.where(f.alignment_valid[..., None], f.alignment_map, outside),
+                  border="constant")
     save_png(out / "warped_reference.png", warped)
     return ["expression_flow.flo", "expression_flow.png", "alignment_flow.flo", "alignment_flow.png",
             "warped_reference.png"]
 
 
 def run(args) -> int:
-    from ..landmarks.detect import load_image
+    from ..fit.joint import amplified_note, fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor
+    from ..fit.single import fit_single
     from ..models import PCAModel, TensorModel
-    from .joint import amplified_note, fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor
-    from .single import fit_single
+    from ._common import output_folder, photo, photo_landmarks, resolve_model, result_json, write_json
 
     if args.joint and not args.reference:
         raise InputError("--joint needs a REFERENCE photo")
     if args.reference and not args.joint:
         raise InputError("a second photo is only used with --joint")
     models, faces, definition = resolve_model(args.model)
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
-    image = load_image(args.image)
-    x = _landmarks_for(image, args.landmarks)
+    out = output_folder(args.output)
+    image = photo(args.image)
+    x = photo_landmarks(image, args.landmarks)
     kw = {"contour": args.contour}
     pca_kw = dict(kw, **({} if args.prior is None else {"prior": args.prior}))
     tensor_kw = dict(kw, **({} if args.prior is None else {"prior_identity": args.prior, "prior_expression": args.prior}))
@@ -216,13 +120,13 @@ def run(args) -> int:
             result = fit_single(x, models, definition, **pca_kw)
         data = {"image": str(args.image), "model_source": args.model, **result_json(result, x)}
         files = _write_one(out, "fit_", image, result, faces, x, definition)
-        _write_json(out / "fit.json", data)
+        write_json(out / "fit.json", data)
         files += _mesh_view(args, out, result.vertices, None, faces, definition)
         print(f"model {result.model_name}: rms {result.rms:.2f} px, yaw {np.degrees(result.camera.yaw):.1f} deg, "
               f"{result.iterations} iterations; wrote fit.json {' '.join(files)} to {out}")
         return 0
-    ref = load_image(args.reference)
-    xr = _landmarks_for(ref, args.reference_landmarks)
+    ref = photo(args.reference)
+    xr = photo_landmarks(ref, args.reference_landmarks)
     if isinstance(models, TensorModel):
         joint = fit_joint_tensor(x, xr, models, definition, **tensor_kw)
     elif isinstance(models, PCAModel) or not all(m.training is not None for m in models.values()):
@@ -237,7 +141,7 @@ def run(args) -> int:
     files += _write_one(out, "reference_", ref, joint.reference, faces, xr, definition)
     files += write_flows(out, joint, faces, image, ref)
     files += _mesh_view(args, out, joint.target.vertices, joint.reference.vertices, faces, definition)
-    _write_json(out / "fit.json", {
+    write_json(out / "fit.json", {
         "target_image": str(args.image), "reference_image": str(args.reference), "model_source": args.model,
         "fit": fit_kind, "pair": list(joint.pair), "pair_errors_px": joint.pair_errors, "rms_px": joint.rms,
         "identity": joint.identity.tolist(), "iterations": joint.iterations, "converged": joint.converged,

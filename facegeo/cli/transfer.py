@@ -33,50 +33,35 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fit", default="mixture", choices=["mixture", "joint"],
                         help="mixture: each photo a mixture of expression models (default); joint: the "
                              "thesis's search over expression pairs")
-    parser.add_argument("--prior", type=float, default=0.5, help="shape prior weight of --fit joint")
+    parser.add_argument("--prior", type=float, default=None,
+                        help="shape prior weight of the joint fit, mm^2 (default: facegeo.fit.defaults)")
     parser.add_argument("--save-intermediates", metavar="DIR", help="write flows, warped images and the crop region here")
 
 
 def _mask(path, shape, what):
-    from ..imageio import load_image
+    from ._common import photo
 
-    m = load_image(path)
+    m = photo(path)
     if m.shape[:2] != shape:
         raise InputError(f"--{what} {path}: size {m.shape[1]}x{m.shape[0]} differs from the target's {shape[1]}x{shape[0]}")
     return (m if m.ndim == 2 else m.max(axis=2)) > 0
 
 
-def _landmarks(image, path, face_index, what):
-    from ..landmarks import check_landmarks, detect_landmarks, read_landmarks
-
-    lm = read_landmarks(path) if path else detect_landmarks(image, face_index=face_index)
-    try:
-        return check_landmarks(lm, image.shape[:2])
-    except InputError as exc:
-        raise InputError(f"{what} landmarks: {exc}") from None
-
-
 def run(args) -> int:
-    from ..fit.cli import resolve_model
-    from ..imageio import load_image
+    from ..apps.transfer import transfer
     from ..viz import draw_landmarks, panel, save_png
-    from .transfer import transfer
+    from ._common import photo, photo_landmarks, refuse_inputs, resolve_model
 
     out = Path(args.output)
-    inputs = [Path(p) for p in (args.target, args.reference, args.target_landmarks, args.reference_landmarks,
-                                args.mask, args.add, args.remove) if p]
-    for p in inputs:
-        if out.resolve() == p.resolve():
-            raise InputError(f"-o {out} is one of the inputs; refusing to overwrite it")
+    refuse_inputs([out], [args.target, args.reference, args.target_landmarks, args.reference_landmarks,
+                          args.mask, args.add, args.remove])
     if out.suffix.lower() != ".png":
         raise InputError(f"-o {out}: the output must be a .png file")
     t0 = time.perf_counter()
-    tgt = load_image(args.target)
-    ref = load_image(args.reference)
-    tgt = tgt if tgt.ndim == 3 else np.repeat(tgt[..., None], 3, 2)
-    ref = ref if ref.ndim == 3 else np.repeat(ref[..., None], 3, 2)
-    lt = _landmarks(tgt, args.target_landmarks, args.face_index, "target")
-    lr = _landmarks(ref, args.reference_landmarks, args.reference_face_index, "reference")
+    tgt = photo(args.target, rgb=True)
+    ref = photo(args.reference, rgb=True)
+    lt = photo_landmarks(tgt, args.target_landmarks, face_index=args.face_index, what="target")
+    lr = photo_landmarks(ref, args.reference_landmarks, face_index=args.reference_face_index, what="reference")
     models, faces, definition = resolve_model(args.model)
     if not isinstance(models, dict):
         raise InputError(f"--model {args.model}: transfer needs per-expression models (a joint fit), not a single model")

@@ -37,8 +37,9 @@ def run(args) -> int:
     from ..errors import InputError
     from ..landmarks.io import write_landmarks
     from ..meshsource import load_mesh_spec
+    from ..render.face import render_face
     from ..viz import save_png
-    from .face import render_face
+    from ._common import refuse_inputs
 
     if not 16 <= args.size <= 8192:
         raise InputError(f"--size: expected 16 to 8192 px, got {args.size}")
@@ -50,8 +51,7 @@ def run(args) -> int:
         raise InputError(f"--landmarks: expected a .pts or .ljson file, got {args.landmarks}")
     src = load_mesh_spec(args.mesh, args.expression)
     outputs = [args.output] + ([args.landmarks] if args.landmarks is not None else [])
-    if src.path is not None and any(p.resolve() == src.path.resolve() for p in outputs):
-        raise InputError(f"refusing to write over the input mesh {src.path}")
+    refuse_inputs(outputs, [src.path])
     if args.landmarks is not None and args.landmarks.resolve() == args.output.resolve():
         raise InputError("--landmarks and -o/--output name the same file")
     if args.landmarks is not None and src.landmarks is None:

@@ -1,0 +1,118 @@
+"""The flows of a fitted photo pair: the full-image expression map and the alignment map.
+
+Stages of :func:`facegeo.apps.transfer.transfer` and of ``facegeo fit --joint``; both work on
+image-space vertices ``(n, 3)`` (x, y in px, z depth) of one topology.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["FLOW_RESOLUTION", "map_method", "expression_map", "alignment_map", "masked_flow", "JointFlows",
+           "joint_fit_flows"]
+
+FLOW_RESOLUTION = 512
+"""Longer image side (px) at which :func:`expression_map` computes the map before upsampling."""
+
+
+def map_method(backend: str) -> str:
+    """The fast GL backward map unless the reference rasterizer is asked for (it falls back itself)."""
+    return "exact" if backend == "reference" else "gl"
+
+
+def expression_map(src_image_vertices, dst_image_vertices, faces, size, resolution: int | None = FLOW_RESOLUTION,
+                   margin: float | None = None, backend: str = "auto") -> np.ndarray:
+    """Full-image backward map ``(H, W, 2)`` float of the expression flow, extended outside the face.
+
+    Parameters
+    ----------
+    src_image_vertices, dst_image_vertices : (n, 3) float, px
+        The two expressions seen by one camera; the map samples the source at each destination pixel.
+    faces : (m, 3) int
+    size : (H, W)
+    resolution : int or None, px
+        The map is computed with the longer side scaled down to this size (if larger) and
+        upsampled: the flow is smooth, and the extension's cost grows with the pixel count.
+        None: full size.
+    margin : float, px, optional
+        Distance over which the flow decays to zero outside the face (:func:`facegeo.flow.extend_map`).
+    backend : str
+        Raster backend (:func:`facegeo.flow.backward_map`).
+    """
+    import cv2
+
+    from ..imageops.warp import flow_to_map, map_to_flow
+    from .extend import extend_map
+    from .maps import backward_map
+
+    h, w = size
+    f = 1.0 if not resolution or max(h, w) <= resolution else resolution / max(h, w)
+    if f == 1.0:
+        emap, evalid = backward_map(src_image_vertices, dst_image_vertices, faces, (h, w), backend=backend,
+                                    method=map_method(backend))
+        return extend_map(emap, evalid, margin)[0]
+    hs, ws = max(1, int(round(h * f))), max(1, int(round(w * f)))
+    # pixel centres: x_small = (x + 0.5) f - 0.5
+    shift = lambda v: np.c_[(v[:, :2] + 0.5) * f - 0.5, v[:, 2:] * f]
+    emap, evalid = backward_map(shift(src_image_vertices), shift(dst_image_vertices), faces, (hs, ws),
+                                backend=backend, method=map_method(backend))
+    small = map_to_flow(extend_map(emap, evalid, None if margin is None else margin * f)[0])
+    flow = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR) / f
+    return flow_to_map(flow)
+
+
+def alignment_map(src_image_vertices, dst_image_vertices, faces, size, backend: str = "auto"):
+    """Backward map ``(H, W, 2)`` and valid mask ``(H, W)`` bool moving a photo between two poses.
+
+    ``src_image_vertices`` is the shape in the photo's pose, ``dst_image_vertices`` the shape to
+    appear in (both ``(n, 3)`` px); only the face is covered (no extension).
+    """
+    from .maps import backward_map
+
+    return backward_map(src_image_vertices, dst_image_vertices, faces, size, backend=backend,
+                        method=map_method(backend))
+
+
+def masked_flow(backward, valid) -> np.ndarray:
+    """Displacement ``(H, W, 2)`` (source - destination, px) of a backward map, 0 where not ``valid``."""
+    from ..imageops.warp import map_to_flow
+
+    valid = np.asarray(valid, bool)[..., None]
+    return np.where(valid, map_to_flow(np.where(valid, backward, 0)), 0)
+
+
+@dataclass(frozen=True)
+class JointFlows:
+    """The flows of a joint fit on the target image (``(H, W, 2)`` float32 px, ``(H, W)`` bool masks).
+
+    Attributes
+    ----------
+    expression : forward flow, reference shape - target shape seen by the target camera
+    expression_mask : where ``expression`` is defined
+    alignment_map : backward map moving the reference photo into the target's pose
+    alignment : ``alignment_map`` as a displacement (source - destination), 0 outside
+    alignment_valid : where the alignment is defined
+    """
+
+    expression: np.ndarray
+    expression_mask: np.ndarray
+    alignment_map: np.ndarray
+    alignment: np.ndarray
+    alignment_valid: np.ndarray
+
+
+def joint_fit_flows(joint, faces, size, *, backend: str = "auto") -> JointFlows:
+    """Expression and alignment flows of a :class:`facegeo.fit.JointFitResult` on an ``(H, W)`` target image.
+
+    The expression flow is :func:`facegeo.flow.expression_flow`; the alignment flow is
+    :func:`facegeo.flow.alignment_flow` (the reference shape moved from the reference pose to the
+    target's).
+    """
+    from .maps import alignment_flow, expression_flow
+
+    t, r = joint.target, joint.reference
+    eflow, emask = expression_flow(t.vertices, r.vertices, faces, t.camera, size, backend=backend)
+    amap, avalid = alignment_flow(r.vertices, faces, r.camera, t.camera, size, backend=backend)
+    return JointFlows(eflow, emask, amap, masked_flow(amap, avalid).astype(np.float32), avalid)
