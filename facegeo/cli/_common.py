@@ -85,7 +85,8 @@ def refuse_inputs(outputs, inputs) -> None:
     given = {Path(p).resolve(): Path(p) for p in inputs if p is not None}
     for out in outputs:
         if out is not None and Path(out).resolve() in given:
-            raise InputError(f"{out} is one of the inputs; refusing to overwrite the input {given[Path(out).resolve()]}")
+            raise InputError(f"{out} is one of the inputs; refusing to overwrite the input "
+                             f"{given[Path(out).resolve()]}")
 
 
 def output_folder(out, inputs=(), names=(), *, create: bool = True) -> Path:

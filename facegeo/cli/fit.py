@@ -97,10 +97,7 @@ def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
 
 
 def run(args) -> int:
-    from ..fit.joint import amplified_note, fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor
-    from ..fit.single import fit_single
-    from ..models import PCAModel, TensorModel
-    from ._common import output_folder, photo, photo_landmarks, resolve_model, result_json, write_json
+    from ._common import output_folder, photo, photo_landmarks, resolve_model
 
     if args.joint and not args.reference:
         raise InputError("--joint needs a REFERENCE photo")
@@ -110,53 +107,61 @@ def run(args) -> int:
     out = output_folder(args.output)
     image = photo(args.image)
     x = photo_landmarks(image, args.landmarks)
-    kw = {"contour": args.contour}
-    pca_kw = dict(kw, **({} if args.prior is None else {"prior": args.prior}))
-    tensor_kw = dict(kw, **({} if args.prior is None else {"prior_identity": args.prior, "prior_expression": args.prior}))
     if not args.joint:
-        if isinstance(models, TensorModel):
-            (result,), _, _, _ = fit_tensor([x], models, definition, **tensor_kw)
-        else:
-            result = fit_single(x, models, definition, **pca_kw)
-        data = {"image": str(args.image), "model_source": args.model, **result_json(result, x)}
-        files = _write_one(out, "fit_", image, result, faces, x, definition)
-        write_json(out / "fit.json", data)
-        files += _mesh_view(args, out, result.vertices, None, faces, definition)
-        print(f"model {result.model_name}: rms {result.rms:.2f} px, yaw {np.degrees(result.camera.yaw):.1f} deg, "
-              f"{result.iterations} iterations; wrote fit.json {' '.join(files)} to {out}")
-        return 0
+        return _run_single(args, out, image, x, models, faces, definition)
     ref = photo(args.reference)
     xr = photo_landmarks(ref, args.reference_landmarks)
+    return _run_joint(args, out, (image, ref), (x, xr), models, faces, definition)
+
+
+def _fit_options(args, tensor: bool) -> dict:
+    """Keyword arguments of the fit from ``--contour`` and ``--prior`` (None: the fit's own defaults)."""
+    kw = {"contour": args.contour}
+    if args.prior is not None:
+        kw.update({"prior_identity": args.prior, "prior_expression": args.prior} if tensor else {"prior": args.prior})
+    return kw
+
+
+def _run_single(args, out: Path, image, x, models, faces, definition) -> int:
+    from ..fit.joint import fit_tensor
+    from ..fit.single import fit_single
+    from ..models import TensorModel
+    from ._common import result_json, write_json
+
+    tensor = isinstance(models, TensorModel)
+    if tensor:
+        (result,), _, _, _ = fit_tensor([x], models, definition, **_fit_options(args, True))
+    else:
+        result = fit_single(x, models, definition, **_fit_options(args, False))
+    data = {"image": str(args.image), "model_source": args.model, **result_json(result, x)}
+    files = _write_one(out, "fit_", image, result, faces, x, definition)
+    write_json(out / "fit.json", data)
+    files += _mesh_view(args, out, result.vertices, None, faces, definition)
+    print(f"model {result.model_name}: rms {result.rms:.2f} px, yaw {np.degrees(result.camera.yaw):.1f} deg, "
+          f"{result.iterations} iterations; wrote fit.json {' '.join(files)} to {out}")
+    return 0
+
+
+def _run_joint(args, out: Path, images, landmarks, models, faces, definition) -> int:
+    from ..fit.joint import amplified_note, fit_joint, fit_joint_mixture, fit_joint_tensor
+    from ..models import PCAModel, TensorModel
+    from ._common import write_json
+
+    (image, ref), (x, xr) = images, landmarks
     if isinstance(models, TensorModel):
-        joint = fit_joint_tensor(x, xr, models, definition, **tensor_kw)
+        joint = fit_joint_tensor(x, xr, models, definition, **_fit_options(args, True))
     elif isinstance(models, PCAModel) or not all(m.training is not None for m in models.values()):
         raise InputError("--joint needs per-expression models with training shapes (corpus, sfm or such a .npz) "
                          "or a tensor model")
-    elif args.fit == "mixture":
-        joint = fit_joint_mixture(x, xr, models, definition, **pca_kw)
     else:
-        joint = fit_joint(x, xr, models, definition, **pca_kw)
+        fit = fit_joint_mixture if args.fit == "mixture" else fit_joint
+        joint = fit(x, xr, models, definition, **_fit_options(args, False))
     fit_kind = "tensor" if isinstance(models, TensorModel) else args.fit
     files = _write_one(out, "target_", image, joint.target, faces, x, definition)
     files += _write_one(out, "reference_", ref, joint.reference, faces, xr, definition)
     files += write_flows(out, joint, faces, image, ref)
     files += _mesh_view(args, out, joint.target.vertices, joint.reference.vertices, faces, definition)
-    write_json(out / "fit.json", {
-        "target_image": str(args.image), "reference_image": str(args.reference), "model_source": args.model,
-        "fit": fit_kind, "pair": list(joint.pair), "pair_errors_px": joint.pair_errors, "rms_px": joint.rms,
-        "identity": joint.identity.tolist(), "iterations": joint.iterations, "converged": joint.converged,
-        **({"mixture_expressions": list(models), "style": None if joint.style is None else joint.style.tolist(),
-            "coefficients": "per photo: mixture weights over mixture_expressions (sum 1, non-neutral ones >= 0); "
-                            "model: the expression of largest weight",
-            "amplified": {"target": amplified_note(joint.target.coefficients, list(models)) is not None,
-                          "reference": amplified_note(joint.reference.coefficients, list(models)) is not None}}
-           if fit_kind == "mixture" else {}),
-        "target": result_json(joint.target, x), "reference": result_json(joint.reference, xr),
-        "flows": {"expression_flow": "expression_flow.flo: reference_model.ply - target_model.ply seen by the "
-                                     "target camera, displacement on the target image (facegeo.flow.expression_flow)",
-                  "alignment_flow": "alignment_flow.flo: reference photo -> target pose, displacement "
-                                    "(source - destination) on the target image (facegeo.flow.alignment_flow)",
-                  "unknown_value": UNKNOWN_FLOW}})
+    write_json(out / "fit.json", _joint_json(args, joint, fit_kind, models, x, xr))
     names = (joint.target.model_name, joint.reference.model_name) if fit_kind == "mixture" else joint.pair
     print(f"{fit_kind} fit, {names[0]} / {names[1]}: rms {joint.rms:.2f} px; wrote fit.json {' '.join(files)} to {out}")
     if fit_kind == "mixture":
@@ -166,3 +171,25 @@ def run(args) -> int:
                 print(f"note: {label} {note}", file=sys.stderr)
     return 0
 
+
+def _joint_json(args, joint, fit_kind: str, models, x, xr) -> dict:
+    """``fit.json`` of a joint fit."""
+    from ..fit.joint import amplified_note
+    from ._common import result_json
+
+    mixture = {"mixture_expressions": list(models), "style": None if joint.style is None else joint.style.tolist(),
+               "coefficients": "per photo: mixture weights over mixture_expressions (sum 1, non-neutral ones >= 0); "
+                               "model: the expression of largest weight",
+               "amplified": {"target": amplified_note(joint.target.coefficients, list(models)) is not None,
+                             "reference": amplified_note(joint.reference.coefficients, list(models)) is not None}}
+    return {
+        "target_image": str(args.image), "reference_image": str(args.reference), "model_source": args.model,
+        "fit": fit_kind, "pair": list(joint.pair), "pair_errors_px": joint.pair_errors, "rms_px": joint.rms,
+        "identity": joint.identity.tolist(), "iterations": joint.iterations, "converged": joint.converged,
+        **(mixture if fit_kind == "mixture" else {}),
+        "target": result_json(joint.target, x), "reference": result_json(joint.reference, xr),
+        "flows": {"expression_flow": "expression_flow.flo: reference_model.ply - target_model.ply seen by the "
+                                     "target camera, displacement on the target image (facegeo.flow.expression_flow)",
+                  "alignment_flow": "alignment_flow.flo: reference photo -> target pose, displacement "
+                                    "(source - destination) on the target image (facegeo.flow.alignment_flow)",
+                  "unknown_value": UNKNOWN_FLOW}}

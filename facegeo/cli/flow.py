@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ._common import output_folder
+
 HELP = "dense flow between two meshes (files or corpus names) with pictures and a warped render"
 
 OUTPUTS = ("flow.flo", "flow.npy", "backward_map.npy", "valid.png", "flow_color.png", "quiver.png", "warped.png",
@@ -37,16 +39,10 @@ def run(args) -> int:
     import numpy as np
 
     from ..errors import InputError
-    from ..flow.extend import extend_map
-    from ..flow.flo import write_flo
-    from ..flow.maps import backward_map, common_cameras, forward_flow
-    from ..flow.smooth import smooth_flow
-    from ..imageops import is_fold_free, warp
+    from ..flow.expression import mesh_pair_flow
+    from ..imageops import is_fold_free
     from ..mesh import check_same_topology
     from ..meshsource import load_mesh_spec
-    from ..render import render_face
-    from ..viz import flow_to_color, panel, quiver, save_png
-    from ._common import output_folder, save_npy
 
     if args.size < 16 or args.size > 8192:
         raise InputError(f"--size: expected 16 to 8192 px, got {args.size}")
@@ -54,50 +50,55 @@ def run(args) -> int:
     dst = load_mesh_spec(args.dst)
     check_same_topology(src.faces, dst.faces, f"{args.src} and {args.dst}")
     out = output_folder(args.out, [src.path, dst.path], OUTPUTS, create=False)
-
     pose = {s: tuple(np.deg2rad(getattr(args, f"{s}_{a}")) for a in ("yaw", "pitch", "roll")) for s in ("src", "dst")}
-    cam_s, cam_d = common_cameras(src.vertices, dst.vertices, args.size, pose["src"], pose["dst"])
-    vs, vd = cam_s.project(src.vertices), cam_d.project(dst.vertices)
-    faces = src.faces
-    size = args.size
-    colors = src.colors if src.colors is not None else np.full((len(src.vertices), 3), 0.75)
-
-    flow, fmask = forward_flow(vs, vd, faces, size, backend=args.backend)
-    if args.smooth > 0:
-        flow = smooth_flow(flow, fmask, args.smooth)
-    bmap, valid = backward_map(vs, vd, faces, size, backend=args.backend)
-    full, _kept = extend_map(bmap, valid, args.margin)
-    render = render_face(src.vertices, faces, colors, cam_s, size, shading="albedo", backend=args.backend)
-    warped = warp(render.image, full, border="replicate")
-
+    res = mesh_pair_flow(src.vertices, dst.vertices, src.faces, args.size, pose["src"], pose["dst"],
+                         smooth=args.smooth, margin=args.margin, backend=args.backend)
     out.mkdir(parents=True, exist_ok=True)
-    write_flo(out / "flow.flo", flow)
-    save_npy(out / "flow.npy", flow)
-    save_npy(out / "backward_map.npy", full)
-    save_png(out / "valid.png", valid)
-    color = flow_to_color(flow, mask=fmask)
-    save_png(out / "flow_color.png", color)
-    save_png(out / "quiver.png", quiver(render.image, flow, step=max(12, size // 20), mask=fmask))
-    save_png(out / "warped.png", warped)
-    try:
-        dst_colors = dst.colors if dst.colors is not None else colors
-        target = render_face(dst.vertices, faces, dst_colors, cam_d, size, shading="albedo", backend=args.backend).image
-        save_png(out / "panel.png", panel([render.image, target, warped, color],
-                                          [f"src {src.name}", f"dst {dst.name}", "src warped to dst", "flow (src)"]))
-    except Exception as exc:  # the panel is a convenience; the outputs above stand
-        print(f"facegeo flow: panel.png skipped: {exc}")
-    written = [n for n in OUTPUTS[:-1] if (out / n).exists()]
+    written = _write_pictures(out, res, src, dst, args.size, args.backend)
     if not args.no_mesh_view:
         try:
             from ..inspect import screenshot_meshes
         except ImportError as exc:
             raise InputError(f"mesh_displacement.png needs facegeo.inspect.screenshot_meshes ({exc}); "
                              "use --no-mesh-view") from None
-        screenshot_meshes(out / "mesh_displacement.png", src.vertices, faces, dst.vertices, colors=src.colors)
+        screenshot_meshes(out / "mesh_displacement.png", src.vertices, src.faces, dst.vertices, colors=src.colors)
         written.append("mesh_displacement.png")
-    mag = np.linalg.norm(flow[fmask], axis=1) if fmask.any() else np.zeros(1)
+    fmask = res.flow_mask
+    mag = np.linalg.norm(res.flow[fmask], axis=1) if fmask.any() else np.zeros(1)
     print(f"flow {src.name} -> {dst.name}: {int(fmask.sum())} face px, |flow| max {mag.max():.2f} px, "
-          f"mean {mag.mean():.2f} px; valid {int(valid.sum())} px; full map fold-free: {is_fold_free(full)}")
+          f"mean {mag.mean():.2f} px; valid {int(res.valid.sum())} px; full map fold-free: {is_fold_free(res.full_map)}")
     print(f"wrote {len(written)} files to {out}: {', '.join(written)}")
     return 0
 
+
+def _write_pictures(out: Path, res, src, dst, size: int, backend: str) -> list[str]:
+    """The flow files and pictures (all of :data:`OUTPUTS` but the mesh view); returns the names written."""
+    import numpy as np
+
+    from ..flow.flo import write_flo
+    from ..imageops import warp
+    from ..render import render_face
+    from ..viz import flow_to_color, panel, quiver, save_png
+    from ._common import save_npy
+
+    faces = src.faces
+    colors = src.colors if src.colors is not None else np.full((len(src.vertices), 3), 0.75)
+    render = render_face(src.vertices, faces, colors, res.camera_src, size, shading="albedo", backend=backend)
+    warped = warp(render.image, res.full_map, border="replicate")
+    write_flo(out / "flow.flo", res.flow)
+    save_npy(out / "flow.npy", res.flow)
+    save_npy(out / "backward_map.npy", res.full_map)
+    save_png(out / "valid.png", res.valid)
+    color = flow_to_color(res.flow, mask=res.flow_mask)
+    save_png(out / "flow_color.png", color)
+    save_png(out / "quiver.png", quiver(render.image, res.flow, step=max(12, size // 20), mask=res.flow_mask))
+    save_png(out / "warped.png", warped)
+    try:
+        dst_colors = dst.colors if dst.colors is not None else colors
+        target = render_face(dst.vertices, faces, dst_colors, res.camera_dst, size, shading="albedo",
+                             backend=backend).image
+        save_png(out / "panel.png", panel([render.image, target, warped, color],
+                                          [f"src {src.name}", f"dst {dst.name}", "src warped to dst", "flow (src)"]))
+    except Exception as exc:  # the panel is a convenience; the outputs above stand
+        print(f"facegeo flow: panel.png skipped: {exc}")
+    return [n for n in OUTPUTS[:-1] if (out / n).exists()]

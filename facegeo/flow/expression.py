@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["FLOW_RESOLUTION", "map_method", "expression_map", "alignment_map", "masked_flow", "JointFlows",
-           "joint_fit_flows"]
+           "joint_fit_flows", "MeshPairFlow", "mesh_pair_flow"]
 
 FLOW_RESOLUTION = 512
 """Longer image side (px) at which :func:`expression_map` computes the map before upsampling."""
@@ -116,3 +116,55 @@ def joint_fit_flows(joint, faces, size, *, backend: str = "auto") -> JointFlows:
     eflow, emask = expression_flow(t.vertices, r.vertices, faces, t.camera, size, backend=backend)
     amap, avalid = alignment_flow(r.vertices, faces, r.camera, t.camera, size, backend=backend)
     return JointFlows(eflow, emask, amap, masked_flow(amap, avalid).astype(np.float32), avalid)
+
+
+@dataclass(frozen=True)
+class MeshPairFlow:
+    """Flows between two posed meshes of one topology (:func:`mesh_pair_flow`).
+
+    Attributes
+    ----------
+    camera_src, camera_dst : WeakPerspective, the two poses framed with one scale
+    flow : (S, S, 2) float32 forward flow on the source image, px
+    flow_mask : (S, S) bool, where ``flow`` is defined
+    full_map : (S, S, 2) float backward map on the destination image (absolute source
+        coordinates), extended outside the face
+    valid : (S, S) bool, destination pixels seen in both views
+    """
+
+    camera_src: object
+    camera_dst: object
+    flow: np.ndarray
+    flow_mask: np.ndarray
+    full_map: np.ndarray
+    valid: np.ndarray
+
+
+def mesh_pair_flow(src_vertices, dst_vertices, faces, size: int, pose_src=(0.0, 0.0, 0.0), pose_dst=(0.0, 0.0, 0.0),
+                   *, smooth: float = 0.0, margin: float | None = None, backend: str = "auto") -> MeshPairFlow:
+    """Forward flow and full-image backward map between two meshes ``(n, 3)`` mm in two poses.
+
+    Parameters
+    ----------
+    src_vertices, dst_vertices : (n, 3) float, mm; faces : (m, 3) int
+    size : int, px (square images)
+    pose_src, pose_dst : (yaw, pitch, roll), radians (:func:`facegeo.flow.common_cameras`)
+    smooth : float, px
+        Gaussian smoothing of the forward flow inside the face (0: off).
+    margin : float, px, optional
+        Distance over which the full map decays to identity (:func:`facegeo.flow.extend_map`).
+    backend : str
+        Raster backend.
+    """
+    from .extend import extend_map
+    from .maps import backward_map, common_cameras, forward_flow
+    from .smooth import smooth_flow
+
+    cam_s, cam_d = common_cameras(src_vertices, dst_vertices, size, pose_src, pose_dst)
+    vs, vd = cam_s.project(src_vertices), cam_d.project(dst_vertices)
+    flow, fmask = forward_flow(vs, vd, faces, size, backend=backend)
+    if smooth > 0:
+        flow = smooth_flow(flow, fmask, smooth)
+    bmap, valid = backward_map(vs, vd, faces, size, backend=backend)
+    full, _kept = extend_map(bmap, valid, margin)
+    return MeshPairFlow(cam_s, cam_d, flow, fmask, full, valid)
