@@ -177,16 +177,19 @@ def _joint_json(args, joint, fit_kind: str, models, x, xr) -> dict:
     from ..fit.joint import amplified_note
     from ._common import result_json
 
-    mixture = {"mixture_expressions": list(models), "style": None if joint.style is None else joint.style.tolist(),
-               "coefficients": "per photo: mixture weights over mixture_expressions (sum 1, non-neutral ones >= 0); "
-                               "model: the expression of largest weight",
-               "amplified": {"target": amplified_note(joint.target.coefficients, list(models)) is not None,
-                             "reference": amplified_note(joint.reference.coefficients, list(models)) is not None}}
+    mixture = {}
+    if fit_kind == "mixture":
+        amplified = {label: amplified_note(r.coefficients, list(models)) is not None
+                     for label, r in (("target", joint.target), ("reference", joint.reference))}
+        mixture = {"mixture_expressions": list(models), "style": None if joint.style is None else joint.style.tolist(),
+                   "coefficients": "per photo: mixture weights over mixture_expressions (sum 1, non-neutral ones "
+                                   ">= 0); model: the expression of largest weight",
+                   "amplified": amplified}
     return {
         "target_image": str(args.image), "reference_image": str(args.reference), "model_source": args.model,
         "fit": fit_kind, "pair": list(joint.pair), "pair_errors_px": joint.pair_errors, "rms_px": joint.rms,
         "identity": joint.identity.tolist(), "iterations": joint.iterations, "converged": joint.converged,
-        **(mixture if fit_kind == "mixture" else {}),
+        **mixture,
         "target": result_json(joint.target, x), "reference": result_json(joint.reference, xr),
         "flows": {"expression_flow": "expression_flow.flo: reference_model.ply - target_model.ply seen by the "
                                      "target camera, displacement on the target image (facegeo.flow.expression_flow)",
