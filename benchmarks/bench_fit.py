@@ -32,9 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.camera import WeakPerspective, framing_camera  # noqa: E402
 from facegeo.corpus import MODEL_COMPONENTS  # noqa: E402
-from facegeo.fit import fit_joint, fit_joint_tensor, fit_single  # noqa: E402
-from facegeo.fit.joint import fit_joint_mixture  # noqa: E402
-from facegeo.fit.single import landmark_rows, match_jaw  # noqa: E402
+from facegeo.fit import fit_joint, fit_joint_mixture, fit_joint_tensor, fit_single  # noqa: E402
+from facegeo.fit._solver import landmark_rows  # noqa: E402
+from facegeo.fit.contour import match_jaw  # noqa: E402
 from facegeo.models import build_expression_models, build_tensor  # noqa: E402
 
 

@@ -2,13 +2,13 @@
 
     python benchmarks/bound_flow_oracle.py [--test 32] [--kinds mixed pure] [--noise 1] [--jobs N]
 
-On the test scenes of ``benchmarks/eval_fit.py`` (seeds 1000+k, :func:`facegeo.fit.evaluate.make_scene`)
+On the test scenes of ``benchmarks/eval_fit.py`` (seeds 1000+k, :func:`facegeo.testing.fitscenes.make_scene`)
 each photo is fitted with everything but the expression known: the true identity
 (:func:`facegeo.synth.sample_identity`), the true camera, and the generator
 (:func:`facegeo.synth.face_mesh`) as the shape model. Only the 15 expression controls (bounded to
 the generator's [0, 1.5]) are found, by least squares (scipy, trust region reflective) on the 51
 inner landmarks with the same Gaussian noise as the benchmark. The flow between the two fitted
-meshes is scored like the fits (:func:`facegeo.fit.evaluate.score`'s flow fraction).
+meshes is scored like the fits (:func:`facegeo.testing.fitscenes.score`'s flow fraction).
 
 With exact landmarks this oracle recovers the flow exactly (the true controls fit); with noise
 its error is what the noise alone costs a model that is right in every other respect (a least
@@ -16,7 +16,7 @@ squares fit, no prior): a reference for the fits' figures, not a strict lower bo
 the controls could do better). About 5 s per photo (finite-difference Jacobian of the generator).
 
 ``--family expressions`` narrows the unknowns to the very family the scenes are drawn from
-(:func:`facegeo.fit.evaluate.make_scene`): the controls are ``sum_i w_i C_i`` over the 7
+(:func:`facegeo.testing.fitscenes.make_scene`): the controls are ``sum_i w_i C_i`` over the 7
 non-neutral corpus expressions' control vectors ``C_i``, ``w_i in [0, 1]``, and for mixed scenes
 ``sum w = 1`` (a residual row of weight 100). A mixed scene's weights are uniform (Dirichlet(1))
 on that simplex, so this least-squares fit is the maximum a-posteriori estimate under the scenes'
@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.fileio import write_report  # noqa: E402
-from facegeo.fit.evaluate import KINDS, make_scene, noisy_landmarks, summarise  # noqa: E402
+from facegeo.testing.fitscenes import KINDS, make_scene, noisy_landmarks, summarise  # noqa: E402
 
 GOAL = 0.20
 _CTX: dict = {}

@@ -6,7 +6,7 @@
 
 Models: per-expression PCA models (``Corpus.expression_models``: ``--components`` per expression) and
 the tensor, built from the committed corpus. Scenes
-(:mod:`facegeo.fit.evaluate`): identities the corpus does not contain, two photos each at
+(:mod:`facegeo.testing.fitscenes`): identities the corpus does not contain, two photos each at
 512 x 512 (yaw within +-30, pitch within +-10 deg), of two kinds reported apart: ``pure`` (two
 corpus expressions) and ``mixed`` (random convex mixtures of two or three corpus expressions'
 control weights). Validation scenes use seeds 3000+k, test scenes 1000+k, for both kinds.
@@ -48,7 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.corpus import MODEL_COMPONENTS  # noqa: E402
 from facegeo.fileio import write_report  # noqa: E402
-from facegeo.fit.evaluate import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402,E501
+from facegeo.testing.fitscenes import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402,E501
 from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS  # noqa: E402
 
 NOISE = (0.0, 1.0, 2.0)
@@ -174,7 +174,7 @@ def restrict(candidates: list[dict], fixed: dict) -> list[dict]:
 
 
 def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
-    """``(table, scenes)``: (sigma, kind, method) -> :func:`~facegeo.fit.evaluate.summarise` over the test scenes of that
+    """``(table, scenes)``: (sigma, kind, method) -> :func:`~facegeo.testing.fitscenes.summarise` over the test scenes of that
     kind, and (sigma, method) -> the per-scene metrics (in the order of ``test``)."""
     table, per_scene = {}, {}
     for sigma in NOISE:

@@ -3,18 +3,18 @@
     python benchmarks/fit_in_sample.py [--test 32] [--kinds mixed pure] [--noise 0 1] [--jobs N]
 
 On the test scenes of ``benchmarks/eval_fit.py`` (seeds 1000+k) the mixture joint fit
-(:func:`facegeo.fit.joint.fit_joint_mixture`, its default priors and weights) runs twice per
+(:func:`facegeo.fit.fit_joint_mixture`, its default priors and weights) runs twice per
 scene: with the per-expression models of the committed corpus (``Corpus.expression_models()``,
 the person unseen), and with models from the corpus plus the scene's own identity, its 8 corpus
 expressions rendered by the generator, every identity a subject (no principal-subject
 reduction, so the model holds the person exactly: one of I + 1 training subjects). Both are
-scored like the benchmark (flow EPE / true flow magnitude, :func:`facegeo.fit.evaluate.score`).
+scored like the benchmark (flow EPE / true flow magnitude, :func:`facegeo.testing.fitscenes.score`).
 
 The unseen fit is then taken apart, each photo's mesh rebuilt as a linear mixture with one
 ingredient swapped for the truth (cameras: the fitted ones unless said):
 
 - *true weights, model deformations*: the scene's true expression weights with the fitted
-  identity and style (:func:`facegeo.fit.joint.mixture_vertices`);
+  identity and style (:func:`facegeo.fit.mixture_vertices`);
 - *fitted weights, own deformations*: the fitted weights applied to the person's own 8 corpus
   expressions (``sum_e a_e own_e``);
 - *true weights, own deformations*: both true (what a linear mixture model of this person
@@ -45,7 +45,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.fileio import write_report  # noqa: E402
-from facegeo.fit.evaluate import KINDS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402
+from facegeo.testing.fitscenes import KINDS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402
 
 GOAL = 0.20
 _CTX: dict = {}
@@ -84,7 +84,7 @@ def fit_both(job) -> dict:
     """Scores of one scene at one noise level, one per entry of :data:`VARIANTS`."""
     from dataclasses import replace
 
-    from facegeo.fit.joint import fit_joint_mixture, mixture_vertices
+    from facegeo.fit import fit_joint_mixture, mixture_vertices
 
     seed, kind, sigma = job
     corpus = _CTX["corpus"]

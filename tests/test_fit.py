@@ -9,7 +9,8 @@ from facegeo.errors import InputError, ShapeError, UnknownNameError
 from facegeo.fit import (affine_to_weak_perspective, estimate_affine, estimate_camera, fit_joint, fit_joint_tensor,
                          fit_single, refine_camera)
 from facegeo.fit.joint import joint_energy, solve_identity
-from facegeo.fit.single import landmark_rows, match_jaw, normal_equations
+from facegeo.fit._solver import landmark_rows, normal_equations
+from facegeo.fit.contour import match_jaw
 from facegeo.landmarks import LandmarkDefinition, landmark_weights
 from facegeo.models import PCAModel, build_expression_models, build_tensor
 
@@ -323,8 +324,9 @@ def test_cli_single_and_joint(tmp_path):
         save_png(tmp_path / f"{name}.png", np.full((512, 512, 3), 90, np.uint8))
         write_landmarks(tmp_path / f"{name}.pts", _landmarks(v, cam))
     out = tmp_path / "single"
+    # exact landmarks of a toy model: a weak prior (the library default is tuned for the corpus models)
     assert main(["fit", str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.pts"), "--model", str(model),
-                 "-o", str(out)]) == 0
+                 "-o", str(out), "--prior", "0.5"]) == 0
     data = json.loads((out / "fit.json").read_text())
     assert data["model"] == "open" and len(data["residuals_px"]) == 68 and data["rms_px"] < 0.5
     assert abs(data["camera"]["yaw_deg"] - 20) < 0.5

@@ -70,7 +70,7 @@ def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
     assert meta["flows"]["unknown_value"] == UNKNOWN_FLOW
 
     # expression flow: against the true one (true shapes, true target camera) inside the landmark hull
-    from facegeo.fit.evaluate import hull_mask
+    from facegeo.testing.fitscenes import hull_mask
 
     ef = read_flo(out / "expression_flow.flo")
     assert ef.shape == (SIZE, SIZE, 2)

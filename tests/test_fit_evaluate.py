@@ -1,9 +1,9 @@
-"""The summary of ground-truth scores (facegeo.fit.evaluate.summarise) that the fit benchmarks print."""
+"""The summary of ground-truth scores (facegeo.testing.fitscenes.summarise) that the fit benchmarks print."""
 
 import pytest
 
 from facegeo.errors import InputError
-from facegeo.fit.evaluate import summarise
+from facegeo.testing.fitscenes import summarise
 
 
 def test_summary_views_of_the_flow_error():
@@ -23,7 +23,7 @@ def test_summary_views_of_the_flow_error():
 
 def test_scene_views_carry_their_true_expression_weights():
     from facegeo.corpus import Corpus
-    from facegeo.fit.evaluate import make_scene
+    from facegeo.testing.fitscenes import make_scene
     from facegeo.synth import EXPRESSION_CONTROLS, face_mesh, sample_identity
 
     corpus = Corpus.load()

@@ -6,7 +6,9 @@ from scipy.optimize import approx_fprime
 
 from facegeo.camera import WeakPerspective
 from facegeo.errors import InputError, ShapeError, UnknownNameError
-from facegeo.fit.joint import _RIDGE, _coefficient_map, fit_joint_mixture, mixture_vertices
+from facegeo.fit.joint import _RIDGE
+from facegeo.fit.joint import coefficient_map as _coefficient_map
+from facegeo.fit.mixture import fit_joint_mixture, mixture_vertices
 
 from facegeo.landmarks import MOUTH2_WEIGHTS
 from facegeo.models import build_expression_models
@@ -56,7 +58,7 @@ def test_gradient_zero_at_the_solution(sparsity):
                           sparsity=sparsity)
     mdl = list(EXPR.values())
     n_g = mdl[0].training.shape[0]
-    from facegeo.fit.single import check_weights
+    from facegeo.fit._solver import check_weights
 
     wts = check_weights(None)
 
@@ -138,7 +140,7 @@ def test_gradient_zero_at_the_solution_with_style():
                           sparsity=0.0, weights=MOUTH2_WEIGHTS)
     mdl = list(STYLE_EXPR.values())
     n_g = mdl[0].training.shape[0]
-    from facegeo.fit.single import check_weights
+    from facegeo.fit._solver import check_weights
 
     wts = check_weights(MOUTH2_WEIGHTS)          # the weights of the fit above
 

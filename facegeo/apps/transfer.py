@@ -17,11 +17,12 @@ compositing on the unwarped target).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import InputError
+from ..fit.joint import joint_fit_pruned  # noqa: F401  (moved to facegeo.fit.joint; in __all__ here)
 from ..validate import check_array
 
 __all__ = ["MODES", "TransferResult", "transfer", "selection_mask", "joint_fit_pruned", "expression_map"]
@@ -81,33 +82,6 @@ def selection_mask(part, landmarks, size) -> np.ndarray:
             raise InputError("the selection mask is empty")
         return arr.astype(bool)
     raise InputError(f"part: expected a part name, an (x, y) click or a {tuple(size)} mask, got shape {arr.shape}")
-
-
-def joint_fit_pruned(landmarks_target, landmarks_reference, models, definition, *, prior: float = 0.5,
-                     candidates: int | None = 3):
-    """Joint fit (Algorithm 7) searching the expression pairs among each photo's best single fits.
-
-    Each photo is fitted alone with every expression model; the joint fit then tries the
-    ``candidates`` x ``candidates`` pairs of the lowest-error models (all pairs if None) and keeps
-    the pair of lowest joint error. ``pair_errors`` of the result lists every pair tried.
-    """
-    from ..fit.joint import fit_joint
-    from ..fit.single import fit_single
-
-    if candidates is None or candidates >= len(models):
-        return fit_joint(landmarks_target, landmarks_reference, models, definition, prior=prior)
-    best = []
-    for lm in (landmarks_target, landmarks_reference):
-        errors = fit_single(lm, models, definition, prior=prior).model_errors
-        best.append(sorted(errors, key=errors.get)[: max(1, int(candidates))])
-    result, tried = None, {}
-    for et in best[0]:
-        for er in best[1]:
-            r = fit_joint(landmarks_target, landmarks_reference, models, definition, prior=prior, pairs=(et, er))
-            tried.update(r.pair_errors)
-            if result is None or r.rms < result.rms:
-                result = r
-    return replace(result, pair_errors=tried)
 
 
 def _map_method(backend: str) -> str:
@@ -226,7 +200,7 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
         lap("alignment_2d")
     else:
         if fit is None and fit_method == "mixture":
-            from ..fit.joint import fit_joint_mixture
+            from ..fit import fit_joint_mixture
 
             fit = fit_joint_mixture(lt, lr, models, definition)
         elif fit is None and fit_method == "joint":

@@ -104,7 +104,7 @@ def run(args) -> int:
         print(f"[transfer] joint fit ({args.fit}): expressions {res.fit.target.model_name} -> "
               f"{res.fit.reference.model_name}, landmark RMS {res.fit.rms:.2f} px", file=sys.stderr)
         if args.fit == "mixture":
-            from ..fit.joint import amplified_note
+            from ..fit import amplified_note
 
             for label, r in (("target", res.fit.target), ("reference", res.fit.reference)):
                 note = amplified_note(r.coefficients, list(models))

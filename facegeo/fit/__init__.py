@@ -2,13 +2,28 @@
 
 Single image: :func:`fit_single` (thesis Algorithm 6, model selection over per-expression
 models). Two photos of one person: :func:`fit_joint` (Algorithm 7, shared identity over the
-training subjects), :func:`fit_joint_tensor` (3-mode tensor model, continuous expressions) and
+training subjects; :func:`joint_fit_pruned` searches only the pairs of each photo's best single
+fits), :func:`fit_joint_tensor` (3-mode tensor model, continuous expressions) and
 :func:`fit_joint_mixture` (a convex mixture of the per-expression models per photo, shared identity).
+
+One module per step (as eos's ``include/eos/fitting``): :mod:`~facegeo.fit.cameras` (affine and
+weak-perspective cameras), :mod:`~facegeo.fit.contour` (jaw correspondences),
+:mod:`~facegeo.fit._solver` (rows, per-photo state, Levenberg-Marquardt, alternation, normal
+equations), :mod:`~facegeo.fit.single`, :mod:`~facegeo.fit.joint`, :mod:`~facegeo.fit.tensor`,
+:mod:`~facegeo.fit.mixture`; the tuned priors and landmark weights of every fit live in
+:mod:`~facegeo.fit.defaults`.
 """
 
 from .cameras import affine_to_weak_perspective, estimate_affine, estimate_camera, refine_camera
-from .joint import JointFitResult, fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor, mixture_vertices
-from .single import FitResult, fit_single
+from .contour import CONTOUR_MODES
+from .defaults import TUNED, fit_defaults
+from .joint import fit_joint, joint_fit_pruned
+from .mixture import AMPLIFIED, amplified_note, fit_joint_mixture, mixture_vertices
+from .results import FitResult, JointFitResult
+from .single import fit_single
+from .tensor import fit_joint_tensor, fit_tensor
 
-__all__ = ["FitResult", "fit_single", "JointFitResult", "fit_joint", "fit_joint_tensor", "fit_joint_mixture", "fit_tensor",
-           "mixture_vertices", "estimate_affine", "affine_to_weak_perspective", "estimate_camera", "refine_camera"]
+__all__ = ["FitResult", "fit_single", "JointFitResult", "fit_joint", "joint_fit_pruned", "fit_joint_tensor",
+           "fit_joint_mixture", "fit_tensor", "mixture_vertices", "amplified_note", "AMPLIFIED", "CONTOUR_MODES",
+           "TUNED", "fit_defaults", "estimate_affine", "affine_to_weak_perspective", "estimate_camera",
+           "refine_camera"]

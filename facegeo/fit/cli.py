@@ -45,7 +45,7 @@ def register(parser) -> None:
                         help="jaw-landmark matching rule (default: closest; hull is the thesis rule)")
     parser.add_argument("--fit", default="mixture", choices=["mixture", "joint"],
                         help="with --joint and per-expression models: mixture = each photo a convex mixture of "
-                             "the expression models, one identity (default, facegeo.fit.joint.fit_joint_mixture); "
+                             "the expression models, one identity (default, facegeo.fit.fit_joint_mixture); "
                              "joint = the thesis's search over expression pairs (Algorithm 7)")
     parser.add_argument("--prior", type=float, default=None,
                         help="shape prior weight, mm^2 (default: the fit's own, chosen by benchmarks/eval_fit.py)")
@@ -194,8 +194,7 @@ def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
 def run(args) -> int:
     from ..landmarks.detect import load_image
     from ..models import PCAModel, TensorModel
-    from .joint import amplified_note, fit_joint, fit_joint_mixture, fit_joint_tensor, fit_tensor
-    from .single import fit_single
+    from . import amplified_note, fit_joint, fit_joint_mixture, fit_joint_tensor, fit_single, fit_tensor
 
     if args.joint and not args.reference:
         raise InputError("--joint needs a REFERENCE photo")

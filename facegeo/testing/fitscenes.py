@@ -1,4 +1,4 @@
-"""Ground-truth evaluation of the fits on synthetic scenes (shared by the benchmark and the render test).
+"""Ground-truth evaluation of the fits on synthetic scenes (the harness of the fit benchmarks, render test and tests).
 
 A :class:`Scene` is one identity from :func:`facegeo.synth.sample_identity` (``seed``) seen in
 two photos (target, reference) at two poses (yaw within +-``max_yaw``, pitch within
@@ -13,7 +13,7 @@ restricted to the pixels inside the hull of the target's landmarks. Kinds:
 Methods (:data:`METHODS`): ``"single"`` (two independent :func:`~facegeo.fit.fit_single` with
 model selection, the thesis's baseline), ``"joint"`` (:func:`~facegeo.fit.fit_joint`, every
 expression pair), ``"tensor"`` (:func:`~facegeo.fit.fit_joint_tensor`), ``"mixture"``
-(:func:`~facegeo.fit.joint.fit_joint_mixture`: each photo a convex mixture of the per-expression
+(:func:`~facegeo.fit.fit_joint_mixture`: each photo a convex mixture of the per-expression
 models, one shared identity). Metrics per scene
 (:func:`score`): pose error (deg, largest of the yaw / pitch / roll errors, mean over the two
 photos), mesh error (mm, RMS vertex distance after a similarity alignment, mean over the two
@@ -28,12 +28,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError, UnknownNameError
+from ..fit.defaults import fit_defaults
 
-__all__ = ["View", "Scene", "KINDS", "METHODS", "make_scene", "noisy_landmarks", "fit_scene", "score",
+__all__ = ["View", "Scene", "KINDS", "METHODS", "TUNED_PRIORS", "make_scene", "noisy_landmarks", "fit_scene", "score",
            "summarise", "similarity_rms", "pose_error", "hull_mask"]
 
 KINDS = ("pure", "mixed")
 METHODS = ("single", "joint", "tensor", "mixture")
+TUNED_PRIORS = {m: fit_defaults(m, "corpus") for m in METHODS}
+"""method -> the corpus family's tuned keywords of its fit (:mod:`facegeo.fit.defaults`)."""
 
 
 @dataclass(frozen=True)
@@ -154,16 +157,19 @@ def noisy_landmarks(scene: Scene, sigma: float) -> tuple[np.ndarray, np.ndarray]
 
 
 def fit_scene(method: str, landmarks_target, landmarks_reference, models: dict, tensor, definition,
-              priors: dict):
+              priors: dict | None = None):
     """``(target FitResult, reference FitResult)`` of one method.
 
     ``priors``: ``{"prior": w}`` for single / joint, ``{"prior_identity": a, "prior_expression": b}``
     for the tensor, ``{"prior": w, "prior_mixture": m, "prior_style": s or None, "sparsity": l}``
     for the mixture; any of them may add ``"weights"`` (per-landmark weights, as
-    :func:`~facegeo.fit.fit_single`).
+    :func:`~facegeo.fit.fit_single`). ``None``: the method's tuned values for the corpus models
+    (:data:`TUNED_PRIORS`).
     """
-    from . import fit_joint, fit_joint_tensor, fit_single
-    from .joint import fit_joint_mixture
+    from ..fit import fit_joint, fit_joint_mixture, fit_joint_tensor, fit_single
+
+    if priors is None:
+        priors = TUNED_PRIORS[method] if method in TUNED_PRIORS else {}
 
     if method == "single":
         return (fit_single(landmarks_target, models, definition, **priors),

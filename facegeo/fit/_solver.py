@@ -1,0 +1,493 @@
+"""The fitting engine shared by every fit: landmark rows, per-photo state, Levenberg-Marquardt over
+cameras and coefficients, the thesis's alternation, normal equations.
+
+Energy (coefficients ``theta``; for a PCA model the standard-normal coefficients ``c``)::
+
+    E(cameras, theta) = 1/2 sum_p sum_k w_k |P_p(X_pk(theta)) - x_pk|^2 / s_p^2 + 1/2 |R theta - r|^2
+
+with ``P_p`` photo ``p``'s weak-perspective projection to pixels, ``s_p`` its scale (held at its
+value at the start of each solve, so the data term is in model millimetres and a prior in mm^2
+does not depend on the image resolution) and the prior given as rows ``R`` and right-hand side
+``r``. A fit describes its model per photo by ``linear[p]``: ``(mean_c (q, 3), jac_c (q, 3, d))``
+for a model linear in ``theta`` (``X = mean_c + jac_c theta`` at the candidate rows), or a
+callable ``f(theta, rows) -> (X (r, 3), dX/dtheta (r, 3, d))``. Only the landmark and
+contour-candidate rows of the model (:class:`LandmarkRows`) are touched inside the loop.
+
+Solvers (``method=`` of :func:`alternate`):
+
+- ``"lm"``: a first Levenberg-Marquardt solve (:func:`lm_solve`) of cameras (rotation, scale, 2D
+  translation) and coefficients together on the inner landmarks, from the closed-form affine
+  camera of the mean shape; then the same with all landmarks, re-matching the jaw
+  (:mod:`facegeo.fit.contour`) after every accepted step, until the correspondences stop
+  changing (a return to an earlier correspondence ends it too).
+- ``"alternate"``: the thesis's alternation (camera by LM, jaw matching, closed-form
+  coefficients from :func:`normal_equations`); it converges slowly because camera scale/pose and
+  shape trade off.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+
+import numpy as np
+
+from ..camera import WeakPerspective
+from ..errors import InputError, UnknownNameError
+from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition, landmark_weights
+from ..validate import check_array
+from .cameras import camera_from_params, camera_params, estimate_camera, refine_camera, rotation_and_derivatives
+from .contour import check_contour, match_jaw
+from .results import FitResult
+
+__all__ = ["LandmarkRows", "landmark_rows", "check_landmarks", "check_weights", "Photo", "normal_equations",
+           "linear_shape", "solve_spd", "finish", "camera_matrix", "lm_solve", "solve_inner_first", "alternate"]
+
+_FLIP2 = np.array([1.0, -1.0])
+_RTOL = 1e-6     # LM stops when the cost drops by less than this fraction
+_XTOL = 1e-8     # or the step is this small relative to the parameters
+_MU_MAX = 1e12   # LM gives up raising the damping beyond this
+
+
+# ----------------------------------------------------------------------------- rows and inputs
+
+class LandmarkRows:
+    """The small vertex set the fit works on: inner landmark vertices + jaw candidates.
+
+    ``cand`` (q,) vertex ids; ``inner`` (51,) rows of ``cand``; ``contour_pad`` (17, kmax)
+    rows (ragged lists padded with their last entry); ``contour_all`` rows of every candidate;
+    ``frontal`` (68,) the rows of a frontal start (first candidate per jaw landmark);
+    ``xyz`` (3q,) rows of a flattened shape.
+    """
+
+    def __init__(self, definition: LandmarkDefinition):
+        if not isinstance(definition, LandmarkDefinition):
+            raise InputError(f"definition: expected a LandmarkDefinition, got {type(definition).__name__}")
+        self.definition = definition
+        self.cand = np.unique(np.concatenate([definition.inner, *definition.contour]))
+        pos = {int(v): i for i, v in enumerate(self.cand)}
+        self.inner = np.array([pos[int(v)] for v in definition.inner])
+        lists = [np.array([pos[int(v)] for v in c]) for c in definition.contour]
+        kmax = max(len(c) for c in lists)
+        self.contour_pad = np.stack([np.concatenate([c, np.full(kmax - len(c), c[-1])]) for c in lists])
+        self.contour_all = np.unique(self.contour_pad)
+        self.frontal = np.concatenate([[c[0] for c in lists], self.inner])
+        self.xyz = (3 * self.cand[:, None] + np.arange(3)).ravel()
+
+    def check_vertices(self, n_vertices: int):
+        if self.cand.max() >= n_vertices:
+            raise InputError(f"landmark definition uses vertex {self.cand.max()}, model has {n_vertices}")
+
+
+_ROWS_CACHE: dict[int, tuple] = {}
+
+
+def landmark_rows(definition: LandmarkDefinition) -> LandmarkRows:
+    """Cached :class:`LandmarkRows` of a definition."""
+    hit = _ROWS_CACHE.get(id(definition))
+    if hit is not None and hit[0]() is definition:
+        return hit[1]
+    rows = LandmarkRows(definition)
+    _ROWS_CACHE[id(definition)] = (weakref.ref(definition), rows)
+    return rows
+
+
+def check_landmarks(name: str, landmarks) -> np.ndarray:
+    return check_array(name, landmarks, (N_LANDMARKS, 2))
+
+
+def check_weights(weights) -> np.ndarray:
+    """``(68,)`` per-landmark weights from ``None`` (the thesis's), a group -> weight dict or an array."""
+    if weights is None:
+        return landmark_weights()
+    if isinstance(weights, dict):
+        return landmark_weights(weights)
+    w = check_array("weights", weights, (N_LANDMARKS,))
+    if np.any(w < 0):
+        raise InputError("weights: expected non-negative values")
+    return w
+
+
+# ----------------------------------------------------------------------------- one photo
+
+class Photo:
+    """Per-image state of a fit: landmarks ``x`` (68, 2) px, weights ``w`` (68,), camera, and ``sel``
+    (68,) the row of ``rows.cand`` each landmark sits on (jaw rows from :func:`match_jaw`)."""
+
+    def __init__(self, landmarks, weights, rows: LandmarkRows, contour: str, refine: bool):
+        self.x = landmarks
+        self.w = weights
+        self.rows = rows
+        self.contour = check_contour(contour)
+        self.refine = refine
+        self.sel = rows.frontal.copy()             # (68,) rows of cand per landmark
+        self.seen: set = set()
+        self.camera: WeakPerspective | None = None
+
+    def update(self, shape_c: np.ndarray) -> bool:
+        """Camera for the current ``(q, 3)`` candidate shape, then jaw matching; True if the jaw changed."""
+        pts = shape_c[self.sel]
+        if self.camera is None:                    # first pass: inner landmarks, closed form
+            w = self.w.copy()
+            w[:N_JAW] = 0.0
+            self.camera = estimate_camera(self.x, pts, w, refine=False)
+        elif self.refine:
+            self.camera = refine_camera(self.x, pts, self.camera, self.w)
+        else:
+            self.camera = estimate_camera(self.x, pts, self.w, refine=False)
+        return self.rematch(shape_c)
+
+    def rematch(self, shape_c: np.ndarray, matrix: np.ndarray | None = None) -> bool:
+        """Jaw matching for the current camera; True if it changed to a correspondence not seen before.
+
+        ``matrix``: the ``(2, 4)`` camera to project with (default the photo's camera). A jaw
+        point keeps its vertex unless the new one is strictly better; returning to an earlier
+        correspondence (a cycle) keeps the current one and counts as no change, so the outer
+        loop ends.
+        """
+        m = self.camera.matrix if matrix is None else matrix
+        proj = shape_c @ m[:2, :3].T + m[:2, 3]
+        jaw = match_jaw(proj, self.x, self.rows, self.contour, previous=self.sel[:N_JAW])
+        if not np.any(jaw != self.sel[:N_JAW]):
+            return False
+        key = jaw.tobytes()
+        if key in self.seen:
+            return False
+        self.seen.add(key)
+        self.sel[:N_JAW] = jaw
+        return True
+
+    def project(self, shape_c: np.ndarray) -> np.ndarray:
+        m = self.camera.matrix
+        return shape_c @ m[:2, :3].T + m[:2, 3]
+
+    def normal_equations(self, mean_c: np.ndarray, jac_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`normal_equations` at this photo's camera and correspondences (``(q, ...)`` inputs)."""
+        return normal_equations(self.camera, self.x, self.w, mean_c[self.sel], jac_c[self.sel])
+
+    def residuals(self, shape_c: np.ndarray) -> np.ndarray:
+        """(68,) px distances of the projected landmark vertices of ``shape_c`` (q, 3) to the landmarks."""
+        return np.linalg.norm(self.project(shape_c)[self.sel] - self.x, axis=1)
+
+
+# ----------------------------------------------------------------------------- linear algebra
+
+def normal_equations(camera: WeakPerspective, landmarks, weights, mean_sel, jac_sel):
+    """Data-term normal equations ``(H (d, d), g (d,))`` for ``X_k = mean_sel[k] + jac_sel[k] @ theta``.
+
+    With ``P`` the camera's ``(2, 3)`` linear part divided by its scale ``s`` and ``t`` its
+    translation, ``A_k = P jac_k`` and ``b_k = (x_k - t) / s - P mean_k`` (mm):
+    ``H = sum_k w_k A_k^T A_k``, ``g = sum_k w_k A_k^T b_k``; the minimiser of
+    ``1/2 sum_k w_k |project(X_k) - x_k|^2 / s^2 + prior terms`` solves ``(H + H_prior) theta = g + g_prior``.
+
+    Parameters
+    ----------
+    landmarks : (K, 2) px; weights : (K,); mean_sel : (K, 3) mm; jac_sel : (K, 3, d) mm
+    """
+    m = camera.matrix[:2, :3] / camera.scale
+    a = np.einsum("ij,kjd->kid", m, jac_sel)
+    b = (landmarks - camera.matrix[:2, 3]) / camera.scale - mean_sel @ m.T
+    aw = a * np.asarray(weights)[:, None, None]
+    return np.einsum("kid,kie->de", aw, a), np.einsum("kid,ki->d", aw, b)
+
+
+def linear_shape(mean_c: np.ndarray, jac_c: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """``mean_c + jac_c @ theta``, ``(q, 3)`` from ``(q, 3)``, ``(q, 3, d)``, ``(d,)`` (as one 2-D
+    matrix-vector product: several times faster than numpy's batched 3-D ``@`` at these sizes)."""
+    return mean_c + (jac_c.reshape(-1, jac_c.shape[-1]) @ theta).reshape(mean_c.shape)
+
+
+def solve_spd(h: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Solve ``h x = g`` for a symmetric positive semi-definite ``h`` (tiny ridge if singular)."""
+    try:
+        return np.linalg.solve(h, g)
+    except np.linalg.LinAlgError:
+        eps = 1e-10 * max(float(np.trace(h)) / len(h), 1e-12)
+        return np.linalg.solve(h + eps * np.eye(len(h)), g)
+
+
+def _posv(a, b, overwrite_a=False):
+    """LAPACK ``dposv`` (Cholesky solve of a symmetric positive definite system): ``(c, x, info)``."""
+    from scipy.linalg import lapack
+
+    return lapack.dposv(a, b, overwrite_a=overwrite_a)
+
+
+def finish(photo: Photo, vertices: np.ndarray, coefficients, name: str, iterations: int,
+           converged: bool, model_errors=None) -> FitResult:
+    """Build a FitResult from a photo's final state and the full ``(n, 3)`` mesh."""
+    rows = photo.rows
+    shape_c = vertices[rows.cand]
+    res = photo.residuals(shape_c)
+    vimg = photo.camera.project(vertices)
+    return FitResult(photo.camera, np.asarray(coefficients, dtype=np.float64), name, vertices, vimg,
+                     rows.cand[photo.sel].astype(np.int64), res, float(np.sqrt(np.mean(res ** 2))),
+                     int(iterations), bool(converged), dict(model_errors or {}))
+
+
+def camera_matrix(cp) -> np.ndarray:
+    """``(2, 4)`` affine camera of the parameters ``(yaw, pitch, roll, log scale, tx, ty)``
+    (:func:`facegeo.fit.cameras.camera_params`), as ``WeakPerspective.matrix[:2]``.
+
+    Written out element by element: it sits in the innermost loop of :func:`lm_solve`.
+    """
+    cy, sy, c_p, s_p, cr, sr = (math.cos(cp[0]), math.sin(cp[0]), math.cos(cp[1]), math.sin(cp[1]),
+                                math.cos(cp[2]), math.sin(cp[2]))
+    s = math.exp(cp[3])
+    # rows 0 and 1 of Rz Rx Ry, the second negated (image y down)
+    return np.array([[s * (cr * cy - sr * s_p * sy), -s * sr * c_p, s * (cr * sy + sr * s_p * cy), cp[4]],
+                     [-s * (sr * cy + cr * s_p * sy), -s * cr * c_p, -s * (sr * sy - cr * s_p * cy), cp[5]]])
+
+
+# ----------------------------------------------------------------------------- Levenberg-Marquardt
+
+class _LMProblem:
+    """Residuals, normal equations and jaw re-matching of :func:`lm_solve` over the parameter vector
+    ``p = [camera_1 (6), ..., camera_P (6), theta (d)]``.
+
+    The cameras' translations are solved for as the image position of each photo's landmark
+    centroid (at the start), not of the model origin: a pitch about the origin (near the ears)
+    moves the face almost like a vertical shift, a near-degenerate pair that makes the solve
+    creep along a valley. Points relative to the centroid decouple them; the optimum is the same.
+    """
+
+    def __init__(self, photos: list, linear: list, prior_rows, prior_rhs, theta0: np.ndarray):
+        self.photos, self.linear = photos, linear
+        n_p = len(photos)
+        self.npar = 6 * n_p + len(theta0)
+        self.theta = slice(6 * n_p, self.npar)
+        # per-photo residual weights sqrt(w) / s as (k, 2), the scale held at its value at the start
+        self.sws = [np.repeat(np.sqrt(ph.w) / ph.camera.scale, 2).reshape(-1, 2) for ph in photos]
+        self.offsets = np.concatenate([[0], np.cumsum([len(ph.x) for ph in photos])]) * 2
+        n_data = int(self.offsets[-1])
+        self.every = np.arange(len(photos[0].rows.cand)) if photos else None
+        # the prior enters through its normal equations (the same J^T J and J^T r as its rows would give)
+        self.prior_rows = np.asarray(prior_rows, dtype=np.float64)
+        self.prior_rhs = np.asarray(prior_rhs, dtype=np.float64)
+        self.hp = self.prior_rows.T @ self.prior_rows
+        self.gp = self.prior_rows.T @ self.prior_rhs
+        self.jac = np.zeros((n_data, self.npar))     # data rows; every photo fills only its own blocks
+        self.r = np.empty(n_data)
+        self.cache: dict = {}
+        th0 = np.asarray(theta0, dtype=np.float64)
+        self.centres = [self._raw_model_at(i, th0, ph.sel)[0].mean(0) for i, ph in enumerate(photos)]
+
+    def _raw_model_at(self, i, th, rows):
+        lin = self.linear[i]
+        if callable(lin):
+            return lin(th, self.every if rows is None else rows)
+        key = (i, None if rows is None else rows.tobytes())   # None: every candidate (jaw re-matching)
+        hit = self.cache.get(key)
+        if hit is None:
+            mean, jx = (lin[0], lin[1]) if rows is None else (lin[0][rows], lin[1][rows])
+            jx = np.ascontiguousarray(jx)
+            hit = self.cache[key] = (mean, jx, jx.reshape(-1, jx.shape[2]))   # 2-D: faster matrix-vector
+        return hit[0] + (hit[2] @ th).reshape(hit[0].shape), hit[1]
+
+    def model_at(self, i, th, rows):
+        """Photo ``i``'s model points at ``rows`` (None: every candidate) relative to its centroid, and dX/dtheta."""
+        X, jx = self._raw_model_at(i, th, rows)
+        return X - self.centres[i], jx
+
+    def start(self, theta0) -> np.ndarray:
+        """The parameter vector of the photos' cameras (translation of the centroid) and ``theta0``."""
+        p = np.concatenate([*(camera_params(ph.camera) for ph in self.photos), theta0])
+        for i in range(len(self.photos)):
+            p[6 * i + 4:6 * i + 6] += camera_matrix(p[6 * i:6 * i + 6])[:, :3] @ self.centres[i]
+        return p
+
+    def cost(self, p) -> float:
+        """Data residuals (into ``self.r``) and the total cost at ``p``."""
+        th = p[self.theta]
+        for i, ph in enumerate(self.photos):
+            X, _ = self.model_at(i, th, ph.sel)
+            m = camera_matrix(p[6 * i:6 * i + 6])
+            proj = X @ m[:, :3].T + m[:, 3]
+            self.r[self.offsets[i]:self.offsets[i + 1]] = ((proj - ph.x) * self.sws[i]).ravel()
+        rp = self.prior_rows @ th - self.prior_rhs
+        return float(self.r @ self.r + rp @ rp)
+
+    def normal(self, p):
+        """``(J^T J, J^T r)`` at ``p`` (``self.r`` must hold the residuals at ``p``)."""
+        th, tb, npar = p[self.theta], self.theta, self.npar
+        for i, ph in enumerate(self.photos):
+            cp = p[6 * i:6 * i + 6]
+            X, jx = self.model_at(i, th, ph.sel)
+            k = len(X)
+            mats = rotation_and_derivatives(cp[0], cp[1], cp[2])[:, :2, :] * (math.exp(cp[3]) * _FLIP2[:, None])
+            xm = (X @ mats.reshape(8, 3).T).reshape(k, 4, 2)   # d/dangles, and R X (= d/dlog s)
+            sw = self.sws[i]
+            blk = self.jac[self.offsets[i]:self.offsets[i + 1]].reshape(k, 2, npar)
+            blk[:, :, 6 * i:6 * i + 4] = xm.transpose(0, 2, 1) * sw[:, :, None]
+            blk[:, 0, 6 * i + 4] = sw[:, 0]
+            blk[:, 1, 6 * i + 5] = sw[:, 1]
+            blk[:, :, tb] = np.matmul(mats[3], jx) * sw[:, :, None]
+        jtj = self.jac.T @ self.jac
+        jtj[tb, tb] += self.hp
+        jtr = self.jac.T @ self.r
+        jtr[tb] += self.hp @ th - self.gp
+        return jtj, jtr
+
+    def rematch(self, p) -> bool:
+        """Every photo's jaw re-matched at ``p``; True if any changed."""
+        th = p[self.theta]
+        changed = False
+        for i, ph in enumerate(self.photos):
+            changed |= ph.rematch(self.model_at(i, th, None)[0], camera_matrix(p[6 * i:6 * i + 6]))
+        return changed
+
+    def store(self, p) -> np.ndarray:
+        """Write the cameras of ``p`` back into the photos (translation of the origin again); ``theta``."""
+        for i, ph in enumerate(self.photos):
+            cp = p[6 * i:6 * i + 6].copy()
+            cp[4:6] -= camera_matrix(cp)[:, :3] @ self.centres[i]
+            ph.camera = camera_from_params(cp)
+        return p[self.theta]
+
+
+def _damped_step(problem: _LMProblem, p, cost, mu, jtj, jtr):
+    """One accepted (or the last tried) damped Gauss-Newton step: ``(step, p + step, its cost, mu)``.
+
+    The damping ``mu`` grows tenfold while the system is not positive definite or the step does not
+    lower the cost, up to :data:`_MU_MAX`; afterwards ``problem.r`` holds the residuals at ``p + step``.
+    """
+    diag = np.maximum(np.diag(jtj), 1e-12)
+    diag_idx = np.diag_indices(len(diag))
+    while True:
+        a = jtj.copy()
+        a[diag_idx] += mu * diag
+        _, step, info = _posv(a, -jtr, overwrite_a=True)   # Cholesky: a is positive definite
+        if info != 0 or not np.all(np.isfinite(step)):
+            if mu > _MU_MAX:                                  # give up: no step
+                step = np.zeros(len(diag))
+            else:
+                mu *= 10
+                continue
+        q = p + step
+        cq = problem.cost(q)
+        if cq <= cost or mu > _MU_MAX:
+            return step, q, cq, mu
+        mu *= 10
+
+
+def _gain_damping(mu, cost, new_cost, step, jtj, jtr) -> float:
+    """Damping after an accepted step from the gain ratio (actual / predicted decrease, Nielsen's rule).
+
+    Near-degenerate directions (pitch, vertical shift and shape trade off) otherwise make
+    Gauss-Newton steps overshoot and oscillate, accepted but with little gain.
+    """
+    predicted = -float(step @ (2 * jtr + jtj @ step))
+    rho = (cost - new_cost) / predicted if predicted > 0 else 0.0
+    return max(mu * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
+
+
+def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
+             theta0: np.ndarray, *, rematch: bool = False, max_iterations: int = 100) -> np.ndarray:
+    """Levenberg-Marquardt over every photo's camera (rotation, scale, translation) and the
+    shared coefficients ``theta``.
+
+    Minimises ``sum_p sum_k w_k |P_p(X_pk) - x_pk|^2 / s_p^2 + |prior_rows theta - prior_rhs|^2``
+    with ``X_p`` from ``linear[p]`` (module docstring) at each photo's correspondences, ``s_p`` the
+    photo's camera scale at the start, held fixed (so the data term is in mm). With ``rematch``
+    the jaw correspondences are re-matched after every accepted step (:meth:`Photo.rematch`), else
+    they stay fixed. Stops when the cost drops by less than a fraction 1e-6 or the step is tiny.
+    Updates ``photo.camera`` in place and returns ``theta``.
+    """
+    problem = _LMProblem(photos, linear, prior_rows, prior_rhs, theta0)
+    p = problem.start(theta0)
+    cost = problem.cost(p)
+    mu = 1e-3
+    for _ in range(max_iterations):
+        # problem.r holds the residuals at p here: the last cost call was at p (start, accepted
+        # try, or after re-matching)
+        jtj, jtr = problem.normal(p)
+        step, q, cq, mu = _damped_step(problem, p, cost, mu, jtj, jtr)
+        if cq > cost:
+            break
+        done = (cost - cq) <= _RTOL * max(cost, 1e-30) or np.linalg.norm(step) <= _XTOL * (np.linalg.norm(p) + _XTOL)
+        mu = _gain_damping(mu, cost, cq, step, jtj, jtr)
+        p, cost = q, cq
+        if rematch and problem.rematch(p):
+            cost = problem.cost(p)
+            done = False
+        if done:
+            break
+    return problem.store(p)
+
+
+# ----------------------------------------------------------------------------- outer loops
+
+def solve_inner_first(photos: list, linear: list, prior_rows, prior_rhs, theta) -> np.ndarray:
+    """A short :func:`lm_solve` (5 iterations) on the inner landmarks alone (jaw weights 0), so the jaw
+    is then matched on a sensible shape (else a wrong first match can pull the shape onto itself and
+    stay, as in ICP). The photos keep their full weights afterwards; returns ``theta``."""
+    full_w = [ph.w for ph in photos]
+    for ph in photos:
+        ph.w = ph.w.copy()
+        ph.w[:N_JAW] = 0.0
+    theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, max_iterations=5)
+    for ph, w in zip(photos, full_w):
+        ph.w = w
+    return theta
+
+
+def _closed_form(photos: list, linear: list, hp: np.ndarray, gp: np.ndarray) -> np.ndarray:
+    """The coefficients for the photos' current cameras and correspondences (normal equations)."""
+    h, g = hp.copy(), gp.copy()
+    for ph, (m, j) in zip(photos, linear):
+        hh, gg = ph.normal_equations(m, j)
+        h += hh
+        g += gg
+    return solve_spd(h, g)
+
+
+def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
+              theta0: np.ndarray, *, max_iterations: int, tol: float, method: str):
+    """Outer loop of the linear-model fits: cameras, jaw correspondences, coefficients.
+
+    ``method="lm"``: a solve on the inner landmarks (:func:`solve_inner_first`), then passes of
+    :func:`lm_solve` with jaw re-matching after each accepted step; converged when a pass ends
+    with the correspondences unchanged. ``method="alternate"`` (thesis Algorithm 6): camera by
+    LM, jaw matching, closed-form coefficients, one after the other; converged when the
+    correspondences stop changing and no candidate vertex moves more than ``tol`` mm.
+    Returns ``(theta, iterations, converged)``.
+    """
+    if method not in ("lm", "alternate"):
+        raise UnknownNameError(f"method: unknown {method!r}; known: lm, alternate")
+    theta = np.asarray(theta0, dtype=np.float64).copy()
+    shapes = [linear_shape(m, j, theta) for m, j in linear]
+    for ph, sc in zip(photos, shapes):
+        ph.update(sc)                               # closed-form camera from the inner points + jaw
+    hp = prior_rows.T @ prior_rows
+    gp = prior_rows.T @ prior_rhs
+    converged = False
+    it = 0
+    if method == "lm":
+        theta = solve_inner_first(photos, linear, prior_rows, prior_rhs, theta)
+        shapes = [linear_shape(m, j, theta) for m, j in linear]
+        for ph, sc in zip(photos, shapes):
+            ph.rematch(sc)
+    for it in range(1, max_iterations + 1):
+        if method == "lm":
+            theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, rematch=True)
+        else:
+            if it > 1:
+                for ph, sc in zip(photos, shapes):
+                    ph.update(sc)
+            theta = _closed_form(photos, linear, hp, gp)
+        new = [linear_shape(m, j, theta) for m, j in linear]
+        step = max(float(np.max(np.abs(a - b))) for a, b in zip(new, shapes))
+        shapes = new
+        changed = False
+        if method == "lm":
+            for ph, sc in zip(photos, shapes):
+                changed |= ph.rematch(sc)
+        # lm solved exactly for these correspondences: unchanged correspondences = converged
+        if not changed and (method == "lm" or step < tol):
+            converged = True
+            break
+    if method == "alternate":
+        for ph, sc in zip(photos, shapes):
+            if ph.refine:
+                ph.camera = refine_camera(ph.x, sc[ph.sel], ph.camera, ph.w)
+    return theta, it, converged

@@ -1,0 +1,117 @@
+"""The fits' tuned priors and landmark weights, per fit and per model family: the one place they live.
+
+Every fit function of :mod:`facegeo.fit` leaves these parameters at a "tuned" default and reads
+them here when called (:func:`resolve`): a numeric prior left at ``None``, and a ``weights``,
+``prior_style`` or ``candidates`` left at :data:`TUNED` (for these ``None`` already means
+something: the thesis's weights, the mixture without a style offset, every expression pair). The render test
+``render_tests/test_fit_ground_truth.py``, the benchmarks and the command line read the same
+table, and ``benchmarks/eval_fit.py`` prints how what it chooses differs from what is stored.
+
+Fits (keys of :data:`DEFAULTS` per family):
+
+- ``"single"``: :func:`facegeo.fit.fit_single` (thesis Algorithm 6, model selection);
+- ``"joint"``: :func:`facegeo.fit.fit_joint` (Algorithm 7, shared identity, every pair);
+- ``"tensor"``: :func:`facegeo.fit.fit_tensor` / :func:`facegeo.fit.fit_joint_tensor`;
+- ``"mixture"``: :func:`facegeo.fit.fit_joint_mixture`;
+- ``"pruned"``: :func:`facegeo.fit.joint_fit_pruned` (Algorithm 7 over the pairs of each photo's
+  best single fits): never tuned by itself; its single fits use the ``"single"`` values, its
+  pair fits the ``"joint"`` ones, and it holds the number of candidates per photo.
+
+Families: ``"corpus"``, the values ``python benchmarks/eval_fit.py`` chose on its validation
+scenes (seeds 3000-3015, both kinds, 1 px landmark noise; models of the committed synthetic
+corpus); ``"sfm"``, a slot for values chosen on SFM validation scenes (issue 13): until then it
+holds the corpus values, unvalidated on the SFM.
+"""
+
+from __future__ import annotations
+
+import copy
+
+from ..errors import UnknownNameError
+from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
+
+__all__ = ["TUNED", "NONE_IS_A_VALUE", "FITS", "FAMILIES", "DEFAULTS", "fit_defaults", "resolve"]
+
+
+class _Tuned:
+    """Marker of a parameter left to :mod:`facegeo.fit.defaults` where ``None`` means something else."""
+
+    _instance = None
+
+    def __new__(cls):
+        if cls._instance is None:
+            cls._instance = super().__new__(cls)
+        return cls._instance
+
+    def __repr__(self) -> str:
+        return "TUNED"
+
+    def __reduce__(self):
+        return (_Tuned, ())
+
+
+TUNED = _Tuned()
+"""Default of ``weights`` and ``prior_style``: the value of :data:`DEFAULTS` for the fit and family."""
+
+NONE_IS_A_VALUE = ("weights", "prior_style", "candidates")
+"""Parameters for which ``None`` is a value (thesis weights, no style offset, every pair), so their default is TUNED."""
+
+FITS = ("single", "joint", "tensor", "mixture", "pruned")
+
+_CORPUS = {
+    # prior mm^2 on the standard-normal coefficients; uniform weights with the mouth at 2
+    "single": {"prior": 8.0, "weights": MOUTH2_WEIGHTS},
+    # prior mm^2 on the model coefficients of the shared identity; all landmarks weight 1
+    "joint": {"prior": 0.02, "weights": UNIFORM_WEIGHTS},
+    # weights of |(gamma - mean) / sd|^2 and |(beta - mean) / sd|^2 (dimensionless)
+    "tensor": {"prior_identity": 1.0, "prior_expression": 1.0, "weights": MOUTH2_WEIGHTS},
+    # identity, mixture-weight and style priors (mm^2) and the L1 weight on the mixture weights
+    "mixture": {"prior": 0.3, "prior_mixture": 0.1, "prior_style": 0.3, "sparsity": 3.0,
+                "weights": UNIFORM_WEIGHTS},
+    # candidate expression models per photo (None: every pair, i.e. fit_joint itself)
+    "pruned": {"candidates": 3},
+}
+
+DEFAULTS = {
+    "corpus": _CORPUS,
+    # SFM (Basel-type shape model with blendshapes, facegeo.models.sfm): to be chosen on SFM
+    # validation scenes (issue 13); until then the corpus values, not validated on the SFM.
+    "sfm": copy.deepcopy(_CORPUS),
+}
+"""family -> fit -> parameter -> tuned value (a copy is what :func:`fit_defaults` hands out)."""
+
+FAMILIES = tuple(DEFAULTS)
+
+
+def fit_defaults(fit: str, family: str = "corpus") -> dict:
+    """The tuned parameters of one fit for one model family (a copy: changing it changes nothing here).
+
+    Parameters
+    ----------
+    fit : "single" | "joint" | "tensor" | "mixture" | "pruned"
+    family : "corpus" | "sfm"
+
+    Returns
+    -------
+    dict
+        Parameter name -> value, as the fit function's keywords (``weights``: group -> weight).
+    """
+    if family not in DEFAULTS:
+        raise UnknownNameError(f"family: unknown model family {family!r}; known: {', '.join(FAMILIES)}")
+    if fit not in DEFAULTS[family]:
+        raise UnknownNameError(f"fit: unknown fit {fit!r}; known: {', '.join(FITS)}")
+    return copy.deepcopy(DEFAULTS[family][fit])
+
+
+def resolve(fit: str, family: str = "corpus", **given) -> dict:
+    """``given`` with every parameter left at its tuned default replaced by the stored value.
+
+    A parameter is left at its default when it is :data:`TUNED`, or ``None`` for a parameter
+    not in :data:`NONE_IS_A_VALUE`. Names :func:`fit_defaults` does not hold pass through unchanged.
+    """
+    stored = fit_defaults(fit, family)
+    out = {}
+    for name, value in given.items():
+        unset = value is TUNED or (value is None and name not in NONE_IS_A_VALUE)
+        out[name] = stored[name] if unset and name in stored else value
+    return out

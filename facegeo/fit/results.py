@@ -1,0 +1,80 @@
+"""Result types of the fits: :class:`FitResult` (one photo) and :class:`JointFitResult` (two photos)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..camera import WeakPerspective
+
+__all__ = ["FitResult", "JointFitResult"]
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Result of fitting one image.
+
+    Attributes
+    ----------
+    camera : WeakPerspective
+    coefficients : (k,) float64
+        Standard-normal coefficients of the chosen model (tensor fits: expression coefficients).
+    model_name : str
+    vertices : (n, 3) float64, model space mm
+    vertices_image : (n, 3) float64, ``camera.project(vertices)``
+    landmark_vertices : (68,) int64
+        Vertex per landmark (jaw ones from the final matching).
+    residuals : (68,) float64, px
+    rms : float, px (unweighted, over the 68 landmarks)
+    iterations : int
+    converged : bool
+    model_errors : dict str -> float
+        RMS (px) of every candidate model when selecting.
+    """
+
+    camera: WeakPerspective
+    coefficients: np.ndarray
+    model_name: str
+    vertices: np.ndarray
+    vertices_image: np.ndarray
+    landmark_vertices: np.ndarray
+    residuals: np.ndarray
+    rms: float
+    iterations: int
+    converged: bool
+    model_errors: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class JointFitResult:
+    """Result of a joint fit of a target and a reference photo.
+
+    Attributes
+    ----------
+    target, reference : FitResult
+        Per-photo results (``model_name`` = the expression model; for the tensor fit
+        ``"tensor"`` and ``coefficients`` = that photo's expression coefficients).
+    identity : (M,) or (I',) float64
+        Shared identity coefficients (training-subject weights, or tensor identity coefficients).
+    pair : (str, str)
+        Expression models of (target, reference) ("tensor", "tensor" for the tensor fit).
+    pair_errors : dict "target|reference" -> float
+        RMS (px, over both photos' 68 landmarks) of every pair tried.
+    rms : float, px
+    iterations : int
+    converged : bool
+    style : (M,) float64 or None
+        :func:`facegeo.fit.fit_joint_mixture` with ``prior_style``: the expression deformations'
+        identity offset ``delta``; else None.
+    """
+
+    target: FitResult
+    reference: FitResult
+    identity: np.ndarray
+    pair: tuple
+    pair_errors: dict = field(default_factory=dict)
+    rms: float = 0.0
+    iterations: int = 0
+    converged: bool = False
+    style: np.ndarray | None = None
