@@ -19,6 +19,9 @@ control weights). Validation scenes use seeds 3000+k, test scenes 1000+k, for bo
    sets (the thesis's, uniform, uniform with the mouth at 2: :data:`WEIGHT_SETS`), is chosen
    from a small grid by the mean flow error (fraction of the true flow magnitude) over all
    validation scenes at 1 px landmark noise. Never per test scene.
+   The choice is compared with the values stored in :mod:`facegeo.fit.defaults` (the library's
+   defaults for the corpus models): a table of every parameter that differs is printed and
+   written into the report; the stored values change only by editing that module.
 2. With those priors every method is scored on the test scenes at 0, 1 and 2 px noise: pose
    error (deg), mesh error after similarity alignment (mm), flow EPE / true flow magnitude in
    the face region, and the ratio joint / single of the flow error.
@@ -48,6 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.corpus import MODEL_COMPONENTS  # noqa: E402
 from facegeo.fileio import write_report  # noqa: E402
+from facegeo.fit.defaults import fit_defaults  # noqa: E402
 from facegeo.testing.fitscenes import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402,E501
 from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS  # noqa: E402
 
@@ -156,7 +160,7 @@ def choose_priors(validation, methods=METHODS, log=print, fixed=None) -> dict:
 
 def _value(k, v) -> str:
     if k == "weights":
-        return next(name for name, w in WEIGHT_SETS.items() if w == v)
+        return next((name for name, w in WEIGHT_SETS.items() if w == v), str(v))
     return "none" if v is None else format(v, "g")
 
 
@@ -171,6 +175,22 @@ def restrict(candidates: list[dict], fixed: dict) -> list[dict]:
     if not keep:
         raise SystemExit(f"--fix {' '.join(f'{k}={v}' for k, v in fixed.items())}: no grid entry left")
     return keep
+
+
+def stored_difference(chosen, family: str = "corpus") -> list[str]:
+    """Markdown lines: per method, each parameter whose chosen value (as :func:`label` writes it)
+    differs from the one stored in :mod:`facegeo.fit.defaults` for ``family``, or that all agree."""
+    rows = []
+    for method, (pr, _) in chosen.items():
+        stored = fit_defaults(method, family)
+        for k, v in pr.items():
+            old = _value(k, stored[k]) if k in stored else "(not stored)"
+            if old != _value(k, v):
+                rows.append(f"| {method} | {k} | {old} | {_value(k, v)} |")
+    if not rows:
+        return [f"Every chosen value equals the one stored in facegeo/fit/defaults.py ({family})."]
+    return [f"Chosen values that differ from facegeo/fit/defaults.py ({family}); edit that module to adopt them:", "",
+            "| method | parameter | stored | chosen |", "|---|---|---|---|", *rows]
 
 
 def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
@@ -201,6 +221,7 @@ def format_report(table, per_scene, test, validation, chosen, command, training,
              "## Chosen priors (mean validation flow error, fraction of the true flow magnitude)", ""]
     for method, (pr, vals) in chosen.items():
         lines.append(f"- {method}: **{label(pr)}** (grid: " + "; ".join(f"{k}: {v:.3f}" for k, v in vals.items()) + ")")
+    lines += ["", *stored_difference(chosen)]
     lines += ["", "## Test scenes", "",
               "Flow EPE / true is the mean over scenes of each scene's fraction (the issue's measure); "
               "pooled = sum of EPE / sum of true flow over the scenes; median and the share of scenes "
@@ -286,6 +307,7 @@ def main(argv=None) -> int:
     validation = scenes(range(3000, 3000 + args.validation))
     test = scenes(range(1000, 1000 + args.test))
     chosen = choose_priors(validation, args.methods, fixed=fixed)
+    print("\n".join(stored_difference(chosen)))
     table, per_scene = evaluate(test, chosen)
     if "pool" in _CTX:
         _CTX.pop("pool").close()
