@@ -172,7 +172,7 @@ def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "shape"):
     models = sfm_model.shape_model if model == "shape" else sfm_model.expression_models
 
     def run(landmarks) -> SideResult:
-        ms, fit = median_ms(lambda: fit_single(landmarks, models, sfm_model.landmarks), repeats)
+        ms, fit = median_ms(lambda: fit_single(landmarks, models, sfm_model.landmarks, family="sfm"), repeats)
         return SideResult(ms, inner_rms(np.asarray(fit.vertices_image), landmarks, subset))
     return run
 

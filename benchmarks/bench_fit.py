@@ -124,6 +124,7 @@ def main(argv=None) -> int:
     k = next(iter(models.values())).n_components
     print(f"model: {name}, {stack.shape[0]} identities x {stack.shape[1]} expressions, {n_vertices} vertices, "
           f"{k} components per expression model; build {t_build * 1e3:.0f} ms (PCA) {t_tensor * 1e3:.0f} ms (tensor)")
+    fam = "sfm" if name == "sfm" else "corpus"          # whose tuned defaults (facegeo/fit/defaults.py)
     rng = np.random.default_rng(0)
     rows = []
     for (vt, vr, yt, yr), (et, er) in zip(scenes, pairs):
@@ -134,12 +135,16 @@ def main(argv=None) -> int:
         one = models[et]                          # the model the selection picks for this photo
         pair = (et, er)
         rows.append({
-            "single_one_model": median_ms(lambda: fit_single(xt, one, definition), args.repeats),
-            "single_select_all": median_ms(lambda: fit_single(xt, models, definition), max(3, args.repeats // 4)),
-            "joint_one_pair": median_ms(lambda: fit_joint(xt, xr, models, definition, pairs=pair), args.repeats),
-            "joint_all_pairs": median_ms(lambda: fit_joint(xt, xr, models, definition), 3),
-            "joint_tensor": median_ms(lambda: fit_joint_tensor(xt, xr, tensor, definition), max(3, args.repeats // 4)),
-            "joint_mixture": median_ms(lambda: fit_joint_mixture(xt, xr, models, definition), max(3, args.repeats // 4)),
+            "single_one_model": median_ms(lambda: fit_single(xt, one, definition, family=fam), args.repeats),
+            "single_select_all": median_ms(lambda: fit_single(xt, models, definition, family=fam),
+                                            max(3, args.repeats // 4)),
+            "joint_one_pair": median_ms(lambda: fit_joint(xt, xr, models, definition, pairs=pair, family=fam),
+                                         args.repeats),
+            "joint_all_pairs": median_ms(lambda: fit_joint(xt, xr, models, definition, family=fam), 3),
+            "joint_tensor": median_ms(lambda: fit_joint_tensor(xt, xr, tensor, definition, family=fam),
+                                       max(3, args.repeats // 4)),
+            "joint_mixture": median_ms(lambda: fit_joint_mixture(xt, xr, models, definition, family=fam),
+                                        max(3, args.repeats // 4)),
         })
     med = {key: [float(np.median([r[key][i] for r in rows])) for i in (0, 1)] for key in rows[0]}
     targets = {"single_one_model": 5.0, "joint_one_pair": 10.0}

@@ -2,7 +2,7 @@
 
     python benchmarks/eval_fit.py [--test 32] [--validation 16] [--jobs N] [--methods ...]
                                   [--train-identities N] [--components K|all] [--fix NAME=VALUE ...]
-                                  [--output out/benchmarks/eval_fit.md]
+                                  [--stored] [--output out/benchmarks/eval_fit.md]
 
 Models: per-expression PCA models (``Corpus.expression_models``: ``--components`` per expression) and
 the tensor, built from the committed corpus. Scenes
@@ -220,8 +220,12 @@ def format_report(table, per_scene, test, validation, chosen, command, training,
              f"Command: `{command}`", "",
              "## Chosen priors (mean validation flow error, fraction of the true flow magnitude)", ""]
     for method, (pr, vals) in chosen.items():
+        if not pr:
+            lines.append(f"- {method}: **the library defaults** ({label(fit_defaults(method))}; no validation)")
+            continue
         lines.append(f"- {method}: **{label(pr)}** (grid: " + "; ".join(f"{k}: {v:.3f}" for k, v in vals.items()) + ")")
-    lines += ["", *stored_difference(chosen)]
+    if all(pr for pr, _ in chosen.values()):
+        lines += ["", *stored_difference(chosen)]
     lines += ["", "## Test scenes", "",
               "Flow EPE / true is the mean over scenes of each scene's fraction (the issue's measure); "
               "pooled = sum of EPE / sum of true flow over the scenes; median and the share of scenes "
@@ -274,6 +278,9 @@ def main(argv=None) -> int:
     p.add_argument("--components", default=str(MODEL_COMPONENTS), metavar="K|all",
                    help=f"components per expression model (principal subjects; default {MODEL_COMPONENTS}, "
                         "as the toolkit's corpus models; 'all': every identity a subject)")
+    p.add_argument("--stored", action="store_true",
+                   help="no validation: score the library defaults (facegeo/fit/defaults.py, the fits called "
+                        "without priors or weights) on the test scenes")
     p.add_argument("--fix", nargs="+", default=[], metavar="NAME=VALUE",
                    help="choose only among the grid entries with these values (e.g. prior=0.3 weights=uniform; "
                         "names a method's grid lacks are ignored for it): a cheaper run, e.g. with --train-identities")
@@ -306,8 +313,11 @@ def main(argv=None) -> int:
         _CTX["pool"] = multiprocessing.get_context("fork").Pool(args.jobs)
     validation = scenes(range(3000, 3000 + args.validation))
     test = scenes(range(1000, 1000 + args.test))
-    chosen = choose_priors(validation, args.methods, fixed=fixed)
-    print("\n".join(stored_difference(chosen)))
+    if args.stored:        # the fits' own defaults: every keyword left out
+        chosen = {m: ({}, {}) for m in args.methods}
+    else:
+        chosen = choose_priors(validation, args.methods, fixed=fixed)
+        print("\n".join(stored_difference(chosen)))
     table, per_scene = evaluate(test, chosen)
     if "pool" in _CTX:
         _CTX.pop("pool").close()
