@@ -9,7 +9,9 @@ process, interleaved call by call (order alternating between repeats) on the sce
 ``benchmarks/bench_fit.py`` (4 unseen identities, 1 px landmark noise, the corpus models of
 ``Corpus.expression_models()``, both versions built from the same principal subjects). Prints the
 median time per fit of each version, the ratio this / base, and the largest vertex difference
-between the two versions' results (a speed change should leave it at rounding level).
+between the two versions' results (a speed change should leave it at rounding level). Both
+versions get the priors and landmark weights of this checkout's ``facegeo/fit/defaults.py``
+explicitly, so a checkout with other library defaults runs the same fits.
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ def main(argv=None) -> int:
 
     from facegeo.camera import framing_camera
     from facegeo.corpus import MODEL_COMPONENTS
+    from facegeo.fit.defaults import fit_defaults
     from facegeo.models import principal_subjects
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -74,11 +77,12 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         versions = load_versions(args.base, Path(tmp))
         runs = {}
+        kw1, kw2 = fit_defaults("single"), fit_defaults("joint")     # the same fits in both versions
         for tag, (fit, models_mod, dfn) in versions.items():
             models = models_mod.build_expression_models(stack, expressions)
-            runs[tag] = {"single": lambda x, xr, et, er, fit=fit, m=models, d=dfn: fit.fit_single(x, m[et], d),
+            runs[tag] = {"single": lambda x, xr, et, er, fit=fit, m=models, d=dfn: fit.fit_single(x, m[et], d, **kw1),
                          "joint": lambda x, xr, et, er, fit=fit, m=models, d=dfn: fit.fit_joint(x, xr, m, d,
-                                                                                              pairs=(et, er))}
+                                                                                              pairs=(et, er), **kw2)}
         times = {(tag, kind): [] for tag in runs for kind in ("single", "joint")}
         diff = {"single": 0.0, "joint": 0.0}
         for rep in range(args.repeats + 1):

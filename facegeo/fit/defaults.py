@@ -109,9 +109,13 @@ def resolve(fit: str, family: str = "corpus", **given) -> dict:
     A parameter is left at its default when it is :data:`TUNED`, or ``None`` for a parameter
     not in :data:`NONE_IS_A_VALUE`. Names :func:`fit_defaults` does not hold pass through unchanged.
     """
-    stored = fit_defaults(fit, family)
+    if family not in DEFAULTS or fit not in DEFAULTS[family]:
+        fit_defaults(fit, family)                   # raises the error naming what is known
+    stored = DEFAULTS[family][fit]
     out = {}
     for name, value in given.items():
         unset = value is TUNED or (value is None and name not in NONE_IS_A_VALUE)
-        out[name] = stored[name] if unset and name in stored else value
+        if unset and name in stored:                # a copy of a stored dict (the weights), not the table's own
+            value = dict(stored[name]) if isinstance(stored[name], dict) else stored[name]
+        out[name] = value
     return out

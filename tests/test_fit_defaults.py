@@ -1,0 +1,88 @@
+"""facegeo.fit.defaults: one table of tuned priors and weights, read by every fit left at its defaults."""
+
+from __future__ import annotations
+
+import inspect
+
+import numpy as np
+import pytest
+
+from facegeo.camera import WeakPerspective
+from facegeo.errors import UnknownNameError
+from facegeo.fit import TUNED, fit_joint, fit_joint_mixture, fit_single, fit_tensor, joint_fit_pruned
+from facegeo.fit.defaults import DEFAULTS, FAMILIES, FITS, NONE_IS_A_VALUE, fit_defaults, resolve
+from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
+
+from test_fit import DEF, EXPR, MODEL, STACK, _landmarks
+
+FUNCTIONS = {"single": fit_single, "joint": fit_joint, "tensor": fit_tensor, "mixture": fit_joint_mixture,
+             "pruned": joint_fit_pruned}
+
+
+def test_stored_values_are_the_eval_fit_choice():
+    # the values benchmarks/eval_fit.py chose on its validation scenes (corpus models)
+    c = DEFAULTS["corpus"]
+    assert c["single"] == {"prior": 8.0, "weights": MOUTH2_WEIGHTS}
+    assert c["joint"] == {"prior": 0.02, "weights": UNIFORM_WEIGHTS}
+    assert c["tensor"] == {"prior_identity": 1.0, "prior_expression": 1.0, "weights": MOUTH2_WEIGHTS}
+    assert c["mixture"] == {"prior": 0.3, "prior_mixture": 0.1, "prior_style": 0.3, "sparsity": 3.0,
+                            "weights": UNIFORM_WEIGHTS}
+    assert set(FAMILIES) >= {"corpus", "sfm"} and set(FITS) == set(c)
+    assert DEFAULTS["sfm"] == DEFAULTS["corpus"]          # until issue 13 chooses SFM values
+
+
+@pytest.mark.parametrize("fit", FITS)
+def test_every_stored_parameter_defaults_to_the_table(fit):
+    """Each stored parameter is a keyword of the fit whose default is None (or TUNED where None is a value)."""
+    params = inspect.signature(FUNCTIONS[fit]).parameters
+    for name in fit_defaults(fit):
+        assert params[name].default is (TUNED if name in NONE_IS_A_VALUE else None), (fit, name)
+    assert params["family"].default == "corpus"
+
+
+def test_resolve_keeps_given_values_and_none_where_it_is_a_value():
+    assert resolve("single", prior=None, weights=TUNED) == {"prior": 8.0, "weights": MOUTH2_WEIGHTS}
+    assert resolve("single", prior=0.5, weights=None) == {"prior": 0.5, "weights": None}   # None: thesis weights
+    assert resolve("mixture", prior_style=None)["prior_style"] is None                   # None: no style offset
+    assert resolve("mixture", prior_style=TUNED)["prior_style"] == 0.3
+    assert resolve("pruned", candidates=None)["candidates"] is None                      # None: every pair
+    assert resolve("pruned", candidates=TUNED)["candidates"] == 3
+    assert resolve("joint", contour="hull") == {"contour": "hull"}                       # not stored: unchanged
+
+
+def test_copies_do_not_change_the_table():
+    d = fit_defaults("single")
+    d["weights"]["mouth"] = 99.0
+    resolve("joint", weights=TUNED)["weights"]["mouth"] = 99.0
+    assert DEFAULTS["corpus"]["single"]["weights"]["mouth"] == 2.0
+    assert DEFAULTS["corpus"]["joint"]["weights"]["mouth"] == 1.0
+
+
+def test_unknown_fit_or_family():
+    with pytest.raises(UnknownNameError, match="family"):
+        fit_defaults("single", "bfm")
+    with pytest.raises(UnknownNameError, match="fit"):
+        resolve("nonlinear")
+    x = _landmarks(STACK[0, 0], WeakPerspective(2.0, 0.2, 0.0, 0.0, 256, 256))
+    with pytest.raises(UnknownNameError):
+        fit_single(x, MODEL, DEF, family="bfm")
+
+
+def test_default_fits_are_the_tuned_fits():
+    rng = np.random.default_rng(3)
+    ct, cr = WeakPerspective(2.0, 0.3, 0.05, 0.0, 256, 256), WeakPerspective(2.0, -0.2, 0.0, 0.0, 256, 256)
+    xt = _landmarks(STACK[1, 1], ct) + rng.normal(0, 1.0, (68, 2))
+    xr = _landmarks(STACK[1, 2], cr) + rng.normal(0, 1.0, (68, 2))
+    a = fit_single(xt, MODEL, DEF)
+    np.testing.assert_array_equal(a.vertices, fit_single(xt, MODEL, DEF, **fit_defaults("single")).vertices)
+    # and the table is what decides: the thesis's prior and weights give another fit
+    assert np.abs(a.vertices - fit_single(xt, MODEL, DEF, prior=0.5, weights=None).vertices).max() > 1e-6
+    j = fit_joint(xt, xr, EXPR, DEF, pairs=("open", "smile"))
+    np.testing.assert_array_equal(j.target.vertices, fit_joint(xt, xr, EXPR, DEF, pairs=("open", "smile"),
+                                                               **fit_defaults("joint")).target.vertices)
+    m = fit_joint_mixture(xt, xr, EXPR, DEF)
+    np.testing.assert_array_equal(m.target.vertices,
+                                  fit_joint_mixture(xt, xr, EXPR, DEF, **fit_defaults("mixture")).target.vertices)
+    p = joint_fit_pruned(xt, xr, EXPR, DEF, candidates=1)
+    assert len(p.pair_errors) == 1
+    np.testing.assert_array_equal(p.target.vertices, fit_joint(xt, xr, EXPR, DEF, pairs=p.pair).target.vertices)
