@@ -194,8 +194,8 @@ def stored_difference(chosen, family: str = "corpus") -> list[str]:
 
 
 def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
-    """``(table, scenes)``: (sigma, kind, method) -> :func:`~facegeo.testing.fitscenes.summarise` over the test scenes of that
-    kind, and (sigma, method) -> the per-scene metrics (in the order of ``test``)."""
+    """``(table, scenes)``: (sigma, kind, method) -> :func:`~facegeo.testing.fitscenes.summarise` over the test
+    scenes of that kind, and (sigma, method) -> the per-scene metrics (in the order of ``test``)."""
     table, per_scene = {}, {}
     for sigma in NOISE:
         for method in chosen:

@@ -89,7 +89,8 @@ def fits(setup, report_dir):
     ``{"table": (sigma, kind, method) -> mean metrics, "baseline": kind -> mm, "notes": [...], "ratios": ...}``."""
     from facegeo.fileio import write_report
     from facegeo.fit import amplified_note
-    from facegeo.testing.fitscenes import KINDS, METHODS, TUNED_PRIORS, fit_scene, noisy_landmarks, score, similarity_rms
+    from facegeo.testing.fitscenes import (KINDS, METHODS, TUNED_PRIORS, fit_scene, noisy_landmarks, score,
+                                           similarity_rms)
 
     corpus, models, tensor, scenes = setup
     mean = models["neutral"].mean.reshape(-1, 3)
