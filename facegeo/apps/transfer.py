@@ -21,14 +21,14 @@ region (:mod:`facegeo.imageops.crop`), detail, blending and the pictures (:mod:`
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import InputError
 from ..validate import check_array
 
-__all__ = ["MODES", "TransferResult", "transfer", "joint_fit_pruned"]
+__all__ = ["MODES", "TransferResult", "transfer"]
 
 MODES = ("full", "expression", "component", "2d")
 
@@ -71,33 +71,6 @@ def _pad_to(image, h, w):
     return out
 
 
-def joint_fit_pruned(landmarks_target, landmarks_reference, models, definition, *, prior: float = 0.5,
-                     candidates: int | None = 3):
-    """Joint fit (Algorithm 7) searching the expression pairs among each photo's best single fits.
-
-    Each photo is fitted alone with every expression model; the joint fit then tries the
-    ``candidates`` x ``candidates`` pairs of the lowest-error models (all pairs if None) and keeps
-    the pair of lowest joint error. ``pair_errors`` of the result lists every pair tried.
-    """
-    from ..fit.joint import fit_joint
-    from ..fit.single import fit_single
-
-    if candidates is None or candidates >= len(models):
-        return fit_joint(landmarks_target, landmarks_reference, models, definition, prior=prior)
-    best = []
-    for lm in (landmarks_target, landmarks_reference):
-        errors = fit_single(lm, models, definition, prior=prior).model_errors
-        best.append(sorted(errors, key=errors.get)[: max(1, int(candidates))])
-    result, tried = None, {}
-    for et in best[0]:
-        for er in best[1]:
-            r = fit_joint(landmarks_target, landmarks_reference, models, definition, prior=prior, pairs=(et, er))
-            tried.update(r.pair_errors)
-            if result is None or r.rms < result.rms:
-                result = r
-    return replace(result, pair_errors=tried)
-
-
 @dataclass
 class _Job:
     """One transfer's inputs, fit and bookkeeping (stage timings, intermediate pictures)."""
@@ -132,10 +105,12 @@ def _joint_fit(job: _Job, models, definition, fit_method: str, prior):
     """The given fit, or a joint fit of the landmarks (``prior`` None: the fit's own default)."""
     prior_kw = {} if prior is None else {"prior": prior}
     if job.fit is None and fit_method == "mixture":
-        from ..fit.joint import fit_joint_mixture
+        from ..fit import fit_joint_mixture
 
         job.fit = fit_joint_mixture(job.landmarks_target, job.landmarks_reference, models, definition, **prior_kw)
     elif job.fit is None and fit_method == "joint":
+        from ..fit import joint_fit_pruned
+
         job.fit = joint_fit_pruned(job.landmarks_target, job.landmarks_reference, models, definition, **prior_kw)
     elif job.fit is None:
         raise InputError(f"fit_method: expected 'mixture' or 'joint', got {fit_method!r}")

@@ -123,8 +123,8 @@ def _fit_options(args, tensor: bool) -> dict:
 
 
 def _run_single(args, out: Path, image, x, models, faces, definition) -> int:
-    from ..fit.joint import fit_tensor
-    from ..fit.single import fit_single
+    from ..fit import fit_tensor
+    from ..fit import fit_single
     from ..models import TensorModel
     from ._common import result_json, write_json
 
@@ -143,7 +143,7 @@ def _run_single(args, out: Path, image, x, models, faces, definition) -> int:
 
 
 def _run_joint(args, out: Path, images, landmarks, models, faces, definition) -> int:
-    from ..fit.joint import amplified_note, fit_joint, fit_joint_mixture, fit_joint_tensor
+    from ..fit import amplified_note, fit_joint, fit_joint_mixture, fit_joint_tensor
     from ..models import PCAModel, TensorModel
     from ._common import write_json
 
@@ -174,7 +174,7 @@ def _run_joint(args, out: Path, images, landmarks, models, faces, definition) ->
 
 def _joint_json(args, joint, fit_kind: str, models, x, xr) -> dict:
     """``fit.json`` of a joint fit."""
-    from ..fit.joint import amplified_note
+    from ..fit import amplified_note
     from ._common import result_json
 
     mixture = {}
