@@ -251,6 +251,23 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
 
     The expression map is computed at :data:`facegeo.flow.expression.FLOW_RESOLUTION` px and
     upsampled; the crop reaches :data:`facegeo.imageops.crop.REACH` inter-ocular distances.
+
+    Examples
+    --------
+    Put the smile of one rendered view into the neutral view of the same corpus person:
+
+    >>> from facegeo.apps.transfer import transfer
+    >>> from facegeo.camera import framing_camera
+    >>> from facegeo.corpus import Corpus
+    >>> from facegeo.render import render_face
+    >>> c = Corpus.load()
+    >>> a, b = (render_face(c.vertices("id03", e), c.faces, c.colors("id03"),
+    ...                     framing_camera(c.vertices("id03", e), 256), 256, shading="albedo",
+    ...                     landmarks=c.landmarks, backend="reference") for e in ("neutral", "smile"))
+    >>> res = transfer(a.image, b.image, a.landmarks, b.landmarks, c.expression_models(), c.faces,
+    ...                c.landmarks, part="mouth", backend="reference")
+    >>> res.result.shape, res.result.dtype.name, bool(res.crop.any())
+    ((256, 256, 3), 'uint8', True)
     """
     if mode not in MODES:
         raise InputError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")

@@ -242,6 +242,22 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
         ``pair`` = ("mixture", "mixture"); :func:`mixture_vertices` rebuilds a mesh from them.
         For a person the model does not hold, the weights are those that make this model fit,
         not the expression's true proportions (``benchmarks/fit_in_sample.py`` measures both).
+
+    Examples
+    --------
+    Two rendered views of one corpus person, neutral and smiling, fitted with one identity:
+
+    >>> from facegeo.camera import framing_camera
+    >>> from facegeo.corpus import Corpus
+    >>> from facegeo.fit import fit_joint_mixture
+    >>> from facegeo.render import render_face
+    >>> c = Corpus.load()
+    >>> views = [render_face(c.vertices("id03", e), c.faces, c.colors("id03"),
+    ...                      framing_camera(c.vertices("id03", e), 256), 256, shading="albedo",
+    ...                      landmarks=c.landmarks, backend="reference") for e in ("neutral", "smile")]
+    >>> fit = fit_joint_mixture(views[0].landmarks, views[1].landmarks, c.expression_models(), c.landmarks)
+    >>> fit.target.model_name, fit.reference.model_name
+    ('neutral', 'smile')
     """
     tuned = resolve("mixture", family, weights=weights, prior=prior, prior_mixture=prior_mixture,
                     prior_style=prior_style, sparsity=sparsity)

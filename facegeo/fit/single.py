@@ -77,6 +77,22 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         which converges slowly because camera scale/pose and shape trade off.
     family : "corpus" | "sfm"
         Model family whose tuned defaults fill ``weights`` and ``prior`` (:mod:`facegeo.fit.defaults`).
+
+    Examples
+    --------
+    Fit the corpus's per-expression models to a rendered face's ground-truth landmarks:
+
+    >>> from facegeo.camera import framing_camera
+    >>> from facegeo.corpus import Corpus
+    >>> from facegeo.fit import fit_single
+    >>> from facegeo.render import render_face
+    >>> c = Corpus.load()
+    >>> v = c.vertices("id03", "neutral")
+    >>> view = render_face(v, c.faces, c.colors("id03"), framing_camera(v, 256), 256,
+    ...                    shading="albedo", landmarks=c.landmarks, backend="reference")
+    >>> fit = fit_single(view.landmarks, c.expression_models(), c.landmarks)
+    >>> fit.model_name, bool(fit.converged), bool(fit.rms < 1.0)
+    ('neutral', True, True)
     """
     tuned = resolve("single", family, weights=weights, prior=prior)
     x = check_landmarks("landmarks", landmarks)

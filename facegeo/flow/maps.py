@@ -172,6 +172,21 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     valid : (H, W) bool
         Covered in the destination, the surface point visible in the source (inside the image,
         not hidden by a nearer part of the surface) and its triangle not flipped between the views.
+
+    Examples
+    --------
+    A corpus face, neutral -> smile, same camera: the map tells each pixel of the smile where to
+    sample the neutral image.
+
+    >>> from facegeo.camera import framing_camera
+    >>> from facegeo.corpus import Corpus
+    >>> from facegeo.flow import backward_map
+    >>> c = Corpus.load()
+    >>> v0, v1 = c.vertices("id03", "neutral"), c.vertices("id03", "smile")
+    >>> cam = framing_camera(v0, 256)
+    >>> bmap, valid = backward_map(cam.project(v0), cam.project(v1), c.faces, 256, backend="reference")
+    >>> bmap.shape, bmap.dtype.name, bool(0.2 < valid.mean() < 0.6)
+    ((256, 256, 2), 'float32', True)
     """
     from ..render import rasterize
 

@@ -225,6 +225,17 @@ def rasterize(vertices_image, faces, size, *, backend: str = "auto", cull_back: 
         Unknown backend name.
     BackendError
         An explicitly requested GL backend cannot be used.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from facegeo.render import rasterize
+    >>> triangle = np.array([[10.0, 10.0, 0.0], [100.0, 10.0, 0.0], [10.0, 100.0, 0.0]])
+    >>> r = rasterize(triangle, np.array([[0, 1, 2]]), (128, 128), backend="reference")
+    >>> r.size, int(r.triangle[20, 20]), int(r.triangle[120, 120])
+    ((128, 128), 0, -1)
+    >>> bool(np.allclose(r.bary[r.mask].sum(axis=1), 1.0))
+    True
     """
     global _warned_fallback
     v = check_vertices("vertices_image", vertices_image)
