@@ -31,9 +31,8 @@ class MeshData:
 def read_mesh(path) -> MeshData:
     """Read a mesh file (PLY, OBJ, ... anything trimesh reads) without merging or reordering vertices.
 
-    A triangle PLY goes through trimesh's PLY parser alone (about 0.3 ms for a corpus mesh,
-    against 20 ms for ``trimesh.load``, which builds a scene and face colours); anything else
-    through ``trimesh.load``.
+    A triangle PLY goes through trimesh's PLY parser alone (much faster than ``trimesh.load``,
+    which builds a scene and face colours); anything else through ``trimesh.load``.
 
     Raises
     ------

@@ -139,8 +139,8 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
 
     ``method="exact"`` uses two :class:`~facegeo.render.Raster` s (exact triangle decisions at
     pixel centres) and evaluates the map in numpy. ``method="gl"`` does the per-pixel work in two
-    GL draws (:func:`facegeo.render.gl_backward_map`; ~3.5x faster than the exact method
-    on a GL backend, ~20 ms at 512 x 512 with llvmpipe): the same map to float32 rounding
+    GL draws (:func:`facegeo.render.gl_backward_map`; faster, see ``benchmarks/bench_flow.py``):
+    the same map to float32 rounding
     (``|difference| <= 1e-3 px x max(1, |d source / d destination|)``), but GL decides coverage and
     visibility with its own sub-pixel snapping, so validity can differ on pixel centres within
     ~0.01 px of a triangle edge or of the depth tolerance (~0.01 % of covered pixels on corpus
