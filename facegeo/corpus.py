@@ -1,7 +1,7 @@
 """The committed synthetic corpus (``meshes_synth/``): identities x expressions on one topology.
 
 >>> from facegeo.corpus import Corpus
->>> c = Corpus.load()                       # $FACEGEO_CORPUS or <repo>/meshes_synth
+>>> c = Corpus.load()                       # $FACEGEO_CORPUS, <repo>/meshes_synth or the cache
 >>> v = c.vertices("id03", "smile")         # (n, 3) float64 mm (float32-rounded, as stored)
 >>> mouth = c.region_mask("mouth")          # lips and inner mouth included
 """
@@ -9,6 +9,10 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import sys
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,7 +21,7 @@ import numpy as np
 from .errors import MeshFileError, TopologyError, UnknownNameError
 from .landmarks import LandmarkDefinition
 
-__all__ = ["Corpus", "load_corpus", "MODEL_COMPONENTS"]
+__all__ = ["Corpus", "load_corpus", "generate_cached_corpus", "MODEL_COMPONENTS"]
 
 # Components per expression model of :meth:`Corpus.expression_models`: the 64 identities reduced
 # to 32 principal subjects. `python benchmarks/eval_fit.py --components K` measures the choice
@@ -56,6 +60,10 @@ class Corpus:
     def load(cls, path=None) -> "Corpus":
         """Read every mesh of the corpus at ``path`` (default :func:`facegeo.paths.corpus_dir`).
 
+        Without ``path`` and outside a source checkout (an installed package, no
+        ``$FACEGEO_CORPUS``), the corpus is generated on first use into
+        :func:`facegeo.paths.corpus_cache_dir` by :func:`generate_cached_corpus`.
+
         The arrays are read once and cached (keyed by the folder and its files' sizes and
         modification times); the arrays handed out are read-only views, copy before editing.
 
@@ -67,10 +75,12 @@ class Corpus:
             A mesh whose faces differ from the shared ones, or whose vertex count differs.
         """
         from .mesh import check_same_topology, read_mesh
-        from .paths import corpus_dir
+        from .paths import corpus_cache_dir, corpus_dir
 
         root = Path(path) if path is not None else corpus_dir()
         meta_path = root / "metadata.json"
+        if path is None and not meta_path.is_file() and root == corpus_cache_dir():
+            generate_cached_corpus(root)
         if not meta_path.is_file():
             raise MeshFileError(f"no corpus at {root}: metadata.json not found")
         key = _cache_key(root)
@@ -171,6 +181,50 @@ def _cache_key(root: Path):
     """The folder and the size and modification time of its files: a rewritten corpus reloads."""
     files = sorted(p for p in root.iterdir() if p.suffix in (".ply", ".json"))
     return (str(root.resolve()),) + tuple((p.name, p.stat().st_mtime_ns, p.stat().st_size) for p in files)
+
+
+def generate_cached_corpus(root=None, *, progress: bool = True) -> Path:
+    """Write the corpus the package's manifest describes into ``root`` and check its bytes.
+
+    ``root`` defaults to :func:`facegeo.paths.corpus_cache_dir`. The files are written into a
+    temporary sibling folder and renamed into place, so concurrent first uses leave one
+    complete corpus. Every file is compared with the manifest's SHA-256; a mismatch (a
+    generator run with other numpy/scipy versions than the pinned ones) keeps the corpus and
+    warns with the names of the files that differ. Returns ``root``.
+    """
+    from .paths import corpus_cache_dir
+    from .synth import write_corpus
+    from .synth.manifest import check_corpus, load_manifest
+
+    root = Path(root) if root is not None else corpus_cache_dir()
+    if (root / "metadata.json").is_file():
+        return root
+    manifest = load_manifest()
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = root.parent / f".{root.name}.{os.getpid()}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    if progress:
+        print(f"facegeo: generating the synthetic corpus into {root} (once)", file=sys.stderr)
+    try:
+        write_corpus(tmp, manifest["n_identities"], manifest["seed"], progress=progress)
+        bad = check_corpus(tmp, manifest=manifest)
+        try:
+            os.rename(tmp, root)
+        except OSError:            # another process was first: keep its corpus
+            if not (root / "metadata.json").is_file():
+                raise
+            return root
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if bad:
+        import numpy
+        import scipy
+
+        warnings.warn(f"the corpus generated in {root} differs from the committed one in {len(bad)} files "
+                      f"({', '.join(bad[:4])}{' ...' if len(bad) > 4 else ''}); numpy {numpy.__version__}, "
+                      f"scipy {scipy.__version__}: figures may differ from the published ones in the last digits",
+                      RuntimeWarning, stacklevel=2)
+    return root
 
 
 def load_corpus(path=None) -> Corpus:

@@ -12,7 +12,7 @@ from .errors import MeshFileError
 from .landmarks import LandmarkDefinition
 from .mesh import read_mesh
 
-__all__ = ["MeshSource", "load_mesh_spec"]
+__all__ = ["MeshSource", "load_mesh_spec", "is_corpus_topology", "corpus_landmarks"]
 
 _CORPUS_NAME = re.compile(r"^(id\d+)(?:_(\w+))?$")
 
@@ -33,6 +33,25 @@ class MeshSource:
     path: Path | None = None
 
 
+def is_corpus_topology(faces) -> bool:
+    """Whether ``faces (m, 3)`` is the corpus's face array, by its SHA-256 in the shipped manifest
+    (:mod:`facegeo.synth.manifest`); the corpus itself is not loaded."""
+    from .synth.manifest import faces_digest, load_manifest
+
+    faces = np.asarray(faces)
+    return (faces.ndim == 2 and faces.shape[1:] == (3,) and np.issubdtype(faces.dtype, np.integer)
+            and faces_digest(faces) == load_manifest()["faces_sha256"])
+
+
+def corpus_landmarks(faces) -> LandmarkDefinition | None:
+    """The corpus landmark definition if ``faces`` is the corpus topology (:func:`is_corpus_topology`), else None."""
+    if not is_corpus_topology(faces):
+        return None
+    from .synth import topology
+
+    return topology()[1]
+
+
 def load_mesh_spec(spec: str, expression: str | None = None) -> MeshSource:
     """Load ``spec``: an existing mesh file, or a corpus name ``idNN`` / ``idNN_expression``.
 
@@ -51,14 +70,7 @@ def load_mesh_spec(spec: str, expression: str | None = None) -> MeshSource:
     m = _CORPUS_NAME.match(spec)
     if path.is_file() or not m:
         data = read_mesh(path)
-        landmarks = None
-        try:  # a file with the corpus topology gets the corpus landmarks
-            from .corpus import Corpus
-            corpus = Corpus.load()
-            if np.array_equal(corpus.faces, data.faces):
-                landmarks = corpus.landmarks
-        except Exception:
-            pass
+        landmarks = corpus_landmarks(data.faces)
         return MeshSource(path.stem, data.vertices, data.faces, data.colors, landmarks, path)
     from .corpus import Corpus
 

@@ -181,3 +181,100 @@ def test_additivity_measure_detects_additive_models():
     assert mod.additivity(additive)["ratio"] < 1e-12
     scaled = np.concatenate([neutral, neutral + expr * rng.uniform(0.5, 1.5, (5, 1, 1, 1))], axis=1)
     assert mod.additivity(scaled)["ratio"] > 0.1
+
+
+def test_manifest_matches_the_committed_corpus(corpus):
+    from facegeo.synth import GENERATOR_VERSION, RESOLUTION_DECIMALS, topology
+    from facegeo.synth.manifest import build_manifest, check_corpus, faces_digest, load_manifest
+
+    m = load_manifest()
+    assert m["generator_version"] == GENERATOR_VERSION == corpus.metadata["generator_version"]
+    assert m["n_identities"] == len(corpus.identities) and m["seed"] == corpus.metadata["seed"]
+    assert m["resolution_mm"] == corpus.metadata["resolution_mm"] == 10.0 ** -RESOLUTION_DECIMALS
+    assert m["faces_sha256"] == faces_digest(corpus.faces) == faces_digest(topology()[0])
+    assert check_corpus(corpus_dir()) == []
+    assert build_manifest(corpus_dir()) == m
+    assert len(m["sha256"]) == len(corpus.identities) * len(corpus.expressions) + 1
+
+
+def test_check_corpus_names_changed_and_missing_files(small):
+    from facegeo.synth.manifest import build_manifest, check_corpus
+
+    m = build_manifest(small)
+    assert check_corpus(small, manifest=m) == []
+    p = small / "id00_smile.ply"
+    data = bytearray(p.read_bytes())
+    data[-1] ^= 1
+    p.write_bytes(bytes(data))
+    (small / "id00_fear.ply").unlink()
+    assert sorted(check_corpus(small, manifest=m)) == ["id00_fear.ply", "id00_smile.ply"]
+    with pytest.raises(UnknownNameError):
+        check_corpus(small, ["id00_grin.ply"], manifest=m)
+
+
+@pytest.fixture()
+def installed(tmp_path, monkeypatch):
+    """As an installed package sees it: no checkout corpus, no $FACEGEO_CORPUS, a cache in tmp_path,
+    and a manifest of a one-identity corpus (so that generating it is quick)."""
+    from facegeo import paths
+    from facegeo.synth.manifest import write_manifest
+
+    ref = write_corpus(tmp_path / "ref", 1, 0, progress=False)
+    manifest = write_manifest(ref, tmp_path / "manifest.json")
+    monkeypatch.delenv("FACEGEO_CORPUS", raising=False)
+    monkeypatch.setenv("FACEGEO_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(paths, "checkout_corpus_dir", lambda: None)
+    monkeypatch.setattr(paths, "corpus_manifest_path", lambda: manifest)
+    return tmp_path
+
+
+def test_installed_package_generates_the_corpus_on_first_use(installed, capsys):
+    import warnings
+
+    from facegeo.paths import corpus_cache_dir
+
+    root = corpus_cache_dir()
+    assert root == installed / "cache" / "corpus-1.1" and corpus_dir() == root and not root.exists()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        c = Corpus.load()
+    assert c.path == root and c.identities == ("id00",)
+    assert "generating the synthetic corpus" in capsys.readouterr().err
+    assert (root / "metadata.json").read_bytes() == (installed / "ref" / "metadata.json").read_bytes()
+    assert [p.name for p in root.parent.iterdir()] == ["corpus-1.1"]       # no temporary left
+    assert Corpus.load() is c                                              # generated once
+
+
+def test_generated_corpus_that_differs_from_the_manifest_warns(installed, monkeypatch):
+    import json
+
+    from facegeo import paths
+
+    m = json.loads(paths.corpus_manifest_path().read_text())
+    m["sha256"]["id00_anger.ply"] = "0" * 64
+    (installed / "changed.json").write_text(json.dumps(m))
+    monkeypatch.setattr(paths, "corpus_manifest_path", lambda: installed / "changed.json")
+    with pytest.warns(RuntimeWarning, match="id00_anger.ply"):
+        c = Corpus.load()
+    assert c.identities == ("id00",)
+
+
+def test_mesh_file_with_corpus_topology_gets_the_landmarks_without_loading_the_corpus(tmp_path, corpus,
+                                                                                         monkeypatch):
+    from facegeo.meshsource import is_corpus_topology, load_mesh_spec
+
+    assert is_corpus_topology(corpus.faces) and is_corpus_topology(corpus.faces.astype(np.int32))
+    other = corpus.faces.copy()
+    other[[0, 1]] = other[[1, 0]]
+    assert not is_corpus_topology(other) and not is_corpus_topology(corpus.faces[:-1])
+    assert not is_corpus_topology(np.zeros((0, 3), np.int64))
+    mine = write_mesh(tmp_path / "mine.ply", corpus.vertices("id05", "fear") + 1.0, corpus.faces)
+    foreign = write_mesh(tmp_path / "foreign.ply", corpus.vertices("id05", "fear"), other)
+
+    def no_corpus(*a, **k):
+        raise AssertionError("load_mesh_spec loaded the corpus for a mesh file")
+
+    monkeypatch.setattr(Corpus, "load", no_corpus)
+    src = load_mesh_spec(str(mine))
+    assert src.landmarks is not None and src.landmarks.to_json() == corpus.landmarks.to_json()
+    assert load_mesh_spec(str(foreign)).landmarks is None

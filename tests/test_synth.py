@@ -287,3 +287,61 @@ def test_landmarks_on_the_neutral_face(topo):
             assert q[:, 1].min() < q[0, 1] - 15
         else:
             assert np.abs(q[:, 0]).max() > abs(q[0, 0]) + 10
+
+
+def test_stored_vertices_round_to_the_stated_resolution():
+    from facegeo.synth import RESOLUTION_DECIMALS, stored_vertices
+
+    assert RESOLUTION_DECIMALS == 6
+    v = np.array([[5.6e-17, -3.0e-16, 41.30513760000049], [-4.9e-7, 5.1e-7, -0.0]])
+    s = stored_vertices(v)
+    assert s.dtype == np.float64 and s.shape == v.shape
+    assert np.array_equal(s, [[0.0, 0.0, 41.305138], [0.0, 1e-6, 0.0]])
+    assert not np.signbit(s).any()                                   # no negative zeros
+    assert np.array_equal(stored_vertices(v + np.array([1e-17, -2e-17, 3e-15])), s)   # last-bit noise
+
+
+@pytest.mark.parametrize("index", [0, 63])
+def test_committed_corpus_is_the_generator_at_the_stated_resolution(index):
+    """Every stored coordinate is float32(round(face_mesh, 6)): within 5e-7 mm + one float32 step."""
+    from facegeo.mesh import read_mesh
+
+    for expr in EXPRESSIONS:
+        v, _ = face_mesh(sample_identity(0, index), expr)
+        stored = read_mesh(corpus_dir() / f"id{index:02d}_{expr}.ply").vertices
+        step = np.spacing(np.abs(stored).astype(np.float32)).astype(np.float64)
+        assert np.all(np.abs(stored - v) <= 0.5e-6 + 0.5 * step), expr
+        tiny = np.abs(v) < 0.5e-6
+        assert tiny.any() and np.all(stored[tiny] == 0) and not np.signbit(stored[tiny]).any()
+
+
+@pytest.mark.slow
+def test_full_regeneration_matches_the_manifest(tmp_path):
+    """All 64 identities (512 PLYs + metadata.json) regenerate to the manifest's SHA-256."""
+    from facegeo.synth.manifest import check_corpus, load_manifest
+
+    m = load_manifest()
+    out = write_corpus(tmp_path / "c", m["n_identities"], m["seed"], progress=False)
+    assert check_corpus(out) == []
+    assert (out / "metadata.json").read_bytes() == (corpus_dir() / "metadata.json").read_bytes()
+
+
+def test_synth_submodules_do_not_import_the_package():
+    """No cycle through ``facegeo/synth/__init__``: its submodules import only sibling modules."""
+    import ast
+    from pathlib import Path
+
+    import facegeo.synth as synth
+
+    pkg = Path(synth.__file__).parent
+    modules = {p.stem for p in pkg.glob("*.py")} - {"__init__"}
+    for path in pkg.glob("*.py"):
+        if path.stem in ("__init__", "cli", "manifest"):   # entry points, imported by nothing in synth
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                if node.level == 1 and node.module is None:
+                    bad = [a.name for a in node.names if a.name not in modules]
+                    assert not bad, f"{path.name} imports {bad} from facegeo.synth"
+                assert not (node.level == 2 and node.module == "synth"), path.name
+                assert node.module != "facegeo.synth", path.name

@@ -19,47 +19,22 @@ from pathlib import Path
 
 import numpy as np
 
+from .controls import CONTROLS, EXPRESSION_CONTROLS, EXPRESSIONS
 from .identity import IdentityParams, sample_identity
 
-__all__ = ["EXPRESSIONS", "CONTROLS", "EXPRESSION_CONTROLS", "GENERATOR_VERSION", "IdentityParams",
-           "sample_identity", "topology", "face_mesh", "write_corpus", "identity_name", "corpus_file_name"]
+__all__ = ["EXPRESSIONS", "CONTROLS", "EXPRESSION_CONTROLS", "GENERATOR_VERSION", "RESOLUTION_DECIMALS",
+           "IdentityParams", "sample_identity", "topology", "face_mesh", "stored_vertices", "write_corpus",
+           "identity_name", "corpus_file_name"]
 
-GENERATOR_VERSION = "1.0"
+# 1.1: stored coordinates rounded to RESOLUTION_DECIMALS (1.0 wrote the raw float64 -> float32 cast)
+GENERATOR_VERSION = "1.1"
 
-EXPRESSIONS: tuple[str, ...] = ("neutral", "smile", "surprise", "anger", "disgust", "fear", "sadness",
-                                "asym_smile")
-
-CONTROLS: tuple[str, ...] = (
-    "smile_left", "smile_right",            # zygomatic major: lip corner up and out, cheek up
-    "jaw_drop",                             # mouth opens (jaw rotation)
-    "brow_raise_left", "brow_raise_right",  # frontalis
-    "brow_inner_raise",                     # inner frontalis (sadness, fear)
-    "brow_lower",                           # corrugator: brows down and together
-    "lid_close_left", "lid_close_right",    # orbicularis oculi: 1 = eye fully closed
-    "lid_raise",                            # levator palpebrae: eyes wide
-    "lip_corner_depress",                   # depressor anguli oris
-    "lip_stretch",                          # risorius / platysma
-    "lip_press",                            # orbicularis oris: lips thin and pressed
-    "lip_funnel",                           # lips pushed forward, mouth narrower
-    "nose_wrinkle",                         # levator labii superioris / nasalis
-)
-
-EXPRESSION_CONTROLS: dict[str, dict[str, float]] = {
-    "neutral": {},
-    "smile": {"smile_left": 1.0, "smile_right": 1.0, "lid_close_left": 0.18, "lid_close_right": 0.18,
-              "jaw_drop": 0.12},
-    "surprise": {"brow_raise_left": 1.0, "brow_raise_right": 1.0, "lid_raise": 0.9, "jaw_drop": 1.0,
-                 "lip_funnel": 0.2},
-    "anger": {"brow_lower": 1.0, "lid_close_left": 0.35, "lid_close_right": 0.35, "lip_press": 1.0,
-              "nose_wrinkle": 0.25, "lid_raise": 0.2},
-    "disgust": {"nose_wrinkle": 1.0, "brow_lower": 0.55, "lid_close_left": 0.6, "lid_close_right": 0.6,
-                "lip_corner_depress": 0.45, "jaw_drop": 0.08},
-    "fear": {"brow_raise_left": 0.55, "brow_raise_right": 0.55, "brow_inner_raise": 0.8, "brow_lower": 0.35,
-             "lid_raise": 1.0, "lip_stretch": 1.0, "jaw_drop": 0.35},
-    "sadness": {"brow_inner_raise": 1.0, "brow_lower": 0.25, "lip_corner_depress": 1.0,
-                "lid_close_left": 0.25, "lid_close_right": 0.25, "lip_press": 0.25},
-    "asym_smile": {"smile_left": 1.0, "brow_raise_right": 0.9, "lid_close_left": 0.15},
-}
+# Stored corpus coordinates are rounded to 10**-6 mm before the float32 cast of the PLY writer.
+# The last bits of the float64 geometry depend on the CPU's BLAS/libm kernels (a midline x of
+# ~5.6e-17 mm on one machine is ~5.7e-17 on another, and float32 keeps such tiny values);
+# rounding snaps them to 0 and makes the written bytes the same on every machine, unless a
+# value falls within ~1e-14 mm of a rounding boundary.
+RESOLUTION_DECIMALS = 6
 
 _NAME_RE = re.compile(r"^id\d{2,}_(" + "|".join(EXPRESSIONS) + r")\.ply$")
 _CORPUS_EXTRA = {"metadata.json", "README.md"}
@@ -116,6 +91,16 @@ def face_mesh(identity: IdentityParams, expression: str | Mapping[str, float] = 
     return shape.vertices(identity, controls), albedo.colors(identity)
 
 
+def stored_vertices(vertices) -> np.ndarray:
+    """``(n, 3)`` float64: ``vertices`` rounded to ``10**-RESOLUTION_DECIMALS`` mm, as the corpus stores them.
+
+    Negative zeros become positive ones, so the float32 bytes do not depend on the sign of a
+    rounding residue. The PLY writer then casts to float32, whose own spacing is coarser than
+    the rounding above 8 mm (2**-20 mm at 8-16 mm, 2**-17 at 64-128).
+    """
+    return np.round(np.asarray(vertices, dtype=np.float64), RESOLUTION_DECIMALS) + 0.0
+
+
 def _check_out_dir(out: Path, force: bool) -> None:
     from ..errors import InputError
 
@@ -160,13 +145,16 @@ def metadata(n_identities: int, seed: int) -> dict:
         "landmarks": lms.to_json(),
         "files": "{identity}_{expression}.ply",
         "units": "mm; x right, y up, z towards the viewer",
+        "resolution_mm": 10.0 ** -RESOLUTION_DECIMALS,
     }
 
 
 def write_corpus(out_dir, n_identities: int = 16, seed: int = 0, *, progress=True, force: bool = False) -> Path:
     """Write ``idNN_<expression>.ply`` for every identity and expression plus ``metadata.json``.
 
-    Identity ``idNN`` is ``sample_identity(seed, NN)``. Files are written atomically. An
+    Identity ``idNN`` is ``sample_identity(seed, NN)``; coordinates are stored as
+    :func:`stored_vertices` rounds them (``10**-6`` mm), so the bytes do not depend on the
+    machine. Files are written atomically. An
     existing folder is only written into if it holds nothing but corpus files (``idNN_*.ply``,
     ``metadata.json``, ``README.md``) or with ``force=True``; corpus meshes of identities beyond
     ``n_identities`` are removed. Progress goes to stderr. Returns the folder.
@@ -187,7 +175,7 @@ def write_corpus(out_dir, n_identities: int = 16, seed: int = 0, *, progress=Tru
         name = identity_name(i)
         for expr in EXPRESSIONS:
             v, c = face_mesh(ident, expr)
-            write_mesh(out / corpus_file_name(name, expr), v, faces, c)
+            write_mesh(out / corpus_file_name(name, expr), stored_vertices(v), faces, c)
             done += 1
             if progress:
                 print(f"\rfacegeo generate: {done}/{total} meshes", end="", file=sys.stderr, flush=True)

@@ -22,6 +22,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from . import layout as L
+from .controls import CONTROLS, EXPRESSION_CONTROLS
 from .identity import IdentityParams
 
 THETA_MAX = 1.85  # radians around the head at |X| = X_MAX
@@ -370,8 +371,7 @@ def _surface(ident, X, V, Vc, h):
 
 
 def normalise_controls(expression) -> dict:
-    from . import CONTROLS, EXPRESSION_CONTROLS
-    from ..errors import UnknownNameError, InputError
+    from ..errors import InputError, UnknownNameError
 
     if isinstance(expression, str):
         if expression not in EXPRESSION_CONTROLS:
