@@ -4,8 +4,9 @@ For each scene (identity, expression A -> B, pose A -> B, size) the unlit albedo
 warped by the ground-truth backward map, must reproduce the albedo render of B over the pixels
 visible in both views, leaving out a one-pixel band along the silhouettes and occlusion edges of
 both views: PSNR >= 35 dB at 512 x 512. The full-image map (after extension outside the face)
-must be fold-free in every scene. ``pytest -s`` prints the distribution; a table is written to
-``out/render_tests/expression_flow.md``.
+must be fold-free in every scene. ``pytest -s`` prints the distribution; a table
+``expression_flow.md`` is written to the ``report_dir`` fixture's folder (``--report-dir DIR``,
+default a pytest temporary folder).
 """
 
 from __future__ import annotations
@@ -15,12 +16,10 @@ import time
 import numpy as np
 import pytest
 
-from facegeo.paths import REPO_ROOT
-
 PSNR_MIN = 35.0
 SEED = 20261213
 YAW, PITCH, ROLL = 30.0, 15.0, 10.0  # pose limits, degrees
-TABLE = REPO_ROOT / "out" / "render_tests" / "expression_flow.md"
+TABLE = "expression_flow.md"
 
 
 def _corpus():
@@ -140,10 +139,10 @@ def run_scene(corpus, ident, ea, eb, pose_a, pose_b, size, backend="auto"):
 
 
 @pytest.fixture(scope="module")
-def results():
+def results(report_dir):
     corpus = _corpus()
     out = [run_scene(corpus, *s) for s in _scenes(corpus)]
-    _report(out)
+    _report(out, report_dir / TABLE)
     return out
 
 
@@ -152,7 +151,7 @@ def _stats(vals):
     return f"min {v.min():.1f} / median {np.median(v):.1f} / mean {v.mean():.1f} dB (n={len(v)})"
 
 
-def _report(rows):
+def _report(rows, table):
     lines = ["# Expression flow: warp of the albedo render of A by the ground-truth backward map vs render of B", "",
              "PSNR over pixels visible in both views minus a 1-px band along silhouettes / occlusion edges.", "",
              "| group | PSNR |", "|---|---|"]
@@ -177,10 +176,10 @@ def _report(rows):
                      f"{r['psnr_full']:.1f} |")
     text = "\n".join(lines) + "\n"
     print("\n" + text)
-    TABLE.parent.mkdir(parents=True, exist_ok=True)
-    tmp = TABLE.with_name(TABLE.name + ".tmp")
+    table.parent.mkdir(parents=True, exist_ok=True)
+    tmp = table.with_name(table.name + ".tmp")
     tmp.write_text(text)
-    tmp.replace(TABLE)
+    tmp.replace(table)
 
 
 def test_warp_reproduces_render_at_512(results):

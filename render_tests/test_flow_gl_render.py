@@ -116,6 +116,7 @@ def corpus():
     return _corpus()
 
 
+@pytest.mark.gl
 @pytest.mark.parametrize("scene", SCENES, ids=lambda s: f"{s[1]}-{s[2]}-{s[5]}")
 def test_gl_map_matches_exact(gl_backend, corpus, scene):
     r = compare_scene(corpus, scene, backend=gl_backend)
@@ -123,6 +124,7 @@ def test_gl_map_matches_exact(gl_backend, corpus, scene):
     _check([r])
 
 
+@pytest.mark.gl
 def test_gl_map_matches_exact_on_other_backend(other_gl_backend, tmp_path):
     out = tmp_path / "rows.json"
     env = dict(os.environ, FACEGEO_GL_BACKEND=other_gl_backend, PYOPENGL_PLATFORM=other_gl_backend)

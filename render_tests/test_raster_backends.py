@@ -66,6 +66,7 @@ def references(test_meshes):
     return {name: rasterize(vi, f, size, backend="reference") for name, vi, f, size in _jobs(test_meshes)}
 
 
+@pytest.mark.gl
 def test_in_process_backend_matches_reference(gl_backend, test_meshes, references):
     for name, vi, f, size in _jobs(test_meshes):
         ids = rasterize(vi, f, size, backend=gl_backend).triangle
@@ -77,6 +78,7 @@ def test_in_process_backend_matches_reference(gl_backend, test_meshes, reference
         _compare(f"raw {gl_backend} {name}", references[name], raw.triangle, vi, f, min_agree=0.995)
 
 
+@pytest.mark.gl
 def test_other_backend_in_subprocess_matches_reference(other_gl_backend, test_meshes, references):
     jobs = _jobs(test_meshes)
     results = gl.rasterize_isolated([(vi, f, size) for _, vi, f, size in jobs], other_gl_backend)
@@ -84,6 +86,7 @@ def test_other_backend_in_subprocess_matches_reference(other_gl_backend, test_me
         _compare(f"{other_gl_backend} {name}", references[name], res["triangle"], vi, f)
 
 
+@pytest.mark.gl
 def test_cull_back_matches_reference(gl_backend, test_meshes):
     m = test_meshes[0]
     cam = framing_camera(m.vertices, 256, yaw=np.radians(40))
@@ -94,6 +97,7 @@ def test_cull_back_matches_reference(gl_backend, test_meshes):
     assert ref.mask.any()
 
 
+@pytest.mark.gl
 def test_ids_exact_after_a_multisampled_pyrender_render(gl_backend, test_meshes):
     # pyrender enables GL_MULTISAMPLE and renders into a 4x MSAA framebuffer (EGL); the id pass
     # that follows in the same context must still decode exact ids.
@@ -107,6 +111,7 @@ def test_ids_exact_after_a_multisampled_pyrender_render(gl_backend, test_meshes)
     _compare("after pyrender", rasterize(vi, m.faces, 256, backend="reference"), ids, vi, m.faces)
 
 
+@pytest.mark.gl
 def test_switching_platform_in_process_is_refused(gl_backend):
     from facegeo.errors import BackendError
 
@@ -160,6 +165,7 @@ def _face_renders_isolated(backend, meshes, size):
             return [{key: d[f"{key}{j}"] for key in ("albedo", "shaded", "tri")} for j in range(k)]
 
 
+@pytest.mark.gl
 def test_face_renders_agree_across_backends(gl_backend, other_gl_backend, test_meshes):
     from facegeo.render import render_face
 
@@ -187,6 +193,7 @@ def test_face_renders_agree_across_backends(gl_backend, other_gl_backend, test_m
             assert diff.mean() < 1.0 and np.percentile(diff, 99) <= 8, f"{name}: shaded differs by {diff.mean():.2f}"
 
 
+@pytest.mark.gl
 def test_shaded_coverage_matches_raster(gl_backend, test_meshes):
     # pyrender's own coverage (before the mask is applied) is the raster's, up to edge pixels: the
     # shaded render uses the same pixel-centre mapping.
@@ -203,6 +210,7 @@ def test_shaded_coverage_matches_raster(gl_backend, test_meshes):
         assert (drawn != mask).sum() <= 0.002 * mask.sum(), f"yaw {yaw}: {(drawn != mask).sum()} pixels differ"
 
 
+@pytest.mark.gl
 def test_gl_samples_pixel_centres(gl_backend):
     # Tiny triangles (0.3 px) around chosen pixel centres light exactly those pixels; shifted by
     # half a pixel they light none. Checks the orthographic pixel-centre mapping and row order.

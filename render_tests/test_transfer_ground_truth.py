@@ -6,12 +6,11 @@ no model was built from. Landmarks are the renderer's ground truth plus 0.5 px G
 Composites are compared with the truth over the face region (truth mask, eroded 2 px) by PSNR
 and SSIM (mouth on all 20 scenes, eyes on 10) for: full transfer, no expression flow ("component") and the 2D baseline.
 
-Run with ``-s`` to see the table; it is also written to ``out/transfer_ground_truth.md``.
+Run with ``-s`` to see the table; it is also written to ``transfer_ground_truth.md`` in the
+``report_dir`` fixture's folder (``--report-dir DIR``, default a pytest temporary folder).
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -52,7 +51,8 @@ def _render(c, ident, expr, yaw, pitch):
     return render_face(v, c.faces, col, cam, SIZE, shading="shaded", landmarks=c.landmarks)
 
 
-def test_full_transfer_beats_component_only_and_2d_baseline(setup):
+@pytest.mark.gl
+def test_full_transfer_beats_component_only_and_2d_baseline(setup, report_dir):
     import cv2
 
     from facegeo.apps.transfer import transfer
@@ -95,9 +95,7 @@ def test_full_transfer_beats_component_only_and_2d_baseline(setup):
                      + " | " + " | ".join(f"{summary[part][m][1]:.4f}" for m in ("full", "component", "2d")) + " |")
     table = "\n".join(lines)
     print("\n" + table)
-    out = Path("out")
-    out.mkdir(exist_ok=True)
-    (out / "transfer_ground_truth.md").write_text(table + "\n")
+    (report_dir / "transfer_ground_truth.md").write_text(table + "\n")
 
     assert len({r["scene"] for r in rows}) >= 20
     for part in ("mouth", "eyes"):

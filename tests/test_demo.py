@@ -1,8 +1,10 @@
 """The demo's contact sheet: one cell per (identity, expression) plus the eyes-closed column."""
 
 import numpy as np
+import pytest
 
 
+@pytest.mark.gl
 def test_contact_sheet_layout_and_eyes_closed_column():
     from facegeo.corpus import Corpus
     from facegeo.demo import contact_sheet

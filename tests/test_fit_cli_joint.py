@@ -106,6 +106,7 @@ def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
     assert np.all(warped[~aknown] == 0)
 
 
+@pytest.mark.gl
 def test_fit_cli_mesh_screenshot_shows_the_fitted_pair(scene):
     import cv2
 

@@ -35,6 +35,7 @@ def both(src, dst, faces, size=SIZE, **kw):
     return exact, fast
 
 
+@pytest.mark.gl
 def test_affine_map_is_analytic_and_matches_exact(backend):
     v, f = grid_mesh(9, (8.3, 6.1), 8.0)
     a, b = np.array([[1.08, 0.12], [-0.06, 0.93]]), np.array([2.5, -1.75])
@@ -53,6 +54,7 @@ def test_affine_map_is_analytic_and_matches_exact(backend):
     np.testing.assert_allclose(m_g[v_e & v_g], m_e[v_e & v_g], atol=1e-3)
 
 
+@pytest.mark.gl
 def test_occluded_source_points_are_invalid(backend):
     # two sheets: in the source the small one lies in front of the big one's middle; in the
     # destination it moves aside, uncovering big-sheet points that the source does not show
@@ -71,6 +73,7 @@ def test_occluded_source_points_are_invalid(backend):
     np.testing.assert_allclose(m_g[v_e & v_g], m_e[v_e & v_g], atol=1e-3)
 
 
+@pytest.mark.gl
 def test_depth_tolerance_is_applied(backend):
     # in the source an occluder lies 0.6 px in front of the sheet; in the destination the sheet
     # moves 4 px right and the occluder leaves the image: valid with a tolerance of 1, not of 0.3
@@ -87,6 +90,7 @@ def test_depth_tolerance_is_applied(backend):
         assert (v_g[inner] == expect).all() and (v_e[inner] == expect).all()
 
 
+@pytest.mark.gl
 def test_flipped_triangles_and_outside_sources_are_invalid(backend):
     v, f = grid_mesh(6, (10.0, 10.0), 10.0)
     mirrored = v.copy()
@@ -102,6 +106,7 @@ def test_flipped_triangles_and_outside_sources_are_invalid(backend):
     assert (v_e == v_g).mean() > 0.999
 
 
+@pytest.mark.gl
 def test_out_arrays_are_filled_in_place(backend):
     v, f = grid_mesh(5, (10.0, 10.0), 12.0)
     d = v + np.array([3.0, -2.0, 0.0])
@@ -117,6 +122,7 @@ def test_out_arrays_are_filled_in_place(backend):
         backward_map(v, d, f, SIZE, method="gl", out=(out[0], np.zeros(SIZE, np.uint8)))
 
 
+@pytest.mark.gl
 def test_empty_mesh_gives_outside_everywhere(backend):
     v, _ = grid_mesh(3, (5.0, 5.0), 5.0)
     m, valid = backward_map(v, v, np.zeros((0, 3), np.int64), SIZE, method="gl")

@@ -98,6 +98,7 @@ def test_ground_truth_landmarks_from_depth_equals_from_raster(corpus):
         ground_truth_landmarks(vi, f, "not a definition", ras)
 
 
+@pytest.mark.gl
 def test_shaded_render(corpus, gl_ok):
     v, f, c = _face(corpus)
     cam = framing_camera(v, 128)

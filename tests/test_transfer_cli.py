@@ -34,6 +34,7 @@ def _args(pair, out, *extra):
             "--target-landmarks", str(pair["target_pts"]), "--reference-landmarks", str(pair["reference_pts"]), *extra]
 
 
+@pytest.mark.gl
 def test_transfer_writes_result_and_intermediates(pair, tmp_path):
     from facegeo.imageio import load_image
 
@@ -47,6 +48,7 @@ def test_transfer_writes_result_and_intermediates(pair, tmp_path):
         assert (inter / f"{name}.png").is_file(), name
 
 
+@pytest.mark.gl
 def test_transfer_notes_an_amplified_mixture(pair, tmp_path, capsys):
     """Reference landmarks of a surprise four times the corpus's: the transfer runs and says the
     mixture weights no longer read as an expression (the target's do)."""
@@ -70,6 +72,7 @@ def test_transfer_notes_an_amplified_mixture(pair, tmp_path, capsys):
     assert "note: target" not in err
 
 
+@pytest.mark.gl
 def test_refuses_to_overwrite_an_input(pair, capsys):
     before = pair["target"].read_bytes()
     assert main(_args(pair, pair["target"])) == 2
@@ -77,6 +80,7 @@ def test_refuses_to_overwrite_an_input(pair, capsys):
     assert pair["target"].read_bytes() == before
 
 
+@pytest.mark.gl
 def test_unreadable_and_non_image_inputs(pair, tmp_path, capsys):
     text = tmp_path / "notes.png"
     text.write_text("this is not an image")
@@ -89,6 +93,7 @@ def test_unreadable_and_non_image_inputs(pair, tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
 
 
+@pytest.mark.gl
 def test_bad_landmark_files(pair, tmp_path, capsys):
     from facegeo.landmarks import read_landmarks, write_landmarks
 
@@ -109,6 +114,7 @@ def test_bad_landmark_files(pair, tmp_path, capsys):
     assert "target landmarks" in err and "10" in err
 
 
+@pytest.mark.gl
 def test_interrupted_write_keeps_the_old_output(pair, tmp_path, monkeypatch):
     import os
 
@@ -146,6 +152,7 @@ def test_face_index_out_of_range_on_a_real_photo(tmp_path, capsys):
     assert "out of range" in capsys.readouterr().err
 
 
+@pytest.mark.gl
 def test_reference_of_another_size(pair, tmp_path):
     """Photos of different sizes share no pixel grid; the result has the target's size."""
     import cv2
