@@ -182,6 +182,7 @@ def _report(rows, table):
     tmp.replace(table)
 
 
+@pytest.mark.slow
 def test_warp_reproduces_render_at_512(results):
     rows = [r for r in results if r["size"] == 512]
     assert len(rows) >= 20
@@ -192,6 +193,7 @@ def test_warp_reproduces_render_at_512(results):
     assert all(r["pixels"] > 0.5 * r["covered"] for r in rows if r["same_pose"])
 
 
+@pytest.mark.slow
 def test_warp_reproduces_render_at_other_sizes(results):
     rows = [r for r in results if r["size"] != 512]
     assert {256, 1024} <= {r["size"] for r in rows}
@@ -199,6 +201,7 @@ def test_warp_reproduces_render_at_other_sizes(results):
     assert not bad, bad
 
 
+@pytest.mark.slow
 def test_full_image_maps_are_fold_free(results):
     bad = [(r["identity"], r["a"], r["b"], r["pose_a"], r["pose_b"], r["size"]) for r in results if not r["fold_free"]]
     assert not bad, bad

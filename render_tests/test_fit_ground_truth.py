@@ -71,6 +71,7 @@ def setup():
     return corpus, models, tensor, scenes
 
 
+@pytest.mark.slow
 def test_fits_against_ground_truth(setup):
     from facegeo.fit.evaluate import KINDS, METHODS, fit_scene, noisy_landmarks, score, similarity_rms
     from facegeo.fit.joint import amplified_note

@@ -124,6 +124,7 @@ def test_gl_map_matches_exact(gl_backend, corpus, scene):
     _check([r])
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_gl_map_matches_exact_on_other_backend(other_gl_backend, tmp_path):
     out = tmp_path / "rows.json"

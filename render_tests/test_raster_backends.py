@@ -66,6 +66,7 @@ def references(test_meshes):
     return {name: rasterize(vi, f, size, backend="reference") for name, vi, f, size in _jobs(test_meshes)}
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_in_process_backend_matches_reference(gl_backend, test_meshes, references):
     for name, vi, f, size in _jobs(test_meshes):
@@ -78,6 +79,7 @@ def test_in_process_backend_matches_reference(gl_backend, test_meshes, reference
         _compare(f"raw {gl_backend} {name}", references[name], raw.triangle, vi, f, min_agree=0.995)
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_other_backend_in_subprocess_matches_reference(other_gl_backend, test_meshes, references):
     jobs = _jobs(test_meshes)
@@ -165,6 +167,7 @@ def _face_renders_isolated(backend, meshes, size):
             return [{key: d[f"{key}{j}"] for key in ("albedo", "shaded", "tri")} for j in range(k)]
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_face_renders_agree_across_backends(gl_backend, other_gl_backend, test_meshes):
     from facegeo.render import render_face

@@ -51,6 +51,7 @@ def _render(c, ident, expr, yaw, pitch):
     return render_face(v, c.faces, col, cam, SIZE, shading="shaded", landmarks=c.landmarks)
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_full_transfer_beats_component_only_and_2d_baseline(setup, report_dir):
     import cv2

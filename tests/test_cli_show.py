@@ -18,6 +18,7 @@ def test_help_lists_commands(capsys):
         assert name in out
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_show_screenshot_pair_is_not_blank(tmp_path):
     import cv2
@@ -59,6 +60,7 @@ def test_console_script_runs():
     assert r.returncode == 0 and "facegeo" in r.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_screenshot_between_pyrender_renders_keeps_gl_working(tmp_path):
     """VTK's EGL window would terminate pyrender's EGL display: screenshots run in a child then."""

@@ -37,6 +37,7 @@ def scene(tmp_path_factory):
     return corpus, tmp, views
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fit", ["mixture", "joint"])
 def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
     import json
@@ -106,6 +107,7 @@ def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
     assert np.all(warped[~aknown] == 0)
 
 
+@pytest.mark.slow
 @pytest.mark.gl
 def test_fit_cli_mesh_screenshot_shows_the_fitted_pair(scene):
     import cv2
