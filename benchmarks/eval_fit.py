@@ -2,11 +2,11 @@
 
     python benchmarks/eval_fit.py [--test 32] [--validation 16] [--jobs N] [--methods ...]
                                   [--train-identities N] [--components K|all] [--fix NAME=VALUE ...]
-                                  [--output out/benchmarks/eval_fit.md]
+                                  [--stored] [--output out/benchmarks/eval_fit.md]
 
 Models: per-expression PCA models (``Corpus.expression_models``: ``--components`` per expression) and
 the tensor, built from the committed corpus. Scenes
-(:mod:`facegeo.fit.evaluate`): identities the corpus does not contain, two photos each at
+(:mod:`facegeo.testing.fitscenes`): identities the corpus does not contain, two photos each at
 512 x 512 (yaw within +-30, pitch within +-10 deg), of two kinds reported apart: ``pure`` (two
 corpus expressions) and ``mixed`` (random convex mixtures of two or three corpus expressions'
 control weights). Validation scenes use seeds 3000+k, test scenes 1000+k, for both kinds.
@@ -19,6 +19,9 @@ control weights). Validation scenes use seeds 3000+k, test scenes 1000+k, for bo
    sets (the thesis's, uniform, uniform with the mouth at 2: :data:`WEIGHT_SETS`), is chosen
    from a small grid by the mean flow error (fraction of the true flow magnitude) over all
    validation scenes at 1 px landmark noise. Never per test scene.
+   The choice is compared with the values stored in :mod:`facegeo.fit.defaults` (the library's
+   defaults for the corpus models): a table of every parameter that differs is printed and
+   written into the report; the stored values change only by editing that module.
 2. With those priors every method is scored on the test scenes at 0, 1 and 2 px noise: pose
    error (deg), mesh error after similarity alignment (mm), flow EPE / true flow magnitude in
    the face region, and the ratio joint / single of the flow error.
@@ -48,7 +51,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.corpus import MODEL_COMPONENTS  # noqa: E402
 from facegeo.fileio import write_report  # noqa: E402
-from facegeo.fit.evaluate import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402,E501
+from facegeo.fit.defaults import fit_defaults  # noqa: E402
+from facegeo.testing.fitscenes import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402,E501
 from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS  # noqa: E402
 
 NOISE = (0.0, 1.0, 2.0)
@@ -156,7 +160,7 @@ def choose_priors(validation, methods=METHODS, log=print, fixed=None) -> dict:
 
 def _value(k, v) -> str:
     if k == "weights":
-        return next(name for name, w in WEIGHT_SETS.items() if w == v)
+        return next((name for name, w in WEIGHT_SETS.items() if w == v), str(v))
     return "none" if v is None else format(v, "g")
 
 
@@ -173,9 +177,25 @@ def restrict(candidates: list[dict], fixed: dict) -> list[dict]:
     return keep
 
 
+def stored_difference(chosen, family: str = "corpus") -> list[str]:
+    """Markdown lines: per method, each parameter whose chosen value (as :func:`label` writes it)
+    differs from the one stored in :mod:`facegeo.fit.defaults` for ``family``, or that all agree."""
+    rows = []
+    for method, (pr, _) in chosen.items():
+        stored = fit_defaults(method, family)
+        for k, v in pr.items():
+            old = _value(k, stored[k]) if k in stored else "(not stored)"
+            if old != _value(k, v):
+                rows.append(f"| {method} | {k} | {old} | {_value(k, v)} |")
+    if not rows:
+        return [f"Every chosen value equals the one stored in facegeo/fit/defaults.py ({family})."]
+    return [f"Chosen values that differ from facegeo/fit/defaults.py ({family}); edit that module to adopt them:", "",
+            "| method | parameter | stored | chosen |", "|---|---|---|---|", *rows]
+
+
 def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
-    """``(table, scenes)``: (sigma, kind, method) -> :func:`~facegeo.fit.evaluate.summarise` over the test scenes of that
-    kind, and (sigma, method) -> the per-scene metrics (in the order of ``test``)."""
+    """``(table, scenes)``: (sigma, kind, method) -> :func:`~facegeo.testing.fitscenes.summarise` over the test
+    scenes of that kind, and (sigma, method) -> the per-scene metrics (in the order of ``test``)."""
     table, per_scene = {}, {}
     for sigma in NOISE:
         for method in chosen:
@@ -200,7 +220,12 @@ def format_report(table, per_scene, test, validation, chosen, command, training,
              f"Command: `{command}`", "",
              "## Chosen priors (mean validation flow error, fraction of the true flow magnitude)", ""]
     for method, (pr, vals) in chosen.items():
+        if not pr:
+            lines.append(f"- {method}: **the library defaults** ({label(fit_defaults(method))}; no validation)")
+            continue
         lines.append(f"- {method}: **{label(pr)}** (grid: " + "; ".join(f"{k}: {v:.3f}" for k, v in vals.items()) + ")")
+    if all(pr for pr, _ in chosen.values()):
+        lines += ["", *stored_difference(chosen)]
     lines += ["", "## Test scenes", "",
               "Flow EPE / true is the mean over scenes of each scene's fraction (the issue's measure); "
               "pooled = sum of EPE / sum of true flow over the scenes; median and the share of scenes "
@@ -253,6 +278,9 @@ def main(argv=None) -> int:
     p.add_argument("--components", default=str(MODEL_COMPONENTS), metavar="K|all",
                    help=f"components per expression model (principal subjects; default {MODEL_COMPONENTS}, "
                         "as the toolkit's corpus models; 'all': every identity a subject)")
+    p.add_argument("--stored", action="store_true",
+                   help="no validation: score the library defaults (facegeo/fit/defaults.py, the fits called "
+                        "without priors or weights) on the test scenes")
     p.add_argument("--fix", nargs="+", default=[], metavar="NAME=VALUE",
                    help="choose only among the grid entries with these values (e.g. prior=0.3 weights=uniform; "
                         "names a method's grid lacks are ignored for it): a cheaper run, e.g. with --train-identities")
@@ -285,7 +313,11 @@ def main(argv=None) -> int:
         _CTX["pool"] = multiprocessing.get_context("fork").Pool(args.jobs)
     validation = scenes(range(3000, 3000 + args.validation))
     test = scenes(range(1000, 1000 + args.test))
-    chosen = choose_priors(validation, args.methods, fixed=fixed)
+    if args.stored:        # the fits' own defaults: every keyword left out
+        chosen = {m: ({}, {}) for m in args.methods}
+    else:
+        chosen = choose_priors(validation, args.methods, fixed=fixed)
+        print("\n".join(stored_difference(chosen)))
     table, per_scene = evaluate(test, chosen)
     if "pool" in _CTX:
         _CTX.pop("pool").close()

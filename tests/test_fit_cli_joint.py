@@ -45,9 +45,9 @@ def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
     import cv2
 
     from facegeo.cli import main
-    from facegeo.fit.cli import UNKNOWN_FLOW
+    from facegeo.cli.fit import UNKNOWN_FLOW
     from facegeo.flow import alignment_flow, expression_flow, read_flo
-    from facegeo.imageops import map_to_flow
+    from facegeo.flow.fields import map_to_flow
 
     corpus, tmp, ((vt, ct, rt), (vr, cr, rr)) = scene
     out = tmp / f"out_{fit}"
@@ -71,7 +71,7 @@ def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
     assert meta["flows"]["unknown_value"] == UNKNOWN_FLOW
 
     # expression flow: against the true one (true shapes, true target camera) inside the landmark hull
-    from facegeo.fit.evaluate import hull_mask
+    from facegeo.testing.fitscenes import hull_mask
 
     ef = read_flo(out / "expression_flow.flo")
     assert ef.shape == (SIZE, SIZE, 2)
