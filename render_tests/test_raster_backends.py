@@ -168,7 +168,6 @@ def _face_renders_isolated(backend, meshes, size):
             return [{key: d[f"{key}{j}"] for key in ("albedo", "shaded", "tri")} for j in range(k)]
 
 
-@pytest.mark.slow
 @pytest.mark.gl
 def test_face_renders_agree_across_backends(gl_backend, other_gl_backend, test_meshes):
     from facegeo.render import render_face

@@ -60,7 +60,6 @@ def test_console_script_runs():
     assert r.returncode == 0 and "facegeo" in r.stdout
 
 
-@pytest.mark.slow
 @pytest.mark.gl
 def test_screenshot_between_pyrender_renders_keeps_gl_working(tmp_path):
     """VTK's EGL window would terminate pyrender's EGL display: screenshots run in a child then."""

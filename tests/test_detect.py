@@ -38,7 +38,6 @@ def small_face():
     return detect.load_image(img_path), read_landmarks(pts_path)
 
 
-@pytest.mark.slow
 @needs_dlib
 def test_error_against_manual_annotations():
     found = 0

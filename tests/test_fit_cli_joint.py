@@ -37,7 +37,6 @@ def scene(tmp_path_factory):
     return corpus, tmp, views
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("fit", ["mixture", "joint"])
 def test_joint_cli_writes_flows_that_match_the_truth(scene, fit):
     import json

@@ -176,7 +176,6 @@ def test_reference_of_another_size(pair, tmp_path):
     assert np.abs(res.astype(int) - load_image(same)).mean() < 1.0
 
 
-@pytest.mark.slow
 def test_several_faces_largest_by_default_face_index_picks_another(tmp_path):
     pytest.importorskip("dlib")
     import cv2
