@@ -159,6 +159,7 @@ def test_reference_environment_falls_back_to_exact(monkeypatch):
     np.testing.assert_array_equal(v_o, v_e)
 
 
+@pytest.mark.gl
 def test_render_gl_backward_map_is_the_fast_path_and_validates(backend):
     # the public render API behind backward_map(method="gl"): same arrays, its own validation
     from facegeo.render import gl_backward_map
