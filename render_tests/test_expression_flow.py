@@ -4,8 +4,9 @@ For each scene (identity, expression A -> B, pose A -> B, size) the unlit albedo
 warped by the ground-truth backward map, must reproduce the albedo render of B over the pixels
 visible in both views, leaving out a one-pixel band along the silhouettes and occlusion edges of
 both views: PSNR >= 35 dB at 512 x 512. The full-image map (after extension outside the face)
-must be fold-free in every scene. ``pytest -s`` prints the distribution; a table is written to
-``out/render_tests/expression_flow.md``.
+must be fold-free in every scene. ``pytest -s`` prints the distribution; a table
+``expression_flow.md`` is written to the ``report_dir`` fixture's folder (``--report-dir DIR``,
+default a pytest temporary folder).
 """
 
 from __future__ import annotations
@@ -15,12 +16,10 @@ import time
 import numpy as np
 import pytest
 
-from facegeo.paths import REPO_ROOT
-
 PSNR_MIN = 35.0
 SEED = 20261213
 YAW, PITCH, ROLL = 30.0, 15.0, 10.0  # pose limits, degrees
-TABLE = REPO_ROOT / "out" / "render_tests" / "expression_flow.md"
+TABLE = "expression_flow.md"
 
 
 def _corpus():
@@ -141,10 +140,10 @@ def run_scene(corpus, ident, ea, eb, pose_a, pose_b, size, backend="auto"):
 
 
 @pytest.fixture(scope="module")
-def results():
+def results(report_dir):
     corpus = _corpus()
     out = [run_scene(corpus, *s) for s in _scenes(corpus)]
-    _report(out)
+    _report(out, report_dir / TABLE)
     return out
 
 
@@ -153,7 +152,7 @@ def _stats(vals):
     return f"min {v.min():.1f} / median {np.median(v):.1f} / mean {v.mean():.1f} dB (n={len(v)})"
 
 
-def _report(rows):
+def _report(rows, table):
     lines = ["# Expression flow: warp of the albedo render of A by the ground-truth backward map vs render of B", "",
              "PSNR over pixels visible in both views minus a 1-px band along silhouettes / occlusion edges.", "",
              "| group | PSNR |", "|---|---|"]
@@ -178,12 +177,13 @@ def _report(rows):
                      f"{r['psnr_full']:.1f} |")
     text = "\n".join(lines) + "\n"
     print("\n" + text)
-    TABLE.parent.mkdir(parents=True, exist_ok=True)
-    tmp = TABLE.with_name(TABLE.name + ".tmp")
+    table.parent.mkdir(parents=True, exist_ok=True)
+    tmp = table.with_name(table.name + ".tmp")
     tmp.write_text(text)
-    tmp.replace(TABLE)
+    tmp.replace(table)
 
 
+@pytest.mark.slow
 def test_warp_reproduces_render_at_512(results):
     rows = [r for r in results if r["size"] == 512]
     assert len(rows) >= 20
@@ -194,6 +194,7 @@ def test_warp_reproduces_render_at_512(results):
     assert all(r["pixels"] > 0.5 * r["covered"] for r in rows if r["same_pose"])
 
 
+@pytest.mark.slow
 def test_warp_reproduces_render_at_other_sizes(results):
     rows = [r for r in results if r["size"] != 512]
     assert {256, 1024} <= {r["size"] for r in rows}
@@ -201,6 +202,7 @@ def test_warp_reproduces_render_at_other_sizes(results):
     assert not bad, bad
 
 
+@pytest.mark.slow
 def test_full_image_maps_are_fold_free(results):
     bad = [(r["identity"], r["a"], r["b"], r["pose_a"], r["pose_b"], r["size"]) for r in results if not r["fold_free"]]
     assert not bad, bad

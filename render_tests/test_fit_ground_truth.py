@@ -122,41 +122,49 @@ def mean_flow(fits, kind, method) -> float:
     return float(np.mean([fits["table"][s, kind, method]["flow"] for s in NOISE]))
 
 
+@pytest.mark.slow
 def test_pose_error_below_2_5_deg(fits):
     for key, r in fits["table"].items():
         assert r["pose"] < 2.5, (key, r)
 
 
+@pytest.mark.slow
 def test_every_fit_recovers_shape(fits):
     # every fit recovers shape: below the error of the mean shape (no fit at all)
     for (sigma, kind, method), r in fits["table"].items():
         assert r["mesh"] < fits["baseline"][kind], (sigma, kind, method, r, fits["baseline"])
 
 
+@pytest.mark.slow
 def test_no_amplified_mixture_weights(fits):
     # faces of the corpus's own family never trip the CLI's "amplified mixture" warning
     assert not any(fits["notes"]), [n for n in fits["notes"] if n]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["pure", "mixed"])
 def test_joint_flow_beats_single(fits, kind):
     # the thesis's central claim: sharing the identity gives a better expression flow
     assert mean_flow(fits, kind, "joint") < mean_flow(fits, kind, "single"), (kind, fits["ratios"])
 
 
+@pytest.mark.slow
 def test_joint_at_most_0_6_of_single_on_pure(fits):
     assert fits["ratios"]["pure"] <= 0.6, fits["ratios"]
 
 
+@pytest.mark.slow
 def test_joint_pure_at_1px_within_goal(fits):
     assert fits["table"][1.0, "pure", "joint"]["flow"] <= 0.20, fits["table"][1.0, "pure", "joint"]
 
 
+@pytest.mark.slow
 def test_tensor_beats_joint_on_mixed(fits):
     # continuous expressions: the tensor handles mixtures no per-expression model holds
     assert mean_flow(fits, "mixed", "tensor") < mean_flow(fits, "mixed", "joint")
 
 
+@pytest.mark.slow
 def test_mixture_best_on_mixed(fits):
     # convex mixtures of the per-expression models: best on mixtures
     assert mean_flow(fits, "mixed", "mixture") < min(mean_flow(fits, "mixed", "tensor"),
@@ -164,6 +172,7 @@ def test_mixture_best_on_mixed(fits):
     assert mean_flow(fits, "mixed", "mixture") <= 0.6 * mean_flow(fits, "mixed", "single")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["pure", "mixed"])
 def test_mixture_at_1px_within_goal(fits, kind):
     # as good as the joint fit on pure, and within the goal on mixtures
