@@ -21,7 +21,7 @@ import numpy as np
 from .errors import MeshFileError, TopologyError, UnknownNameError
 from .landmarks import LandmarkDefinition
 
-__all__ = ["Corpus", "load_corpus", "generate_cached_corpus", "MODEL_COMPONENTS"]
+__all__ = ["Corpus", "generate_cached_corpus", "MODEL_COMPONENTS"]
 
 # Components per expression model of :meth:`Corpus.expression_models`: the 64 identities reduced
 # to 32 principal subjects. `python benchmarks/eval_fit.py --components K` measures the choice
@@ -225,8 +225,3 @@ def generate_cached_corpus(root=None, *, progress: bool = True) -> Path:
                       f"scipy {scipy.__version__}: figures may differ from the published ones in the last digits",
                       RuntimeWarning, stacklevel=2)
     return root
-
-
-def load_corpus(path=None) -> Corpus:
-    """Same as :meth:`Corpus.load`."""
-    return Corpus.load(path)

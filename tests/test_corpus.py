@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from facegeo.corpus import Corpus, load_corpus
+from facegeo.corpus import Corpus
 from facegeo.errors import MeshFileError, TopologyError, UnknownNameError
 from facegeo.mesh import face_normals, read_mesh, write_mesh
 from facegeo.paths import REPO_ROOT, corpus_dir
@@ -54,7 +54,7 @@ def test_arrays(corpus):
     assert s.shape == (len(corpus.identities), len(corpus.expressions), n, 3)
     assert np.array_equal(s[3, corpus.expressions.index("smile")], v)
     assert corpus.regions.shape == (n,) and corpus.regions.dtype == np.int64
-    assert load_corpus() is corpus                      # cached
+    assert Corpus.load() is corpus                      # cached
     # the file really holds what the generator makes (float32-rounded)
     from facegeo.synth import face_mesh, sample_identity
     g, gc = face_mesh(sample_identity(0, 3), "smile")
