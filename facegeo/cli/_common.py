@@ -7,13 +7,15 @@ outputs, serializing results); the computations live in the library.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["resolve_model", "photo", "photo_landmarks", "refuse_inputs", "output_folder", "write_json",
+__all__ = ["resolve_model", "photo", "photo_landmarks", "same_file", "check_outputs", "refuse_inputs", "output_folder",
+           "model_inputs", "write_json",
            "save_npy", "result_json"]
 
 
@@ -80,28 +82,100 @@ def photo_landmarks(image: np.ndarray, path=None, *, face_index: int | None = No
         raise InputError(f"{what} landmarks: {exc}") from None
 
 
-def refuse_inputs(outputs, inputs) -> None:
-    """Raise :class:`InputError` when an output path is one of the input paths (None entries skipped)."""
-    given = {Path(p).resolve(): Path(p) for p in inputs if p is not None}
+def same_file(a, b) -> bool:
+    """True when the paths ``a`` and ``b`` name one file: equal once resolved (symlinks followed),
+    or, both existing, the same inode (hard links, bind mounts)."""
+    a, b = Path(a), Path(b)
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:   # one of them does not exist (yet)
+        return False
+
+
+def _writable_folder(folder: Path, what: str) -> None:
+    """Raise :class:`InputError` unless ``folder`` is a writable folder or can be created as one."""
+    probe = folder
+    while not probe.exists():
+        if probe.is_symlink():
+            raise InputError(f"{what}: {probe} is a dangling symbolic link")
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise InputError(f"{what}: {probe} is not a folder, so {folder} cannot be "
+                         f"{'used' if probe == folder else 'created'}")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"{what}: {probe} is not writable (permission denied)"
+                         + ("" if probe == folder else f", so {folder} cannot be created"))
+
+
+def check_outputs(outputs, inputs=(), *, what: str = "output") -> None:
+    """Refuse output files that would overwrite an input or cannot be written, before any work.
+
+    Parameters
+    ----------
+    outputs : iterable of path or None
+        Files the command will write (None entries skipped).
+    inputs : iterable of path or None
+        Files the command reads (None entries skipped); compared by :func:`same_file`.
+    what : str
+        Names the option in messages (``-o``, ``--save-intermediates``).
+
+    Raises
+    ------
+    InputError
+        When an output is an input, names an existing folder, appears twice, or lies in a folder
+        that is not writable or cannot be created.
+    """
+    given = [Path(p) for p in inputs if p is not None]
+    seen: list[Path] = []
     for out in outputs:
-        if out is not None and Path(out).resolve() in given:
-            raise InputError(f"{out} is one of the inputs; refusing to overwrite the input "
-                             f"{given[Path(out).resolve()]}")
+        if out is None:
+            continue
+        out = Path(out)
+        for src in given:
+            if same_file(out, src):
+                raise InputError(f"{what} {out} is one of the inputs ({src}); refusing to overwrite it")
+        if any(same_file(out, other) for other in seen):
+            raise InputError(f"{what} {out} is named twice among the outputs")
+        if out.is_dir():
+            raise InputError(f"{what} {out} is a folder; expected a file name")
+        _writable_folder(out.parent, what)
+        seen.append(out)
 
 
-def output_folder(out, inputs=(), names=(), *, create: bool = True) -> Path:
+def refuse_inputs(outputs, inputs) -> None:
+    """Raise :class:`InputError` when an output path is one of the input paths or cannot be written
+    (:func:`check_outputs`; None entries skipped)."""
+    check_outputs(outputs, inputs)
+
+
+def output_folder(out, inputs=(), names=(), *, create: bool = True, what: str = "output folder") -> Path:
     """Check (and with ``create`` make) the output folder ``out`` for the files ``names``; returns it.
 
-    Refuses a path that exists and is not a folder, and a folder or file name in it that is one
-    of ``inputs``.
+    Refuses, before any work: a path that exists and is not a folder, a folder that is not
+    writable or cannot be created, the folder or a file name in it that is one of ``inputs``
+    (:func:`same_file`: symlinks and hard links count), and a name in it that is a folder.
     """
     out = Path(out)
-    refuse_inputs([out, *(out / n for n in names)], inputs)
     if out.exists() and not out.is_dir():
-        raise InputError(f"output folder {out} exists and is not a folder")
+        raise InputError(f"{what} {out} exists and is not a folder")
+    for src in (Path(p) for p in inputs if p is not None):
+        if same_file(out, src):
+            raise InputError(f"{what} {out} is one of the inputs; refusing to write into it")
+    _writable_folder(out, what)
+    check_outputs([out / n for n in names], inputs, what=what)
     if create:
         out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+def model_inputs(spec: str) -> list:
+    """The files a ``--model`` value reads that an output must not replace (a ``.npz`` path; none for
+    the built-in ``corpus`` and ``sfm``)."""
+    return [] if spec in ("corpus", "sfm") else [Path(spec)]
 
 
 def write_json(path: Path, data) -> None:

@@ -54,15 +54,35 @@ def register(parser) -> None:
                         help="write mesh_view.png: the fitted mesh(es) in pyvista, off screen")
 
 
+FLOW_FILES = ("expression_flow.flo", "expression_flow.png", "alignment_flow.flo", "alignment_flow.png",
+              "warped_reference.png")
+"""Files :func:`write_flows` writes."""
+
+
+def output_names(args) -> list[str]:
+    """Every file name ``facegeo fit`` writes into ``-o`` for these arguments (checked before the fit)."""
+    prefixes = ("target_", "reference_") if args.joint else ("fit_",)
+    names = ["fit.json"] + [n for p in prefixes for n in _one_names(p)]
+    if args.joint:
+        names += FLOW_FILES
+    if args.mesh_screenshot:
+        names.append("mesh_view.png")
+    return names
+
+
+def _one_names(prefix: str) -> list[str]:
+    return [f"{prefix}model.ply", f"{prefix}image.ply", f"{prefix}overlay.png" if prefix != "fit_" else "overlay.png"]
+
+
 def _write_one(out: Path, prefix: str, image, result, faces, landmarks, definition) -> list[str]:
     from ..mesh import write_mesh
     from ..viz import fit_overlay, save_png
 
-    write_mesh(out / f"{prefix}model.ply", result.vertices, faces)
-    write_mesh(out / f"{prefix}image.ply", result.vertices_image, faces)
-    save_png(out / (f"{prefix}overlay.png" if prefix != "fit_" else "overlay.png"),
-             fit_overlay(image, result, faces, landmarks, definition))
-    return [f"{prefix}model.ply", f"{prefix}image.ply", f"{prefix}overlay.png" if prefix != "fit_" else "overlay.png"]
+    names = _one_names(prefix)
+    write_mesh(out / names[0], result.vertices, faces)
+    write_mesh(out / names[1], result.vertices_image, faces)
+    save_png(out / names[2], fit_overlay(image, result, faces, landmarks, definition))
+    return names
 
 
 def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
@@ -92,19 +112,19 @@ def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
     warped = warp(to_rgb(reference_image), np.where(f.alignment_valid[..., None], f.alignment_map, outside),
                   border="constant")
     save_png(out / "warped_reference.png", warped)
-    return ["expression_flow.flo", "expression_flow.png", "alignment_flow.flo", "alignment_flow.png",
-            "warped_reference.png"]
+    return list(FLOW_FILES)
 
 
 def run(args) -> int:
-    from ._common import output_folder, photo, photo_landmarks, resolve_model
+    from ._common import model_inputs, output_folder, photo, photo_landmarks, resolve_model
 
     if args.joint and not args.reference:
         raise InputError("--joint needs a REFERENCE photo")
     if args.reference and not args.joint:
         raise InputError("a second photo is only used with --joint")
+    inputs = [args.image, args.reference, args.landmarks, args.reference_landmarks, *model_inputs(args.model)]
+    out = output_folder(args.output, inputs, output_names(args), what="-o")
     models, faces, definition = resolve_model(args.model)
-    out = output_folder(args.output)
     image = photo(args.image)
     x = photo_landmarks(image, args.landmarks)
     if not args.joint:

@@ -66,7 +66,9 @@ def run(args) -> int:
     import sys
 
     from ..synth import EXPRESSIONS, write_corpus
+    from ._common import output_folder
 
+    output_folder(args.out, create=False, what="--out")   # a writable folder, or one that can be made
     check_replaceable(args.out)
     out = write_corpus(args.out, args.identities, args.seed, progress=not args.quiet, force=args.force)
     print(f"wrote {args.identities * len(EXPRESSIONS)} meshes and metadata.json to {out}", file=sys.stderr)

@@ -51,9 +51,9 @@ def run(args) -> int:
         raise InputError(f"--landmarks: expected a .pts or .ljson file, got {args.landmarks}")
     src = load_mesh_spec(args.mesh, args.expression)
     outputs = [args.output] + ([args.landmarks] if args.landmarks is not None else [])
-    refuse_inputs(outputs, [src.path])
     if args.landmarks is not None and args.landmarks.resolve() == args.output.resolve():
         raise InputError("--landmarks and -o/--output name the same file")
+    refuse_inputs(outputs, [src.path])   # also: each output writable
     if args.landmarks is not None and src.landmarks is None:
         raise InputError(f"--landmarks: {args.mesh} does not have the corpus topology, so no landmark definition")
     colors = src.colors if src.colors is not None else np.full((len(src.vertices), 3), _GREY)

@@ -33,7 +33,7 @@ def run(args) -> int:
         kwargs.update(landmarks=a.landmarks.inner, contour=a.landmarks.contour_vertices)
     if args.screenshot:
         out = Path(args.screenshot)
-        refuse_inputs([out], [src.path for src in (a, b) if src is not None])
+        refuse_inputs([out], [src.path for src in (a, b) if src is not None])   # also: writable
         screenshot_meshes(out, a.vertices, a.faces, None if b is None else b.vertices, **kwargs)
         print(out)
     else:

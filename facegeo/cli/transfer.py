@@ -38,6 +38,25 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--save-intermediates", metavar="DIR", help="write flows, warped images and the crop region here")
 
 
+INTERMEDIATES = ("target_landmarks", "reference_landmarks", "expression_flow", "alignment_flow", "warped_target",
+                 "warped_reference", "crop", "result", "panel")
+"""Pictures ``--save-intermediates`` writes (``NAME.png``; the pipeline may add more, checked again when written)."""
+
+
+def _check_outputs(args, inputs) -> None:
+    """Refuse, before any work, outputs that would overwrite an input or cannot be written."""
+    from ._common import check_outputs, output_folder
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".png":
+        raise InputError(f"-o {out}: the output must be a .png file")
+    check_outputs([out], inputs, what="-o")
+    if args.save_intermediates:
+        names = [f"{n}.png" for n in INTERMEDIATES]
+        output_folder(args.save_intermediates, inputs, names, create=False, what="--save-intermediates")
+        check_outputs([out, *(Path(args.save_intermediates) / n for n in names)], what="-o/--save-intermediates")
+
+
 def _mask(path, shape, what):
     from ._common import photo
 
@@ -50,13 +69,12 @@ def _mask(path, shape, what):
 def run(args) -> int:
     from ..apps.transfer import transfer
     from ..viz import draw_landmarks, panel, save_png
-    from ._common import photo, photo_landmarks, refuse_inputs, resolve_model
+    from ._common import check_outputs, model_inputs, photo, photo_landmarks, resolve_model
 
     out = Path(args.output)
-    refuse_inputs([out], [args.target, args.reference, args.target_landmarks, args.reference_landmarks,
-                          args.mask, args.add, args.remove])
-    if out.suffix.lower() != ".png":
-        raise InputError(f"-o {out}: the output must be a .png file")
+    inputs = [args.target, args.reference, args.target_landmarks, args.reference_landmarks, args.mask, args.add,
+              args.remove, *model_inputs(args.model)]
+    _check_outputs(args, inputs)
     t0 = time.perf_counter()
     tgt = photo(args.target, rgb=True)
     ref = photo(args.reference, rgb=True)
@@ -75,11 +93,13 @@ def run(args) -> int:
     print(f"[transfer] inputs ready in {time.perf_counter() - t0:.2f} s; fitting and compositing", file=sys.stderr)
     res = transfer(tgt, ref, lt, lr, models, faces, definition, part=part, mode=args.mode, add=add,
                    remove=remove, detail_gain=args.detail_gain, prior=args.prior, fit_method=args.fit)
-    save_png(out, res.result)
-    if args.save_intermediates:
+    if args.save_intermediates:   # names the pipeline added since the check before the work
         d = Path(args.save_intermediates)
         images = {"target_landmarks": draw_landmarks(tgt, lt), "reference_landmarks": draw_landmarks(ref, lr),
                   **res.intermediates}
+        check_outputs([out, *(d / f"{name}.png" for name in images)], inputs, what="--save-intermediates")
+    save_png(out, res.result)
+    if args.save_intermediates:
         for name, img in images.items():
             save_png(d / f"{name}.png", img)
         names = [n for n in ("target_landmarks", "reference_landmarks", "warped_target", "warped_reference",
