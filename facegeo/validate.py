@@ -6,9 +6,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .errors import ShapeError
+from .errors import InputError, ShapeError
 
-__all__ = ["check_array", "check_vertices", "check_faces", "check_size"]
+__all__ = ["check_array", "check_vertices", "check_faces", "check_size", "point_spread", "check_point_spread",
+           "MIN_SPREAD_PX", "MIN_ASPECT"]
+
+MIN_SPREAD_PX = 1.0
+"""Smallest standard deviation (px) of a landmark set along its main axis that a fit accepts."""
+
+MIN_ASPECT = 0.05
+"""Smallest ratio of a landmark set's spread across its main axis to the spread along it (a face's
+68 landmarks: about 0.5 to 1 from frontal to profile; a line: 0)."""
 
 
 def _fmt(shape: Sequence[int | None]) -> str:
@@ -77,3 +85,44 @@ def check_size(name: str, value) -> tuple[int, int]:
     if h <= 0 or w <= 0:
         raise ShapeError(f"{name}: expected positive sizes, got {(h, w)}")
     return h, w
+
+
+def point_spread(points) -> tuple[float, float]:
+    """``(major, minor)``: standard deviations (same unit as ``points (k, 2)``) along the principal axes."""
+    p = np.asarray(points, dtype=np.float64)
+    sv = np.linalg.svd(p - p.mean(axis=0), compute_uv=False) / np.sqrt(max(len(p), 1))
+    return float(sv[0]), float(sv[-1]) if len(sv) > 1 else 0.0
+
+
+def check_point_spread(name: str, points, *, min_spread: float = MIN_SPREAD_PX,
+                       min_aspect: float = MIN_ASPECT) -> np.ndarray:
+    """Refuse a ``(k, 2)`` point set (px) that is degenerate for a fit: all on (nearly) one pixel, or on a line.
+
+    Parameters
+    ----------
+    name : str
+        Argument name for the message.
+    points : (k, 2) float
+    min_spread : float
+        Smallest standard deviation along the main axis, px (:data:`MIN_SPREAD_PX`).
+    min_aspect : float
+        Smallest ratio of the spreads across and along the main axis (:data:`MIN_ASPECT`).
+
+    Returns
+    -------
+    (k, 2) float64, the points
+
+    Raises
+    ------
+    InputError
+        Naming the argument and the spread found.
+    """
+    p = check_array(name, points, (None, 2))
+    major, minor = point_spread(p)
+    if major < min_spread:
+        raise InputError(f"{name}: the points span only {major:.3g} px (standard deviation along their main axis; "
+                         f"at least {min_spread:g} px needed): all landmarks on (nearly) one spot, nothing to fit")
+    if minor < min_aspect * major:
+        raise InputError(f"{name}: the points lie (nearly) on a line (spread {minor:.3g} px across it, {major:.3g} px "
+                         f"along it; a ratio of at least {min_aspect:g} needed), nothing to fit a face to")
+    return p

@@ -21,6 +21,7 @@ region (:mod:`facegeo.imageops.crop`), detail, blending and the pictures (:mod:`
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,9 +29,16 @@ import numpy as np
 from ..errors import InputError
 from ..validate import check_array
 
-__all__ = ["MODES", "TransferResult", "transfer"]
+__all__ = ["MODES", "POSE_RANGE_DEG", "TransferResult", "transfer"]
 
 MODES = ("full", "expression", "component", "2d")
+
+POSE_RANGE_DEG = 45.0
+"""Largest fitted yaw difference (deg) between reference and target where a mouth transfer was
+measured to help: on rendered unseen identities (frontal target, reference at 0-75 deg yaw) the
+mouth-region PSNR beats the untouched target's on every scene up to 45 deg (+3.2 dB at least)
+and not at 60 (-0.01 dB) or 75 (-2.8 dB); ``benchmarks/eval_pose_range.py``. Beyond it
+:func:`transfer` warns (``warnings.warn`` and :attr:`TransferResult.warnings`)."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +54,8 @@ class TransferResult:
     fit : the joint fit (None in mode 2d)
     intermediates : name -> uint8 image, for ``--save-intermediates``
     timings : stage -> seconds (fit, expression_flow, alignment_flow, crop, detail, blend)
+    warnings : tuple of str
+        What the transfer warned about (e.g. a reference turned beyond :data:`POSE_RANGE_DEG`).
     """
 
     result: np.ndarray
@@ -56,6 +66,7 @@ class TransferResult:
     mode: str
     intermediates: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    warnings: tuple = ()
 
 
 def _image(name, image):
@@ -85,6 +96,7 @@ class _Job:
     intermediates: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     clock: float = field(default_factory=time.perf_counter)
+    notes: list = field(default_factory=list)
 
     def lap(self, stage: str) -> None:
         now = time.perf_counter()
@@ -98,7 +110,16 @@ class _Job:
 
     def result(self, result, base, warped_reference=None, crop=None) -> TransferResult:
         return TransferResult(result, base, warped_reference, crop, self.fit, self.options["mode"],
-                              self.intermediates, self.timings)
+                              self.intermediates, self.timings, tuple(self.notes))
+
+    def check_pose(self) -> None:
+        """Warn when the fitted yaw difference exceeds :data:`POSE_RANGE_DEG`."""
+        turn = abs(np.degrees(np.angle(np.exp(1j * (self.fit.reference.camera.yaw - self.fit.target.camera.yaw)))))
+        if turn > POSE_RANGE_DEG:
+            note = (f"the reference is turned {turn:.0f} deg from the target (fitted yaw); beyond "
+                    f"{POSE_RANGE_DEG:.0f} deg the transfer was not measured to help (expect torn parts)")
+            self.notes.append(note)
+            warnings.warn(note, UserWarning, stacklevel=3)
 
 
 def _joint_fit(job: _Job, models, definition, fit_method: str, prior):
@@ -249,6 +270,12 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
     backend : str
         Raster backend of the maps (``auto``, ``egl``, ``osmesa``, ``reference``).
 
+    Warns
+    -----
+    UserWarning
+        When the fitted reference is turned more than :data:`POSE_RANGE_DEG` (yaw) from the
+        target; the message is also in :attr:`TransferResult.warnings`.
+
     The expression map is computed at :data:`facegeo.flow.expression.FLOW_RESOLUTION` px and
     upsampled; the crop reaches :data:`facegeo.imageops.crop.REACH` inter-ocular distances.
 
@@ -278,4 +305,5 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
                     intermediates=intermediates, backend=backend), fit=fit)
     if mode != "2d":
         _joint_fit(job, models, definition, fit_method, prior)
+        job.check_pose()
     return _MODE_STAGES[mode](job)

@@ -9,6 +9,8 @@ are printed as ``facegeo COMMAND: error: ...`` naming the path, with exit status
 traceback. Interrupts end a command with a message and without half-written outputs (every output
 goes through :func:`facegeo.fileio.atomic_open`, whose temporaries go with the interrupt): SIGINT
 (Ctrl-C) with exit status 130, SIGTERM with 143 (128 + the signal number, as shells report it).
+Warnings of the library (a degenerate fit, a reference beyond the measured pose range) are
+printed as ``facegeo COMMAND: warning: ...``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import importlib
 import os
 import signal
 import sys
+import warnings
 
 from ..errors import FacegeoError
 
@@ -75,7 +78,10 @@ def main(argv=None) -> int:
     except ValueError:   # not the main thread: leave SIGTERM alone
         previous = None
     try:
-        return int(args._run(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = lambda message, *_a, **_k: print(f"facegeo {args.command}: warning: {message}",
+                                                                    file=sys.stderr)
+            return int(args._run(args) or 0)
     except FacegeoError as exc:
         print(f"facegeo {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -28,6 +28,7 @@ Solvers (``method=`` of :func:`alternate`):
 from __future__ import annotations
 
 import math
+import warnings
 import weakref
 
 import numpy as np
@@ -35,12 +36,12 @@ import numpy as np
 from ..camera import WeakPerspective
 from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition, landmark_weights
-from ..validate import check_array
+from ..validate import check_array, check_point_spread, point_spread
 from .cameras import camera_from_params, camera_params, estimate_camera, refine_camera, rotation_and_derivatives
 from .contour import check_contour, match_jaw
 from .results import FitResult
 
-__all__ = ["LandmarkRows", "landmark_rows", "check_landmarks", "check_weights", "Photo", "normal_equations",
+__all__ = ["LandmarkRows", "landmark_rows", "check_landmarks", "degenerate_camera", "MIN_SCALE_RATIO", "check_weights", "Photo", "normal_equations",
            "linear_shape", "solve_spd", "finish", "camera_matrix", "lm_solve", "solve_inner_first", "alternate"]
 
 _FLIP2 = np.array([1.0, -1.0])
@@ -92,8 +93,31 @@ def landmark_rows(definition: LandmarkDefinition) -> LandmarkRows:
     return rows
 
 
+MIN_SCALE_RATIO = 0.25
+"""A fit whose projected landmarks spread less than this fraction of the given landmarks' spread
+has collapsed (a degenerate camera): it is reported as not converged, with a warning."""
+
+
 def check_landmarks(name: str, landmarks) -> np.ndarray:
-    return check_array(name, landmarks, (N_LANDMARKS, 2))
+    """``(68, 2)`` float64 landmarks, refused when degenerate (:func:`facegeo.validate.check_point_spread`)."""
+    return check_point_spread(name, check_array(name, landmarks, (N_LANDMARKS, 2)))
+
+
+def degenerate_camera(camera: WeakPerspective, landmarks, projected, coefficients) -> str | None:
+    """Why a finished fit's camera is degenerate, or None when it is not.
+
+    Raises :class:`InputError` for non-finite camera parameters or coefficients; returns a note
+    when the projected landmark vertices ``projected (68, 2)`` spread less than
+    :data:`MIN_SCALE_RATIO` of the landmarks' spread (e.g. a scale of 1e-16 px/mm).
+    """
+    params = np.array([camera.scale, camera.yaw, camera.pitch, camera.roll, camera.tx, camera.ty])
+    if not (np.all(np.isfinite(params)) and np.all(np.isfinite(coefficients))):
+        raise InputError(f"the fit diverged: non-finite camera {params.tolist()} or coefficients")
+    ratio = point_spread(projected)[0] / point_spread(landmarks)[0]
+    if not camera.scale > 0 or ratio < MIN_SCALE_RATIO:
+        return (f"degenerate camera: scale {camera.scale:.3g} px/mm puts the fitted landmarks at {ratio:.3g} x the "
+                f"given landmarks' spread (at least {MIN_SCALE_RATIO:g} expected); the fit is marked not converged")
+    return None
 
 
 def check_weights(weights) -> np.ndarray:
@@ -220,9 +244,12 @@ def finish(photo: Photo, vertices: np.ndarray, coefficients, name: str, iteratio
     shape_c = vertices[rows.cand]
     res = photo.residuals(shape_c)
     vimg = photo.camera.project(vertices)
+    note = degenerate_camera(photo.camera, photo.x, photo.project(shape_c)[photo.sel], coefficients)
+    if note:
+        warnings.warn(note, RuntimeWarning, stacklevel=3)
     return FitResult(photo.camera, np.asarray(coefficients, dtype=np.float64), name, vertices, vimg,
                      rows.cand[photo.sel].astype(np.int64), res, float(np.sqrt(np.mean(res ** 2))),
-                     int(iterations), bool(converged), dict(model_errors or {}))
+                     int(iterations), bool(converged) and note is None, dict(model_errors or {}))
 
 
 def camera_matrix(cp) -> np.ndarray:

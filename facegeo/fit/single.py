@@ -25,7 +25,7 @@ from ..errors import InputError
 from ..landmarks.definition import LandmarkDefinition
 from ..models.pca import PCAModel
 from ._solver import LandmarkRows, Photo, alternate, check_landmarks, check_weights, finish, landmark_rows, linear_shape
-from .contour import CONTOUR_MODES
+from .contour import CONTOUR_MODES, check_contour
 from .defaults import TUNED, resolve
 from .results import FitResult
 
@@ -95,6 +95,7 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     ('neutral', True, True)
     """
     tuned = resolve("single", family, weights=weights, prior=prior)
+    check_contour(contour)   # before the landmarks, so a wrong option is named whatever the landmarks
     x = check_landmarks("landmarks", landmarks)
     w = check_weights(tuned["weights"])
     prior = tuned["prior"]
