@@ -33,12 +33,14 @@ __all__ = ["MODES", "POSE_RANGE_DEG", "TransferResult", "transfer"]
 
 MODES = ("full", "expression", "component", "2d")
 
-POSE_RANGE_DEG = 45.0
+POSE_RANGE_DEG = 50.0
 """Largest fitted yaw difference (deg) between reference and target where a mouth transfer was
-measured to help: on rendered unseen identities (frontal target, reference at 0-75 deg yaw) the
-mouth-region PSNR beats the untouched target's on every scene up to 45 deg (+3.2 dB at least)
-and not at 60 (-0.01 dB) or 75 (-2.8 dB); ``benchmarks/eval_pose_range.py``. Beyond it
-:func:`transfer` warns (``warnings.warn`` and :attr:`TransferResult.warnings`)."""
+measured to help: on rendered unseen identities (frontal target, reference at 0-75 deg yaw, 8
+scenes per yaw) the transfer's mouth-region PSNR beats the untouched target's by at least 1 dB
+on every scene up to 50 deg (mean +3.4 dB, least +2.3 dB); at 55 deg the least gain is +0.8 dB,
+at 60 deg +0.3 dB (mean +0.9 dB) and at 75 deg the transfer is worse than no transfer (mean
+-0.8 dB); ``benchmarks/eval_pose_range.py``. Beyond it :func:`transfer` warns
+(``warnings.warn`` and :attr:`TransferResult.warnings`)."""
 
 
 @dataclass(frozen=True)
@@ -273,8 +275,9 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
     Warns
     -----
     UserWarning
-        When the fitted reference is turned more than :data:`POSE_RANGE_DEG` (yaw) from the
-        target; the message is also in :attr:`TransferResult.warnings`.
+        In modes ``full`` and ``component``, when the fitted reference is turned more than
+        :data:`POSE_RANGE_DEG` (yaw) from the target; the message is also in
+        :attr:`TransferResult.warnings`.
 
     The expression map is computed at :data:`facegeo.flow.expression.FLOW_RESOLUTION` px and
     upsampled; the crop reaches :data:`facegeo.imageops.crop.REACH` inter-ocular distances.
@@ -305,5 +308,6 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
                     intermediates=intermediates, backend=backend), fit=fit)
     if mode != "2d":
         _joint_fit(job, models, definition, fit_method, prior)
-        job.check_pose()
+        if mode != "expression":   # the modes that paste the reference's pixels
+            job.check_pose()
     return _MODE_STAGES[mode](job)
