@@ -8,7 +8,7 @@ import numpy as np
 
 from .errors import ShapeError
 
-__all__ = ["check_array", "check_vertices", "check_faces", "check_size"]
+__all__ = ["check_array", "check_vertices", "check_faces", "check_size", "check_index_list"]
 
 
 def _fmt(shape: Sequence[int | None]) -> str:
@@ -77,3 +77,38 @@ def check_size(name: str, value) -> tuple[int, int]:
     if h <= 0 or w <= 0:
         raise ShapeError(f"{name}: expected positive sizes, got {(h, w)}")
     return h, w
+
+
+_INT64_MAX = int(np.iinfo(np.int64).max)
+
+
+def check_index_list(name: str, value, upper: int | None = None, *, min_length: int = 0) -> np.ndarray:
+    """A list of non-negative integers as it comes from JSON or TOML, as ``(k,)`` int64.
+
+    Stricter than :func:`check_array`: every element must be a Python or numpy integer (bools,
+    floats, strings, nested lists and integers past int64 are refused, never converted), and
+    ``upper`` (when given) bounds the indices: ``0 <= i < upper``.
+
+    Raises
+    ------
+    ShapeError
+        Naming the argument, the offending element's type or the range.
+    """
+    if isinstance(value, np.ndarray):
+        if value.ndim != 1 or value.dtype.kind not in "iu":
+            raise ShapeError(f"{name}: expected a list of integers, got a {value.dtype} array of shape {value.shape}")
+        items = value.tolist()
+    elif isinstance(value, (list, tuple)):
+        items = value
+    else:
+        raise ShapeError(f"{name}: expected a list of integers, got {type(value).__name__}")
+    if len(items) < min_length:
+        raise ShapeError(f"{name}: expected at least {min_length} indices, got {len(items)}")
+    top = _INT64_MAX if upper is None else int(upper) - 1
+    for v in items:
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+            raise ShapeError(f"{name}: expected integer indices, got a {type(v).__name__}")
+        if not 0 <= v <= top:
+            shown = v if abs(v) < 10 ** 30 else f"of {int(v).bit_length()} bits"
+            raise ShapeError(f"{name}: index {shown} outside [0, {top + 1 if upper is not None else '2^63'})")
+    return np.array(items, dtype=np.int64)

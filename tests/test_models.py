@@ -148,7 +148,7 @@ def test_save_load_round_trip(tmp_path):
 def test_model_file_keeps_topology(tmp_path):
     from facegeo.landmarks import LandmarkDefinition
 
-    pca = build_pca(_shapes(n=60), variance=1.0)
+    pca = build_pca(_shapes(n=68), variance=1.0)  # the definition below uses vertices up to 67
     faces = np.array([[0, 1, 2], [2, 3, 0]])
     d = LandmarkDefinition(np.arange(51), tuple([j + 51, 59] for j in range(17)))
     model, f, lm = load_model(save_model(tmp_path / "p.npz", pca, faces=faces, landmarks=d), with_topology=True)

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ShapeError, UnknownNameError
+from ..errors import InputError, ShapeError, UnknownNameError
+from ..validate import check_array, check_index_list
 
 N_LANDMARKS = 68
 N_JAW = 17
@@ -68,16 +69,26 @@ class LandmarkDefinition:
     contour: tuple
 
     def __post_init__(self):
-        inner = np.asarray(self.inner, dtype=np.int64)
-        if inner.shape != (N_LANDMARKS - N_JAW,):
-            raise ShapeError(f"inner: expected shape ({N_LANDMARKS - N_JAW},), got {inner.shape}")
+        inner = check_array("inner", self.inner, (N_LANDMARKS - N_JAW,), np.int64)
+        if isinstance(self.contour, (str, bytes)) or not hasattr(self.contour, "__len__"):
+            raise ShapeError(f"contour: expected {N_JAW} candidate lists, got {type(self.contour).__name__}")
         if len(self.contour) != N_JAW:
             raise ShapeError(f"contour: expected {N_JAW} candidate lists, got {len(self.contour)}")
-        contour = tuple(np.asarray(c, dtype=np.int64).ravel() for c in self.contour)
+        contour = tuple(check_array(f"contour[{j}]", np.ravel(c) if isinstance(c, np.ndarray) else c, (None,), np.int64)
+                        for j, c in enumerate(self.contour))
         if any(len(c) == 0 for c in contour):
             raise ShapeError("contour: every jaw landmark needs at least one candidate vertex")
+        if inner.min() < 0 or min(c.min() for c in contour) < 0:
+            raise ShapeError("inner, contour: vertex indices must be non-negative")
         object.__setattr__(self, "inner", inner)
         object.__setattr__(self, "contour", contour)
+
+    def check_vertex_count(self, n_vertices: int, what: str = "landmark definition") -> "LandmarkDefinition":
+        """Return self if every vertex index lies in ``[0, n_vertices)``, else raise ShapeError."""
+        top = max(int(self.inner.max()), max(int(c.max()) for c in self.contour))
+        if top >= n_vertices:
+            raise ShapeError(f"{what}: vertex index {top} outside the mesh's [0, {n_vertices})")
+        return self
 
     @property
     def contour_vertices(self) -> np.ndarray:
@@ -92,5 +103,38 @@ class LandmarkDefinition:
         return {"inner": self.inner.tolist(), "contour": [c.tolist() for c in self.contour]}
 
     @classmethod
-    def from_json(cls, data: dict) -> "LandmarkDefinition":
-        return cls(np.asarray(data["inner"]), tuple(np.asarray(c) for c in data["contour"]))
+    def from_json(cls, data, n_vertices: int | None = None, source=None) -> "LandmarkDefinition":
+        """Parse the dict of :meth:`to_json` (``{"inner": [51 ints], "contour": [17 lists of ints]}``).
+
+        Parameters
+        ----------
+        data : dict
+            As parsed from JSON: every index a non-negative integer (no bools, floats or
+            strings), within int64.
+        n_vertices : int, optional
+            The mesh's vertex count: every index must be below it.
+        source : str or Path, optional
+            The file the data came from, named in error messages.
+
+        Raises
+        ------
+        InputError
+            Missing keys, wrong types, integers past int64, negative or out-of-range indices.
+        """
+        where = f"{source}: landmark definition" if source is not None else "landmark definition"
+        if not isinstance(data, dict) or "inner" not in data or "contour" not in data:
+            got = f"an object with {len(data)} other keys" if isinstance(data, dict) else type(data).__name__
+            raise InputError(f"{where}: expected an object with 'inner' and 'contour', got {got}")
+        contour = data["contour"]
+        if not isinstance(contour, (list, tuple)):
+            raise InputError(f"{where}: 'contour' must be a list of {N_JAW} lists, got {type(contour).__name__}")
+        try:
+            inner = check_index_list(f"{where}: 'inner'", data["inner"])
+            lists = tuple(check_index_list(f"{where}: 'contour'[{j}]", c) for j, c in enumerate(contour))
+            d = cls(inner, lists)
+            if n_vertices is not None:
+                d.check_vertex_count(int(n_vertices), where)
+        except ShapeError as exc:
+            raise InputError(str(exc) if str(exc).startswith(where) else f"{where}: {exc}") from None
+        return d
+

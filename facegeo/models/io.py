@@ -17,18 +17,29 @@ Arrays are float64; strings are numpy unicode arrays.
 from __future__ import annotations
 
 import json
+import os
+import struct
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, ShapeError
 from ..fileio import atomic_open
 from ..landmarks.definition import LandmarkDefinition
 from ..validate import check_faces
 from .pca import PCAModel
 from .tensor import TensorModel
 
-__all__ = ["save_model", "load_model"]
+__all__ = ["save_model", "load_model", "DEFAULT_MAX_MEMBER_BYTES", "MAX_MEMBER_BYTES_ENV"]
+
+DEFAULT_MAX_MEMBER_BYTES = 1 << 30
+MAX_MEMBER_BYTES_ENV = "FACEGEO_MAX_MODEL_MEMBER_BYTES"
+# what reading a hostile zip or .npy header can raise (besides MemoryError, which is not caught)
+_ARCHIVE_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, TypeError,
+                   KeyError, NotImplementedError, RuntimeError, SyntaxError, RecursionError, OverflowError,
+                   zlib.error, struct.error, UnicodeDecodeError)
 
 _PCA_KEYS = ("mean", "basis", "stddev")
 
@@ -74,63 +85,206 @@ def save_model(path, model, *, faces=None, landmarks=None) -> Path:
     return path
 
 
-def _pca_from(z, prefix: str, path) -> PCAModel:
+class _Archive:
+    """The members of a model ``.npz`` read one at a time, each checked before it is inflated.
+
+    A member's uncompressed size comes from the zip directory and must stay under ``cap``; its
+    ``.npy`` header must describe exactly the bytes that follow (no object dtypes, no pickles).
+    """
+
+    def __init__(self, path: Path, cap: int):
+        self.path, self.cap = path, cap
+        try:
+            self.zf = zipfile.ZipFile(path)
+            self.members = {i.filename[:-4]: i for i in self.zf.infolist() if i.filename.endswith(".npy")}
+        except _ARCHIVE_ERRORS as exc:
+            raise InputError(f"cannot read model file {path}: {type(exc).__name__}: {exc}") from None
+        self.total = 0
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.members
+
+    def close(self):
+        self.zf.close()
+
+    def array(self, key: str) -> np.ndarray:
+        info = self.members.get(key)
+        if info is None:
+            raise InputError(f"{self.path}: model file lacks {key}")
+        if info.file_size > self.cap or self.total + info.file_size > 4 * self.cap:
+            raise InputError(f"{self.path}: member {key} inflates to {info.file_size} bytes, over the cap of "
+                             f"{self.cap} (raise it with max_member_bytes= or ${MAX_MEMBER_BYTES_ENV})")
+        self.total += info.file_size
+        try:
+            with self.zf.open(info) as f:
+                version = np.lib.format.read_magic(f)
+                if version == (1, 0):
+                    shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+                elif version in ((2, 0), (3, 0)):
+                    shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+                else:
+                    raise ValueError(f"unsupported .npy version {version}")
+                if dtype.hasobject or dtype.kind not in "biufUS" or dtype.subdtype is not None:
+                    raise ValueError(f"unsupported dtype {dtype}")
+                count = 1
+                for s in shape:
+                    count *= int(s)
+                nbytes = count * dtype.itemsize
+                if nbytes != info.file_size - f.tell():
+                    raise ValueError(f"header says {shape} {dtype} = {nbytes} bytes, member holds "
+                                     f"{info.file_size - f.tell()}")
+                data = f.read(nbytes)
+        except _ARCHIVE_ERRORS as exc:
+            raise InputError(f"{self.path}: cannot read member {key}: {type(exc).__name__}: {exc}") from None
+        if len(data) != nbytes:
+            raise InputError(f"{self.path}: member {key} is truncated")
+        return np.frombuffer(data, dtype).reshape(shape, order="F" if fortran else "C")
+
+    def string(self, key: str, default: str | None = None) -> str:
+        """A 0-d unicode member as str (``default`` when absent and a default is given)."""
+        if key not in self and default is not None:
+            return default
+        a = self.array(key)
+        if a.shape != () or a.dtype.kind != "U":
+            raise InputError(f"{self.path}: {key} must be a string scalar, got a {a.dtype} array of shape {a.shape}")
+        return str(a[()])
+
+    def integer(self, key: str) -> int:
+        a = self.array(key)
+        if a.shape != () or a.dtype.kind not in "iu":
+            raise InputError(f"{self.path}: {key} must be an integer scalar, got a {a.dtype} array of shape {a.shape}")
+        return int(a[()])
+
+    def strings(self, key: str) -> tuple[str, ...]:
+        a = self.array(key)
+        if a.ndim != 1 or a.dtype.kind != "U":
+            raise InputError(f"{self.path}: {key} must be a 1-d string array, got a {a.dtype} array of shape {a.shape}")
+        return tuple(str(x) for x in a)
+
+    def floats(self, key: str) -> np.ndarray:
+        a = self.array(key)
+        if a.dtype.kind not in "fiu":
+            raise InputError(f"{self.path}: {key} must be a numeric array, got dtype {a.dtype}")
+        return a
+
+
+def _member_cap(max_member_bytes) -> int:
+    source = "max_member_bytes"
+    if max_member_bytes is None:
+        env = os.environ.get(MAX_MEMBER_BYTES_ENV, "").strip()
+        if not env:
+            return DEFAULT_MAX_MEMBER_BYTES
+        max_member_bytes, source = env, MAX_MEMBER_BYTES_ENV
+    try:
+        cap = int(max_member_bytes)
+    except (TypeError, ValueError, OverflowError):
+        cap = 0
+    if cap <= 0:
+        raise InputError(f"{source}: expected a positive integer byte count, got {max_member_bytes!r}")
+    return cap
+
+
+def _pca_from(z: _Archive, prefix: str) -> PCAModel:
     missing = [k for k in _PCA_KEYS if prefix + k not in z]
     if missing:
-        raise InputError(f"{path}: model file lacks {', '.join(prefix + k for k in missing)}")
-    training = z[prefix + "training"] if prefix + "training" in z else None
-    name = str(z[prefix + "name"]) if prefix + "name" in z else ""
-    return PCAModel(z[prefix + "mean"], z[prefix + "basis"], z[prefix + "stddev"], name, training)
+        raise InputError(f"{z.path}: model file lacks {', '.join(prefix + k for k in missing)}")
+    training = z.floats(prefix + "training") if prefix + "training" in z else None
+    name = z.string(prefix + "name", "")
+    return PCAModel(z.floats(prefix + "mean"), z.floats(prefix + "basis"), z.floats(prefix + "stddev"), name, training)
 
 
-def load_model(path, *, with_topology: bool = False):
+def load_model(path, *, with_topology: bool = False, max_member_bytes: int | None = None):
     """Read a file written by :func:`save_model`: a PCAModel, a dict of PCAModels or a TensorModel.
 
-    With ``with_topology``, return ``(model, faces or None, LandmarkDefinition or None)``.
+    Only the members the model's kind needs are read (``faces`` and ``landmarks`` only with
+    ``with_topology``); each member's uncompressed size is taken from the zip directory and
+    refused above ``max_member_bytes`` before anything is inflated.
+
+    Parameters
+    ----------
+    with_topology : bool
+        Return ``(model, faces (m, 3) int64 or None, LandmarkDefinition or None)``.
+    max_member_bytes : int, optional
+        Largest uncompressed member accepted (default ``$FACEGEO_MAX_MODEL_MEMBER_BYTES`` or
+        1 GiB); the members read may total four times this.
 
     Raises
     ------
     InputError
-        Missing file, not a facegeo model, unknown version/kind or missing arrays.
+        Missing file, not a facegeo model, unknown version/kind, missing, oversized or malformed
+        members, scalars of the wrong type, or data that breaks the contract: non-finite arrays,
+        inconsistent shapes, an empty model, faces or landmarks outside the model's vertices.
+        The message names the file.
     """
     path = Path(path)
+    cap = _member_cap(max_member_bytes)
     if not path.is_file():
         raise InputError(f"model file not found: {path}")
+    z = _Archive(path, cap)
     try:
-        z = dict(np.load(path, allow_pickle=False))
-    except Exception as exc:
-        raise InputError(f"cannot read model file {path}: {exc}") from None
-    if str(z.get("format", "")) != "facegeo-model":
-        raise InputError(f"{path}: not a facegeo model file (no format='facegeo-model')")
-    if int(z.get("version", -1)) != 1:
-        raise InputError(f"{path}: unsupported model file version {z.get('version')}")
-    model = _model_from(z, path)
-    if not with_topology:
-        return model
-    faces = check_faces("faces", z["faces"]) if "faces" in z else None
-    landmarks = None
-    if "landmarks" in z:
+        if "format" not in z or z.string("format") != "facegeo-model":
+            raise InputError(f"{path}: not a facegeo model file (no format='facegeo-model')")
+        version = z.integer("version") if "version" in z else None
+        if version != 1:
+            raise InputError(f"{path}: unsupported model file version {version}")
         try:
-            landmarks = LandmarkDefinition.from_json(json.loads(str(z["landmarks"])))
-        except Exception as exc:
-            raise InputError(f"{path}: malformed landmark definition: {exc}") from None
-    return model, faces, landmarks
+            model = _model_from(z)
+        except ShapeError as exc:
+            raise InputError(f"{path}: {exc}") from None
+        if not with_topology:
+            return model
+        n = model.n_vertices if not isinstance(model, dict) else next(iter(model.values())).n_vertices
+        faces = None
+        if "faces" in z:
+            try:
+                faces = check_faces("faces", z.floats("faces"), n)
+            except ShapeError as exc:
+                raise InputError(f"{path}: {exc}") from None
+            if len(faces) == 0:
+                raise InputError(f"{path}: faces: the model file holds an empty face array")
+        landmarks = None
+        if "landmarks" in z:
+            try:
+                data = json.loads(z.string("landmarks"))
+            except (ValueError, RecursionError) as exc:
+                raise InputError(f"{path}: malformed landmark definition: {type(exc).__name__}: {exc}") from None
+            landmarks = LandmarkDefinition.from_json(data, n_vertices=n, source=path)
+        return model, faces, landmarks
+    finally:
+        z.close()
 
 
-def _model_from(z: dict, path):
-    kind = str(z.get("kind", ""))
+def _model_from(z: _Archive):
+    kind = z.string("kind", "")
     if kind == "pca":
-        return _pca_from(z, "", path)
+        model = _pca_from(z, "")
+        if model.n_vertices == 0:
+            raise InputError(f"{z.path}: empty model (no vertices)")
+        return model
     if kind == "expression_models":
         if "names" not in z:
-            raise InputError(f"{path}: model file lacks names")
-        return {str(n): _pca_from(z, f"m{j}__", path) for j, n in enumerate(z["names"])}
+            raise InputError(f"{z.path}: model file lacks names")
+        names = z.strings("names")
+        if not names:
+            raise InputError(f"{z.path}: expression model file holds no models (names is empty)")
+        if len(set(names)) != len(names):
+            raise InputError(f"{z.path}: repeated expression names in {list(names)}")
+        models = {n: _pca_from(z, f"m{j}__") for j, n in enumerate(names)}
+        sizes = {m.n_vertices for m in models.values()}
+        if len(sizes) != 1 or 0 in sizes:
+            raise InputError(f"{z.path}: the expression models must share one non-zero vertex count, got "
+                             f"{sorted(sizes)}")
+        return models
     if kind == "tensor":
         keys = ("mean", "core", "expression_factors", "identity_factors", "expressions", "neutral_index")
         missing = [k for k in keys if k not in z]
         if missing:
-            raise InputError(f"{path}: tensor model file lacks {', '.join(missing)}")
-        return TensorModel(z["mean"], z["core"], z["expression_factors"], z["identity_factors"],
-                           tuple(str(e) for e in z["expressions"]), int(z["neutral_index"]),
-                           str(z.get("name", "")))
-    raise InputError(f"{path}: unknown model kind {kind!r}")
+            raise InputError(f"{z.path}: tensor model file lacks {', '.join(missing)}")
+        model = TensorModel(z.floats("mean"), z.floats("core"), z.floats("expression_factors"),
+                            z.floats("identity_factors"), z.strings("expressions"), z.integer("neutral_index"),
+                            z.string("name", ""))
+        if model.n_vertices == 0 or len(model.expressions) == 0:
+            raise InputError(f"{z.path}: empty tensor model ({model.n_vertices} vertices, "
+                             f"{len(model.expressions)} expressions)")
+        return model
+    raise InputError(f"{z.path}: unknown model kind {kind!r}")

@@ -24,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, ShapeError
 from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition
 from ..paths import shared_data_dir
+from ..validate import check_index_list
 from .pca import PCAModel, build_expression_models
 from .tensor import TensorModel, build_tensor
 
@@ -38,6 +39,8 @@ _SHAPE_FILE = "sfm_shape_3448.bin"
 _BLEND_FILE = "expression_blendshapes_3448.bin"
 _MAP_FILE = "ibug_to_sfm.txt"
 _CONTOUR_FILE = "sfm_model_contours.json"
+_MAX_FILE_BYTES = 512 << 20  # the SFM files are a few MB; refuse anything far larger before reading it
+_MAX_VERTEX = 2 ** 31 - 1  # the cereal files store vertex indices as int32
 
 
 class _Reader:
@@ -45,10 +48,7 @@ class _Reader:
 
     def __init__(self, path: Path):
         self.path = path
-        try:
-            self.data = path.read_bytes()
-        except OSError as exc:
-            raise InputError(f"cannot read {path}: {exc}") from None
+        self.data = _read_bytes(path)
         self.pos = 0
 
     def take(self, n: int, what: str) -> bytes:
@@ -68,6 +68,8 @@ class _Reader:
         if rows < 0 or cols < 0 or rows * cols > max_elems:
             raise InputError(f"{self.path.name}: malformed {what}: {rows} x {cols} matrix")
         a = np.frombuffer(self.take(4 * rows * cols, what), dtype="<f4")
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"{self.path.name}: malformed {what}: NaN or infinite values")
         return a.reshape(cols, rows).T.astype(np.float64)
 
     def count(self, what: str, item_size: int) -> int:
@@ -114,9 +116,16 @@ def read_sfm_shape(path) -> tuple[PCAModel, np.ndarray, np.ndarray]:
         raise InputError(f"{r.path.name}: inconsistent shapes: mean {mean.shape}, basis {basis.shape}, "
                          f"eigenvalues {eig.shape}")
     n = mean.shape[0] // 3
-    if faces.size and (faces.min() < 0 or faces.max() >= n):
+    if n == 0 or len(faces) == 0:
+        raise InputError(f"{r.path.name}: empty model: {n} vertices, {len(faces)} triangles")
+    if faces.min() < 0 or faces.max() >= n:
         raise InputError(f"{r.path.name}: triangle indices outside [0, {n})")
-    model = PCAModel(mean[:, 0], basis, np.sqrt(np.maximum(eig[:, 0], 0.0)), "sfm")
+    if not np.all(np.isfinite(tc)):
+        raise InputError(f"{r.path.name}: malformed texture coordinates: NaN or infinite values")
+    try:
+        model = PCAModel(mean[:, 0], basis, np.sqrt(np.maximum(eig[:, 0], 0.0)), "sfm")
+    except ShapeError as exc:
+        raise InputError(f"{r.path.name}: {exc}") from None
     return model, faces, tc
 
 
@@ -124,9 +133,13 @@ def read_blendshapes(path, n_vertices: int | None = None) -> dict[str, np.ndarra
     """Read ``expression_blendshapes_3448.bin``: name -> ``(n, 3)`` deformation (mm)."""
     r = _Reader(Path(path))
     n = r.count("blendshapes", 16)
+    if n == 0:
+        raise InputError(f"{r.path.name}: holds no blendshapes")
     out = {}
     for j in range(n):
         name = r.string(f"blendshape {j} name")
+        if name in out:
+            raise InputError(f"{r.path.name}: blendshape name {name!r} repeated")
         d = r.matrix(f"blendshape {name!r} deformation")
         if d.shape[1] != 1 or d.shape[0] % 3 or (n_vertices is not None and d.shape[0] != 3 * n_vertices):
             raise InputError(f"{r.path.name}: blendshape {name!r} has shape {d.shape}")
@@ -135,22 +148,77 @@ def read_blendshapes(path, n_vertices: int | None = None) -> dict[str, np.ndarra
     return out
 
 
-def read_ibug_mapping(path) -> dict[int, int]:
-    """``ibug_to_sfm.txt``: 0-based iBUG landmark index -> vertex index."""
+def _read_bytes(path: Path) -> bytes:
     try:
-        data = tomllib.loads(Path(path).read_text())
-        return {int(k) - 1: int(v) for k, v in data["landmark_mappings"].items()}
-    except (OSError, tomllib.TOMLDecodeError, KeyError, ValueError) as exc:
-        raise InputError(f"cannot read landmark mapping {path}: {exc}") from None
+        size = path.stat().st_size
+        if size > _MAX_FILE_BYTES:
+            raise InputError(f"{path}: {size} bytes, far larger than any SFM file (limit {_MAX_FILE_BYTES})")
+        return path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
+
+
+def _read_text(path: Path, what: str) -> str:
+    try:
+        return _read_bytes(path).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"cannot read {what} {path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+
+
+def read_ibug_mapping(path) -> dict[int, int]:
+    """``ibug_to_sfm.txt``: 0-based iBUG landmark index -> vertex index.
+
+    The TOML file holds a table ``[landmark_mappings]`` of ``"<1-based iBUG number>" = <vertex>``
+    pairs; numbers must be decimal integers 1..68 and vertices non-negative integers (int32).
+
+    Raises
+    ------
+    InputError
+        Unreadable or malformed file, wrong types, numbers out of range (names the file).
+    """
+    path = Path(path)
+    text = _read_text(path, "landmark mapping")
+    try:
+        data = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, RecursionError, ValueError, OverflowError) as exc:
+        raise InputError(f"cannot read landmark mapping {path}: {type(exc).__name__}: {exc}") from None
+    table = data.get("landmark_mappings")
+    if not isinstance(table, dict):
+        raise InputError(f"{path}: expected a [landmark_mappings] table, got {type(table).__name__}")
+    out = {}
+    for k, v in table.items():
+        if not (k.isascii() and k.isdigit() and len(k) <= 3 and 1 <= int(k) <= N_LANDMARKS):
+            raise InputError(f"{path}: landmark_mappings key {k[:20]!r} is not an iBUG point number 1..{N_LANDMARKS}")
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= _MAX_VERTEX:
+            shown = type(v).__name__ if not isinstance(v, int) or isinstance(v, bool) or abs(v) > 10 ** 30 else v
+            raise InputError(f"{path}: landmark_mappings[{k}]: expected a vertex index in [0, 2^31), got {shown}")
+        out[int(k) - 1] = v
+    return out
 
 
 def read_contours(path) -> tuple[np.ndarray, np.ndarray]:
-    """``sfm_model_contours.json``: (right (17,), left (17,)) vertex indices, ear side first."""
+    """``sfm_model_contours.json``: (right (k,), left (k,)) vertex indices, ear side first.
+
+    Raises
+    ------
+    InputError
+        Unreadable or malformed JSON (deep nesting included), missing keys, contour lists that
+        are not non-empty lists of non-negative integers (names the file).
+    """
+    path = Path(path)
+    text = _read_text(path, "contour file")
     try:
-        d = json.loads(Path(path).read_text())["model_contour"]
-        return np.asarray(d["right_contour"], np.int64), np.asarray(d["left_contour"], np.int64)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise InputError(f"cannot read contour file {path}: {exc}") from None
+        data = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise InputError(f"cannot read contour file {path}: {type(exc).__name__}: {exc}") from None
+    d = data.get("model_contour") if isinstance(data, dict) else None
+    if not isinstance(d, dict) or "right_contour" not in d or "left_contour" not in d:
+        raise InputError(f"{path}: expected {{\"model_contour\": {{\"right_contour\": [...], \"left_contour\": [...]}}}}")
+    try:
+        return tuple(check_index_list(f"{path}: {k}", d[k], _MAX_VERTEX + 1, min_length=1)
+                     for k in ("right_contour", "left_contour"))
+    except ShapeError as exc:
+        raise InputError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -203,7 +271,7 @@ def sfm_dir() -> Path | None:
     return d if all((d / f).is_file() for f in (_SHAPE_FILE, _BLEND_FILE, _MAP_FILE, _CONTOUR_FILE)) else None
 
 
-def _definition(mean: np.ndarray, mapping: dict[int, int], right: np.ndarray, left: np.ndarray):
+def _definition(mean: np.ndarray, mapping: dict[int, int], right: np.ndarray, left: np.ndarray, source=_MAP_FILE):
     inner_idx = list(range(N_JAW, N_LANDMARKS))
     substitutes = {60: 48, 64: 54}
     mapped = np.zeros(N_LANDMARKS, bool)
@@ -215,10 +283,10 @@ def _definition(mean: np.ndarray, mapping: dict[int, int], right: np.ndarray, le
         elif k in substitutes and substitutes[k] in mapping:
             inner.append(mapping[substitutes[k]])
         else:
-            raise InputError(f"landmark mapping has no vertex for iBUG point {k + 1}")
+            raise InputError(f"{source}: landmark mapping has no vertex for iBUG point {k + 1}")
     chin = mapping.get(8)
     if chin is None:
-        raise InputError("landmark mapping has no vertex for the chin (iBUG point 9)")
+        raise InputError(f"{source}: landmark mapping has no vertex for the chin (iBUG point 9)")
     mapped[8] = True
     # nominal jaw vertices: equal arc-length steps along right-top -> chin -> left-top
     line = np.concatenate([right, [chin], left[::-1]])
@@ -252,6 +320,12 @@ def load_sfm(data_dir=None, *, n_identities: int = 16, seed: int = 0) -> SurreyM
     InputError
         If the folder or a file is missing, truncated or malformed.
     """
+    try:
+        n_identities = int(n_identities)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"n_identities: expected a positive integer, got {n_identities!r}") from None
+    if n_identities < 1:
+        raise InputError(f"n_identities: expected a positive integer, got {n_identities}")
     d = Path(data_dir) if data_dir is not None else sfm_dir()
     if d is None:
         raise InputError("Surrey Face Model data not found: set FACEGEO_DATA or put the files in ../shared/data/sfm")
@@ -264,12 +338,12 @@ def load_sfm(data_dir=None, *, n_identities: int = 16, seed: int = 0) -> SurreyM
     mapping = read_ibug_mapping(d / _MAP_FILE)
     right, left = read_contours(d / _CONTOUR_FILE)
     mean = model.mean.reshape(-1, 3)
-    for idx in [*mapping.values(), *right, *left]:
+    for f, idx in [*((_MAP_FILE, i) for i in mapping.values()), *((_CONTOUR_FILE, i) for i in [*right, *left])]:
         if not 0 <= idx < n:
-            raise InputError(f"SFM landmark/contour vertex {idx} outside [0, {n})")
-    definition, mapped = _definition(mean, mapping, right, left)
+            raise InputError(f"{d / f}: SFM landmark/contour vertex {idx} outside the model's [0, {n})")
+    definition, mapped = _definition(mean, mapping, right, left, d / _MAP_FILE)
     rng = np.random.default_rng(seed)
-    ids = np.stack([model.shape(rng.standard_normal(model.n_components)) for _ in range(int(n_identities))])
+    ids = np.stack([model.shape(rng.standard_normal(model.n_components)) for _ in range(n_identities)])
     names = ["neutral", *blend]
     stack = np.stack([ids] + [ids + blend[b] for b in blend], axis=1)
     return SurreyModel(model, blend, faces, tc, definition, mapped,
