@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import tokenize
 import zipfile
 import zlib
 from pathlib import Path
@@ -39,7 +40,7 @@ MAX_MEMBER_BYTES_ENV = "FACEGEO_MAX_MODEL_MEMBER_BYTES"
 # what reading a hostile zip or .npy header can raise (besides MemoryError, which is not caught)
 _ARCHIVE_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, TypeError,
                    KeyError, NotImplementedError, RuntimeError, SyntaxError, RecursionError, OverflowError,
-                   zlib.error, struct.error, UnicodeDecodeError)
+                   zlib.error, struct.error, UnicodeDecodeError, tokenize.TokenError)
 
 _PCA_KEYS = ("mean", "basis", "stddev")
 
