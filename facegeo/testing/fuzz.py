@@ -1,7 +1,7 @@
 """A seeded mutation fuzzer over facegeo's file readers.
 
-Every reader gets small valid seed inputs (written by facegeo's own writers or by OpenCV into a
-temporary folder), and each fuzz input is one seed changed by one to three mutations drawn from
+Every reader gets small valid seed inputs (written by facegeo's own writers or by OpenCV, in
+memory, plus copies of the SFM files of ``../shared/data/sfm`` when present), and each fuzz input is one seed changed by one to three mutations drawn from
 ``numpy.random.default_rng([seed, target, index])``, so an input is reproduced from its three
 numbers alone. The readers run in worker subprocesses under ``RLIMIT_AS`` (an address-space
 budget above the worker's size after its imports); a reader may refuse an input only with a
@@ -401,8 +401,8 @@ def make_seeds() -> dict[str, list[Seed]]:
 
     real = shared_data_dir()
     if real is not None and (real / "sfm").is_dir():
-        for target, f in (("sfm_blendshapes", "expression_blendshapes_3448.bin"), ("sfm_mapping", "ibug_to_sfm.txt"),
-                          ("sfm_contours", "sfm_model_contours.json")):
+        for target, f in (("sfm_shape", "sfm_shape_3448.bin"), ("sfm_blendshapes", "expression_blendshapes_3448.bin"),
+                          ("sfm_mapping", "ibug_to_sfm.txt"), ("sfm_contours", "sfm_model_contours.json")):
             if (real / "sfm" / f).is_file():
                 one(target, f, (real / "sfm" / f).read_bytes())
     sfm_files = {"sfm_shape_3448.bin": shape_bin, "expression_blendshapes_3448.bin": blend_bin,
