@@ -258,7 +258,7 @@ def _pillow(data: bytes, path) -> tuple[int, int]:
     try:
         from PIL import Image
     except ImportError:
-        raise InputError(f"{path}: image format not recognised from its header (PNG, JPEG, BMP, WebP, TIFF, "
+        raise InputError(f"{path}: cannot read image file: format not recognised from its header (PNG, JPEG, BMP, WebP, TIFF, "
                          "PNM, PFM, HDR, GIF are; install Pillow to check the size of other formats)") from None
     import io
 
@@ -266,7 +266,8 @@ def _pillow(data: bytes, path) -> tuple[int, int]:
         with Image.open(io.BytesIO(data)) as im:  # lazy: reads the header only
             return im.size
     except Exception as exc:  # Pillow raises many types on hostile headers
-        raise InputError(f"{path}: not an image file, or an unsupported format ({type(exc).__name__})") from None
+        raise InputError(f"{path}: cannot read image file: not an image, or an unsupported format "
+                         f"({type(exc).__name__})") from None
 
 
 def image_header_size(data: bytes, path="<bytes>", *, check_stream: bool = False) -> tuple[int, int]:

@@ -125,7 +125,7 @@ class _Archive:
                     shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
                 else:
                     raise ValueError(f"unsupported .npy version {version}")
-                if dtype.hasobject or dtype.kind not in "biufUS" or dtype.subdtype is not None:
+                if dtype.hasobject or dtype.kind not in "biufUS" or dtype.subdtype is not None or dtype.itemsize == 0:
                     raise ValueError(f"unsupported dtype {dtype}")
                 count = 1
                 for s in shape:
@@ -134,12 +134,16 @@ class _Archive:
                 if nbytes != info.file_size - f.tell():
                     raise ValueError(f"header says {shape} {dtype} = {nbytes} bytes, member holds "
                                      f"{info.file_size - f.tell()}")
-                data = f.read(nbytes)
+                data = bytearray(nbytes)  # writable, like np.load's arrays
+                got = f.readinto(data)
         except _ARCHIVE_ERRORS as exc:
             raise InputError(f"{self.path}: cannot read member {key}: {type(exc).__name__}: {exc}") from None
-        if len(data) != nbytes:
+        if got != nbytes:
             raise InputError(f"{self.path}: member {key} is truncated")
-        return np.frombuffer(data, dtype).reshape(shape, order="F" if fortran else "C")
+        try:
+            return np.frombuffer(data, dtype).reshape(shape, order="F" if fortran else "C")
+        except ValueError as exc:
+            raise InputError(f"{self.path}: cannot read member {key}: {exc}") from None
 
     def string(self, key: str, default: str | None = None) -> str:
         """A 0-d unicode member as str (``default`` when absent and a default is given)."""

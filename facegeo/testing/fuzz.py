@@ -632,7 +632,8 @@ def _npz_member_mutate(rng, b: bytes) -> bytes:
             h = data[m.start():m.end()]
             h = _number(rng, h) if rng.random() < 0.5 else re.sub(rb"'descr': '[^']*'", rng.choice(
                 [b"'descr': '|O'", b"'descr': '<U3'", b"'descr': '|S3'", b"'descr': '<c16'", b"'descr': '|b1'",
-                 b"'descr': '<f2'", b"'descr': '<i8'", b"'descr': '[('a', '<f8')]'", b"'descr': '>f8'"]).item(), h)
+                 b"'descr': '<f2'", b"'descr': '<i8'", b"'descr': '[('a', '<f8')]'", b"'descr': '>f8'",
+                 b"'descr': '<U0'", b"'descr': '|V0'"]).item(), h)
             data = data[:m.start()] + h + data[m.end():]
     else:
         cands = [np.array("text"), np.array(b"bytes"), np.int64(2 ** 62), np.array([1, 2, 3]), np.zeros((0,)),
