@@ -32,6 +32,7 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # JPEG start-of-frame markers (baseline, extended, progressive, lossless, hierarchical, arithmetic)
 _JPEG_SOF = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
 _PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
+_ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
 
 
 def max_pixels_limit(max_pixels: int | None = None) -> int:
@@ -94,21 +95,26 @@ def _png(data: bytes, path, *, check_stream: bool) -> tuple[int, int]:
         raise InputError(f"{path}: truncated PNG: no IEND chunk (file cut short?)")
     if not idat:
         raise InputError(f"{path}: malformed PNG: no IDAT chunk")
-    row_bytes = (width * _PNG_CHANNELS[colour] * depth + 7) // 8
-    expected = None if interlace else height * (row_bytes + 1)
+    bits = _PNG_CHANNELS[colour] * depth
+    passes = _ADAM7 if interlace else ((0, 0, 1, 1),)
+    expected = 0
+    for x0, y0, dx, dy in passes:  # each (sub)image: rows of a filter byte and the packed pixels
+        pw, ph = -(-(width - x0) // dx), -(-(height - y0) // dy)
+        if pw > 0 and ph > 0:
+            expected += ph * (1 + (pw * bits + 7) // 8)
     _check_zlib(b"".join(idat), expected, path)
     return width, height
 
 
-def _check_zlib(stream: bytes, expected: int | None, path) -> None:
+def _check_zlib(stream: bytes, expected: int, path) -> None:
     """Inflate ``stream`` in bounded pieces (output discarded): complete, and ``expected`` bytes long."""
     d = zlib.decompressobj()
-    total, buf, limit = 0, stream, (expected + 1 if expected is not None else None)
+    total, buf, limit = 0, stream, expected + 1
     try:
         while buf and not d.eof:
             out = d.decompress(buf, 1 << 20)
             total += len(out)
-            if limit is not None and total >= limit:
+            if total >= limit:
                 raise InputError(f"{path}: corrupt PNG: image data inflates past the {expected} bytes of its header")
             buf = d.unconsumed_tail
         while not d.eof:  # flush what zlib still holds
@@ -116,11 +122,13 @@ def _check_zlib(stream: bytes, expected: int | None, path) -> None:
             if not out:
                 break
             total += len(out)
+            if total >= limit:
+                raise InputError(f"{path}: corrupt PNG: image data inflates past the {expected} bytes of its header")
     except zlib.error as exc:
         raise InputError(f"{path}: corrupt PNG: image data ({exc})") from None
     if not d.eof:
         raise InputError(f"{path}: truncated PNG: image data stream ends early")
-    if expected is not None and total != expected:
+    if total != expected:
         raise InputError(f"{path}: truncated PNG: image data holds {total} bytes, header implies {expected}")
 
 

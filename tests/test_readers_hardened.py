@@ -110,6 +110,27 @@ def test_truncated_or_corrupt_png_is_refused(tmp_path, img):
             load_image(tmp_path / name)
 
 
+def _png_chunk(t, d):
+    return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d))
+
+
+def test_interlaced_png_read_and_its_length_checked(tmp_path, img):
+    """Adam7: the expected stream length is the sum over the seven passes."""
+    h, w = 11, 13
+    sub = img[:h, :w]
+    raw = b""
+    for x0, y0, dx, dy in ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2)):
+        for row in sub[y0::dy, x0::dx]:
+            if row.size:
+                raw += b"\x00" + row.tobytes()
+    head = b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 1))
+    (tmp_path / "il.png").write_bytes(head + _png_chunk(b"IDAT", zlib.compress(raw)) + _png_chunk(b"IEND", b""))
+    np.testing.assert_array_equal(load_image(tmp_path / "il.png"), sub)
+    (tmp_path / "long.png").write_bytes(head + _png_chunk(b"IDAT", zlib.compress(raw + bytes(10 ** 6))) + _png_chunk(b"IEND", b""))
+    with pytest.raises(InputError, match=r"long\.png: corrupt PNG: image data inflates past the \d+ bytes"):
+        load_image(tmp_path / "long.png")
+
+
 def test_not_an_image_empty_or_missing(tmp_path):
     (tmp_path / "text.png").write_text("hello")
     (tmp_path / "empty.jpg").write_bytes(b"")
