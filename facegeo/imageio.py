@@ -266,8 +266,8 @@ def _pillow(data: bytes, path) -> tuple[int, int]:
     try:
         from PIL import Image
     except ImportError:
-        raise InputError(f"{path}: cannot read image file: format not recognised from its header (PNG, JPEG, BMP, WebP, TIFF, "
-                         "PNM, PFM, HDR, GIF are; install Pillow to check the size of other formats)") from None
+        raise InputError(f"{path}: cannot read image file: format not recognised from its header (PNG, JPEG, "
+                         "BMP, WebP, TIFF, PNM, PFM, HDR, GIF are; install Pillow to check other formats)") from None
     import io
 
     try:

@@ -126,7 +126,8 @@ def test_interlaced_png_read_and_its_length_checked(tmp_path, img):
     head = b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 1))
     (tmp_path / "il.png").write_bytes(head + _png_chunk(b"IDAT", zlib.compress(raw)) + _png_chunk(b"IEND", b""))
     np.testing.assert_array_equal(load_image(tmp_path / "il.png"), sub)
-    (tmp_path / "long.png").write_bytes(head + _png_chunk(b"IDAT", zlib.compress(raw + bytes(10 ** 6))) + _png_chunk(b"IEND", b""))
+    too_long = _png_chunk(b"IDAT", zlib.compress(raw + bytes(10 ** 6)))
+    (tmp_path / "long.png").write_bytes(head + too_long + _png_chunk(b"IEND", b""))
     with pytest.raises(InputError, match=r"long\.png: corrupt PNG: image data inflates past the \d+ bytes"):
         load_image(tmp_path / "long.png")
 

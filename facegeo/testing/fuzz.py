@@ -1,7 +1,8 @@
 """A seeded mutation fuzzer over facegeo's file readers.
 
 Every reader gets small valid seed inputs (written by facegeo's own writers or by OpenCV, in
-memory, plus copies of the SFM files of ``../shared/data/sfm`` when present), and each fuzz input is one seed changed by one to three mutations drawn from
+memory, plus copies of the SFM files of ``../shared/data/sfm`` when present), and each fuzz
+input is one seed changed by one to three mutations drawn from
 ``numpy.random.default_rng([seed, target, index])``, so an input is reproduced from its three
 numbers alone. The readers run in worker subprocesses under ``RLIMIT_AS`` (an address-space
 budget above the worker's size after its imports); a reader may refuse an input only with a
@@ -197,7 +198,8 @@ def _read_corpus(d: Path, name: str):
         corpus._CACHE.clear()  # every input is a new folder: keep the worker's memory flat
     n = c.n_vertices
     _check_faces(c.faces, n, "corpus")
-    _check(int(c.landmarks.contour_vertices.max()) < n and int(c.landmarks.inner.max()) < n, "corpus landmarks past the vertices")
+    top = max(int(c.landmarks.contour_vertices.max()), int(c.landmarks.inner.max()))
+    _check(top < n, "corpus landmarks past the vertices")
     _check(bool(np.all((c.regions >= 0) & (c.regions < len(c.region_names)))), "corpus region index outside region_names")
     for v in c._vertices.values():
         _check(_finite(v), "corpus vertices not finite")
@@ -412,12 +414,14 @@ def make_seeds() -> dict[str, list[Seed]]:
 
     one("mesh_ply", "m.ply", _file_bytes(lambda p: write_mesh(p, verts, faces, colors), "m.ply"))
     one("mesh_ply", "nc.ply", _file_bytes(lambda p: write_mesh(p, verts, faces), "nc.ply"))
-    obj = "".join(f"v {x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in verts) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)
+    obj = ("".join(f"v {x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in verts)
+           + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
     one("mesh_obj", "m.obj", obj.encode())
     lm = np.random.default_rng(4).random((68, 2)) * 100
     one("landmarks_pts", "a.pts", _file_bytes(lambda p: write_landmarks(p, lm), "a.pts"))
     one("landmarks_ljson", "a.ljson", _file_bytes(lambda p: write_landmarks(p, lm), "a.ljson"))
-    one("flo", "a.flo", _file_bytes(lambda p: write_flo(p, np.random.default_rng(5).normal(size=(6, 8, 2)).astype(np.float32)), "a.flo"))
+    flow = np.random.default_rng(5).normal(size=(6, 8, 2)).astype(np.float32)
+    one("flo", "a.flo", _file_bytes(lambda p: write_flo(p, flow), "a.flo"))
 
     meta = {"generator": "fuzz-seed", "n_vertices": n, "n_faces": len(faces), "identities": ["id00"],
             "expressions": ["neutral", "smile"], "region_names": ["face", "mouth", "lips"],
@@ -547,7 +551,10 @@ def _json_mutate(rng, b: bytes) -> bytes:
         parent[key:key + 1] = parent[key:key + 1] * int(rng.choice([0, 2, 1000]))
     elif op == 2:  # swap list <-> dict, or wrap in a list
         v = parent[key]
-        parent[key] = {str(i): x for i, x in enumerate(v)} if isinstance(v, list) else list(v.values()) if isinstance(v, dict) else [v]
+        if isinstance(v, list):
+            parent[key] = {str(i): x for i, x in enumerate(v)}
+        else:
+            parent[key] = list(v.values()) if isinstance(v, dict) else [v]
     else:
         v = _hostile_value(rng)
         if isinstance(v, str) and v.startswith("["):
@@ -576,7 +583,8 @@ def _toml_mutate(rng, b: bytes) -> bytes:
     elif op == 1:
         lines[i] = key + b"= " + _TOML_VALUES[int(rng.integers(len(_TOML_VALUES)))]
     elif op == 2:  # key turned into something else
-        lines[i] = rng.choice([b"\"x\"", b"0", b"-1", b"99", b"1" * 40, b"1.5", b"a.b"]).item() + b" = " + lines[i].partition(b"=")[2]
+        new_key = rng.choice([b"\"x\"", b"0", b"-1", b"99", b"1" * 40, b"1.5", b"a.b"]).item()
+        lines[i] = new_key + b" = " + lines[i].partition(b"=")[2]
     elif op == 3:  # the table header changed
         lines = [ln.replace(b"[landmark_mappings]", rng.choice([b"[[landmark_mappings]]", b"landmark_mappings = 1",
                                                                b"[other]", b""]).item()) for ln in lines]
