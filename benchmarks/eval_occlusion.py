@@ -1,0 +1,315 @@
+"""Landmarks under synthetic occlusion: sparse shape registration against dlib and the plain PDM.
+
+Data (validation and test kept apart; parameters are chosen on validation only):
+
+- ``rendered``: faces of unseen identities (``sample_identity(seed)``, seeds 7000+ for validation,
+  8000+ for test; the corpus is family 0), random corpus expression, yaw +-30 / pitch +-10 deg,
+  512 px, shaded, on clutter backgrounds; truth = the renderer's landmarks;
+- ``real``: the annotated photos of ``../shared/data/faces`` (validation image_0001-0002, test
+  the other four; dlib was trained on these LFPW images, so its figures are optimistic);
+- ``franck``: frames of ``../shared/data/video/franck.webm`` (validation frames 100-550, test
+  1000-1950); truth = dlib's landmarks on the clean frame (a stand-in: it favours dlib on the
+  visible points).
+
+Masks: ``hat``, ``hand``, ``scarf`` (thesis Fig. 2.4), ``texture`` (a patch cut from another
+image). Every method starts from the same face box (dlib's on the clean image; the truth's
+bounding box where dlib finds none). Methods:
+
+- ``dlib``: dlib's 68-point predictor on the occluded image in that box;
+- ``pdm``: the plain PDM projection of dlib's points (:meth:`PointDistributionModel.project`);
+- ``sparse``: :func:`facegeo.landmarks.register.register` from dlib's points (refinement);
+- ``sparse_box``: the same from the box alone (mean shape in the truth's bounding box enlarged 5 %).
+
+Figures: normalised error (point distance / true eye-centre distance) of the occluded and of the
+visible points, per mask; occlusion flags' precision / recall against the mask; detection rate
+of dlib's HOG and MediaPipe's detector on the occluded images.
+
+    python benchmarks/eval_occlusion.py [--quick] [--model corpus|real]   # writes out/benchmarks/
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+import zlib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from facegeo.fileio import write_report
+from facegeo.landmarks.occluders import MASKS, occlude
+from facegeo.landmarks.pdm import interocular
+from facegeo.landmarks.register import RegistrationParams, register
+from facegeo.paths import shared_data_dir
+
+OUT = Path("out/benchmarks")
+FRANCK_VAL = list(range(100, 600, 50))
+FRANCK_TEST = list(range(1000, 2000, 50))
+FRANCK_TRAIN = list(range(2200, 3200, 25))
+REAL_VAL = ["image_0001", "image_0002"]
+REAL_TEST = ["image_0003", "image_0004", "image_0005", "image_0010"]
+
+
+def rendered(seeds, size=512):
+    from facegeo.camera import framing_camera
+    from facegeo.corpus import Corpus
+    from facegeo.landmarks.training import noise_background
+    from facegeo.render import render_face
+    from facegeo.synth import EXPRESSIONS, face_mesh, sample_identity
+
+    c = Corpus.load()
+    out = []
+    for seed in seeds:
+        rng = np.random.default_rng([seed, 17])
+        v, col = face_mesh(sample_identity(seed), EXPRESSIONS[int(rng.integers(len(EXPRESSIONS)))])
+        cam = framing_camera(v, size, yaw=np.radians(rng.uniform(-30, 30)), pitch=np.radians(rng.uniform(-10, 10)),
+                             fill=float(rng.uniform(0.55, 0.8)))
+        r = render_face(v, c.faces, col, cam, size, landmarks=c.landmarks)
+        img = noise_background((size, size), rng)
+        img[r.mask] = r.image[r.mask]
+        out.append((f"r{seed}", img, r.landmarks))
+    return out
+
+
+def real(names):
+    from facegeo.imageio import load_image
+    from facegeo.landmarks.io import read_landmarks
+
+    d = shared_data_dir() / "faces"
+    return [(n, load_image(d / f"{n}.png"), read_landmarks(d / f"{n}.pts")) for n in names]
+
+
+def franck(indices):
+    from facegeo.imageio import read_video_frames
+    from facegeo.landmarks.detect import detect_landmarks
+
+    frames = read_video_frames(shared_data_dir() / "video" / "franck.webm", indices)
+    return [(f"f{i}", f, detect_landmarks(f)) for i, f in zip(sorted(indices), frames)]
+
+
+def dlib_box(img):
+    from facegeo.landmarks.detect import detect_faces
+
+    b = detect_faces(img)
+    return b[0] if len(b) else None
+
+
+def dlib_points(img, box):
+    from facegeo.landmarks.detect import _backend
+
+    dlib, _, predictor = _backend()
+    shape = predictor(img, dlib.rectangle(*[int(v) for v in box]))
+    return np.array([(p.x, p.y) for p in shape.parts()], float)
+
+
+def truth_box(lm, grow=0.05):
+    lo, hi = lm.min(0), lm.max(0)
+    w = hi - lo
+    return np.array([lo[0] - grow * w[0] / 2, lo[1] - grow * w[1] / 2, w[0] * (1 + grow), w[1] * (1 + grow)])
+
+
+def cases(items, sources, repeats=1):
+    """Occluded variants of each item: ``(name, mask, image, truth, occluded points, box)``."""
+    out = []
+    for name, img, lm in items:
+        box = dlib_box(img)
+        if box is None:
+            lo, hi = lm.min(0), lm.max(0)
+            box = np.array([lo[0], lo[1], hi[0], hi[1]])
+        for kind in ("none",) + MASKS:
+            for rep in range(repeats if kind == "texture" else 1):
+                if kind == "none":
+                    out.append((name, kind, img, lm, np.zeros(68, bool), box))
+                    continue
+                src = [s for s in sources if s is not img] or [img]
+                occ_img, _, occ = occlude(img, lm, kind, seed=zlib.crc32(f'{name}/{rep}'.encode()), sources=src)
+                out.append((name, kind, occ_img, lm, occ, box))
+    return out
+
+
+def evaluate(model, data, params, methods=("dlib", "pdm", "sparse", "sparse_box")):
+    """Per (mask, method): lists of per-case mean errors of occluded / visible points, flags, times."""
+    rows = {}
+    for name, kind, img, lm, occ, box in data:
+        d = interocular(lm)
+        pts = {}
+        dl = dlib_points(img, box)
+        pts["dlib"] = dl
+        if "pdm" in methods:
+            pts["pdm"] = model.pdm.project(dl)[0]
+        flags = {}
+        times = {}
+        if "sparse" in methods:
+            t = time.perf_counter()
+            r = register(img, model, init=dl, params=params)
+            times["sparse"] = time.perf_counter() - t
+            pts["sparse"], flags["sparse"] = r.points, r.occluded
+        if "sparse_box" in methods:
+            t = time.perf_counter()
+            r = register(img, model, box=truth_box(lm), params=params)
+            times["sparse_box"] = time.perf_counter() - t
+            pts["sparse_box"], flags["sparse_box"] = r.points, r.occluded
+        for m, p in pts.items():
+            e = np.linalg.norm(p - lm, axis=1) / d
+            row = rows.setdefault((kind, m), {"occ": [], "vis": [], "tp": 0, "fp": 0, "fn": 0, "t": []})
+            if occ.any():
+                row["occ"].append(float(e[occ].mean()))
+            row["vis"].append(float(e[~occ].mean()))
+            if m in flags:
+                f = flags[m]
+                row["tp"] += int((f & occ).sum())
+                row["fp"] += int((f & ~occ).sum())
+                row["fn"] += int((~f & occ).sum())
+                row["t"].append(times[m])
+    return rows
+
+
+def objective(rows):
+    """Mean over masks of the sparse refinement's mean error over all points (validation criterion)."""
+    vals = []
+    for (kind, m), r in rows.items():
+        if m == "sparse":
+            occ = np.mean(r["occ"]) if r["occ"] else 0.0
+            vals.append(0.5 * occ + 0.5 * np.mean(r["vis"]) if r["occ"] else np.mean(r["vis"]))
+    return float(np.mean(vals))
+
+
+def table(title, rows):
+    lines = [title, f"{'mask':8} {'method':11} {'occluded':>9} {'visible':>8} {'occ/vis':>8} {'precision':>9} "
+                    f"{'recall':>7} {'ms':>6}"]
+    for kind in ("none",) + MASKS:
+        for m in ("dlib", "pdm", "sparse", "sparse_box"):
+            r = rows.get((kind, m))
+            if r is None:
+                continue
+            occ = np.mean(r["occ"]) if r["occ"] else float("nan")
+            vis = np.mean(r["vis"])
+            prec = r["tp"] / max(r["tp"] + r["fp"], 1) if m.startswith("sparse") else float("nan")
+            rec = r["tp"] / max(r["tp"] + r["fn"], 1) if m.startswith("sparse") and kind != "none" else float("nan")
+            ms = 1000 * np.median(r["t"]) if r["t"] else float("nan")
+            lines.append(f"{kind:8} {m:11} {occ:9.4f} {vis:8.4f} {occ / vis:8.2f} {prec:9.3f} {rec:7.3f} {ms:6.1f}")
+    return "\n".join(lines)
+
+
+def detection_rates(data):
+    from facegeo.landmarks.detect import detect_faces
+    from facegeo.landmarks.facedetect import detect_faces_mediapipe
+
+    res = {}
+    for name, kind, img, lm, occ, box in data:
+        c = lm.mean(0)
+        for det, fn in (("dlib", detect_faces), ("mediapipe", detect_faces_mediapipe)):
+            try:
+                b = fn(img)
+            except Exception as exc:  # noqa: BLE001 - reported in the table
+                res.setdefault((kind, det), []).append(f"error {type(exc).__name__}: {exc}")
+                continue
+            hit = any(b0[0] <= c[0] <= b0[2] and b0[1] <= c[1] <= b0[3] for b0 in b)
+            res.setdefault((kind, det), []).append(bool(hit))
+    lines = ["face found (a box holding the landmarks' centre)", f"{'mask':8} {'dlib HOG':>10} {'MediaPipe':>10}"]
+    for kind in ("none",) + MASKS:
+        cells = []
+        for det in ("dlib", "mediapipe"):
+            v = res.get((kind, det), [])
+            ok = [x for x in v if isinstance(x, bool)]
+            cells.append(f"{sum(ok)}/{len(v)}")
+        lines.append(f"{kind:8} {cells[0]:>10} {cells[1]:>10}")
+    errs = {str(x) for v in res.values() for x in v if isinstance(x, str)}
+    return "\n".join(lines + sorted(errs))
+
+
+def build_model(kind, progress=print):
+    from facegeo.landmarks.training import default_model, rendered_training_set, train_landmark_model
+
+    if kind == "corpus":
+        return default_model(progress=progress)
+    from facegeo.corpus import Corpus
+    from facegeo.landmarks.pdm import rendered_shapes
+
+    c = Corpus.load()
+    images, shapes = rendered_training_set(c, 256, seed=0)
+    fr = franck(FRANCK_TRAIN)
+    rl = real(REAL_VAL)
+    images += [f for _, f, _ in fr] * 2 + [f for _, f, _ in rl] * 4
+    shapes = np.concatenate([shapes, [lm for _, _, lm in fr] * 2, [lm for _, _, lm in rl] * 4])
+    return train_landmark_model(images, shapes, pdm_shapes=rendered_shapes(c, poses=2, seed=1))
+
+
+def cached_model(kind):
+    """``build_model(kind)``, kept in out/cache between runs (delete the file to retrain)."""
+    from facegeo.landmarks.register import load_landmark_model, save_landmark_model
+
+    if kind == "corpus":
+        return build_model(kind)
+    path = Path("out/cache") / f"landmark_model_eval_{kind}.npz"
+    if path.is_file():
+        return load_landmark_model(path)
+    model = build_model(kind)
+    save_landmark_model(path, model)
+    return model
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer images (a smoke run)")
+    ap.add_argument("--model", choices=("corpus", "real"), default="corpus",
+                    help="corpus: trained on the committed corpus only; real: plus franck training frames "
+                         "(dlib's points) and the two validation photos")
+    ap.add_argument("--no-search", action="store_true", help="skip the validation grid; use the defaults")
+    args = ap.parse_args(argv)
+    nv, nt = (4, 6) if args.quick else (16, 40)
+    have_data = shared_data_dir() is not None
+    t0 = time.time()
+    model = cached_model(args.model)
+    print(f"model ready ({time.time() - t0:.0f} s): {model.pdm.n_components} shape components")
+    val_items = {"rendered": rendered(range(7000, 7000 + nv))}
+    test_items = {"rendered": rendered(range(8000, 8000 + nt))}
+    if have_data:
+        val_items["real"], test_items["real"] = real(REAL_VAL), real(REAL_TEST)
+        fv, ft = (FRANCK_VAL[:3], FRANCK_TEST[:4]) if args.quick else (FRANCK_VAL, FRANCK_TEST)
+        val_items["franck"], test_items["franck"] = franck(fv), franck(ft)
+    # texture sources: images of the other sets
+    def sources(kind, items):
+        return [img for k, v in items.items() if k != kind for _, img, _ in v][:12] or [v[1] for v in items[kind]]
+
+    val = {k: cases(v, sources(k, val_items), 2) for k, v in val_items.items()}
+    test = {k: cases(v, sources(k, test_items), 2 if k != "real" else 3) for k, v in test_items.items()}
+    print(f"cases: validation {sum(map(len, val.values()))}, test {sum(map(len, test.values()))}")
+
+    report = [f"model: {args.model}, {model.pdm.n_components} shape components"]
+    # Parameters per domain (synthetic / real), each chosen on that domain's validation cases.
+    domains = {"rendered": ["rendered"], "real": [k for k in ("real", "franck") if k in val]}
+    chosen = {}
+    for dom, keys in domains.items():
+        params = RegistrationParams()
+        if not args.no_search and keys:
+            grid = {"radius": (0.0, 4.0, 10.0), "lam": (2.0, 5.0), "occlusion_ratio": (2.5, 4.0),
+                    "min_energy": (0.0, 0.05)}
+            allval = [c for k in keys for c in val[k]]
+            scores = []
+            for vals in itertools.product(*grid.values()):
+                p = replace(params, **dict(zip(grid, vals)))
+                scores.append((objective(evaluate(model, allval, p, methods=("sparse",))), vals))
+            scores.sort()
+            best = dict(zip(grid, scores[0][1]))
+            params = replace(params, **best)
+            report.append(f"validation grid on {'+'.join(keys)} ({len(allval)} cases) {grid}: best {best} "
+                          f"(objective {scores[0][0]:.4f}; worst {scores[-1][0]:.4f})")
+        report.append(f"params for {dom}: {params}")
+        for k in keys:
+            chosen[k] = params
+    for k, data in test.items():
+        report.append("")
+        report.append(table(f"== test: {k} ({len(data)} cases)", evaluate(model, data, chosen[k])))
+    if have_data:
+        report.append("")
+        report.append("== detection on the real photos + franck test frames, occluded")
+        report.append(detection_rates(test["real"] + test["franck"]))
+    write_report(OUT / f"eval_occlusion_{args.model}{'_quick' if args.quick else ''}.txt", "\n".join(report))
+    print(f"total {time.time() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
