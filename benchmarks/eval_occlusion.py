@@ -285,7 +285,7 @@ def main(argv=None):
     for dom, keys in domains.items():
         params = RegistrationParams()
         if not args.no_search and keys:
-            grid = {"radius": (0.0, 4.0, 10.0), "lam": (2.0, 5.0), "occlusion_ratio": (2.5, 4.0),
+            grid = {"radius": (0.0, 4.0, 10.0), "lam": (2.0, 5.0), "occlusion_ratio": (1.25, 1.5, 2.0, 3.0),
                     "min_energy": (0.0, 0.05)}
             allval = [c for k in keys for c in val[k]]
             scores = []

@@ -22,6 +22,10 @@ File formats
     under ``"groups": {name: ...}``; version 1 lists groups as
     ``{"label", "landmarks": [{"point": [y, x]}, ...]}``. All three are read; version 2 is written,
     with the landmark groups of :data:`facegeo.landmarks.definition.GROUPS` as labels.
+
+    facegeo adds an optional per-point ``"visible": [true, false, ...]`` list beside ``"points"``
+    (68 booleans; false = occluded or outside the image, as the sparse registration flags it);
+    readers that do not know it ignore it. :func:`read_visibility` reads it.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from ..fileio import atomic_open
 from ..validate import check_array
 from .definition import GROUPS, N_LANDMARKS
 
-__all__ = ["read_landmarks", "write_landmarks", "check_landmarks"]
+__all__ = ["read_landmarks", "write_landmarks", "check_landmarks", "read_visibility"]
 
 _FORMATS = (".pts", ".ljson")
 
@@ -172,13 +176,33 @@ def read_landmarks(path) -> np.ndarray:
     return _parse_pts(path, text) if fmt == ".pts" else _parse_ljson(path, text)
 
 
-def _ljson_text(lm: np.ndarray) -> str:
+def _ljson_text(lm: np.ndarray, visible=None) -> str:
     data = {
         "version": 2,
         "landmarks": {"points": [[float(y), float(x)] for x, y in lm]},
         "labels": [{"label": name, "mask": list(r)} for name, r in GROUPS.items()],
     }
+    if visible is not None:
+        data["landmarks"]["visible"] = [bool(v) for v in visible]
     return json.dumps(data, indent=1)
+
+
+def read_visibility(path):
+    """The per-point ``"visible"`` list of a facegeo ``.ljson`` file: ``(68,)`` bool, or None when absent.
+
+    Raises InputError on a malformed list (not 68 booleans) or a file :func:`read_landmarks` rejects.
+    """
+    path = Path(path)
+    read_landmarks(path)
+    if _format_of(path) != ".ljson":
+        return None
+    data = json.loads(path.read_text(encoding="utf-8"))
+    vis = data.get("landmarks", {}).get("visible") if isinstance(data.get("landmarks"), dict) else None
+    if vis is None:
+        return None
+    if not isinstance(vis, list) or len(vis) != N_LANDMARKS or not all(isinstance(v, bool) for v in vis):
+        raise InputError(f"{path}: 'visible' must be a list of {N_LANDMARKS} booleans")
+    return np.array(vis, dtype=bool)
 
 
 def _pts_text(lm: np.ndarray) -> str:
@@ -186,7 +210,7 @@ def _pts_text(lm: np.ndarray) -> str:
     return f"version: 1\nn_points: {N_LANDMARKS}\n{{\n{rows}}}\n"
 
 
-def write_landmarks(path, landmarks) -> Path:
+def write_landmarks(path, landmarks, *, visible=None) -> Path:
     """Write ``(68, 2)`` 0-based landmarks atomically; the format follows the extension.
 
     The text goes to a temporary file in the same folder, which then replaces ``path``, so a reader
@@ -198,6 +222,8 @@ def write_landmarks(path, landmarks) -> Path:
         ``.pts`` (written 1-based) or ``.ljson`` (menpo version 2, ``(y, x)`` order).
     landmarks : (68, 2) float
         ``(x, y)`` pixel coordinates, 0-based.
+    visible : (68,) bool, optional
+        Per-point visibility, stored in ``.ljson`` files (``.pts`` has no place for it).
 
     Returns
     -------
@@ -206,7 +232,8 @@ def write_landmarks(path, landmarks) -> Path:
     path = Path(path)
     fmt = _format_of(path)
     lm = check_array("landmarks", landmarks, (N_LANDMARKS, 2))
-    text = _pts_text(lm) if fmt == ".pts" else _ljson_text(lm)
+    vis = None if visible is None else check_array("visible", visible, (N_LANDMARKS,), bool)
+    text = _pts_text(lm) if fmt == ".pts" else _ljson_text(lm, vis)
     with atomic_open(path, "w") as f:
         f.write(text)
     return path

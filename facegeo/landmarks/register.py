@@ -247,7 +247,7 @@ class RegistrationParams:
     min_radius: float = 3.0
     outer: int = 4
     tol: float = 0.25
-    occlusion_ratio: float = 2.5
+    occlusion_ratio: float = 1.5
     min_energy: float = 0.15
     clamp: float = 3.0
 
@@ -326,19 +326,33 @@ def train_appearance(images, shapes, pdm: PointDistributionModel, *, components:
                                    theta0.t + theta0.scale * rng.uniform(-1.5, 1.5, 2))
             feats.append(_features(_gradients(img, theta, blur), _to_frame(s, theta), offsets))
     f = np.stack(feats).astype(np.float64)  # (samples, 68, D)
+    image_of = np.repeat(np.arange(len(images)), 1 + int(jitter))
+    model = _fit_appearance(f, components, patch, patch_step, blur)
+    # Calibrate d^2 and the energy on images held out of the fit (two folds): the training
+    # samples' own d^2 is biased low.
+    d2 = np.empty((N_LANDMARKS, len(f)))
+    folds = image_of % 2 if len(images) >= 2 else np.zeros(len(f), int)
+    for k in np.unique(folds):
+        held = folds == k
+        fit_on = ~held if (~held).any() else held
+        part = _fit_appearance(f[fit_on], components, patch, patch_step, blur)
+        d2[:, held] = part.distances(f[held].transpose(1, 0, 2).astype(np.float32))
+    ft = f.transpose(1, 0, 2)
+    return replace(model, median_d2=np.float32(np.median(d2, axis=1)),
+                   median_energy=np.float32(np.median(np.sum(ft * ft, axis=2), axis=1)))
+
+
+def _fit_appearance(f, components, patch, patch_step, blur) -> AppearanceModel:
+    """PPCA per landmark of samples ``f (s, 68, D)``; calibration left at 1."""
     means, bases, variances, residual = [], [], [], []
     for i in range(N_LANDMARKS):
         mu, u, ev, rest = _ppca(f[:, i], components)
         means.append(mu), bases.append(u), variances.append(ev), residual.append(rest)
     k = min(b.shape[1] for b in bases)
-    model = AppearanceModel(np.float32(means), np.float32([b[:, :k] for b in bases]),
-                            np.float32([v[:k] for v in variances]), np.float32(residual),
-                            np.ones(N_LANDMARKS, np.float32), np.ones(N_LANDMARKS, np.float32), int(patch),
-                            float(patch_step), float(blur))
-    ft = f.transpose(1, 0, 2)
-    d2 = model.distances(ft.astype(np.float32))
-    return replace(model, median_d2=np.float32(np.median(d2, axis=1)),
-                   median_energy=np.float32(np.median(np.sum(ft * ft, axis=2), axis=1)))
+    return AppearanceModel(np.float32(means), np.float32([b[:, :k] for b in bases]),
+                           np.float32([v[:k] for v in variances]), np.float32(residual),
+                           np.ones(N_LANDMARKS, np.float32), np.ones(N_LANDMARKS, np.float32), int(patch),
+                           float(patch_step), float(blur))
 
 
 def save_landmark_model(path, model: LandmarkModel):

@@ -20,10 +20,10 @@ from .definition import N_LANDMARKS
 from .pdm import eye_centres, rendered_shapes, train_pdm
 from .register import LandmarkModel, load_landmark_model, save_landmark_model, train_appearance
 
-__all__ = ["rendered_training_set", "train_landmark_model", "default_model", "DEFAULT_MODEL_VERSION",
+__all__ = ["rendered_training_set", "train_landmark_model", "default_model", "small_model", "DEFAULT_MODEL_VERSION",
            "noise_background"]
 
-DEFAULT_MODEL_VERSION = 2
+DEFAULT_MODEL_VERSION = 4
 
 
 def noise_background(shape, rng) -> np.ndarray:
@@ -110,8 +110,8 @@ def _cache_dir() -> Path:
 def default_model(*, rebuild: bool = False, progress=None) -> LandmarkModel:
     """The corpus-trained landmark model (built once, ~1-2 min, then read from the cache).
 
-    Trained on :func:`rendered_training_set` (256 renders of the committed corpus) with the PDM
-    over :func:`~facegeo.landmarks.pdm.rendered_shapes` (every identity and expression, 2 poses).
+    Trained on :func:`rendered_training_set` (192 renders of the committed corpus) with the PDM
+    over :func:`~facegeo.landmarks.pdm.rendered_shapes` (every identity and expression, 1 pose).
     """
     path = _cache_dir() / f"landmark_model_v{DEFAULT_MODEL_VERSION}.npz"
     if path.is_file() and not rebuild:
@@ -121,8 +121,20 @@ def default_model(*, rebuild: bool = False, progress=None) -> LandmarkModel:
     if progress:
         progress(f"training the landmark model once (cached at {path}) ...")
     corpus = Corpus.load()
-    images, shapes = rendered_training_set(corpus, 256, seed=0)
-    pdm_shapes = rendered_shapes(corpus, poses=2, seed=1)
+    images, shapes = rendered_training_set(corpus, 192, seed=0)
+    pdm_shapes = rendered_shapes(corpus, poses=1, seed=1)
     model = train_landmark_model(images, shapes, pdm_shapes=pdm_shapes)
     save_landmark_model(path, model)
     return model
+
+
+def small_model(n_images: int = 12, *, size: int = 256, seed: int = 0) -> LandmarkModel:
+    """A quickly trained model (a few seconds): ``n_images`` corpus renders, PDM on their shapes plus
+    one pose of 16 corpus identities. For tests and examples, not for accuracy."""
+    from ..corpus import Corpus
+
+    corpus = Corpus.load()
+    images, shapes = rendered_training_set(corpus, n_images, size=size, seed=seed)
+    pdm_shapes = rendered_shapes(corpus, poses=1, size=size, seed=seed + 1, identities=corpus.identities[:16],
+                                 expressions=corpus.expressions[:2])
+    return train_landmark_model(images, shapes, pdm_shapes=pdm_shapes, seed=seed)

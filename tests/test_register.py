@@ -1,0 +1,109 @@
+"""Sparse shape registration (Algorithms 1-3): the L1 term, occlusion flags, bad input."""
+
+import numpy as np
+import pytest
+
+from facegeo.errors import InputError
+from facegeo.landmarks.occluders import occlude
+from facegeo.landmarks.pdm import interocular
+from facegeo.landmarks.register import (RegistrationParams, _algorithm1, load_landmark_model, register,
+                                        save_landmark_model)
+
+
+@pytest.fixture(scope="module")
+def model():
+    from facegeo.landmarks.training import small_model
+
+    return small_model(12, size=256)
+
+
+@pytest.fixture(scope="module")
+def faces():
+    """Two held-out renders (other seed) with their true landmarks."""
+    from facegeo.corpus import Corpus
+    from facegeo.landmarks.training import rendered_training_set
+
+    images, shapes = rendered_training_set(Corpus.load(), 2, size=256, seed=123, max_yaw=15)
+    return list(zip(images, shapes))
+
+
+def test_algorithm1_puts_the_sparse_error_on_the_displaced_points(model):
+    pdm = model.pdm
+    b_true = 0.5 * np.sqrt(pdm.eigenvalues)
+    shape = pdm.shape(b_true).ravel()
+    moved = shape.copy()
+    idx = np.array([48, 50, 54, 57])
+    moved.reshape(-1, 2)[idx] += 15.0  # 15 reference px, far above lambda
+    p = RegistrationParams(lam=2.0, k_max=2)
+    s_e = np.zeros_like(moved)
+    for _ in range(10):  # outer rounds warm-start S_e as register() does
+        b, s_e = _algorithm1(pdm, moved, s_e, np.ones_like(moved), p)
+    flagged = np.flatnonzero(np.abs(s_e.reshape(-1, 2)).sum(1) > 0)
+    assert set(idx) <= set(flagged) and len(flagged) <= 10
+    hidden = (moved + s_e).reshape(-1, 2)
+    assert np.linalg.norm(hidden[idx] - shape.reshape(-1, 2)[idx], axis=1).max() < 5.0
+
+
+def test_zero_weight_frees_the_sparse_error(model):
+    pdm = model.pdm
+    shape = pdm.mean.ravel() + 0.3
+    w = np.ones_like(shape)
+    w[:34] = 0.0  # the jaw: no L1 hold
+    _, s_e = _algorithm1(pdm, shape, np.zeros_like(shape), w, RegistrationParams())
+    assert np.all(np.abs(s_e.reshape(-1, 2)[:17]).sum(1) > 0)
+
+
+def test_refinement_keeps_a_clean_face_and_flags_little(model, faces):
+    img, truth = faces[0]
+    rng = np.random.default_rng(0)
+    d = interocular(truth)
+    init = truth + rng.normal(0, 0.03 * d, truth.shape)
+    r = register(img, model, init=init)
+    err = np.linalg.norm(r.points - truth, axis=1).mean() / d
+    assert err < 0.08
+    assert r.occluded.mean() < 0.35
+    assert r.points.shape == (68, 2) and r.occluded.dtype == bool
+
+
+@pytest.mark.parametrize("kind, min_recall", [("hand", 0.8), ("hat", 0.4)])
+def test_occluded_points_are_flagged(model, faces, kind, min_recall):
+    img, truth = faces[1]
+    occ_img, _, occ = occlude(img, truth, kind, seed=1)
+    r = register(occ_img, model, init=truth)
+    recall = (r.occluded & occ).sum() / occ.sum()
+    assert recall >= min_recall
+    assert (r.occluded & ~occ).mean() < 0.25
+
+
+def test_fully_occluded_face_is_all_flagged(model, faces):
+    img, truth = faces[0]
+    grey = img.copy()
+    lo, hi = np.floor(truth.min(0)).astype(int) - 10, np.ceil(truth.max(0)).astype(int) + 10
+    grey[max(lo[1], 0):hi[1], max(lo[0], 0):hi[0]] = 128
+    r = register(grey, model, init=truth)
+    assert r.occluded.mean() >= 0.9
+
+
+def test_bad_input(model, faces):
+    img, truth = faces[0]
+    with pytest.raises(InputError):
+        register(img, model)
+    with pytest.raises(InputError):
+        register(img, model, box=(10, 10, 0, 50))
+    with pytest.raises(Exception):
+        register(img, model, init=truth[:60])
+    # a box far outside the image still returns a result, every point of it flagged or outside
+    r = register(img, model, box=(-400, -400, 100, 100))
+    assert r.points.shape == (68, 2)
+
+
+def test_model_file_round_trip(model, tmp_path):
+    path = save_landmark_model(tmp_path / "m.npz", model)
+    again = load_landmark_model(path)
+    np.testing.assert_array_equal(again.appearance.basis, model.appearance.basis)
+    np.testing.assert_array_equal(again.pdm.mean, model.pdm.mean)
+    with pytest.raises(InputError):
+        load_landmark_model(tmp_path / "missing.npz")
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError):
+        load_landmark_model(tmp_path / "bad.npz")
