@@ -18,7 +18,8 @@ bounding box where dlib finds none). Methods:
 - ``dlib``: dlib's 68-point predictor on the occluded image in that box;
 - ``pdm``: the plain PDM projection of dlib's points (:meth:`PointDistributionModel.project`);
 - ``sparse``: :func:`facegeo.landmarks.register.register` from dlib's points (refinement);
-- ``sparse_box``: the same from the box alone (mean shape in the truth's bounding box enlarged 5 %).
+- ``sparse_box``: the same from the box alone (mean shape in the truth's bounding box enlarged 5 %;
+  search radius 10, the other parameters as chosen for ``sparse``).
 
 Figures: normalised error (point distance / true eye-centre distance) of the occluded and of the
 visible points, per mask; occlusion flags' precision / recall against the mask; detection rate
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import time
 import zlib
 from dataclasses import replace
@@ -148,7 +150,7 @@ def evaluate(model, data, params, methods=("dlib", "pdm", "sparse", "sparse_box"
             pts["sparse"], flags["sparse"] = r.points, r.occluded
         if "sparse_box" in methods:
             t = time.perf_counter()
-            r = register(img, model, box=truth_box(lm), params=params)
+            r = register(img, model, box=truth_box(lm), params=replace(params, radius=10.0))
             times["sparse_box"] = time.perf_counter() - t
             pts["sparse_box"], flags["sparse_box"] = r.points, r.occluded
         for m, p in pts.items():
@@ -258,6 +260,9 @@ def main(argv=None):
                     help="corpus: trained on the committed corpus only; real: plus franck training frames "
                          "(dlib's points) and the two validation photos")
     ap.add_argument("--no-search", action="store_true", help="skip the validation grid; use the defaults")
+    ap.add_argument("--params", default=None, metavar="JSON",
+                    help='skip the grid and use these parameters, per domain: \'{"rendered": {"radius": 4}, '
+                         '"real": {...}}\' (for example the ones an earlier run chose on validation)')
     args = ap.parse_args(argv)
     nv, nt = (4, 6) if args.quick else (16, 40)
     have_data = shared_data_dir() is not None
@@ -284,7 +289,9 @@ def main(argv=None):
     chosen = {}
     for dom, keys in domains.items():
         params = RegistrationParams()
-        if not args.no_search and keys:
+        if args.params is not None:
+            params = replace(params, **json.loads(args.params).get(dom, {}))
+        elif not args.no_search and keys:
             grid = {"radius": (0.0, 4.0, 10.0), "lam": (2.0, 5.0), "occlusion_ratio": (1.25, 1.5, 2.0, 3.0),
                     "min_energy": (0.0, 0.05)}
             allval = [c for k in keys for c in val[k]]

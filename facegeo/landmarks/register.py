@@ -235,6 +235,11 @@ class RegistrationParams:
         featureless patch: skin, cloth).
     clamp : float
         Shape coefficients limited to ``+-clamp`` standard deviations.
+    starts : tuple of float
+        From a box only: start the first shape mode (mostly the head's yaw) at each of these
+        multiples of its standard deviation and keep the result whose unflagged points match
+        their appearance best (lowest median ``d^2`` ratio). Default: the mean shape only (on
+        validation faces, ``(-1.5, 0, 1.5)`` helped some faces and hurt others).
     """
 
     k_max: int = 2
@@ -250,6 +255,7 @@ class RegistrationParams:
     occlusion_ratio: float = 1.5
     min_energy: float = 0.15
     clamp: float = 3.0
+    starts: tuple = (0.0,)
 
 
 @dataclass(frozen=True)
@@ -462,7 +468,8 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
         Starting landmarks (for example dlib's): the refinement mode. Points may lie outside the
         image; at least two must be finite.
     box : (4,) float, optional
-        ``(x, y, w, h)`` face box px when there is no ``init``: the mean shape is placed in it.
+        ``(x, y, w, h)`` face box px when there is no ``init``: the mean shape is placed in it
+        (see ``RegistrationParams.starts``); the search radius should then be large (the default 10).
     params : RegistrationParams, optional
 
     Returns
@@ -485,6 +492,16 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
         theta = fit_similarity(mean, s_img)
     elif box is not None:
         theta = box_similarity(model, box)
+        if len(p.starts) > 1:
+            runs = []
+            for k in p.starts:
+                b0 = np.zeros(pdm.n_components)
+                b0[0] = k * np.sqrt(pdm.eigenvalues[0])
+                start = theta.apply(pdm.shape(b0))
+                r = register(img, model, init=start, params=replace(p, starts=(0.0,)))
+                score = np.median(r.appearance[r.visible]) if r.visible.any() else np.inf
+                runs.append((score, r.occluded.sum(), k, r))
+            return min(runs, key=lambda t: (t[0], t[1]))[3]
         s_img = theta.apply(mean)
     else:
         raise InputError("register: give init landmarks or a face box")
