@@ -1,4 +1,5 @@
-"""68-point landmarks (iBUG-68 order, 0-based): definition on meshes, file I/O, detection."""
+"""68-point landmarks (iBUG-68 order, 0-based): definition on meshes, file I/O, detection, point
+distribution model, sparse shape registration with occlusion flags, synthetic occluders."""
 
 from .definition import (GROUPS, MOUTH2_WEIGHTS, UNIFORM_WEIGHTS, LandmarkDefinition, N_JAW, N_LANDMARKS,
                          THESIS_WEIGHTS, landmark_weights)
@@ -7,8 +8,9 @@ __all__ = ["GROUPS", "LandmarkDefinition", "MOUTH2_WEIGHTS", "UNIFORM_WEIGHTS", 
            "THESIS_WEIGHTS", "landmark_weights"]
 
 # File I/O and the dlib detector load on first use (dlib itself only when detection runs).
-_LAZY = {"read_landmarks": "io", "write_landmarks": "io", "check_landmarks": "io",
-         "detect_faces": "detect", "detect_landmarks": "detect"}
+_LAZY = {"read_landmarks": "io", "write_landmarks": "io", "check_landmarks": "io", "read_visibility": "io",
+         "detect_faces": "detect", "detect_landmarks": "detect", "register": "register", "occlude": "occluders",
+         "train_pdm": "pdm", "detect_faces_mediapipe": "facedetect"}
 __all__ += list(_LAZY)
 
 

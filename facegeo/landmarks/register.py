@@ -227,6 +227,11 @@ class RegistrationParams:
         Candidate grid of the landmark search: a 7 x 7 grid of offsets ``-r..r`` (reference px),
         ``r = max(radius * shrink^k, min_radius)`` in outer iteration ``k = 0, 1, ...`` (coarse to
         fine); ``radius = 0`` evaluates the appearance at the given points only (no search).
+        The defaults (no search, ``lam`` 2, ``occlusion_ratio`` 2, ``min_energy`` 0.05) are what
+        ``benchmarks/eval_occlusion.py`` chose on the real validation photos and frames for the
+        refinement of dlib's points.
+    box_radius : float
+        The first search radius when starting from a box and ``radius`` is 0.
     outer : int
         Most outer iterations of Algorithm 3; it stops earlier when the shape moves less than ``tol``.
     occlusion_ratio, min_energy : float
@@ -243,17 +248,18 @@ class RegistrationParams:
     """
 
     k_max: int = 2
-    lam: float = 3.0
+    lam: float = 2.0
     sigma: float = 1.0
     bandwidth: float = 0.5
     temperature: float = 0.1
-    radius: float = 10.0
+    radius: float = 0.0
+    box_radius: float = 10.0
     shrink: float = 0.6
     min_radius: float = 3.0
     outer: int = 4
     tol: float = 0.25
-    occlusion_ratio: float = 1.5
-    min_energy: float = 0.15
+    occlusion_ratio: float = 2.0
+    min_energy: float = 0.05
     clamp: float = 3.0
     starts: tuple = (0.0,)
 
@@ -469,7 +475,7 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
         image; at least two must be finite.
     box : (4,) float, optional
         ``(x, y, w, h)`` face box px when there is no ``init``: the mean shape is placed in it
-        (see ``RegistrationParams.starts``); the search radius should then be large (the default 10).
+        (see ``RegistrationParams.starts``; the search starts at ``box_radius`` when ``radius`` is 0).
     params : RegistrationParams, optional
 
     Returns
@@ -491,6 +497,8 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
         s_img = s_init = check_array("init", init, (N_LANDMARKS, 2))
         theta = fit_similarity(mean, s_img)
     elif box is not None:
+        if p.radius <= 0:
+            p = replace(p, radius=p.box_radius)
         theta = box_similarity(model, box)
         if len(p.starts) > 1:
             runs = []
