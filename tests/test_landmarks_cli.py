@@ -43,7 +43,7 @@ def test_box_start_writes_ljson_with_visibility_and_overlay(setup, tmp_path, cap
                  "--occlusion-flags"]) == 0
     pts, vis = read_landmarks(out), read_visibility(out)
     assert pts.shape == (68, 2) and vis.shape == (68,) and vis.dtype == bool
-    assert (tmp_path / "o.png").is_file()
+    assert (tmp_path / "o_overlay.png").is_file()
     assert "visible" in capsys.readouterr().out
 
 

@@ -25,7 +25,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=None,
                         help="landmark model .npz (default: trained once from the corpus and cached)")
     parser.add_argument("--overlay", type=Path, default=None,
-                        help="overlay PNG (default: the output name with .png); visible green, occluded red")
+                        help="overlay PNG (default: OUTPUT_overlay.png); visible points green, flagged red")
     parser.epilog = ("Without --refine/--occlusion-flags/--box/--init the dlib detector's points are written as "
                      "they are. Points outside the image are flagged not visible. When every point is flagged "
                      "(a fully occluded face) a warning says that none is reliable.")
@@ -69,7 +69,7 @@ def run(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in (".ljson", ".pts"):
         raise InputError(f"-o/--output: expected a .ljson or .pts file, got {out}")
-    overlay = Path(args.overlay) if args.overlay is not None else out.with_suffix(".png")
+    overlay = Path(args.overlay) if args.overlay is not None else out.with_name(out.stem + "_overlay.png")
     if overlay.suffix.lower() != ".png":
         raise InputError(f"--overlay: expected a .png file, got {overlay}")
     for p in (out, overlay):
