@@ -471,8 +471,8 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
     image : (H, W) or (H, W, 3) uint8 (or a path)
     model : LandmarkModel
     init : (68, 2) float px, optional
-        Starting landmarks (for example dlib's): the refinement mode. Points may lie outside the
-        image; at least two must be finite.
+        Starting landmarks (for example dlib's): the refinement mode. Finite; points may lie
+        outside the image (they read as featureless there and are flagged).
     box : (4,) float, optional
         ``(x, y, w, h)`` face box px when there is no ``init``: the mean shape is placed in it
         (see ``RegistrationParams.starts``; the search starts at ``box_radius`` when ``radius`` is 0).
