@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import sys
 import warnings
@@ -86,16 +87,7 @@ class Corpus:
         key = _cache_key(root)
         if key in _CACHE:
             return _CACHE[key]
-        try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
-            identities = tuple(meta["identities"])
-            expressions = tuple(meta["expressions"])
-            region_names = tuple(meta["region_names"])
-            regions = np.asarray(meta["regions"], dtype=np.int64)
-            landmarks = LandmarkDefinition.from_json(meta["landmarks"])
-            n_vertices = int(meta["n_vertices"])
-        except (ValueError, KeyError, TypeError) as exc:
-            raise MeshFileError(f"malformed {meta_path}: {exc!r}") from None
+        meta, identities, expressions, region_names, regions, landmarks, n_vertices = _read_metadata(meta_path)
         faces = None
         verts, cols = {}, {}
         for ident in identities:
@@ -104,8 +96,8 @@ class Corpus:
                 m = read_mesh(p)
                 if faces is None:
                     faces = m.faces
-                    if int(meta.get("n_faces", len(faces))) != len(faces):
-                        raise TopologyError(f"{p}: {len(faces)} faces, metadata says {meta['n_faces']}")
+                    if meta.get("n_faces", len(faces)) != len(faces):
+                        raise TopologyError(f"{p}: {len(faces)} faces, metadata says {meta['n_faces']!r}")
                 else:
                     check_same_topology(faces, m.faces, f"{p.name} and {identities[0]}_{expressions[0]}.ply")
                 if len(m.vertices) != n_vertices:
@@ -225,3 +217,49 @@ def generate_cached_corpus(root=None, *, progress: bool = True) -> Path:
                       f"scipy {scipy.__version__}: figures may differ from the published ones in the last digits",
                       RuntimeWarning, stacklevel=2)
     return root
+
+
+_NAME = re.compile(r"[A-Za-z0-9_+-]{1,64}")
+
+
+def _names(meta: dict, key: str, meta_path: Path, *, pattern: bool = True) -> tuple:
+    value = meta[key]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise MeshFileError(f"malformed {meta_path}: {key!r} must be a non-empty list of names")
+    if pattern and not all(_NAME.fullmatch(v) for v in value):
+        raise MeshFileError(f"malformed {meta_path}: {key!r} holds a name that is not 1-64 letters, digits, _ + -")
+    if len(set(value)) != len(value):
+        raise MeshFileError(f"malformed {meta_path}: {key!r} repeats a name")
+    return tuple(value)
+
+
+def _read_metadata(meta_path: Path):
+    """The corpus metadata, checked: names, region labels within the region names, a landmark
+    definition within the vertex count. Raises MeshFileError naming the file."""
+    from .validate import check_index_list
+
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise MeshFileError(f"cannot read {meta_path}: {type(exc).__name__}: {str(exc)[:200]}") from None
+    if not isinstance(meta, dict):
+        raise MeshFileError(f"malformed {meta_path}: expected a JSON object")
+    try:
+        identities = _names(meta, "identities", meta_path)
+        expressions = _names(meta, "expressions", meta_path)
+        region_names = _names(meta, "region_names", meta_path, pattern=False)
+        n_vertices = meta["n_vertices"]
+        if not isinstance(n_vertices, int) or isinstance(n_vertices, bool) or not 3 <= n_vertices <= 10_000_000:
+            raise MeshFileError(f"malformed {meta_path}: n_vertices must be an integer from 3 to 1e7, got {n_vertices!r}")
+        n_faces = meta.get("n_faces", 1)
+        if not isinstance(n_faces, int) or isinstance(n_faces, bool) or n_faces < 1:
+            raise MeshFileError(f"malformed {meta_path}: n_faces must be a positive integer, got {n_faces!r}")
+        regions = check_index_list("regions", meta["regions"], len(region_names))
+        landmarks = LandmarkDefinition.from_json(meta["landmarks"], n_vertices=n_vertices, source=meta_path)
+    except KeyError as exc:
+        raise MeshFileError(f"malformed {meta_path}: missing {exc}") from None
+    except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+        if isinstance(exc, MeshFileError):
+            raise
+        raise MeshFileError(f"malformed {meta_path}: {type(exc).__name__}: {str(exc)[:200]}") from None
+    return meta, identities, expressions, region_names, regions, landmarks, n_vertices

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MeshFileError, TopologyError
+from .errors import MeshFileError, ShapeError, TopologyError
 from .fileio import atomic_open
 from .validate import check_array, check_faces, check_vertices
 
@@ -64,13 +64,23 @@ def read_mesh(path) -> MeshData:
 
 
 def _mesh_data(path, vertices, faces, vertex_colors) -> MeshData:
+    """The arrays read from ``path`` checked against the contract: finite ``(n, 3)`` vertices,
+    ``(m, 3)`` faces indexing them, colours ``(n, 3)`` in [0, 1] (or None)."""
     if len(vertices) == 0 or len(faces) == 0:
         raise MeshFileError(f"{path} holds no triangle mesh")
+    try:
+        v = check_vertices("vertices", np.asarray(vertices, dtype=np.float64))
+        f = check_faces("faces", np.asarray(faces, dtype=np.int64), len(v))
+    except (ShapeError, ValueError, TypeError, OverflowError) as exc:
+        raise MeshFileError(f"{path}: malformed mesh: {exc}") from None
+    if not np.isfinite(v).all():
+        raise MeshFileError(f"{path}: non-finite vertex coordinates")
     colors = None
-    if vertex_colors is not None and len(vertex_colors) == len(vertices):
-        colors = np.ascontiguousarray(np.asarray(vertex_colors)[:, :3], dtype=np.float64) / 255.0
-    return MeshData(np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64),
-                    colors)
+    if vertex_colors is not None and len(vertex_colors) == len(v):
+        c = np.asarray(vertex_colors)
+        if c.ndim == 2 and c.shape[1] >= 3 and np.issubdtype(c.dtype, np.number):
+            colors = np.clip(np.ascontiguousarray(c[:, :3], dtype=np.float64) / 255.0, 0.0, 1.0)
+    return MeshData(v, f, colors)
 
 
 def write_mesh(path, vertices, faces, colors=None) -> Path:

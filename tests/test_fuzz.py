@@ -37,7 +37,6 @@ def test_fuzz_owned_readers_answer_only_with_facegeo_errors(report):
     assert not bad, _describe(bad)
 
 
-@pytest.mark.xfail(strict=False, reason="fixed after merge")
 def test_fuzz_foreign_readers_answer_only_with_facegeo_errors(report):
     for t in fuzz.FOREIGN:
         assert report.tried[t] == FOREIGN_INPUTS, t

@@ -127,8 +127,8 @@ def _ljson_points(path: Path, data: dict) -> list:
 def _parse_ljson(path: Path, text: str) -> np.ndarray:
     try:
         data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    except (json.JSONDecodeError, RecursionError, ValueError) as exc:  # ValueError: int-digit limit
+        raise InputError(f"{path}: not valid JSON ({type(exc).__name__}: {str(exc)[:200]})") from None
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a JSON object at the top level")
     points = _ljson_points(path, data)
@@ -144,7 +144,10 @@ def _parse_ljson(path: Path, text: str) -> np.ndarray:
             raise InputError(f"{path}: point {i} is missing (null)")
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p):
             raise InputError(f"{path}: point {i}: malformed number in {p!r}")
-        out[i] = (float(p[1]), float(p[0]))  # menpo (y, x) -> (x, y)
+        try:
+            out[i] = (float(p[1]), float(p[0]))  # menpo (y, x) -> (x, y)
+        except OverflowError:
+            raise InputError(f"{path}: point {i}: number too large") from None
     if not np.all(np.isfinite(out)):
         raise InputError(f"{path}: non-finite coordinates")
     return out
