@@ -250,3 +250,13 @@ def test_good_outputs_still_written(pair, tmp_path, capsys):
     assert main(_fit(pair, out)) == 0
     assert {"fit.json", "overlay.png", "fit_model.ply", "fit_image.ply"} <= set(_files(out))
     assert not [n for n in _files(out) if n.endswith(".tmp")]
+
+
+def test_landmarks_overlay_never_replaces_the_photo(pair, tmp_path, capsys):
+    """``facegeo landmarks IMG -o OUT.pts --overlay X``: X a hard link of IMG is refused before detecting."""
+    overlay = tmp_path / "over.png"
+    os.link(pair["target"], overlay)
+    before = pair["target"].read_bytes()
+    assert main(["landmarks", str(pair["target"]), "-o", str(tmp_path / "o.pts"), "--overlay", str(overlay)]) == 2
+    _refused(capsys, "over.png", "one of the inputs")
+    assert pair["target"].read_bytes() == before and not (tmp_path / "o.pts").exists()
