@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -260,3 +261,19 @@ def test_landmarks_overlay_never_replaces_the_photo(pair, tmp_path, capsys):
     assert main(["landmarks", str(pair["target"]), "-o", str(tmp_path / "o.pts"), "--overlay", str(overlay)]) == 2
     _refused(capsys, "over.png", "one of the inputs")
     assert pair["target"].read_bytes() == before and not (tmp_path / "o.pts").exists()
+
+
+def test_unwritable_folder_message_as_any_user(pair, tmp_path, capsys, monkeypatch):
+    """The same refusal where the test runs as root (who may write anywhere): access() says no."""
+    import facegeo.cli._common as common
+
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    real = os.access
+    monkeypatch.setattr(common.os, "access", lambda p, mode: False if Path(p) == locked else real(p, mode))
+    assert main(_transfer(pair, locked / "o.png")) == 2
+    err = _refused(capsys, "locked", "not writable")
+    assert "inputs ready" not in err
+    assert main(_fit(pair, locked / "sub" / "deeper")) == 2
+    _refused(capsys, "locked", "cannot be created")
+    assert _files(locked) == []
