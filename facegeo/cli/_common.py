@@ -160,11 +160,11 @@ def output_folder(out, inputs=(), names=(), *, create: bool = True, what: str = 
     (:func:`same_file`: symlinks and hard links count), and a name in it that is a folder.
     """
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{what} {out} exists and is not a folder")
     for src in (Path(p) for p in inputs if p is not None):
         if same_file(out, src):
             raise InputError(f"{what} {out} is one of the inputs; refusing to write into it")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{what} {out} exists and is not a folder")
     _writable_folder(out, what)
     check_outputs([out / n for n in names], inputs, what=what)
     if create:
