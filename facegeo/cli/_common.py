@@ -7,13 +7,14 @@ outputs, serializing results); the computations live in the library.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["resolve_model", "photo", "photo_landmarks", "refuse_inputs", "output_folder", "write_json",
+__all__ = ["resolve_model", "photo", "photo_landmarks", "add_detection_options", "write_used_landmarks", "refuse_inputs", "output_folder", "write_json",
            "save_npy", "result_json"]
 
 
@@ -63,21 +64,68 @@ def photo(path, *, rgb: bool = False) -> np.ndarray:
     return np.repeat(image[..., None], 3, 2) if rgb and image.ndim == 2 else image
 
 
-def photo_landmarks(image: np.ndarray, path=None, *, face_index: int | None = None, what: str | None = None):
+def add_detection_options(parser, *, image: str, reference: str | None = None) -> None:
+    """``--face-index`` (and ``--reference-face-index``), ``--upsample`` and ``--no-retry`` of a command that detects."""
+    parser.add_argument("--face-index", type=int,
+                        help=f"which detected face of {image} (largest first, as listed on stderr; default 0, the largest)")
+    if reference:
+        parser.add_argument("--reference-face-index", type=int, help=f"which detected face of {reference}")
+    parser.add_argument("--upsample", type=int, default=1,
+                        help="detector upsampling steps (each doubles the image and costs ~4x the time; default 1)")
+    parser.add_argument("--no-retry", dest="retry", action="store_false",
+                        help="no automatic second pass at upsample+1 (it runs when no face is found, the face "
+                             "index is out of range, or the chosen face has under 50 px between the eyes)")
+
+
+def photo_landmarks(image: np.ndarray, path=None, *, face_index: int | None = None, upsample: int = 1,
+                    retry: bool = True, what: str | None = None, timings: dict | None = None):
     """``(68, 2)`` float px landmarks of ``image``: read from ``path`` (.pts / .ljson) or detected.
 
-    ``face_index`` picks a detected face (largest first); ``what`` (e.g. ``"target"``) prefixes
-    the message when the landmarks do not fit the image.
+    Detection (:func:`facegeo.landmarks.detect.locate_face`) prints every face found, the one
+    chosen (``face_index``, largest first; default the largest) and a retry at ``upsample + 1``
+    (with ``retry``) to stderr, with a warning when there are several. ``what`` (e.g.
+    ``"target"``) names the photo in those lines and prefixes the message when the landmarks do
+    not fit the image. ``timings`` (a dict), when given, gets the seconds of ``detector_load``
+    and ``detection`` added.
     """
-    from ..landmarks import check_landmarks, detect_landmarks, read_landmarks
+    from ..landmarks import check_landmarks, read_landmarks
 
-    lm = read_landmarks(path) if path else detect_landmarks(image, face_index=face_index)
+    if path:
+        lm = read_landmarks(path)
+    else:
+        import time
+
+        from ..landmarks.detect import load_backend, locate_face
+
+        load = load_backend()
+        t0 = time.perf_counter()
+        found = locate_face(image, face_index=face_index, upsample=upsample, retry=retry)
+        if timings is not None:
+            timings["detector_load"] = timings.get("detector_load", 0.0) + load
+            timings["detection"] = timings.get("detection", 0.0) + time.perf_counter() - t0
+        for line in found.report(what or "image"):
+            print(line, file=sys.stderr)
+        lm = found.landmarks
     try:
         return check_landmarks(lm, image.shape[:2])
     except InputError as exc:
         if what is None:
             raise
         raise InputError(f"{what} landmarks: {exc}") from None
+
+
+def write_used_landmarks(path, landmarks, inputs=()) -> Path:
+    """Write the ``(68, 2)`` landmarks a command used to ``path`` (.pts/.ljson), atomically.
+
+    When ``path`` is one of ``inputs`` (the landmarks were read from it) nothing is written:
+    an input is never overwritten. Returns ``path``.
+    """
+    from ..landmarks import write_landmarks
+
+    path = Path(path)
+    if any(p is not None and Path(p).resolve() == path.resolve() for p in inputs):
+        return path             # the landmarks were read from this very file: leave it as it is
+    return write_landmarks(path, landmarks)
 
 
 def refuse_inputs(outputs, inputs) -> None:

@@ -32,10 +32,13 @@ def _mesh_view(args, out: Path, vertices, vertices_b, faces, definition) -> list
 
 
 def register(parser) -> None:
+    from ._common import add_detection_options
+
     parser.add_argument("image", help="photo (the target with --joint)")
     parser.add_argument("reference", nargs="?", help="second photo of the same person (with --joint)")
     parser.add_argument("--landmarks", help="68-point landmarks of IMAGE (.pts or .ljson); default: run the detector")
     parser.add_argument("--reference-landmarks", help="landmarks of REFERENCE (with --joint)")
+    add_detection_options(parser, image="IMAGE", reference="REFERENCE (with --joint)")
     parser.add_argument("--model", default="corpus",
                         help="corpus (per-expression models of meshes_synth), sfm (Surrey Face Model, "
                              "non-commercial) or a .npz written by facegeo.models.save_model with faces and landmarks")
@@ -97,7 +100,7 @@ def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
 
 
 def run(args) -> int:
-    from ._common import output_folder, photo, photo_landmarks, resolve_model
+    from ._common import output_folder, photo, photo_landmarks, resolve_model, write_used_landmarks
 
     if args.joint and not args.reference:
         raise InputError("--joint needs a REFERENCE photo")
@@ -105,12 +108,18 @@ def run(args) -> int:
         raise InputError("a second photo is only used with --joint")
     models, faces, definition = resolve_model(args.model)
     out = output_folder(args.output)
+    detect = {"upsample": args.upsample, "retry": args.retry}
     image = photo(args.image)
-    x = photo_landmarks(image, args.landmarks)
+    x = photo_landmarks(image, args.landmarks, face_index=args.face_index, what="image", **detect)
     if not args.joint:
+        write_used_landmarks(out / "landmarks.pts", x, [args.image, args.landmarks])
         return _run_single(args, out, image, x, models, faces, definition)
     ref = photo(args.reference)
-    xr = photo_landmarks(ref, args.reference_landmarks)
+    xr = photo_landmarks(ref, args.reference_landmarks, face_index=args.reference_face_index, what="reference",
+                         **detect)
+    inputs = [args.image, args.reference, args.landmarks, args.reference_landmarks]
+    write_used_landmarks(out / "target_landmarks.pts", x, inputs)
+    write_used_landmarks(out / "reference_landmarks.pts", xr, inputs)
     return _run_joint(args, out, (image, ref), (x, xr), models, faces, definition)
 
 

@@ -15,6 +15,8 @@ HELP = "transfer a facial part (mouth, eyes, ...) from a reference photo into a 
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    from ._common import add_detection_options
+
     parser.add_argument("target", help="target photo (gets the new part; its pose is kept)")
     parser.add_argument("reference", help="reference photo of the same person (gives the part)")
     parser.add_argument("-o", "--output", required=True, help="output PNG")
@@ -26,8 +28,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", default="full", choices=["full", "expression", "component", "2d"])
     parser.add_argument("--target-landmarks", help="68 landmarks of TARGET (.pts/.ljson); default: detector")
     parser.add_argument("--reference-landmarks", help="68 landmarks of REFERENCE; default: detector")
-    parser.add_argument("--face-index", type=int, help="which detected face of TARGET (largest first; default 0)")
-    parser.add_argument("--reference-face-index", type=int, help="which detected face of REFERENCE")
+    add_detection_options(parser, image="TARGET", reference="REFERENCE")
     parser.add_argument("--model", default="corpus", help="corpus, sfm, or a .npz of per-expression models (see facegeo fit)")
     parser.add_argument("--detail-gain", type=float, default=1.5, help="wavelet detail gain of the crop (1 = off)")
     parser.add_argument("--fit", default="mixture", choices=["mixture", "joint"],
@@ -50,7 +51,7 @@ def _mask(path, shape, what):
 def run(args) -> int:
     from ..apps.transfer import transfer
     from ..viz import draw_landmarks, panel, save_png
-    from ._common import photo, photo_landmarks, refuse_inputs, resolve_model
+    from ._common import photo, photo_landmarks, refuse_inputs, resolve_model, write_used_landmarks
 
     out = Path(args.output)
     refuse_inputs([out], [args.target, args.reference, args.target_landmarks, args.reference_landmarks,
@@ -58,11 +59,17 @@ def run(args) -> int:
     if out.suffix.lower() != ".png":
         raise InputError(f"-o {out}: the output must be a .png file")
     t0 = time.perf_counter()
+    stages = {}
     tgt = photo(args.target, rgb=True)
     ref = photo(args.reference, rgb=True)
-    lt = photo_landmarks(tgt, args.target_landmarks, face_index=args.face_index, what="target")
-    lr = photo_landmarks(ref, args.reference_landmarks, face_index=args.reference_face_index, what="reference")
+    stages["images"] = time.perf_counter() - t0
+    detect = {"upsample": args.upsample, "retry": args.retry, "timings": stages}
+    lt = photo_landmarks(tgt, args.target_landmarks, face_index=args.face_index, what="target", **detect)
+    lr = photo_landmarks(ref, args.reference_landmarks, face_index=args.reference_face_index, what="reference",
+                         **detect)
+    t1 = time.perf_counter()
     models, faces, definition = resolve_model(args.model)
+    stages["models"] = time.perf_counter() - t1
     if not isinstance(models, dict):
         raise InputError(f"--model {args.model}: transfer needs per-expression models (a joint fit), not a single model")
     part = args.part
@@ -75,7 +82,13 @@ def run(args) -> int:
     print(f"[transfer] inputs ready in {time.perf_counter() - t0:.2f} s; fitting and compositing", file=sys.stderr)
     res = transfer(tgt, ref, lt, lr, models, faces, definition, part=part, mode=args.mode, add=add,
                    remove=remove, detail_gain=args.detail_gain, prior=args.prior, fit_method=args.fit)
+    stages.update(res.timings)
+    t1 = time.perf_counter()
     save_png(out, res.result)
+    inputs = [args.target, args.reference, args.target_landmarks, args.reference_landmarks]
+    for label, lm in (("target", lt), ("reference", lr)):
+        write_used_landmarks(out.with_name(f"{out.stem}_{label}_landmarks.pts"), lm, inputs)
+    stages["write"] = time.perf_counter() - t1
     if args.save_intermediates:
         d = Path(args.save_intermediates)
         images = {"target_landmarks": draw_landmarks(tgt, lt), "reference_landmarks": draw_landmarks(ref, lr),
@@ -95,5 +108,7 @@ def run(args) -> int:
                 note = amplified_note(r.coefficients, list(models))
                 if note:
                     print(f"[transfer] note: {label} {note}", file=sys.stderr)
-    print(f"[transfer] wrote {out} in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
+    print("[transfer] stages (s): " + ", ".join(f"{k} {v:.3f}" for k, v in stages.items()), file=sys.stderr)
+    print(f"[transfer] wrote {out} (and the landmarks used, {out.stem}_target_landmarks.pts / "
+          f"{out.stem}_reference_landmarks.pts) in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
     return 0

@@ -1,0 +1,141 @@
+"""Cold-process start-up of ``facegeo transfer`` on a 360x288 pair (issue 14 goal: <= 3 s wall).
+
+    .venv/bin/python benchmarks/bench_startup.py [--repeats 3] [--frames 2388 4116] [--model corpus]
+
+Two frames of ``../shared/data/video/franck.webm`` (decoded sequentially with cv2.VideoCapture,
+cached as PNG in ``$TMPDIR/facegeo_bench_startup``) are transferred (``--part mouth``) by fresh
+``python -m facegeo transfer`` processes, twice over: with the built-in detector, and with the
+landmarks given (``--target-landmarks/--reference-landmarks``, the ones the detector run wrote).
+For each it prints the median wall time of ``--repeats`` cold processes, the median of each stage
+the command reports on stderr (``[transfer] stages``: image reading, detector loading, detection,
+model loading, then the stages :func:`facegeo.apps.transfer.transfer` times), the rest (interpreter
+start, imports before the command runs, exit), and from one more run under ``python -X importtime``
+the imports that cost most (cumulative, all of them, also those made lazily inside a stage).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+GOAL_S = 3.0
+
+
+def cached_frames(video: Path, frames, folder: Path) -> list[Path]:
+    """PNG files of ``frames`` (0-based, decoded sequentially) of ``video``, decoded once into ``folder``."""
+    import cv2
+
+    paths = [folder / f"{video.stem}_{n}.png" for n in frames]
+    if all(p.is_file() for p in paths):
+        return paths
+    folder.mkdir(parents=True, exist_ok=True)
+    want = {n: p for n, p in zip(frames, paths)}
+    cap = cv2.VideoCapture(str(video))
+    index = 0
+    while want and index <= max(frames):
+        ok, frame = cap.read()
+        if not ok:
+            break
+        if index in want:
+            cv2.imwrite(str(want.pop(index)), frame)
+        index += 1
+    cap.release()
+    if want:
+        raise SystemExit(f"{video}: could not decode frame(s) {sorted(want)} (the video has {index})")
+    return paths
+
+
+def parse_stages(stderr: str) -> dict:
+    """Stage -> seconds from the ``[transfer] stages (s): name t, ...`` line."""
+    for line in stderr.splitlines():
+        if line.startswith("[transfer] stages (s):"):
+            items = line.split(":", 1)[1].split(",")
+            return {k: float(v) for k, v in (item.split() for item in items)}
+    raise SystemExit("no '[transfer] stages' line on stderr:\n" + stderr[-3000:])
+
+
+def parse_importtime(stderr: str) -> list:
+    """``[(cumulative s, module)]`` of the top-level imports in ``python -X importtime`` output, largest first."""
+    rows = []
+    for line in stderr.splitlines():
+        if not line.startswith("import time:") or "[us]" in line:
+            continue
+        _, cumulative, name = line[len("import time:"):].split("|")
+        if not name[1:].startswith(" "):          # nested imports are indented under their parent
+            rows.append((int(cumulative) / 1e6, name.strip()))
+    return sorted(rows, reverse=True)
+
+
+def run_once(cmd, env, importtime: bool = False):
+    """``(wall s, stderr)`` of one cold process."""
+    full = [sys.executable, *(["-X", "importtime"] if importtime else []), "-m", "facegeo", *cmd]
+    t0 = time.perf_counter()
+    proc = subprocess.run(full, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(full)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return wall, proc.stderr
+
+
+def measure(label: str, cmd, env, repeats: int) -> dict:
+    walls, stages = [], []
+    for _ in range(repeats):
+        wall, err = run_once(cmd, env)
+        walls.append(wall)
+        stages.append(parse_stages(err))
+    _, err = run_once(cmd, env, importtime=True)
+    imports = parse_importtime(err)
+    wall = statistics.median(walls)
+    med = {k: statistics.median(s[k] for s in stages) for k in stages[0]}
+    print(f"\n## {label}: wall {wall:.2f} s (median of {repeats}; runs {', '.join(f'{w:.2f}' for w in walls)}; "
+          f"goal {GOAL_S:.0f} s: {'met' if wall <= GOAL_S else 'NOT met'})")
+    print(f"  {'outside the stages (interpreter, imports before run, exit)':58s} {wall - sum(med.values()):6.2f} s")
+    for k, v in med.items():
+        print(f"  {k:58s} {v:6.2f} s")
+    total = sum(t for t, _ in imports)
+    print(f"  imports under -X importtime (one run; includes lazy imports inside the stages): {total:.2f} s; largest:")
+    for t, name in imports[:8]:
+        print(f"    {name:56s} {t:6.2f} s")
+    return {"wall": wall, "stages": med, "imports": total}
+
+
+def main(argv=None) -> int:
+    from facegeo.paths import shared_data_dir
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3, help="cold processes per case (median)")
+    ap.add_argument("--frames", type=int, nargs=2, default=(2388, 4116), metavar=("TARGET", "REFERENCE"))
+    ap.add_argument("--model", default="corpus")
+    args = ap.parse_args(argv)
+    data = shared_data_dir()
+    if data is None or not (data / "video" / "franck.webm").is_file():
+        raise SystemExit("../shared/data/video/franck.webm not found (set FACEGEO_DATA)")
+    folder = Path(tempfile.gettempdir()) / "facegeo_bench_startup"
+    target, reference = cached_frames(data / "video" / "franck.webm", args.frames, folder)
+    env = dict(os.environ)
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out.png"
+        base = ["transfer", str(target), str(reference), "--part", "mouth", "-o", str(out), "--model", args.model]
+        print(f"cold `facegeo transfer` on franck frames {args.frames[0]} <- {args.frames[1]} (360x288), "
+              f"--model {args.model}; python {sys.executable}; {os.cpu_count()} CPUs, load average "
+              f"{os.getloadavg()[0]:.1f}")
+        measure("landmarks detected", base, env, args.repeats)
+        lt = Path(tmp) / "target.pts"
+        lr = Path(tmp) / "reference.pts"
+        lt.write_bytes((Path(tmp) / "out_target_landmarks.pts").read_bytes())
+        lr.write_bytes((Path(tmp) / "out_reference_landmarks.pts").read_bytes())
+        measure("landmarks given", [*base, "--target-landmarks", str(lt), "--reference-landmarks", str(lr)],
+                env, args.repeats)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
