@@ -11,6 +11,11 @@ the command reports on stderr (``[transfer] stages``: image reading, detector lo
 model loading, then the stages :func:`facegeo.apps.transfer.transfer` times), the rest (interpreter
 start, imports before the command runs, exit), and from one more run under ``python -X importtime``
 the imports that cost most (cumulative, all of them, also those made lazily inside a stage).
+
+Last, what a cache of the models on disk would give (``--model corpus`` only; facegeo has no such
+cache yet): cold processes time ``resolve_model("corpus")`` (reads the 512 corpus meshes, then
+``Corpus.expression_models()``) against :func:`facegeo.models.load_model` of the same models
+written once by :func:`facegeo.models.save_model`.
 """
 
 from __future__ import annotations
@@ -105,6 +110,26 @@ def measure(label: str, cmd, env, repeats: int) -> dict:
     return {"wall": wall, "stages": med, "imports": total}
 
 
+def cache_figure(env, folder: Path) -> None:
+    """Cold ``resolve_model("corpus")`` vs a cold ``load_model`` of the same models saved as ``.npz``."""
+    cache = folder / "expression_models.npz"
+    build = ("from facegeo.cli._common import resolve_model; from facegeo.models import save_model; "
+             f"m, f, d = resolve_model('corpus'); save_model({str(cache)!r}, m, faces=f, landmarks=d)")
+    subprocess.run([sys.executable, "-c", build], env=env, check=True)
+    timed = ("import time; t = time.perf_counter(); {stmt}; "
+             "print(f'{{time.perf_counter() - t:.2f}}')")
+    cases = {"resolve_model('corpus') (meshes + expression_models)":
+             "from facegeo.cli._common import resolve_model; resolve_model('corpus')",
+             f"load_model of the saved .npz ({cache.stat().st_size / 2**20:.0f} MiB)":
+             f"from facegeo.models import load_model; load_model({str(cache)!r}, with_topology=True)"}
+    print("\n## models: now vs a cache on disk (cold process each, 2 runs)")
+    for label, stmt in cases.items():
+        runs = [subprocess.run([sys.executable, "-c", timed.format(stmt=stmt)], env=env, check=True,
+                               capture_output=True, text=True).stdout.strip() for _ in range(2)]
+        print(f"  {label:58s} {' / '.join(runs)} s")
+    cache.unlink()
+
+
 def main(argv=None) -> int:
     from facegeo.paths import shared_data_dir
 
@@ -134,6 +159,8 @@ def main(argv=None) -> int:
         lr.write_bytes((Path(tmp) / "out_reference_landmarks.pts").read_bytes())
         measure("landmarks given", [*base, "--target-landmarks", str(lt), "--reference-landmarks", str(lr)],
                 env, args.repeats)
+    if args.model == "corpus":
+        cache_figure(env, folder)
     return 0
 
 

@@ -123,3 +123,27 @@ def test_bad_image_path(tmp_path):
     text.write_text("not an image")
     with pytest.raises(InputError, match="cannot read image"):
         detect.detect_faces(text)
+
+
+def test_missing_model_package_says_what_to_install(monkeypatch):
+    pytest.importorskip("dlib")
+    detect._backend.cache_clear()
+    monkeypatch.setitem(sys.modules, "face_recognition_models", None)  # find_spec then reports it missing
+    try:
+        with pytest.raises(MissingDependencyError, match=r"68-point model from face-recognition-models.*facegeo\[detect\]"):
+            detect.load_backend()
+    finally:
+        detect._backend.cache_clear()
+
+
+@needs_dlib
+def test_backend_loads_without_pkg_resources():
+    """face_recognition_models' __init__ imports pkg_resources (0.3-0.5 s): the model file is
+    found without importing it, and the backend is loaded once per process."""
+    import subprocess
+
+    code = ("import sys; from facegeo.landmarks import detect; detect.load_backend(); "
+            "assert detect.load_backend() < 0.05; "
+            "print(sorted(m for m in ('pkg_resources', 'face_recognition_models') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

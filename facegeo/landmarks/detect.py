@@ -133,6 +133,26 @@ class Detection:
         return lines
 
 
+def _predictor_file() -> Path:
+    """Path of face-recognition-models' 68-point model, found without importing that package.
+
+    Its ``__init__`` imports ``pkg_resources`` (0.3-0.5 s of start-up) only to build this path.
+    """
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec("face_recognition_models")
+    except (ImportError, ValueError) as exc:
+        spec, reason = None, str(exc)
+    else:
+        reason = "no module named 'face_recognition_models'"
+    if spec is None or not spec.submodule_search_locations:
+        raise MissingDependencyError("landmark detection needs the 68-point model from "
+                                     f"face-recognition-models, which is not installed ({reason}); "
+                                     f"{_INSTALL_HINT}")
+    return Path(list(spec.submodule_search_locations)[0]) / "models" / "shape_predictor_68_face_landmarks.dat"
+
+
 @functools.lru_cache(maxsize=1)
 def _backend():
     """``(dlib module, face detector, shape predictor)``, loaded once per process."""
@@ -141,13 +161,7 @@ def _backend():
     except ImportError as exc:
         raise MissingDependencyError(f"landmark detection needs dlib, which is not installed ({exc}); "
                                      f"{_INSTALL_HINT}") from exc
-    try:
-        import face_recognition_models
-    except ImportError as exc:
-        raise MissingDependencyError("landmark detection needs the 68-point model from "
-                                     f"face-recognition-models, which is not installed ({exc}); "
-                                     f"{_INSTALL_HINT}") from exc
-    model = Path(face_recognition_models.__file__).parent / "models" / "shape_predictor_68_face_landmarks.dat"
+    model = _predictor_file()
     if not model.is_file():
         raise MissingDependencyError(f"68-point model file not found at {model}; {_INSTALL_HINT}")
     return dlib, dlib.get_frontal_face_detector(), dlib.shape_predictor(str(model))
