@@ -6,7 +6,8 @@ Two frames of ``../shared/data/video/franck.webm`` (decoded sequentially with cv
 cached as PNG in ``$TMPDIR/facegeo_bench_startup``) are transferred (``--part mouth``) by fresh
 ``python -m facegeo transfer`` processes, twice over: with the built-in detector, and with the
 landmarks given (``--target-landmarks/--reference-landmarks``, the ones the detector run wrote).
-For each it prints the median wall time of ``--repeats`` cold processes, the median of each stage
+For each it prints the median wall and CPU time (user + system; on a machine shared with other
+jobs the wall time is mostly waiting) of ``--repeats`` cold processes, the median of each stage
 the command reports on stderr (``[transfer] stages``: image reading, detector loading, detection,
 model loading, then the stages :func:`facegeo.apps.transfer.transfer` times), the rest (interpreter
 start, imports before the command runs, exit), and from one more run under ``python -X importtime``
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -78,28 +80,32 @@ def parse_importtime(stderr: str) -> list:
 
 
 def run_once(cmd, env, importtime: bool = False):
-    """``(wall s, stderr)`` of one cold process."""
+    """``(wall s, CPU s (user + system), stderr)`` of one cold process."""
     full = [sys.executable, *(["-X", "importtime"] if importtime else []), "-m", "facegeo", *cmd]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(full, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(full)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return wall, proc.stderr
+    return wall, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime, proc.stderr
 
 
 def measure(label: str, cmd, env, repeats: int) -> dict:
-    walls, stages = [], []
+    walls, cpus, stages = [], [], []
     for _ in range(repeats):
-        wall, err = run_once(cmd, env)
+        wall, cpu, err = run_once(cmd, env)
         walls.append(wall)
+        cpus.append(cpu)
         stages.append(parse_stages(err))
-    _, err = run_once(cmd, env, importtime=True)
+    _, _, err = run_once(cmd, env, importtime=True)
     imports = parse_importtime(err)
     wall = statistics.median(walls)
     med = {k: statistics.median(s[k] for s in stages) for k in stages[0]}
     print(f"\n## {label}: wall {wall:.2f} s (median of {repeats}; runs {', '.join(f'{w:.2f}' for w in walls)}; "
-          f"goal {GOAL_S:.0f} s: {'met' if wall <= GOAL_S else 'NOT met'})")
+          f"goal {GOAL_S:.0f} s: {'met' if wall <= GOAL_S else 'NOT met'}); CPU (user + system) "
+          f"{statistics.median(cpus):.2f} s: the wall time of an idle machine, roughly")
     print(f"  {'outside the stages (interpreter, imports before run, exit)':58s} {wall - sum(med.values()):6.2f} s")
     for k, v in med.items():
         print(f"  {k:58s} {v:6.2f} s")
@@ -107,7 +113,7 @@ def measure(label: str, cmd, env, repeats: int) -> dict:
     print(f"  imports under -X importtime (one run; includes lazy imports inside the stages): {total:.2f} s; largest:")
     for t, name in imports[:8]:
         print(f"    {name:56s} {t:6.2f} s")
-    return {"wall": wall, "stages": med, "imports": total}
+    return {"wall": wall, "cpu": statistics.median(cpus), "stages": med, "imports": total}
 
 
 def cache_figure(env, folder: Path) -> None:
@@ -116,8 +122,8 @@ def cache_figure(env, folder: Path) -> None:
     build = ("from facegeo.cli._common import resolve_model; from facegeo.models import save_model; "
              f"m, f, d = resolve_model('corpus'); save_model({str(cache)!r}, m, faces=f, landmarks=d)")
     subprocess.run([sys.executable, "-c", build], env=env, check=True)
-    timed = ("import time; t = time.perf_counter(); {stmt}; "
-             "print(f'{{time.perf_counter() - t:.2f}}')")
+    timed = ("import time; t, c = time.perf_counter(), time.process_time(); {stmt}; "
+             "print(f'{{time.perf_counter() - t:.2f}} wall {{time.process_time() - c:.2f}} CPU')")
     cases = {"resolve_model('corpus') (meshes + expression_models)":
              "from facegeo.cli._common import resolve_model; resolve_model('corpus')",
              f"load_model of the saved .npz ({cache.stat().st_size / 2**20:.0f} MiB)":
