@@ -193,3 +193,12 @@ def test_cli_transfer_face_indices_and_landmarks_beside_the_output(canvas45, tmp
     lr = read_landmarks(out.parent / "mouth_reference_landmarks.pts")
     assert _nme(lt, gt_small) < 0.1
     assert lr[:, 0].max() < img.shape[1] - w                # the reference's small face, mirrored to the left
+
+
+def test_upsampled_image_is_capped(monkeypatch):
+    blank = np.full((120, 160, 3), 128, np.uint8)
+    monkeypatch.setattr(detect, "MAX_DETECT_PIXELS", 160 * 120 * 4)    # upsample 1 allowed, 2 not
+    with pytest.raises(InputError, match=r"upsample 2: the 160x120 image would become 0.3 Mpx"):
+        detect.detect_all(blank, upsample=2)
+    with pytest.raises(InputError, match=r"no face found in the 160x120 image \(upsample=1\)"):
+        detect.locate_face(blank)                                     # the retry would pass the cap: skipped

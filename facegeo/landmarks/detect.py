@@ -29,7 +29,7 @@ from ..errors import InputError, MissingDependencyError
 from ..imageio import load_image
 from .definition import N_LANDMARKS
 
-__all__ = ["Face", "Detection", "SMALL_EYE_DISTANCE", "detect_all", "detect_faces", "detect_landmarks",
+__all__ = ["Face", "Detection", "MAX_DETECT_PIXELS", "SMALL_EYE_DISTANCE", "detect_all", "detect_faces", "detect_landmarks",
            "eye_distance", "load_backend", "locate_face", "load_image"]
 
 _INSTALL_HINT = "pip install 'facegeo[detect]'  (installs dlib-bin and face-recognition-models)"
@@ -185,16 +185,28 @@ def load_backend() -> float:
     return time.perf_counter() - t0
 
 
-def _check_upsample(upsample) -> int:
+MAX_DETECT_PIXELS = 1 << 26
+"""Largest upsampled image (px) the detector is given: 67 Mpx, e.g. a 2048x2048 photo at upsample 2."""
+
+
+def _upsampled_pixels(img: np.ndarray, upsample: int) -> int:
+    return img.shape[0] * img.shape[1] * 4 ** upsample
+
+
+def _check_upsample(upsample, img: np.ndarray) -> int:
     if isinstance(upsample, bool) or int(upsample) != upsample or upsample < 0:
         raise InputError(f"upsample: expected a non-negative integer, got {upsample!r}")
+    if _upsampled_pixels(img, int(upsample)) > MAX_DETECT_PIXELS:
+        raise InputError(f"upsample {upsample}: the {img.shape[1]}x{img.shape[0]} image would become "
+                         f"{_upsampled_pixels(img, int(upsample)) / 1e6:.1f} Mpx for the detector "
+                         f"(at most {MAX_DETECT_PIXELS / 1e6:.0f} Mpx); use a smaller upsample")
     return int(upsample)
 
 
 def _run(img: np.ndarray, upsample: int) -> list:
     """``[(Face, dlib rectangle)]`` found in ``img``, largest first (ties by position)."""
     _, detector, _ = _backend()
-    rects, scores, _ = detector.run(img, _check_upsample(upsample), 0.0)
+    rects, scores, _ = detector.run(img, _check_upsample(upsample, img), 0.0)
     found = [(Face((r.left(), r.top(), r.right(), r.bottom()), float(s), int(upsample)), r)
              for r, s in zip(rects, scores)]
     found.sort(key=lambda fr: (-fr[1].area(), fr[1].top(), fr[1].left()))
@@ -260,8 +272,9 @@ def locate_face(image, *, face_index: int | None = None, upsample: int = 1, retr
 
     The first pass runs at ``upsample``. With ``retry``, a second pass at ``upsample + 1`` runs
     when the first found no face, when ``face_index`` is out of its range, or when the chosen
-    face's eye-centre distance is below ``small`` px; its faces are used when it finds any (the
-    indices then refer to its list, which :attr:`Detection.faces` holds).
+    face's eye-centre distance is below ``small`` px, unless the upsampled image would exceed
+    :data:`MAX_DETECT_PIXELS`; its faces are used when it finds any (the indices then refer to its
+    list, which :attr:`Detection.faces` holds).
 
     Parameters
     ----------
@@ -283,7 +296,8 @@ def locate_face(image, *, face_index: int | None = None, upsample: int = 1, retr
     Raises
     ------
     InputError
-        No face found, or ``face_index`` out of range (the message says how many were found).
+        No face found, ``face_index`` out of range (the message says how many were found), or
+        the upsampled image above :data:`MAX_DETECT_PIXELS`.
     MissingDependencyError
         dlib or the model is not installed.
     """
@@ -304,6 +318,8 @@ def locate_face(image, *, face_index: int | None = None, upsample: int = 1, retr
             if eye_distance(landmarks) < small:
                 reason = f"chosen face is small ({eye_distance(landmarks):.0f} px between the eyes, < {small:g})"
     used = upsample
+    if reason and retry and _upsampled_pixels(img, upsample + 1) > MAX_DETECT_PIXELS:
+        retry, reason = False, None         # a finer pass would exceed the detector's pixel cap
     if reason and retry:
         again = _run(img, upsample + 1)
         if again:
