@@ -1,6 +1,7 @@
 """Cold-process start-up of ``facegeo transfer`` on a 360x288 pair (issue 14 goal: <= 3 s wall).
 
     .venv/bin/python benchmarks/bench_startup.py [--repeats 3] [--frames 2388 4116] [--model corpus]
+                                                 [--compare-tree ../main]
 
 Two frames of ``../shared/data/video/franck.webm`` (decoded sequentially with cv2.VideoCapture,
 cached as PNG in ``$TMPDIR/facegeo_bench_startup``) are transferred (``--part mouth``) by fresh
@@ -12,6 +13,10 @@ the command reports on stderr (``[transfer] stages``: image reading, detector lo
 model loading, then the stages :func:`facegeo.apps.transfer.transfer` times), the rest (interpreter
 start, imports before the command runs, exit), and from one more run under ``python -X importtime``
 the imports that cost most (cumulative, all of them, also those made lazily inside a stage).
+
+``--compare-tree DIR`` also times another checkout's ``facegeo`` (first on ``PYTHONPATH``) on the
+same commands, alternating with this one run by run, wall and CPU only (an older command may
+print no stages).
 
 Last, what a cache of the models on disk would give (``--model corpus`` only; facegeo has no such
 cache yet): cold processes time ``resolve_model("corpus")`` (reads the 512 corpus meshes, then
@@ -136,6 +141,22 @@ def cache_figure(env, folder: Path) -> None:
     cache.unlink()
 
 
+def compare(cmds: dict, env, other: Path, repeats: int) -> None:
+    """Median wall / CPU of each command with this checkout and with ``other``, alternating runs."""
+    here = env["PYTHONPATH"]
+    env_other = dict(env, PYTHONPATH=os.pathsep.join([str(other.resolve()), os.environ.get("PYTHONPATH", "")]))
+    print(f"\n## this checkout vs {other} (alternating cold runs, median of {repeats})")
+    for label, cmd in cmds.items():
+        times = {"this": [], "other": []}
+        for _ in range(repeats):
+            for key, e in (("other", env_other), ("this", dict(env, PYTHONPATH=here))):
+                wall, cpu, _ = run_once(cmd, e)
+                times[key].append((wall, cpu))
+        row = {k: (statistics.median(w for w, _ in v), statistics.median(c for _, c in v)) for k, v in times.items()}
+        print(f"  {label:22s} {other}: wall {row['other'][0]:.2f} s, CPU {row['other'][1]:.2f} s;  "
+              f"this: wall {row['this'][0]:.2f} s, CPU {row['this'][1]:.2f} s")
+
+
 def main(argv=None) -> int:
     from facegeo.paths import shared_data_dir
 
@@ -143,6 +164,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="cold processes per case (median)")
     ap.add_argument("--frames", type=int, nargs=2, default=(2388, 4116), metavar=("TARGET", "REFERENCE"))
     ap.add_argument("--model", default="corpus")
+    ap.add_argument("--compare-tree", type=Path, metavar="DIR", help="another checkout to time alongside")
     args = ap.parse_args(argv)
     data = shared_data_dir()
     if data is None or not (data / "video" / "franck.webm").is_file():
@@ -163,8 +185,10 @@ def main(argv=None) -> int:
         lr = Path(tmp) / "reference.pts"
         lt.write_bytes((Path(tmp) / "out_target_landmarks.pts").read_bytes())
         lr.write_bytes((Path(tmp) / "out_reference_landmarks.pts").read_bytes())
-        measure("landmarks given", [*base, "--target-landmarks", str(lt), "--reference-landmarks", str(lr)],
-                env, args.repeats)
+        given = [*base, "--target-landmarks", str(lt), "--reference-landmarks", str(lr)]
+        measure("landmarks given", given, env, args.repeats)
+        if args.compare_tree:
+            compare({"landmarks detected": base, "landmarks given": given}, env, args.compare_tree, args.repeats)
     if args.model == "corpus":
         cache_figure(env, folder)
     return 0
