@@ -15,6 +15,8 @@ HELP = "transfer a facial part (mouth, eyes, ...) from a reference photo into a 
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    from ._common import add_detection_options
+
     parser.add_argument("target", help="target photo (gets the new part; its pose is kept)")
     parser.add_argument("reference", help="reference photo of the same person (gives the part)")
     parser.add_argument("-o", "--output", required=True, help="output PNG")
@@ -26,8 +28,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", default="full", choices=["full", "expression", "component", "2d"])
     parser.add_argument("--target-landmarks", help="68 landmarks of TARGET (.pts/.ljson); default: detector")
     parser.add_argument("--reference-landmarks", help="68 landmarks of REFERENCE; default: detector")
-    parser.add_argument("--face-index", type=int, help="which detected face of TARGET (largest first; default 0)")
-    parser.add_argument("--reference-face-index", type=int, help="which detected face of REFERENCE")
+    add_detection_options(parser, image="TARGET", reference="REFERENCE")
     parser.add_argument("--model", default="corpus", help="corpus, sfm, or a .npz of per-expression models (see facegeo fit)")
     parser.add_argument("--detail-gain", type=float, default=1.5, help="wavelet detail gain of the crop (1 = off)")
     parser.add_argument("--fit", default="mixture", choices=["mixture", "joint"],
@@ -50,11 +51,21 @@ def _check_outputs(args, inputs) -> None:
     out = Path(args.output)
     if out.suffix.lower() != ".png":
         raise InputError(f"-o {out}: the output must be a .png file")
-    check_outputs([out], inputs, what="-o")
+    check_outputs([out, *used_landmark_paths(args)], inputs, what="-o")
     if args.save_intermediates:
         names = [f"{n}.png" for n in INTERMEDIATES]
         output_folder(args.save_intermediates, inputs, names, create=False, what="--save-intermediates")
         check_outputs([out, *(Path(args.save_intermediates) / n for n in names)], what="-o/--save-intermediates")
+
+
+def used_landmark_paths(args) -> list[Path]:
+    """The files beside ``-o`` that get the landmarks used (not over a landmark file they came from)."""
+    from ._common import same_file
+
+    out = Path(args.output)
+    paths = [out.with_name(f"{out.stem}_{label}_landmarks.pts") for label in ("target", "reference")]
+    given = [p for p in (args.target_landmarks, args.reference_landmarks) if p is not None]
+    return [p for p in paths if not any(same_file(p, g) for g in given)]
 
 
 def _mask(path, shape, what):
@@ -69,18 +80,24 @@ def _mask(path, shape, what):
 def run(args) -> int:
     from ..apps.transfer import transfer
     from ..viz import draw_landmarks, panel, save_png
-    from ._common import check_outputs, model_inputs, photo, photo_landmarks, resolve_model
+    from ._common import check_outputs, model_inputs, photo, photo_landmarks, resolve_model, write_used_landmarks
 
     out = Path(args.output)
     inputs = [args.target, args.reference, args.target_landmarks, args.reference_landmarks, args.mask, args.add,
               args.remove, *model_inputs(args.model)]
     _check_outputs(args, inputs)
     t0 = time.perf_counter()
+    stages = {}
     tgt = photo(args.target, rgb=True)
     ref = photo(args.reference, rgb=True)
-    lt = photo_landmarks(tgt, args.target_landmarks, face_index=args.face_index, what="target")
-    lr = photo_landmarks(ref, args.reference_landmarks, face_index=args.reference_face_index, what="reference")
+    stages["images"] = time.perf_counter() - t0
+    detect = {"upsample": args.upsample, "retry": args.retry, "timings": stages}
+    lt = photo_landmarks(tgt, args.target_landmarks, face_index=args.face_index, what="target", **detect)
+    lr = photo_landmarks(ref, args.reference_landmarks, face_index=args.reference_face_index, what="reference",
+                         **detect)
+    t1 = time.perf_counter()
     models, faces, definition = resolve_model(args.model)
+    stages["models"] = time.perf_counter() - t1
     if not isinstance(models, dict):
         raise InputError(f"--model {args.model}: transfer needs per-expression models (a joint fit), not a single model")
     part = args.part
@@ -93,12 +110,17 @@ def run(args) -> int:
     print(f"[transfer] inputs ready in {time.perf_counter() - t0:.2f} s; fitting and compositing", file=sys.stderr)
     res = transfer(tgt, ref, lt, lr, models, faces, definition, part=part, mode=args.mode, add=add,
                    remove=remove, detail_gain=args.detail_gain, prior=args.prior, fit_method=args.fit)
+    stages.update(res.timings)
     if args.save_intermediates:   # names the pipeline added since the check before the work
         d = Path(args.save_intermediates)
         images = {"target_landmarks": draw_landmarks(tgt, lt), "reference_landmarks": draw_landmarks(ref, lr),
                   **res.intermediates}
         check_outputs([out, *(d / f"{name}.png" for name in images)], inputs, what="--save-intermediates")
+    t1 = time.perf_counter()
     save_png(out, res.result)
+    for label, lm in (("target", lt), ("reference", lr)):
+        write_used_landmarks(out.with_name(f"{out.stem}_{label}_landmarks.pts"), lm, inputs)
+    stages["write"] = time.perf_counter() - t1
     if args.save_intermediates:
         for name, img in images.items():
             save_png(d / f"{name}.png", img)
@@ -115,5 +137,7 @@ def run(args) -> int:
                 note = amplified_note(r.coefficients, list(models))
                 if note:
                     print(f"[transfer] note: {label} {note}", file=sys.stderr)
-    print(f"[transfer] wrote {out} in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
+    print("[transfer] stages (s): " + ", ".join(f"{k} {v:.3f}" for k, v in stages.items()), file=sys.stderr)
+    print(f"[transfer] wrote {out} (and the landmarks used, {out.stem}_target_landmarks.pts / "
+          f"{out.stem}_reference_landmarks.pts) in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
     return 0
