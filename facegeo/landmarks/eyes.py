@@ -1,0 +1,560 @@
+"""Eye centres by multiscale sparse dictionaries (thesis section 2.3, Eqs. 2.25-2.36).
+
+Each eye is looked at in a *normalised eye frame* fixed by its two corners from the 68 landmarks:
+origin at the midpoint of the corners, x axis from the outer to the inner corner, y axis down in
+the image, and :data:`EYE_WIDTH` normalised px between the corners. The left eye's frame is the
+mirror image of the right eye's, so one set of dictionaries serves both eyes (the thesis trains
+one per eye; mirroring doubles the training data instead).
+
+Training (Algorithm 4): for every scale ``s`` (a patch of ``patch_shape`` samples taken
+``spacing[s]`` normalised px apart, so coarse scales see more context) and every position ``p`` on
+a grid of offsets around the true centre, the patches of all training eyes at that offset are
+made zero-mean and unit-length and compressed by K-SVD into a few atoms ``A_{s,p}``; the
+dictionary of a scale is the concatenation ``A_s = [A_{s,1}, ..., A_{s,P}]`` (Eqs. 2.26-2.29).
+
+Localisation (Algorithm 5): start from the mean training centre ``L_0``; at each scale, from the
+coarsest, take the patch at the current estimate, code it with ``k`` atoms by orthogonal matching
+pursuit (scikit-learn's ``orthogonal_mp_gram``, Eqs. 2.31-2.32), compute the residual of each
+position's share of the code (Eq. 2.33), take the position with the smallest residual (Eq. 2.34)
+and move the estimate by minus that position's offset (Eq. 2.35). The per-scale estimates are
+fused by mean shift on the kernel density of Eq. 2.36 (Gaussian kernel, bandwidth
+``bandwidth * spacing[s]``).
+
+Output order: row 0 is the subject's **right** eye (iBUG points 36-41, on the image's left in a
+frontal view), row 1 the subject's **left** eye (iBUG 42-47); :data:`EYE_ORDER` names them.
+
+>>> centres, confidence = locate_eye_centres(image, landmarks)   # (2, 2) px, (2,) in [0, 1]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..validate import check_array
+
+__all__ = ["EYE_ORDER", "EYE_WIDTH", "EyeModel", "eye_frame", "train_eye_model", "locate_eye_centres",
+           "load_eye_model", "default_eye_model", "timm_barth_centres", "contour_centres", "d_eye", "ksvd"]
+
+EYE_ORDER = ("right_eye", "left_eye")
+EYE_WIDTH = 24.0                    # normalised px between the two corners of an eye
+_CORNERS = ((36, 39), (45, 42))     # (outer, inner) per row of EYE_ORDER
+_CONTOURS = (np.arange(36, 42), np.arange(42, 48))
+_MIRROR = (False, True)
+_FORMAT = "facegeo-eye-model"
+_DATA = Path(__file__).parent / "data" / "eye_model.npz"
+
+
+def eye_frame(landmarks, eye: int) -> np.ndarray:
+    """Affine map from the normalised frame of one eye to image pixels.
+
+    Parameters
+    ----------
+    landmarks : (68, 2) float, px
+    eye : {0, 1}
+        Row of :data:`EYE_ORDER` (0 = right eye, iBUG 36-41; 1 = left eye, iBUG 42-47).
+
+    Returns
+    -------
+    (2, 3) float64
+        ``p_image = M[:, :2] @ q + M[:, 2]`` for a normalised point ``q``.
+    """
+    lm = check_array("landmarks", landmarks, (None, 2))
+    if len(lm) < 48:
+        raise InputError(f"landmarks: expected the 68 iBUG points, got {len(lm)}")
+    outer, inner = lm[_CORNERS[eye][0]], lm[_CORNERS[eye][1]]
+    d = float(np.hypot(*(inner - outer)))
+    if not d > 1.0:
+        raise InputError(f"landmarks: the corners of the {EYE_ORDER[eye]} are {d:.2f} px apart; "
+                         "need more than 1 px")
+    u = (inner - outer) / d
+    v = np.array([u[1], -u[0]]) if _MIRROR[eye] else np.array([-u[1], u[0]])
+    s = d / EYE_WIDTH
+    return np.column_stack([s * u, s * v, 0.5 * (inner + outer)])
+
+
+def _to_frame(m: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Image points ``(k, 2)`` -> normalised points of the frame ``m`` (inverse of eye_frame)."""
+    return np.linalg.solve(m[:, :2], (np.atleast_2d(p) - m[:, 2]).T).T
+
+
+def _gray(image) -> np.ndarray:
+    import cv2
+
+    from ..imageio import load_image
+
+    img = load_image(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    return img.astype(np.float32)
+
+
+class _EyeView:
+    """One eye of one image: patches in its normalised frame at any scale (pre-blurred per spacing)."""
+
+    def __init__(self, gray: np.ndarray, m: np.ndarray, reach: float):
+        corners = m[:, :2] @ np.array([[-reach, -reach, reach, reach], [-reach, reach, -reach, reach]]) \
+            + m[:, 2:3]
+        h, w = gray.shape
+        lo = np.clip(np.floor(corners.min(1)).astype(int) - 2, 0, [w - 1, h - 1])
+        hi = np.clip(np.ceil(corners.max(1)).astype(int) + 3, lo + 1, [w, h])
+        self.roi = gray[lo[1]:hi[1], lo[0]:hi[0]]
+        self.m = m.copy()
+        self.m[:, 2] -= lo
+        self.px = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))   # image px per normalised px
+        self._blurred = {}
+
+    def _image(self, spacing: float) -> np.ndarray:
+        import cv2
+
+        r = self.px * spacing                 # image px per patch sample
+        key = round(r, 3)
+        if key not in self._blurred:
+            sigma = 0.45 * np.sqrt(max(r * r - 1.0, 0.0))
+            self._blurred[key] = cv2.GaussianBlur(self.roi, (0, 0), sigma) if sigma > 0.25 else self.roi
+        return self._blurred[key]
+
+    def patch(self, centre, spacing: float, shape) -> np.ndarray:
+        """``shape`` samples, ``spacing`` normalised px apart, centred on normalised ``centre``."""
+        import cv2
+
+        ph, pw = shape
+        a = self.m[:, :2] * spacing
+        origin = self.m[:, :2] @ np.asarray(centre, float) + self.m[:, 2] \
+            - a @ np.array([(pw - 1) / 2.0, (ph - 1) / 2.0])
+        warp = np.column_stack([a, origin])
+        return cv2.warpAffine(self._image(spacing), warp, (pw, ph),
+                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _unit(patches: np.ndarray) -> np.ndarray:
+    """Columns (or one vector) made zero-mean and unit-length (flat ones stay zero)."""
+    x = patches - patches.mean(axis=0, keepdims=True)
+    n = np.linalg.norm(x, axis=0, keepdims=True)
+    return x / np.where(n > 1e-9, n, 1.0)
+
+
+@dataclass(frozen=True)
+class EyeModel:
+    """Multiscale sparse eye dictionaries (both eyes share them through the mirrored frame).
+
+    Attributes
+    ----------
+    spacing : (S,) float64
+        Normalised px between patch samples at each scale, coarse to fine.
+    patch_shape : (2,) int
+        Patch rows, columns (samples).
+    offsets : tuple of (P_s, 2) float64
+        Per scale: patch centre minus eye centre of each position, normalised px.
+    atoms : tuple of (d, P_s * K_s) float64
+        Per scale: the K-SVD-compressed dictionaries ``A_{s,p}``, position after position, unit columns.
+    atom_position : tuple of (P_s * K_s,) int64
+        Position index of each atom.
+    start : (2,) float64
+        ``L_0``: mean normalised eye centre of the training eyes.
+    sparsity : int
+        ``k`` of Eq. 2.32.
+    bandwidth : float
+        Kernel bandwidth of Eq. 2.36, in units of each scale's spacing.
+    iterations : int
+        Coding steps per scale (1 in the thesis).
+    info : dict
+        Training facts (str -> str), saved with the model.
+    """
+
+    spacing: np.ndarray
+    patch_shape: tuple
+    offsets: tuple
+    atoms: tuple
+    atom_position: tuple
+    start: np.ndarray
+    sparsity: int = 3
+    bandwidth: float = 1.0
+    iterations: int = 1
+    info: dict = field(default_factory=dict)
+
+    @cached_property
+    def _grams(self):
+        return tuple(a.T @ a for a in self.atoms)
+
+    @property
+    def reach(self) -> float:
+        """Half-size (normalised px) of the eye neighbourhood the patches can read."""
+        ph, pw = self.patch_shape
+        sp = np.asarray(self.spacing)
+        off = max(float(np.abs(o).max()) for o in self.offsets)
+        return float(np.max(sp * max(ph, pw) / 2.0) + 2 * off + 6.0)
+
+    def with_params(self, **kw) -> "EyeModel":
+        """A copy with other localisation parameters (sparsity, bandwidth, iterations)."""
+        from dataclasses import replace
+
+        return replace(self, **kw)
+
+    def save(self, path) -> Path:
+        """Write the model to ``path`` (``.npz``, float16 atoms, no pickles), atomically."""
+        from ..fileio import atomic_open
+
+        d = {"format": np.str_(_FORMAT), "version": np.int64(1), "spacing": np.asarray(self.spacing),
+             "patch_shape": np.asarray(self.patch_shape, np.int64), "start": np.asarray(self.start),
+             "sparsity": np.int64(self.sparsity), "bandwidth": np.float64(self.bandwidth),
+             "iterations": np.int64(self.iterations),
+             "info_keys": np.array(list(self.info), dtype=np.str_),
+             "info_values": np.array([str(v) for v in self.info.values()], dtype=np.str_)}
+        for s, (o, a, p) in enumerate(zip(self.offsets, self.atoms, self.atom_position)):
+            d[f"offsets_{s}"] = o
+            d[f"atoms_{s}"] = a.astype(np.float16)
+            d[f"atom_position_{s}"] = p.astype(np.int16)
+        with atomic_open(path, "wb") as fh:
+            np.savez_compressed(fh, **d)
+        return Path(path)
+
+
+def load_eye_model(path) -> EyeModel:
+    """Read a model written by :meth:`EyeModel.save`."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: eye model file not found")
+    with np.load(path, allow_pickle=False) as z:
+        if "format" not in z or str(z["format"]) != _FORMAT:
+            raise InputError(f"{path}: not a facegeo eye model")
+        spacing = z["spacing"].astype(np.float64)
+        n = len(spacing)
+        atoms = tuple(_unit(z[f"atoms_{s}"].astype(np.float64)) for s in range(n))
+        return EyeModel(spacing, tuple(int(v) for v in z["patch_shape"]),
+                        tuple(z[f"offsets_{s}"].astype(np.float64) for s in range(n)), atoms,
+                        tuple(z[f"atom_position_{s}"].astype(np.int64) for s in range(n)),
+                        z["start"].astype(np.float64), int(z["sparsity"]), float(z["bandwidth"]),
+                        int(z["iterations"]), dict(zip(z["info_keys"].tolist(), z["info_values"].tolist())))
+
+
+_DEFAULT: list = []
+
+
+def default_eye_model() -> EyeModel:
+    """The model shipped in ``facegeo/landmarks/data/eye_model.npz`` (``scripts/train_eye_model.py``)."""
+    if not _DEFAULT:
+        if not _DATA.is_file():
+            raise InputError(f"{_DATA}: the packaged eye model is missing; run scripts/train_eye_model.py")
+        _DEFAULT.append(load_eye_model(_DATA))
+    return _DEFAULT[0]
+
+
+def ksvd(samples, n_atoms: int, sparsity: int, iterations: int = 8, *, rng=None) -> np.ndarray:
+    """K-SVD dictionary (Aharon, Elad and Bruckstein 2006) with scikit-learn's OMP for the coding.
+
+    Parameters
+    ----------
+    samples : (d, N) float
+        Training signals as columns.
+    n_atoms : int
+        Atoms to keep (``N`` or more returns the unit-length samples themselves).
+    sparsity : int
+        Non-zeros per signal in the coding step.
+    iterations : int
+    rng : numpy Generator, optional
+        Picks the initial atoms (default: seed 0).
+
+    Returns
+    -------
+    (d, n_atoms) float64, unit-length columns.
+    """
+    import warnings
+
+    import sklearn
+    from sklearn.linear_model import orthogonal_mp
+
+    y = check_array("samples", samples, (None, None))
+    rng = np.random.default_rng(0) if rng is None else rng
+    n = y.shape[1]
+    if n_atoms >= n:
+        return _unit_norm(y.copy())
+    d = _unit_norm(y[:, rng.choice(n, n_atoms, replace=False)].copy())
+    k = max(1, min(int(sparsity), n_atoms))
+    for _ in range(int(iterations)):
+        with sklearn.config_context(skip_parameter_validation=True), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            x = np.atleast_2d(orthogonal_mp(d, y, n_nonzero_coefs=k, precompute=True))
+        if x.shape[0] != n_atoms:
+            x = x.reshape(n_atoms, n)
+        for j in range(n_atoms):
+            users = np.flatnonzero(x[j])
+            if users.size == 0:      # unused atom: restart it on the worst-represented signal
+                err = np.linalg.norm(y - d @ x, axis=0)
+                d[:, j] = _unit_norm(y[:, [int(np.argmax(err))]])[:, 0]
+                continue
+            e = y[:, users] - d @ x[:, users] + np.outer(d[:, j], x[j, users])
+            u, sv, vt = np.linalg.svd(e, full_matrices=False)
+            d[:, j] = u[:, 0]
+            x[j, users] = sv[0] * vt[0]
+    return d
+
+
+def _unit_norm(a: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(a, axis=0, keepdims=True)
+    return a / np.where(n > 1e-12, n, 1.0)
+
+
+def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), grid=(7, 5), atoms: int = 12,
+                    sparsity: int = 3, bandwidth: float = 1.0, iterations: int = 1, augment: int = 1,
+                    ksvd_iterations: int = 6, seed: int = 0, info=None) -> EyeModel:
+    """Train multiscale eye dictionaries (Algorithm 4).
+
+    Parameters
+    ----------
+    samples : iterable of (image, landmarks, centres)
+        ``image`` (H, W[, 3]) uint8 RGB or gray; ``landmarks`` (68, 2) px (as a detector would give
+        them: noisy landmarks teach the dictionaries the corner errors they will meet);
+        ``centres`` (2, 2) px, true eye centres in :data:`EYE_ORDER`.
+    spacing : sequence of float
+        Normalised px between patch samples per scale, coarse to fine.
+    patch_shape : (rows, cols)
+    grid : (nx, ny)
+        Positions per scale: ``nx x ny`` offsets, ``spacing[s]`` apart, centred on the eye centre.
+    atoms : int
+        K-SVD atoms per scale and position.
+    sparsity, bandwidth, iterations
+        Localisation parameters stored in the model (see :class:`EyeModel`).
+    augment : int
+        Extra copies of every eye with a randomly rotated (sd 4 deg) and scaled (sd 5 %) frame
+        about the true centre (step 2 of Algorithm 4).
+    ksvd_iterations : int
+    seed : int
+        Seeds augmentation and K-SVD.
+
+    Returns
+    -------
+    EyeModel
+    """
+    rng = np.random.default_rng(seed)
+    spacing = np.asarray(spacing, np.float64)
+    nx, ny = grid
+    unit = np.stack(np.meshgrid(np.arange(nx) - (nx - 1) / 2.0, np.arange(ny) - (ny - 1) / 2.0), -1).reshape(-1, 2)
+    offsets = tuple(unit * s for s in spacing)
+    reach = float(np.max(spacing * max(patch_shape) / 2.0) + 2 * np.abs(offsets[0]).max() + 6.0)
+    cols = [[[] for _ in unit] for _ in spacing]
+    centres_n = []
+    for image, landmarks, centres in samples:
+        gray = _gray(image)
+        lm = check_array("landmarks", landmarks, (68, 2))
+        ctr = check_array("centres", centres, (2, 2))
+        for e in range(2):
+            m0 = eye_frame(lm, e)
+            for a in range(1 + int(augment)):
+                m = m0.copy()
+                if a:    # rotate and scale the frame about the true centre
+                    th, sc = np.radians(rng.normal(0, 4.0)), float(np.exp(rng.normal(0, 0.05)))
+                    rot = sc * np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+                    m = np.column_stack([m0[:, :2] @ rot, m0[:, 2]])
+                    m[:, 2] = ctr[e] - m[:, :2] @ _to_frame(m0, ctr[e])[0]
+                view = _EyeView(gray, m, reach)
+                q = _to_frame(m, ctr[e])[0]
+                if a == 0:
+                    centres_n.append(q)
+                for s, sp in enumerate(spacing):
+                    for p, o in enumerate(offsets[s]):
+                        cols[s][p].append(view.patch(q + o, sp, patch_shape).ravel())
+    if not centres_n:
+        raise InputError("samples: no training eyes")
+    all_atoms, all_pos = [], []
+    for s in range(len(spacing)):
+        per = []
+        for p in range(len(unit)):
+            y = _unit(np.array(cols[s][p], np.float64).T)
+            per.append(ksvd(y, atoms, sparsity, ksvd_iterations, rng=rng))
+        all_atoms.append(np.concatenate(per, axis=1))
+        all_pos.append(np.repeat(np.arange(len(unit)), [a.shape[1] for a in per]))
+    meta = {"eyes": str(len(centres_n)), "augment": str(augment), "atoms_per_position": str(atoms),
+            "seed": str(seed)}
+    meta.update({str(k): str(v) for k, v in (info or {}).items()})
+    return EyeModel(spacing, tuple(int(v) for v in patch_shape), offsets, tuple(all_atoms), tuple(all_pos),
+                    np.mean(centres_n, axis=0), int(sparsity), float(bandwidth), int(iterations), meta)
+
+
+def _omp_gram(gram, xy, k):
+    """scikit-learn's ``orthogonal_mp_gram`` without its per-call argument checks (inputs are ours)."""
+    import warnings
+
+    import sklearn
+    from sklearn.linear_model import orthogonal_mp_gram
+
+    with sklearn.config_context(skip_parameter_validation=True, assume_finite=True), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # "ended prematurely": fewer atoms suffice
+        return orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k, copy_Gram=False, copy_Xy=False)
+
+
+def _code_step(model: EyeModel, s: int, y: np.ndarray):
+    """Eqs. 2.31-2.34 for the columns of ``y`` (d, E): OMP codes on ``A_s``; per column the position
+    of minimum residual (-1 if the code is empty) and that residual."""
+    a = model.atoms[s]
+    x = _omp_gram(model._grams[s], a.T @ y, min(model.sparsity, a.shape[1])).reshape(a.shape[1], -1)
+    best = np.full(y.shape[1], -1)
+    best_r = np.ones(y.shape[1])
+    for e in range(y.shape[1]):
+        nz = np.flatnonzero(x[:, e])
+        pos = model.atom_position[s][nz]
+        for p in np.unique(pos):
+            sel = nz[pos == p]
+            r = float(np.linalg.norm(y[:, e] - a[:, sel] @ x[sel, e]))
+            if r < best_r[e]:
+                best[e], best_r[e] = int(p), r
+    return best, best_r
+
+
+def _mean_shift(points: np.ndarray, widths: np.ndarray, start: np.ndarray, steps: int = 30):
+    """Mode of Eq. 2.36 (Gaussian kernel) reached from ``start``, and the density there in (0, 1]."""
+    q = start.copy()
+    for _ in range(steps):
+        k = np.exp(-0.5 * np.sum((points - q) ** 2, axis=1) / widths ** 2)
+        w = k / widths ** 2
+        if w.sum() < 1e-300:
+            break
+        new = (w[:, None] * points).sum(0) / w.sum()
+        done = np.hypot(*(new - q)) < 1e-4
+        q = new
+        if done:
+            break
+    density = float(np.mean(np.exp(-0.5 * np.sum((points - q) ** 2, axis=1) / widths ** 2)))
+    return q, density
+
+
+def _locate(model: EyeModel, views):
+    """Both eyes coarse to fine in lockstep (one OMP call per step); normalised results."""
+    n = len(views)
+    q = np.tile(np.asarray(model.start, float), (n, 1))
+    cands, fit = [], np.zeros(n)
+    for s, sp in enumerate(model.spacing):
+        for _ in range(max(1, model.iterations)):
+            y = _unit(np.stack([v.patch(q[e], sp, model.patch_shape).ravel() for e, v in enumerate(views)],
+                               axis=1).astype(np.float64))
+            p, r = _code_step(model, s, y)
+            ok = p >= 0
+            q[ok] -= model.offsets[s][p[ok]]        # Eq. 2.35: L_s = L_{s-1} + L_0 - L_y
+            fit = np.where(ok, np.maximum(0.0, 1.0 - r * r), 0.0)
+        cands.append(q.copy())
+    cands = np.stack(cands, axis=1)                 # (n, S, 2)
+    widths = model.bandwidth * np.asarray(model.spacing)
+    out, conf = np.empty((n, 2)), np.empty(n)
+    for e in range(n):
+        out[e], dens = _mean_shift(cands[e], widths, cands[e, -1])
+        conf[e] = dens * fit[e]
+    return out, conf, cands
+
+
+def locate_eye_centres(image, landmarks, *, model: EyeModel | None = None, return_candidates: bool = False):
+    """Eye centres from an image and its 68 landmarks (Algorithm 5 with kernel-density fusion).
+
+    Parameters
+    ----------
+    image : (H, W, 3) or (H, W) uint8, or a path
+        RGB or gray.
+    landmarks : (68, 2) float
+        0-based px, iBUG-68 order (only the eye corners 36, 39, 42, 45 are used); points may lie
+        off the image (patches there repeat the border).
+    model : EyeModel, optional
+        Default: :func:`default_eye_model`.
+    return_candidates : bool
+        Also return the per-scale estimates.
+
+    Returns
+    -------
+    centres : (2, 2) float64
+        ``(x, y)`` px; row 0 the right eye (iBUG 36-41), row 1 the left eye (iBUG 42-47).
+    confidence : (2,) float64 in [0, 1]
+        Kernel density at the fused estimate (1 when all scales agree) times the share of the
+        finest patch explained by its code (``1 - r**2``); near 0 for eyes the dictionaries do not
+        explain (occluded, closed, off the image).
+    candidates : (2, S, 2) float64, px
+        Only with ``return_candidates``: the estimate after each scale.
+
+    Raises
+    ------
+    InputError
+        Eye corners less than 1 px apart, or a model of the wrong type.
+    ShapeError
+        Landmarks not (68, 2) finite, or a bad image array.
+    """
+    model = default_eye_model() if model is None else model
+    if not isinstance(model, EyeModel):
+        raise InputError(f"model: expected an EyeModel, got {type(model).__name__}")
+    gray = _gray(image)
+    lm = check_array("landmarks", landmarks, (68, 2))
+    frames = [eye_frame(lm, e) for e in range(2)]
+    q, conf, cand = _locate(model, [_EyeView(gray, m, model.reach) for m in frames])
+    out = np.array([m[:, :2] @ q[e] + m[:, 2] for e, m in enumerate(frames)])
+    if not return_candidates:
+        return out, conf
+    return out, conf, np.array([cand[e] @ m[:, :2].T + m[:, 2] for e, m in enumerate(frames)])
+
+
+def contour_centres(landmarks) -> np.ndarray:
+    """``(2, 2)`` mean of the six contour points of each eye (:data:`EYE_ORDER`), px: a baseline and
+    the stand-in truth on photos annotated with 68 points only."""
+    lm = check_array("landmarks", landmarks, (68, 2))
+    return np.array([lm[c].mean(0) for c in _CONTOURS])
+
+
+def timm_barth_centres(image, landmarks, *, spacing: float = 0.6, margin: float = 1.5) -> np.ndarray:
+    """Eye centres by Timm and Barth's gradient method (VISAPP 2011), a baseline.
+
+    In each eye's normalised frame (sampled ``spacing`` normalised px apart), the centre is the
+    candidate ``c`` maximising ``w(c) * mean_i max(0, d_i . g_i)^2`` over the strong gradients
+    ``g_i`` (magnitude above mean + 0.3 sd), with ``d_i`` the unit vector from ``c`` to gradient
+    point ``i`` and ``w`` the inverted, smoothed intensity. Candidates lie inside the eye contour
+    of the landmarks grown by ``margin`` normalised px.
+
+    Returns
+    -------
+    (2, 2) float64 px, :data:`EYE_ORDER`.
+    """
+    import cv2
+
+    gray = _gray(image)
+    lm = check_array("landmarks", landmarks, (68, 2))
+    half = np.array([16.0, 10.0])
+    shape = tuple(int(v) for v in np.round(2 * half[::-1] / spacing) + 1)
+    mid = np.array([(shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0])      # sample of the frame origin
+    grid = np.stack(np.meshgrid(np.arange(shape[1]), np.arange(shape[0])), -1).reshape(-1, 2).astype(float)
+    wimg_sigma = 1.0
+    out = np.empty((2, 2))
+    for e in range(2):
+        m = eye_frame(lm, e)
+        view = _EyeView(gray, m, 20.0)
+        img = view.patch((0.0, 0.0), spacing, shape).astype(np.float64)
+        gy, gx = np.gradient(img)
+        mag = np.hypot(gx, gy)
+        strong = mag > mag.mean() + 0.3 * mag.std()
+        pts = np.argwhere(strong)[:, ::-1].astype(float)          # (x, y) samples
+        g = np.column_stack([gx[strong], gy[strong]]) / mag[strong][:, None]
+        poly = _to_frame(m, lm[_CONTOURS[e]])                      # normalised px
+        ctr = poly.mean(0)
+        rad = np.linalg.norm(poly - ctr, axis=1, keepdims=True)
+        grown = (ctr + (poly - ctr) * (1 + margin / np.maximum(rad, 1e-9))) / spacing + mid
+        inside = np.zeros(shape, np.uint8)
+        cv2.fillPoly(inside, [np.round(grown * 16).astype(np.int32)], 1, shift=4)
+        cand = grid[inside.ravel() > 0]
+        if len(cand) == 0 or len(pts) == 0:
+            best_q = ctr
+        else:
+            dvec = pts[None] - cand[:, None]
+            dn = np.linalg.norm(dvec, axis=2)
+            dot = np.einsum("cgk,gk->cg", dvec, g) / np.where(dn > 0, dn, 1.0)
+            score = np.mean(np.maximum(dot, 0.0) ** 2, axis=1)
+            wimg = 255.0 - cv2.GaussianBlur(img.astype(np.float32), (0, 0), wimg_sigma)
+            score *= wimg[cand[:, 1].astype(int), cand[:, 0].astype(int)]
+            best_q = (cand[int(np.argmax(score))] - mid) * spacing
+        out[e] = m[:, :2] @ best_q + m[:, 2]
+    return out
+
+
+def d_eye(estimated, truth) -> float:
+    """Eq. 2.37: ``max(d_l, d_r) / ||C_l - C_r||`` for ``(2, 2)`` estimated and true centres."""
+    est = check_array("estimated", estimated, (2, 2), finite=False)
+    tru = check_array("truth", truth, (2, 2))
+    if not np.all(np.isfinite(est)):
+        return float("inf")
+    return float(np.max(np.linalg.norm(est - tru, axis=1)) / np.linalg.norm(tru[0] - tru[1]))

@@ -1,0 +1,139 @@
+"""Eye centres by multiscale sparse dictionaries (facegeo.landmarks.eyes) on rendered faces."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from facegeo.errors import InputError, ShapeError
+from facegeo.landmarks import eyes
+from facegeo.landmarks.eyes_synth import gaze_shift, pupil_vertices, render_eye_samples
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """A tiny model trained on 16 rendered faces and 6 held-out faces of another generator seed."""
+    train = render_eye_samples(2001, range(8), 2, backend="reference", gl=False)
+    held = render_eye_samples(2002, range(3), 2, backend="reference", gl=False, landmark_noise=0.0)
+    model = eyes.train_eye_model(((s.image, s.landmarks, s.centres) for s in train), spacing=(2.2, 1.0),
+                                 atoms=4, augment=0, ksvd_iterations=2, sparsity=2)
+    return model, held
+
+
+def _start_centres(model, lm):
+    return np.array([eyes.eye_frame(lm, e)[:, :2] @ model.start + eyes.eye_frame(lm, e)[:, 2] for e in range(2)])
+
+
+def test_recovers_held_out_centres(tiny):
+    model, held = tiny
+    err, err0 = [], []
+    for s in held:
+        c, conf = eyes.locate_eye_centres(s.image, s.landmarks, model=model)
+        assert c.shape == (2, 2) and conf.shape == (2,)
+        assert np.all((conf >= 0) & (conf <= 1))
+        err.append(eyes.d_eye(c, s.centres))
+        err0.append(eyes.d_eye(_start_centres(model, s.landmarks), s.centres))
+    err, err0 = np.array(err), np.array(err0)
+    # gaze moves the pupil up to 3.5 mm off the eye's middle: the start guess (the mean centre in
+    # the corner frame, what a method that ignores the image returns) misses it, the codes find it
+    # (measured: mean 0.019 against 0.033)
+    assert err.mean() < 0.03, err
+    assert err.max() < 0.06, err
+    assert err.mean() < 0.7 * err0.mean(), (err, err0)
+
+
+def test_row_order_and_candidates(tiny):
+    model, held = tiny
+    s = held[0]
+    c, _, cand = eyes.locate_eye_centres(s.image, s.landmarks, model=model, return_candidates=True)
+    assert cand.shape == (2, len(model.spacing), 2)
+    # row 0 is the right eye (iBUG 36-41), nearest to its own contour
+    for e, idx in enumerate((range(36, 42), range(42, 48))):
+        assert np.linalg.norm(c[e] - s.landmarks[list(idx)].mean(0)) < np.linalg.norm(
+            c[1 - e] - s.landmarks[list(idx)].mean(0))
+
+
+def test_save_load_round_trip(tiny, tmp_path):
+    model, held = tiny
+    path = model.save(tmp_path / "m.npz")
+    back = eyes.load_eye_model(path)
+    assert back.sparsity == model.sparsity and back.patch_shape == model.patch_shape
+    for s in held[:2]:
+        a = eyes.locate_eye_centres(s.image, s.landmarks, model=model)[0]
+        b = eyes.locate_eye_centres(s.image, s.landmarks, model=back)[0]
+        assert np.abs(a - b).max() < 0.5       # float16 atoms may flip a near tie by one position
+    with pytest.raises(InputError):
+        eyes.load_eye_model(tmp_path / "missing.npz")
+
+
+def test_packaged_model(tiny):
+    _, held = tiny
+    model = eyes.default_eye_model()
+    err = [eyes.d_eye(eyes.locate_eye_centres(s.image, s.landmarks, model=model)[0], s.centres) for s in held]
+    assert np.mean(err) < 0.05, err
+
+
+def test_eye_frame_is_mirrored():
+    lm = np.zeros((68, 2))
+    lm[36], lm[39], lm[42], lm[45] = (100, 200), (130, 200), (170, 200), (200, 200)
+    for e, (outer, inner) in enumerate(((36, 39), (45, 42))):
+        m = eyes.eye_frame(lm, e)
+        q = eyes._to_frame(m, lm[[outer, inner]])
+        assert np.allclose(q, [[-eyes.EYE_WIDTH / 2, 0], [eyes.EYE_WIDTH / 2, 0]])
+        assert m[1, 1] > 0                 # normalised y points down the image for both eyes
+    with pytest.raises(InputError):
+        bad = lm.copy()
+        bad[39] = bad[36]
+        eyes.eye_frame(bad, 0)
+
+
+def test_bad_input(tiny):
+    model, held = tiny
+    s = held[0]
+    with pytest.raises(ShapeError):
+        eyes.locate_eye_centres(s.image, s.landmarks[:51], model=model)
+    with pytest.raises(InputError):
+        eyes.locate_eye_centres(s.image, s.landmarks, model="model")
+    with pytest.raises(ShapeError):
+        eyes.locate_eye_centres(s.image.astype(np.float32), s.landmarks, model=model)
+
+
+def test_ksvd_learns_the_generating_atoms():
+    rng = np.random.default_rng(3)
+    true = np.linalg.qr(rng.standard_normal((20, 6)))[0]
+    codes = np.zeros((6, 300))
+    for j in range(300):
+        codes[rng.choice(6, 2, replace=False), j] = rng.normal(0, 1, 2)
+    y = true @ codes
+    from sklearn.linear_model import orthogonal_mp
+
+    def rel_error(d):
+        return np.linalg.norm(y - d @ orthogonal_mp(d, y, n_nonzero_coefs=2)) / np.linalg.norm(y)
+
+    d0 = eyes.ksvd(y, 6, 2, 0, rng=np.random.default_rng(0))      # the initial atoms (samples)
+    d = eyes.ksvd(y, 6, 2, 40, rng=np.random.default_rng(0))
+    assert np.allclose(np.linalg.norm(d, axis=0), 1.0)
+    assert rel_error(d) < 0.25 * rel_error(d0)
+    match = np.abs(true.T @ d).max(axis=1)
+    assert match.min() > 0.9, match
+
+
+def test_gaze_shift_slides_the_pupil():
+    from facegeo.synth import face_mesh, sample_identity
+
+    v, _ = face_mesh(sample_identity(0, 1))
+    g = gaze_shift(v, (2.5, -1.0))
+    p = pupil_vertices()
+    d = g[p] - v[p]
+    # along the curved eye surface of a warped identity: most of the shift shows in x and y
+    assert np.all((d[:, 0] > 0.6 * 2.5) & (d[:, 0] < 1.1 * 2.5)), d
+    assert np.all((d[:, 1] < -0.6) & (d[:, 1] > -1.1)), d
+    from facegeo.synth import layout as L
+    skin = L.layout().kind != L.KIND_EYEBALL
+    assert np.array_equal(g[skin], v[skin])
+
+
+def test_d_eye():
+    truth = np.array([[0.0, 0.0], [10.0, 0.0]])
+    assert eyes.d_eye(truth + [[0.5, 0], [0, 0]], truth) == pytest.approx(0.05)
+    assert eyes.d_eye(np.full((2, 2), np.nan), truth) == np.inf
