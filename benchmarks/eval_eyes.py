@@ -137,17 +137,18 @@ def _speed(model, samples, size=512):
 
     from facegeo.landmarks.eyes import locate_eye_centres
 
-    times = []
+    wall, cpu = [], []
     for s in samples:
         h, w = s.image.shape[:2]
         img = cv2.resize(s.image, (size, size), interpolation=cv2.INTER_LINEAR)
         lm = (s.landmarks + 0.5) * (size / w, size / h) - 0.5
         locate_eye_centres(img, lm, model=model)
-        t = time.perf_counter()
-        for _ in range(3):
+        t, c = time.perf_counter(), time.process_time()
+        for _ in range(5):
             locate_eye_centres(img, lm, model=model)
-        times.append((time.perf_counter() - t) / 3)
-    return 1000 * float(np.median(times))
+        wall.append((time.perf_counter() - t) / 5)
+        cpu.append((time.process_time() - c) / 5)
+    return 1000 * float(np.median(wall)), 1000 * float(np.median(cpu))
 
 
 def _select(model, samples):
@@ -222,9 +223,14 @@ def main(argv=None) -> int:
             text.append("per photo d_eye: " + "; ".join(f"{k} " + ", ".join(f"{e:.3f}" for e in v) for k, v in errs.items())
                         + "\n")
             text.extend(n + "\n" for n in notes)
-    ms = _speed(model, samples[:20])
-    text.append(f"speed: {ms:.2f} ms per face (both eyes) at 512x512 after detection, median of "
-                f"{min(20, len(samples))} faces (goal <= 10 ms); load average {os.getloadavg()[0]:.2f}\n")
+    load = os.getloadavg()[0]
+    for name, m in (("selected", model), ("1 step per scale", model.with_params(iterations=1))):
+        wall, cpu = _speed(m, samples[:20])
+        text.append(f"speed ({name}: sparsity {m.sparsity}, iterations {m.iterations}): {wall:.2f} ms wall, "
+                    f"{cpu:.2f} ms CPU per face (both eyes) at 512x512 after detection, median of "
+                    f"{min(20, len(samples))} faces (goal <= 10 ms)\n")
+    text.append(f"load average before / after timing: {load:.2f} / {os.getloadavg()[0]:.2f} on "
+                f"{os.cpu_count()} CPUs (wall time grows with the load; CPU time much less)\n")
     write_report(out / f"eval_eyes_{args.split}.md", "\n".join(text))
     return 0
 

@@ -16,7 +16,7 @@ def tiny():
     train = render_eye_samples(2001, range(8), 2, backend="reference", gl=False)
     held = render_eye_samples(2002, range(3), 2, backend="reference", gl=False, landmark_noise=0.0)
     model = eyes.train_eye_model(((s.image, s.landmarks, s.centres) for s in train), spacing=(2.2, 1.0),
-                                 atoms=4, augment=0, ksvd_iterations=2, sparsity=2)
+                                 atoms=4, augment=0, ksvd_iterations=2, ksvd_sparsity=2, sparsity=2)
     return model, held
 
 
@@ -137,3 +137,20 @@ def test_d_eye():
     truth = np.array([[0.0, 0.0], [10.0, 0.0]])
     assert eyes.d_eye(truth + [[0.5, 0], [0, 0]], truth) == pytest.approx(0.05)
     assert eyes.d_eye(np.full((2, 2), np.nan), truth) == np.inf
+
+
+def test_confidence_drops_on_covered_eyes(tiny):
+    """Eyes painted over with their mean colour (a featureless occluder) lose their confidence."""
+    model, held = tiny
+    clean, covered = [], []
+    for s in held:
+        clean += list(eyes.locate_eye_centres(s.image, s.landmarks, model=model)[1])
+        img = s.image.copy()
+        for idx in (range(36, 42), range(42, 48)):
+            p = s.landmarks[list(idx)]
+            lo = np.maximum(np.floor(p.min(0) - 16).astype(int), 0)
+            hi = np.ceil(p.max(0) + 16).astype(int)
+            img[lo[1]:hi[1], lo[0]:hi[0]] = img[lo[1]:hi[1], lo[0]:hi[0]].mean((0, 1))
+        covered += list(eyes.locate_eye_centres(img, s.landmarks, model=model)[1])
+    assert np.median(covered) < 0.3 * np.median(clean), (clean, covered)
+    assert np.max(covered) < np.median(clean), (clean, covered)

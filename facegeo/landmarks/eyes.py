@@ -94,29 +94,16 @@ def _gray(image) -> np.ndarray:
 
 
 class _EyeView:
-    """One eye of one image: patches in its normalised frame at any scale (pre-blurred per spacing)."""
+    """One eye of one image: patches in its normalised frame at any scale (anti-aliased).
 
-    def __init__(self, gray: np.ndarray, m: np.ndarray, reach: float):
-        corners = m[:, :2] @ np.array([[-reach, -reach, reach, reach], [-reach, reach, -reach, reach]]) \
-            + m[:, 2:3]
-        h, w = gray.shape
-        lo = np.clip(np.floor(corners.min(1)).astype(int) - 2, 0, [w - 1, h - 1])
-        hi = np.clip(np.ceil(corners.max(1)).astype(int) + 3, lo + 1, [w, h])
-        self.roi = gray[lo[1]:hi[1], lo[0]:hi[0]]
-        self.m = m.copy()
-        self.m[:, 2] -= lo
+    A patch is sampled from a crop of the image around it, blurred first when its samples are
+    further apart than the image's pixels (Gaussian, sd ``0.45 sqrt(r^2 - 1)`` for ``r`` image px
+    per sample), so coarse scales do not alias."""
+
+    def __init__(self, gray: np.ndarray, m: np.ndarray):
+        self.gray = gray
+        self.m = m
         self.px = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))   # image px per normalised px
-        self._blurred = {}
-
-    def _image(self, spacing: float) -> np.ndarray:
-        import cv2
-
-        r = self.px * spacing                 # image px per patch sample
-        key = round(r, 3)
-        if key not in self._blurred:
-            sigma = 0.45 * np.sqrt(max(r * r - 1.0, 0.0))
-            self._blurred[key] = cv2.GaussianBlur(self.roi, (0, 0), sigma) if sigma > 0.25 else self.roi
-        return self._blurred[key]
 
     def patch(self, centre, spacing: float, shape) -> np.ndarray:
         """``shape`` samples, ``spacing`` normalised px apart, centred on normalised ``centre``."""
@@ -126,9 +113,19 @@ class _EyeView:
         a = self.m[:, :2] * spacing
         origin = self.m[:, :2] @ np.asarray(centre, float) + self.m[:, 2] \
             - a @ np.array([(pw - 1) / 2.0, (ph - 1) / 2.0])
-        warp = np.column_stack([a, origin])
-        return cv2.warpAffine(self._image(spacing), warp, (pw, ph),
-                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        r = self.px * spacing
+        sigma = 0.45 * np.sqrt(max(r * r - 1.0, 0.0))
+        corners = a @ np.array([[0, pw - 1, 0, pw - 1], [0, 0, ph - 1, ph - 1]], float) + origin[:, None]
+        pad = int(np.ceil(3 * sigma)) + 2
+        h, w = self.gray.shape
+        lo = np.clip(np.floor(corners.min(1)).astype(int) - pad, 0, [w - 1, h - 1])
+        hi = np.clip(np.ceil(corners.max(1)).astype(int) + pad + 1, lo + 1, [w, h])
+        crop = self.gray[lo[1]:hi[1], lo[0]:hi[0]]
+        if sigma > 0.25:
+            crop = cv2.GaussianBlur(crop, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+        warp = np.column_stack([a, origin - lo])
+        return cv2.warpAffine(crop, warp, (pw, ph), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_REPLICATE)
 
 
 def _unit(patches: np.ndarray) -> np.ndarray:
@@ -179,15 +176,7 @@ class EyeModel:
 
     @cached_property
     def _grams(self):
-        return tuple(a.T @ a for a in self.atoms)
-
-    @property
-    def reach(self) -> float:
-        """Half-size (normalised px) of the eye neighbourhood the patches can read."""
-        ph, pw = self.patch_shape
-        sp = np.asarray(self.spacing)
-        off = max(float(np.abs(o).max()) for o in self.offsets)
-        return float(np.max(sp * max(ph, pw) / 2.0) + 2 * off + 6.0)
+        return tuple(np.asfortranarray(a.T @ a) for a in self.atoms)   # the layout the solver wants
 
     def with_params(self, **kw) -> "EyeModel":
         """A copy with other localisation parameters (sparsity, bandwidth, iterations)."""
@@ -301,7 +290,7 @@ def _unit_norm(a: np.ndarray) -> np.ndarray:
 
 def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), grid=(7, 5), atoms: int = 12,
                     sparsity: int = 3, bandwidth: float = 1.0, iterations: int = 1, augment: int = 1,
-                    ksvd_iterations: int = 6, seed: int = 0, info=None) -> EyeModel:
+                    ksvd_sparsity: int = 3, ksvd_iterations: int = 6, seed: int = 0, info=None) -> EyeModel:
     """Train multiscale eye dictionaries (Algorithm 4).
 
     Parameters
@@ -322,7 +311,8 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
     augment : int
         Extra copies of every eye with a randomly rotated (sd 4 deg) and scaled (sd 5 %) frame
         about the true centre (step 2 of Algorithm 4).
-    ksvd_iterations : int
+    ksvd_sparsity, ksvd_iterations : int
+        Non-zeros per training patch in K-SVD's coding step, and its iterations.
     seed : int
         Seeds augmentation and K-SVD.
 
@@ -335,7 +325,6 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
     nx, ny = grid
     unit = np.stack(np.meshgrid(np.arange(nx) - (nx - 1) / 2.0, np.arange(ny) - (ny - 1) / 2.0), -1).reshape(-1, 2)
     offsets = tuple(unit * s for s in spacing)
-    reach = float(np.max(spacing * max(patch_shape) / 2.0) + 2 * np.abs(offsets[0]).max() + 6.0)
     cols = [[[] for _ in unit] for _ in spacing]
     centres_n = []
     for image, landmarks, centres in samples:
@@ -351,7 +340,7 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
                     rot = sc * np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
                     m = np.column_stack([m0[:, :2] @ rot, m0[:, 2]])
                     m[:, 2] = ctr[e] - m[:, :2] @ _to_frame(m0, ctr[e])[0]
-                view = _EyeView(gray, m, reach)
+                view = _EyeView(gray, m)
                 q = _to_frame(m, ctr[e])[0]
                 if a == 0:
                     centres_n.append(q)
@@ -365,11 +354,11 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
         per = []
         for p in range(len(unit)):
             y = _unit(np.array(cols[s][p], np.float64).T)
-            per.append(ksvd(y, atoms, sparsity, ksvd_iterations, rng=rng))
+            per.append(ksvd(y, atoms, ksvd_sparsity, ksvd_iterations, rng=rng))
         all_atoms.append(np.concatenate(per, axis=1))
         all_pos.append(np.repeat(np.arange(len(unit)), [a.shape[1] for a in per]))
     meta = {"eyes": str(len(centres_n)), "augment": str(augment), "atoms_per_position": str(atoms),
-            "seed": str(seed)}
+            "ksvd_sparsity": str(ksvd_sparsity), "ksvd_iterations": str(ksvd_iterations), "seed": str(seed)}
     meta.update({str(k): str(v) for k, v in (info or {}).items()})
     return EyeModel(spacing, tuple(int(v) for v in patch_shape), offsets, tuple(all_atoms), tuple(all_pos),
                     np.mean(centres_n, axis=0), int(sparsity), float(bandwidth), int(iterations), meta)
@@ -384,7 +373,8 @@ def _omp_gram(gram, xy, k):
 
     with sklearn.config_context(skip_parameter_validation=True, assume_finite=True), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)     # "ended prematurely": fewer atoms suffice
-        return orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k, copy_Gram=False, copy_Xy=False)
+        # copy_Gram stays True: the solver permutes the Gram matrix in place, column after column
+        return orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k, copy_Xy=False)
 
 
 def _code_step(model: EyeModel, s: int, y: np.ndarray):
@@ -484,7 +474,7 @@ def locate_eye_centres(image, landmarks, *, model: EyeModel | None = None, retur
     gray = _gray(image)
     lm = check_array("landmarks", landmarks, (68, 2))
     frames = [eye_frame(lm, e) for e in range(2)]
-    q, conf, cand = _locate(model, [_EyeView(gray, m, model.reach) for m in frames])
+    q, conf, cand = _locate(model, [_EyeView(gray, m) for m in frames])
     out = np.array([m[:, :2] @ q[e] + m[:, 2] for e, m in enumerate(frames)])
     if not return_candidates:
         return out, conf
@@ -523,7 +513,7 @@ def timm_barth_centres(image, landmarks, *, spacing: float = 0.6, margin: float 
     out = np.empty((2, 2))
     for e in range(2):
         m = eye_frame(lm, e)
-        view = _EyeView(gray, m, 20.0)
+        view = _EyeView(gray, m)
         img = view.patch((0.0, 0.0), spacing, shape).astype(np.float64)
         gy, gx = np.gradient(img)
         mag = np.hypot(gx, gy)
