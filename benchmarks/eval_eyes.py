@@ -2,6 +2,7 @@
 
     python benchmarks/eval_eyes.py [--split test|val] [--out out/benchmarks] [--model PATH]
     python benchmarks/eval_eyes.py --split val --select      # choose localisation parameters
+    python benchmarks/eval_eyes.py --real-cv                 # + two-fold CV with real crops (slow)
 
 Methods, all given the same 68 landmarks:
 - ``msd``: :func:`facegeo.landmarks.eyes.locate_eye_centres` (multiscale sparse dictionaries);
@@ -171,6 +172,41 @@ def _select(model, samples):
     return "\n".join(lines) + "\n"
 
 
+def _real_cv(cache, params, copies=15, seed=0):
+    """Two-fold cross-validation on the real photos (the thesis's protocol on BioID): train on the
+    rendered faces of 60 training identities plus ``copies`` noisy-landmark copies of the photos of
+    one fold (truth: contour mean of the annotation), test on the other fold with dlib landmarks."""
+    from facegeo.landmarks import detect_landmarks, read_landmarks
+    from facegeo.landmarks import eyes
+    from facegeo.landmarks import eyes_synth as es
+    from facegeo.imageio import load_image
+    from facegeo.paths import shared_data_dir
+
+    rng = np.random.default_rng(seed)
+    synth = [(s.image, s.landmarks, s.centres) for s in es.cached_eye_samples(cache, es.TRAIN_SEED, 60, 2)]
+    photos = []
+    for pts in sorted((Path(shared_data_dir()) / "faces").glob("*.pts")):
+        img, ann = load_image(pts.with_suffix(".png")), read_landmarks(pts)
+        photos.append((pts.stem, img, ann, eyes.contour_centres(ann)))
+    half = len(photos) // 2
+    folds = (photos[:half], photos[half:])
+    errors = {}
+    for f in range(2):
+        train, test = folds[f], folds[1 - f]
+        real = []
+        for _, img, ann, truth in train:
+            iod = float(np.linalg.norm(truth[0] - truth[1]))
+            real += [(img, ann + rng.normal(0, 0.02 * iod, ann.shape), truth) for _ in range(copies)]
+        model = eyes.train_eye_model(synth + real, seed=seed, **params)
+        for name, img, _, truth in test:
+            try:
+                lm = detect_landmarks(img)
+            except Exception:
+                continue
+            errors[name] = eyes.d_eye(eyes.locate_eye_centres(img, lm, model=model)[0], truth)
+    return errors
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--split", choices=("test", "val"), default="test")
@@ -179,6 +215,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default="out/eyes_cache", help="rendered-sample cache folder")
     ap.add_argument("--select", action="store_true", help="grid over localisation parameters (val split)")
     ap.add_argument("--no-real", action="store_true", help="skip the real photos")
+    ap.add_argument("--real-cv", action="store_true",
+                    help="also train with real crops, two-fold cross-validation over the photos (slow)")
     args = ap.parse_args(argv)
 
     from facegeo.fileio import write_report
@@ -223,6 +261,15 @@ def main(argv=None) -> int:
             text.append("per photo d_eye: " + "; ".join(f"{k} " + ", ".join(f"{e:.3f}" for e in v) for k, v in errs.items())
                         + "\n")
             text.extend(n + "\n" for n in notes)
+    if args.real_cv:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+        from train_eye_model import DEFAULTS
+
+        errs = _real_cv(args.cache, DEFAULTS)
+        rows = {"msd + real crops (2-fold CV)": (_rates(list(errs.values())), float(np.median(list(errs.values()))))}
+        text.append(_table("(b') real photos, dlib landmarks; model trained on 120 rendered faces + the other fold's "
+                           "photos (15 noisy-landmark copies each)", rows, len(errs)))
+        text.append("per photo d_eye: " + ", ".join(f"{k} {v:.3f}" for k, v in errs.items()) + "\n")
     load = os.getloadavg()[0]
     for name, m in (("selected", model), ("1 step per scale", model.with_params(iterations=1))):
         wall, cpu = _speed(m, samples[:20])

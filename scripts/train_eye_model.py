@@ -20,12 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULTS = {"spacing": (2.4, 1.4, 0.8), "patch_shape": (12, 16), "grid": (7, 5), "atoms": 12,
-            "sparsity": 3, "bandwidth": 1.0, "iterations": 1, "augment": 1}
+DEFAULTS = {"spacing": (3.2, 2.0, 1.2, 0.7), "patch_shape": (12, 16), "grid": (7, 5), "atoms": 12,
+            "sparsity": 8, "bandwidth": 1.0, "iterations": 1, "augment": 1}
+# --select (120 training faces, 60 validation faces) chose "4 scales" (mean d_eye 0.0143 against
+# 0.0164 for the former 3-scale default (2.4, 1.4, 0.8), 0.0147 with 24 atoms, 0.0200 with 14x20
+# patches); the localisation parameters (sparsity 8, bandwidth 1.0, 1 step per scale) are the best
+# of benchmarks/eval_eyes.py --split val --select on that model.
 VARIANTS = {
-    "default": {},
+    "3 scales": {"spacing": (2.4, 1.4, 0.8)},
     "atoms 24": {"atoms": 24},
-    "4 scales": {"spacing": (3.2, 2.0, 1.2, 0.7)},
+    "4 scales": {},
     "patch 14x20": {"patch_shape": (14, 20)},
 }
 
