@@ -154,3 +154,11 @@ def test_confidence_drops_on_covered_eyes(tiny):
         covered += list(eyes.locate_eye_centres(img, s.landmarks, model=model)[1])
     assert np.median(covered) < 0.3 * np.median(clean), (clean, covered)
     assert np.max(covered) < np.median(clean), (clean, covered)
+
+
+def test_training_is_reproducible(tiny):
+    _, held = tiny
+    data = [(s.image, s.landmarks, s.centres) for s in held[:3]]
+    a, b = (eyes.train_eye_model(data, spacing=(2.0,), grid=(3, 3), atoms=2, augment=1, ksvd_iterations=2, seed=5)
+            for _ in range(2))
+    assert np.array_equal(a.atoms[0], b.atoms[0]) and np.array_equal(a.start, b.start)
