@@ -5,7 +5,7 @@
     python benchmarks/eval_eyes.py --real-cv                 # + two-fold CV with real crops (slow)
 
 Methods, all given the same 68 landmarks:
-- ``msd``: :func:`facegeo.landmarks.eyes.locate_eye_centres` (multiscale sparse dictionaries);
+- ``msd``: :func:`facegeo.localize.eyes.locate_eye_centres` (multiscale sparse dictionaries);
 - ``start``: the model's mean centre ``L_0`` in the eye frame (what MSD starts from: a floor);
 - ``contour``: mean of the six eye-contour landmarks;
 - ``timm-barth``: Timm and Barth's gradient method in the eye frame;
@@ -15,7 +15,7 @@ Methods, all given the same 68 landmarks:
 
 (a) Rendered faces of identities of the generator seed ``TEST_SEED`` (``VAL_SEED`` with
 ``--split val``), none used in training (``TRAIN_SEED``), with random gaze, lids, pose and
-lighting (:mod:`facegeo.landmarks.eyes_synth`); input landmarks = ground truth + 2 % of the
+lighting (:mod:`facegeo.localize.eyes_synth`); input landmarks = ground truth + 2 % of the
 inter-ocular distance Gaussian noise per point; truth = projected pupil-centre vertices.
 (b) The 6 annotated photos in ``../shared/data/faces``; truth = mean of the six annotated
 eye-contour points of each eye (a stand-in: there is no annotated pupil); input landmarks = the
@@ -73,7 +73,7 @@ def _mediapipe():
 
 
 def _methods(model, mediapipe):
-    from facegeo.landmarks import eyes
+    from facegeo.localize import eyes
 
     def start(image, lm):
         return np.array([eyes.eye_frame(lm, e)[:, :2] @ model.start + eyes.eye_frame(lm, e)[:, 2] for e in range(2)])
@@ -102,7 +102,7 @@ def _table(title, rows, n):
 
 
 def _evaluate(cases, methods):
-    from facegeo.landmarks.eyes import d_eye
+    from facegeo.localize.eyes import d_eye
 
     errs = {k: [] for k in methods}
     for image, lm, truth in cases:
@@ -113,7 +113,7 @@ def _evaluate(cases, methods):
 
 def _real_cases(which):
     from facegeo.landmarks import detect_landmarks, read_landmarks
-    from facegeo.landmarks.eyes import contour_centres
+    from facegeo.localize.eyes import contour_centres
     from facegeo.imageio import load_image
     from facegeo.paths import shared_data_dir
 
@@ -136,7 +136,7 @@ def _real_cases(which):
 def _speed(model, samples, size=512):
     import cv2
 
-    from facegeo.landmarks.eyes import locate_eye_centres
+    from facegeo.localize.eyes import locate_eye_centres
 
     wall, cpu = [], []
     for s in samples:
@@ -153,7 +153,7 @@ def _speed(model, samples, size=512):
 
 
 def _select(model, samples):
-    from facegeo.landmarks.eyes import d_eye, locate_eye_centres
+    from facegeo.localize.eyes import d_eye, locate_eye_centres
 
     lines = ["| sparsity | bandwidth | iterations | e < 0.05 | e < 0.10 | e < 0.25 | mean d_eye |", "|---|---|---|---|---|---|---|"]
     best = None
@@ -177,8 +177,8 @@ def _real_cv(cache, params, copies=15, seed=0):
     rendered faces of 60 training identities plus ``copies`` noisy-landmark copies of the photos of
     one fold (truth: contour mean of the annotation), test on the other fold with dlib landmarks."""
     from facegeo.landmarks import detect_landmarks, read_landmarks
-    from facegeo.landmarks import eyes
-    from facegeo.landmarks import eyes_synth as es
+    from facegeo.localize import eyes
+    from facegeo.localize import eyes_synth as es
     from facegeo.imageio import load_image
     from facegeo.paths import shared_data_dir
 
@@ -220,8 +220,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from facegeo.fileio import write_report
-    from facegeo.landmarks import eyes
-    from facegeo.landmarks import eyes_synth as es
+    from facegeo.localize import eyes
+    from facegeo.localize import eyes_synth as es
 
     model = eyes.default_eye_model() if args.model is None else eyes.load_eye_model(args.model)
     seed, n, k = (es.TEST_SEED, es.TEST_IDENTITIES, 2) if args.split == "test" else (es.VAL_SEED, es.VAL_IDENTITIES, 2)

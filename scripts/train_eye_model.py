@@ -1,10 +1,10 @@
 """Train the packaged eye-centre model (multiscale sparse dictionaries) on rendered faces.
 
-    python scripts/train_eye_model.py [--out facegeo/landmarks/data/eye_model.npz] [--seed 0]
+    python scripts/train_eye_model.py [--out facegeo/localize/data/eye_model.npz] [--seed 0]
     python scripts/train_eye_model.py --select     # compare training parameters on validation
 
 Training faces: identities 0 .. TRAIN_IDENTITIES-1 of the generator seed TRAIN_SEED, 2 renders each
-(random gaze, lids, pose, lighting; :mod:`facegeo.landmarks.eyes_synth`), landmarks with 2 % IOD
+(random gaze, lids, pose, lighting; :mod:`facegeo.localize.eyes_synth`), landmarks with 2 % IOD
 noise. The same arguments give the same model (seeded rendering, augmentation and K-SVD); the
 renders are cached in ``--cache``. ``--select`` trains each variant in ``VARIANTS`` and reports
 d_eye on the validation seed (VAL_SEED), never on the test seed; the packaged defaults are the
@@ -35,13 +35,13 @@ VARIANTS = {
 
 
 def _train(samples, params, seed):
-    from facegeo.landmarks.eyes import train_eye_model
+    from facegeo.localize.eyes import train_eye_model
 
     return train_eye_model(((s.image, s.landmarks, s.centres) for s in samples), seed=seed, **params)
 
 
 def _score(model, samples):
-    from facegeo.landmarks.eyes import d_eye, locate_eye_centres
+    from facegeo.localize.eyes import d_eye, locate_eye_centres
 
     e = np.array([d_eye(locate_eye_centres(s.image, s.landmarks, model=model)[0], s.centres) for s in samples])
     return [float(np.mean(e < t)) for t in (0.05, 0.10, 0.25)] + [float(e.mean())]
@@ -49,7 +49,7 @@ def _score(model, samples):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "facegeo/landmarks/data/eye_model.npz"))
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "facegeo/localize/data/eye_model.npz"))
     ap.add_argument("--cache", default="out/eyes_cache")
     ap.add_argument("--seed", type=int, default=0, help="augmentation and K-SVD seed")
     ap.add_argument("--identities", type=int, default=None, help="training identities (default TRAIN_IDENTITIES)")
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from facegeo.fileio import write_report
-    from facegeo.landmarks import eyes_synth as es
+    from facegeo.localize import eyes_synth as es
 
     n = es.TRAIN_IDENTITIES if args.identities is None else args.identities
     t0 = time.perf_counter()

@@ -1,4 +1,4 @@
-"""Eye centres by multiscale sparse dictionaries (facegeo.landmarks.eyes) on rendered faces."""
+"""Eye centres by multiscale sparse dictionaries (facegeo.localize.eyes) on rendered faces."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from facegeo.errors import InputError, ShapeError
-from facegeo.landmarks import eyes
-from facegeo.landmarks.eyes_synth import gaze_shift, pupil_vertices, render_eye_samples
+from facegeo.localize import eyes
+from facegeo.localize.eyes_synth import gaze_shift, pupil_vertices, render_eye_samples
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Rendered faces with known eye centres, for training and testing :mod:`facegeo.landmarks.eyes`.
+"""Rendered faces with known eye centres, for training and testing :mod:`facegeo.localize.eyes`.
 
 The generator's eyeball surfaces are polar grids whose centre vertex is the pupil centre
 (:mod:`facegeo.synth.layout`: ``(+-EYE_X, PUPIL_V)``), so the true eye centre in the image is the
@@ -41,7 +41,7 @@ class EyeSample:
         Ground-truth landmarks plus the sample's landmark noise, px.
     true_landmarks : (68, 2) float64
     centres : (2, 2) float64
-        True pupil centres, px, in :data:`facegeo.landmarks.eyes.EYE_ORDER` (right eye first).
+        True pupil centres, px, in :data:`facegeo.localize.eyes.EYE_ORDER` (right eye first).
     info : dict
         The drawn parameters.
     """

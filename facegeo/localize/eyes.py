@@ -225,7 +225,7 @@ _DEFAULT: list = []
 
 
 def default_eye_model() -> EyeModel:
-    """The model shipped in ``facegeo/landmarks/data/eye_model.npz`` (``scripts/train_eye_model.py``)."""
+    """The model shipped in ``facegeo/localize/data/eye_model.npz`` (``scripts/train_eye_model.py``)."""
     if not _DEFAULT:
         if not _DATA.is_file():
             raise InputError(f"{_DATA}: the packaged eye model is missing; run scripts/train_eye_model.py")
