@@ -74,13 +74,14 @@ def _mediapipe():
 
 def _methods(model, mediapipe):
     from facegeo.localize import eyes
+    from facegeo.localize.pdm import eye_centres
 
     def start(image, lm):
         return np.array([eyes.eye_frame(lm, e)[:, :2] @ model.start + eyes.eye_frame(lm, e)[:, 2] for e in range(2)])
 
     ms = {"msd": lambda im, lm: eyes.locate_eye_centres(im, lm, model=model)[0],
           "start": start,
-          "contour": lambda im, lm: eyes.contour_centres(lm),
+          "contour": lambda im, lm: eye_centres(lm),
           "timm-barth": eyes.timm_barth_centres}
     if mediapipe is not None:
         ms["mediapipe-iris"] = mediapipe
@@ -113,7 +114,7 @@ def _evaluate(cases, methods):
 
 def _real_cases(which):
     from facegeo.landmarks import detect_landmarks, read_landmarks
-    from facegeo.localize.eyes import contour_centres
+    from facegeo.localize.pdm import eye_centres as contour_centres
     from facegeo.imageio import load_image
     from facegeo.paths import shared_data_dir
 
@@ -179,6 +180,7 @@ def _real_cv(cache, params, copies=15, seed=0):
     from facegeo.landmarks import detect_landmarks, read_landmarks
     from facegeo.localize import eyes
     from facegeo.localize import eyes_synth as es
+    from facegeo.localize.pdm import eye_centres
     from facegeo.imageio import load_image
     from facegeo.paths import shared_data_dir
 
@@ -187,7 +189,7 @@ def _real_cv(cache, params, copies=15, seed=0):
     photos = []
     for pts in sorted((Path(shared_data_dir()) / "faces").glob("*.pts")):
         img, ann = load_image(pts.with_suffix(".png")), read_landmarks(pts)
-        photos.append((pts.stem, img, ann, eyes.contour_centres(ann)))
+        photos.append((pts.stem, img, ann, eye_centres(ann)))
     half = len(photos) // 2
     folds = (photos[:half], photos[half:])
     errors = {}

@@ -36,14 +36,15 @@ import numpy as np
 
 from ..errors import InputError
 from ..validate import check_array
+from .pdm import LEFT_EYE, RIGHT_EYE
 
 __all__ = ["EYE_ORDER", "EYE_WIDTH", "EyeModel", "eye_frame", "train_eye_model", "locate_eye_centres",
-           "load_eye_model", "default_eye_model", "timm_barth_centres", "contour_centres", "d_eye", "ksvd"]
+           "load_eye_model", "default_eye_model", "timm_barth_centres", "d_eye", "ksvd"]
 
 EYE_ORDER = ("right_eye", "left_eye")
 EYE_WIDTH = 24.0                    # normalised px between the two corners of an eye
 _CORNERS = ((36, 39), (45, 42))     # (outer, inner) per row of EYE_ORDER
-_CONTOURS = (np.arange(36, 42), np.arange(42, 48))
+_CONTOURS = (RIGHT_EYE, LEFT_EYE)     # the contour-mean baseline is facegeo.localize.pdm.eye_centres
 _MIRROR = (False, True)
 _FORMAT = "facegeo-eye-model"
 _DATA = Path(__file__).parent / "data" / "eye_model.npz"
@@ -479,13 +480,6 @@ def locate_eye_centres(image, landmarks, *, model: EyeModel | None = None, retur
     if not return_candidates:
         return out, conf
     return out, conf, np.array([cand[e] @ m[:, :2].T + m[:, 2] for e, m in enumerate(frames)])
-
-
-def contour_centres(landmarks) -> np.ndarray:
-    """``(2, 2)`` mean of the six contour points of each eye (:data:`EYE_ORDER`), px: a baseline and
-    the stand-in truth on photos annotated with 68 points only."""
-    lm = check_array("landmarks", landmarks, (68, 2))
-    return np.array([lm[c].mean(0) for c in _CONTOURS])
 
 
 def timm_barth_centres(image, landmarks, *, spacing: float = 0.6, margin: float = 1.5) -> np.ndarray:
