@@ -273,7 +273,9 @@ def main(argv=None) -> int:
                            "photos (15 noisy-landmark copies each)", rows, len(errs)))
         text.append("per photo d_eye: " + ", ".join(f"{k} {v:.3f}" for k, v in errs.items()) + "\n")
     load = os.getloadavg()[0]
-    for name, m in (("selected", model), ("1 step per scale", model.with_params(iterations=1))):
+    variants = [("selected", model)] + ([("1 step per scale", model.with_params(iterations=1))]
+                                        if model.iterations != 1 else [])
+    for name, m in variants:
         wall, cpu = _speed(m, samples[:20])
         text.append(f"speed ({name}: sparsity {m.sparsity}, iterations {m.iterations}): {wall:.2f} ms wall, "
                     f"{cpu:.2f} ms CPU per face (both eyes) at 512x512 after detection, median of "
