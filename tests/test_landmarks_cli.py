@@ -115,3 +115,26 @@ def test_no_face_found(setup, tmp_path):
     with pytest.raises(InputError, match="no face"):
         _run([str(tmp_path / "blank.png"), "-o", str(tmp_path / "o.ljson"), "--detector", "dlib",
               "--model", str(model)])
+
+
+def test_eye_centres_in_the_ljson_output(setup, tmp_path):
+    """The command locates the eye centres from the points it writes and stores them in the .ljson."""
+    from facegeo.imageio import load_image
+    from facegeo.landmarks.io import read_eye_centres
+    from facegeo.localize.eyes import locate_eye_centres
+
+    d, model, truth = setup
+    init = write_landmarks(tmp_path / "init.pts", truth)
+    out = tmp_path / "out.ljson"
+    assert _run([str(d / "face.png"), "--init", str(init), "-o", str(out)]) == 0
+    centres, confidence = read_eye_centres(out)
+    want, want_conf = locate_eye_centres(load_image(d / "face.png"), read_landmarks(out))
+    assert np.allclose(centres, want, atol=1e-6) and np.allclose(confidence, want_conf, atol=1e-6)
+    # each centre lies between its eye's corners (iBUG 36/39 and 42/45), near the contour's middle
+    d_eye = np.linalg.norm(truth[36:42].mean(0) - truth[42:48].mean(0))
+    for row, (a, b) in enumerate(((36, 39), (42, 45))):
+        assert min(truth[a, 0], truth[b, 0]) - 2 <= centres[row, 0] <= max(truth[a, 0], truth[b, 0]) + 2
+        assert np.linalg.norm(centres[row] - truth[a:b + 3].mean(0)) < 0.15 * d_eye
+    out2 = tmp_path / "noeyes.ljson"
+    assert _run([str(d / "face.png"), "--init", str(init), "-o", str(out2), "--no-eyes"]) == 0
+    assert read_eye_centres(out2) is None

@@ -25,7 +25,11 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=None,
                         help="landmark model .npz (default: trained once from the corpus and cached)")
     parser.add_argument("--overlay", type=Path, default=None,
-                        help="overlay PNG (default: OUTPUT_overlay.png); visible points green, flagged red")
+                        help="overlay PNG (default: OUTPUT_overlay.png); visible points green, flagged red, eye centres blue")
+    parser.add_argument("--no-eyes", dest="eyes", action="store_false",
+                        help="skip the eye centres (multiscale sparse dictionaries, facegeo.localize.eyes); by "
+                             "default they are located from the eye corners and stored in the .ljson "
+                             "('eye_centres', with a confidence per eye)")
     parser.epilog = ("Without --refine/--occlusion-flags/--box/--init the dlib detector's points are written as "
                      "they are. Points outside the image are flagged not visible. When every point is flagged "
                      "(a fully occluded face) a warning says that none is reliable.")
@@ -104,7 +108,15 @@ def run(args) -> int:
     inside = (points[:, 0] >= -0.5) & (points[:, 0] <= w - 0.5) & (points[:, 1] >= -0.5) & (points[:, 1] <= h - 0.5)
     if visible is not None or not inside.all():
         visible = inside if visible is None else visible & inside
-    write_landmarks(out, points, visible=visible if (args.occlusion_flags or visible is not None) else None)
+    eyes = None
+    if args.eyes:
+        from ..localize.eyes import locate_eye_centres
+
+        eyes = locate_eye_centres(img, points)
+        if out.suffix.lower() == ".pts":
+            print("note: .pts files have no place for eye centres; use .ljson to keep them")
+    write_landmarks(out, points, visible=visible if (args.occlusion_flags or visible is not None) else None,
+                    eye_centres=eyes)
     colours = np.where((visible if visible is not None else np.ones(len(points), bool))[:, None], [[0, 255, 0]],
                        [[255, 0, 0]])
     pic = img if img.ndim == 3 else np.repeat(img[..., None], 3, axis=2)
@@ -112,8 +124,13 @@ def run(args) -> int:
         sel = np.all(colours == c, axis=1)
         if sel.any():
             pic = draw_landmarks(pic, points[sel], color=c, radius=max(2, round(max(h, w) / 300)))
+    if eyes is not None:
+        pic = draw_landmarks(pic, eyes[0], color=(0, 128, 255), radius=max(3, round(max(h, w) / 200)))
     save_png(overlay, pic)
     n_vis = int(visible.sum()) if visible is not None else len(points)
+    if eyes is not None:
+        print("eye centres (x, y px; confidence): " + ", ".join(
+            f"{name} ({c[0]:.1f}, {c[1]:.1f}; {q:.2f})" for name, c, q in zip(("right", "left"), *eyes)))
     print(f"{out}: 68 points from {source}{' + sparse registration' if registering else ''}; "
           f"{n_vis} visible, {len(points) - n_vis} flagged; overlay {overlay}")
     if visible is not None and not visible.any():

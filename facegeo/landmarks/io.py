@@ -179,7 +179,7 @@ def read_landmarks(path) -> np.ndarray:
     return _parse_pts(path, text) if fmt == ".pts" else _parse_ljson(path, text)
 
 
-def _ljson_text(lm: np.ndarray, visible=None) -> str:
+def _ljson_text(lm: np.ndarray, visible=None, eyes=None) -> str:
     data = {
         "version": 2,
         "landmarks": {"points": [[float(y), float(x)] for x, y in lm]},
@@ -187,6 +187,11 @@ def _ljson_text(lm: np.ndarray, visible=None) -> str:
     }
     if visible is not None:
         data["landmarks"]["visible"] = [bool(v) for v in visible]
+    if eyes is not None:
+        centres, confidence = eyes
+        data["eye_centres"] = {"order": ["right_eye", "left_eye"],
+                               "points": [[float(y), float(x)] for x, y in centres],
+                               "confidence": [float(c) for c in confidence]}
     return json.dumps(data, indent=1)
 
 
@@ -208,12 +213,32 @@ def read_visibility(path):
     return np.array(vis, dtype=bool)
 
 
+def read_eye_centres(path):
+    """The ``"eye_centres"`` of a facegeo ``.ljson`` file: ``((2, 2) float64 (x, y) px, (2,) confidence)``
+    (rows: right eye, left eye), or None when absent. Raises InputError on a malformed entry."""
+    path = Path(path)
+    read_landmarks(path)
+    if _format_of(path) != ".ljson":
+        return None
+    eyes = json.loads(path.read_text(encoding="utf-8")).get("eye_centres")
+    if eyes is None:
+        return None
+    try:
+        pts = np.array(eyes["points"], dtype=np.float64)[:, ::-1]
+        conf = np.array(eyes["confidence"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError):
+        raise InputError(f"{path}: malformed 'eye_centres'") from None
+    if pts.shape != (2, 2) or conf.shape != (2,) or not (np.isfinite(pts).all() and np.isfinite(conf).all()):
+        raise InputError(f"{path}: 'eye_centres' must hold 2 finite points and 2 confidences")
+    return np.ascontiguousarray(pts), conf
+
+
 def _pts_text(lm: np.ndarray) -> str:
     rows = "".join(f"{x!r} {y!r}\n" for x, y in (lm + 1.0).tolist())
     return f"version: 1\nn_points: {N_LANDMARKS}\n{{\n{rows}}}\n"
 
 
-def write_landmarks(path, landmarks, *, visible=None) -> Path:
+def write_landmarks(path, landmarks, *, visible=None, eye_centres=None) -> Path:
     """Write ``(68, 2)`` 0-based landmarks atomically; the format follows the extension.
 
     The text goes to a temporary file in the same folder, which then replaces ``path``, so a reader
@@ -227,6 +252,10 @@ def write_landmarks(path, landmarks, *, visible=None) -> Path:
         ``(x, y)`` pixel coordinates, 0-based.
     visible : (68,) bool, optional
         Per-point visibility, stored in ``.ljson`` files (``.pts`` has no place for it).
+    eye_centres : ((2, 2) float px, (2,) float), optional
+        Eye centres (rows: the subject's right eye, iBUG 36-41, then the left, 42-47; ``(x, y)``)
+        and their confidences in [0, 1], stored in ``.ljson`` files as ``"eye_centres"`` (points
+        in menpo ``(y, x)`` order, like the landmarks); :func:`read_eye_centres` reads them.
 
     Returns
     -------
@@ -236,7 +265,10 @@ def write_landmarks(path, landmarks, *, visible=None) -> Path:
     fmt = _format_of(path)
     lm = check_array("landmarks", landmarks, (N_LANDMARKS, 2))
     vis = None if visible is None else check_array("visible", visible, (N_LANDMARKS,), bool)
-    text = _pts_text(lm) if fmt == ".pts" else _ljson_text(lm, vis)
+    eyes = None
+    if eye_centres is not None:
+        eyes = (check_array("eye_centres", eye_centres[0], (2, 2)), check_array("eye confidence", eye_centres[1], (2,)))
+    text = _pts_text(lm) if fmt == ".pts" else _ljson_text(lm, vis, eyes)
     with atomic_open(path, "w") as f:
         f.write(text)
     return path
