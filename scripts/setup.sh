@@ -24,7 +24,7 @@ want="$(cat pyproject.toml scripts/setup.sh | sha1sum | cut -d' ' -f1)"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "[setup] installing Python packages into .venv" >&2
     .venv/bin/python -m pip install -q --upgrade pip
-    .venv/bin/python -m pip install -q -e ".[dev,detect]"
+    .venv/bin/python -m pip install -q -e ".[dev,detect,batch]"
     # pyrender pins PyOpenGL 3.1.0, which cannot load OSMesa; 3.1.7 works for EGL and OSMesa.
     .venv/bin/python -m pip install -q --no-deps "PyOpenGL==3.1.7"
     echo "$want" > "$stamp"

@@ -1,0 +1,426 @@
+"""The batch engine: runs a kind's item function over many items, serially or on Dask distributed.
+
+Every item runs through :func:`run_item`, in process (``workers=0``) or as one Dask task
+(a ``LocalCluster`` that facegeo starts and stops, or an existing cluster's scheduler: the same
+code path). An item's folder ``OUTDIR/items/<key>/`` gets its outputs (each written atomically)
+and then, last and atomically, its marker: ``done.json`` (the result row and the SHA-256 of every
+output) or ``failed.json``. Only a ``done.json`` whose outputs all match their hashes counts as
+finished: a resumed batch skips those (and the failed ones unless ``retry_failed``) and reruns
+the rest, so partial outputs never count and no finished item runs twice.
+
+Failures: an item function raising a :class:`facegeo.errors.FacegeoError` is the input's fault,
+recorded at once; any other exception, or the death of the worker running it, is retried up to
+``retries`` times (Dask's ``allowed-failures`` on a cluster facegeo starts, and a resubmission of
+the item), then recorded as failed while the other items go on.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import FacegeoError, InputError
+from ..fileio import atomic_open
+from .items import ItemKind, Outputs, context_for, context_loads, get_kind, worker_name
+
+__all__ = ["run_batch", "run_item", "read_marker", "stable_columns", "BatchResult", "VOLATILE_COLUMNS",
+           "DONE", "FAILED"]
+
+DONE, FAILED = "done.json", "failed.json"
+#: Result columns that differ between two runs of the same items (timings, where and when).
+VOLATILE_COLUMNS = ("seconds", "load_seconds", "context_loads", "worker", "run_id", "finished_at", "attempt")
+_BASE_COLUMNS = ("index", "key", "status", "error")
+
+
+def _folder(outdir, key) -> Path:
+    return Path(outdir) / "items" / key
+
+
+def read_marker(folder) -> dict | None:
+    """The marker of an item folder, or None when it has none that counts.
+
+    A ``done.json`` counts only when every output it lists exists with the listed SHA-256;
+    else ``failed.json`` if there is one. Returns ``{"row": ..., "outputs": ...}``.
+    """
+    from .manifest import file_digest
+
+    folder = Path(folder)
+    for name in (DONE, FAILED):
+        try:
+            data = json.loads((folder / name).read_text(encoding="utf-8"))
+            row, outputs = data["row"], data.get("outputs", {})
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if name == DONE and any(file_digest(folder / f) != h for f, h in outputs.items()):
+            continue
+        return data
+    return None
+
+
+def _write_marker(folder: Path, name: str, row: dict, outputs: dict, item: dict) -> None:
+    with atomic_open(folder / name, "w") as fh:
+        json.dump({"row": row, "outputs": outputs, "item": item}, fh, sort_keys=True, indent=1, default=str)
+    other = folder / (FAILED if name == DONE else DONE)
+    if name == DONE:
+        other.unlink(missing_ok=True)
+
+
+def _clean(folder: Path) -> None:
+    """Remove what an interrupted attempt may have left: temporaries and a stale marker."""
+    if not folder.is_dir():
+        return
+    for p in folder.iterdir():
+        if p.name.startswith(".") and p.name.endswith(".tmp"):
+            p.unlink(missing_ok=True)
+    (folder / DONE).unlink(missing_ok=True)
+    (folder / FAILED).unlink(missing_ok=True)
+
+
+def _error_text(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}".strip()
+
+
+def run_item(kind: ItemKind, key: str, item: dict, options: dict, outdir, run_id: str = "", attempt: int = 1) -> dict:
+    """Process one item into ``OUTDIR/items/<key>/`` and return its result row.
+
+    An item already finished there (a valid ``done.json``) is not run again: its row is
+    returned. Raises what the item function raises unless it is a
+    :class:`facegeo.errors.FacegeoError` (then the row says ``status="failed"`` and the error).
+    """
+    folder = _folder(outdir, key)
+    prior = read_marker(folder)
+    if prior is not None and prior["row"].get("status") == "done":
+        return prior["row"]
+    _clean(folder)
+    context, load_seconds = context_for(kind, options)
+    out = Outputs(folder)
+    t0 = time.perf_counter()
+    try:
+        figures = kind.run(dict(item), out, context, options)
+        status, error, name = "done", "", DONE
+    except FacegeoError as exc:
+        figures, status, error, name = {}, "failed", _error_text(exc), FAILED
+    row = {"key": key, "status": status, "error": error, "attempt": attempt, "seconds": time.perf_counter() - t0,
+           "load_seconds": load_seconds, "context_loads": context_loads(kind, options), "worker": worker_name(),
+           "run_id": run_id, "finished_at": time.time(), **(figures or {})}
+    _write_marker(folder, name, row, out.files if status == "done" else {}, item)
+    return row
+
+
+def _give_up_row(kind, key, item, outdir, run_id, attempts, exc) -> dict:
+    """Row and ``failed.json`` of an item whose retries are spent (written by the client)."""
+    row = {"key": key, "status": "failed", "error": _error_text(exc), "attempt": attempts, "seconds": float("nan"),
+           "load_seconds": float("nan"), "context_loads": 0, "worker": "", "run_id": run_id, "finished_at": time.time()}
+    folder = _folder(outdir, key)
+    folder.mkdir(parents=True, exist_ok=True)
+    _write_marker(folder, FAILED, row, {}, item)
+    return row
+
+
+@dataclass
+class BatchResult:
+    """What :func:`run_batch` did.
+
+    Attributes
+    ----------
+    rows : list of dict, one per manifest item in manifest order (``status`` done / failed /
+        pending for items an interrupted run did not reach)
+    computed : int, items run in this call (done or failed); skipped : int, taken from markers
+    failed : int, items whose row says failed; seconds : float, wall time of the call
+    workers : int, worker threads used (0 = serial); csv, parquet : Path of the results tables
+    interrupted : bool
+    """
+
+    rows: list
+    computed: int
+    skipped: int
+    failed: int
+    seconds: float
+    workers: int
+    csv: Path
+    parquet: Path
+    interrupted: bool = False
+
+
+class _Progress:
+    """tqdm bar on stderr with done / failed counts and the rate (plain lines without tqdm)."""
+
+    def __init__(self, total, initial, desc, enabled, stream):
+        self.done = self.failed = 0
+        self.bar = None
+        self.enabled = enabled
+        if enabled:
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=total, initial=initial, desc=desc, unit="item", file=stream, smoothing=0.1,
+                                dynamic_ncols=True)
+            except ImportError:
+                pass
+
+    def update(self, row):
+        if row.get("status") == "done":
+            self.done += 1
+        else:
+            self.failed += 1
+        if self.bar is not None:
+            self.bar.set_postfix(done=self.done, failed=self.failed, refresh=False)
+            self.bar.update(1)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _workers_default() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+def _say(stream, text):
+    print(f"[batch] {text}", file=stream, flush=True)
+
+
+def _run_serial(kind, todo, options, outdir, run_id, retries, record):
+    for key, item in todo:
+        attempt = 0
+        while True:
+            attempt += 1
+            try:
+                row = run_item(kind, key, item, options, outdir, run_id, attempt)
+                break
+            except Exception as exc:  # noqa: BLE001 - not the input's fault: retry, then record
+                if attempt > retries:
+                    row = _give_up_row(kind, key, item, outdir, run_id, attempt, exc)
+                    break
+        record(key, row)
+
+
+def _has_bokeh() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("bokeh") is not None
+
+
+def _start_cluster(workers, scheduler, retries, stream):
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise InputError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        return client, None
+    dashboard = ":0" if _has_bokeh() else None
+    with dask.config.set({"distributed.scheduler.allowed-failures": int(retries)}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=dashboard,
+                               silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def _run_dask(kind, todo, options, outdir, run_id, retries, record, workers, scheduler, stream):
+    from distributed import as_completed
+
+    t0 = time.perf_counter()
+    client, cluster = _start_cluster(workers, scheduler, retries, stream)
+    try:
+        nthreads = sum(client.nthreads().values())
+        if scheduler:
+            client.wait_for_workers(1, timeout=60)
+            nthreads = sum(client.nthreads().values())
+        where = f"scheduler {scheduler}" if scheduler else f"LocalCluster of {workers} worker processes"
+        _say(stream, f"{where}, {nthreads} threads, ready in {time.perf_counter() - t0:.1f} s")
+        if scheduler:
+            _say(stream, f"dashboard (if the scheduler has bokeh): {client.dashboard_link}")
+        elif cluster.scheduler.services.get("dashboard") and _has_bokeh():
+            _say(stream, f"dashboard: {client.dashboard_link}")
+        else:
+            _say(stream, "dashboard: not available (bokeh is not installed: pip install bokeh)")
+        items = dict(todo)
+        pending = iter([k for k, _ in todo])
+        attempts, owner = {}, {}
+        ac = as_completed()
+
+        def submit(key):
+            attempts[key] = attempts.get(key, 0) + 1
+            fut = client.submit(run_item, kind, key, items[key], options, str(outdir), run_id, attempts[key],
+                                key=f"facegeo-{kind.name}-{key}-{run_id}-{attempts[key]}", pure=False)
+            owner[fut.key] = key
+            ac.add(fut)
+
+        window = max(64, 8 * max(1, nthreads))  # bounded in flight: memory and Ctrl-C stay small
+        for key in pending:
+            submit(key)
+            if len(owner) >= window:
+                break
+        for fut in ac:
+            key = owner.pop(fut.key)
+            try:
+                row = fut.result()
+            except Exception as exc:  # noqa: BLE001 - task error or KilledWorker: retry, then record
+                if attempts[key] <= retries:
+                    submit(key)
+                    continue
+                row = _give_up_row(kind, key, items[key], outdir, run_id, attempts[key], exc)
+            fut.release()
+            record(key, row)
+            nxt = next(pending, None)
+            if nxt is not None:
+                submit(nxt)
+        return nthreads
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def run_batch(kind, items, outdir, *, options: dict | None = None, workers: int | None = None,
+              scheduler: str | None = None, retries: int = 2, retry_failed: bool = False,
+              progress: bool = True, stream=None) -> BatchResult:
+    """Run ``kind`` over ``items`` into ``outdir``; resumable, failures recorded.
+
+    Parameters
+    ----------
+    kind : str or ItemKind
+        ``"fit"``, ``"transfer"`` (see :data:`facegeo.batch.items.KINDS`) or an ItemKind.
+    items : list of dict
+        As from :func:`facegeo.batch.manifest.read_manifest`.
+    outdir : str or Path
+        Gets ``items/<key>/`` per item and ``results.csv`` / ``results.parquet`` (one row per
+        item, written atomically, also when interrupted: unfinished items say ``pending``).
+    options : dict, optional
+        Overrides of the kind's default options (they enter the item keys).
+    workers : int, optional
+        0: serial, in this process. N: a ``LocalCluster`` of N single-threaded worker
+        processes started and stopped here. Default: one per CPU core of this machine.
+        Ignored with ``scheduler``.
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://HOST:PORT``) whose workers run the items;
+        they must be able to import facegeo and read the inputs and ``outdir`` at the same paths.
+    retries : int
+        How often an item is retried after an unexpected error or a dead worker.
+    retry_failed : bool
+        Also rerun items recorded as failed by an earlier run (done ones are never rerun).
+    progress : bool
+        Progress bar on ``stream`` (default stderr).
+
+    Returns
+    -------
+    BatchResult
+
+    Raises
+    ------
+    InputError
+        Unknown options, a negative ``workers`` / ``retries``, an unreachable scheduler.
+    KeyboardInterrupt
+        After the results table of what finished has been written and the cluster stopped.
+    """
+    from .manifest import item_key
+
+    stream = sys.stderr if stream is None else stream
+    kind = get_kind(kind)
+    unknown = sorted(set(options or {}) - set(kind.options))
+    if unknown:
+        raise InputError(f"batch {kind.name}: unknown option(s) {', '.join(unknown)}; known: {', '.join(kind.options)}")
+    options = {**kind.options, **(options or {})}
+    if retries < 0 or (workers is not None and workers < 0):
+        raise InputError(f"retries and workers must be >= 0, got retries={retries}, workers={workers}")
+    if not items:
+        raise InputError("no items to run")
+    workers = _workers_default() if workers is None else int(workers)
+    outdir = Path(outdir)
+    (outdir / "items").mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    digests = {}
+    keys = [item_key(kind, it, options, digests=digests) for it in items]
+    unique = list(dict.fromkeys(keys))
+    first = {}
+    for k, it in zip(keys, items):
+        first.setdefault(k, it)
+    rows_by_key, todo = {}, []
+    for k in unique:
+        marker = read_marker(_folder(outdir, k))
+        if marker is not None and (marker["row"].get("status") == "done" or not retry_failed):
+            rows_by_key[k] = marker["row"]
+        else:
+            todo.append((k, first[k]))
+    run_id = uuid.uuid4().hex[:12]
+    _say(stream, f"{kind.name}: {len(items)} items ({len(unique)} distinct), {len(rows_by_key)} finished earlier, "
+                 f"{len(todo)} to run -> {outdir}")
+    bar = _Progress(len(unique), len(rows_by_key), kind.name, progress, stream)
+    computed = [0]
+
+    def record(key, row):
+        rows_by_key[key] = row
+        computed[0] += 1
+        bar.update(row)
+
+    interrupted, used = False, 0
+    try:
+        if todo and (workers == 0 and not scheduler):
+            _run_serial(kind, todo, options, outdir, run_id, retries, record)
+        elif todo:
+            used = _run_dask(kind, todo, options, outdir, run_id, retries, record, workers, scheduler, stream)
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        bar.close()
+        if interrupted:  # items a worker finished after the interrupt still have their marker
+            for k, _ in todo:
+                marker = None if k in rows_by_key else read_marker(_folder(outdir, k))
+                if marker is not None:
+                    rows_by_key[k] = marker["row"]
+        rows = []
+        for i, (k, it) in enumerate(zip(keys, items)):
+            row = rows_by_key.get(k, {"key": k, "status": "pending", "error": ""})
+            rows.append({"index": i, **{f: it.get(f) for f in kind.fields}, **row})
+        csv_path, pq_path = write_results(outdir, rows)
+        n_failed = sum(r["status"] == "failed" for r in rows)
+        seconds = time.perf_counter() - t0
+        _say(stream, f"{'interrupted: ' if interrupted else ''}{computed[0]} run, {len(unique) - len(todo)} skipped, "
+                     f"{n_failed} failed, {seconds:.1f} s; results {csv_path}")
+    return BatchResult(rows, computed[0], len(unique) - len(todo), n_failed, seconds, used, csv_path, pq_path,
+                       interrupted)
+
+
+def _uniform(values):
+    """A column pyarrow can type: mixed non-null types become strings."""
+    kinds = {type(v) for v in values if v is not None and v == v}
+    if len(kinds) <= 1 or kinds <= {int, float} or kinds <= {bool}:
+        return values
+    return [None if v is None or v != v else str(v) for v in values]
+
+
+def write_results(outdir, rows) -> tuple[Path, Path]:
+    """``results.csv`` and ``results.parquet`` in ``outdir`` (atomically): one row per item."""
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    columns = list(_BASE_COLUMNS)
+    for r in rows:
+        columns += [c for c in r if c not in columns]
+    df = pd.DataFrame({c: _uniform([r.get(c) for r in rows]) for c in columns})
+    csv_path, pq_path = Path(outdir) / "results.csv", Path(outdir) / "results.parquet"
+    with atomic_open(csv_path, "w") as fh:
+        df.to_csv(fh, index=False)
+    with atomic_open(pq_path, "wb") as fh:
+        pq.write_table(pa.Table.from_pandas(df, preserve_index=False), fh)
+    return csv_path, pq_path
+
+
+def stable_columns(rows) -> list[dict]:
+    """Result rows without the columns that differ between runs of the same items
+    (:data:`VOLATILE_COLUMNS` and every ``seconds_*`` timing): what two runs must agree on."""
+    return [{k: v for k, v in r.items() if k not in VOLATILE_COLUMNS and not k.startswith("seconds_")} for r in rows]
+

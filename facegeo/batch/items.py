@@ -1,0 +1,311 @@
+"""The kinds of batch item: what one item's inputs are, the function that processes it, and the
+context (models, corpus) it needs, loaded once per process.
+
+A kind's ``run(item, out, context, options)`` gets one manifest row (``item``: field -> value,
+file fields as absolute paths), an :class:`Outputs` writer for the item's folder, the context
+from ``load(options)`` and the options; it writes its outputs through ``out`` and returns the
+figures of the result row (a flat dict of numbers and strings). It raises a
+:class:`facegeo.errors.FacegeoError` when the item's inputs are at fault (recorded as failed, not
+retried); any other exception is retried by the engine up to its limit.
+
+A later application plugs in with one more :class:`ItemKind` in :data:`KINDS`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..errors import InputError
+from ..fileio import atomic_open
+
+__all__ = ["ItemKind", "Outputs", "KINDS", "UNAVAILABLE", "get_kind", "context_for", "context_loads",
+           "corpus_context"]
+
+
+@dataclass(frozen=True)
+class ItemKind:
+    """One kind of batch item.
+
+    Attributes
+    ----------
+    name : str
+        As on the command line (``facegeo batch NAME``).
+    fields : tuple of str
+        The manifest columns it accepts (others are refused, so a typo does not pass silently).
+    required : tuple of str
+        Columns every row must fill.
+    files : tuple of str
+        Columns holding file paths: their bytes enter the item key, and relative paths are
+        taken from the manifest's folder.
+    run : callable ``(item, out, context, options) -> dict``
+        The item function (module docstring). Must be a module-level function (it travels to
+        the workers by reference).
+    load : callable ``(options) -> object``, optional
+        Builds the context (models, corpus); called once per process and options.
+    options : dict
+        Default options; the options given to a batch enter every item key.
+    version : str
+        Bump when the item function's outputs change: it enters the key, so old outputs are
+        not taken for new ones.
+    glob_field : str, optional
+        The field a folder glob fills (one item per matching file); None: no globs.
+    """
+
+    name: str
+    fields: tuple
+    required: tuple
+    files: tuple
+    run: Callable
+    load: Callable | None = None
+    options: dict = field(default_factory=dict)
+    version: str = "1"
+    glob_field: str | None = None
+
+
+class Outputs:
+    """Writes an item's output files atomically into its folder and remembers their SHA-256.
+
+    Parameters
+    ----------
+    folder : Path
+        ``OUTDIR/items/<key>``; created if missing.
+    """
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.files: dict[str, str] = {}
+
+    def write_bytes(self, name: str, data: bytes) -> Path:
+        """Write ``data`` to ``folder/name`` (a plain file name) atomically; returns the path."""
+        if Path(name).name != name or name.startswith("."):
+            raise InputError(f"output name {name!r}: expected a plain file name")
+        path = self.folder / name
+        with atomic_open(path, "wb") as fh:
+            fh.write(data)
+        self.files[name] = hashlib.sha256(data).hexdigest()
+        return path
+
+    def write_json(self, name: str, obj) -> Path:
+        """JSON text of ``obj`` (sorted keys, floats at full precision)."""
+        return self.write_bytes(name, (json.dumps(obj, sort_keys=True, indent=1) + "\n").encode())
+
+    def write_png(self, name: str, image) -> Path:
+        """An ``(H, W, 3)`` RGB or ``(H, W)`` uint8 image as PNG."""
+        import cv2
+
+        img = np.asarray(image)
+        ok, buf = cv2.imencode(".png", img[..., ::-1] if img.ndim == 3 else img)
+        if not ok:
+            raise InputError(f"{name}: cannot encode a {img.shape} {img.dtype} image as PNG")
+        return self.write_bytes(name, buf.tobytes())
+
+
+# -- per-process context -----------------------------------------------------------------------
+_CONTEXTS: dict = {}
+_LOADS: dict = {}
+_LOCK = threading.Lock()
+
+
+def _options_key(kind: ItemKind, options: dict):
+    return (kind.name, getattr(kind.load, "__module__", ""), getattr(kind.load, "__qualname__", ""),
+            json.dumps(options, sort_keys=True, default=str))
+
+
+def context_for(kind: ItemKind, options: dict):
+    """The context of ``kind`` with ``options`` in this process: built on first use, then reused.
+
+    Returns
+    -------
+    (context, seconds) : the context and the time this call spent building it (0 when cached)
+    """
+    if kind.load is None:
+        return None, 0.0
+    key = _options_key(kind, options)
+    with _LOCK:
+        if key not in _CONTEXTS:
+            t0 = time.perf_counter()
+            _CONTEXTS[key] = kind.load(options)
+            _LOADS[key] = _LOADS.get(key, 0) + 1
+            return _CONTEXTS[key], time.perf_counter() - t0
+        return _CONTEXTS[key], 0.0
+
+
+def context_loads(kind: ItemKind, options: dict) -> int:
+    """How many times this process has built the context of ``kind`` with ``options``."""
+    return _LOADS.get(_options_key(kind, options), 0)
+
+
+@dataclass(frozen=True)
+class CorpusContext:
+    """What the fit and transfer items share: the corpus's expression models and topology."""
+
+    models: dict
+    faces: np.ndarray
+    definition: object
+
+
+def corpus_context(options: dict) -> CorpusContext:
+    """Load the synthetic corpus (``options["corpus"]``: a folder, default the packaged one) and
+    its per-expression models."""
+    from ..corpus import Corpus
+
+    c = Corpus.load(options.get("corpus"))
+    return CorpusContext(c.expression_models(), c.faces, c.landmarks)
+
+
+# -- helpers shared by the kinds ----------------------------------------------------------------
+def _rgb(path) -> np.ndarray:
+    from ..imageio import load_image
+
+    img = load_image(path)
+    return img if img.ndim == 3 else np.repeat(img[..., None], 3, axis=2)
+
+
+def _landmarks(item: dict, field_name: str, image: np.ndarray) -> tuple[np.ndarray, str]:
+    """Landmarks from the item's file, else from the dlib detector (largest face)."""
+    from ..landmarks import check_landmarks, detect_landmarks, read_landmarks
+
+    path = item.get(field_name)
+    lm = read_landmarks(path) if path else detect_landmarks(image)
+    try:
+        return check_landmarks(lm, image.shape[:2]), ("file" if path else "detector")
+    except InputError as exc:
+        raise InputError(f"{field_name}: {exc}") from None
+
+
+def _camera(camera) -> dict:
+    return {k: float(v) for k, v in asdict(camera).items()}
+
+
+def _weights(fit_result, names) -> dict:
+    return {e: float(a) for e, a in zip(names, np.asarray(fit_result.coefficients, float))}
+
+
+def _mixture_figures(fit, names, labels=("target", "reference")) -> dict:
+    """Figures of a mixture joint fit: RMS, each photo's mixture weights (JSON) and largest weight."""
+    out = {"rms": float(fit.rms), "iterations": int(fit.iterations), "converged": bool(fit.converged)}
+    for label, r in zip(labels, (fit.target, fit.reference)):
+        w = _weights(r, names)
+        out[f"rms_{label}"] = float(r.rms)
+        out[f"weights_{label}"] = json.dumps(w, sort_keys=True)
+        out[f"top_{label}"] = max(w, key=w.get)
+    return out
+
+
+def _joint_json(fit, names) -> dict:
+    return {"rms": float(fit.rms), "pair": list(fit.pair), "identity": np.asarray(fit.identity, float).tolist(),
+            **{label: {"camera": _camera(r.camera), "model_name": r.model_name, "rms": float(r.rms),
+                       "weights": _weights(r, names), "residuals": np.asarray(r.residuals, float).tolist()}
+               for label, r in (("target", fit.target), ("reference", fit.reference))}}
+
+
+# -- fit ----------------------------------------------------------------------------------------
+def fit_item(item: dict, out: Outputs, ctx: CorpusContext, options: dict) -> dict:
+    """Fit one photo (:func:`facegeo.fit.fit_single`), or a pair with ``reference`` set
+    (:func:`facegeo.fit.fit_joint_mixture`). Writes ``fit.json`` and ``landmarks.json``."""
+    from ..fit import fit_joint_mixture, fit_single
+
+    t0 = time.perf_counter()
+    img = _rgb(item["image"])
+    lm, source = _landmarks(item, "landmarks", img)
+    figures = {"landmark_source": source}
+    if item.get("reference"):
+        ref = _rgb(item["reference"])
+        lr, _ = _landmarks(item, "reference_landmarks", ref)
+        t1 = time.perf_counter()
+        fit = fit_joint_mixture(lm, lr, ctx.models, ctx.definition)
+        figures["seconds_fit"] = time.perf_counter() - t1
+        figures.update(_mixture_figures(fit, list(ctx.models), ("image", "reference")))
+        out.write_json("fit.json", _joint_json(fit, list(ctx.models)))
+        out.write_json("landmarks.json", {"image": lm.tolist(), "reference": lr.tolist()})
+    else:
+        t1 = time.perf_counter()
+        r = fit_single(lm, ctx.models, ctx.definition)
+        figures["seconds_fit"] = time.perf_counter() - t1
+        figures.update(rms=float(r.rms), expression=r.model_name, iterations=int(r.iterations),
+                       converged=bool(r.converged), yaw_deg=float(np.degrees(r.camera.yaw)),
+                       pitch_deg=float(np.degrees(r.camera.pitch)), scale=float(r.camera.scale))
+        out.write_json("fit.json", {"camera": _camera(r.camera), "model_name": r.model_name, "rms": float(r.rms),
+                                    "coefficients": np.asarray(r.coefficients, float).tolist(),
+                                    "residuals": np.asarray(r.residuals, float).tolist(),
+                                    "model_errors": {k: float(v) for k, v in r.model_errors.items()}})
+        out.write_json("landmarks.json", {"image": lm.tolist()})
+    figures["seconds_inputs"] = t1 - t0
+    return figures
+
+
+# -- transfer -----------------------------------------------------------------------------------
+def transfer_item(item: dict, out: Outputs, ctx: CorpusContext, options: dict) -> dict:
+    """Transfer ``part`` (column, else ``options["part"]``) from ``reference`` into ``target``
+    (:func:`facegeo.apps.transfer.transfer`). Writes ``result.png`` and ``fit.json``."""
+    from ..apps.transfer import transfer
+
+    t0 = time.perf_counter()
+    tgt, ref = _rgb(item["target"]), _rgb(item["reference"])
+    lt, source = _landmarks(item, "target_landmarks", tgt)
+    lr, _ = _landmarks(item, "reference_landmarks", ref)
+    part = item.get("part") or options["part"]
+    t1 = time.perf_counter()
+    res = transfer(tgt, ref, lt, lr, ctx.models, ctx.faces, ctx.definition, part=part, mode=options["mode"],
+                   intermediates=False)
+    figures = {"landmark_source": source, "part": part, "seconds_inputs": t1 - t0,
+               "seconds_transfer": time.perf_counter() - t1,
+               **{f"seconds_{k}": float(v) for k, v in res.timings.items()}}
+    path = out.write_png("result.png", res.result)
+    figures["result_sha256"] = out.files[path.name]
+    if res.crop is not None:
+        figures["crop_pixels"] = int(np.count_nonzero(res.crop))
+    if res.fit is not None:
+        names = list(ctx.models)
+        figures.update(_mixture_figures(res.fit, names))
+        out.write_json("fit.json", _joint_json(res.fit, names))
+    return figures
+
+
+KINDS = {
+    "fit": ItemKind("fit", fields=("image", "landmarks", "reference", "reference_landmarks"), required=("image",),
+                    files=("image", "landmarks", "reference", "reference_landmarks"), run=fit_item,
+                    load=corpus_context, options={"corpus": None}, glob_field="image"),
+    "transfer": ItemKind("transfer", fields=("target", "reference", "part", "target_landmarks", "reference_landmarks"),
+                         required=("target", "reference"),
+                         files=("target", "reference", "target_landmarks", "reference_landmarks"), run=transfer_item,
+                         load=corpus_context, options={"corpus": None, "part": "mouth", "mode": "full"}),
+}
+
+#: Kinds named by the batch design whose applications have not landed yet.
+UNAVAILABLE = {"edit-video": "video expression editing", "morph": "morphing"}
+
+
+def get_kind(name) -> ItemKind:
+    """The :class:`ItemKind` called ``name`` (an ItemKind is returned as it is).
+
+    Raises
+    ------
+    InputError
+        A kind whose application does not exist yet (``edit-video``, ``morph``), or an unknown name.
+    """
+    if isinstance(name, ItemKind):
+        return name
+    if name in UNAVAILABLE:
+        raise InputError(f"batch kind {name!r} is not available yet: {UNAVAILABLE[name]} has not landed in facegeo; "
+                         f"available: {', '.join(KINDS)}")
+    if name not in KINDS:
+        raise InputError(f"unknown batch kind {name!r}; available: {', '.join(KINDS)}")
+    return KINDS[name]
+
+
+def worker_name() -> str:
+    """``host:pid`` of this process (the result rows say where an item ran)."""
+    import socket
+
+    return f"{socket.gethostname()}:{os.getpid()}"
