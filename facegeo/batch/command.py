@@ -33,6 +33,8 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="join a running Dask cluster (e.g. tcp://10.0.0.5:8786) instead of starting one")
     parser.add_argument("--retries", type=int, default=2,
                         help="retries of an item after an unexpected error or a dead worker (default 2)")
+    parser.add_argument("--chunk", type=int, default=1,
+                        help="items per Dask task (default 1; larger for many small items: less overhead per item)")
     parser.add_argument("--retry-failed", action="store_true", help="also rerun items a previous run recorded as failed")
     parser.add_argument("--part", help="transfer: the part where the manifest has no part column (default mouth)")
     parser.add_argument("--mode", choices=["full", "expression", "component", "2d"], help="transfer mode (default full)")
@@ -66,7 +68,8 @@ def run(args) -> int:
     items = read_manifest(args.manifest, kind)
     try:
         res = run_batch(kind, items, args.out, options=_options(args), workers=args.workers, scheduler=args.scheduler,
-                        retries=args.retries, retry_failed=args.retry_failed, progress=not args.no_progress)
+                        retries=args.retries, retry_failed=args.retry_failed, chunk=args.chunk,
+                        progress=not args.no_progress)
     except KeyboardInterrupt:
         print("[batch] interrupted; run the same command again to resume", file=sys.stderr)
         return 130

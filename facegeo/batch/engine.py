@@ -29,7 +29,7 @@ from ..errors import FacegeoError, InputError
 from ..fileio import atomic_open
 from .items import ItemKind, Outputs, context_for, context_loads, get_kind, worker_name
 
-__all__ = ["run_batch", "run_item", "read_marker", "stable_columns", "BatchResult", "VOLATILE_COLUMNS",
+__all__ = ["run_batch", "run_item", "run_chunk", "read_marker", "stable_columns", "BatchResult", "VOLATILE_COLUMNS",
            "DONE", "FAILED"]
 
 DONE, FAILED = "done.json", "failed.json"
@@ -115,7 +115,8 @@ def run_item(kind: ItemKind, key: str, item: dict, options: dict, outdir, run_id
 
 def _give_up_row(kind, key, item, outdir, run_id, attempts, exc) -> dict:
     """Row and ``failed.json`` of an item whose retries are spent (written by the client)."""
-    row = {"key": key, "status": "failed", "error": _error_text(exc), "attempt": attempts, "seconds": float("nan"),
+    error = exc if isinstance(exc, str) else _error_text(exc)
+    row = {"key": key, "status": "failed", "error": error, "attempt": attempts, "seconds": float("nan"),
            "load_seconds": float("nan"), "context_loads": 0, "worker": "", "run_id": run_id, "finished_at": time.time()}
     folder = _folder(outdir, key)
     folder.mkdir(parents=True, exist_ok=True)
@@ -134,7 +135,9 @@ class BatchResult:
     computed : int, items run in this call (done or failed); skipped : int, taken from markers
     failed : int, items whose row says failed; seconds : float, wall time of the call
     workers : int, worker threads used (0 = serial); csv, parquet : Path of the results tables
-    interrupted : bool
+    interrupted : bool; startup_seconds : float, time until the cluster was ready (0 serially)
+    compute_seconds : float, from the first item started to the last row received (no start-up,
+        no shut-down)
     """
 
     rows: list
@@ -146,6 +149,8 @@ class BatchResult:
     csv: Path
     parquet: Path
     interrupted: bool = False
+    startup_seconds: float = 0.0
+    compute_seconds: float = 0.0
 
 
 class _Progress:
@@ -189,19 +194,72 @@ def _say(stream, text):
     print(f"[batch] {text}", file=stream, flush=True)
 
 
-def _run_serial(kind, todo, options, outdir, run_id, retries, record):
-    for key, item in todo:
-        attempt = 0
-        while True:
-            attempt += 1
-            try:
-                row = run_item(kind, key, item, options, outdir, run_id, attempt)
-                break
-            except Exception as exc:  # noqa: BLE001 - not the input's fault: retry, then record
-                if attempt > retries:
-                    row = _give_up_row(kind, key, item, outdir, run_id, attempt, exc)
-                    break
-        record(key, row)
+def run_chunk(kind: ItemKind, entries, options: dict, outdir, run_id: str = "") -> list[dict]:
+    """Run several items in a row (one Dask task): ``entries`` is a list of ``(key, item, attempt)``.
+
+    Returns one row per entry; an item whose function raised something other than a
+    FacegeoError gets ``{"key": key, "retry": "Type: message"}`` instead, for the engine to retry.
+    """
+    rows = []
+    for key, item, attempt in entries:
+        try:
+            rows.append(run_item(kind, key, item, options, outdir, run_id, attempt))
+        except Exception as exc:  # noqa: BLE001 - not the input's fault: the engine retries it
+            rows.append({"key": key, "retry": _error_text(exc)})
+    return rows
+
+
+class _Driver:
+    """The retry bookkeeping shared by the serial and the Dask paths: which keys run next (in
+    chunks), how often each was tried, and when to give up on one."""
+
+    def __init__(self, kind, todo, options, outdir, run_id, retries, chunk, record):
+        self.kind, self.items, self.options, self.outdir, self.run_id = kind, dict(todo), options, outdir, run_id
+        self.retries, self.chunk, self.record = retries, max(1, int(chunk)), record
+        self.queue = [k for k, _ in todo][::-1]  # popped from the end: manifest order
+        self.attempts = {}
+
+    def next_chunk(self):
+        """The next ``(key, item, attempt)`` entries to run, or None when none are left."""
+        if not self.queue:
+            return None
+        entries = []
+        while self.queue and len(entries) < self.chunk:
+            k = self.queue.pop()
+            self.attempts[k] = self.attempts.get(k, 0) + 1
+            entries.append((k, self.items[k], self.attempts[k]))
+        return entries
+
+    def _failed(self, key, error):
+        if self.attempts[key] <= self.retries:
+            self.queue.append(key)  # retried next, in a chunk of its own if others follow
+        else:
+            self.record(key, _give_up_row(self.kind, key, self.items[key], self.outdir, self.run_id,
+                                          self.attempts[key], error))
+
+    def finished(self, entries, rows=None, error=None):
+        """Account for a chunk: its rows, or the exception that lost it (a dead worker)."""
+        if rows is None:
+            for k, _, _ in entries:
+                self._failed(k, error)
+            return
+        for row in rows:
+            if "retry" in row:
+                self._failed(row["key"], row["retry"])
+            else:
+                self.record(row["key"], row)
+
+
+def _run_serial(driver: _Driver, timing):
+    timing["t_start"] = time.perf_counter()
+    while (entries := driver.next_chunk()) is not None:
+        driver.finished(entries, run_chunk(driver.kind, entries, driver.options, driver.outdir, driver.run_id))
+        timing["t_last"] = time.perf_counter()
+
+
+def _prepare(kind: ItemKind, options: dict) -> float:
+    """Run on every worker before the items: imports and the kind's context (models, corpus)."""
+    return context_for(kind, options)[1]
 
 
 def _has_bokeh() -> bool:
@@ -227,55 +285,61 @@ def _start_cluster(workers, scheduler, retries, stream):
     return Client(cluster), cluster
 
 
-def _run_dask(kind, todo, options, outdir, run_id, retries, record, workers, scheduler, stream):
+def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
     from distributed import as_completed
 
     t0 = time.perf_counter()
-    client, cluster = _start_cluster(workers, scheduler, retries, stream)
+    client, cluster = _start_cluster(workers, scheduler, driver.retries, stream)
     try:
         nthreads = sum(client.nthreads().values())
         if scheduler:
             client.wait_for_workers(1, timeout=60)
             nthreads = sum(client.nthreads().values())
         where = f"scheduler {scheduler}" if scheduler else f"LocalCluster of {workers} worker processes"
-        _say(stream, f"{where}, {nthreads} threads, ready in {time.perf_counter() - t0:.1f} s")
+        _say(stream, f"{where}, {nthreads} threads, up in {time.perf_counter() - t0:.1f} s; loading the "
+                     f"{driver.kind.name} context on every worker")
+        client.run(_prepare, driver.kind, driver.options)  # workers joining later load on first use
+        timing["startup"] = time.perf_counter() - t0
+        _say(stream, f"workers ready in {timing['startup']:.1f} s")
         if scheduler:
             _say(stream, f"dashboard (if the scheduler has bokeh): {client.dashboard_link}")
         elif cluster.scheduler.services.get("dashboard") and _has_bokeh():
             _say(stream, f"dashboard: {client.dashboard_link}")
         else:
             _say(stream, "dashboard: not available (bokeh is not installed: pip install bokeh)")
-        items = dict(todo)
-        pending = iter([k for k, _ in todo])
-        attempts, owner = {}, {}
-        ac = as_completed()
+        # results travel with the completion notices (no round trip per item); errors come back
+        # as (type, exception, traceback) with the future's status "error"
+        ac = as_completed(with_results=True, raise_errors=False)
+        owner = {}
+        serial = [0]
 
-        def submit(key):
-            attempts[key] = attempts.get(key, 0) + 1
-            fut = client.submit(run_item, kind, key, items[key], options, str(outdir), run_id, attempts[key],
-                                key=f"facegeo-{kind.name}-{key}-{run_id}-{attempts[key]}", pure=False)
-            owner[fut.key] = key
+        def submit():
+            entries = driver.next_chunk()
+            if entries is None:
+                return False
+            serial[0] += 1
+            fut = client.submit(run_chunk, driver.kind, entries, driver.options, str(driver.outdir), driver.run_id,
+                                key=f"facegeo-{driver.kind.name}-{driver.run_id}-{serial[0]}", pure=False)
+            owner[fut.key] = entries
             ac.add(fut)
+            return True
 
-        window = max(64, 8 * max(1, nthreads))  # bounded in flight: memory and Ctrl-C stay small
-        for key in pending:
-            submit(key)
-            if len(owner) >= window:
-                break
-        for fut in ac:
-            key = owner.pop(fut.key)
-            try:
-                row = fut.result()
-            except Exception as exc:  # noqa: BLE001 - task error or KilledWorker: retry, then record
-                if attempts[key] <= retries:
-                    submit(key)
-                    continue
-                row = _give_up_row(kind, key, items[key], outdir, run_id, attempts[key], exc)
-            fut.release()
-            record(key, row)
-            nxt = next(pending, None)
-            if nxt is not None:
-                submit(nxt)
+        timing["t_start"] = time.perf_counter()
+        window = max(64, 8 * max(1, nthreads))  # tasks in flight: bounded, so memory and Ctrl-C stay small
+        while len(owner) < window and submit():
+            pass
+        while owner:
+            for fut, result in ac.next_batch(block=True):
+                entries = owner.pop(fut.key)
+                if fut.status == "finished":
+                    driver.finished(entries, result)
+                else:  # the task was lost (KilledWorker after Dask's own retries) or cancelled
+                    exc = result[1] if isinstance(result, tuple) and len(result) == 3 else result
+                    driver.finished(entries, error=exc)
+                fut.release()
+                timing["t_last"] = time.perf_counter()
+            while len(owner) < window and submit():
+                pass
         return nthreads
     finally:
         client.close()
@@ -284,7 +348,7 @@ def _run_dask(kind, todo, options, outdir, run_id, retries, record, workers, sch
 
 
 def run_batch(kind, items, outdir, *, options: dict | None = None, workers: int | None = None,
-              scheduler: str | None = None, retries: int = 2, retry_failed: bool = False,
+              scheduler: str | None = None, retries: int = 2, retry_failed: bool = False, chunk: int = 1,
               progress: bool = True, stream=None) -> BatchResult:
     """Run ``kind`` over ``items`` into ``outdir``; resumable, failures recorded.
 
@@ -308,6 +372,9 @@ def run_batch(kind, items, outdir, *, options: dict | None = None, workers: int 
         they must be able to import facegeo and read the inputs and ``outdir`` at the same paths.
     retries : int
         How often an item is retried after an unexpected error or a dead worker.
+    chunk : int
+        Items per Dask task (run one after the other by one worker): larger chunks spread the
+        per-task overhead of small items; an interrupted or lost chunk reruns only its unfinished items.
     retry_failed : bool
         Also rerun items recorded as failed by an earlier run (done ones are never rerun).
     progress : bool
@@ -332,8 +399,8 @@ def run_batch(kind, items, outdir, *, options: dict | None = None, workers: int 
     if unknown:
         raise InputError(f"batch {kind.name}: unknown option(s) {', '.join(unknown)}; known: {', '.join(kind.options)}")
     options = {**kind.options, **(options or {})}
-    if retries < 0 or (workers is not None and workers < 0):
-        raise InputError(f"retries and workers must be >= 0, got retries={retries}, workers={workers}")
+    if retries < 0 or chunk < 1 or (workers is not None and workers < 0):
+        raise InputError(f"expected retries >= 0, chunk >= 1, workers >= 0; got {retries}, {chunk}, {workers}")
     if not items:
         raise InputError("no items to run")
     workers = _workers_default() if workers is None else int(workers)
@@ -364,12 +431,13 @@ def run_batch(kind, items, outdir, *, options: dict | None = None, workers: int 
         computed[0] += 1
         bar.update(row)
 
-    interrupted, used = False, 0
+    interrupted, used, timing = False, 0, {"startup": 0.0}
     try:
+        driver = _Driver(kind, todo, options, outdir, run_id, retries, chunk, record)
         if todo and (workers == 0 and not scheduler):
-            _run_serial(kind, todo, options, outdir, run_id, retries, record)
+            _run_serial(driver, timing)
         elif todo:
-            used = _run_dask(kind, todo, options, outdir, run_id, retries, record, workers, scheduler, stream)
+            used = _run_dask(driver, workers, scheduler, stream, timing)
     except KeyboardInterrupt:
         interrupted = True
         raise
@@ -390,7 +458,7 @@ def run_batch(kind, items, outdir, *, options: dict | None = None, workers: int 
         _say(stream, f"{'interrupted: ' if interrupted else ''}{computed[0]} run, {len(unique) - len(todo)} skipped, "
                      f"{n_failed} failed, {seconds:.1f} s; results {csv_path}")
     return BatchResult(rows, computed[0], len(unique) - len(todo), n_failed, seconds, used, csv_path, pq_path,
-                       interrupted)
+                       interrupted, timing["startup"], timing.get("t_last", 0.0) - timing.get("t_start", 0.0))
 
 
 def _uniform(values):

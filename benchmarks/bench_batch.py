@@ -1,0 +1,169 @@
+"""facegeo batch: 200 transfers serial vs a 2-worker Dask LocalCluster (identical results?), and
+the engine's scaling curve (time per item, overhead per task at 10 / 100 / 1000 small items).
+
+    .venv/bin/python benchmarks/bench_batch.py [--rendered 160] [--video 40] [--workers 2]
+                                               [--sizes 10 100 1000] [--skip-transfer] [--skip-scaling]
+
+Transfers: ``--rendered`` pairs of unseen synthetic identities at 512 px (renderer landmarks +
+0.5 px noise, ``facegeo.batch.samples.write_rendered_pairs``) plus ``--video`` pairs of real
+frames of ``../shared/data/video/franck.webm`` (360x288, landmarks by the dlib detector inside
+each item). Both runs start from empty output folders; each wall time includes its start-up
+(the serial run's corpus load, the cluster's start and its workers' corpus loads). The results
+of the two runs must agree on every column but the timings and the worker names.
+
+Scaling: a ``small`` kind (one input file, ~20 ms of numpy work, one output file) and a
+``trivial`` one (no work) at each size, serial and on the cluster with one item per task and with
+items / (8 x workers) per task; overhead per task = (cluster compute time - serial compute
+time / workers) / tasks, compute = first item started to last
+result in (start-up and shut-down apart; the start-up is printed beside). Prints the machine's load (``uptime``)
+before and after, and writes ``out/benchmarks/bench_batch.md``. Inputs are cached in
+``out/bench_batch/inputs``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path("out/bench_batch")
+
+
+def _load() -> str:
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
+def _inputs(n_rendered: int, n_video: int):
+    from facegeo.batch import read_manifest
+    from facegeo.batch.samples import write_rendered_pairs, write_video_pairs
+    from facegeo.paths import shared_data_dir
+
+    items = []
+    rdir = OUT / "inputs" / f"rendered{n_rendered}"
+    if n_rendered:
+        if not (rdir / "manifest.csv").is_file():
+            t0 = time.perf_counter()
+            write_rendered_pairs(rdir, n_rendered, seed=9000, size=512)
+            print(f"rendered {n_rendered} pairs in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        items += read_manifest(rdir / "manifest.csv", "transfer")
+    if n_video:
+        data = shared_data_dir()
+        video = None if data is None else data / "video" / "franck.webm"
+        if video is None or not video.is_file():
+            raise SystemExit("../shared/data/video/franck.webm not found (set FACEGEO_DATA) or pass --video 0")
+        vdir = OUT / "inputs" / f"video{n_video}"
+        if not (vdir / "manifest.csv").is_file():
+            step = 4800 // n_video
+            pairs = [(60 + k * step, 60 + k * step + step // 2) for k in range(n_video)]
+            write_video_pairs(video, vdir, pairs)
+        items += read_manifest(vdir / "manifest.csv", "transfer")
+    return items
+
+
+def _fresh(path: Path) -> Path:
+    shutil.rmtree(path, ignore_errors=True)
+    return path
+
+
+def bench_transfer(args, lines):
+    from facegeo.batch import run_batch, stable_columns
+
+    items = _inputs(args.rendered, args.video)
+    runs = {}
+    for label, workers in (("serial", 0), (f"LocalCluster {args.workers} workers", args.workers)):
+        t0 = time.perf_counter()
+        res = run_batch("transfer", items, _fresh(OUT / f"transfer_{workers}"), workers=workers, progress=not args.quiet)
+        runs[label] = (time.perf_counter() - t0, res)
+    (ts, serial), (tc, cluster) = runs.values()
+    same = stable_columns(serial.rows) == stable_columns(cluster.rows)
+    n_done = sum(r["status"] == "done" for r in serial.rows)
+    fails = sorted({r["error"].split(":")[0] + ": " + r["error"].split(": ", 1)[-1][:60] for r in serial.rows
+                    if r["status"] != "done"})
+    lines += [f"## {len(items)} transfers ({args.rendered} rendered pairs at 512 px, {args.video} franck.webm frame pairs)",
+              "", "| run | wall s | start-up s | items/s | speed-up |", "|---|---|---|---|---|"]
+    for label, (t, res) in runs.items():
+        lines.append(f"| {label} | {t:.1f} | {res.startup_seconds:.1f} | {len(items) / t:.2f} | {ts / t:.2f}x |")
+    per = np.median([r["seconds"] for r in serial.rows if r["status"] == "done"])
+    lines += ["", f"results identical (every column but timings / workers): **{same}**; {n_done} done, "
+                  f"{len(items) - n_done} failed in both runs{': ' + '; '.join(fails) if fails else ''}; "
+                  f"median item {per * 1e3:.0f} ms serially", ""]
+    return same
+
+
+def _small_item(item, out, ctx, options):
+    data = Path(item["value"]).read_bytes()
+    rng, t0 = np.random.default_rng(len(data)), time.perf_counter()
+    while time.perf_counter() - t0 < options["work_ms"] / 1e3:  # CPU work in small numpy calls
+        np.linalg.svd(rng.random((64, 64)), compute_uv=False)
+    out.write_bytes("out.txt", data[::-1])
+    return {"n": len(data)}
+
+
+def bench_scaling(args, lines):
+    from facegeo.batch import run_batch
+    from facegeo.batch.items import ItemKind
+
+    kind = ItemKind("small", fields=("value",), required=("value",), files=("value",), run=_small_item,
+                    options={"work_ms": 20.0})
+    vdir = OUT / "inputs" / "values"
+    vdir.mkdir(parents=True, exist_ok=True)
+    n_max = max(args.sizes)
+    for i in range(n_max):
+        p = vdir / f"v{i:05d}.txt"
+        if not p.exists():
+            p.write_text(f"value {i}\n")
+    lines += ["## Scaling: small items (one file in, one out) serial vs LocalCluster "
+              f"{args.workers} workers", "",
+              "| work per item | items | items per task | serial s | serial ms/item | cluster start-up s | "
+              "cluster s (compute) | cluster ms/item | overhead ms/task | speed-up (compute) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for work in (20.0, 0.0):
+        for n in args.sizes:
+            items = [{"value": str(vdir / f"v{i:05d}.txt")} for i in range(n)]
+            opts = {"work_ms": work}
+            s = run_batch(kind, items, _fresh(OUT / "scaling_serial"), workers=0, options=opts, progress=False)
+            for chunk in sorted({1, max(1, n // (8 * args.workers))}):
+                c = run_batch(kind, items, _fresh(OUT / "scaling_cluster"), workers=args.workers, options=opts,
+                              chunk=chunk, progress=False)
+                after = c.compute_seconds
+                tasks = -(-n // chunk)
+                overhead = (after - s.compute_seconds / args.workers) / tasks
+                lines.append(f"| {work:.0f} ms | {n} | {chunk} | {s.compute_seconds:.2f} | "
+                             f"{s.compute_seconds / n * 1e3:.1f} | {c.startup_seconds:.2f} | {after:.2f} | "
+                             f"{after / n * 1e3:.1f} | {overhead * 1e3:.1f} | {s.compute_seconds / after:.2f}x |")
+                print(lines[-1], file=sys.stderr)
+    lines.append("")
+
+
+def main(argv=None) -> int:
+    from facegeo.fileio import write_report
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rendered", type=int, default=160)
+    ap.add_argument("--video", type=int, default=40)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000])
+    ap.add_argument("--skip-transfer", action="store_true")
+    ap.add_argument("--skip-scaling", action="store_true")
+    ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    lines = ["# bench_batch", "", f"load before: `{_load()}`", f"cores: {os.cpu_count()}", ""]
+    ok = True
+    if not args.skip_transfer:
+        ok = bench_transfer(args, lines)
+    if not args.skip_scaling:
+        bench_scaling(args, lines)
+    lines.append(f"load after: `{_load()}`")
+    write_report(Path("out/benchmarks/bench_batch.md"), "\n".join(lines) + "\n")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
