@@ -78,14 +78,16 @@ def bench_transfer(args, lines):
     runs = {}
     for label, workers in (("serial", 0), (f"LocalCluster {args.workers} workers", args.workers)):
         t0 = time.perf_counter()
-        res = run_batch("transfer", items, _fresh(OUT / f"transfer_{workers}"), workers=workers, progress=not args.quiet)
+        res = run_batch("transfer", items, _fresh(OUT / f"transfer_{workers}"), workers=workers,
+                        progress=not args.quiet)
         runs[label] = (time.perf_counter() - t0, res)
     (ts, serial), (tc, cluster) = runs.values()
     same = stable_columns(serial.rows) == stable_columns(cluster.rows)
     n_done = sum(r["status"] == "done" for r in serial.rows)
     fails = sorted({r["error"].split(":")[0] + ": " + r["error"].split(": ", 1)[-1][:60] for r in serial.rows
                     if r["status"] != "done"})
-    lines += [f"## {len(items)} transfers ({args.rendered} rendered pairs at 512 px, {args.video} franck.webm frame pairs)",
+    lines += [f"## {len(items)} transfers ({args.rendered} rendered pairs at 512 px, {args.video} franck.webm "
+              "frame pairs)",
               "", "| run | wall s | start-up s | items/s | speed-up |", "|---|---|---|---|---|"]
     for label, (t, res) in runs.items():
         lines.append(f"| {label} | {t:.1f} | {res.startup_seconds:.1f} | {len(items) / t:.2f} | {ts / t:.2f}x |")

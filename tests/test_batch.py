@@ -106,7 +106,8 @@ def fit_manifest(pairs):
     from facegeo.batch.samples import write_manifest
 
     rows = read_manifest(pairs, "transfer")
-    fit_rows = [{"image": r[role], "landmarks": r[f"{role}_landmarks"]} for r in rows for role in ("target", "reference")]
+    fit_rows = [{"image": r[role], "landmarks": r[f"{role}_landmarks"]}
+                for r in rows for role in ("target", "reference")]
     corrupt = pairs.parent / "corrupt.png"
     corrupt.write_bytes(b"\x89PNG\r\n\x1a\n" + b"not really a png" * 10)
     fit_rows.append({"image": str(corrupt), "landmarks": fit_rows[0]["landmarks"]})
@@ -289,8 +290,8 @@ def test_separately_started_scheduler_and_workers_give_the_same_results(fit_mani
     procs = [subprocess.Popen(dask_cli + ["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
-        procs.append(subprocess.Popen(dask_cli + ["worker", f"tcp://127.0.0.1:{port}", "--nworkers", "1", "--nthreads", "2",
-                                                  "--host", "127.0.0.1", "--no-dashboard"],
+        procs.append(subprocess.Popen(dask_cli + ["worker", f"tcp://127.0.0.1:{port}", "--nworkers", "1",
+                                                  "--nthreads", "2", "--host", "127.0.0.1", "--no-dashboard"],
                                       env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         cluster = run_batch("fit", items, tmp_path / "cluster", scheduler=f"tcp://127.0.0.1:{port}", progress=False)
     finally:

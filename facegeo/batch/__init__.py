@@ -9,20 +9,12 @@ that is interrupted resumes where it stopped and never recomputes a finished ite
 Modules: :mod:`.manifest` (reading manifests, item keys), :mod:`.items` (the kinds: the
 per-item functions and their per-process context), :mod:`.engine` (serial mode, Dask
 ``LocalCluster`` or an existing scheduler; retries, resume, progress, results table) and
-:mod:`.command` (``facegeo batch``). Dask is imported only when a batch runs on a cluster.
+:mod:`.command` (``facegeo batch``). Dask, pandas and pyarrow are imported only when a batch
+runs (nothing heavy on import).
 """
 
+from .engine import run_batch, stable_columns
+from .items import KINDS, ItemKind
+from .manifest import item_key, read_manifest
+
 __all__ = ["KINDS", "ItemKind", "read_manifest", "item_key", "run_batch", "stable_columns"]
-
-_LAZY = {"KINDS": "items", "ItemKind": "items", "read_manifest": "manifest", "item_key": "manifest",
-         "run_batch": "engine", "stable_columns": "engine"}
-
-
-def __getattr__(name):
-    if name in _LAZY:
-        import importlib
-
-        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

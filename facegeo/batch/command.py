@@ -35,9 +35,11 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="retries of an item after an unexpected error or a dead worker (default 2)")
     parser.add_argument("--chunk", type=int, default=1,
                         help="items per Dask task (default 1; larger for many small items: less overhead per item)")
-    parser.add_argument("--retry-failed", action="store_true", help="also rerun items a previous run recorded as failed")
+    parser.add_argument("--retry-failed", action="store_true",
+                        help="also rerun items a previous run recorded as failed")
     parser.add_argument("--part", help="transfer: the part where the manifest has no part column (default mouth)")
-    parser.add_argument("--mode", choices=["full", "expression", "component", "2d"], help="transfer mode (default full)")
+    parser.add_argument("--mode", choices=["full", "expression", "component", "2d"],
+                        help="transfer mode (default full)")
     parser.add_argument("--corpus", help="corpus folder for the models (default: the packaged synthetic corpus)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 

@@ -53,7 +53,8 @@ def _rows_glob(pattern: str, kind: ItemKind) -> list[dict]:
     p = Path(pattern)
     if p.is_dir():
         pattern = str(p / "*")
-    files = sorted(f for f in glob.glob(pattern) if Path(f).is_file() and Path(f).suffix.lower() not in LANDMARK_SUFFIXES)
+    files = sorted(f for f in glob.glob(pattern)
+                   if Path(f).is_file() and Path(f).suffix.lower() not in LANDMARK_SUFFIXES)
     rows = []
     for f in files:
         row = {kind.glob_field: f}
