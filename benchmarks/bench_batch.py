@@ -16,7 +16,9 @@ Scaling: a ``small`` kind (one input file, ~20 ms of numpy work, one output file
 items / (8 x workers) per task; overhead per task = (cluster compute time - serial compute
 time / workers) / tasks, compute = first item started to last
 result in (start-up and shut-down apart; the start-up is printed beside). Prints the machine's load (``uptime``)
-before and after, and writes ``out/benchmarks/bench_batch.md``. Inputs are cached in
+before and after (and the load average around each transfer run: the kernel shares the CPU
+between sessions (autogroup), so on a busy machine a batch's workers share one session's part
+and parallel runs gain little), and writes ``out/benchmarks/bench_batch.md``. Inputs are cached in
 ``out/bench_batch/inputs``.
 """
 
@@ -77,20 +79,23 @@ def bench_transfer(args, lines):
     items = _inputs(args.rendered, args.video)
     runs = {}
     for label, workers in (("serial", 0), (f"LocalCluster {args.workers} workers", args.workers)):
+        load = os.getloadavg()[0]
         t0 = time.perf_counter()
         res = run_batch("transfer", items, _fresh(OUT / f"transfer_{workers}"), workers=workers,
                         progress=not args.quiet)
-        runs[label] = (time.perf_counter() - t0, res)
-    (ts, serial), (tc, cluster) = runs.values()
+        runs[label] = (time.perf_counter() - t0, res, load, os.getloadavg()[0])
+    (ts, serial, *_), (tc, cluster, *_) = runs.values()
     same = stable_columns(serial.rows) == stable_columns(cluster.rows)
     n_done = sum(r["status"] == "done" for r in serial.rows)
     fails = sorted({r["error"].split(":")[0] + ": " + r["error"].split(": ", 1)[-1][:60] for r in serial.rows
                     if r["status"] != "done"})
     lines += [f"## {len(items)} transfers ({args.rendered} rendered pairs at 512 px, {args.video} franck.webm "
               "frame pairs)",
-              "", "| run | wall s | start-up s | items/s | speed-up |", "|---|---|---|---|---|"]
-    for label, (t, res) in runs.items():
-        lines.append(f"| {label} | {t:.1f} | {res.startup_seconds:.1f} | {len(items) / t:.2f} | {ts / t:.2f}x |")
+              "", "| run | wall s | start-up s | items/s | speed-up | load avg (1 min) before / after |",
+              "|---|---|---|---|---|---|"]
+    for label, (t, res, l0, l1) in runs.items():
+        lines.append(f"| {label} | {t:.1f} | {res.startup_seconds:.1f} | {len(items) / t:.2f} | {ts / t:.2f}x | "
+                     f"{l0:.1f} / {l1:.1f} |")
     per = np.median([r["seconds"] for r in serial.rows if r["status"] == "done"])
     lines += ["", f"results identical (every column but timings / workers): **{same}**; {n_done} done, "
                   f"{len(items) - n_done} failed in both runs{': ' + '; '.join(fails) if fails else ''}; "
