@@ -257,8 +257,13 @@ def _run_serial(driver: _Driver, timing):
         timing["t_last"] = time.perf_counter()
 
 
-def _prepare(kind: ItemKind, options: dict) -> float:
-    """Run on every worker before the items: imports and the kind's context (models, corpus)."""
+def _prepare(kind: ItemKind, options: dict, single_thread: bool) -> float:
+    """Run on every worker before the items: imports and the kind's context (models, corpus).
+    ``single_thread``: one core per worker process, so OpenCV gets no thread pool of its own."""
+    if single_thread:
+        import cv2
+
+        cv2.setNumThreads(1)
     return context_for(kind, options)[1]
 
 
@@ -279,7 +284,12 @@ def _start_cluster(workers, scheduler, retries, stream):
             raise InputError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         return client, None
     dashboard = ":0" if _has_bokeh() else None
-    with dask.config.set({"distributed.scheduler.allowed-failures": int(retries)}):
+    # one single-threaded worker process per core: no thread pools inside them (BLAS, OpenMP,
+    # Mesa's llvmpipe rasterizer threads) to oversubscribe the cores
+    environ = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), "OMP_NUM_THREADS": 1,
+               "OPENBLAS_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "LP_NUM_THREADS": 1}
+    with dask.config.set({"distributed.scheduler.allowed-failures": int(retries),
+                          "distributed.nanny.pre-spawn-environ": environ}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=dashboard,
                                silence_logs=logging.ERROR)
     return Client(cluster), cluster
@@ -298,7 +308,7 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
         where = f"scheduler {scheduler}" if scheduler else f"LocalCluster of {workers} worker processes"
         _say(stream, f"{where}, {nthreads} threads, up in {time.perf_counter() - t0:.1f} s; loading the "
                      f"{driver.kind.name} context on every worker")
-        client.run(_prepare, driver.kind, driver.options)  # workers joining later load on first use
+        client.run(_prepare, driver.kind, driver.options, cluster is not None)  # workers joining later load on first use
         timing["startup"] = time.perf_counter() - t0
         _say(stream, f"workers ready in {timing['startup']:.1f} s")
         if scheduler:
