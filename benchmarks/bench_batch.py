@@ -91,15 +91,15 @@ def bench_transfer(args, lines):
                     if r["status"] != "done"})
     lines += [f"## {len(items)} transfers ({args.rendered} rendered pairs at 512 px, {args.video} franck.webm "
               "frame pairs)",
-              "", "| run | wall s | start-up s | items/s | speed-up | load avg (1 min) before / after |",
-              "|---|---|---|---|---|---|"]
+              "", "| run | wall s | start-up s | items/s | speed-up | median item wall / CPU ms | load avg (1 min) before / after |",
+              "|---|---|---|---|---|---|---|"]
     for label, (t, res, l0, l1) in runs.items():
+        done = [r for r in res.rows if r["status"] == "done"]
+        wall, cpu = (np.median([r[c] for r in done]) * 1e3 for c in ("seconds", "cpu_seconds"))
         lines.append(f"| {label} | {t:.1f} | {res.startup_seconds:.1f} | {len(items) / t:.2f} | {ts / t:.2f}x | "
-                     f"{l0:.1f} / {l1:.1f} |")
-    per = np.median([r["seconds"] for r in serial.rows if r["status"] == "done"])
+                     f"{wall:.0f} / {cpu:.0f} | {l0:.1f} / {l1:.1f} |")
     lines += ["", f"results identical (every column but timings / workers): **{same}**; {n_done} done, "
-                  f"{len(items) - n_done} failed in both runs{': ' + '; '.join(fails) if fails else ''}; "
-                  f"median item {per * 1e3:.0f} ms serially", ""]
+                  f"{len(items) - n_done} failed in both runs{': ' + '; '.join(fails) if fails else ''}", ""]
     return same
 
 

@@ -108,10 +108,12 @@ def fit_manifest(pairs):
     rows = read_manifest(pairs, "transfer")
     fit_rows = [{"image": r[role], "landmarks": r[f"{role}_landmarks"]}
                 for r in rows for role in ("target", "reference")]
+    fit_rows.append({"image": rows[0]["target"], "landmarks": rows[0]["target_landmarks"],  # a joint fit
+                     "reference": rows[0]["reference"], "reference_landmarks": rows[0]["reference_landmarks"]})
     corrupt = pairs.parent / "corrupt.png"
     corrupt.write_bytes(b"\x89PNG\r\n\x1a\n" + b"not really a png" * 10)
     fit_rows.append({"image": str(corrupt), "landmarks": fit_rows[0]["landmarks"]})
-    return write_manifest(pairs.parent / "fit.csv", fit_rows, ("image", "landmarks"))
+    return write_manifest(pairs.parent / "fit.csv", fit_rows, ("image", "landmarks", "reference", "reference_landmarks"))
 
 
 # -- manifests and keys --------------------------------------------------------------------------
@@ -197,11 +199,14 @@ def test_fit_resume_recomputes_nothing_and_partial_outputs_do_not_count(fit_mani
     items = read_manifest(fit_manifest, "fit")
     items.append(dict(items[0]))  # a duplicate line: one key, run once, two rows
     first = run_batch("fit", items, tmp_path, workers=0, progress=False)
-    assert [r["status"] for r in first.rows] == ["done"] * 6 + ["failed", "done"]
-    assert first.computed == 7 and first.rows[0]["key"] == first.rows[-1]["key"]
+    assert [r["status"] for r in first.rows] == ["done"] * 7 + ["failed", "done"]
+    assert first.computed == 8 and first.rows[0]["key"] == first.rows[-1]["key"]
     assert all(r["rms"] < 5 for r in first.rows if r["status"] == "done")
+    assert first.rows[0]["expression"] == "neutral" and first.rows[1]["expression"] == "surprise"
+    weights = json.loads(first.rows[6]["weights_image"])  # the joint mixture fit of pair 0
+    assert max(weights, key=weights.get) == first.rows[6]["top_image"] and first.rows[6]["top_reference"] != "neutral"
     again = run_batch("fit", items, tmp_path, workers=0, progress=False)
-    assert again.computed == 0 and again.skipped == 7
+    assert again.computed == 0 and again.skipped == 8
     assert [r["run_id"] for r in again.rows] == [r["run_id"] for r in first.rows]
     # an item whose output was damaged, and one with outputs but no marker (interrupted), rerun
     (tmp_path / "items" / first.rows[1]["key"] / "fit.json").write_text("{}")
@@ -210,7 +215,7 @@ def test_fit_resume_recomputes_nothing_and_partial_outputs_do_not_count(fit_mani
     assert third.computed == 2
     changed = [i for i, (a, b) in enumerate(zip(first.rows, third.rows)) if a["run_id"] != b["run_id"]]
     assert changed == [1, 2]
-    assert [r["rms"] for r in third.rows[:6]] == [r["rms"] for r in first.rows[:6]]
+    assert [r["rms"] for r in third.rows[:7]] == [r["rms"] for r in first.rows[:7]]
     assert run_batch("fit", items, tmp_path, workers=0, progress=False, retry_failed=True).computed == 1
 
 
@@ -303,7 +308,7 @@ def test_separately_started_scheduler_and_workers_give_the_same_results(fit_mani
             except subprocess.TimeoutExpired:
                 p.kill()
     serial = run_batch("fit", items, tmp_path / "serial", workers=0, progress=False)
-    assert [r["status"] for r in serial.rows] == ["done"] * 6 + ["failed"]
+    assert [r["status"] for r in serial.rows] == ["done"] * 7 + ["failed"]
     assert stable_columns(cluster.rows) == stable_columns(serial.rows)
     assert {r["worker"] for r in cluster.rows if r["worker"]} - {r["worker"] for r in serial.rows}
 

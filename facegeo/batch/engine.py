@@ -34,7 +34,7 @@ __all__ = ["run_batch", "run_item", "run_chunk", "read_marker", "stable_columns"
 
 DONE, FAILED = "done.json", "failed.json"
 #: Result columns that differ between two runs of the same items (timings, where and when).
-VOLATILE_COLUMNS = ("seconds", "load_seconds", "context_loads", "worker", "run_id", "finished_at", "attempt")
+VOLATILE_COLUMNS = ("seconds", "cpu_seconds", "load_seconds", "context_loads", "worker", "run_id", "finished_at", "attempt")
 _BASE_COLUMNS = ("index", "key", "status", "error")
 
 
@@ -100,14 +100,14 @@ def run_item(kind: ItemKind, key: str, item: dict, options: dict, outdir, run_id
     _clean(folder)
     context, load_seconds = context_for(kind, options)
     out = Outputs(folder)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         figures = kind.run(dict(item), out, context, options)
         status, error, name = "done", "", DONE
     except FacegeoError as exc:
         figures, status, error, name = {}, "failed", _error_text(exc), FAILED
     row = {"key": key, "status": status, "error": error, "attempt": attempt, "seconds": time.perf_counter() - t0,
-           "load_seconds": load_seconds, "context_loads": context_loads(kind, options), "worker": worker_name(),
+           "cpu_seconds": time.process_time() - c0, "load_seconds": load_seconds, "context_loads": context_loads(kind, options), "worker": worker_name(),
            "run_id": run_id, "finished_at": time.time(), **(figures or {})}
     _write_marker(folder, name, row, out.files if status == "done" else {}, item)
     return row
@@ -285,11 +285,16 @@ def _start_cluster(workers, scheduler, retries, stream):
         return client, None
     dashboard = ":0" if _has_bokeh() else None
     # one single-threaded worker process per core: no thread pools inside them (BLAS, OpenMP,
-    # Mesa's llvmpipe rasterizer threads) to oversubscribe the cores
-    environ = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), "OMP_NUM_THREADS": 1,
-               "OPENBLAS_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "LP_NUM_THREADS": 1}
+    # Mesa's llvmpipe rasterizer threads) to oversubscribe the cores. Dask's MALLOC_TRIM_THRESHOLD_
+    # also fixes glibc's mmap threshold at 128 kB: every image-sized temporary is then a fresh
+    # mmap with its page faults (items ran ~1.5x slower than in process); left out.
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+               if k != "MALLOC_TRIM_THRESHOLD_"}
+    environ.update(OMP_NUM_THREADS=1, OPENBLAS_NUM_THREADS=1, MKL_NUM_THREADS=1, LP_NUM_THREADS=1)
+    # the statistical profiler samples the task thread's stack every 10 ms (with the GIL): off
     with dask.config.set({"distributed.scheduler.allowed-failures": int(retries),
-                          "distributed.nanny.pre-spawn-environ": environ}):
+                          "distributed.nanny.pre-spawn-environ": environ,
+                          "distributed.worker.profile.enabled": False}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=dashboard,
                                silence_logs=logging.ERROR)
     return Client(cluster), cluster
