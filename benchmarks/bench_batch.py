@@ -2,7 +2,8 @@
 the engine's scaling curve (time per item, overhead per task at 10 / 100 / 1000 small items).
 
     .venv/bin/python benchmarks/bench_batch.py [--rendered 160] [--video 40] [--workers 2]
-                                               [--sizes 10 100 1000] [--skip-transfer] [--skip-scaling]
+                                               [--sizes 10 100 1000] [--skip-transfer] [--skip-env]
+                                               [--skip-scaling]
 
 Transfers: ``--rendered`` pairs of unseen synthetic identities at 512 px (renderer landmarks +
 0.5 px noise, ``facegeo.batch.samples.write_rendered_pairs``) plus ``--video`` pairs of real
@@ -10,6 +11,11 @@ frames of ``../shared/data/video/franck.webm`` (360x288, landmarks by the dlib d
 each item). Both runs start from empty output folders; each wall time includes its start-up
 (the serial run's corpus load, the cluster's start and its workers' corpus loads). The results
 of the two runs must agree on every column but the timings and the worker names.
+
+Worker environment: CPU time and minor page faults per transfer in process, in a worker of the
+LocalCluster facegeo starts, and in one of Dask's default LocalCluster (whose
+MALLOC_TRIM_THRESHOLD_ turns image-sized temporaries into fresh mmaps), before and after the
+allocator reset facegeo's workers do on their first item.
 
 Scaling: a ``small`` kind (one input file, ~20 ms of numpy work, one output file) and a
 ``trivial`` one (no work) at each size, serial and on the cluster with one item per task and with
@@ -91,13 +97,15 @@ def bench_transfer(args, lines):
                     if r["status"] != "done"})
     lines += [f"## {len(items)} transfers ({args.rendered} rendered pairs at 512 px, {args.video} franck.webm "
               "frame pairs)",
-              "", "| run | wall s | start-up s | items/s | speed-up | median item wall / CPU ms | load avg (1 min) before / after |",
-              "|---|---|---|---|---|---|---|"]
+              "", "| run | wall s | start-up s | items/s | speed-up | median item wall / CPU ms | "
+              "cores the items got (item CPU s / wall s) | load avg (1 min) before / after |",
+              "|---|---|---|---|---|---|---|---|"]
     for label, (t, res, l0, l1) in runs.items():
         done = [r for r in res.rows if r["status"] == "done"]
         wall, cpu = (np.median([r[c] for r in done]) * 1e3 for c in ("seconds", "cpu_seconds"))
+        cores = sum(r["cpu_seconds"] for r in done) / t
         lines.append(f"| {label} | {t:.1f} | {res.startup_seconds:.1f} | {len(items) / t:.2f} | {ts / t:.2f}x | "
-                     f"{wall:.0f} / {cpu:.0f} | {l0:.1f} / {l1:.1f} |")
+                     f"{wall:.0f} / {cpu:.0f} | {cores:.2f} | {l0:.1f} / {l1:.1f} |")
     lines += ["", f"results identical (every column but timings / workers): **{same}**; {n_done} done, "
                   f"{len(items) - n_done} failed in both runs{': ' + '; '.join(fails) if fails else ''}", ""]
     return same
@@ -148,6 +156,49 @@ def bench_scaling(args, lines):
     lines.append("")
 
 
+def _cpu_probe(items, folder):
+    """CPU seconds and minor page faults per transfer item in this process (after one warm-up)."""
+    import resource
+
+    from facegeo.batch.items import KINDS, Outputs, context_for
+
+    kind = KINDS["transfer"]
+    opts = dict(kind.options)
+    ctx, _ = context_for(kind, opts)
+    kind.run(items[0], Outputs(Path(folder) / "warm"), ctx, opts)
+    r0, c0 = resource.getrusage(resource.RUSAGE_SELF), time.process_time()
+    for i, it in enumerate(items):
+        kind.run(it, Outputs(Path(folder) / str(i)), ctx, opts)
+    r1 = resource.getrusage(resource.RUSAGE_SELF)
+    return (time.process_time() - c0) / len(items), (r1.ru_minflt - r0.ru_minflt) / len(items)
+
+
+def bench_worker_env(args, lines):
+    """The same transfers in process, in a worker of facegeo's LocalCluster and of Dask's default one."""
+    from distributed import Client, LocalCluster
+
+    from facegeo.batch.engine import _start_cluster, _tune_allocator
+
+    items = _inputs(args.rendered, 0)[:4]
+    folder = str(_fresh(OUT / "probe"))
+    rows = [("in process", _cpu_probe(items, folder))]
+    client, cluster = _start_cluster(1, None, 0, sys.stderr)
+    try:
+        rows.append(("facegeo LocalCluster worker", client.submit(_cpu_probe, items, folder).result()))
+    finally:
+        client.close()
+        cluster.close()
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as cl, Client(cl) as c:
+        rows.append(("Dask default LocalCluster worker", c.submit(_cpu_probe, items, folder).result()))
+        c.run(_tune_allocator)
+        rows.append(("the same worker after facegeo's allocator reset",
+                     c.submit(_cpu_probe, items, folder).result()))
+    lines += ["## CPU per transfer item by where it runs (4 rendered pairs, after a warm-up)", "",
+              "| where | CPU ms per item | minor page faults per item |", "|---|---|---|"]
+    lines += [f"| {name} | {cpu * 1e3:.0f} | {faults:.0f} |" for name, (cpu, faults) in rows]
+    lines.append("")
+
+
 def main(argv=None) -> int:
     from facegeo.fileio import write_report
 
@@ -158,6 +209,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000])
     ap.add_argument("--skip-transfer", action="store_true")
     ap.add_argument("--skip-scaling", action="store_true")
+    ap.add_argument("--skip-env", action="store_true", help="skip the CPU / page-fault probe of the worker environment")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -165,6 +217,8 @@ def main(argv=None) -> int:
     ok = True
     if not args.skip_transfer:
         ok = bench_transfer(args, lines)
+    if not args.skip_env:
+        bench_worker_env(args, lines)
     if not args.skip_scaling:
         bench_scaling(args, lines)
     lines.append(f"load after: `{_load()}`")

@@ -113,7 +113,8 @@ def fit_manifest(pairs):
     corrupt = pairs.parent / "corrupt.png"
     corrupt.write_bytes(b"\x89PNG\r\n\x1a\n" + b"not really a png" * 10)
     fit_rows.append({"image": str(corrupt), "landmarks": fit_rows[0]["landmarks"]})
-    return write_manifest(pairs.parent / "fit.csv", fit_rows, ("image", "landmarks", "reference", "reference_landmarks"))
+    return write_manifest(pairs.parent / "fit.csv", fit_rows,
+                          ("image", "landmarks", "reference", "reference_landmarks"))
 
 
 # -- manifests and keys --------------------------------------------------------------------------

@@ -34,7 +34,8 @@ __all__ = ["run_batch", "run_item", "run_chunk", "read_marker", "stable_columns"
 
 DONE, FAILED = "done.json", "failed.json"
 #: Result columns that differ between two runs of the same items (timings, where and when).
-VOLATILE_COLUMNS = ("seconds", "cpu_seconds", "load_seconds", "context_loads", "worker", "run_id", "finished_at", "attempt")
+VOLATILE_COLUMNS = ("seconds", "cpu_seconds", "load_seconds", "context_loads", "worker", "run_id", "finished_at",
+                    "attempt")
 _BASE_COLUMNS = ("index", "key", "status", "error")
 
 
@@ -107,7 +108,8 @@ def run_item(kind: ItemKind, key: str, item: dict, options: dict, outdir, run_id
     except FacegeoError as exc:
         figures, status, error, name = {}, "failed", _error_text(exc), FAILED
     row = {"key": key, "status": status, "error": error, "attempt": attempt, "seconds": time.perf_counter() - t0,
-           "cpu_seconds": time.process_time() - c0, "load_seconds": load_seconds, "context_loads": context_loads(kind, options), "worker": worker_name(),
+           "cpu_seconds": time.process_time() - c0, "load_seconds": load_seconds,
+           "context_loads": context_loads(kind, options), "worker": worker_name(),
            "run_id": run_id, "finished_at": time.time(), **(figures or {})}
     _write_marker(folder, name, row, out.files if status == "done" else {}, item)
     return row
@@ -194,12 +196,15 @@ def _say(stream, text):
     print(f"[batch] {text}", file=stream, flush=True)
 
 
-def run_chunk(kind: ItemKind, entries, options: dict, outdir, run_id: str = "") -> list[dict]:
+def run_chunk(kind: ItemKind, entries, options: dict, outdir, run_id: str = "", worker: bool = False) -> list[dict]:
     """Run several items in a row (one Dask task): ``entries`` is a list of ``(key, item, attempt)``.
 
     Returns one row per entry; an item whose function raised something other than a
     FacegeoError gets ``{"key": key, "retry": "Type: message"}`` instead, for the engine to retry.
+    ``worker``: this is a Dask worker process (its allocator gets :func:`_tune_allocator`).
     """
+    if worker:
+        _tune_allocator()
     rows = []
     for key, item, attempt in entries:
         try:
@@ -257,9 +262,35 @@ def _run_serial(driver: _Driver, timing):
         timing["t_last"] = time.perf_counter()
 
 
+_TUNED = []
+
+
+def _tune_allocator() -> None:
+    """Once per worker process: glibc's mmap threshold to 64 MB and its trim threshold to 256 MB.
+
+    Dask's nanny puts ``MALLOC_TRIM_THRESHOLD_`` into its workers' environment, which also pins
+    the mmap threshold at 128 kB: every image-sized temporary is then a fresh mmap, and a
+    transfer took ~12x the minor page faults and ~1.5x the CPU time it takes in process
+    (``benchmarks/bench_batch.py``). Done in the worker itself, so it holds for workers started
+    by hand (``dask worker``) too. No-op where glibc is not there.
+    """
+    if _TUNED:
+        return
+    _TUNED.append(True)
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 64 << 20)  # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 256 << 20)  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        pass
+
+
 def _prepare(kind: ItemKind, options: dict, single_thread: bool) -> float:
-    """Run on every worker before the items: imports and the kind's context (models, corpus).
-    ``single_thread``: one core per worker process, so OpenCV gets no thread pool of its own."""
+    """Run on every worker before the items: allocator, imports and the kind's context (models,
+    corpus). ``single_thread``: one core per worker process, so OpenCV gets no thread pool."""
+    _tune_allocator()
     if single_thread:
         import cv2
 
@@ -285,9 +316,8 @@ def _start_cluster(workers, scheduler, retries, stream):
         return client, None
     dashboard = ":0" if _has_bokeh() else None
     # one single-threaded worker process per core: no thread pools inside them (BLAS, OpenMP,
-    # Mesa's llvmpipe rasterizer threads) to oversubscribe the cores. Dask's MALLOC_TRIM_THRESHOLD_
-    # also fixes glibc's mmap threshold at 128 kB: every image-sized temporary is then a fresh
-    # mmap with its page faults (items ran ~1.5x slower than in process); left out.
+    # Mesa's llvmpipe rasterizer threads) to oversubscribe the cores; and no MALLOC_TRIM_THRESHOLD_
+    # (see _tune_allocator).
     environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                if k != "MALLOC_TRIM_THRESHOLD_"}
     environ.update(OMP_NUM_THREADS=1, OPENBLAS_NUM_THREADS=1, MKL_NUM_THREADS=1, LP_NUM_THREADS=1)
@@ -313,7 +343,8 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
         where = f"scheduler {scheduler}" if scheduler else f"LocalCluster of {workers} worker processes"
         _say(stream, f"{where}, {nthreads} threads, up in {time.perf_counter() - t0:.1f} s; loading the "
                      f"{driver.kind.name} context on every worker")
-        client.run(_prepare, driver.kind, driver.options, cluster is not None)  # workers joining later load on first use
+        # workers joining later load on first use
+        client.run(_prepare, driver.kind, driver.options, cluster is not None)
         timing["startup"] = time.perf_counter() - t0
         _say(stream, f"workers ready in {timing['startup']:.1f} s")
         if scheduler:
@@ -334,7 +365,7 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
                 return False
             serial[0] += 1
             fut = client.submit(run_chunk, driver.kind, entries, driver.options, str(driver.outdir), driver.run_id,
-                                key=f"facegeo-{driver.kind.name}-{driver.run_id}-{serial[0]}", pure=False)
+                                True, key=f"facegeo-{driver.kind.name}-{driver.run_id}-{serial[0]}", pure=False)
             owner[fut.key] = entries
             ac.add(fut)
             return True
