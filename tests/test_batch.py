@@ -221,13 +221,16 @@ def test_fit_resume_recomputes_nothing_and_partial_outputs_do_not_count(fit_mani
 
 
 # -- interruption and a dead worker ---------------------------------------------------------------
+SLEEP = 0.6  # s per item of the SIGINT test
+
+
 def test_sigint_then_resume_every_item_once(tmp_path):
     pytest.importorskip("distributed")
     values = tmp_path / "values"
     _values(values, 12, bad=(5,))
     out, log = tmp_path / "out", tmp_path / "runs.log"
     code = (f"import sys; sys.path[:0] = [{str(TESTS)!r}, {str(ROOT)!r}]; import test_batch; "
-            f"test_batch.batch_main({str(values)!r}, {str(out)!r}, {str(log)!r}, 2, 0.4)")
+            f"test_batch.batch_main({str(values)!r}, {str(out)!r}, {str(log)!r}, 2, {SLEEP})")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             env={**os.environ, "PYTHONPATH": f"{TESTS}{os.pathsep}{ROOT}"})
     deadline = time.monotonic() + 60
@@ -248,7 +251,7 @@ def test_sigint_then_resume_every_item_once(tmp_path):
 
     kind = _slow_kind()
     res = run_batch(kind, read_manifest(values, kind), out, workers=0, progress=False,
-                    options={"log": str(log), "sleep": 0.4})
+                    options={"log": str(log), "sleep": SLEEP})  # the same options: the same keys
     rerun = _log(log)
     assert not finished & set(rerun)  # the resume recomputes nothing that finished
     assert len(rerun) == len(set(rerun)) == 12 - len(finished)

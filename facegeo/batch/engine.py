@@ -356,7 +356,7 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
         # results travel with the completion notices (no round trip per item); errors come back
         # as (type, exception, traceback) with the future's status "error"
         ac = as_completed(with_results=True, raise_errors=False)
-        owner = {}
+        owner, live = {}, {}
         serial = [0]
 
         def submit():
@@ -367,6 +367,7 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
             fut = client.submit(run_chunk, driver.kind, entries, driver.options, str(driver.outdir), driver.run_id,
                                 True, key=f"facegeo-{driver.kind.name}-{driver.run_id}-{serial[0]}", pure=False)
             owner[fut.key] = entries
+            live[fut.key] = fut
             ac.add(fut)
             return True
 
@@ -377,6 +378,7 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
         while owner:
             for fut, result in ac.next_batch(block=True):
                 entries = owner.pop(fut.key)
+                live.pop(fut.key, None)
                 if fut.status == "finished":
                     driver.finished(entries, result)
                 else:  # the task was lost (KilledWorker after Dask's own retries) or cancelled
@@ -387,6 +389,10 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
             while len(owner) < window and submit():
                 pass
         return nthreads
+    except BaseException:  # Ctrl-C: the queued tasks do not start; the running ones end with the workers
+        if live:
+            client.cancel(list(live.values()))
+        raise
     finally:
         client.close()
         if cluster is not None:
