@@ -22,7 +22,7 @@ import numpy as np
 from .errors import MeshFileError, TopologyError, UnknownNameError
 from .landmarks import LandmarkDefinition
 
-__all__ = ["Corpus", "generate_cached_corpus", "MODEL_COMPONENTS"]
+__all__ = ["Corpus", "corpus_models", "generate_cached_corpus", "MODEL_COMPONENTS"]
 
 # Components per expression model of :meth:`Corpus.expression_models`: the 64 identities reduced
 # to 32 principal subjects. `python benchmarks/eval_fit.py --components K` measures the choice
@@ -263,3 +263,60 @@ def _read_metadata(meta_path: Path):
             raise
         raise MeshFileError(f"malformed {meta_path}: {type(exc).__name__}: {str(exc)[:200]}") from None
     return meta, identities, expressions, region_names, regions, landmarks, n_vertices
+
+
+_MODELS_CACHE_VERSION = 1
+
+
+def corpus_models(path=None, components: int | None = MODEL_COMPONENTS, *, cache: bool = True):
+    """``(models, faces, definition)`` of the corpus: :meth:`Corpus.expression_models` with its
+    topology, read from a disk cache when one was written for the same corpus files.
+
+    Building the models reads every mesh (and imports trimesh) and takes a second or more; the
+    cache (``facegeo.paths.cache_dir()/models/``, a :func:`facegeo.models.save_model` file with
+    faces and landmarks) makes a command's start-up short. It is keyed by the corpus folder, the
+    names, sizes and modification times of its files, ``components`` and the cache version, so a
+    rewritten corpus never reads stale models. The arrays equal the built ones bit for bit.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        The corpus folder (default :func:`facegeo.paths.corpus_dir`).
+    components : int or None
+        As in :meth:`Corpus.expression_models`.
+    cache : bool
+        False: build, and neither read nor write the cache.
+
+    Returns
+    -------
+    models : dict str -> PCAModel
+    faces : (m, 3) int64
+    definition : LandmarkDefinition
+    """
+    import hashlib
+
+    from .models import load_model, save_model
+    from .paths import cache_dir, corpus_cache_dir, corpus_dir
+
+    root = Path(path) if path is not None else corpus_dir()
+    if path is None and not (root / "metadata.json").is_file() and root == corpus_cache_dir():
+        generate_cached_corpus(root)
+    target = None
+    if cache and (root / "metadata.json").is_file():
+        key = repr((_MODELS_CACHE_VERSION, components, _cache_key(root))).encode()
+        target = cache_dir() / "models" / f"corpus-{hashlib.sha256(key).hexdigest()[:20]}.npz"
+        if target.is_file():
+            try:
+                models, faces, definition = load_model(target, with_topology=True)
+                if isinstance(models, dict) and faces is not None and definition is not None:
+                    return models, faces, definition
+            except (OSError, ValueError):   # a damaged cache file: rebuild it below
+                pass
+    corpus = Corpus.load(root)
+    models = corpus.expression_models(components)
+    if target is not None:
+        try:
+            save_model(target, models, faces=corpus.faces, landmarks=corpus.landmarks)
+        except OSError as exc:   # a read-only cache is no reason to fail
+            warnings.warn(f"cannot cache the corpus models in {target}: {exc}", RuntimeWarning, stacklevel=2)
+    return models, corpus.faces, corpus.landmarks

@@ -278,3 +278,39 @@ def test_mesh_file_with_corpus_topology_gets_the_landmarks_without_loading_the_c
     src = load_mesh_spec(str(mine))
     assert src.landmarks is not None and src.landmarks.to_json() == corpus.landmarks.to_json()
     assert load_mesh_spec(str(foreign)).landmarks is None
+
+
+def test_corpus_models_cache_equals_built_and_follows_the_files(tmp_path, monkeypatch):
+    """corpus_models: the cached models equal the built ones bit for bit; a changed corpus misses."""
+    import dataclasses
+    import os
+    import shutil
+
+    from facegeo.corpus import corpus_models
+
+    monkeypatch.setenv("FACEGEO_CACHE", str(tmp_path / "cache"))
+    root = tmp_path / "corpus"
+    root.mkdir()
+    src = Corpus.load()
+    for ident in src.identities[:3]:
+        for expr in src.expressions:
+            shutil.copy(src.path / f"{ident}_{expr}.ply", root)
+    meta = dict(src.metadata, identities=list(src.identities[:3]))
+    (root / "metadata.json").write_text(json.dumps(meta))
+    built = Corpus.load(root).expression_models(None)
+    first = corpus_models(root, None)
+    cached = list((tmp_path / "cache" / "models").glob("*.npz"))
+    assert len(cached) == 1
+    second = corpus_models(root, None)
+    for models in (first[0], second[0]):
+        assert list(models) == list(built)
+        for name, m in built.items():
+            for f in dataclasses.fields(m):
+                a, b = getattr(m, f.name), getattr(models[name], f.name)
+                assert (np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b), (name, f.name)
+    assert np.array_equal(second[1], src.faces) and second[2].to_json() == src.landmarks.to_json()
+    # a rewritten mesh (new modification time) gets a new cache entry, never the stale one
+    p = root / f"{src.identities[0]}_neutral.ply"
+    os.utime(p, ns=(p.stat().st_atime_ns, p.stat().st_mtime_ns + 10 ** 9))
+    corpus_models(root, None)
+    assert len(list((tmp_path / "cache" / "models").glob("*.npz"))) == 2

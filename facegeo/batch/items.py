@@ -155,12 +155,11 @@ class CorpusContext:
 
 
 def corpus_context(options: dict) -> CorpusContext:
-    """Load the synthetic corpus (``options["corpus"]``: a folder, default the packaged one) and
-    its per-expression models."""
-    from ..corpus import Corpus
+    """The synthetic corpus's per-expression models and topology (``options["corpus"]``: a folder,
+    default the packaged one), through the disk cache of :func:`facegeo.corpus.corpus_models`."""
+    from ..corpus import corpus_models
 
-    c = Corpus.load(options.get("corpus"))
-    return CorpusContext(c.expression_models(), c.faces, c.landmarks)
+    return CorpusContext(*corpus_models(options.get("corpus")))
 
 
 # -- helpers shared by the kinds ----------------------------------------------------------------

@@ -38,12 +38,9 @@ def resolve_model(spec: str):
     from ..models import load_model
 
     if spec == "corpus":
-        try:
-            from ..corpus import Corpus
-        except ImportError as exc:
-            raise InputError(f"the corpus loader is not available ({exc})") from None
-        corpus = Corpus.load()
-        return corpus.expression_models(), corpus.faces, corpus.landmarks
+        from ..corpus import corpus_models
+
+        return corpus_models()
     if spec == "sfm":
         from ..models.sfm import load_sfm
 
