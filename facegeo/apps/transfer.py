@@ -139,8 +139,10 @@ def _expression_stage(job: _Job):
 
 
 def _alignment_stage(job: _Job):
-    """The reference in the target's pose (through the fitted shapes) and where it is defined."""
+    """The reference in the target's pose (through the fitted shapes), where it is defined, and
+    where it shows face (:func:`facegeo.imageops.crop.face_support` carried along)."""
     from ..flow.expression import alignment_map, masked_flow
+    from ..imageops.crop import face_support
     from ..imageops.warp import warp
     from ..viz import flow_to_color
 
@@ -149,16 +151,26 @@ def _alignment_stage(job: _Job):
     amap, avalid = alignment_map(r.camera.project(r.vertices), t.camera.project(r.vertices), job.faces, job.canvas,
                                  backend=job.options["backend"])
     warped = warp(_pad_to(job.reference, *job.canvas), amap, border="constant")[:h, :w]
+    face = face_support(job.reference, job.landmarks_reference).astype(np.uint8)
+    face = np.pad(face, [(0, job.canvas[0] - face.shape[0]), (0, job.canvas[1] - face.shape[1])])
+    face = warp(face, amap, interpolation="nearest", border="constant")[:h, :w] > 0
     if job.options["intermediates"]:
         job.intermediates["alignment_flow"] = flow_to_color(masked_flow(amap, avalid)[:h, :w], mask=avalid[:h, :w])
     job.lap("alignment_flow")
-    return warped, avalid[:h, :w]
+    return warped, avalid[:h, :w], face
 
 
-def _composite(job: _Job, base, landmarks, warped_ref, ref_valid) -> TransferResult:
-    """Crop region around the selection, detail enhancement, Poisson blending into ``base``."""
+def _composite(job: _Job, base, landmarks, warped_ref, ref_valid, ref_face) -> TransferResult:
+    """Crop region around the selection, detail enhancement, Poisson blending into ``base``.
+
+    The crop stays where both photos show face (``ref_face``, and the face support of ``base``);
+    pixels of the aligned reference that are invalid inside (or beside) the crop are inpainted
+    before blending, so no undefined (black) pixel reaches the result.
+    """
+    import cv2
+
     from ..imageops.blend import poisson_blend
-    from ..imageops.crop import crop_constraints, crop_window, graph_cut_crop
+    from ..imageops.crop import crop_constraints, crop_window, face_support, fill_invalid, graph_cut_crop
     from ..imageops.detail import enhance_details
     from ..landmarks.parts import selection_mask
     from ..viz import draw_outline
@@ -166,14 +178,19 @@ def _composite(job: _Job, base, landmarks, warped_ref, ref_valid) -> TransferRes
     o = job.options
     job.intermediates["warped_reference"] = warped_ref
     seeds = selection_mask(o["part"], landmarks, base.shape[:2])
-    seeds, allowed = crop_constraints(seeds, ref_valid, landmarks, add=o["add"])
+    face = ref_face & face_support(base, landmarks)
+    job.intermediates["crop_support"] = np.where(face[..., None], base, base // 3)
+    seeds, allowed = crop_constraints(seeds, ref_valid, landmarks, add=o["add"], face=face)
     win = crop_window(allowed)   # everything after this only touches a window around the allowed region
     cut = lambda m: None if m is None else np.asarray(m, bool)[win]
     crop = np.zeros(base.shape[:2], bool)
     crop[win] = graph_cut_crop(base[win], warped_ref[win], seeds[win], allowed=allowed[win], add=cut(o["add"]),
                                remove=cut(o["remove"]))
     job.lap("crop")
-    sharp = warped_ref[win]
+    # invalid reference pixels: inpainted inside the crop and its 2-px ring (the blend's guidance
+    # reads the neighbours), the warped target elsewhere
+    near_crop = cv2.dilate(crop[win].astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    sharp = fill_invalid(np.where(ref_valid[win][..., None], warped_ref[win], base[win]), ref_valid[win], near_crop)
     if o["detail_gain"] != 1:
         sharp = enhance_details(sharp, gain=o["detail_gain"], mask=crop[win])
     job.lap("detail")
@@ -203,12 +220,20 @@ def _mode_2d(job: _Job) -> TransferResult:
     from ..imageops.align2d import align_2d
     from ..landmarks.parts import hull_mask
 
+    import cv2
+
+    from ..imageops.crop import face_support
+
     job.fit = None
     tgt, lt = job.target, job.landmarks_target
     face = hull_mask(lt, tgt.shape[:2])   # ECC over the target's face, not the background
-    warped_ref, _ = align_2d(job.reference, tgt, job.landmarks_reference, lt, mask=face)
+    warped_ref, affine = align_2d(job.reference, tgt, job.landmarks_reference, lt, mask=face)
+    h, w = tgt.shape[:2]
+    carry = lambda m: cv2.warpAffine(m.astype(np.uint8), affine, (w, h), flags=cv2.INTER_NEAREST) > 0
+    valid = carry(np.ones(job.reference.shape[:2], bool))   # inside the reference photo
+    ref_face = carry(face_support(job.reference, job.landmarks_reference))
     job.lap("alignment_2d")
-    return _composite(job, tgt, lt, warped_ref, np.ones(tgt.shape[:2], bool))
+    return _composite(job, tgt, lt, warped_ref, valid, ref_face)
 
 
 _MODE_STAGES = {"full": _mode_full, "expression": _mode_expression, "component": _mode_component, "2d": _mode_2d}

@@ -45,7 +45,10 @@ def resolve_model(spec: str):
         from ..models.sfm import load_sfm
 
         sfm = load_sfm(n_identities=64)      # 64 samples span the 63-component shape space
-        return sfm.expression_models, sfm.faces, sfm.landmarks
+        from ..models.mouth import close_mouth   # SFM has no mouth interior: triangulate the inner-lip hole
+
+        faces = close_mouth(sfm.faces, sfm.landmarks, sfm.expression_models["neutral"].mean.reshape(-1, 3))
+        return sfm.expression_models, faces, sfm.landmarks
     path = Path(spec)
     if path.suffix != ".npz":
         raise InputError(f"--model: expected corpus, sfm or a .npz file, got {spec!r}")

@@ -23,7 +23,32 @@ import numpy as np
 from ..errors import InputError
 from ..validate import check_array
 
-__all__ = ["extend_flow", "extend_map", "harmonic_fill"]
+__all__ = ["extend_flow", "extend_map", "harmonic_fill", "max_jump"]
+
+
+def max_jump(backward_map, mask=None) -> float:
+    """Largest change (px) of the displacement ``map - identity`` between 4-neighbours inside ``mask``.
+
+    A continuous map changes its displacement by a fraction of a pixel from one pixel to the
+    next; a tear shows as a jump of several pixels.
+
+    Parameters
+    ----------
+    backward_map : (H, W, 2) float, absolute source coordinates
+    mask : (H, W) bool, optional (default: everywhere); pairs with both pixels inside count
+    """
+    from .fields import map_to_flow
+
+    m = check_array("backward_map", backward_map, (None, None, 2), np.float32)
+    inside = np.ones(m.shape[:2], bool) if mask is None else check_array("mask", mask, m.shape[:2], np.bool_)
+    flow = map_to_flow(m).astype(np.float64)
+    best = 0.0
+    for axis in (0, 1):
+        d = np.linalg.norm(np.diff(flow, axis=axis), axis=-1)
+        both = inside[1:] & inside[:-1] if axis == 0 else inside[:, 1:] & inside[:, :-1]
+        if both.any():
+            best = max(best, float(d[both].max()))
+    return best
 
 
 def harmonic_fill(values, known, free) -> np.ndarray:

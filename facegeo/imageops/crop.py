@@ -10,7 +10,8 @@ import numpy as np
 from ..errors import InputError
 from ..validate import check_array
 
-__all__ = ["crop_likelihood", "graph_cut_crop", "crop_constraints", "crop_window", "REACH"]
+__all__ = ["crop_likelihood", "graph_cut_crop", "crop_constraints", "crop_window", "face_support", "fill_invalid",
+           "REACH", "SKIN_DISTANCE"]
 
 _HARD = 1e9
 
@@ -144,7 +145,7 @@ def graph_cut_crop(target, reference, seeds, *, alpha: float = 0.5, sigma_d: flo
     return np.isin(labels, keep[keep > 0])
 
 
-def crop_constraints(seeds, reference_valid, landmarks, *, reach: float = REACH, add=None):
+def crop_constraints(seeds, reference_valid, landmarks, *, reach: float = REACH, add=None, face=None):
     """Where the crop region may go: near the selection and on the valid part of the aligned reference.
 
     Parameters
@@ -162,6 +163,10 @@ def crop_constraints(seeds, reference_valid, landmarks, *, reach: float = REACH,
         The region ends at most ``reach`` x the inter-ocular distance from the selection.
     add : (H, W) bool, optional
         User strokes forced in: they may reach beyond that limit (still on the valid reference).
+    face : (H, W) bool, optional
+        Where both photos show face (:func:`face_support` of the target, and of the reference
+        carried into the target's frame): applied after the closing, with the same 2 px margin, so
+        the region never takes background that the fitted silhouette wrongly counts as face.
 
     Returns
     -------
@@ -177,6 +182,8 @@ def crop_constraints(seeds, reference_valid, landmarks, *, reach: float = REACH,
     near = cv2.distanceTransform((~seeds).astype(np.uint8), cv2.DIST_L2, 3) <= reach_px
     k = max(3, int(round(0.08 * iod)) | 1)
     valid = cv2.morphologyEx(np.asarray(reference_valid).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((k, k), np.uint8))
+    if face is not None:
+        valid = valid & np.asarray(face, np.uint8)
     allowed = near & (cv2.erode(valid, np.ones((5, 5), np.uint8)) > 0)
     if add is not None:
         allowed |= np.asarray(add, bool) & (valid > 0)
@@ -184,6 +191,88 @@ def crop_constraints(seeds, reference_valid, landmarks, *, reach: float = REACH,
     if not seeds.any():
         raise InputError("the selected part is not visible in the aligned reference")
     return seeds, allowed
+
+
+SKIN_DISTANCE = 4.0
+"""Colour distance (robust standard deviations, YCrCb) within which a pixel counts as skin (:func:`face_support`)."""
+
+
+def face_support(image, landmarks, *, reach: float = 0.3, distance: float = SKIN_DISTANCE) -> np.ndarray:
+    """``(H, W)`` bool: where ``image`` shows the face, judged from the image itself.
+
+    The core of the face counts whatever its colour (lips, teeth, eyes, brows, shadows): the
+    convex hull of landmarks 17-67 and the eye and mouth outlines grown by a tenth of the
+    inter-ocular distance. Elsewhere, up to ``reach`` inter-ocular distances beyond the hull of
+    all 68 landmarks, only pixels whose colour fits a skin model of this photo count: the median
+    and a robust covariance (median absolute deviations, correlation of the central samples) of
+    the YCrCb colour over the inner face (the core minus the features), pixels within
+    ``distance`` robust standard deviations (Mahalanobis). The jaw contour of a turned head can
+    lie beyond the real cheek, so the band between the core and the contour must pass the colour
+    test too. Only skin connected to the core is kept (a skin-coloured patch of background is not).
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 RGB
+    landmarks : (68, 2) float, px, on ``image``
+    reach : float, inter-ocular distances
+    distance : float, robust standard deviations
+    """
+    import cv2
+
+    from ..landmarks.parts import hull_mask
+
+    img = check_array("image", image, (None, None, 3), np.uint8)
+    lm = check_array("landmarks", landmarks, (68, 2))
+    h, w = img.shape[:2]
+    iod = max(float(np.linalg.norm(lm[36] - lm[45])), 1.0)
+    hull = hull_mask(lm, (h, w)) > 0
+    features = np.zeros((h, w), bool)
+    for pts in (lm[36:42], lm[42:48], lm[48:60]):
+        features |= cv2.dilate(hull_mask(pts, (h, w)), _disk(0.1 * iod)) > 0
+    core = (hull_mask(lm[17:], (h, w)) > 0) | features
+    inner = (cv2.erode(core.astype(np.uint8), _disk(0.1 * iod)) > 0) & ~features
+    ycc = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb).astype(np.float64)
+    samples = ycc[inner] if inner.sum() >= 20 else ycc[core]
+    if samples.shape[0] < 3:
+        return core
+    med = np.median(samples, axis=0)
+    dev = samples - med
+    # robust covariance: the correlation of the central samples, scaled by 1.4826 MAD per channel
+    scale = np.maximum(1.4826 * np.median(np.abs(dev), axis=0), 2.0)
+    z = dev / scale
+    central = (np.abs(z) < 2.5).all(1)
+    corr = np.corrcoef(z[central].T) if central.sum() > 10 else np.eye(3)
+    corr = np.nan_to_num(corr) + 1e-3 * np.eye(3)
+    zi = (ycc - med) / scale
+    d2 = np.einsum("...i,ij,...j->...", zi, np.linalg.inv(corr), zi)
+    near = cv2.dilate(hull.astype(np.uint8), _disk(reach * iod)) > 0
+    skin = (d2 <= distance ** 2) & near
+    skin = cv2.morphologyEx(skin.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+    support = (skin | core).astype(np.uint8)
+    n, labels = cv2.connectedComponents(support, connectivity=4)
+    keep = np.unique(labels[core])
+    return np.isin(labels, keep[keep > 0])
+
+
+def _disk(radius: float) -> np.ndarray:
+    r = max(1, int(round(radius)))
+    import cv2
+
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def fill_invalid(image, valid, where) -> np.ndarray:
+    """``image (H, W, 3)`` uint8 with its invalid pixels inside ``where`` inpainted (OpenCV Telea, 3 px).
+
+    ``valid``, ``where`` : (H, W) bool. Pixels that are invalid and outside ``where`` are left as they are.
+    """
+    import cv2
+
+    img = check_array("image", image, (None, None, 3), np.uint8)
+    holes = ~np.asarray(valid, bool) & np.asarray(where, bool)
+    if not holes.any():
+        return img
+    return cv2.inpaint(np.ascontiguousarray(img), holes.astype(np.uint8), 3, cv2.INPAINT_TELEA)
 
 
 def crop_window(allowed, pad: int = 16) -> tuple[slice, slice]:
