@@ -153,7 +153,9 @@ def _alignment_stage(job: _Job):
     warped = warp(_pad_to(job.reference, *job.canvas), amap, border="constant")[:h, :w]
     face = face_support(job.reference, job.landmarks_reference).astype(np.uint8)
     face = np.pad(face, [(0, job.canvas[0] - face.shape[0]), (0, job.canvas[1] - face.shape[1])])
-    face = warp(face, amap, interpolation="nearest", border="constant")[:h, :w] > 0
+    # where the map is undefined (occlusion slivers) the crop constraints decide from the valid mask
+    face = (warp(face, amap, interpolation="nearest", border="constant") > 0) | ~avalid
+    face = face[:h, :w]
     if job.options["intermediates"]:
         job.intermediates["alignment_flow"] = flow_to_color(masked_flow(amap, avalid)[:h, :w], mask=avalid[:h, :w])
     job.lap("alignment_flow")

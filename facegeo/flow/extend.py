@@ -7,6 +7,14 @@ the known region (e.g. pixels occluded in the other view) are filled the same wa
 decays smoothly to zero, so the full-image warp neither tears nor folds at the face outline as
 long as the flow's change over the margin is gentle.
 
+Tears: where the deformed mesh overlaps itself in the image (an amplified expression folding
+the lips over the cheek, lids over the eye), the depth test hands a pixel to the front surface
+and its neighbour to the hidden one, and the known map jumps by several pixels (seen on real
+frames as a straight, stair-stepped edge from the mouth corner towards the chin). Before the
+fold fallback, bands around every jump above :data:`TEAR` px are solved again as a membrane
+from the values around them, the band doubling until no jump is left (:func:`max_jump` measures
+it), so the map stays continuous.
+
 Fallback where the extended map folds (occlusion boundaries at large yaw, a mouth opening onto
 a lip line, corners of the outline where harmonic gradients concentrate): the folds are found
 with :func:`facegeo.flow.fields.jacobian_determinant` (scheme "min"), and round by round a
@@ -23,7 +31,14 @@ import numpy as np
 from ..errors import InputError
 from ..validate import check_array
 
-__all__ = ["extend_flow", "extend_map", "harmonic_fill", "max_jump"]
+__all__ = ["extend_flow", "extend_map", "harmonic_fill", "max_jump", "TEAR"]
+
+TEAR = 1.5
+"""Largest displacement jump (px) between neighbouring pixels that :func:`extend_flow` keeps.
+
+A smooth expression map stretches or shrinks the image by well under one pixel per pixel; a
+jump above this is a tear (two surfaces of the deformed mesh overlap in the image), and the
+stretch a tear repair leaves behind is about the jump over the band's width."""
 
 
 def max_jump(backward_map, mask=None) -> float:
@@ -130,6 +145,39 @@ def _blur(field, sigma: float) -> np.ndarray:
     return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR).reshape(field.shape)
 
 
+def _jump_pixels(flow, tear: float) -> np.ndarray:
+    """``(H, W)`` bool: both pixels of every 4-neighbour pair whose displacements differ by more than ``tear`` px."""
+    bad = np.zeros(flow.shape[:2], bool)
+    dy = np.linalg.norm(np.diff(flow, axis=0), axis=-1) > tear
+    dx = np.linalg.norm(np.diff(flow, axis=1), axis=-1) > tear
+    bad[1:] |= dy
+    bad[:-1] |= dy
+    bad[:, 1:] |= dx
+    bad[:, :-1] |= dx
+    return bad
+
+
+def _repair_tears(flow, known, tear: float, max_rounds: int = 5) -> np.ndarray:
+    """Make ``flow (H, W, 2)`` continuous: where neighbours jump by more than ``tear`` px (the
+    deformed mesh overlapping itself in the image, so the front surface's map meets the one it
+    hides), a band around the jump is solved again as a membrane (:func:`harmonic_fill`) from the
+    values around it; the band's radius doubles (2, 4, 8, ... px) while jumps remain. ``known``
+    (H, W) bool loses the band's pixels (in place). Returns the (H, W, 2) flow."""
+    import cv2
+
+    out = np.asarray(flow, np.float64)
+    radius = 2
+    for _round in range(max_rounds):
+        bad = _jump_pixels(out, tear)
+        if not bad.any():
+            break
+        band = cv2.dilate(bad.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)) > 0
+        out = harmonic_fill(out, ~band, band)
+        known &= ~band
+        radius *= 2
+    return out
+
+
 def _repair_folds(flow, known, max_rounds: int) -> np.ndarray:
     """The fallback of the module docstring: round by round, blend a Gaussian-smoothed ``flow`` in
     around its remaining folds (sigma 1, 2, 4, ... px); ``known`` (H, W) bool loses the blended pixels
@@ -156,7 +204,7 @@ def _repair_folds(flow, known, max_rounds: int) -> np.ndarray:
 
 
 def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repair_folds: bool = True,
-                max_rounds: int = 8, coarse: int = 128) -> tuple[np.ndarray, np.ndarray]:
+                max_rounds: int = 8, coarse: int = 128, tear: float | None = TEAR) -> tuple[np.ndarray, np.ndarray]:
     """Extend ``flow`` from ``mask`` to the whole image, decaying to zero over ``margin`` px.
 
     Parameters
@@ -178,6 +226,9 @@ def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repai
     coarse : int
         Size (px) of the coarse grid of the two-level solve; images up to about twice this size
         are solved directly at full resolution.
+    tear : float or None, px
+        Largest displacement jump allowed between neighbouring pixels: bands around larger jumps
+        are re-solved as a membrane before the fold repair (see :data:`TEAR`); None: off.
 
     Returns
     -------
@@ -204,8 +255,10 @@ def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repai
         raise InputError(f"margin: expected a positive distance in pixels, got {margin}")
     max_rounds = max(0, int(max_rounds)) if repair_folds else 0
 
-    out = _extend(values, known, float(margin), coarse).astype(np.float32)
-    out = _repair_folds(out, known, max_rounds)
+    out = _extend(values, known, float(margin), coarse)
+    if tear is not None:
+        out = _repair_tears(out, known, float(tear))
+    out = _repair_folds(out.astype(np.float32), known, max_rounds)
     return out.astype(np.float32), known
 
 
