@@ -201,14 +201,14 @@ def face_support(image, landmarks, *, reach: float = 0.3, distance: float = SKIN
     """``(H, W)`` bool: where ``image`` shows the face, judged from the image itself.
 
     The core of the face counts whatever its colour (lips, teeth, eyes, brows, shadows): the
-    convex hull of landmarks 17-67 and the eye and mouth outlines grown by a tenth of the
-    inter-ocular distance. Elsewhere, up to ``reach`` inter-ocular distances beyond the hull of
+    convex hull of landmarks 17-67 and the eye and mouth outlines grown by 2 px. Elsewhere, up to ``reach`` inter-ocular distances beyond the hull of
     all 68 landmarks, only pixels whose colour fits a skin model of this photo count: the median
     and a robust covariance (median absolute deviations, correlation of the central samples) of
     the YCrCb colour over the inner face (the core minus the features), pixels within
     ``distance`` robust standard deviations (Mahalanobis). The jaw contour of a turned head can
     lie beyond the real cheek, so the band between the core and the contour must pass the colour
-    test too. Only skin connected to the core is kept (a skin-coloured patch of background is not).
+    test too. Only skin connected to the core is kept (a skin-coloured patch of background is not),
+    and holes in it (moles, specks) are filled.
 
     Parameters
     ----------
@@ -228,9 +228,10 @@ def face_support(image, landmarks, *, reach: float = 0.3, distance: float = SKIN
     hull = hull_mask(lm, (h, w)) > 0
     features = np.zeros((h, w), bool)
     for pts in (lm[36:42], lm[42:48], lm[48:60]):
-        features |= cv2.dilate(hull_mask(pts, (h, w)), _disk(0.1 * iod)) > 0
+        features |= cv2.dilate(hull_mask(pts, (h, w)), _disk(2)) > 0
     core = (hull_mask(lm[17:], (h, w)) > 0) | features
-    inner = (cv2.erode(core.astype(np.uint8), _disk(0.1 * iod)) > 0) & ~features
+    inner = (cv2.erode(core.astype(np.uint8), _disk(0.1 * iod)) > 0)
+    inner &= ~(cv2.dilate(features.astype(np.uint8), _disk(0.1 * iod)) > 0)
     ycc = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb).astype(np.float64)
     samples = ycc[inner] if inner.sum() >= 20 else ycc[core]
     if samples.shape[0] < 3:
@@ -251,7 +252,11 @@ def face_support(image, landmarks, *, reach: float = 0.3, distance: float = SKIN
     support = (skin | core).astype(np.uint8)
     n, labels = cv2.connectedComponents(support, connectivity=4)
     keep = np.unique(labels[core])
-    return np.isin(labels, keep[keep > 0])
+    support = np.isin(labels, keep[keep > 0])
+    # holes (moles, specks, shadowed pores the colour test refused) belong to the face
+    n, labels = cv2.connectedComponents((~support).astype(np.uint8), connectivity=8)
+    edge = np.unique(np.r_[labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    return support | ~np.isin(labels, edge)
 
 
 def _disk(radius: float) -> np.ndarray:
