@@ -7,6 +7,9 @@ dlib detector): franck 2388 <- 4116 (same pose, neutral -> laugh), franck 1764 <
 with ``--model sfm`` (the mouth-interior triangulation of :mod:`facegeo.models.mouth`); the
 turned pair also in mode 2d.
 
+One JPEG per pair in ``--out``: per model (and mode) a row at 100 % (the head: target,
+reference, warped target, crop outline, result) and a row zoomed 2x on the part.
+
 Per transfer it prints: crop pixels, crop pixels taken from background (franck: blue-screen
 pixels of the aligned reference, B - max(R, G) > 25; cap12: crop pixels outside the target's
 landmark hull grown by 0.3 inter-ocular distances), pure black result pixels (all channels
@@ -96,30 +99,54 @@ def zoom_box(landmarks, part, shape, iod_factor=0.9):
     return slice(max(0, int(y0)), min(h, int(y1) + 1)), slice(max(0, int(x0)), min(w, int(x1) + 1))
 
 
+def save_jpeg(path: Path, image, quality: int = 90) -> None:
+    """Write an RGB uint8 image as JPEG, atomically (the panels stay small enough to commit)."""
+    import cv2
+
+    from facegeo.fileio import atomic_open
+
+    ok, data = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    with atomic_open(path) as fh:
+        fh.write(data.tobytes())
+
+
+def stack(rows) -> np.ndarray:
+    """Panels ``(h_i, w_i, 3)`` one above the other on white."""
+    w = max(r.shape[1] for r in rows)
+    return np.vstack([np.pad(r, [(0, 0), (0, w - r.shape[1]), (0, 0)], constant_values=255) for r in rows])
+
+
 def main(argv=None) -> int:
     import cv2
 
     from facegeo.apps.transfer import transfer
     from facegeo.cli._common import resolve_model
     from facegeo.landmarks import detect_landmarks
-    from facegeo.viz import panel, save_png
+    from facegeo.viz import panel
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="docs/transfer_real", help="folder for the panels")
+    ap.add_argument("--out", default="docs/transfer_real", help="folder for the panels (one PNG per pair)")
     ap.add_argument("--models", nargs="+", default=["corpus", "sfm"])
     ap.add_argument("--pairs", nargs="+", help="names of the pairs to run (default all)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     worst = dict(background=0, black=0, jump=0.0)
-    for model_name in args.models:
-        models, faces, definition = resolve_model(model_name)
-        for name, video, nt, nr, part, modes in PAIRS:
-            if args.pairs and name not in args.pairs:
-                continue
-            fr = frames(video, [nt, nr])
-            tgt, ref = fr[nt], fr[nr]
-            lt, lr = detect_landmarks(tgt), detect_landmarks(ref)
+    resolved = {m: resolve_model(m) for m in args.models}
+    for name, video, nt, nr, part, modes in PAIRS:
+        if args.pairs and name not in args.pairs:
+            continue
+        fr = frames(video, [nt, nr])
+        tgt, ref = fr[nt], fr[nr]
+        lt, lr = detect_landmarks(tgt), detect_landmarks(ref)
+        iod = float(np.linalg.norm(lt[36] - lt[45]))
+        both = np.r_[lt, lr]
+        y0, x0 = (both.min(0) - 0.6 * iod)[::-1]
+        y1, x1 = (both.max(0) + 0.4 * iod)[::-1]
+        head = (slice(max(0, int(y0 - 0.4 * iod)), min(tgt.shape[0], int(y1) + 1)),
+                slice(max(0, int(x0)), min(tgt.shape[1], int(x1) + 1)))
+        rows = []
+        for model_name, (models, faces, definition) in resolved.items():
             for mode in modes:
                 res = transfer(tgt, ref, lt, lr, models, faces, definition, part=part, mode=mode)
                 bg = background_in_crop(video, res, lt)
@@ -133,15 +160,16 @@ def main(argv=None) -> int:
                 print(f"{model_name:6s} {name:17s} {mode:4s} {fit:22s} crop {int(res.crop.sum()):5d} px, "
                       f"background {bg:3d} px, black {black:3d} px, max jump in face {jump:6.2f} px", flush=True)
                 zy, zx = zoom_box(lt, part, tgt.shape[:2])
-                z = lambda im: cv2.resize(np.ascontiguousarray(im[zy, zx]), None, fx=3, fy=3,
+                z = lambda im: cv2.resize(np.ascontiguousarray(im[zy, zx]), None, fx=2, fy=2,
                                           interpolation=cv2.INTER_NEAREST)
-                ims = [tgt, ref, res.warped_target, res.intermediates["crop"], res.result]
-                labels = [f"target {nt}", f"reference {nr}", "warped target", "crop", "result"]
-                tag = f"{name}_{model_name}" + ("" if mode == "full" else f"_{mode}")
-                save_png(out / f"{tag}.png", panel(ims, labels))
-                save_png(out / f"{tag}_zoom.png", panel([z(tgt), z(res.warped_target), z(res.intermediates["crop"]),
-                                                         z(res.result)],
-                                                        ["target x3", "warped target x3", "crop x3", "result x3"]))
+                h100 = lambda im: np.ascontiguousarray(im[head])
+                tag = f"{model_name}, {mode}"
+                rows.append(panel([h100(im) for im in (tgt, ref, res.warped_target, res.intermediates["crop"],
+                                                       res.result)],
+                                  [f"target {nt}", f"reference {nr}", f"warped target ({tag})", "crop", "result 100%"]))
+                rows.append(panel([z(tgt), z(res.warped_target), z(res.intermediates["crop"]), z(res.result)],
+                                  ["target x2", "warped target x2", "crop x2", f"result x2 ({tag})"]))
+        save_jpeg(out / f"{name}.jpg", stack(rows))
     print(f"worst: background {worst['background']} px, black {worst['black']} px, max jump {worst['jump']:.2f} px")
     return 0
 

@@ -181,7 +181,8 @@ def _composite(job: _Job, base, landmarks, warped_ref, ref_valid, ref_face) -> T
     job.intermediates["warped_reference"] = warped_ref
     seeds = selection_mask(o["part"], landmarks, base.shape[:2])
     face = ref_face & face_support(base, landmarks)
-    job.intermediates["crop_support"] = np.where(face[..., None], base, base // 3)
+    if o["intermediates"]:
+        job.intermediates["crop_support"] = np.where(face[..., None], base, base // 3)   # darkened: not face
     seeds, allowed = crop_constraints(seeds, ref_valid, landmarks, add=o["add"], face=face)
     win = crop_window(allowed)   # everything after this only touches a window around the allowed region
     cut = lambda m: None if m is None else np.asarray(m, bool)[win]

@@ -220,7 +220,8 @@ def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repai
         Pixels eroded from ``mask`` first: the outermost pixels of a silhouette see the surface
         at grazing angles, and their flow is too rough to be a boundary condition.
     repair_folds : bool
-        Apply the fallback of the module docstring when the extended map folds.
+        Apply the repairs of the module docstring (tears, then folds); False: the raw membrane
+        extension, known values untouched.
     max_rounds : int
         Smoothing rounds of the fallback at most (sigma doubles each round).
     coarse : int
@@ -256,7 +257,7 @@ def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repai
     max_rounds = max(0, int(max_rounds)) if repair_folds else 0
 
     out = _extend(values, known, float(margin), coarse)
-    if tear is not None:
+    if tear is not None and repair_folds:
         out = _repair_tears(out, known, float(tear))
     out = _repair_folds(out.astype(np.float32), known, max_rounds)
     return out.astype(np.float32), known

@@ -201,8 +201,9 @@ def face_support(image, landmarks, *, reach: float = 0.3, distance: float = SKIN
     """``(H, W)`` bool: where ``image`` shows the face, judged from the image itself.
 
     The core of the face counts whatever its colour (lips, teeth, eyes, brows, shadows): the
-    convex hull of landmarks 17-67 and the eye and mouth outlines grown by 2 px. Elsewhere, up to ``reach`` inter-ocular distances beyond the hull of
-    all 68 landmarks, only pixels whose colour fits a skin model of this photo count: the median
+    convex hull of landmarks 17-67 and the eye and mouth outlines grown by 2 px. Elsewhere, up
+    to ``reach`` inter-ocular distances beyond the hull of all 68 landmarks, only pixels whose
+    colour fits a skin model of this photo count: the median
     and a robust covariance (median absolute deviations, correlation of the central samples) of
     the YCrCb colour over the inner face (the core minus the features), pixels within
     ``distance`` robust standard deviations (Mahalanobis). The jaw contour of a turned head can
@@ -219,17 +220,18 @@ def face_support(image, landmarks, *, reach: float = 0.3, distance: float = SKIN
     """
     import cv2
 
-    from ..landmarks.parts import hull_mask
-
     img = check_array("image", image, (None, None, 3), np.uint8)
     lm = check_array("landmarks", landmarks, (68, 2))
     h, w = img.shape[:2]
     iod = max(float(np.linalg.norm(lm[36] - lm[45])), 1.0)
-    hull = hull_mask(lm, (h, w)) > 0
+    # convex hulls filled directly (imageops sits beside landmarks, not above: no parts.hull_mask)
+    hull_of = lambda pts: cv2.fillConvexPoly(np.zeros((h, w), np.uint8),
+                                             cv2.convexHull(np.round(pts).astype(np.int32)), 1)
+    hull = hull_of(lm) > 0
     features = np.zeros((h, w), bool)
     for pts in (lm[36:42], lm[42:48], lm[48:60]):
-        features |= cv2.dilate(hull_mask(pts, (h, w)), _disk(2)) > 0
-    core = (hull_mask(lm[17:], (h, w)) > 0) | features
+        features |= cv2.dilate(hull_of(pts), _disk(2)) > 0
+    core = (hull_of(lm[17:]) > 0) | features
     inner = (cv2.erode(core.astype(np.uint8), _disk(0.1 * iod)) > 0)
     inner &= ~(cv2.dilate(features.astype(np.uint8), _disk(0.1 * iod)) > 0)
     ycc = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb).astype(np.float64)
@@ -260,9 +262,10 @@ def face_support(image, landmarks, *, reach: float = 0.3, distance: float = SKIN
 
 
 def _disk(radius: float) -> np.ndarray:
-    r = max(1, int(round(radius)))
+    """Elliptic structuring element of ``radius`` px (at least 1)."""
     import cv2
 
+    r = max(1, int(round(radius)))
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
