@@ -166,7 +166,7 @@ def main(argv=None) -> int:
                 tag = f"{model_name}, {mode}"
                 rows.append(panel([h100(im) for im in (tgt, ref, res.warped_target, res.intermediates["crop"],
                                                        res.result)],
-                                  [f"target {nt}", f"reference {nr}", f"warped target ({tag})", "crop", "result 100%"]))
+                                  [f"target {nt}", f"reference {nr}", "warped target", "crop", f"result ({tag})"]))
                 rows.append(panel([z(tgt), z(res.warped_target), z(res.intermediates["crop"]), z(res.result)],
                                   ["target x2", "warped target x2", "crop x2", f"result x2 ({tag})"]))
         save_jpeg(out / f"{name}.jpg", stack(rows))

@@ -69,8 +69,8 @@ def test_tear_repair_makes_a_stepped_map_continuous():
     flow[:, 40:, 1] = 5.0                                 # the right half samples 5 px lower: a tear
     mask = np.zeros((h, w), bool)
     mask[10:50, 10:70] = True
-    torn, _ = extend_flow(flow, mask, tear=None)
-    fixed, kept = extend_flow(flow, mask)
+    torn, _ = extend_flow(flow, mask)                     # off by default (two poses: occlusion edges)
+    fixed, kept = extend_flow(flow, mask, tear=TEAR)
     assert max_jump(flow_to_map(torn)) > 4.5
     assert max_jump(flow_to_map(fixed)) <= TEAR
     assert is_fold_free(flow_to_map(fixed))
@@ -78,18 +78,44 @@ def test_tear_repair_makes_a_stepped_map_continuous():
 
 
 def test_tear_repair_keeps_a_smooth_map():
-    from facegeo.flow.extend import extend_flow
+    from facegeo.flow.extend import TEAR, extend_flow
 
     h, w = 50, 50
     ys, xs = np.mgrid[0:h, 0:w]
     flow = np.stack([0.3 * xs - 7, 0.2 * ys - 5], -1).astype(float)   # 0.3 px per px: a stretch, no tear
     mask = np.zeros((h, w), bool)
     mask[5:45, 5:45] = True
-    out, kept = extend_flow(flow, mask)
+    out, kept = extend_flow(flow, mask, tear=TEAR)
     inner = np.zeros((h, w), bool)
     inner[8:42, 8:42] = True
     assert kept[inner].all()
     np.testing.assert_allclose(out[inner], flow[inner], atol=1e-5)
+
+
+def test_expression_map_has_no_tear_where_the_mesh_overlaps_itself():
+    from facegeo.flow.expression import expression_map
+    from facegeo.flow.extend import TEAR, max_jump
+
+    # a strip of two triangles per cell; the destination folds the middle column over its neighbour
+    xs, ys = np.meshgrid(np.arange(0, 61, 6.0), np.arange(0, 49, 6.0))
+    src = np.c_[xs.ravel() + 10, ys.ravel() + 10, np.zeros(xs.size)]
+    nx = xs.shape[1]
+    faces = []
+    for r in range(xs.shape[0] - 1):
+        for c in range(nx - 1):
+            a = r * nx + c
+            faces += [(a, a + 1, a + nx + 1), (a, a + nx + 1, a + nx)]
+    dst = src.copy()
+    col = np.isin(np.arange(xs.size) % nx, [5])
+    dst[col, 0] += 9.0                                      # pushed past its right neighbour: overlap
+    dst[col, 2] -= 1.0                                      # and in front of it
+    faces = np.asarray(faces, np.int64)
+    face = np.zeros((70, 80), bool)
+    face[14:54, 14:66] = True
+    torn = expression_map(src, dst, faces, (70, 80), backend="reference", tear=None)
+    fixed = expression_map(src, dst, faces, (70, 80), backend="reference")
+    assert max_jump(torn, face) > 3
+    assert max_jump(fixed, face) <= TEAR
 
 
 def test_max_jump_counts_neighbours_inside_the_mask_only():

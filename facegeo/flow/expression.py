@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .extend import TEAR
+
 __all__ = ["FLOW_RESOLUTION", "map_method", "expression_map", "alignment_map", "masked_flow", "JointFlows",
            "joint_fit_flows", "MeshPairFlow", "mesh_pair_flow"]
 
@@ -23,7 +25,7 @@ def map_method(backend: str) -> str:
 
 
 def expression_map(src_image_vertices, dst_image_vertices, faces, size, resolution: int | None = FLOW_RESOLUTION,
-                   margin: float | None = None, backend: str = "auto") -> np.ndarray:
+                   margin: float | None = None, backend: str = "auto", tear: float | None = TEAR) -> np.ndarray:
     """Full-image backward map ``(H, W, 2)`` float of the expression flow, extended outside the face.
 
     Parameters
@@ -40,6 +42,10 @@ def expression_map(src_image_vertices, dst_image_vertices, faces, size, resoluti
         Distance over which the flow decays to zero outside the face (:func:`facegeo.flow.extend_map`).
     backend : str
         Raster backend (:func:`facegeo.flow.backward_map`).
+    tear : float or None, px
+        Largest displacement jump kept between neighbouring pixels (:func:`facegeo.flow.extend.extend_flow`):
+        both shapes are seen by one camera, so a jump is the deformed mesh overlapping itself, not
+        an occlusion edge of a pose change; None: the map as rasterized.
     """
     import cv2
 
@@ -52,13 +58,14 @@ def expression_map(src_image_vertices, dst_image_vertices, faces, size, resoluti
     if f == 1.0:
         emap, evalid = backward_map(src_image_vertices, dst_image_vertices, faces, (h, w), backend=backend,
                                     method=map_method(backend))
-        return extend_map(emap, evalid, margin)[0]
+        return extend_map(emap, evalid, margin, tear=tear)[0]
     hs, ws = max(1, int(round(h * f))), max(1, int(round(w * f)))
     # pixel centres: x_small = (x + 0.5) f - 0.5
     shift = lambda v: np.c_[(v[:, :2] + 0.5) * f - 0.5, v[:, 2:] * f]
     emap, evalid = backward_map(shift(src_image_vertices), shift(dst_image_vertices), faces, (hs, ws),
                                 backend=backend, method=map_method(backend))
-    small = map_to_flow(extend_map(emap, evalid, None if margin is None else margin * f)[0])
+    small = map_to_flow(extend_map(emap, evalid, None if margin is None else margin * f,
+                                   tear=None if tear is None else tear * f)[0])
     flow = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR) / f
     return flow_to_map(flow)
 

@@ -10,10 +10,11 @@ long as the flow's change over the margin is gentle.
 Tears: where the deformed mesh overlaps itself in the image (an amplified expression folding
 the lips over the cheek, lids over the eye), the depth test hands a pixel to the front surface
 and its neighbour to the hidden one, and the known map jumps by several pixels (seen on real
-frames as a straight, stair-stepped edge from the mouth corner towards the chin). Before the
-fold fallback, bands around every jump above :data:`TEAR` px are solved again as a membrane
-from the values around them, the band doubling until no jump is left (:func:`max_jump` measures
-it), so the map stays continuous.
+frames as a straight, stair-stepped edge from the mouth corner towards the chin). With ``tear``
+set (:func:`facegeo.flow.expression.expression_map` sets :data:`TEAR`), bands around every jump
+above it are solved again as a membrane from the values around them before the fold fallback,
+the band doubling until no jump is left (:func:`max_jump` measures it), so the map stays
+continuous. Between two poses a jump is usually a true occlusion edge, so it is off by default.
 
 Fallback where the extended map folds (occlusion boundaries at large yaw, a mouth opening onto
 a lip line, corners of the outline where harmonic gradients concentrate): the folds are found
@@ -204,7 +205,7 @@ def _repair_folds(flow, known, max_rounds: int) -> np.ndarray:
 
 
 def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repair_folds: bool = True,
-                max_rounds: int = 8, coarse: int = 128, tear: float | None = TEAR) -> tuple[np.ndarray, np.ndarray]:
+                max_rounds: int = 8, coarse: int = 128, tear: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Extend ``flow`` from ``mask`` to the whole image, decaying to zero over ``margin`` px.
 
     Parameters
@@ -229,7 +230,9 @@ def extend_flow(flow, mask, margin: float | None = None, *, trim: int = 2, repai
         are solved directly at full resolution.
     tear : float or None, px
         Largest displacement jump allowed between neighbouring pixels: bands around larger jumps
-        are re-solved as a membrane before the fold repair (see :data:`TEAR`); None: off.
+        are re-solved as a membrane before the fold repair (e.g. :data:`TEAR`); None (default):
+        off. Only for maps of one camera (an expression change seen in one pose): between two
+        poses a jump is usually a true occlusion edge (the nose over the cheek) and must stay.
 
     Returns
     -------
