@@ -6,8 +6,10 @@ on a saturated blue background that no face pixel resembles, with landmarks from
 plus 1 px Gaussian noise, so the fitted silhouette does not match the rendered one exactly. In
 every compositing mode, no crop pixel may take background: the aligned reference there must not
 be the background colour, and the crop must lie on the target's face. Nor may a result pixel
-inside the target's face be black where the truth (the reference's expression in the target's
-pose) is not (holes of the aligned reference are filled; the pupils are black in the truth).
+inside the target's face be black (all channels <= 8) where the truth (the reference's
+expression in the target's pose) is not dark (largest channel >= 64): holes of the aligned
+reference are filled. (The pupils and the mouth interior are dark in the truth, and Poisson
+blending may shift a dark red mouth interior to black.)
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ def test_crop_takes_no_background(corpus, yaw):
     c, models = corpus
     ident = sample_identity(6100, 0)
     tgt, ref = _render(c, ident, "neutral", 0.0), _render(c, ident, "surprise", yaw)
-    truth_black = (_render(c, ident, "surprise", 0.0).image <= 8).all(-1)
+    truth_dark = _render(c, ident, "surprise", 0.0).image.max(-1) < 64
     rng = np.random.default_rng(14)
     lt = tgt.landmarks + rng.normal(0, 1.0, (68, 2))
     lr = ref.landmarks + rng.normal(0, 1.0, (68, 2))
@@ -70,5 +72,5 @@ def test_crop_takes_no_background(corpus, yaw):
         assert taken == 0, f"mode {mode}: {taken} crop pixels take the reference's background"
         off_face = int((crop & ~tgt.mask).sum())
         assert off_face == 0, f"mode {mode}: {off_face} crop pixels lie on the target's background"
-        black = int(((res.result <= 8).all(-1) & target_face & ~truth_black).sum())
+        black = int(((res.result <= 8).all(-1) & target_face & ~truth_dark).sum())
         assert black == 0, f"mode {mode}: {black} black pixels in the face"
