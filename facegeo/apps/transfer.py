@@ -5,7 +5,8 @@ Pipeline (``mode="full"``)::
     landmarks (target, reference) -> joint fit (one identity; per photo a mixture of expression models)
     -> expression flow warps the target into the reference's expression (whole image, fold-free)
     -> alignment flow warps the reference into the target's pose
-    -> graph-cut crop region around the chosen part (Eqs. 3.16-3.17)
+    -> graph-cut crop region around the chosen part (Eqs. 3.16-3.17), kept where both photos show
+       face (facegeo.imageops.crop.face_support); undefined reference pixels there inpainted
     -> wavelet detail enhancement of the crop -> Poisson blending into the warped target
 
 Other modes: ``"expression"`` (the warped target only: smile enhancement, Fig. 3.11),
@@ -278,7 +279,10 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
         Raster backend of the maps (``auto``, ``egl``, ``osmesa``, ``reference``).
 
     The expression map is computed at :data:`facegeo.flow.expression.FLOW_RESOLUTION` px and
-    upsampled; the crop reaches :data:`facegeo.imageops.crop.REACH` inter-ocular distances.
+    upsampled, without tears (:data:`facegeo.flow.extend.TEAR`); the crop reaches
+    :data:`facegeo.imageops.crop.REACH` inter-ocular distances. A model whose lips bound a hole
+    (SFM) needs its mouth interior for open mouths: pass ``facegeo.models.mouth.close_mouth(faces,
+    ...)`` as ``faces`` (``--model sfm`` does).
 
     Examples
     --------
