@@ -194,3 +194,59 @@ def test_sfm_open_mouth_is_covered_after_close_mouth():
     closed = close_mouth(sfm.faces, sfm.landmarks, mean)
     after = (covered(closed) & mouth).mean() / mouth.mean()
     assert before < 0.5 and after > 0.95, (before, after)
+
+
+# ---- 9. exact visibility --------------------------------------------------------------------
+
+def _brute_visible(v, f, pts, size, margin):
+    from facegeo.render.reference import sample_triangles
+
+    h, w = size
+    out = []
+    for x, y, z in pts:
+        if not (-0.5 < x < w - 0.5 and -0.5 < y < h - 0.5):
+            out.append(False)
+            continue
+        inside, depth = sample_triangles(v, f, np.arange(len(f)), np.full(len(f), x), np.full(len(f), y))
+        out.append(not (inside & (depth < z - margin)).any())
+    return np.array(out)
+
+
+def test_visible_points_equals_a_test_against_every_triangle():
+    from facegeo.flow.maps import visible_points
+
+    rng = np.random.default_rng(9)
+    v = np.c_[rng.uniform(-5, 45, (60, 2)), rng.uniform(0, 20, 60)]
+    f = rng.integers(0, 60, (80, 3))
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    pts = np.c_[rng.uniform(-2, 42, (400, 2)), rng.uniform(0, 20, 400)]
+    got = visible_points(v, f, pts, (40, 40), margin=1e-6)
+    assert np.array_equal(got, _brute_visible(v, f, pts, (40, 40), 1e-6))
+    assert 0.05 < got.mean() < 0.95
+
+
+def test_exact_visibility_agrees_with_every_triangle_where_it_differs_from_the_plane_test():
+    from facegeo.camera import framing_camera
+    from facegeo.corpus import Corpus
+    from facegeo.flow.maps import backward_map, visible_points
+
+    c = Corpus.load()
+    v = c.vertices("id03", "neutral")
+    s = framing_camera(v, 160, yaw=np.radians(-25)).project(v)
+    d = framing_camera(v, 160, yaw=np.radians(5)).project(v)
+    bm, plane = backward_map(s, d, c.faces, 160, backend="reference")
+    _, exact = backward_map(s, d, c.faces, 160, backend="reference", visibility="exact")
+    # where the two tests disagree, the exact one matches a test against every triangle
+    differ = np.argwhere(plane != exact)
+    sample = differ[:: max(1, len(differ) // 40)]
+    from facegeo.render import rasterize
+    from facegeo.flow.maps import _affine_table, _evaluate
+
+    r = rasterize(d, c.faces, (160, 160), backend="reference")
+    t = r.triangle[sample[:, 0], sample[:, 1]]
+    table, _ = _affine_table(d, c.faces, s)
+    pts = _evaluate(table, t, sample[:, 1].astype(np.float32), sample[:, 0].astype(np.float32)).astype(np.float64)
+    brute = _brute_visible(s, c.faces, pts, (160, 160), 1e-2)
+    assert np.array_equal(exact[sample[:, 0], sample[:, 1]], brute)
+    print(f"plane vs exact visibility: {len(differ)} of {int(plane.sum())} valid pixels differ; "
+          f"plane only {int((plane & ~exact).sum())}, exact only {int((exact & ~plane).sum())}")

@@ -23,7 +23,8 @@ from ..errors import BackendError, InputError, ShapeError, UnknownNameError
 from ..validate import check_faces, check_size, check_vertices
 from .fields import OUTSIDE
 
-__all__ = ["backward_map", "forward_flow", "expression_flow", "alignment_flow", "common_cameras", "OUTSIDE"]
+__all__ = ["backward_map", "forward_flow", "expression_flow", "alignment_flow", "common_cameras", "visible_points",
+           "OUTSIDE"]
 
 
 
@@ -129,9 +130,80 @@ def _visible_in(raster, depth_table, points, tol):
     return vis
 
 
+_CELL = 8          # px, bins of triangle bounding boxes for visible_points
+_PAIRS = 1 << 21   # candidate (point, triangle) pairs tested at once
+
+
+def visible_points(image_vertices, faces, points, size, *, margin: float = 1e-2) -> np.ndarray:
+    """Exact visibility of surface points ``(p, 3)`` (image x, y, depth px) in a mesh's view.
+
+    A point is visible when it lies inside the image and no triangle covers its exact sub-pixel
+    position (the reference rasterizer's inside test, :func:`facegeo.render.reference.sample_triangles`)
+    nearer than the point's own depth minus ``margin`` px. Unlike the plane of the triangle at the
+    nearest pixel centre, this does not depend on which triangle happens to be seen there, so
+    steep surfaces and silhouettes need no depth slack. Triangles are binned by bounding box
+    (8 px cells) and only those of the point's cell are tested.
+
+    Parameters
+    ----------
+    image_vertices : (n, 3) float64, px; faces : (m, 3) int64
+    points : (p, 3) float, px
+    size : (H, W) of the image
+    margin : float, px
+        Depth difference below which a covering triangle counts as the point's own surface (the
+        rounding of points evaluated in float32, as the backward map's are).
+
+    Returns
+    -------
+    (p,) bool
+    """
+    from ..render.reference import sample_triangles
+
+    v = check_vertices("image_vertices", image_vertices)
+    f = check_faces("faces", faces, len(v))
+    pts = check_vertices("points", points)
+    h, w = check_size("size", size)
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    vis = (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
+    ncx, ncy = -(-w // _CELL), -(-h // _CELL)
+    tri_xy = v[f][:, :, :2]
+    lo = np.floor((tri_xy.min(1) + 0.5) / _CELL).astype(np.int64)
+    hi = np.floor((tri_xy.max(1) + 0.5) / _CELL).astype(np.int64)
+    lo = np.clip(lo, 0, [ncx - 1, ncy - 1])
+    hi = np.clip(hi, 0, [ncx - 1, ncy - 1])
+    on = (tri_xy.max(1) >= -0.5).all(1) & (tri_xy.min(1)[:, 0] <= w - 0.5) & (tri_xy.min(1)[:, 1] <= h - 0.5)
+    nx, ny = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
+    count = np.where(on, nx * ny, 0)
+    tri = np.repeat(np.arange(len(f)), count)
+    k = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    cell = (lo[tri, 1] + k // nx[tri]) * ncx + lo[tri, 0] + k % nx[tri]
+    order = np.argsort(cell, kind="stable")
+    tri, cell = tri[order], cell[order]
+    start = np.searchsorted(cell, np.arange(ncx * ncy))
+    stop = np.searchsorted(cell, np.arange(ncx * ncy), side="right")
+    idx = np.flatnonzero(vis)
+    pc = (np.floor((y[idx] + 0.5) / _CELL).astype(np.int64) * ncx + np.floor((x[idx] + 0.5) / _CELL).astype(np.int64))
+    n_cand = stop[pc] - start[pc]
+    hidden = np.zeros(len(idx), bool)
+    ends = np.cumsum(n_cand)
+    b0 = 0
+    while b0 < len(idx):   # batches of points with at most _PAIRS candidates in all
+        b1 = max(b0 + 1, int(np.searchsorted(ends, (ends[b0 - 1] if b0 else 0) + _PAIRS, side="right")))
+        cnt = n_cand[b0:b1]
+        who = np.repeat(np.arange(b0, b1), cnt)
+        off = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        cand = tri[start[pc[who]] + off]
+        inside, depth = sample_triangles(v, f, cand, x[idx[who]], y[idx[who]])
+        front = inside & (depth < z[idx[who]] - margin)
+        hidden[b0:b1] = np.bincount(who - b0, weights=front, minlength=b1 - b0) > 0
+        b0 = b1
+    vis[idx[hidden]] = False
+    return vis
+
+
 def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend: str = "auto",
                  depth_tolerance: float = 1.0, dst_raster=None, src_raster=None,
-                 method: str = "exact", out=None) -> tuple[np.ndarray, np.ndarray]:
+                 method: str = "exact", out=None, visibility: str = "plane") -> tuple[np.ndarray, np.ndarray]:
     """Backward map on the destination image: where each pixel samples the source image.
 
     Rasterizes the destination mesh, interpolates the source positions of the surface point seen
@@ -163,6 +235,10 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     method : {"exact", "gl"}
     out : ((H, W, 2) float32, (H, W) bool), optional
         ``method="gl"``: C-contiguous arrays to write the results into (no allocation per call).
+    visibility : {"plane", "exact"}
+        ``method="exact"`` only. ``"plane"``: the triangle seen at the nearest source pixel centre,
+        extended as a plane, plus ``depth_tolerance``; ``"exact"``: :func:`visible_points` (nothing
+        in front of the point at its exact sub-pixel position; ``depth_tolerance`` unused).
 
     Returns
     -------
@@ -194,6 +270,10 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     h, w = check_size("size", size)
     if method not in ("exact", "gl"):
         raise UnknownNameError(f"unknown backward-map method {method!r}; known: exact, gl")
+    if visibility not in ("plane", "exact"):
+        raise UnknownNameError(f"unknown visibility test {visibility!r}; known: plane, exact")
+    if visibility == "exact" and method != "exact":
+        raise InputError("backward_map: visibility='exact' needs method='exact'")
     if method == "gl":
         if dst_raster is not None or src_raster is not None:
             raise InputError("backward_map: dst_raster / src_raster apply to method='exact' only")
@@ -216,7 +296,10 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     out[pix] = p[:, :2]
     depth_table, area_s = _affine_table(s, f, s[:, 2:])  # source position -> source depth
     ok = (np.sign(area_s) == np.sign(area_d))[t]
-    ok &= _visible_in(rs, depth_table, p, float(depth_tolerance))
+    if visibility == "exact":
+        ok &= visible_points(s, f, p.astype(np.float64), (h, w))
+    else:
+        ok &= _visible_in(rs, depth_table, p, float(depth_tolerance))
     valid = np.zeros(h * w, bool)
     valid[pix] = ok
     return out.reshape(h, w, 2), valid.reshape(h, w)
