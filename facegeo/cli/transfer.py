@@ -40,7 +40,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 INTERMEDIATES = ("target_landmarks", "reference_landmarks", "expression_flow", "alignment_flow", "warped_target",
-                 "warped_reference", "crop", "result", "panel")
+                 "warped_reference", "crop", "crop_support", "result", "panel")
 """Pictures ``--save-intermediates`` writes (``NAME.png``; the pipeline may add more, checked again when written)."""
 
 
