@@ -266,6 +266,14 @@ def _read_metadata(meta_path: Path):
 
 
 _MODELS_CACHE_VERSION = 1
+_MODELS_CACHE_KEEP = 4     # cache files kept (newest first; each ~70 MB for the committed corpus)
+
+
+def _prune(folder: Path, keep: int) -> None:
+    """Delete all but the ``keep`` most recently written ``corpus-*.npz`` cache files in ``folder``."""
+    files = sorted(folder.glob("corpus-*.npz"), key=lambda p: p.stat().st_mtime_ns, reverse=True)
+    for old in files[keep:]:
+        old.unlink(missing_ok=True)
 
 
 def corpus_models(path=None, components: int | None = MODEL_COMPONENTS, *, cache: bool = True):
@@ -317,6 +325,7 @@ def corpus_models(path=None, components: int | None = MODEL_COMPONENTS, *, cache
     if target is not None:
         try:
             save_model(target, models, faces=corpus.faces, landmarks=corpus.landmarks)
+            _prune(target.parent, keep=_MODELS_CACHE_KEEP)
         except OSError as exc:   # a read-only cache is no reason to fail
             warnings.warn(f"cannot cache the corpus models in {target}: {exc}", RuntimeWarning, stacklevel=2)
     return models, corpus.faces, corpus.landmarks
