@@ -160,6 +160,7 @@ def test_import_facegeo_batch_stays_light():
 
 
 # -- serial vs LocalCluster, failures, resume ------------------------------------------------------
+@pytest.mark.gl   # rendered inputs
 def test_transfer_serial_equals_local_cluster_and_corrupt_input_is_recorded(pairs, tmp_path):
     import pandas as pd
 
@@ -193,6 +194,7 @@ def test_transfer_serial_equals_local_cluster_and_corrupt_input_is_recorded(pair
         assert (tmp_path / "serial" / "items" / r["key"] / "result.png").stat().st_size > 1000
 
 
+@pytest.mark.gl   # rendered inputs
 def test_fit_resume_recomputes_nothing_and_partial_outputs_do_not_count(fit_manifest, tmp_path):
     from facegeo.batch import read_manifest, run_batch
     from facegeo.batch.engine import DONE
@@ -288,6 +290,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.gl   # rendered inputs
 def test_separately_started_scheduler_and_workers_give_the_same_results(fit_manifest, tmp_path):
     pytest.importorskip("distributed")
     from facegeo.batch import read_manifest, run_batch, stable_columns
@@ -318,6 +321,7 @@ def test_separately_started_scheduler_and_workers_give_the_same_results(fit_mani
 
 
 # -- the command ------------------------------------------------------------------------------
+@pytest.mark.gl   # rendered inputs
 def test_command_register_and_run(pairs, tmp_path, capsys):
     from facegeo.cli import batch as command
     from facegeo.cli import main

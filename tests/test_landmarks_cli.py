@@ -11,6 +11,8 @@ from facegeo.cli import landmarks as command
 from facegeo.landmarks.io import read_landmarks, read_visibility, write_landmarks
 from facegeo.viz import save_png
 
+pytestmark = pytest.mark.gl   # the fixtures render faces with GL shading
+
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):

@@ -6,6 +6,8 @@ import pytest
 from facegeo.errors import InputError, UnknownNameError
 from facegeo.localize.occluders import MASKS, occlude, occluder_mask, points_inside
 
+pytestmark = pytest.mark.gl   # the fixtures render faces with GL shading
+
 
 @pytest.fixture(scope="module")
 def face():

@@ -9,6 +9,8 @@ from facegeo.localize.pdm import interocular
 from facegeo.localize.register import (RegistrationParams, _algorithm1, load_landmark_model, register,
                                         save_landmark_model)
 
+pytestmark = pytest.mark.gl   # the fixtures render faces with GL shading
+
 
 @pytest.fixture(scope="module")
 def model():
