@@ -1,8 +1,17 @@
 """Fair ground-truth comparison of the fits: priors chosen on validation scenes, scored on test scenes.
 
-    python benchmarks/eval_fit.py [--test 32] [--validation 16] [--jobs N] [--methods ...]
+    python benchmarks/eval_fit.py [--model corpus|sfm] [--test 32] [--validation 16] [--jobs N] [--methods ...]
                                   [--train-identities N] [--components K|all] [--fix NAME=VALUE ...]
-                                  [--stored] [--output out/benchmarks/eval_fit.md]
+                                  [--stored] [--noise 0 1 2] [--output out/benchmarks/eval_fit.md]
+
+``--model sfm`` (issue 13): the same evaluation on the Surrey Face Model
+(:mod:`facegeo.testing.sfm_scenes`: SFM identities drawn from its prior, its blendshapes pure or
+mixed, the same poses), with the models the CLI's ``--model sfm`` uses (per-expression models over
+64 sampled identities, and their tensor) and the "sfm" family of :mod:`facegeo.fit.defaults`.
+Priors are dimensionless (:mod:`facegeo.fit._solver`), so the grids below serve both models.
+The report adds the pose diagnostics: cameras fitted with the true mesh and with the true
+identity's neutral face (what is left of the pose error when the shape is exactly right, or right
+but for the expression), and each fit's median pose error over the photos.
 
 Models: per-expression PCA models (``Corpus.expression_models``: ``--components`` per expression) and
 the tensor, built from the committed corpus. Scenes
@@ -52,14 +61,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from facegeo.corpus import MODEL_COMPONENTS  # noqa: E402
 from facegeo.fileio import write_report  # noqa: E402
 from facegeo.fit.defaults import fit_defaults  # noqa: E402
-from facegeo.testing.fitscenes import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, score, summarise  # noqa: E402,E501
+from facegeo.testing.fitscenes import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, pose_diagnostics, score, summarise  # noqa: E402,E501
 from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS  # noqa: E402
 
 NOISE = (0.0, 1.0, 2.0)
 VALIDATION_NOISE = 1.0
-PCA_GRID = (0.02, 0.1, 0.5, 2.0, 8.0, 32.0, 128.0, 512.0)
-TENSOR_GRID = tuple(itertools.product((0.1, 1.0, 10.0, 100.0), (1.0, 10.0, 100.0, 1000.0)))
-MIXTURE_GRID = tuple(itertools.product((0.1, 0.3, 1.0), (0.1, 1.0), (None, 0.3, 1.0, 3.0), (0.0, 1.0, 3.0, 10.0)))
+# dimensionless priors (facegeo.fit._solver): the earlier mm^2 grids times 5.2e-6 (1 / the corpus models'
+# prior_scale with the mouth at 2), to 3 digits
+PCA_GRID = (1.04e-7, 5.21e-7, 2.61e-6, 1.04e-5, 4.17e-5, 1.67e-4, 6.67e-4, 2.67e-3)
+TENSOR_GRID = tuple(itertools.product((5.21e-7, 5.21e-6, 5.21e-5, 5.21e-4), (5.21e-6, 5.21e-5, 5.21e-4, 5.21e-3)))
+MIXTURE_GRID = tuple(itertools.product((5.21e-7, 2.02e-6, 5.21e-6), (6.75e-7, 5.21e-6), (None, 2.02e-6, 5.21e-6, 1.56e-5),
+                                       (0.0, 5.21e-6, 2.02e-5, 5.21e-5)))
 DEFAULT_SIZES = (32, 16)   # test, validation identities per kind
 GOAL = 0.20         # flow EPE / true flow magnitude at 1 px (issue 4)
 
@@ -104,6 +116,14 @@ def setup(train_identities: int | None = None, components: int | None = MODEL_CO
     return corpus, models, tensor
 
 
+def setup_sfm():
+    """The SFM as the CLI's ``--model sfm`` loads it (64 sampled identities), its tensor and scene maker."""
+    from facegeo.models.sfm import load_sfm
+
+    sfm = load_sfm(n_identities=64)
+    return sfm, sfm.expression_models, sfm.tensor()
+
+
 @dataclass(frozen=True)
 class SceneKey:
     seed: int
@@ -120,20 +140,28 @@ _CTX: dict = {}     # per process: corpus, models, tensor, rendered scenes (each
 def _scene(key: SceneKey):
     cache = _CTX.setdefault("scenes", {})
     if key not in cache:
-        corpus = _CTX["corpus"]
-        cache[key] = make_scene(key.seed, key.kind, corpus.faces, corpus.landmarks)
+        base = _CTX["corpus"]
+        if _CTX.get("family") == "sfm":
+            from facegeo.testing.sfm_scenes import make_sfm_scene
+
+            cache[key] = make_sfm_scene(key.seed, key.kind, base)
+        else:
+            cache[key] = make_scene(key.seed, key.kind, base.faces, base.landmarks)
     return cache[key]
 
 
 def _fit_one(job):
     method, priors, key, sigma = job
-    corpus, models, tensor = _CTX["corpus"], _CTX["models"], _CTX["tensor"]
+    base, models, tensor = _CTX["corpus"], _CTX["models"], _CTX["tensor"]
     sc = _scene(key)
     xt, xr = noisy_landmarks(sc, sigma)
+    if method == "diagnostics":
+        return pose_diagnostics(sc, xt, xr, base.landmarks)
     t0 = time.perf_counter()
-    ft, fr = fit_scene(method, xt, xr, models, tensor, corpus.landmarks, priors)
+    ft, fr = fit_scene(method, xt, xr, models, tensor, base.landmarks, priors, family=_CTX.get("family", "corpus"))
     dt = time.perf_counter() - t0
-    return {**score(sc, ft, fr, corpus.faces), "seconds": dt}
+    return {**score(sc, ft, fr, base.faces), "seconds": dt, "mahalanobis": ft.mahalanobis,
+            "implausible": float(ft.implausible)}
 
 
 def run(method, priors, scene_list, sigma) -> list[dict]:
@@ -177,9 +205,10 @@ def restrict(candidates: list[dict], fixed: dict) -> list[dict]:
     return keep
 
 
-def stored_difference(chosen, family: str = "corpus") -> list[str]:
+def stored_difference(chosen, family: str | None = None) -> list[str]:
     """Markdown lines: per method, each parameter whose chosen value (as :func:`label` writes it)
     differs from the one stored in :mod:`facegeo.fit.defaults` for ``family``, or that all agree."""
+    family = family or _CTX.get("family", "corpus")
     rows = []
     for method, (pr, _) in chosen.items():
         stored = fit_defaults(method, family)
@@ -193,11 +222,11 @@ def stored_difference(chosen, family: str = "corpus") -> list[str]:
             "| method | parameter | stored | chosen |", "|---|---|---|---|", *rows]
 
 
-def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
+def evaluate(test, chosen, log=print, noise=NOISE) -> tuple[dict, dict]:
     """``(table, scenes)``: (sigma, kind, method) -> :func:`~facegeo.testing.fitscenes.summarise` over the test
     scenes of that kind, and (sigma, method) -> the per-scene metrics (in the order of ``test``)."""
     table, per_scene = {}, {}
-    for sigma in NOISE:
+    for sigma in noise:
         for method in chosen:
             res = run(method, chosen[method][0], test, sigma)
             per_scene[sigma, method] = res
@@ -211,7 +240,39 @@ def evaluate(test, chosen, log=print) -> tuple[dict, dict]:
 BINS = (0.0, 1.5, 3.0, np.inf)     # true flow magnitude bins (px) of the per-scene breakdown
 
 
-def format_report(table, per_scene, test, validation, chosen, command, training, seconds, fit_ms) -> str:
+def format_diagnostics(diag, per_scene, test, chosen) -> list[str]:
+    """Markdown lines of the pose diagnostics at the validation noise (issue 13)."""
+    lines = ["", f"## Where the pose error goes ({VALIDATION_NOISE:g} px, test scenes)", "",
+             "Pose error (deg, largest of the yaw / pitch / roll errors; median over the photos, mean of the "
+             "per-scene means) of cameras fitted to the same noisy landmarks with the true mesh, with the true "
+             "identity's neutral face, and of each fit (its own fitted mesh). Mahalanobis: norm of the target's "
+             "shape coefficients (SD; mean over scenes) and the share of implausible fits (above the 99 % "
+             "chi limit).", "",
+             "| kind | camera on | median deg | mean deg | Mahalanobis SD | implausible |", "|---|---|---|---|---|---|"]
+    for kind in KINDS:
+        rows = [d for d, sc in zip(diag, test) if sc.kind == kind]
+        for name, key in (("true mesh", "pose_true_mesh"), ("true identity, neutral", "pose_true_neutral")):
+            vals = [d[key] for d in rows if key in d]
+            if vals:
+                lines.append(f"| {kind} | {name} | {np.median(vals):.2f} | {np.mean(vals):.2f} | - | - |")
+        for method in chosen:
+            res = [r for r, sc in zip(per_scene[VALIDATION_NOISE, method], test) if sc.kind == kind]
+            poses = [p for r in res for p in (r["pose_target"], r["pose_reference"])]
+            lines.append(f"| {kind} | {method} fit | {np.median(poses):.2f} | {np.mean([r['pose'] for r in res]):.2f} | "
+                         f"{np.mean([r['mahalanobis'] for r in res]):.2f} | "
+                         f"{np.mean([r['implausible'] for r in res]):.2f} |")
+    allp = {m: [p for r in per_scene[VALIDATION_NOISE, m] for p in (r["pose_target"], r["pose_reference"])]
+            for m in chosen}
+    lines += ["", "Median pose error over every test photo (both kinds): " + ", ".join(
+        f"{m} {np.median(v):.2f} deg" for m, v in allp.items()) + "; camera on the true mesh "
+        f"{np.median([d['pose_true_mesh'] for d in diag]):.2f}"
+        + (f", on the true neutral identity {np.median([d['pose_true_neutral'] for d in diag]):.2f}"
+           if all("pose_true_neutral" in d for d in diag) else "") + " (medians of the per-scene means)."]
+    return lines
+
+
+def format_report(table, per_scene, test, validation, chosen, command, training, seconds, fit_ms,
+                  diag=None, noise=NOISE) -> str:
     methods = list(chosen)
     n_test, n_val = len({k.seed for k in test}), len({k.seed for k in validation})
     lines = [f"# Fit evaluation against ground truth ({n_test} test identities x {len(KINDS)} kinds, "
@@ -221,7 +282,7 @@ def format_report(table, per_scene, test, validation, chosen, command, training,
              "## Chosen priors (mean validation flow error, fraction of the true flow magnitude)", ""]
     for method, (pr, vals) in chosen.items():
         if not pr:
-            lines.append(f"- {method}: **the library defaults** ({label(fit_defaults(method))}; no validation)")
+            lines.append(f"- {method}: **the library defaults** ({label(fit_defaults(method, _CTX.get('family', 'corpus')))}; no validation)")
             continue
         lines.append(f"- {method}: **{label(pr)}** (grid: " + "; ".join(f"{k}: {v:.3f}" for k, v in vals.items()) + ")")
     if all(pr for pr, _ in chosen.values()):
@@ -230,16 +291,17 @@ def format_report(table, per_scene, test, validation, chosen, command, training,
               "Flow EPE / true is the mean over scenes of each scene's fraction (the issue's measure); "
               "pooled = sum of EPE / sum of true flow over the scenes; median and the share of scenes "
               f"at most {GOAL:g} are of the per-scene fractions.", "",
-              "| noise px | kind | method | pose err deg | mesh err mm | flow EPE px | true flow px | "
-              f"flow EPE / true | ratio to single | pooled | median | share <= {GOAL:g} |", "|" + "---|" * 12]
+              "| noise px | kind | method | pose err deg | pose median deg | mesh err mm | flow EPE px | true flow px | "
+              f"flow EPE / true | ratio to single | pooled | median | share <= {GOAL:g} |", "|" + "---|" * 13]
     for (sigma, kind, method), r in table.items():
         ratio = (f"{r['flow'] / table[sigma, kind, 'single']['flow']:.2f}" if "single" in chosen else "-")
-        lines.append(f"| {sigma:g} | {kind} | {method} | {r['pose']:.2f} | {r['mesh']:.2f} | {r['epe']:.2f} | "
+        lines.append(f"| {sigma:g} | {kind} | {method} | {r['pose']:.2f} | {r['pose_median']:.2f} | {r['mesh']:.2f} | "
+                     f"{r['epe']:.2f} | "
                      f"{r['gtflow']:.2f} | {r['flow']:.3f} | {ratio} | {r['pooled']:.3f} | {r['median']:.3f} | "
                      f"{r['under_goal']:.2f} |")
 
     def over_noise(kind, method):
-        return float(np.mean([table[s, kind, method]["flow"] for s in NOISE]))
+        return float(np.mean([table[s, kind, method]["flow"] for s in noise]))
 
     if "single" in chosen:
         lines += ["", "Flow error over the noise levels, relative to the single fits (mean / mean): " + "; ".join(
@@ -258,6 +320,8 @@ def format_report(table, per_scene, test, validation, chosen, command, training,
                 sel = [r["flow"] for r in rows if lo <= r["gtflow"] < hi]
                 cells.append(f"{np.mean(sel):.3f} ({len(sel)})" if sel else "-")
             lines.append(f"| {kind} | {method} | " + " | ".join(cells) + " |")
+    if diag is not None:
+        lines += format_diagnostics(diag, per_scene, test, chosen)
     lines += ["", "Time per fit of a scene (mean over the test scenes at 1 px, fit only): " + ", ".join(
         f"{m} {1000 * fit_ms[m]:.0f} ms" for m in methods), "", f"Runtime {seconds:.0f} s."]
     return "\n".join(lines) + "\n"
@@ -269,6 +333,10 @@ def main(argv=None) -> int:
     p.add_argument("--validation", type=int, default=DEFAULT_SIZES[1],
                    help="validation identities per kind (seeds 3000+k)")
     p.add_argument("--output", type=Path, default=Path("out/benchmarks/eval_fit.md"))
+    p.add_argument("--model", choices=("corpus", "sfm"), default="corpus",
+                   help="corpus (the synthetic corpus's models and scenes) or sfm (Surrey Face Model scenes and "
+                        "models, family 'sfm' of facegeo/fit/defaults.py)")
+    p.add_argument("--noise", type=float, nargs="+", default=list(NOISE), help="test noise levels, px (1 is needed)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS,
                    help="methods to evaluate (default: all; the ratio to the single fits needs 'single')")
@@ -304,9 +372,14 @@ def main(argv=None) -> int:
             except ValueError:
                 p.error(f"--fix {item}: expected a number, 'none' or (for weights) {', '.join(WEIGHT_SETS)}")
         fixed[name] = value
+    if VALIDATION_NOISE not in args.noise:
+        p.error(f"--noise: must include {VALIDATION_NOISE:g}")
     t0 = time.perf_counter()
-    corpus, models, tensor = setup(args.train_identities, components)
-    _CTX.update(corpus=corpus, models=models, tensor=tensor)
+    if args.model == "sfm":
+        corpus, models, tensor = setup_sfm()
+    else:
+        corpus, models, tensor = setup(args.train_identities, components)
+    _CTX.update(corpus=corpus, models=models, tensor=tensor, family=args.model)
     if args.jobs > 1:      # forked before any GL context exists in this process
         import multiprocessing
 
@@ -318,16 +391,21 @@ def main(argv=None) -> int:
     else:
         chosen = choose_priors(validation, args.methods, fixed=fixed)
         print("\n".join(stored_difference(chosen)))
-    table, per_scene = evaluate(test, chosen)
+    table, per_scene = evaluate(test, chosen, noise=tuple(args.noise))
+    diag = run("diagnostics", None, test, VALIDATION_NOISE)
     if "pool" in _CTX:
         _CTX.pop("pool").close()
     fit_ms = {m: float(np.mean([table[1.0, k, m]["seconds"] for k in KINDS])) for m in chosen}
     command = "python benchmarks/eval_fit.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
-    n_train = len(corpus.identities) if args.train_identities is None else args.train_identities
-    training = (("the committed corpus" if args.train_identities is None else "generator identities")
-                + f" ({n_train} identities, {next(iter(models.values())).n_components} components per expression)")
+    if args.model == "sfm":
+        training = (f"the Surrey Face Model ({corpus.stack.shape[0]} sampled identities, "
+                    f"{next(iter(models.values())).n_components} components per expression)")
+    else:
+        n_train = len(corpus.identities) if args.train_identities is None else args.train_identities
+        training = (("the committed corpus" if args.train_identities is None else "generator identities")
+                    + f" ({n_train} identities, {next(iter(models.values())).n_components} components per expression)")
     report = format_report(table, per_scene, test, validation, chosen, command, training, time.perf_counter() - t0,
-                           fit_ms)
+                           fit_ms, diag, tuple(args.noise))
     write_report(args.output, report)
     return 0
 

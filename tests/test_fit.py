@@ -9,9 +9,9 @@ from facegeo.errors import InputError, ShapeError, UnknownNameError
 from facegeo.fit import (affine_to_weak_perspective, estimate_affine, estimate_camera, fit_joint, fit_joint_tensor,
                          fit_single, refine_camera)
 from facegeo.fit.joint import joint_energy, solve_identity
-from facegeo.fit._solver import landmark_rows, normal_equations
+from facegeo.fit._solver import check_weights, landmark_rows, normal_equations, prior_scale
 from facegeo.fit.contour import match_jaw
-from facegeo.landmarks import LandmarkDefinition, landmark_weights
+from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS, LandmarkDefinition, landmark_weights
 from facegeo.models import PCAModel, build_expression_models, build_tensor
 
 NU, NV = 41, 29
@@ -59,6 +59,13 @@ def _toy_model(k=10, seed=0):
 
 DEF = _toy_definition()
 MODEL = _toy_model()
+
+
+def lam(mm2, models, weights=MOUTH2_WEIGHTS):
+    """The fits' dimensionless prior for a solver weight of ``mm2`` (mm^2) with these models
+    (PCAModel, dict of them, or a tensor) and weights (issue 13: prior = mm^2 / prior_scale)."""
+    means = [m.mean for m in models.values()] if isinstance(models, dict) else [models.mean]
+    return mm2 / prior_scale(means, landmark_rows(DEF), check_weights(weights))
 
 
 def _landmarks(vertices, camera, definition=DEF):
@@ -122,7 +129,7 @@ def test_single_fit_recovers_pose_and_shape_from_exact_landmarks(yaw):
     v = MODEL.shape(c)
     cam = WeakPerspective(2.2, np.radians(yaw), np.radians(-7), np.radians(4), 250, 262)
     x = _landmarks(v, cam)
-    r = fit_single(x, MODEL, DEF, prior=1e-8, contour="closest")
+    r = fit_single(x, MODEL, DEF, prior=lam(1e-8, MODEL), contour="closest")
     assert r.converged
     assert np.abs(_angles(r.camera) - _angles(cam)).max() < 0.5
     assert np.abs(_angles(r.camera) - _angles(cam)).max() < 1e-3             # exact data: essentially exact
@@ -143,7 +150,7 @@ def test_single_fit_silhouette_modes(contour, yaw):
     v = MODEL.shape(c)
     cam = WeakPerspective(2.0, np.radians(yaw), np.radians(5), 0.0, 256, 256)
     x = _landmarks(v, cam)
-    r = fit_single(x, MODEL, DEF, prior=1e-3, contour=contour)
+    r = fit_single(x, MODEL, DEF, prior=lam(1e-3, MODEL), contour=contour)
     tol_deg, tol_mm = (0.05, 0.05) if contour == "outward" else (1.0, 1.5)
     assert np.abs(_angles(r.camera) - _angles(cam)).max() < tol_deg
     assert np.sqrt(np.mean(np.sum((r.vertices - v) ** 2, 1))) < tol_mm
@@ -155,8 +162,8 @@ def test_single_fit_noise_and_prior():
     v = MODEL.shape(c)
     cam = WeakPerspective(2.0, np.radians(15), 0.0, 0.0, 256, 256)
     x = _landmarks(v, cam) + rng.normal(size=(68, 2)) * 1.5
-    loose = fit_single(x, MODEL, DEF, prior=1e-6, contour="closest")
-    tight = fit_single(x, MODEL, DEF, prior=10.0, contour="closest")
+    loose = fit_single(x, MODEL, DEF, prior=lam(1e-6, MODEL), contour="closest")
+    tight = fit_single(x, MODEL, DEF, prior=lam(10.0, MODEL), contour="closest")
     assert np.linalg.norm(tight.coefficients) < np.linalg.norm(loose.coefficients)
     assert tight.rms > loose.rms
     assert np.abs(_angles(loose.camera) - _angles(cam)).max() < 2.0
@@ -190,7 +197,8 @@ def test_model_selection_picks_the_generating_model():
                      MODEL.basis, MODEL.stddev, "other")
     cam = WeakPerspective(2.0, 0.2, 0.0, 0.0, 256, 256)
     v = other.shape(np.random.default_rng(2).standard_normal(10) * 0.5)
-    r = fit_single(_landmarks(v, cam), {"toy": MODEL, "other": other}, DEF, prior=1e-6, contour="closest")
+    r = fit_single(_landmarks(v, cam), {"toy": MODEL, "other": other}, DEF,
+                   prior=lam(1e-6, {"toy": MODEL, "other": other}), contour="closest")
     assert r.model_name == "other" and set(r.model_errors) == {"toy", "other"}
     assert r.model_errors["other"] < 1e-3 < r.model_errors["toy"]
 
@@ -253,7 +261,7 @@ def test_joint_fit_recovers_identity_expression_pair_and_displacement(method):
     cr = WeakPerspective(2.3, np.radians(-15), -0.05, 0.02, 262, 250)
     xt, xr = _landmarks(vt, ct), _landmarks(vr, cr)
     pairs = "all" if method == "lm" else ("open", "smile")
-    r = fit_joint(xt, xr, EXPR, DEF, prior=1e-8, contour="closest", method=method, pairs=pairs,
+    r = fit_joint(xt, xr, EXPR, DEF, prior=lam(1e-8, EXPR, UNIFORM_WEIGHTS), contour="closest", method=method, pairs=pairs,
                   max_iterations=30 if method == "lm" else 300)
     assert r.pair == ("open", "smile")
     if method == "lm":
@@ -277,8 +285,8 @@ def test_joint_tensor_fit_recovers_mixed_expressions():
     vt, vr = t.shape(g, bt), t.shape(g, br)
     ct = WeakPerspective(2.0, np.radians(-20), 0.0, 0.0, 250, 256)
     cr = WeakPerspective(2.1, np.radians(10), 0.05, 0.0, 262, 250)
-    r = fit_joint_tensor(_landmarks(vt, ct), _landmarks(vr, cr), t, DEF, prior_identity=1e-8,
-                         prior_expression=1e-8, contour="closest")
+    r = fit_joint_tensor(_landmarks(vt, ct), _landmarks(vr, cr), t, DEF, prior_identity=lam(1e-8, t),
+                         prior_expression=lam(1e-8, t), contour="closest")
     assert r.converged
     for res, cam, v in ((r.target, ct, vt), (r.reference, cr, vr)):
         assert np.abs(_angles(res.camera) - _angles(cam)).max() < 0.05
@@ -326,7 +334,7 @@ def test_cli_single_and_joint(tmp_path):
     out = tmp_path / "single"
     # exact landmarks of a toy model: a weak prior (the library default is tuned for the corpus models)
     assert main(["fit", str(tmp_path / "t.png"), "--landmarks", str(tmp_path / "t.pts"), "--model", str(model),
-                 "-o", str(out), "--prior", "0.5"]) == 0
+                 "-o", str(out), "--prior", str(lam(0.5, EXPR))]) == 0
     data = json.loads((out / "fit.json").read_text())
     assert data["model"] == "open" and len(data["residuals_px"]) == 68 and data["rms_px"] < 0.5
     assert abs(data["camera"]["yaw_deg"] - 20) < 0.5

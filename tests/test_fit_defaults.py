@@ -13,19 +13,20 @@ from facegeo.fit import TUNED, fit_joint, fit_joint_mixture, fit_single, fit_ten
 from facegeo.fit.defaults import DEFAULTS, FAMILIES, FITS, NONE_IS_A_VALUE, fit_defaults, resolve
 from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
-from test_fit import DEF, EXPR, MODEL, STACK, _landmarks
+from test_fit import DEF, EXPR, MODEL, STACK, _landmarks, lam
 
 FUNCTIONS = {"single": fit_single, "joint": fit_joint, "tensor": fit_tensor, "mixture": fit_joint_mixture,
              "pruned": joint_fit_pruned}
 
 
 def test_stored_values_are_the_eval_fit_choice():
-    # the values benchmarks/eval_fit.py chose on its validation scenes (corpus models)
+    # the values benchmarks/eval_fit.py chose on its validation scenes (corpus models), in the
+    # dimensionless units of issue 13 (the earlier mm^2 values / the corpus models' prior_scale)
     c = DEFAULTS["corpus"]
-    assert c["single"] == {"prior": 8.0, "weights": MOUTH2_WEIGHTS}
-    assert c["joint"] == {"prior": 0.02, "weights": UNIFORM_WEIGHTS}
-    assert c["tensor"] == {"prior_identity": 1.0, "prior_expression": 1.0, "weights": MOUTH2_WEIGHTS}
-    assert c["mixture"] == {"prior": 0.3, "prior_mixture": 0.1, "prior_style": 0.3, "sparsity": 3.0,
+    assert c["single"] == {"prior": 4.17e-5, "weights": MOUTH2_WEIGHTS}
+    assert c["joint"] == {"prior": 1.35e-7, "weights": UNIFORM_WEIGHTS}
+    assert c["tensor"] == {"prior_identity": 5.23e-6, "prior_expression": 5.23e-6, "weights": MOUTH2_WEIGHTS}
+    assert c["mixture"] == {"prior": 2.02e-6, "prior_mixture": 6.75e-7, "prior_style": 2.02e-6, "sparsity": 2.02e-5,
                             "weights": UNIFORM_WEIGHTS}
     assert set(FAMILIES) >= {"corpus", "sfm"} and set(FITS) == set(c)
     assert DEFAULTS["sfm"] == DEFAULTS["corpus"]          # until issue 13 chooses SFM values
@@ -41,10 +42,10 @@ def test_every_stored_parameter_defaults_to_the_table(fit):
 
 
 def test_resolve_keeps_given_values_and_none_where_it_is_a_value():
-    assert resolve("single", prior=None, weights=TUNED) == {"prior": 8.0, "weights": MOUTH2_WEIGHTS}
+    assert resolve("single", prior=None, weights=TUNED) == {"prior": 4.17e-5, "weights": MOUTH2_WEIGHTS}
     assert resolve("single", prior=0.5, weights=None) == {"prior": 0.5, "weights": None}   # None: thesis weights
     assert resolve("mixture", prior_style=None)["prior_style"] is None                   # None: no style offset
-    assert resolve("mixture", prior_style=TUNED)["prior_style"] == 0.3
+    assert resolve("mixture", prior_style=TUNED)["prior_style"] == 2.02e-6
     assert resolve("pruned", candidates=None)["candidates"] is None                      # None: every pair
     assert resolve("pruned", candidates=TUNED)["candidates"] == 3
     assert resolve("joint", contour="hull") == {"contour": "hull"}                       # not stored: unchanged
@@ -76,7 +77,7 @@ def test_default_fits_are_the_tuned_fits():
     a = fit_single(xt, MODEL, DEF)
     np.testing.assert_array_equal(a.vertices, fit_single(xt, MODEL, DEF, **fit_defaults("single")).vertices)
     # and the table is what decides: the thesis's prior and weights give another fit
-    assert np.abs(a.vertices - fit_single(xt, MODEL, DEF, prior=0.5, weights=None).vertices).max() > 1e-6
+    assert np.abs(a.vertices - fit_single(xt, MODEL, DEF, prior=lam(0.5, MODEL, None), weights=None).vertices).max() > 1e-6
     j = fit_joint(xt, xr, EXPR, DEF, pairs=("open", "smile"))
     np.testing.assert_array_equal(j.target.vertices, fit_joint(xt, xr, EXPR, DEF, pairs=("open", "smile"),
                                                                **fit_defaults("joint")).target.vertices)

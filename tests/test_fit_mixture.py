@@ -10,9 +10,9 @@ from facegeo.fit.joint import _RIDGE
 from facegeo.fit.joint import coefficient_map as _coefficient_map
 from facegeo.fit.mixture import fit_joint_mixture, mixture_vertices
 
-from facegeo.landmarks import MOUTH2_WEIGHTS
+from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 from facegeo.models import build_expression_models
-from test_fit import DEF, EXPR, STACK, _angles, _landmarks
+from test_fit import DEF, EXPR, STACK, _angles, _landmarks, lam
 
 
 def _scene(a_t, a_r, seed=11):
@@ -34,7 +34,8 @@ def _rms(a, b):
 def test_exact_landmarks_of_a_mixture_recover_it(a_t, a_r):
     a_t, a_r = np.array(a_t), np.array(a_r)
     vt, vr, ct, cr, xt, xr = _scene(a_t, a_r)
-    r = fit_joint_mixture(xt, xr, EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=None, sparsity=0.0)
+    r = fit_joint_mixture(xt, xr, EXPR, DEF, prior=lam(1e-8, EXPR), prior_mixture=lam(1e-8, EXPR),
+                          prior_style=None, sparsity=0.0)
     assert r.converged and r.pair == ("mixture", "mixture")
     for res, cam, v, a in ((r.target, ct, vt, a_t), (r.reference, cr, vr, a_r)):
         assert np.abs(_angles(res.camera) - _angles(cam)).max() < 0.05
@@ -54,8 +55,8 @@ def test_gradient_zero_at_the_solution(sparsity):
     rng = np.random.default_rng(13)
     xs = [xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape)]
     prior, prior_mixture = 0.3, 2.0
-    r = fit_joint_mixture(*xs, EXPR, DEF, prior=prior, prior_mixture=prior_mixture, prior_style=None, weights=None,
-                          sparsity=sparsity)
+    r = fit_joint_mixture(*xs, EXPR, DEF, prior=lam(prior, EXPR, None), prior_mixture=lam(prior_mixture, EXPR, None),
+                          prior_style=None, weights=None, sparsity=lam(sparsity, EXPR, None))
     mdl = list(EXPR.values())
     n_g = mdl[0].training.shape[0]
     from facegeo.fit._solver import check_weights
@@ -117,7 +118,8 @@ def _style_scene(a_t, a_r, seed=21):
 def test_style_offset_recovers_deformations_of_another_identity():
     a_t, a_r = np.array([0.0, 0.7, 0.3]), np.array([0.4, 0.0, 0.6])
     vt, vr, ct, cr, xt, xr = _style_scene(a_t, a_r)
-    r = fit_joint_mixture(xt, xr, STYLE_EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=1e-8,
+    r = fit_joint_mixture(xt, xr, STYLE_EXPR, DEF, prior=lam(1e-8, STYLE_EXPR, UNIFORM_WEIGHTS),
+                          prior_mixture=lam(1e-8, STYLE_EXPR, UNIFORM_WEIGHTS), prior_style=lam(1e-8, STYLE_EXPR, UNIFORM_WEIGHTS),
                           sparsity=0.0)
     assert r.converged and r.style is not None and r.style.shape == r.identity.shape
     for res, v in ((r.target, vt), (r.reference, vr)):
@@ -125,7 +127,8 @@ def test_style_offset_recovers_deformations_of_another_identity():
         assert res.rms < 0.05
     assert _rms(r.target.vertices - r.reference.vertices, vt - vr) < 0.01
     # one identity for shape and deformations cannot represent the scene
-    shared = fit_joint_mixture(xt, xr, STYLE_EXPR, DEF, prior=1e-8, prior_mixture=1e-8, prior_style=None,
+    shared = fit_joint_mixture(xt, xr, STYLE_EXPR, DEF, prior=lam(1e-8, STYLE_EXPR, UNIFORM_WEIGHTS),
+                               prior_mixture=lam(1e-8, STYLE_EXPR, UNIFORM_WEIGHTS), prior_style=None,
                                sparsity=0.0)
     assert shared.style is None
     assert _rms(shared.target.vertices - shared.reference.vertices, vt - vr) > 0.05     # measured 0.10
@@ -136,8 +139,8 @@ def test_gradient_zero_at_the_solution_with_style():
     rng = np.random.default_rng(23)
     xs = [xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape)]
     prior, prior_mixture, prior_style = 0.3, 2.0, 0.5
-    r = fit_joint_mixture(*xs, STYLE_EXPR, DEF, prior=prior, prior_mixture=prior_mixture, prior_style=prior_style,
-                          sparsity=0.0, weights=MOUTH2_WEIGHTS)
+    r = fit_joint_mixture(*xs, STYLE_EXPR, DEF, prior=lam(prior, STYLE_EXPR), prior_mixture=lam(prior_mixture, STYLE_EXPR),
+                          prior_style=lam(prior_style, STYLE_EXPR), sparsity=0.0, weights=MOUTH2_WEIGHTS)
     mdl = list(STYLE_EXPR.values())
     n_g = mdl[0].training.shape[0]
     from facegeo.fit._solver import check_weights
@@ -174,7 +177,7 @@ def test_mixture_weights_sum_to_one_and_are_not_negative():
     vt, vr, ct, cr, xt, xr = _scene(np.array([0.0, 0.5, 0.5]), np.array([1.0, 0.0, 0.0]), seed=14)
     rng = np.random.default_rng(15)
     r = fit_joint_mixture(xt + rng.normal(0, 2.0, xt.shape), xr + rng.normal(0, 2.0, xr.shape), EXPR, DEF,
-                          prior=0.1, prior_mixture=0.1)
+                          prior=lam(0.1, EXPR, UNIFORM_WEIGHTS), prior_mixture=lam(0.1, EXPR, UNIFORM_WEIGHTS))
     for res in (r.target, r.reference):
         assert abs(res.coefficients.sum() - 1) < 1e-9
         assert res.coefficients[1:].min() > -1e-3
@@ -188,8 +191,9 @@ def test_sparsity_drops_weak_expressions():
     vt, vr, ct, cr, xt, xr = _scene(np.array([0.0, 0.7, 0.3]), np.array([0.6, 0.3, 0.1]), seed=18)
     rng = np.random.default_rng(19)
     xs = (xt + rng.normal(0, 1.0, xt.shape), xr + rng.normal(0, 1.0, xr.shape))
-    plain = fit_joint_mixture(*xs, EXPR, DEF, prior=0.1, prior_mixture=0.1, prior_style=None, sparsity=0.0)
-    sparse = fit_joint_mixture(*xs, EXPR, DEF, prior=0.1, prior_mixture=0.1, prior_style=None, sparsity=20.0)
+    kw = dict(prior=lam(0.1, EXPR, UNIFORM_WEIGHTS), prior_mixture=lam(0.1, EXPR, UNIFORM_WEIGHTS), prior_style=None)
+    plain = fit_joint_mixture(*xs, EXPR, DEF, sparsity=0.0, **kw)
+    sparse = fit_joint_mixture(*xs, EXPR, DEF, sparsity=lam(20.0, EXPR, UNIFORM_WEIGHTS), **kw)
     for p, q in ((plain.target, sparse.target), (plain.reference, sparse.reference)):
         assert q.coefficients[1:].sum() < p.coefficients[1:].sum()
         assert abs(q.coefficients.sum() - 1) < 1e-9 and q.coefficients[1:].min() >= 0

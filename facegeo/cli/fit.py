@@ -47,7 +47,7 @@ def register(parser) -> None:
                              "the expression models, one identity (default, facegeo.fit.joint.fit_joint_mixture); "
                              "joint = the thesis's search over expression pairs (Algorithm 7)")
     parser.add_argument("--prior", type=float, default=None,
-                        help="shape prior weight, mm^2 (default: facegeo.fit.defaults)")
+                        help="shape prior weight, dimensionless (facegeo.fit._solver; default: facegeo.fit.defaults)")
     parser.add_argument("-o", "--output", required=True, help="output folder")
     parser.add_argument("--show", action="store_true", help="open the fitted mesh(es) in pyvista (needs a display)")
     parser.add_argument("--mesh-screenshot", action="store_true",
@@ -133,7 +133,8 @@ def _run_single(args, out: Path, image, x, models, faces, definition) -> int:
         (result,), _, _, _ = fit_tensor([x], models, definition, **_fit_options(args, True))
     else:
         result = fit_single(x, models, definition, **_fit_options(args, False))
-    data = {"image": str(args.image), "model_source": args.model, **result_json(result, x)}
+    data = {"image": str(args.image), "model_source": args.model, **result_json(result, x), **_plausibility(result)}
+    _warn_implausible("", result)
     files = _write_one(out, "fit_", image, result, faces, x, definition)
     write_json(out / "fit.json", data)
     files += _mesh_view(args, out, result.vertices, None, faces, definition)
@@ -164,12 +165,30 @@ def _run_joint(args, out: Path, images, landmarks, models, faces, definition) ->
     write_json(out / "fit.json", _joint_json(args, joint, fit_kind, models, x, xr))
     names = (joint.target.model_name, joint.reference.model_name) if fit_kind == "mixture" else joint.pair
     print(f"{fit_kind} fit, {names[0]} / {names[1]}: rms {joint.rms:.2f} px; wrote fit.json {' '.join(files)} to {out}")
+    _warn_implausible("target ", joint.target)
+    if joint.reference.mahalanobis != joint.target.mahalanobis:    # a shared identity: warn once
+        _warn_implausible("reference ", joint.reference)
     if fit_kind == "mixture":
         for label, res in (("target", joint.target), ("reference", joint.reference)):
             note = amplified_note(res.coefficients, list(models))
             if note:
                 print(f"note: {label} {note}", file=sys.stderr)
     return 0
+
+
+def _plausibility(result) -> dict:
+    """fit.json keys of the shape's Mahalanobis norm (issue 13: :class:`facegeo.fit.FitResult`)."""
+    finite = bool(np.isfinite(result.mahalanobis))
+    return {"mahalanobis_sd": result.mahalanobis if finite else None,
+            "mahalanobis_limit_sd": result.mahalanobis_limit if finite else None,
+            "implausible": bool(result.implausible)}
+
+
+def _warn_implausible(label: str, result) -> None:
+    if result.implausible:
+        print(f"warning: {label}shape coefficients {result.mahalanobis:.1f} standard deviations from the mean face, "
+              f"beyond the {result.mahalanobis_limit:.1f} that 99% of the model's faces stay under: an implausible "
+              "fit (landmarks fitted with an unlikely face)", file=sys.stderr)
 
 
 def _joint_json(args, joint, fit_kind: str, models, x, xr) -> dict:
@@ -190,7 +209,8 @@ def _joint_json(args, joint, fit_kind: str, models, x, xr) -> dict:
         "fit": fit_kind, "pair": list(joint.pair), "pair_errors_px": joint.pair_errors, "rms_px": joint.rms,
         "identity": joint.identity.tolist(), "iterations": joint.iterations, "converged": joint.converged,
         **mixture,
-        "target": result_json(joint.target, x), "reference": result_json(joint.reference, xr),
+        "target": {**result_json(joint.target, x), **_plausibility(joint.target)},
+        "reference": {**result_json(joint.reference, xr), **_plausibility(joint.reference)},
         "flows": {"expression_flow": "expression_flow.flo: reference_model.ply - target_model.ply seen by the "
                                      "target camera, displacement on the target image (facegeo.flow.expression_flow)",
                   "alignment_flow": "alignment_flow.flo: reference photo -> target pose, displacement "

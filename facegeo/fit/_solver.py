@@ -23,6 +23,22 @@ Solvers (``method=`` of :func:`alternate`):
 - ``"alternate"``: the thesis's alternation (camera by LM, jaw matching, closed-form
   coefficients from :func:`normal_equations`); it converges slowly because camera scale/pose and
   shape trade off.
+
+Prior units (issue 13). The fits take their prior weights ``lambda`` dimensionless, on
+coefficients in standard deviations of the model, and hand the solver ``lambda * S`` with
+``S = prior_scale(...) = W L^2``: ``W = sum_k w_k`` the total landmark weight and ``L^2`` the mean
+squared distance (mm^2) of the model's mean landmark vertices from their centroid. Dividing the
+whole energy by ``S`` shows what ``lambda`` means::
+
+    E / S = 1/2 (1/W) sum_k w_k |r_k / (s L)|^2 + lambda/2 |c|^2
+
+a weighted mean squared landmark residual measured in units of the face's landmark radius,
+against the squared Mahalanobis norm of the coefficients. As a Gaussian MAP estimate,
+``lambda = sigma^2 / (W L^2)`` with ``sigma`` the (noise + model misfit) residual in mm per
+landmark coordinate; ``lambda`` does not change when the weights are all scaled, when the model is
+given in other length units, or between models of faces of other sizes or with other numbers of
+components. (The corpus's old mm^2 priors are ``lambda`` times its ``S``, about 1.6e5 with the
+mouth at 2 and 1.3e5 with uniform weights.)
 """
 
 from __future__ import annotations
@@ -38,9 +54,9 @@ from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition, landm
 from ..validate import check_array
 from .cameras import camera_from_params, camera_params, estimate_camera, refine_camera, rotation_and_derivatives
 from .contour import check_contour, match_jaw
-from .results import FitResult
+from .results import FitResult, mahalanobis
 
-__all__ = ["LandmarkRows", "landmark_rows", "check_landmarks", "check_weights", "Photo", "normal_equations",
+__all__ = ["LandmarkRows", "landmark_rows", "prior_scale", "check_landmarks", "check_weights", "Photo", "normal_equations",
            "linear_shape", "solve_spd", "finish", "camera_matrix", "lm_solve", "solve_inner_first", "alternate"]
 
 _FLIP2 = np.array([1.0, -1.0])
@@ -80,6 +96,25 @@ class LandmarkRows:
 
 
 _ROWS_CACHE: dict[int, tuple] = {}
+
+
+def prior_scale(means, rows: LandmarkRows, weights) -> float:
+    """``S = W L^2`` (mm^2) that turns a dimensionless prior weight into the solver's (module docstring).
+
+    Parameters
+    ----------
+    means : sequence of (n, 3) or (3n,) float, mm
+        Mean shapes of the models of one fit (``L^2`` is averaged over them, so every model of a
+        model selection gets the same prior).
+    rows : LandmarkRows
+    weights : (68,) float
+        Per-landmark weights of the fit (``W`` = their sum).
+    """
+    l2 = []
+    for m in means:
+        pts = np.asarray(m, dtype=np.float64).reshape(-1, 3)[rows.cand[rows.frontal]]
+        l2.append(np.mean(np.sum((pts - pts.mean(0)) ** 2, axis=1)))
+    return float(np.sum(weights) * np.mean(l2))
 
 
 def landmark_rows(definition: LandmarkDefinition) -> LandmarkRows:
@@ -214,15 +249,20 @@ def _posv(a, b, overwrite_a=False):
 
 
 def finish(photo: Photo, vertices: np.ndarray, coefficients, name: str, iterations: int,
-           converged: bool, model_errors=None) -> FitResult:
-    """Build a FitResult from a photo's final state and the full ``(n, 3)`` mesh."""
+           converged: bool, model_errors=None, *, sd_coefficients=None) -> FitResult:
+    """Build a FitResult from a photo's final state and the full ``(n, 3)`` mesh.
+
+    ``sd_coefficients``: the shape's coefficients in standard deviations of its model, for the
+    Mahalanobis norm and the implausible-fit flag (:func:`facegeo.fit.results.mahalanobis`).
+    """
     rows = photo.rows
     shape_c = vertices[rows.cand]
     res = photo.residuals(shape_c)
     vimg = photo.camera.project(vertices)
+    norm, limit, flag = (float("nan"), float("nan"), False) if sd_coefficients is None else mahalanobis(sd_coefficients)
     return FitResult(photo.camera, np.asarray(coefficients, dtype=np.float64), name, vertices, vimg,
                      rows.cand[photo.sel].astype(np.int64), res, float(np.sqrt(np.mean(res ** 2))),
-                     int(iterations), bool(converged), dict(model_errors or {}))
+                     int(iterations), bool(converged), dict(model_errors or {}), norm, limit, flag)
 
 
 def camera_matrix(cp) -> np.ndarray:

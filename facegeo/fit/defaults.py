@@ -58,15 +58,21 @@ NONE_IS_A_VALUE = ("weights", "prior_style", "candidates")
 
 FITS = ("single", "joint", "tensor", "mixture", "pruned")
 
+# Every prior is dimensionless (issue 13): a weight on coefficients in standard deviations of the
+# model against the weighted mean squared landmark residual in units of the face's landmark radius
+# (facegeo.fit._solver derives it; the solver multiplies it by S = prior_scale(...) = W L^2, mm^2).
+# The corpus values are the earlier mm^2 values (chosen by eval_fit.py on the corpus's validation
+# scenes: single 8, joint 0.02, tensor 1 / 1, mixture 0.3 / 0.1 / 0.3 / 3) divided by the corpus
+# models' S (191838 with the mouth at 2, 148239 uniform; the corpus tensor's 191130), to 3 digits.
 _CORPUS = {
-    # prior mm^2 on the standard-normal coefficients; uniform weights with the mouth at 2
-    "single": {"prior": 8.0, "weights": MOUTH2_WEIGHTS},
-    # prior mm^2 on the model coefficients of the shared identity; all landmarks weight 1
-    "joint": {"prior": 0.02, "weights": UNIFORM_WEIGHTS},
-    # weights of |(gamma - mean) / sd|^2 and |(beta - mean) / sd|^2 (dimensionless)
-    "tensor": {"prior_identity": 1.0, "prior_expression": 1.0, "weights": MOUTH2_WEIGHTS},
-    # identity, mixture-weight and style priors (mm^2) and the L1 weight on the mixture weights
-    "mixture": {"prior": 0.3, "prior_mixture": 0.1, "prior_style": 0.3, "sparsity": 3.0,
+    # uniform weights with the mouth at 2
+    "single": {"prior": 4.17e-5, "weights": MOUTH2_WEIGHTS},
+    # prior on the shared identity's coefficients in each expression model; all landmarks weight 1
+    "joint": {"prior": 1.35e-7, "weights": UNIFORM_WEIGHTS},
+    # weights of |(gamma - mean) / sd|^2 and |(beta - mean) / sd|^2
+    "tensor": {"prior_identity": 5.23e-6, "prior_expression": 5.23e-6, "weights": MOUTH2_WEIGHTS},
+    # identity, mixture-weight and style priors and the L1 weight on the mixture weights
+    "mixture": {"prior": 2.02e-6, "prior_mixture": 6.75e-7, "prior_style": 2.02e-6, "sparsity": 2.02e-5,
                 "weights": UNIFORM_WEIGHTS},
     # candidate expression models per photo (None: every pair, i.e. fit_joint itself)
     "pruned": {"candidates": 3},
@@ -74,8 +80,7 @@ _CORPUS = {
 
 DEFAULTS = {
     "corpus": _CORPUS,
-    # SFM (Basel-type shape model with blendshapes, facegeo.models.sfm): to be chosen on SFM
-    # validation scenes (issue 13); until then the corpus values, not validated on the SFM.
+    # SFM (Basel-type shape model with blendshapes, facegeo.models.sfm): see _SFM
     "sfm": copy.deepcopy(_CORPUS),
 }
 """family -> fit -> parameter -> tuned value (a copy is what :func:`fit_defaults` hands out)."""

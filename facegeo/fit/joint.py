@@ -7,6 +7,10 @@ Photo ``p`` uses expression model ``e_p`` with mean ``m_p`` and mean-centred tra
 
     E(gamma) = sum_p [ 1/2 sum_k w_k |P_p(m_pk + S_pk gamma) - x_pk|^2 / s_p^2 + prior/2 |Q_p^T gamma|^2 ]
 
+(``prior`` here in mm^2: :func:`fit_joint` takes it dimensionless and multiplies it by
+:func:`facegeo.fit._solver.prior_scale` of the expression models, as :func:`facegeo.fit.fit_single`;
+:func:`joint_energy` and :func:`solve_identity` take the mm^2 value)
+
 and, cameras fixed, its normal equations are (the corrected Eq. 3.13/3.14)::
 
     sum_p [ sum_k w_k (A_pk)^T A_pk / s_p^2 + prior Q_p Q_p^T ] gamma = sum_p sum_k w_k (A_pk)^T b_pk / s_p^2
@@ -34,7 +38,7 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import LandmarkDefinition
 from ..models.pca import PCAModel
 from ._solver import Photo, alternate, check_landmarks, check_weights, finish, landmark_rows, linear_shape
-from ._solver import normal_equations, solve_spd
+from ._solver import normal_equations, prior_scale, solve_spd
 from .defaults import TUNED, resolve
 from .results import JointFitResult
 from .single import fit_single
@@ -167,8 +171,8 @@ def fit_joint(landmarks_target, landmarks_reference, expression_models: dict, de
         Try every expression pair, take each photo's single-fit selection (with this fit's
         ``weights`` and ``prior``), or use this pair.
     weights, prior : as in :func:`facegeo.fit.fit_single`
-        Defaults: the tuned joint values of :mod:`facegeo.fit.defaults` (corpus: prior 0.02 mm^2 on
-        the identity's model coefficients, uniform weights).
+        Defaults: the tuned joint values of :mod:`facegeo.fit.defaults` (``prior`` dimensionless,
+        on the identity's coefficients in each model's standard deviations).
     max_iterations, tol, contour, method, family
         As in :func:`facegeo.fit.fit_single`.
     """
@@ -181,10 +185,11 @@ def fit_joint(landmarks_target, landmarks_reference, expression_models: dict, de
     rows = landmark_rows(definition)
     rows.check_vertices(next(iter(models.values())).n_vertices)
     todo = _pairs_to_try(pairs, xs, models, definition, w, prior, contour)
+    prior_mm2 = float(prior) * prior_scale([m.mean for m in models.values()], rows, w)
     best = None
     errors = {}
     for et, er in todo:
-        out = _joint_pair(xs, w, rows, [models[et], models[er]], float(prior), int(max_iterations),
+        out = _joint_pair(xs, w, rows, [models[et], models[er]], prior_mm2, int(max_iterations),
                           float(tol), contour, method)
         errors[f"{et}|{er}"] = out[-1]
         if best is None or out[-1] < best[0][-1]:
@@ -194,7 +199,8 @@ def fit_joint(landmarks_target, landmarks_reference, expression_models: dict, de
     for ph, name in zip(photos, pair):
         m = models[name]
         verts = (m.mean + m.training.T @ gamma).reshape(-1, 3)
-        results.append(finish(ph, verts, coefficient_map(m).T @ gamma, name, it, conv))
+        c = coefficient_map(m).T @ gamma
+        results.append(finish(ph, verts, c, name, it, conv, sd_coefficients=c))
     return JointFitResult(results[0], results[1], gamma, pair, errors, rms, it, conv)
 
 

@@ -21,7 +21,7 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import LandmarkDefinition
 from ..models.pca import PCAModel
 from ..validate import check_array
-from ._solver import Photo, check_landmarks, check_weights, finish, landmark_rows, lm_solve, solve_inner_first
+from ._solver import Photo, check_landmarks, check_weights, finish, landmark_rows, lm_solve, prior_scale, solve_inner_first
 from .defaults import TUNED, resolve
 from .joint import _RIDGE, check_expression_models, coefficient_map, training_rows
 from .results import JointFitResult
@@ -213,13 +213,15 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
     landmarks_target, landmarks_reference : (68, 2) float, px
     expression_models : dict str -> PCAModel
         As for :func:`facegeo.fit.fit_joint` (training shapes kept); must contain ``neutral``.
-    prior : float, mm^2
-        Identity prior weight (as in :func:`facegeo.fit.fit_joint`).
-    prior_mixture : float, mm^2
+    prior : float, dimensionless
+        Identity prior weight (as in :func:`facegeo.fit.fit_joint`). Every weight here is
+        dimensionless and multiplied by :func:`facegeo.fit._solver.prior_scale` of the models
+        (the energy above holds those mm^2 values).
+    prior_mixture : float, dimensionless
         Weight of ``|d_p|^2`` (mixture weights, dimensionless).
-    prior_style : float or None, mm^2
+    prior_style : float or None, dimensionless
         Weight of the prior on the style offset ``delta``; ``None`` fits without it.
-    sparsity : float, mm^2
+    sparsity : float, dimensionless
         Weight of the L1 term on the non-neutral weights (needs ``prior_mixture > 0``: both enter
         as the one square ``prior_mixture/2 |d_p + sparsity/prior_mixture|^2``).
     weights : dict, (68,) array or None
@@ -228,8 +230,7 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
         Left at their defaults (``None``; ``TUNED`` for ``weights`` and ``prior_style``),
         ``weights``, the three priors and ``sparsity`` are this family's values in
         :mod:`facegeo.fit.defaults`, chosen together by ``benchmarks/eval_fit.py`` on its
-        validation scenes (corpus: prior 0.3, prior_mixture 0.1, prior_style 0.3, sparsity 3,
-        uniform weights).
+        validation scenes.
     max_iterations, contour
         As in :func:`facegeo.fit.fit_single`.
 
@@ -273,7 +274,9 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
     rows.check_vertices(mdl[0].n_vertices)
     layout = MixtureLayout.of(mdl[0].training.shape[0], prior_style is not None, len(names) - 1, 2)
     fns = _shape_functions(mdl, rows, layout)
-    prior_rows, prior_rhs, first = _prior(mdl, layout, prior, prior_style, prior_mixture, sparsity)
+    scale = prior_scale([m.mean for m in mdl], rows, w)       # dimensionless weights -> mm^2
+    prior_rows, prior_rhs, first = _prior(mdl, layout, prior * scale, None if prior_style is None else prior_style * scale,
+                                          prior_mixture * scale, sparsity * scale)
     theta = np.zeros(layout.size)
     every = np.arange(len(rows.cand))
     photos = [Photo(x, w, rows, contour, True) for x in xs]
@@ -292,7 +295,8 @@ def fit_joint_mixture(landmarks_target, landmarks_reference, expression_models: 
         d = theta[blk]
         a = np.concatenate([[1.0 - d.sum()], d])[order]
         verts = mixture_vertices(models, a, gamma, style, neutral=neutral)
-        results.append(finish(ph, verts, a, list(models)[int(np.argmax(a))], it, converged))
+        results.append(finish(ph, verts, a, list(models)[int(np.argmax(a))], it, converged,
+                              sd_coefficients=coefficient_map(models[neutral]).T @ gamma))
     rms = float(np.sqrt((results[0].rms ** 2 + results[1].rms ** 2) / 2))
     return JointFitResult(results[0], results[1], gamma, ("mixture", "mixture"), {"mixture|mixture": rms},
                           rms, it, converged, style)

@@ -8,7 +8,30 @@ import numpy as np
 
 from ..camera import WeakPerspective
 
-__all__ = ["FitResult", "JointFitResult"]
+__all__ = ["FitResult", "JointFitResult", "PLAUSIBLE_PROBABILITY", "plausibility_limit", "mahalanobis"]
+
+PLAUSIBLE_PROBABILITY = 0.99
+"""A fit is flagged implausible when its coefficients' Mahalanobis norm exceeds what this share of
+faces drawn from the model's own prior reach."""
+
+
+def plausibility_limit(k: int, probability: float = PLAUSIBLE_PROBABILITY) -> float:
+    """The ``probability`` quantile of the norm of ``k`` standard-normal coefficients (chi, k dof)."""
+    from scipy.stats import chi
+
+    return float(chi.ppf(probability, int(k))) if k > 0 else 0.0
+
+
+def mahalanobis(sd_coefficients) -> tuple[float, float, bool]:
+    """``(norm, limit, implausible)`` of coefficients in standard deviations of their model.
+
+    ``norm = |c|`` (the Mahalanobis distance from the mean face), ``limit`` =
+    :func:`plausibility_limit` for ``len(c)`` degrees of freedom, ``implausible = norm > limit``.
+    """
+    c = np.asarray(sd_coefficients, dtype=np.float64).ravel()
+    norm = float(np.linalg.norm(c))
+    limit = plausibility_limit(c.size)
+    return norm, limit, bool(norm > limit)
 
 
 @dataclass(frozen=True)
@@ -31,6 +54,15 @@ class FitResult:
     converged : bool
     model_errors : dict str -> float
         RMS (px) of every candidate model when selecting.
+    mahalanobis : float
+        Norm of the shape's coefficients in standard deviations of the model (single fit: of
+        ``coefficients``; joint fit: of the identity in the chosen model's coefficients; mixture:
+        the identity in the neutral model's; tensor: identity ``(gamma - mean) / sd``); NaN if unknown.
+    mahalanobis_limit : float
+        What 99 % of faces drawn from the model's prior stay under (chi distribution,
+        :func:`plausibility_limit`).
+    implausible : bool
+        ``mahalanobis > mahalanobis_limit``: the landmarks were fitted with an unlikely face.
     """
 
     camera: WeakPerspective
@@ -44,6 +76,9 @@ class FitResult:
     iterations: int
     converged: bool
     model_errors: dict = field(default_factory=dict)
+    mahalanobis: float = float("nan")
+    mahalanobis_limit: float = float("nan")
+    implausible: bool = False
 
 
 @dataclass(frozen=True)

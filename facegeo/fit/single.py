@@ -2,13 +2,15 @@
 
 Energy (coefficients ``c`` in standard-normal units)::
 
-    E(camera, c) = 1/2 sum_k w_k |P(mean_k + B_k c) - x_k|^2 / s^2 + prior/2 |c|^2
+    E(camera, c) = 1/2 sum_k w_k |P(mean_k + B_k c) - x_k|^2 / s^2 + prior S/2 |c|^2
 
 with ``P`` the weak-perspective projection to pixels, ``s`` its scale and ``B = basis * stddev``.
 Dividing the pixel residuals by the scale (held at its value at the start of each solve)
-measures the data term in model millimetres, so ``prior`` (mm^2, roughly the landmark noise
-variance in mm) does not depend on the image resolution. For a fixed camera the minimiser is
-closed form (Eq. 3.6 in these units): ``(sum w A^T A + prior I) c = sum w A^T b`` with
+measures the data term in model millimetres, so the prior does not depend on the image
+resolution; ``prior`` is dimensionless and ``S = W L^2`` (mm^2, total landmark weight times the
+models' squared landmark radius, :func:`facegeo.fit._solver.prior_scale`) makes it mean the same
+for any model (the module docstring of :mod:`facegeo.fit._solver` derives it). For a fixed
+camera the minimiser is closed form (Eq. 3.6 in these units): ``(sum w A^T A + prior S I) c = sum w A^T b`` with
 ``A_k = P' B_k``, ``b_k = (x_k - t) / s - P' mean_k``, ``P'`` the projection's linear part / s
 (:func:`facegeo.fit._solver.normal_equations`).
 
@@ -25,6 +27,7 @@ from ..errors import InputError
 from ..landmarks.definition import LandmarkDefinition
 from ..models.pca import PCAModel
 from ._solver import LandmarkRows, Photo, alternate, check_landmarks, check_weights, finish, landmark_rows, linear_shape
+from ._solver import prior_scale
 from .contour import CONTOUR_MODES
 from .defaults import TUNED, resolve
 from .results import FitResult
@@ -58,9 +61,11 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     weights : (68,) float, dict group -> weight, None or TUNED
         Per-landmark weights; ``None``: the thesis's (:func:`facegeo.landmarks.landmark_weights`);
         default: the tuned set of :mod:`facegeo.fit.defaults` (uniform with the mouth at 2).
-    prior : float or None, mm^2
-        Tikhonov weight on the standard-normal coefficients (see module docstring); ``None``: the
-        tuned value of :mod:`facegeo.fit.defaults` (8 for the corpus models).
+    prior : float or None, dimensionless
+        Weight of the squared Mahalanobis norm of the coefficients (standard deviations of the
+        model) against the weighted mean squared landmark residual in units of the face's
+        landmark radius (module docstring); ``None``: the tuned value of
+        :mod:`facegeo.fit.defaults` for ``family``.
     max_iterations : int
     tol : float, mm
         Converged when no landmark/candidate vertex moves more than ``tol`` and the jaw
@@ -105,14 +110,17 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         raise InputError("models: expected a PCAModel or a non-empty dict of PCAModels")
     if prior < 0:
         raise InputError(f"prior: expected a non-negative weight, got {prior}")
+    for model in models.values():
+        rows.check_vertices(model.n_vertices)
+    prior_mm2 = float(prior) * prior_scale([m.mean for m in models.values()], rows, w)
     best = None
     errors = {}
     for name, model in models.items():
-        photo, c, it, conv, shape_c = _fit_pca(x, model, rows, w, float(prior), int(max_iterations),
+        photo, c, it, conv, shape_c = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations),
                                                float(tol), contour, refine_camera, method)
         rms = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
         errors[name] = rms
         if best is None or rms < best[0]:
             best = (rms, name, model, photo, c, it, conv)
     _, name, model, photo, c, it, conv = best
-    return finish(photo, model.shape(c), c, name, it, conv, errors)
+    return finish(photo, model.shape(c), c, name, it, conv, errors, sd_coefficients=c)

@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import InputError
 from ..landmarks.definition import LandmarkDefinition
 from ..models.tensor import TensorModel
-from ._solver import Photo, check_landmarks, check_weights, finish, landmark_rows, lm_solve
+from ._solver import Photo, check_landmarks, check_weights, finish, landmark_rows, lm_solve, prior_scale
 from .defaults import TUNED, resolve
 from .results import JointFitResult
 
@@ -63,10 +63,10 @@ def fit_tensor(landmarks_list, tensor: TensorModel, definition: LandmarkDefiniti
                family: str = "corpus"):
     """Fit any number of photos of one person with a tensor model (shared identity).
 
-    ``prior_identity`` / ``prior_expression`` weigh ``|(gamma - mean) / sd|^2`` and
+    ``prior_identity`` / ``prior_expression`` (dimensionless, times
+    :func:`facegeo.fit._solver.prior_scale` of the tensor's mean) weigh ``|(gamma - mean) / sd|^2`` and
     ``|(beta_p - mean) / sd|^2`` over the training identities' / expressions' coefficients;
-    ``None`` (default): the tuned values of :mod:`facegeo.fit.defaults` (corpus: 1 and 1, with
-    uniform landmark weights and the mouth at 2; ``weights`` as in :func:`facegeo.fit.fit_single`).
+    ``None`` (default): the tuned values of :mod:`facegeo.fit.defaults` (``weights`` as in :func:`facegeo.fit.fit_single`).
     ``als_sweeps`` alternating sweeps (identity with the expressions fixed, then each photo's
     expression with the identity fixed, cameras refined in each) start the fit; then every
     pass solves all coefficients and cameras together and re-matches the jaw, until the
@@ -88,8 +88,9 @@ def fit_tensor(landmarks_list, tensor: TensorModel, definition: LandmarkDefiniti
     mean_c = tensor.mean[rows.xyz].reshape(-1, 3)
     core_c = tensor.core[rows.xyz].reshape(len(rows.cand), 3, tensor.n_expression, tensor.n_identity)
     n_g, n_b, n_p = tensor.n_identity, tensor.n_expression, len(xs)
-    pr_g, pr_b, (prior_rows, prior_rhs) = _tensor_priors(tensor, tuned["prior_identity"],
-                                                         tuned["prior_expression"], n_p)
+    scale = prior_scale([tensor.mean], rows, w)               # dimensionless weights -> mm^2
+    pr_g, pr_b, (prior_rows, prior_rhs) = _tensor_priors(tensor, tuned["prior_identity"] * scale,
+                                                         tuned["prior_expression"] * scale, n_p)
     gamma = tensor.identity_prior()[0].copy()
     betas = [tensor.neutral_coefficients for _ in xs]
     photos = [Photo(x, w, rows, contour, True) for x in xs]
@@ -122,8 +123,9 @@ def fit_tensor(landmarks_list, tensor: TensorModel, definition: LandmarkDefiniti
         if it > als_sweeps and (not changed or step < tol):
             converged = not changed
             break
-    results = [finish(ph, tensor.shape(gamma, b), b, tensor.name or "tensor", it, converged)
-               for ph, b in zip(photos, betas)]
+    mu_g, sd_g = tensor.identity_prior()
+    results = [finish(ph, tensor.shape(gamma, b), b, tensor.name or "tensor", it, converged,
+                      sd_coefficients=(gamma - mu_g) / sd_g) for ph, b in zip(photos, betas)]
     return results, gamma, it, converged
 
 

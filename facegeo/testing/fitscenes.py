@@ -31,7 +31,8 @@ from ..errors import InputError, UnknownNameError
 from ..fit.defaults import fit_defaults
 
 __all__ = ["View", "Scene", "KINDS", "METHODS", "TUNED_PRIORS", "make_scene", "noisy_landmarks", "fit_scene", "score",
-           "summarise", "similarity_rms", "pose_error", "hull_mask"]
+           "summarise", "similarity_rms", "pose_error", "hull_mask", "render_scene", "camera_for_mesh",
+           "pose_diagnostics"]
 
 KINDS = ("pure", "mixed")
 METHODS = ("single", "joint", "tensor", "mixture")
@@ -55,7 +56,8 @@ class View:
 
 @dataclass(frozen=True)
 class Scene:
-    """Two photos of one identity; ``flow`` (H, W, 2) float32 px and ``mask`` (H, W) bool: the truth."""
+    """Two photos of one identity; ``flow`` (H, W, 2) float32 px and ``mask`` (H, W) bool: the truth;
+    ``neutral`` the identity's neutral face (n, 3) mm."""
 
     seed: int
     kind: str
@@ -64,6 +66,7 @@ class Scene:
     flow: np.ndarray
     mask: np.ndarray
     size: int
+    neutral: np.ndarray | None = None      # (n, 3) mm: the identity with a neutral face
 
 
 def similarity_rms(a: np.ndarray, b: np.ndarray) -> float:
@@ -122,9 +125,6 @@ def make_scene(seed: int, kind: str, faces: np.ndarray, definition, size: int = 
     size : int, px (square images)
     max_yaw, max_pitch : float, deg
     """
-    from ..camera import framing_camera
-    from ..flow import expression_flow
-    from ..render import ground_truth_landmarks, rasterize
     from ..synth import EXPRESSIONS, face_mesh, sample_identity
 
     if kind not in KINDS:
@@ -136,17 +136,76 @@ def make_scene(seed: int, kind: str, faces: np.ndarray, definition, size: int = 
         exprs = [(EXPRESSIONS[k], EXPRESSIONS[k], {EXPRESSIONS[k]: 1.0}) for k in (a, b)]
     else:
         exprs = [_mixture(rng), _mixture(rng)]
+    shapes = [(face_mesh(ident, expr)[0], label, weights) for expr, label, weights in exprs]
+    return render_scene(seed, kind, shapes, face_mesh(ident, {})[0], faces, definition, rng, size,
+                        max_yaw=max_yaw, max_pitch=max_pitch)
+
+
+def render_scene(seed: int, kind: str, shapes, neutral: np.ndarray, faces: np.ndarray, definition, rng,
+                 size: int = 512, *, max_yaw: float = 30.0, max_pitch: float = 10.0) -> Scene:
+    """The :class:`Scene` of two given shapes of one identity, each seen at a pose drawn from ``rng``.
+
+    Parameters
+    ----------
+    shapes : two (vertices (n, 3) mm, label, weights) tuples
+        Target and reference (``weights``: expression name -> true weight).
+    neutral : (n, 3) float, mm
+        The identity's neutral face (for the pose diagnostics of :func:`pose_diagnostics`).
+    rng : numpy Generator
+        Draws yaw within +-``max_yaw`` then pitch within +-``max_pitch`` (deg) per photo, in order.
+    """
+    from ..camera import framing_camera
+    from ..flow import expression_flow
+    from ..render import ground_truth_landmarks, rasterize
+
     views = []
-    for expr, label, weights in exprs:
+    for v, label, weights in shapes:
         yaw, pitch = rng.uniform(-max_yaw, max_yaw), rng.uniform(-max_pitch, max_pitch)
-        v, _ = face_mesh(ident, expr)
         cam = framing_camera(v, size, yaw=np.radians(yaw), pitch=np.radians(pitch))
         vi = cam.project(v)
         lm = ground_truth_landmarks(vi, faces, definition, rasterize(vi, faces, size))
         views.append(View(v, cam, lm, label, weights))
     t, r = views
     flow, mask = expression_flow(t.vertices, r.vertices, faces, t.camera, size)
-    return Scene(int(seed), kind, t, r, flow, mask & hull_mask(t.landmarks, size), int(size))
+    return Scene(int(seed), kind, t, r, flow, mask & hull_mask(t.landmarks, size), int(size), neutral)
+
+
+def camera_for_mesh(landmarks, vertices: np.ndarray, definition, weights=None, *, iterations: int = 20):
+    """The camera fitted to ``landmarks`` (68, 2) px with the mesh held at ``vertices`` (n, 3) mm.
+
+    The fits' own camera steps (:class:`facegeo.fit._solver.Photo`): a closed-form camera from the
+    inner landmarks, then the restricted camera by Levenberg-Marquardt and the jaw re-matched
+    (closest rule) in turn until the correspondences stop changing. ``weights`` as the fits'
+    (default: uniform). What the pose error of a fit would be if its shape were this mesh.
+    """
+    from ..fit._solver import Photo, check_landmarks, check_weights, landmark_rows
+    from ..landmarks import UNIFORM_WEIGHTS
+
+    rows = landmark_rows(definition)
+    ph = Photo(check_landmarks("landmarks", landmarks), check_weights(UNIFORM_WEIGHTS if weights is None else weights),
+               rows, "closest", True)
+    shape_c = np.asarray(vertices, dtype=np.float64)[rows.cand]
+    ph.update(shape_c)
+    for _ in range(int(iterations)):
+        if not ph.update(shape_c):
+            break
+    ph.update(shape_c)
+    return ph.camera
+
+
+def pose_diagnostics(scene: Scene, landmarks_target, landmarks_reference, definition) -> dict:
+    """Pose errors (deg, mean over the two photos) of cameras fitted to the scene's landmarks with
+    the true mesh (``pose_true_mesh``) and with the true identity's neutral face (``pose_true_neutral``):
+    how much of a fit's pose error is left when its shape is exactly right, or right but for the expression."""
+    out = {}
+    xs = (landmarks_target, landmarks_reference)
+    views = (scene.target, scene.reference)
+    out["pose_true_mesh"] = float(np.mean([pose_error(camera_for_mesh(x, v.vertices, definition), v.camera)
+                                           for x, v in zip(xs, views)]))
+    if scene.neutral is not None:
+        out["pose_true_neutral"] = float(np.mean([pose_error(camera_for_mesh(x, scene.neutral, definition), v.camera)
+                                                  for x, v in zip(xs, views)]))
+    return out
 
 
 def noisy_landmarks(scene: Scene, sigma: float) -> tuple[np.ndarray, np.ndarray]:
@@ -157,19 +216,20 @@ def noisy_landmarks(scene: Scene, sigma: float) -> tuple[np.ndarray, np.ndarray]
 
 
 def fit_scene(method: str, landmarks_target, landmarks_reference, models: dict, tensor, definition,
-              priors: dict | None = None):
+              priors: dict | None = None, family: str = "corpus"):
     """``(target FitResult, reference FitResult)`` of one method.
 
     ``priors``: ``{"prior": w}`` for single / joint, ``{"prior_identity": a, "prior_expression": b}``
     for the tensor, ``{"prior": w, "prior_mixture": m, "prior_style": s or None, "sparsity": l}``
     for the mixture; any of them may add ``"weights"`` (per-landmark weights, as
     :func:`~facegeo.fit.fit_single`). ``None``: the method's tuned values for the corpus models
-    (:data:`TUNED_PRIORS`).
+    (:data:`TUNED_PRIORS`); ``family``: whose tuned values fill what ``priors`` leaves out.
     """
     from ..fit import fit_joint, fit_joint_mixture, fit_joint_tensor, fit_single
 
     if priors is None:
-        priors = TUNED_PRIORS[method] if method in TUNED_PRIORS else {}
+        priors = fit_defaults(method, family) if method in METHODS else {}
+    priors = {**priors, "family": family}
 
     if method == "single":
         return (fit_single(landmarks_target, models, definition, **priors),
@@ -200,6 +260,8 @@ def score(scene: Scene, fit_target, fit_reference, faces: np.ndarray) -> dict:
     gt = float(np.linalg.norm(scene.flow[m], axis=1).mean())
     return {"pose": float(np.mean([pose_error(fit_target.camera, scene.target.camera),
                                    pose_error(fit_reference.camera, scene.reference.camera)])),
+            "pose_target": pose_error(fit_target.camera, scene.target.camera),
+            "pose_reference": pose_error(fit_reference.camera, scene.reference.camera),
             "mesh": float(np.mean([similarity_rms(fit_target.vertices, scene.target.vertices),
                                    similarity_rms(fit_reference.vertices, scene.reference.vertices)])),
             "epe": epe, "gtflow": gt, "flow": epe / max(gt, 1e-12)}
@@ -213,6 +275,9 @@ def summarise(rows: list[dict], goal: float = 0.2) -> dict:
     if not rows:
         raise InputError("summarise: no scenes")
     out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k not in ("seed", "kind")}
+    poses = [p for r in rows for p in (r.get("pose_target"), r.get("pose_reference")) if p is not None]
+    if poses:
+        out["pose_median"] = float(np.median(poses))          # over the photos
     fr = np.array([r["flow"] for r in rows])
     out.update(pooled=float(sum(r["epe"] for r in rows) / sum(r["gtflow"] for r in rows)),
                median=float(np.median(fr)), under_goal=float(np.mean(fr <= goal)))
