@@ -77,17 +77,19 @@ GOAL = 0.20         # flow EPE / true flow magnitude at 1 px (issue 4)
 
 
 # per-landmark weights tried with every prior (None = the thesis's: brows 0.5, jaw 2, mouth 3, others 1)
-WEIGHT_SETS = {"thesis": None, "uniform": UNIFORM_WEIGHTS, "uniform-mouth2": MOUTH2_WEIGHTS}
+WEIGHT_SETS = {"thesis": None, "uniform": UNIFORM_WEIGHTS, "uniform-mouth2": MOUTH2_WEIGHTS,
+               "uniform-jaw0.5": {**UNIFORM_WEIGHTS, "jaw": 0.5}}
+DEFAULT_WEIGHT_SETS = ("thesis", "uniform", "uniform-mouth2")   # the corpus's grid; jaw0.5 (issue 13: pose) on request
 
 
-def grid(method: str) -> list[dict]:
+def grid(method: str, weight_sets=DEFAULT_WEIGHT_SETS) -> list[dict]:
     if method == "tensor":
         priors = [{"prior_identity": a, "prior_expression": b} for a, b in TENSOR_GRID]
     elif method == "mixture":
         priors = [{"prior": a, "prior_mixture": b, "prior_style": c, "sparsity": d} for a, b, c, d in MIXTURE_GRID]
     else:
         priors = [{"prior": p} for p in PCA_GRID]
-    return [{**pr, "weights": w} for w in WEIGHT_SETS.values() for pr in priors]
+    return [{**pr, "weights": WEIGHT_SETS[w]} for w in weight_sets for pr in priors]
 
 
 def setup(train_identities: int | None = None, components: int | None = MODEL_COMPONENTS):
@@ -171,12 +173,12 @@ def run(method, priors, scene_list, sigma) -> list[dict]:
     return pool.map(_fit_one, jobs) if pool is not None else [_fit_one(j) for j in jobs]
 
 
-def choose_priors(validation, methods=METHODS, log=print, fixed=None) -> dict:
+def choose_priors(validation, methods=METHODS, log=print, fixed=None, weight_sets=DEFAULT_WEIGHT_SETS) -> dict:
     """method -> (priors, {priors label: mean validation flow fraction}); ``fixed`` as :func:`restrict`."""
     chosen = {}
     for method in methods:
         table = {}
-        candidates = restrict(grid(method), fixed or {})
+        candidates = restrict(grid(method, weight_sets), fixed or {})
         for pr in candidates:
             res = run(method, pr, validation, VALIDATION_NOISE)
             table[label(pr)] = float(np.mean([r["flow"] for r in res]))
@@ -336,6 +338,8 @@ def main(argv=None) -> int:
     p.add_argument("--model", choices=("corpus", "sfm"), default="corpus",
                    help="corpus (the synthetic corpus's models and scenes) or sfm (Surrey Face Model scenes and "
                         "models, family 'sfm' of facegeo/fit/defaults.py)")
+    p.add_argument("--weights", nargs="+", default=list(DEFAULT_WEIGHT_SETS), choices=list(WEIGHT_SETS),
+                   help="per-landmark weight sets of the validation grid")
     p.add_argument("--noise", type=float, nargs="+", default=list(NOISE), help="test noise levels, px (1 is needed)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS,
@@ -389,7 +393,7 @@ def main(argv=None) -> int:
     if args.stored:        # the fits' own defaults: every keyword left out
         chosen = {m: ({}, {}) for m in args.methods}
     else:
-        chosen = choose_priors(validation, args.methods, fixed=fixed)
+        chosen = choose_priors(validation, args.methods, fixed=fixed, weight_sets=tuple(args.weights))
         print("\n".join(stored_difference(chosen)))
     table, per_scene = evaluate(test, chosen, noise=tuple(args.noise))
     diag = run("diagnostics", None, test, VALIDATION_NOISE)

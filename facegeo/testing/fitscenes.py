@@ -170,12 +170,13 @@ def render_scene(seed: int, kind: str, shapes, neutral: np.ndarray, faces: np.nd
     return Scene(int(seed), kind, t, r, flow, mask & hull_mask(t.landmarks, size), int(size), neutral)
 
 
-def camera_for_mesh(landmarks, vertices: np.ndarray, definition, weights=None, *, iterations: int = 20):
+def camera_for_mesh(landmarks, vertices: np.ndarray, definition, weights=None, *, iterations: int = 20,
+                    contour: str = "closest"):
     """The camera fitted to ``landmarks`` (68, 2) px with the mesh held at ``vertices`` (n, 3) mm.
 
     The fits' own camera steps (:class:`facegeo.fit._solver.Photo`): a closed-form camera from the
     inner landmarks, then the restricted camera by Levenberg-Marquardt and the jaw re-matched
-    (closest rule) in turn until the correspondences stop changing. ``weights`` as the fits'
+    (``contour`` rule of :mod:`facegeo.fit.contour`) in turn until the correspondences stop changing. ``weights`` as the fits'
     (default: uniform). What the pose error of a fit would be if its shape were this mesh.
     """
     from ..fit._solver import Photo, check_landmarks, check_weights, landmark_rows
@@ -183,7 +184,7 @@ def camera_for_mesh(landmarks, vertices: np.ndarray, definition, weights=None, *
 
     rows = landmark_rows(definition)
     ph = Photo(check_landmarks("landmarks", landmarks), check_weights(UNIFORM_WEIGHTS if weights is None else weights),
-               rows, "closest", True)
+               rows, contour, True)
     shape_c = np.asarray(vertices, dtype=np.float64)[rows.cand]
     ph.update(shape_c)
     for _ in range(int(iterations)):
