@@ -168,7 +168,7 @@ def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "shape"):
     except ImportError as exc:
         print(f"facegeo fit not available yet ({exc})")
         return None
-    sfm_model = load_sfm(sfm)
+    sfm_model = load_sfm(sfm, n_identities=64)      # as the CLI's --model sfm (facegeo.cli._common)
     models = sfm_model.shape_model if model == "shape" else sfm_model.expression_models
 
     def run(landmarks) -> SideResult:

@@ -73,7 +73,7 @@ def corpus_setup():
 def sfm_setup():
     from facegeo.models.sfm import load_sfm
 
-    sfm = load_sfm()
+    sfm = load_sfm(n_identities=64)          # as the CLI's --model sfm
     rng = np.random.default_rng(1000)
     scenes = []
     plan = [("happiness", "neutral", 20, -10), ("surprise", "anger", -25, 5)]

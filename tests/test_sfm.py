@@ -87,7 +87,7 @@ def test_single_fit_on_sfm_recovers_pose_and_expression(sfm):
     v = np.einsum("i,ind->nd", w, sfm.stack[:, 4])               # a happy face inside the model's span
     cam = WeakPerspective(2.0, np.radians(-20), np.radians(6), np.radians(-3), 250, 260)
     x = cam.project(v)[sfm.landmarks.frontal_vertices(), :2]
-    r = fit_single(x, sfm.expression_models, sfm.landmarks, prior=1e-6)
+    r = fit_single(x, sfm.expression_models, sfm.landmarks, prior=1e-6 / 3.6e5)   # 1e-6 mm^2 in the dimensionless units
     assert r.model_name == "happiness" == min(r.model_errors, key=r.model_errors.get)
     assert np.degrees(np.abs([r.camera.yaw - cam.yaw, r.camera.pitch - cam.pitch, r.camera.roll - cam.roll])).max() < 0.01
     assert np.sqrt(np.mean(np.sum((r.vertices - v) ** 2, 1))) < 0.05

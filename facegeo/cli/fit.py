@@ -116,7 +116,7 @@ def run(args) -> int:
 
 def _fit_options(args, tensor: bool) -> dict:
     """Keyword arguments of the fit from ``--contour`` and ``--prior`` (None: the fit's own defaults)."""
-    kw = {"contour": args.contour}
+    kw = {"contour": args.contour, "family": "sfm" if args.model == "sfm" else "corpus"}   # tuned defaults
     if args.prior is not None:
         kw.update({"prior_identity": args.prior, "prior_expression": args.prior} if tensor else {"prior": args.prior})
     return kw

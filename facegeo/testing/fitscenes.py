@@ -19,6 +19,11 @@ models, one shared identity). Metrics per scene
 photos), mesh error (mm, RMS vertex distance after a similarity alignment, mean over the two
 photos) and the flow error: mean end-point error (px) of the fitted expression flow against the
 truth over the pixels covered in both, and that divided by the mean true flow magnitude there.
+
+Scenes of another model (:mod:`facegeo.testing.sfm_scenes`, the Surrey Face Model) are built by
+:func:`render_scene` the same way. :func:`pose_diagnostics` splits a fit's pose error (issue 13):
+cameras fitted to the same landmarks with the true mesh and with the true identity's neutral face
+(:func:`camera_for_mesh`).
 """
 
 from __future__ import annotations
