@@ -13,7 +13,10 @@ the same way for both: the fitted mesh projected by the fitted camera, at the ma
 against the annotation. Both fits use all 68 landmarks; only the scoring uses the subset.
 ``ratio`` is eos ms / facegeo ms (above 1: facegeo is faster); the two sides are timed photo by
 photo, one after the other, and the last row holds the means over the photos (ratio of the mean
-times). Before the table, a self-check fits eos to exact projections of a known mesh and camera
+times). ``SD`` columns: the Mahalanobis norm of each side's shape coefficients (standard deviations
+of its model; 99 % of faces drawn from a 63-component prior stay under 9.6). ``--facegeo-model
+expressions`` times what ``facegeo fit --model sfm`` runs: model selection over the per-expression
+models of 64 sampled identities, with the "sfm" family's tuned defaults. Before the table, a self-check fits eos to exact projections of a known mesh and camera
 and stops if the scoring does not recover them.
 
 Run::
@@ -58,10 +61,12 @@ class Subset:
 
 @dataclass(frozen=True)
 class SideResult:
-    """One fitter on one image: median time (ms) and inner-landmark RMS (px)."""
+    """One fitter on one image: median time (ms), inner-landmark RMS (px) and the Mahalanobis norm
+    (standard deviations) of its shape coefficients."""
 
     ms: float
     rms: float
+    sd: float = float("nan")
 
 
 def median_ms(fn, repeats: int) -> tuple[float, object]:
@@ -105,18 +110,18 @@ class EosFitter:
         self.subset = Subset(np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs]))
 
     def fit(self, landmarks: np.ndarray, width: int, height: int):
-        """``(vertices (n, 3) model space, 3x4 affine model -> image pixels)``."""
+        """``(vertices (n, 3) model space, 3x4 affine model -> image pixels, shape coefficients (63,))``."""
         lms = [self.eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(landmarks)]
-        mesh, pose, _, _ = self.eos.fitting.fit_shape_and_pose(
+        mesh, pose, shape, _ = self.eos.fitting.fit_shape_and_pose(
             self.model, lms, self.mapper, width, height, self.edges, self.contour_landmarks,
             self.model_contour, num_iterations=self.iterations)
         camera = self.eos.fitting.get_3x4_affine_camera_matrix(pose, width, height).astype(np.float64)
-        return np.asarray(mesh.vertices, dtype=np.float64), camera
+        return np.asarray(mesh.vertices, dtype=np.float64), camera, np.asarray(shape, dtype=np.float64)
 
     def run(self, landmarks: np.ndarray, width: int, height: int, repeats: int) -> SideResult:
-        ms, (vertices, camera) = median_ms(lambda: self.fit(landmarks, width, height), repeats)
+        ms, (vertices, camera, shape) = median_ms(lambda: self.fit(landmarks, width, height), repeats)
         projected = vertices @ camera[:2, :3].T + camera[:2, 3]
-        return SideResult(ms, inner_rms(projected, landmarks, self.subset))
+        return SideResult(ms, inner_rms(projected, landmarks, self.subset), float(np.linalg.norm(shape)))
 
 
 def self_check(fitter: EosFitter, width: int = 640, height: int = 520) -> tuple[float, float]:
@@ -173,7 +178,7 @@ def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "shape"):
 
     def run(landmarks) -> SideResult:
         ms, fit = median_ms(lambda: fit_single(landmarks, models, sfm_model.landmarks, family="sfm"), repeats)
-        return SideResult(ms, inner_rms(np.asarray(fit.vertices_image), landmarks, subset))
+        return SideResult(ms, inner_rms(np.asarray(fit.vertices_image), landmarks, subset), fit.mahalanobis)
     return run
 
 
@@ -194,19 +199,24 @@ def load_cases(faces: Path):
 
 
 def format_table(cases, eos_res, fg_res) -> str:
-    head = "| image | eos ms | facegeo ms | ratio | eos inner RMS px | facegeo inner RMS px |"
-    lines = [head, "|" + "---|" * 6]
+    """Markdown table; ``SD``: Mahalanobis norm of the shape coefficients (eos: its 63 SFM shape
+    coefficients; facegeo: the chosen model's, :attr:`facegeo.fit.FitResult.mahalanobis`)."""
+    head = "| image | eos ms | facegeo ms | ratio | eos inner RMS px | facegeo inner RMS px | eos SD | facegeo SD |"
+    lines = [head, "|" + "---|" * 8]
     for name, *_ in cases:
         e = eos_res[name]
         f = fg_res.get(name) if fg_res else None
         fg_ms = f"{f.ms:.1f}" if f else "n/a"
         ratio = f"{e.ms / f.ms:.1f}" if f and f.ms > 0 else "n/a"
         fg_rms = f"{f.rms:.2f}" if f else "n/a"
-        lines.append(f"| {name} | {e.ms:.1f} | {fg_ms} | {ratio} | {e.rms:.2f} | {fg_rms} |")
+        fg_sd = f"{f.sd:.1f}" if f else "n/a"
+        lines.append(f"| {name} | {e.ms:.1f} | {fg_ms} | {ratio} | {e.rms:.2f} | {fg_rms} | {e.sd:.1f} | {fg_sd} |")
     if fg_res:
         e_ms, f_ms = (float(np.mean([r[n].ms for n, *_ in cases])) for r in (eos_res, fg_res))
         e_rms, f_rms = (float(np.mean([r[n].rms for n, *_ in cases])) for r in (eos_res, fg_res))
-        lines.append(f"| **mean** | {e_ms:.1f} | {f_ms:.1f} | {e_ms / f_ms:.1f} | {e_rms:.2f} | {f_rms:.2f} |")
+        e_sd, f_sd = (float(np.mean([r[n].sd for n, *_ in cases])) for r in (eos_res, fg_res))
+        lines.append(f"| **mean** | {e_ms:.1f} | {f_ms:.1f} | {e_ms / f_ms:.1f} | {e_rms:.2f} | {f_rms:.2f} | "
+                     f"{e_sd:.1f} | {f_sd:.1f} |")
     return "\n".join(lines)
 
 
@@ -242,10 +252,10 @@ def main(argv=None) -> int:
     eos_res, fg_res = {}, ({} if fg_run else None)
     for name, lm, w, h in cases:              # both sides on one photo, then the next: same machine state
         eos_res[name] = r = fitter.run(lm, w, h, args.repeats)
-        print(f"eos      {name} ({w}x{h}): {r.ms:7.1f} ms  inner RMS {r.rms:6.2f} px")
+        print(f"eos      {name} ({w}x{h}): {r.ms:7.1f} ms  inner RMS {r.rms:6.2f} px  shape {r.sd:5.1f} SD")
         if fg_run:
             fg_res[name] = r = fg_run(lm)
-            print(f"facegeo  {name} ({w}x{h}): {r.ms:7.1f} ms  inner RMS {r.rms:6.2f} px")
+            print(f"facegeo  {name} ({w}x{h}): {r.ms:7.1f} ms  inner RMS {r.rms:6.2f} px  shape {r.sd:5.1f} SD")
     table = format_table(cases, eos_res, fg_res)
     print(table)
     if args.output:

@@ -60,7 +60,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facegeo.corpus import MODEL_COMPONENTS  # noqa: E402
 from facegeo.fileio import write_report  # noqa: E402
-from facegeo.fit.defaults import fit_defaults  # noqa: E402
+from facegeo.fit.defaults import JAW_HALF_WEIGHTS, fit_defaults  # noqa: E402
 from facegeo.testing.fitscenes import KINDS, METHODS, fit_scene, make_scene, noisy_landmarks, pose_diagnostics, score, summarise  # noqa: E402,E501
 from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS  # noqa: E402
 
@@ -78,7 +78,7 @@ GOAL = 0.20         # flow EPE / true flow magnitude at 1 px (issue 4)
 
 # per-landmark weights tried with every prior (None = the thesis's: brows 0.5, jaw 2, mouth 3, others 1)
 WEIGHT_SETS = {"thesis": None, "uniform": UNIFORM_WEIGHTS, "uniform-mouth2": MOUTH2_WEIGHTS,
-               "uniform-jaw0.5": {**UNIFORM_WEIGHTS, "jaw": 0.5}}
+               "uniform-jaw0.5": JAW_HALF_WEIGHTS}
 DEFAULT_WEIGHT_SETS = ("thesis", "uniform", "uniform-mouth2")   # the corpus's grid; jaw0.5 (issue 13: pose) on request
 
 

@@ -10,7 +10,7 @@ import pytest
 from facegeo.camera import WeakPerspective
 from facegeo.errors import UnknownNameError
 from facegeo.fit import TUNED, fit_joint, fit_joint_mixture, fit_single, fit_tensor, joint_fit_pruned
-from facegeo.fit.defaults import DEFAULTS, FAMILIES, FITS, NONE_IS_A_VALUE, fit_defaults, resolve
+from facegeo.fit.defaults import DEFAULTS, FAMILIES, FITS, JAW_HALF_WEIGHTS, NONE_IS_A_VALUE, fit_defaults, resolve
 from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 from test_fit import DEF, EXPR, MODEL, STACK, _landmarks, lam
@@ -29,7 +29,9 @@ def test_stored_values_are_the_eval_fit_choice():
     assert c["mixture"] == {"prior": 2.02e-6, "prior_mixture": 6.75e-7, "prior_style": 2.02e-6, "sparsity": 2.02e-5,
                             "weights": UNIFORM_WEIGHTS}
     assert set(FAMILIES) >= {"corpus", "sfm"} and set(FITS) == set(c)
-    assert DEFAULTS["sfm"] == DEFAULTS["corpus"]          # until issue 13 chooses SFM values
+    s = DEFAULTS["sfm"]                                   # chosen on SFM validation scenes (issue 13)
+    assert s["single"] == {"prior": 6.67e-4, "weights": JAW_HALF_WEIGHTS} and set(s) == set(c)
+    assert s["mixture"]["prior_style"] is None and s["joint"] == c["joint"]
 
 
 @pytest.mark.parametrize("fit", FITS)

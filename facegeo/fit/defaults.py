@@ -19,8 +19,10 @@ Fits (keys of :data:`DEFAULTS` per family):
 
 Families: ``"corpus"``, the values ``python benchmarks/eval_fit.py`` chose on its validation
 scenes (seeds 3000-3015, both kinds, 1 px landmark noise; models of the committed synthetic
-corpus); ``"sfm"``, a slot for values chosen on SFM validation scenes (issue 13): until then it
-holds the corpus values, unvalidated on the SFM.
+corpus); ``"sfm"``, the values ``python benchmarks/eval_fit.py --model sfm`` chose on SFM validation
+scenes (:mod:`facegeo.testing.sfm_scenes`, issue 13). Every prior is dimensionless and applies to
+coefficients in standard deviations of the model (:mod:`facegeo.fit._solver` derives the units),
+so values of one family are a meaningful start for another model.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import copy
 from ..errors import UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
-__all__ = ["TUNED", "NONE_IS_A_VALUE", "FITS", "FAMILIES", "DEFAULTS", "fit_defaults", "resolve"]
+__all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "FITS", "FAMILIES", "DEFAULTS", "fit_defaults", "resolve"]
 
 
 class _Tuned:
@@ -78,10 +80,28 @@ _CORPUS = {
     "pruned": {"candidates": 3},
 }
 
+JAW_HALF_WEIGHTS = {**UNIFORM_WEIGHTS, "jaw": 0.5}
+"""Uniform weights with the jaw at 0.5: the SFM family's choice (its silhouette landmarks sit off the
+model's contour vertices at large yaw, see :mod:`facegeo.testing.sfm_scenes`)."""
+
+# Chosen by `python benchmarks/eval_fit.py --model sfm --validation 6 --test 20 --noise 1 --jobs 2
+# --methods single tensor mixture --weights uniform uniform-jaw0.5 --fix prior_style=none` on SFM
+# validation scenes (seeds 3000-3005, both kinds, 1 px; the CLI's models of 64 sampled identities).
+# prior_style none: the SFM's blendshapes are the same for every identity, so a style offset has
+# nothing to fit. "joint" (Algorithm 7, 49 pairs per fit) was not validated: the corpus value.
+_SFM = {
+    "single": {"prior": 6.67e-4, "weights": JAW_HALF_WEIGHTS},
+    "joint": copy.deepcopy(_CORPUS["joint"]),
+    "tensor": {"prior_identity": 5.21e-6, "prior_expression": 5.21e-6, "weights": JAW_HALF_WEIGHTS},
+    "mixture": {"prior": 5.21e-7, "prior_mixture": 6.75e-7, "prior_style": None, "sparsity": 0.0,
+                "weights": JAW_HALF_WEIGHTS},
+    "pruned": {"candidates": 3},
+}
+
 DEFAULTS = {
     "corpus": _CORPUS,
-    # SFM (Basel-type shape model with blendshapes, facegeo.models.sfm): see _SFM
-    "sfm": copy.deepcopy(_CORPUS),
+    # SFM (Surrey Face Model shape model with blendshapes, facegeo.models.sfm)
+    "sfm": _SFM,
 }
 """family -> fit -> parameter -> tuned value (a copy is what :func:`fit_defaults` hands out)."""
 
