@@ -339,6 +339,9 @@ def test_cli_single_and_joint(tmp_path):
     assert data["model"] == "open" and len(data["residuals_px"]) == 68 and data["rms_px"] < 0.5
     assert abs(data["camera"]["yaw_deg"] - 20) < 0.5
     assert set(data["model_errors_px"]) == {"neutral", "open", "smile"}
+    # issue 13: the shape's Mahalanobis norm and the implausible-fit flag
+    assert data["mahalanobis_sd"] == pytest.approx(np.linalg.norm(data["coefficients"]))
+    assert data["mahalanobis_limit_sd"] > 0 and data["implausible"] is False
     assert read_mesh(out / "fit_model.ply").vertices.shape == (NU * NV, 3)
     assert (out / "overlay.png").stat().st_size > 0 and (out / "fit_image.ply").is_file()
     out = tmp_path / "joint"

@@ -77,3 +77,14 @@ def test_joint_fits_report_the_identity_norm():
     j = fit_joint_tensor(xt, xr, t, DEF)
     mu, sd = t.identity_prior()
     assert j.target.mahalanobis == pytest.approx(np.linalg.norm((j.identity - mu) / sd))
+
+
+def test_cli_warns_on_an_implausible_fit(capsys):
+    from facegeo.cli.fit import _plausibility, _warn_implausible
+
+    cam = WeakPerspective(2.0, np.radians(10), 0.0, 0.0, 256, 256)
+    c = np.full(MODEL.n_components, 3.0)                           # |c| = 9.5 > 4.8
+    r = fit_single(_landmarks(MODEL.shape(c), cam), MODEL, DEF, prior=1e-12)
+    _warn_implausible("", r)
+    assert "implausible" in capsys.readouterr().err
+    assert _plausibility(r)["implausible"] is True and _plausibility(r)["mahalanobis_sd"] > 9
