@@ -31,7 +31,7 @@ def test_stored_values_are_the_eval_fit_choice():
     assert set(FAMILIES) >= {"corpus", "sfm"} and set(FITS) == set(c)
     s = DEFAULTS["sfm"]                                   # chosen on SFM validation scenes (issue 13)
     assert s["single"] == {"prior": 6.67e-4, "weights": JAW_HALF_WEIGHTS} and set(s) == set(c)
-    assert s["mixture"]["prior_style"] is None and s["joint"] == c["joint"]
+    assert s["mixture"]["prior_style"] is None and s["joint"] == {"prior": 1.04e-7, "weights": UNIFORM_WEIGHTS}
 
 
 @pytest.mark.parametrize("fit", FITS)

@@ -88,10 +88,12 @@ model's contour vertices at large yaw, see :mod:`facegeo.testing.sfm_scenes`).""
 # --methods single tensor mixture --weights uniform uniform-jaw0.5 --fix prior_style=none` on SFM
 # validation scenes (seeds 3000-3005, both kinds, 1 px; the CLI's models of 64 sampled identities).
 # prior_style none: the SFM's blendshapes are the same for every identity, so a style offset has
-# nothing to fit. "joint" (Algorithm 7, 49 pairs per fit) was not validated: the corpus value.
+# nothing to fit. "joint" (Algorithm 7, 49 pairs per fit) by `... --model sfm --validation 6 --test 20
+# --noise 1 --jobs 2 --methods single joint --weights uniform` (its validation curve is flat and noisy:
+# 0.41-0.59 over the grid).
 _SFM = {
     "single": {"prior": 6.67e-4, "weights": JAW_HALF_WEIGHTS},
-    "joint": copy.deepcopy(_CORPUS["joint"]),
+    "joint": {"prior": 1.04e-7, "weights": UNIFORM_WEIGHTS},
     "tensor": {"prior_identity": 5.21e-6, "prior_expression": 5.21e-6, "weights": JAW_HALF_WEIGHTS},
     "mixture": {"prior": 5.21e-7, "prior_mixture": 6.75e-7, "prior_style": None, "sparsity": 0.0,
                 "weights": JAW_HALF_WEIGHTS},
