@@ -5,7 +5,8 @@ Pipeline (``mode="full"``)::
     landmarks (target, reference) -> joint fit (one identity; per photo a mixture of expression models)
     -> expression flow warps the target into the reference's expression (whole image, fold-free)
     -> alignment flow warps the reference into the target's pose
-    -> graph-cut crop region around the chosen part (Eqs. 3.16-3.17)
+    -> graph-cut crop region around the chosen part (Eqs. 3.16-3.17), kept where both photos show
+       face (facegeo.imageops.crop.face_support); undefined reference pixels there inpainted
     -> wavelet detail enhancement of the crop -> Poisson blending into the warped target
 
 Other modes: ``"expression"`` (the warped target only: smile enhancement, Fig. 3.11),
@@ -21,6 +22,7 @@ region (:mod:`facegeo.imageops.crop`), detail, blending and the pictures (:mod:`
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,9 +30,18 @@ import numpy as np
 from ..errors import InputError
 from ..validate import check_array
 
-__all__ = ["MODES", "TransferResult", "transfer"]
+__all__ = ["MODES", "POSE_RANGE_DEG", "TransferResult", "transfer"]
 
 MODES = ("full", "expression", "component", "2d")
+
+POSE_RANGE_DEG = 50.0
+"""Largest fitted yaw difference (deg) between reference and target where a mouth transfer was
+measured to help: on rendered unseen identities (frontal target, reference at 0-75 deg yaw, 8
+scenes per yaw) the transfer's mouth-region PSNR beats the untouched target's by at least 1 dB
+on every scene up to 50 deg (mean +3.4 dB, least +2.3 dB); at 55 deg the least gain is +0.8 dB,
+at 60 deg +0.3 dB (mean +0.9 dB) and at 75 deg the transfer is worse than no transfer (mean
+-0.8 dB); ``benchmarks/eval_pose_range.py``. Beyond it :func:`transfer` warns
+(``warnings.warn`` and :attr:`TransferResult.warnings`)."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +57,8 @@ class TransferResult:
     fit : the joint fit (None in mode 2d)
     intermediates : name -> uint8 image, for ``--save-intermediates``
     timings : stage -> seconds (fit, expression_flow, alignment_flow, crop, detail, blend)
+    warnings : tuple of str
+        What the transfer warned about (e.g. a reference turned beyond :data:`POSE_RANGE_DEG`).
     """
 
     result: np.ndarray
@@ -56,6 +69,7 @@ class TransferResult:
     mode: str
     intermediates: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    warnings: tuple = ()
 
 
 def _image(name, image):
@@ -85,6 +99,7 @@ class _Job:
     intermediates: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     clock: float = field(default_factory=time.perf_counter)
+    notes: list = field(default_factory=list)
 
     def lap(self, stage: str) -> None:
         now = time.perf_counter()
@@ -98,7 +113,16 @@ class _Job:
 
     def result(self, result, base, warped_reference=None, crop=None) -> TransferResult:
         return TransferResult(result, base, warped_reference, crop, self.fit, self.options["mode"],
-                              self.intermediates, self.timings)
+                              self.intermediates, self.timings, tuple(self.notes))
+
+    def check_pose(self) -> None:
+        """Warn when the fitted yaw difference exceeds :data:`POSE_RANGE_DEG`."""
+        turn = abs(np.degrees(np.angle(np.exp(1j * (self.fit.reference.camera.yaw - self.fit.target.camera.yaw)))))
+        if turn > POSE_RANGE_DEG:
+            note = (f"the reference is turned {turn:.0f} deg from the target (fitted yaw); beyond "
+                    f"{POSE_RANGE_DEG:.0f} deg the transfer was not measured to help (expect torn parts)")
+            self.notes.append(note)
+            warnings.warn(note, UserWarning, stacklevel=3)
 
 
 def _joint_fit(job: _Job, models, definition, fit_method: str, prior):
@@ -139,8 +163,10 @@ def _expression_stage(job: _Job):
 
 
 def _alignment_stage(job: _Job):
-    """The reference in the target's pose (through the fitted shapes) and where it is defined."""
+    """The reference in the target's pose (through the fitted shapes), where it is defined, and
+    where it shows face (:func:`facegeo.imageops.crop.face_support` carried along)."""
     from ..flow.expression import alignment_map, masked_flow
+    from ..imageops.crop import face_support
     from ..imageops.warp import warp
     from ..viz import flow_to_color
 
@@ -149,16 +175,28 @@ def _alignment_stage(job: _Job):
     amap, avalid = alignment_map(r.camera.project(r.vertices), t.camera.project(r.vertices), job.faces, job.canvas,
                                  backend=job.options["backend"])
     warped = warp(_pad_to(job.reference, *job.canvas), amap, border="constant")[:h, :w]
+    face = face_support(job.reference, job.landmarks_reference).astype(np.uint8)
+    face = np.pad(face, [(0, job.canvas[0] - face.shape[0]), (0, job.canvas[1] - face.shape[1])])
+    # where the map is undefined (occlusion slivers) the crop constraints decide from the valid mask
+    face = (warp(face, amap, interpolation="nearest", border="constant") > 0) | ~avalid
+    face = face[:h, :w]
     if job.options["intermediates"]:
         job.intermediates["alignment_flow"] = flow_to_color(masked_flow(amap, avalid)[:h, :w], mask=avalid[:h, :w])
     job.lap("alignment_flow")
-    return warped, avalid[:h, :w]
+    return warped, avalid[:h, :w], face
 
 
-def _composite(job: _Job, base, landmarks, warped_ref, ref_valid) -> TransferResult:
-    """Crop region around the selection, detail enhancement, Poisson blending into ``base``."""
+def _composite(job: _Job, base, landmarks, warped_ref, ref_valid, ref_face) -> TransferResult:
+    """Crop region around the selection, detail enhancement, Poisson blending into ``base``.
+
+    The crop stays where both photos show face (``ref_face``, and the face support of ``base``);
+    pixels of the aligned reference that are invalid inside (or beside) the crop are inpainted
+    before blending, so no undefined (black) pixel reaches the result.
+    """
+    import cv2
+
     from ..imageops.blend import poisson_blend
-    from ..imageops.crop import crop_constraints, crop_window, graph_cut_crop
+    from ..imageops.crop import crop_constraints, crop_window, face_support, fill_invalid, graph_cut_crop
     from ..imageops.detail import enhance_details
     from ..landmarks.parts import selection_mask
     from ..viz import draw_outline
@@ -166,14 +204,20 @@ def _composite(job: _Job, base, landmarks, warped_ref, ref_valid) -> TransferRes
     o = job.options
     job.intermediates["warped_reference"] = warped_ref
     seeds = selection_mask(o["part"], landmarks, base.shape[:2])
-    seeds, allowed = crop_constraints(seeds, ref_valid, landmarks, add=o["add"])
+    face = ref_face & face_support(base, landmarks)
+    if o["intermediates"]:
+        job.intermediates["crop_support"] = np.where(face[..., None], base, base // 3)   # darkened: not face
+    seeds, allowed = crop_constraints(seeds, ref_valid, landmarks, add=o["add"], face=face)
     win = crop_window(allowed)   # everything after this only touches a window around the allowed region
     cut = lambda m: None if m is None else np.asarray(m, bool)[win]
     crop = np.zeros(base.shape[:2], bool)
     crop[win] = graph_cut_crop(base[win], warped_ref[win], seeds[win], allowed=allowed[win], add=cut(o["add"]),
                                remove=cut(o["remove"]))
     job.lap("crop")
-    sharp = warped_ref[win]
+    # invalid reference pixels: inpainted inside the crop and its 2-px ring (the blend's guidance
+    # reads the neighbours), the warped target elsewhere
+    near_crop = cv2.dilate(crop[win].astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    sharp = fill_invalid(np.where(ref_valid[win][..., None], warped_ref[win], base[win]), ref_valid[win], near_crop)
     if o["detail_gain"] != 1:
         sharp = enhance_details(sharp, gain=o["detail_gain"], mask=crop[win])
     job.lap("detail")
@@ -203,12 +247,20 @@ def _mode_2d(job: _Job) -> TransferResult:
     from ..imageops.align2d import align_2d
     from ..landmarks.parts import hull_mask
 
+    import cv2
+
+    from ..imageops.crop import face_support
+
     job.fit = None
     tgt, lt = job.target, job.landmarks_target
     face = hull_mask(lt, tgt.shape[:2])   # ECC over the target's face, not the background
-    warped_ref, _ = align_2d(job.reference, tgt, job.landmarks_reference, lt, mask=face)
+    warped_ref, affine = align_2d(job.reference, tgt, job.landmarks_reference, lt, mask=face)
+    h, w = tgt.shape[:2]
+    carry = lambda m: cv2.warpAffine(m.astype(np.uint8), affine, (w, h), flags=cv2.INTER_NEAREST) > 0
+    valid = carry(np.ones(job.reference.shape[:2], bool))   # inside the reference photo
+    ref_face = carry(face_support(job.reference, job.landmarks_reference))
     job.lap("alignment_2d")
-    return _composite(job, tgt, lt, warped_ref, np.ones(tgt.shape[:2], bool))
+    return _composite(job, tgt, lt, warped_ref, valid, ref_face)
 
 
 _MODE_STAGES = {"full": _mode_full, "expression": _mode_expression, "component": _mode_component, "2d": _mode_2d}
@@ -249,8 +301,18 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
     backend : str
         Raster backend of the maps (``auto``, ``egl``, ``osmesa``, ``reference``).
 
+    Warns
+    -----
+    UserWarning
+        In modes ``full`` and ``component``, when the fitted reference is turned more than
+        :data:`POSE_RANGE_DEG` (yaw) from the target; the message is also in
+        :attr:`TransferResult.warnings`.
+
     The expression map is computed at :data:`facegeo.flow.expression.FLOW_RESOLUTION` px and
-    upsampled; the crop reaches :data:`facegeo.imageops.crop.REACH` inter-ocular distances.
+    upsampled, without tears (:data:`facegeo.flow.extend.TEAR`); the crop reaches
+    :data:`facegeo.imageops.crop.REACH` inter-ocular distances. A model whose lips bound a hole
+    (SFM) needs its mouth interior for open mouths: pass ``facegeo.models.mouth.close_mouth(faces,
+    ...)`` as ``faces`` (``--model sfm`` does).
 
     Examples
     --------
@@ -278,4 +340,6 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
                     intermediates=intermediates, backend=backend), fit=fit)
     if mode != "2d":
         _joint_fit(job, models, definition, fit_method, prior)
+        if mode != "expression":   # the modes that paste the reference's pixels
+            job.check_pose()
     return _MODE_STAGES[mode](job)

@@ -7,13 +7,16 @@ outputs, serializing results); the computations live in the library.
 from __future__ import annotations
 
 import json
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["resolve_model", "photo", "photo_landmarks", "refuse_inputs", "output_folder", "write_json",
+__all__ = ["resolve_model", "photo", "photo_landmarks", "add_detection_options", "write_used_landmarks", "same_file", "check_outputs", "refuse_inputs", "output_folder",
+           "model_inputs", "write_json",
            "save_npy", "result_json"]
 
 
@@ -35,17 +38,17 @@ def resolve_model(spec: str):
     from ..models import load_model
 
     if spec == "corpus":
-        try:
-            from ..corpus import Corpus
-        except ImportError as exc:
-            raise InputError(f"the corpus loader is not available ({exc})") from None
-        corpus = Corpus.load()
-        return corpus.expression_models(), corpus.faces, corpus.landmarks
+        from ..corpus import corpus_models
+
+        return corpus_models()
     if spec == "sfm":
         from ..models.sfm import load_sfm
 
         sfm = load_sfm(n_identities=64)      # 64 samples span the 63-component shape space
-        return sfm.expression_models, sfm.faces, sfm.landmarks
+        from ..models.mouth import close_mouth   # SFM has no mouth interior: triangulate the inner-lip hole
+
+        faces = close_mouth(sfm.faces, sfm.landmarks, sfm.expression_models["neutral"].mean.reshape(-1, 3))
+        return sfm.expression_models, faces, sfm.landmarks
     path = Path(spec)
     if path.suffix != ".npz":
         raise InputError(f"--model: expected corpus, sfm or a .npz file, got {spec!r}")
@@ -63,15 +66,48 @@ def photo(path, *, rgb: bool = False) -> np.ndarray:
     return np.repeat(image[..., None], 3, 2) if rgb and image.ndim == 2 else image
 
 
-def photo_landmarks(image: np.ndarray, path=None, *, face_index: int | None = None, what: str | None = None):
+def add_detection_options(parser, *, image: str, reference: str | None = None) -> None:
+    """``--face-index`` (and ``--reference-face-index``), ``--upsample`` and ``--no-retry`` of a command that detects."""
+    parser.add_argument("--face-index", type=int,
+                        help=f"which detected face of {image} (largest first, as listed on stderr; default 0, the largest)")
+    if reference:
+        parser.add_argument("--reference-face-index", type=int, help=f"which detected face of {reference}")
+    parser.add_argument("--upsample", type=int, default=1,
+                        help="detector upsampling steps (each doubles the image and costs ~4x the time; default 1)")
+    parser.add_argument("--no-retry", dest="retry", action="store_false",
+                        help="no automatic second pass at upsample+1 (it runs when no face is found, the face "
+                             "index is out of range, or the chosen face has under 50 px between the eyes)")
+
+
+def photo_landmarks(image: np.ndarray, path=None, *, face_index: int | None = None, upsample: int = 1,
+                    retry: bool = True, what: str | None = None, timings: dict | None = None):
     """``(68, 2)`` float px landmarks of ``image``: read from ``path`` (.pts / .ljson) or detected.
 
-    ``face_index`` picks a detected face (largest first); ``what`` (e.g. ``"target"``) prefixes
-    the message when the landmarks do not fit the image.
+    Detection (:func:`facegeo.landmarks.detect.locate_face`) prints every face found, the one
+    chosen (``face_index``, largest first; default the largest) and a retry at ``upsample + 1``
+    (with ``retry``) to stderr, with a warning when there are several. ``what`` (e.g.
+    ``"target"``) names the photo in those lines and prefixes the message when the landmarks do
+    not fit the image. ``timings`` (a dict), when given, gets the seconds of ``detector_load``
+    and ``detection`` added.
     """
-    from ..landmarks import check_landmarks, detect_landmarks, read_landmarks
+    from ..landmarks import check_landmarks, read_landmarks
 
-    lm = read_landmarks(path) if path else detect_landmarks(image, face_index=face_index)
+    if path:
+        lm = read_landmarks(path)
+    else:
+        import time
+
+        from ..landmarks.detect import load_backend, locate_face
+
+        load = load_backend()
+        t0 = time.perf_counter()
+        found = locate_face(image, face_index=face_index, upsample=upsample, retry=retry)
+        if timings is not None:
+            timings["detector_load"] = timings.get("detector_load", 0.0) + load
+            timings["detection"] = timings.get("detection", 0.0) + time.perf_counter() - t0
+        for line in found.report(what or "image"):
+            print(line, file=sys.stderr)
+        lm = found.landmarks
     try:
         return check_landmarks(lm, image.shape[:2])
     except InputError as exc:
@@ -80,28 +116,114 @@ def photo_landmarks(image: np.ndarray, path=None, *, face_index: int | None = No
         raise InputError(f"{what} landmarks: {exc}") from None
 
 
-def refuse_inputs(outputs, inputs) -> None:
-    """Raise :class:`InputError` when an output path is one of the input paths (None entries skipped)."""
-    given = {Path(p).resolve(): Path(p) for p in inputs if p is not None}
+def write_used_landmarks(path, landmarks, inputs=()) -> Path:
+    """Write the ``(68, 2)`` landmarks a command used to ``path`` (.pts/.ljson), atomically.
+
+    When ``path`` is one of ``inputs`` (the landmarks were read from it) nothing is written:
+    an input is never overwritten. Returns ``path``.
+    """
+    from ..landmarks import write_landmarks
+
+    path = Path(path)
+    if any(p is not None and same_file(p, path) for p in inputs):
+        return path             # the landmarks were read from this very file: leave it as it is
+    return write_landmarks(path, landmarks)
+
+
+def same_file(a, b) -> bool:
+    """True when the paths ``a`` and ``b`` name one file: equal once resolved (symlinks followed),
+    or, both existing, the same inode (hard links, bind mounts)."""
+    a, b = Path(a), Path(b)
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:   # one of them does not exist (yet)
+        return False
+
+
+def _writable_folder(folder: Path, what: str) -> None:
+    """Raise :class:`InputError` unless ``folder`` is a writable folder or can be created as one."""
+    probe = folder
+    while not probe.exists():
+        if probe.is_symlink():
+            raise InputError(f"{what}: {probe} is a dangling symbolic link")
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise InputError(f"{what}: {probe} is not a folder, so {folder} cannot be "
+                         f"{'used' if probe == folder else 'created'}")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"{what}: {probe} is not writable (permission denied)"
+                         + ("" if probe == folder else f", so {folder} cannot be created"))
+
+
+def check_outputs(outputs, inputs=(), *, what: str = "output") -> None:
+    """Refuse output files that would overwrite an input or cannot be written, before any work.
+
+    Parameters
+    ----------
+    outputs : iterable of path or None
+        Files the command will write (None entries skipped).
+    inputs : iterable of path or None
+        Files the command reads (None entries skipped); compared by :func:`same_file`.
+    what : str
+        Names the option in messages (``-o``, ``--save-intermediates``).
+
+    Raises
+    ------
+    InputError
+        When an output is an input, names an existing folder, appears twice, or lies in a folder
+        that is not writable or cannot be created.
+    """
+    given = [Path(p) for p in inputs if p is not None]
+    seen: list[Path] = []
     for out in outputs:
-        if out is not None and Path(out).resolve() in given:
-            raise InputError(f"{out} is one of the inputs; refusing to overwrite the input "
-                             f"{given[Path(out).resolve()]}")
+        if out is None:
+            continue
+        out = Path(out)
+        for src in given:
+            if same_file(out, src):
+                raise InputError(f"{what} {out} is one of the inputs ({src}); refusing to overwrite it")
+        if any(same_file(out, other) for other in seen):
+            raise InputError(f"{what} {out} is named twice among the outputs")
+        if out.is_dir():
+            raise InputError(f"{what} {out} is a folder; expected a file name")
+        _writable_folder(out.parent, what)
+        seen.append(out)
 
 
-def output_folder(out, inputs=(), names=(), *, create: bool = True) -> Path:
+def refuse_inputs(outputs, inputs) -> None:
+    """Raise :class:`InputError` when an output path is one of the input paths or cannot be written
+    (:func:`check_outputs`; None entries skipped)."""
+    check_outputs(outputs, inputs)
+
+
+def output_folder(out, inputs=(), names=(), *, create: bool = True, what: str = "output folder") -> Path:
     """Check (and with ``create`` make) the output folder ``out`` for the files ``names``; returns it.
 
-    Refuses a path that exists and is not a folder, and a folder or file name in it that is one
-    of ``inputs``.
+    Refuses, before any work: a path that exists and is not a folder, a folder that is not
+    writable or cannot be created, the folder or a file name in it that is one of ``inputs``
+    (:func:`same_file`: symlinks and hard links count), and a name in it that is a folder.
     """
     out = Path(out)
-    refuse_inputs([out, *(out / n for n in names)], inputs)
+    for src in (Path(p) for p in inputs if p is not None):
+        if same_file(out, src):
+            raise InputError(f"{what} {out} is one of the inputs; refusing to write into it")
     if out.exists() and not out.is_dir():
-        raise InputError(f"output folder {out} exists and is not a folder")
+        raise InputError(f"{what} {out} exists and is not a folder")
+    _writable_folder(out, what)
+    check_outputs([out / n for n in names], inputs, what=what)
     if create:
         out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+def model_inputs(spec: str) -> list:
+    """The files a ``--model`` value reads that an output must not replace (a ``.npz`` path; none for
+    the built-in ``corpus`` and ``sfm``)."""
+    return [] if spec in ("corpus", "sfm") else [Path(spec)]
 
 
 def write_json(path: Path, data) -> None:

@@ -32,10 +32,13 @@ def _mesh_view(args, out: Path, vertices, vertices_b, faces, definition) -> list
 
 
 def register(parser) -> None:
+    from ._common import add_detection_options
+
     parser.add_argument("image", help="photo (the target with --joint)")
     parser.add_argument("reference", nargs="?", help="second photo of the same person (with --joint)")
     parser.add_argument("--landmarks", help="68-point landmarks of IMAGE (.pts or .ljson); default: run the detector")
     parser.add_argument("--reference-landmarks", help="landmarks of REFERENCE (with --joint)")
+    add_detection_options(parser, image="IMAGE", reference="REFERENCE (with --joint)")
     parser.add_argument("--model", default="corpus",
                         help="corpus (per-expression models of meshes_synth), sfm (Surrey Face Model, "
                              "non-commercial) or a .npz written by facegeo.models.save_model with faces and landmarks")
@@ -54,15 +57,41 @@ def register(parser) -> None:
                         help="write mesh_view.png: the fitted mesh(es) in pyvista, off screen")
 
 
+FLOW_FILES = ("expression_flow.flo", "expression_flow.png", "alignment_flow.flo", "alignment_flow.png",
+              "warped_reference.png")
+"""Files :func:`write_flows` writes."""
+
+
+def output_names(args) -> list[str]:
+    """Every file name ``facegeo fit`` writes into ``-o`` for these arguments (checked before the fit)."""
+    prefixes = ("target_", "reference_") if args.joint else ("fit_",)
+    names = ["fit.json"] + [n for p in prefixes for n in _one_names(p)]
+    if args.joint:
+        names += FLOW_FILES
+    if args.mesh_screenshot:
+        names.append("mesh_view.png")
+    from ._common import same_file
+
+    given = [p for p in (args.landmarks, args.reference_landmarks) if p is not None]
+    used = ["target_landmarks.pts", "reference_landmarks.pts"] if args.joint else ["landmarks.pts"]
+    # the landmarks used are written beside the fit, except over the landmark file they came from
+    names += [n for n in used if not any(same_file(Path(args.output) / n, g) for g in given)]
+    return names
+
+
+def _one_names(prefix: str) -> list[str]:
+    return [f"{prefix}model.ply", f"{prefix}image.ply", f"{prefix}overlay.png" if prefix != "fit_" else "overlay.png"]
+
+
 def _write_one(out: Path, prefix: str, image, result, faces, landmarks, definition) -> list[str]:
     from ..mesh import write_mesh
     from ..viz import fit_overlay, save_png
 
-    write_mesh(out / f"{prefix}model.ply", result.vertices, faces)
-    write_mesh(out / f"{prefix}image.ply", result.vertices_image, faces)
-    save_png(out / (f"{prefix}overlay.png" if prefix != "fit_" else "overlay.png"),
-             fit_overlay(image, result, faces, landmarks, definition))
-    return [f"{prefix}model.ply", f"{prefix}image.ply", f"{prefix}overlay.png" if prefix != "fit_" else "overlay.png"]
+    names = _one_names(prefix)
+    write_mesh(out / names[0], result.vertices, faces)
+    write_mesh(out / names[1], result.vertices_image, faces)
+    save_png(out / names[2], fit_overlay(image, result, faces, landmarks, definition))
+    return names
 
 
 def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
@@ -92,25 +121,30 @@ def write_flows(out: Path, joint, faces: np.ndarray, target_image: np.ndarray,
     warped = warp(to_rgb(reference_image), np.where(f.alignment_valid[..., None], f.alignment_map, outside),
                   border="constant")
     save_png(out / "warped_reference.png", warped)
-    return ["expression_flow.flo", "expression_flow.png", "alignment_flow.flo", "alignment_flow.png",
-            "warped_reference.png"]
+    return list(FLOW_FILES)
 
 
 def run(args) -> int:
-    from ._common import output_folder, photo, photo_landmarks, resolve_model
+    from ._common import model_inputs, output_folder, photo, photo_landmarks, resolve_model, write_used_landmarks
 
     if args.joint and not args.reference:
         raise InputError("--joint needs a REFERENCE photo")
     if args.reference and not args.joint:
         raise InputError("a second photo is only used with --joint")
+    inputs = [args.image, args.reference, args.landmarks, args.reference_landmarks, *model_inputs(args.model)]
+    out = output_folder(args.output, inputs, output_names(args), what="-o")
     models, faces, definition = resolve_model(args.model)
-    out = output_folder(args.output)
+    detect = {"upsample": args.upsample, "retry": args.retry}
     image = photo(args.image)
-    x = photo_landmarks(image, args.landmarks)
+    x = photo_landmarks(image, args.landmarks, face_index=args.face_index, what="image", **detect)
     if not args.joint:
+        write_used_landmarks(out / "landmarks.pts", x, [args.image, args.landmarks])
         return _run_single(args, out, image, x, models, faces, definition)
     ref = photo(args.reference)
-    xr = photo_landmarks(ref, args.reference_landmarks)
+    xr = photo_landmarks(ref, args.reference_landmarks, face_index=args.reference_face_index, what="reference",
+                         **detect)
+    write_used_landmarks(out / "target_landmarks.pts", x, inputs)
+    write_used_landmarks(out / "reference_landmarks.pts", xr, inputs)
     return _run_joint(args, out, (image, ref), (x, xr), models, faces, definition)
 
 

@@ -11,7 +11,9 @@ weak-perspective cameras), :mod:`~facegeo.fit.contour` (jaw correspondences),
 :mod:`~facegeo.fit._solver` (rows, per-photo state, Levenberg-Marquardt, alternation, normal
 equations), :mod:`~facegeo.fit.single`, :mod:`~facegeo.fit.joint`, :mod:`~facegeo.fit.tensor`,
 :mod:`~facegeo.fit.mixture`; the tuned priors and landmark weights of every fit live in
-:mod:`~facegeo.fit.defaults`.
+:mod:`~facegeo.fit.defaults`. Priors are dimensionless, on coefficients in standard deviations of
+the model (:mod:`~facegeo.fit._solver` derives the units); every result reports its shape's
+Mahalanobis norm and flags an implausible fit (:func:`mahalanobis`).
 """
 
 from .cameras import affine_to_weak_perspective, estimate_affine, estimate_camera, refine_camera
@@ -19,11 +21,11 @@ from .contour import CONTOUR_MODES
 from .defaults import TUNED, fit_defaults
 from .joint import fit_joint, joint_fit_pruned
 from .mixture import AMPLIFIED, amplified_note, fit_joint_mixture, mixture_vertices
-from .results import FitResult, JointFitResult
+from .results import FitResult, JointFitResult, mahalanobis, plausibility_limit
 from .single import fit_single
 from .tensor import fit_joint_tensor, fit_tensor
 
 __all__ = ["FitResult", "fit_single", "JointFitResult", "fit_joint", "joint_fit_pruned", "fit_joint_tensor",
            "fit_joint_mixture", "fit_tensor", "mixture_vertices", "amplified_note", "AMPLIFIED", "CONTOUR_MODES",
            "TUNED", "fit_defaults", "estimate_affine", "affine_to_weak_perspective", "estimate_camera",
-           "refine_camera"]
+           "refine_camera", "mahalanobis", "plausibility_limit"]

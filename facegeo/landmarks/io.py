@@ -22,6 +22,10 @@ File formats
     under ``"groups": {name: ...}``; version 1 lists groups as
     ``{"label", "landmarks": [{"point": [y, x]}, ...]}``. All three are read; version 2 is written,
     with the landmark groups of :data:`facegeo.landmarks.definition.GROUPS` as labels.
+
+    facegeo adds an optional per-point ``"visible": [true, false, ...]`` list beside ``"points"``
+    (68 booleans; false = occluded or outside the image, as the sparse registration flags it);
+    readers that do not know it ignore it. :func:`read_visibility` reads it.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from ..fileio import atomic_open
 from ..validate import check_array
 from .definition import GROUPS, N_LANDMARKS
 
-__all__ = ["read_landmarks", "write_landmarks", "check_landmarks"]
+__all__ = ["read_landmarks", "write_landmarks", "check_landmarks", "read_visibility"]
 
 _FORMATS = (".pts", ".ljson")
 
@@ -123,8 +127,8 @@ def _ljson_points(path: Path, data: dict) -> list:
 def _parse_ljson(path: Path, text: str) -> np.ndarray:
     try:
         data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    except (json.JSONDecodeError, RecursionError, ValueError) as exc:  # ValueError: int-digit limit
+        raise InputError(f"{path}: not valid JSON ({type(exc).__name__}: {str(exc)[:200]})") from None
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a JSON object at the top level")
     points = _ljson_points(path, data)
@@ -140,7 +144,10 @@ def _parse_ljson(path: Path, text: str) -> np.ndarray:
             raise InputError(f"{path}: point {i} is missing (null)")
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p):
             raise InputError(f"{path}: point {i}: malformed number in {p!r}")
-        out[i] = (float(p[1]), float(p[0]))  # menpo (y, x) -> (x, y)
+        try:
+            out[i] = (float(p[1]), float(p[0]))  # menpo (y, x) -> (x, y)
+        except OverflowError:
+            raise InputError(f"{path}: point {i}: number too large") from None
     if not np.all(np.isfinite(out)):
         raise InputError(f"{path}: non-finite coordinates")
     return out
@@ -172,13 +179,58 @@ def read_landmarks(path) -> np.ndarray:
     return _parse_pts(path, text) if fmt == ".pts" else _parse_ljson(path, text)
 
 
-def _ljson_text(lm: np.ndarray) -> str:
+def _ljson_text(lm: np.ndarray, visible=None, eyes=None) -> str:
     data = {
         "version": 2,
         "landmarks": {"points": [[float(y), float(x)] for x, y in lm]},
         "labels": [{"label": name, "mask": list(r)} for name, r in GROUPS.items()],
     }
+    if visible is not None:
+        data["landmarks"]["visible"] = [bool(v) for v in visible]
+    if eyes is not None:
+        centres, confidence = eyes
+        data["eye_centres"] = {"order": ["right_eye", "left_eye"],
+                               "points": [[float(y), float(x)] for x, y in centres],
+                               "confidence": [float(c) for c in confidence]}
     return json.dumps(data, indent=1)
+
+
+def read_visibility(path):
+    """The per-point ``"visible"`` list of a facegeo ``.ljson`` file: ``(68,)`` bool, or None when absent.
+
+    Raises InputError on a malformed list (not 68 booleans) or a file :func:`read_landmarks` rejects.
+    """
+    path = Path(path)
+    read_landmarks(path)
+    if _format_of(path) != ".ljson":
+        return None
+    data = json.loads(path.read_text(encoding="utf-8"))
+    vis = data.get("landmarks", {}).get("visible") if isinstance(data.get("landmarks"), dict) else None
+    if vis is None:
+        return None
+    if not isinstance(vis, list) or len(vis) != N_LANDMARKS or not all(isinstance(v, bool) for v in vis):
+        raise InputError(f"{path}: 'visible' must be a list of {N_LANDMARKS} booleans")
+    return np.array(vis, dtype=bool)
+
+
+def read_eye_centres(path):
+    """The ``"eye_centres"`` of a facegeo ``.ljson`` file: ``((2, 2) float64 (x, y) px, (2,) confidence)``
+    (rows: right eye, left eye), or None when absent. Raises InputError on a malformed entry."""
+    path = Path(path)
+    read_landmarks(path)
+    if _format_of(path) != ".ljson":
+        return None
+    eyes = json.loads(path.read_text(encoding="utf-8")).get("eye_centres")
+    if eyes is None:
+        return None
+    try:
+        pts = np.array(eyes["points"], dtype=np.float64)[:, ::-1]
+        conf = np.array(eyes["confidence"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError):
+        raise InputError(f"{path}: malformed 'eye_centres'") from None
+    if pts.shape != (2, 2) or conf.shape != (2,) or not (np.isfinite(pts).all() and np.isfinite(conf).all()):
+        raise InputError(f"{path}: 'eye_centres' must hold 2 finite points and 2 confidences")
+    return np.ascontiguousarray(pts), conf
 
 
 def _pts_text(lm: np.ndarray) -> str:
@@ -186,7 +238,7 @@ def _pts_text(lm: np.ndarray) -> str:
     return f"version: 1\nn_points: {N_LANDMARKS}\n{{\n{rows}}}\n"
 
 
-def write_landmarks(path, landmarks) -> Path:
+def write_landmarks(path, landmarks, *, visible=None, eye_centres=None) -> Path:
     """Write ``(68, 2)`` 0-based landmarks atomically; the format follows the extension.
 
     The text goes to a temporary file in the same folder, which then replaces ``path``, so a reader
@@ -198,6 +250,12 @@ def write_landmarks(path, landmarks) -> Path:
         ``.pts`` (written 1-based) or ``.ljson`` (menpo version 2, ``(y, x)`` order).
     landmarks : (68, 2) float
         ``(x, y)`` pixel coordinates, 0-based.
+    visible : (68,) bool, optional
+        Per-point visibility, stored in ``.ljson`` files (``.pts`` has no place for it).
+    eye_centres : ((2, 2) float px, (2,) float), optional
+        Eye centres (rows: the subject's right eye, iBUG 36-41, then the left, 42-47; ``(x, y)``)
+        and their confidences in [0, 1], stored in ``.ljson`` files as ``"eye_centres"`` (points
+        in menpo ``(y, x)`` order, like the landmarks); :func:`read_eye_centres` reads them.
 
     Returns
     -------
@@ -206,7 +264,11 @@ def write_landmarks(path, landmarks) -> Path:
     path = Path(path)
     fmt = _format_of(path)
     lm = check_array("landmarks", landmarks, (N_LANDMARKS, 2))
-    text = _pts_text(lm) if fmt == ".pts" else _ljson_text(lm)
+    vis = None if visible is None else check_array("visible", visible, (N_LANDMARKS,), bool)
+    eyes = None
+    if eye_centres is not None:
+        eyes = (check_array("eye_centres", eye_centres[0], (2, 2)), check_array("eye confidence", eye_centres[1], (2,)))
+    text = _pts_text(lm) if fmt == ".pts" else _ljson_text(lm, vis, eyes)
     with atomic_open(path, "w") as f:
         f.write(text)
     return path
