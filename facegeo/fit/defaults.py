@@ -19,8 +19,10 @@ Fits (keys of :data:`DEFAULTS` per family):
 
 Families: ``"corpus"``, the values ``python benchmarks/eval_fit.py`` chose on its validation
 scenes (seeds 3000-3015, both kinds, 1 px landmark noise; models of the committed synthetic
-corpus); ``"sfm"``, a slot for values chosen on SFM validation scenes (issue 13): until then it
-holds the corpus values, unvalidated on the SFM.
+corpus); ``"sfm"``, the values ``python benchmarks/eval_fit.py --model sfm`` chose on SFM validation
+scenes (:mod:`facegeo.testing.sfm_scenes`, issue 13). Every prior is dimensionless and applies to
+coefficients in standard deviations of the model (:mod:`facegeo.fit._solver` derives the units),
+so values of one family are a meaningful start for another model.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import copy
 from ..errors import UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
-__all__ = ["TUNED", "NONE_IS_A_VALUE", "FITS", "FAMILIES", "DEFAULTS", "fit_defaults", "resolve"]
+__all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "FITS", "FAMILIES", "DEFAULTS", "fit_defaults", "resolve"]
 
 
 class _Tuned:
@@ -58,25 +60,50 @@ NONE_IS_A_VALUE = ("weights", "prior_style", "candidates")
 
 FITS = ("single", "joint", "tensor", "mixture", "pruned")
 
+# Every prior is dimensionless (issue 13): a weight on coefficients in standard deviations of the
+# model against the weighted mean squared landmark residual in units of the face's landmark radius
+# (facegeo.fit._solver derives it; the solver multiplies it by S = prior_scale(...) = W L^2, mm^2).
+# The corpus values are the earlier mm^2 values (chosen by eval_fit.py on the corpus's validation
+# scenes: single 8, joint 0.02, tensor 1 / 1, mixture 0.3 / 0.1 / 0.3 / 3) divided by the corpus
+# models' S (191838 with the mouth at 2, 148239 uniform; the corpus tensor's 191130), to 3 digits.
 _CORPUS = {
-    # prior mm^2 on the standard-normal coefficients; uniform weights with the mouth at 2
-    "single": {"prior": 8.0, "weights": MOUTH2_WEIGHTS},
-    # prior mm^2 on the model coefficients of the shared identity; all landmarks weight 1
-    "joint": {"prior": 0.02, "weights": UNIFORM_WEIGHTS},
-    # weights of |(gamma - mean) / sd|^2 and |(beta - mean) / sd|^2 (dimensionless)
-    "tensor": {"prior_identity": 1.0, "prior_expression": 1.0, "weights": MOUTH2_WEIGHTS},
-    # identity, mixture-weight and style priors (mm^2) and the L1 weight on the mixture weights
-    "mixture": {"prior": 0.3, "prior_mixture": 0.1, "prior_style": 0.3, "sparsity": 3.0,
+    # uniform weights with the mouth at 2
+    "single": {"prior": 4.17e-5, "weights": MOUTH2_WEIGHTS},
+    # prior on the shared identity's coefficients in each expression model; all landmarks weight 1
+    "joint": {"prior": 1.35e-7, "weights": UNIFORM_WEIGHTS},
+    # weights of |(gamma - mean) / sd|^2 and |(beta - mean) / sd|^2
+    "tensor": {"prior_identity": 5.23e-6, "prior_expression": 5.23e-6, "weights": MOUTH2_WEIGHTS},
+    # identity, mixture-weight and style priors and the L1 weight on the mixture weights
+    "mixture": {"prior": 2.02e-6, "prior_mixture": 6.75e-7, "prior_style": 2.02e-6, "sparsity": 2.02e-5,
                 "weights": UNIFORM_WEIGHTS},
     # candidate expression models per photo (None: every pair, i.e. fit_joint itself)
     "pruned": {"candidates": 3},
 }
 
+JAW_HALF_WEIGHTS = {**UNIFORM_WEIGHTS, "jaw": 0.5}
+"""Uniform weights with the jaw at 0.5: the SFM family's choice (its silhouette landmarks sit off the
+model's contour vertices at large yaw, see :mod:`facegeo.testing.sfm_scenes`)."""
+
+# Chosen by `python benchmarks/eval_fit.py --model sfm --validation 6 --test 20 --noise 1 --jobs 2
+# --methods single tensor mixture --weights uniform uniform-jaw0.5 --fix prior_style=none` on SFM
+# validation scenes (seeds 3000-3005, both kinds, 1 px; the CLI's models of 64 sampled identities).
+# prior_style none: the SFM's blendshapes are the same for every identity, so a style offset has
+# nothing to fit. "joint" (Algorithm 7, 49 pairs per fit) by `... --model sfm --validation 6 --test 20
+# --noise 1 --jobs 2 --methods single joint --weights uniform` (its validation curve is flat and noisy:
+# 0.41-0.59 over the grid).
+_SFM = {
+    "single": {"prior": 6.67e-4, "weights": JAW_HALF_WEIGHTS},
+    "joint": {"prior": 1.04e-7, "weights": UNIFORM_WEIGHTS},
+    "tensor": {"prior_identity": 5.21e-6, "prior_expression": 5.21e-6, "weights": JAW_HALF_WEIGHTS},
+    "mixture": {"prior": 5.21e-7, "prior_mixture": 6.75e-7, "prior_style": None, "sparsity": 0.0,
+                "weights": JAW_HALF_WEIGHTS},
+    "pruned": {"candidates": 3},
+}
+
 DEFAULTS = {
     "corpus": _CORPUS,
-    # SFM (Basel-type shape model with blendshapes, facegeo.models.sfm): to be chosen on SFM
-    # validation scenes (issue 13); until then the corpus values, not validated on the SFM.
-    "sfm": copy.deepcopy(_CORPUS),
+    # SFM (Surrey Face Model shape model with blendshapes, facegeo.models.sfm)
+    "sfm": _SFM,
 }
 """family -> fit -> parameter -> tuned value (a copy is what :func:`fit_defaults` hands out)."""
 
