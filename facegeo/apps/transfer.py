@@ -125,9 +125,10 @@ class _Job:
             warnings.warn(note, UserWarning, stacklevel=3)
 
 
-def _joint_fit(job: _Job, models, definition, fit_method: str, prior):
-    """The given fit, or a joint fit of the landmarks (``prior`` None: the fit's own default)."""
-    prior_kw = {} if prior is None else {"prior": prior}
+def _joint_fit(job: _Job, models, definition, fit_method: str, prior, family: str = "corpus"):
+    """The given fit, or a joint fit of the landmarks (``prior`` None: the fit's own default for
+    the model ``family``)."""
+    prior_kw = {"family": family} if prior is None else {"prior": prior, "family": family}
     if job.fit is None and fit_method == "mixture":
         from ..fit import fit_joint_mixture
 
@@ -269,7 +270,7 @@ _MODE_STAGES = {"full": _mode_full, "expression": _mode_expression, "component":
 def transfer(target, reference, landmarks_target, landmarks_reference, models, faces, definition, *,
              part="mouth", mode: str = "full", add=None, remove=None, detail_gain: float = 1.5,
              prior: float | None = None, fit=None, fit_method: str = "mixture", intermediates: bool = True,
-             backend: str = "auto") -> TransferResult:
+             backend: str = "auto", family: str = "corpus") -> TransferResult:
     """Transfer a facial part from ``reference`` into ``target`` so the face follows the new expression.
 
     Parameters
@@ -288,7 +289,8 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
     detail_gain : float
         Wavelet detail gain for the crop (1 = off).
     prior : float, optional
-        Shape prior weight of the joint fit; None: the fit's own default (facegeo.fit.defaults).
+        Dimensionless shape prior weight of the joint fit (see :mod:`facegeo.fit._solver`); None:
+        the fit's own default for ``family`` (:mod:`facegeo.fit.defaults`).
     fit : JointFitResult, optional
         A joint fit of these landmarks to reuse (e.g. to compare modes); computed if None.
     fit_method : "mixture" | "joint"
@@ -300,6 +302,8 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
         Also return pictures of the flows (costs a little time); the crop region is always drawn.
     backend : str
         Raster backend of the maps (``auto``, ``egl``, ``osmesa``, ``reference``).
+    family : "corpus" | "sfm"
+        Model family whose tuned fit defaults apply (``"sfm"`` for the Surrey Face Model).
 
     Warns
     -----
@@ -339,7 +343,7 @@ def transfer(target, reference, landmarks_target, landmarks_reference, models, f
                dict(mode=mode, part=part, add=add, remove=remove, detail_gain=detail_gain,
                     intermediates=intermediates, backend=backend), fit=fit)
     if mode != "2d":
-        _joint_fit(job, models, definition, fit_method, prior)
+        _joint_fit(job, models, definition, fit_method, prior, family)
         if mode != "expression":   # the modes that paste the reference's pixels
             job.check_pose()
     return _MODE_STAGES[mode](job)

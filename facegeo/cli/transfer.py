@@ -35,7 +35,8 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="mixture: each photo a mixture of expression models (default); joint: the "
                              "thesis's search over expression pairs")
     parser.add_argument("--prior", type=float, default=None,
-                        help="shape prior weight of the joint fit, mm^2 (default: facegeo.fit.defaults)")
+                        help="dimensionless shape prior weight of the joint fit (default: facegeo.fit.defaults "
+                             "for the model's family)")
     parser.add_argument("--save-intermediates", metavar="DIR", help="write flows, warped images and the crop region here")
 
 
@@ -109,7 +110,8 @@ def run(args) -> int:
     remove = _mask(args.remove, tgt.shape[:2], "remove") if args.remove else None
     print(f"[transfer] inputs ready in {time.perf_counter() - t0:.2f} s; fitting and compositing", file=sys.stderr)
     res = transfer(tgt, ref, lt, lr, models, faces, definition, part=part, mode=args.mode, add=add,
-                   remove=remove, detail_gain=args.detail_gain, prior=args.prior, fit_method=args.fit)
+                   remove=remove, detail_gain=args.detail_gain, prior=args.prior, fit_method=args.fit,
+                   family="sfm" if args.model == "sfm" else "corpus")
     stages.update(res.timings)
     if args.save_intermediates:   # names the pipeline added since the check before the work
         d = Path(args.save_intermediates)
