@@ -88,3 +88,14 @@ def test_cli_warns_on_an_implausible_fit(capsys):
     _warn_implausible("", r)
     assert "implausible" in capsys.readouterr().err
     assert _plausibility(r)["implausible"] is True and _plausibility(r)["mahalanobis_sd"] > 9
+
+
+def test_plausibility_limit_is_the_chi_quantile():
+    """The limit equals scipy.stats.chi.ppf (computed here without importing scipy.stats there)."""
+    from scipy.stats import chi
+
+    from facegeo.fit.results import plausibility_limit
+
+    for k in (1, 5, 31, 63):
+        assert abs(plausibility_limit(k) - chi.ppf(0.99, k)) < 1e-9
+    assert plausibility_limit(0) == 0.0

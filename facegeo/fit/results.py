@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,10 +17,12 @@ faces drawn from the model's own prior reach."""
 
 
 def plausibility_limit(k: int, probability: float = PLAUSIBLE_PROBABILITY) -> float:
-    """The ``probability`` quantile of the norm of ``k`` standard-normal coefficients (chi, k dof)."""
-    from scipy.stats import chi
+    """The ``probability`` quantile of the norm of ``k`` standard-normal coefficients (chi, k dof):
+    ``sqrt(2 P^-1(k/2, probability))`` with the inverse regularised lower incomplete gamma function
+    (the same value as ``scipy.stats.chi.ppf``, without importing scipy.stats, which costs ~0.7 s)."""
+    from scipy.special import gammaincinv
 
-    return float(chi.ppf(probability, int(k))) if k > 0 else 0.0
+    return float(math.sqrt(2.0 * gammaincinv(k / 2.0, probability))) if k > 0 else 0.0
 
 
 def mahalanobis(sd_coefficients) -> tuple[float, float, bool]:
