@@ -232,8 +232,8 @@ def face_support(image, landmarks, *, reach: float = 0.3, distance: float = SKIN
     for pts in (lm[36:42], lm[42:48], lm[48:60]):
         features |= cv2.dilate(hull_of(pts), _disk(2)) > 0
     core = (hull_of(lm[17:]) > 0) | features
-    inner = (cv2.erode(core.astype(np.uint8), _disk(0.1 * iod)) > 0)
-    inner &= ~(cv2.dilate(features.astype(np.uint8), _disk(0.1 * iod)) > 0)
+    inner = ~_within(~core, 0.1 * iod)
+    inner &= ~_within(features, 0.1 * iod)
     ycc = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb).astype(np.float64)
     samples = ycc[inner] if inner.sum() >= 20 else ycc[core]
     if samples.shape[0] < 3:
@@ -248,7 +248,7 @@ def face_support(image, landmarks, *, reach: float = 0.3, distance: float = SKIN
     corr = np.nan_to_num(corr) + 1e-3 * np.eye(3)
     zi = (ycc - med) / scale
     d2 = np.einsum("...i,ij,...j->...", zi, np.linalg.inv(corr), zi)
-    near = cv2.dilate(hull.astype(np.uint8), _disk(reach * iod)) > 0
+    near = _within(hull, reach * iod)
     skin = (d2 <= distance ** 2) & near
     skin = cv2.morphologyEx(skin.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
     support = (skin | core).astype(np.uint8)
@@ -259,6 +259,20 @@ def face_support(image, landmarks, *, reach: float = 0.3, distance: float = SKIN
     n, labels = cv2.connectedComponents((~support).astype(np.uint8), connectivity=8)
     edge = np.unique(np.r_[labels[0], labels[-1], labels[:, 0], labels[:, -1]])
     return support | ~np.isin(labels, edge)
+
+
+def _within(mask: np.ndarray, radius: float) -> np.ndarray:
+    """``(H, W)`` bool: pixels within ``radius`` px (Euclidean, at least 1) of a True pixel of ``mask``.
+
+    The dilation by a disk, through a distance transform: its cost does not grow with the radius
+    (a large elliptic kernel in ``cv2.dilate`` took seconds at 1024 px).
+    """
+    import cv2
+
+    if not mask.any():
+        return np.zeros_like(mask, dtype=bool)
+    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return dist <= max(1.0, float(radius))
 
 
 def _disk(radius: float) -> np.ndarray:
