@@ -20,22 +20,10 @@ from facegeo.cli import main
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
     """Target / reference renders (reference rasterizer, 128 px) with .pts landmarks."""
-    from facegeo.camera import WeakPerspective
-    from facegeo.corpus import Corpus
-    from facegeo.landmarks import write_landmarks
-    from facegeo.render import render_face
-    from facegeo.viz import save_png
+    from facegeo.testing.pairs import write_corpus_pair
 
-    d = tmp_path_factory.mktemp("inputs")
-    c = Corpus.load()
-    paths = {}
-    for name, expr, yaw in (("target", "neutral", 0.0), ("reference", "surprise", 10.0)):
-        cam = WeakPerspective(0.6, np.radians(yaw), 0, 0, 63.5, 66)
-        r = render_face(c.vertices("id02", expr), c.faces, c.colors("id02", expr), cam, 128,
-                        shading="albedo", landmarks=c.landmarks, backend="reference")
-        paths[name] = save_png(d / f"{name}.png", r.image)
-        paths[name + "_pts"] = write_landmarks(d / f"{name}.pts", r.landmarks)
-    return paths
+    return write_corpus_pair(tmp_path_factory.mktemp("inputs"), size=128, scale=0.6, reference_yaw_deg=10.0,
+                             centre_y=66, shading="albedo", backend="reference")
 
 
 def _snapshot(paths):

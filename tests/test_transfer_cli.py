@@ -11,22 +11,10 @@ from facegeo.cli import main
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
     """Target (neutral, frontal) and reference (surprise, 15 deg yaw) renders with .pts landmarks."""
-    from facegeo.camera import WeakPerspective
-    from facegeo.corpus import Corpus
-    from facegeo.landmarks import write_landmarks
-    from facegeo.render import render_face
-    from facegeo.viz import save_png
+    from facegeo.testing.pairs import write_corpus_pair
 
-    d = tmp_path_factory.mktemp("pair")
-    c = Corpus.load()
-    paths = {}
-    for name, expr, yaw in (("target", "neutral", 0.0), ("reference", "surprise", 15.0)):
-        cam = WeakPerspective(1.2, np.radians(yaw), 0, 0, 127.5, 133)
-        r = render_face(c.vertices("id02", expr), c.faces, c.colors("id02", expr), cam, 256,
-                        shading="shaded", landmarks=c.landmarks)
-        paths[name] = save_png(d / f"{name}.png", r.image)
-        paths[name + "_pts"] = write_landmarks(d / f"{name}.pts", r.landmarks)
-    return paths
+    return write_corpus_pair(tmp_path_factory.mktemp("pair"), size=256, scale=1.2, reference_yaw_deg=15.0,
+                             centre_y=133, shading="shaded")
 
 
 def _args(pair, out, *extra):
