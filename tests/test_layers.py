@@ -29,8 +29,8 @@ def test_layers_contract_is_kept(capsys):
 def test_a_broken_layering_is_reported(tmp_path, capsys):
     """The same check fails when the floors are turned upside down (validate imports errors)."""
     text = PYPROJECT.read_text()
-    broken = text.replace('    "imageio | metrics | fileio | paths | validate",\n    "errors",\n',
-                          '    "errors",\n    "imageio | metrics | fileio | paths | validate",\n')
+    broken = text.replace('    "imageio | metrics | fileio | paths | validate | progress",\n    "errors",\n',
+                          '    "errors",\n    "imageio | metrics | fileio | paths | validate | progress",\n')
     assert broken != text, "the contract's base floors moved: update this test"
     config = tmp_path / "pyproject.toml"
     config.write_text(broken)

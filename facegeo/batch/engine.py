@@ -156,20 +156,16 @@ class BatchResult:
 
 
 class _Progress:
-    """tqdm bar on stderr with done / failed counts and the rate (plain lines without tqdm)."""
+    """A :func:`facegeo.progress.progress` bar with done / failed counts and the rate."""
 
     def __init__(self, total, initial, desc, enabled, stream):
         self.done = self.failed = 0
         self.bar = None
         self.enabled = enabled
         if enabled:
-            try:
-                from tqdm import tqdm
+            from ..progress import progress
 
-                self.bar = tqdm(total=total, initial=initial, desc=desc, unit="item", file=stream, smoothing=0.1,
-                                dynamic_ncols=True)
-            except ImportError:
-                pass
+            self.bar = progress(total, desc, unit="item", stream=stream, initial=initial)
 
     def update(self, row):
         if row.get("status") == "done":
