@@ -9,10 +9,13 @@
   :func:`map_to_flow`, :func:`compose_maps`, :func:`jacobian_determinant`, :func:`is_fold_free`
   and :data:`OUTSIDE` ("no source").
 - :mod:`.flo`: Middlebury ``.flo`` files.
+- :mod:`.boundary`: :func:`blend_face_map`, one map for a whole frame from a face map and an outer
+  (optical-flow) map, joined by moving least squares; :func:`limit_displacement`.
 
 Warping images by a map (resampling) is :func:`facegeo.imageops.warp`.
 """
 
+from .boundary import blend_face_map, limit_displacement
 from .extend import extend_flow, extend_map, harmonic_fill
 from .fields import (OUTSIDE, compose_maps, flow_to_map, identity_map, is_fold_free, jacobian_determinant,
                      map_to_flow)
@@ -23,4 +26,5 @@ from .smooth import smooth_flow
 __all__ = ["backward_map", "forward_flow", "expression_flow", "alignment_flow", "common_cameras", "OUTSIDE",
            "extend_flow", "extend_map",
            "harmonic_fill", "smooth_flow", "read_flo", "write_flo",
-           "identity_map", "flow_to_map", "map_to_flow", "compose_maps", "jacobian_determinant", "is_fold_free"]
+           "identity_map", "flow_to_map", "map_to_flow", "compose_maps", "jacobian_determinant", "is_fold_free",
+           "blend_face_map", "limit_displacement"]

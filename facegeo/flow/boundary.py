@@ -1,0 +1,164 @@
+"""Boundary correction: one backward map for a whole frame from a face map and an outer map.
+
+Inside the face the model-driven map (expression / alignment flow) decides; outside it an image
+map (optical flow, :func:`facegeo.imageops.optflow.optical_flow_map`) does, so background, hair
+and neck follow the image rather than a harmonic extension of the face. In a band outside the face
+outline the two meet by moving least squares (thesis chapter 4, boundary correction): every band
+pixel takes an affine fit (Schaefer et al. 2006, affine MLS) of the displacements at control
+points on the two rims of the band, weighted by ``1 / d^4`` (so the nearest rim dominates and the
+result meets the face map at the outline), then a smoothstep ramp hands over to the outer map at
+the band's outer edge, so there is no seam on either side.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ..imageops.warp import OUTSIDE, sample
+from ..validate import check_array
+
+__all__ = ["blend_face_map", "limit_displacement", "boundary_band"]
+
+_CONTROLS = 96      # control points per rim of the band
+_STEP = 2           # px between the points where the MLS fit is evaluated
+_CHUNK = 4096       # band pixels per vectorised MLS block
+
+
+def boundary_band(face_valid: np.ndarray) -> float:
+    """Default band width (px) for a face mask: 15 % of the square root of its area, within 4-40 px."""
+    return float(np.clip(0.15 * np.sqrt(max(int(np.count_nonzero(face_valid)), 1)), 4.0, 40.0))
+
+
+def _rim(mask: np.ndarray, n: int) -> np.ndarray:
+    """Up to ``n`` pixel positions (x, y) of ``mask`` spread evenly by angle around its centroid."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return np.zeros((0, 2))
+    order = np.argsort(np.arctan2(ys - ys.mean(), xs - xs.mean()), kind="stable")
+    pick = order[np.unique(np.linspace(0, len(order) - 1, min(n, len(order))).round().astype(int))]
+    return np.stack([xs[pick], ys[pick]], 1).astype(np.float64)
+
+
+def _mls(points: np.ndarray, controls: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Affine moving-least-squares fit of ``values`` (k, 2) at ``controls`` (k, 2), evaluated at ``points`` (p, 2).
+
+    The weighted moments are matrix products with the (p, k) weights, so the cost is ``O(p k)``.
+    """
+    centre = controls.mean(0)
+    q = controls - centre
+    pts = points - centre
+    qx, qy = q[:, 0], q[:, 1]
+    moments = np.stack([qx, qy, values[:, 0], values[:, 1], qx * qx, qx * qy, qy * qy,
+                        qx * values[:, 0], qx * values[:, 1], qy * values[:, 0], qy * values[:, 1]], 1)
+    q2 = (q * q).sum(1)
+    out = np.empty((len(points), 2))
+    for s in range(0, len(points), _CHUNK):
+        p = pts[s:s + _CHUNK]
+        d2 = np.maximum((p * p).sum(1)[:, None] + q2[None] - 2.0 * (p @ q.T), 0.0)
+        w = 1.0 / (d2 * d2 + 1e-6)                                    # (p, k)
+        m = (w @ moments) / w.sum(1, keepdims=True)                   # weighted means (p, 11)
+        cx, cy, vx, vy = m[:, 0], m[:, 1], m[:, 2], m[:, 3]
+        sxx, sxy, syy = m[:, 4] - cx * cx + 1e-6, m[:, 5] - cx * cy, m[:, 6] - cy * cy + 1e-6
+        c = np.stack([m[:, 7] - cx * vx, m[:, 8] - cx * vy, m[:, 9] - cy * vx, m[:, 10] - cy * vy], 1)
+        det = sxx * syy - sxy * sxy
+        # a = inverse([[sxx, sxy], [sxy, syy]]) @ [[c0, c1], [c2, c3]]; d(p) = vc + (p - qc) a
+        a00 = (syy * c[:, 0] - sxy * c[:, 2]) / det
+        a01 = (syy * c[:, 1] - sxy * c[:, 3]) / det
+        a10 = (sxx * c[:, 2] - sxy * c[:, 0]) / det
+        a11 = (sxx * c[:, 3] - sxy * c[:, 1]) / det
+        dx, dy = p[:, 0] - cx, p[:, 1] - cy
+        out[s:s + _CHUNK, 0] = vx + dx * a00 + dy * a10
+        out[s:s + _CHUNK, 1] = vy + dx * a01 + dy * a11
+    return out
+
+
+def blend_face_map(face_map, face_valid, outer_map, *, band: float | None = None) -> np.ndarray:
+    """Join a face map and an outer map into one backward map for the whole frame.
+
+    Parameters
+    ----------
+    face_map : (H, W, 2) float32
+        Backward map (absolute source coordinates, px) that holds on the face; only its values
+        where ``face_valid`` are read.
+    face_valid : (H, W) bool
+        The face region.
+    outer_map : (H, W, 2) float32
+        Backward map for the rest of the frame (finite everywhere), e.g. optical flow.
+    band : float, px, optional
+        Width of the transition outside the face outline (default :func:`boundary_band`).
+
+    Returns
+    -------
+    (H, W, 2) float32
+        ``face_map`` on the face, ``outer_map`` beyond the band, moving least squares between.
+    """
+    import cv2
+
+    face_valid = check_array("face_valid", face_valid, (None, None), bool)
+    h, w = face_valid.shape
+    outer = check_array("outer_map", outer_map, (h, w, 2), np.float32)
+    face = check_array("face_map", face_map, (h, w, 2), np.float32, finite=False)
+    if not np.all(np.isfinite(face[face_valid])):
+        raise InputError("face_map: non-finite values inside face_valid")
+    out = outer.copy()
+    if not face_valid.any():
+        return out
+    out[face_valid] = face[face_valid]
+    if face_valid.all():
+        return out
+    band = boundary_band(face_valid) if band is None else float(band)
+    if not np.isfinite(band) or band <= 0:
+        raise InputError(f"band: expected a positive width in px, got {band}")
+    d_out = cv2.distanceTransform((~face_valid).astype(np.uint8), cv2.DIST_L2, 5)
+    d_in = cv2.distanceTransform(face_valid.astype(np.uint8), cv2.DIST_L2, 5)
+    zone = (~face_valid) & (d_out < band)
+    inner = _rim(face_valid & (d_in <= 1.5), _CONTROLS)
+    outer_rim = _rim((~face_valid) & (d_out >= band) & (d_out < band + 1.5), _CONTROLS)
+    ys, xs = np.nonzero(zone)
+    if len(xs) == 0:
+        return out
+    controls = np.concatenate([inner, outer_rim])
+    ix = controls.astype(int)
+    src = np.concatenate([face[ix[:len(inner), 1], ix[:len(inner), 0]], outer[ix[len(inner):, 1], ix[len(inner):, 0]]])
+    values = src.astype(np.float64) - controls                       # displacements at the controls
+    # the MLS field is smooth: evaluate it every _STEP px over the band (and a rim around it), then
+    # interpolate bilinearly to the band's pixels
+    cover = cv2.dilate(zone.astype(np.uint8), np.ones((2 * _STEP + 1, 2 * _STEP + 1), np.uint8)).astype(bool)
+    coarse = cover[::_STEP, ::_STEP]
+    cy, cx = np.nonzero(coarse)
+    field = np.zeros(coarse.shape + (2,), np.float32)
+    field[cy, cx] = _mls(np.stack([cx, cy], 1) * float(_STEP), controls, values)
+    pts = np.stack([xs, ys], 1).astype(np.float64)
+    disp = sample(field, pts / _STEP)
+    t = np.clip(d_out[ys, xs] / band, 0.0, 1.0)
+    ramp = (t * t * (3 - 2 * t))[:, None]                            # 0 at the outline, 1 at the band's edge
+    outer_disp = outer[ys, xs].astype(np.float64) - pts
+    out[ys, xs] = (pts + (1 - ramp) * disp + ramp * outer_disp).astype(np.float32)
+    return out
+
+
+def limit_displacement(backward_map, reference, max_px: float) -> np.ndarray:
+    """``backward_map`` with its displacements from ``reference`` clamped to ``max_px`` in length.
+
+    Parameters
+    ----------
+    backward_map, reference : (H, W, 2) float32
+        Backward maps of one size; pixels of ``backward_map`` at :data:`OUTSIDE` (no source) are kept.
+    max_px : float
+        Largest displacement allowed, px.
+
+    Returns
+    -------
+    (H, W, 2) float32
+    """
+    m = check_array("backward_map", backward_map, (None, None, 2), np.float32)
+    ref = check_array("reference", reference, m.shape, np.float32)
+    max_px = float(max_px)
+    if not np.isfinite(max_px) or max_px < 0:
+        raise InputError(f"max_px: expected a non-negative length in px, got {max_px}")
+    d = m - ref
+    length = np.hypot(d[..., 0], d[..., 1])
+    keep = np.all(m == OUTSIDE, axis=-1)
+    scale = np.where((length > max_px) & ~keep, max_px / np.maximum(length, 1e-12), 1.0)
+    return (ref + d * scale[..., None]).astype(np.float32) * (~keep[..., None]) + m * keep[..., None]
