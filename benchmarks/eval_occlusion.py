@@ -84,7 +84,7 @@ def real(names):
 
 
 def franck(indices):
-    from facegeo.imageio import read_video_frames
+    from facegeo.video.io import read_video_frames
     from facegeo.landmarks.detect import detect_landmarks
 
     frames = read_video_frames(shared_data_dir() / "video" / "franck.webm", indices)

@@ -9,6 +9,11 @@ interrupted run (an exception, SIGINT, or SIGTERM through the ``facegeo`` comman
 removes it, and temporaries of the target that a killed run left (older than this process and
 than :data:`STALE_SECONDS`) are swept when the same target is written again. New files get the
 usual permissions (0666 less the umask).
+
+Outputs that a library must write by name (a video through OpenCV, which picks the container
+from the suffix) or that are folders (PNG frames) go through :func:`atomic_path` and
+:func:`atomic_folder`: a staging folder ``.<name>.<random>.tmp`` beside the target, renamed or
+moved into place on success and removed on failure (and swept like the files when left behind).
 """
 
 from __future__ import annotations
@@ -17,11 +22,13 @@ import contextlib
 import errno
 import os
 import secrets
+import shutil
 import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["atomic_open", "write_report", "sweep_stale_temporaries", "STALE_SECONDS"]
+__all__ = ["atomic_open", "atomic_path", "atomic_folder", "write_report", "sweep_stale_temporaries",
+           "STALE_SECONDS"]
 
 STALE_SECONDS = 60.0
 """A temporary ``.<name>.*.tmp`` untouched this long (s), and older than this process, is a leftover."""
@@ -38,8 +45,9 @@ def _umask() -> int:
 def sweep_stale_temporaries(path) -> list[Path]:
     """Remove the leftover temporaries ``.<name>.*.tmp`` of the target ``path``; returns those removed.
 
-    A temporary counts as a leftover when it was last modified before this process started and
-    more than :data:`STALE_SECONDS` ago, so a concurrent writer's live temporary is kept.
+    A temporary (a file, or a staging folder of :func:`atomic_path` / :func:`atomic_folder`)
+    counts as a leftover when it was last modified before this process started and more than
+    :data:`STALE_SECONDS` ago, so a concurrent writer's live temporary is kept.
     """
     path = Path(path)
     cutoff = min(_STARTED, time.time() - STALE_SECONDS)
@@ -50,8 +58,13 @@ def sweep_stale_temporaries(path) -> list[Path]:
         return removed
     for tmp in candidates:
         try:
-            if tmp.is_file() and not tmp.is_symlink() and tmp.stat().st_mtime < cutoff:
+            if tmp.is_symlink() or tmp.stat().st_mtime >= cutoff:
+                continue
+            if tmp.is_file():
                 tmp.unlink()
+                removed.append(tmp)
+            elif tmp.is_dir():
+                shutil.rmtree(tmp)
                 removed.append(tmp)
         except OSError:
             pass
@@ -137,6 +150,73 @@ def atomic_open(path, mode: str = "wb", encoding: str | None = None):
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _staging_folder(path: Path) -> Path:
+    """A new empty folder ``.<name>.<random>.tmp`` beside ``path`` (its parent created if missing)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sweep_stale_temporaries(path)
+    staging = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
+    os.chmod(staging, 0o777 & ~_umask())
+    return staging
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Context manager yielding a temporary file path with ``path``'s name; on success it replaces ``path``.
+
+    For writers that take a file name rather than a file object (OpenCV's ``VideoWriter``
+    chooses the container from the suffix): the yielded path lies in a staging folder
+    ``.<name>.<random>.tmp`` beside ``path`` and has the same name. The caller must have closed
+    the file when the block ends; nothing is left behind on an exception (or SIGINT / SIGTERM
+    through the ``facegeo`` command's handler).
+
+    Raises
+    ------
+    FileNotFoundError
+        The block ended without writing the file.
+    """
+    path = Path(path)
+    staging = _staging_folder(path)
+    try:
+        staged = staging / path.name
+        yield staged
+        if not staged.is_file():
+            raise FileNotFoundError(errno.ENOENT, "nothing was written", str(path))
+        os.replace(staged, path)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def atomic_folder(path):
+    """Context manager yielding an empty temporary folder; on success it takes the place of ``path``.
+
+    The folder ``.<name>.<random>.tmp`` beside ``path`` is filled by the caller; when the block
+    ends it is renamed to ``path``. An existing folder ``path`` is replaced as a whole (moved
+    aside, then deleted): callers check first that it holds nothing else worth keeping. On an
+    exception the temporary folder is removed and ``path`` is left as it was.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, "exists and is not a folder", str(path))
+    staging = _staging_folder(path)
+    try:
+        yield staging
+        old = None
+        if path.is_dir():
+            old = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
+            os.replace(path, old / "previous")
+        try:
+            os.replace(staging, path)
+        except BaseException:
+            if old is not None:
+                os.replace(old / "previous", path)
+            raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def write_report(path, text: str, *, echo: bool = True) -> Path:

@@ -1,4 +1,4 @@
-"""Reading photos and video frames as RGB arrays, with clear errors and bounded memory.
+"""Reading photos as RGB arrays, with clear errors and bounded memory (video frames: :mod:`facegeo.video.io`).
 
 Image files are checked before anything is decoded: the size comes from the file's header
 (PNG IHDR, JPEG SOFn, BMP, WebP, TIFF, PNM/PFM, Radiance HDR, GIF; any other format through Pillow's lazy header
@@ -23,7 +23,7 @@ import numpy as np
 
 from .errors import InputError, ShapeError
 
-__all__ = ["load_image", "read_video_frames", "image_header_size", "max_pixels_limit", "DEFAULT_MAX_PIXELS",
+__all__ = ["load_image", "image_header_size", "max_pixels_limit", "check_pixels", "DEFAULT_MAX_PIXELS",
            "MAX_PIXELS_ENV"]
 
 DEFAULT_MAX_PIXELS = 100_000_000
@@ -320,7 +320,9 @@ def image_header_size(data: bytes, path="<bytes>", *, check_stream: bool = False
         raise InputError(f"{path}: truncated image header") from None
 
 
-def _check_pixels(width: int, height: int, cap: int, path) -> None:
+def check_pixels(width: int, height: int, cap: int, path) -> None:
+    """Raise :class:`InputError` naming ``path`` when ``width x height`` is empty or over ``cap`` pixels
+    (the cap of :func:`max_pixels_limit`); images and video frames alike."""
     if width <= 0 or height <= 0:
         raise InputError(f"{path}: image header gives an empty size {width} x {height}")
     if width * height > cap:
@@ -375,7 +377,7 @@ def _read_image_file(path: Path, cap: int) -> np.ndarray:
     if not data:
         raise InputError(f"{path}: empty image file")
     width, height = image_header_size(data, path)
-    _check_pixels(width, height, cap, path)  # before anything is inflated
+    check_pixels(width, height, cap, path)  # before anything is inflated
     image_header_size(data, path, check_stream=True)
     import cv2
 
@@ -389,66 +391,3 @@ def _read_image_file(path: Path, cap: int) -> np.ndarray:
         raise InputError(f"{path}: decoded size {arr.shape[1]} x {arr.shape[0]} differs from the header's "
                          f"{width} x {height}")
     return np.ascontiguousarray(arr[:, :, ::-1])
-
-
-def read_video_frames(path, indices, *, max_pixels: int | None = None) -> list[np.ndarray]:
-    """Frames ``indices`` (0-based, any order) of a video file as ``(H, W, 3)`` uint8 RGB arrays.
-
-    Decodes sequentially (seeking in WebM is not frame-exact), so the cost grows with the
-    largest index. The frame size the container reports is checked against the pixel cap
-    (``max_pixels``, as in :func:`load_image`) before the first frame is decoded.
-
-    Raises
-    ------
-    InputError
-        Missing or undecodable file, frame indices that are not non-negative integers, a
-        video with fewer frames, or frames over the pixel cap (the message names the file).
-    """
-    import cv2
-
-    path = Path(path)
-    cap_pixels = max_pixels_limit(max_pixels)
-    if not path.is_file():
-        raise InputError(f"{path}: video file not found")
-    try:
-        indices = [_frame_index(i) for i in indices]
-    except TypeError:
-        raise InputError(f"{path}: frame indices must be a sequence of integers, got {indices!r}") from None
-    wanted = sorted(set(indices))
-    if not wanted or wanted[0] < 0:
-        raise InputError(f"{path}: frame indices must be non-negative, got {indices}")
-    try:
-        cap = cv2.VideoCapture(str(path))
-    except cv2.error as exc:
-        raise InputError(f"{path}: cannot open video file ({str(exc).strip().splitlines()[-1]})") from None
-    frames, i = {}, 0
-    try:
-        if not cap.isOpened():
-            raise InputError(f"{path}: cannot open video file")
-        width, height = cap.get(cv2.CAP_PROP_FRAME_WIDTH), cap.get(cv2.CAP_PROP_FRAME_HEIGHT)
-        if np.isfinite(width) and np.isfinite(height) and width > 0 and height > 0:
-            _check_pixels(int(width), int(height), cap_pixels, path)
-        while i <= wanted[-1]:
-            ok, frame = cap.read()
-            if not ok or frame is None:
-                raise InputError(f"{path}: has only {i} frames, frame {wanted[-1]} asked for")
-            if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
-                raise InputError(f"{path}: frame {i} decoded to an unexpected {frame.shape} {frame.dtype} array")
-            if frame.shape[0] * frame.shape[1] > cap_pixels:
-                _check_pixels(frame.shape[1], frame.shape[0], cap_pixels, path)
-            if i in wanted:
-                frames[i] = np.ascontiguousarray(frame[:, :, ::-1])
-            i += 1
-    except cv2.error as exc:
-        raise InputError(f"{path}: cannot decode frame {i} ({str(exc).strip().splitlines()[-1]})") from None
-    finally:
-        cap.release()
-    return [frames[k] for k in indices]
-
-
-def _frame_index(i) -> int:
-    if isinstance(i, (bool, np.bool_)) or not isinstance(i, (int, np.integer)):
-        if isinstance(i, (float, np.floating)) and float(i).is_integer():
-            return int(i)
-        raise TypeError
-    return int(i)

@@ -24,7 +24,7 @@ TARGET_FRAME, REFERENCE_FRAME = 570, 4110
 def main(argv=None) -> int:
     from facegeo.apps.transfer import transfer
     from facegeo.corpus import Corpus
-    from facegeo.imageio import read_video_frames
+    from facegeo.video.io import read_video_frames
     from facegeo.landmarks import detect_landmarks
     from facegeo.paths import shared_data_dir
     from facegeo.viz import panel, save_png

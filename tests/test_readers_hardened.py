@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from facegeo.errors import FacegeoError, InputError
-from facegeo.imageio import image_header_size, load_image, read_video_frames
+from facegeo.imageio import image_header_size, load_image
+from facegeo.video.io import read_video_frames
 from facegeo.landmarks.definition import LandmarkDefinition
 from facegeo.models import build_expression_models, build_pca, load_model, save_model
 from facegeo.models.sfm import read_blendshapes, read_contours, read_ibug_mapping, read_sfm_shape

@@ -87,7 +87,7 @@ def write_video_pairs(video, folder, pairs, *, part: str = "mouth") -> Path:
     """Decode the frames of ``pairs`` ((target index, reference index), ...) from ``video`` into
     ``folder`` as PNG and write a transfer manifest without landmarks (the item runs the
     detector); returns the manifest path."""
-    from ..imageio import read_video_frames
+    from ..video.io import read_video_frames
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -90,7 +90,7 @@ def _read_image(d: Path, name: str):
 
 
 def _read_video(d: Path, name: str):
-    from facegeo.imageio import read_video_frames
+    from facegeo.video.io import read_video_frames
 
     frames = read_video_frames(d / name, [0, 2])
     _check(len(frames) == 2 and all(f.dtype == np.uint8 and f.ndim == 3 for f in frames), "video frames")
@@ -225,7 +225,7 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
     Target("image_png", "facegeo.imageio.load_image", _read_image, "png", True),
     Target("image_jpeg", "facegeo.imageio.load_image", _read_image, "binary", True),
     Target("image_other", "facegeo.imageio.load_image (BMP, WebP, TIFF, PPM)", _read_image, "binary", True),
-    Target("video", "facegeo.imageio.read_video_frames", _read_video, "binary", True),
+    Target("video", "facegeo.video.io.read_video_frames", _read_video, "binary", True),
     Target("model_npz", "facegeo.models.load_model", _read_model, "npz", True),
     Target("sfm_shape", "facegeo.models.sfm.read_sfm_shape", _read_sfm_shape, "binary", True),
     Target("sfm_blendshapes", "facegeo.models.sfm.read_blendshapes", _read_blendshapes, "binary", True),
