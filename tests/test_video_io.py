@@ -98,7 +98,7 @@ def test_truncated_file_is_detected(tmp_path, frames):
     n = sum(1 for _ in reader)            # stop=None: ends quietly, the shortfall is exposed
     assert 0 < n < N and reader.decoded == n and reader.ended and reader.short
     assert reader.info.reported_frames == N
-    with pytest.raises(InputError, match=rf"cut\.avi: has only {n} frames, frames up to 9 asked for .*truncated"):
+    with pytest.raises(InputError, match=rf"cut\.avi: has only {n} frames, frames up to 9 asked for \(the container reports 10: a truncated file\?\)"):
         read_frames(cut, 0, N)
     mp4 = write_video(tmp_path / "clip.mp4", frames, FPS)     # index (moov) at the end: refused at once
     (tmp_path / "cut.mp4").write_bytes(mp4.read_bytes()[: mp4.stat().st_size // 2])
@@ -259,3 +259,12 @@ def test_stale_staging_folders_are_swept(tmp_path, frames):
     live.mkdir()
     write_video(tmp_path / "out.avi", frames[:2], FPS)
     assert _leftovers(tmp_path) == [".out.avi.cafe.tmp", "out.avi"]
+
+
+def test_docstring_examples():
+    import doctest
+
+    import facegeo.video.io as module
+
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0

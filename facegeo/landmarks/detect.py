@@ -30,7 +30,7 @@ from ..imageio import load_image
 from .definition import N_LANDMARKS
 
 __all__ = ["Face", "Detection", "MAX_DETECT_PIXELS", "SMALL_EYE_DISTANCE", "detect_all", "detect_faces", "detect_landmarks",
-           "eye_distance", "load_backend", "locate_face", "load_image"]
+           "eye_distance", "load_backend", "locate_face", "load_image", "predict_landmarks"]
 
 _INSTALL_HINT = "pip install 'facegeo[detect]'  (installs dlib-bin and face-recognition-models)"
 
@@ -256,6 +256,24 @@ def _predict(img: np.ndarray, rect) -> np.ndarray:
     if shape.num_parts != N_LANDMARKS:
         raise InputError(f"shape predictor returned {shape.num_parts} points, expected {N_LANDMARKS}")
     return np.array([(p.x, p.y) for p in shape.parts()], dtype=np.float64)
+
+
+def predict_landmarks(image, box) -> np.ndarray:
+    """68 landmarks of the face in ``box`` (as :attr:`Face.box`: left, top, right, bottom px, inclusive).
+
+    Only dlib's shape predictor runs (about 1-3 ms), not the face detector: for a box that
+    :func:`detect_all` found, or one a tracker carries along a video.
+
+    Returns
+    -------
+    (68, 2) float64
+        ``(x, y)`` px, 0-based, iBUG-68 order.
+    """
+    dlib, _, _ = _backend()
+    left, top, right, bottom = (int(round(v)) for v in box)
+    if right < left or bottom < top:
+        raise InputError(f"box: expected (left, top, right, bottom) with right >= left and bottom >= top, got {box}")
+    return _predict(load_image(image), dlib.rectangle(left, top, right, bottom))
 
 
 def _check_index(face_index, n: int) -> int:

@@ -33,7 +33,7 @@ from ..validate import check_faces
 from .pca import PCAModel
 from .tensor import TensorModel
 
-__all__ = ["save_model", "load_model", "DEFAULT_MAX_MEMBER_BYTES", "MAX_MEMBER_BYTES_ENV"]
+__all__ = ["save_model", "load_model", "NpzArchive", "DEFAULT_MAX_MEMBER_BYTES", "MAX_MEMBER_BYTES_ENV"]
 
 DEFAULT_MAX_MEMBER_BYTES = 1 << 30
 MAX_MEMBER_BYTES_ENV = "FACEGEO_MAX_MODEL_MEMBER_BYTES"
@@ -87,19 +87,20 @@ def save_model(path, model, *, faces=None, landmarks=None) -> Path:
 
 
 class _Archive:
-    """The members of a model ``.npz`` read one at a time, each checked before it is inflated.
+    """The members of a model ``.npz`` (or another facegeo ``.npz``, named by ``what`` in messages) read one
+    at a time, each checked before it is inflated.
 
     A member's uncompressed size comes from the zip directory and must stay under ``cap``; its
     ``.npy`` header must describe exactly the bytes that follow (no object dtypes, no pickles).
     """
 
-    def __init__(self, path: Path, cap: int):
-        self.path, self.cap = path, cap
+    def __init__(self, path: Path, cap: int, what: str = "model file"):
+        self.path, self.cap, self.what = path, cap, what
         try:
             self.zf = zipfile.ZipFile(path)
             self.members = {i.filename[:-4]: i for i in self.zf.infolist() if i.filename.endswith(".npy")}
         except _ARCHIVE_ERRORS as exc:
-            raise InputError(f"cannot read model file {path}: {type(exc).__name__}: {exc}") from None
+            raise InputError(f"cannot read {what} {path}: {type(exc).__name__}: {exc}") from None
         self.total = 0
 
     def __contains__(self, key: str) -> bool:
@@ -111,7 +112,7 @@ class _Archive:
     def array(self, key: str) -> np.ndarray:
         info = self.members.get(key)
         if info is None:
-            raise InputError(f"{self.path}: model file lacks {key}")
+            raise InputError(f"{self.path}: {self.what} lacks {key}")
         if info.file_size > self.cap or self.total + info.file_size > 4 * self.cap:
             raise InputError(f"{self.path}: member {key} inflates to {info.file_size} bytes, over the cap of "
                              f"{self.cap} (raise it with max_member_bytes= or ${MAX_MEMBER_BYTES_ENV})")
@@ -171,6 +172,10 @@ class _Archive:
         if a.dtype.kind not in "fiu":
             raise InputError(f"{self.path}: {key} must be a numeric array, got dtype {a.dtype}")
         return a
+
+
+NpzArchive = _Archive
+"""The hardened ``.npz`` reader, for other facegeo file kinds (tracks): ``NpzArchive(path, cap, what)``."""
 
 
 def _member_cap(max_member_bytes) -> int:

@@ -252,14 +252,12 @@ class FrameReader:
     def _end(self):
         self.ended = True
         self.close()
-        path, n = self.info.path, self.decoded
-        reported = "" if self.info.reported_frames is None else f"; the container reports {self.info.reported_frames}"
+        path, n, r = self.info.path, self.decoded, self.info.reported_frames
+        why = "" if r is None or n >= r else f" (the container reports {r}: a truncated file?)"
         if n <= self.start:
-            raise InputError(f"{path}: start frame {self.start} is past the end: the video has only {n} frames"
-                             f"{reported}")
+            raise InputError(f"{path}: start frame {self.start} is past the end: the video has only {n} frames{why}")
         if self.stop is not None:
-            raise InputError(f"{path}: has only {n} frames, frames up to {self.stop - 1} asked for (the stream "
-                             f"ends early: a truncated file?{reported})")
+            raise InputError(f"{path}: has only {n} frames, frames up to {self.stop - 1} asked for{why}")
         raise StopIteration
 
     def __next__(self) -> tuple[int, np.ndarray]:
