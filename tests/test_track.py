@@ -174,6 +174,21 @@ def test_cache_hit_skips_the_detector(clips, tmp_path, monkeypatch):
     assert other.calls == 3
 
 
+class _FreshOnly(_Counting):
+    """Finds faces only when there is no track (a detector that misses every key frame of a healthy track)."""
+
+    def find(self, image, near=None):
+        self.calls += 1
+        return self.inner.find(image) if near is None else None
+
+
+def test_key_frame_miss_keeps_the_track(clips):
+    detector = _FreshOnly()
+    t = track_video(clips["cut"], stop=12, key_every=5, cache=False, progress=False, detector=detector)
+    assert t.found.all() and t.detected.tolist() == [True] + [False] * 11
+    assert t.key_frames.tolist() == [0, 5, 10] and detector.calls == 3 and t.resets == [0]
+
+
 def test_save_load_round_trip_and_hardening(cut_track, tmp_path):
     path = cut_track.save(tmp_path / "t.npz")
     back = Track.load(path)

@@ -12,7 +12,7 @@ The pipeline (:func:`track_video`), frame by frame in decoding order:
    has drifted and the detector runs on this frame.
 3. **Detection** (the 68-point dlib detector, :class:`DlibDetector`) on key frames (every
    ``key_every`` frames), after a cut, on drift, and every ``lost_every`` frames while no face
-   is held. A detection replaces the tracked landmarks (this is what keeps the track from
+   is held; on a healthy track it takes the face nearest the track (none farther than one IOD). A detection replaces the tracked landmarks (this is what keeps the track from
    drifting); when it lies more than ``disagree_threshold`` IOD from the track (the detector and
    the tracker disagree), the smoothing restarts there. A key frame whose detection finds no face
    keeps the tracked landmarks; a drifted track without a detection is lost: the frame is kept
@@ -190,12 +190,14 @@ class DlibDetector:
     ``find(image, near)``: with ``near`` None a fresh detection
     (:func:`facegeo.landmarks.detect.locate_face`: the ``face_index``-th face, largest first, one
     retry at ``upsample + 1``); with ``near`` (the track's ``(68, 2)`` landmarks) the face whose
-    box centre is nearest theirs. Returns ``(68, 2)`` landmarks or None when no face is found.
+    box centre is nearest theirs, at the upsampling the last fresh detection needed, and none when
+    that face lies more than an inter-ocular distance away. Returns ``(68, 2)`` landmarks or None.
     """
 
     def __init__(self, upsample: int = 1, *, retry: bool = True, face_index: int = 0):
         self.upsample, self.retry, self.face_index = upsample, retry, face_index
         self.calls = 0
+        self._used = upsample     # the upsampling the last fresh detection needed
 
     @property
     def name(self) -> str:
@@ -208,16 +210,20 @@ class DlibDetector:
         self.calls += 1
         if near is None:
             try:
-                return locate_face(image, face_index=self.face_index, upsample=self.upsample,
-                                   retry=self.retry).landmarks
+                found = locate_face(image, face_index=self.face_index, upsample=self.upsample, retry=self.retry)
             except InputError:
                 return None       # no face, or fewer faces than face_index
-        faces = detect_all(image, upsample=self.upsample)
-        if not faces:
-            return None
+            self._used = found.upsample
+            return found.landmarks
+        faces = detect_all(image, upsample=self._used)
         centre = near.mean(axis=0)
-        box = min((f.box for f in faces), key=lambda b: np.hypot((b[0] + b[2]) / 2 - centre[0],
-                                                                 (b[1] + b[3]) / 2 - centre[1]))
+
+        def gap(b):
+            return float(np.hypot((b[0] + b[2]) / 2 - centre[0], (b[1] + b[3]) / 2 - centre[1]))
+
+        box = min((f.box for f in faces), key=gap, default=None)
+        if box is None or gap(box) > _iod(near):
+            return None           # no face, or only other faces (more than an inter-ocular distance away)
         return predict_landmarks(image, box)
 
 
@@ -560,11 +566,10 @@ def _run_tracker(reader, detector, p: TrackParams, params: dict, video_hash: str
             raw, restart = None, False
             if need:
                 key_frames.append(k)
-                last_try = k
+                last_try = last_key = k     # a miss on a healthy track waits for the next key frame
                 raw = detector.find(frame, tracked if tracked is not None else pts)
                 if raw is not None:
                     raw = np.asarray(raw, dtype=np.float64).reshape(N_LANDMARKS, 2)
-                    last_key = k
                     restart = tracked is None or \
                         float(np.linalg.norm(raw - tracked, axis=1).mean()) > p.disagree_threshold * _iod(raw)
                     iod = max(_iod(raw), 1.0)
