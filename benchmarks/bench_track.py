@@ -122,9 +122,10 @@ def main(argv=None):
     load_backend()
     defaults = TrackParams()
     detector = MemoDetector(DlibDetector(defaults.upsample, retry=defaults.retry))
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     raw_still = per_frame(video, *args.still, detector)
-    t_detect = (time.perf_counter() - t) / (args.still[1] - args.still[0])
+    n_still = args.still[1] - args.still[0]
+    t_detect, c_detect = (time.perf_counter() - t) / n_still, (time.process_time() - c) / n_still
     raw_moving = per_frame(video, *args.moving, detector)
 
     def run(start, stop, **kw):
@@ -163,8 +164,8 @@ def main(argv=None):
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     lines += [f"Throughput, frames 0-{args.frames - 1}, key frames every {args.key_every}: "
               f"{tr.n_frames / wall:.1f} frames/s wall-clock, {tr.n_frames / cpu:.1f} per CPU second ({wall:.1f} s; detector on {len(tr.key_frames)} frames, face found "
-              f"on {int(tr.found.sum())}, {len(tr.cuts)} cut(s)); per-frame detection alone: {1 / t_detect:.1f} "
-              "frames/s (detector only, no decoding)."]
+              f"on {int(tr.found.sum())}, {len(tr.cuts)} cut(s)); dlib on every frame (decoding included): "
+              f"{1 / t_detect:.1f} frames/s wall-clock, {1 / c_detect:.1f} per CPU second."]
     text = "\n".join(lines) + "\n"
     if args.report:
         write_report(args.report, text)
