@@ -259,6 +259,8 @@ def test_cli_bad_inputs(clips, tmp_path, capsys, monkeypatch):
     assert rc == 2 and "start frame 50 is past the end: the video has only 40 frames" in err
     rc, err = _cli(capsys, clips["cut"], "-o", out, "--range", "x")
     assert rc == 2 and "--range: expected A:B" in err
+    rc, err = _cli(capsys, clips["cut"], "-o", out, "--key-every", "0")
+    assert rc == 2 and "key_every: expected an integer >= 1" in err
     rc, err = _cli(capsys, clips["cut"], "-o", out, "--overlay", clips["cut"])
     assert rc == 2 and "is one of the inputs" in err
     rc, err = _cli(capsys, clips["cut"], "-o", tmp_path / "t.json")

@@ -52,7 +52,7 @@ def run(args) -> int:
 
     from ..errors import InputError
     from ..video.io import output_kind, probe_video
-    from ..video.track import DEFAULT_KEY_EVERY, track_video, write_overlay
+    from ..video.track import DEFAULT_KEY_EVERY, DlibDetector, track_video, write_overlay
     from ._common import check_outputs, output_folder
 
     out = Path(args.output)
@@ -66,11 +66,15 @@ def run(args) -> int:
         else:
             check_outputs([out, args.overlay], [args.video], what="--overlay")
     info = probe_video(args.video)
-    options = {"upsample": args.upsample, "retry": args.retry}
-    if args.face_index is not None:
-        options["face_index"] = args.face_index
-    track = track_video(args.video, key_every=args.key_every or DEFAULT_KEY_EVERY, start=start, stop=stop,
-                        progress=args.progress, cache=args.cache, **options)
+    options = {"upsample": args.upsample, "retry": args.retry,
+               "face_index": 0 if args.face_index is None else args.face_index}
+    detector = DlibDetector(options["upsample"], retry=options["retry"], face_index=options["face_index"])
+    key_every = DEFAULT_KEY_EVERY if args.key_every is None else args.key_every
+    track = track_video(args.video, key_every=key_every, start=start, stop=stop, progress=args.progress,
+                        cache=args.cache, detector=detector, **options)
+    if detector.first is not None:
+        for line in detector.first.report("first face"):
+            print(line, file=sys.stderr)
     track.save(out)
     n = track.n_frames
     print(f"facegeo track: {args.video}: {n} frames ({track.start}-{track.start + n - 1}) at {info.fps:g} fps"

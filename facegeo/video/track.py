@@ -198,6 +198,7 @@ class DlibDetector:
         self.upsample, self.retry, self.face_index = upsample, retry, face_index
         self.calls = 0
         self._used = upsample     # the upsampling the last fresh detection needed
+        self.first = None         # the first fresh Detection (its report() lists the faces found)
 
     @property
     def name(self) -> str:
@@ -214,6 +215,8 @@ class DlibDetector:
             except InputError:
                 return None       # no face, or fewer faces than face_index
             self._used = found.upsample
+            if self.first is None:
+                self.first = found
             return found.landmarks
         faces = detect_all(image, upsample=self._used)
         centre = near.mean(axis=0)
