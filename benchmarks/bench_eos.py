@@ -109,9 +109,12 @@ class EosFitter:
         pairs = sorted((int(k) - 1, int(v)) for k, v in self.mapper.get_mappings().items())
         self.subset = Subset(np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs]))
 
-    def fit(self, landmarks: np.ndarray, width: int, height: int):
-        """``(vertices (n, 3) model space, 3x4 affine model -> image pixels, shape coefficients (63,))``."""
-        lms = [self.eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(landmarks)]
+    def fit(self, landmarks: np.ndarray, width: int, height: int, keep=None):
+        """``(vertices (n, 3) model space, 3x4 affine model -> image pixels, shape coefficients (63,))``.
+
+        ``keep``: 0-based indices of the landmarks handed to eos (default all 68)."""
+        keep = range(len(landmarks)) if keep is None else keep
+        lms = [self.eos.core.Landmark(str(i + 1), [float(landmarks[i, 0]), float(landmarks[i, 1])]) for i in keep]
         mesh, pose, shape, _ = self.eos.fitting.fit_shape_and_pose(
             self.model, lms, self.mapper, width, height, self.edges, self.contour_landmarks,
             self.model_contour, num_iterations=self.iterations)

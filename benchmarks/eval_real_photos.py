@@ -1,0 +1,345 @@
+"""Fits on real annotated photos (issue 13): plausibility, held-out landmark groups, jaw silhouette.
+
+Data: the 6 photos of ``<shared data>/faces`` with their manual iBUG-68 annotations (``.pts``,
+1-based; :func:`facegeo.landmarks.io.read_landmarks` makes them 0-based). Fitters:
+
+- ``sfm``: what ``facegeo fit --model sfm`` runs: :func:`facegeo.fit.fit_single` over the
+  per-expression models of 64 sampled SFM identities, "sfm" family defaults;
+- ``eos``: eos-py's ``fit_shape_and_pose`` on the SFM with its 6 blendshapes, contour fitting,
+  ``--iterations`` (5) alternations, as ``benchmarks/bench_eos.py`` calls it;
+- ``corpus``: what ``facegeo fit`` runs by default: the corpus's per-expression models, "corpus"
+  family defaults.
+
+Figures (distances in eye-corner distances: the annotated outer eye corners, iBUG 37 and 46):
+
+a. the Mahalanobis norm of every fit's shape coefficients (:attr:`facegeo.fit.FitResult.mahalanobis`;
+   eos: its 63 SFM shape coefficients) against the norm that 99 % of faces drawn from the
+   model's prior stay under (:func:`facegeo.fit.plausibility_limit`);
+b. leave-one-group-out error: each group (brows, eyes, nose, mouth, jaw) is left out of the fit in
+   turn (facegeo: its weights set to 0; eos: its landmarks not handed over) and scored on that
+   group only. Inner groups: the distance from each annotated point to the projection of its
+   model vertex, over the points the SFM maps to a vertex (``SurreyModel.mapped``; the two inner
+   mouth corners have none). The jaw: the distance from each of the 17 annotated jaw points to the
+   fitted mesh's projected silhouette (below), since a held-out jaw point has no vertex of its own;
+c. jaw silhouette: the mean distance from the 17 annotated jaw points to the outline of the
+   fitted mesh as the fitted camera sees it (the front-facing triangles, :func:`facegeo.viz.front_faces`,
+   filled at 1/8 px and their outer boundary traced; point-to-polyline distance), with all
+   landmarks in the fit. ``signed``: positive where the annotated point lies inside the outline,
+   i.e. where the mesh runs outside the real jaw.
+
+``--sheets DIR`` also writes, per model, a contact sheet of every photo's fit (the mesh drawn on the
+photo, cropped to the face, and two pyvista views of the fitted mesh, front and turned 50 deg;
+JPEG). Run::
+
+    python benchmarks/eval_real_photos.py [--iterations 5] [--contour closest] [--sheets docs/real_fits]
+
+The table is printed (and written with ``--output``).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout
+sys.path.insert(0, str(Path(__file__).resolve().parent))         # bench_eos beside this file
+
+from facegeo.landmarks.definition import GROUPS, N_JAW  # noqa: E402
+from facegeo.paths import shared_data_dir  # noqa: E402
+
+LEFT_OUT = {"brows": ("right_brow", "left_brow"), "eyes": ("right_eye", "left_eye"), "nose": ("nose",),
+            "mouth": ("mouth",), "jaw": ("jaw",)}
+"""Held-out groups of figure b -> the :data:`facegeo.landmarks.definition.GROUPS` they cover."""
+
+EYE_CORNERS = (36, 45)
+"""0-based iBUG indices of the outer eye corners (1-based 37 and 46): the unit of every distance."""
+
+SUBPIXEL = 8
+"""Silhouette raster resolution: 1 / SUBPIXEL px."""
+
+
+def group_points(name: str) -> np.ndarray:
+    """0-based landmark indices of a held-out group of :data:`LEFT_OUT`."""
+    return np.concatenate([np.asarray(GROUPS[g]) for g in LEFT_OUT[name]])
+
+
+def eye_corner_distance(landmarks: np.ndarray) -> float:
+    """Distance (px) between the annotated outer eye corners of ``landmarks (68, 2)``."""
+    return float(np.linalg.norm(landmarks[EYE_CORNERS[0]] - landmarks[EYE_CORNERS[1]]))
+
+
+def silhouette_outline(vertices_image, faces, points=None) -> np.ndarray:
+    """``(p, 2)`` float64 px: the outer boundary of the projected mesh, a closed polyline.
+
+    The boundary of the largest connected region covered by the front-facing triangles
+    (:func:`facegeo.viz.front_faces`) of ``vertices_image (n, >=2)`` px, filled at ``1 / SUBPIXEL``
+    px (the raster also spans ``points (k, 2)``, so that distances to them can be taken).
+    """
+    import cv2
+
+    from facegeo.viz import front_faces
+
+    v = np.asarray(vertices_image, dtype=np.float64)[:, :2]
+    tri = front_faces(v, faces)
+    used = v[np.unique(tri)]
+    pts = used if points is None else np.concatenate([used, np.asarray(points, np.float64).reshape(-1, 2)])
+    lo = np.floor(pts.min(0)) - 2.0
+    size = np.ceil((pts.max(0) + 2.0 - lo) * SUBPIXEL).astype(int) + 1
+    mask = np.zeros((size[1], size[0]), np.uint8)
+    cv2.fillPoly(mask, list(np.round((v[tri] - lo) * SUBPIXEL).astype(np.int32)), 1)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    return max(contours, key=cv2.contourArea)[:, 0, :] / SUBPIXEL + lo
+
+
+def silhouette_distances(vertices_image, faces, points) -> np.ndarray:
+    """Signed distance (px) from each of ``points (k, 2)`` px to :func:`silhouette_outline`.
+
+    Returns
+    -------
+    (k,) float64, px: positive inside the outline (the mesh covers the point), negative outside.
+    """
+    import cv2
+
+    outline = silhouette_outline(vertices_image, faces, points)
+    poly = np.round(outline * SUBPIXEL).astype(np.int32)[:, None, :]     # exact: the outline is on that grid
+    q = np.asarray(points, dtype=np.float64).reshape(-1, 2) * SUBPIXEL
+    return np.array([cv2.pointPolygonTest(poly, (float(x), float(y)), True) for x, y in q]) / SUBPIXEL
+
+
+@dataclass
+class Fit:
+    """One fit: model-space vertices ``(n, 3)`` mm, their projection ``(n, 2)`` px, the shape's
+    Mahalanobis norm and its 99 % limit (SD), and the chosen expression model."""
+
+    vertices: np.ndarray
+    vertices_image: np.ndarray
+    sd: float
+    limit: float
+    model: str = ""
+
+
+class Fitters:
+    """The three fitters of the module docstring, each ``fit(name, landmarks, width, height, left_out)``."""
+
+    def __init__(self, data: Path, iterations: int, contour: str):
+        from bench_eos import EosFitter
+
+        from facegeo.cli._common import resolve_model
+        from facegeo.models.sfm import load_sfm
+
+        self.eos = EosFitter(data / "sfm", iterations)
+        self.contour = contour
+        self.models = {"sfm": resolve_model("sfm"), "corpus": resolve_model("corpus")}
+        self.mapped = load_sfm(data / "sfm", n_identities=2).mapped      # (68,) bool: SFM points with a vertex
+
+    def faces(self, name: str) -> np.ndarray:
+        return self.models["sfm" if name == "eos" else name][1]
+
+    def definition(self, name: str):
+        return self.models["sfm" if name == "eos" else name][2]
+
+    def fit(self, name: str, landmarks, width: int, height: int, left_out: str | None = None) -> Fit:
+        from facegeo.fit import fit_defaults, fit_single, plausibility_limit
+
+        out = set(group_points(left_out).tolist()) if left_out else set()
+        if name == "eos":
+            keep = [i for i in range(68) if i not in out]
+            vertices, camera, shape = self.eos.fit(landmarks, width, height, keep=keep)
+            vi = vertices @ camera[:2, :3].T + camera[:2, 3]
+            return Fit(vertices, vi, float(np.linalg.norm(shape)), plausibility_limit(shape.size), "eos")
+        models, _, definition = self.models[name]
+        weights = fit_defaults("single", name)["weights"]
+        for g in LEFT_OUT.get(left_out, ()):
+            weights[g] = 0.0
+        r = fit_single(landmarks, models, definition, weights=weights, contour=self.contour, family=name)
+        return Fit(r.vertices, np.asarray(r.vertices_image)[:, :2], r.mahalanobis, r.mahalanobis_limit, r.model_name)
+
+    def held_out_error(self, name: str, fit: Fit, landmarks, group: str) -> float:
+        """Mean distance (px) of a held-out group's annotated points from the fit (module docstring, b)."""
+        idx = group_points(group)
+        if group == "jaw":
+            return float(np.mean(np.abs(silhouette_distances(fit.vertices_image, self.faces(name), landmarks[idx]))))
+        idx = idx[self.mapped[idx]]
+        verts = self.definition(name).inner[idx - N_JAW]
+        return float(np.mean(np.linalg.norm(fit.vertices_image[verts] - landmarks[idx], axis=1)))
+
+
+def load_cases(faces: Path):
+    """``[(stem, landmarks (68, 2), image (H, W, 3) uint8)]`` of the annotated photos."""
+    from facegeo.imageio import load_image
+    from facegeo.landmarks.io import read_landmarks
+
+    return [(p.stem, read_landmarks(p), load_image(p.with_suffix(".png"))) for p in sorted(faces.glob("*.pts"))
+            if p.with_suffix(".png").is_file()]
+
+
+def evaluate(fitters: Fitters, cases) -> dict:
+    """Every figure per photo: ``rows[stem][fitter]`` with ``sd``, ``limit``, ``model``, ``jaw`` (c, mean
+    |distance| / eye-corner distance), ``jaw_signed`` and ``logo`` (group -> b, / eye-corner distance)."""
+    rows = {}
+    for stem, x, image in cases:
+        h, w = image.shape[:2]
+        iod = eye_corner_distance(x)
+        rows[stem] = {}
+        for name in ("sfm", "eos", "corpus"):
+            full = fitters.fit(name, x, w, h)
+            d = silhouette_distances(full.vertices_image, fitters.faces(name), x[:N_JAW]) / iod
+            logo = {}
+            if name != "corpus":
+                for g in LEFT_OUT:
+                    logo[g] = fitters.held_out_error(name, fitters.fit(name, x, w, h, g), x, g) / iod
+            rows[stem][name] = {"sd": full.sd, "limit": full.limit, "model": full.model, "jaw": float(np.mean(np.abs(d))),
+                                "jaw_signed": float(np.mean(d)), "logo": logo, "fit": full}
+        r = rows[stem]
+        print(f"{stem}: SD sfm {r['sfm']['sd']:.1f} eos {r['eos']['sd']:.1f} corpus {r['corpus']['sd']:.1f}; "
+              f"jaw-silhouette sfm {r['sfm']['jaw']:.4f} eos {r['eos']['jaw']:.4f} corpus {r['corpus']['jaw']:.4f}",
+              flush=True)
+    return rows
+
+
+def format_table(rows) -> str:
+    """Markdown: per photo a, b (mean over the 5 groups) and c; then means, and b per group."""
+    f4 = lambda v: f"{v:.4f}"
+    head = ("| photo | SD sfm | SD eos | SD corpus | held-out sfm | held-out eos | jaw-silhouette sfm | "
+            "jaw-silhouette eos | jaw-silhouette corpus | corpus signed | corpus model |")
+    lines = [head, "|" + "---|" * 11]
+    col = lambda n, k: [rows[s][n][k] for s in rows]
+    logo_mean = lambda n, s: float(np.mean(list(rows[s][n]["logo"].values())))
+    for s, r in rows.items():
+        lines.append(f"| {s} | {r['sfm']['sd']:.1f} | {r['eos']['sd']:.1f} | {r['corpus']['sd']:.1f} | "
+                     f"{f4(logo_mean('sfm', s))} | {f4(logo_mean('eos', s))} | {f4(r['sfm']['jaw'])} | "
+                     f"{f4(r['eos']['jaw'])} | {f4(r['corpus']['jaw'])} | {r['corpus']['jaw_signed']:+.4f} | "
+                     f"{r['corpus']['model']} |")
+    m = lambda v: float(np.mean(v))
+    lines.append(f"| **mean** | {m(col('sfm', 'sd')):.1f} | {m(col('eos', 'sd')):.1f} | {m(col('corpus', 'sd')):.1f} | "
+                 f"{f4(m([logo_mean('sfm', s) for s in rows]))} | {f4(m([logo_mean('eos', s) for s in rows]))} | "
+                 f"{f4(m(col('sfm', 'jaw')))} | {f4(m(col('eos', 'jaw')))} | {f4(m(col('corpus', 'jaw')))} | "
+                 f"{m(col('corpus', 'jaw_signed')):+.4f} | |")
+    first = next(iter(rows.values()))
+    lines += ["", "99 % limits (SD): sfm " + f"{first['sfm']['limit']:.1f}, eos {first['eos']['limit']:.1f}, corpus "
+              f"{first['corpus']['limit']:.1f}.", "",
+              "| held-out group (eye-corner distances) | " + " | ".join(LEFT_OUT) + " | mean |",
+              "|" + "---|" * (len(LEFT_OUT) + 2)]
+    for n in ("sfm", "eos"):
+        per = [m([rows[s][n]["logo"][g] for s in rows]) for g in LEFT_OUT]
+        lines.append(f"| {n} | " + " | ".join(f4(v) for v in per) + f" | {f4(m(per))} |")
+    return "\n".join(lines)
+
+
+def face_crop(image, landmarks, height: int = 300):
+    """The face region of ``image`` around ``landmarks`` (a square 1.8x their extent), resized to ``height`` px."""
+    import cv2
+
+    c = (landmarks.min(0) + landmarks.max(0)) / 2
+    r = 0.9 * float(np.ptp(landmarks, axis=0).max())
+    h, w = image.shape[:2]
+    x0, y0 = int(max(0, c[0] - r)), int(max(0, c[1] - 1.1 * r))
+    x1, y1 = int(min(w, c[0] + r)), int(min(h, c[1] + 0.9 * r))
+    crop = image[y0:y1, x0:x1]
+    s = height / crop.shape[0]
+    return cv2.resize(crop, (max(1, int(round(crop.shape[1] * s))), height), interpolation=cv2.INTER_AREA)
+
+
+def mesh_views(vertices, faces, definition, height: int = 300):
+    """Two pyvista views (front, turned 50 deg to the subject's left) of a model-space mesh, RGB uint8."""
+    from facegeo.inspect import build_plotter
+
+    views = []
+    for azimuth in (0.0, 50.0):
+        p = build_plotter(vertices, faces, landmarks=definition.inner, contour=definition.contour_vertices,
+                          window_size=(height, height), title=" ")
+        p.camera.azimuth = azimuth
+        try:
+            views.append(np.asarray(p.screenshot(return_img=True))[..., :3])
+        finally:
+            p.close()
+    return views
+
+
+def fit_picture(image, fit: Fit, faces, landmarks):
+    """The fit drawn on its photo: front-facing wireframe, projected outline (magenta), annotations (green)."""
+    import cv2
+
+    from facegeo.viz import draw_landmarks, draw_wireframe, front_faces, to_rgb
+
+    img = to_rgb(image)
+    wire = draw_wireframe(img, fit.vertices_image, front_faces(fit.vertices_image, faces), color=(170, 170, 255))
+    img = (0.55 * img + 0.45 * wire).astype(np.uint8)
+    outline = silhouette_outline(fit.vertices_image, faces)
+    thick = max(1, int(round(eye_corner_distance(landmarks) / 60)))
+    cv2.polylines(img, [np.round(outline * 16).astype(np.int32)], True, (255, 0, 255), thick, cv2.LINE_AA, 4)
+    return draw_landmarks(img, landmarks, color=(0, 255, 0), radius=thick + 1)
+
+
+def write_sheets(folder: Path, fitters: Fitters, cases, rows) -> list[Path]:
+    """One contact sheet per fitter (``sfm.jpg``, ``corpus.jpg``, ``eos.jpg``) in ``folder`` (JPEG):
+    a row per photo with :func:`fit_picture` cropped to the face and :func:`mesh_views`."""
+    import cv2
+
+    from facegeo.fileio import atomic_open
+    from facegeo.viz import panel
+
+    written = []
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ("sfm", "corpus", "eos"):
+        faces, definition = fitters.faces(name), fitters.definition(name)
+        lines = []
+        for stem, x, image in cases:
+            row = rows[stem][name]
+            fit = row["fit"]
+            label = f"{stem}: {fit.model}, {fit.sd:.1f} SD, jaw {row['jaw']:.3f}"
+            lines.append(panel([face_crop(fit_picture(image, fit, faces, x), x),
+                                *mesh_views(fit.vertices, faces, definition)],
+                               [label, "fitted mesh", "turned 50 deg"]))
+        width = max(im.shape[1] for im in lines)
+        sheet = np.concatenate([np.pad(im, ((0, 0), (0, width - im.shape[1]), (0, 0)), constant_values=255)
+                                for im in lines])
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 88])
+        path = folder / f"{name}.jpg"
+        with atomic_open(path) as fh:
+            fh.write(buf.tobytes())
+        written.append(path)
+    return written
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", type=Path, default=None, help="shared data folder (default: facegeo.paths)")
+    p.add_argument("--iterations", type=int, default=5, help="eos num_iterations")
+    p.add_argument("--contour", default="closest", help="facegeo's jaw matching rule (facegeo.fit.contour)")
+    p.add_argument("--sheets", type=Path, default=None, help="write the contact sheets into this folder")
+    p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
+    args = p.parse_args(argv)
+    data = args.data or shared_data_dir()
+    if data is None or not (data / "sfm").is_dir() or not (data / "faces").is_dir():
+        print("shared data (sfm/, faces/) not found: set FACEGEO_DATA", file=sys.stderr)
+        return 2
+    try:
+        import eos  # noqa: F401
+    except ImportError:
+        print("eos is not installed: pip install 'facegeo[bench]'", file=sys.stderr)
+        return 2
+    fitters = Fitters(data, args.iterations, args.contour)
+    cases = load_cases(data / "faces")
+    rows = evaluate(fitters, cases)
+    table = format_table(rows)
+    print(table)
+    if args.output:
+        args.output.write_text(table + "\n")
+    if args.sheets:
+        for path in write_sheets(args.sheets, fitters, cases, rows):
+            print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
