@@ -8,7 +8,7 @@ Data: the 6 photos of ``<shared data>/faces`` with their manual iBUG-68 annotati
 - ``eos``: eos-py's ``fit_shape_and_pose`` on the SFM with its 6 blendshapes, contour fitting,
   ``--iterations`` (5) alternations, as ``benchmarks/bench_eos.py`` calls it;
 - ``corpus``: what ``facegeo fit`` runs by default: the corpus's per-expression models, "corpus"
-  family defaults.
+  family defaults, model selection with :data:`facegeo.fit.defaults.REAL_FACE_NEUTRAL_MARGIN`.
 
 Figures (distances in eye-corner distances: the annotated outer eye corners, iBUG 37 and 46):
 
@@ -149,6 +149,7 @@ class Fitters:
 
     def fit(self, name: str, landmarks, width: int, height: int, left_out: str | None = None) -> Fit:
         from facegeo.fit import fit_defaults, fit_single, plausibility_limit
+        from facegeo.fit.defaults import REAL_FACE_NEUTRAL_MARGIN
 
         out = set(group_points(left_out).tolist()) if left_out else set()
         if name == "eos":
@@ -160,7 +161,9 @@ class Fitters:
         weights = fit_defaults("single", name)["weights"]
         for g in LEFT_OUT.get(left_out, ()):
             weights[g] = 0.0
-        r = fit_single(landmarks, models, definition, weights=weights, contour=self.contour, family=name)
+        margin = REAL_FACE_NEUTRAL_MARGIN if name == "corpus" else None      # as facegeo fit
+        r = fit_single(landmarks, models, definition, weights=weights, contour=self.contour, family=name,
+                       neutral_margin=margin)
         return Fit(r.vertices, np.asarray(r.vertices_image)[:, :2], r.mahalanobis, r.mahalanobis_limit, r.model_name)
 
     def held_out_error(self, name: str, fit: Fit, landmarks, group: str) -> float:
@@ -235,7 +238,7 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
-def face_crop(image, landmarks, height: int = 300):
+def face_crop(image, landmarks, height: int = 260):
     """The face region of ``image`` around ``landmarks`` (a square 1.8x their extent), resized to ``height`` px."""
     import cv2
 
@@ -249,7 +252,7 @@ def face_crop(image, landmarks, height: int = 300):
     return cv2.resize(crop, (max(1, int(round(crop.shape[1] * s))), height), interpolation=cv2.INTER_AREA)
 
 
-def mesh_views(vertices, faces, definition, height: int = 300):
+def mesh_views(vertices, faces, definition, height: int = 260):
     """Two pyvista views (front, turned 50 deg to the subject's left) of a model-space mesh, RGB uint8."""
     from facegeo.inspect import build_plotter
 
@@ -303,7 +306,7 @@ def write_sheets(folder: Path, fitters: Fitters, cases, rows) -> list[Path]:
         width = max(im.shape[1] for im in lines)
         sheet = np.concatenate([np.pad(im, ((0, 0), (0, width - im.shape[1]), (0, 0)), constant_values=255)
                                 for im in lines])
-        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 88])
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
         path = folder / f"{name}.jpg"
         with atomic_open(path) as fh:
             fh.write(buf.tobytes())

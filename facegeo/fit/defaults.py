@@ -32,7 +32,7 @@ import copy
 from ..errors import UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
-__all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "FITS", "FAMILIES", "DEFAULTS", "fit_defaults", "resolve"]
+__all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS", "fit_defaults", "resolve"]
 
 
 class _Tuned:
@@ -99,6 +99,15 @@ _SFM = {
                 "weights": JAW_HALF_WEIGHTS},
     "pruned": {"candidates": 3},
 }
+
+REAL_FACE_NEUTRAL_MARGIN = 4.24e-3
+"""``neutral_margin`` (landmark radii) of :func:`facegeo.fit.fit_single` that ``facegeo fit`` uses with
+the corpus models on real photos (:func:`facegeo.fit.single.select_model`): ``python
+benchmarks/eval_model_selection.py`` chose it on the validation half of hand-labelled neutral /
+smiling franck.webm frames (``benchmarks/data/franck_expression_labels.json``; best accuracy for
+4.0e-3 to 4.5e-3). Not the corpus family's default: on the rendered ground truth
+(``render_tests/test_fit_ground_truth.py``) it moves the single fits' flow error on pure
+expressions from 0.308 to 0.393 of the true flow at 1 px (mixed: 0.642 -> 0.617)."""
 
 DEFAULTS = {
     "corpus": _CORPUS,

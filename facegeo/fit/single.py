@@ -32,7 +32,33 @@ from .contour import CONTOUR_MODES, check_contour
 from .defaults import TUNED, resolve
 from .results import FitResult
 
-__all__ = ["FitResult", "fit_single", "CONTOUR_MODES"]
+__all__ = ["FitResult", "fit_single", "select_model", "CONTOUR_MODES"]
+
+
+def select_model(errors: dict, landmarks, neutral_margin: float | None = None) -> str:
+    """The expression model a model selection returns: the smallest RMS, with neutral as the default.
+
+    Parameters
+    ----------
+    errors : dict str -> float
+        RMS (px) of every candidate model (``FitResult.model_errors``).
+    landmarks : (68, 2) float, px
+        The fitted landmarks; their RMS radius (:func:`facegeo.validate.point_spread`) is the unit
+        of ``neutral_margin``.
+    neutral_margin : float or None, landmark radii
+        ``"neutral"`` (when a candidate) is kept unless the best model's RMS is lower by more than
+        this; ``None``: no preference (the smallest RMS). On real faces the non-neutral corpus models
+        fit a neutral face within a few hundredths of a pixel of each other and of neutral, so the
+        smallest RMS is a coin toss among them (issue 13: "surprise" on 20 of 32 hand-labelled
+        neutral franck frames).
+    """
+    best = min(errors, key=errors.get)
+    if neutral_margin is None or "neutral" not in errors or best == "neutral":
+        return best
+    from ..validate import point_spread
+
+    radius = float(np.hypot(*point_spread(landmarks)))
+    return "neutral" if errors["neutral"] - errors[best] <= float(neutral_margin) * radius else best
 
 
 def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, tol, contour, refine, method):
@@ -48,15 +74,17 @@ def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, t
 
 def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUNED, prior: float | None = None,
                max_iterations: int = 30, tol: float = 1e-3, contour: str = "closest",
-               refine_camera: bool = True, method: str = "lm", family: str = "corpus") -> FitResult:
+               refine_camera: bool = True, method: str = "lm", family: str = "corpus",
+               neutral_margin: float | None = None) -> FitResult:
     """Fit a PCA model (or choose among several) to 68 landmarks of one image.
 
     Parameters
     ----------
     landmarks : (68, 2) float, px, iBUG order
     models : PCAModel or dict str -> PCAModel
-        With several, each is fitted and the one with the smallest RMS is returned;
-        ``model_errors`` holds every model's RMS (px).
+        With several, each is fitted and the one with the smallest RMS is returned (with
+        ``neutral_margin``, ``"neutral"`` unless another beats it by more); ``model_errors`` holds
+        every model's RMS (px).
     definition : LandmarkDefinition
     weights : (68,) float, dict group -> weight, None or TUNED
         Per-landmark weights; ``None``: the thesis's (:func:`facegeo.landmarks.landmark_weights`);
@@ -82,6 +110,12 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         which converges slowly because camera scale/pose and shape trade off.
     family : "corpus" | "sfm"
         Model family whose tuned defaults fill ``weights`` and ``prior`` (:mod:`facegeo.fit.defaults`).
+    neutral_margin : float or None, landmark radii
+        Model selection keeps ``"neutral"`` unless another model's RMS is lower by more than this
+        times the landmarks' RMS radius (:func:`select_model`); ``None`` (default): the smallest RMS
+        wins. ``facegeo fit`` passes :data:`facegeo.fit.defaults.REAL_FACE_NEUTRAL_MARGIN` with the
+        corpus models (chosen on hand-labelled real frames; not the default, since on the rendered
+        ground truth it costs the pure-expression single fits).
 
     Examples
     --------
@@ -114,14 +148,14 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     for model in models.values():
         rows.check_vertices(model.n_vertices)
     prior_mm2 = float(prior) * prior_scale([m.mean for m in models.values()], rows, w)
-    best = None
+    fits = {}
     errors = {}
     for name, model in models.items():
         photo, c, it, conv, shape_c = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations),
                                                float(tol), contour, refine_camera, method)
-        rms = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
-        errors[name] = rms
-        if best is None or rms < best[0]:
-            best = (rms, name, model, photo, c, it, conv)
-    _, name, model, photo, c, it, conv = best
+        errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
+        fits[name] = (photo, c, it, conv)
+    name = select_model(errors, x, neutral_margin)
+    model = models[name]
+    photo, c, it, conv = fits[name]
     return finish(photo, model.shape(c), c, name, it, conv, errors, sd_coefficients=c)
