@@ -223,6 +223,24 @@ def format_table(cases, eos_res, fg_res) -> str:
     return "\n".join(lines)
 
 
+def eos_data(given: Path | None) -> Path | None:
+    """The shared data folder (``given`` or :func:`facegeo.paths.shared_data_dir`) when it holds ``sfm/``
+    and ``faces/`` and eos imports; else None, after saying why on stderr."""
+    data = given or shared_data_dir()
+    why = None
+    if data is None or not (data / "sfm").is_dir() or not (data / "faces").is_dir():
+        why = "shared data (sfm/, faces/) not found: set FACEGEO_DATA"
+    else:
+        try:
+            import eos  # noqa: F401
+        except ImportError:
+            why = "eos is not installed: pip install 'facegeo[bench]'"
+    if why:
+        print(why, file=sys.stderr)
+        return None
+    return data
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=None, help="shared data folder (default: facegeo.paths)")
@@ -232,14 +250,8 @@ def main(argv=None) -> int:
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     args = p.parse_args(argv)
 
-    data = args.data or shared_data_dir()
-    if data is None or not (data / "sfm").is_dir() or not (data / "faces").is_dir():
-        print("shared data (sfm/, faces/) not found: set FACEGEO_DATA", file=sys.stderr)
-        return 2
-    try:
-        import eos  # noqa: F401
-    except ImportError:
-        print("eos is not installed: pip install 'facegeo[bench]'", file=sys.stderr)
+    data = eos_data(args.data)
+    if data is None:
         return 2
     cases = load_cases(data / "faces")
     fitter = EosFitter(data / "sfm", args.iterations)

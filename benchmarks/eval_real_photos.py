@@ -54,7 +54,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a ch
 sys.path.insert(0, str(Path(__file__).resolve().parent))         # bench_eos beside this file
 
 from facegeo.landmarks.definition import GROUPS, N_JAW  # noqa: E402
-from facegeo.paths import shared_data_dir  # noqa: E402
 
 LEFT_OUT = {"brows": ("right_brow", "left_brow"), "eyes": ("right_eye", "left_eye"), "nose": ("nose",),
             "mouth": ("mouth",), "jaw": ("jaw",)}
@@ -299,7 +298,7 @@ def write_sheets(folder: Path, fitters: Fitters, cases, rows) -> list[Path]:
         for stem, x, image in cases:
             row = rows[stem][name]
             fit = row["fit"]
-            label = f"{stem}: {fit.model}, {fit.sd:.1f} SD, jaw {row['jaw']:.3f}"
+            label = f"{stem.split('_')[-1]} {fit.model} {fit.sd:.1f} SD jaw {row['jaw']:.3f}"
             lines.append(panel([face_crop(fit_picture(image, fit, faces, x), x),
                                 *mesh_views(fit.vertices, faces, definition)],
                                [label, "fitted mesh", "turned 50 deg"]))
@@ -319,17 +318,13 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, default=None, help="shared data folder (default: facegeo.paths)")
     p.add_argument("--iterations", type=int, default=5, help="eos num_iterations")
     p.add_argument("--contour", default="closest", help="facegeo's jaw matching rule (facegeo.fit.contour)")
-    p.add_argument("--sheets", type=Path, default=None, help="write the contact sheets into this folder")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
+    p.add_argument("--sheets", type=Path, default=None, help="write the contact sheets into this folder")
     args = p.parse_args(argv)
-    data = args.data or shared_data_dir()
-    if data is None or not (data / "sfm").is_dir() or not (data / "faces").is_dir():
-        print("shared data (sfm/, faces/) not found: set FACEGEO_DATA", file=sys.stderr)
-        return 2
-    try:
-        import eos  # noqa: F401
-    except ImportError:
-        print("eos is not installed: pip install 'facegeo[bench]'", file=sys.stderr)
+    from bench_eos import eos_data
+
+    data = eos_data(args.data)
+    if data is None:
         return 2
     fitters = Fitters(data, args.iterations, args.contour)
     cases = load_cases(data / "faces")
