@@ -1,0 +1,423 @@
+"""Face morphing between two photos through the interpolated 3D face (thesis chapter 5, Algorithm 9).
+
+Pipeline of ``method="3d"``::
+
+    landmarks (A, B) -> fits (same person: one joint fit with a shared identity; else one fit each)
+    -> per frame t: camera angles, scale, translation and mesh linear in t (Eq. 5.3)
+    -> prewarp: backward maps from the frame's projected mesh to A's and to B's (occlusion-aware
+       weights: visible in the source, and how frontal the surface is there), joined outside the
+       face to the optical flow between A and B interpolated in t (moving least squares at the
+       boundary, facegeo.flow.boundary.blend_face_map): the whole image morphs, without holes
+    -> appearance optimization (Eq. 5.4 as a normalised weighted mean): each frame the weighted mean
+       of the two prewarped sources and its two neighbour frames, each residual-warped to it by
+       optical flow; sweeps forward and back until the mean change per sweep is under a tolerance
+
+The 2D baselines (``"crossfade"``, ``"mesh"``, ``"flow"``) are :mod:`facegeo.imageops.morph2d`'s,
+called with the same times. Ablations of Fig. 5.5: ``appearance="none"`` (the prewarped sources
+mixed by their weights only) and ``appearance="temporal"`` (the temporal term only).
+
+Images of different sizes: B is scaled by one factor to fit inside A's size (aspect kept),
+centred, and the rest of A's frame filled by mirroring B's border (``cv2.BORDER_REFLECT_101``);
+B's landmarks move the same way (:func:`letterbox`). The morph is at A's size and its last frame
+is this letterboxed B.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError, UnknownNameError
+from ..validate import check_array
+
+__all__ = ["METHODS", "APPEARANCE", "MAX_SWEEPS", "SWEEP_TOLERANCE", "RESIDUAL_LIMIT", "MorphResult", "morph",
+           "interpolate_times", "interpolate_camera", "letterbox"]
+
+METHODS = ("3d", "crossfade", "mesh", "flow")
+APPEARANCE = ("full", "none", "temporal")
+
+MAX_SWEEPS = 6
+"""Sweeps of the appearance optimization at most when ``sweeps=None`` (the thesis ran three times
+back and forth)."""
+
+SWEEP_TOLERANCE = 0.5
+"""Mean absolute change (grey levels, over every pixel and channel of the intermediate frames)
+of a sweep under which the sequence counts as converged (``sweeps=None``)."""
+
+RESIDUAL_LIMIT = 0.02
+"""Longest residual optical-flow displacement of the appearance optimization, as a fraction of
+the longer image side (10 px at 512): the residual warp only corrects small misalignments."""
+
+FLOW_PRESET = "fast"
+"""DIS preset of the residual flows of the appearance optimization (the background flow between
+A and B uses ``"medium"``)."""
+
+
+@dataclass(frozen=True)
+class MorphResult:
+    """Output of :func:`morph`.
+
+    Attributes
+    ----------
+    frames : (T, H, W, 3) uint8 RGB
+        ``T = n + 2``: image A, the ``n`` intermediate frames, image B (letterboxed to A's size
+        if its size differs).
+    times : (T,) float64 in [0, 1]
+    method : str
+    sweep_changes : list of float
+        Mean absolute change (grey levels) of each appearance sweep; empty if none ran.
+    face_masks : (T, H, W) bool or None
+        Where the interpolated face is in each frame (3d method).
+    fits : (FitResult, FitResult) or None
+        The fits of A and B (3d method).
+    seconds : dict
+        Stage -> seconds.
+    """
+
+    frames: np.ndarray
+    times: np.ndarray
+    method: str
+    sweep_changes: list
+    face_masks: np.ndarray | None
+    fits: tuple | None
+    seconds: dict
+
+
+def interpolate_times(n: int) -> np.ndarray:
+    """``(n + 2,)`` float64 times evenly spaced from 0 (image A) to 1 (image B).
+
+    The thesis's ``k_B = t / (1 + T)`` for frames ``t = 0 .. T + 1`` (Eq. 5.3).
+    """
+    n = _check_n(n)
+    return np.linspace(0.0, 1.0, n + 2)
+
+
+def _check_n(n) -> int:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise InputError(f"n: expected a positive number of intermediate frames, got {n!r}")
+    return int(n)
+
+
+def interpolate_camera(camera_a, camera_b, t: float):
+    """The weak-perspective camera at time ``t`` in [0, 1]: yaw, pitch, roll, scale and the 2D
+    translation each linear in ``t`` (angle differences taken the short way round).
+
+    Parameters
+    ----------
+    camera_a, camera_b : facegeo.camera.WeakPerspective
+    t : float
+
+    Returns
+    -------
+    WeakPerspective
+    """
+    from ..camera import WeakPerspective
+
+    def lerp(a, b):
+        return float(a + t * (b - a))
+
+    def lerp_angle(a, b):
+        return float(a + t * np.angle(np.exp(1j * (b - a))))
+
+    return WeakPerspective(lerp(camera_a.scale, camera_b.scale), lerp_angle(camera_a.yaw, camera_b.yaw),
+                           lerp_angle(camera_a.pitch, camera_b.pitch), lerp_angle(camera_a.roll, camera_b.roll),
+                           lerp(camera_a.tx, camera_b.tx), lerp(camera_a.ty, camera_b.ty))
+
+
+def letterbox(image, landmarks, size):
+    """``image (h, w, 3)`` uint8 scaled by one factor to fit inside ``size = (H, W)``, centred, the
+    margins filled by mirroring its border; ``landmarks (68, 2)`` px moved the same way.
+
+    Returns
+    -------
+    image : (H, W, 3) uint8
+    landmarks : (68, 2) float64, px
+    """
+    import cv2
+
+    img = np.asarray(image)
+    hh, ww = int(size[0]), int(size[1])
+    h, w = img.shape[:2]
+    if (h, w) == (hh, ww):
+        return img, np.asarray(landmarks, np.float64)
+    s = min(hh / h, ww / w)
+    nw, nh = min(ww, max(1, int(round(w * s)))), min(hh, max(1, int(round(h * s))))
+    small = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    top, left = (hh - nh) // 2, (ww - nw) // 2
+    out = cv2.copyMakeBorder(small, top, hh - nh - top, left, ww - nw - left, cv2.BORDER_REFLECT_101)
+    sx, sy = nw / w, nh / h   # pixel centres: x' = (x + 0.5) s - 0.5 + offset
+    lm = np.asarray(landmarks, np.float64)
+    moved = np.c_[(lm[:, 0] + 0.5) * sx - 0.5 + left, (lm[:, 1] + 0.5) * sy - 0.5 + top]
+    return out, moved
+
+
+def _image(name, image):
+    img = np.asarray(image)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    return check_array(name, img, (None, None, 3), np.uint8)
+
+
+class _Clock:
+    def __init__(self):
+        self.seconds = {}
+        self.t = time.perf_counter()
+
+    def lap(self, stage):
+        now = time.perf_counter()
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + now - self.t
+        self.t = now
+
+
+def morph(image_a, image_b, landmarks_a, landmarks_b, *, n: int = 8, method: str = "3d", models=None, faces=None,
+          definition=None, same_person: bool | None = None, appearance: str = "full", sweeps: int | None = None,
+          family: str = "corpus", progress: bool = False, backend: str = "auto") -> MorphResult:
+    """Morph photo A into photo B in ``n`` intermediate frames.
+
+    Parameters
+    ----------
+    image_a, image_b : (H, W, 3) and (h, w, 3) uint8 RGB (grey is repeated to RGB)
+        B of another size is letterboxed to A's (module docstring).
+    landmarks_a, landmarks_b : (68, 2) float, px, iBUG order
+    n : int >= 1
+        Intermediate frames.
+    method : "3d" | "crossfade" | "mesh" | "flow"
+    models, faces, definition
+        Method ``3d``: the per-expression models (dict str -> PCAModel with training shapes, or one
+        PCAModel), their faces ``(m, 3)`` int64 and landmark definition (e.g.
+        :func:`facegeo.corpus.corpus_models`).
+    same_person : bool or None
+        True (and None): one joint fit with a shared identity
+        (:func:`facegeo.fit.fit_joint_mixture`, the fit of ``facegeo transfer``); False: each photo
+        fitted with its own identity (:func:`facegeo.fit.fit_single`). A single PCAModel is
+        always fitted per photo.
+    appearance : "full" | "none" | "temporal"
+        Eq. 5.4 with sources and neighbours; the sources only (no optimization); the neighbours only.
+    sweeps : int or None
+        Appearance sweeps (alternately forward and back): exactly this many, or None: until the
+        mean change of a sweep is under :data:`SWEEP_TOLERANCE`, at most :data:`MAX_SWEEPS`.
+    family : "corpus" | "sfm"
+        Model family of the fit defaults (:mod:`facegeo.fit.defaults`).
+    progress : bool
+        A progress bar on stderr (:func:`facegeo.progress.progress`).
+    backend : str
+        Raster backend of the maps (``auto``, ``egl``, ``osmesa``, ``reference``).
+
+    Returns
+    -------
+    MorphResult
+
+    Raises
+    ------
+    InputError
+        ``n < 1``, an unknown method or appearance, or the 3d method without a model.
+
+    Examples
+    --------
+    >>> from facegeo.apps.morph import interpolate_times
+    >>> interpolate_times(3)
+    array([0.  , 0.25, 0.5 , 0.75, 1.  ])
+    """
+    clock = _Clock()
+    n = _check_n(n)
+    if method not in METHODS:
+        raise UnknownNameError(f"unknown morph method {method!r}; known: {', '.join(METHODS)}")
+    if appearance not in APPEARANCE:
+        raise UnknownNameError(f"unknown appearance {appearance!r}; known: {', '.join(APPEARANCE)}")
+    if sweeps is not None and (isinstance(sweeps, bool) or not isinstance(sweeps, (int, np.integer)) or sweeps < 0):
+        raise InputError(f"sweeps: expected None or a non-negative count, got {sweeps!r}")
+    a = _image("image_a", image_a)
+    b = _image("image_b", image_b)
+    la = check_array("landmarks_a", landmarks_a, (68, 2))
+    lb = check_array("landmarks_b", landmarks_b, (68, 2))
+    b, lb = letterbox(b, lb, a.shape[:2])
+    times = interpolate_times(n)
+    clock.lap("inputs")
+    if method != "3d":
+        frames = _morph_2d(method, a, b, la, lb, times)
+        clock.lap(method)
+        return MorphResult(frames, times, method, [], None, None, clock.seconds)
+    if models is None or faces is None or definition is None:
+        raise InputError("method '3d' needs models, faces and definition (e.g. facegeo.corpus.corpus_models())")
+    fit_a, fit_b = _fits(la, lb, models, definition, same_person, family)
+    clock.lap("fit")
+    return _Morph3D(a, b, fit_a, fit_b, np.asarray(faces, np.int64), times, backend, progress, clock).run(
+        appearance, sweeps)
+
+
+def _morph_2d(method, a, b, la, lb, times):
+    from ..imageops import morph2d
+
+    if method == "crossfade":
+        return morph2d.crossfade_morph(a, b, la, lb, times)
+    if method == "mesh":
+        return morph2d.mesh_morph(a, b, la, lb, times)
+    return morph2d.flow_morph(a, b, times)
+
+
+def _fits(la, lb, models, definition, same_person, family):
+    """``(FitResult, FitResult)`` of A and B (see :func:`morph`'s ``same_person``)."""
+    from ..fit import fit_joint_mixture, fit_single
+
+    if isinstance(models, dict) and same_person is not False:
+        fit = fit_joint_mixture(la, lb, models, definition, family=family)
+        return fit.target, fit.reference
+    return (fit_single(la, models, definition, family=family), fit_single(lb, models, definition, family=family))
+
+
+def _frontality(image_vertices, faces) -> np.ndarray:
+    """``(n,)`` float64 in [0, 1]: per vertex, the cosine between the (area-weighted) surface normal
+    and the viewing axis of an image-space mesh; 0 where the surface faces away."""
+    v = image_vertices
+    normal = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    acc = np.zeros_like(v)
+    for k in range(3):
+        for c in range(3):
+            acc[:, c] += np.bincount(faces[:, k], weights=normal[:, c], minlength=len(v))
+    length = np.linalg.norm(acc, axis=1)
+    # image space (x right, y down, depth away): a front-facing triangle has a positive z component
+    return np.clip(acc[:, 2] / np.maximum(length, 1e-12), 0.0, 1.0)
+
+
+def _boundary():
+    """``(optical_flow_map, blend_face_map, limit_displacement)``."""
+    try:
+        from ..flow.boundary import blend_face_map, limit_displacement
+        from ..imageops.optflow import optical_flow_map
+    except ImportError:   # SCRATCH until main's flow.boundary lands
+        from ._morph_scratch import blend_face_map, limit_displacement, optical_flow_map
+    return optical_flow_map, blend_face_map, limit_displacement
+
+
+class _Morph3D:
+    """The 3d method's stages on one pair (fits given)."""
+
+    def __init__(self, a, b, fit_a, fit_b, faces, times, backend, progress, clock):
+        self.a, self.b, self.fit_a, self.fit_b = a, b, fit_a, fit_b
+        self.faces, self.times, self.backend = faces, times, backend
+        self.progress, self.clock = progress, clock
+        self.size = a.shape[:2]
+
+    def _state(self, t):
+        """Image-space vertices ``(n, 3)`` px of the interpolated face at time ``t``."""
+        cam = interpolate_camera(self.fit_a.camera, self.fit_b.camera, t)
+        return cam.project((1 - t) * self.fit_a.vertices + t * self.fit_b.vertices)
+
+    def run(self, appearance, sweeps) -> MorphResult:
+        import cv2
+
+        from ..flow.expression import map_method
+        from ..flow.fields import identity_map
+        from ..imageops.warp import OUTSIDE, warp
+        from ..progress import progress as progress_bar
+        from ..render import interpolate, rasterize
+
+        optical_flow_map, blend_face_map, _limit = _boundary()
+        h, w = self.size
+        f = self.faces
+        grid = identity_map((h, w))
+        pa, pb = self.fit_a.vertices_image, self.fit_b.vertices_image
+        ra, rb = rasterize(pa, f, (h, w), backend=self.backend), rasterize(pb, f, (h, w), backend=self.backend)
+        front_a = interpolate(ra, f, _frontality(pa, f)).astype(np.float32)
+        front_b = interpolate(rb, f, _frontality(pb, f)).astype(np.float32)
+        ys, xs = np.nonzero(ra.mask | rb.mask)
+        face_size = float(max(np.ptp(ys), np.ptp(xs), 8)) if ys.size else float(max(h, w))
+        feather = max(1.0, 0.02 * face_size)   # px: soft edges of the visibility and face weights
+        self.clock.lap("rasters")
+        # background: the optical flow between A and B both ways, interpolated in t
+        flow_ab = optical_flow_map(self.b, self.a, preset="medium") - grid   # on B's grid, towards A
+        flow_ba = optical_flow_map(self.a, self.b, preset="medium") - grid   # on A's grid, towards B
+        self.clock.lap("background_flow")
+        soft = lambda m: cv2.GaussianBlur(m.astype(np.float32), (0, 0), feather)
+        method = map_method(self.backend)
+        inner = self.times[1:-1]
+        warped, weights, masks = [], [], [ra.mask]
+        with progress_bar(total=len(inner), desc="morph prewarp", enabled=self.progress) as bar:
+            for t in inner:
+                pt = self._state(t)
+                map_a, valid_a = _backward(pa, pt, f, (h, w), self.backend, method)
+                map_b, valid_b = _backward(pb, pt, f, (h, w), self.backend, method)
+                covered = (map_a[..., 0] != OUTSIDE) & (map_b[..., 0] != OUTSIDE)
+                masks.append(covered)
+                self.clock.lap("maps")
+                full_a = blend_face_map(map_a, covered, grid + t * flow_ab)
+                full_b = blend_face_map(map_b, covered, grid + (1 - t) * flow_ba)
+                self.clock.lap("join")
+                img_a = warp(self.a, full_a, border="replicate")
+                img_b = warp(self.b, full_b, border="replicate")
+                # occlusion-aware weights: visible in the source and how frontal it sees the surface
+                qa = soft(valid_a) * valid_a * warp(front_a, map_a) + 1e-3
+                qb = soft(valid_b) * valid_b * warp(front_b, map_b) + 1e-3
+                m = np.where(covered, 1.0, soft(covered)).astype(np.float32)
+                wa = (1 - t) * (m * qa + (1 - m))
+                wb = t * (m * qb + (1 - m))
+                share = (wa / (wa + wb))[..., None].astype(np.float32)
+                warped.append((img_a, img_b))
+                weights.append(share)
+                self.clock.lap("prewarp")
+                bar.update(1)
+        masks.append(rb.mask)
+        frames = [self.a.astype(np.float32)]
+        frames += [s * ia.astype(np.float32) + (1 - s) * ib.astype(np.float32) for (ia, ib), s in zip(warped, weights)]
+        frames.append(self.b.astype(np.float32))
+        changes = []
+        if appearance != "none":
+            limit = RESIDUAL_LIMIT * max(h, w)
+            changes = _optimize(frames, warped, weights, appearance == "full", sweeps, limit, grid)
+        self.clock.lap("appearance")
+        out = np.stack([np.clip(np.rint(fr), 0, 255).astype(np.uint8) for fr in frames])
+        out[0], out[-1] = self.a, self.b
+        self.clock.lap("output")
+        return MorphResult(out, self.times, "3d", changes, np.stack(masks), (self.fit_a, self.fit_b),
+                           self.clock.seconds)
+
+
+def _backward(src, dst, faces, size, backend, method):
+    from ..flow import backward_map
+
+    return backward_map(src, dst, faces, size, backend=backend, method=method)
+
+
+def _residual_warp(current, image, limit, grid, optical_flow_map, limit_displacement):
+    """``image`` residual-warped onto ``current`` by optical flow (displacements at most ``limit`` px)."""
+    from ..imageops.warp import warp
+
+    u8 = lambda x: np.clip(np.rint(x), 0, 255).astype(np.uint8)
+    fmap = limit_displacement(optical_flow_map(u8(current), u8(image), preset=FLOW_PRESET), grid, limit)
+    return warp(image, fmap, border="replicate")
+
+
+def _optimize(frames, warped, weights, with_sources, sweeps, limit, grid, *, progress=False) -> list:
+    """Algorithm 9 on ``frames`` (list of (H, W, 3) float32, the ends fixed), in place.
+
+    Each sweep visits the intermediate frames in order (forward on even sweeps, back on odd ones)
+    and sets each to the normalised weighted mean (Eq. 5.4, divided by the sum of the weights) of
+    its two neighbours (weight 1 each) and, ``with_sources``, the two prewarped sources (weights
+    ``share`` and ``1 - share``, summing to 1), each residual-warped to the frame by optical flow.
+    Returns the mean absolute change of each sweep (grey levels).
+    """
+    optical_flow_map, _blend, limit_displacement = _boundary()
+    rw = lambda cur, img: _residual_warp(cur, img, limit, grid, optical_flow_map, limit_displacement)
+    inner = len(frames) - 2
+    changes = []
+    budget = MAX_SWEEPS if sweeps is None else int(sweeps)
+    for s in range(budget):
+        order = range(1, inner + 1) if s % 2 == 0 else range(inner, 0, -1)
+        total = 0.0
+        for i in order:
+            cur = frames[i]
+            acc = rw(cur, frames[i - 1]) + rw(cur, frames[i + 1])
+            norm = 2.0
+            if with_sources:
+                (ia, ib), share = warped[i - 1], weights[i - 1]
+                acc += share * rw(cur, ia.astype(np.float32)) + (1 - share) * rw(cur, ib.astype(np.float32))
+                norm = 3.0
+            acc /= norm
+            total += float(np.abs(acc - cur).mean())
+            frames[i] = acc
+        changes.append(total / inner)
+        if sweeps is None and changes[-1] < SWEEP_TOLERANCE:
+            break
+    return changes
