@@ -1,0 +1,106 @@
+"""Morphing against rendered ground truth: the 3d method, its ablations and the 2D baselines (issue 16).
+
+Scenes (:mod:`facegeo.testing.morph_scenes`): identities no model was built from
+(``sample_identity(seed)``, seeds 1000+; the corpus is family 0), two different corpus
+expressions, yaws within +-30 deg and 5-30 deg apart, pitch, roll, scale and position changing
+too, shaded renders on a static textured background. The truth of every intermediate frame is
+the render of the interpolated state (camera parameters and expression controls linear in t,
+as the 3d method interpolates its fits). Landmarks: the renderer's ground truth plus
+``--noise`` px Gaussian noise.
+
+Methods: ``3d`` (:func:`facegeo.apps.morph.morph`, appearance "full"), ``3d_none`` and
+``3d_temporal`` (the ablations of Fig. 5.5), ``crossfade``, ``mesh``, ``flow``
+(:mod:`facegeo.imageops.morph2d`). Figures per method: PSNR and SSIM over the truth's face mask
+(eroded 2 px), mean over the intermediate frames and scenes; whole-image PSNR; flicker (grey
+levels: frame-to-frame difference after motion compensation with the true motion, minus the
+truth's own); seconds per morph. A per-scene table of the face PSNR says where the 3d method
+does not win.
+
+    python benchmarks/eval_morph.py [--scenes 8] [--n 8] [--size 512] [--noise 1.0] [--quick]
+    # writes out/benchmarks/eval_morph.md (and .json)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path("out/benchmarks")
+
+
+def main(argv=None) -> int:
+    from facegeo.corpus import Corpus
+    from facegeo.fileio import atomic_open, write_report
+    from facegeo.testing.morph_scenes import METHODS, evaluate_scene, make_morph_scene
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=8)
+    ap.add_argument("--n", type=int, default=8, help="intermediate frames per morph")
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--noise", type=float, default=1.0, help="landmark noise, px")
+    ap.add_argument("--first-seed", type=int, default=1000)
+    ap.add_argument("--shading", default="shaded", choices=("shaded", "albedo"))
+    ap.add_argument("--quick", action="store_true", help="2 scenes, n=4, 256 px")
+    ap.add_argument("--out", type=Path, default=OUT / "eval_morph.md")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.scenes, args.n, args.size = 2, 4, 256
+    c = Corpus.load()
+    models = c.expression_models()
+    rows = []
+    for k in range(args.scenes):
+        seed = args.first_seed + k
+        scene = make_morph_scene(seed, args.size, faces=c.faces, definition=c.landmarks, noise=args.noise,
+                                 shading=args.shading)
+        res = evaluate_scene(scene, args.n, models=models, definition=c.landmarks)
+        yaws = [float(np.degrees(cam.yaw)) for cam in scene.cameras]
+        rows.append({"seed": seed, "expressions": list(scene.expressions), "yaw": yaws,
+                     "scores": {m: {key: (v.tolist() if isinstance(v, np.ndarray) else v) for key, v in r.items()}
+                                for m, r in res.items()}})
+        line = " ".join(f"{m} {r['psnr_mean']:.2f}" for m, r in res.items())
+        print(f"scene {seed} {scene.expressions[0]}->{scene.expressions[1]} yaw {yaws[0]:.0f}->{yaws[1]:.0f}: {line}",
+              file=sys.stderr, flush=True)
+    text = report(rows, METHODS, args)
+    write_report(args.out, text)
+    with atomic_open(args.out.with_suffix(".json"), "w") as fh:
+        json.dump({"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}, fh, indent=1)
+    return 0
+
+
+def report(rows, methods, args) -> str:
+    """Markdown: the summary table over all scenes, then the face PSNR per scene."""
+    mean = lambda m, key: float(np.mean([r["scores"][m][key] for r in rows]))
+    lines = [f"# Morphing against ground truth ({len(rows)} scenes, n={args.n}, {args.size} px, "
+             f"{args.shading}, landmark noise {args.noise} px)", "",
+             "| method | PSNR face (dB) | SSIM face | PSNR image (dB) | flicker (grey levels) | s / morph |",
+             "|---|---|---|---|---|---|"]
+    for m in methods:
+        lines.append(f"| {m} | {mean(m, 'psnr_mean'):.2f} | {mean(m, 'ssim_mean'):.3f} | {mean(m, 'psnr_image'):.2f} "
+                     f"| {mean(m, 'flicker'):.2f} | {mean(m, 'seconds'):.2f} |")
+    lines += ["", "Face PSNR (dB) per scene, mean over the intermediate frames; `<` marks a 2D baseline "
+              "at or above the 3d method.", "",
+              "| scene | expressions | yaw (deg) | " + " | ".join(methods) + " |",
+              "|---|---|---|" + "---|" * len(methods)]
+    lost = []
+    for r in rows:
+        s = r["scores"]
+        best3d = s["3d"]["psnr_mean"]
+        cells = []
+        for m in methods:
+            v = s[m]["psnr_mean"]
+            flag = " <" if m in ("crossfade", "mesh", "flow") and v >= best3d else ""
+            if flag:
+                lost.append(f"{r['seed']}:{m}")
+            cells.append(f"{v:.2f}{flag}")
+        lines.append(f"| {r['seed']} | {r['expressions'][0]} -> {r['expressions'][1]} | "
+                     f"{r['yaw'][0]:.0f} -> {r['yaw'][1]:.0f} | " + " | ".join(cells) + " |")
+    lines += ["", "3d method (appearance full) beaten by a 2D baseline in: " + (", ".join(lost) if lost else "none")]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
