@@ -76,13 +76,15 @@ class MorphScene:
 @dataclass(frozen=True)
 class MorphTruth:
     """True frames at ``times``: ``frames (T, H, W, 3)`` uint8, ``masks (T, H, W)`` bool (face
-    pixels), ``image_vertices (T, n, 3)`` float64 px of the true meshes and their ``faces (m, 3)``."""
+    pixels), ``image_vertices (T, n, 3)`` float64 px of the true meshes and their ``faces (m, 3)``;
+    ``landmarks (T, 68, 2)`` px when :func:`truth_frames` was given a landmark definition."""
 
     times: np.ndarray
     frames: np.ndarray
     masks: np.ndarray
     image_vertices: np.ndarray
     faces: np.ndarray
+    landmarks: np.ndarray | None = None
 
 
 def background_texture(size: int, seed: int) -> np.ndarray:
@@ -190,19 +192,21 @@ def make_morph_scene(seed: int, size: int = 512, *, faces=None, definition=None,
                       shading, backend)
 
 
-def render_state(scene: MorphScene, t: float):
-    """``(image (H, W, 3) uint8, mask (H, W) bool, image_vertices (n, 3) px)`` of the true state at ``t``."""
+def render_state(scene: MorphScene, t: float, definition=None):
+    """The true state at ``t``: :class:`facegeo.render.FaceRender` (with the ground-truth landmarks
+    of ``definition`` if given) and its image on the background ``(H, W, 3)`` uint8."""
     v, cam = _state(scene, t)
-    r, image = _render(v, cam, scene.faces, scene.colors, scene.background, scene.shading, scene.backend)
-    return image, r.mask, r.vertices_image
+    return _render(v, cam, scene.faces, scene.colors, scene.background, scene.shading, scene.backend, definition)
 
 
-def truth_frames(scene: MorphScene, times) -> MorphTruth:
-    """The true frames at ``times`` (T,) in [0, 1] (the ends: the scene's own images)."""
+def truth_frames(scene: MorphScene, times, definition=None) -> MorphTruth:
+    """The true frames at ``times`` (T,) in [0, 1] (the ends: the scene's own images); with a landmark
+    ``definition`` their ground-truth landmarks too."""
     t = np.asarray(times, np.float64)
-    out = [render_state(scene, float(x)) for x in t]
-    return MorphTruth(t, np.stack([o[0] for o in out]), np.stack([o[1] for o in out]),
-                      np.stack([o[2] for o in out]), scene.faces)
+    out = [render_state(scene, float(x), definition) for x in t]
+    lms = None if definition is None else np.stack([r.landmarks for r, _ in out])
+    return MorphTruth(t, np.stack([im for _, im in out]), np.stack([r.mask for r, _ in out]),
+                      np.stack([r.vertices_image for r, _ in out]), scene.faces, lms)
 
 
 def face_region(mask, erode: int = 2) -> np.ndarray:
