@@ -42,13 +42,24 @@ MAX_SWEEPS = 6
 """Sweeps of the appearance optimization at most when ``sweeps=None`` (the thesis ran three times
 back and forth)."""
 
-SWEEP_TOLERANCE = 0.5
+SWEEP_TOLERANCE = 0.25
 """Mean absolute change (grey levels, over every pixel and channel of the intermediate frames)
-of a sweep under which the sequence counts as converged (``sweeps=None``)."""
+of a sweep under which the sequence counts as converged (``sweeps=None``). On rendered pairs of
+unseen identities (256 px, 25 deg apart) the changes fall 0.44, 0.19, 0.12, 0.10 over four sweeps
+and the face-region PSNR against the rendered truth peaks after the second (each sweep resamples
+every frame once more), so this stops there."""
 
 RESIDUAL_LIMIT = 0.02
 """Longest residual optical-flow displacement of the appearance optimization, as a fraction of
 the longer image side (10 px at 512): the residual warp only corrects small misalignments."""
+
+RESIDUAL_INTERPOLATION = "bicubic"
+"""Resampling of the residual warps: each sweep resamples every frame, and bilinear
+interpolation's blur added up to a worse result than no optimization (29.1 vs 29.2 dB on the
+scene of :data:`SWEEP_TOLERANCE`); bicubic keeps it sharp (29.5 dB)."""
+
+TEMPORAL_WEIGHT = 1.0
+"""``k^(C)`` of Eq. 5.4, the weight of each neighbour frame (the two sources' weights sum to 1)."""
 
 FLOW_PRESET = "fast"
 """DIS preset of the residual flows of the appearance optimization (the background flow between
@@ -330,7 +341,7 @@ class _Morph3D:
         flow_ab = optical_flow_map(self.b, self.a, preset="medium") - grid   # on B's grid, towards A
         flow_ba = optical_flow_map(self.a, self.b, preset="medium") - grid   # on A's grid, towards B
         self.clock.lap("background_flow")
-        soft = lambda m: cv2.GaussianBlur(m.astype(np.float32), (0, 0), feather)
+        soft = lambda m: _soft(m, feather)
         method = map_method(self.backend)
         inner = self.times[1:-1]
         warped, weights, masks = [], [], [ra.mask]
@@ -380,43 +391,62 @@ def _backward(src, dst, faces, size, backend, method):
     return backward_map(src, dst, faces, size, backend=backend, method=method)
 
 
-def _residual_warp(current, image, limit, grid, optical_flow_map, limit_displacement):
-    """``image`` residual-warped onto ``current`` by optical flow (displacements at most ``limit`` px)."""
-    from ..imageops.warp import warp
+def _grey(image) -> np.ndarray:
+    """``(H, W)`` uint8 grey of an RGB image (float values rounded), the input of the residual flows."""
+    import cv2
 
-    u8 = lambda x: np.clip(np.rint(x), 0, 255).astype(np.uint8)
-    fmap = limit_displacement(optical_flow_map(u8(current), u8(image), preset=FLOW_PRESET), grid, limit)
-    return warp(image, fmap, border="replicate")
+    return cv2.cvtColor(np.clip(np.rint(image), 0, 255).astype(np.uint8) if image.dtype != np.uint8 else image,
+                        cv2.COLOR_RGB2GRAY)
 
 
-def _optimize(frames, warped, weights, with_sources, sweeps, limit, grid, *, progress=False) -> list:
+def _soft(mask, radius: float) -> np.ndarray:
+    """``(H, W)`` float32 in [0, 1]: ``mask`` smoothed by two box filters of about ``2 radius`` px."""
+    import cv2
+
+    k = 2 * int(round(radius)) + 1
+    return cv2.blur(cv2.blur(mask.astype(np.float32), (k, k)), (k, k))
+
+
+def _optimize(frames, warped, weights, with_sources, sweeps, limit, grid) -> list:
     """Algorithm 9 on ``frames`` (list of (H, W, 3) float32, the ends fixed), in place.
 
     Each sweep visits the intermediate frames in order (forward on even sweeps, back on odd ones)
     and sets each to the normalised weighted mean (Eq. 5.4, divided by the sum of the weights) of
-    its two neighbours (weight 1 each) and, ``with_sources``, the two prewarped sources (weights
-    ``share`` and ``1 - share``, summing to 1), each residual-warped to the frame by optical flow.
-    Returns the mean absolute change of each sweep (grey levels).
+    its two neighbours (weight :data:`TEMPORAL_WEIGHT` each) and, ``with_sources``, the two
+    prewarped sources (weights ``share`` and ``1 - share``, summing to 1), each residual-warped to
+    the frame by optical flow (:data:`FLOW_PRESET`, displacements clamped to ``limit`` px,
+    :data:`RESIDUAL_INTERPOLATION`). Returns the mean absolute change of each sweep (grey levels).
     """
+    from ..imageops.warp import warp
+
     optical_flow_map, _blend, limit_displacement = _boundary()
-    rw = lambda cur, img: _residual_warp(cur, img, limit, grid, optical_flow_map, limit_displacement)
+    greys = [_grey(f) for f in frames]
+    sources = [tuple((im.astype(np.float32), _grey(im)) for im in pair) for pair in warped]
+
+    def residual(cur_grey, image, image_grey):
+        fmap = limit_displacement(optical_flow_map(cur_grey, image_grey, preset=FLOW_PRESET), grid, limit)
+        return warp(image, fmap, border="replicate", interpolation=RESIDUAL_INTERPOLATION)
+
     inner = len(frames) - 2
     changes = []
-    budget = MAX_SWEEPS if sweeps is None else int(sweeps)
-    for s in range(budget):
+    for s in range(MAX_SWEEPS if sweeps is None else int(sweeps)):
         order = range(1, inner + 1) if s % 2 == 0 else range(inner, 0, -1)
         total = 0.0
         for i in order:
-            cur = frames[i]
-            acc = rw(cur, frames[i - 1]) + rw(cur, frames[i + 1])
-            norm = 2.0
+            g = greys[i]
+            acc = residual(g, frames[i - 1], greys[i - 1])
+            acc += residual(g, frames[i + 1], greys[i + 1])
+            acc *= TEMPORAL_WEIGHT
+            norm = 2.0 * TEMPORAL_WEIGHT
             if with_sources:
-                (ia, ib), share = warped[i - 1], weights[i - 1]
-                acc += share * rw(cur, ia.astype(np.float32)) + (1 - share) * rw(cur, ib.astype(np.float32))
-                norm = 3.0
+                ((ia, ga), (ib, gb)), share = sources[i - 1], weights[i - 1]
+                acc += share * residual(g, ia, ga)
+                acc += (1 - share) * residual(g, ib, gb)
+                norm += 1.0
             acc /= norm
-            total += float(np.abs(acc - cur).mean())
+            total += float(np.abs(acc - frames[i]).mean())
             frames[i] = acc
+            greys[i] = _grey(acc)
         changes.append(total / inner)
         if sweeps is None and changes[-1] < SWEEP_TOLERANCE:
             break
