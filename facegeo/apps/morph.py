@@ -58,8 +58,13 @@ RESIDUAL_INTERPOLATION = "bicubic"
 interpolation's blur added up to a worse result than no optimization (29.1 vs 29.2 dB on the
 scene of :data:`SWEEP_TOLERANCE`); bicubic keeps it sharp (29.5 dB)."""
 
-TEMPORAL_WEIGHT = 1.0
-"""``k^(C)`` of Eq. 5.4, the weight of each neighbour frame (the two sources' weights sum to 1)."""
+TEMPORAL_WEIGHT = 0.1
+"""``k^(C)`` of Eq. 5.4, the weight of each neighbour frame (the two sources' weights sum to 1).
+The thesis sets it to 1; against the rendered truth of :mod:`facegeo.testing.morph_scenes`
+(scenes 1000-1003, 256 px, n=4, shaded, 1 px landmark noise) the face PSNR at 1 fell below the
+unoptimized mix (30.9 vs 31.7 dB on scenes 1000-1001) and was best near 0.1 (of 1, 0.5, 0.3,
+0.15, 0.1, 0.05; 32.2 vs 31.4 dB over the four scenes): with DIS flows, each neighbour term adds
+resampling blur and flows that follow shading rather than the surface."""
 
 FLOW_PRESET = "fast"
 """DIS preset of the residual flows of the appearance optimization (the background flow between
@@ -292,16 +297,6 @@ def _frontality(image_vertices, faces) -> np.ndarray:
     return np.clip(acc[:, 2] / np.maximum(length, 1e-12), 0.0, 1.0)
 
 
-def _boundary():
-    """``(optical_flow_map, blend_face_map, limit_displacement)``."""
-    try:
-        from ..flow.boundary import blend_face_map, limit_displacement
-        from ..imageops.optflow import optical_flow_map
-    except ImportError:   # SCRATCH until main's flow.boundary lands
-        from ._morph_scratch import blend_face_map, limit_displacement, optical_flow_map
-    return optical_flow_map, blend_face_map, limit_displacement
-
-
 class _Morph3D:
     """The 3d method's stages on one pair (fits given)."""
 
@@ -317,15 +312,14 @@ class _Morph3D:
         return cam.project((1 - t) * self.fit_a.vertices + t * self.fit_b.vertices)
 
     def run(self, appearance, sweeps) -> MorphResult:
-        import cv2
-
+        from ..flow.boundary import blend_face_map
         from ..flow.expression import map_method
         from ..flow.fields import identity_map
+        from ..imageops.optflow import optical_flow_map
         from ..imageops.warp import OUTSIDE, warp
         from ..progress import progress as progress_bar
         from ..render import interpolate, rasterize
 
-        optical_flow_map, blend_face_map, _limit = _boundary()
         h, w = self.size
         f = self.faces
         grid = identity_map((h, w))
@@ -365,18 +359,19 @@ class _Morph3D:
                 wa = (1 - t) * (m * qa + (1 - m))
                 wb = t * (m * qb + (1 - m))
                 share = (wa / (wa + wb))[..., None].astype(np.float32)
-                warped.append((img_a, img_b))
+                warped.append(((img_a, full_a), (img_b, full_b)))
                 weights.append(share)
                 self.clock.lap("prewarp")
                 bar.update(1)
         masks.append(rb.mask)
         frames = [self.a.astype(np.float32)]
-        frames += [s * ia.astype(np.float32) + (1 - s) * ib.astype(np.float32) for (ia, ib), s in zip(warped, weights)]
+        frames += [s * ia.astype(np.float32) + (1 - s) * ib.astype(np.float32) for ((ia, _), (ib, _)), s in
+                   zip(warped, weights)]
         frames.append(self.b.astype(np.float32))
         changes = []
         if appearance != "none":
             limit = RESIDUAL_LIMIT * max(h, w)
-            changes = _optimize(frames, warped, weights, appearance == "full", sweeps, limit, grid)
+            changes = _optimize(frames, (self.a, self.b), warped, weights, appearance == "full", sweeps, limit, grid)
         self.clock.lap("appearance")
         out = np.stack([np.clip(np.rint(fr), 0, 255).astype(np.uint8) for fr in frames])
         out[0], out[-1] = self.a, self.b
@@ -407,25 +402,37 @@ def _soft(mask, radius: float) -> np.ndarray:
     return cv2.blur(cv2.blur(mask.astype(np.float32), (k, k)), (k, k))
 
 
-def _optimize(frames, warped, weights, with_sources, sweeps, limit, grid) -> list:
+def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, grid) -> list:
     """Algorithm 9 on ``frames`` (list of (H, W, 3) float32, the ends fixed), in place.
 
     Each sweep visits the intermediate frames in order (forward on even sweeps, back on odd ones)
     and sets each to the normalised weighted mean (Eq. 5.4, divided by the sum of the weights) of
     its two neighbours (weight :data:`TEMPORAL_WEIGHT` each) and, ``with_sources``, the two
     prewarped sources (weights ``share`` and ``1 - share``, summing to 1), each residual-warped to
-    the frame by optical flow (:data:`FLOW_PRESET`, displacements clamped to ``limit`` px,
-    :data:`RESIDUAL_INTERPOLATION`). Returns the mean absolute change of each sweep (grey levels).
+    the frame by optical flow (:data:`FLOW_PRESET`, :data:`RESIDUAL_INTERPOLATION`). A source's
+    residual map is composed with its prewarp map, so ``originals`` (A, B) are resampled once per
+    sweep, not twice; its displacements are clamped to ``limit`` px (the neighbours' are not: they
+    carry the motion between frames). ``warped``: per intermediate frame ``((A_t, map_A), (B_t,
+    map_B))``. Returns the mean absolute change of each sweep (grey levels).
     """
+    import cv2
+
     from ..imageops.warp import warp
 
-    optical_flow_map, _blend, limit_displacement = _boundary()
+    from ..flow.boundary import limit_displacement
+    from ..imageops.optflow import optical_flow_map
+
     greys = [_grey(f) for f in frames]
-    sources = [tuple((im.astype(np.float32), _grey(im)) for im in pair) for pair in warped]
+    source_greys = [(_grey(ia), _grey(ib)) for (ia, _), (ib, _) in warped]
 
     def residual(cur_grey, image, image_grey):
-        fmap = limit_displacement(optical_flow_map(cur_grey, image_grey, preset=FLOW_PRESET), grid, limit)
+        fmap = optical_flow_map(cur_grey, image_grey, preset=FLOW_PRESET)
         return warp(image, fmap, border="replicate", interpolation=RESIDUAL_INTERPOLATION)
+
+    def from_source(cur_grey, original, prewarp_map, image_grey):
+        fmap = limit_displacement(optical_flow_map(cur_grey, image_grey, preset=FLOW_PRESET), grid, limit)
+        composed = cv2.remap(prewarp_map, fmap, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return warp(original, composed, border="replicate", interpolation=RESIDUAL_INTERPOLATION).astype(np.float32)
 
     inner = len(frames) - 2
     changes = []
@@ -439,9 +446,9 @@ def _optimize(frames, warped, weights, with_sources, sweeps, limit, grid) -> lis
             acc *= TEMPORAL_WEIGHT
             norm = 2.0 * TEMPORAL_WEIGHT
             if with_sources:
-                ((ia, ga), (ib, gb)), share = sources[i - 1], weights[i - 1]
-                acc += share * residual(g, ia, ga)
-                acc += (1 - share) * residual(g, ib, gb)
+                ((_, ma), (_, mb)), (ga, gb), share = warped[i - 1], source_greys[i - 1], weights[i - 1]
+                acc += share * from_source(g, originals[0], ma, ga)
+                acc += (1 - share) * from_source(g, originals[1], mb, gb)
                 norm += 1.0
             acc /= norm
             total += float(np.abs(acc - frames[i]).mean())
