@@ -42,13 +42,29 @@ MAX_SWEEPS = 6
 """Sweeps of the appearance optimization at most when ``sweeps=None`` (the thesis ran three times
 back and forth)."""
 
-SWEEP_TOLERANCE = 0.5
+SWEEP_TOLERANCE = 0.25
 """Mean absolute change (grey levels, over every pixel and channel of the intermediate frames)
-of a sweep under which the sequence counts as converged (``sweeps=None``)."""
+of a sweep under which the sequence counts as converged (``sweeps=None``). On rendered pairs of
+unseen identities (256 px, 25 deg apart) the changes fall 0.44, 0.19, 0.12, 0.10 over four sweeps
+and the face-region PSNR against the rendered truth peaks after the second (each sweep resamples
+every frame once more), so this stops there."""
 
 RESIDUAL_LIMIT = 0.02
 """Longest residual optical-flow displacement of the appearance optimization, as a fraction of
 the longer image side (10 px at 512): the residual warp only corrects small misalignments."""
+
+RESIDUAL_INTERPOLATION = "bicubic"
+"""Resampling of the residual warps: each sweep resamples every frame, and bilinear
+interpolation's blur added up to a worse result than no optimization (29.1 vs 29.2 dB on the
+scene of :data:`SWEEP_TOLERANCE`); bicubic keeps it sharp (29.5 dB)."""
+
+TEMPORAL_WEIGHT = 0.1
+"""``k^(C)`` of Eq. 5.4, the weight of each neighbour frame (the two sources' weights sum to 1).
+The thesis sets it to 1; against the rendered truth of :mod:`facegeo.testing.morph_scenes`
+(scenes 1000-1003, 256 px, n=4, shaded, 1 px landmark noise) the face PSNR at 1 fell below the
+unoptimized mix (30.9 vs 31.7 dB on scenes 1000-1001) and was best near 0.1 (of 1, 0.5, 0.3,
+0.15, 0.1, 0.05; 32.2 vs 31.4 dB over the four scenes): with DIS flows, each neighbour term adds
+resampling blur and flows that follow shading rather than the surface."""
 
 FLOW_PRESET = "fast"
 """DIS preset of the residual flows of the appearance optimization (the background flow between
@@ -281,16 +297,6 @@ def _frontality(image_vertices, faces) -> np.ndarray:
     return np.clip(acc[:, 2] / np.maximum(length, 1e-12), 0.0, 1.0)
 
 
-def _boundary():
-    """``(optical_flow_map, blend_face_map, limit_displacement)``."""
-    try:
-        from ..flow.boundary import blend_face_map, limit_displacement
-        from ..imageops.optflow import optical_flow_map
-    except ImportError:   # SCRATCH until main's flow.boundary lands
-        from ._morph_scratch import blend_face_map, limit_displacement, optical_flow_map
-    return optical_flow_map, blend_face_map, limit_displacement
-
-
 class _Morph3D:
     """The 3d method's stages on one pair (fits given)."""
 
@@ -306,15 +312,14 @@ class _Morph3D:
         return cam.project((1 - t) * self.fit_a.vertices + t * self.fit_b.vertices)
 
     def run(self, appearance, sweeps) -> MorphResult:
-        import cv2
-
+        from ..flow.boundary import blend_face_map
         from ..flow.expression import map_method
         from ..flow.fields import identity_map
+        from ..imageops.optflow import optical_flow_map
         from ..imageops.warp import OUTSIDE, warp
         from ..progress import progress as progress_bar
         from ..render import interpolate, rasterize
 
-        optical_flow_map, blend_face_map, _limit = _boundary()
         h, w = self.size
         f = self.faces
         grid = identity_map((h, w))
@@ -330,7 +335,7 @@ class _Morph3D:
         flow_ab = optical_flow_map(self.b, self.a, preset="medium") - grid   # on B's grid, towards A
         flow_ba = optical_flow_map(self.a, self.b, preset="medium") - grid   # on A's grid, towards B
         self.clock.lap("background_flow")
-        soft = lambda m: cv2.GaussianBlur(m.astype(np.float32), (0, 0), feather)
+        soft = lambda m: _soft(m, feather)
         method = map_method(self.backend)
         inner = self.times[1:-1]
         warped, weights, masks = [], [], [ra.mask]
@@ -354,18 +359,19 @@ class _Morph3D:
                 wa = (1 - t) * (m * qa + (1 - m))
                 wb = t * (m * qb + (1 - m))
                 share = (wa / (wa + wb))[..., None].astype(np.float32)
-                warped.append((img_a, img_b))
+                warped.append(((img_a, full_a), (img_b, full_b)))
                 weights.append(share)
                 self.clock.lap("prewarp")
                 bar.update(1)
         masks.append(rb.mask)
         frames = [self.a.astype(np.float32)]
-        frames += [s * ia.astype(np.float32) + (1 - s) * ib.astype(np.float32) for (ia, ib), s in zip(warped, weights)]
+        frames += [s * ia.astype(np.float32) + (1 - s) * ib.astype(np.float32) for ((ia, _), (ib, _)), s in
+                   zip(warped, weights)]
         frames.append(self.b.astype(np.float32))
         changes = []
         if appearance != "none":
             limit = RESIDUAL_LIMIT * max(h, w)
-            changes = _optimize(frames, warped, weights, appearance == "full", sweeps, limit, grid)
+            changes = _optimize(frames, (self.a, self.b), warped, weights, appearance == "full", sweeps, limit, grid)
         self.clock.lap("appearance")
         out = np.stack([np.clip(np.rint(fr), 0, 255).astype(np.uint8) for fr in frames])
         out[0], out[-1] = self.a, self.b
@@ -380,43 +386,74 @@ def _backward(src, dst, faces, size, backend, method):
     return backward_map(src, dst, faces, size, backend=backend, method=method)
 
 
-def _residual_warp(current, image, limit, grid, optical_flow_map, limit_displacement):
-    """``image`` residual-warped onto ``current`` by optical flow (displacements at most ``limit`` px)."""
-    from ..imageops.warp import warp
+def _grey(image) -> np.ndarray:
+    """``(H, W)`` uint8 grey of an RGB image (float values rounded), the input of the residual flows."""
+    import cv2
 
-    u8 = lambda x: np.clip(np.rint(x), 0, 255).astype(np.uint8)
-    fmap = limit_displacement(optical_flow_map(u8(current), u8(image), preset=FLOW_PRESET), grid, limit)
-    return warp(image, fmap, border="replicate")
+    return cv2.cvtColor(np.clip(np.rint(image), 0, 255).astype(np.uint8) if image.dtype != np.uint8 else image,
+                        cv2.COLOR_RGB2GRAY)
 
 
-def _optimize(frames, warped, weights, with_sources, sweeps, limit, grid, *, progress=False) -> list:
+def _soft(mask, radius: float) -> np.ndarray:
+    """``(H, W)`` float32 in [0, 1]: ``mask`` smoothed by two box filters of about ``2 radius`` px."""
+    import cv2
+
+    k = 2 * int(round(radius)) + 1
+    return cv2.blur(cv2.blur(mask.astype(np.float32), (k, k)), (k, k))
+
+
+def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, grid) -> list:
     """Algorithm 9 on ``frames`` (list of (H, W, 3) float32, the ends fixed), in place.
 
     Each sweep visits the intermediate frames in order (forward on even sweeps, back on odd ones)
     and sets each to the normalised weighted mean (Eq. 5.4, divided by the sum of the weights) of
-    its two neighbours (weight 1 each) and, ``with_sources``, the two prewarped sources (weights
-    ``share`` and ``1 - share``, summing to 1), each residual-warped to the frame by optical flow.
-    Returns the mean absolute change of each sweep (grey levels).
+    its two neighbours (weight :data:`TEMPORAL_WEIGHT` each) and, ``with_sources``, the two
+    prewarped sources (weights ``share`` and ``1 - share``, summing to 1), each residual-warped to
+    the frame by optical flow (:data:`FLOW_PRESET`, :data:`RESIDUAL_INTERPOLATION`). A source's
+    residual map is composed with its prewarp map, so ``originals`` (A, B) are resampled once per
+    sweep, not twice; its displacements are clamped to ``limit`` px (the neighbours' are not: they
+    carry the motion between frames). ``warped``: per intermediate frame ``((A_t, map_A), (B_t,
+    map_B))``. Returns the mean absolute change of each sweep (grey levels).
     """
-    optical_flow_map, _blend, limit_displacement = _boundary()
-    rw = lambda cur, img: _residual_warp(cur, img, limit, grid, optical_flow_map, limit_displacement)
+    import cv2
+
+    from ..imageops.warp import warp
+
+    from ..flow.boundary import limit_displacement
+    from ..imageops.optflow import optical_flow_map
+
+    greys = [_grey(f) for f in frames]
+    source_greys = [(_grey(ia), _grey(ib)) for (ia, _), (ib, _) in warped]
+
+    def residual(cur_grey, image, image_grey):
+        fmap = optical_flow_map(cur_grey, image_grey, preset=FLOW_PRESET)
+        return warp(image, fmap, border="replicate", interpolation=RESIDUAL_INTERPOLATION)
+
+    def from_source(cur_grey, original, prewarp_map, image_grey):
+        fmap = limit_displacement(optical_flow_map(cur_grey, image_grey, preset=FLOW_PRESET), grid, limit)
+        composed = cv2.remap(prewarp_map, fmap, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return warp(original, composed, border="replicate", interpolation=RESIDUAL_INTERPOLATION).astype(np.float32)
+
     inner = len(frames) - 2
     changes = []
-    budget = MAX_SWEEPS if sweeps is None else int(sweeps)
-    for s in range(budget):
+    for s in range(MAX_SWEEPS if sweeps is None else int(sweeps)):
         order = range(1, inner + 1) if s % 2 == 0 else range(inner, 0, -1)
         total = 0.0
         for i in order:
-            cur = frames[i]
-            acc = rw(cur, frames[i - 1]) + rw(cur, frames[i + 1])
-            norm = 2.0
+            g = greys[i]
+            acc = residual(g, frames[i - 1], greys[i - 1])
+            acc += residual(g, frames[i + 1], greys[i + 1])
+            acc *= TEMPORAL_WEIGHT
+            norm = 2.0 * TEMPORAL_WEIGHT
             if with_sources:
-                (ia, ib), share = warped[i - 1], weights[i - 1]
-                acc += share * rw(cur, ia.astype(np.float32)) + (1 - share) * rw(cur, ib.astype(np.float32))
-                norm = 3.0
+                ((_, ma), (_, mb)), (ga, gb), share = warped[i - 1], source_greys[i - 1], weights[i - 1]
+                acc += share * from_source(g, originals[0], ma, ga)
+                acc += (1 - share) * from_source(g, originals[1], mb, gb)
+                norm += 1.0
             acc /= norm
-            total += float(np.abs(acc - cur).mean())
+            total += float(np.abs(acc - frames[i]).mean())
             frames[i] = acc
+            greys[i] = _grey(acc)
         changes.append(total / inner)
         if sweeps is None and changes[-1] < SWEEP_TOLERANCE:
             break
