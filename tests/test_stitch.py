@@ -24,7 +24,7 @@ def clip():
     models, faces, definition = corpus_models()
     scene = make_morph_scene(1100, SIZE, faces=faces, definition=definition, shading="albedo", backend="reference")
     truth = truth_frames(scene, np.linspace(0.0, 1.0, N_FRAMES), definition)
-    return truth.frames, truth.landmarks, (models, faces, definition)
+    return truth.frames, truth.landmarks, (models, faces, definition), scene
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,7 @@ def clip_file(clip, tmp_path_factory):
 def _run(video, cut, clip, **kw):
     from facegeo.apps.stitch import stitch
 
-    frames, lms, (models, faces, definition) = clip
+    frames, lms, (models, faces, definition), _ = clip
     a, b = cut
     if "landmarks" not in kw:
         kw["landmarks"] = np.stack([lms[a - 1], lms[b]])
@@ -55,12 +55,17 @@ def test_stitch_array_replaces_the_cut_by_the_morph(clip):
     assert np.array_equal(res.frames[:3], frames[:3])          # kept before the cut
     assert np.array_equal(res.frames[5:], frames[7:])          # kept after it
     assert np.array_equal(res.frames[3:5], res.filler) and res.filler.shape == (2, SIZE, SIZE, 3)
-    # the filler lies between the frames around the cut: each is nearer to the mean of its two
-    # true neighbours in time than either end is to that mean
-    ends = frames[2].astype(float), frames[7].astype(float)
-    for k, f in enumerate(res.filler.astype(float)):
-        d_filler = np.abs(f - (ends[0] + ends[1]) / 2).mean()
-        assert d_filler < min(np.abs(e - (ends[0] + ends[1]) / 2).mean() for e in ends), k
+    # the filler is the true in-between state (the clip is linear in time, so the state between
+    # frames 2 and 7 at morph time s is the clip's state at (2 + 5 s) / 9): each filler frame is
+    # nearer to its truth than the nearer of the two frames around the cut
+    from facegeo.metrics import psnr
+    from facegeo.testing.morph_scenes import render_state
+
+    for k, f in enumerate(res.filler):
+        s = (k + 1) / 3
+        _, truth = render_state(clip[3], (2 + 5 * s) / (N_FRAMES - 1))
+        held = max(psnr(frames[2], truth), psnr(frames[7], truth))
+        assert psnr(f, truth) > held + 3.0, (k, psnr(f, truth), held)
     assert np.allclose(res.landmarks, np.stack([clip[1][2], clip[1][7]]))
 
 
