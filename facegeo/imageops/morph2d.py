@@ -159,7 +159,7 @@ def crossfade_morph(a, b, la, lb, times) -> np.ndarray:
     if la is None:
         raise InputError("crossfade_morph needs the landmarks of both images")
     size = a.shape[:2]
-    s_ba = similarity_from_landmarks(lb, la)
+    s_ba = _invert(similarity_from_landmarks(la, lb))      # b -> a, so that t = 1 is b's own frame
 
     def warps(t):
         m_at = interpolate_similarity(la, lb, t)            # a -> frame t
@@ -337,7 +337,8 @@ def flow_morph(a, b, la, lb, times, *, preset: str = "medium", iterations: int =
     if la is None:
         m_ab = m_ba = _IDENTITY
     else:
-        m_ab, m_ba = similarity_from_landmarks(la, lb), similarity_from_landmarks(lb, la)
+        m_ab = similarity_from_landmarks(la, lb)
+        m_ba = _invert(m_ab)
     inner = (times > 0) & (times < 1)
     if inner.any():
         disp_a = _registered_flow(a, b, m_ab, preset) - ident   # a px -> its b correspondence
