@@ -58,13 +58,14 @@ RESIDUAL_INTERPOLATION = "bicubic"
 interpolation's blur added up to a worse result than no optimization (29.1 vs 29.2 dB on the
 scene of :data:`SWEEP_TOLERANCE`); bicubic keeps it sharp (29.5 dB)."""
 
-TEMPORAL_WEIGHT = 0.1
+TEMPORAL_WEIGHT = 0.3
 """``k^(C)`` of Eq. 5.4, the weight of each neighbour frame (the two sources' weights sum to 1).
-The thesis sets it to 1; against the rendered truth of :mod:`facegeo.testing.morph_scenes`
-(scenes 1000-1003, 256 px, n=4, shaded, 1 px landmark noise) the face PSNR at 1 fell below the
-unoptimized mix (30.9 vs 31.7 dB on scenes 1000-1001) and was best near 0.1 (of 1, 0.5, 0.3,
-0.15, 0.1, 0.05; 32.2 vs 31.4 dB over the four scenes): with DIS flows, each neighbour term adds
-resampling blur and flows that follow shading rather than the surface."""
+The thesis sets it to 1. Against the rendered truth of :mod:`facegeo.testing.morph_scenes`
+(scenes 1000-1003, 256 px, n=4, shaded, 1 px landmark noise; face PSNR / image PSNR / flicker,
+mean over the scenes) with the balanced source flows of :func:`_optimize`: 1 gives 31.9 dB /
+32.4 dB / 0.35, 0.3 gives 32.2 / 32.3 / 0.28, 0.1 gives 32.2 / 32.1 / 0.29; the unoptimized mix
+(``appearance="none"``) 31.4 / 30.7 / 0.27. Each neighbour term resamples the frame once more, and
+its DIS flow partly follows shading rather than the surface."""
 
 FLOW_PRESET = "fast"
 """DIS preset of the residual flows of the appearance optimization (the background flow between
@@ -371,7 +372,10 @@ class _Morph3D:
         changes = []
         if appearance != "none":
             limit = RESIDUAL_LIMIT * max(h, w)
-            changes = _optimize(frames, (self.a, self.b), warped, weights, appearance == "full", sweeps, limit, grid)
+            with progress_bar(total=MAX_SWEEPS if sweeps is None else sweeps, desc="morph sweeps", unit="sweep",
+                              enabled=self.progress) as bar:
+                changes = _optimize(frames, (self.a, self.b), warped, weights, appearance == "full", sweeps, limit,
+                                    grid, bar)
         self.clock.lap("appearance")
         out = np.stack([np.clip(np.rint(fr), 0, 255).astype(np.uint8) for fr in frames])
         out[0], out[-1] = self.a, self.b
@@ -402,7 +406,7 @@ def _soft(mask, radius: float) -> np.ndarray:
     return cv2.blur(cv2.blur(mask.astype(np.float32), (k, k)), (k, k))
 
 
-def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, grid) -> list:
+def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, grid, bar=None) -> list:
     """Algorithm 9 on ``frames`` (list of (H, W, 3) float32, the ends fixed), in place.
 
     Each sweep visits the intermediate frames in order (forward on even sweeps, back on odd ones)
@@ -413,7 +417,7 @@ def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, g
     residual map is composed with its prewarp map, so ``originals`` (A, B) are resampled once per
     sweep, not twice; its displacements are clamped to ``limit`` px (the neighbours' are not: they
     carry the motion between frames). ``warped``: per intermediate frame ``((A_t, map_A), (B_t,
-    map_B))``. Returns the mean absolute change of each sweep (grey levels).
+    map_B))``; ``bar``: a progress bar, advanced once per sweep. Returns the mean absolute change of each sweep (grey levels).
     """
     import cv2
 
@@ -429,10 +433,22 @@ def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, g
         fmap = optical_flow_map(cur_grey, image_grey, preset=FLOW_PRESET)
         return warp(image, fmap, border="replicate", interpolation=RESIDUAL_INTERPOLATION)
 
-    def from_source(cur_grey, original, prewarp_map, image_grey):
-        fmap = limit_displacement(optical_flow_map(cur_grey, image_grey, preset=FLOW_PRESET), grid, limit)
-        composed = cv2.remap(prewarp_map, fmap, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return warp(original, composed, border="replicate", interpolation=RESIDUAL_INTERPOLATION).astype(np.float32)
+    def sources_term(cur_grey, pair, pair_greys, share):
+        """share W(A_t) + (1 - share) W(B_t), the residual flows balanced (see below)."""
+        flows = [optical_flow_map(cur_grey, g, preset=FLOW_PRESET) - grid for g in pair_greys]
+        # the frame's geometry is the interpolated 3D face's: remove the flows' weighted mean, so the
+        # residual warps align the two sources with each other there instead of letting the frame
+        # drift along its own noise from sweep to sweep (measured: without this the change per sweep
+        # grew again after the second sweep)
+        mean = share * flows[0] + (1 - share) * flows[1]
+        out = None
+        for (_, prewarp_map), original, flow, k in zip(pair, originals, flows, (share, 1 - share)):
+            fmap = limit_displacement(grid + (flow - mean), grid, limit)
+            composed = cv2.remap(prewarp_map, fmap, None, interpolation=cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_REPLICATE)
+            term = k * warp(original, composed, border="replicate", interpolation=RESIDUAL_INTERPOLATION)
+            out = term if out is None else out + term
+        return out
 
     inner = len(frames) - 2
     changes = []
@@ -446,15 +462,15 @@ def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, g
             acc *= TEMPORAL_WEIGHT
             norm = 2.0 * TEMPORAL_WEIGHT
             if with_sources:
-                ((_, ma), (_, mb)), (ga, gb), share = warped[i - 1], source_greys[i - 1], weights[i - 1]
-                acc += share * from_source(g, originals[0], ma, ga)
-                acc += (1 - share) * from_source(g, originals[1], mb, gb)
+                acc += sources_term(g, warped[i - 1], source_greys[i - 1], weights[i - 1])
                 norm += 1.0
             acc /= norm
             total += float(np.abs(acc - frames[i]).mean())
             frames[i] = acc
             greys[i] = _grey(acc)
         changes.append(total / inner)
+        if bar is not None:
+            bar.update(1)
         if sweeps is None and changes[-1] < SWEEP_TOLERANCE:
             break
     return changes

@@ -25,7 +25,7 @@ import warnings
 from ..errors import FacegeoError
 
 # name -> module; listed in the order ``facegeo --help`` shows them.
-COMMANDS = {name: f"facegeo.cli.{name}" for name in ("demo", "generate", "render", "show", "flow", "fit", "transfer", "landmarks", "batch")}
+COMMANDS = {name: f"facegeo.cli.{name}" for name in ("demo", "generate", "render", "show", "flow", "fit", "transfer", "landmarks", "batch", "morph")}
 
 
 def build_parser(commands=None) -> argparse.ArgumentParser:

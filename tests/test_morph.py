@@ -1,0 +1,243 @@
+"""facegeo.apps.morph (the 3d morph, issue 16) and ``facegeo morph``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+SIZE = 128
+
+
+@pytest.fixture(scope="module")
+def model():
+    from facegeo.corpus import corpus_models
+
+    return corpus_models()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """An unseen identity, two expressions and poses, albedo on a textured background (no GL); the
+    images' darkest value is 1, so a 0 in a morph frame is a pixel no source filled."""
+    from facegeo.testing.morph_scenes import make_morph_scene
+
+    sc = make_morph_scene(1001, SIZE, shading="albedo", backend="reference")
+    return sc, np.maximum(sc.images, 1)
+
+
+@pytest.fixture(scope="module")
+def result(model, scene):
+    from facegeo.apps.morph import morph
+
+    models, faces, definition = model
+    sc, (a, b) = scene
+    return morph(a, b, *sc.landmarks, n=3, models=models, faces=faces, definition=definition, backend="reference")
+
+
+def test_endpoints_shapes_and_no_holes(result, scene):
+    _, (a, b) = scene
+    res = result
+    assert res.frames.shape == (5, SIZE, SIZE, 3) and res.frames.dtype == np.uint8
+    np.testing.assert_array_equal(res.frames[0], a)
+    np.testing.assert_array_equal(res.frames[-1], b)
+    np.testing.assert_allclose(res.times, [0, 0.25, 0.5, 0.75, 1])
+    assert res.method == "3d" and len(res.fits) == 2
+    assert res.face_masks.shape == (5, SIZE, SIZE) and all(m.mean() > 0.05 for m in res.face_masks)
+    assert not (res.frames == 0).all(axis=-1).any(), "a pixel left at the fill value (a hole)"
+    # the intermediate frames are new images, not copies of an end
+    for k in (1, 2, 3):
+        assert np.abs(res.frames[k].astype(int) - a).mean() > 1 and np.abs(res.frames[k].astype(int) - b).mean() > 1
+    assert {"fit", "maps", "join", "appearance"} <= set(res.seconds)
+
+
+def test_sweeps_converge(result, model, scene):
+    from facegeo.apps.morph import MAX_SWEEPS, SWEEP_TOLERANCE, morph
+
+    ch = result.sweep_changes
+    assert 1 <= len(ch) <= MAX_SWEEPS
+    assert ch[-1] < SWEEP_TOLERANCE or len(ch) == MAX_SWEEPS
+    assert all(x > y for x, y in zip(ch, ch[1:])), ch
+    models, faces, definition = model
+    sc, (a, b) = scene
+    fixed = morph(a, b, *sc.landmarks, n=3, models=models, faces=faces, definition=definition, sweeps=4,
+                  backend="reference")
+    assert len(fixed.sweep_changes) == 4
+    assert all(x > y for x, y in zip(fixed.sweep_changes, fixed.sweep_changes[1:])), fixed.sweep_changes
+    np.testing.assert_allclose(fixed.sweep_changes[:len(ch)], ch, rtol=1e-6)   # the same sweeps, one more
+
+
+def test_ablations(model, scene, result):
+    from facegeo.apps.morph import morph
+
+    models, faces, definition = model
+    sc, (a, b) = scene
+    kw = dict(n=3, models=models, faces=faces, definition=definition, backend="reference")
+    none = morph(a, b, *sc.landmarks, appearance="none", **kw)
+    assert none.sweep_changes == []
+    temporal = morph(a, b, *sc.landmarks, appearance="temporal", sweeps=2, **kw)
+    assert len(temporal.sweep_changes) == 2
+    for r in (none, temporal):   # the same prewarp, a different appearance stage
+        np.testing.assert_array_equal(r.face_masks, result.face_masks)
+        assert 0.1 < np.abs(r.frames[2].astype(int) - result.frames[2]).mean() < 20
+
+
+def test_images_of_different_sizes(model, scene):
+    import cv2
+
+    from facegeo.apps.morph import letterbox, morph
+
+    models, faces, definition = model
+    sc, (a, _) = scene
+    b = cv2.resize(sc.images[1], (96, 160), interpolation=cv2.INTER_AREA)     # W 96, H 160
+    lb = (sc.landmarks[1] + 0.5) * [96 / SIZE, 160 / SIZE] - 0.5
+    res = morph(a, b, sc.landmarks[0], lb, n=2, models=models, faces=faces, definition=definition, sweeps=1,
+                backend="reference")
+    assert res.frames.shape == (4, SIZE, SIZE, 3)
+    boxed, moved = letterbox(b, lb, (SIZE, SIZE))
+    np.testing.assert_array_equal(res.frames[-1], boxed)
+    # the landmarks follow the image: 96 x 160 -> 77 x 128, centred
+    np.testing.assert_allclose(moved, (lb + 0.5) * [77 / 96, 0.8] - 0.5 + [(SIZE - 77) // 2, 0], atol=1e-9)
+
+
+def test_letterbox_moves_landmarks_with_the_pixels():
+    from facegeo.apps.morph import letterbox
+
+    img = np.zeros((50, 100, 3), np.uint8)
+    img[20:24, 60:64] = 255
+    lm = np.tile([61.5, 21.5], (68, 1))
+    out, moved = letterbox(img, lm, (200, 100))   # scale 1, 75 rows above and below
+    assert out.shape == (200, 100, 3)
+    x, y = moved[0]
+    assert out[int(round(y)), int(round(x))].min() == 255 and (x, y) == (61.5, 96.5)
+
+
+def test_interpolate_camera_takes_the_short_way():
+    from facegeo.apps.morph import interpolate_camera, interpolate_times
+    from facegeo.camera import WeakPerspective
+
+    a = WeakPerspective(2.0, np.radians(170), 0.1, 0.0, 10, 20)
+    b = WeakPerspective(3.0, np.radians(-170), -0.1, 0.2, 30, 40)
+    mid = interpolate_camera(a, b, 0.5)
+    assert np.isclose(abs(mid.yaw), np.pi) and np.isclose(mid.scale, 2.5) and np.isclose(mid.pitch, 0)
+    assert (mid.tx, mid.ty, mid.roll) == (20.0, 30.0, 0.1)
+    assert interpolate_camera(a, b, 0.0) == a
+    np.testing.assert_allclose(interpolate_times(2), [0, 1 / 3, 2 / 3, 1])
+
+
+def test_bad_arguments(scene):
+    from facegeo.apps.morph import interpolate_times, morph
+    from facegeo.errors import InputError, UnknownNameError
+
+    sc, (a, b) = scene
+    for n in (0, -2, 1.5, True):
+        with pytest.raises(InputError, match="n:"):
+            morph(a, b, *sc.landmarks, n=n)
+    with pytest.raises(InputError, match="n:"):
+        interpolate_times(0)
+    with pytest.raises(UnknownNameError, match="known: 3d"):
+        morph(a, b, *sc.landmarks, method="warp")
+    with pytest.raises(UnknownNameError, match="appearance"):
+        morph(a, b, *sc.landmarks, appearance="some")
+    with pytest.raises(InputError, match="needs models"):
+        morph(a, b, *sc.landmarks)
+    with pytest.raises(InputError, match="sweeps"):
+        morph(a, b, *sc.landmarks, sweeps=-1)
+
+
+@pytest.mark.gl
+def test_3d_middle_frame_beats_the_crossfade():
+    """Shaded renders of an unseen identity 5-30 deg apart: the 3d method's middle frame against the
+    render of the interpolated state, PSNR over the face, beats the registered cross-fade's."""
+    from facegeo.apps.morph import interpolate_times, morph
+    from facegeo.corpus import Corpus
+    from facegeo.testing.morph_scenes import face_region, make_morph_scene, truth_frames
+
+    c = Corpus.load()
+    sc = make_morph_scene(1000, 192, faces=c.faces, definition=c.landmarks, noise=1.0, shading="shaded")
+    truth = truth_frames(sc, interpolate_times(3))
+    region = face_region(truth.masks[2])
+
+    def psnr(frame):
+        err = ((frame.astype(float) - truth.frames[2].astype(float))[region] ** 2).mean()
+        return 10 * np.log10(255 ** 2 / err)
+
+    kw = dict(n=3, models=c.expression_models(), faces=c.faces, definition=c.landmarks)
+    ours = psnr(morph(*sc.images, *sc.landmarks, **kw).frames[2])
+    fade = psnr(morph(*sc.images, *sc.landmarks, method="crossfade", n=3).frames[2])
+    assert ours > fade + 3, (ours, fade)
+
+
+# ----------------------------------------------------------------------------- command line
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory, scene):
+    from facegeo.landmarks import write_landmarks
+    from facegeo.viz import save_png
+
+    import cv2
+
+    sc, (a, b) = scene
+    d = tmp_path_factory.mktemp("morph_pair")
+    small = cv2.resize(b, (96, 112), interpolation=cv2.INTER_AREA)    # B of another size
+    lb = (sc.landmarks[1] + 0.5) * [96 / SIZE, 112 / SIZE] - 0.5
+    paths = {"a": save_png(d / "a.png", a), "b": save_png(d / "b.png", small),
+             "la": write_landmarks(d / "a.pts", sc.landmarks[0]), "lb": write_landmarks(d / "b.pts", lb)}
+    return d, paths
+
+
+def _cli(*args):
+    from facegeo.cli import main
+
+    return main([str(x) for x in args])
+
+
+def test_cli_writes_frames_at_a_size(pair, tmp_path):
+    from facegeo.imageio import load_image
+
+    d, p = pair
+    out = tmp_path / "frames"
+    assert _cli("morph", p["a"], p["b"], "-n", 2, "-o", out, "--landmarks-a", p["la"], "--landmarks-b", p["lb"],
+                "--sweeps", 1) == 0
+    files = sorted(out.iterdir())
+    assert len(files) == 4
+    assert all(load_image(f).shape == (SIZE, SIZE, 3) for f in files)
+    np.testing.assert_array_equal(load_image(files[0]), load_image(p["a"]))
+
+
+@pytest.mark.parametrize("n", [0, -3])
+def test_cli_refuses_no_frames(pair, tmp_path, capsys, n):
+    d, p = pair
+    out = tmp_path / "m.gif"
+    assert _cli("morph", p["a"], p["b"], "-n", n, "-o", out, "--landmarks-a", p["la"], "--landmarks-b", p["lb"]) == 2
+    assert "-n" in capsys.readouterr().err and not out.exists()
+
+
+def test_cli_refuses_an_input_as_output(pair, capsys):
+    d, p = pair
+    for out in (p["a"], p["la"]):
+        before = out.read_bytes()
+        assert _cli("morph", p["a"], p["b"], "-o", out, "--landmarks-a", p["la"],
+                    "--landmarks-b", p["lb"]) == 2
+        assert "one of the inputs" in capsys.readouterr().err
+        assert out.read_bytes() == before
+
+
+def test_cli_unwritable_output_fails_before_work(pair, tmp_path, capsys):
+    d, p = pair
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert _cli("morph", p["a"], p["b"], "-o", blocker / "m.mp4", "--landmarks-a", p["la"], "--landmarks-b",
+                p["lb"]) == 2
+    err = capsys.readouterr().err
+    assert str(blocker) in err and "morph prewarp" not in err
+
+
+def test_cli_names_the_photo_without_a_face(pair, tmp_path, capsys):
+    pytest.importorskip("dlib")
+    from facegeo.viz import save_png
+
+    d, p = pair
+    blank = save_png(tmp_path / "blank.png", np.full((SIZE, SIZE, 3), 128, np.uint8))
+    assert _cli("morph", p["a"], blank, "-o", tmp_path / "m.gif", "--landmarks-a", p["la"], "--no-retry") == 2
+    err = capsys.readouterr().err
+    assert "blank.png" in err and "no face" in err
