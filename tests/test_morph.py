@@ -164,7 +164,8 @@ def test_3d_middle_frame_beats_the_crossfade():
     kw = dict(n=3, models=c.expression_models(), faces=c.faces, definition=c.landmarks)
     ours = psnr(morph(*sc.images, *sc.landmarks, **kw).frames[2])
     fade = psnr(morph(*sc.images, *sc.landmarks, method="crossfade", n=3).frames[2])
-    assert ours > fade + 3, (ours, fade)
+    mesh = psnr(morph(*sc.images, *sc.landmarks, method="mesh", n=3).frames[2])
+    assert ours > fade + 3 and ours > mesh + 1, (ours, fade, mesh)   # measured 31.2, 21.0, 24.1 dB
 
 
 # ----------------------------------------------------------------------------- command line

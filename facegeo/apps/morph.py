@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import InputError, UnknownNameError
 from ..validate import check_array
 
-__all__ = ["METHODS", "APPEARANCE", "MAX_SWEEPS", "SWEEP_TOLERANCE", "RESIDUAL_LIMIT", "MorphResult", "morph",
+__all__ = ["METHODS", "APPEARANCE", "MAX_SWEEPS", "SWEEP_TOLERANCE", "RESIDUAL_LIMIT", "FLOW_RESOLUTION", "MorphResult", "morph",
            "interpolate_times", "interpolate_camera", "letterbox"]
 
 METHODS = ("3d", "crossfade", "mesh", "flow")
@@ -66,6 +66,10 @@ mean over the scenes) with the balanced source flows of :func:`_optimize`: 1 giv
 32.4 dB / 0.35, 0.3 gives 32.2 / 32.3 / 0.28, 0.1 gives 32.2 / 32.1 / 0.29; the unoptimized mix
 (``appearance="none"``) 31.4 / 30.7 / 0.27. Each neighbour term resamples the frame once more, and
 its DIS flow partly follows shading rather than the surface."""
+
+FLOW_RESOLUTION = 256
+"""Longer side (px) at most of the images the residual flows are computed on (a larger image is
+shrunk by an integer factor and the flows upsampled): the residual flows are smooth."""
 
 FLOW_PRESET = "fast"
 """DIS preset of the residual flows of the appearance optimization (the background flow between
@@ -265,13 +269,9 @@ def morph(image_a, image_b, landmarks_a, landmarks_b, *, n: int = 8, method: str
 
 
 def _morph_2d(method, a, b, la, lb, times):
-    from ..imageops import morph2d
+    from ..imageops.morph2d import BASELINES
 
-    if method == "crossfade":
-        return morph2d.crossfade_morph(a, b, la, lb, times)
-    if method == "mesh":
-        return morph2d.mesh_morph(a, b, la, lb, times)
-    return morph2d.flow_morph(a, b, times)
+    return BASELINES[method](a, b, la, lb, times)
 
 
 def _fits(la, lb, models, definition, same_person, family):
@@ -337,6 +337,7 @@ class _Morph3D:
         flow_ba = optical_flow_map(self.a, self.b, preset="medium") - grid   # on A's grid, towards B
         self.clock.lap("background_flow")
         soft = lambda m: _soft(m, feather)
+        shrink = _shrink((h, w))
         method = map_method(self.backend)
         inner = self.times[1:-1]
         warped, weights, masks = [], [], [ra.mask]
@@ -348,8 +349,8 @@ class _Morph3D:
                 covered = (map_a[..., 0] != OUTSIDE) & (map_b[..., 0] != OUTSIDE)
                 masks.append(covered)
                 self.clock.lap("maps")
-                full_a = blend_face_map(map_a, covered, grid + t * flow_ab)
-                full_b = blend_face_map(map_b, covered, grid + (1 - t) * flow_ba)
+                full_a = _join(blend_face_map, map_a, covered, t * flow_ab, shrink)
+                full_b = _join(blend_face_map, map_b, covered, (1 - t) * flow_ba, shrink)
                 self.clock.lap("join")
                 img_a = warp(self.a, full_a, border="replicate")
                 img_b = warp(self.b, full_b, border="replicate")
@@ -390,12 +391,58 @@ def _backward(src, dst, faces, size, backend, method):
     return backward_map(src, dst, faces, size, backend=backend, method=method)
 
 
-def _grey(image) -> np.ndarray:
-    """``(H, W)`` uint8 grey of an RGB image (float values rounded), the input of the residual flows."""
+def _shrink(size) -> int:
+    """Integer factor that brings the longer side of ``size`` to :data:`FLOW_RESOLUTION` px or under."""
+    return max(1, int(np.ceil(max(size) / FLOW_RESOLUTION)))
+
+
+def _grey(image, shrink: int = 1) -> np.ndarray:
+    """``(H / shrink, W / shrink)`` uint8 grey of an RGB image (float values rounded), the input of
+    the residual flows."""
     import cv2
 
-    return cv2.cvtColor(np.clip(np.rint(image), 0, 255).astype(np.uint8) if image.dtype != np.uint8 else image,
-                        cv2.COLOR_RGB2GRAY)
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    if grey.dtype != np.uint8:
+        grey = cv2.convertScaleAbs(grey)   # rounded, saturated to 0..255
+    if shrink == 1:
+        return grey
+    h, w = grey.shape
+    return cv2.resize(grey, (-(-w // shrink), -(-h // shrink)), interpolation=cv2.INTER_AREA)
+
+
+def _small_flow(dst_grey, src_grey) -> np.ndarray:
+    """``(h, w, 2)`` float32 displacement (px of the grey images) of :func:`optical_flow_map` from
+    ``dst_grey`` into ``src_grey`` (both made by :func:`_grey`)."""
+    from ..flow.fields import map_to_flow
+    from ..imageops.optflow import optical_flow_map
+
+    return map_to_flow(optical_flow_map(dst_grey, src_grey, preset=FLOW_PRESET))
+
+
+def _upsample(flow, shrink: int, size) -> np.ndarray:
+    """A displacement ``(h, w, 2)`` computed ``shrink`` times smaller, at ``size = (H, W)`` (px of the full image)."""
+    import cv2
+
+    if shrink == 1:
+        return flow
+    return cv2.resize(flow, (size[1], size[0]), interpolation=cv2.INTER_LINEAR) * np.float32(shrink)
+
+
+def _join(blend_face_map, face_map, covered, outer_flow, shrink: int) -> np.ndarray:
+    """:func:`facegeo.flow.boundary.blend_face_map` of ``face_map`` on ``covered`` and the outer map
+    ``identity + outer_flow``, its moving least squares solved ``shrink`` times smaller (the join
+    outside the face is smooth); on ``covered`` the face map itself at full resolution."""
+    from ..flow.fields import flow_to_map, identity_map, map_to_flow
+
+    if shrink == 1:
+        return blend_face_map(face_map, covered, flow_to_map(outer_flow))
+    h, w = covered.shape
+    sub = np.s_[::shrink, ::shrink]   # pixel (i, j) of the small grid is (shrink i, shrink j) of the full one
+    cov = covered[sub]
+    face_small = np.where(cov[..., None], face_map[sub] / np.float32(shrink), 0).astype(np.float32)
+    small = blend_face_map(face_small, cov, flow_to_map(outer_flow[sub] / np.float32(shrink)))
+    joined = identity_map((h, w)) + _upsample(map_to_flow(small), shrink, (h, w))
+    return np.where(covered[..., None], face_map, joined)
 
 
 def _soft(mask, radius: float) -> np.ndarray:
@@ -421,32 +468,36 @@ def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, g
     """
     import cv2
 
+    from ..flow.boundary import limit_displacement
+    from ..flow.fields import identity_map
     from ..imageops.warp import warp
 
-    from ..flow.boundary import limit_displacement
-    from ..imageops.optflow import optical_flow_map
-
-    greys = [_grey(f) for f in frames]
-    source_greys = [(_grey(ia), _grey(ib)) for (ia, _), (ib, _) in warped]
+    size = frames[0].shape[:2]
+    shrink = _shrink(size)
+    greys = [_grey(f, shrink) for f in frames]
+    source_greys = [(_grey(ia, shrink), _grey(ib, shrink)) for (ia, _), (ib, _) in warped]
+    grid_small = identity_map(greys[0].shape)
+    sub = np.s_[::shrink, ::shrink]
 
     def residual(cur_grey, image, image_grey):
-        fmap = optical_flow_map(cur_grey, image_grey, preset=FLOW_PRESET)
+        fmap = grid + _upsample(_small_flow(cur_grey, image_grey), shrink, size)
         return warp(image, fmap, border="replicate", interpolation=RESIDUAL_INTERPOLATION)
 
     def sources_term(cur_grey, pair, pair_greys, share):
         """share W(A_t) + (1 - share) W(B_t), the residual flows balanced (see below)."""
-        flows = [optical_flow_map(cur_grey, g, preset=FLOW_PRESET) - grid for g in pair_greys]
+        flows = [_small_flow(cur_grey, g) for g in pair_greys]
         # the frame's geometry is the interpolated 3D face's: remove the flows' weighted mean, so the
         # residual warps align the two sources with each other there instead of letting the frame
         # drift along its own noise from sweep to sweep (measured: without this the change per sweep
         # grew again after the second sweep)
-        mean = share * flows[0] + (1 - share) * flows[1]
+        k = share[sub]
+        mean = k * flows[0] + (1 - k) * flows[1]
         out = None
-        for (_, prewarp_map), original, flow, k in zip(pair, originals, flows, (share, 1 - share)):
-            fmap = limit_displacement(grid + (flow - mean), grid, limit)
-            composed = cv2.remap(prewarp_map, fmap, None, interpolation=cv2.INTER_LINEAR,
-                                 borderMode=cv2.BORDER_REPLICATE)
-            term = k * warp(original, composed, border="replicate", interpolation=RESIDUAL_INTERPOLATION)
+        for (_, prewarp_map), original, flow, wgt in zip(pair, originals, flows, (share, 1 - share)):
+            small = limit_displacement(grid_small + (flow - mean), grid_small, limit / shrink) - grid_small
+            composed = cv2.remap(prewarp_map, grid + _upsample(small, shrink, size), None,
+                                 interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            term = wgt * warp(original, composed, border="replicate", interpolation=RESIDUAL_INTERPOLATION)
             out = term if out is None else out + term
         return out
 
@@ -465,9 +516,9 @@ def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, g
                 acc += sources_term(g, warped[i - 1], source_greys[i - 1], weights[i - 1])
                 norm += 1.0
             acc /= norm
-            total += float(np.abs(acc - frames[i]).mean())
+            total += cv2.norm(acc, frames[i], cv2.NORM_L1) / acc.size
             frames[i] = acc
-            greys[i] = _grey(acc)
+            greys[i] = _grey(acc, shrink)
         changes.append(total / inner)
         if bar is not None:
             bar.update(1)

@@ -1,0 +1,81 @@
+"""Time of a 3D-aware morph, 8 intermediate frames at 512x512 with appearance optimization, detection excluded
+(goal 2 s), beside the Delaunay mesh-morph baseline in the same run.
+
+    .venv/bin/python benchmarks/bench_morph.py [--size 512] [--n 8] [--repeats 5]
+
+Scene: :func:`facegeo.testing.morph_scenes.make_morph_scene` (seed 1000: an identity no model was
+built from, two expressions, yaws 5-30 deg apart, shaded on a textured background; albedo on the
+reference rasterizer without GL); landmarks are the renderer's ground truth. Each repeat runs
+:func:`facegeo.apps.morph.morph` (``method="3d"``, ``appearance="full"``, sweeps until converged)
+and :func:`facegeo.imageops.morph2d.mesh_morph` on the same pair. Prints the median total of
+each, the ratio, the median of every 3d stage, the sweeps run and their changes, and the load
+average (the machine is shared: compare the ratio, not the seconds, between runs); writes
+``out/benchmarks/bench_morph.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    from facegeo.apps.morph import interpolate_times, morph
+    from facegeo.corpus import Corpus
+    from facegeo.fileio import write_report
+    from facegeo.imageops.morph2d import mesh_morph
+    from facegeo.render import active_backend
+    from facegeo.testing.morph_scenes import make_morph_scene
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--n", type=int, default=8, help="intermediate frames")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", type=Path, default=Path("out/benchmarks/bench_morph.md"))
+    args = ap.parse_args(argv)
+    c = Corpus.load()
+    models = c.expression_models()
+    from facegeo.errors import BackendError
+
+    try:
+        sc = make_morph_scene(1000, args.size, faces=c.faces, definition=c.landmarks, shading="shaded")
+    except BackendError:   # no GL: albedo on the reference rasterizer
+        sc = make_morph_scene(1000, args.size, faces=c.faces, definition=c.landmarks, shading="albedo",
+                              backend="reference")
+    (a, b), (la, lb) = sc.images, sc.landmarks
+    times = interpolate_times(args.n)
+    run3d = lambda: morph(a, b, la, lb, n=args.n, models=models, faces=c.faces, definition=c.landmarks)
+    run3d()   # warm-up: GL context, caches
+    mesh_morph(a, b, la, lb, times)
+    totals, meshes, stages, sweeps = [], [], {}, None
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        res = run3d()
+        totals.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        mesh_morph(a, b, la, lb, times)
+        meshes.append(time.perf_counter() - t0)
+        for k, v in res.seconds.items():
+            stages.setdefault(k, []).append(v)
+        sweeps = res.sweep_changes
+    total, mesh = statistics.median(totals), statistics.median(meshes)
+    lines = [f"# Morph, {args.n} intermediate frames at {args.size}x{args.size}, median of {args.repeats} "
+             f"(GL backend {active_backend()}, load average {os.getloadavg()[0]:.2f})", "",
+             "| 3d stage | ms |", "|---|---|"]
+    lines += [f"| {k} | {1000 * statistics.median(v):.0f} |" for k, v in stages.items()]
+    lines += [f"| **3d total** | **{1000 * total:.0f}** |", "",
+              f"mesh morph (Delaunay on 68 landmarks + border points): {1000 * mesh:.0f} ms; "
+              f"3d / mesh = {total / mesh:.1f}", "",
+              f"appearance sweeps: {len(sweeps)}, mean change per sweep (grey levels): "
+              + ", ".join(f"{x:.3f}" for x in sweeps), "",
+              f"goal 2000 ms: {'met' if total <= 2.0 else 'missed'} ({total / 2.0:.2f} x the goal)"]
+    write_report(args.out, "\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
