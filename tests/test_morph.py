@@ -242,3 +242,17 @@ def test_cli_names_the_photo_without_a_face(pair, tmp_path, capsys):
     assert _cli("morph", p["a"], blank, "-o", tmp_path / "m.gif", "--landmarks-a", p["la"], "--no-retry") == 2
     err = capsys.readouterr().err
     assert "blank.png" in err and "no face" in err
+
+
+def test_docstring_example_runs():
+    import doctest
+
+    from facegeo.apps import morph as module
+
+    for name in ("morph",):
+        tests = doctest.DocTestFinder(recurse=False).find(getattr(module, name), name, globs={})
+        runner = doctest.DocTestRunner(optionflags=doctest.NORMALIZE_WHITESPACE)
+        for t in tests:
+            runner.run(t)
+        result = runner.summarize(verbose=False)
+        assert result.attempted and result.failed == 0
