@@ -9,7 +9,8 @@ reference rasterizer without GL); landmarks are the renderer's ground truth. Eac
 :func:`facegeo.apps.morph.morph` (``method="3d"``, ``appearance="full"``, sweeps until converged)
 and :func:`facegeo.imageops.morph2d.mesh_morph` on the same pair. Prints the median total of
 each, the ratio, the median of every 3d stage, the sweeps run and their changes, and the load
-average (the machine is shared: compare the ratio, not the seconds, between runs); writes
+average and the process's CPU seconds (the machine is shared: compare the ratio and the CPU
+seconds, not the wall clock, between runs); writes
 ``out/benchmarks/bench_morph.md``.
 """
 
@@ -51,18 +52,22 @@ def main(argv=None) -> int:
     run3d = lambda: morph(a, b, la, lb, n=args.n, models=models, faces=c.faces, definition=c.landmarks)
     run3d()   # warm-up: GL context, caches
     mesh_morph(a, b, la, lb, times)
-    totals, meshes, stages, sweeps = [], [], {}, None
+    totals, meshes, cpus, stages, sweeps = [], [], [], {}, None
     for _ in range(args.repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = run3d()
         totals.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        cpus.append(time.process_time() - c0)
+        t0, c0 = time.perf_counter(), time.process_time()
         mesh_morph(a, b, la, lb, times)
         meshes.append(time.perf_counter() - t0)
+        cpus.append(-(time.process_time() - c0))
         for k, v in res.seconds.items():
             stages.setdefault(k, []).append(v)
         sweeps = res.sweep_changes
     total, mesh = statistics.median(totals), statistics.median(meshes)
+    cpu3d = statistics.median([c for c in cpus if c >= 0])
+    cpu_mesh = statistics.median([-c for c in cpus if c < 0])
     lines = [f"# Morph, {args.n} intermediate frames at {args.size}x{args.size}, median of {args.repeats} "
              f"(GL backend {active_backend()}, load average {os.getloadavg()[0]:.2f})", "",
              "| 3d stage | ms |", "|---|---|"]
@@ -70,6 +75,8 @@ def main(argv=None) -> int:
     lines += [f"| **3d total** | **{1000 * total:.0f}** |", "",
               f"mesh morph (Delaunay on 68 landmarks + border points): {1000 * mesh:.0f} ms; "
               f"3d / mesh = {total / mesh:.1f}", "",
+              f"CPU seconds of this process (all its threads; on a shared machine closer to the time alone "
+              f"than the wall clock): 3d {cpu3d:.2f} s, mesh {cpu_mesh:.2f} s", "",
               f"appearance sweeps: {len(sweeps)}, mean change per sweep (grey levels): "
               + ", ".join(f"{x:.3f}" for x in sweeps), "",
               f"goal 2000 ms: {'met' if total <= 2.0 else 'missed'} ({total / 2.0:.2f} x the goal)"]

@@ -42,12 +42,14 @@ MAX_SWEEPS = 6
 """Sweeps of the appearance optimization at most when ``sweeps=None`` (the thesis ran three times
 back and forth)."""
 
-SWEEP_TOLERANCE = 0.25
+SWEEP_TOLERANCE = 0.5
 """Mean absolute change (grey levels, over every pixel and channel of the intermediate frames)
-of a sweep under which the sequence counts as converged (``sweeps=None``). On rendered pairs of
-unseen identities (256 px, 25 deg apart) the changes fall 0.44, 0.19, 0.12, 0.10 over four sweeps
-and the face-region PSNR against the rendered truth peaks after the second (each sweep resamples
-every frame once more), so this stops there."""
+of a sweep under which the sequence counts as converged (``sweeps=None``). On the rendered truth
+of :mod:`facegeo.testing.morph_scenes` (scenes 1000-1003, 256 px, n=4, shaded, 1 px landmark
+noise) the changes per sweep run about 1.0, 0.4, 0.2, 0.1; the face PSNR is 32.10, 32.23, 32.23
+and 32.18 dB after 1, 2, 3 and 5 sweeps, while SSIM (0.940 -> 0.931) and flicker (0.23 -> 0.30)
+get slowly worse with each sweep (each resamples every frame once more), so this stops after
+the second sweep on all four."""
 
 RESIDUAL_LIMIT = 0.02
 """Longest residual optical-flow displacement of the appearance optimization, as a fraction of

@@ -87,6 +87,11 @@ def run(args) -> int:
         t1 = time.perf_counter()
         models, faces, definition = resolve_model(args.model)
         stages["models"] = time.perf_counter() - t1
+        from ..models import PCAModel
+
+        if not (isinstance(models, dict) or isinstance(models, PCAModel)):
+            raise InputError(f"--model {args.model}: morph needs per-expression models or one PCA model, "
+                             f"not a {type(models).__name__}")
     res = morph(a, b, la, lb, n=args.n, method=args.method, models=models, faces=faces, definition=definition,
                 same_person=not args.different_people, appearance=args.appearance, sweeps=args.sweeps,
                 family="sfm" if args.model == "sfm" else "corpus", progress=True)
