@@ -4,9 +4,13 @@
   (frontal, mouth closed) to frame 4530 (turned about 25 deg, smiling), detector landmarks, 8
   intermediate frames: rows 3d method, Delaunay mesh morph, optical-flow morph (every other
   frame shown, the face region), then the middle frame of each zoomed 2x.
-- ``people_morph.jpg``: two different people (``faces/image_0001.png`` -> ``image_0002.png``,
-  their annotated .pts landmarks; B letterboxed to A's size), 3d method with one identity per
-  photo, and the mesh morph.
+- ``people_morph.jpg``: two different people: ``faces/image_0002.png`` (annotated .pts landmarks)
+  -> franck frame 300 cut to a 192 x 288 portrait around the face (detector landmarks), which the
+  morph scales to A's size; 3d method with one identity per photo (``same_person=False``), and
+  the mesh morph. (The six photos of ``faces/`` all show one person.)
+- ``photos_morph.jpg``: two photos of that one person (``image_0001.png`` -> ``image_0002.png``,
+  annotated landmarks, B letterboxed to A's size), 3d method with one shared identity, and the
+  mesh morph.
 - ``franck_stitch.jpg``: frames 4400..4529 of franck removed (130 frames, 5.2 s), the gap filled
   by 8 morph frames between frames 4399 and 4530 (:func:`facegeo.apps.stitch.stitch`).
 - ``franck_morph.gif``: the 3d morph of the first panel, there and back.
@@ -37,7 +41,9 @@ FRANCK_A, FRANCK_B = 300, 4530
 jaw's midline) and one of the narrowest mouths; 4530 the widest mouth among the frames turned
 by more than 0.2 of the jaw width."""
 CUT = (4400, 4530)
-PEOPLE = ("image_0001", "image_0002")
+PHOTOS = ("image_0001", "image_0002")
+PORTRAIT_WIDTH = 192
+"""Width (px) of the franck portrait of the two-people morph (the frame's full 288 px height)."""
 QUALITY = 84
 """JPEG quality of the panels (each stays under 300 KB)."""
 
@@ -117,20 +123,25 @@ def main(argv=None) -> int:
     write_video(out / "franck_morph.gif", gif + gif[-2:0:-1], 8.0)
     print(f"jumps of the 3d morph (grey levels per step): " + ", ".join(f"{j:.1f}" for j in _jumps(res.frames)))
 
-    # 2. two people
-    pa = load_image(data / "faces" / f"{PEOPLE[0]}.png")
-    pb = load_image(data / "faces" / f"{PEOPLE[1]}.png")
-    lpa = read_landmarks(data / "faces" / f"{PEOPLE[0]}.pts")
-    lpb = read_landmarks(data / "faces" / f"{PEOPLE[1]}.pts")
-    t0 = time.perf_counter()
-    res_p = morph(pa, pb, lpa, lpb, n=n, models=models, faces=faces, definition=definition, same_person=False)
-    print(f"people {PEOPLE[0]} -> {PEOPLE[1]}: 3d {time.perf_counter() - t0:.2f} s, sweep changes "
-          + ", ".join(f"{c:.2f}" for c in res_p.sweep_changes))
-    pb_boxed, lpb_boxed = letterbox(pb, lpb, pa.shape[:2])
-    mesh_p = BASELINES["mesh"](pa, pb_boxed, lpa, lpb_boxed, res_p.times)
-    box_p = _box(np.vstack([lpa, lpb_boxed]), pa.shape, margin=0.25)
-    save_jpeg(out / "people_morph.jpg", stack([_strip(res_p.frames, box_p, "3d", picks),
-                                               _strip(mesh_p, box_p, "mesh", picks)]), quality=QUALITY)
+    # 2. two photos of one person, then two different people
+    def photo(name):
+        return load_image(data / "faces" / f"{name}.png"), read_landmarks(data / "faces" / f"{name}.pts")
+
+    (pa, lpa), (pb, lpb) = photo(PHOTOS[0]), photo(PHOTOS[1])
+    x0 = int(np.clip(la[:, 0].mean() - PORTRAIT_WIDTH / 2, 0, a.shape[1] - PORTRAIT_WIDTH))
+    portrait, l_portrait = np.ascontiguousarray(a[:, x0:x0 + PORTRAIT_WIDTH]), la - [x0, 0]
+    for file, (ia, lia), (ib, lib), same, label in (
+            ("photos_morph.jpg", (pa, lpa), (pb, lpb), True, f"{PHOTOS[0]} -> {PHOTOS[1]}"),
+            ("people_morph.jpg", (pb, lpb), (portrait, l_portrait), False, f"{PHOTOS[1]} -> franck {FRANCK_A}")):
+        t0 = time.perf_counter()
+        res_p = morph(ia, ib, lia, lib, n=n, models=models, faces=faces, definition=definition, same_person=same)
+        print(f"{label} (same_person={same}): 3d {time.perf_counter() - t0:.2f} s, sweep changes "
+              + ", ".join(f"{c:.2f}" for c in res_p.sweep_changes))
+        ib_boxed, lib_boxed = letterbox(ib, lib, ia.shape[:2])
+        mesh_p = BASELINES["mesh"](ia, ib_boxed, lia, lib_boxed, res_p.times)
+        box_p = _box(np.vstack([lia, lib_boxed]), ia.shape, margin=0.25)
+        save_jpeg(out / file, stack([_strip(res_p.frames, box_p, "3d", picks), _strip(mesh_p, box_p, "mesh", picks)]),
+                  quality=QUALITY)
 
     # 3. stitch: remove CUT, fill with n frames
     lo, hi = CUT[0] - 20, CUT[1] + 20
