@@ -65,21 +65,33 @@ def main(argv=None) -> int:
         for k, v in res.seconds.items():
             stages.setdefault(k, []).append(v)
         sweeps = res.sweep_changes
+    # one more run with the stage clock on CPU time (this process's threads; GL on llvmpipe included)
+    import types
+
+    import facegeo.apps.morph as morph_module
+
+    morph_module.time = types.SimpleNamespace(perf_counter=time.process_time)
+    try:
+        cpu_stages = run3d().seconds
+    finally:
+        morph_module.time = time
     total, mesh = statistics.median(totals), statistics.median(meshes)
     cpu3d = statistics.median([c for c in cpus if c >= 0])
     cpu_mesh = statistics.median([-c for c in cpus if c < 0])
     lines = [f"# Morph, {args.n} intermediate frames at {args.size}x{args.size}, median of {args.repeats} "
              f"(GL backend {active_backend()}, load average {os.getloadavg()[0]:.2f})", "",
-             "| 3d stage | ms |", "|---|---|"]
-    lines += [f"| {k} | {1000 * statistics.median(v):.0f} |" for k, v in stages.items()]
-    lines += [f"| **3d total** | **{1000 * total:.0f}** |", "",
+             "| 3d stage | wall ms (median) | CPU ms (one run) |", "|---|---|---|"]
+    lines += [f"| {k} | {1000 * statistics.median(v):.0f} | {1000 * cpu_stages.get(k, 0):.0f} |"
+              for k, v in stages.items()]
+    lines += [f"| **3d total** | **{1000 * total:.0f}** | **{1000 * sum(cpu_stages.values()):.0f}** |", "",
               f"mesh morph (Delaunay on 68 landmarks + border points): {1000 * mesh:.0f} ms; "
               f"3d / mesh = {total / mesh:.1f}", "",
               f"CPU seconds of this process (all its threads; on a shared machine closer to the time alone "
               f"than the wall clock): 3d {cpu3d:.2f} s, mesh {cpu_mesh:.2f} s", "",
               f"appearance sweeps: {len(sweeps)}, mean change per sweep (grey levels): "
               + ", ".join(f"{x:.3f}" for x in sweeps), "",
-              f"goal 2000 ms: {'met' if total <= 2.0 else 'missed'} ({total / 2.0:.2f} x the goal)"]
+              f"goal 2000 ms: wall clock {'met' if total <= 2.0 else 'missed'} ({total / 2.0:.2f} x the goal), "
+              f"CPU time {'met' if cpu3d <= 2.0 else 'missed'} ({cpu3d / 2.0:.2f} x the goal)"]
     write_report(args.out, "\n".join(lines) + "\n")
     return 0
 
