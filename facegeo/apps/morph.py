@@ -10,7 +10,16 @@ Pipeline of ``method="3d"``::
        boundary, facegeo.flow.boundary.blend_face_map): the whole image morphs, without holes
     -> appearance optimization (Eq. 5.4 as a normalised weighted mean): each frame the weighted mean
        of the two prewarped sources and its two neighbour frames, each residual-warped to it by
-       optical flow; sweeps forward and back until the mean change per sweep is under a tolerance
+       optical flow; sweeps forward and back until the mean change per sweep is under a tolerance.
+       Beyond the thesis: the two sources' residual flows are balanced (their weighted mean
+       removed), so they align the sources with each other while the frame keeps the 3D face's
+       geometry (without it the frames drifted and the change per sweep grew again), and the
+       neighbour weight is 0.3, not 1 (:data:`TEMPORAL_WEIGHT`, measured on the rendered truth)
+
+Figures (``python benchmarks/eval_morph.py --quick``: 2 scenes, n=4, 256 px, shaded, 1 px
+landmark noise; face PSNR / SSIM / image PSNR / flicker): 3d 32.89 dB / 0.940 / 31.92 dB / 0.26,
+``appearance="none"`` 31.66 / 0.945 / 30.17 / 0.29, ``"temporal"`` 30.83 / 0.901 / 30.97 / 0.72,
+best 2D baseline (flow) 28.89 / 0.868 / 24.35 / 1.35. Speed: ``python benchmarks/bench_morph.py``.
 
 The 2D baselines (``"crossfade"``, ``"mesh"``, ``"flow"``) are :mod:`facegeo.imageops.morph2d`'s,
 called with the same times. Ablations of Fig. 5.5: ``appearance="none"`` (the prewarped sources
