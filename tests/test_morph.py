@@ -81,6 +81,19 @@ def test_ablations(model, scene, result):
         assert 0.1 < np.abs(r.frames[2].astype(int) - result.frames[2]).mean() < 20
 
 
+def test_different_people_fit_separately(model, scene, result):
+    from facegeo.apps.morph import morph
+
+    models, faces, definition = model
+    sc, (a, b) = scene
+    res = morph(a, b, *sc.landmarks, n=1, models=models, faces=faces, definition=definition, same_person=False,
+                sweeps=1, backend="reference")
+    np.testing.assert_array_equal(res.frames[[0, -1]], [a, b])
+    # each photo fitted alone (model selection among the expression models), not the joint mixture
+    assert all(f.model_name in models and f.coefficients.shape != (len(models),) for f in res.fits)
+    assert result.fits[0].coefficients.shape == (len(models),)      # the joint fit's mixture weights
+
+
 def test_images_of_different_sizes(model, scene):
     import cv2
 
