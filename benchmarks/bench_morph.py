@@ -2,6 +2,7 @@
 (goal 2 s), beside the Delaunay mesh-morph baseline in the same run.
 
     .venv/bin/python benchmarks/bench_morph.py [--size 512] [--n 8] [--repeats 5]
+    .venv/bin/python benchmarks/bench_morph.py --tune    # the measurements behind two constants
 
 Scene: :func:`facegeo.testing.morph_scenes.make_morph_scene` (seed 1000: an identity no model was
 built from, two expressions, yaws 5-30 deg apart, shaded on a textured background; albedo on the
@@ -12,6 +13,13 @@ each, the ratio, the median of every 3d stage, the sweeps run and their changes,
 average and the process's CPU seconds (the machine is shared: compare the ratio and the CPU
 seconds, not the wall clock, between runs); writes
 ``out/benchmarks/bench_morph.md``.
+
+``--tune``: the measurements behind :data:`facegeo.apps.morph.TEMPORAL_WEIGHT` and
+:data:`~facegeo.apps.morph.SWEEP_TOLERANCE` on the rendered truth of
+:mod:`facegeo.testing.morph_scenes` (scenes 1000-1003, 256 px, n=4, shaded, 1 px landmark noise):
+face PSNR / SSIM, image PSNR and flicker (means over the scenes) of ``appearance="none"``, of
+the full method for several neighbour weights (sweeps until converged), and for 1, 2, 3 and 5
+sweeps at the default weight; writes ``out/benchmarks/bench_morph_tune.md``.
 """
 
 from __future__ import annotations
@@ -36,8 +44,12 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--n", type=int, default=8, help="intermediate frames")
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--out", type=Path, default=Path("out/benchmarks/bench_morph.md"))
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--tune", action="store_true", help="the constants' measurements instead (see above)")
     args = ap.parse_args(argv)
+    if args.tune:
+        return tune(args.out or Path("out/benchmarks/bench_morph_tune.md"))
+    args.out = args.out or Path("out/benchmarks/bench_morph.md")
     c = Corpus.load()
     models = c.expression_models()
     from facegeo.errors import BackendError
@@ -93,6 +105,48 @@ def main(argv=None) -> int:
               f"goal 2000 ms: wall clock {'met' if total <= 2.0 else 'missed'} ({total / 2.0:.2f} x the goal), "
               f"CPU time {'met' if cpu3d <= 2.0 else 'missed'} ({cpu3d / 2.0:.2f} x the goal)"]
     write_report(args.out, "\n".join(lines) + "\n")
+    return 0
+
+
+def tune(out: Path, seeds=(1000, 1001, 1002, 1003), size: int = 256, n: int = 4) -> int:
+    """Write the ``--tune`` table (module docstring) to ``out``."""
+    import numpy as np
+
+    import facegeo.apps.morph as morph_module
+    from facegeo.corpus import Corpus
+    from facegeo.fileio import write_report
+    from facegeo.testing.morph_scenes import _step_residuals, make_morph_scene, score_morph, truth_frames
+
+    c = Corpus.load()
+    models = c.expression_models()
+    default = morph_module.TEMPORAL_WEIGHT
+    runs = [("none", None, default)] + [("full", None, k) for k in (1.0, 0.5, 0.3, 0.1)]
+    runs += [("full", s, default) for s in (1, 2, 3, 5)]
+    scores = {r: [] for r in runs}
+    for seed in seeds:
+        sc = make_morph_scene(seed, size, faces=c.faces, definition=c.landmarks, noise=1.0, shading="shaded")
+        truth = truth_frames(sc, morph_module.interpolate_times(n))
+        base = _step_residuals(truth.frames, truth)
+        for run in runs:
+            appearance, sweeps, weight = run
+            morph_module.TEMPORAL_WEIGHT = weight
+            try:
+                res = morph_module.morph(*sc.images, *sc.landmarks, n=n, models=models, faces=c.faces,
+                                         definition=c.landmarks, appearance=appearance, sweeps=sweeps)
+            finally:
+                morph_module.TEMPORAL_WEIGHT = default
+            s = score_morph(res.frames, truth, truth_residuals=base)
+            scores[run].append((s["psnr_mean"], s["ssim_mean"], s["psnr_image"], s["flicker"],
+                                len(res.sweep_changes)))
+    lines = [f"# 3d morph constants on the rendered truth (scenes {', '.join(map(str, seeds))}, {size} px, n={n}, "
+             "shaded, 1 px landmark noise; means over the scenes)", "",
+             "| appearance | k_C | sweeps | face PSNR (dB) | face SSIM | image PSNR (dB) | flicker | sweeps run |",
+             "|---|---|---|---|---|---|---|---|"]
+    for (appearance, sweeps, weight), v in scores.items():
+        m = np.mean(v, axis=0)
+        lines.append(f"| {appearance} | {weight:g} | {'until converged' if sweeps is None else sweeps} | {m[0]:.2f} | "
+                     f"{m[1]:.3f} | {m[2]:.2f} | {m[3]:.2f} | {m[4]:.1f} |")
+    write_report(out, "\n".join(lines) + "\n")
     return 0
 
 

@@ -54,29 +54,28 @@ back and forth)."""
 SWEEP_TOLERANCE = 0.5
 """Mean absolute change (grey levels, over every pixel and channel of the intermediate frames)
 of a sweep under which the sequence counts as converged (``sweeps=None``). On the rendered truth
-of :mod:`facegeo.testing.morph_scenes` (scenes 1000-1003, 256 px, n=4, shaded, 1 px landmark
-noise) the changes per sweep run about 1.0, 0.4, 0.2, 0.1; the face PSNR is 32.10, 32.23, 32.23
-and 32.18 dB after 1, 2, 3 and 5 sweeps, while SSIM (0.940 -> 0.931) and flicker (0.23 -> 0.30)
-get slowly worse with each sweep (each resamples every frame once more), so this stops after
-the second sweep on all four."""
+(``python benchmarks/bench_morph.py --tune``: scenes 1000-1003, 256 px, n=4) the changes per
+sweep run about 1.0, 0.4, 0.2, 0.1; the face PSNR is 32.10, 32.23, 32.23 and 32.18 dB after 1,
+2, 3 and 5 sweeps, while SSIM (0.940 -> 0.931) and flicker (0.23 -> 0.30) get slowly worse with
+each sweep (each resamples every frame once more), so this stops after the second sweep there."""
 
 RESIDUAL_LIMIT = 0.02
 """Longest residual optical-flow displacement of the appearance optimization, as a fraction of
 the longer image side (10 px at 512): the residual warp only corrects small misalignments."""
 
 RESIDUAL_INTERPOLATION = "bicubic"
-"""Resampling of the residual warps: each sweep resamples every frame, and bilinear
-interpolation's blur added up to a worse result than no optimization (29.1 vs 29.2 dB on the
-scene of :data:`SWEEP_TOLERANCE`); bicubic keeps it sharp (29.5 dB)."""
+"""Resampling of the residual warps: each sweep resamples the neighbour frames once more, and
+bilinear interpolation's blur adds up (in development checks on the scenes of ``--tune`` it
+scored lower face PSNR than bicubic; not part of the ``--tune`` table)."""
 
 TEMPORAL_WEIGHT = 0.3
 """``k^(C)`` of Eq. 5.4, the weight of each neighbour frame (the two sources' weights sum to 1).
-The thesis sets it to 1. Against the rendered truth of :mod:`facegeo.testing.morph_scenes`
-(scenes 1000-1003, 256 px, n=4, shaded, 1 px landmark noise; face PSNR / image PSNR / flicker,
-mean over the scenes) with the balanced source flows of :func:`_optimize`: 1 gives 31.9 dB /
-32.4 dB / 0.35, 0.3 gives 32.2 / 32.3 / 0.28, 0.1 gives 32.2 / 32.1 / 0.29; the unoptimized mix
-(``appearance="none"``) 31.4 / 30.7 / 0.27. Each neighbour term resamples the frame once more, and
-its DIS flow partly follows shading rather than the surface."""
+The thesis sets it to 1. On the rendered truth (``python benchmarks/bench_morph.py --tune``:
+scenes 1000-1003, 256 px, n=4; face PSNR / SSIM / image PSNR / flicker, means): 1 gives 31.96 dB /
+0.927 / 32.27 dB / 0.31, 0.5 gives 32.18 / 0.933 / 32.27 / 0.26, 0.3 gives 32.23 / 0.937 / 32.20 /
+0.25, 0.1 gives 32.19 / 0.938 / 32.02 / 0.27; the unoptimized mix (``appearance="none"``) 31.38 /
+0.946 / 30.74 / 0.27. Each neighbour term resamples the frame once more, and its DIS flow partly
+follows shading rather than the surface."""
 
 FLOW_RESOLUTION = 256
 """Longer side (px) at most of the images the residual flows are computed on (a larger image is
