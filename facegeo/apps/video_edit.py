@@ -1,0 +1,556 @@
+"""Expression editing in video (thesis 4.3-4.4, Figs. 4.5-4.9): magnify, suppress, replace, identity change.
+
+Pipeline (Fig. 4.5), given a video fit (one identity, per-frame expression and camera,
+:func:`facegeo.fit.fit_video`)::
+
+    edits -> desired expressions beta'_t (Eq. 4.25, Fig. 4.8) and identity gamma' (Fig. 4.9)
+    -> DTW (facegeo.video.dtw) picks a source frame j(t) for each edited output frame t
+    -> residual expression flow (Eq. 4.24): backward map from frame j's fitted mesh in its pose to
+       the desired mesh in frame t's pose (facegeo.flow.backward_map)
+    -> boundary correction: optical flow frame t -> frame j outside the face, joined with the face
+       map across a band by moving least squares (facegeo.flow.boundary.blend_face_map)
+    -> the warp limited to ``max_warp`` beyond the optical flow (facegeo.flow.boundary.limit_displacement)
+    -> frame j warped; the face region and its band pasted into frame t with Poisson's seam
+       correction (membrane_blend on a coarse grid, or facegeo.imageops.blend.poisson_blend exactly),
+       in a window around the region (facegeo.imageops.crop.crop_window)
+
+DTW runs separately on every maximal run of edited frames (frames whose desired expression or
+identity differs from the fit) that holds a face and no scene cut; the run's first and last
+frames are pinned to themselves, so an edit joins the untouched frames around it without a jump,
+and the source frame always comes from the same shot, near the output frame (the thesis: "close-by
+neighbourhood within the same video"). Frames that are not edited, and frames without a face,
+are copied unchanged (the latter are listed in the report).
+
+The compositing region is not a per-frame graph cut (as in the photo transfer,
+:mod:`facegeo.apps.transfer`): a cut chosen anew on every frame moves from frame to frame and
+flickers. It is the region where the warp differs from the optical flow: the hull of the
+projected source and desired meshes grown by the blending band, which follows the fitted head
+smoothly because the fit does.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError, ShapeError
+from ..validate import check_array
+
+__all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
+           "neutral_expression", "edited_runs", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
+           "MAX_WARP", "BAND"]
+
+MAX_WARP = 0.1
+"""Largest residual displacement (fraction of the projected face width) beyond the optical flow
+between the output frame and its source frame; larger residuals are clamped (thesis 4.4:
+"we limit the amount of maximal warp")."""
+
+BAND = 0.12
+"""Width of the band (fraction of the projected face width) over which the face map is joined
+to the optical flow outside the face, and by which the compositing region reaches beyond the face."""
+
+
+# --------------------------------------------------------------------------- edits
+
+def _frame_range(frames, n: int, what: str) -> tuple[int, int]:
+    """``(a, b)`` half-open frame range checked against ``n`` frames (None: the whole clip)."""
+    if frames is None:
+        return 0, n
+    try:
+        a, b = (int(v) for v in frames)
+    except (TypeError, ValueError):
+        raise InputError(f"{what}: expected a frame range (start, stop), got {frames!r}") from None
+    if not 0 <= a < b <= n:
+        raise InputError(f"{what}: frames {a}:{b} are outside the video ({n} frames: 0:{n})")
+    return a, b
+
+
+def _ramp_weights(a: int, b: int, n: int, ramp: int) -> np.ndarray:
+    """``(n,)`` weights: 0 outside ``[a, b)``, 1 inside, raised-cosine ramps of ``ramp`` frames inside both ends."""
+    w = np.zeros(n)
+    t = np.arange(a, b)
+    if ramp <= 0:
+        w[a:b] = 1.0
+        return w
+    ends = []
+    if a > 0:
+        ends.append(t - a + 1)        # rises from the range's start ...
+    if b < n:
+        ends.append(b - t)            # ... and falls to its end, where the clip goes on
+    if not ends:
+        w[a:b] = 1.0
+        return w
+    u = np.minimum(np.minimum.reduce(ends) / (ramp + 1.0), 1.0)
+    w[a:b] = 0.5 - 0.5 * np.cos(np.pi * u)
+    return w
+
+
+@dataclass(frozen=True)
+class Magnify:
+    """Scale the expression about the neutral one (Eq. 4.25): ``beta' = beta0 + alpha (beta - beta0)``.
+
+    ``alpha > 1`` exaggerates, ``alpha < 1`` suppresses (0: neutral). Over ``frames`` (half-open
+    ``(start, stop)``; None: the whole clip) with raised-cosine ramps of ``ramp`` frames inside the
+    range's ends (where the clip goes on beyond them), so the effective factor moves smoothly
+    from 1 to ``alpha``; frames outside the range are not changed.
+    """
+
+    alpha: float
+    frames: tuple | None = None
+    ramp: int = 8
+
+    def apply(self, expressions: np.ndarray, neutral: np.ndarray, original: np.ndarray) -> np.ndarray:
+        """``(F, E)`` edited ``expressions`` (``neutral`` ``(E,)``, ``original`` the fit's, unused)."""
+        if not np.isfinite(self.alpha):
+            raise InputError(f"Magnify: alpha must be finite, got {self.alpha}")
+        n = len(expressions)
+        a, b = _frame_range(self.frames, n, "Magnify")
+        w = _ramp_weights(a, b, n, int(self.ramp))[:, None]
+        factor = 1.0 + w * (float(self.alpha) - 1.0)
+        out = expressions.copy()
+        out[a:b] = neutral + factor[a:b] * (expressions[a:b] - neutral)
+        return out
+
+
+def Suppress(alpha: float, frames=None, ramp: int = 8) -> Magnify:
+    """:class:`Magnify` with ``alpha < 1`` (a readable name for ``--suppress``)."""
+    return Magnify(alpha, frames, ramp)
+
+
+@dataclass(frozen=True)
+class Replace:
+    """Replace a section by interpolation toward a chosen frame's expression at its centre (Fig. 4.8).
+
+    The frames ``frames = (start, stop)`` (half-open) get expressions interpolated linearly from
+    the frame before the section to frame ``with_frame``'s expression (of the fit) at the
+    section's centre, and from there to the frame after the section.
+    """
+
+    frames: tuple
+    with_frame: int
+
+    def apply(self, expressions: np.ndarray, neutral: np.ndarray, original: np.ndarray) -> np.ndarray:
+        n = len(expressions)
+        a, b = _frame_range(self.frames, n, "Replace")
+        k = int(self.with_frame)
+        if not 0 <= k < n:
+            raise InputError(f"Replace: with_frame {k} is outside the video ({n} frames: 0:{n})")
+        lo, hi = max(a - 1, 0), min(b, n - 1)           # the expressions kept at both ends
+        centre = 0.5 * (a + b - 1)
+        out = expressions.copy()
+        for t in range(a, b):
+            if t <= centre:
+                s = 1.0 if centre == lo else (t - lo) / (centre - lo)
+                out[t] = (1 - s) * expressions[lo] + s * original[k]
+            else:
+                s = 1.0 if hi == centre else (hi - t) / (hi - centre)
+                out[t] = (1 - s) * expressions[hi] + s * original[k]
+        return out
+
+
+@dataclass(frozen=True)
+class ChangeIdentity:
+    """Move the identity toward another (Fig. 4.9): ``gamma' = gamma + amount (gamma_g - gamma)``.
+
+    ``identity`` is a corpus identity name (``"id07"``: its neutral mesh fitted in the model's
+    identity space, :func:`facegeo.fit.identity_from_mesh`) or ``(I,)`` identity coefficients.
+    """
+
+    identity: object
+    amount: float = 0.5
+
+    def target(self, fit, model=None) -> np.ndarray:
+        """``(I,)`` the guiding identity's coefficients."""
+        if isinstance(self.identity, str):
+            from ..corpus import Corpus
+            from ..fit import identity_from_mesh
+
+            model = model if model is not None else getattr(fit, "model", None)
+            if model is None:
+                raise InputError("ChangeIdentity: a named identity needs the fit's model (fit.model or model=)")
+            corpus = Corpus.load()
+            if self.identity not in corpus.identities:
+                raise InputError(f"ChangeIdentity: unknown corpus identity {self.identity!r}; "
+                                 f"known: {', '.join(corpus.identities)}")
+            return np.asarray(identity_from_mesh(model, corpus.vertices(self.identity, "neutral")), float)
+        g = np.asarray(self.identity, float)
+        return check_array("identity", g, np.shape(fit.identity))
+
+
+def neutral_expression(fit) -> np.ndarray:
+    """``(E,)`` the neutral expression ``beta0`` of Eq. 4.25 for ``fit``'s model.
+
+    Mixture fits: the weights of the neutral model alone (neutral first). Tensor fits: the
+    tensor's neutral training expression (``fit.model.neutral_coefficients()``).
+    """
+    e = np.asarray(fit.expressions).shape[1]
+    if fit.kind == "mixture":
+        beta0 = np.zeros(e)
+        beta0[0] = 1.0
+        return beta0
+    model = getattr(fit, "model", None)
+    if model is None or not hasattr(model, "neutral_coefficients"):
+        raise InputError("neutral_expression: the tensor fit keeps no model with neutral_coefficients(); pass neutral=")
+    return np.asarray(model.neutral_coefficients(), float)
+
+
+def desired_expressions(fit, edits, *, neutral=None) -> np.ndarray:
+    """``(F, E)`` float64 expression coefficients after the expression edits, applied in order.
+
+    Parameters
+    ----------
+    fit : VideoFitResult (``expressions (F, E)``, ``kind``)
+    edits : sequence of :class:`Magnify` / :class:`Replace` / :class:`ChangeIdentity`
+        Identity edits do not change expressions (see :func:`desired_identity`).
+    neutral : (E,) float, optional
+        ``beta0`` of Eq. 4.25 (default :func:`neutral_expression`).
+    """
+    original = check_array("fit.expressions", fit.expressions, (None, None))
+    beta0 = None
+    out = original.copy()
+    for edit in edits:
+        if isinstance(edit, ChangeIdentity):
+            continue
+        if not hasattr(edit, "apply"):
+            raise InputError(f"edits: expected Magnify, Replace or ChangeIdentity, got {type(edit).__name__}")
+        if beta0 is None:
+            beta0 = neutral_expression(fit) if neutral is None else check_array("neutral", neutral, (original.shape[1],))
+        out = edit.apply(out, beta0, original)
+    return out
+
+
+def desired_identity(fit, edits, *, model=None) -> np.ndarray:
+    """``(I,)`` identity coefficients after the :class:`ChangeIdentity` edits, applied in order."""
+    gamma = np.asarray(fit.identity, float).copy()
+    for edit in edits:
+        if isinstance(edit, ChangeIdentity):
+            gamma = gamma + float(edit.amount) * (edit.target(fit, model) - gamma)
+    return gamma
+
+
+# --------------------------------------------------------------------------- source frames
+
+def edited_runs(edited, breaks=()) -> list[tuple[int, int]]:
+    """Maximal half-open runs ``(a, b)`` of True in ``edited (F,)`` bool, split before each frame of ``breaks``."""
+    e = np.asarray(edited, bool)
+    cut = np.zeros(len(e) + 1, bool)
+    for c in breaks:
+        if 0 < int(c) < len(e):
+            cut[int(c)] = True
+    runs, start = [], None
+    for t in range(len(e) + 1):
+        if start is not None and (t == len(e) or not e[t] or cut[t]):
+            runs.append((start, t))
+            start = None
+        if t < len(e) and e[t] and start is None:
+            start = t
+    return runs
+
+
+def choose_source_frames(desired, source, runs, *, dtw: bool = True) -> np.ndarray:
+    """``(F,)`` int source frame of every output frame: itself outside ``runs``, DTW within each run.
+
+    Parameters
+    ----------
+    desired, source : (F, E) float, the desired and the fitted expressions
+    runs : list of (a, b), see :func:`edited_runs`
+    dtw : bool
+        False: every frame is its own source (the "expression flow alone" baseline).
+    """
+    from ..video.dtw import source_frames
+
+    index = np.arange(len(source))
+    if dtw:
+        for a, b in runs:
+            index[a:b] = a + source_frames(desired[a:b], source[a:b])
+    return index
+
+
+# --------------------------------------------------------------------------- synthesis
+
+def _hull_mask(points, size, grow: float) -> np.ndarray:
+    """``(H, W)`` bool convex hull of ``points (n, 2)`` px grown by ``grow`` px."""
+    import cv2
+
+    h, w = size
+    hull = cv2.convexHull(np.round(points[:, :2]).astype(np.int32))
+    mask = cv2.fillConvexPoly(np.zeros((h, w), np.uint8), hull, 1)
+    r = max(1, int(round(grow)))
+    return cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+
+
+@dataclass
+class _Clock:
+    timings: dict = field(default_factory=dict)
+    t: float = field(default_factory=time.perf_counter)
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + now - self.t
+        self.t = now
+
+
+BLENDS = ("membrane", "poisson", "paste")
+
+
+def membrane_blend(source, target, mask, *, coarse: int = 4) -> np.ndarray:
+    """``source`` pasted into ``target`` inside ``mask``, its seam removed by a membrane (Poisson's correction).
+
+    Poisson blending with the source's own gradients as guidance equals the source plus the
+    harmonic interpolation, over the mask, of the mismatch ``target - source`` on the mask's
+    boundary. The mismatch of two aligned video frames varies slowly (light, a residual of the
+    optical flow), so the membrane is solved on a grid ``coarse`` times coarser
+    (:func:`facegeo.flow.extend.harmonic_fill`) and upsampled: about ``coarse ** 2`` times
+    fewer unknowns than :func:`facegeo.imageops.blend.poisson_blend`.
+
+    Parameters
+    ----------
+    source, target : (H, W, 3) uint8 RGB, aligned
+    mask : (H, W) bool
+    coarse : int, >= 1
+
+    Returns
+    -------
+    (H, W, 3) uint8
+    """
+    import cv2
+
+    from ..flow.extend import harmonic_fill
+
+    src = check_array("source", source, (None, None, 3), np.uint8)
+    dst = check_array("target", target, src.shape, np.uint8)
+    m = check_array("mask", mask, src.shape[:2], np.bool_)
+    h, w = m.shape
+    if not m.any():
+        return dst.copy()
+    diff = dst.astype(np.float32) - src.astype(np.float32)
+    s = max(1, int(coarse))
+    wc, hc = max(1, -(-w // s)), max(1, -(-h // s))
+    cover = cv2.resize(m.astype(np.float32), (wc, hc), interpolation=cv2.INTER_AREA)
+    dc = cv2.resize(np.where(m[..., None], 0, diff), (wc, hc), interpolation=cv2.INTER_AREA)
+    outside = cover < 1e-6
+    dc = dc / np.maximum(1 - cover, 1e-6)[..., None]    # mean mismatch of the pixels outside the mask
+    known = outside.copy()
+    known[[0, -1], :] = True                            # the window's edge bounds the membrane
+    known[:, [0, -1]] = True
+    dc[known & ~outside] = 0.0
+    mem = harmonic_fill(dc.astype(np.float64), known, ~known).astype(np.float32)
+    up = cv2.resize(mem, (w, h), interpolation=cv2.INTER_LINEAR).reshape(h, w, 3)
+    out = np.where(m[..., None], src.astype(np.float32) + up, dst)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, faces, *, same_frame: bool = False,
+                     max_warp: float = MAX_WARP, band: float = BAND, blend: str = "membrane",
+                     backend: str = "auto", clock=None) -> tuple[np.ndarray, dict]:
+    """One edited output frame: ``source`` warped to the desired face in ``frame``'s pose, pasted into ``frame``.
+
+    Parameters
+    ----------
+    frame, source : (H, W, 3) uint8 RGB
+        The output frame ``t`` and the source frame ``j`` that DTW chose (may be the same frame).
+    src_image_vertices : (n, 3) float, px
+        The fitted mesh of frame ``j`` projected by frame ``j``'s camera.
+    dst_image_vertices : (n, 3) float, px
+        The desired mesh (desired expression and identity) projected by frame ``t``'s camera.
+    faces : (m, 3) int
+    same_frame : bool
+        ``source`` is ``frame`` itself: the optical flow outside the face is the identity (not computed).
+    max_warp, band : float
+        Fractions of the projected face width, see :data:`MAX_WARP` and :data:`BAND`.
+    blend : {"membrane", "poisson", "paste"}
+        How the face region enters the frame: :func:`membrane_blend` (the default: Poisson's
+        boundary correction on a coarse grid), exact Poisson blending
+        (:func:`facegeo.imageops.blend.poisson_blend`, slower), or a hard paste (for comparisons).
+    backend : str
+        Raster backend of the backward map (:func:`facegeo.flow.backward_map`).
+    clock : object with ``lap(stage)``, optional
+        Collects the stage timings (face_map, optical_flow, boundary, warp, blend).
+
+    Returns
+    -------
+    image : (H, W, 3) uint8
+    info : dict
+        ``clamped`` (fraction of the region's pixels whose warp was limited), ``region`` (pixels
+        composited), ``max_residual_px`` (largest residual before the limit).
+    """
+    from ..flow.boundary import blend_face_map, limit_displacement
+    from ..flow.expression import map_method
+    from ..flow.fields import identity_map
+    from ..flow.maps import backward_map
+    from ..imageops.blend import poisson_blend
+    from ..imageops.crop import crop_window
+    from ..imageops.optflow import optical_flow_map
+    from ..imageops.warp import warp
+
+    clock = clock if clock is not None else _Clock()
+    h, w = frame.shape[:2]
+    if source.shape != frame.shape:
+        raise ShapeError(f"source: expected shape {frame.shape} (as frame), got {source.shape}")
+    dst = np.asarray(dst_image_vertices, float)
+    src = np.asarray(src_image_vertices, float)
+    width = max(float(np.ptp(dst[:, 0])), 1.0)
+    face_map, face_valid = backward_map(src, dst, faces, (h, w), backend=backend, method=map_method(backend))
+    clock.lap("face_map")
+    outer = identity_map((h, w)) if same_frame else optical_flow_map(frame, source)
+    clock.lap("optical_flow")
+    band_px = band * width
+    full = blend_face_map(face_map, face_valid, outer, band=band_px)
+    limit = max_warp * width
+    residual = np.linalg.norm(full - outer, axis=-1)
+    full = limit_displacement(full, outer, limit)
+    region = _hull_mask(np.r_[dst[:, :2], src[:, :2]] if same_frame else dst[:, :2], (h, w), band_px)
+    clock.lap("boundary")
+    win = crop_window(region, pad=2)
+    warped = warp(source, full[win], border="replicate")
+    clock.lap("warp")
+    out = frame.copy()
+    if blend == "poisson":
+        out[win] = poisson_blend(warped, frame[win], region[win])
+    elif blend == "membrane":
+        out[win] = membrane_blend(warped, frame[win], region[win])
+    elif blend == "paste":
+        out[win] = np.where(region[win][..., None], warped, frame[win])
+    else:
+        raise InputError(f"blend: expected one of {', '.join(BLENDS)}, got {blend!r}")
+    clock.lap("blend")
+    inside = region.sum()
+    info = {"clamped": float((residual[region] > limit).sum() / max(inside, 1)), "region": int(inside),
+            "max_residual_px": float(residual[region].max()) if inside else 0.0}
+    return out, info
+
+
+@dataclass(frozen=True)
+class EditResult:
+    """Output of :func:`edit_video`.
+
+    Attributes
+    ----------
+    frames : (F, H, W, 3) uint8, the edited video (same size and frame count as the input)
+    source_index : (F,) int, the source frame each output frame was warped from (itself if unedited)
+    desired : (F, E) float, the desired expression coefficients
+    identity : (I,) float, the desired identity coefficients
+    report : dict
+        ``frames``, ``edited`` (list of frame indices), ``without_face`` (frames kept unedited
+        because they have no face), ``runs`` (the DTW runs), ``clamped`` (mean fraction of
+        composited pixels whose warp was limited), ``timings`` (stage -> s), ``frames_per_second``.
+    fit : the video fit passed in
+    """
+
+    frames: np.ndarray
+    source_index: np.ndarray
+    desired: np.ndarray
+    identity: np.ndarray
+    report: dict
+    fit: object = None
+
+
+def _video_frames(video) -> np.ndarray:
+    if isinstance(video, (str, bytes)) or hasattr(video, "__fspath__"):
+        from ..video.io import read_frames
+
+        return read_frames(video)
+    return check_array("video", video, (None, None, None, 3), np.uint8)
+
+
+def _found_and_cuts(fit, landmarks, n: int) -> tuple[np.ndarray, list]:
+    found = np.ones(n, bool) if getattr(fit, "found", None) is None else np.asarray(fit.found, bool).copy()
+    cuts = []
+    if landmarks is not None:
+        lm = getattr(landmarks, "landmarks", landmarks)
+        lm = np.asarray(lm, float)
+        if lm.shape[:1] != (n,):
+            raise ShapeError(f"landmarks: expected {n} frames (as the video), got shape {lm.shape}")
+        found &= np.isfinite(lm.reshape(n, -1)).all(1)
+        if getattr(landmarks, "found", None) is not None:
+            found &= np.asarray(landmarks.found, bool)
+        cuts = [int(c) for c in getattr(landmarks, "cuts", ()) or ()]
+    return found, cuts
+
+
+def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, model=None, dtw: bool = True,
+               max_warp: float = MAX_WARP, band: float = BAND, blend: str = "membrane", backend: str = "auto",
+               progress: bool = False) -> EditResult:
+    """Edit the expressions (and identity) of a fitted video (thesis Fig. 4.5).
+
+    Parameters
+    ----------
+    video : (F, H, W, 3) uint8 RGB frames, or a path (read with :func:`facegeo.video.io.read_frames`)
+    fit : VideoFitResult
+        :func:`facegeo.fit.fit_video` of the video's landmarks: ``identity (I,)``, ``expressions
+        (F, E)``, ``cameras`` (F), ``found (F,)``, ``kind``, ``vertices(frame, identity=,
+        expression=)`` (mm).
+    edits : sequence of :class:`Magnify` / :class:`Replace` / :class:`ChangeIdentity`
+    landmarks : (F, 68, 2) float or a Track, optional
+        Frames whose landmarks are NaN (or not ``found``) count as without a face; a Track's
+        ``cuts`` split the DTW runs (no source frame is taken across a cut).
+    faces : (m, 3) int, optional
+        The model's triangles (default ``fit.faces``).
+    neutral : (E,) float, optional
+        ``beta0`` of Eq. 4.25 (default :func:`neutral_expression`).
+    model : optional
+        The model (for a named :class:`ChangeIdentity`; default ``fit.model``).
+    dtw : bool
+        False: every frame is warped from itself (the "expression flow alone" baseline).
+    max_warp, band : float
+        :data:`MAX_WARP`, :data:`BAND` (fractions of the projected face width).
+    blend : {"membrane", "poisson", "paste"}
+        See :func:`synthesize_frame`.
+    backend : str
+        Raster backend of the backward maps.
+    progress : bool
+        A progress bar on stderr (:func:`facegeo.progress.progress`).
+
+    Returns
+    -------
+    EditResult
+        Frames without a face and frames the edits leave unchanged are the input's, byte for byte.
+    """
+    from ..progress import progress as progress_bar
+
+    t_start = time.perf_counter()
+    frames = _video_frames(video)
+    n = len(frames)
+    expressions = check_array("fit.expressions", fit.expressions, (None, None))
+    if len(expressions) != n or len(fit.cameras) != n:
+        raise ShapeError(f"fit: expected {n} frames (as the video), got {len(expressions)} expressions and "
+                         f"{len(fit.cameras)} cameras")
+    faces = faces if faces is not None else getattr(fit, "faces", None)
+    if faces is None:
+        raise InputError("edit_video: pass faces= (the fit keeps no triangles)")
+    desired = desired_expressions(fit, edits, neutral=neutral)
+    gamma0 = np.asarray(fit.identity, float)
+    gamma = desired_identity(fit, edits, model=model)
+    identity_changed = not np.array_equal(gamma, gamma0)
+    found, cuts = _found_and_cuts(fit, landmarks, n)
+    changed = identity_changed | np.any(desired != expressions, axis=1)
+    edited = changed & found
+    runs = edited_runs(edited, cuts)
+    index = choose_source_frames(desired, expressions, runs, dtw=dtw)
+    clock = _Clock()
+    clock.lap("dtw")
+    out = frames.copy()
+    clamped = []
+    work = np.flatnonzero(edited)
+    with progress_bar(total=len(work), desc="edit-video", enabled=progress) as bar:
+        for t in work:
+            j = int(index[t])
+            src = fit.cameras[j].project(fit.vertices(j))
+            dst = fit.cameras[t].project(fit.vertices(int(t), identity=gamma, expression=desired[t]))
+            clock.lap("meshes")
+            out[t], info = synthesize_frame(frames[t], frames[j], src, dst, faces, same_frame=(j == t),
+                                            max_warp=max_warp, band=band, blend=blend, backend=backend,
+                                            clock=clock)
+            clamped.append(info["clamped"])
+            bar.update(1)
+    total = time.perf_counter() - t_start
+    report = {"frames": n, "size": [int(frames.shape[2]), int(frames.shape[1])],
+              "edited": [int(t) for t in work], "without_face": [int(t) for t in np.flatnonzero(~found)],
+              "changed_without_face": [int(t) for t in np.flatnonzero(changed & ~found)],
+              "runs": [list(r) for r in runs], "cuts": cuts, "dtw": bool(dtw),
+              "clamped": float(np.mean(clamped)) if clamped else 0.0,
+              "timings": {k: round(v, 4) for k, v in clock.timings.items()}, "seconds": round(total, 3),
+              "frames_per_second": round(len(work) / total, 2) if len(work) and total > 0 else None}
+    return EditResult(out, index, desired, gamma, report, fit)
