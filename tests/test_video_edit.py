@@ -1,0 +1,193 @@
+"""Expression editing in video (facegeo.apps.video_edit): edits, source frames, synthesis, compositing."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from facegeo.apps.video_edit import (ChangeIdentity, Magnify, Replace, desired_expressions, desired_identity,
+                                     edit_video, edited_runs, membrane_blend, synthesize_frame)
+from facegeo.errors import InputError, ShapeError
+
+SIZE = (120, 150)      # (H, W): small frames keep the module fast
+FRAMES = 14
+
+
+@dataclass
+class LinearFit:
+    """A stand-in for a VideoFitResult of a two-shape model: neutral + e (smile - neutral)."""
+
+    identity: np.ndarray
+    expressions: np.ndarray
+    cameras: tuple
+    found: np.ndarray
+    neutral: np.ndarray
+    smile: np.ndarray
+    kind: str = "mixture"
+
+    def vertices(self, frame, *, identity=None, expression=None):
+        e = self.expressions[frame] if expression is None else np.asarray(expression)
+        gamma = self.identity if identity is None else np.asarray(identity)
+        # weights (neutral, smile) summing to one; the identity coefficient widens the face in x
+        v = e[0] * self.neutral + e[1] * self.smile
+        return v * np.array([1.0 + gamma[0], 1.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A rendered 14-frame clip: a smile rising and falling while the head turns a little."""
+    from facegeo.camera import WeakPerspective
+    from facegeo.corpus import Corpus
+    from facegeo.render import render_face
+
+    c = Corpus.load()
+    v0, v1 = c.vertices("id03", "neutral"), c.vertices("id03", "smile")
+    smile = 0.8 * np.sin(np.linspace(0, np.pi, FRAMES))
+    cams = tuple(WeakPerspective(0.55, np.radians(8 * np.sin(t / 4)), 0.0, 0.0, 75.0 + 0.5 * t, 58.0)
+                 for t in range(FRAMES))
+    fit = LinearFit(np.zeros(1), np.c_[1 - smile, smile], cams, np.ones(FRAMES, bool), v0, v1)
+    colors = c.colors("id03")
+
+    def render(vertices, cam):
+        return render_face(vertices, c.faces, colors, cam, SIZE, shading="albedo", backend="reference",
+                           background=(70, 110, 60)).image
+
+    frames = np.stack([render(fit.vertices(t), cams[t]) for t in range(FRAMES)])
+    return {"fit": fit, "frames": frames, "faces": c.faces, "render": render}
+
+
+def _edit(scene, edits, **kw):
+    return edit_video(scene["frames"], scene["fit"], edits, faces=scene["faces"], backend="reference", **kw)
+
+
+def test_magnify_one_returns_the_input(scene):
+    res = _edit(scene, [Magnify(1.0)])
+    np.testing.assert_array_equal(res.frames, scene["frames"])
+    np.testing.assert_array_equal(res.source_index, np.arange(FRAMES))
+    assert res.report["edited"] == []
+
+
+def test_zero_residual_synthesis_is_the_frame_itself(scene):
+    # the full synthesis path (map, boundary, limit, blend) with the desired mesh equal to the fitted one
+    fit, t = scene["fit"], 6
+    v = fit.cameras[t].project(fit.vertices(t))
+    out, info = synthesize_frame(scene["frames"][t], scene["frames"][t], v, v, scene["faces"], same_frame=True,
+                                 backend="reference")
+    diff = np.abs(out.astype(int) - scene["frames"][t].astype(int))
+    assert info["region"] > 1000
+    assert diff.max() <= 2 and diff.mean() < 0.05
+
+
+def test_range_edit_leaves_other_frames_untouched(scene):
+    res = _edit(scene, [Magnify(1.6, frames=(4, 11), ramp=2)])
+    for t in range(FRAMES):
+        if t < 4 or t >= 11:
+            np.testing.assert_array_equal(res.frames[t], scene["frames"][t], err_msg=f"frame {t}")
+    changed = [int((res.frames[t] != scene["frames"][t]).any(-1).sum()) for t in range(4, 11)]
+    assert min(changed) > 200, changed
+    assert res.report["edited"] == list(range(4, 11))
+    assert all(4 <= j < 11 for j in res.source_index[4:11])
+
+
+def test_magnified_frames_approach_the_render_of_the_magnified_mesh(scene):
+    fit, render = scene["fit"], scene["render"]
+    res = _edit(scene, [Magnify(1.5)])
+    gains = []
+    for t in (5, 7, 9):
+        truth = render(fit.vertices(t, expression=res.desired[t]), fit.cameras[t]).astype(float)
+        face = np.abs(truth - scene["frames"][t]).sum(-1) > 0            # where the edit should change pixels
+        err_in = np.abs(scene["frames"][t] - truth)[face].mean()
+        err_out = np.abs(res.frames[t] - truth)[face].mean()
+        gains.append(err_in - err_out)
+    assert min(gains) > 0, gains          # every checked frame is nearer the truth than the input was
+
+
+def test_frames_without_a_face_are_kept_and_reported(scene):
+    fit = scene["fit"]
+    found = fit.found.copy()
+    found[[5, 6]] = False
+    lost = LinearFit(fit.identity, fit.expressions, fit.cameras, found, fit.neutral, fit.smile)
+    res = edit_video(scene["frames"], lost, [Magnify(1.5)], faces=scene["faces"], backend="reference")
+    for t in (5, 6):
+        np.testing.assert_array_equal(res.frames[t], scene["frames"][t])
+    assert res.report["without_face"] == [5, 6]
+    assert 5 not in res.report["edited"] and 4 in res.report["edited"]
+    assert all(r[1] <= 5 or r[0] >= 7 for r in res.report["runs"])   # no DTW run spans the lost frames
+    assert not np.isin(res.source_index[res.report["edited"]], [5, 6]).any()
+
+
+def test_desired_expressions_follow_eq_4_25_with_soft_ramps():
+    fit = LinearFit(np.zeros(1), np.c_[np.full(30, 0.4), np.full(30, 0.6)], (None,) * 30, np.ones(30, bool),
+                    None, None)
+    d = desired_expressions(fit, [Magnify(2.0, frames=(10, 20), ramp=3)])
+    beta0 = np.array([1.0, 0.0])
+    np.testing.assert_array_equal(d[:10], fit.expressions[:10])
+    np.testing.assert_array_equal(d[20:], fit.expressions[20:])
+    np.testing.assert_allclose(d[13:17], beta0 + 2.0 * (fit.expressions[13:17] - beta0))
+    ramp_up = d[10:14, 1]
+    assert np.all(np.diff(ramp_up) > 0) and 0.6 < ramp_up[0] < 1.2 < ramp_up[-1] + 1e-12
+    np.testing.assert_allclose(d.sum(1), 1.0)          # mixture weights keep summing to one
+    whole = desired_expressions(fit, [Magnify(0.5)])   # the whole clip: no ramp at the clip's ends
+    np.testing.assert_allclose(whole[:, 1], 0.3)
+
+
+def test_replace_interpolates_toward_the_chosen_frame():
+    e = np.linspace(0, 1, 40)[:, None] * np.array([[1.0, -2.0]])
+    fit = LinearFit(np.zeros(1), e, (None,) * 40, np.ones(40, bool), None, None, kind="tensor")
+    d = desired_expressions(fit, [Replace((10, 21), with_frame=35)], neutral=np.zeros(2))
+    np.testing.assert_allclose(d[15], e[35])                          # the section's centre
+    np.testing.assert_array_equal(d[:10], e[:10])
+    np.testing.assert_array_equal(d[21:], e[21:])
+    np.testing.assert_allclose(d[10:16, 0], np.linspace(e[9, 0], e[35, 0], 7)[1:])   # linear from the frame before
+    np.testing.assert_allclose(d[15:21, 0], np.linspace(e[35, 0], e[21, 0], 7)[:-1])
+
+
+def test_identity_change_moves_the_identity_and_edits_every_frame(scene):
+    fit = scene["fit"]
+    gamma = desired_identity(fit, [ChangeIdentity(np.array([0.2]), amount=0.5)])
+    np.testing.assert_allclose(gamma, [0.1])
+    res = _edit(scene, [ChangeIdentity(np.array([0.2]), amount=0.5)])
+    assert res.report["edited"] == list(range(FRAMES))
+    np.testing.assert_array_equal(res.source_index, np.arange(FRAMES))   # same expressions: DTW's diagonal
+    # a wider face: the face's outermost columns move outwards
+    background = np.array([70, 110, 60])
+    width = lambda img: np.ptp(np.flatnonzero((np.abs(img.astype(int) - background).sum(-1) > 30).any(0)))
+    assert width(res.frames[7]) >= width(scene["frames"][7]) + 3
+
+
+def test_edited_runs_split_at_cuts_and_gaps():
+    edited = np.array([0, 1, 1, 1, 0, 1, 1, 1, 1, 0], bool)
+    assert edited_runs(edited) == [(1, 4), (5, 9)]
+    assert edited_runs(edited, breaks=[7]) == [(1, 4), (5, 7), (7, 9)]
+    assert edited_runs(np.zeros(4, bool)) == []
+
+
+def test_membrane_blend_removes_a_brightness_step():
+    yy, xx = np.mgrid[:64, :80]
+    target = np.clip(np.stack([xx * 2, yy * 3, 100 + 0 * xx], -1), 0, 255).astype(np.uint8)
+    rng = np.random.default_rng(0)
+    texture = rng.integers(-6, 7, target.shape)
+    source = np.clip(target.astype(int) + 25 + texture, 0, 255).astype(np.uint8)   # brighter, textured
+    mask = (xx - 40) ** 2 + (yy - 32) ** 2 < 20 ** 2
+    out = membrane_blend(source, target, mask)
+    np.testing.assert_array_equal(out[~mask], target[~mask])
+    resid = out.astype(int) - target.astype(int) - texture
+    assert np.abs(resid[mask]).mean() < 3.0          # the offset is gone, the texture kept
+    ring = mask & ~((xx - 40) ** 2 + (yy - 32) ** 2 < 17 ** 2)
+    assert np.abs(out.astype(int) - target.astype(int))[ring].mean() < 8
+
+
+def test_bad_input(scene):
+    fit, frames = scene["fit"], scene["frames"]
+    with pytest.raises(InputError, match=r"outside the video \(14 frames"):
+        _edit(scene, [Magnify(1.5, frames=(10, 40))])
+    with pytest.raises(InputError, match="with_frame 99"):
+        _edit(scene, [Replace((2, 6), with_frame=99)])
+    with pytest.raises(ShapeError, match="expected 10 frames"):
+        edit_video(frames[:10], fit, [Magnify(1.5)], faces=scene["faces"])
+    with pytest.raises(InputError, match="faces"):
+        edit_video(frames, fit, [Magnify(1.5)])
+    with pytest.raises(InputError, match="expected Magnify"):
+        _edit(scene, ["smile"])
+    with pytest.raises(InputError, match="finite"):
+        _edit(scene, [Magnify(float("nan"))])
