@@ -1,0 +1,361 @@
+"""Ground-truth video sequences: one identity, a known smooth expression trajectory, a slowly moving head (issue 15).
+
+A :class:`VideoScene` is ``F`` frames of one identity that no fitted model was built from, its
+expression following a known trajectory and its head turning slowly, with each frame's exact
+mesh, camera and ground-truth landmarks (:func:`facegeo.render.ground_truth_landmarks`: inner
+points are their vertices projected, jaw points on the rendered silhouette; for the SFM, whose jaw
+candidates are not front-to-back paths, each jaw point's nominal contour vertex moved onto the
+silhouette). Two generators
+(``model``):
+
+- ``"corpus"``: the synthetic generator (:mod:`facegeo.synth`): identity
+  ``sample_identity(seed)`` (the corpus's own identities are ``sample_identity(0, i)``, so seed 0 is
+  refused); the trajectory lives in the generator's muscle-control space, ``controls`` (F, 15)
+  over :data:`facegeo.synth.CONTROLS`;
+- ``"sfm"``: the Surrey Face Model: identity coefficients drawn from the model's prior as
+  :func:`facegeo.testing.sfm_scenes.sfm_identity` does (never one of the identities ``load_sfm``
+  builds its models from); ``controls`` (F, 6) are the blendshape weights.
+
+Trajectories (``weights``: (F, E) true expression weights over ``expressions``, neutral first,
+summing to one; the controls are the weights' mixture of each expression's controls, or the
+blendshape weights themselves):
+
+- ``"smile"``: neutral -> smile -> neutral (``sin^2`` of the clip's phase; the SFM's smile is its
+  ``happiness`` blendshape);
+- ``"mixed"``: two or three non-neutral expressions (drawn from the seed), each a raised-cosine
+  bump centred at evenly spread times, overlapping so the face passes smoothly through mixtures of
+  neighbouring expressions; neutral at both ends.
+
+Pose: yaw a slow sinusoid within +-``max_yaw`` deg, pitch within +-``max_pitch`` deg, roll within
++-2 deg (all about the centre of the neutral face's bounding box, which sits at the image centre
+but for a shift), the scale within +-4 % and the shift within +-3 % of the size, all smooth
+(at most about one cycle per clip). Seeds keep validation and test apart by convention, as in
+:mod:`facegeo.testing.fitscenes`: validation 3000+k, test 1000+k.
+
+>>> scene = make_video_scene(1000, frames=8, size=128)        # doctest: +SKIP
+>>> scene.landmarks.shape, len(scene.cameras)                 # doctest: +SKIP
+((8, 68, 2), 8)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError, UnknownNameError
+from ..validate import check_array
+
+__all__ = ["VideoScene", "MODELS", "TRAJECTORIES", "make_video_scene", "scene_vertices", "noisy_track",
+           "render_video_scene", "sfm_colors"]
+
+MODELS = ("corpus", "sfm")
+TRAJECTORIES = ("smile", "mixed")
+_VIDEO_SEED = 15          # second word of the scenes' generator (issue 15)
+MAX_ROLL = 2.0            # deg
+SCALE_SWING = 0.04        # relative
+SHIFT_SWING = 0.03        # fraction of the size
+
+
+@dataclass(frozen=True)
+class VideoScene:
+    """One ground-truth sequence (module docstring).
+
+    Attributes
+    ----------
+    seed : int
+    model : "corpus" | "sfm"
+    trajectory : "smile" | "mixed"
+    identity : IdentityParams (corpus) or (63,) float64 SFM shape coefficients
+    control_names : tuple of str
+        The columns of ``controls``: :data:`facegeo.synth.CONTROLS` or the SFM's blendshape names.
+    controls : (F, C) float64
+        The per-frame expression in the generator's control space.
+    expressions : tuple of str
+        Neutral first, then the corpus expressions or the SFM blendshapes (the order of the
+        per-expression models: ``Corpus.expressions`` / ``SurreyModel.expressions``).
+    weights : (F, E) float64
+        True expression weights over ``expressions`` (rows sum to 1).
+    vertices : (F, n, 3) float64, mm
+    cameras : tuple of F WeakPerspective
+    landmarks : (F, 68, 2) float64, px
+        Exact ground truth (no noise; :func:`noisy_track` adds it).
+    size : int, px (square frames)
+    faces : (m, 3) int64
+    definition : LandmarkDefinition
+    neutral : (n, 3) float64, mm
+        The identity's neutral face.
+    colors : (n, 3) float64 in [0, 1]
+        Albedo for :func:`render_video_scene`.
+    basis : (C, n, 3) float64 or None
+        SFM: the blendshape displacements (mm per unit weight); corpus: None.
+    """
+
+    seed: int
+    model: str
+    trajectory: str
+    identity: object
+    control_names: tuple
+    controls: np.ndarray
+    expressions: tuple
+    weights: np.ndarray
+    vertices: np.ndarray
+    cameras: tuple
+    landmarks: np.ndarray
+    size: int
+    faces: np.ndarray
+    definition: object
+    neutral: np.ndarray
+    colors: np.ndarray
+    basis: np.ndarray | None = None
+
+    @property
+    def frames(self) -> int:
+        return len(self.cameras)
+
+
+def _bump(t: np.ndarray, centre: float, half_width: float) -> np.ndarray:
+    """Raised cosine: 1 at ``centre``, 0 beyond ``half_width`` (smooth, C1)."""
+    s = np.clip((t - centre) / half_width, -1.0, 1.0)
+    return 0.5 * (1.0 + np.cos(np.pi * s))
+
+
+def _trajectory_weights(trajectory: str, names: list[str], smile: str, frames: int, rng) -> np.ndarray:
+    """(F, 1 + len(names)) expression weights, neutral first."""
+    t = np.linspace(0.0, 1.0, frames)
+    w = np.zeros((frames, 1 + len(names)))
+    if trajectory == "smile":
+        w[:, 1 + names.index(smile)] = np.sin(np.pi * t) ** 2
+    else:
+        k = int(rng.integers(2, 4))
+        pick = rng.choice(len(names), size=k, replace=False)
+        centres = np.linspace(0.2, 0.8, k)
+        half = 0.9 / (k + 1) + 0.1            # neighbours overlap: mixtures between them
+        for i, c in zip(pick, centres):
+            w[:, 1 + i] += rng.uniform(0.75, 1.0) * _bump(t, c, min(half, c, 1.0 - c))
+        total = w[:, 1:].sum(1)
+        over = total > 1.0
+        w[over, 1:] /= total[over, None]
+    w[:, 0] = 1.0 - w[:, 1:].sum(1)
+    return w
+
+
+def _poses(frames: int, size: int, max_yaw: float, max_pitch: float, rng) -> np.ndarray:
+    """(F, 6) yaw, pitch, roll (rad), relative scale, dx, dy (px): smooth, at most ~one cycle per clip."""
+    t = np.linspace(0.0, 1.0, frames)
+
+    def wave(amplitude):
+        cycles, phase = rng.uniform(0.4, 1.0), rng.uniform(0.0, 2 * np.pi)
+        return amplitude * np.sin(2 * np.pi * cycles * t + phase)
+
+    return np.stack([np.radians(wave(max_yaw)), np.radians(wave(max_pitch)), np.radians(wave(MAX_ROLL)),
+                     1.0 + wave(SCALE_SWING), wave(SHIFT_SWING * size), wave(SHIFT_SWING * size)], axis=1)
+
+
+def sfm_colors(sfm, vertices: np.ndarray | None = None) -> np.ndarray:
+    """(n, 3) float64 albedo in [0, 1] for SFM renders (the model has no colour model here).
+
+    A skin tone with a faint smooth mottle (texture for optical flow), reddish lips and darker brows
+    around the landmark vertices of the mouth (iBUG 48-59) and brows (17-26) of ``sfm.landmarks``;
+    ``vertices`` (n, 3) mm: the face to place them on (default: the model's mean).
+    """
+    v = sfm.shape_model.mean.reshape(-1, 3) if vertices is None else np.asarray(vertices, dtype=np.float64)
+    base = np.array([0.86, 0.66, 0.55])
+    mottle = 1.0 + 0.05 * np.sin(v[:, 0] / 6.0) * np.cos(v[:, 1] / 7.0) + 0.03 * np.sin((v[:, 0] + v[:, 1]) / 3.0)
+    col = base[None, :] * mottle[:, None]
+    inner = np.asarray(sfm.landmarks.inner)
+
+    def near(ids, radius):
+        d = np.min(np.linalg.norm(v[:, None, :] - v[inner[np.asarray(ids) - 17]][None], axis=2), axis=1)
+        return np.exp(-0.5 * (d / radius) ** 2)[:, None]
+
+    lips, brows = near(range(48, 60), 3.0), near(range(17, 27), 3.5)
+    col = col * (1 - lips) + np.array([0.72, 0.36, 0.36]) * lips
+    col = col * (1 - brows) + np.array([0.35, 0.25, 0.2]) * brows
+    return np.clip(col, 0.0, 1.0)
+
+
+def _corpus_generator(seed: int):
+    from ..synth import CONTROLS, EXPRESSION_CONTROLS, EXPRESSIONS, face_mesh, sample_identity, topology
+
+    if seed == 0:
+        raise InputError("seed: 0 is the corpus's own identity family (sample_identity(0, i)); use 1000+ "
+                         "(test) or 3000+ (validation)")
+    ident = sample_identity(int(seed))
+    faces, definition, _, _ = topology()
+    neutral, colors = face_mesh(ident, {})
+    names = [e for e in EXPRESSIONS if e != "neutral"]
+    # (E, C): each corpus expression's controls; a frame's controls are its weights' mixture of them
+    table = np.array([[EXPRESSION_CONTROLS[e].get(c, 0.0) for c in CONTROLS] for e in EXPRESSIONS])
+    return dict(identity=ident, faces=faces, definition=definition, neutral=neutral, colors=colors,
+                names=names, smile="smile", expressions=tuple(EXPRESSIONS), control_names=tuple(CONTROLS),
+                controls=lambda w: w @ table, basis=None, truth_definition=definition)
+
+
+def _sfm_generator(seed: int, sfm):
+    from .sfm_scenes import sfm_identity
+
+    from ..landmarks import LandmarkDefinition
+
+    coef, neutral = sfm_identity(sfm, seed)
+    # The SFM's jaw candidates are whole contour lines sorted by distance from each point's nominal
+    # vertex, not front-to-back paths: ground_truth_landmarks's "candidate nearest the outline" then
+    # sends several jaw points to one vertex. The truth here takes the nominal vertex alone, which
+    # ground_truth_landmarks moves straight onto the rendered outline (hidden or turned away: the same).
+    truth = LandmarkDefinition(sfm.landmarks.inner, tuple(c[:1] for c in sfm.landmarks.contour))
+    names = list(sfm.blendshapes)
+    basis = np.stack([np.asarray(sfm.blendshapes[n], dtype=np.float64) for n in names])
+    return dict(identity=coef, faces=sfm.faces, definition=sfm.landmarks, neutral=neutral,
+                colors=sfm_colors(sfm, neutral), names=names, smile="happiness",
+                expressions=("neutral", *names), control_names=tuple(names), controls=lambda w: w[:, 1:],
+                basis=basis, truth_definition=truth)
+
+
+def make_video_scene(seed: int, model: str = "corpus", *, frames: int = 120, trajectory: str = "smile",
+                     max_yaw: float = 25.0, max_pitch: float = 8.0, size: int = 256, sfm=None,
+                     backend: str = "reference") -> VideoScene:
+    """Build one ground-truth sequence (module docstring); everything drawn from ``seed``.
+
+    Parameters
+    ----------
+    seed : int
+        Identity and trajectory seed (test scenes 1000+k, validation 3000+k).
+    model : "corpus" | "sfm"
+    frames : int, >= 3
+    trajectory : "smile" | "mixed"
+    max_yaw, max_pitch : float, deg
+        Amplitudes of the slow head turn and nod.
+    size : int, px (square frames)
+    sfm : SurreyModel, optional
+        Needed for ``model="sfm"``.
+    backend : str
+        Raster backend for the landmarks' visibility test (default the exact reference rasterizer:
+        no GL needed, the same landmarks on every machine).
+
+    Returns
+    -------
+    VideoScene
+
+    Raises
+    ------
+    UnknownNameError
+        Unknown ``model`` or ``trajectory``.
+    InputError
+        ``frames < 3``, seed 0 for the corpus, ``model="sfm"`` without ``sfm``.
+    """
+    from ..camera import WeakPerspective, framing_camera
+    from ..render import ground_truth_landmarks, rasterize
+
+    if model not in MODELS:
+        raise UnknownNameError(f"model: unknown {model!r}; known: {', '.join(MODELS)}")
+    if trajectory not in TRAJECTORIES:
+        raise UnknownNameError(f"trajectory: unknown {trajectory!r}; known: {', '.join(TRAJECTORIES)}")
+    frames = int(frames)
+    if frames < 3:
+        raise InputError(f"frames: expected at least 3, got {frames}")
+    if model == "sfm" and sfm is None:
+        raise InputError("model 'sfm' needs the SurreyModel (sfm=load_sfm())")
+    gen = _corpus_generator(int(seed)) if model == "corpus" else _sfm_generator(int(seed), sfm)
+    rng = np.random.default_rng([int(seed), _VIDEO_SEED, MODELS.index(model), TRAJECTORIES.index(trajectory)])
+    weights = _trajectory_weights(trajectory, gen["names"], gen["smile"], frames, rng)
+    controls = np.ascontiguousarray(gen["controls"](weights))
+    poses = _poses(frames, int(size), float(max_yaw), float(max_pitch), rng)
+    frame0 = framing_camera(gen["neutral"], int(size), fill=0.72)      # the scale; the head turns about
+    centre = (gen["neutral"].min(0) + gen["neutral"].max(0)) / 2          # its bounding box's centre
+    size = int(size)
+    scene = VideoScene(int(seed), model, trajectory, gen["identity"], gen["control_names"], controls,
+                       gen["expressions"], weights, np.empty((0,)), (), np.empty((0,)), int(size),
+                       np.asarray(gen["faces"], dtype=np.int64), gen["definition"], gen["neutral"], gen["colors"],
+                       gen["basis"])
+    verts, cams, lms = [], [], []
+    for k in range(frames):
+        v = scene_vertices(scene, controls[k])
+        yaw, pitch, roll, rel, dx, dy = poses[k]
+        turn = WeakPerspective(frame0.scale * rel, yaw, pitch, roll).project(centre[None])[0]
+        cam = WeakPerspective(frame0.scale * rel, yaw, pitch, roll, (size - 1) / 2 + dx - turn[0],
+                              (size - 1) / 2 + dy - turn[1])
+        vi = cam.project(v)
+        lms.append(ground_truth_landmarks(vi, scene.faces, gen["truth_definition"],
+                                          rasterize(vi, scene.faces, scene.size, backend=backend)))
+        verts.append(v)
+        cams.append(cam)
+    return VideoScene(scene.seed, model, trajectory, scene.identity, scene.control_names, controls,
+                      scene.expressions, weights, np.stack(verts), tuple(cams), np.stack(lms), scene.size,
+                      scene.faces, scene.definition, scene.neutral, scene.colors, scene.basis)
+
+
+def scene_vertices(scene: VideoScene, controls_frame) -> np.ndarray:
+    """The scene identity's mesh (n, 3) mm for one frame's control vector (possibly modified).
+
+    Parameters
+    ----------
+    scene : VideoScene
+    controls_frame : (C,) float
+        Over ``scene.control_names``: corpus muscle controls (the generator accepts each in
+        [0, 1.5]; values are clipped there), or SFM blendshape weights (any real values: the
+        blendshapes are linear).
+
+    Returns
+    -------
+    (n, 3) float64, mm
+        Corpus: ``face_mesh(identity, controls)``; SFM: neutral + sum of weight x blendshape.
+    """
+    c = check_array("controls_frame", controls_frame, (len(scene.control_names),))
+    if scene.model == "corpus":
+        from ..synth import face_mesh
+
+        return face_mesh(scene.identity, {n: float(x) for n, x in zip(scene.control_names, np.clip(c, 0.0, 1.5))})[0]
+    return np.ascontiguousarray(scene.neutral + np.tensordot(c, scene.basis, axes=1))
+
+
+def noisy_track(scene: VideoScene, sigma: float = 1.0, outlier_rate: float = 0.02, outlier_px: float = 15.0,
+                seed: int = 0) -> np.ndarray:
+    """The scene's landmarks as a tracker might report them: (F, 68, 2) px.
+
+    Every point gets Gaussian noise of ``sigma`` px per axis; a fraction ``outlier_rate`` of the
+    points (drawn independently) is moved in addition by ``outlier_px`` px in a uniformly random
+    direction. Seeded by the scene's seed, model, trajectory and ``seed``.
+    """
+    if sigma < 0 or outlier_px < 0 or not 0.0 <= outlier_rate <= 1.0:
+        raise InputError(f"noisy_track: need sigma >= 0, outlier_px >= 0, 0 <= outlier_rate <= 1; got "
+                         f"{sigma}, {outlier_px}, {outlier_rate}")
+    rng = np.random.default_rng([scene.seed, _VIDEO_SEED, MODELS.index(scene.model),
+                                 TRAJECTORIES.index(scene.trajectory), int(seed)])
+    lm = scene.landmarks
+    out = lm + rng.normal(0.0, float(sigma), lm.shape)
+    hit = rng.random(lm.shape[:2]) < outlier_rate
+    angle = rng.uniform(0.0, 2 * np.pi, lm.shape[:2])
+    out[hit] += float(outlier_px) * np.stack([np.cos(angle), np.sin(angle)], axis=-1)[hit]
+    return out
+
+
+def render_video_scene(scene: VideoScene, *, shading: str = "albedo", background=(0, 0, 0), backend: str = "auto",
+                       vertices=None, progress: bool = False) -> np.ndarray:
+    """The scene's frames rendered with :func:`facegeo.render.render_face`: (F, size, size, 3) uint8.
+
+    Parameters
+    ----------
+    shading : "albedo" | "shaded"
+        ``"shaded"`` needs GL (as does ``backend="egl"/"osmesa"``).
+    background : 3 ints in [0, 255]
+    backend : str
+        As :func:`~facegeo.render.render_face`.
+    vertices : (F, n, 3) float, mm, optional
+        Other meshes to render under the scene's cameras (e.g. a magnified trajectory through
+        :func:`scene_vertices`); default the scene's own.
+    progress : bool
+        A progress bar on stderr (:mod:`facegeo.progress`).
+    """
+    from ..render import render_face
+
+    verts = scene.vertices if vertices is None else check_array(
+        "vertices", vertices, (scene.frames, scene.vertices.shape[1], 3))
+    from ..progress import progress as progress_bar
+
+    out = np.empty((scene.frames, scene.size, scene.size, 3), np.uint8)
+    with progress_bar(total=scene.frames, desc="render", enabled=progress) as bar:
+        for k in range(scene.frames):
+            out[k] = render_face(verts[k], scene.faces, scene.colors, scene.cameras[k], scene.size,
+                                 shading=shading, backend=backend, background=background).image
+            bar.update(1)
+    return out
