@@ -39,8 +39,8 @@ from ..errors import InputError, ShapeError
 from ..validate import check_array
 
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
-           "neutral_expression", "edited_runs", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
-           "MAX_WARP", "BAND"]
+           "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
+           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT"]
 
 MAX_WARP = 0.1
 """Largest residual displacement (fraction of the projected face width) beyond the optical flow
@@ -49,7 +49,16 @@ between the output frame and its source frame; larger residuals are clamped (the
 
 BAND = 0.12
 """Width of the band (fraction of the projected face width) over which the face map is joined
-to the optical flow outside the face, and by which the compositing region reaches beyond the face."""
+to the optical flow outside the face (:func:`facegeo.flow.boundary.blend_face_map`)."""
+
+POSE_WEIGHT = 3.0
+"""Weight (per radian of yaw, pitch and roll) of the head-pose difference in the DTW distance:
+the expression coefficients alone (the thesis's distance, ``pose_weight=0``) may pick a source
+frame turned the other way, whose far cheek the warp must then invent."""
+
+REACH = 0.12
+"""How far (fraction of the projected face width) the compositing region reaches beyond the hull
+of the desired face and of the frame's own fitted face."""
 
 
 # --------------------------------------------------------------------------- edits
@@ -249,7 +258,8 @@ def edited_runs(edited, breaks=()) -> list[tuple[int, int]]:
     return runs
 
 
-def choose_source_frames(desired, source, runs, *, dtw: bool = True) -> np.ndarray:
+def choose_source_frames(desired, source, runs, *, dtw: bool = True, poses=None,
+                         pose_weight: float = POSE_WEIGHT) -> np.ndarray:
     """``(F,)`` int source frame of every output frame: itself outside ``runs``, DTW within each run.
 
     Parameters
@@ -258,13 +268,23 @@ def choose_source_frames(desired, source, runs, *, dtw: bool = True) -> np.ndarr
     runs : list of (a, b), see :func:`edited_runs`
     dtw : bool
         False: every frame is its own source (the "expression flow alone" baseline).
+    poses : (F, 3) float, radians, optional
+        Per-frame (yaw, pitch, roll); with ``pose_weight > 0`` the DTW distance becomes
+        ``sqrt(|beta'_i - beta_j|^2 + pose_weight^2 |pose_i - pose_j|^2)`` (:data:`POSE_WEIGHT`).
+    pose_weight : float, per radian
     """
     from ..video.dtw import source_frames
 
     index = np.arange(len(source))
-    if dtw:
-        for a, b in runs:
-            index[a:b] = a + source_frames(desired[a:b], source[a:b])
+    if not dtw:
+        return index
+    use_pose = poses is not None and pose_weight > 0
+    for a, b in runs:
+        d, s = desired[a:b], source[a:b]
+        if use_pose:
+            p = float(pose_weight) * np.asarray(poses, float)[a:b]
+            d, s = np.c_[d, p], np.c_[s, p]
+        index[a:b] = a + source_frames(d, s)
     return index
 
 
@@ -342,8 +362,48 @@ def membrane_blend(source, target, mask, *, coarse: int = 4) -> np.ndarray:
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
-def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, faces, *, same_frame: bool = False,
-                     max_warp: float = MAX_WARP, band: float = BAND, blend: str = "membrane",
+def fill_face_map(face_map, face_valid) -> tuple[np.ndarray, np.ndarray]:
+    """Give the covered but invalid pixels of a face backward map their nearest valid pixel's displacement.
+
+    Pixels where the desired face is seen but its surface point is hidden, flipped or off the
+    image in the source view (slivers at the outline when the head turned, the far side of the
+    nose) would otherwise take the optical flow of the background; the displacement of the
+    nearest valid pixel keeps them on the face (stretched skin, the best a single source frame
+    can give).
+
+    Parameters
+    ----------
+    face_map : (H, W, 2) float32 backward map (:data:`facegeo.flow.OUTSIDE` where not covered)
+    face_valid : (H, W) bool
+
+    Returns
+    -------
+    face_map : (H, W, 2) float32, face_valid : (H, W) bool (now every covered pixel)
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    from ..flow.fields import OUTSIDE
+
+    covered = face_map[..., 0] > OUTSIDE / 2
+    holes = covered & ~face_valid
+    if not holes.any() or not face_valid.any():
+        return face_map, face_valid
+    ys, xs = np.nonzero(covered)
+    win = np.s_[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
+    _, (iy, ix) = distance_transform_edt(~face_valid[win], return_indices=True)
+    sub = face_map[win]
+    hy, hx = np.nonzero(holes[win])
+    ny, nx = iy[hy, hx], ix[hy, hx]
+    out = face_map.copy()
+    patch = out[win]
+    patch[hy, hx, 0] = sub[ny, nx, 0] + (hx - nx)
+    patch[hy, hx, 1] = sub[ny, nx, 1] + (hy - ny)
+    return out, face_valid | holes
+
+
+def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, faces, *, frame_image_vertices=None,
+                     same_frame: bool = False, max_warp: float = MAX_WARP, band: float = BAND,
+                     reach: float = REACH, blend: str = "membrane",
                      backend: str = "auto", clock=None) -> tuple[np.ndarray, dict]:
     """One edited output frame: ``source`` warped to the desired face in ``frame``'s pose, pasted into ``frame``.
 
@@ -356,10 +416,13 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     dst_image_vertices : (n, 3) float, px
         The desired mesh (desired expression and identity) projected by frame ``t``'s camera.
     faces : (m, 3) int
+    frame_image_vertices : (n, 3) float, px, optional
+        The fitted mesh of frame ``t`` in its pose: the compositing region covers it too, so no
+        part of the frame's own face is left beside a smaller desired face.
     same_frame : bool
         ``source`` is ``frame`` itself: the optical flow outside the face is the identity (not computed).
-    max_warp, band : float
-        Fractions of the projected face width, see :data:`MAX_WARP` and :data:`BAND`.
+    max_warp, band, reach : float
+        Fractions of the projected face width, see :data:`MAX_WARP`, :data:`BAND` and :data:`REACH`.
     blend : {"membrane", "poisson", "paste"}
         How the face region enters the frame: :func:`membrane_blend` (the default: Poisson's
         boundary correction on a coarse grid), exact Poisson blending
@@ -393,6 +456,7 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     src = np.asarray(src_image_vertices, float)
     width = max(float(np.ptp(dst[:, 0])), 1.0)
     face_map, face_valid = backward_map(src, dst, faces, (h, w), backend=backend, method=map_method(backend))
+    face_map, face_valid = fill_face_map(face_map, face_valid)
     clock.lap("face_map")
     outer = identity_map((h, w)) if same_frame else optical_flow_map(frame, source)
     clock.lap("optical_flow")
@@ -401,7 +465,8 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     limit = max_warp * width
     residual = np.linalg.norm(full - outer, axis=-1)
     full = limit_displacement(full, outer, limit)
-    region = _hull_mask(np.r_[dst[:, :2], src[:, :2]] if same_frame else dst[:, :2], (h, w), band_px)
+    own = src if same_frame else (dst if frame_image_vertices is None else np.asarray(frame_image_vertices, float))
+    region = _hull_mask(np.r_[dst[:, :2], own[:, :2]], (h, w), reach * width)
     clock.lap("boundary")
     win = crop_window(region, pad=2)
     warped = warp(source, full[win], border="replicate")
@@ -471,7 +536,8 @@ def _found_and_cuts(fit, landmarks, n: int) -> tuple[np.ndarray, list]:
 
 
 def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, model=None, dtw: bool = True,
-               max_warp: float = MAX_WARP, band: float = BAND, blend: str = "membrane", backend: str = "auto",
+               pose_weight: float = POSE_WEIGHT, max_warp: float = MAX_WARP, band: float = BAND,
+               reach: float = REACH, blend: str = "membrane", backend: str = "auto",
                progress: bool = False) -> EditResult:
     """Edit the expressions (and identity) of a fitted video (thesis Fig. 4.5).
 
@@ -494,8 +560,10 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
         The model (for a named :class:`ChangeIdentity`; default ``fit.model``).
     dtw : bool
         False: every frame is warped from itself (the "expression flow alone" baseline).
-    max_warp, band : float
-        :data:`MAX_WARP`, :data:`BAND` (fractions of the projected face width).
+    pose_weight : float, per radian
+        Head-pose term of the DTW distance (:data:`POSE_WEIGHT`; 0: expressions alone, as the thesis).
+    max_warp, band, reach : float
+        :data:`MAX_WARP`, :data:`BAND`, :data:`REACH` (fractions of the projected face width).
     blend : {"membrane", "poisson", "paste"}
         See :func:`synthesize_frame`.
     backend : str
@@ -528,7 +596,8 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
     changed = identity_changed | np.any(desired != expressions, axis=1)
     edited = changed & found
     runs = edited_runs(edited, cuts)
-    index = choose_source_frames(desired, expressions, runs, dtw=dtw)
+    poses = np.array([(c.yaw, c.pitch, c.roll) for c in fit.cameras], float)
+    index = choose_source_frames(desired, expressions, runs, dtw=dtw, poses=poses, pose_weight=pose_weight)
     clock = _Clock()
     clock.lap("dtw")
     out = frames.copy()
@@ -538,10 +607,12 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
         for t in work:
             j = int(index[t])
             src = fit.cameras[j].project(fit.vertices(j))
+            own = src if j == t else fit.cameras[t].project(fit.vertices(int(t)))
             dst = fit.cameras[t].project(fit.vertices(int(t), identity=gamma, expression=desired[t]))
             clock.lap("meshes")
-            out[t], info = synthesize_frame(frames[t], frames[j], src, dst, faces, same_frame=(j == t),
-                                            max_warp=max_warp, band=band, blend=blend, backend=backend,
+            out[t], info = synthesize_frame(frames[t], frames[j], src, dst, faces, frame_image_vertices=own,
+                                            same_frame=(j == t), max_warp=max_warp, band=band, reach=reach,
+                                            blend=blend, backend=backend,
                                             clock=clock)
             clamped.append(info["clamped"])
             bar.update(1)
