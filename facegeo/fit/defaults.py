@@ -58,7 +58,7 @@ TUNED = _Tuned()
 NONE_IS_A_VALUE = ("weights", "prior_style", "candidates")
 """Parameters for which ``None`` is a value (thesis weights, no style offset, every pair), so their default is TUNED."""
 
-FITS = ("single", "joint", "tensor", "mixture", "pruned")
+FITS = ("single", "joint", "tensor", "mixture", "pruned", "video", "video_tensor", "video_mixture")
 
 # Every prior is dimensionless (issue 13): a weight on coefficients in standard deviations of the
 # model against the weighted mean squared landmark residual in units of the face's landmark radius
@@ -66,6 +66,16 @@ FITS = ("single", "joint", "tensor", "mixture", "pruned")
 # The corpus values are the earlier mm^2 values (chosen by eval_fit.py on the corpus's validation
 # scenes: single 8, joint 0.02, tensor 1 / 1, mixture 0.3 / 0.1 / 0.3 / 3) divided by the corpus
 # models' S (191838 with the mouth at 2, 148239 uniform; the corpus tensor's 191130), to 3 digits.
+# fit_video (issue 15): "video" holds the kind a dict of per-expression models is fitted with
+# (kind="auto"), "video_tensor" / "video_mixture" the four weights of each kind (dimensionless, as above)
+_VIDEO_CORPUS = {
+    "video": {"kind": "tensor"},
+    "video_tensor": {"prior_identity": 5.23e-6, "prior_expression": 5.23e-6, "smooth": 5e-3, "smooth2": 5e-2,
+                     "weights": MOUTH2_WEIGHTS},
+    "video_mixture": {"prior_identity": 2.02e-6, "prior_expression": 6.75e-7, "smooth": 5e-3, "smooth2": 5e-2,
+                      "weights": UNIFORM_WEIGHTS},
+}
+
 _CORPUS = {
     # uniform weights with the mouth at 2
     "single": {"prior": 4.17e-5, "weights": MOUTH2_WEIGHTS},
@@ -78,6 +88,7 @@ _CORPUS = {
                 "weights": UNIFORM_WEIGHTS},
     # candidate expression models per photo (None: every pair, i.e. fit_joint itself)
     "pruned": {"candidates": 3},
+    **_VIDEO_CORPUS,
 }
 
 JAW_HALF_WEIGHTS = {**UNIFORM_WEIGHTS, "jaw": 0.5}
@@ -91,6 +102,13 @@ model's contour vertices at large yaw, see :mod:`facegeo.testing.sfm_scenes`).""
 # nothing to fit. "joint" (Algorithm 7, 49 pairs per fit) by `... --model sfm --validation 6 --test 20
 # --noise 1 --jobs 2 --methods single joint --weights uniform` (its validation curve is flat and noisy:
 # 0.41-0.59 over the grid).
+_VIDEO_SFM = {
+    "video": {"kind": "tensor"},
+    "video_tensor": {"prior_identity": 5.21e-6, "prior_expression": 5.21e-6, "smooth": 5e-3, "smooth2": 5e-2,
+                     "weights": JAW_HALF_WEIGHTS},
+    "video_mixture": {"prior_identity": 5.21e-7, "prior_expression": 6.75e-7, "smooth": 5e-3, "smooth2": 5e-2,
+                      "weights": JAW_HALF_WEIGHTS},
+}
 _SFM = {
     "single": {"prior": 6.67e-4, "weights": JAW_HALF_WEIGHTS},
     "joint": {"prior": 1.04e-7, "weights": UNIFORM_WEIGHTS},
@@ -98,6 +116,7 @@ _SFM = {
     "mixture": {"prior": 5.21e-7, "prior_mixture": 6.75e-7, "prior_style": None, "sparsity": 0.0,
                 "weights": JAW_HALF_WEIGHTS},
     "pruned": {"candidates": 3},
+    **_VIDEO_SFM,
 }
 
 DEFAULTS = {

@@ -1,0 +1,799 @@
+"""Video fit (thesis chapter 4, Algorithm 8): one identity for the clip, an expression and a camera per frame.
+
+Energy over the frames ``t`` with landmarks (``found``), in mm^2 like every fit here
+(:mod:`facegeo.fit._solver`)::
+
+    E = 1/2 sum_t sum_k w_k |P_t X_tk(gamma, b_t) - x_tk|^2 / s_t^2                      (data)
+      + 1/2 S lambda_gamma |R_gamma gamma - r_gamma|^2 + 1/2 S lambda_b sum_t |D (b_t - mu_b)|^2   (prior)
+      + 1/2 S sum_t (lambda_1 |D (b_t+1 - b_t)|^2 + lambda_2 |D (b_t+1 - 2 b_t + b_t-1)|^2)      (smooth)
+
+with ``P_t`` frame ``t``'s weak-perspective projection, ``s_t`` a fixed reference scale per frame
+(its first closed-form camera's: the data term is in model millimetres and does not change its
+meaning while the cameras move), ``S = prior_scale(...)`` the factor that makes every ``lambda``
+dimensionless (:func:`facegeo.fit._solver.prior_scale`), and the model bilinear in ``(gamma, b_t)``:
+
+- ``kind="tensor"`` (Eq. 4.1): ``X_t = mean + V x_b b_t x_gamma gamma`` with ``b_t = beta_t``;
+  ``R_gamma``, ``D`` the inverse standard deviations of the training identities' / expressions'
+  coefficients, ``r_gamma``, ``mu_b`` their means (Eqs. 4.4-4.6 with the Gaussian priors of
+  :mod:`facegeo.fit.tensor`; Eq. 4.11 with ``lambda_gamma``, as corrected);
+- ``kind="mixture"`` (the parametrisation of :mod:`facegeo.fit.mixture`, no style offset):
+  ``X_t = m_n + S_n gamma + sum_e d_te (m_e - m_n + (S_e - S_n) gamma)``, ``b_t = d_t`` the
+  non-neutral weights (the neutral's is ``1 - sum d_t``), ``D = I`` and ``mu_b = 0`` (towards the
+  neutral face), the identity prior that of :func:`facegeo.fit.fit_joint_mixture` (mean over the
+  expression models of ``|Q_e^T gamma|^2`` plus its ridge). The weights are not held non-negative.
+
+Algorithm 8 (its steps 5 and 6 name identity and expression the other way round: a misprint):
+each iteration (1) fits every frame's restricted camera (rotation, scale, 2D translation) by
+Levenberg-Marquardt, (2) re-matches the jaw landmarks to the contour candidates
+(:func:`facegeo.fit.contour.match_jaw`, ``contour`` rule, a point moves only to a strictly
+closer candidate), (3) solves the identity in closed form (normal equations summed over the
+frames) and (4) all expressions together in closed form: a block-pentadiagonal system
+``(F E) x (F E)`` of bandwidth ``2 E`` (first- and second-difference operators ``H1``, ``H2``),
+solved as the banded matrix it is (:func:`scipy.linalg.solveh_banded`, cost linear in the frames).
+Each step minimises ``E`` over its variables or, for the cameras, accepts a frame's LM step only
+when it lowers that frame's term, so the recorded energies never increase. The camera step is a
+Levenberg-Marquardt iteration batched over the frames (6 parameters per frame, the
+parametrisation of :mod:`facegeo.fit.cameras`, translation at the landmark centroid as in
+:func:`~facegeo.fit._solver.lm_solve`): one :func:`~facegeo.fit._solver.lm_solve` call per frame
+costs about 1-3 ms, the whole step here about as much for a thousand frames.
+
+Frames without landmarks (NaN) have no data term: their expressions follow from the smoothness
+terms (a smooth interpolation of the neighbours), their cameras are interpolated linearly between
+the nearest frames with landmarks (held at the ends).
+"""
+
+from __future__ import annotations
+
+import warnings
+import weakref
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..camera import WeakPerspective
+from ..errors import InputError, UnknownNameError
+from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition
+from ..models.tensor import TensorModel, build_tensor
+from ..validate import check_array, check_point_spread
+from ._solver import check_weights, landmark_rows, prior_scale
+from .cameras import camera_from_params, camera_params, estimate_affine, affine_to_weak_perspective
+from .contour import check_contour, match_jaw
+from .defaults import TUNED, fit_defaults, resolve
+
+__all__ = ["VideoFitResult", "fit_video", "identity_from_mesh", "expression_system", "VIDEO_KINDS"]
+
+VIDEO_KINDS = ("tensor", "mixture")
+_FLIP2 = np.array([1.0, -1.0])
+_CAMERA_ITERATIONS = 4       # LM iterations of the camera step per outer iteration
+_MU0 = 1e-3
+_RIDGE = 1e-9                # relative ridge if a banded system is not positive definite
+
+
+# ----------------------------------------------------------------------------- result
+
+@dataclass(frozen=True)
+class VideoFitResult:
+    """Result of :func:`fit_video`.
+
+    Attributes
+    ----------
+    kind : "tensor" | "mixture"
+    identity : (I,) float64
+        Identity coefficients (tensor ``gamma``; mixture: weights of the training identities).
+    expressions : (F, E) float64
+        Per frame: the tensor's ``beta_t``, or the mixture's weights of all ``E`` expressions
+        (``names``, neutral first, summing to one).
+    cameras : tuple of F WeakPerspective
+    rms : (F,) float64, px
+        Landmark RMS per frame (NaN where the frame had no landmarks).
+    found : (F,) bool
+        Frames that had landmarks (the others interpolated).
+    energies : list of dict
+        One per step and iteration: ``iteration``, ``step`` ("start", "camera", "contour",
+        "identity", "expression"), ``total``, ``data``, ``smooth``, ``prior`` (mm^2, module docstring).
+    iterations : int
+    converged : bool
+        The relative decrease of the energy over the last iteration fell below ``tol``.
+    model : TensorModel or dict of PCAModel
+        What :meth:`vertices` rebuilds meshes with.
+    names : tuple of str
+        Mixture: the expressions' names in the columns' order; tensor: ().
+    """
+
+    kind: str
+    identity: np.ndarray
+    expressions: np.ndarray
+    cameras: tuple
+    rms: np.ndarray
+    found: np.ndarray
+    energies: list
+    iterations: int
+    converged: bool
+    model: object = field(default=None, repr=False)
+    names: tuple = ()
+
+    def vertices(self, frame: int, *, identity=None, expression=None) -> np.ndarray:
+        """Frame ``frame``'s mesh (n, 3) mm, model space; ``identity`` (I,) / ``expression`` (E,)
+        replace the fitted ones (e.g. a magnified expression or another identity)."""
+        f = _frame_index(frame, len(self.cameras))
+        g = self.identity if identity is None else check_array("identity", identity, self.identity.shape)
+        b = self.expressions[f] if expression is None else check_array("expression", expression,
+                                                                        (self.expressions.shape[1],))
+        if self.kind == "tensor":
+            return self.model.shape(g, b)
+        from .mixture import mixture_vertices
+
+        order = {n: i for i, n in enumerate(self.names)}
+        a = np.array([b[order[n]] for n in self.model])
+        return mixture_vertices(self.model, a, g, neutral=self.names[0])
+
+    def image_vertices(self, frame: int, **kw) -> np.ndarray:
+        """Frame ``frame``'s mesh in image space, (n, 3): x, y px and depth (``cameras[frame].project``);
+        keywords as :meth:`vertices`."""
+        return self.cameras[_frame_index(frame, len(self.cameras))].project(self.vertices(frame, **kw))
+
+
+def _frame_index(frame, n: int) -> int:
+    try:
+        f = int(frame)
+    except (TypeError, ValueError):
+        raise InputError(f"frame: expected an integer, got {frame!r}") from None
+    if not -n <= f < n:
+        raise InputError(f"frame: expected 0..{n - 1}, got {frame}")
+    return f % n
+
+
+# ----------------------------------------------------------------------------- the bilinear model
+
+@dataclass
+class _Bilinear:
+    """``X(gamma, b) = a0 + a gamma + sum_e b_e (bb_e + c_e gamma)`` at the candidate rows, and its priors.
+
+    ``a0 (q, 3)``, ``a (q, 3, I)`` or None, ``bb (q, 3, E)`` or None, ``c (q, 3, E, I)``;
+    ``id_rows (r, I)``, ``id_rhs (r,)``: identity prior rows (dimensionless, times ``lambda S``);
+    ``id_fixed (I, I)``: a prior added as is (mm^2, the mixture's ridge); ``ex_prec (E,)``,
+    ``ex_mean (E,)``: expression prior precision and mean; ``gamma0``, ``b0``: the start.
+    """
+
+    a0: np.ndarray
+    a: np.ndarray | None
+    bb: np.ndarray | None
+    c: np.ndarray
+    id_rows: np.ndarray
+    id_rhs: np.ndarray
+    id_fixed: np.ndarray
+    ex_prec: np.ndarray
+    ex_mean: np.ndarray
+    gamma0: np.ndarray
+    b0: np.ndarray
+    means: list
+
+    @property
+    def n_identity(self) -> int:
+        return self.c.shape[3]
+
+    @property
+    def n_expression(self) -> int:
+        return self.c.shape[2]
+
+    def deform(self, gamma):
+        """``base (q, 3)`` and ``M (q, 3, E)`` with ``X = base + M b`` at this identity."""
+        base = self.a0 if self.a is None else self.a0 + self.a @ gamma
+        m = self.c @ gamma
+        return base, (m if self.bb is None else m + self.bb)
+
+
+def _tensor_parts(tensor: TensorModel, rows) -> _Bilinear:
+    mean_c = tensor.mean[rows.xyz].reshape(-1, 3)
+    core_c = np.ascontiguousarray(tensor.core[rows.xyz].reshape(len(rows.cand), 3, tensor.n_expression,
+                                                                tensor.n_identity))
+    mu_g, sd_g = tensor.identity_prior()
+    mu_b, sd_b = tensor.expression_prior()
+    return _Bilinear(mean_c, None, None, core_c, np.diag(1 / sd_g), mu_g / sd_g,
+                     np.zeros((tensor.n_identity, tensor.n_identity)), 1 / sd_b ** 2, mu_b, mu_g.copy(),
+                     tensor.neutral_coefficients, [tensor.mean])
+
+
+def _mixture_parts(models: dict, names: list, rows) -> _Bilinear:
+    from .joint import _RIDGE as JOINT_RIDGE, coefficient_map
+    from .mixture import _mixture_parts as parts
+
+    mdl = [models[n] for n in names]
+    mean_n, jac_n, dd, gg = parts(mdl, rows)
+    m = jac_n.shape[2]
+    id_rows = np.vstack([np.sqrt(1.0 / len(mdl)) * coefficient_map(x).T for x in mdl])
+    return _Bilinear(mean_n, jac_n, dd, np.ascontiguousarray(gg), id_rows, np.zeros(len(id_rows)),
+                     JOINT_RIDGE * np.eye(m), np.ones(len(mdl) - 1), np.zeros(len(mdl) - 1), np.zeros(m),
+                     np.zeros(len(mdl) - 1), [x.mean for x in mdl])
+
+
+_TENSOR_CACHE: dict[int, tuple] = {}
+
+
+def tensor_of_models(models: dict, neutral: str = "neutral") -> TensorModel:
+    """The full-rank :class:`TensorModel` of per-expression models' training shapes (cached per model set).
+
+    Row ``i`` of every model's training matrix is identity ``i`` (:func:`facegeo.models.build_expression_models`),
+    so ``mean_e + training_e[i]`` rebuilds the stack the models were built from.
+    """
+    names = list(models)
+    first = models[names[0]]
+    hit = _TENSOR_CACHE.get(id(first))
+    if hit is not None and hit[0]() is first and hit[1] == tuple(names):
+        return hit[2]
+    if any(models[n].training is None for n in names):
+        raise InputError("expression models: the video fit needs the models' training shapes (build_expression_models)")
+    stack = np.stack([models[n].mean[None] + models[n].training for n in names], axis=1)
+    tensor = build_tensor(stack.reshape(stack.shape[0], len(names), -1, 3), expressions=names,
+                          neutral_index=names.index(neutral) if neutral in names else 0, name="video_tensor")
+    _TENSOR_CACHE[id(first)] = (weakref.ref(first), tuple(names), tensor)
+    return tensor
+
+
+# ----------------------------------------------------------------------------- expression system
+
+def _difference_band(n: int, smooth: float, smooth2: float) -> np.ndarray:
+    """``(3, n)`` upper band (offsets 0, 1, 2) of ``smooth H1^T H1 + smooth2 H2^T H2`` (n x n)."""
+    import scipy.sparse as sp
+
+    h1 = sp.diags([-np.ones(n - 1), np.ones(n - 1)], [0, 1], shape=(n - 1, n))
+    h2 = sp.diags([np.ones(n - 2), -2 * np.ones(n - 2), np.ones(n - 2)], [0, 1, 2], shape=(max(n - 2, 0), n))
+    m = (smooth * (h1.T @ h1) + smooth2 * (h2.T @ h2)).todia()
+    band = np.zeros((3, n))
+    for k in range(3):
+        d = m.diagonal(k)
+        band[k, k:] = d
+    return band
+
+
+def expression_system(blocks: np.ndarray, prior: np.ndarray, smooth: float, smooth2: float,
+                      precision: np.ndarray) -> np.ndarray:
+    """The expression step's matrix as upper band storage: ``(2 E + 1, F E)`` (``scipy.linalg.solveh_banded``).
+
+    ``A = blockdiag(blocks_t + diag(prior)) + (smooth H1^T H1 + smooth2 H2^T H2) kron diag(precision)``
+    with ``blocks (F, E, E)`` the data terms' normal matrices, ``prior (E,)`` and ``precision (E,)``
+    per component, ``H1`` (F-1, F) and ``H2`` (F-2, F) the first- and second-difference operators.
+    Row ``2E - o`` holds diagonal ``o``: ``ab[2E + i - j, j] = A[i, j]`` for ``0 <= j - i <= 2E``;
+    :func:`banded_to_sparse` turns it into a ``scipy.sparse`` matrix.
+    """
+    f, e, _ = blocks.shape
+    n = f * e
+    u = 2 * e
+    ab = np.zeros((u + 1, n))
+    full = blocks + np.eye(e)[None] * prior[None, :]
+    idx = np.arange(n)
+    for o in range(e):                                    # within the diagonal blocks
+        a_, b_ = np.arange(e - o), np.arange(o, e)
+        ab[u - o, (idx.reshape(f, e)[:, b_]).ravel()] = full[:, a_, b_].ravel()
+    band = _difference_band(f, smooth, smooth2)           # frames: offsets 0, 1, 2 -> elements 0, E, 2E
+    for k in range(3):
+        ab[u - k * e, :] += np.repeat(band[k], e) * np.tile(precision, f)
+    return ab
+
+
+def banded_to_sparse(ab: np.ndarray):
+    """``scipy.sparse`` CSR matrix (symmetric) of upper band storage ``ab`` (``(u + 1, n)``)."""
+    import scipy.sparse as sp
+
+    u = ab.shape[0] - 1
+    n = ab.shape[1]
+    diags, offsets = [], []
+    for o in range(u + 1):
+        d = ab[u - o, o:]
+        if np.any(d):
+            diags.append(d)
+            offsets.append(o)
+            if o:
+                diags.append(d)
+                offsets.append(-o)
+    return sp.diags(diags, offsets, shape=(n, n), format="csr")
+
+
+def _solve_banded(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    from scipy.linalg import LinAlgError, solveh_banded
+
+    try:
+        return solveh_banded(ab, rhs, check_finite=False)
+    except LinAlgError:
+        ab = ab.copy()
+        ab[-1] += _RIDGE * max(float(np.mean(ab[-1])), 1e-12)
+        return solveh_banded(ab, rhs, check_finite=False)
+
+
+# ----------------------------------------------------------------------------- cameras, batched
+
+def _rotations(params: np.ndarray):
+    """``R (F, 3, 3)`` and ``dR (3, F, 3, 3)`` (d/dyaw, d/dpitch, d/droll) of ``R = Rz(roll) Rx(pitch) Ry(yaw)``."""
+    f = len(params)
+
+    def axis(angle, i, j):
+        c, s = np.cos(angle), np.sin(angle)
+        r = np.zeros((f, 3, 3))
+        d = np.zeros((f, 3, 3))
+        k = 3 - i - j
+        r[:, k, k] = 1.0
+        r[:, i, i] = r[:, j, j] = c
+        r[:, i, j], r[:, j, i] = -s, s
+        d[:, i, i] = d[:, j, j] = -s
+        d[:, i, j], d[:, j, i] = -c, c
+        return r, d
+
+    ry, dry = axis(params[:, 0], 2, 0)        # Ry: [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    rx, drx = axis(params[:, 1], 1, 2)
+    rz, drz = axis(params[:, 2], 0, 1)
+    rzx = rz @ rx
+    return rzx @ ry, np.stack([rzx @ dry, rz @ drx @ ry, drz @ rx @ ry])
+
+
+def _linear_parts(params: np.ndarray) -> np.ndarray:
+    """``(F, 2, 3)``: ``scale * diag(1, -1) @ R[:2]`` of camera parameters ``(F, 6)``."""
+    r, _ = _rotations(params)
+    return np.exp(params[:, 3])[:, None, None] * _FLIP2[None, :, None] * r[:, :2, :]
+
+
+class _Frames:
+    """Per-frame state: landmarks ``x (F, 68, 2)``, ``found``, weights, jaw rows ``sel (F, 68)``,
+    camera parameters ``(F, 6)``, reference scales."""
+
+    def __init__(self, x, found, w, rows, contour):
+        self.x, self.found, self.w, self.rows, self.contour = x, found, w, rows, contour
+        self.idx = np.flatnonzero(found)
+        self.sel = np.tile(rows.frontal, (len(x), 1))
+        self.params = np.zeros((len(x), 6))
+        self.sref = np.ones(len(x))
+        self.sw = np.sqrt(w)
+
+    def project(self, pts, params=None):
+        """``pts (F', k, 3)`` at the found frames -> (F', k, 2) px."""
+        p = self.params[self.idx] if params is None else params
+        return np.einsum("fij,fkj->fki", _linear_parts(p), pts) + p[:, None, 4:6]
+
+    def data(self, pts) -> np.ndarray:
+        """(F',) per found frame ``1/2 sum_k w_k |r_k|^2 / s_ref^2`` for ``pts (F', 68, 3)``."""
+        r = self.project(pts) - self.x[self.idx]
+        return 0.5 * np.einsum("fk,k->f", np.sum(r * r, axis=2), self.w) / self.sref[self.idx] ** 2
+
+
+def _initial_cameras(frames: _Frames, shape_c: np.ndarray) -> None:
+    """Closed-form cameras from the inner landmarks of ``shape_c (q, 3)``; their scales become the references."""
+    inner = frames.rows.frontal[N_JAW:]
+    pts = shape_c[inner]
+    w_in = frames.w[N_JAW:]
+    for t in frames.idx:
+        cam = affine_to_weak_perspective(estimate_affine(frames.x[t, N_JAW:], pts, w_in))
+        frames.params[t] = camera_params(cam)
+        frames.sref[t] = cam.scale
+
+
+def _camera_step(frames: _Frames, pts: np.ndarray, iterations: int = _CAMERA_ITERATIONS) -> None:
+    """Levenberg-Marquardt on every found frame's camera, batched; a frame's step is kept only if it
+    lowers its data term. ``pts (F', 68, 3)``: the frames' landmark vertices (fixed here)."""
+    idx = frames.idx
+    centre = pts.mean(1)                                   # translation at the centroid (as lm_solve)
+    rel = pts - centre[:, None, :]
+    p = frames.params[idx].copy()
+    p[:, 4:6] += np.einsum("fij,fj->fi", _linear_parts(p), centre)
+    x = frames.x[idx]
+    wts = (frames.sw[None, :] / frames.sref[idx][:, None])[:, :, None]     # (F', 68, 1)
+
+    def residual(q):
+        return (np.einsum("fij,fkj->fki", _linear_parts(q), rel) + q[:, None, 4:6] - x) * wts
+
+    r = residual(p)
+    cost = np.sum(r * r, axis=(1, 2))
+    mu = np.full(len(idx), _MU0)
+    for _ in range(int(iterations)):
+        rot, drot = _rotations(p)
+        s = np.exp(p[:, 3])[:, None, None] * _FLIP2[None, :, None]
+        jac = np.empty((len(idx), N_LANDMARKS, 2, 6))
+        for i in range(3):
+            jac[:, :, :, i] = np.einsum("fij,fkj->fki", s * drot[i][:, :2, :], rel)
+        jac[:, :, :, 3] = np.einsum("fij,fkj->fki", s * rot[:, :2, :], rel)
+        jac[:, :, :, 4:] = np.eye(2)[None, None]
+        jac *= wts[..., None]
+        j2 = jac.reshape(len(idx), -1, 6)
+        jtj = np.einsum("fki,fkj->fij", j2, j2)
+        jtr = np.einsum("fki,fk->fi", j2, r.reshape(len(idx), -1))
+        diag = np.maximum(np.einsum("fii->fi", jtj), 1e-12)
+        a = jtj + (mu[:, None] * diag)[:, :, None] * np.eye(6)[None]
+        step = -np.linalg.solve(a, jtr[..., None])[..., 0]
+        q = p + step
+        rq = residual(q)
+        cq = np.sum(rq * rq, axis=(1, 2))
+        ok = np.isfinite(cq) & (cq < cost)
+        p[ok], r[ok], cost[ok] = q[ok], rq[ok], cq[ok]
+        mu = np.where(ok, np.maximum(mu / 3, 1e-12), np.minimum(mu * 10, 1e12))
+    p[:, 4:6] -= np.einsum("fij,fj->fi", _linear_parts(p), centre)
+    frames.params[idx] = p
+
+
+def _contour_step(frames: _Frames, all_c: np.ndarray) -> None:
+    """Jaw re-matching at every found frame; ``all_c (F', q, 3)``: every candidate row's position."""
+    proj = frames.project(all_c)
+    for i, t in enumerate(frames.idx):
+        frames.sel[t, :N_JAW] = match_jaw(proj[i], frames.x[t], frames.rows, frames.contour,
+                                          previous=frames.sel[t, :N_JAW])
+
+
+def _interpolate_cameras(frames: _Frames) -> None:
+    """Cameras of the frames without landmarks: linear in the parameters between the nearest found frames."""
+    lost = np.flatnonzero(~frames.found)
+    if not len(lost):
+        return
+    t = np.arange(len(frames.found))
+    p = frames.params[frames.idx].copy()
+    p[:, :3] = np.unwrap(p[:, :3], axis=0)
+    for j in range(6):
+        frames.params[lost, j] = np.interp(lost, t[frames.idx], p[:, j])
+
+
+# ----------------------------------------------------------------------------- the fit
+
+class _Energy:
+    def __init__(self, model: _Bilinear, frames: _Frames, lam: dict, scale: float):
+        self.m, self.fr, self.lam, self.s = model, frames, lam, scale
+
+    def __call__(self, gamma, b, pts=None) -> dict:
+        m, lam, s = self.m, self.lam, self.s
+        if pts is None:
+            pts = _landmark_points(m, self.fr, gamma, b)
+        data = float(np.sum(self.fr.data(pts)))
+        rg = m.id_rows @ gamma - m.id_rhs
+        dev = b - m.ex_mean
+        prior = 0.5 * s * (lam["prior_identity"] * float(rg @ rg) + lam["prior_expression"] *
+                           float(np.sum(dev * dev * m.ex_prec))) + 0.5 * float(gamma @ m.id_fixed @ gamma)
+        d1, d2 = np.diff(b, 1, axis=0), np.diff(b, 2, axis=0)
+        smooth = 0.5 * s * (lam["smooth"] * float(np.sum(d1 * d1 * m.ex_prec)) +
+                            lam["smooth2"] * float(np.sum(d2 * d2 * m.ex_prec)))
+        return {"total": data + prior + smooth, "data": data, "smooth": smooth, "prior": prior}
+
+
+def _landmark_points(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
+    """(F', 68, 3) the found frames' landmark vertices."""
+    base, mm = m.deform(gamma)
+    sel = frames.sel[frames.idx]
+    return base[sel] + np.einsum("fkde,fe->fkd", mm[sel], b[frames.idx])
+
+
+def _all_candidates(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
+    """(F', q, 3): every candidate row at the found frames."""
+    base, mm = m.deform(gamma)
+    q = len(base)
+    return base[None] + (b[frames.idx] @ mm.reshape(q * 3, -1).T).reshape(-1, q, 3)
+
+
+def _linearise(m: _Bilinear, frames: _Frames, gamma, b, *, with_cameras: bool = False, chunk: int = 128):
+    """Gauss-Newton pieces of the data term at ``(gamma, b)``, cameras and correspondences fixed.
+
+    Returns ``h_gg (I, I)``, ``g_g (I,)``: normal matrix and gradient in the identity; ``cross (F', I, E)``:
+    ``A_t^T J_t``; ``blocks (F', E, E)``, ``g_b (F', E)``: per frame in the expression (``A_t``, ``J_t``
+    the weighted projected derivatives of the landmarks by identity and expression). The data term is
+    linear in either block alone, so ``h_gg`` and ``blocks`` are exact there. ``with_cameras``: every
+    frame's block is ``K = 6 + E`` wide, the camera parameters ``(yaw, pitch, roll, log scale, tx, ty)`` first.
+    """
+    n_i, e, q = m.n_identity, m.n_expression, len(m.a0)
+    base, mm = m.deform(gamma)
+    h = np.zeros((n_i, n_i))
+    g = np.zeros(n_i)
+    n_f = len(frames.idx)
+    k = e + (6 if with_cameras else 0)
+    cross = np.empty((n_f, n_i, k))
+    blocks = np.empty((n_f, k, k))
+    g_b = np.empty((n_f, k))
+    c_rows = m.c.transpose(2, 0, 1, 3).reshape(e, q, 3 * n_i)           # (E, q, 3 I): one GEMM per chunk
+    for start in range(0, n_f, chunk):
+        part = slice(start, start + chunk)
+        ids = frames.idx[part]
+        sel = frames.sel[ids]                                          # (f, 68)
+        used, pos = np.unique(sel, return_inverse=True)
+        pos = pos.reshape(sel.shape)
+        nb = (b[ids] @ c_rows[:, used].reshape(e, -1)).reshape(len(ids), len(used), 3, n_i)
+        n_t = np.take_along_axis(nb, pos[:, :, None, None], axis=1)   # (f, 68, 3, I): d X / d gamma
+        if m.a is not None:
+            n_t += m.a[sel]
+        lin = _linear_parts(frames.params[ids])[:, None]                # (f, 1, 2, 3)
+        sw = (frames.sw[None, :] / frames.sref[ids][:, None])[:, :, None, None]
+        amat = (lin @ n_t) * sw                                        # (f, 68, 2, I)
+        jac = (lin @ mm[sel]) * sw                                     # (f, 68, 2, E)
+        pts = base[sel] + (mm[sel] @ b[ids][:, None, :, None])[..., 0]
+        r = ((lin @ pts[..., None])[..., 0] + frames.params[ids][:, None, 4:6] - frames.x[ids]) * sw[..., 0]
+        if with_cameras:                                               # d r / d (angles, log scale, t)
+            rot, drot = _rotations(frames.params[ids])
+            sf = np.exp(frames.params[ids][:, 3])[:, None, None] * _FLIP2[None, :, None]
+            jc = np.empty((len(ids), N_LANDMARKS, 2, 6))
+            for i in range(3):
+                jc[..., i] = ((sf * drot[i][:, :2])[:, None] @ pts[..., None])[..., 0]
+            jc[..., 3] = (lin @ pts[..., None])[..., 0]
+            jc[..., 4:] = np.eye(2)
+            jac = np.concatenate([jc * sw, jac], axis=3)
+        a2 = amat.reshape(len(ids), -1, n_i)
+        j2 = jac.reshape(len(ids), -1, jac.shape[3])
+        r2 = r.reshape(len(ids), -1)
+        flat = a2.reshape(-1, n_i)
+        h += flat.T @ flat
+        g += flat.T @ r2.ravel()
+        cross[part] = a2.transpose(0, 2, 1) @ j2
+        blocks[part] = j2.transpose(0, 2, 1) @ j2
+        g_b[part] = (j2.transpose(0, 2, 1) @ r2[..., None])[..., 0]
+    return h, g, cross, blocks, g_b
+
+
+def _identity_prior(m: _Bilinear, lam, scale, gamma):
+    """Normal matrix (I, I) and gradient (I,) of the identity prior at ``gamma``."""
+    h = scale * lam["prior_identity"] * (m.id_rows.T @ m.id_rows) + m.id_fixed
+    g = scale * lam["prior_identity"] * (m.id_rows.T @ (m.id_rows @ gamma - m.id_rhs)) + m.id_fixed @ gamma
+    return h, g
+
+
+def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
+    """Band storage of prior + smoothness (+ ``blocks`` (F, E, E) on the diagonal) and the prior's right-hand side (F E,)."""
+    e = m.n_expression
+    prior = scale * lam["prior_expression"] * m.ex_prec
+    blocks = np.zeros((n_frames, e, e)) if blocks is None else blocks
+    ab = expression_system(blocks, prior, scale * lam["smooth"], scale * lam["smooth2"], m.ex_prec)
+    return ab, np.tile(prior * m.ex_mean, n_frames)
+
+
+def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, current: float, mu: float,
+                tries: int = 6):
+    """Levenberg-Marquardt steps in every camera, the identity and every expression together.
+
+    Per frame the unknowns ``[camera (6), b_t (E)]`` form a block-banded system (smoothness couples
+    the expression parts of neighbouring frames: :func:`expression_system` with blocks of ``6 + E``),
+    the identity couples every frame: eliminated through the Schur complement (``I`` banded solves).
+    A step is kept only if it lowers the energy; the damping ``mu`` grows tenfold on each refusal.
+    Returns ``(gamma, b, params or None, energy dict or None, mu, (h_gg, g_g))``: ``None`` when
+    no step of ``tries`` lowered the energy; ``h_gg``, ``g_g`` the identity's own normal equations.
+    """
+    from scipy.linalg import solve
+
+    n_f, e = b.shape
+    k = 6 + e
+    h, g, cross, blocks, g_z = _linearise(m, frames, gamma, b, with_cameras=True)
+    hp, gp = _identity_prior(m, lam, scale, gamma)
+    h_gg, g_g = h + hp, g + gp
+    full = np.zeros((n_f, k, k))
+    full[frames.idx] = blocks
+    lost = np.flatnonzero(~frames.found)
+    full[lost, :6, :6] = np.eye(6)                    # no data: their cameras do not move here
+    prec = np.concatenate([np.zeros(6), m.ex_prec])
+    prior = np.concatenate([np.zeros(6), scale * lam["prior_expression"] * m.ex_prec])
+    ab0 = expression_system(np.zeros((n_f, k, k)), prior, scale * lam["smooth"], scale * lam["smooth2"], prec)
+    z0 = np.concatenate([np.zeros((n_f, 6)), b], axis=1)
+    grad = (banded_to_sparse(ab0) @ z0.ravel() - np.tile(prior * np.concatenate([np.zeros(6), m.ex_mean]), n_f))
+    grad = grad.reshape(n_f, k)
+    grad[frames.idx] += g_z
+    c_full = np.zeros((n_f * k, m.n_identity))
+    c_full.reshape(n_f, k, -1)[frames.idx] = cross.transpose(0, 2, 1)
+    ab_data = expression_system(full, prior, scale * lam["smooth"], scale * lam["smooth2"], prec)
+    diag_z = np.maximum(ab_data[-1], 1e-12)
+    diag_g = np.maximum(np.diag(h_gg), 1e-12)
+    params0 = frames.params.copy()
+    for _ in range(int(tries)):
+        ab = ab_data.copy()
+        ab[-1] += mu * diag_z
+        sol = _solve_banded(ab, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
+        zs, y = sol[:, 0], sol[:, 1:]
+        schur = h_gg + np.diag(mu * diag_g) - c_full.T @ y
+        schur = 0.5 * (schur + schur.T)
+        try:
+            dg = solve(schur, -g_g + c_full.T @ zs, assume_a="pos")
+        except np.linalg.LinAlgError:
+            dg = np.linalg.lstsq(schur, -g_g + c_full.T @ zs, rcond=None)[0]
+        dz = (-zs - y @ dg).reshape(n_f, k)
+        dz[lost, :6] = 0.0
+        frames.params = params0 + dz[:, :6]
+        g_new, b_new = gamma + dg, b + dz[:, 6:]
+        e_new = energy(g_new, b_new)
+        if np.isfinite(e_new["total"]) and e_new["total"] < current:
+            return g_new, b_new, frames.params, e_new, max(mu / 3, 1e-9), (h_gg, g_g)
+        mu *= 10
+    frames.params = params0
+    return gamma, b, None, None, mu, (h_gg, g_g)
+
+
+def _identity_only(gamma, h_gg, g_g):
+    """The exact identity step (the data term is linear in the identity with the expressions fixed)."""
+    from ._solver import solve_spd
+
+    return gamma - solve_spd(h_gg, g_g)
+
+
+def _expression_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, n_frames: int):
+    """All expressions minimising the energy with the rest fixed (one banded solve); returns (F, E)."""
+    e = m.n_expression
+    base, mm = m.deform(gamma)
+    ids = frames.idx
+    sel = frames.sel[ids]
+    lin = _linear_parts(frames.params[ids])[:, None]                     # (f, 1, 2, 3)
+    sw = (frames.sw[None, :] / frames.sref[ids][:, None])[:, :, None]
+    jac = (lin @ mm[sel]) * sw[..., None]                               # (f, 68, 2, E)
+    rhs = (frames.x[ids] - frames.params[ids][:, None, 4:6] - (lin @ base[sel][..., None])[..., 0]) * sw
+    j2 = jac.reshape(len(ids), -1, e)
+    blocks = np.zeros((n_frames, e, e))
+    g = np.zeros((n_frames, e))
+    blocks[ids] = j2.transpose(0, 2, 1) @ j2
+    g[ids] = (j2.transpose(0, 2, 1) @ rhs.reshape(len(ids), -1, 1))[..., 0]
+    ab, prior_rhs = _expression_prior(m, lam, scale, n_frames, blocks)
+    return _solve_banded(ab, g.ravel() + prior_rhs).reshape(n_frames, e)
+
+
+def _check_video_landmarks(landmarks) -> tuple[np.ndarray, np.ndarray]:
+    x = check_array("landmarks", landmarks, (None, N_LANDMARKS, 2), finite=False)
+    if len(x) < 3:
+        raise InputError(f"landmarks: a video fit needs at least 3 frames, got {len(x)}")
+    if np.isinf(x).any():
+        raise InputError("landmarks: infinite coordinates (mark frames without a face with NaN)")
+    found = np.isfinite(x).all(axis=(1, 2))
+    if not found.any():
+        raise InputError("landmarks: no frame has landmarks (all NaN)")
+    for t in np.flatnonzero(found):
+        check_point_spread(f"landmarks[{t}]", x[t])
+    return x, found
+
+
+def _resolve_kind(kind: str, model, family: str) -> str:
+    if kind == "auto":
+        if isinstance(model, TensorModel):
+            return "tensor"
+        return fit_defaults("video", family)["kind"]
+    if kind not in VIDEO_KINDS:
+        raise UnknownNameError(f"kind: unknown {kind!r}; known: auto, {', '.join(VIDEO_KINDS)}")
+    if kind == "mixture" and isinstance(model, TensorModel):
+        raise InputError("kind 'mixture' needs the per-expression models (a dict of PCAModel), not a TensorModel")
+    return kind
+
+
+def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "auto", smooth: float | None = None,
+              smooth2: float | None = None, prior_identity: float | None = None,
+              prior_expression: float | None = None, weights=TUNED, family: str = "corpus",
+              max_iterations: int = 30, tol: float = 1e-5, contour: str = "closest", neutral: str = "neutral",
+              progress: bool = False) -> VideoFitResult:
+    """Fit a video's landmark track with one identity, per-frame expressions and cameras (Algorithm 8).
+
+    Parameters
+    ----------
+    landmarks : (F, 68, 2) float, px
+        Per frame; a frame with any NaN has no landmarks (its expression and camera are
+        interpolated). ``F >= 3``.
+    model : TensorModel or dict str -> PCAModel
+        A tensor (``kind="tensor"``), or per-expression models with training shapes (as
+        :func:`facegeo.cli._common.resolve_model` returns): ``kind="mixture"`` uses them directly,
+        ``"tensor"`` their full-rank tensor (:func:`tensor_of_models`).
+    definition : LandmarkDefinition
+    kind : "auto" | "tensor" | "mixture"
+        ``"auto"``: a TensorModel is fitted as a tensor, a dict with the family's default kind
+        (:mod:`facegeo.fit.defaults`, entry ``"video"``).
+    smooth, smooth2 : float, dimensionless
+        ``lambda_1`` and ``lambda_2`` of the first- and second-difference terms (module docstring).
+    prior_identity, prior_expression : float, dimensionless
+        ``lambda_gamma`` and ``lambda_b``.
+    weights : dict, (68,) array or None
+        Per-landmark weights (as :func:`facegeo.fit.fit_single`).
+    family : "corpus" | "sfm"
+        Whose tuned values (``video_tensor`` / ``video_mixture`` of :mod:`facegeo.fit.defaults`)
+        fill the parameters left at None / TUNED.
+    max_iterations : int
+        Outer iterations (each: cameras, jaw, identity, expressions).
+    tol : float
+        Converged when an iteration lowers the energy by less than this fraction.
+    contour : str
+        Jaw matching rule (:data:`facegeo.fit.CONTOUR_MODES`).
+    neutral : str
+        The neutral expression's name among the models (mixture).
+    progress : bool
+        A progress bar over the iterations on stderr.
+
+    Returns
+    -------
+    VideoFitResult
+
+    Raises
+    ------
+    ShapeError, InputError, UnknownNameError
+        Bad shapes, fewer than 3 frames, no frame with landmarks, degenerate landmarks, an unknown kind.
+    """
+    from ..progress import progress as progress_bar
+
+    x, found = _check_video_landmarks(landmarks)
+    kind = _resolve_kind(kind, model, family)
+    lam = resolve(f"video_{kind}", family, smooth=smooth, smooth2=smooth2, prior_identity=prior_identity,
+                  prior_expression=prior_expression, weights=weights)
+    for k in ("smooth", "smooth2", "prior_identity", "prior_expression"):
+        if not np.isfinite(lam[k]) or lam[k] < 0:
+            raise InputError(f"{k}: expected a non-negative weight, got {lam[k]}")
+    w = check_weights(lam["weights"])
+    rows = landmark_rows(definition)
+    names: tuple = ()
+    if kind == "tensor":
+        tensor = model if isinstance(model, TensorModel) else tensor_of_models(_check_models(model, neutral), neutral)
+        rows.check_vertices(tensor.n_vertices)
+        bil = _tensor_parts(tensor, rows)
+        keep = tensor
+    else:
+        models = _check_models(model, neutral)
+        names = (neutral, *[n for n in models if n != neutral])
+        rows.check_vertices(models[neutral].n_vertices)
+        bil = _mixture_parts(models, list(names), rows)
+        keep = models
+    if kind == "mixture" and lam["prior_expression"] == 0 and not found.all():
+        raise InputError("prior_expression: must be positive when frames have no landmarks (mixture kind)")
+    scale = prior_scale(bil.means, rows, w)
+    frames = _Frames(x, found, w, rows, check_contour(contour))
+    n_f = len(x)
+    gamma = bil.gamma0.copy()
+    b = np.tile(bil.b0, (n_f, 1))
+    energy = _Energy(bil, frames, lam, scale)
+
+    _initial_cameras(frames, bil.deform(gamma)[0] + bil.deform(gamma)[1] @ bil.b0)
+    _contour_step(frames, _all_candidates(bil, frames, gamma, b))
+    energies = [{"iteration": 0, "step": "start", **energy(gamma, b)}]
+    converged = False
+    it = 0
+    mu = _MU0
+    with progress_bar(total=int(max_iterations), desc="video fit", unit="iteration", enabled=progress) as bar:
+        for it in range(1, int(max_iterations) + 1):
+            before = energies[-1]["total"]
+            _camera_step(frames, _landmark_points(bil, frames, gamma, b))
+            energies.append({"iteration": it, "step": "camera", **energy(gamma, b)})
+            _contour_step(frames, _all_candidates(bil, frames, gamma, b))
+            energies.append({"iteration": it, "step": "contour", **energy(gamma, b)})
+            gamma, b, moved, e_new, mu, (h_gg, g_g) = _joint_step(bil, frames, gamma, b, lam, scale, energy,
+                                                                  energies[-1]["total"], mu)
+            if moved is not None:                           # a joint LM step that lowered the energy
+                energies.append({"iteration": it, "step": "joint", **e_new})
+            else:                                           # else the exact identity step (Algorithm 8)
+                gamma = _identity_only(gamma, h_gg, g_g)
+                energies.append({"iteration": it, "step": "identity", **energy(gamma, b)})
+            b = _expression_step(bil, frames, gamma, b, lam, scale, n_f)
+            energies.append({"iteration": it, "step": "expression", **energy(gamma, b)})
+            bar.update(1)
+            if before - energies[-1]["total"] <= tol * max(before, 1e-30):
+                converged = True
+                break
+    _interpolate_cameras(frames)
+    cams = tuple(camera_from_params(p) for p in frames.params)
+    pts = _landmark_points(bil, frames, gamma, b)
+    rms = np.full(n_f, np.nan)
+    rms[frames.idx] = np.sqrt(np.mean(np.sum((frames.project(pts) - x[frames.idx]) ** 2, axis=2), axis=1))
+    if not np.all(np.isfinite(gamma)) or not np.all(np.isfinite(b)):
+        raise InputError("the video fit diverged: non-finite coefficients")
+    expressions = b if kind == "tensor" else np.concatenate([1.0 - b.sum(1, keepdims=True), b], axis=1)
+    if not converged:
+        warnings.warn(f"fit_video: not converged after {it} iterations", RuntimeWarning, stacklevel=2)
+    return VideoFitResult(kind, gamma.copy(), np.ascontiguousarray(expressions), cams, rms, found.copy(), energies,
+                          it, converged, keep, names)
+
+
+def _check_models(model, neutral: str) -> dict:
+    from .joint import check_expression_models
+
+    if not isinstance(model, dict):
+        raise InputError(f"model: expected a TensorModel or a dict of PCAModel, got {type(model).__name__}")
+    models = check_expression_models(model)
+    if neutral not in models:
+        raise UnknownNameError(f"neutral: unknown expression model {neutral!r}; known: {', '.join(models)}")
+    return models
+
+
+def identity_from_mesh(model, vertices, *, neutral: str = "neutral") -> np.ndarray:
+    """Identity coefficients (I,) whose neutral face is nearest ``vertices`` (n, 3) mm (3D least squares).
+
+    ``model``: a TensorModel (``gamma`` with the neutral expression's coefficients) or per-expression
+    models (the mixture's ``gamma``: weights of the training identities in the neutral model), as
+    :func:`fit_video` takes. A tiny ridge keeps the solve defined when the training set is rank-deficient.
+    """
+    if isinstance(model, TensorModel):
+        v = check_array("vertices", vertices, (model.n_vertices, 3)).ravel()
+        jac = np.einsum("vei,e->vi", model.core, model.neutral_coefficients)
+        mean = model.mean
+    else:
+        base = _check_models(model, neutral)[neutral]
+        if base.training is None:
+            raise InputError(f"model {neutral!r} keeps no training shapes")
+        v = check_array("vertices", vertices, (base.n_vertices, 3)).ravel()
+        jac = base.training.T
+        mean = base.mean
+    h = jac.T @ jac
+    h[np.diag_indices_from(h)] += 1e-10 * max(float(np.trace(h)) / len(h), 1e-12)
+    return np.linalg.solve(h, jac.T @ (v - mean))
