@@ -144,7 +144,7 @@ def run_methods(scene, video, fit, alpha, *, landmarks, faces, neutral=None, bac
     return out, res.report
 
 
-def video_fit(scene, track, sfm=None):
+def video_fit(scene, track, sfm=None, kind="auto"):
     """:func:`facegeo.fit.fit_video` of ``track`` with the scene family's model (None if not available)."""
     try:
         from facegeo.fit import fit_video
@@ -154,11 +154,12 @@ def video_fit(scene, track, sfm=None):
         from facegeo.corpus import corpus_models
 
         models, _faces, definition = corpus_models()
-        return fit_video(track, models, definition, family="corpus")
-    return fit_video(track, sfm.expression_models, sfm.landmarks, family="sfm")
+        return fit_video(track, models, definition, family="corpus", kind=kind)
+    return fit_video(track, sfm.expression_models, sfm.landmarks, family="sfm", kind=kind)
 
 
-def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "video"), sfm=None, log=print):
+def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "video"), sfm=None, kind="auto",
+             log=print):
     """Rows ``(model, fit, alpha, method, psnr, ssim, frames)`` over the scenes of ``seeds``."""
     from facegeo.testing.video_scenes import make_video_scene, noisy_track, render_video_scene
 
@@ -172,7 +173,7 @@ def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "vid
             if fit_name == "oracle":
                 fit, neutral = SceneFit(scene), np.zeros(scene.controls.shape[1])
             else:
-                fit, neutral = video_fit(scene, track, sfm), None
+                fit, neutral = video_fit(scene, track, sfm, kind), None
                 if fit is None:
                     log("  (no facegeo.fit.fit_video on this branch: video-fit rows skipped)")
                     continue
@@ -205,6 +206,7 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=192)
     ap.add_argument("--models", default="corpus,sfm")
     ap.add_argument("--fits", default="oracle,video")
+    ap.add_argument("--kind", default="auto", choices=["auto", "tensor", "mixture"], help="video-fit model kind")
     args = ap.parse_args(argv)
     rows = []
     for model in args.models.split(","):
@@ -214,7 +216,8 @@ def main(argv=None) -> int:
 
             sfm = load_sfm(n_identities=64)
         rows += evaluate([1000 + k for k in range(args.scenes)], model=model, frames=args.frames, size=args.size,
-                         fits=tuple(args.fits.split(",")), sfm=sfm, log=lambda m: print(m, file=sys.stderr))
+                         fits=tuple(args.fits.split(",")), sfm=sfm, kind=args.kind,
+                         log=lambda m: print(m, file=sys.stderr))
     print(table(rows))
     return 0
 

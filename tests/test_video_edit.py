@@ -191,3 +191,83 @@ def test_bad_input(scene):
         _edit(scene, ["smile"])
     with pytest.raises(InputError, match="finite"):
         _edit(scene, [Magnify(float("nan"))])
+
+
+# --------------------------------------------------------------------------- command line
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    """A 16-frame rendered clip (mp4) of an unseen identity smiling, and its exact landmarks."""
+    from facegeo.testing.video_scenes import make_video_scene, render_video_scene
+    from facegeo.video.io import write_video
+
+    scene = make_video_scene(1001, frames=16, size=128)
+    frames = render_video_scene(scene, background=(40, 90, 140), backend="reference")
+    path = write_video(tmp_path_factory.mktemp("clip") / "clip.mp4", frames, 25.0)
+    return {"path": path, "landmarks": scene.landmarks, "frames": frames}
+
+
+@pytest.fixture
+def given_track(clip, monkeypatch):
+    """The CLI's tracking replaced by the clip's exact landmarks (the tracker has its own tests)."""
+    from types import SimpleNamespace
+
+    import facegeo.cli.edit_video as cmd
+
+    track = SimpleNamespace(landmarks=clip["landmarks"], found=np.ones(16, bool), cuts=[])
+    monkeypatch.setattr(cmd, "_load_track", lambda args, n: track)
+    return track
+
+
+def test_cli_edits_a_range_and_writes_its_report(clip, given_track, tmp_path, capsys):
+    import json
+
+    from facegeo.cli import main
+    from facegeo.video.io import probe_video, read_frames
+
+    out, inter = tmp_path / "out.mp4", tmp_path / "inter"
+    rc = main(["edit-video", str(clip["path"]), "--magnify", "1.5", "--range", "4:12", "-o", str(out),
+               "--save-intermediates", str(inter), "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    info = probe_video(out)
+    assert (info.width, info.height, info.fps) == (128, 128, 25.0)
+    assert len(read_frames(out)) == 16
+    report = json.loads((inter / "report.json").read_text())
+    assert report["edited"] and set(report["edited"]) <= set(range(4, 12))
+    assert report["without_face"] == []
+    for name in ("trajectory.png", "energies.png", "dtw.png"):
+        assert (inter / name).stat().st_size > 1000
+    assert list(inter.glob("side_by_side_*.png"))
+    assert "frames edited" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--magnify", "1.5", "--range", "10:40"], "outside the video (16 frames"),
+    (["--replace", "2:6"], "--replace A:B and --with K go together"),
+    (["--replace", "2:6", "--with", "30"], "--with 30: outside the video (16 frames"),
+    (["--suppress", "1.5"], "expected a factor in [0, 1)"),
+    ([], "nothing to do"),
+])
+def test_cli_bad_edits_exit_2_and_write_nothing(clip, given_track, tmp_path, capsys, extra, message):
+    from facegeo.cli import main
+
+    out = tmp_path / "out.mp4"
+    assert main(["edit-video", str(clip["path"]), "-o", str(out), "--no-progress", *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_bad_files(clip, tmp_path, capsys):
+    from facegeo.cli import main
+
+    assert main(["edit-video", str(clip["path"]), "--magnify", "1.5", "-o", str(clip["path"])]) == 2
+    assert "input" in capsys.readouterr().err
+    text = tmp_path / "notes.webm"
+    text.write_text("not a video")
+    assert main(["edit-video", str(text), "--magnify", "1.5", "-o", str(tmp_path / "o.mp4")]) == 2
+    assert "notes.webm" in capsys.readouterr().err
+    truncated = tmp_path / "cut.mp4"
+    truncated.write_bytes(clip["path"].read_bytes()[:600])
+    assert main(["edit-video", str(truncated), "--magnify", "1.5", "-o", str(tmp_path / "o.mp4")]) == 2
+    assert "cut.mp4" in capsys.readouterr().err
+    assert not (tmp_path / "o.mp4").exists()

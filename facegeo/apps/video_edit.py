@@ -40,7 +40,8 @@ from ..validate import check_array
 
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
            "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
-           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT"]
+           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "SegmentedFit", "fit_shots",
+           "write_intermediates"]
 
 MAX_WARP = 0.1
 """Largest residual displacement (fraction of the projected face width) beyond the optical flow
@@ -192,7 +193,7 @@ def neutral_expression(fit) -> np.ndarray:
     """``(E,)`` the neutral expression ``beta0`` of Eq. 4.25 for ``fit``'s model.
 
     Mixture fits: the weights of the neutral model alone (neutral first). Tensor fits: the
-    tensor's neutral training expression (``fit.model.neutral_coefficients()``).
+    tensor's neutral training expression (``fit.model.neutral_coefficients``).
     """
     e = np.asarray(fit.expressions).shape[1]
     if fit.kind == "mixture":
@@ -201,8 +202,8 @@ def neutral_expression(fit) -> np.ndarray:
         return beta0
     model = getattr(fit, "model", None)
     if model is None or not hasattr(model, "neutral_coefficients"):
-        raise InputError("neutral_expression: the tensor fit keeps no model with neutral_coefficients(); pass neutral=")
-    return np.asarray(model.neutral_coefficients(), float)
+        raise InputError("neutral_expression: the tensor fit keeps no model with neutral_coefficients; pass neutral=")
+    return np.asarray(model.neutral_coefficients, float)
 
 
 def desired_expressions(fit, edits, *, neutral=None) -> np.ndarray:
@@ -487,6 +488,80 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     return out, info
 
 
+def _frame_identities(fit, edits, model) -> np.ndarray:
+    """``(F, I)`` desired identity of every frame (a :class:`SegmentedFit`: per segment)."""
+    n = len(fit.cameras)
+    if isinstance(fit, SegmentedFit):
+        rows = [np.broadcast_to(desired_identity(f, edits, model=model), (b - a, len(f.identity)))
+                for (a, b), f in zip(fit.ranges, fit.parts)]
+        return np.concatenate(rows)
+    return np.broadcast_to(desired_identity(fit, edits, model=model), (n, len(np.asarray(fit.identity)))).copy()
+
+
+class SegmentedFit:
+    """Video fits of the shots between scene cuts, seen as one fit of the whole clip.
+
+    :func:`facegeo.fit.fit_video` smooths over all frames it is given, so a clip with cuts is
+    fitted shot by shot (:func:`fit_shots`); this joins the results: ``expressions``,
+    ``cameras``, ``found`` and ``rms`` concatenated, ``vertices(frame, ...)`` answered by the
+    frame's shot, ``identity`` the first shot's (each shot keeps its own: ``parts``).
+
+    Parameters
+    ----------
+    parts : list of VideoFitResult, one per shot, in order
+    ranges : list of (start, stop), the shots' half-open frame ranges (contiguous from 0)
+    """
+
+    def __init__(self, parts, ranges):
+        if not parts or len(parts) != len(ranges):
+            raise InputError("SegmentedFit: one fit per range needed")
+        self.parts, self.ranges = list(parts), [tuple(map(int, r)) for r in ranges]
+        self.kind = parts[0].kind
+        self.model = getattr(parts[0], "model", None)
+        self.names = getattr(parts[0], "names", ())
+        self.identity = np.asarray(parts[0].identity, float)
+        self.expressions = np.concatenate([np.asarray(f.expressions, float) for f in parts])
+        self.cameras = tuple(c for f in parts for c in f.cameras)
+        self.found = np.concatenate([np.asarray(f.found, bool) for f in parts])
+        self.rms = np.concatenate([np.asarray(f.rms, float) for f in parts])
+        self.energies = list(parts[0].energies)
+        self.segment = np.concatenate([np.full(b - a, k) for k, (a, b) in enumerate(self.ranges)])
+
+    def vertices(self, frame: int, *, identity=None, expression=None) -> np.ndarray:
+        """``(n, 3)`` mm mesh of ``frame`` by its shot's fit (keywords as VideoFitResult.vertices)."""
+        k = int(self.segment[int(frame)])
+        return self.parts[k].vertices(int(frame) - self.ranges[k][0], identity=identity, expression=expression)
+
+
+def fit_shots(landmarks, model, definition, *, cuts=(), **kwargs):
+    """:func:`facegeo.fit.fit_video` of every shot between ``cuts`` (frame indices that start a shot).
+
+    Returns the VideoFitResult itself when there is one shot, else a :class:`SegmentedFit`.
+    A shot of fewer than 3 frames, or one without any landmarks, is fitted with its neighbours'
+    frames marked lost (``fit_video`` needs 3 frames and one with landmarks), so it is kept unedited.
+    """
+    from ..fit import fit_video
+
+    lm = np.asarray(landmarks, float)
+    n = len(lm)
+    edges = [0] + sorted({int(c) for c in cuts if 0 < int(c) < n}) + [n]
+    ranges = [(a, b) for a, b in zip(edges[:-1], edges[1:])]
+    # merge shots too short to fit alone into the previous one, their landmarks dropped
+    merged, blank = [], []
+    for a, b in ranges:
+        seen = np.isfinite(lm[a:b].reshape(b - a, -1)).all(1).any()
+        if merged and (b - a < 3 or not seen):
+            merged[-1] = (merged[-1][0], b)
+            blank.append((a, b))
+        else:
+            merged.append((a, b))
+    lm = lm.copy()
+    for a, b in blank:
+        lm[a:b] = np.nan
+    parts = [fit_video(lm[a:b], model, definition, **kwargs) for a, b in merged]
+    return parts[0] if len(parts) == 1 else SegmentedFit(parts, merged)
+
+
 @dataclass(frozen=True)
 class EditResult:
     """Output of :func:`edit_video`.
@@ -496,7 +571,8 @@ class EditResult:
     frames : (F, H, W, 3) uint8, the edited video (same size and frame count as the input)
     source_index : (F,) int, the source frame each output frame was warped from (itself if unedited)
     desired : (F, E) float, the desired expression coefficients
-    identity : (I,) float, the desired identity coefficients
+    identity : (F, I) float, the desired identity coefficients of every frame (one per shot when
+        the fit is a :class:`SegmentedFit`)
     report : dict
         ``frames``, ``edited`` (list of frame indices), ``without_face`` (frames kept unedited
         because they have no face), ``runs`` (the DTW runs), ``clamped`` (mean fraction of
@@ -589,9 +665,9 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
     if faces is None:
         raise InputError("edit_video: pass faces= (the fit keeps no triangles)")
     desired = desired_expressions(fit, edits, neutral=neutral)
-    gamma0 = np.asarray(fit.identity, float)
-    gamma = desired_identity(fit, edits, model=model)
-    identity_changed = not np.array_equal(gamma, gamma0)
+    gamma0 = _frame_identities(fit, [], model)
+    gammas = _frame_identities(fit, edits, model)
+    identity_changed = not np.array_equal(gammas, gamma0)
     found, cuts = _found_and_cuts(fit, landmarks, n)
     changed = identity_changed | np.any(desired != expressions, axis=1)
     edited = changed & found
@@ -608,7 +684,7 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
             j = int(index[t])
             src = fit.cameras[j].project(fit.vertices(j))
             own = src if j == t else fit.cameras[t].project(fit.vertices(int(t)))
-            dst = fit.cameras[t].project(fit.vertices(int(t), identity=gamma, expression=desired[t]))
+            dst = fit.cameras[t].project(fit.vertices(int(t), identity=gammas[t], expression=desired[t]))
             clock.lap("meshes")
             out[t], info = synthesize_frame(frames[t], frames[j], src, dst, faces, frame_image_vertices=own,
                                             same_frame=(j == t), max_warp=max_warp, band=band, reach=reach,
@@ -624,4 +700,123 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
               "clamped": float(np.mean(clamped)) if clamped else 0.0,
               "timings": {k: round(v, 4) for k, v in clock.timings.items()}, "seconds": round(total, 3),
               "frames_per_second": round(len(work) / total, 2) if len(work) and total > 0 else None}
-    return EditResult(out, index, desired, gamma, report, fit)
+    return EditResult(out, index, desired, gammas, report, fit)
+
+
+# --------------------------------------------------------------------------- pictures
+
+def _trajectory_axes(expressions: np.ndarray, desired: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both trajectories in the 3 principal directions of the fitted one (Fig. 4.3)."""
+    mean = expressions.mean(0)
+    _u, _s, vt = np.linalg.svd(expressions - mean, full_matrices=False)
+    basis = vt[:3].T
+    if basis.shape[1] < 3:
+        basis = np.c_[basis, np.zeros((basis.shape[0], 3 - basis.shape[1]))]
+    return (expressions - mean) @ basis, (desired - mean) @ basis
+
+
+def write_intermediates(folder, video, result: EditResult, *, frames=None, fit=None, jpeg: bool = False) -> list:
+    """The pictures of an edit in ``folder``: trajectory (Fig. 4.3), energies (Fig. 4.4), DTW (Fig. 4.6), side by side.
+
+    Files: ``trajectory.png`` (the fitted and desired expression trajectories in the fitted one's
+    3 principal directions, and the coefficient of largest variance over time),
+    ``energies.png`` (``fit.energies``: the total and its terms after each step),
+    ``dtw.png`` (the longest DTW run: its path over the distance matrix), and
+    ``side_by_side_NNNNNN.png`` (input | output, with the source frame) for ``frames`` (default:
+    five frames spread over the edited ones). ``jpeg``: ``.jpg`` (quality 90) instead of PNG.
+
+    Returns
+    -------
+    list of Path written
+    """
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..fileio import atomic_open
+    from ..video.dtw import dtw_path
+    from ..viz import panel
+
+    fit = fit if fit is not None else result.fit
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    ext = ".jpg" if jpeg else ".png"
+    written = []
+
+    def save_figure(fig, name):
+        path = out / f"{name}{ext}"
+        with atomic_open(path, "wb") as fh:
+            fig.savefig(fh, format="jpeg" if jpeg else "png", dpi=100, **({"pil_kwargs": {"quality": 90}} if jpeg else {}))
+        plt.close(fig)
+        written.append(path)
+
+    def save_image(image, name):
+        import cv2
+
+        path = out / f"{name}{ext}"
+        ok, buf = cv2.imencode(ext, np.ascontiguousarray(image[..., ::-1]),
+                               [cv2.IMWRITE_JPEG_QUALITY, 90] if jpeg else [])
+        with atomic_open(path, "wb") as fh:
+            fh.write(buf.tobytes())
+        written.append(path)
+
+    expressions = np.asarray(fit.expressions, float)
+    desired = result.desired
+    a, b = _trajectory_axes(expressions, desired)
+    fig = plt.figure(figsize=(10, 4))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax.plot(*a.T, color="tab:green", label="fitted")
+    ax.plot(*b.T, color="tab:blue", label="desired")
+    ax.scatter(*a[:1].T, color="k", s=12)
+    ax.set_title("expression trajectory (3 principal directions)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax2 = fig.add_subplot(1, 2, 2)
+    ax2.plot(a[:, 0], color="tab:green", label="fitted")
+    ax2.plot(b[:, 0], color="tab:blue", label="desired")
+    ax2.plot(a[result.source_index, 0], color="tab:red", lw=0.8, label="source frame (DTW)")
+    ax2.set_xlabel("frame")
+    ax2.set_ylabel("first principal coefficient")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, "trajectory")
+
+    energies = list(getattr(fit, "energies", []) or [])
+    if energies:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        keys = [k for k in ("total", "data", "smooth", "prior") if k in energies[0]]
+        for k in keys:
+            ax.plot([e[k] for e in energies], marker=".", label=k)
+        ax.set_yscale("log")
+        ax.set_xlabel("step (camera, contour, identity, expression per iteration)")
+        ax.set_ylabel("energy (mm$^2$)")
+        ax.set_title("video fit energies after each step")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        save_figure(fig, "energies")
+
+    runs = result.report.get("runs", [])
+    if runs:
+        r0, r1 = max(runs, key=lambda r: r[1] - r[0])
+        path, cost = dtw_path(desired[r0:r1], expressions[r0:r1])
+        fig, ax = plt.subplots(figsize=(4.5, 4.5))
+        ax.imshow(cost, origin="lower", cmap="gray", extent=(r0 - 0.5, r1 - 0.5, r0 - 0.5, r1 - 0.5))
+        ax.plot(r0 + path[:, 1], r0 + path[:, 0], color="red", lw=1)
+        ax.plot(result.source_index[r0:r1], np.arange(r0, r1), color="yellow", lw=0.8, ls="--")
+        ax.set_xlabel("source frame")
+        ax.set_ylabel("output frame")
+        ax.set_title("DTW path over |desired - source|")
+        fig.tight_layout()
+        save_figure(fig, "dtw")
+
+    edited = result.report.get("edited", [])
+    pick = frames if frames is not None else (
+        [edited[int(k)] for k in np.linspace(0, len(edited) - 1, min(5, len(edited)))] if edited else [])
+    for t in pick:
+        t = int(t)
+        j = int(result.source_index[t])
+        save_image(panel([video[t], result.frames[t]], [f"input {t}", f"output {t} (from {j})"]),
+                   f"side_by_side_{t:06d}")
+    return written

@@ -26,6 +26,7 @@ from ..errors import FacegeoError
 
 # name -> module; listed in the order ``facegeo --help`` shows them.
 COMMANDS = {name: f"facegeo.cli.{name}" for name in ("demo", "generate", "render", "show", "flow", "fit", "transfer", "landmarks", "batch")}
+COMMANDS["edit-video"] = "facegeo.cli.edit_video"
 
 
 def build_parser(commands=None) -> argparse.ArgumentParser:
