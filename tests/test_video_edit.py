@@ -119,7 +119,7 @@ def test_frames_without_a_face_are_kept_and_reported(scene):
 def test_desired_expressions_follow_eq_4_25_with_soft_ramps():
     fit = LinearFit(np.zeros(1), np.c_[np.full(30, 0.4), np.full(30, 0.6)], (None,) * 30, np.ones(30, bool),
                     None, None)
-    d = desired_expressions(fit, [Magnify(2.0, frames=(10, 20), ramp=3)])
+    d = desired_expressions(fit, [Magnify(2.0, frames=(10, 20), ramp=3, reference="neutral")])
     beta0 = np.array([1.0, 0.0])
     np.testing.assert_array_equal(d[:10], fit.expressions[:10])
     np.testing.assert_array_equal(d[20:], fit.expressions[20:])
@@ -129,6 +129,22 @@ def test_desired_expressions_follow_eq_4_25_with_soft_ramps():
     np.testing.assert_allclose(d.sum(1), 1.0)          # mixture weights keep summing to one
     whole = desired_expressions(fit, [Magnify(0.5)])   # the whole clip: no ramp at the clip's ends
     np.testing.assert_allclose(whole[:, 1], 0.3)
+
+
+def test_range_magnify_scales_about_the_resting_face_at_its_ends():
+    # a resting offset (0.3 on expression 1) with a bump on top inside the range
+    bump = np.r_[np.zeros(10), np.sin(np.linspace(0, np.pi, 12)), np.zeros(10)] * 0.4
+    e = np.c_[0.7 - bump, 0.3 + bump]
+    fit = LinearFit(np.zeros(1), e, (None,) * 32, np.ones(32, bool), None, None)
+    d = desired_expressions(fit, [Magnify(1.5, frames=(10, 22), ramp=0)])
+    np.testing.assert_allclose(d[10:22, 1], 0.3 + 1.5 * bump[10:22])          # only the bump is scaled
+    np.testing.assert_array_equal(d[:10], e[:10])
+    d0 = desired_expressions(fit, [Magnify(1.5, frames=(10, 22), ramp=0, reference="neutral")])
+    np.testing.assert_allclose(d0[10:22, 1], 1.5 * e[10:22, 1])               # Eq. 4.25 about the model's neutral
+    d5 = desired_expressions(fit, [Magnify(1.5, frames=(10, 22), ramp=0, reference=16)])
+    np.testing.assert_allclose(d5[16], e[16])
+    with pytest.raises(InputError, match="reference frame 40"):
+        desired_expressions(fit, [Magnify(1.5, frames=(10, 22), reference=40)])
 
 
 def test_replace_interpolates_toward_the_chosen_frame():

@@ -99,34 +99,60 @@ def _ramp_weights(a: int, b: int, n: int, ramp: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Magnify:
-    """Scale the expression about the neutral one (Eq. 4.25): ``beta' = beta0 + alpha (beta - beta0)``.
+    """Scale the expression about a reference one (Eq. 4.25): ``beta' = beta0 + alpha (beta - beta0)``.
 
-    ``alpha > 1`` exaggerates, ``alpha < 1`` suppresses (0: neutral). Over ``frames`` (half-open
-    ``(start, stop)``; None: the whole clip) with raised-cosine ramps of ``ramp`` frames inside the
-    range's ends (where the clip goes on beyond them), so the effective factor moves smoothly
-    from 1 to ``alpha``; frames outside the range are not changed.
+    ``alpha > 1`` exaggerates, ``alpha < 1`` suppresses (0: the reference). Over ``frames``
+    (half-open ``(start, stop)``; None: the whole clip) with raised-cosine ramps of ``ramp`` frames
+    inside the range's ends (where the clip goes on beyond them), so the effective factor moves
+    smoothly from 1 to ``alpha``; frames outside the range are not changed.
+
+    ``reference`` is ``beta0``: ``"neutral"`` (the model's neutral expression, as the thesis),
+    ``"ends"`` (the mean fitted expression of the frames just outside the range: the person's
+    resting face in this clip, so only what the range adds to it is scaled), or a frame index
+    (that frame's fitted expression). Default (None): ``"ends"`` for a range that the clip
+    continues beyond, ``"neutral"`` for the whole clip. A fitted face at rest is rarely the
+    model's neutral exactly (on franck.webm the mixture weights of a resting face put 20-40 % on
+    other expressions), and scaling that offset distorts frames that show no expression.
     """
 
     alpha: float
     frames: tuple | None = None
     ramp: int = 8
+    reference: object = None
+
+    def _beta0(self, a: int, b: int, n: int, neutral: np.ndarray, original: np.ndarray) -> np.ndarray:
+        ref = self.reference
+        if ref is None:
+            ref = "ends" if (a > 0 or b < n) else "neutral"
+        if isinstance(ref, str):
+            if ref == "neutral":
+                return neutral
+            if ref == "ends":
+                ends = [k for k in (a - 1, b) if 0 <= k < n]
+                return original[ends].mean(0) if ends else neutral
+            raise InputError(f"Magnify: reference must be 'neutral', 'ends' or a frame index, got {ref!r}")
+        k = int(ref)
+        if not 0 <= k < n:
+            raise InputError(f"Magnify: reference frame {k} is outside the video ({n} frames: 0:{n})")
+        return original[k]
 
     def apply(self, expressions: np.ndarray, neutral: np.ndarray, original: np.ndarray) -> np.ndarray:
-        """``(F, E)`` edited ``expressions`` (``neutral`` ``(E,)``, ``original`` the fit's, unused)."""
+        """``(F, E)`` edited ``expressions`` (``neutral`` ``(E,)`` the model's, ``original`` the fit's)."""
         if not np.isfinite(self.alpha):
             raise InputError(f"Magnify: alpha must be finite, got {self.alpha}")
         n = len(expressions)
         a, b = _frame_range(self.frames, n, "Magnify")
+        beta0 = self._beta0(a, b, n, neutral, original)
         w = _ramp_weights(a, b, n, int(self.ramp))[:, None]
         factor = 1.0 + w * (float(self.alpha) - 1.0)
         out = expressions.copy()
-        out[a:b] = neutral + factor[a:b] * (expressions[a:b] - neutral)
+        out[a:b] = beta0 + factor[a:b] * (expressions[a:b] - beta0)
         return out
 
 
-def Suppress(alpha: float, frames=None, ramp: int = 8) -> Magnify:
+def Suppress(alpha: float, frames=None, ramp: int = 8, reference=None) -> Magnify:
     """:class:`Magnify` with ``alpha < 1`` (a readable name for ``--suppress``)."""
-    return Magnify(alpha, frames, ramp)
+    return Magnify(alpha, frames, ramp, reference)
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                       help="scale the expression about neutral by ALPHA > 1 (Eq. 4.25)")
     edit.add_argument("--suppress", type=float, metavar="ALPHA", help="the same with ALPHA < 1 (0: neutral)")
     edit.add_argument("--range", metavar="A:B", help="frames A..B-1 for --magnify/--suppress (default: the whole clip)")
+    edit.add_argument("--reference", default=None, metavar="neutral|ends|K",
+                      help="the expression --magnify/--suppress scale about: the model's neutral, the mean of the "
+                           "frames just outside --range (default with --range), or frame K's")
     edit.add_argument("--ramp", type=int, default=8, metavar="N",
                       help="frames of the soft ramp inside each end of --range (default 8)")
     edit.add_argument("--replace", metavar="A:B", help="replace frames A..B-1 by interpolation toward --with's expression")
@@ -30,8 +33,10 @@ def register(parser: argparse.ArgumentParser) -> None:
     edit.add_argument("--amount", type=float, default=0.5, help="how far --identity moves (0..1, default 0.5)")
     parser.add_argument("--track", type=Path, help="landmark track (.npz from facegeo track); default: track the video now")
     parser.add_argument("--model", default="corpus", help="corpus, sfm, or a .npz of per-expression models")
-    parser.add_argument("--fit-kind", default="auto", choices=["auto", "tensor", "mixture"],
-                        help="video-fit model kind (default: the family's default in facegeo.fit.defaults)")
+    parser.add_argument("--fit-kind", default="mixture", choices=["auto", "tensor", "mixture"],
+                        help="video-fit model kind (default mixture: on rendered ground truth its edits scored "
+                             "35.8 dB face PSNR against the tensor's 31.0 at alpha 1.5, benchmarks/eval_video_edit.py; "
+                             "auto: the family's default in facegeo.fit.defaults)")
     parser.add_argument("--no-dtw", dest="dtw", action="store_false",
                         help="warp every frame from itself (no DTW choice of source frames)")
     parser.add_argument("--frames-png", type=Path, metavar="DIR", help="also write the output frames as PNGs here")
@@ -73,7 +78,13 @@ def build_edits(args, frames: int) -> list:
                 raise InputError(f"--magnify {alpha}: expected a factor above 1 (use --suppress below 1)")
             if name == "suppress" and not 0 <= alpha < 1:
                 raise InputError(f"--suppress {alpha}: expected a factor in [0, 1)")
-            edits.append(Magnify(alpha, span, ramp=args.ramp))
+            reference = args.reference
+            if reference is not None and reference not in ("neutral", "ends"):
+                try:
+                    reference = int(reference)
+                except ValueError:
+                    raise InputError(f"--reference {reference!r}: expected neutral, ends or a frame index") from None
+            edits.append(Magnify(alpha, span, ramp=args.ramp, reference=reference))
     if args.range is not None and args.magnify is None and args.suppress is None:
         raise InputError("--range applies to --magnify / --suppress; give one of them")
     if (args.replace is None) != (args.with_frame is None):
