@@ -705,11 +705,20 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
     out = frames.copy()
     clamped = []
     work = np.flatnonzero(edited)
+    cache: dict = {}
+
+    def fitted(k: int) -> np.ndarray:
+        """Frame ``k``'s fitted mesh in its pose (a source frame is usually needed again soon)."""
+        if k not in cache:
+            if len(cache) > 64:
+                cache.pop(max(cache, key=lambda key: abs(key - k)))      # the farthest frame
+            cache[k] = fit.cameras[k].project(fit.vertices(k))
+        return cache[k]
+
     with progress_bar(total=len(work), desc="edit-video", enabled=progress) as bar:
         for t in work:
             j = int(index[t])
-            src = fit.cameras[j].project(fit.vertices(j))
-            own = src if j == t else fit.cameras[t].project(fit.vertices(int(t)))
+            src, own = fitted(j), fitted(int(t))
             dst = fit.cameras[t].project(fit.vertices(int(t), identity=gammas[t], expression=desired[t]))
             clock.lap("meshes")
             out[t], info = synthesize_frame(frames[t], frames[j], src, dst, faces, frame_image_vertices=own,
