@@ -12,7 +12,7 @@ Pipeline (Fig. 4.5), given a video fit (one identity, per-frame expression and c
     -> the warp limited to ``max_warp`` beyond the optical flow (facegeo.flow.boundary.limit_displacement)
     -> frame j warped; the face region and its band pasted into frame t with Poisson's seam
        correction (membrane_blend on a coarse grid, or facegeo.imageops.blend.poisson_blend exactly),
-       in a window around the region (facegeo.imageops.crop.crop_window)
+       in a window around the region and the blending band
 
 DTW runs separately on every maximal run of edited frames (frames whose desired expression or
 identity differs from the fit) that holds a face and no scene cut; the run's first and last
@@ -471,7 +471,6 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     from ..flow.fields import identity_map
     from ..flow.maps import backward_map
     from ..imageops.blend import poisson_blend
-    from ..imageops.crop import crop_window
     from ..imageops.optflow import optical_flow_map
     from ..imageops.warp import warp
 
@@ -488,29 +487,37 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     outer = identity_map((h, w)) if same_frame else optical_flow_map(frame, source)
     clock.lap("optical_flow")
     band_px = band * width
-    full = blend_face_map(face_map, face_valid, outer, band=band_px)
-    limit = max_warp * width
-    residual = np.linalg.norm(full - outer, axis=-1)
-    full = limit_displacement(full, outer, limit)
     own = src if same_frame else (dst if frame_image_vertices is None else np.asarray(frame_image_vertices, float))
-    region = _hull_mask(np.r_[dst[:, :2], own[:, :2]], (h, w), reach * width)
+    hull = np.r_[dst[:, :2], own[:, :2]]
+    region = _hull_mask(hull, (h, w), reach * width)
+    # everything below happens in a window holding the region and the blending band (beyond
+    # the band the joined map is the optical flow, and nothing outside the region is pasted)
+    grow = max(reach, band) * width + 4
+    (x0, y0), (x1, y1) = np.floor(hull.min(0) - grow), np.ceil(hull.max(0) + grow)
+    win = np.s_[int(max(y0, 0)):int(min(y1 + 1, h)), int(max(x0, 0)):int(min(x1 + 1, w))]
+    off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
+    outer_w = outer[win] - off
+    full = blend_face_map(face_map[win] - off, face_valid[win], outer_w, band=band_px)
+    limit = max_warp * width
+    residual = np.linalg.norm(full - outer_w, axis=-1)
+    full = limit_displacement(full, outer_w, limit) + off
+    region_w = region[win]
     clock.lap("boundary")
-    win = crop_window(region, pad=2)
-    warped = warp(source, full[win], border="replicate")
+    warped = warp(source, full, border="replicate")
     clock.lap("warp")
     out = frame.copy()
     if blend == "poisson":
-        out[win] = poisson_blend(warped, frame[win], region[win])
+        out[win] = poisson_blend(warped, frame[win], region_w)
     elif blend == "membrane":
-        out[win] = membrane_blend(warped, frame[win], region[win])
+        out[win] = membrane_blend(warped, frame[win], region_w)
     elif blend == "paste":
-        out[win] = np.where(region[win][..., None], warped, frame[win])
+        out[win] = np.where(region_w[..., None], warped, frame[win])
     else:
         raise InputError(f"blend: expected one of {', '.join(BLENDS)}, got {blend!r}")
     clock.lap("blend")
-    inside = region.sum()
-    info = {"clamped": float((residual[region] > limit).sum() / max(inside, 1)), "region": int(inside),
-            "max_residual_px": float(residual[region].max()) if inside else 0.0}
+    inside = int(region_w.sum())
+    info = {"clamped": float((residual[region_w] > limit).sum() / max(inside, 1)), "region": inside,
+            "max_residual_px": float(residual[region_w].max()) if inside else 0.0}
     return out, info
 
 
