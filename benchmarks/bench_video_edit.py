@@ -2,9 +2,9 @@
 
 The track (:func:`facegeo.video.track.track_video`, cached) and the video fit of the first
 ``--frames`` frames are computed first and not timed; then :func:`facegeo.apps.video_edit.edit_video`
-magnifies the expression of every frame (alpha 1.5, so every frame is synthesized) and the
-wall time, frames/s and the per-stage split (report ``timings``) are printed, for each
-compositing mode asked for.
+edits every frame (magnify 1.5, and suppress 0.5, where DTW picks other source frames so the
+optical flow runs too) and the wall time, frames/s and the per-stage split (report ``timings``)
+are printed, per edit and compositing mode (``--blend``; the exact Poisson solve on magnify only).
 
     .venv/bin/python benchmarks/bench_video_edit.py [--frames 100] [--blend membrane,poisson] [--backend auto]
 """
@@ -42,19 +42,21 @@ def main(argv=None) -> int:
     track = track_video(path, start=args.start, stop=stop, progress=False)
     models, faces, definition = resolve_model("corpus")
     fit = fit_shots(track.landmarks, models, definition, cuts=track.cuts, kind="mixture", family="corpus")
-    edits = [Magnify(1.5)]
-    edit_video(video[:3], _head(fit, 3), edits, faces=faces, backend=args.backend)   # warm-up (GL context, caches)
+    edit_video(video[:3], _head(fit, 3), [Magnify(1.5)], faces=faces, backend=args.backend)   # warm-up (GL context, caches)
     print(f"franck.webm frames {args.start}-{stop - 1}, {video.shape[2]}x{video.shape[1]}, "
           f"load average {os.getloadavg()[0]:.1f}, backend {args.backend}")
-    print("| blend | frames | wall s | frames/s | " + " | ".join(_STAGES) + " |")
-    print("|---|---|---|---|" + "---|" * len(_STAGES))
-    for blend in args.blend.split(","):
+    print("| edit | blend | frames | from other frames | wall s | frames/s | " + " | ".join(_STAGES) + " |")
+    print("|---|---|---|---|---|---|" + "---|" * len(_STAGES))
+    blends = args.blend.split(",")
+    runs = [("magnify 1.5", Magnify(1.5), b) for b in blends] + [("suppress 0.5", Magnify(0.5), blends[0])]
+    for label, edit, blend in runs:
         t0 = time.perf_counter()
-        res = edit_video(video, fit, edits, landmarks=track, faces=faces, blend=blend, backend=args.backend)
+        res = edit_video(video, fit, [edit], landmarks=track, faces=faces, blend=blend, backend=args.backend)
         wall = time.perf_counter() - t0
         n = len(res.report["edited"])
+        moved = int((res.source_index != np.arange(len(video))).sum())
         ms = {k: 1000 * v / max(n, 1) for k, v in res.report["timings"].items()}
-        print(f"| {blend} | {n} | {wall:.2f} | {n / wall:.1f} | "
+        print(f"| {label} | {blend} | {n} | {moved} | {wall:.2f} | {n / wall:.1f} | "
               + " | ".join(f"{ms.get(k, 0.0):.1f} ms" for k in _STAGES) + " |")
     return 0
 

@@ -12,6 +12,7 @@ Run with ``-s`` to see the table.
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _bench():
     spec = importlib.util.spec_from_file_location("eval_video_edit", ROOT / "benchmarks" / "eval_video_edit.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module          # its dataclass looks its module up there
     spec.loader.exec_module(module)
     return module
 

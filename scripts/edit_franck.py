@@ -13,7 +13,8 @@ Pipeline: :func:`facegeo.video.track.track_video` (cached), one video fit of the
 :func:`facegeo.apps.video_edit.edit_video` per edit. Writes into ``--docs`` (default
 docs/video_edit/): per edit the trajectory plot (Fig. 4.3), the DTW plot (Fig. 4.6) and
 side-by-side frames (input | output) as JPEG, a 2x zoom of the face at the edit's strongest frame,
-the energy plot of the fit (Fig. 4.4) and ``report.json``; the edited videos go to ``--out``
+the energy plot of the fit (Fig. 4.4) and ``report.json`` (with a flicker figure: the mean temporal
+second difference of the grey levels in the face box over the edited frames, input and output); the edited videos go to ``--out``
 (default out/video_edit/, MP4, not committed).
 
     .venv/bin/python scripts/edit_franck.py [--frames 300] [--docs docs/video_edit] [--out out/video_edit]
@@ -49,6 +50,22 @@ def zoom(video, result, t, landmarks, scale=2):
     ya, yb = int(max(0, y0 - gy)), int(min(h, y1 + gy))
     crop = lambda im: cv2.resize(im[ya:yb, xa:xb], None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
     return panel([crop(video[t]), crop(result.frames[t])], [f"input {t}", f"output {t} (from {result.source_index[t]})"])
+
+
+def flicker(frames, landmarks, span):
+    """Mean |I[t+1] - 2 I[t] + I[t-1]| (grey levels) over the face's landmark box grown by a third, frames in ``span``."""
+    a, b = max(span[0], 1), min(span[1], len(frames) - 1)
+    vals = []
+    for t in range(a, b):
+        lm = landmarks[t]
+        if not np.isfinite(lm).all():
+            continue
+        (x0, y0), (x1, y1) = lm.min(0), lm.max(0)
+        gx, gy = (x1 - x0) / 3, (y1 - y0) / 3
+        box = np.s_[int(max(0, y0 - gy)):int(y1 + gy), int(max(0, x0 - gx)):int(x1 + gx)]
+        f = [frames[k][box].astype(np.float32) for k in (t - 1, t, t + 1)]
+        vals.append(float(np.abs(f[2] - 2 * f[1] + f[0]).mean()))
+    return float(np.mean(vals)) if vals else float("nan")
 
 
 def main(argv=None) -> int:
@@ -104,10 +121,14 @@ def main(argv=None) -> int:
         side = np.concatenate([video, res.frames], axis=2)
         write_video(args.out / f"franck_{name}_side_by_side.mp4", side, fps)
         rep = {k: v for k, v in res.report.items() if k not in ("edited",)}
+        span = (min(edited), max(edited) + 1) if edited else (0, 0)
+        rep.update({"flicker_input": round(flicker(video, track.landmarks, span), 3),
+                    "flicker_output": round(flicker(res.frames, track.landmarks, span), 3)})
         rep.update({"edited_frames": len(edited), "peak_frame": peak, "pictures": picks,
                     "source_frames_differ": int((res.source_index != np.arange(len(video))).sum())})
         reports[name] = rep
-        print(f"{name}: {len(edited)} frames edited, {rep['frames_per_second']} frames/s, peak {peak}", file=sys.stderr)
+        print(f"{name}: {len(edited)} frames edited, {rep['frames_per_second']} frames/s, peak {peak}, flicker "
+              f"{rep['flicker_input']} -> {rep['flicker_output']}", file=sys.stderr)
     write_intermediates(args.docs, video, res, frames=[], jpeg=True)   # energies.jpg (and the replace plots)
     for extra in ("trajectory.jpg", "dtw.jpg"):
         (args.docs / extra).unlink(missing_ok=True)
