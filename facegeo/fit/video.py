@@ -325,6 +325,18 @@ def _rotations(params: np.ndarray):
     return rzx @ ry, np.stack([rzx @ dry, rz @ drx @ ry, drz @ rx @ ry])
 
 
+def _apply(lin: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """``(F, 2, 3)`` maps applied to points ``(F, k, 3)`` (or ``(F, k, 3, d)`` derivatives): ``(F, k, 2[, d])``.
+
+    Written as three broadcast multiply-adds: numpy's batched matmul and einsum are slow at these sizes.
+    """
+    if pts.ndim == 3:
+        return (lin[:, None, :, 0] * pts[:, :, None, 0] + lin[:, None, :, 1] * pts[:, :, None, 1]
+                + lin[:, None, :, 2] * pts[:, :, None, 2])
+    return (lin[:, None, :, 0, None] * pts[:, :, None, 0] + lin[:, None, :, 1, None] * pts[:, :, None, 1]
+            + lin[:, None, :, 2, None] * pts[:, :, None, 2])
+
+
 def _linear_parts(params: np.ndarray) -> np.ndarray:
     """``(F, 2, 3)``: ``scale * diag(1, -1) @ R[:2]`` of camera parameters ``(F, 6)``."""
     r, _ = _rotations(params)
@@ -346,12 +358,12 @@ class _Frames:
     def project(self, pts, params=None):
         """``pts (F', k, 3)`` at the found frames -> (F', k, 2) px."""
         p = self.params[self.idx] if params is None else params
-        return np.einsum("fij,fkj->fki", _linear_parts(p), pts) + p[:, None, 4:6]
+        return _apply(_linear_parts(p), pts) + p[:, None, 4:6]
 
     def data(self, pts) -> np.ndarray:
         """(F',) per found frame ``1/2 sum_k w_k |r_k|^2 / s_ref^2`` for ``pts (F', 68, 3)``."""
         r = self.project(pts) - self.x[self.idx]
-        return 0.5 * np.einsum("fk,k->f", np.sum(r * r, axis=2), self.w) / self.sref[self.idx] ** 2
+        return 0.5 * (np.sum(r * r, axis=2) @ self.w) / self.sref[self.idx] ** 2
 
 
 def _initial_cameras(frames: _Frames, shape_c: np.ndarray) -> None:
@@ -372,12 +384,12 @@ def _camera_step(frames: _Frames, pts: np.ndarray, iterations: int = _CAMERA_ITE
     centre = pts.mean(1)                                   # translation at the centroid (as lm_solve)
     rel = pts - centre[:, None, :]
     p = frames.params[idx].copy()
-    p[:, 4:6] += np.einsum("fij,fj->fi", _linear_parts(p), centre)
+    p[:, 4:6] += _apply(_linear_parts(p), centre[:, None])[:, 0]
     x = frames.x[idx]
     wts = (frames.sw[None, :] / frames.sref[idx][:, None])[:, :, None]     # (F', 68, 1)
 
     def residual(q):
-        return (np.einsum("fij,fkj->fki", _linear_parts(q), rel) + q[:, None, 4:6] - x) * wts
+        return (_apply(_linear_parts(q), rel) + q[:, None, 4:6] - x) * wts
 
     r = residual(p)
     cost = np.sum(r * r, axis=(1, 2))
@@ -387,14 +399,14 @@ def _camera_step(frames: _Frames, pts: np.ndarray, iterations: int = _CAMERA_ITE
         s = np.exp(p[:, 3])[:, None, None] * _FLIP2[None, :, None]
         jac = np.empty((len(idx), N_LANDMARKS, 2, 6))
         for i in range(3):
-            jac[:, :, :, i] = np.einsum("fij,fkj->fki", s * drot[i][:, :2, :], rel)
-        jac[:, :, :, 3] = np.einsum("fij,fkj->fki", s * rot[:, :2, :], rel)
+            jac[:, :, :, i] = _apply(s * drot[i][:, :2, :], rel)
+        jac[:, :, :, 3] = _apply(s * rot[:, :2, :], rel)
         jac[:, :, :, 4:] = np.eye(2)[None, None]
         jac *= wts[..., None]
         j2 = jac.reshape(len(idx), -1, 6)
-        jtj = np.einsum("fki,fkj->fij", j2, j2)
-        jtr = np.einsum("fki,fk->fi", j2, r.reshape(len(idx), -1))
-        diag = np.maximum(np.einsum("fii->fi", jtj), 1e-12)
+        jtj = j2.transpose(0, 2, 1) @ j2
+        jtr = (j2.transpose(0, 2, 1) @ r.reshape(len(idx), -1, 1))[..., 0]
+        diag = np.maximum(np.diagonal(jtj, axis1=1, axis2=2), 1e-12)
         a = jtj + (mu[:, None] * diag)[:, :, None] * np.eye(6)[None]
         step = -np.linalg.solve(a, jtr[..., None])[..., 0]
         q = p + step
@@ -403,16 +415,35 @@ def _camera_step(frames: _Frames, pts: np.ndarray, iterations: int = _CAMERA_ITE
         ok = np.isfinite(cq) & (cq < cost)
         p[ok], r[ok], cost[ok] = q[ok], rq[ok], cq[ok]
         mu = np.where(ok, np.maximum(mu / 3, 1e-12), np.minimum(mu * 10, 1e12))
-    p[:, 4:6] -= np.einsum("fij,fj->fi", _linear_parts(p), centre)
+    p[:, 4:6] -= _apply(_linear_parts(p), centre[:, None])[:, 0]
     frames.params[idx] = p
 
 
 def _contour_step(frames: _Frames, all_c: np.ndarray) -> None:
-    """Jaw re-matching at every found frame; ``all_c (F', q, 3)``: every candidate row's position."""
+    """Jaw re-matching at every found frame; ``all_c (F', q, 3)``: every candidate row's position.
+
+    ``"closest"`` (the default) is done for all frames at once with :func:`match_jaw`'s rule (each
+    jaw point takes its nearest candidate if strictly nearer than its current one); the other rules
+    call :func:`match_jaw` frame by frame.
+    """
     proj = frames.project(all_c)
-    for i, t in enumerate(frames.idx):
-        frames.sel[t, :N_JAW] = match_jaw(proj[i], frames.x[t], frames.rows, frames.contour,
-                                          previous=frames.sel[t, :N_JAW])
+    idx = frames.idx
+    if frames.contour != "closest":
+        for i, t in enumerate(idx):
+            frames.sel[t, :N_JAW] = match_jaw(proj[i], frames.x[t], frames.rows, frames.contour,
+                                              previous=frames.sel[t, :N_JAW])
+        return
+    pad = frames.rows.contour_pad                                       # (17, kmax)
+    jaw = frames.x[idx, :N_JAW]                                         # (F', 17, 2)
+    d = np.sum((proj[:, pad] - jaw[:, :, None, :]) ** 2, axis=3)        # (F', 17, kmax)
+    best = pad[np.arange(N_JAW)[None, :], np.argmin(d, axis=2)]         # (F', 17) rows
+    prev = frames.sel[idx, :N_JAW]
+    f = np.arange(len(idx))[:, None]
+
+    def dist(r):
+        return np.sum((proj[f, r] - jaw) ** 2, axis=2)
+
+    frames.sel[idx, :N_JAW] = np.where(dist(best) < dist(prev), best, prev)
 
 
 def _interpolate_cameras(frames: _Frames) -> None:
@@ -450,9 +481,7 @@ class _Energy:
 
 def _landmark_points(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
     """(F', 68, 3) the found frames' landmark vertices."""
-    base, mm = m.deform(gamma)
-    sel = frames.sel[frames.idx]
-    return base[sel] + np.einsum("fkde,fe->fkd", mm[sel], b[frames.idx])
+    return np.take_along_axis(_all_candidates(m, frames, gamma, b), frames.sel[frames.idx][:, :, None], axis=1)
 
 
 def _all_candidates(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
@@ -462,16 +491,30 @@ def _all_candidates(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
     return base[None] + (b[frames.idx] @ mm.reshape(q * 3, -1).T).reshape(-1, q, 3)
 
 
-def _linearise(m: _Bilinear, frames: _Frames, gamma, b, *, with_cameras: bool = False, chunk: int = 128):
+def _identity_maps(m: _Bilinear, rows) -> tuple[np.ndarray, np.ndarray]:
+    """The identity derivatives arranged for one GEMM per frame chunk: ``(3 E', q, I)`` over every
+    candidate row and ``(3 E', 51 I)`` over the inner rows, ``E' = E`` (+1 for the constant ``a``)."""
+    cx = m.c if m.a is None else np.concatenate([m.c, m.a[:, :, None, :]], axis=2)    # (q, 3, E', I)
+    every = np.ascontiguousarray(cx.transpose(1, 2, 0, 3)).reshape(-1, cx.shape[0], cx.shape[3])
+    inner = np.ascontiguousarray(every[:, rows.frontal[N_JAW:]]).reshape(every.shape[0], -1)
+    return every, inner
+
+
+def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 256):
     """Gauss-Newton pieces of the data term at ``(gamma, b)``, cameras and correspondences fixed.
 
-    Returns ``h_gg (I, I)``, ``g_g (I,)``: normal matrix and gradient in the identity; ``cross (F', I, E)``:
-    ``A_t^T J_t``; ``blocks (F', E, E)``, ``g_b (F', E)``: per frame in the expression (``A_t``, ``J_t``
-    the weighted projected derivatives of the landmarks by identity and expression). The data term is
-    linear in either block alone, so ``h_gg`` and ``blocks`` are exact there. ``with_cameras``: every
-    frame's block is ``K = 6 + E`` wide, the camera parameters ``(yaw, pitch, roll, log scale, tx, ty)`` first.
+    Returns ``h_gg (I, I)``, ``g_g (I,)``: normal matrix and gradient in the identity; ``cross (F', I, K)``:
+    ``A_t^T J_t``; ``blocks (F', K, K)``, ``g_b (F', K)``: per frame (``A_t``, ``J_t`` the weighted
+    projected derivatives of the landmarks by identity and by the frame's own unknowns: its
+    expression, ``K = E``, or with ``with_cameras`` its camera ``(yaw, pitch, roll, log scale, tx, ty)``
+    then its expression, ``K = 6 + E``). The data term is linear in the identity alone and in the
+    expressions alone, so ``h_gg`` and the expression blocks are exact there. ``maps``:
+    :func:`_identity_maps`. The identity derivative ``A_t = P_t sum_e b_te C_e`` is formed by GEMMs
+    with the coefficients ``P_t kron b_t`` (all frames at once for the inner rows, grouped by vertex
+    for the jaw rows), never as the (F, 68, 3, I) stack.
     """
-    n_i, e, q = m.n_identity, m.n_expression, len(m.a0)
+    every, inner = maps
+    n_i, e = m.n_identity, m.n_expression
     base, mm = m.deform(gamma)
     h = np.zeros((n_i, n_i))
     g = np.zeros(n_i)
@@ -480,41 +523,53 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, *, with_cameras: bool = 
     cross = np.empty((n_f, n_i, k))
     blocks = np.empty((n_f, k, k))
     g_b = np.empty((n_f, k))
-    c_rows = m.c.transpose(2, 0, 1, 3).reshape(e, q, 3 * n_i)           # (E, q, 3 I): one GEMM per chunk
+    q = len(base)
     for start in range(0, n_f, chunk):
         part = slice(start, start + chunk)
         ids = frames.idx[part]
+        f = len(ids)
         sel = frames.sel[ids]                                          # (f, 68)
-        used, pos = np.unique(sel, return_inverse=True)
-        pos = pos.reshape(sel.shape)
-        nb = (b[ids] @ c_rows[:, used].reshape(e, -1)).reshape(len(ids), len(used), 3, n_i)
-        n_t = np.take_along_axis(nb, pos[:, :, None, None], axis=1)   # (f, 68, 3, I): d X / d gamma
-        if m.a is not None:
-            n_t += m.a[sel]
-        lin = _linear_parts(frames.params[ids])[:, None]                # (f, 1, 2, 3)
-        sw = (frames.sw[None, :] / frames.sref[ids][:, None])[:, :, None, None]
-        amat = (lin @ n_t) * sw                                        # (f, 68, 2, I)
-        jac = (lin @ mm[sel]) * sw                                     # (f, 68, 2, E)
-        pts = base[sel] + (mm[sel] @ b[ids][:, None, :, None])[..., 0]
-        r = ((lin @ pts[..., None])[..., 0] + frames.params[ids][:, None, 4:6] - frames.x[ids]) * sw[..., 0]
+        lin = _linear_parts(frames.params[ids])                         # (f, 2, 3)
+        coef = b[ids] if m.a is None else np.concatenate([b[ids], np.ones((f, 1))], axis=1)
+        wmat = (lin[:, :, :, None] * coef[:, None, None, :]).reshape(f, 2, -1)   # (f, 2, 3 E')
+        amat = np.empty((f, 2, N_LANDMARKS, n_i))
+        amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1) @ inner).reshape(f, 2, N_LANDMARKS - N_JAW, n_i)
+        jaw = sel[:, :N_JAW].ravel()
+        order = np.argsort(jaw, kind="stable")
+        vals, first = np.unique(jaw[order], return_index=True)
+        for v, lo, hi in zip(vals, first, [*first[1:], len(order)]):
+            fi, ji = np.divmod(order[lo:hi], N_JAW)
+            amat[fi, :, ji] = (wmat[fi] @ every[:, v]).reshape(len(fi), 2, n_i)
+        sw = frames.sw[None, :] / frames.sref[ids][:, None]           # (f, 68)
+        amat *= sw[:, None, :, None]
+        msel = mm[sel]                                                 # (f, 68, 3, E)
+        jac = _apply(lin, msel).transpose(0, 2, 1, 3)                  # (f, 2, 68, E)
+        all_c = base[None] + (b[ids] @ mm.reshape(q * 3, e).T).reshape(f, q, 3)
+        pts = np.take_along_axis(all_c, sel[:, :, None], axis=1)       # (f, 68, 3)
+        r = (_apply(lin, pts) + frames.params[ids][:, None, 4:6] - frames.x[ids]).transpose(0, 2, 1)
         if with_cameras:                                               # d r / d (angles, log scale, t)
             rot, drot = _rotations(frames.params[ids])
             sf = np.exp(frames.params[ids][:, 3])[:, None, None] * _FLIP2[None, :, None]
-            jc = np.empty((len(ids), N_LANDMARKS, 2, 6))
+            jc = np.zeros((f, 2, N_LANDMARKS, 6))
             for i in range(3):
-                jc[..., i] = ((sf * drot[i][:, :2])[:, None] @ pts[..., None])[..., 0]
-            jc[..., 3] = (lin @ pts[..., None])[..., 0]
-            jc[..., 4:] = np.eye(2)
-            jac = np.concatenate([jc * sw, jac], axis=3)
-        a2 = amat.reshape(len(ids), -1, n_i)
-        j2 = jac.reshape(len(ids), -1, jac.shape[3])
-        r2 = r.reshape(len(ids), -1)
+                jc[..., i] = _apply(sf * drot[i][:, :2], pts).transpose(0, 2, 1)
+            jc[..., 3] = _apply(lin, pts).transpose(0, 2, 1)
+            jc[:, 0, :, 4] = 1.0
+            jc[:, 1, :, 5] = 1.0
+            jac = np.concatenate([jc, jac], axis=3)
+        jac = jac * sw[:, None, :, None]
+        r = r * sw[:, None, :]
+        a2 = amat.reshape(f, -1, n_i)
+        j2 = jac.reshape(f, -1, k)
+        r2 = r.reshape(f, -1)
         flat = a2.reshape(-1, n_i)
         h += flat.T @ flat
         g += flat.T @ r2.ravel()
-        cross[part] = a2.transpose(0, 2, 1) @ j2
-        blocks[part] = j2.transpose(0, 2, 1) @ j2
-        g_b[part] = (j2.transpose(0, 2, 1) @ r2[..., None])[..., 0]
+        a2t = a2.transpose(0, 2, 1)
+        j2t = j2.transpose(0, 2, 1)
+        cross[part] = a2t @ j2
+        blocks[part] = j2t @ j2
+        g_b[part] = (j2t @ r2[:, :, None])[..., 0]
     return h, g, cross, blocks, g_b
 
 
@@ -535,7 +590,7 @@ def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
 
 
 def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, current: float, mu: float,
-                tries: int = 6):
+                maps, tries: int = 6):
     """Levenberg-Marquardt steps in every camera, the identity and every expression together.
 
     Per frame the unknowns ``[camera (6), b_t (E)]`` form a block-banded system (smoothness couples
@@ -549,7 +604,7 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
 
     n_f, e = b.shape
     k = 6 + e
-    h, g, cross, blocks, g_z = _linearise(m, frames, gamma, b, with_cameras=True)
+    h, g, cross, blocks, g_z = _linearise(m, frames, gamma, b, maps, with_cameras=True)
     hp, gp = _identity_prior(m, lam, scale, gamma)
     h_gg, g_g = h + hp, g + gp
     full = np.zeros((n_f, k, k))
@@ -605,10 +660,10 @@ def _expression_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, n_fram
     base, mm = m.deform(gamma)
     ids = frames.idx
     sel = frames.sel[ids]
-    lin = _linear_parts(frames.params[ids])[:, None]                     # (f, 1, 2, 3)
+    lin = _linear_parts(frames.params[ids])                              # (f, 2, 3)
     sw = (frames.sw[None, :] / frames.sref[ids][:, None])[:, :, None]
-    jac = (lin @ mm[sel]) * sw[..., None]                               # (f, 68, 2, E)
-    rhs = (frames.x[ids] - frames.params[ids][:, None, 4:6] - (lin @ base[sel][..., None])[..., 0]) * sw
+    jac = _apply(lin, mm[sel]) * sw[..., None]                          # (f, 68, 2, E)
+    rhs = (frames.x[ids] - frames.params[ids][:, None, 4:6] - _apply(lin, base[sel])) * sw
     j2 = jac.reshape(len(ids), -1, e)
     blocks = np.zeros((n_frames, e, e))
     g = np.zeros((n_frames, e))
@@ -724,6 +779,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     gamma = bil.gamma0.copy()
     b = np.tile(bil.b0, (n_f, 1))
     energy = _Energy(bil, frames, lam, scale)
+    maps = _identity_maps(bil, rows)
 
     _initial_cameras(frames, bil.deform(gamma)[0] + bil.deform(gamma)[1] @ bil.b0)
     _contour_step(frames, _all_candidates(bil, frames, gamma, b))
@@ -739,7 +795,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
             _contour_step(frames, _all_candidates(bil, frames, gamma, b))
             energies.append({"iteration": it, "step": "contour", **energy(gamma, b)})
             gamma, b, moved, e_new, mu, (h_gg, g_g) = _joint_step(bil, frames, gamma, b, lam, scale, energy,
-                                                                  energies[-1]["total"], mu)
+                                                                  energies[-1]["total"], mu, maps)
             if moved is not None:                           # a joint LM step that lowered the energy
                 energies.append({"iteration": it, "step": "joint", **e_new})
             else:                                           # else the exact identity step (Algorithm 8)

@@ -302,9 +302,10 @@ def scene_vertices(scene: VideoScene, controls_frame) -> np.ndarray:
     """
     c = check_array("controls_frame", controls_frame, (len(scene.control_names),))
     if scene.model == "corpus":
-        from ..synth import face_mesh
+        from ..synth import shape          # face_mesh's geometry without its albedo (the same per identity)
 
-        return face_mesh(scene.identity, {n: float(x) for n, x in zip(scene.control_names, np.clip(c, 0.0, 1.5))})[0]
+        controls = shape.normalise_controls({n: float(x) for n, x in zip(scene.control_names, np.clip(c, 0.0, 1.5))})
+        return shape.vertices(scene.identity, controls)
     return np.ascontiguousarray(scene.neutral + np.tensordot(c, scene.basis, axes=1))
 
 
