@@ -32,6 +32,7 @@ def mesh_error(fit, scene, frame):
     return float(np.sqrt(np.mean(np.sum((fit.vertices(frame) - scene.vertices[frame]) ** 2, axis=1))))
 
 
+@pytest.mark.filterwarnings("ignore:fit_video. not converged")
 def test_energies_never_increase(corpus, scene):
     models, _, definition = corpus
     x = noisy_track(scene, sigma=1.0, outlier_rate=0.05)

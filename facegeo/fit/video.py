@@ -4,12 +4,14 @@ Energy over the frames ``t`` with landmarks (``found``), in mm^2 like every fit 
 (:mod:`facegeo.fit._solver`)::
 
     E = 1/2 sum_t sum_k w_k |P_t X_tk(gamma, b_t) - x_tk|^2 / s_t^2                      (data)
-      + 1/2 S lambda_gamma |R_gamma gamma - r_gamma|^2 + 1/2 S lambda_b sum_t |D (b_t - mu_b)|^2   (prior)
+      + 1/2 S F' lambda_gamma |R_gamma gamma - r_gamma|^2 + 1/2 S lambda_b sum_t |D (b_t - mu_b)|^2   (prior)
       + 1/2 S sum_t (lambda_1 |D (b_t+1 - b_t)|^2 + lambda_2 |D (b_t+1 - 2 b_t + b_t-1)|^2)      (smooth)
 
 with ``P_t`` frame ``t``'s weak-perspective projection, ``s_t`` a fixed reference scale per frame
 (its first closed-form camera's: the data term is in model millimetres and does not change its
-meaning while the cameras move), ``S = prior_scale(...)`` the factor that makes every ``lambda``
+meaning while the cameras move), ``F'`` the number of frames with landmarks (the identity prior
+counts once per frame, as in :func:`facegeo.fit.fit_joint_mixture`: its weight means what it means
+for one photo, whatever the clip's length), ``S = prior_scale(...)`` the factor that makes every ``lambda``
 dimensionless (:func:`facegeo.fit._solver.prior_scale`), and the model bilinear in ``(gamma, b_t)``:
 
 - ``kind="tensor"`` (Eq. 4.1): ``X_t = mean + V x_b b_t x_gamma gamma`` with ``b_t = beta_t``;
@@ -590,13 +592,14 @@ def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
 
 
 def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, current: float, mu: float,
-                maps, tries: int = 6):
+                maps, tries: int = 6, fixed_identity: bool = False):
     """Levenberg-Marquardt steps in every camera, the identity and every expression together.
 
     Per frame the unknowns ``[camera (6), b_t (E)]`` form a block-banded system (smoothness couples
     the expression parts of neighbouring frames: :func:`expression_system` with blocks of ``6 + E``),
     the identity couples every frame: eliminated through the Schur complement (``I`` banded solves).
     A step is kept only if it lowers the energy; the damping ``mu`` grows tenfold on each refusal.
+    ``fixed_identity``: the identity does not move (cameras and expressions only).
     Returns ``(gamma, b, params or None, energy dict or None, mu, (h_gg, g_g))``: ``None`` when
     no step of ``tries`` lowered the energy; ``h_gg``, ``g_g`` the identity's own normal equations.
     """
@@ -627,15 +630,19 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
     for _ in range(int(tries)):
         ab = ab_data.copy()
         ab[-1] += mu * diag_z
-        sol = _solve_banded(ab, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
-        zs, y = sol[:, 0], sol[:, 1:]
-        schur = h_gg + np.diag(mu * diag_g) - c_full.T @ y
-        schur = 0.5 * (schur + schur.T)
-        try:
-            dg = solve(schur, -g_g + c_full.T @ zs, assume_a="pos")
-        except np.linalg.LinAlgError:
-            dg = np.linalg.lstsq(schur, -g_g + c_full.T @ zs, rcond=None)[0]
-        dz = (-zs - y @ dg).reshape(n_f, k)
+        if fixed_identity:                          # cameras and expressions only: one banded solve
+            dz = -_solve_banded(ab, grad.ravel()).reshape(n_f, k)
+            dg = np.zeros_like(gamma)
+        else:
+            sol = _solve_banded(ab, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
+            zs, y = sol[:, 0], sol[:, 1:]
+            schur = h_gg + np.diag(mu * diag_g) - c_full.T @ y
+            schur = 0.5 * (schur + schur.T)
+            try:
+                dg = solve(schur, -g_g + c_full.T @ zs, assume_a="pos")
+            except np.linalg.LinAlgError:
+                dg = np.linalg.lstsq(schur, -g_g + c_full.T @ zs, rcond=None)[0]
+            dz = (-zs - y @ dg).reshape(n_f, k)
         dz[lost, :6] = 0.0
         frames.params = params0 + dz[:, :6]
         g_new, b_new = gamma + dg, b + dz[:, 6:]
@@ -703,7 +710,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
               smooth2: float | None = None, prior_identity: float | None = None,
               prior_expression: float | None = None, weights=TUNED, family: str = "corpus",
               max_iterations: int = 30, tol: float = 1e-5, contour: str = "closest", neutral: str = "neutral",
-              progress: bool = False) -> VideoFitResult:
+              identity=None, progress: bool = False) -> VideoFitResult:
     """Fit a video's landmark track with one identity, per-frame expressions and cameras (Algorithm 8).
 
     Parameters
@@ -736,6 +743,9 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
         Jaw matching rule (:data:`facegeo.fit.CONTOUR_MODES`).
     neutral : str
         The neutral expression's name among the models (mixture).
+    identity : (I,) float, optional
+        Hold the identity at these coefficients (e.g. :func:`identity_from_mesh`, or one fitted on
+        a single frame): only cameras and expressions are fitted.
     progress : bool
         A progress bar over the iterations on stderr.
 
@@ -774,9 +784,13 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     if kind == "mixture" and lam["prior_expression"] == 0 and not found.all():
         raise InputError("prior_expression: must be positive when frames have no landmarks (mixture kind)")
     scale = prior_scale(bil.means, rows, w)
+    # the identity prior counts once per frame with landmarks, as the data term does (a clip's
+    # identity is then as sure of its prior relative to each frame as a single photo's fit)
+    lam = {**lam, "prior_identity": lam["prior_identity"] * int(found.sum())}
     frames = _Frames(x, found, w, rows, check_contour(contour))
     n_f = len(x)
-    gamma = bil.gamma0.copy()
+    fixed = identity is not None
+    gamma = bil.gamma0.copy() if not fixed else check_array("identity", identity, bil.gamma0.shape)
     b = np.tile(bil.b0, (n_f, 1))
     energy = _Energy(bil, frames, lam, scale)
     maps = _identity_maps(bil, rows)
@@ -795,10 +809,11 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
             _contour_step(frames, _all_candidates(bil, frames, gamma, b))
             energies.append({"iteration": it, "step": "contour", **energy(gamma, b)})
             gamma, b, moved, e_new, mu, (h_gg, g_g) = _joint_step(bil, frames, gamma, b, lam, scale, energy,
-                                                                  energies[-1]["total"], mu, maps)
+                                                                  energies[-1]["total"], mu, maps,
+                                                                  fixed_identity=fixed)
             if moved is not None:                           # a joint LM step that lowered the energy
                 energies.append({"iteration": it, "step": "joint", **e_new})
-            else:                                           # else the exact identity step (Algorithm 8)
+            elif not fixed:                                 # else the exact identity step (Algorithm 8)
                 gamma = _identity_only(gamma, h_gg, g_g)
                 energies.append({"iteration": it, "step": "identity", **energy(gamma, b)})
             b = _expression_step(bil, frames, gamma, b, lam, scale, n_f)

@@ -47,7 +47,7 @@ from ..errors import InputError, UnknownNameError
 from ..validate import check_array
 
 __all__ = ["VideoScene", "MODELS", "TRAJECTORIES", "make_video_scene", "scene_vertices", "noisy_track",
-           "render_video_scene", "sfm_colors"]
+           "render_video_scene", "sfm_colors", "CLIP_METHODS", "fit_clip", "clip_metrics"]
 
 MODELS = ("corpus", "sfm")
 TRAJECTORIES = ("smile", "mixed")
@@ -360,3 +360,68 @@ def render_video_scene(scene: VideoScene, *, shading: str = "albedo", background
                                  shading=shading, backend=backend, background=background).image
             bar.update(1)
     return out
+
+
+CLIP_METHODS = ("video", "per-frame", "first-frame")
+"""The fits :func:`fit_clip` compares (``benchmarks/eval_video_fit.py``, ``render_tests/test_video_fit_ground_truth.py``)."""
+
+
+def fit_clip(method: str, kind: str, track, models: dict, tensor, definition, *, family: str = "corpus",
+             params: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(meshes (F, n, 3) mm, landmark rms (F,) px)`` of one method on a track ``(F, 68, 2)`` px.
+
+    ``method``: ``"video"`` (:func:`facegeo.fit.fit_video`, ``params`` its keywords);
+    ``"per-frame"`` (every frame alone with the same model: ``kind="tensor"``
+    :func:`facegeo.fit.fit_tensor` on one photo, ``"mixture"`` :func:`facegeo.fit.fit_joint_mixture`
+    of the frame with itself, one photo's posterior, no style offset); ``"first-frame"`` (the identity
+    of frame 0 fitted alone as above, then every frame's camera and expression with that identity
+    held and no temporal terms: the approximation of Dale et al.). ``models``: per-expression models,
+    ``tensor`` their tensor (:func:`facegeo.fit.video.tensor_of_models`).
+    """
+    import warnings
+
+    from ..fit import fit_joint_mixture, fit_tensor, fit_video
+
+    if method not in CLIP_METHODS:
+        raise UnknownNameError(f"method: unknown {method!r}; known: {', '.join(CLIP_METHODS)}")
+    model = tensor if kind == "tensor" else models
+    x = np.asarray(track, dtype=np.float64)
+
+    def one_frame(xt):
+        if kind == "tensor":
+            res, gamma, _, _ = fit_tensor([xt], tensor, definition, family=family)
+            return res[0], gamma
+        j = fit_joint_mixture(xt, xt, models, definition, family=family, prior_style=None)
+        return j.target, j.identity
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)      # not-converged notes: the metrics say how it went
+        if method == "per-frame":
+            out = [one_frame(xt)[0] for xt in x]
+            return np.stack([r.vertices for r in out]), np.array([r.rms for r in out])
+        if method == "video":
+            fit = fit_video(x, model, definition, kind=kind, family=family, **(params or {}))
+        else:
+            fit = fit_video(x, model, definition, kind=kind, family=family, identity=one_frame(x[0])[1],
+                            smooth=0.0, smooth2=0.0)
+    return np.stack([fit.vertices(k) for k in range(len(x))]), fit.rms
+
+
+def clip_metrics(meshes: np.ndarray, scene: VideoScene) -> dict:
+    """Errors of fitted meshes ``(F, n, 3)`` mm against the scene (means over frames, mm, no alignment).
+
+    ``mesh``: RMS vertex distance to the true mesh; ``expr``: RMS distance of the fitted change since
+    frame 0 to the true change (the expression part: every clip starts neutral); ``jitter``: mean over
+    frames and vertices of ``|v_t+1 - 2 v_t + v_t-1|``; ``truth``: the true meshes' own jitter.
+    """
+    truth = scene.vertices
+    m = check_array("meshes", meshes, truth.shape)
+
+    def rms(d):
+        return np.sqrt(np.mean(np.sum(d ** 2, axis=2), axis=1))
+
+    def jitter(v):
+        return float(np.linalg.norm(np.diff(v, 2, axis=0), axis=2).mean())
+
+    return {"mesh": float(rms(m - truth).mean()), "expr": float(rms((m - m[:1]) - (truth - truth[:1])).mean()),
+            "jitter": jitter(m), "truth": jitter(truth)}
