@@ -31,10 +31,10 @@ neutral); ``jitter`` the mean over frames and vertices of ``|v_t+1 - 2 v_t + v_t
 own value in column ``truth``); ``rms`` the landmark RMS (px).
 
 ``--tune``: first the identity prior (per frame, :data:`IDENTITY_FACTORS` times the single-photo
-fits' value) and the smoothness weights of the video fit (``smooth``, ``smooth2``, a small grid) are chosen per model family and kind on the validation scenes: among the settings whose sum of
-the mean mesh and expression errors is within 2 % of the least, the one of least jitter (the errors
-are mostly the model's misfit of an identity and expression it does not hold, which smoothing hardly
-changes, while it is what removes the jitter), and
+fits' value) and the smoothness weights of the video fit (``smooth``, ``smooth2``, a small grid) are chosen per model family and kind on the validation scenes: the least sum of the mean mesh
+and expression errors among the settings whose jitter is at most twice the true motion's own
+(:func:`choose`; by the errors alone the weakest smoothing wins, with a jitter ten times the
+truth's: the errors are mostly the model's misfit of an identity and expressions it does not hold), and
 compared with the stored defaults (a table; the stored values change only by editing
 :mod:`facegeo.fit.defaults`); the test table then uses the stored values. BLAS on one thread,
 clips in ``--jobs`` processes. Seeded: the same command prints the same table (times aside).
@@ -63,7 +63,15 @@ from facegeo.fit.defaults import fit_defaults  # noqa: E402
 from facegeo.testing.video_scenes import CLIP_METHODS as METHODS, clip_metrics as metrics, fit_clip  # noqa: E402
 SMOOTH_GRID = tuple(itertools.product((5e-4, 5e-3, 5e-2), (0.0, 0.5)))
 IDENTITY_FACTORS = (0.1, 0.3, 1.0)
-NEAR_BEST = 0.02       # tuning: among the settings within 2 % of the least mesh + expr error, the least jitter     # times the family's single-photo identity prior (tensor / mixture fits)
+JITTER_BOUND = 2.0     # tuning: only settings whose jitter is at most this times the true motion's
+
+
+def choose(mean: dict):
+    """The setting of least mean mesh + expr error among those whose jitter is at most
+    :data:`JITTER_BOUND` times the truth's (all settings if none is); ``mean``: setting ->
+    (mesh, expr, jitter, truth jitter)."""
+    smooth = [k for k in mean if mean[k][2] <= JITTER_BOUND * mean[k][3]] or list(mean)
+    return min(smooth, key=lambda k: mean[k][0] + mean[k][1])     # times the family's single-photo identity prior (tensor / mixture fits)
 _MODELS: dict = {}
 
 
@@ -145,8 +153,8 @@ def main(argv=None) -> int:
              f"{args.noise:g} px noise, {100 * args.outliers:g} % outliers of 15 px)", ""]
     t0 = time.time()
     if args.tune:
-        lines += ["## Identity prior and smoothness chosen on validation clips (least jitter within 2 % of the least "
-                  "mean mesh + expr error, mm)", "",
+        lines += ["## Identity prior and smoothness chosen on validation clips (least mean mesh + expr error, mm, "
+                  "among jitter <= 2 x the truth's)", "",
                   "| model | kind | prior_identity | smooth | smooth2 | mesh | expr | jitter | stored (same order) | "
                   "stored mesh / expr / jitter |", "|---|---|---|---|---|---|---|---|---|---|"]
         for name, kind in itertools.product(args.models, args.kinds):
@@ -164,13 +172,12 @@ def main(argv=None) -> int:
             for run, out in _map(pool, jobs):
                 p = run[-1]
                 score.setdefault((p["prior_identity"], p["smooth"], p["smooth2"]), []).append(out)
-            mean = {k: tuple(np.mean([o[q] for o in v]) for q in ("mesh", "expr", "jitter")) for k, v in score.items()}
+            mean = {k: tuple(np.mean([o[q] for o in v]) for q in ("mesh", "expr", "jitter", "truth"))
+                    for k, v in score.items()}
             for k in sorted(mean):
-                print(f"  {name} {kind} {k}: mesh {mean[k][0]:.3f} expr {mean[k][1]:.3f} jitter {mean[k][2]:.4f}",
-                      flush=True)
-            least = min(mean[k][0] + mean[k][1] for k in mean)
-            near = [k for k in mean if mean[k][0] + mean[k][1] <= (1 + NEAR_BEST) * least]
-            best = min(near, key=lambda k: mean[k][2])      # the smoothest of the nearly best
+                print(f"  {name} {kind} {k}: mesh {mean[k][0]:.3f} expr {mean[k][1]:.3f} jitter {mean[k][2]:.4f} "
+                      f"truth {mean[k][3]:.4f}", flush=True)
+            best = choose(mean)
             lines.append(f"| {name} | {kind} | {best[0]:g} | {best[1]:g} | {best[2]:g} | {mean[best][0]:.3f} | "
                          f"{mean[best][1]:.3f} | {mean[best][2]:.4f} | {key[0]:g} / {key[1]:g} / {key[2]:g} | "
                          f"{mean[key][0]:.3f} / {mean[key][1]:.3f} / {mean[key][2]:.4f} |")

@@ -13,7 +13,7 @@ The table goes to ``video_fit_ground_truth.md`` in the ``report_dir`` folder.
 import numpy as np
 import pytest
 
-from facegeo.fit.defaults import fit_defaults
+from facegeo.fit.defaults import VIDEO_KIND
 from facegeo.testing.video_scenes import CLIP_METHODS, clip_metrics, fit_clip, make_video_scene, noisy_track
 
 pytestmark = pytest.mark.slow
@@ -46,7 +46,7 @@ def scores(request, report_dir):
     models, tensor, definition, sfm = _models(name)
     scene = make_video_scene(1000, name, frames=FRAMES, trajectory=trajectory, sfm=sfm)
     x = noisy_track(scene, sigma=1.0, outlier_rate=0.02)
-    kind = fit_defaults("video", name)["kind"]
+    kind = VIDEO_KIND[name]
     out = {m: clip_metrics(fit_clip(m, kind, x, models, tensor, definition, family=name)[0], scene)
            for m in CLIP_METHODS}
     lines = [f"## {name} / {trajectory} / {kind} ({FRAMES} frames, 1 px + 2 % outliers)", "",

@@ -9,14 +9,14 @@ import pytest
 
 from facegeo.camera import WeakPerspective
 from facegeo.errors import UnknownNameError
-from facegeo.fit import TUNED, fit_joint, fit_joint_mixture, fit_single, fit_tensor, joint_fit_pruned
+from facegeo.fit import TUNED, fit_joint, fit_joint_mixture, fit_single, fit_tensor, fit_video, joint_fit_pruned
 from facegeo.fit.defaults import DEFAULTS, FAMILIES, FITS, JAW_HALF_WEIGHTS, NONE_IS_A_VALUE, fit_defaults, resolve
 from facegeo.landmarks import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 from test_fit import DEF, EXPR, MODEL, STACK, _landmarks, lam
 
 FUNCTIONS = {"single": fit_single, "joint": fit_joint, "tensor": fit_tensor, "mixture": fit_joint_mixture,
-             "pruned": joint_fit_pruned}
+             "pruned": joint_fit_pruned, "video_tensor": fit_video, "video_mixture": fit_video}
 
 
 def test_stored_values_are_the_eval_fit_choice():

@@ -15,7 +15,9 @@ Fits (keys of :data:`DEFAULTS` per family):
 - ``"mixture"``: :func:`facegeo.fit.fit_joint_mixture`;
 - ``"pruned"``: :func:`facegeo.fit.joint_fit_pruned` (Algorithm 7 over the pairs of each photo's
   best single fits): never tuned by itself; its single fits use the ``"single"`` values, its
-  pair fits the ``"joint"`` ones, and it holds the number of candidates per photo.
+  pair fits the ``"joint"`` ones, and it holds the number of candidates per photo;
+- ``"video_tensor"``, ``"video_mixture"``: :func:`facegeo.fit.fit_video` of each kind (its default
+  kind per family in :data:`VIDEO_KIND`), chosen by ``benchmarks/eval_video_fit.py --tune``.
 
 Families: ``"corpus"``, the values ``python benchmarks/eval_fit.py`` chose on its validation
 scenes (seeds 3000-3015, both kinds, 1 px landmark noise; models of the committed synthetic
@@ -32,7 +34,8 @@ import copy
 from ..errors import UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
-__all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "FITS", "FAMILIES", "DEFAULTS", "fit_defaults", "resolve"]
+__all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "FITS", "FAMILIES", "DEFAULTS", "VIDEO_KIND", "fit_defaults",
+           "resolve"]
 
 
 class _Tuned:
@@ -58,7 +61,16 @@ TUNED = _Tuned()
 NONE_IS_A_VALUE = ("weights", "prior_style", "candidates")
 """Parameters for which ``None`` is a value (thesis weights, no style offset, every pair), so their default is TUNED."""
 
-FITS = ("single", "joint", "tensor", "mixture", "pruned", "video", "video_tensor", "video_mixture")
+FITS = ("single", "joint", "tensor", "mixture", "pruned", "video_tensor", "video_mixture")
+
+# fit_video (issue 15): "video_tensor" / "video_mixture" the four weights of each kind (dimensionless, as
+# above; the identity prior counts once per frame with landmarks); VIDEO_KIND the kind of kind="auto"
+_VIDEO_CORPUS = {
+    "video_tensor": {"prior_identity": 5.23e-6, "prior_expression": 5.23e-6, "smooth": 5e-3, "smooth2": 5e-2,
+                     "weights": MOUTH2_WEIGHTS},
+    "video_mixture": {"prior_identity": 2.02e-6, "prior_expression": 6.75e-7, "smooth": 5e-3, "smooth2": 5e-2,
+                      "weights": UNIFORM_WEIGHTS},
+}
 
 # Every prior is dimensionless (issue 13): a weight on coefficients in standard deviations of the
 # model against the weighted mean squared landmark residual in units of the face's landmark radius
@@ -66,16 +78,6 @@ FITS = ("single", "joint", "tensor", "mixture", "pruned", "video", "video_tensor
 # The corpus values are the earlier mm^2 values (chosen by eval_fit.py on the corpus's validation
 # scenes: single 8, joint 0.02, tensor 1 / 1, mixture 0.3 / 0.1 / 0.3 / 3) divided by the corpus
 # models' S (191838 with the mouth at 2, 148239 uniform; the corpus tensor's 191130), to 3 digits.
-# fit_video (issue 15): "video" holds the kind a dict of per-expression models is fitted with
-# (kind="auto"), "video_tensor" / "video_mixture" the four weights of each kind (dimensionless, as above)
-_VIDEO_CORPUS = {
-    "video": {"kind": "tensor"},
-    "video_tensor": {"prior_identity": 5.23e-6, "prior_expression": 5.23e-6, "smooth": 5e-3, "smooth2": 5e-2,
-                     "weights": MOUTH2_WEIGHTS},
-    "video_mixture": {"prior_identity": 2.02e-6, "prior_expression": 6.75e-7, "smooth": 5e-3, "smooth2": 5e-2,
-                      "weights": UNIFORM_WEIGHTS},
-}
-
 _CORPUS = {
     # uniform weights with the mouth at 2
     "single": {"prior": 4.17e-5, "weights": MOUTH2_WEIGHTS},
@@ -103,7 +105,6 @@ model's contour vertices at large yaw, see :mod:`facegeo.testing.sfm_scenes`).""
 # --noise 1 --jobs 2 --methods single joint --weights uniform` (its validation curve is flat and noisy:
 # 0.41-0.59 over the grid).
 _VIDEO_SFM = {
-    "video": {"kind": "tensor"},
     "video_tensor": {"prior_identity": 5.21e-6, "prior_expression": 5.21e-6, "smooth": 5e-3, "smooth2": 5e-2,
                      "weights": JAW_HALF_WEIGHTS},
     "video_mixture": {"prior_identity": 5.21e-7, "prior_expression": 6.75e-7, "smooth": 5e-3, "smooth2": 5e-2,
@@ -127,6 +128,10 @@ DEFAULTS = {
 """family -> fit -> parameter -> tuned value (a copy is what :func:`fit_defaults` hands out)."""
 
 FAMILIES = tuple(DEFAULTS)
+
+VIDEO_KIND = {"corpus": "tensor", "sfm": "tensor"}
+"""family -> the kind :func:`facegeo.fit.fit_video` uses with ``kind="auto"`` and per-expression models
+(the one of lower mesh error on the ground truth of ``benchmarks/eval_video_fit.py``)."""
 
 
 def fit_defaults(fit: str, family: str = "corpus") -> dict:

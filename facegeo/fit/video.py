@@ -60,7 +60,7 @@ from ..validate import check_array, check_point_spread
 from ._solver import check_weights, landmark_rows, prior_scale
 from .cameras import camera_from_params, camera_params, estimate_affine, affine_to_weak_perspective
 from .contour import check_contour, match_jaw
-from .defaults import TUNED, fit_defaults, resolve
+from .defaults import TUNED, VIDEO_KIND, fit_defaults, resolve
 
 __all__ = ["VideoFitResult", "fit_video", "identity_from_mesh", "expression_system", "VIDEO_KINDS"]
 
@@ -328,15 +328,10 @@ def _rotations(params: np.ndarray):
 
 
 def _apply(lin: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """``(F, 2, 3)`` maps applied to points ``(F, k, 3)`` (or ``(F, k, 3, d)`` derivatives): ``(F, k, 2[, d])``.
-
-    Written as three broadcast multiply-adds: numpy's batched matmul and einsum are slow at these sizes.
-    """
+    """``(F, 2, 3)`` maps applied to points ``(F, k, 3)`` (or to derivatives ``(F, k, 3, d)``): ``(F, k, 2[, d])``."""
     if pts.ndim == 3:
-        return (lin[:, None, :, 0] * pts[:, :, None, 0] + lin[:, None, :, 1] * pts[:, :, None, 1]
-                + lin[:, None, :, 2] * pts[:, :, None, 2])
-    return (lin[:, None, :, 0, None] * pts[:, :, None, 0] + lin[:, None, :, 1, None] * pts[:, :, None, 1]
-            + lin[:, None, :, 2, None] * pts[:, :, None, 2])
+        return pts @ lin.transpose(0, 2, 1)
+    return lin[:, None] @ pts
 
 
 def _linear_parts(params: np.ndarray) -> np.ndarray:
@@ -698,7 +693,9 @@ def _resolve_kind(kind: str, model, family: str) -> str:
     if kind == "auto":
         if isinstance(model, TensorModel):
             return "tensor"
-        return fit_defaults("video", family)["kind"]
+        if family not in VIDEO_KIND:
+            fit_defaults("video_tensor", family)           # raises the error naming the known families
+        return VIDEO_KIND[family]
     if kind not in VIDEO_KINDS:
         raise UnknownNameError(f"kind: unknown {kind!r}; known: auto, {', '.join(VIDEO_KINDS)}")
     if kind == "mixture" and isinstance(model, TensorModel):
@@ -725,7 +722,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     definition : LandmarkDefinition
     kind : "auto" | "tensor" | "mixture"
         ``"auto"``: a TensorModel is fitted as a tensor, a dict with the family's default kind
-        (:mod:`facegeo.fit.defaults`, entry ``"video"``).
+        (:data:`facegeo.fit.defaults.VIDEO_KIND`).
     smooth, smooth2 : float, dimensionless
         ``lambda_1`` and ``lambda_2`` of the first- and second-difference terms (module docstring).
     prior_identity, prior_expression : float, dimensionless
