@@ -287,3 +287,18 @@ def test_cli_bad_files(clip, tmp_path, capsys):
     assert main(["edit-video", str(truncated), "--magnify", "1.5", "-o", str(tmp_path / "o.mp4")]) == 2
     assert "cut.mp4" in capsys.readouterr().err
     assert not (tmp_path / "o.mp4").exists()
+
+
+@pytest.mark.filterwarnings("ignore:fit_video. not converged")
+def test_shots_between_cuts_are_fitted_apart(clip):
+    from facegeo.apps.video_edit import SegmentedFit, fit_shots
+    from facegeo.corpus import corpus_models
+
+    models, faces, definition = corpus_models()
+    fit = fit_shots(clip["landmarks"], models, definition, cuts=[9], kind="mixture", max_iterations=5)
+    assert isinstance(fit, SegmentedFit) and fit.ranges == [(0, 9), (9, 16)]
+    assert fit.expressions.shape[0] == 16 and len(fit.cameras) == 16
+    np.testing.assert_array_equal(fit.vertices(11), fit.parts[1].vertices(2))
+    # a shot too short to fit alone joins the one before, its frames without landmarks (kept unedited)
+    short = fit_shots(clip["landmarks"], models, definition, cuts=[14], kind="mixture", max_iterations=5)
+    assert not isinstance(short, SegmentedFit) and not short.found[14:].any()
