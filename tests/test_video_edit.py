@@ -263,6 +263,7 @@ def test_cli_edits_a_range_and_writes_its_report(clip, given_track, tmp_path, ca
     (["--replace", "2:6", "--with", "30"], "--with 30: outside the video (16 frames"),
     (["--suppress", "1.5"], "expected a factor in [0, 1)"),
     ([], "nothing to do"),
+    (["--identity", "nobody"], "not a corpus identity"),
 ])
 def test_cli_bad_edits_exit_2_and_write_nothing(clip, given_track, tmp_path, capsys, extra, message):
     from facegeo.cli import main

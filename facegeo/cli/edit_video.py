@@ -97,6 +97,11 @@ def build_edits(args, frames: int) -> list:
     if args.identity is not None:
         if not 0 <= args.amount <= 1:
             raise InputError(f"--amount {args.amount}: expected a value in [0, 1]")
+        from ..corpus import Corpus
+
+        known = Corpus.load().identities
+        if args.identity not in known:
+            raise InputError(f"--identity {args.identity!r}: not a corpus identity; known: {', '.join(known)}")
         edits.append(ChangeIdentity(args.identity, args.amount))
     if not edits:
         raise InputError("nothing to do: give --magnify, --suppress, --replace/--with or --identity")
@@ -161,6 +166,8 @@ def run(args) -> int:
         print(f"facegeo edit-video: {args.video}: {n} frames decoded of {info.reported_frames} reported",
               file=sys.stderr)
     edits = build_edits(args, n)
+    if any(isinstance(e, ChangeIdentity) for e in edits) and args.model != "corpus":
+        raise InputError("--identity names a corpus identity: it needs --model corpus")
     clock["read"] = time.perf_counter() - t0
     track = _load_track(args, n)
     clock["track"] = time.perf_counter() - t0 - sum(clock.values())
@@ -174,8 +181,6 @@ def run(args) -> int:
                         family=family, progress=args.progress)
         clock["fit"] = time.perf_counter() - t0 - sum(clock.values())
         model = fit.model if getattr(fit, "model", None) is not None else models
-        if any(isinstance(e, ChangeIdentity) for e in edits) and args.model not in ("corpus",):
-            raise InputError("--identity names a corpus identity: it needs --model corpus")
         result = edit_video(frames, fit, edits, landmarks=track, faces=faces, model=model, dtw=args.dtw,
                             progress=args.progress)
         clock["edit"] = time.perf_counter() - t0 - sum(clock.values())
