@@ -242,8 +242,9 @@ def test_cli_edits_a_range_and_writes_its_report(clip, given_track, tmp_path, ca
     from facegeo.video.io import probe_video, read_frames
 
     out, inter = tmp_path / "out.mp4", tmp_path / "inter"
+    pngs = tmp_path / "pngs"
     rc = main(["edit-video", str(clip["path"]), "--magnify", "1.5", "--range", "4:12", "-o", str(out),
-               "--save-intermediates", str(inter), "--no-progress"])
+               "--save-intermediates", str(inter), "--frames-png", str(pngs), "--no-progress"])
     assert rc == 0, capsys.readouterr().err
     info = probe_video(out)
     assert (info.width, info.height, info.fps) == (128, 128, 25.0)
@@ -255,6 +256,7 @@ def test_cli_edits_a_range_and_writes_its_report(clip, given_track, tmp_path, ca
         assert (inter / name).stat().st_size > 1000
     assert list(inter.glob("side_by_side_*.png"))
     assert "frames edited" in capsys.readouterr().err
+    assert len(list(pngs.glob("frame_*.png"))) == 16
 
 
 @pytest.mark.parametrize("extra, message", [
@@ -303,3 +305,17 @@ def test_shots_between_cuts_are_fitted_apart(clip):
     # a shot too short to fit alone joins the one before, its frames without landmarks (kept unedited)
     short = fit_shots(clip["landmarks"], models, definition, cuts=[14], kind="mixture", max_iterations=5)
     assert not isinstance(short, SegmentedFit) and not short.found[14:].any()
+
+
+def test_cli_refuses_a_track_of_another_length(clip, tmp_path, capsys):
+    from facegeo.cli import main
+    from facegeo.video.track import Track
+
+    n = 10
+    lm = clip["landmarks"][:n]
+    track = Track(landmarks=lm, raw=lm.copy(), detected=np.ones(n, bool), found=np.ones(n, bool),
+                  key_frames=np.arange(n), cuts=[], fps=25.0, size=(128, 128), video_hash="0" * 64, params={})
+    path = track.save(tmp_path / "short.npz")
+    out = tmp_path / "out.mp4"
+    assert main(["edit-video", str(clip["path"]), "--magnify", "1.5", "--track", str(path), "-o", str(out)]) == 2
+    assert "holds 10 frames" in capsys.readouterr().err and not out.exists()
