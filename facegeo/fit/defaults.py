@@ -15,7 +15,9 @@ Fits (keys of :data:`DEFAULTS` per family):
 - ``"mixture"``: :func:`facegeo.fit.fit_joint_mixture`;
 - ``"pruned"``: :func:`facegeo.fit.joint_fit_pruned` (Algorithm 7 over the pairs of each photo's
   best single fits): never tuned by itself; its single fits use the ``"single"`` values, its
-  pair fits the ``"joint"`` ones, and it holds the number of candidates per photo.
+  pair fits the ``"joint"`` ones, and it holds the number of candidates per photo;
+- ``"video_tensor"``, ``"video_mixture"``: :func:`facegeo.fit.fit_video` of each kind (its default
+  kind per family in :data:`VIDEO_KIND`), chosen by ``benchmarks/eval_video_fit.py --tune``.
 
 Families: ``"corpus"``, the values ``python benchmarks/eval_fit.py`` chose on its validation
 scenes (seeds 3000-3015, both kinds, 1 px landmark noise; models of the committed synthetic
@@ -32,7 +34,8 @@ import copy
 from ..errors import UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
-__all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS", "fit_defaults", "resolve"]
+__all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS",
+           "VIDEO_KIND", "fit_defaults", "resolve"]
 
 
 class _Tuned:
@@ -58,7 +61,16 @@ TUNED = _Tuned()
 NONE_IS_A_VALUE = ("weights", "prior_style", "candidates")
 """Parameters for which ``None`` is a value (thesis weights, no style offset, every pair), so their default is TUNED."""
 
-FITS = ("single", "joint", "tensor", "mixture", "pruned")
+FITS = ("single", "joint", "tensor", "mixture", "pruned", "video_tensor", "video_mixture")
+
+# fit_video (issue 15): "video_tensor" / "video_mixture" the four weights of each kind (dimensionless, as
+# above; the identity prior counts once per frame with landmarks); VIDEO_KIND the kind of kind="auto"
+_VIDEO_CORPUS = {
+    "video_tensor": {"prior_identity": 5.23e-6, "prior_expression": 5.23e-6, "smooth": 5e-3, "smooth2": 5e-2,
+                     "weights": MOUTH2_WEIGHTS},
+    "video_mixture": {"prior_identity": 2.02e-6, "prior_expression": 6.75e-7, "smooth": 5e-3, "smooth2": 5e-2,
+                      "weights": UNIFORM_WEIGHTS},
+}
 
 # Every prior is dimensionless (issue 13): a weight on coefficients in standard deviations of the
 # model against the weighted mean squared landmark residual in units of the face's landmark radius
@@ -78,6 +90,7 @@ _CORPUS = {
                 "weights": UNIFORM_WEIGHTS},
     # candidate expression models per photo (None: every pair, i.e. fit_joint itself)
     "pruned": {"candidates": 3},
+    **_VIDEO_CORPUS,
 }
 
 JAW_HALF_WEIGHTS = {**UNIFORM_WEIGHTS, "jaw": 0.5}
@@ -91,6 +104,12 @@ model's contour vertices at large yaw, see :mod:`facegeo.testing.sfm_scenes`).""
 # nothing to fit. "joint" (Algorithm 7, 49 pairs per fit) by `... --model sfm --validation 6 --test 20
 # --noise 1 --jobs 2 --methods single joint --weights uniform` (its validation curve is flat and noisy:
 # 0.41-0.59 over the grid).
+_VIDEO_SFM = {
+    "video_tensor": {"prior_identity": 5.21e-6, "prior_expression": 5.21e-6, "smooth": 5e-3, "smooth2": 5e-2,
+                     "weights": JAW_HALF_WEIGHTS},
+    "video_mixture": {"prior_identity": 5.21e-7, "prior_expression": 6.75e-7, "smooth": 5e-3, "smooth2": 5e-2,
+                      "weights": JAW_HALF_WEIGHTS},
+}
 _SFM = {
     "single": {"prior": 6.67e-4, "weights": JAW_HALF_WEIGHTS},
     "joint": {"prior": 1.04e-7, "weights": UNIFORM_WEIGHTS},
@@ -98,6 +117,7 @@ _SFM = {
     "mixture": {"prior": 5.21e-7, "prior_mixture": 6.75e-7, "prior_style": None, "sparsity": 0.0,
                 "weights": JAW_HALF_WEIGHTS},
     "pruned": {"candidates": 3},
+    **_VIDEO_SFM,
 }
 
 REAL_FACE_NEUTRAL_MARGIN = 4.24e-3
@@ -117,6 +137,10 @@ DEFAULTS = {
 """family -> fit -> parameter -> tuned value (a copy is what :func:`fit_defaults` hands out)."""
 
 FAMILIES = tuple(DEFAULTS)
+
+VIDEO_KIND = {"corpus": "tensor", "sfm": "tensor"}
+"""family -> the kind :func:`facegeo.fit.fit_video` uses with ``kind="auto"`` and per-expression models
+(the one of lower mesh error on the ground truth of ``benchmarks/eval_video_fit.py``)."""
 
 
 def fit_defaults(fit: str, family: str = "corpus") -> dict:

@@ -1,0 +1,864 @@
+"""Expression editing in video (thesis 4.3-4.4, Figs. 4.5-4.9): magnify, suppress, replace, identity change.
+
+Pipeline (Fig. 4.5), given a video fit (one identity, per-frame expression and camera,
+:func:`facegeo.fit.fit_video`)::
+
+    edits -> desired expressions beta'_t (Eq. 4.25, Fig. 4.8) and identity gamma' (Fig. 4.9)
+    -> DTW (facegeo.video.dtw) picks a source frame j(t) for each edited output frame t
+    -> residual expression flow (Eq. 4.24): backward map from frame j's fitted mesh in its pose to
+       the desired mesh in frame t's pose (facegeo.flow.backward_map)
+    -> boundary correction: optical flow frame t -> frame j outside the face, joined with the face
+       map across a band by moving least squares (facegeo.flow.boundary.blend_face_map)
+    -> the warp limited to ``max_warp`` beyond the optical flow (facegeo.flow.boundary.limit_displacement)
+    -> frame j warped; the face region and its band pasted into frame t with Poisson's seam
+       correction (membrane_blend on a coarse grid, or facegeo.imageops.blend.poisson_blend exactly),
+       in a window around the region and the blending band
+
+DTW runs separately on every maximal run of edited frames (frames whose desired expression or
+identity differs from the fit) that holds a face and no scene cut; the run's first and last
+frames are pinned to themselves, so an edit joins the untouched frames around it without a jump,
+and the source frame always comes from the same shot, near the output frame (the thesis: "close-by
+neighbourhood within the same video"). Frames that are not edited, and frames without a face,
+are copied unchanged (the latter are listed in the report).
+
+The compositing region is not a per-frame graph cut (as in the photo transfer,
+:mod:`facegeo.apps.transfer`): a cut chosen anew on every frame moves from frame to frame and
+flickers. It is the region where the warp differs from the optical flow: the hull of the
+projected source and desired meshes grown by the blending band, which follows the fitted head
+smoothly because the fit does.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError, ShapeError
+from ..validate import check_array
+
+__all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
+           "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
+           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "SegmentedFit", "fit_shots",
+           "write_intermediates"]
+
+MAX_WARP = 0.1
+"""Largest residual displacement (fraction of the projected face width) beyond the optical flow
+between the output frame and its source frame; larger residuals are clamped (thesis 4.4:
+"we limit the amount of maximal warp")."""
+
+BAND = 0.12
+"""Width of the band (fraction of the projected face width) over which the face map is joined
+to the optical flow outside the face (:func:`facegeo.flow.boundary.blend_face_map`)."""
+
+POSE_WEIGHT = 3.0
+"""Weight (per radian of yaw, pitch and roll) of the head-pose difference in the DTW distance:
+the expression coefficients alone (the thesis's distance, ``pose_weight=0``) may pick a source
+frame turned the other way, whose far cheek the warp must then invent."""
+
+REACH = 0.12
+"""How far (fraction of the projected face width) the compositing region reaches beyond the hull
+of the desired face and of the frame's own fitted face."""
+
+
+# --------------------------------------------------------------------------- edits
+
+def _frame_range(frames, n: int, what: str) -> tuple[int, int]:
+    """``(a, b)`` half-open frame range checked against ``n`` frames (None: the whole clip)."""
+    if frames is None:
+        return 0, n
+    try:
+        a, b = (int(v) for v in frames)
+    except (TypeError, ValueError):
+        raise InputError(f"{what}: expected a frame range (start, stop), got {frames!r}") from None
+    if not 0 <= a < b <= n:
+        raise InputError(f"{what}: frames {a}:{b} are outside the video ({n} frames: 0:{n})")
+    return a, b
+
+
+def _ramp_weights(a: int, b: int, n: int, ramp: int) -> np.ndarray:
+    """``(n,)`` weights: 0 outside ``[a, b)``, 1 inside, raised-cosine ramps of ``ramp`` frames inside both ends."""
+    w = np.zeros(n)
+    t = np.arange(a, b)
+    if ramp <= 0:
+        w[a:b] = 1.0
+        return w
+    ends = []
+    if a > 0:
+        ends.append(t - a + 1)        # rises from the range's start ...
+    if b < n:
+        ends.append(b - t)            # ... and falls to its end, where the clip goes on
+    if not ends:
+        w[a:b] = 1.0
+        return w
+    u = np.minimum(np.minimum.reduce(ends) / (ramp + 1.0), 1.0)
+    w[a:b] = 0.5 - 0.5 * np.cos(np.pi * u)
+    return w
+
+
+@dataclass(frozen=True)
+class Magnify:
+    """Scale the expression about a reference one (Eq. 4.25): ``beta' = beta0 + alpha (beta - beta0)``.
+
+    ``alpha > 1`` exaggerates, ``alpha < 1`` suppresses (0: the reference). Over ``frames``
+    (half-open ``(start, stop)``; None: the whole clip) with raised-cosine ramps of ``ramp`` frames
+    inside the range's ends (where the clip goes on beyond them), so the effective factor moves
+    smoothly from 1 to ``alpha``; frames outside the range are not changed.
+
+    ``reference`` is ``beta0``: ``"neutral"`` (the model's neutral expression, as the thesis),
+    ``"ends"`` (the mean fitted expression of the frames just outside the range: the person's
+    resting face in this clip, so only what the range adds to it is scaled), or a frame index
+    (that frame's fitted expression). Default (None): ``"ends"`` for a range that the clip
+    continues beyond, ``"neutral"`` for the whole clip. A fitted face at rest is rarely the
+    model's neutral exactly (on franck.webm the mixture weights of a resting face put 20-40 % on
+    other expressions), and scaling that offset distorts frames that show no expression.
+    """
+
+    alpha: float
+    frames: tuple | None = None
+    ramp: int = 8
+    reference: object = None
+
+    def _beta0(self, a: int, b: int, n: int, neutral: np.ndarray, original: np.ndarray) -> np.ndarray:
+        ref = self.reference
+        if ref is None:
+            ref = "ends" if (a > 0 or b < n) else "neutral"
+        if isinstance(ref, str):
+            if ref == "neutral":
+                return neutral
+            if ref == "ends":
+                ends = [k for k in (a - 1, b) if 0 <= k < n]
+                return original[ends].mean(0) if ends else neutral
+            raise InputError(f"Magnify: reference must be 'neutral', 'ends' or a frame index, got {ref!r}")
+        k = int(ref)
+        if not 0 <= k < n:
+            raise InputError(f"Magnify: reference frame {k} is outside the video ({n} frames: 0:{n})")
+        return original[k]
+
+    def apply(self, expressions: np.ndarray, neutral: np.ndarray, original: np.ndarray) -> np.ndarray:
+        """``(F, E)`` edited ``expressions`` (``neutral`` ``(E,)`` the model's, ``original`` the fit's)."""
+        if not np.isfinite(self.alpha):
+            raise InputError(f"Magnify: alpha must be finite, got {self.alpha}")
+        n = len(expressions)
+        a, b = _frame_range(self.frames, n, "Magnify")
+        beta0 = self._beta0(a, b, n, neutral, original)
+        w = _ramp_weights(a, b, n, int(self.ramp))[:, None]
+        factor = 1.0 + w * (float(self.alpha) - 1.0)
+        out = expressions.copy()
+        out[a:b] = beta0 + factor[a:b] * (expressions[a:b] - beta0)
+        return out
+
+
+def Suppress(alpha: float, frames=None, ramp: int = 8, reference=None) -> Magnify:
+    """:class:`Magnify` with ``alpha < 1`` (a readable name for ``--suppress``)."""
+    return Magnify(alpha, frames, ramp, reference)
+
+
+@dataclass(frozen=True)
+class Replace:
+    """Replace a section by interpolation toward a chosen frame's expression at its centre (Fig. 4.8).
+
+    The frames ``frames = (start, stop)`` (half-open) get expressions interpolated linearly from
+    the frame before the section to frame ``with_frame``'s expression (of the fit) at the
+    section's centre, and from there to the frame after the section.
+    """
+
+    frames: tuple
+    with_frame: int
+
+    def apply(self, expressions: np.ndarray, neutral: np.ndarray, original: np.ndarray) -> np.ndarray:
+        n = len(expressions)
+        a, b = _frame_range(self.frames, n, "Replace")
+        k = int(self.with_frame)
+        if not 0 <= k < n:
+            raise InputError(f"Replace: with_frame {k} is outside the video ({n} frames: 0:{n})")
+        lo, hi = max(a - 1, 0), min(b, n - 1)           # the expressions kept at both ends
+        centre = 0.5 * (a + b - 1)
+        out = expressions.copy()
+        for t in range(a, b):
+            if t <= centre:
+                s = 1.0 if centre == lo else (t - lo) / (centre - lo)
+                out[t] = (1 - s) * expressions[lo] + s * original[k]
+            else:
+                s = 1.0 if hi == centre else (hi - t) / (hi - centre)
+                out[t] = (1 - s) * expressions[hi] + s * original[k]
+        return out
+
+
+@dataclass(frozen=True)
+class ChangeIdentity:
+    """Move the identity toward another (Fig. 4.9): ``gamma' = gamma + amount (gamma_g - gamma)``.
+
+    ``identity`` is a corpus identity name (``"id07"``: its neutral mesh fitted in the model's
+    identity space, :func:`facegeo.fit.identity_from_mesh`) or ``(I,)`` identity coefficients.
+    """
+
+    identity: object
+    amount: float = 0.5
+
+    def target(self, fit, model=None) -> np.ndarray:
+        """``(I,)`` the guiding identity's coefficients."""
+        if isinstance(self.identity, str):
+            from ..corpus import Corpus
+            from ..fit import identity_from_mesh
+
+            model = model if model is not None else getattr(fit, "model", None)
+            if model is None:
+                raise InputError("ChangeIdentity: a named identity needs the fit's model (fit.model or model=)")
+            corpus = Corpus.load()
+            if self.identity not in corpus.identities:
+                raise InputError(f"ChangeIdentity: unknown corpus identity {self.identity!r}; "
+                                 f"known: {', '.join(corpus.identities)}")
+            return np.asarray(identity_from_mesh(model, corpus.vertices(self.identity, "neutral")), float)
+        g = np.asarray(self.identity, float)
+        return check_array("identity", g, np.shape(fit.identity))
+
+
+def neutral_expression(fit) -> np.ndarray:
+    """``(E,)`` the neutral expression ``beta0`` of Eq. 4.25 for ``fit``'s model.
+
+    Mixture fits: the weights of the neutral model alone (neutral first). Tensor fits: the
+    tensor's neutral training expression (``fit.model.neutral_coefficients``).
+    """
+    e = np.asarray(fit.expressions).shape[1]
+    if fit.kind == "mixture":
+        beta0 = np.zeros(e)
+        beta0[0] = 1.0
+        return beta0
+    model = getattr(fit, "model", None)
+    if model is None or not hasattr(model, "neutral_coefficients"):
+        raise InputError("neutral_expression: the tensor fit keeps no model with neutral_coefficients; pass neutral=")
+    return np.asarray(model.neutral_coefficients, float)
+
+
+def desired_expressions(fit, edits, *, neutral=None) -> np.ndarray:
+    """``(F, E)`` float64 expression coefficients after the expression edits, applied in order.
+
+    Parameters
+    ----------
+    fit : VideoFitResult (``expressions (F, E)``, ``kind``)
+    edits : sequence of :class:`Magnify` / :class:`Replace` / :class:`ChangeIdentity`
+        Identity edits do not change expressions (see :func:`desired_identity`).
+    neutral : (E,) float, optional
+        ``beta0`` of Eq. 4.25 (default :func:`neutral_expression`).
+    """
+    original = check_array("fit.expressions", fit.expressions, (None, None))
+    beta0 = None
+    out = original.copy()
+    for edit in edits:
+        if isinstance(edit, ChangeIdentity):
+            continue
+        if not hasattr(edit, "apply"):
+            raise InputError(f"edits: expected Magnify, Replace or ChangeIdentity, got {type(edit).__name__}")
+        if beta0 is None:
+            beta0 = neutral_expression(fit) if neutral is None else check_array("neutral", neutral, (original.shape[1],))
+        out = edit.apply(out, beta0, original)
+    return out
+
+
+def desired_identity(fit, edits, *, model=None) -> np.ndarray:
+    """``(I,)`` identity coefficients after the :class:`ChangeIdentity` edits, applied in order."""
+    gamma = np.asarray(fit.identity, float).copy()
+    for edit in edits:
+        if isinstance(edit, ChangeIdentity):
+            gamma = gamma + float(edit.amount) * (edit.target(fit, model) - gamma)
+    return gamma
+
+
+# --------------------------------------------------------------------------- source frames
+
+def edited_runs(edited, breaks=()) -> list[tuple[int, int]]:
+    """Maximal half-open runs ``(a, b)`` of True in ``edited (F,)`` bool, split before each frame of ``breaks``."""
+    e = np.asarray(edited, bool)
+    cut = np.zeros(len(e) + 1, bool)
+    for c in breaks:
+        if 0 < int(c) < len(e):
+            cut[int(c)] = True
+    runs, start = [], None
+    for t in range(len(e) + 1):
+        if start is not None and (t == len(e) or not e[t] or cut[t]):
+            runs.append((start, t))
+            start = None
+        if t < len(e) and e[t] and start is None:
+            start = t
+    return runs
+
+
+def choose_source_frames(desired, source, runs, *, dtw: bool = True, poses=None,
+                         pose_weight: float = POSE_WEIGHT) -> np.ndarray:
+    """``(F,)`` int source frame of every output frame: itself outside ``runs``, DTW within each run.
+
+    Parameters
+    ----------
+    desired, source : (F, E) float, the desired and the fitted expressions
+    runs : list of (a, b), see :func:`edited_runs`
+    dtw : bool
+        False: every frame is its own source (the "expression flow alone" baseline).
+    poses : (F, 3) float, radians, optional
+        Per-frame (yaw, pitch, roll); with ``pose_weight > 0`` the DTW distance becomes
+        ``sqrt(|beta'_i - beta_j|^2 + pose_weight^2 |pose_i - pose_j|^2)`` (:data:`POSE_WEIGHT`).
+    pose_weight : float, per radian
+    """
+    from ..video.dtw import source_frames
+
+    index = np.arange(len(source))
+    if not dtw:
+        return index
+    use_pose = poses is not None and pose_weight > 0
+    for a, b in runs:
+        d, s = desired[a:b], source[a:b]
+        if use_pose:
+            p = float(pose_weight) * np.asarray(poses, float)[a:b]
+            d, s = np.c_[d, p], np.c_[s, p]
+        index[a:b] = a + source_frames(d, s)
+    return index
+
+
+# --------------------------------------------------------------------------- synthesis
+
+def _hull_mask(points, size, grow: float) -> np.ndarray:
+    """``(H, W)`` bool convex hull of ``points (n, 2)`` px grown by ``grow`` px."""
+    import cv2
+
+    h, w = size
+    hull = cv2.convexHull(np.round(points[:, :2]).astype(np.int32))
+    mask = cv2.fillConvexPoly(np.zeros((h, w), np.uint8), hull, 1)
+    r = max(1, int(round(grow)))
+    return cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+
+
+@dataclass
+class _Clock:
+    timings: dict = field(default_factory=dict)
+    t: float = field(default_factory=time.perf_counter)
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + now - self.t
+        self.t = now
+
+
+BLENDS = ("membrane", "poisson", "paste")
+
+
+def membrane_blend(source, target, mask, *, coarse: int = 4) -> np.ndarray:
+    """``source`` pasted into ``target`` inside ``mask``, its seam removed by a membrane (Poisson's correction).
+
+    Poisson blending with the source's own gradients as guidance equals the source plus the
+    harmonic interpolation, over the mask, of the mismatch ``target - source`` on the mask's
+    boundary. The mismatch of two aligned video frames varies slowly (light, a residual of the
+    optical flow), so the membrane is solved on a grid ``coarse`` times coarser
+    (:func:`facegeo.flow.extend.harmonic_fill`) and upsampled: about ``coarse ** 2`` times
+    fewer unknowns than :func:`facegeo.imageops.blend.poisson_blend`.
+
+    Parameters
+    ----------
+    source, target : (H, W, 3) uint8 RGB, aligned
+    mask : (H, W) bool
+    coarse : int, >= 1
+
+    Returns
+    -------
+    (H, W, 3) uint8
+    """
+    import cv2
+
+    from ..flow.extend import harmonic_fill
+
+    src = check_array("source", source, (None, None, 3), np.uint8)
+    dst = check_array("target", target, src.shape, np.uint8)
+    m = check_array("mask", mask, src.shape[:2], np.bool_)
+    h, w = m.shape
+    if not m.any():
+        return dst.copy()
+    diff = dst.astype(np.float32) - src.astype(np.float32)
+    s = max(1, int(coarse))
+    wc, hc = max(1, -(-w // s)), max(1, -(-h // s))
+    cover = cv2.resize(m.astype(np.float32), (wc, hc), interpolation=cv2.INTER_AREA)
+    dc = cv2.resize(np.where(m[..., None], 0, diff), (wc, hc), interpolation=cv2.INTER_AREA)
+    outside = cover < 1e-6
+    dc = dc / np.maximum(1 - cover, 1e-6)[..., None]    # mean mismatch of the pixels outside the mask
+    known = outside.copy()
+    known[[0, -1], :] = True                            # the window's edge bounds the membrane
+    known[:, [0, -1]] = True
+    dc[known & ~outside] = 0.0
+    mem = harmonic_fill(dc.astype(np.float64), known, ~known).astype(np.float32)
+    up = cv2.resize(mem, (w, h), interpolation=cv2.INTER_LINEAR).reshape(h, w, 3)
+    out = np.where(m[..., None], src.astype(np.float32) + up, dst)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def fill_face_map(face_map, face_valid) -> tuple[np.ndarray, np.ndarray]:
+    """Give the covered but invalid pixels of a face backward map their nearest valid pixel's displacement.
+
+    Pixels where the desired face is seen but its surface point is hidden, flipped or off the
+    image in the source view (slivers at the outline when the head turned, the far side of the
+    nose) would otherwise take the optical flow of the background; the displacement of the
+    nearest valid pixel keeps them on the face (stretched skin, the best a single source frame
+    can give).
+
+    Parameters
+    ----------
+    face_map : (H, W, 2) float32 backward map (:data:`facegeo.flow.OUTSIDE` where not covered)
+    face_valid : (H, W) bool
+
+    Returns
+    -------
+    face_map : (H, W, 2) float32, face_valid : (H, W) bool (now every covered pixel)
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    from ..flow.fields import OUTSIDE
+
+    covered = face_map[..., 0] > OUTSIDE / 2
+    holes = covered & ~face_valid
+    if not holes.any() or not face_valid.any():
+        return face_map, face_valid
+    ys, xs = np.nonzero(covered)
+    win = np.s_[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
+    _, (iy, ix) = distance_transform_edt(~face_valid[win], return_indices=True)
+    sub = face_map[win]
+    hy, hx = np.nonzero(holes[win])
+    ny, nx = iy[hy, hx], ix[hy, hx]
+    out = face_map.copy()
+    patch = out[win]
+    patch[hy, hx, 0] = sub[ny, nx, 0] + (hx - nx)
+    patch[hy, hx, 1] = sub[ny, nx, 1] + (hy - ny)
+    return out, face_valid | holes
+
+
+def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, faces, *, frame_image_vertices=None,
+                     same_frame: bool = False, max_warp: float = MAX_WARP, band: float = BAND,
+                     reach: float = REACH, blend: str = "membrane",
+                     backend: str = "auto", clock=None) -> tuple[np.ndarray, dict]:
+    """One edited output frame: ``source`` warped to the desired face in ``frame``'s pose, pasted into ``frame``.
+
+    Parameters
+    ----------
+    frame, source : (H, W, 3) uint8 RGB
+        The output frame ``t`` and the source frame ``j`` that DTW chose (may be the same frame).
+    src_image_vertices : (n, 3) float, px
+        The fitted mesh of frame ``j`` projected by frame ``j``'s camera.
+    dst_image_vertices : (n, 3) float, px
+        The desired mesh (desired expression and identity) projected by frame ``t``'s camera.
+    faces : (m, 3) int
+    frame_image_vertices : (n, 3) float, px, optional
+        The fitted mesh of frame ``t`` in its pose: the compositing region covers it too, so no
+        part of the frame's own face is left beside a smaller desired face.
+    same_frame : bool
+        ``source`` is ``frame`` itself: the optical flow outside the face is the identity (not computed).
+    max_warp, band, reach : float
+        Fractions of the projected face width, see :data:`MAX_WARP`, :data:`BAND` and :data:`REACH`.
+    blend : {"membrane", "poisson", "paste"}
+        How the face region enters the frame: :func:`membrane_blend` (the default: Poisson's
+        boundary correction on a coarse grid), exact Poisson blending
+        (:func:`facegeo.imageops.blend.poisson_blend`, slower), or a hard paste (for comparisons).
+    backend : str
+        Raster backend of the backward map (:func:`facegeo.flow.backward_map`).
+    clock : object with ``lap(stage)``, optional
+        Collects the stage timings (face_map, optical_flow, boundary, warp, blend).
+
+    Returns
+    -------
+    image : (H, W, 3) uint8
+    info : dict
+        ``clamped`` (fraction of the region's pixels whose warp was limited), ``region`` (pixels
+        composited), ``max_residual_px`` (largest residual before the limit).
+    """
+    from ..flow.boundary import blend_face_map, limit_displacement
+    from ..flow.expression import map_method
+    from ..flow.fields import identity_map
+    from ..flow.maps import backward_map
+    from ..imageops.blend import poisson_blend
+    from ..imageops.optflow import optical_flow_map
+    from ..imageops.warp import warp
+
+    clock = clock if clock is not None else _Clock()
+    h, w = frame.shape[:2]
+    if source.shape != frame.shape:
+        raise ShapeError(f"source: expected shape {frame.shape} (as frame), got {source.shape}")
+    dst = np.asarray(dst_image_vertices, float)
+    src = np.asarray(src_image_vertices, float)
+    width = max(float(np.ptp(dst[:, 0])), 1.0)
+    face_map, face_valid = backward_map(src, dst, faces, (h, w), backend=backend, method=map_method(backend))
+    face_map, face_valid = fill_face_map(face_map, face_valid)
+    clock.lap("face_map")
+    outer = identity_map((h, w)) if same_frame else optical_flow_map(frame, source)
+    clock.lap("optical_flow")
+    band_px = band * width
+    own = src if same_frame else (dst if frame_image_vertices is None else np.asarray(frame_image_vertices, float))
+    hull = np.r_[dst[:, :2], own[:, :2]]
+    region = _hull_mask(hull, (h, w), reach * width)
+    # everything below happens in a window holding the region and the blending band (beyond
+    # the band the joined map is the optical flow, and nothing outside the region is pasted)
+    grow = max(reach, band) * width + 4
+    (x0, y0), (x1, y1) = np.floor(hull.min(0) - grow), np.ceil(hull.max(0) + grow)
+    win = np.s_[int(max(y0, 0)):int(min(y1 + 1, h)), int(max(x0, 0)):int(min(x1 + 1, w))]
+    off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
+    outer_w = outer[win] - off
+    full = blend_face_map(face_map[win] - off, face_valid[win], outer_w, band=band_px)
+    limit = max_warp * width
+    residual = np.linalg.norm(full - outer_w, axis=-1)
+    full = limit_displacement(full, outer_w, limit) + off
+    region_w = region[win]
+    clock.lap("boundary")
+    warped = warp(source, full, border="replicate")
+    clock.lap("warp")
+    out = frame.copy()
+    if blend == "poisson":
+        out[win] = poisson_blend(warped, frame[win], region_w)
+    elif blend == "membrane":
+        out[win] = membrane_blend(warped, frame[win], region_w)
+    elif blend == "paste":
+        out[win] = np.where(region_w[..., None], warped, frame[win])
+    else:
+        raise InputError(f"blend: expected one of {', '.join(BLENDS)}, got {blend!r}")
+    clock.lap("blend")
+    inside = int(region_w.sum())
+    info = {"clamped": float((residual[region_w] > limit).sum() / max(inside, 1)), "region": inside,
+            "max_residual_px": float(residual[region_w].max()) if inside else 0.0}
+    return out, info
+
+
+def _frame_identities(fit, edits, model) -> np.ndarray:
+    """``(F, I)`` desired identity of every frame (a :class:`SegmentedFit`: per segment)."""
+    n = len(fit.cameras)
+    if isinstance(fit, SegmentedFit):
+        rows = [np.broadcast_to(desired_identity(f, edits, model=model), (b - a, len(f.identity)))
+                for (a, b), f in zip(fit.ranges, fit.parts)]
+        return np.concatenate(rows)
+    return np.broadcast_to(desired_identity(fit, edits, model=model), (n, len(np.asarray(fit.identity)))).copy()
+
+
+class SegmentedFit:
+    """Video fits of the shots between scene cuts, seen as one fit of the whole clip.
+
+    :func:`facegeo.fit.fit_video` smooths over all frames it is given, so a clip with cuts is
+    fitted shot by shot (:func:`fit_shots`); this joins the results: ``expressions``,
+    ``cameras``, ``found`` and ``rms`` concatenated, ``vertices(frame, ...)`` answered by the
+    frame's shot, ``identity`` the first shot's (each shot keeps its own: ``parts``).
+
+    Parameters
+    ----------
+    parts : list of VideoFitResult, one per shot, in order
+    ranges : list of (start, stop), the shots' half-open frame ranges (contiguous from 0)
+    """
+
+    def __init__(self, parts, ranges):
+        if not parts or len(parts) != len(ranges):
+            raise InputError("SegmentedFit: one fit per range needed")
+        self.parts, self.ranges = list(parts), [tuple(map(int, r)) for r in ranges]
+        self.kind = parts[0].kind
+        self.model = getattr(parts[0], "model", None)
+        self.names = getattr(parts[0], "names", ())
+        self.identity = np.asarray(parts[0].identity, float)
+        self.expressions = np.concatenate([np.asarray(f.expressions, float) for f in parts])
+        self.cameras = tuple(c for f in parts for c in f.cameras)
+        self.found = np.concatenate([np.asarray(f.found, bool) for f in parts])
+        self.rms = np.concatenate([np.asarray(f.rms, float) for f in parts])
+        self.energies = list(parts[0].energies)
+        self.segment = np.concatenate([np.full(b - a, k) for k, (a, b) in enumerate(self.ranges)])
+
+    def vertices(self, frame: int, *, identity=None, expression=None) -> np.ndarray:
+        """``(n, 3)`` mm mesh of ``frame`` by its shot's fit (keywords as VideoFitResult.vertices)."""
+        k = int(self.segment[int(frame)])
+        return self.parts[k].vertices(int(frame) - self.ranges[k][0], identity=identity, expression=expression)
+
+
+def fit_shots(landmarks, model, definition, *, cuts=(), **kwargs):
+    """:func:`facegeo.fit.fit_video` of every shot between ``cuts`` (frame indices that start a shot).
+
+    Returns the VideoFitResult itself when there is one shot, else a :class:`SegmentedFit`.
+    A shot of fewer than 3 frames, or one without any landmarks, is fitted with its neighbours'
+    frames marked lost (``fit_video`` needs 3 frames and one with landmarks), so it is kept unedited.
+    """
+    from ..fit import fit_video
+
+    lm = np.asarray(landmarks, float)
+    n = len(lm)
+    edges = [0] + sorted({int(c) for c in cuts if 0 < int(c) < n}) + [n]
+    ranges = [(a, b) for a, b in zip(edges[:-1], edges[1:])]
+    # merge shots too short to fit alone into the previous one, their landmarks dropped
+    merged, blank = [], []
+    for a, b in ranges:
+        seen = np.isfinite(lm[a:b].reshape(b - a, -1)).all(1).any()
+        if merged and (b - a < 3 or not seen):
+            merged[-1] = (merged[-1][0], b)
+            blank.append((a, b))
+        else:
+            merged.append((a, b))
+    lm = lm.copy()
+    for a, b in blank:
+        lm[a:b] = np.nan
+    parts = [fit_video(lm[a:b], model, definition, **kwargs) for a, b in merged]
+    return parts[0] if len(parts) == 1 else SegmentedFit(parts, merged)
+
+
+@dataclass(frozen=True)
+class EditResult:
+    """Output of :func:`edit_video`.
+
+    Attributes
+    ----------
+    frames : (F, H, W, 3) uint8, the edited video (same size and frame count as the input)
+    source_index : (F,) int, the source frame each output frame was warped from (itself if unedited)
+    desired : (F, E) float, the desired expression coefficients
+    identity : (F, I) float, the desired identity coefficients of every frame (one per shot when
+        the fit is a :class:`SegmentedFit`)
+    report : dict
+        ``frames``, ``edited`` (list of frame indices), ``without_face`` (frames kept unedited
+        because they have no face), ``runs`` (the DTW runs), ``clamped`` (mean fraction of
+        composited pixels whose warp was limited), ``timings`` (stage -> s), ``frames_per_second``.
+    fit : the video fit passed in
+    """
+
+    frames: np.ndarray
+    source_index: np.ndarray
+    desired: np.ndarray
+    identity: np.ndarray
+    report: dict
+    fit: object = None
+
+
+def _video_frames(video) -> np.ndarray:
+    if isinstance(video, (str, bytes)) or hasattr(video, "__fspath__"):
+        from ..video.io import read_frames
+
+        return read_frames(video)
+    return check_array("video", video, (None, None, None, 3), np.uint8)
+
+
+def _found_and_cuts(fit, landmarks, n: int) -> tuple[np.ndarray, list]:
+    found = np.ones(n, bool) if getattr(fit, "found", None) is None else np.asarray(fit.found, bool).copy()
+    cuts = []
+    if landmarks is not None:
+        lm = getattr(landmarks, "landmarks", landmarks)
+        lm = np.asarray(lm, float)
+        if lm.shape[:1] != (n,):
+            raise ShapeError(f"landmarks: expected {n} frames (as the video), got shape {lm.shape}")
+        found &= np.isfinite(lm.reshape(n, -1)).all(1)
+        if getattr(landmarks, "found", None) is not None:
+            found &= np.asarray(landmarks.found, bool)
+        cuts = [int(c) for c in getattr(landmarks, "cuts", ()) or ()]
+    return found, cuts
+
+
+def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, model=None, dtw: bool = True,
+               pose_weight: float = POSE_WEIGHT, max_warp: float = MAX_WARP, band: float = BAND,
+               reach: float = REACH, blend: str = "membrane", backend: str = "auto",
+               progress: bool = False) -> EditResult:
+    """Edit the expressions (and identity) of a fitted video (thesis Fig. 4.5).
+
+    Parameters
+    ----------
+    video : (F, H, W, 3) uint8 RGB frames, or a path (read with :func:`facegeo.video.io.read_frames`)
+    fit : VideoFitResult
+        :func:`facegeo.fit.fit_video` of the video's landmarks: ``identity (I,)``, ``expressions
+        (F, E)``, ``cameras`` (F), ``found (F,)``, ``kind``, ``vertices(frame, identity=,
+        expression=)`` (mm).
+    edits : sequence of :class:`Magnify` / :class:`Replace` / :class:`ChangeIdentity`
+    landmarks : (F, 68, 2) float or a Track, optional
+        Frames whose landmarks are NaN (or not ``found``) count as without a face; a Track's
+        ``cuts`` split the DTW runs (no source frame is taken across a cut).
+    faces : (m, 3) int, optional
+        The model's triangles (default ``fit.faces``).
+    neutral : (E,) float, optional
+        ``beta0`` of Eq. 4.25 (default :func:`neutral_expression`).
+    model : optional
+        The model (for a named :class:`ChangeIdentity`; default ``fit.model``).
+    dtw : bool
+        False: every frame is warped from itself (the "expression flow alone" baseline).
+    pose_weight : float, per radian
+        Head-pose term of the DTW distance (:data:`POSE_WEIGHT`; 0: expressions alone, as the thesis).
+    max_warp, band, reach : float
+        :data:`MAX_WARP`, :data:`BAND`, :data:`REACH` (fractions of the projected face width).
+    blend : {"membrane", "poisson", "paste"}
+        See :func:`synthesize_frame`.
+    backend : str
+        Raster backend of the backward maps.
+    progress : bool
+        A progress bar on stderr (:func:`facegeo.progress.progress`).
+
+    Returns
+    -------
+    EditResult
+        Frames without a face and frames the edits leave unchanged are the input's, byte for byte.
+    """
+    from ..progress import progress as progress_bar
+
+    t_start = time.perf_counter()
+    frames = _video_frames(video)
+    n = len(frames)
+    expressions = check_array("fit.expressions", fit.expressions, (None, None))
+    if len(expressions) != n or len(fit.cameras) != n:
+        raise ShapeError(f"fit: expected {n} frames (as the video), got {len(expressions)} expressions and "
+                         f"{len(fit.cameras)} cameras")
+    faces = faces if faces is not None else getattr(fit, "faces", None)
+    if faces is None:
+        raise InputError("edit_video: pass faces= (the fit keeps no triangles)")
+    desired = desired_expressions(fit, edits, neutral=neutral)
+    gamma0 = _frame_identities(fit, [], model)
+    gammas = _frame_identities(fit, edits, model)
+    identity_changed = not np.array_equal(gammas, gamma0)
+    found, cuts = _found_and_cuts(fit, landmarks, n)
+    changed = identity_changed | np.any(desired != expressions, axis=1)
+    edited = changed & found
+    runs = edited_runs(edited, cuts)
+    poses = np.array([(c.yaw, c.pitch, c.roll) for c in fit.cameras], float)
+    index = choose_source_frames(desired, expressions, runs, dtw=dtw, poses=poses, pose_weight=pose_weight)
+    clock = _Clock()
+    clock.lap("dtw")
+    out = frames.copy()
+    clamped = []
+    work = np.flatnonzero(edited)
+    cache: dict = {}
+
+    def fitted(k: int) -> np.ndarray:
+        """Frame ``k``'s fitted mesh in its pose (a source frame is usually needed again soon)."""
+        if k not in cache:
+            if len(cache) > 64:
+                cache.pop(max(cache, key=lambda key: abs(key - k)))      # the farthest frame
+            cache[k] = fit.cameras[k].project(fit.vertices(k))
+        return cache[k]
+
+    with progress_bar(total=len(work), desc="edit-video", enabled=progress) as bar:
+        for t in work:
+            j = int(index[t])
+            src, own = fitted(j), fitted(int(t))
+            dst = fit.cameras[t].project(fit.vertices(int(t), identity=gammas[t], expression=desired[t]))
+            clock.lap("meshes")
+            out[t], info = synthesize_frame(frames[t], frames[j], src, dst, faces, frame_image_vertices=own,
+                                            same_frame=(j == t), max_warp=max_warp, band=band, reach=reach,
+                                            blend=blend, backend=backend,
+                                            clock=clock)
+            clamped.append(info["clamped"])
+            bar.update(1)
+    total = time.perf_counter() - t_start
+    report = {"frames": n, "size": [int(frames.shape[2]), int(frames.shape[1])],
+              "edited": [int(t) for t in work], "without_face": [int(t) for t in np.flatnonzero(~found)],
+              "changed_without_face": [int(t) for t in np.flatnonzero(changed & ~found)],
+              "runs": [list(r) for r in runs], "cuts": cuts, "dtw": bool(dtw),
+              "clamped": float(np.mean(clamped)) if clamped else 0.0,
+              "timings": {k: round(v, 4) for k, v in clock.timings.items()}, "seconds": round(total, 3),
+              "frames_per_second": round(len(work) / total, 2) if len(work) and total > 0 else None}
+    return EditResult(out, index, desired, gammas, report, fit)
+
+
+# --------------------------------------------------------------------------- pictures
+
+def _trajectory_axes(expressions: np.ndarray, desired: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both trajectories in the 3 principal directions of the fitted one (Fig. 4.3)."""
+    mean = expressions.mean(0)
+    _u, _s, vt = np.linalg.svd(expressions - mean, full_matrices=False)
+    basis = vt[:3].T
+    if basis.shape[1] < 3:
+        basis = np.c_[basis, np.zeros((basis.shape[0], 3 - basis.shape[1]))]
+    return (expressions - mean) @ basis, (desired - mean) @ basis
+
+
+def write_intermediates(folder, video, result: EditResult, *, frames=None, fit=None, jpeg: bool = False) -> list:
+    """The pictures of an edit in ``folder``: trajectory (Fig. 4.3), energies (Fig. 4.4), DTW (Fig. 4.6), side by side.
+
+    Files: ``trajectory.png`` (the fitted and desired expression trajectories in the fitted one's
+    3 principal directions, and the coefficient of largest variance over time),
+    ``energies.png`` (``fit.energies``: the total and its terms after each step),
+    ``dtw.png`` (the longest DTW run: its path over the distance matrix), and
+    ``side_by_side_NNNNNN.png`` (input | output, with the source frame) for ``frames`` (default:
+    five frames spread over the edited ones). ``jpeg``: ``.jpg`` (quality 90) instead of PNG.
+
+    Returns
+    -------
+    list of Path written
+    """
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..fileio import atomic_open
+    from ..video.dtw import dtw_path
+    from ..viz import panel
+
+    fit = fit if fit is not None else result.fit
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    ext = ".jpg" if jpeg else ".png"
+    written = []
+
+    def save_figure(fig, name):
+        path = out / f"{name}{ext}"
+        with atomic_open(path, "wb") as fh:
+            fig.savefig(fh, format="jpeg" if jpeg else "png", dpi=100, **({"pil_kwargs": {"quality": 90}} if jpeg else {}))
+        plt.close(fig)
+        written.append(path)
+
+    def save_image(image, name):
+        import cv2
+
+        path = out / f"{name}{ext}"
+        ok, buf = cv2.imencode(ext, np.ascontiguousarray(image[..., ::-1]),
+                               [cv2.IMWRITE_JPEG_QUALITY, 90] if jpeg else [])
+        with atomic_open(path, "wb") as fh:
+            fh.write(buf.tobytes())
+        written.append(path)
+
+    expressions = np.asarray(fit.expressions, float)
+    desired = result.desired
+    a, b = _trajectory_axes(expressions, desired)
+    fig = plt.figure(figsize=(10, 4))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax.plot(*a.T, color="tab:green", label="fitted")
+    ax.plot(*b.T, color="tab:blue", label="desired")
+    ax.scatter(*a[:1].T, color="k", s=12)
+    ax.set_title("expression trajectory (3 principal directions)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax2 = fig.add_subplot(1, 2, 2)
+    ax2.plot(a[:, 0], color="tab:green", label="fitted")
+    ax2.plot(b[:, 0], color="tab:blue", label="desired")
+    ax2.plot(a[result.source_index, 0], color="tab:red", lw=0.8, label="source frame (DTW)")
+    ax2.set_xlabel("frame")
+    ax2.set_ylabel("first principal coefficient")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, "trajectory")
+
+    energies = list(getattr(fit, "energies", []) or [])
+    if energies:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        keys = [k for k in ("total", "data", "smooth", "prior") if k in energies[0]]
+        for k in keys:
+            ax.plot([e[k] for e in energies], marker=".", label=k)
+        ax.set_yscale("log")
+        ax.set_xlabel("step (camera, contour, identity, expression per iteration)")
+        ax.set_ylabel("energy (mm$^2$)")
+        ax.set_title("video fit energies after each step")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        save_figure(fig, "energies")
+
+    runs = result.report.get("runs", [])
+    if runs:
+        r0, r1 = max(runs, key=lambda r: r[1] - r[0])
+        path, cost = dtw_path(desired[r0:r1], expressions[r0:r1])
+        fig, ax = plt.subplots(figsize=(4.5, 4.5))
+        ax.imshow(cost, origin="lower", cmap="gray", extent=(r0 - 0.5, r1 - 0.5, r0 - 0.5, r1 - 0.5))
+        ax.plot(r0 + path[:, 1], r0 + path[:, 0], color="red", lw=1)
+        ax.plot(result.source_index[r0:r1], np.arange(r0, r1), color="yellow", lw=0.8, ls="--")
+        ax.set_xlabel("source frame")
+        ax.set_ylabel("output frame")
+        ax.set_title("DTW path over |desired - source|")
+        fig.tight_layout()
+        save_figure(fig, "dtw")
+
+    edited = result.report.get("edited", [])
+    pick = frames if frames is not None else (
+        [edited[int(k)] for k in np.linspace(0, len(edited) - 1, min(5, len(edited)))] if edited else [])
+    for t in pick:
+        t = int(t)
+        j = int(result.source_index[t])
+        save_image(panel([video[t], result.frames[t]], [f"input {t}", f"output {t} (from {j})"]),
+                   f"side_by_side_{t:06d}")
+    return written
