@@ -25,12 +25,9 @@ import warnings
 from ..errors import FacegeoError
 
 # name -> module; listed in the order ``facegeo --help`` shows them.
-<<<<<<< HEAD
-COMMANDS = {name: f"facegeo.cli.{name}" for name in ("demo", "generate", "render", "show", "flow", "fit", "transfer", "landmarks", "batch", "track", "morph", "stitch")}
-=======
-COMMANDS = {name: f"facegeo.cli.{name}" for name in ("demo", "generate", "render", "show", "flow", "fit", "transfer", "landmarks", "batch", "track")}
+COMMANDS = {name: f"facegeo.cli.{name}" for name in ("demo", "generate", "render", "show", "flow", "fit", "transfer",
+                                                   "landmarks", "batch", "track", "morph", "stitch")}
 COMMANDS["edit-video"] = "facegeo.cli.edit_video"
->>>>>>> h4
 
 
 def build_parser(commands=None) -> argparse.ArgumentParser:
