@@ -64,9 +64,16 @@ NONE_IS_A_VALUE = ("weights", "prior_style", "candidates")
 FITS = ("single", "joint", "tensor", "mixture", "pruned", "video_tensor", "video_mixture")
 
 # fit_video (issue 15): "video_tensor" / "video_mixture" the four weights of each kind (dimensionless, as
-# above; the identity prior counts once per frame with landmarks); VIDEO_KIND the kind of kind="auto"
+# above; the identity prior counts once per frame with landmarks); VIDEO_KIND the kind of kind="auto".
+# The expression prior and weights are the one-photo fits'; the identity prior (0.1, 0.3, 1 x the
+# one-photo value) and the smoothness (smooth 5e-4 / 5e-3 / 5e-2 x smooth2 0 / 0.5, and the values below
+# as first stored) chosen by `python benchmarks/eval_video_fit.py --tune --frames 60 --validation 1
+# --test 0 --jobs 2` on validation clips (seeds 3000, smile and mixed, 1 px + 2 % outliers): the least
+# mesh + expression error among the settings of jitter <= 2 x the truth's. Only the corpus tensor moved
+# (mesh / expr / jitter 1.052 / 0.538 / 0.021 -> 1.028 / 0.516 / 0.014 mm); its smooth and smooth2
+# and the SFM mixture's identity prior sit at the edge of that grid.
 _VIDEO_CORPUS = {
-    "video_tensor": {"prior_identity": 5.23e-6, "prior_expression": 5.23e-6, "smooth": 5e-3, "smooth2": 5e-2,
+    "video_tensor": {"prior_identity": 1.57e-6, "prior_expression": 5.23e-6, "smooth": 5e-4, "smooth2": 0.5,
                      "weights": MOUTH2_WEIGHTS},
     "video_mixture": {"prior_identity": 2.02e-6, "prior_expression": 6.75e-7, "smooth": 5e-3, "smooth2": 5e-2,
                       "weights": UNIFORM_WEIGHTS},
@@ -129,9 +136,10 @@ DEFAULTS = {
 
 FAMILIES = tuple(DEFAULTS)
 
-VIDEO_KIND = {"corpus": "tensor", "sfm": "tensor"}
-"""family -> the kind :func:`facegeo.fit.fit_video` uses with ``kind="auto"`` and per-expression models
-(the one of lower mesh error on the ground truth of ``benchmarks/eval_video_fit.py``)."""
+VIDEO_KIND = {"corpus": "mixture", "sfm": "tensor"}
+"""family -> the kind :func:`facegeo.fit.fit_video` uses with ``kind="auto"`` and per-expression models:
+the one of lower mesh error on the validation clips of ``benchmarks/eval_video_fit.py --tune`` (corpus
+mixture 0.936 mm against tensor 1.028; SFM tensor 1.995 against mixture 3.018)."""
 
 
 def fit_defaults(fit: str, family: str = "corpus") -> dict:
