@@ -142,6 +142,10 @@ def test_render_albedo_reference_frames(corpus_scenes):
     img = render_video_scene(few, backend="reference", background=(0, 0, 255))
     assert img.shape == (3, 96, 96, 3) and img.dtype == np.uint8
     assert (img[:, 0, 0] == (0, 0, 255)).all()
+    np.testing.assert_array_equal(render_video_scene(few, backend="reference", background=(0, 0, 255), frames=[2]),
+                                  img[2:])
+    with pytest.raises(InputError):
+        render_video_scene(few, backend="reference", frames=[3])
     face = (img != (0, 0, 255)).any(axis=3)
     assert 0.2 < face.mean() < 0.8
     assert s.colors.shape == s.neutral.shape
@@ -156,8 +160,8 @@ def test_render_shaded_sfm_frames(sfm_scene):
         gl.resolve_backend("auto")
     except BackendError as exc:
         pytest.skip(f"no offscreen GL backend: {exc}")
-    img = render_video_scene(sfm_scene, shading="shaded")
-    assert img.shape == (FRAMES, 128, 128, 3)
+    img = render_video_scene(sfm_scene, shading="shaded", frames=[0, FRAMES - 1])
+    assert img.shape == (2, 128, 128, 3)
     face = img.any(axis=3)
     assert 0.2 < face.mean() < 0.8
     # the head moves: frames differ

@@ -331,8 +331,8 @@ def noisy_track(scene: VideoScene, sigma: float = 1.0, outlier_rate: float = 0.0
 
 
 def render_video_scene(scene: VideoScene, *, shading: str = "albedo", background=(0, 0, 0), backend: str = "auto",
-                       vertices=None, progress: bool = False) -> np.ndarray:
-    """The scene's frames rendered with :func:`facegeo.render.render_face`: (F, size, size, 3) uint8.
+                       vertices=None, frames=None, progress: bool = False) -> np.ndarray:
+    """The scene's frames rendered with :func:`facegeo.render.render_face`: (F', size, size, 3) uint8.
 
     Parameters
     ----------
@@ -344,19 +344,23 @@ def render_video_scene(scene: VideoScene, *, shading: str = "albedo", background
     vertices : (F, n, 3) float, mm, optional
         Other meshes to render under the scene's cameras (e.g. a magnified trajectory through
         :func:`scene_vertices`); default the scene's own.
+    frames : sequence of int, optional
+        Which frames (default all, ``F' = F``).
     progress : bool
         A progress bar on stderr (:mod:`facegeo.progress`).
     """
+    from ..progress import progress as progress_bar
     from ..render import render_face
 
     verts = scene.vertices if vertices is None else check_array(
         "vertices", vertices, (scene.frames, scene.vertices.shape[1], 3))
-    from ..progress import progress as progress_bar
-
-    out = np.empty((scene.frames, scene.size, scene.size, 3), np.uint8)
-    with progress_bar(total=scene.frames, desc="render", enabled=progress) as bar:
-        for k in range(scene.frames):
-            out[k] = render_face(verts[k], scene.faces, scene.colors, scene.cameras[k], scene.size,
+    picks = range(scene.frames) if frames is None else [int(k) for k in frames]
+    if any(not 0 <= k < scene.frames for k in picks):
+        raise InputError(f"frames: expected indices in 0..{scene.frames - 1}")
+    out = np.empty((len(picks), scene.size, scene.size, 3), np.uint8)
+    with progress_bar(total=len(picks), desc="render", enabled=progress) as bar:
+        for i, k in enumerate(picks):
+            out[i] = render_face(verts[k], scene.faces, scene.colors, scene.cameras[k], scene.size,
                                  shading=shading, backend=backend, background=background).image
             bar.update(1)
     return out
