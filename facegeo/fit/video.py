@@ -37,7 +37,12 @@ when it lowers that frame's term, so the recorded energies never increase. The c
 Levenberg-Marquardt iteration batched over the frames (6 parameters per frame, the
 parametrisation of :mod:`facegeo.fit.cameras`, translation at the landmark centroid as in
 :func:`~facegeo.fit._solver.lm_solve`): one :func:`~facegeo.fit._solver.lm_solve` call per frame
-costs about 1-3 ms, the whole step here about as much for a thousand frames.
+costs 0.7-3 ms, the batched step about 0.1 s for a thousand frames (both measured at a load of
+about 8 on 2 cores). Besides Algorithm 8's four steps, each iteration tries one Levenberg-Marquardt
+step in all unknowns together (:func:`_joint_step`, kept only when it lowers the energy; else the
+exact identity step): the alternation alone creeps along the valley where camera scale and pose
+trade off against shape (30 iterations left a 60-frame clip at 4.5 mm mesh error; with the joint
+step it converges in about 15-20 to 2.8 mm).
 
 Frames without landmarks (NaN) have no data term: their expressions follow from the smoothness
 terms (a smooth interpolation of the neighbours), their cameras are interpolated linearly between
