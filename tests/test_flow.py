@@ -101,7 +101,8 @@ def test_occluded_points_are_invalid():
     assert valid[clear & shrink].all()
     assert valid[front_in_dst & (q[..., 0] > 52) & (q[..., 0] < 68) & (q[..., 1] > 32) & (q[..., 1] < 48)].all()
     # the same scene with visibility from the depth test turned off accepts them
-    _, loose = backward_map(src, dst, faces, SIZE, backend="reference", depth_tolerance=1e6)
+    _, loose = backward_map(src, dst, faces, SIZE, backend="reference", depth_tolerance=1e6,
+                            visibility="plane")
     assert loose[hidden_in_src & ~front_in_dst].all()
 
 

@@ -77,6 +77,7 @@ def test_occluded_source_points_are_invalid(backend):
 def test_depth_tolerance_is_applied(backend):
     # in the source an occluder lies 0.6 px in front of the sheet; in the destination the sheet
     # moves 4 px right and the occluder leaves the image: valid with a tolerance of 1, not of 0.3
+    # (the plane test's slack; the exact test, the default, has none)
     sheet, f = grid_mesh(6, (12.0, 10.0), 12.0, depth=3.0)
     occluder = sheet.copy()
     occluder[:, 2] = 2.4
@@ -84,7 +85,7 @@ def test_depth_tolerance_is_applied(backend):
     dst = np.concatenate([sheet + np.array([4.0, 0.0, 0.0]), occluder + np.array([400.0, 0.0, 0.0])])
     faces = np.concatenate([f, f + len(sheet)])
     for tol, expect in ((1.0, True), (0.3, False)):
-        (m_e, v_e), (m_g, v_g) = both(src, dst, faces, depth_tolerance=tol)
+        (m_e, v_e), (m_g, v_g) = both(src, dst, faces, depth_tolerance=tol, visibility="plane")
         inner = (m_g[..., 0] > 14) & (m_g[..., 0] < 70) & (m_g[..., 1] > 12) & (m_g[..., 1] < 68)
         assert inner.sum() > 2000
         assert (v_g[inner] == expect).all() and (v_e[inner] == expect).all()
@@ -167,7 +168,7 @@ def test_render_gl_backward_map_is_the_fast_path_and_validates(backend):
     v, f = grid_mesh(7, (9.0, 7.0), 9.0)
     d = v.copy()
     d[:, :2] = v[:, :2] @ np.array([[1.05, 0.1], [-0.04, 0.97]]).T + np.array([1.5, -2.0])
-    m_f, v_f = backward_map(v, d, f, SIZE, method="gl")
+    m_f, v_f = backward_map(v, d, f, SIZE, method="gl", visibility="plane")
     m_r, v_r = gl_backward_map(v, d, f, SIZE, backend=backend)
     np.testing.assert_array_equal(m_r, m_f)
     np.testing.assert_array_equal(v_r, v_f)

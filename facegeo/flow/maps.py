@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import BackendError, InputError, ShapeError, UnknownNameError
 from ..validate import check_faces, check_size, check_vertices
+from ..render.raster import visible_points
 from .fields import OUTSIDE
 
 __all__ = ["backward_map", "forward_flow", "expression_flow", "alignment_flow", "common_cameras", "visible_points",
@@ -130,89 +131,23 @@ def _visible_in(raster, depth_table, points, tol):
     return vis
 
 
-_CELL = 8          # px, bins of triangle bounding boxes for visible_points
-_PAIRS = 1 << 21   # candidate (point, triangle) pairs tested at once
-
-
-def visible_points(image_vertices, faces, points, size, *, margin: float = 1e-2) -> np.ndarray:
-    """Exact visibility of surface points ``(p, 3)`` (image x, y, depth px) in a mesh's view.
-
-    A point is visible when it lies inside the image and no triangle covers its exact sub-pixel
-    position (the reference rasterizer's inside test, :func:`facegeo.render.reference.sample_triangles`)
-    nearer than the point's own depth minus ``margin`` px. Unlike the plane of the triangle at the
-    nearest pixel centre, this does not depend on which triangle happens to be seen there, so
-    steep surfaces and silhouettes need no depth slack. Triangles are binned by bounding box
-    (8 px cells) and only those of the point's cell are tested.
-
-    Parameters
-    ----------
-    image_vertices : (n, 3) float64, px; faces : (m, 3) int64
-    points : (p, 3) float, px
-    size : (H, W) of the image
-    margin : float, px
-        Depth difference below which a covering triangle counts as the point's own surface (the
-        rounding of points evaluated in float32, as the backward map's are).
-
-    Returns
-    -------
-    (p,) bool
-    """
-    from ..render.reference import sample_triangles
-
-    v = check_vertices("image_vertices", image_vertices)
-    f = check_faces("faces", faces, len(v))
-    pts = check_vertices("points", points)
-    h, w = check_size("size", size)
-    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
-    vis = (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
-    ncx, ncy = -(-w // _CELL), -(-h // _CELL)
-    tri_xy = v[f][:, :, :2]
-    lo = np.floor((tri_xy.min(1) + 0.5) / _CELL).astype(np.int64)
-    hi = np.floor((tri_xy.max(1) + 0.5) / _CELL).astype(np.int64)
-    lo = np.clip(lo, 0, [ncx - 1, ncy - 1])
-    hi = np.clip(hi, 0, [ncx - 1, ncy - 1])
-    on = (tri_xy.max(1) >= -0.5).all(1) & (tri_xy.min(1)[:, 0] <= w - 0.5) & (tri_xy.min(1)[:, 1] <= h - 0.5)
-    nx, ny = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
-    count = np.where(on, nx * ny, 0)
-    tri = np.repeat(np.arange(len(f)), count)
-    k = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
-    cell = (lo[tri, 1] + k // nx[tri]) * ncx + lo[tri, 0] + k % nx[tri]
-    order = np.argsort(cell, kind="stable")
-    tri, cell = tri[order], cell[order]
-    start = np.searchsorted(cell, np.arange(ncx * ncy))
-    stop = np.searchsorted(cell, np.arange(ncx * ncy), side="right")
-    idx = np.flatnonzero(vis)
-    pc = (np.floor((y[idx] + 0.5) / _CELL).astype(np.int64) * ncx + np.floor((x[idx] + 0.5) / _CELL).astype(np.int64))
-    n_cand = stop[pc] - start[pc]
-    hidden = np.zeros(len(idx), bool)
-    ends = np.cumsum(n_cand)
-    b0 = 0
-    while b0 < len(idx):   # batches of points with at most _PAIRS candidates in all
-        b1 = max(b0 + 1, int(np.searchsorted(ends, (ends[b0 - 1] if b0 else 0) + _PAIRS, side="right")))
-        cnt = n_cand[b0:b1]
-        who = np.repeat(np.arange(b0, b1), cnt)
-        off = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        cand = tri[start[pc[who]] + off]
-        inside, depth = sample_triangles(v, f, cand, x[idx[who]], y[idx[who]])
-        front = inside & (depth < z[idx[who]] - margin)
-        hidden[b0:b1] = np.bincount(who - b0, weights=front, minlength=b1 - b0) > 0
-        b0 = b1
-    vis[idx[hidden]] = False
-    return vis
-
-
 def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend: str = "auto",
                  depth_tolerance: float = 1.0, dst_raster=None, src_raster=None,
-                 method: str = "exact", out=None, visibility: str = "plane") -> tuple[np.ndarray, np.ndarray]:
+                 method: str = "exact", out=None, visibility: str = "exact") -> tuple[np.ndarray, np.ndarray]:
     """Backward map on the destination image: where each pixel samples the source image.
 
     Rasterizes the destination mesh, interpolates the source positions of the surface point seen
-    at each pixel, and checks that this point is visible in the source view.
+    at each pixel, and checks that this point is visible in the source view: by default exactly
+    (nothing of the mesh covers the point's sub-pixel source position nearer than the point,
+    :func:`facegeo.render.raster.visible_points`).
 
-    ``method="exact"`` uses two :class:`~facegeo.render.Raster` s (exact triangle decisions at
-    pixel centres) and evaluates the map in numpy. ``method="gl"`` does the per-pixel work in two
-    GL draws (:func:`facegeo.render.gl_backward_map`; faster, see ``benchmarks/bench_flow.py``):
-    the same map to float32 rounding
+    ``method="exact"`` uses a :class:`~facegeo.render.Raster` of the destination (exact triangle
+    decisions at pixel centres; GL ids re-decided near edges, see :func:`facegeo.render.rasterize`;
+    with ``visibility="plane"`` also one of the source) and evaluates the map in numpy.
+    ``method="gl"`` with ``visibility="exact"`` (the default) is the exact method on the GL
+    backend (the same map and validity). With ``visibility="plane"`` it does the per-pixel work in
+    two GL draws (:func:`facegeo.render.gl_backward_map`; fastest, see
+    ``benchmarks/bench_flow.py``): the same map to float32 rounding
     (``|difference| <= 1e-3 px x max(1, |d source / d destination|)``), but GL decides coverage and
     visibility with its own sub-pixel snapping, so validity can differ on pixel centres within
     ~0.01 px of a triangle edge or of the depth tolerance (~0.01 % of covered pixels on corpus
@@ -229,16 +164,19 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     backend : str
         Raster backend (see :func:`facegeo.render.rasterize`).
     depth_tolerance : float
-        Depth slack (px) of the visibility test in the source view.
+        Depth slack (px) of the plane visibility test (``visibility="plane"`` only).
     dst_raster, src_raster : Raster, optional
-        Rasters of the two meshes, if already made (skips rasterizing them again; exact method only).
+        Rasters of the two meshes, if already made (skips rasterizing them again; exact method
+        only; the source raster is used by ``visibility="plane"`` only).
     method : {"exact", "gl"}
     out : ((H, W, 2) float32, (H, W) bool), optional
         ``method="gl"``: C-contiguous arrays to write the results into (no allocation per call).
-    visibility : {"plane", "exact"}
-        ``method="exact"`` only. ``"plane"``: the triangle seen at the nearest source pixel centre,
-        extended as a plane, plus ``depth_tolerance``; ``"exact"``: :func:`visible_points` (nothing
-        in front of the point at its exact sub-pixel position; ``depth_tolerance`` unused).
+    visibility : {"exact", "plane"}
+        ``"exact"`` (default): :func:`visible_points` (nothing in front of the point at its exact
+        sub-pixel position; ``depth_tolerance`` unused); checked against an independent test in
+        ``benchmarks/eval_visibility.py``. ``"plane"``: the triangle seen at the nearest source
+        pixel centre, extended as a plane, plus ``depth_tolerance`` (faster; marks up to ~1 % of
+        the face pixels hidden that are visible at large pose changes).
 
     Returns
     -------
@@ -272,23 +210,32 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
         raise UnknownNameError(f"unknown backward-map method {method!r}; known: exact, gl")
     if visibility not in ("plane", "exact"):
         raise UnknownNameError(f"unknown visibility test {visibility!r}; known: plane, exact")
-    if visibility == "exact" and method != "exact":
-        raise InputError("backward_map: visibility='exact' needs method='exact'")
     if method == "gl":
         if dst_raster is not None or src_raster is not None:
             raise InputError("backward_map: dst_raster / src_raster apply to method='exact' only")
-        mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out)
+        if backend not in ("auto", "egl", "osmesa"):
+            raise UnknownNameError(f"method='gl' needs a GL backend (auto, egl, osmesa), got {backend!r}")
+        if out is not None:
+            from ..render.glmap import _outputs
+
+            _outputs(out, h, w)  # checked before any work
+        mapped = None
+        if visibility == "plane":
+            mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out)
         if mapped is not None:
             return mapped
-        if out is not None:  # no GL: the exact method, written into the caller's arrays
+        if out is not None:  # exact visibility, or no GL: the exact method, written into the caller's arrays
             for target, value in zip(out, backward_map(s, d, f, (h, w), depth_tolerance=depth_tolerance,
-                                                       backend="reference")):
+                                                       backend=backend if visibility == "exact" else "reference",
+                                                       visibility=visibility)):
                 np.copyto(target, value)
             return out
     rd = dst_raster if dst_raster is not None else rasterize(d, f, (h, w), backend=backend)
-    rs = src_raster if src_raster is not None else rasterize(s, f, (h, w), backend=backend)
-    if rd.size != (h, w) or rs.size != (h, w):
-        raise ShapeError(f"rasters: expected size {(h, w)}, got {rd.size} and {rs.size}")
+    rs = src_raster
+    if rs is None and visibility == "plane":
+        rs = rasterize(s, f, (h, w), backend=backend)
+    if rd.size != (h, w) or (rs is not None and rs.size != (h, w)):
+        raise ShapeError(f"rasters: expected size {(h, w)}, got {rd.size} and {None if rs is None else rs.size}")
     pix, t, x, y = _covered(rd)
     table, area_d = _affine_table(d, f, s)  # destination position -> source (x, y, depth)
     p = _evaluate(table, t, x, y)
@@ -297,7 +244,7 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     depth_table, area_s = _affine_table(s, f, s[:, 2:])  # source position -> source depth
     ok = (np.sign(area_s) == np.sign(area_d))[t]
     if visibility == "exact":
-        ok &= visible_points(s, f, p.astype(np.float64), (h, w))
+        ok &= visible_points(s, f, p, (h, w))
     else:
         ok &= _visible_in(rs, depth_table, p, float(depth_tolerance))
     valid = np.zeros(h * w, bool)
@@ -314,8 +261,6 @@ def _backward_map_gl(s, d, f, size, backend, tolerance, out):
     auto = backend == "auto"
     if auto and os.environ.get("FACEGEO_GL_BACKEND", "").strip().lower() == "reference":
         return None
-    if backend not in ("auto", "egl", "osmesa"):
-        raise UnknownNameError(f"method='gl' needs a GL backend (auto, egl, osmesa), got {backend!r}")
     from ..render import gl_backward_map
 
     try:

@@ -24,9 +24,9 @@ import numpy as np
 
 from ..errors import BackendError, ShapeError, UnknownNameError
 from ..validate import check_array, check_faces, check_size, check_vertices
-from .reference import reference_triangle_ids, sample_triangles
+from .reference import _setup, reference_triangle_ids
 
-__all__ = ["Raster", "rasterize", "interpolate", "raster_from_ids", "BACKENDS"]
+__all__ = ["Raster", "rasterize", "interpolate", "raster_from_ids", "front_triangles", "visible_points", "BACKENDS"]
 
 BACKENDS = ("auto", "egl", "osmesa", "reference")
 
@@ -143,9 +143,11 @@ def _refine_edges(ids, v, f, cull_back):
 
     Suspects are covered pixels within ``EDGE_TOLERANCE`` px of an edge of their GL triangle (a
     superset: slivers are tested more often) and background pixels 4-adjacent to covered ones.
-    Each takes the reference's choice among the triangles GL found in its 3x3 neighbourhood
-    (top-left rule, nearest depth, then smaller index), or keeps GL's triangle if none of them
-    contains it.
+    Each takes the reference's choice among *all* triangles at its centre (top-left rule, nearest
+    depth, then smaller index; :func:`front_triangles`), so a suspect pixel is decided exactly as
+    the reference decides it. (Choosing among the triangles GL drew in the 3x3 neighbourhood, as
+    before, could hand a pixel to a surface tens of px behind the true one when the front-most
+    triangle was a sliver no neighbour showed.)
     """
     h, w = ids.shape
     flat = ids.ravel()
@@ -164,27 +166,186 @@ def _refine_edges(ids, v, f, cull_back):
     if not len(sp):
         return _assemble(ids, pix, w0, w1, z)
     si, sj = sp // w, sp % w
-    pad = np.full((h + 2, w + 2), -1, np.int32)
-    pad[1:-1, 1:-1] = ids
-    cand = np.stack([pad[si + di, sj + dj] for di in range(3) for dj in range(3)], axis=1)  # (s, 9)
-    cand.sort(axis=1)  # drop repeated candidates (most neighbours share a triangle)
-    cand[:, 1:][cand[:, 1:] == cand[:, :-1]] = -1
-    _, depth = sample_triangles(v, f, cand.ravel().astype(np.int64), np.repeat(sj, 9).astype(np.float64),
-                                np.repeat(si, 9).astype(np.float64), cull_back)
-    depth = depth.reshape(-1, 9)
-    zmin = depth.min(axis=1)
-    best = np.where(depth == zmin[:, None], cand, np.iinfo(np.int32).max).min(axis=1)
-    # No candidate contains the centre: keep GL's answer (the exact owner is not among the
-    # neighbours, e.g. a sliver hidden behind GL's triangle), so refinement never opens holes.
-    best = np.where(np.isinf(zmin), flat[sp], best).astype(np.int32)
+    # the exact owner among all triangles at the pixel centre (nearest, then smaller index): the
+    # reference's own choice, so a pixel is never handed to a surface hidden behind another
+    best, _depth = front_triangles(v, f, sj.astype(np.float64), si.astype(np.float64), cull_back=cull_back)
+    best = best.astype(np.int32)
     changed = best != flat[sp]
     if not changed.any():
         return _assemble(ids, pix, w0, w1, z)
-    # Changed pixels get a triangle (best is -1 only where GL had background and still has).
     ids = ids.copy()
     cp, ct = sp[changed], best[changed]
     ids.ravel()[cp] = ct
-    return _assemble(ids, pix, w0, w1, z, patch=(cp, *_weights(v, f, ct, cp, w)))
+    gone = cp[ct < 0]  # GL covered them, the exact rule does not
+    cp, ct = cp[ct >= 0], ct[ct >= 0]
+    r = _assemble(ids, pix, w0, w1, z, patch=(cp, *_weights(v, f, ct, cp, w)))
+    r.bary.reshape(-1, 3)[gone] = 0.0
+    r.depth.ravel()[gone] = np.inf
+    return r
+
+
+_PAIRS = 1 << 21   # (triangle, point) pairs tested at once by front_triangles
+
+
+def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max_depth=None):
+    """The front-most triangle at arbitrary image points, by the reference rasterizer's exact rule.
+
+    Each point ``(x, y)`` (px, any sub-pixel position) is tested against every triangle whose
+    bounding box contains it, with the reference's inside test (float64 edge functions, top-left
+    rule; :func:`facegeo.render.reference.sample_triangles`); the nearest covering triangle wins,
+    equal depths go to the smaller index. At pixel centres this is
+    :func:`~facegeo.render.reference.reference_triangle_ids`. Triangles are binned by bounding box
+    into 1 px cells, so a point meets only the few triangles over its cell.
+
+    Parameters
+    ----------
+    vertices_image : (n, 3) float64, px (x, y, depth; smaller depth = nearer)
+    faces : (m, 3) int64
+    x, y : (k,) float
+        Image positions of the points, px.
+    cull_back : bool
+        Back-facing (negative image-space area) triangles cover nothing.
+    max_depth : (k,) float, optional
+        Only triangles nearer than this at the point are looked for (faster where a visibility
+        test needs only whether *something* lies in front): a point with none gets -1 and ``inf``.
+
+    Returns
+    -------
+    triangle : (k,) int64
+        Front-most covering triangle, -1 where none covers the point.
+    depth : (k,) float64
+        Its depth at the point, px; ``inf`` where none.
+    """
+    v = check_vertices("vertices_image", vertices_image)
+    f = check_faces("faces", faces, len(v))
+    px = np.asarray(x, np.float64).ravel()
+    py = np.asarray(y, np.float64).ravel()
+    if px.shape != py.shape:
+        raise ShapeError(f"y: expected shape {px.shape} (same as x), got {py.shape}")
+    k = len(px)
+    best_t = np.full(k, -1, np.int64)
+    best_z = np.full(k, np.inf)
+    fin = np.isfinite(px) & np.isfinite(py)
+    if max_depth is not None:
+        limit = np.broadcast_to(np.asarray(max_depth, np.float64), (k,))
+        fin &= ~np.isnan(limit)
+    if not len(f):
+        return best_t, best_z
+    p = v[f]
+    fin &= (px >= p[:, :, 0].min()) & (px <= p[:, :, 0].max()) & (py >= p[:, :, 1].min()) & (py <= p[:, :, 1].max())
+    if not fin.any():
+        return best_t, best_z
+    qi = np.flatnonzero(fin)
+    cx = np.floor(px[qi]).astype(np.int64)
+    cy = np.floor(py[qi]).astype(np.int64)
+    gx0, gy0 = int(cx.min()), int(cy.min())
+    gw, gh = int(cx.max()) - gx0 + 1, int(cy.max()) - gy0 + 1
+    pcell = (cy - gy0) * gw + (cx - gx0)
+    order = np.argsort(pcell, kind="stable")
+    pcount = np.bincount(pcell, minlength=gw * gh)
+    pstart = np.cumsum(pcount) - pcount
+    # triangles -> the 1 px cells their bounding boxes touch
+    lo = np.floor(p[:, :, :2].min(axis=1)).astype(np.int64) - (gx0, gy0)
+    hi = np.floor(p[:, :, :2].max(axis=1)).astype(np.int64) - (gx0, gy0)
+    e0, e1 = p[:, 1, :2] - p[:, 0, :2], p[:, 2, :2] - p[:, 0, :2]
+    area = e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]
+    lo = np.maximum(lo, 0)
+    hi = np.minimum(hi, (gw - 1, gh - 1))
+    keep = ((area > 0) if cull_back else (area != 0)) & (hi >= lo).all(axis=1)
+    tris = np.flatnonzero(keep)
+    if not len(tris):
+        return best_t, best_z
+    lo, hi = lo[tris], hi[tris]
+    # only triangles whose bounding box holds a point (an integral image of the point counts)
+    integral = np.zeros((gh + 1, gw + 1), np.int64)
+    integral[1:, 1:] = pcount.reshape(gh, gw).cumsum(0).cumsum(1)
+    held = (integral[hi[:, 1] + 1, hi[:, 0] + 1] - integral[lo[:, 1], hi[:, 0] + 1]
+            - integral[hi[:, 1] + 1, lo[:, 0]] + integral[lo[:, 1], lo[:, 0]]) > 0
+    tris, lo, hi = tris[held], lo[held], hi[held]
+    if not len(tris):
+        return best_t, best_z
+    nx, ny = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
+    ca, cb, cc, owned, zx, zy, z0 = _setup(p[tris])
+    coef = np.ascontiguousarray(np.stack([ca, cb, cc], axis=1).transpose(2, 1, 0).reshape(9, -1))  # edge e: 3e..3e+2
+    owned = np.ascontiguousarray(owned.T)
+    ncell = nx * ny
+    # points per triangle: the sum of the point counts of its cells (batches bound the pairs)
+    ends = np.cumsum(ncell)
+    found = []
+    b0 = 0
+    while b0 < len(tris):
+        b1 = max(b0 + 1, int(np.searchsorted(ends, (ends[b0 - 1] if b0 else 0) + _PAIRS // 2, side="right")))
+        cnt = ncell[b0:b1]
+        g = np.repeat(np.arange(b0, b1), cnt)        # local triangle of each (triangle, cell) entry
+        j = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        cell = (lo[g, 1] + j // nx[g]) * gw + lo[g, 0] + j % nx[g]
+        n = pcount[cell]
+        g, cell, n = g[n > 0], cell[n > 0], n[n > 0]
+        b0 = b1
+        if not len(g):
+            continue
+        g = np.repeat(g, n)
+        j = np.arange(len(g)) - np.repeat(np.cumsum(n) - n, n)
+        q = order[np.repeat(pstart[cell], n) + j]      # index into qi
+        qx, qy = px[qi[q]], py[qi[q]]
+        ok = None
+        for e in range(3):
+            fe = np.take(coef[3 * e], g)
+            fe *= qx
+            fe += np.take(coef[3 * e + 1], g) * qy
+            fe += np.take(coef[3 * e + 2], g)
+            inside = (fe > 0) | ((fe == 0) & np.take(owned[e], g))
+            ok = inside if ok is None else ok & inside
+        g, q = g[ok], q[ok]
+        z = np.take(zx, g) * qx[ok] + np.take(zy, g) * qy[ok] + np.take(z0, g)
+        if max_depth is not None:
+            near = z < limit[qi[q]]
+            g, q, z = g[near], q[near], z[near]
+        found.append((qi[q], z, tris[g]))
+    if found:
+        dest, z, t = (np.concatenate(c) for c in zip(*found))
+        np.minimum.at(best_z, dest, z)
+        win = z == best_z[dest]
+        big = np.iinfo(np.int64).max
+        best_t[:] = big
+        np.minimum.at(best_t, dest[win], t[win])
+        best_t[best_t == big] = -1
+    return best_t, best_z
+
+
+
+def visible_points(image_vertices, faces, points, size, *, margin: float = 1e-2) -> np.ndarray:
+    """Exact visibility of surface points ``(p, 3)`` (image x, y, depth px) in a mesh's view.
+
+    A point is visible when it lies inside the image and no triangle covers its exact sub-pixel
+    position (the reference rasterizer's inside test, :func:`front_triangles`)
+    nearer than the point's own depth minus ``margin`` px. Unlike the plane of the triangle at the
+    nearest pixel centre, this does not depend on which triangle happens to be seen there, so
+    steep surfaces and silhouettes need no depth slack.
+
+    Parameters
+    ----------
+    image_vertices : (n, 3) float64, px; faces : (m, 3) int64
+    points : (p, 3) float, px
+    size : (H, W) of the image
+    margin : float, px
+        Depth difference below which a covering triangle counts as the point's own surface (the
+        rounding of points evaluated in float32, as the backward map's are).
+
+    Returns
+    -------
+    (p,) bool
+    """
+    v = check_vertices("image_vertices", image_vertices)
+    f = check_faces("faces", faces, len(v))
+    pts = check_vertices("points", points)
+    h, w = check_size("size", size)
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    vis = (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
+    idx = np.flatnonzero(vis)
+    front, _depth = front_triangles(v, f, x[idx], y[idx], max_depth=z[idx] - margin)
+    vis[idx[front >= 0]] = False
+    return vis
 
 
 _warned_fallback = False
