@@ -3,8 +3,10 @@
     python benchmarks/bench_flow.py [--sizes 512 1024] [--repeats 20] [--out out/benchmarks]
 
 Exact path, per run: rasterize the destination and the source mesh, ``backward_map`` with its
-visibility test (``method="exact"``), and the warp of an RGB uint8 image (reused output buffer).
-Fast path (GL backends): ``backward_map(method="gl")`` into reused arrays (two GL draws, see
+visibility test (``method="exact"``, exact visibility: the default), and the warp of an RGB uint8
+image (reused output buffer); beside it the same map with ``visibility="plane"`` (the default
+before) and ``method="gl"`` as it is now by default (exact visibility on GL rasters).
+Fast path (GL backends): ``backward_map(method="gl", visibility="plane")`` into reused arrays (two GL draws, see
 :func:`facegeo.render.gl_backward_map`) and the same warp. Both paths run alternately in the same loop, medians
 over the repeats after two warm-up runs; the harmonic extension to the full image is timed beside
 them (3 runs; not part of the target). The fast map's agreement with the exact one is checked on
@@ -28,7 +30,8 @@ import numpy as np
 
 BACKENDS = ("egl", "osmesa", "reference")
 TARGETS_MS = {512: 25.0, 1024: 60.0}
-STAGES = ("raster_dst", "raster_src", "map", "warp", "total", "gl_map", "gl_warp", "gl_total")
+STAGES = ("raster_dst", "raster_src", "map", "warp", "total", "gl_map", "gl_warp", "gl_total", "map_plane",
+          "gl_exact")
 
 
 def _worker(backend: str, sizes, repeats: int) -> dict:
@@ -61,30 +64,41 @@ def _worker(backend: str, sizes, repeats: int) -> dict:
             t3 = time.perf_counter()
             warp(img, m, out=buf)
             t4 = time.perf_counter()
+            m_plane, v_plane = backward_map(pa, pb, faces, size, dst_raster=rb, src_raster=ra, visibility="plane")
+            t5 = time.perf_counter()
             row = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0]
+            extra = [t5 - t4]
             if fast:
                 g0 = time.perf_counter()
-                mg, vg = backward_map(pa, pb, faces, size, backend=backend, method="gl", out=maps)
+                mg, vg = backward_map(pa, pb, faces, size, backend=backend, method="gl", out=maps, visibility="plane")
                 g1 = time.perf_counter()
                 warp(img, mg, out=buf_gl)
                 g2 = time.perf_counter()
+                backward_map(pa, pb, faces, size, backend=backend, method="gl")
+                g3 = time.perf_counter()
                 row += [g1 - g0, g2 - g1, g2 - g0]
+                extra.append(g3 - g2)
+            else:
+                row += [None] * 3
+            row += extra
             if it < 3:  # the extension is slow and not part of the target: a few runs
                 t5 = time.perf_counter()
                 extend_map(m, valid)
                 times["extend"].append((time.perf_counter() - t5) * 1e3)
             if it >= 2:
                 for k, dt in zip(STAGES, row):
-                    times[k].append(dt * 1e3)
+                    if dt is not None:
+                        times[k].append(dt * 1e3)
         res = {k: float(np.median(v)) for k, v in times.items() if v}
         res["repeats"] = repeats
         res["valid_px"] = int(valid.sum())
         if fast:
-            covered = (m != OUTSIDE).all(-1) | (mg != OUTSIDE).all(-1)
-            both = valid & vg
-            res["gl_valid_agree"] = float((valid == vg)[covered].mean())
-            res["gl_map_max_diff"] = float(np.abs(mg - m)[both].max(initial=0.0))
-            res["gl_map_p999_diff"] = float(np.quantile(np.abs(mg - m)[both].max(-1), 0.999)) if both.any() else 0.0
+            # the two GL draws against the numpy map with the same (plane) visibility test
+            covered = (m_plane != OUTSIDE).all(-1) | (mg != OUTSIDE).all(-1)
+            both = v_plane & vg
+            res["gl_valid_agree"] = float((v_plane == vg)[covered].mean())
+            res["gl_map_max_diff"] = float(np.abs(mg - m_plane)[both].max(initial=0.0))
+            res["gl_map_p999_diff"] = float(np.quantile(np.abs(mg - m_plane)[both].max(-1), 0.999)) if both.any() else 0.0
             res["gl_warp_max_diff"] = int(np.abs(buf_gl.astype(int) - buf)[both].max(initial=0))
         out["sizes"][str(size)] = res
     return out
@@ -115,7 +129,8 @@ def _table(results, sizes, load) -> str:
         lines.append(f"Mesh pair: {ok[0]['pair']}; {ok[0]['vertices']} vertices, {ok[0]['triangles']} triangles; "
                      f"median of {ok[0]['sizes'][str(sizes[0])]['repeats']} runs after 2 warm-up runs.")
     lines.append(f"Load average (1, 5, 15 min) before: {load[0]}, after: {load[1]} on {os.cpu_count()} cores.")
-    lines += ["", "Exact path: two rasters + numpy map. Fast path: `backward_map(method=\"gl\")` (two GL draws).", "",
+    lines += ["", "Exact path: two rasters + numpy map with exact visibility (the default). Fast path: "
+              "`backward_map(method=\"gl\", visibility=\"plane\")` (two GL draws).", "",
               "| size | backend | raster dst | raster src | map | warp | **exact total** | vs reference | "
               "GL map | GL warp | **fast total** | exact / fast | target (fast) | extension (extra) |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -137,8 +152,18 @@ def _table(results, sizes, load) -> str:
             best = min(gl, key=lambda r: r["sizes"][str(size)]["gl_total"])
             total = best["sizes"][str(size)]["gl_total"]
             lines.append(f"| {size} | faster GL: {best['backend']} | | | | | | | | | **{total:.1f}** | | | |")
+    lines += ["", "backward_map alone (rasters given), visibility test before (plane: the nearest source pixel's "
+              "triangle + 1 px) and after (exact, the default); GL: `method=\"gl\"` before (two draws, plane) and "
+              "after (the default: exact visibility on GL rasters, rasterizing included):", "",
+              "| size | backend | map, plane (before) | map, exact (after) | GL before | GL after |", "|---|---|---|---|---|---|"]
+    for size in sizes:
+        for r in ok:
+            t = r["sizes"][str(size)]
+            glcols = f"{t['gl_map']:.1f} | {t['gl_exact']:.1f}" if "gl_exact" in t else " | "
+            lines.append(f"| {size} | {r['backend']} | {t['map_plane']:.1f} | {t['map']:.1f} | {glcols} |")
     if gl:
-        lines += ["", "Fast map vs exact map on the benchmark pair (same backend):", "",
+        lines += ["", "Fast map (two GL draws) vs the numpy map with the same plane visibility test, on the benchmark "
+                  "pair (same backend):", "",
                   "| size | backend | same validity (covered px) | max map diff, both valid (px) | "
                   "99.9th pct (px) | max warp diff (uint8) |", "|---|---|---|---|---|---|"]
         for size in sizes:

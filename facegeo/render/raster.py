@@ -142,7 +142,9 @@ def _refine_edges(ids, v, f, cull_back):
     """Raster of GL ids with pixels near triangle edges re-decided by the exact reference rule.
 
     Suspects are covered pixels within ``EDGE_TOLERANCE`` px of an edge of their GL triangle (a
-    superset: slivers are tested more often) and background pixels 4-adjacent to covered ones.
+    superset: slivers are tested more often), background pixels 4-adjacent to covered ones, and
+    4-neighbours on two triangles without a common vertex (occlusion edges and seams: GL may have
+    missed a nearer triangle whose edge passes within its snapping of the centre).
     Each takes the reference's choice among *all* triangles at its centre (top-left rule, nearest
     depth, then smaller index; :func:`front_triangles`), so a suspect pixel is decided exactly as
     the reference decides it. (Choosing among the triangles GL drew in the 3x3 neighbourhood, as
@@ -162,6 +164,21 @@ def _refine_edges(ids, v, f, cull_back):
     grown[:-1] |= mask[1:]
     suspect = (grown & ~mask).ravel()
     suspect[pix[near_edge]] = True
+    # Both pixels of a 4-neighbour pair on two triangles that share no vertex: an occlusion edge
+    # or a seam (e.g. closed lips), where GL may have missed a nearer triangle whose edge passes
+    # within its snapping of the pixel centre; there the exact owner may be neither.
+    for a, b in ((ids[:, :-1], ids[:, 1:]), (ids[:-1], ids[1:])):
+        pa, pb = np.nonzero((a != b) & (a >= 0) & (b >= 0))
+        if not len(pa):
+            continue
+        ta, tb = f[a[pa, pb]], f[b[pa, pb]]
+        apart = ~(ta[:, :, None] == tb[:, None, :]).any(axis=(1, 2))
+        pa, pb = pa[apart], pb[apart]
+        suspect.reshape(h, w)[pa, pb] = True
+        if a.shape[1] < w:  # horizontal pairs: the right one
+            suspect.reshape(h, w)[pa, pb + 1] = True
+        else:
+            suspect.reshape(h, w)[pa + 1, pb] = True
     sp = np.flatnonzero(suspect)
     if not len(sp):
         return _assemble(ids, pix, w0, w1, z)
@@ -195,7 +212,7 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     rule; :func:`facegeo.render.reference.sample_triangles`); the nearest covering triangle wins,
     equal depths go to the smaller index. At pixel centres this is
     :func:`~facegeo.render.reference.reference_triangle_ids`. Triangles are binned by bounding box
-    into 1 px cells, so a point meets only the few triangles over its cell.
+    into cells (1 px for dense points), so a point meets only the few triangles over its cell.
 
     Parameters
     ----------
@@ -236,17 +253,24 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     if not fin.any():
         return best_t, best_z
     qi = np.flatnonzero(fin)
-    cx = np.floor(px[qi]).astype(np.int64)
-    cy = np.floor(py[qi]).astype(np.int64)
+    # cell size: 1 px for dense points (a point meets only the triangles over its pixel), larger
+    # for sparse ones (fewer cells per triangle); a cost model of (cells per triangle) + 3 x
+    # (point-triangle pairs) at the median bounding-box side
+    ext = p[:, :, :2].max(axis=1) - p[:, :, :2].min(axis=1)
+    side = float(np.median(ext.mean(axis=1)))
+    density = len(qi) / ((np.ptp(px[qi]) + 1.0) * (np.ptp(py[qi]) + 1.0))
+    cell = min((1, 2, 4, 8, 16), key=lambda c: (side / c + 1) ** 2 + 3 * (side + c) ** 2 * density)
+    cx = np.floor(px[qi] / cell).astype(np.int64)
+    cy = np.floor(py[qi] / cell).astype(np.int64)
     gx0, gy0 = int(cx.min()), int(cy.min())
     gw, gh = int(cx.max()) - gx0 + 1, int(cy.max()) - gy0 + 1
     pcell = (cy - gy0) * gw + (cx - gx0)
     order = np.argsort(pcell, kind="stable")
     pcount = np.bincount(pcell, minlength=gw * gh)
     pstart = np.cumsum(pcount) - pcount
-    # triangles -> the 1 px cells their bounding boxes touch
-    lo = np.floor(p[:, :, :2].min(axis=1)).astype(np.int64) - (gx0, gy0)
-    hi = np.floor(p[:, :, :2].max(axis=1)).astype(np.int64) - (gx0, gy0)
+    # triangles -> the cells their bounding boxes touch
+    lo = np.floor(p[:, :, :2].min(axis=1) / cell).astype(np.int64) - (gx0, gy0)
+    hi = np.floor(p[:, :, :2].max(axis=1) / cell).astype(np.int64) - (gx0, gy0)
     e0, e1 = p[:, 1, :2] - p[:, 0, :2], p[:, 2, :2] - p[:, 0, :2]
     area = e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]
     lo = np.maximum(lo, 0)
@@ -278,15 +302,15 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
         cnt = ncell[b0:b1]
         g = np.repeat(np.arange(b0, b1), cnt)        # local triangle of each (triangle, cell) entry
         j = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        cell = (lo[g, 1] + j // nx[g]) * gw + lo[g, 0] + j % nx[g]
-        n = pcount[cell]
-        g, cell, n = g[n > 0], cell[n > 0], n[n > 0]
+        cid = (lo[g, 1] + j // nx[g]) * gw + lo[g, 0] + j % nx[g]
+        n = pcount[cid]
+        g, cid, n = g[n > 0], cid[n > 0], n[n > 0]
         b0 = b1
         if not len(g):
             continue
         g = np.repeat(g, n)
         j = np.arange(len(g)) - np.repeat(np.cumsum(n) - n, n)
-        q = order[np.repeat(pstart[cell], n) + j]      # index into qi
+        q = order[np.repeat(pstart[cid], n) + j]      # index into qi
         qx, qy = px[qi[q]], py[qi[q]]
         ok = None
         for e in range(3):
