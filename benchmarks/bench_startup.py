@@ -6,7 +6,10 @@
 Two frames of ``../shared/data/video/franck.webm`` (decoded sequentially with cv2.VideoCapture,
 cached as PNG in ``$TMPDIR/facegeo_bench_startup``) are transferred (``--part mouth``) by fresh
 ``python -m facegeo transfer`` processes, twice over: with the built-in detector, and with the
-landmarks given (``--target-landmarks/--reference-landmarks``, the ones the detector run wrote).
+landmarks given (``--target-landmarks/--reference-landmarks``, the ones the detector run wrote);
+the detected case also with ``$FACEGEO_DETECT_INLINE=1`` (dlib loaded and run in the command's
+own process instead of a second process beside the imports and model loading), and the ratios
+of both to the landmarks-given run.
 For each it prints the median wall and CPU time (user + system; on a machine shared with other
 jobs the wall time is mostly waiting) of ``--repeats`` cold processes, the median of each stage
 the command reports on stderr (``[transfer] stages``: image reading, detector loading, detection,
@@ -180,13 +183,19 @@ def main(argv=None) -> int:
         print(f"cold `facegeo transfer` on franck frames {args.frames[0]} <- {args.frames[1]} (360x288), "
               f"--model {args.model}; python {sys.executable}; {os.cpu_count()} CPUs, load average "
               f"{os.getloadavg()[0]:.1f}")
-        measure("landmarks detected", base, env, args.repeats)
+        detected = measure("landmarks detected", base, env, args.repeats)
+        inline = measure("landmarks detected, in this process ($FACEGEO_DETECT_INLINE=1)", base,
+                         dict(env, FACEGEO_DETECT_INLINE="1"), args.repeats)
         lt = Path(tmp) / "target.pts"
         lr = Path(tmp) / "reference.pts"
         lt.write_bytes((Path(tmp) / "out_target_landmarks.pts").read_bytes())
         lr.write_bytes((Path(tmp) / "out_reference_landmarks.pts").read_bytes())
         given = [*base, "--target-landmarks", str(lt), "--reference-landmarks", str(lr)]
-        measure("landmarks given", given, env, args.repeats)
+        given_row = measure("landmarks given", given, env, args.repeats)
+        print(f"\n## ratios to the landmarks-given run (same invocation, load average now "
+              f"{os.getloadavg()[0]:.1f}): detected {detected['wall'] / given_row['wall']:.2f}x wall, "
+              f"{detected['cpu'] / given_row['cpu']:.2f}x CPU; detected in this process "
+              f"{inline['wall'] / given_row['wall']:.2f}x wall, {inline['cpu'] / given_row['cpu']:.2f}x CPU")
         if args.compare_tree:
             compare({"landmarks detected": base, "landmarks given": given}, env, args.compare_tree, args.repeats)
     if args.model == "corpus":

@@ -40,6 +40,22 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--save-intermediates", metavar="DIR", help="write flows, warped images and the crop region here")
 
 
+REFERENCE_MAX_SIDE = 512
+"""px: photos up to this size are rasterized by the exact numpy reference, not GL. For a one-shot
+process this is faster: importing pyrender and making a GL context cost more than the reference
+rasterizer's few rasters at this size (``benchmarks/bench_startup.py``), and both give the same
+result (GL ids are re-decided by the exact rule where they could differ)."""
+
+
+def _raster_backend(*images) -> str:
+    """``"reference"`` for small photos unless ``$FACEGEO_GL_BACKEND`` names a backend, else ``"auto"``."""
+    import os
+
+    if os.environ.get("FACEGEO_GL_BACKEND", "").strip():
+        return "auto"
+    return "reference" if max(max(im.shape[:2]) for im in images) <= REFERENCE_MAX_SIDE else "auto"
+
+
 INTERMEDIATES = ("target_landmarks", "reference_landmarks", "expression_flow", "alignment_flow", "warped_target",
                  "warped_reference", "crop", "crop_support", "result", "panel")
 """Pictures ``--save-intermediates`` writes (``NAME.png``; the pipeline may add more, checked again when written)."""
@@ -78,27 +94,135 @@ def _mask(path, shape, what):
     return (m if m.ndim == 2 else m.max(axis=2)) > 0
 
 
-def run(args) -> int:
-    from ..apps.transfer import transfer
-    from ..viz import draw_landmarks, panel, save_png
-    from ._common import check_outputs, model_inputs, photo, photo_landmarks, resolve_model, write_used_landmarks
+def _detection_jobs(args) -> list:
+    """The photos whose landmarks are detected: ``photo_landmarks`` keywords (JSON-able) per photo."""
+    jobs = [dict(image=args.target, face_index=args.face_index, what="target"),
+            dict(image=args.reference, face_index=args.reference_face_index, what="reference")]
+    return [dict(job, upsample=args.upsample, retry=args.retry)
+            for job, given in zip(jobs, (args.target_landmarks, args.reference_landmarks)) if not given]
 
-    out = Path(args.output)
+
+def _detect_child() -> int:
+    """Entry of the detection process: ``argv[1]`` the JSON jobs; writes a pickle to stdout.
+
+    The pickle is ``{"landmarks": {what: (68, 2)}, "timings": {...}, "stderr": text}``, or
+    ``{"error": exc, "stderr": text}`` for a facegeo error (re-raised by the parent).
+    """
+    import contextlib
+    import io
+    import json
+    import pickle
+
+    from ..errors import FacegeoError
+    from ._common import photo, photo_landmarks
+
+    text = io.StringIO()
+    result = {"landmarks": {}, "timings": {}}
+    try:
+        with contextlib.redirect_stderr(text):
+            for job in json.loads(sys.argv[1]):
+                img = photo(job.pop("image"), rgb=True)
+                result["landmarks"][job["what"]] = photo_landmarks(img, None, timings=result["timings"], **job)
+    except FacegeoError as exc:
+        result = {"error": exc}
+    result["stderr"] = text.getvalue()
+    sys.stdout.buffer.write(pickle.dumps(result))
+    return 0
+
+
+def _start_detection(jobs):
+    """The detection process for ``jobs`` (see :func:`_detect_child`), or None to detect here.
+
+    dlib loads its detector and 68-point predictor (1.5-3 s) holding the GIL, so a thread would
+    not overlap them with the imports and model loading of this process; a second process does.
+    ``$FACEGEO_DETECT_INLINE=1`` detects in this process instead (``benchmarks/bench_startup.py``
+    compares the two).
+    """
+    import json
+    import os
+    import subprocess
+
+    if not jobs or os.environ.get("FACEGEO_DETECT_INLINE", "").strip() not in ("", "0"):
+        return None
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    code = "import sys; from facegeo.cli.transfer import _detect_child; sys.exit(_detect_child())"
+    try:
+        return subprocess.Popen([sys.executable, "-c", code, json.dumps(jobs)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, env=env)
+    except OSError:
+        return None
+
+
+def _detected(proc, jobs, images, stages) -> dict:
+    """``what -> (68, 2)`` landmarks of ``jobs``: collected from ``proc``, or detected here without one."""
+    import pickle
+
+    from ._common import photo_landmarks
+
+    result = None
+    if proc is not None:
+        t0 = time.perf_counter()
+        try:
+            out, err = proc.communicate()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        stages["detection_wait"] = time.perf_counter() - t0
+        try:
+            result = pickle.loads(out) if proc.returncode == 0 else None
+        except (pickle.UnpicklingError, EOFError, ValueError):
+            result = None
+        if result is None:   # the process failed (not a facegeo error): detect here
+            print(f"[transfer] detection process failed ({err.decode(errors='replace').strip()[-300:]}); "
+                  "detecting in this process", file=sys.stderr)
+    if result is None:
+        timings = {}
+        found = {job["what"]: photo_landmarks(images[job["what"]], None, timings=timings,
+                                              **{k: v for k, v in job.items() if k != "image"}) for job in jobs}
+        result = {"landmarks": found, "timings": timings, "stderr": ""}
+    sys.stderr.write(result["stderr"])
+    if "error" in result:
+        raise result["error"]
+    for k, v in result["timings"].items():
+        stages[k] = stages.get(k, 0.0) + v
+    return result["landmarks"]
+
+
+def run(args) -> int:
+    from ._common import photo, photo_landmarks
+
+    t0 = time.perf_counter()
+    jobs = _detection_jobs(args)
+    from ._common import model_inputs
+
     inputs = [args.target, args.reference, args.target_landmarks, args.reference_landmarks, args.mask, args.add,
               args.remove, *model_inputs(args.model)]
     _check_outputs(args, inputs)
-    t0 = time.perf_counter()
-    stages = {}
-    tgt = photo(args.target, rgb=True)
-    ref = photo(args.reference, rgb=True)
-    stages["images"] = time.perf_counter() - t0
-    detect = {"upsample": args.upsample, "retry": args.retry, "timings": stages}
-    lt = photo_landmarks(tgt, args.target_landmarks, face_index=args.face_index, what="target", **detect)
-    lr = photo_landmarks(ref, args.reference_landmarks, face_index=args.reference_face_index, what="reference",
-                         **detect)
-    t1 = time.perf_counter()
-    models, faces, definition = resolve_model(args.model)
-    stages["models"] = time.perf_counter() - t1
+    proc = _start_detection(jobs)    # dlib loads beside the work below
+    try:
+        from ..apps.transfer import transfer
+        from ..viz import draw_landmarks, panel, save_png
+        from ._common import check_outputs, resolve_model, write_used_landmarks
+
+        out = Path(args.output)
+        stages = {}
+        t1 = time.perf_counter()
+        tgt = photo(args.target, rgb=True)
+        ref = photo(args.reference, rgb=True)
+        stages["images"] = time.perf_counter() - t1
+        lm = {"target": args.target_landmarks and photo_landmarks(tgt, args.target_landmarks, what="target"),
+              "reference": args.reference_landmarks and photo_landmarks(ref, args.reference_landmarks,
+                                                                          what="reference")}
+        t1 = time.perf_counter()
+        models, faces, definition = resolve_model(args.model)
+        stages["models"] = time.perf_counter() - t1
+        if jobs:
+            lm.update(_detected(proc, jobs, {"target": tgt, "reference": ref}, stages))
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    lt, lr = lm["target"], lm["reference"]
     if not isinstance(models, dict):
         raise InputError(f"--model {args.model}: transfer needs per-expression models (a joint fit), not a single model")
     part = args.part
@@ -111,7 +235,7 @@ def run(args) -> int:
     print(f"[transfer] inputs ready in {time.perf_counter() - t0:.2f} s; fitting and compositing", file=sys.stderr)
     res = transfer(tgt, ref, lt, lr, models, faces, definition, part=part, mode=args.mode, add=add,
                    remove=remove, detail_gain=args.detail_gain, prior=args.prior, fit_method=args.fit,
-                   family="sfm" if args.model == "sfm" else "corpus")
+                   family="sfm" if args.model == "sfm" else "corpus", backend=_raster_backend(tgt, ref))
     stages.update(res.timings)
     if args.save_intermediates:   # names the pipeline added since the check before the work
         d = Path(args.save_intermediates)

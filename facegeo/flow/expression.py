@@ -70,16 +70,71 @@ def expression_map(src_image_vertices, dst_image_vertices, faces, size, resoluti
     return flow_to_map(flow)
 
 
-def alignment_map(src_image_vertices, dst_image_vertices, faces, size, backend: str = "auto"):
+def alignment_map(src_image_vertices, dst_image_vertices, faces, size, backend: str = "auto",
+                  tear: float | None = TEAR):
     """Backward map ``(H, W, 2)`` and valid mask ``(H, W)`` bool moving a photo between two poses.
 
     ``src_image_vertices`` is the shape in the photo's pose, ``dst_image_vertices`` the shape to
     appear in (both ``(n, 3)`` px); only the face is covered (no extension).
+
+    ``tear`` (px; None: off): where the map jumps by more than this between neighbouring valid
+    pixels, a band around the jump is solved again as a membrane, so the map stays continuous
+    (as :func:`facegeo.flow.extend.extend_flow` mends tears; jumps are looked for between valid
+    pixels only, the invalid ones hold their nearest valid pixel's displacement). A fitted shape that
+    overlaps itself in the destination view (a folded mouth patch, a lower lip over the mouth
+    interior) hands neighbouring pixels to different surfaces; warping the photo by such a jump
+    draws the triangle boundary as a pixel staircase (seen on franck 1764 <- 3960: sheared,
+    stair-stepped teeth over a dark band). The valid mask is unchanged.
     """
     from .maps import backward_map
 
-    return backward_map(src_image_vertices, dst_image_vertices, faces, size, backend=backend,
-                        method=map_method(backend))
+    bmap, valid = backward_map(src_image_vertices, dst_image_vertices, faces, size, backend=backend,
+                               method=map_method(backend))
+    if tear is None or not valid.any():
+        return bmap, valid
+    return _mend_tears(bmap, valid, float(tear)), valid
+
+
+def _mend_tears(bmap, valid, tear: float, max_rounds: int = 5) -> np.ndarray:
+    """``bmap`` with bands around jumps above ``tear`` px between valid 4-neighbours re-solved
+    as a membrane (:func:`facegeo.flow.extend.harmonic_fill`), the band radius doubling (2, 4,
+    ... px) while jumps remain; invalid pixels hold their nearest valid pixel's displacement as
+    boundary values, and only the valid pixels' values change. Works on the valid pixels'
+    bounding box (plus the largest band)."""
+    import cv2
+    from scipy import ndimage
+
+    from .extend import harmonic_fill
+    from .fields import flow_to_map, map_to_flow
+
+    pad = 2 ** (max_rounds + 1)
+    ys, xs = np.nonzero(valid)
+    box = (slice(max(0, ys.min() - pad), ys.max() + pad + 1), slice(max(0, xs.min() - pad), xs.max() + pad + 1))
+    ok = valid[box]
+    nearest = ndimage.distance_transform_edt(~ok, return_distances=False, return_indices=True)
+    flow = map_to_flow(bmap[box][nearest[0], nearest[1]]).astype(np.float64)
+    radius, mended = 2, False
+    for _round in range(max_rounds):
+        bad = np.zeros(ok.shape, bool)
+        for axis in (0, 1):
+            lo = [slice(None), slice(None)]
+            hi = [slice(None), slice(None)]
+            lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+            jump = (np.linalg.norm(flow[tuple(hi)] - flow[tuple(lo)], axis=-1) > tear) & ok[tuple(hi)] & ok[tuple(lo)]
+            bad[tuple(lo)] |= jump
+            bad[tuple(hi)] |= jump
+        if not bad.any():
+            break
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
+        band = cv2.dilate(bad.astype(np.uint8), disc) > 0
+        flow = harmonic_fill(flow, ~band, band)
+        radius *= 2
+        mended = True
+    if not mended:
+        return bmap
+    out = bmap.copy()
+    out[box] = np.where(ok[..., None], flow_to_map(flow.astype(np.float32)), bmap[box])
+    return out
 
 
 def masked_flow(backward, valid) -> np.ndarray:
