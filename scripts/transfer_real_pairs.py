@@ -14,7 +14,9 @@ Per transfer it prints: crop pixels, crop pixels taken from background (franck: 
 pixels of the aligned reference, B - max(R, G) > 25; cap12: crop pixels outside the target's
 landmark hull grown by 0.3 inter-ocular distances), pure black result pixels (all channels
 <= 8) that are not black in the target, and the largest displacement jump between neighbouring
-pixels of the expression map inside the target's landmark hull (:func:`facegeo.flow.extend.max_jump`).
+pixels of the expression map inside the target's landmark hull (:func:`facegeo.flow.extend.max_jump`),
+and the largest jump of the alignment map between valid pixels inside the crop, as rasterized
+and with its tears mended (as the transfer uses it; :func:`facegeo.flow.expression.alignment_map`).
 
     PYTHONPATH=. OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/transfer_real_pairs.py [--out docs/transfer_real]
 
@@ -91,6 +93,22 @@ def expression_jump(res, faces, landmarks) -> float:
     return max_jump(emap, hull_mask(landmarks, (h, w)) > 0)
 
 
+def alignment_jumps(res, faces, shape) -> tuple[float, float]:
+    """Largest jump (px) of the alignment map between valid neighbours inside the crop: as
+    rasterized (``tear=None``) and as the transfer uses it (tears mended)."""
+    from facegeo.flow.expression import alignment_map
+    from facegeo.flow.extend import max_jump
+
+    t, r = res.fit.target, res.fit.reference
+    out = []
+    for tear in (None, "default"):
+        kw = {} if tear == "default" else {"tear": None}
+        m, v = alignment_map(r.camera.project(r.vertices), t.camera.project(r.vertices), faces, shape, **kw)
+        inside = v & res.crop
+        out.append(max_jump(np.where(v[..., None], m, 0).astype(np.float32), inside))
+    return out[0], out[1]
+
+
 def zoom_box(landmarks, part, shape, iod_factor=0.9):
     sel = {"mouth": landmarks[48:68], "eyes": landmarks[36:48]}[part]
     iod = float(np.linalg.norm(landmarks[36] - landmarks[45]))
@@ -131,7 +149,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    worst = dict(background=0, black=0, jump=0.0)
+    worst = dict(background=0, black=0, jump=0.0, align_raw=0.0, align=0.0)
     resolved = {m: resolve_model(m) for m in args.models}
     for name, video, nt, nr, part, modes in PAIRS:
         if args.pairs and name not in args.pairs:
@@ -152,13 +170,17 @@ def main(argv=None) -> int:
                 bg = background_in_crop(video, res, lt)
                 black = int(((res.result <= 8).all(-1) & ~(tgt <= 8).all(-1)).sum())
                 jump = expression_jump(res, faces, lt) if res.fit is not None else float("nan")
+                araw, amend = alignment_jumps(res, faces, tgt.shape[:2]) if res.fit is not None else (np.nan, np.nan)
                 worst["background"] = max(worst["background"], bg)
                 worst["black"] = max(worst["black"], black)
                 if np.isfinite(jump):
                     worst["jump"] = max(worst["jump"], jump)
+                    worst["align_raw"] = max(worst["align_raw"], araw)
+                    worst["align"] = max(worst["align"], amend)
                 fit = "" if res.fit is None else f"{res.fit.target.model_name}->{res.fit.reference.model_name}"
                 print(f"{model_name:6s} {name:17s} {mode:4s} {fit:22s} crop {int(res.crop.sum()):5d} px, "
-                      f"background {bg:3d} px, black {black:3d} px, max jump in face {jump:6.2f} px", flush=True)
+                      f"background {bg:3d} px, black {black:3d} px, max jump in face {jump:6.2f} px, "
+                      f"alignment jump in crop {araw:5.2f} -> {amend:5.2f} px (tears mended)", flush=True)
                 zy, zx = zoom_box(lt, part, tgt.shape[:2])
                 z = lambda im: cv2.resize(np.ascontiguousarray(im[zy, zx]), None, fx=2, fy=2,
                                           interpolation=cv2.INTER_NEAREST)
@@ -170,7 +192,8 @@ def main(argv=None) -> int:
                 rows.append(panel([z(tgt), z(res.warped_target), z(res.intermediates["crop"]), z(res.result)],
                                   ["target x2", "warped target x2", "crop x2", f"result x2 ({tag})"]))
         save_jpeg(out / f"{name}.jpg", stack(rows))
-    print(f"worst: background {worst['background']} px, black {worst['black']} px, max jump {worst['jump']:.2f} px")
+    print(f"worst: background {worst['background']} px, black {worst['black']} px, max jump {worst['jump']:.2f} px, "
+          f"alignment jump in crop {worst['align_raw']:.2f} -> {worst['align']:.2f} px")
     return 0
 
 
