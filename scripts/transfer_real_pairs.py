@@ -16,7 +16,8 @@ landmark hull grown by 0.3 inter-ocular distances), pure black result pixels (al
 <= 8) that are not black in the target, and the largest displacement jump between neighbouring
 pixels of the expression map inside the target's landmark hull (:func:`facegeo.flow.extend.max_jump`),
 and the largest jump of the alignment map between valid pixels inside the crop, as rasterized
-and with its tears mended (as the transfer uses it; :func:`facegeo.flow.expression.alignment_map`).
+and with its tears mended (:func:`facegeo.flow.expression.alignment_map`; the transfer mends
+them when the mixture fit is amplified, which the row says).
 
     PYTHONPATH=. OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/transfer_real_pairs.py [--out docs/transfer_real]
 
@@ -95,15 +96,15 @@ def expression_jump(res, faces, landmarks) -> float:
 
 def alignment_jumps(res, faces, shape) -> tuple[float, float]:
     """Largest jump (px) of the alignment map between valid neighbours inside the crop: as
-    rasterized (``tear=None``) and as the transfer uses it (tears mended)."""
+    rasterized (``tear=None``) and with its tears mended (``tear=TEAR``; the transfer mends them
+    for amplified mixture fits only, see the ``mended`` column)."""
     from facegeo.flow.expression import alignment_map
-    from facegeo.flow.extend import max_jump
+    from facegeo.flow.extend import TEAR, max_jump
 
     t, r = res.fit.target, res.fit.reference
     out = []
-    for tear in (None, "default"):
-        kw = {} if tear == "default" else {"tear": None}
-        m, v = alignment_map(r.camera.project(r.vertices), t.camera.project(r.vertices), faces, shape, **kw)
+    for tear in (None, TEAR):
+        m, v = alignment_map(r.camera.project(r.vertices), t.camera.project(r.vertices), faces, shape, tear=tear)
         inside = v & res.crop
         out.append(max_jump(np.where(v[..., None], m, 0).astype(np.float32), inside))
     return out[0], out[1]
@@ -137,7 +138,7 @@ def stack(rows) -> np.ndarray:
 def main(argv=None) -> int:
     import cv2
 
-    from facegeo.apps.transfer import transfer
+    from facegeo.apps.transfer import _amplified, transfer
     from facegeo.cli._common import resolve_model
     from facegeo.landmarks import detect_landmarks
     from facegeo.viz import panel
@@ -180,7 +181,9 @@ def main(argv=None) -> int:
                 fit = "" if res.fit is None else f"{res.fit.target.model_name}->{res.fit.reference.model_name}"
                 print(f"{model_name:6s} {name:17s} {mode:4s} {fit:22s} crop {int(res.crop.sum()):5d} px, "
                       f"background {bg:3d} px, black {black:3d} px, max jump in face {jump:6.2f} px, "
-                      f"alignment jump in crop {araw:5.2f} -> {amend:5.2f} px (tears mended)", flush=True)
+                      f"alignment jump in crop {araw:5.2f} px, mended {amend:5.2f} px "
+                      f"({'mended' if res.fit is not None and _amplified(res.fit) else 'not mended'} by the transfer: "
+                      f"{'amplified' if res.fit is not None and _amplified(res.fit) else 'convex'} mixture)", flush=True)
                 zy, zx = zoom_box(lt, part, tgt.shape[:2])
                 z = lambda im: cv2.resize(np.ascontiguousarray(im[zy, zx]), None, fx=2, fy=2,
                                           interpolation=cv2.INTER_NEAREST)

@@ -22,7 +22,7 @@ def test_alignment_map_mends_the_jump_at_an_occluding_outline():
     # in the source the front sheet moves off the part of the back sheet it hides
     src = dst + (np.arange(len(dst)) >= len(back))[:, None] * np.array([40.0, -20.0, 0.0])
     raw, valid = alignment_map(src, dst, faces, SIZE, backend="reference", tear=None)
-    mended, valid2 = alignment_map(src, dst, faces, SIZE, backend="reference")
+    mended, valid2 = alignment_map(src, dst, faces, SIZE, backend="reference", tear=TEAR)
     assert np.array_equal(valid, valid2) and valid.sum() > 5000
     assert max_jump(np.where(valid[..., None], raw, 0), valid) > 20
     assert max_jump(np.where(valid[..., None], mended, 0), valid) <= TEAR + 1e-3
@@ -32,3 +32,15 @@ def test_alignment_map_mends_the_jump_at_an_occluding_outline():
     assert far.sum() > 300
     np.testing.assert_allclose(mended[far], raw[far], atol=1e-4)
     np.testing.assert_array_equal(mended[~valid], raw[~valid])
+
+
+def test_the_transfer_mends_alignment_tears_for_amplified_mixture_fits_only():
+    from types import SimpleNamespace
+
+    from facegeo.apps.transfer import _amplified
+
+    photo = lambda *w: SimpleNamespace(coefficients=np.array(w))
+    fit = lambda a, b, pair=("mixture", "mixture"): SimpleNamespace(pair=pair, target=a, reference=b)
+    assert not _amplified(fit(photo(0.7, 0.3, 0.0), photo(0.1, 0.9, 0.0)))
+    assert _amplified(fit(photo(0.7, 0.3, 0.0), photo(-4.67, 2.53, 3.14)))     # franck 3960's weights
+    assert not _amplified(fit(photo(0.7, 0.3), photo(-4.67, 2.53), pair=("smile", "anger")))

@@ -163,10 +163,23 @@ def _expression_stage(job: _Job):
     return base, landmarks
 
 
+def _amplified(fit) -> bool:
+    """A mixture fit with weights outside :data:`facegeo.fit.mixture.AMPLIFIED`: its extrapolated
+    shapes tend to fold over themselves, so the alignment map's tears are mended
+    (:func:`facegeo.flow.expression.alignment_map`); on fits inside, jumps are occlusion edges."""
+    from ..fit.mixture import AMPLIFIED
+
+    if getattr(fit, "pair", None) != ("mixture", "mixture"):
+        return False
+    return any(np.min(p.coefficients) < AMPLIFIED[0] or np.max(p.coefficients) > AMPLIFIED[1]
+               for p in (fit.target, fit.reference))
+
+
 def _alignment_stage(job: _Job):
     """The reference in the target's pose (through the fitted shapes), where it is defined, and
     where it shows face (:func:`facegeo.imageops.crop.face_support` carried along)."""
     from ..flow.expression import alignment_map, masked_flow
+    from ..flow.extend import TEAR
     from ..imageops.crop import face_support
     from ..imageops.warp import warp
     from ..viz import flow_to_color
@@ -174,7 +187,7 @@ def _alignment_stage(job: _Job):
     h, w = job.target.shape[:2]
     t, r = job.fit.target, job.fit.reference
     amap, avalid = alignment_map(r.camera.project(r.vertices), t.camera.project(r.vertices), job.faces, job.canvas,
-                                 backend=job.options["backend"])
+                                 backend=job.options["backend"], tear=TEAR if _amplified(job.fit) else None)
     warped = warp(_pad_to(job.reference, *job.canvas), amap, border="constant")[:h, :w]
     face = face_support(job.reference, job.landmarks_reference).astype(np.uint8)
     face = np.pad(face, [(0, job.canvas[0] - face.shape[0]), (0, job.canvas[1] - face.shape[1])])

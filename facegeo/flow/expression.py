@@ -71,7 +71,7 @@ def expression_map(src_image_vertices, dst_image_vertices, faces, size, resoluti
 
 
 def alignment_map(src_image_vertices, dst_image_vertices, faces, size, backend: str = "auto",
-                  tear: float | None = TEAR):
+                  tear: float | None = None):
     """Backward map ``(H, W, 2)`` and valid mask ``(H, W)`` bool moving a photo between two poses.
 
     ``src_image_vertices`` is the shape in the photo's pose, ``dst_image_vertices`` the shape to
@@ -84,7 +84,10 @@ def alignment_map(src_image_vertices, dst_image_vertices, faces, size, backend: 
     overlaps itself in the destination view (a folded mouth patch, a lower lip over the mouth
     interior) hands neighbouring pixels to different surfaces; warping the photo by such a jump
     draws the triangle boundary as a pixel staircase (seen on franck 1764 <- 3960: sheared,
-    stair-stepped teeth over a dark band). The valid mask is unchanged.
+    stair-stepped teeth over a dark band). The valid mask is unchanged. Where the shapes are
+    right (rendered ground truth) such a jump is a true occlusion edge and mending it costs
+    accuracy, so it is off by default; :func:`facegeo.apps.transfer.transfer` turns it on for
+    amplified mixture fits.
     """
     from .maps import backward_map
 
