@@ -179,11 +179,11 @@ def main(argv=None) -> int:
                     worst["align_raw"] = max(worst["align_raw"], araw)
                     worst["align"] = max(worst["align"], amend)
                 fit = "" if res.fit is None else f"{res.fit.target.model_name}->{res.fit.reference.model_name}"
+                mended = ("no fit" if res.fit is None else "the transfer mends them: amplified mixture"
+                          if _amplified(res.fit) else "the transfer keeps them: convex mixture")
                 print(f"{model_name:6s} {name:17s} {mode:4s} {fit:22s} crop {int(res.crop.sum()):5d} px, "
                       f"background {bg:3d} px, black {black:3d} px, max jump in face {jump:6.2f} px, "
-                      f"alignment jump in crop {araw:5.2f} px, mended {amend:5.2f} px "
-                      f"({'mended' if res.fit is not None and _amplified(res.fit) else 'not mended'} by the transfer: "
-                      f"{'amplified' if res.fit is not None and _amplified(res.fit) else 'convex'} mixture)", flush=True)
+                      f"alignment jump in crop {araw:5.2f} px, mended {amend:5.2f} px ({mended})", flush=True)
                 zy, zx = zoom_box(lt, part, tgt.shape[:2])
                 z = lambda im: cv2.resize(np.ascontiguousarray(im[zy, zx]), None, fx=2, fy=2,
                                           interpolation=cv2.INTER_NEAREST)
