@@ -138,13 +138,22 @@ def raster_from_ids(triangle, vertices_image, faces) -> Raster:
 EDGE_TOLERANCE = 0.01
 
 
+NEARER_PLANE = 0.25
+"""px: within :data:`RIM` px of the background, a neighbour's triangle extended as a plane this
+much in front of a pixel makes it a suspect of :func:`_refine_edges` (a fold of the surface at
+its silhouette)."""
+RIM = 3
+
+
 def _refine_edges(ids, v, f, cull_back):
     """Raster of GL ids with pixels near triangle edges re-decided by the exact reference rule.
 
     Suspects are covered pixels within ``EDGE_TOLERANCE`` px of an edge of their GL triangle (a
-    superset: slivers are tested more often), background pixels 4-adjacent to covered ones, and
-    4-neighbours on two triangles without a common vertex (occlusion edges and seams: GL may have
-    missed a nearer triangle whose edge passes within its snapping of the centre).
+    superset: slivers are tested more often), background pixels 4-adjacent to covered ones,
+    4-neighbours on two triangles without a common vertex (occlusion edges and seams), and pixels
+    near the silhouette (:data:`RIM`) whose 4-neighbour's triangle, extended as a plane, lies
+    :data:`NEARER_PLANE` px in front of them (folds): there GL may have missed a nearer triangle whose edge passes within its
+    snapping of the centre.
     Each takes the reference's choice among *all* triangles at its centre (top-left rule, nearest
     depth, then smaller index; :func:`front_triangles`), so a suspect pixel is decided exactly as
     the reference decides it. (Choosing among the triangles GL drew in the 3x3 neighbourhood, as
@@ -164,21 +173,38 @@ def _refine_edges(ids, v, f, cull_back):
     grown[:-1] |= mask[1:]
     suspect = (grown & ~mask).ravel()
     suspect[pix[near_edge]] = True
-    # Both pixels of a 4-neighbour pair on two triangles that share no vertex: an occlusion edge
-    # or a seam (e.g. closed lips), where GL may have missed a nearer triangle whose edge passes
-    # within its snapping of the pixel centre; there the exact owner may be neither.
-    for a, b in ((ids[:, :-1], ids[:, 1:]), (ids[:-1], ids[1:])):
+    # 4-neighbour pairs on two triangles where GL may have missed a nearer triangle whose edge
+    # passes within its snapping of a pixel centre: triangles without a common vertex (an
+    # occlusion edge, or a seam such as closed lips; both pixels), and a pixel whose neighbour's
+    # triangle, extended as a plane, lies more than NEARER_PLANE px in front of it (a fold).
+    zimg = np.full(h * w, np.inf)
+    zimg[pix] = z
+    zimg = zimg.reshape(h, w)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        zx, zy, z0 = (np.nan_to_num(c, nan=np.inf, posinf=np.inf, neginf=np.inf) for c in _setup(v[f])[4:])
+    sus = suspect.reshape(h, w)
+    rim = ~mask   # covered pixels within RIM px of the background: where the surface folds away
+    for _ in range(RIM):
+        grow = rim.copy()
+        grow[:, 1:] |= rim[:, :-1]
+        grow[:, :-1] |= rim[:, 1:]
+        grow[1:] |= rim[:-1]
+        grow[:-1] |= rim[1:]
+        rim = grow
+    for a, b, (di, dj) in ((ids[:, :-1], ids[:, 1:], (0, 1)), (ids[:-1], ids[1:], (1, 0))):
         pa, pb = np.nonzero((a != b) & (a >= 0) & (b >= 0))
         if not len(pa):
             continue
-        ta, tb = f[a[pa, pb]], f[b[pa, pb]]
-        apart = ~(ta[:, :, None] == tb[:, None, :]).any(axis=(1, 2))
-        pa, pb = pa[apart], pb[apart]
-        suspect.reshape(h, w)[pa, pb] = True
-        if a.shape[1] < w:  # horizontal pairs: the right one
-            suspect.reshape(h, w)[pa, pb + 1] = True
-        else:
-            suspect.reshape(h, w)[pa + 1, pb] = True
+        qa, qb = pa + di, pb + dj           # the second pixel of each pair
+        t1, t2 = ids[pa, pb], ids[qa, qb]
+        apart = ~(f[t1][:, :, None] == f[t2][:, None, :]).any(axis=(1, 2))
+        with np.errstate(invalid="ignore", over="ignore"):
+            front1 = zx[t2] * pb + zy[t2] * pa + z0[t2] < zimg[pa, pb] - NEARER_PLANE
+            front2 = zx[t1] * qb + zy[t1] * qa + z0[t1] < zimg[qa, qb] - NEARER_PLANE
+        front1 &= rim[pa, pb]
+        front2 &= rim[qa, qb]
+        sus[pa[apart | front1], pb[apart | front1]] = True
+        sus[qa[apart | front2], qb[apart | front2]] = True
     sp = np.flatnonzero(suspect)
     if not len(sp):
         return _assemble(ids, pix, w0, w1, z)
