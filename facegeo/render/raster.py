@@ -316,6 +316,7 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
         return best_t, best_z
     nx, ny = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
     ca, cb, cc, owned, zx, zy, z0 = _setup(p[tris])
+    zmin = p[tris, :, 2].min(axis=1)
     coef = np.ascontiguousarray(np.stack([ca, cb, cc], axis=1).transpose(2, 1, 0).reshape(9, -1))  # edge e: 3e..3e+2
     owned = np.ascontiguousarray(owned.T)
     ncell = nx * ny
@@ -337,6 +338,9 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
         g = np.repeat(g, n)
         j = np.arange(len(g)) - np.repeat(np.cumsum(n) - n, n)
         q = order[np.repeat(pstart[cid], n) + j]      # index into qi
+        if max_depth is not None:   # a triangle wholly behind the point cannot be in front of it
+            near = np.take(zmin, g) < limit[qi[q]]
+            g, q = g[near], q[near]
         qx, qy = px[qi[q]], py[qi[q]]
         ok = None
         for e in range(3):
