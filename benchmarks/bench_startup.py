@@ -92,7 +92,9 @@ def run_once(cmd, env, importtime: bool = False):
     full = [sys.executable, *(["-X", "importtime"] if importtime else []), "-m", "facegeo", *cmd]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    proc = subprocess.run(full, env=env, capture_output=True, text=True)
+    # from a neutral folder: ``-m`` puts the working directory first on sys.path, which would
+    # shadow PYTHONPATH's checkout (and make --compare-tree time this checkout twice)
+    proc = subprocess.run(full, env=env, capture_output=True, text=True, cwd=tempfile.gettempdir())
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
