@@ -323,10 +323,11 @@ class _Morph3D:
         return cam.project((1 - t) * self.fit_a.vertices + t * self.fit_b.vertices)
 
     def run(self, appearance, sweeps) -> MorphResult:
+        import cv2
+
         from ..flow.boundary import blend_face_map
         from ..flow.expression import map_method
         from ..flow.fields import identity_map
-        from ..imageops.optflow import optical_flow_map
         from ..imageops.warp import OUTSIDE, warp
         from ..progress import progress as progress_bar
         from ..render import interpolate, rasterize
@@ -342,11 +343,19 @@ class _Morph3D:
         face_size = float(max(np.ptp(ys), np.ptp(xs), 8)) if ys.size else float(max(h, w))
         feather = max(1.0, 0.02 * face_size)   # px: soft edges of the visibility and face weights
         self.clock.lap("rasters")
-        # background: the optical flow between A and B both ways, interpolated in t
-        flow_ab = optical_flow_map(self.b, self.a, preset="medium") - grid   # on B's grid, towards A
-        flow_ba = optical_flow_map(self.a, self.b, preset="medium") - grid   # on A's grid, towards B
+        # background: the optical flow between A and B both ways (registered by the fitted head's
+        # similarity, checked forward-backward, unreliable parts filled from their surroundings and
+        # the face's own motion), interpolated in t
+        (flow_ab, conf_b), (flow_ba, conf_a) = _outer_flows(self.a, self.b, pa, pb, ra, rb, f, face_size)
         self.clock.lap("background_flow")
         soft = lambda m: _soft(m, feather)
+        rim_px = RIM_WIDTH * face_size
+
+        def rim(covered):
+            """1 outside the face and in a band of ``rim_px`` inside its outline, 0 deeper in."""
+            inner = cv2.distanceTransform(covered.astype(np.uint8), cv2.DIST_L2, 5) > rim_px
+            return 1 - _soft(inner, feather)
+
         shrink = _shrink((h, w))
         method = map_method(self.backend)
         inner = self.times[1:-1]
@@ -370,7 +379,15 @@ class _Morph3D:
                 m = np.where(covered, 1.0, soft(covered)).astype(np.float32)
                 wa = (1 - t) * (m * qa + (1 - m))
                 wb = t * (m * qb + (1 - m))
-                share = (wa / (wa + wb))[..., None].astype(np.float32)
+                # outside the face, where the outer flow failed its consistency check in either
+                # source, no cross-dissolve (it would show both positions, a ghost): each pixel from
+                # the source nearer in t, switched smoothly around t = 1/2
+                trust = np.minimum(warp(conf_a, full_a, border="replicate"), warp(conf_b, full_b, border="replicate"))
+                trust = 1 - (1 - m) * (1 - trust)
+                # and, near the face's outline and beyond it, where the two prewarped sources disagree
+                # (the fitted outline is not the real silhouette: jaw, neck, ears, hair)
+                trust = np.minimum(trust, 1 - rim(covered) * (1 - _agreement(img_a, img_b)))
+                share = (trust * wa / (wa + wb) + (1 - trust) * _switch(t)).astype(np.float32)[..., None]
                 warped.append(((img_a, full_a), (img_b, full_b)))
                 weights.append(share)
                 self.clock.lap("prewarp")
@@ -393,6 +410,96 @@ class _Morph3D:
         self.clock.lap("output")
         return MorphResult(out, self.times, "3d", changes, np.stack(masks), (self.fit_a, self.fit_b),
                            self.clock.seconds)
+
+
+CONSISTENCY_TOLERANCE = 0.01
+"""Forward-backward error (a fraction of the longer image side, 3.6 px at 360) at which the outer
+flow between A and B counts as unreliable (confidence ``exp(-(error / tolerance)^2)``)."""
+
+SWITCH_WIDTH = 0.1
+"""Span of t over which a pixel with an unreliable outer flow switches from A to B (centred on
+t = 1/2, smoothstep)."""
+
+FILL_SIGMA = 0.15
+"""Gaussian width (a fraction of the face's size) of the normalised convolution that fills the
+unreliable parts of the outer flow from the reliable ones and the face's motion."""
+
+
+RIM_WIDTH = 0.12
+"""Width (a fraction of the face's size) of the band inside the fitted face's outline where the
+two prewarped sources are also checked against each other (:func:`_agreement`)."""
+
+AGREEMENT_TOLERANCE = 20.0
+"""Grey levels: the difference between the two prewarped sources (smoothed) at which they count
+as showing different things (agreement ``exp(-(difference / tolerance)^2)``)."""
+
+
+def _agreement(img_a, img_b) -> np.ndarray:
+    """``(H, W)`` float32 in [0, 1]: how well two prewarped sources (uint8 RGB) agree, from their
+    grey difference smoothed over a few px (:data:`AGREEMENT_TOLERANCE`)."""
+    import cv2
+
+    diff = cv2.absdiff(cv2.cvtColor(img_a, cv2.COLOR_RGB2GRAY), cv2.cvtColor(img_b, cv2.COLOR_RGB2GRAY))
+    diff = cv2.GaussianBlur(diff.astype(np.float32), (0, 0), 2.0)
+    return np.exp(-(diff / AGREEMENT_TOLERANCE) ** 2).astype(np.float32)
+
+
+def _switch(t: float) -> float:
+    """A's share at ``t`` of a pixel taken from one source only: 1 before the switch, 0 after."""
+    x = float(np.clip((t - 0.5) / SWITCH_WIDTH + 0.5, 0.0, 1.0))
+    return 1.0 - x * x * (3.0 - 2.0 * x)
+
+
+def _outer_flows(a, b, pa, pb, ra, rb, faces, face_size):
+    """The outer flows of the 3d morph, each with its confidence.
+
+    Parameters
+    ----------
+    a, b : (H, W, 3) uint8
+    pa, pb : (n, 3) float, px: the fitted meshes of A and B in image space
+    ra, rb : Raster of ``pa`` and ``pb``
+    faces : (m, 3) int64
+    face_size : float, px
+
+    Returns
+    -------
+    ((flow_ab, conf_b), (flow_ba, conf_a))
+        ``flow_ab (H, W, 2)`` float32 displacement on B's grid towards A (px), ``conf_b (H, W)``
+        float32 in [0, 1] its forward-backward confidence; ``flow_ba`` and ``conf_a`` the other
+        way. DIS runs on the pair registered by the least-squares similarity between the two fitted
+        meshes (large head motions stay within its reach); where the two flows disagree, the flow is
+        replaced by a normalised convolution (:data:`FILL_SIGMA`) of the reliable flow and, on the
+        face, of the fitted mesh's own motion, so the neck and collar move with the head.
+    """
+    import cv2
+
+    from ..flow.fields import identity_map
+    from ..imageops.align2d import similarity_from_landmarks
+    from ..imageops.morph2d import registered_flow
+    from ..imageops.warp import warp
+    from ..render import interpolate
+
+    h, w = a.shape[:2]
+    grid = identity_map((h, w))
+    map_ab = registered_flow(b, a, similarity_from_landmarks(pb[:, :2], pa[:, :2]))   # B px -> A px
+    map_ba = registered_flow(a, b, similarity_from_landmarks(pa[:, :2], pb[:, :2]))   # A px -> B px
+    tol = CONSISTENCY_TOLERANCE * max(h, w)
+    sigma = FILL_SIGMA * face_size
+    out = []
+    for there, back, raster, motion in ((map_ab, map_ba, rb, pa - pb), (map_ba, map_ab, ra, pb - pa)):
+        error = np.linalg.norm(warp(back, there, border="replicate") - grid, axis=2)
+        conf = np.exp(-(error / tol) ** 2).astype(np.float32)
+        flow = there - grid
+        face = raster.mask
+        conf[face] = 1.0
+        flow[face] = interpolate(raster, faces, motion[:, :2])[face]
+        num = cv2.GaussianBlur(flow * conf[..., None], (0, 0), sigma)
+        den = cv2.GaussianBlur(conf, (0, 0), sigma)[..., None]
+        fill = num / np.maximum(den, 1e-6)
+        flow = (conf[..., None] * flow + (1 - conf[..., None]) * fill).astype(np.float32)
+        flow[face] = (there - grid)[face]   # on the face the face map rules; keep DIS's there
+        out.append((flow, conf))
+    return out[0], out[1]
 
 
 def _backward(src, dst, faces, size, backend, method):

@@ -30,7 +30,7 @@ from .align2d import similarity_from_landmarks
 from .warp import warp
 
 __all__ = ["crossfade_morph", "mesh_morph", "flow_morph", "BASELINES", "check_morph_inputs",
-           "interpolate_similarity", "border_points"]
+           "interpolate_similarity", "border_points", "registered_flow"]
 
 
 def check_morph_inputs(a, b, la, lb, times):
@@ -281,10 +281,22 @@ def mesh_morph(a, b, la, lb, times, *, per_side: int = 4) -> np.ndarray:
     return _frames(a, b, times, warps)
 
 
-def _registered_flow(dst, src, m_dst_src, preset):
+def registered_flow(dst, src, m_dst_src, preset: str = "medium") -> np.ndarray:
     """Backward map on ``dst``'s grid into ``src`` (px): DIS after registering ``src`` by ``m_dst_src``.
 
-    ``m_dst_src`` is a ``(2, 3)`` affine from dst px to src px (the identity when not registering).
+    Parameters
+    ----------
+    dst, src : (H, W, 3) uint8 RGB, one size
+    m_dst_src : (2, 3) float
+        Affine from dst px to src px (the identity when not registering): ``src`` is first
+        resampled onto ``dst`` by it, so DIS only has to find the residual motion.
+    preset : str
+        DIS preset of :func:`facegeo.imageops.optflow.optical_flow_map`.
+
+    Returns
+    -------
+    (H, W, 2) float32
+        For each pixel of ``dst``, its position in ``src`` (px).
     """
     from .optflow import optical_flow_map
 
@@ -341,8 +353,8 @@ def flow_morph(a, b, la, lb, times, *, preset: str = "medium", iterations: int =
         m_ba = _invert(m_ab)
     inner = (times > 0) & (times < 1)
     if inner.any():
-        disp_a = _registered_flow(a, b, m_ab, preset) - ident   # a px -> its b correspondence
-        disp_b = _registered_flow(b, a, m_ba, preset) - ident
+        disp_a = registered_flow(a, b, m_ab, preset) - ident   # a px -> its b correspondence
+        disp_b = registered_flow(b, a, m_ba, preset) - ident
     warps = lambda t: (_partial_map(disp_a, t, iterations), _partial_map(disp_b, 1.0 - t, iterations))
     return _frames(a, b, times, warps)
 
