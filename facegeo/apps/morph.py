@@ -387,7 +387,8 @@ class _Morph3D:
                 # and, near the face's outline and beyond it, where the two prewarped sources disagree
                 # (the fitted outline is not the real silhouette: jaw, neck, ears, hair)
                 trust = np.minimum(trust, 1 - rim(covered) * (1 - _agreement(img_a, img_b)))
-                share = (trust * wa / (wa + wb) + (1 - trust) * _switch(t)).astype(np.float32)[..., None]
+                share = wa / (wa + wb)
+                share = (trust * share + (1 - trust) * _harden(share)).astype(np.float32)[..., None]
                 warped.append(((img_a, full_a), (img_b, full_b)))
                 weights.append(share)
                 self.clock.lap("prewarp")
@@ -429,25 +430,37 @@ RIM_WIDTH = 0.12
 """Width (a fraction of the face's size) of the band inside the fitted face's outline where the
 two prewarped sources are also checked against each other (:func:`_agreement`)."""
 
-AGREEMENT_TOLERANCE = 20.0
-"""Grey levels: the difference between the two prewarped sources (smoothed) at which they count
-as showing different things (agreement ``exp(-(difference / tolerance)^2)``)."""
+AGREEMENT_RAMP = (60.0, 100.0)
+"""Grey levels: the largest channel difference between the two prewarped sources (smoothed) under
+which they agree (agreement 1) and over which they show different things (agreement 0), linear
+between. Only gross differences count (skin against background where the fitted outline misses
+the silhouette). Validation scenes (not the test seeds of ``benchmarks/eval_morph.py``): seeds
+1002 and 2000-2002, 256 px, n=4, 3d method, face PSNR / SSIM / image PSNR / flicker, means: this
+ramp 32.61 dB / 0.947 / 33.14 dB / 0.17; (40, 70) 32.31 / 0.946 / 32.61 / 0.21; a grey-level
+test ``exp(-(d / 20)^2)`` 31.62 / 0.949 / 32.16 / 0.40; no test 32.69 / 0.949 / 33.45 / 0.18
+(averaging two slightly misaligned sources scores better than picking one, but it is what
+shows the ghosts on real frames: ``scripts/morph_real.py``)."""
 
 
 def _agreement(img_a, img_b) -> np.ndarray:
     """``(H, W)`` float32 in [0, 1]: how well two prewarped sources (uint8 RGB) agree, from their
-    grey difference smoothed over a few px (:data:`AGREEMENT_TOLERANCE`)."""
+    largest channel difference smoothed over a few px (:data:`AGREEMENT_RAMP`)."""
     import cv2
 
-    diff = cv2.absdiff(cv2.cvtColor(img_a, cv2.COLOR_RGB2GRAY), cv2.cvtColor(img_b, cv2.COLOR_RGB2GRAY))
+    diff = cv2.absdiff(img_a, img_b).max(axis=2)   # colour: skin and a blue screen differ little in grey
     diff = cv2.GaussianBlur(diff.astype(np.float32), (0, 0), 2.0)
-    return np.exp(-(diff / AGREEMENT_TOLERANCE) ** 2).astype(np.float32)
+    lo, hi = AGREEMENT_RAMP
+    return np.clip((hi - diff) / (hi - lo), 0.0, 1.0).astype(np.float32)
 
 
-def _switch(t: float) -> float:
-    """A's share at ``t`` of a pixel taken from one source only: 1 before the switch, 0 after."""
-    x = float(np.clip((t - 0.5) / SWITCH_WIDTH + 0.5, 0.0, 1.0))
-    return 1.0 - x * x * (3.0 - 2.0 * x)
+def _harden(share) -> np.ndarray:
+    """A's share of each pixel pushed to 0 or 1: smoothstep over :data:`SWITCH_WIDTH` around 1/2
+    (outside the face, where A's share is ``1 - t``, the nearer source in t)."""
+    x = np.clip((share - 0.5) / SWITCH_WIDTH + 0.5, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+_IDENTITY2 = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 def _outer_flows(a, b, pa, pb, ra, rb, faces, face_size):
@@ -481,14 +494,29 @@ def _outer_flows(a, b, pa, pb, ra, rb, faces, face_size):
 
     h, w = a.shape[:2]
     grid = identity_map((h, w))
-    map_ab = registered_flow(b, a, similarity_from_landmarks(pb[:, :2], pa[:, :2]))   # B px -> A px
-    map_ba = registered_flow(a, b, similarity_from_landmarks(pa[:, :2], pb[:, :2]))   # A px -> B px
     tol = CONSISTENCY_TOLERANCE * max(h, w)
+
+    def error(there, back):
+        return np.linalg.norm(warp(back, there, border="replicate") - grid, axis=2)
+
+    # two candidates each way: DIS on the pair as it is (right for a still background) and on the
+    # pair registered by the similarity between the fitted meshes (right for what moves with the
+    # head, and within DIS's reach when it moves far); per pixel the one that passes its
+    # forward-backward check better, the choice smoothed over a few px
+    raw = (registered_flow(b, a, _IDENTITY2), registered_flow(a, b, _IDENTITY2))   # B px -> A px, A px -> B px
+    reg = (registered_flow(b, a, similarity_from_landmarks(pb[:, :2], pa[:, :2])),
+           registered_flow(a, b, similarity_from_landmarks(pa[:, :2], pb[:, :2])))
+    maps, errors = [], []
+    for k in range(2):
+        e_raw, e_reg = error(raw[k], raw[1 - k]), error(reg[k], reg[1 - k])
+        pick = cv2.GaussianBlur((e_reg < e_raw).astype(np.float32), (0, 0), 2.0)[..., None]
+        maps.append(pick * reg[k] + (1 - pick) * raw[k])
+        errors.append(np.minimum(e_raw, e_reg))
+    map_ab, map_ba = maps
     sigma = FILL_SIGMA * face_size
     out = []
-    for there, back, raster, motion in ((map_ab, map_ba, rb, pa - pb), (map_ba, map_ab, ra, pb - pa)):
-        error = np.linalg.norm(warp(back, there, border="replicate") - grid, axis=2)
-        conf = np.exp(-(error / tol) ** 2).astype(np.float32)
+    for there, err, raster, motion in ((map_ab, errors[0], rb, pa - pb), (map_ba, errors[1], ra, pb - pa)):
+        conf = np.exp(-(err / tol) ** 2).astype(np.float32)
         flow = there - grid
         face = raster.mask
         conf[face] = 1.0
