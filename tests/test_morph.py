@@ -269,3 +269,44 @@ def test_docstring_example_runs():
             runner.run(t)
         result = runner.summarize(verbose=False)
         assert result.attempted and result.failed == 0
+
+
+def test_outer_flow_follows_a_large_shift_of_the_whole_image():
+    """The outer flow between A and B registers the pair by the fitted meshes' similarity first:
+    a textured image moved 30 px (beyond one DIS pyramid level's reach at 128 px) comes back as
+    that displacement, with a high forward-backward confidence away from the wrapped band."""
+    from facegeo.apps.morph import _outer_flows
+    from facegeo.render import rasterize
+    from facegeo.testing.morph_scenes import background_texture
+
+    shift = 30
+    a = background_texture(SIZE, 7)
+    b = np.roll(a, shift, axis=1)                       # B(x) = A(x - shift)
+    faces = np.array([[0, 1, 2]])
+    pa = np.array([[-50.0, -50.0, 0.0], [-40.0, -50.0, 0.0], [-50.0, -40.0, 0.0]])   # off the frame: no face pixels
+    pb = pa + [shift, 0.0, 0.0]
+    ra, rb = rasterize(pa, faces, (SIZE, SIZE), backend="reference"), rasterize(pb, faces, (SIZE, SIZE),
+                                                                               backend="reference")
+    (flow_ab, conf_b), (flow_ba, conf_a) = _outer_flows(a, b, pa, pb, ra, rb, faces, 40.0)
+    inner = np.s_[16:-16, shift + 16:-16]               # on B's grid, away from the wrapped columns
+    assert np.median(np.abs(flow_ab[inner][..., 0] + shift)) < 1.0
+    assert np.median(np.abs(flow_ab[inner][..., 1])) < 1.0
+    assert np.median(conf_b[inner]) > 0.8
+    inner_a = np.s_[16:-16, 16:-16 - shift]
+    assert np.median(np.abs(flow_ba[inner_a][..., 0] - shift)) < 1.0
+    assert np.median(conf_a[inner_a]) > 0.8
+
+
+def test_agreement_and_hardening_of_the_share():
+    """Two prewarped sources that show different things (skin against a blue screen) do not agree;
+    where they do not, A's share is pushed to 0 or 1 (no see-through mix), keeping 1/2 in the middle."""
+    from facegeo.apps.morph import _agreement, _harden
+
+    skin = np.full((20, 20, 3), (200, 150, 130), np.uint8)
+    blue = np.full((20, 20, 3), (40, 100, 230), np.uint8)
+    assert np.all(_agreement(skin, skin) == 1.0)
+    assert np.all(_agreement(skin, blue) == 0.0)
+    share = np.array([0.0, 0.3, 0.47, 0.5, 0.53, 0.7, 1.0])
+    hard = _harden(share)
+    assert hard[1] == 0.0 and hard[-2] == 1.0 and hard[3] == 0.5
+    assert np.all(np.diff(hard) >= 0) and 0.0 < hard[2] < 0.5 < hard[4] < 1.0
