@@ -274,8 +274,12 @@ def morph(image_a, image_b, landmarks_a, landmarks_b, *, n: int = 8, method: str
         raise InputError("method '3d' needs models, faces and definition (e.g. facegeo.corpus.corpus_models())")
     fit_a, fit_b = _fits(la, lb, models, definition, same_person, family)
     clock.lap("fit")
-    return _Morph3D(a, b, fit_a, fit_b, np.asarray(faces, np.int64), times, backend, progress, clock).run(
-        appearance, sweeps)
+    # one scene seen twice (one person, one joint fit): where the two photos disagree, a mix shows a
+    # ghost; two people in two unrelated photos: the backgrounds have nothing to align, a dissolve is
+    # the expected transition there
+    one_scene = isinstance(models, dict) and same_person is not False
+    return _Morph3D(a, b, fit_a, fit_b, np.asarray(faces, np.int64), times, backend, progress, clock,
+                    one_scene).run(appearance, sweeps)
 
 
 def _morph_2d(method, a, b, la, lb, times):
@@ -311,10 +315,11 @@ def _frontality(image_vertices, faces) -> np.ndarray:
 class _Morph3D:
     """The 3d method's stages on one pair (fits given)."""
 
-    def __init__(self, a, b, fit_a, fit_b, faces, times, backend, progress, clock):
+    def __init__(self, a, b, fit_a, fit_b, faces, times, backend, progress, clock, one_scene=True):
         self.a, self.b, self.fit_a, self.fit_b = a, b, fit_a, fit_b
         self.faces, self.times, self.backend = faces, times, backend
         self.progress, self.clock = progress, clock
+        self.one_scene = one_scene   # harden the share where the photos disagree (no ghosts)
         self.size = a.shape[:2]
 
     def _state(self, t):
@@ -382,13 +387,16 @@ class _Morph3D:
                 # outside the face, where the outer flow failed its consistency check in either
                 # source, no cross-dissolve (it would show both positions, a ghost): each pixel from
                 # the source nearer in t, switched smoothly around t = 1/2
-                trust = np.minimum(warp(conf_a, full_a, border="replicate"), warp(conf_b, full_b, border="replicate"))
-                trust = 1 - (1 - m) * (1 - trust)
-                # and, near the face's outline and beyond it, where the two prewarped sources disagree
-                # (the fitted outline is not the real silhouette: jaw, neck, ears, hair)
-                trust = np.minimum(trust, 1 - rim(covered) * (1 - _agreement(img_a, img_b)))
                 share = wa / (wa + wb)
-                share = (trust * share + (1 - trust) * _harden(share)).astype(np.float32)[..., None]
+                if self.one_scene:
+                    trust = np.minimum(warp(conf_a, full_a, border="replicate"),
+                                       warp(conf_b, full_b, border="replicate"))
+                    trust = 1 - (1 - m) * (1 - trust)
+                    # and, near the face's outline and beyond it, where the two prewarped sources
+                    # disagree (the fitted outline is not the real silhouette: jaw, neck, ears, hair)
+                    trust = np.minimum(trust, 1 - rim(covered) * (1 - _agreement(img_a, img_b)))
+                    share = trust * share + (1 - trust) * _harden(share)
+                share = share.astype(np.float32)[..., None]
                 warped.append(((img_a, full_a), (img_b, full_b)))
                 weights.append(share)
                 self.clock.lap("prewarp")
