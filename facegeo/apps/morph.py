@@ -7,7 +7,14 @@ Pipeline of ``method="3d"``::
     -> prewarp: backward maps from the frame's projected mesh to A's and to B's (occlusion-aware
        weights: visible in the source, and how frontal the surface is there), joined outside the
        face to the optical flow between A and B interpolated in t (moving least squares at the
-       boundary, facegeo.flow.boundary.blend_face_map): the whole image morphs, without holes
+       boundary, facegeo.flow.boundary.blend_face_map): the whole image morphs, without holes.
+       That outer flow (:func:`_outer_flows`) is per pixel the better, by a forward-backward check,
+       of DIS on the pair as it is and DIS on the pair registered by the similarity between the two
+       fitted meshes (large head motions); where it fails the check it is filled from its reliable
+       surroundings and the face's own motion (neck and collar move with the head). One person
+       (one joint fit) in one scene (:data:`ONE_SCENE_CONSISTENCY`): where the outer flow failed, or near the fitted outline and beyond it where
+       the two prewarped sources show different things (:func:`_agreement`), the two are not
+       cross-dissolved (a see-through ghost) but the larger share is taken (:func:`_harden`)
     -> appearance optimization (Eq. 5.4 as a normalised weighted mean): each frame the weighted mean
        of the two prewarped sources and its two neighbour frames, each residual-warped to it by
        optical flow; sweeps forward and back until the mean change per sweep is under a tolerance.
@@ -319,7 +326,7 @@ class _Morph3D:
         self.a, self.b, self.fit_a, self.fit_b = a, b, fit_a, fit_b
         self.faces, self.times, self.backend = faces, times, backend
         self.progress, self.clock = progress, clock
-        self.one_scene = one_scene   # harden the share where the photos disagree (no ghosts)
+        self.one_scene = one_scene   # harden the share where the photos disagree (no ghosts), if they show one scene
         self.size = a.shape[:2]
 
     def _state(self, t):
@@ -353,6 +360,8 @@ class _Morph3D:
         # the face's own motion), interpolated in t
         (flow_ab, conf_b), (flow_ba, conf_a) = _outer_flows(self.a, self.b, pa, pb, ra, rb, f, face_size)
         self.clock.lap("background_flow")
+        outside = [conf[~r.mask] for conf, r in ((conf_a, ra), (conf_b, rb))]
+        harden = self.one_scene and min(float(c.mean()) if c.size else 1.0 for c in outside) >= ONE_SCENE_CONSISTENCY
         soft = lambda m: _soft(m, feather)
         rim_px = RIM_WIDTH * face_size
 
@@ -388,7 +397,7 @@ class _Morph3D:
                 # source, no cross-dissolve (it would show both positions, a ghost): each pixel from
                 # the source nearer in t, switched smoothly around t = 1/2
                 share = wa / (wa + wb)
-                if self.one_scene:
+                if harden:
                     trust = np.minimum(warp(conf_a, full_a, border="replicate"),
                                        warp(conf_b, full_b, border="replicate"))
                     trust = 1 - (1 - m) * (1 - trust)
@@ -468,6 +477,13 @@ def _harden(share) -> np.ndarray:
     x = np.clip((share - 0.5) / SWITCH_WIDTH + 0.5, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
+
+ONE_SCENE_CONSISTENCY = 0.35
+"""Mean forward-backward confidence of the outer flows outside the fitted faces under which A and
+B count as two unrelated photos (their backgrounds do not correspond) and are cross-dissolved
+there, not hardened: ``faces/image_0001`` -> ``image_0002`` (two photos of one person, different
+places) scores 0.15, franck frames 300 -> 4530 0.56, the rendered scenes 2000, 2001, 1004 (256 px)
+0.95-0.98."""
 
 OUTER_FLOW_RESOLUTION = 384
 """Longer side (px) at most of the images the outer flows between A and B are computed on (a
