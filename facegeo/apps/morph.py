@@ -12,9 +12,10 @@ Pipeline of ``method="3d"``::
        of DIS on the pair as it is and DIS on the pair registered by the similarity between the two
        fitted meshes (large head motions); where it fails the check it is filled from its reliable
        surroundings and the face's own motion (neck and collar move with the head). One person
-       (one joint fit) in one scene (:data:`ONE_SCENE_CONSISTENCY`): where the outer flow failed, or near the fitted outline and beyond it where
-       the two prewarped sources show different things (:func:`_agreement`), the two are not
-       cross-dissolved (a see-through ghost) but the larger share is taken (:func:`_harden`)
+       (one joint fit) in one scene (:data:`ONE_SCENE_CONSISTENCY`): where the outer flow failed,
+       or near the fitted outline and beyond it where the two prewarped sources show different
+       things (:func:`_agreement`), the two are not cross-dissolved (a see-through ghost) but the
+       larger share is taken (:func:`_harden`)
     -> appearance optimization (Eq. 5.4 as a normalised weighted mean): each frame the weighted mean
        of the two prewarped sources and its two neighbour frames, each residual-warped to it by
        optical flow; sweeps forward and back until the mean change per sweep is under a tolerance.
@@ -24,9 +25,9 @@ Pipeline of ``method="3d"``::
        neighbour weight is 0.3, not 1 (:data:`TEMPORAL_WEIGHT`, measured on the rendered truth)
 
 Figures (``python benchmarks/eval_morph.py --quick``: 2 scenes, n=4, 256 px, shaded, 1 px
-landmark noise; face PSNR / SSIM / image PSNR / flicker): 3d 32.89 dB / 0.940 / 31.92 dB / 0.26,
-``appearance="none"`` 31.66 / 0.945 / 30.17 / 0.29, ``"temporal"`` 30.83 / 0.901 / 30.97 / 0.72,
-best 2D baseline (flow) 28.89 / 0.868 / 24.35 / 1.35. Speed: ``python benchmarks/bench_morph.py``.
+landmark noise; face PSNR / SSIM / image PSNR / flicker): 3d 32.82 dB / 0.936 / 31.07 dB / 0.30,
+``appearance="none"`` 32.39 / 0.948 / 29.92 / 0.25, ``"temporal"`` 30.55 / 0.895 / 30.70 / 0.93,
+best 2D baseline (flow) 28.89 / 0.868 / 24.35 / 1.35 (the 8-scene table: docs/evaluations.md). Speed: ``python benchmarks/bench_morph.py``.
 
 The 2D baselines (``"crossfade"``, ``"mesh"``, ``"flow"``) are :mod:`facegeo.imageops.morph2d`'s,
 called with the same times. Ablations of Fig. 5.5: ``appearance="none"`` (the prewarped sources
