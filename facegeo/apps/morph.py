@@ -27,7 +27,8 @@ Pipeline of ``method="3d"``::
 Figures (``python benchmarks/eval_morph.py --quick``: 2 scenes, n=4, 256 px, shaded, 1 px
 landmark noise; face PSNR / SSIM / image PSNR / flicker): 3d 32.82 dB / 0.936 / 31.07 dB / 0.30,
 ``appearance="none"`` 32.39 / 0.948 / 29.92 / 0.25, ``"temporal"`` 30.55 / 0.895 / 30.70 / 0.93,
-best 2D baseline (flow) 28.89 / 0.868 / 24.35 / 1.35 (the 8-scene table: docs/evaluations.md). Speed: ``python benchmarks/bench_morph.py``.
+best 2D baseline (flow) 28.89 / 0.868 / 24.35 / 1.35 (the 8-scene table: docs/evaluations.md).
+Speed: ``python benchmarks/bench_morph.py``.
 
 The 2D baselines (``"crossfade"``, ``"mesh"``, ``"flow"``) are :mod:`facegeo.imageops.morph2d`'s,
 called with the same times. Ablations of Fig. 5.5: ``appearance="none"`` (the prewarped sources
