@@ -41,7 +41,8 @@ from ..validate import check_array
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
            "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
            "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "SegmentedFit", "fit_shots",
-           "write_intermediates"]
+           "write_intermediates", "EditPlan", "ChunkResult", "plan_edit", "synthesize_chunk", "assemble_edit",
+           "edits_from_options"]
 
 MAX_WARP = 0.1
 """Largest residual displacement (fraction of the projected face width) beyond the optical flow
@@ -690,59 +691,15 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
     t_start = time.perf_counter()
     frames = _video_frames(video)
     n = len(frames)
-    expressions = check_array("fit.expressions", fit.expressions, (None, None))
-    if len(expressions) != n or len(fit.cameras) != n:
-        raise ShapeError(f"fit: expected {n} frames (as the video), got {len(expressions)} expressions and "
+    if len(fit.expressions) != n or len(fit.cameras) != n:
+        raise ShapeError(f"fit: expected {n} frames (as the video), got {len(fit.expressions)} expressions and "
                          f"{len(fit.cameras)} cameras")
-    faces = faces if faces is not None else getattr(fit, "faces", None)
-    if faces is None:
-        raise InputError("edit_video: pass faces= (the fit keeps no triangles)")
-    desired = desired_expressions(fit, edits, neutral=neutral)
-    gamma0 = _frame_identities(fit, [], model)
-    gammas = _frame_identities(fit, edits, model)
-    identity_changed = not np.array_equal(gammas, gamma0)
-    found, cuts = _found_and_cuts(fit, landmarks, n)
-    changed = identity_changed | np.any(desired != expressions, axis=1)
-    edited = changed & found
-    runs = edited_runs(edited, cuts)
-    poses = np.array([(c.yaw, c.pitch, c.roll) for c in fit.cameras], float)
-    index = choose_source_frames(desired, expressions, runs, dtw=dtw, poses=poses, pose_weight=pose_weight)
-    clock = _Clock()
-    clock.lap("dtw")
-    out = frames.copy()
-    clamped = []
-    work = np.flatnonzero(edited)
-    cache: dict = {}
-
-    def fitted(k: int) -> np.ndarray:
-        """Frame ``k``'s fitted mesh in its pose (a source frame is usually needed again soon)."""
-        if k not in cache:
-            if len(cache) > 64:
-                cache.pop(max(cache, key=lambda key: abs(key - k)))      # the farthest frame
-            cache[k] = fit.cameras[k].project(fit.vertices(k))
-        return cache[k]
-
-    with progress_bar(total=len(work), desc="edit-video", enabled=progress) as bar:
-        for t in work:
-            j = int(index[t])
-            src, own = fitted(j), fitted(int(t))
-            dst = fit.cameras[t].project(fit.vertices(int(t), identity=gammas[t], expression=desired[t]))
-            clock.lap("meshes")
-            out[t], info = synthesize_frame(frames[t], frames[j], src, dst, faces, frame_image_vertices=own,
-                                            same_frame=(j == t), max_warp=max_warp, band=band, reach=reach,
-                                            blend=blend, backend=backend,
-                                            clock=clock)
-            clamped.append(info["clamped"])
-            bar.update(1)
-    total = time.perf_counter() - t_start
-    report = {"frames": n, "size": [int(frames.shape[2]), int(frames.shape[1])],
-              "edited": [int(t) for t in work], "without_face": [int(t) for t in np.flatnonzero(~found)],
-              "changed_without_face": [int(t) for t in np.flatnonzero(changed & ~found)],
-              "runs": [list(r) for r in runs], "cuts": cuts, "dtw": bool(dtw),
-              "clamped": float(np.mean(clamped)) if clamped else 0.0,
-              "timings": {k: round(v, 4) for k, v in clock.timings.items()}, "seconds": round(total, 3),
-              "frames_per_second": round(len(work) / total, 2) if len(work) and total > 0 else None}
-    return EditResult(out, index, desired, gammas, report, fit)
+    plan = plan_edit(fit, edits, landmarks=landmarks, faces=faces, neutral=neutral, model=model, dtw=dtw,
+                     pose_weight=pose_weight, max_warp=max_warp, band=band, reach=reach, blend=blend,
+                     backend=backend)
+    with progress_bar(total=len(plan.work), desc="edit-video", enabled=progress) as bar:
+        part = synthesize_chunk(plan, frames, (0, n), on_frame=lambda: bar.update(1))
+    return assemble_edit(plan, [part], time.perf_counter() - t_start, frames=part.frames)
 
 
 # --------------------------------------------------------------------------- pictures
@@ -862,3 +819,307 @@ def write_intermediates(folder, video, result: EditResult, *, frames=None, fit=N
         save_image(panel([video[t], result.frames[t]], [f"input {t}", f"output {t} (from {j})"]),
                    f"side_by_side_{t:06d}")
     return written
+
+
+# --------------------------------------------------------------------------- plan and chunks
+
+@dataclass(frozen=True)
+class EditPlan:
+    """The global part of a video edit (:func:`plan_edit`): everything the per-frame synthesis needs.
+
+    Small and picklable (arrays of a few numbers per frame, the fit and the triangles), so that
+    :func:`synthesize_chunk` can run on another process with the frames read from the video file
+    there.
+
+    Attributes
+    ----------
+    fit : the video fit (``cameras``, ``vertices(frame, identity=, expression=)``)
+    faces : (m, 3) int, the model's triangles
+    index : (F,) int, the source frame of every output frame (itself where not edited)
+    desired : (F, E) float, desired expressions; identity : (F, I) float, desired identities
+    edited : (F,) bool, frames synthesized (changed and with a face)
+    found : (F,) bool, frames with a face; changed : (F,) bool, frames the edits change
+    runs : list of (a, b), the DTW runs; cuts : list of int, scene cuts of the track
+    dtw : bool
+    params : dict, ``max_warp``, ``band``, ``reach``, ``blend``, ``backend`` of :func:`synthesize_frame`
+    seconds : float, time the plan took
+    """
+
+    fit: object
+    faces: np.ndarray
+    index: np.ndarray
+    desired: np.ndarray
+    identity: np.ndarray
+    edited: np.ndarray
+    found: np.ndarray
+    changed: np.ndarray
+    runs: list
+    cuts: list
+    dtw: bool
+    params: dict
+    seconds: float = 0.0
+
+    @property
+    def frames(self) -> int:
+        """Number of frames of the clip."""
+        return len(self.index)
+
+    @property
+    def work(self) -> np.ndarray:
+        """``(k,)`` int64 the edited frames, ascending."""
+        return np.flatnonzero(self.edited)
+
+    def chunks(self, size: int) -> list[tuple[int, int]]:
+        """Half-open output-frame ranges of ``size`` frames (the last may be shorter) covering the clip."""
+        size = int(size)
+        if size < 1:
+            raise InputError(f"chunk size: expected at least 1 frame, got {size}")
+        return [(a, min(a + size, self.frames)) for a in range(0, self.frames, size)]
+
+    def source_range(self, chunk) -> tuple[int, int]:
+        """Half-open range of input frames that the output frames ``chunk`` read (their own and their sources)."""
+        a, b = _frame_range(chunk, self.frames, "chunk")
+        sources = self.index[a:b][self.edited[a:b]]
+        return (min(a, int(sources.min())), max(b, int(sources.max()) + 1)) if sources.size else (a, b)
+
+
+@dataclass(frozen=True)
+class ChunkResult:
+    """Output of :func:`synthesize_chunk`: ``frames (b - a, H, W, 3)`` uint8 of output frames
+    ``chunk = (a, b)``, ``clamped`` (one value per edited frame of the chunk, in order; see
+    :func:`synthesize_frame`) and the stage ``timings`` (s)."""
+
+    chunk: tuple
+    frames: np.ndarray
+    clamped: list
+    timings: dict
+
+
+def plan_edit(fit, edits, *, landmarks=None, faces=None, neutral=None, model=None, dtw: bool = True,
+              pose_weight: float = POSE_WEIGHT, max_warp: float = MAX_WARP, band: float = BAND,
+              reach: float = REACH, blend: str = "membrane", backend: str = "auto") -> EditPlan:
+    """The global part of :func:`edit_video`: desired expressions and identities, edited frames, DTW source frames.
+
+    Parameters are those of :func:`edit_video` without the video: the clip's length is the fit's.
+
+    Returns
+    -------
+    EditPlan
+    """
+    t0 = time.perf_counter()
+    expressions = check_array("fit.expressions", fit.expressions, (None, None))
+    n = len(expressions)
+    if len(fit.cameras) != n:
+        raise ShapeError(f"fit: expected {n} cameras (one per frame of its expressions), got {len(fit.cameras)}")
+    faces = faces if faces is not None else getattr(fit, "faces", None)
+    if faces is None:
+        raise InputError("edit_video: pass faces= (the fit keeps no triangles)")
+    desired = desired_expressions(fit, edits, neutral=neutral)
+    gamma0 = _frame_identities(fit, [], model)
+    gammas = _frame_identities(fit, edits, model)
+    identity_changed = not np.array_equal(gammas, gamma0)
+    found, cuts = _found_and_cuts(fit, landmarks, n)
+    changed = identity_changed | np.any(desired != expressions, axis=1)
+    edited = changed & found
+    runs = edited_runs(edited, cuts)
+    poses = np.array([(c.yaw, c.pitch, c.roll) for c in fit.cameras], float)
+    index = choose_source_frames(desired, expressions, runs, dtw=dtw, poses=poses, pose_weight=pose_weight)
+    params = {"max_warp": float(max_warp), "band": float(band), "reach": float(reach), "blend": blend,
+              "backend": backend}
+    return EditPlan(fit, np.asarray(faces), index, desired, gammas, edited, found, changed, runs, cuts, bool(dtw),
+                    params, time.perf_counter() - t0)
+
+
+def _chunk_frames(plan: EditPlan, frames_or_path, chunk) -> tuple[np.ndarray, int]:
+    """The input frames a chunk needs and the clip index of the first: a slice of an array, or
+    the range :meth:`EditPlan.source_range` decoded from a video file."""
+    lo, hi = plan.source_range(chunk)
+    if isinstance(frames_or_path, (str, bytes)) or hasattr(frames_or_path, "__fspath__"):
+        from ..video.io import read_frames
+
+        frames = read_frames(frames_or_path, lo, hi)
+        if len(frames) != hi - lo:
+            raise InputError(f"{frames_or_path}: frames {lo}:{hi} needed, only {len(frames)} decoded from frame {lo} "
+                             f"(the fit has {plan.frames} frames)")
+        return frames, lo
+    frames = check_array("video", frames_or_path, (None, None, None, 3), np.uint8)
+    if len(frames) != plan.frames:
+        raise ShapeError(f"video: expected {plan.frames} frames (as the fit), got {len(frames)}")
+    return frames, 0
+
+
+def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) -> ChunkResult:
+    """The output frames ``chunk = (a, b)`` of an edit: the per-frame loop of :func:`edit_video` over a range.
+
+    Parameters
+    ----------
+    plan : EditPlan, from :func:`plan_edit`
+    frames_or_path : (F, H, W, 3) uint8 RGB frames of the whole clip, or the video's path (then only
+        the frames the chunk needs are decoded: :meth:`EditPlan.source_range`)
+    chunk : (a, b), half-open output frame range
+    on_frame : callable, optional
+        Called after every synthesized frame (a progress bar's update).
+
+    Returns
+    -------
+    ChunkResult
+        Its frames are those of :func:`edit_video` over the range, byte for byte.
+    """
+    a, b = _frame_range(chunk, plan.frames, "chunk")
+    frames, base = _chunk_frames(plan, frames_or_path, (a, b))
+    fit, params = plan.fit, plan.params
+    out = frames[a - base:b - base].copy()
+    clock = _Clock()
+    clamped = []
+    cache: dict = {}
+
+    def fitted(k: int) -> np.ndarray:
+        """Frame ``k``'s fitted mesh in its pose (a source frame is usually needed again soon)."""
+        if k not in cache:
+            if len(cache) > 64:
+                cache.pop(max(cache, key=lambda key: abs(key - k)))      # the farthest frame
+            cache[k] = fit.cameras[k].project(fit.vertices(k))
+        return cache[k]
+
+    for t in np.flatnonzero(plan.edited[a:b]) + a:
+        t = int(t)
+        j = int(plan.index[t])
+        src, own = fitted(j), fitted(t)
+        dst = fit.cameras[t].project(fit.vertices(t, identity=plan.identity[t], expression=plan.desired[t]))
+        clock.lap("meshes")
+        out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
+                                            frame_image_vertices=own, same_frame=(j == t), clock=clock, **params)
+        clamped.append(info["clamped"])
+        if on_frame is not None:
+            on_frame()
+    return ChunkResult((a, b), out, clamped, dict(clock.timings))
+
+
+def assemble_edit(plan: EditPlan, parts, seconds: float, *, frames=None) -> EditResult:
+    """The :class:`EditResult` of a plan and its chunks.
+
+    Parameters
+    ----------
+    plan : EditPlan
+    parts : list of ChunkResult, covering the clip in order
+    seconds : float, wall time of the whole edit (for the report)
+    frames : (F, H, W, 3) uint8, optional
+        The output frames when already joined (default: the parts' frames concatenated). A
+        caller that wrote the frames itself (a batch item streams them to the video file) passes
+        an empty ``(0, H, W, 3)`` array.
+    """
+    covered = [p.chunk for p in parts]
+    if not covered or covered[0][0] != 0 or covered[-1][1] != plan.frames or any(
+            x[1] != y[0] for x, y in zip(covered[:-1], covered[1:])):
+        raise InputError(f"assemble_edit: the chunks {covered} do not cover frames 0:{plan.frames} in order")
+    if frames is None:
+        frames = np.concatenate([p.frames for p in parts])
+    clamped = [c for p in parts for c in p.clamped]
+    timings: dict = {}
+    for p in parts:
+        for k, v in p.timings.items():
+            timings[k] = timings.get(k, 0.0) + v
+    timings = {"plan": plan.seconds, **timings}
+    work = plan.work
+    size = parts[0].frames.shape[1:3]
+    report = {"frames": plan.frames, "size": [int(size[1]), int(size[0])],
+              "edited": [int(t) for t in work], "without_face": [int(t) for t in np.flatnonzero(~plan.found)],
+              "changed_without_face": [int(t) for t in np.flatnonzero(plan.changed & ~plan.found)],
+              "runs": [list(r) for r in plan.runs], "cuts": list(plan.cuts), "dtw": plan.dtw,
+              "clamped": float(np.mean(clamped)) if clamped else 0.0,
+              "timings": {k: round(v, 4) for k, v in timings.items()}, "seconds": round(seconds, 3),
+              "frames_per_second": round(len(work) / seconds, 2) if len(work) and seconds > 0 else None}
+    return EditResult(frames, plan.index, plan.desired, plan.identity, report, plan.fit)
+
+
+# --------------------------------------------------------------------------- edits from options
+
+def _span(text, what: str) -> tuple[int, int]:
+    parts = str(text).split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        a, b = int(parts[0]), int(parts[1])
+    except ValueError:
+        raise InputError(f"{what}: expected A:B with integer frame indices, got {text!r}") from None
+    return a, b
+
+
+def edits_from_options(frames: int, *, magnify=None, suppress=None, range=None, reference=None, ramp: int = 8,
+                       replace=None, with_frame=None, identity=None, amount: float = 0.5,
+                       prefix: str = "--") -> list:
+    """The edits that ``facegeo edit-video``'s options (or a batch manifest row's columns) ask for.
+
+    Parameters
+    ----------
+    frames : int, the video's frame count (ranges are checked against it)
+    magnify, suppress : float, optional (> 1; in [0, 1))
+    range : str ``"A:B"``, optional, the frames of ``magnify`` / ``suppress``
+    reference : ``"neutral"``, ``"ends"`` or a frame index (int or its text), optional
+    ramp : int, frames of the soft ramp
+    replace : str ``"A:B"``, optional, with ``with_frame`` (int)
+    identity : str, optional, a corpus identity name; amount : float in [0, 1]
+    prefix : str
+        Put before option names in error messages (``"--"`` for the command line, ``""`` for columns).
+
+    Returns
+    -------
+    list of Magnify / Replace / ChangeIdentity, in the order magnify, suppress, replace, identity
+
+    Raises
+    ------
+    InputError
+        Bad values, ranges outside the video, options that need one another, no edit at all.
+    """
+    def name(option):
+        return prefix + ("with" if option == "with_frame" else option)
+
+    def number(value, option, kind=float):
+        if value is None or isinstance(value, kind):
+            return value
+        try:
+            return kind(value)
+        except (TypeError, ValueError):
+            raise InputError(f"{name(option)} {value!r}: expected a {'number' if kind is float else 'frame index'}") \
+                from None
+
+    magnify, suppress, amount = number(magnify, "magnify"), number(suppress, "suppress"), number(amount, "amount")
+    ramp, with_frame = number(ramp, "ramp", int), number(with_frame, "with_frame", int)
+    edits = []
+    span = None if range is None else _frame_range(_span(range, name("range")), frames, name("range"))
+    for option, alpha in (("magnify", magnify), ("suppress", suppress)):
+        if alpha is None:
+            continue
+        if option == "magnify" and not alpha > 1:
+            raise InputError(f"{name('magnify')} {alpha}: expected a factor above 1 (use {name('suppress')} below 1)")
+        if option == "suppress" and not 0 <= alpha < 1:
+            raise InputError(f"{name('suppress')} {alpha}: expected a factor in [0, 1)")
+        ref = reference
+        if ref is not None and ref not in ("neutral", "ends"):
+            try:
+                ref = int(ref)
+            except (TypeError, ValueError):
+                raise InputError(f"{name('reference')} {ref!r}: expected neutral, ends or a frame index") from None
+        edits.append(Magnify(alpha, span, ramp=ramp, reference=ref))
+    if range is not None and magnify is None and suppress is None:
+        raise InputError(f"{name('range')} applies to {name('magnify')} / {name('suppress')}; give one of them")
+    if (replace is None) != (with_frame is None):
+        raise InputError(f"{name('replace')} A:B and {name('with_frame')} K go together")
+    if replace is not None:
+        edit = Replace(_frame_range(_span(replace, name("replace")), frames, name("replace")), with_frame)
+        if not 0 <= edit.with_frame < frames:
+            raise InputError(f"{name('with_frame')} {edit.with_frame}: outside the video ({frames} frames: 0:{frames})")
+        edits.append(edit)
+    if identity is not None:
+        if not 0 <= amount <= 1:
+            raise InputError(f"{name('amount')} {amount}: expected a value in [0, 1]")
+        from ..corpus import Corpus
+
+        known = Corpus.load().identities
+        if identity not in known:
+            raise InputError(f"{name('identity')} {identity!r}: not a corpus identity; known: {', '.join(known)}")
+        edits.append(ChangeIdentity(identity, amount))
+    if not edits:
+        raise InputError(f"nothing to do: give {name('magnify')}, {name('suppress')}, {name('replace')}/"
+                         f"{name('with_frame')} or {name('identity')}")
+    return edits

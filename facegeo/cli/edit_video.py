@@ -51,61 +51,16 @@ def register(parser: argparse.ArgumentParser) -> None:
                      "source frame is taken across a cut.")
 
 
-def _span(text: str, what: str) -> tuple[int, int]:
-    from ..errors import InputError
-
-    parts = str(text).split(":")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        a, b = int(parts[0]), int(parts[1])
-    except ValueError:
-        raise InputError(f"{what}: expected A:B with integer frame indices, got {text!r}") from None
-    return a, b
+#: The edit options, as keyword arguments of facegeo.apps.video_edit.edits_from_options (shared
+#: with the ``facegeo batch edit-video`` manifest columns).
+EDIT_OPTIONS = ("magnify", "suppress", "range", "reference", "ramp", "replace", "with_frame", "identity", "amount")
 
 
 def build_edits(args, frames: int) -> list:
     """The edits the arguments ask for, checked against the video's ``frames`` (InputError)."""
-    from ..apps.video_edit import ChangeIdentity, Magnify, Replace, _frame_range
-    from ..errors import InputError
+    from ..apps.video_edit import edits_from_options
 
-    edits = []
-    span = None if args.range is None else _frame_range(_span(args.range, "--range"), frames, "--range")
-    for name in ("magnify", "suppress"):
-        alpha = getattr(args, name)
-        if alpha is not None:
-            if name == "magnify" and not alpha > 1:
-                raise InputError(f"--magnify {alpha}: expected a factor above 1 (use --suppress below 1)")
-            if name == "suppress" and not 0 <= alpha < 1:
-                raise InputError(f"--suppress {alpha}: expected a factor in [0, 1)")
-            reference = args.reference
-            if reference is not None and reference not in ("neutral", "ends"):
-                try:
-                    reference = int(reference)
-                except ValueError:
-                    raise InputError(f"--reference {reference!r}: expected neutral, ends or a frame index") from None
-            edits.append(Magnify(alpha, span, ramp=args.ramp, reference=reference))
-    if args.range is not None and args.magnify is None and args.suppress is None:
-        raise InputError("--range applies to --magnify / --suppress; give one of them")
-    if (args.replace is None) != (args.with_frame is None):
-        raise InputError("--replace A:B and --with K go together")
-    if args.replace is not None:
-        edit = Replace(_frame_range(_span(args.replace, "--replace"), frames, "--replace"), args.with_frame)
-        if not 0 <= edit.with_frame < frames:
-            raise InputError(f"--with {edit.with_frame}: outside the video ({frames} frames: 0:{frames})")
-        edits.append(edit)
-    if args.identity is not None:
-        if not 0 <= args.amount <= 1:
-            raise InputError(f"--amount {args.amount}: expected a value in [0, 1]")
-        from ..corpus import Corpus
-
-        known = Corpus.load().identities
-        if args.identity not in known:
-            raise InputError(f"--identity {args.identity!r}: not a corpus identity; known: {', '.join(known)}")
-        edits.append(ChangeIdentity(args.identity, args.amount))
-    if not edits:
-        raise InputError("nothing to do: give --magnify, --suppress, --replace/--with or --identity")
-    return edits
+    return edits_from_options(frames, **{k: getattr(args, k) for k in EDIT_OPTIONS})
 
 
 def _ranges_text(frames) -> str:
