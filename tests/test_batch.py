@@ -146,8 +146,8 @@ def test_manifest_formats_and_content_keys(tmp_path):
         read_manifest(write_manifest(tmp_path / "y.csv", [{"target": "a.png"}], ("target",)), "transfer")
     with pytest.raises(InputError, match="not a folder glob"):
         read_manifest(str(tmp_path / "*.png"), "transfer")
-    for name in ("edit-video", "morph"):
-        with pytest.raises(InputError, match="not available yet"):
+    for name in ("edit-video", "morph"):  # the kinds exist now: another kind's manifest is refused by its columns
+        with pytest.raises(InputError, match="unknown column"):
             read_manifest(tmp_path / "m.csv", name)
 
 
@@ -340,5 +340,5 @@ def test_command_register_and_run(pairs, tmp_path, capsys):
         with pytest.raises(InputError):
             command.run(parser.parse_args(bad))
     assert main(["batch", "edit-video", str(pairs), "-o", str(tmp_path / "e")]) == 2
-    assert "not available yet" in capsys.readouterr().err
+    assert "unknown column" in capsys.readouterr().err
     assert command.HELP

@@ -18,7 +18,7 @@ import json
 import os
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -98,6 +98,20 @@ class Outputs:
     def write_json(self, name: str, obj) -> Path:
         """JSON text of ``obj`` (sorted keys, floats at full precision)."""
         return self.write_bytes(name, (json.dumps(obj, sort_keys=True, indent=1) + "\n").encode())
+
+    def write_file(self, name: str, write: Callable) -> Path:
+        """``write(path)`` writes ``folder/name`` itself (atomically, e.g. :class:`facegeo.video.io.VideoWriter`
+        or :meth:`facegeo.video.track.Track.save`); then its SHA-256 is taken. Returns the path."""
+        if Path(name).name != name or name.startswith("."):
+            raise InputError(f"output name {name!r}: expected a plain file name")
+        path = self.folder / name
+        write(path)
+        h = hashlib.sha256()
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+        self.files[name] = h.hexdigest()
+        return path
 
     def write_png(self, name: str, image) -> Path:
         """An ``(H, W, 3)`` RGB or ``(H, W)`` uint8 image as PNG."""
@@ -271,6 +285,189 @@ def transfer_item(item: dict, out: Outputs, ctx: CorpusContext, options: dict) -
     return figures
 
 
+# -- edit-video ---------------------------------------------------------------------------------
+#: Manifest columns of an edit-video item -> keywords of facegeo.apps.video_edit.edits_from_options
+#: (the options of ``facegeo edit-video``; ``with`` is ``--with``).
+EDIT_COLUMNS = {"magnify": "magnify", "suppress": "suppress", "range": "range", "reference": "reference",
+                "ramp": "ramp", "replace": "replace", "with": "with_frame", "identity": "identity", "amount": "amount"}
+
+
+def _frames_digest(digest, frames) -> None:
+    """Feed ``(k, H, W, 3)`` uint8 frames into a running SHA-256 (the ``frames_sha256`` figure)."""
+    digest.update(np.ascontiguousarray(frames, np.uint8).tobytes())
+
+
+def _on_dask_worker() -> bool:
+    try:
+        from distributed import get_worker
+    except ImportError:
+        return False
+    try:
+        get_worker()
+    except ValueError:
+        return False
+    return True
+
+
+def chunk_task(plan, video: str, chunk) -> tuple:
+    """One Dask task of a video edit: :func:`facegeo.apps.video_edit.synthesize_chunk` of ``chunk``
+    with its frames decoded from ``video`` here; returns ``(ChunkResult, worker_name())``."""
+    from ..apps.video_edit import synthesize_chunk
+
+    return synthesize_chunk(plan, video, chunk), worker_name()
+
+
+def run_chunks(plan, video, chunks):
+    """The chunks of an edit in order, as an iterator of ``(ChunkResult, worker)``.
+
+    Inside a Dask task (a batch item on a cluster) every chunk is a task of its own, submitted
+    through :func:`distributed.worker_client` (the item's thread leaves the worker's thread pool
+    while it waits, so a small cluster does not deadlock on items waiting for their chunks); the
+    plan travels once (scattered), the frames not at all (each task decodes its range from
+    ``video``). Elsewhere (``--workers 0``) the chunks run here one after the other.
+    """
+    video = str(video)
+    if len(chunks) < 2 or not _on_dask_worker():
+        for c in chunks:
+            yield chunk_task(plan, video, c)
+        return
+    from distributed import worker_client
+
+    with worker_client() as client:
+        [shared] = client.scatter([plan], hash=False)
+        futures = [client.submit(chunk_task, shared, video, c, pure=False) for c in chunks]
+        try:
+            for fut in futures:
+                yield fut.result()
+                fut.release()
+        finally:
+            client.cancel([f for f in futures if not f.done()])
+
+
+def _edit_track(item: dict):
+    from ..video.track import Track, track_video
+
+    if item.get("track"):
+        track = Track.load(item["track"])
+        if int(getattr(track, "start", 0)) != 0:
+            raise InputError(f"track {item['track']}: it starts at frame {track.start}; track the whole video")
+        return track, "file"
+    return track_video(item["video"], progress=False), "tracker"
+
+
+def edit_video_item(item: dict, out: Outputs, ctx: CorpusContext, options: dict) -> dict:
+    """Edit one video (:func:`facegeo.apps.video_edit.plan_edit`, then the frame chunks of
+    :func:`run_chunks`). Columns mirror ``facegeo edit-video`` (:data:`EDIT_COLUMNS`); ``track``:
+    a ``.npz`` of ``facegeo track`` (default: tracked now with the dlib detector). Writes
+    ``edited.mp4``, ``report.json`` and ``track.npz``."""
+    import warnings
+
+    from ..apps.video_edit import assemble_edit, edits_from_options, fit_shots, plan_edit
+    from ..video.io import VideoWriter, iter_frames, probe_video
+
+    t0 = time.perf_counter()
+    video = item["video"]
+    info = probe_video(video)
+    track, source = _edit_track(item)
+    n = len(track.landmarks)
+    edits = edits_from_options(n, prefix="", **{kw: item[col] for col, kw in EDIT_COLUMNS.items() if col in item})
+    figures = {"frames": n, "landmark_source": source, "seconds_inputs": time.perf_counter() - t0}
+    out.write_file("track.npz", track.save)
+    digest = hashlib.sha256()
+    workers: list = []
+    t1 = time.perf_counter()
+    if not np.asarray(track.found).any():
+        warnings.warn(f"{video}: no face in any frame; the output is the input unedited", UserWarning)
+
+        def write(path):
+            with VideoWriter(path, info.fps) as w, iter_frames(video) as reader:
+                count = 0
+                for _, frame in reader:
+                    w.write(frame)
+                    _frames_digest(digest, frame[None])
+                    count += 1
+            if count != n:
+                raise InputError(f"{video}: {count} frames decoded, the track has {n}")
+
+        out.write_file("edited.mp4", write)
+        report = {"frames": n, "edited": [], "without_face": list(range(n)), "chunks": 0}
+    else:
+        fit = fit_shots(track.landmarks, ctx.models, ctx.definition, cuts=getattr(track, "cuts", ()),
+                        kind=options["fit_kind"], family="corpus", progress=False)
+        figures["seconds_fit"] = time.perf_counter() - t1
+        model = fit.model if getattr(fit, "model", None) is not None else ctx.models
+        plan = plan_edit(fit, edits, landmarks=track, faces=ctx.faces, model=model, blend=options["blend"],
+                         backend=options["backend"])
+        chunks = plan.chunks(options["chunk_frames"])
+        parts = []
+        t2 = time.perf_counter()
+
+        def write(path):
+            with VideoWriter(path, info.fps) as w:
+                for part, where in run_chunks(plan, video, chunks):
+                    for frame in part.frames:
+                        w.write(frame)
+                    _frames_digest(digest, part.frames)
+                    workers.append(where)
+                    parts.append(replace(part, frames=part.frames[:0].copy()))   # the frames are written
+
+        out.write_file("edited.mp4", write)
+        figures["seconds_chunks"] = time.perf_counter() - t2
+        empty = np.zeros((0, *parts[0].frames.shape[1:]), np.uint8)
+        report = assemble_edit(plan, parts, time.perf_counter() - t1, frames=empty).report
+        report["chunks"] = len(chunks)
+        figures["seconds_plan"] = plan.seconds
+    report.update({"input": video, "fps": info.fps, "reported_frames": info.reported_frames,
+                   "edits": [repr(e) for e in edits], "chunk_workers": workers,
+                   "cuts": [int(c) for c in getattr(track, "cuts", ())]})
+    out.write_json("report.json", report)
+    figures.update(edited=len(report["edited"]), without_face=len(report["without_face"]),
+                   clamped=float(report.get("clamped", 0.0)), chunks=int(report["chunks"]),
+                   runs=json.dumps(report.get("runs", [])), frames_sha256=digest.hexdigest(),
+                   video_sha256=out.files["edited.mp4"])
+    return figures
+
+
+# -- morph --------------------------------------------------------------------------------------
+def morph_item(item: dict, out: Outputs, ctx: CorpusContext, options: dict) -> dict:
+    """Morph photo ``a`` into ``b`` (:func:`facegeo.apps.morph.morph`) in ``n`` intermediate frames
+    (column, else ``options["n"]``) by ``method`` (column, else ``options["method"]``); landmarks
+    from ``landmarks_a`` / ``landmarks_b`` or the detector. Writes ``morph.mp4`` (or ``morph.gif``
+    with ``options["format"] = "gif"``)."""
+    from ..apps.morph import METHODS, morph
+    from ..video.io import write_video
+
+    t0 = time.perf_counter()
+    if options["format"] not in ("mp4", "gif"):
+        raise InputError(f"batch morph: format must be mp4 or gif, got {options['format']!r}")
+    try:
+        n = int(item.get("n") or options["n"])
+    except ValueError:
+        raise InputError(f"n {item.get('n')!r}: expected a whole number of intermediate frames") from None
+    method = item.get("method") or options["method"]
+    if method not in METHODS:
+        raise InputError(f"method {method!r}: expected one of {', '.join(METHODS)}")
+    a, b = _rgb(item["a"]), _rgb(item["b"])
+    la, source = _landmarks(item, "landmarks_a", a)
+    lb, _ = _landmarks(item, "landmarks_b", b)
+    t1 = time.perf_counter()
+    use_3d = method == "3d"
+    res = morph(a, b, la, lb, n=n, method=method, models=ctx.models if use_3d else None,
+                faces=ctx.faces if use_3d else None, definition=ctx.definition if use_3d else None,
+                appearance=options["appearance"], backend=options["backend"])
+    figures = {"landmark_source": source, "method": res.method, "n": n, "frames": int(len(res.frames)),
+               "seconds_inputs": t1 - t0, "seconds_morph": time.perf_counter() - t1,
+               "sweeps": len(res.sweep_changes),
+               "last_sweep_change": float(res.sweep_changes[-1]) if res.sweep_changes else float("nan"),
+               **{f"seconds_{k}": float(v) for k, v in res.seconds.items()}}
+    name = f"morph.{options['format']}"
+    out.write_file(name, lambda path: write_video(path, res.frames, float(options["fps"])))
+    digest = hashlib.sha256()
+    _frames_digest(digest, res.frames)
+    figures.update(frames_sha256=digest.hexdigest(), video_sha256=out.files[name])
+    return figures
+
+
 KINDS = {
     "fit": ItemKind("fit", fields=("image", "landmarks", "reference", "reference_landmarks"), required=("image",),
                     files=("image", "landmarks", "reference", "reference_landmarks"), run=fit_item,
@@ -279,10 +476,18 @@ KINDS = {
                          required=("target", "reference"),
                          files=("target", "reference", "target_landmarks", "reference_landmarks"), run=transfer_item,
                          load=corpus_context, options={"corpus": None, "part": "mouth", "mode": "full"}),
+    "edit-video": ItemKind("edit-video", fields=("video", "track", *EDIT_COLUMNS), required=("video",),
+                           files=("video", "track"), run=edit_video_item, load=corpus_context,
+                           options={"corpus": None, "fit_kind": "mixture", "chunk_frames": 8, "blend": "membrane",
+                                    "backend": "auto"}),
+    "morph": ItemKind("morph", fields=("a", "b", "n", "method", "landmarks_a", "landmarks_b"), required=("a", "b"),
+                      files=("a", "b", "landmarks_a", "landmarks_b"), run=morph_item, load=corpus_context,
+                      options={"corpus": None, "n": 8, "method": "3d", "appearance": "full", "fps": 8.0,
+                               "format": "mp4", "backend": "auto"}),
 }
 
-#: Kinds named by the batch design whose applications have not landed yet.
-UNAVAILABLE = {"edit-video": "video expression editing", "morph": "morphing"}
+#: Kinds named by the batch design whose applications have not landed yet (none now).
+UNAVAILABLE: dict = {}
 
 
 def get_kind(name) -> ItemKind:
@@ -291,7 +496,7 @@ def get_kind(name) -> ItemKind:
     Raises
     ------
     InputError
-        A kind whose application does not exist yet (``edit-video``, ``morph``), or an unknown name.
+        A kind listed in :data:`UNAVAILABLE`, or an unknown name.
     """
     if isinstance(name, ItemKind):
         return name
