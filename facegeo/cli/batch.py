@@ -58,14 +58,18 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--appearance", choices=["full", "none", "temporal"], help="morph: 3d appearance (default full)")
     parser.add_argument("--format", choices=["mp4", "gif"], help="morph: output format (default mp4)")
     parser.add_argument("--fps", type=float, help="morph: frames per second of the output (default 8)")
+    parser.add_argument("--backend", choices=["auto", "reference", "egl", "osmesa"],
+                        help="edit-video, morph: raster backend of the maps (default auto)")
     parser.add_argument("--corpus", help="corpus folder for the models (default: the packaged synthetic corpus)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 #: Per-kind options of the command line: argparse destination -> the kind's option name.
 _KIND_OPTIONS = {"transfer": {"part": "part", "mode": "mode"},
-                 "edit-video": {"chunk_frames": "chunk_frames", "fit_kind": "fit_kind", "blend": "blend"},
-                 "morph": {"n": "n", "method": "method", "appearance": "appearance", "format": "format", "fps": "fps"}}
+                 "edit-video": {"chunk_frames": "chunk_frames", "fit_kind": "fit_kind", "blend": "blend",
+                                "backend": "backend"},
+                 "morph": {"n": "n", "method": "method", "appearance": "appearance", "format": "format", "fps": "fps",
+                           "backend": "backend"}}
 
 
 def _options(args) -> dict:
@@ -73,15 +77,15 @@ def _options(args) -> dict:
     if args.corpus:
         opts["corpus"] = args.corpus
     own = _KIND_OPTIONS.get(args.kind, {})
-    for kind, names in _KIND_OPTIONS.items():
-        for dest, option in names.items():
-            value = getattr(args, dest, None)
-            if value is None:
-                continue
-            if dest not in own:
-                flag = "--" + dest.replace("_", "-")
-                raise InputError(f"{flag} is a {kind} option, not a {args.kind} one")
-            opts[option] = value
+    for dest in dict.fromkeys(d for names in _KIND_OPTIONS.values() for d in names):
+        value = getattr(args, dest, None)
+        if value is None:
+            continue
+        if dest not in own:
+            kinds = " and ".join(k for k, names in _KIND_OPTIONS.items() if dest in names)
+            flag = "--" + dest.replace("_", "-")
+            raise InputError(f"{flag} is a {kinds} option, not a {args.kind} one")
+        opts[own[dest]] = value
     if opts.get("chunk_frames") is not None and opts["chunk_frames"] < 1:
         raise InputError(f"--chunk-frames: expected at least 1, got {opts['chunk_frames']}")
     if opts.get("n") is not None and opts["n"] < 1:

@@ -1,0 +1,151 @@
+"""Batch video edits and morphs (facegeo.batch kinds edit-video / morph) and the plan / chunk split
+of facegeo.apps.video_edit.edit_video that lets the frames of one edit run as parallel tasks."""
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from facegeo.batch.engine import run_batch, stable_columns
+from facegeo.batch.manifest import read_manifest
+from facegeo.batch.samples import write_manifest, write_rendered_clips
+
+FRAMES, SIZE = 12, 96            # tiny clips keep the module fast (no GL: the reference rasterizer)
+OPTIONS = {"backend": "reference", "chunk_frames": 5}
+
+
+@pytest.fixture(scope="module")
+def clips(tmp_path_factory):
+    """Two rendered clips (mp4) with their ground-truth tracks, and a manifest of one edit each."""
+    folder = tmp_path_factory.mktemp("clips")
+    return write_rendered_clips(folder, 2, frames=FRAMES, size=SIZE, seed=1000)
+
+
+@pytest.fixture(scope="module")
+def serial(clips, tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    return out, run_batch("edit-video", read_manifest(clips, "edit-video"), out, workers=0, options=OPTIONS,
+                          progress=False)
+
+
+def _report(outdir, row) -> dict:
+    return json.loads((Path(outdir) / "items" / row["key"] / "report.json").read_text())
+
+
+@pytest.mark.filterwarnings("ignore:fit_video. not converged")
+def test_plan_and_chunks_equal_edit_video(clips):
+    from facegeo.apps.video_edit import (Magnify, assemble_edit, edit_video, fit_shots, plan_edit,
+                                         synthesize_chunk)
+    from facegeo.corpus import corpus_models
+    from facegeo.video.io import read_frames
+    from facegeo.video.track import Track
+
+    models, faces, definition = corpus_models()
+    video, track = clips.parent / "clip000.mp4", Track.load(clips.parent / "clip000.npz")
+    fit = fit_shots(track.landmarks, models, definition, kind="mixture", max_iterations=5)
+    frames = read_frames(video)
+    edits = [Magnify(1.6, (2, 10), ramp=2)]
+    whole = edit_video(frames, fit, edits, landmarks=track, faces=faces, backend="reference")
+    plan = plan_edit(fit, edits, landmarks=track, faces=faces, backend="reference")
+    assert plan.chunks(5) == [(0, 5), (5, 10), (10, 12)]
+    # each chunk decodes only the frames it needs from the file, in any order
+    parts = {c: synthesize_chunk(plan, video, c) for c in reversed(plan.chunks(5))}
+    joined = assemble_edit(plan, [parts[c] for c in plan.chunks(5)], 1.0)
+    assert len(whole.report["edited"]) > 0 and np.any(whole.frames != frames)
+    assert np.array_equal(joined.frames, whole.frames)         # byte for byte
+    assert np.array_equal(joined.source_index, whole.source_index)
+    volatile = ("timings", "seconds", "frames_per_second")
+    assert {k: v for k, v in joined.report.items() if k not in volatile} == \
+           {k: v for k, v in whole.report.items() if k not in volatile}
+    # frames given as an array: the same; chunks that do not cover the clip are refused
+    assert np.array_equal(synthesize_chunk(plan, frames, (5, 10)).frames, whole.frames[5:10])
+    from facegeo.errors import InputError
+
+    with pytest.raises(InputError, match="do not cover"):
+        assemble_edit(plan, [parts[(0, 5)], parts[(10, 12)]], 1.0)
+    with pytest.raises(InputError, match="outside the video"):
+        synthesize_chunk(plan, video, (8, 13))
+
+
+def test_serial_items_write_the_edit(serial, clips):
+    from facegeo.video.io import read_frames
+
+    out, res = serial
+    assert res.failed == 0 and [r["status"] for r in res.rows] == ["done", "done"]
+    for row in res.rows:
+        folder = out / "items" / row["key"]
+        assert {"edited.mp4", "report.json", "track.npz", "done.json"} <= {p.name for p in folder.iterdir()}
+        report = _report(out, row)
+        assert row["edited"] == len(report["edited"]) > 0 and row["chunks"] == report["chunks"] == 3
+        assert report["frames"] == FRAMES and len(read_frames(folder / "edited.mp4")) == FRAMES
+        assert len(set(report["chunk_workers"])) == 1           # serially: all in this process
+    # the second clip suppresses frames 3:10 only: frames outside the range are not edited
+    assert _report(out, res.rows[1])["edited"] == list(range(3, 10))
+
+
+@pytest.mark.slow
+def test_local_cluster_equals_serial(serial, clips, tmp_path):
+    out0, res0 = serial
+    res = run_batch("edit-video", read_manifest(clips, "edit-video"), tmp_path, workers=2, options=OPTIONS,
+                    progress=False)
+    assert res.workers == 2 and res.failed == 0
+    assert stable_columns(res.rows) == stable_columns(res0.rows)   # frames_sha256 and video_sha256 included
+    for row, row0 in zip(res.rows, res0.rows):
+        assert row["frames_sha256"] == row0["frames_sha256"] and row["video_sha256"] == row0["video_sha256"]
+        workers = _report(tmp_path, row)["chunk_workers"]
+        assert len(workers) == 3 and row["worker"]                # every chunk ran as a task on a worker
+        assert str(os.getpid()) not in {w.split(":")[-1] for w in workers}
+
+
+def test_a_corrupt_video_fails_and_the_others_go_on(clips, tmp_path, capsys):
+    from facegeo.cli import main
+
+    bad = tmp_path / "corrupt.mp4"
+    bad.write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(range(256)) * 8)
+    good = clips.parent / "clip001.mp4"
+    manifest = write_manifest(tmp_path / "m.csv", [{"video": str(bad), "magnify": "1.5"},
+                                                   {"video": str(good), "track": str(clips.parent / "clip001.npz"),
+                                                    "suppress": "0.3", "range": "3:10"},
+                                                   {"video": str(good), "track": str(clips.parent / "clip001.npz"),
+                                                    "magnify": "0.5"}],
+                              ("video", "track", "magnify", "suppress", "range"))
+    out = tmp_path / "out"
+    code = main(["batch", "edit-video", str(manifest), "-o", str(out), "--workers", "0", "--no-progress",
+                 "--backend", "reference", "--chunk-frames", "5"])
+    assert code == 1
+    import pandas as pd
+
+    table = pd.read_csv(out / "results.csv")
+    assert list(table["status"]) == ["failed", "done", "failed"]
+    assert "corrupt.mp4" in table["error"][0]
+    assert "magnify 0.5: expected a factor above 1" in table["error"][2]       # the CLI's check, by column name
+    assert not (out / "items" / table["key"][0] / "edited.mp4").exists()
+    assert "2 failed" in capsys.readouterr().err
+    # an option of another kind is refused before anything runs
+    assert main(["batch", "edit-video", str(manifest), "-o", str(out), "--method", "crossfade"]) == 2
+
+
+def test_morph_kind_runs(tmp_path):
+    from facegeo.landmarks import write_landmarks
+    from facegeo.testing.morph_scenes import make_morph_scene
+    from facegeo.video.io import read_frames
+    from facegeo.viz import save_png
+
+    sc = make_morph_scene(1001, 96, shading="albedo", backend="reference")
+    a, b = sc.images
+    paths = {"a": save_png(tmp_path / "a.png", a), "b": save_png(tmp_path / "b.png", b),
+             "landmarks_a": write_landmarks(tmp_path / "a.pts", sc.landmarks[0]),
+             "landmarks_b": write_landmarks(tmp_path / "b.pts", sc.landmarks[1])}
+    rows = [{**paths, "n": "2", "method": "3d"}, {**paths, "n": "3", "method": "crossfade"},
+            {**paths, "method": "warp"}]
+    manifest = write_manifest(tmp_path / "m.csv", rows, ("a", "b", "n", "method", "landmarks_a", "landmarks_b"))
+    res = run_batch("morph", read_manifest(manifest, "morph"), tmp_path / "out", workers=0,
+                    options={"backend": "reference", "appearance": "none"}, progress=False)
+    assert [r["status"] for r in res.rows] == ["done", "done", "failed"]
+    assert "method 'warp'" in res.rows[2]["error"]
+    for row, n in zip(res.rows[:2], (2, 3)):
+        frames = read_frames(tmp_path / "out" / "items" / row["key"] / "morph.mp4")
+        assert row["frames"] == len(frames) == n + 2 and frames.shape[1:] == (96, 96, 3)
+    assert res.rows[0]["method"] == "3d" and res.rows[0]["frames_sha256"] != res.rows[1]["frames_sha256"]
