@@ -4,6 +4,11 @@ the engine's scaling curve (time per item, overhead per task at 10 / 100 / 1000 
     .venv/bin/python benchmarks/bench_batch.py [--rendered 160] [--video 40] [--workers 2]
                                                [--sizes 10 100 1000] [--skip-transfer] [--skip-env]
                                                [--skip-scaling]
+    .venv/bin/python benchmarks/bench_batch.py --video-edit [--clips 4] [--clip-frames 32] [--clip-size 144]
+                                               [--franck-frames 40] [--long-frames 96] [--chunk-frames 8]
+
+(``--video`` is the number of franck.webm frame pairs among the transfers; ``--video-edit`` is the
+video mode: it runs only the section below.)
 
 Transfers: ``--rendered`` pairs of unseen synthetic identities at 512 px (renderer landmarks +
 0.5 px noise, ``facegeo.batch.samples.write_rendered_pairs``) plus ``--video`` pairs of real
@@ -16,6 +21,15 @@ Worker environment: CPU time and minor page faults per transfer in process, in a
 LocalCluster facegeo starts, and in one of Dask's default LocalCluster (whose
 MALLOC_TRIM_THRESHOLD_ turns image-sized temporaries into fresh mmaps), before and after the
 allocator reset facegeo's workers do on their first item.
+
+Video edits (``--video-edit``): ``--clips`` rendered clips (``facegeo.batch.samples.write_rendered_clips``:
+unseen identities, ground-truth tracks, edits cycled over magnify / suppress a range / replace)
+plus one ``--franck-frames`` excerpt of franck.webm (tracked by dlib inside the item, magnified
+1.5x) through ``facegeo batch edit-video`` serially and on the LocalCluster: the result rows must
+agree (``frames_sha256``: the edited frames byte for byte, ``video_sha256``: the mp4). Then one
+``--long-frames`` rendered clip alone, serial against the cluster, where only the item's frame
+chunks (``--chunk-frames`` each, one Dask task each) can run in parallel: item wall time, the
+chunk stage's time and their ratios side by side.
 
 Scaling: a ``small`` kind (one input file, ~20 ms of numpy work, one output file) and a
 ``trivial`` one (no work) at each size, serial and on the cluster with one item per task and with
@@ -109,6 +123,74 @@ def bench_transfer(args, lines):
     lines += ["", f"results identical (every column but timings / workers): **{same}**; {n_done} done, "
                   f"{len(items) - n_done} failed in both runs{': ' + '; '.join(fails) if fails else ''}", ""]
     return same
+
+
+def _video_inputs(args):
+    from facegeo.batch import read_manifest
+    from facegeo.batch.samples import write_manifest, write_rendered_clips, write_video_excerpt
+    from facegeo.paths import shared_data_dir
+
+    cdir = OUT / "inputs" / f"clips{args.clips}x{args.clip_frames}x{args.clip_size}"
+    if not (cdir / "manifest.csv").is_file():
+        t0 = time.perf_counter()
+        write_rendered_clips(cdir, args.clips, frames=args.clip_frames, size=args.clip_size, seed=1000)
+        print(f"rendered {args.clips} clips in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    items = read_manifest(cdir / "manifest.csv", "edit-video")
+    if args.franck_frames:
+        data = shared_data_dir()
+        video = None if data is None else data / "video" / "franck.webm"
+        if video is None or not video.is_file():
+            raise SystemExit("../shared/data/video/franck.webm not found (set FACEGEO_DATA) or pass --franck-frames 0")
+        fdir = OUT / "inputs" / f"franck{args.franck_frames}"
+        if not (fdir / "manifest.csv").is_file():
+            path = write_video_excerpt(video, fdir, 100, 100 + args.franck_frames, name="franck")
+            write_manifest(fdir / "manifest.csv", [{"video": path.name, "magnify": "1.5"}], ("video", "magnify"))
+        items += read_manifest(fdir / "manifest.csv", "edit-video")
+    ldir = OUT / "inputs" / f"long{args.long_frames}x{args.clip_size}"
+    if not (ldir / "manifest.csv").is_file():
+        write_rendered_clips(ldir, 1, frames=args.long_frames, size=args.clip_size, seed=1100)
+    return items, read_manifest(ldir / "manifest.csv", "edit-video")
+
+
+def bench_video_edit(args, lines) -> bool:
+    """The video mode (module docstring): a batch of edits serial vs cluster, then one long edit."""
+    from facegeo.batch import run_batch, stable_columns
+
+    items, long_item = _video_inputs(args)
+    opts = {"chunk_frames": args.chunk_frames}
+    ok = True
+    for title, batch in ((f"{len(items)} video edits ({args.clips} rendered clips of {args.clip_frames} frames at "
+                          f"{args.clip_size} px, {'1 franck.webm excerpt of %d frames' % args.franck_frames if args.franck_frames else 'no franck excerpt'})",
+                          items),
+                         (f"one {args.long_frames}-frame rendered clip at {args.clip_size} px, chunks of "
+                          f"{args.chunk_frames} frames as tasks", long_item)):
+        runs = {}
+        for label, workers in (("serial", 0), (f"LocalCluster {args.workers} workers", args.workers)):
+            load = os.getloadavg()[0]
+            t0 = time.perf_counter()
+            res = run_batch("edit-video", batch, _fresh(OUT / f"edit_{len(batch)}_{workers}"), workers=workers,
+                            options=opts, progress=not args.quiet)
+            runs[label] = (time.perf_counter() - t0, res, load, os.getloadavg()[0])
+        (ts, serial, *_), (tc, cluster, *_) = runs.values()
+        same = stable_columns(serial.rows) == stable_columns(cluster.rows)
+        ok &= same
+        chunk_s = {label: sum(r.get("seconds_chunks", 0.0) or 0.0 for r in res.rows) for label, (_, res, *_) in
+                   runs.items()}
+        item_s = {label: res.compute_seconds for label, (_, res, *_) in runs.items()}
+        lines += [f"## {title}", "",
+                  "| run | wall s | start-up s | compute s (first item in to last row out) | ratio | "
+                  "chunk stage s (sum over items) | ratio | load avg (1 min) before / after |",
+                  "|---|---|---|---|---|---|---|---|"]
+        s0, c0 = item_s["serial"], chunk_s["serial"]
+        for label, (t, res, l0, l1) in runs.items():
+            lines.append(f"| {label} | {t:.1f} | {res.startup_seconds:.1f} | {item_s[label]:.1f} | "
+                         f"{s0 / max(item_s[label], 1e-9):.2f}x | {chunk_s[label]:.1f} | "
+                         f"{c0 / max(chunk_s[label], 1e-9):.2f}x | {l0:.1f} / {l1:.1f} |")
+        status = ", ".join(f"{r['status']}" + (f" ({r['error'][:60]})" if r["error"] else "") for r in serial.rows)
+        lines += ["", f"results identical (frames_sha256 and video_sha256 of every item included): **{same}**; "
+                      f"items: {status}", ""]
+        print("\n".join(lines[-(len(runs) + 6):]), file=sys.stderr)
+    return ok
 
 
 def _small_item(item, out, ctx, options):
@@ -211,7 +293,17 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-scaling", action="store_true")
     ap.add_argument("--skip-env", action="store_true", help="skip the CPU / page-fault probe of the worker environment")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    ap.add_argument("--video-edit", action="store_true", help="the video mode: batch edit-video serial vs cluster, "
+                                                              "and one long edit's frame chunks (only this section)")
+    ap.add_argument("--clips", type=int, default=4, help="--video-edit: rendered clips")
+    ap.add_argument("--clip-frames", type=int, default=32)
+    ap.add_argument("--clip-size", type=int, default=144)
+    ap.add_argument("--franck-frames", type=int, default=40, help="--video-edit: franck.webm excerpt (0: none)")
+    ap.add_argument("--long-frames", type=int, default=96, help="--video-edit: frames of the single long clip")
+    ap.add_argument("--chunk-frames", type=int, default=8)
     args = ap.parse_args(argv)
+    if args.video_edit:
+        args.skip_transfer = args.skip_env = args.skip_scaling = True
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     lines = ["# bench_batch", "", f"load before: `{_load()}`", f"cores: {os.cpu_count()}", ""]
     ok = True
@@ -221,6 +313,8 @@ def main(argv=None) -> int:
         bench_worker_env(args, lines)
     if not args.skip_scaling:
         bench_scaling(args, lines)
+    if args.video_edit:
+        ok = bench_video_edit(args, lines)
     lines.append(f"load after: `{_load()}`")
     write_report(Path("out/benchmarks/bench_batch.md"), "\n".join(lines) + "\n")
     return 0 if ok else 1

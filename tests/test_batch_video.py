@@ -59,6 +59,12 @@ def test_plan_and_chunks_equal_edit_video(clips):
     volatile = ("timings", "seconds", "frames_per_second")
     assert {k: v for k, v in joined.report.items() if k not in volatile} == \
            {k: v for k, v in whole.report.items() if k not in volatile}
+    # the plan cut to one chunk (what a Dask task gets): its meshes, not the fit's models
+    import pickle
+
+    cut = plan.for_chunk((5, 10))
+    assert cut.fit is None and len(pickle.dumps(cut)) < len(pickle.dumps(plan)) / 5
+    assert np.array_equal(synthesize_chunk(cut, video, (5, 10)).frames, whole.frames[5:10])
     # frames given as an array: the same; chunks that do not cover the clip are refused
     assert np.array_equal(synthesize_chunk(plan, frames, (5, 10)).frames, whole.frames[5:10])
     from facegeo.errors import InputError
@@ -67,6 +73,8 @@ def test_plan_and_chunks_equal_edit_video(clips):
         assemble_edit(plan, [parts[(0, 5)], parts[(10, 12)]], 1.0)
     with pytest.raises(InputError, match="outside the video"):
         synthesize_chunk(plan, video, (8, 13))
+    with pytest.raises(InputError, match="cut to frames"):
+        synthesize_chunk(cut, video, (0, 5))
 
 
 def test_serial_items_write_the_edit(serial, clips):

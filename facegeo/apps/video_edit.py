@@ -843,6 +843,14 @@ class EditPlan:
     dtw : bool
     params : dict, ``max_warp``, ``band``, ``reach``, ``blend``, ``backend`` of :func:`synthesize_frame`
     seconds : float, time the plan took
+    meshes : dict or None
+        A plan cut to one chunk (:meth:`for_chunk`): ``{"fitted": {k: (n, 3)}, "desired": {t: (n, 3)}}``
+        image-space meshes (px) of the frames the chunk needs, and ``fit`` None.
+
+    Notes
+    -----
+    The fit keeps its model (the per-expression models: tens of MB for the corpus), so a plan
+    sent to other processes is first cut to each chunk's meshes (:meth:`for_chunk`: a few MB).
     """
 
     fit: object
@@ -858,6 +866,31 @@ class EditPlan:
     dtw: bool
     params: dict
     seconds: float = 0.0
+    meshes: dict | None = None
+
+    def _fitted(self, k: int) -> np.ndarray:
+        """``(n, 3)`` px frame ``k``'s fitted mesh in its pose."""
+        if self.meshes is not None:
+            return self.meshes["fitted"][k]
+        return self.fit.cameras[k].project(self.fit.vertices(k))
+
+    def _desired(self, t: int) -> np.ndarray:
+        """``(n, 3)`` px the desired mesh (expression and identity) of frame ``t`` in frame ``t``'s pose."""
+        if self.meshes is not None:
+            return self.meshes["desired"][t]
+        return self.fit.cameras[t].project(self.fit.vertices(t, identity=self.identity[t],
+                                                             expression=self.desired[t]))
+
+    def for_chunk(self, chunk) -> EditPlan:
+        """This plan cut to the output frames ``chunk = (a, b)``: the meshes they need computed
+        here, the fit dropped (small enough to send to another process per task)."""
+        from dataclasses import replace
+
+        a, b = _frame_range(chunk, self.frames, "chunk")
+        work = [int(t) for t in np.flatnonzero(self.edited[a:b]) + a]
+        fitted = {k: self._fitted(k) for k in sorted({*work, *(int(self.index[t]) for t in work)})}
+        desired = {t: self._desired(t) for t in work}
+        return replace(self, fit=None, meshes={"fitted": fitted, "desired": desired, "chunk": (a, b)})
 
     @property
     def frames(self) -> int:
@@ -966,8 +999,10 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
         Its frames are those of :func:`edit_video` over the range, byte for byte.
     """
     a, b = _frame_range(chunk, plan.frames, "chunk")
+    if plan.meshes is not None and not (plan.meshes["chunk"][0] <= a and b <= plan.meshes["chunk"][1]):
+        raise InputError(f"chunk {a}:{b}: the plan was cut to frames {plan.meshes['chunk']} (EditPlan.for_chunk)")
     frames, base = _chunk_frames(plan, frames_or_path, (a, b))
-    fit, params = plan.fit, plan.params
+    params = plan.params
     out = frames[a - base:b - base].copy()
     clock = _Clock()
     clamped = []
@@ -978,14 +1013,14 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
         if k not in cache:
             if len(cache) > 64:
                 cache.pop(max(cache, key=lambda key: abs(key - k)))      # the farthest frame
-            cache[k] = fit.cameras[k].project(fit.vertices(k))
+            cache[k] = plan._fitted(k)
         return cache[k]
 
     for t in np.flatnonzero(plan.edited[a:b]) + a:
         t = int(t)
         j = int(plan.index[t])
         src, own = fitted(j), fitted(t)
-        dst = fit.cameras[t].project(fit.vertices(t, identity=plan.identity[t], expression=plan.desired[t]))
+        dst = plan._desired(t)
         clock.lap("meshes")
         out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
                                             frame_image_vertices=own, same_frame=(j == t), clock=clock, **params)

@@ -309,33 +309,56 @@ def _on_dask_worker() -> bool:
     return True
 
 
+_RENDER_THREAD: list = []
+
+
+def render_thread(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` on this process's one render thread (created on first use) when on a
+    Dask worker; directly elsewhere.
+
+    An EGL context is current in one thread at a time, and pyrender leaves the context it creates
+    current in the creating thread. A worker whose item secedes (:func:`run_chunks`) runs its
+    later tasks on new threads, which then could not make the cached context current
+    (``EGL_BAD_ACCESS``): every GL use of the batch kinds on a worker goes through this one thread.
+    """
+    if not _on_dask_worker():
+        return fn(*args, **kwargs)
+    with _LOCK:
+        if not _RENDER_THREAD:
+            from concurrent.futures import ThreadPoolExecutor
+
+            _RENDER_THREAD.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="facegeo-render"))
+    return _RENDER_THREAD[0].submit(fn, *args, **kwargs).result()
+
+
 def chunk_task(plan, video: str, chunk) -> tuple:
     """One Dask task of a video edit: :func:`facegeo.apps.video_edit.synthesize_chunk` of ``chunk``
-    with its frames decoded from ``video`` here; returns ``(ChunkResult, worker_name())``."""
+    with its frames decoded from ``video`` here (on the :func:`render_thread`); returns
+    ``(ChunkResult, worker_name())``."""
     from ..apps.video_edit import synthesize_chunk
 
-    return synthesize_chunk(plan, video, chunk), worker_name()
+    return render_thread(synthesize_chunk, plan, video, chunk), worker_name()
 
 
 def run_chunks(plan, video, chunks):
     """The chunks of an edit in order, as an iterator of ``(ChunkResult, worker)``.
 
-    Inside a Dask task (a batch item on a cluster) every chunk is a task of its own, submitted
-    through :func:`distributed.worker_client` (the item's thread leaves the worker's thread pool
-    while it waits, so a small cluster does not deadlock on items waiting for their chunks); the
-    plan travels once (scattered), the frames not at all (each task decodes its range from
-    ``video``). Elsewhere (``--workers 0``) the chunks run here one after the other.
+    Every chunk gets the plan cut to its frames (:meth:`facegeo.apps.video_edit.EditPlan.for_chunk`:
+    the meshes it needs, a few MB, not the fit's models). Inside a Dask task (a batch item on a
+    cluster) every chunk is a task of its own, submitted through :func:`distributed.worker_client`
+    (the item's thread leaves the worker's thread pool while it waits, so a small cluster does not
+    deadlock on items waiting for their chunks); the frames do not travel (each task decodes its
+    range from ``video``). Elsewhere (``--workers 0``) the chunks run here one after the other.
     """
     video = str(video)
     if len(chunks) < 2 or not _on_dask_worker():
         for c in chunks:
-            yield chunk_task(plan, video, c)
+            yield chunk_task(plan.for_chunk(c), video, c)
         return
     from distributed import worker_client
 
     with worker_client() as client:
-        [shared] = client.scatter([plan], hash=False)
-        futures = [client.submit(chunk_task, shared, video, c, pure=False) for c in chunks]
+        futures = [client.submit(chunk_task, plan.for_chunk(c), video, c, pure=False) for c in chunks]
         try:
             for fut in futures:
                 yield fut.result()
@@ -452,7 +475,7 @@ def morph_item(item: dict, out: Outputs, ctx: CorpusContext, options: dict) -> d
     lb, _ = _landmarks(item, "landmarks_b", b)
     t1 = time.perf_counter()
     use_3d = method == "3d"
-    res = morph(a, b, la, lb, n=n, method=method, models=ctx.models if use_3d else None,
+    res = render_thread(morph, a, b, la, lb, n=n, method=method, models=ctx.models if use_3d else None,
                 faces=ctx.faces if use_3d else None, definition=ctx.definition if use_3d else None,
                 appearance=options["appearance"], backend=options["backend"])
     figures = {"landmark_source": source, "method": res.method, "n": n, "frames": int(len(res.frames)),
