@@ -22,7 +22,7 @@ LocalCluster facegeo starts, and in one of Dask's default LocalCluster (whose
 MALLOC_TRIM_THRESHOLD_ turns image-sized temporaries into fresh mmaps), before and after the
 allocator reset facegeo's workers do on their first item.
 
-Video edits (``--video-edit``): ``--clips`` rendered clips (``facegeo.batch.samples.write_rendered_clips``:
+Video edits (``--video-edit``): ``--clips`` rendered clips (``facegeo.testing.video_batch.write_rendered_clips``:
 unseen identities, ground-truth tracks, edits cycled over magnify / suppress a range / replace)
 plus one ``--franck-frames`` excerpt of franck.webm (tracked by dlib inside the item, magnified
 1.5x) through ``facegeo batch edit-video`` serially and on the LocalCluster: the result rows must
@@ -127,7 +127,8 @@ def bench_transfer(args, lines):
 
 def _video_inputs(args):
     from facegeo.batch import read_manifest
-    from facegeo.batch.samples import write_manifest, write_rendered_clips, write_video_excerpt
+    from facegeo.batch.samples import write_manifest, write_video_excerpt
+    from facegeo.testing.video_batch import write_rendered_clips
     from facegeo.paths import shared_data_dir
 
     cdir = OUT / "inputs" / f"clips{args.clips}x{args.clip_frames}x{args.clip_size}"

@@ -10,7 +10,8 @@ import pytest
 
 from facegeo.batch.engine import run_batch, stable_columns
 from facegeo.batch.manifest import read_manifest
-from facegeo.batch.samples import write_manifest, write_rendered_clips
+from facegeo.batch.samples import write_manifest
+from facegeo.testing.video_batch import write_rendered_clips
 
 FRAMES, SIZE = 12, 96            # tiny clips keep the module fast (no GL: the reference rasterizer)
 OPTIONS = {"backend": "reference", "chunk_frames": 5}
