@@ -827,9 +827,9 @@ def write_intermediates(folder, video, result: EditResult, *, frames=None, fit=N
 class EditPlan:
     """The global part of a video edit (:func:`plan_edit`): everything the per-frame synthesis needs.
 
-    Small and picklable (arrays of a few numbers per frame, the fit and the triangles), so that
+    Picklable (arrays of a few numbers per frame, the fit and the triangles), so that
     :func:`synthesize_chunk` can run on another process with the frames read from the video file
-    there.
+    there; :meth:`for_chunk` cuts it to what one chunk needs.
 
     Attributes
     ----------
