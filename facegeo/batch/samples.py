@@ -12,7 +12,8 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import atomic_open
 
-__all__ = ["write_rendered_pairs", "write_video_pairs", "write_manifest", "EXPRESSION_PAIRS"]
+__all__ = ["write_rendered_pairs", "write_video_pairs", "write_manifest", "EXPRESSION_PAIRS", "write_track",
+           "write_video_excerpt"]
 
 #: (target expression, reference expression) cycled over the rendered pairs.
 EXPRESSION_PAIRS = (("neutral", "surprise"), ("neutral", "smile"), ("sadness", "smile"), ("neutral", "fear"),
@@ -99,3 +100,27 @@ def write_video_pairs(video, folder, pairs, *, part: str = "mouth") -> Path:
         _save_png(folder / f"frame{i:05d}.png", frame)
     rows = [{"target": f"frame{a:05d}.png", "reference": f"frame{b:05d}.png", "part": part} for a, b in pairs]
     return write_manifest(folder / "manifest.csv", rows, ("target", "reference", "part"))
+
+
+def write_track(path, video, landmarks, fps: float) -> Path:
+    """A :class:`facegeo.video.track.Track` of exact ``landmarks (F, 68, 2)`` px (every frame found and a
+    key frame) for ``video``, saved to ``path``: the ground-truth track of a rendered clip."""
+    from ..video.io import content_hash, probe_video
+    from ..video.track import Track
+
+    lm = np.asarray(landmarks, float)
+    n = len(lm)
+    size = probe_video(video).size
+    track = Track(landmarks=lm, raw=lm.copy(), detected=np.ones(n, bool), found=np.ones(n, bool),
+                  key_frames=np.arange(n), cuts=[], fps=float(fps), size=size, video_hash=content_hash(video),
+                  params={"detector": "ground truth"})
+    return track.save(path)
+
+
+def write_video_excerpt(video, folder, start: int, stop: int, *, name: str = "excerpt") -> Path:
+    """Frames ``[start, stop)`` of ``video`` written to ``folder/NAME.mp4`` (for a short real edit)."""
+    from ..video.io import probe_video, read_frames, write_video
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    return write_video(folder / f"{name}.mp4", read_frames(video, start, stop), probe_video(video).fps)
