@@ -1,15 +1,20 @@
 """Speed of the video fit (issue 15): a 1000-frame track with given landmarks, against single fits per frame.
 
-    python benchmarks/bench_video_fit.py [--frames 1000] [--kind tensor|mixture] [--model corpus|sfm]
-                                         [--single-frames 50] [--repeat 1]
+    python benchmarks/bench_video_fit.py [--frames 1000] [--kind both|auto|tensor|mixture] [--model corpus|sfm]
+                                         [--single-frames 50] [--repeat 1] [--track FILE.npy]
 
 The track: a ground-truth clip (:mod:`facegeo.testing.video_scenes`, seed 1000, ``mixed``
 trajectory, 256 px) of ``--frames`` frames with 1 px landmark noise (building it is not timed).
 Printed side by side, in the same run: the wall time of :func:`facegeo.fit.fit_video` (best of
 ``--repeat``), its cost per frame and per iteration, and the time per frame of one-photo fits of
 the same model (:func:`facegeo.fit.fit_tensor` on one frame, or :func:`facegeo.fit.fit_joint_mixture`
-of the frame with itself), measured on ``--single-frames`` of the frames. Goal (issue 15): the
-1000-frame video fit within 1 s. BLAS on one thread.
+of the frame with itself), measured on ``--single-frames`` of the frames (0: skipped). ``--kind both``
+(the default) times the tensor and the mixture kind one after the other, ``auto`` the family's
+default (:data:`facegeo.fit.defaults.VIDEO_KIND`). Wall and CPU seconds (``time.process_time``)
+and the load average are printed: on a shared machine the CPU time is the steadier figure.
+``--track FILE.npy``: the noisy track is read from FILE if it exists, else built and saved there
+(building 1000 frames takes minutes). Goal (issue 15): the 1000-frame video fit within 1 s. BLAS
+on one thread.
 """
 
 from __future__ import annotations
@@ -36,45 +41,69 @@ GOAL_S = 1.0
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=1000)
-    ap.add_argument("--kind", default="tensor", choices=["tensor", "mixture"])
+    ap.add_argument("--kind", default="both", choices=["both", "auto", "tensor", "mixture"])
     ap.add_argument("--model", default="corpus", choices=["corpus", "sfm"])
     ap.add_argument("--single-frames", type=int, default=50)
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--track", type=Path, default=None)
     args = ap.parse_args(argv)
 
     from eval_video_fit import models_of, scene_of
 
-    from facegeo.fit import fit_joint_mixture, fit_tensor, fit_video
+    from facegeo.fit.defaults import VIDEO_KIND
     from facegeo.testing.video_scenes import noisy_track
 
     models, tensor, definition, _ = models_of(args.model)
     t = time.perf_counter()
-    scene = scene_of(args.model, 1000, "mixed", args.frames)
-    x = noisy_track(scene, sigma=1.0, outlier_rate=0.0)
-    print(f"clip: {args.frames} frames built in {time.perf_counter() - t:.1f} s (not timed below)")
-    model = tensor if args.kind == "tensor" else models
-    best, fit = np.inf, None
+    if args.track is not None and args.track.exists():
+        x = np.load(args.track)
+        if x.shape != (args.frames, 68, 2):
+            raise SystemExit(f"{args.track}: holds a track of shape {x.shape}, not ({args.frames}, 68, 2)")
+        print(f"clip: {args.frames} frames read from {args.track}")
+    else:
+        scene = scene_of(args.model, 1000, "mixed", args.frames)
+        x = noisy_track(scene, sigma=1.0, outlier_rate=0.0)
+        if args.track is not None:
+            np.save(args.track, x)
+        print(f"clip: {args.frames} frames built in {time.perf_counter() - t:.1f} s (not timed below)")
+    kinds = {"both": ["tensor", "mixture"], "auto": [VIDEO_KIND[args.model]]}.get(args.kind, [args.kind])
+    met = True
+    for kind in kinds:
+        met &= _bench_kind(args, kind, x, models, tensor, definition)
+    print(f"goal <= {GOAL_S:g} s for 1000 frames: {'met' if met else 'NOT met'} ({', '.join(kinds)}; wall time)")
+    return 0
+
+
+def _bench_kind(args, kind, x, models, tensor, definition) -> bool:
+    """Time one kind's video fit and its single fits per frame; True if the wall time meets the goal."""
+    from facegeo.fit import fit_joint_mixture, fit_tensor, fit_video
+
+    model = tensor if kind == "tensor" else models
+    best, best_cpu, fit = np.inf, np.inf, None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
+        load = os.getloadavg()[0]
         for _ in range(max(args.repeat, 1)):
-            t = time.perf_counter()
-            fit = fit_video(x, model, definition, kind=args.kind, family=args.model)
-            best = min(best, time.perf_counter() - t)
-        picks = np.linspace(0, args.frames - 1, min(args.single_frames, args.frames)).astype(int)
-        t = time.perf_counter()
-        for k in picks:
-            if args.kind == "tensor":
-                fit_tensor([x[k]], tensor, definition, family=args.model)
-            else:
-                fit_joint_mixture(x[k], x[k], models, definition, family=args.model, prior_style=None)
-        single = (time.perf_counter() - t) / len(picks)
-    print(f"video fit ({args.kind}, {args.model}): {best:.3f} s for {args.frames} frames = {1e3 * best / args.frames:.3f} "
-          f"ms/frame; {fit.iterations} iterations ({1e3 * best / fit.iterations:.1f} ms each), converged {fit.converged}")
-    print(f"single fit per frame ({'fit_tensor' if args.kind == 'tensor' else 'fit_joint_mixture'}): "
-          f"{1e3 * single:.1f} ms/frame -> {single * args.frames:.1f} s for {args.frames} frames "
-          f"({single * args.frames / best:.1f}x the video fit)")
-    print(f"goal <= {GOAL_S:g} s for 1000 frames: {'met' if best * 1000 / args.frames <= GOAL_S else 'NOT met'}")
-    return 0
+            t, c = time.perf_counter(), time.process_time()
+            fit = fit_video(x, model, definition, kind=kind, family=args.model)
+            best, best_cpu = min(best, time.perf_counter() - t), min(best_cpu, time.process_time() - c)
+        print(f"video fit ({kind}, {args.model}, load {load:.1f}): {best:.3f} s wall, {best_cpu:.3f} s CPU for "
+              f"{args.frames} frames = {1e3 * best / args.frames:.3f} ms/frame; {fit.iterations} iterations "
+              f"({1e3 * best / fit.iterations:.1f} ms wall, {1e3 * best_cpu / fit.iterations:.1f} ms CPU each), "
+              f"converged {fit.converged}, energy {fit.energies[-1]['total']:.6g}")
+        if args.single_frames > 0:
+            picks = np.linspace(0, args.frames - 1, min(args.single_frames, args.frames)).astype(int)
+            t, c = time.perf_counter(), time.process_time()
+            for k in picks:
+                if kind == "tensor":
+                    fit_tensor([x[k]], tensor, definition, family=args.model)
+                else:
+                    fit_joint_mixture(x[k], x[k], models, definition, family=args.model, prior_style=None)
+            single, single_cpu = (time.perf_counter() - t) / len(picks), (time.process_time() - c) / len(picks)
+            print(f"  single fit per frame ({'fit_tensor' if kind == 'tensor' else 'fit_joint_mixture'}): "
+                  f"{1e3 * single:.1f} ms wall / {1e3 * single_cpu:.1f} ms CPU per frame -> {single * args.frames:.1f} s "
+                  f"for {args.frames} frames ({single * args.frames / best:.1f}x the video fit)")
+    return best * 1000 / args.frames <= GOAL_S
 
 
 if __name__ == "__main__":

@@ -421,31 +421,34 @@ def _camera_step(frames: _Frames, pts: np.ndarray, iterations: int = _CAMERA_ITE
     frames.params[idx] = p
 
 
-def _contour_step(frames: _Frames, all_c: np.ndarray) -> None:
-    """Jaw re-matching at every found frame; ``all_c (F', q, 3)``: every candidate row's position.
+def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
+    """Jaw re-matching at every found frame for the shapes at ``(gamma, b)``.
 
     ``"closest"`` (the default) is done for all frames at once with :func:`match_jaw`'s rule (each
-    jaw point takes its nearest candidate if strictly nearer than its current one); the other rules
-    call :func:`match_jaw` frame by frame.
+    jaw point takes its nearest candidate if strictly nearer than its current one), forming only the
+    contour candidates' positions; the other rules call :func:`match_jaw` frame by frame.
     """
-    proj = frames.project(all_c)
     idx = frames.idx
+    rows = frames.rows
     if frames.contour != "closest":
+        proj = frames.project(_all_candidates(m, frames, gamma, b))
         for i, t in enumerate(idx):
-            frames.sel[t, :N_JAW] = match_jaw(proj[i], frames.x[t], frames.rows, frames.contour,
+            frames.sel[t, :N_JAW] = match_jaw(proj[i], frames.x[t], rows, frames.contour,
                                               previous=frames.sel[t, :N_JAW])
         return
-    pad = frames.rows.contour_pad                                       # (17, kmax)
+    cols = rows.contour_all                                             # sorted rows of every candidate
+    proj = frames.project(_rows_at(m, gamma, b[idx], cols))             # (F', nc, 2)
+    pad = np.searchsorted(cols, rows.contour_pad)                       # (17, kmax) columns of proj
     jaw = frames.x[idx, :N_JAW]                                         # (F', 17, 2)
     d = np.sum((proj[:, pad] - jaw[:, :, None, :]) ** 2, axis=3)        # (F', 17, kmax)
-    best = pad[np.arange(N_JAW)[None, :], np.argmin(d, axis=2)]         # (F', 17) rows
-    prev = frames.sel[idx, :N_JAW]
+    best = pad[np.arange(N_JAW)[None, :], np.argmin(d, axis=2)]         # (F', 17) columns
+    prev = np.searchsorted(cols, frames.sel[idx, :N_JAW])
     f = np.arange(len(idx))[:, None]
 
-    def dist(r):
-        return np.sum((proj[f, r] - jaw) ** 2, axis=2)
+    def dist(c):
+        return np.sum((proj[f, c] - jaw) ** 2, axis=2)
 
-    frames.sel[idx, :N_JAW] = np.where(dist(best) < dist(prev), best, prev)
+    frames.sel[idx, :N_JAW] = cols[np.where(dist(best) < dist(prev), best, prev)]
 
 
 def _interpolate_cameras(frames: _Frames) -> None:
@@ -482,23 +485,32 @@ class _Energy:
 
 
 def _landmark_points(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
-    """(F', 68, 3) the found frames' landmark vertices."""
-    return np.take_along_axis(_all_candidates(m, frames, gamma, b), frames.sel[frames.idx][:, :, None], axis=1)
+    """(F', 68, 3) the found frames' landmark vertices (only the matched rows are formed)."""
+    return _rows_at(m, gamma, b[frames.idx], frames.sel[frames.idx])
+
+
+def _rows_at(m: _Bilinear, gamma, b, rows) -> np.ndarray:
+    """``(F', k, 3)``: candidate rows ``rows`` (F', k) (or (k,), the same for every frame) at
+    per-frame expressions ``b (F', E)``."""
+    base, mm = m.deform(gamma)
+    if rows.ndim == 1:
+        q = len(rows)
+        return base[rows][None] + (b @ mm[rows].reshape(q * 3, -1).T).reshape(-1, q, 3)
+    return base[rows] + (mm[rows] @ b[:, None, :, None])[..., 0]
 
 
 def _all_candidates(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
     """(F', q, 3): every candidate row at the found frames."""
-    base, mm = m.deform(gamma)
-    q = len(base)
-    return base[None] + (b[frames.idx] @ mm.reshape(q * 3, -1).T).reshape(-1, q, 3)
+    return _rows_at(m, gamma, b[frames.idx], np.arange(m.c.shape[0]))
 
 
 def _identity_maps(m: _Bilinear, rows) -> tuple[np.ndarray, np.ndarray]:
-    """The identity derivatives arranged for one GEMM per frame chunk: ``(3 E', q, I)`` over every
-    candidate row and ``(3 E', 51 I)`` over the inner rows, ``E' = E`` (+1 for the constant ``a``)."""
+    """The identity derivatives arranged for GEMMs per frame chunk: ``(q, 3 E', I)`` over every
+    candidate row (gathered at the jaw rows) and ``(3 E', 51 I)`` over the inner rows, ``E' = E``
+    (+1 for the constant ``a``)."""
     cx = m.c if m.a is None else np.concatenate([m.c, m.a[:, :, None, :]], axis=2)    # (q, 3, E', I)
-    every = np.ascontiguousarray(cx.transpose(1, 2, 0, 3)).reshape(-1, cx.shape[0], cx.shape[3])
-    inner = np.ascontiguousarray(every[:, rows.frontal[N_JAW:]]).reshape(every.shape[0], -1)
+    every = np.ascontiguousarray(cx.reshape(cx.shape[0], -1, cx.shape[3]))
+    inner = np.ascontiguousarray(every[rows.frontal[N_JAW:]].transpose(1, 0, 2)).reshape(every.shape[1], -1)
     return every, inner
 
 
@@ -525,7 +537,6 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     cross = np.empty((n_f, n_i, k))
     blocks = np.empty((n_f, k, k))
     g_b = np.empty((n_f, k))
-    q = len(base)
     for start in range(0, n_f, chunk):
         part = slice(start, start + chunk)
         ids = frames.idx[part]
@@ -536,18 +547,13 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         wmat = (lin[:, :, :, None] * coef[:, None, None, :]).reshape(f, 2, -1)   # (f, 2, 3 E')
         amat = np.empty((f, 2, N_LANDMARKS, n_i))
         amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1) @ inner).reshape(f, 2, N_LANDMARKS - N_JAW, n_i)
-        jaw = sel[:, :N_JAW].ravel()
-        order = np.argsort(jaw, kind="stable")
-        vals, first = np.unique(jaw[order], return_index=True)
-        for v, lo, hi in zip(vals, first, [*first[1:], len(order)]):
-            fi, ji = np.divmod(order[lo:hi], N_JAW)
-            amat[fi, :, ji] = (wmat[fi] @ every[:, v]).reshape(len(fi), 2, n_i)
+        jaw = every[sel[:, :N_JAW]]                                    # (f, 17, 3 E', I)
+        amat[:, :, :N_JAW] = (wmat[:, None] @ jaw).transpose(0, 2, 1, 3)
         sw = frames.sw[None, :] / frames.sref[ids][:, None]           # (f, 68)
         amat *= sw[:, None, :, None]
         msel = mm[sel]                                                 # (f, 68, 3, E)
         jac = _apply(lin, msel).transpose(0, 2, 1, 3)                  # (f, 2, 68, E)
-        all_c = base[None] + (b[ids] @ mm.reshape(q * 3, e).T).reshape(f, q, 3)
-        pts = np.take_along_axis(all_c, sel[:, :, None], axis=1)       # (f, 68, 3)
+        pts = base[sel] + (msel @ b[ids][:, None, :, None])[..., 0]    # (f, 68, 3)
         r = (_apply(lin, pts) + frames.params[ids][:, None, 4:6] - frames.x[ids]).transpose(0, 2, 1)
         if with_cameras:                                               # d r / d (angles, log scale, t)
             rot, drot = _rotations(frames.params[ids])
@@ -798,7 +804,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     maps = _identity_maps(bil, rows)
 
     _initial_cameras(frames, bil.deform(gamma)[0] + bil.deform(gamma)[1] @ bil.b0)
-    _contour_step(frames, _all_candidates(bil, frames, gamma, b))
+    _contour_step(frames, bil, gamma, b)
     energies = [{"iteration": 0, "step": "start", **energy(gamma, b)}]
     converged = False
     it = 0
@@ -808,7 +814,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
             before = energies[-1]["total"]
             _camera_step(frames, _landmark_points(bil, frames, gamma, b))
             energies.append({"iteration": it, "step": "camera", **energy(gamma, b)})
-            _contour_step(frames, _all_candidates(bil, frames, gamma, b))
+            _contour_step(frames, bil, gamma, b)
             energies.append({"iteration": it, "step": "contour", **energy(gamma, b)})
             gamma, b, moved, e_new, mu, (h_gg, g_g) = _joint_step(bil, frames, gamma, b, lam, scale, energy,
                                                                   energies[-1]["total"], mu, maps,
