@@ -1,0 +1,82 @@
+"""CPU cost of each step of one video-fit iteration (issue 15 benchmark goal), at the start of a fit.
+
+    python benchmarks/profile_video_fit_steps.py TRACK.npy [--model corpus|sfm] [--kind mixture|tensor]
+
+``TRACK.npy``: a (F, 68, 2) landmark track, e.g. the one ``bench_video_fit.py --track`` saves. Each
+step of :mod:`facegeo.fit.video` is called at the start state (closed-form cameras, the prior's
+identity and expressions) and timed in CPU seconds (``time.process_time``), min of 5 calls: on a
+shared machine the minimum is the steadier figure. BLAS on one thread.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("track", type=Path)
+    ap.add_argument("--model", default="corpus", choices=["corpus", "sfm"])
+    ap.add_argument("--kind", default="mixture", choices=["mixture", "tensor"])
+    args = ap.parse_args(argv)
+
+    from eval_video_fit import models_of
+
+    import facegeo.fit.video as vf
+    from facegeo.fit._solver import check_weights, landmark_rows, prior_scale
+    from facegeo.fit.defaults import TUNED, resolve
+
+    models, tensor, definition, _ = models_of(args.model)
+    x = np.load(args.track)
+    rows = landmark_rows(definition)
+    if args.kind == "mixture":
+        names = ["neutral"] + [n for n in models if n != "neutral"]
+        bil = vf._mixture_parts(models, names, rows)
+    else:
+        bil = vf._tensor_parts(tensor, rows)
+    lam = resolve(f"video_{args.kind}", args.model, smooth=None, smooth2=None, prior_identity=None,
+                  prior_expression=None, weights=TUNED)
+    w = check_weights(lam["weights"])
+    frames = vf._Frames(x, np.isfinite(x).all(axis=(1, 2)), w, rows, "closest")
+    scale = prior_scale(bil.means, rows, w)
+    gamma, b = bil.gamma0.copy(), np.tile(bil.b0, (len(x), 1))
+    base, mm = bil.deform(gamma)
+    vf._initial_cameras(frames, base + mm @ bil.b0)
+    energy, maps = vf._Energy(bil, frames, lam, scale), vf._identity_maps(bil, rows)
+    pts = vf._landmark_points(bil, frames, gamma, b)
+    params = frames.params.copy()
+    steps = {
+        "energy": lambda: energy(gamma, b),
+        "contour re-matching": lambda: vf._contour_step(frames, bil, gamma, b),
+        "camera step": lambda: vf._camera_step(frames, pts),
+        "linearisation": lambda: vf._linearise(bil, frames, gamma, b, maps, with_cameras=True),
+        "joint step (1 try)": lambda: vf._joint_step(bil, frames, gamma, b, lam, scale, energy, -1.0, 1e-3,
+                                                     maps, tries=1),
+        "expression step": lambda: vf._expression_step(bil, frames, gamma, b, lam, scale, len(x)),
+    }
+    print(f"{len(x)} frames, {args.model} {args.kind}, load {os.getloadavg()[0]:.1f}")
+    for name, step in steps.items():
+        times = []
+        for _ in range(5):
+            frames.params[:] = params
+            t = time.process_time()
+            step()
+            times.append(time.process_time() - t)
+        print(f"  {name:22s} {1e3 * min(times):8.1f} ms CPU (min of 5)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
