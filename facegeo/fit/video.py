@@ -810,22 +810,28 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     it = 0
     mu = _MU0
     with progress_bar(total=int(max_iterations), desc="video fit", unit="iteration", enabled=progress) as bar:
+        joint_ok = False
         for it in range(1, int(max_iterations) + 1):
             before = energies[-1]["total"]
-            _camera_step(frames, _landmark_points(bil, frames, gamma, b))
-            energies.append({"iteration": it, "step": "camera", **energy(gamma, b)})
+            # after an accepted joint step (which moves every camera and expression too) the
+            # separate camera and expression steps gain next to nothing: they run only after a refusal
+            if not joint_ok:
+                _camera_step(frames, _landmark_points(bil, frames, gamma, b))
+                energies.append({"iteration": it, "step": "camera", **energy(gamma, b)})
             _contour_step(frames, bil, gamma, b)
             energies.append({"iteration": it, "step": "contour", **energy(gamma, b)})
             gamma, b, moved, e_new, mu, (h_gg, g_g) = _joint_step(bil, frames, gamma, b, lam, scale, energy,
                                                                   energies[-1]["total"], mu, maps,
                                                                   fixed_identity=fixed)
-            if moved is not None:                           # a joint LM step that lowered the energy
+            joint_ok = moved is not None
+            if joint_ok:                                    # a joint LM step that lowered the energy
                 energies.append({"iteration": it, "step": "joint", **e_new})
             elif not fixed:                                 # else the exact identity step (Algorithm 8)
                 gamma = _identity_only(gamma, h_gg, g_g)
                 energies.append({"iteration": it, "step": "identity", **energy(gamma, b)})
-            b = _expression_step(bil, frames, gamma, b, lam, scale, n_f)
-            energies.append({"iteration": it, "step": "expression", **energy(gamma, b)})
+            if it == 1 or not joint_ok:
+                b = _expression_step(bil, frames, gamma, b, lam, scale, n_f)
+                energies.append({"iteration": it, "step": "expression", **energy(gamma, b)})
             bar.update(1)
             if before - energies[-1]["total"] <= tol * max(before, 1e-30):
                 converged = True
