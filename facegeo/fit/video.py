@@ -42,7 +42,9 @@ about 8 on 2 cores). Besides Algorithm 8's four steps, each iteration tries one 
 step in all unknowns together (:func:`_joint_step`, kept only when it lowers the energy; else the
 exact identity step): the alternation alone creeps along the valley where camera scale and pose
 trade off against shape (30 iterations left a 60-frame clip at 4.5 mm mesh error; with the joint
-step it converges in about 15-20 to 2.8 mm).
+step it converges in about 15-20 to 2.8 mm). After an accepted joint step, which moves every camera and expression
+as well, the next iteration skips step (1) and this one skips step (4) (from the second
+iteration): there they lowered the energy by less than 0.01 %, at about a third of an iteration's cost.
 
 Frames without landmarks (NaN) have no data term: their expressions follow from the smoothness
 terms (a smooth interpolation of the neighbours), their cameras are interpolated linearly between
