@@ -328,6 +328,18 @@ def _hull_mask(points, size, grow: float) -> np.ndarray:
     return cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
 
 
+def _window(lo, hi, size) -> tuple[slice, slice]:
+    """``(rows, cols)`` slices of the pixels from ``lo`` to ``hi`` ((x, y) px, floored / ceiled), within ``size``."""
+    h, w = size
+    (x0, y0), (x1, y1) = np.floor(lo), np.ceil(hi)
+    return np.s_[int(max(y0, 0)):int(min(y1 + 1, h)), int(max(x0, 0)):int(min(x1 + 1, w))]
+
+
+def _shape_of(win) -> tuple[int, int]:
+    """``(rows, cols)`` of a window from :func:`_window`."""
+    return win[0].stop - win[0].start, win[1].stop - win[1].start
+
+
 @dataclass
 class _Clock:
     timings: dict = field(default_factory=dict)
@@ -481,27 +493,34 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     dst = np.asarray(dst_image_vertices, float)
     src = np.asarray(src_image_vertices, float)
     width = max(float(np.ptp(dst[:, 0])), 1.0)
-    face_map, face_valid = backward_map(src, dst, faces, (h, w), backend=backend, method=map_method(backend))
-    face_map, face_valid = fill_face_map(face_map, face_valid)
-    clock.lap("face_map")
-    outer = identity_map((h, w)) if same_frame else optical_flow_map(frame, source)
-    clock.lap("optical_flow")
     band_px = band * width
     own = src if same_frame else (dst if frame_image_vertices is None else np.asarray(frame_image_vertices, float))
     hull = np.r_[dst[:, :2], own[:, :2]]
-    region = _hull_mask(hull, (h, w), reach * width)
     # everything below happens in a window holding the region and the blending band (beyond
     # the band the joined map is the optical flow, and nothing outside the region is pasted)
     grow = max(reach, band) * width + 4
-    (x0, y0), (x1, y1) = np.floor(hull.min(0) - grow), np.ceil(hull.max(0) + grow)
-    win = np.s_[int(max(y0, 0)):int(min(y1 + 1, h)), int(max(x0, 0)):int(min(x1 + 1, w))]
+    win = _window(hull.min(0) - grow, hull.max(0) + grow, (h, w))
     off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
-    outer_w = outer[win] - off
-    full = blend_face_map(face_map[win] - off, face_valid[win], outer_w, band=band_px)
+    # the face map is rasterized in a window holding the composited one and the source face (a
+    # surface point outside it lies outside the frame), in that window's coordinates
+    map_win = _window(np.minimum(hull.min(0) - grow, src[:, :2].min(0) - 2),
+                      np.maximum(hull.max(0) + grow, src[:, :2].max(0) + 2), (h, w))
+    map_off = np.array([map_win[1].start, map_win[0].start], float)
+    shift = np.r_[map_off, 0.0]
+    face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
+                                        method=map_method(backend))
+    face_map, face_valid = fill_face_map(face_map, face_valid)
+    inner = np.s_[win[0].start - map_win[0].start:win[0].stop - map_win[0].start,
+                  win[1].start - map_win[1].start:win[1].stop - map_win[1].start]
+    face_map, face_valid = face_map[inner] + (map_off - off).astype(np.float32), face_valid[inner]
+    clock.lap("face_map")
+    outer_w = identity_map(_shape_of(win)) if same_frame else optical_flow_map(frame, source)[win] - off
+    clock.lap("optical_flow")
+    region_w = _hull_mask(hull - off, _shape_of(win), reach * width)
+    full = blend_face_map(face_map, face_valid, outer_w, band=band_px)
     limit = max_warp * width
     residual = np.linalg.norm(full - outer_w, axis=-1)
     full = limit_displacement(full, outer_w, limit) + off
-    region_w = region[win]
     clock.lap("boundary")
     warped = warp(source, full, border="replicate")
     clock.lap("warp")

@@ -126,13 +126,39 @@ class VideoFitResult:
         g = self.identity if identity is None else check_array("identity", identity, self.identity.shape)
         b = self.expressions[f] if expression is None else check_array("expression", expression,
                                                                         (self.expressions.shape[1],))
-        if self.kind == "tensor":
-            return self.model.shape(g, b)
-        from .mixture import mixture_vertices
+        base, basis = self._expression_basis(g)
+        return (base + b @ basis).reshape(-1, 3)
 
-        order = {n: i for i, n in enumerate(self.names)}
-        a = np.array([b[order[n]] for n in self.model])
-        return mixture_vertices(self.model, a, g, neutral=self.names[0])
+    def _expression_basis(self, identity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(3n,)`` offset and ``(E, 3n)`` basis of the mesh for one identity: ``X(b) = base + b @ basis``.
+
+        Both models are linear in the expression coefficients once the identity is fixed (tensor:
+        the core contracted with ``gamma``; mixture: ``m_n + S_n gamma`` plus one column per
+        expression, :func:`facegeo.fit.mixture_vertices`), so the basis is built once per identity
+        (the clip's, and an edit's target) and every frame's mesh is one small product.
+        """
+        cache = self.__dict__.setdefault("_bases", {})
+        key = identity.tobytes()
+        if key not in cache:
+            if len(cache) >= 4:
+                cache.pop(next(iter(cache)))
+            if self.kind == "tensor":
+                m = self.model
+                g = check_array("identity_coeffs", identity, (m.n_identity,))
+                basis = np.einsum("vei,i->ev", m.core, g, optimize=True)
+                cache[key] = (np.asarray(m.mean, float).ravel(), basis)
+            else:
+                from .joint import check_expression_models
+
+                models = check_expression_models(self.model)
+                neutral = models[self.names[0]]
+                base = neutral.mean + neutral.training.T @ identity
+                basis = np.zeros((len(self.names), base.size))
+                for k, name in enumerate(self.names[1:], 1):
+                    m = models[name]
+                    basis[k] = m.mean - neutral.mean + (m.training - neutral.training).T @ identity
+                cache[key] = (base, basis)
+        return cache[key]
 
     def image_vertices(self, frame: int, **kw) -> np.ndarray:
         """Frame ``frame``'s mesh in image space, (n, 3): x, y px and depth (``cameras[frame].project``);

@@ -21,7 +21,7 @@ from ..validate import check_array
 __all__ = ["blend_face_map", "limit_displacement", "boundary_band"]
 
 _CONTROLS = 96      # control points per rim of the band
-_STEP = 2           # px between the points where the MLS fit is evaluated
+_STEP = 4           # px between the points where the MLS fit is evaluated
 _CHUNK = 4096       # band pixels per vectorised MLS block
 
 
@@ -73,6 +73,25 @@ def _mls(points: np.ndarray, controls: np.ndarray, values: np.ndarray) -> np.nda
     return out
 
 
+def _lattice_sample(field: np.ndarray, xs: np.ndarray, ys: np.ndarray, step: int) -> np.ndarray:
+    """Bilinear samples ``(p, 2)`` float64 of ``field (h, w, 2)``, known every ``step`` px, at the pixels ``(xs, ys)``.
+
+    The pixels are integers, so the lattice cell and the weights are integer divisions (no
+    general resampler needed); beyond the last lattice row or column the edge value is kept.
+    """
+    h, w = field.shape[:2]
+    iy, ry = np.divmod(ys, step)
+    ix, rx = np.divmod(xs, step)
+    iy, ix = np.minimum(iy, h - 1), np.minimum(ix, w - 1)
+    dy, dx = np.where(iy < h - 1, w, 0), (ix < w - 1).astype(ys.dtype)   # index steps to the next row / column
+    f = field.reshape(-1, 2).astype(np.float64)
+    i00 = iy * w + ix
+    c00, c01, c10, c11 = f[i00], f[i00 + dx], f[i00 + dy], f[i00 + dy + dx]
+    fy, fx = (ry / step)[:, None], (rx / step)[:, None]
+    top = c00 + fx * (c01 - c00)
+    return top + fy * (c10 + fx * (c11 - c10) - top)
+
+
 def blend_face_map(face_map, face_valid, outer_map, *, band: float | None = None) -> np.ndarray:
     """Join a face map and an outer map into one backward map for the whole frame.
 
@@ -104,7 +123,7 @@ def blend_face_map(face_map, face_valid, outer_map, *, band: float | None = None
     out = outer.copy()
     if not face_valid.any():
         return out
-    out[face_valid] = face[face_valid]
+    np.copyto(out, face, where=face_valid[..., None])
     if face_valid.all():
         return out
     band = boundary_band(face_valid) if band is None else float(band)
@@ -130,7 +149,7 @@ def blend_face_map(face_map, face_valid, outer_map, *, band: float | None = None
     field = np.zeros(coarse.shape + (2,), np.float32)
     field[cy, cx] = _mls(np.stack([cx, cy], 1) * float(_STEP), controls, values)
     pts = np.stack([xs, ys], 1).astype(np.float64)
-    disp = sample(field, pts / _STEP)
+    disp = _lattice_sample(field, xs, ys, _STEP)
     t = np.clip(d_out[ys, xs] / band, 0.0, 1.0)
     ramp = (t * t * (3 - 2 * t))[:, None]                            # 0 at the outline, 1 at the band's edge
     outer_disp = outer[ys, xs].astype(np.float64) - pts
