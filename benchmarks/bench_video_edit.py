@@ -5,8 +5,17 @@ The track (:func:`facegeo.video.track.track_video`, cached) and the video fit of
 edits every frame (magnify 1.5, and suppress 0.5, where DTW picks other source frames so the
 optical flow runs too) and the wall time, frames/s and the per-stage split (report ``timings``)
 are printed, per edit and compositing mode (``--blend``; the exact Poisson solve on magnify only).
+The machine may be shared: each row also gives the CPU seconds per frame of this process
+(``time.process_time``, which another process's load does not inflate the way it does the wall
+time) and the load average before and after it. ``--edit range`` edits frames 20..F-10 only
+(as on franck's smile), where DTW takes other source frames and the optical flow runs.
+
+``--membrane K``: the same edits again with :data:`facegeo.apps.video_edit.MEMBRANE_COARSE` = K,
+and how far their frames are from the default's (mean and largest |difference| in grey levels
+over the edited frames' pixels that differ from the input in either run).
 
     .venv/bin/python benchmarks/bench_video_edit.py [--frames 100] [--blend membrane,poisson] [--backend auto]
+        [--edit whole|range] [--membrane 4]
 """
 
 from __future__ import annotations
@@ -31,6 +40,10 @@ def main(argv=None) -> int:
     ap.add_argument("--start", type=int, default=0)
     ap.add_argument("--blend", default="membrane,poisson", help=f"comma-separated of {', '.join(BLENDS)}")
     ap.add_argument("--backend", default="auto", help="raster backend of the face maps (auto: GL if it works)")
+    ap.add_argument("--edit", default="whole", choices=["whole", "range"],
+                    help="whole: every frame edited; range: frames 20..F-10 (DTW picks other source frames)")
+    ap.add_argument("--membrane", type=int, default=None, metavar="K",
+                    help="also run with MEMBRANE_COARSE = K and print how much the frames differ")
     args = ap.parse_args(argv)
     data = shared_data_dir()
     path = None if data is None else data / "video" / "franck.webm"
@@ -45,20 +58,51 @@ def main(argv=None) -> int:
     edit_video(video[:3], _head(fit, 3), [Magnify(1.5)], faces=faces, backend=args.backend)   # warm-up (GL context, caches)
     print(f"franck.webm frames {args.start}-{stop - 1}, {video.shape[2]}x{video.shape[1]}, "
           f"load average {os.getloadavg()[0]:.1f}, backend {args.backend}")
-    print("| edit | blend | frames | from other frames | wall s | frames/s | " + " | ".join(_STAGES) + " |")
-    print("|---|---|---|---|---|---|" + "---|" * len(_STAGES))
+    print("| edit | blend | frames | from other frames | wall s | frames/s | CPU ms/frame | load before / after | "
+          + " | ".join(_STAGES) + " |")
+    print("|---|---|---|---|---|---|---|---|" + "---|" * len(_STAGES))
     blends = args.blend.split(",")
-    runs = [("magnify 1.5", Magnify(1.5), b) for b in blends] + [("suppress 0.5", Magnify(0.5), blends[0])]
+    frames = None if args.edit == "whole" else (min(20, len(video) - 2), max(len(video) - 10, min(21, len(video) - 1)))
+    runs = [("magnify 1.5", Magnify(1.5, frames), b) for b in blends] + [("suppress 0.5", Magnify(0.5, frames), blends[0])]
+    results = {}
     for label, edit, blend in runs:
-        t0 = time.perf_counter()
-        res = edit_video(video, fit, [edit], landmarks=track, faces=faces, blend=blend, backend=args.backend)
-        wall = time.perf_counter() - t0
-        n = len(res.report["edited"])
-        moved = int((res.source_index != np.arange(len(video))).sum())
-        ms = {k: 1000 * v / max(n, 1) for k, v in res.report["timings"].items()}
-        print(f"| {label} | {blend} | {n} | {moved} | {wall:.2f} | {n / wall:.1f} | "
-              + " | ".join(f"{ms.get(k, 0.0):.1f} ms" for k in _STAGES) + " |")
+        results[label, blend] = _timed_edit(video, fit, edit, track, faces, blend, args.backend, label)
+    if args.membrane is not None:
+        import facegeo.apps.video_edit as ve
+
+        default, ve.MEMBRANE_COARSE = ve.MEMBRANE_COARSE, int(args.membrane)
+        try:
+            for label, edit, blend in runs:
+                if blend != "membrane":
+                    continue
+                res = _timed_edit(video, fit, edit, track, faces, blend, args.backend, f"{label} (coarse {args.membrane})")
+                ref = results[label, blend]
+                touched = (res.frames != video).any(-1) | (ref.frames != video).any(-1)
+                diff = np.abs(res.frames.astype(np.int16) - ref.frames.astype(np.int16))[touched]
+                print(f"  {label}: MEMBRANE_COARSE {args.membrane} against {default}: mean |difference| "
+                      f"{diff.mean():.3f} grey levels, largest {int(diff.max()) if diff.size else 0}, "
+                      f"over {int(touched.sum())} pixels of {len(res.report['edited'])} frames")
+        finally:
+            ve.MEMBRANE_COARSE = default
     return 0
+
+
+def _timed_edit(video, fit, edit, track, faces, blend, backend, label):
+    """One :func:`edit_video` run, its table row printed (wall and CPU time, load average before and after)."""
+    import numpy as np
+
+    from facegeo.apps.video_edit import edit_video
+
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = edit_video(video, fit, [edit], landmarks=track, faces=faces, blend=blend, backend=backend)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    n = len(res.report["edited"])
+    moved = int((res.source_index != np.arange(len(video))).sum())
+    ms = {k: 1000 * v / max(n, 1) for k, v in res.report["timings"].items()}
+    print(f"| {label} | {blend} | {n} | {moved} | {wall:.2f} | {n / wall:.1f} | {1000 * cpu / max(n, 1):.1f} | "
+          f"{load0:.1f} / {os.getloadavg()[0]:.1f} | " + " | ".join(f"{ms.get(k, 0.0):.1f} ms" for k in _STAGES) + " |")
+    return res
 
 
 _STAGES = ("meshes", "face_map", "optical_flow", "boundary", "warp", "blend")

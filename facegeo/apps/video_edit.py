@@ -40,7 +40,7 @@ from ..validate import check_array
 
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
            "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
-           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "SegmentedFit", "fit_shots",
+           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "MEMBRANE_COARSE", "SegmentedFit", "fit_shots",
            "write_intermediates"]
 
 MAX_WARP = 0.1
@@ -354,7 +354,13 @@ class _Clock:
 BLENDS = ("membrane", "poisson", "paste")
 
 
-def membrane_blend(source, target, mask, *, coarse: int = 4) -> np.ndarray:
+MEMBRANE_COARSE = 6
+"""Grid step (px) of :func:`membrane_blend`'s membrane (it was 4): the membrane solve takes less
+than half the time, and the output frames change by a small fraction of a grey level on average
+(``python benchmarks/bench_video_edit.py --frames 60 --blend membrane --membrane 4`` measures both)."""
+
+
+def membrane_blend(source, target, mask, *, coarse: int | None = None) -> np.ndarray:
     """``source`` pasted into ``target`` inside ``mask``, its seam removed by a membrane (Poisson's correction).
 
     Poisson blending with the source's own gradients as guidance equals the source plus the
@@ -368,7 +374,8 @@ def membrane_blend(source, target, mask, *, coarse: int = 4) -> np.ndarray:
     ----------
     source, target : (H, W, 3) uint8 RGB, aligned
     mask : (H, W) bool
-    coarse : int, >= 1
+    coarse : int, >= 1, optional
+        Grid step of the membrane (default :data:`MEMBRANE_COARSE`).
 
     Returns
     -------
@@ -384,8 +391,10 @@ def membrane_blend(source, target, mask, *, coarse: int = 4) -> np.ndarray:
     h, w = m.shape
     if not m.any():
         return dst.copy()
+    if not ((src != dst).any(-1) & ~m).any():          # no mismatch outside the mask: the membrane is 0
+        return np.where(m[..., None], src, dst)
     diff = dst.astype(np.float32) - src.astype(np.float32)
-    s = max(1, int(coarse))
+    s = max(1, int(MEMBRANE_COARSE if coarse is None else coarse))
     wc, hc = max(1, -(-w // s)), max(1, -(-h // s))
     cover = cv2.resize(m.astype(np.float32), (wc, hc), interpolation=cv2.INTER_AREA)
     dc = cv2.resize(np.where(m[..., None], 0, diff), (wc, hc), interpolation=cv2.INTER_AREA)
@@ -501,14 +510,17 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     grow = max(reach, band) * width + 4
     win = _window(hull.min(0) - grow, hull.max(0) + grow, (h, w))
     off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
-    # the face map is rasterized in a window holding the composited one and the source face (a
-    # surface point outside it lies outside the frame), in that window's coordinates
-    map_win = _window(np.minimum(hull.min(0) - grow, src[:, :2].min(0) - 2),
-                      np.maximum(hull.max(0) + grow, src[:, :2].max(0) + 2), (h, w))
+    # the exact face map is rasterized in a window holding the composited one and the source face
+    # (a surface point outside it lies outside the frame), in that window's coordinates; the GL
+    # map costs the same at any size and keeps one context per size, so it covers the frame
+    method = map_method(backend)
+    map_win = np.s_[0:h, 0:w] if method == "gl" else _window(
+        np.minimum(hull.min(0) - grow, src[:, :2].min(0) - 2), np.maximum(hull.max(0) + grow, src[:, :2].max(0) + 2),
+        (h, w))
     map_off = np.array([map_win[1].start, map_win[0].start], float)
     shift = np.r_[map_off, 0.0]
     face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
-                                        method=map_method(backend))
+                                        method=method)
     face_map, face_valid = fill_face_map(face_map, face_valid)
     inner = np.s_[win[0].start - map_win[0].start:win[0].stop - map_win[0].start,
                   win[1].start - map_win[1].start:win[1].stop - map_win[1].start]

@@ -178,6 +178,11 @@ def limit_displacement(backward_map, reference, max_px: float) -> np.ndarray:
         raise InputError(f"max_px: expected a non-negative length in px, got {max_px}")
     d = m - ref
     length = np.hypot(d[..., 0], d[..., 1])
-    keep = np.all(m == OUTSIDE, axis=-1)
-    scale = np.where((length > max_px) & ~keep, max_px / np.maximum(length, 1e-12), 1.0)
-    return (ref + d * scale[..., None]).astype(np.float32) * (~keep[..., None]) + m * keep[..., None]
+    over = length > max_px
+    out = m.copy()
+    if not over.any():
+        return out
+    over &= ~((m[..., 0] == OUTSIDE) & (m[..., 1] == OUTSIDE))
+    scale = (max_px / length[over])[:, None]
+    out[over] = ref[over] + d[over] * scale
+    return out
