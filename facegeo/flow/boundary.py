@@ -79,6 +79,16 @@ def _lattice_sample(field: np.ndarray, xs: np.ndarray, ys: np.ndarray, step: int
     The pixels are integers, so the lattice cell and the weights are integer divisions (no
     general resampler needed); beyond the last lattice row or column the edge value is kept.
     """
+    import cv2
+
+    # cv2.remap's bilinear weights are multiples of 1/32: exact for the fractions k / step of
+    # steps that divide 32
+    if 32 % step == 0:
+        mx = (xs / step).astype(np.float32)[None]
+        my = (ys / step).astype(np.float32)[None]
+        out = cv2.remap(np.ascontiguousarray(field, np.float32), mx, my, cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
+        return out.reshape(-1, 2).astype(np.float64)
     h, w = field.shape[:2]
     iy, ry = np.divmod(ys, step)
     ix, rx = np.divmod(xs, step)
