@@ -340,6 +340,34 @@ def _shape_of(win) -> tuple[int, int]:
     return win[0].stop - win[0].start, win[1].stop - win[1].start
 
 
+def _window_face_map(src, dst, faces, size, win, backend: str) -> tuple[np.ndarray, np.ndarray]:
+    """The face backward map (holes filled, :func:`fill_face_map`) on the pixels of ``win``, in ``win``'s coordinates.
+
+    ``(h', w', 2)`` float32 source coordinates relative to the window's corner and ``(h', w')``
+    bool validity: the full-frame map cropped and shifted. The exact map is rasterized only in a
+    window holding ``win`` and the source face (a surface point outside that lies outside the
+    frame, so the map's inside-the-image test is the frame's); the GL map costs the same at any
+    size and keeps one GL context per size, so it covers the frame.
+    """
+    from ..flow.expression import map_method
+    from ..flow.maps import backward_map
+
+    h, w = size
+    method = map_method(backend)
+    map_win = np.s_[0:h, 0:w] if method == "gl" else _window(
+        np.minimum([win[1].start, win[0].start], src[:, :2].min(0) - 2),
+        np.maximum([win[1].stop - 1, win[0].stop - 1], src[:, :2].max(0) + 2), (h, w))
+    map_off = np.array([map_win[1].start, map_win[0].start], float)
+    shift = np.r_[map_off, 0.0]
+    face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
+                                        method=method)
+    face_map, face_valid = fill_face_map(face_map, face_valid)
+    inner = np.s_[win[0].start - map_win[0].start:win[0].stop - map_win[0].start,
+                  win[1].start - map_win[1].start:win[1].stop - map_win[1].start]
+    off = np.array([win[1].start, win[0].start], float)
+    return face_map[inner] + (map_off - off).astype(np.float32), face_valid[inner]
+
+
 @dataclass
 class _Clock:
     timings: dict = field(default_factory=dict)
@@ -488,9 +516,7 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
         composited), ``max_residual_px`` (largest residual before the limit).
     """
     from ..flow.boundary import blend_face_map, limit_displacement
-    from ..flow.expression import map_method
     from ..flow.fields import identity_map
-    from ..flow.maps import backward_map
     from ..imageops.blend import poisson_blend
     from ..imageops.optflow import optical_flow_map
     from ..imageops.warp import warp
@@ -510,21 +536,7 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     grow = max(reach, band) * width + 4
     win = _window(hull.min(0) - grow, hull.max(0) + grow, (h, w))
     off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
-    # the exact face map is rasterized in a window holding the composited one and the source face
-    # (a surface point outside it lies outside the frame), in that window's coordinates; the GL
-    # map costs the same at any size and keeps one context per size, so it covers the frame
-    method = map_method(backend)
-    map_win = np.s_[0:h, 0:w] if method == "gl" else _window(
-        np.minimum(hull.min(0) - grow, src[:, :2].min(0) - 2), np.maximum(hull.max(0) + grow, src[:, :2].max(0) + 2),
-        (h, w))
-    map_off = np.array([map_win[1].start, map_win[0].start], float)
-    shift = np.r_[map_off, 0.0]
-    face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
-                                        method=method)
-    face_map, face_valid = fill_face_map(face_map, face_valid)
-    inner = np.s_[win[0].start - map_win[0].start:win[0].stop - map_win[0].start,
-                  win[1].start - map_win[1].start:win[1].stop - map_win[1].start]
-    face_map, face_valid = face_map[inner] + (map_off - off).astype(np.float32), face_valid[inner]
+    face_map, face_valid = _window_face_map(src, dst, faces, (h, w), win, backend)
     clock.lap("face_map")
     outer_w = identity_map(_shape_of(win)) if same_frame else optical_flow_map(frame, source)[win] - off
     clock.lap("optical_flow")
