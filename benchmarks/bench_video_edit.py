@@ -14,8 +14,13 @@ time) and the load average before and after it. ``--edit range`` edits frames 20
 and how far their frames are from the default's (mean and largest |difference| in grey levels
 over the edited frames' pixels that differ from the input in either run).
 
+``--save FILE`` keeps every run's output frames (.npz); ``--against FILE`` compares this run's
+frames with a saved one's (another tree's, say: run this script with ``PYTHONPATH`` set to the
+other checkout): mean |difference| (grey levels), the fraction of pixel values more than 2 apart,
+the largest difference.
+
     .venv/bin/python benchmarks/bench_video_edit.py [--frames 100] [--blend membrane,poisson] [--backend auto]
-        [--edit whole|range] [--membrane 4]
+        [--edit whole|range] [--membrane 4] [--save FILE] [--against FILE]
 """
 
 from __future__ import annotations
@@ -44,6 +49,8 @@ def main(argv=None) -> int:
                     help="whole: every frame edited; range: frames 20..F-10 (DTW picks other source frames)")
     ap.add_argument("--membrane", type=int, default=None, metavar="K",
                     help="also run with MEMBRANE_COARSE = K and print how much the frames differ")
+    ap.add_argument("--save", default=None, metavar="FILE", help="write every run's output frames to this .npz")
+    ap.add_argument("--against", default=None, metavar="FILE", help="compare the output frames with a --save file")
     args = ap.parse_args(argv)
     data = shared_data_dir()
     path = None if data is None else data / "video" / "franck.webm"
@@ -67,6 +74,17 @@ def main(argv=None) -> int:
     results = {}
     for label, edit, blend in runs:
         results[label, blend] = _timed_edit(video, fit, edit, track, faces, blend, args.backend, label)
+    saved = {f"{label} | {blend}": res.frames for (label, blend), res in results.items()}
+    if args.save:
+        np.savez_compressed(args.save, **saved)
+    if args.against:
+        with np.load(args.against) as other:
+            for key, frames in saved.items():
+                if key not in other:
+                    continue
+                d = np.abs(frames.astype(np.int16) - other[key].astype(np.int16))
+                print(f"  {key}: against {args.against}: mean |difference| {d.mean():.4f} grey levels, "
+                      f"{100 * (d > 2).mean():.4f} % of values more than 2 apart, largest {int(d.max())}")
     if args.membrane is not None:
         import facegeo.apps.video_edit as ve
 

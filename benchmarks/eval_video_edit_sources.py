@@ -1,0 +1,130 @@
+"""Why the DTW edit loses to "flow only" on the rendered truth: the source frame's pose, or the residual warp?
+
+Oracle fits only (true meshes and cameras: the synthesis alone), the scenes and truth of
+``benchmarks/eval_video_edit.py`` (imported from it). For every edited frame ``t`` the edit
+(DTW: source frame ``j``) and the flow-only synthesis (source ``t``) are scored against the
+truth (face-region PSNR); the frames are grouped by how far the source's head pose is from the
+output frame's (max over yaw, pitch and roll, degrees). Frames whose source is themselves score
+the same in both (the same computation); if the loss grows with the pose difference and vanishes
+near zero, the pose difference is at fault, and a loss at small pose differences points at the
+residual warp (the source frame's expression is farther from the desired one) and the boundary.
+
+Then the remedy the brief proposes: ``choose_source_frames`` followed by a fallback to the frame
+itself where the DTW source's pose differs by more than ``X`` degrees, for each ``--fallbacks``
+value (``inf``: DTW as is), scored over all the frames where the truth differs.
+
+    python benchmarks/eval_video_edit_sources.py [--seeds 3000,3001] [--frames 60] [--size 160] [--alpha 1.5]
+        [--fallbacks inf,4,2,1]
+
+Validation seeds are 3000+, test seeds 1000+ (``eval_video_edit.py``'s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+BINS = (0.0, 0.5, 1.0, 2.0, 4.0, np.inf)   # pose difference bins, degrees
+
+
+def _eval_module():
+    path = Path(__file__).resolve().parent / "eval_video_edit.py"
+    spec = importlib.util.spec_from_file_location("eval_video_edit", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["eval_video_edit"] = mod                       # its dataclass needs the module registered
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _frame_psnr(output, truth, masks, t) -> float:
+    from facegeo.metrics import psnr
+
+    return min(psnr(output[t], truth[t], masks[t]), 99.0)
+
+
+def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), log=print):
+    """Per-frame rows ``(seed, t, j, pose difference deg, psnr edit, psnr flow only)`` and per-fallback means."""
+    import facegeo.apps.video_edit as ve
+    from facegeo.testing.video_scenes import make_video_scene, render_video_scene
+
+    ev = _eval_module()
+    rows, by_fallback = [], {x: [] for x in fallbacks}
+    for seed in seeds:
+        t0 = time.perf_counter()
+        scene = make_video_scene(seed, "corpus", frames=frames, trajectory="smile", size=size)
+        video = render_video_scene(scene, background=ev.BACKGROUND, backend="reference")
+        fit, neutral = ev.SceneFit(scene), np.zeros(scene.controls.shape[1])
+        truth, _ = ev.truth_video(scene, alpha)
+        masks = ev._face_masks(video, truth)
+        scored = [t for t in range(len(video)) if (truth[t] != video[t]).any()]
+        edits = [ve.Magnify(alpha)]
+        poses = np.degrees([(c.yaw, c.pitch, c.roll) for c in fit.cameras])
+        flow = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference", dtw=False)
+        dtw = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference")
+        index = dtw.source_index
+        for t in scored:
+            j = int(index[t])
+            rows.append((seed, t, j, float(np.abs(poses[j] - poses[t]).max()),
+                         _frame_psnr(dtw.frames, truth, masks, t), _frame_psnr(flow.frames, truth, masks, t)))
+        choose = ve.choose_source_frames
+        for x in fallbacks:
+            if np.isinf(x):
+                out = dtw
+            else:
+                def limited(*a, _x=x, **k):
+                    idx = choose(*a, **k)
+                    far = np.abs(poses[idx] - poses).max(1) > _x
+                    idx[far] = np.flatnonzero(far)
+                    return idx
+
+                ve.choose_source_frames = limited
+                try:
+                    out = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference")
+                finally:
+                    ve.choose_source_frames = choose
+            by_fallback[x].append(float(np.mean([_frame_psnr(out.frames, truth, masks, t) for t in scored])))
+        log(f"  scene {seed} done in {time.perf_counter() - t0:.0f} s")
+    return rows, by_fallback
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", default="3000,3001")
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--size", type=int, default=160)
+    ap.add_argument("--alpha", type=float, default=1.5)
+    ap.add_argument("--fallbacks", default="inf,4,2,1", help="pose differences (deg) above which a frame is its own source")
+    args = ap.parse_args(argv)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    fallbacks = tuple(float(x) for x in args.fallbacks.split(","))
+    rows, by_fallback = run(seeds, frames=args.frames, size=args.size, alpha=args.alpha, fallbacks=fallbacks,
+                            log=lambda m: print(m, file=sys.stderr))
+    r = np.array([row[2:] for row in rows], float)
+    same = np.array([row[1] == row[2] for row in rows])
+    print(f"seeds {args.seeds}, {args.frames} frames, {args.size} px, alpha {args.alpha}, oracle fits")
+    print("| source | pose difference deg | frames | PSNR edit | PSNR flow only | edit - flow only |")
+    print("|---|---|---|---|---|---|")
+    print(f"| itself | 0 | {same.sum()} | {r[same, 2].mean():.2f} | {r[same, 3].mean():.2f} | "
+          f"{(r[same, 2] - r[same, 3]).mean():+.2f} |" if same.any() else "| itself | 0 | 0 | | | |")
+    for lo, hi in zip(BINS[:-1], BINS[1:]):
+        sel = ~same & (r[:, 1] >= lo) & (r[:, 1] < hi)
+        if sel.any():
+            print(f"| other | {lo:g}-{hi:g} | {sel.sum()} | {r[sel, 2].mean():.2f} | {r[sel, 3].mean():.2f} | "
+                  f"{(r[sel, 2] - r[sel, 3]).mean():+.2f} |")
+    frame_gap = np.array([abs(row[1] - row[2]) for row in rows])
+    print(f"other-source frames: {int((~same).sum())} of {len(rows)}, mean |t - j| "
+          f"{frame_gap[~same].mean() if (~same).any() else 0:.1f} frames")
+    print("| fallback to itself above (deg) | PSNR (mean over scenes) |")
+    print("|---|---|")
+    for x, v in by_fallback.items():
+        print(f"| {x:g} | {np.mean(v):.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
