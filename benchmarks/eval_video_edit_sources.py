@@ -9,12 +9,17 @@ the same in both (the same computation); if the loss grows with the pose differe
 near zero, the pose difference is at fault, and a loss at small pose differences points at the
 residual warp (the source frame's expression is farther from the desired one) and the boundary.
 
+``--variants``: the DTW edit again with one part of the synthesis replaced, to see which part
+costs the loss: ``paste`` (the face region pasted, no membrane), ``still`` (the optical flow
+between the output and the source frame replaced by the identity map: exact here, where the
+background does not move). Each is scored on the other-source frames.
+
 Then the remedy the brief proposes: ``choose_source_frames`` followed by a fallback to the frame
 itself where the DTW source's pose differs by more than ``X`` degrees, for each ``--fallbacks``
 value (``inf``: DTW as is), scored over all the frames where the truth differs.
 
     python benchmarks/eval_video_edit_sources.py [--seeds 3000,3001] [--frames 60] [--size 160] [--alpha 1.5]
-        [--fallbacks inf,4,2,1]
+        [--fallbacks inf,4,2,1] [--variants paste,still]
 
 Validation seeds are 3000+, test seeds 1000+ (``eval_video_edit.py``'s).
 """
@@ -47,8 +52,26 @@ def _frame_psnr(output, truth, masks, t) -> float:
     return min(psnr(output[t], truth[t], masks[t]), 99.0)
 
 
-def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), log=print):
-    """Per-frame rows ``(seed, t, j, pose difference deg, psnr edit, psnr flow only)`` and per-fallback means."""
+def _variant(name, run_edit):
+    """``run_edit()`` with one part of the synthesis replaced (see the module docstring)."""
+    if name == "paste":
+        return run_edit(blend="paste")
+    if name == "still":
+        import facegeo.imageops.optflow as optflow
+        from facegeo.flow.fields import identity_map
+
+        keep = optflow.optical_flow_map
+        optflow.optical_flow_map = lambda dst, src, **kw: identity_map(np.shape(dst)[:2])
+        try:
+            return run_edit()
+        finally:
+            optflow.optical_flow_map = keep
+    raise ValueError(f"unknown variant {name!r}")
+
+
+def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=(), log=print):
+    """Per-frame rows ``(seed, t, j, pose difference deg, psnr edit, psnr flow only, psnr per variant...)``
+    and per-fallback means."""
     import facegeo.apps.video_edit as ve
     from facegeo.testing.video_scenes import make_video_scene, render_video_scene
 
@@ -67,10 +90,13 @@ def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), log=print
         flow = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference", dtw=False)
         dtw = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference")
         index = dtw.source_index
+        extra = [_variant(v, lambda **kw: ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral,
+                                                         backend="reference", **kw)) for v in variants]
         for t in scored:
             j = int(index[t])
             rows.append((seed, t, j, float(np.abs(poses[j] - poses[t]).max()),
-                         _frame_psnr(dtw.frames, truth, masks, t), _frame_psnr(flow.frames, truth, masks, t)))
+                         _frame_psnr(dtw.frames, truth, masks, t), _frame_psnr(flow.frames, truth, masks, t),
+                         *[_frame_psnr(e.frames, truth, masks, t) for e in extra]))
         choose = ve.choose_source_frames
         for x in fallbacks:
             if np.isinf(x):
@@ -99,11 +125,13 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=160)
     ap.add_argument("--alpha", type=float, default=1.5)
     ap.add_argument("--fallbacks", default="inf,4,2,1", help="pose differences (deg) above which a frame is its own source")
+    ap.add_argument("--variants", default="", help="comma-separated of paste, still")
     args = ap.parse_args(argv)
+    variants = tuple(v for v in args.variants.split(",") if v)
     seeds = [int(s) for s in args.seeds.split(",")]
     fallbacks = tuple(float(x) for x in args.fallbacks.split(","))
     rows, by_fallback = run(seeds, frames=args.frames, size=args.size, alpha=args.alpha, fallbacks=fallbacks,
-                            log=lambda m: print(m, file=sys.stderr))
+                            variants=variants, log=lambda m: print(m, file=sys.stderr))
     r = np.array([row[2:] for row in rows], float)
     same = np.array([row[1] == row[2] for row in rows])
     print(f"seeds {args.seeds}, {args.frames} frames, {args.size} px, alpha {args.alpha}, oracle fits")
@@ -119,6 +147,9 @@ def main(argv=None) -> int:
     frame_gap = np.array([abs(row[1] - row[2]) for row in rows])
     print(f"other-source frames: {int((~same).sum())} of {len(rows)}, mean |t - j| "
           f"{frame_gap[~same].mean() if (~same).any() else 0:.1f} frames")
+    for k, v in enumerate(variants):
+        print(f"other-source frames, edit with {v}: PSNR {r[~same, 4 + k].mean():.2f} "
+              f"(edit {r[~same, 2].mean():.2f}, flow only {r[~same, 3].mean():.2f})")
     print("| fallback to itself above (deg) | PSNR (mean over scenes) |")
     print("|---|---|")
     for x, v in by_fallback.items():
