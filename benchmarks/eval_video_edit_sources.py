@@ -9,6 +9,10 @@ the same in both (the same computation); if the loss grows with the pose differe
 near zero, the pose difference is at fault, and a loss at small pose differences points at the
 residual warp (the source frame's expression is farther from the desired one) and the boundary.
 
+A ceiling for any other-source frame: frame ``j`` warped to frame ``t``'s own (unedited) geometry
+by the exact map between the true meshes, scored against frame ``t`` over the map's valid pixels
+("j -> t warp"): what resampling another rendered frame costs when nothing is edited.
+
 ``--variants``: the DTW edit again with one part of the synthesis replaced, to see which part
 costs the loss: ``paste`` (the face region pasted, no membrane), ``still`` (the optical flow
 between the output and the source frame replaced by the identity map: exact here, where the
@@ -69,6 +73,20 @@ def _variant(name, run_edit):
     raise ValueError(f"unknown variant {name!r}")
 
 
+def _unedited_warp_psnr(scene, video, j, t) -> float:
+    """PSNR of frame ``j`` warped to frame ``t``'s true geometry against frame ``t``, over the valid pixels (99 if j == t)."""
+    from facegeo.flow.maps import backward_map
+    from facegeo.imageops.warp import warp
+    from facegeo.metrics import psnr
+
+    if j == t:
+        return 99.0
+    project = lambda k: scene.cameras[k].project(scene.vertices[k])
+    m, valid = backward_map(project(j), project(t), scene.faces, video.shape[1:3], backend="reference", method="exact")
+    warped = warp(video[j], np.where(valid[..., None], m, 0).astype(np.float32), border="replicate")
+    return min(psnr(warped, video[t], valid), 99.0)
+
+
 def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=(), log=print):
     """Per-frame rows ``(seed, t, j, pose difference deg, psnr edit, psnr flow only, psnr per variant...)``
     and per-fallback means."""
@@ -96,6 +114,7 @@ def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=
             j = int(index[t])
             rows.append((seed, t, j, float(np.abs(poses[j] - poses[t]).max()),
                          _frame_psnr(dtw.frames, truth, masks, t), _frame_psnr(flow.frames, truth, masks, t),
+                         _unedited_warp_psnr(scene, video, j, t),
                          *[_frame_psnr(e.frames, truth, masks, t) for e in extra]))
         choose = ve.choose_source_frames
         for x in fallbacks:
@@ -135,20 +154,20 @@ def main(argv=None) -> int:
     r = np.array([row[2:] for row in rows], float)
     same = np.array([row[1] == row[2] for row in rows])
     print(f"seeds {args.seeds}, {args.frames} frames, {args.size} px, alpha {args.alpha}, oracle fits")
-    print("| source | pose difference deg | frames | PSNR edit | PSNR flow only | edit - flow only |")
-    print("|---|---|---|---|---|---|")
+    print("| source | pose difference deg | frames | PSNR edit | PSNR flow only | edit - flow only | j -> t warp, unedited |")
+    print("|---|---|---|---|---|---|---|")
     print(f"| itself | 0 | {same.sum()} | {r[same, 2].mean():.2f} | {r[same, 3].mean():.2f} | "
-          f"{(r[same, 2] - r[same, 3]).mean():+.2f} |" if same.any() else "| itself | 0 | 0 | | | |")
+          f"{(r[same, 2] - r[same, 3]).mean():+.2f} | |" if same.any() else "| itself | 0 | 0 | | | | |")
     for lo, hi in zip(BINS[:-1], BINS[1:]):
         sel = ~same & (r[:, 1] >= lo) & (r[:, 1] < hi)
         if sel.any():
             print(f"| other | {lo:g}-{hi:g} | {sel.sum()} | {r[sel, 2].mean():.2f} | {r[sel, 3].mean():.2f} | "
-                  f"{(r[sel, 2] - r[sel, 3]).mean():+.2f} |")
+                  f"{(r[sel, 2] - r[sel, 3]).mean():+.2f} | {r[sel, 4].mean():.2f} |")
     frame_gap = np.array([abs(row[1] - row[2]) for row in rows])
     print(f"other-source frames: {int((~same).sum())} of {len(rows)}, mean |t - j| "
           f"{frame_gap[~same].mean() if (~same).any() else 0:.1f} frames")
     for k, v in enumerate(variants):
-        print(f"other-source frames, edit with {v}: PSNR {r[~same, 4 + k].mean():.2f} "
+        print(f"other-source frames, edit with {v}: PSNR {r[~same, 5 + k].mean():.2f} "
               f"(edit {r[~same, 2].mean():.2f}, flow only {r[~same, 3].mean():.2f})")
     print("| fallback to itself above (deg) | PSNR (mean over scenes) |")
     print("|---|---|")
