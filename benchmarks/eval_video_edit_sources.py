@@ -16,14 +16,16 @@ by the exact map between the true meshes, scored against frame ``t`` over the ma
 ``--variants``: the DTW edit again with one part of the synthesis replaced, to see which part
 costs the loss: ``paste`` (the face region pasted, no membrane), ``still`` (the optical flow
 between the output and the source frame replaced by the identity map: exact here, where the
-background does not move). Each is scored on the other-source frames.
+background does not move), ``otherpath`` (flow only, each frame its own source, but through the
+code path of another source frame: optical flow outside the face, the frame's own hull in the
+region; ``same_frame=False``). Each is scored on the other-source frames.
 
 Then the remedy the brief proposes: ``choose_source_frames`` followed by a fallback to the frame
 itself where the DTW source's pose differs by more than ``X`` degrees, for each ``--fallbacks``
 value (``inf``: DTW as is), scored over all the frames where the truth differs.
 
     python benchmarks/eval_video_edit_sources.py [--seeds 3000,3001] [--frames 60] [--size 160] [--alpha 1.5]
-        [--fallbacks inf,4,2,1] [--variants paste,still]
+        [--fallbacks inf,4,2,1] [--variants paste,still,otherpath]
 
 Validation seeds are 3000+, test seeds 1000+ (``eval_video_edit.py``'s).
 """
@@ -70,6 +72,15 @@ def _variant(name, run_edit):
             return run_edit()
         finally:
             optflow.optical_flow_map = keep
+    if name == "otherpath":
+        import facegeo.apps.video_edit as ve
+
+        keep = ve.synthesize_frame
+        ve.synthesize_frame = lambda *a, **kw: keep(*a, **dict(kw, same_frame=False))
+        try:
+            return run_edit(dtw=False)
+        finally:
+            ve.synthesize_frame = keep
     raise ValueError(f"unknown variant {name!r}")
 
 
@@ -144,7 +155,7 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=160)
     ap.add_argument("--alpha", type=float, default=1.5)
     ap.add_argument("--fallbacks", default="inf,4,2,1", help="pose differences (deg) above which a frame is its own source")
-    ap.add_argument("--variants", default="", help="comma-separated of paste, still")
+    ap.add_argument("--variants", default="", help="comma-separated of paste, still, otherpath")
     args = ap.parse_args(argv)
     variants = tuple(v for v in args.variants.split(",") if v)
     seeds = [int(s) for s in args.seeds.split(",")]
