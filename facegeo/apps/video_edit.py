@@ -40,7 +40,7 @@ from ..validate import check_array
 
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
            "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
-           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "SegmentedFit", "fit_shots",
+           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "MEMBRANE_COARSE", "SegmentedFit", "fit_shots",
            "write_intermediates", "EditPlan", "ChunkResult", "plan_edit", "synthesize_chunk", "assemble_edit",
            "edits_from_options"]
 
@@ -329,6 +329,46 @@ def _hull_mask(points, size, grow: float) -> np.ndarray:
     return cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
 
 
+def _window(lo, hi, size) -> tuple[slice, slice]:
+    """``(rows, cols)`` slices of the pixels from ``lo`` to ``hi`` ((x, y) px, floored / ceiled), within ``size``."""
+    h, w = size
+    (x0, y0), (x1, y1) = np.floor(lo), np.ceil(hi)
+    return np.s_[int(max(y0, 0)):int(min(y1 + 1, h)), int(max(x0, 0)):int(min(x1 + 1, w))]
+
+
+def _shape_of(win) -> tuple[int, int]:
+    """``(rows, cols)`` of a window from :func:`_window`."""
+    return win[0].stop - win[0].start, win[1].stop - win[1].start
+
+
+def _window_face_map(src, dst, faces, size, win, backend: str) -> tuple[np.ndarray, np.ndarray]:
+    """The face backward map (holes filled, :func:`fill_face_map`) on the pixels of ``win``, in ``win``'s coordinates.
+
+    ``(h', w', 2)`` float32 source coordinates relative to the window's corner and ``(h', w')``
+    bool validity: the full-frame map cropped and shifted. The exact map is rasterized only in a
+    window holding ``win`` and the source face (a surface point outside that lies outside the
+    frame, so the map's inside-the-image test is the frame's); the GL map costs the same at any
+    size and keeps one GL context per size, so it covers the frame.
+    """
+    from ..flow.expression import map_method
+    from ..flow.maps import backward_map
+
+    h, w = size
+    method = map_method(backend)
+    map_win = np.s_[0:h, 0:w] if method == "gl" else _window(
+        np.minimum([win[1].start, win[0].start], src[:, :2].min(0) - 2),
+        np.maximum([win[1].stop - 1, win[0].stop - 1], src[:, :2].max(0) + 2), (h, w))
+    map_off = np.array([map_win[1].start, map_win[0].start], float)
+    shift = np.r_[map_off, 0.0]
+    face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
+                                        method=method)
+    face_map, face_valid = fill_face_map(face_map, face_valid)
+    inner = np.s_[win[0].start - map_win[0].start:win[0].stop - map_win[0].start,
+                  win[1].start - map_win[1].start:win[1].stop - map_win[1].start]
+    off = np.array([win[1].start, win[0].start], float)
+    return face_map[inner] + (map_off - off).astype(np.float32), face_valid[inner]
+
+
 @dataclass
 class _Clock:
     timings: dict = field(default_factory=dict)
@@ -343,7 +383,13 @@ class _Clock:
 BLENDS = ("membrane", "poisson", "paste")
 
 
-def membrane_blend(source, target, mask, *, coarse: int = 4) -> np.ndarray:
+MEMBRANE_COARSE = 6
+"""Grid step (px) of :func:`membrane_blend`'s membrane (it was 4): the membrane solve takes less
+than half the time, and the output frames change by a small fraction of a grey level on average
+(``python benchmarks/bench_video_edit.py --frames 60 --blend membrane --membrane 4`` measures both)."""
+
+
+def membrane_blend(source, target, mask, *, coarse: int | None = None) -> np.ndarray:
     """``source`` pasted into ``target`` inside ``mask``, its seam removed by a membrane (Poisson's correction).
 
     Poisson blending with the source's own gradients as guidance equals the source plus the
@@ -357,7 +403,8 @@ def membrane_blend(source, target, mask, *, coarse: int = 4) -> np.ndarray:
     ----------
     source, target : (H, W, 3) uint8 RGB, aligned
     mask : (H, W) bool
-    coarse : int, >= 1
+    coarse : int, >= 1, optional
+        Grid step of the membrane (default :data:`MEMBRANE_COARSE`).
 
     Returns
     -------
@@ -373,8 +420,10 @@ def membrane_blend(source, target, mask, *, coarse: int = 4) -> np.ndarray:
     h, w = m.shape
     if not m.any():
         return dst.copy()
+    if not ((src != dst).any(-1) & ~m).any():          # no mismatch outside the mask: the membrane is 0
+        return np.where(m[..., None], src, dst)
     diff = dst.astype(np.float32) - src.astype(np.float32)
-    s = max(1, int(coarse))
+    s = max(1, int(MEMBRANE_COARSE if coarse is None else coarse))
     wc, hc = max(1, -(-w // s)), max(1, -(-h // s))
     cover = cv2.resize(m.astype(np.float32), (wc, hc), interpolation=cv2.INTER_AREA)
     dc = cv2.resize(np.where(m[..., None], 0, diff), (wc, hc), interpolation=cv2.INTER_AREA)
@@ -468,9 +517,7 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
         composited), ``max_residual_px`` (largest residual before the limit).
     """
     from ..flow.boundary import blend_face_map, limit_displacement
-    from ..flow.expression import map_method
     from ..flow.fields import identity_map
-    from ..flow.maps import backward_map
     from ..imageops.blend import poisson_blend
     from ..imageops.optflow import optical_flow_map
     from ..imageops.warp import warp
@@ -482,27 +529,23 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     dst = np.asarray(dst_image_vertices, float)
     src = np.asarray(src_image_vertices, float)
     width = max(float(np.ptp(dst[:, 0])), 1.0)
-    face_map, face_valid = backward_map(src, dst, faces, (h, w), backend=backend, method=map_method(backend))
-    face_map, face_valid = fill_face_map(face_map, face_valid)
-    clock.lap("face_map")
-    outer = identity_map((h, w)) if same_frame else optical_flow_map(frame, source)
-    clock.lap("optical_flow")
     band_px = band * width
     own = src if same_frame else (dst if frame_image_vertices is None else np.asarray(frame_image_vertices, float))
     hull = np.r_[dst[:, :2], own[:, :2]]
-    region = _hull_mask(hull, (h, w), reach * width)
     # everything below happens in a window holding the region and the blending band (beyond
     # the band the joined map is the optical flow, and nothing outside the region is pasted)
     grow = max(reach, band) * width + 4
-    (x0, y0), (x1, y1) = np.floor(hull.min(0) - grow), np.ceil(hull.max(0) + grow)
-    win = np.s_[int(max(y0, 0)):int(min(y1 + 1, h)), int(max(x0, 0)):int(min(x1 + 1, w))]
+    win = _window(hull.min(0) - grow, hull.max(0) + grow, (h, w))
     off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
-    outer_w = outer[win] - off
-    full = blend_face_map(face_map[win] - off, face_valid[win], outer_w, band=band_px)
+    face_map, face_valid = _window_face_map(src, dst, faces, (h, w), win, backend)
+    clock.lap("face_map")
+    outer_w = identity_map(_shape_of(win)) if same_frame else optical_flow_map(frame, source)[win] - off
+    clock.lap("optical_flow")
+    region_w = _hull_mask(hull - off, _shape_of(win), reach * width)
+    full = blend_face_map(face_map, face_valid, outer_w, band=band_px)
     limit = max_warp * width
     residual = np.linalg.norm(full - outer_w, axis=-1)
     full = limit_displacement(full, outer_w, limit) + off
-    region_w = region[win]
     clock.lap("boundary")
     warped = warp(source, full, border="replicate")
     clock.lap("warp")
