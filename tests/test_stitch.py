@@ -153,7 +153,7 @@ def test_cli(clip, clip_file, tmp_path, capsys):
             (["--cut", "0:4"], "no frame before"),
             (["--cut", "4:2"], "empty range"),
             (["--cut", "3:6", "--frames", "0"], "at least 1"),
-            (["--cut", "three"], "a:b"),
+            (["--cut", "three"], "expected A:B"),
     ):
         bad = tmp_path / "bad.mp4"
         assert _cli(clip_file, *argv, "-o", bad, *marks) == 2, argv

@@ -69,15 +69,10 @@ class StitchResult:
 
 
 def parse_cut(text: str) -> tuple[int, int]:
-    """``"a:b"`` -> ``(a, b)`` (two integers, ``a < b``); an :class:`InputError` otherwise."""
-    parts = str(text).split(":")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        a, b = int(parts[0]), int(parts[1])
-    except ValueError:
-        raise InputError(f"cut: expected a:b with two frame indices (frames a .. b-1 are removed), got {text!r}") from None
-    return _check_cut((a, b))
+    """``"a:b"`` -> ``(a, b)`` (two integers, ``a < b``; frames a .. b-1 are removed); an :class:`InputError` otherwise."""
+    from ..video.io import parse_frame_span
+
+    return _check_cut(parse_frame_span(text, "cut"))
 
 
 def _check_cut(cut) -> tuple[int, int]:

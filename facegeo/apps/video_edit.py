@@ -37,6 +37,7 @@ import numpy as np
 
 from ..errors import InputError, ShapeError
 from ..validate import check_array
+from ..video.io import parse_frame_span
 
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
            "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
@@ -1112,17 +1113,6 @@ def assemble_edit(plan: EditPlan, parts, seconds: float, *, frames=None) -> Edit
 
 # --------------------------------------------------------------------------- edits from options
 
-def _span(text, what: str) -> tuple[int, int]:
-    parts = str(text).split(":")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        a, b = int(parts[0]), int(parts[1])
-    except ValueError:
-        raise InputError(f"{what}: expected A:B with integer frame indices, got {text!r}") from None
-    return a, b
-
-
 def edits_from_options(frames: int, *, magnify=None, suppress=None, range=None, reference=None, ramp: int = 8,
                        replace=None, with_frame=None, identity=None, amount: float = 0.5,
                        prefix: str = "--") -> list:
@@ -1164,7 +1154,7 @@ def edits_from_options(frames: int, *, magnify=None, suppress=None, range=None, 
     magnify, suppress, amount = number(magnify, "magnify"), number(suppress, "suppress"), number(amount, "amount")
     ramp, with_frame = number(ramp, "ramp", int), number(with_frame, "with_frame", int)
     edits = []
-    span = None if range is None else _frame_range(_span(range, name("range")), frames, name("range"))
+    span = None if range is None else _frame_range(parse_frame_span(range, name("range")), frames, name("range"))
     for option, alpha in (("magnify", magnify), ("suppress", suppress)):
         if alpha is None:
             continue
@@ -1184,7 +1174,7 @@ def edits_from_options(frames: int, *, magnify=None, suppress=None, range=None, 
     if (replace is None) != (with_frame is None):
         raise InputError(f"{name('replace')} A:B and {name('with_frame')} K go together")
     if replace is not None:
-        edit = Replace(_frame_range(_span(replace, name("replace")), frames, name("replace")), with_frame)
+        edit = Replace(_frame_range(parse_frame_span(replace, name("replace")), frames, name("replace")), with_frame)
         if not 0 <= edit.with_frame < frames:
             raise InputError(f"{name('with_frame')} {edit.with_frame}: outside the video ({frames} frames: 0:{frames})")
         edits.append(edit)

@@ -31,17 +31,11 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def _parse_range(text: str | None) -> tuple[int, int | None]:
     from ..errors import InputError
+    from ..video.io import parse_frame_span
 
     if text is None:
         return 0, None
-    parts = text.split(":")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        start = int(parts[0]) if parts[0].strip() else 0
-        stop = int(parts[1]) if parts[1].strip() else None
-    except ValueError:
-        raise InputError(f"--range: expected A:B with integer frame indices (A or B may be left out), got {text!r}") from None
+    start, stop = parse_frame_span(text, "--range", open_ends=True)
     if start < 0 or (stop is not None and stop <= start):
         raise InputError(f"--range {text}: expected 0 <= A < B")
     return start, stop

@@ -41,7 +41,7 @@ import numpy as np
 from ..errors import InputError, ShapeError
 from ..imageio import check_pixels, max_pixels_limit
 
-__all__ = ["VideoInfo", "probe_video", "iter_frames", "FrameReader", "read_frames", "read_video_frames",
+__all__ = ["parse_frame_span", "VideoInfo", "probe_video", "iter_frames", "FrameReader", "read_frames", "read_video_frames",
            "VideoWriter", "write_video", "content_hash", "output_kind", "DEFAULT_FPS", "DEFAULT_MAX_VIDEO_BYTES",
            "MAX_VIDEO_BYTES_ENV", "FRAME_PATTERN", "WRITE_SUFFIXES"]
 
@@ -656,3 +656,31 @@ def write_video(path, frames: Iterable, fps: float, *, progress: bool = False) -
             writer.write(frame)
             shown.update(1)
     return writer.path
+
+
+def parse_frame_span(text, what: str = "range", *, open_ends: bool = False) -> tuple[int, int | None]:
+    """``"A:B"`` -> ``(A, B)``: frame indices, ``B`` exclusive (the one parser of every ``A:B`` option).
+
+    Parameters
+    ----------
+    text : str
+    what : str
+        The option's name for the message (``"--range"``, ``"cut"``).
+    open_ends : bool
+        ``A`` or ``B`` may be left out (``":20"`` -> ``(0, 20)``, ``"50:"`` -> ``(50, None)``).
+
+    Raises
+    ------
+    InputError
+        Not two integers separated by one colon. Ranges are checked against the video elsewhere.
+    """
+    parts = str(text).split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        a = 0 if open_ends and not parts[0].strip() else int(parts[0])
+        b = None if open_ends and not parts[1].strip() else int(parts[1])
+    except ValueError:
+        hint = " (A or B may be left out)" if open_ends else ""
+        raise InputError(f"{what}: expected A:B with integer frame indices{hint}, got {text!r}") from None
+    return a, b
