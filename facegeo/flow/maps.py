@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import BackendError, InputError, ShapeError, UnknownNameError
 from ..validate import check_faces, check_size, check_vertices
-from ..render.raster import visible_points
+from ..render.raster import id_buffer, visible_points
 from .fields import OUTSIDE
 
 __all__ = ["backward_map", "forward_flow", "expression_flow", "alignment_flow", "common_cameras", "visible_points",
@@ -128,6 +128,88 @@ def _visible_in(raster, depth_table, points, tol):
     vis &= covered
     z = _evaluate(depth_table, np.where(covered, t_vis, 0), x, y)[:, 0]
     vis &= points[:, 2] <= z + np.float32(tol)
+    return vis
+
+
+def _shares_vertex(columns, a, b):
+    """(k,) bool: triangles ``a`` and ``b`` (k,) have a vertex in common; ``columns``: the faces' 3 columns."""
+    ca = [np.take(c, a) for c in columns]
+    out = None
+    for c in columns:
+        cb = np.take(c, b)
+        for x in ca:
+            out = (x == cb) if out is None else out | (x == cb)
+    return out
+
+
+def visible_exact(src_image_vertices, faces, points, triangles, src_ids, *, margin: float = 1e-2,
+                  orientation=None) -> np.ndarray:
+    """:func:`visible_points` of surface points, the exact test run only where the source raster is ambiguous.
+
+    Each point ``points[k]`` lies on triangle ``triangles[k]`` (T). Where the source triangle ids at
+    the four pixel centres around the point (floor / ceil of x and y) are all T, or triangles that
+    share a vertex with T and have T's orientation in the source view, the point is on the visible
+    sheet of the surface there and counts as visible with no further test. Everywhere else (an
+    occlusion edge, a fold, the silhouette, the background, the outer half pixel of the image)
+    :func:`visible_points` decides it exactly.
+
+    A part of the surface in front of T that covers the point but none of the four centres (a
+    sliver narrower than a pixel, or the tip of an occluder's outline between the centres) is
+    missed: the independent ray test of ``benchmarks/eval_visibility.py`` measures what that costs.
+
+    Parameters
+    ----------
+    src_image_vertices : (n, 3) float64, px (x, y, depth); faces : (m, 3) int64
+    points : (p, 3) float, px
+        The points in the source image (x, y, depth).
+    triangles : (p,) int
+        The triangle each point lies on.
+    src_ids : (H, W) int
+        Triangle id at each source pixel centre (-1 background), e.g. ``Raster.triangle``.
+    margin : float, px
+        See :func:`visible_points`.
+    orientation : (m,) float, optional
+        Sign of each triangle's image-space area in the source view, if already known.
+
+    Returns
+    -------
+    (p,) bool
+    """
+    h, w = src_ids.shape
+    x = points[:, 0]
+    y = points[:, 1]
+    t = np.asarray(triangles, np.int64)
+    vis = (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
+    # points between the outer pixel centres and the image border have fewer than four centres around them
+    inner = np.flatnonzero(vis & (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1))
+    if h < 2 or w < 2:
+        inner = inner[:0]
+    ti = t[inner]
+    base = np.minimum(points[inner, 1].astype(np.int64), h - 2) * w + np.minimum(points[inner, 0].astype(np.int64), w - 2)
+    flat = src_ids.ravel()
+    sure = np.ones(len(inner), bool)
+    sign, columns = orientation, None
+    for off in (0, 1, w, w + 1):  # the four centres around each point
+        c = np.take(flat, base + off)
+        other = np.flatnonzero(sure & (c != ti))
+        if not len(other):
+            continue
+        if sign is None:  # orientation of every triangle in the source view
+            e1 = src_image_vertices[faces[:, 1], :2] - src_image_vertices[faces[:, 0], :2]
+            e2 = src_image_vertices[faces[:, 2], :2] - src_image_vertices[faces[:, 0], :2]
+            sign = np.sign(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        if columns is None:
+            columns = [np.ascontiguousarray(faces[:, k], np.int32) for k in range(3)]
+        co, to = c[other], ti[other]
+        ok = co >= 0  # a background centre: near the outline, where slivers seen at no centre gather
+        ok[ok] = _shares_vertex(columns, co[ok], to[ok]) & (np.take(sign, co[ok]) == np.take(sign, to[ok]))
+        sure[other[~ok]] = False
+    check = np.ones(len(x), bool)
+    check[inner[sure]] = False
+    check &= vis
+    idx = np.flatnonzero(check)
+    if len(idx):
+        vis[idx] = visible_points(src_image_vertices, faces, points[idx], (h, w), margin=margin)
     return vis
 
 
@@ -242,9 +324,11 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     out = np.full((h * w, 2), OUTSIDE, np.float32)
     out[pix] = p[:, :2]
     depth_table, area_s = _affine_table(s, f, s[:, 2:])  # source position -> source depth
-    ok = (np.sign(area_s) == np.sign(area_d))[t]
+    sign_s = np.sign(area_s)
+    ok = (sign_s == np.sign(area_d))[t]
     if visibility == "exact":
-        ok &= visible_points(s, f, p, (h, w))
+        ids = rs.triangle if rs is not None else id_buffer(s, f, (h, w), backend=backend)[0]
+        ok &= visible_exact(s, f, p, t, ids, orientation=sign_s)
     else:
         ok &= _visible_in(rs, depth_table, p, float(depth_tolerance))
     valid = np.zeros(h * w, bool)

@@ -275,15 +275,19 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     if not len(f):
         return best_t, best_z
     p = v[f]
-    fin &= (px >= p[:, :, 0].min()) & (px <= p[:, :, 0].max()) & (py >= p[:, :, 1].min()) & (py <= p[:, :, 1].max())
+    # bounding boxes (m, 2) as elementwise min / max of the three corners (a reduction over the
+    # short middle axis is several times slower)
+    bmin = np.minimum(np.minimum(p[:, 0, :2], p[:, 1, :2]), p[:, 2, :2])
+    bmax = np.maximum(np.maximum(p[:, 0, :2], p[:, 1, :2]), p[:, 2, :2])
+    xlo, xhi, ylo, yhi = v[:, 0].min(), v[:, 0].max(), v[:, 1].min(), v[:, 1].max()  # (a superset)
+    fin &= (px >= xlo) & (px <= xhi) & (py >= ylo) & (py <= yhi)
     if not fin.any():
         return best_t, best_z
     qi = np.flatnonzero(fin)
     # cell size: 1 px for dense points (a point meets only the triangles over its pixel), larger
     # for sparse ones (fewer cells per triangle); a cost model of (cells per triangle) + 3 x
     # (point-triangle pairs) at the median bounding-box side
-    ext = p[:, :, :2].max(axis=1) - p[:, :, :2].min(axis=1)
-    side = float(np.median(ext.mean(axis=1)))
+    side = float(np.median((bmax[::4] - bmin[::4]).mean(axis=1)))  # every 4th triangle is enough
     density = len(qi) / ((np.ptp(px[qi]) + 1.0) * (np.ptp(py[qi]) + 1.0))
     cell = min((1, 2, 4, 8, 16), key=lambda c: (side / c + 1) ** 2 + 3 * (side + c) ** 2 * density)
     cx = np.floor(px[qi] / cell).astype(np.int64)
@@ -295,16 +299,11 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     pcount = np.bincount(pcell, minlength=gw * gh)
     pstart = np.cumsum(pcount) - pcount
     # triangles -> the cells their bounding boxes touch
-    lo = np.floor(p[:, :, :2].min(axis=1) / cell).astype(np.int64) - (gx0, gy0)
-    hi = np.floor(p[:, :, :2].max(axis=1) / cell).astype(np.int64) - (gx0, gy0)
-    e0, e1 = p[:, 1, :2] - p[:, 0, :2], p[:, 2, :2] - p[:, 0, :2]
-    area = e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]
+    lo = np.floor(bmin / cell).astype(np.int64) - (gx0, gy0)
+    hi = np.floor(bmax / cell).astype(np.int64) - (gx0, gy0)
     lo = np.maximum(lo, 0)
     hi = np.minimum(hi, (gw - 1, gh - 1))
-    keep = ((area > 0) if cull_back else (area != 0)) & (hi >= lo).all(axis=1)
-    tris = np.flatnonzero(keep)
-    if not len(tris):
-        return best_t, best_z
+    tris = np.flatnonzero((hi[:, 0] >= lo[:, 0]) & (hi[:, 1] >= lo[:, 1]))
     lo, hi = lo[tris], hi[tris]
     # only triangles whose bounding box holds a point (an integral image of the point counts)
     integral = np.zeros((gh + 1, gw + 1), np.int64)
@@ -312,11 +311,17 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     held = (integral[hi[:, 1] + 1, hi[:, 0] + 1] - integral[lo[:, 1], hi[:, 0] + 1]
             - integral[hi[:, 1] + 1, lo[:, 0]] + integral[lo[:, 1], lo[:, 0]]) > 0
     tris, lo, hi = tris[held], lo[held], hi[held]
+    pt = p[tris]
+    e0, e1 = pt[:, 1, :2] - pt[:, 0, :2], pt[:, 2, :2] - pt[:, 0, :2]
+    area = e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]
+    keep = (area > 0) if cull_back else (area != 0)
+    if not keep.all():
+        tris, lo, hi, pt = tris[keep], lo[keep], hi[keep], pt[keep]
     if not len(tris):
         return best_t, best_z
     nx, ny = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
-    ca, cb, cc, owned, zx, zy, z0 = _setup(p[tris])
-    zmin = p[tris, :, 2].min(axis=1)
+    ca, cb, cc, owned, zx, zy, z0 = _setup(pt)
+    zmin = np.minimum(np.minimum(pt[:, 0, 2], pt[:, 1, 2]), pt[:, 2, 2])
     coef = np.ascontiguousarray(np.stack([ca, cb, cc], axis=1).transpose(2, 1, 0).reshape(9, -1))  # edge e: 3e..3e+2
     owned = np.ascontiguousarray(owned.T)
     ncell = nx * ny
@@ -452,6 +457,26 @@ def rasterize(vertices_image, faces, size, *, backend: str = "auto", cull_back: 
     >>> bool(np.allclose(r.bary[r.mask].sum(axis=1), 1.0))
     True
     """
+    v = check_vertices("vertices_image", vertices_image)
+    f = check_faces("faces", faces, len(v))
+    h, w = check_size("size", size)
+    ids, exact = id_buffer(v, f, (h, w), backend=backend, cull_back=cull_back)
+    if exact:
+        return raster_from_ids(ids, v, f)
+    return _refine_edges(ids, v, f, cull_back) if exact_edges else raster_from_ids(ids, v, f)
+
+
+def id_buffer(vertices_image, faces, size, *, backend: str = "auto", cull_back: bool = False):
+    """The triangle-id buffer alone, as :func:`rasterize` chooses its backend (no barycentrics, no edge fix-up).
+
+    Returns
+    -------
+    ids : (H, W) int32
+        Triangle at each pixel centre, -1 for background.
+    exact : bool
+        True where the reference rasterizer made them; False for GL ids (which may differ from
+        the reference within GL's sub-pixel snapping of an edge, see :data:`EDGE_TOLERANCE`).
+    """
     global _warned_fallback
     v = check_vertices("vertices_image", vertices_image)
     f = check_faces("faces", faces, len(v))
@@ -464,17 +489,14 @@ def rasterize(vertices_image, faces, size, *, backend: str = "auto", cull_back: 
         from . import gl
 
         try:
-            ids = gl.triangle_ids(v, f, (h, w), backend=backend, cull_back=cull_back)
+            return gl.triangle_ids(v, f, (h, w), backend=backend, cull_back=cull_back), False
         except BackendError as exc:
             if backend != "auto":
                 raise
             if not _warned_fallback:
-                warnings.warn(f"no GL backend, using the reference rasterizer: {exc}", RuntimeWarning, stacklevel=2)
+                warnings.warn(f"no GL backend, using the reference rasterizer: {exc}", RuntimeWarning, stacklevel=3)
                 _warned_fallback = True
-            backend = "reference"
-    if backend == "reference":
-        return raster_from_ids(reference_triangle_ids(v, f, h, w, cull_back=cull_back), v, f)
-    return _refine_edges(ids, v, f, cull_back) if exact_edges else raster_from_ids(ids, v, f)
+    return reference_triangle_ids(v, f, h, w, cull_back=cull_back), True
 
 
 def interpolate(raster: Raster, faces, attributes) -> np.ndarray:
