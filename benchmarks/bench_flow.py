@@ -1,6 +1,6 @@
 """Time raster + backward map + warp for a corpus mesh pair on each backend: exact path and GL fast path.
 
-    python benchmarks/bench_flow.py [--sizes 512 1024] [--repeats 20] [--out out/benchmarks]
+    python benchmarks/bench_flow.py [--sizes 512 1024 360x288] [--repeats 20] [--out out/benchmarks]
 
 Exact path, per run: rasterize the destination and the source mesh, ``backward_map`` with its
 visibility test (``method="exact"``, exact visibility: the default), and the warp of an RGB uint8
@@ -10,7 +10,7 @@ Fast path (GL backends): ``backward_map(method="gl", visibility="plane")`` into 
 :func:`facegeo.render.gl_backward_map`) and the same warp. Both paths run alternately in the same loop, medians
 over the repeats after two warm-up runs; the harmonic extension to the full image is timed beside
 them (3 runs; not part of the target). The fast map's agreement with the exact one is checked on
-the benchmark pair. EGL and the numpy reference run in this process, OSMesa in a subprocess
+the benchmark pair. A size is ``N`` (N x N) or ``WxH`` (e.g. ``360x288``, the video frames). EGL and the numpy reference run in this process, OSMesa in a subprocess
 (PyOpenGL fixes its platform per process). Targets: <= 25 ms at 512 and <= 60 ms at 1024 on the
 faster GL backend. Writes ``bench_flow.md`` and ``bench_flow.json`` to ``--out``, with the load
 average (``os.getloadavg``) before and after: timings on a shared machine move with its load.
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 BACKENDS = ("egl", "osmesa", "reference")
-TARGETS_MS = {512: 25.0, 1024: 60.0}
+TARGETS_MS = {"512": 25.0, "1024": 60.0}
 STAGES = ("raster_dst", "raster_src", "map", "warp", "total", "gl_map", "gl_warp", "gl_total", "map_plane",
           "gl_exact")
 
@@ -47,12 +47,13 @@ def _worker(backend: str, sizes, repeats: int) -> dict:
     fast = backend != "reference"
     out = {"backend": backend, "triangles": int(len(faces)), "vertices": int(len(va)),
            "pair": f"{ident} neutral -> smile, yaw 10 -> -5 deg", "sizes": {}}
-    for size in sizes:
+    for label in sizes:
+        size = _shape(label)
         cam_a, cam_b = common_cameras(va, vb, size, (np.deg2rad(10), 0.0, 0.0), (np.deg2rad(-5), 0.0, 0.0))
         pa, pb = cam_a.project(va), cam_b.project(vb)
-        img = np.random.default_rng(0).integers(0, 256, (size, size, 3), dtype=np.uint8)
+        img = np.random.default_rng(0).integers(0, 256, (*size, 3), dtype=np.uint8)
         buf, buf_gl = np.empty_like(img), np.empty_like(img)
-        maps = (np.empty((size, size, 2), np.float32), np.empty((size, size), bool))
+        maps = (np.empty((*size, 2), np.float32), np.empty(size, bool))
         times = {k: [] for k in STAGES + ("extend",)}
         for it in range(repeats + 2):
             t0 = time.perf_counter()
@@ -100,8 +101,17 @@ def _worker(backend: str, sizes, repeats: int) -> dict:
             res["gl_map_max_diff"] = float(np.abs(mg - m_plane)[both].max(initial=0.0))
             res["gl_map_p999_diff"] = float(np.quantile(np.abs(mg - m_plane)[both].max(-1), 0.999)) if both.any() else 0.0
             res["gl_warp_max_diff"] = int(np.abs(buf_gl.astype(int) - buf)[both].max(initial=0))
-        out["sizes"][str(size)] = res
+        out["sizes"][str(label)] = res
     return out
+
+
+def _shape(label) -> tuple[int, int]:
+    """``(H, W)`` of a size label: ``"512"`` -> (512, 512), ``"360x288"`` (W x H) -> (288, 360)."""
+    text = str(label).lower()
+    if "x" in text:
+        w, h = (int(v) for v in text.split("x"))
+        return h, w
+    return int(text), int(text)
 
 
 def _run_backend(backend: str, sizes, repeats: int) -> dict:
@@ -155,12 +165,15 @@ def _table(results, sizes, load) -> str:
     lines += ["", "backward_map alone (rasters given), visibility test before (plane: the nearest source pixel's "
               "triangle + 1 px) and after (exact, the default); GL: `method=\"gl\"` before (two draws, plane) and "
               "after (the default: exact visibility on GL rasters, rasterizing included):", "",
-              "| size | backend | map, plane (before) | map, exact (after) | GL before | GL after |", "|---|---|---|---|---|---|"]
+              "| size | backend | map, plane (before) | map, exact (after) | **exact / plane** | GL before | GL after | "
+              "GL after / before |", "|---|---|---|---|---|---|---|---|"]
     for size in sizes:
         for r in ok:
             t = r["sizes"][str(size)]
-            glcols = f"{t['gl_map']:.1f} | {t['gl_exact']:.1f}" if "gl_exact" in t else " | "
-            lines.append(f"| {size} | {r['backend']} | {t['map_plane']:.1f} | {t['map']:.1f} | {glcols} |")
+            glcols = (f"{t['gl_map']:.1f} | {t['gl_exact']:.1f} | {t['gl_exact'] / t['gl_map']:.2f}x"
+                      if "gl_exact" in t else " | | ")
+            lines.append(f"| {size} | {r['backend']} | {t['map_plane']:.1f} | {t['map']:.1f} | "
+                         f"**{t['map'] / t['map_plane']:.2f}x** | {glcols} |")
     if gl:
         lines += ["", "Fast map (two GL draws) vs the numpy map with the same plane visibility test, on the benchmark "
                   "pair (same backend):", "",
@@ -179,7 +192,7 @@ def _table(results, sizes, load) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[512, 1024])
+    ap.add_argument("--sizes", nargs="+", default=["512", "1024"], help="N (square) or WxH, e.g. 360x288")
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "out" / "benchmarks")

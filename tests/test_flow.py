@@ -114,6 +114,71 @@ def test_flipped_triangles_are_invalid():
     assert not valid.any()
 
 
+def _corpus_points(size, yaw_src, yaw_dst, expression="smile"):
+    """Source points of a corpus pair's destination pixels: (src px, faces, points (p, 3), triangles (p,))."""
+    from facegeo.corpus import Corpus
+    from facegeo.flow import common_cameras
+    from facegeo.flow.maps import _affine_table, _covered, _evaluate
+    from facegeo.render import rasterize
+
+    c = Corpus.load()
+    va, vb = c.vertices(c.identities[1], "neutral"), c.vertices(c.identities[1], expression)
+    cam_a, cam_b = common_cameras(va, vb, size, (np.deg2rad(yaw_src), 0.0, 0.0), (np.deg2rad(yaw_dst), 0.0, 0.0))
+    pa, pb = cam_a.project(va), cam_b.project(vb)
+    _pix, t, x, y = _covered(rasterize(pb, c.faces, size, backend="reference"))
+    table, _ = _affine_table(pb, c.faces, pa)
+    return pa, c.faces, _evaluate(table, t, x, y), t
+
+
+@pytest.mark.parametrize("yaw_src, yaw_dst, few", [(10.0, -5.0, 0.1), (-25.0, 25.0, None)])
+def test_visible_exact_equals_the_full_exact_test_and_tests_few_points(monkeypatch, yaw_src, yaw_dst, few):
+    # visible_exact runs the exact test (visible_points) only where the source ids around a
+    # point are ambiguous; on corpus faces it must give the full test's answer and skip most points
+    import facegeo.flow.maps as maps
+    from facegeo.render.raster import id_buffer, visible_points
+
+    src, faces, p, t = _corpus_points(200, yaw_src, yaw_dst)
+    full = visible_points(src, faces, p, 200)
+    tested = []  # (points sent to the exact test, how many of them came out visible)
+
+    def counting(*args, **kw):
+        out = visible_points(*args, **kw)
+        tested.append((len(out), int(out.sum())))
+        return out
+
+    monkeypatch.setattr(maps, "visible_points", counting)
+    fast = maps.visible_exact(src, faces, p, t, id_buffer(src, faces, 200, backend="reference")[0])
+    assert len(p) > 10_000 and 0.02 < (~full).mean() < 0.5
+    assert (fast != full).sum() <= 1e-4 * len(p), int((fast != full).sum())
+    # hidden points must reach the exact test; of the visible ones, few do at a moderate pose
+    # change (at 50 deg and 200 px, where triangles are about a pixel, 17 %)
+    assert sum(n for n, _ in tested) >= (~full).sum()
+    if few is not None:
+        assert sum(v for _, v in tested) < few * full.sum(), (tested, int(full.sum()))
+
+
+def test_visible_exact_sends_occlusion_edges_to_the_exact_test():
+    # a front sheet over a back sheet: back-sheet points next to the front sheet's outline see
+    # front-sheet ids at some of their four centres (no common vertex) and must come out hidden
+    # exactly where visible_points says so; points on open back sheet never reach the exact test
+    import facegeo.flow.maps as maps
+    from facegeo.render.raster import id_buffer, visible_points
+
+    vb, fb = grid_mesh(9, (8.25, 8.25), 10.0, depth=10.0)
+    vf, ff = grid_mesh(3, (30.4, 30.7), 10.0, depth=0.0)
+    src = np.concatenate([vb, vf])
+    faces = np.concatenate([fb, ff + len(vb)])
+    rng = np.random.default_rng(5)
+    tri = rng.integers(0, len(fb), 4000)
+    w = rng.dirichlet(np.ones(3), 4000)
+    pts = np.einsum("kj,kjc->kc", w, src[faces[tri]])
+    ids = id_buffer(src, faces, SIZE, backend="reference")[0]
+    fast = maps.visible_exact(src, faces, pts, tri, ids)
+    full = visible_points(src, faces, pts, SIZE)
+    assert 100 < (~full).sum() < 1000
+    np.testing.assert_array_equal(fast, full)
+
+
 def test_input_errors():
     v, f = grid_mesh(3, (0, 0), 10.0)
     with pytest.raises(ShapeError, match="dst_image_vertices"):

@@ -306,19 +306,21 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
             mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out)
         if mapped is not None:
             return mapped
-        if out is not None:  # exact visibility, or no GL: the exact method, written into the caller's arrays
-            for target, value in zip(out, backward_map(s, d, f, (h, w), depth_tolerance=depth_tolerance,
-                                                       backend=backend if visibility == "exact" else "reference",
-                                                       visibility=visibility)):
-                np.copyto(target, value)
-            return out
+    given = out if method == "gl" else None  # the caller's arrays (checked above)
+    if method == "gl" and visibility == "plane":  # the plane test without GL: the exact method on the reference
+        backend = "reference"
     rd = dst_raster if dst_raster is not None else rasterize(d, f, (h, w), backend=backend)
     rs = src_raster
     if rs is None and visibility == "plane":
         rs = rasterize(s, f, (h, w), backend=backend)
     if rd.size != (h, w) or (rs is not None and rs.size != (h, w)):
         raise ShapeError(f"rasters: expected size {(h, w)}, got {rd.size} and {None if rs is None else rs.size}")
-    pix, t, x, y = _covered(rd)
+    ids_d = rd.triangle
+    flat = ids_d.ravel()
+    pix = np.flatnonzero(flat >= 0)
+    t = flat[pix]
+    gx, gy = _pixel_coords(h, w)
+    x, y = gx[pix], gy[pix]
     table, area_d = _affine_table(d, f, s)  # destination position -> source (x, y, depth)
     p = _evaluate(table, t, x, y)
     out = np.full((h * w, 2), OUTSIDE, np.float32)
@@ -333,6 +335,10 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
         ok &= _visible_in(rs, depth_table, p, float(depth_tolerance))
     valid = np.zeros(h * w, bool)
     valid[pix] = ok
+    if given is not None:
+        np.copyto(given[0], out.reshape(h, w, 2))
+        np.copyto(given[1], valid.reshape(h, w))
+        return given
     return out.reshape(h, w, 2), valid.reshape(h, w)
 
 
