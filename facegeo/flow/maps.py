@@ -21,11 +21,11 @@ import numpy as np
 
 from ..errors import BackendError, InputError, ShapeError, UnknownNameError
 from ..validate import check_faces, check_size, check_vertices
-from ..render.raster import id_buffer, visible_points
+from ..render.raster import face_columns, id_buffer, shares_vertex, visible_points
 from .fields import OUTSIDE
 
 __all__ = ["backward_map", "forward_flow", "expression_flow", "alignment_flow", "common_cameras", "visible_points",
-           "OUTSIDE"]
+           "visible_exact", "OUTSIDE"]
 
 
 
@@ -131,17 +131,6 @@ def _visible_in(raster, depth_table, points, tol):
     return vis
 
 
-def _shares_vertex(columns, a, b):
-    """(k,) bool: triangles ``a`` and ``b`` (k,) have a vertex in common; ``columns``: the faces' 3 columns."""
-    ca = [np.take(c, a) for c in columns]
-    out = None
-    for c in columns:
-        cb = np.take(c, b)
-        for x in ca:
-            out = (x == cb) if out is None else out | (x == cb)
-    return out
-
-
 def visible_exact(src_image_vertices, faces, points, triangles, src_ids, *, margin: float = 1e-2,
                   orientation=None) -> np.ndarray:
     """:func:`visible_points` of surface points, the exact test run only where the source raster is ambiguous.
@@ -199,10 +188,10 @@ def visible_exact(src_image_vertices, faces, points, triangles, src_ids, *, marg
             e2 = src_image_vertices[faces[:, 2], :2] - src_image_vertices[faces[:, 0], :2]
             sign = np.sign(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
         if columns is None:
-            columns = [np.ascontiguousarray(faces[:, k], np.int32) for k in range(3)]
+            columns = face_columns(faces)
         co, to = c[other], ti[other]
         ok = co >= 0  # a background centre: near the outline, where slivers seen at no centre gather
-        ok[ok] = _shares_vertex(columns, co[ok], to[ok]) & (np.take(sign, co[ok]) == np.take(sign, to[ok]))
+        ok[ok] = shares_vertex(columns, co[ok], to[ok]) & (np.take(sign, co[ok]) == np.take(sign, to[ok]))
         sure[other[~ok]] = False
     check = np.ones(len(x), bool)
     check[inner[sure]] = False
@@ -221,7 +210,9 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     Rasterizes the destination mesh, interpolates the source positions of the surface point seen
     at each pixel, and checks that this point is visible in the source view: by default exactly
     (nothing of the mesh covers the point's sub-pixel source position nearer than the point,
-    :func:`facegeo.render.raster.visible_points`).
+    :func:`facegeo.render.raster.visible_points`), the exact test run only where the source
+    triangle ids around the point leave it in doubt (:func:`visible_exact`; the source ids come
+    from ``src_raster`` or one id pass of the backend, GL ids as drawn).
 
     ``method="exact"`` uses a :class:`~facegeo.render.Raster` of the destination (exact triangle
     decisions at pixel centres; GL ids re-decided near edges, see :func:`facegeo.render.rasterize`;
@@ -249,7 +240,8 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
         Depth slack (px) of the plane visibility test (``visibility="plane"`` only).
     dst_raster, src_raster : Raster, optional
         Rasters of the two meshes, if already made (skips rasterizing them again; exact method
-        only; the source raster is used by ``visibility="plane"`` only).
+        only; the source raster's ids decide where the exact visibility test runs, and the plane
+        test uses its depth).
     method : {"exact", "gl"}
     out : ((H, W, 2) float32, (H, W) bool), optional
         ``method="gl"``: C-contiguous arrays to write the results into (no allocation per call).

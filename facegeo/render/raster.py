@@ -60,11 +60,13 @@ class Raster:
         return self.triangle.shape
 
 
-def _weights(vertices_image, faces, tri, pix, width, altitude=False):
+def _weights(vertices_image, faces, tri, pix, width, altitude=False, planes=False):
     """Barycentric weights ``w0, w1`` (k,) and depth (k,) of pixels ``pix`` (flat) in triangles ``tri``.
 
     With ``altitude``, also each pixel's triangle's smallest altitude (px): then
     ``min_k |w_k| * altitude`` is at most the pixel centre's distance to the triangle's edges.
+    With ``planes``, last the depth plane of every triangle, ``(zx, zy, z0)`` (m,) each
+    (``z = zx x + zy y + z0``; finite nonsense on degenerate triangles).
     """
     # Per triangle, the affine maps (x, y) -> w0, w1 and depth, as 9 rows gathered per pixel:
     # w_k = E_k(x, y) / (2 area) with E_k the edge function of the edge opposite vertex k.
@@ -93,7 +95,8 @@ def _weights(vertices_image, faces, tri, pix, width, altitude=False):
     z = tab[6] * x
     z += tab[7] * y
     z += tab[8]
-    return (w0, w1, z, tab[9]) if altitude else (w0, w1, z)
+    out = (w0, w1, z, tab[9]) if altitude else (w0, w1, z)
+    return out + (tuple(rows[6:9]),) if planes else out
 
 
 def _assemble(tri, pix, w0, w1, z, patch=None):
@@ -163,7 +166,7 @@ def _refine_edges(ids, v, f, cull_back):
     h, w = ids.shape
     flat = ids.ravel()
     pix = np.flatnonzero(flat >= 0)
-    w0, w1, z, alt = _weights(v, f, flat[pix], pix, w, altitude=True)
+    w0, w1, z, alt, (zx, zy, z0) = _weights(v, f, flat[pix], pix, w, altitude=True, planes=True)
     near_edge = np.minimum(np.minimum(np.abs(w0), np.abs(w1)), np.abs(1.0 - w0 - w1)) * alt < EDGE_TOLERANCE
     mask = ids >= 0
     grown = mask.copy()  # 4-neighbour dilation of the mask
@@ -180,8 +183,6 @@ def _refine_edges(ids, v, f, cull_back):
     zimg = np.full(h * w, np.inf)
     zimg[pix] = z
     zimg = zimg.reshape(h, w)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        zx, zy, z0 = (np.nan_to_num(c, nan=np.inf, posinf=np.inf, neginf=np.inf) for c in _setup(v[f])[4:])
     sus = suspect.reshape(h, w)
     rim = ~mask   # covered pixels within RIM px of the background: where the surface folds away
     for _ in range(RIM):
@@ -191,13 +192,14 @@ def _refine_edges(ids, v, f, cull_back):
         grow[1:] |= rim[:-1]
         grow[:-1] |= rim[1:]
         rim = grow
+    columns = face_columns(f)
     for a, b, (di, dj) in ((ids[:, :-1], ids[:, 1:], (0, 1)), (ids[:-1], ids[1:], (1, 0))):
         pa, pb = np.nonzero((a != b) & (a >= 0) & (b >= 0))
         if not len(pa):
             continue
         qa, qb = pa + di, pb + dj           # the second pixel of each pair
         t1, t2 = ids[pa, pb], ids[qa, qb]
-        apart = ~(f[t1][:, :, None] == f[t2][:, None, :]).any(axis=(1, 2))
+        apart = ~shares_vertex(columns, t1, t2)
         with np.errstate(invalid="ignore", over="ignore"):
             front1 = zx[t2] * pb + zy[t2] * pa + z0[t2] < zimg[pa, pb] - NEARER_PLANE
             front2 = zx[t1] * qb + zy[t1] * qa + z0[t1] < zimg[qa, qb] - NEARER_PLANE
@@ -225,6 +227,26 @@ def _refine_edges(ids, v, f, cull_back):
     r.bary.reshape(-1, 3)[gone] = 0.0
     r.depth.ravel()[gone] = np.inf
     return r
+
+
+def face_columns(faces):
+    """The three vertex columns of ``faces`` (m, 3) as contiguous int32 arrays (for :func:`shares_vertex`)."""
+    return [np.ascontiguousarray(faces[:, k], np.int32) for k in range(3)]
+
+
+def shares_vertex(columns, a, b):
+    """(k,) bool: triangles ``a`` and ``b`` (k,) int have a vertex in common (a triangle shares with itself).
+
+    ``columns`` is :func:`face_columns` of the faces (9 comparisons of gathered int32 columns;
+    several times faster than broadcasting ``faces[a]`` against ``faces[b]``).
+    """
+    ca = [np.take(c, a) for c in columns]
+    out = None
+    for c in columns:
+        cb = np.take(c, b)
+        for x in ca:
+            out = (x == cb) if out is None else out | (x == cb)
+    return out
 
 
 _PAIRS = 1 << 21   # (triangle, point) pairs tested at once by front_triangles
