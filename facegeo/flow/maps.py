@@ -144,7 +144,13 @@ def visible_exact(src_image_vertices, faces, points, triangles, src_ids, *, marg
 
     A part of the surface in front of T that covers the point but none of the four centres (a
     sliver narrower than a pixel, or the tip of an occluder's outline between the centres) is
-    missed: the independent ray test of ``benchmarks/eval_visibility.py`` measures what that costs.
+    missed: the independent ray test of ``benchmarks/eval_visibility.py`` measures what that costs
+    (32 scenes at 512 px: worst 0.011 % of face pixels disagree, as with the full test alone; on
+    corpus pairs 60 deg apart, 0-13 of ~110k points differ from :func:`visible_points`). Background
+    centres count as ambiguous: near the outline slivers seen at no centre are common (accepting
+    them made up to 0.06 % differ). On a 512 px corpus face about 3-5 % of the points reach the
+    exact test; at small faces (triangles about a pixel) and large pose changes more (17 % of the
+    visible points at 200 px, 50 deg apart), since centres then often fall on triangles two rings away.
 
     Parameters
     ----------
