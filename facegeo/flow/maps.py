@@ -21,11 +21,11 @@ import numpy as np
 
 from ..errors import BackendError, InputError, ShapeError, UnknownNameError
 from ..validate import check_faces, check_size, check_vertices
-from ..render.raster import visible_points
+from ..render.raster import face_columns, id_buffer, shares_vertex, visible_points
 from .fields import OUTSIDE
 
 __all__ = ["backward_map", "forward_flow", "expression_flow", "alignment_flow", "common_cameras", "visible_points",
-           "OUTSIDE"]
+           "visible_exact", "OUTSIDE"]
 
 
 
@@ -131,6 +131,83 @@ def _visible_in(raster, depth_table, points, tol):
     return vis
 
 
+def visible_exact(src_image_vertices, faces, points, triangles, src_ids, *, margin: float = 1e-2,
+                  orientation=None) -> np.ndarray:
+    """:func:`visible_points` of surface points, the exact test run only where the source raster is ambiguous.
+
+    Each point ``points[k]`` lies on triangle ``triangles[k]`` (T). Where the source triangle ids at
+    the four pixel centres around the point (floor / ceil of x and y) are all T, or triangles that
+    share a vertex with T and have T's orientation in the source view, the point is on the visible
+    sheet of the surface there and counts as visible with no further test. Everywhere else (an
+    occlusion edge, a fold, the silhouette, the background, the outer half pixel of the image)
+    :func:`visible_points` decides it exactly.
+
+    A part of the surface in front of T that covers the point but none of the four centres (a
+    sliver narrower than a pixel, or the tip of an occluder's outline between the centres) is
+    missed: the independent ray test of ``benchmarks/eval_visibility.py`` measures what that costs
+    (32 scenes at 512 px: worst 0.011 % of face pixels disagree, as with the full test alone; on
+    corpus pairs 60 deg apart, 0-13 of ~110k points differ from :func:`visible_points`). Background
+    centres count as ambiguous: near the outline slivers seen at no centre are common (accepting
+    them made up to 0.06 % differ). On a 512 px corpus face about 3-5 % of the points reach the
+    exact test; at small faces (triangles about a pixel) and large pose changes more (17 % of the
+    visible points at 200 px, 50 deg apart), since centres then often fall on triangles two rings away.
+
+    Parameters
+    ----------
+    src_image_vertices : (n, 3) float64, px (x, y, depth); faces : (m, 3) int64
+    points : (p, 3) float, px
+        The points in the source image (x, y, depth).
+    triangles : (p,) int
+        The triangle each point lies on.
+    src_ids : (H, W) int
+        Triangle id at each source pixel centre (-1 background), e.g. ``Raster.triangle``.
+    margin : float, px
+        See :func:`visible_points`.
+    orientation : (m,) float, optional
+        Sign of each triangle's image-space area in the source view, if already known.
+
+    Returns
+    -------
+    (p,) bool
+    """
+    h, w = src_ids.shape
+    x = points[:, 0]
+    y = points[:, 1]
+    t = np.asarray(triangles, np.int64)
+    vis = (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
+    # points between the outer pixel centres and the image border have fewer than four centres around them
+    inner = np.flatnonzero(vis & (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1))
+    if h < 2 or w < 2:
+        inner = inner[:0]
+    ti = t[inner]
+    base = np.minimum(points[inner, 1].astype(np.int64), h - 2) * w + np.minimum(points[inner, 0].astype(np.int64), w - 2)
+    flat = src_ids.ravel()
+    sure = np.ones(len(inner), bool)
+    sign, columns = orientation, None
+    for off in (0, 1, w, w + 1):  # the four centres around each point
+        c = np.take(flat, base + off)
+        other = np.flatnonzero(sure & (c != ti))
+        if not len(other):
+            continue
+        if sign is None:  # orientation of every triangle in the source view
+            e1 = src_image_vertices[faces[:, 1], :2] - src_image_vertices[faces[:, 0], :2]
+            e2 = src_image_vertices[faces[:, 2], :2] - src_image_vertices[faces[:, 0], :2]
+            sign = np.sign(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        if columns is None:
+            columns = face_columns(faces)
+        co, to = c[other], ti[other]
+        ok = co >= 0  # a background centre: near the outline, where slivers seen at no centre gather
+        ok[ok] = shares_vertex(columns, co[ok], to[ok]) & (np.take(sign, co[ok]) == np.take(sign, to[ok]))
+        sure[other[~ok]] = False
+    check = np.ones(len(x), bool)
+    check[inner[sure]] = False
+    check &= vis
+    idx = np.flatnonzero(check)
+    if len(idx):
+        vis[idx] = visible_points(src_image_vertices, faces, points[idx], (h, w), margin=margin)
+    return vis
+
+
 def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend: str = "auto",
                  depth_tolerance: float = 1.0, dst_raster=None, src_raster=None,
                  method: str = "exact", out=None, visibility: str = "exact") -> tuple[np.ndarray, np.ndarray]:
@@ -139,7 +216,9 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     Rasterizes the destination mesh, interpolates the source positions of the surface point seen
     at each pixel, and checks that this point is visible in the source view: by default exactly
     (nothing of the mesh covers the point's sub-pixel source position nearer than the point,
-    :func:`facegeo.render.raster.visible_points`).
+    :func:`facegeo.render.raster.visible_points`), the exact test run only where the source
+    triangle ids around the point leave it in doubt (:func:`visible_exact`; the source ids come
+    from ``src_raster`` or one id pass of the backend, GL ids as drawn).
 
     ``method="exact"`` uses a :class:`~facegeo.render.Raster` of the destination (exact triangle
     decisions at pixel centres; GL ids re-decided near edges, see :func:`facegeo.render.rasterize`;
@@ -167,7 +246,8 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
         Depth slack (px) of the plane visibility test (``visibility="plane"`` only).
     dst_raster, src_raster : Raster, optional
         Rasters of the two meshes, if already made (skips rasterizing them again; exact method
-        only; the source raster is used by ``visibility="plane"`` only).
+        only; the source raster's ids decide where the exact visibility test runs, and the plane
+        test uses its depth).
     method : {"exact", "gl"}
     out : ((H, W, 2) float32, (H, W) bool), optional
         ``method="gl"``: C-contiguous arrays to write the results into (no allocation per call).
@@ -224,31 +304,39 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
             mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out)
         if mapped is not None:
             return mapped
-        if out is not None:  # exact visibility, or no GL: the exact method, written into the caller's arrays
-            for target, value in zip(out, backward_map(s, d, f, (h, w), depth_tolerance=depth_tolerance,
-                                                       backend=backend if visibility == "exact" else "reference",
-                                                       visibility=visibility)):
-                np.copyto(target, value)
-            return out
+    given = out if method == "gl" else None  # the caller's arrays (checked above)
+    if method == "gl" and visibility == "plane":  # the plane test without GL: the exact method on the reference
+        backend = "reference"
     rd = dst_raster if dst_raster is not None else rasterize(d, f, (h, w), backend=backend)
     rs = src_raster
     if rs is None and visibility == "plane":
         rs = rasterize(s, f, (h, w), backend=backend)
     if rd.size != (h, w) or (rs is not None and rs.size != (h, w)):
         raise ShapeError(f"rasters: expected size {(h, w)}, got {rd.size} and {None if rs is None else rs.size}")
-    pix, t, x, y = _covered(rd)
+    ids_d = rd.triangle
+    flat = ids_d.ravel()
+    pix = np.flatnonzero(flat >= 0)
+    t = flat[pix]
+    gx, gy = _pixel_coords(h, w)
+    x, y = gx[pix], gy[pix]
     table, area_d = _affine_table(d, f, s)  # destination position -> source (x, y, depth)
     p = _evaluate(table, t, x, y)
     out = np.full((h * w, 2), OUTSIDE, np.float32)
     out[pix] = p[:, :2]
     depth_table, area_s = _affine_table(s, f, s[:, 2:])  # source position -> source depth
-    ok = (np.sign(area_s) == np.sign(area_d))[t]
+    sign_s = np.sign(area_s)
+    ok = (sign_s == np.sign(area_d))[t]
     if visibility == "exact":
-        ok &= visible_points(s, f, p, (h, w))
+        ids = rs.triangle if rs is not None else id_buffer(s, f, (h, w), backend=backend)[0]
+        ok &= visible_exact(s, f, p, t, ids, orientation=sign_s)
     else:
         ok &= _visible_in(rs, depth_table, p, float(depth_tolerance))
     valid = np.zeros(h * w, bool)
     valid[pix] = ok
+    if given is not None:
+        np.copyto(given[0], out.reshape(h, w, 2))
+        np.copyto(given[1], valid.reshape(h, w))
+        return given
     return out.reshape(h, w, 2), valid.reshape(h, w)
 
 

@@ -60,11 +60,13 @@ class Raster:
         return self.triangle.shape
 
 
-def _weights(vertices_image, faces, tri, pix, width, altitude=False):
+def _weights(vertices_image, faces, tri, pix, width, altitude=False, planes=False):
     """Barycentric weights ``w0, w1`` (k,) and depth (k,) of pixels ``pix`` (flat) in triangles ``tri``.
 
     With ``altitude``, also each pixel's triangle's smallest altitude (px): then
     ``min_k |w_k| * altitude`` is at most the pixel centre's distance to the triangle's edges.
+    With ``planes``, last the depth plane of every triangle, ``(zx, zy, z0)`` (m,) each
+    (``z = zx x + zy y + z0``; finite nonsense on degenerate triangles).
     """
     # Per triangle, the affine maps (x, y) -> w0, w1 and depth, as 9 rows gathered per pixel:
     # w_k = E_k(x, y) / (2 area) with E_k the edge function of the edge opposite vertex k.
@@ -93,7 +95,8 @@ def _weights(vertices_image, faces, tri, pix, width, altitude=False):
     z = tab[6] * x
     z += tab[7] * y
     z += tab[8]
-    return (w0, w1, z, tab[9]) if altitude else (w0, w1, z)
+    out = (w0, w1, z, tab[9]) if altitude else (w0, w1, z)
+    return out + (tuple(rows[6:9]),) if planes else out
 
 
 def _assemble(tri, pix, w0, w1, z, patch=None):
@@ -163,7 +166,7 @@ def _refine_edges(ids, v, f, cull_back):
     h, w = ids.shape
     flat = ids.ravel()
     pix = np.flatnonzero(flat >= 0)
-    w0, w1, z, alt = _weights(v, f, flat[pix], pix, w, altitude=True)
+    w0, w1, z, alt, (zx, zy, z0) = _weights(v, f, flat[pix], pix, w, altitude=True, planes=True)
     near_edge = np.minimum(np.minimum(np.abs(w0), np.abs(w1)), np.abs(1.0 - w0 - w1)) * alt < EDGE_TOLERANCE
     mask = ids >= 0
     grown = mask.copy()  # 4-neighbour dilation of the mask
@@ -180,8 +183,6 @@ def _refine_edges(ids, v, f, cull_back):
     zimg = np.full(h * w, np.inf)
     zimg[pix] = z
     zimg = zimg.reshape(h, w)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        zx, zy, z0 = (np.nan_to_num(c, nan=np.inf, posinf=np.inf, neginf=np.inf) for c in _setup(v[f])[4:])
     sus = suspect.reshape(h, w)
     rim = ~mask   # covered pixels within RIM px of the background: where the surface folds away
     for _ in range(RIM):
@@ -191,13 +192,14 @@ def _refine_edges(ids, v, f, cull_back):
         grow[1:] |= rim[:-1]
         grow[:-1] |= rim[1:]
         rim = grow
+    columns = face_columns(f)
     for a, b, (di, dj) in ((ids[:, :-1], ids[:, 1:], (0, 1)), (ids[:-1], ids[1:], (1, 0))):
         pa, pb = np.nonzero((a != b) & (a >= 0) & (b >= 0))
         if not len(pa):
             continue
         qa, qb = pa + di, pb + dj           # the second pixel of each pair
         t1, t2 = ids[pa, pb], ids[qa, qb]
-        apart = ~(f[t1][:, :, None] == f[t2][:, None, :]).any(axis=(1, 2))
+        apart = ~shares_vertex(columns, t1, t2)
         with np.errstate(invalid="ignore", over="ignore"):
             front1 = zx[t2] * pb + zy[t2] * pa + z0[t2] < zimg[pa, pb] - NEARER_PLANE
             front2 = zx[t1] * qb + zy[t1] * qa + z0[t1] < zimg[qa, qb] - NEARER_PLANE
@@ -225,6 +227,26 @@ def _refine_edges(ids, v, f, cull_back):
     r.bary.reshape(-1, 3)[gone] = 0.0
     r.depth.ravel()[gone] = np.inf
     return r
+
+
+def face_columns(faces):
+    """The three vertex columns of ``faces`` (m, 3) as contiguous int32 arrays (for :func:`shares_vertex`)."""
+    return [np.ascontiguousarray(faces[:, k], np.int32) for k in range(3)]
+
+
+def shares_vertex(columns, a, b):
+    """(k,) bool: triangles ``a`` and ``b`` (k,) int have a vertex in common (a triangle shares with itself).
+
+    ``columns`` is :func:`face_columns` of the faces (9 comparisons of gathered int32 columns;
+    several times faster than broadcasting ``faces[a]`` against ``faces[b]``).
+    """
+    ca = [np.take(c, a) for c in columns]
+    out = None
+    for c in columns:
+        cb = np.take(c, b)
+        for x in ca:
+            out = (x == cb) if out is None else out | (x == cb)
+    return out
 
 
 _PAIRS = 1 << 21   # (triangle, point) pairs tested at once by front_triangles
@@ -275,15 +297,19 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     if not len(f):
         return best_t, best_z
     p = v[f]
-    fin &= (px >= p[:, :, 0].min()) & (px <= p[:, :, 0].max()) & (py >= p[:, :, 1].min()) & (py <= p[:, :, 1].max())
+    # bounding boxes (m, 2) as elementwise min / max of the three corners (a reduction over the
+    # short middle axis is several times slower)
+    bmin = np.minimum(np.minimum(p[:, 0, :2], p[:, 1, :2]), p[:, 2, :2])
+    bmax = np.maximum(np.maximum(p[:, 0, :2], p[:, 1, :2]), p[:, 2, :2])
+    xlo, xhi, ylo, yhi = v[:, 0].min(), v[:, 0].max(), v[:, 1].min(), v[:, 1].max()  # (a superset)
+    fin &= (px >= xlo) & (px <= xhi) & (py >= ylo) & (py <= yhi)
     if not fin.any():
         return best_t, best_z
     qi = np.flatnonzero(fin)
     # cell size: 1 px for dense points (a point meets only the triangles over its pixel), larger
     # for sparse ones (fewer cells per triangle); a cost model of (cells per triangle) + 3 x
     # (point-triangle pairs) at the median bounding-box side
-    ext = p[:, :, :2].max(axis=1) - p[:, :, :2].min(axis=1)
-    side = float(np.median(ext.mean(axis=1)))
+    side = float(np.median((bmax[::4] - bmin[::4]).mean(axis=1)))  # every 4th triangle is enough
     density = len(qi) / ((np.ptp(px[qi]) + 1.0) * (np.ptp(py[qi]) + 1.0))
     cell = min((1, 2, 4, 8, 16), key=lambda c: (side / c + 1) ** 2 + 3 * (side + c) ** 2 * density)
     cx = np.floor(px[qi] / cell).astype(np.int64)
@@ -295,16 +321,11 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     pcount = np.bincount(pcell, minlength=gw * gh)
     pstart = np.cumsum(pcount) - pcount
     # triangles -> the cells their bounding boxes touch
-    lo = np.floor(p[:, :, :2].min(axis=1) / cell).astype(np.int64) - (gx0, gy0)
-    hi = np.floor(p[:, :, :2].max(axis=1) / cell).astype(np.int64) - (gx0, gy0)
-    e0, e1 = p[:, 1, :2] - p[:, 0, :2], p[:, 2, :2] - p[:, 0, :2]
-    area = e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]
+    lo = np.floor(bmin / cell).astype(np.int64) - (gx0, gy0)
+    hi = np.floor(bmax / cell).astype(np.int64) - (gx0, gy0)
     lo = np.maximum(lo, 0)
     hi = np.minimum(hi, (gw - 1, gh - 1))
-    keep = ((area > 0) if cull_back else (area != 0)) & (hi >= lo).all(axis=1)
-    tris = np.flatnonzero(keep)
-    if not len(tris):
-        return best_t, best_z
+    tris = np.flatnonzero((hi[:, 0] >= lo[:, 0]) & (hi[:, 1] >= lo[:, 1]))
     lo, hi = lo[tris], hi[tris]
     # only triangles whose bounding box holds a point (an integral image of the point counts)
     integral = np.zeros((gh + 1, gw + 1), np.int64)
@@ -312,11 +333,17 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     held = (integral[hi[:, 1] + 1, hi[:, 0] + 1] - integral[lo[:, 1], hi[:, 0] + 1]
             - integral[hi[:, 1] + 1, lo[:, 0]] + integral[lo[:, 1], lo[:, 0]]) > 0
     tris, lo, hi = tris[held], lo[held], hi[held]
+    pt = p[tris]
+    e0, e1 = pt[:, 1, :2] - pt[:, 0, :2], pt[:, 2, :2] - pt[:, 0, :2]
+    area = e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]
+    keep = (area > 0) if cull_back else (area != 0)
+    if not keep.all():
+        tris, lo, hi, pt = tris[keep], lo[keep], hi[keep], pt[keep]
     if not len(tris):
         return best_t, best_z
     nx, ny = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
-    ca, cb, cc, owned, zx, zy, z0 = _setup(p[tris])
-    zmin = p[tris, :, 2].min(axis=1)
+    ca, cb, cc, owned, zx, zy, z0 = _setup(pt)
+    zmin = np.minimum(np.minimum(pt[:, 0, 2], pt[:, 1, 2]), pt[:, 2, 2])
     coef = np.ascontiguousarray(np.stack([ca, cb, cc], axis=1).transpose(2, 1, 0).reshape(9, -1))  # edge e: 3e..3e+2
     owned = np.ascontiguousarray(owned.T)
     ncell = nx * ny
@@ -452,6 +479,26 @@ def rasterize(vertices_image, faces, size, *, backend: str = "auto", cull_back: 
     >>> bool(np.allclose(r.bary[r.mask].sum(axis=1), 1.0))
     True
     """
+    v = check_vertices("vertices_image", vertices_image)
+    f = check_faces("faces", faces, len(v))
+    h, w = check_size("size", size)
+    ids, exact = id_buffer(v, f, (h, w), backend=backend, cull_back=cull_back)
+    if exact:
+        return raster_from_ids(ids, v, f)
+    return _refine_edges(ids, v, f, cull_back) if exact_edges else raster_from_ids(ids, v, f)
+
+
+def id_buffer(vertices_image, faces, size, *, backend: str = "auto", cull_back: bool = False):
+    """The triangle-id buffer alone, as :func:`rasterize` chooses its backend (no barycentrics, no edge fix-up).
+
+    Returns
+    -------
+    ids : (H, W) int32
+        Triangle at each pixel centre, -1 for background.
+    exact : bool
+        True where the reference rasterizer made them; False for GL ids (which may differ from
+        the reference within GL's sub-pixel snapping of an edge, see :data:`EDGE_TOLERANCE`).
+    """
     global _warned_fallback
     v = check_vertices("vertices_image", vertices_image)
     f = check_faces("faces", faces, len(v))
@@ -464,17 +511,14 @@ def rasterize(vertices_image, faces, size, *, backend: str = "auto", cull_back: 
         from . import gl
 
         try:
-            ids = gl.triangle_ids(v, f, (h, w), backend=backend, cull_back=cull_back)
+            return gl.triangle_ids(v, f, (h, w), backend=backend, cull_back=cull_back), False
         except BackendError as exc:
             if backend != "auto":
                 raise
             if not _warned_fallback:
-                warnings.warn(f"no GL backend, using the reference rasterizer: {exc}", RuntimeWarning, stacklevel=2)
+                warnings.warn(f"no GL backend, using the reference rasterizer: {exc}", RuntimeWarning, stacklevel=3)
                 _warned_fallback = True
-            backend = "reference"
-    if backend == "reference":
-        return raster_from_ids(reference_triangle_ids(v, f, h, w, cull_back=cull_back), v, f)
-    return _refine_edges(ids, v, f, cull_back) if exact_edges else raster_from_ids(ids, v, f)
+    return reference_triangle_ids(v, f, h, w, cull_back=cull_back), True
 
 
 def interpolate(raster: Raster, faces, attributes) -> np.ndarray:
