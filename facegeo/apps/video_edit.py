@@ -830,8 +830,8 @@ def write_intermediates(folder, video, result: EditResult, *, frames=None, fit=N
     if energies:
         fig, ax = plt.subplots(figsize=(7, 3.5))
         keys = [k for k in ("total", "data", "smooth", "prior") if k in energies[0]]
-        for k in keys:
-            ax.plot([e[k] for e in energies], marker=".", label=k)
+        for k in keys:      # a term that is still 0 (the fit's start) has no place on a log axis
+            ax.plot([e[k] if e[k] > 0 else np.nan for e in energies], marker=".", label=k)
         ax.set_yscale("log")
         ax.set_xlabel("step (camera, contour, identity, expression per iteration)")
         ax.set_ylabel("energy (mm$^2$)")
