@@ -91,8 +91,38 @@ FLOW_RESOLUTION = 256
 shrunk by an integer factor and the flows upsampled): the residual flows are smooth."""
 
 FLOW_PRESET = "fast"
-"""DIS preset of the residual flows of the appearance optimization (the background flow between
-A and B uses ``"medium"``)."""
+"""DIS preset of the residual flows of the ``"temporal"`` ablation (the background flow between A
+and B and the alignment flows of ``"full"`` use ``"medium"``)."""
+
+ALIGN_PRESET = "medium"
+"""DIS preset of the alignment flows between the two prewarped sources (``appearance="full"``)."""
+
+ALIGN_CONTRAST_SIGMA = 3.0
+"""Gaussian width (px of the flow images, at most :data:`FLOW_RESOLUTION` px) of the local mean
+and contrast that :func:`_contrast` removes before the alignment flow, and of the high-pass of
+its gate."""
+
+ALIGN_SMOOTH = 0.03
+"""Gaussian width (a fraction of the longer image side: 15 px at 512) the alignment flow is
+smoothed over."""
+
+GATE_SIGMA = 0.016
+"""Gaussian width (a fraction of the longer image side: 8 px at 512) of the windows in which the
+gate of the alignment flow compares the sources before and after the move."""
+
+GATE_MARGIN = 0.5
+"""Relative drop of the sources' high-pass difference at which the alignment flow is kept in full
+(linear from no drop, where it is dropped)."""
+
+ALIGN_TIME_SIGMA = 0.2
+"""Gaussian width (in ``t``) of the mean over the frames that each frame's alignment flow is
+replaced by (the neighbour term of Eq. 5.4, on the flows)."""
+
+FRONTALITY_FLOOR = 0.25
+"""Least frontality weight of a visible surface point (:func:`_smooth_frontality`)."""
+
+FRONTALITY_SMOOTHING = 3
+"""Rounds of neighbour averaging of the per-vertex frontality (:func:`_smooth_frontality`)."""
 
 
 @dataclass(frozen=True)
@@ -351,8 +381,8 @@ class _Morph3D:
         grid = identity_map((h, w))
         pa, pb = self.fit_a.vertices_image, self.fit_b.vertices_image
         ra, rb = rasterize(pa, f, (h, w), backend=self.backend), rasterize(pb, f, (h, w), backend=self.backend)
-        front_a = interpolate(ra, f, _frontality(pa, f)).astype(np.float32)
-        front_b = interpolate(rb, f, _frontality(pb, f)).astype(np.float32)
+        front_a = interpolate(ra, f, _smooth_frontality(pa, f)).astype(np.float32)
+        front_b = interpolate(rb, f, _smooth_frontality(pb, f)).astype(np.float32)
         ys, xs = np.nonzero(ra.mask | rb.mask)
         face_size = float(max(np.ptp(ys), np.ptp(xs), 8)) if ys.size else float(max(h, w))
         feather = max(1.0, 0.02 * face_size)   # px: soft edges of the visibility and face weights
@@ -365,6 +395,7 @@ class _Morph3D:
         outside = [conf[~r.mask] for conf, r in ((conf_a, ra), (conf_b, rb))]
         harden = self.one_scene and min(float(c.mean()) if c.size else 1.0 for c in outside) >= ONE_SCENE_CONSISTENCY
         soft = lambda m: _soft(m, feather)
+        ramp = lambda m: np.clip(2.0 * soft(m) - 1.0, 0.0, 1.0)
         rim_px = RIM_WIDTH * face_size
 
         def rim(covered):
@@ -389,10 +420,11 @@ class _Morph3D:
                 self.clock.lap("join")
                 img_a = warp(self.a, full_a, border="replicate")
                 img_b = warp(self.b, full_b, border="replicate")
-                # occlusion-aware weights: visible in the source and how frontal it sees the surface
-                qa = soft(valid_a) * valid_a * warp(front_a, map_a) + 1e-3
-                qb = soft(valid_b) * valid_b * warp(front_b, map_b) + 1e-3
-                m = np.where(covered, 1.0, soft(covered)).astype(np.float32)
+                # occlusion-aware weights: visible in the source and how frontal it sees the surface;
+                # each mask ramps from 0 at its edge to 1 a few px inside (no step in the share there)
+                qa = ramp(valid_a) * warp(front_a, map_a) + 1e-3
+                qb = ramp(valid_b) * warp(front_b, map_b) + 1e-3
+                m = ramp(covered)
                 wa = (1 - t) * (m * qa + (1 - m))
                 wb = t * (m * qb + (1 - m))
                 # outside the face, where the outer flow failed its consistency check in either
@@ -419,11 +451,13 @@ class _Morph3D:
         frames.append(self.b.astype(np.float32))
         changes = []
         if appearance != "none":
-            limit = RESIDUAL_LIMIT * max(h, w)
             with progress_bar(total=MAX_SWEEPS if sweeps is None else sweeps, desc="morph sweeps", unit="sweep",
                               enabled=self.progress) as bar:
-                changes = _optimize(frames, (self.a, self.b), warped, weights, appearance == "full", sweeps, limit,
-                                    grid, bar)
+                if appearance == "full":
+                    frames[1:-1], changes = _align((self.a, self.b), warped, weights, inner, sweeps,
+                                                   RESIDUAL_LIMIT * max(h, w), bar)
+                else:
+                    changes = _temporal(frames, sweeps, bar)
         self.clock.lap("appearance")
         out = np.stack([np.clip(np.rint(fr), 0, 255).astype(np.uint8) for fr in frames])
         out[0], out[-1] = self.a, self.b
@@ -637,53 +671,29 @@ def _soft(mask, radius: float) -> np.ndarray:
     return cv2.blur(cv2.blur(mask.astype(np.float32), (k, k)), (k, k))
 
 
-def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, grid, bar=None) -> list:
-    """Algorithm 9 on ``frames`` (list of (H, W, 3) float32, the ends fixed), in place.
+def _temporal(frames, sweeps, bar=None) -> list:
+    """The ablation ``appearance="temporal"`` on ``frames`` (list of (H, W, 3) float32, the ends
+    fixed), in place: Eq. 5.4 with the neighbour term only.
 
     Each sweep visits the intermediate frames in order (forward on even sweeps, back on odd ones)
-    and sets each to the normalised weighted mean (Eq. 5.4, divided by the sum of the weights) of
-    its two neighbours (weight :data:`TEMPORAL_WEIGHT` each) and, ``with_sources``, the two
-    prewarped sources (weights ``share`` and ``1 - share``, summing to 1), each residual-warped to
-    the frame by optical flow (:data:`FLOW_PRESET`, :data:`RESIDUAL_INTERPOLATION`). A source's
-    residual map is composed with its prewarp map, so ``originals`` (A, B) are resampled once per
-    sweep, not twice; its displacements are clamped to ``limit`` px (the neighbours' are not: they
-    carry the motion between frames). ``warped``: per intermediate frame ``((A_t, map_A), (B_t,
-    map_B))``; ``bar``: a progress bar, advanced once per sweep. Returns the mean absolute change of each sweep (grey levels).
+    and sets each to the mean of its two neighbours, each residual-warped to it by optical flow
+    (:data:`FLOW_PRESET`, :data:`RESIDUAL_INTERPOLATION`; their weights ``k^(C)`` are equal, so the
+    normalised mean does not depend on them). ``bar``: a progress bar, advanced once per sweep.
+    Returns the mean absolute change of each sweep (grey levels).
     """
     import cv2
 
-    from ..flow.boundary import limit_displacement
     from ..flow.fields import identity_map
     from ..imageops.warp import warp
 
     size = frames[0].shape[:2]
     shrink = _shrink(size)
+    grid = identity_map(size)
     greys = [_grey(f, shrink) for f in frames]
-    source_greys = [(_grey(ia, shrink), _grey(ib, shrink)) for (ia, _), (ib, _) in warped]
-    grid_small = identity_map(greys[0].shape)
-    sub = np.s_[::shrink, ::shrink]
 
     def residual(cur_grey, image, image_grey):
         fmap = grid + _upsample(_small_flow(cur_grey, image_grey), shrink, size)
         return warp(image, fmap, border="replicate", interpolation=RESIDUAL_INTERPOLATION)
-
-    def sources_term(cur_grey, pair, pair_greys, share):
-        """share W(A_t) + (1 - share) W(B_t), the residual flows balanced (see below)."""
-        flows = [_small_flow(cur_grey, g) for g in pair_greys]
-        # the frame's geometry is the interpolated 3D face's: remove the flows' weighted mean, so the
-        # residual warps align the two sources with each other there instead of letting the frame
-        # drift along its own noise from sweep to sweep (measured: without this the change per sweep
-        # grew again after the second sweep)
-        k = share[sub]
-        mean = k * flows[0] + (1 - k) * flows[1]
-        out = None
-        for (_, prewarp_map), original, flow, wgt in zip(pair, originals, flows, (share, 1 - share)):
-            small = limit_displacement(grid_small + (flow - mean), grid_small, limit / shrink) - grid_small
-            composed = cv2.remap(prewarp_map, grid + _upsample(small, shrink, size), None,
-                                 interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            term = wgt * warp(original, composed, border="replicate", interpolation=RESIDUAL_INTERPOLATION)
-            out = term if out is None else out + term
-        return out
 
     inner = len(frames) - 2
     changes = []
@@ -694,12 +704,7 @@ def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, g
             g = greys[i]
             acc = residual(g, frames[i - 1], greys[i - 1])
             acc += residual(g, frames[i + 1], greys[i + 1])
-            acc *= TEMPORAL_WEIGHT
-            norm = 2.0 * TEMPORAL_WEIGHT
-            if with_sources:
-                acc += sources_term(g, warped[i - 1], source_greys[i - 1], weights[i - 1])
-                norm += 1.0
-            acc /= norm
+            acc *= 0.5
             total += cv2.norm(acc, frames[i], cv2.NORM_L1) / acc.size
             frames[i] = acc
             greys[i] = _grey(acc, shrink)
@@ -709,3 +714,147 @@ def _optimize(frames, originals, warped, weights, with_sources, sweeps, limit, g
         if sweeps is None and changes[-1] < SWEEP_TOLERANCE:
             break
     return changes
+
+
+def _contrast(grey) -> np.ndarray:
+    """``(h, w)`` uint8: ``grey`` with its local mean removed and its local contrast normalised
+    (Gaussian windows of :data:`ALIGN_CONTRAST_SIGMA` px), the input of the alignment flows: the
+    two prewarped sources carry the shading of their own poses, and DIS on the plain grey images
+    follows those shading differences."""
+    import cv2
+
+    g = grey.astype(np.float32)
+    high = g - cv2.GaussianBlur(g, (0, 0), ALIGN_CONTRAST_SIGMA)
+    spread = np.sqrt(cv2.GaussianBlur(high * high, (0, 0), ALIGN_CONTRAST_SIGMA)) + 2.0
+    return np.clip(128.0 + 40.0 * high / spread, 0, 255).astype(np.uint8)
+
+
+def _alignment_flow(img_a, img_b, share, shrink, limit) -> np.ndarray:
+    """``(h, w, 2)`` float32 (px of the images ``shrink`` times smaller): where the prewarped source
+    ``img_b`` shows what ``img_a`` shows at each pixel, gated to the places where moving the two
+    towards each other makes them agree better.
+
+    The flow is DIS (:data:`ALIGN_PRESET`) between the contrast-normalised greys (:func:`_contrast`),
+    smoothed over :data:`ALIGN_SMOOTH` of the image size (the fits' errors are smooth; DIS's
+    detail on skin follows noise) and clamped to ``limit`` px. Gate: the two sources moved by their
+    shares of it (A by ``1 - share``, B by ``share``) are compared with the unmoved pair by the mean
+    absolute difference of their high-pass images over :data:`GATE_SIGMA`; the flow is kept
+    where that drops by :data:`GATE_MARGIN` of itself or more, faded out where it drops less, and
+    dropped where it does not drop (an open mouth against a closed one, a shading change: no
+    flow aligns them).
+    """
+    import cv2
+
+    from ..flow.boundary import limit_displacement
+    from ..flow.fields import identity_map, map_to_flow
+    from ..imageops.optflow import optical_flow_map
+    from ..imageops.warp import warp
+
+    ga, gb = _grey(img_a, shrink), _grey(img_b, shrink)
+    h, w = ga.shape
+    flow = map_to_flow(optical_flow_map(_contrast(ga), _contrast(gb), preset=ALIGN_PRESET))
+    side = max(share.shape[:2])
+    flow = cv2.GaussianBlur(flow, (0, 0), ALIGN_SMOOTH * side / shrink)
+    grid = identity_map((h, w))
+    flow = limit_displacement(grid + flow, grid, limit / shrink) - grid
+    k = share if shrink == 1 else cv2.resize(share, (w, h), interpolation=cv2.INTER_AREA)
+    k = k.reshape(h, w, 1)
+    moved_a = warp(ga, grid - (1 - k) * flow, border="replicate")
+    moved_b = warp(gb, grid + k * flow, border="replicate")
+
+    def high(g):
+        g = g.astype(np.float32)
+        return g - cv2.GaussianBlur(g, (0, 0), ALIGN_CONTRAST_SIGMA)
+
+    sigma = GATE_SIGMA * side / shrink
+    before = cv2.GaussianBlur(np.abs(high(ga) - high(gb)), (0, 0), sigma)
+    after = cv2.GaussianBlur(np.abs(high(moved_a) - high(moved_b)), (0, 0), sigma)
+    gate = np.clip((before - after) / np.maximum(GATE_MARGIN * before, 1e-3), 0.0, 1.0)
+    return (flow * gate[..., None]).astype(np.float32)
+
+
+def _align(originals, warped, weights, times, sweeps, limit, bar=None) -> tuple:
+    """The appearance optimization of ``appearance="full"``: the two prewarped sources of every
+    intermediate frame aligned with each other, the frame their weighted mean.
+
+    Parameters
+    ----------
+    originals : (A, B), (H, W, 3) uint8
+    warped : list of ((A_t, map_A), (B_t, map_B)) per intermediate frame: the prewarped sources
+        (H, W, 3) uint8 and their backward maps (H, W, 2) float32 into A and B
+    weights : list of (H, W, 1) float32, A's share of each frame (B's is ``1 - share``)
+    times : (n,) float, the intermediate frames' times
+    sweeps : int or None (:func:`morph`)
+    limit : float, px, the longest alignment displacement
+    bar : progress bar or None, advanced once per sweep
+
+    Returns
+    -------
+    frames : list of (H, W, 3) float32, the intermediate frames
+    changes : list of float, the mean absolute change of each sweep (grey levels; the first against
+        the unoptimized mix ``share A_t + (1 - share) B_t``)
+
+    Notes
+    -----
+    Each sweep: per frame the :func:`_alignment_flow` ``F`` between the current pair; the
+    neighbour term of Eq. 5.4 acts on these flows, not on resampled colours: each frame's flow is
+    replaced by the Gaussian mean over the frames (:data:`ALIGN_TIME_SIGMA` in ``t``), so the
+    alignment changes smoothly from frame to frame. A's map is then composed with ``y - (1 -
+    share) F(y)`` and B's with ``y + share F(y)`` (the source with the larger share moves less: the
+    frame keeps the interpolated 3D face's geometry where one source dominates) and A and B are
+    resampled once from the originals through the composed maps. The next sweep computes the flow
+    between the aligned pair (what the first left).
+    """
+    import cv2
+
+    from ..flow.fields import identity_map
+    from ..imageops.warp import warp
+
+    size = originals[0].shape[:2]
+    shrink = _shrink(size)
+    grid = identity_map(size)
+    t = np.asarray(times, np.float64)
+    mix = np.exp(-0.5 * ((t[:, None] - t[None, :]) / ALIGN_TIME_SIGMA) ** 2)
+    mix /= mix.sum(axis=1, keepdims=True)
+    pairs = [((ia, ma), (ib, mb)) for (ia, ma), (ib, mb) in warped]
+    frames = [k * ia.astype(np.float32) + (1 - k) * ib.astype(np.float32) for ((ia, _), (ib, _)), k in
+              zip(pairs, weights)]
+    changes = []
+    for _ in range(MAX_SWEEPS if sweeps is None else int(sweeps)):
+        flows = np.stack([_alignment_flow(ia, ib, k, shrink, limit) for ((ia, _), (ib, _)), k in zip(pairs, weights)])
+        flows = np.tensordot(mix, flows, axes=1).astype(np.float32)
+        new_pairs, new_frames = [], []
+        for ((_, ma), (_, mb)), k, f in zip(pairs, weights, flows):
+            full = _upsample(f, shrink, size)
+            ma = cv2.remap(ma, grid - (1 - k) * full, None, interpolation=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+            mb = cv2.remap(mb, grid + k * full, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            ia = warp(originals[0], ma, border="replicate")
+            ib = warp(originals[1], mb, border="replicate")
+            new_pairs.append(((ia, ma), (ib, mb)))
+            new_frames.append(k * ia.astype(np.float32) + (1 - k) * ib.astype(np.float32))
+        changes.append(float(np.mean([cv2.norm(x, y, cv2.NORM_L1) / x.size for x, y in zip(new_frames, frames)])))
+        pairs, frames = new_pairs, new_frames
+        if bar is not None:
+            bar.update(1)
+        if sweeps is None and changes[-1] < SWEEP_TOLERANCE:
+            break
+    return frames, changes
+
+
+def _smooth_frontality(image_vertices, faces) -> np.ndarray:
+    """``(n,)`` float64 in [FRONTALITY_FLOOR, 1]: :func:`_frontality` averaged
+    :data:`FRONTALITY_SMOOTHING` times with the mean of each vertex's neighbours (a fold of the fitted
+    mesh, at a brow or a lip, flips a few normals and left specks of 0 in the weights) and raised
+    to :data:`FRONTALITY_FLOOR` (a visible surface seen at a grazing angle still counts a little)."""
+    v = _frontality(image_vertices, faces)
+    n = len(v)
+    degree = np.zeros(n)
+    for k in range(3):
+        degree += 2 * np.bincount(faces[:, k], minlength=n)
+    for _ in range(FRONTALITY_SMOOTHING):
+        acc = np.zeros(n)
+        for k in range(3):
+            acc += np.bincount(faces[:, k], weights=v[faces[:, (k + 1) % 3]] + v[faces[:, (k + 2) % 3]], minlength=n)
+        v = 0.5 * v + 0.5 * acc / np.maximum(degree, 1)
+    return FRONTALITY_FLOOR + (1 - FRONTALITY_FLOOR) * v
