@@ -14,12 +14,13 @@ average and the process's CPU seconds (the machine is shared: compare the ratio 
 seconds, not the wall clock, between runs); writes
 ``out/benchmarks/bench_morph.md``.
 
-``--tune``: the measurements behind :data:`facegeo.apps.morph.TEMPORAL_WEIGHT` and
-:data:`~facegeo.apps.morph.SWEEP_TOLERANCE` on the rendered truth of
-:mod:`facegeo.testing.morph_scenes` (scenes 1000-1003, 256 px, n=4, shaded, 1 px landmark noise):
-face PSNR / SSIM, image PSNR and flicker (means over the scenes) of ``appearance="none"``, of
-the full method for several neighbour weights (sweeps until converged), and for 1, 2, 3 and 5
-sweeps at the default weight; writes ``out/benchmarks/bench_morph_tune.md``.
+``--tune``: the measurements behind the constants of the alignment (``ALIGN_SMOOTH``,
+``GATE_MARGIN``, ``ALIGN_TIME_SIGMA``) and ``SWITCH_WIDTH`` of :mod:`facegeo.apps.morph` on
+validation scenes of :mod:`facegeo.testing.morph_scenes` (seeds 2000-2005, 512 px, n=8, shaded,
+1 px landmark noise; the test seeds of ``benchmarks/eval_morph.py`` are 1000-1007): face PSNR /
+SSIM, image PSNR and flicker (means over the scenes) of ``appearance="none"``, ``"temporal"``
+and ``"full"`` at the defaults and with one constant changed (:data:`TUNE_RUNS`); one fit per
+scene for all runs; writes ``out/benchmarks/bench_morph_tune.md``.
 """
 
 from __future__ import annotations
@@ -108,8 +109,17 @@ def main(argv=None) -> int:
     return 0
 
 
-def tune(out: Path, seeds=(1000, 1001, 1002, 1003), size: int = 256, n: int = 4) -> int:
-    """Write the ``--tune`` table (module docstring) to ``out``."""
+TUNE_RUNS = (
+    ("none", {}), ("temporal", {}), ("full", {}),
+    ("full", {"ALIGN_SMOOTH": 0.015}), ("full", {"GATE_MARGIN": 0.25}), ("full", {"ALIGN_TIME_SIGMA": 0.1}),
+    ("full", {"SWITCH_WIDTH": 0.1}), ("full", {"SWITCH_WIDTH": 0.35}),
+)
+"""``--tune``: (appearance, constants of :mod:`facegeo.apps.morph` changed from their defaults)."""
+
+
+def tune(out: Path, seeds=(2000, 2001, 2002, 2003, 2004, 2005), size: int = 512, n: int = 8) -> int:
+    """Write the ``--tune`` table (module docstring) to ``out``: validation seeds only (the test
+    seeds of ``benchmarks/eval_morph.py`` are 1000-1007)."""
     import numpy as np
 
     import facegeo.apps.morph as morph_module
@@ -119,33 +129,39 @@ def tune(out: Path, seeds=(1000, 1001, 1002, 1003), size: int = 256, n: int = 4)
 
     c = Corpus.load()
     models = c.expression_models()
-    default = morph_module.TEMPORAL_WEIGHT
-    runs = [("none", None, default)] + [("full", None, k) for k in (1.0, 0.5, 0.3, 0.1)]
-    runs += [("full", s, default) for s in (1, 2, 3, 5)]
-    scores = {r: [] for r in runs}
+    scores = {k: [] for k in range(len(TUNE_RUNS))}
     for seed in seeds:
         sc = make_morph_scene(seed, size, faces=c.faces, definition=c.landmarks, noise=1.0, shading="shaded")
         truth = truth_frames(sc, morph_module.interpolate_times(n))
         base = _step_residuals(truth.frames, truth)
-        for run in runs:
-            appearance, sweeps, weight = run
-            morph_module.TEMPORAL_WEIGHT = weight
-            try:
-                res = morph_module.morph(*sc.images, *sc.landmarks, n=n, models=models, faces=c.faces,
-                                         definition=c.landmarks, appearance=appearance, sweeps=sweeps)
-            finally:
-                morph_module.TEMPORAL_WEIGHT = default
-            s = score_morph(res.frames, truth, truth_residuals=base)
-            scores[run].append((s["psnr_mean"], s["ssim_mean"], s["psnr_image"], s["flicker"],
-                                len(res.sweep_changes)))
-    lines = [f"# 3d morph constants on the rendered truth (scenes {', '.join(map(str, seeds))}, {size} px, n={n}, "
+        fits = morph_module._fits(*sc.landmarks, models, c.landmarks, True, "corpus")
+        fitted = morph_module._fits
+        morph_module._fits = lambda *args, **kw: fits   # one fit per scene for every run
+        try:
+            for k, (appearance, changed) in enumerate(TUNE_RUNS):
+                saved = {name: getattr(morph_module, name) for name in changed}
+                for name, value in changed.items():
+                    setattr(morph_module, name, value)
+                try:
+                    res = morph_module.morph(*sc.images, *sc.landmarks, n=n, models=models, faces=c.faces,
+                                             definition=c.landmarks, appearance=appearance)
+                finally:
+                    for name, value in saved.items():
+                        setattr(morph_module, name, value)
+                s = score_morph(res.frames, truth, truth_residuals=base)
+                scores[k].append((s["psnr_mean"], s["ssim_mean"], s["psnr_image"], s["flicker"],
+                                  len(res.sweep_changes)))
+        finally:
+            morph_module._fits = fitted
+        print(f"tune: scene {seed} done", file=sys.stderr, flush=True)
+    lines = [f"# 3d morph constants on validation scenes ({', '.join(map(str, seeds))}; {size} px, n={n}, "
              "shaded, 1 px landmark noise; means over the scenes)", "",
-             "| appearance | k_C | sweeps | face PSNR (dB) | face SSIM | image PSNR (dB) | flicker | sweeps run |",
-             "|---|---|---|---|---|---|---|---|"]
-    for (appearance, sweeps, weight), v in scores.items():
-        m = np.mean(v, axis=0)
-        lines.append(f"| {appearance} | {weight:g} | {'until converged' if sweeps is None else sweeps} | {m[0]:.2f} | "
-                     f"{m[1]:.3f} | {m[2]:.2f} | {m[3]:.2f} | {m[4]:.1f} |")
+             "| appearance | changed | face PSNR (dB) | face SSIM | image PSNR (dB) | flicker | sweeps run |",
+             "|---|---|---|---|---|---|---|"]
+    for k, (appearance, changed) in enumerate(TUNE_RUNS):
+        m = np.mean(scores[k], axis=0)
+        what = ", ".join(f"{name} = {value:g}" for name, value in changed.items()) or "defaults"
+        lines.append(f"| {appearance} | {what} | {m[0]:.2f} | {m[1]:.4f} | {m[2]:.2f} | {m[3]:.3f} | {m[4]:.1f} |")
     write_report(out, "\n".join(lines) + "\n")
     return 0
 

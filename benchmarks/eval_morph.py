@@ -13,11 +13,12 @@ Methods: ``3d`` (:func:`facegeo.apps.morph.morph`, appearance "full"), ``3d_none
 (:mod:`facegeo.imageops.morph2d`). Figures per method: PSNR and SSIM over the truth's face mask
 (eroded 2 px), mean over the intermediate frames and scenes; whole-image PSNR; flicker (grey
 levels: frame-to-frame difference after motion compensation with the true motion, minus the
-truth's own); seconds per morph. A per-scene table of the face PSNR says where the 3d method
-does not win.
+truth's own); seconds per morph. Per-scene tables of face PSNR, SSIM and flicker mark every
+scene where another method (a baseline or an ablation) matches or beats the 3d method.
 
     python benchmarks/eval_morph.py [--scenes 8] [--n 8] [--size 512] [--noise 1.0] [--quick]
     # writes out/benchmarks/eval_morph.md (and .json)
+    python benchmarks/eval_morph.py --from-json out/benchmarks/eval_morph.json   # the markdown again
 """
 
 from __future__ import annotations
@@ -46,7 +47,11 @@ def main(argv=None) -> int:
     ap.add_argument("--shading", default="shaded", choices=("shaded", "albedo"))
     ap.add_argument("--quick", action="store_true", help="2 scenes, n=4, 256 px")
     ap.add_argument("--out", type=Path, default=OUT / "eval_morph.md")
+    ap.add_argument("--from-json", type=Path, default=None,
+                    help="only rewrite the markdown (--out) from the JSON of an earlier run")
     args = ap.parse_args(argv)
+    if args.from_json is not None:
+        return from_json(args.from_json, args.out)
     if args.quick:
         args.scenes, args.n, args.size = 2, 4, 256
     c = Corpus.load()
@@ -71,35 +76,63 @@ def main(argv=None) -> int:
     return 0
 
 
+PER_SCENE = (("psnr_mean", "Face PSNR (dB)", max), ("ssim_mean", "Face SSIM", max), ("flicker", "Flicker (grey levels)", min))
+"""The per-scene tables: score key, title, which end is better."""
+
+
 def report(rows, methods, args) -> str:
-    """Markdown: the summary table over all scenes, then the face PSNR per scene."""
+    """Markdown: the summary table over all scenes, then face PSNR, SSIM and flicker per scene, each
+    marking (``<``) every other method (baseline or ablation) at or better than the 3d method."""
     mean = lambda m, key: float(np.mean([r["scores"][m][key] for r in rows]))
     lines = [f"# Morphing against ground truth ({len(rows)} scenes, n={args.n}, {args.size} px, "
              f"{args.shading}, landmark noise {args.noise} px)", "",
              "| method | PSNR face (dB) | SSIM face | PSNR image (dB) | flicker (grey levels) | s / morph |",
              "|---|---|---|---|---|---|"]
     for m in methods:
-        lines.append(f"| {m} | {mean(m, 'psnr_mean'):.2f} | {mean(m, 'ssim_mean'):.3f} | {mean(m, 'psnr_image'):.2f} "
-                     f"| {mean(m, 'flicker'):.2f} | {mean(m, 'seconds'):.2f} |")
-    lines += ["", "Face PSNR (dB) per scene, mean over the intermediate frames; `<` marks a 2D baseline "
-              "at or above the 3d method.", "",
-              "| scene | expressions | yaw (deg) | " + " | ".join(methods) + " |",
-              "|---|---|---|" + "---|" * len(methods)]
-    lost = []
-    for r in rows:
-        s = r["scores"]
-        best3d = s["3d"]["psnr_mean"]
-        cells = []
-        for m in methods:
-            v = s[m]["psnr_mean"]
-            flag = " <" if m in ("crossfade", "mesh", "flow") and v >= best3d else ""
-            if flag:
-                lost.append(f"{r['seed']}:{m}")
-            cells.append(f"{v:.2f}{flag}")
-        lines.append(f"| {r['seed']} | {r['expressions'][0]} -> {r['expressions'][1]} | "
-                     f"{r['yaw'][0]:.0f} -> {r['yaw'][1]:.0f} | " + " | ".join(cells) + " |")
-    lines += ["", "3d method (appearance full) beaten by a 2D baseline in: " + (", ".join(lost) if lost else "none")]
+        lines.append(f"| {m} | {mean(m, 'psnr_mean'):.2f} | {mean(m, 'ssim_mean'):.4f} | {mean(m, 'psnr_image'):.2f} "
+                     f"| {mean(m, 'flicker'):.3f} | {mean(m, 'seconds'):.2f} |")
+    best = []
+    for key, title, better in PER_SCENE:
+        top = better(methods, key=lambda m: mean(m, key))
+        best.append(f"{title}: {'3d' if top == '3d' else top + ' (not 3d)'}")
+    lines += ["", "Best mean per column: " + "; ".join(best)]
+    for key, title, better in PER_SCENE:
+        fmt = "{:.4f}" if key == "ssim_mean" else "{:.2f}" if key == "psnr_mean" else "{:.3f}"
+        lines += ["", f"{title} per scene (mean over the intermediate frames); `<` marks a method at or better "
+                  "than the 3d method (appearance full).", "",
+                  "| scene | expressions | yaw (deg) | " + " | ".join(methods) + " |",
+                  "|---|---|---|" + "---|" * len(methods)]
+        lost = []
+        for r in rows:
+            s = r["scores"]
+            ours = s["3d"][key]
+            cells = []
+            for m in methods:
+                v = s[m][key]
+                matched = v >= ours if better is max else v <= ours
+                flag = " <" if m != "3d" and matched else ""
+                if flag:
+                    lost.append(f"{r['seed']}:{m}")
+                cells.append(fmt.format(v) + flag)
+            lines.append(f"| {r['seed']} | {r['expressions'][0]} -> {r['expressions'][1]} | "
+                         f"{r['yaw'][0]:.0f} -> {r['yaw'][1]:.0f} | " + " | ".join(cells) + " |")
+        lines += ["", f"3d method (appearance full) matched or beaten on {title.lower()} by: "
+                  + (", ".join(lost) if lost else "none")]
     return "\n".join(lines) + "\n"
+
+
+def from_json(path: Path, out: Path) -> int:
+    """Rewrite the markdown report ``out`` from a JSON file written by :func:`main`."""
+    from types import SimpleNamespace
+
+    from facegeo.fileio import write_report
+    from facegeo.testing.morph_scenes import METHODS
+
+    data = json.loads(Path(path).read_text())
+    a = data["args"]
+    args = SimpleNamespace(n=int(a["n"]), size=int(a["size"]), shading=a["shading"], noise=float(a["noise"]))
+    write_report(out, report(data["rows"], METHODS, args))
+    return 0
 
 
 if __name__ == "__main__":

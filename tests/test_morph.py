@@ -310,3 +310,58 @@ def test_agreement_and_hardening_of_the_share():
     hard = _harden(share)
     assert hard[1] == 0.0 and hard[-2] == 1.0 and hard[3] == 0.5
     assert np.all(np.diff(hard) >= 0) and 0.0 < hard[2] < 0.5 < hard[4] < 1.0
+
+
+def _textured(size=128, seed=3):
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    noise = cv2.GaussianBlur(rng.uniform(0, 255, (size, size)).astype(np.float32), (0, 0), 1.5)
+    grey = cv2.normalize(noise, None, 30, 220, cv2.NORM_MINMAX).astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
+def test_alignment_flow_finds_a_shift_and_ignores_shading():
+    """The alignment flow between two prewarped sources recovers a small shift between them, and
+    reads a smooth change of brightness (another pose's shading) as no motion."""
+    import cv2
+
+    from facegeo.apps.morph import _alignment_flow
+    from facegeo.imageops.warp import warp
+    from facegeo.flow.fields import identity_map
+
+    a = _textured()
+    shift = np.array([2.5, -1.5], np.float32)
+    b = warp(a, identity_map(a.shape[:2]) - shift, border="reflect")     # b(x + shift) = a(x)
+    share = np.full((128, 128, 1), 0.5, np.float32)
+    flow = _alignment_flow(a, b, share, 1, 10.0)
+    inner = flow[24:-24, 24:-24].reshape(-1, 2)
+    np.testing.assert_allclose(np.median(inner, axis=0), shift, atol=0.3)
+    x = np.linspace(0.6, 1.3, 128, dtype=np.float32)[None, :, None]
+    shaded = np.clip(a.astype(np.float32) * x, 0, 255).astype(np.uint8)   # same geometry, other lighting
+    still = _alignment_flow(a, shaded, share, 1, 10.0)
+    assert np.abs(still[24:-24, 24:-24]).mean() < 0.25
+    # the gate: where moving the pair does not make it agree better (a patch only one source shows), no flow
+    patch = a.copy()
+    cv2.circle(patch, (64, 64), 20, (0, 0, 0), -1)
+    gated = _alignment_flow(a, patch, share, 1, 10.0)
+    assert np.hypot(*gated[50:78, 50:78].reshape(-1, 2).T).mean() < 0.35
+
+
+def test_smooth_frontality_removes_a_speck(monkeypatch):
+    """A speck of 0 (a fold of the fitted mesh flips a few normals) in an otherwise frontal grid:
+    the smoothed frontality stays above its floor everywhere and near its neighbours' at the speck."""
+    import facegeo.apps.morph as morph_module
+
+    k = 7
+    idx = np.arange(k * k).reshape(k, k)
+    quads = np.c_[idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()]
+    faces = np.r_[quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]
+    centre = idx[3, 3]
+    speck = np.ones(k * k)
+    speck[centre] = 0.0
+    monkeypatch.setattr(morph_module, "_frontality", lambda v, f: speck.copy())
+    smooth = morph_module._smooth_frontality(np.zeros((k * k, 3)), faces)
+    assert smooth.min() >= morph_module.FRONTALITY_FLOOR
+    assert smooth[centre] > 0.6 and smooth[idx[0, 0]] > 0.95
+    assert smooth[centre] < smooth[idx[0, 0]]            # still a little lower: smoothed, not erased

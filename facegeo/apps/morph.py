@@ -16,13 +16,18 @@ Pipeline of ``method="3d"``::
        or near the fitted outline and beyond it where the two prewarped sources show different
        things (:func:`_agreement`), the two are not cross-dissolved (a see-through ghost) but the
        larger share is taken (:func:`_harden`)
-    -> appearance optimization (Eq. 5.4 as a normalised weighted mean): each frame the weighted mean
-       of the two prewarped sources and its two neighbour frames, each residual-warped to it by
-       optical flow; sweeps forward and back until the mean change per sweep is under a tolerance.
-       Beyond the thesis: the two sources' residual flows are balanced (their weighted mean
-       removed), so they align the sources with each other while the frame keeps the 3D face's
-       geometry (without it the frames drifted and the change per sweep grew again), and the
-       neighbour weight is 0.3, not 1 (:data:`TEMPORAL_WEIGHT`, measured on the rendered truth)
+    -> appearance optimization (Eq. 5.4 as a normalised weighted mean, :func:`_align`): each frame
+       the weighted mean of the two prewarped sources, each residual-warped by optical flow
+       (DIS on contrast-normalised greys) towards the other by the other's share, so the two
+       agree and the frame keeps the 3D face's geometry where one source dominates. Beyond the
+       thesis, measured on the rendered truth (docs/evaluations.md): the flow is smoothed and
+       gated to where moving the sources makes them agree better (an open mouth against a closed
+       one, or a change of shading, has no flow that aligns them: DIS there only distorts); the
+       neighbour term acts on these flows (a Gaussian mean over t), not on resampled colours;
+       and each source is resampled once from its original through the composed maps (the
+       thesis's image-domain neighbour term and repeated resampling cost SSIM and flicker:
+       the ablation ``"temporal"`` keeps them). Sweeps repeat the step on the aligned pair
+       until the mean change per sweep is under a tolerance.
 
 Figures (``python benchmarks/eval_morph.py --quick``: 2 scenes, n=4, 256 px, shaded, 1 px
 landmark noise; face PSNR / SSIM / image PSNR / flicker): 3d 32.82 dB / 0.936 / 31.07 dB / 0.30,
@@ -62,29 +67,17 @@ back and forth)."""
 
 SWEEP_TOLERANCE = 0.5
 """Mean absolute change (grey levels, over every pixel and channel of the intermediate frames)
-of a sweep under which the sequence counts as converged (``sweeps=None``). On the rendered truth
-(``python benchmarks/bench_morph.py --tune``: scenes 1000-1003, 256 px, n=4) the changes per
-sweep run about 1.0, 0.4, 0.2, 0.1; the face PSNR is 32.10, 32.23, 32.23 and 32.18 dB after 1,
-2, 3 and 5 sweeps, while SSIM (0.940 -> 0.931) and flicker (0.23 -> 0.30) get slowly worse with
-each sweep (each resamples every frame once more), so this stops after the second sweep there."""
+of a sweep under which the sequence counts as converged (``sweeps=None``). The alignment of
+``appearance="full"`` changes the frames by about 0.1-0.4 grey levels in its first sweep on the
+rendered scenes (``python benchmarks/bench_morph.py`` prints them), so one sweep runs there."""
 
 RESIDUAL_LIMIT = 0.02
-"""Longest residual optical-flow displacement of the appearance optimization, as a fraction of
-the longer image side (10 px at 512): the residual warp only corrects small misalignments."""
+"""Longest alignment displacement of the appearance optimization, as a fraction of the longer
+image side (10 px at 512): it only corrects small misalignments of the two prewarped sources."""
 
 RESIDUAL_INTERPOLATION = "bicubic"
-"""Resampling of the residual warps: each sweep resamples the neighbour frames once more, and
-bilinear interpolation's blur adds up (in development checks on the scenes of ``--tune`` it
-scored lower face PSNR than bicubic; not part of the ``--tune`` table)."""
-
-TEMPORAL_WEIGHT = 0.3
-"""``k^(C)`` of Eq. 5.4, the weight of each neighbour frame (the two sources' weights sum to 1).
-The thesis sets it to 1. On the rendered truth (``python benchmarks/bench_morph.py --tune``:
-scenes 1000-1003, 256 px, n=4; face PSNR / SSIM / image PSNR / flicker, means): 1 gives 31.96 dB /
-0.927 / 32.27 dB / 0.31, 0.5 gives 32.18 / 0.933 / 32.27 / 0.26, 0.3 gives 32.23 / 0.937 / 32.20 /
-0.25, 0.1 gives 32.19 / 0.938 / 32.02 / 0.27; the unoptimized mix (``appearance="none"``) 31.38 /
-0.946 / 30.74 / 0.27. Each neighbour term resamples the frame once more, and its DIS flow partly
-follows shading rather than the surface."""
+"""Resampling of the neighbour frames in the ``"temporal"`` ablation: each sweep resamples them
+once more, and bilinear interpolation's blur adds up."""
 
 FLOW_RESOLUTION = 256
 """Longer side (px) at most of the images the residual flows are computed on (a larger image is
@@ -470,7 +463,7 @@ CONSISTENCY_TOLERANCE = 0.01
 """Forward-backward error (a fraction of the longer image side, 3.6 px at 360) at which the outer
 flow between A and B counts as unreliable (confidence ``exp(-(error / tolerance)^2)``)."""
 
-SWITCH_WIDTH = 0.1
+SWITCH_WIDTH = 0.2
 """Span of t over which a pixel with an unreliable outer flow switches from A to B (centred on
 t = 1/2, smoothstep)."""
 
