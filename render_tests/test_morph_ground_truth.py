@@ -3,7 +3,8 @@
 Two scenes of :mod:`facegeo.testing.morph_scenes` (identities no model was built from, different
 expressions, yaws up to 30 deg apart, shaded, textured background, landmarks with 1 px noise),
 4 intermediate frames at 256 px. On each scene the 3d method (appearance "full") must beat every
-2D baseline by face PSNR (mean over the intermediate frames) and flicker less than each of them.
+2D baseline by face PSNR (mean over the intermediate frames) and flicker less than each of them,
+and beat both ablations (appearance "none" and "temporal") by face PSNR.
 The table of all six methods goes to ``morph_ground_truth.md`` in the ``report_dir`` folder; the
 full table is ``python benchmarks/eval_morph.py``.
 """
@@ -31,14 +32,19 @@ def test_3d_morph_beats_the_2d_baselines(corpus, report_dir):
 
     c = corpus
     models = c.expression_models()
-    lines = ["| scene | " + " | ".join(f"{m} PSNR / flicker" for m in METHODS) + " |", "|---|" + "---|" * len(METHODS)]
+    lines = ["| scene | " + " | ".join(f"{m} PSNR / SSIM / flicker" for m in METHODS) + " |",
+             "|---|" + "---|" * len(METHODS)]
     failures = []
     for seed in SEEDS:
         scene = make_morph_scene(seed, SIZE, faces=c.faces, definition=c.landmarks, noise=1.0)
         res = evaluate_scene(scene, N, models=models, definition=c.landmarks)
-        lines.append(f"| {seed} | " + " | ".join(f"{res[m]['psnr_mean']:.2f} / {res[m]['flicker']:.2f}"
-                                                 for m in METHODS) + " |")
+        lines.append(f"| {seed} | " + " | ".join(f"{res[m]['psnr_mean']:.2f} / {res[m]['ssim_mean']:.3f} / "
+                                                 f"{res[m]['flicker']:.2f}" for m in METHODS) + " |")
         ours = res["3d"]
+        for ablation in ("3d_none", "3d_temporal"):   # the appearance optimization earns its place
+            if not ours["psnr_mean"] > res[ablation]["psnr_mean"]:
+                failures.append(f"scene {seed}: 3d {ours['psnr_mean']:.2f} dB <= {ablation} "
+                                f"{res[ablation]['psnr_mean']:.2f} dB")
         for base in ("crossfade", "mesh", "flow"):
             if not ours["psnr_mean"] > res[base]["psnr_mean"]:
                 failures.append(f"scene {seed}: 3d {ours['psnr_mean']:.2f} dB <= {base} {res[base]['psnr_mean']:.2f} dB")

@@ -87,6 +87,10 @@ FLOW_PRESET = "fast"
 """DIS preset of the residual flows of the ``"temporal"`` ablation (the background flow between A
 and B and the alignment flows of ``"full"`` use ``"medium"``)."""
 
+ALIGN_RESOLUTION = 256
+"""Longer side (px) at most of the images the alignment flows are computed on (as
+:data:`FLOW_RESOLUTION`)."""
+
 ALIGN_PRESET = "medium"
 """DIS preset of the alignment flows between the two prewarped sources (``appearance="full"``)."""
 
@@ -796,38 +800,46 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None) -> tuple:
     share) F(y)`` and B's with ``y + share F(y)`` (the source with the larger share moves less: the
     frame keeps the interpolated 3D face's geometry where one source dominates) and A and B are
     resampled once from the originals through the composed maps. The next sweep computes the flow
-    between the aligned pair (what the first left).
+    between the aligned pair (what the first left) and adds it to the first; the sum is clamped
+    to ``limit`` (without the clamp, pairs that no flow aligns, two real photos, drifted a little
+    further in every sweep) and the sources are resampled again from the originals.
     """
     import cv2
 
+    from ..flow.boundary import limit_displacement
     from ..flow.fields import identity_map
     from ..imageops.warp import warp
 
     size = originals[0].shape[:2]
-    shrink = _shrink(size)
+    shrink = max(1, int(np.ceil(max(size) / ALIGN_RESOLUTION)))
     grid = identity_map(size)
     t = np.asarray(times, np.float64)
     mix = np.exp(-0.5 * ((t[:, None] - t[None, :]) / ALIGN_TIME_SIGMA) ** 2)
     mix /= mix.sum(axis=1, keepdims=True)
-    pairs = [((ia, ma), (ib, mb)) for (ia, ma), (ib, mb) in warped]
-    frames = [k * ia.astype(np.float32) + (1 - k) * ib.astype(np.float32) for ((ia, _), (ib, _)), k in
-              zip(pairs, weights)]
+    images = [(ia, ib) for (ia, _), (ib, _) in warped]
+    frames = [k * ia.astype(np.float32) + (1 - k) * ib.astype(np.float32) for (ia, ib), k in zip(images, weights)]
+    total = None
     changes = []
     for _ in range(MAX_SWEEPS if sweeps is None else int(sweeps)):
-        flows = np.stack([_alignment_flow(ia, ib, k, shrink, limit) for ((ia, _), (ib, _)), k in zip(pairs, weights)])
+        flows = np.stack([_alignment_flow(ia, ib, k, shrink, limit) for (ia, ib), k in zip(images, weights)])
         flows = np.tensordot(mix, flows, axes=1).astype(np.float32)
-        new_pairs, new_frames = [], []
-        for ((_, ma), (_, mb)), k, f in zip(pairs, weights, flows):
+        # the sweeps' flows add up (small smooth fields: adding them stands for composing them),
+        # clamped in total, and each source is resampled from its original through its prewarp map
+        total = flows if total is None else total + flows
+        small_grid = identity_map(total.shape[1:3])
+        total = np.stack([limit_displacement(small_grid + f, small_grid, limit / shrink) - small_grid for f in total])
+        new_images, new_frames = [], []
+        for ((_, ma), (_, mb)), k, f in zip(warped, weights, total):
             full = _upsample(f, shrink, size)
             ma = cv2.remap(ma, grid - (1 - k) * full, None, interpolation=cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REPLICATE)
             mb = cv2.remap(mb, grid + k * full, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             ia = warp(originals[0], ma, border="replicate")
             ib = warp(originals[1], mb, border="replicate")
-            new_pairs.append(((ia, ma), (ib, mb)))
+            new_images.append((ia, ib))
             new_frames.append(k * ia.astype(np.float32) + (1 - k) * ib.astype(np.float32))
         changes.append(float(np.mean([cv2.norm(x, y, cv2.NORM_L1) / x.size for x, y in zip(new_frames, frames)])))
-        pairs, frames = new_pairs, new_frames
+        images, frames = new_images, new_frames
         if bar is not None:
             bar.update(1)
         if sweeps is None and changes[-1] < SWEEP_TOLERANCE:
