@@ -15,7 +15,7 @@ seconds, not the wall clock, between runs); writes
 ``out/benchmarks/bench_morph.md``.
 
 ``--tune``: the measurements behind the constants of the alignment (``ALIGN_SMOOTH``,
-``GATE_MARGIN``, ``ALIGN_TIME_SIGMA``) and ``SWITCH_WIDTH`` of :mod:`facegeo.apps.morph` on
+``GATE_MARGIN``, ``ALIGN_TIME_SIGMA``), ``SWITCH_WIDTH`` and ``FRONTALITY_FLOOR`` of :mod:`facegeo.apps.morph` on
 validation scenes of :mod:`facegeo.testing.morph_scenes` (seeds 2000-2005, 512 px, n=8, shaded,
 1 px landmark noise; the test seeds of ``benchmarks/eval_morph.py`` are 1000-1007): face PSNR /
 SSIM, image PSNR and flicker (means over the scenes) of ``appearance="none"``, ``"temporal"``
@@ -112,7 +112,7 @@ def main(argv=None) -> int:
 TUNE_RUNS = (
     ("none", {}), ("temporal", {}), ("full", {}),
     ("full", {"ALIGN_SMOOTH": 0.015}), ("full", {"GATE_MARGIN": 0.25}), ("full", {"ALIGN_TIME_SIGMA": 0.1}),
-    ("full", {"SWITCH_WIDTH": 0.1}), ("full", {"SWITCH_WIDTH": 0.35}),
+    ("full", {"SWITCH_WIDTH": 0.1}), ("full", {"SWITCH_WIDTH": 0.35}), ("full", {"FRONTALITY_FLOOR": 0.25}),
 )
 """``--tune``: (appearance, constants of :mod:`facegeo.apps.morph` changed from their defaults)."""
 

@@ -361,6 +361,7 @@ def test_smooth_frontality_removes_a_speck(monkeypatch):
     speck = np.ones(k * k)
     speck[centre] = 0.0
     monkeypatch.setattr(morph_module, "_frontality", lambda v, f: speck.copy())
+    monkeypatch.setattr(morph_module, "FRONTALITY_FLOOR", 0.25)   # the weighting on (the default 1 turns it off)
     smooth = morph_module._smooth_frontality(np.zeros((k * k, 3)), faces)
     assert smooth.min() >= morph_module.FRONTALITY_FLOOR
     assert smooth[centre] > 0.6 and smooth[idx[0, 0]] > 0.95

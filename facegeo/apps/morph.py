@@ -5,7 +5,7 @@ Pipeline of ``method="3d"``::
     landmarks (A, B) -> fits (same person: one joint fit with a shared identity; else one fit each)
     -> per frame t: camera angles, scale, translation and mesh linear in t (Eq. 5.3)
     -> prewarp: backward maps from the frame's projected mesh to A's and to B's (occlusion-aware
-       weights: visible in the source, and how frontal the surface is there), joined outside the
+       weights: visible in the source, :data:`FRONTALITY_FLOOR`), joined outside the
        face to the optical flow between A and B interpolated in t (moving least squares at the
        boundary, facegeo.flow.boundary.blend_face_map): the whole image morphs, without holes.
        That outer flow (:func:`_outer_flows`) is per pixel the better, by a forward-backward check,
@@ -115,8 +115,13 @@ ALIGN_TIME_SIGMA = 0.2
 """Gaussian width (in ``t``) of the mean over the frames that each frame's alignment flow is
 replaced by (the neighbour term of Eq. 5.4, on the flows)."""
 
-FRONTALITY_FLOOR = 0.25
-"""Least frontality weight of a visible surface point (:func:`_smooth_frontality`)."""
+FRONTALITY_FLOOR = 1.0
+"""Least frontality weight of a visible surface point (:func:`_smooth_frontality`); 1: the
+prewarped sources are weighted by visibility only, not by how frontally they see the surface.
+On validation scenes (``python benchmarks/bench_morph.py --tune``, seeds 2000-2005, 512 px,
+n=8) 1 scores higher on face PSNR, SSIM and flicker than 0.25 (the table in
+docs/evaluations.md): the truth's shading at ``t`` lies between the two sources', and leaning
+towards the more frontal one biases it."""
 
 FRONTALITY_SMOOTHING = 3
 """Rounds of neighbour averaging of the per-vertex frontality (:func:`_smooth_frontality`)."""
@@ -378,8 +383,11 @@ class _Morph3D:
         grid = identity_map((h, w))
         pa, pb = self.fit_a.vertices_image, self.fit_b.vertices_image
         ra, rb = rasterize(pa, f, (h, w), backend=self.backend), rasterize(pb, f, (h, w), backend=self.backend)
-        front_a = interpolate(ra, f, _smooth_frontality(pa, f)).astype(np.float32)
-        front_b = interpolate(rb, f, _smooth_frontality(pb, f)).astype(np.float32)
+        front_a = front_b = None
+        if FRONTALITY_FLOOR < 1:
+            front_a = interpolate(ra, f, _smooth_frontality(pa, f)).astype(np.float32)
+            front_b = interpolate(rb, f, _smooth_frontality(pb, f)).astype(np.float32)
+        frontal = lambda front, fmap: 1.0 if FRONTALITY_FLOOR >= 1 else warp(front, fmap)
         ys, xs = np.nonzero(ra.mask | rb.mask)
         face_size = float(max(np.ptp(ys), np.ptp(xs), 8)) if ys.size else float(max(h, w))
         feather = max(1.0, 0.02 * face_size)   # px: soft edges of the visibility and face weights
@@ -419,8 +427,8 @@ class _Morph3D:
                 img_b = warp(self.b, full_b, border="replicate")
                 # occlusion-aware weights: visible in the source and how frontal it sees the surface;
                 # each mask ramps from 0 at its edge to 1 a few px inside (no step in the share there)
-                qa = ramp(valid_a) * warp(front_a, map_a) + 1e-3
-                qb = ramp(valid_b) * warp(front_b, map_b) + 1e-3
+                qa = ramp(valid_a) * frontal(front_a, map_a) + 1e-3
+                qb = ramp(valid_b) * frontal(front_b, map_b) + 1e-3
                 m = ramp(covered)
                 wa = (1 - t) * (m * qa + (1 - m))
                 wb = t * (m * qb + (1 - m))
