@@ -76,7 +76,8 @@ def main(argv=None) -> int:
     return 0
 
 
-PER_SCENE = (("psnr_mean", "Face PSNR (dB)", max), ("ssim_mean", "Face SSIM", max), ("flicker", "Flicker (grey levels)", min))
+PER_SCENE = (("psnr_mean", "Face PSNR (dB)", max), ("ssim_mean", "Face SSIM", max),
+             ("flicker", "Flicker (grey levels)", min))
 """The per-scene tables: score key, title, which end is better."""
 
 

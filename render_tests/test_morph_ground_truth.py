@@ -47,7 +47,8 @@ def test_3d_morph_beats_the_2d_baselines(corpus, report_dir):
                                 f"{res[ablation]['psnr_mean']:.2f} dB")
         for base in ("crossfade", "mesh", "flow"):
             if not ours["psnr_mean"] > res[base]["psnr_mean"]:
-                failures.append(f"scene {seed}: 3d {ours['psnr_mean']:.2f} dB <= {base} {res[base]['psnr_mean']:.2f} dB")
+                failures.append(f"scene {seed}: 3d {ours['psnr_mean']:.2f} dB <= {base} "
+                                f"{res[base]['psnr_mean']:.2f} dB")
             if not ours["flicker"] < res[base]["flicker"]:
                 failures.append(f"scene {seed}: 3d flicker {ours['flicker']:.2f} >= {base} {res[base]['flicker']:.2f}")
     (report_dir / "morph_ground_truth.md").write_text("\n".join(lines) + "\n")

@@ -29,10 +29,11 @@ Pipeline of ``method="3d"``::
        the ablation ``"temporal"`` keeps them). Sweeps repeat the step on the aligned pair
        until the mean change per sweep is under a tolerance.
 
-Figures (``python benchmarks/eval_morph.py --quick``: 2 scenes, n=4, 256 px, shaded, 1 px
-landmark noise; face PSNR / SSIM / image PSNR / flicker): 3d 32.82 dB / 0.936 / 31.07 dB / 0.30,
-``appearance="none"`` 32.39 / 0.948 / 29.92 / 0.25, ``"temporal"`` 30.55 / 0.895 / 30.70 / 0.93,
-best 2D baseline (flow) 28.89 / 0.868 / 24.35 / 1.35 (the 8-scene table: docs/evaluations.md).
+Figures (``python benchmarks/eval_morph.py``: the 8 test scenes, n=8, 512 px, shaded, 1 px
+landmark noise; face PSNR / SSIM / image PSNR / flicker, means): 3d 35.23 dB / 0.978 / 33.71 dB /
+0.074, ``appearance="none"`` 35.06 / 0.976 / 33.39 / 0.084, ``"temporal"`` 33.97 / 0.958 / 33.53 /
+0.311, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene and the validation of the
+constants (``python benchmarks/bench_morph.py --tune``, seeds 2000-2005): docs/evaluations.md.
 Speed: ``python benchmarks/bench_morph.py``.
 
 The 2D baselines (``"crossfade"``, ``"mesh"``, ``"flow"``) are :mod:`facegeo.imageops.morph2d`'s,
@@ -266,7 +267,8 @@ def morph(image_a, image_b, landmarks_a, landmarks_b, *, n: int = 8, method: str
         fitted with its own identity (:func:`facegeo.fit.fit_single`). A single PCAModel is
         always fitted per photo.
     appearance : "full" | "none" | "temporal"
-        Eq. 5.4 with sources and neighbours; the sources only (no optimization); the neighbours only.
+        Eq. 5.4 with sources and neighbours (the two sources aligned with each other,
+        :func:`_align`); the sources only (no optimization); the neighbours only (:func:`_temporal`).
     sweeps : int or None
         Appearance sweeps (alternately forward and back): exactly this many, or None: until the
         mean change of a sweep is under :data:`SWEEP_TOLERANCE`, at most :data:`MAX_SWEEPS`.
