@@ -375,14 +375,12 @@ class _Morph3D:
 
         from ..flow.boundary import blend_face_map
         from ..flow.expression import map_method
-        from ..flow.fields import identity_map
         from ..imageops.warp import OUTSIDE, warp
         from ..progress import progress as progress_bar
         from ..render import interpolate, rasterize
 
         h, w = self.size
         f = self.faces
-        grid = identity_map((h, w))
         pa, pb = self.fit_a.vertices_image, self.fit_b.vertices_image
         ra, rb = rasterize(pa, f, (h, w), backend=self.backend), rasterize(pb, f, (h, w), backend=self.backend)
         front_a = front_b = None
@@ -427,8 +425,8 @@ class _Morph3D:
                 self.clock.lap("join")
                 img_a = warp(self.a, full_a, border="replicate")
                 img_b = warp(self.b, full_b, border="replicate")
-                # occlusion-aware weights: visible in the source and how frontal it sees the surface;
-                # each mask ramps from 0 at its edge to 1 a few px inside (no step in the share there)
+                # occlusion-aware weights: visible in the source (and, with FRONTALITY_FLOOR < 1, how
+                # frontally it sees the surface); each mask ramps from 0 at its edge to 1 a few px inside (no step in the share there)
                 qa = ramp(valid_a) * frontal(front_a, map_a) + 1e-3
                 qb = ramp(valid_b) * frontal(front_b, map_b) + 1e-3
                 m = ramp(covered)
@@ -478,8 +476,10 @@ CONSISTENCY_TOLERANCE = 0.01
 flow between A and B counts as unreliable (confidence ``exp(-(error / tolerance)^2)``)."""
 
 SWITCH_WIDTH = 0.2
-"""Span of t over which a pixel with an unreliable outer flow switches from A to B (centred on
-t = 1/2, smoothstep)."""
+"""Span of A's share over which a pixel with an unreliable outer flow, or where the sources
+disagree, switches from A to B (centred on 1/2, smoothstep; outside the face the share is
+``1 - t``). 0.1 before; validation (``bench_morph.py --tune``): 0.1 34.93 dB face PSNR, 0.2 34.97,
+0.35 34.98, but 0.35 shows see-through ears and jaw in the middle frames of the real franck pair."""
 
 FILL_SIGMA = 0.15
 """Gaussian width (a fraction of the face's size) of the normalised convolution that fills the
