@@ -22,38 +22,123 @@ import numpy as np
 
 DEFAULTS = {"spacing": (3.2, 2.0, 1.2, 0.7), "patch_shape": (12, 16), "grid": (7, 5), "atoms": 12,
             "sparsity": 8, "bandwidth": 1.0, "iterations": 1, "augment": 1}
-# --select (120 training faces, 60 validation faces) chose "4 scales" (mean d_eye 0.0143 against
-# 0.0164 for the former 3-scale default (2.4, 1.4, 0.8), 0.0147 with 24 atoms, 0.0200 with 14x20
+# Session 6 (rendered eyes only; 120 training faces, 60 validation faces) chose "4 scales" (mean d_eye
+# 0.0143 against 0.0164 for the 3-scale (2.4, 1.4, 0.8), 0.0147 with 24 atoms, 0.0200 with 14x20
 # patches); the localisation parameters (sparsity 8, bandwidth 1.0, 1 step per scale) are the best
 # of benchmarks/eval_eyes.py --split val --select on that model.
+REAL = {"franck": 2, "cap12": 2}
+"""Real training eyes: noisy-landmark copies of every video frame of :data:`VIDEOS` (0 = left out)."""
+# --select trains on the rendered training faces plus franck frames only, and scores on cap12 frames
+# (another person, another camera) and the rendered validation seed; the packaged model then takes
+# the chosen mix with both videos. Each variant: (training-parameter changes, franck copies).
 VARIANTS = {
-    "3 scales": {"spacing": (2.4, 1.4, 0.8)},
-    "atoms 24": {"atoms": 24},
-    "4 scales": {},
-    "patch 14x20": {"patch_shape": (14, 20)},
+    "rendered only": ({}, 0),
+    "rendered + franck x1": ({}, 1),
+    "rendered + franck x3": ({}, 3),
+    "franck x2 only": ({}, -2),
 }
+
+
+# Real eyes from the two videos (../shared/data/video): frames spread evenly over each clip, dlib's 68
+# landmarks, stand-in truth = mean of dlib's six eye-contour points of each eye (the videos have no
+# annotated pupils; the real test photos use the same stand-in on their annotations). The 6 photos in
+# ../shared/data/faces are never used here: they stay the test set.
+VIDEOS = {"franck": ("video/franck.webm", 4998, 200), "cap12": ("video/cap12_edit.webm", 1316, 160)}
+"""name -> (file under the shared data folder, decodable frames, frames taken by default)."""
+
+
+def real_eye_frames(name, cache="out/eyes_cache", frames=None):
+    """Face crops of ``frames`` frames spread over the video ``name`` of :data:`VIDEOS`, with dlib's landmarks.
+
+    Returns
+    -------
+    list of (image (h, w, 3) uint8 RGB, landmarks (68, 2) px in the crop, centres (2, 2) px)
+        Frames where dlib finds no face are left out. Cached in ``cache`` (``.npz``, written atomically).
+    """
+    from facegeo.fileio import atomic_open
+    from facegeo.landmarks import detect_landmarks
+    from facegeo.localize.pdm import eye_centres
+    from facegeo.paths import shared_data_dir
+    from facegeo.video.io import read_video_frames
+
+    rel, total, default_n = VIDEOS[name]
+    n = default_n if frames is None else int(frames)
+    path = Path(cache) / f"real_{name}_{n}.npz"
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as z:
+            return [(z[f"image_{j}"], z["landmarks"][j], z["centres"][j]) for j in range(len(z["landmarks"]))]
+    video = Path(shared_data_dir()) / rel
+    idx = np.unique(np.linspace(0, total - 1, n).round().astype(int))
+    out, kept = [], []
+    for i, frame in zip(idx, read_video_frames(video, idx)):
+        try:
+            lm = detect_landmarks(frame)
+        except Exception:   # no face in this frame (dlib raises InputError)
+            continue
+        h, w = frame.shape[:2]
+        lo, hi = lm.min(0), lm.max(0)
+        pad = 0.4 * (hi - lo)
+        x0, y0 = np.maximum(np.floor(lo - pad).astype(int), 0)
+        x1, y1 = np.minimum(np.ceil(hi + pad).astype(int), (w, h))
+        crop = np.ascontiguousarray(frame[y0:y1, x0:x1])
+        lmc = lm - (x0, y0)
+        out.append((crop, lmc, eye_centres(lmc)))
+        kept.append(int(i))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(path, "wb") as fh:
+        np.savez_compressed(fh, landmarks=np.array([o[1] for o in out]), centres=np.array([o[2] for o in out]),
+                            frames=np.array(kept), **{f"image_{j}": o[0] for j, o in enumerate(out)})
+    return out
+
+
+def noisy_copies(frames, copies, noise=0.02, seed=0):
+    """``copies`` copies of every real frame with Gaussian landmark noise (``noise`` x IOD per point),
+    as the rendered training faces get; the stand-in centres stay those of the clean landmarks."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for image, lm, ctr in frames:
+        iod = float(np.linalg.norm(ctr[0] - ctr[1]))
+        out += [(image, lm + rng.normal(0.0, noise * iod, lm.shape), ctr) for _ in range(int(copies))]
+    return out
 
 
 def _train(samples, params, seed):
     from facegeo.localize.eyes import train_eye_model
 
-    return train_eye_model(((s.image, s.landmarks, s.centres) for s in samples), seed=seed, **params)
+    return train_eye_model(samples, seed=seed, **params)
 
 
 def _score(model, samples):
     from facegeo.localize.eyes import d_eye, locate_eye_centres
 
-    e = np.array([d_eye(locate_eye_centres(s.image, s.landmarks, model=model)[0], s.centres) for s in samples])
-    return [float(np.mean(e < t)) for t in (0.05, 0.10, 0.25)] + [float(e.mean())]
+    e = np.array([d_eye(locate_eye_centres(im, lm, model=model)[0], c) for im, lm, c in samples])
+    return [float(np.mean(e < t)) for t in (0.05, 0.10, 0.25)] + [float(np.median(e)), float(e.mean())]
+
+
+def _rendered(samples):
+    return [(s.image, s.landmarks, s.centres) for s in samples]
+
+
+def training_set(cache, identities, real, seed=0):
+    """The rendered training faces plus ``real[name]`` noisy copies of every frame of each video."""
+    from facegeo.localize import eyes_synth as es
+
+    data = _rendered(es.cached_eye_samples(cache, es.TRAIN_SEED, identities, 2))
+    for k, (name, copies) in enumerate(real.items()):
+        if copies:
+            data += noisy_copies(real_eye_frames(name, cache), copies, seed=seed + 1 + k)
+    return data
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "facegeo/localize/data/eye_model.npz"))
     ap.add_argument("--cache", default="out/eyes_cache")
-    ap.add_argument("--seed", type=int, default=0, help="augmentation and K-SVD seed")
+    ap.add_argument("--seed", type=int, default=0, help="augmentation, landmark-noise and K-SVD seed")
     ap.add_argument("--identities", type=int, default=None, help="training identities (default TRAIN_IDENTITIES)")
-    ap.add_argument("--select", action="store_true", help="compare VARIANTS on the validation seed")
+    ap.add_argument("--select", action="store_true", help="compare VARIANTS on validation (cap12 frames, VAL_SEED)")
+    ap.add_argument("--rendered-only", action="store_true", help="leave the real video frames out")
+    ap.add_argument("--only", default=None, help="with --select: comma-separated VARIANTS names (default all)")
     ap.add_argument("--report", default="out/benchmarks/train_eye_select.md")
     args = ap.parse_args(argv)
 
@@ -61,29 +146,38 @@ def main(argv=None) -> int:
     from facegeo.localize import eyes_synth as es
 
     n = es.TRAIN_IDENTITIES if args.identities is None else args.identities
-    t0 = time.perf_counter()
-    train = es.cached_eye_samples(args.cache, es.TRAIN_SEED, n, 2)
-    print(f"{len(train)} training faces ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     if args.select:
-        val = es.cached_eye_samples(args.cache, es.VAL_SEED, es.VAL_IDENTITIES, 2)
-        lines = [f"## eye model training variants, scored on validation (seed {es.VAL_SEED}, {len(val)} faces)", "",
-                 "| variant | e < 0.05 | e < 0.10 | e < 0.25 | mean d_eye | train s |", "|---|---|---|---|---|---|"]
-        lines[0] += f", trained on {len(train)} faces"
-        for name, change in VARIANTS.items():
+        val_real = noisy_copies(real_eye_frames("cap12", args.cache), 1, seed=args.seed + 100)
+        val_rend = _rendered(es.cached_eye_samples(args.cache, es.VAL_SEED, es.VAL_IDENTITIES, 2))
+        lines = [f"## eye model training variants: {n} rendered training identities x 2 (seed {es.TRAIN_SEED}) "
+                 f"plus franck frames; validation: {len(val_real)} cap12 frames (dlib landmarks + 2 % IOD noise, "
+                 f"truth = dlib's eye-contour mean) and {len(val_rend)} rendered faces (seed {es.VAL_SEED})", "",
+                 "| variant | cap12 < 0.05 | < 0.10 | < 0.25 | median | mean | rendered < 0.05 | < 0.10 | median "
+                 "| train s |", "|---|---|---|---|---|---|---|---|---|---|"]
+        names = list(VARIANTS) if args.only is None else [v.strip() for v in args.only.split(",")]
+        for name in names:
+            change, copies = VARIANTS[name]
             t = time.perf_counter()
-            model = _train(train, {**DEFAULTS, **change}, args.seed)
+            data = training_set(args.cache, n if copies >= 0 else 0, {"franck": abs(copies)}, args.seed)
+            model = _train(data, {**DEFAULTS, **change}, args.seed)
             dt = time.perf_counter() - t
-            r = _score(model, val)
-            lines.append(f"| {name} | " + " | ".join(f"{100 * x:.1f} %" for x in r[:3]) + f" | {r[3]:.4f} | {dt:.0f} |")
+            a, b = _score(model, val_real), _score(model, val_rend)
+            lines.append(f"| {name} | " + " | ".join(f"{100 * x:.1f} %" for x in a[:3]) + f" | {a[3]:.4f} | {a[4]:.4f} | "
+                         + " | ".join(f"{100 * x:.1f} %" for x in b[:2]) + f" | {b[3]:.4f} | {dt:.0f} |")
             print(lines[-1], file=sys.stderr)
         write_report(args.report, "\n".join(lines) + "\n")
         return 0
+    real = {} if args.rendered_only else REAL
     t = time.perf_counter()
-    model = _train(train, DEFAULTS, args.seed)
-    model = model.with_params(info={**model.info, "train_seed": str(es.TRAIN_SEED),
-                                    "train_identities": str(n), "faces": str(len(train))})
+    data = training_set(args.cache, n, real, args.seed)
+    model = _train(data, DEFAULTS, args.seed)
+    model = model.with_params(info={**model.info, "train_seed": str(es.TRAIN_SEED), "train_identities": str(n),
+                                    "rendered_faces": str(2 * n),
+                                    "real": ", ".join(f"{k} {VIDEOS[k][2]} frames x {c}" for k, c in real.items()),
+                                    "real_truth": "mean of dlib's six eye-contour points (stand-in)"})
     path = model.save(args.out)
-    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, trained in {time.perf_counter() - t:.0f} s)")
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, {len(data)} training faces, "
+          f"trained in {time.perf_counter() - t:.0f} s)")
     return 0
 
 

@@ -83,15 +83,38 @@ def _to_frame(m: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.linalg.solve(m[:, :2], (np.atleast_2d(p) - m[:, 2]).T).T
 
 
-def _gray(image) -> np.ndarray:
+def _gray(image, box=None) -> np.ndarray:
+    """Float32 gray image, or only its part ``box = (x0, y0, x1, y1)`` (px, inside the image)."""
     import cv2
 
     from ..imageio import load_image
 
     img = load_image(image)
+    if box is not None:
+        x0, y0, x1, y1 = box
+        img = img[y0:y1, x0:x1]
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     return img.astype(np.float32)
+
+
+def _reach(model: "EyeModel", frames, size) -> tuple:
+    """Image box ``(x0, y0, x1, y1)``, clipped to an image of ``size = (w, h)`` px and never empty,
+    holding every pixel the coarse-to-fine search of ``model`` can read in the eye frames ``frames``
+    (start, the largest move of every scale, half a patch, the blur's reach)."""
+    half = 0.5 * np.hypot(*model.patch_shape)
+    moves = sum(float(np.max(np.linalg.norm(o, axis=1))) for o in model.offsets)
+    reach = float(np.linalg.norm(model.start)) + moves * max(1, model.iterations) + half * float(np.max(model.spacing))
+    lo, hi = [], []
+    for m in frames:
+        px = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))
+        r = reach * px + 3.0 * 0.45 * px * float(np.max(model.spacing)) + 4.0
+        lo.append(m[:, 2] - r)
+        hi.append(m[:, 2] + r)
+    w, h = size
+    lo = np.clip(np.floor(np.min(lo, 0)).astype(int), 0, [w - 1, h - 1])
+    hi = np.clip(np.ceil(np.max(hi, 0)).astype(int) + 1, lo + 1, [w, h])
+    return int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
 
 
 class _EyeView:
@@ -177,7 +200,8 @@ class EyeModel:
 
     @cached_property
     def _grams(self):
-        return tuple(np.asfortranarray(a.T @ a) for a in self.atoms)   # the layout the solver wants
+        # float32 in the solver's layout: it copies the Gram matrix for every eye it codes
+        return tuple(np.asfortranarray(a.T @ a, dtype=np.float32) for a in self.atoms)
 
     def with_params(self, **kw) -> "EyeModel":
         """A copy with other localisation parameters (sparsity, bandwidth, iterations)."""
@@ -291,7 +315,8 @@ def _unit_norm(a: np.ndarray) -> np.ndarray:
 
 def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), grid=(7, 5), atoms: int = 12,
                     sparsity: int = 3, bandwidth: float = 1.0, iterations: int = 1, augment: int = 1,
-                    ksvd_sparsity: int = 3, ksvd_iterations: int = 6, seed: int = 0, info=None) -> EyeModel:
+                    ksvd_sparsity: int = 3, ksvd_iterations: int = 6, max_patches: int | None = 400, seed: int = 0,
+                    info=None) -> EyeModel:
     """Train multiscale eye dictionaries (Algorithm 4).
 
     Parameters
@@ -314,6 +339,11 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
         about the true centre (step 2 of Algorithm 4).
     ksvd_sparsity, ksvd_iterations : int
         Non-zeros per training patch in K-SVD's coding step, and its iterations.
+    max_patches : int or None
+        K-SVD learns each position's atoms from at most this many of its training patches (a
+        seeded random subset, so every source keeps its share; None = all). Its cost grows with
+        the patches (one OMP call each per iteration), and a dozen atoms in 192 dimensions need
+        no more than a few hundred.
     seed : int
         Seeds augmentation and K-SVD.
 
@@ -326,6 +356,8 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
     nx, ny = grid
     unit = np.stack(np.meshgrid(np.arange(nx) - (nx - 1) / 2.0, np.arange(ny) - (ny - 1) / 2.0), -1).reshape(-1, 2)
     offsets = tuple(unit * s for s in spacing)
+    ph, pw = (int(v) for v in patch_shape)
+    windows = [(int(round(u[1] + (ny - 1) / 2.0)), int(round(u[0] + (nx - 1) / 2.0))) for u in unit]
     cols = [[[] for _ in unit] for _ in spacing]
     centres_n = []
     for image, landmarks, centres in samples:
@@ -346,8 +378,11 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
                 if a == 0:
                     centres_n.append(q)
                 for s, sp in enumerate(spacing):
-                    for p, o in enumerate(offsets[s]):
-                        cols[s][p].append(view.patch(q + o, sp, patch_shape).ravel())
+                    # the positions' patches are windows of one patch spanning the grid (offsets are
+                    # whole multiples of the spacing): one blur and warp per scale, not one per position
+                    big = view.patch(q, sp, (ph + ny - 1, pw + nx - 1))
+                    for p, (i, j) in enumerate(windows):
+                        cols[s][p].append(big[i:i + ph, j:j + pw].ravel())
     if not centres_n:
         raise InputError("samples: no training eyes")
     all_atoms, all_pos = [], []
@@ -355,11 +390,13 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
         per = []
         for p in range(len(unit)):
             y = _unit(np.array(cols[s][p], np.float64).T)
+            if max_patches is not None and y.shape[1] > max_patches:
+                y = y[:, np.sort(rng.choice(y.shape[1], int(max_patches), replace=False))]
             per.append(ksvd(y, atoms, ksvd_sparsity, ksvd_iterations, rng=rng))
         all_atoms.append(np.concatenate(per, axis=1))
         all_pos.append(np.repeat(np.arange(len(unit)), [a.shape[1] for a in per]))
     meta = {"eyes": str(len(centres_n)), "augment": str(augment), "atoms_per_position": str(atoms),
-            "ksvd_sparsity": str(ksvd_sparsity), "ksvd_iterations": str(ksvd_iterations), "seed": str(seed)}
+            "ksvd_sparsity": str(ksvd_sparsity), "ksvd_iterations": str(ksvd_iterations), "max_patches": str(max_patches), "seed": str(seed)}
     meta.update({str(k): str(v) for k, v in (info or {}).items()})
     return EyeModel(spacing, tuple(int(v) for v in patch_shape), offsets, tuple(all_atoms), tuple(all_pos),
                     np.mean(centres_n, axis=0), int(sparsity), float(bandwidth), int(iterations), meta)
@@ -374,25 +411,36 @@ def _omp_gram(gram, xy, k):
 
     with sklearn.config_context(skip_parameter_validation=True, assume_finite=True), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)     # "ended prematurely": fewer atoms suffice
-        # copy_Gram stays True: the solver permutes the Gram matrix in place, column after column
-        return orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k, copy_Xy=False)
+        # the solver permutes the Gram matrix in place: with two or more columns it copies it per
+        # column anyway (so the up-front copy is skipped), with one it must copy it first
+        return orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k, copy_Gram=xy.ndim == 1 or xy.shape[1] < 2,
+                                  copy_Xy=True)   # the caller keeps Xy (the solver overwrites it)
 
 
 def _code_step(model: EyeModel, s: int, y: np.ndarray):
     """Eqs. 2.31-2.34 for the columns of ``y`` (d, E): OMP codes on ``A_s``; per column the position
-    of minimum residual (-1 if the code is empty) and that residual."""
-    a = model.atoms[s]
-    x = _omp_gram(model._grams[s], a.T @ y, min(model.sparsity, a.shape[1])).reshape(a.shape[1], -1)
+    of minimum residual (-1 if the code is empty) and that residual.
+
+    The residual of position ``p``'s share ``x_p`` of a code is taken from the Gram matrix:
+    ``||y - A_p x_p||^2 = ||y||^2 - 2 x_p . (A_p^T y) + x_p^T G_pp x_p``."""
+    a, gram, where = model.atoms[s], model._grams[s], model.atom_position[s]
+    xy = (a.T @ y).astype(np.float32)
+    x = _omp_gram(gram, xy, min(model.sparsity, a.shape[1])).reshape(a.shape[1], -1)
+    yy = np.einsum("ij,ij->j", y, y)
     best = np.full(y.shape[1], -1)
     best_r = np.ones(y.shape[1])
     for e in range(y.shape[1]):
         nz = np.flatnonzero(x[:, e])
-        pos = model.atom_position[s][nz]
-        for p in np.unique(pos):
-            sel = nz[pos == p]
-            r = float(np.linalg.norm(y[:, e] - a[:, sel] @ x[sel, e]))
-            if r < best_r[e]:
-                best[e], best_r[e] = int(p), r
+        if nz.size == 0:
+            continue
+        c, pos = x[nz, e], where[nz]
+        same = pos[:, None] == pos[None, :]
+        per_atom = c * ((gram[np.ix_(nz, nz)] * same) @ c - 2.0 * xy[nz, e])
+        uniq, inv = np.unique(pos, return_inverse=True)
+        r = np.sqrt(np.maximum(yy[e] + np.bincount(inv, per_atom), 0.0))
+        j = int(np.argmin(r))
+        if r[j] < best_r[e]:
+            best[e], best_r[e] = int(uniq[j]), float(r[j])
     return best, best_r
 
 
@@ -472,10 +520,15 @@ def locate_eye_centres(image, landmarks, *, model: EyeModel | None = None, retur
     model = default_eye_model() if model is None else model
     if not isinstance(model, EyeModel):
         raise InputError(f"model: expected an EyeModel, got {type(model).__name__}")
-    gray = _gray(image)
     lm = check_array("landmarks", landmarks, (68, 2))
     frames = [eye_frame(lm, e) for e in range(2)]
-    q, conf, cand = _locate(model, [_EyeView(gray, m) for m in frames])
+    from ..imageio import load_image
+
+    image = load_image(image)
+    box = _reach(model, frames, image.shape[1::-1])     # only the eye regions are converted to gray
+    gray = _gray(image, box)
+    shift = np.array(box[:2], float)
+    q, conf, cand = _locate(model, [_EyeView(gray, np.column_stack([m[:, :2], m[:, 2] - shift])) for m in frames])
     out = np.array([m[:, :2] @ q[e] + m[:, 2] for e, m in enumerate(frames)])
     if not return_candidates:
         return out, conf
