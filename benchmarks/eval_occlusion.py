@@ -222,6 +222,69 @@ def detection_rates(data):
     return "\n".join(lines + sorted(errs))
 
 
+FRANCK_PDM = (2200, None, 4)   # tracked franck frames for the shape model: 2200 to the end, every 4th
+CAP12_PDM = (0, None, 2)       # tracked cap12 frames (another person), every 2nd
+
+
+def tracked_shapes():
+    """Real shapes for the point distribution model: :func:`facegeo.video.track.track_video`'s smoothed
+    landmarks of franck (frames from 2200 on, apart from the validation and test frames) and of cap12."""
+    from facegeo.video.track import track_video
+
+    out = []
+    for name, (a, b, step) in (("franck.webm", FRANCK_PDM), ("cap12_edit.webm", CAP12_PDM)):
+        t = track_video(shared_data_dir() / "video" / name, progress=False)
+        lm = t.landmarks[a:b:step]
+        out.append(lm[np.isfinite(lm).all(axis=(1, 2))])
+    return np.concatenate(out)
+
+
+def pdm_variants():
+    """The shape models compared by :func:`diagnose`: corpus shapes (as ``build_model``), corpus plus
+    the tracked real shapes, and the tracked real shapes alone."""
+    from facegeo.corpus import Corpus
+    from facegeo.localize.pdm import rendered_shapes, train_pdm
+
+    corpus = rendered_shapes(Corpus.load(), poses=2, seed=1)
+    tracked = tracked_shapes()
+    return {"corpus": train_pdm(corpus), "corpus+tracked": train_pdm(np.concatenate([corpus, tracked])),
+            "tracked": train_pdm(tracked)}, len(corpus), len(tracked)
+
+
+def diagnose(data, pdms, priors=(1e-3, 1.0, 4.0)):
+    """Where the occluded points' error comes from, per mask: dlib's points; each PDM's plain
+    projection of them; its projection of dlib's *visible* points only (the true mask as weights:
+    what the sparse error would give with perfect flags); and its projection of the *true* visible
+    points (how well the shape model alone can complete a face), at each ``prior`` of the
+    weighted fit. Rows ``(mask, method) -> [per-case mean occluded error]``."""
+    rows = {}
+    for name, kind, img, lm, occ, box in data:
+        if not occ.any():
+            continue
+        d = interocular(lm)
+        dl = dlib_points(img, box)
+        pts = {"dlib": dl}
+        for pn, pdm in pdms.items():
+            pts[f"{pn}: project(dlib)"] = pdm.project(dl)[0]
+            for pr in priors:
+                w = (~occ).astype(float)
+                pts[f"{pn}: dlib visible, prior {pr:g}"] = pdm.project(dl, w, prior=pr)[0]
+                pts[f"{pn}: truth visible, prior {pr:g}"] = pdm.project(lm, w, prior=pr)[0]
+        for m, p in pts.items():
+            e = np.linalg.norm(p - lm, axis=1) / d
+            rows.setdefault((kind, m), []).append(float(e[occ].mean()))
+    return rows
+
+
+def diagnose_table(title, rows):
+    kinds = [k for k in MASKS if any(r[0] == k for r in rows)]
+    methods = list(dict.fromkeys(m for _, m in rows))
+    lines = [title, f"{'method':44} " + " ".join(f"{k:>8}" for k in kinds)]
+    for m in methods:
+        lines.append(f"{m:44} " + " ".join(f"{np.mean(rows[(k, m)]):8.4f}" for k in kinds))
+    return "\n".join(lines)
+
+
 def build_model(kind, progress=print):
     from facegeo.localize.training import default_model, rendered_training_set, train_landmark_model
 
@@ -263,10 +326,27 @@ def main(argv=None):
     ap.add_argument("--params", default=None, metavar="JSON",
                     help='skip the grid and use these parameters, per domain: \'{"rendered": {"radius": 4}, '
                          '"real": {...}}\' (for example the ones an earlier run chose on validation)')
+    ap.add_argument("--diagnose", action="store_true",
+                    help="only the shape-model diagnosis (why the occluded points' error stays high) on the "
+                         "real test photos and franck test frames")
     args = ap.parse_args(argv)
     nv, nt = (4, 6) if args.quick else (16, 40)
     have_data = shared_data_dir() is not None
     t0 = time.time()
+    if args.diagnose:
+        pdms, nc, nr = pdm_variants()
+        report = [f"shape models: corpus {nc} shapes ({pdms['corpus'].n_components} components), tracked real "
+                  f"{nr} shapes (franck {FRANCK_PDM}, cap12 {CAP12_PDM} as (start, stop, step)); components "
+                  + ", ".join(f"{k} {v.n_components}" for k, v in pdms.items()),
+                  "mean normalised error (by the true eye-centre distance) of the occluded points"]
+        items = {"real": real(REAL_TEST), "franck": franck(FRANCK_TEST[:10] if args.quick else FRANCK_TEST)}
+        for k, v in items.items():
+            others = [img for kk, vv in items.items() if kk != k for _, img, _ in vv][:12]
+            data = cases(v, others, 3 if k == "real" else 2)
+            report += ["", diagnose_table(f"== {k} test ({len(data)} cases)", diagnose(data, pdms))]
+        write_report(OUT / f"eval_occlusion_diagnose{'_quick' if args.quick else ''}.txt", "\n".join(report))
+        print("\n".join(report))
+        return
     model = cached_model(args.model)
     print(f"model ready ({time.time() - t0:.0f} s): {model.pdm.n_components} shape components")
     val_items = {"rendered": rendered(range(7000, 7000 + nv))}

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 DEFAULTS = {"spacing": (3.2, 2.0, 1.2, 0.7), "patch_shape": (12, 16), "grid": (7, 5), "atoms": 12,
-            "sparsity": 8, "bandwidth": 1.0, "iterations": 1, "augment": 1}
+            "sparsity": 8, "bandwidth": 1.0, "iterations": 1, "augment": 1, "ksvd_iterations": 4, "max_patches": 200}
 # Session 6 (rendered eyes only; 120 training faces, 60 validation faces) chose "4 scales" (mean d_eye
 # 0.0143 against 0.0164 for the 3-scale (2.4, 1.4, 0.8), 0.0147 with 24 atoms, 0.0200 with 14x20
 # patches); the localisation parameters (sparsity 8, bandwidth 1.0, 1 step per scale) are the best
@@ -33,8 +33,7 @@ REAL = {"franck": 2, "cap12": 2}
 # the chosen mix with both videos. Each variant: (training-parameter changes, franck copies).
 VARIANTS = {
     "rendered only": ({}, 0),
-    "rendered + franck x1": ({}, 1),
-    "rendered + franck x3": ({}, 3),
+    "rendered + franck x2": ({}, 2),
     "franck x2 only": ({}, -2),
 }
 

@@ -109,3 +109,42 @@ def test_model_file_round_trip(model, tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(InputError):
         load_landmark_model(tmp_path / "bad.npz")
+
+
+def test_colour_and_grey_input_register_alike(model, faces):
+    # the frame's region is made grey after cropping (not the whole image first): same result
+    import cv2
+
+    img, truth = faces[0]
+    noisy = truth + np.random.default_rng(3).normal(0.0, 1.5, truth.shape)
+    a = register(img, model, init=noisy)
+    b = register(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), model, init=noisy)
+    np.testing.assert_allclose(a.points, b.points, atol=1e-6)
+    assert np.array_equal(a.occluded, b.occluded)
+
+
+def test_refinement_without_search_reads_the_given_points(model, faces):
+    # radius 0: the appearance is read once per warp at the given points; more outer rounds only
+    # let the shape settle, they never move the observation (so the flags cannot change)
+    img, truth = faces[1]
+    occ_img, _, _ = occlude(img, truth, "hand", seed=2)
+    one = register(occ_img, model, init=truth, params=RegistrationParams(radius=0.0, outer=1))
+    more = register(occ_img, model, init=truth, params=RegistrationParams(radius=0.0, outer=4, tol=0.0))
+    np.testing.assert_allclose(one.appearance, more.appearance)
+    assert more.iterations == 4
+
+
+def test_projection_prior_pulls_masked_fits_towards_the_mean(model):
+    # half the points hidden and the rest noisy: a tiny ridge fits the noise, a larger prior keeps
+    # the coefficients nearer the mean (MAP); the unweighted projection ignores the prior
+    pdm = model.pdm
+    rng = np.random.default_rng(5)
+    shape = pdm.shape(0.8 * np.sqrt(pdm.eigenvalues) * rng.choice([-1, 1], pdm.n_components))
+    noisy = shape + rng.normal(0.0, 3.0, shape.shape)
+    w = np.ones(68)
+    w[27:68] = 0.0
+    _, b_tiny, _ = pdm.project(noisy, w)
+    _, b_prior, _ = pdm.project(noisy, w, prior=25.0)
+    z = lambda b: float(np.sum(b * b / pdm.eigenvalues))  # noqa: E731 - squared Mahalanobis norm
+    assert z(b_prior) < z(b_tiny)
+    np.testing.assert_allclose(pdm.project(noisy, prior=25.0)[1], pdm.project(noisy)[1])

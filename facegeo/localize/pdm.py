@@ -174,7 +174,7 @@ class PointDistributionModel:
         s = check_array("shape", shape, (N_LANDMARKS, 2))
         return self.basis.T @ (s - self.mean).ravel()
 
-    def project(self, points, weights=None, *, iterations: int = 5, clamp: float = 3.0):
+    def project(self, points, weights=None, *, iterations: int = 5, clamp: float = 3.0, prior: float = 1e-3):
         """Plain PDM projection of image ``points`` (68, 2): alternate similarity and coefficients.
 
         Parameters
@@ -185,6 +185,10 @@ class PointDistributionModel:
         iterations : int
         clamp : float
             Coefficients are clipped to ``+-clamp`` standard deviations.
+        prior : float
+            With ``weights``: the ridge ``prior / Lambda`` of the weighted fit, i.e. the points'
+            noise variance (reference px^2) of a Gaussian prior on ``b`` (the MAP estimate); the
+            default is nearly a plain least-squares fit of the weighted points.
 
         Returns
         -------
@@ -206,7 +210,7 @@ class PointDistributionModel:
                 b = self.coefficients(ref)
             else:  # weighted least squares with a small ridge towards the prior
                 a = self.basis * ww[:, None]
-                lhs = self.basis.T @ a + np.diag(1e-3 / self.eigenvalues)
+                lhs = self.basis.T @ a + np.diag(float(prior) / self.eigenvalues)
                 b = np.linalg.solve(lhs, a.T @ (ref - self.mean).ravel())
             b = np.clip(b, -clamp * sd, clamp * sd)
         theta = fit_similarity(self.shape(b), p, w)

@@ -77,18 +77,21 @@ def _gradients(image: np.ndarray, theta: Similarity, blur: float) -> np.ndarray:
     twice their mean absolute value."""
     import cv2
 
-    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    def grey_of(a):
+        return a if a.ndim == 2 else cv2.cvtColor(a, cv2.COLOR_RGB2GRAY)
+
     m = _frame_matrix(theta)
     s = theta.scale  # image px per frame px
+    grey = None
     if s > 1.5:  # shrink the region first so that the warp does not alias
         corners = m @ np.array([[0, 0, 1], [FRAME_SIZE, 0, 1], [0, FRAME_SIZE, 1], [FRAME_SIZE, FRAME_SIZE, 1]]).T
         lo = np.floor(corners.min(1)).astype(int)
         hi = np.ceil(corners.max(1)).astype(int) + 1
-        h, w = grey.shape
+        h, w = image.shape[:2]
         x0, y0 = max(lo[0], 0), max(lo[1], 0)
         x1, y1 = min(hi[0], w), min(hi[1], h)
         if x1 - x0 >= 2 and y1 - y0 >= 2:
-            crop = grey[y0:y1, x0:x1]
+            crop = grey_of(image[y0:y1, x0:x1])  # only the frame's region is made grey
             f = 1.0 / s
             small = cv2.resize(crop, (max(int(round(crop.shape[1] * f)), 1), max(int(round(crop.shape[0] * f)), 1)),
                                interpolation=cv2.INTER_AREA)
@@ -97,6 +100,8 @@ def _gradients(image: np.ndarray, theta: Similarity, blur: float) -> np.ndarray:
             a = np.diag([sx, sy])
             m = np.hstack([a @ m[:, :2], (a @ (m[:, 2] - [x0, y0]) + 0.5 * np.array([sx, sy]) - 0.5)[:, None]])
             grey = small
+    if grey is None:
+        grey = grey_of(image)
     frame = cv2.warpAffine(grey, m, (FRAME_SIZE, FRAME_SIZE), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                            borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
     if blur > 0:
@@ -520,16 +525,21 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
     ratio, energy = np.ones(N_LANDMARKS), np.ones(N_LANDMARKS)
     b = np.zeros(pdm.n_components)
     frame_theta, grads = None, None
+    searched, warps = None, 0
     it = 0
     for it in range(1, int(p.outer) + 1):
         if frame_theta is None or _drifted(frame_theta, theta):  # warp once; again only if theta drifts
             frame_theta = theta
             grads = _gradients(img, frame_theta, app.blur)
+            warps += 1
         radius = max(p.radius * p.shrink ** (it - 1), p.min_radius) if p.radius > 0 else 0.0
         # No search (radius 0): the given points stay the observation, only their appearance is read.
         start = s_img if radius > 0 or init is None else s_init
-        found, ratio, energy = _search(app, grads, _to_frame(start, frame_theta), p, radius)  # Algorithm 2, frame px
-        found_img = _from_frame(found, frame_theta)
+        # without a search from given points, the same points in the same frame read the same
+        if radius > 0 or init is None or searched != warps:
+            found, ratio, energy = _search(app, grads, _to_frame(start, frame_theta), p, radius)  # Algorithm 2, frame px
+            found_img = _from_frame(found, frame_theta)
+            searched = warps
         trusted = np.where(np.abs(s_e.reshape(-1, 2)).sum(1) > 0, 1e-3, 1.0)
         theta = fit_similarity(pdm.shape(b), found_img, trusted)  # step 5, flagged points nearly ignored
         s_hat = theta.inverse().apply(found_img).ravel()  # step 6
