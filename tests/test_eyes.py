@@ -162,3 +162,49 @@ def test_training_is_reproducible(tiny):
     a, b = (eyes.train_eye_model(data, spacing=(2.0,), grid=(3, 3), atoms=2, augment=1, ksvd_iterations=2, seed=5)
             for _ in range(2))
     assert np.array_equal(a.atoms[0], b.atoms[0]) and np.array_equal(a.start, b.start)
+
+
+def _mirrored(image, landmarks):
+    """The image flipped left-right, and its landmarks with the eyes' iBUG numbers swapped (36-41 <->
+    45-42, 47-46: outer corner to outer corner); the other points are left where the flip puts them."""
+    w = image.shape[1]
+    lm = landmarks.copy()
+    lm[:, 0] = w - 1 - lm[:, 0]
+    perm = np.arange(68)
+    perm[36:48] = [45, 44, 43, 42, 47, 46, 39, 38, 37, 36, 41, 40]
+    return np.ascontiguousarray(image[:, ::-1]), lm[perm]
+
+
+def test_a_flipped_face_gives_the_same_patches(tiny):
+    # the left eye is read in the mirror image of the right eye's frame, so a horizontally flipped
+    # face shows the dictionaries the same patches (its right eye is the left eye seen in a mirror):
+    # flipped copies would add no training data, and the centres come out mirrored
+    model, held = tiny
+    s = held[0]
+    img_f, lm_f = _mirrored(s.image, s.landmarks)
+    g, g_f = eyes._gray(s.image), eyes._gray(img_f)
+    for e in range(2):
+        a = eyes._EyeView(g, eyes.eye_frame(s.landmarks, e)).patch((0.5, -0.3), 1.2, (12, 16))
+        b = eyes._EyeView(g_f, eyes.eye_frame(lm_f, 1 - e)).patch((0.5, -0.3), 1.2, (12, 16))
+        np.testing.assert_allclose(a, b, atol=0.05)
+    c = eyes.locate_eye_centres(s.image, s.landmarks, model=model)[0]
+    c_f = eyes.locate_eye_centres(img_f, lm_f, model=model)[0]
+    mirrored = np.c_[s.image.shape[1] - 1 - c_f[::-1, 0], c_f[::-1, 1]]
+    np.testing.assert_allclose(c, mirrored, atol=1e-3)
+
+
+def test_only_the_eye_regions_are_read(tiny):
+    # the gray image is cut to the reach of the search: the same face inside a larger canvas, and
+    # a face at the image border, give the centres the full image gives
+    model, held = tiny
+    s = held[1]
+    canvas = np.full((s.image.shape[0] + 150, s.image.shape[1] + 90, 3), 200, np.uint8)
+    canvas[100:100 + s.image.shape[0], 40:40 + s.image.shape[1]] = s.image
+    c = eyes.locate_eye_centres(s.image, s.landmarks, model=model)[0]
+    c_big = eyes.locate_eye_centres(canvas, s.landmarks + (40, 100), model=model)[0]
+    np.testing.assert_allclose(c_big - (40, 100), c, atol=1e-6)
+    box = eyes._reach(model, [eyes.eye_frame(s.landmarks, e) for e in range(2)], s.image.shape[1::-1])
+    assert box[2] - box[0] < s.image.shape[1] or box[3] - box[1] < s.image.shape[0]
+    far = s.landmarks + (s.image.shape[1], 0)            # eyes beyond the right border: a 1-px box
+    c_far, conf_far = eyes.locate_eye_centres(s.image, far, model=model)
+    assert np.all(np.isfinite(c_far)) and conf_far.shape == (2,)
