@@ -299,7 +299,10 @@ def build_model(kind, progress=print):
     rl = real(REAL_VAL)
     images += [f for _, f, _ in fr] * 2 + [f for _, f, _ in rl] * 4
     shapes = np.concatenate([shapes, [lm for _, _, lm in fr] * 2, [lm for _, _, lm in rl] * 4])
-    return train_landmark_model(images, shapes, pdm_shapes=rendered_shapes(c, poses=2, seed=1))
+    # the shape model also learns the tracked real shapes (franck from frame 2200, cap12): the corpus
+    # shapes alone cannot complete a real face (see --diagnose)
+    pdm_shapes = np.concatenate([rendered_shapes(c, poses=2, seed=1), tracked_shapes()])
+    return train_landmark_model(images, shapes, pdm_shapes=pdm_shapes)
 
 
 def cached_model(kind):
@@ -308,7 +311,7 @@ def cached_model(kind):
 
     if kind == "corpus":
         return build_model(kind)
-    path = Path("out/cache") / f"landmark_model_eval_{kind}.npz"
+    path = Path("out/cache") / f"landmark_model_eval_{kind}_tracked.npz"
     if path.is_file():
         return load_landmark_model(path)
     model = build_model(kind)
@@ -321,7 +324,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="fewer images (a smoke run)")
     ap.add_argument("--model", choices=("corpus", "real"), default="corpus",
                     help="corpus: trained on the committed corpus only; real: plus franck training frames "
-                         "(dlib's points) and the two validation photos")
+                         "(dlib's points) and the two validation photos, and a shape model that also "
+                         "learns the tracked franck (from frame 2200) and cap12 shapes")
     ap.add_argument("--no-search", action="store_true", help="skip the validation grid; use the defaults")
     ap.add_argument("--params", default=None, metavar="JSON",
                     help='skip the grid and use these parameters, per domain: \'{"rendered": {"radius": 4}, '

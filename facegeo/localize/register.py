@@ -24,9 +24,14 @@ Choices beyond the thesis's text (each a parameter of :class:`RegistrationParams
   candidate still matches its appearance model poorly (``d^2`` above ``occlusion_ratio`` times the
   training median) or shows almost no gradient (energy below ``min_energy`` times the training
   median) gets ``W = 0``, so nothing holds its misplacement back; the others get 1.
-- ``S_e`` and ``b`` are warm-started across outer iterations (``b^0`` is the projection of the
-  current hidden shape ``S_hat + S_e``, Algorithm 1 step 1 with ``S_e`` kept), so that a point found
-  occluded stops pulling the shape in the next round.
+- ``S_e`` is warm-started across outer iterations, and ``b^0`` (Algorithm 1 step 1) is the
+  projection of the trusted points only (``W = 1`` and not yet flagged): the weighted least-squares
+  fit of ``S_hat`` with the prior of ``E_b``, ``(U^T D U + sigma^2 Lambda^-1) b = U^T D (S_hat - S_bar)``.
+  The plain projection of all of ``S_hat`` (the thesis's ``b^0``) starts the shape where the occluded
+  points pull it, and ``k_max`` Lipschitz steps of size ``1/L`` (``L`` set by the smallest
+  eigenvalue) barely move it from there (``benchmarks/eval_occlusion.py --diagnose`` measures how
+  much a masked fit gains). The similarity of step 5 likewise leaves out the points the appearance
+  distrusts.
 - Output: the hidden shape ``S = S_hat + S_e`` (Eq. 2.4) in image coordinates, which is the found
   point where ``S_e = 0`` and the model's point where the point is flagged; per-point flags are
   the non-zero entries of ``S_e``.
@@ -458,7 +463,12 @@ def _algorithm1(pdm: PointDistributionModel, s_hat: np.ndarray, s_e: np.ndarray,
     inv = 1.0 / (pdm.eigenvalues / p.sigma ** 2)
     L = float(np.max(inv + 1.0))  # largest eigenvalue of the Hessian, Eq. 2.19
     sd = np.sqrt(pdm.eigenvalues)
-    b = u.T @ (s_hat + s_e - mean)
+    trusted = np.where(np.abs(s_e) > 0, 0.0, w)
+    if trusted.sum() >= 0.25 * trusted.size:     # Algorithm 1 step 1 on the trusted points (module docstring)
+        a = u * trusted[:, None]
+        b = np.linalg.solve(u.T @ a + np.diag(inv), a.T @ (s_hat - mean))
+    else:                                        # (nearly) everything distrusted: the thesis's projection
+        b = u.T @ (s_hat + s_e - mean)
     thr = p.lam * w
     for _ in range(int(p.k_max) + 1):  # k = 0 .. k_max
         grad_b = inv * b - u.T @ (s_hat + s_e - u @ b - mean)  # Eq. 2.17
@@ -540,10 +550,11 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
             found, ratio, energy = _search(app, grads, _to_frame(start, frame_theta), p, radius)  # Algorithm 2, frame px
             found_img = _from_frame(found, frame_theta)
             searched = warps
-        trusted = np.where(np.abs(s_e.reshape(-1, 2)).sum(1) > 0, 1e-3, 1.0)
-        theta = fit_similarity(pdm.shape(b), found_img, trusted)  # step 5, flagged points nearly ignored
-        s_hat = theta.inverse().apply(found_img).ravel()  # step 6
         unlike = (ratio > p.occlusion_ratio) | (energy < p.min_energy)
+        distrusted = (np.abs(s_e.reshape(-1, 2)).sum(1) > 0) | unlike
+        trusted = np.where(distrusted, 1e-3, 1.0) if (~distrusted).sum() >= 8 else np.ones(N_LANDMARKS)
+        theta = fit_similarity(pdm.shape(b), found_img, trusted)  # step 5, distrusted points nearly ignored
+        s_hat = theta.inverse().apply(found_img).ravel()  # step 6
         w = np.repeat(np.where(unlike, 0.0, 1.0), 2)
         b, s_e = _algorithm1(pdm, s_hat, s_e, w, p)  # step 7
         new = theta.apply(pdm.shape(b))  # step 8
