@@ -1,4 +1,4 @@
-"""Speed per face at 512 x 512: detection, dlib's predictor, the PDM projection, sparse registration.
+"""Speed per face at 512 x 512: detection, dlib's predictor, the PDM projection, sparse registration, eye centres.
 
 Faces: renders of unseen identities (seeds 8000+, as ``eval_occlusion.py``'s test set) at 512 px
 with a hand occluder. Times are medians over the faces and ``--repeats`` runs each, wall-clock and
@@ -40,6 +40,7 @@ def main(argv=None):
 
     from eval_occlusion import dlib_box, dlib_points, rendered, truth_box
     from facegeo.landmarks.detect import detect_faces
+    from facegeo.localize.eyes import default_eye_model, locate_eye_centres
     from facegeo.localize.occluders import occlude
     from facegeo.localize.register import RegistrationParams, load_landmark_model, register
     from facegeo.localize.training import default_model
@@ -52,10 +53,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     model = load_landmark_model(args.model) if args.model else default_model(progress=print)
+    default_eye_model()
     faces = rendered(range(8000, 8000 + args.faces))
     rows = {k: [] for k in ("dlib HOG detect", "dlib 68-point predictor", "PDM projection",
                             "registration (refine, search r=4)", "registration (refine, no search)",
-                            "registration (from box, r=10)", "MediaPipe detect")}
+                            "registration (from box, r=10)", "eye centres (both eyes)", "MediaPipe detect")}
     for name, img, lm in faces:
         img, _, _ = occlude(img, lm, "hand", seed=1)
         box = dlib_box(img)
@@ -73,13 +75,15 @@ def main(argv=None):
             _median_ms(lambda: register(img, model, init=dl, params=p0), args.repeats))
         rows["registration (from box, r=10)"].append(
             _median_ms(lambda: register(img, model, box=truth_box(lm)), args.repeats))
+        rows["eye centres (both eyes)"].append(_median_ms(lambda: locate_eye_centres(img, dl), args.repeats))
         if args.mediapipe:
             from facegeo.localize.facedetect import detect_faces_mediapipe
 
             rows["MediaPipe detect"].append(_median_ms(lambda: detect_faces_mediapipe(img), args.repeats))
     load = os.getloadavg()
     lines = [f"per face, 512 x 512, {args.faces} faces x {args.repeats} runs, median ms "
-             f"(load average {load[0]:.1f} / {load[1]:.1f} on {os.cpu_count()} CPUs)"]
+             f"(load average {load[0]:.1f} / {load[1]:.1f} on {os.cpu_count()} CPUs); goals: registration "
+             f"(refine) <= 5 ms, eye centres <= 10 ms"]
     lines.append(f"{'':36} {'wall':>8} {'CPU':>8}")
     for k, v in rows.items():
         if v:

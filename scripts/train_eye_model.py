@@ -1,14 +1,26 @@
-"""Train the packaged eye-centre model (multiscale sparse dictionaries) on rendered faces.
+"""Train the packaged eye-centre model (multiscale sparse dictionaries) on rendered and real eyes.
 
     python scripts/train_eye_model.py [--out facegeo/localize/data/eye_model.npz] [--seed 0]
-    python scripts/train_eye_model.py --select     # compare training parameters on validation
+    python scripts/train_eye_model.py --select     # compare training mixes on validation
+    python scripts/train_eye_model.py --rendered-only    # the rendered eyes alone (no shared data)
 
-Training faces: identities 0 .. TRAIN_IDENTITIES-1 of the generator seed TRAIN_SEED, 2 renders each
-(random gaze, lids, pose, lighting; :mod:`facegeo.localize.eyes_synth`), landmarks with 2 % IOD
-noise. The same arguments give the same model (seeded rendering, augmentation and K-SVD); the
-renders are cached in ``--cache``. ``--select`` trains each variant in ``VARIANTS`` and reports
-d_eye on the validation seed (VAL_SEED), never on the test seed; the packaged defaults are the
-variant it chose.
+Rendered training faces: identities 0 .. TRAIN_IDENTITIES-1 of the generator seed TRAIN_SEED, 2
+renders each (random gaze, lids, pose, lighting; :mod:`facegeo.localize.eyes_synth`), landmarks
+with 2 % IOD noise, truth = the projected pupil centres. Real training eyes: :data:`VIDEOS` frames
+spread evenly over franck.webm and cap12_edit.webm (read from ``../shared/data`` at training time
+only), dlib's landmarks, truth = the mean of dlib's six eye-contour points of each eye (a stand-in:
+the videos have no annotated pupils), :data:`REAL` noisy-landmark copies of each frame. No
+horizontally flipped copies: the left eye is read in the mirror image of the right eye's frame,
+so a flipped face shows the dictionaries the very patches its unflipped other eye does
+(``tests/test_eyes.py::test_a_flipped_face_gives_the_same_patches``). The 6 annotated photos of
+``../shared/data/faces`` are never trained on: they are the real test set of
+``benchmarks/eval_eyes.py``.
+
+The same arguments give the same model (seeded rendering, noise, augmentation and K-SVD); renders
+and detected frames are cached in ``--cache``. ``--select`` trains each mix of :data:`VARIANTS` on
+the rendered training faces plus franck frames and scores it on cap12 frames (another person and
+camera) and on the rendered validation seed (VAL_SEED), never on a test set; the packaged model
+takes the chosen mix with both videos.
 """
 
 from __future__ import annotations
