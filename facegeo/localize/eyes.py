@@ -445,19 +445,23 @@ def _code_step(model: EyeModel, s: int, y: np.ndarray):
 
 
 def _mean_shift(points: np.ndarray, widths: np.ndarray, start: np.ndarray, steps: int = 30):
-    """Mode of Eq. 2.36 (Gaussian kernel) reached from ``start``, and the density there in (0, 1]."""
+    """Modes of Eq. 2.36 (Gaussian kernel) for several point sets at once.
+
+    ``points (n, S, 2)``, one set per row, ``widths (S,)``, ``start (n, 2)``: the mode each set's
+    mean shift reaches from its start, ``(n, 2)``, and the density there, ``(n,)`` in (0, 1]."""
     q = start.copy()
+    inv = 1.0 / widths ** 2
     for _ in range(steps):
-        k = np.exp(-0.5 * np.sum((points - q) ** 2, axis=1) / widths ** 2)
-        w = k / widths ** 2
-        if w.sum() < 1e-300:
-            break
-        new = (w[:, None] * points).sum(0) / w.sum()
-        done = np.hypot(*(new - q)) < 1e-4
+        k = np.exp(-0.5 * np.sum((points - q[:, None]) ** 2, axis=2) * inv)
+        w = k * inv
+        tot = w.sum(1)
+        ok = tot > 1e-300
+        new = np.where(ok[:, None], np.einsum("ns,nsk->nk", w, points) / np.where(ok, tot, 1.0)[:, None], q)
+        done = np.all(np.hypot(*(new - q).T) < 1e-4)
         q = new
         if done:
             break
-    density = float(np.mean(np.exp(-0.5 * np.sum((points - q) ** 2, axis=1) / widths ** 2)))
+    density = np.mean(np.exp(-0.5 * np.sum((points - q[:, None]) ** 2, axis=2) * inv), axis=1)
     return q, density
 
 
@@ -477,11 +481,8 @@ def _locate(model: EyeModel, views):
         cands.append(q.copy())
     cands = np.stack(cands, axis=1)                 # (n, S, 2)
     widths = model.bandwidth * np.asarray(model.spacing)
-    out, conf = np.empty((n, 2)), np.empty(n)
-    for e in range(n):
-        out[e], dens = _mean_shift(cands[e], widths, cands[e, -1])
-        conf[e] = dens * fit[e]
-    return out, conf, cands
+    out, dens = _mean_shift(cands, widths, cands[:, -1])
+    return out, dens * fit, cands
 
 
 def locate_eye_centres(image, landmarks, *, model: EyeModel | None = None, return_candidates: bool = False):
