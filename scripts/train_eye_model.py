@@ -2,7 +2,7 @@
 
     python scripts/train_eye_model.py [--out facegeo/localize/data/eye_model.npz] [--seed 0]
     python scripts/train_eye_model.py --select     # compare training mixes on validation
-    python scripts/train_eye_model.py --rendered-only    # the rendered eyes alone (no shared data)
+    python scripts/train_eye_model.py --real franck=2,cap12=2    # + real eyes from the videos
 
 Rendered training faces: identities 0 .. TRAIN_IDENTITIES-1 of the generator seed TRAIN_SEED, 2
 renders each (random gaze, lids, pose, lighting; :mod:`facegeo.localize.eyes_synth`), landmarks
@@ -38,8 +38,10 @@ DEFAULTS = {"spacing": (3.2, 2.0, 1.2, 0.7), "patch_shape": (12, 16), "grid": (7
 # 0.0143 against 0.0164 for the 3-scale (2.4, 1.4, 0.8), 0.0147 with 24 atoms, 0.0200 with 14x20
 # patches); the localisation parameters (sparsity 8, bandwidth 1.0, 1 step per scale) are the best
 # of benchmarks/eval_eyes.py --split val --select on that model.
-REAL = {"franck": 2, "cap12": 2}
-"""Real training eyes: noisy-landmark copies of every video frame of :data:`VIDEOS` (0 = left out)."""
+REAL = {"franck": 0, "cap12": 0}
+"""Real training eyes of the packaged model: noisy-landmark copies of every video frame of
+:data:`VIDEOS` (0 = left out). ``--select`` (below) kept them out; ``--real franck=2,cap12=2``
+trains the mix that was measured beside it."""
 # --select trains on the rendered training faces plus franck frames only, and scores on cap12 frames
 # (another person, another camera) and the rendered validation seed; the packaged model then takes
 # the chosen mix with both videos. Each variant: (training-parameter changes, franck copies).
@@ -47,6 +49,7 @@ VARIANTS = {
     "rendered only": ({}, 0),
     "rendered + franck x2": ({}, 2),
     "franck x2 only": ({}, -2),
+    "rendered + franck x6": ({}, 6),
 }
 
 
@@ -148,7 +151,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="augmentation, landmark-noise and K-SVD seed")
     ap.add_argument("--identities", type=int, default=None, help="training identities (default TRAIN_IDENTITIES)")
     ap.add_argument("--select", action="store_true", help="compare VARIANTS on validation (cap12 frames, VAL_SEED)")
-    ap.add_argument("--rendered-only", action="store_true", help="leave the real video frames out")
+    ap.add_argument("--real", default=None, metavar="NAME=COPIES,...",
+                    help="real training eyes, copies per video frame (default REAL), e.g. franck=2,cap12=2")
     ap.add_argument("--only", default=None, help="with --select: comma-separated VARIANTS names (default all)")
     ap.add_argument("--report", default="out/benchmarks/train_eye_select.md")
     args = ap.parse_args(argv)
@@ -178,7 +182,8 @@ def main(argv=None) -> int:
             print(lines[-1], file=sys.stderr)
         write_report(args.report, "\n".join(lines) + "\n")
         return 0
-    real = {} if args.rendered_only else REAL
+    real = dict(REAL) if args.real is None else {k: int(v) for k, v in (x.split("=") for x in args.real.split(","))}
+    real = {k: c for k, c in real.items() if c}
     t = time.perf_counter()
     data = training_set(args.cache, n, real, args.seed)
     model = _train(data, DEFAULTS, args.seed)
