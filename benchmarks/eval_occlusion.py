@@ -377,7 +377,7 @@ def main(argv=None):
             params = replace(params, **json.loads(args.params).get(dom, {}))
         elif not args.no_search and keys:
             grid = {"radius": (0.0, 4.0, 10.0), "lam": (2.0, 5.0), "occlusion_ratio": (1.25, 1.5, 2.0, 3.0),
-                    "min_energy": (0.0, 0.05)}
+                    "min_energy": (0.0, 0.05), "masked_start": (False, True)}
             allval = [c for k in keys for c in val[k]]
             scores = []
             for vals in itertools.product(*grid.values()):

@@ -148,3 +148,20 @@ def test_projection_prior_pulls_masked_fits_towards_the_mean(model):
     z = lambda b: float(np.sum(b * b / pdm.eigenvalues))  # noqa: E731 - squared Mahalanobis norm
     assert z(b_prior) < z(b_tiny)
     np.testing.assert_allclose(pdm.project(noisy, prior=25.0)[1], pdm.project(noisy)[1])
+
+
+def test_masked_start_keeps_occluded_points_from_pulling_the_shape(model):
+    # Algorithm 1 alone: the mouth (W = 0) displaced far away; started from the trusted points the
+    # rest of the shape stays on the truth, started from the plain projection the mouth pulls it off
+    pdm = model.pdm
+    shape = pdm.shape(np.zeros(pdm.n_components)).ravel()
+    moved = shape.copy()
+    idx = np.arange(48, 68)
+    moved.reshape(-1, 2)[idx] += (0.0, 25.0)
+    w = np.ones(136)
+    w.reshape(-1, 2)[idx] = 0.0
+    errs = {}
+    for masked in (False, True):
+        b, _ = _algorithm1(pdm, moved, np.zeros(136), w, RegistrationParams(masked_start=masked))
+        errs[masked] = float(np.abs(pdm.shape(b).ravel() - shape).reshape(-1, 2)[:48].mean())
+    assert errs[True] < 0.5 * errs[False], errs

@@ -24,7 +24,7 @@ Choices beyond the thesis's text (each a parameter of :class:`RegistrationParams
   candidate still matches its appearance model poorly (``d^2`` above ``occlusion_ratio`` times the
   training median) or shows almost no gradient (energy below ``min_energy`` times the training
   median) gets ``W = 0``, so nothing holds its misplacement back; the others get 1.
-- ``S_e`` is warm-started across outer iterations, and ``b^0`` (Algorithm 1 step 1) is the
+- ``S_e`` is warm-started across outer iterations, and (``masked_start``) ``b^0`` (Algorithm 1 step 1) is the
   projection of the trusted points only (``W = 1`` and not yet flagged): the weighted least-squares
   fit of ``S_hat`` with the prior of ``E_b``, ``(U^T D U + sigma^2 Lambda^-1) b = U^T D (S_hat - S_bar)``.
   The plain projection of all of ``S_hat`` (the thesis's ``b^0``) starts the shape where the occluded
@@ -250,6 +250,10 @@ class RegistrationParams:
         featureless patch: skin, cloth).
     clamp : float
         Shape coefficients limited to ``+-clamp`` standard deviations.
+    masked_start : bool
+        Algorithm 1's ``b^0`` from the trusted points only (module docstring); False: the thesis's
+        projection of ``S_hat + S_e``. Not chosen on validation yet (``eval_occlusion.py`` measures
+        both on its test sets).
     starts : tuple of float
         From a box only: start the first shape mode (mostly the head's yaw) at each of these
         multiples of its standard deviation and keep the result whose unflagged points match
@@ -272,6 +276,7 @@ class RegistrationParams:
     min_energy: float = 0.05
     clamp: float = 3.0
     starts: tuple = (0.0,)
+    masked_start: bool = True
 
 
 @dataclass(frozen=True)
@@ -464,9 +469,13 @@ def _algorithm1(pdm: PointDistributionModel, s_hat: np.ndarray, s_e: np.ndarray,
     L = float(np.max(inv + 1.0))  # largest eigenvalue of the Hessian, Eq. 2.19
     sd = np.sqrt(pdm.eigenvalues)
     trusted = np.where(np.abs(s_e) > 0, 0.0, w)
-    if trusted.sum() >= 0.25 * trusted.size:     # Algorithm 1 step 1 on the trusted points (module docstring)
+    if p.masked_start and trusted.sum() >= 0.25 * trusted.size:   # step 1 on the trusted points (module docstring)
         a = u * trusted[:, None]
         b = np.linalg.solve(u.T @ a + np.diag(inv), a.T @ (s_hat - mean))
+        # and S_e^0 to match where W = 0: the hidden shape starts on the model's points there (with
+        # S_e = 0 the first gradient step, nearly a full least-squares step when L ~ 1, would pull b
+        # straight back to where those points lie)
+        s_e = np.where(w == 0, u @ b + mean - s_hat, s_e)
     else:                                        # (nearly) everything distrusted: the thesis's projection
         b = u.T @ (s_hat + s_e - mean)
     thr = p.lam * w
@@ -551,7 +560,7 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
             found_img = _from_frame(found, frame_theta)
             searched = warps
         unlike = (ratio > p.occlusion_ratio) | (energy < p.min_energy)
-        distrusted = (np.abs(s_e.reshape(-1, 2)).sum(1) > 0) | unlike
+        distrusted = (np.abs(s_e.reshape(-1, 2)).sum(1) > 0) | (unlike if p.masked_start else False)
         trusted = np.where(distrusted, 1e-3, 1.0) if (~distrusted).sum() >= 8 else np.ones(N_LANDMARKS)
         theta = fit_similarity(pdm.shape(b), found_img, trusted)  # step 5, distrusted points nearly ignored
         s_hat = theta.inverse().apply(found_img).ravel()  # step 6
