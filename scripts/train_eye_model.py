@@ -177,7 +177,8 @@ def main(argv=None) -> int:
             model = _train(data, {**DEFAULTS, **change}, args.seed)
             dt = time.perf_counter() - t
             a, b = _score(model, val_real), _score(model, val_rend)
-            lines.append(f"| {name} | " + " | ".join(f"{100 * x:.1f} %" for x in a[:3]) + f" | {a[3]:.4f} | {a[4]:.4f} | "
+            lines.append(f"| {name} | " + " | ".join(f"{100 * x:.1f} %" for x in a[:3])
+                         + f" | {a[3]:.4f} | {a[4]:.4f} | "
                          + " | ".join(f"{100 * x:.1f} %" for x in b[:2]) + f" | {b[3]:.4f} | {dt:.0f} |")
             print(lines[-1], file=sys.stderr)
         write_report(args.report, "\n".join(lines) + "\n")

@@ -396,7 +396,8 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
         all_atoms.append(np.concatenate(per, axis=1))
         all_pos.append(np.repeat(np.arange(len(unit)), [a.shape[1] for a in per]))
     meta = {"eyes": str(len(centres_n)), "augment": str(augment), "atoms_per_position": str(atoms),
-            "ksvd_sparsity": str(ksvd_sparsity), "ksvd_iterations": str(ksvd_iterations), "max_patches": str(max_patches), "seed": str(seed)}
+            "ksvd_sparsity": str(ksvd_sparsity), "ksvd_iterations": str(ksvd_iterations),
+            "max_patches": str(max_patches), "seed": str(seed)}
     meta.update({str(k): str(v) for k, v in (info or {}).items()})
     return EyeModel(spacing, tuple(int(v) for v in patch_shape), offsets, tuple(all_atoms), tuple(all_pos),
                     np.mean(centres_n, axis=0), int(sparsity), float(bandwidth), int(iterations), meta)

@@ -556,7 +556,8 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
         start = s_img if radius > 0 or init is None else s_init
         # without a search from given points, the same points in the same frame read the same
         if radius > 0 or init is None or searched != warps:
-            found, ratio, energy = _search(app, grads, _to_frame(start, frame_theta), p, radius)  # Algorithm 2, frame px
+            # Algorithm 2, frame px
+            found, ratio, energy = _search(app, grads, _to_frame(start, frame_theta), p, radius)
             found_img = _from_frame(found, frame_theta)
             searched = warps
         unlike = (ratio > p.occlusion_ratio) | (energy < p.min_energy)
