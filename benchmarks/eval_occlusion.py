@@ -26,6 +26,12 @@ visible points, per mask; occlusion flags' precision / recall against the mask; 
 of dlib's HOG and MediaPipe's detector on the occluded images.
 
     python benchmarks/eval_occlusion.py [--quick] [--model corpus|real]   # writes out/benchmarks/
+    python benchmarks/eval_occlusion.py --diagnose    # shape-model completions given the true mask
+
+``--diagnose`` asks where the occluded points' error comes from: dlib's points against each shape
+model's completion of them (plain projection; projection of the visible points only, the true
+mask as weights; projection of the *true* visible points), for a PDM on the corpus shapes, on the
+corpus plus the tracked real shapes of franck (frames 2200 on) and cap12, and on those alone.
 """
 
 from __future__ import annotations
