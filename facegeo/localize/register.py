@@ -24,9 +24,14 @@ Choices beyond the thesis's text (each a parameter of :class:`RegistrationParams
   candidate still matches its appearance model poorly (``d^2`` above ``occlusion_ratio`` times the
   training median) or shows almost no gradient (energy below ``min_energy`` times the training
   median) gets ``W = 0``, so nothing holds its misplacement back; the others get 1.
-- ``S_e`` and ``b`` are warm-started across outer iterations (``b^0`` is the projection of the
-  current hidden shape ``S_hat + S_e``, Algorithm 1 step 1 with ``S_e`` kept), so that a point found
-  occluded stops pulling the shape in the next round.
+- ``S_e`` is warm-started across outer iterations, and (``masked_start``) ``b^0`` (Algorithm 1 step 1) is the
+  projection of the trusted points only (``W = 1`` and not yet flagged): the weighted least-squares
+  fit of ``S_hat`` with the prior of ``E_b``, ``(U^T D U + sigma^2 Lambda^-1) b = U^T D (S_hat - S_bar)``.
+  The plain projection of all of ``S_hat`` (the thesis's ``b^0``) starts the shape where the occluded
+  points pull it, and ``k_max`` Lipschitz steps of size ``1/L`` (``L`` set by the smallest
+  eigenvalue) barely move it from there (``benchmarks/eval_occlusion.py --diagnose`` measures how
+  much a masked fit gains). The similarity of step 5 likewise leaves out the points the appearance
+  distrusts.
 - Output: the hidden shape ``S = S_hat + S_e`` (Eq. 2.4) in image coordinates, which is the found
   point where ``S_e = 0`` and the model's point where the point is flagged; per-point flags are
   the non-zero entries of ``S_e``.
@@ -77,18 +82,21 @@ def _gradients(image: np.ndarray, theta: Similarity, blur: float) -> np.ndarray:
     twice their mean absolute value."""
     import cv2
 
-    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    def grey_of(a):
+        return a if a.ndim == 2 else cv2.cvtColor(a, cv2.COLOR_RGB2GRAY)
+
     m = _frame_matrix(theta)
     s = theta.scale  # image px per frame px
+    grey = None
     if s > 1.5:  # shrink the region first so that the warp does not alias
         corners = m @ np.array([[0, 0, 1], [FRAME_SIZE, 0, 1], [0, FRAME_SIZE, 1], [FRAME_SIZE, FRAME_SIZE, 1]]).T
         lo = np.floor(corners.min(1)).astype(int)
         hi = np.ceil(corners.max(1)).astype(int) + 1
-        h, w = grey.shape
+        h, w = image.shape[:2]
         x0, y0 = max(lo[0], 0), max(lo[1], 0)
         x1, y1 = min(hi[0], w), min(hi[1], h)
         if x1 - x0 >= 2 and y1 - y0 >= 2:
-            crop = grey[y0:y1, x0:x1]
+            crop = grey_of(image[y0:y1, x0:x1])  # only the frame's region is made grey
             f = 1.0 / s
             small = cv2.resize(crop, (max(int(round(crop.shape[1] * f)), 1), max(int(round(crop.shape[0] * f)), 1)),
                                interpolation=cv2.INTER_AREA)
@@ -97,6 +105,8 @@ def _gradients(image: np.ndarray, theta: Similarity, blur: float) -> np.ndarray:
             a = np.diag([sx, sy])
             m = np.hstack([a @ m[:, :2], (a @ (m[:, 2] - [x0, y0]) + 0.5 * np.array([sx, sy]) - 0.5)[:, None]])
             grey = small
+    if grey is None:
+        grey = grey_of(image)
     frame = cv2.warpAffine(grey, m, (FRAME_SIZE, FRAME_SIZE), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                            borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
     if blur > 0:
@@ -240,6 +250,10 @@ class RegistrationParams:
         featureless patch: skin, cloth).
     clamp : float
         Shape coefficients limited to ``+-clamp`` standard deviations.
+    masked_start : bool
+        Algorithm 1's ``b^0`` from the trusted points only (module docstring); False: the thesis's
+        projection of ``S_hat + S_e``. Not chosen on validation yet (``eval_occlusion.py`` measures
+        both on its test sets).
     starts : tuple of float
         From a box only: start the first shape mode (mostly the head's yaw) at each of these
         multiples of its standard deviation and keep the result whose unflagged points match
@@ -262,6 +276,7 @@ class RegistrationParams:
     min_energy: float = 0.05
     clamp: float = 3.0
     starts: tuple = (0.0,)
+    masked_start: bool = True
 
 
 @dataclass(frozen=True)
@@ -453,7 +468,16 @@ def _algorithm1(pdm: PointDistributionModel, s_hat: np.ndarray, s_e: np.ndarray,
     inv = 1.0 / (pdm.eigenvalues / p.sigma ** 2)
     L = float(np.max(inv + 1.0))  # largest eigenvalue of the Hessian, Eq. 2.19
     sd = np.sqrt(pdm.eigenvalues)
-    b = u.T @ (s_hat + s_e - mean)
+    trusted = np.where(np.abs(s_e) > 0, 0.0, w)
+    if p.masked_start and trusted.sum() >= 0.25 * trusted.size:   # step 1 on the trusted points (module docstring)
+        a = u * trusted[:, None]
+        b = np.linalg.solve(u.T @ a + np.diag(inv), a.T @ (s_hat - mean))
+        # and S_e^0 to match where W = 0: the hidden shape starts on the model's points there (with
+        # S_e = 0 the first gradient step, nearly a full least-squares step when L ~ 1, would pull b
+        # straight back to where those points lie)
+        s_e = np.where(w == 0, u @ b + mean - s_hat, s_e)
+    else:                                        # (nearly) everything distrusted: the thesis's projection
+        b = u.T @ (s_hat + s_e - mean)
     thr = p.lam * w
     for _ in range(int(p.k_max) + 1):  # k = 0 .. k_max
         grad_b = inv * b - u.T @ (s_hat + s_e - u @ b - mean)  # Eq. 2.17
@@ -520,20 +544,27 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
     ratio, energy = np.ones(N_LANDMARKS), np.ones(N_LANDMARKS)
     b = np.zeros(pdm.n_components)
     frame_theta, grads = None, None
+    searched, warps = None, 0
     it = 0
     for it in range(1, int(p.outer) + 1):
         if frame_theta is None or _drifted(frame_theta, theta):  # warp once; again only if theta drifts
             frame_theta = theta
             grads = _gradients(img, frame_theta, app.blur)
+            warps += 1
         radius = max(p.radius * p.shrink ** (it - 1), p.min_radius) if p.radius > 0 else 0.0
         # No search (radius 0): the given points stay the observation, only their appearance is read.
         start = s_img if radius > 0 or init is None else s_init
-        found, ratio, energy = _search(app, grads, _to_frame(start, frame_theta), p, radius)  # Algorithm 2, frame px
-        found_img = _from_frame(found, frame_theta)
-        trusted = np.where(np.abs(s_e.reshape(-1, 2)).sum(1) > 0, 1e-3, 1.0)
-        theta = fit_similarity(pdm.shape(b), found_img, trusted)  # step 5, flagged points nearly ignored
-        s_hat = theta.inverse().apply(found_img).ravel()  # step 6
+        # without a search from given points, the same points in the same frame read the same
+        if radius > 0 or init is None or searched != warps:
+            # Algorithm 2, frame px
+            found, ratio, energy = _search(app, grads, _to_frame(start, frame_theta), p, radius)
+            found_img = _from_frame(found, frame_theta)
+            searched = warps
         unlike = (ratio > p.occlusion_ratio) | (energy < p.min_energy)
+        distrusted = (np.abs(s_e.reshape(-1, 2)).sum(1) > 0) | (unlike if p.masked_start else False)
+        trusted = np.where(distrusted, 1e-3, 1.0) if (~distrusted).sum() >= 8 else np.ones(N_LANDMARKS)
+        theta = fit_similarity(pdm.shape(b), found_img, trusted)  # step 5, distrusted points nearly ignored
+        s_hat = theta.inverse().apply(found_img).ravel()  # step 6
         w = np.repeat(np.where(unlike, 0.0, 1.0), 2)
         b, s_e = _algorithm1(pdm, s_hat, s_e, w, p)  # step 7
         new = theta.apply(pdm.shape(b))  # step 8
