@@ -299,9 +299,7 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
             from ..render.glmap import _outputs
 
             _outputs(out, h, w)  # checked before any work
-        mapped = None
-        if visibility == "plane":
-            mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out)
+        mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out, visibility)
         if mapped is not None:
             return mapped
     given = out if method == "gl" else None  # the caller's arrays (checked above)
@@ -343,15 +341,20 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
 _warned_fallback = False
 
 
-def _backward_map_gl(s, d, f, size, backend, tolerance, out):
-    """:func:`facegeo.render.gl_backward_map`, or None where ``backend="auto"`` finds no GL."""
+def _backward_map_gl(s, d, f, size, backend, tolerance, out, visibility="plane"):
+    """The GL map (:func:`facegeo.render.gl_backward_map` for the plane test,
+    :func:`facegeo.render.glexact.gl_exact_backward_map` for the exact one), or None where
+    ``backend="auto"`` finds no GL."""
     global _warned_fallback
     auto = backend == "auto"
     if auto and os.environ.get("FACEGEO_GL_BACKEND", "").strip().lower() == "reference":
         return None
     from ..render import gl_backward_map
+    from ..render.glexact import gl_exact_backward_map
 
     try:
+        if visibility == "exact":
+            return gl_exact_backward_map(s, d, f, size, backend=backend, fill=OUTSIDE, out=out)
         return gl_backward_map(s, d, f, size, backend=backend, depth_tolerance=tolerance, fill=OUTSIDE, out=out)
     except BackendError as exc:
         if not auto:

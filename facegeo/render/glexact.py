@@ -1,0 +1,538 @@
+"""The exact backward map on GL with the per-pixel doubt flagged by the shaders: :func:`gl_exact_backward_map`.
+
+:func:`facegeo.flow.backward_map` (``method="gl"``, exact visibility, the default on GL) used to
+rasterize the destination on GL, re-decide its pixels near edges on the CPU over the whole
+raster (:func:`facegeo.render.raster.rasterize`), draw the source ids in a second id pass, and
+classify every destination pixel in numpy (:func:`facegeo.flow.maps.visible_exact`). Here four GL
+draws leave only the doubtful pixels to the CPU:
+
+1. *source ids*: the source mesh, ``gl_PrimitiveID`` into an R32I texture (kept on the GPU).
+2. *destination*: the destination mesh carrying the source position ``(x, y, depth)``
+   (``noperspective``): per pixel the map (RG32F), the triangle id (R32I), the depth, and a code
+   byte: bit 0 "valid for sure", bit 1 "the exact visibility test must decide", bit 2 "the
+   pixel centre lies within :data:`~facegeo.render.raster.EDGE_TOLERANCE` of an edge of its own
+   triangle" (GL's snapping may have put it in the wrong one). Bits 0 and 1 are
+   :func:`~facegeo.flow.maps.visible_exact`'s rule, evaluated in the shader: the source ids at the
+   four pixel centres around the source point are the point's own triangle, or triangles that
+   share a vertex with it and have its orientation in the source view (bit 0 where the triangle
+   is also not flipped between the views; per-triangle orientations come from the CPU in float64).
+3. *occluder edges*: every triangle drawn as its bounding box grown by ``EDGE_TOLERANCE`` (a
+   geometry shader); a pixel is flagged where a triangle other than the one GL chose there
+   comes within ``EDGE_TOLERANCE`` of its centre and is not clearly behind the chosen one (both
+   planes evaluated exactly at the centre in float32; the slack covers GL's snapping of either
+   triangle), or where any triangle comes that close to a background pixel.
+
+Why 2 (bit 2) and 3 find every pixel whose GL triangle ``g`` can differ from the exact rule's
+``e`` (:func:`~facegeo.render.raster.front_triangles`: covering by the top-left rule, nearest, then
+the smaller index), given that GL's coverage is wrong only within its snapping (< ``EDGE_TOLERANCE``)
+of an edge: if GL covered the centre with ``g`` wrongly, the centre is near ``g``'s edge (bit 2);
+if GL missed ``e``, the centre is near ``e``'s edge and ``e`` is not behind ``g`` (pass 3); if both
+cover it and GL ordered them wrongly, their depths there differ by less than the slack (pass 3).
+These flags replace the heuristics of :func:`~facegeo.render.raster._refine_edges` (background
+pixels next to the face, neighbours on triangles without a common vertex, folds near the rim),
+which flag three times as many pixels on small faces.
+
+The CPU then re-decides the flagged pixels by :func:`~facegeo.render.raster.front_triangles`,
+evaluates the map in float64 where the triangle changed or the exact visibility test must run,
+and runs :func:`~facegeo.render.raster.visible_points` on those points only. The GL objects
+(buffers, textures, framebuffers, programs) are made once per context and size and reused.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+from ..errors import BackendError
+from ..imageops.warp import OUTSIDE
+from .gl import current_context, exact_raster_state, program
+from .glmap import _unflipped_transform
+from .raster import EDGE_TOLERANCE, front_triangles, visible_points
+
+__all__ = ["gl_exact_backward_map", "FLAG_SLACK"]
+
+FLAG_SLACK = 2e-3
+"""px: added to :data:`EDGE_TOLERANCE` in the shaders' distance tests (float32 evaluation from
+float32 vertices moves a distance by ~1e-4 px at 1024 px); the flags stay a superset."""
+
+DEPTH_SLACK = 0.01
+"""px: a triangle counts as "not clearly behind" the chosen one when its plane at the pixel centre
+is within this plus ``EDGE_TOLERANCE x (|grad z| of both triangles)`` of the chosen one's."""
+
+GROW_SLACK = 0.02
+"""px: pass 3 draws each triangle grown by its reach plus this (GL snaps the grown corners too)."""
+
+_passes: dict = {}                  # (backend, width, height) -> _ExactPass
+
+_HEAD = """#version 330 core
+uniform usamplerBuffer face_buf;   // 3 vertex indices per triangle
+uniform samplerBuffer dst_buf;     // 3 floats (x, y, depth px) per destination vertex
+uvec3 corners(int t) {
+    int b = 3 * t;
+    return uvec3(texelFetch(face_buf, b).r, texelFetch(face_buf, b + 1).r, texelFetch(face_buf, b + 2).r);
+}
+vec3 fetch3(samplerBuffer buf, uint i) {
+    int b = 3 * int(i);
+    return vec3(texelFetch(buf, b).r, texelFetch(buf, b + 1).r, texelFetch(buf, b + 2).r);
+}
+float cross2(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
+bool shares(uvec3 a, uvec3 b) { return any(equal(a.xxx, b)) || any(equal(a.yyy, b)) || any(equal(a.zzz, b)); }
+"""
+
+_ID_VERTEX = """#version 330 core
+layout(location = 0) in vec3 position;
+uniform vec3 scale;
+uniform vec3 offset;
+void main() { gl_Position = vec4(position * scale + offset, 1.0); }
+"""
+_ID_FRAGMENT = """#version 330 core
+layout(location = 0) out int id;
+void main() { id = gl_PrimitiveID; }
+"""
+# pass 2 draws 3 vertices per triangle with no attributes (glDrawArrays): each vertex fetches its
+# triangle, so the fragment shader gets the triangle's corners flat and fetches nothing for them
+_MAP_VERTEX = _HEAD + """
+uniform samplerBuffer src_buf;
+uniform usamplerBuffer tri_buf;    // per triangle: source orientation + 1 (bits 0-1), not flipped (bit 2)
+uniform vec3 scale;
+uniform vec3 offset;
+noperspective out vec3 src;
+noperspective out float depth;
+flat out vec2 a;
+flat out vec2 e1;
+flat out vec2 e2;
+flat out uvec3 ft;
+flat out uint info;
+void main() {
+    int t = gl_VertexID / 3;
+    int k = gl_VertexID - 3 * t;
+    ft = corners(t);
+    vec3 p0 = fetch3(dst_buf, ft.x), p1 = fetch3(dst_buf, ft.y), p2 = fetch3(dst_buf, ft.z);
+    vec3 pos = k == 0 ? p0 : (k == 1 ? p1 : p2);
+    src = fetch3(src_buf, k == 0 ? ft.x : (k == 1 ? ft.y : ft.z));
+    depth = pos.z;
+    a = p0.xy;
+    e1 = p1.xy - p0.xy;
+    e2 = p2.xy - p0.xy;
+    info = texelFetch(tri_buf, t).r;
+    gl_Position = vec4(pos * scale + offset, 1.0);
+}
+"""
+_MAP_FRAGMENT = _HEAD + """
+noperspective in vec3 src;
+noperspective in float depth;
+flat in vec2 a;
+flat in vec2 e1;
+flat in vec2 e2;
+flat in uvec3 ft;
+flat in uint info;
+uniform isampler2D source_ids;
+uniform usamplerBuffer tri_buf;
+uniform vec2 size;
+uniform float reach;               // px: EDGE_TOLERANCE + slack
+layout(location = 0) out vec2 map;
+layout(location = 1) out int id;
+layout(location = 2) out uint code;
+layout(location = 3) out vec2 zinfo;   // depth px and |d depth / dx| + |d depth / dy| of the triangle
+void main() {
+    int t = gl_PrimitiveID;
+    map = src.xy;
+    id = t;
+    zinfo = vec2(depth, abs(dFdx(depth)) + abs(dFdy(depth)));
+    // bit 2: the pixel centre near an edge of its own triangle (min |w_k| x smallest altitude)
+    vec2 q = gl_FragCoord.xy - 0.5 - a;
+    float area = cross2(e1, e2);
+    float altitude = abs(area) / max(max(max(length(e1), length(e2)), length(e2 - e1)), 1e-30);
+    float w1 = cross2(q, e2) / area, w2 = cross2(e1, q) / area;
+    bool near = !(altitude >= reach) || min(min(abs(w1), abs(w2)), abs(1.0 - w1 - w2)) * altitude < reach;
+    // bits 0, 1: visible_exact's rule at the four source pixel centres around the point
+    vec2 s = src.xy;
+    bool inside = s.x > -0.5 && s.x < size.x - 0.5 && s.y > -0.5 && s.y < size.y - 0.5;
+    bool inner = s.x >= 0.0 && s.x <= size.x - 1.0 && s.y >= 0.0 && s.y <= size.y - 1.0
+        && size.x >= 2.0 && size.y >= 2.0;
+    bool sure = inner;
+    if (inner) {
+        ivec2 b0 = min(ivec2(floor(s)), ivec2(size) - 2);
+        for (int k = 0; k < 4; ++k) {
+            int c = texelFetch(source_ids, b0 + ivec2(k & 1, k >> 1), 0).r;
+            if (c != t && (c < 0 || (texelFetch(tri_buf, c).r & 3u) != (info & 3u) || !shares(corners(c), ft))) {
+                sure = false;
+                break;
+            }
+        }
+    }
+    bool unflipped = (info & 4u) != 0u;
+    code = ((sure && unflipped) ? 1u : 0u) | ((inside && !sure && unflipped) ? 2u : 0u) | (near ? 4u : 0u);
+}
+"""
+# pass 3 draws 6 vertices per triangle (glDrawArrays): the triangle grown by `grow` px (scaled
+# about its incentre: each edge moves out by `grow`) and a degenerate one, or for slivers (the
+# scale would explode) its bounding box grown by `grow` as two triangles
+_EDGE_VERTEX = _HEAD + """
+uniform vec3 scale;
+uniform vec3 offset;
+uniform float grow;
+flat out int tri;
+flat out vec3 pa;
+flat out vec3 pb;
+flat out vec3 pc;
+void main() {
+    int t = gl_VertexID / 6;
+    int k = gl_VertexID - 6 * t;
+    uvec3 f = corners(t);
+    pa = fetch3(dst_buf, f.x);
+    pb = fetch3(dst_buf, f.y);
+    pc = fetch3(dst_buf, f.z);
+    tri = t;
+    float la = length(pb.xy - pc.xy), lb = length(pc.xy - pa.xy), lc = length(pa.xy - pb.xy);
+    float perimeter = la + lb + lc;
+    float inradius = abs(cross2(pb.xy - pa.xy, pc.xy - pa.xy)) / max(perimeter, 1e-30);
+    vec2 corner;
+    if (inradius > 0.1 * grow) {
+        vec2 centre = (pa.xy * la + pb.xy * lb + pc.xy * lc) / perimeter;
+        vec2 v = k == 0 ? pa.xy : (k == 1 ? pb.xy : (k == 2 ? pc.xy : centre));
+        corner = centre + (inradius + grow) / inradius * (v - centre);
+    } else {
+        vec2 lo = min(min(pa.xy, pb.xy), pc.xy) - grow;
+        vec2 hi = max(max(pa.xy, pb.xy), pc.xy) + grow;
+        bvec2 pick = k == 0 ? bvec2(false, false) : (k == 1 || k == 3) ? bvec2(true, false)
+            : (k == 2 || k == 5) ? bvec2(false, true) : bvec2(true, true);
+        corner = vec2(pick.x ? hi.x : lo.x, pick.y ? hi.y : lo.y);
+    }
+    gl_Position = vec4(corner * scale.xy + offset.xy, 0.0, 1.0);
+}
+"""
+_EDGE_FRAGMENT = """#version 330 core
+flat in int tri;
+flat in vec3 pa;
+flat in vec3 pb;
+flat in vec3 pc;
+uniform isampler2D dst_ids;
+uniform sampler2D dst_z;           // pass 2's zinfo
+uniform float reach;
+uniform float depth_slack;
+uniform float snap;                // px: GL's vertex snapping allowance (EDGE_TOLERANCE)
+layout(location = 0) out uint flag;
+float cross2(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
+void main() {
+    ivec2 pix = ivec2(gl_FragCoord.xy);
+    int g = texelFetch(dst_ids, pix, 0).r;
+    if (g == tri) discard;
+    vec2 p = gl_FragCoord.xy - 0.5;
+    vec2 e1 = pb.xy - pa.xy, e2 = pc.xy - pa.xy, e3 = pc.xy - pb.xy, q = p - pa.xy;
+    float area = cross2(e1, e2);
+    float l1 = length(e1), l2 = length(e2), l3 = length(e3);
+    float sg = sign(area);
+    // signed distance to the triangle's edges (positive inside): farther than reach -> not near
+    float dist = min(min(sg * cross2(e1, q) / max(l1, 1e-30), sg * cross2(e3, p - pb.xy) / max(l3, 1e-30)),
+                     sg * cross2(q, e2) / max(l2, 1e-30));
+    if (dist < -reach) discard;
+    if (g >= 0 && abs(area) / max(max(l1, l2), l3) >= 0.05) {
+        float u = cross2(q, e2) / area, v = cross2(e1, q) / area;
+        float z = pa.z + u * (pb.z - pa.z) + v * (pc.z - pa.z);
+        vec2 grad = vec2((pb.z - pa.z) * e2.y - (pc.z - pa.z) * e1.y, (pc.z - pa.z) * e1.x - (pb.z - pa.z) * e2.x) / area;
+        vec2 zg = texelFetch(dst_z, pix, 0).rg;
+        if (z > zg.x + depth_slack + snap * (abs(grad.x) + abs(grad.y) + zg.y)) discard;
+    }
+    flag = 1u;
+}
+"""
+
+
+class _ExactPass:
+    """GL objects of the three draws for one context and size (see the module docstring)."""
+
+    def __init__(self, width: int, height: int):
+        from OpenGL import GL
+
+        self.width, self.height = width, height
+        self.programs = {"ids": program(_ID_VERTEX, _ID_FRAGMENT), "map": program(_MAP_VERTEX, _MAP_FRAGMENT),
+                         "edge": program(_EDGE_VERTEX, _EDGE_FRAGMENT)}
+        names = {"ids": ("scale", "offset"),
+                 "map": ("scale", "offset", "source_ids", "tri_buf", "face_buf", "dst_buf", "src_buf", "size",
+                         "reach"),
+                 "edge": ("scale", "offset", "grow", "reach", "dst_ids", "dst_z", "face_buf", "dst_buf",
+                          "depth_slack", "snap")}
+        self.u = {k: {n: GL.glGetUniformLocation(self.programs[k], n) for n in v} for k, v in names.items()}
+        # textures read by later draws: source ids (pass 1), destination ids and depths (pass 2)
+        self.tex = dict(zip(("src_ids", "dst_ids", "dst_z"), GL.glGenTextures(3)))
+        for name, fmt, layout, kind in (("src_ids", GL.GL_R32I, GL.GL_RED_INTEGER, GL.GL_INT),
+                                        ("dst_ids", GL.GL_R32I, GL.GL_RED_INTEGER, GL.GL_INT),
+                                        ("dst_z", GL.GL_RG32F, GL.GL_RG, GL.GL_FLOAT)):
+            GL.glBindTexture(GL.GL_TEXTURE_2D, self.tex[name])
+            GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, fmt, width, height, 0, layout, kind, None)
+            for k in (GL.GL_TEXTURE_MIN_FILTER, GL.GL_TEXTURE_MAG_FILTER):
+                GL.glTexParameteri(GL.GL_TEXTURE_2D, k, GL.GL_NEAREST)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+        self.rb = dict(zip(("src_depth", "dst_depth", "map", "code", "edge"), GL.glGenRenderbuffers(5)))
+        for name, fmt in (("src_depth", GL.GL_DEPTH_COMPONENT32F), ("dst_depth", GL.GL_DEPTH_COMPONENT32F),
+                          ("map", GL.GL_RG32F), ("code", GL.GL_R8UI), ("edge", GL.GL_R8UI)):
+            GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self.rb[name])
+            GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, fmt, width, height)
+        self.fbo = dict(zip(("ids", "map", "edge"), GL.glGenFramebuffers(3)))
+        for fbo, colors, depth in (("ids", ["tex:src_ids"], "src_depth"),
+                                   ("map", ["rb:map", "tex:dst_ids", "rb:code", "tex:dst_z"], "dst_depth"),
+                                   ("edge", ["rb:edge"], None)):
+            GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo[fbo])
+            for k, obj in enumerate(colors):
+                kind, name = obj.split(":")
+                if kind == "tex":
+                    GL.glFramebufferTexture2D(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0 + k, GL.GL_TEXTURE_2D,
+                                              self.tex[name], 0)
+                else:
+                    GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0 + k, GL.GL_RENDERBUFFER,
+                                                 self.rb[name])
+            if depth is not None:
+                GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER,
+                                             self.rb[depth])
+            GL.glDrawBuffers(len(colors), np.array([GL.GL_COLOR_ATTACHMENT0 + k for k in range(len(colors))],
+                                                   np.uint32))
+            self._check(fbo)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
+        self.vbo_src, self.vbo_dst, self.ebo, self.tri_buf = GL.glGenBuffers(4)
+        self.vao_src, self.vao_empty = GL.glGenVertexArrays(2)   # passes 2 and 3 fetch everything
+        GL.glBindVertexArray(self.vao_src)
+        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.vbo_src)
+        GL.glEnableVertexAttribArray(0)
+        GL.glVertexAttribPointer(0, 3, GL.GL_FLOAT, GL.GL_FALSE, 12, None)
+        GL.glBindBuffer(GL.GL_ELEMENT_ARRAY_BUFFER, self.ebo)
+        GL.glBindVertexArray(0)
+        # buffer textures over the index, vertex and per-triangle buffers
+        self.tbo = dict(zip(("faces", "dst", "src", "tri"), GL.glGenTextures(4)))
+        for name, buf, fmt in (("faces", self.ebo, GL.GL_R32UI), ("dst", self.vbo_dst, GL.GL_R32F),
+                               ("src", self.vbo_src, GL.GL_R32F), ("tri", self.tri_buf, GL.GL_R8UI)):
+            GL.glBindBuffer(GL.GL_TEXTURE_BUFFER, buf)
+            GL.glBufferData(GL.GL_TEXTURE_BUFFER, 4, None, GL.GL_DYNAMIC_DRAW)   # storage before attaching
+            GL.glBindTexture(GL.GL_TEXTURE_BUFFER, self.tbo[name])
+            GL.glTexBuffer(GL.GL_TEXTURE_BUFFER, fmt, buf)
+        GL.glBindTexture(GL.GL_TEXTURE_BUFFER, 0)
+        GL.glBindBuffer(GL.GL_TEXTURE_BUFFER, 0)
+        self.n_vertices = -1
+        self.n_triangles = -1
+        self.faces = None
+        self.ids = np.empty((height, width), np.int32)
+        self.code = np.empty((height, width), np.uint8)
+        self.edge = np.empty((height, width), np.uint8)
+
+    @staticmethod
+    def _check(name):
+        from OpenGL import GL
+
+        status = GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER)
+        if status != GL.GL_FRAMEBUFFER_COMPLETE:
+            raise BackendError(f"{name} framebuffer incomplete (status {status:#x}); integer / float targets unsupported?")
+
+    def _upload(self, src, dst, faces, tri):
+        from OpenGL import GL
+
+        for vbo, data in ((self.vbo_src, src), (self.vbo_dst, dst)):
+            data = np.ascontiguousarray(data, dtype=np.float32)
+            GL.glBindBuffer(GL.GL_ARRAY_BUFFER, vbo)
+            if len(data) != self.n_vertices:
+                GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_DYNAMIC_DRAW)
+            else:
+                GL.glBufferSubData(GL.GL_ARRAY_BUFFER, 0, data.nbytes, data)
+        self.n_vertices = len(src)
+        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.tri_buf)
+        if len(tri) != self.n_triangles:
+            GL.glBufferData(GL.GL_ARRAY_BUFFER, tri.nbytes, tri, GL.GL_DYNAMIC_DRAW)
+            self.n_triangles = len(tri)
+        else:
+            GL.glBufferSubData(GL.GL_ARRAY_BUFFER, 0, tri.nbytes, tri)
+        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, 0)
+        if self.faces is None or self.faces.shape != faces.shape or not np.array_equal(self.faces, faces):
+            GL.glBindVertexArray(self.vao_src)  # the element buffer binding is VAO state
+            idx = np.ascontiguousarray(faces, dtype=np.uint32)
+            GL.glBufferData(GL.GL_ELEMENT_ARRAY_BUFFER, idx.nbytes, idx, GL.GL_STATIC_DRAW)
+            GL.glBindVertexArray(0)
+            self.faces = faces.copy()
+
+    def _textures(self, u, bindings):
+        """Bind ``(uniform, target, texture)`` triples to units 0, 1, ... and point the samplers at them."""
+        from OpenGL import GL
+
+        for unit, (name, target, tex) in enumerate(bindings):
+            GL.glActiveTexture(GL.GL_TEXTURE0 + unit)
+            GL.glBindTexture(target, tex)
+            GL.glUniform1i(u[name], unit)
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+
+    def run(self, src, dst, faces, tri, fill: float, out_map: np.ndarray):
+        """Draw the three passes; fills ``out_map`` and returns this pass's ``ids``, ``code`` and ``edge`` arrays."""
+        from OpenGL import GL
+        from OpenGL.raw.GL.VERSION.GL_1_0 import glReadPixels
+
+        w, h = self.width, self.height
+        T2, TB = GL.GL_TEXTURE_2D, GL.GL_TEXTURE_BUFFER
+        self._upload(src, dst, faces, tri)
+        GL.glViewport(0, 0, w, h)
+        exact_raster_state(GL)
+        GL.glDisable(GL.GL_CULL_FACE)
+        m = len(faces)
+        # 1. source ids
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["ids"])
+        GL.glClearBufferiv(GL.GL_COLOR, 0, np.array([-1, 0, 0, 0], np.int32))
+        GL.glClearBufferfv(GL.GL_DEPTH, 0, np.ones(1, np.float32))
+        GL.glUseProgram(self.programs["ids"])
+        u = self.u["ids"]
+        scale, offset = _unflipped_transform(src, w, h)
+        GL.glUniform3f(u["scale"], *scale)
+        GL.glUniform3f(u["offset"], *offset)
+        GL.glBindVertexArray(self.vao_src)
+        GL.glDrawElements(GL.GL_TRIANGLES, 3 * m, GL.GL_UNSIGNED_INT, None)
+        # 2. destination: map, ids, code, depth
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["map"])
+        GL.glClearBufferfv(GL.GL_COLOR, 0, np.array([fill, fill, 0.0, 0.0], np.float32))
+        GL.glClearBufferiv(GL.GL_COLOR, 1, np.array([-1, 0, 0, 0], np.int32))
+        GL.glClearBufferuiv(GL.GL_COLOR, 2, np.zeros(4, np.uint32))
+        GL.glClearBufferfv(GL.GL_COLOR, 3, np.zeros(4, np.float32))
+        GL.glClearBufferfv(GL.GL_DEPTH, 0, np.ones(1, np.float32))
+        GL.glUseProgram(self.programs["map"])
+        u = self.u["map"]
+        scale, offset = _unflipped_transform(dst, w, h)
+        GL.glUniform3f(u["scale"], *scale)
+        GL.glUniform3f(u["offset"], *offset)
+        GL.glUniform2f(u["size"], float(w), float(h))
+        GL.glUniform1f(u["reach"], EDGE_TOLERANCE + FLAG_SLACK)
+        self._textures(u, (("source_ids", T2, self.tex["src_ids"]), ("tri_buf", TB, self.tbo["tri"]),
+                           ("face_buf", TB, self.tbo["faces"]), ("dst_buf", TB, self.tbo["dst"]),
+                           ("src_buf", TB, self.tbo["src"])))
+        GL.glBindVertexArray(self.vao_empty)
+        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3 * m)
+        # 3. triangles near pixel centres that GL gave to another triangle (no depth test)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["edge"])
+        GL.glClearBufferuiv(GL.GL_COLOR, 0, np.zeros(4, np.uint32))
+        GL.glDisable(GL.GL_DEPTH_TEST)
+        GL.glUseProgram(self.programs["edge"])
+        u = self.u["edge"]
+        GL.glUniform3f(u["scale"], *scale)
+        GL.glUniform3f(u["offset"], *offset)
+        GL.glUniform1f(u["grow"], EDGE_TOLERANCE + FLAG_SLACK + GROW_SLACK)
+        GL.glUniform1f(u["reach"], EDGE_TOLERANCE + FLAG_SLACK)
+        GL.glUniform1f(u["depth_slack"], DEPTH_SLACK)
+        GL.glUniform1f(u["snap"], EDGE_TOLERANCE)
+        self._textures(u, (("dst_ids", T2, self.tex["dst_ids"]), ("dst_z", T2, self.tex["dst_z"]),
+                           ("face_buf", TB, self.tbo["faces"]), ("dst_buf", TB, self.tbo["dst"])))
+        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 6 * m)
+        GL.glBindVertexArray(0)
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        # read back
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+        glReadPixels(0, 0, w, h, GL.GL_RED_INTEGER, GL.GL_UNSIGNED_BYTE, ctypes.c_void_p(self.edge.ctypes.data))
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["map"])
+        for k, (fmt, kind, arr) in enumerate(((GL.GL_RG, GL.GL_FLOAT, out_map),
+                                              (GL.GL_RED_INTEGER, GL.GL_INT, self.ids),
+                                              (GL.GL_RED_INTEGER, GL.GL_UNSIGNED_BYTE, self.code))):
+            GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0 + k)
+            glReadPixels(0, 0, w, h, fmt, kind, ctypes.c_void_p(arr.ctypes.data))
+        GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 4)  # the GL default, which other readers assume
+        for unit in range(5):
+            GL.glActiveTexture(GL.GL_TEXTURE0 + unit)
+            GL.glBindTexture(T2, 0)
+            GL.glBindTexture(TB, 0)
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
+        return self.ids, self.code, self.edge
+
+
+def _signed_areas(v, faces):
+    """Twice the signed image-space area ``(m,)`` float64 of each triangle of ``v`` (n, 3)."""
+    p0, p1, p2 = v[faces[:, 0], :2], v[faces[:, 1], :2], v[faces[:, 2], :2]
+    e1, e2 = p1 - p0, p2 - p0
+    return e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+
+
+def map_points(src, dst, faces, tri, x, y):
+    """Source positions ``(k, 3)`` float64 of destination pixel centres ``(x, y)`` on triangles ``tri``.
+
+    The affine map of each triangle (destination image position -> source x, y, depth), evaluated
+    in float64 through the barycentric weights of the centre in the destination triangle.
+    """
+    f = faces[tri]
+    a, b, c = dst[f[:, 0], :2], dst[f[:, 1], :2], dst[f[:, 2], :2]
+    e1, e2 = b - a, c - a
+    qx, qy = x - a[:, 0], y - a[:, 1]
+    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    inv = 1.0 / np.where(area == 0, 1.0, area)
+    u = (qx * e2[:, 1] - qy * e2[:, 0]) * inv
+    v = (e1[:, 0] * qy - e1[:, 1] * qx) * inv
+    s0 = src[f[:, 0]]
+    return s0 + u[:, None] * (src[f[:, 1]] - s0) + v[:, None] * (src[f[:, 2]] - s0)
+
+
+def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margin: float = 1e-2,
+                          fill: float = OUTSIDE, out=None, stats: dict | None = None):
+    """The exact backward map (exact raster, exact visibility) with the per-pixel work on GL (module docstring).
+
+    Gives :func:`facegeo.flow.backward_map`'s ``method="gl"`` result (exact visibility): the
+    destination triangle at every pixel centre decided as the reference decides it, validity by
+    :func:`~facegeo.flow.maps.visible_exact`'s rule; the map is GL's float32 interpolation except
+    on the pixels the CPU re-evaluates (float64).
+
+    Parameters
+    ----------
+    src, dst : (n, 3) float64
+        The same surface in the source and destination image spaces (x px, y px, depth px);
+        validated by the caller.
+    faces : (m, 3) int64
+    size : (height, width)
+    backend : {"auto", "egl", "osmesa"}
+    margin : float, px
+        Depth margin of :func:`~facegeo.render.raster.visible_points`.
+    fill : float
+        Source coordinate written where the destination is not covered.
+    out : ((H, W, 2) float32, (H, W) bool), optional
+        C-contiguous output arrays (checked by the caller).
+    stats : dict, optional
+        Filled with the counts of flagged pixels (``suspects``, ``changed``, ``exact_tested``).
+
+    Returns
+    -------
+    backward_map : (H, W, 2) float32
+    valid : (H, W) bool
+
+    Raises
+    ------
+    BackendError
+        No GL context on ``backend``, or the targets are unsupported.
+    """
+    h, w = size
+    out_map, out_valid = out if out is not None else (np.empty((h, w, 2), np.float32), np.empty((h, w), bool))
+    if len(faces) == 0:
+        out_map.fill(fill)
+        out_valid.fill(False)
+        return out_map, out_valid
+    area_s, area_d = _signed_areas(src, faces), _signed_areas(dst, faces)
+    sign_s = np.sign(area_s)
+    unflipped = sign_s == np.sign(area_d)
+    tri = (sign_s + 1).astype(np.uint8) | (unflipped.astype(np.uint8) << 2)
+    with current_context(w, h, backend) as key:
+        p = _passes.get(key)
+        if p is None:
+            p = _passes[key] = _ExactPass(w, h)
+        ids, code, edge = p.run(src, dst, faces, tri, float(fill), out_map)
+    np.bitwise_and(code, 1, out=out_valid.view(np.uint8))
+    # 1. pixels whose GL triangle may differ from the exact rule's: re-decided exactly
+    flat_ids = ids.ravel()
+    suspect = np.flatnonzero((code.ravel() & 4) | edge.ravel())
+    best, _depth = front_triangles(dst, faces, (suspect % w).astype(np.float64), (suspect // w).astype(np.float64))
+    changed = best != flat_ids[suspect]
+    cp, ct = suspect[changed], best[changed].astype(np.int32)
+    flat_ids[cp] = ct
+    flat_map = out_map.reshape(-1, 2)
+    flat_valid = out_valid.ravel()
+    gone = cp[ct < 0]
+    flat_map[gone] = fill
+    flat_valid[gone] = False
+    # 2. the exact visibility test where the shader's rule leaves doubt, and on re-decided pixels
+    test = np.union1d(np.flatnonzero(code.ravel() & 2), cp[ct >= 0])
+    if len(test):
+        t = flat_ids[test]
+        pts = map_points(src, dst, faces, t, (test % w).astype(np.float64), (test // w).astype(np.float64))
+        flat_map[test] = pts[:, :2]
+        flat_valid[test] = unflipped[t] & visible_points(src, faces, pts, (h, w), margin=margin)
+    if stats is not None:
+        stats.update(suspects=int(len(suspect)), changed=int(len(cp)), exact_tested=int(len(test)))
+    return out_map, out_valid
