@@ -66,16 +66,9 @@ GROW_SLACK = 0.02
 _passes: dict = {}                  # (backend, width, height) -> _ExactPass
 
 _HEAD = """#version 330 core
-uniform usamplerBuffer face_buf;   // 3 vertex indices per triangle
-uniform samplerBuffer dst_buf;     // 3 floats (x, y, depth px) per destination vertex
-uvec3 corners(int t) {
-    int b = 3 * t;
-    return uvec3(texelFetch(face_buf, b).r, texelFetch(face_buf, b + 1).r, texelFetch(face_buf, b + 2).r);
-}
-vec3 fetch3(samplerBuffer buf, uint i) {
-    int b = 3 * int(i);
-    return vec3(texelFetch(buf, b).r, texelFetch(buf, b + 1).r, texelFetch(buf, b + 2).r);
-}
+uniform usamplerBuffer tri_buf;    // per triangle: its 3 vertex indices and source orientation + 1
+                                   // (bits 0-1) | not flipped between the views (bit 2)
+uniform samplerBuffer dst_buf;     // per destination vertex: x, y, depth px (and padding)
 float cross2(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
 bool shares(uvec3 a, uvec3 b) { return any(equal(a.xxx, b)) || any(equal(a.yyy, b)) || any(equal(a.zzz, b)); }
 """
@@ -94,7 +87,6 @@ void main() { id = gl_PrimitiveID; }
 # triangle, so the fragment shader gets the triangle's corners flat and fetches nothing for them
 _MAP_VERTEX = _HEAD + """
 uniform samplerBuffer src_buf;
-uniform usamplerBuffer tri_buf;    // per triangle: source orientation + 1 (bits 0-1), not flipped (bit 2)
 uniform vec3 scale;
 uniform vec3 offset;
 noperspective out vec3 src;
@@ -104,18 +96,25 @@ flat out vec2 e1;
 flat out vec2 e2;
 flat out uvec3 ft;
 flat out uint info;
+flat out vec2 shape;    // smallest altitude px, |d depth / dx| + |d depth / dy|
 void main() {
     int t = gl_VertexID / 3;
     int k = gl_VertexID - 3 * t;
-    ft = corners(t);
-    vec3 p0 = fetch3(dst_buf, ft.x), p1 = fetch3(dst_buf, ft.y), p2 = fetch3(dst_buf, ft.z);
+    uvec4 tt = texelFetch(tri_buf, t);
+    ft = tt.xyz;
+    info = tt.w;
+    vec3 p0 = texelFetch(dst_buf, int(ft.x)).xyz, p1 = texelFetch(dst_buf, int(ft.y)).xyz;
+    vec3 p2 = texelFetch(dst_buf, int(ft.z)).xyz;
     vec3 pos = k == 0 ? p0 : (k == 1 ? p1 : p2);
-    src = fetch3(src_buf, k == 0 ? ft.x : (k == 1 ? ft.y : ft.z));
+    src = texelFetch(src_buf, int(k == 0 ? ft.x : (k == 1 ? ft.y : ft.z))).xyz;
     depth = pos.z;
     a = p0.xy;
     e1 = p1.xy - p0.xy;
     e2 = p2.xy - p0.xy;
-    info = texelFetch(tri_buf, t).r;
+    float area = e1.x * e2.y - e1.y * e2.x;
+    float dz1 = p1.z - p0.z, dz2 = p2.z - p0.z;
+    shape = vec2(abs(area) / max(max(max(length(e1), length(e2)), length(e2 - e1)), 1e-30),
+                 (abs(dz1 * e2.y - dz2 * e1.y) + abs(dz2 * e1.x - dz1 * e2.x)) / abs(area));
     gl_Position = vec4(pos * scale + offset, 1.0);
 }
 """
@@ -127,23 +126,31 @@ flat in vec2 e1;
 flat in vec2 e2;
 flat in uvec3 ft;
 flat in uint info;
+flat in vec2 shape;
 uniform isampler2D source_ids;
-uniform usamplerBuffer tri_buf;
 uniform vec2 size;
 uniform float reach;               // px: EDGE_TOLERANCE + slack
 layout(location = 0) out vec2 map;
 layout(location = 1) out int id;
 layout(location = 2) out uint code;
 layout(location = 3) out vec2 zinfo;   // depth px and |d depth / dx| + |d depth / dy| of the triangle
+// a source pixel centre's triangle c leaves the point on t's visible sheet: t itself, or a triangle
+// sharing a vertex with t and of t's orientation in the source view
+bool same_sheet(int c, int t, uvec3 ft, uint info) {
+    if (c == t) return true;
+    if (c < 0) return false;
+    uvec4 tc = texelFetch(tri_buf, c);
+    return (tc.w & 3u) == (info & 3u) && shares(tc.xyz, ft);
+}
 void main() {
     int t = gl_PrimitiveID;
     map = src.xy;
     id = t;
-    zinfo = vec2(depth, abs(dFdx(depth)) + abs(dFdy(depth)));
+    zinfo = vec2(depth, shape.y);
     // bit 2: the pixel centre near an edge of its own triangle (min |w_k| x smallest altitude)
     vec2 q = gl_FragCoord.xy - 0.5 - a;
     float area = cross2(e1, e2);
-    float altitude = abs(area) / max(max(max(length(e1), length(e2)), length(e2 - e1)), 1e-30);
+    float altitude = shape.x;
     float w1 = cross2(q, e2) / area, w2 = cross2(e1, q) / area;
     bool near = !(altitude >= reach) || min(min(abs(w1), abs(w2)), abs(1.0 - w1 - w2)) * altitude < reach;
     // bits 0, 1: visible_exact's rule at the four source pixel centres around the point
@@ -154,12 +161,11 @@ void main() {
     bool sure = inner;
     if (inner) {
         ivec2 b0 = min(ivec2(floor(s)), ivec2(size) - 2);
-        for (int k = 0; k < 4; ++k) {
-            int c = texelFetch(source_ids, b0 + ivec2(k & 1, k >> 1), 0).r;
-            if (c != t && (c < 0 || (texelFetch(tri_buf, c).r & 3u) != (info & 3u) || !shares(corners(c), ft))) {
-                sure = false;
-                break;
-            }
+        ivec4 c = ivec4(texelFetch(source_ids, b0, 0).r, texelFetch(source_ids, b0 + ivec2(1, 0), 0).r,
+                        texelFetch(source_ids, b0 + ivec2(0, 1), 0).r, texelFetch(source_ids, b0 + ivec2(1, 1), 0).r);
+        if (!all(equal(c, ivec4(t)))) {
+            sure = same_sheet(c.x, t, ft, info) && same_sheet(c.y, t, ft, info) && same_sheet(c.z, t, ft, info)
+                && same_sheet(c.w, t, ft, info);
         }
     }
     bool unflipped = (info & 4u) != 0u;
@@ -180,10 +186,10 @@ flat out vec3 pc;
 void main() {
     int t = gl_VertexID / 6;
     int k = gl_VertexID - 6 * t;
-    uvec3 f = corners(t);
-    pa = fetch3(dst_buf, f.x);
-    pb = fetch3(dst_buf, f.y);
-    pc = fetch3(dst_buf, f.z);
+    uvec3 f = texelFetch(tri_buf, t).xyz;
+    pa = texelFetch(dst_buf, int(f.x)).xyz;
+    pb = texelFetch(dst_buf, int(f.y)).xyz;
+    pc = texelFetch(dst_buf, int(f.z)).xyz;
     tri = t;
     float la = length(pb.xy - pc.xy), lb = length(pc.xy - pa.xy), lc = length(pa.xy - pb.xy);
     float perimeter = la + lb + lc;
@@ -250,9 +256,8 @@ class _ExactPass:
         self.programs = {"ids": program(_ID_VERTEX, _ID_FRAGMENT), "map": program(_MAP_VERTEX, _MAP_FRAGMENT),
                          "edge": program(_EDGE_VERTEX, _EDGE_FRAGMENT)}
         names = {"ids": ("scale", "offset"),
-                 "map": ("scale", "offset", "source_ids", "tri_buf", "face_buf", "dst_buf", "src_buf", "size",
-                         "reach"),
-                 "edge": ("scale", "offset", "grow", "reach", "dst_ids", "dst_z", "face_buf", "dst_buf",
+                 "map": ("scale", "offset", "source_ids", "tri_buf", "dst_buf", "src_buf", "size", "reach"),
+                 "edge": ("scale", "offset", "grow", "reach", "dst_ids", "dst_z", "tri_buf", "dst_buf",
                           "depth_slack", "snap")}
         self.u = {k: {n: GL.glGetUniformLocation(self.programs[k], n) for n in v} for k, v in names.items()}
         # textures read by later draws: source ids (pass 1), destination ids and depths (pass 2)
@@ -295,13 +300,13 @@ class _ExactPass:
         GL.glBindVertexArray(self.vao_src)
         GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.vbo_src)
         GL.glEnableVertexAttribArray(0)
-        GL.glVertexAttribPointer(0, 3, GL.GL_FLOAT, GL.GL_FALSE, 12, None)
+        GL.glVertexAttribPointer(0, 3, GL.GL_FLOAT, GL.GL_FALSE, 16, None)   # (n, 4) rows, padded
         GL.glBindBuffer(GL.GL_ELEMENT_ARRAY_BUFFER, self.ebo)
         GL.glBindVertexArray(0)
-        # buffer textures over the index, vertex and per-triangle buffers
-        self.tbo = dict(zip(("faces", "dst", "src", "tri"), GL.glGenTextures(4)))
-        for name, buf, fmt in (("faces", self.ebo, GL.GL_R32UI), ("dst", self.vbo_dst, GL.GL_R32F),
-                               ("src", self.vbo_src, GL.GL_R32F), ("tri", self.tri_buf, GL.GL_R8UI)):
+        # buffer textures over the vertex and per-triangle buffers (one RGBA texel per vertex / triangle)
+        self.tbo = dict(zip(("dst", "src", "tri"), GL.glGenTextures(3)))
+        for name, buf, fmt in (("dst", self.vbo_dst, GL.GL_RGBA32F), ("src", self.vbo_src, GL.GL_RGBA32F),
+                               ("tri", self.tri_buf, GL.GL_RGBA32UI)):
             GL.glBindBuffer(GL.GL_TEXTURE_BUFFER, buf)
             GL.glBufferData(GL.GL_TEXTURE_BUFFER, 4, None, GL.GL_DYNAMIC_DRAW)   # storage before attaching
             GL.glBindTexture(GL.GL_TEXTURE_BUFFER, self.tbo[name])
@@ -311,6 +316,7 @@ class _ExactPass:
         self.n_vertices = -1
         self.n_triangles = -1
         self.faces = None
+        self.rows = {}   # padded upload arrays, reused
         self.ids = np.empty((height, width), np.int32)
         self.code = np.empty((height, width), np.uint8)
         self.edge = np.empty((height, width), np.uint8)
@@ -326,20 +332,25 @@ class _ExactPass:
     def _upload(self, src, dst, faces, tri):
         from OpenGL import GL
 
-        for vbo, data in ((self.vbo_src, src), (self.vbo_dst, dst)):
-            data = np.ascontiguousarray(data, dtype=np.float32)
+        for vbo, name, data in ((self.vbo_src, "src", src), (self.vbo_dst, "dst", dst), (self.tri_buf, "tri", tri)):
             GL.glBindBuffer(GL.GL_ARRAY_BUFFER, vbo)
+            if name == "tri":
+                if len(data) != self.n_triangles:
+                    GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_DYNAMIC_DRAW)
+                    self.n_triangles = len(data)
+                else:
+                    GL.glBufferSubData(GL.GL_ARRAY_BUFFER, 0, data.nbytes, data)
+                continue
+            rows = self.rows.get(name)
+            if rows is None or len(rows) != len(data):
+                rows = self.rows[name] = np.zeros((len(data), 4), np.float32)
+            rows[:, :3] = data
+            data = rows
             if len(data) != self.n_vertices:
                 GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_DYNAMIC_DRAW)
             else:
                 GL.glBufferSubData(GL.GL_ARRAY_BUFFER, 0, data.nbytes, data)
         self.n_vertices = len(src)
-        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.tri_buf)
-        if len(tri) != self.n_triangles:
-            GL.glBufferData(GL.GL_ARRAY_BUFFER, tri.nbytes, tri, GL.GL_DYNAMIC_DRAW)
-            self.n_triangles = len(tri)
-        else:
-            GL.glBufferSubData(GL.GL_ARRAY_BUFFER, 0, tri.nbytes, tri)
         GL.glBindBuffer(GL.GL_ARRAY_BUFFER, 0)
         if self.faces is None or self.faces.shape != faces.shape or not np.array_equal(self.faces, faces):
             GL.glBindVertexArray(self.vao_src)  # the element buffer binding is VAO state
@@ -396,8 +407,7 @@ class _ExactPass:
         GL.glUniform2f(u["size"], float(w), float(h))
         GL.glUniform1f(u["reach"], EDGE_TOLERANCE + FLAG_SLACK)
         self._textures(u, (("source_ids", T2, self.tex["src_ids"]), ("tri_buf", TB, self.tbo["tri"]),
-                           ("face_buf", TB, self.tbo["faces"]), ("dst_buf", TB, self.tbo["dst"]),
-                           ("src_buf", TB, self.tbo["src"])))
+                           ("dst_buf", TB, self.tbo["dst"]), ("src_buf", TB, self.tbo["src"])))
         GL.glBindVertexArray(self.vao_empty)
         GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3 * m)
         # 3. triangles near pixel centres that GL gave to another triangle (no depth test)
@@ -413,7 +423,7 @@ class _ExactPass:
         GL.glUniform1f(u["depth_slack"], DEPTH_SLACK)
         GL.glUniform1f(u["snap"], EDGE_TOLERANCE)
         self._textures(u, (("dst_ids", T2, self.tex["dst_ids"]), ("dst_z", T2, self.tex["dst_z"]),
-                           ("face_buf", TB, self.tbo["faces"]), ("dst_buf", TB, self.tbo["dst"])))
+                           ("tri_buf", TB, self.tbo["tri"]), ("dst_buf", TB, self.tbo["dst"])))
         GL.glDrawArrays(GL.GL_TRIANGLES, 0, 6 * m)
         GL.glBindVertexArray(0)
         GL.glEnable(GL.GL_DEPTH_TEST)
@@ -507,7 +517,9 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
     area_s, area_d = _signed_areas(src, faces), _signed_areas(dst, faces)
     sign_s = np.sign(area_s)
     unflipped = sign_s == np.sign(area_d)
-    tri = (sign_s + 1).astype(np.uint8) | (unflipped.astype(np.uint8) << 2)
+    tri = np.empty((len(faces), 4), np.uint32)
+    tri[:, :3] = faces
+    tri[:, 3] = (sign_s + 1).astype(np.uint32) | (unflipped.astype(np.uint32) << 2)
     with current_context(w, h, backend) as key:
         p = _passes.get(key)
         if p is None:
