@@ -6,6 +6,8 @@ Exact path, per run: rasterize the destination and the source mesh, ``backward_m
 visibility test (``method="exact"``, exact visibility: the default), and the warp of an RGB uint8
 image (reused output buffer); beside it the same map with ``visibility="plane"`` (the default
 before) and ``method="gl"`` as it is now by default (exact visibility on GL rasters).
+Exact GL map: ``backward_map(method="gl")`` (the default on GL, :mod:`facegeo.render.glexact`) beside the GL
+default before it (``method="exact"`` on the GL backend), wall and CPU ms, and how far the two differ.
 Fast path (GL backends): ``backward_map(method="gl", visibility="plane")`` into reused arrays (two GL draws, see
 :func:`facegeo.render.gl_backward_map`) and the same warp. Both paths run alternately in the same loop, medians
 over the repeats after two warm-up runs; the harmonic extension to the full image is timed beside
@@ -31,7 +33,7 @@ import numpy as np
 BACKENDS = ("egl", "osmesa", "reference")
 TARGETS_MS = {"512": 25.0, "1024": 60.0}
 STAGES = ("raster_dst", "raster_src", "map", "warp", "total", "gl_map", "gl_warp", "gl_total", "map_plane",
-          "gl_exact")
+          "gl_exact", "gl_exact_cpu", "gl_exact_old", "gl_exact_old_cpu")
 
 
 def _worker(backend: str, sizes, repeats: int) -> dict:
@@ -74,11 +76,15 @@ def _worker(backend: str, sizes, repeats: int) -> dict:
                 mg, vg = backward_map(pa, pb, faces, size, backend=backend, method="gl", out=maps, visibility="plane")
                 g1 = time.perf_counter()
                 warp(img, mg, out=buf_gl)
-                g2 = time.perf_counter()
-                backward_map(pa, pb, faces, size, backend=backend, method="gl")
-                g3 = time.perf_counter()
+                g2, c2 = time.perf_counter(), time.process_time()
+                me, ve = backward_map(pa, pb, faces, size, backend=backend, method="gl")
+                g3, c3 = time.perf_counter(), time.process_time()
+                # the GL default before: GL ids + CPU edge fix-up of the destination, GL source ids,
+                # numpy map and visible_exact (what method="exact" does on a GL backend)
+                mo, vo = backward_map(pa, pb, faces, size, backend=backend, method="exact")
+                g4, c4 = time.perf_counter(), time.process_time()
                 row += [g1 - g0, g2 - g1, g2 - g0]
-                extra.append(g3 - g2)
+                extra += [g3 - g2, c3 - c2, g4 - g3, c4 - c3]
             else:
                 row += [None] * 3
             row += extra
@@ -94,6 +100,11 @@ def _worker(backend: str, sizes, repeats: int) -> dict:
         res["repeats"] = repeats
         res["valid_px"] = int(valid.sum())
         if fast:
+            # the exact GL map (shader-flagged pixels re-decided on the CPU) against the GL default before
+            cov_e, cov_o = (me != OUTSIDE).all(-1), (mo != OUTSIDE).all(-1)
+            res["exact_new_old_valid_differ"] = int((ve != vo).sum())
+            res["exact_new_old_covered_differ"] = int((cov_e != cov_o).sum())
+            res["exact_new_old_map_max_diff"] = float(np.abs(me - mo)[ve & vo].max(initial=0.0))
             # the two GL draws against the numpy map with the same (plane) visibility test
             covered = (m_plane != OUTSIDE).all(-1) | (mg != OUTSIDE).all(-1)
             both = v_plane & vg
@@ -175,6 +186,20 @@ def _table(results, sizes, load) -> str:
             lines.append(f"| {size} | {r['backend']} | {t['map_plane']:.1f} | {t['map']:.1f} | "
                          f"**{t['map'] / t['map_plane']:.2f}x** | {glcols} |")
     if gl:
+        lines += ["", "Exact GL map (`backward_map(method=\"gl\")`, the default on GL: shaders flag the pixels the CPU "
+                  "must re-decide, :mod:`facegeo.render.glexact`) against the GL default before (GL ids + CPU edge "
+                  "fix-up over the raster, GL source ids, numpy map and visible_exact; `method=\"exact\"` on the GL "
+                  "backend), rasterizing included; wall and CPU ms (this process, all threads), median:", "",
+                  "| size | backend | before wall | before CPU | **after wall** | **after CPU** | CPU after / before | "
+                  "valid px differ | covered px differ | max map diff, both valid (px) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for size in sizes:
+            for r in gl:
+                t = r["sizes"][str(size)]
+                lines.append(f"| {size} | {r['backend']} | {t['gl_exact_old']:.1f} | {t['gl_exact_old_cpu']:.1f} | "
+                             f"**{t['gl_exact']:.1f}** | **{t['gl_exact_cpu']:.1f}** | "
+                             f"{t['gl_exact_cpu'] / t['gl_exact_old_cpu']:.2f}x | {t['exact_new_old_valid_differ']} | "
+                             f"{t['exact_new_old_covered_differ']} | {t['exact_new_old_map_max_diff']:.1e} |")
         lines += ["", "Fast map (two GL draws) vs the numpy map with the same plane visibility test, on the benchmark "
                   "pair (same backend):", "",
                   "| size | backend | same validity (covered px) | max map diff, both valid (px) | "

@@ -48,9 +48,9 @@ from ..errors import BackendError
 from ..imageops.warp import OUTSIDE
 from .gl import current_context, exact_raster_state, program
 from .glmap import _unflipped_transform
-from .raster import EDGE_TOLERANCE, front_triangles, visible_points
+from .raster import EDGE_TOLERANCE, _front_triangles, _visible_points
 
-__all__ = ["gl_exact_backward_map", "FLAG_SLACK"]
+__all__ = ["gl_exact_backward_map", "gl_flags", "map_points", "FLAG_SLACK", "DEPTH_SLACK"]
 
 FLAG_SLACK = 2e-3
 """px: added to :data:`EDGE_TOLERANCE` in the shaders' distance tests (float32 evaluation from
@@ -472,6 +472,47 @@ def map_points(src, dst, faces, tri, x, y):
     return s0 + u[:, None] * (src[f[:, 1]] - s0) + v[:, None] * (src[f[:, 2]] - s0)
 
 
+def gl_flags(src, dst, faces, size, *, backend: str = "auto", fill: float = OUTSIDE, out_map=None):
+    """The three GL draws alone: GL's map, destination ids and the per-pixel flags (module docstring).
+
+    Parameters
+    ----------
+    src, dst : (n, 3) float64, px; faces : (m, 3) int64 (at least one); size : (height, width)
+    backend : {"auto", "egl", "osmesa"}
+    fill : float
+        Map value where the destination is not covered.
+    out_map : (H, W, 2) float32, optional
+
+    Returns
+    -------
+    ids : (H, W) int32
+        GL's destination triangle per pixel centre (-1 background), before any re-decision.
+    code : (H, W) uint8
+        Bit 0 valid for sure, bit 1 the exact visibility test must decide, bit 2 near an edge of
+        its own triangle.
+    edge : (H, W) uint8
+        1 where another triangle, not clearly behind, comes within the edge tolerance.
+    unflipped : (m,) bool
+        Triangles whose orientation is the same in both views (float64).
+
+    The arrays are the pass's own buffers, overwritten by the next call on this context and size.
+    """
+    h, w = size
+    if out_map is None:
+        out_map = np.empty((h, w, 2), np.float32)
+    sign_s = np.sign(_signed_areas(src, faces))
+    unflipped = sign_s == np.sign(_signed_areas(dst, faces))
+    tri = np.empty((len(faces), 4), np.uint32)
+    tri[:, :3] = faces
+    tri[:, 3] = (sign_s + 1).astype(np.uint32) | (unflipped.astype(np.uint32) << 2)
+    with current_context(w, h, backend) as key:
+        p = _passes.get(key)
+        if p is None:
+            p = _passes[key] = _ExactPass(w, h)
+        ids, code, edge = p.run(src, dst, faces, tri, float(fill), out_map)
+    return ids, code, edge, unflipped
+
+
 def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margin: float = 1e-2,
                           fill: float = OUTSIDE, out=None, stats: dict | None = None):
     """The exact backward map (exact raster, exact visibility) with the per-pixel work on GL (module docstring).
@@ -514,22 +555,12 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         out_map.fill(fill)
         out_valid.fill(False)
         return out_map, out_valid
-    area_s, area_d = _signed_areas(src, faces), _signed_areas(dst, faces)
-    sign_s = np.sign(area_s)
-    unflipped = sign_s == np.sign(area_d)
-    tri = np.empty((len(faces), 4), np.uint32)
-    tri[:, :3] = faces
-    tri[:, 3] = (sign_s + 1).astype(np.uint32) | (unflipped.astype(np.uint32) << 2)
-    with current_context(w, h, backend) as key:
-        p = _passes.get(key)
-        if p is None:
-            p = _passes[key] = _ExactPass(w, h)
-        ids, code, edge = p.run(src, dst, faces, tri, float(fill), out_map)
+    ids, code, edge, unflipped = gl_flags(src, dst, faces, size, backend=backend, fill=fill, out_map=out_map)
     np.bitwise_and(code, 1, out=out_valid.view(np.uint8))
     # 1. pixels whose GL triangle may differ from the exact rule's: re-decided exactly
     flat_ids = ids.ravel()
     suspect = np.flatnonzero((code.ravel() & 4) | edge.ravel())
-    best, _depth = front_triangles(dst, faces, (suspect % w).astype(np.float64), (suspect // w).astype(np.float64))
+    best, _depth = _front_triangles(dst, faces, (suspect % w).astype(np.float64), (suspect // w).astype(np.float64))
     changed = best != flat_ids[suspect]
     cp, ct = suspect[changed], best[changed].astype(np.int32)
     flat_ids[cp] = ct
@@ -539,12 +570,14 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
     flat_map[gone] = fill
     flat_valid[gone] = False
     # 2. the exact visibility test where the shader's rule leaves doubt, and on re-decided pixels
-    test = np.union1d(np.flatnonzero(code.ravel() & 2), cp[ct >= 0])
+    retest = (code.ravel() & 2) != 0
+    retest[cp[ct >= 0]] = True
+    test = np.flatnonzero(retest)
     if len(test):
         t = flat_ids[test]
         pts = map_points(src, dst, faces, t, (test % w).astype(np.float64), (test // w).astype(np.float64))
         flat_map[test] = pts[:, :2]
-        flat_valid[test] = unflipped[t] & visible_points(src, faces, pts, (h, w), margin=margin)
+        flat_valid[test] = unflipped[t] & _visible_points(src, faces, pts, (h, w), margin)
     if stats is not None:
         stats.update(suspects=int(len(suspect)), changed=int(len(cp)), exact_tested=int(len(test)))
     return out_map, out_valid

@@ -287,6 +287,11 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     py = np.asarray(y, np.float64).ravel()
     if px.shape != py.shape:
         raise ShapeError(f"y: expected shape {px.shape} (same as x), got {py.shape}")
+    return _front_triangles(v, f, px, py, cull_back, max_depth)
+
+
+def _front_triangles(v, f, px, py, cull_back=False, max_depth=None):
+    """:func:`front_triangles` on validated arrays: ``v`` (n, 3) float64, ``f`` (m, 3) int64, ``px, py`` (k,) float64."""
     k = len(px)
     best_t = np.full(k, -1, np.int64)
     best_z = np.full(k, np.inf)
@@ -309,7 +314,7 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     # cell size: 1 px for dense points (a point meets only the triangles over its pixel), larger
     # for sparse ones (fewer cells per triangle); a cost model of (cells per triangle) + 3 x
     # (point-triangle pairs) at the median bounding-box side
-    side = float(np.median((bmax[::4] - bmin[::4]).mean(axis=1)))  # every 4th triangle is enough
+    side = float(np.median((bmax[::16] - bmin[::16]).mean(axis=1)))  # every 16th triangle is enough
     density = len(qi) / ((np.ptp(px[qi]) + 1.0) * (np.ptp(py[qi]) + 1.0))
     cell = min((1, 2, 4, 8, 16), key=lambda c: (side / c + 1) ** 2 + 3 * (side + c) ** 2 * density)
     cx = np.floor(px[qi] / cell).astype(np.int64)
@@ -420,11 +425,16 @@ def visible_points(image_vertices, faces, points, size, *, margin: float = 1e-2)
     v = check_vertices("image_vertices", image_vertices)
     f = check_faces("faces", faces, len(v))
     pts = check_vertices("points", points)
-    h, w = check_size("size", size)
+    return _visible_points(v, f, pts, check_size("size", size), margin)
+
+
+def _visible_points(v, f, pts, size, margin):
+    """:func:`visible_points` on validated arrays (``size`` = (H, W))."""
+    h, w = size
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
     vis = (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
     idx = np.flatnonzero(vis)
-    front, _depth = front_triangles(v, f, x[idx], y[idx], max_depth=z[idx] - margin)
+    front, _depth = _front_triangles(v, f, x[idx], y[idx], max_depth=z[idx] - margin)
     vis[idx[front >= 0]] = False
     return vis
 

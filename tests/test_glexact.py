@@ -1,0 +1,102 @@
+"""The exact GL backward map (:mod:`facegeo.render.glexact`): shader flags and the CPU re-decision.
+
+- every pixel where GL's raw destination triangle differs from the reference rasterizer's is
+  flagged by the shaders (the completeness argument of the module docstring), on corpus faces
+  at 200-512 px with pose changes up to 60 deg;
+- the finished map covers exactly the reference's pixels, its validity equals the exact method
+  on the reference (``backward_map(backend="reference")``) but for a handful of pixels, and the
+  map agrees within float32 rounding of the Jacobian;
+- shrinking a flag's tolerance to nothing leaves GL's wrong pixels unflagged (the check can fail).
+"""
+
+import numpy as np
+import pytest
+
+from facegeo.errors import BackendError
+
+SCENES = [  # identity, expression A -> B, yaw A, yaw B (deg), size (H, W)
+    (0, "neutral", "smile", 10.0, -5.0, (288, 360)),
+    (1, "neutral", "surprise", -30.0, 30.0, (256, 256)),
+    (2, "anger", "asym_smile", 30.0, 0.0, (200, 200)),
+    (3, "smile", "sadness", -20.0, -20.0, (512, 512)),
+]
+
+
+@pytest.fixture(scope="module")
+def backend():
+    from facegeo.render import gl
+
+    try:
+        return gl.resolve_backend("auto")
+    except BackendError as exc:
+        pytest.skip(f"no offscreen GL backend: {exc}")
+
+
+@pytest.fixture(scope="module")
+def corpus():
+    from facegeo.corpus import Corpus
+
+    return Corpus.load()
+
+
+def _views(corpus, scene):
+    from facegeo.flow import common_cameras
+
+    k, ea, eb, ya, yb, size = scene
+    ident = corpus.identities[k]
+    va, vb = corpus.vertices(ident, ea), corpus.vertices(ident, eb)
+    ca, cb = common_cameras(va, vb, size, (np.deg2rad(ya), 0.0, 0.0), (np.deg2rad(yb), 0.0, 0.0))
+    return ca.project(va), cb.project(vb), np.asarray(corpus.faces, np.int64), size
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("scene", SCENES, ids=lambda s: f"{s[1]}-{s[2]}-{s[5][0]}")
+def test_flags_cover_every_wrong_gl_pixel(backend, corpus, scene):
+    from facegeo.render.glexact import gl_flags
+    from facegeo.render.reference import reference_triangle_ids
+
+    src, dst, faces, size = _views(corpus, scene)
+    ids, code, edge, _ = gl_flags(src, dst, faces, size, backend=backend)
+    exact = reference_triangle_ids(dst, faces, *size)
+    wrong = ids != exact
+    flagged = ((code & 4) != 0) | (edge != 0)
+    assert (ids >= 0).sum() > 10_000
+    assert not (wrong & ~flagged).any(), np.argwhere(wrong & ~flagged)[:5]
+    # the flags are few: at most 12 % of the face pixels on these small triangles
+    assert flagged.sum() < 0.12 * (exact >= 0).sum()
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("scene", SCENES, ids=lambda s: f"{s[1]}-{s[2]}-{s[5][0]}")
+def test_map_matches_the_exact_method(backend, corpus, scene):
+    from facegeo.flow import OUTSIDE, backward_map
+    from facegeo.render.glexact import gl_exact_backward_map
+
+    src, dst, faces, size = _views(corpus, scene)
+    stats = {}
+    m, v = gl_exact_backward_map(src, dst, faces, size, backend=backend, stats=stats)
+    me, ve = backward_map(src, dst, faces, size, backend="reference")
+    assert ((m != OUTSIDE).all(-1) == (me != OUTSIDE).all(-1)).all()
+    assert v.sum() > 0.3 * (me != OUTSIDE).all(-1).sum()
+    assert (v != ve).sum() <= max(3, 2e-4 * ve.sum()), (v != ve).sum()
+    both = v & ve
+    assert np.quantile(np.abs(m - me)[both].max(-1), 0.999) < 1e-3
+    assert stats["exact_tested"] < 0.25 * v.sum() and stats["suspects"] < 0.12 * v.sum()
+    # backward_map's GL default is this map
+    mg, vg = backward_map(src, dst, faces, size, backend=backend, method="gl")
+    np.testing.assert_array_equal(mg, m)
+    np.testing.assert_array_equal(vg, v)
+
+
+@pytest.mark.gl
+def test_zero_tolerance_misses_wrong_pixels(backend, corpus, monkeypatch):
+    import facegeo.render.glexact as glexact
+    from facegeo.render import raster
+    from facegeo.render.reference import reference_triangle_ids
+
+    src, dst, faces, size = _views(corpus, SCENES[0])
+    monkeypatch.setattr(glexact, "EDGE_TOLERANCE", -glexact.FLAG_SLACK)   # reach 0: nothing near an edge
+    ids, code, edge, _ = glexact.gl_flags(src, dst, faces, size, backend=backend)
+    wrong = ids != reference_triangle_ids(dst, faces, *size)
+    assert raster.EDGE_TOLERANCE > 0 and wrong.sum() > 0
+    assert (wrong & ((code & 4) == 0) & (edge == 0)).sum() > 0
