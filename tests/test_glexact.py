@@ -3,7 +3,8 @@
 - every pixel where GL's raw destination triangle differs from the reference rasterizer's is
   flagged by the shaders (the completeness argument of the module docstring), on corpus faces
   at 200-512 px with pose changes up to 60 deg;
-- the finished map covers exactly the reference's pixels, its validity equals the exact method
+- after the CPU re-decision every pixel's triangle is the reference rasterizer's; the finished
+  map covers exactly the reference's pixels, its validity equals the exact method
   on the reference (``backward_map(backend="reference")``) but for a handful of pixels, and the
   map agrees within float32 rounding of the Jacobian;
 - shrinking a flag's tolerance to nothing leaves GL's wrong pixels unflagged (the check can fail).
@@ -71,17 +72,21 @@ def test_flags_cover_every_wrong_gl_pixel(backend, corpus, scene):
 def test_map_matches_the_exact_method(backend, corpus, scene):
     from facegeo.flow import OUTSIDE, backward_map
     from facegeo.render.glexact import gl_exact_backward_map
+    from facegeo.render.reference import reference_triangle_ids
 
     src, dst, faces, size = _views(corpus, scene)
     stats = {}
     m, v = gl_exact_backward_map(src, dst, faces, size, backend=backend, stats=stats)
     me, ve = backward_map(src, dst, faces, size, backend="reference")
+    # the re-decided destination triangles are the reference rasterizer's at every pixel
+    np.testing.assert_array_equal(stats["triangle"], reference_triangle_ids(dst, faces, *size))
     assert ((m != OUTSIDE).all(-1) == (me != OUTSIDE).all(-1)).all()
     assert v.sum() > 0.3 * (me != OUTSIDE).all(-1).sum()
     assert (v != ve).sum() <= max(3, 2e-4 * ve.sum()), (v != ve).sum()
     both = v & ve
     assert np.quantile(np.abs(m - me)[both].max(-1), 0.999) < 1e-3
     assert stats["exact_tested"] < 0.25 * v.sum() and stats["suspects"] < 0.12 * v.sum()
+    assert stats["searched"] < 0.1 * stats["suspects"]   # most are settled among their edge neighbours
     # backward_map's GL default is this map
     mg, vg = backward_map(src, dst, faces, size, backend=backend, method="gl")
     np.testing.assert_array_equal(mg, m)

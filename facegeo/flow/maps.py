@@ -223,8 +223,14 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     ``method="exact"`` uses a :class:`~facegeo.render.Raster` of the destination (exact triangle
     decisions at pixel centres; GL ids re-decided near edges, see :func:`facegeo.render.rasterize`;
     with ``visibility="plane"`` also one of the source) and evaluates the map in numpy.
-    ``method="gl"`` with ``visibility="exact"`` (the default) is the exact method on the GL
-    backend (the same map and validity). With ``visibility="plane"`` it does the per-pixel work in
+    ``method="gl"`` with ``visibility="exact"`` (the default) is the exact method with its
+    per-pixel work on GL (:func:`facegeo.render.glexact.gl_exact_backward_map`): the shaders
+    compute the map, the destination ids and :func:`visible_exact`'s rule, and flag the pixels
+    whose GL triangle may differ from the exact rule's; the CPU re-decides only those and runs
+    the exact visibility test only where the rule leaves doubt. The destination triangles are the
+    reference's at every pixel; validity differs from ``method="exact"`` on a handful of pixels
+    (the rule evaluated at GL's float32 source position; re-decided pixels take the exact test),
+    the map by float32 rounding (GL's interpolation). With ``visibility="plane"`` it does the per-pixel work in
     two GL draws (:func:`facegeo.render.gl_backward_map`; fastest, see
     ``benchmarks/bench_flow.py``): the same map to float32 rounding
     (``|difference| <= 1e-3 px x max(1, |d source / d destination|)``), but GL decides coverage and

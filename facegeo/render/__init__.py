@@ -7,6 +7,8 @@
   landmarks (:func:`ground_truth_landmarks`).
 - :func:`gl_backward_map`: the backward map between two image-space views of one mesh, and its
   validity, in two GL draws (the fast path of :func:`facegeo.flow.backward_map`).
+- :mod:`.glexact`: the exact backward map with its per-pixel work on GL (shaders flag the pixels
+  the CPU must re-decide; ``backward_map(method="gl")``, the default on GL).
 
 GL (pyrender, PyOpenGL) is imported lazily, on first use of a GL backend.
 """

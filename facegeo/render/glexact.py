@@ -50,15 +50,22 @@ from .gl import current_context, exact_raster_state, program
 from .glmap import _unflipped_transform
 from .raster import EDGE_TOLERANCE, _front_triangles, _visible_points
 
-__all__ = ["gl_exact_backward_map", "gl_flags", "map_points", "FLAG_SLACK", "DEPTH_SLACK"]
+__all__ = ["gl_exact_backward_map", "gl_flags", "map_points", "edge_neighbours", "FLAG_SLACK", "DEPTH_SLACK",
+           "SLOPE_SLACK"]
 
 FLAG_SLACK = 2e-3
 """px: added to :data:`EDGE_TOLERANCE` in the shaders' distance tests (float32 evaluation from
 float32 vertices moves a distance by ~1e-4 px at 1024 px); the flags stay a superset."""
 
 DEPTH_SLACK = 0.01
-"""px: a triangle counts as "not clearly behind" the chosen one when its plane at the pixel centre
-is within this plus ``EDGE_TOLERANCE x (|grad z| of both triangles)`` of the chosen one's."""
+"""px: a triangle counts as "not clearly behind" the chosen one ``g`` when its plane at the pixel
+centre is within this plus ``SLOPE_SLACK x (|grad z| of it + the largest of g and g's edge
+neighbours)`` of g's depth there."""
+
+SLOPE_SLACK = 0.03
+"""px per unit depth slope: covers GL's depth error at the centre (``EDGE_TOLERANCE x |grad z|``) and
+how far an edge neighbour's plane departs from ``g``'s within ``EDGE_TOLERANCE`` of their common
+edge (``2 x (EDGE_TOLERANCE + FLAG_SLACK) x`` the larger slope)."""
 
 GROW_SLACK = 0.02
 """px: pass 3 draws each triangle grown by its reach plus this (GL snaps the grown corners too)."""
@@ -183,10 +190,13 @@ flat out int tri;
 flat out vec3 pa;
 flat out vec3 pb;
 flat out vec3 pc;
+flat out uint orient;
 void main() {
     int t = gl_VertexID / 6;
     int k = gl_VertexID - 6 * t;
-    uvec3 f = texelFetch(tri_buf, t).xyz;
+    uvec4 tt = texelFetch(tri_buf, t);
+    uvec3 f = tt.xyz;
+    orient = (tt.w >> 3) & 3u;
     pa = texelFetch(dst_buf, int(f.x)).xyz;
     pb = texelFetch(dst_buf, int(f.y)).xyz;
     pc = texelFetch(dst_buf, int(f.z)).xyz;
@@ -214,17 +224,25 @@ flat in int tri;
 flat in vec3 pa;
 flat in vec3 pb;
 flat in vec3 pc;
+flat in uint orient;
 uniform isampler2D dst_ids;
 uniform sampler2D dst_z;           // pass 2's zinfo
+uniform usamplerBuffer tri_buf;
+uniform samplerBuffer adj_buf;     // per triangle: its edge neighbours (-1 none; -3 where an edge has more than
+                                   // two triangles) and the largest |grad depth| of it and them
 uniform float reach;
 uniform float depth_slack;
-uniform float snap;                // px: GL's vertex snapping allowance (EDGE_TOLERANCE)
+uniform float slope_slack;         // px per unit |grad depth| (see SLOPE_SLACK)
 layout(location = 0) out uint flag;
 float cross2(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
 void main() {
     ivec2 pix = ivec2(gl_FragCoord.xy);
     int g = texelFetch(dst_ids, pix, 0).r;
     if (g == tri) discard;
+    vec4 ag = g >= 0 ? texelFetch(adj_buf, g) : vec4(-3.0);
+    // an edge neighbour of g with g's orientation lies across the shared edge: it covers no
+    // centre that is not near g's own edges (those are flagged by pass 2)
+    if (g >= 0 && any(equal(ag.xyz, vec3(float(tri)))) && ((texelFetch(tri_buf, g).w >> 3) & 3u) == orient) discard;
     vec2 p = gl_FragCoord.xy - 0.5;
     vec2 e1 = pb.xy - pa.xy, e2 = pc.xy - pa.xy, e3 = pc.xy - pb.xy, q = p - pa.xy;
     float area = cross2(e1, e2);
@@ -238,8 +256,8 @@ void main() {
         float u = cross2(q, e2) / area, v = cross2(e1, q) / area;
         float z = pa.z + u * (pb.z - pa.z) + v * (pc.z - pa.z);
         vec2 grad = vec2((pb.z - pa.z) * e2.y - (pc.z - pa.z) * e1.y, (pc.z - pa.z) * e1.x - (pb.z - pa.z) * e2.x) / area;
-        vec2 zg = texelFetch(dst_z, pix, 0).rg;
-        if (z > zg.x + depth_slack + snap * (abs(grad.x) + abs(grad.y) + zg.y)) discard;
+        float zg = texelFetch(dst_z, pix, 0).r;
+        if (z > zg + depth_slack + slope_slack * (abs(grad.x) + abs(grad.y) + ag.w)) discard;
     }
     flag = 1u;
 }
@@ -257,8 +275,8 @@ class _ExactPass:
                          "edge": program(_EDGE_VERTEX, _EDGE_FRAGMENT)}
         names = {"ids": ("scale", "offset"),
                  "map": ("scale", "offset", "source_ids", "tri_buf", "dst_buf", "src_buf", "size", "reach"),
-                 "edge": ("scale", "offset", "grow", "reach", "dst_ids", "dst_z", "tri_buf", "dst_buf",
-                          "depth_slack", "snap")}
+                 "edge": ("scale", "offset", "grow", "reach", "dst_ids", "dst_z", "tri_buf", "dst_buf", "adj_buf",
+                          "depth_slack", "slope_slack")}
         self.u = {k: {n: GL.glGetUniformLocation(self.programs[k], n) for n in v} for k, v in names.items()}
         # textures read by later draws: source ids (pass 1), destination ids and depths (pass 2)
         self.tex = dict(zip(("src_ids", "dst_ids", "dst_z"), GL.glGenTextures(3)))
@@ -295,7 +313,7 @@ class _ExactPass:
                                                    np.uint32))
             self._check(fbo)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
-        self.vbo_src, self.vbo_dst, self.ebo, self.tri_buf = GL.glGenBuffers(4)
+        self.vbo_src, self.vbo_dst, self.ebo, self.tri_buf, self.adj_buf = GL.glGenBuffers(5)
         self.vao_src, self.vao_empty = GL.glGenVertexArrays(2)   # passes 2 and 3 fetch everything
         GL.glBindVertexArray(self.vao_src)
         GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.vbo_src)
@@ -304,19 +322,18 @@ class _ExactPass:
         GL.glBindBuffer(GL.GL_ELEMENT_ARRAY_BUFFER, self.ebo)
         GL.glBindVertexArray(0)
         # buffer textures over the vertex and per-triangle buffers (one RGBA texel per vertex / triangle)
-        self.tbo = dict(zip(("dst", "src", "tri"), GL.glGenTextures(3)))
+        self.tbo = dict(zip(("dst", "src", "tri", "adj"), GL.glGenTextures(4)))
         for name, buf, fmt in (("dst", self.vbo_dst, GL.GL_RGBA32F), ("src", self.vbo_src, GL.GL_RGBA32F),
-                               ("tri", self.tri_buf, GL.GL_RGBA32UI)):
+                               ("tri", self.tri_buf, GL.GL_RGBA32UI), ("adj", self.adj_buf, GL.GL_RGBA32F)):
             GL.glBindBuffer(GL.GL_TEXTURE_BUFFER, buf)
             GL.glBufferData(GL.GL_TEXTURE_BUFFER, 4, None, GL.GL_DYNAMIC_DRAW)   # storage before attaching
             GL.glBindTexture(GL.GL_TEXTURE_BUFFER, self.tbo[name])
             GL.glTexBuffer(GL.GL_TEXTURE_BUFFER, fmt, buf)
         GL.glBindTexture(GL.GL_TEXTURE_BUFFER, 0)
         GL.glBindBuffer(GL.GL_TEXTURE_BUFFER, 0)
-        self.n_vertices = -1
-        self.n_triangles = -1
+        self.nbytes = {}   # bytes held by each buffer
         self.faces = None
-        self.rows = {}   # padded upload arrays, reused
+        self.rows = {}     # padded upload arrays, reused
         self.ids = np.empty((height, width), np.int32)
         self.code = np.empty((height, width), np.uint8)
         self.edge = np.empty((height, width), np.uint8)
@@ -329,29 +346,23 @@ class _ExactPass:
         if status != GL.GL_FRAMEBUFFER_COMPLETE:
             raise BackendError(f"{name} framebuffer incomplete (status {status:#x}); integer / float targets unsupported?")
 
-    def _upload(self, src, dst, faces, tri):
+    def _upload(self, src, dst, faces, tri, adj):
         from OpenGL import GL
 
-        for vbo, name, data in ((self.vbo_src, "src", src), (self.vbo_dst, "dst", dst), (self.tri_buf, "tri", tri)):
+        for vbo, name, data in ((self.vbo_src, "src", src), (self.vbo_dst, "dst", dst), (self.tri_buf, "tri", tri),
+                                (self.adj_buf, "adj", adj)):
+            if name in ("src", "dst"):   # (n, 4) float32 rows, one buffer-texture texel per vertex
+                rows = self.rows.get(name)
+                if rows is None or len(rows) != len(data):
+                    rows = self.rows[name] = np.zeros((len(data), 4), np.float32)
+                rows[:, :3] = data
+                data = rows
             GL.glBindBuffer(GL.GL_ARRAY_BUFFER, vbo)
-            if name == "tri":
-                if len(data) != self.n_triangles:
-                    GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_DYNAMIC_DRAW)
-                    self.n_triangles = len(data)
-                else:
-                    GL.glBufferSubData(GL.GL_ARRAY_BUFFER, 0, data.nbytes, data)
-                continue
-            rows = self.rows.get(name)
-            if rows is None or len(rows) != len(data):
-                rows = self.rows[name] = np.zeros((len(data), 4), np.float32)
-            rows[:, :3] = data
-            data = rows
-            if len(data) != self.n_vertices:
+            if self.nbytes.get(name) != data.nbytes:
                 GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_DYNAMIC_DRAW)
+                self.nbytes[name] = data.nbytes
             else:
                 GL.glBufferSubData(GL.GL_ARRAY_BUFFER, 0, data.nbytes, data)
-        self.n_vertices = len(src)
-        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, 0)
         if self.faces is None or self.faces.shape != faces.shape or not np.array_equal(self.faces, faces):
             GL.glBindVertexArray(self.vao_src)  # the element buffer binding is VAO state
             idx = np.ascontiguousarray(faces, dtype=np.uint32)
@@ -369,14 +380,14 @@ class _ExactPass:
             GL.glUniform1i(u[name], unit)
         GL.glActiveTexture(GL.GL_TEXTURE0)
 
-    def run(self, src, dst, faces, tri, fill: float, out_map: np.ndarray):
+    def run(self, src, dst, faces, tri, adj, fill: float, out_map: np.ndarray):
         """Draw the three passes; fills ``out_map`` and returns this pass's ``ids``, ``code`` and ``edge`` arrays."""
         from OpenGL import GL
         from OpenGL.raw.GL.VERSION.GL_1_0 import glReadPixels
 
         w, h = self.width, self.height
         T2, TB = GL.GL_TEXTURE_2D, GL.GL_TEXTURE_BUFFER
-        self._upload(src, dst, faces, tri)
+        self._upload(src, dst, faces, tri, adj)
         GL.glViewport(0, 0, w, h)
         exact_raster_state(GL)
         GL.glDisable(GL.GL_CULL_FACE)
@@ -421,9 +432,10 @@ class _ExactPass:
         GL.glUniform1f(u["grow"], EDGE_TOLERANCE + FLAG_SLACK + GROW_SLACK)
         GL.glUniform1f(u["reach"], EDGE_TOLERANCE + FLAG_SLACK)
         GL.glUniform1f(u["depth_slack"], DEPTH_SLACK)
-        GL.glUniform1f(u["snap"], EDGE_TOLERANCE)
+        GL.glUniform1f(u["slope_slack"], SLOPE_SLACK)
         self._textures(u, (("dst_ids", T2, self.tex["dst_ids"]), ("dst_z", T2, self.tex["dst_z"]),
-                           ("tri_buf", TB, self.tbo["tri"]), ("dst_buf", TB, self.tbo["dst"])))
+                           ("tri_buf", TB, self.tbo["tri"]), ("dst_buf", TB, self.tbo["dst"]),
+                           ("adj_buf", TB, self.tbo["adj"])))
         GL.glDrawArrays(GL.GL_TRIANGLES, 0, 6 * m)
         GL.glBindVertexArray(0)
         GL.glEnable(GL.GL_DEPTH_TEST)
@@ -500,17 +512,112 @@ def gl_flags(src, dst, faces, size, *, backend: str = "auto", fill: float = OUTS
     h, w = size
     if out_map is None:
         out_map = np.empty((h, w, 2), np.float32)
+    ids, code, edge, unflipped, _bound = _draw(src, dst, faces, size, backend, fill, out_map)
+    return ids, code, edge, unflipped
+
+
+def _draw(src, dst, faces, size, backend, fill, out_map):
+    """:func:`gl_flags` plus the per-triangle depth-slope bound ``(m,)`` of the destination (see :func:`_slope_bound`)."""
+    h, w = size
     sign_s = np.sign(_signed_areas(src, faces))
-    unflipped = sign_s == np.sign(_signed_areas(dst, faces))
+    sign_d = np.sign(_signed_areas(dst, faces))
+    unflipped = sign_s == sign_d
     tri = np.empty((len(faces), 4), np.uint32)
     tri[:, :3] = faces
-    tri[:, 3] = (sign_s + 1).astype(np.uint32) | (unflipped.astype(np.uint32) << 2)
+    tri[:, 3] = ((sign_s + 1).astype(np.uint32) | (unflipped.astype(np.uint32) << 2)
+                 | ((sign_d + 1).astype(np.uint32) << 3))
+    neighbours, bound = _slope_bound(dst, faces)
+    adj = np.empty((len(faces), 4), np.float32)
+    adj[:, :3] = neighbours
+    adj[:, 3] = bound
     with current_context(w, h, backend) as key:
         p = _passes.get(key)
         if p is None:
             p = _passes[key] = _ExactPass(w, h)
-        ids, code, edge = p.run(src, dst, faces, tri, float(fill), out_map)
-    return ids, code, edge, unflipped
+        ids, code, edge = p.run(src, dst, faces, tri, adj, float(fill), out_map)
+    return ids, code, edge, unflipped, (neighbours, bound)
+
+
+_adjacency: dict = {}               # (faces bytes digest) -> (m, 3) edge neighbours
+
+
+def edge_neighbours(faces) -> np.ndarray:
+    """The triangles across each triangle's edges: ``(m, 3)`` int64, -1 on a boundary edge, -3 in all
+    three slots of a triangle with an edge shared by more than two triangles. Cached per face array."""
+    import hashlib
+
+    key = hashlib.blake2b(np.ascontiguousarray(faces).tobytes(), digest_size=16).hexdigest()
+    if key in _adjacency:
+        return _adjacency[key]
+    m = len(faces)
+    a = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])   # edge k of triangle t at k m + t
+    a.sort(axis=1)
+    _u, inv, count = np.unique(a, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    order = np.argsort(inv, kind="stable")
+    start = np.cumsum(count) - count
+    owner = order % m
+    out = np.full((m, 3), -1, np.int64)
+    pairs = np.flatnonzero(count == 2)
+    e0, e1 = order[start[pairs]], order[start[pairs] + 1]
+    out[e0 % m, e0 // m] = e1 % m
+    out[e1 % m, e1 // m] = e0 % m
+    crowded = np.unique(owner[np.isin(inv[order], np.flatnonzero(count > 2))])
+    out[crowded] = -3
+    if len(_adjacency) > 8:
+        _adjacency.clear()
+    _adjacency[key] = out
+    return out
+
+
+def _slope_bound(dst, faces):
+    """Edge neighbours ``(m, 3)`` and ``(m,)`` the largest ``|dz/dx| + |dz/dy|`` of each triangle and its edge
+    neighbours in the destination view (inf for degenerate triangles)."""
+    neighbours = edge_neighbours(faces)
+    p = dst[faces]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = (np.abs(e1[:, 2] * e2[:, 1] - e2[:, 2] * e1[:, 1]) + np.abs(e2[:, 2] * e1[:, 0] - e1[:, 2] * e2[:, 0])) / np.abs(area)
+    slope = np.where(np.isfinite(slope), slope, np.inf)
+    bound = slope.copy()
+    for k in range(3):
+        n = neighbours[:, k]
+        bound = np.maximum(bound, np.where(n >= 0, slope[np.maximum(n, 0)], 0.0))
+    return neighbours, bound
+
+
+def _near_edge_owner(dst, faces, neighbours, bound, g, pix, w):
+    """The exact rule's triangle at pixel centres near an edge of their GL triangle ``g``, among ``g``
+    and its edge neighbours; ``settled`` False where that choice cannot be trusted.
+
+    Pass 3 found no triangle within the edge tolerance of these centres, other than ``g``'s
+    same-orientation edge neighbours, that is not behind ``g`` by more than its slack
+    (``DEPTH_SLACK + SLOPE_SLACK x (|grad T| + bound[g])``). A triangle that covers the centre
+    comes within the tolerance, so every other covering triangle lies that far behind ``g``'s plane;
+    the nearest covering candidate (exact inside test and depth, ties to the smaller index, as
+    :func:`~facegeo.render.raster.front_triangles`) is then the exact owner if it lies no deeper than
+    ``g``'s plane plus ``DEPTH_SLACK + (SLOPE_SLACK - EDGE_TOLERANCE) x bound[g]`` (GL's depth of
+    ``g`` errs by at most ``EDGE_TOLERANCE x |grad g|``). Centres no candidate covers, candidates
+    deeper than that, and triangles with crowded edges are left unsettled (searched in full).
+    """
+    from .reference import _setup, sample_triangles
+
+    k = len(pix)
+    if not k:
+        return np.zeros(0, np.int64), np.zeros(0, bool)
+    x, y = (pix % w).astype(np.float64), (pix // w).astype(np.float64)
+    cand = np.concatenate([g[:, None].astype(np.int64), neighbours[g]], axis=1)   # (k, 4), -1 / -3: none
+    inside, depth = sample_triangles(dst, faces, np.where(cand >= 0, cand, -1).ravel(), np.repeat(x, 4), np.repeat(y, 4))
+    depth = depth.reshape(k, 4)
+    best_z = depth.min(axis=1)
+    big = np.iinfo(np.int64).max
+    best = np.where(depth == best_z[:, None], cand, big).min(axis=1)
+    _a, _b, _c, _o, zx, zy, z0 = _setup(dst[faces[g]])
+    plane = zx * x + zy * y + z0
+    settled = (np.isfinite(best_z) & (neighbours[g, 0] != -3)
+               & (best_z <= plane + DEPTH_SLACK + (SLOPE_SLACK - EDGE_TOLERANCE) * bound[g]))
+    return np.where(settled, best, -1), settled
 
 
 def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margin: float = 1e-2,
@@ -537,7 +644,10 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
     out : ((H, W, 2) float32, (H, W) bool), optional
         C-contiguous output arrays (checked by the caller).
     stats : dict, optional
-        Filled with the counts of flagged pixels (``suspects``, ``changed``, ``exact_tested``).
+        Filled with the counts of re-decided pixels (``suspects``; ``searched`` among all triangles,
+        the rest among their GL triangle and its edge neighbours; ``changed``), of exact
+        visibility tests (``exact_tested``), and the destination triangle per pixel after the
+        re-decision (``triangle``, (H, W) int32, the reference rasterizer's ids).
 
     Returns
     -------
@@ -555,12 +665,20 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         out_map.fill(fill)
         out_valid.fill(False)
         return out_map, out_valid
-    ids, code, edge, unflipped = gl_flags(src, dst, faces, size, backend=backend, fill=fill, out_map=out_map)
+    ids, code, edge, unflipped, (neighbours, bound) = _draw(src, dst, faces, size, backend, fill, out_map)
     np.bitwise_and(code, 1, out=out_valid.view(np.uint8))
-    # 1. pixels whose GL triangle may differ from the exact rule's: re-decided exactly
+    # 1. pixels whose GL triangle may differ from the exact rule's: re-decided exactly, among the
+    # triangle and its edge neighbours where pass 3 saw no other triangle near (see _near_edge_owner),
+    # else among all triangles
     flat_ids = ids.ravel()
-    suspect = np.flatnonzero((code.ravel() & 4) | edge.ravel())
-    best, _depth = _front_triangles(dst, faces, (suspect % w).astype(np.float64), (suspect // w).astype(np.float64))
+    near = (code.ravel() & 4) != 0
+    other = edge.ravel() != 0
+    local = np.flatnonzero(near & ~other)
+    best_local, settled = _near_edge_owner(dst, faces, neighbours, bound, flat_ids[local], local, w)
+    rest = np.union1d(np.flatnonzero(other), local[~settled])
+    best_rest, _depth = _front_triangles(dst, faces, (rest % w).astype(np.float64), (rest // w).astype(np.float64))
+    suspect = np.concatenate([local[settled], rest])
+    best = np.concatenate([best_local[settled], best_rest])
     changed = best != flat_ids[suspect]
     cp, ct = suspect[changed], best[changed].astype(np.int32)
     flat_ids[cp] = ct
@@ -579,5 +697,6 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         flat_map[test] = pts[:, :2]
         flat_valid[test] = unflipped[t] & _visible_points(src, faces, pts, (h, w), margin)
     if stats is not None:
-        stats.update(suspects=int(len(suspect)), changed=int(len(cp)), exact_tested=int(len(test)))
+        stats.update(suspects=int(len(suspect)), searched=int(len(rest)), changed=int(len(cp)),
+                     exact_tested=int(len(test)), triangle=ids.copy())
     return out_map, out_valid
