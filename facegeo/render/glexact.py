@@ -533,7 +533,14 @@ def _draw(src, dst, faces, size, backend, fill, out_map):
     with current_context(w, h, backend) as key:
         p = _passes.get(key)
         if p is None:
-            p = _passes[key] = _ExactPass(w, h)
+            try:
+                p = _ExactPass(w, h)
+            except BackendError:
+                raise
+            except Exception as exc:  # noqa: BLE001  (a driver without what the shaders need)
+                raise BackendError(f"the exact GL map pass cannot be set up on this context: "
+                                   f"{type(exc).__name__}: {str(exc)[:300]}") from None
+            _passes[key] = p
         ids, code, edge = p.run(src, dst, faces, tri, adj, float(fill), out_map)
     return ids, code, edge, unflipped, (neighbours, bound)
 
