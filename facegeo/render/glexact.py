@@ -1,41 +1,47 @@
 """The exact backward map on GL with the per-pixel doubt flagged by the shaders: :func:`gl_exact_backward_map`.
 
 :func:`facegeo.flow.backward_map` (``method="gl"``, exact visibility, the default on GL) used to
-rasterize the destination on GL, re-decide its pixels near edges on the CPU over the whole
+rasterize the destination on GL and re-decide its pixels near edges on the CPU over the whole
 raster (:func:`facegeo.render.raster.rasterize`), draw the source ids in a second id pass, and
-classify every destination pixel in numpy (:func:`facegeo.flow.maps.visible_exact`). Here four GL
-draws leave only the doubtful pixels to the CPU:
+classify every destination pixel in numpy (:func:`facegeo.flow.maps.visible_exact`). Here three GL
+draws (vertex-pulled from buffer textures: one RGBA texel per vertex and per triangle) leave only
+the doubtful pixels to the CPU:
 
 1. *source ids*: the source mesh, ``gl_PrimitiveID`` into an R32I texture (kept on the GPU).
 2. *destination*: the destination mesh carrying the source position ``(x, y, depth)``
    (``noperspective``): per pixel the map (RG32F), the triangle id (R32I), the depth, and a code
    byte: bit 0 "valid for sure", bit 1 "the exact visibility test must decide", bit 2 "the
-   pixel centre lies within :data:`~facegeo.render.raster.EDGE_TOLERANCE` of an edge of its own
-   triangle" (GL's snapping may have put it in the wrong one). Bits 0 and 1 are
-   :func:`~facegeo.flow.maps.visible_exact`'s rule, evaluated in the shader: the source ids at the
-   four pixel centres around the source point are the point's own triangle, or triangles that
-   share a vertex with it and have its orientation in the source view (bit 0 where the triangle
-   is also not flipped between the views; per-triangle orientations come from the CPU in float64).
-3. *occluder edges*: every triangle drawn as its bounding box grown by ``EDGE_TOLERANCE`` (a
-   geometry shader); a pixel is flagged where a triangle other than the one GL chose there
-   comes within ``EDGE_TOLERANCE`` of its centre and is not clearly behind the chosen one (both
-   planes evaluated exactly at the centre in float32; the slack covers GL's snapping of either
-   triangle), or where any triangle comes that close to a background pixel.
+   pixel centre lies within :data:`~facegeo.render.raster.EDGE_TOLERANCE` (+ :data:`FLAG_SLACK`)
+   of an edge line of its own triangle" (GL's snapping may have put it in the wrong one). Bits 0
+   and 1 are :func:`~facegeo.flow.maps.visible_exact`'s rule, evaluated in the shader: the source
+   ids at the four pixel centres around the source point are the point's own triangle, or
+   triangles that share a vertex with it and have its orientation in the source view (bit 0 where
+   the triangle is also not flipped between the views; orientations come from the CPU in float64).
+3. *near triangles*: every triangle drawn grown by the edge tolerance (scaled about its incentre,
+   or its grown bounding box for slivers); a pixel is flagged where a triangle ``T`` other than the
+   one GL chose there (``g``) comes within the tolerance of its centre and is not clearly behind
+   ``g`` (``T``'s plane at the centre in float32 against GL's depth of ``g``, with the slack
+   :data:`DEPTH_SLACK` + :data:`SLOPE_SLACK` x slopes), or where any triangle comes that close to a
+   background pixel. ``g``'s edge neighbours of ``g``'s orientation are skipped: they lie across
+   the common edge, so they cover no centre that bit 2 leaves unflagged.
 
-Why 2 (bit 2) and 3 find every pixel whose GL triangle ``g`` can differ from the exact rule's
-``e`` (:func:`~facegeo.render.raster.front_triangles`: covering by the top-left rule, nearest, then
-the smaller index), given that GL's coverage is wrong only within its snapping (< ``EDGE_TOLERANCE``)
+Why bit 2 and pass 3 find every pixel whose GL triangle ``g`` can differ from the exact rule's ``e``
+(:func:`~facegeo.render.raster.front_triangles`: covering by the top-left rule, nearest, then the
+smaller index), given that GL's coverage is wrong only within its snapping (< ``EDGE_TOLERANCE``)
 of an edge: if GL covered the centre with ``g`` wrongly, the centre is near ``g``'s edge (bit 2);
 if GL missed ``e``, the centre is near ``e``'s edge and ``e`` is not behind ``g`` (pass 3); if both
 cover it and GL ordered them wrongly, their depths there differ by less than the slack (pass 3).
 These flags replace the heuristics of :func:`~facegeo.render.raster._refine_edges` (background
-pixels next to the face, neighbours on triangles without a common vertex, folds near the rim),
-which flag three times as many pixels on small faces.
+pixels next to the face, neighbours on triangles without a common vertex, folds near the rim).
+``tests/test_glexact.py`` checks that every pixel where GL's id differs from the reference's is
+flagged, and that the final ids are the reference's everywhere.
 
-The CPU then re-decides the flagged pixels by :func:`~facegeo.render.raster.front_triangles`,
-evaluates the map in float64 where the triangle changed or the exact visibility test must run,
-and runs :func:`~facegeo.render.raster.visible_points` on those points only. The GL objects
-(buffers, textures, framebuffers, programs) are made once per context and size and reused.
+The CPU then re-decides the flagged pixels: those flagged by bit 2 alone among ``g`` and its edge
+neighbours by the reference's exact inside test and depth (:func:`_near_edge_owner`; on corpus
+faces nearly all of them), the rest by :func:`~facegeo.render.raster.front_triangles` over all
+triangles; evaluates the map in float64 where the triangle changed or the exact visibility test
+must run, and runs :func:`~facegeo.render.raster.visible_points` on those points only. The GL
+objects (buffers, textures, framebuffers, programs) are made once per context and size and reused.
 """
 
 from __future__ import annotations
