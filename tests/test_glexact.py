@@ -7,6 +7,8 @@
   map covers exactly the reference's pixels, its validity equals the exact method
   on the reference (``backward_map(backend="reference")``) but for a handful of pixels, and the
   map agrees within float32 rounding of the Jacobian;
+- a second map onto the same destination (as a morph makes) reuses its re-decision and gives
+  the same result as a fresh one;
 - shrinking a flag's tolerance to nothing leaves GL's wrong pixels unflagged (the check can fail).
 """
 
@@ -105,3 +107,25 @@ def test_zero_tolerance_misses_wrong_pixels(backend, corpus, monkeypatch):
     wrong = ids != reference_triangle_ids(dst, faces, *size)
     assert raster.EDGE_TOLERANCE > 0 and wrong.sum() > 0
     assert (wrong & ((code & 4) == 0) & (edge == 0)).sum() > 0
+
+
+@pytest.mark.gl
+def test_same_destination_reuses_its_redecision(backend, corpus):
+    import facegeo.render.glexact as glexact
+
+    src_a, dst, faces, size = _views(corpus, SCENES[1])
+    src_b, _dst, _faces, _size = _views(corpus, (1, "surprise", "surprise", 10.0, 30.0, SCENES[1][5]))
+    first, again, fresh = {}, {}, {}
+    glexact.gl_exact_backward_map(src_a, dst, faces, size, backend=backend, stats=first)
+    m, v = glexact.gl_exact_backward_map(src_b, dst, faces, size, backend=backend, stats=again)
+    glexact._last_destination.clear()
+    m2, v2 = glexact.gl_exact_backward_map(src_b, dst, faces, size, backend=backend, stats=fresh)
+    assert again["reused"] and not fresh["reused"]
+    np.testing.assert_array_equal(m, m2)
+    np.testing.assert_array_equal(v, v2)
+    np.testing.assert_array_equal(again["triangle"], fresh["triangle"])
+    # another destination is not taken for the cached one
+    other = dst + np.array([0.5, 0.0, 0.0])
+    moved = {}
+    glexact.gl_exact_backward_map(src_b, other, faces, size, backend=backend, stats=moved)
+    assert not moved["reused"]

@@ -76,7 +76,8 @@ edge (``2 x (EDGE_TOLERANCE + FLAG_SLACK) x`` the larger slope)."""
 GROW_SLACK = 0.02
 """px: pass 3 draws each triangle grown by its reach plus this (GL snaps the grown corners too)."""
 
-_passes: dict = {}                  # (backend, width, height) -> _ExactPass
+_passes: dict = {}
+_last_destination: dict = {}        # the last destination's key, GL ids and re-decided pixels                  # (backend, width, height) -> _ExactPass
 
 _HEAD = """#version 330 core
 uniform usamplerBuffer tri_buf;    // per triangle: its 3 vertex indices and source orientation + 1
@@ -386,8 +387,9 @@ class _ExactPass:
             GL.glUniform1i(u[name], unit)
         GL.glActiveTexture(GL.GL_TEXTURE0)
 
-    def run(self, src, dst, faces, tri, adj, fill: float, out_map: np.ndarray):
-        """Draw the three passes; fills ``out_map`` and returns this pass's ``ids``, ``code`` and ``edge`` arrays."""
+    def run(self, src, dst, faces, tri, adj, fill: float, out_map: np.ndarray, edge_pass: bool = True):
+        """Draw the three passes (pass 3 only with ``edge_pass``); fills ``out_map`` and returns this pass's
+        ``ids``, ``code`` and ``edge`` arrays (``edge`` as the last pass 3 left it without ``edge_pass``)."""
         from OpenGL import GL
         from OpenGL.raw.GL.VERSION.GL_1_0 import glReadPixels
 
@@ -428,26 +430,13 @@ class _ExactPass:
         GL.glBindVertexArray(self.vao_empty)
         GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3 * m)
         # 3. triangles near pixel centres that GL gave to another triangle (no depth test)
-        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["edge"])
-        GL.glClearBufferuiv(GL.GL_COLOR, 0, np.zeros(4, np.uint32))
-        GL.glDisable(GL.GL_DEPTH_TEST)
-        GL.glUseProgram(self.programs["edge"])
-        u = self.u["edge"]
-        GL.glUniform3f(u["scale"], *scale)
-        GL.glUniform3f(u["offset"], *offset)
-        GL.glUniform1f(u["grow"], EDGE_TOLERANCE + FLAG_SLACK + GROW_SLACK)
-        GL.glUniform1f(u["reach"], EDGE_TOLERANCE + FLAG_SLACK)
-        GL.glUniform1f(u["depth_slack"], DEPTH_SLACK)
-        GL.glUniform1f(u["slope_slack"], SLOPE_SLACK)
-        self._textures(u, (("dst_ids", T2, self.tex["dst_ids"]), ("dst_z", T2, self.tex["dst_z"]),
-                           ("tri_buf", TB, self.tbo["tri"]), ("dst_buf", TB, self.tbo["dst"]),
-                           ("adj_buf", TB, self.tbo["adj"])))
-        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 6 * m)
+        if edge_pass:
+            self._edge_pass(scale, offset, m)
         GL.glBindVertexArray(0)
-        GL.glEnable(GL.GL_DEPTH_TEST)
         # read back
         GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
-        glReadPixels(0, 0, w, h, GL.GL_RED_INTEGER, GL.GL_UNSIGNED_BYTE, ctypes.c_void_p(self.edge.ctypes.data))
+        if edge_pass:
+            glReadPixels(0, 0, w, h, GL.GL_RED_INTEGER, GL.GL_UNSIGNED_BYTE, ctypes.c_void_p(self.edge.ctypes.data))
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["map"])
         for k, (fmt, kind, arr) in enumerate(((GL.GL_RG, GL.GL_FLOAT, out_map),
                                               (GL.GL_RED_INTEGER, GL.GL_INT, self.ids),
@@ -463,6 +452,28 @@ class _ExactPass:
         GL.glActiveTexture(GL.GL_TEXTURE0)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
         return self.ids, self.code, self.edge
+
+    def _edge_pass(self, scale, offset, m):
+        """Pass 3 (see the module docstring) into the ``edge`` target."""
+        from OpenGL import GL
+
+        T2, TB = GL.GL_TEXTURE_2D, GL.GL_TEXTURE_BUFFER
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["edge"])
+        GL.glClearBufferuiv(GL.GL_COLOR, 0, np.zeros(4, np.uint32))
+        GL.glDisable(GL.GL_DEPTH_TEST)
+        GL.glUseProgram(self.programs["edge"])
+        u = self.u["edge"]
+        GL.glUniform3f(u["scale"], *scale)
+        GL.glUniform3f(u["offset"], *offset)
+        GL.glUniform1f(u["grow"], EDGE_TOLERANCE + FLAG_SLACK + GROW_SLACK)
+        GL.glUniform1f(u["reach"], EDGE_TOLERANCE + FLAG_SLACK)
+        GL.glUniform1f(u["depth_slack"], DEPTH_SLACK)
+        GL.glUniform1f(u["slope_slack"], SLOPE_SLACK)
+        self._textures(u, (("dst_ids", T2, self.tex["dst_ids"]), ("dst_z", T2, self.tex["dst_z"]),
+                           ("tri_buf", TB, self.tbo["tri"]), ("dst_buf", TB, self.tbo["dst"]),
+                           ("adj_buf", TB, self.tbo["adj"])))
+        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 6 * m)
+        GL.glEnable(GL.GL_DEPTH_TEST)
 
 
 def _signed_areas(v, faces):
@@ -518,21 +529,22 @@ def gl_flags(src, dst, faces, size, *, backend: str = "auto", fill: float = OUTS
     h, w = size
     if out_map is None:
         out_map = np.empty((h, w, 2), np.float32)
-    ids, code, edge, unflipped, _bound = _draw(src, dst, faces, size, backend, fill, out_map)
+    ids, code, edge, unflipped, _info = _draw(src, dst, faces, size, backend, fill, out_map)
     return ids, code, edge, unflipped
 
 
-def _draw(src, dst, faces, size, backend, fill, out_map):
-    """:func:`gl_flags` plus the per-triangle depth-slope bound ``(m,)`` of the destination (see :func:`_slope_bound`)."""
+def _draw(src, dst, faces, size, backend, fill, out_map, dst_info=None, edge_pass=True, digest=None):
+    """:func:`gl_flags` plus the destination's edge neighbours and depth-slope bound (``dst_info``,
+    :func:`_slope_bound`'s result, computed unless given)."""
     h, w = size
+    neighbours, bound, area_d = dst_info if dst_info is not None else _slope_bound(dst, faces, digest)
     sign_s = np.sign(_signed_areas(src, faces))
-    sign_d = np.sign(_signed_areas(dst, faces))
+    sign_d = np.sign(area_d)
     unflipped = sign_s == sign_d
     tri = np.empty((len(faces), 4), np.uint32)
     tri[:, :3] = faces
     tri[:, 3] = ((sign_s + 1).astype(np.uint32) | (unflipped.astype(np.uint32) << 2)
                  | ((sign_d + 1).astype(np.uint32) << 3))
-    neighbours, bound = _slope_bound(dst, faces)
     adj = np.empty((len(faces), 4), np.float32)
     adj[:, :3] = neighbours
     adj[:, 3] = bound
@@ -547,19 +559,25 @@ def _draw(src, dst, faces, size, backend, fill, out_map):
                 raise BackendError(f"the exact GL map pass cannot be set up on this context: "
                                    f"{type(exc).__name__}: {str(exc)[:300]}") from None
             _passes[key] = p
-        ids, code, edge = p.run(src, dst, faces, tri, adj, float(fill), out_map)
-    return ids, code, edge, unflipped, (neighbours, bound)
+        ids, code, edge = p.run(src, dst, faces, tri, adj, float(fill), out_map, edge_pass=edge_pass)
+    return ids, code, edge, unflipped, (neighbours, bound, area_d)
 
 
 _adjacency: dict = {}               # (faces bytes digest) -> (m, 3) edge neighbours
 
 
-def edge_neighbours(faces) -> np.ndarray:
-    """The triangles across each triangle's edges: ``(m, 3)`` int64, -1 on a boundary edge, -3 in all
-    three slots of a triangle with an edge shared by more than two triangles. Cached per face array."""
+def _digest(a: np.ndarray) -> bytes:
+    """A 16-byte hash of an array's contents (cache keys)."""
     import hashlib
 
-    key = hashlib.blake2b(np.ascontiguousarray(faces).tobytes(), digest_size=16).hexdigest()
+    return hashlib.blake2b(np.ascontiguousarray(a).tobytes(), digest_size=16).digest()
+
+
+def edge_neighbours(faces, digest: bytes | None = None) -> np.ndarray:
+    """The triangles across each triangle's edges: ``(m, 3)`` int64, -1 on a boundary edge, -3 in all
+    three slots of a triangle with an edge shared by more than two triangles. Cached per face array
+    (``digest``: its :func:`_digest`, if already known)."""
+    key = digest if digest is not None else _digest(faces)
     if key in _adjacency:
         return _adjacency[key]
     m = len(faces)
@@ -583,13 +601,13 @@ def edge_neighbours(faces) -> np.ndarray:
     return out
 
 
-def _slope_bound(dst, faces):
-    """Edge neighbours ``(m, 3)`` and ``(m,)`` the largest ``|dz/dx| + |dz/dy|`` of each triangle and its edge
-    neighbours in the destination view (inf for degenerate triangles)."""
-    neighbours = edge_neighbours(faces)
+def _slope_bound(dst, faces, digest=None):
+    """Edge neighbours ``(m, 3)``, ``(m,)`` the largest ``|dz/dx| + |dz/dy|`` of each triangle and its edge
+    neighbours in the destination view (inf for degenerate triangles), and :func:`_signed_areas` of ``dst``."""
+    neighbours = edge_neighbours(faces, digest)
     p = dst[faces]
     e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]   # as _signed_areas
     with np.errstate(divide="ignore", invalid="ignore"):
         slope = (np.abs(e1[:, 2] * e2[:, 1] - e2[:, 2] * e1[:, 1]) + np.abs(e2[:, 2] * e1[:, 0] - e1[:, 2] * e2[:, 0])) / np.abs(area)
     slope = np.where(np.isfinite(slope), slope, np.inf)
@@ -597,7 +615,7 @@ def _slope_bound(dst, faces):
     for k in range(3):
         n = neighbours[:, k]
         bound = np.maximum(bound, np.where(n >= 0, slope[np.maximum(n, 0)], 0.0))
-    return neighbours, bound
+    return neighbours, bound, area
 
 
 def _near_edge_owner(dst, faces, neighbours, bound, g, pix, w):
@@ -614,20 +632,36 @@ def _near_edge_owner(dst, faces, neighbours, bound, g, pix, w):
     ``g`` errs by at most ``EDGE_TOLERANCE x |grad g|``). Centres no candidate covers, candidates
     deeper than that, and triangles with crowded edges are left unsettled (searched in full).
     """
-    from .reference import _setup, sample_triangles
+    from .reference import _setup
 
     k = len(pix)
     if not k:
         return np.zeros(0, np.int64), np.zeros(0, bool)
     x, y = (pix % w).astype(np.float64), (pix // w).astype(np.float64)
     cand = np.concatenate([g[:, None].astype(np.int64), neighbours[g]], axis=1)   # (k, 4), -1 / -3: none
-    inside, depth = sample_triangles(dst, faces, np.where(cand >= 0, cand, -1).ravel(), np.repeat(x, 4), np.repeat(y, 4))
+    # the reference's inside test and depth of the candidates (as reference.sample_triangles), with
+    # g's plane (column 0, always a triangle) from the same setup
+    have = (cand >= 0).ravel()
+    row = np.flatnonzero(have) // 4
+    t = cand.ravel()[have]
+    pt = dst[faces[t]]
+    ca, cb, cc, owned, zx, zy, z0 = _setup(pt)
+    px, py = x[row], y[row]
+    ok = np.ones(len(t), bool)
+    for e in range(3):
+        fe = ca[:, e] * px + cb[:, e] * py + cc[:, e]
+        ok &= (fe > 0) | ((fe == 0) & owned[:, e])
+    e0, e1 = pt[:, 1, :2] - pt[:, 0, :2], pt[:, 2, :2] - pt[:, 0, :2]
+    ok &= (e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]) != 0
+    zt = zx * px + zy * py + z0
+    depth = np.full(4 * k, np.inf)
+    depth[have] = np.where(ok, zt, np.inf)
     depth = depth.reshape(k, 4)
     best_z = depth.min(axis=1)
     big = np.iinfo(np.int64).max
     best = np.where(depth == best_z[:, None], cand, big).min(axis=1)
-    _a, _b, _c, _o, zx, zy, z0 = _setup(dst[faces[g]])
-    plane = zx * x + zy * y + z0
+    first = np.cumsum(have) - 1            # index into t of each (point, candidate) entry
+    plane = zt[first[0::4]]                # g's plane at the centre
     settled = (np.isfinite(best_z) & (neighbours[g, 0] != -3)
                & (best_z <= plane + DEPTH_SLACK + (SLOPE_SLACK - EDGE_TOLERANCE) * bound[g]))
     return np.where(settled, best, -1), settled
@@ -660,7 +694,8 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         Filled with the counts of re-decided pixels (``suspects``; ``searched`` among all triangles,
         the rest among their GL triangle and its edge neighbours; ``changed``), of exact
         visibility tests (``exact_tested``), and the destination triangle per pixel after the
-        re-decision (``triangle``, (H, W) int32, the reference rasterizer's ids).
+        re-decision (``triangle``, (H, W) int32, the reference rasterizer's ids); ``reused``: the
+        destination was the previous call's, so its re-decision was reused (pass 3 skipped).
 
     Returns
     -------
@@ -678,22 +713,41 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         out_map.fill(fill)
         out_valid.fill(False)
         return out_map, out_valid
-    ids, code, edge, unflipped, (neighbours, bound) = _draw(src, dst, faces, size, backend, fill, out_map)
+    # the destination's re-decision depends on it alone: kept for the next call with the same
+    # destination (a morph maps both end images onto each intermediate state)
+    faces_digest = _digest(faces)
+    key = (_digest(dst), faces_digest, (h, w), backend)
+    last = _last_destination if _last_destination.get("key") == key else None
+    ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map,
+                                             dst_info=None if last is None else last["info"], edge_pass=last is None,
+                                             digest=faces_digest)
+    if last is not None and not np.array_equal(ids, last["gl_ids"]):   # not expected: GL is deterministic
+        last = None
+        ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map, digest=faces_digest)
     np.bitwise_and(code, 1, out=out_valid.view(np.uint8))
-    # 1. pixels whose GL triangle may differ from the exact rule's: re-decided exactly, among the
-    # triangle and its edge neighbours where pass 3 saw no other triangle near (see _near_edge_owner),
-    # else among all triangles
     flat_ids = ids.ravel()
-    near = (code.ravel() & 4) != 0
-    other = edge.ravel() != 0
-    local = np.flatnonzero(near & ~other)
-    best_local, settled = _near_edge_owner(dst, faces, neighbours, bound, flat_ids[local], local, w)
-    rest = np.union1d(np.flatnonzero(other), local[~settled])
-    best_rest, _depth = _front_triangles(dst, faces, (rest % w).astype(np.float64), (rest // w).astype(np.float64))
-    suspect = np.concatenate([local[settled], rest])
-    best = np.concatenate([best_local[settled], best_rest])
-    changed = best != flat_ids[suspect]
-    cp, ct = suspect[changed], best[changed].astype(np.int32)
+    if last is None:
+        # 1. pixels whose GL triangle may differ from the exact rule's: re-decided exactly, among the
+        # triangle and its edge neighbours where pass 3 saw no other triangle near (see
+        # _near_edge_owner), else among all triangles
+        neighbours, bound, _area = info
+        near = (code.ravel() & 4) != 0
+        other = edge.ravel() != 0
+        local = np.flatnonzero(near & ~other)
+        best_local, settled = _near_edge_owner(dst, faces, neighbours, bound, flat_ids[local], local, w)
+        rest = np.union1d(np.flatnonzero(other), local[~settled])
+        best_rest, _depth = _front_triangles(dst, faces, (rest % w).astype(np.float64),
+                                             (rest // w).astype(np.float64))
+        suspect = np.concatenate([local[settled], rest])
+        best = np.concatenate([best_local[settled], best_rest])
+        changed = best != flat_ids[suspect]
+        cp, ct = suspect[changed], best[changed].astype(np.int32)
+        _last_destination.clear()
+        _last_destination.update(key=key, info=info, gl_ids=ids.copy(), cp=cp, ct=ct,
+                                 counts=(int(len(suspect)), int(len(rest))))
+    else:
+        cp, ct = last["cp"], last["ct"]
+    n_suspect, n_rest = _last_destination["counts"]
     flat_ids[cp] = ct
     flat_map = out_map.reshape(-1, 2)
     flat_valid = out_valid.ravel()
@@ -710,6 +764,6 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         flat_map[test] = pts[:, :2]
         flat_valid[test] = unflipped[t] & _visible_points(src, faces, pts, (h, w), margin)
     if stats is not None:
-        stats.update(suspects=int(len(suspect)), searched=int(len(rest)), changed=int(len(cp)),
-                     exact_tested=int(len(test)), triangle=ids.copy())
+        stats.update(suspects=n_suspect, searched=n_rest, changed=int(len(cp)), exact_tested=int(len(test)),
+                     triangle=ids.copy(), reused=last is not None)
     return out_map, out_valid

@@ -301,11 +301,13 @@ def _front_triangles(v, f, px, py, cull_back=False, max_depth=None):
         fin &= ~np.isnan(limit)
     if not len(f):
         return best_t, best_z
-    p = v[f]
     # bounding boxes (m, 2) as elementwise min / max of the three corners (a reduction over the
     # short middle axis is several times slower)
-    bmin = np.minimum(np.minimum(p[:, 0, :2], p[:, 1, :2]), p[:, 2, :2])
-    bmax = np.maximum(np.maximum(p[:, 0, :2], p[:, 1, :2]), p[:, 2, :2])
+    bmin, bmax = np.empty((len(f), 2)), np.empty((len(f), 2))
+    for c in range(2):
+        q = np.take(v[:, c], f)
+        np.minimum(np.minimum(q[:, 0], q[:, 1]), q[:, 2], out=bmin[:, c])
+        np.maximum(np.maximum(q[:, 0], q[:, 1]), q[:, 2], out=bmax[:, c])
     xlo, xhi, ylo, yhi = v[:, 0].min(), v[:, 0].max(), v[:, 1].min(), v[:, 1].max()  # (a superset)
     fin &= (px >= xlo) & (px <= xhi) & (py >= ylo) & (py <= yhi)
     if not fin.any():
@@ -328,17 +330,20 @@ def _front_triangles(v, f, px, py, cull_back=False, max_depth=None):
     # triangles -> the cells their bounding boxes touch
     lo = np.floor(bmin / cell).astype(np.int64) - (gx0, gy0)
     hi = np.floor(bmax / cell).astype(np.int64) - (gx0, gy0)
-    lo = np.maximum(lo, 0)
-    hi = np.minimum(hi, (gw - 1, gh - 1))
-    tris = np.flatnonzero((hi[:, 0] >= lo[:, 0]) & (hi[:, 1] >= lo[:, 1]))
-    lo, hi = lo[tris], hi[tris]
-    # only triangles whose bounding box holds a point (an integral image of the point counts)
+    np.maximum(lo, 0, out=lo)
+    np.minimum(hi, (gw - 1, gh - 1), out=hi)
+    # only triangles whose bounding box meets the grid and holds a point (an integral image of the
+    # point counts; the empty ranges of the others clipped into it, their sums unused)
     integral = np.zeros((gh + 1, gw + 1), np.int64)
     integral[1:, 1:] = pcount.reshape(gh, gw).cumsum(0).cumsum(1)
-    held = (integral[hi[:, 1] + 1, hi[:, 0] + 1] - integral[lo[:, 1], hi[:, 0] + 1]
-            - integral[hi[:, 1] + 1, lo[:, 0]] + integral[lo[:, 1], lo[:, 0]]) > 0
-    tris, lo, hi = tris[held], lo[held], hi[held]
-    pt = p[tris]
+    l0 = np.minimum(lo, (gw, gh))
+    h1 = np.maximum(hi, -1) + 1
+    held = ((hi[:, 0] >= lo[:, 0]) & (hi[:, 1] >= lo[:, 1])
+            & ((integral[h1[:, 1], h1[:, 0]] - integral[l0[:, 1], h1[:, 0]]
+                - integral[h1[:, 1], l0[:, 0]] + integral[l0[:, 1], l0[:, 0]]) > 0))
+    tris = np.flatnonzero(held)
+    lo, hi = lo[tris], hi[tris]
+    pt = v[f[tris]]
     e0, e1 = pt[:, 1, :2] - pt[:, 0, :2], pt[:, 2, :2] - pt[:, 0, :2]
     area = e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]
     keep = (area > 0) if cull_back else (area != 0)
