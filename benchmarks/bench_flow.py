@@ -7,7 +7,9 @@ visibility test (``method="exact"``, exact visibility: the default), and the war
 image (reused output buffer); beside it the same map with ``visibility="plane"`` (the default
 before) and ``method="gl"`` as it is now by default (exact visibility on GL rasters).
 Exact GL map: ``backward_map(method="gl")`` (the default on GL, :mod:`facegeo.render.glexact`) beside the GL
-default before it (``method="exact"`` on the GL backend), wall and CPU ms, and how far the two differ.
+default before it (``method="exact"`` on the GL backend), wall and CPU ms, and how far the two differ; the
+destination cache of :mod:`facegeo.render.glexact` (a second source onto the same destination) is cleared
+before each run, so every run maps a fresh destination.
 Fast path (GL backends): ``backward_map(method="gl", visibility="plane")`` into reused arrays (two GL draws, see
 :func:`facegeo.render.gl_backward_map`) and the same warp. Both paths run alternately in the same loop, medians
 over the repeats after two warm-up runs; the harmonic extension to the full image is timed beside
@@ -40,7 +42,7 @@ def _worker(backend: str, sizes, repeats: int) -> dict:
     from facegeo.corpus import Corpus
     from facegeo.flow import OUTSIDE, backward_map, common_cameras, extend_map
     from facegeo.imageops import warp
-    from facegeo.render import rasterize
+    from facegeo.render import glexact, rasterize
 
     corpus = Corpus.load()
     ident = corpus.identities[0]
@@ -76,6 +78,7 @@ def _worker(backend: str, sizes, repeats: int) -> dict:
                 mg, vg = backward_map(pa, pb, faces, size, backend=backend, method="gl", out=maps, visibility="plane")
                 g1 = time.perf_counter()
                 warp(img, mg, out=buf_gl)
+                glexact._last_destination.clear()   # a fresh destination each run (as in a video edit)
                 g2, c2 = time.perf_counter(), time.process_time()
                 me, ve = backward_map(pa, pb, faces, size, backend=backend, method="gl")
                 g3, c3 = time.perf_counter(), time.process_time()
