@@ -239,16 +239,13 @@ void main() {
 MAX_TRIANGLES = (1 << 24) - 2
 
 
-def program(vertex: str, fragment: str, geometry: str | None = None):
-    """A linked GLSL program from vertex, fragment and (optional) geometry shader sources (a GL context must be current)."""
+def program(vertex: str, fragment: str):
+    """A linked GLSL program from vertex and fragment shader sources (a GL context must be current)."""
     from OpenGL import GL
     from OpenGL.GL import shaders
 
-    stages = [shaders.compileShader(vertex, GL.GL_VERTEX_SHADER)]
-    if geometry is not None:
-        stages.append(shaders.compileShader(geometry, GL.GL_GEOMETRY_SHADER))
-    stages.append(shaders.compileShader(fragment, GL.GL_FRAGMENT_SHADER))
-    return shaders.compileProgram(*stages, validate=False)
+    return shaders.compileProgram(shaders.compileShader(vertex, GL.GL_VERTEX_SHADER),
+                                  shaders.compileShader(fragment, GL.GL_FRAGMENT_SHADER), validate=False)
 
 
 def exact_raster_state(GL) -> None:
