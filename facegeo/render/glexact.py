@@ -76,8 +76,8 @@ edge (``2 x (EDGE_TOLERANCE + FLAG_SLACK) x`` the larger slope)."""
 GROW_SLACK = 0.02
 """px: pass 3 draws each triangle grown by its reach plus this (GL snaps the grown corners too)."""
 
-_passes: dict = {}
-_last_destination: dict = {}        # the last destination's key, GL ids and re-decided pixels                  # (backend, width, height) -> _ExactPass
+_passes: dict = {}                  # (backend, width, height) -> _ExactPass
+_last_destination: dict = {}        # the last destination's key, GL ids and re-decided pixels (replaced whole)
 
 _HEAD = """#version 330 core
 uniform usamplerBuffer tri_buf;    // per triangle: its 3 vertex indices and source orientation + 1
@@ -717,7 +717,10 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
     # destination (a morph maps both end images onto each intermediate state)
     faces_digest = _digest(faces)
     key = (_digest(dst), faces_digest, (h, w), backend)
-    last = _last_destination if _last_destination.get("key") == key else None
+    global _last_destination
+    last = _last_destination            # one read: another thread may replace it meanwhile
+    if last.get("key") != key:
+        last = None
     ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map,
                                              dst_info=None if last is None else last["info"], edge_pass=last is None,
                                              digest=faces_digest)
@@ -742,12 +745,11 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         best = np.concatenate([best_local[settled], best_rest])
         changed = best != flat_ids[suspect]
         cp, ct = suspect[changed], best[changed].astype(np.int32)
-        _last_destination.clear()
-        _last_destination.update(key=key, info=info, gl_ids=ids.copy(), cp=cp, ct=ct,
-                                 counts=(int(len(suspect)), int(len(rest))))
+        counts = (int(len(suspect)), int(len(rest)))
+        _last_destination = dict(key=key, info=info, gl_ids=ids.copy(), cp=cp, ct=ct, counts=counts)
     else:
-        cp, ct = last["cp"], last["ct"]
-    n_suspect, n_rest = _last_destination["counts"]
+        cp, ct, counts = last["cp"], last["ct"], last["counts"]
+    n_suspect, n_rest = counts
     flat_ids[cp] = ct
     flat_map = out_map.reshape(-1, 2)
     flat_valid = out_valid.ravel()
