@@ -223,8 +223,14 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     ``method="exact"`` uses a :class:`~facegeo.render.Raster` of the destination (exact triangle
     decisions at pixel centres; GL ids re-decided near edges, see :func:`facegeo.render.rasterize`;
     with ``visibility="plane"`` also one of the source) and evaluates the map in numpy.
-    ``method="gl"`` with ``visibility="exact"`` (the default) is the exact method on the GL
-    backend (the same map and validity). With ``visibility="plane"`` it does the per-pixel work in
+    ``method="gl"`` with ``visibility="exact"`` (the default) is the exact method with its
+    per-pixel work on GL (:func:`facegeo.render.glexact.gl_exact_backward_map`): the shaders
+    compute the map, the destination ids and :func:`visible_exact`'s rule, and flag the pixels
+    whose GL triangle may differ from the exact rule's; the CPU re-decides only those and runs
+    the exact visibility test only where the rule leaves doubt. The destination triangles are the
+    reference's at every pixel; validity differs from ``method="exact"`` on a handful of pixels
+    (the rule evaluated at GL's float32 source position; re-decided pixels take the exact test),
+    the map by float32 rounding (GL's interpolation). With ``visibility="plane"`` it does the per-pixel work in
     two GL draws (:func:`facegeo.render.gl_backward_map`; fastest, see
     ``benchmarks/bench_flow.py``): the same map to float32 rounding
     (``|difference| <= 1e-3 px x max(1, |d source / d destination|)``), but GL decides coverage and
@@ -299,9 +305,7 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
             from ..render.glmap import _outputs
 
             _outputs(out, h, w)  # checked before any work
-        mapped = None
-        if visibility == "plane":
-            mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out)
+        mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out, visibility)
         if mapped is not None:
             return mapped
     given = out if method == "gl" else None  # the caller's arrays (checked above)
@@ -343,15 +347,20 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
 _warned_fallback = False
 
 
-def _backward_map_gl(s, d, f, size, backend, tolerance, out):
-    """:func:`facegeo.render.gl_backward_map`, or None where ``backend="auto"`` finds no GL."""
+def _backward_map_gl(s, d, f, size, backend, tolerance, out, visibility="plane"):
+    """The GL map (:func:`facegeo.render.gl_backward_map` for the plane test,
+    :func:`facegeo.render.glexact.gl_exact_backward_map` for the exact one), or None where
+    ``backend="auto"`` finds no GL."""
     global _warned_fallback
     auto = backend == "auto"
     if auto and os.environ.get("FACEGEO_GL_BACKEND", "").strip().lower() == "reference":
         return None
     from ..render import gl_backward_map
+    from ..render.glexact import gl_exact_backward_map
 
     try:
+        if visibility == "exact":
+            return gl_exact_backward_map(s, d, f, size, backend=backend, fill=OUTSIDE, out=out)
         return gl_backward_map(s, d, f, size, backend=backend, depth_tolerance=tolerance, fill=OUTSIDE, out=out)
     except BackendError as exc:
         if not auto:

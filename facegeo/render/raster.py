@@ -287,6 +287,11 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     py = np.asarray(y, np.float64).ravel()
     if px.shape != py.shape:
         raise ShapeError(f"y: expected shape {px.shape} (same as x), got {py.shape}")
+    return _front_triangles(v, f, px, py, cull_back, max_depth)
+
+
+def _front_triangles(v, f, px, py, cull_back=False, max_depth=None):
+    """:func:`front_triangles` on validated arrays: ``v`` (n, 3) float64, ``f`` (m, 3) int64, ``px, py`` (k,) float64."""
     k = len(px)
     best_t = np.full(k, -1, np.int64)
     best_z = np.full(k, np.inf)
@@ -296,11 +301,13 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
         fin &= ~np.isnan(limit)
     if not len(f):
         return best_t, best_z
-    p = v[f]
     # bounding boxes (m, 2) as elementwise min / max of the three corners (a reduction over the
     # short middle axis is several times slower)
-    bmin = np.minimum(np.minimum(p[:, 0, :2], p[:, 1, :2]), p[:, 2, :2])
-    bmax = np.maximum(np.maximum(p[:, 0, :2], p[:, 1, :2]), p[:, 2, :2])
+    bmin, bmax = np.empty((len(f), 2)), np.empty((len(f), 2))
+    for c in range(2):
+        q = np.take(v[:, c], f)
+        np.minimum(np.minimum(q[:, 0], q[:, 1]), q[:, 2], out=bmin[:, c])
+        np.maximum(np.maximum(q[:, 0], q[:, 1]), q[:, 2], out=bmax[:, c])
     xlo, xhi, ylo, yhi = v[:, 0].min(), v[:, 0].max(), v[:, 1].min(), v[:, 1].max()  # (a superset)
     fin &= (px >= xlo) & (px <= xhi) & (py >= ylo) & (py <= yhi)
     if not fin.any():
@@ -309,7 +316,7 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     # cell size: 1 px for dense points (a point meets only the triangles over its pixel), larger
     # for sparse ones (fewer cells per triangle); a cost model of (cells per triangle) + 3 x
     # (point-triangle pairs) at the median bounding-box side
-    side = float(np.median((bmax[::4] - bmin[::4]).mean(axis=1)))  # every 4th triangle is enough
+    side = float(np.median((bmax[::16] - bmin[::16]).mean(axis=1)))  # every 16th triangle is enough
     density = len(qi) / ((np.ptp(px[qi]) + 1.0) * (np.ptp(py[qi]) + 1.0))
     cell = min((1, 2, 4, 8, 16), key=lambda c: (side / c + 1) ** 2 + 3 * (side + c) ** 2 * density)
     cx = np.floor(px[qi] / cell).astype(np.int64)
@@ -323,17 +330,20 @@ def front_triangles(vertices_image, faces, x, y, *, cull_back: bool = False, max
     # triangles -> the cells their bounding boxes touch
     lo = np.floor(bmin / cell).astype(np.int64) - (gx0, gy0)
     hi = np.floor(bmax / cell).astype(np.int64) - (gx0, gy0)
-    lo = np.maximum(lo, 0)
-    hi = np.minimum(hi, (gw - 1, gh - 1))
-    tris = np.flatnonzero((hi[:, 0] >= lo[:, 0]) & (hi[:, 1] >= lo[:, 1]))
-    lo, hi = lo[tris], hi[tris]
-    # only triangles whose bounding box holds a point (an integral image of the point counts)
+    np.maximum(lo, 0, out=lo)
+    np.minimum(hi, (gw - 1, gh - 1), out=hi)
+    # only triangles whose bounding box meets the grid and holds a point (an integral image of the
+    # point counts; the empty ranges of the others clipped into it, their sums unused)
     integral = np.zeros((gh + 1, gw + 1), np.int64)
     integral[1:, 1:] = pcount.reshape(gh, gw).cumsum(0).cumsum(1)
-    held = (integral[hi[:, 1] + 1, hi[:, 0] + 1] - integral[lo[:, 1], hi[:, 0] + 1]
-            - integral[hi[:, 1] + 1, lo[:, 0]] + integral[lo[:, 1], lo[:, 0]]) > 0
-    tris, lo, hi = tris[held], lo[held], hi[held]
-    pt = p[tris]
+    l0 = np.minimum(lo, (gw, gh))
+    h1 = np.maximum(hi, -1) + 1
+    held = ((hi[:, 0] >= lo[:, 0]) & (hi[:, 1] >= lo[:, 1])
+            & ((integral[h1[:, 1], h1[:, 0]] - integral[l0[:, 1], h1[:, 0]]
+                - integral[h1[:, 1], l0[:, 0]] + integral[l0[:, 1], l0[:, 0]]) > 0))
+    tris = np.flatnonzero(held)
+    lo, hi = lo[tris], hi[tris]
+    pt = v[f[tris]]
     e0, e1 = pt[:, 1, :2] - pt[:, 0, :2], pt[:, 2, :2] - pt[:, 0, :2]
     area = e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]
     keep = (area > 0) if cull_back else (area != 0)
@@ -420,11 +430,16 @@ def visible_points(image_vertices, faces, points, size, *, margin: float = 1e-2)
     v = check_vertices("image_vertices", image_vertices)
     f = check_faces("faces", faces, len(v))
     pts = check_vertices("points", points)
-    h, w = check_size("size", size)
+    return _visible_points(v, f, pts, check_size("size", size), margin)
+
+
+def _visible_points(v, f, pts, size, margin):
+    """:func:`visible_points` on validated arrays (``size`` = (H, W))."""
+    h, w = size
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
     vis = (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
     idx = np.flatnonzero(vis)
-    front, _depth = front_triangles(v, f, x[idx], y[idx], max_depth=z[idx] - margin)
+    front, _depth = _front_triangles(v, f, x[idx], y[idx], max_depth=z[idx] - margin)
     vis[idx[front >= 0]] = False
     return vis
 

@@ -1,0 +1,131 @@
+"""The exact GL backward map (:mod:`facegeo.render.glexact`): shader flags and the CPU re-decision.
+
+- every pixel where GL's raw destination triangle differs from the reference rasterizer's is
+  flagged by the shaders (the completeness argument of the module docstring), on corpus faces
+  at 200-512 px with pose changes up to 60 deg;
+- after the CPU re-decision every pixel's triangle is the reference rasterizer's; the finished
+  map covers exactly the reference's pixels, its validity equals the exact method
+  on the reference (``backward_map(backend="reference")``) but for a handful of pixels, and the
+  map agrees within float32 rounding of the Jacobian;
+- a second map onto the same destination (as a morph makes) reuses its re-decision and gives
+  the same result as a fresh one;
+- shrinking a flag's tolerance to nothing leaves GL's wrong pixels unflagged (the check can fail).
+"""
+
+import numpy as np
+import pytest
+
+from facegeo.errors import BackendError
+
+SCENES = [  # identity, expression A -> B, yaw A, yaw B (deg), size (H, W)
+    (0, "neutral", "smile", 10.0, -5.0, (288, 360)),
+    (1, "neutral", "surprise", -30.0, 30.0, (256, 256)),
+    (2, "anger", "asym_smile", 30.0, 0.0, (200, 200)),
+    (3, "smile", "sadness", -20.0, -20.0, (512, 512)),
+]
+
+
+@pytest.fixture(scope="module")
+def backend():
+    from facegeo.render import gl
+
+    try:
+        return gl.resolve_backend("auto")
+    except BackendError as exc:
+        pytest.skip(f"no offscreen GL backend: {exc}")
+
+
+@pytest.fixture(scope="module")
+def corpus():
+    from facegeo.corpus import Corpus
+
+    return Corpus.load()
+
+
+def _views(corpus, scene):
+    from facegeo.flow import common_cameras
+
+    k, ea, eb, ya, yb, size = scene
+    ident = corpus.identities[k]
+    va, vb = corpus.vertices(ident, ea), corpus.vertices(ident, eb)
+    ca, cb = common_cameras(va, vb, size, (np.deg2rad(ya), 0.0, 0.0), (np.deg2rad(yb), 0.0, 0.0))
+    return ca.project(va), cb.project(vb), np.asarray(corpus.faces, np.int64), size
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("scene", SCENES, ids=lambda s: f"{s[1]}-{s[2]}-{s[5][0]}")
+def test_flags_cover_every_wrong_gl_pixel(backend, corpus, scene):
+    from facegeo.render.glexact import gl_flags
+    from facegeo.render.reference import reference_triangle_ids
+
+    src, dst, faces, size = _views(corpus, scene)
+    ids, code, edge, _ = gl_flags(src, dst, faces, size, backend=backend)
+    exact = reference_triangle_ids(dst, faces, *size)
+    wrong = ids != exact
+    flagged = ((code & 4) != 0) | (edge != 0)
+    assert (ids >= 0).sum() > 10_000
+    assert not (wrong & ~flagged).any(), np.argwhere(wrong & ~flagged)[:5]
+    # the flags are few: at most 12 % of the face pixels on these small triangles
+    assert flagged.sum() < 0.12 * (exact >= 0).sum()
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("scene", SCENES, ids=lambda s: f"{s[1]}-{s[2]}-{s[5][0]}")
+def test_map_matches_the_exact_method(backend, corpus, scene):
+    from facegeo.flow import OUTSIDE, backward_map
+    from facegeo.render.glexact import gl_exact_backward_map
+    from facegeo.render.reference import reference_triangle_ids
+
+    src, dst, faces, size = _views(corpus, scene)
+    stats = {}
+    m, v = gl_exact_backward_map(src, dst, faces, size, backend=backend, stats=stats)
+    me, ve = backward_map(src, dst, faces, size, backend="reference")
+    # the re-decided destination triangles are the reference rasterizer's at every pixel
+    np.testing.assert_array_equal(stats["triangle"], reference_triangle_ids(dst, faces, *size))
+    assert ((m != OUTSIDE).all(-1) == (me != OUTSIDE).all(-1)).all()
+    assert v.sum() > 0.3 * (me != OUTSIDE).all(-1).sum()
+    assert (v != ve).sum() <= max(3, 2e-4 * ve.sum()), (v != ve).sum()
+    both = v & ve
+    assert np.quantile(np.abs(m - me)[both].max(-1), 0.999) < 1e-3
+    assert stats["exact_tested"] < 0.25 * v.sum() and stats["suspects"] < 0.12 * v.sum()
+    assert stats["searched"] < 0.1 * stats["suspects"]   # most are settled among their edge neighbours
+    # backward_map's GL default is this map
+    mg, vg = backward_map(src, dst, faces, size, backend=backend, method="gl")
+    np.testing.assert_array_equal(mg, m)
+    np.testing.assert_array_equal(vg, v)
+
+
+@pytest.mark.gl
+def test_zero_tolerance_misses_wrong_pixels(backend, corpus, monkeypatch):
+    import facegeo.render.glexact as glexact
+    from facegeo.render import raster
+    from facegeo.render.reference import reference_triangle_ids
+
+    src, dst, faces, size = _views(corpus, SCENES[0])
+    monkeypatch.setattr(glexact, "EDGE_TOLERANCE", -glexact.FLAG_SLACK)   # reach 0: nothing near an edge
+    ids, code, edge, _ = glexact.gl_flags(src, dst, faces, size, backend=backend)
+    wrong = ids != reference_triangle_ids(dst, faces, *size)
+    assert raster.EDGE_TOLERANCE > 0 and wrong.sum() > 0
+    assert (wrong & ((code & 4) == 0) & (edge == 0)).sum() > 0
+
+
+@pytest.mark.gl
+def test_same_destination_reuses_its_redecision(backend, corpus):
+    import facegeo.render.glexact as glexact
+
+    src_a, dst, faces, size = _views(corpus, SCENES[1])
+    src_b, _dst, _faces, _size = _views(corpus, (1, "surprise", "surprise", 10.0, 30.0, SCENES[1][5]))
+    first, again, fresh = {}, {}, {}
+    glexact.gl_exact_backward_map(src_a, dst, faces, size, backend=backend, stats=first)
+    m, v = glexact.gl_exact_backward_map(src_b, dst, faces, size, backend=backend, stats=again)
+    glexact._last_destination.clear()
+    m2, v2 = glexact.gl_exact_backward_map(src_b, dst, faces, size, backend=backend, stats=fresh)
+    assert again["reused"] and not fresh["reused"]
+    np.testing.assert_array_equal(m, m2)
+    np.testing.assert_array_equal(v, v2)
+    np.testing.assert_array_equal(again["triangle"], fresh["triangle"])
+    # another destination is not taken for the cached one
+    other = dst + np.array([0.5, 0.0, 0.0])
+    moved = {}
+    glexact.gl_exact_backward_map(src_b, other, faces, size, backend=backend, stats=moved)
+    assert not moved["reused"]
