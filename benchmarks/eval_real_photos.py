@@ -31,7 +31,8 @@ c. jaw silhouette: the mean distance from the 17 annotated jaw points to the out
 photo, cropped to the face, and two pyvista views of the fitted mesh, front and turned 50 deg;
 JPEG). Run::
 
-    python benchmarks/eval_real_photos.py [--iterations 5] [--contour closest] [--sheets docs/real_fits]
+    python benchmarks/eval_real_photos.py [--iterations 5] [--contour RULE] [--sheets docs/real_fits]
+    python benchmarks/eval_real_photos.py --validate 40      # the jaw rule's validation (franck frames)
 
 The table is printed (and written with ``--output``).
 """
@@ -129,7 +130,7 @@ class Fit:
 class Fitters:
     """The three fitters of the module docstring, each ``fit(name, landmarks, width, height, left_out)``."""
 
-    def __init__(self, data: Path, iterations: int, contour: str):
+    def __init__(self, data: Path, iterations: int, contour: str | None):
         from bench_eos import EosFitter
 
         from facegeo.cli._common import resolve_model
@@ -313,13 +314,65 @@ def write_sheets(folder: Path, fitters: Fitters, cases, rows) -> list[Path]:
     return written
 
 
+VALIDATION_RULES = ("closest", "hull", "outward", "silhouette:0", "silhouette:1", "silhouette:2")
+"""Jaw rules of ``--validate``: a :data:`facegeo.fit.contour.CONTOUR_MODES` name, ``silhouette:W`` with
+:data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``."""
+
+
+def validation_frames(video: Path, count: int) -> list:
+    """``[(frame, landmarks (68, 2))]``: ``count`` frames of ``video`` evenly spread (first at 0), with
+    facegeo's detector's landmarks (dlib, largest face); frames without a face are left out."""
+    from facegeo.errors import InputError
+    from facegeo.landmarks.detect import detect_landmarks
+    from facegeo.video.io import probe_video, read_video_frames
+
+    n = probe_video(video).reported_frames or 1000
+    frames = [int(f) for f in np.linspace(0, n - 1, count, endpoint=False).round()]
+    out = []
+    for f, image in zip(frames, read_video_frames(video, frames)):
+        try:
+            out.append((f, detect_landmarks(image)))
+        except InputError:        # no face in this frame
+            continue
+    return out
+
+
+def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES) -> dict:
+    """rule -> mean |jaw-silhouette distance| (eye-corner distances) of the corpus fit over ``frames``
+    (the validation set for the jaw rule: the annotated photos stay the test set)."""
+    from facegeo.fit import contour
+
+    saved = (fitters.contour, contour.SILHOUETTE_WINDOW)
+    out = {}
+    try:
+        for rule in rules:
+            mode, _, window = rule.partition(":")
+            fitters.contour = mode
+            if window:
+                contour.SILHOUETTE_WINDOW = int(window)
+            d = []
+            for _, x in frames:
+                fit = fitters.fit("corpus", x, 0, 0)
+                d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("corpus"), x[:N_JAW])))
+                         / eye_corner_distance(x))
+            out[rule] = float(np.mean(d))
+            print(f"validation {rule}: corpus jaw-silhouette {out[rule]:.4f} over {len(d)} frames", flush=True)
+    finally:
+        fitters.contour, contour.SILHOUETTE_WINDOW = saved
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=None, help="shared data folder (default: facegeo.paths)")
     p.add_argument("--iterations", type=int, default=5, help="eos num_iterations")
-    p.add_argument("--contour", default="closest", help="facegeo's jaw matching rule (facegeo.fit.contour)")
+    p.add_argument("--contour", default=None,
+                   help="facegeo's jaw matching rule (facegeo.fit.contour; default: each family's, "
+                        "facegeo.fit.defaults.CONTOUR)")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     p.add_argument("--sheets", type=Path, default=None, help="write the contact sheets into this folder")
+    p.add_argument("--validate", type=int, default=0, metavar="N",
+                   help="only the jaw-rule validation: N franck frames with detected landmarks, every rule")
     args = p.parse_args(argv)
     from bench_eos import eos_data
 
@@ -327,6 +380,9 @@ def main(argv=None) -> int:
     if data is None:
         return 2
     fitters = Fitters(data, args.iterations, args.contour)
+    if args.validate:
+        validate_rules(fitters, validation_frames(data / "video" / "franck.webm", args.validate))
+        return 0
     cases = load_cases(data / "faces")
     rows = evaluate(fitters, cases)
     table = format_table(rows)

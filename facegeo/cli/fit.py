@@ -43,8 +43,9 @@ def register(parser) -> None:
                         help="corpus (per-expression models of meshes_synth), sfm (Surrey Face Model, "
                              "non-commercial) or a .npz written by facegeo.models.save_model with faces and landmarks")
     parser.add_argument("--joint", action="store_true", help="fit IMAGE and REFERENCE jointly (one identity)")
-    parser.add_argument("--contour", default="closest", choices=["hull", "outward", "closest"],
-                        help="jaw-landmark matching rule (default: closest; hull is the thesis rule)")
+    parser.add_argument("--contour", default=None, choices=["hull", "outward", "closest", "silhouette"],
+                        help="jaw-landmark matching rule (default: the fit's own, facegeo.fit.defaults.CONTOUR for a "
+                             "single fit; hull is the thesis rule)")
     parser.add_argument("--fit", default="mixture", choices=["mixture", "joint"],
                         help="with --joint and per-expression models: mixture = each photo a convex mixture of "
                              "the expression models, one identity (default, facegeo.fit.joint.fit_joint_mixture); "
@@ -150,7 +151,9 @@ def run(args) -> int:
 
 def _fit_options(args, tensor: bool) -> dict:
     """Keyword arguments of the fit from ``--contour`` and ``--prior`` (None: the fit's own defaults)."""
-    kw = {"contour": args.contour, "family": "sfm" if args.model == "sfm" else "corpus"}   # tuned defaults
+    kw = {"family": "sfm" if args.model == "sfm" else "corpus"}   # tuned defaults
+    if args.contour is not None:
+        kw["contour"] = args.contour
     if args.prior is not None:
         kw.update({"prior_identity": args.prior, "prior_expression": args.prior} if tensor else {"prior": args.prior})
     return kw

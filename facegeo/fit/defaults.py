@@ -35,7 +35,7 @@ from ..errors import UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 __all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS",
-           "VIDEO_KIND", "fit_defaults", "resolve"]
+           "VIDEO_KIND", "CONTOUR", "fit_defaults", "resolve"]
 
 
 class _Tuned:
@@ -149,6 +149,20 @@ VIDEO_KIND = {"corpus": "mixture", "sfm": "tensor"}
 """family -> the kind :func:`facegeo.fit.fit_video` uses with ``kind="auto"`` and per-expression models:
 the one of lower mesh error on the validation clips of ``benchmarks/eval_video_fit.py --tune`` (corpus
 mixture 0.936 mm against tensor 1.028; SFM tensor 1.995 against mixture 3.018)."""
+
+
+CONTOUR = {"corpus": "silhouette", "sfm": "closest"}
+"""family -> the jaw rule (:mod:`facegeo.fit.contour`) of :func:`facegeo.fit.fit_single` with ``contour=None``.
+
+Corpus: ``"silhouette"`` (issue 13). With ``"closest"`` a jaw landmark on a face narrower than the
+model takes an inner cheek vertex and nothing pulls the model's outline in: on 40 franck frames
+with detected landmarks (validation, ``python benchmarks/eval_real_photos.py --validate 40``) the
+mean distance of the jaw points to the fitted silhouette was 0.153 eye-corner distances with
+"closest", 0.030 with "hull", 0.038 with "outward" and 0.027 with "silhouette"; on the corpus
+validation scenes (seeds 3000-3005, 1 px) the single fits' pose error went from 0.88 to 0.68 deg
+and their flow error from 0.369 to 0.316 of the true flow ("hull": 1.45 deg, 0.811).
+SFM: ``"closest"``, unchanged (its contour lists are eos's, one vertex line per jaw point, not the
+strip of paths the silhouette rule reads facing from)."""
 
 
 def fit_defaults(fit: str, family: str = "corpus") -> dict:

@@ -29,7 +29,7 @@ from ..models.pca import PCAModel
 from ._solver import LandmarkRows, Photo, alternate, check_landmarks, check_weights, finish, landmark_rows, linear_shape
 from ._solver import prior_scale
 from .contour import CONTOUR_MODES, check_contour
-from .defaults import TUNED, resolve
+from .defaults import CONTOUR, TUNED, resolve
 from .results import FitResult
 
 __all__ = ["FitResult", "fit_single", "select_model", "CONTOUR_MODES"]
@@ -73,7 +73,7 @@ def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, t
 
 
 def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUNED, prior: float | None = None,
-               max_iterations: int = 30, tol: float = 1e-3, contour: str = "closest",
+               max_iterations: int = 30, tol: float = 1e-3, contour: str | None = None,
                refine_camera: bool = True, method: str = "lm", family: str = "corpus",
                neutral_margin: float | None = None) -> FitResult:
     """Fit a PCA model (or choose among several) to 68 landmarks of one image.
@@ -98,9 +98,10 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     tol : float, mm
         Converged when no landmark/candidate vertex moves more than ``tol`` and the jaw
         correspondences did not change.
-    contour : "hull" | "outward" | "closest"
-        Jaw matching rule (:mod:`facegeo.fit.contour`). Default ``"closest"``: on the rendered
-        ground truth of ``render_tests/test_fit_ground_truth.py`` it gave the smallest residuals.
+    contour : "hull" | "outward" | "closest" | "silhouette" or None
+        Jaw matching rule (:mod:`facegeo.fit.contour`); ``None``: the family's rule,
+        :data:`facegeo.fit.defaults.CONTOUR` (corpus ``"silhouette"``: the visible outline, as on the
+        rendered truth and on real photos; SFM ``"closest"``).
     refine_camera : bool
         Restricted camera by Levenberg-Marquardt (else closed-form affine -> nearest rotation);
         only for ``method="alternate"``.
@@ -134,6 +135,7 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     ('neutral', True, True)
     """
     tuned = resolve("single", family, weights=weights, prior=prior)
+    contour = CONTOUR[family] if contour is None else contour
     check_contour(contour)   # before the landmarks, so a wrong option is named whatever the landmarks
     x = check_landmarks("landmarks", landmarks)
     w = check_weights(tuned["weights"])
