@@ -12,8 +12,9 @@ current camera. Modes (``contour=`` of the fits):
 - ``"closest"`` (the fits' default): among its own candidates, the one projecting nearest the
   landmark (eos style);
 - ``"silhouette"``: the candidates on the projected occluding contour, one or more per path (a
-  front-facing candidate whose successor on its path faces away, or the last one of a path all of
-  whose candidates face the viewer; a path with none facing the viewer gives its first), and of
+  front-facing candidate whose successor on its path faces away, and that successor; or the last
+  one of a path all of whose candidates face the viewer; a path with none facing the viewer gives
+  its first), and of
   these, from any path, the one nearest the landmark (a landmark may slide along the outline,
   as it does between annotators). This is where :func:`facegeo.render.ground_truth_landmarks` puts the rendered truth's
   jaw points and where an annotator puts them on a photo: the visible outline.
@@ -182,6 +183,7 @@ def _silhouette(projected, landmarks, rows, previous):
     on = front & ((~nxt_front) | (idx[None, :] == length[:, None] - 1)) & (idx[None, :] < length[:, None])
     none = ~on.any(axis=1)
     on[none, 0] = True
+    on[:, 1:] |= on[:, :-1] & ~front[:, 1:]     # the first candidate past the fold is as near the outline
     if SILHOUETTE_WINDOW > 0:     # every candidate within the window of a contour one (sampling slack)
         near = on.copy()
         for k in range(1, SILHOUETTE_WINDOW + 1):
