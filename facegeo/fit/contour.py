@@ -29,6 +29,8 @@ handles) marks front-facing.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from ..errors import UnknownNameError
@@ -123,17 +125,44 @@ def _best_candidates(projected, landmarks, rows, mode):
     return pad[_JAW_ROWS, pick]
 
 
-def _path_lengths(pad: np.ndarray) -> np.ndarray:
-    """(17,) true lengths of the padded candidate lists ``pad`` (17, kmax) (padding repeats the last)."""
-    kmax = pad.shape[1]
-    same = pad == pad[:, -1:]
-    # first position from which every entry equals the last one
-    tail = np.flip(np.cumprod(np.flip(same, axis=1), axis=1), axis=1).astype(bool)
-    return kmax - tail.sum(axis=1) + 1
+class _Strip:
+    """Index arrays of the candidate strip of one :class:`~facegeo.fit._solver.LandmarkRows` (cached)."""
+
+    def __init__(self, rows):
+        pad = rows.contour_pad
+        n, kmax = pad.shape
+        same = pad == pad[:, -1:]
+        tail = np.flip(np.cumprod(np.flip(same, axis=1), axis=1), axis=1).astype(bool)
+        self.length = kmax - tail.sum(axis=1) + 1                          # (17,) true lengths (padding repeats)
+        idx = np.arange(kmax)
+        self.valid = idx[None, :] < self.length[:, None]                  # (17, kmax)
+        self.last = idx[None, :] == self.length[:, None] - 1
+        last = self.length[:, None] - 1
+        self.nxt = np.minimum(idx + 1, last)                              # along-path neighbours
+        self.prv = np.minimum(np.maximum(idx - 1, 0), last)
+        self.up = np.minimum(_JAW_ROWS + 1, n - 1)                        # neighbouring paths
+        self.down = np.maximum(_JAW_ROWS - 1, 0)
+        self.far = np.where(self.valid, 0.0, np.inf)                      # padding never a neighbour
 
 
-def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+_STRIPS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _strip(rows) -> _Strip:
+    hit = _STRIPS.get(rows)
+    if hit is None:
+        hit = _STRIPS[rows] = _Strip(rows)
+    return hit
+
+
+def _nearest_on(px, py, other, far):
+    """(17, kmax) x and y of the nearest real candidate of path ``other[j]`` to each candidate of path j."""
+    qx, qy = px[other], py[other]
+    dx = px[:, :, None] - qx[:, None, :]
+    dy = py[:, :, None] - qy[:, None, :]
+    k = np.argmin(dx * dx + dy * dy + far[other][:, None, :], axis=2)
+    r = _JAW_ROWS[:, None]
+    return qx[r, k], qy[r, k]
 
 
 def facing(projected: np.ndarray, rows) -> np.ndarray:
@@ -146,56 +175,44 @@ def facing(projected: np.ndarray, rows) -> np.ndarray:
 
     Padded entries (beyond a path's length) copy their path's last flag.
     """
+    st = _strip(rows)
     pad = rows.contour_pad
-    n, kmax = pad.shape
-    length = _path_lengths(pad)
-    p = projected[pad]                                                    # (17, kmax, 2)
-    idx = np.arange(kmax)
-    nxt = np.minimum(idx + 1, length[:, None] - 1)
-    prv = np.maximum(idx - 1, 0)
-    prv = np.minimum(prv, length[:, None] - 1)
-    along = p[_JAW_ROWS[:, None], nxt] - p[_JAW_ROWS[:, None], prv]       # (17, kmax, 2)
-    valid = idx[None, :] < length[:, None]                                # (17, kmax)
-    # the nearest (projected) real candidate of each neighbouring path
-    def nearest_on(j_other):
-        q = p[j_other]                                                    # (17, kmax, 2)
-        d = np.sum((p[:, :, None, :] - q[:, None, :, :]) ** 2, axis=3)    # (17, kmax, kmax)
-        d = np.where(valid[j_other][:, None, :], d, np.inf)
-        return q[_JAW_ROWS[:, None], np.argmin(d, axis=2)]
-    up = nearest_on(np.minimum(_JAW_ROWS + 1, n - 1))
-    down = nearest_on(np.maximum(_JAW_ROWS - 1, 0))
-    up = np.where((_JAW_ROWS == n - 1)[:, None, None], p, up)
-    down = np.where((_JAW_ROWS == 0)[:, None, None], p, down)
-    z = _cross2(along, up - down)                                         # (17, kmax)
-    ref = np.median(z[:, 0])
-    front = z * (1.0 if ref >= 0 else -1.0) > 0.0
-    last = front[_JAW_ROWS, length - 1]
-    return np.where(valid, front, last[:, None])
+    px, py = projected[pad, 0], projected[pad, 1]                        # (17, kmax) each
+    r = _JAW_ROWS[:, None]
+    ax = px[r, st.nxt] - px[r, st.prv]
+    ay = py[r, st.nxt] - py[r, st.prv]
+    ux, uy = _nearest_on(px, py, st.up, st.far)
+    dx, dy = _nearest_on(px, py, st.down, st.far)
+    ux[-1], uy[-1] = px[-1], py[-1]                                       # end paths: one-sided
+    dx[0], dy[0] = px[0], py[0]
+    z = ax * (uy - dy) - ay * (ux - dx)                                   # (17, kmax) image-space normal z
+    front = z * (1.0 if np.median(z[:, 0]) >= 0 else -1.0) > 0.0
+    last = front[_JAW_ROWS, st.length - 1]
+    return np.where(st.valid, front, last[:, None])
 
 
 def _silhouette(projected, landmarks, rows, previous):
+    st = _strip(rows)
     pad = rows.contour_pad
-    kmax = pad.shape[1]
-    length = _path_lengths(pad)
     front = facing(projected, rows)
-    idx = np.arange(kmax)
-    nxt_front = np.concatenate([front[:, 1:], np.zeros((len(pad), 1), bool)], axis=1)
-    on = front & ((~nxt_front) | (idx[None, :] == length[:, None] - 1)) & (idx[None, :] < length[:, None])
-    none = ~on.any(axis=1)
-    on[none, 0] = True
-    on[:, 1:] |= on[:, :-1] & ~front[:, 1:]     # the first candidate past the fold is as near the outline
+    on = front & np.concatenate([~front[:, 1:], np.ones((len(pad), 1), bool)], axis=1)   # last front before a turn
+    on |= front & st.last
+    on &= st.valid
+    on[~on.any(axis=1), 0] = True
+    on[:, 1:] |= on[:, :-1] & ~front[:, 1:] & st.valid[:, 1:]   # the first candidate past the fold is as near the outline
     if SILHOUETTE_WINDOW > 0:     # every candidate within the window of a contour one (sampling slack)
         near = on.copy()
         for k in range(1, SILHOUETTE_WINDOW + 1):
             near[:, k:] |= on[:, :-k]
             near[:, :-k] |= on[:, k:]
-        on = near & (idx[None, :] < length[:, None])
+        on = near & st.valid
     # the projected occluding contour, sampled where the paths cross it: each landmark takes the
     # nearest of these, whichever path it lies on (it may slide along the outline)
     on_rows = np.unique(pad[on])
     jaw = landmarks[:N_JAW]
-    d = np.sum((projected[on_rows][None] - jaw[:, None, :]) ** 2, axis=2)     # (17, k)
-    new = on_rows[np.argmin(d, axis=1)]
+    dx = projected[on_rows, 0][None, :] - jaw[:, :1]
+    dy = projected[on_rows, 1][None, :] - jaw[:, 1:]
+    new = on_rows[np.argmin(dx * dx + dy * dy, axis=1)]                   # (17,)
     if previous is None:
         return new
     # keep the current match if it is still on the contour and at least as near
