@@ -109,7 +109,7 @@ def fit_frames(video: Path, frames: list[int]) -> dict:
     from facegeo.corpus import corpus_models
     from facegeo.fit import fit_single
     from facegeo.fit.defaults import REAL_FACE_NEUTRAL_MARGIN
-    from facegeo.imageio import read_video_frames
+    from facegeo.video.io import read_video_frames
     from facegeo.landmarks.detect import detect_landmarks
 
     models, _, definition = corpus_models()

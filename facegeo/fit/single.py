@@ -32,7 +32,15 @@ from .contour import CONTOUR_MODES, check_contour
 from .defaults import CONTOUR, TUNED, resolve
 from .results import FitResult
 
-__all__ = ["FitResult", "fit_single", "select_model", "CONTOUR_MODES"]
+__all__ = ["FitResult", "fit_single", "select_model", "CONTOUR_MODES", "SELECTION_CONTOUR"]
+
+SELECTION_CONTOUR = {"silhouette": "closest"}
+"""Jaw rule -> the rule of the fits that rank the models of a model selection (``model_errors``);
+the chosen model is then fitted again with the rule asked for. With ``"silhouette"`` the jaw
+points slide along the outline and the model that best takes in a narrow real jaw wins whatever
+the expression: on the hand-labelled franck frames of ``benchmarks/eval_model_selection.py``
+ranking by the silhouette fits' RMS (all 68 points) got 0.613 of the test frames right, by
+their inner 51 points 0.806, by the "closest" fits' RMS (as before the silhouette rule) 1.000."""
 
 
 def select_model(errors: dict, landmarks, neutral_margin: float | None = None) -> str:
@@ -84,7 +92,9 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     models : PCAModel or dict str -> PCAModel
         With several, each is fitted and the one with the smallest RMS is returned (with
         ``neutral_margin``, ``"neutral"`` unless another beats it by more); ``model_errors`` holds
-        every model's RMS (px).
+        every model's RMS (px). With ``contour="silhouette"`` the models are ranked by fits with
+        the ``"closest"`` rule (:data:`SELECTION_CONTOUR`) and the chosen one is fitted again with
+        ``"silhouette"``, so its ``model_errors`` entry is not the result's ``rms``.
     definition : LandmarkDefinition
     weights : (68,) float, dict group -> weight, None or TUNED
         Per-landmark weights; ``None``: the thesis's (:func:`facegeo.landmarks.landmark_weights`);
@@ -152,12 +162,16 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     prior_mm2 = float(prior) * prior_scale([m.mean for m in models.values()], rows, w)
     fits = {}
     errors = {}
+    ranking = SELECTION_CONTOUR.get(contour, contour) if len(models) > 1 else contour
     for name, model in models.items():
         photo, c, it, conv, shape_c = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations),
-                                               float(tol), contour, refine_camera, method)
+                                               float(tol), ranking, refine_camera, method)
         errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
         fits[name] = (photo, c, it, conv)
     name = select_model(errors, x, neutral_margin)
     model = models[name]
+    if ranking != contour:                    # the chosen model, fitted with the rule asked for
+        fits[name] = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations), float(tol), contour,
+                              refine_camera, method)[:4]
     photo, c, it, conv = fits[name]
     return finish(photo, model.shape(c), c, name, it, conv, errors, sd_coefficients=c)
