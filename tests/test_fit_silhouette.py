@@ -1,0 +1,125 @@
+"""The "silhouette" jaw rule (facegeo.fit.contour, issue 13): facing read off the candidate strip,
+matches on the occluding contour of the rendered truth, and a narrow jaw matched on the outline."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from facegeo.camera import framing_camera
+from facegeo.fit import fit_single
+from facegeo.fit._solver import landmark_rows
+from facegeo.fit.contour import CONTOUR_MODES, facing, match_jaw
+from facegeo.fit.defaults import CONTOUR
+from facegeo.landmarks.definition import N_JAW
+from facegeo.mesh import vertex_normals
+
+
+@pytest.fixture(scope="module")
+def corpus():
+    from facegeo.corpus import Corpus
+
+    return Corpus.load()
+
+
+def _on_contour(vertices_image, faces, definition, vertex_ids, steps: int = 2) -> np.ndarray:
+    """(k,) bool: each vertex lies within ``steps`` candidates of where a jaw path that holds it turns
+    away from the viewer (its last front-facing candidate, by the mesh's true vertex normals; the
+    path's end if it never turns)."""
+    front = vertex_normals(vertices_image, faces)[:, 2] < 0
+    out = []
+    for v in vertex_ids:
+        ok = False
+        for path in definition.contour:
+            hit = np.flatnonzero(path == v)
+            if hit.size:
+                f = front[path]
+                turn = np.flatnonzero(f[:-1] & ~f[1:])
+                fold = int(turn[0]) if turn.size else len(path) - 1
+                ok |= abs(int(hit[0]) - fold) <= steps
+        out.append(ok)
+    return np.array(out)
+
+
+def test_silhouette_is_a_mode_and_the_corpus_default():
+    assert "silhouette" in CONTOUR_MODES
+    assert CONTOUR == {"corpus": "silhouette", "sfm": "closest"}
+
+
+@pytest.mark.parametrize("yaw", [-25.0, 0.0, 15.0])
+def test_facing_agrees_with_the_mesh_normals(corpus, yaw):
+    v = corpus.vertices("id03", "neutral")
+    cam = framing_camera(v, 512, yaw=np.radians(yaw), pitch=np.radians(5.0))
+    vi = cam.project(v)
+    rows = landmark_rows(corpus.landmarks)
+    est = facing(vi[rows.cand, :2], rows)
+    true = vertex_normals(vi, corpus.faces)[:, 2] < 0
+    agree = [est[j, :len(p)] == true[p] for j, p in enumerate(corpus.landmarks.contour)]
+    assert np.mean(np.concatenate(agree)) > 0.93, np.mean(np.concatenate(agree))
+
+
+def test_matches_the_rendered_truth_on_its_outline(corpus):
+    # validation seeds (3000+): the rendered truth puts each jaw point on the mask outline where its
+    # path meets it; with the true mesh and camera the rule lands within a pixel of it on average
+    from facegeo.testing.fitscenes import make_scene
+
+    # (yaw -5, -13, 18, -26 deg; the facing estimate is a step or two off at the larger yaws: 0.4-2.5 px)
+    rows = landmark_rows(corpus.landmarks)
+    errors = {m: [] for m in ("silhouette", "closest", "hull")}
+    for seed in (3000, 3001):
+        sc = make_scene(seed, "pure", corpus.faces, corpus.landmarks, size=384)
+        for view in (sc.target, sc.reference):
+            p = view.camera.project(view.vertices)[rows.cand, :2]
+            for mode in errors:
+                sel = match_jaw(p, view.landmarks, rows, mode)
+                errors[mode].append(float(np.linalg.norm(p[sel] - view.landmarks[:N_JAW], axis=1).mean()))
+    assert np.median(errors["silhouette"]) < 1.0 and max(errors["silhouette"]) < 3.0, errors
+    # the thesis's hull rule picks other paths' vertices across concave stretches of the outline
+    assert np.mean(errors["hull"]) > 2 * np.mean(errors["silhouette"]), errors
+    # "closest" is near exact here by construction (the truth sits on a candidate's outline point)
+    assert np.mean(errors["closest"]) < np.mean(errors["silhouette"]), errors
+
+
+def test_a_narrow_jaw_is_matched_on_the_outline(corpus):
+    # a face whose jaw is narrower than the model's: the jaw points of a frontal corpus face pulled
+    # 12 % towards the nose. "closest" takes inner cheek vertices; "silhouette" keeps the matched
+    # vertices on the fitted mesh's occluding contour, so the fit's outline is pulled in.
+    v = corpus.vertices("id05", "neutral")
+    cam = framing_camera(v, 512)
+    vi = cam.project(v)
+    d = corpus.landmarks
+    x = vi[d.frontal_vertices(), :2].copy()
+    rows = landmark_rows(d)
+    x[:N_JAW] = vi[rows.cand[match_jaw(vi[rows.cand, :2], x, rows, "silhouette")], :2]
+    centre = x[30]
+    x[:N_JAW] = centre + 0.88 * (x[:N_JAW] - centre)
+    models = {"neutral": corpus.expression_models()["neutral"]}
+    share = {}
+    width = {}
+    for mode in ("closest", "silhouette"):
+        r = fit_single(x, models, d, contour=mode)
+        share[mode] = float(np.mean(_on_contour(r.vertices_image, corpus.faces, d, r.landmark_vertices[:N_JAW])))
+        width[mode] = float(np.ptp(r.vertices_image[r.landmark_vertices[:N_JAW], 0]))
+    # measured: 11 of 17 within 2 steps of the true fold, 0 for "closest"; the misses are the chin paths
+    # (7, 9: the estimate turns before the path ends) and the long under-jaw paths (5, 11)
+    assert share["silhouette"] >= 0.6 and share["closest"] <= 0.2, share
+    # the matched outline is the landmarks' width (within 5 %), not the model's wider one
+    target = float(np.ptp(x[:N_JAW, 0]))
+    assert abs(width["silhouette"] - target) < 0.05 * target, (width, target)
+
+
+def test_default_single_fit_uses_the_family_rule(corpus):
+    v = corpus.vertices("id03", "smile")
+    cam = framing_camera(v, 384, yaw=np.radians(12.0))
+    vi = cam.project(v)
+    rows = landmark_rows(corpus.landmarks)
+    x = vi[corpus.landmarks.frontal_vertices(), :2].copy()
+    x[:N_JAW] = vi[rows.cand[match_jaw(vi[rows.cand, :2], x, rows, "outward")], :2] + 1.5
+    models = corpus.expression_models()
+    pick = {m: models[m] for m in ("neutral", "smile")}
+    a = fit_single(x, pick, corpus.landmarks)
+    b = fit_single(x, pick, corpus.landmarks, contour="silhouette")
+    c = fit_single(x, pick, corpus.landmarks, contour="closest")
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    # model selection ranks by "closest" fits (facegeo.fit.single.SELECTION_CONTOUR): same errors
+    assert a.model_errors == c.model_errors and a.model_name == c.model_name
