@@ -9,15 +9,16 @@ current camera. Modes (``contour=`` of the fits):
 - ``"hull"`` (thesis): the nearest vertex of the convex hull of all projected candidates;
 - ``"outward"``: among its own candidates, the one projecting furthest out along the landmark jaw
   line's outward normal (the silhouette of a turned head);
-- ``"closest"`` (the fits' default): among its own candidates, the one projecting nearest the
-  landmark (eos style);
-- ``"silhouette"``: the candidates on the projected occluding contour, one or more per path (a
-  front-facing candidate whose successor on its path faces away, and that successor; or the last
-  one of a path all of whose candidates face the viewer; a path with none facing the viewer gives
-  its first), and of
-  these, from any path, the one nearest the landmark (a landmark may slide along the outline,
-  as it does between annotators). This is where :func:`facegeo.render.ground_truth_landmarks` puts the rendered truth's
-  jaw points and where an annotator puts them on a photo: the visible outline.
+- ``"closest"`` (the default of the SFM family and of the joint, tensor, mixture and video fits):
+  among its own candidates, the one projecting nearest the landmark (eos style);
+- ``"silhouette"`` (the corpus family's single-fit default, :data:`facegeo.fit.defaults.CONTOUR`):
+  the candidates on the projected occluding contour, one or two per path (a front-facing
+  candidate whose successor on its path faces away, and that successor; or the last one of a path
+  all of whose candidates face the viewer; a path with none facing the viewer gives its first),
+  and of these, from any path, the one nearest the landmark (a landmark may slide along the
+  outline, as it does between annotators). This is where
+  :func:`facegeo.render.ground_truth_landmarks` puts the rendered truth's jaw points and where an
+  annotator puts them on a photo: the visible outline.
 
 Facing, for ``"silhouette"``, from the projected candidates alone (no mesh needed): the candidate
 lists form a strip of roughly parallel paths, so the cross product of a candidate's tangent along
@@ -36,7 +37,7 @@ import numpy as np
 from ..errors import UnknownNameError
 from ..landmarks.definition import N_JAW
 
-__all__ = ["CONTOUR_MODES", "match_jaw", "check_contour"]
+__all__ = ["CONTOUR_MODES", "match_jaw", "check_contour", "facing"]
 
 CONTOUR_MODES = ("hull", "outward", "closest", "silhouette")
 _JAW_ROWS = np.arange(N_JAW)

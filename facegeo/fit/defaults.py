@@ -158,9 +158,10 @@ Corpus: ``"silhouette"`` (issue 13). With ``"closest"`` a jaw landmark on a face
 model takes an inner cheek vertex and nothing pulls the model's outline in: on 40 franck frames
 with detected landmarks (validation, ``python benchmarks/eval_real_photos.py --validate 40``) the
 mean distance of the jaw points to the fitted silhouette was 0.153 eye-corner distances with
-"closest", 0.030 with "hull", 0.038 with "outward" and 0.027 with "silhouette"; on the corpus
-validation scenes (seeds 3000-3005, 1 px) the single fits' pose error went from 0.88 to 0.68 deg
-and their flow error from 0.369 to 0.316 of the true flow ("hull": 1.45 deg, 0.811).
+"closest", 0.030 with "hull", 0.038 with "outward" and 0.028 with "silhouette"; on the corpus
+validation scenes (seeds 3000-3005, 1 px) the single fits' pose error went from 0.88 to 0.67 deg
+and their flow error from 0.369 to 0.307 of the true flow ("hull": 1.45 deg, 0.811). Test figures
+(photos, rendered truth) in docs/evaluations.md.
 SFM: ``"closest"``, unchanged (its contour lists are eos's, one vertex line per jaw point, not the
 strip of paths the silhouette rule reads facing from)."""
 
