@@ -17,7 +17,8 @@ a. the Mahalanobis norm of every fit's shape coefficients (:attr:`facegeo.fit.Fi
    model's prior stay under (:func:`facegeo.fit.plausibility_limit`);
 b. leave-one-group-out error: each group (brows, eyes, nose, mouth, jaw) is left out of the fit in
    turn (facegeo: its weights set to 0; eos: its landmarks not handed over) and scored on that
-   group only. Inner groups: the distance from each annotated point to the projection of its
+   group only (all three fitters; the corpus's inner points all have a vertex, scored over the same
+   points as the SFM's). Inner groups: the distance from each annotated point to the projection of its
    model vertex, over the points the SFM maps to a vertex (``SurreyModel.mapped``; the two inner
    mouth corners have none). The jaw: the distance from each of the 17 annotated jaw points to the
    fitted mesh's projected silhouette (below), since a held-out jaw point has no vertex of its own;
@@ -196,10 +197,7 @@ def evaluate(fitters: Fitters, cases) -> dict:
         for name in ("sfm", "eos", "corpus"):
             full = fitters.fit(name, x, w, h)
             d = silhouette_distances(full.vertices_image, fitters.faces(name), x[:N_JAW]) / iod
-            logo = {}
-            if name != "corpus":
-                for g in LEFT_OUT:
-                    logo[g] = fitters.held_out_error(name, fitters.fit(name, x, w, h, g), x, g) / iod
+            logo = {g: fitters.held_out_error(name, fitters.fit(name, x, w, h, g), x, g) / iod for g in LEFT_OUT}
             rows[stem][name] = {"sd": full.sd, "limit": full.limit, "model": full.model, "jaw": float(np.mean(np.abs(d))),
                                 "jaw_signed": float(np.mean(d)), "logo": logo, "fit": full}
         r = rows[stem]
@@ -212,19 +210,21 @@ def evaluate(fitters: Fitters, cases) -> dict:
 def format_table(rows) -> str:
     """Markdown: per photo a, b (mean over the 5 groups) and c; then means, and b per group."""
     f4 = lambda v: f"{v:.4f}"
-    head = ("| photo | SD sfm | SD eos | SD corpus | held-out sfm | held-out eos | jaw-silhouette sfm | "
+    head = ("| photo | SD sfm | SD eos | SD corpus | held-out sfm | held-out eos | held-out corpus | jaw-silhouette sfm | "
             "jaw-silhouette eos | jaw-silhouette corpus | corpus signed | corpus model |")
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 12]
     col = lambda n, k: [rows[s][n][k] for s in rows]
     logo_mean = lambda n, s: float(np.mean(list(rows[s][n]["logo"].values())))
     for s, r in rows.items():
         lines.append(f"| {s} | {r['sfm']['sd']:.1f} | {r['eos']['sd']:.1f} | {r['corpus']['sd']:.1f} | "
-                     f"{f4(logo_mean('sfm', s))} | {f4(logo_mean('eos', s))} | {f4(r['sfm']['jaw'])} | "
+                     f"{f4(logo_mean('sfm', s))} | {f4(logo_mean('eos', s))} | {f4(logo_mean('corpus', s))} | "
+                     f"{f4(r['sfm']['jaw'])} | "
                      f"{f4(r['eos']['jaw'])} | {f4(r['corpus']['jaw'])} | {r['corpus']['jaw_signed']:+.4f} | "
                      f"{r['corpus']['model']} |")
     m = lambda v: float(np.mean(v))
     lines.append(f"| **mean** | {m(col('sfm', 'sd')):.1f} | {m(col('eos', 'sd')):.1f} | {m(col('corpus', 'sd')):.1f} | "
                  f"{f4(m([logo_mean('sfm', s) for s in rows]))} | {f4(m([logo_mean('eos', s) for s in rows]))} | "
+                 f"{f4(m([logo_mean('corpus', s) for s in rows]))} | "
                  f"{f4(m(col('sfm', 'jaw')))} | {f4(m(col('eos', 'jaw')))} | {f4(m(col('corpus', 'jaw')))} | "
                  f"{m(col('corpus', 'jaw_signed')):+.4f} | |")
     first = next(iter(rows.values()))
@@ -232,7 +232,7 @@ def format_table(rows) -> str:
               f"{first['corpus']['limit']:.1f}.", "",
               "| held-out group (eye-corner distances) | " + " | ".join(LEFT_OUT) + " | mean |",
               "|" + "---|" * (len(LEFT_OUT) + 2)]
-    for n in ("sfm", "eos"):
+    for n in ("sfm", "eos", "corpus"):
         per = [m([rows[s][n]["logo"][g] for s in rows]) for g in LEFT_OUT]
         lines.append(f"| {n} | " + " | ".join(f4(v) for v in per) + f" | {f4(m(per))} |")
     return "\n".join(lines)
