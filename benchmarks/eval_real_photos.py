@@ -210,8 +210,8 @@ def evaluate(fitters: Fitters, cases) -> dict:
 def format_table(rows) -> str:
     """Markdown: per photo a, b (mean over the 5 groups) and c; then means, and b per group."""
     f4 = lambda v: f"{v:.4f}"
-    head = ("| photo | SD sfm | SD eos | SD corpus | held-out sfm | held-out eos | held-out corpus | jaw-silhouette sfm | "
-            "jaw-silhouette eos | jaw-silhouette corpus | corpus signed | corpus model |")
+    head = ("| photo | SD sfm | SD eos | SD corpus | held-out sfm | held-out eos | held-out corpus | "
+            "jaw-silhouette sfm | jaw-silhouette eos | jaw-silhouette corpus | corpus signed | corpus model |")
     lines = [head, "|" + "---|" * 12]
     col = lambda n, k: [rows[s][n][k] for s in rows]
     logo_mean = lambda n, s: float(np.mean(list(rows[s][n]["logo"].values())))

@@ -200,7 +200,8 @@ def _silhouette(projected, landmarks, rows, previous):
     on |= front & st.last
     on &= st.valid
     on[~on.any(axis=1), 0] = True
-    on[:, 1:] |= on[:, :-1] & ~front[:, 1:] & st.valid[:, 1:]   # the first candidate past the fold is as near the outline
+    # the first candidate past the fold projects as near the outline
+    on[:, 1:] |= on[:, :-1] & ~front[:, 1:] & st.valid[:, 1:]
     if SILHOUETTE_WINDOW > 0:     # every candidate within the window of a contour one (sampling slack)
         near = on.copy()
         for k in range(1, SILHOUETTE_WINDOW + 1):
