@@ -159,6 +159,8 @@ def _fit_one(job):
     xt, xr = noisy_landmarks(sc, sigma)
     if method == "diagnostics":
         return pose_diagnostics(sc, xt, xr, base.landmarks)
+    if method == "single" and _CTX.get("contour"):
+        priors = {**priors, "contour": _CTX["contour"]}
     t0 = time.perf_counter()
     ft, fr = fit_scene(method, xt, xr, models, tensor, base.landmarks, priors, family=_CTX.get("family", "corpus"))
     dt = time.perf_counter() - t0
@@ -353,6 +355,9 @@ def main(argv=None) -> int:
     p.add_argument("--stored", action="store_true",
                    help="no validation: score the library defaults (facegeo/fit/defaults.py, the fits called "
                         "without priors or weights) on the test scenes")
+    p.add_argument("--contour", default=None, metavar="RULE",
+                   help="jaw rule of the single fits (facegeo.fit.contour; default: fit_single's, 'closest'); "
+                        "e.g. silhouette, what facegeo fit uses with the corpus (facegeo.fit.defaults.CONTOUR)")
     p.add_argument("--fix", nargs="+", default=[], metavar="NAME=VALUE",
                    help="choose only among the grid entries with these values (e.g. prior=0.3 weights=uniform; "
                         "names a method's grid lacks are ignored for it): a cheaper run, e.g. with --train-identities")
@@ -383,7 +388,7 @@ def main(argv=None) -> int:
         corpus, models, tensor = setup_sfm()
     else:
         corpus, models, tensor = setup(args.train_identities, components)
-    _CTX.update(corpus=corpus, models=models, tensor=tensor, family=args.model)
+    _CTX.update(corpus=corpus, models=models, tensor=tensor, family=args.model, contour=args.contour)
     if args.jobs > 1:      # forked before any GL context exists in this process
         import multiprocessing
 

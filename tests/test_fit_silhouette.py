@@ -108,7 +108,7 @@ def test_a_narrow_jaw_is_matched_on_the_outline(corpus):
     assert abs(width["silhouette"] - target) < 0.05 * target, (width, target)
 
 
-def test_default_single_fit_uses_the_family_rule(corpus):
+def test_contour_none_uses_the_family_rule(corpus):
     v = corpus.vertices("id03", "smile")
     cam = framing_camera(v, 384, yaw=np.radians(12.0))
     vi = cam.project(v)
@@ -117,9 +117,10 @@ def test_default_single_fit_uses_the_family_rule(corpus):
     x[:N_JAW] = vi[rows.cand[match_jaw(vi[rows.cand, :2], x, rows, "outward")], :2] + 1.5
     models = corpus.expression_models()
     pick = {m: models[m] for m in ("neutral", "smile")}
-    a = fit_single(x, pick, corpus.landmarks)
+    a = fit_single(x, pick, corpus.landmarks, contour=None)              # the family's rule for real faces
     b = fit_single(x, pick, corpus.landmarks, contour="silhouette")
-    c = fit_single(x, pick, corpus.landmarks, contour="closest")
+    c = fit_single(x, pick, corpus.landmarks)                             # the library default: "closest"
     np.testing.assert_array_equal(a.vertices, b.vertices)
+    assert not np.array_equal(a.vertices, c.vertices)
     # model selection ranks by "closest" fits (facegeo.fit.single.SELECTION_CONTOUR): same errors
     assert a.model_errors == c.model_errors and a.model_name == c.model_name

@@ -152,7 +152,11 @@ mixture 0.936 mm against tensor 1.028; SFM tensor 1.995 against mixture 3.018)."
 
 
 CONTOUR = {"corpus": "silhouette", "sfm": "closest"}
-"""family -> the jaw rule (:mod:`facegeo.fit.contour`) of :func:`facegeo.fit.fit_single` with ``contour=None``.
+"""family -> the jaw rule (:mod:`facegeo.fit.contour`) for real faces: :func:`facegeo.fit.fit_single` with
+``contour=None``, and ``facegeo fit`` without ``--contour``. Not the library's default (``"closest"``,
+like :data:`REAL_FACE_NEUTRAL_MARGIN` not being the neutral margin's): on the rendered test scenes of
+``benchmarks/eval_fit.py`` the silhouette rule improves the single fits' pose and mesh error but
+costs 2-16 % of their flow error (docs/evaluations.md).
 
 Corpus: ``"silhouette"`` (issue 13). With ``"closest"`` a jaw landmark on a face narrower than the
 model takes an inner cheek vertex and nothing pulls the model's outline in: on 40 franck frames

@@ -81,7 +81,7 @@ def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, t
 
 
 def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUNED, prior: float | None = None,
-               max_iterations: int = 30, tol: float = 1e-3, contour: str | None = None,
+               max_iterations: int = 30, tol: float = 1e-3, contour: str | None = "closest",
                refine_camera: bool = True, method: str = "lm", family: str = "corpus",
                neutral_margin: float | None = None) -> FitResult:
     """Fit a PCA model (or choose among several) to 68 landmarks of one image.
@@ -109,9 +109,10 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         Converged when no landmark/candidate vertex moves more than ``tol`` and the jaw
         correspondences did not change.
     contour : "hull" | "outward" | "closest" | "silhouette" or None
-        Jaw matching rule (:mod:`facegeo.fit.contour`); ``None``: the family's rule,
-        :data:`facegeo.fit.defaults.CONTOUR` (corpus ``"silhouette"``: the visible outline, as on the
-        rendered truth and on real photos; SFM ``"closest"``).
+        Jaw matching rule (:mod:`facegeo.fit.contour`). Default ``"closest"``: on the rendered
+        ground truth of ``benchmarks/eval_fit.py`` it gives the single fits' smallest flow error.
+        ``None``: the family's rule for real faces, :data:`facegeo.fit.defaults.CONTOUR` (what
+        ``facegeo fit`` uses; corpus ``"silhouette"``: the visible outline; SFM ``"closest"``).
     refine_camera : bool
         Restricted camera by Levenberg-Marquardt (else closed-form affine -> nearest rotation);
         only for ``method="alternate"``.
