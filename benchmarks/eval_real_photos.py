@@ -17,7 +17,8 @@ a. the Mahalanobis norm of every fit's shape coefficients (:attr:`facegeo.fit.Fi
    model's prior stay under (:func:`facegeo.fit.plausibility_limit`);
 b. leave-one-group-out error: each group (brows, eyes, nose, mouth, jaw) is left out of the fit in
    turn (facegeo: its weights set to 0; eos: its landmarks not handed over) and scored on that
-   group only. Inner groups: the distance from each annotated point to the projection of its
+   group only (all three fitters; the corpus's inner points all have a vertex, scored over the same
+   points as the SFM's). Inner groups: the distance from each annotated point to the projection of its
    model vertex, over the points the SFM maps to a vertex (``SurreyModel.mapped``; the two inner
    mouth corners have none). The jaw: the distance from each of the 17 annotated jaw points to the
    fitted mesh's projected silhouette (below), since a held-out jaw point has no vertex of its own;
@@ -31,7 +32,8 @@ c. jaw silhouette: the mean distance from the 17 annotated jaw points to the out
 photo, cropped to the face, and two pyvista views of the fitted mesh, front and turned 50 deg;
 JPEG). Run::
 
-    python benchmarks/eval_real_photos.py [--iterations 5] [--contour closest] [--sheets docs/real_fits]
+    python benchmarks/eval_real_photos.py [--iterations 5] [--contour RULE] [--sheets docs/real_fits]
+    python benchmarks/eval_real_photos.py --validate 40      # the jaw rule's validation (franck frames)
 
 The table is printed (and written with ``--output``).
 """
@@ -129,7 +131,7 @@ class Fit:
 class Fitters:
     """The three fitters of the module docstring, each ``fit(name, landmarks, width, height, left_out)``."""
 
-    def __init__(self, data: Path, iterations: int, contour: str):
+    def __init__(self, data: Path, iterations: int, contour: str | None):
         from bench_eos import EosFitter
 
         from facegeo.cli._common import resolve_model
@@ -195,10 +197,7 @@ def evaluate(fitters: Fitters, cases) -> dict:
         for name in ("sfm", "eos", "corpus"):
             full = fitters.fit(name, x, w, h)
             d = silhouette_distances(full.vertices_image, fitters.faces(name), x[:N_JAW]) / iod
-            logo = {}
-            if name != "corpus":
-                for g in LEFT_OUT:
-                    logo[g] = fitters.held_out_error(name, fitters.fit(name, x, w, h, g), x, g) / iod
+            logo = {g: fitters.held_out_error(name, fitters.fit(name, x, w, h, g), x, g) / iod for g in LEFT_OUT}
             rows[stem][name] = {"sd": full.sd, "limit": full.limit, "model": full.model, "jaw": float(np.mean(np.abs(d))),
                                 "jaw_signed": float(np.mean(d)), "logo": logo, "fit": full}
         r = rows[stem]
@@ -211,19 +210,21 @@ def evaluate(fitters: Fitters, cases) -> dict:
 def format_table(rows) -> str:
     """Markdown: per photo a, b (mean over the 5 groups) and c; then means, and b per group."""
     f4 = lambda v: f"{v:.4f}"
-    head = ("| photo | SD sfm | SD eos | SD corpus | held-out sfm | held-out eos | jaw-silhouette sfm | "
-            "jaw-silhouette eos | jaw-silhouette corpus | corpus signed | corpus model |")
-    lines = [head, "|" + "---|" * 11]
+    head = ("| photo | SD sfm | SD eos | SD corpus | held-out sfm | held-out eos | held-out corpus | "
+            "jaw-silhouette sfm | jaw-silhouette eos | jaw-silhouette corpus | corpus signed | corpus model |")
+    lines = [head, "|" + "---|" * 12]
     col = lambda n, k: [rows[s][n][k] for s in rows]
     logo_mean = lambda n, s: float(np.mean(list(rows[s][n]["logo"].values())))
     for s, r in rows.items():
         lines.append(f"| {s} | {r['sfm']['sd']:.1f} | {r['eos']['sd']:.1f} | {r['corpus']['sd']:.1f} | "
-                     f"{f4(logo_mean('sfm', s))} | {f4(logo_mean('eos', s))} | {f4(r['sfm']['jaw'])} | "
+                     f"{f4(logo_mean('sfm', s))} | {f4(logo_mean('eos', s))} | {f4(logo_mean('corpus', s))} | "
+                     f"{f4(r['sfm']['jaw'])} | "
                      f"{f4(r['eos']['jaw'])} | {f4(r['corpus']['jaw'])} | {r['corpus']['jaw_signed']:+.4f} | "
                      f"{r['corpus']['model']} |")
     m = lambda v: float(np.mean(v))
     lines.append(f"| **mean** | {m(col('sfm', 'sd')):.1f} | {m(col('eos', 'sd')):.1f} | {m(col('corpus', 'sd')):.1f} | "
                  f"{f4(m([logo_mean('sfm', s) for s in rows]))} | {f4(m([logo_mean('eos', s) for s in rows]))} | "
+                 f"{f4(m([logo_mean('corpus', s) for s in rows]))} | "
                  f"{f4(m(col('sfm', 'jaw')))} | {f4(m(col('eos', 'jaw')))} | {f4(m(col('corpus', 'jaw')))} | "
                  f"{m(col('corpus', 'jaw_signed')):+.4f} | |")
     first = next(iter(rows.values()))
@@ -231,7 +232,7 @@ def format_table(rows) -> str:
               f"{first['corpus']['limit']:.1f}.", "",
               "| held-out group (eye-corner distances) | " + " | ".join(LEFT_OUT) + " | mean |",
               "|" + "---|" * (len(LEFT_OUT) + 2)]
-    for n in ("sfm", "eos"):
+    for n in ("sfm", "eos", "corpus"):
         per = [m([rows[s][n]["logo"][g] for s in rows]) for g in LEFT_OUT]
         lines.append(f"| {n} | " + " | ".join(f4(v) for v in per) + f" | {f4(m(per))} |")
     return "\n".join(lines)
@@ -313,13 +314,65 @@ def write_sheets(folder: Path, fitters: Fitters, cases, rows) -> list[Path]:
     return written
 
 
+VALIDATION_RULES = ("closest", "hull", "outward", "silhouette:0", "silhouette:1", "silhouette:2")
+"""Jaw rules of ``--validate``: a :data:`facegeo.fit.contour.CONTOUR_MODES` name, ``silhouette:W`` with
+:data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``."""
+
+
+def validation_frames(video: Path, count: int) -> list:
+    """``[(frame, landmarks (68, 2))]``: ``count`` frames of ``video`` evenly spread (first at 0), with
+    facegeo's detector's landmarks (dlib, largest face); frames without a face are left out."""
+    from facegeo.errors import InputError
+    from facegeo.landmarks.detect import detect_landmarks
+    from facegeo.video.io import probe_video, read_video_frames
+
+    n = probe_video(video).reported_frames or 1000
+    frames = [int(f) for f in np.linspace(0, n - 1, count, endpoint=False).round()]
+    out = []
+    for f, image in zip(frames, read_video_frames(video, frames)):
+        try:
+            out.append((f, detect_landmarks(image)))
+        except InputError:        # no face in this frame
+            continue
+    return out
+
+
+def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES) -> dict:
+    """rule -> mean |jaw-silhouette distance| (eye-corner distances) of the corpus fit over ``frames``
+    (the validation set for the jaw rule: the annotated photos stay the test set)."""
+    from facegeo.fit import contour
+
+    saved = (fitters.contour, contour.SILHOUETTE_WINDOW)
+    out = {}
+    try:
+        for rule in rules:
+            mode, _, window = rule.partition(":")
+            fitters.contour = mode
+            if window:
+                contour.SILHOUETTE_WINDOW = int(window)
+            d = []
+            for _, x in frames:
+                fit = fitters.fit("corpus", x, 0, 0)
+                d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("corpus"), x[:N_JAW])))
+                         / eye_corner_distance(x))
+            out[rule] = float(np.mean(d))
+            print(f"validation {rule}: corpus jaw-silhouette {out[rule]:.4f} over {len(d)} frames", flush=True)
+    finally:
+        fitters.contour, contour.SILHOUETTE_WINDOW = saved
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=None, help="shared data folder (default: facegeo.paths)")
     p.add_argument("--iterations", type=int, default=5, help="eos num_iterations")
-    p.add_argument("--contour", default="closest", help="facegeo's jaw matching rule (facegeo.fit.contour)")
+    p.add_argument("--contour", default=None,
+                   help="facegeo's jaw matching rule (facegeo.fit.contour; default: each family's, "
+                        "facegeo.fit.defaults.CONTOUR)")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     p.add_argument("--sheets", type=Path, default=None, help="write the contact sheets into this folder")
+    p.add_argument("--validate", type=int, default=0, metavar="N",
+                   help="only the jaw-rule validation: N franck frames with detected landmarks, every rule")
     args = p.parse_args(argv)
     from bench_eos import eos_data
 
@@ -327,6 +380,9 @@ def main(argv=None) -> int:
     if data is None:
         return 2
     fitters = Fitters(data, args.iterations, args.contour)
+    if args.validate:
+        validate_rules(fitters, validation_frames(data / "video" / "franck.webm", args.validate))
+        return 0
     cases = load_cases(data / "faces")
     rows = evaluate(fitters, cases)
     table = format_table(rows)

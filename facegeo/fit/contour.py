@@ -9,21 +9,44 @@ current camera. Modes (``contour=`` of the fits):
 - ``"hull"`` (thesis): the nearest vertex of the convex hull of all projected candidates;
 - ``"outward"``: among its own candidates, the one projecting furthest out along the landmark jaw
   line's outward normal (the silhouette of a turned head);
-- ``"closest"`` (the fits' default): among its own candidates, the one projecting nearest the
-  landmark (eos style).
+- ``"closest"`` (the default of the SFM family and of the joint, tensor, mixture and video fits):
+  among its own candidates, the one projecting nearest the landmark (eos style);
+- ``"silhouette"`` (the corpus family's single-fit default, :data:`facegeo.fit.defaults.CONTOUR`):
+  the candidates on the projected occluding contour, one or two per path (a front-facing
+  candidate whose successor on its path faces away, and that successor; or the last one of a path
+  all of whose candidates face the viewer; a path with none facing the viewer gives its first),
+  and of these, from any path, the one nearest the landmark (a landmark may slide along the
+  outline, as it does between annotators). This is where
+  :func:`facegeo.render.ground_truth_landmarks` puts the rendered truth's jaw points and where an
+  annotator puts them on a photo: the visible outline.
+
+Facing, for ``"silhouette"``, from the projected candidates alone (no mesh needed): the candidate
+lists form a strip of roughly parallel paths, so the cross product of a candidate's tangent along
+its path and the direction to the nearest candidates of the neighbouring paths (both projected)
+is, under a weak-perspective camera, the image-space z of a surface normal; its sign at the paths'
+first candidates (the front of the face, which faces the viewer in any pose a landmark detector
+handles) marks front-facing.
 """
 
 from __future__ import annotations
+
+import weakref
 
 import numpy as np
 
 from ..errors import UnknownNameError
 from ..landmarks.definition import N_JAW
 
-__all__ = ["CONTOUR_MODES", "match_jaw", "check_contour"]
+__all__ = ["CONTOUR_MODES", "match_jaw", "check_contour", "facing"]
 
-CONTOUR_MODES = ("hull", "outward", "closest")
+CONTOUR_MODES = ("hull", "outward", "closest", "silhouette")
 _JAW_ROWS = np.arange(N_JAW)
+SILHOUETTE_WINDOW = 0
+"""``"silhouette"``: candidates this many steps along their path from a contour candidate count as on
+the contour too. 0 (the contour candidates only) was chosen on validation: the corpus fit's jaw on
+40 franck frames with detected landmarks (``python benchmarks/eval_real_photos.py --validate 40``)
+and single fits on the corpus validation scenes; wider windows help the rendered truth with the
+true mesh a little and real jaws not at all."""
 
 
 def check_contour(mode: str) -> str:
@@ -60,12 +83,15 @@ def match_jaw(projected: np.ndarray, landmarks: np.ndarray, rows, mode: str,
     projected : (q, 2) px, the candidate set projected by the current camera
     landmarks : (68, 2) px
     rows : facegeo.fit._solver.LandmarkRows
-    mode : "hull" | "outward" | "closest" (module docstring)
+    mode : "hull" | "outward" | "closest" | "silhouette" (module docstring)
     previous : (17,) rows, optional
         The current matches: each is kept unless the new one is strictly better (distance to the
-        landmark for "hull" and "closest", outward extent for "outward").
+        landmark for "hull" and "closest", outward extent for "outward"; for "silhouette" a match
+        that left the occluding contour is always replaced).
     """
-    new = _best_candidates(projected, landmarks, rows, check_contour(mode))
+    if check_contour(mode) == "silhouette":
+        return _silhouette(projected, landmarks, rows, previous)
+    new = _best_candidates(projected, landmarks, rows, mode)
     if previous is None:
         return new
     jaw = landmarks[:N_JAW]
@@ -98,3 +124,100 @@ def _best_candidates(projected, landmarks, rows, mode):
         nrm = jaw_normals(landmarks)
         pick = np.argmax(px * nrm[:, :1] + py * nrm[:, 1:], axis=1)
     return pad[_JAW_ROWS, pick]
+
+
+class _Strip:
+    """Index arrays of the candidate strip of one :class:`~facegeo.fit._solver.LandmarkRows` (cached)."""
+
+    def __init__(self, rows):
+        pad = rows.contour_pad
+        n, kmax = pad.shape
+        same = pad == pad[:, -1:]
+        tail = np.flip(np.cumprod(np.flip(same, axis=1), axis=1), axis=1).astype(bool)
+        self.length = kmax - tail.sum(axis=1) + 1                          # (17,) true lengths (padding repeats)
+        idx = np.arange(kmax)
+        self.valid = idx[None, :] < self.length[:, None]                  # (17, kmax)
+        self.last = idx[None, :] == self.length[:, None] - 1
+        last = self.length[:, None] - 1
+        self.nxt = np.minimum(idx + 1, last)                              # along-path neighbours
+        self.prv = np.minimum(np.maximum(idx - 1, 0), last)
+        self.up = np.minimum(_JAW_ROWS + 1, n - 1)                        # neighbouring paths
+        self.down = np.maximum(_JAW_ROWS - 1, 0)
+        self.far = np.where(self.valid, 0.0, np.inf)                      # padding never a neighbour
+
+
+_STRIPS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _strip(rows) -> _Strip:
+    hit = _STRIPS.get(rows)
+    if hit is None:
+        hit = _STRIPS[rows] = _Strip(rows)
+    return hit
+
+
+def _nearest_on(px, py, other, far):
+    """(17, kmax) x and y of the nearest real candidate of path ``other[j]`` to each candidate of path j."""
+    qx, qy = px[other], py[other]
+    dx = px[:, :, None] - qx[:, None, :]
+    dy = py[:, :, None] - qy[:, None, :]
+    k = np.argmin(dx * dx + dy * dy + far[other][:, None, :], axis=2)
+    r = _JAW_ROWS[:, None]
+    return qx[r, k], qy[r, k]
+
+
+def facing(projected: np.ndarray, rows) -> np.ndarray:
+    """(17, kmax) bool: the jaw candidates of ``rows.contour_pad`` that face the viewer (module docstring).
+
+    Parameters
+    ----------
+    projected : (q, 2) px, the candidate set projected by the current camera
+    rows : facegeo.fit._solver.LandmarkRows
+
+    Padded entries (beyond a path's length) copy their path's last flag.
+    """
+    st = _strip(rows)
+    pad = rows.contour_pad
+    px, py = projected[pad, 0], projected[pad, 1]                        # (17, kmax) each
+    r = _JAW_ROWS[:, None]
+    ax = px[r, st.nxt] - px[r, st.prv]
+    ay = py[r, st.nxt] - py[r, st.prv]
+    ux, uy = _nearest_on(px, py, st.up, st.far)
+    dx, dy = _nearest_on(px, py, st.down, st.far)
+    ux[-1], uy[-1] = px[-1], py[-1]                                       # end paths: one-sided
+    dx[0], dy[0] = px[0], py[0]
+    z = ax * (uy - dy) - ay * (ux - dx)                                   # (17, kmax) image-space normal z
+    front = z * (1.0 if np.median(z[:, 0]) >= 0 else -1.0) > 0.0
+    last = front[_JAW_ROWS, st.length - 1]
+    return np.where(st.valid, front, last[:, None])
+
+
+def _silhouette(projected, landmarks, rows, previous):
+    st = _strip(rows)
+    pad = rows.contour_pad
+    front = facing(projected, rows)
+    on = front & np.concatenate([~front[:, 1:], np.ones((len(pad), 1), bool)], axis=1)   # last front before a turn
+    on |= front & st.last
+    on &= st.valid
+    on[~on.any(axis=1), 0] = True
+    # the first candidate past the fold projects as near the outline
+    on[:, 1:] |= on[:, :-1] & ~front[:, 1:] & st.valid[:, 1:]
+    if SILHOUETTE_WINDOW > 0:     # every candidate within the window of a contour one (sampling slack)
+        near = on.copy()
+        for k in range(1, SILHOUETTE_WINDOW + 1):
+            near[:, k:] |= on[:, :-k]
+            near[:, :-k] |= on[:, k:]
+        on = near & st.valid
+    # the projected occluding contour, sampled where the paths cross it: each landmark takes the
+    # nearest of these, whichever path it lies on (it may slide along the outline)
+    on_rows = np.unique(pad[on])
+    jaw = landmarks[:N_JAW]
+    dx = projected[on_rows, 0][None, :] - jaw[:, :1]
+    dy = projected[on_rows, 1][None, :] - jaw[:, 1:]
+    new = on_rows[np.argmin(dx * dx + dy * dy, axis=1)]                   # (17,)
+    if previous is None:
+        return new
+    # keep the current match if it is still on the contour and at least as near
+    previous = np.asarray(previous)
+    keep = np.isin(previous, on_rows) & (_dist(projected[previous], jaw) <= _dist(projected[new], jaw))
+    return np.where(keep, previous, new)

@@ -29,10 +29,18 @@ from ..models.pca import PCAModel
 from ._solver import LandmarkRows, Photo, alternate, check_landmarks, check_weights, finish, landmark_rows, linear_shape
 from ._solver import prior_scale
 from .contour import CONTOUR_MODES, check_contour
-from .defaults import TUNED, resolve
+from .defaults import CONTOUR, TUNED, resolve
 from .results import FitResult
 
-__all__ = ["FitResult", "fit_single", "select_model", "CONTOUR_MODES"]
+__all__ = ["FitResult", "fit_single", "select_model", "CONTOUR_MODES", "SELECTION_CONTOUR"]
+
+SELECTION_CONTOUR = {"silhouette": "closest"}
+"""Jaw rule -> the rule of the fits that rank the models of a model selection (``model_errors``);
+the chosen model is then fitted again with the rule asked for. With ``"silhouette"`` the jaw
+points slide along the outline and the model that best takes in a narrow real jaw wins whatever
+the expression: on the hand-labelled franck frames of ``benchmarks/eval_model_selection.py``
+ranking by the silhouette fits' RMS (all 68 points) got 0.613 of the test frames right, by
+their inner 51 points 0.806, by the "closest" fits' RMS (as before the silhouette rule) 1.000."""
 
 
 def select_model(errors: dict, landmarks, neutral_margin: float | None = None) -> str:
@@ -73,7 +81,7 @@ def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, t
 
 
 def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUNED, prior: float | None = None,
-               max_iterations: int = 30, tol: float = 1e-3, contour: str = "closest",
+               max_iterations: int = 30, tol: float = 1e-3, contour: str | None = "closest",
                refine_camera: bool = True, method: str = "lm", family: str = "corpus",
                neutral_margin: float | None = None) -> FitResult:
     """Fit a PCA model (or choose among several) to 68 landmarks of one image.
@@ -84,7 +92,9 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     models : PCAModel or dict str -> PCAModel
         With several, each is fitted and the one with the smallest RMS is returned (with
         ``neutral_margin``, ``"neutral"`` unless another beats it by more); ``model_errors`` holds
-        every model's RMS (px).
+        every model's RMS (px). With ``contour="silhouette"`` the models are ranked by fits with
+        the ``"closest"`` rule (:data:`SELECTION_CONTOUR`) and the chosen one is fitted again with
+        ``"silhouette"``, so its ``model_errors`` entry is not the result's ``rms``.
     definition : LandmarkDefinition
     weights : (68,) float, dict group -> weight, None or TUNED
         Per-landmark weights; ``None``: the thesis's (:func:`facegeo.landmarks.landmark_weights`);
@@ -98,9 +108,11 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     tol : float, mm
         Converged when no landmark/candidate vertex moves more than ``tol`` and the jaw
         correspondences did not change.
-    contour : "hull" | "outward" | "closest"
+    contour : "hull" | "outward" | "closest" | "silhouette" or None
         Jaw matching rule (:mod:`facegeo.fit.contour`). Default ``"closest"``: on the rendered
-        ground truth of ``render_tests/test_fit_ground_truth.py`` it gave the smallest residuals.
+        ground truth of ``benchmarks/eval_fit.py`` it gives the single fits' smallest flow error.
+        ``None``: the family's rule for real faces, :data:`facegeo.fit.defaults.CONTOUR` (what
+        ``facegeo fit`` uses; corpus ``"silhouette"``: the visible outline; SFM ``"closest"``).
     refine_camera : bool
         Restricted camera by Levenberg-Marquardt (else closed-form affine -> nearest rotation);
         only for ``method="alternate"``.
@@ -134,6 +146,7 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     ('neutral', True, True)
     """
     tuned = resolve("single", family, weights=weights, prior=prior)
+    contour = CONTOUR[family] if contour is None else contour
     check_contour(contour)   # before the landmarks, so a wrong option is named whatever the landmarks
     x = check_landmarks("landmarks", landmarks)
     w = check_weights(tuned["weights"])
@@ -150,12 +163,16 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     prior_mm2 = float(prior) * prior_scale([m.mean for m in models.values()], rows, w)
     fits = {}
     errors = {}
+    ranking = SELECTION_CONTOUR.get(contour, contour) if len(models) > 1 else contour
     for name, model in models.items():
         photo, c, it, conv, shape_c = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations),
-                                               float(tol), contour, refine_camera, method)
+                                               float(tol), ranking, refine_camera, method)
         errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
         fits[name] = (photo, c, it, conv)
     name = select_model(errors, x, neutral_margin)
     model = models[name]
+    if ranking != contour:                    # the chosen model, fitted with the rule asked for
+        fits[name] = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations), float(tol), contour,
+                              refine_camera, method)[:4]
     photo, c, it, conv = fits[name]
     return finish(photo, model.shape(c), c, name, it, conv, errors, sd_coefficients=c)
