@@ -1,45 +1,58 @@
-"""facegeo batch: 200 transfers serial vs a 2-worker Dask LocalCluster (identical results?), and
-the engine's scaling curve (time per item, overhead per task at 10 / 100 / 1000 small items).
+"""facegeo batch: serial against a 2-worker Dask LocalCluster, side by side in one run (identical
+results?): 200 transfers, the engine's scaling curve (time per item, overhead per task at 10 / 100 /
+1000 small items), and in the video mode one clip's frame chunks, a batch of edits and a batch of morphs.
 
     .venv/bin/python benchmarks/bench_batch.py [--rendered 160] [--video 40] [--workers 2]
                                                [--sizes 10 100 1000] [--skip-transfer] [--skip-env]
                                                [--skip-scaling]
-    .venv/bin/python benchmarks/bench_batch.py --video-edit [--clips 4] [--clip-frames 32] [--clip-size 144]
-                                               [--franck-frames 40] [--long-frames 96] [--chunk-frames 8]
+    .venv/bin/python benchmarks/bench_batch.py --skip-scaling --skip-env          # the 200 transfers alone
+    .venv/bin/python benchmarks/bench_batch.py --video-edit [--long-frames 96] [--clips 4] [--clip-frames 32]
+                                               [--clip-size 144] [--franck-frames 40] [--chunk-frames N]
+                                               [--morphs 8] [--morph-size 192]
 
 (``--video`` is the number of franck.webm frame pairs among the transfers; ``--video-edit`` is the
-video mode: it runs only the section below.)
+video mode: it runs only its sections.)
+
+Every comparison (``_compare``) prints one table: wall time with the start-up, the start-up apart
+(serially: the same warm-up in process; on the cluster: its start and every worker's warm-up: the
+kind's context, imports, the GL context), the compute time (first item in to last row out) and both
+ratios; then CPU seconds, which the machine's load hardly changes: the serial process's over the
+compute span against the workers' processes (all threads, each listed) plus the rest of the process
+tree (this process: the client, the LocalCluster's scheduler and nannies). "CPU efficiency" = serial CPU / the cluster's CPU in all;
+"CPU-bound projection" = serial CPU / max(the busiest worker's CPU, the cluster's CPU / workers): the
+speed-up idle cores would give if the work were CPU-bound (an estimate, not a measured time: an idle
+Dask worker takes ~0.004 s of CPU per second of wall time and the client, scheduler and nannies
+~0.008 with facegeo's settings (``engine._start_cluster``), so a run slowed by load over-counts the
+cluster's CPU a little). For edit items also the chunk tasks' CPU
+(their render thread's, summed over the items).
 
 Transfers: ``--rendered`` pairs of unseen synthetic identities at 512 px (renderer landmarks +
 0.5 px noise, ``facegeo.batch.samples.write_rendered_pairs``) plus ``--video`` pairs of real
 frames of ``../shared/data/video/franck.webm`` (360x288, landmarks by the dlib detector inside
-each item). Both runs start from empty output folders; each wall time includes its start-up
-(the serial run's corpus load, the cluster's start and its workers' corpus loads). The results
-of the two runs must agree on every column but the timings and the worker names.
+each item). Both runs start from empty output folders. The results of the two runs must agree on
+every column but the timings and the worker names.
 
 Worker environment: CPU time and minor page faults per transfer in process, in a worker of the
 LocalCluster facegeo starts, and in one of Dask's default LocalCluster (whose
 MALLOC_TRIM_THRESHOLD_ turns image-sized temporaries into fresh mmaps), before and after the
 allocator reset facegeo's workers do on their first item.
 
-Video edits (``--video-edit``): ``--clips`` rendered clips (``facegeo.testing.video_batch.write_rendered_clips``:
-unseen identities, ground-truth tracks, edits cycled over magnify / suppress a range / replace)
-plus one ``--franck-frames`` excerpt of franck.webm (tracked by dlib inside the item, magnified
-1.5x) through ``facegeo batch edit-video`` serially and on the LocalCluster: the result rows must
-agree (``frames_sha256``: the edited frames byte for byte, ``video_sha256``: the mp4). Then one
-``--long-frames`` rendered clip alone, serial against the cluster, where only the item's frame
-chunks (``--chunk-frames`` each, one Dask task each) can run in parallel: item wall time, the
-chunk stage's time and their ratios side by side.
+Video mode (``--video-edit``): one ``--long-frames`` rendered clip alone, where only the item's frame
+chunks can run in parallel (by default one chunk in process and 2 per worker thread on the cluster,
+balanced over the edited frames; ``--chunk-frames N``: chunks of N frames); then ``--clips``
+rendered clips (``facegeo.testing.video_batch.write_rendered_clips``: unseen identities,
+ground-truth tracks, edits cycled over magnify / suppress a range / replace) plus one
+``--franck-frames`` excerpt of franck.webm (tracked by dlib inside the item, magnified 1.5x); then
+``--morphs`` morphs of rendered pairs (``facegeo.testing.morph_scenes``, 3d method, 8 frames). The
+result rows must agree (``frames_sha256``: the frames byte for byte, ``video_sha256``: the file).
 
 Scaling: a ``small`` kind (one input file, ~20 ms of numpy work, one output file) and a
 ``trivial`` one (no work) at each size, serial and on the cluster with one item per task and with
 items / (8 x workers) per task; overhead per task = (cluster compute time - serial compute
-time / workers) / tasks, compute = first item started to last
-result in (start-up and shut-down apart; the start-up is printed beside). Prints the machine's load (``uptime``)
-before and after (and the load average around each transfer run: the kernel shares the CPU
-between sessions (autogroup), so on a busy machine a batch's workers share one session's part
-and parallel runs gain little), and writes ``out/benchmarks/bench_batch.md``. Inputs are cached in
-``out/bench_batch/inputs``.
+time / workers) / tasks. Prints the machine's load (``uptime``) before and after and the load
+average around each run (the kernel shares the CPU between sessions (autogroup), so on a busy
+machine a batch's workers share one session's part and parallel runs gain little), and writes
+``out/benchmarks/bench_batch.md``. Inputs are cached in ``out/bench_batch/inputs``.
 """
 
 from __future__ import annotations
@@ -94,35 +107,9 @@ def _fresh(path: Path) -> Path:
 
 
 def bench_transfer(args, lines):
-    from facegeo.batch import run_batch, stable_columns
-
     items = _inputs(args.rendered, args.video)
-    runs = {}
-    for label, workers in (("serial", 0), (f"LocalCluster {args.workers} workers", args.workers)):
-        load = os.getloadavg()[0]
-        t0 = time.perf_counter()
-        res = run_batch("transfer", items, _fresh(OUT / f"transfer_{workers}"), workers=workers,
-                        progress=not args.quiet)
-        runs[label] = (time.perf_counter() - t0, res, load, os.getloadavg()[0])
-    (ts, serial, *_), (tc, cluster, *_) = runs.values()
-    same = stable_columns(serial.rows) == stable_columns(cluster.rows)
-    n_done = sum(r["status"] == "done" for r in serial.rows)
-    fails = sorted({r["error"].split(":")[0] + ": " + r["error"].split(": ", 1)[-1][:60] for r in serial.rows
-                    if r["status"] != "done"})
-    lines += [f"## {len(items)} transfers ({args.rendered} rendered pairs at 512 px, {args.video} franck.webm "
-              "frame pairs)",
-              "", "| run | wall s | start-up s | items/s | speed-up | median item wall / CPU ms | "
-              "cores the items got (item CPU s / wall s) | load avg (1 min) before / after |",
-              "|---|---|---|---|---|---|---|---|"]
-    for label, (t, res, l0, l1) in runs.items():
-        done = [r for r in res.rows if r["status"] == "done"]
-        wall, cpu = (np.median([r[c] for r in done]) * 1e3 for c in ("seconds", "cpu_seconds"))
-        cores = sum(r["cpu_seconds"] for r in done) / t
-        lines.append(f"| {label} | {t:.1f} | {res.startup_seconds:.1f} | {len(items) / t:.2f} | {ts / t:.2f}x | "
-                     f"{wall:.0f} / {cpu:.0f} | {cores:.2f} | {l0:.1f} / {l1:.1f} |")
-    lines += ["", f"results identical (every column but timings / workers): **{same}**; {n_done} done, "
-                  f"{len(items) - n_done} failed in both runs{': ' + '; '.join(fails) if fails else ''}", ""]
-    return same
+    return _compare("transfer", items, {}, f"{len(items)} transfers ({args.rendered} rendered pairs at 512 px, "
+                    f"{args.video} franck.webm frame pairs)", args, lines)
 
 
 def _video_inputs(args):
@@ -153,44 +140,85 @@ def _video_inputs(args):
     return items, read_manifest(ldir / "manifest.csv", "edit-video")
 
 
-def bench_video_edit(args, lines) -> bool:
-    """The video mode (module docstring): a batch of edits serial vs cluster, then one long edit."""
+def _morph_inputs(args):
+    """``--morphs`` rendered morph pairs (:func:`facegeo.testing.morph_scenes.make_morph_scene`, seeds 1000+,
+    albedo, ground-truth landmarks) at ``--morph-size`` px and their manifest (cached)."""
+    from facegeo.batch import read_manifest
+    from facegeo.batch.samples import write_manifest
+    from facegeo.landmarks import write_landmarks
+    from facegeo.testing.morph_scenes import make_morph_scene
+    from facegeo.viz import save_png
+
+    mdir = OUT / "inputs" / f"morph{args.morphs}x{args.morph_size}"
+    if not (mdir / "manifest.csv").is_file():
+        mdir.mkdir(parents=True, exist_ok=True)
+        rows = []
+        for k in range(args.morphs):
+            sc = make_morph_scene(1000 + k, args.morph_size, shading="albedo", backend="reference")
+            row = {}
+            for end, image, lm in zip("ab", sc.images, sc.landmarks):
+                row[end] = save_png(mdir / f"pair{k:03d}_{end}.png", image).name
+                row[f"landmarks_{end}"] = write_landmarks(mdir / f"pair{k:03d}_{end}.pts", lm).name
+            rows.append(row)
+        write_manifest(mdir / "manifest.csv", rows, ("a", "b", "landmarks_a", "landmarks_b"))
+    return read_manifest(mdir / "manifest.csv", "morph")
+
+
+def _compare(kind, items, options, title, args, lines) -> bool:
+    """``items`` of ``kind`` serially and on a LocalCluster of ``args.workers``, side by side: wall
+    (start-up included) and compute time, their ratios, and CPU seconds (load-independent): the
+    serial process against the workers' processes (all their threads) plus this process (the client
+    and the LocalCluster's scheduler). Appends a markdown table to ``lines``; returns whether the
+    two runs' results agree (:func:`facegeo.batch.stable_columns`)."""
     from facegeo.batch import run_batch, stable_columns
 
+    runs = {}
+    for label, workers in (("serial", 0), (f"LocalCluster {args.workers} workers", args.workers)):
+        load = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        res = run_batch(kind, items, _fresh(OUT / f"{kind}_{len(items)}_{workers}"), workers=workers,
+                        options=options, progress=not args.quiet)
+        runs[label] = (time.perf_counter() - t0, res, load, os.getloadavg()[0])
+    (ts, serial, *_), (tc, cluster, *_) = runs.values()
+    same = stable_columns(serial.rows) == stable_columns(cluster.rows)
+    s_cpu = serial.cpu_seconds
+    chunked = any("seconds_chunks_cpu" in r for r in serial.rows)
+    lines += [f"## {title}", "",
+              "| run | wall s (with start-up) | start-up s | compute s | compute ratio | wall ratio | "
+              "CPU s: workers (each) + the rest (client, scheduler, nannies) | CPU s in all | CPU efficiency | CPU-bound projection"
+              + (" | chunk tasks' CPU s (sum)" if chunked else "") + " | load avg (1 min) before / after |",
+              "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if chunked else "") + "---|"]
+    for label, (t, res, l0, l1) in runs.items():
+        each = sorted((res.worker_cpu_seconds or {}).values())
+        total = res.cpu_seconds
+        busiest = max(each) if each else total
+        projection = s_cpu / max(busiest, total / max(len(each), 1), 1e-9)
+        where = (" + ".join(f"{c:.2f}" for c in each) + f" + {total - sum(each):.2f}") if each else f"{total:.2f}"
+        chunk = sum(r.get("seconds_chunks_cpu", 0.0) or 0.0 for r in res.rows)
+        lines.append(f"| {label} | {t:.1f} | {res.startup_seconds:.1f} | {res.compute_seconds:.1f} | "
+                     f"{serial.compute_seconds / max(res.compute_seconds, 1e-9):.2f}x | {ts / t:.2f}x | {where} | "
+                     f"{total:.2f} | {s_cpu / max(total, 1e-9):.2f} | {projection:.2f}x"
+                     + (f" | {chunk:.2f}" if chunked else "") + f" | {l0:.1f} / {l1:.1f} |")
+    status = ", ".join(f"{r['status']}" + (f" ({r['error'][:60]})" if r["error"] else "") for r in serial.rows)
+    lines += ["", f"results identical (every column but timings / workers{', frames_sha256 and video_sha256 included' if kind != 'transfer' else ''}): "
+                  f"**{same}**; items: {status}", ""]
+    print("\n".join(lines[-(len(runs) + 6):]), file=sys.stderr)
+    return same
+
+
+def bench_video_edit(args, lines) -> bool:
+    """The video mode (module docstring): one long edit in chunks, a batch of edits, a batch of morphs."""
     items, long_item = _video_inputs(args)
     opts = {"chunk_frames": args.chunk_frames}
-    ok = True
-    for title, batch in ((f"{len(items)} video edits ({args.clips} rendered clips of {args.clip_frames} frames at "
-                          f"{args.clip_size} px, {'1 franck.webm excerpt of %d frames' % args.franck_frames if args.franck_frames else 'no franck excerpt'})",
-                          items),
-                         (f"one {args.long_frames}-frame rendered clip at {args.clip_size} px, chunks of "
-                          f"{args.chunk_frames} frames as tasks", long_item)):
-        runs = {}
-        for label, workers in (("serial", 0), (f"LocalCluster {args.workers} workers", args.workers)):
-            load = os.getloadavg()[0]
-            t0 = time.perf_counter()
-            res = run_batch("edit-video", batch, _fresh(OUT / f"edit_{len(batch)}_{workers}"), workers=workers,
-                            options=opts, progress=not args.quiet)
-            runs[label] = (time.perf_counter() - t0, res, load, os.getloadavg()[0])
-        (ts, serial, *_), (tc, cluster, *_) = runs.values()
-        same = stable_columns(serial.rows) == stable_columns(cluster.rows)
-        ok &= same
-        chunk_s = {label: sum(r.get("seconds_chunks", 0.0) or 0.0 for r in res.rows) for label, (_, res, *_) in
-                   runs.items()}
-        item_s = {label: res.compute_seconds for label, (_, res, *_) in runs.items()}
-        lines += [f"## {title}", "",
-                  "| run | wall s | start-up s | compute s (first item in to last row out) | ratio | "
-                  "chunk stage s (sum over items) | ratio | load avg (1 min) before / after |",
-                  "|---|---|---|---|---|---|---|---|"]
-        s0, c0 = item_s["serial"], chunk_s["serial"]
-        for label, (t, res, l0, l1) in runs.items():
-            lines.append(f"| {label} | {t:.1f} | {res.startup_seconds:.1f} | {item_s[label]:.1f} | "
-                         f"{s0 / max(item_s[label], 1e-9):.2f}x | {chunk_s[label]:.1f} | "
-                         f"{c0 / max(chunk_s[label], 1e-9):.2f}x | {l0:.1f} / {l1:.1f} |")
-        status = ", ".join(f"{r['status']}" + (f" ({r['error'][:60]})" if r["error"] else "") for r in serial.rows)
-        lines += ["", f"results identical (frames_sha256 and video_sha256 of every item included): **{same}**; "
-                      f"items: {status}", ""]
-        print("\n".join(lines[-(len(runs) + 6):]), file=sys.stderr)
+    ok = _compare("edit-video", long_item, opts, f"one {args.long_frames}-frame rendered clip at {args.clip_size} px "
+                  f"({'chunks of %d frames' % args.chunk_frames if args.chunk_frames else 'chunks: 1 in process, 2 per worker on the cluster'})",
+                  args, lines)
+    ok &= _compare("edit-video", items, opts, f"{len(items)} video edits ({args.clips} rendered clips of {args.clip_frames} "
+                   f"frames at {args.clip_size} px{', 1 franck.webm excerpt of %d frames' % args.franck_frames if args.franck_frames else ''})",
+                   args, lines)
+    if args.morphs:
+        ok &= _compare("morph", _morph_inputs(args), {}, f"{args.morphs} morphs (rendered pairs at {args.morph_size} px, "
+                       "3d, 8 frames, appearance full)", args, lines)
     return ok
 
 
@@ -301,7 +329,10 @@ def main(argv=None) -> int:
     ap.add_argument("--clip-size", type=int, default=144)
     ap.add_argument("--franck-frames", type=int, default=40, help="--video-edit: franck.webm excerpt (0: none)")
     ap.add_argument("--long-frames", type=int, default=96, help="--video-edit: frames of the single long clip")
-    ap.add_argument("--chunk-frames", type=int, default=8)
+    ap.add_argument("--chunk-frames", type=int, default=None,
+                    help="--video-edit: frames per chunk task (default: one chunk in process, 2 per worker on a cluster)")
+    ap.add_argument("--morphs", type=int, default=8, help="--video-edit: morph items (0: none)")
+    ap.add_argument("--morph-size", type=int, default=192)
     args = ap.parse_args(argv)
     if args.video_edit:
         args.skip_transfer = args.skip_env = args.skip_scaling = True

@@ -158,3 +158,86 @@ def test_morph_kind_runs(tmp_path):
         frames = read_frames(tmp_path / "out" / "items" / row["key"] / "morph.mp4")
         assert row["frames"] == len(frames) == n + 2 and frames.shape[1:] == (96, 96, 3)
     assert res.rows[0]["method"] == "3d" and res.rows[0]["frames_sha256"] != res.rows[1]["frames_sha256"]
+
+
+# -- video at scale: the plan shipped once per worker, chunks balanced, workers warmed once ---------
+def _clip_plan(clips, options):
+    """The edit plan of clip000 (magnify 1.5 over the whole clip) and the kind's context."""
+    from facegeo.apps.video_edit import Magnify, fit_shots, plan_edit
+    from facegeo.batch.items import KINDS, context_for
+    from facegeo.video.track import Track
+
+    kind = KINDS["edit-video"]
+    ctx, _ = context_for(kind, {**kind.options, **options})
+    track = Track.load(clips.parent / "clip000.npz")
+    fit = fit_shots(track.landmarks, ctx.models, ctx.definition, kind="mixture", max_iterations=5)
+    return plan_edit(fit, [Magnify(1.5)], landmarks=track, faces=ctx.faces, backend="reference"), ctx
+
+
+@pytest.mark.filterwarnings("ignore:fit_video. not converged")
+def test_shipped_plan_leaves_the_models_out_and_gives_the_same_frames(clips):
+    import pickle
+
+    from facegeo.apps.video_edit import synthesize_chunk
+    from facegeo.batch import items as batch_items
+    from facegeo.batch.items import ShippedPlan, balanced_chunks, ship_plan, shipped_plan, worker_counters
+
+    options = {**batch_items.KINDS["edit-video"].options, **OPTIONS}
+    plan, ctx = _clip_plan(clips, OPTIONS)
+    shipped = ship_plan(plan, ctx, options)
+    assert shipped_plan(shipped) is plan                      # the shipping process keeps its own plan
+    whole = len(pickle.dumps(plan))
+    assert len(shipped.blob) < whole / 10 and whole > 20e6     # the corpus models (tens of MB) stay home
+    batch_items._drop_plan(shipped.token)                      # as on another worker: nothing cached
+    loads = worker_counters()["plan_loads"]
+    remote = shipped_plan(pickle.loads(pickle.dumps(shipped)))
+    assert remote is not plan and remote.fit.model is ctx.models and remote.faces is ctx.faces
+    assert shipped_plan(shipped) is remote and worker_counters()["plan_loads"] == loads + 1   # once, then cached
+    video = clips.parent / "clip000.mp4"
+    for chunk in ((0, 5), (7, 12)):
+        assert np.array_equal(synthesize_chunk(remote, video, chunk).frames, synthesize_chunk(plan, video, chunk).frames)
+    bad = ShippedPlan("x" * 32, shipped.blob.replace(b"models", b"modelz"), options)
+    with pytest.raises(pickle.UnpicklingError, match="modelz"):
+        shipped_plan(bad)
+    # chunks balanced over the edited frames, contiguous, at least MIN_CHUNK_WORK edited frames each
+    work = set(plan.work.tolist())
+    assert len(work) == FRAMES
+    for n, expected in ((1, 1), (2, 2), (3, 3), (8, FRAMES // batch_items.MIN_CHUNK_WORK)):
+        chunks = balanced_chunks(plan, n)
+        assert len(chunks) == expected and chunks[0][0] == 0 and chunks[-1][1] == FRAMES
+        assert all(a[1] == b[0] for a, b in zip(chunks[:-1], chunks[1:]))
+        counts = [len(work & set(range(a, b))) for a, b in chunks]
+        assert max(counts) - min(counts) <= 1 and min(counts) >= min(batch_items.MIN_CHUNK_WORK, FRAMES)
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_cluster_warms_every_worker_once_and_ships_each_plan_once(clips, tmp_path):
+    """GL maps on the workers: each worker builds its context, runs the warm-up, starts its render
+    thread and creates its GL contexts once, however many chunks it runs (counted, not timed)."""
+    from facegeo.batch.items import CHUNKS_PER_WORKER, MIN_CHUNK_WORK, WARM_SIZE
+
+    items = read_manifest(clips, "edit-video")
+    options = {"backend": "auto"}                    # chunk_frames None: 1 chunk in process, balanced on a cluster
+    serial = run_batch("edit-video", items, tmp_path / "serial", workers=0, options=options, progress=False)
+    res = run_batch("edit-video", items, tmp_path / "cluster", workers=2, options=options, progress=False)
+    assert res.failed == 0 and res.startup_seconds > 0 and set(res.worker_cpu_seconds) and res.cpu_seconds > 0
+    assert stable_columns(res.rows) == stable_columns(serial.rows)        # frames_sha256, video_sha256
+    assert [r["chunks"] for r in serial.rows] == [1, 1]
+    edited = [len(_report(tmp_path / "serial", r)["edited"]) for r in serial.rows]
+    assert [r["chunks"] for r in res.rows] == [max(1, min(CHUNKS_PER_WORKER * 2, e // MIN_CHUNK_WORK)) for e in edited]
+    assert res.rows[0]["chunks"] >= 3                 # more chunks than workers: a worker runs several
+    per_worker: dict = {}
+    for row in res.rows:
+        report = _report(tmp_path / "cluster", row)
+        assert len(report["chunk_cpu_seconds"]) == row["chunks"] and min(report["chunk_cpu_seconds"]) > 0
+        for worker, snaps in report["worker_counters"].items():
+            assert len({s["plan_loads"] for s in snaps}) == 1           # this item's plan: unpickled once there
+            per_worker.setdefault(worker, []).extend(snaps)
+    assert len(per_worker) == 2
+    size = {WARM_SIZE, SIZE}
+    for worker, snaps in per_worker.items():
+        for s in snaps:
+            assert (s["contexts"], s["warm"], s["render_threads"]) == (1, 1, 1), (worker, s)
+            assert s["gl_contexts"] == len(size), (worker, s)           # the warm-up's and the clips' size
+        assert max(s["plan_loads"] for s in snaps) <= len(items)

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from ..errors import FacegeoError, InputError
 from ..fileio import atomic_open
-from .items import ItemKind, Outputs, context_for, context_loads, get_kind, worker_name
+from .items import ItemKind, Outputs, context_for, context_loads, get_kind, mark_worker_process, warm_for, worker_name
 
 __all__ = ["run_batch", "run_item", "run_chunk", "read_marker", "stable_columns", "BatchResult", "VOLATILE_COLUMNS",
            "DONE", "FAILED"]
@@ -35,7 +35,7 @@ __all__ = ["run_batch", "run_item", "run_chunk", "read_marker", "stable_columns"
 DONE, FAILED = "done.json", "failed.json"
 #: Result columns that differ between two runs of the same items (timings, where and when).
 VOLATILE_COLUMNS = ("seconds", "cpu_seconds", "load_seconds", "context_loads", "worker", "run_id", "finished_at",
-                    "attempt")
+                    "attempt", "chunks")
 _BASE_COLUMNS = ("index", "key", "status", "error")
 
 
@@ -137,9 +137,15 @@ class BatchResult:
     computed : int, items run in this call (done or failed); skipped : int, taken from markers
     failed : int, items whose row says failed; seconds : float, wall time of the call
     workers : int, worker threads used (0 = serial); csv, parquet : Path of the results tables
-    interrupted : bool; startup_seconds : float, time until the cluster was ready (0 serially)
+    interrupted : bool; startup_seconds : float, time until the workers were ready: the cluster's
+        start and every worker's warm-up (:class:`facegeo.batch.plugin.WarmWorkers`); serially the same warm-up in process
     compute_seconds : float, from the first item started to the last row received (no start-up,
         no shut-down)
+    cpu_seconds : float, CPU time of this process and its child processes over the compute span
+        (serially: the items'; on a LocalCluster everything the batch ran on this machine: client,
+        scheduler and nannies, which run in this process, and the worker processes)
+    worker_cpu_seconds : dict, worker address -> CPU seconds of that worker process over the compute
+        span (all its threads; empty serially)
     """
 
     rows: list
@@ -153,6 +159,8 @@ class BatchResult:
     interrupted: bool = False
     startup_seconds: float = 0.0
     compute_seconds: float = 0.0
+    cpu_seconds: float = 0.0
+    worker_cpu_seconds: dict = None
 
 
 class _Progress:
@@ -252,10 +260,13 @@ class _Driver:
 
 
 def _run_serial(driver: _Driver, timing):
-    timing["t_start"] = time.perf_counter()
+    t0 = time.perf_counter()
+    _prepare(driver.kind, driver.options, False)   # the workers' warm-up, here: start-up, not item time
+    timing["startup"] = time.perf_counter() - t0
+    timing["t_start"], timing["c_start"] = time.perf_counter(), time.process_time()
     while (entries := driver.next_chunk()) is not None:
         driver.finished(entries, run_chunk(driver.kind, entries, driver.options, driver.outdir, driver.run_id))
-        timing["t_last"] = time.perf_counter()
+        timing["t_last"], timing["c_last"] = time.perf_counter(), time.process_time()
 
 
 _TUNED = []
@@ -283,15 +294,40 @@ def _tune_allocator() -> None:
         pass
 
 
-def _prepare(kind: ItemKind, options: dict, single_thread: bool) -> float:
-    """Run on every worker before the items: allocator, imports and the kind's context (models,
-    corpus). ``single_thread``: one core per worker process, so OpenCV gets no thread pool."""
-    _tune_allocator()
+def _prepare(kind: ItemKind, options: dict, single_thread: bool, worker: bool = False) -> float:
+    """Run once per process before the items: allocator, the kind's context (models, corpus) and its
+    warm-up (imports, the GL context on the render thread: :func:`facegeo.batch.items.warm_for`).
+    ``single_thread``: one core per worker process, so OpenCV gets no thread pool; ``worker``: this
+    is a Dask worker process (GL goes to its render thread). Returns the seconds it took."""
+    t0 = time.perf_counter()
+    if worker:
+        mark_worker_process()
+        _tune_allocator()
     if single_thread:
         import cv2
 
         cv2.setNumThreads(1)
-    return context_for(kind, options)[1]
+    warm_for(kind, options)
+    return time.perf_counter() - t0
+
+
+def _cpu_now() -> float:
+    """This process's CPU seconds (all threads): what the engine samples on every worker."""
+    return time.process_time()
+
+
+def _tree_cpu() -> float:
+    """CPU seconds of this process and its live descendants (a LocalCluster's worker processes)."""
+    import psutil  # a dependency of distributed
+
+    total = time.process_time()
+    for child in psutil.Process().children(recursive=True):
+        try:
+            t = child.cpu_times()
+        except psutil.Error:  # gone meanwhile
+            continue
+        total += t.user + t.system
+    return total
 
 
 def _has_bokeh() -> bool:
@@ -317,10 +353,18 @@ def _start_cluster(workers, scheduler, retries, stream):
     environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                if k != "MALLOC_TRIM_THRESHOLD_"}
     environ.update(OMP_NUM_THREADS=1, OPENBLAS_NUM_THREADS=1, MKL_NUM_THREADS=1, LP_NUM_THREADS=1)
-    # the statistical profiler samples the task thread's stack every 10 ms (with the GIL): off
+    # the statistical profiler samples the task thread's stack every 10 ms (with the GIL): off. The
+    # event loops' health tick (20 ms) and the resource and memory monitors (0.1-0.5 s) slowed: an
+    # idle 2-worker cluster then takes 0.015 of a core instead of 0.078 (client, scheduler and
+    # nannies 0.045 -> 0.008, each worker 0.016 -> 0.004), CPU that batch items on a small machine
+    # share; memory limits are checked every 2 s.
     with dask.config.set({"distributed.scheduler.allowed-failures": int(retries),
                           "distributed.nanny.pre-spawn-environ": environ,
-                          "distributed.worker.profile.enabled": False}):
+                          "distributed.worker.profile.enabled": False,
+                          "distributed.admin.tick.interval": "1s",
+                          "distributed.admin.system-monitor.interval": "2s",
+                          "distributed.worker.memory.monitor-interval": "2s",
+                          "distributed.nanny.memory.monitor-interval": "2s"}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=dashboard,
                                silence_logs=logging.ERROR)
     return Client(cluster), cluster
@@ -337,12 +381,17 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
             client.wait_for_workers(1, timeout=60)
             nthreads = sum(client.nthreads().values())
         where = f"scheduler {scheduler}" if scheduler else f"LocalCluster of {workers} worker processes"
-        _say(stream, f"{where}, {nthreads} threads, up in {time.perf_counter() - t0:.1f} s; loading the "
-                     f"{driver.kind.name} context on every worker")
-        # workers joining later load on first use
-        client.run(_prepare, driver.kind, driver.options, cluster is not None)
+        t_up = time.perf_counter() - t0
+        _say(stream, f"{where}, {nthreads} threads, up in {t_up:.1f} s; warming every worker up for "
+                     f"{driver.kind.name} (context, imports, GL)")
+        from .plugin import WarmWorkers
+
+        # a plugin: workers joining later warm up when they join, before their first task
+        plugin_name = f"facegeo-warm-{driver.kind.name}-{driver.run_id}"
+        client.register_plugin(WarmWorkers(driver.kind, driver.options, cluster is not None), name=plugin_name)
         timing["startup"] = time.perf_counter() - t0
-        _say(stream, f"workers ready in {timing['startup']:.1f} s")
+        _say(stream, f"workers ready in {timing['startup']:.1f} s (cluster {t_up:.1f} s, warm-up "
+                     f"{timing['startup'] - t_up:.1f} s)")
         if scheduler:
             _say(stream, f"dashboard (if the scheduler has bokeh): {client.dashboard_link}")
         elif cluster.scheduler.services.get("dashboard") and _has_bokeh():
@@ -367,7 +416,8 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
             ac.add(fut)
             return True
 
-        timing["t_start"] = time.perf_counter()
+        cpu0 = client.run(_cpu_now)
+        timing["t_start"], timing["c_start"] = time.perf_counter(), _tree_cpu()
         window = max(64, 8 * max(1, nthreads))  # tasks in flight: bounded, so memory and Ctrl-C stay small
         while len(owner) < window and submit():
             pass
@@ -384,6 +434,11 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
                 timing["t_last"] = time.perf_counter()
             while len(owner) < window and submit():
                 pass
+        timing["c_last"] = _tree_cpu()
+        cpu1 = client.run(_cpu_now)
+        timing["workers_cpu"] = {w: cpu1[w] - cpu0[w] for w in cpu1 if w in cpu0}
+        if scheduler:  # leave a cluster we did not start as we found it
+            client.unregister_worker_plugin(plugin_name)
         return nthreads
     except BaseException:  # Ctrl-C: the queued tasks do not start; the running ones end with the workers
         if live:
@@ -506,7 +561,8 @@ def run_batch(kind, items, outdir, *, options: dict | None = None, workers: int 
         _say(stream, f"{'interrupted: ' if interrupted else ''}{computed[0]} run, {len(unique) - len(todo)} skipped, "
                      f"{n_failed} failed, {seconds:.1f} s; results {csv_path}")
     return BatchResult(rows, computed[0], len(unique) - len(todo), n_failed, seconds, used, csv_path, pq_path,
-                       interrupted, timing["startup"], timing.get("t_last", 0.0) - timing.get("t_start", 0.0))
+                       interrupted, timing["startup"], timing.get("t_last", 0.0) - timing.get("t_start", 0.0),
+                       timing.get("c_last", 0.0) - timing.get("c_start", 0.0), timing.get("workers_cpu", {}))
 
 
 def _uniform(values):

@@ -16,8 +16,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
+import sys
 import threading
 import time
+import uuid
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
@@ -28,7 +31,7 @@ from ..errors import InputError
 from ..fileio import atomic_open
 
 __all__ = ["ItemKind", "Outputs", "KINDS", "UNAVAILABLE", "get_kind", "context_for", "context_loads",
-           "corpus_context"]
+           "corpus_context", "warm_for", "worker_counters", "ShippedPlan", "ship_plan", "balanced_chunks"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,10 @@ class ItemKind:
         not taken for new ones.
     glob_field : str, optional
         The field a folder glob fills (one item per matching file); None: no globs.
+    warm : callable ``(context, options) -> None``, optional
+        Run once per process after the context is built, before the first item (the engine's
+        worker warm-up, :func:`warm_for`): imports and GL contexts the item function would
+        otherwise create in its first item.
     """
 
     name: str
@@ -69,6 +76,7 @@ class ItemKind:
     options: dict = field(default_factory=dict)
     version: str = "1"
     glob_field: str | None = None
+    warm: Callable | None = None
 
 
 class Outputs:
@@ -157,6 +165,38 @@ def context_for(kind: ItemKind, options: dict):
 def context_loads(kind: ItemKind, options: dict) -> int:
     """How many times this process has built the context of ``kind`` with ``options``."""
     return _LOADS.get(_options_key(kind, options), 0)
+
+
+#: Per-process counts of the things a worker should do once, not per item or chunk
+#: (:func:`worker_counters`): kind warm-ups run, render threads started, shipped plans unpickled.
+_COUNTS = {"warm": 0, "render_threads": 0, "plan_loads": 0}
+_WARMED: set = set()
+
+
+def warm_for(kind: ItemKind, options: dict) -> float:
+    """Build the context of ``kind`` (:func:`context_for`) and run the kind's ``warm`` once per
+    process and options; returns the seconds this call spent (0 when both were done before)."""
+    t0 = time.perf_counter()
+    context, _ = context_for(kind, options)
+    key = _options_key(kind, options)
+    if kind.warm is not None:
+        with _LOCK:
+            todo = key not in _WARMED
+            _WARMED.add(key)
+        if todo:
+            kind.warm(context, options)
+            _COUNTS["warm"] += 1
+    return time.perf_counter() - t0
+
+
+def worker_counters() -> dict:
+    """This process's counts: ``contexts`` built (all kinds), ``warm`` (kind warm-ups run),
+    ``render_threads`` started, ``plan_loads`` (shipped edit plans unpickled, one per worker and
+    item, :func:`ship_plan`) and ``gl_contexts`` (offscreen GL renderers alive, one per frame size;
+    0 before GL was first used). Counted, not timed: tests check that none grows per chunk."""
+    gl = sys.modules.get("facegeo.render.gl")
+    return {"contexts": int(sum(_LOADS.values())), **_COUNTS,
+            "gl_contexts": len(getattr(gl, "_renderers", ())) if gl is not None else 0}
 
 
 @dataclass(frozen=True)
@@ -298,10 +338,11 @@ def _frames_digest(digest, frames) -> None:
 
 
 def _on_dask_worker() -> bool:
-    try:
-        from distributed import get_worker
-    except ImportError:
+    """Running inside a Dask task (distributed's worker context is set in this thread)."""
+    if "distributed" not in sys.modules:      # not imported: no worker here (and no import for the check)
         return False
+    from distributed import get_worker
+
     try:
         get_worker()
     except ValueError:
@@ -310,6 +351,15 @@ def _on_dask_worker() -> bool:
 
 
 _RENDER_THREAD: list = []
+#: Set by the engine's worker warm-up (:func:`mark_worker_process`): this process is a Dask worker,
+#: so GL work goes to the render thread also outside a task (the warm-up runs outside any task).
+_WORKER_PROCESS: list = []
+
+
+def mark_worker_process() -> None:
+    """Say that this process is a Dask worker (called by the engine's worker plugin)."""
+    if not _WORKER_PROCESS:
+        _WORKER_PROCESS.append(True)
 
 
 def render_thread(fn, *args, **kwargs):
@@ -319,52 +369,248 @@ def render_thread(fn, *args, **kwargs):
     An EGL context is current in one thread at a time, and pyrender leaves the context it creates
     current in the creating thread. A worker whose item secedes (:func:`run_chunks`) runs its
     later tasks on new threads, which then could not make the cached context current
-    (``EGL_BAD_ACCESS``): every GL use of the batch kinds on a worker goes through this one thread.
+    (``EGL_BAD_ACCESS``): every GL use of the batch kinds on a worker goes through this one thread
+    (the worker warm-up's first GL context included, :func:`warm_render`).
     """
-    if not _on_dask_worker():
+    if not (_WORKER_PROCESS or _on_dask_worker()):
         return fn(*args, **kwargs)
     with _LOCK:
         if not _RENDER_THREAD:
             from concurrent.futures import ThreadPoolExecutor
 
             _RENDER_THREAD.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="facegeo-render"))
+            _COUNTS["render_threads"] += 1
     return _RENDER_THREAD[0].submit(fn, *args, **kwargs).result()
 
 
+WARM_SIZE = 64  # px, the frame of the warm-up's backward map
+
+
+def _warm_map(ctx: CorpusContext, backend: str) -> None:
+    """One small backward map of the corpus's mean face by ``backend``'s method: PyOpenGL,
+    pyrender and trimesh imported, the GL context, shaders and id pass created (GL backends)."""
+    from ..camera import framing_camera
+    from ..flow.expression import map_method
+    from ..flow.maps import backward_map
+
+    mesh = np.asarray(next(iter(ctx.models.values())).mean, float).reshape(-1, 3)
+    image = framing_camera(mesh, (WARM_SIZE, WARM_SIZE)).project(mesh)
+    backward_map(image, image + [0.5, 0.5, 0.0], ctx.faces, (WARM_SIZE, WARM_SIZE), backend=backend,
+                 method=map_method(backend))
+
+
+def warm_render(ctx: CorpusContext, options: dict) -> None:
+    """The ``warm`` of the kinds that render on the :func:`render_thread` (edit-video, morph):
+    their modules and OpenCV's video I/O imported, and one small backward map on the render thread
+    (with a GL backend: the process's first GL context). A backend that does not work here is left
+    for the items to report."""
+    import cv2  # noqa: F401
+
+    from ..apps import morph, video_edit  # noqa: F401
+    from ..errors import FacegeoError
+    from ..video import io  # noqa: F401
+
+    try:
+        render_thread(_warm_map, ctx, options.get("backend", "auto"))
+    except (FacegeoError, RuntimeError, OSError):
+        pass
+
+
+def warm_imports(ctx, options: dict) -> None:
+    """The ``warm`` of the transfer kind: PyOpenGL and pyrender imported (about 1 s of CPU in a fresh
+    process), no GL context (a transfer creates its own in its task's thread)."""
+    from ..errors import FacegeoError
+    from ..render import gl
+
+    from ..apps import transfer  # noqa: F401
+
+    try:
+        gl.resolve_backend("auto")
+    except FacegeoError:
+        pass
+
+
+# -- an edit plan shipped once per worker -------------------------------------------------------
+def _context_refs(ctx: CorpusContext) -> dict:
+    """Persistent ids of the context's objects that a plan holds (the fit's models, the triangles)."""
+    refs = {"models": ctx.models, "faces": ctx.faces, "definition": ctx.definition}
+    refs.update({f"model:{name}": m for name, m in ctx.models.items()})
+    return refs
+
+
+class _RefPickler(pickle.Pickler):
+    """Pickles a reference in place of every object of ``refs`` (by identity)."""
+
+    def __init__(self, file, refs: dict):
+        super().__init__(file, protocol=pickle.HIGHEST_PROTOCOL)
+        self._ids = {id(obj): (pid, obj) for pid, obj in refs.items()}
+
+    def persistent_id(self, obj):
+        entry = self._ids.get(id(obj))
+        return entry[0] if entry is not None and entry[1] is obj else None
+
+
+class _RefUnpickler(pickle.Unpickler):
+    def __init__(self, file, refs: dict):
+        super().__init__(file)
+        self._refs = refs
+
+    def persistent_load(self, pid):
+        try:
+            return self._refs[pid]
+        except KeyError:
+            raise pickle.UnpicklingError(f"shipped plan: unknown context reference {pid!r}") from None
+
+
+@dataclass(frozen=True)
+class ShippedPlan:
+    """An :class:`facegeo.apps.video_edit.EditPlan` as it travels to the workers, once per worker.
+
+    ``blob`` is the plan pickled with the worker context's objects (the fit's corpus models, the
+    triangles: :func:`corpus_context`, tens of MB) left out as references; a worker unpickles it
+    once (:func:`shipped_plan`, cached by ``token``) with its own context in their place, and its
+    chunk tasks compute the meshes they need from the fit themselves.
+
+    Attributes
+    ----------
+    token : str, unique per item run; blob : bytes; options : dict, the kind's options (they pick
+    the context); kind : str
+    """
+
+    token: str
+    blob: bytes
+    options: dict
+    kind: str = "edit-video"
+
+
+_PLANS: dict = {}     # token -> plan, this process's shipped plans (the few latest)
+_PLANS_KEPT = 4
+
+
+def _keep_plan(token: str, plan) -> None:
+    with _LOCK:
+        _PLANS[token] = plan
+        while len(_PLANS) > _PLANS_KEPT:
+            _PLANS.pop(next(iter(_PLANS)))
+
+
+def ship_plan(plan, context: CorpusContext, options: dict, *, kind: str = "edit-video") -> ShippedPlan:
+    """``plan`` as a :class:`ShippedPlan` (context objects as references); this process keeps
+    ``plan`` itself under the token, so its own chunk tasks unpickle nothing."""
+    import io
+
+    buf = io.BytesIO()
+    _RefPickler(buf, _context_refs(context)).dump(plan)
+    shipped = ShippedPlan(uuid.uuid4().hex, buf.getvalue(), dict(options), kind)
+    _keep_plan(shipped.token, plan)
+    return shipped
+
+
+def shipped_plan(shipped: ShippedPlan):
+    """The plan of ``shipped`` in this process: unpickled with this process's context on first use
+    (counted in :func:`worker_counters` ``plan_loads``), then taken from the cache."""
+    import io
+
+    with _LOCK:
+        plan = _PLANS.get(shipped.token)
+    if plan is None:
+        context, _ = context_for(get_kind(shipped.kind), shipped.options)
+        plan = _RefUnpickler(io.BytesIO(shipped.blob), _context_refs(context)).load()
+        _COUNTS["plan_loads"] += 1
+        _keep_plan(shipped.token, plan)
+    return plan
+
+
+def _drop_plan(token: str) -> None:
+    with _LOCK:
+        _PLANS.pop(token, None)
+
+
+#: Chunks per worker thread of an edit on a cluster (``chunk_frames`` None), and the fewest edited
+#: frames a chunk gets (each chunk decodes its frames once and pays one task's overhead).
+CHUNKS_PER_WORKER, MIN_CHUNK_WORK = 2, 4
+
+
+def balanced_chunks(plan, n: int) -> list[tuple[int, int]]:
+    """At most ``n`` half-open output-frame ranges covering the clip, each with about the same
+    number of edited frames (:attr:`EditPlan.work`; frames left as they are cost next to nothing),
+    at least :data:`MIN_CHUNK_WORK` each (one chunk if there are fewer)."""
+    work = plan.work
+    n = max(1, min(int(n), len(work) // MIN_CHUNK_WORK))
+    if n == 1:
+        return [(0, plan.frames)]
+    starts = [0] + [int(g[0]) for g in np.array_split(work, n)[1:]] + [plan.frames]
+    return list(zip(starts[:-1], starts[1:]))
+
+
+def _cluster_threads() -> int:
+    """Worker threads of the cluster this task runs on (0 outside a Dask task)."""
+    if not _on_dask_worker():
+        return 0
+    from distributed import get_client
+
+    return int(sum(get_client().nthreads().values()))
+
+
 def chunk_task(plan, video: str, chunk) -> tuple:
-    """One Dask task of a video edit: :func:`facegeo.apps.video_edit.synthesize_chunk` of ``chunk``
-    with its frames decoded from ``video`` here (on the :func:`render_thread`); returns
-    ``(ChunkResult, worker_name())``."""
+    """One chunk of a video edit: :func:`facegeo.apps.video_edit.synthesize_chunk` of ``chunk``
+    with its frames decoded from ``video`` here, on the :func:`render_thread`.
+
+    ``plan``: an EditPlan, or a :class:`ShippedPlan` (what a Dask task gets). Returns
+    ``(ChunkResult, worker_name(), cpu_seconds, worker_counters())``: ``cpu_seconds`` is this
+    process's CPU time over the chunk (decoding and synthesis; all threads, so a GL driver's
+    rasterizer threads count too: Mesa's llvmpipe runs its own unless ``LP_NUM_THREADS=1``, as
+    on facegeo's LocalCluster workers).
+    """
     from ..apps.video_edit import synthesize_chunk
 
-    return render_thread(synthesize_chunk, plan, video, chunk), worker_name()
+    if isinstance(plan, ShippedPlan):
+        plan = shipped_plan(plan)
+
+    def timed():
+        c0 = time.process_time()
+        part = synthesize_chunk(plan, video, chunk)
+        return part, time.process_time() - c0
+
+    part, cpu = render_thread(timed)
+    return part, worker_name(), cpu, worker_counters()
 
 
-def run_chunks(plan, video, chunks):
-    """The chunks of an edit in order, as an iterator of ``(ChunkResult, worker)``.
+def run_chunks(plan, video, chunks, *, context: CorpusContext | None = None, options: dict | None = None):
+    """The chunks of an edit in order, as an iterator of :func:`chunk_task` results.
 
-    Every chunk gets the plan cut to its frames (:meth:`facegeo.apps.video_edit.EditPlan.for_chunk`:
-    the meshes it needs, a few MB, not the fit's models). Inside a Dask task (a batch item on a
-    cluster) every chunk is a task of its own, submitted through :func:`distributed.worker_client`
-    (the item's thread leaves the worker's thread pool while it waits, so a small cluster does not
-    deadlock on items waiting for their chunks); the frames do not travel (each task decodes its
-    range from ``video``). Elsewhere (``--workers 0``) the chunks run here one after the other.
+    Inside a Dask task (a batch item on a cluster) every chunk is a task of its own, submitted
+    through :func:`distributed.worker_client` (the item's thread leaves the worker's thread pool
+    while it waits, so a small cluster does not deadlock on items waiting for their chunks). The
+    plan travels once per worker: scattered as a :class:`ShippedPlan` (the fit without the
+    context's models, which every worker has; ``context`` and ``options`` name them), one Dask
+    future that every chunk task depends on. The frames do not travel (each task decodes its range
+    from ``video``). Elsewhere (``--workers 0``) the chunks run here one after the other.
     """
     video = str(video)
     if len(chunks) < 2 or not _on_dask_worker():
         for c in chunks:
-            yield chunk_task(plan.for_chunk(c), video, c)
+            yield chunk_task(plan, video, c)
         return
     from distributed import worker_client
 
-    with worker_client() as client:
-        futures = [client.submit(chunk_task, plan.for_chunk(c), video, c, pure=False) for c in chunks]
-        try:
-            for fut in futures:
-                yield fut.result()
-                fut.release()
-        finally:
-            client.cancel([f for f in futures if not f.done()])
+    shipped = ship_plan(plan, context, options or {}) if context is not None else None
+    try:
+        with worker_client() as client:
+            ref = client.scatter(shipped, hash=False) if shipped is not None else None
+            futures = [client.submit(chunk_task, ref if ref is not None else plan.for_chunk(c), video, c, pure=False)
+                       for c in chunks]
+            try:
+                for fut in futures:
+                    yield fut.result()
+                    fut.release()
+            finally:
+                client.cancel([f for f in futures if not f.done()])
+                if ref is not None:
+                    ref.release()
+    finally:
+        if shipped is not None:
+            _drop_plan(shipped.token)
 
 
 def _edit_track(item: dict):
@@ -421,24 +667,31 @@ def edit_video_item(item: dict, out: Outputs, ctx: CorpusContext, options: dict)
         model = fit.model if getattr(fit, "model", None) is not None else ctx.models
         plan = plan_edit(fit, edits, landmarks=track, faces=ctx.faces, model=model, blend=options["blend"],
                          backend=options["backend"])
-        chunks = plan.chunks(options["chunk_frames"])
-        parts = []
+        if options["chunk_frames"]:
+            chunks = plan.chunks(options["chunk_frames"])
+        else:  # one chunk in process; on a cluster CHUNKS_PER_WORKER per worker thread, balanced
+            chunks = balanced_chunks(plan, CHUNKS_PER_WORKER * _cluster_threads() or 1)
+        parts, chunk_cpu, counters = [], [], {}
         t2 = time.perf_counter()
 
         def write(path):
             with VideoWriter(path, info.fps) as w:
-                for part, where in run_chunks(plan, video, chunks):
+                for part, where, cpu, count in run_chunks(plan, video, chunks, context=ctx, options=options):
                     for frame in part.frames:
                         w.write(frame)
                     _frames_digest(digest, part.frames)
                     workers.append(where)
+                    chunk_cpu.append(cpu)
+                    counters.setdefault(where, []).append(count)
                     parts.append(replace(part, frames=part.frames[:0].copy()))   # the frames are written
 
         out.write_file("edited.mp4", write)
         figures["seconds_chunks"] = time.perf_counter() - t2
+        figures["seconds_chunks_cpu"] = float(sum(chunk_cpu))
         empty = np.zeros((0, *parts[0].frames.shape[1:]), np.uint8)
         report = assemble_edit(plan, parts, time.perf_counter() - t1, frames=empty).report
-        report["chunks"] = len(chunks)
+        report.update(chunks=len(chunks), chunk_ranges=[list(c) for c in chunks], chunk_cpu_seconds=chunk_cpu,
+                      worker_counters=counters)
         figures["seconds_plan"] = plan.seconds
     report.update({"input": video, "fps": info.fps, "reported_frames": info.reported_frames,
                    "edits": [repr(e) for e in edits], "chunk_workers": workers,
@@ -498,13 +751,14 @@ KINDS = {
     "transfer": ItemKind("transfer", fields=("target", "reference", "part", "target_landmarks", "reference_landmarks"),
                          required=("target", "reference"),
                          files=("target", "reference", "target_landmarks", "reference_landmarks"), run=transfer_item,
-                         load=corpus_context, options={"corpus": None, "part": "mouth", "mode": "full"}),
+                         load=corpus_context, warm=warm_imports, options={"corpus": None, "part": "mouth", "mode": "full"}),
     "edit-video": ItemKind("edit-video", fields=("video", "track", *EDIT_COLUMNS), required=("video",),
-                           files=("video", "track"), run=edit_video_item, load=corpus_context,
-                           options={"corpus": None, "fit_kind": "mixture", "chunk_frames": 8, "blend": "membrane",
+                           files=("video", "track"), run=edit_video_item, load=corpus_context, warm=warm_render,
+                           options={"corpus": None, "fit_kind": "mixture", "chunk_frames": None, "blend": "membrane",
                                     "backend": "auto"}),
     "morph": ItemKind("morph", fields=("a", "b", "n", "method", "landmarks_a", "landmarks_b"), required=("a", "b"),
                       files=("a", "b", "landmarks_a", "landmarks_b"), run=morph_item, load=corpus_context,
+                      warm=warm_render,
                       options={"corpus": None, "n": 8, "method": "3d", "appearance": "full", "fps": 8.0,
                                "format": "mp4", "backend": "auto"}),
 }
