@@ -45,6 +45,9 @@ ground-truth tracks, edits cycled over magnify / suppress a range / replace) plu
 ``--franck-frames`` excerpt of franck.webm (tracked by dlib inside the item, magnified 1.5x); then
 ``--morphs`` morphs of rendered pairs (``facegeo.testing.morph_scenes``, 3d method, 8 frames). The
 result rows must agree (``frames_sha256``: the frames byte for byte, ``video_sha256``: the file).
+``--profile-chunks`` adds a CPU-time cProfile of the long clip's chunk tasks on each worker's render
+thread (on a cluster warmed by a first run) beside the same edit in process: the per-frame calls,
+and what must not appear per chunk (imports, GL renderers, shader programs, plan loads).
 
 Scaling: a ``small`` kind (one input file, ~20 ms of numpy work, one output file) and a
 ``trivial`` one (no work) at each size, serial and on the cluster with one item per task and with
@@ -118,12 +121,14 @@ def _video_inputs(args):
     from facegeo.testing.video_batch import write_rendered_clips
     from facegeo.paths import shared_data_dir
 
-    cdir = OUT / "inputs" / f"clips{args.clips}x{args.clip_frames}x{args.clip_size}"
-    if not (cdir / "manifest.csv").is_file():
-        t0 = time.perf_counter()
-        write_rendered_clips(cdir, args.clips, frames=args.clip_frames, size=args.clip_size, seed=1000)
-        print(f"rendered {args.clips} clips in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    items = read_manifest(cdir / "manifest.csv", "edit-video")
+    items = []
+    if args.clips:
+        cdir = OUT / "inputs" / f"clips{args.clips}x{args.clip_frames}x{args.clip_size}"
+        if not (cdir / "manifest.csv").is_file():
+            t0 = time.perf_counter()
+            write_rendered_clips(cdir, args.clips, frames=args.clip_frames, size=args.clip_size, seed=1000)
+            print(f"rendered {args.clips} clips in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        items = read_manifest(cdir / "manifest.csv", "edit-video")
     if args.franck_frames:
         data = shared_data_dir()
         video = None if data is None else data / "video" / "franck.webm"
@@ -134,6 +139,8 @@ def _video_inputs(args):
             path = write_video_excerpt(video, fdir, 100, 100 + args.franck_frames, name="franck")
             write_manifest(fdir / "manifest.csv", [{"video": path.name, "magnify": "1.5"}], ("video", "magnify"))
         items += read_manifest(fdir / "manifest.csv", "edit-video")
+    if not args.long_frames:
+        return items, []
     ldir = OUT / "inputs" / f"long{args.long_frames}x{args.clip_size}"
     if not (ldir / "manifest.csv").is_file():
         write_rendered_clips(ldir, 1, frames=args.long_frames, size=args.clip_size, seed=1100)
@@ -210,16 +217,94 @@ def bench_video_edit(args, lines) -> bool:
     """The video mode (module docstring): one long edit in chunks, a batch of edits, a batch of morphs."""
     items, long_item = _video_inputs(args)
     opts = {"chunk_frames": args.chunk_frames}
-    ok = _compare("edit-video", long_item, opts, f"one {args.long_frames}-frame rendered clip at {args.clip_size} px "
+    ok = not long_item or _compare("edit-video", long_item, opts, f"one {args.long_frames}-frame rendered clip at {args.clip_size} px "
                   f"({'chunks of %d frames' % args.chunk_frames if args.chunk_frames else 'chunks: 1 in process, 2 per worker on the cluster'})",
                   args, lines)
-    ok &= _compare("edit-video", items, opts, f"{len(items)} video edits ({args.clips} rendered clips of {args.clip_frames} "
+    ok &= not items or _compare("edit-video", items, opts, f"{len(items)} video edits ({args.clips} rendered clips of {args.clip_frames} "
                    f"frames at {args.clip_size} px{', 1 franck.webm excerpt of %d frames' % args.franck_frames if args.franck_frames else ''})",
                    args, lines)
     if args.morphs:
         ok &= _compare("morph", _morph_inputs(args), {}, f"{args.morphs} morphs (rendered pairs at {args.morph_size} px, "
                        "3d, 8 frames, appearance full)", args, lines)
     return ok
+
+
+#: What ``--profile-chunks`` adds up (cumulative CPU by function name): the per-frame work, and
+#: what must not happen per chunk (imports, GL renderers, shader programs, the id pass, plan loads).
+_PROFILED = ("synthesize_chunk", "synthesize_frame", "backward_map", "optical_flow_map", "membrane_blend",
+             "read_frames", "_fitted", "_desired", "_expression_basis", "shipped_plan", "renderer",
+             "compileProgram", "_find_and_load", "OffscreenRenderer.__init__", "_IdPass.__init__")
+
+
+def _profile_summary(stats) -> dict:
+    out = {}
+    for (path, _, name), (_, calls, _, cum, _) in stats.stats.items():
+        cls = {"gl.py": "_IdPass", "offscreen.py": "OffscreenRenderer"}.get(Path(path).name)
+        for key in (name, f"{cls}.{name}" if cls else None):
+            if key in _PROFILED:
+                n, t = out.get(key, (0, 0.0))
+                out[key] = (n + calls, t + cum)
+    return out
+
+
+def _render_thread_profiler(on: bool):
+    """On a worker: start (``on``) or stop a CPU-time cProfile of its render thread; returns the summary."""
+    import cProfile
+    import pstats
+
+    from facegeo.batch import items
+
+    def run():
+        if on:
+            items._bench_profile = cProfile.Profile(time.thread_time)
+            items._bench_profile.enable()
+            return None
+        items._bench_profile.disable()
+        return _profile_summary(pstats.Stats(items._bench_profile))
+
+    return items.render_thread(run)
+
+
+def bench_profile_chunks(args, lines):
+    """cProfile (CPU time) of the chunk tasks on every worker's render thread, against the same edit in
+    process: one long clip, the cluster warmed by a first run, then profiled in a second."""
+    import cProfile
+    import pstats
+
+    from facegeo.batch import run_batch
+    from facegeo.batch.engine import _start_cluster
+    from facegeo.batch.items import KINDS, warm_for
+
+    _, long_item = _video_inputs(args)
+    opts = {"chunk_frames": args.chunk_frames}
+    client, cluster = _start_cluster(args.workers, None, 0, sys.stderr)
+    try:
+        address = cluster.scheduler_address
+        run_batch("edit-video", long_item, _fresh(OUT / "profile_warm"), scheduler=address, options=opts,
+                  progress=False)
+        client.run(_render_thread_profiler, True)
+        run_batch("edit-video", long_item, _fresh(OUT / "profile_cluster"), scheduler=address, options=opts,
+                  progress=False)
+        per_worker = client.run(_render_thread_profiler, False)
+    finally:
+        client.close()
+        cluster.close()
+    kind = KINDS["edit-video"]
+    warm_for(kind, {**kind.options, **opts})
+    prof = cProfile.Profile(time.thread_time)
+    prof.enable()
+    run_batch("edit-video", long_item, _fresh(OUT / "profile_serial"), workers=0, options=opts, progress=False)
+    prof.disable()
+    columns = {**{f"worker {i + 1}": v for i, v in enumerate(per_worker.values())},
+               "in process": _profile_summary(pstats.Stats(prof))}
+    lines += [f"## cProfile of the chunk tasks (CPU s, calls) of one {args.long_frames}-frame clip: the workers' "
+              "render threads (second run on a warmed cluster) and the same edit in process", "",
+              "| function | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
+    for key in _PROFILED:
+        cells = [f"{c[key][1]:.3f} ({c[key][0]})" if key in c else "-" for c in columns.values()]
+        lines.append(f"| {key} | " + " | ".join(cells) + " |")
+    lines.append("")
+    print("\n".join(lines[-(len(_PROFILED) + 5):]), file=sys.stderr)
 
 
 def _small_item(item, out, ctx, options):
@@ -324,11 +409,13 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     ap.add_argument("--video-edit", action="store_true", help="the video mode: batch edit-video serial vs cluster, "
                                                               "and one long edit's frame chunks (only this section)")
-    ap.add_argument("--clips", type=int, default=4, help="--video-edit: rendered clips")
+    ap.add_argument("--clips", type=int, default=4, help="--video-edit: rendered clips (0 and --franck-frames 0: no batch)")
     ap.add_argument("--clip-frames", type=int, default=32)
     ap.add_argument("--clip-size", type=int, default=144)
     ap.add_argument("--franck-frames", type=int, default=40, help="--video-edit: franck.webm excerpt (0: none)")
-    ap.add_argument("--long-frames", type=int, default=96, help="--video-edit: frames of the single long clip")
+    ap.add_argument("--long-frames", type=int, default=96, help="--video-edit: frames of the single long clip (0: none)")
+    ap.add_argument("--profile-chunks", action="store_true",
+                    help="--video-edit: also a cProfile of the chunk tasks on the workers against in process")
     ap.add_argument("--chunk-frames", type=int, default=None,
                     help="--video-edit: frames per chunk task (default: one chunk in process, 2 per worker on a cluster)")
     ap.add_argument("--morphs", type=int, default=8, help="--video-edit: morph items (0: none)")
@@ -347,6 +434,8 @@ def main(argv=None) -> int:
         bench_scaling(args, lines)
     if args.video_edit:
         ok = bench_video_edit(args, lines)
+        if args.profile_chunks:
+            bench_profile_chunks(args, lines)
     lines.append(f"load after: `{_load()}`")
     write_report(Path("out/benchmarks/bench_batch.md"), "\n".join(lines) + "\n")
     return 0 if ok else 1

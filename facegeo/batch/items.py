@@ -529,6 +529,8 @@ def _drop_plan(token: str) -> None:
 #: Chunks per worker thread of an edit on a cluster (``chunk_frames`` None), and the fewest edited
 #: frames a chunk gets (each chunk decodes its frames once and pays one task's overhead).
 CHUNKS_PER_WORKER, MIN_CHUNK_WORK = 2, 4
+#: Dask priority of chunk tasks (items have 0): the chunks of started edits run before queued items.
+CHUNK_PRIORITY = 10
 
 
 def balanced_chunks(plan, n: int) -> list[tuple[int, int]]:
@@ -558,18 +560,15 @@ def chunk_task(plan, video: str, chunk) -> tuple:
 
     ``plan``: an EditPlan, or a :class:`ShippedPlan` (what a Dask task gets). Returns
     ``(ChunkResult, worker_name(), cpu_seconds, worker_counters())``: ``cpu_seconds`` is this
-    process's CPU time over the chunk (decoding and synthesis; all threads, so a GL driver's
+    process's CPU time over the chunk (the plan's first load, decoding and synthesis; all threads, so a GL driver's
     rasterizer threads count too: Mesa's llvmpipe runs its own unless ``LP_NUM_THREADS=1``, as
     on facegeo's LocalCluster workers).
     """
     from ..apps.video_edit import synthesize_chunk
 
-    if isinstance(plan, ShippedPlan):
-        plan = shipped_plan(plan)
-
     def timed():
         c0 = time.process_time()
-        part = synthesize_chunk(plan, video, chunk)
+        part = synthesize_chunk(shipped_plan(plan) if isinstance(plan, ShippedPlan) else plan, video, chunk)
         return part, time.process_time() - c0
 
     part, cpu = render_thread(timed)
@@ -598,8 +597,9 @@ def run_chunks(plan, video, chunks, *, context: CorpusContext | None = None, opt
     try:
         with worker_client() as client:
             ref = client.scatter(shipped, hash=False) if shipped is not None else None
-            futures = [client.submit(chunk_task, ref if ref is not None else plan.for_chunk(c), video, c, pure=False)
-                       for c in chunks]
+            # before queued items: a worker finishes the edits it started before it fits the next clip
+            futures = [client.submit(chunk_task, ref if ref is not None else plan.for_chunk(c), video, c, pure=False,
+                                     priority=CHUNK_PRIORITY) for c in chunks]
             try:
                 for fut in futures:
                     yield fut.result()
@@ -628,7 +628,12 @@ def edit_video_item(item: dict, out: Outputs, ctx: CorpusContext, options: dict)
     """Edit one video (:func:`facegeo.apps.video_edit.plan_edit`, then the frame chunks of
     :func:`run_chunks`). Columns mirror ``facegeo edit-video`` (:data:`EDIT_COLUMNS`); ``track``:
     a ``.npz`` of ``facegeo track`` (default: tracked now with the dlib detector). Writes
-    ``edited.mp4``, ``report.json`` and ``track.npz``."""
+    ``edited.mp4``, ``report.json`` (with ``chunk_ranges``, ``chunk_workers``, ``chunk_cpu_seconds``
+    and each worker's :func:`worker_counters` after each of its chunks) and ``track.npz``.
+
+    Chunks: ``options["chunk_frames"]`` frames each, or (None) one chunk in process and
+    :data:`CHUNKS_PER_WORKER` per worker thread of the cluster, balanced over the edited frames
+    (:func:`balanced_chunks`); the frames do not depend on the split."""
     import warnings
 
     from ..apps.video_edit import assemble_edit, edits_from_options, fit_shots, plan_edit

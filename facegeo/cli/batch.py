@@ -47,7 +47,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=["full", "expression", "component", "2d"],
                         help="transfer mode (default full)")
     parser.add_argument("--chunk-frames", type=int,
-                        help="edit-video: output frames per synthesis task (default 8)")
+                        help="edit-video: output frames per synthesis task (default: one chunk in process, 2 per "
+                             "worker thread on a cluster, balanced over the edited frames)")
     parser.add_argument("--fit-kind", choices=["auto", "tensor", "mixture"],
                         help="edit-video: video-fit model kind (default mixture, as facegeo edit-video)")
     parser.add_argument("--blend", choices=["membrane", "poisson", "paste"], help="edit-video: compositing (default membrane)")
