@@ -375,6 +375,7 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
 
     t0 = time.perf_counter()
     client, cluster = _start_cluster(workers, scheduler, driver.retries, stream)
+    plugin_name = None
     try:
         nthreads = sum(client.nthreads().values())
         if scheduler:
@@ -437,14 +438,17 @@ def _run_dask(driver: _Driver, workers, scheduler, stream, timing):
         timing["c_last"] = _tree_cpu()
         cpu1 = client.run(_cpu_now)
         timing["workers_cpu"] = {w: cpu1[w] - cpu0[w] for w in cpu1 if w in cpu0}
-        if scheduler:  # leave a cluster we did not start as we found it
-            client.unregister_worker_plugin(plugin_name)
         return nthreads
     except BaseException:  # Ctrl-C: the queued tasks do not start; the running ones end with the workers
         if live:
             client.cancel(list(live.values()))
         raise
     finally:
+        if scheduler and plugin_name is not None:  # leave a cluster we did not start as we found it
+            try:
+                client.unregister_worker_plugin(plugin_name)
+            except Exception:  # noqa: BLE001 - the scheduler may be gone; nothing to undo then
+                pass
         client.close()
         if cluster is not None:
             cluster.close()
