@@ -206,7 +206,10 @@ def _compare(kind, items, options, title, args, lines) -> bool:
                      f"{serial.compute_seconds / max(res.compute_seconds, 1e-9):.2f}x | {ts / t:.2f}x | {where} | "
                      f"{total:.2f} | {s_cpu / max(total, 1e-9):.2f} | {projection:.2f}x"
                      + (f" | {chunk:.2f}" if chunked else "") + f" | {l0:.1f} / {l1:.1f} |")
-    status = ", ".join(f"{r['status']}" + (f" ({r['error'][:60]})" if r["error"] else "") for r in serial.rows)
+    from collections import Counter
+
+    status = ", ".join(f"{n} {what}" for what, n in Counter(
+        r["status"] + (f" ({r['error'][:60]})" if r["error"] else "") for r in serial.rows).items())
     lines += ["", f"results identical (every column but timings / workers{', frames_sha256 and video_sha256 included' if kind != 'transfer' else ''}): "
                   f"**{same}**; items: {status}", ""]
     print("\n".join(lines[-(len(runs) + 6):]), file=sys.stderr)
