@@ -18,7 +18,8 @@ Every comparison (``_compare``) prints one table: wall time with the start-up, t
 kind's context, imports, the GL context), the compute time (first item in to last row out) and both
 ratios; then CPU seconds, which the machine's load hardly changes: the serial process's over the
 compute span against the workers' processes (all threads, each listed) plus the rest of the process
-tree (this process: the client, the LocalCluster's scheduler and nannies). "CPU efficiency" = serial CPU / the cluster's CPU in all;
+tree (this process: the client, the LocalCluster's scheduler and nannies). "CPU efficiency" = serial
+CPU / the cluster's CPU in all;
 "CPU-bound projection" = serial CPU / max(the busiest worker's CPU, the cluster's CPU / workers): the
 speed-up idle cores would give if the work were CPU-bound (an estimate, not a measured time: an idle
 Dask worker takes ~0.004 s of CPU per second of wall time and the client, scheduler and nannies
@@ -66,6 +67,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -192,7 +194,8 @@ def _compare(kind, items, options, title, args, lines) -> bool:
     chunked = any("seconds_chunks_cpu" in r for r in serial.rows)
     lines += [f"## {title}", "",
               "| run | wall s (with start-up) | start-up s | compute s | compute ratio | wall ratio | "
-              "CPU s: workers (each) + the rest (client, scheduler, nannies) | CPU s in all | CPU efficiency | CPU-bound projection"
+              "CPU s: workers (each) + the rest (client, scheduler, nannies) | CPU s in all | CPU efficiency | "
+              "CPU-bound projection"
               + (" | chunk tasks' CPU s (sum)" if chunked else "") + " | load avg (1 min) before / after |",
               "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if chunked else "") + "---|"]
     for label, (t, res, l0, l1) in runs.items():
@@ -206,11 +209,10 @@ def _compare(kind, items, options, title, args, lines) -> bool:
                      f"{serial.compute_seconds / max(res.compute_seconds, 1e-9):.2f}x | {ts / t:.2f}x | {where} | "
                      f"{total:.2f} | {s_cpu / max(total, 1e-9):.2f} | {projection:.2f}x"
                      + (f" | {chunk:.2f}" if chunked else "") + f" | {l0:.1f} / {l1:.1f} |")
-    from collections import Counter
-
     status = ", ".join(f"{n} {what}" for what, n in Counter(
         r["status"] + (f" ({r['error'][:60]})" if r["error"] else "") for r in serial.rows).items())
-    lines += ["", f"results identical (every column but timings / workers{', frames_sha256 and video_sha256 included' if kind != 'transfer' else ''}): "
+    hashes = ", frames_sha256 and video_sha256 included" if kind != "transfer" else ""
+    lines += ["", f"results identical (every column but timings / workers{hashes}): "
                   f"**{same}**; items: {status}", ""]
     print("\n".join(lines[-(len(runs) + 6):]), file=sys.stderr)
     return same
@@ -220,15 +222,16 @@ def bench_video_edit(args, lines) -> bool:
     """The video mode (module docstring): one long edit in chunks, a batch of edits, a batch of morphs."""
     items, long_item = _video_inputs(args)
     opts = {"chunk_frames": args.chunk_frames}
-    ok = not long_item or _compare("edit-video", long_item, opts, f"one {args.long_frames}-frame rendered clip at {args.clip_size} px "
-                  f"({'chunks of %d frames' % args.chunk_frames if args.chunk_frames else 'chunks: 1 in process, 2 per worker on the cluster'})",
-                  args, lines)
-    ok &= not items or _compare("edit-video", items, opts, f"{len(items)} video edits ({args.clips} rendered clips of {args.clip_frames} "
-                   f"frames at {args.clip_size} px{', 1 franck.webm excerpt of %d frames' % args.franck_frames if args.franck_frames else ''})",
-                   args, lines)
+    split = (f"chunks of {args.chunk_frames} frames" if args.chunk_frames
+             else "chunks: 1 in process, 2 per worker on the cluster")
+    ok = not long_item or _compare("edit-video", long_item, opts, f"one {args.long_frames}-frame rendered clip at "
+                                   f"{args.clip_size} px ({split})", args, lines)
+    franck = f", 1 franck.webm excerpt of {args.franck_frames} frames" if args.franck_frames else ""
+    ok &= not items or _compare("edit-video", items, opts, f"{len(items)} video edits ({args.clips} rendered clips of "
+                                f"{args.clip_frames} frames at {args.clip_size} px{franck})", args, lines)
     if args.morphs:
-        ok &= _compare("morph", _morph_inputs(args), {}, f"{args.morphs} morphs (rendered pairs at {args.morph_size} px, "
-                       "3d, 8 frames, appearance full)", args, lines)
+        ok &= _compare("morph", _morph_inputs(args), {}, f"{args.morphs} morphs (rendered pairs at {args.morph_size} "
+                       "px, 3d, 8 frames, appearance full)", args, lines)
     return ok
 
 
@@ -412,15 +415,17 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     ap.add_argument("--video-edit", action="store_true", help="the video mode: batch edit-video serial vs cluster, "
                                                               "and one long edit's frame chunks (only this section)")
-    ap.add_argument("--clips", type=int, default=4, help="--video-edit: rendered clips (0 and --franck-frames 0: no batch)")
+    ap.add_argument("--clips", type=int, default=4,
+                    help="--video-edit: rendered clips (0 and --franck-frames 0: no batch of edits)")
     ap.add_argument("--clip-frames", type=int, default=32)
     ap.add_argument("--clip-size", type=int, default=144)
     ap.add_argument("--franck-frames", type=int, default=40, help="--video-edit: franck.webm excerpt (0: none)")
-    ap.add_argument("--long-frames", type=int, default=96, help="--video-edit: frames of the single long clip (0: none)")
+    ap.add_argument("--long-frames", type=int, default=96,
+                    help="--video-edit: frames of the single long clip (0: none)")
     ap.add_argument("--profile-chunks", action="store_true",
                     help="--video-edit: also a cProfile of the chunk tasks on the workers against in process")
     ap.add_argument("--chunk-frames", type=int, default=None,
-                    help="--video-edit: frames per chunk task (default: one chunk in process, 2 per worker on a cluster)")
+                    help="--video-edit: frames per chunk task (default: 1 chunk in process, 2 per worker on a cluster)")
     ap.add_argument("--morphs", type=int, default=8, help="--video-edit: morph items (0: none)")
     ap.add_argument("--morph-size", type=int, default=192)
     args = ap.parse_args(argv)

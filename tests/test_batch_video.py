@@ -195,7 +195,8 @@ def test_shipped_plan_leaves_the_models_out_and_gives_the_same_frames(clips):
     assert shipped_plan(shipped) is remote and worker_counters()["plan_loads"] == loads + 1   # once, then cached
     video = clips.parent / "clip000.mp4"
     for chunk in ((0, 5), (7, 12)):
-        assert np.array_equal(synthesize_chunk(remote, video, chunk).frames, synthesize_chunk(plan, video, chunk).frames)
+        here, there = synthesize_chunk(plan, video, chunk), synthesize_chunk(remote, video, chunk)
+        assert np.array_equal(there.frames, here.frames)
     bad = ShippedPlan("x" * 32, shipped.blob.replace(b"models", b"modelz"), options)
     with pytest.raises(pickle.UnpicklingError, match="modelz"):
         shipped_plan(bad)

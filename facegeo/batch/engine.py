@@ -138,7 +138,8 @@ class BatchResult:
     failed : int, items whose row says failed; seconds : float, wall time of the call
     workers : int, worker threads used (0 = serial); csv, parquet : Path of the results tables
     interrupted : bool; startup_seconds : float, time until the workers were ready: the cluster's
-        start and every worker's warm-up (:class:`facegeo.batch.plugin.WarmWorkers`); serially the same warm-up in process
+        start and every worker's warm-up (:class:`facegeo.batch.plugin.WarmWorkers`); serially the
+        same warm-up in process
     compute_seconds : float, from the first item started to the last row received (no start-up,
         no shut-down)
     cpu_seconds : float, CPU time of this process and its child processes over the compute span

@@ -580,8 +580,9 @@ def run_chunks(plan, video, chunks, *, context: CorpusContext | None = None, opt
 
     Inside a Dask task (a batch item on a cluster) every chunk is a task of its own, submitted
     through :func:`distributed.worker_client` (the item's thread leaves the worker's thread pool
-    while it waits, so a small cluster does not deadlock on items waiting for their chunks). The
-    plan travels once per worker: scattered as a :class:`ShippedPlan` (the fit without the
+    while it waits, so a small cluster does not deadlock on items waiting for their chunks), each
+    preferring the next worker thread in turn (a loose restriction: the scheduler may still move
+    it), at a higher priority than queued items. The plan travels once per worker: scattered as a :class:`ShippedPlan` (the fit without the
     context's models, which every worker has; ``context`` and ``options`` name them), one Dask
     future that every chunk task depends on. The frames do not travel (each task decodes its range
     from ``video``). Elsewhere (``--workers 0``) the chunks run here one after the other.
@@ -597,9 +598,14 @@ def run_chunks(plan, video, chunks, *, context: CorpusContext | None = None, opt
     try:
         with worker_client() as client:
             ref = client.scatter(shipped, hash=False) if shipped is not None else None
-            # before queued items: a worker finishes the edits it started before it fits the next clip
+            # spread over the worker threads in turn (a loose preference): else the scheduler puts the
+            # chunks beside the one worker holding the plan; and before queued items (the priority):
+            # a worker finishes the edits it started before it fits the next clip
+            slots = [w for w, n in sorted(client.nthreads().items()) for _ in range(int(n))]
+            first = int(uuid.uuid4().hex[:8], 16)
             futures = [client.submit(chunk_task, ref if ref is not None else plan.for_chunk(c), video, c, pure=False,
-                                     priority=CHUNK_PRIORITY) for c in chunks]
+                                     priority=CHUNK_PRIORITY, workers=[slots[(first + i) % len(slots)]],
+                                     allow_other_workers=True) for i, c in enumerate(chunks)]
             try:
                 for fut in futures:
                     yield fut.result()
@@ -756,7 +762,8 @@ KINDS = {
     "transfer": ItemKind("transfer", fields=("target", "reference", "part", "target_landmarks", "reference_landmarks"),
                          required=("target", "reference"),
                          files=("target", "reference", "target_landmarks", "reference_landmarks"), run=transfer_item,
-                         load=corpus_context, warm=warm_imports, options={"corpus": None, "part": "mouth", "mode": "full"}),
+                         load=corpus_context, warm=warm_imports,
+                         options={"corpus": None, "part": "mouth", "mode": "full"}),
     "edit-video": ItemKind("edit-video", fields=("video", "track", *EDIT_COLUMNS), required=("video",),
                            files=("video", "track"), run=edit_video_item, load=corpus_context, warm=warm_render,
                            options={"corpus": None, "fit_kind": "mixture", "chunk_frames": None, "blend": "membrane",
