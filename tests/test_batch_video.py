@@ -175,7 +175,7 @@ def _clip_plan(clips, options):
 
 
 @pytest.mark.filterwarnings("ignore:fit_video. not converged")
-def test_shipped_plan_leaves_the_models_out_and_gives_the_same_frames(clips):
+def test_shipped_plan_leaves_the_models_out_and_gives_the_same_frames(clips, monkeypatch):
     import pickle
 
     from facegeo.apps.video_edit import synthesize_chunk
@@ -209,6 +209,8 @@ def test_shipped_plan_leaves_the_models_out_and_gives_the_same_frames(clips):
         assert all(a[1] == b[0] for a, b in zip(chunks[:-1], chunks[1:]))
         counts = [len(work & set(range(a, b))) for a, b in chunks]
         assert max(counts) - min(counts) <= 1 and min(counts) >= min(batch_items.MIN_CHUNK_WORK, FRAMES)
+    monkeypatch.setattr(batch_items, "MAX_CHUNKS", 2)         # a long clip on a big cluster: capped
+    assert len(balanced_chunks(plan, 3)) == 2
 
 
 @pytest.mark.gl

@@ -526,9 +526,12 @@ def _drop_plan(token: str) -> None:
         _PLANS.pop(token, None)
 
 
-#: Chunks per worker thread of an edit on a cluster (``chunk_frames`` None), and the fewest edited
-#: frames a chunk gets (each chunk decodes its frames once and pays one task's overhead).
-CHUNKS_PER_WORKER, MIN_CHUNK_WORK = 2, 4
+#: Chunks per worker thread of an edit on a cluster (``chunk_frames`` None), the fewest edited
+#: frames a chunk gets (each chunk decodes its frames once and pays one task's overhead), and the
+#: most chunks of one clip: a chunk's reader decodes and drops every frame before its range
+#: (:class:`facegeo.video.io.FrameReader` reads in order), so k chunks decode about k / 2 clips'
+#: worth of frames for nothing (a big cluster gets its parallelism from many items instead).
+CHUNKS_PER_WORKER, MIN_CHUNK_WORK, MAX_CHUNKS = 2, 4, 16
 #: Dask priority of chunk tasks (items have 0): the chunks of started edits run before queued items.
 CHUNK_PRIORITY = 10
 
@@ -536,9 +539,9 @@ CHUNK_PRIORITY = 10
 def balanced_chunks(plan, n: int) -> list[tuple[int, int]]:
     """At most ``n`` half-open output-frame ranges covering the clip, each with about the same
     number of edited frames (:attr:`EditPlan.work`; frames left as they are cost next to nothing),
-    at least :data:`MIN_CHUNK_WORK` each (one chunk if there are fewer)."""
+    at least :data:`MIN_CHUNK_WORK` each (one chunk if there are fewer), :data:`MAX_CHUNKS` at most."""
     work = plan.work
-    n = max(1, min(int(n), len(work) // MIN_CHUNK_WORK))
+    n = max(1, min(int(n), MAX_CHUNKS, len(work) // MIN_CHUNK_WORK))
     if n == 1:
         return [(0, plan.frames)]
     starts = [0] + [int(g[0]) for g in np.array_split(work, n)[1:]] + [plan.frames]
