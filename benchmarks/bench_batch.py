@@ -46,6 +46,8 @@ ground-truth tracks, edits cycled over magnify / suppress a range / replace) plu
 ``--franck-frames`` excerpt of franck.webm (tracked by dlib inside the item, magnified 1.5x); then
 ``--morphs`` morphs of rendered pairs (``facegeo.testing.morph_scenes``, 3d method, 8 frames). The
 result rows must agree (``frames_sha256``: the frames byte for byte, ``video_sha256``: the file).
+``--contention`` adds the CPU seconds of the morph batch run in process by one process alone and
+by two at once (what two busy cores cost each other here, whatever the engine does).
 ``--profile-chunks`` adds a CPU-time cProfile of the long clip's chunk tasks on each worker's render
 thread (on a cluster warmed by a first run) beside the same edit in process: the per-frame calls,
 and what must not appear per chunk (imports, GL renderers, shader programs, plan loads).
@@ -235,6 +237,54 @@ def bench_video_edit(args, lines) -> bool:
     return ok
 
 
+def _morph_cpu(manifest: str, out: str) -> float:
+    """CPU seconds of this process for the morph items of ``manifest`` run in a row (after one warm-up item)."""
+    from facegeo.batch import read_manifest
+    from facegeo.batch.items import KINDS, Outputs, context_for, warm_for
+
+    kind = KINDS["morph"]
+    opts = dict(kind.options)
+    warm_for(kind, opts)
+    ctx, _ = context_for(kind, opts)
+    items = read_manifest(manifest, "morph")
+    kind.run(dict(items[0]), Outputs(Path(out) / "warm"), ctx, opts)
+    c0 = time.process_time()
+    for i, it in enumerate(items):
+        kind.run(dict(it), Outputs(Path(out) / str(i)), ctx, opts)
+    return time.process_time() - c0
+
+
+def bench_contention(args, lines):
+    """The same in-process morph batch in one process alone, then in two processes at once: the CPU
+    seconds each needs (what two busy cores cost each other on this machine, whatever the engine)."""
+    _morph_inputs(args)
+    manifest = OUT / "inputs" / f"morph{args.morphs}x{args.morph_size}" / "manifest.csv"
+    code = ("import sys; sys.path.insert(0, 'benchmarks'); import bench_batch as b; "
+            f"print(b._morph_cpu({str(manifest)!r}, sys.argv[1]))")
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+
+    def start(tag):
+        return subprocess.Popen([sys.executable, "-c", code, str(_fresh(OUT / f"contention_{tag}"))], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+    def cpu(proc):
+        out, _ = proc.communicate()
+        return float(out.strip().splitlines()[-1])
+
+    load = os.getloadavg()[0]
+    solo = cpu(start("solo"))
+    pair = [start("a"), start("b")]
+    both = [cpu(q) for q in pair]
+    lines += [f"## CPU of {args.morphs} morphs in process ({args.morph_size} px): one process alone, then two at once",
+              "",
+              "| run | CPU s per process | against alone |", "|---|---|---|",
+              f"| alone | {solo:.2f} | 1.00x |"]
+    lines += [f"| two at once, process {k + 1} | {c:.2f} | {c / solo:.2f}x |" for k, c in enumerate(both)]
+    lines += ["", f"load avg (1 min) at the start: {load:.1f}; single-threaded processes (OpenBLAS, OpenMP, "
+                  "llvmpipe)", ""]
+    print("\n".join(lines[-9:]), file=sys.stderr)
+
+
 #: What ``--profile-chunks`` adds up (cumulative CPU by function name): the per-frame work, and
 #: what must not happen per chunk (imports, GL renderers, shader programs, the id pass, plan loads).
 _PROFILED = ("synthesize_chunk", "synthesize_frame", "backward_map", "optical_flow_map", "membrane_blend",
@@ -422,6 +472,8 @@ def main(argv=None) -> int:
     ap.add_argument("--franck-frames", type=int, default=40, help="--video-edit: franck.webm excerpt (0: none)")
     ap.add_argument("--long-frames", type=int, default=96,
                     help="--video-edit: frames of the single long clip (0: none)")
+    ap.add_argument("--contention", action="store_true",
+                    help="--video-edit: also the CPU of the morph batch in one process alone and in two at once")
     ap.add_argument("--profile-chunks", action="store_true",
                     help="--video-edit: also a cProfile of the chunk tasks on the workers against in process")
     ap.add_argument("--chunk-frames", type=int, default=None,
@@ -444,6 +496,8 @@ def main(argv=None) -> int:
         ok = bench_video_edit(args, lines)
         if args.profile_chunks:
             bench_profile_chunks(args, lines)
+        if args.contention:
+            bench_contention(args, lines)
     lines.append(f"load after: `{_load()}`")
     write_report(Path("out/benchmarks/bench_batch.md"), "\n".join(lines) + "\n")
     return 0 if ok else 1
