@@ -585,9 +585,9 @@ def run_chunks(plan, video, chunks, *, context: CorpusContext | None = None, opt
     through :func:`distributed.worker_client` (the item's thread leaves the worker's thread pool
     while it waits, so a small cluster does not deadlock on items waiting for their chunks), each
     preferring the next worker thread in turn (a loose restriction: the scheduler may still move
-    it), at a higher priority than queued items. The plan travels once per worker: scattered as a :class:`ShippedPlan` (the fit without the
-    context's models, which every worker has; ``context`` and ``options`` name them), one Dask
-    future that every chunk task depends on. The frames do not travel (each task decodes its range
+    it), at a higher priority than queued items. The plan travels once per worker: scattered as a
+    :class:`ShippedPlan` (the fit without the context's models, which every worker has;
+    ``context`` and ``options`` name them), one Dask future that every chunk task depends on. The frames do not travel (each task decodes its range
     from ``video``). Elsewhere (``--workers 0``) the chunks run here one after the other.
     """
     video = str(video)
