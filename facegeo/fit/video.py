@@ -75,6 +75,7 @@ VIDEO_KINDS = ("tensor", "mixture")
 _FLIP2 = np.array([1.0, -1.0])
 _CAMERA_ITERATIONS = 4       # LM iterations of the camera step per outer iteration
 _MU0 = 1e-3
+_CHORD_ROUNDS = 8          # chord steps (jaw re-matched, Jacobians kept) after each accepted joint step
 _RIDGE = 1e-9                # relative ridge if a banded system is not positive definite
 
 
@@ -335,6 +336,25 @@ def _solve_banded(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         return solveh_banded(ab, rhs, check_finite=False)
 
 
+def _factor_banded(ab: np.ndarray) -> np.ndarray:
+    """Upper Cholesky factor (band storage) of ``ab`` (:func:`scipy.linalg.cholesky_banded`; the
+    relative ridge of :func:`_solve_banded` if it is not positive definite), for :func:`_banded_solve`."""
+    from scipy.linalg import LinAlgError, cholesky_banded
+
+    try:
+        return cholesky_banded(ab, check_finite=False)
+    except LinAlgError:
+        ab = ab.copy()
+        ab[-1] += _RIDGE * max(float(np.mean(ab[-1])), 1e-12)
+        return cholesky_banded(ab, check_finite=False)
+
+
+def _banded_solve(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    from scipy.linalg import cho_solve_banded
+
+    return cho_solve_banded((factor, False), rhs, check_finite=False)
+
+
 # ----------------------------------------------------------------------------- cameras, batched
 
 def _rotations(params: np.ndarray):
@@ -380,6 +400,7 @@ class _Frames:
     def __init__(self, x, found, w, rows, contour):
         self.x, self.found, self.w, self.rows, self.contour = x, found, w, rows, contour
         self.idx = np.flatnonzero(found)
+        self.xp = np.ascontiguousarray(x[self.idx].transpose(0, 2, 1))      # (F', 2, 68) found frames, x then y
         self.sel = np.tile(rows.frontal, (len(x), 1))
         self.params = np.zeros((len(x), 6))
         self.sref = np.ones(len(x))
@@ -465,16 +486,17 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
                                               previous=frames.sel[t, :N_JAW])
         return
     cols = rows.contour_all                                             # sorted rows of every candidate
-    proj = frames.project(_rows_at(m, gamma, b[idx], cols))             # (F', nc, 2)
+    proj = _projected(m, frames, gamma, b, cols)                        # (F', 2, nc)
     pad = np.searchsorted(cols, rows.contour_pad)                       # (17, kmax) columns of proj
-    jaw = frames.x[idx, :N_JAW]                                         # (F', 17, 2)
-    d = np.sum((proj[:, pad] - jaw[:, :, None, :]) ** 2, axis=3)        # (F', 17, kmax)
+    px, py = proj[:, 0], proj[:, 1]                                     # (F', nc)
+    jx, jy = frames.xp[:, 0, :N_JAW], frames.xp[:, 1, :N_JAW]           # (F', 17)
+    d = (px[:, pad] - jx[:, :, None]) ** 2 + (py[:, pad] - jy[:, :, None]) ** 2     # (F', 17, kmax)
     best = pad[np.arange(N_JAW)[None, :], np.argmin(d, axis=2)]         # (F', 17) columns
     prev = np.searchsorted(cols, frames.sel[idx, :N_JAW])
     f = np.arange(len(idx))[:, None]
 
     def dist(c):
-        return np.sum((proj[f, c] - jaw) ** 2, axis=2)
+        return (px[f, c] - jx) ** 2 + (py[f, c] - jy) ** 2
 
     frames.sel[idx, :N_JAW] = cols[np.where(dist(best) < dist(prev), best, prev)]
 
@@ -497,11 +519,11 @@ class _Energy:
     def __init__(self, model: _Bilinear, frames: _Frames, lam: dict, scale: float):
         self.m, self.fr, self.lam, self.s = model, frames, lam, scale
 
-    def __call__(self, gamma, b, pts=None) -> dict:
-        m, lam, s = self.m, self.lam, self.s
-        if pts is None:
-            pts = _landmark_points(m, self.fr, gamma, b)
-        data = float(np.sum(self.fr.data(pts)))
+    def __call__(self, gamma, b) -> dict:
+        m, lam, s, fr = self.m, self.lam, self.s, self.fr
+        r = _projected(m, fr, gamma, b) - fr.xp
+        r *= r
+        data = 0.5 * float(np.sum(((r[:, 0] + r[:, 1]) @ fr.w) / fr.sref[fr.idx] ** 2))
         rg = m.id_rows @ gamma - m.id_rhs
         dev = b - m.ex_mean
         prior = 0.5 * s * (lam["prior_identity"] * float(rg @ rg) + lam["prior_expression"] *
@@ -527,6 +549,34 @@ def _rows_at(m: _Bilinear, gamma, b, rows) -> np.ndarray:
     return base[rows] + (mm[rows] @ b[:, None, :, None])[..., 0]
 
 
+def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None) -> np.ndarray:
+    """(F', 2, k) px, x then y: the found frames' projected landmark vertices (``rows`` None: the
+    matched rows, k = 68) or the rows ``rows`` (k,) in every frame.
+
+    Every point is linear in ``[b_t, 1]`` at a fixed identity, so frame ``t``'s projection of rows
+    shared by every frame is one product ``(P_t kron [b_t, 1]) B`` with the (3 E', k) shape basis
+    ``B``: one GEMM for all frames (the jaw rows, which differ per frame, by a gather).
+    """
+    base, mm = m.deform(gamma)
+    basis = np.concatenate([mm, base[:, :, None]], axis=2)                      # (q, 3, E + 1)
+    idx = frames.idx
+    f = len(idx)
+    p = frames.params[idx]
+    coef = np.concatenate([b[idx], np.ones((f, 1))], axis=1)
+    wmat = (_linear_parts(p)[:, :, :, None] * coef[:, None, None, :]).reshape(f, 2, -1)    # (f, 2, 3 E')
+
+    def shared(cols):
+        flat = basis[cols].transpose(1, 2, 0).reshape(-1, len(cols))
+        return (wmat.reshape(2 * f, -1) @ flat).reshape(f, 2, len(cols))
+
+    if rows is not None:
+        return shared(rows) + p[:, 4:6, None]
+    out = np.empty((f, 2, N_LANDMARKS))
+    out[:, :, N_JAW:] = shared(frames.rows.frontal[N_JAW:])
+    out[:, :, :N_JAW] = wmat @ basis[frames.sel[idx, :N_JAW]].reshape(f, N_JAW, -1).transpose(0, 2, 1)
+    return out + p[:, 4:6, None]
+
+
 def _all_candidates(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
     """(F', q, 3): every candidate row at the found frames."""
     return _rows_at(m, gamma, b[frames.idx], np.arange(m.c.shape[0]))
@@ -542,7 +592,8 @@ def _identity_maps(m: _Bilinear, rows) -> tuple[np.ndarray, np.ndarray]:
     return every, inner
 
 
-def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 256):
+def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 256,
+               keep: bool = False):
     """Gauss-Newton pieces of the data term at ``(gamma, b)``, cameras and correspondences fixed.
 
     Returns ``h_gg (I, I)``, ``g_g (I,)``: normal matrix and gradient in the identity; ``cross (F', I, K)``:
@@ -553,7 +604,9 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     expressions alone, so ``h_gg`` and the expression blocks are exact there. ``maps``:
     :func:`_identity_maps`. The identity derivative ``A_t = P_t sum_e b_te C_e`` is formed by GEMMs
     with the coefficients ``P_t kron b_t`` (all frames at once for the inner rows, grouped by vertex
-    for the jaw rows), never as the (F, 68, 3, I) stack.
+    for the jaw rows), never as the (F, 68, 3, I) stack. ``keep``: two more outputs, the weighted
+    Jacobians themselves, ``A (F', 136, I)`` and ``J (F', 136, K)`` (rows: x of the 68 landmarks, then y),
+    for :func:`_chord_step`.
     """
     every, inner = maps
     n_i, e = m.n_identity, m.n_expression
@@ -565,6 +618,8 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     cross = np.empty((n_f, n_i, k))
     blocks = np.empty((n_f, k, k))
     g_b = np.empty((n_f, k))
+    a_all = np.empty((n_f, 2 * N_LANDMARKS, n_i)) if keep else None
+    j_all = np.empty((n_f, 2 * N_LANDMARKS, k)) if keep else None
     for start in range(0, n_f, chunk):
         part = slice(start, start + chunk)
         ids = frames.idx[part]
@@ -606,6 +661,10 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         cross[part] = a2t @ j2
         blocks[part] = j2t @ j2
         g_b[part] = (j2t @ r2[:, :, None])[..., 0]
+        if keep:
+            a_all[part], j_all[part] = a2, j2
+    if keep:
+        return h, g, cross, blocks, g_b, a_all, j_all
     return h, g, cross, blocks, g_b
 
 
@@ -625,6 +684,29 @@ def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
     return ab, np.tile(prior * m.ex_mean, n_frames)
 
 
+@dataclass
+class _Chord:
+    """What a later :func:`_chord_step` reuses of an accepted joint step: the weighted Jacobians
+    ``a (F', 136, I)``, ``j (F', 136, 6 + E)``, the Cholesky factor of the damped banded block,
+    ``y = Z^-1 C`` (F (6 + E), I) and the Cholesky factor of the Schur complement (None: identity
+    held), the smoothness / prior operator ``smooth`` (sparse) and its constant ``offset``."""
+
+    a: np.ndarray
+    j: np.ndarray
+    factor: np.ndarray
+    y: np.ndarray | None
+    c_full: np.ndarray | None
+    schur: tuple | None
+    smooth: object
+    offset: np.ndarray
+
+
+def _smooth_gradient(chord_smooth, offset, b, n_f: int) -> np.ndarray:
+    """(F, 6 + E): gradient of the prior and smoothness terms in the per-frame unknowns (cameras: 0)."""
+    z0 = np.concatenate([np.zeros((n_f, 6)), b], axis=1)
+    return (chord_smooth @ z0.ravel() - offset).reshape(n_f, -1)
+
+
 def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, current: float, mu: float,
                 maps, tries: int = 6, fixed_identity: bool = False):
     """Levenberg-Marquardt steps in every camera, the identity and every expression together.
@@ -634,14 +716,15 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
     the identity couples every frame: eliminated through the Schur complement (``I`` banded solves).
     A step is kept only if it lowers the energy; the damping ``mu`` grows tenfold on each refusal.
     ``fixed_identity``: the identity does not move (cameras and expressions only).
-    Returns ``(gamma, b, params or None, energy dict or None, mu, (h_gg, g_g))``: ``None`` when
-    no step of ``tries`` lowered the energy; ``h_gg``, ``g_g`` the identity's own normal equations.
+    Returns ``(gamma, b, params or None, energy dict or None, mu, (h_gg, g_g), chord)``: ``None`` when
+    no step of ``tries`` lowered the energy; ``h_gg``, ``g_g`` the identity's own normal equations;
+    ``chord`` the accepted step's :class:`_Chord` (None on refusal).
     """
-    from scipy.linalg import solve
+    from scipy.linalg import cho_factor, cho_solve
 
     n_f, e = b.shape
     k = 6 + e
-    h, g, cross, blocks, g_z = _linearise(m, frames, gamma, b, maps, with_cameras=True)
+    h, g, cross, blocks, g_z, a_all, j_all = _linearise(m, frames, gamma, b, maps, with_cameras=True, keep=True)
     hp, gp = _identity_prior(m, lam, scale, gamma)
     h_gg, g_g = h + hp, g + gp
     full = np.zeros((n_f, k, k))
@@ -651,12 +734,14 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
     prec = np.concatenate([np.zeros(6), m.ex_prec])
     prior = np.concatenate([np.zeros(6), scale * lam["prior_expression"] * m.ex_prec])
     ab0 = expression_system(np.zeros((n_f, k, k)), prior, scale * lam["smooth"], scale * lam["smooth2"], prec)
-    z0 = np.concatenate([np.zeros((n_f, 6)), b], axis=1)
-    grad = (banded_to_sparse(ab0) @ z0.ravel() - np.tile(prior * np.concatenate([np.zeros(6), m.ex_mean]), n_f))
-    grad = grad.reshape(n_f, k)
+    smooth_op = banded_to_sparse(ab0)
+    offset = np.tile(prior * np.concatenate([np.zeros(6), m.ex_mean]), n_f)
+    grad = _smooth_gradient(smooth_op, offset, b, n_f)
     grad[frames.idx] += g_z
-    c_full = np.zeros((n_f * k, m.n_identity))
-    c_full.reshape(n_f, k, -1)[frames.idx] = cross.transpose(0, 2, 1)
+    c_full = None
+    if not fixed_identity:
+        c_full = np.zeros((n_f * k, m.n_identity))
+        c_full.reshape(n_f, k, -1)[frames.idx] = cross.transpose(0, 2, 1)
     ab_data = expression_system(full, prior, scale * lam["smooth"], scale * lam["smooth2"], prec)
     diag_z = np.maximum(ab_data[-1], 1e-12)
     diag_g = np.maximum(np.diag(h_gg), 1e-12)
@@ -664,17 +749,21 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
     for _ in range(int(tries)):
         ab = ab_data.copy()
         ab[-1] += mu * diag_z
+        factor = _factor_banded(ab)
+        y = schur_f = None
         if fixed_identity:                          # cameras and expressions only: one banded solve
-            dz = -_solve_banded(ab, grad.ravel()).reshape(n_f, k)
+            dz = -_banded_solve(factor, grad.ravel()).reshape(n_f, k)
             dg = np.zeros_like(gamma)
         else:
-            sol = _solve_banded(ab, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
+            sol = _banded_solve(factor, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
             zs, y = sol[:, 0], sol[:, 1:]
             schur = h_gg + np.diag(mu * diag_g) - c_full.T @ y
             schur = 0.5 * (schur + schur.T)
             try:
-                dg = solve(schur, -g_g + c_full.T @ zs, assume_a="pos")
+                schur_f = cho_factor(schur, check_finite=False)
+                dg = cho_solve(schur_f, -g_g + c_full.T @ zs, check_finite=False)
             except np.linalg.LinAlgError:
+                schur_f = None
                 dg = np.linalg.lstsq(schur, -g_g + c_full.T @ zs, rcond=None)[0]
             dz = (-zs - y @ dg).reshape(n_f, k)
         dz[lost, :6] = 0.0
@@ -682,10 +771,52 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
         g_new, b_new = gamma + dg, b + dz[:, 6:]
         e_new = energy(g_new, b_new)
         if np.isfinite(e_new["total"]) and e_new["total"] < current:
-            return g_new, b_new, frames.params, e_new, max(mu / 3, 1e-9), (h_gg, g_g)
+            chord = None
+            if fixed_identity or schur_f is not None:
+                chord = _Chord(a_all, j_all, factor, y, c_full, schur_f, smooth_op, offset)
+            return g_new, b_new, frames.params, e_new, max(mu / 3, 1e-9), (h_gg, g_g), chord
         mu *= 10
     frames.params = params0
-    return gamma, b, None, None, mu, (h_gg, g_g)
+    return gamma, b, None, None, mu, (h_gg, g_g), None
+
+
+def _weighted_residuals(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
+    """(F', 136): the found frames' weighted landmark residuals, rows as :func:`_linearise`'s (x, then y)."""
+    r = _projected(m, frames, gamma, b) - frames.xp                                           # (F', 2, 68)
+    sw = frames.sw[None, :] / frames.sref[frames.idx][:, None]
+    return (r * sw[:, None, :]).reshape(len(frames.idx), -1)
+
+
+def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, scale, energy, current: float):
+    """One more joint step with the Jacobians and factors of the last accepted :func:`_joint_step`
+    (a chord / simplified Gauss-Newton step) and the gradient at the current state.
+
+    Cheap (one residual evaluation, two products with the kept Jacobians, one banded solve with one
+    right-hand side): it follows the jaw correspondences that the re-matching just changed without
+    a new linearisation. Kept only if it lowers the energy. Returns ``(gamma, b, energy dict)`` or None.
+    """
+    from scipy.linalg import cho_solve
+
+    n_f = len(b)
+    r = _weighted_residuals(m, frames, gamma, b)                                              # (F', 136)
+    grad = _smooth_gradient(chord.smooth, chord.offset, b, n_f)
+    grad[frames.idx] += np.einsum("fnk,fn->fk", chord.j, r)
+    zs = _banded_solve(chord.factor, grad.ravel())
+    if chord.y is None:
+        dz, dg = -zs.reshape(n_f, -1), np.zeros_like(gamma)
+    else:
+        g_g = chord.a.reshape(-1, chord.a.shape[2]).T @ r.ravel() + _identity_prior(m, lam, scale, gamma)[1]
+        dg = cho_solve(chord.schur, -g_g + chord.c_full.T @ zs, check_finite=False)
+        dz = (-zs - chord.y @ dg).reshape(n_f, -1)
+    dz[~frames.found, :6] = 0.0
+    params0 = frames.params
+    frames.params = params0 + dz[:, :6]
+    g_new, b_new = gamma + dg, b + dz[:, 6:]
+    e_new = energy(g_new, b_new)
+    if np.isfinite(e_new["total"]) and e_new["total"] < current:
+        return g_new, b_new, e_new
+    frames.params = params0
+    return None
 
 
 def _identity_only(gamma, h_gg, g_g):
@@ -848,12 +979,23 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
                 energies.append({"iteration": it, "step": "camera", **energy(gamma, b)})
             _contour_step(frames, bil, gamma, b)
             energies.append({"iteration": it, "step": "contour", **energy(gamma, b)})
-            gamma, b, moved, e_new, mu, (h_gg, g_g) = _joint_step(bil, frames, gamma, b, lam, scale, energy,
-                                                                  energies[-1]["total"], mu, maps,
-                                                                  fixed_identity=fixed)
+            gamma, b, moved, e_new, mu, (h_gg, g_g), chord = _joint_step(
+                bil, frames, gamma, b, lam, scale, energy, energies[-1]["total"], mu, maps, fixed_identity=fixed)
             joint_ok = moved is not None
             if joint_ok:                                    # a joint LM step that lowered the energy
                 energies.append({"iteration": it, "step": "joint", **e_new})
+                for _ in range(_CHORD_ROUNDS if chord is not None else 0):
+                    # the jaw re-matched and a chord step in everything, both kept while they gain
+                    prev = energies[-1]["total"]
+                    _contour_step(frames, bil, gamma, b)
+                    energies.append({"iteration": it, "step": "contour", **energy(gamma, b)})
+                    step = _chord_step(bil, frames, chord, gamma, b, lam, scale, energy, energies[-1]["total"])
+                    if step is None:
+                        break
+                    gamma, b, e_new = step
+                    energies.append({"iteration": it, "step": "joint", **e_new})
+                    if prev - e_new["total"] <= tol * prev:
+                        break
             elif not fixed:                                 # else the exact identity step (Algorithm 8)
                 gamma = _identity_only(gamma, h_gg, g_g)
                 energies.append({"iteration": it, "step": "identity", **energy(gamma, b)})
