@@ -65,7 +65,7 @@ from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition
 from ..models.tensor import TensorModel, build_tensor
 from ..validate import check_array, check_point_spread
 from ._solver import check_weights, landmark_rows, prior_scale
-from .cameras import camera_from_params, camera_params, estimate_affine, affine_to_weak_perspective
+from .cameras import camera_from_params
 from .contour import check_contour, match_jaw
 from .defaults import TUNED, VIDEO_KIND, fit_defaults, resolve
 
@@ -388,9 +388,21 @@ def _apply(lin: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 def _linear_parts(params: np.ndarray) -> np.ndarray:
-    """``(F, 2, 3)``: ``scale * diag(1, -1) @ R[:2]`` of camera parameters ``(F, 6)``."""
-    r, _ = _rotations(params)
-    return np.exp(params[:, 3])[:, None, None] * _FLIP2[None, :, None] * r[:, :2, :]
+    """``(F, 2, 3)``: ``scale * diag(1, -1) @ R[:2]`` of camera parameters ``(F, 6)``.
+
+    The two rows of ``R = Rz(roll) Rx(pitch) Ry(yaw)`` written out (as :func:`_rotations` multiplies them)."""
+    cy, sy = np.cos(params[:, 0]), np.sin(params[:, 0])
+    cp, sp = np.cos(params[:, 1]), np.sin(params[:, 1])
+    cr, sr = np.cos(params[:, 2]), np.sin(params[:, 2])
+    s = np.exp(params[:, 3])
+    out = np.empty((len(params), 2, 3))
+    out[:, 0, 0] = cr * cy - sr * sp * sy
+    out[:, 0, 1] = -sr * cp
+    out[:, 0, 2] = cr * sy + sr * sp * cy
+    out[:, 1, 0] = -(sr * cy + cr * sp * sy)
+    out[:, 1, 1] = -cr * cp
+    out[:, 1, 2] = -(sr * sy - cr * sp * cy)
+    return out * s[:, None, None]
 
 
 class _Frames:
@@ -418,14 +430,28 @@ class _Frames:
 
 
 def _initial_cameras(frames: _Frames, shape_c: np.ndarray) -> None:
-    """Closed-form cameras from the inner landmarks of ``shape_c (q, 3)``; their scales become the references."""
+    """Closed-form cameras from the inner landmarks of ``shape_c (q, 3)``; their scales become the references.
+
+    :func:`~facegeo.fit.cameras.estimate_affine` and :func:`~facegeo.fit.cameras.affine_to_weak_perspective`
+    for every frame at once: the same 3D points in every frame make the affine least squares one solve
+    with a right-hand side per frame, and the nearest scaled rotations one batched SVD.
+    """
     inner = frames.rows.frontal[N_JAW:]
-    pts = shape_c[inner]
-    w_in = frames.w[N_JAW:]
-    for t in frames.idx:
-        cam = affine_to_weak_perspective(estimate_affine(frames.x[t, N_JAW:], pts, w_in))
-        frames.params[t] = camera_params(cam)
-        frames.sref[t] = cam.scale
+    idx = frames.idx
+    sw = np.sqrt(frames.w[N_JAW:])[:, None]
+    h = np.concatenate([shape_c[inner], np.ones((len(inner), 1))], axis=1) * sw          # (51, 4)
+    rhs = (frames.x[idx, N_JAW:] * sw[None]).transpose(1, 0, 2).reshape(len(inner), -1)  # (51, 2 F')
+    affine = np.linalg.lstsq(h, rhs, rcond=None)[0].reshape(4, len(idx), 2).transpose(1, 2, 0)    # (F', 2, 4)
+    u, sv, vt = np.linalg.svd(affine[:, :, :3] * _FLIP2[None, :, None], full_matrices=False)
+    if np.any(sv[:, 0] <= 0):
+        raise InputError("landmarks: a degenerate start camera (zero linear part)")
+    r2 = u @ vt                                                                           # (F', 2, 3)
+    r3 = np.cross(r2[:, 0], r2[:, 1])
+    scale = sv.mean(axis=1)
+    frames.params[idx] = np.stack([np.arctan2(-r3[:, 0], r3[:, 2]), np.arcsin(np.clip(r3[:, 1], -1.0, 1.0)),
+                                   np.arctan2(-r2[:, 0, 1], r2[:, 1, 1]), np.log(scale),
+                                   affine[:, 0, 3], affine[:, 1, 3]], axis=1)
+    frames.sref[idx] = scale
 
 
 def _camera_step(frames: _Frames, pts: np.ndarray, iterations: int = _CAMERA_ITERATIONS) -> None:
@@ -519,11 +545,16 @@ class _Energy:
     def __init__(self, model: _Bilinear, frames: _Frames, lam: dict, scale: float):
         self.m, self.fr, self.lam, self.s = model, frames, lam, scale
 
-    def __call__(self, gamma, b) -> dict:
+    def __call__(self, gamma, b, residuals=None) -> dict:
+        """The energy's terms at ``(gamma, b)`` and the current cameras and correspondences;
+        ``residuals``: :func:`_weighted_residuals` there, if at hand."""
         m, lam, s, fr = self.m, self.lam, self.s, self.fr
-        r = _projected(m, fr, gamma, b) - fr.xp
-        r *= r
-        data = 0.5 * float(np.sum(((r[:, 0] + r[:, 1]) @ fr.w) / fr.sref[fr.idx] ** 2))
+        if residuals is None:
+            r = _projected(m, fr, gamma, b) - fr.xp
+            r *= r
+            data = 0.5 * float(np.sum(((r[:, 0] + r[:, 1]) @ fr.w) / fr.sref[fr.idx] ** 2))
+        else:
+            data = 0.5 * float(np.sum(residuals * residuals))
         rg = m.id_rows @ gamma - m.id_rhs
         dev = b - m.ex_mean
         prior = 0.5 * s * (lam["prior_identity"] * float(rg @ rg) + lam["prior_expression"] *
@@ -787,18 +818,18 @@ def _weighted_residuals(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
     return (r * sw[:, None, :]).reshape(len(frames.idx), -1)
 
 
-def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, scale, energy, current: float):
+def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, scale, energy, current: float, r):
     """One more joint step with the Jacobians and factors of the last accepted :func:`_joint_step`
     (a chord / simplified Gauss-Newton step) and the gradient at the current state.
 
     Cheap (one residual evaluation, two products with the kept Jacobians, one banded solve with one
     right-hand side): it follows the jaw correspondences that the re-matching just changed without
-    a new linearisation. Kept only if it lowers the energy. Returns ``(gamma, b, energy dict)`` or None.
+    a new linearisation. ``r (F', 136)``: :func:`_weighted_residuals` at the current state. Kept only
+    if it lowers the energy. Returns ``(gamma, b, energy dict)`` or None.
     """
     from scipy.linalg import cho_solve
 
     n_f = len(b)
-    r = _weighted_residuals(m, frames, gamma, b)                                              # (F', 136)
     grad = _smooth_gradient(chord.smooth, chord.offset, b, n_f)
     grad[frames.idx] += np.einsum("fnk,fn->fk", chord.j, r)
     zs = _banded_solve(chord.factor, grad.ravel())
@@ -988,8 +1019,9 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
                     # the jaw re-matched and a chord step in everything, both kept while they gain
                     prev = energies[-1]["total"]
                     _contour_step(frames, bil, gamma, b)
-                    energies.append({"iteration": it, "step": "contour", **energy(gamma, b)})
-                    step = _chord_step(bil, frames, chord, gamma, b, lam, scale, energy, energies[-1]["total"])
+                    r = _weighted_residuals(bil, frames, gamma, b)
+                    energies.append({"iteration": it, "step": "contour", **energy(gamma, b, r)})
+                    step = _chord_step(bil, frames, chord, gamma, b, lam, scale, energy, energies[-1]["total"], r)
                     if step is None:
                         break
                     gamma, b, e_new = step
