@@ -405,6 +405,17 @@ def _linear_parts(params: np.ndarray) -> np.ndarray:
     return out * s[:, None, None]
 
 
+def _kron_maps(lin: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """``(F, 2, 3 C)``: per frame ``P_t kron c_t`` of the maps ``lin (F, 2, 3)`` and coefficients ``coef (F, C)``
+    (a point ``X = B c_t``, ``B (3, C)``, projects to ``(P_t kron c_t) vec(B)``)."""
+    return (lin[:, :, :, None] * coef[:, None, None, :]).reshape(len(lin), 2, -1)
+
+
+def _identity_coefficients(m, b: np.ndarray) -> np.ndarray:
+    """(F, E') the coefficients of the identity derivatives (:func:`_identity_maps`): ``b``, and 1 for ``a``."""
+    return b if m.a is None else np.concatenate([b, np.ones((len(b), 1))], axis=1)
+
+
 class _Frames:
     """Per-frame state: landmarks ``x (F, 68, 2)``, ``found``, weights, jaw rows ``sel (F, 68)``,
     camera parameters ``(F, 6)``, reference scales."""
@@ -593,8 +604,7 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None) -> np.ndarray
     idx = frames.idx
     f = len(idx)
     p = frames.params[idx]
-    coef = np.concatenate([b[idx], np.ones((f, 1))], axis=1)
-    wmat = (_linear_parts(p)[:, :, :, None] * coef[:, None, None, :]).reshape(f, 2, -1)    # (f, 2, 3 E')
+    wmat = _kron_maps(_linear_parts(p), np.concatenate([b[idx], np.ones((f, 1))], axis=1))    # (f, 2, 3 (E + 1))
 
     def shared(cols):
         flat = basis[cols].transpose(1, 2, 0).reshape(-1, len(cols))
@@ -623,6 +633,41 @@ def _identity_maps(m: _Bilinear, rows) -> tuple[np.ndarray, np.ndarray]:
     return every, inner
 
 
+def _identity_normal(every: np.ndarray, frames: _Frames, ids, wmat, r):
+    """Normal matrix ``h (I, I)`` and gradient ``g (I,)`` of the data term in
+    the identity, for the frames ``ids`` with maps ``wmat (f, 2, 3 E')`` (:func:`_linearise`'s ``P_t kron b_t``)
+    and weighted residuals ``r (f, 2, 68)``.
+
+    Landmark ``k`` of frame ``t`` has the identity derivative ``A_tk = s_tk W_t C_k`` (``C_k = every[row]``,
+    ``s_tk = sqrt(w_k) / s_ref,t``), so ``sum A_tk^T A_tk = sum_rows C^T (sum_(t,k) at that row w_k M_t) C``
+    with the (3 E' x 3 E') moments ``M_t = W_t^T W_t / s_ref,t^2``: the frames are summed before the
+    identity dimension appears (the inner rows are the same in every frame; the jaw rows are grouped by
+    row with a sparse sum), instead of forming the (f, 136, I) stack.
+    """
+    import scipy.sparse as sp
+
+    f, _, ne = wmat.shape
+    w, sw = frames.w, frames.sw
+    ws = wmat / frames.sref[ids][:, None, None]                                   # (f, 2, 3 E')
+    flat_ws = ws.transpose(2, 0, 1).reshape(ne, 2 * f)
+    u, inv = np.unique(frames.sel[ids, :N_JAW], return_inverse=True)
+    inv = inv.ravel()
+    rows = np.concatenate([frames.rows.frontal[N_JAW:], u])
+    rj = r[:, :, :N_JAW] * sw[:N_JAW]                                              # (f, 2, 17)
+    v_jaw = rj[:, 0, :, None] * ws[:, 0, None, :] + rj[:, 1, :, None] * ws[:, 1, None, :]      # (f, 17, 3 E')
+    group = sp.csr_matrix((np.ones(f * N_JAW), (inv, np.arange(f * N_JAW))), shape=(len(u), f * N_JAW))
+    v_in = (flat_ws @ r[:, :, N_JAW:].reshape(2 * f, -1)).T * sw[N_JAW:, None]    # (51, 3 E')
+    v_all = np.concatenate([v_in, group @ v_jaw.reshape(-1, ne)])
+    c = every[rows]                                                                # (n, 3 E', I)
+    flat = c.reshape(-1, c.shape[2])
+    g = flat.T @ v_all.ravel()
+    mom = ws.transpose(0, 2, 1) @ ws                                               # (f, 3 E', 3 E')
+    per_frame = sp.csr_matrix((np.tile(w[:N_JAW], f), (inv, np.repeat(np.arange(f), N_JAW))), shape=(len(u), f))
+    s_all = np.concatenate([w[N_JAW:, None, None] * (flat_ws @ flat_ws.T)[None],
+                            (per_frame @ mom.reshape(f, -1)).reshape(len(u), ne, ne)])
+    return flat.T @ (s_all @ c).reshape(-1, c.shape[2]), g
+
+
 def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 256,
                keep: bool = False):
     """Gauss-Newton pieces of the data term at ``(gamma, b)``, cameras and correspondences fixed.
@@ -635,17 +680,17 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     expressions alone, so ``h_gg`` and the expression blocks are exact there. ``maps``:
     :func:`_identity_maps`. The identity derivative ``A_t = P_t sum_e b_te C_e`` is formed by GEMMs
     with the coefficients ``P_t kron b_t`` (all frames at once for the inner rows, grouped by vertex
-    for the jaw rows), never as the (F, 68, 3, I) stack. ``keep``: two more outputs, the weighted
-    Jacobians themselves, ``A (F', 136, I)`` and ``J (F', 136, K)`` (rows: x of the 68 landmarks, then y),
-    for :func:`_chord_step`.
+    for the jaw rows); ``h_gg`` and ``g_g`` by :func:`_identity_normal`. ``keep``: two more outputs, the
+    weighted Jacobians themselves, ``A (F', 136, I)`` and ``J (F', 136, K)`` (rows: x of the 68 landmarks,
+    then y), for :func:`_chord_step`.
     """
     every, inner = maps
     n_i, e = m.n_identity, m.n_expression
     base, mm = m.deform(gamma)
-    h = np.zeros((n_i, n_i))
-    g = np.zeros(n_i)
     n_f = len(frames.idx)
     k = e + (6 if with_cameras else 0)
+    w_all = np.empty((n_f, 2, every.shape[1]))
+    r_all = np.empty((n_f, 2, N_LANDMARKS))
     cross = np.empty((n_f, n_i, k))
     blocks = np.empty((n_f, k, k))
     g_b = np.empty((n_f, k))
@@ -657,8 +702,7 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         f = len(ids)
         sel = frames.sel[ids]                                          # (f, 68)
         lin = _linear_parts(frames.params[ids])                         # (f, 2, 3)
-        coef = b[ids] if m.a is None else np.concatenate([b[ids], np.ones((f, 1))], axis=1)
-        wmat = (lin[:, :, :, None] * coef[:, None, None, :]).reshape(f, 2, -1)   # (f, 2, 3 E')
+        wmat = _kron_maps(lin, _identity_coefficients(m, b[ids]))     # (f, 2, 3 E')
         amat = np.empty((f, 2, N_LANDMARKS, n_i))
         amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1) @ inner).reshape(f, 2, N_LANDMARKS - N_JAW, n_i)
         jaw = every[sel[:, :N_JAW]]                                    # (f, 17, 3 E', I)
@@ -684,9 +728,7 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         a2 = amat.reshape(f, -1, n_i)
         j2 = jac.reshape(f, -1, k)
         r2 = r.reshape(f, -1)
-        flat = a2.reshape(-1, n_i)
-        h += flat.T @ flat
-        g += flat.T @ r2.ravel()
+        w_all[part], r_all[part] = wmat, r
         a2t = a2.transpose(0, 2, 1)
         j2t = j2.transpose(0, 2, 1)
         cross[part] = a2t @ j2
@@ -694,6 +736,7 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         g_b[part] = (j2t @ r2[:, :, None])[..., 0]
         if keep:
             a_all[part], j_all[part] = a2, j2
+    h, g = _identity_normal(every, frames, frames.idx, w_all, r_all)
     if keep:
         return h, g, cross, blocks, g_b, a_all, j_all
     return h, g, cross, blocks, g_b
