@@ -522,20 +522,18 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
             frames.sel[t, :N_JAW] = match_jaw(proj[i], frames.x[t], rows, frames.contour,
                                               previous=frames.sel[t, :N_JAW])
         return
-    cols = rows.contour_all                                             # sorted rows of every candidate
-    proj = _projected(m, frames, gamma, b, cols)                        # (F', 2, nc)
-    pad = np.searchsorted(cols, rows.contour_pad)                       # (17, kmax) columns of proj
-    px, py = proj[:, 0], proj[:, 1]                                     # (F', nc)
-    jx, jy = frames.xp[:, 0, :N_JAW], frames.xp[:, 1, :N_JAW]           # (F', 17)
-    d = (px[:, pad] - jx[:, :, None]) ** 2 + (py[:, pad] - jy[:, :, None]) ** 2     # (F', 17, kmax)
-    best = pad[np.arange(N_JAW)[None, :], np.argmin(d, axis=2)]         # (F', 17) columns
-    prev = np.searchsorted(cols, frames.sel[idx, :N_JAW])
-    f = np.arange(len(idx))[:, None]
-
-    def dist(c):
-        return (px[f, c] - jx) ** 2 + (py[f, c] - jy) ** 2
-
-    frames.sel[idx, :N_JAW] = cols[np.where(dist(best) < dist(prev), best, prev)]
+    pad = rows.contour_pad                                              # (17, kmax) candidate rows
+    proj = _projected(m, frames, gamma, b, pad.ravel()).reshape(len(idx), 2, N_JAW, -1)   # (F', 2, 17, kmax)
+    d = (proj[:, 0] - frames.xp[:, 0, :N_JAW, None]) ** 2 + (proj[:, 1] - frames.xp[:, 1, :N_JAW, None]) ** 2
+    best = np.argmin(d, axis=2)                                         # (F', 17) positions in pad
+    d_best = np.take_along_axis(d, best[..., None], axis=2)[..., 0]
+    prev = frames.sel[idx, :N_JAW]
+    d_prev = np.where(pad[None] == prev[..., None], d, np.inf).min(axis=2)
+    away = ~np.isfinite(d_prev)                                         # a current row outside the candidates
+    if away.any():
+        cur = _projected(m, frames, gamma, b)[:, :, :N_JAW] - frames.xp[:, :, :N_JAW]
+        d_prev[away] = np.sum(cur * cur, axis=1)[away]
+    frames.sel[idx, :N_JAW] = np.where(d_best < d_prev, pad[np.arange(N_JAW)[None, :], best], prev)
 
 
 def _interpolate_cameras(frames: _Frames) -> None:
