@@ -4,7 +4,7 @@
 
 ``TRACK.npy``: a (F, 68, 2) landmark track, e.g. the one ``bench_video_fit.py --track`` saves. Each
 step of :mod:`facegeo.fit.video` is called at the start state (closed-form cameras, the prior's
-identity and expressions) and timed in CPU seconds (``time.process_time``), min of 5 calls: on a
+identity and expressions; the chord step with the factors of one joint step there) and timed in CPU seconds (``time.process_time``), min of 5 calls: on a
 shared machine the minimum is the steadier figure. BLAS on one thread.
 """
 
@@ -57,6 +57,9 @@ def main(argv=None) -> int:
     energy, maps = vf._Energy(bil, frames, lam, scale), vf._identity_maps(bil, rows)
     pts = vf._landmark_points(bil, frames, gamma, b)
     params = frames.params.copy()
+    chord = vf._joint_step(bil, frames, gamma, b, lam, scale, energy, np.inf, 1e-3, maps)[-1]
+    frames.params[:] = params
+    r = vf._weighted_residuals(bil, frames, gamma, b)
     steps = {
         "energy": lambda: energy(gamma, b),
         "contour re-matching": lambda: vf._contour_step(frames, bil, gamma, b),
@@ -65,6 +68,9 @@ def main(argv=None) -> int:
         "joint step (1 try)": lambda: vf._joint_step(bil, frames, gamma, b, lam, scale, energy, -1.0, 1e-3,
                                                      maps, tries=1),
         "expression step": lambda: vf._expression_step(bil, frames, gamma, b, lam, scale, len(x)),
+        "weighted residuals": lambda: vf._weighted_residuals(bil, frames, gamma, b),
+        "chord step": lambda: vf._chord_step(bil, frames, chord, gamma, b, lam, scale, energy, -1.0, r),
+        "start cameras": lambda: vf._initial_cameras(frames, base + mm @ bil.b0),
     }
     print(f"{len(x)} frames, {args.model} {args.kind}, load {os.getloadavg()[0]:.1f}")
     for name, step in steps.items():

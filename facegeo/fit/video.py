@@ -666,7 +666,7 @@ def _identity_normal(every: np.ndarray, frames: _Frames, ids, wmat, r):
     return flat.T @ (s_all @ c).reshape(-1, c.shape[2]), g
 
 
-def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 256,
+def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 64,
                keep: bool = False):
     """Gauss-Newton pieces of the data term at ``(gamma, b)``, cameras and correspondences fixed.
 
@@ -685,6 +685,10 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     every, inner = maps
     n_i, e = m.n_identity, m.n_expression
     base, mm = m.deform(gamma)
+    basis = np.concatenate([mm, base[:, :, None]], axis=2)             # (q, 3, E + 1): X = basis @ [b, 1]
+    inner_rows = frames.rows.frontal[N_JAW:]
+    shape_inner = basis[inner_rows].transpose(2, 0, 1).reshape(e + 1, -1)        # (E + 1, 51 * 3)
+    expr_inner = mm[inner_rows].transpose(1, 0, 2).reshape(3, -1)                # (3, 51 E)
     n_f = len(frames.idx)
     k = e + (6 if with_cameras else 0)
     w_all = np.empty((n_f, 2, every.shape[1]))
@@ -699,7 +703,8 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         ids = frames.idx[part]
         f = len(ids)
         sel = frames.sel[ids]                                          # (f, 68)
-        lin = _linear_parts(frames.params[ids])                         # (f, 2, 3)
+        params = frames.params[ids]
+        lin = _linear_parts(params)                                    # (f, 2, 3)
         wmat = _kron_maps(lin, _identity_coefficients(m, b[ids]))     # (f, 2, 3 E')
         amat = np.empty((f, 2, N_LANDMARKS, n_i))
         amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1) @ inner).reshape(f, 2, N_LANDMARKS - N_JAW, n_i)
@@ -707,22 +712,24 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         amat[:, :, :N_JAW] = (wmat[:, None] @ jaw).transpose(0, 2, 1, 3)
         sw = frames.sw[None, :] / frames.sref[ids][:, None]           # (f, 68)
         amat *= sw[:, None, :, None]
-        msel = mm[sel]                                                 # (f, 68, 3, E)
-        jac = _apply(lin, msel).transpose(0, 2, 1, 3)                  # (f, 2, 68, E)
-        pts = base[sel] + (msel @ b[ids][:, None, :, None])[..., 0]    # (f, 68, 3)
-        r = (_apply(lin, pts) + frames.params[ids][:, None, 4:6] - frames.x[ids]).transpose(0, 2, 1)
+        coefb = np.concatenate([b[ids], np.ones((f, 1))], axis=1)      # (f, E + 1)
+        jaw_basis = basis[sel[:, :N_JAW]]                              # (f, 17, 3, E + 1)
+        pts = np.empty((f, N_LANDMARKS, 3))
+        pts[:, N_JAW:] = (coefb @ shape_inner).reshape(f, N_LANDMARKS - N_JAW, 3)
+        pts[:, :N_JAW] = (jaw_basis @ coefb[:, None, :, None])[..., 0]
+        r = lin @ pts.transpose(0, 2, 1) + params[:, 4:6, None] - frames.xp[part]        # (f, 2, 68)
+        jac = np.empty((f, 2, N_LANDMARKS, k))
+        ex = jac[..., k - e:]
+        ex[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ expr_inner).reshape(f, 2, N_LANDMARKS - N_JAW, e)
+        ex[:, :, :N_JAW] = (lin[:, None] @ jaw_basis[..., :e]).transpose(0, 2, 1, 3)
         if with_cameras:                                               # d r / d (angles, log scale, t)
-            rot, drot = _rotations(frames.params[ids])
-            sf = np.exp(frames.params[ids][:, 3])[:, None, None] * _FLIP2[None, :, None]
-            jc = np.zeros((f, 2, N_LANDMARKS, 6))
-            for i in range(3):
-                jc[..., i] = _apply(sf * drot[i][:, :2], pts).transpose(0, 2, 1)
-            jc[..., 3] = _apply(lin, pts).transpose(0, 2, 1)
-            jc[:, 0, :, 4] = 1.0
-            jc[:, 1, :, 5] = 1.0
-            jac = np.concatenate([jc, jac], axis=3)
-        jac = jac * sw[:, None, :, None]
-        r = r * sw[:, None, :]
+            _, drot = _rotations(params)
+            sf = np.exp(params[:, 3])[:, None, None] * _FLIP2[None, :, None]
+            maps4 = np.stack([sf * drot[0][:, :2], sf * drot[1][:, :2], sf * drot[2][:, :2], lin], axis=1)
+            jac[..., :4] = (maps4.reshape(f, 8, 3) @ pts.transpose(0, 2, 1)).reshape(f, 4, 2, -1).transpose(0, 2, 3, 1)
+            jac[..., 4:6] = np.eye(2)[None, :, None, :]
+        jac *= sw[:, None, :, None]
+        r *= sw[:, None, :]
         a2 = amat.reshape(f, -1, n_i)
         j2 = jac.reshape(f, -1, k)
         r2 = r.reshape(f, -1)
