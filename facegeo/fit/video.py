@@ -296,15 +296,20 @@ def expression_system(blocks: np.ndarray, prior: np.ndarray, smooth: float, smoo
     n = f * e
     u = 2 * e
     ab = np.zeros((u + 1, n))
-    full = blocks + np.eye(e)[None] * prior[None, :]
-    idx = np.arange(n)
-    for o in range(e):                                    # within the diagonal blocks
-        a_, b_ = np.arange(e - o), np.arange(o, e)
-        ab[u - o, (idx.reshape(f, e)[:, b_]).ravel()] = full[:, a_, b_].ravel()
+    _add_blocks(ab, blocks + np.eye(e)[None] * prior[None, :])
     band = _difference_band(f, smooth, smooth2)           # frames: offsets 0, 1, 2 -> elements 0, E, 2E
     for k in range(3):
         ab[u - k * e, :] += np.repeat(band[k], e) * np.tile(precision, f)
     return ab
+
+
+def _add_blocks(ab: np.ndarray, blocks: np.ndarray) -> None:
+    """Add the symmetric diagonal blocks ``(F, E, E)`` to the upper band storage ``ab (u + 1, F E)`` in place."""
+    f, e, _ = blocks.shape
+    u = ab.shape[0] - 1
+    cols = np.arange(f * e).reshape(f, e)
+    for o in range(e):                                    # diagonal o of every block
+        ab[u - o, cols[:, o:].ravel()] += blocks[:, np.arange(e - o), np.arange(o, e)].ravel()
 
 
 def banded_to_sparse(ab: np.ndarray):
@@ -553,6 +558,19 @@ def _interpolate_cameras(frames: _Frames) -> None:
 class _Energy:
     def __init__(self, model: _Bilinear, frames: _Frames, lam: dict, scale: float):
         self.m, self.fr, self.lam, self.s = model, frames, lam, scale
+
+    def smooth_system(self, n_f: int):
+        """The joint step's prior and smoothness terms over ``[camera (6), b_t]`` per frame (cached):
+        band storage, the same as a sparse matrix, and the constant of its gradient (F (6 + E),)."""
+        if getattr(self, "_smooth", None) is None or self._smooth[0].shape[1] != n_f * (6 + self.m.n_expression):
+            m, lam, s = self.m, self.lam, self.s
+            k = 6 + m.n_expression
+            prec = np.concatenate([np.zeros(6), m.ex_prec])
+            prior = np.concatenate([np.zeros(6), s * lam["prior_expression"] * m.ex_prec])
+            ab0 = expression_system(np.zeros((n_f, k, k)), prior, s * lam["smooth"], s * lam["smooth2"], prec)
+            offset = np.tile(prior * np.concatenate([np.zeros(6), m.ex_mean]), n_f)
+            self._smooth = (ab0, banded_to_sparse(ab0), offset)
+        return self._smooth
 
     def __call__(self, gamma, b, residuals=None) -> dict:
         """The energy's terms at ``(gamma, b)`` and the current cameras and correspondences;
@@ -810,18 +828,15 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
     full[frames.idx] = blocks
     lost = np.flatnonzero(~frames.found)
     full[lost, :6, :6] = np.eye(6)                    # no data: their cameras do not move here
-    prec = np.concatenate([np.zeros(6), m.ex_prec])
-    prior = np.concatenate([np.zeros(6), scale * lam["prior_expression"] * m.ex_prec])
-    ab0 = expression_system(np.zeros((n_f, k, k)), prior, scale * lam["smooth"], scale * lam["smooth2"], prec)
-    smooth_op = banded_to_sparse(ab0)
-    offset = np.tile(prior * np.concatenate([np.zeros(6), m.ex_mean]), n_f)
+    ab0, smooth_op, offset = energy.smooth_system(n_f)
     grad = _smooth_gradient(smooth_op, offset, b, n_f)
     grad[frames.idx] += g_z
     c_full = None
     if not fixed_identity:
         c_full = np.zeros((n_f * k, m.n_identity))
         c_full.reshape(n_f, k, -1)[frames.idx] = cross.transpose(0, 2, 1)
-    ab_data = expression_system(full, prior, scale * lam["smooth"], scale * lam["smooth2"], prec)
+    ab_data = ab0.copy()
+    _add_blocks(ab_data, full)
     diag_z = np.maximum(ab_data[-1], 1e-12)
     diag_g = np.maximum(np.diag(h_gg), 1e-12)
     params0 = frames.params.copy()
