@@ -684,6 +684,26 @@ def _identity_normal(every: np.ndarray, frames: _Frames, ids, wmat, r):
     return flat.T @ (s_all @ c).reshape(-1, c.shape[2]), g
 
 
+def _jaw_identity_derivatives(every: np.ndarray, sel: np.ndarray, wmat: np.ndarray, out: np.ndarray) -> None:
+    """``out[t, :, k] = wmat[t] @ every[sel[t, k]]`` ((F', 2, 17, I), written in place) for the jaw rows
+    ``sel (F', 17)``: one GEMM per distinct row over the frames that use it, instead of gathering
+    the (F', 17, 3 E', I) stack of the rows' derivatives."""
+    f = len(sel)
+    u, inv = np.unique(sel, return_inverse=True)
+    inv = inv.ravel()
+    order = np.argsort(inv, kind="stable")
+    ends = np.cumsum(np.bincount(inv, minlength=len(u)))
+    pairs = np.empty((f * N_JAW, 2, every.shape[2]))
+    w_pairs = wmat[order // N_JAW]                                     # (P, 2, 3 E') in row order
+    start = 0
+    for j, end in enumerate(ends):
+        pairs[start:end] = (w_pairs[start:end].reshape(-1, w_pairs.shape[2]) @ every[u[j]]).reshape(end - start, 2, -1)
+        start = end
+    unsorted = np.empty_like(pairs)
+    unsorted[order] = pairs
+    out[...] = unsorted.reshape(f, N_JAW, 2, -1).transpose(0, 2, 1, 3)
+
+
 def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 64,
                keep: bool = False):
     """Gauss-Newton pieces of the data term at ``(gamma, b)``, cameras and correspondences fixed.
@@ -709,25 +729,25 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     expr_inner = mm[inner_rows].transpose(1, 0, 2).reshape(3, -1)                # (3, 51 E)
     n_f = len(frames.idx)
     k = e + (6 if with_cameras else 0)
-    w_all = np.empty((n_f, 2, every.shape[1]))
     r_all = np.empty((n_f, 2, N_LANDMARKS))
     cross = np.empty((n_f, n_i, k))
     blocks = np.empty((n_f, k, k))
     g_b = np.empty((n_f, k))
-    a_all = np.empty((n_f, 2 * N_LANDMARKS, n_i)) if keep else None
+    a_all = np.empty((n_f, 2 * N_LANDMARKS, n_i))
     j_all = np.empty((n_f, 2 * N_LANDMARKS, k)) if keep else None
+    lin_all = _linear_parts(frames.params[frames.idx])                 # (F', 2, 3)
+    w_all = _kron_maps(lin_all, _identity_coefficients(m, b[frames.idx]))        # (F', 2, 3 E')
+    _jaw_identity_derivatives(every, frames.sel[frames.idx, :N_JAW], w_all,
+                              a_all.reshape(n_f, 2, N_LANDMARKS, n_i)[:, :, :N_JAW])
     for start in range(0, n_f, chunk):
         part = slice(start, start + chunk)
         ids = frames.idx[part]
         f = len(ids)
         sel = frames.sel[ids]                                          # (f, 68)
         params = frames.params[ids]
-        lin = _linear_parts(params)                                    # (f, 2, 3)
-        wmat = _kron_maps(lin, _identity_coefficients(m, b[ids]))     # (f, 2, 3 E')
-        amat = np.empty((f, 2, N_LANDMARKS, n_i))
+        lin, wmat = lin_all[part], w_all[part]
+        amat = a_all[part].reshape(f, 2, N_LANDMARKS, n_i)
         amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1) @ inner).reshape(f, 2, N_LANDMARKS - N_JAW, n_i)
-        jaw = every[sel[:, :N_JAW]]                                    # (f, 17, 3 E', I)
-        amat[:, :, :N_JAW] = (wmat[:, None] @ jaw).transpose(0, 2, 1, 3)
         sw = frames.sw[None, :] / frames.sref[ids][:, None]           # (f, 68)
         amat *= sw[:, None, :, None]
         coefb = np.concatenate([b[ids], np.ones((f, 1))], axis=1)      # (f, E + 1)
@@ -736,7 +756,7 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         pts[:, N_JAW:] = (coefb @ shape_inner).reshape(f, N_LANDMARKS - N_JAW, 3)
         pts[:, :N_JAW] = (jaw_basis @ coefb[:, None, :, None])[..., 0]
         r = lin @ pts.transpose(0, 2, 1) + params[:, 4:6, None] - frames.xp[part]        # (f, 2, 68)
-        jac = np.empty((f, 2, N_LANDMARKS, k))
+        jac = (j_all[part] if keep else np.empty((f, 2 * N_LANDMARKS, k))).reshape(f, 2, N_LANDMARKS, k)
         ex = jac[..., k - e:]
         ex[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ expr_inner).reshape(f, 2, N_LANDMARKS - N_JAW, e)
         ex[:, :, :N_JAW] = (lin[:, None] @ jaw_basis[..., :e]).transpose(0, 2, 1, 3)
@@ -751,14 +771,12 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         a2 = amat.reshape(f, -1, n_i)
         j2 = jac.reshape(f, -1, k)
         r2 = r.reshape(f, -1)
-        w_all[part], r_all[part] = wmat, r
+        r_all[part] = r
         a2t = a2.transpose(0, 2, 1)
         j2t = j2.transpose(0, 2, 1)
         cross[part] = a2t @ j2
         blocks[part] = j2t @ j2
         g_b[part] = (j2t @ r2[:, :, None])[..., 0]
-        if keep:
-            a_all[part], j_all[part] = a2, j2
     h, g = _identity_normal(every, frames, frames.idx, w_all, r_all)
     if keep:
         return h, g, cross, blocks, g_b, a_all, j_all
