@@ -63,9 +63,8 @@ from ..camera import WeakPerspective
 from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition
 from ..models.tensor import TensorModel, build_tensor
-from ..validate import check_array, check_point_spread
+from ..validate import MIN_ASPECT, MIN_SPREAD_PX, check_array, check_point_spread
 from ._solver import check_weights, landmark_rows, prior_scale
-from .cameras import camera_from_params
 from .contour import check_contour, match_jaw
 from .defaults import TUNED, VIDEO_KIND, fit_defaults, resolve
 
@@ -203,6 +202,7 @@ class _Bilinear:
     gamma0: np.ndarray
     b0: np.ndarray
     means: list
+    last: tuple | None = field(default=None, repr=False)
 
     @property
     def n_identity(self) -> int:
@@ -213,10 +213,14 @@ class _Bilinear:
         return self.c.shape[2]
 
     def deform(self, gamma):
-        """``base (q, 3)`` and ``M (q, 3, E)`` with ``X = base + M b`` at this identity."""
-        base = self.a0 if self.a is None else self.a0 + self.a @ gamma
-        m = self.c @ gamma
-        return base, (m if self.bb is None else m + self.bb)
+        """``base (q, 3)`` and ``M (q, 3, E)`` with ``X = base + M b`` at this identity (the last one
+        kept: the steps between two identity updates ask for the same; treat them as read-only)."""
+        key = np.asarray(gamma, dtype=np.float64).tobytes()
+        if self.last is None or self.last[0] != key:
+            base = self.a0 if self.a is None else self.a0 + self.a @ gamma
+            m = self.c @ gamma
+            self.last = (key, base, (m if self.bb is None else m + self.bb))
+        return self.last[1], self.last[2]
 
 
 def _tensor_parts(tensor: TensorModel, rows) -> _Bilinear:
@@ -957,6 +961,22 @@ def _expression_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, n_fram
     return _solve_banded(ab, g.ravel() + prior_rhs).reshape(n_frames, e)
 
 
+def _cameras_of(params: np.ndarray) -> tuple:
+    """``F`` WeakPerspective of parameters ``(F, 6)``, angles wrapped to the canonical range
+    (:func:`~facegeo.fit.cameras.camera_from_params` for all frames at once)."""
+    cy, sy = np.cos(params[:, 0]), np.sin(params[:, 0])
+    cp, sp = np.cos(params[:, 1]), np.sin(params[:, 1])
+    cr, sr = np.cos(params[:, 2]), np.sin(params[:, 2])
+    # R = Rz Rx Ry: R[2,1] = sin(pitch), R[2,0] = -cos(pitch) sin(yaw), R[2,2] = cos(pitch) cos(yaw),
+    # R[0,1] = -sin(roll) cos(pitch), R[1,1] = cos(roll) cos(pitch) (facegeo.camera.angles_from_rotation)
+    pitch = np.arcsin(np.clip(sp, -1.0, 1.0))
+    yaw = np.arctan2(cp * sy, cp * cy)
+    roll = np.arctan2(sr * cp, cr * cp)
+    scale = np.exp(params[:, 3])
+    return tuple(WeakPerspective(float(s_), float(y_), float(p_), float(r_), float(tx), float(ty))
+                 for s_, y_, p_, r_, tx, ty in zip(scale, yaw, pitch, roll, params[:, 4], params[:, 5]))
+
+
 def _check_video_landmarks(landmarks) -> tuple[np.ndarray, np.ndarray]:
     x = check_array("landmarks", landmarks, (None, N_LANDMARKS, 2), finite=False)
     if len(x) < 3:
@@ -966,7 +986,11 @@ def _check_video_landmarks(landmarks) -> tuple[np.ndarray, np.ndarray]:
     found = np.isfinite(x).all(axis=(1, 2))
     if not found.any():
         raise InputError("landmarks: no frame has landmarks (all NaN)")
-    for t in np.flatnonzero(found):
+    # the spread of every frame at once; the frames near a limit checked one by one (the message)
+    pts = x[found]
+    sv = np.linalg.svd(pts - pts.mean(axis=1, keepdims=True), compute_uv=False) / np.sqrt(N_LANDMARKS)
+    near = (sv[:, 0] < 1.01 * MIN_SPREAD_PX) | (sv[:, 1] < 1.01 * MIN_ASPECT * sv[:, 0])
+    for t in np.flatnonzero(found)[near]:
         check_point_spread(f"landmarks[{t}]", x[t])
     return x, found
 
@@ -1120,7 +1144,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
                 converged = True
                 break
     _interpolate_cameras(frames)
-    cams = tuple(camera_from_params(p) for p in frames.params)
+    cams = _cameras_of(frames.params)
     pts = _landmark_points(bil, frames, gamma, b)
     rms = np.full(n_f, np.nan)
     rms[frames.idx] = np.sqrt(np.mean(np.sum((frames.project(pts) - x[frames.idx]) ** 2, axis=2), axis=1))
