@@ -1,7 +1,11 @@
 """Speed of the video fit (issue 15): a 1000-frame track with given landmarks, against single fits per frame.
 
-    python benchmarks/bench_video_fit.py [--frames 1000] [--kind both|auto|tensor|mixture] [--model corpus|sfm]
+    python benchmarks/bench_video_fit.py [--frames 1000] [--kind both|auto|tensor|mixture] [--model corpus|sfm|both]
                                          [--single-frames 50] [--repeat 1] [--track FILE.npy]
+
+The goal's command (both model families, each with its default kind, best of 3, tracks cached)::
+
+    python benchmarks/bench_video_fit.py --model both --kind auto --single-frames 0 --repeat 3 --track /tmp/x.npy
 
 The track: a ground-truth clip (:mod:`facegeo.testing.video_scenes`, seed 1000, ``mixed``
 trajectory, 256 px) of ``--frames`` frames with 1 px landmark noise (building it is not timed).
@@ -13,8 +17,10 @@ of the frame with itself), measured on ``--single-frames`` of the frames (0: ski
 default (:data:`facegeo.fit.defaults.VIDEO_KIND`). Wall and CPU seconds (``time.process_time``)
 and the load average are printed: on a shared machine the CPU time is the steadier figure.
 ``--track FILE.npy``: the noisy track is read from FILE if it exists, else built and saved there
-(building 1000 frames takes minutes). Goal (issue 15): the 1000-frame video fit within 1 s. BLAS
-on one thread.
+(building 1000 frames takes one to three minutes); with ``--model both`` the family's name goes before
+the suffix (``/tmp/x_corpus.npy``, ``/tmp/x_sfm.npy``). ``--model both`` runs the corpus and then the
+Surrey Face Model (skipped with a note when its data is absent). Goal (issue 15): the 1000-frame
+video fit within 1 s. BLAS on one thread.
 """
 
 from __future__ import annotations
@@ -42,39 +48,58 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--kind", default="both", choices=["both", "auto", "tensor", "mixture"])
-    ap.add_argument("--model", default="corpus", choices=["corpus", "sfm"])
+    ap.add_argument("--model", default="corpus", choices=["corpus", "sfm", "both"])
     ap.add_argument("--single-frames", type=int, default=50)
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--track", type=Path, default=None)
     args = ap.parse_args(argv)
 
+    from facegeo.models.sfm import sfm_dir
+
+    families = ["corpus", "sfm"] if args.model == "both" else [args.model]
+    if args.model == "both" and sfm_dir() is None:
+        print("Surrey Face Model data not found: corpus only")
+        families = ["corpus"]
+    met, runs = True, []
+    for family in families:
+        track = args.track
+        if track is not None and args.model == "both":
+            track = track.with_name(f"{track.stem}_{family}{track.suffix}")
+        family_met, kinds = _bench_family(args, family, track)
+        met &= family_met
+        runs += [f"{family} {kind}" for kind in kinds]
+    print(f"goal <= {GOAL_S:g} s for 1000 frames: {'met' if met else 'NOT met'} ({', '.join(runs)}; wall time)")
+    return 0
+
+
+def _bench_family(args, family: str, track):
+    """The track of one model family (built or read) and its kinds' timings: ``(goal met, kinds)``."""
     from eval_video_fit import models_of, scene_of
 
     from facegeo.fit.defaults import VIDEO_KIND
     from facegeo.testing.video_scenes import noisy_track
 
-    models, tensor, definition, _ = models_of(args.model)
+    models, tensor, definition, _ = models_of(family)
     t = time.perf_counter()
-    if args.track is not None and args.track.exists():
-        x = np.load(args.track)
+    if track is not None and track.exists():
+        x = np.load(track)
         if x.shape != (args.frames, 68, 2):
-            raise SystemExit(f"{args.track}: holds a track of shape {x.shape}, not ({args.frames}, 68, 2)")
-        print(f"clip: {args.frames} frames read from {args.track}")
+            raise SystemExit(f"{track}: holds a track of shape {x.shape}, not ({args.frames}, 68, 2)")
+        print(f"clip ({family}): {args.frames} frames read from {track}")
     else:
-        scene = scene_of(args.model, 1000, "mixed", args.frames)
+        scene = scene_of(family, 1000, "mixed", args.frames)
         x = noisy_track(scene, sigma=1.0, outlier_rate=0.0)
-        if args.track is not None:
-            np.save(args.track, x)
-        print(f"clip: {args.frames} frames built in {time.perf_counter() - t:.1f} s (not timed below)")
-    kinds = {"both": ["tensor", "mixture"], "auto": [VIDEO_KIND[args.model]]}.get(args.kind, [args.kind])
+        if track is not None:
+            np.save(track, x)
+        print(f"clip ({family}): {args.frames} frames built in {time.perf_counter() - t:.1f} s (not timed below)")
+    kinds = {"both": ["tensor", "mixture"], "auto": [VIDEO_KIND[family]]}.get(args.kind, [args.kind])
     met = True
     for kind in kinds:
-        met &= _bench_kind(args, kind, x, models, tensor, definition)
-    print(f"goal <= {GOAL_S:g} s for 1000 frames: {'met' if met else 'NOT met'} ({', '.join(kinds)}; wall time)")
-    return 0
+        met &= _bench_kind(args, family, kind, x, models, tensor, definition)
+    return met, kinds
 
 
-def _bench_kind(args, kind, x, models, tensor, definition) -> bool:
+def _bench_kind(args, family, kind, x, models, tensor, definition) -> bool:
     """Time one kind's video fit and its single fits per frame; True if the wall time meets the goal."""
     from facegeo.fit import fit_joint_mixture, fit_tensor, fit_video
 
@@ -85,9 +110,9 @@ def _bench_kind(args, kind, x, models, tensor, definition) -> bool:
         load = os.getloadavg()[0]
         for _ in range(max(args.repeat, 1)):
             t, c = time.perf_counter(), time.process_time()
-            fit = fit_video(x, model, definition, kind=kind, family=args.model)
+            fit = fit_video(x, model, definition, kind=kind, family=family)
             best, best_cpu = min(best, time.perf_counter() - t), min(best_cpu, time.process_time() - c)
-        print(f"video fit ({kind}, {args.model}, load {load:.1f}): {best:.3f} s wall, {best_cpu:.3f} s CPU for "
+        print(f"video fit ({kind}, {family}, load {load:.1f}): {best:.3f} s wall, {best_cpu:.3f} s CPU for "
               f"{args.frames} frames = {1e3 * best / args.frames:.3f} ms/frame; {fit.iterations} iterations "
               f"({1e3 * best / fit.iterations:.1f} ms wall, {1e3 * best_cpu / fit.iterations:.1f} ms CPU each), "
               f"converged {fit.converged}, energy {fit.energies[-1]['total']:.6g}")
@@ -96,9 +121,9 @@ def _bench_kind(args, kind, x, models, tensor, definition) -> bool:
             t, c = time.perf_counter(), time.process_time()
             for k in picks:
                 if kind == "tensor":
-                    fit_tensor([x[k]], tensor, definition, family=args.model)
+                    fit_tensor([x[k]], tensor, definition, family=family)
                 else:
-                    fit_joint_mixture(x[k], x[k], models, definition, family=args.model, prior_style=None)
+                    fit_joint_mixture(x[k], x[k], models, definition, family=family, prior_style=None)
             single, single_cpu = (time.perf_counter() - t) / len(picks), (time.process_time() - c) / len(picks)
             print(f"  single fit per frame ({'fit_tensor' if kind == 'tensor' else 'fit_joint_mixture'}): "
                   f"{1e3 * single:.1f} ms wall / {1e3 * single_cpu:.1f} ms CPU per frame -> {single * args.frames:.1f} s "

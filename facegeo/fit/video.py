@@ -74,6 +74,7 @@ VIDEO_KINDS = ("tensor", "mixture")
 _FLIP2 = np.array([1.0, -1.0])
 _CAMERA_ITERATIONS = 4       # LM iterations of the camera step per outer iteration
 _MU0 = 1e-3
+_REMATCH_PX = 0.02         # a frame's jaw is re-matched again once it moved this far (px) or its last re-matching moved points
 _CHORD_ROUNDS = 8          # chord steps (jaw re-matched, Jacobians kept) after each accepted joint step
 _RIDGE = 1e-9                # relative ridge if a banded system is not positive definite
 
@@ -433,6 +434,8 @@ class _Frames:
         self.x, self.found, self.w, self.rows, self.contour = x, found, w, rows, contour
         self.idx = np.flatnonzero(found)
         self.xp = np.ascontiguousarray(x[self.idx].transpose(0, 2, 1))      # (F', 2, 68) found frames, x then y
+        self.jaw_ref = None          # (F', 2, 17) projected jaw at each frame's last re-matching
+        self.jaw_stable = None       # (F',) that re-matching changed nothing
         self.sel = np.tile(rows.frontal, (len(x), 1))
         self.params = np.zeros((len(x), 6))
         self.sref = np.ones(len(x))
@@ -531,18 +534,33 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
             frames.sel[t, :N_JAW] = match_jaw(proj[i], frames.x[t], rows, frames.contour,
                                               previous=frames.sel[t, :N_JAW])
         return
+    cur = _projected(m, frames, gamma, b, "jaw")                        # (F', 2, 17) the jaw now
+    todo = np.arange(len(idx))
+    if frames.jaw_ref is not None:                                      # re-match where the jaw moved
+        moved = np.abs(cur - frames.jaw_ref).max(axis=(1, 2)) > _REMATCH_PX
+        todo = np.flatnonzero(moved | ~frames.jaw_stable)
+    if not len(todo):
+        return
+    ids = idx[todo]
     pad = rows.contour_pad                                              # (17, kmax) candidate rows
-    proj = _projected(m, frames, gamma, b, pad.ravel()).reshape(len(idx), 2, N_JAW, -1)   # (F', 2, 17, kmax)
-    d = (proj[:, 0] - frames.xp[:, 0, :N_JAW, None]) ** 2 + (proj[:, 1] - frames.xp[:, 1, :N_JAW, None]) ** 2
-    best = np.argmin(d, axis=2)                                         # (F', 17) positions in pad
+    proj = _projected(m, frames, gamma, b, pad.ravel(), at=todo).reshape(len(todo), 2, N_JAW, -1)
+    xp = frames.xp[todo]
+    d = (proj[:, 0] - xp[:, 0, :N_JAW, None]) ** 2 + (proj[:, 1] - xp[:, 1, :N_JAW, None]) ** 2   # (n, 17, kmax)
+    best = np.argmin(d, axis=2)                                         # (n, 17) positions in pad
     d_best = np.take_along_axis(d, best[..., None], axis=2)[..., 0]
-    prev = frames.sel[idx, :N_JAW]
+    prev = frames.sel[ids, :N_JAW]
     d_prev = np.where(pad[None] == prev[..., None], d, np.inf).min(axis=2)
     away = ~np.isfinite(d_prev)                                         # a current row outside the candidates
     if away.any():
-        cur = _projected(m, frames, gamma, b)[:, :, :N_JAW] - frames.xp[:, :, :N_JAW]
-        d_prev[away] = np.sum(cur * cur, axis=1)[away]
-    frames.sel[idx, :N_JAW] = np.where(d_best < d_prev, pad[np.arange(N_JAW)[None, :], best], prev)
+        off = cur[todo] - xp[:, :, :N_JAW]
+        d_prev[away] = np.sum(off * off, axis=1)[away]
+    move = d_best < d_prev
+    frames.sel[ids, :N_JAW] = np.where(move, pad[np.arange(N_JAW)[None, :], best], prev)
+    ref = np.where(move[:, None], np.take_along_axis(proj, best[:, None, :, None], axis=3)[..., 0], cur[todo])
+    if frames.jaw_ref is None:
+        frames.jaw_ref, frames.jaw_stable = cur.copy(), np.zeros(len(idx), bool)
+    frames.jaw_ref[todo] = ref
+    frames.jaw_stable[todo] = ~move.any(axis=1)
 
 
 def _interpolate_cameras(frames: _Frames) -> None:
@@ -611,9 +629,10 @@ def _rows_at(m: _Bilinear, gamma, b, rows) -> np.ndarray:
     return base[rows] + (mm[rows] @ b[:, None, :, None])[..., 0]
 
 
-def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None) -> np.ndarray:
+def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None) -> np.ndarray:
     """(F', 2, k) px, x then y: the found frames' projected landmark vertices (``rows`` None: the
-    matched rows, k = 68) or the rows ``rows`` (k,) in every frame.
+    matched rows, k = 68; ``"jaw"``: the matched jaw rows, k = 17) or the rows ``rows`` (k,) in every
+    frame; ``at``: only these of the found frames (positions in ``frames.idx``).
 
     Every point is linear in ``[b_t, 1]`` at a fixed identity, so frame ``t``'s projection of rows
     shared by every frame is one product ``(P_t kron [b_t, 1]) B`` with the (3 E', k) shape basis
@@ -621,7 +640,7 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None) -> np.ndarray
     """
     base, mm = m.deform(gamma)
     basis = np.concatenate([mm, base[:, :, None]], axis=2)                      # (q, 3, E + 1)
-    idx = frames.idx
+    idx = frames.idx if at is None else frames.idx[at]
     f = len(idx)
     p = frames.params[idx]
     wmat = _kron_maps(_linear_parts(p), np.concatenate([b[idx], np.ones((f, 1))], axis=1))    # (f, 2, 3 (E + 1))
@@ -630,11 +649,14 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None) -> np.ndarray
         flat = basis[cols].transpose(1, 2, 0).reshape(-1, len(cols))
         return (wmat.reshape(2 * f, -1) @ flat).reshape(f, 2, len(cols))
 
+    def jaw():
+        return wmat @ basis[frames.sel[idx, :N_JAW]].reshape(f, N_JAW, -1).transpose(0, 2, 1)
+
     if rows is not None:
-        return shared(rows) + p[:, 4:6, None]
+        return (jaw() if isinstance(rows, str) else shared(rows)) + p[:, 4:6, None]
     out = np.empty((f, 2, N_LANDMARKS))
     out[:, :, N_JAW:] = shared(frames.rows.frontal[N_JAW:])
-    out[:, :, :N_JAW] = wmat @ basis[frames.sel[idx, :N_JAW]].reshape(f, N_JAW, -1).transpose(0, 2, 1)
+    out[:, :, :N_JAW] = jaw()
     return out + p[:, 4:6, None]
 
 
