@@ -46,6 +46,19 @@ step it converges in about 15-20 to 2.8 mm). After an accepted joint step, which
 as well, the next iteration skips step (1) and this one skips step (4) (from the second
 iteration): there they lowered the energy by less than 0.01 %, at about a third of an iteration's cost.
 
+The jaw correspondences make the fit an ICP-like alternation: with them held the joint step
+converges in two or three steps, but every re-matching moves the optimum a little, and an outer
+loop of (re-match, joint step) lowered the energy only by about half of what remained per
+iteration (18 iterations on a 1000-frame clip). So after each accepted joint step up to
+:data:`_CHORD_ROUNDS` cheap rounds follow, each a re-matching and a *chord* step (:func:`_chord_step`):
+the same linear system, with the joint step's Jacobians and Cholesky factors (banded block and
+Schur complement) kept, solved for the gradient at the current state; kept only when it lowers
+the energy, and the rounds stop when one gains less than ``tol``. A round costs about a tenth of a
+joint step; the fits stop after 4-5 iterations at lower energies than the 16-18 iterations of
+the plain alternation. The re-matching itself skips the frames whose projected jaw moved less than
+:data:`_REMATCH_PX` since their last re-matching, if that re-matching moved no point (in the late
+rounds only a few frames still change their correspondences).
+
 Frames without landmarks (NaN) have no data term: their expressions follow from the smoothness
 terms (a smooth interpolation of the neighbours), their cameras are interpolated linearly between
 the nearest frames with landmarks (held at the ends).

@@ -1,0 +1,131 @@
+"""The video fit's fast paths (issue 15 benchmark) against their plain definitions."""
+
+import numpy as np
+import pytest
+
+from facegeo.corpus import corpus_models
+from facegeo.fit import video as vf
+from facegeo.fit._solver import check_weights, landmark_rows, prior_scale
+from facegeo.fit.cameras import affine_to_weak_perspective, camera_from_params, camera_params, estimate_affine
+from facegeo.fit.defaults import TUNED, resolve
+from facegeo.landmarks.definition import N_JAW
+from facegeo.testing.video_scenes import make_video_scene, noisy_track
+
+FRAMES = 24
+
+
+@pytest.fixture(scope="module", params=["tensor", "mixture"])
+def state(request):
+    """A mid-fit state: the prior's identity moved, random expressions, start cameras, matched jaw."""
+    kind = request.param
+    models, _, definition = corpus_models()
+    scene = make_video_scene(1001, frames=FRAMES, trajectory="mixed", size=128)
+    x = noisy_track(scene, sigma=1.0, outlier_rate=0.05)
+    rows = landmark_rows(definition)
+    if kind == "tensor":
+        m = vf._tensor_parts(vf.tensor_of_models(models), rows)
+    else:
+        m = vf._mixture_parts(models, ["neutral"] + [n for n in models if n != "neutral"], rows)
+    lam = resolve(f"video_{kind}", "corpus", smooth=None, smooth2=None, prior_identity=None,
+                  prior_expression=None, weights=TUNED)
+    w = check_weights(lam["weights"])
+    frames = vf._Frames(x, np.ones(FRAMES, bool), w, rows, "closest")
+    rng = np.random.default_rng(0)
+    gamma = m.gamma0 + rng.normal(0.0, 0.05, m.gamma0.shape)
+    b = np.tile(m.b0, (FRAMES, 1)) + rng.normal(0.0, 0.1, (FRAMES, m.n_expression))
+    base, mm = m.deform(gamma)
+    vf._initial_cameras(frames, base + mm @ m.b0)
+    vf._contour_step(frames, m, gamma, b)
+    return m, frames, gamma, b, lam, prior_scale(m.means, rows, w)
+
+
+def test_projections_and_energy_match_the_points(state):
+    m, frames, gamma, b, lam, scale = state
+    pts = vf._landmark_points(m, frames, gamma, b)                           # (F, 68, 3) gathered rows
+    proj = frames.project(pts)                                               # (F, 68, 2)
+    np.testing.assert_allclose(vf._projected(m, frames, gamma, b).transpose(0, 2, 1), proj, atol=1e-9)
+    np.testing.assert_allclose(vf._projected(m, frames, gamma, b, "jaw").transpose(0, 2, 1), proj[:, :N_JAW],
+                               atol=1e-9)
+    energy = vf._Energy(m, frames, lam, scale)
+    data = float(np.sum(frames.data(pts)))
+    assert energy(gamma, b)["data"] == pytest.approx(data, rel=1e-12)
+    r = vf._weighted_residuals(m, frames, gamma, b)
+    assert energy(gamma, b, r)["total"] == pytest.approx(energy(gamma, b)["total"], rel=1e-12)
+
+
+def test_linearisation_matches_the_explicit_jacobians(state):
+    m, frames, gamma, b, lam, scale = state
+    maps = vf._identity_maps(m, frames.rows)
+    h, g, cross, blocks, g_b, a, j = vf._linearise(m, frames, gamma, b, maps, with_cameras=True, keep=True,
+                                                   chunk=7)
+    r = vf._weighted_residuals(m, frames, gamma, b)
+    flat = a.reshape(-1, a.shape[2])
+    np.testing.assert_allclose(h, flat.T @ flat, rtol=1e-10, atol=1e-10 * np.abs(h).max())
+    np.testing.assert_allclose(g, flat.T @ r.ravel(), rtol=1e-9, atol=1e-10 * np.abs(g).max())
+    np.testing.assert_allclose(cross, a.transpose(0, 2, 1) @ j, atol=1e-10 * np.abs(cross).max())
+    np.testing.assert_allclose(blocks, j.transpose(0, 2, 1) @ j, atol=1e-10 * np.abs(blocks).max())
+    np.testing.assert_allclose(g_b, np.einsum("fnk,fn->fk", j, r), atol=1e-10 * np.abs(g_b).max())
+    # the identity Jacobian against a finite difference of the weighted residuals
+    step = 1e-6
+    d = np.zeros_like(gamma)
+    d[3] = step
+    num = (vf._weighted_residuals(m, frames, gamma + d, b) - vf._weighted_residuals(m, frames, gamma - d, b)) / (2 * step)
+    np.testing.assert_allclose(a[:, :, 3], num, atol=1e-6 * np.abs(num).max())
+    # ... and the expression columns of J
+    db = np.zeros_like(b)
+    db[:, 2] = step
+    num = (vf._weighted_residuals(m, frames, gamma, b + db) - vf._weighted_residuals(m, frames, gamma, b - db)) / (2 * step)
+    np.testing.assert_allclose(j[:, :, 6 + 2], num, atol=1e-6 * np.abs(num).max())
+
+
+def test_start_and_output_cameras_match_the_per_frame_functions(state):
+    m, frames, gamma, b, lam, scale = state
+    base, mm = m.deform(m.gamma0)
+    shape = base + mm @ m.b0
+    vf._initial_cameras(frames, shape)
+    inner = frames.rows.frontal[N_JAW:]
+    for t in (0, 11, FRAMES - 1):
+        cam = affine_to_weak_perspective(estimate_affine(frames.x[t, N_JAW:], shape[inner], frames.w[N_JAW:]))
+        np.testing.assert_allclose(frames.params[t], camera_params(cam), atol=1e-9)
+        assert frames.sref[t] == pytest.approx(cam.scale)
+    p = np.random.default_rng(2).normal(0.0, 2.0, (40, 6))               # angles beyond the canonical range
+    for fast, plain in zip(vf._cameras_of(p), (camera_from_params(q) for q in p)):
+        for k in ("scale", "yaw", "pitch", "roll", "tx", "ty"):
+            assert getattr(fast, k) == pytest.approx(getattr(plain, k), abs=1e-12)
+
+
+def test_rematching_skips_only_still_frames(state):
+    m, frames, gamma, b, lam, scale = state
+    vf._contour_step(frames, m, gamma, b)
+    sel = frames.sel.copy()
+    # the exhaustive rule (every frame) from a fresh state gives the same correspondences when nothing moved
+    fresh = vf._Frames(frames.x, frames.found, frames.w, frames.rows, "closest")
+    fresh.params, fresh.sref, fresh.sel = frames.params.copy(), frames.sref.copy(), sel.copy()
+    vf._contour_step(fresh, m, gamma, b)
+    np.testing.assert_array_equal(fresh.sel, sel)
+    # a moved frame is re-matched: shift one frame's camera by 30 px, its jaw moves to other rows only there
+    moved = frames.params.copy()
+    moved[5, 4] += 30.0
+    frames.params = moved
+    vf._contour_step(frames, m, gamma, b)
+    changed = np.flatnonzero((frames.sel != sel).any(axis=1))
+    assert 5 in changed and set(changed) <= {5}
+
+
+def test_chord_step_lowers_the_energy_after_a_joint_step(state):
+    m, frames, gamma, b, lam, scale = state
+    energy = vf._Energy(m, frames, lam, scale)
+    maps = vf._identity_maps(m, frames.rows)
+    start = energy(gamma, b)["total"]
+    g1, b1, moved, e1, _, _, chord = vf._joint_step(m, frames, gamma, b, lam, scale, energy, start, 1e-3, maps)
+    assert moved is not None and chord is not None and e1["total"] < start
+    vf._contour_step(frames, m, g1, b1)
+    r = vf._weighted_residuals(m, frames, g1, b1)
+    current = energy(g1, b1, r)["total"]
+    out = vf._chord_step(m, frames, chord, g1, b1, lam, scale, energy, current, r)
+    assert out is not None
+    assert out[2]["total"] < current
+    params = frames.params.copy()
+    assert vf._chord_step(m, frames, chord, *out[:2], lam, scale, energy, -1.0,
+                          vf._weighted_residuals(m, frames, *out[:2])) is None     # refused: nothing moves
+    np.testing.assert_array_equal(frames.params, params)
