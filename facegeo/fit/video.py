@@ -688,10 +688,10 @@ def _identity_maps(m: _Bilinear, rows) -> tuple[np.ndarray, np.ndarray]:
     return every, inner
 
 
-def _identity_normal(every: np.ndarray, frames: _Frames, ids, wmat, r):
-    """Normal matrix ``h (I, I)`` and gradient ``g (I,)`` of the data term in
+def _identity_normal(every: np.ndarray, frames: _Frames, ids, wmat, r, *, jaw=None, with_matrix: bool = True):
+    """Normal matrix ``h (I, I)`` (None without ``with_matrix``) and gradient ``g (I,)`` of the data term in
     the identity, for the frames ``ids`` with maps ``wmat (f, 2, 3 E')`` (:func:`_linearise`'s ``P_t kron b_t``)
-    and weighted residuals ``r (f, 2, 68)``.
+    and weighted residuals ``r (f, 2, 68)``; ``jaw (f, 17)``: the jaw rows (default: the current ones).
 
     Landmark ``k`` of frame ``t`` has the identity derivative ``A_tk = s_tk W_t C_k`` (``C_k = every[row]``,
     ``s_tk = sqrt(w_k) / s_ref,t``), so ``sum A_tk^T A_tk = sum_rows C^T (sum_(t,k) at that row w_k M_t) C``
@@ -705,7 +705,7 @@ def _identity_normal(every: np.ndarray, frames: _Frames, ids, wmat, r):
     w, sw = frames.w, frames.sw
     ws = wmat / frames.sref[ids][:, None, None]                                   # (f, 2, 3 E')
     flat_ws = ws.transpose(2, 0, 1).reshape(ne, 2 * f)
-    u, inv = np.unique(frames.sel[ids, :N_JAW], return_inverse=True)
+    u, inv = np.unique(frames.sel[ids, :N_JAW] if jaw is None else jaw, return_inverse=True)
     inv = inv.ravel()
     rows = np.concatenate([frames.rows.frontal[N_JAW:], u])
     rj = r[:, :, :N_JAW] * sw[:N_JAW]                                              # (f, 2, 17)
@@ -716,6 +716,8 @@ def _identity_normal(every: np.ndarray, frames: _Frames, ids, wmat, r):
     c = every[rows]                                                                # (n, 3 E', I)
     flat = c.reshape(-1, c.shape[2])
     g = flat.T @ v_all.ravel()
+    if not with_matrix:
+        return None, g
     mom = ws.transpose(0, 2, 1) @ ws                                               # (f, 3 E', 3 E')
     per_frame = sp.csr_matrix((np.tile(w[:N_JAW], f), (inv, np.repeat(np.arange(f), N_JAW))), shape=(len(u), f))
     s_all = np.concatenate([w[N_JAW:, None, None] * (flat_ws @ flat_ws.T)[None],
@@ -756,8 +758,8 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     :func:`_identity_maps`. The identity derivative ``A_t = P_t sum_e b_te C_e`` is formed by GEMMs
     with the coefficients ``P_t kron b_t`` (all frames at once for the inner rows, grouped by vertex
     for the jaw rows); ``h_gg`` and ``g_g`` by :func:`_identity_normal`. ``keep``: two more outputs, the
-    weighted Jacobians themselves, ``A (F', 136, I)`` and ``J (F', 136, K)`` (rows: x of the 68 landmarks,
-    then y), for :func:`_chord_step`.
+    weighted Jacobian ``J (F', 136, K)`` itself (rows: x of the 68 landmarks, then y) and what defines
+    ``A``, ``(P_t kron b_t (F', 2, 3 E'), jaw rows (F', 17))``, for :func:`_chord_step`.
     """
     every, inner = maps
     n_i, e = m.n_identity, m.n_expression
@@ -772,12 +774,12 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     cross = np.empty((n_f, n_i, k))
     blocks = np.empty((n_f, k, k))
     g_b = np.empty((n_f, k))
-    a_all = np.empty((n_f, 2 * N_LANDMARKS, n_i))
+    a_jaw = np.empty((n_f, 2, N_JAW, n_i))
     j_all = np.empty((n_f, 2 * N_LANDMARKS, k)) if keep else None
     lin_all = _linear_parts(frames.params[frames.idx])                 # (F', 2, 3)
     w_all = _kron_maps(lin_all, _identity_coefficients(m, b[frames.idx]))        # (F', 2, 3 E')
-    _jaw_identity_derivatives(every, frames.sel[frames.idx, :N_JAW], w_all,
-                              a_all.reshape(n_f, 2, N_LANDMARKS, n_i)[:, :, :N_JAW])
+    sel_jaw = frames.sel[frames.idx, :N_JAW].copy()
+    _jaw_identity_derivatives(every, sel_jaw, w_all, a_jaw)
     for start in range(0, n_f, chunk):
         part = slice(start, start + chunk)
         ids = frames.idx[part]
@@ -785,7 +787,8 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         sel = frames.sel[ids]                                          # (f, 68)
         params = frames.params[ids]
         lin, wmat = lin_all[part], w_all[part]
-        amat = a_all[part].reshape(f, 2, N_LANDMARKS, n_i)
+        amat = np.empty((f, 2, N_LANDMARKS, n_i))
+        amat[:, :, :N_JAW] = a_jaw[part]
         amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1) @ inner).reshape(f, 2, N_LANDMARKS - N_JAW, n_i)
         sw = frames.sw[None, :] / frames.sref[ids][:, None]           # (f, 68)
         amat *= sw[:, None, :, None]
@@ -818,7 +821,7 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         g_b[part] = (j2t @ r2[:, :, None])[..., 0]
     h, g = _identity_normal(every, frames, frames.idx, w_all, r_all)
     if keep:
-        return h, g, cross, blocks, g_b, a_all, j_all
+        return h, g, cross, blocks, g_b, j_all, (w_all, sel_jaw)
     return h, g, cross, blocks, g_b
 
 
@@ -840,12 +843,14 @@ def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
 
 @dataclass
 class _Chord:
-    """What a later :func:`_chord_step` reuses of an accepted joint step: the weighted Jacobians
-    ``a (F', 136, I)``, ``j (F', 136, 6 + E)``, the Cholesky factor of the damped banded block,
+    """What a later :func:`_chord_step` reuses of an accepted joint step: the identity derivatives
+    ``every`` (:func:`_identity_maps`) with the step's maps and jaw rows ``ident`` (they define its
+    weighted identity Jacobian ``A``), the weighted Jacobian ``j (F', 136, 6 + E)``, the Cholesky factor of the damped banded block,
     ``y = Z^-1 C`` (F (6 + E), I) and the Cholesky factor of the Schur complement (None: identity
     held), the smoothness / prior operator ``smooth`` (sparse) and its constant ``offset``."""
 
-    a: np.ndarray
+    every: np.ndarray
+    ident: tuple
     j: np.ndarray
     factor: np.ndarray
     y: np.ndarray | None
@@ -878,7 +883,7 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
 
     n_f, e = b.shape
     k = 6 + e
-    h, g, cross, blocks, g_z, a_all, j_all = _linearise(m, frames, gamma, b, maps, with_cameras=True, keep=True)
+    h, g, cross, blocks, g_z, j_all, ident = _linearise(m, frames, gamma, b, maps, with_cameras=True, keep=True)
     hp, gp = _identity_prior(m, lam, scale, gamma)
     h_gg, g_g = h + hp, g + gp
     full = np.zeros((n_f, k, k))
@@ -924,7 +929,7 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
         if np.isfinite(e_new["total"]) and e_new["total"] < current:
             chord = None
             if fixed_identity or schur_f is not None:
-                chord = _Chord(a_all, j_all, factor, y, c_full, schur_f, smooth_op, offset)
+                chord = _Chord(maps[0], ident, j_all, factor, y, c_full, schur_f, smooth_op, offset)
             return g_new, b_new, frames.params, e_new, max(mu / 3, 1e-9), (h_gg, g_g), chord
         mu *= 10
     frames.params = params0
@@ -942,8 +947,8 @@ def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, sca
     """One more joint step with the Jacobians and factors of the last accepted :func:`_joint_step`
     (a chord / simplified Gauss-Newton step) and the gradient at the current state.
 
-    Cheap (one residual evaluation, two products with the kept Jacobians, one banded solve with one
-    right-hand side): it follows the jaw correspondences that the re-matching just changed without
+    Cheap (one residual evaluation, the products with the kept Jacobians (``A^T r`` through
+    :func:`_identity_normal`'s moments), one banded solve with one right-hand side): it follows the jaw correspondences that the re-matching just changed without
     a new linearisation. ``r (F', 136)``: :func:`_weighted_residuals` at the current state. Kept only
     if it lowers the energy. Returns ``(gamma, b, energy dict)`` or None.
     """
@@ -956,7 +961,9 @@ def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, sca
     if chord.y is None:
         dz, dg = -zs.reshape(n_f, -1), np.zeros_like(gamma)
     else:
-        g_g = chord.a.reshape(-1, chord.a.shape[2]).T @ r.ravel() + _identity_prior(m, lam, scale, gamma)[1]
+        ids = frames.idx                         # A_t^T r_t with the kept A_t (its maps and jaw rows)
+        g_g = (_identity_normal(chord.every, frames, ids, chord.ident[0], r.reshape(len(ids), 2, -1),
+                                jaw=chord.ident[1], with_matrix=False)[1] + _identity_prior(m, lam, scale, gamma)[1])
         dg = cho_solve(chord.schur, -g_g + chord.c_full.T @ zs, check_finite=False)
         dz = (-zs - chord.y @ dg).reshape(n_f, -1)
     dz[~frames.found, :6] = 0.0
