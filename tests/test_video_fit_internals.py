@@ -56,9 +56,10 @@ def test_projections_and_energy_match_the_points(state):
 def test_linearisation_matches_the_explicit_jacobians(state):
     m, frames, gamma, b, lam, scale = state
     maps = vf._identity_maps(m, frames.rows)
-    h, g, cross, blocks, g_b, j, (wmat, jaw) = vf._linearise(m, frames, gamma, b, maps, with_cameras=True,
-                                                             keep=True, chunk=7)
-    np.testing.assert_array_equal(jaw, frames.sel[:, :N_JAW])
+    h, g, cross, blocks, g_b, j, ident = vf._linearise(m, frames, gamma, b, maps, with_cameras=True,
+                                                       keep=True, chunk=7)
+    wmat = ident.wmat
+    np.testing.assert_array_equal(ident.jaw, frames.sel[:, :N_JAW])
     sw = frames.sw[None, :] / frames.sref[:, None]                              # (F, 68)
     a = np.einsum("tia,tkaj->tikj", wmat, maps[0][frames.sel]) * sw[:, None, :, None]    # the plain A (F, 2, 68, I)
     a = a.reshape(FRAMES, -1, a.shape[3])

@@ -688,41 +688,53 @@ def _identity_maps(m: _Bilinear, rows) -> tuple[np.ndarray, np.ndarray]:
     return every, inner
 
 
-def _identity_normal(every: np.ndarray, frames: _Frames, ids, wmat, r, *, jaw=None, with_matrix: bool = True):
-    """Normal matrix ``h (I, I)`` (None without ``with_matrix``) and gradient ``g (I,)`` of the data term in
-    the identity, for the frames ``ids`` with maps ``wmat (f, 2, 3 E')`` (:func:`_linearise`'s ``P_t kron b_t``)
-    and weighted residuals ``r (f, 2, 68)``; ``jaw (f, 17)``: the jaw rows (default: the current ones).
+class _IdentityRows:
+    """The data term's normal matrix and gradient in the identity for the frames ``ids`` with maps
+    ``wmat (f, 2, 3 E')`` (:func:`_linearise`'s ``P_t kron b_t``) and jaw rows ``jaw (f, 17)``.
 
     Landmark ``k`` of frame ``t`` has the identity derivative ``A_tk = s_tk W_t C_k`` (``C_k = every[row]``,
     ``s_tk = sqrt(w_k) / s_ref,t``), so ``sum A_tk^T A_tk = sum_rows C^T (sum_(t,k) at that row w_k M_t) C``
-    with the (3 E' x 3 E') moments ``M_t = W_t^T W_t / s_ref,t^2``: the frames are summed before the
-    identity dimension appears (the inner rows are the same in every frame; the jaw rows are grouped by
-    row with a sparse sum), instead of forming the (f, 136, I) stack.
+    with the (3 E' x 3 E') moments ``M_t = W_t^T W_t / s_ref,t^2``, and ``sum A_tk^T r_tk`` likewise: the
+    frames are summed before the identity dimension appears (the inner rows are the same in every
+    frame; the jaw rows are grouped by row with a sparse sum), instead of forming the (f, 136, I)
+    stack. The grouping is built once; :func:`_chord_step` reuses it for ``A^T r`` at new residuals.
     """
-    import scipy.sparse as sp
 
-    f, _, ne = wmat.shape
-    w, sw = frames.w, frames.sw
-    ws = wmat / frames.sref[ids][:, None, None]                                   # (f, 2, 3 E')
-    flat_ws = ws.transpose(2, 0, 1).reshape(ne, 2 * f)
-    u, inv = np.unique(frames.sel[ids, :N_JAW] if jaw is None else jaw, return_inverse=True)
-    inv = inv.ravel()
-    rows = np.concatenate([frames.rows.frontal[N_JAW:], u])
-    rj = r[:, :, :N_JAW] * sw[:N_JAW]                                              # (f, 2, 17)
-    v_jaw = rj[:, 0, :, None] * ws[:, 0, None, :] + rj[:, 1, :, None] * ws[:, 1, None, :]      # (f, 17, 3 E')
-    group = sp.csr_matrix((np.ones(f * N_JAW), (inv, np.arange(f * N_JAW))), shape=(len(u), f * N_JAW))
-    v_in = (flat_ws @ r[:, :, N_JAW:].reshape(2 * f, -1)).T * sw[N_JAW:, None]    # (51, 3 E')
-    v_all = np.concatenate([v_in, group @ v_jaw.reshape(-1, ne)])
-    c = every[rows]                                                                # (n, 3 E', I)
-    flat = c.reshape(-1, c.shape[2])
-    g = flat.T @ v_all.ravel()
-    if not with_matrix:
-        return None, g
-    mom = ws.transpose(0, 2, 1) @ ws                                               # (f, 3 E', 3 E')
-    per_frame = sp.csr_matrix((np.tile(w[:N_JAW], f), (inv, np.repeat(np.arange(f), N_JAW))), shape=(len(u), f))
-    s_all = np.concatenate([w[N_JAW:, None, None] * (flat_ws @ flat_ws.T)[None],
-                            (per_frame @ mom.reshape(f, -1)).reshape(len(u), ne, ne)])
-    return flat.T @ (s_all @ c).reshape(-1, c.shape[2]), g
+    def __init__(self, every: np.ndarray, frames: _Frames, ids, wmat: np.ndarray, jaw: np.ndarray):
+        import scipy.sparse as sp
+
+        f, _, ne = wmat.shape
+        self.wmat, self.jaw, self.w, self.sw = wmat, jaw, frames.w, frames.sw
+        self.ws = wmat / frames.sref[ids][:, None, None]                          # (f, 2, 3 E')
+        self.flat_ws = self.ws.transpose(2, 0, 1).reshape(ne, 2 * f)
+        self.u, inv = np.unique(jaw, return_inverse=True)
+        self.inv = inv.ravel()
+        self.group = sp.csr_matrix((np.ones(f * N_JAW), (self.inv, np.arange(f * N_JAW))),
+                                   shape=(len(self.u), f * N_JAW))
+        self.c = every[np.concatenate([frames.rows.frontal[N_JAW:], self.u])]    # (n, 3 E', I)
+        self.flat = self.c.reshape(-1, self.c.shape[2])
+
+    def gradient(self, r: np.ndarray) -> np.ndarray:
+        """(I,) ``sum_t A_t^T r_t`` of weighted residuals ``r (f, 2, 68)``."""
+        ws, sw = self.ws, self.sw
+        f, _, ne = ws.shape
+        rj = r[:, :, :N_JAW] * sw[:N_JAW]                                          # (f, 2, 17)
+        v_jaw = rj[:, 0, :, None] * ws[:, 0, None, :] + rj[:, 1, :, None] * ws[:, 1, None, :]   # (f, 17, 3 E')
+        v_in = (self.flat_ws @ r[:, :, N_JAW:].reshape(2 * f, -1)).T * sw[N_JAW:, None]       # (51, 3 E')
+        return self.flat.T @ np.concatenate([v_in, self.group @ v_jaw.reshape(-1, ne)]).ravel()
+
+    def normal(self) -> np.ndarray:
+        """(I, I) ``sum_t A_t^T A_t``."""
+        import scipy.sparse as sp
+
+        ws, w = self.ws, self.w
+        f, _, ne = ws.shape
+        mom = ws.transpose(0, 2, 1) @ ws                                           # (f, 3 E', 3 E')
+        per_frame = sp.csr_matrix((np.tile(w[:N_JAW], f), (self.inv, np.repeat(np.arange(f), N_JAW))),
+                                  shape=(len(self.u), f))
+        s_all = np.concatenate([w[N_JAW:, None, None] * (self.flat_ws @ self.flat_ws.T)[None],
+                                (per_frame @ mom.reshape(f, -1)).reshape(len(self.u), ne, ne)])
+        return self.flat.T @ (s_all @ self.c).reshape(-1, self.c.shape[2])
 
 
 def _jaw_identity_derivatives(every: np.ndarray, sel: np.ndarray, wmat: np.ndarray, out: np.ndarray) -> None:
@@ -757,9 +769,9 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     expressions alone, so ``h_gg`` and the expression blocks are exact there. ``maps``:
     :func:`_identity_maps`. The identity derivative ``A_t = P_t sum_e b_te C_e`` is formed by GEMMs
     with the coefficients ``P_t kron b_t`` (all frames at once for the inner rows, grouped by vertex
-    for the jaw rows); ``h_gg`` and ``g_g`` by :func:`_identity_normal`. ``keep``: two more outputs, the
-    weighted Jacobian ``J (F', 136, K)`` itself (rows: x of the 68 landmarks, then y) and what defines
-    ``A``, ``(P_t kron b_t (F', 2, 3 E'), jaw rows (F', 17))``, for :func:`_chord_step`.
+    for the jaw rows); ``h_gg`` and ``g_g`` by :class:`_IdentityRows`. ``keep``: two more outputs, the
+    weighted Jacobian ``J (F', 136, K)`` itself (rows: x of the 68 landmarks, then y) and the
+    :class:`_IdentityRows` that define ``A``, for :func:`_chord_step`.
     """
     every, inner = maps
     n_i, e = m.n_identity, m.n_expression
@@ -819,9 +831,10 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         cross[part] = a2t @ j2
         blocks[part] = j2t @ j2
         g_b[part] = (j2t @ r2[:, :, None])[..., 0]
-    h, g = _identity_normal(every, frames, frames.idx, w_all, r_all)
+    ident = _IdentityRows(every, frames, frames.idx, w_all, sel_jaw)
+    h, g = ident.normal(), ident.gradient(r_all)
     if keep:
-        return h, g, cross, blocks, g_b, j_all, (w_all, sel_jaw)
+        return h, g, cross, blocks, g_b, j_all, ident
     return h, g, cross, blocks, g_b
 
 
@@ -843,14 +856,12 @@ def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
 
 @dataclass
 class _Chord:
-    """What a later :func:`_chord_step` reuses of an accepted joint step: the identity derivatives
-    ``every`` (:func:`_identity_maps`) with the step's maps and jaw rows ``ident`` (they define its
-    weighted identity Jacobian ``A``), the weighted Jacobian ``j (F', 136, 6 + E)``, the Cholesky factor of the damped banded block,
+    """What a later :func:`_chord_step` reuses of an accepted joint step: its identity Jacobian
+    ``A`` as :class:`_IdentityRows` ``ident``, the weighted Jacobian ``j (F', 136, 6 + E)``, the Cholesky factor of the damped banded block,
     ``y = Z^-1 C`` (F (6 + E), I) and the Cholesky factor of the Schur complement (None: identity
     held), the smoothness / prior operator ``smooth`` (sparse) and its constant ``offset``."""
 
-    every: np.ndarray
-    ident: tuple
+    ident: _IdentityRows
     j: np.ndarray
     factor: np.ndarray
     y: np.ndarray | None
@@ -929,7 +940,7 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
         if np.isfinite(e_new["total"]) and e_new["total"] < current:
             chord = None
             if fixed_identity or schur_f is not None:
-                chord = _Chord(maps[0], ident, j_all, factor, y, c_full, schur_f, smooth_op, offset)
+                chord = _Chord(ident, j_all, factor, y, c_full, schur_f, smooth_op, offset)
             return g_new, b_new, frames.params, e_new, max(mu / 3, 1e-9), (h_gg, g_g), chord
         mu *= 10
     frames.params = params0
@@ -948,7 +959,7 @@ def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, sca
     (a chord / simplified Gauss-Newton step) and the gradient at the current state.
 
     Cheap (one residual evaluation, the products with the kept Jacobians (``A^T r`` through
-    :func:`_identity_normal`'s moments), one banded solve with one right-hand side): it follows the jaw correspondences that the re-matching just changed without
+    :meth:`_IdentityRows.gradient`), one banded solve with one right-hand side): it follows the jaw correspondences that the re-matching just changed without
     a new linearisation. ``r (F', 136)``: :func:`_weighted_residuals` at the current state. Kept only
     if it lowers the energy. Returns ``(gamma, b, energy dict)`` or None.
     """
@@ -961,9 +972,7 @@ def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, sca
     if chord.y is None:
         dz, dg = -zs.reshape(n_f, -1), np.zeros_like(gamma)
     else:
-        ids = frames.idx                         # A_t^T r_t with the kept A_t (its maps and jaw rows)
-        g_g = (_identity_normal(chord.every, frames, ids, chord.ident[0], r.reshape(len(ids), 2, -1),
-                                jaw=chord.ident[1], with_matrix=False)[1] + _identity_prior(m, lam, scale, gamma)[1])
+        g_g = chord.ident.gradient(r.reshape(len(r), 2, -1)) + _identity_prior(m, lam, scale, gamma)[1]
         dg = cho_solve(chord.schur, -g_g + chord.c_full.T @ zs, check_finite=False)
         dz = (-zs - chord.y @ dg).reshape(n_f, -1)
     dz[~frames.found, :6] = 0.0
