@@ -41,7 +41,8 @@ def state(request):
 
 def test_projections_and_energy_match_the_points(state):
     m, frames, gamma, b, lam, scale = state
-    pts = vf._landmark_points(m, frames, gamma, b)                           # (F, 68, 3) gathered rows
+    pts = vf._landmark_points(m, frames, gamma, b)                           # (F, 68, 3)
+    np.testing.assert_allclose(pts, vf._rows_at(m, gamma, b, frames.sel), atol=1e-9)     # gathered rows
     proj = frames.project(pts)                                               # (F, 68, 2)
     np.testing.assert_allclose(vf._projected(m, frames, gamma, b).transpose(0, 2, 1), proj, atol=1e-9)
     np.testing.assert_allclose(vf._projected(m, frames, gamma, b, "jaw").transpose(0, 2, 1), proj[:, :N_JAW],

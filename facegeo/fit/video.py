@@ -629,7 +629,27 @@ class _Energy:
 
 def _landmark_points(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
     """(F', 68, 3) the found frames' landmark vertices (only the matched rows are formed)."""
-    return _rows_at(m, gamma, b[frames.idx], frames.sel[frames.idx])
+    basis, shape_inner = _shape_basis(m, frames, gamma)
+    idx = frames.idx
+    return _points(basis, shape_inner, frames.sel[idx, :N_JAW], np.concatenate([b[idx], np.ones((len(idx), 1))], 1))
+
+
+def _shape_basis(m: _Bilinear, frames: _Frames, gamma):
+    """``basis (q, 3, E + 1)`` (``X = basis @ [b, 1]`` at every candidate row) and its inner rows as one
+    matrix ``(E + 1, 51 * 3)``, at the identity ``gamma``."""
+    base, mm = m.deform(gamma)
+    basis = np.concatenate([mm, base[:, :, None]], axis=2)
+    return basis, basis[frames.rows.frontal[N_JAW:]].transpose(2, 0, 1).reshape(basis.shape[2], -1)
+
+
+def _points(basis, shape_inner, jaw_rows, coefb) -> np.ndarray:
+    """(f, 68, 3): landmark vertices of frames with coefficients ``coefb (f, E + 1)`` and jaw rows
+    ``jaw_rows (f, 17)`` (the inner rows by one GEMM, the jaw by a gather)."""
+    f = len(coefb)
+    pts = np.empty((f, N_LANDMARKS, 3))
+    pts[:, N_JAW:] = (coefb @ shape_inner).reshape(f, N_LANDMARKS - N_JAW, 3)
+    pts[:, :N_JAW] = (basis[jaw_rows] @ coefb[:, None, :, None])[..., 0]
+    return pts
 
 
 def _rows_at(m: _Bilinear, gamma, b, rows) -> np.ndarray:
@@ -775,11 +795,9 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     """
     every, inner = maps
     n_i, e = m.n_identity, m.n_expression
-    base, mm = m.deform(gamma)
-    basis = np.concatenate([mm, base[:, :, None]], axis=2)             # (q, 3, E + 1): X = basis @ [b, 1]
-    inner_rows = frames.rows.frontal[N_JAW:]
-    shape_inner = basis[inner_rows].transpose(2, 0, 1).reshape(e + 1, -1)        # (E + 1, 51 * 3)
-    expr_inner = mm[inner_rows].transpose(1, 0, 2).reshape(3, -1)                # (3, 51 E)
+    _, mm = m.deform(gamma)
+    basis, shape_inner = _shape_basis(m, frames, gamma)                # (q, 3, E + 1), (E + 1, 51 * 3)
+    expr_inner = mm[frames.rows.frontal[N_JAW:]].transpose(1, 0, 2).reshape(3, -1)   # (3, 51 E)
     n_f = len(frames.idx)
     k = e + (6 if with_cameras else 0)
     r_all = np.empty((n_f, 2, N_LANDMARKS))
@@ -805,15 +823,12 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         sw = frames.sw[None, :] / frames.sref[ids][:, None]           # (f, 68)
         amat *= sw[:, None, :, None]
         coefb = np.concatenate([b[ids], np.ones((f, 1))], axis=1)      # (f, E + 1)
-        jaw_basis = basis[sel[:, :N_JAW]]                              # (f, 17, 3, E + 1)
-        pts = np.empty((f, N_LANDMARKS, 3))
-        pts[:, N_JAW:] = (coefb @ shape_inner).reshape(f, N_LANDMARKS - N_JAW, 3)
-        pts[:, :N_JAW] = (jaw_basis @ coefb[:, None, :, None])[..., 0]
+        pts = _points(basis, shape_inner, sel[:, :N_JAW], coefb)
         r = lin @ pts.transpose(0, 2, 1) + params[:, 4:6, None] - frames.xp[part]        # (f, 2, 68)
         jac = (j_all[part] if keep else np.empty((f, 2 * N_LANDMARKS, k))).reshape(f, 2, N_LANDMARKS, k)
         ex = jac[..., k - e:]
         ex[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ expr_inner).reshape(f, 2, N_LANDMARKS - N_JAW, e)
-        ex[:, :, :N_JAW] = (lin[:, None] @ jaw_basis[..., :e]).transpose(0, 2, 1, 3)
+        ex[:, :, :N_JAW] = (lin[:, None] @ mm[sel[:, :N_JAW]]).transpose(0, 2, 1, 3)
         if with_cameras:                                               # d r / d (angles, log scale, t)
             _, drot = _rotations(params)
             sf = np.exp(params[:, 3])[:, None, None] * _FLIP2[None, :, None]
@@ -1196,9 +1211,9 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
                 break
     _interpolate_cameras(frames)
     cams = _cameras_of(frames.params)
-    pts = _landmark_points(bil, frames, gamma, b)
+    res = _projected(bil, frames, gamma, b) - frames.xp
     rms = np.full(n_f, np.nan)
-    rms[frames.idx] = np.sqrt(np.mean(np.sum((frames.project(pts) - x[frames.idx]) ** 2, axis=2), axis=1))
+    rms[frames.idx] = np.sqrt(np.mean(np.sum(res * res, axis=1), axis=1))
     if not np.all(np.isfinite(gamma)) or not np.all(np.isfinite(b)):
         raise InputError("the video fit diverged: non-finite coefficients")
     expressions = b if kind == "tensor" else np.concatenate([1.0 - b.sum(1, keepdims=True), b], axis=1)
