@@ -77,6 +77,7 @@ def main(argv=None) -> int:
         times = []
         for _ in range(5):
             frames.params[:] = params
+            frames.jaw_ref = None              # every frame re-matched (the fit skips still frames later)
             t = time.process_time()
             step()
             times.append(time.process_time() - t)
