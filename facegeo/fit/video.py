@@ -556,22 +556,25 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
         return
     ids = idx[todo]
     pad = rows.contour_pad                                              # (17, kmax) candidate rows
-    proj = _projected(m, frames, gamma, b, pad.ravel(), at=todo).reshape(len(todo), 2, N_JAW, -1)
-    xp = frames.xp[todo]
-    d = (proj[:, 0] - xp[:, 0, :N_JAW, None]) ** 2 + (proj[:, 1] - xp[:, 1, :N_JAW, None]) ** 2   # (n, 17, kmax)
-    best = np.argmin(d, axis=2)                                         # (n, 17) positions in pad
-    d_best = np.take_along_axis(d, best[..., None], axis=2)[..., 0]
-    prev = frames.sel[ids, :N_JAW]
-    d_prev = np.where(pad[None] == prev[..., None], d, np.inf).min(axis=2)
-    away = ~np.isfinite(d_prev)                                         # a current row outside the candidates
-    if away.any():
-        off = cur[todo] - xp[:, :, :N_JAW]
-        d_prev[away] = np.sum(off * off, axis=1)[away]
-    move = d_best < d_prev
-    frames.sel[ids, :N_JAW] = np.where(move, pad[np.arange(N_JAW)[None, :], best], prev)
-    ref = np.where(move[:, None], np.take_along_axis(proj, best[:, None, :, None], axis=3)[..., 0], cur[todo])
+    # the nearest candidate found in float32 (half the cost of the (F', 2, 17 kmax) products); the
+    # rule itself (move only to a strictly nearer row) decided on float64 distances of the two rows
+    proj = _projected(m, frames, gamma, b, pad.ravel(), at=todo, dtype=np.float32).reshape(len(todo), 2, N_JAW, -1)
+    xp = frames.xp[todo, :, :N_JAW]
+    x32 = xp.astype(np.float32)
+    d = (proj[:, 0] - x32[:, 0, :, None]) ** 2 + (proj[:, 1] - x32[:, 1, :, None]) ** 2    # (n, 17, kmax)
+    best = pad[np.arange(N_JAW)[None, :], np.argmin(d, axis=2)]          # (n, 17) rows
+    at_best = _projected(m, frames, gamma, b, best, at=todo)             # (n, 2, 17) float64
+    cur = cur[todo]
+
+    def dist(p):
+        off = p - xp
+        return np.sum(off * off, axis=1)
+
+    move = dist(at_best) < dist(cur)
+    frames.sel[ids, :N_JAW] = np.where(move, best, frames.sel[ids, :N_JAW])
+    ref = np.where(move[:, None], at_best, cur)
     if frames.jaw_ref is None:
-        frames.jaw_ref, frames.jaw_stable = cur.copy(), np.zeros(len(idx), bool)
+        frames.jaw_ref, frames.jaw_stable = np.empty((len(idx), 2, N_JAW)), np.zeros(len(idx), bool)
     frames.jaw_ref[todo] = ref
     frames.jaw_stable[todo] = ~move.any(axis=1)
 
@@ -662,10 +665,11 @@ def _rows_at(m: _Bilinear, gamma, b, rows) -> np.ndarray:
     return base[rows] + (mm[rows] @ b[:, None, :, None])[..., 0]
 
 
-def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None) -> np.ndarray:
+def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtype=np.float64) -> np.ndarray:
     """(F', 2, k) px, x then y: the found frames' projected landmark vertices (``rows`` None: the
-    matched rows, k = 68; ``"jaw"``: the matched jaw rows, k = 17) or the rows ``rows`` (k,) in every
-    frame; ``at``: only these of the found frames (positions in ``frames.idx``).
+    matched rows, k = 68; ``"jaw"``: the matched jaw rows, k = 17), the rows ``rows`` (k,) in every
+    frame, or per-frame rows ``rows (F', k)``; ``at``: only these of the found frames (positions in
+    ``frames.idx``); ``dtype``: of the product over shared rows (float32: the contour candidates' search).
 
     Every point is linear in ``[b_t, 1]`` at a fixed identity, so frame ``t``'s projection of rows
     shared by every frame is one product ``(P_t kron [b_t, 1]) B`` with the (3 E', k) shape basis
@@ -679,14 +683,19 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None) -> n
     wmat = _kron_maps(_linear_parts(p), np.concatenate([b[idx], np.ones((f, 1))], axis=1))    # (f, 2, 3 (E + 1))
 
     def shared(cols):
-        flat = basis[cols].transpose(1, 2, 0).reshape(-1, len(cols))
-        return (wmat.reshape(2 * f, -1) @ flat).reshape(f, 2, len(cols))
+        flat = basis[cols].transpose(1, 2, 0).reshape(-1, len(cols)).astype(dtype)
+        return (wmat.reshape(2 * f, -1).astype(dtype) @ flat).reshape(f, 2, len(cols))
+
+    def per_frame(sel):
+        return wmat @ basis[sel].reshape(f, sel.shape[1], -1).transpose(0, 2, 1)
 
     def jaw():
-        return wmat @ basis[frames.sel[idx, :N_JAW]].reshape(f, N_JAW, -1).transpose(0, 2, 1)
+        return per_frame(frames.sel[idx, :N_JAW])
 
+    if isinstance(rows, str):
+        return jaw() + p[:, 4:6, None]
     if rows is not None:
-        return (jaw() if isinstance(rows, str) else shared(rows)) + p[:, 4:6, None]
+        return (shared(rows) if rows.ndim == 1 else per_frame(rows)) + p[:, 4:6, None].astype(dtype)
     out = np.empty((f, 2, N_LANDMARKS))
     out[:, :, N_JAW:] = shared(frames.rows.frontal[N_JAW:])
     out[:, :, :N_JAW] = jaw()
