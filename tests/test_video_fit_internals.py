@@ -100,6 +100,21 @@ def test_start_and_output_cameras_match_the_per_frame_functions(state):
             assert getattr(fast, k) == pytest.approx(getattr(plain, k), abs=1e-12)
 
 
+def test_rematching_follows_match_jaw(state):
+    from facegeo.fit.contour import match_jaw
+
+    m, frames, gamma, b, lam, scale = state
+    fresh = vf._Frames(frames.x, frames.found, frames.w, frames.rows, "closest")
+    fresh.params, fresh.sref = frames.params.copy(), frames.sref.copy()
+    start = fresh.sel.copy()
+    vf._contour_step(fresh, m, gamma, b)
+    proj = fresh.project(vf._all_candidates(m, fresh, gamma, b))            # (F, q, 2) every candidate
+    for t in range(FRAMES):
+        ref = match_jaw(proj[t], fresh.x[t], fresh.rows, "closest", previous=start[t, :N_JAW])
+        np.testing.assert_array_equal(fresh.sel[t, :N_JAW], ref)
+    assert (fresh.sel != start).any()
+
+
 def test_rematching_skips_only_still_frames(state):
     m, frames, gamma, b, lam, scale = state
     vf._contour_step(frames, m, gamma, b)
