@@ -68,7 +68,9 @@ def test_linearisation_matches_the_explicit_jacobians(state):
     flat = a.reshape(-1, a.shape[2])
     np.testing.assert_allclose(h, flat.T @ flat, rtol=1e-10, atol=1e-10 * np.abs(h).max())
     np.testing.assert_allclose(g, flat.T @ r.ravel(), rtol=1e-9, atol=1e-10 * np.abs(g).max())
-    np.testing.assert_allclose(cross, a.transpose(0, 2, 1) @ j, atol=1e-10 * np.abs(cross).max())
+    # the identity-by-frame block is formed in float32 (it only shapes the step; h, g and the
+    # per-frame blocks, which fix where the fit stops, are float64)
+    np.testing.assert_allclose(cross, a.transpose(0, 2, 1) @ j, atol=2e-6 * np.abs(cross).max())
     np.testing.assert_allclose(blocks, j.transpose(0, 2, 1) @ j, atol=1e-10 * np.abs(blocks).max())
     np.testing.assert_allclose(g_b, np.einsum("fnk,fn->fk", j, r), atol=1e-10 * np.abs(g_b).max())
     # the identity Jacobian against a finite difference of the weighted residuals

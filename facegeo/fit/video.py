@@ -798,7 +798,9 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     expressions alone, so ``h_gg`` and the expression blocks are exact there. ``maps``:
     :func:`_identity_maps`. The identity derivative ``A_t = P_t sum_e b_te C_e`` is formed by GEMMs
     with the coefficients ``P_t kron b_t`` (all frames at once for the inner rows, grouped by vertex
-    for the jaw rows); ``h_gg`` and ``g_g`` by :class:`_IdentityRows`. ``keep``: two more outputs, the
+    for the jaw rows); ``h_gg`` and ``g_g`` by :class:`_IdentityRows`. ``A`` and ``cross`` are formed in
+    float32 (half the cost; ``cross`` only shapes the step, which is kept only if it lowers the energy,
+    while ``h_gg``, ``g_g``, the blocks and gradients, which decide where the fit stops, are float64). ``keep``: two more outputs, the
     weighted Jacobian ``J (F', 136, K)`` itself (rows: x of the 68 landmarks, then y) and the
     :class:`_IdentityRows` that define ``A``, for :func:`_chord_step`.
     """
@@ -813,12 +815,13 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     cross = np.empty((n_f, n_i, k))
     blocks = np.empty((n_f, k, k))
     g_b = np.empty((n_f, k))
-    a_jaw = np.empty((n_f, 2, N_JAW, n_i))
+    a_jaw = np.empty((n_f, 2, N_JAW, n_i), dtype=np.float32)
+    every32, inner32 = every.astype(np.float32), inner.astype(np.float32)
     j_all = np.empty((n_f, 2 * N_LANDMARKS, k)) if keep else None
     lin_all = _linear_parts(frames.params[frames.idx])                 # (F', 2, 3)
     w_all = _kron_maps(lin_all, _identity_coefficients(m, b[frames.idx]))        # (F', 2, 3 E')
     sel_jaw = frames.sel[frames.idx, :N_JAW].copy()
-    _jaw_identity_derivatives(every, sel_jaw, w_all, a_jaw)
+    _jaw_identity_derivatives(every32, sel_jaw, w_all.astype(np.float32), a_jaw)
     for start in range(0, n_f, chunk):
         part = slice(start, start + chunk)
         ids = frames.idx[part]
@@ -826,11 +829,12 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         sel = frames.sel[ids]                                          # (f, 68)
         params = frames.params[ids]
         lin, wmat = lin_all[part], w_all[part]
-        amat = np.empty((f, 2, N_LANDMARKS, n_i))
+        amat = np.empty((f, 2, N_LANDMARKS, n_i), dtype=np.float32)
         amat[:, :, :N_JAW] = a_jaw[part]
-        amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1) @ inner).reshape(f, 2, N_LANDMARKS - N_JAW, n_i)
+        amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1).astype(np.float32) @ inner32).reshape(
+            f, 2, N_LANDMARKS - N_JAW, n_i)
         sw = frames.sw[None, :] / frames.sref[ids][:, None]           # (f, 68)
-        amat *= sw[:, None, :, None]
+        amat *= sw[:, None, :, None].astype(np.float32)
         coefb = np.concatenate([b[ids], np.ones((f, 1))], axis=1)      # (f, E + 1)
         pts = _points(basis, shape_inner, sel[:, :N_JAW], coefb)
         r = lin @ pts.transpose(0, 2, 1) + params[:, 4:6, None] - frames.xp[part]        # (f, 2, 68)
@@ -852,7 +856,7 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         r_all[part] = r
         a2t = a2.transpose(0, 2, 1)
         j2t = j2.transpose(0, 2, 1)
-        cross[part] = a2t @ j2
+        cross[part] = a2t @ j2.astype(np.float32)
         blocks[part] = j2t @ j2
         g_b[part] = (j2t @ r2[:, :, None])[..., 0]
     ident = _IdentityRows(every, frames, frames.idx, w_all, sel_jaw)
