@@ -46,6 +46,19 @@ step it converges in about 15-20 to 2.8 mm). After an accepted joint step, which
 as well, the next iteration skips step (1) and this one skips step (4) (from the second
 iteration): there they lowered the energy by less than 0.01 %, at about a third of an iteration's cost.
 
+The jaw correspondences make the fit an ICP-like alternation: with them held the joint step
+converges in two or three steps, but every re-matching moves the optimum a little, and an outer
+loop of (re-match, joint step) lowered the energy only by about half of what remained per
+iteration (18 iterations on a 1000-frame clip). So after each accepted joint step up to
+:data:`_CHORD_ROUNDS` cheap rounds follow, each a re-matching and a *chord* step (:func:`_chord_step`):
+the same linear system, with the joint step's Jacobians and Cholesky factors (banded block and
+Schur complement) kept, solved for the gradient at the current state; kept only when it lowers
+the energy, and the rounds stop when one gains less than ``tol``. A round costs about a tenth of a
+joint step; the fits stop after 4-5 iterations at lower energies than the 16-18 iterations of
+the plain alternation. The re-matching itself skips the frames whose projected jaw moved less than
+:data:`_REMATCH_PX` since their last re-matching, if that re-matching moved no point (in the late
+rounds only a few frames still change their correspondences).
+
 Frames without landmarks (NaN) have no data term: their expressions follow from the smoothness
 terms (a smooth interpolation of the neighbours), their cameras are interpolated linearly between
 the nearest frames with landmarks (held at the ends).
@@ -63,9 +76,8 @@ from ..camera import WeakPerspective
 from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition
 from ..models.tensor import TensorModel, build_tensor
-from ..validate import check_array, check_point_spread
+from ..validate import MIN_ASPECT, MIN_SPREAD_PX, check_array, check_point_spread
 from ._solver import check_weights, landmark_rows, prior_scale
-from .cameras import camera_from_params, camera_params, estimate_affine, affine_to_weak_perspective
 from .contour import check_contour, match_jaw
 from .defaults import TUNED, VIDEO_KIND, fit_defaults, resolve
 
@@ -75,6 +87,8 @@ VIDEO_KINDS = ("tensor", "mixture")
 _FLIP2 = np.array([1.0, -1.0])
 _CAMERA_ITERATIONS = 4       # LM iterations of the camera step per outer iteration
 _MU0 = 1e-3
+_REMATCH_PX = 0.02         # a frame's jaw is re-matched again once it moved this far (px) or its last re-matching moved points
+_CHORD_ROUNDS = 8          # chord steps (jaw re-matched, Jacobians kept) after each accepted joint step
 _RIDGE = 1e-9                # relative ridge if a banded system is not positive definite
 
 
@@ -202,6 +216,7 @@ class _Bilinear:
     gamma0: np.ndarray
     b0: np.ndarray
     means: list
+    last: tuple | None = field(default=None, repr=False)
 
     @property
     def n_identity(self) -> int:
@@ -212,10 +227,14 @@ class _Bilinear:
         return self.c.shape[2]
 
     def deform(self, gamma):
-        """``base (q, 3)`` and ``M (q, 3, E)`` with ``X = base + M b`` at this identity."""
-        base = self.a0 if self.a is None else self.a0 + self.a @ gamma
-        m = self.c @ gamma
-        return base, (m if self.bb is None else m + self.bb)
+        """``base (q, 3)`` and ``M (q, 3, E)`` with ``X = base + M b`` at this identity (the last one
+        kept: the steps between two identity updates ask for the same; treat them as read-only)."""
+        key = np.asarray(gamma, dtype=np.float64).tobytes()
+        if self.last is None or self.last[0] != key:
+            base = self.a0 if self.a is None else self.a0 + self.a @ gamma
+            m = self.c @ gamma
+            self.last = (key, base, (m if self.bb is None else m + self.bb))
+        return self.last[1], self.last[2]
 
 
 def _tensor_parts(tensor: TensorModel, rows) -> _Bilinear:
@@ -295,15 +314,20 @@ def expression_system(blocks: np.ndarray, prior: np.ndarray, smooth: float, smoo
     n = f * e
     u = 2 * e
     ab = np.zeros((u + 1, n))
-    full = blocks + np.eye(e)[None] * prior[None, :]
-    idx = np.arange(n)
-    for o in range(e):                                    # within the diagonal blocks
-        a_, b_ = np.arange(e - o), np.arange(o, e)
-        ab[u - o, (idx.reshape(f, e)[:, b_]).ravel()] = full[:, a_, b_].ravel()
+    _add_blocks(ab, blocks + np.eye(e)[None] * prior[None, :])
     band = _difference_band(f, smooth, smooth2)           # frames: offsets 0, 1, 2 -> elements 0, E, 2E
     for k in range(3):
         ab[u - k * e, :] += np.repeat(band[k], e) * np.tile(precision, f)
     return ab
+
+
+def _add_blocks(ab: np.ndarray, blocks: np.ndarray) -> None:
+    """Add the symmetric diagonal blocks ``(F, E, E)`` to the upper band storage ``ab (u + 1, F E)`` in place."""
+    f, e, _ = blocks.shape
+    u = ab.shape[0] - 1
+    cols = np.arange(f * e).reshape(f, e)
+    for o in range(e):                                    # diagonal o of every block
+        ab[u - o, cols[:, o:].ravel()] += blocks[:, np.arange(e - o), np.arange(o, e)].ravel()
 
 
 def banded_to_sparse(ab: np.ndarray):
@@ -333,6 +357,25 @@ def _solve_banded(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         ab = ab.copy()
         ab[-1] += _RIDGE * max(float(np.mean(ab[-1])), 1e-12)
         return solveh_banded(ab, rhs, check_finite=False)
+
+
+def _factor_banded(ab: np.ndarray) -> np.ndarray:
+    """Upper Cholesky factor (band storage) of ``ab`` (:func:`scipy.linalg.cholesky_banded`; the
+    relative ridge of :func:`_solve_banded` if it is not positive definite), for :func:`_banded_solve`."""
+    from scipy.linalg import LinAlgError, cholesky_banded
+
+    try:
+        return cholesky_banded(ab, check_finite=False)
+    except LinAlgError:
+        ab = ab.copy()
+        ab[-1] += _RIDGE * max(float(np.mean(ab[-1])), 1e-12)
+        return cholesky_banded(ab, check_finite=False)
+
+
+def _banded_solve(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    from scipy.linalg import cho_solve_banded
+
+    return cho_solve_banded((factor, False), rhs, check_finite=False)
 
 
 # ----------------------------------------------------------------------------- cameras, batched
@@ -368,9 +411,32 @@ def _apply(lin: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 def _linear_parts(params: np.ndarray) -> np.ndarray:
-    """``(F, 2, 3)``: ``scale * diag(1, -1) @ R[:2]`` of camera parameters ``(F, 6)``."""
-    r, _ = _rotations(params)
-    return np.exp(params[:, 3])[:, None, None] * _FLIP2[None, :, None] * r[:, :2, :]
+    """``(F, 2, 3)``: ``scale * diag(1, -1) @ R[:2]`` of camera parameters ``(F, 6)``.
+
+    The two rows of ``R = Rz(roll) Rx(pitch) Ry(yaw)`` written out (as :func:`_rotations` multiplies them)."""
+    cy, sy = np.cos(params[:, 0]), np.sin(params[:, 0])
+    cp, sp = np.cos(params[:, 1]), np.sin(params[:, 1])
+    cr, sr = np.cos(params[:, 2]), np.sin(params[:, 2])
+    s = np.exp(params[:, 3])
+    out = np.empty((len(params), 2, 3))
+    out[:, 0, 0] = cr * cy - sr * sp * sy
+    out[:, 0, 1] = -sr * cp
+    out[:, 0, 2] = cr * sy + sr * sp * cy
+    out[:, 1, 0] = -(sr * cy + cr * sp * sy)
+    out[:, 1, 1] = -cr * cp
+    out[:, 1, 2] = -(sr * sy - cr * sp * cy)
+    return out * s[:, None, None]
+
+
+def _kron_maps(lin: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """``(F, 2, 3 C)``: per frame ``P_t kron c_t`` of the maps ``lin (F, 2, 3)`` and coefficients ``coef (F, C)``
+    (a point ``X = B c_t``, ``B (3, C)``, projects to ``(P_t kron c_t) vec(B)``)."""
+    return (lin[:, :, :, None] * coef[:, None, None, :]).reshape(len(lin), 2, -1)
+
+
+def _identity_coefficients(m, b: np.ndarray) -> np.ndarray:
+    """(F, E') the coefficients of the identity derivatives (:func:`_identity_maps`): ``b``, and 1 for ``a``."""
+    return b if m.a is None else np.concatenate([b, np.ones((len(b), 1))], axis=1)
 
 
 class _Frames:
@@ -380,6 +446,9 @@ class _Frames:
     def __init__(self, x, found, w, rows, contour):
         self.x, self.found, self.w, self.rows, self.contour = x, found, w, rows, contour
         self.idx = np.flatnonzero(found)
+        self.xp = np.ascontiguousarray(x[self.idx].transpose(0, 2, 1))      # (F', 2, 68) found frames, x then y
+        self.jaw_ref = None          # (F', 2, 17) projected jaw at each frame's last re-matching
+        self.jaw_stable = None       # (F',) that re-matching changed nothing
         self.sel = np.tile(rows.frontal, (len(x), 1))
         self.params = np.zeros((len(x), 6))
         self.sref = np.ones(len(x))
@@ -397,14 +466,28 @@ class _Frames:
 
 
 def _initial_cameras(frames: _Frames, shape_c: np.ndarray) -> None:
-    """Closed-form cameras from the inner landmarks of ``shape_c (q, 3)``; their scales become the references."""
+    """Closed-form cameras from the inner landmarks of ``shape_c (q, 3)``; their scales become the references.
+
+    :func:`~facegeo.fit.cameras.estimate_affine` and :func:`~facegeo.fit.cameras.affine_to_weak_perspective`
+    for every frame at once: the same 3D points in every frame make the affine least squares one solve
+    with a right-hand side per frame, and the nearest scaled rotations one batched SVD.
+    """
     inner = frames.rows.frontal[N_JAW:]
-    pts = shape_c[inner]
-    w_in = frames.w[N_JAW:]
-    for t in frames.idx:
-        cam = affine_to_weak_perspective(estimate_affine(frames.x[t, N_JAW:], pts, w_in))
-        frames.params[t] = camera_params(cam)
-        frames.sref[t] = cam.scale
+    idx = frames.idx
+    sw = np.sqrt(frames.w[N_JAW:])[:, None]
+    h = np.concatenate([shape_c[inner], np.ones((len(inner), 1))], axis=1) * sw          # (51, 4)
+    rhs = (frames.x[idx, N_JAW:] * sw[None]).transpose(1, 0, 2).reshape(len(inner), -1)  # (51, 2 F')
+    affine = np.linalg.lstsq(h, rhs, rcond=None)[0].reshape(4, len(idx), 2).transpose(1, 2, 0)    # (F', 2, 4)
+    u, sv, vt = np.linalg.svd(affine[:, :, :3] * _FLIP2[None, :, None], full_matrices=False)
+    if np.any(sv[:, 0] <= 0):
+        raise InputError("landmarks: a degenerate start camera (zero linear part)")
+    r2 = u @ vt                                                                           # (F', 2, 3)
+    r3 = np.cross(r2[:, 0], r2[:, 1])
+    scale = sv.mean(axis=1)
+    frames.params[idx] = np.stack([np.arctan2(-r3[:, 0], r3[:, 2]), np.arcsin(np.clip(r3[:, 1], -1.0, 1.0)),
+                                   np.arctan2(-r2[:, 0, 1], r2[:, 1, 1]), np.log(scale),
+                                   affine[:, 0, 3], affine[:, 1, 3]], axis=1)
+    frames.sref[idx] = scale
 
 
 def _camera_step(frames: _Frames, pts: np.ndarray, iterations: int = _CAMERA_ITERATIONS) -> None:
@@ -464,19 +547,36 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
             frames.sel[t, :N_JAW] = match_jaw(proj[i], frames.x[t], rows, frames.contour,
                                               previous=frames.sel[t, :N_JAW])
         return
-    cols = rows.contour_all                                             # sorted rows of every candidate
-    proj = frames.project(_rows_at(m, gamma, b[idx], cols))             # (F', nc, 2)
-    pad = np.searchsorted(cols, rows.contour_pad)                       # (17, kmax) columns of proj
-    jaw = frames.x[idx, :N_JAW]                                         # (F', 17, 2)
-    d = np.sum((proj[:, pad] - jaw[:, :, None, :]) ** 2, axis=3)        # (F', 17, kmax)
-    best = pad[np.arange(N_JAW)[None, :], np.argmin(d, axis=2)]         # (F', 17) columns
-    prev = np.searchsorted(cols, frames.sel[idx, :N_JAW])
-    f = np.arange(len(idx))[:, None]
+    cur = _projected(m, frames, gamma, b, "jaw")                        # (F', 2, 17) the jaw now
+    todo = np.arange(len(idx))
+    if frames.jaw_ref is not None:                                      # re-match where the jaw moved
+        moved = np.abs(cur - frames.jaw_ref).max(axis=(1, 2)) > _REMATCH_PX
+        todo = np.flatnonzero(moved | ~frames.jaw_stable)
+    if not len(todo):
+        return
+    ids = idx[todo]
+    pad = rows.contour_pad                                              # (17, kmax) candidate rows
+    # the nearest candidate found in float32 (half the cost of the (F', 2, 17 kmax) products); the
+    # rule itself (move only to a strictly nearer row) decided on float64 distances of the two rows
+    proj = _projected(m, frames, gamma, b, pad.ravel(), at=todo, dtype=np.float32).reshape(len(todo), 2, N_JAW, -1)
+    xp = frames.xp[todo, :, :N_JAW]
+    x32 = xp.astype(np.float32)
+    d = (proj[:, 0] - x32[:, 0, :, None]) ** 2 + (proj[:, 1] - x32[:, 1, :, None]) ** 2    # (n, 17, kmax)
+    best = pad[np.arange(N_JAW)[None, :], np.argmin(d, axis=2)]          # (n, 17) rows
+    at_best = _projected(m, frames, gamma, b, best, at=todo)             # (n, 2, 17) float64
+    cur = cur[todo]
 
-    def dist(c):
-        return np.sum((proj[f, c] - jaw) ** 2, axis=2)
+    def dist(p):
+        off = p - xp
+        return np.sum(off * off, axis=1)
 
-    frames.sel[idx, :N_JAW] = cols[np.where(dist(best) < dist(prev), best, prev)]
+    move = dist(at_best) < dist(cur)
+    frames.sel[ids, :N_JAW] = np.where(move, best, frames.sel[ids, :N_JAW])
+    ref = np.where(move[:, None], at_best, cur)
+    if frames.jaw_ref is None:
+        frames.jaw_ref, frames.jaw_stable = np.empty((len(idx), 2, N_JAW)), np.zeros(len(idx), bool)
+    frames.jaw_ref[todo] = ref
+    frames.jaw_stable[todo] = ~move.any(axis=1)
 
 
 def _interpolate_cameras(frames: _Frames) -> None:
@@ -497,11 +597,29 @@ class _Energy:
     def __init__(self, model: _Bilinear, frames: _Frames, lam: dict, scale: float):
         self.m, self.fr, self.lam, self.s = model, frames, lam, scale
 
-    def __call__(self, gamma, b, pts=None) -> dict:
-        m, lam, s = self.m, self.lam, self.s
-        if pts is None:
-            pts = _landmark_points(m, self.fr, gamma, b)
-        data = float(np.sum(self.fr.data(pts)))
+    def smooth_system(self, n_f: int):
+        """The joint step's prior and smoothness terms over ``[camera (6), b_t]`` per frame (cached):
+        band storage, the same as a sparse matrix, and the constant of its gradient (F (6 + E),)."""
+        if getattr(self, "_smooth", None) is None or self._smooth[0].shape[1] != n_f * (6 + self.m.n_expression):
+            m, lam, s = self.m, self.lam, self.s
+            k = 6 + m.n_expression
+            prec = np.concatenate([np.zeros(6), m.ex_prec])
+            prior = np.concatenate([np.zeros(6), s * lam["prior_expression"] * m.ex_prec])
+            ab0 = expression_system(np.zeros((n_f, k, k)), prior, s * lam["smooth"], s * lam["smooth2"], prec)
+            offset = np.tile(prior * np.concatenate([np.zeros(6), m.ex_mean]), n_f)
+            self._smooth = (ab0, banded_to_sparse(ab0), offset)
+        return self._smooth
+
+    def __call__(self, gamma, b, residuals=None) -> dict:
+        """The energy's terms at ``(gamma, b)`` and the current cameras and correspondences;
+        ``residuals``: :func:`_weighted_residuals` there, if at hand."""
+        m, lam, s, fr = self.m, self.lam, self.s, self.fr
+        if residuals is None:
+            r = _projected(m, fr, gamma, b) - fr.xp
+            r *= r
+            data = 0.5 * float(np.sum(((r[:, 0] + r[:, 1]) @ fr.w) / fr.sref[fr.idx] ** 2))
+        else:
+            data = 0.5 * float(np.sum(residuals * residuals))
         rg = m.id_rows @ gamma - m.id_rhs
         dev = b - m.ex_mean
         prior = 0.5 * s * (lam["prior_identity"] * float(rg @ rg) + lam["prior_expression"] *
@@ -514,7 +632,27 @@ class _Energy:
 
 def _landmark_points(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
     """(F', 68, 3) the found frames' landmark vertices (only the matched rows are formed)."""
-    return _rows_at(m, gamma, b[frames.idx], frames.sel[frames.idx])
+    basis, shape_inner = _shape_basis(m, frames, gamma)
+    idx = frames.idx
+    return _points(basis, shape_inner, frames.sel[idx, :N_JAW], np.concatenate([b[idx], np.ones((len(idx), 1))], 1))
+
+
+def _shape_basis(m: _Bilinear, frames: _Frames, gamma):
+    """``basis (q, 3, E + 1)`` (``X = basis @ [b, 1]`` at every candidate row) and its inner rows as one
+    matrix ``(E + 1, 51 * 3)``, at the identity ``gamma``."""
+    base, mm = m.deform(gamma)
+    basis = np.concatenate([mm, base[:, :, None]], axis=2)
+    return basis, basis[frames.rows.frontal[N_JAW:]].transpose(2, 0, 1).reshape(basis.shape[2], -1)
+
+
+def _points(basis, shape_inner, jaw_rows, coefb) -> np.ndarray:
+    """(f, 68, 3): landmark vertices of frames with coefficients ``coefb (f, E + 1)`` and jaw rows
+    ``jaw_rows (f, 17)`` (the inner rows by one GEMM, the jaw by a gather)."""
+    f = len(coefb)
+    pts = np.empty((f, N_LANDMARKS, 3))
+    pts[:, N_JAW:] = (coefb @ shape_inner).reshape(f, N_LANDMARKS - N_JAW, 3)
+    pts[:, :N_JAW] = (basis[jaw_rows] @ coefb[:, None, :, None])[..., 0]
+    return pts
 
 
 def _rows_at(m: _Bilinear, gamma, b, rows) -> np.ndarray:
@@ -525,6 +663,43 @@ def _rows_at(m: _Bilinear, gamma, b, rows) -> np.ndarray:
         q = len(rows)
         return base[rows][None] + (b @ mm[rows].reshape(q * 3, -1).T).reshape(-1, q, 3)
     return base[rows] + (mm[rows] @ b[:, None, :, None])[..., 0]
+
+
+def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtype=np.float64) -> np.ndarray:
+    """(F', 2, k) px, x then y: the found frames' projected landmark vertices (``rows`` None: the
+    matched rows, k = 68; ``"jaw"``: the matched jaw rows, k = 17), the rows ``rows`` (k,) in every
+    frame, or per-frame rows ``rows (F', k)``; ``at``: only these of the found frames (positions in
+    ``frames.idx``); ``dtype``: of the product over shared rows (float32: the contour candidates' search).
+
+    Every point is linear in ``[b_t, 1]`` at a fixed identity, so frame ``t``'s projection of rows
+    shared by every frame is one product ``(P_t kron [b_t, 1]) B`` with the (3 E', k) shape basis
+    ``B``: one GEMM for all frames (the jaw rows, which differ per frame, by a gather).
+    """
+    base, mm = m.deform(gamma)
+    basis = np.concatenate([mm, base[:, :, None]], axis=2)                      # (q, 3, E + 1)
+    idx = frames.idx if at is None else frames.idx[at]
+    f = len(idx)
+    p = frames.params[idx]
+    wmat = _kron_maps(_linear_parts(p), np.concatenate([b[idx], np.ones((f, 1))], axis=1))    # (f, 2, 3 (E + 1))
+
+    def shared(cols):
+        flat = basis[cols].transpose(1, 2, 0).reshape(-1, len(cols)).astype(dtype)
+        return (wmat.reshape(2 * f, -1).astype(dtype) @ flat).reshape(f, 2, len(cols))
+
+    def per_frame(sel):
+        return wmat @ basis[sel].reshape(f, sel.shape[1], -1).transpose(0, 2, 1)
+
+    def jaw():
+        return per_frame(frames.sel[idx, :N_JAW])
+
+    if isinstance(rows, str):
+        return jaw() + p[:, 4:6, None]
+    if rows is not None:
+        return (shared(rows) if rows.ndim == 1 else per_frame(rows)) + p[:, 4:6, None].astype(dtype)
+    out = np.empty((f, 2, N_LANDMARKS))
+    out[:, :, N_JAW:] = shared(frames.rows.frontal[N_JAW:])
+    out[:, :, :N_JAW] = jaw()
+    return out + p[:, 4:6, None]
 
 
 def _all_candidates(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
@@ -542,7 +717,77 @@ def _identity_maps(m: _Bilinear, rows) -> tuple[np.ndarray, np.ndarray]:
     return every, inner
 
 
-def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 256):
+class _IdentityRows:
+    """The data term's normal matrix and gradient in the identity for the frames ``ids`` with maps
+    ``wmat (f, 2, 3 E')`` (:func:`_linearise`'s ``P_t kron b_t``) and jaw rows ``jaw (f, 17)``.
+
+    Landmark ``k`` of frame ``t`` has the identity derivative ``A_tk = s_tk W_t C_k`` (``C_k = every[row]``,
+    ``s_tk = sqrt(w_k) / s_ref,t``), so ``sum A_tk^T A_tk = sum_rows C^T (sum_(t,k) at that row w_k M_t) C``
+    with the (3 E' x 3 E') moments ``M_t = W_t^T W_t / s_ref,t^2``, and ``sum A_tk^T r_tk`` likewise: the
+    frames are summed before the identity dimension appears (the inner rows are the same in every
+    frame; the jaw rows are grouped by row with a sparse sum), instead of forming the (f, 136, I)
+    stack. The grouping is built once; :func:`_chord_step` reuses it for ``A^T r`` at new residuals.
+    """
+
+    def __init__(self, every: np.ndarray, frames: _Frames, ids, wmat: np.ndarray, jaw: np.ndarray):
+        import scipy.sparse as sp
+
+        f, _, ne = wmat.shape
+        self.wmat, self.jaw, self.w, self.sw = wmat, jaw, frames.w, frames.sw
+        self.ws = wmat / frames.sref[ids][:, None, None]                          # (f, 2, 3 E')
+        self.flat_ws = self.ws.transpose(2, 0, 1).reshape(ne, 2 * f)
+        self.u, inv = np.unique(jaw, return_inverse=True)
+        self.inv = inv.ravel()
+        self.group = sp.csr_matrix((np.ones(f * N_JAW), (self.inv, np.arange(f * N_JAW))),
+                                   shape=(len(self.u), f * N_JAW))
+        self.c = every[np.concatenate([frames.rows.frontal[N_JAW:], self.u])]    # (n, 3 E', I)
+        self.flat = self.c.reshape(-1, self.c.shape[2])
+
+    def gradient(self, r: np.ndarray) -> np.ndarray:
+        """(I,) ``sum_t A_t^T r_t`` of weighted residuals ``r (f, 2, 68)``."""
+        ws, sw = self.ws, self.sw
+        f, _, ne = ws.shape
+        rj = r[:, :, :N_JAW] * sw[:N_JAW]                                          # (f, 2, 17)
+        v_jaw = rj[:, 0, :, None] * ws[:, 0, None, :] + rj[:, 1, :, None] * ws[:, 1, None, :]   # (f, 17, 3 E')
+        v_in = (self.flat_ws @ r[:, :, N_JAW:].reshape(2 * f, -1)).T * sw[N_JAW:, None]       # (51, 3 E')
+        return self.flat.T @ np.concatenate([v_in, self.group @ v_jaw.reshape(-1, ne)]).ravel()
+
+    def normal(self) -> np.ndarray:
+        """(I, I) ``sum_t A_t^T A_t``."""
+        import scipy.sparse as sp
+
+        ws, w = self.ws, self.w
+        f, _, ne = ws.shape
+        mom = ws.transpose(0, 2, 1) @ ws                                           # (f, 3 E', 3 E')
+        per_frame = sp.csr_matrix((np.tile(w[:N_JAW], f), (self.inv, np.repeat(np.arange(f), N_JAW))),
+                                  shape=(len(self.u), f))
+        s_all = np.concatenate([w[N_JAW:, None, None] * (self.flat_ws @ self.flat_ws.T)[None],
+                                (per_frame @ mom.reshape(f, -1)).reshape(len(self.u), ne, ne)])
+        return self.flat.T @ (s_all @ self.c).reshape(-1, self.c.shape[2])
+
+
+def _jaw_identity_derivatives(every: np.ndarray, sel: np.ndarray, wmat: np.ndarray, out: np.ndarray) -> None:
+    """``out[t, :, k] = wmat[t] @ every[sel[t, k]]`` ((F', 2, 17, I), written in place) for the jaw rows
+    ``sel (F', 17)``: one GEMM per distinct row over the frames that use it, instead of gathering
+    the (F', 17, 3 E', I) stack of the rows' derivatives."""
+    f = len(sel)
+    u, inv = np.unique(sel, return_inverse=True)
+    inv = inv.ravel()
+    order = np.argsort(inv, kind="stable")
+    ends = np.cumsum(np.bincount(inv, minlength=len(u)))
+    pairs = np.empty((f * N_JAW, 2, every.shape[2]))
+    w_pairs = wmat[order // N_JAW]                                     # (P, 2, 3 E') in row order
+    start = 0
+    for j, end in enumerate(ends):
+        pairs[start:end] = (w_pairs[start:end].reshape(-1, w_pairs.shape[2]) @ every[u[j]]).reshape(end - start, 2, -1)
+        start = end
+    unsorted = np.empty_like(pairs)
+    unsorted[order] = pairs
+    out[...] = unsorted.reshape(f, N_JAW, 2, -1).transpose(0, 2, 1, 3)
+
+
+def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 64,
+               keep: bool = False):
     """Gauss-Newton pieces of the data term at ``(gamma, b)``, cameras and correspondences fixed.
 
     Returns ``h_gg (I, I)``, ``g_g (I,)``: normal matrix and gradient in the identity; ``cross (F', I, K)``:
@@ -553,59 +798,71 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     expressions alone, so ``h_gg`` and the expression blocks are exact there. ``maps``:
     :func:`_identity_maps`. The identity derivative ``A_t = P_t sum_e b_te C_e`` is formed by GEMMs
     with the coefficients ``P_t kron b_t`` (all frames at once for the inner rows, grouped by vertex
-    for the jaw rows), never as the (F, 68, 3, I) stack.
+    for the jaw rows); ``h_gg`` and ``g_g`` by :class:`_IdentityRows`. ``A`` and ``cross`` are formed in
+    float32 (half the cost; ``cross`` only shapes the step, which is kept only if it lowers the energy,
+    while ``h_gg``, ``g_g``, the blocks and gradients, which decide where the fit stops, are float64). ``keep``: two more outputs, the
+    weighted Jacobian ``J (F', 136, K)`` itself (rows: x of the 68 landmarks, then y) and the
+    :class:`_IdentityRows` that define ``A``, for :func:`_chord_step`.
     """
     every, inner = maps
     n_i, e = m.n_identity, m.n_expression
-    base, mm = m.deform(gamma)
-    h = np.zeros((n_i, n_i))
-    g = np.zeros(n_i)
+    _, mm = m.deform(gamma)
+    basis, shape_inner = _shape_basis(m, frames, gamma)                # (q, 3, E + 1), (E + 1, 51 * 3)
+    expr_inner = mm[frames.rows.frontal[N_JAW:]].transpose(1, 0, 2).reshape(3, -1)   # (3, 51 E)
     n_f = len(frames.idx)
     k = e + (6 if with_cameras else 0)
+    r_all = np.empty((n_f, 2, N_LANDMARKS))
     cross = np.empty((n_f, n_i, k))
     blocks = np.empty((n_f, k, k))
     g_b = np.empty((n_f, k))
+    a_jaw = np.empty((n_f, 2, N_JAW, n_i), dtype=np.float32)
+    every32, inner32 = every.astype(np.float32), inner.astype(np.float32)
+    j_all = np.empty((n_f, 2 * N_LANDMARKS, k)) if keep else None
+    lin_all = _linear_parts(frames.params[frames.idx])                 # (F', 2, 3)
+    w_all = _kron_maps(lin_all, _identity_coefficients(m, b[frames.idx]))        # (F', 2, 3 E')
+    sel_jaw = frames.sel[frames.idx, :N_JAW].copy()
+    _jaw_identity_derivatives(every32, sel_jaw, w_all.astype(np.float32), a_jaw)
     for start in range(0, n_f, chunk):
         part = slice(start, start + chunk)
         ids = frames.idx[part]
         f = len(ids)
         sel = frames.sel[ids]                                          # (f, 68)
-        lin = _linear_parts(frames.params[ids])                         # (f, 2, 3)
-        coef = b[ids] if m.a is None else np.concatenate([b[ids], np.ones((f, 1))], axis=1)
-        wmat = (lin[:, :, :, None] * coef[:, None, None, :]).reshape(f, 2, -1)   # (f, 2, 3 E')
-        amat = np.empty((f, 2, N_LANDMARKS, n_i))
-        amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1) @ inner).reshape(f, 2, N_LANDMARKS - N_JAW, n_i)
-        jaw = every[sel[:, :N_JAW]]                                    # (f, 17, 3 E', I)
-        amat[:, :, :N_JAW] = (wmat[:, None] @ jaw).transpose(0, 2, 1, 3)
+        params = frames.params[ids]
+        lin, wmat = lin_all[part], w_all[part]
+        amat = np.empty((f, 2, N_LANDMARKS, n_i), dtype=np.float32)
+        amat[:, :, :N_JAW] = a_jaw[part]
+        amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1).astype(np.float32) @ inner32).reshape(
+            f, 2, N_LANDMARKS - N_JAW, n_i)
         sw = frames.sw[None, :] / frames.sref[ids][:, None]           # (f, 68)
-        amat *= sw[:, None, :, None]
-        msel = mm[sel]                                                 # (f, 68, 3, E)
-        jac = _apply(lin, msel).transpose(0, 2, 1, 3)                  # (f, 2, 68, E)
-        pts = base[sel] + (msel @ b[ids][:, None, :, None])[..., 0]    # (f, 68, 3)
-        r = (_apply(lin, pts) + frames.params[ids][:, None, 4:6] - frames.x[ids]).transpose(0, 2, 1)
+        amat *= sw[:, None, :, None].astype(np.float32)
+        coefb = np.concatenate([b[ids], np.ones((f, 1))], axis=1)      # (f, E + 1)
+        pts = _points(basis, shape_inner, sel[:, :N_JAW], coefb)
+        r = lin @ pts.transpose(0, 2, 1) + params[:, 4:6, None] - frames.xp[part]        # (f, 2, 68)
+        jac = (j_all[part] if keep else np.empty((f, 2 * N_LANDMARKS, k))).reshape(f, 2, N_LANDMARKS, k)
+        ex = jac[..., k - e:]
+        ex[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ expr_inner).reshape(f, 2, N_LANDMARKS - N_JAW, e)
+        ex[:, :, :N_JAW] = (lin[:, None] @ mm[sel[:, :N_JAW]]).transpose(0, 2, 1, 3)
         if with_cameras:                                               # d r / d (angles, log scale, t)
-            rot, drot = _rotations(frames.params[ids])
-            sf = np.exp(frames.params[ids][:, 3])[:, None, None] * _FLIP2[None, :, None]
-            jc = np.zeros((f, 2, N_LANDMARKS, 6))
-            for i in range(3):
-                jc[..., i] = _apply(sf * drot[i][:, :2], pts).transpose(0, 2, 1)
-            jc[..., 3] = _apply(lin, pts).transpose(0, 2, 1)
-            jc[:, 0, :, 4] = 1.0
-            jc[:, 1, :, 5] = 1.0
-            jac = np.concatenate([jc, jac], axis=3)
-        jac = jac * sw[:, None, :, None]
-        r = r * sw[:, None, :]
+            _, drot = _rotations(params)
+            sf = np.exp(params[:, 3])[:, None, None] * _FLIP2[None, :, None]
+            maps4 = np.stack([sf * drot[0][:, :2], sf * drot[1][:, :2], sf * drot[2][:, :2], lin], axis=1)
+            jac[..., :4] = (maps4.reshape(f, 8, 3) @ pts.transpose(0, 2, 1)).reshape(f, 4, 2, -1).transpose(0, 2, 3, 1)
+            jac[..., 4:6] = np.eye(2)[None, :, None, :]
+        jac *= sw[:, None, :, None]
+        r *= sw[:, None, :]
         a2 = amat.reshape(f, -1, n_i)
         j2 = jac.reshape(f, -1, k)
         r2 = r.reshape(f, -1)
-        flat = a2.reshape(-1, n_i)
-        h += flat.T @ flat
-        g += flat.T @ r2.ravel()
+        r_all[part] = r
         a2t = a2.transpose(0, 2, 1)
         j2t = j2.transpose(0, 2, 1)
-        cross[part] = a2t @ j2
+        cross[part] = a2t @ j2.astype(np.float32)
         blocks[part] = j2t @ j2
         g_b[part] = (j2t @ r2[:, :, None])[..., 0]
+    ident = _IdentityRows(every, frames, frames.idx, w_all, sel_jaw)
+    h, g = ident.normal(), ident.gradient(r_all)
+    if keep:
+        return h, g, cross, blocks, g_b, j_all, ident
     return h, g, cross, blocks, g_b
 
 
@@ -625,6 +882,29 @@ def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
     return ab, np.tile(prior * m.ex_mean, n_frames)
 
 
+@dataclass
+class _Chord:
+    """What a later :func:`_chord_step` reuses of an accepted joint step: its identity Jacobian
+    ``A`` as :class:`_IdentityRows` ``ident``, the weighted Jacobian ``j (F', 136, 6 + E)``, the Cholesky factor of the damped banded block,
+    ``y = Z^-1 C`` (F (6 + E), I) and the Cholesky factor of the Schur complement (None: identity
+    held), the smoothness / prior operator ``smooth`` (sparse) and its constant ``offset``."""
+
+    ident: _IdentityRows
+    j: np.ndarray
+    factor: np.ndarray
+    y: np.ndarray | None
+    c_full: np.ndarray | None
+    schur: tuple | None
+    smooth: object
+    offset: np.ndarray
+
+
+def _smooth_gradient(chord_smooth, offset, b, n_f: int) -> np.ndarray:
+    """(F, 6 + E): gradient of the prior and smoothness terms in the per-frame unknowns (cameras: 0)."""
+    z0 = np.concatenate([np.zeros((n_f, 6)), b], axis=1)
+    return (chord_smooth @ z0.ravel() - offset).reshape(n_f, -1)
+
+
 def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, current: float, mu: float,
                 maps, tries: int = 6, fixed_identity: bool = False):
     """Levenberg-Marquardt steps in every camera, the identity and every expression together.
@@ -634,47 +914,51 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
     the identity couples every frame: eliminated through the Schur complement (``I`` banded solves).
     A step is kept only if it lowers the energy; the damping ``mu`` grows tenfold on each refusal.
     ``fixed_identity``: the identity does not move (cameras and expressions only).
-    Returns ``(gamma, b, params or None, energy dict or None, mu, (h_gg, g_g))``: ``None`` when
-    no step of ``tries`` lowered the energy; ``h_gg``, ``g_g`` the identity's own normal equations.
+    Returns ``(gamma, b, params or None, energy dict or None, mu, (h_gg, g_g), chord)``: ``None`` when
+    no step of ``tries`` lowered the energy; ``h_gg``, ``g_g`` the identity's own normal equations;
+    ``chord`` the accepted step's :class:`_Chord` (None on refusal).
     """
-    from scipy.linalg import solve
+    from scipy.linalg import cho_factor, cho_solve
 
     n_f, e = b.shape
     k = 6 + e
-    h, g, cross, blocks, g_z = _linearise(m, frames, gamma, b, maps, with_cameras=True)
+    h, g, cross, blocks, g_z, j_all, ident = _linearise(m, frames, gamma, b, maps, with_cameras=True, keep=True)
     hp, gp = _identity_prior(m, lam, scale, gamma)
     h_gg, g_g = h + hp, g + gp
     full = np.zeros((n_f, k, k))
     full[frames.idx] = blocks
     lost = np.flatnonzero(~frames.found)
     full[lost, :6, :6] = np.eye(6)                    # no data: their cameras do not move here
-    prec = np.concatenate([np.zeros(6), m.ex_prec])
-    prior = np.concatenate([np.zeros(6), scale * lam["prior_expression"] * m.ex_prec])
-    ab0 = expression_system(np.zeros((n_f, k, k)), prior, scale * lam["smooth"], scale * lam["smooth2"], prec)
-    z0 = np.concatenate([np.zeros((n_f, 6)), b], axis=1)
-    grad = (banded_to_sparse(ab0) @ z0.ravel() - np.tile(prior * np.concatenate([np.zeros(6), m.ex_mean]), n_f))
-    grad = grad.reshape(n_f, k)
+    ab0, smooth_op, offset = energy.smooth_system(n_f)
+    grad = _smooth_gradient(smooth_op, offset, b, n_f)
     grad[frames.idx] += g_z
-    c_full = np.zeros((n_f * k, m.n_identity))
-    c_full.reshape(n_f, k, -1)[frames.idx] = cross.transpose(0, 2, 1)
-    ab_data = expression_system(full, prior, scale * lam["smooth"], scale * lam["smooth2"], prec)
+    c_full = None
+    if not fixed_identity:
+        c_full = np.zeros((n_f * k, m.n_identity))
+        c_full.reshape(n_f, k, -1)[frames.idx] = cross.transpose(0, 2, 1)
+    ab_data = ab0.copy()
+    _add_blocks(ab_data, full)
     diag_z = np.maximum(ab_data[-1], 1e-12)
     diag_g = np.maximum(np.diag(h_gg), 1e-12)
     params0 = frames.params.copy()
     for _ in range(int(tries)):
         ab = ab_data.copy()
         ab[-1] += mu * diag_z
+        factor = _factor_banded(ab)
+        y = schur_f = None
         if fixed_identity:                          # cameras and expressions only: one banded solve
-            dz = -_solve_banded(ab, grad.ravel()).reshape(n_f, k)
+            dz = -_banded_solve(factor, grad.ravel()).reshape(n_f, k)
             dg = np.zeros_like(gamma)
         else:
-            sol = _solve_banded(ab, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
+            sol = _banded_solve(factor, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
             zs, y = sol[:, 0], sol[:, 1:]
             schur = h_gg + np.diag(mu * diag_g) - c_full.T @ y
             schur = 0.5 * (schur + schur.T)
             try:
-                dg = solve(schur, -g_g + c_full.T @ zs, assume_a="pos")
+                schur_f = cho_factor(schur, check_finite=False)
+                dg = cho_solve(schur_f, -g_g + c_full.T @ zs, check_finite=False)
             except np.linalg.LinAlgError:
+                schur_f = None
                 dg = np.linalg.lstsq(schur, -g_g + c_full.T @ zs, rcond=None)[0]
             dz = (-zs - y @ dg).reshape(n_f, k)
         dz[lost, :6] = 0.0
@@ -682,10 +966,52 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
         g_new, b_new = gamma + dg, b + dz[:, 6:]
         e_new = energy(g_new, b_new)
         if np.isfinite(e_new["total"]) and e_new["total"] < current:
-            return g_new, b_new, frames.params, e_new, max(mu / 3, 1e-9), (h_gg, g_g)
+            chord = None
+            if fixed_identity or schur_f is not None:
+                chord = _Chord(ident, j_all, factor, y, c_full, schur_f, smooth_op, offset)
+            return g_new, b_new, frames.params, e_new, max(mu / 3, 1e-9), (h_gg, g_g), chord
         mu *= 10
     frames.params = params0
-    return gamma, b, None, None, mu, (h_gg, g_g)
+    return gamma, b, None, None, mu, (h_gg, g_g), None
+
+
+def _weighted_residuals(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
+    """(F', 136): the found frames' weighted landmark residuals, rows as :func:`_linearise`'s (x, then y)."""
+    r = _projected(m, frames, gamma, b) - frames.xp                                           # (F', 2, 68)
+    sw = frames.sw[None, :] / frames.sref[frames.idx][:, None]
+    return (r * sw[:, None, :]).reshape(len(frames.idx), -1)
+
+
+def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, scale, energy, current: float, r):
+    """One more joint step with the Jacobians and factors of the last accepted :func:`_joint_step`
+    (a chord / simplified Gauss-Newton step) and the gradient at the current state.
+
+    Cheap (one residual evaluation, the products with the kept Jacobians (``A^T r`` through
+    :meth:`_IdentityRows.gradient`), one banded solve with one right-hand side): it follows the jaw correspondences that the re-matching just changed without
+    a new linearisation. ``r (F', 136)``: :func:`_weighted_residuals` at the current state. Kept only
+    if it lowers the energy. Returns ``(gamma, b, energy dict)`` or None.
+    """
+    from scipy.linalg import cho_solve
+
+    n_f = len(b)
+    grad = _smooth_gradient(chord.smooth, chord.offset, b, n_f)
+    grad[frames.idx] += np.einsum("fnk,fn->fk", chord.j, r)
+    zs = _banded_solve(chord.factor, grad.ravel())
+    if chord.y is None:
+        dz, dg = -zs.reshape(n_f, -1), np.zeros_like(gamma)
+    else:
+        g_g = chord.ident.gradient(r.reshape(len(r), 2, -1)) + _identity_prior(m, lam, scale, gamma)[1]
+        dg = cho_solve(chord.schur, -g_g + chord.c_full.T @ zs, check_finite=False)
+        dz = (-zs - chord.y @ dg).reshape(n_f, -1)
+    dz[~frames.found, :6] = 0.0
+    params0 = frames.params
+    frames.params = params0 + dz[:, :6]
+    g_new, b_new = gamma + dg, b + dz[:, 6:]
+    e_new = energy(g_new, b_new)
+    if np.isfinite(e_new["total"]) and e_new["total"] < current:
+        return g_new, b_new, e_new
+    frames.params = params0
+    return None
 
 
 def _identity_only(gamma, h_gg, g_g):
@@ -714,6 +1040,22 @@ def _expression_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, n_fram
     return _solve_banded(ab, g.ravel() + prior_rhs).reshape(n_frames, e)
 
 
+def _cameras_of(params: np.ndarray) -> tuple:
+    """``F`` WeakPerspective of parameters ``(F, 6)``, angles wrapped to the canonical range
+    (:func:`~facegeo.fit.cameras.camera_from_params` for all frames at once)."""
+    cy, sy = np.cos(params[:, 0]), np.sin(params[:, 0])
+    cp, sp = np.cos(params[:, 1]), np.sin(params[:, 1])
+    cr, sr = np.cos(params[:, 2]), np.sin(params[:, 2])
+    # R = Rz Rx Ry: R[2,1] = sin(pitch), R[2,0] = -cos(pitch) sin(yaw), R[2,2] = cos(pitch) cos(yaw),
+    # R[0,1] = -sin(roll) cos(pitch), R[1,1] = cos(roll) cos(pitch) (facegeo.camera.angles_from_rotation)
+    pitch = np.arcsin(np.clip(sp, -1.0, 1.0))
+    yaw = np.arctan2(cp * sy, cp * cy)
+    roll = np.arctan2(sr * cp, cr * cp)
+    scale = np.exp(params[:, 3])
+    return tuple(WeakPerspective(float(s_), float(y_), float(p_), float(r_), float(tx), float(ty))
+                 for s_, y_, p_, r_, tx, ty in zip(scale, yaw, pitch, roll, params[:, 4], params[:, 5]))
+
+
 def _check_video_landmarks(landmarks) -> tuple[np.ndarray, np.ndarray]:
     x = check_array("landmarks", landmarks, (None, N_LANDMARKS, 2), finite=False)
     if len(x) < 3:
@@ -723,7 +1065,11 @@ def _check_video_landmarks(landmarks) -> tuple[np.ndarray, np.ndarray]:
     found = np.isfinite(x).all(axis=(1, 2))
     if not found.any():
         raise InputError("landmarks: no frame has landmarks (all NaN)")
-    for t in np.flatnonzero(found):
+    # the spread of every frame at once; the frames near a limit checked one by one (the message)
+    pts = x[found]
+    sv = np.linalg.svd(pts - pts.mean(axis=1, keepdims=True), compute_uv=False) / np.sqrt(N_LANDMARKS)
+    near = (sv[:, 0] < 1.01 * MIN_SPREAD_PX) | (sv[:, 1] < 1.01 * MIN_ASPECT * sv[:, 0])
+    for t in np.flatnonzero(found)[near]:
         check_point_spread(f"landmarks[{t}]", x[t])
     return x, found
 
@@ -848,12 +1194,24 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
                 energies.append({"iteration": it, "step": "camera", **energy(gamma, b)})
             _contour_step(frames, bil, gamma, b)
             energies.append({"iteration": it, "step": "contour", **energy(gamma, b)})
-            gamma, b, moved, e_new, mu, (h_gg, g_g) = _joint_step(bil, frames, gamma, b, lam, scale, energy,
-                                                                  energies[-1]["total"], mu, maps,
-                                                                  fixed_identity=fixed)
+            gamma, b, moved, e_new, mu, (h_gg, g_g), chord = _joint_step(
+                bil, frames, gamma, b, lam, scale, energy, energies[-1]["total"], mu, maps, fixed_identity=fixed)
             joint_ok = moved is not None
             if joint_ok:                                    # a joint LM step that lowered the energy
                 energies.append({"iteration": it, "step": "joint", **e_new})
+                for _ in range(_CHORD_ROUNDS if chord is not None else 0):
+                    # the jaw re-matched and a chord step in everything, both kept while they gain
+                    prev = energies[-1]["total"]
+                    _contour_step(frames, bil, gamma, b)
+                    r = _weighted_residuals(bil, frames, gamma, b)
+                    energies.append({"iteration": it, "step": "contour", **energy(gamma, b, r)})
+                    step = _chord_step(bil, frames, chord, gamma, b, lam, scale, energy, energies[-1]["total"], r)
+                    if step is None:
+                        break
+                    gamma, b, e_new = step
+                    energies.append({"iteration": it, "step": "joint", **e_new})
+                    if prev - e_new["total"] <= tol * prev:
+                        break
             elif not fixed:                                 # else the exact identity step (Algorithm 8)
                 gamma = _identity_only(gamma, h_gg, g_g)
                 energies.append({"iteration": it, "step": "identity", **energy(gamma, b)})
@@ -865,10 +1223,10 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
                 converged = True
                 break
     _interpolate_cameras(frames)
-    cams = tuple(camera_from_params(p) for p in frames.params)
-    pts = _landmark_points(bil, frames, gamma, b)
+    cams = _cameras_of(frames.params)
+    res = _projected(bil, frames, gamma, b) - frames.xp
     rms = np.full(n_f, np.nan)
-    rms[frames.idx] = np.sqrt(np.mean(np.sum((frames.project(pts) - x[frames.idx]) ** 2, axis=2), axis=1))
+    rms[frames.idx] = np.sqrt(np.mean(np.sum(res * res, axis=1), axis=1))
     if not np.all(np.isfinite(gamma)) or not np.all(np.isfinite(b)):
         raise InputError("the video fit diverged: non-finite coefficients")
     expressions = b if kind == "tensor" else np.concatenate([1.0 - b.sum(1, keepdims=True), b], axis=1)
