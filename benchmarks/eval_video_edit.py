@@ -98,11 +98,36 @@ def landmark_warp(frame, landmarks, moved):
     return warp(frame, (grid + field.reshape(h, w, 2)).astype(np.float32), border="replicate")
 
 
-def truth_video(scene, alpha):
-    from facegeo.testing.video_scenes import render_video_scene, scene_vertices
+TRUTHS = {"point": {}, "fair": {"appearance": "expressive", "supersample": 3}}
+"""How the scenes and their truth are rendered: ``point`` (the albedo point-sampled at each pixel
+centre: the first truth), ``fair`` (3 x 3 supersampled, shaded by each frame's own surface and
+with a mouth interior showing teeth as the mouth opens: appearance that changes with the
+expression, which only another source frame can supply)."""
+
+
+def render(scene, truth="fair", vertices=None):
+    """The scene's frames (or those of ``vertices``) rendered as ``TRUTHS[truth]`` says (no GL)."""
+    from facegeo.testing.video_scenes import render_video_scene
+
+    return render_video_scene(scene, vertices=vertices, background=BACKGROUND, backend="reference", **TRUTHS[truth])
+
+
+def truth_video(scene, alpha, truth="fair"):
+    from facegeo.testing.video_scenes import scene_vertices
 
     verts = np.stack([scene_vertices(scene, alpha * c) for c in scene.controls])
-    return render_video_scene(scene, vertices=verts, background=BACKGROUND, backend="reference"), verts
+    return render(scene, truth, verts), verts
+
+
+def edit_faces(scene, faces="closed"):
+    """The triangles the edits use: the scene's (``open``: the lips bound a hole) or with the
+    mouth closed by :func:`facegeo.models.mouth.close_mouth` (``closed``: the map is defined
+    between the lips, so an opening mouth is warped by the mesh)."""
+    if faces == "open":
+        return scene.faces
+    from facegeo.models.mouth import close_mouth
+
+    return close_mouth(scene.faces, scene.definition, scene.neutral)
 
 
 def _face_masks(video, truth):
@@ -122,13 +147,16 @@ def score(output, truth, video):
     return float(np.mean(p)), float(np.mean(s)), len(frames)
 
 
-def run_methods(scene, video, fit, alpha, *, landmarks, faces, neutral=None, backend="reference"):
-    """``{method: (H x W x 3 frames), ...}`` and the edit's report for one scene, fit and alpha."""
+def run_methods(scene, video, fit, alpha, *, landmarks, faces, neutral=None, backend="reference", options=None):
+    """``{method: (H x W x 3 frames), ...}`` and the edit's report for one scene, fit and alpha.
+
+    ``options``: more keywords of :func:`facegeo.apps.video_edit.edit_video` for the DTW edit.
+    """
     from facegeo.apps.video_edit import Magnify, desired_expressions, edit_video
 
     edits = [Magnify(alpha)]
     out = {}
-    res = edit_video(video, fit, edits, faces=faces, neutral=neutral, backend=backend)
+    res = edit_video(video, fit, edits, faces=faces, neutral=neutral, backend=backend, **(options or {}))
     out["edit"] = res.frames
     out["flow only"] = edit_video(video, fit, edits, faces=faces, neutral=neutral, backend=backend, dtw=False).frames
     desired = desired_expressions(fit, edits, neutral=neutral)
@@ -159,15 +187,20 @@ def video_fit(scene, track, sfm=None, kind="auto"):
 
 
 def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "video"), sfm=None, kind="auto",
-             log=print):
-    """Rows ``(model, fit, alpha, method, psnr, ssim, frames)`` over the scenes of ``seeds``."""
-    from facegeo.testing.video_scenes import make_video_scene, noisy_track, render_video_scene
+             truth="fair", faces="closed", alphas=ALPHAS, options=None, log=print):
+    """Rows ``(model, fit, alpha, method, psnr, ssim, frames)`` over the scenes of ``seeds``.
+
+    ``truth``: a key of :data:`TRUTHS`; ``faces``: :func:`edit_faces`; ``options``: more keywords
+    of the DTW edit (:func:`run_methods`).
+    """
+    from facegeo.testing.video_scenes import make_video_scene, noisy_track
 
     rows = []
     for seed in seeds:
         t0 = time.perf_counter()
         scene = make_video_scene(seed, model, frames=frames, trajectory="smile", size=size, sfm=sfm)
-        video = render_video_scene(scene, background=BACKGROUND, backend="reference")
+        video = render(scene, truth)
+        tris = edit_faces(scene, faces)
         track = noisy_track(scene, sigma=1.0, outlier_rate=0.02)
         for fit_name in fits:
             if fit_name == "oracle":
@@ -177,12 +210,12 @@ def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "vid
                 if fit is None:
                     log("  (no facegeo.fit.fit_video on this branch: video-fit rows skipped)")
                     continue
-            for alpha in ALPHAS:
-                truth, _ = truth_video(scene, alpha)
-                outputs, report = run_methods(scene, video, fit, alpha, landmarks=track, faces=scene.faces,
-                                              neutral=neutral)
+            for alpha in alphas:
+                target, _ = truth_video(scene, alpha, truth)
+                outputs, report = run_methods(scene, video, fit, alpha, landmarks=track, faces=tris,
+                                              neutral=neutral, options=options)
                 for method in METHODS:
-                    p, s, n = score(outputs[method], truth, video)
+                    p, s, n = score(outputs[method], target, video)
                     rows.append((model, fit_name, alpha, method, p, s, n))
         log(f"  scene {seed} ({model}) done in {time.perf_counter() - t0:.0f} s")
     return rows
@@ -207,6 +240,10 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default="corpus,sfm")
     ap.add_argument("--fits", default="oracle,video")
     ap.add_argument("--kind", default="auto", choices=["auto", "tensor", "mixture"], help="video-fit model kind")
+    ap.add_argument("--truth", default="fair", choices=sorted(TRUTHS), help="how scenes and truth are rendered")
+    ap.add_argument("--faces", default="closed", choices=["open", "closed"], help="the edits' triangles (mouth)")
+    ap.add_argument("--seeds", default=None, help="comma-separated seeds instead of --scenes (validation: 3000+)")
+    ap.add_argument("--alphas", default="1.5,0.5")
     args = ap.parse_args(argv)
     rows = []
     for model in args.models.split(","):
@@ -215,8 +252,10 @@ def main(argv=None) -> int:
             from facegeo.models.sfm import load_sfm
 
             sfm = load_sfm(n_identities=64)
-        rows += evaluate([1000 + k for k in range(args.scenes)], model=model, frames=args.frames, size=args.size,
-                         fits=tuple(args.fits.split(",")), sfm=sfm, kind=args.kind,
+        seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else [1000 + k for k in range(args.scenes)]
+        rows += evaluate(seeds, model=model, frames=args.frames, size=args.size,
+                         fits=tuple(args.fits.split(",")), sfm=sfm, kind=args.kind, truth=args.truth,
+                         faces=args.faces, alphas=tuple(float(a) for a in args.alphas.split(",")),
                          log=lambda m: print(m, file=sys.stderr))
     print(table(rows))
     return 0

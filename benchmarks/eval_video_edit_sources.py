@@ -84,7 +84,7 @@ def _variant(name, run_edit):
     raise ValueError(f"unknown variant {name!r}")
 
 
-def _unedited_warp_psnr(scene, video, j, t) -> float:
+def _unedited_warp_psnr(scene, video, j, t, faces=None) -> float:
     """PSNR of frame ``j`` warped to frame ``t``'s true geometry against frame ``t``, over the valid pixels (99 if j == t)."""
     from facegeo.flow.maps import backward_map
     from facegeo.imageops.warp import warp
@@ -93,40 +93,42 @@ def _unedited_warp_psnr(scene, video, j, t) -> float:
     if j == t:
         return 99.0
     project = lambda k: scene.cameras[k].project(scene.vertices[k])
-    m, valid = backward_map(project(j), project(t), scene.faces, video.shape[1:3], backend="reference", method="exact")
+    m, valid = backward_map(project(j), project(t), scene.faces if faces is None else faces, video.shape[1:3], backend="reference", method="exact")
     warped = warp(video[j], np.where(valid[..., None], m, 0).astype(np.float32), border="replicate")
     return min(psnr(warped, video[t], valid), 99.0)
 
 
-def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=(), log=print):
+def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=(), truth="fair", faces="closed",
+        log=print):
     """Per-frame rows ``(seed, t, j, pose difference deg, psnr edit, psnr flow only, psnr per variant...)``
     and per-fallback means."""
     import facegeo.apps.video_edit as ve
-    from facegeo.testing.video_scenes import make_video_scene, render_video_scene
+    from facegeo.testing.video_scenes import make_video_scene
 
     ev = _eval_module()
     rows, by_fallback = [], {x: [] for x in fallbacks}
     for seed in seeds:
         t0 = time.perf_counter()
         scene = make_video_scene(seed, "corpus", frames=frames, trajectory="smile", size=size)
-        video = render_video_scene(scene, background=ev.BACKGROUND, backend="reference")
+        video = ev.render(scene, truth)
+        tris = ev.edit_faces(scene, faces)
         fit, neutral = ev.SceneFit(scene), np.zeros(scene.controls.shape[1])
-        truth, _ = ev.truth_video(scene, alpha)
-        masks = ev._face_masks(video, truth)
-        scored = [t for t in range(len(video)) if (truth[t] != video[t]).any()]
+        target, _ = ev.truth_video(scene, alpha, truth)
+        masks = ev._face_masks(video, target)
+        scored = [t for t in range(len(video)) if (target[t] != video[t]).any()]
         edits = [ve.Magnify(alpha)]
         poses = np.degrees([(c.yaw, c.pitch, c.roll) for c in fit.cameras])
-        flow = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference", dtw=False)
-        dtw = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference")
+        flow = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference", dtw=False)
+        dtw = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference")
         index = dtw.source_index
-        extra = [_variant(v, lambda **kw: ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral,
+        extra = [_variant(v, lambda **kw: ve.edit_video(video, fit, edits, faces=tris, neutral=neutral,
                                                          backend="reference", **kw)) for v in variants]
         for t in scored:
             j = int(index[t])
             rows.append((seed, t, j, float(np.abs(poses[j] - poses[t]).max()),
-                         _frame_psnr(dtw.frames, truth, masks, t), _frame_psnr(flow.frames, truth, masks, t),
-                         _unedited_warp_psnr(scene, video, j, t),
-                         *[_frame_psnr(e.frames, truth, masks, t) for e in extra]))
+                         _frame_psnr(dtw.frames, target, masks, t), _frame_psnr(flow.frames, target, masks, t),
+                         _unedited_warp_psnr(scene, video, j, t, tris),
+                         *[_frame_psnr(e.frames, target, masks, t) for e in extra]))
         choose = ve.choose_source_frames
         for x in fallbacks:
             if np.isinf(x):
@@ -140,10 +142,10 @@ def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=
 
                 ve.choose_source_frames = limited
                 try:
-                    out = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference")
+                    out = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference")
                 finally:
                     ve.choose_source_frames = choose
-            by_fallback[x].append(float(np.mean([_frame_psnr(out.frames, truth, masks, t) for t in scored])))
+            by_fallback[x].append(float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])))
         log(f"  scene {seed} done in {time.perf_counter() - t0:.0f} s")
     return rows, by_fallback
 
@@ -156,15 +158,18 @@ def main(argv=None) -> int:
     ap.add_argument("--alpha", type=float, default=1.5)
     ap.add_argument("--fallbacks", default="inf,4,2,1", help="pose differences (deg) above which a frame is its own source")
     ap.add_argument("--variants", default="", help="comma-separated of paste, still, otherpath")
+    ap.add_argument("--truth", default="fair", choices=["point", "fair"], help="eval_video_edit.TRUTHS")
+    ap.add_argument("--faces", default="closed", choices=["open", "closed"], help="eval_video_edit.edit_faces")
     args = ap.parse_args(argv)
     variants = tuple(v for v in args.variants.split(",") if v)
     seeds = [int(s) for s in args.seeds.split(",")]
     fallbacks = tuple(float(x) for x in args.fallbacks.split(","))
     rows, by_fallback = run(seeds, frames=args.frames, size=args.size, alpha=args.alpha, fallbacks=fallbacks,
-                            variants=variants, log=lambda m: print(m, file=sys.stderr))
+                            variants=variants, truth=args.truth, faces=args.faces, log=lambda m: print(m, file=sys.stderr))
     r = np.array([row[2:] for row in rows], float)
     same = np.array([row[1] == row[2] for row in rows])
-    print(f"seeds {args.seeds}, {args.frames} frames, {args.size} px, alpha {args.alpha}, oracle fits")
+    print(f"seeds {args.seeds}, {args.frames} frames, {args.size} px, alpha {args.alpha}, oracle fits, "
+          f"truth {args.truth}, faces {args.faces}")
     print("| source | pose difference deg | frames | PSNR edit | PSNR flow only | edit - flow only | j -> t warp, unedited |")
     print("|---|---|---|---|---|---|---|")
     print(f"| itself | 0 | {same.sum()} | {r[same, 2].mean():.2f} | {r[same, 3].mean():.2f} | "

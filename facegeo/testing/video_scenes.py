@@ -47,7 +47,8 @@ from ..errors import InputError, UnknownNameError
 from ..validate import check_array
 
 __all__ = ["VideoScene", "MODELS", "TRAJECTORIES", "make_video_scene", "scene_vertices", "noisy_track",
-           "render_video_scene", "sfm_colors", "CLIP_METHODS", "fit_clip", "clip_metrics"]
+           "render_video_scene", "sfm_colors", "CLIP_METHODS", "fit_clip", "clip_metrics", "APPEARANCES",
+           "MouthInterior", "mouth_interior", "shade", "expressive_mesh", "supersampled_camera"]
 
 MODELS = ("corpus", "sfm")
 TRAJECTORIES = ("smile", "mixed")
@@ -330,8 +331,153 @@ def noisy_track(scene: VideoScene, sigma: float = 1.0, outlier_rate: float = 0.0
     return out
 
 
+APPEARANCES = ("albedo", "expressive")
+"""What :func:`render_video_scene` draws: the albedo alone, or an appearance that changes with
+the expression (:func:`expressive_mesh`)."""
+
+LIGHT = (-0.4, 0.5, 1.0)
+"""Direction towards the light in the camera's frame (x right, y up, z towards the camera): upper left, in front."""
+AMBIENT = 0.45            # share of the light that does not depend on the surface's orientation
+MOUTH_DEPTH = 5.0         # mm: how far the middle of the mouth interior lies behind the lips
+_TEETH, _CAVITY = np.array([0.92, 0.89, 0.80]), np.array([0.30, 0.07, 0.09])
+# levels across the mouth (0: the upper inner lip, 1: the lower), the colour at each: upper teeth,
+# the dark cavity, lower teeth; the thin steps give the teeth sharp edges in the image
+_LEVELS = np.array([0.0, 0.24, 0.28, 0.72, 0.76, 1.0])
+_LEVEL_COLOURS = (_TEETH, _TEETH, _CAVITY, _CAVITY, _TEETH, _TEETH)
+_ACROSS = 33              # samples along the mouth (between the corners)
+
+
+@dataclass(frozen=True)
+class MouthInterior:
+    """A mouth interior bound to the inner lips of a mesh (:func:`mouth_interior`).
+
+    Attributes
+    ----------
+    weights : (k, n) float64
+        Each interior vertex as a fixed mixture of lip vertices (its position before ``back``).
+    back : (k,) float64, mm
+        How far each interior vertex is pushed behind the lips (along the model's -z).
+    faces : (m, 3) int64
+        Triangles over the interior vertices (0-based among them).
+    colors : (k, 3) float64 in [0, 1]
+    """
+
+    weights: np.ndarray
+    back: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray
+
+    def vertices(self, mesh) -> np.ndarray:
+        """``(k, 3)`` mm interior vertices of ``mesh (n, 3)`` mm."""
+        v = self.weights @ np.asarray(mesh, np.float64)
+        v[:, 2] -= self.back
+        return v
+
+
+def mouth_interior(faces, definition, neutral) -> MouthInterior | None:
+    """A mouth interior (upper teeth, dark cavity, lower teeth) spanning the inner-lip hole, or None.
+
+    The inner-lip loop (:func:`facegeo.models.mouth.inner_lip_loop`) is split at the corners
+    (landmarks 60 and 64) into the upper and the lower lip; both are resampled at ``_ACROSS``
+    equal steps of their arc length on ``neutral`` and joined by ``_LEVELS``: each interior vertex
+    is a fixed mixture of lip vertices, pushed back by up to :data:`MOUTH_DEPTH` mm in the middle.
+    Closed lips collapse it onto the lip line (nothing shows); an opening mouth shows the teeth and
+    the cavity, in proportion to the opening. Teeth get faint gaps along the mouth (texture).
+
+    Parameters
+    ----------
+    faces : (m, 3) int, the face mesh's triangles
+    definition : LandmarkDefinition (landmarks 60-67 give the inner lips)
+    neutral : (n, 3) float, mm
+
+    Returns
+    -------
+    MouthInterior or None (the lips bound no hole)
+    """
+    from ..models.mouth import inner_lip_loop
+
+    f = np.asarray(faces, np.int64)
+    v = np.asarray(neutral, np.float64)
+    loop = inner_lip_loop(f, definition)
+    if loop is None:
+        return None
+    corner = int(np.asarray(definition.inner)[64 - 17])
+    k = int(np.nonzero(loop == corner)[0][0])
+    chains = (loop[:k + 1], np.r_[loop[k:], loop[:1]][::-1])        # upper, lower: corner 60 -> 64
+    u = np.linspace(0.0, 1.0, _ACROSS)
+
+    def resample(chain):
+        """(A, n) weights of the points at arc fractions ``u`` along ``chain``."""
+        d = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(v[chain], axis=0), axis=1))]
+        d = d / d[-1] if d[-1] > 0 else np.linspace(0.0, 1.0, len(chain))
+        i = np.clip(np.searchsorted(d, u, side="right") - 1, 0, len(chain) - 2)
+        s = np.clip((u - d[i]) / np.maximum(d[i + 1] - d[i], 1e-12), 0.0, 1.0)
+        w = np.zeros((len(u), len(v)))
+        np.add.at(w, (np.arange(len(u)), chain[i]), 1.0 - s)
+        np.add.at(w, (np.arange(len(u)), chain[i + 1]), s)
+        return w
+
+    upper, lower = resample(chains[0]), resample(chains[1])
+    weights = np.concatenate([(1 - s) * upper + s * lower for s in _LEVELS])
+    back = np.concatenate([np.full(_ACROSS, MOUTH_DEPTH * np.sin(np.pi * s)) for s in _LEVELS])
+    gaps = 1.0 - 0.12 * (np.cos(2 * np.pi * 8 * u) > 0.8)             # 8 faint gaps between teeth
+    colors = np.concatenate([np.outer(gaps if c is _TEETH else np.ones_like(u), c) for c in _LEVEL_COLOURS])
+    grid = np.arange(len(_LEVELS) * _ACROSS).reshape(len(_LEVELS), _ACROSS)
+    a, b, c, d = grid[:-1, :-1].ravel(), grid[:-1, 1:].ravel(), grid[1:, :-1].ravel(), grid[1:, 1:].ravel()
+    tris = np.concatenate([np.c_[a, b, c], np.c_[b, d, c]]).astype(np.int64)
+    return MouthInterior(weights, back, tris, colors)
+
+
+def shade(mesh, faces, albedo, camera) -> np.ndarray:
+    """``(n, 3)`` per-vertex colours in [0, 1]: ``albedo`` lit by a Lambertian light fixed to the camera.
+
+    ``albedo * (AMBIENT + (1 - AMBIENT) * max(0, n . l))``, ``n`` the area-weighted vertex normals of
+    ``mesh (n, 3)`` mm (turned to face +z, the model's front), ``l`` :data:`LIGHT` seen from the
+    model (the camera's rotation undone): the shading follows the surface's bends (an expression
+    changes it) and the head's turn.
+    """
+    from ..mesh import vertex_normals
+
+    n = vertex_normals(mesh, faces)
+    if n[:, 2].sum() < 0:                      # the triangles wind the other way: face the front
+        n = -n
+    light = np.asarray(LIGHT, float) / np.linalg.norm(LIGHT)
+    diffuse = np.clip(n @ (camera.rotation.T @ light), 0.0, 1.0)
+    return np.clip(np.asarray(albedo, float) * (AMBIENT + (1.0 - AMBIENT) * diffuse)[:, None], 0.0, 1.0)
+
+
+def expressive_mesh(scene: VideoScene, mesh, camera, interior: MouthInterior | None = None):
+    """``(vertices, faces, colors)`` of one frame with appearance that depends on the expression.
+
+    The face shaded by :func:`shade` for ``mesh (n, 3)`` mm under ``camera``, and the mouth
+    interior (:func:`mouth_interior`, default built from the scene) behind the lips, unshaded but
+    for the ambient share of the light.
+    """
+    if interior is None:
+        interior = mouth_interior(scene.faces, scene.definition, scene.neutral)
+    colors = shade(mesh, scene.faces, scene.colors, camera)
+    if interior is None:
+        return np.asarray(mesh, float), scene.faces, colors
+    n = len(mesh)
+    return (np.r_[np.asarray(mesh, float), interior.vertices(mesh)], np.r_[scene.faces, interior.faces + n],
+            np.r_[colors, interior.colors * (0.5 + 0.5 * AMBIENT)])
+
+
+def supersampled_camera(camera, factor: int):
+    """``camera`` for an image ``factor`` times larger whose ``factor x factor`` blocks are the original's pixels.
+
+    Pixel ``i`` of the original image covers ``[i - 1/2, i + 1/2]``; the block of pixels
+    ``factor i .. factor i + factor - 1`` covers the same, so ``X = factor x + (factor - 1) / 2``.
+    """
+    from dataclasses import replace
+
+    k = int(factor)
+    return replace(camera, scale=camera.scale * k, tx=camera.tx * k + (k - 1) / 2, ty=camera.ty * k + (k - 1) / 2)
+
+
 def render_video_scene(scene: VideoScene, *, shading: str = "albedo", background=(0, 0, 0), backend: str = "auto",
-                       vertices=None, frames=None, progress: bool = False) -> np.ndarray:
+                       vertices=None, frames=None, progress: bool = False, appearance: str = "albedo",
+                       supersample: int = 1) -> np.ndarray:
     """The scene's frames rendered with :func:`facegeo.render.render_face`: (F', size, size, 3) uint8.
 
     Parameters
@@ -348,6 +494,14 @@ def render_video_scene(scene: VideoScene, *, shading: str = "albedo", background
         Which frames (default all, ``F' = F``).
     progress : bool
         A progress bar on stderr (:mod:`facegeo.progress`).
+    appearance : "albedo" | "expressive"
+        ``"expressive"``: each frame's colours shaded by its own surface (:func:`shade`) and a mouth
+        interior with teeth behind the lips (:func:`expressive_mesh`), rendered as albedo (no GL);
+        needs ``shading="albedo"``.
+    supersample : int, >= 1
+        Render ``supersample`` times larger and average each block of pixels (an antialiased
+        image, the same camera: :func:`supersampled_camera`). Edge pixels then mix the face and
+        the background.
     """
     from ..progress import progress as progress_bar
     from ..render import render_face
@@ -357,11 +511,27 @@ def render_video_scene(scene: VideoScene, *, shading: str = "albedo", background
     picks = range(scene.frames) if frames is None else [int(k) for k in frames]
     if any(not 0 <= k < scene.frames for k in picks):
         raise InputError(f"frames: expected indices in 0..{scene.frames - 1}")
+    if appearance not in APPEARANCES:
+        raise UnknownNameError(f"appearance: unknown {appearance!r}; known: {', '.join(APPEARANCES)}")
+    if appearance == "expressive" and shading != "albedo":
+        raise InputError("appearance 'expressive' shades the colours itself: use shading='albedo'")
+    k = int(supersample)
+    if k < 1:
+        raise InputError(f"supersample: expected an integer >= 1, got {supersample!r}")
+    interior = mouth_interior(scene.faces, scene.definition, scene.neutral) if appearance == "expressive" else None
+    size = scene.size * k
     out = np.empty((len(picks), scene.size, scene.size, 3), np.uint8)
     with progress_bar(total=len(picks), desc="render", enabled=progress) as bar:
-        for i, k in enumerate(picks):
-            out[i] = render_face(verts[k], scene.faces, scene.colors, scene.cameras[k], scene.size,
-                                 shading=shading, backend=backend, background=background).image
+        for i, t in enumerate(picks):
+            cam = scene.cameras[t] if k == 1 else supersampled_camera(scene.cameras[t], k)
+            if appearance == "expressive":
+                v, f, c = expressive_mesh(scene, verts[t], scene.cameras[t], interior)
+            else:
+                v, f, c = verts[t], scene.faces, scene.colors
+            image = render_face(v, f, c, cam, size, shading=shading, backend=backend, background=background).image
+            if k > 1:
+                image = np.rint(image.reshape(scene.size, k, scene.size, k, 3).mean((1, 3))).astype(np.uint8)
+            out[i] = image
             bar.update(1)
     return out
 
