@@ -119,6 +119,11 @@ def truth_video(scene, alpha, truth="fair"):
     return render(scene, truth, verts), verts
 
 
+def lip_vertices(definition) -> np.ndarray:
+    """``(20,)`` vertex ids of landmarks 48-67 (outer and inner lips): ``lips`` of the edits."""
+    return np.asarray(definition.inner, np.int64)[48 - 17:68 - 17]
+
+
 def edit_faces(scene, faces="closed"):
     """The triangles the edits use: the scene's (``open``: the lips bound a hole) or with the
     mouth closed by :func:`facegeo.models.mouth.close_mouth` (``closed``: the map is defined
@@ -150,7 +155,8 @@ def score(output, truth, video):
 def run_methods(scene, video, fit, alpha, *, landmarks, faces, neutral=None, backend="reference", options=None):
     """``{method: (H x W x 3 frames), ...}`` and the edit's report for one scene, fit and alpha.
 
-    ``options``: more keywords of :func:`facegeo.apps.video_edit.edit_video` for the DTW edit.
+    ``options``: more keywords of :func:`facegeo.apps.video_edit.edit_video` for the DTW edit and
+    flow only (``dtw=False``: there every frame is its own source, so ``mouth_reach`` does nothing).
     """
     from facegeo.apps.video_edit import Magnify, desired_expressions, edit_video
 
@@ -158,7 +164,8 @@ def run_methods(scene, video, fit, alpha, *, landmarks, faces, neutral=None, bac
     out = {}
     res = edit_video(video, fit, edits, faces=faces, neutral=neutral, backend=backend, **(options or {}))
     out["edit"] = res.frames
-    out["flow only"] = edit_video(video, fit, edits, faces=faces, neutral=neutral, backend=backend, dtw=False).frames
+    out["flow only"] = edit_video(video, fit, edits, faces=faces, neutral=neutral, backend=backend,
+                                  **dict(options or {}, dtw=False)).frames
     desired = desired_expressions(fit, edits, neutral=neutral)
     lm2d = np.empty_like(video)
     for t in range(len(video)):
@@ -191,7 +198,7 @@ def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "vid
     """Rows ``(model, fit, alpha, method, psnr, ssim, frames)`` over the scenes of ``seeds``.
 
     ``truth``: a key of :data:`TRUTHS`; ``faces``: :func:`edit_faces`; ``options``: more keywords
-    of the DTW edit (:func:`run_methods`).
+    of the edits (:func:`run_methods`; ``lips="scene"``: :func:`lip_vertices` of the scene).
     """
     from facegeo.testing.video_scenes import make_video_scene, noisy_track
 
@@ -201,6 +208,9 @@ def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "vid
         scene = make_video_scene(seed, model, frames=frames, trajectory="smile", size=size, sfm=sfm)
         video = render(scene, truth)
         tris = edit_faces(scene, faces)
+        opts = dict(options or {})
+        if isinstance(opts.get("lips"), str):               # "scene": the scene's lip vertices
+            opts["lips"] = lip_vertices(scene.definition)
         track = noisy_track(scene, sigma=1.0, outlier_rate=0.02)
         for fit_name in fits:
             if fit_name == "oracle":
@@ -213,7 +223,7 @@ def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "vid
             for alpha in alphas:
                 target, _ = truth_video(scene, alpha, truth)
                 outputs, report = run_methods(scene, video, fit, alpha, landmarks=track, faces=tris,
-                                              neutral=neutral, options=options)
+                                              neutral=neutral, options=opts)
                 for method in METHODS:
                     p, s, n = score(outputs[method], target, video)
                     rows.append((model, fit_name, alpha, method, p, s, n))
@@ -244,6 +254,11 @@ def main(argv=None) -> int:
     ap.add_argument("--faces", default="closed", choices=["open", "closed"], help="the edits' triangles (mouth)")
     ap.add_argument("--seeds", default=None, help="comma-separated seeds instead of --scenes (validation: 3000+)")
     ap.add_argument("--alphas", default="1.5,0.5")
+    ap.add_argument("--whole-face", action="store_true",
+                    help="the DTW edit takes the whole face from its source (the thesis), not only the mouth")
+    ap.add_argument("--no-lips", action="store_true",
+                    help="edits without the lips (no rigid teeth, the whole face from the DTW source)")
+    ap.add_argument("--own-margin", type=float, default=None, help="own_margin of the DTW edit (default edit_video's)")
     args = ap.parse_args(argv)
     rows = []
     for model in args.models.split(","):
@@ -256,6 +271,9 @@ def main(argv=None) -> int:
         rows += evaluate(seeds, model=model, frames=args.frames, size=args.size,
                          fits=tuple(args.fits.split(",")), sfm=sfm, kind=args.kind, truth=args.truth,
                          faces=args.faces, alphas=tuple(float(a) for a in args.alphas.split(",")),
+                         options=dict({} if args.no_lips else {"lips": "scene"},
+                                      **({"mouth_reach": None} if args.whole_face else {}),
+                                      **({} if args.own_margin is None else {"own_margin": args.own_margin})),
                          log=lambda m: print(m, file=sys.stderr))
     print(table(rows))
     return 0

@@ -99,14 +99,15 @@ def _unedited_warp_psnr(scene, video, j, t, faces=None) -> float:
 
 
 def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=(), truth="fair", faces="closed",
-        log=print):
+        margins=(), mouths=(), log=print):
     """Per-frame rows ``(seed, t, j, pose difference deg, psnr edit, psnr flow only, psnr per variant...)``
     and per-fallback means."""
     import facegeo.apps.video_edit as ve
     from facegeo.testing.video_scenes import make_video_scene
 
     ev = _eval_module()
-    rows, by_fallback = [], {x: [] for x in fallbacks}
+    rows, by_fallback, by_margin = [], {x: [] for x in fallbacks}, {m: [] for m in margins}
+    by_mouth = {m: [] for m in mouths}
     for seed in seeds:
         t0 = time.perf_counter()
         scene = make_video_scene(seed, "corpus", frames=frames, trajectory="smile", size=size)
@@ -146,8 +147,16 @@ def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=
                 finally:
                     ve.choose_source_frames = choose
             by_fallback[x].append(float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])))
+        for m in mouths:
+            out = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference",
+                                lips=ev.lip_vertices(scene.definition), mouth_reach=None if m < 0 else m)
+            by_mouth[m].append(float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])))
+        for m in margins:
+            out = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference", own_margin=m)
+            by_margin[m].append((float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])),
+                                 float(np.mean(out.source_index[scored] != np.asarray(scored)))))
         log(f"  scene {seed} done in {time.perf_counter() - t0:.0f} s")
-    return rows, by_fallback
+    return rows, by_fallback, by_margin, by_mouth
 
 
 def main(argv=None) -> int:
@@ -158,13 +167,18 @@ def main(argv=None) -> int:
     ap.add_argument("--alpha", type=float, default=1.5)
     ap.add_argument("--fallbacks", default="inf,4,2,1", help="pose differences (deg) above which a frame is its own source")
     ap.add_argument("--variants", default="", help="comma-separated of paste, still, otherpath")
+    ap.add_argument("--mouths", default="", help="mouth_reach values with lips (rigid teeth): the DTW source supplies only the mouth; "
+                         "-1: lips but the whole face from the DTW source")
+    ap.add_argument("--margins", default="", help="own_margin values of choose_source_frames to score")
     ap.add_argument("--truth", default="fair", choices=["point", "fair"], help="eval_video_edit.TRUTHS")
     ap.add_argument("--faces", default="closed", choices=["open", "closed"], help="eval_video_edit.edit_faces")
     args = ap.parse_args(argv)
     variants = tuple(v for v in args.variants.split(",") if v)
     seeds = [int(s) for s in args.seeds.split(",")]
     fallbacks = tuple(float(x) for x in args.fallbacks.split(","))
-    rows, by_fallback = run(seeds, frames=args.frames, size=args.size, alpha=args.alpha, fallbacks=fallbacks,
+    margins = tuple(float(x) for x in args.margins.split(",") if x)
+    mouths = tuple(float(x) for x in args.mouths.split(",") if x)
+    rows, by_fallback, by_margin, by_mouth = run(seeds, margins=margins, mouths=mouths, frames=args.frames, size=args.size, alpha=args.alpha, fallbacks=fallbacks,
                             variants=variants, truth=args.truth, faces=args.faces, log=lambda m: print(m, file=sys.stderr))
     r = np.array([row[2:] for row in rows], float)
     same = np.array([row[1] == row[2] for row in rows])
@@ -189,6 +203,16 @@ def main(argv=None) -> int:
     print("|---|---|")
     for x, v in by_fallback.items():
         print(f"| {x:g} | {np.mean(v):.2f} |")
+    if mouths:
+        print("| mouth_reach (mouth from the DTW source, the rest from the frame) | PSNR (mean over scenes) |")
+        print("|---|---|")
+        for m, v in by_mouth.items():
+            print(f"| {'whole face' if m < 0 else f'{m:g}'} | {np.mean(v):.2f} |")
+    if margins:
+        print("| own_margin | PSNR (mean over scenes) | frames from another source |")
+        print("|---|---|---|")
+        for m, v in by_margin.items():
+            print(f"| {m:g} | {np.mean([x[0] for x in v]):.2f} | {np.mean([x[1] for x in v]):.0%} |")
     return 0
 
 

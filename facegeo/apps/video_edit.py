@@ -41,7 +41,7 @@ from ..video.io import parse_frame_span
 
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
            "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
-           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "MEMBRANE_COARSE", "SegmentedFit", "fit_shots",
+           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "OWN_MARGIN", "MOUTH_REACH", "mouth_weight", "rigid_mouth_map", "MEMBRANE_COARSE", "SegmentedFit", "fit_shots",
            "write_intermediates", "EditPlan", "ChunkResult", "plan_edit", "synthesize_chunk", "assemble_edit",
            "edits_from_options"]
 
@@ -58,6 +58,16 @@ POSE_WEIGHT = 3.0
 """Weight (per radian of yaw, pitch and roll) of the head-pose difference in the DTW distance:
 the expression coefficients alone (the thesis's distance, ``pose_weight=0``) may pick a source
 frame turned the other way, whose far cheek the warp must then invent."""
+
+OWN_MARGIN = np.inf
+"""See :func:`choose_source_frames`: a DTW source is kept where its distance to the desired
+expression (and pose) is below this multiple of the frame's own distance; elsewhere the frame
+is warped from itself."""
+
+MOUTH_REACH = 0.08
+"""With ``mouth`` vertices (:func:`edit_video`): how far (fraction of the projected face width)
+the region taken from the DTW source reaches beyond the hull of the desired mouth; the frame's
+own warp fills the rest of the face, the two joined by a soft ramp as wide as the reach."""
 
 REACH = 0.12
 """How far (fraction of the projected face width) the compositing region reaches beyond the hull
@@ -288,7 +298,7 @@ def edited_runs(edited, breaks=()) -> list[tuple[int, int]]:
 
 
 def choose_source_frames(desired, source, runs, *, dtw: bool = True, poses=None,
-                         pose_weight: float = POSE_WEIGHT) -> np.ndarray:
+                         pose_weight: float = POSE_WEIGHT, own_margin: float = OWN_MARGIN) -> np.ndarray:
     """``(F,)`` int source frame of every output frame: itself outside ``runs``, DTW within each run.
 
     Parameters
@@ -301,6 +311,11 @@ def choose_source_frames(desired, source, runs, *, dtw: bool = True, poses=None,
         Per-frame (yaw, pitch, roll); with ``pose_weight > 0`` the DTW distance becomes
         ``sqrt(|beta'_i - beta_j|^2 + pose_weight^2 |pose_i - pose_j|^2)`` (:data:`POSE_WEIGHT`).
     pose_weight : float, per radian
+    own_margin : float, >= 0
+        After DTW, an output frame keeps its DTW source ``j`` only where that source's distance
+        (expression and pose, as in DTW) is below ``own_margin`` times the frame's own expression
+        distance ``|beta'_t - beta_t|`` (the frame itself needs no change of pose); elsewhere the
+        frame is its own source (:data:`OWN_MARGIN`; ``inf``: DTW's choice everywhere, as the thesis).
     """
     from ..video.dtw import source_frames
 
@@ -308,12 +323,21 @@ def choose_source_frames(desired, source, runs, *, dtw: bool = True, poses=None,
     if not dtw:
         return index
     use_pose = poses is not None and pose_weight > 0
+    margin = float(own_margin)
+    if not margin >= 0:
+        raise InputError(f"own_margin: expected a value >= 0 (inf: DTW everywhere), got {own_margin!r}")
     for a, b in runs:
         d, s = desired[a:b], source[a:b]
         if use_pose:
             p = float(pose_weight) * np.asarray(poses, float)[a:b]
             d, s = np.c_[d, p], np.c_[s, p]
-        index[a:b] = a + source_frames(d, s)
+        j = source_frames(d, s)
+        if np.isfinite(margin):
+            k = np.arange(b - a)
+            other = np.linalg.norm(d - s[j], axis=1)
+            own = np.linalg.norm(desired[a:b] - source[a:b], axis=1)
+            j = np.where(other < margin * own, j, k)
+        index[a:b] = a + j
     return index
 
 
@@ -328,6 +352,26 @@ def _hull_mask(points, size, grow: float) -> np.ndarray:
     mask = cv2.fillConvexPoly(np.zeros((h, w), np.uint8), hull, 1)
     r = max(1, int(round(grow)))
     return cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+
+
+def mouth_weight(mouth_points, size, reach: float) -> tuple[tuple[slice, slice], np.ndarray]:
+    """Where the DTW source supplies the mouth: ``(window, weight)``, weight ``(h', w')`` float32 in [0, 1].
+
+    1 on the convex hull of ``mouth_points (k, 2)`` px (the desired mouth in the output frame),
+    falling to 0 over ``reach`` px beyond it (a raised-cosine ramp of the distance to the hull);
+    ``window`` (rows, cols) holds every pixel of weight > 0.
+    """
+    import cv2
+
+    pts = np.asarray(mouth_points, float)[:, :2]
+    r = max(float(reach), 1.0)
+    win = _window(pts.min(0) - r - 1, pts.max(0) + r + 1, size)
+    off = np.array([win[1].start, win[0].start], float)
+    hull = cv2.convexHull(np.round(pts - off).astype(np.int32))
+    inside = cv2.fillConvexPoly(np.zeros(_shape_of(win), np.uint8), hull, 1)
+    dist = cv2.distanceTransform(1 - inside, cv2.DIST_L2, 5)
+    weight = 0.5 + 0.5 * np.cos(np.pi * np.clip(dist / r, 0.0, 1.0))
+    return win, weight.astype(np.float32)
 
 
 def _window(lo, hi, size) -> tuple[slice, slice]:
@@ -479,10 +523,57 @@ def fill_face_map(face_map, face_valid) -> tuple[np.ndarray, np.ndarray]:
     return out, face_valid | holes
 
 
+def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> tuple[np.ndarray, np.ndarray]:
+    """The backward map between the desired inner lips replaced by that of teeth fixed to the head.
+
+    The head's motion from the output frame to the source frame is the affine map (least squares
+    over all vertices) from ``own`` (the output frame's fitted mesh, x, y and depth px) to
+    ``src``'s image positions: exact for a rigid head under weak perspective, and the identity
+    when the source is the frame itself. A pixel inside the desired inner-lip polygon (``dst`` at
+    ``lips[12:]``, landmarks 60-67) at the lips' mean depth is sent through it; where it lands
+    inside the source's inner-lip polygon (the source shows the mouth's inside there) it takes
+    that position. Elsewhere (the desired mouth opens beyond the source's) the map is kept.
+
+    Parameters
+    ----------
+    face_map : (h', w', 2) float32, face_valid : (h', w') bool
+        The face map of a window (coordinates relative to its corner ``offset`` (x, y) px).
+    src, dst, own : (n, 3) float, px, the source's fitted, the desired and the output frame's fitted mesh
+    lips : (20,) int, vertex ids of landmarks 48-67
+    offset : (2,) float, the window's corner; size : (H, W) of the frame
+
+    Returns
+    -------
+    face_map, face_valid : as given, changed inside the mouth
+    """
+    import cv2
+
+    inner = np.asarray(lips, np.int64)[12:]
+    hh, ww = face_valid.shape
+    off = np.asarray(offset, float)
+    poly = np.round(dst[inner, :2] - off).astype(np.int32)
+    mask = cv2.fillPoly(np.zeros((hh, ww), np.uint8), [poly], 1) > 0
+    if not mask.any():
+        return face_map, face_valid
+    design = np.c_[own, np.ones(len(own))]
+    motion, *_ = np.linalg.lstsq(design, src[:, :2], rcond=None)           # (4, 2)
+    ys, xs = np.nonzero(mask)
+    depth = float(dst[inner, 2].mean())
+    q = np.c_[xs + off[0], ys + off[1], np.full(len(xs), depth), np.ones(len(xs))] @ motion
+    h, w = size
+    opening = cv2.fillPoly(np.zeros((h, w), np.uint8), [np.round(src[inner, :2]).astype(np.int32)], 1) > 0
+    qi = np.clip(np.round(q).astype(int), 0, [w - 1, h - 1])
+    use = opening[qi[:, 1], qi[:, 0]]
+    out_map, out_valid = face_map.copy(), face_valid.copy()
+    out_map[ys[use], xs[use]] = (q[use] - off).astype(np.float32)
+    out_valid[ys[use], xs[use]] = True
+    return out_map, out_valid
+
+
 def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, faces, *, frame_image_vertices=None,
                      same_frame: bool = False, max_warp: float = MAX_WARP, band: float = BAND,
                      reach: float = REACH, blend: str = "membrane",
-                     backend: str = "auto", clock=None) -> tuple[np.ndarray, dict]:
+                     backend: str = "auto", lips=None, clock=None) -> tuple[np.ndarray, dict]:
     """One edited output frame: ``source`` warped to the desired face in ``frame``'s pose, pasted into ``frame``.
 
     Parameters
@@ -507,6 +598,12 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
         (:func:`facegeo.imageops.blend.poisson_blend`, slower), or a hard paste (for comparisons).
     backend : str
         Raster backend of the backward map (:func:`facegeo.flow.backward_map`).
+    lips : (20,) int, optional
+        Vertex ids of landmarks 48-67: the pixels between the desired inner lips (60-67) whose
+        rigid counterpart lies between the source's inner lips are mapped as a surface fixed to
+        the head (:func:`rigid_mouth_map`): teeth keep their size while the lips move over them,
+        instead of being squeezed or stretched between the lips (a smaller opening shows less of
+        the teeth, as a smaller smile does).
     clock : object with ``lap(stage)``, optional
         Collects the stage timings (face_map, optical_flow, boundary, warp, blend).
 
@@ -539,6 +636,8 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     win = _window(hull.min(0) - grow, hull.max(0) + grow, (h, w))
     off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
     face_map, face_valid = _window_face_map(src, dst, faces, (h, w), win, backend)
+    if lips is not None:
+        face_map, face_valid = rigid_mouth_map(face_map, face_valid, src, dst, own, lips, off, (h, w))
     clock.lap("face_map")
     outer_w = identity_map(_shape_of(win)) if same_frame else optical_flow_map(frame, source)[win] - off
     clock.lap("optical_flow")
@@ -690,9 +789,9 @@ def _found_and_cuts(fit, landmarks, n: int) -> tuple[np.ndarray, list]:
 
 
 def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, model=None, dtw: bool = True,
-               pose_weight: float = POSE_WEIGHT, max_warp: float = MAX_WARP, band: float = BAND,
-               reach: float = REACH, blend: str = "membrane", backend: str = "auto",
-               progress: bool = False) -> EditResult:
+               pose_weight: float = POSE_WEIGHT, own_margin: float = OWN_MARGIN, max_warp: float = MAX_WARP,
+               band: float = BAND, reach: float = REACH, blend: str = "membrane", backend: str = "auto",
+               lips=None, mouth_reach: float | None = MOUTH_REACH, progress: bool = False) -> EditResult:
     """Edit the expressions (and identity) of a fitted video (thesis Fig. 4.5).
 
     Parameters
@@ -716,6 +815,18 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
         False: every frame is warped from itself (the "expression flow alone" baseline).
     pose_weight : float, per radian
         Head-pose term of the DTW distance (:data:`POSE_WEIGHT`; 0: expressions alone, as the thesis).
+    own_margin : float
+        Where a frame is its own source after all (:func:`choose_source_frames`, :data:`OWN_MARGIN`).
+    lips : (20,) int, optional
+        Vertex ids of landmarks 48-67 (outer and inner lips, iBUG order). Given: (1) between the
+        desired inner lips the source is sampled as teeth fixed to the head
+        (:func:`synthesize_frame`), not stretched between the lips; (2) with ``mouth_reach``, a
+        frame whose DTW source is another frame takes only its mouth from that source (the teeth
+        the frame itself may not show) and the rest of the face from its own warp (the
+        expression flow alone, which resamples only what moves), joined by :func:`mouth_weight`.
+        None: neither (the whole face from the DTW source, as the thesis).
+    mouth_reach : float or None, fraction of the projected face width
+        :data:`MOUTH_REACH`; None: the whole face from the DTW source even with ``lips``.
     max_warp, band, reach : float
         :data:`MAX_WARP`, :data:`BAND`, :data:`REACH` (fractions of the projected face width).
     blend : {"membrane", "poisson", "paste"}
@@ -739,8 +850,8 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
         raise ShapeError(f"fit: expected {n} frames (as the video), got {len(fit.expressions)} expressions and "
                          f"{len(fit.cameras)} cameras")
     plan = plan_edit(fit, edits, landmarks=landmarks, faces=faces, neutral=neutral, model=model, dtw=dtw,
-                     pose_weight=pose_weight, max_warp=max_warp, band=band, reach=reach, blend=blend,
-                     backend=backend)
+                     pose_weight=pose_weight, own_margin=own_margin, max_warp=max_warp, band=band, reach=reach,
+                     blend=blend, backend=backend, lips=lips, mouth_reach=mouth_reach)
     with progress_bar(total=len(plan.work), desc="edit-video", enabled=progress) as bar:
         part = synthesize_chunk(plan, frames, (0, n), on_frame=lambda: bar.update(1))
     return assemble_edit(plan, [part], time.perf_counter() - t_start, frames=part.frames)
@@ -973,8 +1084,9 @@ class ChunkResult:
 
 
 def plan_edit(fit, edits, *, landmarks=None, faces=None, neutral=None, model=None, dtw: bool = True,
-              pose_weight: float = POSE_WEIGHT, max_warp: float = MAX_WARP, band: float = BAND,
-              reach: float = REACH, blend: str = "membrane", backend: str = "auto") -> EditPlan:
+              pose_weight: float = POSE_WEIGHT, own_margin: float = OWN_MARGIN, max_warp: float = MAX_WARP,
+              band: float = BAND, reach: float = REACH, blend: str = "membrane", backend: str = "auto",
+              lips=None, mouth_reach: float | None = MOUTH_REACH) -> EditPlan:
     """The global part of :func:`edit_video`: desired expressions and identities, edited frames, DTW source frames.
 
     Parameters are those of :func:`edit_video` without the video: the clip's length is the fit's.
@@ -1000,9 +1112,18 @@ def plan_edit(fit, edits, *, landmarks=None, faces=None, neutral=None, model=Non
     edited = changed & found
     runs = edited_runs(edited, cuts)
     poses = np.array([(c.yaw, c.pitch, c.roll) for c in fit.cameras], float)
-    index = choose_source_frames(desired, expressions, runs, dtw=dtw, poses=poses, pose_weight=pose_weight)
+    index = choose_source_frames(desired, expressions, runs, dtw=dtw, poses=poses, pose_weight=pose_weight,
+                                 own_margin=own_margin)
     params = {"max_warp": float(max_warp), "band": float(band), "reach": float(reach), "blend": blend,
               "backend": backend}
+    if lips is not None:
+        ids = np.asarray(lips, np.int64).ravel()
+        if ids.shape != (20,) or ids.min() < 0 or ids.max() >= len(fit.vertices(0)):
+            raise InputError(f"lips: expected the 20 vertex ids of landmarks 48-67, got {ids.size} ids in "
+                             f"{ids.min() if ids.size else 0}..{ids.max() if ids.size else 0}")
+        params["lips"] = ids
+        if mouth_reach is not None:
+            params["mouth_reach"] = float(mouth_reach)
     return EditPlan(fit, np.asarray(faces), index, desired, gammas, edited, found, changed, runs, cuts, bool(dtw),
                     params, time.perf_counter() - t0)
 
@@ -1046,7 +1167,9 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
     if plan.meshes is not None and not (plan.meshes["chunk"][0] <= a and b <= plan.meshes["chunk"][1]):
         raise InputError(f"chunk {a}:{b}: the plan was cut to frames {plan.meshes['chunk']} (EditPlan.for_chunk)")
     frames, base = _chunk_frames(plan, frames_or_path, (a, b))
-    params = plan.params
+    params = {k: v for k, v in plan.params.items() if k != "mouth_reach"}
+    lips = plan.params.get("lips")
+    reach_mouth = plan.params.get("mouth_reach")
     out = frames[a - base:b - base].copy()
     clock = _Clock()
     clamped = []
@@ -1068,6 +1191,16 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
         clock.lap("meshes")
         out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
                                             frame_image_vertices=own, same_frame=(j == t), clock=clock, **params)
+        if reach_mouth is not None and j != t:
+            # the face from the frame itself, the mouth from the DTW source (edit_video's ``mouth``)
+            own_out, _ = synthesize_frame(frames[t - base], frames[t - base], own, dst, plan.faces,
+                                          frame_image_vertices=own, same_frame=True, clock=clock, **params)
+            width = max(float(np.ptp(dst[:, 0])), 1.0)
+            win, wgt = mouth_weight(dst[lips], own_out.shape[:2], reach_mouth * width)
+            mix = own_out.astype(np.float32)
+            mix[win] += wgt[..., None] * (out[t - a][win].astype(np.float32) - mix[win])
+            out[t - a] = np.clip(np.rint(mix), 0, 255).astype(np.uint8)
+            clock.lap("mouth")
         clamped.append(info["clamped"])
         if on_frame is not None:
             on_frame()

@@ -338,51 +338,40 @@ the expression (:func:`expressive_mesh`)."""
 LIGHT = (-0.4, 0.5, 1.0)
 """Direction towards the light in the camera's frame (x right, y up, z towards the camera): upper left, in front."""
 AMBIENT = 0.45            # share of the light that does not depend on the surface's orientation
-MOUTH_DEPTH = 5.0         # mm: how far the middle of the mouth interior lies behind the lips
-_TEETH, _CAVITY = np.array([0.92, 0.89, 0.80]), np.array([0.30, 0.07, 0.09])
-# levels across the mouth (0: the upper inner lip, 1: the lower), the colour at each: upper teeth,
-# the dark cavity, lower teeth; the thin steps give the teeth sharp edges in the image
-_LEVELS = np.array([0.0, 0.24, 0.28, 0.72, 0.76, 1.0])
-_LEVEL_COLOURS = (_TEETH, _TEETH, _CAVITY, _CAVITY, _TEETH, _TEETH)
-_ACROSS = 33              # samples along the mouth (between the corners)
+MOUTH_DEPTH = 3.0         # mm: how far the teeth lie behind the lips (in the middle; the arch curves back)
+_ARCH = 0.025             # 1 / mm: the dental arch recedes by _ARCH x^2 mm at x mm from the middle
+_TEETH, _GUM, _CAVITY = np.array([0.92, 0.89, 0.80]), np.array([0.62, 0.30, 0.32]), np.array([0.22, 0.05, 0.07])
+# rows of the interior (mm above the closed lips' line) and their colours: gum, upper teeth, the
+# dark line where the teeth meet, lower teeth, the cavity below; doubled rows give sharp edges
+_ROWS = np.array([14.0, 9.6, 9.0, 0.5, 0.0, -0.5, -8.0, -8.6, -14.0])
+_ROW_COLOURS = (_GUM, _GUM, _TEETH, _TEETH, _CAVITY, _TEETH, _TEETH, _CAVITY, _CAVITY)
+_ACROSS = 75              # columns, over twice the mouth's width
 
 
 @dataclass(frozen=True)
 class MouthInterior:
-    """A mouth interior bound to the inner lips of a mesh (:func:`mouth_interior`).
+    """Teeth behind the lips, fixed to the head (:func:`mouth_interior`).
 
     Attributes
     ----------
-    weights : (k, n) float64
-        Each interior vertex as a fixed mixture of lip vertices (its position before ``back``).
-    back : (k,) float64, mm
-        How far each interior vertex is pushed behind the lips (along the model's -z).
-    faces : (m, 3) int64
-        Triangles over the interior vertices (0-based among them).
+    points : (k, 3) float64, mm, model space (they do not move with the expression)
+    faces : (m, 3) int64, triangles over ``points``
     colors : (k, 3) float64 in [0, 1]
     """
 
-    weights: np.ndarray
-    back: np.ndarray
+    points: np.ndarray
     faces: np.ndarray
     colors: np.ndarray
 
-    def vertices(self, mesh) -> np.ndarray:
-        """``(k, 3)`` mm interior vertices of ``mesh (n, 3)`` mm."""
-        v = self.weights @ np.asarray(mesh, np.float64)
-        v[:, 2] -= self.back
-        return v
-
 
 def mouth_interior(faces, definition, neutral) -> MouthInterior | None:
-    """A mouth interior (upper teeth, dark cavity, lower teeth) spanning the inner-lip hole, or None.
+    """A mouth interior fixed to the head behind the lips: gums, upper and lower teeth, a dark cavity.
 
-    The inner-lip loop (:func:`facegeo.models.mouth.inner_lip_loop`) is split at the corners
-    (landmarks 60 and 64) into the upper and the lower lip; both are resampled at ``_ACROSS``
-    equal steps of their arc length on ``neutral`` and joined by ``_LEVELS``: each interior vertex
-    is a fixed mixture of lip vertices, pushed back by up to :data:`MOUTH_DEPTH` mm in the middle.
-    Closed lips collapse it onto the lip line (nothing shows); an opening mouth shows the teeth and
-    the cavity, in proportion to the opening. Teeth get faint gaps along the mouth (texture).
+    A grid in the model's x-y plane centred on the inner lips of ``neutral`` (landmarks 60-67),
+    twice as wide as the mouth (corner to corner) and 28 mm high, :data:`MOUTH_DEPTH` mm behind
+    the lips in the middle and curving back as a dental arch. Rigid with the head, as teeth are
+    (the jaw is taken to stay closed: a smile parts the lips over the teeth): closed lips hide it,
+    parted lips show the teeth between them. Teeth get faint gaps (texture along the mouth).
 
     Parameters
     ----------
@@ -396,36 +385,21 @@ def mouth_interior(faces, definition, neutral) -> MouthInterior | None:
     """
     from ..models.mouth import inner_lip_loop
 
-    f = np.asarray(faces, np.int64)
     v = np.asarray(neutral, np.float64)
-    loop = inner_lip_loop(f, definition)
-    if loop is None:
+    if inner_lip_loop(np.asarray(faces, np.int64), definition) is None:
         return None
-    corner = int(np.asarray(definition.inner)[64 - 17])
-    k = int(np.nonzero(loop == corner)[0][0])
-    chains = (loop[:k + 1], np.r_[loop[k:], loop[:1]][::-1])        # upper, lower: corner 60 -> 64
-    u = np.linspace(0.0, 1.0, _ACROSS)
-
-    def resample(chain):
-        """(A, n) weights of the points at arc fractions ``u`` along ``chain``."""
-        d = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(v[chain], axis=0), axis=1))]
-        d = d / d[-1] if d[-1] > 0 else np.linspace(0.0, 1.0, len(chain))
-        i = np.clip(np.searchsorted(d, u, side="right") - 1, 0, len(chain) - 2)
-        s = np.clip((u - d[i]) / np.maximum(d[i + 1] - d[i], 1e-12), 0.0, 1.0)
-        w = np.zeros((len(u), len(v)))
-        np.add.at(w, (np.arange(len(u)), chain[i]), 1.0 - s)
-        np.add.at(w, (np.arange(len(u)), chain[i + 1]), s)
-        return w
-
-    upper, lower = resample(chains[0]), resample(chains[1])
-    weights = np.concatenate([(1 - s) * upper + s * lower for s in _LEVELS])
-    back = np.concatenate([np.full(_ACROSS, MOUTH_DEPTH * np.sin(np.pi * s)) for s in _LEVELS])
-    gaps = 1.0 - 0.12 * (np.cos(2 * np.pi * 8 * u) > 0.8)             # 8 faint gaps between teeth
-    colors = np.concatenate([np.outer(gaps if c is _TEETH else np.ones_like(u), c) for c in _LEVEL_COLOURS])
-    grid = np.arange(len(_LEVELS) * _ACROSS).reshape(len(_LEVELS), _ACROSS)
+    inner = v[np.asarray(definition.inner)[60 - 17:68 - 17]]
+    centre = inner.mean(0)
+    half = 1.0 * np.linalg.norm(inner[0, :2] - inner[4, :2])       # corners 60 and 64
+    x = np.linspace(-half, half, _ACROSS)
+    gx, gy = np.meshgrid(x, _ROWS)
+    points = np.stack([centre[0] + gx, centre[1] + gy, centre[2] - MOUTH_DEPTH - _ARCH * gx ** 2], -1).reshape(-1, 3)
+    gaps = 1.0 - 0.18 * (np.abs(((x / 4.5) + 0.5) % 1.0 - 0.5) < 0.08)   # a gap every 4.5 mm
+    colors = np.concatenate([np.outer(gaps if c is _TEETH else np.ones_like(x), c) for c in _ROW_COLOURS])
+    grid = np.arange(len(_ROWS) * _ACROSS).reshape(len(_ROWS), _ACROSS)
     a, b, c, d = grid[:-1, :-1].ravel(), grid[:-1, 1:].ravel(), grid[1:, :-1].ravel(), grid[1:, 1:].ravel()
     tris = np.concatenate([np.c_[a, b, c], np.c_[b, d, c]]).astype(np.int64)
-    return MouthInterior(weights, back, tris, colors)
+    return MouthInterior(points, tris, colors)
 
 
 def shade(mesh, faces, albedo, camera) -> np.ndarray:
@@ -450,8 +424,8 @@ def expressive_mesh(scene: VideoScene, mesh, camera, interior: MouthInterior | N
     """``(vertices, faces, colors)`` of one frame with appearance that depends on the expression.
 
     The face shaded by :func:`shade` for ``mesh (n, 3)`` mm under ``camera``, and the mouth
-    interior (:func:`mouth_interior`, default built from the scene) behind the lips, unshaded but
-    for the ambient share of the light.
+    interior (:func:`mouth_interior`, default built from the scene) behind the lips, dimmed to
+    the ambient light and a half.
     """
     if interior is None:
         interior = mouth_interior(scene.faces, scene.definition, scene.neutral)
@@ -459,7 +433,7 @@ def expressive_mesh(scene: VideoScene, mesh, camera, interior: MouthInterior | N
     if interior is None:
         return np.asarray(mesh, float), scene.faces, colors
     n = len(mesh)
-    return (np.r_[np.asarray(mesh, float), interior.vertices(mesh)], np.r_[scene.faces, interior.faces + n],
+    return (np.r_[np.asarray(mesh, float), interior.points], np.r_[scene.faces, interior.faces + n],
             np.r_[colors, interior.colors * (0.5 + 0.5 * AMBIENT)])
 
 

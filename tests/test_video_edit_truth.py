@@ -1,0 +1,139 @@
+"""The fairer video-edit truth (facegeo.testing.video_scenes: expressive appearance, supersampling) and the
+synthesis parts it judges (facegeo.apps.video_edit: own-source margin, rigid teeth, mouth from the DTW source)."""
+
+import numpy as np
+import pytest
+
+from facegeo.apps.video_edit import choose_source_frames, mouth_weight, rigid_mouth_map
+from facegeo.errors import InputError, UnknownNameError
+from facegeo.render import rasterize
+from facegeo.testing.video_scenes import (expressive_mesh, make_video_scene, mouth_interior, render_video_scene,
+                                          scene_vertices, shade, supersampled_camera)
+
+SIZE = 96
+BG = (40, 90, 140)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_video_scene(1000, "corpus", frames=9, trajectory="smile", size=SIZE)
+
+
+def test_supersampled_camera_blocks_are_the_original_pixels(scene):
+    cam = scene.cameras[2]
+    v = scene.vertices[2][::97]
+    for k in (2, 3):
+        big = supersampled_camera(cam, k).project(v)[:, :2]
+        small = cam.project(v)[:, :2]
+        # pixel i of the small image is the block k i .. k i + k - 1 of the big one: its centre k i + (k - 1) / 2
+        np.testing.assert_allclose(big, k * small + (k - 1) / 2, atol=1e-9)
+
+
+def test_supersampling_antialiases_and_keeps_the_image(scene):
+    plain = render_video_scene(scene, frames=[4], backend="reference", background=BG)[0].astype(float)
+    ss = render_video_scene(scene, frames=[4], backend="reference", background=BG, supersample=3)[0].astype(float)
+    bg = np.array(BG, float)
+    edge_plain = ((plain != bg).any(-1) & (np.abs(plain - bg).sum(-1) < 30)).sum()
+    inside = (plain != bg).any(-1) & (ss != bg).any(-1)
+    assert np.abs(ss - plain)[inside].mean() < 6.0                # the same picture ...
+    mixed = (ss != bg).any(-1) & (plain == bg).all(-1) | (ss != bg).any(-1) & (plain != bg).any(-1) & (
+        np.abs(ss - bg).sum(-1) < np.abs(plain - bg).sum(-1) - 20)
+    assert mixed.sum() > 40 and mixed.sum() > edge_plain     # ... with edge pixels that mix face and background
+
+
+def test_expressive_appearance_changes_with_the_expression_and_shows_teeth(scene):
+    k = int(np.argmax(scene.weights[:, scene.expressions.index("smile")]))
+    wide = np.stack([scene_vertices(scene, 1.5 * c) for c in scene.controls])
+    kw = dict(backend="reference", background=BG, appearance="expressive", supersample=2)
+    own = render_video_scene(scene, frames=[0, k], **kw)
+    opened = render_video_scene(scene, vertices=wide, frames=[k], **kw)[0]
+    interior = mouth_interior(scene.faces, scene.definition, scene.neutral)
+    assert interior is not None and interior.points.shape[1] == 3
+
+    def shown(vertices, t):   # pixels of the mouth interior seen (its triangles win the depth test)
+        v, f, _ = expressive_mesh(scene, vertices, scene.cameras[t], interior)
+        tri = rasterize(scene.cameras[t].project(v), f, SIZE, backend="reference").triangle
+        return int((tri >= len(scene.faces)).sum())
+
+    assert shown(scene.vertices[0], 0) == 0                       # closed lips hide it
+    assert shown(wide[k], k) > shown(scene.vertices[k], k) > 0     # a wider smile shows more
+    assert (own[1] != opened).any(-1).sum() > 20                   # and the renders differ
+    # shading follows the surface: the same albedo, other colours where the expression bends it
+    c0 = shade(scene.vertices[0], scene.faces, scene.colors, scene.cameras[0])
+    c1 = shade(scene.vertices[k], scene.faces, scene.colors, scene.cameras[0])
+    moved = np.linalg.norm(scene.vertices[k] - scene.vertices[0], axis=1) > 2.0
+    assert np.abs(c1 - c0)[moved].max() > 0.05 and np.abs(c1 - c0)[~moved].mean() < np.abs(c1 - c0)[moved].mean()
+
+
+def test_render_options_are_checked(scene):
+    with pytest.raises(UnknownNameError):
+        render_video_scene(scene, frames=[0], backend="reference", appearance="glossy")
+    with pytest.raises(InputError):
+        render_video_scene(scene, frames=[0], backend="reference", supersample=0)
+    with pytest.raises(InputError):
+        render_video_scene(scene, frames=[0], backend="reference", appearance="expressive", shading="shaded")
+
+
+def test_own_margin_keeps_a_dtw_source_only_where_it_is_nearer():
+    rng = np.random.default_rng(3)
+    smile = np.sin(np.linspace(0, np.pi, 30)) ** 2
+    source = np.c_[smile, 0.3 * smile ** 2] + rng.normal(0, 0.01, (30, 2))
+    desired = 0.5 * source                     # a suppressed smile: the rising frames hold it
+    runs = [(0, 30)]
+    dtw = choose_source_frames(desired, source, runs)
+    assert (dtw != np.arange(30)).any()
+    np.testing.assert_array_equal(choose_source_frames(desired, source, runs, own_margin=0.0), np.arange(30))
+    np.testing.assert_array_equal(choose_source_frames(desired, source, runs, own_margin=np.inf), dtw)
+    half = choose_source_frames(desired, source, runs, own_margin=0.5)
+    t = np.arange(30)
+    kept = half != t
+    assert kept.any() and (half[kept] == dtw[kept]).all()
+    d_src = np.linalg.norm(desired - source[dtw], axis=1)
+    d_own = np.linalg.norm(desired - source, axis=1)
+    np.testing.assert_array_equal(kept, (d_src < 0.5 * d_own) & (dtw != t))
+    with pytest.raises(InputError):
+        choose_source_frames(desired, source, runs, own_margin=-1.0)
+
+
+def _mouth_mesh():
+    """A flat mesh: an outer ring of 12 lip points, an inner ring of 8 (landmarks 48-59, 60-67), 30 far points."""
+    a = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    b = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    outer = np.c_[50 + 20 * np.cos(a), 40 + 10 * np.sin(a), np.zeros(12)]
+    inner = np.c_[50 + 14 * np.cos(b), 40 + 4 * np.sin(b), np.zeros(8)]
+    rng = np.random.default_rng(0)
+    far = np.c_[rng.uniform(0, 100, 30), rng.uniform(0, 80, 30), rng.uniform(-5, 5, 30)]
+    return np.r_[outer, inner, far], np.arange(20)
+
+
+def test_rigid_mouth_map_moves_the_teeth_with_the_head():
+    mesh, lips = _mouth_mesh()
+    shape = (80, 100)
+    blank = np.full(shape + (2,), -1e6, np.float32)
+    valid = np.zeros(shape, bool)
+    # the source frame's head is shifted by (3, -2) px; the desired mouth opens half as wide as the source's
+    src = mesh + [3.0, -2.0, 0.0]
+    dst = mesh.copy()
+    dst[12:20, 1] = 40 + 0.5 * (dst[12:20, 1] - 40)
+    m, ok = rigid_mouth_map(blank, valid, src, dst, mesh, lips, (0.0, 0.0), shape)
+    ys, xs = np.nonzero(ok)
+    assert len(ys) > 60
+    np.testing.assert_allclose(m[ys, xs], np.c_[xs + 3.0, ys - 2.0], atol=1e-4)     # the head's shift, no squeeze
+    # where the desired mouth opens beyond the source's, the map is left as it was
+    src2 = src.copy()
+    src2[12:20, 1] = 38 + 0.25 * (src2[12:20, 1] - 38)
+    dst2 = mesh.copy()
+    m2, ok2 = rigid_mouth_map(blank, valid, src2, dst2, mesh, lips, (0.0, 0.0), shape)
+    import cv2
+
+    opening = cv2.fillPoly(np.zeros(shape, np.uint8), [np.round(dst2[12:20, :2]).astype(np.int32)], 1) > 0
+    assert 0 < ok2.sum() < 0.5 * opening.sum() and (m2[~ok2] == -1e6).all() and not (ok2 & ~opening).any()
+
+
+def test_mouth_weight_is_one_on_the_mouth_and_zero_beyond_its_reach():
+    mesh, lips = _mouth_mesh()
+    win, w = mouth_weight(mesh[lips], (80, 100), 6.0)
+    full = np.zeros((80, 100), np.float32)
+    full[win] = w
+    assert full[40, 50] == 1.0 and full[40, 25] > 0.0            # the mouth, and its ramp
+    assert full[40, 80] == 0.0 and full[5, 50] == 0.0 and 0.0 <= full.min() and full.max() <= 1.0
