@@ -119,11 +119,6 @@ def truth_video(scene, alpha, truth="fair"):
     return render(scene, truth, verts), verts
 
 
-def lip_vertices(definition) -> np.ndarray:
-    """``(20,)`` vertex ids of landmarks 48-67 (outer and inner lips): ``lips`` of the edits."""
-    return np.asarray(definition.inner, np.int64)[48 - 17:68 - 17]
-
-
 def edit_faces(scene, faces="closed"):
     """The triangles the edits use: the scene's (``open``: the lips bound a hole) or with the
     mouth closed by :func:`facegeo.models.mouth.close_mouth` (``closed``: the map is defined
@@ -198,7 +193,7 @@ def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "vid
     """Rows ``(model, fit, alpha, method, psnr, ssim, frames)`` over the scenes of ``seeds``.
 
     ``truth``: a key of :data:`TRUTHS`; ``faces``: :func:`edit_faces`; ``options``: more keywords
-    of the edits (:func:`run_methods`; ``lips="scene"``: :func:`lip_vertices` of the scene).
+    of the edits (:func:`run_methods`; ``lips="scene"``: :func:`facegeo.apps.video_edit.lip_vertices` of the scene).
     """
     from facegeo.testing.video_scenes import make_video_scene, noisy_track
 
@@ -210,6 +205,8 @@ def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "vid
         tris = edit_faces(scene, faces)
         opts = dict(options or {})
         if isinstance(opts.get("lips"), str):               # "scene": the scene's lip vertices
+            from facegeo.apps.video_edit import lip_vertices
+
             opts["lips"] = lip_vertices(scene.definition)
         track = noisy_track(scene, sigma=1.0, outlier_rate=0.02)
         for fit_name in fits:

@@ -149,7 +149,7 @@ def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=
             by_fallback[x].append(float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])))
         for m in mouths:
             out = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference",
-                                lips=ev.lip_vertices(scene.definition), mouth_reach=None if m < 0 else m)
+                                lips=ve.lip_vertices(scene.definition), mouth_reach=None if m < 0 else m)
             by_mouth[m].append(float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])))
         for m in margins:
             out = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference", own_margin=m)

@@ -71,7 +71,7 @@ def flicker(frames, landmarks, span):
 def main(argv=None) -> int:
     import cv2
 
-    from facegeo.apps.video_edit import Magnify, Replace, edit_video, fit_shots, write_intermediates
+    from facegeo.apps.video_edit import Magnify, Replace, edit_video, fit_shots, lip_vertices, write_intermediates
     from facegeo.cli._common import resolve_model
     from facegeo.fileio import atomic_open
     from facegeo.paths import shared_data_dir
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
                "fit_kind": fit.kind, "fit_rms_px": float(np.nanmean(fit.rms)), "cuts": list(track.cuts),
                "frames_without_face": [int(t) for t in np.flatnonzero(~np.asarray(track.found))]}
     for name, edit in edits.items():
-        res = edit_video(video, fit, edit, landmarks=track, faces=faces, progress=True)
+        res = edit_video(video, fit, edit, landmarks=track, faces=faces, lips=lip_vertices(definition), progress=True)
         strength = np.linalg.norm(res.desired - fit.expressions, axis=1)
         peak = int(np.argmax(strength))
         edited = res.report["edited"]

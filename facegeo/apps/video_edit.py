@@ -41,7 +41,7 @@ from ..video.io import parse_frame_span
 
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
            "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
-           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "OWN_MARGIN", "MOUTH_REACH", "mouth_weight", "rigid_mouth_map", "MEMBRANE_COARSE", "SegmentedFit", "fit_shots",
+           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "OWN_MARGIN", "MOUTH_REACH", "mouth_weight", "rigid_mouth_map", "lip_vertices", "MEMBRANE_COARSE", "SegmentedFit", "fit_shots",
            "write_intermediates", "EditPlan", "ChunkResult", "plan_edit", "synthesize_chunk", "assemble_edit",
            "edits_from_options"]
 
@@ -352,6 +352,12 @@ def _hull_mask(points, size, grow: float) -> np.ndarray:
     mask = cv2.fillConvexPoly(np.zeros((h, w), np.uint8), hull, 1)
     r = max(1, int(round(grow)))
     return cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+
+
+def lip_vertices(definition) -> np.ndarray:
+    """``(20,)`` int64 vertex ids of landmarks 48-67 (outer, then inner lips) of a LandmarkDefinition:
+    the ``lips`` of :func:`edit_video`."""
+    return np.asarray(definition.inner, np.int64)[48 - 17:68 - 17].copy()
 
 
 def mouth_weight(mouth_points, size, reach: float) -> tuple[tuple[slice, slice], np.ndarray]:

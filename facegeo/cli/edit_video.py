@@ -94,7 +94,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from ..apps.video_edit import ChangeIdentity, edit_video, fit_shots, write_intermediates
+    from ..apps.video_edit import ChangeIdentity, edit_video, fit_shots, lip_vertices, write_intermediates
     from ..errors import InputError
     from ..video.io import probe_video, read_frames, write_video
     from ._common import check_outputs, model_inputs, output_folder, resolve_model, same_file, write_json
@@ -137,7 +137,7 @@ def run(args) -> int:
         clock["fit"] = time.perf_counter() - t0 - sum(clock.values())
         model = fit.model if getattr(fit, "model", None) is not None else models
         result = edit_video(frames, fit, edits, landmarks=track, faces=faces, model=model, dtw=args.dtw,
-                            progress=args.progress)
+                            lips=lip_vertices(definition), progress=args.progress)
         clock["edit"] = time.perf_counter() - t0 - sum(clock.values())
     out_frames = frames if result is None else result.frames
     write_video(args.output, out_frames, info.fps, progress=args.progress)
