@@ -137,3 +137,43 @@ def test_mouth_weight_is_one_on_the_mouth_and_zero_beyond_its_reach():
     full[win] = w
     assert full[40, 50] == 1.0 and full[40, 25] > 0.0            # the mouth, and its ramp
     assert full[40, 80] == 0.0 and full[5, 50] == 0.0 and 0.0 <= full.min() and full.max() <= 1.0
+
+
+class _SceneFit:
+    """The true identity, controls (as expressions) and cameras of a scene, as a video fit."""
+
+    kind = "oracle"
+
+    def __init__(self, scene):
+        self.scene, self.expressions, self.cameras = scene, scene.controls, scene.cameras
+        self.identity, self.found = np.zeros(1), np.ones(scene.frames, bool)
+
+    def vertices(self, frame, *, identity=None, expression=None):
+        return self.scene.vertices[frame] if expression is None else scene_vertices(self.scene, expression)
+
+
+def test_lips_take_the_mouth_from_the_dtw_source_and_the_rest_from_the_frame(scene):
+    from facegeo.apps.video_edit import Magnify, edit_video, lip_vertices
+
+    video = render_video_scene(scene, backend="reference", background=BG, appearance="expressive")
+    fit, lips = _SceneFit(scene), lip_vertices(scene.definition)
+    kw = dict(faces=scene.faces, neutral=np.zeros(scene.controls.shape[1]), backend="reference", lips=lips,
+              pose_weight=0.0)           # expressions alone: the suppressed smile takes the rising frames
+    edits = [Magnify(0.5)]
+    mixed = edit_video(video, fit, edits, **kw)
+    own = edit_video(video, fit, edits, dtw=False, **kw)
+    whole = edit_video(video, fit, edits, mouth_reach=None, **kw)
+    np.testing.assert_array_equal(mixed.source_index, whole.source_index)
+    other = [t for t in range(scene.frames) if mixed.source_index[t] != t]
+    assert other, "DTW chose no other source frame"
+    for t in range(scene.frames):
+        if t not in other:                          # the frame is its own source: one synthesis for all
+            np.testing.assert_array_equal(mixed.frames[t], own.frames[t])
+            continue
+        dst = scene.cameras[t].project(fit.vertices(t, expression=mixed.desired[t]))
+        win, wgt = mouth_weight(dst[lips], video.shape[1:3], 0.08 * np.ptp(dst[:, 0]))
+        outside = np.ones(video.shape[1:3], bool)
+        outside[win] = wgt == 0
+        np.testing.assert_array_equal(mixed.frames[t][outside], own.frames[t][outside])    # the face: its own warp
+        assert (mixed.frames[t][~outside] != own.frames[t][~outside]).any()               # the mouth: the source's
+        assert (mixed.frames[t] != whole.frames[t]).any()

@@ -380,6 +380,29 @@ def mouth_weight(mouth_points, size, reach: float) -> tuple[tuple[slice, slice],
     return win, weight.astype(np.float32)
 
 
+def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, backend: str) -> np.ndarray:
+    """``image`` (the frame's own synthesis) with the mouth replaced by ``source`` warped to the desired mouth.
+
+    In the window of :func:`mouth_weight` (``reach`` a fraction of the desired face's width) the
+    face map from ``src`` to ``dst`` (holes filled, the teeth rigid: :func:`rigid_mouth_map`)
+    resamples ``source``; the result enters ``image`` by the mouth weight, only where the map is
+    valid. No optical flow is needed: the window lies inside the face.
+    """
+    from ..imageops.warp import warp
+
+    h, w = image.shape[:2]
+    width = max(float(np.ptp(dst[:, 0])), 1.0)
+    win, wgt = mouth_weight(dst[lips], (h, w), reach * width)
+    off = np.array([win[1].start, win[0].start], np.float32)
+    face_map, valid = _window_face_map(src, dst, faces, (h, w), win, backend)
+    face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, (h, w))
+    warped = warp(source, np.where(valid[..., None], face_map + off, -1.0).astype(np.float32), border="replicate")
+    a = (wgt * valid)[..., None]
+    out = image.copy()
+    out[win] = np.clip(np.rint(image[win] + a * (warped.astype(np.float32) - image[win])), 0, 255).astype(np.uint8)
+    return out
+
+
 def _window(lo, hi, size) -> tuple[slice, slice]:
     """``(rows, cols)`` slices of the pixels from ``lo`` to ``hi`` ((x, y) px, floored / ceiled), within ``size``."""
     h, w = size
@@ -1195,18 +1218,16 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
         src, own = fitted(j), fitted(t)
         dst = plan._desired(t)
         clock.lap("meshes")
-        out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
-                                            frame_image_vertices=own, same_frame=(j == t), clock=clock, **params)
         if reach_mouth is not None and j != t:
-            # the face from the frame itself, the mouth from the DTW source (edit_video's ``mouth``)
-            own_out, _ = synthesize_frame(frames[t - base], frames[t - base], own, dst, plan.faces,
-                                          frame_image_vertices=own, same_frame=True, clock=clock, **params)
-            width = max(float(np.ptp(dst[:, 0])), 1.0)
-            win, wgt = mouth_weight(dst[lips], own_out.shape[:2], reach_mouth * width)
-            mix = own_out.astype(np.float32)
-            mix[win] += wgt[..., None] * (out[t - a][win].astype(np.float32) - mix[win])
-            out[t - a] = np.clip(np.rint(mix), 0, 255).astype(np.uint8)
+            # the face from the frame itself, the mouth from the DTW source (edit_video's ``lips``)
+            out[t - a], info = synthesize_frame(frames[t - base], frames[t - base], own, dst, plan.faces,
+                                                frame_image_vertices=own, same_frame=True, clock=clock, **params)
+            out[t - a] = _mouth_from_source(out[t - a], frames[j - base], src, dst, own, plan.faces, lips,
+                                            reach_mouth, params["backend"])
             clock.lap("mouth")
+        else:
+            out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
+                                                frame_image_vertices=own, same_frame=(j == t), clock=clock, **params)
         clamped.append(info["clamped"])
         if on_frame is not None:
             on_frame()
