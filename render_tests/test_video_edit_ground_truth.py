@@ -2,9 +2,12 @@
 
 One unseen corpus identity (test seed 1000) smiling through 40 frames at 144 px, the head turning;
 magnify (1.5) and suppress (0.5) over the whole clip, scored against the render of the scaled
-trajectory (same cameras) by PSNR / SSIM over the face region. The oracle fit (true meshes and
-cameras) isolates the synthesis; the video fit (mixture kind, 1 px noise + 2 % outliers) is the
-whole pipeline. Everything renders with the reference rasterizer (no GL).
+trajectory (same cameras) by PSNR / SSIM over the face region. The truth is the fair one
+(``TRUTHS["fair"]``: 3 x 3 supersampled, shaded by each frame's surface, teeth behind the lips);
+the edits use the closed mouth and the lips (rigid teeth; the DTW edit takes only the mouth from
+its source). The oracle fit (true meshes and cameras) isolates the synthesis; the video fit
+(mixture kind, 1 px noise + 2 % outliers) is the whole pipeline. Everything renders with the
+reference rasterizer (no GL).
 
 Run with ``-s`` to see the table.
 """
@@ -35,7 +38,7 @@ def _bench():
 def rows():
     ev = _bench()
     out = ev.evaluate([1000], model="corpus", frames=40, size=144, fits=("oracle", "video"), kind="mixture",
-                      log=lambda m: None)
+                      truth="fair", faces="closed", options={"lips": "scene"}, log=lambda m: None)
     print("\n" + ev.table(out))
     return {(r[1], r[2], r[3]): (r[4], r[5]) for r in out}
 
@@ -48,6 +51,13 @@ def test_oracle_synthesis_beats_doing_nothing_and_the_2d_warp(rows, alpha):
     assert flow[0] > lm2d[0] and flow[1] > lm2d[1]
     edit = rows["oracle", alpha, "edit"]
     assert edit[1] > 0.9 and np.isfinite(edit[0])
+
+
+@pytest.mark.parametrize("alpha", [1.5, 0.5])
+def test_oracle_dtw_edit_beats_flow_only(rows, alpha):
+    # the teeth of another frame's mouth are worth more than resampling it costs
+    edit, flow = rows["oracle", alpha, "edit"], rows["oracle", alpha, "flow only"]
+    assert edit[0] > flow[0] and edit[1] > flow[1]
 
 
 @pytest.mark.parametrize("alpha", [1.5, 0.5])

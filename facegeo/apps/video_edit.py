@@ -41,7 +41,8 @@ from ..video.io import parse_frame_span
 
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
            "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
-           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "OWN_MARGIN", "MOUTH_REACH", "mouth_weight", "rigid_mouth_map", "lip_vertices", "MEMBRANE_COARSE", "SegmentedFit", "fit_shots",
+           "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "OWN_MARGIN", "MOUTH_REACH", "mouth_weight",
+           "rigid_mouth_map", "lip_vertices", "MEMBRANE_COARSE", "SegmentedFit", "fit_shots",
            "write_intermediates", "EditPlan", "ChunkResult", "plan_edit", "synthesize_chunk", "assemble_edit",
            "edits_from_options"]
 
