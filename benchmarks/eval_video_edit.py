@@ -1,27 +1,33 @@
 """Video expression edits against ground truth (issue 15, "Edits against truth").
 
 Scenes: :func:`facegeo.testing.video_scenes.make_video_scene` (identities no model was built
-from: corpus generator seeds 1000+, and SFM identities drawn from its prior), the smile
-trajectory (neutral -> smile -> neutral) with the head turning slowly, rendered with albedo
-shading. Edits: magnify (alpha 1.5) and suppress (alpha 0.5) over the whole clip. Truth: the
-render of the scaled trajectory (the scene's controls times alpha, neutral = 0, through
-``scene_vertices``) under the same cameras.
+from: corpus generator seeds 1000+ for tests, 3000+ for validation, and SFM identities drawn from
+its prior), the smile trajectory (neutral -> smile -> neutral) with the head turning slowly.
+Edits: magnify (alpha 1.5) and suppress (alpha 0.5) over the whole clip. Truth: the render of
+the scaled trajectory (the scene's controls times alpha, neutral = 0, through ``scene_vertices``)
+under the same cameras, rendered as the input (``--truth``, :data:`TRUTHS`): ``fair`` (default:
+3 x 3 supersampled, each frame shaded by its own surface, teeth fixed to the head behind the
+lips) or ``point`` (the first truth: the albedo point-sampled at the pixel centres).
 
 Methods, each scored by PSNR and SSIM (:mod:`facegeo.metrics`) over the face region (pixels
 that show the face in the input or in the truth), averaged over the frames where the truth
 differs from the input:
 
 - ``edit``: :func:`facegeo.apps.video_edit.edit_video` (DTW + residual expression flow +
-  boundary correction + compositing);
+  boundary correction + compositing), with the lips (default; ``--no-lips``: without): rigid
+  teeth between the inner lips, and the mouth alone taken from the DTW source (``--whole-face``:
+  the whole face from it, as the thesis);
 - ``flow only``: the same with ``dtw=False`` (each frame warped from itself by the flow from its
-  fitted mesh to its desired mesh: no DTW, no residual);
+  fitted mesh to its desired mesh: no DTW, no residual; the lips' rigid teeth as the edit);
 - ``2d landmarks``: a thin-plate-spline warp of each frame moving its landmarks by the change of
   the projected model landmarks (frame corners and edges fixed);
 - ``unedited``: the input frame itself (what doing nothing scores).
 
 Fits: ``oracle`` (the scene's true identity, controls and cameras: scores the synthesis alone)
 and ``video`` (:func:`facegeo.fit.fit_video` of the noisy track, 1 px + 2 % outliers; needs it
-on the branch). ``python benchmarks/eval_video_edit.py --scenes 2 --frames 40`` prints the table.
+on the branch). The edits use the mesh with its mouth closed (``--faces closed``, default;
+``open``: the lips bound a hole). ``python benchmarks/eval_video_edit.py --scenes 2 --frames 40``
+prints the table.
 """
 
 from __future__ import annotations

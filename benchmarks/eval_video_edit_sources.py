@@ -24,8 +24,16 @@ Then the remedy the brief proposes: ``choose_source_frames`` followed by a fallb
 itself where the DTW source's pose differs by more than ``X`` degrees, for each ``--fallbacks``
 value (``inf``: DTW as is), scored over all the frames where the truth differs.
 
+Two more remedies, each scored over the same frames: ``--margins`` (``own_margin`` of
+``choose_source_frames``: a frame keeps its DTW source only where that source is nearer the
+desired expression than the frame itself by the factor) and ``--mouths`` (``mouth_reach`` with
+the lips: the DTW source supplies the mouth only, the rest of the face is the frame's own warp;
+-1: the lips' rigid teeth but the whole face from the source). ``--truth`` / ``--faces`` as
+``eval_video_edit.py`` (default the fair truth and the closed mouth).
+
     python benchmarks/eval_video_edit_sources.py [--seeds 3000,3001] [--frames 60] [--size 160] [--alpha 1.5]
-        [--fallbacks inf,4,2,1] [--variants paste,still,otherpath]
+        [--fallbacks inf,4,2,1] [--variants paste,still,otherpath] [--margins 1,0.5] [--mouths -1,0.08]
+        [--truth fair|point] [--faces closed|open]
 
 Validation seeds are 3000+, test seeds 1000+ (``eval_video_edit.py``'s).
 """
