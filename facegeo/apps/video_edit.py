@@ -554,15 +554,18 @@ def fill_face_map(face_map, face_valid) -> tuple[np.ndarray, np.ndarray]:
 
 
 def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> tuple[np.ndarray, np.ndarray]:
-    """The backward map between the desired inner lips replaced by that of teeth fixed to the head.
+    """The backward map of the mouth's hole (between the desired inner lips) given by teeth fixed to the head.
 
     The head's motion from the output frame to the source frame is the affine map (least squares
     over all vertices) from ``own`` (the output frame's fitted mesh, x, y and depth px) to
     ``src``'s image positions: exact for a rigid head under weak perspective, and the identity
     when the source is the frame itself. A pixel inside the desired inner-lip polygon (``dst`` at
-    ``lips[12:]``, landmarks 60-67) at the lips' mean depth is sent through it; where it lands
-    inside the source's inner-lip polygon (the source shows the mouth's inside there) it takes
-    that position. Elsewhere (the desired mouth opens beyond the source's) the map is kept.
+    ``lips[12:]``, landmarks 60-67) that the mesh leaves uncovered (``face_valid`` False: the
+    hole of a mesh whose lips bound one) is sent through it at the lips' mean depth; where it
+    lands inside the source's inner-lip polygon (the source shows the mouth's inside there) it
+    takes that position. Elsewhere (the desired mouth opens beyond the source's) the map is kept;
+    a mesh with a closed mouth (:func:`facegeo.models.mouth.close_mouth`) covers the hole, so
+    nothing changes there (its triangles stretch the mouth's inside between the lips).
 
     Parameters
     ----------
@@ -587,6 +590,9 @@ def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> 
         return face_map, face_valid
     design = np.c_[own, np.ones(len(own))]
     motion, *_ = np.linalg.lstsq(design, src[:, :2], rcond=None)           # (4, 2)
+    mask &= ~face_valid            # the mesh's own surface (the lips, a closed mouth's triangles) keeps its map
+    if not mask.any():
+        return face_map, face_valid
     ys, xs = np.nonzero(mask)
     depth = float(dst[inner, 2].mean())
     q = np.c_[xs + off[0], ys + off[1], np.full(len(xs), depth), np.ones(len(xs))] @ motion
