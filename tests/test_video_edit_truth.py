@@ -119,6 +119,11 @@ def test_rigid_mouth_map_moves_the_teeth_with_the_head():
     ys, xs = np.nonzero(ok)
     assert len(ys) > 60
     np.testing.assert_allclose(m[ys, xs], np.c_[xs + 3.0, ys - 2.0], atol=1e-4)     # the head's shift, no squeeze
+    # the mesh's own surface (a closed mouth's triangles, the lips) keeps its map
+    covered = valid.copy()
+    covered[:, :50] = True
+    m3, ok3 = rigid_mouth_map(blank, covered, src, dst, mesh, lips, (0.0, 0.0), shape)
+    assert (m3[:, :50] == -1e6).all() and ok3[:, 50:].sum() == ok[:, 50:].sum() > 0
     # where the desired mouth opens beyond the source's, the map is left as it was
     src2 = src.copy()
     src2[12:20, 1] = 38 + 0.25 * (src2[12:20, 1] - 38)
