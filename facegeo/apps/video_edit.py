@@ -21,6 +21,14 @@ and the source frame always comes from the same shot, near the output frame (the
 neighbourhood within the same video"). Frames that are not edited, and frames without a face,
 are copied unchanged (the latter are listed in the report).
 
+With the lips given (``lips=lip_vertices(definition)``, as ``facegeo edit-video`` does), a
+frame whose source is another frame takes only its mouth from that source (the teeth it may not
+show itself) and the rest of the face from its own warp: resampling a whole other frame costs
+more than it brings (``docs/video_edit/README.md``, "Edits against a fairer truth"); and the
+mouth's hole between the desired inner lips is mapped as teeth fixed to the head
+(:func:`rigid_mouth_map`), so a suppressed smile's lips slide over the teeth instead of
+squeezing them.
+
 The compositing region is not a per-frame graph cut (as in the photo transfer,
 :mod:`facegeo.apps.transfer`): a cut chosen anew on every frame moves from frame to frame and
 flickers. It is the region where the warp differs from the optical flow: the hull of the

@@ -32,6 +32,11 @@ but for a shift), the scale within +-4 % and the shift within +-3 % of the size,
 (at most about one cycle per clip). Seeds keep validation and test apart by convention, as in
 :mod:`facegeo.testing.fitscenes`: validation 3000+k, test 1000+k.
 
+Renders (:func:`render_video_scene`): the albedo point-sampled at the pixel centres, or
+(``appearance="expressive", supersample=3``: the truth of ``benchmarks/eval_video_edit.py``)
+supersampled, each frame shaded by its own surface (:func:`shade`) with teeth fixed to the head
+behind the lips (:func:`mouth_interior`): appearance that changes with the expression.
+
 >>> scene = make_video_scene(1000, frames=8, size=128)        # doctest: +SKIP
 >>> scene.landmarks.shape, len(scene.cameras)                 # doctest: +SKIP
 ((8, 68, 2), 8)
