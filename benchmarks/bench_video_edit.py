@@ -49,6 +49,7 @@ def main(argv=None) -> int:
                     help="whole: every frame edited; range: frames 20..F-10 (DTW picks other source frames)")
     ap.add_argument("--membrane", type=int, default=None, metavar="K",
                     help="also run with MEMBRANE_COARSE = K and print how much the frames differ")
+    ap.add_argument("--lips", action="store_true", help="edit with the lips (edit_video's lips=, as the CLI)")
     ap.add_argument("--save", default=None, metavar="FILE", help="write every run's output frames to this .npz")
     ap.add_argument("--against", default=None, metavar="FILE", help="compare the output frames with a --save file")
     args = ap.parse_args(argv)
@@ -62,6 +63,10 @@ def main(argv=None) -> int:
     track = track_video(path, start=args.start, stop=stop, progress=False)
     models, faces, definition = resolve_model("corpus")
     fit = fit_shots(track.landmarks, models, definition, cuts=track.cuts, kind="mixture", family="corpus")
+    if args.lips:
+        from facegeo.apps.video_edit import lip_vertices
+
+        _EXTRA["lips"] = lip_vertices(definition)
     edit_video(video[:3], _head(fit, 3), [Magnify(1.5)], faces=faces, backend=args.backend)   # warm-up (GL context, caches)
     print(f"franck.webm frames {args.start}-{stop - 1}, {video.shape[2]}x{video.shape[1]}, "
           f"load average {os.getloadavg()[0]:.1f}, backend {args.backend}")
@@ -105,6 +110,9 @@ def main(argv=None) -> int:
     return 0
 
 
+_EXTRA: dict = {}       # more keywords of edit_video (--lips)
+
+
 def _timed_edit(video, fit, edit, track, faces, blend, backend, label):
     """One :func:`edit_video` run, its table row printed (wall and CPU time, load average before and after)."""
     import numpy as np
@@ -113,7 +121,7 @@ def _timed_edit(video, fit, edit, track, faces, blend, backend, label):
 
     load0 = os.getloadavg()[0]
     t0, c0 = time.perf_counter(), time.process_time()
-    res = edit_video(video, fit, [edit], landmarks=track, faces=faces, blend=blend, backend=backend)
+    res = edit_video(video, fit, [edit], landmarks=track, faces=faces, blend=blend, backend=backend, **_EXTRA)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     n = len(res.report["edited"])
     moved = int((res.source_index != np.arange(len(video))).sum())
