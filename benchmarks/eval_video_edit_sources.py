@@ -32,7 +32,7 @@ the lips: the DTW source supplies the mouth only, the rest of the face is the fr
 ``eval_video_edit.py`` (default the fair truth and the closed mouth).
 
     python benchmarks/eval_video_edit_sources.py [--seeds 3000,3001] [--frames 60] [--size 160] [--alpha 1.5]
-        [--fallbacks inf,4,2,1] [--variants paste,still,otherpath] [--margins 1,0.5] [--mouths -1,0.08]
+        [--fallbacks inf,4,2,1] [--variants paste,still,otherpath] [--margins 1,0.5] [--mouths=-1,0.08]
         [--truth fair|point] [--faces closed|open]
 
 Validation seeds are 3000+, test seeds 1000+ (``eval_video_edit.py``'s).
