@@ -1,27 +1,33 @@
 """Video expression edits against ground truth (issue 15, "Edits against truth").
 
 Scenes: :func:`facegeo.testing.video_scenes.make_video_scene` (identities no model was built
-from: corpus generator seeds 1000+, and SFM identities drawn from its prior), the smile
-trajectory (neutral -> smile -> neutral) with the head turning slowly, rendered with albedo
-shading. Edits: magnify (alpha 1.5) and suppress (alpha 0.5) over the whole clip. Truth: the
-render of the scaled trajectory (the scene's controls times alpha, neutral = 0, through
-``scene_vertices``) under the same cameras.
+from: corpus generator seeds 1000+ for tests, 3000+ for validation, and SFM identities drawn from
+its prior), the smile trajectory (neutral -> smile -> neutral) with the head turning slowly.
+Edits: magnify (alpha 1.5) and suppress (alpha 0.5) over the whole clip. Truth: the render of
+the scaled trajectory (the scene's controls times alpha, neutral = 0, through ``scene_vertices``)
+under the same cameras, rendered as the input (``--truth``, :data:`TRUTHS`): ``fair`` (default:
+3 x 3 supersampled, each frame shaded by its own surface, teeth fixed to the head behind the
+lips) or ``point`` (the first truth: the albedo point-sampled at the pixel centres).
 
 Methods, each scored by PSNR and SSIM (:mod:`facegeo.metrics`) over the face region (pixels
 that show the face in the input or in the truth), averaged over the frames where the truth
 differs from the input:
 
 - ``edit``: :func:`facegeo.apps.video_edit.edit_video` (DTW + residual expression flow +
-  boundary correction + compositing);
+  boundary correction + compositing), with the lips (default; ``--no-lips``: without): rigid
+  teeth between the inner lips, and the mouth alone taken from the DTW source (``--whole-face``:
+  the whole face from it, as the thesis);
 - ``flow only``: the same with ``dtw=False`` (each frame warped from itself by the flow from its
-  fitted mesh to its desired mesh: no DTW, no residual);
+  fitted mesh to its desired mesh: no DTW, no residual; the lips' rigid teeth as the edit);
 - ``2d landmarks``: a thin-plate-spline warp of each frame moving its landmarks by the change of
   the projected model landmarks (frame corners and edges fixed);
 - ``unedited``: the input frame itself (what doing nothing scores).
 
 Fits: ``oracle`` (the scene's true identity, controls and cameras: scores the synthesis alone)
 and ``video`` (:func:`facegeo.fit.fit_video` of the noisy track, 1 px + 2 % outliers; needs it
-on the branch). ``python benchmarks/eval_video_edit.py --scenes 2 --frames 40`` prints the table.
+on the branch). The edits use the mesh with its mouth closed (``--faces closed``, default;
+``open``: the lips bound a hole). ``python benchmarks/eval_video_edit.py --scenes 2 --frames 40``
+prints the table.
 """
 
 from __future__ import annotations
@@ -98,11 +104,36 @@ def landmark_warp(frame, landmarks, moved):
     return warp(frame, (grid + field.reshape(h, w, 2)).astype(np.float32), border="replicate")
 
 
-def truth_video(scene, alpha):
-    from facegeo.testing.video_scenes import render_video_scene, scene_vertices
+TRUTHS = {"point": {}, "fair": {"appearance": "expressive", "supersample": 3}}
+"""How the scenes and their truth are rendered: ``point`` (the albedo point-sampled at each pixel
+centre: the first truth), ``fair`` (3 x 3 supersampled, shaded by each frame's own surface and
+with a mouth interior showing teeth as the mouth opens: appearance that changes with the
+expression, which only another source frame can supply)."""
+
+
+def render(scene, truth="fair", vertices=None):
+    """The scene's frames (or those of ``vertices``) rendered as ``TRUTHS[truth]`` says (no GL)."""
+    from facegeo.testing.video_scenes import render_video_scene
+
+    return render_video_scene(scene, vertices=vertices, background=BACKGROUND, backend="reference", **TRUTHS[truth])
+
+
+def truth_video(scene, alpha, truth="fair"):
+    from facegeo.testing.video_scenes import scene_vertices
 
     verts = np.stack([scene_vertices(scene, alpha * c) for c in scene.controls])
-    return render_video_scene(scene, vertices=verts, background=BACKGROUND, backend="reference"), verts
+    return render(scene, truth, verts), verts
+
+
+def edit_faces(scene, faces="closed"):
+    """The triangles the edits use: the scene's (``open``: the lips bound a hole) or with the
+    mouth closed by :func:`facegeo.models.mouth.close_mouth` (``closed``: the map is defined
+    between the lips, so an opening mouth is warped by the mesh)."""
+    if faces == "open":
+        return scene.faces
+    from facegeo.models.mouth import close_mouth
+
+    return close_mouth(scene.faces, scene.definition, scene.neutral)
 
 
 def _face_masks(video, truth):
@@ -122,15 +153,20 @@ def score(output, truth, video):
     return float(np.mean(p)), float(np.mean(s)), len(frames)
 
 
-def run_methods(scene, video, fit, alpha, *, landmarks, faces, neutral=None, backend="reference"):
-    """``{method: (H x W x 3 frames), ...}`` and the edit's report for one scene, fit and alpha."""
+def run_methods(scene, video, fit, alpha, *, landmarks, faces, neutral=None, backend="reference", options=None):
+    """``{method: (H x W x 3 frames), ...}`` and the edit's report for one scene, fit and alpha.
+
+    ``options``: more keywords of :func:`facegeo.apps.video_edit.edit_video` for the DTW edit and
+    flow only (``dtw=False``: there every frame is its own source, so ``mouth_reach`` does nothing).
+    """
     from facegeo.apps.video_edit import Magnify, desired_expressions, edit_video
 
     edits = [Magnify(alpha)]
     out = {}
-    res = edit_video(video, fit, edits, faces=faces, neutral=neutral, backend=backend)
+    res = edit_video(video, fit, edits, faces=faces, neutral=neutral, backend=backend, **(options or {}))
     out["edit"] = res.frames
-    out["flow only"] = edit_video(video, fit, edits, faces=faces, neutral=neutral, backend=backend, dtw=False).frames
+    out["flow only"] = edit_video(video, fit, edits, faces=faces, neutral=neutral, backend=backend,
+                                  **dict(options or {}, dtw=False)).frames
     desired = desired_expressions(fit, edits, neutral=neutral)
     lm2d = np.empty_like(video)
     for t in range(len(video)):
@@ -159,15 +195,25 @@ def video_fit(scene, track, sfm=None, kind="auto"):
 
 
 def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "video"), sfm=None, kind="auto",
-             log=print):
-    """Rows ``(model, fit, alpha, method, psnr, ssim, frames)`` over the scenes of ``seeds``."""
-    from facegeo.testing.video_scenes import make_video_scene, noisy_track, render_video_scene
+             truth="fair", faces="closed", alphas=ALPHAS, options=None, log=print):
+    """Rows ``(model, fit, alpha, method, psnr, ssim, frames)`` over the scenes of ``seeds``.
+
+    ``truth``: a key of :data:`TRUTHS`; ``faces``: :func:`edit_faces`; ``options``: more keywords
+    of the edits (:func:`run_methods`; ``lips="scene"``: :func:`facegeo.apps.video_edit.lip_vertices` of the scene).
+    """
+    from facegeo.testing.video_scenes import make_video_scene, noisy_track
 
     rows = []
     for seed in seeds:
         t0 = time.perf_counter()
         scene = make_video_scene(seed, model, frames=frames, trajectory="smile", size=size, sfm=sfm)
-        video = render_video_scene(scene, background=BACKGROUND, backend="reference")
+        video = render(scene, truth)
+        tris = edit_faces(scene, faces)
+        opts = dict(options or {})
+        if isinstance(opts.get("lips"), str):               # "scene": the scene's lip vertices
+            from facegeo.apps.video_edit import lip_vertices
+
+            opts["lips"] = lip_vertices(scene.definition)
         track = noisy_track(scene, sigma=1.0, outlier_rate=0.02)
         for fit_name in fits:
             if fit_name == "oracle":
@@ -177,12 +223,12 @@ def evaluate(seeds, *, model="corpus", frames=60, size=192, fits=("oracle", "vid
                 if fit is None:
                     log("  (no facegeo.fit.fit_video on this branch: video-fit rows skipped)")
                     continue
-            for alpha in ALPHAS:
-                truth, _ = truth_video(scene, alpha)
-                outputs, report = run_methods(scene, video, fit, alpha, landmarks=track, faces=scene.faces,
-                                              neutral=neutral)
+            for alpha in alphas:
+                target, _ = truth_video(scene, alpha, truth)
+                outputs, report = run_methods(scene, video, fit, alpha, landmarks=track, faces=tris,
+                                              neutral=neutral, options=opts)
                 for method in METHODS:
-                    p, s, n = score(outputs[method], truth, video)
+                    p, s, n = score(outputs[method], target, video)
                     rows.append((model, fit_name, alpha, method, p, s, n))
         log(f"  scene {seed} ({model}) done in {time.perf_counter() - t0:.0f} s")
     return rows
@@ -207,6 +253,15 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default="corpus,sfm")
     ap.add_argument("--fits", default="oracle,video")
     ap.add_argument("--kind", default="auto", choices=["auto", "tensor", "mixture"], help="video-fit model kind")
+    ap.add_argument("--truth", default="fair", choices=sorted(TRUTHS), help="how scenes and truth are rendered")
+    ap.add_argument("--faces", default="closed", choices=["open", "closed"], help="the edits' triangles (mouth)")
+    ap.add_argument("--seeds", default=None, help="comma-separated seeds instead of --scenes (validation: 3000+)")
+    ap.add_argument("--alphas", default="1.5,0.5")
+    ap.add_argument("--whole-face", action="store_true",
+                    help="the DTW edit takes the whole face from its source (the thesis), not only the mouth")
+    ap.add_argument("--no-lips", action="store_true",
+                    help="edits without the lips (no rigid teeth, the whole face from the DTW source)")
+    ap.add_argument("--own-margin", type=float, default=None, help="own_margin of the DTW edit (default edit_video's)")
     args = ap.parse_args(argv)
     rows = []
     for model in args.models.split(","):
@@ -215,8 +270,13 @@ def main(argv=None) -> int:
             from facegeo.models.sfm import load_sfm
 
             sfm = load_sfm(n_identities=64)
-        rows += evaluate([1000 + k for k in range(args.scenes)], model=model, frames=args.frames, size=args.size,
-                         fits=tuple(args.fits.split(",")), sfm=sfm, kind=args.kind,
+        seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else [1000 + k for k in range(args.scenes)]
+        rows += evaluate(seeds, model=model, frames=args.frames, size=args.size,
+                         fits=tuple(args.fits.split(",")), sfm=sfm, kind=args.kind, truth=args.truth,
+                         faces=args.faces, alphas=tuple(float(a) for a in args.alphas.split(",")),
+                         options=dict({} if args.no_lips else {"lips": "scene"},
+                                      **({"mouth_reach": None} if args.whole_face else {}),
+                                      **({} if args.own_margin is None else {"own_margin": args.own_margin})),
                          log=lambda m: print(m, file=sys.stderr))
     print(table(rows))
     return 0

@@ -24,8 +24,16 @@ Then the remedy the brief proposes: ``choose_source_frames`` followed by a fallb
 itself where the DTW source's pose differs by more than ``X`` degrees, for each ``--fallbacks``
 value (``inf``: DTW as is), scored over all the frames where the truth differs.
 
+Two more remedies, each scored over the same frames: ``--margins`` (``own_margin`` of
+``choose_source_frames``: a frame keeps its DTW source only where that source is nearer the
+desired expression than the frame itself by the factor) and ``--mouths`` (``mouth_reach`` with
+the lips: the DTW source supplies the mouth only, the rest of the face is the frame's own warp;
+-1: the lips' rigid teeth but the whole face from the source). ``--truth`` / ``--faces`` as
+``eval_video_edit.py`` (default the fair truth and the closed mouth).
+
     python benchmarks/eval_video_edit_sources.py [--seeds 3000,3001] [--frames 60] [--size 160] [--alpha 1.5]
-        [--fallbacks inf,4,2,1] [--variants paste,still,otherpath]
+        [--fallbacks inf,4,2,1] [--variants paste,still,otherpath] [--margins 1,0.5] [--mouths=-1,0.08]
+        [--truth fair|point] [--faces closed|open]
 
 Validation seeds are 3000+, test seeds 1000+ (``eval_video_edit.py``'s).
 """
@@ -84,7 +92,7 @@ def _variant(name, run_edit):
     raise ValueError(f"unknown variant {name!r}")
 
 
-def _unedited_warp_psnr(scene, video, j, t) -> float:
+def _unedited_warp_psnr(scene, video, j, t, faces=None) -> float:
     """PSNR of frame ``j`` warped to frame ``t``'s true geometry against frame ``t``, over the valid pixels (99 if j == t)."""
     from facegeo.flow.maps import backward_map
     from facegeo.imageops.warp import warp
@@ -93,40 +101,43 @@ def _unedited_warp_psnr(scene, video, j, t) -> float:
     if j == t:
         return 99.0
     project = lambda k: scene.cameras[k].project(scene.vertices[k])
-    m, valid = backward_map(project(j), project(t), scene.faces, video.shape[1:3], backend="reference", method="exact")
+    m, valid = backward_map(project(j), project(t), scene.faces if faces is None else faces, video.shape[1:3], backend="reference", method="exact")
     warped = warp(video[j], np.where(valid[..., None], m, 0).astype(np.float32), border="replicate")
     return min(psnr(warped, video[t], valid), 99.0)
 
 
-def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=(), log=print):
+def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=(), truth="fair", faces="closed",
+        margins=(), mouths=(), log=print):
     """Per-frame rows ``(seed, t, j, pose difference deg, psnr edit, psnr flow only, psnr per variant...)``
     and per-fallback means."""
     import facegeo.apps.video_edit as ve
-    from facegeo.testing.video_scenes import make_video_scene, render_video_scene
+    from facegeo.testing.video_scenes import make_video_scene
 
     ev = _eval_module()
-    rows, by_fallback = [], {x: [] for x in fallbacks}
+    rows, by_fallback, by_margin = [], {x: [] for x in fallbacks}, {m: [] for m in margins}
+    by_mouth = {m: [] for m in mouths}
     for seed in seeds:
         t0 = time.perf_counter()
         scene = make_video_scene(seed, "corpus", frames=frames, trajectory="smile", size=size)
-        video = render_video_scene(scene, background=ev.BACKGROUND, backend="reference")
+        video = ev.render(scene, truth)
+        tris = ev.edit_faces(scene, faces)
         fit, neutral = ev.SceneFit(scene), np.zeros(scene.controls.shape[1])
-        truth, _ = ev.truth_video(scene, alpha)
-        masks = ev._face_masks(video, truth)
-        scored = [t for t in range(len(video)) if (truth[t] != video[t]).any()]
+        target, _ = ev.truth_video(scene, alpha, truth)
+        masks = ev._face_masks(video, target)
+        scored = [t for t in range(len(video)) if (target[t] != video[t]).any()]
         edits = [ve.Magnify(alpha)]
         poses = np.degrees([(c.yaw, c.pitch, c.roll) for c in fit.cameras])
-        flow = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference", dtw=False)
-        dtw = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference")
+        flow = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference", dtw=False)
+        dtw = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference")
         index = dtw.source_index
-        extra = [_variant(v, lambda **kw: ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral,
+        extra = [_variant(v, lambda **kw: ve.edit_video(video, fit, edits, faces=tris, neutral=neutral,
                                                          backend="reference", **kw)) for v in variants]
         for t in scored:
             j = int(index[t])
             rows.append((seed, t, j, float(np.abs(poses[j] - poses[t]).max()),
-                         _frame_psnr(dtw.frames, truth, masks, t), _frame_psnr(flow.frames, truth, masks, t),
-                         _unedited_warp_psnr(scene, video, j, t),
-                         *[_frame_psnr(e.frames, truth, masks, t) for e in extra]))
+                         _frame_psnr(dtw.frames, target, masks, t), _frame_psnr(flow.frames, target, masks, t),
+                         _unedited_warp_psnr(scene, video, j, t, tris),
+                         *[_frame_psnr(e.frames, target, masks, t) for e in extra]))
         choose = ve.choose_source_frames
         for x in fallbacks:
             if np.isinf(x):
@@ -140,12 +151,20 @@ def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=
 
                 ve.choose_source_frames = limited
                 try:
-                    out = ve.edit_video(video, fit, edits, faces=scene.faces, neutral=neutral, backend="reference")
+                    out = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference")
                 finally:
                     ve.choose_source_frames = choose
-            by_fallback[x].append(float(np.mean([_frame_psnr(out.frames, truth, masks, t) for t in scored])))
+            by_fallback[x].append(float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])))
+        for m in mouths:
+            out = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference",
+                                lips=ve.lip_vertices(scene.definition), mouth_reach=None if m < 0 else m)
+            by_mouth[m].append(float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])))
+        for m in margins:
+            out = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference", own_margin=m)
+            by_margin[m].append((float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])),
+                                 float(np.mean(out.source_index[scored] != np.asarray(scored)))))
         log(f"  scene {seed} done in {time.perf_counter() - t0:.0f} s")
-    return rows, by_fallback
+    return rows, by_fallback, by_margin, by_mouth
 
 
 def main(argv=None) -> int:
@@ -156,15 +175,23 @@ def main(argv=None) -> int:
     ap.add_argument("--alpha", type=float, default=1.5)
     ap.add_argument("--fallbacks", default="inf,4,2,1", help="pose differences (deg) above which a frame is its own source")
     ap.add_argument("--variants", default="", help="comma-separated of paste, still, otherpath")
+    ap.add_argument("--mouths", default="", help="mouth_reach values with lips (rigid teeth): the DTW source supplies only the mouth; "
+                         "-1: lips but the whole face from the DTW source")
+    ap.add_argument("--margins", default="", help="own_margin values of choose_source_frames to score")
+    ap.add_argument("--truth", default="fair", choices=["point", "fair"], help="eval_video_edit.TRUTHS")
+    ap.add_argument("--faces", default="closed", choices=["open", "closed"], help="eval_video_edit.edit_faces")
     args = ap.parse_args(argv)
     variants = tuple(v for v in args.variants.split(",") if v)
     seeds = [int(s) for s in args.seeds.split(",")]
     fallbacks = tuple(float(x) for x in args.fallbacks.split(","))
-    rows, by_fallback = run(seeds, frames=args.frames, size=args.size, alpha=args.alpha, fallbacks=fallbacks,
-                            variants=variants, log=lambda m: print(m, file=sys.stderr))
+    margins = tuple(float(x) for x in args.margins.split(",") if x)
+    mouths = tuple(float(x) for x in args.mouths.split(",") if x)
+    rows, by_fallback, by_margin, by_mouth = run(seeds, margins=margins, mouths=mouths, frames=args.frames, size=args.size, alpha=args.alpha, fallbacks=fallbacks,
+                            variants=variants, truth=args.truth, faces=args.faces, log=lambda m: print(m, file=sys.stderr))
     r = np.array([row[2:] for row in rows], float)
     same = np.array([row[1] == row[2] for row in rows])
-    print(f"seeds {args.seeds}, {args.frames} frames, {args.size} px, alpha {args.alpha}, oracle fits")
+    print(f"seeds {args.seeds}, {args.frames} frames, {args.size} px, alpha {args.alpha}, oracle fits, "
+          f"truth {args.truth}, faces {args.faces}")
     print("| source | pose difference deg | frames | PSNR edit | PSNR flow only | edit - flow only | j -> t warp, unedited |")
     print("|---|---|---|---|---|---|---|")
     print(f"| itself | 0 | {same.sum()} | {r[same, 2].mean():.2f} | {r[same, 3].mean():.2f} | "
@@ -184,6 +211,16 @@ def main(argv=None) -> int:
     print("|---|---|")
     for x, v in by_fallback.items():
         print(f"| {x:g} | {np.mean(v):.2f} |")
+    if mouths:
+        print("| mouth_reach (mouth from the DTW source, the rest from the frame) | PSNR (mean over scenes) |")
+        print("|---|---|")
+        for m, v in by_mouth.items():
+            print(f"| {'whole face' if m < 0 else f'{m:g}'} | {np.mean(v):.2f} |")
+    if margins:
+        print("| own_margin | PSNR (mean over scenes) | frames from another source |")
+        print("|---|---|---|")
+        for m, v in by_margin.items():
+            print(f"| {m:g} | {np.mean([x[0] for x in v]):.2f} | {np.mean([x[1] for x in v]):.0%} |")
     return 0
 
 

@@ -32,6 +32,11 @@ but for a shift), the scale within +-4 % and the shift within +-3 % of the size,
 (at most about one cycle per clip). Seeds keep validation and test apart by convention, as in
 :mod:`facegeo.testing.fitscenes`: validation 3000+k, test 1000+k.
 
+Renders (:func:`render_video_scene`): the albedo point-sampled at the pixel centres, or
+(``appearance="expressive", supersample=3``: the truth of ``benchmarks/eval_video_edit.py``)
+supersampled, each frame shaded by its own surface (:func:`shade`) with teeth fixed to the head
+behind the lips (:func:`mouth_interior`): appearance that changes with the expression.
+
 >>> scene = make_video_scene(1000, frames=8, size=128)        # doctest: +SKIP
 >>> scene.landmarks.shape, len(scene.cameras)                 # doctest: +SKIP
 ((8, 68, 2), 8)
@@ -47,7 +52,8 @@ from ..errors import InputError, UnknownNameError
 from ..validate import check_array
 
 __all__ = ["VideoScene", "MODELS", "TRAJECTORIES", "make_video_scene", "scene_vertices", "noisy_track",
-           "render_video_scene", "sfm_colors", "CLIP_METHODS", "fit_clip", "clip_metrics"]
+           "render_video_scene", "sfm_colors", "CLIP_METHODS", "fit_clip", "clip_metrics", "APPEARANCES",
+           "MouthInterior", "mouth_interior", "shade", "expressive_mesh", "supersampled_camera"]
 
 MODELS = ("corpus", "sfm")
 TRAJECTORIES = ("smile", "mixed")
@@ -330,8 +336,127 @@ def noisy_track(scene: VideoScene, sigma: float = 1.0, outlier_rate: float = 0.0
     return out
 
 
+APPEARANCES = ("albedo", "expressive")
+"""What :func:`render_video_scene` draws: the albedo alone, or an appearance that changes with
+the expression (:func:`expressive_mesh`)."""
+
+LIGHT = (-0.4, 0.5, 1.0)
+"""Direction towards the light in the camera's frame (x right, y up, z towards the camera): upper left, in front."""
+AMBIENT = 0.45            # share of the light that does not depend on the surface's orientation
+MOUTH_DEPTH = 3.0         # mm: how far the teeth lie behind the lips (in the middle; the arch curves back)
+_ARCH = 0.025             # 1 / mm: the dental arch recedes by _ARCH x^2 mm at x mm from the middle
+_TEETH, _GUM, _CAVITY = np.array([0.92, 0.89, 0.80]), np.array([0.62, 0.30, 0.32]), np.array([0.22, 0.05, 0.07])
+# rows of the interior (mm above the closed lips' line) and their colours: gum, upper teeth, the
+# dark line where the teeth meet, lower teeth, the cavity below; doubled rows give sharp edges
+_ROWS = np.array([14.0, 9.6, 9.0, 0.5, 0.0, -0.5, -8.0, -8.6, -14.0])
+_ROW_COLOURS = (_GUM, _GUM, _TEETH, _TEETH, _CAVITY, _TEETH, _TEETH, _CAVITY, _CAVITY)
+_ACROSS = 75              # columns, over twice the mouth's width
+
+
+@dataclass(frozen=True)
+class MouthInterior:
+    """Teeth behind the lips, fixed to the head (:func:`mouth_interior`).
+
+    Attributes
+    ----------
+    points : (k, 3) float64, mm, model space (they do not move with the expression)
+    faces : (m, 3) int64, triangles over ``points``
+    colors : (k, 3) float64 in [0, 1]
+    """
+
+    points: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray
+
+
+def mouth_interior(faces, definition, neutral) -> MouthInterior | None:
+    """A mouth interior fixed to the head behind the lips: gums, upper and lower teeth, a dark cavity.
+
+    A grid in the model's x-y plane centred on the inner lips of ``neutral`` (landmarks 60-67),
+    twice as wide as the mouth (corner to corner) and 28 mm high, :data:`MOUTH_DEPTH` mm behind
+    the lips in the middle and curving back as a dental arch. Rigid with the head, as teeth are
+    (the jaw is taken to stay closed: a smile parts the lips over the teeth): closed lips hide it,
+    parted lips show the teeth between them. Teeth get faint gaps (texture along the mouth).
+
+    Parameters
+    ----------
+    faces : (m, 3) int, the face mesh's triangles
+    definition : LandmarkDefinition (landmarks 60-67 give the inner lips)
+    neutral : (n, 3) float, mm
+
+    Returns
+    -------
+    MouthInterior or None (the lips bound no hole)
+    """
+    from ..models.mouth import inner_lip_loop
+
+    v = np.asarray(neutral, np.float64)
+    if inner_lip_loop(np.asarray(faces, np.int64), definition) is None:
+        return None
+    inner = v[np.asarray(definition.inner)[60 - 17:68 - 17]]
+    centre = inner.mean(0)
+    half = 1.0 * np.linalg.norm(inner[0, :2] - inner[4, :2])       # corners 60 and 64
+    x = np.linspace(-half, half, _ACROSS)
+    gx, gy = np.meshgrid(x, _ROWS)
+    points = np.stack([centre[0] + gx, centre[1] + gy, centre[2] - MOUTH_DEPTH - _ARCH * gx ** 2], -1).reshape(-1, 3)
+    gaps = 1.0 - 0.18 * (np.abs(((x / 4.5) + 0.5) % 1.0 - 0.5) < 0.08)   # a gap every 4.5 mm
+    colors = np.concatenate([np.outer(gaps if c is _TEETH else np.ones_like(x), c) for c in _ROW_COLOURS])
+    grid = np.arange(len(_ROWS) * _ACROSS).reshape(len(_ROWS), _ACROSS)
+    a, b, c, d = grid[:-1, :-1].ravel(), grid[:-1, 1:].ravel(), grid[1:, :-1].ravel(), grid[1:, 1:].ravel()
+    tris = np.concatenate([np.c_[a, b, c], np.c_[b, d, c]]).astype(np.int64)
+    return MouthInterior(points, tris, colors)
+
+
+def shade(mesh, faces, albedo, camera) -> np.ndarray:
+    """``(n, 3)`` per-vertex colours in [0, 1]: ``albedo`` lit by a Lambertian light fixed to the camera.
+
+    ``albedo * (AMBIENT + (1 - AMBIENT) * max(0, n . l))``, ``n`` the area-weighted vertex normals of
+    ``mesh (n, 3)`` mm (turned to face +z, the model's front), ``l`` :data:`LIGHT` seen from the
+    model (the camera's rotation undone): the shading follows the surface's bends (an expression
+    changes it) and the head's turn.
+    """
+    from ..mesh import vertex_normals
+
+    n = vertex_normals(mesh, faces)
+    if n[:, 2].sum() < 0:                      # the triangles wind the other way: face the front
+        n = -n
+    light = np.asarray(LIGHT, float) / np.linalg.norm(LIGHT)
+    diffuse = np.clip(n @ (camera.rotation.T @ light), 0.0, 1.0)
+    return np.clip(np.asarray(albedo, float) * (AMBIENT + (1.0 - AMBIENT) * diffuse)[:, None], 0.0, 1.0)
+
+
+def expressive_mesh(scene: VideoScene, mesh, camera, interior: MouthInterior | None = None):
+    """``(vertices, faces, colors)`` of one frame with appearance that depends on the expression.
+
+    The face shaded by :func:`shade` for ``mesh (n, 3)`` mm under ``camera``, and the mouth
+    interior (:func:`mouth_interior`, default built from the scene) behind the lips, dimmed to
+    the ambient light and a half.
+    """
+    if interior is None:
+        interior = mouth_interior(scene.faces, scene.definition, scene.neutral)
+    colors = shade(mesh, scene.faces, scene.colors, camera)
+    if interior is None:
+        return np.asarray(mesh, float), scene.faces, colors
+    n = len(mesh)
+    return (np.r_[np.asarray(mesh, float), interior.points], np.r_[scene.faces, interior.faces + n],
+            np.r_[colors, interior.colors * (0.5 + 0.5 * AMBIENT)])
+
+
+def supersampled_camera(camera, factor: int):
+    """``camera`` for an image ``factor`` times larger whose ``factor x factor`` blocks are the original's pixels.
+
+    Pixel ``i`` of the original image covers ``[i - 1/2, i + 1/2]``; the block of pixels
+    ``factor i .. factor i + factor - 1`` covers the same, so ``X = factor x + (factor - 1) / 2``.
+    """
+    from dataclasses import replace
+
+    k = int(factor)
+    return replace(camera, scale=camera.scale * k, tx=camera.tx * k + (k - 1) / 2, ty=camera.ty * k + (k - 1) / 2)
+
+
 def render_video_scene(scene: VideoScene, *, shading: str = "albedo", background=(0, 0, 0), backend: str = "auto",
-                       vertices=None, frames=None, progress: bool = False) -> np.ndarray:
+                       vertices=None, frames=None, progress: bool = False, appearance: str = "albedo",
+                       supersample: int = 1) -> np.ndarray:
     """The scene's frames rendered with :func:`facegeo.render.render_face`: (F', size, size, 3) uint8.
 
     Parameters
@@ -348,6 +473,14 @@ def render_video_scene(scene: VideoScene, *, shading: str = "albedo", background
         Which frames (default all, ``F' = F``).
     progress : bool
         A progress bar on stderr (:mod:`facegeo.progress`).
+    appearance : "albedo" | "expressive"
+        ``"expressive"``: each frame's colours shaded by its own surface (:func:`shade`) and a mouth
+        interior with teeth behind the lips (:func:`expressive_mesh`), rendered as albedo (no GL);
+        needs ``shading="albedo"``.
+    supersample : int, >= 1
+        Render ``supersample`` times larger and average each block of pixels (an antialiased
+        image, the same camera: :func:`supersampled_camera`). Edge pixels then mix the face and
+        the background.
     """
     from ..progress import progress as progress_bar
     from ..render import render_face
@@ -357,11 +490,27 @@ def render_video_scene(scene: VideoScene, *, shading: str = "albedo", background
     picks = range(scene.frames) if frames is None else [int(k) for k in frames]
     if any(not 0 <= k < scene.frames for k in picks):
         raise InputError(f"frames: expected indices in 0..{scene.frames - 1}")
+    if appearance not in APPEARANCES:
+        raise UnknownNameError(f"appearance: unknown {appearance!r}; known: {', '.join(APPEARANCES)}")
+    if appearance == "expressive" and shading != "albedo":
+        raise InputError("appearance 'expressive' shades the colours itself: use shading='albedo'")
+    k = int(supersample)
+    if k < 1:
+        raise InputError(f"supersample: expected an integer >= 1, got {supersample!r}")
+    interior = mouth_interior(scene.faces, scene.definition, scene.neutral) if appearance == "expressive" else None
+    size = scene.size * k
     out = np.empty((len(picks), scene.size, scene.size, 3), np.uint8)
     with progress_bar(total=len(picks), desc="render", enabled=progress) as bar:
-        for i, k in enumerate(picks):
-            out[i] = render_face(verts[k], scene.faces, scene.colors, scene.cameras[k], scene.size,
-                                 shading=shading, backend=backend, background=background).image
+        for i, t in enumerate(picks):
+            cam = scene.cameras[t] if k == 1 else supersampled_camera(scene.cameras[t], k)
+            if appearance == "expressive":
+                v, f, c = expressive_mesh(scene, verts[t], scene.cameras[t], interior)
+            else:
+                v, f, c = verts[t], scene.faces, scene.colors
+            image = render_face(v, f, c, cam, size, shading=shading, backend=backend, background=background).image
+            if k > 1:
+                image = np.rint(image.reshape(scene.size, k, scene.size, k, 3).mean((1, 3))).astype(np.uint8)
+            out[i] = image
             bar.update(1)
     return out
 
