@@ -49,7 +49,9 @@ def main(argv=None) -> int:
                     help="whole: every frame edited; range: frames 20..F-10 (DTW picks other source frames)")
     ap.add_argument("--membrane", type=int, default=None, metavar="K",
                     help="also run with MEMBRANE_COARSE = K and print how much the frames differ")
-    ap.add_argument("--lips", action="store_true", help="edit with the lips (edit_video's lips=, as the CLI)")
+    ap.add_argument("--no-lips", dest="lips", action="store_false",
+                    help="edit without the lips (edit_video's lips=None, the thesis's synthesis); default: with "
+                         "them, as `facegeo edit-video` and `facegeo batch edit-video` run")
     ap.add_argument("--save", default=None, metavar="FILE", help="write every run's output frames to this .npz")
     ap.add_argument("--against", default=None, metavar="FILE", help="compare the output frames with a --save file")
     args = ap.parse_args(argv)

@@ -1,7 +1,7 @@
 """Speed of the video fit (issue 15): a 1000-frame track with given landmarks, against single fits per frame.
 
     python benchmarks/bench_video_fit.py [--frames 1000] [--kind both|auto|tensor|mixture] [--model corpus|sfm|both]
-                                         [--single-frames 50] [--repeat 1] [--track FILE.npy]
+                                         [--single-frames 50] [--repeat 1] [--track FILE.npy] [--franck START]
 
 The goal's command (both model families, each with its default kind, best of 3, tracks cached)::
 
@@ -19,7 +19,9 @@ and the load average are printed: on a shared machine the CPU time is the steadi
 ``--track FILE.npy``: the noisy track is read from FILE if it exists, else built and saved there
 (building 1000 frames takes one to three minutes); with ``--model both`` the family's name goes before
 the suffix (``/tmp/x_corpus.npy``, ``/tmp/x_sfm.npy``). ``--model both`` runs the corpus and then the
-Surrey Face Model (skipped with a note when its data is absent). Goal (issue 15): the 1000-frame
+Surrey Face Model (skipped with a note when its data is absent). ``--franck START``: the track
+is instead the real one of franck.webm frames START .. START + frames - 1 (:func:`facegeo.video.track.track_video`,
+cached; tracking is not timed), the landmarks a user's ``facegeo edit-video`` fits. Goal (issue 15): the 1000-frame
 video fit within 1 s. BLAS on one thread.
 """
 
@@ -52,6 +54,8 @@ def main(argv=None) -> int:
     ap.add_argument("--single-frames", type=int, default=50)
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--track", type=Path, default=None)
+    ap.add_argument("--franck", type=int, default=None, metavar="START",
+                    help="fit the real track of franck.webm frames START.. instead of a rendered clip")
     args = ap.parse_args(argv)
 
     from facegeo.models.sfm import sfm_dir
@@ -81,7 +85,21 @@ def _bench_family(args, family: str, track):
 
     models, tensor, definition, _ = models_of(family)
     t = time.perf_counter()
-    if track is not None and track.exists():
+    if args.franck is not None:
+        from facegeo.paths import shared_data_dir
+        from facegeo.video.track import track_video
+
+        data = shared_data_dir()
+        if data is None or not (data / "video" / "franck.webm").is_file():
+            raise SystemExit("shared data (video/franck.webm) not found; set FACEGEO_DATA")
+        x = track_video(data / "video" / "franck.webm", start=args.franck, stop=args.franck + args.frames,
+                        progress=False).landmarks
+        if len(x) != args.frames or not np.isfinite(x).all():
+            raise SystemExit(f"franck frames {args.franck}..: {len(x)} frames, "
+                             f"{int(np.isfinite(x[:, 0, 0]).sum())} with a face (expected {args.frames}, all)")
+        print(f"clip ({family}): the track of franck.webm frames {args.franck}-{args.franck + args.frames - 1} "
+              f"({time.perf_counter() - t:.1f} s, not timed below)")
+    elif track is not None and track.exists():
         x = np.load(track)
         if x.shape != (args.frames, 68, 2):
             raise SystemExit(f"{track}: holds a track of shape {x.shape}, not ({args.frames}, 68, 2)")

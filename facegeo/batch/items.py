@@ -645,7 +645,7 @@ def edit_video_item(item: dict, out: Outputs, ctx: CorpusContext, options: dict)
     (:func:`balanced_chunks`); the frames do not depend on the split."""
     import warnings
 
-    from ..apps.video_edit import assemble_edit, edits_from_options, fit_shots, plan_edit
+    from ..apps.video_edit import assemble_edit, edits_from_options, fit_shots, lip_vertices, plan_edit
     from ..video.io import VideoWriter, iter_frames, probe_video
 
     t0 = time.perf_counter()
@@ -680,7 +680,7 @@ def edit_video_item(item: dict, out: Outputs, ctx: CorpusContext, options: dict)
         figures["seconds_fit"] = time.perf_counter() - t1
         model = fit.model if getattr(fit, "model", None) is not None else ctx.models
         plan = plan_edit(fit, edits, landmarks=track, faces=ctx.faces, model=model, blend=options["blend"],
-                         backend=options["backend"])
+                         backend=options["backend"], lips=lip_vertices(ctx.definition))  # as `facegeo edit-video`
         if options["chunk_frames"]:
             chunks = plan.chunks(options["chunk_frames"])
         else:  # one chunk in process; on a cluster CHUNKS_PER_WORKER per worker thread, balanced
