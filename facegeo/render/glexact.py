@@ -52,7 +52,7 @@ import numpy as np
 
 from ..errors import BackendError
 from ..imageops.warp import OUTSIDE
-from .gl import current_context, exact_raster_state, program
+from .gl import _VERTEX, current_context, exact_raster_state, program
 from .glmap import _unflipped_transform
 from .raster import EDGE_TOLERANCE, _front_triangles, _visible_points
 
@@ -87,12 +87,7 @@ float cross2(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
 bool shares(uvec3 a, uvec3 b) { return any(equal(a.xxx, b)) || any(equal(a.yyy, b)) || any(equal(a.zzz, b)); }
 """
 
-_ID_VERTEX = """#version 330 core
-layout(location = 0) in vec3 position;
-uniform vec3 scale;
-uniform vec3 offset;
-void main() { gl_Position = vec4(position * scale + offset, 1.0); }
-"""
+_ID_VERTEX = _VERTEX                 # the id pass's vertex shader (facegeo.render.gl)
 _ID_FRAGMENT = """#version 330 core
 layout(location = 0) out int id;
 void main() { id = gl_PrimitiveID; }
