@@ -133,7 +133,7 @@ def _timed_edit(video, fit, edit, track, faces, blend, backend, label):
     return res
 
 
-_STAGES = ("meshes", "face_map", "optical_flow", "boundary", "warp", "blend")
+_STAGES = ("meshes", "face_map", "optical_flow", "boundary", "warp", "blend", "mouth")
 
 
 def _head(fit, n):

@@ -403,13 +403,52 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     width = max(float(np.ptp(dst[:, 0])), 1.0)
     win, wgt = mouth_weight(dst[lips], (h, w), reach * width)
     off = np.array([win[1].start, win[0].start], np.float32)
-    face_map, valid = _window_face_map(src, dst, faces, (h, w), win, backend)
+    near, extent = _triangles_near(src, dst, faces, win)
+    face_map, valid = _window_face_map(src, dst, near, (h, w), win, backend, extent=extent)
     face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, (h, w))
     warped = warp(source, np.where(valid[..., None], face_map + off, -1.0).astype(np.float32), border="replicate")
     a = (wgt * valid)[..., None]
     out = image.copy()
     out[win] = np.clip(np.rint(image[win] + a * (warped.astype(np.float32) - image[win])), 0, 255).astype(np.uint8)
     return out
+
+
+def _triangles_near(src, dst, faces, win) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    """The triangles that decide the face map on the pixels of a small window ``win``, and where they lie in the source.
+
+    A pixel of ``win`` sees a triangle whose destination bounding box meets ``win``; its source
+    position lies in the source bounding box ``extent`` of those triangles, and only triangles
+    whose source box meets ``extent`` can hide it there. The map of ``faces[near]`` is thus the
+    map of all ``faces`` on ``win`` (up to the GL rasterizer's tie decisions) at a fraction of the
+    drawing cost (the mouth: ~2,500 of the 10,628 corpus triangles). The GL pass's edge
+    neighbours of the kept triangles are those of ``faces`` renumbered (made once per mesh, not
+    per frame: :func:`facegeo.render.glexact.edge_neighbours` caches them by the array's digest).
+
+    Returns
+    -------
+    near : (m', 3) int64
+    extent : ((2,), (2,)) float, lowest and highest source (x, y) px, or None (nothing meets ``win``:
+        ``faces`` itself)
+    """
+    from ..render import glexact
+
+    lo = np.array([win[1].start, win[0].start], float) - 1.0
+    hi = np.array([win[1].stop, win[0].stop], float)
+    d0, d1, d2 = (dst[faces[:, k], :2] for k in range(3))
+    s0, s1, s2 = (src[faces[:, k], :2] for k in range(3))
+    hit = ((np.maximum(np.maximum(d0, d1), d2) >= lo) & (np.minimum(np.minimum(d0, d1), d2) <= hi)).all(1)
+    if not hit.any():
+        return faces, None
+    smin, smax = np.minimum(np.minimum(s0, s1), s2), np.maximum(np.maximum(s0, s1), s2)
+    slo, shi = smin[hit].min(0) - 1.0, smax[hit].max(0) + 1.0
+    hit |= ((smax >= slo) & (smin <= shi)).all(1)
+    near = np.ascontiguousarray(faces[hit])
+    full = glexact.edge_neighbours(faces)
+    if not (full == -3).any():                 # no edge of three triangles: renumbering is exact
+        renumber = np.full(len(faces) + 1, -1, np.int64)
+        renumber[np.flatnonzero(hit)] = np.arange(len(near))
+        glexact._adjacency.setdefault(glexact._digest(near), renumber[full[hit]])
+    return near, (slo, shi)
 
 
 def _window(lo, hi, size) -> tuple[slice, slice]:
@@ -424,23 +463,25 @@ def _shape_of(win) -> tuple[int, int]:
     return win[0].stop - win[0].start, win[1].stop - win[1].start
 
 
-def _window_face_map(src, dst, faces, size, win, backend: str) -> tuple[np.ndarray, np.ndarray]:
+def _window_face_map(src, dst, faces, size, win, backend: str, extent=None) -> tuple[np.ndarray, np.ndarray]:
     """The face backward map (holes filled, :func:`fill_face_map`) on the pixels of ``win``, in ``win``'s coordinates.
 
     ``(h', w', 2)`` float32 source coordinates relative to the window's corner and ``(h', w')``
     bool validity: the full-frame map cropped and shifted. The exact map is rasterized only in a
     window holding ``win`` and the source face (a surface point outside that lies outside the
     frame, so the map's inside-the-image test is the frame's); the GL map costs the same at any
-    size and keeps one GL context per size, so it covers the frame.
+    size and keeps one GL context per size, so it covers the frame. ``extent`` ((x, y) lowest, highest px), optional: where the
+    source positions of ``win``'s pixels can lie (default: the source mesh's box).
     """
     from ..flow.expression import map_method
     from ..flow.maps import backward_map
 
     h, w = size
     method = map_method(backend)
+    slo, shi = (src[:, :2].min(0), src[:, :2].max(0)) if extent is None else extent
     map_win = np.s_[0:h, 0:w] if method == "gl" else _window(
-        np.minimum([win[1].start, win[0].start], src[:, :2].min(0) - 2),
-        np.maximum([win[1].stop - 1, win[0].stop - 1], src[:, :2].max(0) + 2), (h, w))
+        np.minimum([win[1].start, win[0].start], slo - 2),
+        np.maximum([win[1].stop - 1, win[0].stop - 1], shi + 2), (h, w))
     map_off = np.array([map_win[1].start, map_win[0].start], float)
     shift = np.r_[map_off, 0.0]
     face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
