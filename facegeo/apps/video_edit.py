@@ -434,14 +434,12 @@ def _triangles_near(src, dst, faces, win) -> tuple[np.ndarray, tuple[np.ndarray,
 
     lo = np.array([win[1].start, win[0].start], float) - 1.0
     hi = np.array([win[1].stop, win[0].stop], float)
-    d0, d1, d2 = (dst[faces[:, k], :2] for k in range(3))
-    s0, s1, s2 = (src[faces[:, k], :2] for k in range(3))
-    hit = ((np.maximum(np.maximum(d0, d1), d2) >= lo) & (np.minimum(np.minimum(d0, d1), d2) <= hi)).all(1)
+    hit = _boxes_meet(dst, faces, lo, hi)
     if not hit.any():
         return faces, None
-    smin, smax = np.minimum(np.minimum(s0, s1), s2), np.maximum(np.maximum(s0, s1), s2)
-    slo, shi = smin[hit].min(0) - 1.0, smax[hit].max(0) + 1.0
-    hit |= ((smax >= slo) & (smin <= shi)).all(1)
+    seen = src[faces[hit].ravel(), :2]
+    slo, shi = seen.min(0) - 1.0, seen.max(0) + 1.0
+    hit |= _boxes_meet(src, faces, slo, shi)
     near = np.ascontiguousarray(faces[hit])
     full = glexact.edge_neighbours(faces)
     if not (full == -3).any():                 # no edge of three triangles: renumbering is exact
@@ -449,6 +447,15 @@ def _triangles_near(src, dst, faces, win) -> tuple[np.ndarray, tuple[np.ndarray,
         renumber[np.flatnonzero(hit)] = np.arange(len(near))
         glexact._adjacency.setdefault(glexact._digest(near), renumber[full[hit]])
     return near, (slo, shi)
+
+
+def _boxes_meet(v, faces, lo, hi) -> np.ndarray:
+    """``(m,)`` bool: the bounding box of triangle ``faces[i]`` (positions ``v (n, 2+)`` px) meets the box
+    ``lo``-``hi`` ((x, y) px): no side of the box has all three corners beyond it (outcodes per vertex)."""
+    x, y = v[:, 0], v[:, 1]
+    code = ((x < lo[0]) | ((x > hi[0]) << 1) | ((y < lo[1]) << 2) | ((y > hi[1]) << 3)).astype(np.uint8)
+    c = code[faces]
+    return (c[:, 0] & c[:, 1] & c[:, 2]) == 0
 
 
 def _window(lo, hi, size) -> tuple[slice, slice]:
