@@ -39,6 +39,7 @@ smoothly because the fit does.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -403,8 +404,8 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     width = max(float(np.ptp(dst[:, 0])), 1.0)
     win, wgt = mouth_weight(dst[lips], (h, w), reach * width)
     off = np.array([win[1].start, win[0].start], np.float32)
-    near, extent = _triangles_near(src, dst, faces, win)
-    face_map, valid = _window_face_map(src, dst, near, (h, w), win, backend, extent=extent)
+    with _triangles_near(src, dst, faces, win) as (near, extent):
+        face_map, valid = _window_face_map(src, dst, near, (h, w), win, backend, extent=extent)
     face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, (h, w))
     warped = warp(source, np.where(valid[..., None], face_map + off, -1.0).astype(np.float32), border="replicate")
     a = (wgt * valid)[..., None]
@@ -413,19 +414,22 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     return out
 
 
-def _triangles_near(src, dst, faces, win) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+@contextmanager
+def _triangles_near(src, dst, faces, win):
     """The triangles that decide the face map on the pixels of a small window ``win``, and where they lie in the source.
 
     A pixel of ``win`` sees a triangle whose destination bounding box meets ``win``; its source
     position lies in the source bounding box ``extent`` of those triangles, and only triangles
     whose source box meets ``extent`` can hide it there. The map of ``faces[near]`` is thus the
     map of all ``faces`` on ``win`` (up to the GL rasterizer's tie decisions) at a fraction of the
-    drawing cost (the mouth: ~2,500 of the 10,628 corpus triangles). The GL pass's edge
-    neighbours of the kept triangles are those of ``faces`` renumbered (made once per mesh, not
-    per frame: :func:`facegeo.render.glexact.edge_neighbours` caches them by the array's digest).
+    drawing cost (the mouth: ~2,100 of the 10,628 corpus triangles). A context manager: while it
+    is open, the GL pass's edge neighbours of the kept triangles
+    (:func:`facegeo.render.glexact.edge_neighbours`, cached by the array's digest) are those of
+    ``faces`` renumbered (the whole mesh's are made once, not a new table per frame); on exit they
+    leave that cache again.
 
-    Returns
-    -------
+    Yields
+    ------
     near : (m', 3) int64
     extent : ((2,), (2,)) float, lowest and highest source (x, y) px, or None (nothing meets ``win``:
         ``faces`` itself)
@@ -436,17 +440,27 @@ def _triangles_near(src, dst, faces, win) -> tuple[np.ndarray, tuple[np.ndarray,
     hi = np.array([win[1].stop, win[0].stop], float)
     hit = _boxes_meet(dst, faces, lo, hi)
     if not hit.any():
-        return faces, None
+        yield faces, None
+        return
     seen = src[faces[hit].ravel(), :2]
     slo, shi = seen.min(0) - 1.0, seen.max(0) + 1.0
     hit |= _boxes_meet(src, faces, slo, shi)
     near = np.ascontiguousarray(faces[hit])
     full = glexact.edge_neighbours(faces)
+    key = None
     if not (full == -3).any():                 # no edge of three triangles: renumbering is exact
-        renumber = np.full(len(faces) + 1, -1, np.int64)
+        renumber = np.full(len(faces) + 1, -1, np.int64)       # the last entry: -1 (no neighbour) stays -1
         renumber[np.flatnonzero(hit)] = np.arange(len(near))
-        glexact._adjacency.setdefault(glexact._digest(near), renumber[full[hit]])
-    return near, (slo, shi)
+        key = glexact._digest(near)
+        if key in glexact._adjacency:
+            key = None                         # someone else's entry: left as it is
+        else:
+            glexact._adjacency[key] = renumber[full[hit]]
+    try:
+        yield near, (slo, shi)
+    finally:
+        if key is not None:
+            glexact._adjacency.pop(key, None)
 
 
 def _boxes_meet(v, faces, lo, hi) -> np.ndarray:
