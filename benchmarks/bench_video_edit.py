@@ -4,7 +4,9 @@ The track (:func:`facegeo.video.track.track_video`, cached) and the video fit of
 ``--frames`` frames are computed first and not timed; then :func:`facegeo.apps.video_edit.edit_video`
 edits every frame (magnify 1.5, and suppress 0.5, where DTW picks other source frames so the
 optical flow runs too) and the wall time, frames/s and the per-stage split (report ``timings``)
-are printed, per edit and compositing mode (``--blend``; the exact Poisson solve on magnify only).
+are printed (``mouth``: the lips path's own step on frames whose DTW source is another frame, the
+face map from the source onto the desired mouth and its blend; per edited frame like the others),
+per edit and compositing mode (``--blend``; the exact Poisson solve on magnify only).
 The machine may be shared: each row also gives the CPU seconds per frame of this process
 (``time.process_time``, which another process's load does not inflate the way it does the wall
 time) and the load average before and after it. ``--edit range`` edits frames 20..F-10 only
