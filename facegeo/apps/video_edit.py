@@ -39,6 +39,7 @@ smoothly because the fit does.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -403,13 +404,72 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     width = max(float(np.ptp(dst[:, 0])), 1.0)
     win, wgt = mouth_weight(dst[lips], (h, w), reach * width)
     off = np.array([win[1].start, win[0].start], np.float32)
-    face_map, valid = _window_face_map(src, dst, faces, (h, w), win, backend)
+    with _triangles_near(src, dst, faces, win) as (near, extent):
+        face_map, valid = _window_face_map(src, dst, near, (h, w), win, backend, extent=extent)
     face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, (h, w))
     warped = warp(source, np.where(valid[..., None], face_map + off, -1.0).astype(np.float32), border="replicate")
     a = (wgt * valid)[..., None]
     out = image.copy()
     out[win] = np.clip(np.rint(image[win] + a * (warped.astype(np.float32) - image[win])), 0, 255).astype(np.uint8)
     return out
+
+
+@contextmanager
+def _triangles_near(src, dst, faces, win):
+    """The triangles that decide the face map on the pixels of a small window ``win``, and where they lie in the source.
+
+    A pixel of ``win`` sees a triangle whose destination bounding box meets ``win``; its source
+    position lies in the source bounding box ``extent`` of those triangles, and only triangles
+    whose source box meets ``extent`` can hide it there. The map of ``faces[near]`` is thus the
+    map of all ``faces`` on ``win`` (up to the GL rasterizer's tie decisions) at a fraction of the
+    drawing cost (the mouth: ~2,100 of the 10,628 corpus triangles). A context manager: while it
+    is open, the GL pass's edge neighbours of the kept triangles
+    (:func:`facegeo.render.glexact.edge_neighbours`, cached by the array's digest) are those of
+    ``faces`` renumbered (the whole mesh's are made once, not a new table per frame); on exit they
+    leave that cache again.
+
+    Yields
+    ------
+    near : (m', 3) int64
+    extent : ((2,), (2,)) float, lowest and highest source (x, y) px, or None (nothing meets ``win``:
+        ``faces`` itself)
+    """
+    from ..render import glexact
+
+    lo = np.array([win[1].start, win[0].start], float) - 1.0
+    hi = np.array([win[1].stop, win[0].stop], float)
+    hit = _boxes_meet(dst, faces, lo, hi)
+    if not hit.any():
+        yield faces, None
+        return
+    seen = src[faces[hit].ravel(), :2]
+    slo, shi = seen.min(0) - 1.0, seen.max(0) + 1.0
+    hit |= _boxes_meet(src, faces, slo, shi)
+    near = np.ascontiguousarray(faces[hit])
+    full = glexact.edge_neighbours(faces)
+    key = None
+    if not (full == -3).any():                 # no edge of three triangles: renumbering is exact
+        renumber = np.full(len(faces) + 1, -1, np.int64)       # the last entry: -1 (no neighbour) stays -1
+        renumber[np.flatnonzero(hit)] = np.arange(len(near))
+        key = glexact._digest(near)
+        if key in glexact._adjacency:
+            key = None                         # someone else's entry: left as it is
+        else:
+            glexact._adjacency[key] = renumber[full[hit]]
+    try:
+        yield near, (slo, shi)
+    finally:
+        if key is not None:
+            glexact._adjacency.pop(key, None)
+
+
+def _boxes_meet(v, faces, lo, hi) -> np.ndarray:
+    """``(m,)`` bool: the bounding box of triangle ``faces[i]`` (positions ``v (n, 2+)`` px) meets the box
+    ``lo``-``hi`` ((x, y) px): no side of the box has all three corners beyond it (outcodes per vertex)."""
+    x, y = v[:, 0], v[:, 1]
+    code = ((x < lo[0]) | ((x > hi[0]) << 1) | ((y < lo[1]) << 2) | ((y > hi[1]) << 3)).astype(np.uint8)
+    c = code[faces]
+    return (c[:, 0] & c[:, 1] & c[:, 2]) == 0
 
 
 def _window(lo, hi, size) -> tuple[slice, slice]:
@@ -424,23 +484,25 @@ def _shape_of(win) -> tuple[int, int]:
     return win[0].stop - win[0].start, win[1].stop - win[1].start
 
 
-def _window_face_map(src, dst, faces, size, win, backend: str) -> tuple[np.ndarray, np.ndarray]:
+def _window_face_map(src, dst, faces, size, win, backend: str, extent=None) -> tuple[np.ndarray, np.ndarray]:
     """The face backward map (holes filled, :func:`fill_face_map`) on the pixels of ``win``, in ``win``'s coordinates.
 
     ``(h', w', 2)`` float32 source coordinates relative to the window's corner and ``(h', w')``
     bool validity: the full-frame map cropped and shifted. The exact map is rasterized only in a
     window holding ``win`` and the source face (a surface point outside that lies outside the
     frame, so the map's inside-the-image test is the frame's); the GL map costs the same at any
-    size and keeps one GL context per size, so it covers the frame.
+    size and keeps one GL context per size, so it covers the frame. ``extent`` ((x, y) lowest, highest px), optional: where the
+    source positions of ``win``'s pixels can lie (default: the source mesh's box).
     """
     from ..flow.expression import map_method
     from ..flow.maps import backward_map
 
     h, w = size
     method = map_method(backend)
+    slo, shi = (src[:, :2].min(0), src[:, :2].max(0)) if extent is None else extent
     map_win = np.s_[0:h, 0:w] if method == "gl" else _window(
-        np.minimum([win[1].start, win[0].start], src[:, :2].min(0) - 2),
-        np.maximum([win[1].stop - 1, win[0].stop - 1], src[:, :2].max(0) + 2), (h, w))
+        np.minimum([win[1].start, win[0].start], slo - 2),
+        np.maximum([win[1].stop - 1, win[0].stop - 1], shi + 2), (h, w))
     map_off = np.array([map_win[1].start, map_win[0].start], float)
     shift = np.r_[map_off, 0.0]
     face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
