@@ -129,3 +129,23 @@ def test_same_destination_reuses_its_redecision(backend, corpus):
     moved = {}
     glexact.gl_exact_backward_map(src_b, other, faces, size, backend=backend, stats=moved)
     assert not moved["reused"]
+
+
+def test_faces_subset_neighbours_equal_a_fresh_table():
+    """A subset's renumbered edge neighbours equal those computed from the subset itself, and leave the cache on exit."""
+    from facegeo.corpus import Corpus
+    from facegeo.render import glexact
+
+    faces = np.asarray(Corpus.load().faces, np.int64)
+    rng = np.random.default_rng(0)
+    keep = rng.random(len(faces)) < 0.2
+    keep[:50] = True
+    with glexact.faces_subset(faces, keep) as near:
+        assert np.array_equal(near, faces[keep])
+        key = glexact._digest(near)
+        assert key in glexact._adjacency
+        renumbered = glexact._adjacency[key].copy()
+    assert key not in glexact._adjacency
+    fresh = glexact.edge_neighbours(near)
+    assert np.array_equal(renumbered, fresh)
+    assert (fresh >= 0).any() and (fresh == -1).any()

@@ -423,10 +423,8 @@ def _triangles_near(src, dst, faces, win):
     whose source box meets ``extent`` can hide it there. The map of ``faces[near]`` is thus the
     map of all ``faces`` on ``win`` (up to the GL rasterizer's tie decisions) at a fraction of the
     drawing cost (the mouth: ~2,100 of the 10,628 corpus triangles). A context manager: while it
-    is open, the GL pass's edge neighbours of the kept triangles
-    (:func:`facegeo.render.glexact.edge_neighbours`, cached by the array's digest) are those of
-    ``faces`` renumbered (the whole mesh's are made once, not a new table per frame); on exit they
-    leave that cache again.
+    is open, the GL pass's edge neighbours of the kept triangles are those of ``faces``
+    renumbered (:func:`facegeo.render.glexact.faces_subset`).
 
     Yields
     ------
@@ -445,22 +443,8 @@ def _triangles_near(src, dst, faces, win):
     seen = src[faces[hit].ravel(), :2]
     slo, shi = seen.min(0) - 1.0, seen.max(0) + 1.0
     hit |= _boxes_meet(src, faces, slo, shi)
-    near = np.ascontiguousarray(faces[hit])
-    full = glexact.edge_neighbours(faces)
-    key = None
-    if not (full == -3).any():                 # no edge of three triangles: renumbering is exact
-        renumber = np.full(len(faces) + 1, -1, np.int64)       # the last entry: -1 (no neighbour) stays -1
-        renumber[np.flatnonzero(hit)] = np.arange(len(near))
-        key = glexact._digest(near)
-        if key in glexact._adjacency:
-            key = None                         # someone else's entry: left as it is
-        else:
-            glexact._adjacency[key] = renumber[full[hit]]
-    try:
+    with glexact.faces_subset(faces, hit) as near:
         yield near, (slo, shi)
-    finally:
-        if key is not None:
-            glexact._adjacency.pop(key, None)
 
 
 def _boxes_meet(v, faces, lo, hi) -> np.ndarray:

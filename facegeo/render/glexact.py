@@ -47,6 +47,7 @@ objects (buffers, textures, framebuffers, programs) are made once per context an
 from __future__ import annotations
 
 import ctypes
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -594,6 +595,35 @@ def edge_neighbours(faces, digest: bytes | None = None) -> np.ndarray:
         _adjacency.clear()
     _adjacency[key] = out
     return out
+
+
+@contextmanager
+def faces_subset(faces, keep):
+    """The triangles ``faces[keep]`` for a map drawn with part of a mesh, their edge neighbours known.
+
+    A context manager yielding ``(m', 3)`` int64 (contiguous). While it is open, the edge
+    neighbours of the subset (:func:`edge_neighbours`) are those of ``faces`` renumbered (one
+    whole-mesh table, not a new table per subset); on exit they leave the cache again. Exact
+    unless an edge of ``faces`` has three triangles (then the subset's own table is built).
+    ``keep``: ``(m,)`` bool.
+    """
+    keep = np.asarray(keep, bool)
+    near = np.ascontiguousarray(faces[keep])
+    full = edge_neighbours(faces)
+    key = None
+    if not (full == -3).any():
+        renumber = np.full(len(faces) + 1, -1, np.int64)       # the last entry: -1 (no neighbour) stays -1
+        renumber[np.flatnonzero(keep)] = np.arange(len(near))
+        key = _digest(near)
+        if key in _adjacency:
+            key = None                         # already cached: left as it is
+        else:
+            _adjacency[key] = renumber[full[keep]]
+    try:
+        yield near
+    finally:
+        if key is not None:
+            _adjacency.pop(key, None)
 
 
 def _slope_bound(dst, faces, digest=None):
