@@ -2,6 +2,7 @@
 
     python benchmarks/eval_eyes.py [--split test|val] [--out out/benchmarks] [--model PATH]
     python benchmarks/eval_eyes.py --split val --select      # choose localisation parameters
+    python benchmarks/eval_eyes.py --split val --select-gate # choose the confidence gate
     python benchmarks/eval_eyes.py --real-cv                 # + two-fold CV with real crops (slow)
 
 Methods, all given the same 68 landmarks:
@@ -25,6 +26,15 @@ construction).
 Speed: per face (both eyes) at 512 x 512 after detection, median over the test faces resized to
 512 x 512. ``--select`` evaluates localisation parameters (sparsity, bandwidth, iterations) on the
 validation split only; training parameters are chosen by ``scripts/train_eye_model.py --select``.
+
+``--select-gate`` chooses the confidence gate (``gate_ratio``, ``gate_radius``; module docstring of
+:mod:`facegeo.localize.eyes`) on validation eyes only: the rendered validation faces (``VAL_SEED``,
+true pupils) and the real video frames of ``scripts/train_eye_model.py`` (160 cap12 and 200 franck
+frames, dlib's landmarks + 2 % IOD noise, stand-in truth = mean of dlib's six clean eye-contour
+points). Criterion: share of faces with d_eye < 0.05, averaged over the two domains (rendered;
+real = mean of cap12 and franck), then the same at 0.10, then the mean d_eye. The search runs once
+per face; every grid cell applies :func:`facegeo.localize.eyes.gated` to its result, and the chosen
+cell is re-scored through ``locate_eye_centres`` itself.
 """
 
 from __future__ import annotations
@@ -173,6 +183,88 @@ def _select(model, samples):
     return "\n".join(lines) + "\n"
 
 
+GATE_GRID = {"gate_ratio": (0.8, 0.85, 0.9, 0.95, 1.0, math.inf), "gate_radius": (2.0, 3.0, 4.0, 6.0, math.inf)}
+
+
+def _validation_eyes(cache, seed=0):
+    """name -> [(image, landmarks, truth)] of the gate's validation sets (``--select-gate``)."""
+    from facegeo.localize import eyes_synth as es
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from train_eye_model import noisy_copies, real_eye_frames
+
+    rend = es.cached_eye_samples(cache, es.VAL_SEED, es.VAL_IDENTITIES, 2)
+    return {"rendered": [(s.image, s.landmarks, s.centres) for s in rend],
+            "cap12": noisy_copies(real_eye_frames("cap12", cache), 1, seed=seed + 100),
+            "franck": noisy_copies(real_eye_frames("franck", cache), 1, seed=seed + 101)}
+
+
+def _search_once(model, cases):
+    """Per case the ungated search's normalised estimates, the centred residuals at the start and at
+    them, and the eye frames: what every gate cell needs."""
+    from facegeo.localize import eyes
+
+    off = model.with_params(gate_ratio=math.inf, gate_radius=math.inf)
+    out = []
+    for image, lm, truth in cases:
+        frames = [eyes.eye_frame(lm, e) for e in range(2)]
+        views = [eyes._EyeView(eyes._gray(image), m) for m in frames]
+        q = eyes._locate(off, views)[0]
+        start = np.tile(model.start, (2, 1))
+        r = eyes._centred_residual(model, views * 2, np.concatenate([start, q]))
+        out.append((frames, start, q, r[:2], r[2:], truth))
+    return out
+
+
+def _gate_errors(searched, ratio, radius):
+    from facegeo.localize.eyes import d_eye, gated
+
+    errs = []
+    for frames, start, q, r0, r1, truth in searched:
+        g = gated(start, q, r0, r1, ratio, radius)
+        errs.append(d_eye(np.array([m[:, :2] @ g[e] + m[:, 2] for e, m in enumerate(frames)]), truth))
+    return np.array(errs)
+
+
+def _select_gate(model, cache):
+    from facegeo.localize.eyes import d_eye, locate_eye_centres
+
+    sets = _validation_eyes(cache)
+    searched = {k: _search_once(model, v) for k, v in sets.items()}
+
+    def summary(errs):     # per set: < 0.05, < 0.10, < 0.25, mean
+        return {k: (*_rates(e), float(np.mean(e))) for k, e in errs.items()}
+
+    def objective(sm):
+        real = [np.mean([sm["cap12"][i], sm["franck"][i]]) for i in (0, 1, 3)]
+        return tuple(0.5 * (sm["rendered"][i] + real[j]) for j, i in enumerate((0, 1, 3)))
+
+    head = ("| gate_ratio | gate_radius | rendered < 0.05 | < 0.10 | mean | cap12 < 0.05 | < 0.10 | mean "
+            "| franck < 0.05 | < 0.10 | mean | objective (< 0.05, < 0.10, mean) |")
+    lines = [f"## confidence gate on validation: {len(sets['rendered'])} rendered faces (seed VAL), "
+             f"{len(sets['cap12'])} cap12 and {len(sets['franck'])} franck frames (stand-in truth)", "",
+             head, "|" + "---|" * (head.count("|") - 1)]
+    best = None
+    for ratio in GATE_GRID["gate_ratio"]:
+        for radius in GATE_GRID["gate_radius"]:
+            sm = summary({k: _gate_errors(v, ratio, radius) for k, v in searched.items()})
+            obj = objective(sm)
+            cells = " | ".join(f"{100 * sm[k][0]:.1f} % | {100 * sm[k][1]:.1f} % | {sm[k][3]:.4f}"
+                               for k in ("rendered", "cap12", "franck"))
+            lines.append(f"| {ratio} | {radius} | {cells} | {100 * obj[0]:.1f} %, {100 * obj[1]:.1f} %, {obj[2]:.4f} |")
+            key = (round(obj[0], 6), round(obj[1], 6), -obj[2])
+            if best is None or key > best[0]:
+                best = (key, ratio, radius)
+    _, ratio, radius = best
+    chosen = model.with_params(gate_ratio=ratio, gate_radius=radius)
+    check = summary({k: np.array([d_eye(locate_eye_centres(im, lm, model=chosen)[0], t) for im, lm, t in v])
+                     for k, v in sets.items()})
+    lines.append(f"\nbest on validation: gate_ratio={ratio} gate_radius={radius}; through locate_eye_centres: "
+                 + "; ".join(f"{k} {100 * v[0]:.1f} / {100 * v[1]:.1f} / {100 * v[2]:.1f} %, mean {v[3]:.4f}"
+                             for k, v in check.items()))
+    return "\n".join(lines) + "\n"
+
+
 def _real_cv(cache, params, copies=15, seed=0):
     """Two-fold cross-validation on the real photos (the thesis's protocol on BioID): train on the
     rendered faces of 60 training identities plus ``copies`` noisy-landmark copies of the photos of
@@ -216,6 +308,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out/benchmarks")
     ap.add_argument("--cache", default="out/eyes_cache", help="rendered-sample cache folder")
     ap.add_argument("--select", action="store_true", help="grid over localisation parameters (val split)")
+    ap.add_argument("--select-gate", action="store_true", help="grid over the confidence gate (val split)")
     ap.add_argument("--no-real", action="store_true", help="skip the real photos")
     ap.add_argument("--real-cv", action="store_true",
                     help="also train with real crops, two-fold cross-validation over the photos (slow)")
@@ -229,6 +322,12 @@ def main(argv=None) -> int:
     seed, n, k = (es.TEST_SEED, es.TEST_IDENTITIES, 2) if args.split == "test" else (es.VAL_SEED, es.VAL_IDENTITIES, 2)
     samples = es.cached_eye_samples(args.cache, seed, n, k)
     out = Path(args.out)
+    if args.select_gate:
+        if args.split != "val":
+            print("--select-gate runs on validation eyes only (--split val)", file=sys.stderr)
+            return 2
+        write_report(out / "eval_eyes_select_gate.md", _select_gate(model, args.cache))
+        return 0
     if args.select:
         if args.split != "val":
             print("--select runs on the validation split only (--split val)", file=sys.stderr)

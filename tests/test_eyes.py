@@ -208,3 +208,72 @@ def test_only_the_eye_regions_are_read(tiny):
     far = s.landmarks + (s.image.shape[1], 0)            # eyes beyond the right border: a 1-px box
     c_far, conf_far = eyes.locate_eye_centres(s.image, far, model=model)
     assert np.all(np.isfinite(c_far)) and conf_far.shape == (2,)
+
+
+def _lash_lines(image, landmarks, width=5, drop=0.02):
+    """The face with a dark lash line painted along each upper lid from a little beyond the outer
+    corner (iBUG 36-38 and 45-43), ``drop`` x the corner distance below the lid points: the
+    eye-like structure the rendered training eyes lack and real photos show."""
+    import cv2
+
+    out = image.copy()
+    iod = float(np.linalg.norm(landmarks[36] - landmarks[45]))
+    for idx in ((36, 37, 38, 39), (45, 44, 43, 42)):
+        p = landmarks[list(idx)]
+        d = (p[0] - p[-1]) / np.linalg.norm(p[0] - p[-1])
+        pts = np.vstack([p[0] + 0.08 * iod * d, p[:3]]) + [0.0, drop * iod]
+        cv2.polylines(out, [np.round(pts * 16).astype(np.int32)], False, (20, 20, 20), width, cv2.LINE_AA, shift=4)
+    return out
+
+
+def test_gate_keeps_the_start_against_a_lash_line(tiny):
+    # the packaged model's search locks onto a painted lash line (measured: mean d_eye 0.080, worst
+    # 0.146 over the 6 held-out faces); the gate sees that the patch centred there is no better
+    # explained by the centred dictionaries than the start's and keeps the start (mean 0.033)
+    _, held = tiny
+    model = eyes.default_eye_model()
+    assert np.isfinite(model.gate_ratio) and np.isfinite(model.gate_radius)
+    off = model.with_params(gate_ratio=np.inf, gate_radius=np.inf)
+    gated, ungated = [], []
+    for s in held:
+        img = _lash_lines(s.image, s.landmarks)
+        gated.append(eyes.d_eye(eyes.locate_eye_centres(img, s.landmarks, model=model)[0], s.centres))
+        ungated.append(eyes.d_eye(eyes.locate_eye_centres(img, s.landmarks, model=off)[0], s.centres))
+    gated, ungated = np.array(gated), np.array(ungated)
+    assert ungated.max() > 0.09, ungated           # the distractor does fool the bare search
+    assert gated.max() < 0.06, gated
+    assert gated.mean() < 0.6 * ungated.mean(), (gated, ungated)
+
+
+def test_gate_lets_the_search_move_where_it_is_needed(tiny):
+    # the held-out face whose gaze puts the pupil furthest from the start: the search is needed and
+    # the gate keeps its move (measured: start 0.054, gated 0.016, ungated 0.014)
+    _, held = tiny
+    model = eyes.default_eye_model()
+    start = [eyes.d_eye(_start_centres(model, s.landmarks), s.centres) for s in held]
+    s = held[int(np.argmax(start))]
+    c = eyes.locate_eye_centres(s.image, s.landmarks, model=model)[0]
+    assert max(start) > 0.045
+    assert eyes.d_eye(c, s.centres) < 0.5 * max(start)
+
+
+def test_gated_rule():
+    start = np.zeros((3, 2))
+    q = np.array([[1.0, 0.0], [0.0, 5.0], [4.0, 3.0]])
+    # kept where the residual drops below ratio x the start's, then at most `radius` from the start
+    out = eyes.gated(start, q, [1.0, 1.0, 1.0], [0.5, 0.95, 0.5], 0.9, 2.0)
+    np.testing.assert_allclose(out, [[1.0, 0.0], [0.0, 0.0], [1.6, 1.2]])
+    np.testing.assert_allclose(eyes.gated(start, q, [1, 1, 1], [2, 2, 2], np.inf, np.inf), q)
+
+
+def test_older_model_files_have_no_gate(tiny, tmp_path):
+    model, _ = tiny
+    assert not np.isfinite(model.gate_ratio)          # a newly trained model: the gate is off
+    path = model.with_params(gate_ratio=0.8, gate_radius=2.5).save(tmp_path / "g.npz")
+    back = eyes.load_eye_model(path)
+    assert (back.gate_ratio, back.gate_radius) == (0.8, 2.5)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files if not k.startswith("gate_")}
+    np.savez(tmp_path / "old.npz", **arrays)
+    old = eyes.load_eye_model(tmp_path / "old.npz")
+    assert not np.isfinite(old.gate_ratio) and not np.isfinite(old.gate_radius)

@@ -20,6 +20,16 @@ and move the estimate by minus that position's offset (Eq. 2.35). The per-scale 
 fused by mean shift on the kernel density of Eq. 2.36 (Gaussian kernel, bandwidth
 ``bandwidth * spacing[s]``).
 
+Confidence gate (beyond the thesis; ``gate_ratio``, ``gate_radius`` of :class:`EyeModel`): the
+dictionaries can lock onto an eye-like structure that is not the pupil (on real photos, the dark
+lash line at the outer corner, which the rendered training eyes lack). So the fused estimate is kept
+only when a patch centred on it is explained clearly better than one centred on the start: the
+residual of each patch's projection onto the span of the *centred* position's atoms
+(``A_{s,p0}``, offset 0), averaged over the scales, must be below ``gate_ratio`` times the start's;
+otherwise the start is returned. A kept estimate moves at most ``gate_radius`` normalised px from
+the start (the frame scales with the eye, so the radius is a fixed share of the eye width). Both
+were chosen on validation eyes only (``benchmarks/eval_eyes.py --split val --select-gate``).
+
 Output order: row 0 is the subject's **right** eye (iBUG points 36-41, on the image's left in a
 frontal view), row 1 the subject's **left** eye (iBUG 42-47); :data:`EYE_ORDER` names them.
 
@@ -39,7 +49,8 @@ from ..validate import check_array
 from .pdm import LEFT_EYE, RIGHT_EYE
 
 __all__ = ["EYE_ORDER", "EYE_WIDTH", "EyeModel", "eye_frame", "train_eye_model", "locate_eye_centres",
-           "load_eye_model", "default_eye_model", "timm_barth_centres", "d_eye", "ksvd"]
+           "load_eye_model", "default_eye_model", "timm_barth_centres", "d_eye", "ksvd", "gated", "GATE_RATIO",
+           "GATE_RADIUS"]
 
 EYE_ORDER = ("right_eye", "left_eye")
 EYE_WIDTH = 24.0                    # normalised px between the two corners of an eye
@@ -48,6 +59,10 @@ _CONTOURS = (RIGHT_EYE, LEFT_EYE)     # the contour-mean baseline is facegeo.loc
 _MIRROR = (False, True)
 _FORMAT = "facegeo-eye-model"
 _DATA = Path(__file__).parent / "data" / "eye_model.npz"
+GATE_RATIO = 0.9
+"""``gate_ratio`` of the packaged model (``benchmarks/eval_eyes.py --split val --select-gate``)."""
+GATE_RADIUS = 3.0
+"""``gate_radius`` of the packaged model, normalised px (1/8 of the eye width)."""
 
 
 def eye_frame(landmarks, eye: int) -> np.ndarray:
@@ -183,6 +198,14 @@ class EyeModel:
         Kernel bandwidth of Eq. 2.36, in units of each scale's spacing.
     iterations : int
         Coding steps per scale (1 in the thesis).
+    gate_ratio : float
+        Keep the search's estimate only where its centred-position residual (mean over the scales)
+        is below ``gate_ratio`` times the start's; else return the start (module docstring).
+        ``inf`` (the default of a new model; the packaged one has :data:`GATE_RATIO`) switches
+        the gate off.
+    gate_radius : float
+        Most a kept estimate moves from the start, normalised px (:data:`EYE_WIDTH` per eye
+        width); ``inf`` (default; the packaged model: :data:`GATE_RADIUS`): no limit.
     info : dict
         Training facts (str -> str), saved with the model.
     """
@@ -196,6 +219,8 @@ class EyeModel:
     sparsity: int = 3
     bandwidth: float = 1.0
     iterations: int = 1
+    gate_ratio: float = float("inf")
+    gate_radius: float = float("inf")
     info: dict = field(default_factory=dict)
 
     @cached_property
@@ -203,8 +228,18 @@ class EyeModel:
         # float32 in the solver's layout: it copies the Gram matrix for every eye it codes
         return tuple(np.asfortranarray(a.T @ a, dtype=np.float32) for a in self.atoms)
 
+    @cached_property
+    def _centred(self):
+        # per scale: an orthonormal basis (d, K) of the span of the centred position's atoms
+        out = []
+        for o, a, where in zip(self.offsets, self.atoms, self.atom_position):
+            p0 = int(np.argmin(np.linalg.norm(o, axis=1)))
+            out.append(np.linalg.qr(a[:, where == p0])[0])
+        return tuple(out)
+
     def with_params(self, **kw) -> "EyeModel":
-        """A copy with other localisation parameters (sparsity, bandwidth, iterations)."""
+        """A copy with other localisation parameters (sparsity, bandwidth, iterations, gate_ratio,
+        gate_radius)."""
         from dataclasses import replace
 
         return replace(self, **kw)
@@ -216,7 +251,8 @@ class EyeModel:
         d = {"format": np.str_(_FORMAT), "version": np.int64(1), "spacing": np.asarray(self.spacing),
              "patch_shape": np.asarray(self.patch_shape, np.int64), "start": np.asarray(self.start),
              "sparsity": np.int64(self.sparsity), "bandwidth": np.float64(self.bandwidth),
-             "iterations": np.int64(self.iterations),
+             "iterations": np.int64(self.iterations), "gate_ratio": np.float64(self.gate_ratio),
+             "gate_radius": np.float64(self.gate_radius),
              "info_keys": np.array(list(self.info), dtype=np.str_),
              "info_values": np.array([str(v) for v in self.info.values()], dtype=np.str_)}
         for s, (o, a, p) in enumerate(zip(self.offsets, self.atoms, self.atom_position)):
@@ -243,7 +279,10 @@ def load_eye_model(path) -> EyeModel:
                         tuple(z[f"offsets_{s}"].astype(np.float64) for s in range(n)), atoms,
                         tuple(z[f"atom_position_{s}"].astype(np.int64) for s in range(n)),
                         z["start"].astype(np.float64), int(z["sparsity"]), float(z["bandwidth"]),
-                        int(z["iterations"]), dict(zip(z["info_keys"].tolist(), z["info_values"].tolist())))
+                        int(z["iterations"]),
+                        float(z["gate_ratio"]) if "gate_ratio" in z else float("inf"),    # older files: no gate
+                        float(z["gate_radius"]) if "gate_radius" in z else float("inf"),
+                        dict(zip(z["info_keys"].tolist(), z["info_values"].tolist())))
 
 
 _DEFAULT: list = []
@@ -314,7 +353,8 @@ def _unit_norm(a: np.ndarray) -> np.ndarray:
 
 
 def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), grid=(7, 5), atoms: int = 12,
-                    sparsity: int = 3, bandwidth: float = 1.0, iterations: int = 1, augment: int = 1,
+                    sparsity: int = 3, bandwidth: float = 1.0, iterations: int = 1, gate_ratio: float = float("inf"),
+                    gate_radius: float = float("inf"), augment: int = 1,
                     ksvd_sparsity: int = 3, ksvd_iterations: int = 6, max_patches: int | None = 400, seed: int = 0,
                     info=None) -> EyeModel:
     """Train multiscale eye dictionaries (Algorithm 4).
@@ -332,7 +372,7 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
         Positions per scale: ``nx x ny`` offsets, ``spacing[s]`` apart, centred on the eye centre.
     atoms : int
         K-SVD atoms per scale and position.
-    sparsity, bandwidth, iterations
+    sparsity, bandwidth, iterations, gate_ratio, gate_radius
         Localisation parameters stored in the model (see :class:`EyeModel`).
     augment : int
         Extra copies of every eye with a randomly rotated (sd 4 deg) and scaled (sd 5 %) frame
@@ -400,7 +440,8 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
             "max_patches": str(max_patches), "seed": str(seed)}
     meta.update({str(k): str(v) for k, v in (info or {}).items()})
     return EyeModel(spacing, tuple(int(v) for v in patch_shape), offsets, tuple(all_atoms), tuple(all_pos),
-                    np.mean(centres_n, axis=0), int(sparsity), float(bandwidth), int(iterations), meta)
+                    np.mean(centres_n, axis=0), int(sparsity), float(bandwidth), int(iterations),
+                    float(gate_ratio), float(gate_radius), info=meta)
 
 
 def _omp_gram(gram, xy, k):
@@ -483,11 +524,45 @@ def _locate(model: EyeModel, views):
     cands = np.stack(cands, axis=1)                 # (n, S, 2)
     widths = model.bandwidth * np.asarray(model.spacing)
     out, dens = _mean_shift(cands, widths, cands[:, -1])
-    return out, dens * fit, cands
+    return _gate(model, views, out), dens * fit, cands
+
+
+def _centred_residual(model: EyeModel, views, q: np.ndarray) -> np.ndarray:
+    """Per view, the residual of the patches centred on normalised ``q (n, 2)`` after projection
+    onto the span of each scale's centred-position atoms, averaged over the scales, ``(n,)`` in [0, 1]."""
+    r = np.zeros(len(views))
+    for s, sp in enumerate(model.spacing):
+        y = _unit(np.stack([v.patch(q[e], sp, model.patch_shape).ravel() for e, v in enumerate(views)],
+                           axis=1).astype(np.float64))
+        c = model._centred[s].T @ y
+        r += np.sqrt(np.maximum(np.einsum("ij,ij->j", y, y) - np.einsum("ij,ij->j", c, c), 0.0))
+    return r / len(model.spacing)
+
+
+def _gate(model: EyeModel, views, q: np.ndarray) -> np.ndarray:
+    """The confidence gate of the module docstring on the fused estimates ``q (n, 2)``."""
+    start = np.tile(np.asarray(model.start, float), (len(views), 1))
+    if np.isfinite(model.gate_ratio):
+        both = _centred_residual(model, list(views) * 2, np.concatenate([start, q]))
+        r_start, r_q = both[:len(views)], both[len(views):]
+    else:
+        r_start = r_q = np.zeros(len(views))
+    return gated(start, q, r_start, r_q, model.gate_ratio, model.gate_radius)
+
+
+def gated(start, q, r_start, r_q, ratio: float, radius: float) -> np.ndarray:
+    """The gate's rule, ``(n, 2)``: ``q`` where ``r_q < ratio * r_start`` (always with ``ratio =
+    inf``), else ``start``; then moved at most ``radius`` from ``start`` (normalised px)."""
+    start, q = np.asarray(start, float), np.asarray(q, float)
+    keep = np.ones(len(q), bool) if not np.isfinite(ratio) else np.asarray(r_q) < ratio * np.asarray(r_start)
+    move = np.where(keep[:, None], q - start, 0.0)
+    d = np.hypot(move[:, 0], move[:, 1])
+    return start + move * np.minimum(1.0, radius / np.maximum(d, 1e-12))[:, None]
 
 
 def locate_eye_centres(image, landmarks, *, model: EyeModel | None = None, return_candidates: bool = False):
-    """Eye centres from an image and its 68 landmarks (Algorithm 5 with kernel-density fusion).
+    """Eye centres from an image and its 68 landmarks (Algorithm 5 with kernel-density fusion and
+    the confidence gate of the module docstring).
 
     Parameters
     ----------
@@ -506,11 +581,12 @@ def locate_eye_centres(image, landmarks, *, model: EyeModel | None = None, retur
     centres : (2, 2) float64
         ``(x, y)`` px; row 0 the right eye (iBUG 36-41), row 1 the left eye (iBUG 42-47).
     confidence : (2,) float64 in [0, 1]
-        Kernel density at the fused estimate (1 when all scales agree) times the share of the
-        finest patch explained by its code (``1 - r**2``); near 0 for eyes the dictionaries do not
-        explain (occluded, closed, off the image).
+        Kernel density at the fused estimate of the search (1 when all scales agree) times the
+        share of the finest patch explained by its code (``1 - r**2``); near 0 for eyes the
+        dictionaries do not explain (occluded, closed, off the image). It is the search's, whether
+        or not the gate kept the search's estimate.
     candidates : (2, S, 2) float64, px
-        Only with ``return_candidates``: the estimate after each scale.
+        Only with ``return_candidates``: the search's estimate after each scale (before the gate).
 
     Raises
     ------
