@@ -6,7 +6,8 @@
     python benchmarks/eval_eyes.py --real-cv                 # + two-fold CV with real crops (slow)
 
 Methods, all given the same 68 landmarks:
-- ``msd``: :func:`facegeo.localize.eyes.locate_eye_centres` (multiscale sparse dictionaries);
+- ``msd``: :func:`facegeo.localize.eyes.locate_eye_centres` (multiscale sparse dictionaries, with
+  the model's confidence gate); ``msd, no gate``: the same search with the gate switched off;
 - ``start``: the model's mean centre ``L_0`` in the eye frame (what MSD starts from: a floor);
 - ``contour``: mean of the six eye-contour landmarks;
 - ``timm-barth``: Timm and Barth's gradient method in the eye frame;
@@ -89,7 +90,9 @@ def _methods(model, mediapipe):
     def start(image, lm):
         return np.array([eyes.eye_frame(lm, e)[:, :2] @ model.start + eyes.eye_frame(lm, e)[:, 2] for e in range(2)])
 
+    bare = model.with_params(gate_ratio=math.inf, gate_radius=math.inf)
     ms = {"msd": lambda im, lm: eyes.locate_eye_centres(im, lm, model=model)[0],
+          "msd, no gate": lambda im, lm: eyes.locate_eye_centres(im, lm, model=bare)[0],
           "start": start,
           "contour": lambda im, lm: eye_centres(lm),
           "timm-barth": eyes.timm_barth_centres}
@@ -211,8 +214,8 @@ def _search_once(model, cases):
         views = [eyes._EyeView(eyes._gray(image), m) for m in frames]
         q = eyes._locate(off, views)[0]
         start = np.tile(model.start, (2, 1))
-        r = eyes._centred_residual(model, views * 2, np.concatenate([start, q]))
-        out.append((frames, start, q, r[:2], r[2:], truth))
+        r = eyes._centred_residual(model, views, [start, q])
+        out.append((frames, start, q, r[0], r[1], truth))
     return out
 
 
@@ -339,7 +342,8 @@ def main(argv=None) -> int:
     methods = _methods(model, mp_run)
     text = [f"## Eye centres, d_eye (Eq. 2.37) — {args.split} split\n",
             f"model: {args.model or 'packaged'}; {json.dumps(model.info)}; sparsity {model.sparsity}, "
-            f"bandwidth {model.bandwidth}, iterations {model.iterations}\n"]
+            f"bandwidth {model.bandwidth}, iterations {model.iterations}, gate ratio {model.gate_ratio}, "
+            f"gate radius {model.gate_radius}\n"]
     if mp_err:
         text.append(f"MediaPipe iris model unavailable: {mp_err}\n")
     rows, _ = _evaluate([(s.image, s.landmarks, s.centres) for s in samples], methods)
@@ -347,7 +351,7 @@ def main(argv=None) -> int:
     text.append(_table(f"(a) rendered faces, generator seed {seed} (unseen identities), landmarks + 2 % IOD noise",
                        rows, len(samples)))
     exact = [(s.image, s.true_landmarks, s.centres) for s in samples]
-    rows, _ = _evaluate(exact, {k: v for k, v in methods.items() if k in ("msd", "timm-barth", "mediapipe-iris")})
+    rows, _ = _evaluate(exact, {k: v for k, v in methods.items() if k in ("msd", "msd, no gate", "timm-barth", "mediapipe-iris")})
     text.append(_table("(a') the same faces, exact landmarks", rows, len(samples)))
     if not args.no_real:
         for which in ("dlib", "annotation"):

@@ -21,9 +21,19 @@ bounding box where dlib finds none). Methods:
 - ``sparse_box``: the same from the box alone (mean shape in the truth's bounding box enlarged 5 %;
   search radius 10, the other parameters as chosen for ``sparse``).
 
+Two bounds beside them (not methods: they are given the true mask): ``flags*``, the PDM's
+weighted fit of dlib's points with the true visible points as weights (what perfect flags would
+give), and ``visible*``, the same fit of the *true* visible points (how well the shape model alone
+completes the hidden points); both with the prior ``sigma^2`` of the chosen parameters.
+
 Figures: normalised error (point distance / true eye-centre distance) of the occluded and of the
 visible points, per mask; occlusion flags' precision / recall against the mask; detection rate
-of dlib's HOG and MediaPipe's detector on the occluded images.
+of dlib's HOG and MediaPipe's detector on the occluded images; a per-mask summary (markdown) of
+the refinement with the parameters chosen on validation against the defaults.
+
+The validation grid (:data:`GRID`) covers the search radius, the L1 weight ``lam``, the flagging
+thresholds (``occlusion_ratio``, ``min_energy``), ``masked_start`` and the PDM prior ``sigma``;
+the criterion is the mean over masks of the refinement's mean of occluded and visible errors.
 
     python benchmarks/eval_occlusion.py [--quick] [--model corpus|real]   # writes out/benchmarks/
     python benchmarks/eval_occlusion.py --diagnose    # shape-model completions given the true mask
@@ -58,6 +68,9 @@ FRANCK_TEST = list(range(1000, 2000, 50))
 FRANCK_TRAIN = list(range(2200, 3200, 25))
 REAL_VAL = ["image_0001", "image_0002"]
 REAL_TEST = ["image_0003", "image_0004", "image_0005", "image_0010"]
+GRID = {"radius": (0.0, 4.0), "lam": (1.0, 2.0, 5.0), "occlusion_ratio": (1.5, 2.0, 3.0),
+        "min_energy": (0.0, 0.05), "masked_start": (False, True), "sigma": (0.5, 1.0, 2.0, 4.0)}
+"""The validation grid over :class:`~facegeo.localize.register.RegistrationParams` (per domain)."""
 
 
 def rendered(seeds, size=512):
@@ -104,12 +117,23 @@ def dlib_box(img):
     return b[0] if len(b) else None
 
 
+_DLIB_MEMO: dict = {}
+
+
 def dlib_points(img, box):
+    """dlib's 68 points in ``box``; remembered per image object (the grid asks for the same case's
+    points once per cell)."""
     from facegeo.landmarks.detect import _backend
 
+    key = (id(img), tuple(float(v) for v in box))
+    hit = _DLIB_MEMO.get(key)
+    if hit is not None and hit[0] is img:
+        return hit[1].copy()
     dlib, _, predictor = _backend()
     shape = predictor(img, dlib.rectangle(*[int(v) for v in box]))
-    return np.array([(p.x, p.y) for p in shape.parts()], float)
+    pts = np.array([(p.x, p.y) for p in shape.parts()], float)
+    _DLIB_MEMO[key] = (img, pts)
+    return pts.copy()
 
 
 def truth_box(lm, grow=0.05):
@@ -137,7 +161,7 @@ def cases(items, sources, repeats=1):
     return out
 
 
-def evaluate(model, data, params, methods=("dlib", "pdm", "sparse", "sparse_box")):
+def evaluate(model, data, params, methods=("dlib", "pdm", "sparse", "sparse_box", "oracle")):
     """Per (mask, method): lists of per-case mean errors of occluded / visible points, flags, times."""
     rows = {}
     for name, kind, img, lm, occ, box in data:
@@ -147,6 +171,11 @@ def evaluate(model, data, params, methods=("dlib", "pdm", "sparse", "sparse_box"
         pts["dlib"] = dl
         if "pdm" in methods:
             pts["pdm"] = model.pdm.project(dl)[0]
+        if "oracle" in methods and occ.any():
+            # bounds (module docstring): perfect flags on dlib's points, and perfect visible points
+            w, prior = (~occ).astype(float), params.sigma ** 2
+            pts["flags*"] = model.pdm.project(dl, w, prior=prior)[0]
+            pts["visible*"] = model.pdm.project(lm, w, prior=prior)[0]
         flags = {}
         times = {}
         if "sparse" in methods:
@@ -188,7 +217,7 @@ def table(title, rows):
     lines = [title, f"{'mask':8} {'method':11} {'occluded':>9} {'visible':>8} {'occ/vis':>8} {'precision':>9} "
                     f"{'recall':>7} {'ms':>6}"]
     for kind in ("none",) + MASKS:
-        for m in ("dlib", "pdm", "sparse", "sparse_box"):
+        for m in ("dlib", "pdm", "sparse", "sparse_box", "flags*", "visible*"):
             r = rows.get((kind, m))
             if r is None:
                 continue
@@ -199,6 +228,29 @@ def table(title, rows):
             ms = 1000 * np.median(r["t"]) if r["t"] else float("nan")
             lines.append(f"{kind:8} {m:11} {occ:9.4f} {vis:8.4f} {occ / vis:8.2f} {prec:9.3f} {rec:7.3f} {ms:6.1f}")
     return "\n".join(lines)
+
+
+def summary_rows(name, n, rows, before):
+    """Markdown rows of the per-mask summary (the columns of ``main``'s header)."""
+    def occ(r, m):
+        v = r.get((kind, m))
+        return float(np.mean(v["occ"])) if v and v["occ"] else float("nan")
+
+    def vis(r, m):
+        return float(np.mean(r[(kind, m)]["vis"]))
+
+    out = []
+    for j, kind in enumerate(MASKS):
+        sp = rows[(kind, "sparse")]
+        prec = sp["tp"] / max(sp["tp"] + sp["fp"], 1)
+        rec = sp["tp"] / max(sp["tp"] + sp["fn"], 1)
+        o = occ(rows, "sparse")
+        cells = [f"{o:.3f}", f"{occ(rows, 'dlib'):.3f}", f"{occ(rows, 'pdm'):.3f}", f"{o / vis(rows, 'sparse'):.2f}",
+                 f"{occ(rows, 'dlib') / o:.2f}", f"{occ(rows, 'pdm') / o:.2f}", f"{prec:.2f}", f"{rec:.2f}",
+                 f"{occ(before, 'sparse'):.3f}", f"{occ(before, 'sparse') / vis(before, 'sparse'):.2f}",
+                 f"{occ(rows, 'flags*'):.3f}", f"{occ(rows, 'visible*'):.3f}"]
+        out.append(f"| {name + f' ({n} cases)' if j == 0 else ''} | {kind} | " + " | ".join(cells) + " |")
+    return out
 
 
 def detection_rates(data):
@@ -382,8 +434,7 @@ def main(argv=None):
         if args.params is not None:
             params = replace(params, **json.loads(args.params).get(dom, {}))
         elif not args.no_search and keys:
-            grid = {"radius": (0.0, 4.0, 10.0), "lam": (2.0, 5.0), "occlusion_ratio": (1.25, 1.5, 2.0, 3.0),
-                    "min_energy": (0.0, 0.05), "masked_start": (False, True)}
+            grid = GRID
             allval = [c for k in keys for c in val[k]]
             scores = []
             for vals in itertools.product(*grid.values()):
@@ -397,9 +448,17 @@ def main(argv=None):
         report.append(f"params for {dom}: {params}")
         for k in keys:
             chosen[k] = params
+    summary = ["| set | mask | refinement | dlib | PDM | occ / vis | dlib / ref. | PDM / ref. | precision | recall "
+               "| defaults: ref. | occ / vis | flags* | visible* |", "|" + "---|" * 14]
     for k, data in test.items():
         report.append("")
-        report.append(table(f"== test: {k} ({len(data)} cases)", evaluate(model, data, chosen[k])))
+        rows = evaluate(model, data, chosen[k])
+        report.append(table(f"== test: {k} ({len(data)} cases)", rows))
+        before = rows if chosen[k] == RegistrationParams() else evaluate(model, data, RegistrationParams(),
+                                                                          methods=("sparse",))
+        summary += summary_rows(k, len(data), rows, before)
+    report += ["", "== summary (markdown): occluded points' mean error; ratios of the refinement "
+               "(chosen on validation) to dlib and to the plain PDM; defaults = RegistrationParams()", ""] + summary
     if have_data:
         report.append("")
         report.append("== detection on the real photos + franck test frames, occluded")

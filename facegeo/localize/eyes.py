@@ -146,25 +146,36 @@ class _EyeView:
 
     def patch(self, centre, spacing: float, shape) -> np.ndarray:
         """``shape`` samples, ``spacing`` normalised px apart, centred on normalised ``centre``."""
+        return self.patches(np.asarray(centre, float)[None], spacing, shape)[0]
+
+    def patches(self, centres, spacing: float, shape) -> np.ndarray:
+        """``(k, rows, cols)``: :meth:`patch` at each normalised centre of ``centres (k, 2)``, from
+        one blurred crop holding them all."""
         import cv2
 
         ph, pw = shape
         a = self.m[:, :2] * spacing
-        origin = self.m[:, :2] @ np.asarray(centre, float) + self.m[:, 2] \
+        origins = np.atleast_2d(centres) @ self.m[:, :2].T + self.m[:, 2] \
             - a @ np.array([(pw - 1) / 2.0, (ph - 1) / 2.0])
         r = self.px * spacing
         sigma = 0.45 * np.sqrt(max(r * r - 1.0, 0.0))
-        corners = a @ np.array([[0, pw - 1, 0, pw - 1], [0, 0, ph - 1, ph - 1]], float) + origin[:, None]
+        span = a @ np.array([[0, pw - 1, 0, pw - 1], [0, 0, ph - 1, ph - 1]], float)
         pad = int(np.ceil(3 * sigma)) + 2
         h, w = self.gray.shape
-        lo = np.clip(np.floor(corners.min(1)).astype(int) - pad, 0, [w - 1, h - 1])
-        hi = np.clip(np.ceil(corners.max(1)).astype(int) + pad + 1, lo + 1, [w, h])
-        crop = self.gray[lo[1]:hi[1], lo[0]:hi[0]]
+        (x0, y0), (x1, y1) = np.floor(origins.min(0) + span.min(1)), np.ceil(origins.max(0) + span.max(1))
+        x0, y0 = min(max(int(x0) - pad, 0), w - 1), min(max(int(y0) - pad, 0), h - 1)
+        x1, y1 = min(max(int(x1) + pad + 1, x0 + 1), w), min(max(int(y1) + pad + 1, y0 + 1), h)
+        crop = self.gray[y0:y1, x0:x1]
         if sigma > 0.25:
             crop = cv2.GaussianBlur(crop, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
-        warp = np.column_stack([a, origin - lo])
-        return cv2.warpAffine(crop, warp, (pw, ph), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_REPLICATE)
+        warp = np.empty((2, 3))
+        warp[:, :2] = a
+        out = np.empty((len(origins), ph, pw), np.float32)
+        for j, o in enumerate(origins):
+            warp[:, 2] = o - (x0, y0)
+            out[j] = cv2.warpAffine(crop, warp, (pw, ph), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                    borderMode=cv2.BORDER_REPLICATE)
+        return out
 
 
 def _unit(patches: np.ndarray) -> np.ndarray:
@@ -527,15 +538,18 @@ def _locate(model: EyeModel, views):
     return _gate(model, views, out), dens * fit, cands
 
 
-def _centred_residual(model: EyeModel, views, q: np.ndarray) -> np.ndarray:
-    """Per view, the residual of the patches centred on normalised ``q (n, 2)`` after projection
-    onto the span of each scale's centred-position atoms, averaged over the scales, ``(n,)`` in [0, 1]."""
-    r = np.zeros(len(views))
+def _centred_residual(model: EyeModel, views, qs) -> np.ndarray:
+    """Per view ``e`` and normalised centre ``qs[j][e]``: the residual of the patches centred there
+    after projection onto the span of each scale's centred-position atoms, averaged over the
+    scales, ``(len(qs), n)`` in [0, 1]."""
+    qs = np.asarray(qs, float)                       # (k, n, 2)
+    r = np.zeros(qs.shape[:2])
     for s, sp in enumerate(model.spacing):
-        y = _unit(np.stack([v.patch(q[e], sp, model.patch_shape).ravel() for e, v in enumerate(views)],
-                           axis=1).astype(np.float64))
+        y = np.stack([v.patches(qs[:, e], sp, model.patch_shape).reshape(len(qs), -1) for e, v in enumerate(views)],
+                     axis=1).reshape(-1, int(np.prod(model.patch_shape))).T     # (d, k * n), j-major
+        y = _unit(y.astype(np.float64))
         c = model._centred[s].T @ y
-        r += np.sqrt(np.maximum(np.einsum("ij,ij->j", y, y) - np.einsum("ij,ij->j", c, c), 0.0))
+        r += np.sqrt(np.maximum(np.einsum("ij,ij->j", y, y) - np.einsum("ij,ij->j", c, c), 0.0)).reshape(qs.shape[:2])
     return r / len(model.spacing)
 
 
@@ -543,8 +557,7 @@ def _gate(model: EyeModel, views, q: np.ndarray) -> np.ndarray:
     """The confidence gate of the module docstring on the fused estimates ``q (n, 2)``."""
     start = np.tile(np.asarray(model.start, float), (len(views), 1))
     if np.isfinite(model.gate_ratio):
-        both = _centred_residual(model, list(views) * 2, np.concatenate([start, q]))
-        r_start, r_q = both[:len(views)], both[len(views):]
+        r_start, r_q = _centred_residual(model, views, [start, q])
     else:
         r_start = r_q = np.zeros(len(views))
     return gated(start, q, r_start, r_q, model.gate_ratio, model.gate_radius)
