@@ -57,7 +57,9 @@ def main(argv=None):
     faces = rendered(range(8000, 8000 + args.faces))
     rows = {k: [] for k in ("dlib HOG detect", "dlib 68-point predictor", "PDM projection",
                             "registration (refine, search r=4)", "registration (refine, no search)",
-                            "registration (from box, r=10)", "eye centres (both eyes)", "MediaPipe detect")}
+                            "registration (from box, r=10)", "eye centres (both eyes)",
+                            "eye centres, gate off (A/B)", "MediaPipe detect")}
+    bare = default_eye_model().with_params(gate_ratio=float("inf"), gate_radius=float("inf"))
     for name, img, lm in faces:
         img, _, _ = occlude(img, lm, "hand", seed=1)
         box = dlib_box(img)
@@ -76,6 +78,8 @@ def main(argv=None):
         rows["registration (from box, r=10)"].append(
             _median_ms(lambda: register(img, model, box=truth_box(lm)), args.repeats))
         rows["eye centres (both eyes)"].append(_median_ms(lambda: locate_eye_centres(img, dl), args.repeats))
+        rows["eye centres, gate off (A/B)"].append(
+            _median_ms(lambda: locate_eye_centres(img, dl, model=bare), args.repeats))
         if args.mediapipe:
             from facegeo.localize.facedetect import detect_faces_mediapipe
 
