@@ -120,19 +120,20 @@ def dlib_box(img):
 _DLIB_MEMO: dict = {}
 
 
-def dlib_points(img, box):
-    """dlib's 68 points in ``box``; remembered per image object (the grid asks for the same case's
-    points once per cell)."""
+def dlib_points(img, box, memo=False):
+    """dlib's 68 points in ``box``; with ``memo``, remembered per image object (the grid asks for the
+    same case's points once per cell; timings must not use it)."""
     from facegeo.landmarks.detect import _backend
 
     key = (id(img), tuple(float(v) for v in box))
-    hit = _DLIB_MEMO.get(key)
+    hit = _DLIB_MEMO.get(key) if memo else None
     if hit is not None and hit[0] is img:
         return hit[1].copy()
     dlib, _, predictor = _backend()
     shape = predictor(img, dlib.rectangle(*[int(v) for v in box]))
     pts = np.array([(p.x, p.y) for p in shape.parts()], float)
-    _DLIB_MEMO[key] = (img, pts)
+    if memo:
+        _DLIB_MEMO[key] = (img, pts)
     return pts.copy()
 
 
@@ -167,7 +168,7 @@ def evaluate(model, data, params, methods=("dlib", "pdm", "sparse", "sparse_box"
     for name, kind, img, lm, occ, box in data:
         d = interocular(lm)
         pts = {}
-        dl = dlib_points(img, box)
+        dl = dlib_points(img, box, memo=True)
         pts["dlib"] = dl
         if "pdm" in methods:
             pts["pdm"] = model.pdm.project(dl)[0]
@@ -320,7 +321,7 @@ def diagnose(data, pdms, priors=(1e-3, 1.0, 4.0)):
         if not occ.any():
             continue
         d = interocular(lm)
-        dl = dlib_points(img, box)
+        dl = dlib_points(img, box, memo=True)
         pts = {"dlib": dl}
         for pn, pdm in pdms.items():
             pts[f"{pn}: project(dlib)"] = pdm.project(dl)[0]
@@ -442,9 +443,10 @@ def main(argv=None):
                 scores.append((objective(evaluate(model, allval, p, methods=("sparse",))), vals))
             scores.sort()
             best = dict(zip(grid, scores[0][1]))
+            base = objective(evaluate(model, allval, params, methods=("sparse",)))
             params = replace(params, **best)
             report.append(f"validation grid on {'+'.join(keys)} ({len(allval)} cases) {grid}: best {best} "
-                          f"(objective {scores[0][0]:.4f}; worst {scores[-1][0]:.4f})")
+                          f"(objective {scores[0][0]:.4f}; worst {scores[-1][0]:.4f}; the defaults {base:.4f})")
         report.append(f"params for {dom}: {params}")
         for k in keys:
             chosen[k] = params
