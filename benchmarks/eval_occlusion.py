@@ -448,6 +448,11 @@ def main(argv=None):
             report.append(f"validation grid on {'+'.join(keys)} ({len(allval)} cases) {grid}: best {best} "
                           f"(objective {scores[0][0]:.4f}; worst {scores[-1][0]:.4f}; the defaults {base:.4f})")
         report.append(f"params for {dom}: {params}")
+        if keys and params != RegistrationParams():
+            per = {k: (objective(evaluate(model, val[k], RegistrationParams(), methods=("sparse",))),
+                       objective(evaluate(model, val[k], params, methods=("sparse",)))) for k in keys}
+            report.append("validation objective per set, defaults -> these: "
+                          + "; ".join(f"{k} ({len(val[k])} cases) {a:.5f} -> {b:.5f}" for k, (a, b) in per.items()))
         for k in keys:
             chosen[k] = params
     summary = ["| set | mask | refinement | dlib | PDM | occ / vis | dlib / ref. | PDM / ref. | precision | recall "
