@@ -266,6 +266,13 @@ def test_gated_rule():
     np.testing.assert_allclose(eyes.gated(start, q, [1, 1, 1], [2, 2, 2], np.inf, np.inf), q)
 
 
+def test_bad_gate_parameters(tiny):
+    model, _ = tiny
+    for kw in ({"gate_ratio": 0.0}, {"gate_ratio": np.nan}, {"gate_radius": -1.0}):
+        with pytest.raises(InputError):
+            model.with_params(**kw)
+
+
 def test_older_model_files_have_no_gate(tiny, tmp_path):
     model, _ = tiny
     assert not np.isfinite(model.gate_ratio)          # a newly trained model: the gate is off

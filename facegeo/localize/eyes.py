@@ -234,6 +234,11 @@ class EyeModel:
     gate_radius: float = float("inf")
     info: dict = field(default_factory=dict)
 
+    def __post_init__(self):
+        if not (self.gate_ratio > 0 and self.gate_radius >= 0):     # also refuses NaN
+            raise InputError(f"EyeModel: gate_ratio must be > 0 and gate_radius >= 0 (inf: off), got "
+                             f"{self.gate_ratio} and {self.gate_radius}")
+
     @cached_property
     def _grams(self):
         # float32 in the solver's layout: it copies the Gram matrix for every eye it codes
