@@ -334,6 +334,11 @@ class _LMProblem:
         self.prior_rhs = np.asarray(prior_rhs, dtype=np.float64)
         self.hp = self.prior_rows.T @ self.prior_rows
         self.gp = self.prior_rows.T @ self.prior_rhs
+        # a diagonal prior (the single fits' ridge) is added to the diagonal alone
+        off = self.hp.copy()
+        off[np.diag_indices_from(off)] = 0.0
+        self.hp_diag = None if np.any(off) else np.diag(self.hp).copy()
+        self.theta_diag = (np.arange(6 * n_p, self.npar),) * 2
         self.jac = np.zeros((n_data, self.npar))     # data rows; every photo fills only its own blocks
         self.r = np.empty(n_data)
         self.cache: dict = {}
@@ -389,12 +394,26 @@ class _LMProblem:
             blk[:, :, 6 * i:6 * i + 4] = xm.transpose(0, 2, 1) * sw[:, :, None]
             blk[:, 0, 6 * i + 4] = sw[:, 0]
             blk[:, 1, 6 * i + 5] = sw[:, 1]
-            blk[:, :, tb] = np.matmul(mats[3], jx) * sw[:, :, None]
+            blk[:, :, tb] = self._theta_block(i, ph.sel, jx, mats[3], sw)
         jtj = self.jac.T @ self.jac
-        jtj[tb, tb] += self.hp
+        if self.hp_diag is None:
+            jtj[tb, tb] += self.hp
+        else:
+            jtj[self.theta_diag] += self.hp_diag
         jtr = self.jac.T @ self.r
         jtr[tb] += self.hp @ th - self.gp
         return jtj, jtr
+
+    def _theta_block(self, i, rows, jx, rot, sw):
+        """``(k, 2, d)`` coefficient columns of photo ``i``'s Jacobian, ``rot (2, 3) @ jx (k, 3, d)`` weighted by
+        ``sw (k, 2)``; for a linear model one ``(2, 3) x (3, k d)`` product on a cached weighted layout."""
+        if callable(self.linear[i]):
+            return np.matmul(rot, jx) * sw[:, :, None]
+        key = ("theta", i, rows.tobytes())
+        jt = self.cache.get(key)
+        if jt is None:          # sw's two columns are equal (one weight per landmark)
+            jt = self.cache[key] = np.ascontiguousarray((jx * sw[:, :1, None]).transpose(1, 0, 2)).reshape(3, -1)
+        return (rot @ jt).reshape(2, len(jx), -1).transpose(1, 0, 2)
 
     def rematch(self, p) -> bool:
         """Every photo's jaw re-matched at ``p``; True if any changed."""
@@ -510,7 +529,7 @@ def _closed_form(photos: list, linear: list, hp: np.ndarray, gp: np.ndarray) -> 
 
 
 def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
-              theta0: np.ndarray, *, max_iterations: int, tol: float, method: str):
+              theta0: np.ndarray, *, max_iterations: int, tol: float, method: str, warm: bool = False):
     """Outer loop of the linear-model fits: cameras, jaw correspondences, coefficients.
 
     ``method="lm"``: a solve on the inner landmarks (:func:`solve_inner_first`), then passes of
@@ -518,19 +537,24 @@ def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.
     with the correspondences unchanged. ``method="alternate"`` (thesis Algorithm 6): camera by
     LM, jaw matching, closed-form coefficients, one after the other; converged when the
     correspondences stop changing and no candidate vertex moves more than ``tol`` mm.
+    ``warm``: the photos already hold cameras and jaw correspondences (an earlier fit's) and
+    ``theta0`` is a start near the optimum: the first closed-form camera and the inner-landmark
+    solve are skipped (``method="lm"`` only; a model selection's warm-started candidates).
     Returns ``(theta, iterations, converged)``.
     """
     if method not in ("lm", "alternate"):
         raise UnknownNameError(f"method: unknown {method!r}; known: lm, alternate")
     theta = np.asarray(theta0, dtype=np.float64).copy()
     shapes = [linear_shape(m, j, theta) for m, j in linear]
-    for ph, sc in zip(photos, shapes):
-        ph.update(sc)                               # closed-form camera from the inner points + jaw
+    warm = bool(warm) and method == "lm" and all(ph.camera is not None for ph in photos)
+    if not warm:
+        for ph, sc in zip(photos, shapes):
+            ph.update(sc)                           # closed-form camera from the inner points + jaw
     hp = prior_rows.T @ prior_rows
     gp = prior_rows.T @ prior_rhs
     converged = False
     it = 0
-    if method == "lm":
+    if method == "lm" and not warm:
         theta = solve_inner_first(photos, linear, prior_rows, prior_rhs, theta)
         shapes = [linear_shape(m, j, theta) for m, j in linear]
         for ph, sc in zip(photos, shapes):

@@ -31,11 +31,13 @@ from __future__ import annotations
 
 import copy
 
-from ..errors import UnknownNameError
+import numpy as np
+
+from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 __all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS",
-           "VIDEO_KIND", "CONTOUR", "fit_defaults", "resolve"]
+           "VIDEO_KIND", "CONTOUR", "SELECTION_FULL_FITS", "fit_defaults", "resolve", "resolve_selection"]
 
 
 class _Tuned:
@@ -168,6 +170,29 @@ and their flow error from 0.369 to 0.307 of the true flow ("hull": 1.45 deg, 0.8
 (photos, rendered truth) in docs/evaluations.md.
 SFM: ``"closest"``, unchanged (its contour lists are eos's, one vertex line per jaw point, not the
 strip of paths the silhouette rule reads facing from)."""
+
+
+SELECTION_FULL_FITS = {"corpus": None, "sfm": 2}
+"""family -> ``full_fits`` of :func:`facegeo.fit.fit_single`'s model selection (``method="lm"``): how
+many of the models are fitted fully; ``None``: every model. With ``k``, the first model (neutral, for
+the per-expression models of the corpus and the SFM) is fitted fully, every other model is ranked
+by the landmark RMS of its closed-form coefficients at that fit's camera and jaw correspondences
+(:func:`facegeo.fit.single.rank_models`), and the ``k - 1`` best of them are fitted fully from there;
+the choice is made among the full fits."""
+
+
+def resolve_selection(family: str, full_fits=TUNED):
+    """``full_fits`` of a model selection: the given value, or :data:`SELECTION_FULL_FITS` of ``family``
+    when it is :data:`TUNED` (``None``: every model fitted fully; else an int >= 1)."""
+    if full_fits is TUNED:
+        if family not in SELECTION_FULL_FITS:
+            fit_defaults("single", family)           # raises the error naming what is known
+        return SELECTION_FULL_FITS[family]
+    if full_fits is None:
+        return None
+    if isinstance(full_fits, bool) or not isinstance(full_fits, (int, np.integer)) or full_fits < 1:
+        raise InputError(f"full_fits: expected None or an integer >= 1, got {full_fits!r}")
+    return int(full_fits)
 
 
 def fit_defaults(fit: str, family: str = "corpus") -> dict:

@@ -21,15 +21,17 @@ of :mod:`facegeo.fit.defaults`.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from ..errors import InputError
 from ..landmarks.definition import LandmarkDefinition
 from ..models.pca import PCAModel
 from ._solver import LandmarkRows, Photo, alternate, check_landmarks, check_weights, finish, landmark_rows, linear_shape
-from ._solver import prior_scale
+from ._solver import prior_scale, solve_spd
 from .contour import CONTOUR_MODES, check_contour
-from .defaults import CONTOUR, TUNED, resolve
+from .defaults import CONTOUR, TUNED, resolve, resolve_selection
 from .results import FitResult
 
 __all__ = ["FitResult", "fit_single", "select_model", "CONTOUR_MODES", "SELECTION_CONTOUR"]
@@ -69,21 +71,109 @@ def select_model(errors: dict, landmarks, neutral_margin: float | None = None) -
     return "neutral" if errors["neutral"] - errors[best] <= float(neutral_margin) * radius else best
 
 
-def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, tol, contour, refine, method):
+_MODEL_ROWS: dict[tuple, tuple] = {}
+
+
+def model_rows(model: PCAModel, rows: LandmarkRows) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean_c (q, 3), jac_c (q, 3, k))`` mm: a PCA model's mean and ``basis * stddev`` at the candidate
+    rows of ``rows`` (read-only arrays, cached on the model and rows objects: a model's arrays are not
+    to be changed in place once it has been fitted)."""
+    key = (id(model), id(rows))
+    hit = _MODEL_ROWS.get(key)
+    if hit is not None and hit[0]() is model and hit[1]() is rows:
+        return hit[2]
     rows.check_vertices(model.n_vertices)
     mean_c = model.mean[rows.xyz].reshape(-1, 3)
     jac_c = (model.basis[rows.xyz] * model.stddev).reshape(len(rows.cand), 3, -1)
+    for a in (mean_c, jac_c):
+        a.flags.writeable = False
+    for k in [k for k, v in _MODEL_ROWS.items() if v[0]() is None or v[1]() is None]:
+        del _MODEL_ROWS[k]                          # entries of models that are gone
+    _MODEL_ROWS[key] = (weakref.ref(model), weakref.ref(rows), (mean_c, jac_c))
+    return mean_c, jac_c
+
+
+def _prior_rows(prior, k):
+    return np.sqrt(prior) * np.eye(k), np.zeros(k)
+
+
+def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, tol, contour, refine, method):
+    mean_c, jac_c = model_rows(model, rows)
     k = model.n_components
     photo = Photo(x, w, rows, contour, refine)
-    c, it, conv = alternate([photo], [(mean_c, jac_c)], np.sqrt(prior) * np.eye(k), np.zeros(k), np.zeros(k),
+    c, it, conv = alternate([photo], [(mean_c, jac_c)], *_prior_rows(prior, k), np.zeros(k),
                             max_iterations=max_iterations, tol=tol, method=method)
     return photo, c, it, conv, linear_shape(mean_c, jac_c, c)
+
+
+def _fit_pooled(x, models: dict, rows, w, prior, max_iterations, tol, contour, refine) -> Photo:
+    """One fit of the first model with every other model's mean difference as an extra basis column."""
+    lins = [model_rows(m, rows) for m in models.values()]
+    mean_c, jac_c = lins[0]
+    extra = np.stack([m - mean_c for m, _ in lins[1:]], axis=2)
+    jac = np.concatenate([jac_c, extra], axis=2)
+    k = jac.shape[2]
+    photo = Photo(x, w, rows, contour, refine)
+    alternate([photo], [(mean_c, jac)], *_prior_rows(prior, k), np.zeros(k),
+              max_iterations=max_iterations, tol=tol, method="lm")
+    return photo
+
+
+def _refit_warm(start: Photo, x, model: PCAModel, rows, prior, theta0, max_iterations, tol):
+    """A full LM fit of ``model`` from another model's finished fit (``start``: its camera and jaw
+    correspondences, left unchanged) and the start coefficients ``theta0``; as :func:`_fit_pca`."""
+    mean_c, jac_c = model_rows(model, rows)
+    photo = Photo(x, start.w, rows, start.contour, start.refine)
+    photo.camera, photo.sel = start.camera, start.sel.copy()
+    c, it, conv = alternate([photo], [(mean_c, jac_c)], *_prior_rows(prior, model.n_components), theta0,
+                            max_iterations=max_iterations, tol=tol, method="lm", warm=True)
+    return photo, c, it, conv, linear_shape(mean_c, jac_c, c)
+
+
+def rank_models(photo: Photo, models: dict, prior: float) -> tuple[dict, dict]:
+    """Every model's landmark RMS with the camera and jaw correspondences of one finished fit.
+
+    For each model the coefficients are the closed-form minimiser of the fit's energy (module
+    docstring) for ``photo``'s camera and correspondences, held fixed: one small linear solve per
+    model instead of a fit (the ranking stage of a fast model selection, :func:`fit_single`'s
+    ``full_fits``).
+
+    Parameters
+    ----------
+    photo : facegeo.fit._solver.Photo
+        A finished fit's state: landmarks (68, 2) px, weights, camera, correspondences.
+    models : dict str -> PCAModel
+    prior : float, mm^2
+        The solver's prior weight (dimensionless prior times :func:`~facegeo.fit._solver.prior_scale`).
+
+    Returns
+    -------
+    ``(rms, coefficients)``: dicts name -> RMS (px, over the 68 landmarks, unweighted, as
+    ``FitResult.model_errors``) and name -> (k,) coefficients (standard deviations of the model).
+    """
+    cam = photo.camera
+    lin = cam.matrix[:2, :3] / cam.scale                     # (2, 3) scaled rotation rows / s
+    target = (photo.x - cam.matrix[:2, 3]) / cam.scale        # (68, 2) mm
+    sw = np.sqrt(photo.w)[:, None]
+    rms, coefficients = {}, {}
+    for name, model in models.items():
+        mean_c, jac_c = model_rows(model, photo.rows)
+        a = np.matmul(lin, jac_c[photo.sel])                  # (68, 2, k)
+        b = target - mean_c[photo.sel] @ lin.T                # (68, 2)
+        aw = (a * sw[:, :, None]).reshape(-1, a.shape[2])
+        h = aw.T @ aw
+        h[np.diag_indices_from(h)] += prior
+        theta = solve_spd(h, aw.T @ (b * sw).ravel())
+        r = (a.reshape(-1, a.shape[2]) @ theta).reshape(b.shape) - b
+        rms[name] = float(cam.scale * np.sqrt(np.mean(np.sum(r * r, axis=1))))
+        coefficients[name] = theta
+    return rms, coefficients
 
 
 def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUNED, prior: float | None = None,
                max_iterations: int = 30, tol: float = 1e-3, contour: str | None = "closest",
                refine_camera: bool = True, method: str = "lm", family: str = "corpus",
-               neutral_margin: float | None = None) -> FitResult:
+               neutral_margin: float | None = None, full_fits=TUNED) -> FitResult:
     """Fit a PCA model (or choose among several) to 68 landmarks of one image.
 
     Parameters
@@ -164,12 +254,24 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     fits = {}
     errors = {}
     ranking = SELECTION_CONTOUR.get(contour, contour) if len(models) > 1 else contour
-    for name, model in models.items():
-        photo, c, it, conv, shape_c = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations),
+    full_fits = resolve_selection(family, full_fits)
+    names = list(models) if full_fits is None or method != "lm" or full_fits >= len(models) else list(models)[:1]
+    if len(names) == len(models):
+      for name in names:
+        photo, c, it, conv, shape_c = _fit_pca(x, models[name], rows, w, prior_mm2, int(max_iterations),
                                                float(tol), ranking, refine_camera, method)
         errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
         fits[name] = (photo, c, it, conv)
-    name = select_model(errors, x, neutral_margin)
+    else:           # fast selection: rank at the pooled fit, refit the best
+        first = _fit_pooled(x, models, rows, w, prior_mm2, int(max_iterations), float(tol), ranking, refine_camera)
+        approx, start = rank_models(first, models, prior_mm2)
+        errors.update(approx)
+        for name in sorted(approx, key=approx.get)[:int(full_fits)]:
+            photo, c, it, conv, shape_c = _refit_warm(first, x, models[name], rows, prior_mm2, start[name],
+                                                      int(max_iterations), float(tol))
+            errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
+            fits[name] = (photo, c, it, conv)
+    name = select_model({n: errors[n] for n in fits}, x, neutral_margin)
     model = models[name]
     if ranking != contour:                    # the chosen model, fitted with the rule asked for
         fits[name] = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations), float(tol), contour,
