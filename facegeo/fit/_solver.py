@@ -335,9 +335,8 @@ class _LMProblem:
         self.hp = self.prior_rows.T @ self.prior_rows
         self.gp = self.prior_rows.T @ self.prior_rhs
         # a diagonal prior (the single fits' ridge) is added to the diagonal alone
-        off = self.hp.copy()
-        off[np.diag_indices_from(off)] = 0.0
-        self.hp_diag = None if np.any(off) else np.diag(self.hp).copy()
+        d = np.diagonal(self.hp)
+        self.hp_diag = d.copy() if np.count_nonzero(self.hp) == np.count_nonzero(d) else None
         self.theta_diag = (np.arange(6 * n_p, self.npar),) * 2
         self.jac = np.zeros((n_data, self.npar))     # data rows; every photo fills only its own blocks
         self.r = np.empty(n_data)

@@ -37,7 +37,7 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 __all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS",
-           "VIDEO_KIND", "CONTOUR", "SELECTION_FULL_FITS", "fit_defaults", "resolve", "resolve_selection"]
+           "VIDEO_KIND", "CONTOUR", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "fit_defaults", "resolve", "resolve_selection"]
 
 
 class _Tuned:
@@ -179,6 +179,16 @@ the per-expression models of the corpus and the SFM) is fitted fully, every othe
 by the landmark RMS of its closed-form coefficients at that fit's camera and jaw correspondences
 (:func:`facegeo.fit.single.rank_models`), and the ``k - 1`` best of them are fitted fully from there;
 the choice is made among the full fits."""
+
+
+SELECTION_RANKING_COMPONENTS = 10
+"""Identity components of the shared ranking fit of a fast model selection (:data:`SELECTION_FULL_FITS`;
+:func:`facegeo.fit.single.fit_single`): the first model's leading components beside one column per
+other model (its mean difference). Chosen on the SFM validation scenes (seeds 3000-3015, both kinds,
+1 px, as ``benchmarks/eval_fit.py --model sfm``), single fits with ``full_fits=2``: 10 components
+gave the same pose / mesh / flow errors as all 63 (mixed: 2.49 deg, 3.81 mm, 0.840 of the true
+flow; the fits of every model fully: 2.54, 3.87, 0.837), 0 a little worse (2.51, 3.83, 0.851), and a
+ranking fit 1.1 ms faster than all 63."""
 
 
 def resolve_selection(family: str, full_fits=TUNED):

@@ -31,7 +31,7 @@ from ..models.pca import PCAModel
 from ._solver import LandmarkRows, Photo, alternate, check_landmarks, check_weights, finish, landmark_rows, linear_shape
 from ._solver import prior_scale, solve_spd
 from .contour import CONTOUR_MODES, check_contour
-from .defaults import CONTOUR, TUNED, resolve, resolve_selection
+from .defaults import CONTOUR, SELECTION_RANKING_COMPONENTS, TUNED, resolve, resolve_selection
 from .results import FitResult
 
 __all__ = ["FitResult", "fit_single", "select_model", "CONTOUR_MODES", "SELECTION_CONTOUR"]
@@ -106,12 +106,14 @@ def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, t
     return photo, c, it, conv, linear_shape(mean_c, jac_c, c)
 
 
-def _fit_pooled(x, models: dict, rows, w, prior, max_iterations, tol, contour, refine) -> Photo:
-    """One fit of the first model with every other model's mean difference as an extra basis column."""
+def _fit_ranking(x, models: dict, rows, w, prior, max_iterations, tol, contour, refine, components) -> Photo:
+    """The shared fit of a fast model selection (:func:`fit_single`'s ``full_fits``): the first model's mean
+    and its leading ``components`` basis columns, plus one column per other model, its mean minus the
+    first's (coefficient 1: that model's mean), so that one fit finds a camera and jaw correspondences
+    that suit whichever of the models' expressions the face shows. Returns the finished photo state."""
     lins = [model_rows(m, rows) for m in models.values()]
     mean_c, jac_c = lins[0]
-    extra = np.stack([m - mean_c for m, _ in lins[1:]], axis=2)
-    jac = np.concatenate([jac_c, extra], axis=2)
+    jac = np.concatenate([jac_c[:, :, :components], np.stack([m - mean_c for m, _ in lins[1:]], axis=2)], axis=2)
     k = jac.shape[2]
     photo = Photo(x, w, rows, contour, refine)
     alternate([photo], [(mean_c, jac)], *_prior_rows(prior, k), np.zeros(k),
@@ -130,13 +132,40 @@ def _refit_warm(start: Photo, x, model: PCAModel, rows, prior, theta0, max_itera
     return photo, c, it, conv, linear_shape(mean_c, jac_c, c)
 
 
+_GROUPS: dict[tuple, tuple] = {}
+
+
+def _same_basis_groups(jacs: list) -> list[list[int]]:
+    """Indices of ``jacs`` (models' ``(q, 3, k)`` candidate-row bases) grouped by equal basis (to 1e-9 of the
+    largest entry), cached on the arrays (those of :func:`model_rows`). The per-expression models of one
+    identity set whose expressions add a fixed offset (the SFM's blendshapes) share one basis."""
+    key = tuple(id(j) for j in jacs)
+    hit = _GROUPS.get(key)
+    if hit is not None and all(r() is j for r, j in zip(hit[0], jacs)):
+        return hit[1]
+    groups: list[list[int]] = []
+    for i, j in enumerate(jacs):
+        for g in groups:
+            ref = jacs[g[0]]
+            if ref.shape == j.shape and np.allclose(ref, j, rtol=0.0, atol=1e-9 * float(np.abs(ref).max())):
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    for k in [k for k, v in _GROUPS.items() if any(r() is None for r in v[0])]:
+        del _GROUPS[k]
+    _GROUPS[key] = (tuple(weakref.ref(j) for j in jacs), groups)
+    return groups
+
+
 def rank_models(photo: Photo, models: dict, prior: float) -> tuple[dict, dict]:
     """Every model's landmark RMS with the camera and jaw correspondences of one finished fit.
 
     For each model the coefficients are the closed-form minimiser of the fit's energy (module
     docstring) for ``photo``'s camera and correspondences, held fixed: one small linear solve per
     model instead of a fit (the ranking stage of a fast model selection, :func:`fit_single`'s
-    ``full_fits``).
+    ``full_fits``). Models that share a basis (the SFM's per-expression models: the same identity
+    space, shifted by each blendshape) share one normal matrix and one solve.
 
     Parameters
     ----------
@@ -154,19 +183,23 @@ def rank_models(photo: Photo, models: dict, prior: float) -> tuple[dict, dict]:
     cam = photo.camera
     lin = cam.matrix[:2, :3] / cam.scale                     # (2, 3) scaled rotation rows / s
     target = (photo.x - cam.matrix[:2, 3]) / cam.scale        # (68, 2) mm
-    sw = np.sqrt(photo.w)[:, None]
+    sw = np.repeat(np.sqrt(photo.w), 2)[:, None]              # (136, 1)
+    names = list(models)
+    lins = [model_rows(models[n], photo.rows) for n in names]
     rms, coefficients = {}, {}
-    for name, model in models.items():
-        mean_c, jac_c = model_rows(model, photo.rows)
-        a = np.matmul(lin, jac_c[photo.sel])                  # (68, 2, k)
-        b = target - mean_c[photo.sel] @ lin.T                # (68, 2)
-        aw = (a * sw[:, :, None]).reshape(-1, a.shape[2])
+    for group in _same_basis_groups([j for _, j in lins]):
+        jac = lins[group[0]][1][photo.sel]                     # (68, 3, k)
+        a = np.matmul(lin, jac).reshape(-1, jac.shape[2])      # (136, k)
+        aw = a * sw
         h = aw.T @ aw
         h[np.diag_indices_from(h)] += prior
-        theta = solve_spd(h, aw.T @ (b * sw).ravel())
-        r = (a.reshape(-1, a.shape[2]) @ theta).reshape(b.shape) - b
-        rms[name] = float(cam.scale * np.sqrt(np.mean(np.sum(r * r, axis=1))))
-        coefficients[name] = theta
+        b = np.stack([(target - lins[g][0][photo.sel] @ lin.T).ravel() for g in group], axis=1)   # (136, G)
+        theta = solve_spd(h, aw.T @ (b * sw))                  # (k, G)
+        r = (a @ theta - b).reshape(-1, 2, len(group))
+        err = cam.scale * np.sqrt(np.mean(np.sum(r * r, axis=1), axis=0))
+        for col, g in enumerate(group):
+            rms[names[g]] = float(err[col])
+            coefficients[names[g]] = theta[:, col].copy()
     return rms, coefficients
 
 
@@ -263,7 +296,8 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
         fits[name] = (photo, c, it, conv)
     else:           # fast selection: rank at the pooled fit, refit the best
-        first = _fit_pooled(x, models, rows, w, prior_mm2, int(max_iterations), float(tol), ranking, refine_camera)
+        first = _fit_ranking(x, models, rows, w, prior_mm2, int(max_iterations), float(tol), ranking, refine_camera,
+                             SELECTION_RANKING_COMPONENTS)
         approx, start = rank_models(first, models, prior_mm2)
         errors.update(approx)
         for name in sorted(approx, key=approx.get)[:int(full_fits)]:
