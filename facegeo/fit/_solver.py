@@ -332,15 +332,23 @@ class _LMProblem:
         # the prior enters through its normal equations (the same J^T J and J^T r as its rows would give)
         self.prior_rows = np.asarray(prior_rows, dtype=np.float64)
         self.prior_rhs = np.asarray(prior_rhs, dtype=np.float64)
-        self.hp = self.prior_rows.T @ self.prior_rows
-        self.gp = self.prior_rows.T @ self.prior_rhs
-        # a diagonal prior (the single fits' ridge) is added to the diagonal alone
-        d = np.diagonal(self.hp)
-        self.hp_diag = d.copy() if np.count_nonzero(self.hp) == np.count_nonzero(d) else None
+        # a square diagonal prior (the single fits' ridge) gives a diagonal J^T J block: kept as its diagonal
+        pr = self.prior_rows
+        d = np.diagonal(pr) if pr.ndim == 2 and pr.shape[0] == pr.shape[1] else None
+        if d is not None and np.count_nonzero(pr) == np.count_nonzero(d):
+            self.hp_diag = d * d
+            self.hp = np.diag(self.hp_diag)
+            self.gp = d * self.prior_rhs
+        else:
+            self.hp_diag = None
+            self.hp = pr.T @ pr
+            self.gp = pr.T @ self.prior_rhs
         self.theta_diag = (np.arange(6 * n_p, self.npar),) * 2
+        self.diag_idx = (np.arange(self.npar),) * 2
         self.jac = np.zeros((n_data, self.npar))     # data rows; every photo fills only its own blocks
         self.r = np.empty(n_data)
         self.cache: dict = {}
+        self.last = (None, None, None)
         th0 = np.asarray(theta0, dtype=np.float64)
         self.centres = [self._raw_model_at(i, th0, ph.sel)[0].mean(0) for i, ph in enumerate(photos)]
 
@@ -371,20 +379,27 @@ class _LMProblem:
     def cost(self, p) -> float:
         """Data residuals (into ``self.r``) and the total cost at ``p``."""
         th = p[self.theta]
+        points = []
         for i, ph in enumerate(self.photos):
-            X, _ = self.model_at(i, th, ph.sel)
+            X, jx = self.model_at(i, th, ph.sel)
+            points.append((X, jx))
             m = camera_matrix(p[6 * i:6 * i + 6])
             proj = X @ m[:, :3].T + m[:, 3]
             self.r[self.offsets[i]:self.offsets[i + 1]] = ((proj - ph.x) * self.sws[i]).ravel()
+        self.last = (p, [ph.sel.tobytes() for ph in self.photos], points)   # normal() at this p reuses the points
         rp = self.prior_rows @ th - self.prior_rhs
         return float(self.r @ self.r + rp @ rp)
 
     def normal(self, p):
         """``(J^T J, J^T r)`` at ``p`` (``self.r`` must hold the residuals at ``p``)."""
         th, tb, npar = p[self.theta], self.theta, self.npar
+        last_p, last_sel, points = self.last
         for i, ph in enumerate(self.photos):
             cp = p[6 * i:6 * i + 6]
-            X, jx = self.model_at(i, th, ph.sel)
+            if last_p is p and last_sel[i] == ph.sel.tobytes():
+                X, jx = points[i]                  # the model points of the last cost() call, at this p
+            else:
+                X, jx = self.model_at(i, th, ph.sel)
             k = len(X)
             mats = rotation_and_derivatives(cp[0], cp[1], cp[2])[:, :2, :] * (math.exp(cp[3]) * _FLIP2[:, None])
             xm = (X @ mats.reshape(8, 3).T).reshape(k, 4, 2)   # d/dangles, and R X (= d/dlog s)
@@ -400,7 +415,7 @@ class _LMProblem:
         else:
             jtj[self.theta_diag] += self.hp_diag
         jtr = self.jac.T @ self.r
-        jtr[tb] += self.hp @ th - self.gp
+        jtr[tb] += (self.hp @ th if self.hp_diag is None else self.hp_diag * th) - self.gp
         return jtj, jtr
 
     def _theta_block(self, i, rows, jx, rot, sw):
@@ -437,8 +452,8 @@ def _damped_step(problem: _LMProblem, p, cost, mu, jtj, jtr):
     The damping ``mu`` grows tenfold while the system is not positive definite or the step does not
     lower the cost, up to :data:`_MU_MAX`; afterwards ``problem.r`` holds the residuals at ``p + step``.
     """
-    diag = np.maximum(np.diag(jtj), 1e-12)
-    diag_idx = np.diag_indices(len(diag))
+    diag_idx = problem.diag_idx
+    diag = np.maximum(jtj[diag_idx], 1e-12)
     while True:
         a = jtj.copy()
         a[diag_idx] += mu * diag

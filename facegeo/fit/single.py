@@ -93,6 +93,22 @@ def model_rows(model: PCAModel, rows: LandmarkRows) -> tuple[np.ndarray, np.ndar
     return mean_c, jac_c
 
 
+_PRIOR_SCALES: dict[tuple, tuple] = {}
+
+
+def _prior_scale(models: dict, rows: LandmarkRows, w: np.ndarray) -> float:
+    """:func:`~facegeo.fit._solver.prior_scale` of the models' means, cached on the model objects and weights."""
+    key = (tuple(id(m) for m in models.values()), id(rows), w.tobytes())
+    hit = _PRIOR_SCALES.get(key)
+    if hit is not None and hit[0]() is rows and all(r() is m for r, m in zip(hit[1], models.values())):
+        return hit[2]
+    scale = prior_scale([m.mean for m in models.values()], rows, w)
+    if len(_PRIOR_SCALES) > 64:
+        _PRIOR_SCALES.clear()
+    _PRIOR_SCALES[key] = (weakref.ref(rows), tuple(weakref.ref(m) for m in models.values()), scale)
+    return scale
+
+
 def _prior_rows(prior, k):
     return np.sqrt(prior) * np.eye(k), np.zeros(k)
 
@@ -283,7 +299,7 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         raise InputError(f"prior: expected a non-negative weight, got {prior}")
     for model in models.values():
         rows.check_vertices(model.n_vertices)
-    prior_mm2 = float(prior) * prior_scale([m.mean for m in models.values()], rows, w)
+    prior_mm2 = float(prior) * _prior_scale(models, rows, w)
     fits = {}
     errors = {}
     ranking = SELECTION_CONTOUR.get(contour, contour) if len(models) > 1 else contour
