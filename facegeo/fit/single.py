@@ -233,7 +233,8 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         ``neutral_margin``, ``"neutral"`` unless another beats it by more); ``model_errors`` holds
         every model's RMS (px). With ``contour="silhouette"`` the models are ranked by fits with
         the ``"closest"`` rule (:data:`SELECTION_CONTOUR`) and the chosen one is fitted again with
-        ``"silhouette"``, so its ``model_errors`` entry is not the result's ``rms``.
+        ``"silhouette"``, so its ``model_errors`` entry is not the result's ``rms``. With
+        ``full_fits`` below the number of models, only that many are fitted fully (below).
     definition : LandmarkDefinition
     weights : (68,) float, dict group -> weight, None or TUNED
         Per-landmark weights; ``None``: the thesis's (:func:`facegeo.landmarks.landmark_weights`);
@@ -267,6 +268,18 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         wins. ``facegeo fit`` passes :data:`facegeo.fit.defaults.REAL_FACE_NEUTRAL_MARGIN` with the
         corpus models (chosen on hand-labelled real frames; not the default, since on the rendered
         ground truth it costs the pure-expression single fits).
+    full_fits : int, None or TUNED
+        Fast model selection (``method="lm"``): one shared ranking fit (:func:`_fit_ranking`: the
+        first model's mean and leading components plus one column per other model's mean
+        difference, so its camera and jaw suit whichever expression the face shows), every model
+        ranked by the RMS of its closed-form coefficients at that fit's camera and jaw
+        (:func:`rank_models`), and only the ``full_fits`` best fitted fully, each from the ranking
+        fit's camera and jaw (not from scratch); the choice (``neutral_margin`` included) is made
+        among those. ``model_errors`` then holds the full fits' RMS for those and the ranking RMS
+        for the others. ``None``: every model fitted fully from scratch (as before). Default: the
+        family's :data:`facegeo.fit.defaults.SELECTION_FULL_FITS` (corpus ``None``; SFM 2, what
+        ``facegeo fit --model sfm`` runs: about 3x faster than fitting its 7 models, and on the
+        SFM rendered truth as accurate, ``benchmarks/eval_fit.py --model sfm``).
 
     Examples
     --------
@@ -304,23 +317,23 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     errors = {}
     ranking = SELECTION_CONTOUR.get(contour, contour) if len(models) > 1 else contour
     full_fits = resolve_selection(family, full_fits)
-    names = list(models) if full_fits is None or method != "lm" or full_fits >= len(models) else list(models)[:1]
-    if len(names) == len(models):
-      for name in names:
-        photo, c, it, conv, shape_c = _fit_pca(x, models[name], rows, w, prior_mm2, int(max_iterations),
-                                               float(tol), ranking, refine_camera, method)
-        errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
-        fits[name] = (photo, c, it, conv)
-    else:           # fast selection: rank at the pooled fit, refit the best
+    fast = full_fits is not None and method == "lm" and full_fits < len(models)
+    if fast:                                  # rank every model at one shared fit, fit the best fully
         first = _fit_ranking(x, models, rows, w, prior_mm2, int(max_iterations), float(tol), ranking, refine_camera,
                              SELECTION_RANKING_COMPONENTS)
-        approx, start = rank_models(first, models, prior_mm2)
-        errors.update(approx)
-        for name in sorted(approx, key=approx.get)[:int(full_fits)]:
+        errors, start = rank_models(first, models, prior_mm2)
+        chosen = sorted(errors, key=errors.get)[:full_fits]
+    else:
+        chosen = list(models)
+    for name in chosen:
+        if fast:
             photo, c, it, conv, shape_c = _refit_warm(first, x, models[name], rows, prior_mm2, start[name],
                                                       int(max_iterations), float(tol))
-            errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
-            fits[name] = (photo, c, it, conv)
+        else:
+            photo, c, it, conv, shape_c = _fit_pca(x, models[name], rows, w, prior_mm2, int(max_iterations),
+                                                   float(tol), ranking, refine_camera, method)
+        errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
+        fits[name] = (photo, c, it, conv)
     name = select_model({n: errors[n] for n in fits}, x, neutral_margin)
     model = models[name]
     if ranking != contour:                    # the chosen model, fitted with the rule asked for
