@@ -16,8 +16,12 @@ photo, one after the other, and the last row holds the means over the photos (ra
 times). ``SD`` columns: the Mahalanobis norm of each side's shape coefficients (standard deviations
 of its model; 99 % of faces drawn from a 63-component prior stay under 9.6). ``--facegeo-model
 expressions`` times what ``facegeo fit --model sfm`` runs: model selection over the per-expression
-models of 64 sampled identities, with the "sfm" family's tuned defaults. Before the table, a self-check fits eos to exact projections of a known mesh and camera
-and stops if the scoring does not recover them.
+models of 64 sampled identities, with the "sfm" family's tuned defaults (the fast selection of
+:func:`facegeo.fit.fit_single`: one shared ranking fit, then full fits of the
+:data:`facegeo.fit.defaults.SELECTION_FULL_FITS` best models). Before the table, a self-check fits
+eos to exact projections of a known mesh and camera and stops if the scoring does not recover them.
+After the table, the same means in CPU (process) time, with the load average: on a shared machine
+wall times of both sides grow with the load, CPU times much less.
 
 Run::
 
@@ -61,22 +65,30 @@ class Subset:
 
 @dataclass(frozen=True)
 class SideResult:
-    """One fitter on one image: median time (ms), inner-landmark RMS (px) and the Mahalanobis norm
-    (standard deviations) of its shape coefficients."""
+    """One fitter on one image: median time (ms), inner-landmark RMS (px), the Mahalanobis norm
+    (standard deviations) of its shape coefficients and the median CPU (process) time (ms)."""
 
     ms: float
     rms: float
     sd: float = float("nan")
+    cpu_ms: float = float("nan")
+
+
+_CPU: list = []
+"""CPU ms medians of the :func:`median_ms` calls, last one last (read by the fitters' ``run``)."""
 
 
 def median_ms(fn, repeats: int) -> tuple[float, object]:
-    """Run ``fn`` once to warm up, then ``repeats`` times; median wall time in ms, last result."""
+    """Run ``fn`` once to warm up, then ``repeats`` times; median wall time in ms, last result.
+    The median CPU (process) time in ms is appended to :data:`_CPU`."""
     out = fn()
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+    _CPU.append(statistics.median(cpu))
     return statistics.median(times), out
 
 
@@ -124,7 +136,7 @@ class EosFitter:
     def run(self, landmarks: np.ndarray, width: int, height: int, repeats: int) -> SideResult:
         ms, (vertices, camera, shape) = median_ms(lambda: self.fit(landmarks, width, height), repeats)
         projected = vertices @ camera[:2, :3].T + camera[:2, 3]
-        return SideResult(ms, inner_rms(projected, landmarks, self.subset), float(np.linalg.norm(shape)))
+        return SideResult(ms, inner_rms(projected, landmarks, self.subset), float(np.linalg.norm(shape)), _CPU[-1])
 
 
 def self_check(fitter: EosFitter, width: int = 640, height: int = 520) -> tuple[float, float]:
@@ -181,7 +193,7 @@ def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "shape"):
 
     def run(landmarks) -> SideResult:
         ms, fit = median_ms(lambda: fit_single(landmarks, models, sfm_model.landmarks, family="sfm"), repeats)
-        return SideResult(ms, inner_rms(np.asarray(fit.vertices_image), landmarks, subset), fit.mahalanobis)
+        return SideResult(ms, inner_rms(np.asarray(fit.vertices_image), landmarks, subset), fit.mahalanobis, _CPU[-1])
     return run
 
 
@@ -220,6 +232,9 @@ def format_table(cases, eos_res, fg_res) -> str:
         e_sd, f_sd = (float(np.mean([r[n].sd for n, *_ in cases])) for r in (eos_res, fg_res))
         lines.append(f"| **mean** | {e_ms:.1f} | {f_ms:.1f} | {e_ms / f_ms:.1f} | {e_rms:.2f} | {f_rms:.2f} | "
                      f"{e_sd:.1f} | {f_sd:.1f} |")
+        e_cpu, f_cpu = (float(np.mean([r[n].cpu_ms for n, *_ in cases])) for r in (eos_res, fg_res))
+        lines += ["", f"CPU (process) time, means of the per-photo medians: eos {e_cpu:.1f} ms, facegeo "
+                      f"{f_cpu:.1f} ms, ratio {e_cpu / f_cpu:.1f}; load average {os.getloadavg()[0]:.2f}"]
     return "\n".join(lines)
 
 
