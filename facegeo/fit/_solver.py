@@ -337,7 +337,7 @@ class _LMProblem:
         d = np.diagonal(pr) if pr.ndim == 2 and pr.shape[0] == pr.shape[1] else None
         if d is not None and np.count_nonzero(pr) == np.count_nonzero(d):
             self.hp_diag = d * d
-            self.hp = np.diag(self.hp_diag)
+            self.hp = None                           # not needed: normal() adds hp_diag
             self.gp = d * self.prior_rhs
         else:
             self.hp_diag = None
