@@ -174,21 +174,31 @@ strip of paths the silhouette rule reads facing from)."""
 
 SELECTION_FULL_FITS = {"corpus": None, "sfm": 2}
 """family -> ``full_fits`` of :func:`facegeo.fit.fit_single`'s model selection (``method="lm"``): how
-many of the models are fitted fully; ``None``: every model. With ``k``, the first model (neutral, for
-the per-expression models of the corpus and the SFM) is fitted fully, every other model is ranked
-by the landmark RMS of its closed-form coefficients at that fit's camera and jaw correspondences
-(:func:`facegeo.fit.single.rank_models`), and the ``k - 1`` best of them are fitted fully from there;
-the choice is made among the full fits."""
+many of the models are fitted fully; ``None``: every model, each from scratch. With ``k``: one shared
+ranking fit (the first model's mean and :data:`SELECTION_RANKING_COMPONENTS` leading components plus
+one column per other model's mean difference), every model ranked by the landmark RMS of its
+closed-form coefficients at that fit's camera and jaw correspondences
+(:func:`facegeo.fit.single.rank_models`), and the ``k`` best fitted fully from that fit's camera and
+jaw; the choice is made among those. SFM 2 (what ``facegeo fit --model sfm`` runs), chosen by
+``python benchmarks/eval_fast_selection.py --franck 62`` on validation data: with 2 it chose the
+full selection's model on 0.938 of 64 photos of the scenes (seeds 3000-3015, both kinds, 1 px) and
+0.935 of 62 franck frames with detected landmarks (1: 0.844 / 0.726; 3: 0.938 / 0.952), and its
+single fits' errors are about those of fitting every model (pure / mixed: mean pose 2.63 / 2.49 deg
+against 2.71 / 2.54, mesh 3.65 / 3.81 mm against 3.65 / 3.87, flow 0.152 / 0.840 of the true flow
+against 0.237 / 0.837) at about 0.3 of the CPU time (10.1 against 35.6 ms at load 16).
+Corpus ``None``: its models do not share a basis, ``facegeo fit`` keeps neutral by a margin on the
+full fits' RMS (:data:`REAL_FACE_NEUTRAL_MARGIN`) and ranks with another jaw rule than it fits the
+chosen model with (:data:`facegeo.fit.single.SELECTION_CONTOUR`); not evaluated with the fast path."""
 
 
 SELECTION_RANKING_COMPONENTS = 10
-"""Identity components of the shared ranking fit of a fast model selection (:data:`SELECTION_FULL_FITS`;
-:func:`facegeo.fit.single.fit_single`): the first model's leading components beside one column per
-other model (its mean difference). Chosen on the SFM validation scenes (seeds 3000-3015, both kinds,
-1 px, as ``benchmarks/eval_fit.py --model sfm``), single fits with ``full_fits=2``: 10 components
-gave the same pose / mesh / flow errors as all 63 (mixed: 2.49 deg, 3.81 mm, 0.840 of the true
-flow; the fits of every model fully: 2.54, 3.87, 0.837), 0 a little worse (2.51, 3.83, 0.851), and a
-ranking fit 1.1 ms faster than all 63."""
+"""Identity components of the shared ranking fit of a fast model selection (:data:`SELECTION_FULL_FITS`):
+the first model's leading components beside one column per other model (its mean difference).
+``python benchmarks/eval_fast_selection.py`` on the SFM validation scenes: 10 components
+gave the same mesh and flow errors as all 63 and the same median pose error (mean pose error on pure
+expressions 2.63 against 2.56 deg), 0 slightly worse on mixed expressions (pose median 2.50 against
+2.36 deg, flow 0.851 against 0.840); fewer columns make the ranking fit cheaper (per selection, at
+load 16: 10.1 ms with 10, 11.6 with all)."""
 
 
 def resolve_selection(family: str, full_fits=TUNED):
