@@ -332,11 +332,23 @@ class _LMProblem:
         # the prior enters through its normal equations (the same J^T J and J^T r as its rows would give)
         self.prior_rows = np.asarray(prior_rows, dtype=np.float64)
         self.prior_rhs = np.asarray(prior_rhs, dtype=np.float64)
-        self.hp = self.prior_rows.T @ self.prior_rows
-        self.gp = self.prior_rows.T @ self.prior_rhs
+        # a square diagonal prior (the single fits' ridge) gives a diagonal J^T J block: kept as its diagonal
+        pr = self.prior_rows
+        d = np.diagonal(pr) if pr.ndim == 2 and pr.shape[0] == pr.shape[1] else None
+        if d is not None and np.count_nonzero(pr) == np.count_nonzero(d):
+            self.hp_diag = d * d
+            self.hp = None                           # not needed: normal() adds hp_diag
+            self.gp = d * self.prior_rhs
+        else:
+            self.hp_diag = None
+            self.hp = pr.T @ pr
+            self.gp = pr.T @ self.prior_rhs
+        self.theta_diag = (np.arange(6 * n_p, self.npar),) * 2
+        self.diag_idx = (np.arange(self.npar),) * 2
         self.jac = np.zeros((n_data, self.npar))     # data rows; every photo fills only its own blocks
         self.r = np.empty(n_data)
         self.cache: dict = {}
+        self.last = (None, None, None)
         th0 = np.asarray(theta0, dtype=np.float64)
         self.centres = [self._raw_model_at(i, th0, ph.sel)[0].mean(0) for i, ph in enumerate(photos)]
 
@@ -367,20 +379,27 @@ class _LMProblem:
     def cost(self, p) -> float:
         """Data residuals (into ``self.r``) and the total cost at ``p``."""
         th = p[self.theta]
+        points = []
         for i, ph in enumerate(self.photos):
-            X, _ = self.model_at(i, th, ph.sel)
+            X, jx = self.model_at(i, th, ph.sel)
+            points.append((X, jx))
             m = camera_matrix(p[6 * i:6 * i + 6])
             proj = X @ m[:, :3].T + m[:, 3]
             self.r[self.offsets[i]:self.offsets[i + 1]] = ((proj - ph.x) * self.sws[i]).ravel()
+        self.last = (p, [ph.sel.tobytes() for ph in self.photos], points)   # normal() at this p reuses the points
         rp = self.prior_rows @ th - self.prior_rhs
         return float(self.r @ self.r + rp @ rp)
 
     def normal(self, p):
         """``(J^T J, J^T r)`` at ``p`` (``self.r`` must hold the residuals at ``p``)."""
         th, tb, npar = p[self.theta], self.theta, self.npar
+        last_p, last_sel, points = self.last
         for i, ph in enumerate(self.photos):
             cp = p[6 * i:6 * i + 6]
-            X, jx = self.model_at(i, th, ph.sel)
+            if last_p is p and last_sel[i] == ph.sel.tobytes():
+                X, jx = points[i]                  # the model points of the last cost() call, at this p
+            else:
+                X, jx = self.model_at(i, th, ph.sel)
             k = len(X)
             mats = rotation_and_derivatives(cp[0], cp[1], cp[2])[:, :2, :] * (math.exp(cp[3]) * _FLIP2[:, None])
             xm = (X @ mats.reshape(8, 3).T).reshape(k, 4, 2)   # d/dangles, and R X (= d/dlog s)
@@ -389,12 +408,26 @@ class _LMProblem:
             blk[:, :, 6 * i:6 * i + 4] = xm.transpose(0, 2, 1) * sw[:, :, None]
             blk[:, 0, 6 * i + 4] = sw[:, 0]
             blk[:, 1, 6 * i + 5] = sw[:, 1]
-            blk[:, :, tb] = np.matmul(mats[3], jx) * sw[:, :, None]
+            blk[:, :, tb] = self._theta_block(i, ph.sel, jx, mats[3], sw)
         jtj = self.jac.T @ self.jac
-        jtj[tb, tb] += self.hp
+        if self.hp_diag is None:
+            jtj[tb, tb] += self.hp
+        else:
+            jtj[self.theta_diag] += self.hp_diag
         jtr = self.jac.T @ self.r
-        jtr[tb] += self.hp @ th - self.gp
+        jtr[tb] += (self.hp @ th if self.hp_diag is None else self.hp_diag * th) - self.gp
         return jtj, jtr
+
+    def _theta_block(self, i, rows, jx, rot, sw):
+        """``(k, 2, d)`` coefficient columns of photo ``i``'s Jacobian, ``rot (2, 3) @ jx (k, 3, d)`` weighted by
+        ``sw (k, 2)``; for a linear model one ``(2, 3) x (3, k d)`` product on a cached weighted layout."""
+        if callable(self.linear[i]):
+            return np.matmul(rot, jx) * sw[:, :, None]
+        key = ("theta", i, rows.tobytes())
+        jt = self.cache.get(key)
+        if jt is None:          # sw's two columns are equal (one weight per landmark)
+            jt = self.cache[key] = np.ascontiguousarray((jx * sw[:, :1, None]).transpose(1, 0, 2)).reshape(3, -1)
+        return (rot @ jt).reshape(2, len(jx), -1).transpose(1, 0, 2)
 
     def rematch(self, p) -> bool:
         """Every photo's jaw re-matched at ``p``; True if any changed."""
@@ -419,8 +452,8 @@ def _damped_step(problem: _LMProblem, p, cost, mu, jtj, jtr):
     The damping ``mu`` grows tenfold while the system is not positive definite or the step does not
     lower the cost, up to :data:`_MU_MAX`; afterwards ``problem.r`` holds the residuals at ``p + step``.
     """
-    diag = np.maximum(np.diag(jtj), 1e-12)
-    diag_idx = np.diag_indices(len(diag))
+    diag_idx = problem.diag_idx
+    diag = np.maximum(jtj[diag_idx], 1e-12)
     while True:
         a = jtj.copy()
         a[diag_idx] += mu * diag
@@ -510,7 +543,7 @@ def _closed_form(photos: list, linear: list, hp: np.ndarray, gp: np.ndarray) -> 
 
 
 def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
-              theta0: np.ndarray, *, max_iterations: int, tol: float, method: str):
+              theta0: np.ndarray, *, max_iterations: int, tol: float, method: str, warm: bool = False):
     """Outer loop of the linear-model fits: cameras, jaw correspondences, coefficients.
 
     ``method="lm"``: a solve on the inner landmarks (:func:`solve_inner_first`), then passes of
@@ -518,19 +551,24 @@ def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.
     with the correspondences unchanged. ``method="alternate"`` (thesis Algorithm 6): camera by
     LM, jaw matching, closed-form coefficients, one after the other; converged when the
     correspondences stop changing and no candidate vertex moves more than ``tol`` mm.
+    ``warm``: the photos already hold cameras and jaw correspondences (an earlier fit's) and
+    ``theta0`` is a start near the optimum: the first closed-form camera and the inner-landmark
+    solve are skipped (``method="lm"`` only; a model selection's warm-started candidates).
     Returns ``(theta, iterations, converged)``.
     """
     if method not in ("lm", "alternate"):
         raise UnknownNameError(f"method: unknown {method!r}; known: lm, alternate")
     theta = np.asarray(theta0, dtype=np.float64).copy()
     shapes = [linear_shape(m, j, theta) for m, j in linear]
-    for ph, sc in zip(photos, shapes):
-        ph.update(sc)                               # closed-form camera from the inner points + jaw
+    warm = bool(warm) and method == "lm" and all(ph.camera is not None for ph in photos)
+    if not warm:
+        for ph, sc in zip(photos, shapes):
+            ph.update(sc)                           # closed-form camera from the inner points + jaw
     hp = prior_rows.T @ prior_rows
     gp = prior_rows.T @ prior_rhs
     converged = False
     it = 0
-    if method == "lm":
+    if method == "lm" and not warm:
         theta = solve_inner_first(photos, linear, prior_rows, prior_rhs, theta)
         shapes = [linear_shape(m, j, theta) for m, j in linear]
         for ph, sc in zip(photos, shapes):

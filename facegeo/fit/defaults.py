@@ -31,11 +31,13 @@ from __future__ import annotations
 
 import copy
 
-from ..errors import UnknownNameError
+import numpy as np
+
+from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 __all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS",
-           "VIDEO_KIND", "CONTOUR", "fit_defaults", "resolve"]
+           "VIDEO_KIND", "CONTOUR", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "fit_defaults", "resolve", "resolve_selection"]
 
 
 class _Tuned:
@@ -168,6 +170,49 @@ and their flow error from 0.369 to 0.307 of the true flow ("hull": 1.45 deg, 0.8
 (photos, rendered truth) in docs/evaluations.md.
 SFM: ``"closest"``, unchanged (its contour lists are eos's, one vertex line per jaw point, not the
 strip of paths the silhouette rule reads facing from)."""
+
+
+SELECTION_FULL_FITS = {"corpus": None, "sfm": 2}
+"""family -> ``full_fits`` of :func:`facegeo.fit.fit_single`'s model selection (``method="lm"``): how
+many of the models are fitted fully; ``None``: every model, each from scratch. With ``k``: one shared
+ranking fit (the first model's mean and :data:`SELECTION_RANKING_COMPONENTS` leading components plus
+one column per other model's mean difference), every model ranked by the landmark RMS of its
+closed-form coefficients at that fit's camera and jaw correspondences
+(:func:`facegeo.fit.single.rank_models`), and the ``k`` best fitted fully from that fit's camera and
+jaw; the choice is made among those. SFM 2 (what ``facegeo fit --model sfm`` runs), chosen by
+``python benchmarks/eval_fast_selection.py --franck 62`` on validation data: with 2 it chose the
+full selection's model on 0.938 of 64 photos of the scenes (seeds 3000-3015, both kinds, 1 px) and
+0.935 of 62 franck frames with detected landmarks (1: 0.844 / 0.726; 3: 0.938 / 0.952), and its
+single fits' errors are about those of fitting every model (pure / mixed: mean pose 2.63 / 2.49 deg
+against 2.71 / 2.54, mesh 3.65 / 3.81 mm against 3.65 / 3.87, flow 0.152 / 0.840 of the true flow
+against 0.237 / 0.837) at about 0.3 of the CPU time (10.1 against 35.6 ms at load 16).
+Corpus ``None``: its models do not share a basis, ``facegeo fit`` keeps neutral by a margin on the
+full fits' RMS (:data:`REAL_FACE_NEUTRAL_MARGIN`) and ranks with another jaw rule than it fits the
+chosen model with (:data:`facegeo.fit.single.SELECTION_CONTOUR`); not evaluated with the fast path."""
+
+
+SELECTION_RANKING_COMPONENTS = 10
+"""Identity components of the shared ranking fit of a fast model selection (:data:`SELECTION_FULL_FITS`):
+the first model's leading components beside one column per other model (its mean difference).
+``python benchmarks/eval_fast_selection.py`` on the SFM validation scenes: 10 components
+gave the same mesh and flow errors as all 63 and the same median pose error (mean pose error on pure
+expressions 2.63 against 2.56 deg), 0 slightly worse on mixed expressions (pose median 2.50 against
+2.36 deg, flow 0.851 against 0.840); fewer columns make the ranking fit cheaper (per selection, at
+load 16: 10.1 ms with 10, 11.6 with all)."""
+
+
+def resolve_selection(family: str, full_fits=TUNED):
+    """``full_fits`` of a model selection: the given value, or :data:`SELECTION_FULL_FITS` of ``family``
+    when it is :data:`TUNED` (``None``: every model fitted fully; else an int >= 1)."""
+    if full_fits is TUNED:
+        if family not in SELECTION_FULL_FITS:
+            fit_defaults("single", family)           # raises the error naming what is known
+        return SELECTION_FULL_FITS[family]
+    if full_fits is None:
+        return None
+    if isinstance(full_fits, bool) or not isinstance(full_fits, (int, np.integer)) or full_fits < 1:
+        raise InputError(f"full_fits: expected None or an integer >= 1, got {full_fits!r}")
+    return int(full_fits)
 
 
 def fit_defaults(fit: str, family: str = "corpus") -> dict:

@@ -21,15 +21,17 @@ of :mod:`facegeo.fit.defaults`.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from ..errors import InputError
 from ..landmarks.definition import LandmarkDefinition
 from ..models.pca import PCAModel
 from ._solver import LandmarkRows, Photo, alternate, check_landmarks, check_weights, finish, landmark_rows, linear_shape
-from ._solver import prior_scale
+from ._solver import prior_scale, solve_spd
 from .contour import CONTOUR_MODES, check_contour
-from .defaults import CONTOUR, TUNED, resolve
+from .defaults import CONTOUR, SELECTION_RANKING_COMPONENTS, TUNED, resolve, resolve_selection
 from .results import FitResult
 
 __all__ = ["FitResult", "fit_single", "select_model", "CONTOUR_MODES", "SELECTION_CONTOUR"]
@@ -69,21 +71,158 @@ def select_model(errors: dict, landmarks, neutral_margin: float | None = None) -
     return "neutral" if errors["neutral"] - errors[best] <= float(neutral_margin) * radius else best
 
 
-def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, tol, contour, refine, method):
+_MODEL_ROWS: dict[tuple, tuple] = {}
+
+
+def model_rows(model: PCAModel, rows: LandmarkRows) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean_c (q, 3), jac_c (q, 3, k))`` mm: a PCA model's mean and ``basis * stddev`` at the candidate
+    rows of ``rows`` (read-only arrays, cached on the model and rows objects: a model's arrays are not
+    to be changed in place once it has been fitted)."""
+    key = (id(model), id(rows))
+    hit = _MODEL_ROWS.get(key)
+    if hit is not None and hit[0]() is model and hit[1]() is rows:
+        return hit[2]
     rows.check_vertices(model.n_vertices)
     mean_c = model.mean[rows.xyz].reshape(-1, 3)
     jac_c = (model.basis[rows.xyz] * model.stddev).reshape(len(rows.cand), 3, -1)
+    for a in (mean_c, jac_c):
+        a.flags.writeable = False
+    for k in [k for k, v in _MODEL_ROWS.items() if v[0]() is None or v[1]() is None]:
+        del _MODEL_ROWS[k]                          # entries of models that are gone
+    _MODEL_ROWS[key] = (weakref.ref(model), weakref.ref(rows), (mean_c, jac_c))
+    return mean_c, jac_c
+
+
+_PRIOR_SCALES: dict[tuple, tuple] = {}
+
+
+def _prior_scale(models: dict, rows: LandmarkRows, w: np.ndarray) -> float:
+    """:func:`~facegeo.fit._solver.prior_scale` of the models' means, cached on the model objects and weights."""
+    key = (tuple(id(m) for m in models.values()), id(rows), w.tobytes())
+    hit = _PRIOR_SCALES.get(key)
+    if hit is not None and hit[0]() is rows and all(r() is m for r, m in zip(hit[1], models.values())):
+        return hit[2]
+    scale = prior_scale([m.mean for m in models.values()], rows, w)
+    if len(_PRIOR_SCALES) > 64:
+        _PRIOR_SCALES.clear()
+    _PRIOR_SCALES[key] = (weakref.ref(rows), tuple(weakref.ref(m) for m in models.values()), scale)
+    return scale
+
+
+def _prior_rows(prior, k):
+    return np.sqrt(prior) * np.eye(k), np.zeros(k)
+
+
+def _fit_pca(x, model: PCAModel, rows: LandmarkRows, w, prior, max_iterations, tol, contour, refine, method):
+    mean_c, jac_c = model_rows(model, rows)
     k = model.n_components
     photo = Photo(x, w, rows, contour, refine)
-    c, it, conv = alternate([photo], [(mean_c, jac_c)], np.sqrt(prior) * np.eye(k), np.zeros(k), np.zeros(k),
+    c, it, conv = alternate([photo], [(mean_c, jac_c)], *_prior_rows(prior, k), np.zeros(k),
                             max_iterations=max_iterations, tol=tol, method=method)
     return photo, c, it, conv, linear_shape(mean_c, jac_c, c)
+
+
+def _fit_ranking(x, models: dict, rows, w, prior, max_iterations, tol, contour, refine, components) -> Photo:
+    """The shared fit of a fast model selection (:func:`fit_single`'s ``full_fits``): the first model's mean
+    and its leading ``components`` basis columns, plus one column per other model, its mean minus the
+    first's (coefficient 1: that model's mean), so that one fit finds a camera and jaw correspondences
+    that suit whichever of the models' expressions the face shows. Returns the finished photo state."""
+    lins = [model_rows(m, rows) for m in models.values()]
+    mean_c, jac_c = lins[0]
+    jac = np.concatenate([jac_c[:, :, :components], np.stack([m - mean_c for m, _ in lins[1:]], axis=2)], axis=2)
+    k = jac.shape[2]
+    photo = Photo(x, w, rows, contour, refine)
+    alternate([photo], [(mean_c, jac)], *_prior_rows(prior, k), np.zeros(k),
+              max_iterations=max_iterations, tol=tol, method="lm")
+    return photo
+
+
+def _refit_warm(start: Photo, x, model: PCAModel, rows, prior, theta0, max_iterations, tol):
+    """A full LM fit of ``model`` from another model's finished fit (``start``: its camera and jaw
+    correspondences, left unchanged) and the start coefficients ``theta0``; as :func:`_fit_pca`."""
+    mean_c, jac_c = model_rows(model, rows)
+    photo = Photo(x, start.w, rows, start.contour, start.refine)
+    photo.camera, photo.sel = start.camera, start.sel.copy()
+    c, it, conv = alternate([photo], [(mean_c, jac_c)], *_prior_rows(prior, model.n_components), theta0,
+                            max_iterations=max_iterations, tol=tol, method="lm", warm=True)
+    return photo, c, it, conv, linear_shape(mean_c, jac_c, c)
+
+
+_GROUPS: dict[tuple, tuple] = {}
+
+
+def _same_basis_groups(jacs: list) -> list[list[int]]:
+    """Indices of ``jacs`` (models' ``(q, 3, k)`` candidate-row bases) grouped by equal basis (to 1e-9 of the
+    largest entry), cached on the arrays (those of :func:`model_rows`). The per-expression models of one
+    identity set whose expressions add a fixed offset (the SFM's blendshapes) share one basis."""
+    key = tuple(id(j) for j in jacs)
+    hit = _GROUPS.get(key)
+    if hit is not None and all(r() is j for r, j in zip(hit[0], jacs)):
+        return hit[1]
+    groups: list[list[int]] = []
+    for i, j in enumerate(jacs):
+        for g in groups:
+            ref = jacs[g[0]]
+            if ref.shape == j.shape and np.allclose(ref, j, rtol=0.0, atol=1e-9 * float(np.abs(ref).max())):
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    for k in [k for k, v in _GROUPS.items() if any(r() is None for r in v[0])]:
+        del _GROUPS[k]
+    _GROUPS[key] = (tuple(weakref.ref(j) for j in jacs), groups)
+    return groups
+
+
+def rank_models(photo: Photo, models: dict, prior: float) -> tuple[dict, dict]:
+    """Every model's landmark RMS with the camera and jaw correspondences of one finished fit.
+
+    For each model the coefficients are the closed-form minimiser of the fit's energy (module
+    docstring) for ``photo``'s camera and correspondences, held fixed: one small linear solve per
+    model instead of a fit (the ranking stage of a fast model selection, :func:`fit_single`'s
+    ``full_fits``). Models that share a basis (the SFM's per-expression models: the same identity
+    space, shifted by each blendshape) share one normal matrix and one solve.
+
+    Parameters
+    ----------
+    photo : facegeo.fit._solver.Photo
+        A finished fit's state: landmarks (68, 2) px, weights, camera, correspondences.
+    models : dict str -> PCAModel
+    prior : float, mm^2
+        The solver's prior weight (dimensionless prior times :func:`~facegeo.fit._solver.prior_scale`).
+
+    Returns
+    -------
+    ``(rms, coefficients)``: dicts name -> RMS (px, over the 68 landmarks, unweighted, as
+    ``FitResult.model_errors``) and name -> (k,) coefficients (standard deviations of the model).
+    """
+    cam = photo.camera
+    lin = cam.matrix[:2, :3] / cam.scale                     # (2, 3) scaled rotation rows / s
+    target = (photo.x - cam.matrix[:2, 3]) / cam.scale        # (68, 2) mm
+    sw = np.repeat(np.sqrt(photo.w), 2)[:, None]              # (136, 1)
+    names = list(models)
+    lins = [model_rows(models[n], photo.rows) for n in names]
+    rms, coefficients = {}, {}
+    for group in _same_basis_groups([j for _, j in lins]):
+        jac = lins[group[0]][1][photo.sel]                     # (68, 3, k)
+        a = np.matmul(lin, jac).reshape(-1, jac.shape[2])      # (136, k)
+        aw = a * sw
+        h = aw.T @ aw
+        h[np.diag_indices_from(h)] += prior
+        b = np.stack([(target - lins[g][0][photo.sel] @ lin.T).ravel() for g in group], axis=1)   # (136, G)
+        theta = solve_spd(h, aw.T @ (b * sw))                  # (k, G)
+        r = (a @ theta - b).reshape(-1, 2, len(group))
+        err = cam.scale * np.sqrt(np.mean(np.sum(r * r, axis=1), axis=0))
+        for col, g in enumerate(group):
+            rms[names[g]] = float(err[col])
+            coefficients[names[g]] = theta[:, col].copy()
+    return rms, coefficients
 
 
 def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUNED, prior: float | None = None,
                max_iterations: int = 30, tol: float = 1e-3, contour: str | None = "closest",
                refine_camera: bool = True, method: str = "lm", family: str = "corpus",
-               neutral_margin: float | None = None) -> FitResult:
+               neutral_margin: float | None = None, full_fits=TUNED) -> FitResult:
     """Fit a PCA model (or choose among several) to 68 landmarks of one image.
 
     Parameters
@@ -94,7 +233,8 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         ``neutral_margin``, ``"neutral"`` unless another beats it by more); ``model_errors`` holds
         every model's RMS (px). With ``contour="silhouette"`` the models are ranked by fits with
         the ``"closest"`` rule (:data:`SELECTION_CONTOUR`) and the chosen one is fitted again with
-        ``"silhouette"``, so its ``model_errors`` entry is not the result's ``rms``.
+        ``"silhouette"``, so its ``model_errors`` entry is not the result's ``rms``. With
+        ``full_fits`` below the number of models, only that many are fitted fully (below).
     definition : LandmarkDefinition
     weights : (68,) float, dict group -> weight, None or TUNED
         Per-landmark weights; ``None``: the thesis's (:func:`facegeo.landmarks.landmark_weights`);
@@ -128,6 +268,18 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         wins. ``facegeo fit`` passes :data:`facegeo.fit.defaults.REAL_FACE_NEUTRAL_MARGIN` with the
         corpus models (chosen on hand-labelled real frames; not the default, since on the rendered
         ground truth it costs the pure-expression single fits).
+    full_fits : int, None or TUNED
+        Fast model selection (``method="lm"``): one shared ranking fit (:func:`_fit_ranking`: the
+        first model's mean and leading components plus one column per other model's mean
+        difference, so its camera and jaw suit whichever expression the face shows), every model
+        ranked by the RMS of its closed-form coefficients at that fit's camera and jaw
+        (:func:`rank_models`), and only the ``full_fits`` best fitted fully, each from the ranking
+        fit's camera and jaw (not from scratch); the choice (``neutral_margin`` included) is made
+        among those. ``model_errors`` then holds the full fits' RMS for those and the ranking RMS
+        for the others. ``None``: every model fitted fully from scratch (as before). Default: the
+        family's :data:`facegeo.fit.defaults.SELECTION_FULL_FITS` (corpus ``None``; SFM 2, what
+        ``facegeo fit --model sfm`` runs: about 3x faster than fitting its 7 models, and on the
+        SFM rendered truth as accurate, ``benchmarks/eval_fit.py --model sfm``).
 
     Examples
     --------
@@ -160,16 +312,29 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         raise InputError(f"prior: expected a non-negative weight, got {prior}")
     for model in models.values():
         rows.check_vertices(model.n_vertices)
-    prior_mm2 = float(prior) * prior_scale([m.mean for m in models.values()], rows, w)
+    prior_mm2 = float(prior) * _prior_scale(models, rows, w)
     fits = {}
     errors = {}
     ranking = SELECTION_CONTOUR.get(contour, contour) if len(models) > 1 else contour
-    for name, model in models.items():
-        photo, c, it, conv, shape_c = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations),
-                                               float(tol), ranking, refine_camera, method)
+    full_fits = resolve_selection(family, full_fits)
+    fast = full_fits is not None and method == "lm" and full_fits < len(models)
+    if fast:                                  # rank every model at one shared fit, fit the best fully
+        first = _fit_ranking(x, models, rows, w, prior_mm2, int(max_iterations), float(tol), ranking, refine_camera,
+                             SELECTION_RANKING_COMPONENTS)
+        errors, start = rank_models(first, models, prior_mm2)
+        chosen = sorted(errors, key=errors.get)[:full_fits]
+    else:
+        chosen = list(models)
+    for name in chosen:
+        if fast:
+            photo, c, it, conv, shape_c = _refit_warm(first, x, models[name], rows, prior_mm2, start[name],
+                                                      int(max_iterations), float(tol))
+        else:
+            photo, c, it, conv, shape_c = _fit_pca(x, models[name], rows, w, prior_mm2, int(max_iterations),
+                                                   float(tol), ranking, refine_camera, method)
         errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
         fits[name] = (photo, c, it, conv)
-    name = select_model(errors, x, neutral_margin)
+    name = select_model({n: errors[n] for n in fits}, x, neutral_margin)
     model = models[name]
     if ranking != contour:                    # the chosen model, fitted with the rule asked for
         fits[name] = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations), float(tol), contour,
