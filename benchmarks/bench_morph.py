@@ -47,9 +47,17 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--tune", action="store_true", help="the constants' measurements instead (see above)")
+    ap.add_argument("--runs", default=None,
+                    help="--tune: indices into TUNE_RUNS to run, comma-separated (default: all)")
+    ap.add_argument("--seeds", default=",".join(map(str, TUNE_SEEDS)),
+                    help="--tune: validation seeds, comma-separated (never the test seeds 1000-1007)")
     args = ap.parse_args(argv)
     if args.tune:
-        return tune(args.out or Path("out/benchmarks/bench_morph_tune.md"))
+        seeds = tuple(int(x) for x in args.seeds.split(","))
+        if any(1000 <= x <= 1007 for x in seeds):
+            ap.error("--seeds: 1000-1007 are the test seeds of benchmarks/eval_morph.py")
+        runs = None if args.runs is None else tuple(int(x) for x in args.runs.split(","))
+        return tune(args.out or Path("out/benchmarks/bench_morph_tune.md"), seeds, runs=runs)
     args.out = args.out or Path("out/benchmarks/bench_morph.md")
     c = Corpus.load()
     models = c.expression_models()
@@ -112,14 +120,23 @@ def main(argv=None) -> int:
 TUNE_RUNS = (
     ("none", {}), ("temporal", {}), ("full", {}),
     ("full", {"ALIGN_SMOOTH": 0.015}), ("full", {"GATE_MARGIN": 0.25}), ("full", {"ALIGN_TIME_SIGMA": 0.1}),
-    ("full", {"SWITCH_WIDTH": 0.1}), ("full", {"SWITCH_WIDTH": 0.35}), ("full", {"FRONTALITY_FLOOR": 0.25}),
+    ("full", {"SWITCH_WIDTH": 0.35}), ("full", {"FRONTALITY_FLOOR": 0.25}),
+    ("full", {"ENDS_SMOOTH": 0.0}), ("full", {"ENDS_GATE": False}), ("full", {"ENDS_GATE_MARGIN": 0.5}),
+    ("full", {"ENDS_CONTRAST": True}), ("full", {"AGREEMENT_GROW": 0}), ("full", {"SWITCH_WIDTH": 0.2}),
 )
 """``--tune``: (appearance, constants of :mod:`facegeo.apps.morph` changed from their defaults)."""
 
+TUNE_SEEDS = (2000, 2001, 2002, 2003, 2004, 2005, 2025, 2072, 2079, 2199)
+"""``--tune``'s validation seeds: 2000-2005, and four with a small pose change (yaws 5-7 deg apart:
+2025, 2072, 2079, 2199; two of them neutral -> anger like test scene 1007), the kind of scene where
+the flow morph came closest."""
 
-def tune(out: Path, seeds=(2000, 2001, 2002, 2003, 2004, 2005), size: int = 512, n: int = 8) -> int:
+
+def tune(out: Path, seeds=TUNE_SEEDS, size: int = 512, n: int = 8, runs=None) -> int:
     """Write the ``--tune`` table (module docstring) to ``out``: validation seeds only (the test
-    seeds of ``benchmarks/eval_morph.py`` are 1000-1007)."""
+    seeds of ``benchmarks/eval_morph.py`` are 1000-1007); ``runs``: indices into :data:`TUNE_RUNS`
+    (default all)."""
+    chosen = [TUNE_RUNS[k] for k in (range(len(TUNE_RUNS)) if runs is None else runs)]
     import numpy as np
 
     import facegeo.apps.morph as morph_module
@@ -129,16 +146,21 @@ def tune(out: Path, seeds=(2000, 2001, 2002, 2003, 2004, 2005), size: int = 512,
 
     c = Corpus.load()
     models = c.expression_models()
-    scores = {k: [] for k in range(len(TUNE_RUNS))}
+    from facegeo.imageops.morph2d import flow_morph
+
+    scores = {k: [] for k in range(len(chosen))}
+    flow_scores = []
     for seed in seeds:
         sc = make_morph_scene(seed, size, faces=c.faces, definition=c.landmarks, noise=1.0, shading="shaded")
         truth = truth_frames(sc, morph_module.interpolate_times(n))
         base = _step_residuals(truth.frames, truth)
+        flow_scores.append(score_morph(flow_morph(*sc.images, *sc.landmarks, truth.times), truth,
+                                       truth_residuals=base)["psnr_mean"])
         fits = morph_module._fits(*sc.landmarks, models, c.landmarks, True, "corpus")
         fitted = morph_module._fits
         morph_module._fits = lambda *args, **kw: fits   # one fit per scene for every run
         try:
-            for k, (appearance, changed) in enumerate(TUNE_RUNS):
+            for k, (appearance, changed) in enumerate(chosen):
                 saved = {name: getattr(morph_module, name) for name in changed}
                 for name, value in changed.items():
                     setattr(morph_module, name, value)
@@ -158,10 +180,19 @@ def tune(out: Path, seeds=(2000, 2001, 2002, 2003, 2004, 2005), size: int = 512,
              "shaded, 1 px landmark noise; means over the scenes)", "",
              "| appearance | changed | face PSNR (dB) | face SSIM | image PSNR (dB) | flicker | sweeps run |",
              "|---|---|---|---|---|---|---|"]
-    for k, (appearance, changed) in enumerate(TUNE_RUNS):
+    for k, (appearance, changed) in enumerate(chosen):
         m = np.mean(scores[k], axis=0)
         what = ", ".join(f"{name} = {value:g}" for name, value in changed.items()) or "defaults"
         lines.append(f"| {appearance} | {what} | {m[0]:.2f} | {m[1]:.4f} | {m[2]:.2f} | {m[3]:.3f} | {m[4]:.1f} |")
+    names = [f"{appearance}" + "".join(f", {name} = {value:g}" for name, value in changed.items())
+             for appearance, changed in chosen]
+    lines += ["", "Face PSNR (dB) per scene, beside the optical-flow morph (the best 2D baseline); `<` marks a run "
+              "at or below the flow morph.", "",
+              "| seed | flow morph | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for j, seed in enumerate(seeds):
+        cells = [f"{scores[k][j][0]:.2f}" + (" <" if scores[k][j][0] <= flow_scores[j] else "")
+                 for k in range(len(chosen))]
+        lines.append(f"| {seed} | {flow_scores[j]:.2f} | " + " | ".join(cells) + " |")
     write_report(out, "\n".join(lines) + "\n")
     return 0
 

@@ -366,3 +366,40 @@ def test_smooth_frontality_removes_a_speck(monkeypatch):
     assert smooth.min() >= morph_module.FRONTALITY_FLOOR
     assert smooth[centre] > 0.6 and smooth[idx[0, 0]] > 0.95
     assert smooth[centre] < smooth[idx[0, 0]]            # still a little lower: smoothed, not erased
+
+
+def test_end_corrections_find_what_the_meshes_missed():
+    """Two photos whose fitted meshes say "same place" (identity maps) while B is A shifted: the
+    correction on A's grid and on B's grid both recover the shift (where B shows what A shows), and
+    it is 0 where the maps leave the face."""
+    from facegeo.apps.morph import _end_corrections
+    from facegeo.flow.fields import identity_map
+    from facegeo.imageops.warp import OUTSIDE, warp
+
+    a = _textured()
+    shift = np.array([1.5, -1.0], np.float32)
+    b = warp(a, identity_map(a.shape[:2]) - shift, border="reflect")     # b(x + shift) = a(x)
+    same = identity_map(a.shape[:2])
+    same[:, :16] = OUTSIDE                                               # off the face on the left
+    corr_a, corr_b = _end_corrections(a, b, same, same, 10.0)
+    for corr in (corr_a, corr_b):
+        inner = corr[24:-24, 32:-24].reshape(-1, 2)
+        np.testing.assert_allclose(np.median(inner, axis=0), shift, atol=0.3)
+        assert np.all(corr[:, :16] == 0)
+
+
+def test_agreement_grows_over_a_soft_outline(monkeypatch):
+    """A blue screen that blends into skin over a few px (an outline in a prewarped source): with the
+    growth, the blend and the pixels just beyond it count as disagreeing; without it they are partial."""
+    import facegeo.apps.morph as morph_module
+
+    skin = np.full((20, 40, 3), (200, 150, 130), np.float32)
+    blue = np.full((20, 40, 3), (40, 100, 230), np.float32)
+    ramp = np.clip((np.arange(40) - 18) / 4.0, 0, 1)[None, :, None]    # blue up to x=18, skin from x=22
+    edge = np.rint(blue * (1 - ramp) + skin * ramp).astype(np.uint8)
+    grown = morph_module._agreement(skin.astype(np.uint8), edge)
+    monkeypatch.setattr(morph_module, "AGREEMENT_GROW", 0)
+    plain = morph_module._agreement(skin.astype(np.uint8), edge)
+    assert np.all(grown <= plain + 1e-6)
+    assert plain[10, 21] > 0.05 and grown[10, 21] == 0.0
+    assert grown[10, 35] == 1.0                                           # far into the skin they agree

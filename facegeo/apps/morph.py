@@ -13,9 +13,10 @@ Pipeline of ``method="3d"``::
        fitted meshes (large head motions); where it fails the check it is filled from its reliable
        surroundings and the face's own motion (neck and collar move with the head). One person
        (one joint fit) in one scene (:data:`ONE_SCENE_CONSISTENCY`): where the outer flow failed,
-       or near the fitted outline and beyond it where the two prewarped sources show different
-       things (:func:`_agreement`), the two are not cross-dissolved (a see-through ghost) but the
-       larger share is taken (:func:`_harden`)
+       or wherever the two prewarped sources show grossly different things (:func:`_agreement`,
+       on the face and beyond it: a fitted outline that reaches over the neck or past the cheek
+       maps background in one source onto skin in the other), the two are not cross-dissolved (a
+       see-through ghost) but the larger share is taken (:func:`_harden`)
     -> appearance optimization (Eq. 5.4 as a normalised weighted mean, :func:`_align`): each frame
        the weighted mean of the two prewarped sources, each residual-warped by optical flow
        (DIS on contrast-normalised greys) towards the other by the other's share, so the two
@@ -26,8 +27,12 @@ Pipeline of ``method="3d"``::
        neighbour term acts on these flows (a Gaussian mean over t), not on resampled colours;
        and each source is resampled once from its original through the composed maps (the
        thesis's image-domain neighbour term and repeated resampling cost SSIM and flicker:
-       the ablation ``"temporal"`` keeps them). Sweeps repeat the step on the aligned pair
-       until the mean change per sweep is under a tolerance.
+       the ablation ``"temporal"`` keeps them). Before the first sweep, the correspondence of
+       the two fitted meshes is corrected at full resolution once, at the two ends
+       (:func:`_end_corrections`: DIS between each photo and the other pulled onto it through the
+       meshes), and carried to every frame: the fine detail of eyes and lips that the smoothed
+       per-frame flows cannot move. Sweeps repeat the step on the aligned pair until the mean
+       change per sweep is under a tolerance.
 
 Figures (``python benchmarks/eval_morph.py``: the 8 test scenes, n=8, 512 px, shaded, 1 px
 landmark noise; face PSNR / SSIM / image PSNR / flicker, means): 3d 35.23 dB / 0.978 / 33.71 dB /
@@ -111,6 +116,19 @@ gate of the alignment flow compares the sources before and after the move."""
 GATE_MARGIN = 0.5
 """Relative drop of the sources' high-pass difference at which the alignment flow is kept in full
 (linear from no drop, where it is dropped)."""
+
+ENDS_SMOOTH = 0.004
+"""Gaussian width (a fraction of the longer image side: 2 px at 512) the correspondence correction
+at the two ends is smoothed over (:func:`_end_corrections`); 0 switches that correction off."""
+
+ENDS_CONTRAST = False
+"""Whether the end corrections' flow runs on contrast-normalised greys (:func:`_contrast`)."""
+
+ENDS_GATE = True
+"""Whether the end corrections are gated like the per-frame alignment flows."""
+
+ENDS_GATE_MARGIN = 0.15
+"""The end corrections' :data:`GATE_MARGIN`."""
 
 ALIGN_TIME_SIGMA = 0.2
 """Gaussian width (in ``t``) of the mean over the frames that each frame's alignment flow is
@@ -401,12 +419,16 @@ class _Morph3D:
         harden = self.one_scene and min(float(c.mean()) if c.size else 1.0 for c in outside) >= ONE_SCENE_CONSISTENCY
         soft = lambda m: _soft(m, feather)
         ramp = lambda m: np.clip(2.0 * soft(m) - 1.0, 0.0, 1.0)
-        rim_px = RIM_WIDTH * face_size
+        inner_lm = np.asarray(self.fit_a.landmark_vertices)[17:]   # brows, nose, eyes, mouth
+        margin = 2 * int(round(FEATURE_MARGIN * face_size)) + 1
 
-        def rim(covered):
-            """1 outside the face and in a band of ``rim_px`` inside its outline, 0 deeper in."""
-            inner = cv2.distanceTransform(covered.astype(np.uint8), cv2.DIST_L2, 5) > rim_px
-            return 1 - _soft(inner, feather)
+        def checked(pt):
+            """1 where the two sources are checked against each other (:func:`_agreement`): all
+            but the hull of the inner landmarks (grown by :data:`FEATURE_MARGIN`), 0 inside it."""
+            hull = np.zeros((h, w), np.uint8)
+            cv2.fillConvexPoly(hull, cv2.convexHull(np.rint(pt[inner_lm, :2]).astype(np.int32)), 1)
+            hull = cv2.dilate(hull, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (margin, margin)))
+            return 1 - _soft(hull, feather)
 
         shrink = _shrink((h, w))
         method = map_method(self.backend)
@@ -440,9 +462,10 @@ class _Morph3D:
                     trust = np.minimum(warp(conf_a, full_a, border="replicate"),
                                        warp(conf_b, full_b, border="replicate"))
                     trust = 1 - (1 - m) * (1 - trust)
-                    # and, near the face's outline and beyond it, where the two prewarped sources
-                    # disagree (the fitted outline is not the real silhouette: jaw, neck, ears, hair)
-                    trust = np.minimum(trust, 1 - rim(covered) * (1 - _agreement(img_a, img_b)))
+                    # and where the two prewarped sources disagree, on the face outside its inner
+                    # features and beyond it (the fitted outline is not the real silhouette: jaw,
+                    # neck, ears, hair; an open mouth against a closed one is no ghost: mixed)
+                    trust = np.minimum(trust, 1 - checked(pt) * (1 - _agreement(img_a, img_b)))
                     share = trust * share + (1 - trust) * _harden(share)
                 share = share.astype(np.float32)[..., None]
                 warped.append(((img_a, full_a), (img_b, full_b)))
@@ -459,8 +482,15 @@ class _Morph3D:
             with progress_bar(total=MAX_SWEEPS if sweeps is None else sweeps, desc="morph sweeps", unit="sweep",
                               enabled=self.progress) as bar:
                 if appearance == "full":
-                    frames[1:-1], changes = _align((self.a, self.b), warped, weights, inner, sweeps,
-                                                   RESIDUAL_LIMIT * max(h, w), bar)
+                    limit = RESIDUAL_LIMIT * max(h, w)
+                    ends = None
+                    if ENDS_SMOOTH > 0 and (sweeps is None or sweeps > 0):
+                        map_ab, _ = _backward(pb, pa, f, (h, w), self.backend, method)
+                        map_ba, _ = _backward(pa, pb, f, (h, w), self.backend, method)
+                        ends = _end_corrections(self.a, self.b, map_ab, map_ba, limit)
+                        self.clock.lap("ends")
+                    frames[1:-1], changes = _align((self.a, self.b), warped, weights, inner, sweeps, limit, bar,
+                                                   ends)
                 else:
                     changes = _temporal(frames, sweeps, bar)
         self.clock.lap("appearance")
@@ -475,7 +505,7 @@ CONSISTENCY_TOLERANCE = 0.01
 """Forward-backward error (a fraction of the longer image side, 3.6 px at 360) at which the outer
 flow between A and B counts as unreliable (confidence ``exp(-(error / tolerance)^2)``)."""
 
-SWITCH_WIDTH = 0.2
+SWITCH_WIDTH = 0.1
 """Span of A's share over which a pixel with an unreliable outer flow, or where the sources
 disagree, switches from A to B (centred on 1/2, smoothstep; outside the face the share is
 ``1 - t``). 0.1 before; validation (``bench_morph.py --tune``): 0.1 34.93 dB face PSNR, 0.2 34.97,
@@ -486,9 +516,13 @@ FILL_SIGMA = 0.15
 unreliable parts of the outer flow from the reliable ones and the face's motion."""
 
 
-RIM_WIDTH = 0.12
-"""Width (a fraction of the face's size) of the band inside the fitted face's outline where the
-two prewarped sources are also checked against each other (:func:`_agreement`)."""
+FEATURE_MARGIN = 0.05
+"""Margin (a fraction of the face's size) by which the hull of the inner landmarks (brows, eyes,
+nose, mouth) of a frame's fitted face is grown: inside it the two prewarped sources are mixed
+even where they differ (an open mouth against a closed one, eyes opening), elsewhere on the face
+and beyond it a gross difference (:func:`_agreement`) is not mixed. Before, the test ran only in
+a band of 0.12 of the face's size inside the fitted outline, and franck's fitted outline reached
+further over his neck than that (see docs/evaluations.md)."""
 
 AGREEMENT_RAMP = (60.0, 100.0)
 """Grey levels: the largest channel difference between the two prewarped sources (smoothed) under
@@ -503,6 +537,12 @@ test ``exp(-(d / 20)^2)`` 31.62 / 0.949 / 32.16 / 0.40; no test 32.69 / 0.949 / 
 shows the ghosts on real frames: ``scripts/morph_real.py``)."""
 
 
+AGREEMENT_GROW = 2
+"""Radius (px) by which the regions where the two prewarped sources disagree are grown
+(:func:`_agreement`): their soft edges, where one source shows an outline half blended into
+what lies beyond it, left a faint line of that outline in the mix (franck's left jaw)."""
+
+
 def _agreement(img_a, img_b) -> np.ndarray:
     """``(H, W)`` float32 in [0, 1]: how well two prewarped sources (uint8 RGB) agree, from their
     largest channel difference smoothed over a few px (:data:`AGREEMENT_RAMP`)."""
@@ -511,7 +551,11 @@ def _agreement(img_a, img_b) -> np.ndarray:
     diff = cv2.absdiff(img_a, img_b).max(axis=2)   # colour: skin and a blue screen differ little in grey
     diff = cv2.GaussianBlur(diff.astype(np.float32), (0, 0), 2.0)
     lo, hi = AGREEMENT_RAMP
-    return np.clip((hi - diff) / (hi - lo), 0.0, 1.0).astype(np.float32)
+    agree = np.clip((hi - diff) / (hi - lo), 0.0, 1.0).astype(np.float32)
+    if AGREEMENT_GROW > 0:   # the soft edge of a disagreeing region (an outline's blend of two colours) counts too
+        k = 2 * AGREEMENT_GROW + 1
+        agree = cv2.erode(agree, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    return agree
 
 
 def _harden(share) -> np.ndarray:
@@ -736,14 +780,15 @@ def _contrast(grey) -> np.ndarray:
     return np.clip(128.0 + 40.0 * high / spread, 0, 255).astype(np.uint8)
 
 
-def _alignment_flow(img_a, img_b, share, shrink, limit) -> np.ndarray:
+def _alignment_flow(img_a, img_b, share, shrink, limit, smooth: float | None = None, contrast: bool = True,
+                    gate: bool = True, margin: float | None = None) -> np.ndarray:
     """``(h, w, 2)`` float32 (px of the images ``shrink`` times smaller): where the prewarped source
     ``img_b`` shows what ``img_a`` shows at each pixel, gated to the places where moving the two
     towards each other makes them agree better.
 
     The flow is DIS (:data:`ALIGN_PRESET`) between the contrast-normalised greys (:func:`_contrast`),
-    smoothed over :data:`ALIGN_SMOOTH` of the image size (the fits' errors are smooth; DIS's
-    detail on skin follows noise) and clamped to ``limit`` px. Gate: the two sources moved by their
+    smoothed over ``smooth`` (default :data:`ALIGN_SMOOTH`) of the image size (the fits' errors are
+    smooth; DIS's detail on skin follows noise) and clamped to ``limit`` px. Gate: the two sources moved by their
     shares of it (A by ``1 - share``, B by ``share``) are compared with the unmoved pair by the mean
     absolute difference of their high-pass images over :data:`GATE_SIGMA`; the flow is kept
     where that drops by :data:`GATE_MARGIN` of itself or more, faded out where it drops less, and
@@ -759,11 +804,14 @@ def _alignment_flow(img_a, img_b, share, shrink, limit) -> np.ndarray:
 
     ga, gb = _grey(img_a, shrink), _grey(img_b, shrink)
     h, w = ga.shape
-    flow = map_to_flow(optical_flow_map(_contrast(ga), _contrast(gb), preset=ALIGN_PRESET))
+    prep = _contrast if contrast else (lambda g: g)
+    flow = map_to_flow(optical_flow_map(prep(ga), prep(gb), preset=ALIGN_PRESET))
     side = max(share.shape[:2])
-    flow = cv2.GaussianBlur(flow, (0, 0), ALIGN_SMOOTH * side / shrink)
+    flow = cv2.GaussianBlur(flow, (0, 0), (ALIGN_SMOOTH if smooth is None else smooth) * side / shrink)
     grid = identity_map((h, w))
     flow = limit_displacement(grid + flow, grid, limit / shrink) - grid
+    if not gate:
+        return flow.astype(np.float32)
     k = share if shrink == 1 else cv2.resize(share, (w, h), interpolation=cv2.INTER_AREA)
     k = k.reshape(h, w, 1)
     moved_a = warp(ga, grid - (1 - k) * flow, border="replicate")
@@ -776,11 +824,54 @@ def _alignment_flow(img_a, img_b, share, shrink, limit) -> np.ndarray:
     sigma = GATE_SIGMA * side / shrink
     before = cv2.GaussianBlur(np.abs(high(ga) - high(gb)), (0, 0), sigma)
     after = cv2.GaussianBlur(np.abs(high(moved_a) - high(moved_b)), (0, 0), sigma)
-    gate = np.clip((before - after) / np.maximum(GATE_MARGIN * before, 1e-3), 0.0, 1.0)
+    margin = GATE_MARGIN if margin is None else margin
+    gate = np.clip((before - after) / np.maximum(margin * before, 1e-3), 0.0, 1.0)
     return (flow * gate[..., None]).astype(np.float32)
 
 
-def _align(originals, warped, weights, times, sweeps, limit, bar=None) -> tuple:
+def _end_corrections(a, b, map_ab, map_ba, limit) -> tuple:
+    """The correction of the fitted meshes' correspondence between A and B, at full resolution: on
+    A's grid, where B (pulled onto A's grid through the meshes) shows what A shows, and on B's
+    grid the same for A pulled onto B's.
+
+    Parameters
+    ----------
+    a, b : (H, W, 3) uint8, the two photos
+    map_ab : (H, W, 2) float32, backward map on A's grid into B through the fitted meshes
+        (:data:`facegeo.imageops.warp.OUTSIDE` off the face); ``map_ba`` the other way
+    limit : float, px, the longest correction
+
+    Returns
+    -------
+    (corr_a, corr_b) : (H, W, 2) float32 displacements (px), 0 off the face
+
+    Notes
+    -----
+    Each is :func:`_alignment_flow` between a photo and the other pulled onto it (so the pair
+    differs only by the meshes' errors, and the shading of each pose), on plain greys
+    (:data:`ENDS_CONTRAST`), at full resolution and smoothed over :data:`ENDS_SMOOTH` only
+    (the per-frame alignment flows are at :data:`ALIGN_RESOLUTION` and smoothed over
+    :data:`ALIGN_SMOOTH`: they cannot move the fine detail of the eyes and lips, what the fitted
+    mesh misplaces most, e.g. a gaze that the mesh does not model), gated by the same test. A pair
+    with a small pose change reaches most of the flow morph's accuracy there; a large one keeps
+    the meshes' correspondence where the flow does not improve the match.
+    """
+    from ..imageops.warp import OUTSIDE, warp
+
+    out = []
+    for own, other, fmap, share in ((a, b, map_ab, 1.0), (b, a, map_ba, 0.0)):
+        on = fmap[..., 0] != OUTSIDE
+        pulled = np.where(on[..., None], warp(other, np.where(on[..., None], fmap, 0), border="replicate"), own)
+        k = np.full(own.shape[:2] + (1,), share, np.float32)
+        # A fixed and B pulled moved onto it (share 1), or B fixed and A pulled moved (share 0)
+        pair = (own, pulled) if share == 1.0 else (pulled, own)
+        corr = _alignment_flow(*pair, k, 1, limit, smooth=ENDS_SMOOTH, contrast=ENDS_CONTRAST, gate=ENDS_GATE,
+                               margin=ENDS_GATE_MARGIN)
+        out.append(np.where(on[..., None], corr, 0).astype(np.float32))
+    return out[0], out[1]
+
+
+def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None) -> tuple:
     """The appearance optimization of ``appearance="full"``: the two prewarped sources of every
     intermediate frame aligned with each other, the frame their weighted mean.
 
@@ -794,6 +885,9 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None) -> tuple:
     sweeps : int or None (:func:`morph`)
     limit : float, px, the longest alignment displacement
     bar : progress bar or None, advanced once per sweep
+    ends : (corr_a, corr_b) of :func:`_end_corrections` or None
+        Applied in the first sweep before the per-frame flows: frame ``t``'s pair is first moved
+        by ``(1 - t) corr_a`` and ``t corr_b``, each carried to the frame through its prewarp map.
 
     Returns
     -------
@@ -828,6 +922,20 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None) -> tuple:
     mix /= mix.sum(axis=1, keepdims=True)
     images = [(ia, ib) for (ia, _), (ib, _) in warped]
     frames = [k * ia.astype(np.float32) + (1 - k) * ib.astype(np.float32) for (ia, ib), k in zip(images, weights)]
+    if ends is not None and (sweeps is None or sweeps > 0):
+        # the correspondence correction of the two ends carried to each frame: at y the frame shows
+        # A at map_a(y) and B at map_b(y), whose corrections (A's grid, B's grid) are mixed by t
+        moved = []
+        for ((_, ma), (_, mb)), k, tt in zip(warped, weights, t):
+            corr = np.float32(1 - tt) * cv2.remap(ends[0], ma, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            corr += np.float32(tt) * cv2.remap(ends[1], mb, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            ma = cv2.remap(ma, grid - (1 - k) * corr, None, interpolation=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+            mb = cv2.remap(mb, grid + k * corr, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            moved.append(((None, ma), (None, mb)))
+        warped = moved
+        images = [(warp(originals[0], ma, border="replicate"), warp(originals[1], mb, border="replicate"))
+                  for (_, ma), (_, mb) in warped]
     total = None
     changes = []
     for _ in range(MAX_SWEEPS if sweeps is None else int(sweeps)):
