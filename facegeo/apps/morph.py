@@ -130,6 +130,9 @@ ENDS_GATE = True
 ENDS_GATE_MARGIN = 0.15
 """The end corrections' :data:`GATE_MARGIN`."""
 
+ENDS_PRESET = "medium"
+"""DIS preset of the end corrections."""
+
 ALIGN_TIME_SIGMA = 0.2
 """Gaussian width (in ``t``) of the mean over the frames that each frame's alignment flow is
 replaced by (the neighbour term of Eq. 5.4, on the flows)."""
@@ -388,6 +391,30 @@ class _Morph3D:
         cam = interpolate_camera(self.fit_a.camera, self.fit_b.camera, t)
         return cam.project((1 - t) * self.fit_a.vertices + t * self.fit_b.vertices)
 
+    def _ends(self, limit, method) -> tuple:
+        """:func:`_end_corrections` of the pair, computed on the box around both fitted faces
+        (plus the longest correction): ``(corr_a, corr_b, box)``, (H, W, 2) float32 each, 0
+        outside ``box`` (a pair of slices)."""
+        h, w = self.size
+        pa, pb = self.fit_a.vertices_image, self.fit_b.vertices_image
+        both = np.vstack([pa[:, :2], pb[:, :2]])
+        pad = int(np.ceil(limit)) + 2
+        x0, y0 = np.maximum(np.floor(both.min(axis=0)).astype(int) - pad, 0)
+        x1, y1 = np.minimum(np.ceil(both.max(axis=0)).astype(int) + pad + 1, (w, h))
+        out = [np.zeros((h, w, 2), np.float32), np.zeros((h, w, 2), np.float32)]
+        box = np.s_[y0:y1, x0:x1]
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return out[0], out[1], np.s_[0:0, 0:0]
+        shift = np.array([x0, y0, 0.0])
+        size = (y1 - y0, x1 - x0)
+        map_ab, _ = _backward(pb - shift, pa - shift, self.faces, size, self.backend, method)
+        map_ba, _ = _backward(pa - shift, pb - shift, self.faces, size, self.backend, method)
+        corr = _end_corrections(np.ascontiguousarray(self.a[box]), np.ascontiguousarray(self.b[box]), map_ab, map_ba,
+                                limit)
+        for full, part in zip(out, corr):
+            full[box] = part
+        return out[0], out[1], box
+
     def run(self, appearance, sweeps) -> MorphResult:
         import cv2
 
@@ -485,9 +512,7 @@ class _Morph3D:
                     limit = RESIDUAL_LIMIT * max(h, w)
                     ends = None
                     if ENDS_SMOOTH > 0 and (sweeps is None or sweeps > 0):
-                        map_ab, _ = _backward(pb, pa, f, (h, w), self.backend, method)
-                        map_ba, _ = _backward(pa, pb, f, (h, w), self.backend, method)
-                        ends = _end_corrections(self.a, self.b, map_ab, map_ba, limit)
+                        ends = self._ends(limit, method)
                         self.clock.lap("ends")
                     frames[1:-1], changes = _align((self.a, self.b), warped, weights, inner, sweeps, limit, bar,
                                                    ends)
@@ -508,8 +533,10 @@ flow between A and B counts as unreliable (confidence ``exp(-(error / tolerance)
 SWITCH_WIDTH = 0.1
 """Span of A's share over which a pixel with an unreliable outer flow, or where the sources
 disagree, switches from A to B (centred on 1/2, smoothstep; outside the face the share is
-``1 - t``). 0.1 before; validation (``bench_morph.py --tune``): 0.1 34.93 dB face PSNR, 0.2 34.97,
-0.35 34.98, but 0.35 shows see-through ears and jaw in the middle frames of the real franck pair."""
+``1 - t``). Under 0.11 the frames at t = 4/9 and 5/9 of an 8-frame morph are not mixed at all;
+0.2 (session 8) left 10-13 % of the other source there: the see-through jaw and neck of the real
+franck pair at t = 0.44 and 0.56 (``scripts/morph_real.py``); 0.35 more so (ears too). On the
+renders a wider switch scores a little higher (``bench_morph.py --tune``: docs/evaluations.md)."""
 
 FILL_SIGMA = 0.15
 """Gaussian width (a fraction of the face's size) of the normalised convolution that fills the
@@ -781,7 +808,7 @@ def _contrast(grey) -> np.ndarray:
 
 
 def _alignment_flow(img_a, img_b, share, shrink, limit, smooth: float | None = None, contrast: bool = True,
-                    gate: bool = True, margin: float | None = None) -> np.ndarray:
+                    gate: bool = True, margin: float | None = None, preset: str | None = None) -> np.ndarray:
     """``(h, w, 2)`` float32 (px of the images ``shrink`` times smaller): where the prewarped source
     ``img_b`` shows what ``img_a`` shows at each pixel, gated to the places where moving the two
     towards each other makes them agree better.
@@ -805,7 +832,7 @@ def _alignment_flow(img_a, img_b, share, shrink, limit, smooth: float | None = N
     ga, gb = _grey(img_a, shrink), _grey(img_b, shrink)
     h, w = ga.shape
     prep = _contrast if contrast else (lambda g: g)
-    flow = map_to_flow(optical_flow_map(prep(ga), prep(gb), preset=ALIGN_PRESET))
+    flow = map_to_flow(optical_flow_map(prep(ga), prep(gb), preset=ALIGN_PRESET if preset is None else preset))
     side = max(share.shape[:2])
     flow = cv2.GaussianBlur(flow, (0, 0), (ALIGN_SMOOTH if smooth is None else smooth) * side / shrink)
     grid = identity_map((h, w))
@@ -866,7 +893,7 @@ def _end_corrections(a, b, map_ab, map_ba, limit) -> tuple:
         # A fixed and B pulled moved onto it (share 1), or B fixed and A pulled moved (share 0)
         pair = (own, pulled) if share == 1.0 else (pulled, own)
         corr = _alignment_flow(*pair, k, 1, limit, smooth=ENDS_SMOOTH, contrast=ENDS_CONTRAST, gate=ENDS_GATE,
-                               margin=ENDS_GATE_MARGIN)
+                               margin=ENDS_GATE_MARGIN, preset=ENDS_PRESET)
         out.append(np.where(on[..., None], corr, 0).astype(np.float32))
     return out[0], out[1]
 
@@ -885,7 +912,8 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
     sweeps : int or None (:func:`morph`)
     limit : float, px, the longest alignment displacement
     bar : progress bar or None, advanced once per sweep
-    ends : (corr_a, corr_b) of :func:`_end_corrections` or None
+    ends : (corr_a, corr_b, box) or None
+        :func:`_end_corrections` on the image grid, 0 outside the slices ``box``
         Applied in the first sweep before the per-frame flows: frame ``t``'s pair is first moved
         by ``(1 - t) corr_a`` and ``t corr_b``, each carried to the frame through its prewarp map.
 
@@ -925,17 +953,23 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
     if ends is not None and (sweeps is None or sweeps > 0):
         # the correspondence correction of the two ends carried to each frame: at y the frame shows
         # A at map_a(y) and B at map_b(y), whose corrections (A's grid, B's grid) are mixed by t
-        moved = []
-        for ((_, ma), (_, mb)), k, tt in zip(warped, weights, t):
-            corr = np.float32(1 - tt) * cv2.remap(ends[0], ma, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-            corr += np.float32(tt) * cv2.remap(ends[1], mb, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-            ma = cv2.remap(ma, grid - (1 - k) * corr, None, interpolation=cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE)
-            mb = cv2.remap(mb, grid + k * corr, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        # (only on the box of the corrections, ends[2]: elsewhere they are 0 and the frame unchanged)
+        box = ends[2]
+        moved, images = [], []
+        for ((ia, ma), (ib, mb)), k, tt in zip(warped, weights, t):
+            corr = np.float32(1 - tt) * cv2.remap(ends[0], ma[box], None, cv2.INTER_LINEAR,
+                                                  borderMode=cv2.BORDER_CONSTANT)
+            corr += np.float32(tt) * cv2.remap(ends[1], mb[box], None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            ma, mb, ia, ib = ma.copy(), mb.copy(), ia.copy(), ib.copy()
+            ma[box] = cv2.remap(ma, grid[box] - (1 - k[box]) * corr, None, interpolation=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+            mb[box] = cv2.remap(mb, grid[box] + k[box] * corr, None, interpolation=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+            ia[box] = warp(originals[0], ma[box], border="replicate")
+            ib[box] = warp(originals[1], mb[box], border="replicate")
             moved.append(((None, ma), (None, mb)))
+            images.append((ia, ib))
         warped = moved
-        images = [(warp(originals[0], ma, border="replicate"), warp(originals[1], mb, border="replicate"))
-                  for (_, ma), (_, mb) in warped]
     total = None
     changes = []
     for _ in range(MAX_SWEEPS if sweeps is None else int(sweeps)):
