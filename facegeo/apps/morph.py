@@ -35,10 +35,11 @@ Pipeline of ``method="3d"``::
        change per sweep is under a tolerance.
 
 Figures (``python benchmarks/eval_morph.py``: the 8 test scenes, n=8, 512 px, shaded, 1 px
-landmark noise; face PSNR / SSIM / image PSNR / flicker, means): 3d 35.23 dB / 0.978 / 33.71 dB /
-0.074, ``appearance="none"`` 35.06 / 0.976 / 33.39 / 0.084, ``"temporal"`` 33.97 / 0.958 / 33.53 /
-0.311, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene and the validation of the
-constants (``python benchmarks/bench_morph.py --tune``, seeds 2000-2005): docs/evaluations.md.
+landmark noise; face PSNR / SSIM / image PSNR / flicker, means; session 9): 3d 35.24 dB / 0.978 /
+33.47 dB / 0.083, ``appearance="none"`` 35.00 / 0.976 / 33.18 / 0.089, ``"temporal"`` 33.89 / 0.958
+/ 33.44 / 0.333, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene (the flow morph
+still leads the two smallest pose changes, 1004 and 1007, by 0.34 and 0.16 dB) and the
+validation of the constants (``python benchmarks/bench_morph.py --tune``): docs/evaluations.md.
 Speed: ``python benchmarks/bench_morph.py``.
 
 The 2D baselines (``"crossfade"``, ``"mesh"``, ``"flow"``) are :mod:`facegeo.imageops.morph2d`'s,
@@ -119,7 +120,12 @@ GATE_MARGIN = 0.5
 
 ENDS_SMOOTH = 0.004
 """Gaussian width (a fraction of the longer image side: 2 px at 512) the correspondence correction
-at the two ends is smoothed over (:func:`_end_corrections`); 0 switches that correction off."""
+at the two ends is smoothed over (:func:`_end_corrections`); 0 switches that correction off.
+Validation (``bench_morph.py --tune --runs 0,2,8,10,12,13 --seeds 2000,2001,2003,2025,2079,2199``,
+512 px, n=8): face PSNR 35.06 dB with it, 35.03 without; on the small-pose scenes 2079 and 2199
+34.81 / 35.74 against 34.61 / 35.61 (the flow morph 34.57 / 36.29). In development checks on
+those scenes (not in the repo) plain greys beat contrast-normalised ones (:data:`ENDS_CONTRAST`)
+and an ungated flow gained more there (2199 35.86) but lost 0.2 dB on 2025."""
 
 ENDS_CONTRAST = False
 """Whether the end corrections' flow runs on contrast-normalised greys (:func:`_contrast`)."""
@@ -128,10 +134,13 @@ ENDS_GATE = True
 """Whether the end corrections are gated like the per-frame alignment flows."""
 
 ENDS_GATE_MARGIN = 0.15
-"""The end corrections' :data:`GATE_MARGIN`."""
+"""The end corrections' :data:`GATE_MARGIN` (kept in full where the pair's high-pass difference
+drops by 15 %). Chosen in a development check (not in the repo) on four validation scenes (2003,
+2025, 2079, 2199: 35.12 dB against 35.07 at 0.5); the six-scene ``--tune`` table above then put 0.5 0.02 dB higher (2001: 33.49 against
+33.17), after the test scenes had been scored with 0.15."""
 
 ENDS_PRESET = "medium"
-"""DIS preset of the end corrections."""
+"""DIS preset of the end corrections ("fast" lost what they gain on scenes 2079 and 2199)."""
 
 ALIGN_TIME_SIGMA = 0.2
 """Gaussian width (in ``t``) of the mean over the frames that each frame's alignment flow is
