@@ -15,12 +15,17 @@ seconds, not the wall clock, between runs); writes
 ``out/benchmarks/bench_morph.md``.
 
 ``--tune``: the measurements behind the constants of the alignment (``ALIGN_SMOOTH``,
-``GATE_MARGIN``, ``ALIGN_TIME_SIGMA``), ``SWITCH_WIDTH`` and ``FRONTALITY_FLOOR`` of :mod:`facegeo.apps.morph` on
-validation scenes of :mod:`facegeo.testing.morph_scenes` (seeds 2000-2005, 512 px, n=8, shaded,
-1 px landmark noise; the test seeds of ``benchmarks/eval_morph.py`` are 1000-1007): face PSNR /
-SSIM, image PSNR and flicker (means over the scenes) of ``appearance="none"``, ``"temporal"``
-and ``"full"`` at the defaults and with one constant changed (:data:`TUNE_RUNS`); one fit per
-scene for all runs; writes ``out/benchmarks/bench_morph_tune.md``.
+``GATE_MARGIN``, ``ALIGN_TIME_SIGMA``), the end corrections (``ENDS_*``), the agreement test
+(``AGREEMENT_GROW``), ``SWITCH_WIDTH`` and ``FRONTALITY_FLOOR`` of :mod:`facegeo.apps.morph` on
+validation scenes of :mod:`facegeo.testing.morph_scenes` (:data:`TUNE_SEEDS`, or ``--seeds``;
+512 px, n=8, shaded, 1 px landmark noise; the test seeds of ``benchmarks/eval_morph.py`` are
+1000-1007 and are refused): face PSNR / SSIM, image PSNR and flicker (means over the scenes) of
+``appearance="none"``, ``"temporal"`` and ``"full"`` at the defaults and with one constant changed
+(:data:`TUNE_RUNS`, or the rows ``--runs``), then face PSNR per scene beside the optical-flow
+morph; one fit per scene for all runs; writes ``out/benchmarks/bench_morph_tune.md``. About 5 min
+per scene for all rows at a load of 15 on 2 cores::
+
+    python benchmarks/bench_morph.py --tune --runs 0,2,8,10,12,13 --seeds 2000,2001,2003,2025,2079,2199
 """
 
 from __future__ import annotations
