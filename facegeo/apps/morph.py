@@ -13,9 +13,10 @@ Pipeline of ``method="3d"``::
        fitted meshes (large head motions); where it fails the check it is filled from its reliable
        surroundings and the face's own motion (neck and collar move with the head). One person
        (one joint fit) in one scene (:data:`ONE_SCENE_CONSISTENCY`): where the outer flow failed,
-       or near the fitted outline and beyond it where the two prewarped sources show different
-       things (:func:`_agreement`), the two are not cross-dissolved (a see-through ghost) but the
-       larger share is taken (:func:`_harden`)
+       or wherever the two prewarped sources show grossly different things (:func:`_agreement`,
+       on the face and beyond it: a fitted outline that reaches over the neck or past the cheek
+       maps background in one source onto skin in the other), the two are not cross-dissolved (a
+       see-through ghost) but the larger share is taken (:func:`_harden`)
     -> appearance optimization (Eq. 5.4 as a normalised weighted mean, :func:`_align`): each frame
        the weighted mean of the two prewarped sources, each residual-warped by optical flow
        (DIS on contrast-normalised greys) towards the other by the other's share, so the two
@@ -26,14 +27,19 @@ Pipeline of ``method="3d"``::
        neighbour term acts on these flows (a Gaussian mean over t), not on resampled colours;
        and each source is resampled once from its original through the composed maps (the
        thesis's image-domain neighbour term and repeated resampling cost SSIM and flicker:
-       the ablation ``"temporal"`` keeps them). Sweeps repeat the step on the aligned pair
-       until the mean change per sweep is under a tolerance.
+       the ablation ``"temporal"`` keeps them). Before the first sweep, the correspondence of
+       the two fitted meshes is corrected at full resolution once, at the two ends
+       (:func:`_end_corrections`: DIS between each photo and the other pulled onto it through the
+       meshes), and carried to every frame: the fine detail of eyes and lips that the smoothed
+       per-frame flows cannot move. Sweeps repeat the step on the aligned pair until the mean
+       change per sweep is under a tolerance.
 
 Figures (``python benchmarks/eval_morph.py``: the 8 test scenes, n=8, 512 px, shaded, 1 px
-landmark noise; face PSNR / SSIM / image PSNR / flicker, means): 3d 35.23 dB / 0.978 / 33.71 dB /
-0.074, ``appearance="none"`` 35.06 / 0.976 / 33.39 / 0.084, ``"temporal"`` 33.97 / 0.958 / 33.53 /
-0.311, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene and the validation of the
-constants (``python benchmarks/bench_morph.py --tune``, seeds 2000-2005): docs/evaluations.md.
+landmark noise; face PSNR / SSIM / image PSNR / flicker, means; session 9): 3d 35.24 dB / 0.978 /
+33.47 dB / 0.083, ``appearance="none"`` 35.00 / 0.976 / 33.18 / 0.089, ``"temporal"`` 33.89 / 0.958
+/ 33.44 / 0.333, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene (the flow morph
+still leads the two smallest pose changes, 1004 and 1007, by 0.34 and 0.16 dB) and the
+validation of the constants (``python benchmarks/bench_morph.py --tune``): docs/evaluations.md.
 Speed: ``python benchmarks/bench_morph.py``.
 
 The 2D baselines (``"crossfade"``, ``"mesh"``, ``"flow"``) are :mod:`facegeo.imageops.morph2d`'s,
@@ -111,6 +117,30 @@ gate of the alignment flow compares the sources before and after the move."""
 GATE_MARGIN = 0.5
 """Relative drop of the sources' high-pass difference at which the alignment flow is kept in full
 (linear from no drop, where it is dropped)."""
+
+ENDS_SMOOTH = 0.004
+"""Gaussian width (a fraction of the longer image side: 2 px at 512) the correspondence correction
+at the two ends is smoothed over (:func:`_end_corrections`); 0 switches that correction off.
+Validation (``bench_morph.py --tune --runs 0,2,8,10,12,13 --seeds 2000,2001,2003,2025,2079,2199``,
+512 px, n=8): face PSNR 35.06 dB with it, 35.03 without; on the small-pose scenes 2079 and 2199
+34.81 / 35.74 against 34.61 / 35.61 (the flow morph 34.57 / 36.29). In development checks on
+those scenes (not in the repo) plain greys beat contrast-normalised ones (:data:`ENDS_CONTRAST`)
+and an ungated flow gained more there (2199 35.86) but lost 0.2 dB on 2025."""
+
+ENDS_CONTRAST = False
+"""Whether the end corrections' flow runs on contrast-normalised greys (:func:`_contrast`)."""
+
+ENDS_GATE = True
+"""Whether the end corrections are gated like the per-frame alignment flows."""
+
+ENDS_GATE_MARGIN = 0.15
+"""The end corrections' :data:`GATE_MARGIN` (kept in full where the pair's high-pass difference
+drops by 15 %). Chosen in a development check (not in the repo) on four validation scenes (2003,
+2025, 2079, 2199: 35.12 dB against 35.07 at 0.5); the six-scene ``--tune`` table above then put 0.5 0.02 dB higher (2001: 33.49 against
+33.17), after the test scenes had been scored with 0.15."""
+
+ENDS_PRESET = "medium"
+"""DIS preset of the end corrections ("fast" lost what they gain on scenes 2079 and 2199)."""
 
 ALIGN_TIME_SIGMA = 0.2
 """Gaussian width (in ``t``) of the mean over the frames that each frame's alignment flow is
@@ -370,6 +400,30 @@ class _Morph3D:
         cam = interpolate_camera(self.fit_a.camera, self.fit_b.camera, t)
         return cam.project((1 - t) * self.fit_a.vertices + t * self.fit_b.vertices)
 
+    def _ends(self, limit, method) -> tuple:
+        """:func:`_end_corrections` of the pair, computed on the box around both fitted faces
+        (plus the longest correction): ``(corr_a, corr_b, box)``, (H, W, 2) float32 each, 0
+        outside ``box`` (a pair of slices)."""
+        h, w = self.size
+        pa, pb = self.fit_a.vertices_image, self.fit_b.vertices_image
+        both = np.vstack([pa[:, :2], pb[:, :2]])
+        pad = int(np.ceil(limit)) + 2
+        x0, y0 = np.maximum(np.floor(both.min(axis=0)).astype(int) - pad, 0)
+        x1, y1 = np.minimum(np.ceil(both.max(axis=0)).astype(int) + pad + 1, (w, h))
+        out = [np.zeros((h, w, 2), np.float32), np.zeros((h, w, 2), np.float32)]
+        box = np.s_[y0:y1, x0:x1]
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return out[0], out[1], np.s_[0:0, 0:0]
+        shift = np.array([x0, y0, 0.0])
+        size = (y1 - y0, x1 - x0)
+        map_ab, _ = _backward(pb - shift, pa - shift, self.faces, size, self.backend, method)
+        map_ba, _ = _backward(pa - shift, pb - shift, self.faces, size, self.backend, method)
+        corr = _end_corrections(np.ascontiguousarray(self.a[box]), np.ascontiguousarray(self.b[box]), map_ab, map_ba,
+                                limit)
+        for full, part in zip(out, corr):
+            full[box] = part
+        return out[0], out[1], box
+
     def run(self, appearance, sweeps) -> MorphResult:
         import cv2
 
@@ -401,12 +455,16 @@ class _Morph3D:
         harden = self.one_scene and min(float(c.mean()) if c.size else 1.0 for c in outside) >= ONE_SCENE_CONSISTENCY
         soft = lambda m: _soft(m, feather)
         ramp = lambda m: np.clip(2.0 * soft(m) - 1.0, 0.0, 1.0)
-        rim_px = RIM_WIDTH * face_size
+        inner_lm = np.asarray(self.fit_a.landmark_vertices)[17:]   # brows, nose, eyes, mouth
+        margin = 2 * int(round(FEATURE_MARGIN * face_size)) + 1
 
-        def rim(covered):
-            """1 outside the face and in a band of ``rim_px`` inside its outline, 0 deeper in."""
-            inner = cv2.distanceTransform(covered.astype(np.uint8), cv2.DIST_L2, 5) > rim_px
-            return 1 - _soft(inner, feather)
+        def checked(pt):
+            """1 where the two sources are checked against each other (:func:`_agreement`): all
+            but the hull of the inner landmarks (grown by :data:`FEATURE_MARGIN`), 0 inside it."""
+            hull = np.zeros((h, w), np.uint8)
+            cv2.fillConvexPoly(hull, cv2.convexHull(np.rint(pt[inner_lm, :2]).astype(np.int32)), 1)
+            hull = cv2.dilate(hull, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (margin, margin)))
+            return 1 - _soft(hull, feather)
 
         shrink = _shrink((h, w))
         method = map_method(self.backend)
@@ -440,9 +498,10 @@ class _Morph3D:
                     trust = np.minimum(warp(conf_a, full_a, border="replicate"),
                                        warp(conf_b, full_b, border="replicate"))
                     trust = 1 - (1 - m) * (1 - trust)
-                    # and, near the face's outline and beyond it, where the two prewarped sources
-                    # disagree (the fitted outline is not the real silhouette: jaw, neck, ears, hair)
-                    trust = np.minimum(trust, 1 - rim(covered) * (1 - _agreement(img_a, img_b)))
+                    # and where the two prewarped sources disagree, on the face outside its inner
+                    # features and beyond it (the fitted outline is not the real silhouette: jaw,
+                    # neck, ears, hair; an open mouth against a closed one is no ghost: mixed)
+                    trust = np.minimum(trust, 1 - checked(pt) * (1 - _agreement(img_a, img_b)))
                     share = trust * share + (1 - trust) * _harden(share)
                 share = share.astype(np.float32)[..., None]
                 warped.append(((img_a, full_a), (img_b, full_b)))
@@ -459,8 +518,13 @@ class _Morph3D:
             with progress_bar(total=MAX_SWEEPS if sweeps is None else sweeps, desc="morph sweeps", unit="sweep",
                               enabled=self.progress) as bar:
                 if appearance == "full":
-                    frames[1:-1], changes = _align((self.a, self.b), warped, weights, inner, sweeps,
-                                                   RESIDUAL_LIMIT * max(h, w), bar)
+                    limit = RESIDUAL_LIMIT * max(h, w)
+                    ends = None
+                    if ENDS_SMOOTH > 0 and (sweeps is None or sweeps > 0):
+                        ends = self._ends(limit, method)
+                        self.clock.lap("ends")
+                    frames[1:-1], changes = _align((self.a, self.b), warped, weights, inner, sweeps, limit, bar,
+                                                   ends)
                 else:
                     changes = _temporal(frames, sweeps, bar)
         self.clock.lap("appearance")
@@ -475,20 +539,26 @@ CONSISTENCY_TOLERANCE = 0.01
 """Forward-backward error (a fraction of the longer image side, 3.6 px at 360) at which the outer
 flow between A and B counts as unreliable (confidence ``exp(-(error / tolerance)^2)``)."""
 
-SWITCH_WIDTH = 0.2
+SWITCH_WIDTH = 0.1
 """Span of A's share over which a pixel with an unreliable outer flow, or where the sources
 disagree, switches from A to B (centred on 1/2, smoothstep; outside the face the share is
-``1 - t``). 0.1 before; validation (``bench_morph.py --tune``): 0.1 34.93 dB face PSNR, 0.2 34.97,
-0.35 34.98, but 0.35 shows see-through ears and jaw in the middle frames of the real franck pair."""
+``1 - t``). Under 0.11 the frames at t = 4/9 and 5/9 of an 8-frame morph are not mixed at all;
+0.2 (session 8) left 10-13 % of the other source there: the see-through jaw and neck of the real
+franck pair at t = 0.44 and 0.56 (``scripts/morph_real.py``); 0.35 more so (ears too). On the
+renders a wider switch scores a little higher (``bench_morph.py --tune``: docs/evaluations.md)."""
 
 FILL_SIGMA = 0.15
 """Gaussian width (a fraction of the face's size) of the normalised convolution that fills the
 unreliable parts of the outer flow from the reliable ones and the face's motion."""
 
 
-RIM_WIDTH = 0.12
-"""Width (a fraction of the face's size) of the band inside the fitted face's outline where the
-two prewarped sources are also checked against each other (:func:`_agreement`)."""
+FEATURE_MARGIN = 0.05
+"""Margin (a fraction of the face's size) by which the hull of the inner landmarks (brows, eyes,
+nose, mouth) of a frame's fitted face is grown: inside it the two prewarped sources are mixed
+even where they differ (an open mouth against a closed one, eyes opening), elsewhere on the face
+and beyond it a gross difference (:func:`_agreement`) is not mixed. Before, the test ran only in
+a band of 0.12 of the face's size inside the fitted outline, and franck's fitted outline reached
+further over his neck than that (see docs/evaluations.md)."""
 
 AGREEMENT_RAMP = (60.0, 100.0)
 """Grey levels: the largest channel difference between the two prewarped sources (smoothed) under
@@ -503,6 +573,12 @@ test ``exp(-(d / 20)^2)`` 31.62 / 0.949 / 32.16 / 0.40; no test 32.69 / 0.949 / 
 shows the ghosts on real frames: ``scripts/morph_real.py``)."""
 
 
+AGREEMENT_GROW = 2
+"""Radius (px) by which the regions where the two prewarped sources disagree are grown
+(:func:`_agreement`): their soft edges, where one source shows an outline half blended into
+what lies beyond it, left a faint line of that outline in the mix (franck's left jaw)."""
+
+
 def _agreement(img_a, img_b) -> np.ndarray:
     """``(H, W)`` float32 in [0, 1]: how well two prewarped sources (uint8 RGB) agree, from their
     largest channel difference smoothed over a few px (:data:`AGREEMENT_RAMP`)."""
@@ -511,7 +587,11 @@ def _agreement(img_a, img_b) -> np.ndarray:
     diff = cv2.absdiff(img_a, img_b).max(axis=2)   # colour: skin and a blue screen differ little in grey
     diff = cv2.GaussianBlur(diff.astype(np.float32), (0, 0), 2.0)
     lo, hi = AGREEMENT_RAMP
-    return np.clip((hi - diff) / (hi - lo), 0.0, 1.0).astype(np.float32)
+    agree = np.clip((hi - diff) / (hi - lo), 0.0, 1.0).astype(np.float32)
+    if AGREEMENT_GROW > 0:   # the soft edge of a disagreeing region (an outline's blend of two colours) counts too
+        k = 2 * AGREEMENT_GROW + 1
+        agree = cv2.erode(agree, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    return agree
 
 
 def _harden(share) -> np.ndarray:
@@ -736,14 +816,15 @@ def _contrast(grey) -> np.ndarray:
     return np.clip(128.0 + 40.0 * high / spread, 0, 255).astype(np.uint8)
 
 
-def _alignment_flow(img_a, img_b, share, shrink, limit) -> np.ndarray:
+def _alignment_flow(img_a, img_b, share, shrink, limit, smooth: float | None = None, contrast: bool = True,
+                    gate: bool = True, margin: float | None = None, preset: str | None = None) -> np.ndarray:
     """``(h, w, 2)`` float32 (px of the images ``shrink`` times smaller): where the prewarped source
     ``img_b`` shows what ``img_a`` shows at each pixel, gated to the places where moving the two
     towards each other makes them agree better.
 
     The flow is DIS (:data:`ALIGN_PRESET`) between the contrast-normalised greys (:func:`_contrast`),
-    smoothed over :data:`ALIGN_SMOOTH` of the image size (the fits' errors are smooth; DIS's
-    detail on skin follows noise) and clamped to ``limit`` px. Gate: the two sources moved by their
+    smoothed over ``smooth`` (default :data:`ALIGN_SMOOTH`) of the image size (the fits' errors are
+    smooth; DIS's detail on skin follows noise) and clamped to ``limit`` px. Gate: the two sources moved by their
     shares of it (A by ``1 - share``, B by ``share``) are compared with the unmoved pair by the mean
     absolute difference of their high-pass images over :data:`GATE_SIGMA`; the flow is kept
     where that drops by :data:`GATE_MARGIN` of itself or more, faded out where it drops less, and
@@ -759,11 +840,14 @@ def _alignment_flow(img_a, img_b, share, shrink, limit) -> np.ndarray:
 
     ga, gb = _grey(img_a, shrink), _grey(img_b, shrink)
     h, w = ga.shape
-    flow = map_to_flow(optical_flow_map(_contrast(ga), _contrast(gb), preset=ALIGN_PRESET))
+    prep = _contrast if contrast else (lambda g: g)
+    flow = map_to_flow(optical_flow_map(prep(ga), prep(gb), preset=ALIGN_PRESET if preset is None else preset))
     side = max(share.shape[:2])
-    flow = cv2.GaussianBlur(flow, (0, 0), ALIGN_SMOOTH * side / shrink)
+    flow = cv2.GaussianBlur(flow, (0, 0), (ALIGN_SMOOTH if smooth is None else smooth) * side / shrink)
     grid = identity_map((h, w))
     flow = limit_displacement(grid + flow, grid, limit / shrink) - grid
+    if not gate:
+        return flow.astype(np.float32)
     k = share if shrink == 1 else cv2.resize(share, (w, h), interpolation=cv2.INTER_AREA)
     k = k.reshape(h, w, 1)
     moved_a = warp(ga, grid - (1 - k) * flow, border="replicate")
@@ -776,11 +860,54 @@ def _alignment_flow(img_a, img_b, share, shrink, limit) -> np.ndarray:
     sigma = GATE_SIGMA * side / shrink
     before = cv2.GaussianBlur(np.abs(high(ga) - high(gb)), (0, 0), sigma)
     after = cv2.GaussianBlur(np.abs(high(moved_a) - high(moved_b)), (0, 0), sigma)
-    gate = np.clip((before - after) / np.maximum(GATE_MARGIN * before, 1e-3), 0.0, 1.0)
+    margin = GATE_MARGIN if margin is None else margin
+    gate = np.clip((before - after) / np.maximum(margin * before, 1e-3), 0.0, 1.0)
     return (flow * gate[..., None]).astype(np.float32)
 
 
-def _align(originals, warped, weights, times, sweeps, limit, bar=None) -> tuple:
+def _end_corrections(a, b, map_ab, map_ba, limit) -> tuple:
+    """The correction of the fitted meshes' correspondence between A and B, at full resolution: on
+    A's grid, where B (pulled onto A's grid through the meshes) shows what A shows, and on B's
+    grid the same for A pulled onto B's.
+
+    Parameters
+    ----------
+    a, b : (H, W, 3) uint8, the two photos
+    map_ab : (H, W, 2) float32, backward map on A's grid into B through the fitted meshes
+        (:data:`facegeo.imageops.warp.OUTSIDE` off the face); ``map_ba`` the other way
+    limit : float, px, the longest correction
+
+    Returns
+    -------
+    (corr_a, corr_b) : (H, W, 2) float32 displacements (px), 0 off the face
+
+    Notes
+    -----
+    Each is :func:`_alignment_flow` between a photo and the other pulled onto it (so the pair
+    differs only by the meshes' errors, and the shading of each pose), on plain greys
+    (:data:`ENDS_CONTRAST`), at full resolution and smoothed over :data:`ENDS_SMOOTH` only
+    (the per-frame alignment flows are at :data:`ALIGN_RESOLUTION` and smoothed over
+    :data:`ALIGN_SMOOTH`: they cannot move the fine detail of the eyes and lips, what the fitted
+    mesh misplaces most, e.g. a gaze that the mesh does not model), gated by the same test. A pair
+    with a small pose change reaches most of the flow morph's accuracy there; a large one keeps
+    the meshes' correspondence where the flow does not improve the match.
+    """
+    from ..imageops.warp import OUTSIDE, warp
+
+    out = []
+    for own, other, fmap, share in ((a, b, map_ab, 1.0), (b, a, map_ba, 0.0)):
+        on = fmap[..., 0] != OUTSIDE
+        pulled = np.where(on[..., None], warp(other, np.where(on[..., None], fmap, 0), border="replicate"), own)
+        k = np.full(own.shape[:2] + (1,), share, np.float32)
+        # A fixed and B pulled moved onto it (share 1), or B fixed and A pulled moved (share 0)
+        pair = (own, pulled) if share == 1.0 else (pulled, own)
+        corr = _alignment_flow(*pair, k, 1, limit, smooth=ENDS_SMOOTH, contrast=ENDS_CONTRAST, gate=ENDS_GATE,
+                               margin=ENDS_GATE_MARGIN, preset=ENDS_PRESET)
+        out.append(np.where(on[..., None], corr, 0).astype(np.float32))
+    return out[0], out[1]
+
+
+def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None) -> tuple:
     """The appearance optimization of ``appearance="full"``: the two prewarped sources of every
     intermediate frame aligned with each other, the frame their weighted mean.
 
@@ -794,6 +921,10 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None) -> tuple:
     sweeps : int or None (:func:`morph`)
     limit : float, px, the longest alignment displacement
     bar : progress bar or None, advanced once per sweep
+    ends : (corr_a, corr_b, box) or None
+        :func:`_end_corrections` on the image grid, 0 outside the slices ``box``
+        Applied in the first sweep before the per-frame flows: frame ``t``'s pair is first moved
+        by ``(1 - t) corr_a`` and ``t corr_b``, each carried to the frame through its prewarp map.
 
     Returns
     -------
@@ -828,6 +959,26 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None) -> tuple:
     mix /= mix.sum(axis=1, keepdims=True)
     images = [(ia, ib) for (ia, _), (ib, _) in warped]
     frames = [k * ia.astype(np.float32) + (1 - k) * ib.astype(np.float32) for (ia, ib), k in zip(images, weights)]
+    if ends is not None and (sweeps is None or sweeps > 0):
+        # the correspondence correction of the two ends carried to each frame: at y the frame shows
+        # A at map_a(y) and B at map_b(y), whose corrections (A's grid, B's grid) are mixed by t
+        # (only on the box of the corrections, ends[2]: elsewhere they are 0 and the frame unchanged)
+        box = ends[2]
+        moved, images = [], []
+        for ((ia, ma), (ib, mb)), k, tt in zip(warped, weights, t):
+            corr = np.float32(1 - tt) * cv2.remap(ends[0], ma[box], None, cv2.INTER_LINEAR,
+                                                  borderMode=cv2.BORDER_CONSTANT)
+            corr += np.float32(tt) * cv2.remap(ends[1], mb[box], None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            ma, mb, ia, ib = ma.copy(), mb.copy(), ia.copy(), ib.copy()
+            ma[box] = cv2.remap(ma, grid[box] - (1 - k[box]) * corr, None, interpolation=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+            mb[box] = cv2.remap(mb, grid[box] + k[box] * corr, None, interpolation=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+            ia[box] = warp(originals[0], ma[box], border="replicate")
+            ib[box] = warp(originals[1], mb[box], border="replicate")
+            moved.append(((None, ma), (None, mb)))
+            images.append((ia, ib))
+        warped = moved
     total = None
     changes = []
     for _ in range(MAX_SWEEPS if sweeps is None else int(sweeps)):
