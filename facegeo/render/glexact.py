@@ -94,56 +94,48 @@ layout(location = 0) out int id;
 void main() { id = gl_PrimitiveID; }
 """
 # pass 2 draws 3 vertices per triangle with no attributes (glDrawArrays): each vertex fetches its
-# triangle, so the fragment shader gets the triangle's corners flat and fetches nothing for them
+# own position and source position; the fragments write only what the depth test keeps (no flat
+# data per triangle, so GL's triangle setup and the shading of partly covered pixel blocks stay cheap)
 _MAP_VERTEX = _HEAD + """
 uniform samplerBuffer src_buf;
 uniform vec3 scale;
 uniform vec3 offset;
-noperspective out vec3 src;
+noperspective out vec2 src;
 noperspective out float depth;
-flat out vec2 a;
-flat out vec2 e1;
-flat out vec2 e2;
-flat out uvec3 ft;
-flat out uint info;
-flat out vec2 shape;    // smallest altitude px, |d depth / dx| + |d depth / dy|
 void main() {
     int t = gl_VertexID / 3;
     int k = gl_VertexID - 3 * t;
     uvec4 tt = texelFetch(tri_buf, t);
-    ft = tt.xyz;
-    info = tt.w;
-    vec3 p0 = texelFetch(dst_buf, int(ft.x)).xyz, p1 = texelFetch(dst_buf, int(ft.y)).xyz;
-    vec3 p2 = texelFetch(dst_buf, int(ft.z)).xyz;
-    vec3 pos = k == 0 ? p0 : (k == 1 ? p1 : p2);
-    src = texelFetch(src_buf, int(k == 0 ? ft.x : (k == 1 ? ft.y : ft.z))).xyz;
+    int v = int(k == 0 ? tt.x : (k == 1 ? tt.y : tt.z));
+    vec3 pos = texelFetch(dst_buf, v).xyz;
+    src = texelFetch(src_buf, v).xy;
     depth = pos.z;
-    a = p0.xy;
-    e1 = p1.xy - p0.xy;
-    e2 = p2.xy - p0.xy;
-    float area = e1.x * e2.y - e1.y * e2.x;
-    float dz1 = p1.z - p0.z, dz2 = p2.z - p0.z;
-    shape = vec2(abs(area) / max(max(max(length(e1), length(e2)), length(e2 - e1)), 1e-30),
-                 (abs(dz1 * e2.y - dz2 * e1.y) + abs(dz2 * e1.x - dz1 * e2.x)) / abs(area));
     gl_Position = vec4(pos * scale + offset, 1.0);
 }
 """
-_MAP_FRAGMENT = _HEAD + """
-noperspective in vec3 src;
+_MAP_FRAGMENT = """#version 330 core
+noperspective in vec2 src;
 noperspective in float depth;
-flat in vec2 a;
-flat in vec2 e1;
-flat in vec2 e2;
-flat in uvec3 ft;
-flat in uint info;
-flat in vec2 shape;
+layout(location = 0) out vec2 map;
+layout(location = 1) out int id;
+layout(location = 2) out float zinfo;  // depth px
+void main() {
+    map = src;
+    id = gl_PrimitiveID;
+    zinfo = depth;
+}
+"""
+# the code pass: one triangle over the scissor box; per pixel centre, from pass 2's id and map
+_CODE_VERTEX = """#version 330 core
+void main() { gl_Position = vec4(gl_VertexID == 1 ? 3.0 : -1.0, gl_VertexID == 2 ? 3.0 : -1.0, 0.0, 1.0); }
+"""
+_CODE_FRAGMENT = _HEAD + """
+uniform isampler2D dst_ids;
+uniform sampler2D dst_map;
 uniform isampler2D source_ids;
 uniform vec2 size;
 uniform float reach;               // px: EDGE_TOLERANCE + slack
-layout(location = 0) out vec2 map;
-layout(location = 1) out int id;
-layout(location = 2) out uint code;
-layout(location = 3) out vec2 zinfo;   // depth px and |d depth / dx| + |d depth / dy| of the triangle
+layout(location = 0) out uint code;
 // a source pixel centre's triangle c leaves the point on t's visible sheet: t itself, or a triangle
 // sharing a vertex with t and of t's orientation in the source view
 bool same_sheet(int c, int t, uvec3 ft, uint info) {
@@ -153,18 +145,25 @@ bool same_sheet(int c, int t, uvec3 ft, uint info) {
     return (tc.w & 3u) == (info & 3u) && shares(tc.xyz, ft);
 }
 void main() {
-    int t = gl_PrimitiveID;
-    map = src.xy;
-    id = t;
-    zinfo = vec2(depth, shape.y);
+    ivec2 pix = ivec2(gl_FragCoord.xy);
+    int t = texelFetch(dst_ids, pix, 0).r;
+    if (t < 0) {
+        code = 0u;
+        return;
+    }
+    uvec4 tt = texelFetch(tri_buf, t);
+    uvec3 ft = tt.xyz;
+    uint info = tt.w;
+    vec2 a = texelFetch(dst_buf, int(ft.x)).xy;
+    vec2 e1 = texelFetch(dst_buf, int(ft.y)).xy - a, e2 = texelFetch(dst_buf, int(ft.z)).xy - a;
     // bit 2: the pixel centre near an edge of its own triangle (min |w_k| x smallest altitude)
-    vec2 q = gl_FragCoord.xy - 0.5 - a;
     float area = cross2(e1, e2);
-    float altitude = shape.x;
+    float altitude = abs(area) / max(max(max(length(e1), length(e2)), length(e2 - e1)), 1e-30);
+    vec2 q = gl_FragCoord.xy - 0.5 - a;
     float w1 = cross2(q, e2) / area, w2 = cross2(e1, q) / area;
     bool near = !(altitude >= reach) || min(min(abs(w1), abs(w2)), abs(1.0 - w1 - w2)) * altitude < reach;
     // bits 0, 1: visible_exact's rule at the four source pixel centres around the point
-    vec2 s = src.xy;
+    vec2 s = texelFetch(dst_map, pix, 0).xy;
     bool inside = s.x > -0.5 && s.x < size.x - 0.5 && s.y > -0.5 && s.y < size.y - 0.5;
     bool inner = s.x >= 0.0 && s.x <= size.x - 1.0 && s.y >= 0.0 && s.y <= size.y - 1.0
         && size.x >= 2.0 && size.y >= 2.0;
@@ -182,55 +181,45 @@ void main() {
     code = ((sure && unflipped) ? 1u : 0u) | ((inside && !sure && unflipped) ? 2u : 0u) | (near ? 4u : 0u);
 }
 """
-# pass 3 draws 6 vertices per triangle (glDrawArrays): the triangle grown by `grow` px (scaled
-# about its incentre: each edge moves out by `grow`) and a degenerate one, or for slivers (the
-# scale would explode) its bounding box grown by `grow` as two triangles
+# pass 3 draws 3 vertices per triangle (glDrawArrays): the triangle grown by `grow` px (scaled
+# about its incentre: each edge moves out by `grow`), or for slivers (the scale would explode) a
+# right triangle holding its bounding box grown by `grow`; the fragments fetch the triangle's
+# corners only when its id is not the one GL chose there (most are, and are discarded first)
 _EDGE_VERTEX = _HEAD + """
 uniform vec3 scale;
 uniform vec3 offset;
 uniform float grow;
 flat out int tri;
-flat out vec3 pa;
-flat out vec3 pb;
-flat out vec3 pc;
-flat out uint orient;
 void main() {
-    int t = gl_VertexID / 6;
-    int k = gl_VertexID - 6 * t;
-    uvec4 tt = texelFetch(tri_buf, t);
-    uvec3 f = tt.xyz;
-    orient = (tt.w >> 3) & 3u;
-    pa = texelFetch(dst_buf, int(f.x)).xyz;
-    pb = texelFetch(dst_buf, int(f.y)).xyz;
-    pc = texelFetch(dst_buf, int(f.z)).xyz;
+    int t = gl_VertexID / 3;
+    int k = gl_VertexID - 3 * t;
+    uvec3 f = texelFetch(tri_buf, t).xyz;
+    vec2 pa = texelFetch(dst_buf, int(f.x)).xy, pb = texelFetch(dst_buf, int(f.y)).xy;
+    vec2 pc = texelFetch(dst_buf, int(f.z)).xy;
     tri = t;
-    float la = length(pb.xy - pc.xy), lb = length(pc.xy - pa.xy), lc = length(pa.xy - pb.xy);
+    float la = length(pb - pc), lb = length(pc - pa), lc = length(pa - pb);
     float perimeter = la + lb + lc;
-    float inradius = abs(cross2(pb.xy - pa.xy, pc.xy - pa.xy)) / max(perimeter, 1e-30);
+    float inradius = abs(cross2(pb - pa, pc - pa)) / max(perimeter, 1e-30);
     vec2 corner;
     if (inradius > 0.1 * grow) {
-        vec2 centre = (pa.xy * la + pb.xy * lb + pc.xy * lc) / perimeter;
-        vec2 v = k == 0 ? pa.xy : (k == 1 ? pb.xy : (k == 2 ? pc.xy : centre));
+        vec2 centre = (pa * la + pb * lb + pc * lc) / perimeter;
+        vec2 v = k == 0 ? pa : (k == 1 ? pb : pc);
         corner = centre + (inradius + grow) / inradius * (v - centre);
     } else {
-        vec2 lo = min(min(pa.xy, pb.xy), pc.xy) - grow;
-        vec2 hi = max(max(pa.xy, pb.xy), pc.xy) + grow;
-        bvec2 pick = k == 0 ? bvec2(false, false) : (k == 1 || k == 3) ? bvec2(true, false)
-            : (k == 2 || k == 5) ? bvec2(false, true) : bvec2(true, true);
-        corner = vec2(pick.x ? hi.x : lo.x, pick.y ? hi.y : lo.y);
+        // legs 2.5 x the box's sides: the hypotenuse passes beyond the box's far corner
+        vec2 lo = min(min(pa, pb), pc) - grow;
+        vec2 side = 2.5 * (max(max(pa, pb), pc) + grow - lo);
+        corner = lo + (k == 1 ? vec2(side.x, 0.0) : (k == 2 ? vec2(0.0, side.y) : vec2(0.0)));
     }
     gl_Position = vec4(corner * scale.xy + offset.xy, 0.0, 1.0);
 }
 """
 _EDGE_FRAGMENT = """#version 330 core
 flat in int tri;
-flat in vec3 pa;
-flat in vec3 pb;
-flat in vec3 pc;
-flat in uint orient;
 uniform isampler2D dst_ids;
-uniform sampler2D dst_z;           // pass 2's zinfo
+uniform sampler2D dst_z;           // pass 2's depth px
 uniform usamplerBuffer tri_buf;
+uniform samplerBuffer dst_buf;
 uniform samplerBuffer adj_buf;     // per triangle: its edge neighbours (-1 none; -3 where an edge has more than
                                    // two triangles) and the largest |grad depth| of it and them
 uniform float reach;
@@ -243,9 +232,13 @@ void main() {
     int g = texelFetch(dst_ids, pix, 0).r;
     if (g == tri) discard;
     vec4 ag = g >= 0 ? texelFetch(adj_buf, g) : vec4(-3.0);
+    uvec4 tt = texelFetch(tri_buf, tri);
+    uint orient = (tt.w >> 3) & 3u;
     // an edge neighbour of g with g's orientation lies across the shared edge: it covers no
     // centre that is not near g's own edges (those are flagged by pass 2)
     if (g >= 0 && any(equal(ag.xyz, vec3(float(tri)))) && ((texelFetch(tri_buf, g).w >> 3) & 3u) == orient) discard;
+    vec3 pa = texelFetch(dst_buf, int(tt.x)).xyz, pb = texelFetch(dst_buf, int(tt.y)).xyz;
+    vec3 pc = texelFetch(dst_buf, int(tt.z)).xyz;
     vec2 p = gl_FragCoord.xy - 0.5;
     vec2 e1 = pb.xy - pa.xy, e2 = pc.xy - pa.xy, e3 = pc.xy - pb.xy, q = p - pa.xy;
     float area = cross2(e1, e2);
@@ -268,38 +261,40 @@ void main() {
 
 
 class _ExactPass:
-    """GL objects of the three draws for one context and size (see the module docstring)."""
+    """GL objects of the draws for one context and size (see the module docstring)."""
 
     def __init__(self, width: int, height: int):
         from OpenGL import GL
 
         self.width, self.height = width, height
         self.programs = {"ids": program(_ID_VERTEX, _ID_FRAGMENT), "map": program(_MAP_VERTEX, _MAP_FRAGMENT),
-                         "edge": program(_EDGE_VERTEX, _EDGE_FRAGMENT)}
+                         "code": program(_CODE_VERTEX, _CODE_FRAGMENT), "edge": program(_EDGE_VERTEX, _EDGE_FRAGMENT)}
         names = {"ids": ("scale", "offset"),
-                 "map": ("scale", "offset", "source_ids", "tri_buf", "dst_buf", "src_buf", "size", "reach"),
+                 "map": ("scale", "offset", "tri_buf", "dst_buf", "src_buf"),
+                 "code": ("dst_ids", "dst_map", "source_ids", "tri_buf", "dst_buf", "size", "reach"),
                  "edge": ("scale", "offset", "grow", "reach", "dst_ids", "dst_z", "tri_buf", "dst_buf", "adj_buf",
                           "depth_slack", "slope_slack")}
         self.u = {k: {n: GL.glGetUniformLocation(self.programs[k], n) for n in v} for k, v in names.items()}
-        # textures read by later draws: source ids (pass 1), destination ids and depths (pass 2)
-        self.tex = dict(zip(("src_ids", "dst_ids", "dst_z"), GL.glGenTextures(3)))
+        # textures read by later draws: source ids (pass 1), destination map, ids and depths (pass 2)
+        self.tex = dict(zip(("src_ids", "dst_map", "dst_ids", "dst_z"), GL.glGenTextures(4)))
         for name, fmt, layout, kind in (("src_ids", GL.GL_R32I, GL.GL_RED_INTEGER, GL.GL_INT),
+                                        ("dst_map", GL.GL_RG32F, GL.GL_RG, GL.GL_FLOAT),
                                         ("dst_ids", GL.GL_R32I, GL.GL_RED_INTEGER, GL.GL_INT),
-                                        ("dst_z", GL.GL_RG32F, GL.GL_RG, GL.GL_FLOAT)):
+                                        ("dst_z", GL.GL_R32F, GL.GL_RED, GL.GL_FLOAT)):
             GL.glBindTexture(GL.GL_TEXTURE_2D, self.tex[name])
             GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, fmt, width, height, 0, layout, kind, None)
             for k in (GL.GL_TEXTURE_MIN_FILTER, GL.GL_TEXTURE_MAG_FILTER):
                 GL.glTexParameteri(GL.GL_TEXTURE_2D, k, GL.GL_NEAREST)
         GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
-        self.rb = dict(zip(("src_depth", "dst_depth", "map", "code", "edge"), GL.glGenRenderbuffers(5)))
+        self.rb = dict(zip(("src_depth", "dst_depth", "code", "edge"), GL.glGenRenderbuffers(4)))
         for name, fmt in (("src_depth", GL.GL_DEPTH_COMPONENT32F), ("dst_depth", GL.GL_DEPTH_COMPONENT32F),
-                          ("map", GL.GL_RG32F), ("code", GL.GL_R8UI), ("edge", GL.GL_R8UI)):
+                          ("code", GL.GL_R8UI), ("edge", GL.GL_R8UI)):
             GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self.rb[name])
             GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, fmt, width, height)
-        self.fbo = dict(zip(("ids", "map", "edge"), GL.glGenFramebuffers(3)))
+        self.fbo = dict(zip(("ids", "map", "code", "edge"), GL.glGenFramebuffers(4)))
         for fbo, colors, depth in (("ids", ["tex:src_ids"], "src_depth"),
-                                   ("map", ["rb:map", "tex:dst_ids", "rb:code", "tex:dst_z"], "dst_depth"),
-                                   ("edge", ["rb:edge"], None)):
+                                   ("map", ["tex:dst_map", "tex:dst_ids", "tex:dst_z"], "dst_depth"),
+                                   ("code", ["rb:code"], None), ("edge", ["rb:edge"], None)):
             GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo[fbo])
             for k, obj in enumerate(colors):
                 kind, name = obj.split(":")
@@ -317,7 +312,7 @@ class _ExactPass:
             self._check(fbo)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
         self.vbo_src, self.vbo_dst, self.ebo, self.tri_buf, self.adj_buf = GL.glGenBuffers(5)
-        self.vao_src, self.vao_empty = GL.glGenVertexArrays(2)   # passes 2 and 3 fetch everything
+        self.vao_src, self.vao_empty = GL.glGenVertexArrays(2)   # the later passes fetch everything
         GL.glBindVertexArray(self.vao_src)
         GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.vbo_src)
         GL.glEnableVertexAttribArray(0)
@@ -337,9 +332,9 @@ class _ExactPass:
         self.nbytes = {}   # bytes held by each buffer
         self.faces = None
         self.rows = {}     # padded upload arrays, reused
-        self.ids = np.empty((height, width), np.int32)
-        self.code = np.empty((height, width), np.uint8)
-        self.edge = np.empty((height, width), np.uint8)
+        # read-back buffers of the box (see run), views of these
+        self.buf = {"ids": np.empty(height * width, np.int32), "code": np.empty(height * width, np.uint8),
+                    "edge": np.empty(height * width, np.uint8)}
 
     @staticmethod
     def _check(name):
@@ -384,8 +379,12 @@ class _ExactPass:
         GL.glActiveTexture(GL.GL_TEXTURE0)
 
     def run(self, src, dst, faces, tri, adj, fill: float, out_map: np.ndarray, edge_pass: bool = True):
-        """Draw the three passes (pass 3 only with ``edge_pass``); fills ``out_map`` and returns this pass's
-        ``ids``, ``code`` and ``edge`` arrays (``edge`` as the last pass 3 left it without ``edge_pass``)."""
+        """Draw the passes (pass 3 only with ``edge_pass``) inside the destination's box; fills ``out_map``.
+
+        Returns the box ``(x0, y0, bw, bh)`` (pixels; see :func:`_box`) and this pass's ``ids``,
+        ``code`` and ``edge`` arrays of it, ``(bh, bw)`` (``edge`` as the last pass 3 left it
+        without ``edge_pass``); outside the box nothing is covered (``out_map`` is ``fill`` there).
+        """
         from OpenGL import GL
         from OpenGL.raw.GL.VERSION.GL_1_0 import glReadPixels
 
@@ -395,8 +394,10 @@ class _ExactPass:
         GL.glViewport(0, 0, w, h)
         exact_raster_state(GL)
         GL.glDisable(GL.GL_CULL_FACE)
+        GL.glEnable(GL.GL_SCISSOR_TEST)
         m = len(faces)
-        # 1. source ids
+        # 1. source ids, in the box that the source positions of pass 2 read (clears and draws only there)
+        GL.glScissor(*_box(src, w, h))
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["ids"])
         GL.glClearBufferiv(GL.GL_COLOR, 0, np.array([-1, 0, 0, 0], np.int32))
         GL.glClearBufferfv(GL.GL_DEPTH, 0, np.ones(1, np.float32))
@@ -407,56 +408,76 @@ class _ExactPass:
         GL.glUniform3f(u["offset"], *offset)
         GL.glBindVertexArray(self.vao_src)
         GL.glDrawElements(GL.GL_TRIANGLES, 3 * m, GL.GL_UNSIGNED_INT, None)
-        # 2. destination: map, ids, code, depth
+        # 2. destination: map, ids, depth (in the destination's box from here on)
+        box = _box(dst, w, h)
+        x0, y0, bw, bh = box
+        GL.glScissor(*box)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["map"])
         GL.glClearBufferfv(GL.GL_COLOR, 0, np.array([fill, fill, 0.0, 0.0], np.float32))
         GL.glClearBufferiv(GL.GL_COLOR, 1, np.array([-1, 0, 0, 0], np.int32))
-        GL.glClearBufferuiv(GL.GL_COLOR, 2, np.zeros(4, np.uint32))
-        GL.glClearBufferfv(GL.GL_COLOR, 3, np.zeros(4, np.float32))
+        GL.glClearBufferfv(GL.GL_COLOR, 2, np.zeros(4, np.float32))
         GL.glClearBufferfv(GL.GL_DEPTH, 0, np.ones(1, np.float32))
         GL.glUseProgram(self.programs["map"])
         u = self.u["map"]
         scale, offset = _unflipped_transform(dst, w, h)
         GL.glUniform3f(u["scale"], *scale)
         GL.glUniform3f(u["offset"], *offset)
-        GL.glUniform2f(u["size"], float(w), float(h))
-        GL.glUniform1f(u["reach"], EDGE_TOLERANCE + FLAG_SLACK)
-        self._textures(u, (("source_ids", T2, self.tex["src_ids"]), ("tri_buf", TB, self.tbo["tri"]),
-                           ("dst_buf", TB, self.tbo["dst"]), ("src_buf", TB, self.tbo["src"])))
+        self._textures(u, (("tri_buf", TB, self.tbo["tri"]), ("dst_buf", TB, self.tbo["dst"]),
+                           ("src_buf", TB, self.tbo["src"])))
         GL.glBindVertexArray(self.vao_empty)
         GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3 * m)
+        # the code of every pixel centre in the box, from its id and source position
+        GL.glDisable(GL.GL_DEPTH_TEST)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["code"])
+        GL.glUseProgram(self.programs["code"])
+        u = self.u["code"]
+        GL.glUniform2f(u["size"], float(w), float(h))
+        GL.glUniform1f(u["reach"], EDGE_TOLERANCE + FLAG_SLACK)
+        self._textures(u, (("dst_ids", T2, self.tex["dst_ids"]), ("dst_map", T2, self.tex["dst_map"]),
+                           ("source_ids", T2, self.tex["src_ids"]), ("tri_buf", TB, self.tbo["tri"]),
+                           ("dst_buf", TB, self.tbo["dst"])))
+        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
         # 3. triangles near pixel centres that GL gave to another triangle (no depth test)
         if edge_pass:
             self._edge_pass(scale, offset, m)
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDisable(GL.GL_SCISSOR_TEST)
         GL.glBindVertexArray(0)
-        # read back
+        # read back the box: the map into out_map's rows (the rest filled here), the others packed
+        ids, code, edge = (self.buf[k][:bw * bh].reshape(bh, bw) for k in ("ids", "code", "edge"))
         GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
-        if edge_pass:
-            glReadPixels(0, 0, w, h, GL.GL_RED_INTEGER, GL.GL_UNSIGNED_BYTE, ctypes.c_void_p(self.edge.ctypes.data))
-        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["map"])
-        for k, (fmt, kind, arr) in enumerate(((GL.GL_RG, GL.GL_FLOAT, out_map),
-                                              (GL.GL_RED_INTEGER, GL.GL_INT, self.ids),
-                                              (GL.GL_RED_INTEGER, GL.GL_UNSIGNED_BYTE, self.code))):
-            GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0 + k)
-            glReadPixels(0, 0, w, h, fmt, kind, ctypes.c_void_p(arr.ctypes.data))
-        GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
+        if bw and bh:
+            if edge_pass:
+                glReadPixels(x0, y0, bw, bh, GL.GL_RED_INTEGER, GL.GL_UNSIGNED_BYTE, ctypes.c_void_p(edge.ctypes.data))
+            GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["code"])
+            glReadPixels(x0, y0, bw, bh, GL.GL_RED_INTEGER, GL.GL_UNSIGNED_BYTE, ctypes.c_void_p(code.ctypes.data))
+            GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["map"])
+            GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT1)
+            glReadPixels(x0, y0, bw, bh, GL.GL_RED_INTEGER, GL.GL_INT, ctypes.c_void_p(ids.ctypes.data))
+            GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
+            GL.glPixelStorei(GL.GL_PACK_ROW_LENGTH, w)
+            glReadPixels(x0, y0, bw, bh, GL.GL_RG, GL.GL_FLOAT, ctypes.c_void_p(out_map[y0, x0:].ctypes.data))
+            GL.glPixelStorei(GL.GL_PACK_ROW_LENGTH, 0)
         GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 4)  # the GL default, which other readers assume
+        out_map[:y0] = fill
+        out_map[y0 + bh:] = fill
+        out_map[y0:y0 + bh, :x0] = fill
+        out_map[y0:y0 + bh, x0 + bw:] = fill
         for unit in range(5):
             GL.glActiveTexture(GL.GL_TEXTURE0 + unit)
             GL.glBindTexture(T2, 0)
             GL.glBindTexture(TB, 0)
         GL.glActiveTexture(GL.GL_TEXTURE0)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
-        return self.ids, self.code, self.edge
+        return box, ids, code, edge
 
     def _edge_pass(self, scale, offset, m):
-        """Pass 3 (see the module docstring) into the ``edge`` target."""
+        """Pass 3 (see the module docstring) into the ``edge`` target (depth test off, the box scissored)."""
         from OpenGL import GL
 
         T2, TB = GL.GL_TEXTURE_2D, GL.GL_TEXTURE_BUFFER
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["edge"])
         GL.glClearBufferuiv(GL.GL_COLOR, 0, np.zeros(4, np.uint32))
-        GL.glDisable(GL.GL_DEPTH_TEST)
         GL.glUseProgram(self.programs["edge"])
         u = self.u["edge"]
         GL.glUniform3f(u["scale"], *scale)
@@ -468,8 +489,23 @@ class _ExactPass:
         self._textures(u, (("dst_ids", T2, self.tex["dst_ids"]), ("dst_z", T2, self.tex["dst_z"]),
                            ("tri_buf", TB, self.tbo["tri"]), ("dst_buf", TB, self.tbo["dst"]),
                            ("adj_buf", TB, self.tbo["adj"])))
-        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 6 * m)
-        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3 * m)
+
+
+BOX_PAD = 2
+"""px: the boxes the passes draw in hold the mesh's bounding box grown by this (pass 2 reads the
+source ids at the pixel centres around a source position, which lies within the source mesh's box)."""
+
+
+def _box(v, w: int, h: int) -> tuple[int, int, int, int]:
+    """``(x0, y0, bw, bh)``: the pixels (columns ``x0 .. x0 + bw - 1``, rows ``y0 ..``) of the bounding box of
+    ``v``'s ``(x, y)`` grown by :data:`BOX_PAD`, clipped to the ``w x h`` image (``bw`` or ``bh`` 0 if outside).
+    Window pixel ``(j, i)`` is image pixel centre ``(x=j, y=i)`` (:func:`~facegeo.render.glmap._unflipped_transform`)."""
+    lo = np.floor(v[:, :2].min(0)) - BOX_PAD
+    hi = np.ceil(v[:, :2].max(0)) + BOX_PAD
+    x0, y0 = int(min(max(lo[0], 0), w)), int(min(max(lo[1], 0), h))
+    x1, y1 = int(min(max(hi[0] + 1, x0), w)), int(min(max(hi[1] + 1, y0), h))
+    return x0, y0, x1 - x0, y1 - y0
 
 
 def _signed_areas(v, faces):
@@ -520,18 +556,22 @@ def gl_flags(src, dst, faces, size, *, backend: str = "auto", fill: float = OUTS
     unflipped : (m,) bool
         Triangles whose orientation is the same in both views (float64).
 
-    The arrays are the pass's own buffers, overwritten by the next call on this context and size.
     """
     h, w = size
     if out_map is None:
         out_map = np.empty((h, w, 2), np.float32)
-    ids, code, edge, unflipped, _info = _draw(src, dst, faces, size, backend, fill, out_map)
+    (x0, y0, bw, bh), ids_b, code_b, edge_b, unflipped, _info = _draw(src, dst, faces, size, backend, fill, out_map)
+    ids, code, edge = np.full((h, w), -1, np.int32), np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8)
+    inner = np.s_[y0:y0 + bh, x0:x0 + bw]
+    ids[inner], code[inner], edge[inner] = ids_b, code_b, edge_b
     return ids, code, edge, unflipped
 
 
 def _draw(src, dst, faces, size, backend, fill, out_map, dst_info=None, edge_pass=True, digest=None):
-    """:func:`gl_flags` plus the destination's edge neighbours and depth-slope bound (``dst_info``,
-    :func:`_slope_bound`'s result, computed unless given)."""
+    """The GL draws: the destination's box ``(x0, y0, bw, bh)`` and its ``(bh, bw)`` GL ids, code and
+    edge flags (:meth:`_ExactPass.run`; :func:`gl_flags` over the whole image), ``unflipped`` and the
+    destination's edge neighbours and depth-slope bound (``dst_info``, :func:`_slope_bound`'s result,
+    computed unless given)."""
     h, w = size
     neighbours, bound, area_d = dst_info if dst_info is not None else _slope_bound(dst, faces, digest)
     sign_s = np.sign(_signed_areas(src, faces))
@@ -555,8 +595,8 @@ def _draw(src, dst, faces, size, backend, fill, out_map, dst_info=None, edge_pas
                 raise BackendError(f"the exact GL map pass cannot be set up on this context: "
                                    f"{type(exc).__name__}: {str(exc)[:300]}") from None
             _passes[key] = p
-        ids, code, edge = p.run(src, dst, faces, tri, adj, float(fill), out_map, edge_pass=edge_pass)
-    return ids, code, edge, unflipped, (neighbours, bound, area_d)
+        box, ids, code, edge = p.run(src, dst, faces, tri, adj, float(fill), out_map, edge_pass=edge_pass)
+    return box, ids, code, edge, unflipped, (neighbours, bound, area_d)
 
 
 _adjacency: dict = {}               # (faces bytes digest) -> (m, 3) edge neighbours
@@ -643,7 +683,7 @@ def _slope_bound(dst, faces, digest=None):
     return neighbours, bound, area
 
 
-def _near_edge_owner(dst, faces, neighbours, bound, g, pix, w):
+def _near_edge_owner(dst, faces, neighbours, bound, g, x, y):
     """The exact rule's triangle at pixel centres near an edge of their GL triangle ``g``, among ``g``
     and its edge neighbours; ``settled`` False where that choice cannot be trusted.
 
@@ -656,13 +696,13 @@ def _near_edge_owner(dst, faces, neighbours, bound, g, pix, w):
     ``g``'s plane plus ``DEPTH_SLACK + (SLOPE_SLACK - EDGE_TOLERANCE) x bound[g]`` (GL's depth of
     ``g`` errs by at most ``EDGE_TOLERANCE x |grad g|``). Centres no candidate covers, candidates
     deeper than that, and triangles with crowded edges are left unsettled (searched in full).
+    ``g`` (k,) int; ``x``, ``y`` (k,) float64 the centres (px).
     """
     from .reference import _setup
 
-    k = len(pix)
+    k = len(g)
     if not k:
         return np.zeros(0, np.int64), np.zeros(0, bool)
-    x, y = (pix % w).astype(np.float64), (pix // w).astype(np.float64)
     cand = np.concatenate([g[:, None].astype(np.int64), neighbours[g]], axis=1)   # (k, 4), -1 / -3: none
     # the reference's inside test and depth of the candidates (as reference.sample_triangles), with
     # g's plane (column 0, always a triangle) from the same setup
@@ -746,14 +786,27 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
     last = _last_destination            # one read: another thread may replace it meanwhile
     if last.get("key") != key:
         last = None
-    ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map,
-                                             dst_info=None if last is None else last["info"], edge_pass=last is None,
-                                             digest=faces_digest)
+    box, ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map,
+                                                  dst_info=None if last is None else last["info"],
+                                                  edge_pass=last is None, digest=faces_digest)
     if last is not None and not np.array_equal(ids, last["gl_ids"]):   # not expected: GL is deterministic
         last = None
-        ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map, digest=faces_digest)
-    np.bitwise_and(code, 1, out=out_valid.view(np.uint8))
+        box, ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map,
+                                                      digest=faces_digest)
+    # the GL passes drew the destination's box only: pixel b of it (flat) is (x0 + b % bw, y0 + b // bw)
+    x0, y0, bw, bh = box
+    out_valid.fill(False)
+    np.bitwise_and(code, 1, out=out_valid.view(np.uint8)[y0:y0 + bh, x0:x0 + bw])
     flat_ids = ids.ravel()
+
+    def coords(b):
+        """Image x, y (float64) of box pixels ``b``."""
+        return (x0 + b % bw).astype(np.float64), (y0 + b // bw).astype(np.float64)
+
+    def full(b):
+        """Flat indices into the ``(H, W)`` image of box pixels ``b``."""
+        return (y0 + b // bw) * w + x0 + b % bw
+
     if last is None:
         # 1. pixels whose GL triangle may differ from the exact rule's: re-decided exactly, among the
         # triangle and its edge neighbours where pass 3 saw no other triangle near (see
@@ -762,10 +815,9 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         near = (code.ravel() & 4) != 0
         other = edge.ravel() != 0
         local = np.flatnonzero(near & ~other)
-        best_local, settled = _near_edge_owner(dst, faces, neighbours, bound, flat_ids[local], local, w)
+        best_local, settled = _near_edge_owner(dst, faces, neighbours, bound, flat_ids[local], *coords(local))
         rest = np.union1d(np.flatnonzero(other), local[~settled])
-        best_rest, _depth = _front_triangles(dst, faces, (rest % w).astype(np.float64),
-                                             (rest // w).astype(np.float64))
+        best_rest, _depth = _front_triangles(dst, faces, *coords(rest))
         suspect = np.concatenate([local[settled], rest])
         best = np.concatenate([best_local[settled], best_rest])
         changed = best != flat_ids[suspect]
@@ -777,8 +829,8 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
     n_suspect, n_rest = counts
     flat_ids[cp] = ct
     flat_map = out_map.reshape(-1, 2)
-    flat_valid = out_valid.ravel()
-    gone = cp[ct < 0]
+    flat_valid = out_valid.reshape(-1)
+    gone = full(cp[ct < 0])
     flat_map[gone] = fill
     flat_valid[gone] = False
     # 2. the exact visibility test where the shader's rule leaves doubt, and on re-decided pixels
@@ -787,10 +839,13 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
     test = np.flatnonzero(retest)
     if len(test):
         t = flat_ids[test]
-        pts = map_points(src, dst, faces, t, (test % w).astype(np.float64), (test // w).astype(np.float64))
-        flat_map[test] = pts[:, :2]
-        flat_valid[test] = unflipped[t] & _visible_points(src, faces, pts, (h, w), margin)
+        pts = map_points(src, dst, faces, t, *coords(test))
+        at = full(test)
+        flat_map[at] = pts[:, :2]
+        flat_valid[at] = unflipped[t] & _visible_points(src, faces, pts, (h, w), margin)
     if stats is not None:
+        triangle = np.full((h, w), -1, np.int32)
+        triangle[y0:y0 + bh, x0:x0 + bw] = ids
         stats.update(suspects=n_suspect, searched=n_rest, changed=int(len(cp)), exact_tested=int(len(test)),
-                     triangle=ids.copy(), reused=last is not None)
+                     triangle=triangle, reused=last is not None)
     return out_map, out_valid
