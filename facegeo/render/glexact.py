@@ -683,6 +683,43 @@ def _slope_bound(dst, faces, digest=None):
     return neighbours, bound, area
 
 
+def _boxes_holding(v, faces, x, y, integer: bool = False) -> np.ndarray:
+    """``(c,)`` int64, ascending: the triangles of ``v`` whose bounding box can hold one of the points ``(x, y)``.
+
+    A superset of the triangles that can cover a point (those whose box holds it): on a 1 px grid,
+    a triangle's box spans the cells ``floor(min) .. floor(max)`` and is kept if any point lies in
+    those cells (an integral image of the point counts). ``integer``: the points are pixel centres,
+    so the box spans ``ceil(min) .. floor(max)`` exactly. ``(k,)`` float64 points; none: no triangles.
+    """
+    if not len(x):
+        return np.zeros(0, np.int64)
+    cx, cy = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    gx0, gy0 = int(cx.min()), int(cy.min())
+    gw, gh = int(cx.max()) - gx0 + 1, int(cy.max()) - gy0 + 1
+    counts = np.zeros((gh + 1, gw + 1), np.int32)
+    np.add.at(counts, (cy - gy0 + 1, cx - gx0 + 1), 1)
+    integral = counts.cumsum(0).cumsum(1)
+    low = np.ceil if integer else np.floor
+    span = []
+    for c, origin, n in ((0, gx0, gw), (1, gy0, gh)):
+        q = np.take(v[:, c], faces)
+        lo = low(np.minimum(np.minimum(q[:, 0], q[:, 1]), q[:, 2])).astype(np.int64) - origin
+        hi = np.floor(np.maximum(np.maximum(q[:, 0], q[:, 1]), q[:, 2])).astype(np.int64) - origin + 1
+        span += [np.clip(lo, 0, n), np.clip(hi, 0, n)]
+    lox, hix, loy, hiy = span
+    held = integral[hiy, hix] - integral[loy, hix] - integral[hiy, lox] + integral[loy, lox]
+    return np.flatnonzero((held > 0) & (hix > lox) & (hiy > loy))
+
+
+def _front_among(v, faces, x, y) -> np.ndarray:
+    """:func:`~facegeo.render.raster.front_triangles`'s triangle ``(k,)`` int64 at pixel centres ``(x, y)``,
+    searched among the triangles whose boxes hold one (:func:`_boxes_holding`; the others cover none of
+    them, and the kept ones stay in index order, so ties go to the same triangle)."""
+    keep = _boxes_holding(v, faces, x, y, integer=True)
+    best, _depth = _front_triangles(v, faces[keep], x, y)
+    return np.where(best >= 0, keep[np.maximum(best, 0)], -1)
+
+
 def _near_edge_owner(dst, faces, neighbours, bound, g, x, y):
     """The exact rule's triangle at pixel centres near an edge of their GL triangle ``g``, among ``g``
     and its edge neighbours; ``settled`` False where that choice cannot be trusted.
@@ -817,7 +854,7 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         local = np.flatnonzero(near & ~other)
         best_local, settled = _near_edge_owner(dst, faces, neighbours, bound, flat_ids[local], *coords(local))
         rest = np.union1d(np.flatnonzero(other), local[~settled])
-        best_rest, _depth = _front_triangles(dst, faces, *coords(rest))
+        best_rest = _front_among(dst, faces, *coords(rest))
         suspect = np.concatenate([local[settled], rest])
         best = np.concatenate([best_local[settled], best_rest])
         changed = best != flat_ids[suspect]
@@ -842,7 +879,8 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         pts = map_points(src, dst, faces, t, *coords(test))
         at = full(test)
         flat_map[at] = pts[:, :2]
-        flat_valid[at] = unflipped[t] & _visible_points(src, faces, pts, (h, w), margin)
+        flat_valid[at] = unflipped[t] & _visible_points(src, faces[_boxes_holding(src, faces, pts[:, 0], pts[:, 1])],
+                                                        pts, (h, w), margin)
     if stats is not None:
         triangle = np.full((h, w), -1, np.int32)
         triangle[y0:y0 + bh, x0:x0 + bw] = ids
