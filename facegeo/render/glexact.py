@@ -125,9 +125,10 @@ void main() {
     zinfo = depth;
 }
 """
-# the code pass: one triangle over the scissor box; per pixel centre, from pass 2's id and map
+# the code pass: one triangle over the scissor box at the far plane, drawn where pass 2's depth is
+# nearer (the covered pixels; the others keep code 0); per pixel centre, from pass 2's id and map
 _CODE_VERTEX = """#version 330 core
-void main() { gl_Position = vec4(gl_VertexID == 1 ? 3.0 : -1.0, gl_VertexID == 2 ? 3.0 : -1.0, 0.0, 1.0); }
+void main() { gl_Position = vec4(gl_VertexID == 1 ? 3.0 : -1.0, gl_VertexID == 2 ? 3.0 : -1.0, 1.0, 1.0); }
 """
 _CODE_FRAGMENT = _HEAD + """
 uniform isampler2D dst_ids;
@@ -294,7 +295,7 @@ class _ExactPass:
         self.fbo = dict(zip(("ids", "map", "code", "edge"), GL.glGenFramebuffers(4)))
         for fbo, colors, depth in (("ids", ["tex:src_ids"], "src_depth"),
                                    ("map", ["tex:dst_map", "tex:dst_ids", "tex:dst_z"], "dst_depth"),
-                                   ("code", ["rb:code"], None), ("edge", ["rb:edge"], None)):
+                                   ("code", ["rb:code"], "dst_depth"), ("edge", ["rb:edge"], None)):
             GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo[fbo])
             for k, obj in enumerate(colors):
                 kind, name = obj.split(":")
@@ -397,7 +398,7 @@ class _ExactPass:
         GL.glEnable(GL.GL_SCISSOR_TEST)
         m = len(faces)
         # 1. source ids, in the box that the source positions of pass 2 read (clears and draws only there)
-        GL.glScissor(*_box(src, w, h))
+        GL.glScissor(*_box(src, faces, w, h))
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["ids"])
         GL.glClearBufferiv(GL.GL_COLOR, 0, np.array([-1, 0, 0, 0], np.int32))
         GL.glClearBufferfv(GL.GL_DEPTH, 0, np.ones(1, np.float32))
@@ -409,7 +410,7 @@ class _ExactPass:
         GL.glBindVertexArray(self.vao_src)
         GL.glDrawElements(GL.GL_TRIANGLES, 3 * m, GL.GL_UNSIGNED_INT, None)
         # 2. destination: map, ids, depth (in the destination's box from here on)
-        box = _box(dst, w, h)
+        box = _box(dst, faces, w, h)
         x0, y0, bw, bh = box
         GL.glScissor(*box)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["map"])
@@ -426,9 +427,11 @@ class _ExactPass:
                            ("src_buf", TB, self.tbo["src"])))
         GL.glBindVertexArray(self.vao_empty)
         GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3 * m)
-        # the code of every pixel centre in the box, from its id and source position
-        GL.glDisable(GL.GL_DEPTH_TEST)
+        # the code of every covered pixel centre, from its id and source position
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["code"])
+        GL.glClearBufferuiv(GL.GL_COLOR, 0, np.zeros(4, np.uint32))
+        GL.glDepthFunc(GL.GL_GREATER)
+        GL.glDepthMask(GL.GL_FALSE)
         GL.glUseProgram(self.programs["code"])
         u = self.u["code"]
         GL.glUniform2f(u["size"], float(w), float(h))
@@ -437,6 +440,9 @@ class _ExactPass:
                            ("source_ids", T2, self.tex["src_ids"]), ("tri_buf", TB, self.tbo["tri"]),
                            ("dst_buf", TB, self.tbo["dst"])))
         GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glDepthMask(GL.GL_TRUE)
+        GL.glDisable(GL.GL_DEPTH_TEST)
         # 3. triangles near pixel centres that GL gave to another triangle (no depth test)
         if edge_pass:
             self._edge_pass(scale, offset, m)
@@ -497,12 +503,14 @@ BOX_PAD = 2
 source ids at the pixel centres around a source position, which lies within the source mesh's box)."""
 
 
-def _box(v, w: int, h: int) -> tuple[int, int, int, int]:
+def _box(v, faces, w: int, h: int) -> tuple[int, int, int, int]:
     """``(x0, y0, bw, bh)``: the pixels (columns ``x0 .. x0 + bw - 1``, rows ``y0 ..``) of the bounding box of
-    ``v``'s ``(x, y)`` grown by :data:`BOX_PAD`, clipped to the ``w x h`` image (``bw`` or ``bh`` 0 if outside).
-    Window pixel ``(j, i)`` is image pixel centre ``(x=j, y=i)`` (:func:`~facegeo.render.glmap._unflipped_transform`)."""
-    lo = np.floor(v[:, :2].min(0)) - BOX_PAD
-    hi = np.ceil(v[:, :2].max(0)) + BOX_PAD
+    the corners of ``faces`` (``v``'s ``(x, y)``) grown by :data:`BOX_PAD`, clipped to the ``w x h`` image
+    (``bw`` or ``bh`` 0 if outside). Window pixel ``(j, i)`` is image pixel centre ``(x=j, y=i)``
+    (:func:`~facegeo.render.glmap._unflipped_transform`)."""
+    xs, ys = np.take(v[:, 0], faces), np.take(v[:, 1], faces)
+    lo = np.floor([xs.min(), ys.min()]) - BOX_PAD
+    hi = np.ceil([xs.max(), ys.max()]) + BOX_PAD
     x0, y0 = int(min(max(lo[0], 0), w)), int(min(max(lo[1], 0), h))
     x1, y1 = int(min(max(hi[0] + 1, x0), w)), int(min(max(hi[1] + 1, y0), h))
     return x0, y0, x1 - x0, y1 - y0
