@@ -93,24 +93,20 @@ _ID_FRAGMENT = """#version 330 core
 layout(location = 0) out int id;
 void main() { id = gl_PrimitiveID; }
 """
-# pass 2 draws 3 vertices per triangle with no attributes (glDrawArrays): each vertex fetches its
-# own position and source position; the fragments write only what the depth test keeps (no flat
-# data per triangle, so GL's triangle setup and the shading of partly covered pixel blocks stay cheap)
-_MAP_VERTEX = _HEAD + """
-uniform samplerBuffer src_buf;
+# pass 2 draws the indexed mesh (glDrawElements: each vertex shaded once): the destination position
+# and the source position as vertex attributes; the fragments write only what the depth test keeps
+# (no flat data per triangle, so GL's triangle setup stays cheap; the code pass does the rest)
+_MAP_VERTEX = """#version 330 core
+layout(location = 0) in vec3 position;
+layout(location = 1) in vec3 source;
 uniform vec3 scale;
 uniform vec3 offset;
 noperspective out vec2 src;
 noperspective out float depth;
 void main() {
-    int t = gl_VertexID / 3;
-    int k = gl_VertexID - 3 * t;
-    uvec4 tt = texelFetch(tri_buf, t);
-    int v = int(k == 0 ? tt.x : (k == 1 ? tt.y : tt.z));
-    vec3 pos = texelFetch(dst_buf, v).xyz;
-    src = texelFetch(src_buf, v).xy;
-    depth = pos.z;
-    gl_Position = vec4(pos * scale + offset, 1.0);
+    src = source.xy;
+    depth = position.z;
+    gl_Position = vec4(position * scale + offset, 1.0);
 }
 """
 _MAP_FRAGMENT = """#version 330 core
@@ -271,7 +267,7 @@ class _ExactPass:
         self.programs = {"ids": program(_ID_VERTEX, _ID_FRAGMENT), "map": program(_MAP_VERTEX, _MAP_FRAGMENT),
                          "code": program(_CODE_VERTEX, _CODE_FRAGMENT), "edge": program(_EDGE_VERTEX, _EDGE_FRAGMENT)}
         names = {"ids": ("scale", "offset"),
-                 "map": ("scale", "offset", "tri_buf", "dst_buf", "src_buf"),
+                 "map": ("scale", "offset"),
                  "code": ("dst_ids", "dst_map", "source_ids", "tri_buf", "dst_buf", "size", "reach"),
                  "edge": ("scale", "offset", "grow", "reach", "dst_ids", "dst_z", "tri_buf", "dst_buf", "adj_buf",
                           "depth_slack", "slope_slack")}
@@ -313,12 +309,15 @@ class _ExactPass:
             self._check(fbo)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
         self.vbo_src, self.vbo_dst, self.ebo, self.tri_buf, self.adj_buf = GL.glGenBuffers(5)
-        self.vao_src, self.vao_empty = GL.glGenVertexArrays(2)   # the later passes fetch everything
-        GL.glBindVertexArray(self.vao_src)
-        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.vbo_src)
-        GL.glEnableVertexAttribArray(0)
-        GL.glVertexAttribPointer(0, 3, GL.GL_FLOAT, GL.GL_FALSE, 16, None)   # (n, 4) rows, padded
-        GL.glBindBuffer(GL.GL_ELEMENT_ARRAY_BUFFER, self.ebo)
+        # vertex arrays: pass 1 (source positions), pass 2 (destination, source), the others fetch everything
+        self.vao_src, self.vao_map, self.vao_empty = GL.glGenVertexArrays(3)
+        for vao, attributes in ((self.vao_src, (self.vbo_src,)), (self.vao_map, (self.vbo_dst, self.vbo_src))):
+            GL.glBindVertexArray(vao)
+            for k, vbo in enumerate(attributes):
+                GL.glBindBuffer(GL.GL_ARRAY_BUFFER, vbo)
+                GL.glEnableVertexAttribArray(k)
+                GL.glVertexAttribPointer(k, 3, GL.GL_FLOAT, GL.GL_FALSE, 16, None)   # (n, 4) rows, padded
+            GL.glBindBuffer(GL.GL_ELEMENT_ARRAY_BUFFER, self.ebo)
         GL.glBindVertexArray(0)
         # buffer textures over the vertex and per-triangle buffers (one RGBA texel per vertex / triangle)
         self.tbo = dict(zip(("dst", "src", "tri", "adj"), GL.glGenTextures(4)))
@@ -423,10 +422,9 @@ class _ExactPass:
         scale, offset = _unflipped_transform(dst, w, h)
         GL.glUniform3f(u["scale"], *scale)
         GL.glUniform3f(u["offset"], *offset)
-        self._textures(u, (("tri_buf", TB, self.tbo["tri"]), ("dst_buf", TB, self.tbo["dst"]),
-                           ("src_buf", TB, self.tbo["src"])))
+        GL.glBindVertexArray(self.vao_map)
+        GL.glDrawElements(GL.GL_TRIANGLES, 3 * m, GL.GL_UNSIGNED_INT, None)
         GL.glBindVertexArray(self.vao_empty)
-        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3 * m)
         # the code of every covered pixel centre, from its id and source position
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["code"])
         GL.glClearBufferuiv(GL.GL_COLOR, 0, np.zeros(4, np.uint32))
