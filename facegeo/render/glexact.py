@@ -514,11 +514,21 @@ def _box(v, faces, w: int, h: int) -> tuple[int, int, int, int]:
     return x0, y0, x1 - x0, y1 - y0
 
 
+def _edges(v, faces):
+    """The edge vectors ``v1 - v0`` and ``v2 - v0`` of each triangle of ``faces``, one ``(m,)`` float64 array
+    per coordinate of ``v`` (n, c): two lists of ``c`` (gathered by column, cheaper than ``v[faces]``)."""
+    e1, e2 = [], []
+    for c in range(v.shape[1]):
+        q = np.take(v[:, c], faces)
+        e1.append(q[:, 1] - q[:, 0])
+        e2.append(q[:, 2] - q[:, 0])
+    return e1, e2
+
+
 def _signed_areas(v, faces):
     """Twice the signed image-space area ``(m,)`` float64 of each triangle of ``v`` (n, 3)."""
-    p0, p1, p2 = v[faces[:, 0], :2], v[faces[:, 1], :2], v[faces[:, 2], :2]
-    e1, e2 = p1 - p0, p2 - p0
-    return e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    (e1x, e1y), (e2x, e2y) = _edges(v[:, :2], faces)
+    return e1x * e2y - e1y * e2x
 
 
 def map_points(src, dst, faces, tri, x, y):
@@ -615,11 +625,26 @@ def _digest(a: np.ndarray) -> bytes:
     return hashlib.blake2b(np.ascontiguousarray(a).tobytes(), digest_size=16).digest()
 
 
+_seen_faces: list = []              # [(faces copy, digest)], the last few face arrays hashed (newest first)
+
+
+def _faces_digest(faces: np.ndarray) -> bytes:
+    """:func:`_digest` of a face array, remembered for the last few arrays (a video maps the same faces every
+    frame: comparing them with a kept copy is cheaper than hashing them again)."""
+    seen = list(_seen_faces)            # one read: another thread may replace it meanwhile
+    for kept, digest in seen:
+        if kept.shape == faces.shape and kept.dtype == faces.dtype and np.array_equal(kept, faces):
+            return digest
+    digest = _digest(faces)
+    _seen_faces[:] = [(faces.copy(), digest)] + seen[:3]
+    return digest
+
+
 def edge_neighbours(faces, digest: bytes | None = None) -> np.ndarray:
     """The triangles across each triangle's edges: ``(m, 3)`` int64, -1 on a boundary edge, -3 in all
     three slots of a triangle with an edge shared by more than two triangles. Cached per face array
     (``digest``: its :func:`_digest`, if already known)."""
-    key = digest if digest is not None else _digest(faces)
+    key = digest if digest is not None else _faces_digest(faces)
     if key in _adjacency:
         return _adjacency[key]
     m = len(faces)
@@ -660,7 +685,7 @@ def faces_subset(faces, keep):
     if not (full == -3).any():
         renumber = np.full(len(faces) + 1, -1, np.int64)       # the last entry: -1 (no neighbour) stays -1
         renumber[np.flatnonzero(keep)] = np.arange(len(near))
-        key = _digest(near)
+        key = _faces_digest(near)
         if key in _adjacency:
             key = None                         # already cached: left as it is
         else:
@@ -676,16 +701,14 @@ def _slope_bound(dst, faces, digest=None):
     """Edge neighbours ``(m, 3)``, ``(m,)`` the largest ``|dz/dx| + |dz/dy|`` of each triangle and its edge
     neighbours in the destination view (inf for degenerate triangles), and :func:`_signed_areas` of ``dst``."""
     neighbours = edge_neighbours(faces, digest)
-    p = dst[faces]
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]   # as _signed_areas
+    (e1x, e1y, e1z), (e2x, e2y, e2z) = _edges(dst, faces)
+    area = e1x * e2y - e1y * e2x   # as _signed_areas
     with np.errstate(divide="ignore", invalid="ignore"):
-        slope = (np.abs(e1[:, 2] * e2[:, 1] - e2[:, 2] * e1[:, 1]) + np.abs(e2[:, 2] * e1[:, 0] - e1[:, 2] * e2[:, 0])) / np.abs(area)
+        slope = (np.abs(e1z * e2y - e2z * e1y) + np.abs(e2z * e1x - e1z * e2x)) / np.abs(area)
     slope = np.where(np.isfinite(slope), slope, np.inf)
-    bound = slope.copy()
-    for k in range(3):
-        n = neighbours[:, k]
-        bound = np.maximum(bound, np.where(n >= 0, slope[np.maximum(n, 0)], 0.0))
+    around = np.where(neighbours >= 0, slope[np.maximum(neighbours, 0)], 0.0)
+    # elementwise over the columns (a reduction over the short axis is several times slower)
+    bound = np.maximum(np.maximum(slope, around[:, 0]), np.maximum(around[:, 1], around[:, 2]))
     return neighbours, bound, area
 
 
@@ -823,7 +846,7 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         return out_map, out_valid
     # the destination's re-decision depends on it alone: kept for the next call with the same
     # destination (a morph maps both end images onto each intermediate state)
-    faces_digest = _digest(faces)
+    faces_digest = _faces_digest(faces)
     key = (_digest(dst), faces_digest, (h, w), backend)
     global _last_destination
     last = _last_destination            # one read: another thread may replace it meanwhile
