@@ -149,3 +149,58 @@ def test_faces_subset_neighbours_equal_a_fresh_table():
     fresh = glexact.edge_neighbours(near)
     assert np.array_equal(renumbered, fresh)
     assert (fresh >= 0).any() and (fresh == -1).any()
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("case", ["off-image", "subset"])
+def test_boxes_keep_the_map_exact(backend, corpus, case):
+    """The passes draw in the meshes' boxes: a face half off the image, and a mesh subset drawn with the
+    whole vertex array (as the lips path draws the mouth), give the reference's triangles and the exact
+    method's validity; nothing is left covered outside the drawn triangles' box."""
+    from facegeo.flow import OUTSIDE, backward_map
+    from facegeo.render import glexact
+    from facegeo.render.reference import reference_triangle_ids
+
+    src, dst, faces, size = _views(corpus, (1, "neutral", "smile", 15.0, -10.0, (200, 240)))
+    h, w = size
+    if case == "off-image":   # the face's left part beyond the image's left edge, the source's top part above it
+        dst = dst - np.array([0.45 * np.ptp(dst[:, 0]) + dst[:, 0].min(), 0.0, 0.0])
+        src = src - np.array([0.0, 0.3 * np.ptp(src[:, 1]) + src[:, 1].min(), 0.0])
+    else:                     # the triangles with a corner in a window around the mouth
+        x, y = dst[:, 0], dst[:, 1]
+        inside = (np.abs(x - x.mean()) < 0.2 * np.ptp(x)) & (y > y.min() + 0.6 * np.ptp(y))
+        faces = np.ascontiguousarray(faces[inside[faces].any(1)])
+        x0, y0, bw, bh = glexact._box(dst, faces, w, h)
+        assert bw * bh < 0.5 * (np.ptp(dst[:, 0]) * np.ptp(dst[:, 1]))
+    stats = {}
+    m, v = glexact.gl_exact_backward_map(src, dst, faces, size, backend=backend, stats=stats)
+    exact_ids = reference_triangle_ids(dst, faces, h, w)
+    assert 2000 < (exact_ids >= 0).sum() < (0.9 if case == "off-image" else 0.5) * h * w
+    np.testing.assert_array_equal(stats["triangle"], exact_ids)
+    me, ve = backward_map(src, dst, faces, size, backend="reference")
+    assert ((m != OUTSIDE).all(-1) == (exact_ids >= 0)).all() and (m[exact_ids < 0] == OUTSIDE).all()
+    assert (v != ve).sum() <= max(3, 2e-4 * ve.sum()), (v != ve).sum()
+    assert v.sum() > 0.3 * (exact_ids >= 0).sum()
+    both = v & ve
+    assert np.quantile(np.abs(m - me)[both].max(-1), 0.999) < 1e-3
+    ids, code, edge, _ = glexact.gl_flags(src, dst, faces, size, backend=backend)
+    wrong = ids != exact_ids
+    assert not (wrong & ((code & 4) == 0) & (edge == 0)).any()
+
+
+@pytest.mark.gl
+def test_mesh_outside_the_image_covers_nothing(backend, corpus):
+    from facegeo.flow import OUTSIDE
+    from facegeo.render import glexact
+
+    src, dst, faces, size = _views(corpus, SCENES[0])
+    stats = {}
+    m, v = glexact.gl_exact_backward_map(src, dst + np.array([1000.0, 0.0, 0.0]), faces, size, backend=backend,
+                                         stats=stats)
+    assert (m == OUTSIDE).all() and not v.any() and (stats["triangle"] == -1).all()
+    # and the next map onto the image is whole again (no stale pixels from the empty box)
+    m2, v2 = glexact.gl_exact_backward_map(src, dst, faces, size, backend=backend)
+    glexact._last_destination.clear()
+    m3, v3 = glexact.gl_exact_backward_map(src, dst, faces, size, backend=backend)
+    np.testing.assert_array_equal(m2, m3)
+    assert v2.sum() > 10_000 and np.array_equal(v2, v3)
