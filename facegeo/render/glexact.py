@@ -3,27 +3,36 @@
 :func:`facegeo.flow.backward_map` (``method="gl"``, exact visibility, the default on GL) used to
 rasterize the destination on GL and re-decide its pixels near edges on the CPU over the whole
 raster (:func:`facegeo.render.raster.rasterize`), draw the source ids in a second id pass, and
-classify every destination pixel in numpy (:func:`facegeo.flow.maps.visible_exact`). Here three GL
-draws (vertex-pulled from buffer textures: one RGBA texel per vertex and per triangle) leave only
-the doubtful pixels to the CPU:
+classify every destination pixel in numpy (:func:`facegeo.flow.maps.visible_exact`). Here four GL
+draws (positions from vertex buffers, per-triangle data fetched from buffer textures: one RGBA
+texel per vertex and per triangle) leave only the doubtful pixels to the CPU. Each draws inside a
+scissor box (:func:`_box`: the bounding box of the drawn triangles' corners, grown by
+:data:`BOX_PAD`), the source's for pass 1 and the destination's for the others, so clears, reads
+and the CPU's arrays are the box's (a mouth drawn from a mesh subset costs its own box, not the
+frame); llvmpipe's cost is mostly per triangle, which is why no pass carries data per triangle
+that it does not need:
 
 1. *source ids*: the source mesh, ``gl_PrimitiveID`` into an R32I texture (kept on the GPU).
-2. *destination*: the destination mesh carrying the source position ``(x, y, depth)``
-   (``noperspective``): per pixel the map (RG32F), the triangle id (R32I), the depth, and a code
-   byte: bit 0 "valid for sure", bit 1 "the exact visibility test must decide", bit 2 "the
-   pixel centre lies within :data:`~facegeo.render.raster.EDGE_TOLERANCE` (+ :data:`FLAG_SLACK`)
-   of an edge line of its own triangle" (GL's snapping may have put it in the wrong one). Bits 0
-   and 1 are :func:`~facegeo.flow.maps.visible_exact`'s rule, evaluated in the shader: the source
-   ids at the four pixel centres around the source point are the point's own triangle, or
-   triangles that share a vertex with it and have its orientation in the source view (bit 0 where
-   the triangle is also not flipped between the views; orientations come from the CPU in float64).
+2. *destination*: the indexed destination mesh carrying the source position ``(x, y)``
+   (``noperspective``): per pixel the map (RG32F), the triangle id (R32I) and the depth (R32F).
+   *Code* (one triangle over the box at the far plane, drawn where pass 2's depth is nearer, i.e.
+   on the covered pixels): from each pixel's id and map, a code byte: bit 0 "valid for sure", bit 1
+   "the exact visibility test must decide", bit 2 "the pixel centre lies within
+   :data:`~facegeo.render.raster.EDGE_TOLERANCE` (+ :data:`FLAG_SLACK`) of an edge line of its own
+   triangle" (GL's snapping may have put it in the wrong one). Bits 0 and 1 are
+   :func:`~facegeo.flow.maps.visible_exact`'s rule: the source ids at the four pixel centres
+   around the source point are the point's own triangle, or triangles that share a vertex with it
+   and have its orientation in the source view (bit 0 where the triangle is also not flipped
+   between the views; orientations come from the CPU in float64). Evaluated once per pixel rather
+   than per fragment of every drawn triangle.
 3. *near triangles*: every triangle drawn grown by the edge tolerance (scaled about its incentre,
-   or its grown bounding box for slivers); a pixel is flagged where a triangle ``T`` other than the
-   one GL chose there (``g``) comes within the tolerance of its centre and is not clearly behind
-   ``g`` (``T``'s plane at the centre in float32 against GL's depth of ``g``, with the slack
-   :data:`DEPTH_SLACK` + :data:`SLOPE_SLACK` x slopes), or where any triangle comes that close to a
-   background pixel. ``g``'s edge neighbours of ``g``'s orientation are skipped: they lie across
-   the common edge, so they cover no centre that bit 2 leaves unflagged.
+   or for slivers a right triangle holding its grown bounding box); a pixel is flagged where a
+   triangle ``T`` other than the one GL chose there (``g``) comes within the tolerance of its
+   centre and is not clearly behind ``g`` (``T``'s plane at the centre in float32 against GL's
+   depth of ``g``, with the slack :data:`DEPTH_SLACK` + :data:`SLOPE_SLACK` x slopes), or where any
+   triangle comes that close to a background pixel. ``g``'s edge neighbours of ``g``'s
+   orientation are skipped: they lie across the common edge, so they cover no centre that bit 2
+   leaves unflagged.
 
 Why bit 2 and pass 3 find every pixel whose GL triangle ``g`` can differ from the exact rule's ``e``
 (:func:`~facegeo.render.raster.front_triangles`: covering by the top-left rule, nearest, then the
@@ -38,9 +47,11 @@ flagged, and that the final ids are the reference's everywhere.
 
 The CPU then re-decides the flagged pixels: those flagged by bit 2 alone among ``g`` and its edge
 neighbours by the reference's exact inside test and depth (:func:`_near_edge_owner`; on corpus
-faces nearly all of them), the rest by :func:`~facegeo.render.raster.front_triangles` over all
-triangles; evaluates the map in float64 where the triangle changed or the exact visibility test
-must run, and runs :func:`~facegeo.render.raster.visible_points` on those points only. The GL
+faces nearly all of them), the rest by :func:`~facegeo.render.raster.front_triangles` over the
+triangles whose bounding boxes can hold them (:func:`_boxes_holding`); evaluates the map in float64
+where the triangle changed or the exact visibility test must run, and runs
+:func:`~facegeo.render.raster.visible_points` on those points only (over the triangles whose
+boxes can hold them). The GL
 objects (buffers, textures, framebuffers, programs) are made once per context and size and reused.
 """
 
@@ -550,7 +561,7 @@ def map_points(src, dst, faces, tri, x, y):
 
 
 def gl_flags(src, dst, faces, size, *, backend: str = "auto", fill: float = OUTSIDE, out_map=None):
-    """The three GL draws alone: GL's map, destination ids and the per-pixel flags (module docstring).
+    """The GL draws alone: GL's map, destination ids and the per-pixel flags (module docstring).
 
     Parameters
     ----------
