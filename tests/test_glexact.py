@@ -204,3 +204,44 @@ def test_mesh_outside_the_image_covers_nothing(backend, corpus):
     m3, v3 = glexact.gl_exact_backward_map(src, dst, faces, size, backend=backend)
     np.testing.assert_array_equal(m2, m3)
     assert v2.sum() > 10_000 and np.array_equal(v2, v3)
+
+
+@pytest.mark.gl
+def test_region_gives_the_whole_maps_pixels(backend, corpus):
+    """backward_map(region=...): inside the region the whole map's values and validity (GL and the exact
+    method), outside nothing covered; the GL work is the region's (fewer pixels re-decided)."""
+    from facegeo.flow import OUTSIDE, backward_map
+    from facegeo.render import glexact
+
+    src, dst, faces, size = _views(corpus, SCENES[0])
+    rows, cols = slice(150, 215), slice(130, 230)     # about the mouth
+    whole, part = {}, {}
+    m, v = glexact.gl_exact_backward_map(src, dst, faces, size, backend=backend, stats=whole)
+    mr, vr = glexact.gl_exact_backward_map(src, dst, faces, size, backend=backend, stats=part, region=(rows, cols))
+    np.testing.assert_array_equal(mr[rows, cols], m[rows, cols])
+    np.testing.assert_array_equal(vr[rows, cols], v[rows, cols])
+    np.testing.assert_array_equal(part["triangle"][rows, cols], whole["triangle"][rows, cols])
+    keep = np.zeros(size, bool)
+    keep[rows, cols] = True
+    assert (mr[~keep] == OUTSIDE).all() and not vr[~keep].any() and (part["triangle"][~keep] == -1).all()
+    assert v[~keep].sum() > 5000 and part["suspects"] < 0.5 * whole["suspects"]
+    # through backward_map, on GL and on the reference (which computes the whole map and keeps the region)
+    for kw in (dict(backend=backend, method="gl"), dict(backend="reference")):
+        full_m, full_v = backward_map(src, dst, faces, size, **kw)
+        reg_m, reg_v = backward_map(src, dst, faces, size, region=np.s_[150:215, 130:230], **kw)
+        np.testing.assert_array_equal(reg_m[keep], full_m[keep].reshape(-1, 2))
+        np.testing.assert_array_equal(reg_v[keep], full_v[keep])
+        assert (reg_m[~keep] == OUTSIDE).all() and not reg_v[~keep].any()
+
+
+def test_region_is_checked():
+    from facegeo.errors import InputError
+    from facegeo.flow import backward_map
+
+    v = np.array([[1.0, 1.0, 0.0], [20.0, 1.0, 0.0], [1.0, 20.0, 0.0]])
+    f = np.array([[0, 1, 2]])
+    for bad in ((1, 2), np.s_[0:10:2, 0:10], "rows"):
+        with pytest.raises(InputError, match="region"):
+            backward_map(v, v, f, (24, 24), backend="reference", region=bad)
+    m, valid = backward_map(v, v, f, (24, 24), backend="reference", region=np.s_[-100:5, 3:1000])
+    assert valid[:5, 3:].any() and not valid[5:].any() and not valid[:, :3].any()

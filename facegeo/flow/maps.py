@@ -210,7 +210,8 @@ def visible_exact(src_image_vertices, faces, points, triangles, src_ids, *, marg
 
 def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend: str = "auto",
                  depth_tolerance: float = 1.0, dst_raster=None, src_raster=None,
-                 method: str = "exact", out=None, visibility: str = "exact") -> tuple[np.ndarray, np.ndarray]:
+                 method: str = "exact", out=None, visibility: str = "exact",
+                 region=None) -> tuple[np.ndarray, np.ndarray]:
     """Backward map on the destination image: where each pixel samples the source image.
 
     Rasterizes the destination mesh, interpolates the source positions of the surface point seen
@@ -254,6 +255,11 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
         Rasters of the two meshes, if already made (skips rasterizing them again; exact method
         only; the source raster's ids decide where the exact visibility test runs, and the plane
         test uses its depth).
+    region : (rows, cols) slices, optional
+        Only these pixels are needed (``np.s_[r0:r1, c0:c1]``, clipped to the image): they get the
+        whole map's values, the others are not covered (:data:`OUTSIDE`, not valid). With
+        ``method="gl"`` and exact visibility the work stays inside them (a small window of a large
+        frame costs its own pixels, not the frame's); the other methods compute the whole map.
     method : {"exact", "gl"}
     out : ((H, W, 2) float32, (H, W) bool), optional
         ``method="gl"``: C-contiguous arrays to write the results into (no allocation per call).
@@ -296,6 +302,7 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
         raise UnknownNameError(f"unknown backward-map method {method!r}; known: exact, gl")
     if visibility not in ("plane", "exact"):
         raise UnknownNameError(f"unknown visibility test {visibility!r}; known: plane, exact")
+    region = _region(region, h, w)
     if method == "gl":
         if dst_raster is not None or src_raster is not None:
             raise InputError("backward_map: dst_raster / src_raster apply to method='exact' only")
@@ -305,9 +312,9 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
             from ..render.glmap import _outputs
 
             _outputs(out, h, w)  # checked before any work
-        mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out, visibility)
+        mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out, visibility, region)
         if mapped is not None:
-            return mapped
+            return mapped if visibility == "exact" else _outside(region, *mapped)
     given = out if method == "gl" else None  # the caller's arrays (checked above)
     if method == "gl" and visibility == "plane":  # the plane test without GL: the exact method on the reference
         backend = "reference"
@@ -340,14 +347,39 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     if given is not None:
         np.copyto(given[0], out.reshape(h, w, 2))
         np.copyto(given[1], valid.reshape(h, w))
-        return given
-    return out.reshape(h, w, 2), valid.reshape(h, w)
+        return _outside(region, *given)
+    return _outside(region, out.reshape(h, w, 2), valid.reshape(h, w))
+
+
+def _region(region, h: int, w: int):
+    """``region`` of :func:`backward_map` as ``(rows, cols)`` slices with int bounds within ``(h, w)``, or None."""
+    if region is None:
+        return None
+    try:
+        rows, cols = region
+        bounds = rows.indices(h), cols.indices(w)
+    except (TypeError, ValueError, AttributeError):
+        raise InputError(f"region: expected (rows, cols) slices, e.g. numpy.s_[10:50, 20:80], got {region!r}") from None
+    if any(step != 1 for _a, _b, step in bounds):
+        raise InputError(f"region: slices with step 1 expected, got {region!r}")
+    (r0, r1, _), (c0, c1, _) = bounds
+    return np.s_[r0:max(r0, r1), c0:max(c0, c1)]
+
+
+def _outside(region, backward, valid):
+    """``backward`` and ``valid`` with every pixel outside ``region`` not covered (in place)."""
+    if region is not None:
+        keep = np.zeros(valid.shape, bool)
+        keep[region] = True
+        backward[~keep] = OUTSIDE
+        valid &= keep
+    return backward, valid
 
 
 _warned_fallback = False
 
 
-def _backward_map_gl(s, d, f, size, backend, tolerance, out, visibility="plane"):
+def _backward_map_gl(s, d, f, size, backend, tolerance, out, visibility="plane", region=None):
     """The GL map (:func:`facegeo.render.gl_backward_map` for the plane test,
     :func:`facegeo.render.glexact.gl_exact_backward_map` for the exact one), or None where
     ``backend="auto"`` finds no GL."""
@@ -360,7 +392,7 @@ def _backward_map_gl(s, d, f, size, backend, tolerance, out, visibility="plane")
 
     try:
         if visibility == "exact":
-            return gl_exact_backward_map(s, d, f, size, backend=backend, fill=OUTSIDE, out=out)
+            return gl_exact_backward_map(s, d, f, size, backend=backend, fill=OUTSIDE, out=out, region=region)
         return gl_backward_map(s, d, f, size, backend=backend, depth_tolerance=tolerance, fill=OUTSIDE, out=out)
     except BackendError as exc:
         if not auto:

@@ -389,8 +389,10 @@ class _ExactPass:
             GL.glUniform1i(u[name], unit)
         GL.glActiveTexture(GL.GL_TEXTURE0)
 
-    def run(self, src, dst, faces, tri, adj, fill: float, out_map: np.ndarray, edge_pass: bool = True):
+    def run(self, src, dst, faces, tri, adj, fill: float, out_map: np.ndarray, edge_pass: bool = True, region=None):
         """Draw the passes (pass 3 only with ``edge_pass``) inside the destination's box; fills ``out_map``.
+
+        ``region``: ``(x0, y0, x1, y1)`` pixels (x1, y1 excluded), optional: the box is cut to it.
 
         Returns the box ``(x0, y0, bw, bh)`` (pixels; see :func:`_box`) and this pass's ``ids``,
         ``code`` and ``edge`` arrays of it, ``(bh, bw)`` (``edge`` as the last pass 3 left it
@@ -420,7 +422,7 @@ class _ExactPass:
         GL.glBindVertexArray(self.vao_src)
         GL.glDrawElements(GL.GL_TRIANGLES, 3 * m, GL.GL_UNSIGNED_INT, None)
         # 2. destination: map, ids, depth (in the destination's box from here on)
-        box = _box(dst, faces, w, h)
+        box = _box(dst, faces, w, h, region)
         x0, y0, bw, bh = box
         GL.glScissor(*box)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["map"])
@@ -512,16 +514,18 @@ BOX_PAD = 2
 source ids at the pixel centres around a source position, which lies within the source mesh's box)."""
 
 
-def _box(v, faces, w: int, h: int) -> tuple[int, int, int, int]:
+def _box(v, faces, w: int, h: int, region=None) -> tuple[int, int, int, int]:
     """``(x0, y0, bw, bh)``: the pixels (columns ``x0 .. x0 + bw - 1``, rows ``y0 ..``) of the bounding box of
     the corners of ``faces`` (``v``'s ``(x, y)``) grown by :data:`BOX_PAD`, clipped to the ``w x h`` image
-    (``bw`` or ``bh`` 0 if outside). Window pixel ``(j, i)`` is image pixel centre ``(x=j, y=i)``
+    and to ``region`` (``(x0, y0, x1, y1)`` px, x1 and y1 excluded; optional), ``bw`` or ``bh`` 0 if
+    nothing is left. Window pixel ``(j, i)`` is image pixel centre ``(x=j, y=i)``
     (:func:`~facegeo.render.glmap._unflipped_transform`)."""
     xs, ys = np.take(v[:, 0], faces), np.take(v[:, 1], faces)
     lo = np.floor([xs.min(), ys.min()]) - BOX_PAD
     hi = np.ceil([xs.max(), ys.max()]) + BOX_PAD
-    x0, y0 = int(min(max(lo[0], 0), w)), int(min(max(lo[1], 0), h))
-    x1, y1 = int(min(max(hi[0] + 1, x0), w)), int(min(max(hi[1] + 1, y0), h))
+    ax0, ay0, ax1, ay1 = (0, 0, w, h) if region is None else region
+    x0, y0 = int(min(max(lo[0], ax0), ax1)), int(min(max(lo[1], ay0), ay1))
+    x1, y1 = int(min(max(hi[0] + 1, x0), ax1)), int(min(max(hi[1] + 1, y0), ay1))
     return x0, y0, x1 - x0, y1 - y0
 
 
@@ -594,7 +598,7 @@ def gl_flags(src, dst, faces, size, *, backend: str = "auto", fill: float = OUTS
     return ids, code, edge, unflipped
 
 
-def _draw(src, dst, faces, size, backend, fill, out_map, dst_info=None, edge_pass=True, digest=None):
+def _draw(src, dst, faces, size, backend, fill, out_map, dst_info=None, edge_pass=True, digest=None, region=None):
     """The GL draws: the destination's box ``(x0, y0, bw, bh)`` and its ``(bh, bw)`` GL ids, code and
     edge flags (:meth:`_ExactPass.run`; :func:`gl_flags` over the whole image), ``unflipped`` and the
     destination's edge neighbours and depth-slope bound (``dst_info``, :func:`_slope_bound`'s result,
@@ -622,7 +626,8 @@ def _draw(src, dst, faces, size, backend, fill, out_map, dst_info=None, edge_pas
                 raise BackendError(f"the exact GL map pass cannot be set up on this context: "
                                    f"{type(exc).__name__}: {str(exc)[:300]}") from None
             _passes[key] = p
-        box, ids, code, edge = p.run(src, dst, faces, tri, adj, float(fill), out_map, edge_pass=edge_pass)
+        box, ids, code, edge = p.run(src, dst, faces, tri, adj, float(fill), out_map, edge_pass=edge_pass,
+                                     region=region)
     return box, ids, code, edge, unflipped, (neighbours, bound, area_d)
 
 
@@ -810,7 +815,7 @@ def _near_edge_owner(dst, faces, neighbours, bound, g, x, y):
 
 
 def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margin: float = 1e-2,
-                          fill: float = OUTSIDE, out=None, stats: dict | None = None):
+                          fill: float = OUTSIDE, out=None, stats: dict | None = None, region=None):
     """The exact backward map (exact raster, exact visibility) with the per-pixel work on GL (module docstring).
 
     Gives :func:`facegeo.flow.backward_map`'s ``method="gl"`` result (exact visibility): the
@@ -832,6 +837,10 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         Source coordinate written where the destination is not covered.
     out : ((H, W, 2) float32, (H, W) bool), optional
         C-contiguous output arrays (checked by the caller).
+    region : (rows, cols) slices, optional
+        Only these pixels are needed (``np.s_[r0:r1, c0:c1]``, within the image; checked by the
+        caller): the draws and the CPU's work stay inside them (a mouth window of a frame), where
+        the result is the whole map's; outside, nothing is covered (``fill``, not valid).
     stats : dict, optional
         Filled with the counts of re-decided pixels (``suspects``; ``searched`` among all triangles,
         the rest among their GL triangle and its edge neighbours; ``changed``), of exact
@@ -858,18 +867,19 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
     # the destination's re-decision depends on it alone: kept for the next call with the same
     # destination (a morph maps both end images onto each intermediate state)
     faces_digest = _faces_digest(faces)
-    key = (_digest(dst), faces_digest, (h, w), backend)
+    area = None if region is None else (region[1].start, region[0].start, region[1].stop, region[0].stop)
+    key = (_digest(dst), faces_digest, (h, w), backend, area)
     global _last_destination
     last = _last_destination            # one read: another thread may replace it meanwhile
     if last.get("key") != key:
         last = None
     box, ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map,
                                                   dst_info=None if last is None else last["info"],
-                                                  edge_pass=last is None, digest=faces_digest)
+                                                  edge_pass=last is None, digest=faces_digest, region=area)
     if last is not None and not np.array_equal(ids, last["gl_ids"]):   # not expected: GL is deterministic
         last = None
         box, ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map,
-                                                      digest=faces_digest)
+                                                      digest=faces_digest, region=area)
     # the GL passes drew the destination's box only: pixel b of it (flat) is (x0 + b % bw, y0 + b // bw)
     x0, y0, bw, bh = box
     out_valid.fill(False)
