@@ -21,8 +21,14 @@ frames with a saved one's (another tree's, say: run this script with ``PYTHONPAT
 other checkout): mean |difference| (grey levels), the fraction of pixel values more than 2 apart,
 the largest difference.
 
+``--maps-against TREE``: the exact GL face maps of the magnify run (the frame's map and the lips
+path's mouth map), captured and replayed through this tree's
+:func:`facegeo.render.glexact.gl_exact_backward_map` and through ``TREE``'s copy of that module,
+alternately in this one process (the same load for both): median CPU and wall ms per map, and
+whether the two give the same map, validity and triangles.
+
     .venv/bin/python benchmarks/bench_video_edit.py [--frames 100] [--blend membrane,poisson] [--backend auto]
-        [--edit whole|range] [--membrane 4] [--save FILE] [--against FILE]
+        [--edit whole|range] [--membrane 4] [--save FILE] [--against FILE] [--maps-against TREE]
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ import argparse
 import os
 import sys
 import time
+from contextlib import contextmanager
 
 
 def main(argv=None) -> int:
@@ -56,6 +63,8 @@ def main(argv=None) -> int:
                          "them, as `facegeo edit-video` and `facegeo batch edit-video` run")
     ap.add_argument("--save", default=None, metavar="FILE", help="write every run's output frames to this .npz")
     ap.add_argument("--against", default=None, metavar="FILE", help="compare the output frames with a --save file")
+    ap.add_argument("--maps-against", default=None, metavar="TREE",
+                    help="replay the face maps through this tree's and TREE's glexact, alternately (per-map A/B)")
     args = ap.parse_args(argv)
     data = shared_data_dir()
     path = None if data is None else data / "video" / "franck.webm"
@@ -82,7 +91,10 @@ def main(argv=None) -> int:
     runs = [("magnify 1.5", Magnify(1.5, frames), b) for b in blends] + [("suppress 0.5", Magnify(0.5, frames), blends[0])]
     results = {}
     for label, edit, blend in runs:
-        results[label, blend] = _timed_edit(video, fit, edit, track, faces, blend, args.backend, label)
+        with _captured_maps(args.maps_against is not None and label.startswith("magnify")) as calls:
+            results[label, blend] = _timed_edit(video, fit, edit, track, faces, blend, args.backend, label)
+        if calls:
+            _maps_against(calls, args.maps_against, args.backend)
     saved = {f"{label} | {blend}": res.frames for (label, blend), res in results.items()}
     if args.save:
         np.savez_compressed(args.save, **saved)
@@ -136,6 +148,71 @@ def _timed_edit(video, fit, edit, track, faces, blend, backend, label):
 
 
 _STAGES = ("meshes", "face_map", "optical_flow", "boundary", "warp", "blend", "mouth")
+
+
+@contextmanager
+def _captured_maps(on: bool):
+    """While open (and ``on``), the arguments of every exact GL map are appended to the yielded list."""
+    import numpy as np
+
+    from facegeo.render import glexact
+
+    calls: list = []
+    if not on:
+        yield calls
+        return
+    real = glexact.gl_exact_backward_map
+
+    def spy(src, dst, faces, size, **kw):
+        calls.append((np.array(src), np.array(dst), np.array(faces), tuple(size), kw.get("backend", "auto")))
+        return real(src, dst, faces, size, **kw)
+
+    glexact.gl_exact_backward_map = spy
+    try:
+        yield calls
+    finally:
+        glexact.gl_exact_backward_map = real
+
+
+def _maps_against(calls, tree, backend):
+    """Replay ``calls`` through this tree's glexact and ``tree``'s, alternately; print medians and agreement."""
+    import importlib.util
+    from pathlib import Path
+
+    import numpy as np
+
+    from facegeo.render import glexact
+
+    path = Path(tree) / "facegeo" / "render" / "glexact.py"
+    spec = importlib.util.spec_from_file_location("facegeo.render._glexact_other", path)
+    other = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(other)     # a module of this package: the same GL contexts, its own passes and caches
+    whole = max(len(c[2]) for c in calls)
+    mods = {"this tree": glexact, tree: other}
+    for kind in ("face map", "mouth map"):
+        sel = [c for c in calls if (len(c[2]) == whole) == (kind == "face map")]
+        if not sel:
+            continue
+        times = {k: ([], []) for k in mods}
+        same = True
+        for i, (src, dst, faces, size, bk) in enumerate(sel):
+            got = {}
+            for name in (list(mods) if i % 2 == 0 else list(mods)[::-1]):
+                mod = mods[name]
+                mod._last_destination.clear()      # a fresh destination, as in the edit
+                mod._adjacency[mod._digest(faces)] = glexact.edge_neighbours(faces)   # as faces_subset leaves it
+                stats: dict = {}
+                c0, t0 = time.process_time(), time.perf_counter()
+                m, v = mod.gl_exact_backward_map(src, dst, faces, size, backend=bk, stats=stats)
+                times[name][0].append(time.process_time() - c0)
+                times[name][1].append(time.perf_counter() - t0)
+                got[name] = (m.copy(), v.copy(), stats["triangle"])
+            a, b = got.values()
+            same &= all(np.array_equal(x, y) for x, y in zip(a, b))
+        print(f"  {kind}s ({len(sel)}, {len(sel[0][2])} triangles): "
+              + "; ".join(f"{name}: CPU {1000 * np.median(c):.2f} ms, wall {1000 * np.median(w):.2f} ms"
+                          for name, (c, w) in times.items())
+              + f"; same maps, validity and triangles: {same}; load {os.getloadavg()[0]:.1f}")
 
 
 def _head(fit, n):
