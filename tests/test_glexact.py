@@ -245,3 +245,21 @@ def test_region_is_checked():
             backward_map(v, v, f, (24, 24), backend="reference", region=bad)
     m, valid = backward_map(v, v, f, (24, 24), backend="reference", region=np.s_[-100:5, 3:1000])
     assert valid[:5, 3:].any() and not valid[5:].any() and not valid[:, :3].any()
+
+
+@pytest.mark.gl
+def test_pixels_redecided_to_background_stay_uncovered(backend, corpus):
+    """A pixel GL covered whose exact triangle is none (the outline) and whose source point the shader's
+    rule left in doubt: uncovered and not valid (it was evaluated on triangle -1, i.e. the last one)."""
+    from facegeo.flow import OUTSIDE
+    from facegeo.render import glexact
+    from facegeo.render.reference import reference_triangle_ids
+
+    src, dst, faces, size = _views(corpus, (3, "neutral", "smile", 10.0, -5.0, (144, 180)))
+    ids, code, _edge, _ = glexact.gl_flags(src, dst, faces, size, backend=backend)
+    exact = reference_triangle_ids(dst, faces, *size)
+    gone = (ids >= 0) & (exact < 0) & ((code & 2) != 0)
+    assert gone.sum() >= 3                      # the case occurs in this scene
+    glexact._last_destination.clear()
+    m, v = glexact.gl_exact_backward_map(src, dst, faces, size, backend=backend)
+    assert (m[exact < 0] == OUTSIDE).all() and not v[exact < 0].any()

@@ -923,6 +923,7 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
     # 2. the exact visibility test where the shader's rule leaves doubt, and on re-decided pixels
     retest = (code.ravel() & 2) != 0
     retest[cp[ct >= 0]] = True
+    retest[cp[ct < 0]] = False          # re-decided to the background: nothing to test (no triangle)
     test = np.flatnonzero(retest)
     if len(test):
         t = flat_ids[test]
