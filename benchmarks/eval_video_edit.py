@@ -16,7 +16,9 @@ differs from the input:
 - ``edit``: :func:`facegeo.apps.video_edit.edit_video` (DTW + residual expression flow +
   boundary correction + compositing), with the lips (default; ``--no-lips``: without): rigid
   teeth between the inner lips, and the mouth alone taken from the DTW source (``--whole-face``:
-  the whole face from it, as the thesis);
+  the whole face from it, as the thesis), registered onto the frame's own warp
+  (``--mouth-shift``, 0: not registered) and kept only where it agrees with it on the lips
+  (``--mouth-tolerance``, inf: always);
 - ``flow only``: the same with ``dtw=False`` (each frame warped from itself by the flow from its
   fitted mesh to its desired mesh: no DTW, no residual; the lips' rigid teeth as the edit);
 - ``2d landmarks``: a thin-plate-spline warp of each frame moving its landmarks by the change of
@@ -262,6 +264,10 @@ def main(argv=None) -> int:
     ap.add_argument("--no-lips", action="store_true",
                     help="edits without the lips (no rigid teeth, the whole face from the DTW source)")
     ap.add_argument("--own-margin", type=float, default=None, help="own_margin of the DTW edit (default edit_video's)")
+    ap.add_argument("--mouth-shift", type=float, default=None,
+                    help="mouth_shift of the edits (default edit_video's MOUTH_SHIFT; 0: the DTW mouth not registered)")
+    ap.add_argument("--mouth-tolerance", type=float, default=None,
+                    help="mouth_tolerance of the edits (default edit_video's MOUTH_TOLERANCE; inf: the DTW mouth always)")
     args = ap.parse_args(argv)
     rows = []
     for model in args.models.split(","):
@@ -276,7 +282,10 @@ def main(argv=None) -> int:
                          faces=args.faces, alphas=tuple(float(a) for a in args.alphas.split(",")),
                          options=dict({} if args.no_lips else {"lips": "scene"},
                                       **({"mouth_reach": None} if args.whole_face else {}),
-                                      **({} if args.own_margin is None else {"own_margin": args.own_margin})),
+                                      **({} if args.own_margin is None else {"own_margin": args.own_margin}),
+                                      **({} if args.mouth_shift is None else {"mouth_shift": args.mouth_shift}),
+                                      **({} if args.mouth_tolerance is None else
+                                         {"mouth_tolerance": args.mouth_tolerance})),
                          log=lambda m: print(m, file=sys.stderr))
     print(table(rows))
     return 0

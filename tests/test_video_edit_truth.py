@@ -144,6 +144,15 @@ def test_mouth_weight_is_one_on_the_mouth_and_zero_beyond_its_reach():
     assert full[40, 80] == 0.0 and full[5, 50] == 0.0 and 0.0 <= full.min() and full.max() <= 1.0
 
 
+@pytest.fixture(scope="module")
+def expressive(scene):
+    """The scene rendered with its expressive appearance, and the truth of a suppressed smile (alpha 0.5)."""
+    video = render_video_scene(scene, backend="reference", background=BG, appearance="expressive")
+    half = np.stack([scene_vertices(scene, 0.5 * c) for c in scene.controls])
+    truth = render_video_scene(scene, vertices=half, backend="reference", background=BG, appearance="expressive")
+    return video, truth
+
+
 class _SceneFit:
     """The true identity, controls (as expressions) and cameras of a scene, as a video fit."""
 
@@ -157,10 +166,10 @@ class _SceneFit:
         return self.scene.vertices[frame] if expression is None else scene_vertices(self.scene, expression)
 
 
-def test_lips_take_the_mouth_from_the_dtw_source_and_the_rest_from_the_frame(scene):
+def test_lips_take_the_mouth_from_the_dtw_source_and_the_rest_from_the_frame(scene, expressive):
     from facegeo.apps.video_edit import Magnify, edit_video, lip_vertices
 
-    video = render_video_scene(scene, backend="reference", background=BG, appearance="expressive")
+    video = expressive[0]
     fit, lips = _SceneFit(scene), lip_vertices(scene.definition)
     kw = dict(faces=scene.faces, neutral=np.zeros(scene.controls.shape[1]), backend="reference", lips=lips,
               pose_weight=0.0)           # expressions alone: the suppressed smile takes the rising frames
@@ -182,3 +191,88 @@ def test_lips_take_the_mouth_from_the_dtw_source_and_the_rest_from_the_frame(sce
         np.testing.assert_array_equal(mixed.frames[t][outside], own.frames[t][outside])    # the face: its own warp
         assert (mixed.frames[t][~outside] != own.frames[t][~outside]).any()               # the mouth: the source's
         assert (mixed.frames[t] != whole.frames[t]).any()
+
+
+class _ShiftedFit(_SceneFit):
+    """The scene's fit with each frame's camera off by ``offsets[t]`` px: a video fit's registration error."""
+
+    def __init__(self, scene, offsets):
+        from dataclasses import replace
+
+        super().__init__(scene)
+        self.cameras = tuple(replace(c, tx=c.tx + dx, ty=c.ty + dy) for c, (dx, dy) in zip(scene.cameras, offsets))
+
+
+def _mouth_psnr(frames, truth, scene, fit, desired, lips, t):
+    """PSNR of frame ``t`` against the truth over its mouth window (where the DTW mouth can enter)."""
+    from facegeo.metrics import psnr
+
+    dst = fit.cameras[t].project(fit.vertices(t, expression=desired[t]))
+    win, wgt = mouth_weight(dst[lips], truth.shape[1:3], 0.08 * np.ptp(dst[:, 0]))
+    mask = np.zeros(truth.shape[1:3], bool)
+    mask[win] = wgt > 0
+    return psnr(frames[t], truth[t], mask)
+
+
+def test_the_dtw_mouth_is_registered_onto_the_frame_when_the_fit_is_off(scene, expressive):
+    from facegeo.apps.video_edit import Magnify, edit_video, lip_vertices
+
+    video, truth = expressive
+    lips = lip_vertices(scene.definition)
+    offsets = np.array([(0.5, -0.3) if t % 2 else (-0.5, 0.3) for t in range(scene.frames)])
+    fit = _ShiftedFit(scene, offsets)
+    kw = dict(faces=scene.faces, neutral=np.zeros(scene.controls.shape[1]), backend="reference", lips=lips,
+              pose_weight=0.0, mouth_tolerance=np.inf)
+    edits = [Magnify(0.5)]
+    plain = edit_video(video, fit, edits, mouth_shift=0.0, **kw)
+    reg = edit_video(video, fit, edits, mouth_shift=0.05, **kw)
+    np.testing.assert_array_equal(plain.source_index, reg.source_index)
+    other = [t for t in range(scene.frames) if reg.source_index[t] != t]
+    assert other and reg.report["mouth_from_source"] == other
+    # the source positions move by the difference of the two cameras' errors, beyond what the
+    # registration moves with the true cameras (the aliased 96 px frames differ a little anyway)
+    exact = edit_video(video, _SceneFit(scene), edits, mouth_shift=0.05, **kw)
+    np.testing.assert_array_equal(exact.source_index, reg.source_index)
+    shifts = {f: np.array([dx, dy]) for f, dx, dy in reg.report["mouth_shift"]}
+    base = {f: np.array([dx, dy]) for f, dx, dy in exact.report["mouth_shift"]}
+    for t in other:
+        j = int(reg.source_index[t])
+        moved, error = shifts[t] - base[t], offsets[t] - offsets[j]         # error: 1.17 px
+        assert (np.sign(moved) == np.sign(error)).all()
+        np.testing.assert_allclose(moved, error, atol=0.6)
+    assert all(dx == dy == 0 for _f, dx, dy in plain.report["mouth_shift"])
+    gain = [_mouth_psnr(reg.frames, truth, scene, fit, reg.desired, lips, t)
+            - _mouth_psnr(plain.frames, truth, scene, fit, reg.desired, lips, t) for t in other]
+    assert np.mean(gain) > 1.0 and np.median(gain) > 0.5 and min(gain) > 0.0
+
+
+def test_a_dtw_mouth_that_disagrees_with_the_frame_is_not_taken(scene, expressive):
+    from facegeo.apps.video_edit import MOUTH_TOLERANCE, Magnify, edit_video, lip_vertices
+
+    video, truth = expressive
+    lips = lip_vertices(scene.definition)
+    fit = _SceneFit(scene)
+    kw = dict(faces=scene.faces, neutral=np.zeros(scene.controls.shape[1]), backend="reference", lips=lips,
+              pose_weight=0.0)
+    edits = [Magnify(0.5)]
+    index = edit_video(video, fit, edits, dtw=True, **kw).source_index
+    other = [t for t in range(scene.frames) if index[t] != t]
+    # spoil the frames that serve as sources of others (sensor noise of 40 grey levels), not those others
+    spoiled = sorted({int(index[t]) for t in other})
+    clean = [t for t in other if t not in spoiled]
+    assert clean, "no frame takes its source from another frame that is not itself a source"
+    noisy = video.copy()
+    rng = np.random.default_rng(5)
+    for j in spoiled:
+        noisy[j] = np.clip(noisy[j] + rng.normal(0, 40, noisy[j].shape), 0, 255).astype(np.uint8)
+    chosen = edit_video(noisy, fit, edits, **kw)
+    always = edit_video(noisy, fit, edits, mouth_tolerance=np.inf, **kw)
+    own = edit_video(noisy, fit, edits, dtw=False, **kw)
+    assert MOUTH_TOLERANCE < np.inf and set(clean) <= set(chosen.report["mouth_kept_own"])
+    for t in clean:
+        np.testing.assert_array_equal(chosen.frames[t], own.frames[t])            # the frame's own mouth
+        assert _mouth_psnr(chosen.frames, truth, scene, fit, chosen.desired, lips, t) > \
+            _mouth_psnr(always.frames, truth, scene, fit, chosen.desired, lips, t) + 3.0
+    # on the clean video every DTW mouth agrees with its frame and is taken
+    clean_run = edit_video(video, fit, edits, **kw)
+    assert clean_run.report["mouth_kept_own"] == [] and clean_run.report["mouth_from_source"] == other

@@ -51,6 +51,7 @@ from ..video.io import parse_frame_span
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
            "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
            "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "OWN_MARGIN", "MOUTH_REACH", "mouth_weight",
+           "MOUTH_SHIFT", "MOUTH_TOLERANCE", "register_mouth",
            "rigid_mouth_map", "lip_vertices", "MEMBRANE_COARSE", "SegmentedFit", "fit_shots",
            "write_intermediates", "EditPlan", "ChunkResult", "plan_edit", "synthesize_chunk", "assemble_edit",
            "edits_from_options"]
@@ -78,6 +79,25 @@ MOUTH_REACH = 0.08
 """With ``mouth`` vertices (:func:`edit_video`): how far (fraction of the projected face width)
 the region taken from the DTW source reaches beyond the hull of the desired mouth; the frame's
 own warp fills the rest of the face, the two joined by a soft ramp as wide as the reach."""
+
+MOUTH_SHIFT = 0.02
+"""Largest shift (fraction of the projected face width) by which the mouth taken from a DTW source
+is registered onto the frame's own warp (:func:`register_mouth`; 0: not registered). A video fit
+places each frame's mesh with an error of about a pixel that differs from frame to frame (the
+pose and the landmarks' noise): the frame's own warp moves with its own mesh and does not see
+it, but a mouth from another frame lands off by the difference of the two errors."""
+
+MOUTH_MOTION = "affine"
+"""How :func:`register_mouth` lays the DTW mouth onto the frame's own warp: ``"affine"`` (a shift
+and a linear term: the fit's errors of scale and rotation too) or ``"translation"``."""
+
+MOUTH_TOLERANCE = 0.25
+"""Largest RMS difference between the registered DTW mouth and the frame's own warp on the lips
+and the skin around them (:func:`mouth_ring`), as a fraction of the contrast there (the standard
+deviation of the own warp's grey levels over the ring), at which the mouth is still taken from
+the DTW source; above it the frame keeps its own mouth (``inf``: always the DTW source's). A
+safety net for a source that does not show the same face (a blink, an occlusion, a bad frame):
+on the validation scenes the registered mouths differ by 0.04-0.12 of the contrast."""
 
 REACH = 0.12
 """How far (fraction of the projected face width) the compositing region reaches beyond the hull
@@ -390,13 +410,117 @@ def mouth_weight(mouth_points, size, reach: float) -> tuple[tuple[slice, slice],
     return win, weight.astype(np.float32)
 
 
-def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, backend: str) -> np.ndarray:
+def mouth_ring(dst, lips, offset, weight, valid) -> np.ndarray:
+    """``(h', w')`` bool: where the frame's own warp is the reference for the DTW mouth.
+
+    The pixels of weight > 0 (:func:`mouth_weight`) where the source's map is valid, outside the
+    desired inner-lip polygon (landmarks 60-67, ``dst[lips[12:]]`` px, grown by 2 px): the lips and
+    the skin around them, which the frame's own warp shows as well as any source; between the
+    inner lips (the teeth) only the source can be right. ``offset``: the window's corner (x, y) px.
+    """
+    import cv2
+
+    inner = np.asarray(lips, np.int64)[12:]
+    poly = np.round(np.asarray(dst, float)[inner, :2] - np.asarray(offset, float)).astype(np.int32)
+    hole = cv2.fillPoly(np.zeros(weight.shape, np.uint8), [poly], 1)
+    hole = cv2.dilate(hole, np.ones((5, 5), np.uint8)) > 0
+    return (weight > 0) & valid & ~hole
+
+
+def register_mouth(source, face_map, valid, reference, ring, *, limit: float, iterations: int = 5,
+                   motion: str = "translation") -> tuple[np.ndarray, float, float]:
+    """The shift of the source positions that best lays the warped DTW mouth onto the frame's own warp.
+
+    Lucas-Kanade (Gauss-Newton) in the displacement ``d`` of the source positions: the
+    least-squares ``d`` of ``source(face_map + d) - reference`` over ``ring`` (all three
+    channels; gradients of the warped source by Sobel), ``d`` a translation or an affine field
+    about the ring's centre (``motion``); a few iterations from 0, ``|d|`` kept within ``limit``
+    on the ring. Kept only if it lowers the RMS difference (else 0). The frame's own warp is the
+    reference because it moves with the frame's own fitted mesh: what the registration removes
+    is the difference between the two frames' fitting errors.
+
+    Parameters
+    ----------
+    source : (H, W, 3) uint8, the DTW source frame
+    face_map : (h', w', 2) float32, absolute source (x, y) px of the window's pixels; valid : (h', w') bool
+    reference : (h', w', 3) uint8, the frame's own synthesis in the window
+    ring : (h', w') bool, the pixels compared (:func:`mouth_ring`)
+    limit : float, px; iterations : int
+    motion : {"translation", "affine"}
+        ``affine``: also a linear term ``B (x - c)`` about the ring's centre ``c`` (``B`` 2 x 2).
+
+    Returns
+    -------
+    shift : (h', w', 2) float32, (x, y) px to add to the source positions (constant for a translation)
+    before, after : float, RMS grey levels over ``ring`` without and with the shift
+    """
+    import cv2
+
+    from ..imageops.warp import warp
+
+    ref = reference.astype(np.float32)[ring]
+    sample = lambda d: warp(source, np.where(valid[..., None], face_map + d, -1.0).astype(np.float32),
+                            border="replicate").astype(np.float32)
+    rms = lambda img: float(np.sqrt(np.mean((img[ring] - ref) ** 2)))
+    hh, ww = ring.shape
+    zero = np.zeros((hh, ww, 2), np.float32)
+    img = sample(zero)
+    before = rms(img)
+    if int(ring.sum()) < 16 or limit <= 0:
+        return zero, before, before
+    ys, xs = np.nonzero(ring)
+    cx, cy = xs.mean(), ys.mean()
+    gy_, gx_ = np.mgrid[0:hh, 0:ww].astype(np.float32)
+    rel = np.stack([gx_ - cx, gy_ - cy], -1)
+    p = np.zeros(6 if motion == "affine" else 2)
+    field = lambda q: (q[:2] + (rel @ q[2:].reshape(2, 2).T if len(q) == 6 else 0.0)).astype(np.float32) \
+        * np.ones((hh, ww, 1), np.float32)
+    d = zero
+    for _ in range(int(iterations)):
+        gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)[ring]      # (k, 3)
+        gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)[ring]
+        cols = [gx, gy]
+        if len(p) == 6:
+            rx, ry = (xs - cx)[:, None], (ys - cy)[:, None]
+            cols += [gx * rx, gx * ry, gy * rx, gy * ry]
+        jac = np.stack([c.ravel() for c in cols], 1).astype(float)
+        r = (img[ring] - ref).ravel()
+        a = jac.T @ jac
+        if np.linalg.cond(a) > 1e8:
+            break
+        step = -np.linalg.solve(a, jac.T @ r)
+        p = p + step
+        d = field(p)
+        big = float(np.abs(d[ring]).max()) if ring.any() else 0.0
+        if big > limit:
+            p *= limit / big
+            d = field(p)
+        img = sample(d)
+        if float(np.abs(step[:2]).max()) < 0.02:
+            break
+    after = rms(img)
+    return (d, before, after) if after < before else (zero, before, before)
+
+
+def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, backend: str, *,
+                       shift: float = MOUTH_SHIFT, tolerance: float = MOUTH_TOLERANCE) -> tuple[np.ndarray, dict]:
     """``image`` (the frame's own synthesis) with the mouth replaced by ``source`` warped to the desired mouth.
 
     In the window of :func:`mouth_weight` (``reach`` a fraction of the desired face's width) the
     face map from ``src`` to ``dst`` (holes filled, the teeth rigid: :func:`rigid_mouth_map`)
-    resamples ``source``; the result enters ``image`` by the mouth weight, only where the map is
-    valid. No optical flow is needed: the window lies inside the face.
+    resamples ``source``, registered onto ``image`` by :func:`register_mouth` (a shift of at most
+    ``shift`` times the face width); the result enters ``image`` by the mouth weight, only where
+    the map is valid, and only if it then differs from ``image`` on :func:`mouth_ring` by at most
+    ``tolerance`` times the ring's contrast, RMS (else ``image`` is returned: the frame keeps its
+    own mouth). No
+    optical flow is needed: the window lies inside the face.
+
+    Returns
+    -------
+    image : (H, W, 3) uint8
+    info : dict, ``shift`` ((x, y) px, the mean over the ring), ``rms_before`` / ``rms_after``
+        (grey levels on the ring, without / with the registration), ``contrast`` (standard
+        deviation of ``image``'s grey levels there), ``used`` (bool: the DTW mouth was taken)
     """
     from ..imageops.warp import warp
 
@@ -407,11 +531,20 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     with _triangles_near(src, dst, faces, win) as (near, extent):
         face_map, valid = _window_face_map(src, dst, near, (h, w), win, backend, extent=extent)
     face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, (h, w))
-    warped = warp(source, np.where(valid[..., None], face_map + off, -1.0).astype(np.float32), border="replicate")
+    face_map = face_map + off
+    ring = mouth_ring(dst, lips, off, wgt, valid)
+    d, before, after = register_mouth(source, face_map, valid, image[win], ring, limit=float(shift) * width,
+                                      motion=MOUTH_MOTION)
+    contrast = float(image[win][ring].astype(np.float32).std()) if ring.any() else 0.0
+    info = {"shift": d[ring].mean(0).tolist() if ring.any() else [0.0, 0.0], "rms_before": before, "rms_after": after, "contrast": contrast,
+            "used": bool(after <= float(tolerance) * contrast)}
+    if not info["used"]:
+        return image, info
+    warped = warp(source, np.where(valid[..., None], face_map + d, -1.0).astype(np.float32), border="replicate")
     a = (wgt * valid)[..., None]
     out = image.copy()
     out[win] = np.clip(np.rint(image[win] + a * (warped.astype(np.float32) - image[win])), 0, 255).astype(np.uint8)
-    return out
+    return out, info
 
 
 @contextmanager
@@ -843,7 +976,10 @@ class EditResult:
     report : dict
         ``frames``, ``edited`` (list of frame indices), ``without_face`` (frames kept unedited
         because they have no face), ``runs`` (the DTW runs), ``clamped`` (mean fraction of
-        composited pixels whose warp was limited), ``timings`` (stage -> s), ``frames_per_second``.
+        composited pixels whose warp was limited), ``timings`` (stage -> s), ``frames_per_second``;
+        with the lips' mouth path: ``mouth_from_source`` / ``mouth_kept_own`` (frames whose DTW
+        source supplied the mouth / whose mouth disagreed beyond ``mouth_tolerance`` and stayed
+        their own) and ``mouth_shift`` (``[frame, dx, dy]`` px: the registration of each DTW mouth).
     fit : the video fit passed in
     """
 
@@ -881,7 +1017,8 @@ def _found_and_cuts(fit, landmarks, n: int) -> tuple[np.ndarray, list]:
 def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, model=None, dtw: bool = True,
                pose_weight: float = POSE_WEIGHT, own_margin: float = OWN_MARGIN, max_warp: float = MAX_WARP,
                band: float = BAND, reach: float = REACH, blend: str = "membrane", backend: str = "auto",
-               lips=None, mouth_reach: float | None = MOUTH_REACH, progress: bool = False) -> EditResult:
+               lips=None, mouth_reach: float | None = MOUTH_REACH, mouth_shift: float = MOUTH_SHIFT,
+               mouth_tolerance: float = MOUTH_TOLERANCE, progress: bool = False) -> EditResult:
     """Edit the expressions (and identity) of a fitted video (thesis Fig. 4.5).
 
     Parameters
@@ -917,6 +1054,13 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
         None: neither (the whole face from the DTW source, as the thesis).
     mouth_reach : float or None, fraction of the projected face width
         :data:`MOUTH_REACH`; None: the whole face from the DTW source even with ``lips``.
+    mouth_shift : float, fraction of the projected face width
+        With ``mouth_reach``: the DTW source's mouth is registered onto the frame's own warp by a
+        shift of at most this much (:data:`MOUTH_SHIFT`, :func:`register_mouth`; 0: not registered).
+    mouth_tolerance : float, fraction of the contrast on the lips and the skin around them
+        With ``mouth_reach``: the frame keeps its own mouth where the registered DTW mouth still
+        differs from its own warp there by more than this RMS (:data:`MOUTH_TOLERANCE`; ``inf``:
+        the DTW mouth always).
     max_warp, band, reach : float
         :data:`MAX_WARP`, :data:`BAND`, :data:`REACH` (fractions of the projected face width).
     blend : {"membrane", "poisson", "paste"}
@@ -941,7 +1085,8 @@ def edit_video(video, fit, edits, *, landmarks=None, faces=None, neutral=None, m
                          f"{len(fit.cameras)} cameras")
     plan = plan_edit(fit, edits, landmarks=landmarks, faces=faces, neutral=neutral, model=model, dtw=dtw,
                      pose_weight=pose_weight, own_margin=own_margin, max_warp=max_warp, band=band, reach=reach,
-                     blend=blend, backend=backend, lips=lips, mouth_reach=mouth_reach)
+                     blend=blend, backend=backend, lips=lips, mouth_reach=mouth_reach, mouth_shift=mouth_shift,
+                     mouth_tolerance=mouth_tolerance)
     with progress_bar(total=len(plan.work), desc="edit-video", enabled=progress) as bar:
         part = synthesize_chunk(plan, frames, (0, n), on_frame=lambda: bar.update(1))
     return assemble_edit(plan, [part], time.perf_counter() - t_start, frames=part.frames)
@@ -1165,18 +1310,22 @@ class EditPlan:
 class ChunkResult:
     """Output of :func:`synthesize_chunk`: ``frames (b - a, H, W, 3)`` uint8 of output frames
     ``chunk = (a, b)``, ``clamped`` (one value per edited frame of the chunk, in order; see
-    :func:`synthesize_frame`) and the stage ``timings`` (s)."""
+    :func:`synthesize_frame`), the stage ``timings`` (s) and ``mouths`` (one dict per frame whose
+    mouth was offered by its DTW source: ``frame`` and the ``info`` of the mouth's registration,
+    see ``_mouth_from_source``)."""
 
     chunk: tuple
     frames: np.ndarray
     clamped: list
     timings: dict
+    mouths: list = field(default_factory=list)
 
 
 def plan_edit(fit, edits, *, landmarks=None, faces=None, neutral=None, model=None, dtw: bool = True,
               pose_weight: float = POSE_WEIGHT, own_margin: float = OWN_MARGIN, max_warp: float = MAX_WARP,
               band: float = BAND, reach: float = REACH, blend: str = "membrane", backend: str = "auto",
-              lips=None, mouth_reach: float | None = MOUTH_REACH) -> EditPlan:
+              lips=None, mouth_reach: float | None = MOUTH_REACH, mouth_shift: float = MOUTH_SHIFT,
+              mouth_tolerance: float = MOUTH_TOLERANCE) -> EditPlan:
     """The global part of :func:`edit_video`: desired expressions and identities, edited frames, DTW source frames.
 
     Parameters are those of :func:`edit_video` without the video: the clip's length is the fit's.
@@ -1214,6 +1363,11 @@ def plan_edit(fit, edits, *, landmarks=None, faces=None, neutral=None, model=Non
         params["lips"] = ids
         if mouth_reach is not None:
             params["mouth_reach"] = float(mouth_reach)
+            if not (float(mouth_shift) >= 0 and float(mouth_tolerance) >= 0):
+                raise InputError(f"mouth_shift and mouth_tolerance: expected values >= 0, got {mouth_shift!r} and "
+                                 f"{mouth_tolerance!r}")
+            params["mouth_shift"] = float(mouth_shift)
+            params["mouth_tolerance"] = float(mouth_tolerance)
     return EditPlan(fit, np.asarray(faces), index, desired, gammas, edited, found, changed, runs, cuts, bool(dtw),
                     params, time.perf_counter() - t0)
 
@@ -1257,9 +1411,13 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
     if plan.meshes is not None and not (plan.meshes["chunk"][0] <= a and b <= plan.meshes["chunk"][1]):
         raise InputError(f"chunk {a}:{b}: the plan was cut to frames {plan.meshes['chunk']} (EditPlan.for_chunk)")
     frames, base = _chunk_frames(plan, frames_or_path, (a, b))
-    params = {k: v for k, v in plan.params.items() if k != "mouth_reach"}
+    mouth_keys = ("mouth_reach", "mouth_shift", "mouth_tolerance")
+    params = {k: v for k, v in plan.params.items() if k not in mouth_keys}
     lips = plan.params.get("lips")
     reach_mouth = plan.params.get("mouth_reach")
+    mouth_opts = {"shift": plan.params.get("mouth_shift", MOUTH_SHIFT),
+                  "tolerance": plan.params.get("mouth_tolerance", MOUTH_TOLERANCE)}
+    mouths = []
     out = frames[a - base:b - base].copy()
     clock = _Clock()
     clamped = []
@@ -1283,8 +1441,9 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
             # the face from the frame itself, the mouth from the DTW source (edit_video's ``lips``)
             out[t - a], info = synthesize_frame(frames[t - base], frames[t - base], own, dst, plan.faces,
                                                 frame_image_vertices=own, same_frame=True, clock=clock, **params)
-            out[t - a] = _mouth_from_source(out[t - a], frames[j - base], src, dst, own, plan.faces, lips,
-                                            reach_mouth, params["backend"])
+            out[t - a], mouth = _mouth_from_source(out[t - a], frames[j - base], src, dst, own, plan.faces, lips,
+                                                   reach_mouth, params["backend"], **mouth_opts)
+            mouths.append({"frame": t, **mouth})
             clock.lap("mouth")
         else:
             out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
@@ -1292,7 +1451,7 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
         clamped.append(info["clamped"])
         if on_frame is not None:
             on_frame()
-    return ChunkResult((a, b), out, clamped, dict(clock.timings))
+    return ChunkResult((a, b), out, clamped, dict(clock.timings), mouths)
 
 
 def assemble_edit(plan: EditPlan, parts, seconds: float, *, frames=None) -> EditResult:
@@ -1315,6 +1474,7 @@ def assemble_edit(plan: EditPlan, parts, seconds: float, *, frames=None) -> Edit
     if frames is None:
         frames = np.concatenate([p.frames for p in parts])
     clamped = [c for p in parts for c in p.clamped]
+    mouths = [m for p in parts for m in p.mouths]
     timings: dict = {}
     for p in parts:
         for k, v in p.timings.items():
@@ -1327,6 +1487,9 @@ def assemble_edit(plan: EditPlan, parts, seconds: float, *, frames=None) -> Edit
               "changed_without_face": [int(t) for t in np.flatnonzero(plan.changed & ~plan.found)],
               "runs": [list(r) for r in plan.runs], "cuts": list(plan.cuts), "dtw": plan.dtw,
               "clamped": float(np.mean(clamped)) if clamped else 0.0,
+              "mouth_from_source": [m["frame"] for m in mouths if m["used"]],
+              "mouth_kept_own": [m["frame"] for m in mouths if not m["used"]],
+              "mouth_shift": [[m["frame"], round(m["shift"][0], 3), round(m["shift"][1], 3)] for m in mouths],
               "timings": {k: round(v, 4) for k, v in timings.items()}, "seconds": round(seconds, 3),
               "frames_per_second": round(len(work) / seconds, 2) if len(work) and seconds > 0 else None}
     return EditResult(frames, plan.index, plan.desired, plan.identity, report, plan.fit)
