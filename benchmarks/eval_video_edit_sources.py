@@ -24,6 +24,13 @@ Then the remedy the brief proposes: ``choose_source_frames`` followed by a fallb
 itself where the DTW source's pose differs by more than ``X`` degrees, for each ``--fallbacks``
 value (``inf``: DTW as is), scored over all the frames where the truth differs.
 
+``--fit video``: the same with the video fit of the noisy track (``fit_video``, mixture kind, as
+``eval_video_edit.py --fits video``) instead of the oracle; ``--model sfm``: an SFM scene;
+``--lips``: the edit and flow only with the lips (rigid teeth; the DTW edit takes only the mouth
+from its source, as ``facegeo edit-video``). ``--shifts`` (``mouth_shift`` values, with the lips:
+0 leaves the DTW mouth where the fitted meshes put it) and ``--tolerances`` (``mouth_tolerance``)
+are scored like the margins, with the frames whose DTW mouth was taken and the mean registration.
+
 Two more remedies, each scored over the same frames: ``--margins`` (``own_margin`` of
 ``choose_source_frames``: a frame keeps its DTW source only where that source is nearer the
 desired expression than the frame itself by the factor) and ``--mouths`` (``mouth_reach`` with
@@ -33,7 +40,8 @@ the lips: the DTW source supplies the mouth only, the rest of the face is the fr
 
     python benchmarks/eval_video_edit_sources.py [--seeds 3000,3001] [--frames 60] [--size 160] [--alpha 1.5]
         [--fallbacks inf,4,2,1] [--variants paste,still,otherpath] [--margins 1,0.5] [--mouths=-1,0.08]
-        [--truth fair|point] [--faces closed|open]
+        [--truth fair|point] [--faces closed|open] [--fit oracle|video] [--model corpus|sfm] [--lips]
+        [--shifts 0,0.02] [--tolerances inf,0.25]
 
 Validation seeds are 3000+, test seeds 1000+ (``eval_video_edit.py``'s).
 """
@@ -107,36 +115,48 @@ def _unedited_warp_psnr(scene, video, j, t, faces=None) -> float:
 
 
 def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=(), truth="fair", faces="closed",
-        margins=(), mouths=(), log=print):
+        margins=(), mouths=(), fit_name="oracle", model="corpus", lips=False, shifts=(), tolerances=(), log=print):
     """Per-frame rows ``(seed, t, j, pose difference deg, psnr edit, psnr flow only, psnr per variant...)``
     and per-fallback means."""
     import facegeo.apps.video_edit as ve
     from facegeo.testing.video_scenes import make_video_scene
 
     ev = _eval_module()
+    from facegeo.testing.video_scenes import noisy_track
+
     rows, by_fallback, by_margin = [], {x: [] for x in fallbacks}, {m: [] for m in margins}
     by_mouth = {m: [] for m in mouths}
+    by_shift = {("shift", x): [] for x in shifts} | {("tolerance", x): [] for x in tolerances}
+    sfm = None
+    if model == "sfm":
+        from facegeo.models.sfm import load_sfm
+
+        sfm = load_sfm(n_identities=64)
     for seed in seeds:
         t0 = time.perf_counter()
-        scene = make_video_scene(seed, "corpus", frames=frames, trajectory="smile", size=size)
+        scene = make_video_scene(seed, model, frames=frames, trajectory="smile", size=size, sfm=sfm)
         video = ev.render(scene, truth)
         tris = ev.edit_faces(scene, faces)
-        fit, neutral = ev.SceneFit(scene), np.zeros(scene.controls.shape[1])
+        if fit_name == "oracle":
+            fit, neutral = ev.SceneFit(scene), np.zeros(scene.controls.shape[1])
+        else:
+            fit, neutral = ev.video_fit(scene, noisy_track(scene, sigma=1.0, outlier_rate=0.02), sfm, "mixture"), None
+        lip_kw = {"lips": ve.lip_vertices(scene.definition)} if lips else {}
         target, _ = ev.truth_video(scene, alpha, truth)
         masks = ev._face_masks(video, target)
         scored = [t for t in range(len(video)) if (target[t] != video[t]).any()]
         edits = [ve.Magnify(alpha)]
         poses = np.degrees([(c.yaw, c.pitch, c.roll) for c in fit.cameras])
-        flow = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference", dtw=False)
-        dtw = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference")
+        flow = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference", dtw=False, **lip_kw)
+        dtw = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference", **lip_kw)
         index = dtw.source_index
         extra = [_variant(v, lambda **kw: ve.edit_video(video, fit, edits, faces=tris, neutral=neutral,
-                                                         backend="reference", **kw)) for v in variants]
+                                                         backend="reference", **dict(lip_kw, **kw))) for v in variants]
         for t in scored:
             j = int(index[t])
             rows.append((seed, t, j, float(np.abs(poses[j] - poses[t]).max()),
                          _frame_psnr(dtw.frames, target, masks, t), _frame_psnr(flow.frames, target, masks, t),
-                         _unedited_warp_psnr(scene, video, j, t, tris),
+                         _unedited_warp_psnr(scene, video, j, t, tris) if fit_name == "oracle" else np.nan,
                          *[_frame_psnr(e.frames, target, masks, t) for e in extra]))
         choose = ve.choose_source_frames
         for x in fallbacks:
@@ -163,8 +183,16 @@ def run(seeds, *, frames=60, size=160, alpha=1.5, fallbacks=(np.inf,), variants=
             out = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference", own_margin=m)
             by_margin[m].append((float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])),
                                  float(np.mean(out.source_index[scored] != np.asarray(scored)))))
+        for (what, x), v in by_shift.items():
+            key = "mouth_shift" if what == "shift" else "mouth_tolerance"
+            out = ve.edit_video(video, fit, edits, faces=tris, neutral=neutral, backend="reference",
+                                lips=ve.lip_vertices(scene.definition), **{key: x})
+            moved = [np.hypot(dx, dy) for _f, dx, dy in out.report["mouth_shift"]]
+            v.append((float(np.mean([_frame_psnr(out.frames, target, masks, t) for t in scored])),
+                      len(out.report["mouth_from_source"]), len(out.report["mouth_shift"]),
+                      float(np.mean(moved)) if moved else 0.0))
         log(f"  scene {seed} done in {time.perf_counter() - t0:.0f} s")
-    return rows, by_fallback, by_margin, by_mouth
+    return rows, by_fallback, by_margin, by_mouth, by_shift
 
 
 def main(argv=None) -> int:
@@ -180,18 +208,26 @@ def main(argv=None) -> int:
     ap.add_argument("--margins", default="", help="own_margin values of choose_source_frames to score")
     ap.add_argument("--truth", default="fair", choices=["point", "fair"], help="eval_video_edit.TRUTHS")
     ap.add_argument("--faces", default="closed", choices=["open", "closed"], help="eval_video_edit.edit_faces")
+    ap.add_argument("--fit", default="oracle", choices=["oracle", "video"], help="true meshes, or fit_video of the track")
+    ap.add_argument("--model", default="corpus", choices=["corpus", "sfm"])
+    ap.add_argument("--lips", action="store_true", help="edit and flow only with the lips (as facegeo edit-video)")
+    ap.add_argument("--shifts", default="", help="mouth_shift values to score (with the lips)")
+    ap.add_argument("--tolerances", default="", help="mouth_tolerance values to score (with the lips)")
     args = ap.parse_args(argv)
     variants = tuple(v for v in args.variants.split(",") if v)
     seeds = [int(s) for s in args.seeds.split(",")]
     fallbacks = tuple(float(x) for x in args.fallbacks.split(","))
     margins = tuple(float(x) for x in args.margins.split(",") if x)
     mouths = tuple(float(x) for x in args.mouths.split(",") if x)
-    rows, by_fallback, by_margin, by_mouth = run(seeds, margins=margins, mouths=mouths, frames=args.frames, size=args.size, alpha=args.alpha, fallbacks=fallbacks,
-                            variants=variants, truth=args.truth, faces=args.faces, log=lambda m: print(m, file=sys.stderr))
+    floats = lambda text: tuple(float(x) for x in text.split(",") if x)
+    rows, by_fallback, by_margin, by_mouth, by_shift = run(
+        seeds, margins=margins, mouths=mouths, frames=args.frames, size=args.size, alpha=args.alpha, fallbacks=fallbacks,
+        variants=variants, truth=args.truth, faces=args.faces, fit_name=args.fit, model=args.model, lips=args.lips,
+        shifts=floats(args.shifts), tolerances=floats(args.tolerances), log=lambda m: print(m, file=sys.stderr))
     r = np.array([row[2:] for row in rows], float)
     same = np.array([row[1] == row[2] for row in rows])
-    print(f"seeds {args.seeds}, {args.frames} frames, {args.size} px, alpha {args.alpha}, oracle fits, "
-          f"truth {args.truth}, faces {args.faces}")
+    print(f"seeds {args.seeds} ({args.model}), {args.frames} frames, {args.size} px, alpha {args.alpha}, {args.fit} fits, "
+          f"truth {args.truth}, faces {args.faces}, lips {args.lips}")
     print("| source | pose difference deg | frames | PSNR edit | PSNR flow only | edit - flow only | j -> t warp, unedited |")
     print("|---|---|---|---|---|---|---|")
     print(f"| itself | 0 | {same.sum()} | {r[same, 2].mean():.2f} | {r[same, 3].mean():.2f} | "
@@ -216,6 +252,12 @@ def main(argv=None) -> int:
         print("|---|---|")
         for m, v in by_mouth.items():
             print(f"| {'whole face' if m < 0 else f'{m:g}'} | {np.mean(v):.2f} |")
+    if by_shift:
+        print("| mouth_shift / mouth_tolerance | PSNR (mean over scenes) | DTW mouths taken / offered | mean registration px |")
+        print("|---|---|---|---|")
+        for (what, x), v in by_shift.items():
+            print(f"| {what} {x:g} | {np.mean([e[0] for e in v]):.3f} | {sum(e[1] for e in v)} / {sum(e[2] for e in v)} | "
+                  f"{np.mean([e[3] for e in v]):.2f} |")
     if margins:
         print("| own_margin | PSNR (mean over scenes) | frames from another source |")
         print("|---|---|---|")
