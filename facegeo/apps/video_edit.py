@@ -428,7 +428,7 @@ def mouth_ring(dst, lips, offset, weight, valid) -> np.ndarray:
 
 
 def register_mouth(source, face_map, valid, reference, ring, *, limit: float, iterations: int = 5,
-                   motion: str = "translation") -> tuple[np.ndarray, float, float]:
+                   motion: str = "translation") -> tuple[np.ndarray, float, float, np.ndarray]:
     """The shift of the source positions that best lays the warped DTW mouth onto the frame's own warp.
 
     Lucas-Kanade (Gauss-Newton) in the displacement ``d`` of the source positions: the
@@ -453,6 +453,7 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
     -------
     shift : (h', w', 2) float32, (x, y) px to add to the source positions (constant for a translation)
     before, after : float, RMS grey levels over ``ring`` without and with the shift
+    warped : (h', w', 3) float32, ``source`` sampled at ``face_map + shift`` (whole grey levels)
     """
     import cv2
 
@@ -467,7 +468,8 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
     img = sample(zero)
     before = rms(img)
     if int(ring.sum()) < 16 or limit <= 0:
-        return zero, before, before
+        return zero, before, before, img
+    first = img
     ys, xs = np.nonzero(ring)
     cx, cy = xs.mean(), ys.mean()
     gy_, gx_ = np.mgrid[0:hh, 0:ww].astype(np.float32)
@@ -499,7 +501,7 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
         if float(np.abs(step[:2]).max()) < 0.02:
             break
     after = rms(img)
-    return (d, before, after) if after < before else (zero, before, before)
+    return (d, before, after, img) if after < before else (zero, before, before, first)
 
 
 def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, backend: str, *,
@@ -522,8 +524,6 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
         (grey levels on the ring, without / with the registration), ``contrast`` (standard
         deviation of ``image``'s grey levels there), ``used`` (bool: the DTW mouth was taken)
     """
-    from ..imageops.warp import warp
-
     h, w = image.shape[:2]
     width = max(float(np.ptp(dst[:, 0])), 1.0)
     win, wgt = mouth_weight(dst[lips], (h, w), reach * width)
@@ -533,17 +533,16 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, (h, w))
     face_map = face_map + off
     ring = mouth_ring(dst, lips, off, wgt, valid)
-    d, before, after = register_mouth(source, face_map, valid, image[win], ring, limit=float(shift) * width,
+    d, before, after, warped = register_mouth(source, face_map, valid, image[win], ring, limit=float(shift) * width,
                                       motion=MOUTH_MOTION)
     contrast = float(image[win][ring].astype(np.float32).std()) if ring.any() else 0.0
     info = {"shift": d[ring].mean(0).tolist() if ring.any() else [0.0, 0.0], "rms_before": before, "rms_after": after, "contrast": contrast,
             "used": bool(after <= float(tolerance) * contrast)}
     if not info["used"]:
         return image, info
-    warped = warp(source, np.where(valid[..., None], face_map + d, -1.0).astype(np.float32), border="replicate")
     a = (wgt * valid)[..., None]
     out = image.copy()
-    out[win] = np.clip(np.rint(image[win] + a * (warped.astype(np.float32) - image[win])), 0, 255).astype(np.uint8)
+    out[win] = np.clip(np.rint(image[win] + a * (warped - image[win])), 0, 255).astype(np.uint8)
     return out, info
 
 
