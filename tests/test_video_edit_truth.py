@@ -229,17 +229,17 @@ def test_the_dtw_mouth_is_registered_onto_the_frame_when_the_fit_is_off(scene, e
     np.testing.assert_array_equal(plain.source_index, reg.source_index)
     other = [t for t in range(scene.frames) if reg.source_index[t] != t]
     assert other and reg.report["mouth_from_source"] == other
-    # the source positions move by the difference of the two cameras' errors, beyond what the
-    # registration moves with the true cameras (the aliased 96 px frames differ a little anyway)
+    # with the true cameras a registration rarely removes a quarter of the difference (MOUTH_GAIN),
+    # so the mouths stay where the meshes put them (but on one frame of these aliased 96 px frames
+    # of a fast smile, whose mouths differ most)
     exact = edit_video(video, _SceneFit(scene), edits, mouth_shift=0.05, **kw)
     np.testing.assert_array_equal(exact.source_index, reg.source_index)
+    assert sum(dx == dy == 0 for _f, dx, dy in exact.report["mouth_shift"]) >= len(other) - 1
+    # with the cameras off, the source positions move by the difference of the two cameras' errors
+    # (1.17 px), but on at most one frame
     shifts = {f: np.array([dx, dy]) for f, dx, dy in reg.report["mouth_shift"]}
-    base = {f: np.array([dx, dy]) for f, dx, dy in exact.report["mouth_shift"]}
-    for t in other:
-        j = int(reg.source_index[t])
-        moved, error = shifts[t] - base[t], offsets[t] - offsets[j]         # error: 1.17 px
-        assert (np.sign(moved) == np.sign(error)).all()
-        np.testing.assert_allclose(moved, error, atol=0.6)
+    close = [np.allclose(shifts[t], offsets[t] - offsets[int(reg.source_index[t])], atol=0.6) for t in other]
+    assert sum(close) >= len(other) - 1
     assert all(dx == dy == 0 for _f, dx, dy in plain.report["mouth_shift"])
     gain = [_mouth_psnr(reg.frames, truth, scene, fit, reg.desired, lips, t)
             - _mouth_psnr(plain.frames, truth, scene, fit, reg.desired, lips, t) for t in other]

@@ -27,7 +27,10 @@ show itself) and the rest of the face from its own warp: resampling a whole othe
 more than it brings (``docs/video_edit/README.md``, "Edits against a fairer truth"); and the
 mouth's hole between the desired inner lips is mapped as teeth fixed to the head
 (:func:`rigid_mouth_map`), so a suppressed smile's lips slide over the teeth instead of
-squeezing them.
+squeezing them. The source's mouth is first registered onto the frame's own warp
+(:func:`register_mouth`: a video fit places each frame's mesh a pixel or so off, differently in
+every frame, which the frame's own warp does not see but another frame's mouth does) and is
+taken only where it then agrees with it on the lips and the skin around them (``mouth_tolerance``).
 
 The compositing region is not a per-frame graph cut (as in the photo transfer,
 :mod:`facegeo.apps.transfer`): a cut chosen anew on every frame moves from frame to frame and
@@ -86,6 +89,12 @@ is registered onto the frame's own warp (:func:`register_mouth`; 0: not register
 places each frame's mesh with an error of about a pixel that differs from frame to frame (the
 pose and the landmarks' noise): the frame's own warp moves with its own mesh and does not see
 it, but a mouth from another frame lands off by the difference of the two errors."""
+
+MOUTH_GAIN = 0.25
+"""The registration of :func:`register_mouth` is kept only where it removes at least this
+fraction of the RMS difference on the ring: an error of the fit (a video fit's mouth lands off
+by a pixel) explains much of the difference, while the appearance of another frame (with exact
+meshes) is not a matter of position and a shift would only trade one difference for another."""
 
 MOUTH_MOTION = "affine"
 """How :func:`register_mouth` lays the DTW mouth onto the frame's own warp: ``"affine"`` (a shift
@@ -428,14 +437,15 @@ def mouth_ring(dst, lips, offset, weight, valid) -> np.ndarray:
 
 
 def register_mouth(source, face_map, valid, reference, ring, *, limit: float, iterations: int = 5,
-                   motion: str = "translation") -> tuple[np.ndarray, float, float, np.ndarray]:
+                   motion: str = "translation", gain: float = 0.0) -> tuple[np.ndarray, float, float, np.ndarray]:
     """The shift of the source positions that best lays the warped DTW mouth onto the frame's own warp.
 
     Lucas-Kanade (Gauss-Newton) in the displacement ``d`` of the source positions: the
     least-squares ``d`` of ``source(face_map + d) - reference`` over ``ring`` (all three
     channels; gradients of the warped source by Sobel), ``d`` a translation or an affine field
     about the ring's centre (``motion``); a few iterations from 0, ``|d|`` kept within ``limit``
-    on the ring. Kept only if it lowers the RMS difference (else 0). The frame's own warp is the
+    on the ring. Kept only if it lowers the RMS difference by at least the fraction ``gain``
+    (else 0). The frame's own warp is the
     reference because it moves with the frame's own fitted mesh: what the registration removes
     is the difference between the two frames' fitting errors.
 
@@ -448,6 +458,7 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
     limit : float, px; iterations : int
     motion : {"translation", "affine"}
         ``affine``: also a linear term ``B (x - c)`` about the ring's centre ``c`` (``B`` 2 x 2).
+    gain : float in [0, 1), the least fraction of the RMS difference the registration must remove
 
     Returns
     -------
@@ -501,7 +512,7 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
         if float(np.abs(step[:2]).max()) < 0.02:
             break
     after = rms(img)
-    return (d, before, after, img) if after < before else (zero, before, before, first)
+    return (d, before, after, img) if after < (1.0 - gain) * before else (zero, before, before, first)
 
 
 def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, backend: str, *,
@@ -534,7 +545,7 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     face_map = face_map + off
     ring = mouth_ring(dst, lips, off, wgt, valid)
     d, before, after, warped = register_mouth(source, face_map, valid, image[win], ring, limit=float(shift) * width,
-                                      motion=MOUTH_MOTION)
+                                      motion=MOUTH_MOTION, gain=MOUTH_GAIN)
     contrast = float(image[win][ring].astype(np.float32).std()) if ring.any() else 0.0
     info = {"shift": d[ring].mean(0).tolist() if ring.any() else [0.0, 0.0], "rms_before": before, "rms_after": after, "contrast": contrast,
             "used": bool(after <= float(tolerance) * contrast)}
