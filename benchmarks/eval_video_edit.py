@@ -17,8 +17,10 @@ differs from the input:
   boundary correction + compositing), with the lips (default; ``--no-lips``: without): rigid
   teeth between the inner lips, and the mouth alone taken from the DTW source (``--whole-face``:
   the whole face from it, as the thesis), registered onto the frame's own warp
-  (``--mouth-shift``, 0: not registered) and kept only where it agrees with it on the lips
-  (``--mouth-tolerance``, inf: always);
+  (``--mouth-shift``, 0: not registered; ``--mouth-motion``, ``--mouth-gain``: the module's
+  constants of the registration) and kept only where it agrees with it on the lips
+  (``--mouth-tolerance``, inf: always; ``--mouth-shift 0 --mouth-tolerance inf`` is the synthesis
+  before the registration);
 - ``flow only``: the same with ``dtw=False`` (each frame warped from itself by the flow from its
   fitted mesh to its desired mesh: no DTW, no residual; the lips' rigid teeth as the edit);
 - ``2d landmarks``: a thin-plate-spline warp of each frame moving its landmarks by the change of
@@ -268,7 +270,16 @@ def main(argv=None) -> int:
                     help="mouth_shift of the edits (default edit_video's MOUTH_SHIFT; 0: the DTW mouth not registered)")
     ap.add_argument("--mouth-tolerance", type=float, default=None,
                     help="mouth_tolerance of the edits (default edit_video's MOUTH_TOLERANCE; inf: the DTW mouth always)")
+    ap.add_argument("--mouth-motion", default=None, choices=["translation", "affine"],
+                    help="MOUTH_MOTION of the registration (default the module's)")
+    ap.add_argument("--mouth-gain", type=float, default=None, help="MOUTH_GAIN of the registration (default the module's)")
     args = ap.parse_args(argv)
+    import facegeo.apps.video_edit as ve
+
+    if args.mouth_motion is not None:
+        ve.MOUTH_MOTION = args.mouth_motion
+    if args.mouth_gain is not None:
+        ve.MOUTH_GAIN = args.mouth_gain
     rows = []
     for model in args.models.split(","):
         sfm = None
