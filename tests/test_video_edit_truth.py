@@ -276,3 +276,28 @@ def test_a_dtw_mouth_that_disagrees_with_the_frame_is_not_taken(scene, expressiv
     # on the clean video every DTW mouth agrees with its frame and is taken
     clean_run = edit_video(video, fit, edits, **kw)
     assert clean_run.report["mouth_kept_own"] == [] and clean_run.report["mouth_from_source"] == other
+
+
+def test_register_mouth_finds_a_known_shift_and_checks_its_motion():
+    from facegeo.apps.video_edit import register_mouth
+
+    rng = np.random.default_rng(2)
+    import cv2
+
+    source = cv2.GaussianBlur(rng.integers(0, 255, (60, 80, 3)).astype(np.uint8), (0, 0), 2.0)
+    ys, xs = np.mgrid[10:40, 20:60].astype(np.float32)
+    face_map = np.stack([xs, ys], -1)
+    valid = np.ones(xs.shape, bool)
+    ring = valid.copy()
+    # the reference shows the source 0.6 px to the right and 0.4 px down of where the map samples it
+    from facegeo.imageops.warp import warp
+
+    reference = warp(source, face_map + np.float32([0.6, 0.4]), border="replicate")
+    for motion in ("translation", "affine"):
+        d, before, after, warped = register_mouth(source, face_map, valid, reference, ring, limit=2.0, motion=motion)
+        np.testing.assert_allclose(d[ring].mean(0), [0.6, 0.4], atol=0.1)
+        assert after < 0.5 * before
+    d, before, after, _ = register_mouth(source, face_map, valid, reference, ring, limit=0.0)
+    assert not d.any() and after == before                      # limit 0: not registered
+    with pytest.raises(InputError):
+        register_mouth(source, face_map, valid, reference, ring, limit=2.0, motion="projective")

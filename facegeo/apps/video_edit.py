@@ -54,7 +54,7 @@ from ..video.io import parse_frame_span
 __all__ = ["Magnify", "Replace", "ChangeIdentity", "EditResult", "desired_expressions", "desired_identity",
            "neutral_expression", "edited_runs", "fill_face_map", "membrane_blend", "BLENDS", "choose_source_frames", "synthesize_frame", "edit_video",
            "MAX_WARP", "BAND", "REACH", "POSE_WEIGHT", "OWN_MARGIN", "MOUTH_REACH", "mouth_weight",
-           "MOUTH_SHIFT", "MOUTH_TOLERANCE", "register_mouth",
+           "MOUTH_SHIFT", "MOUTH_GAIN", "MOUTH_MOTION", "MOUTH_TOLERANCE", "register_mouth", "mouth_ring",
            "rigid_mouth_map", "lip_vertices", "MEMBRANE_COARSE", "SegmentedFit", "fit_shots",
            "write_intermediates", "EditPlan", "ChunkResult", "plan_edit", "synthesize_chunk", "assemble_edit",
            "edits_from_options"]
@@ -438,16 +438,15 @@ def mouth_ring(dst, lips, offset, weight, valid) -> np.ndarray:
 
 def register_mouth(source, face_map, valid, reference, ring, *, limit: float, iterations: int = 5,
                    motion: str = "translation", gain: float = 0.0) -> tuple[np.ndarray, float, float, np.ndarray]:
-    """The shift of the source positions that best lays the warped DTW mouth onto the frame's own warp.
+    """The displacement of the source positions that best lays the warped DTW mouth onto the frame's own warp.
 
     Lucas-Kanade (Gauss-Newton) in the displacement ``d`` of the source positions: the
     least-squares ``d`` of ``source(face_map + d) - reference`` over ``ring`` (all three
     channels; gradients of the warped source by Sobel), ``d`` a translation or an affine field
     about the ring's centre (``motion``); a few iterations from 0, ``|d|`` kept within ``limit``
     on the ring. Kept only if it lowers the RMS difference by at least the fraction ``gain``
-    (else 0). The frame's own warp is the
-    reference because it moves with the frame's own fitted mesh: what the registration removes
-    is the difference between the two frames' fitting errors.
+    (else 0). The frame's own warp is the reference because it moves with the frame's own fitted
+    mesh: what the registration removes is the difference between the two frames' fitting errors.
 
     Parameters
     ----------
@@ -470,6 +469,8 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
 
     from ..imageops.warp import warp
 
+    if motion not in ("translation", "affine"):
+        raise InputError(f"motion: expected 'translation' or 'affine', got {motion!r}")
     ref = reference.astype(np.float32)[ring]
     sample = lambda d: warp(source, np.where(valid[..., None], face_map + d, -1.0).astype(np.float32),
                             border="replicate").astype(np.float32)
@@ -525,8 +526,7 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     ``shift`` times the face width); the result enters ``image`` by the mouth weight, only where
     the map is valid, and only if it then differs from ``image`` on :func:`mouth_ring` by at most
     ``tolerance`` times the ring's contrast, RMS (else ``image`` is returned: the frame keeps its
-    own mouth). No
-    optical flow is needed: the window lies inside the face.
+    own mouth). No optical flow is needed: the window lies inside the face.
 
     Returns
     -------
@@ -544,11 +544,11 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, (h, w))
     face_map = face_map + off
     ring = mouth_ring(dst, lips, off, wgt, valid)
-    d, before, after, warped = register_mouth(source, face_map, valid, image[win], ring, limit=float(shift) * width,
-                                      motion=MOUTH_MOTION, gain=MOUTH_GAIN)
+    d, before, after, warped = register_mouth(source, face_map, valid, image[win], ring,
+                                              limit=float(shift) * width, motion=MOUTH_MOTION, gain=MOUTH_GAIN)
     contrast = float(image[win][ring].astype(np.float32).std()) if ring.any() else 0.0
-    info = {"shift": d[ring].mean(0).tolist() if ring.any() else [0.0, 0.0], "rms_before": before, "rms_after": after, "contrast": contrast,
-            "used": bool(after <= float(tolerance) * contrast)}
+    info = {"shift": d[ring].mean(0).tolist() if ring.any() else [0.0, 0.0], "rms_before": before,
+            "rms_after": after, "contrast": contrast, "used": bool(after <= float(tolerance) * contrast)}
     if not info["used"]:
         return image, info
     a = (wgt * valid)[..., None]
