@@ -611,14 +611,20 @@ def _shape_of(win) -> tuple[int, int]:
     return win[0].stop - win[0].start, win[1].stop - win[1].start
 
 
+_REGION_PAD = 6
+"""Pixels (px) around a window that its GL face map also covers, so that holes near the window's edge take
+the same nearest valid pixel as on the whole map."""
+
+
 def _window_face_map(src, dst, faces, size, win, backend: str, extent=None) -> tuple[np.ndarray, np.ndarray]:
     """The face backward map (holes filled, :func:`fill_face_map`) on the pixels of ``win``, in ``win``'s coordinates.
 
     ``(h', w', 2)`` float32 source coordinates relative to the window's corner and ``(h', w')``
     bool validity: the full-frame map cropped and shifted. The exact map is rasterized only in a
     window holding ``win`` and the source face (a surface point outside that lies outside the
-    frame, so the map's inside-the-image test is the frame's); the GL map costs the same at any
-    size and keeps one GL context per size, so it covers the frame. ``extent`` ((x, y) lowest, highest px), optional: where the
+    frame, so the map's inside-the-image test is the frame's); the GL map keeps one GL context
+    per size, so it is drawn on the whole frame but only inside ``win`` (``region``, grown by
+    :data:`_REGION_PAD`). ``extent`` ((x, y) lowest, highest px), optional: where the
     source positions of ``win``'s pixels can lie (default: the source mesh's box).
     """
     from ..flow.expression import map_method
@@ -632,8 +638,11 @@ def _window_face_map(src, dst, faces, size, win, backend: str, extent=None) -> t
         np.maximum([win[1].stop - 1, win[0].stop - 1], shi + 2), (h, w))
     map_off = np.array([map_win[1].start, map_win[0].start], float)
     shift = np.r_[map_off, 0.0]
+    # GL: only the window (grown by _REGION_PAD for the hole filling's nearest valid pixels) is drawn
+    region = np.s_[max(win[0].start - _REGION_PAD, 0):win[0].stop + _REGION_PAD,
+                   max(win[1].start - _REGION_PAD, 0):win[1].stop + _REGION_PAD] if method == "gl" else None
     face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
-                                        method=method)
+                                        method=method, region=region)
     face_map, face_valid = fill_face_map(face_map, face_valid)
     inner = np.s_[win[0].start - map_win[0].start:win[0].stop - map_win[0].start,
                   win[1].start - map_win[1].start:win[1].stop - map_win[1].start]
