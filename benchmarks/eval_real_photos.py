@@ -126,6 +126,7 @@ class Fit:
     sd: float
     limit: float
     model: str = ""
+    landmark_vertices: np.ndarray | None = None
 
 
 class Fitters:
@@ -165,7 +166,8 @@ class Fitters:
         margin = REAL_FACE_NEUTRAL_MARGIN if name == "corpus" else None      # as facegeo fit
         r = fit_single(landmarks, models, definition, weights=weights, contour=self.contour, family=name,
                        neutral_margin=margin)
-        return Fit(r.vertices, np.asarray(r.vertices_image)[:, :2], r.mahalanobis, r.mahalanobis_limit, r.model_name)
+        return Fit(r.vertices, np.asarray(r.vertices_image)[:, :2], r.mahalanobis, r.mahalanobis_limit, r.model_name,
+                   r.landmark_vertices)
 
     def held_out_error(self, name: str, fit: Fit, landmarks, group: str) -> float:
         """Mean distance (px) of a held-out group's annotated points from the fit (module docstring, b)."""
@@ -314,9 +316,42 @@ def write_sheets(folder: Path, fitters: Fitters, cases, rows) -> list[Path]:
     return written
 
 
-VALIDATION_RULES = ("closest", "hull", "outward", "silhouette:0", "silhouette:1", "silhouette:2")
-"""Jaw rules of ``--validate``: a :data:`facegeo.fit.contour.CONTOUR_MODES` name, ``silhouette:W`` with
-:data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``."""
+VALIDATION_RULES = ("closest", "hull", "outward", "silhouette:0", "silhouette:1", "silhouette:2",
+                    "closest/normal", "silhouette/point", "silhouette/normal", "silhouette/normal@0.03",
+                    "silhouette/normal@0.1", "silhouette/normal@0.3")
+"""Jaw rules of ``--validate``: ``MODE[:W][/RESIDUAL[@T]]``, a :data:`facegeo.fit.contour.CONTOUR_MODES`
+name, with :data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``, and the jaw residual
+(:func:`jaw_setting`) set to ``RESIDUAL`` ("point" or "normal") with tangent weight ``T``; the parts left
+out keep the library's values."""
+
+
+def jaw_setting(mode: str, text: str) -> None:
+    """Set the jaw residual of rule ``mode`` from ``RESIDUAL[@T]`` (:data:`facegeo.fit.contour.JAW_RESIDUAL`,
+    :data:`facegeo.fit.contour.OUTLINE_TANGENT_WEIGHT`); callers restore them (:func:`saved_jaw_settings`)."""
+    from facegeo.errors import UnknownNameError
+    from facegeo.fit import contour
+
+    residual, _, tangent = text.partition("@")
+    if residual not in contour.JAW_RESIDUALS:
+        raise UnknownNameError(f"jaw residual: unknown {residual!r}; known: {', '.join(contour.JAW_RESIDUALS)}")
+    contour.JAW_RESIDUAL[contour.check_contour(mode)] = residual
+    if tangent:
+        contour.OUTLINE_TANGENT_WEIGHT = float(tangent)
+
+
+def saved_jaw_settings() -> tuple:
+    """The jaw-rule module settings :func:`validate_rules` and ``--jaw-residual`` change, to restore."""
+    from facegeo.fit import contour
+
+    return dict(contour.JAW_RESIDUAL), contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW
+
+
+def restore_jaw_settings(saved: tuple) -> None:
+    from facegeo.fit import contour
+
+    contour.JAW_RESIDUAL.clear()
+    contour.JAW_RESIDUAL.update(saved[0])
+    contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW = saved[1], saved[2]
 
 
 def validation_frames(video: Path, count: int) -> list:
@@ -339,26 +374,46 @@ def validation_frames(video: Path, count: int) -> list:
 
 def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES) -> dict:
     """rule -> mean |jaw-silhouette distance| (eye-corner distances) of the corpus fit over ``frames``
-    (the validation set for the jaw rule: the annotated photos stay the test set)."""
+    (the validation set for the jaw rule: the annotated photos stay the test set).
+
+    Also printed per rule: the inner landmarks' mean distance to their vertices, the jaw points' mean
+    distance to their matched vertices (eye-corner distances) and the CPU seconds per fit.
+    """
+    import time
+
     from facegeo.fit import contour
 
-    saved = (fitters.contour, contour.SILHOUETTE_WINDOW)
+    saved, saved_rule = saved_jaw_settings(), fitters.contour
     out = {}
     try:
         for rule in rules:
-            mode, _, window = rule.partition(":")
+            restore_jaw_settings(saved)
+            head, _, residual = rule.partition("/")
+            mode, _, window = head.partition(":")
             fitters.contour = mode
             if window:
                 contour.SILHOUETTE_WINDOW = int(window)
-            d = []
+            if residual:
+                jaw_setting(mode, residual)
+            d, inner, matched = [], [], []
+            cpu = time.process_time()
             for _, x in frames:
                 fit = fitters.fit("corpus", x, 0, 0)
+                iod = eye_corner_distance(x)
                 d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("corpus"), x[:N_JAW])))
-                         / eye_corner_distance(x))
+                         / iod)
+                proj = fit.vertices_image[fit.landmark_vertices]
+                dist = np.linalg.norm(proj - x, axis=1) / iod
+                inner.append(dist[N_JAW:].mean())
+                matched.append(dist[:N_JAW].mean())
+            cpu = (time.process_time() - cpu) / max(len(frames), 1)
             out[rule] = float(np.mean(d))
-            print(f"validation {rule}: corpus jaw-silhouette {out[rule]:.4f} over {len(d)} frames", flush=True)
+            print(f"validation {rule}: corpus jaw-silhouette {out[rule]:.4f}, inner {np.mean(inner):.4f}, jaw to "
+                  f"matched vertex {np.mean(matched):.4f} over {len(d)} frames; {cpu * 1e3:.0f} ms CPU per fit",
+                  flush=True)
     finally:
-        fitters.contour, contour.SILHOUETTE_WINDOW = saved
+        restore_jaw_settings(saved)
+        fitters.contour = saved_rule
     return out
 
 
@@ -369,6 +424,9 @@ def main(argv=None) -> int:
     p.add_argument("--contour", default=None,
                    help="facegeo's jaw matching rule (facegeo.fit.contour; default: each family's, "
                         "facegeo.fit.defaults.CONTOUR)")
+    p.add_argument("--jaw-residual", default=None, metavar="RESIDUAL[@T]",
+                   help="the jaw residual of facegeo's rule for the corpus (point, normal; T: the tangent "
+                        "weight; default: facegeo.fit.contour.JAW_RESIDUAL)")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     p.add_argument("--sheets", type=Path, default=None, help="write the contact sheets into this folder")
     p.add_argument("--validate", type=int, default=0, metavar="N",
@@ -380,6 +438,10 @@ def main(argv=None) -> int:
     if data is None:
         return 2
     fitters = Fitters(data, args.iterations, args.contour)
+    if args.jaw_residual:
+        from facegeo.fit.defaults import CONTOUR
+
+        jaw_setting(args.contour or CONTOUR["corpus"], args.jaw_residual)
     if args.validate:
         validate_rules(fitters, validation_frames(data / "video" / "franck.webm", args.validate))
         return 0

@@ -54,7 +54,7 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition, landmark_weights
 from ..validate import check_array, check_point_spread, point_spread
 from .cameras import camera_from_params, camera_params, estimate_camera, refine_camera, rotation_and_derivatives
-from .contour import check_contour, match_jaw
+from .contour import check_contour, jaw_metric, match_jaw
 from .results import FitResult, mahalanobis
 
 __all__ = ["LandmarkRows", "landmark_rows", "prior_scale", "check_landmarks", "degenerate_camera", "MIN_SCALE_RATIO",
@@ -183,6 +183,7 @@ class Photo:
         self.sel = rows.frontal.copy()             # (68,) rows of cand per landmark
         self.seen: set = set()
         self.camera: WeakPerspective | None = None
+        self.metric = jaw_metric(landmarks, contour)   # (17, 2, 2) jaw residual matrices or None (point)
 
     def update(self, shape_c: np.ndarray) -> bool:
         """Camera for the current ``(q, 3)`` candidate shape, then jaw matching; True if the jaw changed."""
@@ -223,7 +224,7 @@ class Photo:
 
     def normal_equations(self, mean_c: np.ndarray, jac_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:func:`normal_equations` at this photo's camera and correspondences (``(q, ...)`` inputs)."""
-        return normal_equations(self.camera, self.x, self.w, mean_c[self.sel], jac_c[self.sel])
+        return normal_equations(self.camera, self.x, self.w, mean_c[self.sel], jac_c[self.sel], jaw_metric=self.metric)
 
     def residuals(self, shape_c: np.ndarray) -> np.ndarray:
         """(68,) px distances of the projected landmark vertices of ``shape_c`` (q, 3) to the landmarks."""
@@ -232,7 +233,7 @@ class Photo:
 
 # ----------------------------------------------------------------------------- linear algebra
 
-def normal_equations(camera: WeakPerspective, landmarks, weights, mean_sel, jac_sel):
+def normal_equations(camera: WeakPerspective, landmarks, weights, mean_sel, jac_sel, *, jaw_metric=None):
     """Data-term normal equations ``(H (d, d), g (d,))`` for ``X_k = mean_sel[k] + jac_sel[k] @ theta``.
 
     With ``P`` the camera's ``(2, 3)`` linear part divided by its scale ``s`` and ``t`` its
@@ -243,12 +244,28 @@ def normal_equations(camera: WeakPerspective, landmarks, weights, mean_sel, jac_
     Parameters
     ----------
     landmarks : (K, 2) px; weights : (K,); mean_sel : (K, 3) mm; jac_sel : (K, 3, d) mm
+    jaw_metric : (17, 2, 2) or None
+        The jaw rows' residual matrices ``M_k`` (:func:`facegeo.fit.contour.jaw_metric`): ``A_k`` and
+        ``b_k`` of the first 17 rows become ``M_k A_k`` and ``M_k b_k``.
     """
     m = camera.matrix[:2, :3] / camera.scale
     a = np.einsum("ij,kjd->kid", m, jac_sel)
     b = (landmarks - camera.matrix[:2, 3]) / camera.scale - mean_sel @ m.T
+    if jaw_metric is not None:
+        a, b = _outline_rows(jaw_metric, a), _outline_rows(jaw_metric, b)
     aw = a * np.asarray(weights)[:, None, None]
     return np.einsum("kid,kie->de", aw, a), np.einsum("kid,ki->d", aw, b)
+
+
+def _outline_rows(metric: np.ndarray | None, arr: np.ndarray) -> np.ndarray:
+    """``arr`` (K, 2, ...) with its first 17 rows (the jaw) multiplied by ``metric`` (17, 2, 2) (a copy),
+    or ``arr`` itself when ``metric`` is None (point residuals): the point-to-outline jaw residual
+    ``M_k r_k`` and its Jacobian ``M_k J_k`` (:func:`facegeo.fit.contour.jaw_metric`)."""
+    if metric is None:
+        return arr
+    out = arr.copy()
+    out[:N_JAW] = np.einsum("kij,kj...->ki...", metric, arr[:N_JAW])
+    return out
 
 
 def linear_shape(mean_c: np.ndarray, jac_c: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -371,7 +388,7 @@ class _LMProblem:
             X, _ = self.model_at(i, th, ph.sel)
             m = camera_matrix(p[6 * i:6 * i + 6])
             proj = X @ m[:, :3].T + m[:, 3]
-            self.r[self.offsets[i]:self.offsets[i + 1]] = ((proj - ph.x) * self.sws[i]).ravel()
+            self.r[self.offsets[i]:self.offsets[i + 1]] = _outline_rows(ph.metric, (proj - ph.x) * self.sws[i]).ravel()
         rp = self.prior_rows @ th - self.prior_rhs
         return float(self.r @ self.r + rp @ rp)
 
@@ -390,6 +407,8 @@ class _LMProblem:
             blk[:, 0, 6 * i + 4] = sw[:, 0]
             blk[:, 1, 6 * i + 5] = sw[:, 1]
             blk[:, :, tb] = np.matmul(mats[3], jx) * sw[:, :, None]
+            if ph.metric is not None:
+                blk[:N_JAW] = _outline_rows(ph.metric, blk[:N_JAW])
         jtj = self.jac.T @ self.jac
         jtj[tb, tb] += self.hp
         jtr = self.jac.T @ self.r

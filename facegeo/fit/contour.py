@@ -20,6 +20,17 @@ current camera. Modes (``contour=`` of the fits):
   :func:`facegeo.render.ground_truth_landmarks` puts the rendered truth's jaw points and where an
   annotator puts them on a photo: the visible outline.
 
+Jaw residual (:data:`JAW_RESIDUAL`, :func:`jaw_metric`). A jaw landmark marks a point of the outline,
+not of a vertex, so with ``"normal"`` the fits of :mod:`facegeo.fit._solver` (single, joint, tensor,
+mixture) measure a jaw landmark's residual only across the outline: ``n^T (P(X) - x)`` with ``n`` the
+unit normal, in the image, of the landmark jaw polyline at that landmark (the outline's tangent from
+the neighbouring jaw landmarks, fixed for a photo, so the energy of fixed correspondences is a fixed
+least-squares function and its Gauss-Newton Jacobian is exact: ``n^T dP(X)/dparams``), plus
+:data:`OUTLINE_TANGENT_WEIGHT` times the squared component along the outline; ``"point"``: the full
+2-D residual ``P(X) - x`` (as for the inner landmarks). The other rows are unchanged, and the fits'
+``residuals`` / ``rms`` stay point distances. (:func:`facegeo.fit.fit_video` has its own solver and
+keeps the point residual.)
+
 Facing, for ``"silhouette"``, from the projected candidates alone (no mesh needed): the candidate
 lists form a strip of roughly parallel paths, so the cross product of a candidate's tangent along
 its path and the direction to the nearest candidates of the neighbouring paths (both projected)
@@ -30,6 +41,7 @@ handles) marks front-facing.
 
 from __future__ import annotations
 
+import math
 import weakref
 
 import numpy as np
@@ -37,7 +49,8 @@ import numpy as np
 from ..errors import UnknownNameError
 from ..landmarks.definition import N_JAW
 
-__all__ = ["CONTOUR_MODES", "match_jaw", "check_contour", "facing"]
+__all__ = ["CONTOUR_MODES", "JAW_RESIDUAL", "JAW_RESIDUALS", "OUTLINE_TANGENT_WEIGHT", "match_jaw", "check_contour",
+           "facing", "jaw_metric"]
 
 CONTOUR_MODES = ("hull", "outward", "closest", "silhouette")
 _JAW_ROWS = np.arange(N_JAW)
@@ -49,11 +62,40 @@ and single fits on the corpus validation scenes; wider windows help the rendered
 true mesh a little and real jaws not at all."""
 
 
+JAW_RESIDUALS = ("point", "normal")
+
+JAW_RESIDUAL = {"hull": "point", "outward": "point", "closest": "point", "silhouette": "point"}
+"""rule -> the jaw landmarks' residual in the fits (module docstring): ``"point"`` or ``"normal"``."""
+
+OUTLINE_TANGENT_WEIGHT = 0.0
+"""With the ``"normal"`` residual: weight of the squared residual component along the outline (0: point
+to line; 1: the point residual)."""
+
+
 def check_contour(mode: str) -> str:
     """``mode`` if it is one of :data:`CONTOUR_MODES`, else an UnknownNameError."""
     if mode not in CONTOUR_MODES:
         raise UnknownNameError(f"contour: unknown mode {mode!r}; known: {', '.join(CONTOUR_MODES)}")
     return mode
+
+
+def jaw_metric(landmarks: np.ndarray, mode: str) -> np.ndarray | None:
+    """(17, 2, 2) matrices ``M_k`` that turn jaw landmark ``k``'s residual ``r_k`` (2,) into ``M_k r_k``, or None.
+
+    None for a rule whose :data:`JAW_RESIDUAL` is ``"point"`` (``M = I``). For ``"normal"``:
+    ``M = n n^T + sqrt(t) u u^T`` with ``n`` (17, 2) the unit normals of the jaw polyline of
+    ``landmarks`` (68, 2) px (:func:`jaw_normals`), ``u`` the tangents and ``t``
+    :data:`OUTLINE_TANGENT_WEIGHT`, so ``|M r|^2 = (n^T r)^2 + t (u^T r)^2``. ``M`` is fixed for a
+    photo (it depends on the landmarks only), hence ``M J`` is the exact Jacobian of ``M r``.
+    """
+    residual = JAW_RESIDUAL[check_contour(mode)]
+    if residual == "point":
+        return None
+    if residual != "normal":
+        raise UnknownNameError(f"JAW_RESIDUAL[{mode!r}]: unknown {residual!r}; known: {', '.join(JAW_RESIDUALS)}")
+    n = jaw_normals(landmarks)
+    u = np.stack([-n[:, 1], n[:, 0]], axis=1)
+    return n[:, :, None] * n[:, None, :] + math.sqrt(OUTLINE_TANGENT_WEIGHT) * u[:, :, None] * u[:, None, :]
 
 
 def jaw_normals(x: np.ndarray) -> np.ndarray:
