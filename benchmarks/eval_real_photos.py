@@ -317,24 +317,27 @@ def write_sheets(folder: Path, fitters: Fitters, cases, rows) -> list[Path]:
 
 
 VALIDATION_RULES = ("closest", "hull", "outward", "silhouette:0", "silhouette:1", "silhouette:2",
-                    "closest/normal", "silhouette/point", "silhouette/normal", "silhouette/normal@0.03",
-                    "silhouette/normal@0.1", "silhouette/normal@0.3")
-"""Jaw rules of ``--validate``: ``MODE[:W][/RESIDUAL[@T]]``, a :data:`facegeo.fit.contour.CONTOUR_MODES`
+                    "closest/normal", "silhouette/point", "silhouette/point*2", "silhouette/point*4",
+                    "silhouette/point*8", "silhouette/normal", "silhouette/normal*2", "silhouette/normal*4",
+                    "silhouette/normal*8", "silhouette/normal*16", "silhouette/normal*4@0.1",
+                    "silhouette/normal*8@0.1")
+"""Jaw rules of ``--validate``: ``MODE[:W][/RESIDUAL[*A][@T]]``, a :data:`facegeo.fit.contour.CONTOUR_MODES`
 name, with :data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``, and the jaw residual
-(:func:`jaw_setting`) set to ``RESIDUAL`` ("point" or "normal") with tangent weight ``T``; the parts left
-out keep the library's values."""
+(:func:`jaw_setting`) set to ``RESIDUAL`` ("point" or "normal") with weight ``A`` and tangent weight
+``T``; the parts left out keep the library's values (a weight left out: 1)."""
 
 
 def jaw_setting(mode: str, text: str) -> None:
-    """Set the jaw residual of rule ``mode`` from ``RESIDUAL[@T]`` (:data:`facegeo.fit.contour.JAW_RESIDUAL`,
+    """Set the jaw residual of rule ``mode`` from ``RESIDUAL[*A][@T]`` (:data:`facegeo.fit.contour.JAW_RESIDUAL`,
     :data:`facegeo.fit.contour.OUTLINE_TANGENT_WEIGHT`); callers restore them (:func:`saved_jaw_settings`)."""
     from facegeo.errors import UnknownNameError
     from facegeo.fit import contour
 
-    residual, _, tangent = text.partition("@")
+    head, _, tangent = text.partition("@")
+    residual, _, weight = head.partition("*")
     if residual not in contour.JAW_RESIDUALS:
         raise UnknownNameError(f"jaw residual: unknown {residual!r}; known: {', '.join(contour.JAW_RESIDUALS)}")
-    contour.JAW_RESIDUAL[contour.check_contour(mode)] = residual
+    contour.JAW_RESIDUAL[contour.check_contour(mode)] = (residual, float(weight) if weight else 1.0)
     if tangent:
         contour.OUTLINE_TANGENT_WEIGHT = float(tangent)
 
@@ -372,9 +375,10 @@ def validation_frames(video: Path, count: int) -> list:
     return out
 
 
-def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES) -> dict:
+def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES, size=(360, 288)) -> dict:
     """rule -> mean |jaw-silhouette distance| (eye-corner distances) of the corpus fit over ``frames``
-    (the validation set for the jaw rule: the annotated photos stay the test set).
+    (the validation set for the jaw rule: the annotated photos stay the test set), and ``"eos"``: eos's
+    SFM fit on the same frames (``size``: their width and height, px, for eos's camera).
 
     Also printed per rule: the inner landmarks' mean distance to their vertices, the jaw points' mean
     distance to their matched vertices (eye-corner distances) and the CPU seconds per fit.
@@ -414,6 +418,13 @@ def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES) -> dict:
     finally:
         restore_jaw_settings(saved)
         fitters.contour = saved_rule
+    d = []
+    for _, x in frames:           # for comparison: eos's SFM fit
+        fit = fitters.fit("eos", x, *size)
+        d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("eos"), x[:N_JAW])))
+                 / eye_corner_distance(x))
+    out["eos"] = float(np.mean(d))
+    print(f"validation eos (SFM, for comparison): jaw-silhouette {out['eos']:.4f} over {len(d)} frames", flush=True)
     return out
 
 
@@ -424,9 +435,9 @@ def main(argv=None) -> int:
     p.add_argument("--contour", default=None,
                    help="facegeo's jaw matching rule (facegeo.fit.contour; default: each family's, "
                         "facegeo.fit.defaults.CONTOUR)")
-    p.add_argument("--jaw-residual", default=None, metavar="RESIDUAL[@T]",
-                   help="the jaw residual of facegeo's rule for the corpus (point, normal; T: the tangent "
-                        "weight; default: facegeo.fit.contour.JAW_RESIDUAL)")
+    p.add_argument("--jaw-residual", default=None, metavar="RESIDUAL[*A][@T]",
+                   help="the jaw residual of facegeo's rule for the corpus (point, normal; A: its weight, T: the "
+                        "tangent weight; default: facegeo.fit.contour.JAW_RESIDUAL)")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     p.add_argument("--sheets", type=Path, default=None, help="write the contact sheets into this folder")
     p.add_argument("--validate", type=int, default=0, metavar="N",
@@ -443,7 +454,11 @@ def main(argv=None) -> int:
 
         jaw_setting(args.contour or CONTOUR["corpus"], args.jaw_residual)
     if args.validate:
-        validate_rules(fitters, validation_frames(data / "video" / "franck.webm", args.validate))
+        from facegeo.video.io import probe_video
+
+        video = data / "video" / "franck.webm"
+        info = probe_video(video)
+        validate_rules(fitters, validation_frames(video, args.validate), size=(info.width, info.height))
         return 0
     cases = load_cases(data / "faces")
     rows = evaluate(fitters, cases)

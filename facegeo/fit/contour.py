@@ -64,8 +64,11 @@ true mesh a little and real jaws not at all."""
 
 JAW_RESIDUALS = ("point", "normal")
 
-JAW_RESIDUAL = {"hull": "point", "outward": "point", "closest": "point", "silhouette": "point"}
-"""rule -> the jaw landmarks' residual in the fits (module docstring): ``"point"`` or ``"normal"``."""
+JAW_RESIDUAL = {"hull": ("point", 1.0), "outward": ("point", 1.0), "closest": ("point", 1.0),
+                "silhouette": ("normal", 4.0)}
+"""rule -> ``(residual, weight)``: the jaw landmarks' residual in the fits (module docstring), ``"point"`` or
+``"normal"``, and a factor on the jaw landmarks' squared residuals (on top of the fit's landmark weights;
+it does not enter the prior's scale :func:`facegeo.fit._solver.prior_scale`)."""
 
 OUTLINE_TANGENT_WEIGHT = 0.0
 """With the ``"normal"`` residual: weight of the squared residual component along the outline (0: point
@@ -82,20 +85,22 @@ def check_contour(mode: str) -> str:
 def jaw_metric(landmarks: np.ndarray, mode: str) -> np.ndarray | None:
     """(17, 2, 2) matrices ``M_k`` that turn jaw landmark ``k``'s residual ``r_k`` (2,) into ``M_k r_k``, or None.
 
-    None for a rule whose :data:`JAW_RESIDUAL` is ``"point"`` (``M = I``). For ``"normal"``:
-    ``M = n n^T + sqrt(t) u u^T`` with ``n`` (17, 2) the unit normals of the jaw polyline of
-    ``landmarks`` (68, 2) px (:func:`jaw_normals`), ``u`` the tangents and ``t``
-    :data:`OUTLINE_TANGENT_WEIGHT`, so ``|M r|^2 = (n^T r)^2 + t (u^T r)^2``. ``M`` is fixed for a
-    photo (it depends on the landmarks only), hence ``M J`` is the exact Jacobian of ``M r``.
+    With :data:`JAW_RESIDUAL` ``(residual, a)`` of the rule: ``"point"``, ``M = sqrt(a) I`` (None when
+    ``a`` is 1); ``"normal"``, ``M = sqrt(a) (n n^T + sqrt(t) u u^T)`` with ``n`` (17, 2) the unit
+    normals of the jaw polyline of ``landmarks`` (68, 2) px (:func:`jaw_normals`), ``u`` the tangents
+    and ``t`` :data:`OUTLINE_TANGENT_WEIGHT`, so ``|M r|^2 = a ((n^T r)^2 + t (u^T r)^2)``. ``M`` is
+    fixed for a photo (it depends on the landmarks only), hence ``M J`` is the exact Jacobian of ``M r``.
     """
-    residual = JAW_RESIDUAL[check_contour(mode)]
+    residual, weight = JAW_RESIDUAL[check_contour(mode)]
+    if residual not in JAW_RESIDUALS or not weight >= 0:
+        raise UnknownNameError(f"JAW_RESIDUAL[{mode!r}]: unknown {(residual, weight)!r}; known residuals: "
+                               f"{', '.join(JAW_RESIDUALS)}, with a weight >= 0")
     if residual == "point":
-        return None
-    if residual != "normal":
-        raise UnknownNameError(f"JAW_RESIDUAL[{mode!r}]: unknown {residual!r}; known: {', '.join(JAW_RESIDUALS)}")
+        return None if weight == 1.0 else np.broadcast_to(math.sqrt(weight) * np.eye(2), (N_JAW, 2, 2))
     n = jaw_normals(landmarks)
     u = np.stack([-n[:, 1], n[:, 0]], axis=1)
-    return n[:, :, None] * n[:, None, :] + math.sqrt(OUTLINE_TANGENT_WEIGHT) * u[:, :, None] * u[:, None, :]
+    m = n[:, :, None] * n[:, None, :] + math.sqrt(OUTLINE_TANGENT_WEIGHT) * u[:, :, None] * u[:, None, :]
+    return math.sqrt(weight) * m
 
 
 def jaw_normals(x: np.ndarray) -> np.ndarray:
