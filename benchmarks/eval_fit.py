@@ -358,6 +358,9 @@ def main(argv=None) -> int:
     p.add_argument("--contour", default=None, metavar="RULE",
                    help="jaw rule of the single fits (facegeo.fit.contour; default: fit_single's, 'closest'); "
                         "e.g. silhouette, what facegeo fit uses with the corpus (facegeo.fit.defaults.CONTOUR)")
+    p.add_argument("--jaw-residual", default=None, metavar="RESIDUAL[*A][@T]",
+                   help="jaw residual of the single fits' rule (--contour, else 'closest'): point or normal, A its "
+                        "weight, T the tangent weight (facegeo.fit.contour.JAW_RESIDUAL; default: the rule's own)")
     p.add_argument("--fix", nargs="+", default=[], metavar="NAME=VALUE",
                    help="choose only among the grid entries with these values (e.g. prior=0.3 weights=uniform; "
                         "names a method's grid lacks are ignored for it): a cheaper run, e.g. with --train-identities")
@@ -389,6 +392,13 @@ def main(argv=None) -> int:
     else:
         corpus, models, tensor = setup(args.train_identities, components)
     _CTX.update(corpus=corpus, models=models, tensor=tensor, family=args.model, contour=args.contour)
+    if args.jaw_residual:  # set before the pool forks, so the workers inherit it
+        from facegeo.fit import contour as jaw_rules
+
+        residual, weight, tangent = jaw_rules.parse_jaw_residual(args.jaw_residual)
+        jaw_rules.JAW_RESIDUAL[jaw_rules.check_contour(args.contour or "closest")] = (residual, weight)
+        if tangent is not None:
+            jaw_rules.OUTLINE_TANGENT_WEIGHT = tangent
     if args.jobs > 1:      # forked before any GL context exists in this process
         import multiprocessing
 

@@ -318,9 +318,9 @@ def write_sheets(folder: Path, fitters: Fitters, cases, rows) -> list[Path]:
 
 VALIDATION_RULES = ("closest", "hull", "outward", "silhouette:0", "silhouette:1", "silhouette:2",
                     "closest/normal", "silhouette/point", "silhouette/point*2", "silhouette/point*4",
-                    "silhouette/point*8", "silhouette/normal", "silhouette/normal*2", "silhouette/normal*4",
-                    "silhouette/normal*8", "silhouette/normal*16", "silhouette/normal*4@0.1",
-                    "silhouette/normal*8@0.1")
+                    "silhouette/normal", "silhouette/normal*1.5", "silhouette/normal*2", "silhouette/normal*3",
+                    "silhouette/normal*4", "silhouette/normal*8", "silhouette/normal*2@0.1",
+                    "silhouette/normal*4@0.1")
 """Jaw rules of ``--validate``: ``MODE[:W][/RESIDUAL[*A][@T]]``, a :data:`facegeo.fit.contour.CONTOUR_MODES`
 name, with :data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``, and the jaw residual
 (:func:`jaw_setting`) set to ``RESIDUAL`` ("point" or "normal") with weight ``A`` and tangent weight
@@ -330,16 +330,12 @@ name, with :data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``, and the j
 def jaw_setting(mode: str, text: str) -> None:
     """Set the jaw residual of rule ``mode`` from ``RESIDUAL[*A][@T]`` (:data:`facegeo.fit.contour.JAW_RESIDUAL`,
     :data:`facegeo.fit.contour.OUTLINE_TANGENT_WEIGHT`); callers restore them (:func:`saved_jaw_settings`)."""
-    from facegeo.errors import UnknownNameError
     from facegeo.fit import contour
 
-    head, _, tangent = text.partition("@")
-    residual, _, weight = head.partition("*")
-    if residual not in contour.JAW_RESIDUALS:
-        raise UnknownNameError(f"jaw residual: unknown {residual!r}; known: {', '.join(contour.JAW_RESIDUALS)}")
-    contour.JAW_RESIDUAL[contour.check_contour(mode)] = (residual, float(weight) if weight else 1.0)
-    if tangent:
-        contour.OUTLINE_TANGENT_WEIGHT = float(tangent)
+    residual, weight, tangent = contour.parse_jaw_residual(text)
+    contour.JAW_RESIDUAL[contour.check_contour(mode)] = (residual, weight)
+    if tangent is not None:
+        contour.OUTLINE_TANGENT_WEIGHT = tangent
 
 
 def saved_jaw_settings() -> tuple:
@@ -381,7 +377,9 @@ def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES, size=(360, 
     SFM fit on the same frames (``size``: their width and height, px, for eos's camera).
 
     Also printed per rule: the inner landmarks' mean distance to their vertices, the jaw points' mean
-    distance to their matched vertices (eye-corner distances) and the CPU seconds per fit.
+    distance to their matched vertices (eye-corner distances), the CPU seconds per fit and, for the
+    ``"silhouette"`` rules, the leave-one-group-out error (figure b of the module docstring, mean over
+    the groups; the jaw rule must not make it worse).
     """
     import time
 
@@ -412,8 +410,13 @@ def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES, size=(360, 
                 matched.append(dist[:N_JAW].mean())
             cpu = (time.process_time() - cpu) / max(len(frames), 1)
             out[rule] = float(np.mean(d))
+            held = ""
+            if mode == "silhouette":
+                logo = [fitters.held_out_error("corpus", fitters.fit("corpus", x, 0, 0, g), x, g) / eye_corner_distance(x)
+                        for _, x in frames for g in LEFT_OUT]
+                held = f", held-out {np.mean(logo):.4f}"
             print(f"validation {rule}: corpus jaw-silhouette {out[rule]:.4f}, inner {np.mean(inner):.4f}, jaw to "
-                  f"matched vertex {np.mean(matched):.4f} over {len(d)} frames; {cpu * 1e3:.0f} ms CPU per fit",
+                  f"matched vertex {np.mean(matched):.4f}{held} over {len(d)} frames; {cpu * 1e3:.0f} ms CPU per fit",
                   flush=True)
     finally:
         restore_jaw_settings(saved)

@@ -29,7 +29,13 @@ least-squares function and its Gauss-Newton Jacobian is exact: ``n^T dP(X)/dpara
 :data:`OUTLINE_TANGENT_WEIGHT` times the squared component along the outline; ``"point"``: the full
 2-D residual ``P(X) - x`` (as for the inner landmarks). The other rows are unchanged, and the fits'
 ``residuals`` / ``rms`` stay point distances. (:func:`facegeo.fit.fit_video` has its own solver and
-keeps the point residual.)
+keeps the point residual; ``method="alternate"`` uses it in its coefficient step only, its camera
+step fits point residuals.) ``"silhouette"`` has ``("normal", 4)``: chosen on 40 franck.webm frames
+with dlib's landmarks (``python benchmarks/eval_real_photos.py --validate 40``; mean distance of the
+jaw points to the fitted outline 0.0281 eye-corner distances with the point residual, 0.0261 with
+the normal one, 0.0191 with it at weight 4, the largest weight whose leave-one-group-out error, 0.0730,
+stays under the point residual's 0.0739; the point residual at weight 4: 0.0227, held out 0.0751).
+Every other rule keeps ``("point", 1)`` (``"closest"`` with the normal residual: 0.179 against 0.153).
 
 Facing, for ``"silhouette"``, from the projected candidates alone (no mesh needed): the candidate
 lists form a strip of roughly parallel paths, so the cross product of a candidate's tangent along
@@ -50,7 +56,7 @@ from ..errors import UnknownNameError
 from ..landmarks.definition import N_JAW
 
 __all__ = ["CONTOUR_MODES", "JAW_RESIDUAL", "JAW_RESIDUALS", "OUTLINE_TANGENT_WEIGHT", "match_jaw", "check_contour",
-           "facing", "jaw_metric"]
+           "facing", "jaw_metric", "parse_jaw_residual"]
 
 CONTOUR_MODES = ("hull", "outward", "closest", "silhouette")
 _JAW_ROWS = np.arange(N_JAW)
@@ -66,9 +72,10 @@ JAW_RESIDUALS = ("point", "normal")
 
 JAW_RESIDUAL = {"hull": ("point", 1.0), "outward": ("point", 1.0), "closest": ("point", 1.0),
                 "silhouette": ("normal", 4.0)}
-"""rule -> ``(residual, weight)``: the jaw landmarks' residual in the fits (module docstring), ``"point"`` or
-``"normal"``, and a factor on the jaw landmarks' squared residuals (on top of the fit's landmark weights;
-it does not enter the prior's scale :func:`facegeo.fit._solver.prior_scale`)."""
+"""rule -> ``(residual, weight)``: the jaw landmarks' residual in the fits (module docstring, where the
+values come from), ``"point"`` or ``"normal"``, and a factor on the jaw landmarks' squared residuals (on
+top of the fit's landmark weights; it does not enter the prior's scale
+:func:`facegeo.fit._solver.prior_scale`)."""
 
 OUTLINE_TANGENT_WEIGHT = 0.0
 """With the ``"normal"`` residual: weight of the squared residual component along the outline (0: point
@@ -80,6 +87,19 @@ def check_contour(mode: str) -> str:
     if mode not in CONTOUR_MODES:
         raise UnknownNameError(f"contour: unknown mode {mode!r}; known: {', '.join(CONTOUR_MODES)}")
     return mode
+
+
+def parse_jaw_residual(text: str) -> tuple[str, float, float | None]:
+    """``(residual, weight, tangent weight or None)`` from ``"RESIDUAL[*WEIGHT][@TANGENT]"`` (e.g. ``"normal*4"``,
+    ``"point"``): the form the benchmarks' ``--jaw-residual`` options take (weight left out: 1)."""
+    head, _, tangent = str(text).partition("@")
+    residual, _, weight = head.partition("*")
+    if residual not in JAW_RESIDUALS:
+        raise UnknownNameError(f"jaw residual: unknown {residual!r} in {text!r}; known: {', '.join(JAW_RESIDUALS)}")
+    try:
+        return residual, float(weight) if weight else 1.0, float(tangent) if tangent else None
+    except ValueError:
+        raise UnknownNameError(f"jaw residual: expected RESIDUAL[*WEIGHT][@TANGENT], got {text!r}") from None
 
 
 def jaw_metric(landmarks: np.ndarray, mode: str) -> np.ndarray | None:

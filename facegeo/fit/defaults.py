@@ -164,8 +164,10 @@ with detected landmarks (validation, ``python benchmarks/eval_real_photos.py --v
 mean distance of the jaw points to the fitted silhouette was 0.153 eye-corner distances with
 "closest", 0.030 with "hull", 0.038 with "outward" and 0.028 with "silhouette"; on the corpus
 validation scenes (seeds 3000-3005, 1 px) the single fits' pose error went from 0.88 to 0.67 deg
-and their flow error from 0.369 to 0.307 of the true flow ("hull": 1.45 deg, 0.811). Test figures
-(photos, rendered truth) in docs/evaluations.md.
+and their flow error from 0.369 to 0.307 of the true flow ("hull": 1.45 deg, 0.811). The rule
+carries its jaw residual (:data:`facegeo.fit.contour.JAW_RESIDUAL`): since session 9 the
+point-to-outline residual at weight 4, which took the franck validation frames from 0.028 to 0.019.
+Test figures (photos, rendered truth) in docs/evaluations.md.
 SFM: ``"closest"``, unchanged (its contour lists are eos's, one vertex line per jaw point, not the
 strip of paths the silhouette rule reads facing from)."""
 
