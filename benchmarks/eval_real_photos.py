@@ -34,6 +34,8 @@ JPEG). Run::
 
     python benchmarks/eval_real_photos.py [--iterations 5] [--contour RULE] [--sheets docs/real_fits]
     python benchmarks/eval_real_photos.py --validate 40      # the jaw rule's validation (franck frames)
+    python benchmarks/eval_real_photos.py --jaw-residual point   # the silhouette rule with point residuals
+    python benchmarks/eval_real_photos.py --timing 10        # CPU per corpus fit, point vs outline residual
 
 The table is printed (and written with ``--output``).
 """
@@ -431,6 +433,38 @@ def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES, size=(360, 
     return out
 
 
+def time_fits(fitters: Fitters, cases, repeats: int, residuals=("point", None)) -> dict:
+    """residual -> (CPU ms, wall ms) per corpus fit (as ``facegeo fit``: 8 models, selection, refit) over
+    the photos, ``repeats`` times each; ``None``: the library's residual of the rule."""
+    import time
+
+    from facegeo.fit.defaults import CONTOUR
+
+    mode = fitters.contour or CONTOUR["corpus"]
+    saved = saved_jaw_settings()
+    out = {}
+    try:
+        for residual in residuals:
+            restore_jaw_settings(saved)
+            if residual is not None:
+                jaw_setting(mode, residual)
+            from facegeo.fit import contour
+
+            label = residual or "library ({}*{:g})".format(*contour.JAW_RESIDUAL[mode])
+            fitters.fit("corpus", cases[0][1], 0, 0)                          # warm caches
+            cpu, wall = time.process_time(), time.perf_counter()
+            for _ in range(repeats):
+                for _, x, _ in cases:
+                    fitters.fit("corpus", x, 0, 0)
+            n = repeats * len(cases)
+            out[label] = ((time.process_time() - cpu) / n * 1e3, (time.perf_counter() - wall) / n * 1e3)
+            print(f"timing {mode} {label}: {out[label][0]:.1f} ms CPU, {out[label][1]:.1f} ms wall per fit "
+                  f"({n} fits; load average {os.getloadavg()[0]:.1f})", flush=True)
+    finally:
+        restore_jaw_settings(saved)
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=None, help="shared data folder (default: facegeo.paths)")
@@ -443,6 +477,8 @@ def main(argv=None) -> int:
                         "tangent weight; default: facegeo.fit.contour.JAW_RESIDUAL)")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     p.add_argument("--sheets", type=Path, default=None, help="write the contact sheets into this folder")
+    p.add_argument("--timing", type=int, default=0, metavar="N",
+                   help="only time the corpus fit on the photos, N repeats, point vs the library's jaw residual")
     p.add_argument("--validate", type=int, default=0, metavar="N",
                    help="only the jaw-rule validation: N franck frames with detected landmarks, every rule")
     args = p.parse_args(argv)
@@ -464,6 +500,9 @@ def main(argv=None) -> int:
         validate_rules(fitters, validation_frames(video, args.validate), size=(info.width, info.height))
         return 0
     cases = load_cases(data / "faces")
+    if args.timing:
+        time_fits(fitters, cases, args.timing)
+        return 0
     rows = evaluate(fitters, cases)
     table = format_table(rows)
     print(table)
