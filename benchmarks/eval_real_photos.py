@@ -414,8 +414,8 @@ def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES, size=(360, 
             out[rule] = float(np.mean(d))
             held = ""
             if mode == "silhouette":
-                logo = [fitters.held_out_error("corpus", fitters.fit("corpus", x, 0, 0, g), x, g) / eye_corner_distance(x)
-                        for _, x in frames for g in LEFT_OUT]
+                logo = [fitters.held_out_error("corpus", fitters.fit("corpus", x, 0, 0, g), x, g)
+                        / eye_corner_distance(x) for _, x in frames for g in LEFT_OUT]
                 held = f", held-out {np.mean(logo):.4f}"
             print(f"validation {rule}: corpus jaw-silhouette {out[rule]:.4f}, inner {np.mean(inner):.4f}, jaw to "
                   f"matched vertex {np.mean(matched):.4f}{held} over {len(d)} frames; {cpu * 1e3:.0f} ms CPU per fit",
