@@ -358,9 +358,10 @@ def main(argv=None) -> int:
     p.add_argument("--contour", default=None, metavar="RULE",
                    help="jaw rule of the single fits (facegeo.fit.contour; default: fit_single's, 'closest'); "
                         "e.g. silhouette, what facegeo fit uses with the corpus (facegeo.fit.defaults.CONTOUR)")
-    p.add_argument("--jaw-residual", default=None, metavar="RESIDUAL[*A][@T]",
+    p.add_argument("--jaw-residual", default=None, metavar="RESIDUAL[*A][@T][+N]",
                    help="jaw residual of the single fits' rule (--contour, else 'closest'): point or normal, A its "
-                        "weight, T the tangent weight (facegeo.fit.contour.JAW_RESIDUAL; default: the rule's own)")
+                        "weight, T the tangent weight, N the normals (landmarks, fit) (facegeo.fit.contour."
+                        "JAW_RESIDUAL; default: the rule's own)")
     p.add_argument("--fix", nargs="+", default=[], metavar="NAME=VALUE",
                    help="choose only among the grid entries with these values (e.g. prior=0.3 weights=uniform; "
                         "names a method's grid lacks are ignored for it): a cheaper run, e.g. with --train-identities")
@@ -395,10 +396,12 @@ def main(argv=None) -> int:
     if args.jaw_residual:  # set before the pool forks, so the workers inherit it
         from facegeo.fit import contour as jaw_rules
 
-        residual, weight, tangent = jaw_rules.parse_jaw_residual(args.jaw_residual)
+        residual, weight, tangent, normals = jaw_rules.parse_jaw_residual(args.jaw_residual)
         jaw_rules.JAW_RESIDUAL[jaw_rules.check_contour(args.contour or "closest")] = (residual, weight)
         if tangent is not None:
             jaw_rules.OUTLINE_TANGENT_WEIGHT = tangent
+        if normals is not None:
+            jaw_rules.OUTLINE_NORMAL = normals
     if args.jobs > 1:      # forked before any GL context exists in this process
         import multiprocessing
 

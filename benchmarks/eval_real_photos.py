@@ -322,29 +322,34 @@ VALIDATION_RULES = ("closest", "hull", "outward", "silhouette:0", "silhouette:1"
                     "closest/normal", "silhouette/point", "silhouette/point*2", "silhouette/point*4",
                     "silhouette/normal", "silhouette/normal*1.5", "silhouette/normal*2", "silhouette/normal*3",
                     "silhouette/normal*4", "silhouette/normal*8", "silhouette/normal*2@0.1",
-                    "silhouette/normal*4@0.1")
-"""Jaw rules of ``--validate``: ``MODE[:W][/RESIDUAL[*A][@T]]``, a :data:`facegeo.fit.contour.CONTOUR_MODES`
+                    "silhouette/normal*4@0.1", "silhouette/normal*2+fit", "silhouette/normal*4+fit")
+"""Jaw rules of ``--validate``: ``MODE[:W][/RESIDUAL[*A][@T][+N]]``, a :data:`facegeo.fit.contour.CONTOUR_MODES`
 name, with :data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``, and the jaw residual
-(:func:`jaw_setting`) set to ``RESIDUAL`` ("point" or "normal") with weight ``A`` and tangent weight
-``T``; the parts left out keep the library's values (a weight left out: 1)."""
+(:func:`jaw_setting`) set to ``RESIDUAL`` ("point" or "normal") with weight ``A``, tangent weight
+``T`` and normals ``N`` ("landmarks" or "fit"); the parts left out keep the library's values (a weight
+left out: 1)."""
 
 
 def jaw_setting(mode: str, text: str) -> None:
-    """Set the jaw residual of rule ``mode`` from ``RESIDUAL[*A][@T]`` (:data:`facegeo.fit.contour.JAW_RESIDUAL`,
-    :data:`facegeo.fit.contour.OUTLINE_TANGENT_WEIGHT`); callers restore them (:func:`saved_jaw_settings`)."""
+    """Set the jaw residual of rule ``mode`` from ``RESIDUAL[*A][@T][+N]``
+    (:func:`facegeo.fit.contour.parse_jaw_residual`:
+    :data:`~facegeo.fit.contour.JAW_RESIDUAL`, :data:`~facegeo.fit.contour.OUTLINE_TANGENT_WEIGHT`,
+    :data:`~facegeo.fit.contour.OUTLINE_NORMAL`); callers restore them (:func:`saved_jaw_settings`)."""
     from facegeo.fit import contour
 
-    residual, weight, tangent = contour.parse_jaw_residual(text)
+    residual, weight, tangent, normals = contour.parse_jaw_residual(text)
     contour.JAW_RESIDUAL[contour.check_contour(mode)] = (residual, weight)
     if tangent is not None:
         contour.OUTLINE_TANGENT_WEIGHT = tangent
+    if normals is not None:
+        contour.OUTLINE_NORMAL = normals
 
 
 def saved_jaw_settings() -> tuple:
     """The jaw-rule module settings :func:`validate_rules` and ``--jaw-residual`` change, to restore."""
     from facegeo.fit import contour
 
-    return dict(contour.JAW_RESIDUAL), contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW
+    return dict(contour.JAW_RESIDUAL), contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW, contour.OUTLINE_NORMAL
 
 
 def restore_jaw_settings(saved: tuple) -> None:
@@ -352,7 +357,7 @@ def restore_jaw_settings(saved: tuple) -> None:
 
     contour.JAW_RESIDUAL.clear()
     contour.JAW_RESIDUAL.update(saved[0])
-    contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW = saved[1], saved[2]
+    contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW, contour.OUTLINE_NORMAL = saved[1:]
 
 
 def validation_frames(video: Path, count: int) -> list:
@@ -472,9 +477,9 @@ def main(argv=None) -> int:
     p.add_argument("--contour", default=None,
                    help="facegeo's jaw matching rule (facegeo.fit.contour; default: each family's, "
                         "facegeo.fit.defaults.CONTOUR)")
-    p.add_argument("--jaw-residual", default=None, metavar="RESIDUAL[*A][@T]",
+    p.add_argument("--jaw-residual", default=None, metavar="RESIDUAL[*A][@T][+N]",
                    help="the jaw residual of facegeo's rule for the corpus (point, normal; A: its weight, T: the "
-                        "tangent weight; default: facegeo.fit.contour.JAW_RESIDUAL)")
+                        "tangent weight, N: the normals, landmarks or fit; default: facegeo.fit.contour.JAW_RESIDUAL)")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     p.add_argument("--sheets", type=Path, default=None, help="write the contact sheets into this folder")
     p.add_argument("--timing", type=int, default=0, metavar="N",

@@ -134,3 +134,30 @@ def test_jaw_points_slid_along_the_outline_leave_it_in_place(corpus, monkeypatch
     point, normal, default = move.values()
     assert normal < 0.4 * point and default < 0.7 * point, move
     assert list(mesh.values())[1] < 0.6 * list(mesh.values())[0], mesh
+
+
+def test_fit_normals_follow_the_matched_outline(corpus, monkeypatch):
+    # OUTLINE_NORMAL "fit": when the correspondences change, the normals become those of the polyline of
+    # the projected matched jaw vertices; "landmarks" (the default) keeps the landmark polyline's
+    _, x = _truth(corpus, "id03", 12.0)
+    x = _slide(x, 0.3)
+    d = corpus.landmarks
+    rows = landmark_rows(d)
+    m = corpus.expression_models()["neutral"]
+    shape_c = m.mean[rows.xyz].reshape(-1, 3)
+    seen = {}
+    for normals in ("landmarks", "fit"):
+        monkeypatch.setattr(contour, "OUTLINE_NORMAL", normals)
+        ph = Photo(x, check_weights(None), rows, "silhouette", True)
+        ph.camera = estimate_camera(x, shape_c[ph.sel], ph.w, refine=False)
+        np.testing.assert_array_equal(ph.metric, jaw_metric(x, "silhouette"))
+        assert ph.rematch(shape_c)
+        proj = ph.project(shape_c)
+        seen[normals] = ph.metric
+        want = x if normals == "landmarks" else np.concatenate([proj[ph.sel[:N_JAW]], x[N_JAW:]])
+        np.testing.assert_allclose(ph.metric, jaw_metric(want, "silhouette"))
+    assert not np.allclose(seen["landmarks"], seen["fit"])
+    assert contour.parse_jaw_residual("normal*4@0.1+fit") == ("normal", 4.0, 0.1, "fit")
+    assert contour.parse_jaw_residual("point") == ("point", 1.0, None, None)
+    with pytest.raises(UnknownNameError):
+        contour.parse_jaw_residual("normal+mesh")

@@ -54,6 +54,7 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition, landmark_weights
 from ..validate import check_array, check_point_spread, point_spread
 from .cameras import camera_from_params, camera_params, estimate_camera, refine_camera, rotation_and_derivatives
+from . import contour as _jaw_rules
 from .contour import check_contour, jaw_metric, match_jaw
 from .results import FitResult, mahalanobis
 
@@ -216,6 +217,8 @@ class Photo:
             return False
         self.seen.add(key)
         self.sel[:N_JAW] = jaw
+        if self.metric is not None and _jaw_rules.OUTLINE_NORMAL == "fit":     # normals of the fitted outline
+            self.metric = jaw_metric(np.concatenate([proj[jaw], self.x[N_JAW:]]), self.contour)
         return True
 
     def project(self, shape_c: np.ndarray) -> np.ndarray:

@@ -55,8 +55,8 @@ import numpy as np
 from ..errors import UnknownNameError
 from ..landmarks.definition import N_JAW
 
-__all__ = ["CONTOUR_MODES", "JAW_RESIDUAL", "JAW_RESIDUALS", "OUTLINE_TANGENT_WEIGHT", "match_jaw", "check_contour",
-           "facing", "jaw_metric", "parse_jaw_residual"]
+__all__ = ["CONTOUR_MODES", "JAW_RESIDUAL", "JAW_RESIDUALS", "OUTLINE_TANGENT_WEIGHT", "OUTLINE_NORMAL",
+           "OUTLINE_NORMALS", "match_jaw", "check_contour", "facing", "jaw_metric", "parse_jaw_residual"]
 
 CONTOUR_MODES = ("hull", "outward", "closest", "silhouette")
 _JAW_ROWS = np.arange(N_JAW)
@@ -81,6 +81,13 @@ OUTLINE_TANGENT_WEIGHT = 0.0
 """With the ``"normal"`` residual: weight of the squared residual component along the outline (0: point
 to line; 1: the point residual)."""
 
+OUTLINE_NORMALS = ("landmarks", "fit")
+OUTLINE_NORMAL = "landmarks"
+"""Where the ``"normal"`` residual's normals come from: ``"landmarks"``, the landmark jaw polyline (fixed
+per photo); ``"fit"``, the polyline of the matched jaw vertices as projected when the correspondences
+last changed (the fitted outline's tangent from the neighbouring matches; held between changes, so
+the energy of fixed correspondences stays one function). Validation in :data:`JAW_RESIDUAL`'s notes."""
+
 
 def check_contour(mode: str) -> str:
     """``mode`` if it is one of :data:`CONTOUR_MODES`, else an UnknownNameError."""
@@ -89,17 +96,20 @@ def check_contour(mode: str) -> str:
     return mode
 
 
-def parse_jaw_residual(text: str) -> tuple[str, float, float | None]:
-    """``(residual, weight, tangent weight or None)`` from ``"RESIDUAL[*WEIGHT][@TANGENT]"`` (e.g. ``"normal*4"``,
-    ``"point"``): the form the benchmarks' ``--jaw-residual`` options take (weight left out: 1)."""
-    head, _, tangent = str(text).partition("@")
+def parse_jaw_residual(text: str) -> tuple[str, float, float | None, str | None]:
+    """``(residual, weight, tangent weight or None, normals or None)`` from
+    ``"RESIDUAL[*WEIGHT][@TANGENT][+NORMALS]"`` (e.g. ``"normal*4"``, ``"normal*4+fit"``, ``"point"``): the form
+    the benchmarks' ``--jaw-residual`` options take (weight left out: 1; NORMALS: :data:`OUTLINE_NORMALS`)."""
+    head, _, normals = str(text).partition("+")
+    head, _, tangent = head.partition("@")
     residual, _, weight = head.partition("*")
-    if residual not in JAW_RESIDUALS:
-        raise UnknownNameError(f"jaw residual: unknown {residual!r} in {text!r}; known: {', '.join(JAW_RESIDUALS)}")
+    if residual not in JAW_RESIDUALS or (normals and normals not in OUTLINE_NORMALS):
+        raise UnknownNameError(f"jaw residual: unknown {text!r}; known residuals: {', '.join(JAW_RESIDUALS)}, "
+                               f"normals: {', '.join(OUTLINE_NORMALS)}")
     try:
-        return residual, float(weight) if weight else 1.0, float(tangent) if tangent else None
+        return residual, float(weight) if weight else 1.0, float(tangent) if tangent else None, normals or None
     except ValueError:
-        raise UnknownNameError(f"jaw residual: expected RESIDUAL[*WEIGHT][@TANGENT], got {text!r}") from None
+        raise UnknownNameError(f"jaw residual: expected RESIDUAL[*WEIGHT][@TANGENT][+NORMALS], got {text!r}") from None
 
 
 def jaw_metric(landmarks: np.ndarray, mode: str) -> np.ndarray | None:
