@@ -34,6 +34,8 @@ JPEG). Run::
 
     python benchmarks/eval_real_photos.py [--iterations 5] [--contour RULE] [--sheets docs/real_fits]
     python benchmarks/eval_real_photos.py --validate 40      # the jaw rule's validation (franck frames)
+    python benchmarks/eval_real_photos.py --jaw-residual point   # the silhouette rule with point residuals
+    python benchmarks/eval_real_photos.py --timing 10        # CPU per corpus fit, point vs outline residual
 
 The table is printed (and written with ``--output``).
 """
@@ -126,6 +128,7 @@ class Fit:
     sd: float
     limit: float
     model: str = ""
+    landmark_vertices: np.ndarray | None = None
 
 
 class Fitters:
@@ -165,7 +168,8 @@ class Fitters:
         margin = REAL_FACE_NEUTRAL_MARGIN if name == "corpus" else None      # as facegeo fit
         r = fit_single(landmarks, models, definition, weights=weights, contour=self.contour, family=name,
                        neutral_margin=margin)
-        return Fit(r.vertices, np.asarray(r.vertices_image)[:, :2], r.mahalanobis, r.mahalanobis_limit, r.model_name)
+        return Fit(r.vertices, np.asarray(r.vertices_image)[:, :2], r.mahalanobis, r.mahalanobis_limit, r.model_name,
+                   r.landmark_vertices)
 
     def held_out_error(self, name: str, fit: Fit, landmarks, group: str) -> float:
         """Mean distance (px) of a held-out group's annotated points from the fit (module docstring, b)."""
@@ -314,9 +318,46 @@ def write_sheets(folder: Path, fitters: Fitters, cases, rows) -> list[Path]:
     return written
 
 
-VALIDATION_RULES = ("closest", "hull", "outward", "silhouette:0", "silhouette:1", "silhouette:2")
-"""Jaw rules of ``--validate``: a :data:`facegeo.fit.contour.CONTOUR_MODES` name, ``silhouette:W`` with
-:data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``."""
+VALIDATION_RULES = ("closest", "hull", "outward", "silhouette:0", "silhouette:1", "silhouette:2",
+                    "closest/normal", "silhouette/point", "silhouette/point*2", "silhouette/point*4",
+                    "silhouette/normal", "silhouette/normal*1.5", "silhouette/normal*2", "silhouette/normal*3",
+                    "silhouette/normal*4", "silhouette/normal*8", "silhouette/normal*2@0.1",
+                    "silhouette/normal*4@0.1", "silhouette/normal*2+fit", "silhouette/normal*4+fit")
+"""Jaw rules of ``--validate``: ``MODE[:W][/RESIDUAL[*A][@T][+N]]``, a :data:`facegeo.fit.contour.CONTOUR_MODES`
+name, with :data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``, and the jaw residual
+(:func:`jaw_setting`) set to ``RESIDUAL`` ("point" or "normal") with weight ``A``, tangent weight
+``T`` and normals ``N`` ("landmarks" or "fit"); the parts left out keep the library's values (a weight
+left out: 1)."""
+
+
+def jaw_setting(mode: str, text: str) -> None:
+    """Set the jaw residual of rule ``mode`` from ``RESIDUAL[*A][@T][+N]``
+    (:func:`facegeo.fit.contour.parse_jaw_residual`:
+    :data:`~facegeo.fit.contour.JAW_RESIDUAL`, :data:`~facegeo.fit.contour.OUTLINE_TANGENT_WEIGHT`,
+    :data:`~facegeo.fit.contour.OUTLINE_NORMAL`); callers restore them (:func:`saved_jaw_settings`)."""
+    from facegeo.fit import contour
+
+    residual, weight, tangent, normals = contour.parse_jaw_residual(text)
+    contour.JAW_RESIDUAL[contour.check_contour(mode)] = (residual, weight)
+    if tangent is not None:
+        contour.OUTLINE_TANGENT_WEIGHT = tangent
+    if normals is not None:
+        contour.OUTLINE_NORMAL = normals
+
+
+def saved_jaw_settings() -> tuple:
+    """The jaw-rule module settings :func:`validate_rules` and ``--jaw-residual`` change, to restore."""
+    from facegeo.fit import contour
+
+    return dict(contour.JAW_RESIDUAL), contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW, contour.OUTLINE_NORMAL
+
+
+def restore_jaw_settings(saved: tuple) -> None:
+    from facegeo.fit import contour
+
+    contour.JAW_RESIDUAL.clear()
+    contour.JAW_RESIDUAL.update(saved[0])
+    contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW, contour.OUTLINE_NORMAL = saved[1:]
 
 
 def validation_frames(video: Path, count: int) -> list:
@@ -337,28 +378,95 @@ def validation_frames(video: Path, count: int) -> list:
     return out
 
 
-def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES) -> dict:
+def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES, size=(360, 288)) -> dict:
     """rule -> mean |jaw-silhouette distance| (eye-corner distances) of the corpus fit over ``frames``
-    (the validation set for the jaw rule: the annotated photos stay the test set)."""
+    (the validation set for the jaw rule: the annotated photos stay the test set), and ``"eos"``: eos's
+    SFM fit on the same frames (``size``: their width and height, px, for eos's camera).
+
+    Also printed per rule: the inner landmarks' mean distance to their vertices, the jaw points' mean
+    distance to their matched vertices (eye-corner distances), the CPU seconds per fit and, for the
+    ``"silhouette"`` rules, the leave-one-group-out error (figure b of the module docstring, mean over
+    the groups; the jaw rule must not make it worse).
+    """
+    import time
+
     from facegeo.fit import contour
 
-    saved = (fitters.contour, contour.SILHOUETTE_WINDOW)
+    saved, saved_rule = saved_jaw_settings(), fitters.contour
     out = {}
     try:
         for rule in rules:
-            mode, _, window = rule.partition(":")
+            restore_jaw_settings(saved)
+            head, _, residual = rule.partition("/")
+            mode, _, window = head.partition(":")
             fitters.contour = mode
             if window:
                 contour.SILHOUETTE_WINDOW = int(window)
-            d = []
+            if residual:
+                jaw_setting(mode, residual)
+            d, inner, matched = [], [], []
+            cpu = time.process_time()
             for _, x in frames:
                 fit = fitters.fit("corpus", x, 0, 0)
+                iod = eye_corner_distance(x)
                 d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("corpus"), x[:N_JAW])))
-                         / eye_corner_distance(x))
+                         / iod)
+                proj = fit.vertices_image[fit.landmark_vertices]
+                dist = np.linalg.norm(proj - x, axis=1) / iod
+                inner.append(dist[N_JAW:].mean())
+                matched.append(dist[:N_JAW].mean())
+            cpu = (time.process_time() - cpu) / max(len(frames), 1)
             out[rule] = float(np.mean(d))
-            print(f"validation {rule}: corpus jaw-silhouette {out[rule]:.4f} over {len(d)} frames", flush=True)
+            held = ""
+            if mode == "silhouette":
+                logo = [fitters.held_out_error("corpus", fitters.fit("corpus", x, 0, 0, g), x, g)
+                        / eye_corner_distance(x) for _, x in frames for g in LEFT_OUT]
+                held = f", held-out {np.mean(logo):.4f}"
+            print(f"validation {rule}: corpus jaw-silhouette {out[rule]:.4f}, inner {np.mean(inner):.4f}, jaw to "
+                  f"matched vertex {np.mean(matched):.4f}{held} over {len(d)} frames; {cpu * 1e3:.0f} ms CPU per fit",
+                  flush=True)
     finally:
-        fitters.contour, contour.SILHOUETTE_WINDOW = saved
+        restore_jaw_settings(saved)
+        fitters.contour = saved_rule
+    d = []
+    for _, x in frames:           # for comparison: eos's SFM fit
+        fit = fitters.fit("eos", x, *size)
+        d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("eos"), x[:N_JAW])))
+                 / eye_corner_distance(x))
+    out["eos"] = float(np.mean(d))
+    print(f"validation eos (SFM, for comparison): jaw-silhouette {out['eos']:.4f} over {len(d)} frames", flush=True)
+    return out
+
+
+def time_fits(fitters: Fitters, cases, repeats: int, residuals=("point", None)) -> dict:
+    """residual -> (CPU ms, wall ms) per corpus fit (as ``facegeo fit``: 8 models, selection, refit) over
+    the photos, ``repeats`` times each; ``None``: the library's residual of the rule."""
+    import time
+
+    from facegeo.fit.defaults import CONTOUR
+
+    mode = fitters.contour or CONTOUR["corpus"]
+    saved = saved_jaw_settings()
+    out = {}
+    try:
+        for residual in residuals:
+            restore_jaw_settings(saved)
+            if residual is not None:
+                jaw_setting(mode, residual)
+            from facegeo.fit import contour
+
+            label = residual or "library ({}*{:g})".format(*contour.JAW_RESIDUAL[mode])
+            fitters.fit("corpus", cases[0][1], 0, 0)                          # warm caches
+            cpu, wall = time.process_time(), time.perf_counter()
+            for _ in range(repeats):
+                for _, x, _ in cases:
+                    fitters.fit("corpus", x, 0, 0)
+            n = repeats * len(cases)
+            out[label] = ((time.process_time() - cpu) / n * 1e3, (time.perf_counter() - wall) / n * 1e3)
+            print(f"timing {mode} {label}: {out[label][0]:.1f} ms CPU, {out[label][1]:.1f} ms wall per fit "
+                  f"({n} fits; load average {os.getloadavg()[0]:.1f})", flush=True)
+    finally:
+        restore_jaw_settings(saved)
     return out
 
 
@@ -369,8 +477,13 @@ def main(argv=None) -> int:
     p.add_argument("--contour", default=None,
                    help="facegeo's jaw matching rule (facegeo.fit.contour; default: each family's, "
                         "facegeo.fit.defaults.CONTOUR)")
+    p.add_argument("--jaw-residual", default=None, metavar="RESIDUAL[*A][@T][+N]",
+                   help="the jaw residual of facegeo's rule for the corpus (point, normal; A: its weight, T: the "
+                        "tangent weight, N: the normals, landmarks or fit; default: facegeo.fit.contour.JAW_RESIDUAL)")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     p.add_argument("--sheets", type=Path, default=None, help="write the contact sheets into this folder")
+    p.add_argument("--timing", type=int, default=0, metavar="N",
+                   help="only time the corpus fit on the photos, N repeats, point vs the library's jaw residual")
     p.add_argument("--validate", type=int, default=0, metavar="N",
                    help="only the jaw-rule validation: N franck frames with detected landmarks, every rule")
     args = p.parse_args(argv)
@@ -380,10 +493,21 @@ def main(argv=None) -> int:
     if data is None:
         return 2
     fitters = Fitters(data, args.iterations, args.contour)
+    if args.jaw_residual:
+        from facegeo.fit.defaults import CONTOUR
+
+        jaw_setting(args.contour or CONTOUR["corpus"], args.jaw_residual)
     if args.validate:
-        validate_rules(fitters, validation_frames(data / "video" / "franck.webm", args.validate))
+        from facegeo.video.io import probe_video
+
+        video = data / "video" / "franck.webm"
+        info = probe_video(video)
+        validate_rules(fitters, validation_frames(video, args.validate), size=(info.width, info.height))
         return 0
     cases = load_cases(data / "faces")
+    if args.timing:
+        time_fits(fitters, cases, args.timing)
+        return 0
     rows = evaluate(fitters, cases)
     table = format_table(rows)
     print(table)

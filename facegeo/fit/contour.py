@@ -20,6 +20,23 @@ current camera. Modes (``contour=`` of the fits):
   :func:`facegeo.render.ground_truth_landmarks` puts the rendered truth's jaw points and where an
   annotator puts them on a photo: the visible outline.
 
+Jaw residual (:data:`JAW_RESIDUAL`, :func:`jaw_metric`). A jaw landmark marks a point of the outline,
+not of a vertex, so with ``"normal"`` the fits of :mod:`facegeo.fit._solver` (single, joint, tensor,
+mixture) measure a jaw landmark's residual only across the outline: ``n^T (P(X) - x)`` with ``n`` the
+unit normal, in the image, of the landmark jaw polyline at that landmark (the outline's tangent from
+the neighbouring jaw landmarks, fixed for a photo, so the energy of fixed correspondences is a fixed
+least-squares function and its Gauss-Newton Jacobian is exact: ``n^T dP(X)/dparams``), plus
+:data:`OUTLINE_TANGENT_WEIGHT` times the squared component along the outline; ``"point"``: the full
+2-D residual ``P(X) - x`` (as for the inner landmarks). The other rows are unchanged, and the fits'
+``residuals`` / ``rms`` stay point distances. (:func:`facegeo.fit.fit_video` has its own solver and
+keeps the point residual; ``method="alternate"`` uses it in its coefficient step only, its camera
+step fits point residuals.) ``"silhouette"`` has ``("normal", 4)``: chosen on 40 franck.webm frames
+with dlib's landmarks (``python benchmarks/eval_real_photos.py --validate 40``; mean distance of the
+jaw points to the fitted outline 0.0281 eye-corner distances with the point residual, 0.0261 with
+the normal one, 0.0191 with it at weight 4, the largest weight whose leave-one-group-out error, 0.0730,
+stays under the point residual's 0.0739; the point residual at weight 4: 0.0227, held out 0.0751).
+Every other rule keeps ``("point", 1)`` (``"closest"`` with the normal residual: 0.179 against 0.153).
+
 Facing, for ``"silhouette"``, from the projected candidates alone (no mesh needed): the candidate
 lists form a strip of roughly parallel paths, so the cross product of a candidate's tangent along
 its path and the direction to the nearest candidates of the neighbouring paths (both projected)
@@ -30,6 +47,7 @@ handles) marks front-facing.
 
 from __future__ import annotations
 
+import math
 import weakref
 
 import numpy as np
@@ -37,7 +55,8 @@ import numpy as np
 from ..errors import UnknownNameError
 from ..landmarks.definition import N_JAW
 
-__all__ = ["CONTOUR_MODES", "match_jaw", "check_contour", "facing"]
+__all__ = ["CONTOUR_MODES", "JAW_RESIDUAL", "JAW_RESIDUALS", "OUTLINE_TANGENT_WEIGHT", "OUTLINE_NORMAL",
+           "OUTLINE_NORMALS", "match_jaw", "check_contour", "facing", "jaw_metric", "parse_jaw_residual"]
 
 CONTOUR_MODES = ("hull", "outward", "closest", "silhouette")
 _JAW_ROWS = np.arange(N_JAW)
@@ -49,11 +68,69 @@ and single fits on the corpus validation scenes; wider windows help the rendered
 true mesh a little and real jaws not at all."""
 
 
+JAW_RESIDUALS = ("point", "normal")
+
+JAW_RESIDUAL = {"hull": ("point", 1.0), "outward": ("point", 1.0), "closest": ("point", 1.0),
+                "silhouette": ("normal", 4.0)}
+"""rule -> ``(residual, weight)``: the jaw landmarks' residual in the fits (module docstring, where the
+values come from), ``"point"`` or ``"normal"``, and a factor on the jaw landmarks' squared residuals (on
+top of the fit's landmark weights; it does not enter the prior's scale
+:func:`facegeo.fit._solver.prior_scale`)."""
+
+OUTLINE_TANGENT_WEIGHT = 0.0
+"""With the ``"normal"`` residual: weight of the squared residual component along the outline (0: point
+to line; 1: the point residual)."""
+
+OUTLINE_NORMALS = ("landmarks", "fit")
+OUTLINE_NORMAL = "landmarks"
+"""Where the ``"normal"`` residual's normals come from: ``"landmarks"``, the landmark jaw polyline (fixed
+per photo); ``"fit"``, the polyline of the matched jaw vertices as projected when the correspondences
+last changed (the fitted outline's tangent from the neighbouring matches; held between changes, so
+the energy of fixed correspondences stays one function). Validation in :data:`JAW_RESIDUAL`'s notes."""
+
+
 def check_contour(mode: str) -> str:
     """``mode`` if it is one of :data:`CONTOUR_MODES`, else an UnknownNameError."""
     if mode not in CONTOUR_MODES:
         raise UnknownNameError(f"contour: unknown mode {mode!r}; known: {', '.join(CONTOUR_MODES)}")
     return mode
+
+
+def parse_jaw_residual(text: str) -> tuple[str, float, float | None, str | None]:
+    """``(residual, weight, tangent weight or None, normals or None)`` from
+    ``"RESIDUAL[*WEIGHT][@TANGENT][+NORMALS]"`` (e.g. ``"normal*4"``, ``"normal*4+fit"``, ``"point"``): the form
+    the benchmarks' ``--jaw-residual`` options take (weight left out: 1; NORMALS: :data:`OUTLINE_NORMALS`)."""
+    head, _, normals = str(text).partition("+")
+    head, _, tangent = head.partition("@")
+    residual, _, weight = head.partition("*")
+    if residual not in JAW_RESIDUALS or (normals and normals not in OUTLINE_NORMALS):
+        raise UnknownNameError(f"jaw residual: unknown {text!r}; known residuals: {', '.join(JAW_RESIDUALS)}, "
+                               f"normals: {', '.join(OUTLINE_NORMALS)}")
+    try:
+        return residual, float(weight) if weight else 1.0, float(tangent) if tangent else None, normals or None
+    except ValueError:
+        raise UnknownNameError(f"jaw residual: expected RESIDUAL[*WEIGHT][@TANGENT][+NORMALS], got {text!r}") from None
+
+
+def jaw_metric(landmarks: np.ndarray, mode: str) -> np.ndarray | None:
+    """(17, 2, 2) matrices ``M_k`` that turn jaw landmark ``k``'s residual ``r_k`` (2,) into ``M_k r_k``, or None.
+
+    With :data:`JAW_RESIDUAL` ``(residual, a)`` of the rule: ``"point"``, ``M = sqrt(a) I`` (None when
+    ``a`` is 1); ``"normal"``, ``M = sqrt(a) (n n^T + sqrt(t) u u^T)`` with ``n`` (17, 2) the unit
+    normals of the jaw polyline of ``landmarks`` (68, 2) px (:func:`jaw_normals`), ``u`` the tangents
+    and ``t`` :data:`OUTLINE_TANGENT_WEIGHT`, so ``|M r|^2 = a ((n^T r)^2 + t (u^T r)^2)``. ``M`` is
+    fixed for a photo (it depends on the landmarks only), hence ``M J`` is the exact Jacobian of ``M r``.
+    """
+    residual, weight = JAW_RESIDUAL[check_contour(mode)]
+    if residual not in JAW_RESIDUALS or not weight >= 0:
+        raise UnknownNameError(f"JAW_RESIDUAL[{mode!r}]: unknown {(residual, weight)!r}; known residuals: "
+                               f"{', '.join(JAW_RESIDUALS)}, with a weight >= 0")
+    if residual == "point":
+        return None if weight == 1.0 else np.broadcast_to(math.sqrt(weight) * np.eye(2), (N_JAW, 2, 2))
+    n = jaw_normals(landmarks)
+    u = np.stack([-n[:, 1], n[:, 0]], axis=1)
+    m = n[:, :, None] * n[:, None, :] + math.sqrt(OUTLINE_TANGENT_WEIGHT) * u[:, :, None] * u[:, None, :]
+    return math.sqrt(weight) * m
 
 
 def jaw_normals(x: np.ndarray) -> np.ndarray:

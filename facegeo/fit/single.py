@@ -142,7 +142,7 @@ def _refit_warm(start: Photo, x, model: PCAModel, rows, prior, theta0, max_itera
     correspondences, left unchanged) and the start coefficients ``theta0``; as :func:`_fit_pca`."""
     mean_c, jac_c = model_rows(model, rows)
     photo = Photo(x, start.w, rows, start.contour, start.refine)
-    photo.camera, photo.sel = start.camera, start.sel.copy()
+    photo.camera, photo.sel, photo.metric = start.camera, start.sel.copy(), start.metric
     c, it, conv = alternate([photo], [(mean_c, jac_c)], *_prior_rows(prior, model.n_components), theta0,
                             max_iterations=max_iterations, tol=tol, method="lm", warm=True)
     return photo, c, it, conv, linear_shape(mean_c, jac_c, c)
