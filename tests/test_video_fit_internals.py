@@ -1,5 +1,7 @@
 """The video fit's fast paths (issue 15 benchmark) against their plain definitions."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -152,3 +154,47 @@ def test_chord_step_lowers_the_energy_after_a_joint_step(state):
     assert vf._chord_step(m, frames, chord, *out[:2], lam, scale, energy, -1.0,
                           vf._weighted_residuals(m, frames, *out[:2])) is None     # refused: nothing moves
     np.testing.assert_array_equal(frames.params, params)
+
+
+@pytest.fixture(scope="module")
+def clip():
+    """A 40-frame noisy track with an outlier or two (the corpus), for the coarse start."""
+    models, _, definition = corpus_models()
+    scene = make_video_scene(1002, frames=40, trajectory="mixed", size=128)
+    return models, definition, noisy_track(scene, sigma=1.0, outlier_rate=0.02)
+
+
+@pytest.mark.parametrize("kind", ["tensor", "mixture"])
+def test_coarse_start_interpolates_the_fit_of_every_kth_frame(clip, kind, monkeypatch):
+    models, definition, x = clip
+    monkeypatch.setattr(vf, "COARSE_FRAMES", 10)               # 40 frames -> every 4th, and the last
+    lam = resolve(f"video_{kind}", "corpus", smooth=None, smooth2=None, prior_identity=None,
+                  prior_expression=None, weights=TUNED)
+    gamma, b, params = vf._coarse_start(x, np.arange(len(x)), models, definition, kind=kind, lam=lam,
+                                        family="corpus", contour="closest", neutral="neutral", identity=None)
+    sub = np.r_[np.arange(0, 40, 4), 39]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ref = vf.fit_video(x[sub], models, definition, kind=kind, tol=vf.COARSE_TOL, coarse=False)
+    np.testing.assert_allclose(gamma, ref.identity, atol=1e-12)
+    ex = ref.expressions if kind == "tensor" else ref.expressions[:, 1:]
+    np.testing.assert_allclose(b[sub], ex, atol=1e-12)
+    np.testing.assert_allclose(b[2], 0.5 * (ex[0] + ex[1]), atol=1e-12)        # linear between
+    for i, t in enumerate(sub):
+        cam = camera_from_params(params[t])
+        assert cam.scale == pytest.approx(ref.cameras[i].scale, rel=1e-12)
+        assert cam.yaw == pytest.approx(ref.cameras[i].yaw, abs=1e-12)
+        assert cam.tx == pytest.approx(ref.cameras[i].tx, abs=1e-9)
+
+
+def test_coarse_start_is_a_better_start_and_the_energies_stay_monotone(clip, monkeypatch):
+    models, definition, x = clip
+    cold = vf.fit_video(x, models, definition, kind="mixture", coarse=False)
+    monkeypatch.setattr(vf, "COARSE_MIN_FRAMES", 30)
+    monkeypatch.setattr(vf, "COARSE_FRAMES", 10)
+    warm = vf.fit_video(x, models, definition, kind="mixture")
+    assert vf.fit_video(x, models, definition, kind="mixture", coarse=False).energies == cold.energies
+    total = np.array([e["total"] for e in warm.energies])
+    assert np.all(np.diff(total) <= 1e-9 * total[:-1])
+    assert warm.energies[0]["total"] < cold.energies[0]["total"]          # a better start than the prior
+    assert warm.converged and warm.energies[-1]["total"] <= 1.01 * cold.energies[-1]["total"]

@@ -89,6 +89,9 @@ _CAMERA_ITERATIONS = 4       # LM iterations of the camera step per outer iterat
 _MU0 = 1e-3
 _REMATCH_PX = 0.02         # a frame's jaw is re-matched again once it moved this far (px) or its last re-matching moved points
 _CHORD_ROUNDS = 8          # chord steps (jaw re-matched, Jacobians kept) after each accepted joint step
+COARSE_MIN_FRAMES = 300      # clips with this many frames with landmarks start from a coarse clip's fit
+COARSE_FRAMES = 100          # about this many frames in the coarse clip
+COARSE_TOL = 1e-3            # the coarse fit's tolerance (it is only a start)
 _RIDGE = 1e-9                # relative ridge if a banded system is not positive definite
 
 
@@ -1092,7 +1095,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
               smooth2: float | None = None, prior_identity: float | None = None,
               prior_expression: float | None = None, weights=TUNED, family: str = "corpus",
               max_iterations: int = 30, tol: float = 1e-5, contour: str = "closest", neutral: str = "neutral",
-              identity=None, progress: bool = False) -> VideoFitResult:
+              identity=None, coarse: bool = True, progress: bool = False) -> VideoFitResult:
     """Fit a video's landmark track with one identity, per-frame expressions and cameras (Algorithm 8).
 
     Parameters
@@ -1128,6 +1131,11 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     identity : (I,) float, optional
         Hold the identity at these coefficients (e.g. :func:`identity_from_mesh`, or one fitted on
         a single frame): only cameras and expressions are fitted.
+    coarse : bool
+        Start a clip of at least :data:`COARSE_MIN_FRAMES` frames with landmarks from the fit of
+        every k-th of them (about :data:`COARSE_FRAMES` frames, the same weights, tolerance
+        :data:`COARSE_TOL`): its identity, and its expressions and cameras interpolated over the
+        frames (:func:`_coarse_start`). False: from the prior's identity and expressions.
     progress : bool
         A progress bar over the iterations on stderr.
 
@@ -1168,6 +1176,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     scale = prior_scale(bil.means, rows, w)
     # the identity prior counts once per frame with landmarks, as the data term does (a clip's
     # identity is then as sure of its prior relative to each frame as a single photo's fit)
+    lam_given = lam
     lam = {**lam, "prior_identity": lam["prior_identity"] * int(found.sum())}
     frames = _Frames(x, found, w, rows, check_contour(contour))
     n_f = len(x)
@@ -1178,6 +1187,10 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     maps = _identity_maps(bil, rows)
 
     _initial_cameras(frames, bil.deform(gamma)[0] + bil.deform(gamma)[1] @ bil.b0)
+    if coarse and len(frames.idx) >= COARSE_MIN_FRAMES:
+        start = _coarse_start(x, frames.idx, model, definition, kind=kind, lam=lam_given, family=family,
+                              contour=contour, neutral=neutral, identity=identity)
+        gamma, b, frames.params[:] = start
     _contour_step(frames, bil, gamma, b)
     energies = [{"iteration": 0, "step": "start", **energy(gamma, b)}]
     converged = False
@@ -1234,6 +1247,42 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
         warnings.warn(f"fit_video: not converged after {it} iterations", RuntimeWarning, stacklevel=2)
     return VideoFitResult(kind, gamma.copy(), np.ascontiguousarray(expressions), cams, rms, found.copy(), energies,
                           it, converged, keep, names)
+
+
+def _coarse_start(x, idx, model, definition, *, kind, lam, family, contour, neutral, identity):
+    """``(gamma (I,), b (F, E), params (F, 6))``: a start for the fit of ``x (F, 68, 2)`` from a coarser clip.
+
+    Every k-th of the frames with landmarks ``idx`` (k such that about :data:`COARSE_FRAMES` remain, and
+    the last) is fitted with the same weights (``lam``, as resolved; the identity prior counts once per
+    coarse frame, so it means the same against the data) to the looser tolerance :data:`COARSE_TOL`;
+    its identity is the start's, its expressions and camera parameters (angles unwrapped) are
+    interpolated linearly over all ``F`` frames (held at the ends).
+
+    Why: on real tracks the identity and the expression weights walk a long, curved valley (the
+    model's expressions combine with large weights of opposite sign to reach a face the model does
+    not span, and the steps in all unknowns follow it slowly: 13-30 iterations on 1000 frames of
+    franck.webm and cap12_edit.webm). The coarse clip walks the same valley at a tenth of the cost
+    per iteration; from its end the full fit needs a few iterations (the frames' own cameras and
+    expressions, which converge quickly once the identity is right).
+    """
+    from .cameras import camera_params
+
+    k = max(1, int(np.ceil(len(idx) / COARSE_FRAMES)))
+    sub = idx[::k]
+    if sub[-1] != idx[-1]:
+        sub = np.append(sub, idx[-1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)             # the coarse fit's own convergence
+        fit = fit_video(x[sub], model, definition, kind=kind, smooth=lam["smooth"], smooth2=lam["smooth2"],
+                        prior_identity=lam["prior_identity"], prior_expression=lam["prior_expression"],
+                        weights=lam["weights"], family=family, tol=COARSE_TOL, contour=contour,
+                        neutral=neutral, identity=identity, coarse=False)
+    b = fit.expressions if kind == "tensor" else fit.expressions[:, 1:]
+    params = np.array([camera_params(c) for c in fit.cameras])
+    params[:, :3] = np.unwrap(params[:, :3], axis=0)
+    t = np.arange(len(x))
+    interp = np.stack([np.interp(t, sub, col) for col in np.concatenate([b, params], axis=1).T], axis=1)
+    return fit.identity.copy(), np.ascontiguousarray(interp[:, :b.shape[1]]), interp[:, b.shape[1]:]
 
 
 def _check_models(model, neutral: str) -> dict:
