@@ -2,6 +2,7 @@
 
     python benchmarks/bench_video_fit.py [--frames 1000] [--kind both|auto|tensor|mixture] [--model corpus|sfm|both]
                                          [--single-frames 50] [--repeat 1] [--track FILE.npy] [--franck START]
+                                         [--video franck|cap12_edit] [--cold]
 
 The goal's command (both model families, each with its default kind, best of 3, tracks cached)::
 
@@ -21,7 +22,9 @@ and the load average are printed: on a shared machine the CPU time is the steadi
 the suffix (``/tmp/x_corpus.npy``, ``/tmp/x_sfm.npy``). ``--model both`` runs the corpus and then the
 Surrey Face Model (skipped with a note when its data is absent). ``--franck START``: the track
 is instead the real one of franck.webm frames START .. START + frames - 1 (:func:`facegeo.video.track.track_video`,
-cached; tracking is not timed), the landmarks a user's ``facegeo edit-video`` fits. Goal (issue 15): the 1000-frame
+cached; tracking is not timed), the landmarks a user's ``facegeo edit-video`` fits; ``--video cap12_edit``
+takes that video of the shared data instead of franck. ``--cold``: the fit without its coarse start
+(``fit_video(..., coarse=False)``, the fit before it had one), to compare in the same run. Goal (issue 15): the 1000-frame
 video fit within 1 s. BLAS on one thread.
 """
 
@@ -56,6 +59,9 @@ def main(argv=None) -> int:
     ap.add_argument("--track", type=Path, default=None)
     ap.add_argument("--franck", type=int, default=None, metavar="START",
                     help="fit the real track of franck.webm frames START.. instead of a rendered clip")
+    ap.add_argument("--video", default="franck", help="with --franck: another video of the shared data's video/ "
+                    "folder (its name without .webm, e.g. cap12_edit)")
+    ap.add_argument("--cold", action="store_true", help="fit_video(..., coarse=False): no coarse start")
     args = ap.parse_args(argv)
 
     from facegeo.models.sfm import sfm_dir
@@ -90,14 +96,15 @@ def _bench_family(args, family: str, track):
         from facegeo.video.track import track_video
 
         data = shared_data_dir()
-        if data is None or not (data / "video" / "franck.webm").is_file():
-            raise SystemExit("shared data (video/franck.webm) not found; set FACEGEO_DATA")
-        x = track_video(data / "video" / "franck.webm", start=args.franck, stop=args.franck + args.frames,
+        video = f"{args.video}.webm"
+        if data is None or not (data / "video" / video).is_file():
+            raise SystemExit(f"shared data (video/{video}) not found; set FACEGEO_DATA")
+        x = track_video(data / "video" / video, start=args.franck, stop=args.franck + args.frames,
                         progress=False).landmarks
         if len(x) != args.frames or not np.isfinite(x).all():
-            raise SystemExit(f"franck frames {args.franck}..: {len(x)} frames, "
+            raise SystemExit(f"{video} frames {args.franck}..: {len(x)} frames, "
                              f"{int(np.isfinite(x[:, 0, 0]).sum())} with a face (expected {args.frames}, all)")
-        print(f"clip ({family}): the track of franck.webm frames {args.franck}-{args.franck + args.frames - 1} "
+        print(f"clip ({family}): the track of {video} frames {args.franck}-{args.franck + args.frames - 1} "
               f"({time.perf_counter() - t:.1f} s, not timed below)")
     elif track is not None and track.exists():
         x = np.load(track)
@@ -128,7 +135,7 @@ def _bench_kind(args, family, kind, x, models, tensor, definition) -> bool:
         load = os.getloadavg()[0]
         for _ in range(max(args.repeat, 1)):
             t, c = time.perf_counter(), time.process_time()
-            fit = fit_video(x, model, definition, kind=kind, family=family)
+            fit = fit_video(x, model, definition, kind=kind, family=family, coarse=not args.cold)
             best, best_cpu = min(best, time.perf_counter() - t), min(best_cpu, time.process_time() - c)
         print(f"video fit ({kind}, {family}, load {load:.1f}): {best:.3f} s wall, {best_cpu:.3f} s CPU for "
               f"{args.frames} frames = {1e3 * best / args.frames:.3f} ms/frame; {fit.iterations} iterations "

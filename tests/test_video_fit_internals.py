@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from facegeo.corpus import corpus_models
+from facegeo.errors import InputError
 from facegeo.fit import video as vf
 from facegeo.fit._solver import check_weights, landmark_rows, prior_scale
 from facegeo.fit.cameras import affine_to_weak_perspective, camera_from_params, camera_params, estimate_affine
@@ -198,3 +199,18 @@ def test_coarse_start_is_a_better_start_and_the_energies_stay_monotone(clip, mon
     assert np.all(np.diff(total) <= 1e-9 * total[:-1])
     assert warm.energies[0]["total"] < cold.energies[0]["total"]          # a better start than the prior
     assert warm.converged and warm.energies[-1]["total"] <= 1.01 * cold.energies[-1]["total"]
+
+
+@pytest.mark.filterwarnings("ignore:fit_video. not converged")
+def test_mesh_rule_stops_the_same_fit_early(clip):
+    models, definition, x = clip
+    strict = vf.fit_video(x, models, definition, kind="tensor", mesh_tol=0.0, max_iterations=12)
+    assert strict.iterations > 2
+    loose = vf.fit_video(x, models, definition, kind="tensor", mesh_tol=1e3)
+    assert loose.converged and loose.iterations == 1
+    for tol in (vf.MESH_TOL, 0.3):
+        fit = vf.fit_video(x, models, definition, kind="tensor", mesh_tol=tol, max_iterations=12)
+        assert fit.iterations <= strict.iterations
+        assert fit.energies == strict.energies[:len(fit.energies)]          # the same steps, stopped sooner
+    with pytest.raises(InputError, match="mesh_tol"):
+        vf.fit_video(x, models, definition, kind="tensor", mesh_tol=-1.0)

@@ -89,6 +89,7 @@ _CAMERA_ITERATIONS = 4       # LM iterations of the camera step per outer iterat
 _MU0 = 1e-3
 _REMATCH_PX = 0.02         # a frame's jaw is re-matched again once it moved this far (px) or its last re-matching moved points
 _CHORD_ROUNDS = 8          # chord steps (jaw re-matched, Jacobians kept) after each accepted joint step
+MESH_TOL = 0.1               # mm: the default mesh_tol of fit_video (chosen on validation clips, see the docstring)
 COARSE_MIN_FRAMES = 300      # clips with this many frames with landmarks start from a coarse clip's fit
 COARSE_FRAMES = 100          # about this many frames in the coarse clip
 COARSE_TOL = 1e-3            # the coarse fit's tolerance (it is only a start)
@@ -119,7 +120,8 @@ class VideoFitResult:
         "identity", "expression"), ``total``, ``data``, ``smooth``, ``prior`` (mm^2, module docstring).
     iterations : int
     converged : bool
-        The relative decrease of the energy over the last iteration fell below ``tol``.
+        The relative decrease of the energy over the last iteration fell below ``tol``, or its move
+        of the faces below ``mesh_tol`` (:func:`fit_video`).
     model : TensorModel or dict of PCAModel
         What :meth:`vertices` rebuilds meshes with.
     names : tuple of str
@@ -1095,7 +1097,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
               smooth2: float | None = None, prior_identity: float | None = None,
               prior_expression: float | None = None, weights=TUNED, family: str = "corpus",
               max_iterations: int = 30, tol: float = 1e-5, contour: str = "closest", neutral: str = "neutral",
-              identity=None, coarse: bool = True, progress: bool = False) -> VideoFitResult:
+              identity=None, coarse: bool = True, mesh_tol: float | None = None, progress: bool = False) -> VideoFitResult:
     """Fit a video's landmark track with one identity, per-frame expressions and cameras (Algorithm 8).
 
     Parameters
@@ -1124,6 +1126,10 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
         Outer iterations (each: cameras, jaw, identity, expressions).
     tol : float
         Converged when an iteration lowers the energy by less than this fraction.
+    mesh_tol : float, mm, optional
+        Converged also when an iteration moves the faces' landmark and contour vertices (model
+        space, every frame with landmarks) by less than this RMS distance (None: :data:`MESH_TOL`;
+        0: the energy rule alone).
     contour : str
         Jaw matching rule (:data:`facegeo.fit.CONTOUR_MODES`).
     neutral : str
@@ -1196,6 +1202,11 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     converged = False
     it = 0
     mu = _MU0
+    mesh_tol = MESH_TOL if mesh_tol is None else float(mesh_tol)
+    if not np.isfinite(mesh_tol) or mesh_tol < 0:
+        raise InputError(f"mesh_tol: expected a non-negative distance (mm), got {mesh_tol}")
+    watched = np.arange(bil.c.shape[0])
+    shape = _rows_at(bil, gamma, b[frames.idx], watched) if mesh_tol > 0 else None
     with progress_bar(total=int(max_iterations), desc="video fit", unit="iteration", enabled=progress) as bar:
         joint_ok = False
         for it in range(1, int(max_iterations) + 1):
@@ -1235,6 +1246,11 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
             if before - energies[-1]["total"] <= tol * max(before, 1e-30):
                 converged = True
                 break
+            if shape is not None:
+                shape, prev = _rows_at(bil, gamma, b[frames.idx], watched), shape
+                if np.sqrt(np.mean(np.sum((shape - prev) ** 2, axis=2))) < mesh_tol:
+                    converged = True
+                    break
     _interpolate_cameras(frames)
     cams = _cameras_of(frames.params)
     res = _projected(bil, frames, gamma, b) - frames.xp
