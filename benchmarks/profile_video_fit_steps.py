@@ -1,6 +1,14 @@
 """CPU cost of each step of one video-fit iteration (issue 15 benchmark goal), at the start of a fit.
 
     python benchmarks/profile_video_fit_steps.py TRACK.npy [--model corpus|sfm] [--kind mixture|tensor]
+                                                 [--trace] [--cold] [--mesh-tol MM]
+
+``--trace``: instead, one whole fit of the track, and per iteration its energy by term (data, smooth,
+prior), the decrease bought by each kind of step (camera, contour re-matching, joint, chord,
+identity, expression), the jaw points (and frames) that each re-matching moved, and the RMS move of
+the faces' landmark and contour vertices (mm, model space: what ``mesh_tol`` of
+:func:`facegeo.fit.fit_video` tests). ``--cold``: without the coarse start; ``--mesh-tol``: that
+keyword of the fit (default: the module's).
 
 ``TRACK.npy``: a (F, 68, 2) landmark track, e.g. the one ``bench_video_fit.py --track`` saves. Each
 step of :mod:`facegeo.fit.video` is called at the start state (closed-form cameras, the prior's
@@ -30,7 +38,12 @@ def main(argv=None) -> int:
     ap.add_argument("track", type=Path)
     ap.add_argument("--model", default="corpus", choices=["corpus", "sfm"])
     ap.add_argument("--kind", default="mixture", choices=["mixture", "tensor"])
+    ap.add_argument("--trace", action="store_true", help="trace one whole fit, iteration by iteration")
+    ap.add_argument("--cold", action="store_true", help="with --trace: no coarse start")
+    ap.add_argument("--mesh-tol", type=float, default=None, help="with --trace: fit_video's mesh_tol (mm)")
     args = ap.parse_args(argv)
+    if args.trace:
+        return trace(args)
 
     from eval_video_fit import models_of
 
@@ -82,6 +95,71 @@ def main(argv=None) -> int:
             step()
             times.append(time.process_time() - t)
         print(f"  {name:22s} {1e3 * min(times):8.1f} ms CPU (min of 5)")
+    return 0
+
+
+def trace(args) -> int:
+    """One fit of the track with the re-matching and the iterations watched (module docstring)."""
+    import warnings
+
+    from eval_video_fit import models_of
+
+    import facegeo.fit.video as vf
+
+    models, tensor, definition, _ = models_of(args.model)
+    x = np.load(args.track)
+    model = tensor if args.kind == "tensor" else models
+    moves, shapes, depth = [], [], {"coarse": 0}
+    contour_step, coarse_start = vf._contour_step, vf._coarse_start
+
+    def watched_contour(frames, m, gamma, b):
+        before = frames.sel.copy()
+        contour_step(frames, m, gamma, b)
+        if not depth["coarse"]:
+            changed = frames.sel != before
+            moves.append((int(changed.sum()), int(changed.any(axis=1).sum())))
+            shapes.append(vf._rows_at(m, gamma, b[frames.idx], np.arange(m.c.shape[0])))
+
+    def watched_coarse(*a, **k):
+        depth["coarse"] += 1
+        try:
+            return coarse_start(*a, **k)
+        finally:
+            depth["coarse"] -= 1
+
+    vf._contour_step, vf._coarse_start = watched_contour, watched_coarse
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            t = time.process_time()
+            fit = vf.fit_video(x, model, definition, kind=args.kind, family=args.model, coarse=not args.cold,
+                               mesh_tol=args.mesh_tol)
+            cpu = time.process_time() - t
+    finally:
+        vf._contour_step, vf._coarse_start = contour_step, coarse_start
+    print(f"{len(x)} frames, {args.model} {args.kind}, {'cold' if args.cold else 'coarse'} start: {fit.iterations} "
+          f"iterations, converged {fit.converged}, energy {fit.energies[0]['total']:.6g} -> "
+          f"{fit.energies[-1]['total']:.6g}, {cpu:.2f} s CPU (traced), load {os.getloadavg()[0]:.1f}")
+    print("iteration  total  data  smooth  prior | decrease by step kind | jaw points (frames) moved per "
+          "re-matching | face move mm RMS (since the previous iteration's first re-matching)")
+    k, prev, first_shape = 1, fit.energies[0], None          # moves[0]: the re-matching before "start"
+    for it in range(1, fit.iterations + 1):
+        gains, jaw, move = {}, [], ""
+        for e in (e for e in fit.energies if e["iteration"] == it):
+            step = "chord" if e["step"] == "joint" and "joint" in gains else e["step"]    # the joint step comes first
+            gains[step] = gains.get(step, 0.0) + prev["total"] - e["total"]
+            if e["step"] == "contour" and k < len(moves):
+                if not jaw:
+                    if first_shape is not None:
+                        d = shapes[k] - first_shape
+                        move = f"{np.sqrt(np.mean(np.sum(d * d, axis=2))):.4f}"
+                    first_shape = shapes[k]
+                jaw.append(moves[k])
+                k += 1
+            prev = e
+        print(f"{it:4d}  {prev['total']:.6g}  {prev['data']:.6g}  {prev['smooth']:.4g}  {prev['prior']:.5g} | "
+              + " ".join(f"{s_} {g:.4g}" for s_, g in gains.items()) + " | "
+              + " ".join(f"{a}({b_})" for a, b_ in jaw[:6]) + (" ..." if len(jaw) > 6 else "") + f" | {move}")
     return 0
 
 

@@ -59,6 +59,26 @@ the plain alternation. The re-matching itself skips the frames whose projected j
 :data:`_REMATCH_PX` since their last re-matching, if that re-matching moved no point (in the late
 rounds only a few frames still change their correspondences).
 
+Real tracks (franck.webm, cap12_edit.webm; ``benchmarks/profile_video_fit_steps.py TRACK --trace``)
+behave otherwise than the rendered clips: the models' expressions combine there with large weights of
+opposite sign (mixture weights from -3.6 to 4.9 on franck) to reach a face the models do not span,
+and the identity and those weights walk a long curved valley, data traded for prior. Holding the jaw
+correspondences does not shorten it (the same 19 iterations on franck 0-999), neither do a
+straight extrapolation of an iteration's move (the energy rises steeply off the valley), a line
+search on the joint step, the identity extrapolated with the cameras and expressions re-solved,
+Anderson mixing of the iterates, nor Newton steps with the exact Hessian (indefinite there: damping
+ate the gain) (all tried on these tracks). What shortens it is walking the valley on a coarser
+clip: a clip of at least :data:`COARSE_MIN_FRAMES` frames with landmarks starts from the fit of
+every k-th of them (about :data:`COARSE_FRAMES`, tolerance :data:`COARSE_TOL`; :func:`_coarse_start`:
+its identity, its expressions and cameras interpolated), which costs a tenth per iteration; the full
+fit then needs 3-5 iterations on franck where it needed 13-24, and ends at energies as low or
+lower (cap12: 4 % lower, still descending after 30 iterations). Besides the relative energy change
+(``tol``) the fit stops when an iteration moved the faces' landmark and contour vertices by less than
+``mesh_tol`` (:data:`MESH_TOL` mm RMS, model space): chosen on the validation clips of
+``benchmarks/eval_video_fit.py`` (seeds 3000, 80 frames, both families and kinds; 0 / 0.01 / 0.03 / 0.1
+mm gave mean mesh + expression errors 2.0465 / 2.0465 / 2.0460 / 2.0484 mm and 41 / 41 / 38 / 33
+iterations in all: the largest within 0.5 % of the energy rule alone).
+
 Frames without landmarks (NaN) have no data term: their expressions follow from the smoothness
 terms (a smooth interpolation of the neighbours), their cameras are interpolated linearly between
 the nearest frames with landmarks (held at the ends).
