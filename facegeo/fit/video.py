@@ -63,11 +63,12 @@ Real tracks (franck.webm, cap12_edit.webm; ``benchmarks/profile_video_fit_steps.
 behave otherwise than the rendered clips: the models' expressions combine there with large weights of
 opposite sign (mixture weights from -3.6 to 4.9 on franck) to reach a face the models do not span,
 and the identity and those weights walk a long curved valley, data traded for prior. Holding the jaw
-correspondences does not shorten it (the same 19 iterations on franck 0-999), neither do a
-straight extrapolation of an iteration's move (the energy rises steeply off the valley), a line
-search on the joint step, the identity extrapolated with the cameras and expressions re-solved,
-Anderson mixing of the iterates, nor Newton steps with the exact Hessian (indefinite there: damping
-ate the gain) (all tried on these tracks). What shortens it is walking the valley on a coarser
+correspondences shortens it little (19 iterations instead of 24 on franck 0-999), and neither
+helped (tried on these tracks, throw-away scripts): a straight extrapolation of an iteration's move
+(the energy rises steeply off the valley), a line search on the joint step, the identity
+extrapolated with the cameras and expressions re-solved; nor, on a 100-frame piece solved densely,
+Anderson mixing of the iterates or Newton steps with the exact Hessian (indefinite there: the
+damping ate the gain). What shortens it is walking the valley on a coarser
 clip: a clip of at least :data:`COARSE_MIN_FRAMES` frames with landmarks starts from the fit of
 every k-th of them (about :data:`COARSE_FRAMES`, tolerance :data:`COARSE_TOL`; :func:`_coarse_start`:
 its identity, its expressions and cameras interpolated), which costs a tenth per iteration; the full
