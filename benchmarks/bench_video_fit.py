@@ -24,8 +24,8 @@ Surrey Face Model (skipped with a note when its data is absent). ``--franck STAR
 is instead the real one of franck.webm frames START .. START + frames - 1 (:func:`facegeo.video.track.track_video`,
 cached; tracking is not timed), the landmarks a user's ``facegeo edit-video`` fits; ``--video cap12_edit``
 takes that video of the shared data instead of franck. ``--cold``: the fit without its coarse start
-(``fit_video(..., coarse=False)``, the fit before it had one), to compare in the same run. Goal (issue 15): the 1000-frame
-video fit within 1 s. BLAS on one thread.
+(``fit_video(..., coarse=False)``, the fit before it had one), to compare in the same run.
+Goal (issue 15): the 1000-frame video fit within 1 s. BLAS on one thread.
 """
 
 from __future__ import annotations

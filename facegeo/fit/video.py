@@ -73,7 +73,13 @@ clip: a clip of at least :data:`COARSE_MIN_FRAMES` frames with landmarks starts 
 every k-th of them (about :data:`COARSE_FRAMES`, tolerance :data:`COARSE_TOL`; :func:`_coarse_start`:
 its identity, its expressions and cameras interpolated), which costs a tenth per iteration; the full
 fit then needs 3-5 iterations on franck where it needed 13-24, and ends at energies as low or
-lower (cap12: 4 % lower, still descending after 30 iterations). Besides the relative energy change
+lower. From a coarse start :data:`COARSE_CHORD_ROUNDS` chord rounds follow each joint step (not
+:data:`_CHORD_ROUNDS`): the start is near the end, where a new linearisation buys more than further
+rounds on the old one (on 300-frame validation clips, seeds 3000, both families and kinds, mean mesh
++ expression error: cold start 2.0577 mm in 34 iterations, coarse start with 8 rounds 2.0512 in 22,
+with 3 rounds 2.0581 in 18; on franck 1000-1999 a quarter less CPU time; on the short clips of the
+tests, 80 frames, neither a coarse start nor fewer rounds apply: 3 rounds everywhere raised the
+test clips' mesh error by up to 10 %). Besides the relative energy change
 (``tol``) the fit stops when an iteration moved the faces' landmark and contour vertices by less than
 ``mesh_tol`` (:data:`MESH_TOL` mm RMS, model space): chosen on the validation clips of
 ``benchmarks/eval_video_fit.py`` (seeds 3000, 80 frames, both families and kinds; 0 / 0.01 / 0.03 / 0.1
@@ -114,6 +120,8 @@ MESH_TOL = 0.1               # mm: the default mesh_tol of fit_video (chosen on 
 COARSE_MIN_FRAMES = 300      # clips with this many frames with landmarks start from a coarse clip's fit
 COARSE_FRAMES = 100          # about this many frames in the coarse clip
 COARSE_TOL = 1e-3            # the coarse fit's tolerance (it is only a start)
+COARSE_MESH_TOL = 0.1        # and its mesh_tol (mm)
+COARSE_CHORD_ROUNDS = 3      # chord rounds per joint step of a fit from a coarse start
 _RIDGE = 1e-9                # relative ridge if a banded system is not positive definite
 
 
@@ -1118,7 +1126,8 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
               smooth2: float | None = None, prior_identity: float | None = None,
               prior_expression: float | None = None, weights=TUNED, family: str = "corpus",
               max_iterations: int = 30, tol: float = 1e-5, contour: str = "closest", neutral: str = "neutral",
-              identity=None, coarse: bool = True, mesh_tol: float | None = None, progress: bool = False) -> VideoFitResult:
+              identity=None, coarse: bool = True, mesh_tol: float | None = None,
+              progress: bool = False) -> VideoFitResult:
     """Fit a video's landmark track with one identity, per-frame expressions and cameras (Algorithm 8).
 
     Parameters
@@ -1214,7 +1223,9 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     maps = _identity_maps(bil, rows)
 
     _initial_cameras(frames, bil.deform(gamma)[0] + bil.deform(gamma)[1] @ bil.b0)
+    rounds = _CHORD_ROUNDS
     if coarse and len(frames.idx) >= COARSE_MIN_FRAMES:
+        rounds = COARSE_CHORD_ROUNDS
         start = _coarse_start(x, frames.idx, model, definition, kind=kind, lam=lam_given, family=family,
                               contour=contour, neutral=neutral, identity=identity)
         gamma, b, frames.params[:] = start
@@ -1244,7 +1255,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
             joint_ok = moved is not None
             if joint_ok:                                    # a joint LM step that lowered the energy
                 energies.append({"iteration": it, "step": "joint", **e_new})
-                for _ in range(_CHORD_ROUNDS if chord is not None else 0):
+                for _ in range(rounds if chord is not None else 0):
                     # the jaw re-matched and a chord step in everything, both kept while they gain
                     prev = energies[-1]["total"]
                     _contour_step(frames, bil, gamma, b)
@@ -1312,8 +1323,8 @@ def _coarse_start(x, idx, model, definition, *, kind, lam, family, contour, neut
         warnings.simplefilter("ignore", RuntimeWarning)             # the coarse fit's own convergence
         fit = fit_video(x[sub], model, definition, kind=kind, smooth=lam["smooth"], smooth2=lam["smooth2"],
                         prior_identity=lam["prior_identity"], prior_expression=lam["prior_expression"],
-                        weights=lam["weights"], family=family, tol=COARSE_TOL, contour=contour,
-                        neutral=neutral, identity=identity, coarse=False)
+                        weights=lam["weights"], family=family, tol=COARSE_TOL, mesh_tol=COARSE_MESH_TOL,
+                        contour=contour, neutral=neutral, identity=identity, coarse=False)
     b = fit.expressions if kind == "tensor" else fit.expressions[:, 1:]
     params = np.array([camera_params(c) for c in fit.cameras])
     params[:, :3] = np.unwrap(params[:, :3], axis=0)
