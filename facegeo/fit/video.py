@@ -61,7 +61,7 @@ rounds only a few frames still change their correspondences).
 
 Real tracks (franck.webm, cap12_edit.webm; ``benchmarks/profile_video_fit_steps.py TRACK --trace``)
 behave otherwise than the rendered clips: the models' expressions combine there with large weights of
-opposite sign (mixture weights from -3.6 to 4.9 on franck) to reach a face the models do not span,
+opposite sign (mixture weights from -3.4 to 3.6 on franck 0-999) to reach a face the models do not span,
 and the identity and those weights walk a long curved valley, data traded for prior. Holding the jaw
 correspondences shortens it little (19 iterations instead of 24 on franck 0-999), and neither
 helped (tried on these tracks, throw-away scripts): a straight extrapolation of an iteration's move
@@ -1171,7 +1171,8 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
         Start a clip of at least :data:`COARSE_MIN_FRAMES` frames with landmarks from the fit of
         every k-th of them (about :data:`COARSE_FRAMES` frames, the same weights, tolerance
         :data:`COARSE_TOL`): its identity, and its expressions and cameras interpolated over the
-        frames (:func:`_coarse_start`). False: from the prior's identity and expressions.
+        frames (:func:`_coarse_start`); then :data:`COARSE_CHORD_ROUNDS` chord rounds follow each
+        joint step. False: from the prior's identity and expressions.
     progress : bool
         A progress bar over the iterations on stderr.
 
@@ -1210,9 +1211,12 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     if kind == "mixture" and lam["prior_expression"] == 0 and not found.all():
         raise InputError("prior_expression: must be positive when frames have no landmarks (mixture kind)")
     scale = prior_scale(bil.means, rows, w)
+    mesh_tol = MESH_TOL if mesh_tol is None else float(mesh_tol)
+    if not np.isfinite(mesh_tol) or mesh_tol < 0:
+        raise InputError(f"mesh_tol: expected a non-negative distance (mm), got {mesh_tol}")
+    lam_given = lam
     # the identity prior counts once per frame with landmarks, as the data term does (a clip's
     # identity is then as sure of its prior relative to each frame as a single photo's fit)
-    lam_given = lam
     lam = {**lam, "prior_identity": lam["prior_identity"] * int(found.sum())}
     frames = _Frames(x, found, w, rows, check_contour(contour))
     n_f = len(x)
@@ -1234,9 +1238,6 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     converged = False
     it = 0
     mu = _MU0
-    mesh_tol = MESH_TOL if mesh_tol is None else float(mesh_tol)
-    if not np.isfinite(mesh_tol) or mesh_tol < 0:
-        raise InputError(f"mesh_tol: expected a non-negative distance (mm), got {mesh_tol}")
     watched = np.arange(bil.c.shape[0])
     shape = _rows_at(bil, gamma, b[frames.idx], watched) if mesh_tol > 0 else None
     with progress_bar(total=int(max_iterations), desc="video fit", unit="iteration", enabled=progress) as bar:
