@@ -59,6 +59,33 @@ the plain alternation. The re-matching itself skips the frames whose projected j
 :data:`_REMATCH_PX` since their last re-matching, if that re-matching moved no point (in the late
 rounds only a few frames still change their correspondences).
 
+Real tracks (franck.webm, cap12_edit.webm; ``benchmarks/profile_video_fit_steps.py TRACK --trace``)
+behave otherwise than the rendered clips: the models' expressions combine there with large weights of
+opposite sign (mixture weights from -3.4 to 3.6 on franck 0-999) to reach a face the models do not span,
+and the identity and those weights walk a long curved valley, data traded for prior. Holding the jaw
+correspondences shortens it little (19 iterations instead of 24 on franck 0-999), and neither
+helped (tried on these tracks, throw-away scripts): a straight extrapolation of an iteration's move
+(the energy rises steeply off the valley), a line search on the joint step, the identity
+extrapolated with the cameras and expressions re-solved; nor, on a 100-frame piece solved densely,
+Anderson mixing of the iterates or Newton steps with the exact Hessian (indefinite there: the
+damping ate the gain). What shortens it is walking the valley on a coarser
+clip: a clip of at least :data:`COARSE_MIN_FRAMES` frames with landmarks starts from the fit of
+every k-th of them (about :data:`COARSE_FRAMES`, tolerance :data:`COARSE_TOL`; :func:`_coarse_start`:
+its identity, its expressions and cameras interpolated), which costs a tenth per iteration; the full
+fit then needs 3-5 iterations on franck where it needed 13-24, and ends at energies as low or
+lower. From a coarse start :data:`COARSE_CHORD_ROUNDS` chord rounds follow each joint step (not
+:data:`_CHORD_ROUNDS`): the start is near the end, where a new linearisation buys more than further
+rounds on the old one (on 300-frame validation clips, seeds 3000, both families and kinds, mean mesh
++ expression error: cold start 2.0577 mm in 34 iterations, coarse start with 8 rounds 2.0512 in 22,
+with 3 rounds 2.0581 in 18; on franck 1000-1999 a quarter less CPU time; on the short clips of the
+tests, 80 frames, neither a coarse start nor fewer rounds apply: 3 rounds everywhere raised the
+test clips' mesh error by up to 10 %). Besides the relative energy change
+(``tol``) the fit stops when an iteration moved the faces' landmark and contour vertices by less than
+``mesh_tol`` (:data:`MESH_TOL` mm RMS, model space): chosen on the validation clips of
+``benchmarks/eval_video_fit.py`` (seeds 3000, 80 frames, both families and kinds; 0 / 0.01 / 0.03 / 0.1
+mm gave mean mesh + expression errors 2.0465 / 2.0465 / 2.0460 / 2.0484 mm and 41 / 41 / 38 / 33
+iterations in all: the largest within 0.5 % of the energy rule alone).
+
 Frames without landmarks (NaN) have no data term: their expressions follow from the smoothness
 terms (a smooth interpolation of the neighbours), their cameras are interpolated linearly between
 the nearest frames with landmarks (held at the ends).
@@ -89,6 +116,12 @@ _CAMERA_ITERATIONS = 4       # LM iterations of the camera step per outer iterat
 _MU0 = 1e-3
 _REMATCH_PX = 0.02         # a frame's jaw is re-matched again once it moved this far (px) or its last re-matching moved points
 _CHORD_ROUNDS = 8          # chord steps (jaw re-matched, Jacobians kept) after each accepted joint step
+MESH_TOL = 0.1               # mm: the default mesh_tol of fit_video (chosen on validation clips, see the docstring)
+COARSE_MIN_FRAMES = 300      # clips with this many frames with landmarks start from a coarse clip's fit
+COARSE_FRAMES = 100          # about this many frames in the coarse clip
+COARSE_TOL = 1e-3            # the coarse fit's tolerance (it is only a start)
+COARSE_MESH_TOL = 0.1        # and its mesh_tol (mm)
+COARSE_CHORD_ROUNDS = 3      # chord rounds per joint step of a fit from a coarse start
 _RIDGE = 1e-9                # relative ridge if a banded system is not positive definite
 
 
@@ -116,7 +149,8 @@ class VideoFitResult:
         "identity", "expression"), ``total``, ``data``, ``smooth``, ``prior`` (mm^2, module docstring).
     iterations : int
     converged : bool
-        The relative decrease of the energy over the last iteration fell below ``tol``.
+        The relative decrease of the energy over the last iteration fell below ``tol``, or its move
+        of the faces below ``mesh_tol`` (:func:`fit_video`).
     model : TensorModel or dict of PCAModel
         What :meth:`vertices` rebuilds meshes with.
     names : tuple of str
@@ -1092,7 +1126,8 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
               smooth2: float | None = None, prior_identity: float | None = None,
               prior_expression: float | None = None, weights=TUNED, family: str = "corpus",
               max_iterations: int = 30, tol: float = 1e-5, contour: str = "closest", neutral: str = "neutral",
-              identity=None, progress: bool = False) -> VideoFitResult:
+              identity=None, coarse: bool = True, mesh_tol: float | None = None,
+              progress: bool = False) -> VideoFitResult:
     """Fit a video's landmark track with one identity, per-frame expressions and cameras (Algorithm 8).
 
     Parameters
@@ -1121,6 +1156,10 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
         Outer iterations (each: cameras, jaw, identity, expressions).
     tol : float
         Converged when an iteration lowers the energy by less than this fraction.
+    mesh_tol : float, mm, optional
+        Converged also when an iteration moves the faces' landmark and contour vertices (model
+        space, every frame with landmarks) by less than this RMS distance (None: :data:`MESH_TOL`;
+        0: the energy rule alone).
     contour : str
         Jaw matching rule (:data:`facegeo.fit.CONTOUR_MODES`).
     neutral : str
@@ -1128,6 +1167,12 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     identity : (I,) float, optional
         Hold the identity at these coefficients (e.g. :func:`identity_from_mesh`, or one fitted on
         a single frame): only cameras and expressions are fitted.
+    coarse : bool
+        Start a clip of at least :data:`COARSE_MIN_FRAMES` frames with landmarks from the fit of
+        every k-th of them (about :data:`COARSE_FRAMES` frames, the same weights, tolerance
+        :data:`COARSE_TOL`): its identity, and its expressions and cameras interpolated over the
+        frames (:func:`_coarse_start`); then :data:`COARSE_CHORD_ROUNDS` chord rounds follow each
+        joint step. False: from the prior's identity and expressions.
     progress : bool
         A progress bar over the iterations on stderr.
 
@@ -1166,6 +1211,10 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     if kind == "mixture" and lam["prior_expression"] == 0 and not found.all():
         raise InputError("prior_expression: must be positive when frames have no landmarks (mixture kind)")
     scale = prior_scale(bil.means, rows, w)
+    mesh_tol = MESH_TOL if mesh_tol is None else float(mesh_tol)
+    if not np.isfinite(mesh_tol) or mesh_tol < 0:
+        raise InputError(f"mesh_tol: expected a non-negative distance (mm), got {mesh_tol}")
+    lam_given = lam
     # the identity prior counts once per frame with landmarks, as the data term does (a clip's
     # identity is then as sure of its prior relative to each frame as a single photo's fit)
     lam = {**lam, "prior_identity": lam["prior_identity"] * int(found.sum())}
@@ -1178,11 +1227,19 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     maps = _identity_maps(bil, rows)
 
     _initial_cameras(frames, bil.deform(gamma)[0] + bil.deform(gamma)[1] @ bil.b0)
+    rounds = _CHORD_ROUNDS
+    if coarse and len(frames.idx) >= COARSE_MIN_FRAMES:
+        rounds = COARSE_CHORD_ROUNDS
+        start = _coarse_start(x, frames.idx, model, definition, kind=kind, lam=lam_given, family=family,
+                              contour=contour, neutral=neutral, identity=identity)
+        gamma, b, frames.params[:] = start
     _contour_step(frames, bil, gamma, b)
     energies = [{"iteration": 0, "step": "start", **energy(gamma, b)}]
     converged = False
     it = 0
     mu = _MU0
+    watched = np.arange(bil.c.shape[0])
+    shape = _rows_at(bil, gamma, b[frames.idx], watched) if mesh_tol > 0 else None
     with progress_bar(total=int(max_iterations), desc="video fit", unit="iteration", enabled=progress) as bar:
         joint_ok = False
         for it in range(1, int(max_iterations) + 1):
@@ -1199,7 +1256,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
             joint_ok = moved is not None
             if joint_ok:                                    # a joint LM step that lowered the energy
                 energies.append({"iteration": it, "step": "joint", **e_new})
-                for _ in range(_CHORD_ROUNDS if chord is not None else 0):
+                for _ in range(rounds if chord is not None else 0):
                     # the jaw re-matched and a chord step in everything, both kept while they gain
                     prev = energies[-1]["total"]
                     _contour_step(frames, bil, gamma, b)
@@ -1222,6 +1279,11 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
             if before - energies[-1]["total"] <= tol * max(before, 1e-30):
                 converged = True
                 break
+            if shape is not None:
+                shape, prev = _rows_at(bil, gamma, b[frames.idx], watched), shape
+                if np.sqrt(np.mean(np.sum((shape - prev) ** 2, axis=2))) < mesh_tol:
+                    converged = True
+                    break
     _interpolate_cameras(frames)
     cams = _cameras_of(frames.params)
     res = _projected(bil, frames, gamma, b) - frames.xp
@@ -1234,6 +1296,42 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
         warnings.warn(f"fit_video: not converged after {it} iterations", RuntimeWarning, stacklevel=2)
     return VideoFitResult(kind, gamma.copy(), np.ascontiguousarray(expressions), cams, rms, found.copy(), energies,
                           it, converged, keep, names)
+
+
+def _coarse_start(x, idx, model, definition, *, kind, lam, family, contour, neutral, identity):
+    """``(gamma (I,), b (F, E), params (F, 6))``: a start for the fit of ``x (F, 68, 2)`` from a coarser clip.
+
+    Every k-th of the frames with landmarks ``idx`` (k such that about :data:`COARSE_FRAMES` remain, and
+    the last) is fitted with the same weights (``lam``, as resolved; the identity prior counts once per
+    coarse frame, so it means the same against the data) to the looser tolerance :data:`COARSE_TOL`;
+    its identity is the start's, its expressions and camera parameters (angles unwrapped) are
+    interpolated linearly over all ``F`` frames (held at the ends).
+
+    Why: on real tracks the identity and the expression weights walk a long, curved valley (the
+    model's expressions combine with large weights of opposite sign to reach a face the model does
+    not span, and the steps in all unknowns follow it slowly: 13-30 iterations on 1000 frames of
+    franck.webm and cap12_edit.webm). The coarse clip walks the same valley at a tenth of the cost
+    per iteration; from its end the full fit needs a few iterations (the frames' own cameras and
+    expressions, which converge quickly once the identity is right).
+    """
+    from .cameras import camera_params
+
+    k = max(1, int(np.ceil(len(idx) / COARSE_FRAMES)))
+    sub = idx[::k]
+    if sub[-1] != idx[-1]:
+        sub = np.append(sub, idx[-1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)             # the coarse fit's own convergence
+        fit = fit_video(x[sub], model, definition, kind=kind, smooth=lam["smooth"], smooth2=lam["smooth2"],
+                        prior_identity=lam["prior_identity"], prior_expression=lam["prior_expression"],
+                        weights=lam["weights"], family=family, tol=COARSE_TOL, mesh_tol=COARSE_MESH_TOL,
+                        contour=contour, neutral=neutral, identity=identity, coarse=False)
+    b = fit.expressions if kind == "tensor" else fit.expressions[:, 1:]
+    params = np.array([camera_params(c) for c in fit.cameras])
+    params[:, :3] = np.unwrap(params[:, :3], axis=0)
+    t = np.arange(len(x))
+    interp = np.stack([np.interp(t, sub, col) for col in np.concatenate([b, params], axis=1).T], axis=1)
+    return fit.identity.copy(), np.ascontiguousarray(interp[:, :b.shape[1]]), interp[:, b.shape[1]:]
 
 
 def _check_models(model, neutral: str) -> dict:
