@@ -266,6 +266,8 @@ def test_cli_edits_a_range_and_writes_its_report(clip, given_track, tmp_path, ca
     (["--suppress", "1.5"], "expected a factor in [0, 1)"),
     ([], "nothing to do"),
     (["--identity", "nobody"], "not a corpus identity"),
+    (["--magnify", "1.5", "--mouth-shift", "-0.1"], "--mouth-shift -0.1: expected a fraction >= 0"),
+    (["--magnify", "1.5", "--mouth-tolerance", "nan"], "--mouth-tolerance nan: expected a fraction >= 0"),
 ])
 def test_cli_bad_edits_exit_2_and_write_nothing(clip, given_track, tmp_path, capsys, extra, message):
     from facegeo.cli import main
@@ -274,6 +276,28 @@ def test_cli_bad_edits_exit_2_and_write_nothing(clip, given_track, tmp_path, cap
     assert main(["edit-video", str(clip["path"]), "-o", str(out), "--no-progress", *extra]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_cli_passes_the_mouth_options(clip, given_track, tmp_path, capsys, monkeypatch):
+    import facegeo.apps.video_edit as ve
+    from facegeo.cli import main
+
+    seen = []
+    real = ve.edit_video
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ve, "edit_video", spy)
+    out = tmp_path / "out.mp4"
+    rc = main(["edit-video", str(clip["path"]), "--magnify", "1.5", "--range", "4:8", "--mouth-shift", "0",
+               "--mouth-tolerance", "inf", "-o", str(out), "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    assert seen[0]["mouth_shift"] == 0.0 and seen[0]["mouth_tolerance"] == float("inf")
+    rc = main(["edit-video", str(clip["path"]), "--magnify", "1.5", "--range", "4:8", "-o", str(tmp_path / "b.mp4"),
+               "--no-progress"])
+    assert rc == 0 and "mouth_shift" not in seen[1] and "mouth_tolerance" not in seen[1]
 
 
 def test_cli_bad_files(clip, tmp_path, capsys):

@@ -39,6 +39,14 @@ def register(parser: argparse.ArgumentParser) -> None:
                              "auto: the family's default in facegeo.fit.defaults)")
     parser.add_argument("--no-dtw", dest="dtw", action="store_false",
                         help="warp every frame from itself (no DTW choice of source frames)")
+    parser.add_argument("--mouth-shift", type=float, default=None, metavar="F",
+                        help="largest registration shift of a DTW source's mouth onto the frame's own warp, as a "
+                             "fraction of the projected face width (0: not registered; default "
+                             "facegeo.apps.video_edit.MOUTH_SHIFT)")
+    parser.add_argument("--mouth-tolerance", type=float, default=None, metavar="F",
+                        help="a DTW source's mouth still differing from the frame's own warp by more than this "
+                             "fraction of the contrast around the lips is not taken (default "
+                             "facegeo.apps.video_edit.MOUTH_TOLERANCE; inf: always taken)")
     parser.add_argument("--frames-png", type=Path, metavar="DIR", help="also write the output frames as PNGs here")
     parser.add_argument("--save-intermediates", type=Path, metavar="DIR",
                         help="write the trajectory, energy and DTW plots, side-by-side frames and report.json here")
@@ -114,6 +122,9 @@ def run(args) -> int:
             raise InputError("--frames-png: the same path as -o")
         output_folder(args.frames_png, inputs, create=False, what="--frames-png")
     check_outputs(outputs, inputs, what="-o")
+    for flag, value in (("--mouth-shift", args.mouth_shift), ("--mouth-tolerance", args.mouth_tolerance)):
+        if value is not None and not value >= 0:
+            raise InputError(f"{flag} {value}: expected a fraction >= 0")
     info = probe_video(args.video)
     frames = read_frames(args.video)
     n = len(frames)
@@ -136,8 +147,10 @@ def run(args) -> int:
                         family=family, progress=args.progress)
         clock["fit"] = time.perf_counter() - t0 - sum(clock.values())
         model = fit.model if getattr(fit, "model", None) is not None else models
+        mouth = {k: v for k, v in (("mouth_shift", args.mouth_shift), ("mouth_tolerance", args.mouth_tolerance))
+                 if v is not None}
         result = edit_video(frames, fit, edits, landmarks=track, faces=faces, model=model, dtw=args.dtw,
-                            lips=lip_vertices(definition), progress=args.progress)
+                            lips=lip_vertices(definition), progress=args.progress, **mouth)
         clock["edit"] = time.perf_counter() - t0 - sum(clock.values())
     out_frames = frames if result is None else result.frames
     write_video(args.output, out_frames, info.fps, progress=args.progress)
