@@ -33,7 +33,9 @@ photo, cropped to the face, and two pyvista views of the fitted mesh, front and 
 JPEG). Run::
 
     python benchmarks/eval_real_photos.py [--iterations 5] [--contour RULE] [--sheets docs/real_fits]
-    python benchmarks/eval_real_photos.py --validate 40      # the jaw rule's validation (franck frames)
+    python benchmarks/eval_real_photos.py --validate 40      # the jaw rule's validation (franck, cap12 frames)
+    python benchmarks/eval_real_photos.py --validate 40 --rules session10   # session 10's outline strip
+    python benchmarks/eval_real_photos.py --outline none     # the silhouette rule on the 17 jaw paths only
     python benchmarks/eval_real_photos.py --jaw-residual point   # the silhouette rule with point residuals
     python benchmarks/eval_real_photos.py --timing 10        # CPU per corpus fit, point vs outline residual
 
@@ -323,11 +325,32 @@ VALIDATION_RULES = ("closest", "hull", "outward", "silhouette:0", "silhouette:1"
                     "silhouette/normal", "silhouette/normal*1.5", "silhouette/normal*2", "silhouette/normal*3",
                     "silhouette/normal*4", "silhouette/normal*8", "silhouette/normal*2@0.1",
                     "silhouette/normal*4@0.1", "silhouette/normal*2+fit", "silhouette/normal*4+fit")
-"""Jaw rules of ``--validate``: ``MODE[:W][/RESIDUAL[*A][@T][+N]]``, a :data:`facegeo.fit.contour.CONTOUR_MODES`
-name, with :data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``, and the jaw residual
+"""Jaw rules of ``--validate``: ``MODE[:W][/RESIDUAL[*A][@T][+N]][%F]``, a :data:`facegeo.fit.contour.CONTOUR_MODES`
+name, with :data:`facegeo.fit.contour.SILHOUETTE_WINDOW` set to ``W``, the jaw residual
 (:func:`jaw_setting`) set to ``RESIDUAL`` ("point" or "normal") with weight ``A``, tangent weight
-``T`` and normals ``N`` ("landmarks" or "fit"); the parts left out keep the library's values (a weight
-left out: 1)."""
+``T`` and normals ``N`` ("landmarks" or "fit"), and :data:`facegeo.fit.contour.OUTLINE_FRACTIONS` set to
+``F`` (:func:`parse_fractions`: comma-separated fractions, or ``none``); the parts left out keep the
+library's values (a weight left out: 1)."""
+
+SESSION10_RULES = ("silhouette/normal*4%none", "silhouette/normal*4%0.5", "silhouette/normal*4",
+                   "silhouette/normal*4%0.25,0.5,0.75", "silhouette/normal*2", "silhouette/normal*8")
+"""The rules of session 10's validation (``--rules session10``): the outline strip of
+:data:`facegeo.fit.contour.OUTLINE_FRACTIONS` against none, and the jaw weight with it."""
+
+
+def parse_fractions(text: str) -> tuple:
+    """:data:`facegeo.fit.contour.OUTLINE_FRACTIONS` from ``"F1,F2,..."`` (each in (0, 1)) or ``"none"`` (``()``)."""
+    from facegeo.errors import InputError
+
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        out = tuple(float(f) for f in text.split(","))
+    except ValueError:
+        raise InputError(f"outline fractions: expected F1,F2,... or none, got {text!r}") from None
+    if not all(0.0 < f < 1.0 for f in out):
+        raise InputError(f"outline fractions: each must lie in (0, 1), got {text!r}")
+    return out
 
 
 def jaw_setting(mode: str, text: str) -> None:
@@ -349,7 +372,8 @@ def saved_jaw_settings() -> tuple:
     """The jaw-rule module settings :func:`validate_rules` and ``--jaw-residual`` change, to restore."""
     from facegeo.fit import contour
 
-    return dict(contour.JAW_RESIDUAL), contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW, contour.OUTLINE_NORMAL
+    return (dict(contour.JAW_RESIDUAL), contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW, contour.OUTLINE_NORMAL,
+            contour.OUTLINE_FRACTIONS)
 
 
 def restore_jaw_settings(saved: tuple) -> None:
@@ -357,7 +381,8 @@ def restore_jaw_settings(saved: tuple) -> None:
 
     contour.JAW_RESIDUAL.clear()
     contour.JAW_RESIDUAL.update(saved[0])
-    contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW, contour.OUTLINE_NORMAL = saved[1:]
+    (contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW, contour.OUTLINE_NORMAL,
+     contour.OUTLINE_FRACTIONS) = saved[1:]
 
 
 def validation_frames(video: Path, count: int) -> list:
@@ -378,13 +403,23 @@ def validation_frames(video: Path, count: int) -> list:
     return out
 
 
-def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES, size=(360, 288)) -> dict:
-    """rule -> mean |jaw-silhouette distance| (eye-corner distances) of the corpus fit over ``frames``
-    (the validation set for the jaw rule: the annotated photos stay the test set), and ``"eos"``: eos's
-    SFM fit on the same frames (``size``: their width and height, px, for eos's camera).
+VALIDATION_VIDEOS = ("franck.webm", "cap12_edit.webm")
+"""The validation videos of ``--validate`` (``<shared data>/video``): franck, the thesis's talking face,
+and cap12, a second person (one person alone cannot show a jaw the model does not cover)."""
 
-    Also printed per rule: the inner landmarks' mean distance to their vertices, the jaw points' mean
-    distance to their matched vertices (eye-corner distances), the CPU seconds per fit and, for the
+
+def validate_rules(fitters: Fitters, sets: dict, rules=VALIDATION_RULES) -> dict:
+    """rule -> set -> mean |jaw-silhouette distance| (eye-corner distances) of the corpus fit over the
+    frames of each set (the validation data for the jaw rule: the annotated photos stay the test set), with
+    ``"mean"`` the mean over the sets, and ``"eos"``: eos's SFM fit on the same frames.
+
+    Parameters
+    ----------
+    sets : dict name -> ``(frames, (width, height))``
+        ``frames`` as :func:`validation_frames` returns them; the size (px) is for eos's camera.
+
+    Also printed per rule and set: the inner landmarks' mean distance to their vertices, the jaw points'
+    mean distance to their matched vertices (eye-corner distances), the CPU seconds per fit and, for the
     ``"silhouette"`` rules, the leave-one-group-out error (figure b of the module docstring, mean over
     the groups; the jaw rule must not make it worse).
     """
@@ -397,44 +432,56 @@ def validate_rules(fitters: Fitters, frames, rules=VALIDATION_RULES, size=(360, 
     try:
         for rule in rules:
             restore_jaw_settings(saved)
-            head, _, residual = rule.partition("/")
+            head, _, fractions = rule.partition("%")
+            head, _, residual = head.partition("/")
             mode, _, window = head.partition(":")
             fitters.contour = mode
             if window:
                 contour.SILHOUETTE_WINDOW = int(window)
             if residual:
                 jaw_setting(mode, residual)
-            d, inner, matched = [], [], []
-            cpu = time.process_time()
-            for _, x in frames:
-                fit = fitters.fit("corpus", x, 0, 0)
-                iod = eye_corner_distance(x)
-                d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("corpus"), x[:N_JAW])))
-                         / iod)
-                proj = fit.vertices_image[fit.landmark_vertices]
-                dist = np.linalg.norm(proj - x, axis=1) / iod
-                inner.append(dist[N_JAW:].mean())
-                matched.append(dist[:N_JAW].mean())
-            cpu = (time.process_time() - cpu) / max(len(frames), 1)
-            out[rule] = float(np.mean(d))
-            held = ""
-            if mode == "silhouette":
-                logo = [fitters.held_out_error("corpus", fitters.fit("corpus", x, 0, 0, g), x, g)
-                        / eye_corner_distance(x) for _, x in frames for g in LEFT_OUT]
-                held = f", held-out {np.mean(logo):.4f}"
-            print(f"validation {rule}: corpus jaw-silhouette {out[rule]:.4f}, inner {np.mean(inner):.4f}, jaw to "
-                  f"matched vertex {np.mean(matched):.4f}{held} over {len(d)} frames; {cpu * 1e3:.0f} ms CPU per fit",
-                  flush=True)
+            if fractions:
+                contour.OUTLINE_FRACTIONS = parse_fractions(fractions)
+            out[rule] = {}
+            for set_name, (frames, _) in sets.items():
+                d, inner, matched = [], [], []
+                cpu = time.process_time()
+                for _, x in frames:
+                    fit = fitters.fit("corpus", x, 0, 0)
+                    iod = eye_corner_distance(x)
+                    d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("corpus"),
+                                                                 x[:N_JAW]))) / iod)
+                    proj = fit.vertices_image[fit.landmark_vertices]
+                    dist = np.linalg.norm(proj - x, axis=1) / iod
+                    inner.append(dist[N_JAW:].mean())
+                    matched.append(dist[:N_JAW].mean())
+                cpu = (time.process_time() - cpu) / max(len(frames), 1)
+                out[rule][set_name] = float(np.mean(d))
+                held = ""
+                if mode == "silhouette":
+                    logo = [fitters.held_out_error("corpus", fitters.fit("corpus", x, 0, 0, g), x, g)
+                            / eye_corner_distance(x) for _, x in frames for g in LEFT_OUT]
+                    held = f", held-out {np.mean(logo):.4f}"
+                print(f"validation {rule} {set_name}: corpus jaw-silhouette {out[rule][set_name]:.4f}, inner "
+                      f"{np.mean(inner):.4f}, jaw to matched vertex {np.mean(matched):.4f}{held} over {len(d)} frames; "
+                      f"{cpu * 1e3:.0f} ms CPU per fit", flush=True)
+            out[rule]["mean"] = float(np.mean([out[rule][n] for n in sets]))
+            print(f"validation {rule} mean over {', '.join(sets)}: {out[rule]['mean']:.4f}", flush=True)
     finally:
         restore_jaw_settings(saved)
         fitters.contour = saved_rule
-    d = []
-    for _, x in frames:           # for comparison: eos's SFM fit
-        fit = fitters.fit("eos", x, *size)
-        d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("eos"), x[:N_JAW])))
-                 / eye_corner_distance(x))
-    out["eos"] = float(np.mean(d))
-    print(f"validation eos (SFM, for comparison): jaw-silhouette {out['eos']:.4f} over {len(d)} frames", flush=True)
+    out["eos"] = {}
+    for set_name, (frames, size) in sets.items():      # for comparison: eos's SFM fit
+        d = []
+        for _, x in frames:
+            fit = fitters.fit("eos", x, *size)
+            d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("eos"), x[:N_JAW])))
+                     / eye_corner_distance(x))
+        out["eos"][set_name] = float(np.mean(d))
+        print(f"validation eos (SFM, for comparison) {set_name}: jaw-silhouette {out['eos'][set_name]:.4f} over "
+              f"{len(d)} frames", flush=True)
+    out["eos"]["mean"] = float(np.mean([out["eos"][n] for n in sets]))
+    print(f"validation eos mean over {', '.join(sets)}: {out['eos']['mean']:.4f}", flush=True)
     return out
 
 
@@ -485,7 +532,15 @@ def main(argv=None) -> int:
     p.add_argument("--timing", type=int, default=0, metavar="N",
                    help="only time the corpus fit on the photos, N repeats, point vs the library's jaw residual")
     p.add_argument("--validate", type=int, default=0, metavar="N",
-                   help="only the jaw-rule validation: N franck frames with detected landmarks, every rule")
+                   help="only the jaw-rule validation: N frames of each validation video (franck, cap12) with "
+                        "detected landmarks")
+    p.add_argument("--videos", nargs="+", default=list(VALIDATION_VIDEOS),
+                   help="the validation videos of --validate (files in <data>/video; default: franck and cap12)")
+    p.add_argument("--rules", nargs="+", default=None,
+                   help="the jaw rules of --validate (MODE[:W][/RESIDUAL[*A][@T][+N]][%%F]; 'session10': "
+                        "SESSION10_RULES; default: every rule of VALIDATION_RULES)")
+    p.add_argument("--outline", default=None, metavar="F1,F2|none",
+                   help="facegeo.fit.contour.OUTLINE_FRACTIONS for the silhouette rule (none: the 17 jaw paths only)")
     args = p.parse_args(argv)
     from bench_eos import eos_data
 
@@ -497,12 +552,19 @@ def main(argv=None) -> int:
         from facegeo.fit.defaults import CONTOUR
 
         jaw_setting(args.contour or CONTOUR["corpus"], args.jaw_residual)
+    if args.outline is not None:
+        from facegeo.fit import contour
+
+        contour.OUTLINE_FRACTIONS = parse_fractions(args.outline)
     if args.validate:
         from facegeo.video.io import probe_video
 
-        video = data / "video" / "franck.webm"
-        info = probe_video(video)
-        validate_rules(fitters, validation_frames(video, args.validate), size=(info.width, info.height))
+        sets = {}
+        for name in args.videos:
+            info = probe_video(data / "video" / name)
+            sets[Path(name).stem] = (validation_frames(data / "video" / name, args.validate), (info.width, info.height))
+        rules = SESSION10_RULES if args.rules == ["session10"] else tuple(args.rules or VALIDATION_RULES)
+        validate_rules(fitters, sets, rules)
         return 0
     cases = load_cases(data / "faces")
     if args.timing:

@@ -117,7 +117,10 @@ def test_jaw_points_slid_along_the_outline_leave_it_in_place(corpus, monkeypatch
     # along the outline: with the point residual they drag their vertices (and the face) sideways; with
     # the outline residual the fitted outline hardly moves (method "lm"; "alternate" fits its camera with
     # point residuals, facegeo.fit.cameras, and gains nothing). Measured: point 7.4 / 5.4 px mean move of
-    # the contour candidates, outline residual 1.7 / 1.6 px at weight 1 and 4.4 / 2.0 px at the default 4
+    # the contour candidates, outline residual 1.7 / 1.6 px at weight 1 and 4.4 / 2.0 px at the default 4.
+    # On the 17 jaw paths (no outline strip, contour.OUTLINE_FRACTIONS): slid points between two paths'
+    # samples are the case the residual is for; the strip samples the outline between them (its own test)
+    monkeypatch.setattr(contour, "OUTLINE_FRACTIONS", ())
     vi, x = _truth(corpus, ident, yaw)
     slid = _slide(x, 0.45)
     d = corpus.landmarks

@@ -9,7 +9,7 @@ import pytest
 from facegeo.camera import framing_camera
 from facegeo.fit import fit_single
 from facegeo.fit._solver import landmark_rows
-from facegeo.fit.contour import CONTOUR_MODES, facing, match_jaw
+from facegeo.fit.contour import CONTOUR_MODES, facing, match_jaw, outline_strip
 from facegeo.fit.defaults import CONTOUR
 from facegeo.landmarks.definition import N_JAW
 from facegeo.mesh import vertex_normals
@@ -22,15 +22,15 @@ def corpus():
     return Corpus.load()
 
 
-def _on_contour(vertices_image, faces, definition, vertex_ids, steps: int = 2) -> np.ndarray:
-    """(k,) bool: each vertex lies within ``steps`` candidates of where a jaw path that holds it turns
-    away from the viewer (its last front-facing candidate, by the mesh's true vertex normals; the
-    path's end if it never turns)."""
+def _on_contour(vertices_image, faces, paths, vertex_ids, steps: int = 2) -> np.ndarray:
+    """(k,) bool: each vertex lies within ``steps`` candidates of where a path of ``paths`` (the jaw
+    candidate paths, or the silhouette rule's outline strip) that holds it turns away from the viewer
+    (its last front-facing candidate, by the mesh's true vertex normals; the path's end if it never turns)."""
     front = vertex_normals(vertices_image, faces)[:, 2] < 0
     out = []
     for v in vertex_ids:
         ok = False
-        for path in definition.contour:
+        for path in paths:
             hit = np.flatnonzero(path == v)
             if hit.size:
                 f = front[path]
@@ -98,7 +98,8 @@ def test_a_narrow_jaw_is_matched_on_the_outline(corpus):
     width = {}
     for mode in ("closest", "silhouette"):
         r = fit_single(x, models, d, contour=mode)
-        share[mode] = float(np.mean(_on_contour(r.vertices_image, corpus.faces, d, r.landmark_vertices[:N_JAW])))
+        paths = outline_strip(d, models["neutral"].mean) if mode == "silhouette" else d.contour   # what each matched on
+        share[mode] = float(np.mean(_on_contour(r.vertices_image, corpus.faces, paths, r.landmark_vertices[:N_JAW])))
         width[mode] = float(np.ptp(r.vertices_image[r.landmark_vertices[:N_JAW], 0]))
     # measured: 11 of 17 within 2 steps of the true fold, 0 for "closest"; the misses are the chin paths
     # (7, 9: the estimate turns before the path ends) and the long under-jaw paths (5, 11)
@@ -124,3 +125,69 @@ def test_contour_none_uses_the_family_rule(corpus):
     assert not np.array_equal(a.vertices, c.vertices)
     # model selection ranks by "closest" fits (facegeo.fit.single.SELECTION_CONTOUR): same errors
     assert a.model_errors == c.model_errors and a.model_name == c.model_name
+
+
+def test_the_outline_strip_lies_between_the_jaw_paths(corpus):
+    from facegeo.fit.contour import OUTLINE_FRACTIONS, outline_strip
+
+    d = corpus.landmarks
+    mean = corpus.expression_models()["neutral"].mean.reshape(-1, 3)
+    strip = outline_strip(d, mean, (0.5,))
+    assert len(strip) == 2 * N_JAW - 1
+    for j in range(N_JAW):                                   # the jaw paths themselves, in order
+        np.testing.assert_array_equal(strip[2 * j], d.contour[j])
+    for j in range(N_JAW - 1):                               # each added path starts between its neighbours
+        a, m, b = (mean[strip[k][0]] for k in (2 * j, 2 * j + 1, 2 * j + 2))
+        assert np.linalg.norm(m - (a + b) / 2) < 0.35 * np.linalg.norm(b - a) + 1.0, j
+        assert len(np.unique(strip[2 * j + 1])) == len(strip[2 * j + 1])
+    assert len(outline_strip(d, mean, ())) == N_JAW
+    assert len(outline_strip(d, mean)) == N_JAW + (N_JAW - 1) * len(OUTLINE_FRACTIONS)
+
+
+def _corner_face(corpus, ident: str, narrow: float = 0.9):
+    """Landmarks of a frontal corpus face whose jaw points 6 and 10 sit on its outline at the lower jaw
+    corners (halfway between points 5 and 7, 9 and 11, where annotators put them on a real face, and where
+    no jaw candidate path meets the corpus's outline), the jaw then pulled ``narrow`` towards the nose."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from eval_real_photos import silhouette_outline
+
+    v = corpus.vertices(ident, "neutral")
+    vi = framing_camera(v, 384).project(v)[:, :2]
+    d = corpus.landmarks
+    rows = landmark_rows(d)
+    x = vi[d.frontal_vertices()].copy()
+    x[:N_JAW] = vi[rows.cand[match_jaw(vi[rows.cand], x, rows, "silhouette")]]
+    outline = silhouette_outline(vi, corpus.faces)
+    for j in (6, 10):
+        mid = (x[j - 1] + x[j + 1]) / 2
+        x[j] = outline[np.argmin(np.linalg.norm(outline - mid, axis=1))]
+    x[:N_JAW] = x[30] + narrow * (x[:N_JAW] - x[30])
+    return x
+
+
+@pytest.mark.parametrize("ident", ["id05", "id12"])
+def test_the_outline_strip_pulls_in_the_jaw_corners(corpus, ident, monkeypatch):
+    # with the 17 jaw paths only, points 6 and 10 have no contour candidate near them and the fitted
+    # outline stays outside them; the strip's paths between 6 and 7 (9 and 10) sample the corner.
+    # Measured (px, points 6 and 10): id05 3.56 -> 1.52, id12 2.82 -> 0.79; all 17: 4.09 -> 2.93, 1.72 -> 0.87
+    import sys
+    from pathlib import Path
+
+    from facegeo.fit import contour
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from eval_real_photos import silhouette_distances
+
+    x = _corner_face(corpus, ident)
+    models = {"neutral": corpus.expression_models()["neutral"]}
+    dist = {}
+    for fractions in ((), contour.OUTLINE_FRACTIONS):
+        monkeypatch.setattr(contour, "OUTLINE_FRACTIONS", fractions)
+        r = fit_single(x, models, corpus.landmarks, contour="silhouette")
+        dist[fractions] = np.abs(silhouette_distances(r.vertices_image[:, :2], corpus.faces, x[:N_JAW]))
+    before, after = dist[()], dist[contour.OUTLINE_FRACTIONS]
+    assert after[[6, 10]].mean() < 0.6 * before[[6, 10]].mean(), (before, after)
+    assert after.mean() < 0.8 * before.mean(), (before.mean(), after.mean())

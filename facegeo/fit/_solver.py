@@ -76,19 +76,23 @@ class LandmarkRows:
     ``cand`` (q,) vertex ids; ``inner`` (51,) rows of ``cand``; ``contour_pad`` (17, kmax)
     rows (ragged lists padded with their last entry); ``contour_all`` rows of every candidate;
     ``frontal`` (68,) the rows of a frontal start (first candidate per jaw landmark);
-    ``xyz`` (3q,) rows of a flattened shape.
+    ``xyz`` (3q,) rows of a flattened shape. ``outline``, optional: an ordered strip of vertex paths
+    (front of the face outwards, like the jaw candidates) that samples the jaw outline more densely
+    (:func:`facegeo.fit.contour.outline_strip`); its vertices join ``cand`` and ``outline_pad`` (p, kmax)
+    holds their rows (None without one), which the ``"silhouette"`` rule reads.
     """
 
-    def __init__(self, definition: LandmarkDefinition):
+    def __init__(self, definition: LandmarkDefinition, outline=None):
         if not isinstance(definition, LandmarkDefinition):
             raise InputError(f"definition: expected a LandmarkDefinition, got {type(definition).__name__}")
         self.definition = definition
-        self.cand = np.unique(np.concatenate([definition.inner, *definition.contour]))
+        self.cand = np.unique(np.concatenate([definition.inner, *definition.contour, *(outline or ())]))
         pos = {int(v): i for i, v in enumerate(self.cand)}
         self.inner = np.array([pos[int(v)] for v in definition.inner])
+        pad = lambda paths: np.stack([np.concatenate([c, np.full(max(map(len, paths)) - len(c), c[-1])]) for c in paths])
         lists = [np.array([pos[int(v)] for v in c]) for c in definition.contour]
-        kmax = max(len(c) for c in lists)
-        self.contour_pad = np.stack([np.concatenate([c, np.full(kmax - len(c), c[-1])]) for c in lists])
+        self.contour_pad = pad(lists)
+        self.outline_pad = None if outline is None else pad([np.array([pos[int(v)] for v in c]) for c in outline])
         self.contour_all = np.unique(self.contour_pad)
         self.frontal = np.concatenate([[c[0] for c in lists], self.inner])
         self.xyz = (3 * self.cand[:, None] + np.arange(3)).ravel()

@@ -56,7 +56,8 @@ from ..errors import UnknownNameError
 from ..landmarks.definition import N_JAW
 
 __all__ = ["CONTOUR_MODES", "JAW_RESIDUAL", "JAW_RESIDUALS", "OUTLINE_TANGENT_WEIGHT", "OUTLINE_NORMAL",
-           "OUTLINE_NORMALS", "match_jaw", "check_contour", "facing", "jaw_metric", "parse_jaw_residual"]
+           "OUTLINE_NORMALS", "OUTLINE_FRACTIONS", "match_jaw", "check_contour", "facing", "jaw_metric",
+           "outline_strip", "parse_jaw_residual"]
 
 CONTOUR_MODES = ("hull", "outward", "closest", "silhouette")
 _JAW_ROWS = np.arange(N_JAW)
@@ -203,12 +204,75 @@ def _best_candidates(projected, landmarks, rows, mode):
     return pad[_JAW_ROWS, pick]
 
 
+OUTLINE_FRACTIONS = (1 / 3, 2 / 3)
+"""``"silhouette"``: paths added between each two neighbouring jaw candidate paths, at these fractions of the
+way from one to the next (:func:`outline_strip`; ``()``: the 17 jaw paths only, as before session 10). The
+corpus's side paths run across the cheek and its chin paths down under the jaw, so without them the
+lower jaw corner between paths 6 and 7 (and 9 and 10), where annotators put points 6 and 10 on a real
+face, carries no contour candidate: the outline there bulges outside the jaw and no landmark pulls it
+in. Chosen on validation (docs/evaluations.md, session 10)."""
+
+
+def outline_strip(definition, vertices, fractions=None) -> tuple:
+    """The ordered strip of vertex paths the ``"silhouette"`` rule samples the outline with.
+
+    The 17 jaw candidate paths of ``definition`` with, between paths ``j`` and ``j + 1``, one path per
+    fraction ``f``: both paths resampled at the same fractions of their 3-D length on ``vertices``, the
+    points ``(1 - f) a + f b`` snapped to their nearest vertex, repeats dropped.
+
+    Parameters
+    ----------
+    definition : LandmarkDefinition
+    vertices : (n, 3) float, mm
+        A mesh of the model's topology (a model mean).
+    fractions : sequence of float in (0, 1), optional
+        Default :data:`OUTLINE_FRACTIONS`.
+
+    Returns
+    -------
+    tuple of (k_i,) int64 vertex ids, from the first jaw path to the last.
+    """
+    from scipy.spatial import cKDTree
+
+    fractions = OUTLINE_FRACTIONS if fractions is None else tuple(float(f) for f in fractions)
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    tree = cKDTree(v)
+
+    def resample(path, m):
+        p = v[path]
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+        t = np.linspace(0.0, 1.0, m) * s[-1]
+        return np.stack([np.interp(t, s, p[:, k]) for k in range(3)], axis=1)
+
+    out = []
+    for a, b in zip(definition.contour[:-1], definition.contour[1:]):
+        out.append(np.asarray(a, np.int64))
+        m = 2 * max(len(a), len(b))
+        pa, pb = resample(a, m), resample(b, m)
+        for f in fractions:
+            ids = tree.query((1.0 - f) * pa + f * pb)[1]
+            keep = np.sort(np.unique(ids, return_index=True)[1])   # first visit of each vertex, in path order
+            out.append(ids[keep].astype(np.int64))
+    out.append(np.asarray(definition.contour[-1], np.int64))
+    return tuple(out)
+
+
+def outline_pad(rows) -> np.ndarray:
+    """(p, kmax) rows of ``rows.cand``: the ordered strip of candidate paths the ``"silhouette"`` rule reads
+    the outline from: ``rows.outline_pad`` where the rows carry one (the 17 jaw paths with paths between
+    them, :class:`facegeo.fit._solver.LandmarkRows` of a definition with an ``outline``), else
+    ``rows.contour_pad`` (the 17 jaw paths)."""
+    pad = getattr(rows, "outline_pad", None)
+    return rows.contour_pad if pad is None else pad
+
+
 class _Strip:
     """Index arrays of the candidate strip of one :class:`~facegeo.fit._solver.LandmarkRows` (cached)."""
 
     def __init__(self, rows):
-        pad = rows.contour_pad
+        pad = outline_pad(rows)
         n, kmax = pad.shape
+        paths = np.arange(n)
         same = pad == pad[:, -1:]
         tail = np.flip(np.cumprod(np.flip(same, axis=1), axis=1), axis=1).astype(bool)
         self.length = kmax - tail.sum(axis=1) + 1                          # (17,) true lengths (padding repeats)
@@ -218,8 +282,9 @@ class _Strip:
         last = self.length[:, None] - 1
         self.nxt = np.minimum(idx + 1, last)                              # along-path neighbours
         self.prv = np.minimum(np.maximum(idx - 1, 0), last)
-        self.up = np.minimum(_JAW_ROWS + 1, n - 1)                        # neighbouring paths
-        self.down = np.maximum(_JAW_ROWS - 1, 0)
+        self.up = np.minimum(paths + 1, n - 1)                            # neighbouring paths
+        self.down = np.maximum(paths - 1, 0)
+        self.paths = paths
         self.far = np.where(self.valid, 0.0, np.inf)                      # padding never a neighbour
 
 
@@ -234,12 +299,12 @@ def _strip(rows) -> _Strip:
 
 
 def _nearest_on(px, py, other, far):
-    """(17, kmax) x and y of the nearest real candidate of path ``other[j]`` to each candidate of path j."""
+    """(p, kmax) x and y of the nearest real candidate of path ``other[j]`` to each candidate of path j."""
     qx, qy = px[other], py[other]
     dx = px[:, :, None] - qx[:, None, :]
     dy = py[:, :, None] - qy[:, None, :]
     k = np.argmin(dx * dx + dy * dy + far[other][:, None, :], axis=2)
-    r = _JAW_ROWS[:, None]
+    r = np.arange(len(other))[:, None]
     return qx[r, k], qy[r, k]
 
 
@@ -254,9 +319,9 @@ def facing(projected: np.ndarray, rows) -> np.ndarray:
     Padded entries (beyond a path's length) copy their path's last flag.
     """
     st = _strip(rows)
-    pad = rows.contour_pad
-    px, py = projected[pad, 0], projected[pad, 1]                        # (17, kmax) each
-    r = _JAW_ROWS[:, None]
+    pad = outline_pad(rows)
+    px, py = projected[pad, 0], projected[pad, 1]                        # (p, kmax) each
+    r = st.paths[:, None]
     ax = px[r, st.nxt] - px[r, st.prv]
     ay = py[r, st.nxt] - py[r, st.prv]
     ux, uy = _nearest_on(px, py, st.up, st.far)
@@ -265,13 +330,13 @@ def facing(projected: np.ndarray, rows) -> np.ndarray:
     dx[0], dy[0] = px[0], py[0]
     z = ax * (uy - dy) - ay * (ux - dx)                                   # (17, kmax) image-space normal z
     front = z * (1.0 if np.median(z[:, 0]) >= 0 else -1.0) > 0.0
-    last = front[_JAW_ROWS, st.length - 1]
+    last = front[st.paths, st.length - 1]
     return np.where(st.valid, front, last[:, None])
 
 
 def _silhouette(projected, landmarks, rows, previous):
     st = _strip(rows)
-    pad = rows.contour_pad
+    pad = outline_pad(rows)
     front = facing(projected, rows)
     on = front & np.concatenate([~front[:, 1:], np.ones((len(pad), 1), bool)], axis=1)   # last front before a turn
     on |= front & st.last

@@ -30,7 +30,8 @@ from ..landmarks.definition import LandmarkDefinition
 from ..models.pca import PCAModel
 from ._solver import LandmarkRows, Photo, alternate, check_landmarks, check_weights, finish, landmark_rows, linear_shape
 from ._solver import prior_scale, solve_spd
-from .contour import CONTOUR_MODES, check_contour
+from . import contour as _jaw_rules
+from .contour import CONTOUR_MODES, check_contour, outline_strip
 from .defaults import CONTOUR, SELECTION_RANKING_COMPONENTS, TUNED, resolve, resolve_selection
 from .results import FitResult
 
@@ -91,6 +92,31 @@ def model_rows(model: PCAModel, rows: LandmarkRows) -> tuple[np.ndarray, np.ndar
         del _MODEL_ROWS[k]                          # entries of models that are gone
     _MODEL_ROWS[key] = (weakref.ref(model), weakref.ref(rows), (mean_c, jac_c))
     return mean_c, jac_c
+
+
+_OUTLINE_ROWS: dict[tuple, tuple] = {}
+
+
+def contour_rows(definition: LandmarkDefinition, models: dict, contour: str) -> LandmarkRows:
+    """The rows a fit with jaw rule ``contour`` works on: :func:`~facegeo.fit._solver.landmark_rows` of
+    ``definition``, and for ``"silhouette"`` (with :data:`facegeo.fit.contour.OUTLINE_FRACTIONS` set) rows
+    that also carry the outline strip (:func:`facegeo.fit.contour.outline_strip`) built on the mean of the
+    ``"neutral"`` model of ``models`` (else the first); cached on the definition, model and fractions."""
+    rows = landmark_rows(definition)
+    fractions = tuple(_jaw_rules.OUTLINE_FRACTIONS)
+    if contour != "silhouette" or not fractions:
+        return rows
+    model = models.get("neutral", next(iter(models.values())))
+    key = (id(definition), id(model), fractions)
+    hit = _OUTLINE_ROWS.get(key)
+    if hit is not None and hit[0]() is definition and hit[1]() is model:
+        return hit[2]
+    rows.check_vertices(model.n_vertices)
+    out = LandmarkRows(definition, outline=outline_strip(definition, model.mean, fractions))
+    for k in [k for k, v in _OUTLINE_ROWS.items() if v[0]() is None or v[1]() is None]:
+        del _OUTLINE_ROWS[k]
+    _OUTLINE_ROWS[key] = (weakref.ref(definition), weakref.ref(model), out)
+    return out
 
 
 _PRIOR_SCALES: dict[tuple, tuple] = {}
@@ -303,7 +329,7 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     x = check_landmarks("landmarks", landmarks)
     w = check_weights(tuned["weights"])
     prior = tuned["prior"]
-    rows = landmark_rows(definition)
+    plain = landmark_rows(definition)
     if isinstance(models, PCAModel):
         models = {models.name or "model": models}
     if not isinstance(models, dict) or not models or not all(isinstance(m, PCAModel) for m in models.values()):
@@ -311,11 +337,12 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     if prior < 0:
         raise InputError(f"prior: expected a non-negative weight, got {prior}")
     for model in models.values():
-        rows.check_vertices(model.n_vertices)
+        plain.check_vertices(model.n_vertices)
+    ranking = SELECTION_CONTOUR.get(contour, contour) if len(models) > 1 else contour
+    rows = contour_rows(definition, models, ranking)
     prior_mm2 = float(prior) * _prior_scale(models, rows, w)
     fits = {}
     errors = {}
-    ranking = SELECTION_CONTOUR.get(contour, contour) if len(models) > 1 else contour
     full_fits = resolve_selection(family, full_fits)
     fast = full_fits is not None and method == "lm" and full_fits < len(models)
     if fast:                                  # rank every model at one shared fit, fit the best fully
@@ -337,7 +364,7 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     name = select_model({n: errors[n] for n in fits}, x, neutral_margin)
     model = models[name]
     if ranking != contour:                    # the chosen model, fitted with the rule asked for
-        fits[name] = _fit_pca(x, model, rows, w, prior_mm2, int(max_iterations), float(tol), contour,
-                              refine_camera, method)[:4]
+        fits[name] = _fit_pca(x, model, contour_rows(definition, models, contour), w, prior_mm2,
+                              int(max_iterations), float(tol), contour, refine_camera, method)[:4]
     photo, c, it, conv = fits[name]
     return finish(photo, model.shape(c), c, name, it, conv, errors, sd_coefficients=c)
