@@ -136,15 +136,19 @@ class Fit:
 class Fitters:
     """The three fitters of the module docstring, each ``fit(name, landmarks, width, height, left_out)``."""
 
-    def __init__(self, data: Path, iterations: int, contour: str | None):
+    def __init__(self, data: Path, iterations: int, contour: str | None, prior_factor: float = 1.0,
+                 components: int | None = None):
         from bench_eos import EosFitter
 
         from facegeo.cli._common import resolve_model
+        from facegeo.corpus import MODEL_COMPONENTS, corpus_models
         from facegeo.models.sfm import load_sfm
 
         self.eos = EosFitter(data / "sfm", iterations)
         self.contour = contour
-        self.models = {"sfm": resolve_model("sfm"), "corpus": resolve_model("corpus")}
+        self.prior_factor = float(prior_factor)          # the corpus fit's prior, times its tuned value
+        corpus = resolve_model("corpus") if components == MODEL_COMPONENTS else corpus_models(components=components)
+        self.models = {"sfm": resolve_model("sfm"), "corpus": corpus}
         self.mapped = load_sfm(data / "sfm", n_identities=2).mapped      # (68,) bool: SFM points with a vertex
 
     def faces(self, name: str) -> np.ndarray:
@@ -168,7 +172,8 @@ class Fitters:
         for g in LEFT_OUT.get(left_out, ()):
             weights[g] = 0.0
         margin = REAL_FACE_NEUTRAL_MARGIN if name == "corpus" else None      # as facegeo fit
-        r = fit_single(landmarks, models, definition, weights=weights, contour=self.contour, family=name,
+        prior = fit_defaults("single", name)["prior"] * self.prior_factor if name == "corpus" else None
+        r = fit_single(landmarks, models, definition, weights=weights, prior=prior, contour=self.contour, family=name,
                        neutral_margin=margin)
         return Fit(r.vertices, np.asarray(r.vertices_image)[:, :2], r.mahalanobis, r.mahalanobis_limit, r.model_name,
                    r.landmark_vertices)
@@ -408,7 +413,7 @@ VALIDATION_VIDEOS = ("franck.webm", "cap12_edit.webm")
 and cap12, a second person (one person alone cannot show a jaw the model does not cover)."""
 
 
-def validate_rules(fitters: Fitters, sets: dict, rules=VALIDATION_RULES) -> dict:
+def validate_rules(fitters: Fitters, sets: dict, rules=VALIDATION_RULES, held_out: bool = True) -> dict:
     """rule -> set -> mean |jaw-silhouette distance| (eye-corner distances) of the corpus fit over the
     frames of each set (the validation data for the jaw rule: the annotated photos stay the test set), with
     ``"mean"`` the mean over the sets, and ``"eos"``: eos's SFM fit on the same frames.
@@ -420,8 +425,8 @@ def validate_rules(fitters: Fitters, sets: dict, rules=VALIDATION_RULES) -> dict
 
     Also printed per rule and set: the inner landmarks' mean distance to their vertices, the jaw points'
     mean distance to their matched vertices (eye-corner distances), the CPU seconds per fit and, for the
-    ``"silhouette"`` rules, the leave-one-group-out error (figure b of the module docstring, mean over
-    the groups; the jaw rule must not make it worse).
+    ``"silhouette"`` rules and ``held_out``, the leave-one-group-out error (figure b of the module docstring,
+    mean over the groups; the jaw rule must not make it worse).
     """
     import time
 
@@ -444,13 +449,14 @@ def validate_rules(fitters: Fitters, sets: dict, rules=VALIDATION_RULES) -> dict
                 contour.OUTLINE_FRACTIONS = parse_fractions(fractions)
             out[rule] = {}
             for set_name, (frames, _) in sets.items():
-                d, inner, matched = [], [], []
+                d, inner, matched, signed, sd = [], [], [], [], []
                 cpu = time.process_time()
                 for _, x in frames:
                     fit = fitters.fit("corpus", x, 0, 0)
                     iod = eye_corner_distance(x)
-                    d.append(np.mean(np.abs(silhouette_distances(fit.vertices_image, fitters.faces("corpus"),
-                                                                 x[:N_JAW]))) / iod)
+                    signed.append(silhouette_distances(fit.vertices_image, fitters.faces("corpus"), x[:N_JAW]) / iod)
+                    d.append(np.mean(np.abs(signed[-1])))
+                    sd.append(fit.sd)
                     proj = fit.vertices_image[fit.landmark_vertices]
                     dist = np.linalg.norm(proj - x, axis=1) / iod
                     inner.append(dist[N_JAW:].mean())
@@ -458,13 +464,14 @@ def validate_rules(fitters: Fitters, sets: dict, rules=VALIDATION_RULES) -> dict
                 cpu = (time.process_time() - cpu) / max(len(frames), 1)
                 out[rule][set_name] = float(np.mean(d))
                 held = ""
-                if mode == "silhouette":
+                if mode == "silhouette" and held_out:
                     logo = [fitters.held_out_error("corpus", fitters.fit("corpus", x, 0, 0, g), x, g)
                             / eye_corner_distance(x) for _, x in frames for g in LEFT_OUT]
                     held = f", held-out {np.mean(logo):.4f}"
                 print(f"validation {rule} {set_name}: corpus jaw-silhouette {out[rule][set_name]:.4f}, inner "
                       f"{np.mean(inner):.4f}, jaw to matched vertex {np.mean(matched):.4f}{held} over {len(d)} frames; "
-                      f"{cpu * 1e3:.0f} ms CPU per fit", flush=True)
+                      f"{cpu * 1e3:.0f} ms CPU per fit; SD mean {np.mean(sd):.1f} max {np.max(sd):.1f}; signed per jaw "
+                      "point 0..16: " + " ".join(f"{v:+.3f}" for v in np.mean(signed, axis=0)), flush=True)
             out[rule]["mean"] = float(np.mean([out[rule][n] for n in sets]))
             print(f"validation {rule} mean over {', '.join(sets)}: {out[rule]['mean']:.4f}", flush=True)
     finally:
@@ -539,6 +546,13 @@ def main(argv=None) -> int:
     p.add_argument("--rules", nargs="+", default=None,
                    help="the jaw rules of --validate (MODE[:W][/RESIDUAL[*A][@T][+N]][%%F]; 'session10': "
                         "SESSION10_RULES; default: every rule of VALIDATION_RULES)")
+    p.add_argument("--no-held-out", dest="held_out", action="store_false",
+                   help="--validate without the leave-one-group-out fits (5 more fits per frame)")
+    p.add_argument("--prior-factor", type=float, default=1.0,
+                   help="the corpus fit's prior times this (diagnosis: can a freer fit reach the jaw?)")
+    p.add_argument("--components", default="31", metavar="K|all",
+                   help="components of the corpus's per-expression models (default 31, what facegeo fit uses; "
+                        "all: every identity, 63)")
     p.add_argument("--outline", default=None, metavar="F1,F2|none",
                    help="facegeo.fit.contour.OUTLINE_FRACTIONS for the silhouette rule (none: the 17 jaw paths only)")
     args = p.parse_args(argv)
@@ -547,7 +561,8 @@ def main(argv=None) -> int:
     data = eos_data(args.data)
     if data is None:
         return 2
-    fitters = Fitters(data, args.iterations, args.contour)
+    components = None if args.components == "all" else int(args.components)
+    fitters = Fitters(data, args.iterations, args.contour, args.prior_factor, components)
     if args.jaw_residual:
         from facegeo.fit.defaults import CONTOUR
 
@@ -564,7 +579,7 @@ def main(argv=None) -> int:
             info = probe_video(data / "video" / name)
             sets[Path(name).stem] = (validation_frames(data / "video" / name, args.validate), (info.width, info.height))
         rules = SESSION10_RULES if args.rules == ["session10"] else tuple(args.rules or VALIDATION_RULES)
-        validate_rules(fitters, sets, rules)
+        validate_rules(fitters, sets, rules, held_out=args.held_out)
         return 0
     cases = load_cases(data / "faces")
     if args.timing:

@@ -142,6 +142,17 @@ def test_the_outline_strip_lies_between_the_jaw_paths(corpus):
         assert len(np.unique(strip[2 * j + 1])) == len(strip[2 * j + 1])
     assert len(outline_strip(d, mean, ())) == N_JAW
     assert len(outline_strip(d, mean)) == N_JAW + (N_JAW - 1) * len(OUTLINE_FRACTIONS)
+    # the facing estimate reads the denser strip as well as the 17 paths (turned 20 deg)
+    from facegeo.fit._solver import LandmarkRows
+
+    v = corpus.vertices("id03", "neutral")
+    vi = framing_camera(v, 512, yaw=np.radians(20.0)).project(v)
+    rows = LandmarkRows(d, outline=outline_strip(d, mean))
+    est = facing(vi[rows.cand, :2], rows)
+    true = vertex_normals(vi, corpus.faces)[:, 2] < 0
+    paths = outline_strip(d, mean)
+    agree = np.concatenate([est[j, :len(p)] == true[p] for j, p in enumerate(paths)])
+    assert est.shape[0] == len(paths) and np.mean(agree) > 0.93, np.mean(agree)
 
 
 def _corner_face(corpus, ident: str, narrow: float = 0.9):

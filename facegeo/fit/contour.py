@@ -18,7 +18,11 @@ current camera. Modes (``contour=`` of the fits):
   and of these, from any path, the one nearest the landmark (a landmark may slide along the
   outline, as it does between annotators). This is where
   :func:`facegeo.render.ground_truth_landmarks` puts the rendered truth's jaw points and where an
-  annotator puts them on a photo: the visible outline.
+  annotator puts them on a photo: the visible outline. The paths read are an outline strip: the 17
+  jaw paths and, between each two, paths at :data:`OUTLINE_FRACTIONS` of the way
+  (:func:`outline_strip`, built on the model's mean; ``fit_single`` passes them in
+  :class:`~facegeo.fit._solver.LandmarkRows`), so the outline is sampled where no jaw path meets it
+  (the corpus's lower jaw corners).
 
 Jaw residual (:data:`JAW_RESIDUAL`, :func:`jaw_metric`). A jaw landmark marks a point of the outline,
 not of a vertex, so with ``"normal"`` the fits of :mod:`facegeo.fit._solver` (single, joint, tensor,
