@@ -286,8 +286,6 @@ class _Strip:
         last = self.length[:, None] - 1
         self.nxt = np.minimum(idx + 1, last)                              # along-path neighbours
         self.prv = np.minimum(np.maximum(idx - 1, 0), last)
-        self.up = np.minimum(paths + 1, n - 1)                            # neighbouring paths
-        self.down = np.maximum(paths - 1, 0)
         self.paths = paths
         self.far = np.where(self.valid, 0.0, np.inf)                      # padding never a neighbour
 
@@ -302,14 +300,19 @@ def _strip(rows) -> _Strip:
     return hit
 
 
-def _nearest_on(px, py, other, far):
-    """(p, kmax) x and y of the nearest real candidate of path ``other[j]`` to each candidate of path j."""
-    qx, qy = px[other], py[other]
-    dx = px[:, :, None] - qx[:, None, :]
-    dy = py[:, :, None] - qy[:, None, :]
-    k = np.argmin(dx * dx + dy * dy + far[other][:, None, :], axis=2)
-    r = np.arange(len(other))[:, None]
-    return qx[r, k], qy[r, k]
+def _neighbours(px, py, far):
+    """x and y (each (p, kmax)) of the nearest real candidate on the next path (``up``) and on the previous
+    path (``down``) to each candidate of each path of the strip; the last path's ``up`` and the first's
+    ``down`` are its own coordinates (one-sided). One squared-distance array per pair of neighbouring
+    paths serves both directions (it is symmetric)."""
+    d2 = (px[:-1, :, None] - px[1:, None, :]) ** 2 + (py[:-1, :, None] - py[1:, None, :]) ** 2   # (p-1, kmax, kmax)
+    r = np.arange(len(px) - 1)[:, None]
+    ku = np.argmin(d2 + far[1:, None, :], axis=2)         # on path j+1, for each candidate of path j
+    kd = np.argmin(d2 + far[:-1, :, None], axis=1)        # on path j, for each candidate of path j+1
+    ux, uy, dx, dy = px.copy(), py.copy(), px.copy(), py.copy()
+    ux[:-1], uy[:-1] = px[1:][r, ku], py[1:][r, ku]
+    dx[1:], dy[1:] = px[:-1][r, kd], py[:-1][r, kd]
+    return ux, uy, dx, dy
 
 
 def facing(projected: np.ndarray, rows) -> np.ndarray:
@@ -328,10 +331,7 @@ def facing(projected: np.ndarray, rows) -> np.ndarray:
     r = st.paths[:, None]
     ax = px[r, st.nxt] - px[r, st.prv]
     ay = py[r, st.nxt] - py[r, st.prv]
-    ux, uy = _nearest_on(px, py, st.up, st.far)
-    dx, dy = _nearest_on(px, py, st.down, st.far)
-    ux[-1], uy[-1] = px[-1], py[-1]                                       # end paths: one-sided
-    dx[0], dy[0] = px[0], py[0]
+    ux, uy, dx, dy = _neighbours(px, py, st.far)
     z = ax * (uy - dy) - ay * (ux - dx)                                   # (17, kmax) image-space normal z
     front = z * (1.0 if np.median(z[:, 0]) >= 0 else -1.0) > 0.0
     last = front[st.paths, st.length - 1]
