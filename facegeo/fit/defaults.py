@@ -168,7 +168,10 @@ mean distance of the jaw points to the fitted silhouette was 0.153 eye-corner di
 validation scenes (seeds 3000-3005, 1 px) the single fits' pose error went from 0.88 to 0.67 deg
 and their flow error from 0.369 to 0.307 of the true flow ("hull": 1.45 deg, 0.811). The rule
 carries its jaw residual (:data:`facegeo.fit.contour.JAW_RESIDUAL`): since session 9 the
-point-to-outline residual at weight 4, which took the franck validation frames from 0.028 to 0.019.
+point-to-outline residual at weight 4, which took the franck validation frames from 0.028 to 0.019,
+and since session 10 its outline strip (:data:`facegeo.fit.contour.OUTLINE_FRACTIONS`: paths between the
+17 jaw paths, so the lower jaw corners carry contour candidates), which took 40 franck and 40 cap12 frames
+from 0.0191 / 0.0229 to 0.0181 / 0.0144 (eos 0.0204 / 0.0166).
 Test figures (photos, rendered truth) in docs/evaluations.md.
 SFM: ``"closest"``, unchanged (its contour lists are eos's, one vertex line per jaw point, not the
 strip of paths the silhouette rule reads facing from)."""

@@ -278,7 +278,8 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         Jaw matching rule (:mod:`facegeo.fit.contour`). Default ``"closest"``: on the rendered
         ground truth of ``benchmarks/eval_fit.py`` it gives the single fits' smallest flow error.
         ``None``: the family's rule for real faces, :data:`facegeo.fit.defaults.CONTOUR` (what
-        ``facegeo fit`` uses; corpus ``"silhouette"``: the visible outline; SFM ``"closest"``).
+        ``facegeo fit`` uses; corpus ``"silhouette"``: the visible outline, read from the outline strip
+        of :func:`contour_rows`; SFM ``"closest"``).
     refine_camera : bool
         Restricted camera by Levenberg-Marquardt (else closed-form affine -> nearest rotation);
         only for ``method="alternate"``.
