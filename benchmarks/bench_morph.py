@@ -128,6 +128,8 @@ TUNE_RUNS = (
     ("full", {"SWITCH_WIDTH": 0.35}), ("full", {"FRONTALITY_FLOOR": 0.25}),
     ("full", {"ENDS_SMOOTH": 0.0}), ("full", {"ENDS_GATE": False}), ("full", {"ENDS_GATE_MARGIN": 0.5}),
     ("full", {"ENDS_CONTRAST": True}), ("full", {"AGREEMENT_GROW": 0}), ("full", {"SWITCH_WIDTH": 0.2}),
+    ("full", {"ALIGN_PRESET": "fast"}), ("full", {"ALIGN_RESOLUTION": 128}), ("full", {"MAP_VISIBILITY": "exact"}),
+    ("full", {"FEATURE_SMOOTH": 0.0}), ("full", {"FEATURE_GATE": True}), ("full", {"FEATURE_SMOOTH": 0.15}),
 )
 """``--tune``: (appearance, constants of :mod:`facegeo.apps.morph` changed from their defaults)."""
 
@@ -187,9 +189,9 @@ def tune(out: Path, seeds=TUNE_SEEDS, size: int = 512, n: int = 8, runs=None) ->
              "|---|---|---|---|---|---|---|"]
     for k, (appearance, changed) in enumerate(chosen):
         m = np.mean(scores[k], axis=0)
-        what = ", ".join(f"{name} = {value:g}" for name, value in changed.items()) or "defaults"
+        what = ", ".join(f"{name} = {_value(value)}" for name, value in changed.items()) or "defaults"
         lines.append(f"| {appearance} | {what} | {m[0]:.2f} | {m[1]:.4f} | {m[2]:.2f} | {m[3]:.3f} | {m[4]:.1f} |")
-    names = [f"{appearance}" + "".join(f", {name} = {value:g}" for name, value in changed.items())
+    names = [f"{appearance}" + "".join(f", {name} = {_value(value)}" for name, value in changed.items())
              for appearance, changed in chosen]
     lines += ["", "Face PSNR (dB) per scene, beside the optical-flow morph (the best 2D baseline); `<` marks a run "
               "at or below the flow morph.", "",
@@ -200,6 +202,11 @@ def tune(out: Path, seeds=TUNE_SEEDS, size: int = 512, n: int = 8, runs=None) ->
         lines.append(f"| {seed} | {flow_scores[j]:.2f} | " + " | ".join(cells) + " |")
     write_report(out, "\n".join(lines) + "\n")
     return 0
+
+
+def _value(value) -> str:
+    """A changed constant as written in the tables (numbers in ``g`` format)."""
+    return str(value) if isinstance(value, (str, bool)) else f"{value:g}"
 
 
 if __name__ == "__main__":

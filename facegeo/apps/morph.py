@@ -154,6 +154,30 @@ n=8) 1 scores higher on face PSNR, SSIM and flicker than 0.25 (the table in
 docs/evaluations.md): the truth's shading at ``t`` lies between the two sources', and leaning
 towards the more frontal one biases it."""
 
+FEATURE_PARTS = (range(36, 42), range(42, 48), range(48, 68))
+"""iBUG landmarks of the features :func:`_refine_features` aligns at full resolution: the eyes and the mouth."""
+
+FEATURE_BOX = 0.06
+"""Margin (a fraction of the face's size) of the boxes around the features, and the width of their taper."""
+
+FEATURE_SMOOTH = 0.05
+"""Gaussian width (a fraction of the boxes' taper) the features' flows are smoothed over; 0 switches
+:func:`_refine_features` off."""
+
+FEATURE_GATE_MARGIN = 0.15
+"""The features' :data:`GATE_MARGIN`."""
+
+FEATURE_GATE = False
+"""Whether the features' flows are gated (:func:`_alignment_flow`)."""
+
+MAP_VISIBILITY = "plane"
+"""Visibility test of the prewarp's backward maps (:func:`facegeo.flow.backward_map`'s
+``visibility``): ``"plane"``, two GL draws (about 2.5 times faster than ``"exact"`` here; it
+marks hidden up to ~1 % of the face pixels that are visible at large pose changes, and the
+weights of the two sources ramp over a few px anyway). Validation (``bench_morph.py --tune --runs
+2,16 --seeds 2000,2001,2003,2025,2079,2199``): face PSNR / SSIM / image PSNR / flicker 35.10 dB /
+0.9827 / 35.53 dB / 0.018 against 35.09 / 0.9826 / 35.52 / 0.020 with ``"exact"``."""
+
 FRONTALITY_SMOOTHING = 3
 """Rounds of neighbour averaging of the per-vertex frontality (:func:`_smooth_frontality`)."""
 
@@ -424,11 +448,29 @@ class _Morph3D:
             full[box] = part
         return out[0], out[1], box
 
+    def _features(self, face_size) -> list:
+        """The boxes of :func:`_refine_features`: per feature (each eye, the mouth), the box around its
+        landmarks in every intermediate frame, grown by :data:`FEATURE_BOX` of the face's size, and
+        that margin in px (the taper)."""
+        h, w = self.size
+        lm = np.asarray(self.fit_a.landmark_vertices)
+        pts = np.stack([self._state(t)[lm, :2] for t in self.times[1:-1]])   # (n, 68, 2)
+        pad = max(4.0, FEATURE_BOX * face_size)
+        out = []
+        for part in FEATURE_PARTS:
+            p = pts[:, list(part)].reshape(-1, 2)
+            x0, y0 = np.maximum(np.floor(p.min(axis=0) - pad).astype(int), 0)
+            x1, y1 = np.minimum(np.ceil(p.max(axis=0) + pad).astype(int) + 1, (w, h))
+            if x1 > x0 and y1 > y0:
+                out.append((np.s_[y0:y1, x0:x1], pad))
+        return out
+
     def run(self, appearance, sweeps) -> MorphResult:
         import cv2
 
         from ..flow.boundary import blend_face_map
         from ..flow.expression import map_method
+        from ..flow.fields import identity_map
         from ..imageops.warp import OUTSIDE, warp
         from ..progress import progress as progress_bar
         from ..render import interpolate, rasterize
@@ -467,6 +509,7 @@ class _Morph3D:
             return 1 - _soft(hull, feather)
 
         shrink = _shrink((h, w))
+        grid = identity_map((h, w))
         method = map_method(self.backend)
         inner = self.times[1:-1]
         warped, weights, masks = [], [], [ra.mask]
@@ -478,8 +521,8 @@ class _Morph3D:
                 covered = (map_a[..., 0] != OUTSIDE) & (map_b[..., 0] != OUTSIDE)
                 masks.append(covered)
                 self.clock.lap("maps")
-                full_a = _join(blend_face_map, map_a, covered, t * flow_ab, shrink)
-                full_b = _join(blend_face_map, map_b, covered, (1 - t) * flow_ba, shrink)
+                full_a = _join(blend_face_map, map_a, covered, flow_ab, shrink, grid, t)
+                full_b = _join(blend_face_map, map_b, covered, flow_ba, shrink, grid, 1 - t)
                 self.clock.lap("join")
                 img_a = warp(self.a, full_a, border="replicate")
                 img_b = warp(self.b, full_b, border="replicate")
@@ -510,8 +553,7 @@ class _Morph3D:
                 bar.update(1)
         masks.append(rb.mask)
         frames = [self.a.astype(np.float32)]
-        frames += [s * ia.astype(np.float32) + (1 - s) * ib.astype(np.float32) for ((ia, _), (ib, _)), s in
-                   zip(warped, weights)]
+        frames += [_mix(ia, ib, s) for ((ia, _), (ib, _)), s in zip(warped, weights)]
         frames.append(self.b.astype(np.float32))
         changes = []
         if appearance != "none":
@@ -523,8 +565,9 @@ class _Morph3D:
                     if ENDS_SMOOTH > 0 and (sweeps is None or sweeps > 0):
                         ends = self._ends(limit, method)
                         self.clock.lap("ends")
+                    features = self._features(face_size) if FEATURE_SMOOTH > 0 else None
                     frames[1:-1], changes = _align((self.a, self.b), warped, weights, inner, sweeps, limit, bar,
-                                                   ends)
+                                                   ends, frames=frames[1:-1], own=True, features=features)
                 else:
                     changes = _temporal(frames, sweeps, bar)
         self.clock.lap("appearance")
@@ -584,7 +627,8 @@ def _agreement(img_a, img_b) -> np.ndarray:
     largest channel difference smoothed over a few px (:data:`AGREEMENT_RAMP`)."""
     import cv2
 
-    diff = cv2.absdiff(img_a, img_b).max(axis=2)   # colour: skin and a blue screen differ little in grey
+    d = cv2.absdiff(img_a, img_b)   # the largest channel: skin and a blue screen differ little in grey
+    diff = cv2.max(cv2.max(d[..., 0], d[..., 1]), d[..., 2])
     diff = cv2.GaussianBlur(diff.astype(np.float32), (0, 0), 2.0)
     lo, hi = AGREEMENT_RAMP
     agree = np.clip((hi - diff) / (hi - lo), 0.0, 1.0).astype(np.float32)
@@ -691,9 +735,10 @@ def _outer_flows(a, b, pa, pb, ra, rb, faces, face_size):
 
 
 def _backward(src, dst, faces, size, backend, method):
+    """:func:`facegeo.flow.backward_map` of the morph (:data:`MAP_VISIBILITY`): ``(map, valid)``."""
     from ..flow import backward_map
 
-    return backward_map(src, dst, faces, size, backend=backend, method=method)
+    return backward_map(src, dst, faces, size, backend=backend, method=method, visibility=MAP_VISIBILITY)
 
 
 def _shrink(size) -> int:
@@ -733,21 +778,29 @@ def _upsample(flow, shrink: int, size) -> np.ndarray:
     return cv2.resize(flow, (size[1], size[0]), interpolation=cv2.INTER_LINEAR) * np.float32(shrink)
 
 
-def _join(blend_face_map, face_map, covered, outer_flow, shrink: int) -> np.ndarray:
+def _join(blend_face_map, face_map, covered, outer_flow, shrink: int, grid=None, scale=1.0) -> np.ndarray:
     """:func:`facegeo.flow.boundary.blend_face_map` of ``face_map`` on ``covered`` and the outer map
-    ``identity + outer_flow``, its moving least squares solved ``shrink`` times smaller (the join
-    outside the face is smooth); on ``covered`` the face map itself at full resolution."""
+    ``identity + scale outer_flow``, its moving least squares solved ``shrink`` times smaller (the
+    join outside the face is smooth); on ``covered`` the face map itself at full resolution.
+    ``grid``: the full image's identity map, if already made."""
+    import cv2
+
     from ..flow.fields import flow_to_map, identity_map, map_to_flow
 
     if shrink == 1:
-        return blend_face_map(face_map, covered, flow_to_map(outer_flow))
+        return blend_face_map(face_map, covered, flow_to_map(scale * outer_flow))
     h, w = covered.shape
     sub = np.s_[::shrink, ::shrink]   # pixel (i, j) of the small grid is (shrink i, shrink j) of the full one
     cov = covered[sub]
-    face_small = np.where(cov[..., None], face_map[sub] / np.float32(shrink), 0).astype(np.float32)
-    small = blend_face_map(face_small, cov, flow_to_map(outer_flow[sub] / np.float32(shrink)))
-    joined = identity_map((h, w)) + _upsample(map_to_flow(small), shrink, (h, w))
-    return np.where(covered[..., None], face_map, joined)
+    face_small = face_map[sub] / np.float32(shrink)
+    face_small[~cov] = 0
+    small = blend_face_map(face_small, cov, flow_to_map(scale * outer_flow[sub] / np.float32(shrink)))
+    # identity + the upsampled displacement, the face map copied over it (in place: the same values)
+    joined = cv2.resize(map_to_flow(small), (w, h), interpolation=cv2.INTER_LINEAR)
+    joined *= np.float32(shrink)
+    joined += identity_map((h, w)) if grid is None else grid
+    np.copyto(joined, face_map, where=covered[..., None])
+    return joined
 
 
 def _soft(mask, radius: float) -> np.ndarray:
@@ -907,7 +960,8 @@ def _end_corrections(a, b, map_ab, map_ba, limit) -> tuple:
     return out[0], out[1]
 
 
-def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None) -> tuple:
+def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None, frames=None, own=False,
+           features=None) -> tuple:
     """The appearance optimization of ``appearance="full"``: the two prewarped sources of every
     intermediate frame aligned with each other, the frame their weighted mean.
 
@@ -925,6 +979,12 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
         :func:`_end_corrections` on the image grid, 0 outside the slices ``box``
         Applied in the first sweep before the per-frame flows: frame ``t``'s pair is first moved
         by ``(1 - t) corr_a`` and ``t corr_b``, each carried to the frame through its prewarp map.
+    frames : list of (H, W, 3) float32 or None
+        The unoptimized mixes ``share A_t + (1 - share) B_t`` (:func:`_mix`) if already made.
+    own : bool
+        True: the arrays of ``warped`` may be overwritten (the caller no longer needs them).
+    features : list or None
+        The boxes of :func:`_refine_features`, run after the last sweep (None: not run).
 
     Returns
     -------
@@ -958,7 +1018,8 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
     mix = np.exp(-0.5 * ((t[:, None] - t[None, :]) / ALIGN_TIME_SIGMA) ** 2)
     mix /= mix.sum(axis=1, keepdims=True)
     images = [(ia, ib) for (ia, _), (ib, _) in warped]
-    frames = [k * ia.astype(np.float32) + (1 - k) * ib.astype(np.float32) for (ia, ib), k in zip(images, weights)]
+    if frames is None:
+        frames = [_mix(ia, ib, k) for (ia, ib), k in zip(images, weights)]
     if ends is not None and (sweeps is None or sweeps > 0):
         # the correspondence correction of the two ends carried to each frame: at y the frame shows
         # A at map_a(y) and B at map_b(y), whose corrections (A's grid, B's grid) are mixed by t
@@ -969,7 +1030,8 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
             corr = np.float32(1 - tt) * cv2.remap(ends[0], ma[box], None, cv2.INTER_LINEAR,
                                                   borderMode=cv2.BORDER_CONSTANT)
             corr += np.float32(tt) * cv2.remap(ends[1], mb[box], None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-            ma, mb, ia, ib = ma.copy(), mb.copy(), ia.copy(), ib.copy()
+            if not own:
+                ma, mb, ia, ib = ma.copy(), mb.copy(), ia.copy(), ib.copy()
             ma[box] = cv2.remap(ma, grid[box] - (1 - k[box]) * corr, None, interpolation=cv2.INTER_LINEAR,
                                 borderMode=cv2.BORDER_REPLICATE)
             mb[box] = cv2.remap(mb, grid[box] + k[box] * corr, None, interpolation=cv2.INTER_LINEAR,
@@ -989,7 +1051,7 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
         total = flows if total is None else total + flows
         small_grid = identity_map(total.shape[1:3])
         total = np.stack([limit_displacement(small_grid + f, small_grid, limit / shrink) - small_grid for f in total])
-        new_images, new_frames = [], []
+        new_images, new_frames, maps = [], [], []
         for ((_, ma), (_, mb)), k, f in zip(warped, weights, total):
             full = _upsample(f, shrink, size)
             ma = cv2.remap(ma, grid - (1 - k) * full, None, interpolation=cv2.INTER_LINEAR,
@@ -998,14 +1060,94 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
             ia = warp(originals[0], ma, border="replicate")
             ib = warp(originals[1], mb, border="replicate")
             new_images.append((ia, ib))
-            new_frames.append(k * ia.astype(np.float32) + (1 - k) * ib.astype(np.float32))
+            new_frames.append(_mix(ia, ib, k))
+            maps.append((ma, mb))
         changes.append(float(np.mean([cv2.norm(x, y, cv2.NORM_L1) / x.size for x, y in zip(new_frames, frames)])))
         images, frames = new_images, new_frames
         if bar is not None:
             bar.update(1)
         if sweeps is None and changes[-1] < SWEEP_TOLERANCE:
             break
+    if features and changes:
+        frames = _refine_features(originals, images, maps, weights, frames, t, features, limit)
     return frames, changes
+
+
+def _refine_features(originals, images, maps, weights, frames, times, features, limit) -> list:
+    """The last step of :func:`_align`: the two aligned sources of every frame aligned once more at
+    full resolution inside the boxes of the eyes and the mouth, where the per-frame flows (smoothed
+    over :data:`ALIGN_SMOOTH`) cannot follow the detail (lid lines, irises, lips).
+
+    Parameters
+    ----------
+    originals : (A, B), (H, W, 3) uint8
+    images : list of (A_t, B_t) (H, W, 3) uint8, the aligned sources of each intermediate frame
+    maps : list of (map_A, map_B) (H, W, 2) float32, their backward maps into A and B
+    weights : list of (H, W, 1) float32, A's share of each frame
+    frames : list of (H, W, 3) float32, the frames (their mixes)
+    times : (n,) float
+    features : list of ((rows, cols) slices, taper px): the boxes (one per feature, the same in every frame)
+    limit : float, px, the longest displacement
+
+    Returns
+    -------
+    list of (H, W, 3) float32, the frames with the boxes redone (the inputs are overwritten)
+
+    Notes
+    -----
+    Per box and frame, :func:`_alignment_flow` between the two sources (full resolution, plain greys,
+    smoothed over :data:`FEATURE_SMOOTH` of the taper, gated with :data:`FEATURE_GATE_MARGIN`), the
+    flows averaged over the frames like the per-frame flows (:data:`ALIGN_TIME_SIGMA`), faded to 0
+    over ``taper`` px at the box's border, and composed with the two maps as in :func:`_align`
+    (A by ``-(1 - share)``, B by ``share``); the box's pixels are resampled once from the originals.
+    """
+    import cv2
+
+    from ..flow.fields import identity_map
+    from ..imageops.warp import warp
+
+    t = np.asarray(times, np.float64)
+    mix = np.exp(-0.5 * ((t[:, None] - t[None, :]) / ALIGN_TIME_SIGMA) ** 2)
+    mix /= mix.sum(axis=1, keepdims=True)
+    for box, taper in features:
+        rows, cols = box
+        bh, bw = rows.stop - rows.start, cols.stop - cols.start
+        if bh < 16 or bw < 16:
+            continue
+        grid = identity_map((bh, bw))
+        grid[..., 0] += cols.start
+        grid[..., 1] += rows.start
+        smooth = FEATURE_SMOOTH * taper / max(bh, bw)
+        flows = np.stack([_alignment_flow(np.ascontiguousarray(ia[box]), np.ascontiguousarray(ib[box]),
+                                          np.ascontiguousarray(k[box]), 1, limit, smooth=smooth, contrast=False,
+                                          gate=FEATURE_GATE, margin=FEATURE_GATE_MARGIN, preset=ENDS_PRESET)
+                          for (ia, ib), k in zip(images, weights)])
+        flows = np.tensordot(mix, flows, axes=1).astype(np.float32)
+        ramp = lambda n: np.clip((np.minimum(np.arange(n), np.arange(n)[::-1]) + 0.5) / taper, 0.0, 1.0)
+        wy, wx = ramp(bh), ramp(bw)
+        window = (np.minimum(wy[:, None], wx[None, :]) ** 2 * (3 - 2 * np.minimum(wy[:, None], wx[None, :])))
+        window = window.astype(np.float32)[..., None]
+        for j, (((ia, ib), (ma, mb)), k) in enumerate(zip(zip(images, maps), weights)):
+            f = flows[j] * window
+            kb = k[box]
+            ma[box] = cv2.remap(ma, grid - (1 - kb) * f, None, interpolation=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+            mb[box] = cv2.remap(mb, grid + kb * f, None, interpolation=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+            ia[box] = warp(originals[0], ma[box], border="replicate")
+            ib[box] = warp(originals[1], mb[box], border="replicate")
+            frames[j][box] = _mix(ia[box], ib[box], kb)
+    return frames
+
+
+def _mix(img_a, img_b, share) -> np.ndarray:
+    """``(H, W, 3)`` float32: ``share img_a + (1 - share) img_b`` of two uint8 images, ``share (H, W, 1)``
+    float32 (A's share per pixel); OpenCV's per-element products, the same float32 values as
+    numpy's broadcast expression at about twice its speed."""
+    import cv2
+
+    k = np.repeat(share, img_a.shape[2], axis=2)
+    return cv2.add(cv2.multiply(img_a, k, dtype=cv2.CV_32F), cv2.multiply(img_b, 1 - k, dtype=cv2.CV_32F))
 
 
 def _smooth_frontality(image_vertices, faces) -> np.ndarray:
