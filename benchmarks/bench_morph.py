@@ -130,6 +130,7 @@ TUNE_RUNS = (
     ("full", {"ENDS_CONTRAST": True}), ("full", {"AGREEMENT_GROW": 0}), ("full", {"SWITCH_WIDTH": 0.2}),
     ("full", {"ALIGN_PRESET": "fast"}), ("full", {"ALIGN_RESOLUTION": 128}), ("full", {"MAP_VISIBILITY": "exact"}),
     ("full", {"FEATURE_SMOOTH": 0.0}), ("full", {"FEATURE_GATE": True}), ("full", {"FEATURE_SMOOTH": 0.15}),
+    ("full", {"FEATURE_PASSES": 2}), ("full", {"FEATURE_BOX": 0.04}),
 )
 """``--tune``: (appearance, constants of :mod:`facegeo.apps.morph` changed from their defaults)."""
 

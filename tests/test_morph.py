@@ -403,3 +403,52 @@ def test_agreement_grows_over_a_soft_outline(monkeypatch):
     assert np.all(grown <= plain + 1e-6)
     assert plain[10, 21] > 0.05 and grown[10, 21] == 0.0
     assert grown[10, 35] == 1.0                                           # far into the skin they agree
+
+
+def test_moving_boxes_cover_every_moving_pixel():
+    """The boxes of the sweep's composition hold every pixel where the upsampled flow is not 0,
+    and leave out most of an image whose flow moves only a patch."""
+    from facegeo.apps.morph import _moving_boxes, _upsample
+
+    rng = np.random.default_rng(3)
+    for shrink, size in ((2, (256, 256)), (2, (251, 199)), (1, (90, 130))):
+        h, w = -(-size[0] // shrink), -(-size[1] // shrink)
+        flow = np.zeros((h, w, 2), np.float32)
+        flow[h // 3:h // 3 + 7, w // 2:w // 2 + 5] = rng.normal(0, 1, (7, 5, 2))
+        flow[h - 1, 0] = 0.5                                  # a corner too
+        full = _upsample(flow, shrink, size)
+        inside = np.zeros(size, bool)
+        for box in _moving_boxes(flow, shrink, size):
+            inside[box] = True
+        assert np.all(inside[np.any(full != 0, axis=2)])
+        assert inside.mean() < 0.25
+
+
+def test_refine_features_aligns_a_shifted_eye_inside_its_box_only():
+    """Two sources that show a small dark blob (an iris) 2 px apart inside a feature box: after the
+    refinement they agree there (the frame shows one blob, not two), and outside the box nothing
+    changed."""
+    import cv2
+
+    from facegeo.apps.morph import _mix, _refine_features
+    from facegeo.flow.fields import identity_map
+
+    a = _textured()
+    b = a.copy()
+    cv2.circle(a, (60, 64), 6, (20, 20, 20), -1)
+    cv2.circle(b, (62, 64), 6, (20, 20, 20), -1)
+    grid = identity_map(a.shape[:2])
+    share = np.full((128, 128, 1), 0.5, np.float32)
+    images = [(a.copy(), b.copy())]
+    maps = [(grid.copy(), grid.copy())]
+    frames = [_mix(a, b, share)]
+    box = np.s_[34:94, 28:96]
+    blob = np.s_[54:75, 49:74]
+    before = cv2.absdiff(images[0][0], images[0][1])[blob].mean()
+    out = _refine_features((a, b), images, maps, [share], frames, np.array([0.5]), [(box, 8.0)], 10.0)
+    (ra, rb), = images
+    after = cv2.absdiff(ra, rb)[blob].mean()
+    assert after < 0.5 * before
+    outside = np.ones((128, 128), bool)
+    outside[box] = False
+    np.testing.assert_array_equal(out[0][outside], _mix(a, b, share)[outside])

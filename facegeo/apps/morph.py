@@ -154,8 +154,9 @@ n=8) 1 scores higher on face PSNR, SSIM and flicker than 0.25 (the table in
 docs/evaluations.md): the truth's shading at ``t`` lies between the two sources', and leaning
 towards the more frontal one biases it."""
 
-FEATURE_PARTS = (range(36, 42), range(42, 48), range(48, 68))
-"""iBUG landmarks of the features :func:`_refine_features` aligns at full resolution: the eyes and the mouth."""
+FEATURE_PARTS = (range(36, 42), range(42, 48))
+"""iBUG landmarks of the features :func:`_refine_features` aligns at full resolution: the two eyes.
+(The mouth too lost 0.4 dB on the validation scenes with the largest pose changes, 2001 and 2025.)"""
 
 FEATURE_BOX = 0.06
 """Margin (a fraction of the face's size) of the boxes around the features, and the width of their taper."""
@@ -167,8 +168,16 @@ FEATURE_SMOOTH = 0.05
 FEATURE_GATE_MARGIN = 0.15
 """The features' :data:`GATE_MARGIN`."""
 
+FEATURE_PASSES = 1
+"""Passes of :func:`_refine_features` over the boxes (each on what the last left)."""
+
 FEATURE_GATE = False
 """Whether the features' flows are gated (:func:`_alignment_flow`)."""
+
+FEATURE_PRESET = "ultrafast"
+"""DIS preset of each feature's flows (:data:`FEATURE_PARTS`; a str: the same for all): on the small
+boxes of the eyes, ``"medium"``'s variational refinement shrinks a 2 px move of an iris to 1.4 px,
+``"ultrafast"`` finds it (``tests/test_morph.py``)."""
 
 MAP_VISIBILITY = "plane"
 """Visibility test of the prewarp's backward maps (:func:`facegeo.flow.backward_map`'s
@@ -461,8 +470,7 @@ class _Morph3D:
             p = pts[:, list(part)].reshape(-1, 2)
             x0, y0 = np.maximum(np.floor(p.min(axis=0) - pad).astype(int), 0)
             x1, y1 = np.minimum(np.ceil(p.max(axis=0) + pad).astype(int) + 1, (w, h))
-            if x1 > x0 and y1 > y0:
-                out.append((np.s_[y0:y1, x0:x1], pad))
+            out.append((np.s_[y0:max(y0, y1), x0:max(x0, x1)], pad))   # one per part (empty: skipped)
         return out
 
     def run(self, appearance, sweeps) -> MorphResult:
@@ -503,10 +511,19 @@ class _Morph3D:
         def checked(pt):
             """1 where the two sources are checked against each other (:func:`_agreement`): all
             but the hull of the inner landmarks (grown by :data:`FEATURE_MARGIN`), 0 inside it."""
-            hull = np.zeros((h, w), np.uint8)
-            cv2.fillConvexPoly(hull, cv2.convexHull(np.rint(pt[inner_lm, :2]).astype(np.int32)), 1)
+            # drawn, grown and softened in a window around the hull that holds all it reaches
+            corners = np.rint(pt[inner_lm, :2]).astype(np.int32)
+            reach = margin + 4 * int(round(feather)) + 4
+            x0, y0 = np.maximum(corners.min(axis=0) - reach, 0)
+            x1, y1 = np.minimum(corners.max(axis=0) + reach + 1, (w, h))
+            out = np.ones((h, w), np.float32)
+            if x1 <= x0 or y1 <= y0:
+                return out
+            hull = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            cv2.fillConvexPoly(hull, cv2.convexHull(corners - np.array([x0, y0], np.int32)), 1)
             hull = cv2.dilate(hull, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (margin, margin)))
-            return 1 - _soft(hull, feather)
+            out[y0:y1, x0:x1] = 1 - _soft(hull, feather)
+            return out
 
         shrink = _shrink((h, w))
         grid = identity_map((h, w))
@@ -799,7 +816,7 @@ def _join(blend_face_map, face_map, covered, outer_flow, shrink: int, grid=None,
     joined = cv2.resize(map_to_flow(small), (w, h), interpolation=cv2.INTER_LINEAR)
     joined *= np.float32(shrink)
     joined += identity_map((h, w)) if grid is None else grid
-    np.copyto(joined, face_map, where=covered[..., None])
+    cv2.copyTo(face_map, covered.view(np.uint8), joined)
     return joined
 
 
@@ -1043,6 +1060,7 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
         warped = moved
     total = None
     changes = []
+    start = images   # the sources the sweeps start from: warp(original, map) of warped's maps
     for _ in range(MAX_SWEEPS if sweeps is None else int(sweeps)):
         flows = np.stack([_alignment_flow(ia, ib, k, shrink, limit) for (ia, ib), k in zip(images, weights)])
         flows = np.tensordot(mix, flows, axes=1).astype(np.float32)
@@ -1052,16 +1070,21 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
         small_grid = identity_map(total.shape[1:3])
         total = np.stack([limit_displacement(small_grid + f, small_grid, limit / shrink) - small_grid for f in total])
         new_images, new_frames, maps = [], [], []
-        for ((_, ma), (_, mb)), k, f in zip(warped, weights, total):
+        for ((_, ma), (_, mb)), (ia, ib), k, f in zip(warped, start, weights, total):
             full = _upsample(f, shrink, size)
-            ma = cv2.remap(ma, grid - (1 - k) * full, None, interpolation=cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE)
-            mb = cv2.remap(mb, grid + k * full, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            ia = warp(originals[0], ma, border="replicate")
-            ib = warp(originals[1], mb, border="replicate")
+            # only where the flow moves anything: elsewhere the composed maps are the maps and the
+            # sources the ones the sweeps started from (remap at whole-pixel positions copies)
+            ma_new, mb_new, ia, ib = ma.copy(), mb.copy(), ia.copy(), ib.copy()
+            for box in _moving_boxes(f, shrink, size):
+                ma_new[box] = cv2.remap(ma, grid[box] - (1 - k[box]) * full[box], None,
+                                        interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                mb_new[box] = cv2.remap(mb, grid[box] + k[box] * full[box], None, interpolation=cv2.INTER_LINEAR,
+                                        borderMode=cv2.BORDER_REPLICATE)
+                ia[box] = warp(originals[0], ma_new[box], border="replicate")
+                ib[box] = warp(originals[1], mb_new[box], border="replicate")
             new_images.append((ia, ib))
             new_frames.append(_mix(ia, ib, k))
-            maps.append((ma, mb))
+            maps.append((ma_new, mb_new))
         changes.append(float(np.mean([cv2.norm(x, y, cv2.NORM_L1) / x.size for x, y in zip(new_frames, frames)])))
         images, frames = new_images, new_frames
         if bar is not None:
@@ -1109,7 +1132,8 @@ def _refine_features(originals, images, maps, weights, frames, times, features, 
     t = np.asarray(times, np.float64)
     mix = np.exp(-0.5 * ((t[:, None] - t[None, :]) / ALIGN_TIME_SIGMA) ** 2)
     mix /= mix.sum(axis=1, keepdims=True)
-    for box, taper in features:
+    for part, (box, taper) in [f for _ in range(FEATURE_PASSES) for f in enumerate(features)]:
+        preset = FEATURE_PRESET if isinstance(FEATURE_PRESET, str) else FEATURE_PRESET[part]
         rows, cols = box
         bh, bw = rows.stop - rows.start, cols.stop - cols.start
         if bh < 16 or bw < 16:
@@ -1120,7 +1144,7 @@ def _refine_features(originals, images, maps, weights, frames, times, features, 
         smooth = FEATURE_SMOOTH * taper / max(bh, bw)
         flows = np.stack([_alignment_flow(np.ascontiguousarray(ia[box]), np.ascontiguousarray(ib[box]),
                                           np.ascontiguousarray(k[box]), 1, limit, smooth=smooth, contrast=False,
-                                          gate=FEATURE_GATE, margin=FEATURE_GATE_MARGIN, preset=ENDS_PRESET)
+                                          gate=FEATURE_GATE, margin=FEATURE_GATE_MARGIN, preset=preset)
                           for (ia, ib), k in zip(images, weights)])
         flows = np.tensordot(mix, flows, axes=1).astype(np.float32)
         ramp = lambda n: np.clip((np.minimum(np.arange(n), np.arange(n)[::-1]) + 0.5) / taper, 0.0, 1.0)
@@ -1138,6 +1162,37 @@ def _refine_features(originals, images, maps, weights, frames, times, features, 
             ib[box] = warp(originals[1], mb[box], border="replicate")
             frames[j][box] = _mix(ia[box], ib[box], kb)
     return frames
+
+
+MOVING_TILE = 16
+"""Side (px of the flow images) of the tiles in which :func:`_moving_boxes` looks for a moving flow."""
+
+
+def _moving_boxes(flow, shrink: int, size) -> list:
+    """``(rows, cols)`` slices of the ``(H, W) = size`` image that cover every pixel where the flow
+    ``(h, w, 2)`` (computed ``shrink`` times smaller), upsampled by :func:`_upsample`, is not exactly
+    0: the tiles of :data:`MOVING_TILE` px holding a nonzero value within 2 px, joined along each
+    row of tiles."""
+    import cv2
+
+    h, w = flow.shape[:2]
+    big_h, big_w = size
+    moving = cv2.dilate(np.any(flow != 0, axis=2).astype(np.uint8), np.ones((5, 5), np.uint8))
+    n = MOVING_TILE
+    th, tw = -(-h // n), -(-w // n)
+    padded = np.zeros((th * n, tw * n), np.uint8)
+    padded[:h, :w] = moving
+    tiles = padded.reshape(th, n, tw, n).any(axis=(1, 3))
+    step = n * shrink
+    out = []
+    for r in range(th):
+        row = np.flatnonzero(np.diff(np.r_[0, tiles[r].astype(np.int8), 0]))   # starts and ends of runs
+        for c0, c1 in zip(row[::2], row[1::2]):
+            rows = np.s_[r * step:min((r + 1) * step, big_h)]
+            cols = np.s_[c0 * step:min(c1 * step, big_w)]
+            if rows.stop > rows.start and cols.stop > cols.start:
+                out.append((rows, cols))
+    return out
 
 
 def _mix(img_a, img_b, share) -> np.ndarray:
