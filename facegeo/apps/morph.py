@@ -5,7 +5,8 @@ Pipeline of ``method="3d"``::
     landmarks (A, B) -> fits (same person: one joint fit with a shared identity; else one fit each)
     -> per frame t: camera angles, scale, translation and mesh linear in t (Eq. 5.3)
     -> prewarp: backward maps from the frame's projected mesh to A's and to B's (occlusion-aware
-       weights: visible in the source, :data:`FRONTALITY_FLOOR`), joined outside the
+       weights: visible in the source by the plane test, :data:`MAP_VISIBILITY`,
+       :data:`FRONTALITY_FLOOR`), joined outside the
        face to the optical flow between A and B interpolated in t (moving least squares at the
        boundary, facegeo.flow.boundary.blend_face_map): the whole image morphs, without holes.
        That outer flow (:func:`_outer_flows`) is per pixel the better, by a forward-backward check,
@@ -32,7 +33,9 @@ Pipeline of ``method="3d"``::
        (:func:`_end_corrections`: DIS between each photo and the other pulled onto it through the
        meshes), and carried to every frame: the fine detail of eyes and lips that the smoothed
        per-frame flows cannot move. Sweeps repeat the step on the aligned pair until the mean
-       change per sweep is under a tolerance.
+       change per sweep is under a tolerance. After the last sweep the boxes of the two eyes are
+       aligned once more, per frame at full resolution (:func:`_refine_features`): the lid lines
+       and irises, the detail the fitted meshes misplace most on small pose changes.
 
 Figures (``python benchmarks/eval_morph.py``: the 8 test scenes, n=8, 512 px, shaded, 1 px
 landmark noise; face PSNR / SSIM / image PSNR / flicker, means; session 9): 3d 35.24 dB / 0.978 /
