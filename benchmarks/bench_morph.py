@@ -15,8 +15,10 @@ seconds, not the wall clock, between runs); writes
 ``out/benchmarks/bench_morph.md``.
 
 ``--tune``: the measurements behind the constants of the alignment (``ALIGN_SMOOTH``,
-``GATE_MARGIN``, ``ALIGN_TIME_SIGMA``), the end corrections (``ENDS_*``), the agreement test
-(``AGREEMENT_GROW``), ``SWITCH_WIDTH`` and ``FRONTALITY_FLOOR`` of :mod:`facegeo.apps.morph` on
+``GATE_MARGIN``, ``ALIGN_TIME_SIGMA``, ``ALIGN_PRESET``, ``ALIGN_RESOLUTION``), the end corrections
+(``ENDS_*``), the eye refinement (``FEATURE_*``), the maps' visibility test (``MAP_VISIBILITY``),
+the agreement test (``AGREEMENT_GROW``), ``SWITCH_WIDTH`` and ``FRONTALITY_FLOOR`` of
+:mod:`facegeo.apps.morph` on
 validation scenes of :mod:`facegeo.testing.morph_scenes` (:data:`TUNE_SEEDS`, or ``--seeds``;
 512 px, n=8, shaded, 1 px landmark noise; the test seeds of ``benchmarks/eval_morph.py`` are
 1000-1007 and are refused): face PSNR / SSIM, image PSNR and flicker (means over the scenes) of
