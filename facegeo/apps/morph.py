@@ -38,11 +38,11 @@ Pipeline of ``method="3d"``::
        and irises, the detail the fitted meshes misplace most on small pose changes.
 
 Figures (``python benchmarks/eval_morph.py``: the 8 test scenes, n=8, 512 px, shaded, 1 px
-landmark noise; face PSNR / SSIM / image PSNR / flicker, means; session 9): 3d 35.24 dB / 0.978 /
-33.47 dB / 0.083, ``appearance="none"`` 35.00 / 0.976 / 33.18 / 0.089, ``"temporal"`` 33.89 / 0.958
-/ 33.44 / 0.333, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene (the flow morph
-still leads the two smallest pose changes, 1004 and 1007, by 0.34 and 0.16 dB) and the
-validation of the constants (``python benchmarks/bench_morph.py --tune``): docs/evaluations.md.
+landmark noise; face PSNR / SSIM / image PSNR / flicker, means; session 10): 3d 35.42 dB / 0.978 /
+33.52 dB / 0.077, ``appearance="none"`` 35.10 / 0.977 / 33.20 / 0.081, ``"temporal"`` 33.92 / 0.958
+/ 33.45 / 0.326, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene (the flow morph
+still leads scene 1004 by 0.20 dB, ``"none"`` scene 1001 by 0.05) and the validation of the
+constants (``python benchmarks/bench_morph.py --tune``): docs/evaluations.md.
 Speed: ``python benchmarks/bench_morph.py``.
 
 The 2D baselines (``"crossfade"``, ``"mesh"``, ``"flow"``) are :mod:`facegeo.imageops.morph2d`'s,
@@ -166,7 +166,12 @@ FEATURE_BOX = 0.06
 
 FEATURE_SMOOTH = 0.05
 """Gaussian width (a fraction of the boxes' taper) the features' flows are smoothed over; 0 switches
-:func:`_refine_features` off."""
+:func:`_refine_features` off. Validation (``bench_morph.py --tune --runs 2,17,18,20,21 --seeds
+2000,2001,2003,2025,2079,2199``, 512 px, n=8): face PSNR / SSIM / image PSNR / flicker 35.25 dB /
+0.9827 / 35.59 dB / 0.020 with the refinement, 35.10 / 0.9827 / 35.53 / 0.018 without; scene 2199
+36.14 against 35.72 (the flow morph 36.29), 2079 35.20 against 34.79. (Gated: 35.25 / 0.9829 /
+35.58 / 0.018; ``FEATURE_BOX`` 0.04: 35.31 / 0.9829 / 35.60 / 0.019; neither scored on the test
+scenes: docs/evaluations.md.)"""
 
 FEATURE_GATE_MARGIN = 0.15
 """The features' :data:`GATE_MARGIN`."""
