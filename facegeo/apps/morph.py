@@ -1056,14 +1056,21 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
                                                   borderMode=cv2.BORDER_CONSTANT)
             corr += np.float32(tt) * cv2.remap(ends[1], mb[box], None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
             if not own:
-                ma, mb, ia, ib = ma.copy(), mb.copy(), ia.copy(), ib.copy()
-            ma[box] = cv2.remap(ma, grid[box] - (1 - k[box]) * corr, None, interpolation=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE)
-            mb[box] = cv2.remap(mb, grid[box] + k[box] * corr, None, interpolation=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE)
-            ia[box] = warp(originals[0], ma[box], border="replicate")
-            ib[box] = warp(originals[1], mb[box], border="replicate")
-            moved.append(((None, ma), (None, mb)))
+                ia, ib = ia.copy(), ib.copy()
+            # only where the correction is not exactly 0 (off the face it is): elsewhere the maps
+            # and the sources stay as they are
+            ma_new, mb_new = ma.copy(), mb.copy()
+            for rows, cols in _moving_boxes(corr, 1, corr.shape[:2]):
+                sub = np.s_[rows, cols]
+                at = np.s_[box[0].start + rows.start:box[0].start + rows.stop,
+                           box[1].start + cols.start:box[1].start + cols.stop]
+                ma_new[at] = cv2.remap(ma, grid[at] - (1 - k[at]) * corr[sub], None, interpolation=cv2.INTER_LINEAR,
+                                       borderMode=cv2.BORDER_REPLICATE)
+                mb_new[at] = cv2.remap(mb, grid[at] + k[at] * corr[sub], None, interpolation=cv2.INTER_LINEAR,
+                                       borderMode=cv2.BORDER_REPLICATE)
+                ia[at] = warp(originals[0], ma_new[at], border="replicate")
+                ib[at] = warp(originals[1], mb_new[at], border="replicate")
+            moved.append(((None, ma_new), (None, mb_new)))
             images.append((ia, ib))
         warped = moved
     total = None
