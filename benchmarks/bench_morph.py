@@ -15,8 +15,10 @@ seconds, not the wall clock, between runs); writes
 ``out/benchmarks/bench_morph.md``.
 
 ``--tune``: the measurements behind the constants of the alignment (``ALIGN_SMOOTH``,
-``GATE_MARGIN``, ``ALIGN_TIME_SIGMA``), the end corrections (``ENDS_*``), the agreement test
-(``AGREEMENT_GROW``), ``SWITCH_WIDTH`` and ``FRONTALITY_FLOOR`` of :mod:`facegeo.apps.morph` on
+``GATE_MARGIN``, ``ALIGN_TIME_SIGMA``, ``ALIGN_PRESET``, ``ALIGN_RESOLUTION``), the end corrections
+(``ENDS_*``), the eye refinement (``FEATURE_*``), the maps' visibility test (``MAP_VISIBILITY``),
+the agreement test (``AGREEMENT_GROW``), ``SWITCH_WIDTH`` and ``FRONTALITY_FLOOR`` of
+:mod:`facegeo.apps.morph` on
 validation scenes of :mod:`facegeo.testing.morph_scenes` (:data:`TUNE_SEEDS`, or ``--seeds``;
 512 px, n=8, shaded, 1 px landmark noise; the test seeds of ``benchmarks/eval_morph.py`` are
 1000-1007 and are refused): face PSNR / SSIM, image PSNR and flicker (means over the scenes) of
@@ -128,6 +130,9 @@ TUNE_RUNS = (
     ("full", {"SWITCH_WIDTH": 0.35}), ("full", {"FRONTALITY_FLOOR": 0.25}),
     ("full", {"ENDS_SMOOTH": 0.0}), ("full", {"ENDS_GATE": False}), ("full", {"ENDS_GATE_MARGIN": 0.5}),
     ("full", {"ENDS_CONTRAST": True}), ("full", {"AGREEMENT_GROW": 0}), ("full", {"SWITCH_WIDTH": 0.2}),
+    ("full", {"ALIGN_PRESET": "fast"}), ("full", {"ALIGN_RESOLUTION": 128}), ("full", {"MAP_VISIBILITY": "exact"}),
+    ("full", {"FEATURE_SMOOTH": 0.0}), ("full", {"FEATURE_GATE": True}), ("full", {"FEATURE_SMOOTH": 0.15}),
+    ("full", {"FEATURE_PASSES": 2}), ("full", {"FEATURE_BOX": 0.04}),
 )
 """``--tune``: (appearance, constants of :mod:`facegeo.apps.morph` changed from their defaults)."""
 
@@ -187,9 +192,9 @@ def tune(out: Path, seeds=TUNE_SEEDS, size: int = 512, n: int = 8, runs=None) ->
              "|---|---|---|---|---|---|---|"]
     for k, (appearance, changed) in enumerate(chosen):
         m = np.mean(scores[k], axis=0)
-        what = ", ".join(f"{name} = {value:g}" for name, value in changed.items()) or "defaults"
+        what = ", ".join(f"{name} = {_value(value)}" for name, value in changed.items()) or "defaults"
         lines.append(f"| {appearance} | {what} | {m[0]:.2f} | {m[1]:.4f} | {m[2]:.2f} | {m[3]:.3f} | {m[4]:.1f} |")
-    names = [f"{appearance}" + "".join(f", {name} = {value:g}" for name, value in changed.items())
+    names = [f"{appearance}" + "".join(f", {name} = {_value(value)}" for name, value in changed.items())
              for appearance, changed in chosen]
     lines += ["", "Face PSNR (dB) per scene, beside the optical-flow morph (the best 2D baseline); `<` marks a run "
               "at or below the flow morph.", "",
@@ -200,6 +205,11 @@ def tune(out: Path, seeds=TUNE_SEEDS, size: int = 512, n: int = 8, runs=None) ->
         lines.append(f"| {seed} | {flow_scores[j]:.2f} | " + " | ".join(cells) + " |")
     write_report(out, "\n".join(lines) + "\n")
     return 0
+
+
+def _value(value) -> str:
+    """A changed constant as written in the tables (numbers in ``g`` format)."""
+    return str(value) if isinstance(value, (str, bool)) else f"{value:g}"
 
 
 if __name__ == "__main__":
