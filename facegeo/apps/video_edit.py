@@ -516,8 +516,21 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
     return (d, before, after, img) if after < (1.0 - gain) * before else (zero, before, before, first)
 
 
+def _mouth_maps(src, dst, own, faces, lips, reach: float, backend: str, size) -> tuple:
+    """The geometry of :func:`_mouth_from_source` (meshes only, no image): ``(win, weight, offset,
+    face_map, valid)``, the map in absolute source coordinates (holes filled, the teeth rigid)."""
+    width = max(float(np.ptp(dst[:, 0])), 1.0)
+    win, wgt = mouth_weight(dst[lips], size, reach * width)
+    off = np.array([win[1].start, win[0].start], np.float32)
+    with _triangles_near(src, dst, faces, win) as (near, extent):
+        face_map, valid = _window_face_map(src, dst, near, size, win, backend, extent=extent)
+    face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, size)
+    return win, wgt, off, face_map + off, valid
+
+
 def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, backend: str, *,
-                       shift: float = MOUTH_SHIFT, tolerance: float = MOUTH_TOLERANCE) -> tuple[np.ndarray, dict]:
+                       shift: float = MOUTH_SHIFT, tolerance: float = MOUTH_TOLERANCE,
+                       maps=None) -> tuple[np.ndarray, dict]:
     """``image`` (the frame's own synthesis) with the mouth replaced by ``source`` warped to the desired mouth.
 
     In the window of :func:`mouth_weight` (``reach`` a fraction of the desired face's width) the
@@ -534,15 +547,15 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     info : dict, ``shift`` ((x, y) px, the mean over the ring), ``rms_before`` / ``rms_after``
         (grey levels on the ring, without / with the registration), ``contrast`` (standard
         deviation of ``image``'s grey levels there), ``used`` (bool: the DTW mouth was taken)
+
+    ``maps``: :func:`_mouth_maps` of the same arguments, if already made (the chunk loop makes
+    them on its map thread).
     """
     h, w = image.shape[:2]
     width = max(float(np.ptp(dst[:, 0])), 1.0)
-    win, wgt = mouth_weight(dst[lips], (h, w), reach * width)
-    off = np.array([win[1].start, win[0].start], np.float32)
-    with _triangles_near(src, dst, faces, win) as (near, extent):
-        face_map, valid = _window_face_map(src, dst, near, (h, w), win, backend, extent=extent)
-    face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, (h, w))
-    face_map = face_map + off
+    if maps is None:
+        maps = _mouth_maps(src, dst, own, faces, lips, reach, backend, (h, w))
+    win, wgt, off, face_map, valid = maps
     ring = mouth_ring(dst, lips, off, wgt, valid)
     d, before, after, warped = register_mouth(source, face_map, valid, image[win], ring,
                                               limit=float(shift) * width, motion=MOUTH_MOTION, gain=MOUTH_GAIN)
@@ -812,10 +825,45 @@ def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> 
     return out_map, out_valid
 
 
+@dataclass(frozen=True)
+class _FrameMaps:
+    """The geometry of :func:`synthesize_frame` (meshes only, no image): the window, its corner
+    ``off`` ((x, y) px), the hull points of the region, the face map in window coordinates (holes
+    filled, the teeth rigid with ``lips``) and its validity, and the inputs it was made from."""
+
+    win: tuple
+    off: np.ndarray
+    hull: np.ndarray
+    face_map: np.ndarray
+    face_valid: np.ndarray
+    inputs: tuple
+
+    @classmethod
+    def make(cls, src, dst, own, faces, size, reach, band, backend, lips) -> "_FrameMaps":
+        width = max(float(np.ptp(dst[:, 0])), 1.0)
+        hull = np.r_[dst[:, :2], own[:, :2]]
+        # everything happens in a window holding the region and the blending band (beyond the
+        # band the joined map is the optical flow, and nothing outside the region is pasted)
+        grow = max(reach, band) * width + 4
+        win = _window(hull.min(0) - grow, hull.max(0) + grow, size)
+        off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
+        face_map, face_valid = _window_face_map(src, dst, faces, size, win, backend)
+        if lips is not None:
+            face_map, face_valid = rigid_mouth_map(face_map, face_valid, src, dst, own, lips, off, size)
+        return cls(win, off, hull, face_map, face_valid, (src, dst, own, faces, tuple(size), float(reach),
+                                                          float(band), backend, lips))
+
+    def made_for(self, src, dst, own, faces, size, reach, band, backend, lips) -> bool:
+        """Whether these maps were made from these very arrays (``is``) and parameters."""
+        s, d, o, f, sz, r, b, bk, lp = self.inputs
+        return (s is src and d is dst and o is own and f is faces and lp is lips and sz == tuple(size)
+                and r == float(reach) and b == float(band) and bk == backend)
+
+
 def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, faces, *, frame_image_vertices=None,
                      same_frame: bool = False, max_warp: float = MAX_WARP, band: float = BAND,
                      reach: float = REACH, blend: str = "membrane",
-                     backend: str = "auto", lips=None, clock=None) -> tuple[np.ndarray, dict]:
+                     backend: str = "auto", lips=None, clock=None, maps=None) -> tuple[np.ndarray, dict]:
     """One edited output frame: ``source`` warped to the desired face in ``frame``'s pose, pasted into ``frame``.
 
     Parameters
@@ -848,6 +896,10 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
         the teeth, as a smaller smile does).
     clock : object with ``lap(stage)``, optional
         Collects the stage timings (face_map, optical_flow, boundary, warp, blend).
+    maps : _FrameMaps, optional
+        The face map of these meshes, if already made (the chunk loop of :func:`synthesize_chunk`
+        makes them on a second thread); used only if it was made from the same arrays and
+        parameters (else made here).
 
     Returns
     -------
@@ -871,15 +923,10 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     width = max(float(np.ptp(dst[:, 0])), 1.0)
     band_px = band * width
     own = src if same_frame else (dst if frame_image_vertices is None else np.asarray(frame_image_vertices, float))
-    hull = np.r_[dst[:, :2], own[:, :2]]
-    # everything below happens in a window holding the region and the blending band (beyond
-    # the band the joined map is the optical flow, and nothing outside the region is pasted)
-    grow = max(reach, band) * width + 4
-    win = _window(hull.min(0) - grow, hull.max(0) + grow, (h, w))
-    off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
-    face_map, face_valid = _window_face_map(src, dst, faces, (h, w), win, backend)
-    if lips is not None:
-        face_map, face_valid = rigid_mouth_map(face_map, face_valid, src, dst, own, lips, off, (h, w))
+    made = maps if maps is not None and maps.made_for(src, dst, own, faces, (h, w), reach, band, backend, lips) \
+        else _FrameMaps.make(src, dst, own, faces, (h, w), reach, band, backend, lips)
+    win, off, face_map, face_valid = made.win, made.off, made.face_map, made.face_valid
+    hull = made.hull
     clock.lap("face_map")
     outer_w = identity_map(_shape_of(win)) if same_frame else optical_flow_map(frame, source)[win] - off
     clock.lap("optical_flow")
@@ -1440,37 +1487,121 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
     out = frames[a - base:b - base].copy()
     clock = _Clock()
     clamped = []
-    cache: dict = {}
+    size = frames.shape[1:3]
+    work = [int(t) for t in np.flatnonzero(plan.edited[a:b]) + a]
+    maker = _Clock()       # the map thread's own stages (they overlap the compositing below)
 
-    def fitted(k: int) -> np.ndarray:
-        """Frame ``k``'s fitted mesh in its pose (a source frame is usually needed again soon)."""
-        if k not in cache:
-            if len(cache) > 64:
-                cache.pop(max(cache, key=lambda key: abs(key - k)))      # the farthest frame
-            cache[k] = plan._fitted(k)
-        return cache[k]
+    def geometry():
+        """Per edited frame, in order: its meshes and maps (meshes only: no image needed)."""
+        cache: dict = {}
 
-    for t in np.flatnonzero(plan.edited[a:b]) + a:
-        t = int(t)
-        j = int(plan.index[t])
-        src, own = fitted(j), fitted(t)
-        dst = plan._desired(t)
-        clock.lap("meshes")
-        if reach_mouth is not None and j != t:
-            # the face from the frame itself, the mouth from the DTW source (edit_video's ``lips``)
-            out[t - a], info = synthesize_frame(frames[t - base], frames[t - base], own, dst, plan.faces,
-                                                frame_image_vertices=own, same_frame=True, clock=clock, **params)
-            out[t - a], mouth = _mouth_from_source(out[t - a], frames[j - base], src, dst, own, plan.faces, lips,
-                                                   reach_mouth, params["backend"], **mouth_opts)
-            mouths.append({"frame": t, **mouth})
-            clock.lap("mouth")
-        else:
-            out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
-                                                frame_image_vertices=own, same_frame=(j == t), clock=clock, **params)
-        clamped.append(info["clamped"])
-        if on_frame is not None:
-            on_frame()
-    return ChunkResult((a, b), out, clamped, dict(clock.timings), mouths)
+        def fitted(k: int) -> np.ndarray:
+            """Frame ``k``'s fitted mesh in its pose (a source frame is usually needed again soon)."""
+            if k not in cache:
+                if len(cache) > 64:
+                    cache.pop(max(cache, key=lambda key: abs(key - k)))      # the farthest frame
+                cache[k] = plan._fitted(k)
+            return cache[k]
+
+        for t in work:
+            j = int(plan.index[t])
+            src, own = fitted(j), fitted(t)
+            dst = plan._desired(t)
+            maker.lap("meshes")
+            mouth = reach_mouth is not None and j != t
+            maps = _FrameMaps.make(own if mouth else src, dst, own, plan.faces, size, params["reach"],
+                                   params["band"], params["backend"], params.get("lips"))
+            maker.lap("face_map")
+            mouth_maps = None
+            if mouth:
+                mouth_maps = _mouth_maps(src, dst, own, plan.faces, lips, reach_mouth, params["backend"], size)
+                maker.lap("mouth_map")
+            yield t, j, src, own, dst, maps, mouth_maps
+
+    with _ahead(geometry, depth=_MAPS_AHEAD) as items:
+        for t, j, src, own, dst, maps, mouth_maps in items:
+            clock.lap("wait")
+            if mouth_maps is not None:
+                # the face from the frame itself, the mouth from the DTW source (edit_video's ``lips``)
+                out[t - a], info = synthesize_frame(frames[t - base], frames[t - base], own, dst, plan.faces,
+                                                    frame_image_vertices=own, same_frame=True, clock=clock,
+                                                    maps=maps, **params)
+                out[t - a], mouth = _mouth_from_source(out[t - a], frames[j - base], src, dst, own, plan.faces, lips,
+                                                       reach_mouth, params["backend"], maps=mouth_maps, **mouth_opts)
+                mouths.append({"frame": t, **mouth})
+                clock.lap("mouth")
+            else:
+                out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
+                                                    frame_image_vertices=own, same_frame=(j == t), clock=clock,
+                                                    maps=maps, **params)
+            clamped.append(info["clamped"])
+            if on_frame is not None:
+                on_frame()
+            clock.t = time.perf_counter()     # the caller's time is not the edit's
+    timings = dict(clock.timings)
+    for k, v in maker.timings.items():
+        timings[k] = timings.get(k, 0.0) + v
+    return ChunkResult((a, b), out, clamped, timings, mouths)
+
+
+_MAPS_AHEAD = 3
+"""Edited frames whose meshes and face maps :func:`synthesize_chunk` makes ahead of the compositing,
+on a second thread (the GL draws and most OpenCV / numpy work release the GIL)."""
+
+
+@contextmanager
+def _ahead(make, depth: int):
+    """Iterate ``make()`` (a generator function) on a second thread, up to ``depth`` items ahead.
+
+    A context manager yielding the iterator of the items, in order; an exception of the
+    generator is raised where its item would have come. On leaving the block early (an error
+    of the caller) the thread is told to stop and joined.
+    """
+    import queue
+    import threading
+
+    items: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
+    stop = threading.Event()
+    done = object()
+
+    def run():
+        try:
+            for item in make():
+                while not stop.is_set():
+                    try:
+                        items.put((item, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+        except BaseException as exc:     # noqa: BLE001  (handed to the consumer)
+            items.put((done, exc))
+            return
+        items.put((done, None))
+
+    thread = threading.Thread(target=run, name="facegeo-maps", daemon=True)
+    thread.start()
+
+    def drain():
+        while True:
+            item, exc = items.get()
+            if item is done:
+                if exc is not None:
+                    raise exc
+                return
+            yield item
+
+    try:
+        yield drain()
+    finally:
+        stop.set()
+        while thread.is_alive():
+            try:
+                items.get(timeout=0.05)
+            except queue.Empty:
+                pass
+        thread.join()
 
 
 def assemble_edit(plan: EditPlan, parts, seconds: float, *, frames=None) -> EditResult:
