@@ -5,7 +5,10 @@ The track (:func:`facegeo.video.track.track_video`, cached) and the video fit of
 edits every frame (magnify 1.5, and suppress 0.5, where DTW picks other source frames so the
 optical flow runs too) and the wall time, frames/s and the per-stage split (report ``timings``)
 are printed (``mouth``: the lips path's own step on frames whose DTW source is another frame, the
-face map from the source onto the desired mouth and its blend; per edited frame like the others),
+face map from the source onto the desired mouth and its blend; per edited frame like the others;
+since the face maps are made on a second thread, ``meshes``, ``face_map`` and ``mouth_map`` are
+that thread's, ``wait`` the compositing's time waiting for them, ``cpu_maps`` / ``cpu_compose``
+the CPU of the two threads: the rest of the process's CPU is llvmpipe's rasterizer threads),
 per edit and compositing mode (``--blend``; the exact Poisson solve on magnify only).
 The machine may be shared: each row also gives the CPU seconds per frame of this process
 (``time.process_time``, which another process's load does not inflate the way it does the wall
@@ -147,7 +150,8 @@ def _timed_edit(video, fit, edit, track, faces, blend, backend, label):
     return res
 
 
-_STAGES = ("meshes", "face_map", "optical_flow", "boundary", "warp", "blend", "mouth")
+_STAGES = ("meshes", "face_map", "mouth_map", "wait", "optical_flow", "boundary", "warp", "blend", "mouth",
+           "cpu_maps", "cpu_compose")
 
 
 @contextmanager

@@ -516,16 +516,22 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
     return (d, before, after, img) if after < (1.0 - gain) * before else (zero, before, before, first)
 
 
-def _mouth_maps(src, dst, own, faces, lips, reach: float, backend: str, size) -> tuple:
+def _mouth_maps(src, dst, own, faces, lips, reach: float, backend: str, size, *, defer: bool = False):
     """The geometry of :func:`_mouth_from_source` (meshes only, no image): ``(win, weight, offset,
-    face_map, valid)``, the map in absolute source coordinates (holes filled, the teeth rigid)."""
+    face_map, valid)``, the map in absolute source coordinates (holes filled, the teeth rigid).
+    ``defer``: a function of no arguments that returns it, the face map drawn already and the
+    rest (hole filling, rigid teeth) left to the call."""
     width = max(float(np.ptp(dst[:, 0])), 1.0)
     win, wgt = mouth_weight(dst[lips], size, reach * width)
     off = np.array([win[1].start, win[0].start], np.float32)
     with _triangles_near(src, dst, faces, win) as (near, extent):
-        face_map, valid = _window_face_map(src, dst, near, size, win, backend, extent=extent)
-    face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, size)
-    return win, wgt, off, face_map + off, valid
+        drawn = _window_face_map(src, dst, near, size, win, backend, extent=extent, defer=True)
+
+    def finish():
+        face_map, valid = rigid_mouth_map(*drawn(), src, dst, own, lips, off, size)
+        return win, wgt, off, face_map + off, valid
+
+    return finish if defer else finish()
 
 
 def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, backend: str, *,
@@ -548,14 +554,14 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
         (grey levels on the ring, without / with the registration), ``contrast`` (standard
         deviation of ``image``'s grey levels there), ``used`` (bool: the DTW mouth was taken)
 
-    ``maps``: :func:`_mouth_maps` of the same arguments, if already made (the chunk loop makes
-    them on its map thread).
+    ``maps``: :func:`_mouth_maps` of the same arguments (or its deferred form), if already made (the
+    chunk loop draws them on its map thread).
     """
     h, w = image.shape[:2]
     width = max(float(np.ptp(dst[:, 0])), 1.0)
     if maps is None:
         maps = _mouth_maps(src, dst, own, faces, lips, reach, backend, (h, w))
-    win, wgt, off, face_map, valid = maps
+    win, wgt, off, face_map, valid = maps() if callable(maps) else maps
     ring = mouth_ring(dst, lips, off, wgt, valid)
     d, before, after, warped = register_mouth(source, face_map, valid, image[win], ring,
                                               limit=float(shift) * width, motion=MOUTH_MOTION, gain=MOUTH_GAIN)
@@ -629,7 +635,7 @@ _REGION_PAD = 6
 the same nearest valid pixel as on the whole map."""
 
 
-def _window_face_map(src, dst, faces, size, win, backend: str, extent=None) -> tuple[np.ndarray, np.ndarray]:
+def _window_face_map(src, dst, faces, size, win, backend: str, extent=None, defer: bool = False):
     """The face backward map (holes filled, :func:`fill_face_map`) on the pixels of ``win``, in ``win``'s coordinates.
 
     ``(h', w', 2)`` float32 source coordinates relative to the window's corner and ``(h', w')``
@@ -638,7 +644,9 @@ def _window_face_map(src, dst, faces, size, win, backend: str, extent=None) -> t
     frame, so the map's inside-the-image test is the frame's); the GL map keeps one GL context
     per size, so it is drawn on the whole frame but only inside ``win`` (``region``, grown by
     :data:`_REGION_PAD`). ``extent`` ((x, y) lowest, highest px), optional: where the
-    source positions of ``win``'s pixels can lie (default: the source mesh's box).
+    source positions of ``win``'s pixels can lie (default: the source mesh's box). ``defer``: a
+    function of no arguments returning the pair, the map drawn already and the hole filling left
+    to the call (so that another thread may do it).
     """
     from ..flow.expression import map_method
     from ..flow.maps import backward_map
@@ -656,11 +664,15 @@ def _window_face_map(src, dst, faces, size, win, backend: str, extent=None) -> t
                    max(win[1].start - _REGION_PAD, 0):win[1].stop + _REGION_PAD] if method == "gl" else None
     face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
                                         method=method, region=region)
-    face_map, face_valid = fill_face_map(face_map, face_valid)
     inner = np.s_[win[0].start - map_win[0].start:win[0].stop - map_win[0].start,
                   win[1].start - map_win[1].start:win[1].stop - map_win[1].start]
     off = np.array([win[1].start, win[0].start], float)
-    return face_map[inner] + (map_off - off).astype(np.float32), face_valid[inner]
+
+    def finish():
+        filled, filled_valid = fill_face_map(face_map, face_valid)
+        return filled[inner] + (map_off - off).astype(np.float32), filled_valid[inner]
+
+    return finish if defer else finish()
 
 
 @dataclass
@@ -825,18 +837,15 @@ def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> 
     return out_map, out_valid
 
 
-@dataclass(frozen=True)
 class _FrameMaps:
-    """The geometry of :func:`synthesize_frame` (meshes only, no image): the window, its corner
-    ``off`` ((x, y) px), the hull points of the region, the face map in window coordinates (holes
-    filled, the teeth rigid with ``lips``) and its validity, and the inputs it was made from."""
+    """The geometry of :func:`synthesize_frame` (meshes only, no image): the window ``win``, its
+    corner ``off`` ((x, y) px), the ``hull`` points of the region, the face map (drawn by
+    :meth:`make`; :meth:`maps` fills its holes and lays the rigid teeth, once) and the inputs it
+    was made from."""
 
-    win: tuple
-    off: np.ndarray
-    hull: np.ndarray
-    face_map: np.ndarray
-    face_valid: np.ndarray
-    inputs: tuple
+    def __init__(self, win, off, hull, drawn, finish, inputs):
+        self.win, self.off, self.hull, self.inputs = win, off, hull, inputs
+        self._drawn, self._finish, self._maps = drawn, finish, None
 
     @classmethod
     def make(cls, src, dst, own, faces, size, reach, band, backend, lips) -> "_FrameMaps":
@@ -847,11 +856,23 @@ class _FrameMaps:
         grow = max(reach, band) * width + 4
         win = _window(hull.min(0) - grow, hull.max(0) + grow, size)
         off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
-        face_map, face_valid = _window_face_map(src, dst, faces, size, win, backend)
-        if lips is not None:
-            face_map, face_valid = rigid_mouth_map(face_map, face_valid, src, dst, own, lips, off, size)
-        return cls(win, off, hull, face_map, face_valid, (src, dst, own, faces, tuple(size), float(reach),
-                                                          float(band), backend, lips))
+        drawn = _window_face_map(src, dst, faces, size, win, backend, defer=True)
+
+        def finish():
+            face_map, face_valid = drawn()
+            if lips is not None:
+                face_map, face_valid = rigid_mouth_map(face_map, face_valid, src, dst, own, lips, off, size)
+            return face_map, face_valid
+
+        return cls(win, off, hull, drawn, finish, (src, dst, own, faces, tuple(size), float(reach), float(band),
+                                                   backend, lips))
+
+    def maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(h', w', 2)`` float32 face map in window coordinates (holes filled, rigid teeth with
+        ``lips``) and ``(h', w')`` bool validity."""
+        if self._maps is None:
+            self._maps = self._finish()
+        return self._maps
 
     def made_for(self, src, dst, own, faces, size, reach, band, backend, lips) -> bool:
         """Whether these maps were made from these very arrays (``is``) and parameters."""
@@ -925,8 +946,8 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     own = src if same_frame else (dst if frame_image_vertices is None else np.asarray(frame_image_vertices, float))
     made = maps if maps is not None and maps.made_for(src, dst, own, faces, (h, w), reach, band, backend, lips) \
         else _FrameMaps.make(src, dst, own, faces, (h, w), reach, band, backend, lips)
-    win, off, face_map, face_valid = made.win, made.off, made.face_map, made.face_valid
-    hull = made.hull
+    win, off, hull = made.win, made.off, made.hull
+    face_map, face_valid = made.maps()
     clock.lap("face_map")
     outer_w = identity_map(_shape_of(win)) if same_frame else optical_flow_map(frame, source)[win] - off
     clock.lap("optical_flow")
@@ -1472,6 +1493,16 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
     -------
     ChunkResult
         Its frames are those of :func:`edit_video` over the range, byte for byte.
+
+    Notes
+    -----
+    The meshes and the face maps (GL draws, exact re-decisions) of the edited frames are made on a
+    second thread, up to :data:`_MAPS_AHEAD` frames ahead of the compositing here (the GL draws and
+    most numpy / OpenCV work release the GIL, so the two overlap on a multi-core machine); the
+    frames are those of a loop that does both in turn. ``timings``: the stages of both threads
+    (``meshes``, ``face_map``, ``mouth_map`` on the map thread; ``wait``, time the compositing
+    waited for them, then ``optical_flow`` .. ``mouth``), so they add up to more than the wall
+    time; ``cpu_maps`` / ``cpu_compose``: CPU seconds of the map thread / of the compositing thread.
     """
     a, b = _frame_range(chunk, plan.frames, "chunk")
     if plan.meshes is not None and not (plan.meshes["chunk"][0] <= a and b <= plan.meshes["chunk"][1]):
@@ -1503,6 +1534,13 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
                 cache[k] = plan._fitted(k)
             return cache[k]
 
+        cpu = time.thread_time()
+        try:
+            yield from frame_maps(fitted)
+        finally:
+            maker.timings["cpu_maps"] = maker.timings.get("cpu_maps", 0.0) + time.thread_time() - cpu
+
+    def frame_maps(fitted):
         for t in work:
             j = int(plan.index[t])
             src, own = fitted(j), fitted(t)
@@ -1514,10 +1552,12 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
             maker.lap("face_map")
             mouth_maps = None
             if mouth:
-                mouth_maps = _mouth_maps(src, dst, own, plan.faces, lips, reach_mouth, params["backend"], size)
+                mouth_maps = _mouth_maps(src, dst, own, plan.faces, lips, reach_mouth, params["backend"], size,
+                                         defer=True)
                 maker.lap("mouth_map")
             yield t, j, src, own, dst, maps, mouth_maps
 
+    cpu = time.thread_time()
     with _ahead(geometry, depth=_MAPS_AHEAD) as items:
         for t, j, src, own, dst, maps, mouth_maps in items:
             clock.lap("wait")
@@ -1538,7 +1578,7 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
             if on_frame is not None:
                 on_frame()
             clock.t = time.perf_counter()     # the caller's time is not the edit's
-    timings = dict(clock.timings)
+    timings = dict(clock.timings, cpu_compose=time.thread_time() - cpu)
     for k, v in maker.timings.items():
         timings[k] = timings.get(k, 0.0) + v
     return ChunkResult((a, b), out, clamped, timings, mouths)
