@@ -1496,13 +1496,16 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
 
     Notes
     -----
-    The meshes and the face maps (GL draws, exact re-decisions) of the edited frames are made on a
-    second thread, up to :data:`_MAPS_AHEAD` frames ahead of the compositing here (the GL draws and
-    most numpy / OpenCV work release the GIL, so the two overlap on a multi-core machine); the
-    frames are those of a loop that does both in turn. ``timings``: the stages of both threads
-    (``meshes``, ``face_map``, ``mouth_map`` on the map thread; ``wait``, time the compositing
-    waited for them, then ``optical_flow`` .. ``mouth``), so they add up to more than the wall
-    time; ``cpu_maps`` / ``cpu_compose``: CPU seconds of the map thread / of the compositing thread.
+    The meshes and the face maps (GL draws, exact re-decisions) of the edited frames are made on
+    this thread, the compositing (hole filling, boundary join, warps, blends, the mouth's
+    registration) on a second thread, up to :data:`_COMPOSE_BEHIND` frames behind (the GL draws
+    and most numpy / OpenCV work release the GIL, so the two overlap on a multi-core machine; GL
+    stays on the calling thread, where pyrender leaves its context current); the frames are those
+    of a loop that does both in turn, and ``on_frame`` is called on this thread. ``timings``: the
+    stages of both threads (``meshes``, ``face_map`` (the draws), ``mouth_map``, ``wait`` (time
+    this thread waited for the compositing) here; ``face_map`` (hole filling), ``optical_flow`` ..
+    ``mouth`` there), so they add up to more than the wall time; ``cpu_maps`` / ``cpu_compose``:
+    CPU seconds of this thread's loop / of the compositing thread.
     """
     a, b = _frame_range(chunk, plan.frames, "chunk")
     if plan.meshes is not None and not (plan.meshes["chunk"][0] <= a and b <= plan.meshes["chunk"][1]):
@@ -1516,32 +1519,41 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
                   "tolerance": plan.params.get("mouth_tolerance", MOUTH_TOLERANCE)}
     mouths = []
     out = frames[a - base:b - base].copy()
-    clock = _Clock()
     clamped = []
     size = frames.shape[1:3]
-    work = [int(t) for t in np.flatnonzero(plan.edited[a:b]) + a]
-    maker = _Clock()       # the map thread's own stages (they overlap the compositing below)
+    maker = _Clock()       # this thread's stages: meshes and face maps
+    clock = _Clock()       # the compositing thread's stages (they overlap the maps of the next frames)
+    cache: dict = {}
 
-    def geometry():
-        """Per edited frame, in order: its meshes and maps (meshes only: no image needed)."""
-        cache: dict = {}
+    def fitted(k: int) -> np.ndarray:
+        """Frame ``k``'s fitted mesh in its pose (a source frame is usually needed again soon)."""
+        if k not in cache:
+            if len(cache) > 64:
+                cache.pop(max(cache, key=lambda key: abs(key - k)))      # the farthest frame
+            cache[k] = plan._fitted(k)
+        return cache[k]
 
-        def fitted(k: int) -> np.ndarray:
-            """Frame ``k``'s fitted mesh in its pose (a source frame is usually needed again soon)."""
-            if k not in cache:
-                if len(cache) > 64:
-                    cache.pop(max(cache, key=lambda key: abs(key - k)))      # the farthest frame
-                cache[k] = plan._fitted(k)
-            return cache[k]
+    def compose(t, j, src, own, dst, maps, mouth_maps):
+        """The images of output frame ``t`` from its maps (no GL: the compositing thread's part)."""
+        clock.t = time.perf_counter()
+        if mouth_maps is not None:
+            # the face from the frame itself, the mouth from the DTW source (edit_video's ``lips``)
+            out[t - a], info = synthesize_frame(frames[t - base], frames[t - base], own, dst, plan.faces,
+                                                frame_image_vertices=own, same_frame=True, clock=clock,
+                                                maps=maps, **params)
+            out[t - a], mouth = _mouth_from_source(out[t - a], frames[j - base], src, dst, own, plan.faces, lips,
+                                                   reach_mouth, params["backend"], maps=mouth_maps, **mouth_opts)
+            mouths.append({"frame": t, **mouth})
+            clock.lap("mouth")
+        else:
+            out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
+                                                frame_image_vertices=own, same_frame=(j == t), clock=clock,
+                                                maps=maps, **params)
+        clamped.append(info["clamped"])
 
-        cpu = time.thread_time()
-        try:
-            yield from frame_maps(fitted)
-        finally:
-            maker.timings["cpu_maps"] = maker.timings.get("cpu_maps", 0.0) + time.thread_time() - cpu
-
-    def frame_maps(fitted):
-        for t in work:
+    cpu = time.thread_time()
+    with _behind(_COMPOSE_BEHIND, on_done=on_frame) as later:
+        for t in (int(t) for t in np.flatnonzero(plan.edited[a:b]) + a):
             j = int(plan.index[t])
             src, own = fitted(j), fitted(t)
             dst = plan._desired(t)
@@ -1555,93 +1567,87 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
                 mouth_maps = _mouth_maps(src, dst, own, plan.faces, lips, reach_mouth, params["backend"], size,
                                          defer=True)
                 maker.lap("mouth_map")
-            yield t, j, src, own, dst, maps, mouth_maps
-
-    cpu = time.thread_time()
-    with _ahead(geometry, depth=_MAPS_AHEAD) as items:
-        for t, j, src, own, dst, maps, mouth_maps in items:
-            clock.lap("wait")
-            if mouth_maps is not None:
-                # the face from the frame itself, the mouth from the DTW source (edit_video's ``lips``)
-                out[t - a], info = synthesize_frame(frames[t - base], frames[t - base], own, dst, plan.faces,
-                                                    frame_image_vertices=own, same_frame=True, clock=clock,
-                                                    maps=maps, **params)
-                out[t - a], mouth = _mouth_from_source(out[t - a], frames[j - base], src, dst, own, plan.faces, lips,
-                                                       reach_mouth, params["backend"], maps=mouth_maps, **mouth_opts)
-                mouths.append({"frame": t, **mouth})
-                clock.lap("mouth")
-            else:
-                out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
-                                                    frame_image_vertices=own, same_frame=(j == t), clock=clock,
-                                                    maps=maps, **params)
-            clamped.append(info["clamped"])
-            if on_frame is not None:
-                on_frame()
-            clock.t = time.perf_counter()     # the caller's time is not the edit's
-    timings = dict(clock.timings, cpu_compose=time.thread_time() - cpu)
-    for k, v in maker.timings.items():
+            later(compose, t, j, src, own, dst, maps, mouth_maps)
+            maker.lap("wait")
+        maker.timings["cpu_maps"] = time.thread_time() - cpu
+    maker.lap("wait")
+    timings = dict(maker.timings, cpu_compose=later.cpu)
+    for k, v in clock.timings.items():
         timings[k] = timings.get(k, 0.0) + v
     return ChunkResult((a, b), out, clamped, timings, mouths)
 
 
-_MAPS_AHEAD = 3
-"""Edited frames whose meshes and face maps :func:`synthesize_chunk` makes ahead of the compositing,
-on a second thread (the GL draws and most OpenCV / numpy work release the GIL)."""
+_COMPOSE_BEHIND = 2
+"""Edited frames whose maps :func:`synthesize_chunk` may have made before their compositing (on a
+second thread) has finished: the thread composites frame ``t`` while the GL maps of the next
+frames are drawn."""
 
 
 @contextmanager
-def _ahead(make, depth: int):
-    """Iterate ``make()`` (a generator function) on a second thread, up to ``depth`` items ahead.
+def _behind(depth: int, on_done=None):
+    """A second thread that runs the calls handed to it, in order, at most ``depth`` calls behind.
 
-    A context manager yielding the iterator of the items, in order; an exception of the
-    generator is raised where its item would have come. On leaving the block early (an error
-    of the caller) the thread is told to stop and joined.
+    A context manager yielding ``later(function, *args)``: queues the call (waiting while ``depth``
+    calls are pending) and returns. ``on_done`` (optional, no arguments) is called on this thread
+    once per finished call, in order. On leaving the block the pending calls are finished (or,
+    when the block raised, dropped); the first exception of a call is raised on this thread, by
+    the next ``later`` or on leaving the block. ``later.cpu``: the thread's CPU seconds, once
+    the block is left. The calls must not use GL (a context stays current in the thread that
+    used it last: the face maps are drawn on this thread).
     """
     import queue
     import threading
 
-    items: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
-    stop = threading.Event()
-    done = object()
+    tasks: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
+    done: queue.Queue = queue.Queue()
+    failed: list = []
+    stop = object()
 
     def run():
-        try:
-            for item in make():
-                while not stop.is_set():
-                    try:
-                        items.put((item, None), timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-        except BaseException as exc:     # noqa: BLE001  (handed to the consumer)
-            items.put((done, exc))
-            return
-        items.put((done, None))
-
-    thread = threading.Thread(target=run, name="facegeo-maps", daemon=True)
-    thread.start()
-
-    def drain():
+        cpu = time.thread_time()
         while True:
-            item, exc = items.get()
-            if item is done:
-                if exc is not None:
-                    raise exc
-                return
-            yield item
-
-    try:
-        yield drain()
-    finally:
-        stop.set()
-        while thread.is_alive():
+            task = tasks.get()
+            if task is stop:
+                break
+            if failed:
+                continue                          # after an error: drain without running
             try:
-                items.get(timeout=0.05)
+                task[0](*task[1:])
+            except BaseException as exc:          # noqa: BLE001  (raised on the caller's thread)
+                failed.append(exc)
+                continue
+            done.put(True)
+        later.cpu = time.thread_time() - cpu
+
+    def report():
+        while True:
+            try:
+                done.get_nowait()
             except queue.Empty:
-                pass
+                break
+            if on_done is not None:
+                on_done()
+        if failed:
+            raise failed[0]
+
+    def later(function, *args):
+        report()
+        tasks.put((function, *args))
+
+    later.cpu = 0.0
+    thread = threading.Thread(target=run, name="facegeo-compose", daemon=True)
+    thread.start()
+    try:
+        yield later
+    except BaseException:
+        failed.append(None)                      # the pending calls are dropped
+        raise
+    finally:
+        tasks.put(stop)
         thread.join()
+    if failed and failed[0] is None:
+        return
+    report()
 
 
 def assemble_edit(plan: EditPlan, parts, seconds: float, *, frames=None) -> EditResult:

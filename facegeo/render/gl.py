@@ -32,7 +32,6 @@ import ctypes
 import ctypes.util
 import os
 import sys
-import threading
 
 import numpy as np
 
@@ -47,7 +46,6 @@ _DEBIAN = {"egl": "libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1", "osmesa": "lib
 _active: str | None = None          # platform this process committed to
 _renderers: dict = {}               # (backend, width, height) -> OffscreenRenderer
 _id_passes: dict = {}               # (backend, width, height) -> _IdPass
-_GL_LOCK = threading.RLock()        # one thread at a time draws (a context is current in one thread)
 
 
 def active_backend() -> str | None:
@@ -213,18 +211,14 @@ def current_context(width: int, height: int, backend: str = "auto"):
     """Make the cached :func:`renderer`'s GL context of ``width x height`` current for the block.
 
     Yields the cache key ``(backend, width, height)`` under which a pass may keep GL objects
-    created in that context; the context is released on leaving the block. Blocks of different
-    threads take turns (a lock held while the context is current), so a thread may draw while
-    another works on the CPU (:func:`facegeo.apps.video_edit.synthesize_chunk` makes its face maps
-    on a second thread).
+    created in that context; the context is released on leaving the block.
     """
-    with _GL_LOCK:
-        r = renderer(width, height, backend)
-        r._platform.make_current()
-        try:
-            yield (_active, int(width), int(height))
-        finally:
-            r._platform.make_uncurrent()
+    r = renderer(width, height, backend)
+    r._platform.make_current()
+    try:
+        yield (_active, int(width), int(height))
+    finally:
+        r._platform.make_uncurrent()
 
 
 # ---------------------------------------------------------------- triangle-id pass
