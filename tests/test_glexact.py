@@ -263,3 +263,32 @@ def test_pixels_redecided_to_background_stay_uncovered(backend, corpus):
     glexact._last_destination.clear()
     m, v = glexact.gl_exact_backward_map(src, dst, faces, size, backend=backend)
     assert (m[exact < 0] == OUTSIDE).all() and not v[exact < 0].any()
+
+
+@pytest.mark.gl
+def test_deferred_cpu_part_gives_the_same_map_after_other_draws(backend, corpus):
+    """gl_exact_backward_map(defer=True) / backward_map(defer=True): the CPU's part run later, after
+    the pass drew other maps (its read-back arrays overwritten), gives the map drawn at once."""
+    from facegeo.flow import backward_map
+    from facegeo.render import glexact
+
+    src, dst, faces, size = _views(corpus, SCENES[0])
+    second = (dst, src, faces, size)         # the way back: another map of the same size (the same pass)
+    now_stats, later_stats = {}, {}
+    m, v = glexact.gl_exact_backward_map(src, dst, faces, size, backend=backend, stats=now_stats)
+    glexact._last_destination.clear()
+    finish = glexact.gl_exact_backward_map(src, dst, faces, size, backend=backend, stats=later_stats, defer=True)
+    assert callable(finish)
+    other = backward_map(*second, backend=backend, method="gl", defer=True)      # draws over the pass's arrays
+    om, ov = other()
+    dm, dv = finish()
+    np.testing.assert_array_equal(dm, m)
+    np.testing.assert_array_equal(dv, v)
+    np.testing.assert_array_equal(later_stats["triangle"], now_stats["triangle"])
+    assert not later_stats["reused"] and later_stats["suspects"] == now_stats["suspects"] > 0
+    sm, sv = backward_map(*second, backend=backend, method="gl")
+    np.testing.assert_array_equal(om, sm)
+    np.testing.assert_array_equal(ov, sv)
+    # without GL the pair itself
+    rm, rv = backward_map(src, dst, faces, size, backend="reference", defer=True)
+    assert rm.shape == (*size, 2) and rv.dtype == bool

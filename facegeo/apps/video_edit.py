@@ -525,7 +525,7 @@ def _mouth_maps(src, dst, own, faces, lips, reach: float, backend: str, size, *,
     win, wgt = mouth_weight(dst[lips], size, reach * width)
     off = np.array([win[1].start, win[0].start], np.float32)
     with _triangles_near(src, dst, faces, win) as (near, extent):
-        drawn = _window_face_map(src, dst, near, size, win, backend, extent=extent, defer=True)
+        drawn = _window_face_map(src, dst, near, size, win, backend, extent=extent, defer=True, defer_cpu=defer)
 
     def finish():
         face_map, valid = rigid_mouth_map(*drawn(), src, dst, own, lips, off, size)
@@ -635,7 +635,8 @@ _REGION_PAD = 6
 the same nearest valid pixel as on the whole map."""
 
 
-def _window_face_map(src, dst, faces, size, win, backend: str, extent=None, defer: bool = False):
+def _window_face_map(src, dst, faces, size, win, backend: str, extent=None, defer: bool = False,
+                     defer_cpu: bool = False):
     """The face backward map (holes filled, :func:`fill_face_map`) on the pixels of ``win``, in ``win``'s coordinates.
 
     ``(h', w', 2)`` float32 source coordinates relative to the window's corner and ``(h', w')``
@@ -646,7 +647,8 @@ def _window_face_map(src, dst, faces, size, win, backend: str, extent=None, defe
     :data:`_REGION_PAD`). ``extent`` ((x, y) lowest, highest px), optional: where the
     source positions of ``win``'s pixels can lie (default: the source mesh's box). ``defer``: a
     function of no arguments returning the pair, the map drawn already and the hole filling left
-    to the call (so that another thread may do it).
+    to the call (so that another thread may do it); with ``defer_cpu`` too, the GL map's own CPU
+    part (its re-decisions and visibility tests, ``backward_map(defer=True)``).
     """
     from ..flow.expression import map_method
     from ..flow.maps import backward_map
@@ -662,13 +664,14 @@ def _window_face_map(src, dst, faces, size, win, backend: str, extent=None, defe
     # GL: only the window (grown by _REGION_PAD for the hole filling's nearest valid pixels) is drawn
     region = np.s_[max(win[0].start - _REGION_PAD, 0):win[0].stop + _REGION_PAD,
                    max(win[1].start - _REGION_PAD, 0):win[1].stop + _REGION_PAD] if method == "gl" else None
-    face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
-                                        method=method, region=region)
+    mapped = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend, method=method,
+                          region=region, defer=bool(defer and defer_cpu))
     inner = np.s_[win[0].start - map_win[0].start:win[0].stop - map_win[0].start,
                   win[1].start - map_win[1].start:win[1].stop - map_win[1].start]
     off = np.array([win[1].start, win[0].start], float)
 
     def finish():
+        face_map, face_valid = mapped() if callable(mapped) else mapped
         filled, filled_valid = fill_face_map(face_map, face_valid)
         return filled[inner] + (map_off - off).astype(np.float32), filled_valid[inner]
 
@@ -837,6 +840,13 @@ def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> 
     return out_map, out_valid
 
 
+_DEFER_FACE_CPU = False
+"""Whether the CPU part of the face map (re-decisions, visibility tests) waits for the compositing
+thread too (:func:`synthesize_chunk`). Measured on the range bench (franck, lips): with it the map
+thread took 26 and the compositing 58 CPU ms per frame, without it 47 and 47 (the mouth map's CPU
+part deferred, the face map's not): balanced."""
+
+
 class _FrameMaps:
     """The geometry of :func:`synthesize_frame` (meshes only, no image): the window ``win``, its
     corner ``off`` ((x, y) px), the ``hull`` points of the region, the face map (drawn by
@@ -856,7 +866,7 @@ class _FrameMaps:
         grow = max(reach, band) * width + 4
         win = _window(hull.min(0) - grow, hull.max(0) + grow, size)
         off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
-        drawn = _window_face_map(src, dst, faces, size, win, backend, defer=True)
+        drawn = _window_face_map(src, dst, faces, size, win, backend, defer=True, defer_cpu=_DEFER_FACE_CPU)
 
         def finish():
             face_map, face_valid = drawn()

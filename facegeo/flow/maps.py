@@ -211,7 +211,7 @@ def visible_exact(src_image_vertices, faces, points, triangles, src_ids, *, marg
 def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend: str = "auto",
                  depth_tolerance: float = 1.0, dst_raster=None, src_raster=None,
                  method: str = "exact", out=None, visibility: str = "exact",
-                 region=None) -> tuple[np.ndarray, np.ndarray]:
+                 region=None, defer: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Backward map on the destination image: where each pixel samples the source image.
 
     Rasterizes the destination mesh, interpolates the source positions of the surface point seen
@@ -263,6 +263,11 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
     method : {"exact", "gl"}
     out : ((H, W, 2) float32, (H, W) bool), optional
         ``method="gl"``: C-contiguous arrays to write the results into (no allocation per call).
+    defer : bool
+        ``method="gl"`` with exact visibility, drawn on GL: return, once the draws are done, a
+        function of no arguments that does the CPU's part and returns the pair (another thread may
+        call it while this one draws the next map; :func:`facegeo.render.glexact.gl_exact_backward_map`).
+        Without GL, or with another method, the pair itself is returned.
     visibility : {"exact", "plane"}
         ``"exact"`` (default): :func:`visible_points` (nothing in front of the point at its exact
         sub-pixel position; ``depth_tolerance`` unused); checked against an independent test in
@@ -312,7 +317,7 @@ def backward_map(src_image_vertices, dst_image_vertices, faces, size, *, backend
             from ..render.glmap import _outputs
 
             _outputs(out, h, w)  # checked before any work
-        mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out, visibility, region)
+        mapped = _backward_map_gl(s, d, f, (h, w), backend, float(depth_tolerance), out, visibility, region, defer)
         if mapped is not None:
             return mapped if visibility == "exact" else _outside(region, *mapped)
     given = out if method == "gl" else None  # the caller's arrays (checked above)
@@ -379,7 +384,7 @@ def _outside(region, backward, valid):
 _warned_fallback = False
 
 
-def _backward_map_gl(s, d, f, size, backend, tolerance, out, visibility="plane", region=None):
+def _backward_map_gl(s, d, f, size, backend, tolerance, out, visibility="plane", region=None, defer=False):
     """The GL map (:func:`facegeo.render.gl_backward_map` for the plane test,
     :func:`facegeo.render.glexact.gl_exact_backward_map` for the exact one), or None where
     ``backend="auto"`` finds no GL."""
@@ -392,7 +397,8 @@ def _backward_map_gl(s, d, f, size, backend, tolerance, out, visibility="plane",
 
     try:
         if visibility == "exact":
-            return gl_exact_backward_map(s, d, f, size, backend=backend, fill=OUTSIDE, out=out, region=region)
+            return gl_exact_backward_map(s, d, f, size, backend=backend, fill=OUTSIDE, out=out, region=region,
+                                         defer=defer)
         return gl_backward_map(s, d, f, size, backend=backend, depth_tolerance=tolerance, fill=OUTSIDE, out=out)
     except BackendError as exc:
         if not auto:

@@ -815,7 +815,8 @@ def _near_edge_owner(dst, faces, neighbours, bound, g, x, y):
 
 
 def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margin: float = 1e-2,
-                          fill: float = OUTSIDE, out=None, stats: dict | None = None, region=None):
+                          fill: float = OUTSIDE, out=None, stats: dict | None = None, region=None,
+                          defer: bool = False):
     """The exact backward map (exact raster, exact visibility) with the per-pixel work on GL (module docstring).
 
     Gives :func:`facegeo.flow.backward_map`'s ``method="gl"`` result (exact visibility): the
@@ -841,6 +842,11 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         Only these pixels are needed (``np.s_[r0:r1, c0:c1]``, within the image; checked by the
         caller): the draws and the CPU's work stay inside them (a mouth window of a frame), where
         the result is the whole map's; outside, nothing is covered (``fill``, not valid).
+    defer : bool
+        Return, once the GL draws are done, a function of no arguments that does the CPU's part
+        (re-decisions, exact visibility) and returns the pair, so that another thread may do it
+        while this one draws the next map (the GL context stays with this thread). The result is
+        the same; the destination's re-decision is then neither reused nor kept for a next call.
     stats : dict, optional
         Filled with the counts of re-decided pixels (``suspects``; ``searched`` among all triangles,
         the rest among their GL triangle and its edge neighbours; ``changed``), of exact
@@ -871,7 +877,7 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
     key = (_digest(dst), faces_digest, (h, w), backend, area)
     global _last_destination
     last = _last_destination            # one read: another thread may replace it meanwhile
-    if last.get("key") != key:
+    if last.get("key") != key or defer:
         last = None
     box, ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map,
                                                   dst_info=None if last is None else last["info"],
@@ -880,6 +886,20 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         last = None
         box, ids, code, edge, unflipped, info = _draw(src, dst, faces, size, backend, fill, out_map,
                                                       digest=faces_digest, region=area)
+    if defer:      # the read-back arrays are the pass's, overwritten by its next draw
+        ids, code, edge = ids.copy(), code.copy(), edge.copy()
+        return lambda: _redecide(src, dst, faces, size, margin, fill, out_map, out_valid, stats, key, last, box,
+                                 ids, code, edge, unflipped, info, keep=False)
+    return _redecide(src, dst, faces, size, margin, fill, out_map, out_valid, stats, key, last, box, ids, code,
+                     edge, unflipped, info)
+
+
+def _redecide(src, dst, faces, size, margin, fill, out_map, out_valid, stats, key, last, box, ids, code, edge,
+              unflipped, info, keep: bool = True):
+    """The CPU's part of :func:`gl_exact_backward_map` after the draws (``keep``: the destination's
+    re-decision kept for a next call with the same destination)."""
+    global _last_destination
+    h, w = size
     # the GL passes drew the destination's box only: pixel b of it (flat) is (x0 + b % bw, y0 + b // bw)
     x0, y0, bw, bh = box
     out_valid.fill(False)
@@ -910,7 +930,8 @@ def gl_exact_backward_map(src, dst, faces, size, *, backend: str = "auto", margi
         changed = best != flat_ids[suspect]
         cp, ct = suspect[changed], best[changed].astype(np.int32)
         counts = (int(len(suspect)), int(len(rest)))
-        _last_destination = dict(key=key, info=info, gl_ids=ids.copy(), cp=cp, ct=ct, counts=counts)
+        if keep:
+            _last_destination = dict(key=key, info=info, gl_ids=ids.copy(), cp=cp, ct=ct, counts=counts)
     else:
         cp, ct, counts = last["cp"], last["ct"], last["counts"]
     n_suspect, n_rest = counts
