@@ -219,9 +219,25 @@ void main() {
         vec2 side = 2.5 * (max(max(pa, pb), pc) + grow - lo);
         corner = lo + (k == 1 ? vec2(side.x, 0.0) : (k == 2 ? vec2(0.0, side.y) : vec2(0.0)));
     }
-    gl_Position = vec4(corner * scale.xy + offset.xy, 0.0, 1.0);
+    // depth: the triangle's id code (see _ID_DEPTH_FRAGMENT): the depth test NOTEQUAL skips the
+    // fragments on the pixels GL gave this very triangle before the fragment shader runs
+    gl_Position = vec4(corner * scale.xy + offset.xy, float(t + 1) * (2.0 / 65536.0) - 1.0, 1.0);
 }
 """
+# before pass 3: the id code of pass 2's triangle at every pixel of the box into pass 3's depth buffer
+# ((id + 1) / 65536; 0 on the background): pass 3 draws triangle t at depth (t + 1) / 65536 with the
+# depth test NOTEQUAL, so llvmpipe skips its fragments where g == t (which the shader discards first
+# anyway) before running the shader. The codes lie 2^-16 apart, far beyond any rounding of the
+# depth, so a rounding can only let through a fragment that the shader then discards itself.
+_ID_DEPTH_FRAGMENT = """#version 330 core
+uniform isampler2D dst_ids;
+void main() {
+    int g = texelFetch(dst_ids, ivec2(gl_FragCoord.xy), 0).r;
+    gl_FragDepth = g < 0 ? 0.0 : float(g + 1) / 65536.0;
+}
+"""
+ID_DEPTH_LIMIT = 65535 - 1
+"""Meshes of up to this many triangles get pass 3's depth-coded skipping (the codes need 16 bits)."""
 _EDGE_FRAGMENT = """#version 330 core
 flat in int tri;
 uniform isampler2D dst_ids;
@@ -276,10 +292,12 @@ class _ExactPass:
 
         self.width, self.height = width, height
         self.programs = {"ids": program(_ID_VERTEX, _ID_FRAGMENT), "map": program(_MAP_VERTEX, _MAP_FRAGMENT),
-                         "code": program(_CODE_VERTEX, _CODE_FRAGMENT), "edge": program(_EDGE_VERTEX, _EDGE_FRAGMENT)}
+                         "code": program(_CODE_VERTEX, _CODE_FRAGMENT), "edge": program(_EDGE_VERTEX, _EDGE_FRAGMENT),
+                         "id_depth": program(_CODE_VERTEX, _ID_DEPTH_FRAGMENT)}
         names = {"ids": ("scale", "offset"),
                  "map": ("scale", "offset"),
                  "code": ("dst_ids", "dst_map", "source_ids", "tri_buf", "dst_buf", "size", "reach"),
+                 "id_depth": ("dst_ids",),
                  "edge": ("scale", "offset", "grow", "reach", "dst_ids", "dst_z", "tri_buf", "dst_buf", "adj_buf",
                           "depth_slack", "slope_slack")}
         self.u = {k: {n: GL.glGetUniformLocation(self.programs[k], n) for n in v} for k, v in names.items()}
@@ -294,15 +312,15 @@ class _ExactPass:
             for k in (GL.GL_TEXTURE_MIN_FILTER, GL.GL_TEXTURE_MAG_FILTER):
                 GL.glTexParameteri(GL.GL_TEXTURE_2D, k, GL.GL_NEAREST)
         GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
-        self.rb = dict(zip(("src_depth", "dst_depth", "code", "edge"), GL.glGenRenderbuffers(4)))
+        self.rb = dict(zip(("src_depth", "dst_depth", "code", "edge", "id_depth"), GL.glGenRenderbuffers(5)))
         for name, fmt in (("src_depth", GL.GL_DEPTH_COMPONENT32F), ("dst_depth", GL.GL_DEPTH_COMPONENT32F),
-                          ("code", GL.GL_R8UI), ("edge", GL.GL_R8UI)):
+                          ("code", GL.GL_R8UI), ("edge", GL.GL_R8UI), ("id_depth", GL.GL_DEPTH_COMPONENT32F)):
             GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self.rb[name])
             GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, fmt, width, height)
         self.fbo = dict(zip(("ids", "map", "code", "edge"), GL.glGenFramebuffers(4)))
         for fbo, colors, depth in (("ids", ["tex:src_ids"], "src_depth"),
                                    ("map", ["tex:dst_map", "tex:dst_ids", "tex:dst_z"], "dst_depth"),
-                                   ("code", ["rb:code"], "dst_depth"), ("edge", ["rb:edge"], None)):
+                                   ("code", ["rb:code"], "dst_depth"), ("edge", ["rb:edge"], "id_depth")):
             GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo[fbo])
             for k, obj in enumerate(colors):
                 kind, name = obj.split(":")
@@ -495,6 +513,18 @@ class _ExactPass:
         T2, TB = GL.GL_TEXTURE_2D, GL.GL_TEXTURE_BUFFER
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo["edge"])
         GL.glClearBufferuiv(GL.GL_COLOR, 0, np.zeros(4, np.uint32))
+        skip = m <= ID_DEPTH_LIMIT
+        if skip:   # the id codes into the depth buffer (colour untouched), then NOTEQUAL against them
+            GL.glEnable(GL.GL_DEPTH_TEST)
+            GL.glDepthFunc(GL.GL_ALWAYS)
+            GL.glDepthMask(GL.GL_TRUE)
+            GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
+            GL.glUseProgram(self.programs["id_depth"])
+            self._textures(self.u["id_depth"], (("dst_ids", T2, self.tex["dst_ids"]),))
+            GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
+            GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
+            GL.glDepthFunc(GL.GL_NOTEQUAL)
+            GL.glDepthMask(GL.GL_FALSE)
         GL.glUseProgram(self.programs["edge"])
         u = self.u["edge"]
         GL.glUniform3f(u["scale"], *scale)
@@ -507,6 +537,10 @@ class _ExactPass:
                            ("tri_buf", TB, self.tbo["tri"]), ("dst_buf", TB, self.tbo["dst"]),
                            ("adj_buf", TB, self.tbo["adj"])))
         GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3 * m)
+        if skip:
+            GL.glDepthFunc(GL.GL_LESS)
+            GL.glDepthMask(GL.GL_TRUE)
+            GL.glDisable(GL.GL_DEPTH_TEST)
 
 
 BOX_PAD = 2
