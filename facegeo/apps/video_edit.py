@@ -555,7 +555,7 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
         deviation of ``image``'s grey levels there), ``used`` (bool: the DTW mouth was taken)
 
     ``maps``: :func:`_mouth_maps` of the same arguments (or its deferred form), if already made (the
-    chunk loop draws them on its map thread).
+    chunk loop draws them before handing the frame to its compositing thread).
     """
     h, w = image.shape[:2]
     width = max(float(np.ptp(dst[:, 0])), 1.0)
@@ -841,10 +841,10 @@ def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> 
 
 
 _DEFER_FACE_CPU = False
-"""Whether the CPU part of the face map (re-decisions, visibility tests) waits for the compositing
-thread too (:func:`synthesize_chunk`). Measured on the range bench (franck, lips): with it the map
-thread took 26 and the compositing 58 CPU ms per frame, without it 47 and 47 (the mouth map's CPU
-part deferred, the face map's not): balanced."""
+"""Whether the CPU part of the face map (re-decisions, visibility tests) is left to the compositing
+thread too (:func:`synthesize_chunk`). Measured on the range bench (franck, lips): with it the
+drawing thread took 26 and the compositing thread 58 CPU ms per frame, without it 47 and 47 (the
+mouth map's CPU part left to the compositing thread, the face map's not): balanced."""
 
 
 class _FrameMaps:
@@ -853,9 +853,9 @@ class _FrameMaps:
     :meth:`make`; :meth:`maps` fills its holes and lays the rigid teeth, once) and the inputs it
     was made from."""
 
-    def __init__(self, win, off, hull, drawn, finish, inputs):
+    def __init__(self, win, off, hull, finish, inputs):
         self.win, self.off, self.hull, self.inputs = win, off, hull, inputs
-        self._drawn, self._finish, self._maps = drawn, finish, None
+        self._finish, self._maps = finish, None
 
     @classmethod
     def make(cls, src, dst, own, faces, size, reach, band, backend, lips) -> "_FrameMaps":
@@ -874,8 +874,8 @@ class _FrameMaps:
                 face_map, face_valid = rigid_mouth_map(face_map, face_valid, src, dst, own, lips, off, size)
             return face_map, face_valid
 
-        return cls(win, off, hull, drawn, finish, (src, dst, own, faces, tuple(size), float(reach), float(band),
-                                                   backend, lips))
+        return cls(win, off, hull, finish, (src, dst, own, faces, tuple(size), float(reach), float(band), backend,
+                                            lips))
 
     def maps(self) -> tuple[np.ndarray, np.ndarray]:
         """``(h', w', 2)`` float32 face map in window coordinates (holes filled, rigid teeth with
@@ -928,9 +928,9 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     clock : object with ``lap(stage)``, optional
         Collects the stage timings (face_map, optical_flow, boundary, warp, blend).
     maps : _FrameMaps, optional
-        The face map of these meshes, if already made (the chunk loop of :func:`synthesize_chunk`
-        makes them on a second thread); used only if it was made from the same arrays and
-        parameters (else made here).
+        The face map of these meshes, if already drawn (the chunk loop of :func:`synthesize_chunk`
+        draws it before handing the frame to its compositing thread); used only if it was made from
+        the same arrays and parameters (else made here).
 
     Returns
     -------
