@@ -32,7 +32,9 @@ that it does not need:
    depth of ``g``, with the slack :data:`DEPTH_SLACK` + :data:`SLOPE_SLACK` x slopes), or where any
    triangle comes that close to a background pixel. ``g``'s edge neighbours of ``g``'s
    orientation are skipped: they lie across the common edge, so they cover no centre that bit 2
-   leaves unflagged.
+   leaves unflagged. Before it, one draw over the box writes the id code of ``g`` into the pass's
+   depth buffer and the triangles are drawn at their own codes with the depth test ``NOTEQUAL``:
+   llvmpipe drops the fragments of ``T == g`` (the shader's first discard) before the shader runs.
 
 Why bit 2 and pass 3 find every pixel whose GL triangle ``g`` can differ from the exact rule's ``e``
 (:func:`~facegeo.render.raster.front_triangles`: covering by the top-left rule, nearest, then the
