@@ -516,8 +516,27 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
     return (d, before, after, img) if after < (1.0 - gain) * before else (zero, before, before, first)
 
 
+def _mouth_maps(src, dst, own, faces, lips, reach: float, backend: str, size, *, defer: bool = False):
+    """The geometry of :func:`_mouth_from_source` (meshes only, no image): ``(win, weight, offset,
+    face_map, valid)``, the map in absolute source coordinates (holes filled, the teeth rigid).
+    ``defer``: a function of no arguments that returns it, the face map drawn already and the
+    rest (hole filling, rigid teeth) left to the call."""
+    width = max(float(np.ptp(dst[:, 0])), 1.0)
+    win, wgt = mouth_weight(dst[lips], size, reach * width)
+    off = np.array([win[1].start, win[0].start], np.float32)
+    with _triangles_near(src, dst, faces, win) as (near, extent):
+        drawn = _window_face_map(src, dst, near, size, win, backend, extent=extent, defer=True, defer_cpu=defer)
+
+    def finish():
+        face_map, valid = rigid_mouth_map(*drawn(), src, dst, own, lips, off, size)
+        return win, wgt, off, face_map + off, valid
+
+    return finish if defer else finish()
+
+
 def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, backend: str, *,
-                       shift: float = MOUTH_SHIFT, tolerance: float = MOUTH_TOLERANCE) -> tuple[np.ndarray, dict]:
+                       shift: float = MOUTH_SHIFT, tolerance: float = MOUTH_TOLERANCE,
+                       maps=None) -> tuple[np.ndarray, dict]:
     """``image`` (the frame's own synthesis) with the mouth replaced by ``source`` warped to the desired mouth.
 
     In the window of :func:`mouth_weight` (``reach`` a fraction of the desired face's width) the
@@ -534,15 +553,15 @@ def _mouth_from_source(image, source, src, dst, own, faces, lips, reach: float, 
     info : dict, ``shift`` ((x, y) px, the mean over the ring), ``rms_before`` / ``rms_after``
         (grey levels on the ring, without / with the registration), ``contrast`` (standard
         deviation of ``image``'s grey levels there), ``used`` (bool: the DTW mouth was taken)
+
+    ``maps``: :func:`_mouth_maps` of the same arguments (or its deferred form), if already made (the
+    chunk loop draws them before handing the frame to its compositing thread).
     """
     h, w = image.shape[:2]
     width = max(float(np.ptp(dst[:, 0])), 1.0)
-    win, wgt = mouth_weight(dst[lips], (h, w), reach * width)
-    off = np.array([win[1].start, win[0].start], np.float32)
-    with _triangles_near(src, dst, faces, win) as (near, extent):
-        face_map, valid = _window_face_map(src, dst, near, (h, w), win, backend, extent=extent)
-    face_map, valid = rigid_mouth_map(face_map, valid, src, dst, own, lips, off, (h, w))
-    face_map = face_map + off
+    if maps is None:
+        maps = _mouth_maps(src, dst, own, faces, lips, reach, backend, (h, w))
+    win, wgt, off, face_map, valid = maps() if callable(maps) else maps
     ring = mouth_ring(dst, lips, off, wgt, valid)
     d, before, after, warped = register_mouth(source, face_map, valid, image[win], ring,
                                               limit=float(shift) * width, motion=MOUTH_MOTION, gain=MOUTH_GAIN)
@@ -616,7 +635,8 @@ _REGION_PAD = 6
 the same nearest valid pixel as on the whole map."""
 
 
-def _window_face_map(src, dst, faces, size, win, backend: str, extent=None) -> tuple[np.ndarray, np.ndarray]:
+def _window_face_map(src, dst, faces, size, win, backend: str, extent=None, defer: bool = False,
+                     defer_cpu: bool = False):
     """The face backward map (holes filled, :func:`fill_face_map`) on the pixels of ``win``, in ``win``'s coordinates.
 
     ``(h', w', 2)`` float32 source coordinates relative to the window's corner and ``(h', w')``
@@ -625,7 +645,10 @@ def _window_face_map(src, dst, faces, size, win, backend: str, extent=None) -> t
     frame, so the map's inside-the-image test is the frame's); the GL map keeps one GL context
     per size, so it is drawn on the whole frame but only inside ``win`` (``region``, grown by
     :data:`_REGION_PAD`). ``extent`` ((x, y) lowest, highest px), optional: where the
-    source positions of ``win``'s pixels can lie (default: the source mesh's box).
+    source positions of ``win``'s pixels can lie (default: the source mesh's box). ``defer``: a
+    function of no arguments returning the pair, the map drawn already and the hole filling left
+    to the call (so that another thread may do it); with ``defer_cpu`` too, the GL map's own CPU
+    part (its re-decisions and visibility tests, ``backward_map(defer=True)``).
     """
     from ..flow.expression import map_method
     from ..flow.maps import backward_map
@@ -641,13 +664,18 @@ def _window_face_map(src, dst, faces, size, win, backend: str, extent=None) -> t
     # GL: only the window (grown by _REGION_PAD for the hole filling's nearest valid pixels) is drawn
     region = np.s_[max(win[0].start - _REGION_PAD, 0):win[0].stop + _REGION_PAD,
                    max(win[1].start - _REGION_PAD, 0):win[1].stop + _REGION_PAD] if method == "gl" else None
-    face_map, face_valid = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend,
-                                        method=method, region=region)
-    face_map, face_valid = fill_face_map(face_map, face_valid)
+    mapped = backward_map(src - shift, dst - shift, faces, _shape_of(map_win), backend=backend, method=method,
+                          region=region, defer=bool(defer and defer_cpu))
     inner = np.s_[win[0].start - map_win[0].start:win[0].stop - map_win[0].start,
                   win[1].start - map_win[1].start:win[1].stop - map_win[1].start]
     off = np.array([win[1].start, win[0].start], float)
-    return face_map[inner] + (map_off - off).astype(np.float32), face_valid[inner]
+
+    def finish():
+        face_map, face_valid = mapped() if callable(mapped) else mapped
+        filled, filled_valid = fill_face_map(face_map, face_valid)
+        return filled[inner] + (map_off - off).astype(np.float32), filled_valid[inner]
+
+    return finish if defer else finish()
 
 
 @dataclass
@@ -812,10 +840,61 @@ def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> 
     return out_map, out_valid
 
 
+_DEFER_FACE_CPU = False
+"""Whether the CPU part of the face map (re-decisions, visibility tests) is left to the compositing
+thread too (:func:`synthesize_chunk`). Measured on the range bench (franck, lips): with it the
+drawing thread took 26 and the compositing thread 58 CPU ms per frame, without it 47 and 47 (the
+mouth map's CPU part left to the compositing thread, the face map's not): balanced."""
+
+
+class _FrameMaps:
+    """The geometry of :func:`synthesize_frame` (meshes only, no image): the window ``win``, its
+    corner ``off`` ((x, y) px), the ``hull`` points of the region, the face map (drawn by
+    :meth:`make`; :meth:`maps` fills its holes and lays the rigid teeth, once) and the inputs it
+    was made from."""
+
+    def __init__(self, win, off, hull, finish, inputs):
+        self.win, self.off, self.hull, self.inputs = win, off, hull, inputs
+        self._finish, self._maps = finish, None
+
+    @classmethod
+    def make(cls, src, dst, own, faces, size, reach, band, backend, lips) -> "_FrameMaps":
+        width = max(float(np.ptp(dst[:, 0])), 1.0)
+        hull = np.r_[dst[:, :2], own[:, :2]]
+        # everything happens in a window holding the region and the blending band (beyond the
+        # band the joined map is the optical flow, and nothing outside the region is pasted)
+        grow = max(reach, band) * width + 4
+        win = _window(hull.min(0) - grow, hull.max(0) + grow, size)
+        off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
+        drawn = _window_face_map(src, dst, faces, size, win, backend, defer=True, defer_cpu=_DEFER_FACE_CPU)
+
+        def finish():
+            face_map, face_valid = drawn()
+            if lips is not None:
+                face_map, face_valid = rigid_mouth_map(face_map, face_valid, src, dst, own, lips, off, size)
+            return face_map, face_valid
+
+        return cls(win, off, hull, finish, (src, dst, own, faces, tuple(size), float(reach), float(band), backend,
+                                            lips))
+
+    def maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(h', w', 2)`` float32 face map in window coordinates (holes filled, rigid teeth with
+        ``lips``) and ``(h', w')`` bool validity."""
+        if self._maps is None:
+            self._maps = self._finish()
+        return self._maps
+
+    def made_for(self, src, dst, own, faces, size, reach, band, backend, lips) -> bool:
+        """Whether these maps were made from these very arrays (``is``) and parameters."""
+        s, d, o, f, sz, r, b, bk, lp = self.inputs
+        return (s is src and d is dst and o is own and f is faces and lp is lips and sz == tuple(size)
+                and r == float(reach) and b == float(band) and bk == backend)
+
+
 def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, faces, *, frame_image_vertices=None,
                      same_frame: bool = False, max_warp: float = MAX_WARP, band: float = BAND,
                      reach: float = REACH, blend: str = "membrane",
-                     backend: str = "auto", lips=None, clock=None) -> tuple[np.ndarray, dict]:
+                     backend: str = "auto", lips=None, clock=None, maps=None) -> tuple[np.ndarray, dict]:
     """One edited output frame: ``source`` warped to the desired face in ``frame``'s pose, pasted into ``frame``.
 
     Parameters
@@ -848,6 +927,10 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
         the teeth, as a smaller smile does).
     clock : object with ``lap(stage)``, optional
         Collects the stage timings (face_map, optical_flow, boundary, warp, blend).
+    maps : _FrameMaps, optional
+        The face map of these meshes, if already drawn (the chunk loop of :func:`synthesize_chunk`
+        draws it before handing the frame to its compositing thread); used only if it was made from
+        the same arrays and parameters (else made here).
 
     Returns
     -------
@@ -871,15 +954,10 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     width = max(float(np.ptp(dst[:, 0])), 1.0)
     band_px = band * width
     own = src if same_frame else (dst if frame_image_vertices is None else np.asarray(frame_image_vertices, float))
-    hull = np.r_[dst[:, :2], own[:, :2]]
-    # everything below happens in a window holding the region and the blending band (beyond
-    # the band the joined map is the optical flow, and nothing outside the region is pasted)
-    grow = max(reach, band) * width + 4
-    win = _window(hull.min(0) - grow, hull.max(0) + grow, (h, w))
-    off = np.array([win[1].start, win[0].start], np.float32)      # maps are absolute: shift to the window
-    face_map, face_valid = _window_face_map(src, dst, faces, (h, w), win, backend)
-    if lips is not None:
-        face_map, face_valid = rigid_mouth_map(face_map, face_valid, src, dst, own, lips, off, (h, w))
+    made = maps if maps is not None and maps.made_for(src, dst, own, faces, (h, w), reach, band, backend, lips) \
+        else _FrameMaps.make(src, dst, own, faces, (h, w), reach, band, backend, lips)
+    win, off, hull = made.win, made.off, made.hull
+    face_map, face_valid = made.maps()
     clock.lap("face_map")
     outer_w = identity_map(_shape_of(win)) if same_frame else optical_flow_map(frame, source)[win] - off
     clock.lap("optical_flow")
@@ -1425,6 +1503,19 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
     -------
     ChunkResult
         Its frames are those of :func:`edit_video` over the range, byte for byte.
+
+    Notes
+    -----
+    The meshes and the face maps (GL draws, exact re-decisions) of the edited frames are made on
+    this thread, the compositing (hole filling, boundary join, warps, blends, the mouth's
+    registration) on a second thread, up to :data:`_COMPOSE_BEHIND` frames behind (the GL draws
+    and most numpy / OpenCV work release the GIL, so the two overlap on a multi-core machine; GL
+    stays on the calling thread, where pyrender leaves its context current); the frames are those
+    of a loop that does both in turn, and ``on_frame`` is called on this thread. ``timings``: the
+    stages of both threads (``meshes``, ``face_map`` (the draws), ``mouth_map``, ``wait`` (time
+    this thread waited for the compositing) here; ``face_map`` (hole filling), ``optical_flow`` ..
+    ``mouth`` there), so they add up to more than the wall time; ``cpu_maps`` / ``cpu_compose``:
+    CPU seconds of this thread's loop / of the compositing thread.
     """
     a, b = _frame_range(chunk, plan.frames, "chunk")
     if plan.meshes is not None and not (plan.meshes["chunk"][0] <= a and b <= plan.meshes["chunk"][1]):
@@ -1438,8 +1529,10 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
                   "tolerance": plan.params.get("mouth_tolerance", MOUTH_TOLERANCE)}
     mouths = []
     out = frames[a - base:b - base].copy()
-    clock = _Clock()
     clamped = []
+    size = frames.shape[1:3]
+    maker = _Clock()       # this thread's stages: meshes and face maps
+    clock = _Clock()       # the compositing thread's stages (they overlap the maps of the next frames)
     cache: dict = {}
 
     def fitted(k: int) -> np.ndarray:
@@ -1450,27 +1543,121 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
             cache[k] = plan._fitted(k)
         return cache[k]
 
-    for t in np.flatnonzero(plan.edited[a:b]) + a:
-        t = int(t)
-        j = int(plan.index[t])
-        src, own = fitted(j), fitted(t)
-        dst = plan._desired(t)
-        clock.lap("meshes")
-        if reach_mouth is not None and j != t:
+    def compose(t, j, src, own, dst, maps, mouth_maps):
+        """The images of output frame ``t`` from its maps (no GL: the compositing thread's part)."""
+        clock.t = time.perf_counter()
+        if mouth_maps is not None:
             # the face from the frame itself, the mouth from the DTW source (edit_video's ``lips``)
             out[t - a], info = synthesize_frame(frames[t - base], frames[t - base], own, dst, plan.faces,
-                                                frame_image_vertices=own, same_frame=True, clock=clock, **params)
+                                                frame_image_vertices=own, same_frame=True, clock=clock,
+                                                maps=maps, **params)
             out[t - a], mouth = _mouth_from_source(out[t - a], frames[j - base], src, dst, own, plan.faces, lips,
-                                                   reach_mouth, params["backend"], **mouth_opts)
+                                                   reach_mouth, params["backend"], maps=mouth_maps, **mouth_opts)
             mouths.append({"frame": t, **mouth})
             clock.lap("mouth")
         else:
             out[t - a], info = synthesize_frame(frames[t - base], frames[j - base], src, dst, plan.faces,
-                                                frame_image_vertices=own, same_frame=(j == t), clock=clock, **params)
+                                                frame_image_vertices=own, same_frame=(j == t), clock=clock,
+                                                maps=maps, **params)
         clamped.append(info["clamped"])
-        if on_frame is not None:
-            on_frame()
-    return ChunkResult((a, b), out, clamped, dict(clock.timings), mouths)
+
+    cpu = time.thread_time()
+    with _behind(_COMPOSE_BEHIND, on_done=on_frame) as later:
+        for t in (int(t) for t in np.flatnonzero(plan.edited[a:b]) + a):
+            j = int(plan.index[t])
+            src, own = fitted(j), fitted(t)
+            dst = plan._desired(t)
+            maker.lap("meshes")
+            mouth = reach_mouth is not None and j != t
+            maps = _FrameMaps.make(own if mouth else src, dst, own, plan.faces, size, params["reach"],
+                                   params["band"], params["backend"], params.get("lips"))
+            maker.lap("face_map")
+            mouth_maps = None
+            if mouth:
+                mouth_maps = _mouth_maps(src, dst, own, plan.faces, lips, reach_mouth, params["backend"], size,
+                                         defer=True)
+                maker.lap("mouth_map")
+            later(compose, t, j, src, own, dst, maps, mouth_maps)
+            maker.lap("wait")
+        maker.timings["cpu_maps"] = time.thread_time() - cpu
+    maker.lap("wait")
+    timings = dict(maker.timings, cpu_compose=later.cpu)
+    for k, v in clock.timings.items():
+        timings[k] = timings.get(k, 0.0) + v
+    return ChunkResult((a, b), out, clamped, timings, mouths)
+
+
+_COMPOSE_BEHIND = 2
+"""Edited frames whose maps :func:`synthesize_chunk` may have made before their compositing (on a
+second thread) has finished: the thread composites frame ``t`` while the GL maps of the next
+frames are drawn."""
+
+
+@contextmanager
+def _behind(depth: int, on_done=None):
+    """A second thread that runs the calls handed to it, in order, at most ``depth`` calls behind.
+
+    A context manager yielding ``later(function, *args)``: queues the call (waiting while ``depth``
+    calls are pending) and returns. ``on_done`` (optional, no arguments) is called on this thread
+    once per finished call, in order. On leaving the block the pending calls are finished (or,
+    when the block raised, dropped); the first exception of a call is raised on this thread, by
+    the next ``later`` or on leaving the block. ``later.cpu``: the thread's CPU seconds, once
+    the block is left. The calls must not use GL (a context stays current in the thread that
+    used it last: the face maps are drawn on this thread).
+    """
+    import queue
+    import threading
+
+    tasks: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
+    done: queue.Queue = queue.Queue()
+    failed: list = []
+    stop = object()
+
+    def run():
+        cpu = time.thread_time()
+        while True:
+            task = tasks.get()
+            if task is stop:
+                break
+            if failed:
+                continue                          # after an error: drain without running
+            try:
+                task[0](*task[1:])
+            except BaseException as exc:          # noqa: BLE001  (raised on the caller's thread)
+                failed.append(exc)
+                continue
+            done.put(True)
+        later.cpu = time.thread_time() - cpu
+
+    def report():
+        while True:
+            try:
+                done.get_nowait()
+            except queue.Empty:
+                break
+            if on_done is not None:
+                on_done()
+        if failed:
+            raise failed[0]
+
+    def later(function, *args):
+        report()
+        tasks.put((function, *args))
+
+    later.cpu = 0.0
+    thread = threading.Thread(target=run, name="facegeo-compose", daemon=True)
+    thread.start()
+    try:
+        yield later
+    except BaseException:
+        failed.append(None)                      # the pending calls are dropped
+        raise
+    finally:
+        tasks.put(stop)
+        thread.join()
+    if failed and failed[0] is None:
+        return
+    report()
 
 
 def assemble_edit(plan: EditPlan, parts, seconds: float, *, frames=None) -> EditResult:
