@@ -284,3 +284,54 @@ def test_older_model_files_have_no_gate(tiny, tmp_path):
     np.savez(tmp_path / "old.npz", **arrays)
     old = eyes.load_eye_model(tmp_path / "old.npz")
     assert not np.isfinite(old.gate_ratio) and not np.isfinite(old.gate_radius)
+
+
+def _sklearn_codes(gram, xy, k):
+    """The reference for eyes._omp: scikit-learn's OMP on the Gram matrix, as (atoms, coefficients)."""
+    import warnings
+
+    from sklearn.linear_model import orthogonal_mp_gram
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)      # "ended prematurely"
+        x = orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k).reshape(len(gram), -1)
+    return [(np.flatnonzero(x[:, e]), x[np.flatnonzero(x[:, e]), e]) for e in range(x.shape[1])]
+
+
+def test_omp_gives_scikit_learns_codes_to_the_bit():
+    # the search's own OMP (no Gram copies or swaps) must code exactly as orthogonal_mp_gram does,
+    # including the early stops: a signal that is one atom (its residual vanishes after one step),
+    # a flat one (nothing to pick) and sparse mixtures at several noise levels
+    model = eyes.default_eye_model()
+    rng = np.random.default_rng(11)
+    for s in range(len(model.spacing)):
+        a, gram = model.atoms[s], model._grams[s]
+        d, n = a.shape
+        cols = [a[:, 7], np.zeros(d)]
+        for noise in (0.0, 0.05, 0.5, 5.0):
+            for _ in range(15):
+                pick = rng.choice(n, 3, replace=False)
+                cols.append(a[:, pick] @ rng.normal(size=3) + noise * rng.normal(size=d))
+        y = eyes._unit(np.stack(cols, axis=1))
+        xy = (a.T @ y).astype(np.float32)
+        for k in (1, model.sparsity):
+            ours, ref = eyes._omp(gram, xy, k), _sklearn_codes(gram, xy, k)
+            for (atoms, coef), (ref_atoms, ref_coef) in zip(ours, ref):
+                order = np.argsort(atoms)
+                assert np.array_equal(atoms[order], ref_atoms) and np.array_equal(coef[order], ref_coef)
+            assert ours[0][0].size == 1 and ours[1][0].size == 0     # one atom; a flat patch: none
+
+
+def test_search_with_scikit_learns_omp_is_the_same(tiny, monkeypatch):
+    # the whole localisation (both eyes, gate on and off) with the reference OMP swapped in gives
+    # the same centres and confidences to the bit, on clean faces and on faces with lash lines
+    _, held = tiny
+    model = eyes.default_eye_model()
+    off = model.with_params(gate_ratio=np.inf, gate_radius=np.inf)
+    cases = [(s.image, s.landmarks) for s in held] + [(_lash_lines(s.image, s.landmarks), s.landmarks) for s in held[:2]]
+    ours = [eyes.locate_eye_centres(img, lm, model=m, return_candidates=True) for img, lm in cases for m in (model, off)]
+    monkeypatch.setattr(eyes, "_omp", _sklearn_codes)
+    ref = [eyes.locate_eye_centres(img, lm, model=m, return_candidates=True) for img, lm in cases for m in (model, off)]
+    for a, b in zip(ours, ref):
+        for x, y in zip(a, b):
+            assert np.array_equal(x, y)

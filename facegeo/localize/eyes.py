@@ -14,9 +14,10 @@ dictionary of a scale is the concatenation ``A_s = [A_{s,1}, ..., A_{s,P}]`` (Eq
 
 Localisation (Algorithm 5): start from the mean training centre ``L_0``; at each scale, from the
 coarsest, take the patch at the current estimate, code it with ``k`` atoms by orthogonal matching
-pursuit (scikit-learn's ``orthogonal_mp_gram``, Eqs. 2.31-2.32), compute the residual of each
-position's share of the code (Eq. 2.33), take the position with the smallest residual (Eq. 2.34)
-and move the estimate by minus that position's offset (Eq. 2.35). The per-scale estimates are
+pursuit (Eqs. 2.31-2.32; the codes of scikit-learn's ``orthogonal_mp_gram`` to the bit, without its
+copies), compute the residual of each position's share of the code (Eq. 2.33), take the position
+with the smallest residual (Eq. 2.34) and move the estimate by minus that position's offset
+(Eq. 2.35). The per-scale estimates are
 fused by mean shift on the kernel density of Eq. 2.36 (Gaussian kernel, bandwidth
 ``bandwidth * spacing[s]``).
 
@@ -38,6 +39,7 @@ frontal view), row 1 the subject's **left** eye (iBUG 42-47); :data:`EYE_ORDER` 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -117,13 +119,11 @@ def _reach(model: "EyeModel", frames, size) -> tuple:
     """Image box ``(x0, y0, x1, y1)``, clipped to an image of ``size = (w, h)`` px and never empty,
     holding every pixel the coarse-to-fine search of ``model`` can read in the eye frames ``frames``
     (start, the largest move of every scale, half a patch, the blur's reach)."""
-    half = 0.5 * np.hypot(*model.patch_shape)
-    moves = sum(float(np.max(np.linalg.norm(o, axis=1))) for o in model.offsets)
-    reach = float(np.linalg.norm(model.start)) + moves * max(1, model.iterations) + half * float(np.max(model.spacing))
+    reach, widest = model._reach
     lo, hi = [], []
     for m in frames:
         px = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))
-        r = reach * px + 3.0 * 0.45 * px * float(np.max(model.spacing)) + 4.0
+        r = reach * px + 3.0 * 0.45 * px * widest + 4.0
         lo.append(m[:, 2] - r)
         hi.append(m[:, 2] + r)
     w, h = size
@@ -143,6 +143,26 @@ class _EyeView:
         self.gray = gray
         self.m = m
         self.px = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))   # image px per normalised px
+        self._layouts: dict = {}
+
+    def _layout(self, spacing: float, shape) -> tuple:
+        """What :meth:`patches` needs of a ``shape`` patch at ``spacing``, whatever its centre
+        (computed once per scale): the sample axes in image px, the offset from the patch centre to
+        its first sample, the blur's sd, the span of the patch corners about its first sample
+        (x low, y low, x high, y high) and the crop's pad, all px, and the warp matrix to fill."""
+        key = (float(spacing), tuple(shape))
+        hit = self._layouts.get(key)
+        if hit is None:
+            ph, pw = shape
+            a = self.m[:, :2] * spacing
+            half = a @ np.array([(pw - 1) / 2.0, (ph - 1) / 2.0])
+            r = self.px * spacing
+            sigma = 0.45 * np.sqrt(max(r * r - 1.0, 0.0))
+            span = a @ np.array([[0, pw - 1, 0, pw - 1], [0, 0, ph - 1, ph - 1]], float)
+            warp = np.empty((2, 3))
+            warp[:, :2] = a
+            hit = self._layouts[key] = (half, sigma, (*span.min(1), *span.max(1)), int(np.ceil(3 * sigma)) + 2, warp)
+        return hit
 
     def patch(self, centre, spacing: float, shape) -> np.ndarray:
         """``shape`` samples, ``spacing`` normalised px apart, centred on normalised ``centre``."""
@@ -154,27 +174,21 @@ class _EyeView:
         import cv2
 
         ph, pw = shape
-        a = self.m[:, :2] * spacing
-        origins = np.atleast_2d(centres) @ self.m[:, :2].T + self.m[:, 2] \
-            - a @ np.array([(pw - 1) / 2.0, (ph - 1) / 2.0])
-        r = self.px * spacing
-        sigma = 0.45 * np.sqrt(max(r * r - 1.0, 0.0))
-        span = a @ np.array([[0, pw - 1, 0, pw - 1], [0, 0, ph - 1, ph - 1]], float)
-        pad = int(np.ceil(3 * sigma)) + 2
+        half, sigma, (sx0, sy0, sx1, sy1), pad, warp = self._layout(spacing, shape)
+        origins = np.atleast_2d(centres) @ self.m[:, :2].T + self.m[:, 2] - half
+        lo, hi = (origins[0], origins[0]) if len(origins) == 1 else (origins.min(0), origins.max(0))
         h, w = self.gray.shape
-        (x0, y0), (x1, y1) = np.floor(origins.min(0) + span.min(1)), np.ceil(origins.max(0) + span.max(1))
-        x0, y0 = min(max(int(x0) - pad, 0), w - 1), min(max(int(y0) - pad, 0), h - 1)
-        x1, y1 = min(max(int(x1) + pad + 1, x0 + 1), w), min(max(int(y1) + pad + 1, y0 + 1), h)
+        x0, y0 = min(max(math.floor(lo[0] + sx0) - pad, 0), w - 1), min(max(math.floor(lo[1] + sy0) - pad, 0), h - 1)
+        x1 = min(max(math.ceil(hi[0] + sx1) + pad + 1, x0 + 1), w)
+        y1 = min(max(math.ceil(hi[1] + sy1) + pad + 1, y0 + 1), h)
         crop = self.gray[y0:y1, x0:x1]
         if sigma > 0.25:
             crop = cv2.GaussianBlur(crop, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
-        warp = np.empty((2, 3))
-        warp[:, :2] = a
         out = np.empty((len(origins), ph, pw), np.float32)
-        for j, o in enumerate(origins):
-            warp[:, 2] = o - (x0, y0)
-            out[j] = cv2.warpAffine(crop, warp, (pw, ph), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                    borderMode=cv2.BORDER_REPLICATE)
+        for j, o in enumerate(origins - (x0, y0)):
+            warp[:, 2] = o
+            cv2.warpAffine(crop, warp, (pw, ph), dst=out[j], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_REPLICATE)
         return out
 
 
@@ -243,6 +257,14 @@ class EyeModel:
     def _grams(self):
         # float32 in the solver's layout: it copies the Gram matrix for every eye it codes
         return tuple(np.asfortranarray(a.T @ a, dtype=np.float32) for a in self.atoms)
+
+    @cached_property
+    def _reach(self):
+        # normalised px the search can read from the frame origin (see _reach), and the widest spacing
+        half = 0.5 * np.hypot(*self.patch_shape)
+        moves = sum(float(np.max(np.linalg.norm(o, axis=1))) for o in self.offsets)
+        widest = float(np.max(self.spacing))
+        return float(np.linalg.norm(self.start)) + moves * max(1, self.iterations) + half * widest, widest
 
     @cached_property
     def _centred(self):
@@ -460,19 +482,61 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
                     float(gate_ratio), float(gate_radius), info=meta)
 
 
-def _omp_gram(gram, xy, k):
-    """scikit-learn's ``orthogonal_mp_gram`` without its per-call argument checks (inputs are ours)."""
-    import warnings
+_LAPACK: dict = {}
 
-    import sklearn
-    from sklearn.linear_model import orthogonal_mp_gram
 
-    with sklearn.config_context(skip_parameter_validation=True, assume_finite=True), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)     # "ended prematurely": fewer atoms suffice
-        # the solver permutes the Gram matrix in place: with two or more columns it copies it per
-        # column anyway (so the up-front copy is skipped), with one it must copy it first
-        return orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k, copy_Gram=xy.ndim == 1 or xy.shape[1] < 2,
-                                  copy_Xy=True)   # the caller keeps Xy (the solver overwrites it)
+def _omp(gram: np.ndarray, xy: np.ndarray, k: int) -> list:
+    """Orthogonal matching pursuit on a Gram matrix: per column of ``xy (P, E)`` the selected atoms
+    ``(n,) int`` in order of selection and their coefficients ``(n,)``, ``n <= k``.
+
+    The arithmetic of scikit-learn's ``orthogonal_mp_gram`` (Cholesky updates with LAPACK's
+    ``trtrs``/``potrs`` in the dtype of ``gram``), so the codes are the same to the bit
+    (``tests/test_eyes.py`` checks), without its per-column copy and row/column swaps of the
+    ``P x P`` Gram matrix: the chosen atoms' columns are gathered instead. Like it, the pursuit
+    stops early when an atom is chosen twice, its correlation vanishes or it is dependent on the
+    chosen ones."""
+    from math import sqrt
+
+    dtype = gram.dtype
+    if dtype not in _LAPACK:
+        from scipy.linalg import get_blas_funcs, get_lapack_funcs
+
+        z = np.zeros((1, 1), dtype)
+        _LAPACK[dtype] = (get_blas_funcs("nrm2", (z,)), *get_lapack_funcs(("trtrs", "potrs"), (z,)))
+    nrm2, trtrs, potrs = _LAPACK[dtype]
+    eps = np.finfo(dtype).eps
+    diag = np.diagonal(gram)
+    cols = np.empty((len(gram), k), dtype, order="F")    # Gram columns of the chosen atoms
+    chol = np.empty((k, k), dtype)                       # lower Cholesky factor of their Gram block
+    sel = np.empty(k, dtype)                             # their entries of xy
+    out = []
+    for e in range(xy.shape[1]):
+        target = np.ascontiguousarray(xy[:, e])
+        alpha, chosen, gamma, n = target, [], np.empty(0, dtype), 0
+        while True:
+            lam = int(np.argmax(np.abs(alpha)))
+            if lam in chosen or alpha[lam] ** 2 < eps:
+                break
+            if n:
+                row = chol[n, :n]
+                row[:] = cols[lam, :n]
+                trtrs(chol[:n, :n].T, row, overwrite_b=True, lower=False, trans=True, unitdiag=False)
+                rest = diag[lam] - nrm2(row) ** 2
+                if rest <= eps:
+                    break
+                chol[n, n] = sqrt(rest)
+            else:
+                chol[0, 0] = sqrt(diag[lam])
+            chosen.append(lam)
+            cols[:, n] = gram[:, lam]
+            sel[n] = target[lam]
+            n += 1
+            gamma, _ = potrs(chol[:n, :n], sel[:n], lower=True, overwrite_b=False)
+            if n == k:
+                break
+            alpha = target - np.dot(cols[:, :n], gamma)
+        out.append((np.array(chosen, np.intp), gamma))
+    return out
 
 
 def _code_step(model: EyeModel, s: int, y: np.ndarray):
@@ -483,19 +547,22 @@ def _code_step(model: EyeModel, s: int, y: np.ndarray):
     ``||y - A_p x_p||^2 = ||y||^2 - 2 x_p . (A_p^T y) + x_p^T G_pp x_p``."""
     a, gram, where = model.atoms[s], model._grams[s], model.atom_position[s]
     xy = (a.T @ y).astype(np.float32)
-    x = _omp_gram(gram, xy, min(model.sparsity, a.shape[1])).reshape(a.shape[1], -1)
+    codes = _omp(gram, xy, min(model.sparsity, a.shape[1]))
     yy = np.einsum("ij,ij->j", y, y)
     best = np.full(y.shape[1], -1)
     best_r = np.ones(y.shape[1])
-    for e in range(y.shape[1]):
-        nz = np.flatnonzero(x[:, e])
+    for e, (chosen, coef) in enumerate(codes):
+        order = chosen.argsort()                    # atom order, as a dense code's non-zeros
+        nz, c = chosen[order], coef[order]
+        if not c.all():
+            nz, c = nz[c != 0], c[c != 0]
         if nz.size == 0:
             continue
-        c, pos = x[nz, e], where[nz]
-        same = pos[:, None] == pos[None, :]
-        per_atom = c * ((gram[np.ix_(nz, nz)] * same) @ c - 2.0 * xy[nz, e])
-        uniq, inv = np.unique(pos, return_inverse=True)
-        r = np.sqrt(np.maximum(yy[e] + np.bincount(inv, per_atom), 0.0))
+        pos = where[nz]
+        same = pos[:, None] == pos
+        per_atom = c * ((gram[nz[:, None], nz] * same) @ c - 2.0 * xy[nz, e])
+        uniq = np.unique(pos)
+        r = np.sqrt(np.maximum(yy[e] + np.bincount(uniq.searchsorted(pos), per_atom), 0.0))
         j = int(np.argmin(r))
         if r[j] < best_r[e]:
             best[e], best_r[e] = int(uniq[j]), float(r[j])
