@@ -84,6 +84,11 @@ def eye_frame(landmarks, eye: int) -> np.ndarray:
     lm = check_array("landmarks", landmarks, (None, 2))
     if len(lm) < 48:
         raise InputError(f"landmarks: expected the 68 iBUG points, got {len(lm)}")
+    return _eye_frame(lm, eye)
+
+
+def _eye_frame(lm: np.ndarray, eye: int) -> np.ndarray:
+    """:func:`eye_frame` of checked landmarks ``(>= 48, 2)`` float64."""
     outer, inner = lm[_CORNERS[eye][0]], lm[_CORNERS[eye][1]]
     d = float(np.hypot(*(inner - outer)))
     if not d > 1.0:
@@ -194,8 +199,9 @@ class _EyeView:
 
 def _unit(patches: np.ndarray) -> np.ndarray:
     """Columns (or one vector) made zero-mean and unit-length (flat ones stay zero)."""
-    x = patches - patches.mean(axis=0, keepdims=True)
-    n = np.linalg.norm(x, axis=0, keepdims=True)
+    # the arithmetic of .mean(axis=0) and np.linalg.norm(axis=0), without their Python layers
+    x = patches - np.add.reduce(patches, axis=0, keepdims=True) / len(patches)
+    n = np.sqrt(np.add.reduce(x * x, axis=0, keepdims=True))
     return x / np.where(n > 1e-9, n, 1.0)
 
 
@@ -576,13 +582,15 @@ def _mean_shift(points: np.ndarray, widths: np.ndarray, start: np.ndarray, steps
     mean shift reaches from its start, ``(n, 2)``, and the density there, ``(n,)`` in (0, 1]."""
     q = start.copy()
     inv = 1.0 / widths ** 2
+    half = -0.5 * inv               # d2 * (-0.5 inv) == (-0.5 d2) * inv: halving is exact
     for _ in range(steps):
-        k = np.exp(-0.5 * np.sum((points - q[:, None]) ** 2, axis=2) * inv)
-        w = k * inv
-        tot = w.sum(1)
+        d = points - q[:, None]
+        w = np.exp(np.add.reduce(d * d, axis=2) * half) * inv
+        tot = np.add.reduce(w, axis=1)
         ok = tot > 1e-300
-        new = np.where(ok[:, None], np.einsum("ns,nsk->nk", w, points) / np.where(ok, tot, 1.0)[:, None], q)
-        done = np.all(np.hypot(*(new - q).T) < 1e-4)
+        num = np.einsum("ns,nsk->nk", w, points)
+        new = num / tot[:, None] if ok.all() else np.where(ok[:, None], num / np.where(ok, tot, 1.0)[:, None], q)
+        done = (np.hypot(*(new - q).T) < 1e-4).all()
         q = new
         if done:
             break
@@ -684,7 +692,7 @@ def locate_eye_centres(image, landmarks, *, model: EyeModel | None = None, retur
     if not isinstance(model, EyeModel):
         raise InputError(f"model: expected an EyeModel, got {type(model).__name__}")
     lm = check_array("landmarks", landmarks, (68, 2))
-    frames = [eye_frame(lm, e) for e in range(2)]
+    frames = [_eye_frame(lm, e) for e in range(2)]
     from ..imageio import load_image
 
     image = load_image(image)
