@@ -10,9 +10,11 @@ machine is shared: compare a method with dlib's predictor in the same run).
 
 ``--only`` keeps the rows whose group is named (``detect``: dlib's detector and predictor and the
 PDM projection; ``registration``; ``eyes``); the detector alone takes most of a full run.
-``--against TREE`` is a same-run A/B: the benchmark runs ``--rounds`` times alternately with the
-``facegeo`` of ``TREE`` (another checkout, first on ``PYTHONPATH``) and with this one, each in its
-own process, and prints every row's median over the rounds for both and their ratio.
+``--against TREE`` is a same-run A/B of the ``facegeo`` of ``TREE`` (another checkout, put first on
+``PYTHONPATH``) against this one: two worker processes, one per tree, prepare the same faces and
+then time face after face in turn (A then B, then B then A, ...; ``--rounds`` passes), so both see
+the same load; it prints every row's median for both and the median of the per-face CPU ratios
+B / A (the figure that survives a loaded machine).
 """
 
 from __future__ import annotations
@@ -56,8 +58,17 @@ def _groups(text: str) -> set:
     return names
 
 
-def _rows(args) -> dict:
-    """Row name -> list of per-face ``(wall, cpu)`` medians, for the groups asked for."""
+def _row_names(args) -> list:
+    """The rows of the groups asked for (all but MediaPipe's unless ``--mediapipe``), in table order."""
+    if args.only:
+        groups = _groups(args.only)
+    else:
+        groups = set(GROUPS) if args.mediapipe else set(GROUPS) - {"mediapipe"}
+    return [k for g in GROUPS if g in groups for k in GROUPS[g]]
+
+
+def _prepare(args):
+    """``(rows, faces)``: the row names asked for, and per face a dict row -> function to time."""
     import cv2
 
     from eval_occlusion import dlib_box, dlib_points, rendered, truth_box
@@ -68,38 +79,50 @@ def _rows(args) -> dict:
     from facegeo.localize.training import default_model
 
     cv2.setNumThreads(1)
-    if args.only:
-        groups = _groups(args.only)
-    else:
-        groups = set(GROUPS) if args.mediapipe else set(GROUPS) - {"mediapipe"}
-    model = load_landmark_model(args.model) if args.model else default_model(progress=print)
+    rows = _row_names(args)
+    model = load_landmark_model(args.model) if args.model else default_model(progress=None if args.raw else print)
     default_eye_model()
-    faces = rendered(range(8000, 8000 + args.faces))
-    rows = {k: [] for g in GROUPS if g in groups for k in GROUPS[g]}
     bare = default_eye_model().with_params(gate_ratio=float("inf"), gate_radius=float("inf"))
     p4, p0 = RegistrationParams(radius=4.0), RegistrationParams(radius=0.0)
-    for name, img, lm in faces:
+    faces = []
+    for name, img, lm in rendered(range(8000, 8000 + args.faces)):
         img, _, _ = occlude(img, lm, "hand", seed=1)
         box = dlib_box(img)
         if box is None:
             lo, hi = lm.min(0), lm.max(0)
             box = np.r_[lo, hi]
         dl = dlib_points(img, box)
-        timed = {"dlib HOG detect": lambda: detect_faces(img),
-                 "dlib 68-point predictor": lambda: dlib_points(img, box),
-                 "PDM projection": lambda: model.pdm.project(dl),
-                 "registration (refine, search r=4)": lambda: register(img, model, init=dl, params=p4),
-                 "registration (refine, no search)": lambda: register(img, model, init=dl, params=p0),
-                 "registration (from box, r=10)": lambda: register(img, model, box=truth_box(lm)),
-                 "eye centres (both eyes)": lambda: locate_eye_centres(img, dl),
-                 "eye centres, gate off (A/B)": lambda: locate_eye_centres(img, dl, model=bare)}
-        if "mediapipe" in groups:
+        timed = {"dlib HOG detect": lambda img=img: detect_faces(img),
+                 "dlib 68-point predictor": lambda img=img, box=box: dlib_points(img, box),
+                 "PDM projection": lambda dl=dl: model.pdm.project(dl),
+                 "registration (refine, search r=4)": lambda img=img, dl=dl: register(img, model, init=dl, params=p4),
+                 "registration (refine, no search)": lambda img=img, dl=dl: register(img, model, init=dl, params=p0),
+                 "registration (from box, r=10)": lambda img=img, lm=lm: register(img, model, box=truth_box(lm)),
+                 "eye centres (both eyes)": lambda img=img, dl=dl: locate_eye_centres(img, dl),
+                 "eye centres, gate off (A/B)": lambda img=img, dl=dl: locate_eye_centres(img, dl, model=bare)}
+        if "MediaPipe detect" in rows:
             from facegeo.localize.facedetect import detect_faces_mediapipe
 
-            timed["MediaPipe detect"] = lambda: detect_faces_mediapipe(img)
-        for k in rows:
-            rows[k].append(_median_ms(timed[k], args.repeats))
-    return {k: v for k, v in rows.items() if v}
+            timed["MediaPipe detect"] = lambda img=img: detect_faces_mediapipe(img)
+        faces.append(timed)
+    return rows, faces
+
+
+def _rows(args) -> dict:
+    """Row name -> list of per-face ``(wall, cpu)`` medians, for the groups asked for."""
+    rows, faces = _prepare(args)
+    return {k: [_median_ms(f[k], args.repeats) for f in faces] for k in rows}
+
+
+def _serve(args):
+    """Worker of ``--against``: prepare the faces, say how many rows and faces, then answer each
+    line ``ROW_INDEX FACE_INDEX`` with that face's ``wall cpu`` medians (ms)."""
+    rows, faces = _prepare(args)
+    print(f"ready {len(rows)} {len(faces)}", flush=True)
+    for line in sys.stdin:
+        k, i = (int(v) for v in line.split())
+        w, c = _median_ms(faces[i][rows[k]], args.repeats)
+        print(f"{w} {c}", flush=True)
 
 
 def _header(args, what: str) -> str:
@@ -110,35 +133,54 @@ def _header(args, what: str) -> str:
 
 
 def _against(args, argv) -> str:
-    """The A/B of ``--against``: this script in child processes, alternately on the other tree and this one."""
+    """The A/B of ``--against`` (module docstring)."""
     here = str(Path(__file__).resolve().parents[1])
     other = str(Path(args.against).resolve())
     if not (Path(other) / "facegeo" / "__init__.py").is_file():
         raise SystemExit(f"--against: {other} holds no facegeo package")
     child = list(argv if argv is not None else sys.argv[1:])
-    i = child.index("--against")
-    child = child[:i] + child[i + 2:]
-    if "--rounds" in child:
-        j = child.index("--rounds")
-        child = child[:j] + child[j + 2:]
-    got = {other: [], here: []}
-    load0 = os.getloadavg()
-    for _ in range(args.rounds):
-        for tree in (other, here):
-            env = dict(os.environ, PYTHONPATH=os.pathsep.join([tree, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-            out = subprocess.run([sys.executable, __file__, *child, "--raw"], env=env, capture_output=True,
-                                 text=True, check=True).stdout
-            got[tree].append({k: tuple(float(x) for x in v.split()) for k, v in
-                              (line.split("\t", 1) for line in out.splitlines() if "\t" in line)})
-    load1 = os.getloadavg()
-    lines = [_header(args, f"over {args.rounds} alternating rounds "),
+    for opt in ("--against", "--rounds"):
+        if opt in child:
+            i = child.index(opt)
+            del child[i:i + 2]
+    workers = []
+    for tree in (other, here):
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(v for v in (tree, os.environ.get("PYTHONPATH")) if v))
+        workers.append(subprocess.Popen([sys.executable, __file__, *child, "--raw", "--serve"], env=env, text=True,
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE))
+    try:
+        sizes = []
+        for w in workers:
+            head = w.stdout.readline().split()
+            if not head or head[0] != "ready":
+                raise SystemExit("--against: a worker failed to start (run it without --against to see why)")
+            sizes.append((int(head[1]), int(head[2])))
+        if sizes[0] != sizes[1]:
+            raise SystemExit(f"--against: the trees time different rows or faces: {sizes}")
+        n_rows, n_faces = sizes[0]
+        got = np.zeros((2, n_rows, args.rounds * n_faces, 2))
+        load0 = os.getloadavg()
+        for r in range(args.rounds):
+            for i in range(n_faces):
+                for k in range(n_rows):
+                    for j in ((0, 1) if (r + i + k) % 2 == 0 else (1, 0)):
+                        workers[j].stdin.write(f"{k} {i}\n")
+                        workers[j].stdin.flush()
+                        got[j, k, r * n_faces + i] = [float(v) for v in workers[j].stdout.readline().split()]
+        load1 = os.getloadavg()
+    finally:
+        for w in workers:
+            w.stdin.close()
+            w.wait()
+    rows = _row_names(args)
+    lines = [_header(args, f"x {args.rounds} rounds, A and B in turn "),
              f"load average before / after: {load0[0]:.1f} / {load1[0]:.1f}",
              f"A = {other}, B = {here}",
              f"{'':36} {'A wall':>8} {'A CPU':>8} {'B wall':>8} {'B CPU':>8} {'B/A CPU':>8}"]
-    for k in got[here][0]:
-        a = np.median([r[k] for r in got[other] if k in r], axis=0)
-        b = np.median([r[k] for r in got[here]], axis=0)
-        lines.append(f"{k:36} {a[0]:8.2f} {a[1]:8.2f} {b[0]:8.2f} {b[1]:8.2f} {b[1] / a[1]:8.2f}")
+    for k, name in enumerate(rows):
+        a, b = np.median(got[0, k], axis=0), np.median(got[1, k], axis=0)
+        ratio = float(np.median(got[1, k, :, 1] / got[0, k, :, 1]))
+        lines.append(f"{name:36} {a[0]:8.2f} {a[1]:8.2f} {b[0]:8.2f} {b[1]:8.2f} {ratio:8.2f}")
     return "\n".join(lines)
 
 
@@ -151,19 +193,18 @@ def main(argv=None):
     ap.add_argument("--only", default=None, help=f"comma-separated row groups: {', '.join(GROUPS)}")
     ap.add_argument("--against", default=None, help="another checkout to time alternately with this one (A/B)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds of --against")
-    ap.add_argument("--raw", action="store_true", help=argparse.SUPPRESS)   # for --against: tab-separated rows
+    ap.add_argument("--raw", action="store_true", help=argparse.SUPPRESS)     # workers of --against
+    ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.only:
         _groups(args.only)
+    if args.serve:
+        _serve(args)
+        return
     if args.against:
         write_report(Path("out/benchmarks") / "bench_landmarks_ab.txt", _against(args, argv))
         return
     rows = _rows(args)
-    if args.raw:
-        for k, v in rows.items():
-            w, c = np.median(np.array(v), axis=0)
-            print(f"{k}\t{w} {c}")
-        return
     lines = [_header(args, ""), f"{'':36} {'wall':>8} {'CPU':>8}"]
     for k, v in rows.items():
         w, c = np.median(np.array(v), axis=0)

@@ -516,8 +516,7 @@ def _omp(gram: np.ndarray, xy: np.ndarray, k: int) -> list:
     chol = np.empty((k, k), dtype)                       # lower Cholesky factor of their Gram block
     sel = np.empty(k, dtype)                             # their entries of xy
     out = []
-    for e in range(xy.shape[1]):
-        target = np.ascontiguousarray(xy[:, e])
+    for target in np.ascontiguousarray(xy.T):
         alpha, chosen, gamma, n = target, [], np.empty(0, dtype), 0
         while True:
             lam = int(np.argmax(np.abs(alpha)))
@@ -605,7 +604,7 @@ def _locate(model: EyeModel, views):
     cands, fit = [], np.zeros(n)
     for s, sp in enumerate(model.spacing):
         for _ in range(max(1, model.iterations)):
-            y = _unit(np.stack([v.patch(q[e], sp, model.patch_shape).ravel() for e, v in enumerate(views)],
+            y = _unit(np.stack([v.patches(q[e:e + 1], sp, model.patch_shape).reshape(-1) for e, v in enumerate(views)],
                                axis=1).astype(np.float64))
             p, r = _code_step(model, s, y)
             ok = p >= 0

@@ -440,51 +440,89 @@ def _drifted(a: Similarity, b: Similarity) -> bool:
             or float(np.linalg.norm(np.asarray(b.t) - a.t)) / a.scale > 6.0)
 
 
+_GRIDS: dict = {}
+
+
+def _grid(radius: float) -> np.ndarray:
+    """``(n, 2)`` candidate offsets of the search: a 7 x 7 grid over ``[-radius, radius]^2`` (one
+    point, the origin, for ``radius <= 0``), made once per radius."""
+    hit = _GRIDS.get(radius)
+    if hit is None:
+        r = np.linspace(-radius, radius, 7) if radius > 0 else np.zeros(1)
+        hit = np.stack(np.meshgrid(r, r), -1).reshape(-1, 2)
+        hit.flags.writeable = False
+        if len(_GRIDS) < 64:
+            _GRIDS[radius] = hit
+    return hit
+
+
 def _search(app: AppearanceModel, grads, start: np.ndarray, p: RegistrationParams, radius: float):
     """Algorithm 2 on frame points ``start (68, 2)``.
 
     Returns ``found (68, 2)`` frame px, and at each landmark's best candidate its ``d^2`` over the
     training median and its gradient energy over the training median (both (68,))."""
-    r = np.linspace(-radius, radius, 7) if radius > 0 else np.zeros(1)
-    grid = np.stack(np.meshgrid(r, r), -1).reshape(-1, 2)  # (n, 2)
+    grid = _grid(radius)  # (n, 2)
     start = np.clip(np.rint(start), _MARGIN, FRAME_SIZE - 1 - _MARGIN)  # as _features samples
-    cand = start[:, None, :] + grid  # (68, n, 2)
     feats = _features(grads, start, app.offsets, grid)
     ratio = app.distances(feats) / app.median_d2[:, None]
-    best = np.argmin(ratio, axis=1)
-    fb = feats[np.arange(N_LANDMARKS), best]
-    energy = np.sum(fb * fb, axis=1) / app.median_energy
-    like = np.exp(-0.5 * (ratio - ratio.min(1, keepdims=True)) / p.temperature)
+    best = ratio.argmin(axis=1)
+    rows = np.arange(N_LANDMARKS)
+    fb = feats[rows, best]
+    energy = np.add.reduce(fb * fb, axis=1) / app.median_energy
     x = start.copy()
-    for _ in range(int(p.k_max) if radius > 0 else 0):  # mean shift, Eq. 2.24
+    if radius > 0 and int(p.k_max) > 0:  # mean shift, Eq. 2.24 (without a search the points stay)
+        cand = start[:, None, :] + grid  # (68, n, 2)
+        like = np.exp(-0.5 * (ratio - ratio.min(1, keepdims=True)) / p.temperature)
         h = max(p.bandwidth * radius, 0.5)
-        g = like * np.exp(-0.5 * np.sum((cand - x[:, None, :]) ** 2, axis=2) / h ** 2)
-        x = np.einsum("ln,lnc->lc", g, cand) / np.maximum(g.sum(1), 1e-300)[:, None]
-    return x, ratio[np.arange(N_LANDMARKS), best].astype(np.float64), energy.astype(np.float64)
+        for _ in range(int(p.k_max)):
+            g = like * np.exp(-0.5 * np.sum((cand - x[:, None, :]) ** 2, axis=2) / h ** 2)
+            x = np.einsum("ln,lnc->lc", g, cand) / np.maximum(g.sum(1), 1e-300)[:, None]
+    return x, ratio[rows, best].astype(np.float64), energy.astype(np.float64)
+
+
+_ALG1: dict = {}
+
+
+def _algorithm1_constants(pdm: PointDistributionModel, p: RegistrationParams) -> tuple:
+    """What Algorithm 1 takes from the shape model and the parameters alone, made once per pair:
+    ``Lambda^-1 / sigma^2``, the Lipschitz constant, the clamp bounds on ``b`` and ``U^T``."""
+    key = (id(pdm), float(p.sigma), float(p.clamp))
+    hit = _ALG1.get(key)
+    if hit is None or hit[0] is not pdm:
+        inv = 1.0 / (pdm.eigenvalues / p.sigma ** 2)
+        sd = np.sqrt(pdm.eigenvalues)
+        hit = (pdm, inv, float(np.max(inv + 1.0)), -p.clamp * sd, p.clamp * sd, np.diag(inv), pdm.basis.T)
+        if len(_ALG1) > 16:
+            _ALG1.clear()
+        _ALG1[key] = hit
+    return hit[1:]
 
 
 def _algorithm1(pdm: PointDistributionModel, s_hat: np.ndarray, s_e: np.ndarray, w: np.ndarray,
                 p: RegistrationParams):
     """Algorithm 1: ``(b, S_e)`` for the reference-frame shape estimate ``s_hat (136,)``."""
     u, mean = pdm.basis, pdm.mean.ravel()
-    inv = 1.0 / (pdm.eigenvalues / p.sigma ** 2)
-    L = float(np.max(inv + 1.0))  # largest eigenvalue of the Hessian, Eq. 2.19
-    sd = np.sqrt(pdm.eigenvalues)
+    inv, L, lo, hi, prior, ut = _algorithm1_constants(pdm, p)  # L: largest eigenvalue of the Hessian, Eq. 2.19
     trusted = np.where(np.abs(s_e) > 0, 0.0, w)
+    ub = None
     if p.masked_start and trusted.sum() >= 0.25 * trusted.size:   # step 1 on the trusted points (module docstring)
         a = u * trusted[:, None]
-        b = np.linalg.solve(u.T @ a + np.diag(inv), a.T @ (s_hat - mean))
+        b = np.linalg.solve(ut @ a + prior, a.T @ (s_hat - mean))
         # and S_e^0 to match where W = 0: the hidden shape starts on the model's points there (with
         # S_e = 0 the first gradient step, nearly a full least-squares step when L ~ 1, would pull b
         # straight back to where those points lie)
-        s_e = np.where(w == 0, u @ b + mean - s_hat, s_e)
+        ub = u @ b
+        s_e = np.where(w == 0, ub + mean - s_hat, s_e)
     else:                                        # (nearly) everything distrusted: the thesis's projection
-        b = u.T @ (s_hat + s_e - mean)
+        b = ut @ (s_hat + s_e - mean)
     thr = p.lam * w
     for _ in range(int(p.k_max) + 1):  # k = 0 .. k_max
-        grad_b = inv * b - u.T @ (s_hat + s_e - u @ b - mean)  # Eq. 2.17
-        b = np.clip(b - grad_b / L, -p.clamp * sd, p.clamp * sd)
-        half = s_e - (s_hat + s_e - u @ b - mean)  # Eq. 2.18, unit step (Eq. 2.20)
+        if ub is None:
+            ub = u @ b
+        grad_b = inv * b - ut @ (s_hat + s_e - ub - mean)  # Eq. 2.17
+        b = np.minimum(np.maximum(b - grad_b / L, lo), hi)      # np.clip's arithmetic
+        ub = u @ b
+        half = s_e - (s_hat + s_e - ub - mean)  # Eq. 2.18, unit step (Eq. 2.20)
         s_e = np.sign(half) * np.maximum(np.abs(half) - thr, 0.0)
     return b, s_e
 
@@ -545,6 +583,7 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
     s_e = np.zeros(n)
     ratio, energy = np.ones(N_LANDMARKS), np.ones(N_LANDMARKS)
     b = np.zeros(pdm.n_components)
+    shape_b = pdm.shape(b)  # the reference-frame shape of b, kept with it
     frame_theta, grads = None, None
     searched, warps = None, 0
     it = 0
@@ -565,11 +604,12 @@ def register(image, model: LandmarkModel, *, init=None, box=None, params: Regist
         unlike = (ratio > p.occlusion_ratio) | (energy < p.min_energy)
         distrusted = (np.abs(s_e.reshape(-1, 2)).sum(1) > 0) | (unlike if p.masked_start else False)
         trusted = np.where(distrusted, 1e-3, 1.0) if (~distrusted).sum() >= 8 else np.ones(N_LANDMARKS)
-        theta = fit_similarity(pdm.shape(b), found_img, trusted)  # step 5, distrusted points nearly ignored
+        theta = fit_similarity(shape_b, found_img, trusted)  # step 5, distrusted points nearly ignored
         s_hat = theta.inverse().apply(found_img).ravel()  # step 6
         w = np.repeat(np.where(unlike, 0.0, 1.0), 2)
         b, s_e = _algorithm1(pdm, s_hat, s_e, w, p)  # step 7
-        new = theta.apply(pdm.shape(b))  # step 8
+        shape_b = pdm.shape(b)
+        new = theta.apply(shape_b)  # step 8
         moved = float(np.sqrt(np.mean(np.sum((new - s_img) ** 2, axis=1)))) / theta.scale
         s_img = new
         if moved < p.tol:
