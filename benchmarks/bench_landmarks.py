@@ -13,8 +13,9 @@ PDM projection; ``registration``; ``eyes``); the detector alone takes most of a 
 ``--against TREE`` is a same-run A/B of the ``facegeo`` of ``TREE`` (another checkout, put first on
 ``PYTHONPATH``) against this one: two worker processes, one per tree, prepare the same faces and
 then time face after face in turn (A then B, then B then A, ...; ``--rounds`` passes), so both see
-the same load; it prints every row's median for both and the median of the per-face CPU ratios
-B / A (the figure that survives a loaded machine).
+the same load; it prints every row's median for both, the median of the per-face CPU ratios
+B / A (the figure that survives a loaded machine) and on how many faces the two trees' results
+are the same to the bit.
 """
 
 from __future__ import annotations
@@ -114,15 +115,31 @@ def _rows(args) -> dict:
     return {k: [_median_ms(f[k], args.repeats) for f in faces] for k in rows}
 
 
+def _digest(result) -> str:
+    """A hash of every array in a result (a tuple, a dataclass or an array), to the bit."""
+    import dataclasses
+    import hashlib
+
+    if dataclasses.is_dataclass(result):
+        result = [getattr(result, f.name) for f in dataclasses.fields(result)]
+    h = hashlib.sha1()
+    for v in result if isinstance(result, (tuple, list)) else [result]:
+        a = np.ascontiguousarray(v)
+        h.update(str((a.dtype, a.shape)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
 def _serve(args):
     """Worker of ``--against``: prepare the faces, say how many rows and faces, then answer each
-    line ``ROW_INDEX FACE_INDEX`` with that face's ``wall cpu`` medians (ms)."""
+    line ``ROW_INDEX FACE_INDEX`` with that face's ``wall cpu`` medians (ms) and a digest of its
+    result."""
     rows, faces = _prepare(args)
     print(f"ready {len(rows)} {len(faces)}", flush=True)
     for line in sys.stdin:
         k, i = (int(v) for v in line.split())
         w, c = _median_ms(faces[i][rows[k]], args.repeats)
-        print(f"{w} {c}", flush=True)
+        print(f"{w} {c} {_digest(faces[i][rows[k]]())}", flush=True)
 
 
 def _header(args, what: str) -> str:
@@ -159,6 +176,8 @@ def _against(args, argv) -> str:
             raise SystemExit(f"--against: the trees time different rows or faces: {sizes}")
         n_rows, n_faces = sizes[0]
         got = np.zeros((2, n_rows, args.rounds * n_faces, 2))
+        same = np.ones((n_rows, args.rounds * n_faces), bool)
+        digests = [[None] * (args.rounds * n_faces) for _ in range(n_rows)]
         load0 = os.getloadavg()
         for r in range(args.rounds):
             for i in range(n_faces):
@@ -166,7 +185,12 @@ def _against(args, argv) -> str:
                     for j in ((0, 1) if (r + i + k) % 2 == 0 else (1, 0)):
                         workers[j].stdin.write(f"{k} {i}\n")
                         workers[j].stdin.flush()
-                        got[j, k, r * n_faces + i] = [float(v) for v in workers[j].stdout.readline().split()]
+                        w, c, d = workers[j].stdout.readline().split()
+                        got[j, k, r * n_faces + i] = float(w), float(c)
+                        if digests[k][r * n_faces + i] is None:
+                            digests[k][r * n_faces + i] = d
+                        else:
+                            same[k, r * n_faces + i] = digests[k][r * n_faces + i] == d
         load1 = os.getloadavg()
     finally:
         for w in workers:
@@ -176,11 +200,12 @@ def _against(args, argv) -> str:
     lines = [_header(args, f"x {args.rounds} rounds, A and B in turn "),
              f"load average before / after: {load0[0]:.1f} / {load1[0]:.1f}",
              f"A = {other}, B = {here}",
-             f"{'':36} {'A wall':>8} {'A CPU':>8} {'B wall':>8} {'B CPU':>8} {'B/A CPU':>8}"]
+             f"{'':36} {'A wall':>8} {'A CPU':>8} {'B wall':>8} {'B CPU':>8} {'B/A CPU':>8}  same result"]
     for k, name in enumerate(rows):
         a, b = np.median(got[0, k], axis=0), np.median(got[1, k], axis=0)
         ratio = float(np.median(got[1, k, :, 1] / got[0, k, :, 1]))
-        lines.append(f"{name:36} {a[0]:8.2f} {a[1]:8.2f} {b[0]:8.2f} {b[1]:8.2f} {ratio:8.2f}")
+        lines.append(f"{name:36} {a[0]:8.2f} {a[1]:8.2f} {b[0]:8.2f} {b[1]:8.2f} {ratio:8.2f}  "
+                     f"{int(same[k].sum())}/{same.shape[1]}")
     return "\n".join(lines)
 
 

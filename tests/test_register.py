@@ -165,3 +165,46 @@ def test_masked_start_keeps_occluded_points_from_pulling_the_shape(model):
         b, _ = _algorithm1(pdm, moved, np.zeros(136), w, RegistrationParams(masked_start=masked))
         errs[masked] = float(np.abs(pdm.shape(b).ravel() - shape).reshape(-1, 2)[:48].mean())
     assert errs[True] < 0.5 * errs[False], errs
+
+
+def test_algorithm1_constants_follow_the_model_and_parameters(model):
+    # Algorithm 1 keeps what it takes from the shape model and the parameters between calls: a call
+    # with another sigma or clamp, or with another shape model, must not get stale ones, and a
+    # repeated call must give the same result to the bit
+    from dataclasses import replace
+
+    pdm = model.pdm
+    shape = pdm.shape(0.4 * np.sqrt(pdm.eigenvalues)).ravel() + 0.7
+    s_e, w = np.zeros_like(shape), np.ones_like(shape)
+    w[:10] = 0.0
+    first = _algorithm1(pdm, shape, s_e, w, RegistrationParams(sigma=1.0))
+    other_sigma = _algorithm1(pdm, shape, s_e, w, RegistrationParams(sigma=3.0))
+    other_clamp = _algorithm1(pdm, shape, s_e, w, RegistrationParams(sigma=1.0, clamp=0.1))
+    again = _algorithm1(pdm, shape, s_e, w, RegistrationParams(sigma=1.0))
+    wider = replace(pdm, eigenvalues=pdm.eigenvalues * 4.0)
+    other_model = _algorithm1(wider, shape, s_e, w, RegistrationParams(sigma=1.0))
+    assert all(np.array_equal(a, b) for a, b in zip(first, again))
+    for b, _ in (other_sigma, other_clamp, other_model):
+        assert not np.allclose(b, first[0])
+    assert np.all(np.abs(other_clamp[0]) <= 0.1 * np.sqrt(pdm.eigenvalues) + 1e-12)
+
+
+def test_without_a_search_the_points_stay_and_read_their_own_appearance(model, faces):
+    # radius 0 (the refinement default): the found points are the given ones (on the pixel grid the
+    # features are read on) and the appearance figures are those of the features there
+    from facegeo.localize.pdm import fit_similarity
+    from facegeo.localize.register import _features, _gradients, _search, _to_frame
+
+    img, truth = faces[0]
+    app = model.appearance
+    theta = fit_similarity(model.pdm.mean, truth)
+    grads = _gradients(img, theta, app.blur)
+    pts = _to_frame(truth, theta) + 0.3
+    found, ratio, energy = _search(app, grads, pts, RegistrationParams(radius=0.0), 0.0)
+    on_grid = np.clip(np.rint(pts), 24, 192 - 1 - 24)
+    np.testing.assert_array_equal(found, on_grid)
+    f = _features(grads, on_grid, app.offsets)
+    np.testing.assert_allclose(ratio, app.distances(f[:, None])[:, 0] / app.median_d2, rtol=1e-6)
+    np.testing.assert_allclose(energy, np.sum(f * f, axis=1) / app.median_energy, rtol=1e-6)
+    moved, _, _ = _search(app, grads, pts, RegistrationParams(radius=4.0), 4.0)
+    assert np.abs(moved - on_grid).max() > 0.5          # with a radius the search does move them
