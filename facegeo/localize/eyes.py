@@ -148,6 +148,7 @@ class _EyeView:
         self.gray = gray
         self.m = m
         self.px = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))   # image px per normalised px
+        self._axes_t, self._origin = m[:, :2].T, m[:, 2]
         self._layouts: dict = {}
 
     def _layout(self, spacing: float, shape) -> tuple:
@@ -180,7 +181,7 @@ class _EyeView:
 
         ph, pw = shape
         half, sigma, (sx0, sy0, sx1, sy1), pad, warp = self._layout(spacing, shape)
-        origins = np.atleast_2d(centres) @ self.m[:, :2].T + self.m[:, 2] - half
+        origins = np.atleast_2d(centres) @ self._axes_t + self._origin - half
         lo, hi = (origins[0], origins[0]) if len(origins) == 1 else (origins.min(0), origins.max(0))
         h, w = self.gray.shape
         x0, y0 = min(max(math.floor(lo[0] + sx0) - pad, 0), w - 1), min(max(math.floor(lo[1] + sy0) - pad, 0), h - 1)
@@ -519,7 +520,7 @@ def _omp(gram: np.ndarray, xy: np.ndarray, k: int) -> list:
     for target in np.ascontiguousarray(xy.T):
         alpha, chosen, gamma, n = target, [], np.empty(0, dtype), 0
         while True:
-            lam = int(np.argmax(np.abs(alpha)))
+            lam = int(np.abs(alpha).argmax())
             if lam in chosen or alpha[lam] ** 2 < eps:
                 break
             if n:
@@ -623,9 +624,10 @@ def _centred_residual(model: EyeModel, views, qs) -> np.ndarray:
     scales, ``(len(qs), n)`` in [0, 1]."""
     qs = np.asarray(qs, float)                       # (k, n, 2)
     r = np.zeros(qs.shape[:2])
+    d = model.patch_shape[0] * model.patch_shape[1]
     for s, sp in enumerate(model.spacing):
         y = np.stack([v.patches(qs[:, e], sp, model.patch_shape).reshape(len(qs), -1) for e, v in enumerate(views)],
-                     axis=1).reshape(-1, int(np.prod(model.patch_shape))).T     # (d, k * n), j-major
+                     axis=1).reshape(-1, d).T     # (d, k * n), j-major
         y = _unit(y.astype(np.float64))
         c = model._centred[s].T @ y
         r += np.sqrt(np.maximum(np.einsum("ij,ij->j", y, y) - np.einsum("ij,ij->j", c, c), 0.0)).reshape(qs.shape[:2])
