@@ -181,7 +181,8 @@ class _EyeView:
 
         ph, pw = shape
         half, sigma, (sx0, sy0, sx1, sy1), pad, warp = self._layout(spacing, shape)
-        origins = np.atleast_2d(centres) @ self._axes_t + self._origin - half
+        centres = np.asarray(centres, float)
+        origins = (centres if centres.ndim == 2 else centres[None]) @ self._axes_t + self._origin - half
         lo, hi = (origins[0], origins[0]) if len(origins) == 1 else (origins.min(0), origins.max(0))
         h, w = self.gray.shape
         x0, y0 = min(max(math.floor(lo[0] + sx0) - pad, 0), w - 1), min(max(math.floor(lo[1] + sy0) - pad, 0), h - 1)
@@ -191,8 +192,8 @@ class _EyeView:
         if sigma > 0.25:
             crop = cv2.GaussianBlur(crop, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
         out = np.empty((len(origins), ph, pw), np.float32)
-        for j, o in enumerate(origins - (x0, y0)):
-            warp[:, 2] = o
+        for j, (ox, oy) in enumerate(origins):
+            warp[0, 2], warp[1, 2] = ox - x0, oy - y0
             cv2.warpAffine(crop, warp, (pw, ph), dst=out[j], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                            borderMode=cv2.BORDER_REPLICATE)
         return out
