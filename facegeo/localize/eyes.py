@@ -603,16 +603,19 @@ def _locate(model: EyeModel, views):
     """Both eyes coarse to fine in lockstep (one OMP call per step); normalised results."""
     n = len(views)
     q = np.tile(np.asarray(model.start, float), (n, 1))
-    cands, fit = [], np.zeros(n)
+    cands = []
     for s, sp in enumerate(model.spacing):
         for _ in range(max(1, model.iterations)):
             y = _unit(np.stack([v.patches(q[e:e + 1], sp, model.patch_shape).reshape(-1) for e, v in enumerate(views)],
                                axis=1).astype(np.float64))
             p, r = _code_step(model, s, y)
             ok = p >= 0
-            q[ok] -= model.offsets[s][p[ok]]        # Eq. 2.35: L_s = L_{s-1} + L_0 - L_y
-            fit = np.where(ok, np.maximum(0.0, 1.0 - r * r), 0.0)
+            if ok.all():
+                q -= model.offsets[s][p]            # Eq. 2.35: L_s = L_{s-1} + L_0 - L_y
+            else:
+                q[ok] -= model.offsets[s][p[ok]]
         cands.append(q.copy())
+    fit = np.where(ok, np.maximum(0.0, 1.0 - r * r), 0.0)     # of the last (finest) code
     cands = np.stack(cands, axis=1)                 # (n, S, 2)
     widths = model.bandwidth * np.asarray(model.spacing)
     out, dens = _mean_shift(cands, widths, cands[:, -1])
