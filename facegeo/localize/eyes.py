@@ -153,9 +153,10 @@ class _EyeView:
 
     def _layout(self, spacing: float, shape) -> tuple:
         """What :meth:`patches` needs of a ``shape`` patch at ``spacing``, whatever its centre
-        (computed once per scale): the sample axes in image px, the offset from the patch centre to
-        its first sample, the blur's sd, the span of the patch corners about its first sample
-        (x low, y low, x high, y high) and the crop's pad, all px, and the warp matrix to fill."""
+        (computed once per scale): ``(half, sigma, span, pad, warp)``, the offset (2,) from the
+        patch centre to its first sample, the blur's sd, the span of the patch corners about its
+        first sample (x low, y low, x high, y high) and the crop's pad, all image px, and the
+        ``(2, 3)`` warp matrix with the sample axes filled in (its shift is set per patch)."""
         key = (float(spacing), tuple(shape))
         hit = self._layouts.get(key)
         if hit is None:
@@ -502,7 +503,8 @@ def _omp(gram: np.ndarray, xy: np.ndarray, k: int) -> list:
     (``tests/test_eyes.py`` checks), without its per-column copy and row/column swaps of the
     ``P x P`` Gram matrix: the chosen atoms' columns are gathered instead. Like it, the pursuit
     stops early when an atom is chosen twice, its correlation vanishes or it is dependent on the
-    chosen ones."""
+    chosen ones. (The one possible difference: of two atoms with exactly equal ``|correlation|``
+    this takes the lower index, scikit-learn the first in its permuted order.)"""
     from math import sqrt
 
     dtype = gram.dtype
