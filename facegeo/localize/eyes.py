@@ -14,9 +14,10 @@ dictionary of a scale is the concatenation ``A_s = [A_{s,1}, ..., A_{s,P}]`` (Eq
 
 Localisation (Algorithm 5): start from the mean training centre ``L_0``; at each scale, from the
 coarsest, take the patch at the current estimate, code it with ``k`` atoms by orthogonal matching
-pursuit (scikit-learn's ``orthogonal_mp_gram``, Eqs. 2.31-2.32), compute the residual of each
-position's share of the code (Eq. 2.33), take the position with the smallest residual (Eq. 2.34)
-and move the estimate by minus that position's offset (Eq. 2.35). The per-scale estimates are
+pursuit (Eqs. 2.31-2.32; the codes of scikit-learn's ``orthogonal_mp_gram`` to the bit, without its
+copies), compute the residual of each position's share of the code (Eq. 2.33), take the position
+with the smallest residual (Eq. 2.34) and move the estimate by minus that position's offset
+(Eq. 2.35). The per-scale estimates are
 fused by mean shift on the kernel density of Eq. 2.36 (Gaussian kernel, bandwidth
 ``bandwidth * spacing[s]``).
 
@@ -38,6 +39,7 @@ frontal view), row 1 the subject's **left** eye (iBUG 42-47); :data:`EYE_ORDER` 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -82,6 +84,11 @@ def eye_frame(landmarks, eye: int) -> np.ndarray:
     lm = check_array("landmarks", landmarks, (None, 2))
     if len(lm) < 48:
         raise InputError(f"landmarks: expected the 68 iBUG points, got {len(lm)}")
+    return _eye_frame(lm, eye)
+
+
+def _eye_frame(lm: np.ndarray, eye: int) -> np.ndarray:
+    """:func:`eye_frame` of checked landmarks ``(>= 48, 2)`` float64."""
     outer, inner = lm[_CORNERS[eye][0]], lm[_CORNERS[eye][1]]
     d = float(np.hypot(*(inner - outer)))
     if not d > 1.0:
@@ -117,13 +124,11 @@ def _reach(model: "EyeModel", frames, size) -> tuple:
     """Image box ``(x0, y0, x1, y1)``, clipped to an image of ``size = (w, h)`` px and never empty,
     holding every pixel the coarse-to-fine search of ``model`` can read in the eye frames ``frames``
     (start, the largest move of every scale, half a patch, the blur's reach)."""
-    half = 0.5 * np.hypot(*model.patch_shape)
-    moves = sum(float(np.max(np.linalg.norm(o, axis=1))) for o in model.offsets)
-    reach = float(np.linalg.norm(model.start)) + moves * max(1, model.iterations) + half * float(np.max(model.spacing))
+    reach, widest = model._reach
     lo, hi = [], []
     for m in frames:
         px = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))
-        r = reach * px + 3.0 * 0.45 * px * float(np.max(model.spacing)) + 4.0
+        r = reach * px + 3.0 * 0.45 * px * widest + 4.0
         lo.append(m[:, 2] - r)
         hi.append(m[:, 2] + r)
     w, h = size
@@ -143,6 +148,28 @@ class _EyeView:
         self.gray = gray
         self.m = m
         self.px = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))   # image px per normalised px
+        self._axes_t, self._origin = m[:, :2].T, m[:, 2]
+        self._layouts: dict = {}
+
+    def _layout(self, spacing: float, shape) -> tuple:
+        """What :meth:`patches` needs of a ``shape`` patch at ``spacing``, whatever its centre
+        (computed once per scale): ``(half, sigma, span, pad, warp)``, the offset (2,) from the
+        patch centre to its first sample, the blur's sd, the span of the patch corners about its
+        first sample (x low, y low, x high, y high) and the crop's pad, all image px, and the
+        ``(2, 3)`` warp matrix with the sample axes filled in (its shift is set per patch)."""
+        key = (float(spacing), tuple(shape))
+        hit = self._layouts.get(key)
+        if hit is None:
+            ph, pw = shape
+            a = self.m[:, :2] * spacing
+            half = a @ np.array([(pw - 1) / 2.0, (ph - 1) / 2.0])
+            r = self.px * spacing
+            sigma = 0.45 * np.sqrt(max(r * r - 1.0, 0.0))
+            span = a @ np.array([[0, pw - 1, 0, pw - 1], [0, 0, ph - 1, ph - 1]], float)
+            warp = np.empty((2, 3))
+            warp[:, :2] = a
+            hit = self._layouts[key] = (half, sigma, (*span.min(1), *span.max(1)), int(np.ceil(3 * sigma)) + 2, warp)
+        return hit
 
     def patch(self, centre, spacing: float, shape) -> np.ndarray:
         """``shape`` samples, ``spacing`` normalised px apart, centred on normalised ``centre``."""
@@ -154,34 +181,30 @@ class _EyeView:
         import cv2
 
         ph, pw = shape
-        a = self.m[:, :2] * spacing
-        origins = np.atleast_2d(centres) @ self.m[:, :2].T + self.m[:, 2] \
-            - a @ np.array([(pw - 1) / 2.0, (ph - 1) / 2.0])
-        r = self.px * spacing
-        sigma = 0.45 * np.sqrt(max(r * r - 1.0, 0.0))
-        span = a @ np.array([[0, pw - 1, 0, pw - 1], [0, 0, ph - 1, ph - 1]], float)
-        pad = int(np.ceil(3 * sigma)) + 2
+        half, sigma, (sx0, sy0, sx1, sy1), pad, warp = self._layout(spacing, shape)
+        centres = np.asarray(centres, float)
+        origins = (centres if centres.ndim == 2 else centres[None]) @ self._axes_t + self._origin - half
+        lo, hi = (origins[0], origins[0]) if len(origins) == 1 else (origins.min(0), origins.max(0))
         h, w = self.gray.shape
-        (x0, y0), (x1, y1) = np.floor(origins.min(0) + span.min(1)), np.ceil(origins.max(0) + span.max(1))
-        x0, y0 = min(max(int(x0) - pad, 0), w - 1), min(max(int(y0) - pad, 0), h - 1)
-        x1, y1 = min(max(int(x1) + pad + 1, x0 + 1), w), min(max(int(y1) + pad + 1, y0 + 1), h)
+        x0, y0 = min(max(math.floor(lo[0] + sx0) - pad, 0), w - 1), min(max(math.floor(lo[1] + sy0) - pad, 0), h - 1)
+        x1 = min(max(math.ceil(hi[0] + sx1) + pad + 1, x0 + 1), w)
+        y1 = min(max(math.ceil(hi[1] + sy1) + pad + 1, y0 + 1), h)
         crop = self.gray[y0:y1, x0:x1]
         if sigma > 0.25:
             crop = cv2.GaussianBlur(crop, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
-        warp = np.empty((2, 3))
-        warp[:, :2] = a
         out = np.empty((len(origins), ph, pw), np.float32)
-        for j, o in enumerate(origins):
-            warp[:, 2] = o - (x0, y0)
-            out[j] = cv2.warpAffine(crop, warp, (pw, ph), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                    borderMode=cv2.BORDER_REPLICATE)
+        for j, (ox, oy) in enumerate(origins):
+            warp[0, 2], warp[1, 2] = ox - x0, oy - y0
+            cv2.warpAffine(crop, warp, (pw, ph), dst=out[j], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_REPLICATE)
         return out
 
 
 def _unit(patches: np.ndarray) -> np.ndarray:
     """Columns (or one vector) made zero-mean and unit-length (flat ones stay zero)."""
-    x = patches - patches.mean(axis=0, keepdims=True)
-    n = np.linalg.norm(x, axis=0, keepdims=True)
+    # the arithmetic of .mean(axis=0) and np.linalg.norm(axis=0), without their Python layers
+    x = patches - np.add.reduce(patches, axis=0, keepdims=True) / len(patches)
+    n = np.sqrt(np.add.reduce(x * x, axis=0, keepdims=True))
     return x / np.where(n > 1e-9, n, 1.0)
 
 
@@ -243,6 +266,14 @@ class EyeModel:
     def _grams(self):
         # float32 in the solver's layout: it copies the Gram matrix for every eye it codes
         return tuple(np.asfortranarray(a.T @ a, dtype=np.float32) for a in self.atoms)
+
+    @cached_property
+    def _reach(self):
+        # normalised px the search can read from the frame origin (see _reach), and the widest spacing
+        half = 0.5 * np.hypot(*self.patch_shape)
+        moves = sum(float(np.max(np.linalg.norm(o, axis=1))) for o in self.offsets)
+        widest = float(np.max(self.spacing))
+        return float(np.linalg.norm(self.start)) + moves * max(1, self.iterations) + half * widest, widest
 
     @cached_property
     def _centred(self):
@@ -460,19 +491,61 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
                     float(gate_ratio), float(gate_radius), info=meta)
 
 
-def _omp_gram(gram, xy, k):
-    """scikit-learn's ``orthogonal_mp_gram`` without its per-call argument checks (inputs are ours)."""
-    import warnings
+_LAPACK: dict = {}
 
-    import sklearn
-    from sklearn.linear_model import orthogonal_mp_gram
 
-    with sklearn.config_context(skip_parameter_validation=True, assume_finite=True), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)     # "ended prematurely": fewer atoms suffice
-        # the solver permutes the Gram matrix in place: with two or more columns it copies it per
-        # column anyway (so the up-front copy is skipped), with one it must copy it first
-        return orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k, copy_Gram=xy.ndim == 1 or xy.shape[1] < 2,
-                                  copy_Xy=True)   # the caller keeps Xy (the solver overwrites it)
+def _omp(gram: np.ndarray, xy: np.ndarray, k: int) -> list:
+    """Orthogonal matching pursuit on a Gram matrix: per column of ``xy (P, E)`` the selected atoms
+    ``(n,) int`` in order of selection and their coefficients ``(n,)``, ``n <= k``.
+
+    The arithmetic of scikit-learn's ``orthogonal_mp_gram`` (Cholesky updates with LAPACK's
+    ``trtrs``/``potrs`` in the dtype of ``gram``), so the codes are the same to the bit
+    (``tests/test_eyes.py`` checks), without its per-column copy and row/column swaps of the
+    ``P x P`` Gram matrix: the chosen atoms' columns are gathered instead. Like it, the pursuit
+    stops early when an atom is chosen twice, its correlation vanishes or it is dependent on the
+    chosen ones. (The one possible difference: of two atoms with exactly equal ``|correlation|``
+    this takes the lower index, scikit-learn the first in its permuted order.)"""
+    from math import sqrt
+
+    dtype = gram.dtype
+    if dtype not in _LAPACK:
+        from scipy.linalg import get_blas_funcs, get_lapack_funcs
+
+        z = np.zeros((1, 1), dtype)
+        _LAPACK[dtype] = (get_blas_funcs("nrm2", (z,)), *get_lapack_funcs(("trtrs", "potrs"), (z,)))
+    nrm2, trtrs, potrs = _LAPACK[dtype]
+    eps = np.finfo(dtype).eps
+    diag = np.diagonal(gram)
+    cols = np.empty((len(gram), k), dtype, order="F")    # Gram columns of the chosen atoms
+    chol = np.empty((k, k), dtype)                       # lower Cholesky factor of their Gram block
+    sel = np.empty(k, dtype)                             # their entries of xy
+    out = []
+    for target in np.ascontiguousarray(xy.T):
+        alpha, chosen, gamma, n = target, [], np.empty(0, dtype), 0
+        while True:
+            lam = int(np.abs(alpha).argmax())
+            if lam in chosen or alpha[lam] ** 2 < eps:
+                break
+            if n:
+                row = chol[n, :n]
+                row[:] = cols[lam, :n]
+                trtrs(chol[:n, :n].T, row, overwrite_b=True, lower=False, trans=True, unitdiag=False)
+                rest = diag[lam] - nrm2(row) ** 2
+                if rest <= eps:
+                    break
+                chol[n, n] = sqrt(rest)
+            else:
+                chol[0, 0] = sqrt(diag[lam])
+            chosen.append(lam)
+            cols[:, n] = gram[:, lam]
+            sel[n] = target[lam]
+            n += 1
+            gamma, _ = potrs(chol[:n, :n], sel[:n], lower=True, overwrite_b=False)
+            if n == k:
+                break
+            alpha = target - np.dot(cols[:, :n], gamma)
+        out.append((np.array(chosen, np.intp), gamma))
+    return out
 
 
 def _code_step(model: EyeModel, s: int, y: np.ndarray):
@@ -483,19 +556,22 @@ def _code_step(model: EyeModel, s: int, y: np.ndarray):
     ``||y - A_p x_p||^2 = ||y||^2 - 2 x_p . (A_p^T y) + x_p^T G_pp x_p``."""
     a, gram, where = model.atoms[s], model._grams[s], model.atom_position[s]
     xy = (a.T @ y).astype(np.float32)
-    x = _omp_gram(gram, xy, min(model.sparsity, a.shape[1])).reshape(a.shape[1], -1)
+    codes = _omp(gram, xy, min(model.sparsity, a.shape[1]))
     yy = np.einsum("ij,ij->j", y, y)
     best = np.full(y.shape[1], -1)
     best_r = np.ones(y.shape[1])
-    for e in range(y.shape[1]):
-        nz = np.flatnonzero(x[:, e])
+    for e, (chosen, coef) in enumerate(codes):
+        order = chosen.argsort()                    # atom order, as a dense code's non-zeros
+        nz, c = chosen[order], coef[order]
+        if not c.all():
+            nz, c = nz[c != 0], c[c != 0]
         if nz.size == 0:
             continue
-        c, pos = x[nz, e], where[nz]
-        same = pos[:, None] == pos[None, :]
-        per_atom = c * ((gram[np.ix_(nz, nz)] * same) @ c - 2.0 * xy[nz, e])
-        uniq, inv = np.unique(pos, return_inverse=True)
-        r = np.sqrt(np.maximum(yy[e] + np.bincount(inv, per_atom), 0.0))
+        pos = where[nz]
+        same = pos[:, None] == pos
+        per_atom = c * ((gram[nz[:, None], nz] * same) @ c - 2.0 * xy[nz, e])
+        uniq = np.unique(pos)
+        r = np.sqrt(np.maximum(yy[e] + np.bincount(uniq.searchsorted(pos), per_atom), 0.0))
         j = int(np.argmin(r))
         if r[j] < best_r[e]:
             best[e], best_r[e] = int(uniq[j]), float(r[j])
@@ -509,13 +585,15 @@ def _mean_shift(points: np.ndarray, widths: np.ndarray, start: np.ndarray, steps
     mean shift reaches from its start, ``(n, 2)``, and the density there, ``(n,)`` in (0, 1]."""
     q = start.copy()
     inv = 1.0 / widths ** 2
+    half = -0.5 * inv               # d2 * (-0.5 inv) == (-0.5 d2) * inv: halving is exact
     for _ in range(steps):
-        k = np.exp(-0.5 * np.sum((points - q[:, None]) ** 2, axis=2) * inv)
-        w = k * inv
-        tot = w.sum(1)
+        d = points - q[:, None]
+        w = np.exp(np.add.reduce(d * d, axis=2) * half) * inv
+        tot = np.add.reduce(w, axis=1)
         ok = tot > 1e-300
-        new = np.where(ok[:, None], np.einsum("ns,nsk->nk", w, points) / np.where(ok, tot, 1.0)[:, None], q)
-        done = np.all(np.hypot(*(new - q).T) < 1e-4)
+        num = np.einsum("ns,nsk->nk", w, points)
+        new = num / tot[:, None] if ok.all() else np.where(ok[:, None], num / np.where(ok, tot, 1.0)[:, None], q)
+        done = (np.hypot(*(new - q).T) < 1e-4).all()
         q = new
         if done:
             break
@@ -527,16 +605,19 @@ def _locate(model: EyeModel, views):
     """Both eyes coarse to fine in lockstep (one OMP call per step); normalised results."""
     n = len(views)
     q = np.tile(np.asarray(model.start, float), (n, 1))
-    cands, fit = [], np.zeros(n)
+    cands = []
     for s, sp in enumerate(model.spacing):
         for _ in range(max(1, model.iterations)):
-            y = _unit(np.stack([v.patch(q[e], sp, model.patch_shape).ravel() for e, v in enumerate(views)],
+            y = _unit(np.stack([v.patches(q[e:e + 1], sp, model.patch_shape).reshape(-1) for e, v in enumerate(views)],
                                axis=1).astype(np.float64))
             p, r = _code_step(model, s, y)
             ok = p >= 0
-            q[ok] -= model.offsets[s][p[ok]]        # Eq. 2.35: L_s = L_{s-1} + L_0 - L_y
-            fit = np.where(ok, np.maximum(0.0, 1.0 - r * r), 0.0)
+            if ok.all():
+                q -= model.offsets[s][p]            # Eq. 2.35: L_s = L_{s-1} + L_0 - L_y
+            else:
+                q[ok] -= model.offsets[s][p[ok]]
         cands.append(q.copy())
+    fit = np.where(ok, np.maximum(0.0, 1.0 - r * r), 0.0)     # of the last (finest) code
     cands = np.stack(cands, axis=1)                 # (n, S, 2)
     widths = model.bandwidth * np.asarray(model.spacing)
     out, dens = _mean_shift(cands, widths, cands[:, -1])
@@ -549,9 +630,10 @@ def _centred_residual(model: EyeModel, views, qs) -> np.ndarray:
     scales, ``(len(qs), n)`` in [0, 1]."""
     qs = np.asarray(qs, float)                       # (k, n, 2)
     r = np.zeros(qs.shape[:2])
+    d = model.patch_shape[0] * model.patch_shape[1]
     for s, sp in enumerate(model.spacing):
         y = np.stack([v.patches(qs[:, e], sp, model.patch_shape).reshape(len(qs), -1) for e, v in enumerate(views)],
-                     axis=1).reshape(-1, int(np.prod(model.patch_shape))).T     # (d, k * n), j-major
+                     axis=1).reshape(-1, d).T     # (d, k * n), j-major
         y = _unit(y.astype(np.float64))
         c = model._centred[s].T @ y
         r += np.sqrt(np.maximum(np.einsum("ij,ij->j", y, y) - np.einsum("ij,ij->j", c, c), 0.0)).reshape(qs.shape[:2])
@@ -617,7 +699,7 @@ def locate_eye_centres(image, landmarks, *, model: EyeModel | None = None, retur
     if not isinstance(model, EyeModel):
         raise InputError(f"model: expected an EyeModel, got {type(model).__name__}")
     lm = check_array("landmarks", landmarks, (68, 2))
-    frames = [eye_frame(lm, e) for e in range(2)]
+    frames = [_eye_frame(lm, e) for e in range(2)]
     from ..imageio import load_image
 
     image = load_image(image)
