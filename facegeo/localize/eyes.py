@@ -14,11 +14,10 @@ dictionary of a scale is the concatenation ``A_s = [A_{s,1}, ..., A_{s,P}]`` (Eq
 
 Localisation (Algorithm 5): start from the mean training centre ``L_0``; at each scale, from the
 coarsest, take the patch at the current estimate, code it with ``k`` atoms by orthogonal matching
-pursuit (Eqs. 2.31-2.32; the codes of scikit-learn's ``orthogonal_mp_gram`` to the bit, without its
-copies), compute the residual of each position's share of the code (Eq. 2.33), take the position
-with the smallest residual (Eq. 2.34) and move the estimate by minus that position's offset
-(Eq. 2.35). The per-scale estimates are
-fused by mean shift on the kernel density of Eq. 2.36 (Gaussian kernel, bandwidth
+pursuit (scikit-learn's ``orthogonal_mp_gram``, Eqs. 2.31-2.32), compute the residual of each
+position's share of the code (Eq. 2.33), take the position with the smallest residual (Eq. 2.34) and
+move the estimate by minus that position's offset (Eq. 2.35). The per-scale estimates are fused by
+mean shift on the kernel density of Eq. 2.36 (Gaussian kernel, bandwidth
 ``bandwidth * spacing[s]``).
 
 Confidence gate (beyond the thesis; ``gate_ratio``, ``gate_radius`` of :class:`EyeModel`): the
@@ -491,60 +490,25 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
                     float(gate_ratio), float(gate_radius), info=meta)
 
 
-_LAPACK: dict = {}
-
-
 def _omp(gram: np.ndarray, xy: np.ndarray, k: int) -> list:
-    """Orthogonal matching pursuit on a Gram matrix: per column of ``xy (P, E)`` the selected atoms
-    ``(n,) int`` in order of selection and their coefficients ``(n,)``, ``n <= k``.
+    """Orthogonal matching pursuit on a Gram matrix (scikit-learn's ``orthogonal_mp_gram``, without
+    its per-call argument checks: the inputs are ours): per column of ``xy (P, E)`` the selected
+    atoms ``(n,) int`` (ascending) and their coefficients ``(n,)``, ``n <= k``."""
+    import warnings
 
-    The arithmetic of scikit-learn's ``orthogonal_mp_gram`` (Cholesky updates with LAPACK's
-    ``trtrs``/``potrs`` in the dtype of ``gram``), so the codes are the same to the bit
-    (``tests/test_eyes.py`` checks), without its per-column copy and row/column swaps of the
-    ``P x P`` Gram matrix: the chosen atoms' columns are gathered instead. Like it, the pursuit
-    stops early when an atom is chosen twice, its correlation vanishes or it is dependent on the
-    chosen ones. (The one possible difference: of two atoms with exactly equal ``|correlation|``
-    this takes the lower index, scikit-learn the first in its permuted order.)"""
-    from math import sqrt
+    import sklearn
+    from sklearn.linear_model import orthogonal_mp_gram
 
-    dtype = gram.dtype
-    if dtype not in _LAPACK:
-        from scipy.linalg import get_blas_funcs, get_lapack_funcs
-
-        z = np.zeros((1, 1), dtype)
-        _LAPACK[dtype] = (get_blas_funcs("nrm2", (z,)), *get_lapack_funcs(("trtrs", "potrs"), (z,)))
-    nrm2, trtrs, potrs = _LAPACK[dtype]
-    eps = np.finfo(dtype).eps
-    diag = np.diagonal(gram)
-    cols = np.empty((len(gram), k), dtype, order="F")    # Gram columns of the chosen atoms
-    chol = np.empty((k, k), dtype)                       # lower Cholesky factor of their Gram block
-    sel = np.empty(k, dtype)                             # their entries of xy
+    with sklearn.config_context(skip_parameter_validation=True, assume_finite=True), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # "ended prematurely": fewer atoms suffice
+        # the solver permutes the Gram matrix in place: with two or more columns it copies it per
+        # column anyway (so the up-front copy is skipped), with one it must copy it first
+        x = orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k, copy_Gram=xy.ndim == 1 or xy.shape[1] < 2,
+                               copy_Xy=True).reshape(len(gram), -1)   # the caller keeps Xy
     out = []
-    for target in np.ascontiguousarray(xy.T):
-        alpha, chosen, gamma, n = target, [], np.empty(0, dtype), 0
-        while True:
-            lam = int(np.abs(alpha).argmax())
-            if lam in chosen or alpha[lam] ** 2 < eps:
-                break
-            if n:
-                row = chol[n, :n]
-                row[:] = cols[lam, :n]
-                trtrs(chol[:n, :n].T, row, overwrite_b=True, lower=False, trans=True, unitdiag=False)
-                rest = diag[lam] - nrm2(row) ** 2
-                if rest <= eps:
-                    break
-                chol[n, n] = sqrt(rest)
-            else:
-                chol[0, 0] = sqrt(diag[lam])
-            chosen.append(lam)
-            cols[:, n] = gram[:, lam]
-            sel[n] = target[lam]
-            n += 1
-            gamma, _ = potrs(chol[:n, :n], sel[:n], lower=True, overwrite_b=False)
-            if n == k:
-                break
-            alpha = target - np.dot(cols[:, :n], gamma)
-        out.append((np.array(chosen, np.intp), gamma))
+    for e in range(x.shape[1]):
+        nz = np.flatnonzero(x[:, e])
+        out.append((nz, x[nz, e]))
     return out
 
 
