@@ -57,6 +57,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from facegeo.fileio import write_report  # noqa: E402
 from facegeo.fit.defaults import fit_defaults  # noqa: E402
@@ -122,6 +123,71 @@ def run_clip(job):
     return results
 
 
+FRANCK_CHECK = ((0, 1000), (1000, 2000))
+"""franck.webm frame ranges of the real-track check of ``--bound`` (the clips of ``bench_video_fit.py --franck``)."""
+
+
+def bound_grid(args, pool) -> list[str]:
+    """``--bound``: the mixture kind's ``prior_bound`` over the given values on the validation clips
+    (seeds 3000+k, every model family and trajectory; mean mesh / expr / jitter), then on the real
+    tracks of :data:`FRANCK_CHECK` with the corpus models: iterations, converged, landmark rms, the
+    mean sum of the negative weights per frame, and how well the smile weights (``smile`` +
+    ``asym_smile``) separate the hand-labelled smiling from the neutral frames of the labels'
+    validation half (``eval_model_selection.split``): the AUC. Returns the report's lines."""
+    from eval_model_selection import LABELS, SMILES, split
+
+    from facegeo.fit import fit_video
+    from facegeo.paths import shared_data_dir
+
+    values = [float(v) for v in args.bound]
+    lines = ["## prior_bound of the mixture kind on validation clips (seeds 3000+k) and franck.webm", "",
+             "| model | prior_bound | mesh | expr | jitter | truth jitter | s/clip |",
+             "|---|---|---|---|---|---|---|"]
+    for name in args.models:
+        jobs = [(name, 3000 + k, tr, args.frames, args.noise, args.outliers,
+                 [("video", "mixture", {"prior_bound": v}) for v in values])
+                for tr in args.trajectories for k in range(args.validation)]
+        score = {}
+        for run, out in _map(pool, jobs):
+            score.setdefault(run[-1]["prior_bound"], []).append(out)
+        for v in values:
+            m = {q: float(np.mean([o[q] for o in score[v]])) for q in ("mesh", "expr", "jitter", "truth", "seconds")}
+            lines.append(f"| {name} | {v:g} | {m['mesh']:.4f} | {m['expr']:.4f} | {m['jitter']:.4f} | "
+                         f"{m['truth']:.4f} | {m['seconds']:.1f} |")
+            print(lines[-1], flush=True)
+    data = shared_data_dir()
+    if data is None or not (data / "video" / "franck.webm").is_file():
+        return lines + ["", "(franck check skipped: no shared data)", ""]
+    import json
+    import warnings
+
+    from facegeo.video.track import track_video
+
+    labels = json.loads(LABELS.read_text())["labels"]
+    val = set(split(labels)[0])
+    models, _, definition, _ = models_of("corpus")
+    lines += ["", "| franck frames | prior_bound | iterations | converged | landmark rms px | negative weight sum "
+              "per frame | smile AUC (labelled validation frames) |", "|---|---|---|---|---|---|---|"]
+    for start, stop in FRANCK_CHECK:
+        x = track_video(data / "video" / "franck.webm", start=start, stop=stop, progress=False).landmarks
+        frames = [f for f in sorted(val) if start <= f < stop]
+        smile = np.array([labels[str(f)] == "smile" for f in frames])
+        for v in values:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                fit = fit_video(x, models, definition, kind="mixture", prior_bound=v)
+            w = sum(fit.expressions[:, fit.names.index(n)] for n in SMILES if n in fit.names)
+            score = w[np.array(frames) - start]
+            pos, neg = score[smile], score[~smile]
+            auc = float(np.mean(pos[:, None] > neg[None, :]) + 0.5 * np.mean(pos[:, None] == neg[None, :])) \
+                if len(pos) and len(neg) else float("nan")
+            lines.append(f"| {start}-{stop - 1} ({int(smile.sum())} smile / {int((~smile).sum())} neutral) | {v:g} | "
+                         f"{fit.iterations} | {fit.converged} | {np.nanmean(fit.rms):.3f} | "
+                         f"{np.minimum(fit.expressions, 0).sum(1).mean():.3f} | {auc:.3f} |")
+            print(lines[-1], flush=True)
+    return lines + [""]
+
+
 def _map(pool, jobs):
     done = pool.map(run_clip, jobs, chunksize=1) if pool is not None else [run_clip(j) for j in jobs]
     return [r for clip in done for r in clip]
@@ -137,6 +203,9 @@ def main(argv=None) -> int:
     ap.add_argument("--test", type=int, default=2, help="test clips per model and trajectory (seeds 1000+k)")
     ap.add_argument("--validation", type=int, default=1, help="validation clips per model and trajectory (3000+k)")
     ap.add_argument("--tune", action="store_true", help="choose the smoothness weights on the validation clips")
+    ap.add_argument("--bound", type=float, nargs="+", default=None, metavar="W",
+                    help="choose prior_bound of the mixture kind among these values on the validation clips "
+                         "(and the franck check; the test table then uses the stored value)")
     ap.add_argument("--noise", type=float, default=1.0)
     ap.add_argument("--outliers", type=float, default=0.02)
     ap.add_argument("--jobs", type=int, default=2)
@@ -183,6 +252,8 @@ def main(argv=None) -> int:
                          f"{mean[key][0]:.3f} / {mean[key][1]:.3f} / {mean[key][2]:.4f} |")
             print(lines[-1], flush=True)
         lines.append("")
+    if args.bound:
+        lines += bound_grid(args, pool)
     lines += ["## Test clips (seeds 1000+k; means over clips)", "",
               "| model | trajectory | kind | method | mesh mm | expr mm | jitter mm | truth jitter | landmark rms px | s/clip |",
               "|---|---|---|---|---|---|---|---|---|---|"]

@@ -122,6 +122,7 @@ COARSE_FRAMES = 100          # about this many frames in the coarse clip
 COARSE_TOL = 1e-3            # the coarse fit's tolerance (it is only a start)
 COARSE_MESH_TOL = 0.1        # and its mesh_tol (mm)
 COARSE_CHORD_ROUNDS = 3      # chord rounds per joint step of a fit from a coarse start
+_BOUND_ROUNDS = 5            # active-set solves of the expression step with the mixture weights' bound
 _RIDGE = 1e-9                # relative ridge if a banded system is not positive definite
 
 
@@ -250,6 +251,7 @@ class _Bilinear:
     gamma0: np.ndarray
     b0: np.ndarray
     means: list
+    bounded: bool = False
     last: tuple | None = field(default=None, repr=False)
 
     @property
@@ -292,7 +294,7 @@ def _mixture_parts(models: dict, names: list, rows) -> _Bilinear:
     id_rows = np.vstack([np.sqrt(1.0 / len(mdl)) * coefficient_map(x).T for x in mdl])
     return _Bilinear(mean_n, jac_n, dd, np.ascontiguousarray(gg), id_rows, np.zeros(len(id_rows)),
                      JOINT_RIDGE * np.eye(m), np.ones(len(mdl) - 1), np.zeros(len(mdl) - 1), np.zeros(m),
-                     np.zeros(len(mdl) - 1), [x.mean for x in mdl])
+                     np.zeros(len(mdl) - 1), [x.mean for x in mdl], bounded=True)
 
 
 _TENSOR_CACHE: dict[int, tuple] = {}
@@ -412,6 +414,27 @@ def _banded_solve(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return cho_solve_banded((factor, False), rhs, check_finite=False)
 
 
+def _banded_forward(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``U^-T rhs`` for the upper Cholesky factor ``U`` of :func:`_factor_banded` (LAPACK ``dtbtrs``):
+    the first half of :func:`_banded_solve`."""
+    from scipy.linalg.lapack import dtbtrs
+
+    out, info = dtbtrs(factor, rhs, uplo="U", trans="T")
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dtbtrs: info {info}")
+    return out
+
+
+def _banded_back(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``U^-1 rhs`` (the second half of :func:`_banded_solve`)."""
+    from scipy.linalg.lapack import dtbtrs
+
+    out, info = dtbtrs(factor, rhs, uplo="U", trans="N")
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dtbtrs: info {info}")
+    return out
+
+
 # ----------------------------------------------------------------------------- cameras, batched
 
 def _rotations(params: np.ndarray):
@@ -487,6 +510,16 @@ class _Frames:
         self.params = np.zeros((len(x), 6))
         self.sref = np.ones(len(x))
         self.sw = np.sqrt(w)
+
+    def jaw_union(self):
+        """``(u (n,), pos (F', 17))``: the distinct jaw rows of the found frames and each jaw point's
+        position in ``u`` (``u[pos] == sel[idx, :17]``); cached while the jaw rows stay the same."""
+        sel = self.sel[self.idx, :N_JAW]
+        hit = getattr(self, "_union", None)
+        if hit is None or not np.array_equal(hit[0], sel):
+            u, inv = np.unique(sel, return_inverse=True)
+            hit = self._union = (sel, u, inv.reshape(sel.shape))
+        return hit[1], hit[2]
 
     def project(self, pts, params=None):
         """``pts (F', k, 3)`` at the found frames -> (F', k, 2) px."""
@@ -644,6 +677,14 @@ class _Energy:
             self._smooth = (ab0, banded_to_sparse(ab0), offset)
         return self._smooth
 
+    def bound(self, b):
+        """The mixture weights' bound term at ``b (F, E)``: ``(value, gradient (F, E), below (F, E), over (F,))``
+        (:func:`_bound_terms`; value 0 and None else)."""
+        weight = self.s * self.lam.get("prior_bound", 0.0) if self.m.bounded else 0.0
+        if weight == 0:
+            return 0.0, None, None, None
+        return _bound_terms(b, weight)
+
     def __call__(self, gamma, b, residuals=None) -> dict:
         """The energy's terms at ``(gamma, b)`` and the current cameras and correspondences;
         ``residuals``: :func:`_weighted_residuals` there, if at hand."""
@@ -658,10 +699,31 @@ class _Energy:
         dev = b - m.ex_mean
         prior = 0.5 * s * (lam["prior_identity"] * float(rg @ rg) + lam["prior_expression"] *
                            float(np.sum(dev * dev * m.ex_prec))) + 0.5 * float(gamma @ m.id_fixed @ gamma)
+        prior += self.bound(b)[0]
         d1, d2 = np.diff(b, 1, axis=0), np.diff(b, 2, axis=0)
         smooth = 0.5 * s * (lam["smooth"] * float(np.sum(d1 * d1 * m.ex_prec)) +
                             lam["smooth2"] * float(np.sum(d2 * d2 * m.ex_prec)))
         return {"total": data + prior + smooth, "data": data, "smooth": smooth, "prior": prior}
+
+
+def _bound_terms(b: np.ndarray, weight: float):
+    """``1/2 weight sum_t (sum_e min(b_te, 0)^2 + min(1 - sum_e b_te, 0)^2)``: the mixture weights outside
+    the convex range (every weight, the neutral's ``1 - sum_e b_te`` included, in [0, 1]).
+
+    Returns ``(value, gradient (F, E), below (F, E) bool, over (F,) bool)``: ``below`` the weights under 0,
+    ``over`` the frames whose neutral weight is under 0; the Gauss-Newton Hessian per frame is
+    ``weight (diag(below_t) + over_t 1 1^T)`` (:func:`_bound_hessian`)."""
+    lo = np.minimum(b, 0.0)
+    hi = np.minimum(1.0 - b.sum(axis=1), 0.0)
+    value = 0.5 * weight * (float(np.sum(lo * lo)) + float(hi @ hi))
+    return value, weight * (lo - hi[:, None]), lo < 0, hi < 0
+
+
+def _bound_hessian(below: np.ndarray, over: np.ndarray, weight: float) -> np.ndarray:
+    """(F, E, E) the bound term's Hessian per frame at the active sets of :func:`_bound_terms`."""
+    e = below.shape[1]
+    h = below[:, :, None] * np.eye(e)[None] + over[:, None, None] * np.ones((e, e))[None]
+    return weight * h
 
 
 def _landmark_points(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
@@ -723,16 +785,19 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtyp
     def per_frame(sel):
         return wmat @ basis[sel].reshape(f, sel.shape[1], -1).transpose(0, 2, 1)
 
-    def jaw():
-        return per_frame(frames.sel[idx, :N_JAW])
-
+    # the matched jaw rows: few distinct ones over the clip (:meth:`_Frames.jaw_union`), so all of them
+    # are projected in every frame by the shared GEMM and each frame takes its own 17
+    u, pos = frames.jaw_union()
+    pos = pos if at is None else pos[at]
     if isinstance(rows, str):
-        return jaw() + p[:, 4:6, None]
+        return np.take_along_axis(shared(u), pos[:, None, :], axis=2) + p[:, 4:6, None]
     if rows is not None:
         return (shared(rows) if rows.ndim == 1 else per_frame(rows)) + p[:, 4:6, None].astype(dtype)
+    inner = frames.rows.frontal[N_JAW:]
+    both = shared(np.concatenate([inner, u]))
     out = np.empty((f, 2, N_LANDMARKS))
-    out[:, :, N_JAW:] = shared(frames.rows.frontal[N_JAW:])
-    out[:, :, :N_JAW] = jaw()
+    out[:, :, N_JAW:] = both[:, :, :len(inner)]
+    out[:, :, :N_JAW] = np.take_along_axis(both[:, :, len(inner):], pos[:, None, :], axis=2)
     return out + p[:, 4:6, None]
 
 
@@ -744,11 +809,11 @@ def _all_candidates(m: _Bilinear, frames: _Frames, gamma, b) -> np.ndarray:
 def _identity_maps(m: _Bilinear, rows) -> tuple[np.ndarray, np.ndarray]:
     """The identity derivatives arranged for GEMMs per frame chunk: ``(q, 3 E', I)`` over every
     candidate row (gathered at the jaw rows) and ``(3 E', 51 I)`` over the inner rows, ``E' = E``
-    (+1 for the constant ``a``)."""
+    (+1 for the constant ``a``); then the same two in float32 (what :func:`_linearise` forms ``A`` with)."""
     cx = m.c if m.a is None else np.concatenate([m.c, m.a[:, :, None, :]], axis=2)    # (q, 3, E', I)
     every = np.ascontiguousarray(cx.reshape(cx.shape[0], -1, cx.shape[3]))
     inner = np.ascontiguousarray(every[rows.frontal[N_JAW:]].transpose(1, 0, 2)).reshape(every.shape[1], -1)
-    return every, inner
+    return every, inner, every.astype(np.float32), inner.astype(np.float32)
 
 
 class _IdentityRows:
@@ -763,14 +828,14 @@ class _IdentityRows:
     stack. The grouping is built once; :func:`_chord_step` reuses it for ``A^T r`` at new residuals.
     """
 
-    def __init__(self, every: np.ndarray, frames: _Frames, ids, wmat: np.ndarray, jaw: np.ndarray):
+    def __init__(self, every: np.ndarray, frames: _Frames, ids, wmat: np.ndarray, jaw: np.ndarray, union=None):
         import scipy.sparse as sp
 
         f, _, ne = wmat.shape
         self.wmat, self.jaw, self.w, self.sw = wmat, jaw, frames.w, frames.sw
         self.ws = wmat / frames.sref[ids][:, None, None]                          # (f, 2, 3 E')
         self.flat_ws = self.ws.transpose(2, 0, 1).reshape(ne, 2 * f)
-        self.u, inv = np.unique(jaw, return_inverse=True)
+        self.u, inv = np.unique(jaw, return_inverse=True) if union is None else union     # union: (u, pos) of jaw
         self.inv = inv.ravel()
         self.group = sp.csr_matrix((np.ones(f * N_JAW), (self.inv, np.arange(f * N_JAW))),
                                    shape=(len(self.u), f * N_JAW))
@@ -800,24 +865,24 @@ class _IdentityRows:
         return self.flat.T @ (s_all @ self.c).reshape(-1, self.c.shape[2])
 
 
-def _jaw_identity_derivatives(every: np.ndarray, sel: np.ndarray, wmat: np.ndarray, out: np.ndarray) -> None:
-    """``out[t, :, k] = wmat[t] @ every[sel[t, k]]`` ((F', 2, 17, I), written in place) for the jaw rows
-    ``sel (F', 17)``: one GEMM per distinct row over the frames that use it, instead of gathering
-    the (F', 17, 3 E', I) stack of the rows' derivatives."""
-    f = len(sel)
-    u, inv = np.unique(sel, return_inverse=True)
-    inv = inv.ravel()
+def _jaw_identity_derivatives(every: np.ndarray, u: np.ndarray, pos: np.ndarray, wmat: np.ndarray) -> np.ndarray:
+    """``out[t, k] = wmat[t] @ every[u[pos[t, k]]]`` ((F', 17, 2, I)) for the jaw rows ``u[pos] (F', 17)``
+    (:meth:`_Frames.jaw_union`): one GEMM per distinct row over the frames that use it, instead of
+    gathering the (F', 17, 3 E', I) stack of the rows' derivatives."""
+    f = len(pos)
+    inv = pos.ravel()
     order = np.argsort(inv, kind="stable")
     ends = np.cumsum(np.bincount(inv, minlength=len(u)))
-    pairs = np.empty((f * N_JAW, 2, every.shape[2]))
+    pairs = np.empty((f * N_JAW, 2, every.shape[2]), dtype=every.dtype)
     w_pairs = wmat[order // N_JAW]                                     # (P, 2, 3 E') in row order
     start = 0
     for j, end in enumerate(ends):
-        pairs[start:end] = (w_pairs[start:end].reshape(-1, w_pairs.shape[2]) @ every[u[j]]).reshape(end - start, 2, -1)
+        if end > start:
+            np.matmul(w_pairs[start:end], every[u[j]], out=pairs[start:end])
         start = end
-    unsorted = np.empty_like(pairs)
-    unsorted[order] = pairs
-    out[...] = unsorted.reshape(f, N_JAW, 2, -1).transpose(0, 2, 1, 3)
+    back = np.empty_like(order)
+    back[order] = np.arange(len(order))
+    return pairs.take(back, axis=0).reshape(f, N_JAW, 2, -1)
 
 
 def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 64,
@@ -838,44 +903,40 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     weighted Jacobian ``J (F', 136, K)`` itself (rows: x of the 68 landmarks, then y) and the
     :class:`_IdentityRows` that define ``A``, for :func:`_chord_step`.
     """
-    every, inner = maps
+    every, inner, every32, inner32 = maps
     n_i, e = m.n_identity, m.n_expression
     _, mm = m.deform(gamma)
     basis, shape_inner = _shape_basis(m, frames, gamma)                # (q, 3, E + 1), (E + 1, 51 * 3)
     expr_inner = mm[frames.rows.frontal[N_JAW:]].transpose(1, 0, 2).reshape(3, -1)   # (3, 51 E)
     n_f = len(frames.idx)
+    n_in = N_LANDMARKS - N_JAW
     k = e + (6 if with_cameras else 0)
     r_all = np.empty((n_f, 2, N_LANDMARKS))
     cross = np.empty((n_f, n_i, k))
     blocks = np.empty((n_f, k, k))
     g_b = np.empty((n_f, k))
-    a_jaw = np.empty((n_f, 2, N_JAW, n_i), dtype=np.float32)
-    every32, inner32 = every.astype(np.float32), inner.astype(np.float32)
     j_all = np.empty((n_f, 2 * N_LANDMARKS, k)) if keep else None
     lin_all = _linear_parts(frames.params[frames.idx])                 # (F', 2, 3)
     w_all = _kron_maps(lin_all, _identity_coefficients(m, b[frames.idx]))        # (F', 2, 3 E')
-    sel_jaw = frames.sel[frames.idx, :N_JAW].copy()
-    _jaw_identity_derivatives(every32, sel_jaw, w_all.astype(np.float32), a_jaw)
+    u, pos = frames.jaw_union()
+    sel_jaw = u[pos]
+    a_jaw = _jaw_identity_derivatives(every32, u, pos, w_all.astype(np.float32))  # (F', 17, 2, I), unweighted
     for start in range(0, n_f, chunk):
         part = slice(start, start + chunk)
         ids = frames.idx[part]
         f = len(ids)
-        sel = frames.sel[ids]                                          # (f, 68)
         params = frames.params[ids]
         lin, wmat = lin_all[part], w_all[part]
-        amat = np.empty((f, 2, N_LANDMARKS, n_i), dtype=np.float32)
-        amat[:, :, :N_JAW] = a_jaw[part]
-        amat[:, :, N_JAW:] = (wmat.reshape(2 * f, -1).astype(np.float32) @ inner32).reshape(
-            f, 2, N_LANDMARKS - N_JAW, n_i)
+        # A unweighted (the weights go twice onto the smaller J instead): inner rows (f, 2 * 51, I)
+        a_in = (wmat.reshape(2 * f, -1).astype(np.float32) @ inner32).reshape(f, 2 * n_in, n_i)
         sw = frames.sw[None, :] / frames.sref[ids][:, None]           # (f, 68)
-        amat *= sw[:, None, :, None].astype(np.float32)
         coefb = np.concatenate([b[ids], np.ones((f, 1))], axis=1)      # (f, E + 1)
-        pts = _points(basis, shape_inner, sel[:, :N_JAW], coefb)
+        pts = _points(basis, shape_inner, sel_jaw[part], coefb)
         r = lin @ pts.transpose(0, 2, 1) + params[:, 4:6, None] - frames.xp[part]        # (f, 2, 68)
         jac = (j_all[part] if keep else np.empty((f, 2 * N_LANDMARKS, k))).reshape(f, 2, N_LANDMARKS, k)
         ex = jac[..., k - e:]
-        ex[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ expr_inner).reshape(f, 2, N_LANDMARKS - N_JAW, e)
-        ex[:, :, :N_JAW] = (lin[:, None] @ mm[sel[:, :N_JAW]]).transpose(0, 2, 1, 3)
+        ex[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ expr_inner).reshape(f, 2, n_in, e)
+        ex[:, :, :N_JAW] = (lin[:, None] @ mm[sel_jaw[part]]).transpose(0, 2, 1, 3)
         if with_cameras:                                               # d r / d (angles, log scale, t)
             _, drot = _rotations(params)
             sf = np.exp(params[:, 3])[:, None, None] * _FLIP2[None, :, None]
@@ -884,16 +945,17 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
             jac[..., 4:6] = np.eye(2)[None, :, None, :]
         jac *= sw[:, None, :, None]
         r *= sw[:, None, :]
-        a2 = amat.reshape(f, -1, n_i)
         j2 = jac.reshape(f, -1, k)
         r2 = r.reshape(f, -1)
         r_all[part] = r
-        a2t = a2.transpose(0, 2, 1)
         j2t = j2.transpose(0, 2, 1)
-        cross[part] = a2t @ j2.astype(np.float32)
+        jw = (jac * sw[:, None, :, None]).astype(np.float32)          # (f, 2, 68, K)
+        cross[part] = (a_in.transpose(0, 2, 1) @ jw[:, :, N_JAW:].reshape(f, 2 * n_in, k)
+                       + a_jaw[part].reshape(f, 2 * N_JAW, n_i).transpose(0, 2, 1)
+                       @ jw[:, :, :N_JAW].transpose(0, 2, 1, 3).reshape(f, 2 * N_JAW, k))
         blocks[part] = j2t @ j2
         g_b[part] = (j2t @ r2[:, :, None])[..., 0]
-    ident = _IdentityRows(every, frames, frames.idx, w_all, sel_jaw)
+    ident = _IdentityRows(every, frames, frames.idx, w_all, sel_jaw, union=(u, pos))
     h, g = ident.normal(), ident.gradient(r_all)
     if keep:
         return h, g, cross, blocks, g_b, j_all, ident
@@ -919,8 +981,8 @@ def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
 @dataclass
 class _Chord:
     """What a later :func:`_chord_step` reuses of an accepted joint step: its identity Jacobian
-    ``A`` as :class:`_IdentityRows` ``ident``, the weighted Jacobian ``j (F', 136, 6 + E)``, the Cholesky factor of the damped banded block,
-    ``y = Z^-1 C`` (F (6 + E), I) and the Cholesky factor of the Schur complement (None: identity
+    ``A`` as :class:`_IdentityRows` ``ident``, the weighted Jacobian ``j (F', 136, 6 + E)``, the Cholesky factor ``U`` of the damped banded block ``Z = U^T U``,
+    ``y = U^-T C`` (F (6 + E), I) and the Cholesky factor of the Schur complement (None: identity
     held), the smoothness / prior operator ``smooth`` (sparse) and its constant ``offset``."""
 
     ident: _IdentityRows
@@ -966,6 +1028,10 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
     ab0, smooth_op, offset = energy.smooth_system(n_f)
     grad = _smooth_gradient(smooth_op, offset, b, n_f)
     grad[frames.idx] += g_z
+    _, g_bound, below, over = energy.bound(b)
+    if g_bound is not None:                           # the mixture weights' bound at its active sets
+        grad[:, 6:] += g_bound
+        full[:, 6:, 6:] += _bound_hessian(below, over, energy.s * lam["prior_bound"])
     c_full = None
     if not fixed_identity:
         c_full = np.zeros((n_f * k, m.n_identity))
@@ -984,17 +1050,19 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
             dz = -_banded_solve(factor, grad.ravel()).reshape(n_f, k)
             dg = np.zeros_like(gamma)
         else:
-            sol = _banded_solve(factor, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
-            zs, y = sol[:, 0], sol[:, 1:]
-            schur = h_gg + np.diag(mu * diag_g) - c_full.T @ y
+            # with Z = U^T U (the banded factor) the Schur complement's C^T Z^-1 C is Y^T Y, Y = U^-T C:
+            # only the forward substitution of the I columns (half of a full banded solve)
+            sol = _banded_forward(factor, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
+            zs, y = sol[:, 0], sol[:, 1:]                  # U^-T grad, U^-T C
+            schur = h_gg + np.diag(mu * diag_g) - y.T @ y
             schur = 0.5 * (schur + schur.T)
             try:
                 schur_f = cho_factor(schur, check_finite=False)
-                dg = cho_solve(schur_f, -g_g + c_full.T @ zs, check_finite=False)
+                dg = cho_solve(schur_f, -g_g + y.T @ zs, check_finite=False)
             except np.linalg.LinAlgError:
                 schur_f = None
-                dg = np.linalg.lstsq(schur, -g_g + c_full.T @ zs, rcond=None)[0]
-            dz = (-zs - y @ dg).reshape(n_f, k)
+                dg = np.linalg.lstsq(schur, -g_g + y.T @ zs, rcond=None)[0]
+            dz = -_banded_back(factor, zs + y @ dg).reshape(n_f, k)
         dz[lost, :6] = 0.0
         frames.params = params0 + dz[:, :6]
         g_new, b_new = gamma + dg, b + dz[:, 6:]
@@ -1030,13 +1098,16 @@ def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, sca
     n_f = len(b)
     grad = _smooth_gradient(chord.smooth, chord.offset, b, n_f)
     grad[frames.idx] += np.einsum("fnk,fn->fk", chord.j, r)
-    zs = _banded_solve(chord.factor, grad.ravel())
+    g_bound = energy.bound(b)[1]
+    if g_bound is not None:
+        grad[:, 6:] += g_bound
     if chord.y is None:
-        dz, dg = -zs.reshape(n_f, -1), np.zeros_like(gamma)
+        dz, dg = -_banded_solve(chord.factor, grad.ravel()).reshape(n_f, -1), np.zeros_like(gamma)
     else:
+        zs = _banded_forward(chord.factor, grad.ravel())
         g_g = chord.ident.gradient(r.reshape(len(r), 2, -1)) + _identity_prior(m, lam, scale, gamma)[1]
-        dg = cho_solve(chord.schur, -g_g + chord.c_full.T @ zs, check_finite=False)
-        dz = (-zs - chord.y @ dg).reshape(n_f, -1)
+        dg = cho_solve(chord.schur, -g_g + chord.y.T @ zs, check_finite=False)
+        dz = -_banded_back(chord.factor, zs + chord.y @ dg).reshape(n_f, -1)
     dz[~frames.found, :6] = 0.0
     params0 = frames.params
     frames.params = params0 + dz[:, :6]
@@ -1055,8 +1126,13 @@ def _identity_only(gamma, h_gg, g_g):
     return gamma - solve_spd(h_gg, g_g)
 
 
-def _expression_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, n_frames: int):
-    """All expressions minimising the energy with the rest fixed (one banded solve); returns (F, E)."""
+def _expression_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, n_frames: int, energy=None):
+    """All expressions minimising the energy with the rest fixed (one banded solve); returns (F, E).
+
+    With the mixture weights' bound (``energy.bound``, piecewise quadratic) the solve is repeated
+    with the bound's active sets at the last solution until they stop changing (at most
+    :data:`_BOUND_ROUNDS` solves, a semi-smooth Newton iteration); the caller keeps the result only if
+    it lowers the energy."""
     e = m.n_expression
     base, mm = m.deform(gamma)
     ids = frames.idx
@@ -1071,7 +1147,19 @@ def _expression_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, n_fram
     blocks[ids] = j2.transpose(0, 2, 1) @ j2
     g[ids] = (j2.transpose(0, 2, 1) @ rhs.reshape(len(ids), -1, 1))[..., 0]
     ab, prior_rhs = _expression_prior(m, lam, scale, n_frames, blocks)
-    return _solve_banded(ab, g.ravel() + prior_rhs).reshape(n_frames, e)
+    if energy is None or energy.bound(b)[1] is None:
+        return _solve_banded(ab, g.ravel() + prior_rhs).reshape(n_frames, e)
+    weight = scale * lam["prior_bound"]
+    below, over = energy.bound(b)[2:]
+    for _ in range(_BOUND_ROUNDS):
+        ab_k = ab.copy()
+        _add_blocks(ab_k, _bound_hessian(below, over, weight))
+        b = _solve_banded(ab_k, g.ravel() + prior_rhs + np.repeat(weight * over, e)).reshape(n_frames, e)
+        _, _, below_new, over_new = energy.bound(b)
+        if np.array_equal(below_new, below) and np.array_equal(over_new, over):
+            break
+        below, over = below_new, over_new
+    return b
 
 
 def _cameras_of(params: np.ndarray) -> tuple:
@@ -1127,7 +1215,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
               prior_expression: float | None = None, weights=TUNED, family: str = "corpus",
               max_iterations: int = 30, tol: float = 1e-5, contour: str = "closest", neutral: str = "neutral",
               identity=None, coarse: bool = True, mesh_tol: float | None = None,
-              progress: bool = False) -> VideoFitResult:
+              prior_bound: float | None = None, progress: bool = False) -> VideoFitResult:
     """Fit a video's landmark track with one identity, per-frame expressions and cameras (Algorithm 8).
 
     Parameters
@@ -1190,8 +1278,10 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     x, found = _check_video_landmarks(landmarks)
     kind = _resolve_kind(kind, model, family)
     lam = resolve(f"video_{kind}", family, smooth=smooth, smooth2=smooth2, prior_identity=prior_identity,
-                  prior_expression=prior_expression, weights=weights)
-    for k in ("smooth", "smooth2", "prior_identity", "prior_expression"):
+                  prior_expression=prior_expression, weights=weights, prior_bound=prior_bound)
+    if lam["prior_bound"] is None:                          # not stored for the tensor kind
+        lam["prior_bound"] = 0.0
+    for k in ("smooth", "smooth2", "prior_identity", "prior_expression", "prior_bound"):
         if not np.isfinite(lam[k]) or lam[k] < 0:
             raise InputError(f"{k}: expected a non-negative weight, got {lam[k]}")
     w = check_weights(lam["weights"])
@@ -1273,8 +1363,14 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
                 gamma = _identity_only(gamma, h_gg, g_g)
                 energies.append({"iteration": it, "step": "identity", **energy(gamma, b)})
             if it == 1 or not joint_ok:
-                b = _expression_step(bil, frames, gamma, b, lam, scale, n_f)
-                energies.append({"iteration": it, "step": "expression", **energy(gamma, b)})
+                b_new = _expression_step(bil, frames, gamma, b, lam, scale, n_f, energy)
+                e_new = energy(gamma, b_new)
+                # without the bound the step is the exact minimum; with it, kept only if it gains
+                if energy.bound(b)[1] is None or e_new["total"] <= energies[-1]["total"]:
+                    b = b_new
+                else:
+                    e_new = {k: energies[-1][k] for k in ("total", "data", "smooth", "prior")}
+                energies.append({"iteration": it, "step": "expression", **e_new})
             bar.update(1)
             if before - energies[-1]["total"] <= tol * max(before, 1e-30):
                 converged = True
@@ -1324,7 +1420,7 @@ def _coarse_start(x, idx, model, definition, *, kind, lam, family, contour, neut
         warnings.simplefilter("ignore", RuntimeWarning)             # the coarse fit's own convergence
         fit = fit_video(x[sub], model, definition, kind=kind, smooth=lam["smooth"], smooth2=lam["smooth2"],
                         prior_identity=lam["prior_identity"], prior_expression=lam["prior_expression"],
-                        weights=lam["weights"], family=family, tol=COARSE_TOL, mesh_tol=COARSE_MESH_TOL,
+                        prior_bound=lam.get("prior_bound"), weights=lam["weights"], family=family, tol=COARSE_TOL, mesh_tol=COARSE_MESH_TOL,
                         contour=contour, neutral=neutral, identity=identity, coarse=False)
     b = fit.expressions if kind == "tensor" else fit.expressions[:, 1:]
     params = np.array([camera_params(c) for c in fit.cameras])
