@@ -73,12 +73,18 @@ FITS = ("single", "joint", "tensor", "mixture", "pruned", "video_tensor", "video
 # --test 0 --jobs 2` on validation clips (seeds 3000, smile and mixed, 1 px + 2 % outliers): the least
 # mesh + expression error among the settings of jitter <= 2 x the truth's. Only the corpus tensor moved
 # (mesh / expr / jitter 1.052 / 0.538 / 0.021 -> 1.028 / 0.516 / 0.014 mm); its smooth and smooth2
-# and the SFM mixture's identity prior sit at the edge of that grid.
+# and the SFM mixture's identity prior sit at the edge of that grid. "prior_bound" (the mixture kind's
+# weights outside the convex range, session 10) by `python benchmarks/eval_video_fit.py --bound 0 1e-5
+# 1e-4 1e-3 1e-2 --test 0 --validation 2 --frames 80 --jobs 2`: on the validation clips mesh / expr
+# corpus 1.7605 / 0.4462 -> 1.7593 / 0.4359 mm, SFM 2.8838 / 0.6440 -> 2.8888 / 0.5990 at 1e-4; larger
+# values lower expr further (1e-2: 0.359 / 0.494) but raise mesh (+1 % / +7 %) and the landmark rms on
+# the real franck tracks (2.20 -> 2.26 px at 1e-4, 2.66 at 1e-3, 2.98 at 1e-2); with 1e-4 the fit of
+# cap12_edit 0-999 converges (4 iterations; 30 unconverged without the bound).
 _VIDEO_CORPUS = {
     "video_tensor": {"prior_identity": 1.57e-6, "prior_expression": 5.23e-6, "smooth": 5e-4, "smooth2": 0.5,
                      "weights": MOUTH2_WEIGHTS},
     "video_mixture": {"prior_identity": 2.02e-6, "prior_expression": 6.75e-7, "smooth": 5e-3, "smooth2": 5e-2,
-                      "weights": UNIFORM_WEIGHTS},
+                      "weights": UNIFORM_WEIGHTS, "prior_bound": 1e-4},
 }
 
 # Every prior is dimensionless (issue 13): a weight on coefficients in standard deviations of the
@@ -117,7 +123,7 @@ _VIDEO_SFM = {
     "video_tensor": {"prior_identity": 5.21e-6, "prior_expression": 5.21e-6, "smooth": 5e-3, "smooth2": 5e-2,
                      "weights": JAW_HALF_WEIGHTS},
     "video_mixture": {"prior_identity": 5.21e-7, "prior_expression": 6.75e-7, "smooth": 5e-3, "smooth2": 5e-2,
-                      "weights": JAW_HALF_WEIGHTS},
+                      "weights": JAW_HALF_WEIGHTS, "prior_bound": 1e-4},
 }
 _SFM = {
     "single": {"prior": 6.67e-4, "weights": JAW_HALF_WEIGHTS},

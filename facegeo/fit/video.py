@@ -122,6 +122,7 @@ COARSE_FRAMES = 100          # about this many frames in the coarse clip
 COARSE_TOL = 1e-3            # the coarse fit's tolerance (it is only a start)
 COARSE_MESH_TOL = 0.1        # and its mesh_tol (mm)
 COARSE_CHORD_ROUNDS = 3      # chord rounds per joint step of a fit from a coarse start
+_UNION_ROWS = 48             # project the matched jaw rows through their union up to this many distinct rows
 _BOUND_ROUNDS = 5            # active-set solves of the expression step with the mixture weights' bound
 _RIDGE = 1e-9                # relative ridge if a banded system is not positive definite
 
@@ -559,42 +560,70 @@ def _initial_cameras(frames: _Frames, shape_c: np.ndarray) -> None:
 
 def _camera_step(frames: _Frames, pts: np.ndarray, iterations: int = _CAMERA_ITERATIONS) -> None:
     """Levenberg-Marquardt on every found frame's camera, batched; a frame's step is kept only if it
-    lowers its data term. ``pts (F', 68, 3)``: the frames' landmark vertices (fixed here)."""
+    lowers its data term. ``pts (F', 68, 3)``: the frames' landmark vertices (fixed here).
+
+    The points do not move here, so every LM quantity is a function of a few weighted moments per
+    frame, formed once: with ``omega_k = w_k / s_ref^2``, the points ``p_k`` relative to their centroid
+    and the landmarks ``x_k`` relative to their weighted centroid, ``M0 = sum omega``, ``M1 = sum omega p``,
+    ``M2 = sum omega p p^T``, ``X1 = sum omega x``, ``XP = sum omega x p^T``, ``X2 = sum omega |x|^2``; the
+    residual ``L p_k + t - x_k`` (``L = scale diag(1, -1) R[:2]``) has the cost ``tr(L M2 L^T) + 2 t.L M1 +
+    M0 |t|^2 - 2 tr(L XP^T) - 2 t.X1 + X2`` and ``J^T J``, ``J^T r`` follow likewise (no (F', 68, 2, 6) Jacobian)."""
     idx = frames.idx
     centre = pts.mean(1)                                   # translation at the centroid (as lm_solve)
     rel = pts - centre[:, None, :]
     p = frames.params[idx].copy()
     p[:, 4:6] += _apply(_linear_parts(p), centre[:, None])[:, 0]
+    omega = frames.w[None, :] / frames.sref[idx][:, None] ** 2             # (F', 68)
+    m0 = omega.sum(1)
     x = frames.x[idx]
-    wts = (frames.sw[None, :] / frames.sref[idx][:, None])[:, :, None]     # (F', 68, 1)
+    xbar = (omega[:, None, :] @ x)[:, 0] / m0[:, None]                     # (F', 2) weighted centroid
+    xc = x - xbar[:, None, :]
+    orel = np.ascontiguousarray((omega[:, :, None] * rel).transpose(0, 2, 1))     # (F', 3, 68)
+    m1 = orel.sum(2)                                                       # (F', 3)
+    m2 = orel @ rel                                                        # (F', 3, 3)
+    xp = np.ascontiguousarray(xc.transpose(0, 2, 1)) @ orel.transpose(0, 2, 1)    # (F', 2, 3)
+    x1 = np.zeros_like(xbar)                                               # sum omega xc = 0
+    x2 = (omega * (xc * xc).sum(2)).sum(1)
+    p[:, 4:6] -= xbar                                                      # t relative to the centroid
 
-    def residual(q):
-        return (_apply(_linear_parts(q), rel) + q[:, None, 4:6] - x) * wts
+    def cost(lin, t):
+        lm2 = (lin[:, :, :, None] * m2[:, None]).sum(2)                   # (F', 2, 3) L M2
+        lm1 = (lin * m1[:, None]).sum(2)                                   # (F', 2)
+        return ((lm2 * lin).sum((1, 2)) + (t * (2 * lm1 + m0[:, None] * t - 2 * x1)).sum(1)
+                - 2 * (lin * xp).sum((1, 2)) + x2)
 
-    r = residual(p)
-    cost = np.sum(r * r, axis=(1, 2))
+    lin = _linear_parts(p)
+    c0 = cost(lin, p[:, 4:6])
     mu = np.full(len(idx), _MU0)
+    eye6 = np.eye(6)[None]
     for _ in range(int(iterations)):
-        rot, drot = _rotations(p)
+        _, drot = _rotations(p)
         s = np.exp(p[:, 3])[:, None, None] * _FLIP2[None, :, None]
-        jac = np.empty((len(idx), N_LANDMARKS, 2, 6))
-        for i in range(3):
-            jac[:, :, :, i] = _apply(s * drot[i][:, :2, :], rel)
-        jac[:, :, :, 3] = _apply(s * rot[:, :2, :], rel)
-        jac[:, :, :, 4:] = np.eye(2)[None, None]
-        jac *= wts[..., None]
-        j2 = jac.reshape(len(idx), -1, 6)
-        jtj = j2.transpose(0, 2, 1) @ j2
-        jtr = (j2.transpose(0, 2, 1) @ r.reshape(len(idx), -1, 1))[..., 0]
+        d = np.stack([s * drot[0][:, :2], s * drot[1][:, :2], s * drot[2][:, :2], lin], axis=1)   # (F', 4, 2, 3)
+        f = len(idx)
+        d8 = d.reshape(f, 8, 3)
+        dm2 = (d8 @ m2).reshape(f, 4, 6)                                   # D_i M2, flattened
+        dm1 = (d8 @ m1[:, :, None]).reshape(f, 4, 2)                       # D_i M1
+        d6 = d.reshape(f, 4, 6)
+        jtj = np.empty((f, 6, 6))
+        jtj[:, :4, :4] = dm2 @ d6.transpose(0, 2, 1)
+        jtj[:, :4, 4:] = dm1
+        jtj[:, 4:, :4] = dm1.transpose(0, 2, 1)
+        jtj[:, 4:, 4:] = m0[:, None, None] * np.eye(2)
+        t = p[:, 4:6]
+        jtr = np.empty((f, 6))
+        jtr[:, :4] = (dm2 @ lin.reshape(f, 6, 1) + dm1 @ t[:, :, None] - d6 @ xp.reshape(f, 6, 1))[..., 0]
+        jtr[:, 4:] = (lin * m1[:, None]).sum(2) + m0[:, None] * t - x1
         diag = np.maximum(np.diagonal(jtj, axis1=1, axis2=2), 1e-12)
-        a = jtj + (mu[:, None] * diag)[:, :, None] * np.eye(6)[None]
+        a = jtj + (mu[:, None] * diag)[:, :, None] * eye6
         step = -np.linalg.solve(a, jtr[..., None])[..., 0]
         q = p + step
-        rq = residual(q)
-        cq = np.sum(rq * rq, axis=(1, 2))
-        ok = np.isfinite(cq) & (cq < cost)
-        p[ok], r[ok], cost[ok] = q[ok], rq[ok], cq[ok]
+        lin_q = _linear_parts(q)
+        cq = cost(lin_q, q[:, 4:6])
+        ok = np.isfinite(cq) & (cq < c0)
+        p[ok], lin[ok], c0[ok] = q[ok], lin_q[ok], cq[ok]
         mu = np.where(ok, np.maximum(mu / 3, 1e-12), np.minimum(mu * 10, 1e12))
+    p[:, 4:6] += xbar
     p[:, 4:6] -= _apply(_linear_parts(p), centre[:, None])[:, 0]
     frames.params[idx] = p
 
@@ -788,6 +817,11 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtyp
     # the matched jaw rows: few distinct ones over the clip (:meth:`_Frames.jaw_union`), so all of them
     # are projected in every frame by the shared GEMM and each frame takes its own 17
     u, pos = frames.jaw_union()
+    if len(u) > _UNION_ROWS:                            # many distinct rows: the gather is cheaper
+        if isinstance(rows, str):
+            return per_frame(frames.sel[idx, :N_JAW]) + p[:, 4:6, None]
+        if rows is None:
+            rows = frames.sel[idx]
     pos = pos if at is None else pos[at]
     if isinstance(rows, str):
         return np.take_along_axis(shared(u), pos[:, None, :], axis=2) + p[:, 4:6, None]
