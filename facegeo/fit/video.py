@@ -122,7 +122,7 @@ COARSE_FRAMES = 100          # about this many frames in the coarse clip
 COARSE_TOL = 1e-3            # the coarse fit's tolerance (it is only a start)
 COARSE_MESH_TOL = 0.1        # and its mesh_tol (mm)
 COARSE_CHORD_ROUNDS = 3      # chord rounds per joint step of a fit from a coarse start
-_UNION_ROWS = 48             # project the matched jaw rows through their union up to this many distinct rows
+_UNION_ROWS = 100            # project the matched jaw rows through their union up to this many distinct rows
 _BOUND_ROUNDS = 5            # active-set solves of the expression step with the mixture weights' bound
 _RIDGE = 1e-9                # relative ridge if a banded system is not positive definite
 
