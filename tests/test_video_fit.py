@@ -155,3 +155,26 @@ def test_bad_input(corpus, scene):
         fit_video(x, models, definition, smooth=-1.0)
     with pytest.raises(InputError):
         fit_video(x, "corpus", definition)
+
+
+@pytest.mark.filterwarnings("ignore:fit_video. not converged")
+def test_prior_bound_pulls_the_mixture_weights_into_the_convex_range(corpus, scene):
+    models, _, definition = corpus
+    x = noisy_track(scene, sigma=2.0, outlier_rate=0.05)
+    free = fit_video(x, models, definition, kind="mixture", prior_bound=0.0, max_iterations=8)
+    bound = fit_video(x, models, definition, kind="mixture", prior_bound=1e-2, max_iterations=8)
+
+    def outside(fit):
+        w = fit.expressions                                     # (F, E) with the neutral's column
+        return float(np.sum(np.minimum(w, 0.0) ** 2))
+
+    assert outside(free) > 0 and outside(bound) < 0.2 * outside(free)
+    total = np.array([e["total"] for e in bound.energies])
+    assert np.all(np.diff(total) <= 1e-9 * total[:-1])
+    for e in bound.energies:
+        assert e["total"] == pytest.approx(e["data"] + e["smooth"] + e["prior"])
+    assert fit_video(x, models, definition, kind="tensor", prior_bound=1e-2,
+                     max_iterations=2).energies == fit_video(x, models, definition, kind="tensor",
+                                                             max_iterations=2).energies      # tensor: no bound
+    with pytest.raises(InputError):
+        fit_video(x, models, definition, kind="mixture", prior_bound=-1.0)

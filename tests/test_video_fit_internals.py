@@ -214,3 +214,63 @@ def test_mesh_rule_stops_the_same_fit_early(clip):
         assert fit.energies == strict.energies[:len(fit.energies)]          # the same steps, stopped sooner
     with pytest.raises(InputError, match="mesh_tol"):
         vf.fit_video(x, models, definition, kind="tensor", mesh_tol=-1.0)
+
+
+def test_banded_halves_compose_the_banded_solve():
+    from scipy.linalg import solve_triangular
+
+    rng = np.random.default_rng(4)
+    blocks = rng.standard_normal((9, 10, 4))
+    ab = vf.expression_system(np.einsum("fki,fkj->fij", blocks, blocks), np.full(4, 0.3), 0.5, 0.7, np.ones(4))
+    factor = vf._factor_banded(ab)
+    dense_u = np.zeros((36, 36))
+    u = factor.shape[0] - 1
+    for j in range(36):
+        for i in range(max(0, j - u), j + 1):
+            dense_u[i, j] = factor[u + i - j, j]
+    rhs = rng.standard_normal((36, 3))
+    y = vf._banded_forward(factor, rhs)
+    np.testing.assert_allclose(y, solve_triangular(dense_u, rhs, trans="T"), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(vf._banded_back(factor, y), vf._banded_solve(factor, rhs), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(dense_u.T @ dense_u, vf.banded_to_sparse(ab).toarray(), atol=1e-10)
+
+
+def test_camera_step_from_moments_reaches_each_frames_least_squares_camera(state):
+    from scipy.optimize import least_squares
+
+    m, frames, gamma, b, lam, scale = state
+    pts = vf._landmark_points(m, frames, gamma, b)
+    start = frames.params.copy()
+    before = frames.data(pts)
+    vf._camera_step(frames, pts)
+    after = frames.data(pts)
+    assert np.all(after <= before) and np.any(after < 0.99 * before)
+    vf._camera_step(frames, pts, iterations=40)                 # to convergence
+    for t in (0, 9, FRAMES - 1):
+        def res(q, t=t):
+            lin = vf._linear_parts(q[None])[0]
+            r = pts[t] @ lin.T + q[4:6] - frames.x[t]
+            return (r * (frames.sw / frames.sref[t])[:, None]).ravel()
+        ref = least_squares(res, start[t], xtol=1e-14, ftol=1e-14, gtol=1e-14).x
+        np.testing.assert_allclose(frames.params[t], ref, atol=1e-6)
+    frames.params = start
+
+
+def test_bound_terms_are_zero_inside_and_their_gradient_is_exact():
+    rng = np.random.default_rng(5)
+    inside = rng.dirichlet(np.ones(8), size=6)[:, 1:]          # non-neutral weights of convex mixtures
+    value, grad, below, over = vf._bound_terms(inside, 3.0)
+    assert value == 0.0 and not grad.any() and not below.any() and not over.any()
+    b = rng.normal(0.2, 0.8, (6, 7))
+    value, grad, below, over = vf._bound_terms(b, 3.0)
+    assert value > 0 and below.any() and over.any()
+    num = np.zeros_like(b)
+    for i, j in np.ndindex(*b.shape):
+        d = np.zeros_like(b)
+        d[i, j] = 1e-6
+        num[i, j] = (vf._bound_terms(b + d, 3.0)[0] - vf._bound_terms(b - d, 3.0)[0]) / 2e-6
+    np.testing.assert_allclose(grad, num, atol=1e-6)
+    h = vf._bound_hessian(below, over, 3.0)                     # exact where no weight sits at a kink
+    num_h = np.stack([(vf._bound_terms(b + e, 3.0)[1] - vf._bound_terms(b - e, 3.0)[1])[:, None] / 2e-6
+                      for e in (1e-6 * np.eye(7)[k][None].repeat(6, 0) for k in range(7))], axis=2)[:, 0]
+    np.testing.assert_allclose(h, num_h, atol=1e-5)
