@@ -25,6 +25,12 @@ is instead the real one of franck.webm frames START .. START + frames - 1 (:func
 cached; tracking is not timed), the landmarks a user's ``facegeo edit-video`` fits; ``--video cap12_edit``
 takes that video of the shared data instead of franck. ``--cold``: the fit without its coarse start
 (``fit_video(..., coarse=False)``, the fit before it had one), to compare in the same run.
+``--base CHECKOUT``: a same-run A/B against another checkout's video fit: that checkout's
+``facegeo/fit/video.py`` is loaded as a module of this package (its relative imports then resolve to
+this checkout's other modules, so it is a fair base only when the two checkouts differ in that file,
+as /work/base10 and branch h29 of session 10 do, apart from defaults the base's code does not read),
+and every repeat runs both fits interleaved (the order alternating); printed: both lines, the CPU
+ratio this / base and the relative difference of the final energies.
 Goal (issue 15): the 1000-frame video fit within 1 s. BLAS on one thread.
 """
 
@@ -62,7 +68,10 @@ def main(argv=None) -> int:
     ap.add_argument("--video", default="franck", help="with --franck: another video of the shared data's video/ "
                     "folder (its name without .webm, e.g. cap12_edit)")
     ap.add_argument("--cold", action="store_true", help="fit_video(..., coarse=False): no coarse start")
+    ap.add_argument("--base", type=Path, default=None, metavar="CHECKOUT",
+                    help="also time CHECKOUT's facegeo/fit/video.py, interleaved (module docstring)")
     args = ap.parse_args(argv)
+    args.base_fit = None if args.base is None else _base_fit_video(args.base)
 
     from facegeo.models.sfm import sfm_dir
 
@@ -124,23 +133,50 @@ def _bench_family(args, family: str, track):
     return met, kinds
 
 
+def _base_fit_video(checkout: Path):
+    """``fit_video`` of ``checkout``'s ``facegeo/fit/video.py``, loaded as ``facegeo.fit._video_base``."""
+    import importlib.util
+
+    import facegeo.fit
+
+    src = Path(checkout) / "facegeo" / "fit" / "video.py"
+    if not src.is_file():
+        raise SystemExit(f"{checkout}: no facegeo/fit/video.py there")
+    spec = importlib.util.spec_from_file_location(f"{facegeo.fit.__name__}._video_base", src)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module.fit_video
+
+
 def _bench_kind(args, family, kind, x, models, tensor, definition) -> bool:
     """Time one kind's video fit and its single fits per frame; True if the wall time meets the goal."""
     from facegeo.fit import fit_joint_mixture, fit_tensor, fit_video
 
     model = tensor if kind == "tensor" else models
-    best, best_cpu, fit = np.inf, np.inf, None
+    versions = {"": fit_video} if args.base_fit is None else {"": fit_video, "base ": args.base_fit}
+    best = {v: [np.inf, np.inf, None] for v in versions}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         load = os.getloadavg()[0]
-        for _ in range(max(args.repeat, 1)):
-            t, c = time.perf_counter(), time.process_time()
-            fit = fit_video(x, model, definition, kind=kind, family=family, coarse=not args.cold)
-            best, best_cpu = min(best, time.perf_counter() - t), min(best_cpu, time.process_time() - c)
-        print(f"video fit ({kind}, {family}, load {load:.1f}): {best:.3f} s wall, {best_cpu:.3f} s CPU for "
-              f"{args.frames} frames = {1e3 * best / args.frames:.3f} ms/frame; {fit.iterations} iterations "
-              f"({1e3 * best / fit.iterations:.1f} ms wall, {1e3 * best_cpu / fit.iterations:.1f} ms CPU each), "
-              f"converged {fit.converged}, energy {fit.energies[-1]['total']:.6g}")
+        for k in range(max(args.repeat, 1)):
+            for v in (list(versions) if k % 2 == 0 else list(versions)[::-1]):
+                t, c = time.perf_counter(), time.process_time()
+                fit = versions[v](x, model, definition, kind=kind, family=family, coarse=not args.cold)
+                wall, cpu = time.perf_counter() - t, time.process_time() - c
+                best[v] = [min(best[v][0], wall), min(best[v][1], cpu), fit]
+        for v in versions:
+            wall, cpu, fit = best[v]
+            print(f"{v}video fit ({kind}, {family}, load {load:.1f}): {wall:.3f} s wall, {cpu:.3f} s CPU for "
+                  f"{args.frames} frames = {1e3 * wall / args.frames:.3f} ms/frame; {fit.iterations} iterations "
+                  f"({1e3 * wall / fit.iterations:.1f} ms wall, {1e3 * cpu / fit.iterations:.1f} ms CPU each), "
+                  f"converged {fit.converged}, energy {fit.energies[-1]['total']:.6g}")
+        if args.base_fit is not None:
+            this, base = best[""], best["base "]
+            print(f"  this / base: CPU {this[1] / base[1]:.2f}, wall {this[0] / base[0]:.2f}; final energy "
+                  f"{this[2].energies[-1]['total'] / base[2].energies[-1]['total'] - 1:+.2e} relative "
+                  f"(the mixture kind's energy includes this checkout's prior_bound term)")
+        best, best_cpu, fit = best[""]
         if args.single_frames > 0:
             picks = np.linspace(0, args.frames - 1, min(args.single_frames, args.frames)).astype(int)
             t, c = time.perf_counter(), time.process_time()

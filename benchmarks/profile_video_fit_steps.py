@@ -60,7 +60,8 @@ def main(argv=None) -> int:
     else:
         bil = vf._tensor_parts(tensor, rows)
     lam = resolve(f"video_{args.kind}", args.model, smooth=None, smooth2=None, prior_identity=None,
-                  prior_expression=None, weights=TUNED)
+                  prior_expression=None, weights=TUNED, prior_bound=None)
+    lam["prior_bound"] = lam["prior_bound"] or 0.0          # the mixture kind's stored bound; the tensor has none
     w = check_weights(lam["weights"])
     frames = vf._Frames(x, np.isfinite(x).all(axis=(1, 2)), w, rows, "closest")
     scale = prior_scale(bil.means, rows, w)
@@ -80,7 +81,7 @@ def main(argv=None) -> int:
         "linearisation": lambda: vf._linearise(bil, frames, gamma, b, maps, with_cameras=True),
         "joint step (1 try)": lambda: vf._joint_step(bil, frames, gamma, b, lam, scale, energy, -1.0, 1e-3,
                                                      maps, tries=1),
-        "expression step": lambda: vf._expression_step(bil, frames, gamma, b, lam, scale, len(x)),
+        "expression step": lambda: vf._expression_step(bil, frames, gamma, b, lam, scale, len(x), energy),
         "weighted residuals": lambda: vf._weighted_residuals(bil, frames, gamma, b),
         "chord step": lambda: vf._chord_step(bil, frames, chord, gamma, b, lam, scale, energy, -1.0, r),
         "start cameras": lambda: vf._initial_cameras(frames, base + mm @ bil.b0),

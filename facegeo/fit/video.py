@@ -22,7 +22,14 @@ dimensionless (:func:`facegeo.fit._solver.prior_scale`), and the model bilinear 
   ``X_t = m_n + S_n gamma + sum_e d_te (m_e - m_n + (S_e - S_n) gamma)``, ``b_t = d_t`` the
   non-neutral weights (the neutral's is ``1 - sum d_t``), ``D = I`` and ``mu_b = 0`` (towards the
   neutral face), the identity prior that of :func:`facegeo.fit.fit_joint_mixture` (mean over the
-  expression models of ``|Q_e^T gamma|^2`` plus its ridge). The weights are not held non-negative.
+  expression models of ``|Q_e^T gamma|^2`` plus its ridge). The weights are not held in the convex
+  range, but the prior carries a term on the weights outside it, ``1/2 S lambda_c sum_t (sum_e
+  min(d_te, 0)^2 + min(1 - sum_e d_te, 0)^2)`` (``prior_bound``, :func:`_bound_terms`): zero for every
+  convex mixture, quadratic outside. Without it real tracks drive the weights far outside [0, 1]
+  (franck.webm 0-999: weights from -3.4 to 3.6, a sum of -5.9 of negative weights per frame) and the
+  fit of cap12_edit.webm 0-999 walked for more than 30 iterations without converging; with the stored
+  ``lambda_c`` (1e-4, chosen on the validation clips of ``benchmarks/eval_video_fit.py --bound``) it
+  converges in 4 and the negative sum on franck falls to -2.9, at 2.3 % more landmark rms there.
 
 Algorithm 8 (its steps 5 and 6 name identity and expression the other way round: a misprint):
 each iteration (1) fits every frame's restricted camera (rotation, scale, 2D translation) by
@@ -38,7 +45,7 @@ Levenberg-Marquardt iteration batched over the frames (6 parameters per frame, t
 parametrisation of :mod:`facegeo.fit.cameras`, translation at the landmark centroid as in
 :func:`~facegeo.fit._solver.lm_solve`): one :func:`~facegeo.fit._solver.lm_solve` call per frame
 costs 0.7-3 ms, the batched step about 0.1 s for a thousand frames (both measured at a load of
-about 8 on 2 cores). Besides Algorithm 8's four steps, each iteration tries one Levenberg-Marquardt
+about 8 on 2 cores; since session 10 it works on a few weighted moments per frame, about 30 ms). Besides Algorithm 8's four steps, each iteration tries one Levenberg-Marquardt
 step in all unknowns together (:func:`_joint_step`, kept only when it lowers the energy; else the
 exact identity step): the alternation alone creeps along the valley where camera scale and pose
 trade off against shape (30 iterations left a 60-frame clip at 4.5 mm mesh error; with the joint
@@ -1269,6 +1276,9 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
         ``lambda_1`` and ``lambda_2`` of the first- and second-difference terms (module docstring).
     prior_identity, prior_expression : float, dimensionless
         ``lambda_gamma`` and ``lambda_b``.
+    prior_bound : float, dimensionless
+        ``lambda_c``: the mixture kind's term on weights outside the convex range (module
+        docstring; 0: none). The tensor kind has none.
     weights : dict, (68,) array or None
         Per-landmark weights (as :func:`facegeo.fit.fit_single`).
     family : "corpus" | "sfm"
