@@ -42,14 +42,20 @@ def state(request):
     return m, frames, gamma, b, lam, prior_scale(m.means, rows, w)
 
 
-def test_projections_and_energy_match_the_points(state):
+def test_projections_and_energy_match_the_points(state, monkeypatch):
     m, frames, gamma, b, lam, scale = state
     pts = vf._landmark_points(m, frames, gamma, b)                           # (F, 68, 3)
     np.testing.assert_allclose(pts, vf._rows_at(m, gamma, b, frames.sel), atol=1e-9)     # gathered rows
     proj = frames.project(pts)                                               # (F, 68, 2)
-    np.testing.assert_allclose(vf._projected(m, frames, gamma, b).transpose(0, 2, 1), proj, atol=1e-9)
-    np.testing.assert_allclose(vf._projected(m, frames, gamma, b, "jaw").transpose(0, 2, 1), proj[:, :N_JAW],
-                               atol=1e-9)
+    for union_rows in (vf._UNION_ROWS, 0, 10 ** 6):                          # the jaw gathered / through the union
+        monkeypatch.setattr(vf, "_UNION_ROWS", union_rows)
+        np.testing.assert_allclose(vf._projected(m, frames, gamma, b).transpose(0, 2, 1), proj, atol=1e-9)
+        np.testing.assert_allclose(vf._projected(m, frames, gamma, b, "jaw").transpose(0, 2, 1),
+                                   proj[:, :N_JAW], atol=1e-9)
+        at = np.array([1, 5, 6])
+        np.testing.assert_allclose(vf._projected(m, frames, gamma, b, "jaw", at=at).transpose(0, 2, 1),
+                                   proj[at, :N_JAW], atol=1e-9)
+    monkeypatch.undo()
     energy = vf._Energy(m, frames, lam, scale)
     data = float(np.sum(frames.data(pts)))
     assert energy(gamma, b)["data"] == pytest.approx(data, rel=1e-12)

@@ -823,18 +823,21 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtyp
 
     # the matched jaw rows: few distinct ones over the clip (:meth:`_Frames.jaw_union`), so all of them
     # are projected in every frame by the shared GEMM and each frame takes its own 17
+    if rows is not None and not isinstance(rows, str):
+        return (shared(rows) if rows.ndim == 1 else per_frame(rows)) + p[:, 4:6, None].astype(dtype)
+    inner = frames.rows.frontal[N_JAW:]
     u, pos = frames.jaw_union()
     if len(u) > _UNION_ROWS:                            # many distinct rows: the gather is cheaper
+        jaw = per_frame(frames.sel[idx, :N_JAW])
         if isinstance(rows, str):
-            return per_frame(frames.sel[idx, :N_JAW]) + p[:, 4:6, None]
-        if rows is None:
-            rows = frames.sel[idx]
+            return jaw + p[:, 4:6, None]
+        out = np.empty((f, 2, N_LANDMARKS))
+        out[:, :, N_JAW:] = shared(inner)
+        out[:, :, :N_JAW] = jaw
+        return out + p[:, 4:6, None]
     pos = pos if at is None else pos[at]
     if isinstance(rows, str):
         return np.take_along_axis(shared(u), pos[:, None, :], axis=2) + p[:, 4:6, None]
-    if rows is not None:
-        return (shared(rows) if rows.ndim == 1 else per_frame(rows)) + p[:, 4:6, None].astype(dtype)
-    inner = frames.rows.frontal[N_JAW:]
     both = shared(np.concatenate([inner, u]))
     out = np.empty((f, 2, N_LANDMARKS))
     out[:, :, N_JAW:] = both[:, :, :len(inner)]
