@@ -1025,8 +1025,8 @@ def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
 @dataclass
 class _Chord:
     """What a later :func:`_chord_step` reuses of an accepted joint step: its identity Jacobian
-    ``A`` as :class:`_IdentityRows` ``ident``, the weighted Jacobian ``j (F', 136, 6 + E)``, the Cholesky factor ``U`` of the damped banded block ``Z = U^T U``,
-    ``y = U^-T C`` (F (6 + E), I) and the Cholesky factor of the Schur complement (None: identity
+    ``A`` as :class:`_IdentityRows` ``ident``, the weighted Jacobian ``j (F', 136, 6 + E)``, the Cholesky
+    factor ``U`` of the damped banded block ``Z = U^T U``, ``y = U^-T C`` (F (6 + E), I) and the Cholesky factor of the Schur complement (None: identity
     held), the smoothness / prior operator ``smooth`` (sparse) and its constant ``offset``."""
 
     ident: _IdentityRows
@@ -1467,7 +1467,8 @@ def _coarse_start(x, idx, model, definition, *, kind, lam, family, contour, neut
         warnings.simplefilter("ignore", RuntimeWarning)             # the coarse fit's own convergence
         fit = fit_video(x[sub], model, definition, kind=kind, smooth=lam["smooth"], smooth2=lam["smooth2"],
                         prior_identity=lam["prior_identity"], prior_expression=lam["prior_expression"],
-                        prior_bound=lam.get("prior_bound"), weights=lam["weights"], family=family, tol=COARSE_TOL, mesh_tol=COARSE_MESH_TOL,
+                        prior_bound=lam.get("prior_bound"), weights=lam["weights"], family=family,
+                        tol=COARSE_TOL, mesh_tol=COARSE_MESH_TOL,
                         contour=contour, neutral=neutral, identity=identity, coarse=False)
     b = fit.expressions if kind == "tensor" else fit.expressions[:, 1:]
     params = np.array([camera_params(c) for c in fit.cameras])
