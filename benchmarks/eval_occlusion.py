@@ -36,12 +36,14 @@ thresholds (``occlusion_ratio``, ``min_energy``), ``masked_start`` and the PDM p
 the criterion is the mean over masks of the refinement's mean of occluded and visible errors.
 
     python benchmarks/eval_occlusion.py [--quick] [--model corpus|real]   # writes out/benchmarks/
-    python benchmarks/eval_occlusion.py --diagnose    # shape-model completions given the true mask
+    python benchmarks/eval_occlusion.py --diagnose [--split validation|test]   # completions given the true mask
+    python benchmarks/eval_occlusion.py --model real --package   # the real model into the package data
 
 ``--diagnose`` asks where the occluded points' error comes from: dlib's points against each shape
 model's completion of them (plain projection; projection of the visible points only, the true
-mask as weights; projection of the *true* visible points), for a PDM on the corpus shapes, on the
-corpus plus the tracked real shapes of franck (frames 2200 on) and cap12, and on those alone.
+mask as weights; projection of the *true* visible points), for a PDM on the corpus plus the tracked
+real shapes of franck (frames 2200 on) and cap12, the same plus Surrey Face Model shapes
+(:func:`sfm_pdm_shapes`), and the SFM shapes alone; on the validation faces (to choose) or the test faces.
 """
 
 from __future__ import annotations
@@ -298,19 +300,47 @@ def tracked_shapes():
     return np.concatenate(out)
 
 
-def pdm_variants():
-    """The shape models compared by :func:`diagnose`: corpus shapes (as ``build_model``), corpus plus
-    the tracked real shapes, and the tracked real shapes alone."""
+SFM_PDM = 250
+"""Surrey Face Model shapes in the real model's PDM (:func:`facegeo.localize.pdm.sfm_shapes`, seed 0):
+chosen among 0 / 250 / 500 / 1000 / 2000 on the validation photos and frames (completion from the
+true visible points, docs/evaluations.md)."""
+PDM_COMPONENTS = 30
+
+
+def sfm_pdm_shapes(n=SFM_PDM):
+    """The first ``n`` shapes of :func:`~facegeo.localize.pdm.sfm_shapes` (seed 0; generated once,
+    ~0.25 s a shape, kept in out/cache/sfm_shapes_<N>_s0.npy with N the largest count asked so far)."""
+    from facegeo.localize.pdm import inner_mouth_corners, sfm_shapes
+    from facegeo.models.sfm import load_sfm
+
+    for f in sorted(Path("out/cache").glob("sfm_shapes_*_s0.npy"), key=lambda q: int(q.stem.split("_")[2])):
+        if int(f.stem.split("_")[2]) >= n:
+            return inner_mouth_corners(np.load(f)[:n])   # idempotent: files written before the corner rule
+    s = sfm_shapes(load_sfm(n_identities=2), n, seed=0)
+    np.save(Path("out/cache") / f"sfm_shapes_{n}_s0.npy", s)
+    return s
+
+
+def pdm_variants(sfm_counts=(SFM_PDM, 1000, 3000), max_components=(30,)):
+    """The shape models compared by :func:`diagnose`: corpus plus tracked real shapes (session 8's
+    model), the same plus ``n`` SFM shapes for each of ``sfm_counts`` and each ``max_components``,
+    and the SFM shapes alone. Returns ``(pdms, counts)``."""
     from facegeo.corpus import Corpus
     from facegeo.localize.pdm import rendered_shapes, train_pdm
 
     corpus = rendered_shapes(Corpus.load(), poses=2, seed=1)
     tracked = tracked_shapes()
-    return {"corpus": train_pdm(corpus), "corpus+tracked": train_pdm(np.concatenate([corpus, tracked])),
-            "tracked": train_pdm(tracked)}, len(corpus), len(tracked)
+    base = np.concatenate([corpus, tracked])
+    pdms = {"corpus+tracked": train_pdm(base)}
+    for n in sfm_counts:
+        sfm = sfm_pdm_shapes(n)
+        for m in max_components:
+            pdms[f"+sfm{n} (<={m})"] = train_pdm(np.concatenate([base, sfm]), max_components=m)
+    pdms[f"sfm{sfm_counts[-1]} alone"] = train_pdm(sfm_pdm_shapes(sfm_counts[-1]), max_components=max_components[-1])
+    return pdms, {"corpus": len(corpus), "tracked": len(tracked), "sfm": max(sfm_counts)}
 
 
-def diagnose(data, pdms, priors=(1e-3, 1.0, 4.0)):
+def diagnose(data, pdms, priors=(1.0, 4.0)):
     """Where the occluded points' error comes from, per mask: dlib's points; each PDM's plain
     projection of them; its projection of dlib's *visible* points only (the true mask as weights:
     what the sparse error would give with perfect flags); and its projection of the *true* visible
@@ -344,7 +374,24 @@ def diagnose_table(title, rows):
     return "\n".join(lines)
 
 
+CAP12_TRAIN = list(range(10, 1310, 25))
+"""cap12 frames (another person than franck) for the real model's appearance, dlib's points as truth."""
+
+
+def cap12(indices):
+    from facegeo.video.io import read_video_frames
+    from facegeo.landmarks.detect import detect_faces, detect_landmarks
+
+    frames = read_video_frames(shared_data_dir() / "video" / "cap12_edit.webm", indices)
+    return [(f"c{i}", f, detect_landmarks(f)) for i, f in zip(sorted(indices), frames) if len(detect_faces(f))]
+
+
 def build_model(kind, progress=print):
+    """``corpus``: :func:`facegeo.localize.training.default_model`. ``real``: appearance on 256 corpus
+    renders, franck frames 2200-3175 (every 25th, twice) and cap12 frames (:data:`CAP12_TRAIN`, twice)
+    with dlib's points; PDM on those plus corpus shapes in 2 poses, the tracked real shapes and
+    :data:`SFM_PDM` SFM shapes. None of the six photos (validation or test) and no validation or test
+    frame enters it."""
     from facegeo.localize.training import default_model, rendered_training_set, train_landmark_model
 
     if kind == "corpus":
@@ -354,14 +401,12 @@ def build_model(kind, progress=print):
 
     c = Corpus.load()
     images, shapes = rendered_training_set(c, 256, seed=0)
-    fr = franck(FRANCK_TRAIN)
-    rl = real(REAL_VAL)
-    images += [f for _, f, _ in fr] * 2 + [f for _, f, _ in rl] * 4
-    shapes = np.concatenate([shapes, [lm for _, _, lm in fr] * 2, [lm for _, _, lm in rl] * 4])
-    # the shape model also learns the tracked real shapes (franck from frame 2200, cap12): the corpus
-    # shapes alone cannot complete a real face (see --diagnose)
-    pdm_shapes = np.concatenate([rendered_shapes(c, poses=2, seed=1), tracked_shapes()])
-    return train_landmark_model(images, shapes, pdm_shapes=pdm_shapes)
+    vids = franck(FRANCK_TRAIN) + cap12(CAP12_TRAIN)
+    images += [f for _, f, _ in vids] * 2
+    shapes = np.concatenate([shapes, [lm for _, _, lm in vids] * 2])
+    # the shape model also learns the tracked real shapes and many SFM people (see --diagnose)
+    pdm_shapes = np.concatenate([rendered_shapes(c, poses=2, seed=1), tracked_shapes(), sfm_pdm_shapes()])
+    return train_landmark_model(images, shapes, pdm_shapes=pdm_shapes, max_components=PDM_COMPONENTS)
 
 
 def cached_model(kind):
@@ -370,7 +415,7 @@ def cached_model(kind):
 
     if kind == "corpus":
         return build_model(kind)
-    path = Path("out/cache") / f"landmark_model_eval_{kind}_tracked.npz"
+    path = Path("out/cache") / f"landmark_model_eval_{kind}_sfm.npz"
     if path.is_file():
         return load_landmark_model(path)
     model = build_model(kind)
@@ -382,35 +427,55 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer images (a smoke run)")
     ap.add_argument("--model", choices=("corpus", "real"), default="corpus",
-                    help="corpus: trained on the committed corpus only; real: plus franck training frames "
-                         "(dlib's points) and the two validation photos, and a shape model that also "
-                         "learns the tracked franck (from frame 2200) and cap12 shapes")
+                    help="corpus: trained on the committed corpus only; real: appearance also on franck (from "
+                         "frame 2200) and cap12 frames (dlib's points), shape model also on the tracked franck / cap12 "
+                         "shapes and SFM_PDM Surrey Face Model people; none of the six photos (build_model)")
     ap.add_argument("--no-search", action="store_true", help="skip the validation grid; use the defaults")
     ap.add_argument("--params", default=None, metavar="JSON",
                     help='skip the grid and use these parameters, per domain: \'{"rendered": {"radius": 4}, '
                          '"real": {...}}\' (for example the ones an earlier run chose on validation)')
     ap.add_argument("--diagnose", action="store_true",
-                    help="only the shape-model diagnosis (why the occluded points' error stays high) on the "
-                         "real test photos and franck test frames")
+                    help="only the shape-model diagnosis (how well each shape model completes the occluded "
+                         "points given the true mask) on the faces of --split")
+    ap.add_argument("--package", action="store_true",
+                    help="with --model real: write the (cached) model to facegeo/localize/data/landmark_model_real.npz "
+                         "(what facegeo.localize.training.real_model() reads) and stop")
+    ap.add_argument("--split", choices=("validation", "test"), default="validation",
+                    help="with --diagnose: the faces to diagnose on (choose on validation; score test once)")
     args = ap.parse_args(argv)
     nv, nt = (4, 6) if args.quick else (16, 40)
     have_data = shared_data_dir() is not None
     t0 = time.time()
     if args.diagnose:
-        pdms, nc, nr = pdm_variants()
-        report = [f"shape models: corpus {nc} shapes ({pdms['corpus'].n_components} components), tracked real "
-                  f"{nr} shapes (franck {FRANCK_PDM}, cap12 {CAP12_PDM} as (start, stop, step)); components "
-                  + ", ".join(f"{k} {v.n_components}" for k, v in pdms.items()),
+        pdms, counts = pdm_variants()
+        report = [f"shape models: corpus {counts['corpus']} shapes, tracked real {counts['tracked']} shapes (franck "
+                  f"{FRANCK_PDM}, cap12 {CAP12_PDM} as (start, stop, step)), SFM up to {counts['sfm']} shapes; "
+                  "components " + ", ".join(f"{k} {v.n_components}" for k, v in pdms.items()),
                   "mean normalised error (by the true eye-centre distance) of the occluded points"]
-        items = {"real": real(REAL_TEST), "franck": franck(FRANCK_TEST[:10] if args.quick else FRANCK_TEST)}
+        if args.split == "validation":
+            items = {"rendered": rendered(range(7000, 7000 + nv)), "real": real(REAL_VAL),
+                     "franck": franck(FRANCK_VAL[:3] if args.quick else FRANCK_VAL)}
+        else:
+            items = {"rendered": rendered(range(8000, 8000 + nt)), "real": real(REAL_TEST),
+                     "franck": franck(FRANCK_TEST[:10] if args.quick else FRANCK_TEST)}
         for k, v in items.items():
             others = [img for kk, vv in items.items() if kk != k for _, img, _ in vv][:12]
             data = cases(v, others, 3 if k == "real" else 2)
-            report += ["", diagnose_table(f"== {k} test ({len(data)} cases)", diagnose(data, pdms))]
-        write_report(OUT / f"eval_occlusion_diagnose{'_quick' if args.quick else ''}.txt", "\n".join(report))
+            report += ["", diagnose_table(f"== {k} {args.split} ({len(data)} cases)", diagnose(data, pdms))]
+        write_report(OUT / f"eval_occlusion_diagnose_{args.split}{'_quick' if args.quick else ''}.txt",
+                     "\n".join(report))
         print("\n".join(report))
         return
     model = cached_model(args.model)
+    if args.package:
+        from facegeo.localize.register import save_landmark_model
+        from facegeo.localize.training import REAL_MODEL_PATH
+
+        if args.model != "real":
+            ap.error("--package needs --model real")
+        save_landmark_model(REAL_MODEL_PATH, model)
+        print(f"wrote {REAL_MODEL_PATH} ({REAL_MODEL_PATH.stat().st_size / 1e6:.2f} MB)")
+        return
     print(f"model ready ({time.time() - t0:.0f} s): {model.pdm.n_components} shape components")
     val_items = {"rendered": rendered(range(7000, 7000 + nv))}
     test_items = {"rendered": rendered(range(8000, 8000 + nt))}

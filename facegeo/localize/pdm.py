@@ -26,7 +26,8 @@ from ..validate import check_array
 from ..landmarks.definition import N_LANDMARKS
 
 __all__ = ["REFERENCE_IOD", "LEFT_EYE", "RIGHT_EYE", "Similarity", "PointDistributionModel", "eye_centres",
-           "interocular", "fit_similarity", "procrustes", "train_pdm", "rendered_shapes"]
+           "interocular", "fit_similarity", "procrustes", "train_pdm", "rendered_shapes",
+           "sfm_shapes", "SFM_SHAPE_IDENTITIES", "inner_mouth_corners"]
 
 REFERENCE_IOD = 48.0
 """Eye-centre distance of the mean shape in the reference frame (reference pixels)."""
@@ -256,6 +257,18 @@ def train_pdm(shapes, *, variance: float = 0.995, max_components: int = 30) -> P
     return PointDistributionModel(mean, vt[:m].T.copy(), ev[:m].copy())
 
 
+def _posed_landmarks(v, faces, definition, rng, size, max_yaw, max_pitch, roll) -> np.ndarray:
+    """``(68, 2)`` ground-truth landmarks of mesh ``v`` (n, 3) mm at a random pose (degrees
+    uniform within the limits, drawn from ``rng`` in the order yaw, pitch, roll), ``size`` px."""
+    from ..camera import framing_camera
+    from ..render import ground_truth_landmarks, rasterize
+
+    yaw, pitch, rl = np.radians(rng.uniform(-1, 1, 3) * [max_yaw, max_pitch, roll])
+    cam = framing_camera(v, size, yaw=yaw, pitch=pitch, roll=rl)
+    vi = cam.project(v)
+    return ground_truth_landmarks(vi, faces, definition, rasterize(vi, faces, size, backend="reference"))
+
+
 def rendered_shapes(corpus, *, poses: int = 4, max_yaw: float = 40.0, max_pitch: float = 15.0, roll: float = 10.0,
                     size: int = 256, identities=None, expressions=None, seed: int = 0) -> np.ndarray:
     """Ground-truth 68-point landmarks of corpus faces under random poses.
@@ -268,9 +281,6 @@ def rendered_shapes(corpus, *, poses: int = 4, max_yaw: float = 40.0, max_pitch:
     -------
     (s, 68, 2) float64, px
     """
-    from ..camera import framing_camera
-    from ..render import ground_truth_landmarks, rasterize
-
     rng = np.random.default_rng(seed)
     ids = list(corpus.identities if identities is None else identities)
     exprs = list(corpus.expressions if expressions is None else expressions)
@@ -279,9 +289,68 @@ def rendered_shapes(corpus, *, poses: int = 4, max_yaw: float = 40.0, max_pitch:
         for expr in exprs:
             v = corpus.vertices(ident, expr)
             for _ in range(int(poses)):
-                yaw, pitch, rl = np.radians(rng.uniform(-1, 1, 3) * [max_yaw, max_pitch, roll])
-                cam = framing_camera(v, size, yaw=yaw, pitch=pitch, roll=rl)
-                vi = cam.project(v)
-                out.append(ground_truth_landmarks(vi, corpus.faces, corpus.landmarks,
-                                                  rasterize(vi, corpus.faces, size, backend="reference")))
+                out.append(_posed_landmarks(v, corpus.faces, corpus.landmarks, rng, size, max_yaw, max_pitch, roll))
     return np.asarray(out)
+
+
+SFM_SHAPE_IDENTITIES = 17
+"""Second seed word of :func:`sfm_shapes`' generator (``default_rng([seed, 17])``): other
+identities than the SFM fit scenes' (``[seed, 13]``) and ``load_sfm``'s (``default_rng(0)``)."""
+
+
+def inner_mouth_corners(shapes, alpha: float = 0.3) -> np.ndarray:
+    """Shapes ``(s, 68, 2)`` with the inner mouth corners 60 and 64 placed on the lips.
+
+    The SFM maps no vertex to them (its definition puts them on the outer corners 48 and 54); an
+    annotator puts them where the inner lips meet, ``0.06-0.24`` eye distances inside the outer
+    corner on the six shared photos. Here ``p60 = p48 + alpha (m - p48)`` with ``m`` the mean of the
+    inner-lip points next to the corner (61 and 67; for 64: 63 and 65). ``alpha`` 0.3: the tracked
+    franck / cap12 shapes give a median of 0.23, the validation photos image_0001-0002 0.22-0.73.
+    """
+    out = np.array(shapes, dtype=np.float64, copy=True).reshape(-1, N_LANDMARKS, 2)
+    for corner, outer, (a, b) in ((60, 48, (61, 67)), (64, 54, (63, 65))):
+        m = 0.5 * (out[:, a] + out[:, b])
+        out[:, corner] = out[:, outer] + float(alpha) * (m - out[:, outer])
+    return out
+
+
+def sfm_shapes(sfm, n: int, *, max_yaw: float = 30.0, max_pitch: float = 15.0, roll: float = 10.0,
+               size: int = 256, neutral: float = 0.2, seed: int = 0) -> np.ndarray:
+    """68-point landmarks of ``n`` Surrey Face Model faces: many people's shapes for the PDM.
+
+    Each shape is a new identity drawn from the SFM's prior (63 standard-normal coefficients) with,
+    unless neutral (probability ``neutral``), an expression: a Dirichlet mixture of one to three of
+    the six blendshapes scaled by a strength uniform in (0.3, 1.2); seen at a pose uniform within
+    ``+-max_yaw`` / ``+-max_pitch`` / ``+-roll`` degrees through :func:`facegeo.camera.framing_camera`
+    (weak perspective, ``size`` px). The landmarks are the projected vertices of the SFM's iBUG
+    mapping; each jaw point is its *nominal* contour vertex (the first candidate of
+    ``sfm.landmarks.contour``) projected, not a silhouette point: the SFM mesh ends at the face's
+    edge, so the outline of its render is not the jaw line (snapping to it piles the jaw points onto
+    a few vertices). The unmapped inner mouth corners are placed by :func:`inner_mouth_corners`.
+    Everything is drawn from ``default_rng([seed, SFM_SHAPE_IDENTITIES])``.
+
+    Parameters
+    ----------
+    sfm : facegeo.models.sfm.SurreyModel
+    n : int
+
+    Returns
+    -------
+    (n, 68, 2) float64, px
+    """
+    from ..camera import framing_camera
+
+    rng = np.random.default_rng([int(seed), SFM_SHAPE_IDENTITIES])
+    model, names = sfm.shape_model, list(sfm.blendshapes)
+    idx = np.concatenate([[c[0] for c in sfm.landmarks.contour], sfm.landmarks.inner])
+    out = []
+    for _ in range(int(n)):
+        v = model.shape(rng.standard_normal(model.n_components))
+        if rng.uniform() >= neutral:
+            pick = rng.choice(len(names), size=int(rng.integers(1, 4)), replace=False)
+            w = rng.dirichlet(np.ones(len(pick))) * rng.uniform(0.3, 1.2)
+            v = v + sum(wi * sfm.blendshapes[names[i]] for i, wi in zip(pick, w))
+        yaw, pitch, rl = np.radians(rng.uniform(-1, 1, 3) * [max_yaw, max_pitch, roll])
+        cam = framing_camera(v, size, yaw=yaw, pitch=pitch, roll=rl)
+        out.append(cam.project(np.ascontiguousarray(v[idx], dtype=np.float64))[:, :2])
+    return inner_mouth_corners(out)

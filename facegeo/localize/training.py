@@ -5,7 +5,11 @@
 - :func:`train_landmark_model`: point distribution model (rendered shapes across poses plus any
   real annotations) + appearance model + box calibration;
 - :func:`default_model`: the model trained from the committed corpus alone (reproducible from a
-  clone), cached as ``.npz`` in :func:`facegeo.paths.cache_dir` (``$FACEGEO_CACHE``, else ``~/.cache/facegeo``).
+  clone), cached as ``.npz`` in :func:`facegeo.paths.cache_dir` (``$FACEGEO_CACHE``, else ``~/.cache/facegeo``);
+- :func:`real_model`: the packaged model for real faces (``facegeo/localize/data/landmark_model_real.npz``,
+  written by ``benchmarks/eval_occlusion.py --model real --package``): its shape model also learns
+  Surrey Face Model people and tracked real faces, its appearance real video frames (no photo of
+  ``../shared/data/faces``).
 """
 
 from __future__ import annotations
@@ -18,10 +22,13 @@ from ..landmarks.definition import N_LANDMARKS
 from .pdm import eye_centres, rendered_shapes, train_pdm
 from .register import LandmarkModel, load_landmark_model, save_landmark_model, train_appearance
 
-__all__ = ["rendered_training_set", "train_landmark_model", "default_model", "small_model", "DEFAULT_MODEL_VERSION",
-           "noise_background"]
+__all__ = ["rendered_training_set", "train_landmark_model", "default_model", "real_model", "small_model",
+           "DEFAULT_MODEL_VERSION", "REAL_MODEL_PATH", "noise_background"]
 
 DEFAULT_MODEL_VERSION = 4
+REAL_MODEL_PATH = Path(__file__).parent / "data" / "landmark_model_real.npz"
+"""The packaged real-face landmark model (:func:`real_model`)."""
+_REAL: list = []
 
 
 def noise_background(shape, rng) -> np.ndarray:
@@ -83,7 +90,7 @@ def _box_calibration(pdm, shapes) -> tuple[float, np.ndarray]:
 
 
 def train_landmark_model(images, shapes, *, pdm_shapes=None, components: int = 12, variance: float = 0.995,
-                         seed: int = 0) -> LandmarkModel:
+                         max_components: int = 30, seed: int = 0) -> LandmarkModel:
     """Train the PDM on ``pdm_shapes`` (default: ``shapes``) and the appearance on ``images``/``shapes``.
 
     Parameters
@@ -93,9 +100,14 @@ def train_landmark_model(images, shapes, *, pdm_shapes=None, components: int = 1
     pdm_shapes : (t, 68, 2) float px, optional
         Shapes for the point distribution model (for example :func:`~facegeo.localize.pdm.rendered_shapes`
         plus real annotations).
+    components : int
+        Principal directions of each landmark's appearance model.
+    variance, max_components
+        The PDM's (:func:`~facegeo.localize.pdm.train_pdm`).
     """
     shapes = np.asarray(shapes, float).reshape(-1, N_LANDMARKS, 2)
-    pdm = train_pdm(shapes if pdm_shapes is None else np.concatenate([pdm_shapes, shapes]), variance=variance)
+    pdm = train_pdm(shapes if pdm_shapes is None else np.concatenate([pdm_shapes, shapes]), variance=variance,
+                    max_components=max_components)
     app = train_appearance(images, shapes, pdm, components=components, seed=seed)
     scale, off = _box_calibration(pdm, shapes)
     return LandmarkModel(pdm, app, scale, off)
@@ -126,6 +138,30 @@ def default_model(*, rebuild: bool = False, progress=None) -> LandmarkModel:
     model = train_landmark_model(images, shapes, pdm_shapes=pdm_shapes)
     save_landmark_model(path, model)
     return model
+
+
+def real_model() -> LandmarkModel:
+    """The packaged landmark model for real faces (module docstring), read once.
+
+    Trained by ``benchmarks/eval_occlusion.py`` (``build_model("real")``): appearance on corpus renders
+    and franck / cap12 video frames with dlib's points; shape model on corpus shapes in two poses, the
+    tracked franck (from frame 2200) and cap12 shapes and 3000 Surrey Face Model shapes
+    (:func:`~facegeo.localize.pdm.sfm_shapes`). The SFM and dlib's training data carry non-commercial
+    terms, and so does this model.
+
+    Raises
+    ------
+    InputError
+        The packaged file is missing or malformed.
+    """
+    from ..errors import InputError
+
+    if not _REAL:
+        if not REAL_MODEL_PATH.is_file():
+            raise InputError(f"{REAL_MODEL_PATH}: the packaged real-face landmark model is missing; run "
+                             "benchmarks/eval_occlusion.py --model real --package")
+        _REAL.append(load_landmark_model(REAL_MODEL_PATH))
+    return _REAL[0]
 
 
 def small_model(n_images: int = 12, *, size: int = 256, seed: int = 0) -> LandmarkModel:
