@@ -66,3 +66,31 @@ def test_a_pdm_of_sfm_people_completes_a_hidden_mouth_of_a_new_person(sfm):
         err_mean.append(np.linalg.norm(mean_only[hidden] - x[hidden], axis=1).mean() / d)
     # measured: 0.047 against 0.135 (400 training people, 20 new ones)
     assert np.mean(err_model) < 0.5 * np.mean(err_mean)
+
+
+def test_packaged_real_model_spans_a_held_out_photo():
+    """The packaged real-face model (no photo of shared/data/faces in its training) reproduces the
+    validation photos' annotations and completes their hidden mouth and chin better than its mean."""
+    from facegeo.landmarks.io import read_landmarks
+    from facegeo.localize.training import real_model
+    from facegeo.paths import shared_data_dir
+
+    model = real_model()
+    assert real_model() is model and model.pdm.n_components >= 20
+    assert model.appearance.mean.shape[0] == 68
+    data = shared_data_dir()
+    if data is None:
+        pytest.skip("shared data not found")
+    hidden = np.zeros(68, bool)
+    hidden[5:12] = hidden[48:68] = True
+    w = (~hidden).astype(float)
+    for name in ("image_0001", "image_0002"):
+        x = read_landmarks(data / "faces" / f"{name}.pts")
+        d = interocular(x)
+        full = np.linalg.norm(model.pdm.project(x)[0] - x, axis=1).mean() / d
+        fitted = model.pdm.project(x, w, prior=4.0)[0]
+        mean_only = model.pdm.project(x, w, iterations=1, clamp=0.0)[0]
+        err = np.linalg.norm(fitted[hidden] - x[hidden], axis=1).mean() / d
+        err_mean = np.linalg.norm(mean_only[hidden] - x[hidden], axis=1).mean() / d
+        assert full < 0.04            # measured 0.030 / 0.027
+        assert err < 0.8 * err_mean   # measured 0.080 vs 0.121, 0.066 vs 0.099
