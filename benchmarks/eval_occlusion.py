@@ -321,7 +321,7 @@ def sfm_pdm_shapes(n=SFM_PDM):
     return s
 
 
-def pdm_variants(sfm_counts=(SFM_PDM, 1000, 3000), max_components=(30,)):
+def pdm_variants(sfm_counts=(SFM_PDM, 500, 1000, 2000), max_components=(30,)):
     """The shape models compared by :func:`diagnose`: corpus plus tracked real shapes (session 8's
     model), the same plus ``n`` SFM shapes for each of ``sfm_counts`` and each ``max_components``,
     and the SFM shapes alone. Returns ``(pdms, counts)``."""

@@ -237,12 +237,11 @@ class RegistrationParams:
         Candidate grid of the landmark search: a 7 x 7 grid of offsets ``-r..r`` (reference px),
         ``r = max(radius * shrink^k, min_radius)`` in outer iteration ``k = 0, 1, ...`` (coarse to
         fine); ``radius = 0`` evaluates the appearance at the given points only (no search).
-        The defaults (no search, ``lam`` 2, ``occlusion_ratio`` 2, ``min_energy`` 0.05,
-        ``masked_start``, ``sigma`` 1) are what ``benchmarks/eval_occlusion.py`` chose on the real
-        validation photos and frames for the refinement of dlib's points, except
-        ``occlusion_ratio``: session 9's grid preferred 3 on the strength of the two validation
-        photos only, which the evaluation's model also trains on, and 3 was worse on the test
-        frames and photos (docs/evaluations.md).
+        The defaults (no search, ``lam`` 5, ``occlusion_ratio`` 2, ``min_energy`` 0.05,
+        ``masked_start`` off, ``sigma`` 4) are what ``benchmarks/eval_occlusion.py --model real``
+        chose on the real validation photos (image_0001-0002, held out of the model since session 10)
+        and frames for the refinement of dlib's points (session 10: ``lam`` 5, ``sigma`` 4,
+        ``masked_start`` False; objective 0.0464 -> 0.0460, a near tie; docs/evaluations.md).
     box_radius : float
         The first search radius when starting from a box and ``radius`` is 0.
     outer : int
@@ -255,7 +254,9 @@ class RegistrationParams:
         Shape coefficients limited to ``+-clamp`` standard deviations.
     masked_start : bool
         Algorithm 1's ``b^0`` from the trusted points only (module docstring); False: the thesis's
-        projection of ``S_hat + S_e``. Chosen on validation (session 9's grid of ``eval_occlusion.py``).
+        projection of ``S_hat + S_e``. Chosen on validation (session 10's grid of ``eval_occlusion.py``
+        preferred False with ``lam`` 5 and ``sigma`` 4; session 9's, on a model that saw the validation
+        photos, True).
     starts : tuple of float
         From a box only: start the first shape mode (mostly the head's yaw) at each of these
         multiples of its standard deviation and keep the result whose unflagged points match
@@ -264,8 +265,8 @@ class RegistrationParams:
     """
 
     k_max: int = 2
-    lam: float = 2.0
-    sigma: float = 1.0
+    lam: float = 5.0
+    sigma: float = 4.0
     bandwidth: float = 0.5
     temperature: float = 0.1
     radius: float = 0.0
@@ -278,7 +279,7 @@ class RegistrationParams:
     min_energy: float = 0.05
     clamp: float = 3.0
     starts: tuple = (0.0,)
-    masked_start: bool = True
+    masked_start: bool = False
 
 
 @dataclass(frozen=True)
