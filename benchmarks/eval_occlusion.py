@@ -37,7 +37,7 @@ the criterion is the mean over masks of the refinement's mean of occluded and vi
 
     python benchmarks/eval_occlusion.py [--quick] [--model corpus|real]   # writes out/benchmarks/
     python benchmarks/eval_occlusion.py --diagnose [--split validation|test]   # completions given the true mask
-    python benchmarks/eval_occlusion.py --model real --package   # the real model into the package data
+    python benchmarks/eval_occlusion.py --model real --save-model   # rebuild benchmarks/data/landmark_model_real.npz
 
 ``--diagnose`` asks where the occluded points' error comes from: dlib's points against each shape
 model's completion of them (plain projection; projection of the visible points only, the true
@@ -409,13 +409,20 @@ def build_model(kind, progress=print):
     return train_landmark_model(images, shapes, pdm_shapes=pdm_shapes, max_components=PDM_COMPONENTS)
 
 
+REAL_MODEL_PATH = Path(__file__).parent / "data" / "landmark_model_real.npz"
+"""``build_model("real")`` as committed (0.2 MB; not in the package: the SFM and dlib's training
+data carry non-commercial terms). ``--save-model`` rewrites it."""
+
+
 def cached_model(kind):
-    """``build_model(kind)``, kept in out/cache between runs (delete the file to retrain)."""
+    """``build_model(kind)``: the real model from :data:`REAL_MODEL_PATH` when present, else kept in
+    out/cache between runs (delete the file to retrain)."""
     from facegeo.localize.register import load_landmark_model, save_landmark_model
 
     if kind == "corpus":
         return build_model(kind)
-    path = Path("out/cache") / f"landmark_model_eval_{kind}_sfm.npz"
+    path = REAL_MODEL_PATH if kind == "real" and REAL_MODEL_PATH.is_file() else \
+        Path("out/cache") / f"landmark_model_eval_{kind}_sfm.npz"
     if path.is_file():
         return load_landmark_model(path)
     model = build_model(kind)
@@ -437,9 +444,9 @@ def main(argv=None):
     ap.add_argument("--diagnose", action="store_true",
                     help="only the shape-model diagnosis (how well each shape model completes the occluded "
                          "points given the true mask) on the faces of --split")
-    ap.add_argument("--package", action="store_true",
-                    help="with --model real: write the (cached) model to facegeo/localize/data/landmark_model_real.npz "
-                         "(what facegeo.localize.training.real_model() reads) and stop")
+    ap.add_argument("--save-model", action="store_true",
+                    help="with --model real: rebuild the model (build_model) into benchmarks/data/landmark_model_real.npz "
+                         "(what later runs read) and stop")
     ap.add_argument("--split", choices=("validation", "test"), default="validation",
                     help="with --diagnose: the faces to diagnose on (choose on validation; score test once)")
     args = ap.parse_args(argv)
@@ -466,16 +473,15 @@ def main(argv=None):
                      "\n".join(report))
         print("\n".join(report))
         return
-    model = cached_model(args.model)
-    if args.package:
+    if args.save_model:
         from facegeo.localize.register import save_landmark_model
-        from facegeo.localize.training import REAL_MODEL_PATH
 
         if args.model != "real":
-            ap.error("--package needs --model real")
-        save_landmark_model(REAL_MODEL_PATH, model)
+            ap.error("--save-model needs --model real")
+        save_landmark_model(REAL_MODEL_PATH, build_model("real"))
         print(f"wrote {REAL_MODEL_PATH} ({REAL_MODEL_PATH.stat().st_size / 1e6:.2f} MB)")
         return
+    model = cached_model(args.model)
     print(f"model ready ({time.time() - t0:.0f} s): {model.pdm.n_components} shape components")
     val_items = {"rendered": rendered(range(7000, 7000 + nv))}
     test_items = {"rendered": rendered(range(8000, 8000 + nt))}

@@ -68,15 +68,18 @@ def test_a_pdm_of_sfm_people_completes_a_hidden_mouth_of_a_new_person(sfm):
     assert np.mean(err_model) < 0.5 * np.mean(err_mean)
 
 
-def test_packaged_real_model_spans_a_held_out_photo():
-    """The packaged real-face model (no photo of shared/data/faces in its training) reproduces the
-    validation photos' annotations and completes their hidden mouth and chin better than its mean."""
+def test_committed_real_model_spans_a_held_out_photo():
+    """The committed real-face model of benchmarks/eval_occlusion.py (no photo of shared/data/faces
+    in its training) reproduces the validation photos' annotations and completes their hidden mouth
+    and chin better than its mean."""
+    from pathlib import Path
+
     from facegeo.landmarks.io import read_landmarks
-    from facegeo.localize.training import real_model
+    from facegeo.localize.register import load_landmark_model
     from facegeo.paths import shared_data_dir
 
-    model = real_model()
-    assert real_model() is model and model.pdm.n_components >= 20
+    model = load_landmark_model(Path(__file__).parents[1] / "benchmarks" / "data" / "landmark_model_real.npz")
+    assert model.pdm.n_components >= 20
     assert model.appearance.mean.shape[0] == 68
     data = shared_data_dir()
     if data is None:

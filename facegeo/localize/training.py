@@ -5,11 +5,12 @@
 - :func:`train_landmark_model`: point distribution model (rendered shapes across poses plus any
   real annotations) + appearance model + box calibration;
 - :func:`default_model`: the model trained from the committed corpus alone (reproducible from a
-  clone), cached as ``.npz`` in :func:`facegeo.paths.cache_dir` (``$FACEGEO_CACHE``, else ``~/.cache/facegeo``);
-- :func:`real_model`: the packaged model for real faces (``facegeo/localize/data/landmark_model_real.npz``,
-  written by ``benchmarks/eval_occlusion.py --model real --package``): its shape model also learns
-  Surrey Face Model people and tracked real faces, its appearance real video frames (no photo of
-  ``../shared/data/faces``).
+  clone), cached as ``.npz`` in :func:`facegeo.paths.cache_dir` (``$FACEGEO_CACHE``, else ``~/.cache/facegeo``).
+
+A model for real faces (shape model also on Surrey Face Model people and tracked real faces,
+appearance on real video frames) is built by ``benchmarks/eval_occlusion.py --model real`` and kept
+beside the benchmarks (``benchmarks/data/landmark_model_real.npz``), not in the package: the SFM and
+dlib's training data carry non-commercial terms.
 """
 
 from __future__ import annotations
@@ -22,13 +23,10 @@ from ..landmarks.definition import N_LANDMARKS
 from .pdm import eye_centres, rendered_shapes, train_pdm
 from .register import LandmarkModel, load_landmark_model, save_landmark_model, train_appearance
 
-__all__ = ["rendered_training_set", "train_landmark_model", "default_model", "real_model", "small_model",
-           "DEFAULT_MODEL_VERSION", "REAL_MODEL_PATH", "noise_background"]
+__all__ = ["rendered_training_set", "train_landmark_model", "default_model", "small_model", "DEFAULT_MODEL_VERSION",
+           "noise_background"]
 
 DEFAULT_MODEL_VERSION = 4
-REAL_MODEL_PATH = Path(__file__).parent / "data" / "landmark_model_real.npz"
-"""The packaged real-face landmark model (:func:`real_model`)."""
-_REAL: list = []
 
 
 def noise_background(shape, rng) -> np.ndarray:
@@ -138,30 +136,6 @@ def default_model(*, rebuild: bool = False, progress=None) -> LandmarkModel:
     model = train_landmark_model(images, shapes, pdm_shapes=pdm_shapes)
     save_landmark_model(path, model)
     return model
-
-
-def real_model() -> LandmarkModel:
-    """The packaged landmark model for real faces (module docstring), read once.
-
-    Trained by ``benchmarks/eval_occlusion.py`` (``build_model("real")``): appearance on corpus renders
-    and franck / cap12 video frames with dlib's points; shape model on corpus shapes in two poses, the
-    tracked franck (from frame 2200) and cap12 shapes and 3000 Surrey Face Model shapes
-    (:func:`~facegeo.localize.pdm.sfm_shapes`). The SFM and dlib's training data carry non-commercial
-    terms, and so does this model.
-
-    Raises
-    ------
-    InputError
-        The packaged file is missing or malformed.
-    """
-    from ..errors import InputError
-
-    if not _REAL:
-        if not REAL_MODEL_PATH.is_file():
-            raise InputError(f"{REAL_MODEL_PATH}: the packaged real-face landmark model is missing; run "
-                             "benchmarks/eval_occlusion.py --model real --package")
-        _REAL.append(load_landmark_model(REAL_MODEL_PATH))
-    return _REAL[0]
 
 
 def small_model(n_images: int = 12, *, size: int = 256, seed: int = 0) -> LandmarkModel:
