@@ -36,6 +36,8 @@ JPEG). Run::
     python benchmarks/eval_real_photos.py --validate 40      # the jaw rule's validation (franck, cap12 frames)
     python benchmarks/eval_real_photos.py --validate 40 --rules session10   # session 10's outline strip
     python benchmarks/eval_real_photos.py --outline none     # the silhouette rule on the 17 jaw paths only
+    python benchmarks/eval_real_photos.py --validate 40 --rules "silhouette/normal*4#3:5"   # 3 lower-face modes, SD 5 mm
+    python benchmarks/eval_real_photos.py --jaw-modes none   # without the lower-face modes
     python benchmarks/eval_real_photos.py --jaw-residual point   # the silhouette rule with point residuals
     python benchmarks/eval_real_photos.py --timing 10        # CPU per corpus fit, point vs outline residual
 
@@ -375,19 +377,36 @@ def jaw_setting(mode: str, text: str) -> None:
 
 def saved_jaw_settings() -> tuple:
     """The jaw-rule module settings :func:`validate_rules` and ``--jaw-residual`` change, to restore."""
-    from facegeo.fit import contour
+    from facegeo.fit import contour, defaults
 
     return (dict(contour.JAW_RESIDUAL), contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW, contour.OUTLINE_NORMAL,
-            contour.OUTLINE_FRACTIONS)
+            contour.OUTLINE_FRACTIONS, defaults.JAW_MODES["corpus"])
 
 
 def restore_jaw_settings(saved: tuple) -> None:
-    from facegeo.fit import contour
+    from facegeo.fit import contour, defaults
 
     contour.JAW_RESIDUAL.clear()
     contour.JAW_RESIDUAL.update(saved[0])
     (contour.OUTLINE_TANGENT_WEIGHT, contour.SILHOUETTE_WINDOW, contour.OUTLINE_NORMAL,
-     contour.OUTLINE_FRACTIONS) = saved[1:]
+     contour.OUTLINE_FRACTIONS) = saved[1:5]
+    defaults.JAW_MODES["corpus"] = saved[5]
+
+
+def parse_jaw_modes(text: str):
+    """:data:`facegeo.fit.defaults.JAW_MODES` of the corpus from ``"N:SD"`` (N modes, SD mm) or ``"none"``."""
+    from facegeo.errors import InputError
+
+    if text.strip().lower() == "none":
+        return None
+    count, _, sd = text.partition(":")
+    try:
+        out = (int(count), float(sd or 5.0))
+    except ValueError:
+        raise InputError(f"jaw modes: expected N[:SD] or none, got {text!r}") from None
+    if not 0 <= out[0] <= 5 or not out[1] > 0:
+        raise InputError(f"jaw modes: N in 0..5 and SD > 0 (mm), got {text!r}")
+    return out if out[0] else None
 
 
 def validation_frames(video: Path, count: int) -> list:
@@ -437,7 +456,8 @@ def validate_rules(fitters: Fitters, sets: dict, rules=VALIDATION_RULES, held_ou
     try:
         for rule in rules:
             restore_jaw_settings(saved)
-            head, _, fractions = rule.partition("%")
+            rest, _, modes = rule.partition("#")
+            head, _, fractions = rest.partition("%")
             head, _, residual = head.partition("/")
             mode, _, window = head.partition(":")
             fitters.contour = mode
@@ -447,6 +467,10 @@ def validate_rules(fitters: Fitters, sets: dict, rules=VALIDATION_RULES, held_ou
                 jaw_setting(mode, residual)
             if fractions:
                 contour.OUTLINE_FRACTIONS = parse_fractions(fractions)
+            if modes:
+                from facegeo.fit import defaults
+
+                defaults.JAW_MODES["corpus"] = parse_jaw_modes(modes)
             out[rule] = {}
             for set_name, (frames, _) in sets.items():
                 d, inner, matched, signed, sd = [], [], [], [], []
@@ -544,7 +568,7 @@ def main(argv=None) -> int:
     p.add_argument("--videos", nargs="+", default=list(VALIDATION_VIDEOS),
                    help="the validation videos of --validate (files in <data>/video; default: franck and cap12)")
     p.add_argument("--rules", nargs="+", default=None,
-                   help="the jaw rules of --validate (MODE[:W][/RESIDUAL[*A][@T][+N]][%%F]; 'session10': "
+                   help="the jaw rules of --validate (MODE[:W][/RESIDUAL[*A][@T][+N]][%%F][#N:SD]; 'session10': "
                         "SESSION10_RULES; default: every rule of VALIDATION_RULES)")
     p.add_argument("--no-held-out", dest="held_out", action="store_false",
                    help="--validate without the leave-one-group-out fits (5 more fits per frame)")
@@ -555,6 +579,8 @@ def main(argv=None) -> int:
                         "all: every identity, 63)")
     p.add_argument("--outline", default=None, metavar="F1,F2|none",
                    help="facegeo.fit.contour.OUTLINE_FRACTIONS for the silhouette rule (none: the 17 jaw paths only)")
+    p.add_argument("--jaw-modes", default=None, metavar="N[:SD]|none",
+                   help="facegeo.fit.defaults.JAW_MODES of the corpus (N lower-face modes of SD mm; none: without)")
     args = p.parse_args(argv)
     from bench_eos import eos_data
 
@@ -571,6 +597,10 @@ def main(argv=None) -> int:
         from facegeo.fit import contour
 
         contour.OUTLINE_FRACTIONS = parse_fractions(args.outline)
+    if args.jaw_modes is not None:
+        from facegeo.fit import defaults
+
+        defaults.JAW_MODES["corpus"] = parse_jaw_modes(args.jaw_modes)
     if args.validate:
         from facegeo.video.io import probe_video
 

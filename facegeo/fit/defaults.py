@@ -37,7 +37,7 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 __all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS",
-           "VIDEO_KIND", "CONTOUR", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "fit_defaults", "resolve", "resolve_selection"]
+           "VIDEO_KIND", "CONTOUR", "JAW_MODES", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "fit_defaults", "resolve", "resolve_selection"]
 
 
 class _Tuned:
@@ -175,6 +175,15 @@ from 0.0191 / 0.0229 to 0.0181 / 0.0144 (eos 0.0204 / 0.0166).
 Test figures (photos, rendered truth) in docs/evaluations.md.
 SFM: ``"closest"``, unchanged (its contour lists are eos's, one vertex line per jaw point, not the
 strip of paths the silhouette rule reads facing from)."""
+
+
+JAW_MODES = {"corpus": None, "sfm": None}
+"""family -> ``(count, sd)`` or None: the lower-face shape modes (:mod:`facegeo.fit.jaw_modes`: the first
+``count`` of jaw-corner width per side, corner height, chin height, chin width; standard deviation ``sd``
+mm) appended to the chosen model's identity columns in :func:`facegeo.fit.fit_single`'s fit with the
+``"silhouette"`` rule (what ``facegeo fit --model corpus`` runs); None: none. Other rules (the library
+default ``"closest"``, transfer's fits) and the other fits never use them. Validation and choice in
+docs/evaluations.md ("lower-face shape modes")."""
 
 
 SELECTION_FULL_FITS = {"corpus": None, "sfm": 2}

@@ -32,7 +32,8 @@ from ._solver import LandmarkRows, Photo, alternate, check_landmarks, check_weig
 from ._solver import prior_scale, solve_spd
 from . import contour as _jaw_rules
 from .contour import CONTOUR_MODES, check_contour, outline_strip
-from .defaults import CONTOUR, SELECTION_RANKING_COMPONENTS, TUNED, resolve, resolve_selection
+from .defaults import CONTOUR, JAW_MODES, SELECTION_RANKING_COMPONENTS, TUNED, resolve, resolve_selection
+from .jaw_modes import with_jaw_modes
 from .results import FitResult
 
 __all__ = ["FitResult", "fit_single", "select_model", "CONTOUR_MODES", "SELECTION_CONTOUR"]
@@ -279,7 +280,11 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         ground truth of ``benchmarks/eval_fit.py`` it gives the single fits' smallest flow error.
         ``None``: the family's rule for real faces, :data:`facegeo.fit.defaults.CONTOUR` (what
         ``facegeo fit`` uses; corpus ``"silhouette"``: the visible outline, read from the outline strip
-        of :func:`contour_rows`; SFM ``"closest"``).
+        of :func:`contour_rows`; SFM ``"closest"``). With ``"silhouette"`` and the family's
+        :data:`facegeo.fit.defaults.JAW_MODES` set, the chosen model is fitted again with the lower-face
+        modes of :mod:`facegeo.fit.jaw_modes` beside its identity columns (the result's ``coefficients``
+        then hold those modes' coefficients after the model's, in their SDs; ``model_errors`` are the
+        plain models').
     refine_camera : bool
         Restricted camera by Levenberg-Marquardt (else closed-form affine -> nearest rotation);
         only for ``method="alternate"``.
@@ -364,7 +369,10 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         fits[name] = (photo, c, it, conv)
     name = select_model({n: errors[n] for n in fits}, x, neutral_margin)
     model = models[name]
-    if ranking != contour:                    # the chosen model, fitted with the rule asked for
+    modes = JAW_MODES.get(family) if contour == "silhouette" else None
+    if modes:                                 # the lower-face modes beside the chosen model's identity columns
+        model = with_jaw_modes(model, definition, int(modes[0]), float(modes[1]))
+    if ranking != contour or modes:           # the chosen model, fitted with the rule asked for
         fits[name] = _fit_pca(x, model, contour_rows(definition, models, contour), w, prior_mm2,
                               int(max_iterations), float(tol), contour, refine_camera, method)[:4]
     photo, c, it, conv = fits[name]
