@@ -394,16 +394,20 @@ def restore_jaw_settings(saved: tuple) -> None:
 
 
 def parse_jaw_modes(text: str):
-    """:data:`facegeo.fit.defaults.JAW_MODES` of the corpus from ``"N:SD"`` (N modes, SD mm) or ``"none"``."""
+    """:data:`facegeo.fit.defaults.JAW_MODES` of the corpus from ``"N:SD[:raw]"`` (N modes, SD mm; raw: not
+    orthogonalised against the identity basis) or ``"none"``."""
     from facegeo.errors import InputError
 
     if text.strip().lower() == "none":
         return None
     count, _, sd = text.partition(":")
+    sd, _, kind = sd.partition(":")
+    if kind not in ("", "raw"):
+        raise InputError(f"jaw modes: expected N[:SD[:raw]] or none, got {text!r}")
     try:
-        out = (int(count), float(sd or 5.0))
+        out = (int(count), float(sd or 5.0)) + ((False,) if kind == "raw" else ())
     except ValueError:
-        raise InputError(f"jaw modes: expected N[:SD] or none, got {text!r}") from None
+        raise InputError(f"jaw modes: expected N[:SD[:raw]] or none, got {text!r}") from None
     if not 0 <= out[0] <= 5 or not out[1] > 0:
         raise InputError(f"jaw modes: N in 0..5 and SD > 0 (mm), got {text!r}")
     return out if out[0] else None
@@ -568,7 +572,7 @@ def main(argv=None) -> int:
     p.add_argument("--videos", nargs="+", default=list(VALIDATION_VIDEOS),
                    help="the validation videos of --validate (files in <data>/video; default: franck and cap12)")
     p.add_argument("--rules", nargs="+", default=None,
-                   help="the jaw rules of --validate (MODE[:W][/RESIDUAL[*A][@T][+N]][%%F][#N:SD]; 'session10': "
+                   help="the jaw rules of --validate (MODE[:W][/RESIDUAL[*A][@T][+N]][%%F][#N:SD[:raw]]; 'session10': "
                         "SESSION10_RULES; default: every rule of VALIDATION_RULES)")
     p.add_argument("--no-held-out", dest="held_out", action="store_false",
                    help="--validate without the leave-one-group-out fits (5 more fits per frame)")
@@ -579,8 +583,9 @@ def main(argv=None) -> int:
                         "all: every identity, 63)")
     p.add_argument("--outline", default=None, metavar="F1,F2|none",
                    help="facegeo.fit.contour.OUTLINE_FRACTIONS for the silhouette rule (none: the 17 jaw paths only)")
-    p.add_argument("--jaw-modes", default=None, metavar="N[:SD]|none",
-                   help="facegeo.fit.defaults.JAW_MODES of the corpus (N lower-face modes of SD mm; none: without)")
+    p.add_argument("--jaw-modes", default=None, metavar="N[:SD[:raw]]|none",
+                   help="facegeo.fit.defaults.JAW_MODES of the corpus (N lower-face modes of SD mm; raw: not orthogonalised; "
+                        "none: without)")
     args = p.parse_args(argv)
     from bench_eos import eos_data
 

@@ -45,6 +45,10 @@ def test_the_modes_are_orthogonal_columns_beside_the_basis(corpus, neutral):
     assert np.all(peak > 1.0) and np.all(peak <= 5.0 + 1e-9), peak
     assert with_jaw_modes(neutral, corpus.landmarks, 3, 5.0) is with_jaw_modes(neutral, corpus.landmarks, 3, 5.0)
     assert with_jaw_modes(neutral, corpus.landmarks, 0, 5.0) is neutral
+    # not orthogonalised: the raw fields themselves, a coefficient of 1 moving each peak by the SD
+    raw = with_jaw_modes(neutral, corpus.landmarks, 2, 5.0, orthogonal=False)
+    fields = jaw_mode_fields(corpus.landmarks, neutral.mean.reshape(-1, 3), 2).reshape(2, -1).T
+    np.testing.assert_allclose(raw.basis[:, k:] * raw.stddev[k:], 5.0 * fields, atol=1e-12)
     with pytest.raises(InputError):
         with_jaw_modes(neutral, corpus.landmarks, 6, 5.0)
     with pytest.raises(InputError):

@@ -178,9 +178,10 @@ strip of paths the silhouette rule reads facing from)."""
 
 
 JAW_MODES = {"corpus": None, "sfm": None}
-"""family -> ``(count, sd)`` or None: the lower-face shape modes (:mod:`facegeo.fit.jaw_modes`: the first
-``count`` of jaw-corner width per side, corner height, chin height, chin width; standard deviation ``sd``
-mm) appended to the chosen model's identity columns in :func:`facegeo.fit.fit_single`'s fit with the
+"""family -> ``(count, sd)``, ``(count, sd, orthogonal)`` or None: the lower-face shape modes
+(:mod:`facegeo.fit.jaw_modes`: the first ``count`` of jaw-corner width per side, corner height, chin height,
+chin width; standard deviation ``sd`` mm; orthogonalised against the identity basis unless ``orthogonal``
+is False) appended to the chosen model's identity columns in :func:`facegeo.fit.fit_single`'s fit with the
 ``"silhouette"`` rule (what ``facegeo fit --model corpus`` runs); None: none. Other rules (the library
 default ``"closest"``, transfer's fits) and the other fits never use them. Validation and choice in
 docs/evaluations.md ("lower-face shape modes")."""

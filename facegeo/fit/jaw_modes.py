@@ -96,11 +96,14 @@ def jaw_mode_fields(definition, vertices, count: int, radius: float = MODE_RADIU
     return out
 
 
-def with_jaw_modes(model: PCAModel, definition, count: int, sd: float, radius: float = MODE_RADIUS) -> PCAModel:
+def with_jaw_modes(model: PCAModel, definition, count: int, sd: float, radius: float = MODE_RADIUS,
+                   orthogonal: bool = True) -> PCAModel:
     """``model`` with the first ``count`` lower-face modes appended to its basis.
 
     Each raw field (:func:`jaw_mode_fields`, on ``model.mean``) has its component in the span of the
-    model's basis (and of the modes before it) removed; the rest, normalised, is a new basis column with
+    model's basis (and of the modes before it) removed (``orthogonal``; else the raw field is the column, and
+    the basis is no longer orthonormal: the fits' normal equations do not need it); the rest, normalised,
+    is a new basis column with
     standard deviation ``sd`` times that rest's norm, so a coefficient of 1 adds ``sd`` times the rest: the
     field's peak moved by about ``sd`` mm, less what the identity space already does. Cached on the model object and
     arguments (the result is one object, so the fits' caches hold).
@@ -113,6 +116,10 @@ def with_jaw_modes(model: PCAModel, definition, count: int, sd: float, radius: f
     sd : float, mm
         The modes' standard deviation (their prior, in the model's SD units).
     radius : float, mm
+    orthogonal : bool
+        Orthogonalise against the basis. The removed part is a combination of identity columns that moves
+        the whole face (up to 0.1 mm at the eyes and mouth per mm of corner height), so an orthogonalised
+        mode is not local; the raw fields are.
 
     Returns
     -------
@@ -123,7 +130,7 @@ def with_jaw_modes(model: PCAModel, definition, count: int, sd: float, radius: f
         return model
     if not sd > 0:
         raise InputError(f"sd: expected a positive standard deviation (mm), got {sd!r}")
-    key = (id(model), id(definition), int(count), float(sd), float(radius))
+    key = (id(model), id(definition), int(count), float(sd), float(radius), bool(orthogonal))
     hit = _CACHE.get(key)
     if hit is not None and hit[0]() is model and hit[1]() is definition:
         return hit[2]
@@ -131,9 +138,11 @@ def with_jaw_modes(model: PCAModel, definition, count: int, sd: float, radius: f
     basis = model.basis
     columns, stddev = [], []
     for f in fields:
-        span = np.column_stack([basis] + columns)
-        g = f - span @ (span.T @ f)
-        g -= span @ (span.T @ g)                                       # twice: orthogonal to rounding
+        g = f
+        if orthogonal:
+            span = np.column_stack([basis] + columns)
+            g = f - span @ (span.T @ f)
+            g -= span @ (span.T @ g)                                   # twice: orthogonal to rounding
         norm = float(np.linalg.norm(g))
         columns.append(g / norm)
         stddev.append(float(sd) * norm)

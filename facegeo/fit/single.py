@@ -371,7 +371,7 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     model = models[name]
     modes = JAW_MODES.get(family) if contour == "silhouette" else None
     if modes:                                 # the lower-face modes beside the chosen model's identity columns
-        model = with_jaw_modes(model, definition, int(modes[0]), float(modes[1]))
+        model = with_jaw_modes(model, definition, int(modes[0]), float(modes[1]), orthogonal=modes[2:] != (False,))
     if ranking != contour or modes:           # the chosen model, fitted with the rule asked for
         fits[name] = _fit_pca(x, model, contour_rows(definition, models, contour), w, prior_mm2,
                               int(max_iterations), float(tol), contour, refine_camera, method)[:4]
