@@ -94,7 +94,8 @@ def test_jaw_corners_pulled_in_beyond_the_identity_space_are_reached(corpus, neu
     # the true mesh: a corpus face with both lower jaw corners moved 7 mm towards the midline and 4 mm up
     # (the raw corner fields); the corpus identity space does not hold that, the modes do.
     # Measured (px, mean distance of jaw points 5, 6, 10, 11 to the fitted outline; all 17):
-    # id05 10.6 -> 1.53, 6.04 -> 1.65; id12 3.32 -> 1.40, 1.31 -> 0.68 (3 modes, SD 5 mm)
+    # id05 10.6 -> 1.53, 6.04 -> 1.65; id12 3.32 -> 1.40, 1.31 -> 0.68 (3 modes, SD 5 mm, orthogonalised);
+    # stored (3 raw modes, SD 15 mm): id05 2.04, 1.94; id12 1.68, 0.81
     from eval_real_photos import silhouette_distances
 
     v = corpus.vertices(ident, "neutral")
@@ -103,15 +104,19 @@ def test_jaw_corners_pulled_in_beyond_the_identity_space_are_reached(corpus, neu
     x = _landmarks(corpus, true)
     models = {"neutral": neutral}
     dist, closest = {}, {}
-    for modes in (None, (3, 5.0)):
+    stored = defaults.JAW_MODES["corpus"]
+    settings = (None, (3, 5.0), stored)
+    for modes in settings:
         monkeypatch.setitem(defaults.JAW_MODES, "corpus", modes)
         r = fit_single(x, models, corpus.landmarks, contour="silhouette")
         dist[modes] = np.abs(silhouette_distances(r.vertices_image[:, :2], corpus.faces, x[:N_JAW]))
         closest[modes] = fit_single(x, models, corpus.landmarks)             # the library default
         assert r.coefficients.size == neutral.n_components + (modes[0] if modes else 0)
-    before, after = dist[None], dist[(3, 5.0)]
+    before = dist[None]
     corners = [5, 6, 10, 11]
-    assert after[corners].mean() < 0.6 * before[corners].mean(), (before, after)
-    assert after.mean() < 0.8 * before.mean(), (before.mean(), after.mean())
-    # "closest" (and every other fit) never sees the modes: digit-identical
-    np.testing.assert_array_equal(closest[None].vertices, closest[(3, 5.0)].vertices)
+    for modes in settings[1:]:
+        after = dist[modes]
+        assert after[corners].mean() < 0.6 * before[corners].mean(), (modes, before, after)
+        assert after.mean() < 0.8 * before.mean(), (modes, before.mean(), after.mean())
+        # "closest" (and every other fit) never sees the modes: digit-identical
+        np.testing.assert_array_equal(closest[None].vertices, closest[modes].vertices)

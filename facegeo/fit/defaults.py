@@ -177,7 +177,7 @@ SFM: ``"closest"``, unchanged (its contour lists are eos's, one vertex line per 
 strip of paths the silhouette rule reads facing from)."""
 
 
-JAW_MODES = {"corpus": None, "sfm": None}
+JAW_MODES = {"corpus": (3, 15.0, False), "sfm": None}
 """family -> ``(count, sd)``, ``(count, sd, orthogonal)`` or None: the lower-face shape modes
 (:mod:`facegeo.fit.jaw_modes`: the first ``count`` of jaw-corner width per side, corner height, chin height,
 chin width; standard deviation ``sd`` mm; orthogonalised against the identity basis unless ``orthogonal``
