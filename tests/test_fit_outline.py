@@ -119,8 +119,13 @@ def test_jaw_points_slid_along_the_outline_leave_it_in_place(corpus, monkeypatch
     # point residuals, facegeo.fit.cameras, and gains nothing). Measured: point 7.4 / 5.4 px mean move of
     # the contour candidates, outline residual 1.7 / 1.6 px at weight 1 and 4.4 / 2.0 px at the default 4.
     # On the 17 jaw paths (no outline strip, contour.OUTLINE_FRACTIONS): slid points between two paths'
-    # samples are the case the residual is for; the strip samples the outline between them (its own test)
+    # samples are the case the residual is for; the strip samples the outline between them (its own test).
+    # Without the lower-face modes (facegeo.fit.defaults.JAW_MODES, their own test): with them the slid
+    # points also move the jaw corners (id03: normal x1 2.7 px against point 5.3)
+    from facegeo.fit import defaults
+
     monkeypatch.setattr(contour, "OUTLINE_FRACTIONS", ())
+    monkeypatch.setitem(defaults.JAW_MODES, "corpus", None)
     vi, x = _truth(corpus, ident, yaw)
     slid = _slide(x, 0.45)
     d = corpus.landmarks

@@ -183,7 +183,13 @@ JAW_MODES = {"corpus": (3, 15.0, False), "sfm": None}
 chin width; standard deviation ``sd`` mm; orthogonalised against the identity basis unless ``orthogonal``
 is False) appended to the chosen model's identity columns in :func:`facegeo.fit.fit_single`'s fit with the
 ``"silhouette"`` rule (what ``facegeo fit --model corpus`` runs); None: none. Other rules (the library
-default ``"closest"``, transfer's fits) and the other fits never use them. Validation and choice in
+default ``"closest"``, transfer's fits) and the other fits never use them.
+
+Corpus ``(3, 15.0, False)``: the two jaw-corner widths and the corner height, 15 mm, not orthogonalised
+(orthogonalised modes move the whole face and cost held-out error), chosen by ``python
+benchmarks/eval_real_photos.py --validate 40 --rules ...`` on 40 franck and 40 cap12 frames (the least
+jaw distance among the settings whose held-out error is not above the one without): jaw 0.0162 ->
+0.0123 eye-corner distances, held-out 0.0792 -> 0.0769 (eos 0.0185). Test figures and the whole grid in
 docs/evaluations.md ("lower-face shape modes")."""
 
 

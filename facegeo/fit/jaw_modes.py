@@ -4,9 +4,11 @@ The corpus's identity space (63 generated identities) cannot pull the lower jaw 
 in without distorting the rest (issue 13; docs/evaluations.md, "lower-face shape modes"). These modes
 widen it where it does not cover real faces: each is a displacement field on a model's mean that moves
 one region of the jaw outline (a jaw corner sideways, both corners up, the chin up, the chin sideways)
-and falls off smoothly with the Euclidean distance from that region, orthogonalised against the
-model's basis and appended to it as extra columns with a standard deviation (mm) of their own, so the
-fit's prior holds them in standard-deviation units like the identity columns.
+and falls off smoothly with the Euclidean distance from that region, appended to the model's basis as
+extra columns with a standard deviation (mm) of their own, so the fit's prior holds them in
+standard-deviation units like the identity columns. They can be orthogonalised against the basis
+(``orthogonal=True``), but the stored choice takes the raw, local fields: orthogonalised ones move the
+whole face and cost held-out landmark error on the validation frames (docs/evaluations.md).
 
 Only the fit ``facegeo fit --model corpus`` runs uses them (:func:`facegeo.fit.fit_single` with the
 ``"silhouette"`` rule, :data:`facegeo.fit.defaults.JAW_MODES`); the library default (``"closest"``) and
