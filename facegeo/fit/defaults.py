@@ -37,7 +37,7 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 __all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS",
-           "VIDEO_KIND", "CONTOUR", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "fit_defaults", "resolve", "resolve_selection"]
+           "VIDEO_KIND", "CONTOUR", "JAW_MODES", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "fit_defaults", "resolve", "resolve_selection"]
 
 
 class _Tuned:
@@ -181,6 +181,22 @@ from 0.0191 / 0.0229 to 0.0181 / 0.0144 (eos 0.0204 / 0.0166).
 Test figures (photos, rendered truth) in docs/evaluations.md.
 SFM: ``"closest"``, unchanged (its contour lists are eos's, one vertex line per jaw point, not the
 strip of paths the silhouette rule reads facing from)."""
+
+
+JAW_MODES = {"corpus": (3, 15.0, False), "sfm": None}
+"""family -> ``(count, sd)``, ``(count, sd, orthogonal)`` or None: the lower-face shape modes
+(:mod:`facegeo.fit.jaw_modes`: the first ``count`` of jaw-corner width per side, corner height, chin height,
+chin width; standard deviation ``sd`` mm; orthogonalised against the identity basis unless ``orthogonal``
+is False) appended to the chosen model's identity columns in :func:`facegeo.fit.fit_single`'s fit with the
+``"silhouette"`` rule (what ``facegeo fit --model corpus`` runs); None: none. Other rules (the library
+default ``"closest"``, transfer's fits) and the other fits never use them.
+
+Corpus ``(3, 15.0, False)``: the two jaw-corner widths and the corner height, 15 mm, not orthogonalised
+(orthogonalised modes move the whole face and cost held-out error), chosen by ``python
+benchmarks/eval_real_photos.py --validate 40 --rules ...`` on 40 franck and 40 cap12 frames (the least
+jaw distance among the settings whose held-out error is not above the one without): jaw 0.0162 ->
+0.0123 eye-corner distances, held-out 0.0792 -> 0.0769 (eos 0.0185). Test figures and the whole grid in
+docs/evaluations.md ("lower-face shape modes")."""
 
 
 SELECTION_FULL_FITS = {"corpus": None, "sfm": 2}
