@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from facegeo.apps import video_edit as ve
-from facegeo.testing.video_scenes import make_video_scene, render_video_scene, scene_vertices
+from facegeo.testing.video_scenes import SceneFit, make_video_scene, render_video_scene, scene_vertices
 
 BG = (40, 90, 140)
 
@@ -16,19 +16,6 @@ BG = (40, 90, 140)
 def clip():
     scene = make_video_scene(1000, "corpus", frames=9, trajectory="smile", size=96)
     return scene, render_video_scene(scene, backend="reference", background=BG, appearance="expressive")
-
-
-class _TrueFit:
-    """The scene's own controls and cameras as a video fit (vertices from its expression controls)."""
-
-    kind = "oracle"
-
-    def __init__(self, scene):
-        self.scene, self.expressions, self.cameras = scene, scene.controls, scene.cameras
-        self.identity, self.found = np.zeros(1), np.ones(scene.frames, bool)
-
-    def vertices(self, frame, *, identity=None, expression=None):
-        return self.scene.vertices[frame] if expression is None else scene_vertices(self.scene, expression)
 
 
 @contextmanager
@@ -48,13 +35,13 @@ def test_maps_made_ahead_on_a_thread_give_the_frames_made_in_turn(clip, backend,
     scene, video = clip
     kw = dict(faces=scene.faces, neutral=np.zeros(scene.controls.shape[1]), backend=backend, pose_weight=0.0,
               lips=ve.lip_vertices(scene.definition))
-    ahead = ve.edit_video(video, _TrueFit(scene), [ve.Magnify(0.5)], **kw)
+    ahead = ve.edit_video(video, SceneFit(scene), [ve.Magnify(0.5)], **kw)
     assert (ahead.source_index != np.arange(scene.frames)).any()      # the mouth path (maps of two sources) runs
     assert ahead.report["mouth_from_source"] or ahead.report["mouth_kept_own"]
     timings = ahead.report["timings"]
     assert timings["cpu_maps"] > 0 and timings["cpu_compose"] > 0 and timings["mouth_map"] > 0 and "wait" in timings
     monkeypatch.setattr(ve, "_behind", _in_turn)
-    turn = ve.edit_video(video, _TrueFit(scene), [ve.Magnify(0.5)], **kw)
+    turn = ve.edit_video(video, SceneFit(scene), [ve.Magnify(0.5)], **kw)
     np.testing.assert_array_equal(ahead.frames, turn.frames)
     assert ahead.report["mouth_shift"] == turn.report["mouth_shift"]
 

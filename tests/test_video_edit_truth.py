@@ -7,8 +7,8 @@ import pytest
 from facegeo.apps.video_edit import choose_source_frames, mouth_weight, rigid_mouth_map
 from facegeo.errors import InputError, UnknownNameError
 from facegeo.render import rasterize
-from facegeo.testing.video_scenes import (expressive_mesh, make_video_scene, mouth_interior, render_video_scene,
-                                          scene_vertices, shade, supersampled_camera)
+from facegeo.testing.video_scenes import (SceneFit, expressive_mesh, make_video_scene, mouth_interior,
+                                          render_video_scene, scene_vertices, shade, supersampled_camera)
 
 SIZE = 96
 BG = (40, 90, 140)
@@ -153,24 +153,11 @@ def expressive(scene):
     return video, truth
 
 
-class _SceneFit:
-    """The true identity, controls (as expressions) and cameras of a scene, as a video fit."""
-
-    kind = "oracle"
-
-    def __init__(self, scene):
-        self.scene, self.expressions, self.cameras = scene, scene.controls, scene.cameras
-        self.identity, self.found = np.zeros(1), np.ones(scene.frames, bool)
-
-    def vertices(self, frame, *, identity=None, expression=None):
-        return self.scene.vertices[frame] if expression is None else scene_vertices(self.scene, expression)
-
-
 def test_lips_take_the_mouth_from_the_dtw_source_and_the_rest_from_the_frame(scene, expressive):
     from facegeo.apps.video_edit import Magnify, edit_video, lip_vertices
 
     video = expressive[0]
-    fit, lips = _SceneFit(scene), lip_vertices(scene.definition)
+    fit, lips = SceneFit(scene), lip_vertices(scene.definition)
     kw = dict(faces=scene.faces, neutral=np.zeros(scene.controls.shape[1]), backend="reference", lips=lips,
               pose_weight=0.0)           # expressions alone: the suppressed smile takes the rising frames
     edits = [Magnify(0.5)]
@@ -193,7 +180,7 @@ def test_lips_take_the_mouth_from_the_dtw_source_and_the_rest_from_the_frame(sce
         assert (mixed.frames[t] != whole.frames[t]).any()
 
 
-class _ShiftedFit(_SceneFit):
+class _ShiftedFit(SceneFit):
     """The scene's fit with each frame's camera off by ``offsets[t]`` px: a video fit's registration error."""
 
     def __init__(self, scene, offsets):
@@ -232,7 +219,7 @@ def test_the_dtw_mouth_is_registered_onto_the_frame_when_the_fit_is_off(scene, e
     # with the true cameras a registration rarely removes a quarter of the difference (MOUTH_GAIN),
     # so the mouths stay where the meshes put them (but on one frame of these aliased 96 px frames
     # of a fast smile, whose mouths differ most)
-    exact = edit_video(video, _SceneFit(scene), edits, mouth_shift=0.05, **kw)
+    exact = edit_video(video, SceneFit(scene), edits, mouth_shift=0.05, **kw)
     np.testing.assert_array_equal(exact.source_index, reg.source_index)
     assert sum(dx == dy == 0 for _f, dx, dy in exact.report["mouth_shift"]) >= len(other) - 1
     # with the cameras off, the source positions move by the difference of the two cameras' errors
@@ -251,7 +238,7 @@ def test_a_dtw_mouth_that_disagrees_with_the_frame_is_not_taken(scene, expressiv
 
     video, truth = expressive
     lips = lip_vertices(scene.definition)
-    fit = _SceneFit(scene)
+    fit = SceneFit(scene)
     kw = dict(faces=scene.faces, neutral=np.zeros(scene.controls.shape[1]), backend="reference", lips=lips,
               pose_weight=0.0)
     edits = [Magnify(0.5)]

@@ -51,7 +51,7 @@ import numpy as np
 from ..errors import InputError, UnknownNameError
 from ..validate import check_array
 
-__all__ = ["VideoScene", "MODELS", "TRAJECTORIES", "make_video_scene", "scene_vertices", "noisy_track",
+__all__ = ["VideoScene", "SceneFit", "MODELS", "TRAJECTORIES", "make_video_scene", "scene_vertices", "noisy_track",
            "render_video_scene", "sfm_colors", "CLIP_METHODS", "fit_clip", "clip_metrics", "APPEARANCES",
            "MouthInterior", "mouth_interior", "shade", "expressive_mesh", "supersampled_camera"]
 
@@ -313,6 +313,21 @@ def scene_vertices(scene: VideoScene, controls_frame) -> np.ndarray:
         controls = shape.normalise_controls({n: float(x) for n, x in zip(scene.control_names, np.clip(c, 0.0, 1.5))})
         return shape.vertices(scene.identity, controls)
     return np.ascontiguousarray(scene.neutral + np.tensordot(c, scene.basis, axes=1))
+
+
+class SceneFit:
+    """A scene's true identity, expression controls and cameras in the shape of a video fit (what
+    :func:`facegeo.apps.video_edit.edit_video` reads: ``expressions``, ``cameras``, ``found``,
+    ``identity``, ``vertices(frame, expression=)``), for edits with an oracle fit."""
+
+    kind = "oracle"
+
+    def __init__(self, scene: VideoScene):
+        self.scene, self.expressions, self.cameras = scene, scene.controls, scene.cameras
+        self.identity, self.found = np.zeros(1), np.ones(scene.frames, bool)
+
+    def vertices(self, frame, *, identity=None, expression=None):
+        return self.scene.vertices[frame] if expression is None else scene_vertices(self.scene, expression)
 
 
 def noisy_track(scene: VideoScene, sigma: float = 1.0, outlier_rate: float = 0.02, outlier_px: float = 15.0,
