@@ -2,6 +2,9 @@
 # Installs what facegeo needs on a fresh Debian machine: the Debian packages for offscreen GL
 # (EGL and OSMesa through Mesa llvmpipe) and a virtual environment in .venv with the package.
 # Idempotent: re-running skips what is already there.
+# FACEGEO_EXTRAS picks the optional extras (default "dev,detect,batch"); for the eos comparison of
+# benchmarks/bench_eos.py: FACEGEO_EXTRAS=dev,detect,batch,bench bash scripts/setup.sh. Install extras
+# through this script, not with a bare pip: pip would put back the PyOpenGL 3.1.0 that pyrender pins.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,11 +23,12 @@ fi
 
 [ -x .venv/bin/python ] || python3 -m venv .venv
 stamp=".venv/.setup-stamp"
-want="$(cat pyproject.toml scripts/setup.sh | sha1sum | cut -d' ' -f1)"
+extras="${FACEGEO_EXTRAS:-dev,detect,batch}"
+want="$( (cat pyproject.toml scripts/setup.sh; echo "$extras") | sha1sum | cut -d' ' -f1)"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "[setup] installing Python packages into .venv" >&2
     .venv/bin/python -m pip install -q --upgrade pip
-    .venv/bin/python -m pip install -q -e ".[dev,detect,batch]"
+    .venv/bin/python -m pip install -q -e ".[$extras]"
     # pyrender pins PyOpenGL 3.1.0, which cannot load OSMesa; 3.1.7 works for EGL and OSMesa.
     .venv/bin/python -m pip install -q --no-deps "PyOpenGL==3.1.7"
     echo "$want" > "$stamp"
