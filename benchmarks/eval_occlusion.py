@@ -43,7 +43,11 @@ the criterion is the mean over masks of the refinement's mean of occluded and vi
 model's completion of them (plain projection; projection of the visible points only, the true
 mask as weights; projection of the *true* visible points), for a PDM on the corpus plus the tracked
 real shapes of franck (frames 2200 on) and cap12, the same plus Surrey Face Model shapes
-(:func:`sfm_pdm_shapes`), and the SFM shapes alone; on the validation faces (to choose) or the test faces.
+(:func:`sfm_pdm_shapes`), and the SFM shapes alone (``--pdm committed``: the committed real model's PDM
+only); on the validation faces (to choose) or the test faces. Beside them, the 3D models' completion
+(:func:`complete_3d`: a corpus or SFM fit to the visible points, the hidden ones projected) of the true
+and of dlib's visible points, and the 3D fit of all true points (what the 3D landmarks miss with
+nothing hidden).
 """
 
 from __future__ import annotations
@@ -340,12 +344,65 @@ def pdm_variants(sfm_counts=(SFM_PDM, 500, 1000, 2000), max_components=(30,)):
     return pdms, {"corpus": len(corpus), "tracked": len(tracked), "sfm": max(sfm_counts)}
 
 
-def diagnose(data, pdms, priors=(1.0, 4.0)):
+THREE_D = (("corpus", "closest", "rule"), ("corpus", "closest", "outward"), ("sfm", "closest", "rule"),
+           ("sfm", "closest", "outward"))
+"""``(family, contour, hidden_jaw)`` of the 3D completions :func:`diagnose` adds (:func:`complete_3d`)."""
+
+_MODELS_3D: dict = {}
+
+
+def complete_3d(points, visible, *, family="corpus", contour="closest", passes=1, prior_factor=1.0,
+                hidden_jaw="rule"):
+    """Hidden landmarks completed by a 3D face model fitted to the visible ones (a diagnostic).
+
+    :func:`facegeo.fit.fit_single` of each of ``family``'s expression models (``resolve_model``: corpus
+    or SFM; tuned weights set to 0 on the hidden points, tuned prior times ``prior_factor``) to
+    ``points (68, 2)`` px; the hidden points become the projected landmark vertices of the fit with
+    the smallest RMS over the visible points. A hidden jaw point's vertex
+    is matched to its current position (the ``contour`` rule); with ``passes`` > 1 the fit is repeated
+    from the last projection; with ``hidden_jaw="outward"`` a hidden jaw point then takes its
+    candidate furthest out (the outline) instead. ``visible (68,)`` bool. Returns ``(68, 2)`` px.
+    """
+    from facegeo.cli._common import resolve_model
+    from facegeo.fit import fit_defaults, fit_single
+    from facegeo.fit._solver import landmark_rows
+    from facegeo.fit.contour import match_jaw
+    from facegeo.landmarks.definition import N_JAW, landmark_weights
+
+    x = np.array(points, float)
+    vis = np.asarray(visible, bool)
+    if family not in _MODELS_3D:
+        _MODELS_3D[family] = resolve_model(family)
+    models, _, definition = _MODELS_3D[family]
+    tuned = fit_defaults("single", family)
+    w = landmark_weights(tuned["weights"]) * vis
+    for _ in range(max(int(passes), 1) if not vis.all() else 1):
+        # each model by itself, the best by its RMS over the visible points (fit_single's own model
+        # selection ranks by the RMS over all 68 points, the hidden guesses included)
+        fits = [fit_single(x, m, definition, weights=w, family=family, contour=contour,
+                           prior=tuned["prior"] * prior_factor) for m in models.values()]
+        r = min(fits, key=lambda f: float(np.mean(f.residuals[vis] ** 2)))
+        proj = np.asarray(r.vertices_image)[r.landmark_vertices, :2]
+        x[~vis] = proj[~vis]
+    if hidden_jaw == "outward" and not vis[:N_JAW].all():   # the outline, whatever the guess
+        rows = landmark_rows(definition)
+        cand = np.asarray(r.vertices_image)[rows.cand, :2]
+        jaw = cand[match_jaw(cand, x, rows, "outward")]
+        x[:N_JAW][~vis[:N_JAW]] = jaw[~vis[:N_JAW]]
+    return proj if vis.all() else x
+
+
+def diagnose(data, pdms, priors=(1.0, 4.0), three_d=THREE_D):
     """Where the occluded points' error comes from, per mask: dlib's points; each PDM's plain
     projection of them; its projection of dlib's *visible* points only (the true mask as weights:
     what the sparse error would give with perfect flags); and its projection of the *true* visible
     points (how well the shape model alone can complete a face), at each ``prior`` of the
-    weighted fit. Rows ``(mask, method) -> [per-case mean occluded error]``."""
+    weighted fit; then, for each ``three_d`` entry, the 3D model's completion (:func:`complete_3d`)
+    of the true visible points and of dlib's visible points (the hidden ones started at the first
+    PDM's completion, prior ``priors[-1]``), and its fit of *all* true points (the floor: how far the
+    3D model's landmarks lie from the truth when nothing is hidden). Rows ``(mask, method) ->
+    [per-case mean occluded error]``; ``dlib (visible points)`` holds dlib's error on the visible
+    points (the level to reach)."""
     rows = {}
     for name, kind, img, lm, occ, box in data:
         if not occ.any():
@@ -353,24 +410,34 @@ def diagnose(data, pdms, priors=(1.0, 4.0)):
         d = interocular(lm)
         dl = dlib_points(img, box, memo=True)
         pts = {"dlib": dl}
+        w = (~occ).astype(float)
         for pn, pdm in pdms.items():
             pts[f"{pn}: project(dlib)"] = pdm.project(dl)[0]
             for pr in priors:
-                w = (~occ).astype(float)
                 pts[f"{pn}: dlib visible, prior {pr:g}"] = pdm.project(dl, w, prior=pr)[0]
                 pts[f"{pn}: truth visible, prior {pr:g}"] = pdm.project(lm, w, prior=pr)[0]
+        first = next(iter(pdms))
+        for fam, rule, jaw in three_d:
+            for src, p0 in (("truth", lm), ("dlib", dl)):
+                start = np.where(occ[:, None], pts[f"{first}: {src} visible, prior {priors[-1]:g}"], p0)
+                pts[f"3D {fam} ({rule}, hidden jaw {jaw}): {src} visible"] = complete_3d(
+                    start, ~occ, family=fam, contour=rule, hidden_jaw=jaw)
+        for fam in dict.fromkeys(f for f, _, _ in three_d):
+            pts[f"3D {fam}: fit of all true points (floor)"] = complete_3d(lm, np.ones(68, bool), family=fam)
         for m, p in pts.items():
             e = np.linalg.norm(p - lm, axis=1) / d
             rows.setdefault((kind, m), []).append(float(e[occ].mean()))
+        e = np.linalg.norm(dl - lm, axis=1) / d
+        rows.setdefault((kind, "dlib (visible points)"), []).append(float(e[~occ].mean()))
     return rows
 
 
 def diagnose_table(title, rows):
     kinds = [k for k in MASKS if any(r[0] == k for r in rows)]
     methods = list(dict.fromkeys(m for _, m in rows))
-    lines = [title, f"{'method':44} " + " ".join(f"{k:>8}" for k in kinds)]
+    lines = [title, f"{'method':52} " + " ".join(f"{k:>8}" for k in kinds)]
     for m in methods:
-        lines.append(f"{m:44} " + " ".join(f"{np.mean(rows[(k, m)]):8.4f}" for k in kinds))
+        lines.append(f"{m:52} " + " ".join(f"{np.mean(rows[(k, m)]):8.4f}" for k in kinds))
     return "\n".join(lines)
 
 
@@ -444,6 +511,9 @@ def main(argv=None):
     ap.add_argument("--diagnose", action="store_true",
                     help="only the shape-model diagnosis (how well each shape model completes the occluded "
                          "points given the true mask) on the faces of --split")
+    ap.add_argument("--pdm", choices=("variants", "committed"), default="variants",
+                    help="with --diagnose: the shape models compared (pdm_variants; committed: only the PDM of "
+                         "benchmarks/data/landmark_model_real.npz, which needs no tracking or SFM sampling)")
     ap.add_argument("--save-model", action="store_true",
                     help="with --model real: rebuild the model (build_model) into benchmarks/data/landmark_model_real.npz "
                          "(what later runs read) and stop")
@@ -454,11 +524,15 @@ def main(argv=None):
     have_data = shared_data_dir() is not None
     t0 = time.time()
     if args.diagnose:
-        pdms, counts = pdm_variants()
-        report = [f"shape models: corpus {counts['corpus']} shapes, tracked real {counts['tracked']} shapes (franck "
-                  f"{FRANCK_PDM}, cap12 {CAP12_PDM} as (start, stop, step)), SFM up to {counts['sfm']} shapes; "
-                  "components " + ", ".join(f"{k} {v.n_components}" for k, v in pdms.items()),
-                  "mean normalised error (by the true eye-centre distance) of the occluded points"]
+        if args.pdm == "committed":
+            pdms = {"committed real model": cached_model("real").pdm}
+            head = f"shape model: the PDM of {REAL_MODEL_PATH.name} ({pdms['committed real model'].n_components} components)"
+        else:
+            pdms, counts = pdm_variants()
+            head = (f"shape models: corpus {counts['corpus']} shapes, tracked real {counts['tracked']} shapes (franck "
+                    f"{FRANCK_PDM}, cap12 {CAP12_PDM} as (start, stop, step)), SFM up to {counts['sfm']} shapes; "
+                    "components " + ", ".join(f"{k} {v.n_components}" for k, v in pdms.items()))
+        report = [head, "mean normalised error (by the true eye-centre distance) of the occluded points"]
         if args.split == "validation":
             items = {"rendered": rendered(range(7000, 7000 + nv)), "real": real(REAL_VAL),
                      "franck": franck(FRANCK_VAL[:3] if args.quick else FRANCK_VAL)}
