@@ -31,5 +31,5 @@ def test_complete_3d_moves_hidden_points_towards_the_truth():
     out = complete_3d(start, ~hidden, family="corpus")
     err_in = np.linalg.norm(start[hidden] - truth[hidden], axis=1).mean()
     err_out = np.linalg.norm(out[hidden] - truth[hidden], axis=1).mean()
-    assert err_out < 0.5 * err_in                    # 10.8 px in
+    assert err_out < 0.5 * err_in                    # measured 1.85 px against 10.8 px
     np.testing.assert_array_equal(out[~hidden], start[~hidden])
