@@ -153,3 +153,18 @@ def test_diagonal_prior_gives_the_general_normal_equations():
     assert out[0][0] == pytest.approx(out[1][0], rel=1e-12)
     np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(out[0][2], out[1][2], rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("full_fits", [None, 2])
+def test_zero_weight_landmarks_do_not_vote_on_the_model(full_fits):
+    # a landmark left out of the fit by weight 0 (as the leave-one-group-out evaluation does) must not
+    # choose the model either: moving the left-out mouth changes neither the choice nor the coefficients
+    x = _landmarks(SHARED["b"].shape(np.random.default_rng(7).standard_normal(10) * 0.5), CAM)
+    w = W.copy()
+    w[48:] = 0.0
+    moved = x.copy()
+    moved[48:] += (6.0, 9.0)
+    fits = [fit_single(p, SHARED, DEF, weights=w, prior=0.5, full_fits=full_fits) for p in (x, moved)]
+    assert fits[0].model_name == fits[1].model_name == "b"
+    np.testing.assert_allclose(fits[0].coefficients, fits[1].coefficients, rtol=0, atol=1e-9)
+    assert fits[0].model_errors == pytest.approx(fits[1].model_errors, rel=1e-9)

@@ -220,13 +220,14 @@ def rank_models(photo: Photo, models: dict, prior: float) -> tuple[dict, dict]:
 
     Returns
     -------
-    ``(rms, coefficients)``: dicts name -> RMS (px, over the 68 landmarks, unweighted, as
+    ``(rms, coefficients)``: dicts name -> RMS (px, unweighted, over the landmarks of non-zero weight, as
     ``FitResult.model_errors``) and name -> (k,) coefficients (standard deviations of the model).
     """
     cam = photo.camera
     lin = cam.matrix[:2, :3] / cam.scale                     # (2, 3) scaled rotation rows / s
     target = (photo.x - cam.matrix[:2, 3]) / cam.scale        # (68, 2) mm
     sw = np.repeat(np.sqrt(photo.w), 2)[:, None]              # (136, 1)
+    used = np.asarray(photo.w) > 0                            # (68,) the landmarks a fit sees
     names = list(models)
     lins = [model_rows(models[n], photo.rows) for n in names]
     rms, coefficients = {}, {}
@@ -239,7 +240,7 @@ def rank_models(photo: Photo, models: dict, prior: float) -> tuple[dict, dict]:
         b = np.stack([(target - lins[g][0][photo.sel] @ lin.T).ravel() for g in group], axis=1)   # (136, G)
         theta = solve_spd(h, aw.T @ (b * sw))                  # (k, G)
         r = (a @ theta - b).reshape(-1, 2, len(group))
-        err = cam.scale * np.sqrt(np.mean(np.sum(r * r, axis=1), axis=0))
+        err = cam.scale * np.sqrt(np.mean(np.sum(r * r, axis=1)[used], axis=0))
         for col, g in enumerate(group):
             rms[names[g]] = float(err[col])
             coefficients[names[g]] = theta[:, col].copy()
@@ -258,7 +259,8 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
     models : PCAModel or dict str -> PCAModel
         With several, each is fitted and the one with the smallest RMS is returned (with
         ``neutral_margin``, ``"neutral"`` unless another beats it by more); ``model_errors`` holds
-        every model's RMS (px). With ``contour="silhouette"`` the models are ranked by fits with
+        every model's RMS (px) over the landmarks of non-zero weight (a landmark left out of the fit
+        by a zero weight does not vote on the model either). With ``contour="silhouette"`` the models are ranked by fits with
         the ``"closest"`` rule (:data:`SELECTION_CONTOUR`) and the chosen one is fitted again with
         ``"silhouette"``, so its ``model_errors`` entry is not the result's ``rms``. With
         ``full_fits`` below the number of models, only that many are fitted fully (below).
@@ -365,7 +367,7 @@ def fit_single(landmarks, models, definition: LandmarkDefinition, *, weights=TUN
         else:
             photo, c, it, conv, shape_c = _fit_pca(x, models[name], rows, w, prior_mm2, int(max_iterations),
                                                    float(tol), ranking, refine_camera, method)
-        errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c) ** 2)))
+        errors[name] = float(np.sqrt(np.mean(photo.residuals(shape_c)[w > 0] ** 2)))
         fits[name] = (photo, c, it, conv)
     name = select_model({n: errors[n] for n in fits}, x, neutral_margin)
     model = models[name]
