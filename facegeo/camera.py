@@ -13,6 +13,7 @@ positive roll turns the face counter-clockwise in model space (clockwise as seen
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -69,26 +70,37 @@ class WeakPerspective:
 
     @property
     def rotation(self) -> np.ndarray:
-        """``(3, 3)`` model-space rotation."""
-        return rotation_matrix(self.yaw, self.pitch, self.roll)
+        """``(3, 3)`` model-space rotation (a new array each time)."""
+        return self._rotation.copy()
 
     @property
     def matrix(self) -> np.ndarray:
-        """``(3, 4)`` affine map from homogeneous model points to image space ``(x, y, depth)``."""
+        """``(3, 4)`` affine map from homogeneous model points to image space ``(x, y, depth)`` (a new array each
+        time)."""
+        return self._matrix.copy()
+
+    @cached_property
+    def _rotation(self) -> np.ndarray:
+        """:attr:`rotation`, computed once per camera (the fits read it many times); not to be changed."""
+        return rotation_matrix(self.yaw, self.pitch, self.roll)
+
+    @cached_property
+    def _matrix(self) -> np.ndarray:
+        """:attr:`matrix`, computed once per camera; not to be changed."""
         m = np.zeros((3, 4))
-        m[:, :3] = self.scale * (_FLIP @ self.rotation)
+        m[:, :3] = self.scale * (_FLIP @ self._rotation)
         m[:2, 3] = (self.tx, self.ty)
         return m
 
     def project(self, vertices) -> np.ndarray:
         """Model-space ``(n, 3)`` mm -> image-space ``(n, 3)`` (x px, y px, depth px)."""
         v = check_vertices("vertices", vertices)
-        m = self.matrix
+        m = self._matrix
         return v @ m[:, :3].T + m[:, 3]
 
     def view_direction(self) -> np.ndarray:
         """``(3,)`` model-space unit vector pointing from the face towards the camera."""
-        return self.rotation.T @ np.array([0.0, 0.0, 1.0])
+        return self._rotation.T @ np.array([0.0, 0.0, 1.0])
 
 
 def framing_camera(vertices, size, *, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0,

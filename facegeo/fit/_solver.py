@@ -53,7 +53,7 @@ from ..camera import WeakPerspective
 from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition, landmark_weights
 from ..validate import check_array, check_point_spread, point_spread
-from .cameras import camera_from_params, camera_params, estimate_camera, refine_camera, rotation_and_derivatives
+from .cameras import camera_from_params, camera_params, estimate_camera, projection_rows, refine_camera
 from . import contour as _jaw_rules
 from .contour import check_contour, jaw_metric, match_jaw
 from .results import FitResult, mahalanobis
@@ -62,7 +62,6 @@ __all__ = ["LandmarkRows", "landmark_rows", "prior_scale", "check_landmarks", "d
            "check_weights", "Photo", "normal_equations",
            "linear_shape", "solve_spd", "finish", "camera_matrix", "lm_solve", "solve_inner_first", "alternate"]
 
-_FLIP2 = np.array([1.0, -1.0])
 _RTOL = 1e-6     # LM stops when the cost drops by less than this fraction
 _XTOL = 1e-8     # or the step is this small relative to the parameters
 _MU_MAX = 1e12   # LM gives up raising the damping beyond this
@@ -192,7 +191,7 @@ class Photo:
 
     def update(self, shape_c: np.ndarray) -> bool:
         """Camera for the current ``(q, 3)`` candidate shape, then jaw matching; True if the jaw changed."""
-        pts = shape_c[self.sel]
+        pts = shape_c.take(self.sel, axis=0)
         if self.camera is None:                    # first pass: inner landmarks, closed form
             w = self.w.copy()
             w[:N_JAW] = 0.0
@@ -214,7 +213,7 @@ class Photo:
         m = self.camera.matrix if matrix is None else matrix
         proj = shape_c @ m[:2, :3].T + m[:2, 3]
         jaw = match_jaw(proj, self.x, self.rows, self.contour, previous=self.sel[:N_JAW])
-        if not np.any(jaw != self.sel[:N_JAW]):
+        if not (jaw != self.sel[:N_JAW]).any():
             return False
         key = jaw.tobytes()
         if key in self.seen:
@@ -235,7 +234,7 @@ class Photo:
 
     def residuals(self, shape_c: np.ndarray) -> np.ndarray:
         """(68,) px distances of the projected landmark vertices of ``shape_c`` (q, 3) to the landmarks."""
-        return np.linalg.norm(self.project(shape_c)[self.sel] - self.x, axis=1)
+        return np.linalg.norm(self.project(shape_c).take(self.sel, axis=0) - self.x, axis=1)
 
 
 # ----------------------------------------------------------------------------- linear algebra
@@ -305,10 +304,10 @@ def finish(photo: Photo, vertices: np.ndarray, coefficients, name: str, iteratio
     Mahalanobis norm and the implausible-fit flag (:func:`facegeo.fit.results.mahalanobis`).
     """
     rows = photo.rows
-    shape_c = vertices[rows.cand]
+    shape_c = vertices.take(rows.cand, axis=0)
     res = photo.residuals(shape_c)
     vimg = photo.camera.project(vertices)
-    note = degenerate_camera(photo.camera, photo.x, photo.project(shape_c)[photo.sel], coefficients)
+    note = degenerate_camera(photo.camera, photo.x, photo.project(shape_c).take(photo.sel, axis=0), coefficients)
     if note:
         warnings.warn(note, RuntimeWarning, stacklevel=3)
     norm, limit, flag = (float("nan"), float("nan"), False) if sd_coefficients is None else mahalanobis(sd_coefficients)
@@ -350,8 +349,10 @@ class _LMProblem:
         self.theta = slice(6 * n_p, self.npar)
         # per-photo residual weights sqrt(w) / s as (k, 2), the scale held at its value at the start
         self.sws = [np.repeat(np.sqrt(ph.w) / ph.camera.scale, 2).reshape(-1, 2) for ph in photos]
-        self.offsets = np.concatenate([[0], np.cumsum([len(ph.x) for ph in photos])]) * 2
-        n_data = int(self.offsets[-1])
+        self.offsets = [0]
+        for ph in photos:
+            self.offsets.append(self.offsets[-1] + 2 * len(ph.x))
+        n_data = self.offsets[-1]
         self.every = np.arange(len(photos[0].rows.cand)) if photos else None
         # the prior enters through its normal equations (the same J^T J and J^T r as its rows would give)
         self.prior_rows = np.asarray(prior_rows, dtype=np.float64)
@@ -359,7 +360,9 @@ class _LMProblem:
         # a square diagonal prior (the single fits' ridge) gives a diagonal J^T J block: kept as its diagonal
         pr = self.prior_rows
         d = np.diagonal(pr) if pr.ndim == 2 and pr.shape[0] == pr.shape[1] else None
+        self.prior_diag = None
         if d is not None and np.count_nonzero(pr) == np.count_nonzero(d):
+            self.prior_diag = d
             self.hp_diag = d * d
             self.hp = None                           # not needed: normal() adds hp_diag
             self.gp = d * self.prior_rhs
@@ -367,12 +370,10 @@ class _LMProblem:
             self.hp_diag = None
             self.hp = pr.T @ pr
             self.gp = pr.T @ self.prior_rhs
-        self.theta_diag = (np.arange(6 * n_p, self.npar),) * 2
-        self.diag_idx = (np.arange(self.npar),) * 2
         self.jac = np.zeros((n_data, self.npar))     # data rows; every photo fills only its own blocks
         self.r = np.empty(n_data)
         self.cache: dict = {}
-        self.last = (None, None, None)
+        self.last = (None, None, None, None)
         th0 = np.asarray(theta0, dtype=np.float64)
         self.centres = [self._raw_model_at(i, th0, ph.sel)[0].mean(0) for i, ph in enumerate(photos)]
 
@@ -383,7 +384,7 @@ class _LMProblem:
         key = (i, None if rows is None else rows.tobytes())   # None: every candidate (jaw re-matching)
         hit = self.cache.get(key)
         if hit is None:
-            mean, jx = (lin[0], lin[1]) if rows is None else (lin[0][rows], lin[1][rows])
+            mean, jx = (lin[0], lin[1]) if rows is None else (lin[0].take(rows, axis=0), lin[1].take(rows, axis=0))
             jx = np.ascontiguousarray(jx)
             hit = self.cache[key] = (mean, jx, jx.reshape(-1, jx.shape[2]))   # 2-D: faster matrix-vector
         return hit[0] + (hit[2] @ th).reshape(hit[0].shape), hit[1]
@@ -403,21 +404,23 @@ class _LMProblem:
     def cost(self, p) -> float:
         """Data residuals (into ``self.r``) and the total cost at ``p``."""
         th = p[self.theta]
-        points = []
+        points, cams = [], []
         for i, ph in enumerate(self.photos):
             X, jx = self.model_at(i, th, ph.sel)
             points.append((X, jx))
             m = camera_matrix(p[6 * i:6 * i + 6])
-            proj = X @ m[:, :3].T + m[:, 3]
-            self.r[self.offsets[i]:self.offsets[i + 1]] = _outline_rows(ph.metric, (proj - ph.x) * self.sws[i]).ravel()
-        self.last = (p, [ph.sel.tobytes() for ph in self.photos], points)   # normal() at this p reuses the points
-        rp = self.prior_rows @ th - self.prior_rhs
+            cams.append(m)
+            res = (X @ m[:, :3].T + m[:, 3] - ph.x) * self.sws[i]
+            self.r[self.offsets[i]:self.offsets[i + 1]] = (res if ph.metric is None else _outline_rows(ph.metric, res)).ravel()
+        # normal() and rematch() at this p reuse the points and cameras
+        self.last = (p, [ph.sel.tobytes() for ph in self.photos], points, cams)
+        rp = (self.prior_rows @ th if self.prior_diag is None else self.prior_diag * th) - self.prior_rhs
         return float(self.r @ self.r + rp @ rp)
 
     def normal(self, p):
         """``(J^T J, J^T r)`` at ``p`` (``self.r`` must hold the residuals at ``p``)."""
         th, tb, npar = p[self.theta], self.theta, self.npar
-        last_p, last_sel, points = self.last
+        last_p, last_sel, points, _ = self.last
         for i, ph in enumerate(self.photos):
             cp = p[6 * i:6 * i + 6]
             if last_p is p and last_sel[i] == ph.sel.tobytes():
@@ -425,7 +428,7 @@ class _LMProblem:
             else:
                 X, jx = self.model_at(i, th, ph.sel)
             k = len(X)
-            mats = rotation_and_derivatives(cp[0], cp[1], cp[2])[:, :2, :] * (math.exp(cp[3]) * _FLIP2[:, None])
+            mats = projection_rows(cp[0], cp[1], cp[2], math.exp(cp[3]))
             xm = (X @ mats.reshape(8, 3).T).reshape(k, 4, 2)   # d/dangles, and R X (= d/dlog s)
             sw = self.sws[i]
             blk = self.jac[self.offsets[i]:self.offsets[i + 1]].reshape(k, 2, npar)
@@ -439,7 +442,7 @@ class _LMProblem:
         if self.hp_diag is None:
             jtj[tb, tb] += self.hp
         else:
-            jtj[self.theta_diag] += self.hp_diag
+            jtj.ravel()[(npar + 1) * tb.start::npar + 1] += self.hp_diag   # the theta block's diagonal (a view)
         jtr = self.jac.T @ self.r
         jtr[tb] += (self.hp @ th if self.hp_diag is None else self.hp_diag * th) - self.gp
         return jtj, jtr
@@ -460,7 +463,8 @@ class _LMProblem:
         th = p[self.theta]
         changed = False
         for i, ph in enumerate(self.photos):
-            changed |= ph.rematch(self.model_at(i, th, None)[0], camera_matrix(p[6 * i:6 * i + 6]))
+            m = self.last[3][i] if self.last[0] is p else camera_matrix(p[6 * i:6 * i + 6])
+            changed |= ph.rematch(self.model_at(i, th, None)[0], m)
         return changed
 
     def store(self, p) -> np.ndarray:
@@ -478,13 +482,13 @@ def _damped_step(problem: _LMProblem, p, cost, mu, jtj, jtr):
     The damping ``mu`` grows tenfold while the system is not positive definite or the step does not
     lower the cost, up to :data:`_MU_MAX`; afterwards ``problem.r`` holds the residuals at ``p + step``.
     """
-    diag_idx = problem.diag_idx
-    diag = np.maximum(jtj[diag_idx], 1e-12)
+    n = len(jtj)
+    diag = np.maximum(jtj.diagonal(), 1e-12)
     while True:
         a = jtj.copy()
-        a[diag_idx] += mu * diag
+        a.ravel()[::n + 1] += mu * diag                     # the diagonal (a view)
         _, step, info = _posv(a, -jtr, overwrite_a=True)   # Cholesky: a is positive definite
-        if info != 0 or not np.all(np.isfinite(step)):
+        if info != 0 or not math.isfinite(float(step @ step)):
             if mu > _MU_MAX:                                  # give up: no step
                 step = np.zeros(len(diag))
             else:
@@ -509,7 +513,7 @@ def _gain_damping(mu, cost, new_cost, step, jtj, jtr) -> float:
 
 
 def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
-             theta0: np.ndarray, *, rematch: bool = False, max_iterations: int = 100) -> np.ndarray:
+             theta0: np.ndarray, *, rematch: bool = False, max_iterations: int = 100, rtol: float = _RTOL) -> np.ndarray:
     """Levenberg-Marquardt over every photo's camera (rotation, scale, translation) and the
     shared coefficients ``theta``.
 
@@ -517,8 +521,8 @@ def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.n
     with ``X_p`` from ``linear[p]`` (module docstring) at each photo's correspondences, ``s_p`` the
     photo's camera scale at the start, held fixed (so the data term is in mm). With ``rematch``
     the jaw correspondences are re-matched after every accepted step (:meth:`Photo.rematch`), else
-    they stay fixed. Stops when the cost drops by less than a fraction 1e-6 or the step is tiny.
-    Updates ``photo.camera`` in place and returns ``theta``.
+    they stay fixed. Stops when the cost drops by less than a fraction ``rtol`` (default 1e-6) or the step is
+    tiny. Updates ``photo.camera`` in place and returns ``theta``.
     """
     problem = _LMProblem(photos, linear, prior_rows, prior_rhs, theta0)
     p = problem.start(theta0)
@@ -531,7 +535,7 @@ def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.n
         step, q, cq, mu = _damped_step(problem, p, cost, mu, jtj, jtr)
         if cq > cost:
             break
-        done = (cost - cq) <= _RTOL * max(cost, 1e-30) or np.linalg.norm(step) <= _XTOL * (np.linalg.norm(p) + _XTOL)
+        done = (cost - cq) <= rtol * max(cost, 1e-30) or math.sqrt(step @ step) <= _XTOL * (math.sqrt(p @ p) + _XTOL)
         mu = _gain_damping(mu, cost, cq, step, jtj, jtr)
         p, cost = q, cq
         if rematch and problem.rematch(p):
@@ -544,7 +548,7 @@ def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.n
 
 # ----------------------------------------------------------------------------- outer loops
 
-def solve_inner_first(photos: list, linear: list, prior_rows, prior_rhs, theta) -> np.ndarray:
+def solve_inner_first(photos: list, linear: list, prior_rows, prior_rhs, theta, rtol: float = _RTOL) -> np.ndarray:
     """A short :func:`lm_solve` (5 iterations) on the inner landmarks alone (jaw weights 0), so the jaw
     is then matched on a sensible shape (else a wrong first match can pull the shape onto itself and
     stay, as in ICP). The photos keep their full weights afterwards; returns ``theta``."""
@@ -552,7 +556,7 @@ def solve_inner_first(photos: list, linear: list, prior_rows, prior_rhs, theta) 
     for ph in photos:
         ph.w = ph.w.copy()
         ph.w[:N_JAW] = 0.0
-    theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, max_iterations=5)
+    theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, max_iterations=5, rtol=rtol)
     for ph, w in zip(photos, full_w):
         ph.w = w
     return theta
@@ -569,7 +573,8 @@ def _closed_form(photos: list, linear: list, hp: np.ndarray, gp: np.ndarray) -> 
 
 
 def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
-              theta0: np.ndarray, *, max_iterations: int, tol: float, method: str, warm: bool = False):
+              theta0: np.ndarray, *, max_iterations: int, tol: float, method: str, warm: bool = False,
+              rtol: float = _RTOL):
     """Outer loop of the linear-model fits: cameras, jaw correspondences, coefficients.
 
     ``method="lm"``: a solve on the inner landmarks (:func:`solve_inner_first`), then passes of
@@ -580,7 +585,7 @@ def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.
     ``warm``: the photos already hold cameras and jaw correspondences (an earlier fit's) and
     ``theta0`` is a start near the optimum: the first closed-form camera and the inner-landmark
     solve are skipped (``method="lm"`` only; a model selection's warm-started candidates).
-    Returns ``(theta, iterations, converged)``.
+    ``rtol``: :func:`lm_solve`'s relative cost tolerance (``method="lm"``). Returns ``(theta, iterations, converged)``.
     """
     if method not in ("lm", "alternate"):
         raise UnknownNameError(f"method: unknown {method!r}; known: lm, alternate")
@@ -590,18 +595,19 @@ def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.
     if not warm:
         for ph, sc in zip(photos, shapes):
             ph.update(sc)                           # closed-form camera from the inner points + jaw
-    hp = prior_rows.T @ prior_rows
-    gp = prior_rows.T @ prior_rhs
+    if method == "alternate":
+        hp = prior_rows.T @ prior_rows
+        gp = prior_rows.T @ prior_rhs
     converged = False
     it = 0
     if method == "lm" and not warm:
-        theta = solve_inner_first(photos, linear, prior_rows, prior_rhs, theta)
+        theta = solve_inner_first(photos, linear, prior_rows, prior_rhs, theta, rtol)
         shapes = [linear_shape(m, j, theta) for m, j in linear]
         for ph, sc in zip(photos, shapes):
             ph.rematch(sc)
     for it in range(1, max_iterations + 1):
         if method == "lm":
-            theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, rematch=True)
+            theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, rematch=True, rtol=rtol)
         else:
             if it > 1:
                 for ph, sc in zip(photos, shapes):

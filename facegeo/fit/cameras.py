@@ -16,7 +16,7 @@ from ..errors import InputError
 from ..validate import check_array
 
 __all__ = ["estimate_affine", "affine_to_weak_perspective", "refine_camera", "estimate_camera",
-           "camera_params", "camera_from_params", "rotation_and_derivatives"]
+           "camera_params", "camera_from_params", "rotation_and_derivatives", "projection_rows"]
 
 _FLIP2 = np.array([1.0, -1.0])
 
@@ -71,19 +71,24 @@ def camera_params(camera: WeakPerspective) -> np.ndarray:
 
 
 def camera_from_params(p) -> WeakPerspective:
-    """Inverse of :func:`camera_params` (angles wrapped to the canonical range)."""
-    yaw, pitch, roll = angles_from_rotation(rotation_matrix(p[0], p[1], p[2]))
+    """Inverse of :func:`camera_params` (angles wrapped to the canonical range).
+
+    The angles are those :func:`~facegeo.camera.angles_from_rotation` reads off
+    :func:`~facegeo.camera.rotation_matrix` of ``p[:3]``, from the five entries it reads (each one product of
+    sines and cosines), without building the matrix (the fits' inner loop)."""
+    cy, sy, cp, sp, cr, sr = np.cos(p[0]), np.sin(p[0]), np.cos(p[1]), np.sin(p[1]), np.cos(p[2]), np.sin(p[2])
+    # R[2, 1] = sp, R[2, 0] = -cp sy, R[2, 2] = cp cy, R[0, 1] = -sr cp, R[1, 1] = cr cp
+    pitch = float(np.arcsin(np.clip(sp, -1.0, 1.0)))
+    yaw = float(np.arctan2(cp * sy, cp * cy))
+    roll = float(np.arctan2(sr * cp, cr * cp))
     return WeakPerspective(float(np.exp(p[3])), yaw, pitch, roll, float(p[4]), float(p[5]))
 
 
-def rotation_and_derivatives(yaw, pitch, roll) -> np.ndarray:
-    """``(4, 3, 3)``: dR/dyaw, dR/dpitch, dR/droll and R, for ``R = Rz(roll) Rx(pitch) Ry(yaw)``.
-
-    Written out element by element (one small array per call: this sits in the fits' inner loop).
-    """
+def _rotation_terms(yaw, pitch, roll) -> list:
+    """Nested lists ``(4, 3, 3)`` of floats: dR/dyaw, dR/dpitch, dR/droll and R (see :func:`rotation_and_derivatives`)."""
     cy, sy, cp, sp, cr, sr = (math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch),
                               math.cos(roll), math.sin(roll))
-    return np.array([
+    return [
         [[-cr * sy - sr * sp * cy, 0.0, cr * cy - sr * sp * sy],
          [-sr * sy + cr * sp * cy, 0.0, sr * cy + cr * sp * sy],
          [-cp * cy, 0.0, -cp * sy]],
@@ -95,7 +100,23 @@ def rotation_and_derivatives(yaw, pitch, roll) -> np.ndarray:
          [0.0, 0.0, 0.0]],
         [[cr * cy - sr * sp * sy, -sr * cp, cr * sy + sr * sp * cy],
          [sr * cy + cr * sp * sy, cr * cp, sr * sy - cr * sp * cy],
-         [-cp * sy, sp, cp * cy]]])
+         [-cp * sy, sp, cp * cy]]]
+
+
+def rotation_and_derivatives(yaw, pitch, roll) -> np.ndarray:
+    """``(4, 3, 3)``: dR/dyaw, dR/dpitch, dR/droll and R, for ``R = Rz(roll) Rx(pitch) Ry(yaw)``.
+
+    Written out element by element (one small array per call: this sits in the fits' inner loop).
+    """
+    return np.array(_rotation_terms(yaw, pitch, roll))
+
+
+def projection_rows(yaw, pitch, roll, scale) -> np.ndarray:
+    """``(4, 2, 3)``: the image rows of :func:`rotation_and_derivatives` times ``scale`` (px/mm), the second
+    negated (image y down): ``rotation_and_derivatives(...)[:, :2] * (scale * [1, -1])[:, None]``, the same
+    numbers, built without the intermediate arrays (the fits' inner loop)."""
+    s, n = float(scale), -float(scale)
+    return np.array([[[s * a for a in m[0]], [n * b for b in m[1]]] for m in _rotation_terms(yaw, pitch, roll)])
 
 
 def _residuals(p, x, X, sw):
@@ -106,7 +127,7 @@ def _residuals(p, x, X, sw):
 
 def _jacobian(p, x, X, sw):
     """Analytic derivatives of ``exp(log s) F R(yaw, pitch, roll)[:2] X + t`` (``(2k, 6)``, weighted)."""
-    mats = rotation_and_derivatives(p[0], p[1], p[2])[:, :2, :] * (np.exp(p[3]) * _FLIP2[:, None])
+    mats = projection_rows(p[0], p[1], p[2], np.exp(p[3]))
     k = len(X)
     j = np.zeros((k, 2, 6))
     j[:, :, :4] = np.einsum("kj,mij->kim", X, mats)

@@ -173,6 +173,15 @@ def match_jaw(projected: np.ndarray, landmarks: np.ndarray, rows, mode: str,
     """
     if check_contour(mode) == "silhouette":
         return _silhouette(projected, landmarks, rows, previous)
+    if mode == "closest":                 # the fits' inner loop: the distances computed once
+        pad, jaw = rows.contour_pad, landmarks[:N_JAW]
+        d = projected.take(pad, axis=0) - jaw[:, None, :]    # (17, kmax, 2); take: faster than indexing
+        d2 = d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1]
+        flat = _JAW_ROWS * pad.shape[1] + d2.argmin(axis=1)   # the nearest candidate per landmark
+        new = pad.take(flat)
+        if previous is None:
+            return new
+        return np.where(_dist(projected.take(previous, axis=0), jaw) > np.sqrt(d2.take(flat)), new, previous)
     new = _best_candidates(projected, landmarks, rows, mode)
     if previous is None:
         return new

@@ -37,7 +37,7 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 __all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS",
-           "VIDEO_KIND", "CONTOUR", "JAW_MODES", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "fit_defaults", "resolve", "resolve_selection"]
+           "VIDEO_KIND", "CONTOUR", "JAW_MODES", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "SELECTION_RTOL", "fit_defaults", "resolve", "resolve_selection"]
 
 
 class _Tuned:
@@ -226,6 +226,12 @@ gave the same mesh and flow errors as all 63 and the same median pose error (mea
 expressions 2.63 against 2.56 deg), 0 slightly worse on mixed expressions (pose median 2.50 against
 2.36 deg, flow 0.851 against 0.840); fewer columns make the ranking fit cheaper (per selection, at
 load 16: 10.1 ms with 10, 11.6 with all)."""
+
+
+SELECTION_RTOL = 1e-4
+"""Relative cost tolerance of the Levenberg-Marquardt solves of a fast model selection (the ranking fit and
+the full fits, :data:`SELECTION_FULL_FITS`; :func:`facegeo.fit._solver.lm_solve`'s ``rtol``): a solve stops
+when a step lowers the cost by less than this fraction."""
 
 
 def resolve_selection(family: str, full_fits=TUNED):

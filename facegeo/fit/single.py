@@ -32,7 +32,7 @@ from ._solver import LandmarkRows, Photo, alternate, check_landmarks, check_weig
 from ._solver import prior_scale, solve_spd
 from . import contour as _jaw_rules
 from .contour import CONTOUR_MODES, check_contour, outline_strip
-from .defaults import CONTOUR, JAW_MODES, SELECTION_RANKING_COMPONENTS, TUNED, resolve, resolve_selection
+from .defaults import CONTOUR, JAW_MODES, SELECTION_RANKING_COMPONENTS, SELECTION_RTOL, TUNED, resolve, resolve_selection
 from .jaw_modes import with_jaw_modes
 from .results import FitResult
 
@@ -160,7 +160,7 @@ def _fit_ranking(x, models: dict, rows, w, prior, max_iterations, tol, contour, 
     k = jac.shape[2]
     photo = Photo(x, w, rows, contour, refine)
     alternate([photo], [(mean_c, jac)], *_prior_rows(prior, k), np.zeros(k),
-              max_iterations=max_iterations, tol=tol, method="lm")
+              max_iterations=max_iterations, tol=tol, method="lm", rtol=SELECTION_RTOL)
     return photo
 
 
@@ -171,7 +171,7 @@ def _refit_warm(start: Photo, x, model: PCAModel, rows, prior, theta0, max_itera
     photo = Photo(x, start.w, rows, start.contour, start.refine)
     photo.camera, photo.sel, photo.metric = start.camera, start.sel.copy(), start.metric
     c, it, conv = alternate([photo], [(mean_c, jac_c)], *_prior_rows(prior, model.n_components), theta0,
-                            max_iterations=max_iterations, tol=tol, method="lm", warm=True)
+                            max_iterations=max_iterations, tol=tol, method="lm", warm=True, rtol=SELECTION_RTOL)
     return photo, c, it, conv, linear_shape(mean_c, jac_c, c)
 
 
@@ -231,12 +231,12 @@ def rank_models(photo: Photo, models: dict, prior: float) -> tuple[dict, dict]:
     lins = [model_rows(models[n], photo.rows) for n in names]
     rms, coefficients = {}, {}
     for group in _same_basis_groups([j for _, j in lins]):
-        jac = lins[group[0]][1][photo.sel]                     # (68, 3, k)
+        jac = lins[group[0]][1].take(photo.sel, axis=0)        # (68, 3, k)
         a = np.matmul(lin, jac).reshape(-1, jac.shape[2])      # (136, k)
         aw = a * sw
         h = aw.T @ aw
         h[np.diag_indices_from(h)] += prior
-        b = np.stack([(target - lins[g][0][photo.sel] @ lin.T).ravel() for g in group], axis=1)   # (136, G)
+        b = np.stack([(target - lins[g][0].take(photo.sel, axis=0) @ lin.T).ravel() for g in group], axis=1)   # (136, G)
         theta = solve_spd(h, aw.T @ (b * sw))                  # (k, G)
         r = (a @ theta - b).reshape(-1, 2, len(group))
         err = cam.scale * np.sqrt(np.mean(np.sum(r * r, axis=1), axis=0))
