@@ -289,11 +289,16 @@ def solve_spd(h: np.ndarray, g: np.ndarray) -> np.ndarray:
         return np.linalg.solve(h + eps * np.eye(len(h)), g)
 
 
+_DPOSV: list = []
+
+
 def _posv(a, b, overwrite_a=False):
     """LAPACK ``dposv`` (Cholesky solve of a symmetric positive definite system): ``(c, x, info)``."""
-    from scipy.linalg import lapack
+    if not _DPOSV:                  # scipy.linalg loads on first use (its import is slow), then stays at hand
+        from scipy.linalg import lapack
 
-    return lapack.dposv(a, b, overwrite_a=overwrite_a)
+        _DPOSV.append(lapack.dposv)
+    return _DPOSV[0](a, b, overwrite_a=overwrite_a)
 
 
 def finish(photo: Photo, vertices: np.ndarray, coefficients, name: str, iterations: int,
@@ -577,9 +582,9 @@ def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.
               rtol: float = _RTOL):
     """Outer loop of the linear-model fits: cameras, jaw correspondences, coefficients.
 
-    ``method="lm"``: a solve on the inner landmarks (:func:`solve_inner_first`), then passes of
-    :func:`lm_solve` with jaw re-matching after each accepted step; converged when a pass ends
-    with the correspondences unchanged. ``method="alternate"`` (thesis Algorithm 6): camera by
+    ``method="lm"``: a solve on the inner landmarks (:func:`solve_inner_first`), then one
+    :func:`lm_solve` with jaw re-matching after each accepted step: it ends with the correspondences
+    of its final parameters, solved for exactly, so converged. ``method="alternate"`` (thesis Algorithm 6): camera by
     LM, jaw matching, closed-form coefficients, one after the other; converged when the
     correspondences stop changing and no candidate vertex moves more than ``tol`` mm.
     ``warm``: the photos already hold cameras and jaw correspondences (an earlier fit's) and
@@ -590,9 +595,9 @@ def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.
     if method not in ("lm", "alternate"):
         raise UnknownNameError(f"method: unknown {method!r}; known: lm, alternate")
     theta = np.asarray(theta0, dtype=np.float64).copy()
-    shapes = [linear_shape(m, j, theta) for m, j in linear]
     warm = bool(warm) and method == "lm" and all(ph.camera is not None for ph in photos)
     if not warm:
+        shapes = [linear_shape(m, j, theta) for m, j in linear]
         for ph, sc in zip(photos, shapes):
             ph.update(sc)                           # closed-form camera from the inner points + jaw
     if method == "alternate":
@@ -607,21 +612,20 @@ def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.
             ph.rematch(sc)
     for it in range(1, max_iterations + 1):
         if method == "lm":
+            # lm_solve re-matches the jaw after every accepted step, so it ends with every photo's
+            # correspondences those of its final camera and coefficients, which it solved for exactly:
+            # converged (re-matching again here changed nothing but rounding)
             theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, rematch=True, rtol=rtol)
-        else:
-            if it > 1:
-                for ph, sc in zip(photos, shapes):
-                    ph.update(sc)
-            theta = _closed_form(photos, linear, hp, gp)
+            converged = True
+            break
+        if it > 1:
+            for ph, sc in zip(photos, shapes):
+                ph.update(sc)
+        theta = _closed_form(photos, linear, hp, gp)
         new = [linear_shape(m, j, theta) for m, j in linear]
         step = max(float(np.max(np.abs(a - b))) for a, b in zip(new, shapes))
         shapes = new
-        changed = False
-        if method == "lm":
-            for ph, sc in zip(photos, shapes):
-                changed |= ph.rematch(sc)
-        # lm solved exactly for these correspondences: unchanged correspondences = converged
-        if not changed and (method == "lm" or step < tol):
+        if step < tol:
             converged = True
             break
     if method == "alternate":

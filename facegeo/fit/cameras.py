@@ -59,8 +59,8 @@ def affine_to_weak_perspective(affine) -> WeakPerspective:
     u, s, vt = np.linalg.svd(m, full_matrices=False)
     if s[0] <= 0:
         raise InputError("affine: degenerate camera (zero linear part)")
-    r2 = u @ vt
-    rot = np.vstack([r2, np.cross(r2[0], r2[1])])
+    (a0, a1, a2), (b0, b1, b2) = (u @ vt).tolist()
+    rot = np.array([[a0, a1, a2], [b0, b1, b2], [a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]])  # np.cross
     yaw, pitch, roll = angles_from_rotation(rot)
     return WeakPerspective(float(s.mean()), yaw, pitch, roll, float(a[0, 3]), float(a[1, 3]))
 
@@ -78,7 +78,7 @@ def camera_from_params(p) -> WeakPerspective:
     sines and cosines), without building the matrix (the fits' inner loop)."""
     cy, sy, cp, sp, cr, sr = np.cos(p[0]), np.sin(p[0]), np.cos(p[1]), np.sin(p[1]), np.cos(p[2]), np.sin(p[2])
     # R[2, 1] = sp, R[2, 0] = -cp sy, R[2, 2] = cp cy, R[0, 1] = -sr cp, R[1, 1] = cr cp
-    pitch = float(np.arcsin(np.clip(sp, -1.0, 1.0)))
+    pitch = float(np.arcsin(min(max(sp, -1.0), 1.0)))      # np.clip's bounds, without its overhead
     yaw = float(np.arctan2(cp * sy, cp * cy))
     roll = float(np.arctan2(sr * cp, cr * cp))
     return WeakPerspective(float(np.exp(p[3])), yaw, pitch, roll, float(p[4]), float(p[5]))

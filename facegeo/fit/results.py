@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -16,6 +17,7 @@ PLAUSIBLE_PROBABILITY = 0.99
 faces drawn from the model's own prior reach."""
 
 
+@lru_cache(maxsize=256)
 def plausibility_limit(k: int, probability: float = PLAUSIBLE_PROBABILITY) -> float:
     """The ``probability`` quantile of the norm of ``k`` standard-normal coefficients (chi, k dof):
     ``sqrt(2 P^-1(k/2, probability))`` with the inverse regularised lower incomplete gamma function
