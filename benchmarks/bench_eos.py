@@ -14,18 +14,20 @@ against the annotation. Both fits use all 68 landmarks; only the scoring uses th
 ``ratio`` is eos ms / facegeo ms (above 1: facegeo is faster); the two sides are timed photo by
 photo, one after the other, and the last row holds the means over the photos (ratio of the mean
 times). ``SD`` columns: the Mahalanobis norm of each side's shape coefficients (standard deviations
-of its model; 99 % of faces drawn from a 63-component prior stay under 9.6). ``--facegeo-model
-expressions`` times what ``facegeo fit --model sfm`` runs: model selection over the per-expression
-models of 64 sampled identities, with the "sfm" family's tuned defaults (the fast selection of
-:func:`facegeo.fit.fit_single`: one shared ranking fit, then full fits of the
-:data:`facegeo.fit.defaults.SELECTION_FULL_FITS` best models). Before the table, a self-check fits
+of its model; 99 % of faces drawn from a 63-component prior stay under 9.6). The facegeo side
+(``--facegeo-model``, default ``expressions``) is what ``facegeo fit --model sfm`` runs: model
+selection over the per-expression models of 64 sampled identities, with the "sfm" family's tuned
+defaults (the fast selection of :func:`facegeo.fit.fit_single`: one shared ranking fit, then full
+fits of the :data:`facegeo.fit.defaults.SELECTION_FULL_FITS` best models); ``shape``: the
+63-component identity model alone (closest to eos's identity fit, not what the CLI runs; no
+expression). Both return the full mesh. Before the table, a self-check fits
 eos to exact projections of a known mesh and camera and stops if the scoring does not recover them.
 After the table, the same means in CPU (process) time, with the load average: on a shared machine
 wall times of both sides grow with the load, CPU times much less.
 
 Run::
 
-    python benchmarks/bench_eos.py [--repeats 5] [--iterations 5] [--output table.md]
+    python benchmarks/bench_eos.py [--repeats 5] [--iterations 5] [--facegeo-model expressions|shape] [--output table.md]
 
 Both sides run on one thread: eos is single-threaded C++, and numpy's BLAS is set to one thread
 before numpy loads (``OPENBLAS_NUM_THREADS=1`` unless already set): facegeo's fits work on small
@@ -169,13 +171,13 @@ def self_check(fitter: EosFitter, width: int = 640, height: int = 520) -> tuple[
 
 # ---------------------------------------------------------------- facegeo side
 
-def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "shape"):
+def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "expressions"):
     """facegeo's single-image fit on the same model and landmarks.
 
     Parameters
     ----------
-    model : ``"shape"`` (the 63-component identity model, closest to eos's identity fit) or
-        ``"expressions"`` (per-expression models with model selection).
+    model : ``"expressions"`` (per-expression models with model selection: what ``facegeo fit --model sfm``
+        runs) or ``"shape"`` (the 63-component identity model, closest to eos's identity fit).
 
     Returns
     -------
@@ -261,7 +263,8 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, default=None, help="shared data folder (default: facegeo.paths)")
     p.add_argument("--repeats", type=int, default=5, help="timed runs per fit (median reported)")
     p.add_argument("--iterations", type=int, default=5, help="eos num_iterations")
-    p.add_argument("--facegeo-model", choices=("shape", "expressions"), default="shape")
+    p.add_argument("--facegeo-model", choices=("expressions", "shape"), default="expressions",
+                   help="expressions: what facegeo fit --model sfm runs (default); shape: the identity model alone")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     args = p.parse_args(argv)
 

@@ -376,6 +376,10 @@ class _LMProblem:
             self.hp = pr.T @ pr
             self.gp = pr.T @ self.prior_rhs
         self.jac = np.zeros((n_data, self.npar))     # data rows; every photo fills only its own blocks
+        for i, sw in enumerate(self.sws):            # the translation columns: constant (normal() redoes outline rows)
+            blk = self.jac[self.offsets[i]:self.offsets[i + 1]].reshape(-1, 2, self.npar)
+            blk[:, 0, 6 * i + 4] = sw[:, 0]
+            blk[:, 1, 6 * i + 5] = sw[:, 1]
         self.r = np.empty(n_data)
         self.cache: dict = {}
         self.last = (None, None, None, None)
@@ -438,10 +442,10 @@ class _LMProblem:
             sw = self.sws[i]
             blk = self.jac[self.offsets[i]:self.offsets[i + 1]].reshape(k, 2, npar)
             blk[:, :, 6 * i:6 * i + 4] = xm.transpose(0, 2, 1) * sw[:, :, None]
-            blk[:, 0, 6 * i + 4] = sw[:, 0]
-            blk[:, 1, 6 * i + 5] = sw[:, 1]
             blk[:, :, tb] = self._theta_block(i, ph.sel, jx, mats[3], sw)
-            if ph.metric is not None:
+            if ph.metric is not None:                # the outline rows mix the two rows, translations included
+                blk[:N_JAW, 0, 6 * i + 4] = sw[:N_JAW, 0]
+                blk[:N_JAW, 1, 6 * i + 5] = sw[:N_JAW, 1]
                 blk[:N_JAW] = _outline_rows(ph.metric, blk[:N_JAW])
         jtj = self.jac.T @ self.jac
         if self.hp_diag is None:

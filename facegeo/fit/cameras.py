@@ -116,7 +116,8 @@ def projection_rows(yaw, pitch, roll, scale) -> np.ndarray:
     negated (image y down): ``rotation_and_derivatives(...)[:, :2] * (scale * [1, -1])[:, None]``, the same
     numbers, built without the intermediate arrays (the fits' inner loop)."""
     s, n = float(scale), -float(scale)
-    return np.array([[[s * a for a in m[0]], [n * b for b in m[1]]] for m in _rotation_terms(yaw, pitch, roll)])
+    return np.array([f * v for m in _rotation_terms(yaw, pitch, roll) for f, row in ((s, m[0]), (n, m[1]))
+                     for v in row]).reshape(4, 2, 3)
 
 
 def _residuals(p, x, X, sw):

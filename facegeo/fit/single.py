@@ -236,10 +236,11 @@ def rank_models(photo: Photo, models: dict, prior: float) -> tuple[dict, dict]:
         aw = a * sw
         h = aw.T @ aw
         h[np.diag_indices_from(h)] += prior
-        b = np.stack([(target - lins[g][0].take(photo.sel, axis=0) @ lin.T).ravel() for g in group], axis=1)   # (136, G)
+        means = np.stack([lins[g][0] for g in group]).take(photo.sel, axis=1)          # (G, 68, 3)
+        b = (target - means @ lin.T).reshape(len(group), -1).T                      # (136, G)
         theta = solve_spd(h, aw.T @ (b * sw))                  # (k, G)
         r = (a @ theta - b).reshape(-1, 2, len(group))
-        err = cam.scale * np.sqrt(np.mean(np.sum(r * r, axis=1), axis=0))
+        err = cam.scale * np.sqrt((r * r).sum(axis=1).mean(axis=0))
         for col, g in enumerate(group):
             rms[names[g]] = float(err[col])
             coefficients[names[g]] = theta[:, col].copy()
