@@ -53,3 +53,15 @@ def test_framing_camera_centres_and_fills():
 def test_bad_input_named():
     with pytest.raises(ShapeError, match=r"vertices: expected shape \(\*, 3\), got \(4, 2\)"):
         WeakPerspective(1.0).project(np.zeros((4, 2)))
+
+
+def test_camera_matrix_and_rotation_are_fresh_arrays():
+    """Both are computed once per camera and handed out as copies: changing one changes nothing else."""
+    cam = WeakPerspective(2.0, 0.3, -0.1, 0.05, 10.0, 20.0)
+    m = cam.matrix
+    m[:] = 0.0
+    r = cam.rotation
+    r[:] = 0.0
+    np.testing.assert_array_equal(cam.matrix[:, :3], 2.0 * np.diag([1.0, -1.0, -1.0]) @ rotation_matrix(0.3, -0.1, 0.05))
+    np.testing.assert_array_equal(cam.matrix[:2, 3], [10.0, 20.0])
+    np.testing.assert_array_equal(cam.rotation, rotation_matrix(0.3, -0.1, 0.05))

@@ -153,3 +153,59 @@ def test_diagonal_prior_gives_the_general_normal_equations():
     assert out[0][0] == pytest.approx(out[1][0], rel=1e-12)
     np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(out[0][2], out[1][2], rtol=1e-12, atol=1e-9)
+
+
+def _counting_normal(monkeypatch):
+    calls = []
+    original = _LMProblem.normal
+
+    def normal(self, p):
+        calls.append(1)
+        return original(self, p)
+    monkeypatch.setattr(_LMProblem, "normal", normal)
+    return calls
+
+
+def test_lm_rtol_stops_earlier_near_the_same_optimum(monkeypatch):
+    x = _landmarks(SHARED["a"].shape(np.random.default_rng(12).standard_normal(10) * 0.5), CAM)
+    x = x + np.random.default_rng(13).normal(0.0, 0.5, x.shape)
+    mean_c, jac_c = model_rows(SHARED["a"], ROWS)
+    k = jac_c.shape[2]
+    calls = _counting_normal(monkeypatch)
+    out = {}
+    for rtol in (1e-9, 1e-4, 1.0):
+        calls.clear()
+        ph = Photo(x, W, ROWS, "closest", True)
+        theta, it, conv = alternate([ph], [(mean_c, jac_c)], np.sqrt(20.0) * np.eye(k), np.zeros(k), np.zeros(k),
+                                    max_iterations=30, tol=1e-3, method="lm", rtol=rtol)
+        out[rtol] = (len(calls), theta, ph.residuals(linear_shape(mean_c, jac_c, theta)))
+    assert out[1.0][0] < out[1e-4][0] < out[1e-9][0]       # each solve stops at its first step that gains < rtol
+    np.testing.assert_allclose(out[1e-4][1], out[1e-9][1], atol=0.05)
+    np.testing.assert_allclose(out[1e-4][2], out[1e-9][2], atol=0.05)    # px
+
+
+def test_normal_equations_do_not_depend_on_the_previous_call():
+    """The Jacobian buffer is reused between calls (translation columns written once per solve): a second call
+    at other parameters gives what a fresh problem's first call gives there."""
+    x = _landmarks(MODEL.shape(np.random.default_rng(14).standard_normal(10)), CAM)
+    mean_c, jac_c = model_rows(MODEL, ROWS)
+    k = jac_c.shape[2]
+    theta0 = np.random.default_rng(15).standard_normal(k) * 0.3
+    prior = (np.sqrt(3.0) * np.eye(k), np.zeros(k))
+    used = _LMProblem([_photo(x)], [(mean_c, jac_c)], *prior, theta0)
+    p = used.start(theta0)
+    used.cost(p)
+    used.normal(p)
+    q = p + np.random.default_rng(16).normal(0.0, 0.02, p.shape)
+    used.cost(q)
+    fresh = _LMProblem([_photo(x)], [(mean_c, jac_c)], *prior, theta0)
+    fresh.cost(q)
+    for a, b in zip(used.normal(q), fresh.normal(q)):
+        np.testing.assert_array_equal(a, b)
+    # and the Jacobian is the residuals' derivative (forward differences)
+    h, r0, jac = 1e-6, used.r.copy(), used.jac.copy()
+    for col in (0, 3, 4, 5, 6 + 2):
+        dq = q.copy()
+        dq[col] += h
+        used.cost(dq)
+        np.testing.assert_allclose((used.r - r0) / h, jac[:, col], atol=1e-4)
