@@ -232,8 +232,9 @@ SELECTION_RTOL = 1e-4
 """Relative cost tolerance of the Levenberg-Marquardt solves of a fast model selection (the ranking fit and
 the full fits, :data:`SELECTION_FULL_FITS`; :func:`facegeo.fit._solver.lm_solve`'s ``rtol``, 1e-6 elsewhere):
 a solve stops when a step lowers the cost by less than this fraction. The last step of a solve at 1e-6
-typically lowered the cost by 1e-7 to 1e-9 of itself and moved the mesh by under 0.01 mm; 1e-4 saves about a
-quarter of the LM iterations of ``facegeo fit --model sfm``. Chosen on validation data (issue 13, session
+typically lowered the cost by 1e-7 to 1e-9 of itself (parameter steps of 1e-4 to 3e-3); 1e-4 saves about a
+quarter of the LM iterations of ``facegeo fit --model sfm`` (16.0 -> 12.1 per selection on 32 SFM
+validation photos, seeds 3000-3007). Chosen on validation data (issue 13, session
 11): on the SFM scenes of ``benchmarks/eval_fast_selection.py`` (seeds 3000-3015, both kinds, 1 px) 1e-6,
 1e-5 and 1e-4 chose the same models on all 64 photos, with the same mesh (3.654 / 3.811 mm pure / mixed)
 and flow (0.152 / 0.840) errors and median pose errors within 0.001 deg (2.404 / 2.364 deg at 1e-6,
