@@ -41,7 +41,7 @@ def angles_from_rotation(rotation) -> tuple[float, float, float]:
     r = check_array("rotation", rotation, (3, 3))
     # R = Rz Rx Ry: R[2,1] = sin(pitch); R[2,0] = -cos(pitch) sin(yaw); R[2,2] = cos(pitch) cos(yaw)
     # R[0,1] = -sin(roll) cos(pitch); R[1,1] = cos(roll) cos(pitch)
-    pitch = float(np.arcsin(np.clip(r[2, 1], -1.0, 1.0)))
+    pitch = float(np.arcsin(min(max(r[2, 1], -1.0), 1.0)))     # clipped to [-1, 1]
     yaw = float(np.arctan2(-r[2, 0], r[2, 2]))
     roll = float(np.arctan2(-r[0, 1], r[1, 1]))
     return yaw, pitch, roll

@@ -125,7 +125,7 @@ def check_index_list(name: str, value, upper: int | None = None, *, min_length: 
 def point_spread(points) -> tuple[float, float]:
     """``(major, minor)``: standard deviations (same unit as ``points (k, 2)``) along the principal axes."""
     p = np.asarray(points, dtype=np.float64)
-    sv = np.linalg.svd(p - p.mean(axis=0), compute_uv=False) / np.sqrt(max(len(p), 1))
+    sv = np.linalg.svd(p - p.sum(axis=0) / len(p), compute_uv=False) / np.sqrt(max(len(p), 1))   # the mean, less overhead
     return float(sv[0]), float(sv[-1]) if len(sv) > 1 else 0.0
 
 

@@ -150,9 +150,9 @@ def degenerate_camera(camera: WeakPerspective, landmarks, projected, coefficient
     when the projected landmark vertices ``projected (68, 2)`` spread less than
     :data:`MIN_SCALE_RATIO` of the landmarks' spread (e.g. a scale of 1e-16 px/mm).
     """
-    params = np.array([camera.scale, camera.yaw, camera.pitch, camera.roll, camera.tx, camera.ty])
-    if not (np.all(np.isfinite(params)) and np.all(np.isfinite(coefficients))):
-        raise InputError(f"the fit diverged: non-finite camera {params.tolist()} or coefficients")
+    params = [float(v) for v in (camera.scale, camera.yaw, camera.pitch, camera.roll, camera.tx, camera.ty)]
+    if not (all(map(math.isfinite, params)) and np.isfinite(coefficients).all()):
+        raise InputError(f"the fit diverged: non-finite camera {params} or coefficients")
     ratio = point_spread(projected)[0] / point_spread(landmarks)[0]
     if not camera.scale > 0 or ratio < MIN_SCALE_RATIO:
         return (f"degenerate camera: scale {camera.scale:.3g} px/mm puts the fitted landmarks at {ratio:.3g} x the "

@@ -25,10 +25,11 @@ def _inputs(points_2d, points_3d, weights):
     x = check_array("points_2d", points_2d, (None, 2))
     X = check_array("points_3d", points_3d, (len(x), 3))
     w = np.ones(len(x)) if weights is None else check_array("weights", weights, (len(x),))
-    if np.any(w < 0):
+    if (w < 0).any():
         raise InputError("weights: expected non-negative values")
-    if np.count_nonzero(w) < 4:
-        raise InputError(f"camera estimation needs at least 4 weighted correspondences, got {np.count_nonzero(w)}")
+    n = np.count_nonzero(w)
+    if n < 4:
+        raise InputError(f"camera estimation needs at least 4 weighted correspondences, got {n}")
     return x, X, w
 
 
