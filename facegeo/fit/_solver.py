@@ -53,7 +53,7 @@ from ..camera import WeakPerspective
 from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import N_JAW, N_LANDMARKS, LandmarkDefinition, landmark_weights
 from ..validate import check_array, check_point_spread, point_spread
-from .cameras import camera_from_params, camera_params, estimate_camera, refine_camera, rotation_and_derivatives
+from .cameras import camera_from_params, camera_params, estimate_camera, projection_rows, refine_camera
 from . import contour as _jaw_rules
 from .contour import check_contour, jaw_metric, match_jaw
 from .results import FitResult, mahalanobis
@@ -62,7 +62,6 @@ __all__ = ["LandmarkRows", "landmark_rows", "prior_scale", "check_landmarks", "d
            "check_weights", "Photo", "normal_equations",
            "linear_shape", "solve_spd", "finish", "camera_matrix", "lm_solve", "solve_inner_first", "alternate"]
 
-_FLIP2 = np.array([1.0, -1.0])
 _RTOL = 1e-6     # LM stops when the cost drops by less than this fraction
 _XTOL = 1e-8     # or the step is this small relative to the parameters
 _MU_MAX = 1e12   # LM gives up raising the damping beyond this
@@ -151,9 +150,9 @@ def degenerate_camera(camera: WeakPerspective, landmarks, projected, coefficient
     when the projected landmark vertices ``projected (68, 2)`` spread less than
     :data:`MIN_SCALE_RATIO` of the landmarks' spread (e.g. a scale of 1e-16 px/mm).
     """
-    params = np.array([camera.scale, camera.yaw, camera.pitch, camera.roll, camera.tx, camera.ty])
-    if not (np.all(np.isfinite(params)) and np.all(np.isfinite(coefficients))):
-        raise InputError(f"the fit diverged: non-finite camera {params.tolist()} or coefficients")
+    params = [float(v) for v in (camera.scale, camera.yaw, camera.pitch, camera.roll, camera.tx, camera.ty)]
+    if not (all(map(math.isfinite, params)) and np.isfinite(coefficients).all()):
+        raise InputError(f"the fit diverged: non-finite camera {params} or coefficients")
     ratio = point_spread(projected)[0] / point_spread(landmarks)[0]
     if not camera.scale > 0 or ratio < MIN_SCALE_RATIO:
         return (f"degenerate camera: scale {camera.scale:.3g} px/mm puts the fitted landmarks at {ratio:.3g} x the "
@@ -192,7 +191,7 @@ class Photo:
 
     def update(self, shape_c: np.ndarray) -> bool:
         """Camera for the current ``(q, 3)`` candidate shape, then jaw matching; True if the jaw changed."""
-        pts = shape_c[self.sel]
+        pts = shape_c.take(self.sel, axis=0)
         if self.camera is None:                    # first pass: inner landmarks, closed form
             w = self.w.copy()
             w[:N_JAW] = 0.0
@@ -214,7 +213,7 @@ class Photo:
         m = self.camera.matrix if matrix is None else matrix
         proj = shape_c @ m[:2, :3].T + m[:2, 3]
         jaw = match_jaw(proj, self.x, self.rows, self.contour, previous=self.sel[:N_JAW])
-        if not np.any(jaw != self.sel[:N_JAW]):
+        if not (jaw != self.sel[:N_JAW]).any():
             return False
         key = jaw.tobytes()
         if key in self.seen:
@@ -235,7 +234,7 @@ class Photo:
 
     def residuals(self, shape_c: np.ndarray) -> np.ndarray:
         """(68,) px distances of the projected landmark vertices of ``shape_c`` (q, 3) to the landmarks."""
-        return np.linalg.norm(self.project(shape_c)[self.sel] - self.x, axis=1)
+        return np.linalg.norm(self.project(shape_c).take(self.sel, axis=0) - self.x, axis=1)
 
 
 # ----------------------------------------------------------------------------- linear algebra
@@ -290,11 +289,16 @@ def solve_spd(h: np.ndarray, g: np.ndarray) -> np.ndarray:
         return np.linalg.solve(h + eps * np.eye(len(h)), g)
 
 
+_DPOSV: list = []
+
+
 def _posv(a, b, overwrite_a=False):
     """LAPACK ``dposv`` (Cholesky solve of a symmetric positive definite system): ``(c, x, info)``."""
-    from scipy.linalg import lapack
+    if not _DPOSV:                  # scipy.linalg loads on first use (its import is slow), then stays at hand
+        from scipy.linalg import lapack
 
-    return lapack.dposv(a, b, overwrite_a=overwrite_a)
+        _DPOSV.append(lapack.dposv)
+    return _DPOSV[0](a, b, overwrite_a=overwrite_a)
 
 
 def finish(photo: Photo, vertices: np.ndarray, coefficients, name: str, iterations: int,
@@ -305,10 +309,10 @@ def finish(photo: Photo, vertices: np.ndarray, coefficients, name: str, iteratio
     Mahalanobis norm and the implausible-fit flag (:func:`facegeo.fit.results.mahalanobis`).
     """
     rows = photo.rows
-    shape_c = vertices[rows.cand]
+    shape_c = vertices.take(rows.cand, axis=0)
     res = photo.residuals(shape_c)
     vimg = photo.camera.project(vertices)
-    note = degenerate_camera(photo.camera, photo.x, photo.project(shape_c)[photo.sel], coefficients)
+    note = degenerate_camera(photo.camera, photo.x, photo.project(shape_c).take(photo.sel, axis=0), coefficients)
     if note:
         warnings.warn(note, RuntimeWarning, stacklevel=3)
     norm, limit, flag = (float("nan"), float("nan"), False) if sd_coefficients is None else mahalanobis(sd_coefficients)
@@ -350,8 +354,10 @@ class _LMProblem:
         self.theta = slice(6 * n_p, self.npar)
         # per-photo residual weights sqrt(w) / s as (k, 2), the scale held at its value at the start
         self.sws = [np.repeat(np.sqrt(ph.w) / ph.camera.scale, 2).reshape(-1, 2) for ph in photos]
-        self.offsets = np.concatenate([[0], np.cumsum([len(ph.x) for ph in photos])]) * 2
-        n_data = int(self.offsets[-1])
+        self.offsets = [0]
+        for ph in photos:
+            self.offsets.append(self.offsets[-1] + 2 * len(ph.x))
+        n_data = self.offsets[-1]
         self.every = np.arange(len(photos[0].rows.cand)) if photos else None
         # the prior enters through its normal equations (the same J^T J and J^T r as its rows would give)
         self.prior_rows = np.asarray(prior_rows, dtype=np.float64)
@@ -359,7 +365,9 @@ class _LMProblem:
         # a square diagonal prior (the single fits' ridge) gives a diagonal J^T J block: kept as its diagonal
         pr = self.prior_rows
         d = np.diagonal(pr) if pr.ndim == 2 and pr.shape[0] == pr.shape[1] else None
+        self.prior_diag = None
         if d is not None and np.count_nonzero(pr) == np.count_nonzero(d):
+            self.prior_diag = d
             self.hp_diag = d * d
             self.hp = None                           # not needed: normal() adds hp_diag
             self.gp = d * self.prior_rhs
@@ -367,12 +375,14 @@ class _LMProblem:
             self.hp_diag = None
             self.hp = pr.T @ pr
             self.gp = pr.T @ self.prior_rhs
-        self.theta_diag = (np.arange(6 * n_p, self.npar),) * 2
-        self.diag_idx = (np.arange(self.npar),) * 2
         self.jac = np.zeros((n_data, self.npar))     # data rows; every photo fills only its own blocks
+        for i, sw in enumerate(self.sws):            # the translation columns: constant (normal() redoes outline rows)
+            blk = self.jac[self.offsets[i]:self.offsets[i + 1]].reshape(-1, 2, self.npar)
+            blk[:, 0, 6 * i + 4] = sw[:, 0]
+            blk[:, 1, 6 * i + 5] = sw[:, 1]
         self.r = np.empty(n_data)
         self.cache: dict = {}
-        self.last = (None, None, None)
+        self.last = (None, None, None, None)
         th0 = np.asarray(theta0, dtype=np.float64)
         self.centres = [self._raw_model_at(i, th0, ph.sel)[0].mean(0) for i, ph in enumerate(photos)]
 
@@ -383,7 +393,7 @@ class _LMProblem:
         key = (i, None if rows is None else rows.tobytes())   # None: every candidate (jaw re-matching)
         hit = self.cache.get(key)
         if hit is None:
-            mean, jx = (lin[0], lin[1]) if rows is None else (lin[0][rows], lin[1][rows])
+            mean, jx = (lin[0], lin[1]) if rows is None else (lin[0].take(rows, axis=0), lin[1].take(rows, axis=0))
             jx = np.ascontiguousarray(jx)
             hit = self.cache[key] = (mean, jx, jx.reshape(-1, jx.shape[2]))   # 2-D: faster matrix-vector
         return hit[0] + (hit[2] @ th).reshape(hit[0].shape), hit[1]
@@ -403,21 +413,23 @@ class _LMProblem:
     def cost(self, p) -> float:
         """Data residuals (into ``self.r``) and the total cost at ``p``."""
         th = p[self.theta]
-        points = []
+        points, cams = [], []
         for i, ph in enumerate(self.photos):
             X, jx = self.model_at(i, th, ph.sel)
             points.append((X, jx))
             m = camera_matrix(p[6 * i:6 * i + 6])
-            proj = X @ m[:, :3].T + m[:, 3]
-            self.r[self.offsets[i]:self.offsets[i + 1]] = _outline_rows(ph.metric, (proj - ph.x) * self.sws[i]).ravel()
-        self.last = (p, [ph.sel.tobytes() for ph in self.photos], points)   # normal() at this p reuses the points
-        rp = self.prior_rows @ th - self.prior_rhs
+            cams.append(m)
+            res = (X @ m[:, :3].T + m[:, 3] - ph.x) * self.sws[i]
+            self.r[self.offsets[i]:self.offsets[i + 1]] = (res if ph.metric is None else _outline_rows(ph.metric, res)).ravel()
+        # normal() and rematch() at this p reuse the points and cameras
+        self.last = (p, [ph.sel.tobytes() for ph in self.photos], points, cams)
+        rp = (self.prior_rows @ th if self.prior_diag is None else self.prior_diag * th) - self.prior_rhs
         return float(self.r @ self.r + rp @ rp)
 
     def normal(self, p):
         """``(J^T J, J^T r)`` at ``p`` (``self.r`` must hold the residuals at ``p``)."""
         th, tb, npar = p[self.theta], self.theta, self.npar
-        last_p, last_sel, points = self.last
+        last_p, last_sel, points, _ = self.last
         for i, ph in enumerate(self.photos):
             cp = p[6 * i:6 * i + 6]
             if last_p is p and last_sel[i] == ph.sel.tobytes():
@@ -425,21 +437,21 @@ class _LMProblem:
             else:
                 X, jx = self.model_at(i, th, ph.sel)
             k = len(X)
-            mats = rotation_and_derivatives(cp[0], cp[1], cp[2])[:, :2, :] * (math.exp(cp[3]) * _FLIP2[:, None])
+            mats = projection_rows(cp[0], cp[1], cp[2], math.exp(cp[3]))
             xm = (X @ mats.reshape(8, 3).T).reshape(k, 4, 2)   # d/dangles, and R X (= d/dlog s)
             sw = self.sws[i]
             blk = self.jac[self.offsets[i]:self.offsets[i + 1]].reshape(k, 2, npar)
             blk[:, :, 6 * i:6 * i + 4] = xm.transpose(0, 2, 1) * sw[:, :, None]
-            blk[:, 0, 6 * i + 4] = sw[:, 0]
-            blk[:, 1, 6 * i + 5] = sw[:, 1]
             blk[:, :, tb] = self._theta_block(i, ph.sel, jx, mats[3], sw)
-            if ph.metric is not None:
+            if ph.metric is not None:                # the outline rows mix the two rows, translations included
+                blk[:N_JAW, 0, 6 * i + 4] = sw[:N_JAW, 0]
+                blk[:N_JAW, 1, 6 * i + 5] = sw[:N_JAW, 1]
                 blk[:N_JAW] = _outline_rows(ph.metric, blk[:N_JAW])
         jtj = self.jac.T @ self.jac
         if self.hp_diag is None:
             jtj[tb, tb] += self.hp
         else:
-            jtj[self.theta_diag] += self.hp_diag
+            jtj.ravel()[(npar + 1) * tb.start::npar + 1] += self.hp_diag   # the theta block's diagonal (a view)
         jtr = self.jac.T @ self.r
         jtr[tb] += (self.hp @ th if self.hp_diag is None else self.hp_diag * th) - self.gp
         return jtj, jtr
@@ -460,7 +472,8 @@ class _LMProblem:
         th = p[self.theta]
         changed = False
         for i, ph in enumerate(self.photos):
-            changed |= ph.rematch(self.model_at(i, th, None)[0], camera_matrix(p[6 * i:6 * i + 6]))
+            m = self.last[3][i] if self.last[0] is p else camera_matrix(p[6 * i:6 * i + 6])
+            changed |= ph.rematch(self.model_at(i, th, None)[0], m)
         return changed
 
     def store(self, p) -> np.ndarray:
@@ -478,13 +491,13 @@ def _damped_step(problem: _LMProblem, p, cost, mu, jtj, jtr):
     The damping ``mu`` grows tenfold while the system is not positive definite or the step does not
     lower the cost, up to :data:`_MU_MAX`; afterwards ``problem.r`` holds the residuals at ``p + step``.
     """
-    diag_idx = problem.diag_idx
-    diag = np.maximum(jtj[diag_idx], 1e-12)
+    n = len(jtj)
+    diag = np.maximum(jtj.diagonal(), 1e-12)
     while True:
         a = jtj.copy()
-        a[diag_idx] += mu * diag
+        a.ravel()[::n + 1] += mu * diag                     # the diagonal (a view)
         _, step, info = _posv(a, -jtr, overwrite_a=True)   # Cholesky: a is positive definite
-        if info != 0 or not np.all(np.isfinite(step)):
+        if info != 0 or not math.isfinite(float(step @ step)):
             if mu > _MU_MAX:                                  # give up: no step
                 step = np.zeros(len(diag))
             else:
@@ -509,7 +522,7 @@ def _gain_damping(mu, cost, new_cost, step, jtj, jtr) -> float:
 
 
 def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
-             theta0: np.ndarray, *, rematch: bool = False, max_iterations: int = 100) -> np.ndarray:
+             theta0: np.ndarray, *, rematch: bool = False, max_iterations: int = 100, rtol: float = _RTOL) -> np.ndarray:
     """Levenberg-Marquardt over every photo's camera (rotation, scale, translation) and the
     shared coefficients ``theta``.
 
@@ -517,8 +530,8 @@ def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.n
     with ``X_p`` from ``linear[p]`` (module docstring) at each photo's correspondences, ``s_p`` the
     photo's camera scale at the start, held fixed (so the data term is in mm). With ``rematch``
     the jaw correspondences are re-matched after every accepted step (:meth:`Photo.rematch`), else
-    they stay fixed. Stops when the cost drops by less than a fraction 1e-6 or the step is tiny.
-    Updates ``photo.camera`` in place and returns ``theta``.
+    they stay fixed. Stops when the cost drops by less than a fraction ``rtol`` (default 1e-6) or the step is
+    tiny. Updates ``photo.camera`` in place and returns ``theta``.
     """
     problem = _LMProblem(photos, linear, prior_rows, prior_rhs, theta0)
     p = problem.start(theta0)
@@ -531,7 +544,7 @@ def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.n
         step, q, cq, mu = _damped_step(problem, p, cost, mu, jtj, jtr)
         if cq > cost:
             break
-        done = (cost - cq) <= _RTOL * max(cost, 1e-30) or np.linalg.norm(step) <= _XTOL * (np.linalg.norm(p) + _XTOL)
+        done = (cost - cq) <= rtol * max(cost, 1e-30) or math.sqrt(step @ step) <= _XTOL * (math.sqrt(p @ p) + _XTOL)
         mu = _gain_damping(mu, cost, cq, step, jtj, jtr)
         p, cost = q, cq
         if rematch and problem.rematch(p):
@@ -544,7 +557,7 @@ def lm_solve(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.n
 
 # ----------------------------------------------------------------------------- outer loops
 
-def solve_inner_first(photos: list, linear: list, prior_rows, prior_rhs, theta) -> np.ndarray:
+def solve_inner_first(photos: list, linear: list, prior_rows, prior_rhs, theta, rtol: float = _RTOL) -> np.ndarray:
     """A short :func:`lm_solve` (5 iterations) on the inner landmarks alone (jaw weights 0), so the jaw
     is then matched on a sensible shape (else a wrong first match can pull the shape onto itself and
     stay, as in ICP). The photos keep their full weights afterwards; returns ``theta``."""
@@ -552,7 +565,7 @@ def solve_inner_first(photos: list, linear: list, prior_rows, prior_rhs, theta) 
     for ph in photos:
         ph.w = ph.w.copy()
         ph.w[:N_JAW] = 0.0
-    theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, max_iterations=5)
+    theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, max_iterations=5, rtol=rtol)
     for ph, w in zip(photos, full_w):
         ph.w = w
     return theta
@@ -569,53 +582,54 @@ def _closed_form(photos: list, linear: list, hp: np.ndarray, gp: np.ndarray) -> 
 
 
 def alternate(photos: list, linear: list, prior_rows: np.ndarray, prior_rhs: np.ndarray,
-              theta0: np.ndarray, *, max_iterations: int, tol: float, method: str, warm: bool = False):
+              theta0: np.ndarray, *, max_iterations: int, tol: float, method: str, warm: bool = False,
+              rtol: float = _RTOL):
     """Outer loop of the linear-model fits: cameras, jaw correspondences, coefficients.
 
-    ``method="lm"``: a solve on the inner landmarks (:func:`solve_inner_first`), then passes of
-    :func:`lm_solve` with jaw re-matching after each accepted step; converged when a pass ends
-    with the correspondences unchanged. ``method="alternate"`` (thesis Algorithm 6): camera by
+    ``method="lm"``: a solve on the inner landmarks (:func:`solve_inner_first`), then one
+    :func:`lm_solve` with jaw re-matching after each accepted step: it ends with the correspondences
+    of its final parameters, solved for exactly, so converged. ``method="alternate"`` (thesis Algorithm 6): camera by
     LM, jaw matching, closed-form coefficients, one after the other; converged when the
     correspondences stop changing and no candidate vertex moves more than ``tol`` mm.
     ``warm``: the photos already hold cameras and jaw correspondences (an earlier fit's) and
     ``theta0`` is a start near the optimum: the first closed-form camera and the inner-landmark
     solve are skipped (``method="lm"`` only; a model selection's warm-started candidates).
-    Returns ``(theta, iterations, converged)``.
+    ``rtol``: :func:`lm_solve`'s relative cost tolerance (``method="lm"``). Returns ``(theta, iterations, converged)``.
     """
     if method not in ("lm", "alternate"):
         raise UnknownNameError(f"method: unknown {method!r}; known: lm, alternate")
     theta = np.asarray(theta0, dtype=np.float64).copy()
-    shapes = [linear_shape(m, j, theta) for m, j in linear]
     warm = bool(warm) and method == "lm" and all(ph.camera is not None for ph in photos)
     if not warm:
+        shapes = [linear_shape(m, j, theta) for m, j in linear]
         for ph, sc in zip(photos, shapes):
             ph.update(sc)                           # closed-form camera from the inner points + jaw
-    hp = prior_rows.T @ prior_rows
-    gp = prior_rows.T @ prior_rhs
+    if method == "alternate":
+        hp = prior_rows.T @ prior_rows
+        gp = prior_rows.T @ prior_rhs
     converged = False
     it = 0
     if method == "lm" and not warm:
-        theta = solve_inner_first(photos, linear, prior_rows, prior_rhs, theta)
+        theta = solve_inner_first(photos, linear, prior_rows, prior_rhs, theta, rtol)
         shapes = [linear_shape(m, j, theta) for m, j in linear]
         for ph, sc in zip(photos, shapes):
             ph.rematch(sc)
     for it in range(1, max_iterations + 1):
         if method == "lm":
-            theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, rematch=True)
-        else:
-            if it > 1:
-                for ph, sc in zip(photos, shapes):
-                    ph.update(sc)
-            theta = _closed_form(photos, linear, hp, gp)
+            # lm_solve re-matches the jaw after every accepted step, so it ends with every photo's
+            # correspondences those of its final camera and coefficients, which it solved for exactly:
+            # converged (re-matching again here changed nothing but rounding)
+            theta = lm_solve(photos, linear, prior_rows, prior_rhs, theta, rematch=True, rtol=rtol)
+            converged = True
+            break
+        if it > 1:
+            for ph, sc in zip(photos, shapes):
+                ph.update(sc)
+        theta = _closed_form(photos, linear, hp, gp)
         new = [linear_shape(m, j, theta) for m, j in linear]
         step = max(float(np.max(np.abs(a - b))) for a, b in zip(new, shapes))
         shapes = new
-        changed = False
-        if method == "lm":
-            for ph, sc in zip(photos, shapes):
-                changed |= ph.rematch(sc)
-        # lm solved exactly for these correspondences: unchanged correspondences = converged
-        if not changed and (method == "lm" or step < tol):
+        if step < tol:
             converged = True
             break
     if method == "alternate":

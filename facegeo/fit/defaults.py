@@ -37,7 +37,7 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 __all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS",
-           "VIDEO_KIND", "CONTOUR", "JAW_MODES", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "fit_defaults", "resolve", "resolve_selection"]
+           "VIDEO_KIND", "CONTOUR", "JAW_MODES", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "SELECTION_RTOL", "fit_defaults", "resolve", "resolve_selection"]
 
 
 class _Tuned:
@@ -226,6 +226,20 @@ gave the same mesh and flow errors as all 63 and the same median pose error (mea
 expressions 2.63 against 2.56 deg), 0 slightly worse on mixed expressions (pose median 2.50 against
 2.36 deg, flow 0.851 against 0.840); fewer columns make the ranking fit cheaper (per selection, at
 load 16: 10.1 ms with 10, 11.6 with all)."""
+
+
+SELECTION_RTOL = 1e-4
+"""Relative cost tolerance of the Levenberg-Marquardt solves of a fast model selection (the ranking fit and
+the full fits, :data:`SELECTION_FULL_FITS`; :func:`facegeo.fit._solver.lm_solve`'s ``rtol``, 1e-6 elsewhere):
+a solve stops when a step lowers the cost by less than this fraction. The last step of a solve at 1e-6
+typically lowered the cost by 1e-7 to 1e-9 of itself (parameter steps of 1e-4 to 3e-3); 1e-4 saves about a
+quarter of the LM iterations of ``facegeo fit --model sfm`` (16.0 -> 12.1 per selection on 32 SFM
+validation photos, seeds 3000-3007). Chosen on validation data (issue 13, session
+11): on the SFM scenes of ``benchmarks/eval_fast_selection.py`` (seeds 3000-3015, both kinds, 1 px) 1e-6,
+1e-5 and 1e-4 chose the same models on all 64 photos, with the same mesh (3.654 / 3.811 mm pure / mixed)
+and flow (0.152 / 0.840) errors and median pose errors within 0.001 deg (2.404 / 2.364 deg at 1e-6,
+2.403 / 2.365 at 1e-4); 1e-3: pure median pose 2.420. On 62 franck frames with detected landmarks 1e-4
+chose as 1e-6 on every frame."""
 
 
 def resolve_selection(family: str, full_fits=TUNED):
