@@ -1034,7 +1034,6 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
 
     from ..flow.boundary import limit_displacement
     from ..flow.fields import identity_map
-    from ..imageops.warp import warp
 
     size = originals[0].shape[:2]
     shrink = max(1, int(np.ceil(max(size) / ALIGN_RESOLUTION)))
@@ -1050,8 +1049,8 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
         # A at map_a(y) and B at map_b(y), whose corrections (A's grid, B's grid) are mixed by t
         # (only on the box of the corrections, ends[2]: elsewhere they are 0 and the frame unchanged)
         box = ends[2]
-        moved, images = [], []
-        for ((ia, ma), (ib, mb)), k, tt in zip(warped, weights, t):
+        moved, images, bases = [], [], []
+        for ((ia, ma), (ib, mb)), k, tt, frame in zip(warped, weights, t, frames):
             corr = np.float32(1 - tt) * cv2.remap(ends[0], ma[box], None, cv2.INTER_LINEAR,
                                                   borderMode=cv2.BORDER_CONSTANT)
             corr += np.float32(tt) * cv2.remap(ends[1], mb[box], None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
@@ -1060,19 +1059,18 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
             # only where the correction is not exactly 0 (off the face it is): elsewhere the maps
             # and the sources stay as they are
             ma_new, mb_new = ma.copy(), mb.copy()
+            ats = []
             for rows, cols in _moving_boxes(corr, 1, corr.shape[:2]):
-                sub = np.s_[rows, cols]
-                at = np.s_[box[0].start + rows.start:box[0].start + rows.stop,
-                           box[1].start + cols.start:box[1].start + cols.stop]
-                ma_new[at] = cv2.remap(ma, grid[at] - (1 - k[at]) * corr[sub], None, interpolation=cv2.INTER_LINEAR,
-                                       borderMode=cv2.BORDER_REPLICATE)
-                mb_new[at] = cv2.remap(mb, grid[at] + k[at] * corr[sub], None, interpolation=cv2.INTER_LINEAR,
-                                       borderMode=cv2.BORDER_REPLICATE)
-                ia[at] = warp(originals[0], ma_new[at], border="replicate")
-                ib[at] = warp(originals[1], mb_new[at], border="replicate")
+                ats.append(np.s_[box[0].start + rows.start:box[0].start + rows.stop,
+                                 box[1].start + cols.start:box[1].start + cols.stop])
+                _move_sources(originals, (ia, ib), (ma, mb), (ma_new, mb_new), grid[ats[-1]], k[ats[-1]],
+                              corr[rows, cols], ats[-1])
             moved.append(((None, ma_new), (None, mb_new)))
             images.append((ia, ib))
+            bases.append(_remix(frame, ia, ib, k, ats))
         warped = moved
+    else:
+        bases = frames
     total = None
     changes = []
     start = images   # the sources the sweeps start from: warp(original, map) of warped's maps
@@ -1085,20 +1083,17 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
         small_grid = identity_map(total.shape[1:3])
         total = np.stack([limit_displacement(small_grid + f, small_grid, limit / shrink) - small_grid for f in total])
         new_images, new_frames, maps = [], [], []
-        for ((_, ma), (_, mb)), (ia, ib), k, f in zip(warped, start, weights, total):
+        for ((_, ma), (_, mb)), (ia, ib), k, f, base in zip(warped, start, weights, total, bases):
             full = _upsample(f, shrink, size)
             # only where the flow moves anything: elsewhere the composed maps are the maps and the
             # sources the ones the sweeps started from (remap at whole-pixel positions copies)
             ma_new, mb_new, ia, ib = ma.copy(), mb.copy(), ia.copy(), ib.copy()
-            for box in _moving_boxes(f, shrink, size):
-                ma_new[box] = cv2.remap(ma, grid[box] - (1 - k[box]) * full[box], None,
-                                        interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-                mb_new[box] = cv2.remap(mb, grid[box] + k[box] * full[box], None, interpolation=cv2.INTER_LINEAR,
-                                        borderMode=cv2.BORDER_REPLICATE)
-                ia[box] = warp(originals[0], ma_new[box], border="replicate")
-                ib[box] = warp(originals[1], mb_new[box], border="replicate")
+            boxes = _moving_boxes(f, shrink, size)
+            for box in boxes:
+                _move_sources(originals, (ia, ib), (ma, mb), (ma_new, mb_new), grid[box], k[box], full[box], box)
             new_images.append((ia, ib))
-            new_frames.append(_mix(ia, ib, k))
+            # the mix of the sources the sweeps started from, redone where they moved
+            new_frames.append(_remix(base, ia, ib, k, boxes))
             maps.append((ma_new, mb_new))
         changes.append(float(np.mean([cv2.norm(x, y, cv2.NORM_L1) / x.size for x, y in zip(new_frames, frames)])))
         images, frames = new_images, new_frames
@@ -1142,7 +1137,6 @@ def _refine_features(originals, images, maps, weights, frames, times, features, 
     import cv2
 
     from ..flow.fields import identity_map
-    from ..imageops.warp import warp
 
     t = np.asarray(times, np.float64)
     mix = np.exp(-0.5 * ((t[:, None] - t[None, :]) / ALIGN_TIME_SIGMA) ** 2)
@@ -1167,16 +1161,40 @@ def _refine_features(originals, images, maps, weights, frames, times, features, 
         window = (np.minimum(wy[:, None], wx[None, :]) ** 2 * (3 - 2 * np.minimum(wy[:, None], wx[None, :])))
         window = window.astype(np.float32)[..., None]
         for j, (((ia, ib), (ma, mb)), k) in enumerate(zip(zip(images, maps), weights)):
-            f = flows[j] * window
-            kb = k[box]
-            ma[box] = cv2.remap(ma, grid - (1 - kb) * f, None, interpolation=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE)
-            mb[box] = cv2.remap(mb, grid + kb * f, None, interpolation=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE)
-            ia[box] = warp(originals[0], ma[box], border="replicate")
-            ib[box] = warp(originals[1], mb[box], border="replicate")
-            frames[j][box] = _mix(ia[box], ib[box], kb)
+            _move_sources(originals, (ia, ib), (ma, mb), (ma, mb), grid, k[box], flows[j] * window, box)
+            frames[j][box] = _mix(ia[box], ib[box], k[box])
     return frames
+
+
+def _move_sources(originals, images, maps, new_maps, grid, share, flow, box) -> None:
+    """Move the two prewarped sources towards each other by ``flow`` on ``box`` (a pair of slices), in place.
+
+    ``maps (map_A, map_B)`` (H, W, 2) float32 are composed with ``y - (1 - share) flow(y)`` (A) and
+    ``y + share flow(y)`` (B) into ``new_maps`` (the same arrays or copies) at ``box``, and
+    ``images (A_t, B_t)`` (H, W, 3) uint8 resampled there from ``originals (A, B)`` through them.
+    ``grid (h, w, 2)``: the box's pixel positions; ``share (h, w, 1)`` float32, A's share; ``flow (h, w, 2)`` px.
+    (``cv2.remap`` directly, the arithmetic on two channels: the values of
+    :func:`facegeo.imageops.warp.warp` and of the broadcast expression, at a fraction of the time
+    on the many small boxes.)
+    """
+    import cv2
+
+    k = np.repeat(share, 2, axis=2)
+    # both maps are read before either is written (new_maps may be maps itself)
+    at_a = cv2.remap(maps[0], grid - (1 - k) * flow, None, interpolation=cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+    at_b = cv2.remap(maps[1], grid + k * flow, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    for original, image, new_map, at in zip(originals, images, new_maps, (at_a, at_b)):
+        new_map[box] = at
+        image[box] = cv2.remap(original, at, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _remix(frame, img_a, img_b, share, boxes) -> np.ndarray:
+    """A copy of ``frame (H, W, 3)`` float32 with :func:`_mix` of the two sources redone on ``boxes`` (slices)."""
+    out = frame.copy()
+    for box in boxes:
+        out[box] = _mix(img_a[box], img_b[box], share[box])
+    return out
 
 
 MOVING_TILE = 16
