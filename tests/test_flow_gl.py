@@ -74,6 +74,39 @@ def test_occluded_source_points_are_invalid(backend):
 
 
 @pytest.mark.gl
+def test_source_depth_kept_between_calls_only_for_the_same_source(backend):
+    # the pass keeps the last source's depth: one source into several destinations gives what a
+    # fresh draw gives, and another source in between is drawn anew (else the occluder of the
+    # first would hide points of the second, or the other way round)
+    from facegeo.render import glmap
+
+    big_v, big_f = grid_mesh(7, (10.0, 10.0), 10.0, depth=20.0)
+    small_v, small_f = grid_mesh(4, (35.0, 30.0), 6.0, depth=5.0)
+    occluded = np.concatenate([big_v, small_v])
+    faces = np.concatenate([big_f, small_f + len(big_v)])
+    clear = occluded.copy()
+    clear[len(big_v):, 2] = 40.0   # the small sheet behind the big one: hides nothing of it
+    dst = occluded.copy()
+    dst[len(big_v):, 0] += 30.0
+    dst2 = dst.copy()
+    dst2[:, 1] += 1.5
+
+    def fresh(src, d):
+        for p in glmap._map_passes.values():
+            p.depth_of = None
+        return backward_map(src, d, faces, SIZE, method="gl", visibility="plane")
+
+    expected = {k: fresh(*k_args) for k, k_args in
+                (("o1", (occluded, dst)), ("o2", (occluded, dst2)), ("c1", (clear, dst)))}
+    assert (expected["o1"][1] != expected["c1"][1]).sum() > 100   # the two sources differ in what they hide
+    for key, src, d in (("o1", occluded, dst), ("o2", occluded, dst2), ("c1", clear, dst), ("o1", occluded, dst),
+                        ("c1", clear, dst), ("o2", occluded, dst2)):
+        m, v = backward_map(src, d, faces, SIZE, method="gl", visibility="plane")
+        np.testing.assert_array_equal(m, expected[key][0])
+        np.testing.assert_array_equal(v, expected[key][1])
+
+
+@pytest.mark.gl
 def test_depth_tolerance_is_applied(backend):
     # in the source an occluder lies 0.6 px in front of the sheet; in the destination the sheet
     # moves 4 px right and the occluder leaves the image: valid with a tolerance of 1, not of 0.3

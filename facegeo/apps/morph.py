@@ -538,11 +538,12 @@ class _Morph3D:
         method = map_method(self.backend)
         inner = self.times[1:-1]
         warped, weights, masks = [], [], [ra.mask]
+        states = [self._state(t) for t in inner]
+        # all of A's maps, then all of B's (the GL pass keeps the depth of the source it drew last)
+        maps_a = [_backward(pa, pt, f, (h, w), self.backend, method) for pt in states]
+        maps_b = [_backward(pb, pt, f, (h, w), self.backend, method) for pt in states]
         with progress_bar(total=len(inner), desc="morph prewarp", enabled=self.progress) as bar:
-            for t in inner:
-                pt = self._state(t)
-                map_a, valid_a = _backward(pa, pt, f, (h, w), self.backend, method)
-                map_b, valid_b = _backward(pb, pt, f, (h, w), self.backend, method)
+            for t, pt, (map_a, valid_a), (map_b, valid_b) in zip(inner, states, maps_a, maps_b):
                 covered = (map_a[..., 0] != OUTSIDE) & (map_b[..., 0] != OUTSIDE)
                 masks.append(covered)
                 self.clock.lap("maps")

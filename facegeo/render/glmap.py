@@ -13,7 +13,9 @@ evaluated at the point's sub-pixel position, plus the tolerance (as the exact me
 half-float slopes move that plane by at most ~3e-4 x slope px). Both targets are read back with ``glReadPixels`` straight into the output arrays. These passes map image row
 ``i`` to window row ``i`` (no flip), so no reversal of the read-back rows is needed.
 
-The GL context and its platform are :mod:`.gl`'s (one cached renderer per backend and size).
+The GL context and its platform are :mod:`.gl`'s (one cached renderer per backend and size). Pass (1)
+is skipped when the call's source vertices equal the last call's (the textures still hold them):
+a morph maps one source into many frames.
 """
 
 from __future__ import annotations
@@ -137,6 +139,7 @@ class _MapPass:
         GL.glBindVertexArray(0)
         self.n_vertices = -1
         self.faces = None
+        self.depth_of = None   # the source vertices whose depth pass 1 last drew (None: none, or faces changed)
         self.clear_valid = np.zeros(4, np.uint32)
         self.clear_depth = np.ones(1, np.float32)
 
@@ -166,6 +169,7 @@ class _MapPass:
             GL.glBufferData(GL.GL_ELEMENT_ARRAY_BUFFER, idx.nbytes, idx, GL.GL_STATIC_DRAW)
             GL.glBindVertexArray(0)
             self.faces = faces.copy()
+            self.depth_of = None
 
     def run(self, src, dst, faces, tolerance: float, fill: float, out_map: np.ndarray, out_valid: np.ndarray):
         from OpenGL import GL
@@ -176,18 +180,21 @@ class _MapPass:
         GL.glViewport(0, 0, w, h)
         exact_raster_state(GL)
         GL.glDisable(GL.GL_CULL_FACE)
-        # pass 1: depth of the source view
-        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.depth_fbo)
-        GL.glClearDepth(1.0)
-        GL.glClear(GL.GL_DEPTH_BUFFER_BIT)
-        GL.glUseProgram(self.depth_program)
         scale, offset = _unflipped_transform(src, w, h)
-        GL.glUniform3f(self.u_depth["scale"], *scale)
-        GL.glUniform3f(self.u_depth["offset"], *offset)
         # window depth d = (ndc_z + 1) / 2 and ndc_z = z scale_z + offset_z, so z = (2 d - 1 - offset_z) / scale_z
         unmap = (2.0 / scale[2], (-1.0 - offset[2]) / scale[2])
-        GL.glBindVertexArray(self.vao_depth)
-        GL.glDrawElements(GL.GL_TRIANGLES, faces.size, GL.GL_UNSIGNED_INT, None)
+        # pass 1: depth of the source view (kept from the last call if it drew the same source: a
+        # morph maps one source into many frames)
+        if self.depth_of is None or not np.array_equal(self.depth_of, src):
+            GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.depth_fbo)
+            GL.glClearDepth(1.0)
+            GL.glClear(GL.GL_DEPTH_BUFFER_BIT)
+            GL.glUseProgram(self.depth_program)
+            GL.glUniform3f(self.u_depth["scale"], *scale)
+            GL.glUniform3f(self.u_depth["offset"], *offset)
+            GL.glBindVertexArray(self.vao_depth)
+            GL.glDrawElements(GL.GL_TRIANGLES, faces.size, GL.GL_UNSIGNED_INT, None)
+            self.depth_of = np.array(src, copy=True)
         # pass 2: destination mesh carrying source positions
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.map_fbo)
         GL.glClearBufferfv(GL.GL_COLOR, 0, np.array([fill, fill, 0.0, 0.0], np.float32))
