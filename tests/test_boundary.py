@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from facegeo.errors import InputError, ShapeError, UnknownNameError
-from facegeo.flow.boundary import blend_face_map, boundary_band, limit_displacement
+from facegeo.flow.boundary import blend_face_map, blend_face_maps, boundary_band, limit_displacement
 from facegeo.flow.extend import TEAR, max_jump
 from facegeo.flow.fields import OUTSIDE, identity_map
 from facegeo.imageops import warp
@@ -53,6 +53,27 @@ def test_an_affine_field_is_reproduced_across_the_band():
     field[..., 1] += -0.01 * xx + 0.04 * yy - 2.0
     m = blend_face_map(field, mask, field, band=12)
     assert np.abs(m - field).max() < 1e-3
+
+
+def test_several_pairs_on_one_mask_give_each_pair_alone():
+    mask = _mask()
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    faces, outers = [], []
+    for k in range(3):
+        face = identity_map((H, W))
+        face[..., 0] += (k + 1) * np.sin(yy / 15.0)
+        face[..., 1] += 2 - k
+        outer = identity_map((H, W))
+        outer[..., 0] -= 0.01 * (k + 1) * xx
+        faces.append(face)
+        outers.append(outer)
+    together = blend_face_maps(faces, mask, outers)
+    assert len(together) == 3
+    for face, outer, m in zip(faces, outers, together):
+        np.testing.assert_array_equal(m, blend_face_map(face, mask, outer))
+    assert not np.array_equal(together[0], together[1])
+    with pytest.raises(InputError):
+        blend_face_maps(faces[:2], mask, outers)
 
 
 def test_empty_and_full_masks_and_bad_input():

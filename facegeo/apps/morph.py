@@ -484,7 +484,6 @@ class _Morph3D:
     def run(self, appearance, sweeps) -> MorphResult:
         import cv2
 
-        from ..flow.boundary import blend_face_map
         from ..flow.expression import map_method
         from ..flow.fields import identity_map
         from ..imageops.warp import OUTSIDE, warp
@@ -547,8 +546,7 @@ class _Morph3D:
                 covered = (map_a[..., 0] != OUTSIDE) & (map_b[..., 0] != OUTSIDE)
                 masks.append(covered)
                 self.clock.lap("maps")
-                full_a = _join(blend_face_map, map_a, covered, flow_ab, shrink, grid, t)
-                full_b = _join(blend_face_map, map_b, covered, flow_ba, shrink, grid, 1 - t)
+                full_a, full_b = _join((map_a, map_b), covered, (flow_ab, flow_ba), (t, 1 - t), shrink, grid)
                 self.clock.lap("join")
                 img_a = warp(self.a, full_a, border="replicate")
                 img_b = warp(self.b, full_b, border="replicate")
@@ -804,29 +802,36 @@ def _upsample(flow, shrink: int, size) -> np.ndarray:
     return cv2.resize(flow, (size[1], size[0]), interpolation=cv2.INTER_LINEAR) * np.float32(shrink)
 
 
-def _join(blend_face_map, face_map, covered, outer_flow, shrink: int, grid=None, scale=1.0) -> np.ndarray:
-    """:func:`facegeo.flow.boundary.blend_face_map` of ``face_map`` on ``covered`` and the outer map
-    ``identity + scale outer_flow``, its moving least squares solved ``shrink`` times smaller (the
-    join outside the face is smooth); on ``covered`` the face map itself at full resolution.
-    ``grid``: the full image's identity map, if already made."""
+def _join(face_maps, covered, outer_flows, scales, shrink: int, grid=None) -> list:
+    """:func:`facegeo.flow.boundary.blend_face_maps` of each ``face_maps[i]`` on ``covered`` and the
+    outer map ``identity + scales[i] outer_flows[i]``, the moving least squares solved ``shrink``
+    times smaller (the join outside the face is smooth); on ``covered`` the face map itself at full
+    resolution. ``grid``: the full image's identity map, if already made. Returns a list of (H, W, 2) float32."""
     import cv2
 
+    from ..flow.boundary import blend_face_maps
     from ..flow.fields import flow_to_map, identity_map, map_to_flow
 
     if shrink == 1:
-        return blend_face_map(face_map, covered, flow_to_map(scale * outer_flow))
+        return blend_face_maps(face_maps, covered, [flow_to_map(k * o) for o, k in zip(outer_flows, scales)])
     h, w = covered.shape
     sub = np.s_[::shrink, ::shrink]   # pixel (i, j) of the small grid is (shrink i, shrink j) of the full one
     cov = covered[sub]
-    face_small = face_map[sub] / np.float32(shrink)
-    face_small[~cov] = 0
-    small = blend_face_map(face_small, cov, flow_to_map(scale * outer_flow[sub] / np.float32(shrink)))
-    # identity + the upsampled displacement, the face map copied over it (in place: the same values)
-    joined = cv2.resize(map_to_flow(small), (w, h), interpolation=cv2.INTER_LINEAR)
-    joined *= np.float32(shrink)
-    joined += identity_map((h, w)) if grid is None else grid
-    cv2.copyTo(face_map, covered.view(np.uint8), joined)
-    return joined
+    faces_small = []
+    for face_map in face_maps:
+        faces_small.append(face_map[sub] / np.float32(shrink))
+        faces_small[-1][~cov] = 0
+    smalls = blend_face_maps(faces_small, cov, [flow_to_map(k * o[sub] / np.float32(shrink))
+                                                for o, k in zip(outer_flows, scales)])
+    out = []
+    for face_map, small in zip(face_maps, smalls):
+        # identity + the upsampled displacement, the face map copied over it (in place: the same values)
+        joined = cv2.resize(map_to_flow(small), (w, h), interpolation=cv2.INTER_LINEAR)
+        joined *= np.float32(shrink)
+        joined += identity_map((h, w)) if grid is None else grid
+        cv2.copyTo(face_map, covered.view(np.uint8), joined)
+        out.append(joined)
+    return out
 
 
 def _soft(mask, radius: float) -> np.ndarray:

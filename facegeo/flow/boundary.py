@@ -18,7 +18,7 @@ from ..errors import InputError
 from ..imageops.warp import OUTSIDE, sample
 from ..validate import check_array
 
-__all__ = ["blend_face_map", "limit_displacement", "boundary_band"]
+__all__ = ["blend_face_map", "blend_face_maps", "limit_displacement", "boundary_band"]
 
 _CONTROLS = 96      # control points per rim of the band
 _STEP = 4           # px between the points where the MLS fit is evaluated
@@ -40,37 +40,41 @@ def _rim(mask: np.ndarray, n: int) -> np.ndarray:
     return np.stack([xs[pick], ys[pick]], 1).astype(np.float64)
 
 
-def _mls(points: np.ndarray, controls: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Affine moving-least-squares fit of ``values`` (k, 2) at ``controls`` (k, 2), evaluated at ``points`` (p, 2).
+def _mls(points: np.ndarray, controls: np.ndarray, values) -> list:
+    """Affine moving-least-squares fits of each of ``values`` (a list of (k, 2)) at ``controls`` (k, 2),
+    evaluated at ``points`` (p, 2): a list of (p, 2), one per entry of ``values``.
 
-    The weighted moments are matrix products with the (p, k) weights, so the cost is ``O(p k)``.
+    The weighted moments are matrix products with the (p, k) weights, so the cost is ``O(p k)``;
+    the weights are computed once for all the value sets.
     """
     centre = controls.mean(0)
     q = controls - centre
     pts = points - centre
     qx, qy = q[:, 0], q[:, 1]
-    moments = np.stack([qx, qy, values[:, 0], values[:, 1], qx * qx, qx * qy, qy * qy,
-                        qx * values[:, 0], qx * values[:, 1], qy * values[:, 0], qy * values[:, 1]], 1)
+    moments = [np.stack([qx, qy, v[:, 0], v[:, 1], qx * qx, qx * qy, qy * qy,
+                         qx * v[:, 0], qx * v[:, 1], qy * v[:, 0], qy * v[:, 1]], 1) for v in values]
     q2 = (q * q).sum(1)
-    out = np.empty((len(points), 2))
+    outs = [np.empty((len(points), 2)) for _ in values]
     for s in range(0, len(points), _CHUNK):
         p = pts[s:s + _CHUNK]
         d2 = np.maximum((p * p).sum(1)[:, None] + q2[None] - 2.0 * (p @ q.T), 0.0)
         w = 1.0 / (d2 * d2 + 1e-6)                                    # (p, k)
-        m = (w @ moments) / w.sum(1, keepdims=True)                   # weighted means (p, 11)
-        cx, cy, vx, vy = m[:, 0], m[:, 1], m[:, 2], m[:, 3]
-        sxx, sxy, syy = m[:, 4] - cx * cx + 1e-6, m[:, 5] - cx * cy, m[:, 6] - cy * cy + 1e-6
-        c = np.stack([m[:, 7] - cx * vx, m[:, 8] - cx * vy, m[:, 9] - cy * vx, m[:, 10] - cy * vy], 1)
-        det = sxx * syy - sxy * sxy
-        # a = inverse([[sxx, sxy], [sxy, syy]]) @ [[c0, c1], [c2, c3]]; d(p) = vc + (p - qc) a
-        a00 = (syy * c[:, 0] - sxy * c[:, 2]) / det
-        a01 = (syy * c[:, 1] - sxy * c[:, 3]) / det
-        a10 = (sxx * c[:, 2] - sxy * c[:, 0]) / det
-        a11 = (sxx * c[:, 3] - sxy * c[:, 1]) / det
-        dx, dy = p[:, 0] - cx, p[:, 1] - cy
-        out[s:s + _CHUNK, 0] = vx + dx * a00 + dy * a10
-        out[s:s + _CHUNK, 1] = vy + dx * a01 + dy * a11
-    return out
+        total = w.sum(1, keepdims=True)
+        for out, mom in zip(outs, moments):
+            m = (w @ mom) / total                                     # weighted means (p, 11)
+            cx, cy, vx, vy = m[:, 0], m[:, 1], m[:, 2], m[:, 3]
+            sxx, sxy, syy = m[:, 4] - cx * cx + 1e-6, m[:, 5] - cx * cy, m[:, 6] - cy * cy + 1e-6
+            c = np.stack([m[:, 7] - cx * vx, m[:, 8] - cx * vy, m[:, 9] - cy * vx, m[:, 10] - cy * vy], 1)
+            det = sxx * syy - sxy * sxy
+            # a = inverse([[sxx, sxy], [sxy, syy]]) @ [[c0, c1], [c2, c3]]; d(p) = vc + (p - qc) a
+            a00 = (syy * c[:, 0] - sxy * c[:, 2]) / det
+            a01 = (syy * c[:, 1] - sxy * c[:, 3]) / det
+            a10 = (sxx * c[:, 2] - sxy * c[:, 0]) / det
+            a11 = (sxx * c[:, 3] - sxy * c[:, 1]) / det
+            dx, dy = p[:, 0] - cx, p[:, 1] - cy
+            out[s:s + _CHUNK, 0] = vx + dx * a00 + dy * a10
+            out[s:s + _CHUNK, 1] = vy + dx * a01 + dy * a11
+    return outs
 
 
 def _lattice_sample(field: np.ndarray, xs: np.ndarray, ys: np.ndarray, step: int) -> np.ndarray:
@@ -122,20 +126,31 @@ def blend_face_map(face_map, face_valid, outer_map, *, band: float | None = None
     (H, W, 2) float32
         ``face_map`` on the face, ``outer_map`` beyond the band, moving least squares between.
     """
+    return blend_face_maps([face_map], face_valid, [outer_map], band=band)[0]
+
+
+def blend_face_maps(face_maps, face_valid, outer_maps, *, band: float | None = None) -> list:
+    """:func:`blend_face_map` of several pairs ``(face_maps[i], outer_maps[i])`` on one face region:
+    the band, its rims and the MLS weights are computed once. Returns a list of (H, W, 2) float32,
+    each what :func:`blend_face_map` gives for its pair."""
     import cv2
 
     face_valid = check_array("face_valid", face_valid, (None, None), bool)
     h, w = face_valid.shape
-    outer = check_array("outer_map", outer_map, (h, w, 2), np.float32)
-    face = check_array("face_map", face_map, (h, w, 2), np.float32, finite=False)
-    if not np.all(np.isfinite(face[face_valid])):
-        raise InputError("face_map: non-finite values inside face_valid")
-    out = outer.copy()
+    outers = [check_array("outer_map", o, (h, w, 2), np.float32) for o in outer_maps]
+    faces = [check_array("face_map", f, (h, w, 2), np.float32, finite=False) for f in face_maps]
+    if len(faces) != len(outers):
+        raise InputError(f"face_maps and outer_maps: expected as many of each, got {len(faces)} and {len(outers)}")
+    for face in faces:
+        if not np.all(np.isfinite(face[face_valid])):
+            raise InputError("face_map: non-finite values inside face_valid")
+    outs = [o.copy() for o in outers]
     if not face_valid.any():
-        return out
-    np.copyto(out, face, where=face_valid[..., None])
+        return outs
+    for out, face in zip(outs, faces):
+        np.copyto(out, face, where=face_valid[..., None])
     if face_valid.all():
-        return out
+        return outs
     band = boundary_band(face_valid) if band is None else float(band)
     if not np.isfinite(band) or band <= 0:
         raise InputError(f"band: expected a positive width in px, got {band}")
@@ -146,25 +161,27 @@ def blend_face_map(face_map, face_valid, outer_map, *, band: float | None = None
     outer_rim = _rim((~face_valid) & (d_out >= band) & (d_out < band + 1.5), _CONTROLS)
     ys, xs = np.nonzero(zone)
     if len(xs) == 0:
-        return out
+        return outs
     controls = np.concatenate([inner, outer_rim])
     ix = controls.astype(int)
-    src = np.concatenate([face[ix[:len(inner), 1], ix[:len(inner), 0]], outer[ix[len(inner):, 1], ix[len(inner):, 0]]])
-    values = src.astype(np.float64) - controls                       # displacements at the controls
+    values = [np.concatenate([face[ix[:len(inner), 1], ix[:len(inner), 0]],
+                              outer[ix[len(inner):, 1], ix[len(inner):, 0]]]).astype(np.float64) - controls
+              for face, outer in zip(faces, outers)]                 # displacements at the controls
     # the MLS field is smooth: evaluate it every _STEP px over the band (and a rim around it), then
     # interpolate bilinearly to the band's pixels
     cover = cv2.dilate(zone.astype(np.uint8), np.ones((2 * _STEP + 1, 2 * _STEP + 1), np.uint8)).astype(bool)
     coarse = cover[::_STEP, ::_STEP]
     cy, cx = np.nonzero(coarse)
-    field = np.zeros(coarse.shape + (2,), np.float32)
-    field[cy, cx] = _mls(np.stack([cx, cy], 1) * float(_STEP), controls, values)
     pts = np.stack([xs, ys], 1).astype(np.float64)
-    disp = _lattice_sample(field, xs, ys, _STEP)
     t = np.clip(d_out[ys, xs] / band, 0.0, 1.0)
     ramp = (t * t * (3 - 2 * t))[:, None]                            # 0 at the outline, 1 at the band's edge
-    outer_disp = outer[ys, xs].astype(np.float64) - pts
-    out[ys, xs] = (pts + (1 - ramp) * disp + ramp * outer_disp).astype(np.float32)
-    return out
+    for out, outer, fit in zip(outs, outers, _mls(np.stack([cx, cy], 1) * float(_STEP), controls, values)):
+        field = np.zeros(coarse.shape + (2,), np.float32)
+        field[cy, cx] = fit
+        disp = _lattice_sample(field, xs, ys, _STEP)
+        outer_disp = outer[ys, xs].astype(np.float64) - pts
+        out[ys, xs] = (pts + (1 - ramp) * disp + ramp * outer_disp).astype(np.float32)
+    return outs
 
 
 def limit_displacement(backward_map, reference, max_px: float) -> np.ndarray:
