@@ -405,6 +405,24 @@ def test_agreement_grows_over_a_soft_outline(monkeypatch):
     assert grown[10, 35] == 1.0                                           # far into the skin they agree
 
 
+def test_agreement_counts_a_change_of_colour_not_of_shading(monkeypatch):
+    """Franck's dark grey collar against the skin of his neck (under 60 grey levels apart in every
+    channel): on the face they differ in colour, so they mostly do not agree; the same skin in
+    shadow agrees; off the face (or without the colour term) only the channels count."""
+    import facegeo.apps.morph as morph_module
+
+    skin = np.full((20, 20, 3), (131, 91, 73), np.uint8)
+    collar = np.full((20, 20, 3), (79, 79, 76), np.uint8)
+    shaded = np.rint(skin * 0.75).astype(np.uint8)
+    face = np.ones((20, 20), np.float32)
+    assert np.all(morph_module._agreement(skin, collar, face) < 0.25)
+    assert np.all(morph_module._agreement(skin, shaded, face) == 1.0)
+    assert np.all(morph_module._agreement(skin, collar) == 1.0)
+    assert np.all(morph_module._agreement(skin, collar, 0 * face) == 1.0)
+    monkeypatch.setattr(morph_module, "AGREEMENT_CHROMA", 0.0)
+    assert np.all(morph_module._agreement(skin, collar, face) == 1.0)
+
+
 def test_moving_boxes_cover_every_moving_pixel():
     """The boxes of the sweep's composition hold every pixel where the upsampled flow is not 0,
     and leave out most of an image whose flow moves only a patch."""

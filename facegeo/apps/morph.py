@@ -568,7 +568,7 @@ class _Morph3D:
                     # and where the two prewarped sources disagree, on the face outside its inner
                     # features and beyond it (the fitted outline is not the real silhouette: jaw,
                     # neck, ears, hair; an open mouth against a closed one is no ghost: mixed)
-                    trust = np.minimum(trust, 1 - checked(pt) * (1 - _agreement(img_a, img_b)))
+                    trust = np.minimum(trust, 1 - checked(pt) * (1 - _agreement(img_a, img_b, m)))
                     share = trust * share + (1 - trust) * _harden(share)
                 share = share.astype(np.float32)[..., None]
                 warped.append(((img_a, full_a), (img_b, full_b)))
@@ -646,14 +646,32 @@ AGREEMENT_GROW = 2
 what lies beyond it, left a faint line of that outline in the mix (franck's left jaw)."""
 
 
-def _agreement(img_a, img_b) -> np.ndarray:
+AGREEMENT_CHROMA = 4.5
+"""Weight of the sources' difference in colour (the larger of their Cr and Cb differences,
+``cv2.COLOR_RGB2YCrCb``: a change of shading scales it, a change of material does not) beside
+their largest channel difference in :func:`_agreement`, on the frame's face (where both sources
+should show skin); 0: the channels only. Franck's dark grey collar, pulled onto his neck by the
+fitted outline, differs from the skin there by under 60 grey levels in every channel (mixed: a
+faint grey mark at t = 0.56-0.67, ``scripts/morph_real.py``) but by about 21 in Cr. Validation
+(``bench_morph.py --tune --runs 2 --seeds 2000,2001,2003,2025,2079,2199``): face PSNR / SSIM /
+image PSNR / flicker 35.25 dB / 0.9826 / 35.56 dB / 0.021 against 35.25 / 0.9827 / 35.59 / 0.020
+without it (row 22); on the whole frame 35.22 / 0.9821 / 35.33 / 0.023, on the face and 2-3 px
+beyond its outline 35.22 / 0.9821 / 35.40 / 0.022 (the renders' outlines: hardened, not mixed)."""
+
+
+def _agreement(img_a, img_b, face=None) -> np.ndarray:
     """``(H, W)`` float32 in [0, 1]: how well two prewarped sources (uint8 RGB) agree, from their
-    largest channel difference smoothed over a few px (:data:`AGREEMENT_RAMP`)."""
+    largest channel difference, or on the face (``face (H, W)`` float32 in [0, 1]; None: nowhere)
+    :data:`AGREEMENT_CHROMA` times their difference in colour if more, smoothed over a few px
+    (:data:`AGREEMENT_RAMP`)."""
     import cv2
 
     d = cv2.absdiff(img_a, img_b)   # the largest channel: skin and a blue screen differ little in grey
-    diff = cv2.max(cv2.max(d[..., 0], d[..., 1]), d[..., 2])
-    diff = cv2.GaussianBlur(diff.astype(np.float32), (0, 0), 2.0)
+    diff = cv2.max(cv2.max(d[..., 0], d[..., 1]), d[..., 2]).astype(np.float32)
+    if AGREEMENT_CHROMA > 0 and face is not None:
+        c = cv2.absdiff(cv2.cvtColor(img_a, cv2.COLOR_RGB2YCrCb), cv2.cvtColor(img_b, cv2.COLOR_RGB2YCrCb))
+        diff = np.maximum(diff, (np.float32(AGREEMENT_CHROMA) * face) * cv2.max(c[..., 1], c[..., 2]))
+    diff = cv2.GaussianBlur(diff, (0, 0), 2.0)
     lo, hi = AGREEMENT_RAMP
     agree = np.clip((hi - diff) / (hi - lo), 0.0, 1.0).astype(np.float32)
     if AGREEMENT_GROW > 0:   # the soft edge of a disagreeing region (an outline's blend of two colours) counts too
