@@ -54,16 +54,21 @@ def test_affine_map_is_analytic_and_matches_exact(backend):
     np.testing.assert_allclose(m_g[v_e & v_g], m_e[v_e & v_g], atol=1e-3)
 
 
-@pytest.mark.gl
-def test_occluded_source_points_are_invalid(backend):
-    # two sheets: in the source the small one lies in front of the big one's middle; in the
-    # destination it moves aside, uncovering big-sheet points that the source does not show
+def two_sheets():
+    """``(src, dst, faces, n_big)``: in the source a small sheet lies in front of a big one's middle;
+    in the destination it moves aside, uncovering big-sheet points that the source does not show."""
     big_v, big_f = grid_mesh(7, (10.0, 10.0), 10.0, depth=20.0)
     small_v, small_f = grid_mesh(4, (35.0, 30.0), 6.0, depth=5.0)
     src = np.concatenate([big_v, small_v])
     faces = np.concatenate([big_f, small_f + len(big_v)])
     dst = src.copy()
     dst[len(big_v):, 0] += 30.0
+    return src, dst, faces, len(big_v)
+
+
+@pytest.mark.gl
+def test_occluded_source_points_are_invalid(backend):
+    src, dst, faces, _ = two_sheets()
     (m_e, v_e), (m_g, v_g) = both(src, dst, faces)
     hidden = (m_g[..., 0] > 36) & (m_g[..., 0] < 52) & (m_g[..., 1] > 31) & (m_g[..., 1] < 47)
     big_in_dst = (identity_map(SIZE)[..., 0] < 64) | (identity_map(SIZE)[..., 0] > 84)
@@ -80,14 +85,9 @@ def test_source_depth_kept_between_calls_only_for_the_same_source(backend):
     # first would hide points of the second, or the other way round)
     from facegeo.render import glmap
 
-    big_v, big_f = grid_mesh(7, (10.0, 10.0), 10.0, depth=20.0)
-    small_v, small_f = grid_mesh(4, (35.0, 30.0), 6.0, depth=5.0)
-    occluded = np.concatenate([big_v, small_v])
-    faces = np.concatenate([big_f, small_f + len(big_v)])
+    occluded, dst, faces, n_big = two_sheets()
     clear = occluded.copy()
-    clear[len(big_v):, 2] = 40.0   # the small sheet behind the big one: hides nothing of it
-    dst = occluded.copy()
-    dst[len(big_v):, 0] += 30.0
+    clear[n_big:, 2] = 40.0   # the small sheet behind the big one: hides nothing of it
     dst2 = dst.copy()
     dst2[:, 1] += 1.5
 
