@@ -38,10 +38,10 @@ Pipeline of ``method="3d"``::
        and irises, the detail the fitted meshes misplace most on small pose changes.
 
 Figures (``python benchmarks/eval_morph.py``: the 8 test scenes, n=8, 512 px, shaded, 1 px
-landmark noise; face PSNR / SSIM / image PSNR / flicker, means; session 10): 3d 35.42 dB / 0.978 /
-33.52 dB / 0.077, ``appearance="none"`` 35.10 / 0.977 / 33.20 / 0.081, ``"temporal"`` 33.92 / 0.958
-/ 33.45 / 0.326, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene (the flow morph
-still leads scene 1004 by 0.20 dB, ``"none"`` scene 1001 by 0.05) and the validation of the
+landmark noise; face PSNR / SSIM / image PSNR / flicker, means; session 11): 3d 35.41 dB / 0.978 /
+33.51 dB / 0.076, ``appearance="none"`` 35.11 / 0.977 / 33.20 / 0.079, ``"temporal"`` 33.93 / 0.958
+/ 33.45 / 0.324, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene (the flow morph
+still leads scene 1004 by 0.20 dB, ``"none"`` scene 1001 by 0.10) and the validation of the
 constants (``python benchmarks/bench_morph.py --tune``): docs/evaluations.md.
 Speed: ``python benchmarks/bench_morph.py``.
 
