@@ -38,10 +38,10 @@ Pipeline of ``method="3d"``::
        and irises, the detail the fitted meshes misplace most on small pose changes.
 
 Figures (``python benchmarks/eval_morph.py``: the 8 test scenes, n=8, 512 px, shaded, 1 px
-landmark noise; face PSNR / SSIM / image PSNR / flicker, means; session 10): 3d 35.42 dB / 0.978 /
-33.52 dB / 0.077, ``appearance="none"`` 35.10 / 0.977 / 33.20 / 0.081, ``"temporal"`` 33.92 / 0.958
-/ 33.45 / 0.326, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene (the flow morph
-still leads scene 1004 by 0.20 dB, ``"none"`` scene 1001 by 0.05) and the validation of the
+landmark noise; face PSNR / SSIM / image PSNR / flicker, means; session 11): 3d 35.41 dB / 0.978 /
+33.51 dB / 0.076, ``appearance="none"`` 35.11 / 0.977 / 33.20 / 0.079, ``"temporal"`` 33.93 / 0.958
+/ 33.45 / 0.324, best 2D baseline (flow) 30.97 / 0.906 / 29.10 / 1.29; per scene (the flow morph
+still leads scene 1004 by 0.20 dB, ``"none"`` scene 1001 by 0.10) and the validation of the
 constants (``python benchmarks/bench_morph.py --tune``): docs/evaluations.md.
 Speed: ``python benchmarks/bench_morph.py``.
 
@@ -484,7 +484,6 @@ class _Morph3D:
     def run(self, appearance, sweeps) -> MorphResult:
         import cv2
 
-        from ..flow.boundary import blend_face_map
         from ..flow.expression import map_method
         from ..flow.fields import identity_map
         from ..imageops.warp import OUTSIDE, warp
@@ -538,16 +537,16 @@ class _Morph3D:
         method = map_method(self.backend)
         inner = self.times[1:-1]
         warped, weights, masks = [], [], [ra.mask]
+        states = [self._state(t) for t in inner]
+        # all of A's maps, then all of B's (the GL pass keeps the depth of the source it drew last)
+        maps_a = [_backward(pa, pt, f, (h, w), self.backend, method) for pt in states]
+        maps_b = [_backward(pb, pt, f, (h, w), self.backend, method) for pt in states]
         with progress_bar(total=len(inner), desc="morph prewarp", enabled=self.progress) as bar:
-            for t in inner:
-                pt = self._state(t)
-                map_a, valid_a = _backward(pa, pt, f, (h, w), self.backend, method)
-                map_b, valid_b = _backward(pb, pt, f, (h, w), self.backend, method)
+            for t, pt, (map_a, valid_a), (map_b, valid_b) in zip(inner, states, maps_a, maps_b):
                 covered = (map_a[..., 0] != OUTSIDE) & (map_b[..., 0] != OUTSIDE)
                 masks.append(covered)
                 self.clock.lap("maps")
-                full_a = _join(blend_face_map, map_a, covered, flow_ab, shrink, grid, t)
-                full_b = _join(blend_face_map, map_b, covered, flow_ba, shrink, grid, 1 - t)
+                full_a, full_b = _join((map_a, map_b), covered, (flow_ab, flow_ba), (t, 1 - t), shrink, grid)
                 self.clock.lap("join")
                 img_a = warp(self.a, full_a, border="replicate")
                 img_b = warp(self.b, full_b, border="replicate")
@@ -569,7 +568,7 @@ class _Morph3D:
                     # and where the two prewarped sources disagree, on the face outside its inner
                     # features and beyond it (the fitted outline is not the real silhouette: jaw,
                     # neck, ears, hair; an open mouth against a closed one is no ghost: mixed)
-                    trust = np.minimum(trust, 1 - checked(pt) * (1 - _agreement(img_a, img_b)))
+                    trust = np.minimum(trust, 1 - checked(pt) * (1 - _agreement(img_a, img_b, m)))
                     share = trust * share + (1 - trust) * _harden(share)
                 share = share.astype(np.float32)[..., None]
                 warped.append(((img_a, full_a), (img_b, full_b)))
@@ -647,14 +646,32 @@ AGREEMENT_GROW = 2
 what lies beyond it, left a faint line of that outline in the mix (franck's left jaw)."""
 
 
-def _agreement(img_a, img_b) -> np.ndarray:
+AGREEMENT_CHROMA = 4.5
+"""Weight of the sources' difference in colour (the larger of their Cr and Cb differences,
+``cv2.COLOR_RGB2YCrCb``: a change of shading scales it, a change of material does not) beside
+their largest channel difference in :func:`_agreement`, on the frame's face (where both sources
+should show skin); 0: the channels only. Franck's dark grey collar, pulled onto his neck by the
+fitted outline, differs from the skin there by under 60 grey levels in every channel (mixed: a
+faint grey mark at t = 0.56-0.67, ``scripts/morph_real.py``) but by about 21 in Cr. Validation
+(``bench_morph.py --tune --runs 2 --seeds 2000,2001,2003,2025,2079,2199``): face PSNR / SSIM /
+image PSNR / flicker 35.25 dB / 0.9826 / 35.56 dB / 0.021 against 35.25 / 0.9827 / 35.59 / 0.020
+without it (row 22); on the whole frame 35.22 / 0.9821 / 35.33 / 0.023, on the face and 2-3 px
+beyond its outline 35.22 / 0.9821 / 35.40 / 0.022 (the renders' outlines: hardened, not mixed)."""
+
+
+def _agreement(img_a, img_b, face=None) -> np.ndarray:
     """``(H, W)`` float32 in [0, 1]: how well two prewarped sources (uint8 RGB) agree, from their
-    largest channel difference smoothed over a few px (:data:`AGREEMENT_RAMP`)."""
+    largest channel difference, or on the face (``face (H, W)`` float32 in [0, 1]; None: nowhere)
+    :data:`AGREEMENT_CHROMA` times their difference in colour if more, smoothed over a few px
+    (:data:`AGREEMENT_RAMP`)."""
     import cv2
 
     d = cv2.absdiff(img_a, img_b)   # the largest channel: skin and a blue screen differ little in grey
-    diff = cv2.max(cv2.max(d[..., 0], d[..., 1]), d[..., 2])
-    diff = cv2.GaussianBlur(diff.astype(np.float32), (0, 0), 2.0)
+    diff = cv2.max(cv2.max(d[..., 0], d[..., 1]), d[..., 2]).astype(np.float32)
+    if AGREEMENT_CHROMA > 0 and face is not None:
+        c = cv2.absdiff(cv2.cvtColor(img_a, cv2.COLOR_RGB2YCrCb), cv2.cvtColor(img_b, cv2.COLOR_RGB2YCrCb))
+        diff = np.maximum(diff, (np.float32(AGREEMENT_CHROMA) * face) * cv2.max(c[..., 1], c[..., 2]))
+    diff = cv2.GaussianBlur(diff, (0, 0), 2.0)
     lo, hi = AGREEMENT_RAMP
     agree = np.clip((hi - diff) / (hi - lo), 0.0, 1.0).astype(np.float32)
     if AGREEMENT_GROW > 0:   # the soft edge of a disagreeing region (an outline's blend of two colours) counts too
@@ -803,29 +820,36 @@ def _upsample(flow, shrink: int, size) -> np.ndarray:
     return cv2.resize(flow, (size[1], size[0]), interpolation=cv2.INTER_LINEAR) * np.float32(shrink)
 
 
-def _join(blend_face_map, face_map, covered, outer_flow, shrink: int, grid=None, scale=1.0) -> np.ndarray:
-    """:func:`facegeo.flow.boundary.blend_face_map` of ``face_map`` on ``covered`` and the outer map
-    ``identity + scale outer_flow``, its moving least squares solved ``shrink`` times smaller (the
-    join outside the face is smooth); on ``covered`` the face map itself at full resolution.
-    ``grid``: the full image's identity map, if already made."""
+def _join(face_maps, covered, outer_flows, scales, shrink: int, grid=None) -> list:
+    """:func:`facegeo.flow.boundary.blend_face_maps` of each ``face_maps[i]`` on ``covered`` and the
+    outer map ``identity + scales[i] outer_flows[i]``, the moving least squares solved ``shrink``
+    times smaller (the join outside the face is smooth); on ``covered`` the face map itself at full
+    resolution. ``grid``: the full image's identity map, if already made. Returns a list of (H, W, 2) float32."""
     import cv2
 
+    from ..flow.boundary import blend_face_maps
     from ..flow.fields import flow_to_map, identity_map, map_to_flow
 
     if shrink == 1:
-        return blend_face_map(face_map, covered, flow_to_map(scale * outer_flow))
+        return blend_face_maps(face_maps, covered, [flow_to_map(k * o) for o, k in zip(outer_flows, scales)])
     h, w = covered.shape
     sub = np.s_[::shrink, ::shrink]   # pixel (i, j) of the small grid is (shrink i, shrink j) of the full one
     cov = covered[sub]
-    face_small = face_map[sub] / np.float32(shrink)
-    face_small[~cov] = 0
-    small = blend_face_map(face_small, cov, flow_to_map(scale * outer_flow[sub] / np.float32(shrink)))
-    # identity + the upsampled displacement, the face map copied over it (in place: the same values)
-    joined = cv2.resize(map_to_flow(small), (w, h), interpolation=cv2.INTER_LINEAR)
-    joined *= np.float32(shrink)
-    joined += identity_map((h, w)) if grid is None else grid
-    cv2.copyTo(face_map, covered.view(np.uint8), joined)
-    return joined
+    faces_small = []
+    for face_map in face_maps:
+        faces_small.append(face_map[sub] / np.float32(shrink))
+        faces_small[-1][~cov] = 0
+    smalls = blend_face_maps(faces_small, cov, [flow_to_map(k * o[sub] / np.float32(shrink))
+                                                for o, k in zip(outer_flows, scales)])
+    out = []
+    for face_map, small in zip(face_maps, smalls):
+        # identity + the upsampled displacement, the face map copied over it (in place: the same values)
+        joined = cv2.resize(map_to_flow(small), (w, h), interpolation=cv2.INTER_LINEAR)
+        joined *= np.float32(shrink)
+        joined += identity_map((h, w)) if grid is None else grid
+        cv2.copyTo(face_map, covered.view(np.uint8), joined)
+        out.append(joined)
+    return out
 
 
 def _soft(mask, radius: float) -> np.ndarray:
@@ -1034,7 +1058,6 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
 
     from ..flow.boundary import limit_displacement
     from ..flow.fields import identity_map
-    from ..imageops.warp import warp
 
     size = originals[0].shape[:2]
     shrink = max(1, int(np.ceil(max(size) / ALIGN_RESOLUTION)))
@@ -1050,8 +1073,8 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
         # A at map_a(y) and B at map_b(y), whose corrections (A's grid, B's grid) are mixed by t
         # (only on the box of the corrections, ends[2]: elsewhere they are 0 and the frame unchanged)
         box = ends[2]
-        moved, images = [], []
-        for ((ia, ma), (ib, mb)), k, tt in zip(warped, weights, t):
+        moved, images, bases = [], [], []
+        for ((ia, ma), (ib, mb)), k, tt, frame in zip(warped, weights, t, frames):
             corr = np.float32(1 - tt) * cv2.remap(ends[0], ma[box], None, cv2.INTER_LINEAR,
                                                   borderMode=cv2.BORDER_CONSTANT)
             corr += np.float32(tt) * cv2.remap(ends[1], mb[box], None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
@@ -1060,19 +1083,18 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
             # only where the correction is not exactly 0 (off the face it is): elsewhere the maps
             # and the sources stay as they are
             ma_new, mb_new = ma.copy(), mb.copy()
+            ats = []
             for rows, cols in _moving_boxes(corr, 1, corr.shape[:2]):
-                sub = np.s_[rows, cols]
-                at = np.s_[box[0].start + rows.start:box[0].start + rows.stop,
-                           box[1].start + cols.start:box[1].start + cols.stop]
-                ma_new[at] = cv2.remap(ma, grid[at] - (1 - k[at]) * corr[sub], None, interpolation=cv2.INTER_LINEAR,
-                                       borderMode=cv2.BORDER_REPLICATE)
-                mb_new[at] = cv2.remap(mb, grid[at] + k[at] * corr[sub], None, interpolation=cv2.INTER_LINEAR,
-                                       borderMode=cv2.BORDER_REPLICATE)
-                ia[at] = warp(originals[0], ma_new[at], border="replicate")
-                ib[at] = warp(originals[1], mb_new[at], border="replicate")
+                ats.append(np.s_[box[0].start + rows.start:box[0].start + rows.stop,
+                                 box[1].start + cols.start:box[1].start + cols.stop])
+                _move_sources(originals, (ia, ib), (ma, mb), (ma_new, mb_new), grid[ats[-1]], k[ats[-1]],
+                              corr[rows, cols], ats[-1])
             moved.append(((None, ma_new), (None, mb_new)))
             images.append((ia, ib))
+            bases.append(_remix(frame, ia, ib, k, ats))
         warped = moved
+    else:
+        bases = frames
     total = None
     changes = []
     start = images   # the sources the sweeps start from: warp(original, map) of warped's maps
@@ -1085,20 +1107,17 @@ def _align(originals, warped, weights, times, sweeps, limit, bar=None, ends=None
         small_grid = identity_map(total.shape[1:3])
         total = np.stack([limit_displacement(small_grid + f, small_grid, limit / shrink) - small_grid for f in total])
         new_images, new_frames, maps = [], [], []
-        for ((_, ma), (_, mb)), (ia, ib), k, f in zip(warped, start, weights, total):
+        for ((_, ma), (_, mb)), (ia, ib), k, f, base in zip(warped, start, weights, total, bases):
             full = _upsample(f, shrink, size)
             # only where the flow moves anything: elsewhere the composed maps are the maps and the
             # sources the ones the sweeps started from (remap at whole-pixel positions copies)
             ma_new, mb_new, ia, ib = ma.copy(), mb.copy(), ia.copy(), ib.copy()
-            for box in _moving_boxes(f, shrink, size):
-                ma_new[box] = cv2.remap(ma, grid[box] - (1 - k[box]) * full[box], None,
-                                        interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-                mb_new[box] = cv2.remap(mb, grid[box] + k[box] * full[box], None, interpolation=cv2.INTER_LINEAR,
-                                        borderMode=cv2.BORDER_REPLICATE)
-                ia[box] = warp(originals[0], ma_new[box], border="replicate")
-                ib[box] = warp(originals[1], mb_new[box], border="replicate")
+            boxes = _moving_boxes(f, shrink, size)
+            for box in boxes:
+                _move_sources(originals, (ia, ib), (ma, mb), (ma_new, mb_new), grid[box], k[box], full[box], box)
             new_images.append((ia, ib))
-            new_frames.append(_mix(ia, ib, k))
+            # the mix of the sources the sweeps started from, redone where they moved
+            new_frames.append(_remix(base, ia, ib, k, boxes))
             maps.append((ma_new, mb_new))
         changes.append(float(np.mean([cv2.norm(x, y, cv2.NORM_L1) / x.size for x, y in zip(new_frames, frames)])))
         images, frames = new_images, new_frames
@@ -1142,7 +1161,6 @@ def _refine_features(originals, images, maps, weights, frames, times, features, 
     import cv2
 
     from ..flow.fields import identity_map
-    from ..imageops.warp import warp
 
     t = np.asarray(times, np.float64)
     mix = np.exp(-0.5 * ((t[:, None] - t[None, :]) / ALIGN_TIME_SIGMA) ** 2)
@@ -1167,16 +1185,40 @@ def _refine_features(originals, images, maps, weights, frames, times, features, 
         window = (np.minimum(wy[:, None], wx[None, :]) ** 2 * (3 - 2 * np.minimum(wy[:, None], wx[None, :])))
         window = window.astype(np.float32)[..., None]
         for j, (((ia, ib), (ma, mb)), k) in enumerate(zip(zip(images, maps), weights)):
-            f = flows[j] * window
-            kb = k[box]
-            ma[box] = cv2.remap(ma, grid - (1 - kb) * f, None, interpolation=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE)
-            mb[box] = cv2.remap(mb, grid + kb * f, None, interpolation=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE)
-            ia[box] = warp(originals[0], ma[box], border="replicate")
-            ib[box] = warp(originals[1], mb[box], border="replicate")
-            frames[j][box] = _mix(ia[box], ib[box], kb)
+            _move_sources(originals, (ia, ib), (ma, mb), (ma, mb), grid, k[box], flows[j] * window, box)
+            frames[j][box] = _mix(ia[box], ib[box], k[box])
     return frames
+
+
+def _move_sources(originals, images, maps, new_maps, grid, share, flow, box) -> None:
+    """Move the two prewarped sources towards each other by ``flow`` on ``box`` (a pair of slices), in place.
+
+    ``maps (map_A, map_B)`` (H, W, 2) float32 are composed with ``y - (1 - share) flow(y)`` (A) and
+    ``y + share flow(y)`` (B) into ``new_maps`` (the same arrays or copies) at ``box``, and
+    ``images (A_t, B_t)`` (H, W, 3) uint8 resampled there from ``originals (A, B)`` through them.
+    ``grid (h, w, 2)``: the box's pixel positions; ``share (h, w, 1)`` float32, A's share; ``flow (h, w, 2)`` px.
+    (``cv2.remap`` directly, the arithmetic on two channels: the values of
+    :func:`facegeo.imageops.warp.warp` and of the broadcast expression, at a fraction of the time
+    on the many small boxes.)
+    """
+    import cv2
+
+    k = np.repeat(share, 2, axis=2)
+    # both maps are read before either is written (new_maps may be maps itself)
+    at_a = cv2.remap(maps[0], grid - (1 - k) * flow, None, interpolation=cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+    at_b = cv2.remap(maps[1], grid + k * flow, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    for original, image, new_map, at in zip(originals, images, new_maps, (at_a, at_b)):
+        new_map[box] = at
+        image[box] = cv2.remap(original, at, None, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _remix(frame, img_a, img_b, share, boxes) -> np.ndarray:
+    """A copy of ``frame (H, W, 3)`` float32 with :func:`_mix` of the two sources redone on ``boxes`` (slices)."""
+    out = frame.copy()
+    for box in boxes:
+        out[box] = _mix(img_a[box], img_b[box], share[box])
+    return out
 
 
 MOVING_TILE = 16
