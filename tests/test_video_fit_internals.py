@@ -280,3 +280,28 @@ def test_bound_terms_are_zero_inside_and_their_gradient_is_exact():
     num_h = np.stack([(vf._bound_terms(b + e, 3.0)[1] - vf._bound_terms(b - e, 3.0)[1])[:, None] / 2e-6
                       for e in (1e-6 * np.eye(7)[k][None].repeat(6, 0) for k in range(7))], axis=2)[:, 0]
     np.testing.assert_allclose(h, num_h, atol=1e-5)
+
+
+def test_linear_derivatives_match_a_finite_difference():
+    rng = np.random.default_rng(7)
+    params = rng.normal(0.0, 1.0, (5, 6))
+    d = vf._linear_derivatives(params)                                  # (5, 4, 2, 3)
+    np.testing.assert_array_equal(d[:, 3], vf._linear_parts(params))
+    step = 1e-6
+    for i in range(4):
+        dp = np.zeros(6)
+        dp[i] = step
+        num = (vf._linear_parts(params + dp) - vf._linear_parts(params - dp)) / (2 * step)
+        np.testing.assert_allclose(d[:, i], num, atol=1e-8)
+
+
+def test_mesh_move_is_the_rms_move_of_every_candidate_row(state):
+    m, frames, gamma, b, lam, scale = state
+    rows = np.arange(m.c.shape[0])
+    rng = np.random.default_rng(8)
+    for size in (0.1, 1e-4):
+        g1, b1 = gamma + rng.normal(0.0, size, gamma.shape), b + rng.normal(0.0, size, b.shape)
+        ref = np.sqrt(np.mean(np.sum((vf._rows_at(m, g1, b1, rows) - vf._rows_at(m, gamma, b, rows)) ** 2, axis=2)))
+        assert ref > 0
+        assert vf._mesh_move(m, gamma, b, g1, b1) == pytest.approx(ref, rel=1e-8)
+    assert vf._mesh_move(m, gamma, b, gamma, b) == 0.0

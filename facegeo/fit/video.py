@@ -445,29 +445,6 @@ def _banded_back(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- cameras, batched
 
-def _rotations(params: np.ndarray):
-    """``R (F, 3, 3)`` and ``dR (3, F, 3, 3)`` (d/dyaw, d/dpitch, d/droll) of ``R = Rz(roll) Rx(pitch) Ry(yaw)``."""
-    f = len(params)
-
-    def axis(angle, i, j):
-        c, s = np.cos(angle), np.sin(angle)
-        r = np.zeros((f, 3, 3))
-        d = np.zeros((f, 3, 3))
-        k = 3 - i - j
-        r[:, k, k] = 1.0
-        r[:, i, i] = r[:, j, j] = c
-        r[:, i, j], r[:, j, i] = -s, s
-        d[:, i, i] = d[:, j, j] = -s
-        d[:, i, j], d[:, j, i] = -c, c
-        return r, d
-
-    ry, dry = axis(params[:, 0], 2, 0)        # Ry: [[c, 0, s], [0, 1, 0], [-s, 0, c]]
-    rx, drx = axis(params[:, 1], 1, 2)
-    rz, drz = axis(params[:, 2], 0, 1)
-    rzx = rz @ rx
-    return rzx @ ry, np.stack([rzx @ dry, rz @ drx @ ry, drz @ rx @ ry])
-
-
 def _apply(lin: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """``(F, 2, 3)`` maps applied to points ``(F, k, 3)`` (or to derivatives ``(F, k, 3, d)``): ``(F, k, 2[, d])``."""
     if pts.ndim == 3:
@@ -478,7 +455,7 @@ def _apply(lin: np.ndarray, pts: np.ndarray) -> np.ndarray:
 def _linear_parts(params: np.ndarray) -> np.ndarray:
     """``(F, 2, 3)``: ``scale * diag(1, -1) @ R[:2]`` of camera parameters ``(F, 6)``.
 
-    The two rows of ``R = Rz(roll) Rx(pitch) Ry(yaw)`` written out (as :func:`_rotations` multiplies them)."""
+    The two rows of ``R = Rz(roll) Rx(pitch) Ry(yaw)`` written out."""
     cy, sy = np.cos(params[:, 0]), np.sin(params[:, 0])
     cp, sp = np.cos(params[:, 1]), np.sin(params[:, 1])
     cr, sr = np.cos(params[:, 2]), np.sin(params[:, 2])
@@ -491,6 +468,40 @@ def _linear_parts(params: np.ndarray) -> np.ndarray:
     out[:, 1, 1] = -cr * cp
     out[:, 1, 2] = -(sr * sy - cr * sp * cy)
     return out * s[:, None, None]
+
+
+def _linear_derivatives(params: np.ndarray, lin: np.ndarray | None = None) -> np.ndarray:
+    """``(F, 4, 2, 3)``: the derivatives of :func:`_linear_parts` by yaw, pitch, roll and log scale
+    (the last is the map itself, ``lin`` if given), written out like it (no 3 x 3 products per frame)."""
+    cy, sy = np.cos(params[:, 0]), np.sin(params[:, 0])
+    cp, sp = np.cos(params[:, 1]), np.sin(params[:, 1])
+    cr, sr = np.cos(params[:, 2]), np.sin(params[:, 2])
+    s = np.exp(params[:, 3])
+    out = np.empty((len(params), 4, 2, 3))
+    d = out[:, 0]                                       # d/dyaw
+    d[:, 0, 0] = -cr * sy - sr * sp * cy
+    d[:, 0, 1] = 0.0
+    d[:, 0, 2] = cr * cy - sr * sp * sy
+    d[:, 1, 0] = sr * sy - cr * sp * cy
+    d[:, 1, 1] = 0.0
+    d[:, 1, 2] = -(sr * cy + cr * sp * sy)
+    d = out[:, 1]                                       # d/dpitch
+    d[:, 0, 0] = -sr * cp * sy
+    d[:, 0, 1] = sr * sp
+    d[:, 0, 2] = sr * cp * cy
+    d[:, 1, 0] = -cr * cp * sy
+    d[:, 1, 1] = cr * sp
+    d[:, 1, 2] = cr * cp * cy
+    d = out[:, 2]                                       # d/droll
+    d[:, 0, 0] = -sr * cy - cr * sp * sy
+    d[:, 0, 1] = -cr * cp
+    d[:, 0, 2] = -sr * sy + cr * sp * cy
+    d[:, 1, 0] = -(cr * cy - sr * sp * sy)
+    d[:, 1, 1] = sr * cp
+    d[:, 1, 2] = -(cr * sy + sr * sp * cy)
+    out[:, :3] *= s[:, None, None, None]
+    out[:, 3] = _linear_parts(params) if lin is None else lin
+    return out
 
 
 def _kron_maps(lin: np.ndarray, coef: np.ndarray) -> np.ndarray:
@@ -604,9 +615,7 @@ def _camera_step(frames: _Frames, pts: np.ndarray, iterations: int = _CAMERA_ITE
     mu = np.full(len(idx), _MU0)
     eye6 = np.eye(6)[None]
     for _ in range(int(iterations)):
-        _, drot = _rotations(p)
-        s = np.exp(p[:, 3])[:, None, None] * _FLIP2[None, :, None]
-        d = np.stack([s * drot[0][:, :2], s * drot[1][:, :2], s * drot[2][:, :2], lin], axis=1)   # (F', 4, 2, 3)
+        d = _linear_derivatives(p, lin)                                    # (F', 4, 2, 3)
         f = len(idx)
         d8 = d.reshape(f, 8, 3)
         dm2 = (d8 @ m2).reshape(f, 4, 6)                                   # D_i M2, flattened
@@ -797,6 +806,22 @@ def _rows_at(m: _Bilinear, gamma, b, rows) -> np.ndarray:
     return base[rows] + (mm[rows] @ b[:, None, :, None])[..., 0]
 
 
+def _mesh_move(m: _Bilinear, gamma0, b0, gamma1, b1) -> float:
+    """RMS distance (mm) between every candidate row at ``(gamma0, b0 (F', E))`` and at ``(gamma1, b1)``.
+
+    Frame ``t``'s move is ``[d base, M1, d M] @ [1, b1_t - b0_t, b0_t]`` (``X = base + M b``,
+    :meth:`_Bilinear.deform`), so its squared norm is a quadratic form in those ``2 E + 1`` coefficients
+    with the Gram matrix of the three parts: no (F', q, 3) meshes are formed."""
+    base0, mm0 = (x.copy() for x in m.deform(gamma0))
+    base1, mm1 = m.deform(gamma1)
+    q = len(base0)
+    parts = np.concatenate([(base1 - base0).reshape(-1, 1), mm1.reshape(3 * q, -1), (mm1 - mm0).reshape(3 * q, -1)],
+                           axis=1)
+    coef = np.concatenate([np.ones((len(b0), 1)), b1 - b0, b0], axis=1)              # (F', 2 E + 1)
+    total = float(np.sum((coef @ (parts.T @ parts)) * coef))
+    return float(np.sqrt(max(total, 0.0) / (len(b0) * q)))
+
+
 def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtype=np.float64) -> np.ndarray:
     """(F', 2, k) px, x then y: the found frames' projected landmark vertices (``rows`` None: the
     matched rows, k = 68; ``"jaw"``: the matched jaw rows, k = 17), the rows ``rows`` (k,) in every
@@ -929,6 +954,15 @@ def _jaw_identity_derivatives(every: np.ndarray, u: np.ndarray, pos: np.ndarray,
     return pairs.take(back, axis=0).reshape(f, N_JAW, 2, -1)
 
 
+def _expression_jacobian(out: np.ndarray, lin: np.ndarray, mm: np.ndarray, inner, sel_jaw) -> None:
+    """Write ``out (f, 2, 68, E)`` (unweighted): the projected landmarks' derivatives by the expression,
+    ``lin (f, 2, 3)`` the frames' maps, ``mm (q, 3, E)`` (:meth:`_Bilinear.deform`), ``inner`` (51,) and
+    ``sel_jaw`` (f, 17) the rows (the inner ones by one GEMM, the jaw by a gather)."""
+    f, e = len(lin), mm.shape[2]
+    out[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ mm[inner].transpose(1, 0, 2).reshape(3, -1)).reshape(f, 2, -1, e)
+    out[:, :, :N_JAW] = (lin[:, None] @ mm[sel_jaw]).transpose(0, 2, 1, 3)
+
+
 def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 64,
                keep: bool = False):
     """Gauss-Newton pieces of the data term at ``(gamma, b)``, cameras and correspondences fixed.
@@ -951,7 +985,6 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     n_i, e = m.n_identity, m.n_expression
     _, mm = m.deform(gamma)
     basis, shape_inner = _shape_basis(m, frames, gamma)                # (q, 3, E + 1), (E + 1, 51 * 3)
-    expr_inner = mm[frames.rows.frontal[N_JAW:]].transpose(1, 0, 2).reshape(3, -1)   # (3, 51 E)
     n_f = len(frames.idx)
     n_in = N_LANDMARKS - N_JAW
     k = e + (6 if with_cameras else 0)
@@ -961,6 +994,7 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     g_b = np.empty((n_f, k))
     j_all = np.empty((n_f, 2 * N_LANDMARKS, k)) if keep else None
     lin_all = _linear_parts(frames.params[frames.idx])                 # (F', 2, 3)
+    maps4_all = _linear_derivatives(frames.params[frames.idx], lin_all) if with_cameras else None
     w_all = _kron_maps(lin_all, _identity_coefficients(m, b[frames.idx]))        # (F', 2, 3 E')
     u, pos = frames.jaw_union()
     sel_jaw = u[pos]
@@ -978,13 +1012,9 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         pts = _points(basis, shape_inner, sel_jaw[part], coefb)
         r = lin @ pts.transpose(0, 2, 1) + params[:, 4:6, None] - frames.xp[part]        # (f, 2, 68)
         jac = (j_all[part] if keep else np.empty((f, 2 * N_LANDMARKS, k))).reshape(f, 2, N_LANDMARKS, k)
-        ex = jac[..., k - e:]
-        ex[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ expr_inner).reshape(f, 2, n_in, e)
-        ex[:, :, :N_JAW] = (lin[:, None] @ mm[sel_jaw[part]]).transpose(0, 2, 1, 3)
+        _expression_jacobian(jac[..., k - e:], lin, mm, frames.rows.frontal[N_JAW:], sel_jaw[part])
         if with_cameras:                                               # d r / d (angles, log scale, t)
-            _, drot = _rotations(params)
-            sf = np.exp(params[:, 3])[:, None, None] * _FLIP2[None, :, None]
-            maps4 = np.stack([sf * drot[0][:, :2], sf * drot[1][:, :2], sf * drot[2][:, :2], lin], axis=1)
+            maps4 = maps4_all[part]
             jac[..., :4] = (maps4.reshape(f, 8, 3) @ pts.transpose(0, 2, 1)).reshape(f, 4, 2, -1).transpose(0, 2, 3, 1)
             jac[..., 4:6] = np.eye(2)[None, :, None, :]
         jac *= sw[:, None, :, None]
@@ -1180,12 +1210,19 @@ def _expression_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, n_fram
     e = m.n_expression
     base, mm = m.deform(gamma)
     ids = frames.idx
-    sel = frames.sel[ids]
+    f = len(ids)
+    sel_jaw = frames.sel[ids, :N_JAW]
+    inner = frames.rows.frontal[N_JAW:]
     lin = _linear_parts(frames.params[ids])                              # (f, 2, 3)
-    sw = (frames.sw[None, :] / frames.sref[ids][:, None])[:, :, None]
-    jac = _apply(lin, mm[sel]) * sw[..., None]                          # (f, 68, 2, E)
-    rhs = (frames.x[ids] - frames.params[ids][:, None, 4:6] - _apply(lin, base[sel])) * sw
-    j2 = jac.reshape(len(ids), -1, e)
+    sw = (frames.sw[None, :] / frames.sref[ids][:, None])[:, None, :]    # (f, 1, 68)
+    jac = np.empty((f, 2, N_LANDMARKS, e))                               # rows x then y, as _linearise's
+    _expression_jacobian(jac, lin, mm, inner, sel_jaw)
+    jac *= sw[..., None]
+    rhs = np.empty((f, 2, N_LANDMARKS))                                  # landmarks minus the b = 0 points
+    rhs[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ base[inner].T).reshape(f, 2, -1)
+    rhs[:, :, :N_JAW] = (base[sel_jaw] @ lin.transpose(0, 2, 1)).transpose(0, 2, 1)
+    rhs = (frames.xp - frames.params[ids][:, 4:6, None] - rhs) * sw
+    j2 = jac.reshape(f, -1, e)
     blocks = np.zeros((n_frames, e, e))
     g = np.zeros((n_frames, e))
     blocks[ids] = j2.transpose(0, 2, 1) @ j2
@@ -1375,8 +1412,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     converged = False
     it = 0
     mu = _MU0
-    watched = np.arange(bil.c.shape[0])
-    shape = _rows_at(bil, gamma, b[frames.idx], watched) if mesh_tol > 0 else None
+    last = (gamma, b[frames.idx]) if mesh_tol > 0 else None
     with progress_bar(total=int(max_iterations), desc="video fit", unit="iteration", enabled=progress) as bar:
         joint_ok = False
         for it in range(1, int(max_iterations) + 1):
@@ -1422,9 +1458,9 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
             if before - energies[-1]["total"] <= tol * max(before, 1e-30):
                 converged = True
                 break
-            if shape is not None:
-                shape, prev = _rows_at(bil, gamma, b[frames.idx], watched), shape
-                if np.sqrt(np.mean(np.sum((shape - prev) ** 2, axis=2))) < mesh_tol:
+            if last is not None:
+                last, prev = (gamma, b[frames.idx]), last
+                if _mesh_move(bil, *prev, *last) < mesh_tol:
                     converged = True
                     break
     _interpolate_cameras(frames)
