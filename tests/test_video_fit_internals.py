@@ -305,3 +305,17 @@ def test_mesh_move_is_the_rms_move_of_every_candidate_row(state):
         assert ref > 0
         assert vf._mesh_move(m, gamma, b, g1, b1) == pytest.approx(ref, rel=1e-8)
     assert vf._mesh_move(m, gamma, b, gamma, b) == 0.0
+
+
+def test_kept_projection_follows_the_rematching(state):
+    m, frames, gamma, b, lam, scale = state
+    sel, ref, stable = frames.sel.copy(), frames.jaw_ref, frames.jaw_stable
+    b2 = b + 0.3                                                           # jaw points move to other rows
+    kept = vf._projected(m, frames, gamma, b2)
+    assert frames.last_projection(gamma, b2) is kept
+    assert frames.last_projection(gamma, b) is None                        # another state: not kept
+    vf._contour_step(frames, m, gamma, b2)
+    assert np.any(frames.sel != sel)
+    fresh = vf._projected(m, frames, gamma, b2, at=np.arange(FRAMES))     # computed, not looked up
+    np.testing.assert_allclose(frames.last_projection(gamma, b2), fresh, rtol=0, atol=1e-9)
+    frames.sel[:], frames.jaw_ref, frames.jaw_stable = sel, ref, stable

@@ -540,6 +540,24 @@ class _Frames:
             hit = self._union = (sel, u, inv.reshape(sel.shape))
         return hit[1], hit[2]
 
+    def _key(self, gamma, b) -> tuple:
+        idx = self.idx
+        return (np.asarray(gamma).tobytes(), b[idx].tobytes(), self.params[idx].tobytes(),
+                self.sel[idx, :N_JAW].tobytes())
+
+    def last_projection(self, gamma, b):
+        """The (F', 2, 68) projected landmarks :func:`_projected` kept for exactly this state
+        (identity, expressions, cameras, jaw rows), or None; read-only."""
+        hit = getattr(self, "_projection", None)
+        if hit is None or hit[0] != self._key(gamma, b):
+            return None
+        return hit[1]
+
+    def keep_projection(self, gamma, b, out) -> None:
+        """Keep ``out (F', 2, 68)``, the projection at this state (the fit asks for it again: the
+        energy of an accepted step, then the jaw re-matching and the residuals there)."""
+        self._projection = (self._key(gamma, b), out)
+
     def project(self, pts, params=None):
         """``pts (F', k, 3)`` at the found frames -> (F', k, 2) px."""
         p = self.params[self.idx] if params is None else params
@@ -659,7 +677,8 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
             frames.sel[t, :N_JAW] = match_jaw(proj[i], frames.x[t], rows, frames.contour,
                                               previous=frames.sel[t, :N_JAW])
         return
-    cur = _projected(m, frames, gamma, b, "jaw")                        # (F', 2, 17) the jaw now
+    kept = frames.last_projection(gamma, b)                             # the landmarks now, if at hand
+    cur = kept[:, :, :N_JAW] if kept is not None else _projected(m, frames, gamma, b, "jaw")    # (F', 2, 17)
     todo = np.arange(len(idx))
     if frames.jaw_ref is not None:                                      # re-match where the jaw moved
         moved = np.abs(cur - frames.jaw_ref).max(axis=(1, 2)) > _REMATCH_PX
@@ -689,6 +708,10 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
         frames.jaw_ref, frames.jaw_stable = np.empty((len(idx), 2, N_JAW)), np.zeros(len(idx), bool)
     frames.jaw_ref[todo] = ref
     frames.jaw_stable[todo] = ~move.any(axis=1)
+    if kept is not None:                                                # still the projection, new jaw rows
+        kept = kept.copy()
+        kept[todo, :, :N_JAW] = ref
+        frames.keep_projection(gamma, b, kept)
 
 
 def _interpolate_cameras(frames: _Frames) -> None:
@@ -832,6 +855,14 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtyp
     shared by every frame is one product ``(P_t kron [b_t, 1]) B`` with the (3 E', k) shape basis
     ``B``: one GEMM for all frames (the jaw rows, which differ per frame, by a gather).
     """
+    if at is None and (rows is None or isinstance(rows, str)):
+        hit = frames.last_projection(gamma, b)
+        if hit is not None:
+            return hit if rows is None else hit[:, :, :N_JAW]
+        if rows is None:
+            out = _projected(m, frames, gamma, b, at=np.arange(len(frames.idx)))
+            frames.keep_projection(gamma, b, out)
+            return out
     base, mm = m.deform(gamma)
     basis = np.concatenate([mm, base[:, :, None]], axis=2)                      # (q, 3, E + 1)
     idx = frames.idx if at is None else frames.idx[at]
@@ -860,7 +891,7 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtyp
         out[:, :, N_JAW:] = shared(inner)
         out[:, :, :N_JAW] = jaw
         return out + p[:, 4:6, None]
-    pos = pos if at is None else pos[at]
+    pos = pos if at is None or len(at) == len(frames.idx) else pos[at]
     if isinstance(rows, str):
         return np.take_along_axis(shared(u), pos[:, None, :], axis=2) + p[:, 4:6, None]
     both = shared(np.concatenate([inner, u]))
