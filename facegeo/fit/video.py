@@ -275,8 +275,9 @@ class _Bilinear:
         kept: the steps between two identity updates ask for the same; treat them as read-only)."""
         key = np.asarray(gamma, dtype=np.float64).tobytes()
         if self.last is None or self.last[0] != key:
-            base = self.a0 if self.a is None else self.a0 + self.a @ gamma
-            m = self.c @ gamma
+            n_i = self.n_identity                  # one GEMV each (a stacked 4-D product is ~2x slower)
+            base = self.a0 if self.a is None else self.a0 + (self.a.reshape(-1, n_i) @ gamma).reshape(self.a0.shape)
+            m = (self.c.reshape(-1, n_i) @ gamma).reshape(self.c.shape[:3])
             self.last = (key, base, (m if self.bb is None else m + self.bb))
         return self.last[1], self.last[2]
 
@@ -692,7 +693,10 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
     proj = _projected(m, frames, gamma, b, pad.ravel(), at=todo, dtype=np.float32).reshape(len(todo), 2, N_JAW, -1)
     xp = frames.xp[todo, :, :N_JAW]
     x32 = xp.astype(np.float32)
-    d = (proj[:, 0] - x32[:, 0, :, None]) ** 2 + (proj[:, 1] - x32[:, 1, :, None]) ** 2    # (n, 17, kmax)
+    proj -= x32[:, :, :, None]                                           # (n, 2, 17, kmax), in place
+    proj *= proj
+    d = proj[:, 0]
+    d += proj[:, 1]                                                      # squared distances (n, 17, kmax)
     best = pad[np.arange(N_JAW)[None, :], np.argmin(d, axis=2)]          # (n, 17) rows
     at_best = _projected(m, frames, gamma, b, best, at=todo)             # (n, 2, 17) float64
     cur = cur[todo]
@@ -947,7 +951,7 @@ class _IdentityRows:
         ws, sw = self.ws, self.sw
         f, _, ne = ws.shape
         rj = r[:, :, :N_JAW] * sw[:N_JAW]                                          # (f, 2, 17)
-        v_jaw = rj[:, 0, :, None] * ws[:, 0, None, :] + rj[:, 1, :, None] * ws[:, 1, None, :]   # (f, 17, 3 E')
+        v_jaw = rj.transpose(0, 2, 1) @ ws                                          # (f, 17, 3 E')
         v_in = (self.flat_ws @ r[:, :, N_JAW:].reshape(2 * f, -1)).T * sw[N_JAW:, None]       # (51, 3 E')
         return self.flat.T @ np.concatenate([v_in, self.group @ v_jaw.reshape(-1, ne)]).ravel()
 
