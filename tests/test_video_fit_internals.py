@@ -319,3 +319,39 @@ def test_kept_projection_follows_the_rematching(state):
     fresh = vf._projected(m, frames, gamma, b2, at=np.arange(FRAMES))     # computed, not looked up
     np.testing.assert_allclose(frames.last_projection(gamma, b2), fresh, rtol=0, atol=1e-9)
     frames.sel[:], frames.jaw_ref, frames.jaw_stable = sel, ref, stable
+
+
+@pytest.mark.parametrize("with_identity", [True, False])
+def test_joint_solver_matches_the_dense_damped_system(with_identity):
+    import scipy.linalg as sla
+
+    rng = np.random.default_rng(9)
+    n_f, e, n_i, mu = 7, 3, 4, 0.3
+    k = 6 + e
+    rows = rng.standard_normal((n_f, 12, k))
+    full = rows.transpose(0, 2, 1) @ rows                                 # per-frame blocks, cameras coupled to b
+    prior, prec = rng.uniform(0.5, 1.0, e), rng.uniform(0.5, 2.0, e)
+    ab0 = vf.expression_system(np.zeros((n_f, k, k)), np.concatenate([np.zeros(6), prior]), 0.4, 0.2,
+                               np.concatenate([np.zeros(6), prec]))
+    ab_b0 = vf.expression_system(np.zeros((n_f, e, e)), prior, 0.4, 0.2, prec)
+    z = vf.banded_to_sparse(ab0).toarray() + sla.block_diag(*full)
+    diag_z = np.maximum(np.diag(z).reshape(n_f, k), 1e-12)
+    z += mu * np.diag(diag_z.ravel())
+    grad, g_g = rng.standard_normal((n_f, k)), rng.standard_normal(n_i)
+    c_full = h_gg = diag_g = None
+    a, rhs = z, grad.ravel()
+    if with_identity:
+        c_full = rng.standard_normal((n_f, k, n_i))
+        q = rng.standard_normal((n_i, n_i))
+        h_gg = q @ q.T + 50 * np.eye(n_i)
+        diag_g = np.diag(h_gg).copy()
+        c = c_full.reshape(-1, n_i)
+        a = np.block([[z, c], [c.T, h_gg + mu * np.diag(diag_g)]])
+        rhs = np.concatenate([rhs, g_g])
+    dense = -np.linalg.solve(a, rhs)
+    dz, dg = vf._JointSolver(full, ab_b0, c_full, h_gg, diag_z, diag_g, mu).solve(grad, g_g if with_identity else None)
+    np.testing.assert_allclose(dz.ravel(), dense[:n_f * k], rtol=1e-9, atol=1e-11)
+    if with_identity:
+        np.testing.assert_allclose(dg, dense[n_f * k:], rtol=1e-9, atol=1e-11)
+    else:
+        assert dg is None

@@ -749,6 +749,12 @@ class _Energy:
             self._smooth = (ab0, banded_to_sparse(ab0), offset)
         return self._smooth
 
+    def expression_band(self, n_f: int) -> np.ndarray:
+        """Band storage (2 E + 1, F E) of the expressions' prior and smoothness terms (cached)."""
+        if getattr(self, "_band", None) is None or self._band.shape[1] != n_f * self.m.n_expression:
+            self._band = _expression_prior(self.m, self.lam, self.s, n_f)[0]
+        return self._band
+
     def bound(self, b):
         """The mixture weights' bound term at ``b (F, E)``: ``(value, gradient (F, E), below (F, E), over (F,))``
         (:func:`_bound_terms`; value 0 and None else)."""
@@ -1087,19 +1093,81 @@ def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
     return ab, np.tile(prior * m.ex_mean, n_frames)
 
 
+class _JointSolver:
+    """The damped joint system of :func:`_joint_step`, factored with every frame's camera eliminated first.
+
+    Unknowns per frame ``[camera c_t (6), b_t (E)]`` and the identity; the cameras couple only within
+    their frame (the smoothness acts on the expressions), so with the per-frame blocks ``Z_t`` (``full``,
+    ``(F, 6 + E, 6 + E)``), the identity coupling ``C_t`` (``c_full``, ``(F, 6 + E, I)``, None: identity
+    held) and the damping ``mu diag`` (``diag_z (F, 6 + E)``, ``diag_g (I,)``) the camera parts are solved
+    out frame by frame (``Z_cc^-1``, batched 6 x 6): the expressions' system ``Z_bb - Z_bc Z_cc^-1 Z_cb`` plus
+    the smoothness (``ab_b0``, band storage over ``F E``) stays banded with half the bandwidth of the
+    ``(6 + E)``-blocked one, and the identity's Schur complement is formed from it as before (``Y = U^-T C_b'``,
+    one forward substitution). The same solution as the blocked system, at about a third of its
+    banded cost; :meth:`solve` is reused by :func:`_chord_step` for new gradients.
+    """
+
+    def __init__(self, full, ab_b0, c_full, h_gg, diag_z, diag_g, mu: float):
+        from scipy.linalg import cho_factor
+
+        n_f, k, _ = full.shape
+        zcc = full[:, :6, :6] + (mu * diag_z[:, :6])[:, :, None] * np.eye(6)[None]
+        try:
+            self.zinv = np.linalg.inv(zcc)
+        except np.linalg.LinAlgError:
+            self.zinv = np.linalg.pinv(zcc)
+        self.zbc = full[:, 6:, :6]                                           # Z_bc = Z_cb^T
+        ab = ab_b0.copy()
+        _add_blocks(ab, full[:, 6:, 6:] - self.zbc @ self.zinv @ full[:, :6, 6:])
+        ab[-1] += mu * diag_z[:, 6:].ravel()
+        self.factor = _factor_banded(ab)
+        self.y = self.schur = self.cc = None
+        if c_full is None:
+            return
+        self.cc = c_full[:, :6]                                              # (F, 6, I)
+        t_c = self.zinv @ self.cc
+        cb = c_full[:, 6:] - self.zbc @ t_c                                  # (F, E, I) C_b'
+        n_i = c_full.shape[2]
+        self.y = _banded_forward(self.factor, cb.reshape(-1, n_i))           # U^-T C_b'
+        schur = h_gg + np.diag(mu * diag_g) - self.cc.reshape(-1, n_i).T @ t_c.reshape(-1, n_i) - self.y.T @ self.y
+        self.h = 0.5 * (schur + schur.T)
+        try:
+            self.schur = cho_factor(self.h, check_finite=False)
+        except np.linalg.LinAlgError:
+            self.schur = None
+
+    def solve(self, grad: np.ndarray, g_g: np.ndarray | None):
+        """``(dz (F, 6 + E), dg (I,) or None)``: the step ``-A^-1 [grad, g_g]`` (``g_g`` None: identity held)."""
+        from scipy.linalg import cho_solve
+
+        n_f = len(grad)
+        zg = (self.zinv @ grad[:, :6, None])[..., 0]                        # Z_cc^-1 g_c
+        gb = (grad[:, 6:] - (self.zbc @ zg[:, :, None])[..., 0]).ravel()
+        dg = None
+        if self.y is None:
+            db = -_banded_solve(self.factor, gb).reshape(n_f, -1)
+            rest = grad[:, :6]
+        else:
+            zs = _banded_forward(self.factor, gb)
+            rhs = -(g_g - self.cc.reshape(-1, self.cc.shape[2]).T @ zg.ravel()) + self.y.T @ zs
+            dg = (cho_solve(self.schur, rhs, check_finite=False) if self.schur is not None
+                  else np.linalg.lstsq(self.h, rhs, rcond=None)[0])
+            db = -_banded_back(self.factor, zs + self.y @ dg).reshape(n_f, -1)
+            rest = grad[:, :6] + self.cc @ dg
+        dc = -(self.zinv @ (rest + (self.zbc.transpose(0, 2, 1) @ db[:, :, None])[..., 0])[:, :, None])[..., 0]
+        return np.concatenate([dc, db], axis=1), dg
+
+
 @dataclass
 class _Chord:
     """What a later :func:`_chord_step` reuses of an accepted joint step: its identity Jacobian
-    ``A`` as :class:`_IdentityRows` ``ident``, the weighted Jacobian ``j (F', 136, 6 + E)``, the Cholesky
-    factor ``U`` of the damped banded block ``Z = U^T U``, ``y = U^-T C`` (F (6 + E), I) and the Cholesky factor of the Schur complement (None: identity
-    held), the smoothness / prior operator ``smooth`` (sparse) and its constant ``offset``."""
+    ``A`` as :class:`_IdentityRows` ``ident``, the weighted Jacobian ``j (F', 136, 6 + E)``, the factored
+    damped system ``solver`` (:class:`_JointSolver`), the smoothness / prior operator ``smooth`` (sparse)
+    and its constant ``offset``."""
 
     ident: _IdentityRows
     j: np.ndarray
-    factor: np.ndarray
-    y: np.ndarray | None
-    c_full: np.ndarray | None
-    schur: tuple | None
+    solver: _JointSolver
     smooth: object
     offset: np.ndarray
 
@@ -1116,15 +1184,14 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
 
     Per frame the unknowns ``[camera (6), b_t (E)]`` form a block-banded system (smoothness couples
     the expression parts of neighbouring frames: :func:`expression_system` with blocks of ``6 + E``),
-    the identity couples every frame: eliminated through the Schur complement (``I`` banded solves).
+    the identity couples every frame: eliminated through the Schur complement (``I`` banded substitutions).
     A step is kept only if it lowers the energy; the damping ``mu`` grows tenfold on each refusal.
     ``fixed_identity``: the identity does not move (cameras and expressions only).
     Returns ``(gamma, b, params or None, energy dict or None, mu, (h_gg, g_g), chord)``: ``None`` when
     no step of ``tries`` lowered the energy; ``h_gg``, ``g_g`` the identity's own normal equations;
-    ``chord`` the accepted step's :class:`_Chord` (None on refusal).
+    ``chord`` the accepted step's :class:`_Chord` (None on refusal). The damped system is solved by
+    :class:`_JointSolver` (the cameras eliminated frame by frame first).
     """
-    from scipy.linalg import cho_factor, cho_solve
-
     n_f, e = b.shape
     k = 6 + e
     h, g, cross, blocks, g_z, j_all, ident = _linearise(m, frames, gamma, b, maps, with_cameras=True, keep=True)
@@ -1143,43 +1210,25 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
         full[:, 6:, 6:] += _bound_hessian(below, over, energy.s * lam["prior_bound"])
     c_full = None
     if not fixed_identity:
-        c_full = np.zeros((n_f * k, m.n_identity))
-        c_full.reshape(n_f, k, -1)[frames.idx] = cross.transpose(0, 2, 1)
-    ab_data = ab0.copy()
-    _add_blocks(ab_data, full)
-    diag_z = np.maximum(ab_data[-1], 1e-12)
+        c_full = np.zeros((n_f, k, m.n_identity))
+        c_full[frames.idx] = cross.transpose(0, 2, 1)
+    diag_z = np.maximum(ab0[-1].reshape(n_f, k) + np.diagonal(full, axis1=1, axis2=2), 1e-12)
     diag_g = np.maximum(np.diag(h_gg), 1e-12)
+    ab_b0 = energy.expression_band(n_f)
     params0 = frames.params.copy()
     for _ in range(int(tries)):
-        ab = ab_data.copy()
-        ab[-1] += mu * diag_z
-        factor = _factor_banded(ab)
-        y = schur_f = None
-        if fixed_identity:                          # cameras and expressions only: one banded solve
-            dz = -_banded_solve(factor, grad.ravel()).reshape(n_f, k)
+        solver = _JointSolver(full, ab_b0, c_full, h_gg, diag_z, diag_g, mu)
+        dz, dg = solver.solve(grad, None if fixed_identity else g_g)
+        if dg is None:
             dg = np.zeros_like(gamma)
-        else:
-            # with Z = U^T U (the banded factor) the Schur complement's C^T Z^-1 C is Y^T Y, Y = U^-T C:
-            # only the forward substitution of the I columns (half of a full banded solve)
-            sol = _banded_forward(factor, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
-            zs, y = sol[:, 0], sol[:, 1:]                  # U^-T grad, U^-T C
-            schur = h_gg + np.diag(mu * diag_g) - y.T @ y
-            schur = 0.5 * (schur + schur.T)
-            try:
-                schur_f = cho_factor(schur, check_finite=False)
-                dg = cho_solve(schur_f, -g_g + y.T @ zs, check_finite=False)
-            except np.linalg.LinAlgError:
-                schur_f = None
-                dg = np.linalg.lstsq(schur, -g_g + y.T @ zs, rcond=None)[0]
-            dz = -_banded_back(factor, zs + y @ dg).reshape(n_f, k)
         dz[lost, :6] = 0.0
         frames.params = params0 + dz[:, :6]
         g_new, b_new = gamma + dg, b + dz[:, 6:]
         e_new = energy(g_new, b_new)
         if np.isfinite(e_new["total"]) and e_new["total"] < current:
             chord = None
-            if fixed_identity or schur_f is not None:
-                chord = _Chord(ident, j_all, factor, y, c_full, schur_f, smooth_op, offset)
+            if fixed_identity or solver.schur is not None:
+                chord = _Chord(ident, j_all, solver, smooth_op, offset)
             return g_new, b_new, frames.params, e_new, max(mu / 3, 1e-9), (h_gg, g_g), chord
         mu *= 10
     frames.params = params0
@@ -1202,21 +1251,18 @@ def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, sca
     a new linearisation. ``r (F', 136)``: :func:`_weighted_residuals` at the current state. Kept only
     if it lowers the energy. Returns ``(gamma, b, energy dict)`` or None.
     """
-    from scipy.linalg import cho_solve
-
     n_f = len(b)
     grad = _smooth_gradient(chord.smooth, chord.offset, b, n_f)
     grad[frames.idx] += np.einsum("fnk,fn->fk", chord.j, r)
     g_bound = energy.bound(b)[1]
     if g_bound is not None:
         grad[:, 6:] += g_bound
-    if chord.y is None:
-        dz, dg = -_banded_solve(chord.factor, grad.ravel()).reshape(n_f, -1), np.zeros_like(gamma)
-    else:
-        zs = _banded_forward(chord.factor, grad.ravel())
+    g_g = None
+    if chord.solver.y is not None:
         g_g = chord.ident.gradient(r.reshape(len(r), 2, -1)) + _identity_prior(m, lam, scale, gamma)[1]
-        dg = cho_solve(chord.schur, -g_g + chord.y.T @ zs, check_finite=False)
-        dz = -_banded_back(chord.factor, zs + chord.y @ dg).reshape(n_f, -1)
+    dz, dg = chord.solver.solve(grad, g_g)
+    if dg is None:
+        dg = np.zeros_like(gamma)
     dz[~frames.found, :6] = 0.0
     params0 = frames.params
     frames.params = params0 + dz[:, :6]
