@@ -938,11 +938,13 @@ class _IdentityRows:
     stack. The grouping is built once; :func:`_chord_step` reuses it for ``A^T r`` at new residuals.
     """
 
-    def __init__(self, every: np.ndarray, frames: _Frames, ids, wmat: np.ndarray, jaw: np.ndarray, union=None):
+    def __init__(self, every: np.ndarray, frames: _Frames, ids, wmat: np.ndarray, jaw: np.ndarray, union=None,
+                 factors=None):
         import scipy.sparse as sp
 
         f, _, ne = wmat.shape
         self.wmat, self.jaw, self.w, self.sw = wmat, jaw, frames.w, frames.sw
+        self.factors = None if factors is None else (factors[0], factors[1], frames.sref[ids])
         self.ws = wmat / frames.sref[ids][:, None, None]                          # (f, 2, 3 E')
         self.flat_ws = self.ws.transpose(2, 0, 1).reshape(ne, 2 * f)
         self.u, inv = np.unique(jaw, return_inverse=True) if union is None else union     # union: (u, pos) of jaw
@@ -967,12 +969,34 @@ class _IdentityRows:
 
         ws, w = self.ws, self.w
         f, _, ne = ws.shape
-        mom = ws.transpose(0, 2, 1) @ ws                                           # (f, 3 E', 3 E')
         per_frame = sp.csr_matrix((np.tile(w[:N_JAW], f), (self.inv, np.repeat(np.arange(f), N_JAW))),
                                   shape=(len(self.u), f))
-        s_all = np.concatenate([w[N_JAW:, None, None] * (self.flat_ws @ self.flat_ws.T)[None],
-                                (per_frame @ mom.reshape(f, -1)).reshape(len(self.u), ne, ne)])
+        if self.factors is None:
+            mom = ws.transpose(0, 2, 1) @ ws                                       # (f, 3 E', 3 E')
+            jaw = (per_frame @ mom.reshape(f, -1)).reshape(len(self.u), ne, ne)
+        else:
+            jaw = _kron_moment_sums(per_frame, *self.factors)
+        s_all = np.concatenate([w[N_JAW:, None, None] * (self.flat_ws @ self.flat_ws.T)[None], jaw])
         return self.flat.T @ (s_all @ self.c).reshape(-1, self.c.shape[2])
+
+
+def _kron_moment_sums(weights, lin: np.ndarray, coef: np.ndarray, sref: np.ndarray) -> np.ndarray:
+    """``(n, 3 C, 3 C)``: ``weights (n, f) @ M`` of the frames' moments ``M_t = W_t^T W_t / sref_t^2`` of
+    ``W_t = lin_t kron coef_t`` (:func:`_kron_maps`; ``lin (f, 2, 3)``, ``coef (f, C)``).
+
+    ``M_t = (lin_t^T lin_t) kron (coef_t coef_t^T) / sref_t^2``: both factors symmetric, so only their
+    6 x C (C + 1) / 2 distinct products are summed (a quarter of the (3 C)^2 entries)."""
+    c = coef.shape[1]
+    ia, ja = np.triu_indices(3)
+    ic, jc = np.triu_indices(c)
+    q = (lin.transpose(0, 2, 1) @ lin)[:, ia, ja] / sref[:, None] ** 2            # (f, 6)
+    cc = coef[:, ic] * coef[:, jc]                                                 # (f, C (C + 1) / 2)
+    sums = weights @ (q[:, :, None] * cc[:, None, :]).reshape(len(coef), -1)      # (n, 6 C (C + 1) / 2)
+    pos_q, pos_c = np.zeros((3, 3), int), np.zeros((c, c), int)
+    pos_q[ia, ja] = pos_q[ja, ia] = np.arange(len(ia))
+    pos_c[ic, jc] = pos_c[jc, ic] = np.arange(len(ic))
+    where = pos_q[:, None, :, None] * len(ic) + pos_c[None, :, None, :]           # (3, C, 3, C) -> entry
+    return sums[:, where.reshape(-1)].reshape(len(sums), 3 * c, 3 * c)
 
 
 def _jaw_identity_derivatives(every: np.ndarray, u: np.ndarray, pos: np.ndarray, wmat: np.ndarray) -> np.ndarray:
@@ -1036,7 +1060,8 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     j_all = np.empty((n_f, 2 * N_LANDMARKS, k)) if keep else None
     lin_all = _linear_parts(frames.params[frames.idx])                 # (F', 2, 3)
     maps4_all = _linear_derivatives(frames.params[frames.idx], lin_all) if with_cameras else None
-    w_all = _kron_maps(lin_all, _identity_coefficients(m, b[frames.idx]))        # (F', 2, 3 E')
+    coef_all = _identity_coefficients(m, b[frames.idx])
+    w_all = _kron_maps(lin_all, coef_all)                                # (F', 2, 3 E')
     u, pos = frames.jaw_union()
     sel_jaw = u[pos]
     a_jaw = _jaw_identity_derivatives(every32, u, pos, w_all.astype(np.float32))  # (F', 17, 2, I), unweighted
@@ -1070,7 +1095,7 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
                        @ jw[:, :, :N_JAW].transpose(0, 2, 1, 3).reshape(f, 2 * N_JAW, k))
         blocks[part] = j2t @ j2
         g_b[part] = (j2t @ r2[:, :, None])[..., 0]
-    ident = _IdentityRows(every, frames, frames.idx, w_all, sel_jaw, union=(u, pos))
+    ident = _IdentityRows(every, frames, frames.idx, w_all, sel_jaw, union=(u, pos), factors=(lin_all, coef_all))
     h, g = ident.normal(), ident.gradient(r_all)
     if keep:
         return h, g, cross, blocks, g_b, j_all, ident
