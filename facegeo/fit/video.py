@@ -275,8 +275,9 @@ class _Bilinear:
         kept: the steps between two identity updates ask for the same; treat them as read-only)."""
         key = np.asarray(gamma, dtype=np.float64).tobytes()
         if self.last is None or self.last[0] != key:
-            base = self.a0 if self.a is None else self.a0 + self.a @ gamma
-            m = self.c @ gamma
+            n_i = self.n_identity                  # one GEMV each (a stacked 4-D product is ~2x slower)
+            base = self.a0 if self.a is None else self.a0 + (self.a.reshape(-1, n_i) @ gamma).reshape(self.a0.shape)
+            m = (self.c.reshape(-1, n_i) @ gamma).reshape(self.c.shape[:3])
             self.last = (key, base, (m if self.bb is None else m + self.bb))
         return self.last[1], self.last[2]
 
@@ -445,29 +446,6 @@ def _banded_back(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- cameras, batched
 
-def _rotations(params: np.ndarray):
-    """``R (F, 3, 3)`` and ``dR (3, F, 3, 3)`` (d/dyaw, d/dpitch, d/droll) of ``R = Rz(roll) Rx(pitch) Ry(yaw)``."""
-    f = len(params)
-
-    def axis(angle, i, j):
-        c, s = np.cos(angle), np.sin(angle)
-        r = np.zeros((f, 3, 3))
-        d = np.zeros((f, 3, 3))
-        k = 3 - i - j
-        r[:, k, k] = 1.0
-        r[:, i, i] = r[:, j, j] = c
-        r[:, i, j], r[:, j, i] = -s, s
-        d[:, i, i] = d[:, j, j] = -s
-        d[:, i, j], d[:, j, i] = -c, c
-        return r, d
-
-    ry, dry = axis(params[:, 0], 2, 0)        # Ry: [[c, 0, s], [0, 1, 0], [-s, 0, c]]
-    rx, drx = axis(params[:, 1], 1, 2)
-    rz, drz = axis(params[:, 2], 0, 1)
-    rzx = rz @ rx
-    return rzx @ ry, np.stack([rzx @ dry, rz @ drx @ ry, drz @ rx @ ry])
-
-
 def _apply(lin: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """``(F, 2, 3)`` maps applied to points ``(F, k, 3)`` (or to derivatives ``(F, k, 3, d)``): ``(F, k, 2[, d])``."""
     if pts.ndim == 3:
@@ -478,7 +456,7 @@ def _apply(lin: np.ndarray, pts: np.ndarray) -> np.ndarray:
 def _linear_parts(params: np.ndarray) -> np.ndarray:
     """``(F, 2, 3)``: ``scale * diag(1, -1) @ R[:2]`` of camera parameters ``(F, 6)``.
 
-    The two rows of ``R = Rz(roll) Rx(pitch) Ry(yaw)`` written out (as :func:`_rotations` multiplies them)."""
+    The two rows of ``R = Rz(roll) Rx(pitch) Ry(yaw)`` written out."""
     cy, sy = np.cos(params[:, 0]), np.sin(params[:, 0])
     cp, sp = np.cos(params[:, 1]), np.sin(params[:, 1])
     cr, sr = np.cos(params[:, 2]), np.sin(params[:, 2])
@@ -491,6 +469,40 @@ def _linear_parts(params: np.ndarray) -> np.ndarray:
     out[:, 1, 1] = -cr * cp
     out[:, 1, 2] = -(sr * sy - cr * sp * cy)
     return out * s[:, None, None]
+
+
+def _linear_derivatives(params: np.ndarray, lin: np.ndarray | None = None) -> np.ndarray:
+    """``(F, 4, 2, 3)``: the derivatives of :func:`_linear_parts` by yaw, pitch, roll and log scale
+    (the last is the map itself, ``lin`` if given), written out like it (no 3 x 3 products per frame)."""
+    cy, sy = np.cos(params[:, 0]), np.sin(params[:, 0])
+    cp, sp = np.cos(params[:, 1]), np.sin(params[:, 1])
+    cr, sr = np.cos(params[:, 2]), np.sin(params[:, 2])
+    s = np.exp(params[:, 3])
+    out = np.empty((len(params), 4, 2, 3))
+    d = out[:, 0]                                       # d/dyaw
+    d[:, 0, 0] = -cr * sy - sr * sp * cy
+    d[:, 0, 1] = 0.0
+    d[:, 0, 2] = cr * cy - sr * sp * sy
+    d[:, 1, 0] = sr * sy - cr * sp * cy
+    d[:, 1, 1] = 0.0
+    d[:, 1, 2] = -(sr * cy + cr * sp * sy)
+    d = out[:, 1]                                       # d/dpitch
+    d[:, 0, 0] = -sr * cp * sy
+    d[:, 0, 1] = sr * sp
+    d[:, 0, 2] = sr * cp * cy
+    d[:, 1, 0] = -cr * cp * sy
+    d[:, 1, 1] = cr * sp
+    d[:, 1, 2] = cr * cp * cy
+    d = out[:, 2]                                       # d/droll
+    d[:, 0, 0] = -sr * cy - cr * sp * sy
+    d[:, 0, 1] = -cr * cp
+    d[:, 0, 2] = -sr * sy + cr * sp * cy
+    d[:, 1, 0] = -(cr * cy - sr * sp * sy)
+    d[:, 1, 1] = sr * cp
+    d[:, 1, 2] = -(cr * sy + sr * sp * cy)
+    out[:, :3] *= s[:, None, None, None]
+    out[:, 3] = _linear_parts(params) if lin is None else lin
+    return out
 
 
 def _kron_maps(lin: np.ndarray, coef: np.ndarray) -> np.ndarray:
@@ -528,6 +540,24 @@ class _Frames:
             u, inv = np.unique(sel, return_inverse=True)
             hit = self._union = (sel, u, inv.reshape(sel.shape))
         return hit[1], hit[2]
+
+    def _key(self, gamma, b) -> tuple:
+        idx = self.idx
+        return (np.asarray(gamma).tobytes(), b[idx].tobytes(), self.params[idx].tobytes(),
+                self.sel[idx, :N_JAW].tobytes())
+
+    def last_projection(self, gamma, b):
+        """The (F', 2, 68) projected landmarks :func:`_projected` kept for exactly this state
+        (identity, expressions, cameras, jaw rows), or None; read-only."""
+        hit = getattr(self, "_projection", None)
+        if hit is None or hit[0] != self._key(gamma, b):
+            return None
+        return hit[1]
+
+    def keep_projection(self, gamma, b, out) -> None:
+        """Keep ``out (F', 2, 68)``, the projection at this state (the fit asks for it again: the
+        energy of an accepted step, then the jaw re-matching and the residuals there)."""
+        self._projection = (self._key(gamma, b), out)
 
     def project(self, pts, params=None):
         """``pts (F', k, 3)`` at the found frames -> (F', k, 2) px."""
@@ -604,9 +634,7 @@ def _camera_step(frames: _Frames, pts: np.ndarray, iterations: int = _CAMERA_ITE
     mu = np.full(len(idx), _MU0)
     eye6 = np.eye(6)[None]
     for _ in range(int(iterations)):
-        _, drot = _rotations(p)
-        s = np.exp(p[:, 3])[:, None, None] * _FLIP2[None, :, None]
-        d = np.stack([s * drot[0][:, :2], s * drot[1][:, :2], s * drot[2][:, :2], lin], axis=1)   # (F', 4, 2, 3)
+        d = _linear_derivatives(p, lin)                                    # (F', 4, 2, 3)
         f = len(idx)
         d8 = d.reshape(f, 8, 3)
         dm2 = (d8 @ m2).reshape(f, 4, 6)                                   # D_i M2, flattened
@@ -650,7 +678,8 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
             frames.sel[t, :N_JAW] = match_jaw(proj[i], frames.x[t], rows, frames.contour,
                                               previous=frames.sel[t, :N_JAW])
         return
-    cur = _projected(m, frames, gamma, b, "jaw")                        # (F', 2, 17) the jaw now
+    kept = frames.last_projection(gamma, b)                             # the landmarks now, if at hand
+    cur = kept[:, :, :N_JAW] if kept is not None else _projected(m, frames, gamma, b, "jaw")    # (F', 2, 17)
     todo = np.arange(len(idx))
     if frames.jaw_ref is not None:                                      # re-match where the jaw moved
         moved = np.abs(cur - frames.jaw_ref).max(axis=(1, 2)) > _REMATCH_PX
@@ -664,7 +693,10 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
     proj = _projected(m, frames, gamma, b, pad.ravel(), at=todo, dtype=np.float32).reshape(len(todo), 2, N_JAW, -1)
     xp = frames.xp[todo, :, :N_JAW]
     x32 = xp.astype(np.float32)
-    d = (proj[:, 0] - x32[:, 0, :, None]) ** 2 + (proj[:, 1] - x32[:, 1, :, None]) ** 2    # (n, 17, kmax)
+    proj -= x32[:, :, :, None]                                           # (n, 2, 17, kmax), in place
+    proj *= proj
+    d = proj[:, 0]
+    d += proj[:, 1]                                                      # squared distances (n, 17, kmax)
     best = pad[np.arange(N_JAW)[None, :], np.argmin(d, axis=2)]          # (n, 17) rows
     at_best = _projected(m, frames, gamma, b, best, at=todo)             # (n, 2, 17) float64
     cur = cur[todo]
@@ -680,6 +712,10 @@ def _contour_step(frames: _Frames, m: _Bilinear, gamma, b) -> None:
         frames.jaw_ref, frames.jaw_stable = np.empty((len(idx), 2, N_JAW)), np.zeros(len(idx), bool)
     frames.jaw_ref[todo] = ref
     frames.jaw_stable[todo] = ~move.any(axis=1)
+    if kept is not None:                                                # still the projection, new jaw rows
+        kept = kept.copy()
+        kept[todo, :, :N_JAW] = ref
+        frames.keep_projection(gamma, b, kept)
 
 
 def _interpolate_cameras(frames: _Frames) -> None:
@@ -712,6 +748,12 @@ class _Energy:
             offset = np.tile(prior * np.concatenate([np.zeros(6), m.ex_mean]), n_f)
             self._smooth = (ab0, banded_to_sparse(ab0), offset)
         return self._smooth
+
+    def expression_band(self, n_f: int) -> np.ndarray:
+        """Band storage (2 E + 1, F E) of the expressions' prior and smoothness terms (cached)."""
+        if getattr(self, "_band", None) is None or self._band.shape[1] != n_f * self.m.n_expression:
+            self._band = _expression_prior(self.m, self.lam, self.s, n_f)[0]
+        return self._band
 
     def bound(self, b):
         """The mixture weights' bound term at ``b (F, E)``: ``(value, gradient (F, E), below (F, E), over (F,))``
@@ -797,6 +839,22 @@ def _rows_at(m: _Bilinear, gamma, b, rows) -> np.ndarray:
     return base[rows] + (mm[rows] @ b[:, None, :, None])[..., 0]
 
 
+def _mesh_move(m: _Bilinear, gamma0, b0, gamma1, b1) -> float:
+    """RMS distance (mm) between every candidate row at ``(gamma0, b0 (F', E))`` and at ``(gamma1, b1)``.
+
+    Frame ``t``'s move is ``[d base, M1, d M] @ [1, b1_t - b0_t, b0_t]`` (``X = base + M b``,
+    :meth:`_Bilinear.deform`), so its squared norm is a quadratic form in those ``2 E + 1`` coefficients
+    with the Gram matrix of the three parts: no (F', q, 3) meshes are formed."""
+    base0, mm0 = (x.copy() for x in m.deform(gamma0))
+    base1, mm1 = m.deform(gamma1)
+    q = len(base0)
+    parts = np.concatenate([(base1 - base0).reshape(-1, 1), mm1.reshape(3 * q, -1), (mm1 - mm0).reshape(3 * q, -1)],
+                           axis=1)
+    coef = np.concatenate([np.ones((len(b0), 1)), b1 - b0, b0], axis=1)              # (F', 2 E + 1)
+    total = float(np.sum((coef @ (parts.T @ parts)) * coef))
+    return float(np.sqrt(max(total, 0.0) / (len(b0) * q)))
+
+
 def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtype=np.float64) -> np.ndarray:
     """(F', 2, k) px, x then y: the found frames' projected landmark vertices (``rows`` None: the
     matched rows, k = 68; ``"jaw"``: the matched jaw rows, k = 17), the rows ``rows`` (k,) in every
@@ -807,6 +865,14 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtyp
     shared by every frame is one product ``(P_t kron [b_t, 1]) B`` with the (3 E', k) shape basis
     ``B``: one GEMM for all frames (the jaw rows, which differ per frame, by a gather).
     """
+    if at is None and (rows is None or isinstance(rows, str)):
+        hit = frames.last_projection(gamma, b)
+        if hit is not None:
+            return hit if rows is None else hit[:, :, :N_JAW]
+        if rows is None:
+            out = _projected(m, frames, gamma, b, at=np.arange(len(frames.idx)))
+            frames.keep_projection(gamma, b, out)
+            return out
     base, mm = m.deform(gamma)
     basis = np.concatenate([mm, base[:, :, None]], axis=2)                      # (q, 3, E + 1)
     idx = frames.idx if at is None else frames.idx[at]
@@ -835,7 +901,7 @@ def _projected(m: _Bilinear, frames: _Frames, gamma, b, rows=None, at=None, dtyp
         out[:, :, N_JAW:] = shared(inner)
         out[:, :, :N_JAW] = jaw
         return out + p[:, 4:6, None]
-    pos = pos if at is None else pos[at]
+    pos = pos if at is None or len(at) == len(frames.idx) else pos[at]
     if isinstance(rows, str):
         return np.take_along_axis(shared(u), pos[:, None, :], axis=2) + p[:, 4:6, None]
     both = shared(np.concatenate([inner, u]))
@@ -872,11 +938,13 @@ class _IdentityRows:
     stack. The grouping is built once; :func:`_chord_step` reuses it for ``A^T r`` at new residuals.
     """
 
-    def __init__(self, every: np.ndarray, frames: _Frames, ids, wmat: np.ndarray, jaw: np.ndarray, union=None):
+    def __init__(self, every: np.ndarray, frames: _Frames, ids, wmat: np.ndarray, jaw: np.ndarray, union=None,
+                 factors=None):
         import scipy.sparse as sp
 
         f, _, ne = wmat.shape
         self.wmat, self.jaw, self.w, self.sw = wmat, jaw, frames.w, frames.sw
+        self.factors = None if factors is None else (factors[0], factors[1], frames.sref[ids])
         self.ws = wmat / frames.sref[ids][:, None, None]                          # (f, 2, 3 E')
         self.flat_ws = self.ws.transpose(2, 0, 1).reshape(ne, 2 * f)
         self.u, inv = np.unique(jaw, return_inverse=True) if union is None else union     # union: (u, pos) of jaw
@@ -891,7 +959,7 @@ class _IdentityRows:
         ws, sw = self.ws, self.sw
         f, _, ne = ws.shape
         rj = r[:, :, :N_JAW] * sw[:N_JAW]                                          # (f, 2, 17)
-        v_jaw = rj[:, 0, :, None] * ws[:, 0, None, :] + rj[:, 1, :, None] * ws[:, 1, None, :]   # (f, 17, 3 E')
+        v_jaw = rj.transpose(0, 2, 1) @ ws                                          # (f, 17, 3 E')
         v_in = (self.flat_ws @ r[:, :, N_JAW:].reshape(2 * f, -1)).T * sw[N_JAW:, None]       # (51, 3 E')
         return self.flat.T @ np.concatenate([v_in, self.group @ v_jaw.reshape(-1, ne)]).ravel()
 
@@ -901,12 +969,34 @@ class _IdentityRows:
 
         ws, w = self.ws, self.w
         f, _, ne = ws.shape
-        mom = ws.transpose(0, 2, 1) @ ws                                           # (f, 3 E', 3 E')
         per_frame = sp.csr_matrix((np.tile(w[:N_JAW], f), (self.inv, np.repeat(np.arange(f), N_JAW))),
                                   shape=(len(self.u), f))
-        s_all = np.concatenate([w[N_JAW:, None, None] * (self.flat_ws @ self.flat_ws.T)[None],
-                                (per_frame @ mom.reshape(f, -1)).reshape(len(self.u), ne, ne)])
+        if self.factors is None:
+            mom = ws.transpose(0, 2, 1) @ ws                                       # (f, 3 E', 3 E')
+            jaw = (per_frame @ mom.reshape(f, -1)).reshape(len(self.u), ne, ne)
+        else:
+            jaw = _kron_moment_sums(per_frame, *self.factors)
+        s_all = np.concatenate([w[N_JAW:, None, None] * (self.flat_ws @ self.flat_ws.T)[None], jaw])
         return self.flat.T @ (s_all @ self.c).reshape(-1, self.c.shape[2])
+
+
+def _kron_moment_sums(weights, lin: np.ndarray, coef: np.ndarray, sref: np.ndarray) -> np.ndarray:
+    """``(n, 3 C, 3 C)``: ``weights (n, f) @ M`` of the frames' moments ``M_t = W_t^T W_t / sref_t^2`` of
+    ``W_t = lin_t kron coef_t`` (:func:`_kron_maps`; ``lin (f, 2, 3)``, ``coef (f, C)``).
+
+    ``M_t = (lin_t^T lin_t) kron (coef_t coef_t^T) / sref_t^2``: both factors symmetric, so only their
+    6 x C (C + 1) / 2 distinct products are summed (a quarter of the (3 C)^2 entries)."""
+    c = coef.shape[1]
+    ia, ja = np.triu_indices(3)
+    ic, jc = np.triu_indices(c)
+    q = (lin.transpose(0, 2, 1) @ lin)[:, ia, ja] / sref[:, None] ** 2            # (f, 6)
+    cc = coef[:, ic] * coef[:, jc]                                                 # (f, C (C + 1) / 2)
+    sums = weights @ (q[:, :, None] * cc[:, None, :]).reshape(len(coef), -1)      # (n, 6 C (C + 1) / 2)
+    pos_q, pos_c = np.zeros((3, 3), int), np.zeros((c, c), int)
+    pos_q[ia, ja] = pos_q[ja, ia] = np.arange(len(ia))
+    pos_c[ic, jc] = pos_c[jc, ic] = np.arange(len(ic))
+    where = pos_q[:, None, :, None] * len(ic) + pos_c[None, :, None, :]           # (3, C, 3, C) -> entry
+    return sums[:, where.reshape(-1)].reshape(len(sums), 3 * c, 3 * c)
 
 
 def _jaw_identity_derivatives(every: np.ndarray, u: np.ndarray, pos: np.ndarray, wmat: np.ndarray) -> np.ndarray:
@@ -927,6 +1017,15 @@ def _jaw_identity_derivatives(every: np.ndarray, u: np.ndarray, pos: np.ndarray,
     back = np.empty_like(order)
     back[order] = np.arange(len(order))
     return pairs.take(back, axis=0).reshape(f, N_JAW, 2, -1)
+
+
+def _expression_jacobian(out: np.ndarray, lin: np.ndarray, mm: np.ndarray, inner, sel_jaw) -> None:
+    """Write ``out (f, 2, 68, E)`` (unweighted): the projected landmarks' derivatives by the expression,
+    ``lin (f, 2, 3)`` the frames' maps, ``mm (q, 3, E)`` (:meth:`_Bilinear.deform`), ``inner`` (51,) and
+    ``sel_jaw`` (f, 17) the rows (the inner ones by one GEMM, the jaw by a gather)."""
+    f, e = len(lin), mm.shape[2]
+    out[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ mm[inner].transpose(1, 0, 2).reshape(3, -1)).reshape(f, 2, -1, e)
+    out[:, :, :N_JAW] = (lin[:, None] @ mm[sel_jaw]).transpose(0, 2, 1, 3)
 
 
 def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: bool = False, chunk: int = 64,
@@ -951,7 +1050,6 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     n_i, e = m.n_identity, m.n_expression
     _, mm = m.deform(gamma)
     basis, shape_inner = _shape_basis(m, frames, gamma)                # (q, 3, E + 1), (E + 1, 51 * 3)
-    expr_inner = mm[frames.rows.frontal[N_JAW:]].transpose(1, 0, 2).reshape(3, -1)   # (3, 51 E)
     n_f = len(frames.idx)
     n_in = N_LANDMARKS - N_JAW
     k = e + (6 if with_cameras else 0)
@@ -961,7 +1059,9 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
     g_b = np.empty((n_f, k))
     j_all = np.empty((n_f, 2 * N_LANDMARKS, k)) if keep else None
     lin_all = _linear_parts(frames.params[frames.idx])                 # (F', 2, 3)
-    w_all = _kron_maps(lin_all, _identity_coefficients(m, b[frames.idx]))        # (F', 2, 3 E')
+    maps4_all = _linear_derivatives(frames.params[frames.idx], lin_all) if with_cameras else None
+    coef_all = _identity_coefficients(m, b[frames.idx])
+    w_all = _kron_maps(lin_all, coef_all)                                # (F', 2, 3 E')
     u, pos = frames.jaw_union()
     sel_jaw = u[pos]
     a_jaw = _jaw_identity_derivatives(every32, u, pos, w_all.astype(np.float32))  # (F', 17, 2, I), unweighted
@@ -978,13 +1078,9 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
         pts = _points(basis, shape_inner, sel_jaw[part], coefb)
         r = lin @ pts.transpose(0, 2, 1) + params[:, 4:6, None] - frames.xp[part]        # (f, 2, 68)
         jac = (j_all[part] if keep else np.empty((f, 2 * N_LANDMARKS, k))).reshape(f, 2, N_LANDMARKS, k)
-        ex = jac[..., k - e:]
-        ex[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ expr_inner).reshape(f, 2, n_in, e)
-        ex[:, :, :N_JAW] = (lin[:, None] @ mm[sel_jaw[part]]).transpose(0, 2, 1, 3)
+        _expression_jacobian(jac[..., k - e:], lin, mm, frames.rows.frontal[N_JAW:], sel_jaw[part])
         if with_cameras:                                               # d r / d (angles, log scale, t)
-            _, drot = _rotations(params)
-            sf = np.exp(params[:, 3])[:, None, None] * _FLIP2[None, :, None]
-            maps4 = np.stack([sf * drot[0][:, :2], sf * drot[1][:, :2], sf * drot[2][:, :2], lin], axis=1)
+            maps4 = maps4_all[part]
             jac[..., :4] = (maps4.reshape(f, 8, 3) @ pts.transpose(0, 2, 1)).reshape(f, 4, 2, -1).transpose(0, 2, 3, 1)
             jac[..., 4:6] = np.eye(2)[None, :, None, :]
         jac *= sw[:, None, :, None]
@@ -999,7 +1095,7 @@ def _linearise(m: _Bilinear, frames: _Frames, gamma, b, maps, *, with_cameras: b
                        @ jw[:, :, :N_JAW].transpose(0, 2, 1, 3).reshape(f, 2 * N_JAW, k))
         blocks[part] = j2t @ j2
         g_b[part] = (j2t @ r2[:, :, None])[..., 0]
-    ident = _IdentityRows(every, frames, frames.idx, w_all, sel_jaw, union=(u, pos))
+    ident = _IdentityRows(every, frames, frames.idx, w_all, sel_jaw, union=(u, pos), factors=(lin_all, coef_all))
     h, g = ident.normal(), ident.gradient(r_all)
     if keep:
         return h, g, cross, blocks, g_b, j_all, ident
@@ -1022,19 +1118,81 @@ def _expression_prior(m: _Bilinear, lam, scale, n_frames: int, blocks=None):
     return ab, np.tile(prior * m.ex_mean, n_frames)
 
 
+class _JointSolver:
+    """The damped joint system of :func:`_joint_step`, factored with every frame's camera eliminated first.
+
+    Unknowns per frame ``[camera c_t (6), b_t (E)]`` and the identity; the cameras couple only within
+    their frame (the smoothness acts on the expressions), so with the per-frame blocks ``Z_t`` (``full``,
+    ``(F, 6 + E, 6 + E)``), the identity coupling ``C_t`` (``c_full``, ``(F, 6 + E, I)``, None: identity
+    held) and the damping ``mu diag`` (``diag_z (F, 6 + E)``, ``diag_g (I,)``) the camera parts are solved
+    out frame by frame (``Z_cc^-1``, batched 6 x 6): the expressions' system ``Z_bb - Z_bc Z_cc^-1 Z_cb`` plus
+    the smoothness (``ab_b0``, band storage over ``F E``) stays banded with half the bandwidth of the
+    ``(6 + E)``-blocked one, and the identity's Schur complement is formed from it as before (``Y = U^-T C_b'``,
+    one forward substitution). The same solution as the blocked system, at about a third of its
+    banded cost; :meth:`solve` is reused by :func:`_chord_step` for new gradients.
+    """
+
+    def __init__(self, full, ab_b0, c_full, h_gg, diag_z, diag_g, mu: float):
+        from scipy.linalg import cho_factor
+
+        n_f, k, _ = full.shape
+        zcc = full[:, :6, :6] + (mu * diag_z[:, :6])[:, :, None] * np.eye(6)[None]
+        try:
+            self.zinv = np.linalg.inv(zcc)
+        except np.linalg.LinAlgError:
+            self.zinv = np.linalg.pinv(zcc)
+        self.zbc = full[:, 6:, :6]                                           # Z_bc = Z_cb^T
+        ab = ab_b0.copy()
+        _add_blocks(ab, full[:, 6:, 6:] - self.zbc @ self.zinv @ full[:, :6, 6:])
+        ab[-1] += mu * diag_z[:, 6:].ravel()
+        self.factor = _factor_banded(ab)
+        self.y = self.schur = self.cc = None
+        if c_full is None:
+            return
+        self.cc = c_full[:, :6]                                              # (F, 6, I)
+        t_c = self.zinv @ self.cc
+        cb = c_full[:, 6:] - self.zbc @ t_c                                  # (F, E, I) C_b'
+        n_i = c_full.shape[2]
+        self.y = _banded_forward(self.factor, cb.reshape(-1, n_i))           # U^-T C_b'
+        schur = h_gg + np.diag(mu * diag_g) - self.cc.reshape(-1, n_i).T @ t_c.reshape(-1, n_i) - self.y.T @ self.y
+        self.h = 0.5 * (schur + schur.T)
+        try:
+            self.schur = cho_factor(self.h, check_finite=False)
+        except np.linalg.LinAlgError:
+            self.schur = None
+
+    def solve(self, grad: np.ndarray, g_g: np.ndarray | None):
+        """``(dz (F, 6 + E), dg (I,) or None)``: the step ``-A^-1 [grad, g_g]`` (``g_g`` None: identity held)."""
+        from scipy.linalg import cho_solve
+
+        n_f = len(grad)
+        zg = (self.zinv @ grad[:, :6, None])[..., 0]                        # Z_cc^-1 g_c
+        gb = (grad[:, 6:] - (self.zbc @ zg[:, :, None])[..., 0]).ravel()
+        dg = None
+        if self.y is None:
+            db = -_banded_solve(self.factor, gb).reshape(n_f, -1)
+            rest = grad[:, :6]
+        else:
+            zs = _banded_forward(self.factor, gb)
+            rhs = -(g_g - self.cc.reshape(-1, self.cc.shape[2]).T @ zg.ravel()) + self.y.T @ zs
+            dg = (cho_solve(self.schur, rhs, check_finite=False) if self.schur is not None
+                  else np.linalg.lstsq(self.h, rhs, rcond=None)[0])
+            db = -_banded_back(self.factor, zs + self.y @ dg).reshape(n_f, -1)
+            rest = grad[:, :6] + self.cc @ dg
+        dc = -(self.zinv @ (rest + (self.zbc.transpose(0, 2, 1) @ db[:, :, None])[..., 0])[:, :, None])[..., 0]
+        return np.concatenate([dc, db], axis=1), dg
+
+
 @dataclass
 class _Chord:
     """What a later :func:`_chord_step` reuses of an accepted joint step: its identity Jacobian
-    ``A`` as :class:`_IdentityRows` ``ident``, the weighted Jacobian ``j (F', 136, 6 + E)``, the Cholesky
-    factor ``U`` of the damped banded block ``Z = U^T U``, ``y = U^-T C`` (F (6 + E), I) and the Cholesky factor of the Schur complement (None: identity
-    held), the smoothness / prior operator ``smooth`` (sparse) and its constant ``offset``."""
+    ``A`` as :class:`_IdentityRows` ``ident``, the weighted Jacobian ``j (F', 136, 6 + E)``, the factored
+    damped system ``solver`` (:class:`_JointSolver`), the smoothness / prior operator ``smooth`` (sparse)
+    and its constant ``offset``."""
 
     ident: _IdentityRows
     j: np.ndarray
-    factor: np.ndarray
-    y: np.ndarray | None
-    c_full: np.ndarray | None
-    schur: tuple | None
+    solver: _JointSolver
     smooth: object
     offset: np.ndarray
 
@@ -1051,15 +1209,14 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
 
     Per frame the unknowns ``[camera (6), b_t (E)]`` form a block-banded system (smoothness couples
     the expression parts of neighbouring frames: :func:`expression_system` with blocks of ``6 + E``),
-    the identity couples every frame: eliminated through the Schur complement (``I`` banded solves).
+    the identity couples every frame: eliminated through the Schur complement (``I`` banded substitutions).
     A step is kept only if it lowers the energy; the damping ``mu`` grows tenfold on each refusal.
     ``fixed_identity``: the identity does not move (cameras and expressions only).
     Returns ``(gamma, b, params or None, energy dict or None, mu, (h_gg, g_g), chord)``: ``None`` when
     no step of ``tries`` lowered the energy; ``h_gg``, ``g_g`` the identity's own normal equations;
-    ``chord`` the accepted step's :class:`_Chord` (None on refusal).
+    ``chord`` the accepted step's :class:`_Chord` (None on refusal). The damped system is solved by
+    :class:`_JointSolver` (the cameras eliminated frame by frame first).
     """
-    from scipy.linalg import cho_factor, cho_solve
-
     n_f, e = b.shape
     k = 6 + e
     h, g, cross, blocks, g_z, j_all, ident = _linearise(m, frames, gamma, b, maps, with_cameras=True, keep=True)
@@ -1078,43 +1235,25 @@ def _joint_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, energy, cur
         full[:, 6:, 6:] += _bound_hessian(below, over, energy.s * lam["prior_bound"])
     c_full = None
     if not fixed_identity:
-        c_full = np.zeros((n_f * k, m.n_identity))
-        c_full.reshape(n_f, k, -1)[frames.idx] = cross.transpose(0, 2, 1)
-    ab_data = ab0.copy()
-    _add_blocks(ab_data, full)
-    diag_z = np.maximum(ab_data[-1], 1e-12)
+        c_full = np.zeros((n_f, k, m.n_identity))
+        c_full[frames.idx] = cross.transpose(0, 2, 1)
+    diag_z = np.maximum(ab0[-1].reshape(n_f, k) + np.diagonal(full, axis1=1, axis2=2), 1e-12)
     diag_g = np.maximum(np.diag(h_gg), 1e-12)
+    ab_b0 = energy.expression_band(n_f)
     params0 = frames.params.copy()
     for _ in range(int(tries)):
-        ab = ab_data.copy()
-        ab[-1] += mu * diag_z
-        factor = _factor_banded(ab)
-        y = schur_f = None
-        if fixed_identity:                          # cameras and expressions only: one banded solve
-            dz = -_banded_solve(factor, grad.ravel()).reshape(n_f, k)
+        solver = _JointSolver(full, ab_b0, c_full, h_gg, diag_z, diag_g, mu)
+        dz, dg = solver.solve(grad, None if fixed_identity else g_g)
+        if dg is None:
             dg = np.zeros_like(gamma)
-        else:
-            # with Z = U^T U (the banded factor) the Schur complement's C^T Z^-1 C is Y^T Y, Y = U^-T C:
-            # only the forward substitution of the I columns (half of a full banded solve)
-            sol = _banded_forward(factor, np.concatenate([grad.reshape(-1, 1), c_full], axis=1))
-            zs, y = sol[:, 0], sol[:, 1:]                  # U^-T grad, U^-T C
-            schur = h_gg + np.diag(mu * diag_g) - y.T @ y
-            schur = 0.5 * (schur + schur.T)
-            try:
-                schur_f = cho_factor(schur, check_finite=False)
-                dg = cho_solve(schur_f, -g_g + y.T @ zs, check_finite=False)
-            except np.linalg.LinAlgError:
-                schur_f = None
-                dg = np.linalg.lstsq(schur, -g_g + y.T @ zs, rcond=None)[0]
-            dz = -_banded_back(factor, zs + y @ dg).reshape(n_f, k)
         dz[lost, :6] = 0.0
         frames.params = params0 + dz[:, :6]
         g_new, b_new = gamma + dg, b + dz[:, 6:]
         e_new = energy(g_new, b_new)
         if np.isfinite(e_new["total"]) and e_new["total"] < current:
             chord = None
-            if fixed_identity or schur_f is not None:
-                chord = _Chord(ident, j_all, factor, y, c_full, schur_f, smooth_op, offset)
+            if fixed_identity or solver.schur is not None:
+                chord = _Chord(ident, j_all, solver, smooth_op, offset)
             return g_new, b_new, frames.params, e_new, max(mu / 3, 1e-9), (h_gg, g_g), chord
         mu *= 10
     frames.params = params0
@@ -1137,21 +1276,18 @@ def _chord_step(m: _Bilinear, frames: _Frames, chord: _Chord, gamma, b, lam, sca
     a new linearisation. ``r (F', 136)``: :func:`_weighted_residuals` at the current state. Kept only
     if it lowers the energy. Returns ``(gamma, b, energy dict)`` or None.
     """
-    from scipy.linalg import cho_solve
-
     n_f = len(b)
     grad = _smooth_gradient(chord.smooth, chord.offset, b, n_f)
     grad[frames.idx] += np.einsum("fnk,fn->fk", chord.j, r)
     g_bound = energy.bound(b)[1]
     if g_bound is not None:
         grad[:, 6:] += g_bound
-    if chord.y is None:
-        dz, dg = -_banded_solve(chord.factor, grad.ravel()).reshape(n_f, -1), np.zeros_like(gamma)
-    else:
-        zs = _banded_forward(chord.factor, grad.ravel())
+    g_g = None
+    if chord.solver.y is not None:
         g_g = chord.ident.gradient(r.reshape(len(r), 2, -1)) + _identity_prior(m, lam, scale, gamma)[1]
-        dg = cho_solve(chord.schur, -g_g + chord.y.T @ zs, check_finite=False)
-        dz = -_banded_back(chord.factor, zs + chord.y @ dg).reshape(n_f, -1)
+    dz, dg = chord.solver.solve(grad, g_g)
+    if dg is None:
+        dg = np.zeros_like(gamma)
     dz[~frames.found, :6] = 0.0
     params0 = frames.params
     frames.params = params0 + dz[:, :6]
@@ -1180,12 +1316,19 @@ def _expression_step(m: _Bilinear, frames: _Frames, gamma, b, lam, scale, n_fram
     e = m.n_expression
     base, mm = m.deform(gamma)
     ids = frames.idx
-    sel = frames.sel[ids]
+    f = len(ids)
+    sel_jaw = frames.sel[ids, :N_JAW]
+    inner = frames.rows.frontal[N_JAW:]
     lin = _linear_parts(frames.params[ids])                              # (f, 2, 3)
-    sw = (frames.sw[None, :] / frames.sref[ids][:, None])[:, :, None]
-    jac = _apply(lin, mm[sel]) * sw[..., None]                          # (f, 68, 2, E)
-    rhs = (frames.x[ids] - frames.params[ids][:, None, 4:6] - _apply(lin, base[sel])) * sw
-    j2 = jac.reshape(len(ids), -1, e)
+    sw = (frames.sw[None, :] / frames.sref[ids][:, None])[:, None, :]    # (f, 1, 68)
+    jac = np.empty((f, 2, N_LANDMARKS, e))                               # rows x then y, as _linearise's
+    _expression_jacobian(jac, lin, mm, inner, sel_jaw)
+    jac *= sw[..., None]
+    rhs = np.empty((f, 2, N_LANDMARKS))                                  # landmarks minus the b = 0 points
+    rhs[:, :, N_JAW:] = (lin.reshape(2 * f, 3) @ base[inner].T).reshape(f, 2, -1)
+    rhs[:, :, :N_JAW] = (base[sel_jaw] @ lin.transpose(0, 2, 1)).transpose(0, 2, 1)
+    rhs = (frames.xp - frames.params[ids][:, 4:6, None] - rhs) * sw
+    j2 = jac.reshape(f, -1, e)
     blocks = np.zeros((n_frames, e, e))
     g = np.zeros((n_frames, e))
     blocks[ids] = j2.transpose(0, 2, 1) @ j2
@@ -1375,8 +1518,7 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
     converged = False
     it = 0
     mu = _MU0
-    watched = np.arange(bil.c.shape[0])
-    shape = _rows_at(bil, gamma, b[frames.idx], watched) if mesh_tol > 0 else None
+    last = (gamma, b[frames.idx]) if mesh_tol > 0 else None
     with progress_bar(total=int(max_iterations), desc="video fit", unit="iteration", enabled=progress) as bar:
         joint_ok = False
         for it in range(1, int(max_iterations) + 1):
@@ -1422,9 +1564,9 @@ def fit_video(landmarks, model, definition: LandmarkDefinition, *, kind: str = "
             if before - energies[-1]["total"] <= tol * max(before, 1e-30):
                 converged = True
                 break
-            if shape is not None:
-                shape, prev = _rows_at(bil, gamma, b[frames.idx], watched), shape
-                if np.sqrt(np.mean(np.sum((shape - prev) ** 2, axis=2))) < mesh_tol:
+            if last is not None:
+                last, prev = (gamma, b[frames.idx]), last
+                if _mesh_move(bil, *prev, *last) < mesh_tol:
                     converged = True
                     break
     _interpolate_cameras(frames)
