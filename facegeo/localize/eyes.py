@@ -167,7 +167,8 @@ class _EyeView:
             span = a @ np.array([[0, pw - 1, 0, pw - 1], [0, 0, ph - 1, ph - 1]], float)
             warp = np.empty((2, 3))
             warp[:, :2] = a
-            hit = self._layouts[key] = (half, sigma, (*span.min(1), *span.max(1)), int(np.ceil(3 * sigma)) + 2, warp)
+            hit = self._layouts[key] = (half, sigma, tuple(float(v) for v in (*span.min(1), *span.max(1))),
+                                        int(np.ceil(3 * sigma)) + 2, warp)
         return hit
 
     def patch(self, centre, spacing: float, shape) -> np.ndarray:
@@ -182,12 +183,13 @@ class _EyeView:
         ph, pw = shape
         half, sigma, (sx0, sy0, sx1, sy1), pad, warp = self._layout(spacing, shape)
         centres = np.asarray(centres, float)
-        origins = (centres if centres.ndim == 2 else centres[None]) @ self._axes_t + self._origin - half
-        lo, hi = (origins[0], origins[0]) if len(origins) == 1 else (origins.min(0), origins.max(0))
+        # Python floats from here: the same IEEE arithmetic as numpy scalars, without their overhead
+        origins = ((centres if centres.ndim == 2 else centres[None]) @ self._axes_t + self._origin - half).tolist()
+        xs, ys = [o[0] for o in origins], [o[1] for o in origins]
         h, w = self.gray.shape
-        x0, y0 = min(max(math.floor(lo[0] + sx0) - pad, 0), w - 1), min(max(math.floor(lo[1] + sy0) - pad, 0), h - 1)
-        x1 = min(max(math.ceil(hi[0] + sx1) + pad + 1, x0 + 1), w)
-        y1 = min(max(math.ceil(hi[1] + sy1) + pad + 1, y0 + 1), h)
+        x0, y0 = min(max(math.floor(min(xs) + sx0) - pad, 0), w - 1), min(max(math.floor(min(ys) + sy0) - pad, 0), h - 1)
+        x1 = min(max(math.ceil(max(xs) + sx1) + pad + 1, x0 + 1), w)
+        y1 = min(max(math.ceil(max(ys) + sy1) + pad + 1, y0 + 1), h)
         crop = self.gray[y0:y1, x0:x1]
         if sigma > 0.25:
             crop = cv2.GaussianBlur(crop, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
@@ -491,24 +493,31 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
 
 
 def _omp(gram: np.ndarray, xy: np.ndarray, k: int) -> list:
-    """Orthogonal matching pursuit on a Gram matrix (scikit-learn's ``orthogonal_mp_gram``, without
-    its per-call argument checks: the inputs are ours): per column of ``xy (P, E)`` the selected
-    atoms ``(n,) int`` (ascending) and their coefficients ``(n,)``, ``n <= k``."""
+    """Orthogonal matching pursuit on a Gram matrix by scikit-learn (``orthogonal_mp_gram``'s solver,
+    called per column: the public function's input checks cost more than a column's coding here,
+    and the inputs are ours): per column of ``xy (N, E)`` the atoms of its code ``(n,) int``
+    (ascending, ``n <= k``) and their non-zero coefficients ``(n,)`` in ``gram``'s dtype."""
     import warnings
 
-    import sklearn
-    from sklearn.linear_model import orthogonal_mp_gram
-
-    with sklearn.config_context(skip_parameter_validation=True, assume_finite=True), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)     # "ended prematurely": fewer atoms suffice
-        # the solver permutes the Gram matrix in place: with two or more columns it copies it per
-        # column anyway (so the up-front copy is skipped), with one it must copy it first
-        x = orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k, copy_Gram=xy.ndim == 1 or xy.shape[1] < 2,
-                               copy_Xy=True).reshape(len(gram), -1)   # the caller keeps Xy
+    try:
+        from sklearn.linear_model._omp import _gram_omp
+    except ImportError:     # pragma: no cover - a scikit-learn without it: the public function
+        _gram_omp = None
     out = []
-    for e in range(x.shape[1]):
-        nz = np.flatnonzero(x[:, e])
-        out.append((nz, x[nz, e]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # "ended prematurely": fewer atoms suffice
+        if _gram_omp is None:
+            import sklearn
+            from sklearn.linear_model import orthogonal_mp_gram
+
+            with sklearn.config_context(skip_parameter_validation=True, assume_finite=True):
+                x = orthogonal_mp_gram(gram, xy, n_nonzero_coefs=k).reshape(len(gram), -1)
+            return [(np.flatnonzero(c), c[c != 0]) for c in x.T]
+        for e in range(xy.shape[1]):   # it permutes its Gram matrix in place: copy_Gram
+            c, idx = _gram_omp(gram, xy[:, e], k, copy_Gram=True, copy_Xy=True)[:2]
+            order = idx.argsort()
+            idx, c = idx[order], c[order]
+            out.append((idx, c) if c.all() else (idx[c != 0], c[c != 0]))
     return out
 
 
@@ -520,26 +529,18 @@ def _code_step(model: EyeModel, s: int, y: np.ndarray):
     ``||y - A_p x_p||^2 = ||y||^2 - 2 x_p . (A_p^T y) + x_p^T G_pp x_p``."""
     a, gram, where = model.atoms[s], model._grams[s], model.atom_position[s]
     xy = (a.T @ y).astype(np.float32)
-    codes = _omp(gram, xy, min(model.sparsity, a.shape[1]))
-    yy = np.einsum("ij,ij->j", y, y)
-    best = np.full(y.shape[1], -1)
-    best_r = np.ones(y.shape[1])
-    for e, (chosen, coef) in enumerate(codes):
-        order = chosen.argsort()                    # atom order, as a dense code's non-zeros
-        nz, c = chosen[order], coef[order]
-        if not c.all():
-            nz, c = nz[c != 0], c[c != 0]
+    yy = np.einsum("ij,ij->j", y, y).tolist()
+    best, best_r = [-1] * len(yy), [1.0] * len(yy)
+    for e, (nz, c) in enumerate(_omp(gram, xy, min(model.sparsity, a.shape[1]))):
         if nz.size == 0:
             continue
         pos = where[nz]
-        same = pos[:, None] == pos
-        per_atom = c * ((gram[nz[:, None], nz] * same) @ c - 2.0 * xy[nz, e])
-        uniq = np.unique(pos)
-        r = np.sqrt(np.maximum(yy[e] + np.bincount(uniq.searchsorted(pos), per_atom), 0.0))
-        j = int(np.argmin(r))
+        per_atom = c * ((gram[nz[:, None], nz] * (pos[:, None] == pos)) @ c - 2.0 * xy[nz, e])
+        r = np.sqrt(np.maximum(yy[e] + np.bincount(pos, per_atom)[pos], 0.0))     # per atom: its position's
+        j = int(r.argmin())
         if r[j] < best_r[e]:
-            best[e], best_r[e] = int(uniq[j]), float(r[j])
-    return best, best_r
+            best[e], best_r[e] = int(pos[j]), float(r[j])
+    return np.array(best), np.array(best_r)
 
 
 def _mean_shift(points: np.ndarray, widths: np.ndarray, start: np.ndarray, steps: int = 30):
