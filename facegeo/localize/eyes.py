@@ -124,16 +124,17 @@ def _reach(model: "EyeModel", frames, size) -> tuple:
     holding every pixel the coarse-to-fine search of ``model`` can read in the eye frames ``frames``
     (start, the largest move of every scale, half a patch, the blur's reach)."""
     reach, widest = model._reach
-    lo, hi = [], []
-    for m in frames:
-        px = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))
-        r = reach * px + 3.0 * 0.45 * px * widest + 4.0
-        lo.append(m[:, 2] - r)
-        hi.append(m[:, 2] + r)
-    w, h = size
-    lo = np.clip(np.floor(np.min(lo, 0)).astype(int), 0, [w - 1, h - 1])
-    hi = np.clip(np.ceil(np.max(hi, 0)).astype(int) + 1, lo + 1, [w, h])
-    return int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
+    box = []
+    for k, n in enumerate(size):       # x, then y
+        lo = hi = None
+        for m in frames:
+            px = math.sqrt(abs(m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]))
+            r, c = reach * px + 3.0 * 0.45 * px * widest + 4.0, float(m[k, 2])
+            lo, hi = (c - r, c + r) if lo is None else (min(lo, c - r), max(hi, c + r))
+        box.append((lo, hi, n))
+    lo = [min(max(math.floor(a), 0), n - 1) for a, _, n in box]
+    hi = [min(max(math.ceil(b) + 1, x0 + 1), n) for (_, b, n), x0 in zip(box, lo)]
+    return lo[0], lo[1], hi[0], hi[1]
 
 
 class _EyeView:
@@ -147,7 +148,7 @@ class _EyeView:
         self.gray = gray
         self.m = m
         self.px = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))   # image px per normalised px
-        self._axes_t, self._origin = m[:, :2].T, m[:, 2]
+        self._lin = tuple(float(v) for v in m.ravel())     # (m00, m01, m02, m10, m11, m12)
         self._layouts: dict = {}
 
     def _layout(self, spacing: float, shape) -> tuple:
@@ -167,7 +168,8 @@ class _EyeView:
             span = a @ np.array([[0, pw - 1, 0, pw - 1], [0, 0, ph - 1, ph - 1]], float)
             warp = np.empty((2, 3))
             warp[:, :2] = a
-            hit = self._layouts[key] = (half, sigma, tuple(float(v) for v in (*span.min(1), *span.max(1))),
+            hit = self._layouts[key] = (tuple(float(v) for v in half), float(sigma),
+                                        tuple(float(v) for v in (*span.min(1), *span.max(1))),
                                         int(np.ceil(3 * sigma)) + 2, warp)
         return hit
 
@@ -182,9 +184,9 @@ class _EyeView:
 
         ph, pw = shape
         half, sigma, (sx0, sy0, sx1, sy1), pad, warp = self._layout(spacing, shape)
-        centres = np.asarray(centres, float)
-        # Python floats from here: the same IEEE arithmetic as numpy scalars, without their overhead
-        origins = ((centres if centres.ndim == 2 else centres[None]) @ self._axes_t + self._origin - half).tolist()
+        m00, m01, m02, m10, m11, m12 = self._lin   # Python floats: no numpy overhead on 2-vectors
+        origins = [(m00 * cx + m01 * cy + m02 - half[0], m10 * cx + m11 * cy + m12 - half[1])
+                   for cx, cy in np.asarray(centres, float).reshape(-1, 2).tolist()]
         xs, ys = [o[0] for o in origins], [o[1] for o in origins]
         h, w = self.gray.shape
         x0, y0 = min(max(math.floor(min(xs) + sx0) - pad, 0), w - 1), min(max(math.floor(min(ys) + sy0) - pad, 0), h - 1)
@@ -555,10 +557,14 @@ def _mean_shift(points: np.ndarray, widths: np.ndarray, start: np.ndarray, steps
         d = points - q[:, None]
         w = np.exp(np.add.reduce(d * d, axis=2) * half) * inv
         tot = np.add.reduce(w, axis=1)
-        ok = tot > 1e-300
         num = np.einsum("ns,nsk->nk", w, points)
-        new = num / tot[:, None] if ok.all() else np.where(ok[:, None], num / np.where(ok, tot, 1.0)[:, None], q)
-        done = (np.hypot(*(new - q).T) < 1e-4).all()
+        if tot.min() > 1e-300:
+            new = num / tot[:, None]
+        else:
+            ok = tot > 1e-300
+            new = np.where(ok[:, None], num / np.where(ok, tot, 1.0)[:, None], q)
+        dq = new - q
+        done = (np.hypot(dq[:, 0], dq[:, 1]) < 1e-4).all()
         q = new
         if done:
             break
