@@ -284,3 +284,34 @@ def test_older_model_files_have_no_gate(tiny, tmp_path):
     np.savez(tmp_path / "old.npz", **arrays)
     old = eyes.load_eye_model(tmp_path / "old.npz")
     assert not np.isfinite(old.gate_ratio) and not np.isfinite(old.gate_radius)
+
+
+@pytest.mark.parametrize("solver", ["private", "public"])
+def test_omp_gives_scikit_learns_codes(solver, monkeypatch):
+    """``_omp`` (scikit-learn's Gram solver per column, or the public function where the solver is
+    missing) gives ``orthogonal_mp_gram``'s codes to the bit, keeps its inputs, and an empty code
+    for a column with nothing to explain."""
+    import warnings
+
+    from sklearn.linear_model import orthogonal_mp_gram
+
+    model = eyes.default_eye_model()
+    rng = np.random.default_rng(4)
+    for a, gram in zip(model.atoms, model._grams):
+        y = eyes._unit(np.column_stack([a[:, :3] @ rng.normal(size=3), rng.normal(size=(a.shape[0], 3)),
+                                        np.zeros(a.shape[0])]))
+        xy = (a.T @ y).astype(np.float32)
+        xy0, gram0 = xy.copy(), gram.copy()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            want = orthogonal_mp_gram(gram, xy, n_nonzero_coefs=model.sparsity)
+        with monkeypatch.context() as mp:
+            if solver == "public":
+                mp.setattr(eyes, "_gram_solver", lambda: None)
+            got = eyes._omp(gram, xy, model.sparsity)
+        assert len(got) == xy.shape[1]
+        for e, (nz, c) in enumerate(got):
+            assert np.array_equal(nz, np.flatnonzero(want[:, e])) and np.array_equal(c, want[nz, e])
+            assert np.all(np.diff(nz) > 0)
+        assert got[-1][0].size == 0 and 1 <= got[0][0].size <= model.sparsity
+        assert np.array_equal(xy, xy0) and np.array_equal(gram, gram0)

@@ -494,17 +494,24 @@ def train_eye_model(samples, *, spacing=(2.4, 1.4, 0.8), patch_shape=(12, 16), g
                     float(gate_ratio), float(gate_radius), info=meta)
 
 
+def _gram_solver():
+    """scikit-learn's one-column OMP solver (``orthogonal_mp_gram`` calls it per column), or None in
+    a scikit-learn without it (then :func:`_omp` calls the public function)."""
+    try:
+        from sklearn.linear_model._omp import _gram_omp
+    except ImportError:
+        return None
+    return _gram_omp
+
+
 def _omp(gram: np.ndarray, xy: np.ndarray, k: int) -> list:
     """Orthogonal matching pursuit on a Gram matrix by scikit-learn (``orthogonal_mp_gram``'s solver,
     called per column: the public function's input checks cost more than a column's coding here,
     and the inputs are ours): per column of ``xy (N, E)`` the atoms of its code ``(n,) int``
-    (ascending, ``n <= k``) and their non-zero coefficients ``(n,)`` in ``gram``'s dtype."""
+    (ascending, ``n <= k``) and their non-zero coefficients ``(n,)``."""
     import warnings
 
-    try:
-        from sklearn.linear_model._omp import _gram_omp
-    except ImportError:     # pragma: no cover - a scikit-learn without it: the public function
-        _gram_omp = None
+    _gram_omp = _gram_solver()
     out = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)     # "ended prematurely": fewer atoms suffice
