@@ -3,6 +3,7 @@
     python benchmarks/eval_eyes.py [--split test|val] [--out out/benchmarks] [--model PATH]
     python benchmarks/eval_eyes.py --split val --select      # choose localisation parameters
     python benchmarks/eval_eyes.py --split val --select-gate # choose the confidence gate
+    python benchmarks/eval_eyes.py --split val --select-gate --sparsity 2   # ... with another OMP sparsity
     python benchmarks/eval_eyes.py --real-cv                 # + two-fold CV with real crops (slow)
 
 Methods, all given the same 68 landmarks:
@@ -312,6 +313,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default="out/eyes_cache", help="rendered-sample cache folder")
     ap.add_argument("--select", action="store_true", help="grid over localisation parameters (val split)")
     ap.add_argument("--select-gate", action="store_true", help="grid over the confidence gate (val split)")
+    ap.add_argument("--sparsity", type=int, default=None, help="OMP sparsity instead of the model's (k of Eq. 2.32)")
     ap.add_argument("--no-real", action="store_true", help="skip the real photos")
     ap.add_argument("--real-cv", action="store_true",
                     help="also train with real crops, two-fold cross-validation over the photos (slow)")
@@ -322,6 +324,8 @@ def main(argv=None) -> int:
     from facegeo.localize import eyes_synth as es
 
     model = eyes.default_eye_model() if args.model is None else eyes.load_eye_model(args.model)
+    if args.sparsity is not None:
+        model = model.with_params(sparsity=args.sparsity)
     seed, n, k = (es.TEST_SEED, es.TEST_IDENTITIES, 2) if args.split == "test" else (es.VAL_SEED, es.VAL_IDENTITIES, 2)
     samples = es.cached_eye_samples(args.cache, seed, n, k)
     out = Path(args.out)

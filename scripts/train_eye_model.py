@@ -3,7 +3,7 @@
     python scripts/train_eye_model.py [--out facegeo/localize/data/eye_model.npz] [--seed 0]
     python scripts/train_eye_model.py --select     # compare training mixes on validation
     python scripts/train_eye_model.py --real franck=2,cap12=2    # + real eyes from the videos
-    python scripts/train_eye_model.py --set-gate      # only write the chosen confidence gate into --out
+    python scripts/train_eye_model.py --set-params    # only write DEFAULTS' sparsity and gate into --out
 
 Rendered training faces: identities 0 .. TRAIN_IDENTITIES-1 of the generator seed TRAIN_SEED, 2
 renders each (random gaze, lids, pose, lighting; :mod:`facegeo.localize.eyes_synth`), landmarks
@@ -36,12 +36,16 @@ import numpy as np
 from facegeo.localize.eyes import GATE_RADIUS, GATE_RATIO   # chosen by benchmarks/eval_eyes.py --select-gate
 
 DEFAULTS = {"spacing": (3.2, 2.0, 1.2, 0.7), "patch_shape": (12, 16), "grid": (7, 5), "atoms": 12,
-            "sparsity": 8, "bandwidth": 1.0, "iterations": 1, "augment": 1, "ksvd_iterations": 4, "max_patches": 200,
+            "sparsity": 2, "bandwidth": 1.0, "iterations": 1, "augment": 1, "ksvd_iterations": 4, "max_patches": 200,
             "gate_ratio": GATE_RATIO, "gate_radius": GATE_RADIUS}
 # Session 6 (rendered eyes only; 120 training faces, 60 validation faces) chose "4 scales" (mean d_eye
 # 0.0143 against 0.0164 for the 3-scale (2.4, 1.4, 0.8), 0.0147 with 24 atoms, 0.0200 with 14x20
 # patches); the localisation parameters (sparsity 8, bandwidth 1.0, 1 step per scale) are the best
-# of benchmarks/eval_eyes.py --split val --select on that model.
+# of benchmarks/eval_eyes.py --split val --select on that model. Session 11 (issue 17's speed): on
+# the packaged model with its gate, the --select-gate objective is flat in the sparsity (1, 2, 5:
+# 95.83 % / 99.88 % / 0.02536-0.02539; 3, 4, 8: 95.71 %, one franck frame of 200 fewer; eval_eyes.py
+# --split val --select-gate --sparsity K); 2 (tied with 1 to the last digit) keeps a code of more
+# than one atom at about a fifth of the OMP time of 8.
 REAL = {"franck": 0, "cap12": 0}
 """Real training eyes of the packaged model: noisy-landmark copies of every video frame of
 :data:`VIDEOS` (0 = left out). ``--select`` (below) kept them out; ``--real franck=2,cap12=2``
@@ -120,16 +124,21 @@ def noisy_copies(frames, copies, noise=0.02, seed=0):
     return out
 
 
-def set_gate(path, ratio=GATE_RATIO, radius=GATE_RADIUS):
-    """Write the confidence gate ``(ratio, radius)`` into the model file ``path`` and keep every other
-    array as it is (no re-quantised atoms: the dictionaries stay bit for bit the trained ones)."""
+def set_params(path, **params):
+    """Write localisation parameters (default: DEFAULTS' ``sparsity``, ``gate_ratio``, ``gate_radius``)
+    into the model file ``path`` and keep every other array as it is (no re-quantised atoms: the
+    dictionaries stay bit for bit the trained ones)."""
     from facegeo.fileio import atomic_open
     from facegeo.localize.eyes import load_eye_model
 
+    params = params or {k: DEFAULTS[k] for k in ("sparsity", "gate_ratio", "gate_radius")}
     load_eye_model(path)                      # a facegeo eye model, or InputError
     with np.load(path, allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
-    arrays.update(gate_ratio=np.float64(ratio), gate_radius=np.float64(radius))
+    for k, v in params.items():
+        if k not in ("sparsity", "bandwidth", "iterations", "gate_ratio", "gate_radius"):
+            raise ValueError(f"set_params: {k!r} is not a localisation parameter")
+        arrays[k] = np.int64(v) if k in ("sparsity", "iterations") else np.float64(v)
     with atomic_open(path, "wb") as fh:
         np.savez_compressed(fh, **arrays)
     return Path(path)
@@ -174,12 +183,12 @@ def main(argv=None) -> int:
                     help="real training eyes, copies per video frame (default REAL), e.g. franck=2,cap12=2")
     ap.add_argument("--only", default=None, help="with --select: comma-separated VARIANTS names (default all)")
     ap.add_argument("--report", default="out/benchmarks/train_eye_select.md")
-    ap.add_argument("--set-gate", action="store_true",
-                    help="only write GATE_RATIO / GATE_RADIUS into the model file --out (no training)")
+    ap.add_argument("--set-params", action="store_true",
+                    help="only write DEFAULTS' sparsity, GATE_RATIO and GATE_RADIUS into the model file --out (no training)")
     args = ap.parse_args(argv)
-    if args.set_gate:
-        path = set_gate(args.out)
-        print(f"wrote the gate (ratio {GATE_RATIO}, radius {GATE_RADIUS}) into {path}")
+    if args.set_params:
+        path = set_params(args.out)
+        print(f"wrote sparsity {DEFAULTS['sparsity']} and the gate (ratio {GATE_RATIO}, radius {GATE_RADIUS}) into {path}")
         return 0
 
     from facegeo.fileio import write_report

@@ -315,3 +315,25 @@ def test_omp_gives_scikit_learns_codes(solver, monkeypatch):
             assert np.all(np.diff(nz) > 0)
         assert got[-1][0].size == 0 and 1 <= got[0][0].size <= model.sparsity
         assert np.array_equal(xy, xy0) and np.array_equal(gram, gram0)
+
+
+def test_set_params_writes_only_the_localisation_parameters(tmp_path):
+    """``scripts/train_eye_model.py --set-params``: the packaged file with other parameters, every
+    other array (the atoms) bit for bit kept; unknown names refused."""
+    import shutil
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
+    from train_eye_model import set_params
+
+    path = tmp_path / "m.npz"
+    shutil.copy(eyes._DATA, path)
+    set_params(path, sparsity=5, gate_ratio=0.8)
+    with np.load(eyes._DATA) as a, np.load(path) as b:
+        assert sorted(a.files) == sorted(b.files)
+        assert [k for k in a.files if not np.array_equal(a[k], b[k])] == ["sparsity", "gate_ratio"]
+    m = eyes.load_eye_model(path)
+    assert (m.sparsity, m.gate_ratio, m.gate_radius) == (5, 0.8, eyes.default_eye_model().gate_radius)
+    with pytest.raises(ValueError):
+        set_params(path, atoms=3)
