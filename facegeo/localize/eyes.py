@@ -506,8 +506,8 @@ def _gram_solver():
 
 def _omp(gram: np.ndarray, xy: np.ndarray, k: int) -> list:
     """Orthogonal matching pursuit on a Gram matrix by scikit-learn: ``orthogonal_mp_gram``'s solver,
-    called per column (the public function's input checks are about a third of its time on two
-    columns here, and the inputs are ours); it gives the public function's codes to the bit. Per
+    called per column (the public function's input checks take about as long as coding its two
+    columns at sparsity 2, and the inputs are ours); it gives the public function's codes to the bit. Per
     column of ``xy (N, E)``: the atoms of its code ``(n,) int`` (ascending, ``n <= k``) and their
     non-zero coefficients ``(n,)``."""
     import warnings
