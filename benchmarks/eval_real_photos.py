@@ -37,6 +37,7 @@ JPEG). Run::
     python benchmarks/eval_real_photos.py --validate 40 --rules session10   # session 10's outline strip
     python benchmarks/eval_real_photos.py --outline none     # the silhouette rule on the 17 jaw paths only
     python benchmarks/eval_real_photos.py --validate 40 --rules "silhouette/normal*4#3:5"   # 3 lower-face modes, SD 5 mm
+    python benchmarks/eval_real_photos.py --validate 20 --validate-fitters sfm eos --sfm-prior-factor 1 0.3   # held-out error, SFM settings
     python benchmarks/eval_real_photos.py --jaw-modes none   # without the lower-face modes
     python benchmarks/eval_real_photos.py --jaw-residual point   # the silhouette rule with point residuals
     python benchmarks/eval_real_photos.py --timing 10        # CPU per corpus fit, point vs outline residual
@@ -139,7 +140,7 @@ class Fitters:
     """The three fitters of the module docstring, each ``fit(name, landmarks, width, height, left_out)``."""
 
     def __init__(self, data: Path, iterations: int, contour: str | None, prior_factor: float = 1.0,
-                 components: int | None = None):
+                 components: int | None = None, sfm_prior_factor: float = 1.0, sfm_contour: str | None = None):
         from bench_eos import EosFitter
 
         from facegeo.cli._common import resolve_model
@@ -149,6 +150,8 @@ class Fitters:
         self.eos = EosFitter(data / "sfm", iterations)
         self.contour = contour
         self.prior_factor = float(prior_factor)          # the corpus fit's prior, times its tuned value
+        self.sfm_prior_factor = float(sfm_prior_factor)  # the SFM fit's prior, times its tuned value
+        self.sfm_contour = sfm_contour                   # the SFM fit's jaw rule (None: self.contour)
         corpus = resolve_model("corpus") if components == MODEL_COMPONENTS else corpus_models(components=components)
         self.models = {"sfm": resolve_model("sfm"), "corpus": corpus}
         self.mapped = load_sfm(data / "sfm", n_identities=2).mapped      # (68,) bool: SFM points with a vertex
@@ -174,8 +177,10 @@ class Fitters:
         for g in LEFT_OUT.get(left_out, ()):
             weights[g] = 0.0
         margin = REAL_FACE_NEUTRAL_MARGIN if name == "corpus" else None      # as facegeo fit
-        prior = fit_defaults("single", name)["prior"] * self.prior_factor if name == "corpus" else None
-        r = fit_single(landmarks, models, definition, weights=weights, prior=prior, contour=self.contour, family=name,
+        factor = self.prior_factor if name == "corpus" else self.sfm_prior_factor
+        prior = fit_defaults("single", name)["prior"] * factor if factor != 1.0 else None
+        rule = self.sfm_contour if name == "sfm" and self.sfm_contour is not None else self.contour
+        r = fit_single(landmarks, models, definition, weights=weights, prior=prior, contour=rule, family=name,
                        neutral_margin=margin)
         return Fit(r.vertices, np.asarray(r.vertices_image)[:, :2], r.mahalanobis, r.mahalanobis_limit, r.model_name,
                    r.landmark_vertices)
@@ -520,6 +525,47 @@ def validate_rules(fitters: Fitters, sets: dict, rules=VALIDATION_RULES, held_ou
     return out
 
 
+def validate_held_out(fitters: Fitters, sets: dict, names=("sfm", "eos"), settings=((1.0, None),)) -> dict:
+    """The leave-one-group-out error (figure b of the module docstring, eye-corner distances) of each fitter
+    in ``names`` on the validation frames: ``out[label][set][group]`` with ``"mean"`` over the groups, and
+    ``out[label]["all"]`` over the frames of every set. ``label``: the fitter's name; for ``"sfm"`` one row
+    per ``(prior factor, jaw rule)`` of ``settings`` (:class:`Fitters`' ``sfm_prior_factor``, ``sfm_contour``;
+    None: the family's rule), labelled ``sfm*F/RULE``.
+
+    Parameters
+    ----------
+    sets : dict name -> ``(frames, (width, height))``, as :func:`validate_rules` takes them.
+    """
+    saved = fitters.sfm_prior_factor, fitters.sfm_contour
+    runs = [(f"sfm*{f:g}/{rule or 'default'}", "sfm", f, rule) for f, rule in settings] if "sfm" in names else []
+    runs += [(n, n, None, None) for n in names if n != "sfm"]
+    out = {}
+    try:
+        for label, name, factor, rule in runs:
+            if name == "sfm":
+                fitters.sfm_prior_factor, fitters.sfm_contour = factor, rule
+            out[label], every = {}, {g: [] for g in LEFT_OUT}
+            for set_name, (frames, size) in sets.items():
+                per = {g: [] for g in LEFT_OUT}
+                for _, x in frames:
+                    iod = eye_corner_distance(x)
+                    for g in LEFT_OUT:
+                        per[g].append(fitters.held_out_error(name, fitters.fit(name, x, *size, g), x, g) / iod)
+                        every[g].append(per[g][-1])
+                row = {g: float(np.mean(v)) for g, v in per.items()}
+                row["mean"] = float(np.mean(list(row.values())))
+                out[label][set_name] = row
+                print(f"held-out {label} {set_name} ({len(frames)} frames): "
+                      + " ".join(f"{g} {v:.4f}" for g, v in row.items()), flush=True)
+            row = {g: float(np.mean(v)) for g, v in every.items()}
+            row["mean"] = float(np.mean(list(row.values())))
+            out[label]["all"] = row
+            print(f"held-out {label} all: " + " ".join(f"{g} {v:.4f}" for g, v in row.items()), flush=True)
+    finally:
+        fitters.sfm_prior_factor, fitters.sfm_contour = saved
+    return out
+
+
 def time_fits(fitters: Fitters, cases, repeats: int, residuals=("point", None)) -> dict:
     """residual -> (CPU ms, wall ms) per corpus fit (as ``facegeo fit``: 8 models, selection, refit) over
     the photos, ``repeats`` times each; ``None``: the library's residual of the rule."""
@@ -576,6 +622,14 @@ def main(argv=None) -> int:
                         "SESSION10_RULES; default: every rule of VALIDATION_RULES)")
     p.add_argument("--no-held-out", dest="held_out", action="store_false",
                    help="--validate without the leave-one-group-out fits (5 more fits per frame)")
+    p.add_argument("--validate-fitters", nargs="+", default=None, choices=("sfm", "eos", "corpus"),
+                   help="with --validate: instead of the jaw rules, the leave-one-group-out error of these fitters "
+                        "(per group and mean) on the validation frames")
+    p.add_argument("--sfm-prior-factor", type=float, nargs="+", default=[1.0],
+                   help="the SFM fit's prior times this (with --validate-fitters sfm: one row per value)")
+    p.add_argument("--sfm-contour", nargs="+", default=[None],
+                   help="the SFM fit's jaw rule (facegeo.fit.contour; default: the family's; with --validate-fitters "
+                        "sfm: one row per value and prior factor)")
     p.add_argument("--prior-factor", type=float, default=1.0,
                    help="the corpus fit's prior times this (diagnosis: can a freer fit reach the jaw?)")
     p.add_argument("--components", default="31", metavar="K|all",
@@ -593,7 +647,8 @@ def main(argv=None) -> int:
     if data is None:
         return 2
     components = None if args.components == "all" else int(args.components)
-    fitters = Fitters(data, args.iterations, args.contour, args.prior_factor, components)
+    fitters = Fitters(data, args.iterations, args.contour, args.prior_factor, components, args.sfm_prior_factor[0],
+                      args.sfm_contour[0])
     if args.jaw_residual:
         from facegeo.fit.defaults import CONTOUR
 
@@ -613,6 +668,10 @@ def main(argv=None) -> int:
         for name in args.videos:
             info = probe_video(data / "video" / name)
             sets[Path(name).stem] = (validation_frames(data / "video" / name, args.validate), (info.width, info.height))
+        if args.validate_fitters:
+            settings = [(f, r) for f in args.sfm_prior_factor for r in args.sfm_contour]
+            validate_held_out(fitters, sets, args.validate_fitters, settings)
+            return 0
         rules = SESSION10_RULES if args.rules == ["session10"] else tuple(args.rules or VALIDATION_RULES)
         validate_rules(fitters, sets, rules, held_out=args.held_out)
         return 0
