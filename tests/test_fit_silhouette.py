@@ -43,7 +43,7 @@ def _on_contour(vertices_image, faces, paths, vertex_ids, steps: int = 2) -> np.
 
 def test_silhouette_is_a_mode_and_the_corpus_default():
     assert "silhouette" in CONTOUR_MODES
-    assert CONTOUR == {"corpus": "silhouette", "sfm": "closest"}
+    assert CONTOUR == {"corpus": "silhouette", "sfm": "silhouette"}
 
 
 @pytest.mark.parametrize("yaw", [-25.0, 0.0, 15.0])
@@ -202,3 +202,29 @@ def test_the_outline_strip_pulls_in_the_jaw_corners(corpus, ident, monkeypatch):
     before, after = dist[()], dist[contour.OUTLINE_FRACTIONS]
     assert after[[6, 10]].mean() < 0.6 * before[[6, 10]].mean(), (before, after)
     assert after.mean() < 0.8 * before.mean(), (before.mean(), after.mean())
+
+
+@pytest.mark.parametrize("model, rule", [("corpus", None), ("sfm", None), ("face.npz", "absent")])
+def test_fit_cli_single_fit_uses_the_real_face_rule(monkeypatch, tmp_path, model, rule):
+    """``facegeo fit`` hands ``contour=None`` (facegeo.fit.defaults.CONTOUR) to the corpus and SFM single
+    fits; a model file keeps fit_single's own default (no ``contour`` keyword)."""
+    import argparse
+
+    import facegeo.fit
+    from facegeo.cli import fit as cli_fit
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake(x, models, definition, **kw):
+        seen.update(kw)
+        raise Stop
+
+    monkeypatch.setattr(facegeo.fit, "fit_single", fake)
+    args = argparse.Namespace(model=model, contour=None, prior=None)
+    with pytest.raises(Stop):
+        cli_fit._run_single(args, tmp_path, None, np.zeros((68, 2)), {"neutral": object()}, None, None)
+    assert seen.get("contour", "absent") == rule
+    assert seen["family"] == ("sfm" if model == "sfm" else "corpus")

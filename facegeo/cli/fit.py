@@ -172,7 +172,7 @@ def _run_single(args, out: Path, image, x, models, faces, definition) -> int:
         from ..fit.defaults import REAL_FACE_NEUTRAL_MARGIN   # neutral unless clearly beaten (issue 13)
 
         margin = REAL_FACE_NEUTRAL_MARGIN if args.model == "corpus" else None
-        rule = {"contour": None} if args.model == "corpus" else {}          # None: facegeo.fit.defaults.CONTOUR
+        rule = {"contour": None} if args.model in ("corpus", "sfm") else {}   # None: facegeo.fit.defaults.CONTOUR
         result = fit_single(x, models, definition, **{**rule, **_fit_options(args, False)}, neutral_margin=margin)
     data = {"image": str(args.image), "model_source": args.model, **result_json(result, x), **_plausibility(result)}
     _warn_implausible("", result)

@@ -159,7 +159,7 @@ the one of lower mesh error on the validation clips of ``benchmarks/eval_video_f
 mixture 0.936 mm against tensor 1.028; SFM tensor 1.995 against mixture 3.018)."""
 
 
-CONTOUR = {"corpus": "silhouette", "sfm": "closest"}
+CONTOUR = {"corpus": "silhouette", "sfm": "silhouette"}
 """family -> the jaw rule (:mod:`facegeo.fit.contour`) for real faces: :func:`facegeo.fit.fit_single` with
 ``contour=None``, and ``facegeo fit`` without ``--contour``. Not the library's default (``"closest"``,
 like :data:`REAL_FACE_NEUTRAL_MARGIN` not being the neutral margin's): on the rendered test scenes of
@@ -179,8 +179,16 @@ and since session 10 its outline strip (:data:`facegeo.fit.contour.OUTLINE_FRACT
 17 jaw paths, so the lower jaw corners carry contour candidates), which took 40 franck and 40 cap12 frames
 from 0.0191 / 0.0229 to 0.0181 / 0.0144 (eos 0.0204 / 0.0166).
 Test figures (photos, rendered truth) in docs/evaluations.md.
-SFM: ``"closest"``, unchanged (its contour lists are eos's, one vertex line per jaw point, not the
-strip of paths the silhouette rule reads facing from)."""
+SFM: ``"silhouette"`` since session 11 (``facegeo fit --model sfm``; before: ``"closest"``, the library
+default, which the rendered SFM scenes of ``benchmarks/eval_fit.py --model sfm`` and the joint fits keep).
+Leave-one-group-out error (``python benchmarks/eval_real_photos.py --validate 30 --validate-fitters sfm eos
+--sfm-prior-factor 1 0.3 0.1 --sfm-contour closest silhouette``, 30 franck and 30 cap12 frames, mean of
+brows / eyes / nose / mouth / jaw, eye-corner distances): "closest" 0.0559, "silhouette" 0.0545 (lower on
+both videos; brows 0.0455 -> 0.0397, mouth 0.0764 -> 0.0735, nose 0.0581 -> 0.0600), eos 0.0499; prior
+x0.3 / x0.1 / x3 0.0562 / 0.0581 / 0.0564 ("closest"), 0.0556 / 0.0587 / 0.0541 ("silhouette"). Not the SFM
+family's rule everywhere: on the SFM rendered validation scenes (seeds 3000-3005, 1 px, single fits) it
+lowers the median pose error from 2.64 to 1.69 deg but raises the flow error (pure 0.194 -> 0.221, mixed
+0.833 -> 0.858 of the true flow)."""
 
 
 JAW_MODES = {"corpus": (3, 15.0, False), "sfm": None}
