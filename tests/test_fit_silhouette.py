@@ -228,3 +228,35 @@ def test_fit_cli_single_fit_uses_the_real_face_rule(monkeypatch, tmp_path, model
         cli_fit._run_single(args, tmp_path, None, np.zeros((68, 2)), {"neutral": object()}, None, None)
     assert seen.get("contour", "absent") == rule
     assert seen["family"] == ("sfm" if model == "sfm" else "corpus")
+
+
+def test_validate_held_out_rows_per_sfm_setting_and_fitter():
+    """``eval_real_photos.validate_held_out``: one row per SFM (prior factor, rule) and per other fitter, each
+    group scored on its own left-out fit, means over groups and frames; the fitters' settings restored."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from eval_real_photos import LEFT_OUT, validate_held_out
+
+    class Fake:
+        sfm_prior_factor, sfm_contour = 1.0, None
+
+        def fit(self, name, x, w, h, left_out=None):
+            return (name, self.sfm_prior_factor, self.sfm_contour, left_out, w)
+
+        def held_out_error(self, name, fit, x, group):
+            assert fit[0] == name and fit[3] == group and fit[4] == 64
+            return (fit[1] if name == "sfm" else 7.0) * (1 + list(LEFT_OUT).index(group)) * x[0, 0]
+
+    x = np.zeros((68, 2))
+    x[36], x[45] = (0.0, 0.0), (2.0, 0.0)          # eye-corner distance 2
+    a, b = x.copy(), x.copy()
+    a[0, 0], b[0, 0] = 1.0, 3.0
+    fake = Fake()
+    out = validate_held_out(fake, {"s": ([(0, a), (1, b)], (64, 48))}, ("sfm", "eos"), [(1.0, None), (0.5, "silhouette")])
+    assert list(out) == ["sfm*1/default", "sfm*0.5/silhouette", "eos"]
+    assert out["sfm*0.5/silhouette"]["s"]["brows"] == pytest.approx(0.5 * 1 * 2 / 2)
+    assert out["sfm*0.5/silhouette"]["s"]["jaw"] == pytest.approx(0.5 * 5 * 2 / 2)
+    assert out["eos"]["all"]["mean"] == pytest.approx(7.0 * 3 * 2 / 2)
+    assert (fake.sfm_prior_factor, fake.sfm_contour) == (1.0, None)
