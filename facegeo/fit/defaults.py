@@ -188,7 +188,10 @@ both videos; brows 0.0455 -> 0.0397, mouth 0.0764 -> 0.0735, nose 0.0581 -> 0.06
 x0.3 / x0.1 / x3 0.0562 / 0.0581 / 0.0564 ("closest"), 0.0556 / 0.0587 / 0.0541 ("silhouette"). Not the SFM
 family's rule everywhere: on the SFM rendered validation scenes (seeds 3000-3005, 1 px, single fits) it
 lowers the median pose error from 2.64 to 1.69 deg but raises the flow error (pure 0.194 -> 0.221, mixed
-0.833 -> 0.858 of the true flow)."""
+0.833 -> 0.858 of the true flow). Test (the 6 photos, ``python benchmarks/eval_real_photos.py``, scored once):
+held-out 0.0396 -> 0.0395 (eos 0.0393), jaw silhouette 0.0295 -> 0.0261 (eos 0.0153); it costs CPU:
+``python benchmarks/bench_eos.py --facegeo-model expressions`` 15 -> 45-50 ms per fit (eos 103-106 ms),
+inner RMS 5.09 -> 5.10 px."""
 
 
 JAW_MODES = {"corpus": (3, 15.0, False), "sfm": None}
