@@ -18,7 +18,8 @@ of its model; 99 % of faces drawn from a 63-component prior stay under 9.6). ``-
 expressions`` times what ``facegeo fit --model sfm`` runs: model selection over the per-expression
 models of 64 sampled identities, with the "sfm" family's tuned defaults (the fast selection of
 :func:`facegeo.fit.fit_single`: one shared ranking fit, then full fits of the
-:data:`facegeo.fit.defaults.SELECTION_FULL_FITS` best models). Before the table, a self-check fits
+:data:`facegeo.fit.defaults.SELECTION_FULL_FITS` best models; the family's real-face jaw rule,
+:data:`facegeo.fit.defaults.CONTOUR`). Before the table, a self-check fits
 eos to exact projections of a known mesh and camera and stops if the scoring does not recover them.
 After the table, the same means in CPU (process) time, with the load average: on a shared machine
 wall times of both sides grow with the load, CPU times much less.
@@ -190,9 +191,10 @@ def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "shape"):
         return None
     sfm_model = load_sfm(sfm, n_identities=64)      # as the CLI's --model sfm (facegeo.cli._common)
     models = sfm_model.shape_model if model == "shape" else sfm_model.expression_models
+    rule = {} if model == "shape" else {"contour": None}     # expressions: the real-face jaw rule, as facegeo fit
 
     def run(landmarks) -> SideResult:
-        ms, fit = median_ms(lambda: fit_single(landmarks, models, sfm_model.landmarks, family="sfm"), repeats)
+        ms, fit = median_ms(lambda: fit_single(landmarks, models, sfm_model.landmarks, family="sfm", **rule), repeats)
         return SideResult(ms, inner_rms(np.asarray(fit.vertices_image), landmarks, subset), fit.mahalanobis, _CPU[-1])
     return run
 
