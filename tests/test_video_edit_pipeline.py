@@ -2,6 +2,7 @@
 
 import threading
 from contextlib import contextmanager
+from functools import partial
 
 import numpy as np
 import pytest
@@ -19,14 +20,15 @@ def clip():
 
 
 @contextmanager
-def _in_turn(depth, on_done=None):
-    """``_behind`` without the thread: each call run at once."""
+def _in_turn(depth, on_done=None, behind=False):
+    """``_behind`` without the thread: each call run at once (``behind``: what ``later.behind()`` says)."""
     def later(function, *args):
         function(*args)
         if on_done is not None:
             on_done()
 
     later.cpu = 0.0
+    later.behind = lambda: behind
     yield later
 
 
@@ -44,6 +46,17 @@ def test_maps_made_ahead_on_a_thread_give_the_frames_made_in_turn(clip, backend,
     turn = ve.edit_video(video, SceneFit(scene), [ve.Magnify(0.5)], **kw)
     np.testing.assert_array_equal(ahead.frames, turn.frames)
     assert ahead.report["mouth_shift"] == turn.report["mouth_shift"]
+    # the compositing always behind: the drawing thread finishes every map itself, the same frames
+    finished = []
+    real = ve._FrameMaps.maps
+    monkeypatch.setattr(ve._FrameMaps, "maps", lambda self: finished.append(threading.current_thread().name)
+                        or real(self))
+    monkeypatch.setattr(ve, "_behind", partial(_in_turn, behind=True))
+    drawer = ve.edit_video(video, SceneFit(scene), [ve.Magnify(0.5)], **kw)
+    np.testing.assert_array_equal(ahead.frames, drawer.frames)
+    assert ahead.report["mouth_shift"] == drawer.report["mouth_shift"]
+    edited = len(drawer.report["edited"])
+    assert len(finished) == 2 * edited          # once by the drawing thread, once (cached) by the compositing
 
 
 def test_maps_of_other_meshes_are_not_used(clip):
@@ -79,6 +92,19 @@ def test_calls_run_in_order_and_an_error_is_raised_here():
     assert ran == [0, 1, 2]                                        # nothing after the failed call
     assert len(finished) <= 3 and set(finished) <= {threading.current_thread().name}
     assert not any(t.name == "facegeo-compose" and t.is_alive() for t in threading.enumerate())
+
+
+def test_behind_says_when_the_next_call_would_wait():
+    gate = threading.Event()
+    ran = []
+    with ve._behind(2) as later:
+        assert not later.behind()
+        later(gate.wait)                  # the thread blocks on it
+        later(ran.append, 1)
+        later(ran.append, 2)              # returns once the thread took the first: two calls pending
+        assert later.behind() and ran == []
+        gate.set()
+    assert ran == [1, 2] and not later.behind()
 
 
 def test_all_calls_finish_on_leaving_and_an_error_here_drops_the_rest():

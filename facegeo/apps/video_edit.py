@@ -840,11 +840,14 @@ def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> 
     return out_map, out_valid
 
 
-_DEFER_FACE_CPU = False
-"""Whether the CPU part of the face map (re-decisions, visibility tests) is left to the compositing
-thread too (:func:`synthesize_chunk`). Measured on the range bench (franck, lips): with it the
-drawing thread took 26 and the compositing thread 58 CPU ms per frame, without it 47 and 47 (the
-mouth map's CPU part left to the compositing thread, the face map's not): balanced."""
+_DEFER_FACE_CPU = True
+"""Whether the CPU part of the face map (re-decisions, visibility tests) may be left to the compositing
+thread too (:func:`synthesize_chunk`), as the mouth map's is. The drawing thread does it itself
+(and the mouth map's) whenever the compositing thread is behind, instead of waiting for it, so the
+two threads balance on any machine; ``False``: always on the drawing thread. The drawing thread's
+own critical path is its CPU plus its waits on the rasterizer (about 25 ms per frame at 360x288):
+with the face map's part always on it (``False``) the range bench's threads took 45 / 46 CPU ms
+per frame and the drawing thread bounded the wall time."""
 
 
 class _FrameMaps:
@@ -1577,6 +1580,13 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
                 mouth_maps = _mouth_maps(src, dst, own, plan.faces, lips, reach_mouth, params["backend"], size,
                                          defer=True)
                 maker.lap("mouth_map")
+            # the compositing thread behind: the maps' deferred CPU parts here rather than wait for it
+            if mouth_maps is not None and later.behind():
+                mouth_maps = mouth_maps()
+                maker.lap("mouth_map")
+            if later.behind():
+                maps.maps()
+                maker.lap("face_map")
             later(compose, t, j, src, own, dst, maps, mouth_maps)
             maker.lap("wait")
         maker.timings["cpu_maps"] = time.thread_time() - cpu
@@ -1602,7 +1612,8 @@ def _behind(depth: int, on_done=None):
     once per finished call, in order. On leaving the block the pending calls are finished (or,
     when the block raised, dropped); the first exception of a call is raised on this thread, by
     the next ``later`` or on leaving the block. ``later.cpu``: the thread's CPU seconds, once
-    the block is left. The calls must not use GL (a context stays current in the thread that
+    the block is left. ``later.behind()``: whether the next ``later`` would wait (``depth`` calls
+    pending). The calls must not use GL (a context stays current in the thread that
     used it last: the face maps are drawn on this thread).
     """
     import queue
@@ -1645,6 +1656,7 @@ def _behind(depth: int, on_done=None):
         tasks.put((function, *args))
 
     later.cpu = 0.0
+    later.behind = tasks.full
     thread = threading.Thread(target=run, name="facegeo-compose", daemon=True)
     thread.start()
     try:
