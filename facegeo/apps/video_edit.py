@@ -493,11 +493,13 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
     for _ in range(int(iterations)):
         gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)[ring]      # (k, 3)
         gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)[ring]
-        cols = [gx, gy]
+        jac = np.empty(gx.shape + (len(p),))                                   # (k, 3, 2 or 6) float64
+        jac[..., 0], jac[..., 1] = gx, gy
         if len(p) == 6:
             rx, ry = (xs - cx)[:, None], (ys - cy)[:, None]
-            cols += [gx * rx, gx * ry, gy * rx, gy * ry]
-        jac = np.stack([c.ravel() for c in cols], 1).astype(float)
+            for c, (g, r) in enumerate(((gx, rx), (gx, ry), (gy, rx), (gy, ry)), 2):
+                np.multiply(g, r, out=jac[..., c])
+        jac = jac.reshape(-1, len(p))
         r = (img[ring] - ref).ravel()
         a = jac.T @ jac
         if np.linalg.cond(a) > 1e8:
@@ -967,7 +969,8 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     region_w = _hull_mask(hull - off, _shape_of(win), reach * width)
     full = blend_face_map(face_map, face_valid, outer_w, band=band_px)
     limit = max_warp * width
-    residual = np.linalg.norm(full - outer_w, axis=-1)
+    gap = full - outer_w
+    residual = np.sqrt(gap[..., 0] * gap[..., 0] + gap[..., 1] * gap[..., 1])    # |gap| (as np.linalg.norm, faster)
     full = limit_displacement(full, outer_w, limit) + off
     clock.lap("boundary")
     warped = warp(source, full, border="replicate")

@@ -32,7 +32,7 @@ def boundary_band(face_valid: np.ndarray) -> float:
 
 def _rim(mask: np.ndarray, n: int) -> np.ndarray:
     """Up to ``n`` pixel positions (x, y) of ``mask`` spread evenly by angle around its centroid."""
-    ys, xs = np.nonzero(mask)
+    ys, xs = np.divmod(np.flatnonzero(mask), mask.shape[1])       # np.nonzero's order, faster on 2-D masks
     if len(xs) == 0:
         return np.zeros((0, 2))
     order = np.argsort(np.arctan2(ys - ys.mean(), xs - xs.mean()), kind="stable")
@@ -128,12 +128,11 @@ def blend_face_map(face_map, face_valid, outer_map, *, band: float | None = None
     h, w = face_valid.shape
     outer = check_array("outer_map", outer_map, (h, w, 2), np.float32)
     face = check_array("face_map", face_map, (h, w, 2), np.float32, finite=False)
-    if not np.all(np.isfinite(face[face_valid])):
+    if not (np.isfinite(face[..., 0]) & np.isfinite(face[..., 1]) | ~face_valid).all():
         raise InputError("face_map: non-finite values inside face_valid")
-    out = outer.copy()
+    out = np.where(face_valid[..., None], face, outer)
     if not face_valid.any():
         return out
-    np.copyto(out, face, where=face_valid[..., None])
     if face_valid.all():
         return out
     band = boundary_band(face_valid) if band is None else float(band)
@@ -144,7 +143,8 @@ def blend_face_map(face_map, face_valid, outer_map, *, band: float | None = None
     zone = (~face_valid) & (d_out < band)
     inner = _rim(face_valid & (d_in <= 1.5), _CONTROLS)
     outer_rim = _rim((~face_valid) & (d_out >= band) & (d_out < band + 1.5), _CONTROLS)
-    ys, xs = np.nonzero(zone)
+    at = np.flatnonzero(zone)                                        # flat pixel indices (np.nonzero's order)
+    ys, xs = np.divmod(at, w)
     if len(xs) == 0:
         return out
     controls = np.concatenate([inner, outer_rim])
@@ -160,10 +160,10 @@ def blend_face_map(face_map, face_valid, outer_map, *, band: float | None = None
     field[cy, cx] = _mls(np.stack([cx, cy], 1) * float(_STEP), controls, values)
     pts = np.stack([xs, ys], 1).astype(np.float64)
     disp = _lattice_sample(field, xs, ys, _STEP)
-    t = np.clip(d_out[ys, xs] / band, 0.0, 1.0)
+    t = np.clip(d_out.ravel()[at] / band, 0.0, 1.0)
     ramp = (t * t * (3 - 2 * t))[:, None]                            # 0 at the outline, 1 at the band's edge
-    outer_disp = outer[ys, xs].astype(np.float64) - pts
-    out[ys, xs] = (pts + (1 - ramp) * disp + ramp * outer_disp).astype(np.float32)
+    outer_disp = outer.reshape(-1, 2)[at].astype(np.float64) - pts
+    out.reshape(-1, 2)[at] = (pts + (1 - ramp) * disp + ramp * outer_disp).astype(np.float32)
     return out
 
 
