@@ -2,7 +2,8 @@
 
 VideoFitResult.vertices from its cached linear basis (both model kinds), the MLS lattice sampler
 of blend_face_map, limit_displacement on clamped pixels only, the membrane's shortcut where
-nothing mismatches, and the windowed exact face map of synthesize_frame.
+nothing mismatches, the windowed exact face map of synthesize_frame, and fill_face_map's search
+near its holes.
 """
 
 import numpy as np
@@ -93,6 +94,43 @@ def test_membrane_is_a_paste_where_nothing_mismatches_outside():
     brighter = np.clip(source.astype(int) + 20, 0, 255).astype(np.uint8)
     out = ve.membrane_blend(brighter, target, mask)
     assert out[mask].astype(int).mean() < brighter[mask].astype(int).mean() - 10
+
+
+def _fill_over_the_covered_box(face_map, face_valid):
+    """fill_face_map's rule over the whole covered box: each hole takes its nearest valid pixel's displacement."""
+    from scipy.ndimage import distance_transform_edt
+
+    holes = (face_map[..., 0] > OUTSIDE / 2) & ~face_valid
+    _, (iy, ix) = distance_transform_edt(~face_valid, return_indices=True)
+    ys, xs = np.mgrid[0:face_valid.shape[0], 0:face_valid.shape[1]]
+    out = face_map.copy()
+    out[holes, 0] = face_map[iy, ix, 0][holes] + (xs - ix)[holes]
+    out[holes, 1] = face_map[iy, ix, 1][holes] + (ys - iy)[holes]
+    return out, face_valid | holes
+
+
+@pytest.mark.parametrize("island", [False, True])
+def test_fill_face_map_near_its_holes_is_the_fill_over_the_covered_box(island):
+    from scipy.ndimage import distance_transform_edt
+
+    rng = np.random.default_rng(5)
+    h, w = 120, 110
+    ys, xs = np.mgrid[0:h, 0:w]
+    covered = (ys - 60) ** 2 / 50 ** 2 + (xs - 50) ** 2 / 40 ** 2 < 1
+    valid = covered.copy()
+    if island:                             # covered, no valid pixel within _FILL_REACH of the holes' box
+        covered[55:60, 104:108] = True
+    else:
+        valid[50:56, 40:46] = False        # a block of holes (ties between valid pixels at one distance)
+        valid[70, 60:63] = False
+    face_map = np.where(covered[..., None], rng.normal(0, 40, (h, w, 2)), OUTSIDE).astype(np.float32)
+    farthest = distance_transform_edt(~valid)[covered & ~valid].max()
+    assert (farthest > ve._FILL_REACH) == island
+    got, got_valid = ve.fill_face_map(face_map, valid)
+    want, want_valid = _fill_over_the_covered_box(face_map, valid)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got_valid, want_valid)
+    assert got_valid[covered].all() and not np.array_equal(got, face_map)
 
 
 def test_blend_face_map_meets_both_maps():

@@ -776,17 +776,31 @@ def fill_face_map(face_map, face_valid) -> tuple[np.ndarray, np.ndarray]:
     holes = covered & ~face_valid
     if not holes.any() or not face_valid.any():
         return face_map, face_valid
-    ys, xs = np.nonzero(covered)
-    win = np.s_[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
-    _, (iy, ix) = distance_transform_edt(~face_valid[win], return_indices=True)
-    sub = face_map[win]
-    hy, hx = np.nonzero(holes[win])
-    ny, nx = iy[hy, hx], ix[hy, hx]
+    h, w = holes.shape
+    hy, hx = np.divmod(np.flatnonzero(holes), w)
+    # the nearest valid pixels searched in the holes' box grown by _FILL_REACH (a few holes, a
+    # small box); the whole covered box where one is farther than that (then a pixel beyond the
+    # grown box could be as near)
+    r = _FILL_REACH
+    win = np.s_[max(hy.min() - r, 0):hy.max() + r + 1, max(hx.min() - r, 0):hx.max() + r + 1]
+    dist, (iy, ix) = distance_transform_edt(~face_valid[win], return_indices=True)
+    ly, lx = hy - win[0].start, hx - win[1].start
+    if not (dist[ly, lx] <= r).all():
+        ys, xs = np.nonzero(covered)
+        win = np.s_[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
+        _, (iy, ix) = distance_transform_edt(~face_valid[win], return_indices=True)
+        ly, lx = hy - win[0].start, hx - win[1].start
+    ny, nx = iy[ly, lx] + win[0].start, ix[ly, lx] + win[1].start
     out = face_map.copy()
-    patch = out[win]
-    patch[hy, hx, 0] = sub[ny, nx, 0] + (hx - nx)
-    patch[hy, hx, 1] = sub[ny, nx, 1] + (hy - ny)
+    out[hy, hx, 0] = face_map[ny, nx, 0] + (hx - nx)
+    out[hy, hx, 1] = face_map[ny, nx, 1] + (hy - ny)
     return out, face_valid | holes
+
+
+_FILL_REACH = 8
+"""px: :func:`fill_face_map` looks for the holes' nearest valid pixels within this distance of
+the holes' box first (the face maps of a video have a few to a few tens of holes next to valid
+pixels: 5.3 -> 1.5 ms per map at 360x288, the same result)."""
 
 
 def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> tuple[np.ndarray, np.ndarray]:
