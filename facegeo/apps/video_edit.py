@@ -838,11 +838,11 @@ def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> 
     mask = cv2.fillPoly(np.zeros((hh, ww), np.uint8), [poly], 1) > 0
     if not mask.any():
         return face_map, face_valid
-    design = np.c_[own, np.ones(len(own))]
-    motion, *_ = np.linalg.lstsq(design, src[:, :2], rcond=None)           # (4, 2)
     mask &= ~face_valid            # the mesh's own surface (the lips, a closed mouth's triangles) keeps its map
     if not mask.any():
         return face_map, face_valid
+    design = np.c_[own, np.ones(len(own))]
+    motion, *_ = np.linalg.lstsq(design, src[:, :2], rcond=None)           # (4, 2)
     ys, xs = np.nonzero(mask)
     depth = float(dst[inner, 2].mean())
     q = np.c_[xs + off[0], ys + off[1], np.full(len(xs), depth), np.ones(len(xs))] @ motion
