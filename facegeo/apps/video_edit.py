@@ -472,7 +472,7 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
     if motion not in ("translation", "affine"):
         raise InputError(f"motion: expected 'translation' or 'affine', got {motion!r}")
     ref = reference.astype(np.float32)[ring]
-    sample = lambda d: warp(source, np.where(valid[..., None], face_map + d, -1.0).astype(np.float32),
+    sample = lambda d: warp(source, np.where(valid[..., None], face_map + d, -1.0).astype(np.float32, copy=False),
                             border="replicate").astype(np.float32)
     rms = lambda img: float(np.sqrt(np.mean((img[ring] - ref) ** 2)))
     hh, ww = ring.shape
