@@ -472,7 +472,7 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
     if motion not in ("translation", "affine"):
         raise InputError(f"motion: expected 'translation' or 'affine', got {motion!r}")
     ref = reference.astype(np.float32)[ring]
-    sample = lambda d: warp(source, np.where(valid[..., None], face_map + d, -1.0).astype(np.float32),
+    sample = lambda d: warp(source, np.where(valid[..., None], face_map + d, -1.0).astype(np.float32, copy=False),
                             border="replicate").astype(np.float32)
     rms = lambda img: float(np.sqrt(np.mean((img[ring] - ref) ** 2)))
     hh, ww = ring.shape
@@ -493,11 +493,13 @@ def register_mouth(source, face_map, valid, reference, ring, *, limit: float, it
     for _ in range(int(iterations)):
         gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)[ring]      # (k, 3)
         gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)[ring]
-        cols = [gx, gy]
+        jac = np.empty(gx.shape + (len(p),))                                   # (k, 3, 2 or 6) float64
+        jac[..., 0], jac[..., 1] = gx, gy
         if len(p) == 6:
             rx, ry = (xs - cx)[:, None], (ys - cy)[:, None]
-            cols += [gx * rx, gx * ry, gy * rx, gy * ry]
-        jac = np.stack([c.ravel() for c in cols], 1).astype(float)
+            for c, (g, r) in enumerate(((gx, rx), (gx, ry), (gy, rx), (gy, ry)), 2):
+                np.multiply(g, r, out=jac[..., c])
+        jac = jac.reshape(-1, len(p))
         r = (img[ring] - ref).ravel()
         a = jac.T @ jac
         if np.linalg.cond(a) > 1e8:
@@ -774,17 +776,31 @@ def fill_face_map(face_map, face_valid) -> tuple[np.ndarray, np.ndarray]:
     holes = covered & ~face_valid
     if not holes.any() or not face_valid.any():
         return face_map, face_valid
-    ys, xs = np.nonzero(covered)
-    win = np.s_[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
-    _, (iy, ix) = distance_transform_edt(~face_valid[win], return_indices=True)
-    sub = face_map[win]
-    hy, hx = np.nonzero(holes[win])
-    ny, nx = iy[hy, hx], ix[hy, hx]
+    h, w = holes.shape
+    hy, hx = np.divmod(np.flatnonzero(holes), w)
+    # the nearest valid pixels searched in the holes' box grown by _FILL_REACH (a few holes, a
+    # small box); the whole covered box where one is farther than that (then a pixel beyond the
+    # grown box could be as near)
+    r = _FILL_REACH
+    win = np.s_[max(hy.min() - r, 0):hy.max() + r + 1, max(hx.min() - r, 0):hx.max() + r + 1]
+    dist, (iy, ix) = distance_transform_edt(~face_valid[win], return_indices=True)
+    ly, lx = hy - win[0].start, hx - win[1].start
+    if not (dist[ly, lx] <= r).all():
+        ys, xs = np.nonzero(covered)
+        win = np.s_[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
+        _, (iy, ix) = distance_transform_edt(~face_valid[win], return_indices=True)
+        ly, lx = hy - win[0].start, hx - win[1].start
+    ny, nx = iy[ly, lx] + win[0].start, ix[ly, lx] + win[1].start
     out = face_map.copy()
-    patch = out[win]
-    patch[hy, hx, 0] = sub[ny, nx, 0] + (hx - nx)
-    patch[hy, hx, 1] = sub[ny, nx, 1] + (hy - ny)
+    out[hy, hx, 0] = face_map[ny, nx, 0] + (hx - nx)
+    out[hy, hx, 1] = face_map[ny, nx, 1] + (hy - ny)
     return out, face_valid | holes
+
+
+_FILL_REACH = 8
+"""px: :func:`fill_face_map` looks for the holes' nearest valid pixels within this distance of
+the holes' box first (the face maps of a video have a few to a few tens of holes next to valid
+pixels: 5.3 -> 1.5 ms per map at 360x288, the same result)."""
 
 
 def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> tuple[np.ndarray, np.ndarray]:
@@ -822,11 +838,11 @@ def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> 
     mask = cv2.fillPoly(np.zeros((hh, ww), np.uint8), [poly], 1) > 0
     if not mask.any():
         return face_map, face_valid
-    design = np.c_[own, np.ones(len(own))]
-    motion, *_ = np.linalg.lstsq(design, src[:, :2], rcond=None)           # (4, 2)
     mask &= ~face_valid            # the mesh's own surface (the lips, a closed mouth's triangles) keeps its map
     if not mask.any():
         return face_map, face_valid
+    design = np.c_[own, np.ones(len(own))]
+    motion, *_ = np.linalg.lstsq(design, src[:, :2], rcond=None)           # (4, 2)
     ys, xs = np.nonzero(mask)
     depth = float(dst[inner, 2].mean())
     q = np.c_[xs + off[0], ys + off[1], np.full(len(xs), depth), np.ones(len(xs))] @ motion
@@ -840,11 +856,14 @@ def rigid_mouth_map(face_map, face_valid, src, dst, own, lips, offset, size) -> 
     return out_map, out_valid
 
 
-_DEFER_FACE_CPU = False
-"""Whether the CPU part of the face map (re-decisions, visibility tests) is left to the compositing
-thread too (:func:`synthesize_chunk`). Measured on the range bench (franck, lips): with it the
-drawing thread took 26 and the compositing thread 58 CPU ms per frame, without it 47 and 47 (the
-mouth map's CPU part left to the compositing thread, the face map's not): balanced."""
+_DEFER_FACE_CPU = True
+"""Whether the CPU part of the face map (re-decisions, visibility tests) may be left to the compositing
+thread too (:func:`synthesize_chunk`), as the mouth map's is. The drawing thread does it itself
+(and the mouth map's) whenever the compositing thread is behind, instead of waiting for it, so the
+two threads balance on any machine; ``False``: always on the drawing thread. The drawing thread's
+own critical path is its CPU plus its waits on the rasterizer (about 25 ms per frame at 360x288):
+with the face map's part always on it (``False``) the range bench's threads took 45 / 46 CPU ms
+per frame and the drawing thread bounded the wall time."""
 
 
 class _FrameMaps:
@@ -964,7 +983,8 @@ def synthesize_frame(frame, source, src_image_vertices, dst_image_vertices, face
     region_w = _hull_mask(hull - off, _shape_of(win), reach * width)
     full = blend_face_map(face_map, face_valid, outer_w, band=band_px)
     limit = max_warp * width
-    residual = np.linalg.norm(full - outer_w, axis=-1)
+    gap = full - outer_w
+    residual = np.sqrt(gap[..., 0] * gap[..., 0] + gap[..., 1] * gap[..., 1])    # |gap| (as np.linalg.norm, faster)
     full = limit_displacement(full, outer_w, limit) + off
     clock.lap("boundary")
     warped = warp(source, full, border="replicate")
@@ -1577,6 +1597,13 @@ def synthesize_chunk(plan: EditPlan, frames_or_path, chunk, *, on_frame=None) ->
                 mouth_maps = _mouth_maps(src, dst, own, plan.faces, lips, reach_mouth, params["backend"], size,
                                          defer=True)
                 maker.lap("mouth_map")
+            # the compositing thread behind: the maps' deferred CPU parts here rather than wait for it
+            if mouth_maps is not None and later.behind():
+                mouth_maps = mouth_maps()
+                maker.lap("mouth_map")
+            if later.behind():
+                maps.maps()
+                maker.lap("face_map")
             later(compose, t, j, src, own, dst, maps, mouth_maps)
             maker.lap("wait")
         maker.timings["cpu_maps"] = time.thread_time() - cpu
@@ -1602,7 +1629,8 @@ def _behind(depth: int, on_done=None):
     once per finished call, in order. On leaving the block the pending calls are finished (or,
     when the block raised, dropped); the first exception of a call is raised on this thread, by
     the next ``later`` or on leaving the block. ``later.cpu``: the thread's CPU seconds, once
-    the block is left. The calls must not use GL (a context stays current in the thread that
+    the block is left. ``later.behind()``: whether the next ``later`` would wait (``depth`` calls
+    pending). The calls must not use GL (a context stays current in the thread that
     used it last: the face maps are drawn on this thread).
     """
     import queue
@@ -1645,6 +1673,7 @@ def _behind(depth: int, on_done=None):
         tasks.put((function, *args))
 
     later.cpu = 0.0
+    later.behind = tasks.full
     thread = threading.Thread(target=run, name="facegeo-compose", daemon=True)
     thread.start()
     try:
