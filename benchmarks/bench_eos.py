@@ -28,7 +28,7 @@ wall times of both sides grow with the load, CPU times much less.
 
 Run::
 
-    python benchmarks/bench_eos.py [--repeats 5] [--iterations 5] [--facegeo-model expressions|shape] [--output table.md]
+    python benchmarks/bench_eos.py [--repeats 5] [--iterations 5] [--facegeo-model expressions|shape|blend:SD] [--output table.md]
 
 Both sides run on one thread: eos is single-threaded C++, and numpy's BLAS is set to one thread
 before numpy loads (``OPENBLAS_NUM_THREADS=1`` unless already set): facegeo's fits work on small
@@ -172,13 +172,29 @@ def self_check(fitter: EosFitter, width: int = 640, height: int = 520) -> tuple[
 
 # ---------------------------------------------------------------- facegeo side
 
+def parse_blend(text: str, option: str = "--facegeo-model") -> float:
+    """The blendshape prior SD (whole blendshapes) of ``"blend:SD"`` (:func:`facegeo.models.sfm.blendshape_model`)."""
+    from facegeo.errors import InputError
+
+    kind, _, sd = text.partition(":")
+    try:
+        value = float(sd)
+    except ValueError:
+        value = float("nan")
+    if kind != "blend" or not value > 0 or not np.isfinite(value):
+        raise InputError(f"{option}: expected blend:SD with SD > 0, got {text!r}")
+    return value
+
+
 def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "expressions"):
     """facegeo's single-image fit on the same model and landmarks.
 
     Parameters
     ----------
     model : ``"expressions"`` (per-expression models with model selection: what ``facegeo fit --model sfm``
-        runs) or ``"shape"`` (the 63-component identity model, closest to eos's identity fit).
+        runs), ``"shape"`` (the 63-component identity model, closest to eos's identity fit) or ``"blend:SD"``
+        (the shape model with the 6 blendshapes as continuous coefficients of prior SD ``SD``, as eos fits them
+        but unconstrained: :func:`facegeo.models.sfm.blendshape_model`; the family's real-face jaw rule).
 
     Returns
     -------
@@ -187,12 +203,15 @@ def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "expressi
     """
     try:
         from facegeo.fit import fit_single
-        from facegeo.models.sfm import load_sfm
+        from facegeo.models.sfm import blendshape_model, load_sfm
     except ImportError as exc:
         print(f"facegeo fit not available yet ({exc})")
         return None
     sfm_model = load_sfm(sfm, n_identities=64)      # as the CLI's --model sfm (facegeo.cli._common)
-    models = sfm_model.shape_model if model == "shape" else sfm_model.expression_models
+    if model.startswith("blend"):
+        models = blendshape_model(sfm_model, parse_blend(model))
+    else:
+        models = sfm_model.shape_model if model == "shape" else sfm_model.expression_models
     rule = {} if model == "shape" else {"contour": None}     # expressions: the real-face jaw rule, as facegeo fit
 
     def run(landmarks) -> SideResult:
@@ -265,11 +284,18 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, default=None, help="shared data folder (default: facegeo.paths)")
     p.add_argument("--repeats", type=int, default=5, help="timed runs per fit (median reported)")
     p.add_argument("--iterations", type=int, default=5, help="eos num_iterations")
-    p.add_argument("--facegeo-model", choices=("expressions", "shape"), default="expressions",
-                   help="expressions: what facegeo fit --model sfm runs (default); shape: the identity model alone")
+    p.add_argument("--facegeo-model", default="expressions", metavar="expressions|shape|blend:SD",
+                   help="expressions: what facegeo fit --model sfm runs (default); shape: the identity model alone; "
+                        "blend:SD: the shape model with continuous blendshapes of prior SD SD (blendshapes)")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     args = p.parse_args(argv)
+    if args.facegeo_model not in ("expressions", "shape"):
+        from facegeo.errors import InputError
 
+        try:
+            parse_blend(args.facegeo_model)
+        except InputError as exc:
+            p.error(str(exc))
     data = eos_data(args.data)
     if data is None:
         return 2

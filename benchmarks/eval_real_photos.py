@@ -4,7 +4,8 @@ Data: the 6 photos of ``<shared data>/faces`` with their manual iBUG-68 annotati
 1-based; :func:`facegeo.landmarks.io.read_landmarks` makes them 0-based). Fitters:
 
 - ``sfm``: what ``facegeo fit --model sfm`` runs: :func:`facegeo.fit.fit_single` over the
-  per-expression models of 64 sampled SFM identities, "sfm" family defaults;
+  per-expression models of 64 sampled SFM identities, "sfm" family defaults (``--sfm-model blend:SD``:
+  one model with the 6 blendshapes as continuous coefficients, :func:`facegeo.models.sfm.blendshape_model`);
 - ``eos``: eos-py's ``fit_shape_and_pose`` on the SFM with its 6 blendshapes, contour fitting,
   ``--iterations`` (5) alternations, as ``benchmarks/bench_eos.py`` calls it;
 - ``corpus``: what ``facegeo fit`` runs by default: the corpus's per-expression models, "corpus"
@@ -38,6 +39,7 @@ JPEG). Run::
     python benchmarks/eval_real_photos.py --outline none     # the silhouette rule on the 17 jaw paths only
     python benchmarks/eval_real_photos.py --validate 40 --rules "silhouette/normal*4#3:5"   # 3 lower-face modes, SD 5 mm
     python benchmarks/eval_real_photos.py --validate 20 --validate-fitters sfm eos --sfm-prior-factor 1 0.3   # held-out error, SFM settings
+    python benchmarks/eval_real_photos.py --validate 30 --validate-fitters sfm --sfm-model discrete blend:2 blend:4   # continuous blendshapes
     python benchmarks/eval_real_photos.py --jaw-modes none   # without the lower-face modes
     python benchmarks/eval_real_photos.py --jaw-residual point   # the silhouette rule with point residuals
     python benchmarks/eval_real_photos.py --timing 10        # CPU per corpus fit, point vs outline residual
@@ -140,7 +142,8 @@ class Fitters:
     """The three fitters of the module docstring, each ``fit(name, landmarks, width, height, left_out)``."""
 
     def __init__(self, data: Path, iterations: int, contour: str | None, prior_factor: float = 1.0,
-                 components: int | None = None, sfm_prior_factor: float = 1.0, sfm_contour: str | None = None):
+                 components: int | None = None, sfm_prior_factor: float = 1.0, sfm_contour: str | None = None,
+                 sfm_model: str = "discrete"):
         from bench_eos import EosFitter
 
         from facegeo.cli._common import resolve_model
@@ -152,9 +155,24 @@ class Fitters:
         self.prior_factor = float(prior_factor)          # the corpus fit's prior, times its tuned value
         self.sfm_prior_factor = float(sfm_prior_factor)  # the SFM fit's prior, times its tuned value
         self.sfm_contour = sfm_contour                   # the SFM fit's jaw rule (None: self.contour)
+        self.sfm_model = sfm_model                       # the SFM fit's model (SFM_MODELS)
         corpus = resolve_model("corpus") if components == MODEL_COMPONENTS else corpus_models(components=components)
         self.models = {"sfm": resolve_model("sfm"), "corpus": corpus}
-        self.mapped = load_sfm(data / "sfm", n_identities=2).mapped      # (68,) bool: SFM points with a vertex
+        self.surrey = load_sfm(data / "sfm", n_identities=2)
+        self.mapped = self.surrey.mapped                                   # (68,) bool: SFM points with a vertex
+        self._blend = {}
+
+    def sfm_models(self):
+        """The SFM fit's models for :attr:`sfm_model`: ``"discrete"`` (``facegeo fit --model sfm``'s per-expression
+        models) or ``"blend:SD"`` (:func:`facegeo.models.sfm.blendshape_model`, blendshape prior SD ``SD``)."""
+        if self.sfm_model == "discrete":
+            return self.models["sfm"][0]
+        sd = parse_sfm_model(self.sfm_model)
+        if sd not in self._blend:
+            from facegeo.models.sfm import blendshape_model
+
+            self._blend[sd] = blendshape_model(self.surrey, sd)
+        return self._blend[sd]
 
     def faces(self, name: str) -> np.ndarray:
         return self.models["sfm" if name == "eos" else name][1]
@@ -173,6 +191,8 @@ class Fitters:
             vi = vertices @ camera[:2, :3].T + camera[:2, 3]
             return Fit(vertices, vi, float(np.linalg.norm(shape)), plausibility_limit(shape.size), "eos")
         models, _, definition = self.models[name]
+        if name == "sfm":
+            models = self.sfm_models()
         weights = fit_defaults("single", name)["weights"]
         for g in LEFT_OUT.get(left_out, ()):
             weights[g] = 0.0
@@ -418,6 +438,18 @@ def parse_jaw_modes(text: str):
     return out if out[0] else None
 
 
+SFM_MODELS = ("discrete", "blend:SD")
+"""``--sfm-model`` values: the per-expression models of ``facegeo fit --model sfm``, or one linear model with
+the 6 blendshapes as continuous coefficients of prior SD ``SD`` blendshapes (as eos, without its NNLS)."""
+
+
+def parse_sfm_model(text: str) -> float:
+    """The blendshape SD of ``"blend:SD"`` (:data:`SFM_MODELS`; :func:`bench_eos.parse_blend`)."""
+    from bench_eos import parse_blend
+
+    return parse_blend(text, "--sfm-model")
+
+
 def validation_frames(video: Path, count: int) -> list:
     """``[(frame, landmarks (68, 2))]``: ``count`` frames of ``video`` evenly spread (first at 0), with
     facegeo's detector's landmarks (dlib, largest face); frames without a face are left out."""
@@ -529,21 +561,26 @@ def validate_held_out(fitters: Fitters, sets: dict, names=("sfm", "eos"), settin
     """The leave-one-group-out error (figure b of the module docstring, eye-corner distances) of each fitter
     in ``names`` on the validation frames: ``out[label][set][group]`` with ``"mean"`` over the groups, and
     ``out[label]["all"]`` over the frames of every set. ``label``: the fitter's name; for ``"sfm"`` one row
-    per ``(prior factor, jaw rule)`` of ``settings`` (:class:`Fitters`' ``sfm_prior_factor``, ``sfm_contour``;
-    None: the family's rule), labelled ``sfm*F/RULE``.
+    per ``(prior factor, jaw rule[, model])`` of ``settings`` (:class:`Fitters`' ``sfm_prior_factor``, ``sfm_contour``
+    (None: the family's rule), ``sfm_model`` (default ``"discrete"``)), labelled ``sfm*F/RULE`` (``sfm*F/RULE/MODEL``
+    for another model).
 
     Parameters
     ----------
     sets : dict name -> ``(frames, (width, height))``, as :func:`validate_rules` takes them.
     """
-    saved = fitters.sfm_prior_factor, fitters.sfm_contour
-    runs = [(f"sfm*{f:g}/{rule or 'default'}", "sfm", f, rule) for f, rule in settings] if "sfm" in names else []
-    runs += [(n, n, None, None) for n in names if n != "sfm"]
+    saved = fitters.sfm_prior_factor, fitters.sfm_contour, fitters.sfm_model
+    runs = []
+    for f, rule, *model in (settings if "sfm" in names else ()):
+        model = model[0] if model else "discrete"
+        runs.append((f"sfm*{f:g}/{rule or 'default'}" + ("" if model == "discrete" else f"/{model}"), "sfm",
+                     (f, rule, model)))
+    runs += [(n, n, None) for n in names if n != "sfm"]
     out = {}
     try:
-        for label, name, factor, rule in runs:
+        for label, name, setting in runs:
             if name == "sfm":
-                fitters.sfm_prior_factor, fitters.sfm_contour = factor, rule
+                fitters.sfm_prior_factor, fitters.sfm_contour, fitters.sfm_model = setting
             out[label], every = {}, {g: [] for g in LEFT_OUT}
             for set_name, (frames, size) in sets.items():
                 per = {g: [] for g in LEFT_OUT}
@@ -562,7 +599,7 @@ def validate_held_out(fitters: Fitters, sets: dict, names=("sfm", "eos"), settin
             out[label]["all"] = row
             print(f"held-out {label} all: " + " ".join(f"{g} {v:.4f}" for g, v in row.items()), flush=True)
     finally:
-        fitters.sfm_prior_factor, fitters.sfm_contour = saved
+        fitters.sfm_prior_factor, fitters.sfm_contour, fitters.sfm_model = saved
     return out
 
 
@@ -630,6 +667,9 @@ def main(argv=None) -> int:
     p.add_argument("--sfm-contour", nargs="+", default=[None],
                    help="the SFM fit's jaw rule (facegeo.fit.contour; default: the family's; with --validate-fitters "
                         "sfm: one row per value and prior factor)")
+    p.add_argument("--sfm-model", nargs="+", default=["discrete"], metavar="discrete|blend:SD",
+                   help="the SFM fit's model (SFM_MODELS; default discrete, what facegeo fit --model sfm runs; with "
+                        "--validate-fitters sfm: one row per value, prior factor and rule)")
     p.add_argument("--prior-factor", type=float, default=1.0,
                    help="the corpus fit's prior times this (diagnosis: can a freer fit reach the jaw?)")
     p.add_argument("--components", default="31", metavar="K|all",
@@ -647,8 +687,16 @@ def main(argv=None) -> int:
     if data is None:
         return 2
     components = None if args.components == "all" else int(args.components)
+    from facegeo.errors import InputError
+
+    try:
+        for m in args.sfm_model:
+            if m != "discrete":
+                parse_sfm_model(m)
+    except InputError as exc:
+        p.error(str(exc))
     fitters = Fitters(data, args.iterations, args.contour, args.prior_factor, components, args.sfm_prior_factor[0],
-                      args.sfm_contour[0])
+                      args.sfm_contour[0], args.sfm_model[0])
     if args.jaw_residual:
         from facegeo.fit.defaults import CONTOUR
 
@@ -669,7 +717,7 @@ def main(argv=None) -> int:
             info = probe_video(data / "video" / name)
             sets[Path(name).stem] = (validation_frames(data / "video" / name, args.validate), (info.width, info.height))
         if args.validate_fitters:
-            settings = [(f, r) for f in args.sfm_prior_factor for r in args.sfm_contour]
+            settings = [(f, r, m) for m in args.sfm_model for f in args.sfm_prior_factor for r in args.sfm_contour]
             validate_held_out(fitters, sets, args.validate_fitters, settings)
             return 0
         rules = SESSION10_RULES if args.rules == ["session10"] else tuple(args.rules or VALIDATION_RULES)

@@ -240,14 +240,15 @@ def test_validate_held_out_rows_per_sfm_setting_and_fitter():
     from eval_real_photos import LEFT_OUT, validate_held_out
 
     class Fake:
-        sfm_prior_factor, sfm_contour = 1.0, None
+        sfm_prior_factor, sfm_contour, sfm_model = 1.0, None, "discrete"
 
         def fit(self, name, x, w, h, left_out=None):
-            return (name, self.sfm_prior_factor, self.sfm_contour, left_out, w)
+            return (name, self.sfm_prior_factor, self.sfm_contour, left_out, w, self.sfm_model)
 
         def held_out_error(self, name, fit, x, group):
             assert fit[0] == name and fit[3] == group and fit[4] == 64
-            return (fit[1] if name == "sfm" else 7.0) * (1 + list(LEFT_OUT).index(group)) * x[0, 0]
+            scale = fit[1] * (1.0 if fit[5] == "discrete" else 10.0) if name == "sfm" else 7.0
+            return scale * (1 + list(LEFT_OUT).index(group)) * x[0, 0]
 
     x = np.zeros((68, 2))
     x[36], x[45] = (0.0, 0.0), (2.0, 0.0)          # eye-corner distance 2
@@ -260,3 +261,7 @@ def test_validate_held_out_rows_per_sfm_setting_and_fitter():
     assert out["sfm*0.5/silhouette"]["s"]["jaw"] == pytest.approx(0.5 * 5 * 2 / 2)
     assert out["eos"]["all"]["mean"] == pytest.approx(7.0 * 3 * 2 / 2)
     assert (fake.sfm_prior_factor, fake.sfm_contour) == (1.0, None)
+    out = validate_held_out(fake, {"s": ([(0, a)], (64, 48))}, ("sfm",), [(0.5, None, "blend:2")])
+    assert list(out) == ["sfm*0.5/default/blend:2"]
+    assert out["sfm*0.5/default/blend:2"]["s"]["brows"] == pytest.approx(0.5 * 10 * 1 * 1 / 2)
+    assert fake.sfm_model == "discrete"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from facegeo.errors import InputError
-from facegeo.models.sfm import SFM_EXPRESSIONS, load_sfm, read_blendshapes, read_sfm_shape, sfm_dir
+from facegeo.models.sfm import SFM_EXPRESSIONS, blendshape_model, load_sfm, read_blendshapes, read_sfm_shape, sfm_dir
 
 SFM = sfm_dir()
 pytestmark = pytest.mark.skipif(SFM is None, reason="Surrey Face Model data not found (set FACEGEO_DATA or "
@@ -29,6 +29,25 @@ def test_known_values(sfm):
     np.testing.assert_allclose(m.basis.T @ m.basis, np.eye(63), atol=1e-4)   # stored as float32
     assert tuple(sfm.blendshapes) == SFM_EXPRESSIONS
     assert all(b.shape == (3448, 3) for b in sfm.blendshapes.values())
+
+
+def test_blendshape_model_adds_whole_blendshapes(sfm):
+    """``blendshape_model``: the 63 shape columns then one per blendshape; coefficient ``1 / blend_sd`` of a
+    blendshape adds exactly that blendshape to the mean, shape coefficients act as in the shape model."""
+    m = blendshape_model(sfm, 2.0)
+    s = sfm.shape_model
+    assert m.basis.shape == (10344, 69) and m.stddev.shape == (69,)
+    np.testing.assert_array_equal(m.mean, s.mean)
+    np.testing.assert_array_equal(m.stddev[:63], s.stddev)
+    for j, name in enumerate(SFM_EXPRESSIONS):
+        c = np.zeros(69)
+        c[63 + j] = 0.5
+        np.testing.assert_allclose(m.shape(c), s.mean.reshape(-1, 3) + sfm.blendshapes[name], atol=1e-9)
+        assert m.stddev[63 + j] == pytest.approx(2.0 * np.linalg.norm(sfm.blendshapes[name]))
+    c = np.random.default_rng(1).standard_normal(63)
+    np.testing.assert_allclose(m.shape(c), s.shape(c), atol=1e-9)
+    with pytest.raises(InputError, match="blend_sd"):
+        blendshape_model(sfm, 0.0)
 
 
 def test_orientation_and_landmarks(sfm):

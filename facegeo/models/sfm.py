@@ -32,7 +32,7 @@ from .pca import PCAModel, build_expression_models
 from .tensor import TensorModel, build_tensor
 
 __all__ = ["SurreyModel", "sfm_dir", "load_sfm", "read_sfm_shape", "read_blendshapes",
-           "read_ibug_mapping", "read_contours", "SFM_EXPRESSIONS"]
+           "read_ibug_mapping", "read_contours", "blendshape_model", "SFM_EXPRESSIONS"]
 
 SFM_EXPRESSIONS = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
 _SHAPE_FILE = "sfm_shape_3448.bin"
@@ -348,3 +348,31 @@ def load_sfm(data_dir=None, *, n_identities: int = 16, seed: int = 0) -> SurreyM
     stack = np.stack([ids] + [ids + blend[b] for b in blend], axis=1)
     return SurreyModel(model, blend, faces, tc, definition, mapped,
                        build_expression_models(stack, names), stack)
+
+
+def blendshape_model(sfm: SurreyModel, blend_sd: float = 1.0, name: str = "sfm_blend") -> PCAModel:
+    """One linear model of the SFM with continuous expression, as eos fits it (without its NNLS).
+
+    ``mean`` = the shape model's mean; ``basis`` = its 63 components, then one column per
+    blendshape (its deformation over its norm); ``stddev`` = the shape model's, then ``blend_sd``
+    times each blendshape's norm (mm). So coefficient ``1 / blend_sd`` of blendshape ``j`` (in its
+    SDs) adds that whole blendshape, and coefficients are unconstrained (eos: non-negative).
+    The blendshape columns are not orthogonal to the rest, so :meth:`PCAModel.project` is not the
+    least-squares coefficients of this model; the fits (``basis * stddev``) do not need it.
+
+    Parameters
+    ----------
+    sfm : SurreyModel
+    blend_sd : float > 0
+        The prior's standard deviation of each blendshape coefficient, in whole blendshapes.
+    """
+    blend_sd = float(blend_sd)
+    if not blend_sd > 0 or not np.isfinite(blend_sd):
+        raise InputError(f"blend_sd: expected a positive number of blendshapes, got {blend_sd}")
+    m = sfm.shape_model
+    d = np.stack([b.ravel() for b in sfm.blendshapes.values()], axis=1)     # (3n, 6) mm
+    norm = np.linalg.norm(d, axis=0)
+    if not np.all(norm > 0):
+        raise InputError("blendshapes: a blendshape is all zeros")
+    return PCAModel(m.mean, np.concatenate([m.basis, d / norm], axis=1),
+                    np.concatenate([m.stddev, blend_sd * norm]), name)
