@@ -186,6 +186,14 @@ def parse_blend(text: str, option: str = "--facegeo-model") -> float:
     return value
 
 
+def cli_model() -> str:
+    """The ``--facegeo-model`` value of what ``facegeo fit --model sfm`` runs on one photo
+    (:data:`facegeo.fit.defaults.SFM_BLEND_SD`)."""
+    from facegeo.fit.defaults import SFM_BLEND_SD
+
+    return "expressions" if SFM_BLEND_SD is None else f"blend:{SFM_BLEND_SD:g}"
+
+
 def facegeo_side(sfm: Path, subset: Subset, repeats: int, model: str = "expressions"):
     """facegeo's single-image fit on the same model and landmarks.
 
@@ -284,8 +292,9 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, default=None, help="shared data folder (default: facegeo.paths)")
     p.add_argument("--repeats", type=int, default=5, help="timed runs per fit (median reported)")
     p.add_argument("--iterations", type=int, default=5, help="eos num_iterations")
-    p.add_argument("--facegeo-model", default="expressions", metavar="expressions|shape|blend:SD",
-                   help="expressions: what facegeo fit --model sfm runs (default); shape: the identity model alone; "
+    p.add_argument("--facegeo-model", default=cli_model(), metavar="expressions|shape|blend:SD",
+                   help=f"default {cli_model()}: what facegeo fit --model sfm runs (facegeo.fit.defaults.SFM_BLEND_SD); "
+                        "expressions: model selection over the per-expression models; shape: the identity model alone; "
                         "blend:SD: the shape model with continuous blendshapes of prior SD SD (blendshapes)")
     p.add_argument("--output", type=Path, default=None, help="also write the table (markdown) here")
     args = p.parse_args(argv)

@@ -3,9 +3,11 @@
 Data: the 6 photos of ``<shared data>/faces`` with their manual iBUG-68 annotations (``.pts``,
 1-based; :func:`facegeo.landmarks.io.read_landmarks` makes them 0-based). Fitters:
 
-- ``sfm``: what ``facegeo fit --model sfm`` runs: :func:`facegeo.fit.fit_single` over the
-  per-expression models of 64 sampled SFM identities, "sfm" family defaults (``--sfm-model blend:SD``:
-  one model with the 6 blendshapes as continuous coefficients, :func:`facegeo.models.sfm.blendshape_model`);
+- ``sfm``: what ``facegeo fit --model sfm`` runs: :func:`facegeo.fit.fit_single`, "sfm" family
+  defaults, on one model with the 6 blendshapes as continuous coefficients
+  (:func:`facegeo.models.sfm.blendshape_model`, prior SD :data:`facegeo.fit.defaults.SFM_BLEND_SD`; ``--sfm-model
+  blend:SD`` for another SD, ``discrete``: model selection over the per-expression models of 64 sampled SFM
+  identities, before session 11);
 - ``eos``: eos-py's ``fit_shape_and_pose`` on the SFM with its 6 blendshapes, contour fitting,
   ``--iterations`` (5) alternations, as ``benchmarks/bench_eos.py`` calls it;
 - ``corpus``: what ``facegeo fit`` runs by default: the corpus's per-expression models, "corpus"
@@ -143,7 +145,7 @@ class Fitters:
 
     def __init__(self, data: Path, iterations: int, contour: str | None, prior_factor: float = 1.0,
                  components: int | None = None, sfm_prior_factor: float = 1.0, sfm_contour: str | None = None,
-                 sfm_model: str = "discrete"):
+                 sfm_model: str | None = None):
         from bench_eos import EosFitter
 
         from facegeo.cli._common import resolve_model
@@ -155,7 +157,7 @@ class Fitters:
         self.prior_factor = float(prior_factor)          # the corpus fit's prior, times its tuned value
         self.sfm_prior_factor = float(sfm_prior_factor)  # the SFM fit's prior, times its tuned value
         self.sfm_contour = sfm_contour                   # the SFM fit's jaw rule (None: self.contour)
-        self.sfm_model = sfm_model                       # the SFM fit's model (SFM_MODELS)
+        self.sfm_model = sfm_cli_model() if sfm_model is None else sfm_model   # the SFM fit's model (SFM_MODELS)
         corpus = resolve_model("corpus") if components == MODEL_COMPONENTS else corpus_models(components=components)
         self.models = {"sfm": resolve_model("sfm"), "corpus": corpus}
         self.surrey = load_sfm(data / "sfm", n_identities=2)
@@ -443,6 +445,14 @@ SFM_MODELS = ("discrete", "blend:SD")
 the 6 blendshapes as continuous coefficients of prior SD ``SD`` blendshapes (as eos, without its NNLS)."""
 
 
+def sfm_cli_model() -> str:
+    """The ``--sfm-model`` of what ``facegeo fit --model sfm`` runs on one photo (``bench_eos.cli_model``)."""
+    from bench_eos import cli_model
+
+    model = cli_model()
+    return "discrete" if model == "expressions" else model
+
+
 def parse_sfm_model(text: str) -> float:
     """The blendshape SD of ``"blend:SD"`` (:data:`SFM_MODELS`; :func:`bench_eos.parse_blend`)."""
     from bench_eos import parse_blend
@@ -667,7 +677,7 @@ def main(argv=None) -> int:
     p.add_argument("--sfm-contour", nargs="+", default=[None],
                    help="the SFM fit's jaw rule (facegeo.fit.contour; default: the family's; with --validate-fitters "
                         "sfm: one row per value and prior factor)")
-    p.add_argument("--sfm-model", nargs="+", default=["discrete"], metavar="discrete|blend:SD",
+    p.add_argument("--sfm-model", nargs="+", default=[sfm_cli_model()], metavar="discrete|blend:SD",
                    help="the SFM fit's model (SFM_MODELS; default discrete, what facegeo fit --model sfm runs; with "
                         "--validate-fitters sfm: one row per value, prior factor and rule)")
     p.add_argument("--prior-factor", type=float, default=1.0,

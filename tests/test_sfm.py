@@ -110,3 +110,26 @@ def test_single_fit_on_sfm_recovers_pose_and_expression(sfm):
     assert r.model_name == "happiness" == min(r.model_errors, key=r.model_errors.get)
     assert np.degrees(np.abs([r.camera.yaw - cam.yaw, r.camera.pitch - cam.pitch, r.camera.roll - cam.roll])).max() < 0.01
     assert np.sqrt(np.mean(np.sum((r.vertices - v) ** 2, 1))) < 0.05
+
+
+
+def test_cli_single_photo_fit_uses_continuous_blendshapes(monkeypatch):
+    # facegeo fit --model sfm on one photo fits the blendshape model (defaults.SFM_BLEND_SD); --joint and
+    # the other commands keep the per-expression models their mixtures need
+    from facegeo.cli import _common
+    from facegeo.fit import defaults
+    from facegeo.models import PCAModel
+
+    single, faces, _ = _common.resolve_model("sfm", single=True)
+    models, faces2, _ = _common.resolve_model("sfm")
+    assert isinstance(single, PCAModel) and single.n_components == 63 + len(SFM_EXPRESSIONS)
+    np.testing.assert_array_equal(faces, faces2)
+    assert isinstance(models, dict) and set(models) == {"neutral", *SFM_EXPRESSIONS}
+    # coefficient 1 / SD of a blendshape column adds one whole blendshape: the difference of the
+    # per-expression models' means (both averaged over the same sampled identities)
+    deltas = [(models[e].mean - models["neutral"].mean).reshape(-1, 3) for e in SFM_EXPRESSIONS]
+    for j in range(len(SFM_EXPRESSIONS)):
+        moved = single.shape(np.eye(single.n_components)[63 + j] / defaults.SFM_BLEND_SD) - single.shape()
+        assert min(np.abs(moved - d).max() for d in deltas) < 1e-6
+    monkeypatch.setattr(defaults, "SFM_BLEND_SD", None)
+    assert isinstance(_common.resolve_model("sfm", single=True)[0], dict)

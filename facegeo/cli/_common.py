@@ -20,7 +20,7 @@ __all__ = ["resolve_model", "photo", "photo_landmarks", "add_detection_options",
            "save_npy", "result_json"]
 
 
-def resolve_model(spec: str):
+def resolve_model(spec: str, *, single: bool = False):
     """``(models, faces, definition)`` for a ``--model`` value.
 
     Parameters
@@ -28,6 +28,9 @@ def resolve_model(spec: str):
     spec : str
         ``corpus`` (per-expression models of the synthetic corpus), ``sfm`` (Surrey Face Model)
         or a ``.npz`` written by :func:`facegeo.models.save_model` with faces and landmarks.
+    single : bool
+        For a fit of one photo (``facegeo fit`` without ``--joint``): ``sfm`` is then one model with
+        continuous blendshapes (:data:`facegeo.fit.defaults.SFM_BLEND_SD`) instead of its per-expression models.
 
     Returns
     -------
@@ -48,6 +51,12 @@ def resolve_model(spec: str):
         from ..models.mouth import close_mouth   # SFM has no mouth interior: triangulate the inner-lip hole
 
         faces = close_mouth(sfm.faces, sfm.landmarks, sfm.expression_models["neutral"].mean.reshape(-1, 3))
+        from ..fit.defaults import SFM_BLEND_SD
+
+        if single and SFM_BLEND_SD is not None:
+            from ..models.sfm import blendshape_model
+
+            return blendshape_model(sfm, SFM_BLEND_SD), faces, sfm.landmarks
         return sfm.expression_models, faces, sfm.landmarks
     path = Path(spec)
     if path.suffix != ".npz":

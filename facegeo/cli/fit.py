@@ -134,7 +134,7 @@ def run(args) -> int:
         raise InputError("a second photo is only used with --joint")
     inputs = [args.image, args.reference, args.landmarks, args.reference_landmarks, *model_inputs(args.model)]
     out = output_folder(args.output, inputs, output_names(args), what="-o")
-    models, faces, definition = resolve_model(args.model)
+    models, faces, definition = resolve_model(args.model, single=not args.joint)
     detect = {"upsample": args.upsample, "retry": args.retry}
     image = photo(args.image)
     x = photo_landmarks(image, args.landmarks, face_index=args.face_index, what="image", **detect)

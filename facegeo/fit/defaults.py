@@ -37,7 +37,7 @@ from ..errors import InputError, UnknownNameError
 from ..landmarks.definition import MOUTH2_WEIGHTS, UNIFORM_WEIGHTS
 
 __all__ = ["TUNED", "NONE_IS_A_VALUE", "JAW_HALF_WEIGHTS", "REAL_FACE_NEUTRAL_MARGIN", "FITS", "FAMILIES", "DEFAULTS",
-           "VIDEO_KIND", "CONTOUR", "JAW_MODES", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "SELECTION_RTOL", "fit_defaults", "resolve", "resolve_selection"]
+           "VIDEO_KIND", "CONTOUR", "SFM_BLEND_SD", "JAW_MODES", "SELECTION_FULL_FITS", "SELECTION_RANKING_COMPONENTS", "SELECTION_RTOL", "fit_defaults", "resolve", "resolve_selection"]
 
 
 class _Tuned:
@@ -192,6 +192,24 @@ test photos (``python benchmarks/eval_real_photos.py``, scored once) held-out 0.
 jaw silhouette 0.0295 -> 0.0261 (eos 0.0153), and it costs 3x the CPU:
 ``python benchmarks/bench_eos.py --facegeo-model expressions`` 15 -> 45-50 ms per fit (eos 103-106 ms),
 inner RMS 5.09 -> 5.10 px."""
+
+
+SFM_BLEND_SD = 1.0
+"""The model of ``facegeo fit --model sfm`` on one photo: the SFM shape model with its 6 blendshapes as
+continuous coefficients (:func:`facegeo.models.sfm.blendshape_model`, prior SD ``SFM_BLEND_SD`` whole
+blendshapes), as eos fits it (unconstrained; eos: non-negative), instead of a selection among the
+per-expression models (``None``: that selection, :data:`SELECTION_FULL_FITS`). The joint fits (``fit --joint``,
+``transfer``) keep the per-expression models, which their mixtures need.
+
+Chosen in session 11 on validation frames (``python benchmarks/eval_real_photos.py --validate 30
+--validate-fitters sfm eos --sfm-model discrete blend:0.5 blend:1 blend:2 blend:4``, 30 franck + 30 cap12
+frames, dlib's points; leave-one-group-out mean, eye-corner distances): discrete selection 0.0559, blend SD
+0.5 / 1 / 2 / 4: 0.0483 / 0.0483 / 0.0497 / 0.0520, eos 0.0499 (with the family's prior; x0.3 / x3 at SD 1:
+0.0503 / 0.0480; non-negative coefficients by an active set: 0.0492). Per group at SD 1 (brows / eyes / nose /
+mouth / jaw): 0.0406 / 0.0366 / 0.0510 / 0.0591 / 0.0541 (eos 0.0497 / 0.0395 / 0.0414 / 0.0607 / 0.0583).
+On the SFM rendered validation scenes (seeds 3000-3015, both kinds, 1 px, single fits) median pose 2.47 ->
+2.27 deg, flow error of mixed expressions 0.840 -> 0.405 of the true flow, of pure ones (exactly one whole
+blendshape, which the discrete selection matches exactly) 0.152 -> 0.328. Test figures in docs/evaluations.md."""
 
 
 JAW_MODES = {"corpus": (3, 15.0, False), "sfm": None}
