@@ -111,6 +111,40 @@ def test_jacobian_is_exact(corpus, monkeypatch):
     assert np.max(np.abs(prob2.normal(q)[1][6:])) > 1e-4 * np.max(np.abs(jtr[6:]))
 
 
+def test_jacobian_is_exact_on_every_call(corpus):
+    # the LM Jacobian with the outline residual (the default silhouette rule) equals central finite
+    # differences of the residuals on each call of one problem, not only the first: normal() reuses
+    # its Jacobian array, and the outline rows mix both translation columns into every jaw row
+    vi, x = _truth(corpus, "id03", 12.0)
+    x = _slide(x, 0.3) + np.random.default_rng(3).normal(0, 1.5, x.shape)
+    rows = landmark_rows(corpus.landmarks)
+    m = corpus.expression_models()["neutral"]
+    mean_c = m.mean[rows.xyz].reshape(-1, 3)
+    jac_c = (m.basis[rows.xyz] * m.stddev).reshape(len(rows.cand), 3, -1)
+    ph = Photo(x, check_weights(None), rows, "silhouette", True)
+    assert ph.metric is not None
+    ph.camera = estimate_camera(x, mean_c[ph.sel], ph.w, refine=False)
+    k = m.n_components
+    prob = _LMProblem([ph], [(mean_c, jac_c)], np.sqrt(0.5) * np.eye(k), np.zeros(k), np.zeros(k))
+    rng = np.random.default_rng(4)
+    p0 = prob.start(np.zeros(k))
+    for call in range(3):
+        p = p0 + rng.normal(0, 0.01, 6 + k)
+        prob.cost(p)
+        prob.normal(p)
+        jac = prob.jac.copy()
+        fd = np.empty_like(jac)
+        for j in range(len(p)):
+            e = np.zeros(len(p))
+            e[j] = 1e-6
+            prob.cost(p + e)
+            r1 = prob.r.copy()
+            prob.cost(p - e)
+            fd[:, j] = (r1 - prob.r) / 2e-6
+        err = float(np.max(np.abs(jac - fd)))
+        assert err < 1e-6 * np.max(np.abs(fd)), (call, err)
+
+
 @pytest.mark.parametrize("ident,yaw", [("id05", 0.0), ("id03", 12.0)])
 def test_jaw_points_slid_along_the_outline_leave_it_in_place(corpus, monkeypatch, ident, yaw):
     # the true landmarks of a corpus face, then the jaw points slid 45 % of the way to their neighbours

@@ -443,8 +443,10 @@ class _LMProblem:
             blk = self.jac[self.offsets[i]:self.offsets[i + 1]].reshape(k, 2, npar)
             blk[:, :, 6 * i:6 * i + 4] = xm.transpose(0, 2, 1) * sw[:, :, None]
             blk[:, :, tb] = self._theta_block(i, ph.sel, jx, mats[3], sw)
-            if ph.metric is not None:                # the outline rows mix the two rows, translations included
-                blk[:N_JAW, 0, 6 * i + 4] = sw[:N_JAW, 0]
+            if ph.metric is not None:                # the outline rows mix the two rows, translations included:
+                blk[:N_JAW, 0, 6 * i + 4] = sw[:N_JAW, 0]   # restore the unmixed columns (the last call mixed them)
+                blk[:N_JAW, 1, 6 * i + 4] = 0.0
+                blk[:N_JAW, 0, 6 * i + 5] = 0.0
                 blk[:N_JAW, 1, 6 * i + 5] = sw[:N_JAW, 1]
                 blk[:N_JAW] = _outline_rows(ph.metric, blk[:N_JAW])
         jtj = self.jac.T @ self.jac
