@@ -89,13 +89,15 @@ def _landmarks(corpus, vertices):
     return x
 
 
-@pytest.mark.parametrize("ident", ["id05", "id12"])
+@pytest.mark.parametrize("ident", ["id06", "id12"])
 def test_jaw_corners_pulled_in_beyond_the_identity_space_are_reached(corpus, neutral, ident, monkeypatch):
     # the true mesh: a corpus face with both lower jaw corners moved 7 mm towards the midline and 4 mm up
     # (the raw corner fields); the corpus identity space does not hold that, the modes do.
     # Measured (px, mean distance of jaw points 5, 6, 10, 11 to the fitted outline; all 17):
-    # id05 10.6 -> 1.53, 6.04 -> 1.65; id12 3.32 -> 1.40, 1.31 -> 0.68 (3 modes, SD 5 mm, orthogonalised);
-    # stored (3 raw modes, SD 15 mm): id05 2.04, 1.94; id12 1.68, 0.81
+    # id06 11.1 -> 2.09, 6.26 -> 1.50; id12 3.11 -> 1.50, 1.33 -> 0.72 (3 modes, SD 5 mm, orthogonalised);
+    # stored (3 raw modes, SD 15 mm): id06 1.33, 1.88; id12 1.20, 0.72. (id05, the earlier case, is reached
+    # without the modes since the outline rows' Jacobian is exact on every LM call: 1.60, 1.71; it was 10.6,
+    # 6.04 with the stale translation entries)
     from eval_real_photos import silhouette_distances
 
     v = corpus.vertices(ident, "neutral")
