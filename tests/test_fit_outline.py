@@ -43,6 +43,24 @@ def _slide(x: np.ndarray, fraction: float) -> np.ndarray:
     return out
 
 
+def _outline_problem(corpus, ident: str, yaw: float, seed: int):
+    """The LM problem (ridge prior 1/2) of one photo of a corpus face with the outline residual: its
+    landmarks ``x`` (68, 2) px with the jaw slid 30 % along the outline plus 1.5 px noise (``seed``), on
+    the neutral model's candidate rows (``mean_c`` (q, 3) mm, ``jac_c`` (q, 3, d)); ``(problem, photo, x,
+    (mean_c, jac_c))``."""
+    _, x = _truth(corpus, ident, yaw)
+    x = _slide(x, 0.3) + np.random.default_rng(seed).normal(0, 1.5, x.shape)
+    rows = landmark_rows(corpus.landmarks)
+    m = corpus.expression_models()["neutral"]
+    mean_c = m.mean[rows.xyz].reshape(-1, 3)
+    jac_c = (m.basis[rows.xyz] * m.stddev).reshape(len(rows.cand), 3, -1)
+    ph = Photo(x, check_weights(None), rows, "silhouette", True)
+    assert ph.metric is not None
+    ph.camera = estimate_camera(x, mean_c[ph.sel], ph.w, refine=False)
+    k = m.n_components
+    return _LMProblem([ph], [(mean_c, jac_c)], np.sqrt(0.5) * np.eye(k), np.zeros(k), np.zeros(k)), ph, x, (mean_c, jac_c)
+
+
 def test_the_silhouette_rule_uses_the_outline_residual():
     assert JAW_RESIDUAL["silhouette"][0] == "normal" and JAW_RESIDUAL["silhouette"][1] > 1.0
     # the other rules (the library default "closest" included) keep the point residual
@@ -75,18 +93,8 @@ def test_jacobian_is_exact(corpus, monkeypatch):
     monkeypatch.setitem(JAW_RESIDUAL, "silhouette", ("normal", 3.0))
     monkeypatch.setattr(contour, "OUTLINE_TANGENT_WEIGHT", 0.1)
     # 2 J^T r of the LM problem equals the finite-difference gradient of its cost with the outline residual
-    vi, x = _truth(corpus, "id05", 10.0)
-    x = _slide(x, 0.3) + np.random.default_rng(1).normal(0, 1.5, x.shape)
-    d = corpus.landmarks
-    rows = landmark_rows(d)
-    m = corpus.expression_models()["neutral"]
-    mean_c = m.mean[rows.xyz].reshape(-1, 3)
-    jac_c = (m.basis[rows.xyz] * m.stddev).reshape(len(rows.cand), 3, -1)
-    ph = Photo(x, check_weights(None), rows, "silhouette", True)
-    assert ph.metric is not None
-    ph.camera = estimate_camera(x, mean_c[ph.sel], ph.w, refine=False)
-    k = m.n_components
-    prob = _LMProblem([ph], [(mean_c, jac_c)], np.sqrt(0.5) * np.eye(k), np.zeros(k), np.zeros(k))
+    prob, ph, x, (mean_c, jac_c) = _outline_problem(corpus, "id05", 10.0, 1)
+    k = jac_c.shape[2]
     p = prob.start(np.zeros(k)) + np.random.default_rng(2).normal(0, 0.01, 6 + k)
     prob.cost(p)
     _, jtr = prob.normal(p)
@@ -115,17 +123,8 @@ def test_jacobian_is_exact_on_every_call(corpus):
     # the LM Jacobian with the outline residual (the default silhouette rule) equals central finite
     # differences of the residuals on each call of one problem, not only the first: normal() reuses
     # its Jacobian array, and the outline rows mix both translation columns into every jaw row
-    vi, x = _truth(corpus, "id03", 12.0)
-    x = _slide(x, 0.3) + np.random.default_rng(3).normal(0, 1.5, x.shape)
-    rows = landmark_rows(corpus.landmarks)
-    m = corpus.expression_models()["neutral"]
-    mean_c = m.mean[rows.xyz].reshape(-1, 3)
-    jac_c = (m.basis[rows.xyz] * m.stddev).reshape(len(rows.cand), 3, -1)
-    ph = Photo(x, check_weights(None), rows, "silhouette", True)
-    assert ph.metric is not None
-    ph.camera = estimate_camera(x, mean_c[ph.sel], ph.w, refine=False)
-    k = m.n_components
-    prob = _LMProblem([ph], [(mean_c, jac_c)], np.sqrt(0.5) * np.eye(k), np.zeros(k), np.zeros(k))
+    prob, _, _, (_, jac_c) = _outline_problem(corpus, "id03", 12.0, 3)
+    k = jac_c.shape[2]
     rng = np.random.default_rng(4)
     p0 = prob.start(np.zeros(k))
     for call in range(3):
