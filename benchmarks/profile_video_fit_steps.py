@@ -8,7 +8,9 @@ prior), the decrease bought by each kind of step (camera, contour re-matching, j
 identity, expression), the jaw points (and frames) that each re-matching moved, and the RMS move of
 the faces' landmark and contour vertices (mm, model space: what ``mesh_tol`` of
 :func:`facegeo.fit.fit_video` tests). ``--cold``: without the coarse start; ``--mesh-tol``: that
-keyword of the fit (default: the module's).
+keyword of the fit (default: the module's); ``--coarse-clip``: instead, the fit of the coarse clip
+alone (:func:`facegeo.fit.video._coarse_frames`, as the coarse start fits it: tolerances ``COARSE_TOL``,
+``COARSE_MESH_TOL``).
 
 ``TRACK.npy``: a (F, 68, 2) landmark track, e.g. the one ``bench_video_fit.py --track`` saves. Each
 step of :mod:`facegeo.fit.video` is called at the start state (closed-form cameras, the prior's
@@ -41,6 +43,8 @@ def main(argv=None) -> int:
     ap.add_argument("--trace", action="store_true", help="trace one whole fit, iteration by iteration")
     ap.add_argument("--cold", action="store_true", help="with --trace: no coarse start")
     ap.add_argument("--mesh-tol", type=float, default=None, help="with --trace: fit_video's mesh_tol (mm)")
+    ap.add_argument("--coarse-clip", action="store_true",
+                    help="with --trace: trace the coarse clip's own fit (the start of a coarse-start fit)")
     args = ap.parse_args(argv)
     if args.trace:
         return trace(args)
@@ -133,12 +137,19 @@ def trace(args) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             t = time.process_time()
-            fit = vf.fit_video(x, model, definition, kind=args.kind, family=args.model, coarse=not args.cold,
-                               mesh_tol=args.mesh_tol)
+            if args.coarse_clip:                         # as _coarse_start fits it
+                x = x[vf._coarse_frames(np.arange(len(x)))]
+                fit = vf.fit_video(x, model, definition, kind=args.kind, family=args.model, coarse=False,
+                                   tol=vf.COARSE_TOL, mesh_tol=vf.COARSE_MESH_TOL if args.mesh_tol is None
+                                   else args.mesh_tol)
+            else:
+                fit = vf.fit_video(x, model, definition, kind=args.kind, family=args.model, coarse=not args.cold,
+                                   mesh_tol=args.mesh_tol)
             cpu = time.process_time() - t
     finally:
         vf._contour_step, vf._coarse_start = contour_step, coarse_start
-    print(f"{len(x)} frames, {args.model} {args.kind}, {'cold' if args.cold else 'coarse'} start: {fit.iterations} "
+    start = "coarse clip, cold" if args.coarse_clip else "cold" if args.cold else "coarse"
+    print(f"{len(x)} frames, {args.model} {args.kind}, {start} start: {fit.iterations} "
           f"iterations, converged {fit.converged}, energy {fit.energies[0]['total']:.6g} -> "
           f"{fit.energies[-1]['total']:.6g}, {cpu:.2f} s CPU (traced), load {os.getloadavg()[0]:.1f}")
     print("iteration  total  data  smooth  prior | decrease by step kind | jaw points (frames) moved per "

@@ -194,6 +194,14 @@ def test_coarse_start_interpolates_the_fit_of_every_kth_frame(clip, kind, monkey
         assert cam.tx == pytest.approx(ref.cameras[i].tx, abs=1e-9)
 
 
+def test_coarse_frames_take_every_kth_frame_with_landmarks_and_the_last(monkeypatch):
+    monkeypatch.setattr(vf, "COARSE_FRAMES", 100)
+    np.testing.assert_array_equal(vf._coarse_frames(np.arange(1000)), np.r_[np.arange(0, 1000, 10), 999])
+    idx = np.r_[np.arange(0, 500), np.arange(600, 1005)]                 # 905 frames: every 10th
+    np.testing.assert_array_equal(vf._coarse_frames(idx), np.r_[idx[::10], 1004])
+    np.testing.assert_array_equal(vf._coarse_frames(np.arange(3, 60)), np.arange(3, 60))   # under 100: all
+
+
 def test_coarse_start_is_a_better_start_and_the_energies_stay_monotone(clip, monkeypatch):
     models, definition, x = clip
     cold = vf.fit_video(x, models, definition, kind="mixture", coarse=False)

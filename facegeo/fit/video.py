@@ -1601,10 +1601,7 @@ def _coarse_start(x, idx, model, definition, *, kind, lam, family, contour, neut
     """
     from .cameras import camera_params
 
-    k = max(1, int(np.ceil(len(idx) / COARSE_FRAMES)))
-    sub = idx[::k]
-    if sub[-1] != idx[-1]:
-        sub = np.append(sub, idx[-1])
+    sub = _coarse_frames(idx)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)             # the coarse fit's own convergence
         fit = fit_video(x[sub], model, definition, kind=kind, smooth=lam["smooth"], smooth2=lam["smooth2"],
@@ -1618,6 +1615,15 @@ def _coarse_start(x, idx, model, definition, *, kind, lam, family, contour, neut
     t = np.arange(len(x))
     interp = np.stack([np.interp(t, sub, col) for col in np.concatenate([b, params], axis=1).T], axis=1)
     return fit.identity.copy(), np.ascontiguousarray(interp[:, :b.shape[1]]), interp[:, b.shape[1]:]
+
+
+def _coarse_frames(idx) -> np.ndarray:
+    """The coarse clip of :func:`_coarse_start`: every k-th of the frame indices ``idx (n,)`` (k such that
+    about :data:`COARSE_FRAMES` remain) and the last."""
+    idx = np.asarray(idx)
+    k = max(1, int(np.ceil(len(idx) / COARSE_FRAMES)))
+    sub = idx[::k]
+    return sub if sub[-1] == idx[-1] else np.append(sub, idx[-1])
 
 
 def _check_models(model, neutral: str) -> dict:
