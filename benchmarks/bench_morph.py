@@ -17,7 +17,7 @@ seconds, not the wall clock, between runs); writes
 ``--tune``: the measurements behind the constants of the alignment (``ALIGN_SMOOTH``,
 ``GATE_MARGIN``, ``ALIGN_TIME_SIGMA``, ``ALIGN_PRESET``, ``ALIGN_RESOLUTION``), the end corrections
 (``ENDS_*``), the eye refinement (``FEATURE_*``), the maps' visibility test (``MAP_VISIBILITY``),
-the agreement test (``AGREEMENT_GROW``, ``AGREEMENT_CHROMA``), ``SWITCH_WIDTH`` and ``FRONTALITY_FLOOR`` of
+the agreement test (``AGREEMENT_GROW``, ``AGREEMENT_CHROMA``), the mouth's end correction (``ENDS_MOUTH_OPENING``), ``SWITCH_WIDTH`` and ``FRONTALITY_FLOOR`` of
 :mod:`facegeo.apps.morph` on
 validation scenes of :mod:`facegeo.testing.morph_scenes` (:data:`TUNE_SEEDS`, or ``--seeds``;
 512 px, n=8, shaded, 1 px landmark noise; the test seeds of ``benchmarks/eval_morph.py`` are
@@ -133,6 +133,7 @@ TUNE_RUNS = (
     ("full", {"ALIGN_PRESET": "fast"}), ("full", {"ALIGN_RESOLUTION": 128}), ("full", {"MAP_VISIBILITY": "exact"}),
     ("full", {"FEATURE_SMOOTH": 0.0}), ("full", {"FEATURE_GATE": True}), ("full", {"FEATURE_SMOOTH": 0.15}),
     ("full", {"FEATURE_PASSES": 2}), ("full", {"FEATURE_BOX": 0.04}), ("full", {"AGREEMENT_CHROMA": 0.0}),
+    ("full", {"ENDS_MOUTH_OPENING": 1.0}),
 )
 """``--tune``: (appearance, constants of :mod:`facegeo.apps.morph` changed from their defaults)."""
 

@@ -470,3 +470,40 @@ def test_refine_features_aligns_a_shifted_eye_inside_its_box_only():
     outside = np.ones((128, 128), bool)
     outside[box] = False
     np.testing.assert_array_equal(out[0][outside], _mix(a, b, share)[outside])
+
+
+def test_end_corrections_skip_a_mouth_that_opens(monkeypatch, model, scene, result):
+    """Scene 1001 is neutral -> surprise: the fitted lips' inner gap changes by more than
+    ENDS_MOUTH_OPENING, so the end corrections are 0 on each end's mouth (they are not when the
+    threshold is raised) and unchanged away from it."""
+    import cv2
+
+    import facegeo.apps.morph as m
+    from facegeo.flow.expression import map_method
+
+    models, faces, definition = model
+    sc, (a, b) = scene
+    fit_a, fit_b = result.fits
+    lm = np.asarray(fit_a.landmark_vertices)
+    gaps = [m._mouth_opening(f.vertices_image[lm, :2]) for f in (fit_a, fit_b)]
+    assert abs(gaps[0] - gaps[1]) > m.ENDS_MOUTH_OPENING
+
+    def ends():
+        run = m._Morph3D(a, b, fit_a, fit_b, np.asarray(faces, np.int64), result.times, "reference", False,
+                         m._Clock())
+        return run._ends(m.RESIDUAL_LIMIT * SIZE, map_method("reference"))
+
+    skipped = ends()
+    monkeypatch.setattr(m, "ENDS_MOUTH_OPENING", 1.0)
+    kept = ends()
+    assert skipped[2] == kept[2]
+    for k, fit in enumerate((fit_a, fit_b)):
+        mouth = np.zeros((SIZE, SIZE), np.uint8)
+        cv2.fillConvexPoly(mouth, cv2.convexHull(np.rint(fit.vertices_image[lm[48:68], :2]).astype(np.int32)), 1)
+        mouth = mouth > 0
+        assert np.abs(kept[k][mouth]).max() > 0.01   # something there to skip (128 px: small)
+        inner = cv2.erode(mouth.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0   # the taper ends at the grown hull
+        assert np.abs(skipped[k][inner]).max() < 1e-6
+        far = np.ones((SIZE, SIZE), np.uint8)
+        far[cv2.dilate(mouth.astype(np.uint8), np.ones((25, 25), np.uint8)) > 0] = 0
+        np.testing.assert_array_equal(skipped[k][far > 0], kept[k][far > 0])

@@ -142,6 +142,13 @@ drops by 15 %). Chosen in a development check (not in the repo) on four validati
 2025, 2079, 2199: 35.12 dB against 35.07 at 0.5); the six-scene ``--tune`` table above then put 0.5 0.02 dB higher (2001: 33.49 against
 33.17), after the test scenes had been scored with 0.15."""
 
+ENDS_MOUTH_OPENING = 0.03
+"""Change of the lips' inner gap between the two fits (:func:`_mouth_opening`, a fraction of the
+face's landmark extent) over which the mouth (the hull of landmarks 48-67, grown by
+:data:`FEATURE_MARGIN`) gets no end correction: DIS cannot align an open mouth with a closed one.
+On the validation scenes the change is under 0.02 for neutral/anger/smile pairs and over 0.04
+where one end is open (surprise, disgust); see docs/evaluations.md."""
+
 ENDS_PRESET = "medium"
 """DIS preset of the end corrections ("fast" lost what they gain on scenes 2079 and 2199)."""
 
@@ -463,6 +470,19 @@ class _Morph3D:
                                 limit)
         for full, part in zip(out, corr):
             full[box] = part
+        lm = np.asarray(self.fit_a.landmark_vertices)
+        opening = [_mouth_opening(p[lm, :2]) for p in (pa, pb)]
+        if abs(opening[0] - opening[1]) > ENDS_MOUTH_OPENING:
+            # an open mouth against a closed one: no flow aligns them (the gate lets some through)
+            import cv2
+
+            face_size = float(np.ptp(both, axis=0).max())
+            grow = 2 * int(round(FEATURE_MARGIN * face_size)) + 1
+            for full, p in zip(out, (pa, pb)):
+                hull = np.zeros((h, w), np.uint8)
+                cv2.fillConvexPoly(hull, cv2.convexHull(np.rint(p[lm[48:68], :2]).astype(np.int32)), 1)
+                hull = cv2.dilate(hull, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (grow, grow)))
+                full *= (1 - _soft(hull, max(1.0, 0.02 * face_size)))[..., None]
         return out[0], out[1], box
 
     def _features(self, face_size) -> list:
@@ -850,6 +870,11 @@ def _join(face_maps, covered, outer_flows, scales, shrink: int, grid=None) -> li
         cv2.copyTo(face_map, covered.view(np.uint8), joined)
         out.append(joined)
     return out
+
+
+def _mouth_opening(points) -> float:
+    """The lips' inner gap (landmarks 62-66) of ``points (68, 2)`` px over their larger extent."""
+    return float(np.linalg.norm(points[62] - points[66]) / max(float(np.ptp(points, axis=0).max()), 1e-9))
 
 
 def _soft(mask, radius: float) -> np.ndarray:
